@@ -1,0 +1,276 @@
+"""The whole controller as one compiled step: SPA -> DSC -> command filters -> fixed-time laws.
+
+Data flow per step (Figure 2 of the paper, with the ERRATA corrections):
+
+    P_d --SPA--> P_c --DSC(14)--> P_r --CF(26)--> delta1 ; e1 = P - delta1 - rho1
+    alpha1 (44) --CF(27)--> delta2 ; e2 = V - delta2 - rho2
+    Sigma_1 (57) with FLS_1, HODO_1 --(60)--> T_mr, Omega_d
+    Omega_d --SPA--> Omega_c --DSC--> Omega_r --CF(28)--> delta3 ; e3 = Omega - delta3 - rho3
+    alpha2 (66) -> mu_c = H^-1 alpha2 (E11) --CF(29)--> delta4 ; e4 = mu - delta4 - rho4
+    Sigma_2 (79) with FLS_2, HODO_2 ; limits ; wire normalisation
+    then every internal state advances one explicit Euler step of dt.
+
+``init`` follows M3: each filter/DSC state is set to its own input as the sequence reaches it
+(delta1 = P_r(0), delta2 = alpha1(0), delta3 = Omega_r(0), delta4 = (H^-1 alpha2)(0)),
+D_hat(0) = 0, omega_hat(0) = 0, rho(0) = 0. Init and step are one code path with a flag.
+
+Arrays: ``meas`` (12) is the measured state (layout of simulator.dynamics), ``refs`` (16) the
+references at time t (REF_*), ``state`` the internal state (S_*), ``cmd`` (4) receives the
+command as the actuator will apply it, ``out`` (OUT_SIZE) every internal signal for the log
+(the field order of HELI_CTRL_POS then HELI_CTRL_ATT).
+"""
+
+import math
+
+import numpy as np
+
+from helisitl.jit import njit
+from helisitl.kinematics import body_rates, gyroscopic, h_matrix, thrust_direction
+from helisitl.wire_state import denormalise_command, normalise_command
+
+from . import command_filter, dsc, fls, hodo
+from .compensation import rho_attitude_rate, rho_decay_rate, rho_position_rate
+from .extraction import attitude_and_thrust
+from .fixed_time import force, row_power_sum, torque, virtual_euler_rate, virtual_velocity
+from .spa import safe_value
+
+# references at time t
+REF_POS_D = 0  # X_d, Y_d, Z_d
+REF_PSI_D = 3
+REF_LOW = 4  # X, Y, Z, phi, theta, psi lower bounds
+REF_UP = 10
+REF_SIZE = 16
+
+# internal state
+S_DSC_POS = 0  # zeta_r (3) then r_zeta (3)
+S_DSC_ATT = 6
+S_CF1, S_CF2, S_CF3, S_CF4 = 12, 18, 24, 30  # delta (3) then eta (3)
+S_RHO1, S_RHO2, S_RHO3, S_RHO4 = 36, 39, 42, 45
+S_W1 = 48  # omega_hat_1, 11 x 3 row major
+S_W2 = S_W1 + 3 * fls.N_RULES
+S_HODO1 = S_W2 + 3 * fls.N_RULES  # eta per axis: 3 x MAX_ORDER
+S_HODO2 = S_HODO1 + 3 * hodo.MAX_ORDER
+STATE_SIZE = S_HODO2 + 3 * hodo.MAX_ORDER
+
+POS_FIELDS = ("pos_d", "pos_c", "pos_r", "bound_low", "bound_up", "z1", "e1", "z2", "e2",
+              "rho1", "d1_hat", "fls1", "alpha1", "force")  # fmt: skip
+ATT_FIELDS = ("att_d", "att_c", "att_r", "bound_low", "bound_up", "z3", "e3", "z4", "e4",
+              "rho3", "d2_hat", "fls2", "alpha2", "mu_c", "torque")  # fmt: skip
+O_POS_D, O_POS_C, O_POS_R, O_PLOW, O_PUP, O_Z1, O_E1, O_Z2, O_E2 = range(0, 27, 3)
+O_RHO1, O_D1, O_FLS1, O_ALPHA1, O_FORCE = range(27, 42, 3)
+O_THRUST = 42
+O_ATT_D, O_ATT_C, O_ATT_R, O_ALOW, O_AUP, O_Z3, O_E3, O_Z4, O_E4 = range(43, 70, 3)
+O_RHO3, O_D2, O_FLS2, O_ALPHA2, O_MU_C, O_TORQUE = range(70, 88, 3)
+POS_SIZE = 43
+OUT_SIZE = 88
+WORK_SIZE = 2 * fls.N_RULES
+
+
+@njit
+def _position_loop(meas, refs, g, state, out, initialise):
+    """SPA + DSC + CF(26) + alpha1 (44) + CF(27): fills pos_*, z1, e1, alpha1, z2, e2."""
+    for k in range(3):
+        low, up, desired = refs[REF_LOW + k], refs[REF_UP + k], refs[REF_POS_D + k]
+        pos_c = safe_value(desired, low, up, g.spa_h_pos) if g.use_spa else desired
+        if initialise:
+            state[S_DSC_POS + k] = pos_c
+            state[S_DSC_POS + 3 + k] = 0.0
+        pos_r = state[S_DSC_POS + k]
+        if initialise:
+            state[S_CF1 + k] = pos_r
+            state[S_CF1 + 3 + k] = 0.0
+        z1 = meas[k] - state[S_CF1 + k]
+        e1 = z1 - state[S_RHO1 + k]
+        rate1 = command_filter.rate(state[S_CF1 + 3 + k], g.gamma1)
+        alpha1 = virtual_velocity(e1, state[S_RHO1 + k], rate1, g.h11, g.h12, g.j_exp, g.l_exp, g.k_rho1)
+        if initialise:
+            state[S_CF2 + k] = alpha1
+            state[S_CF2 + 3 + k] = 0.0
+        z2 = meas[3 + k] - state[S_CF2 + k]
+        out[O_POS_D + k], out[O_POS_C + k], out[O_POS_R + k] = desired, pos_c, pos_r
+        out[O_PLOW + k], out[O_PUP + k] = low, up
+        out[O_Z1 + k], out[O_E1 + k], out[O_ALPHA1 + k] = z1, e1, alpha1
+        out[O_Z2 + k], out[O_E2 + k] = z2, z2 - state[S_RHO2 + k]
+        out[O_RHO1 + k] = state[S_RHO1 + k]
+
+
+@njit
+def _norm4(a, b, c):
+    s = a * a + b * b + c * c
+    return s * s
+
+
+@njit
+def _force_and_attitude(meas, refs, g, state, out, xi1, initialise):
+    """FLS_1, HODO_1, Sigma_1 (57), extraction (60): fills fls1, d1_hat, force, thrust, att_d."""
+    gvx = g.gv[0] * meas[1] * meas[8]
+    gvy = g.gv[1] * math.cos(g.gv[2] * meas[8])
+    gvz = g.gv[3] * math.sin(g.gv[4] * meas[2])
+    ito = g.ito_coef * _norm4(gvx, gvy, gvz)
+    if g.use_fls:
+        fls.basis_into(meas, 0, g.fls_centres1, g.fls_width1, xi1)
+    for k in range(3):
+        if initialise and g.use_hodo:
+            hodo.initialise(state, S_HODO1 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k1, meas[3 + k])
+        phi_hat = fls.output(state, S_W1, xi1, g.lambda1, k) if g.use_fls else 0.0
+        d_hat = hodo.estimate(state, S_HODO1 + k * hodo.MAX_ORDER, 0, g.hodo_k1, meas[3 + k]) if g.use_hodo else 0.0
+        gravity = g.g if k == 2 else 0.0
+        rate2 = command_filter.rate(state[S_CF2 + 3 + k], g.gamma2)
+        out[O_FORCE + k] = force(g.mass, out[O_E2 + k], state[S_RHO2 + k], rate2, gravity, phi_hat, d_hat,
+                                 g.h21, g.h22, g.j_exp, g.l_exp, g.k_rho2, g.lambda1, ito)  # fmt: skip
+        out[O_FLS1 + k], out[O_D1 + k] = phi_hat, d_hat
+    phi_d, theta_d, thrust = attitude_and_thrust(
+        out[O_FORCE], out[O_FORCE + 1], out[O_FORCE + 2], meas[8], meas[6], meas[7],
+        g.vertical_floor * g.mass * g.g,
+    )  # fmt: skip
+    out[O_THRUST] = thrust
+    out[O_ATT_D], out[O_ATT_D + 1], out[O_ATT_D + 2] = phi_d, theta_d, refs[REF_PSI_D]
+
+
+@njit
+def _attitude_loop(meas, refs, g, state, out, initialise):
+    """SPA + DSC on Omega_d, CF(28), alpha2 (66), mu_c = H^-1 alpha2, CF(29): fills att_*, e3, e4."""
+    hm = h_matrix(meas[6], meas[7])
+    for k in range(3):
+        low, up = refs[REF_LOW + 3 + k], refs[REF_UP + 3 + k]
+        att_c = safe_value(out[O_ATT_D + k], low, up, g.spa_h_att) if g.use_spa else out[O_ATT_D + k]
+        if initialise:
+            state[S_DSC_ATT + k] = att_c
+            state[S_DSC_ATT + 3 + k] = 0.0
+        att_r = state[S_DSC_ATT + k]
+        if initialise:
+            state[S_CF3 + k] = att_r
+            state[S_CF3 + 3 + k] = 0.0
+        z3 = meas[6 + k] - state[S_CF3 + k]
+        e3 = z3 - state[S_RHO3 + k]
+        rate3 = command_filter.rate(state[S_CF3 + 3 + k], g.gamma3)
+        row = row_power_sum(hm[3 * k], hm[3 * k + 1], hm[3 * k + 2])
+        out[O_ALPHA2 + k] = virtual_euler_rate(e3, state[S_RHO3 + k], rate3, row, g.h31, g.h32,
+                                               g.j_exp, g.l_exp, g.k_rho3)  # fmt: skip
+        out[O_ATT_C + k], out[O_ATT_R + k] = att_c, att_r
+        out[O_ALOW + k], out[O_AUP + k] = low, up
+        out[O_Z3 + k], out[O_E3 + k], out[O_RHO3 + k] = z3, e3, state[S_RHO3 + k]
+    mu_c = body_rates(meas[6], meas[7], out[O_ALPHA2], out[O_ALPHA2 + 1], out[O_ALPHA2 + 2])
+    for k in range(3):
+        out[O_MU_C + k] = mu_c[k]
+        if initialise:
+            state[S_CF4 + k] = mu_c[k]
+            state[S_CF4 + 3 + k] = 0.0
+        z4 = meas[9 + k] - state[S_CF4 + k]
+        out[O_Z4 + k], out[O_E4 + k] = z4, z4 - state[S_RHO4 + k]
+
+
+@njit
+def _torque(meas, g, state, out, xi2, initialise):
+    """FLS_2, HODO_2, Sigma_2 (79): fills fls2, d2_hat, torque."""
+    gmx = g.gmu[0] * meas[3] * meas[5]
+    gmz = g.gmu[1] * math.sin(g.gmu[2] * meas[5])
+    ito = g.ito_coef * _norm4(gmx, 0.0, gmz)
+    gyro = gyroscopic(g.jx, g.jy, g.jz, meas[9], meas[10], meas[11])
+    inertia = (g.jx, g.jy, g.jz)
+    if g.use_fls:
+        fls.basis_into(meas, 6, g.fls_centres2, g.fls_width2, xi2)
+    for k in range(3):
+        if initialise and g.use_hodo:
+            hodo.initialise(state, S_HODO2 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k2, meas[9 + k])
+        phi_hat = fls.output(state, S_W2, xi2, g.lambda2, k) if g.use_fls else 0.0
+        d_hat = hodo.estimate(state, S_HODO2 + k * hodo.MAX_ORDER, 0, g.hodo_k2, meas[9 + k]) if g.use_hodo else 0.0
+        rate4 = command_filter.rate(state[S_CF4 + 3 + k], g.gamma4)
+        out[O_TORQUE + k] = torque(inertia[k], out[O_E4 + k], state[S_RHO4 + k], rate4, gyro[k], phi_hat, d_hat,
+                                   g.h41, g.h42, g.j_exp, g.l_exp, g.k_rho4, g.lambda2, ito)  # fmt: skip
+        out[O_FLS2 + k], out[O_D2 + k] = phi_hat, d_hat
+
+
+@njit
+def _actuate(g, out, cmd):
+    """Limits, then the float32 normalisation of the wire: ``cmd`` is what the plant will apply."""
+    cmd[0] = min(max(out[O_THRUST], 0.0), g.thrust_max)
+    for k in range(3):
+        cmd[1 + k] = min(max(out[O_TORQUE + k], -g.torque_max), g.torque_max)
+    controls = np.empty(4)
+    normalise_command(cmd, g.thrust_fullscale, g.torque_fullscale, controls)
+    denormalise_command(controls, g.thrust_fullscale, g.torque_fullscale, cmd)
+
+
+@njit
+def _advance(meas, g, state, out, cmd, xi1, xi2, dt):
+    """One explicit Euler step of every internal state, with the command actually applied."""
+    hm = h_matrix(meas[6], meas[7])
+    bx, by, bz = thrust_direction(meas[6], meas[7], meas[8])
+    accel = -cmd[0] / g.mass
+    drift1 = (accel * bx, accel * by, accel * bz + g.g)  # E16d: R F_V/m + G as delivered
+    gyro = gyroscopic(g.jx, g.jy, g.jz, meas[9], meas[10], meas[11])
+    drift2 = (-gyro[0] + cmd[1] / g.jx, -gyro[1] + cmd[2] / g.jy, -gyro[2] + cmd[3] / g.jz)
+    e2_cubed = (out[O_E2] ** 3, out[O_E2 + 1] ** 3, out[O_E2 + 2] ** 3)
+    e4_cubed = (out[O_E4] ** 3, out[O_E4 + 1] ** 3, out[O_E4 + 2] ** 3)
+    # rho3 uses H (rho4 + delta4 - mu_c) with the pre-step values (34), E11
+    v = (state[S_RHO4] + state[S_CF4] - out[O_MU_C],
+         state[S_RHO4 + 1] + state[S_CF4 + 1] - out[O_MU_C + 1],
+         state[S_RHO4 + 2] + state[S_CF4 + 2] - out[O_MU_C + 2])  # fmt: skip
+    for k in range(3):
+        # position DSC and command filters (26), (27)
+        state[S_DSC_POS + k], state[S_DSC_POS + 3 + k] = dsc.advance(
+            state[S_DSC_POS + k], state[S_DSC_POS + 3 + k], out[O_POS_C + k],
+            g.dsc_pos_sigma1, g.dsc_pos_sigma2, dt)  # fmt: skip
+        rho1_rate = rho_position_rate(state[S_RHO1 + k], state[S_RHO2 + k], state[S_CF2 + k],
+                                      out[O_ALPHA1 + k], g.k_rho1)  # fmt: skip
+        state[S_CF1 + k], state[S_CF1 + 3 + k] = command_filter.advance(
+            state[S_CF1 + k], state[S_CF1 + 3 + k], out[O_POS_R + k], g.gamma1, g.nu1, dt)
+        state[S_CF2 + k], state[S_CF2 + 3 + k] = command_filter.advance(
+            state[S_CF2 + k], state[S_CF2 + 3 + k], out[O_ALPHA1 + k], g.gamma2, g.nu2, dt)
+        state[S_RHO1 + k] += rho1_rate * dt
+        state[S_RHO2 + k] += rho_decay_rate(state[S_RHO2 + k], g.k_rho2) * dt
+        # attitude DSC and command filters (28), (29)
+        state[S_DSC_ATT + k], state[S_DSC_ATT + 3 + k] = dsc.advance(
+            state[S_DSC_ATT + k], state[S_DSC_ATT + 3 + k], out[O_ATT_C + k],
+            g.dsc_att_sigma1, g.dsc_att_sigma2, dt)  # fmt: skip
+        state[S_CF3 + k], state[S_CF3 + 3 + k] = command_filter.advance(
+            state[S_CF3 + k], state[S_CF3 + 3 + k], out[O_ATT_R + k], g.gamma3, g.nu3, dt)
+        state[S_CF4 + k], state[S_CF4 + 3 + k] = command_filter.advance(
+            state[S_CF4 + k], state[S_CF4 + 3 + k], out[O_MU_C + k], g.gamma4, g.nu4, dt)
+        h_dot = hm[3 * k] * v[0] + hm[3 * k + 1] * v[1] + hm[3 * k + 2] * v[2]
+        state[S_RHO3 + k] += rho_attitude_rate(state[S_RHO3 + k], h_dot, g.k_rho3) * dt
+        state[S_RHO4 + k] += rho_decay_rate(state[S_RHO4 + k], g.k_rho4) * dt
+        # observers (47), (69), fed with the applied force and torque (E16d)
+        if g.use_hodo:
+            hodo.advance(state, S_HODO1 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k1, meas[3 + k],
+                         drift1[k], out[O_FLS1 + k], dt)  # fmt: skip
+            hodo.advance(state, S_HODO2 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k2, meas[9 + k],
+                         drift2[k], out[O_FLS2 + k], dt)  # fmt: skip
+    if g.use_fls:
+        fls.adapt(state, S_W1, xi1, e2_cubed, g.fls_gamma1, g.fls_xi1, g.lambda1, dt)
+        fls.adapt(state, S_W2, xi2, e4_cubed, g.fls_gamma2, g.fls_xi2, g.lambda2, dt)
+
+
+@njit
+def run_step(meas, refs, g, state, dt, initialise, cmd, out, work):
+    """Compute the command for ``meas`` at the references ``refs``, then advance by dt."""
+    xi1 = work[: fls.N_RULES]
+    xi2 = work[fls.N_RULES :]
+    _position_loop(meas, refs, g, state, out, initialise)
+    _force_and_attitude(meas, refs, g, state, out, xi1, initialise)
+    _attitude_loop(meas, refs, g, state, out, initialise)
+    _torque(meas, g, state, out, xi2, initialise)
+    _actuate(g, out, cmd)
+    if dt > 0.0:
+        _advance(meas, g, state, out, cmd, xi1, xi2, dt)
+
+
+@njit
+def new_buffers():
+    """(state, cmd, out, work) arrays for one controller instance."""
+    return np.zeros(STATE_SIZE), np.zeros(4), np.zeros(OUT_SIZE), np.zeros(WORK_SIZE)
+
+
+class Controller:
+    """Convenience holder: ``step(meas, refs, dt) -> cmd``; the first call initialises (M3)."""
+
+    def __init__(self, gains):
+        self.gains = gains
+        self.state, self.cmd, self.out, self.work = new_buffers()
+        self.started = False
+
+    def step(self, meas, refs, dt):
+        run_step(meas, refs, self.gains, self.state, dt, not self.started, self.cmd, self.out, self.work)
+        self.started = True
+        return self.cmd

@@ -1,0 +1,54 @@
+"""High-order disturbance observer, eq. (47), (69), with E10, E16 (and E10 amended for r >= 3).
+
+Per loop (x = V for loop 1, x = mu for loop 2; X1 = V, X2 = mu, E16c), per axis, order r >= 2:
+
+    D_hat^(s) = eta_s + k_s x                                        s = 0 .. r-1
+    d eta_s/dt = -k_s (f + D_hat + phi_hat) + D_hat^(s+1)            s < r-1
+    d eta_{r-1}/dt = -k_{r-1} (f + D_hat + phi_hat)
+
+f is the known drift plus the input actually applied (E16d): loop 1 f = R(Omega) F_V/m + G
+with F_V = [0, 0, -T_mr] as delivered, loop 2 f = -J^-1(mu x J mu) + J^-1 Sigma_2; phi_hat is
+the FLS output and uses the estimated weights (E16b). The error obeys
+d/dt D_tilde = K D_tilde + [0 .. D^(r)] with K the companion matrix of
+s^r + k_0 s^(r-1) + ... + k_(r-1): it must be Hurwitz (E10, E10 amended); ``is_hurwitz``
+checks it. It estimates D = x' - f - phi_hat = d + the part of Delta f the FLS has not learnt.
+Initial state (M3): D_hat(0) = 0, i.e. eta_s(0) = -k_s x(0).
+"""
+
+import numpy as np
+
+from helisitl.jit import njit
+
+MAX_ORDER = 4
+
+
+def is_hurwitz(gains) -> bool:
+    """True when s^r + k_0 s^(r-1) + ... + k_(r-1) has all roots in the open left half plane."""
+    if len(gains) < 2 or any(not np.isfinite(k) or k <= 0 for k in gains):
+        return False
+    roots = np.roots(np.concatenate(([1.0], np.asarray(gains, float))))
+    return bool(np.all(roots.real < 0))
+
+
+@njit
+def initialise(eta, first, order, gains, x):
+    """eta_s = -k_s x, so every estimate starts at zero (M3)."""
+    for s in range(order):
+        eta[first + s] = -gains[s] * x
+
+
+@njit
+def estimate(eta, first, s, gains, x):
+    """D_hat^(s) = eta_s + k_s x."""
+    return eta[first + s] + gains[s] * x
+
+
+@njit
+def advance(eta, first, order, gains, x, drift, phi_hat, dt):
+    """One explicit Euler step of the observer chain for one axis."""
+    innovation = drift + eta[first] + gains[0] * x + phi_hat
+    for s in range(order):
+        d_eta = -gains[s] * innovation
+        if s + 1 < order:
+            d_eta += eta[first + s + 1] + gains[s + 1] * x
+        eta[first + s] += d_eta * dt

@@ -1,0 +1,163 @@
+"""``heli-sitl``: fly a scenario and print its metrics (command names are a contract).
+
+    heli-sitl run --scenario paper --in-process [--duration S] [--seed N] [--metrics-json PATH]
+    heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed, no FLS/HODO/SPA
+    heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from . import metrics
+from .scenario import ScenarioError
+
+ABLATIONS = {
+    "proposed": {},
+    "without FLS": {"use_fls": False},
+    "without HODO": {"use_hodo": False},
+    "without SPA": {"use_spa": False},
+}
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'1-5,42' -> [1, 2, 3, 4, 5, 42]."""
+    seeds = []
+    for part in text.split(","):
+        lo, _, hi = part.partition("-")
+        try:
+            seeds.extend(range(int(lo), int(hi or lo) + 1))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"bad seed list {text!r} (expected e.g. 1-5,42)") from None
+    return seeds
+
+
+def parse_value(text: str):
+    low = text.strip().lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if text.strip().startswith("["):
+        return [float(v) for v in text.strip()[1:-1].split(",") if v.strip()]
+    try:
+        return int(text)
+    except ValueError:
+        return float(text)
+
+
+def parse_overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise argparse.ArgumentTypeError(f"--set expects KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = parse_value(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"--set {key}: not a number, boolean or list: {value!r}") from None
+    return out
+
+
+def summary(m: dict) -> str:
+    lines = [f"{'axis':<7}{'max|e|':>10}{'rms e':>10}{'conv (s)':>10}{'outside (s)':>13}{'min margin':>12}   (m or deg)"]
+    for axis in metrics.AXES:
+        a = m[axis]
+        lines.append(
+            f"{axis:<7}{metrics._fmt(a['max_abs_error'], 10, 4)}{metrics._fmt(a['rms_error'], 10, 4)}"
+            f"{metrics._fmt(a['convergence_time_s'], 10, 3)}{a['violation_time_s']:>13.3f}"
+            f"{metrics._fmt(a['min_margin'], 12, 3)}"
+        )
+    d1, d2 = m["hodo_rms_error"]["d1"], m["hodo_rms_error"]["d2"]
+    lines.append(f"peak thrust {m['max_thrust_N']:.0f} N, peak torque {m['max_torque_Nm']:.0f} N m, "
+                 f"duration {m['duration_s']:.3f} s{', VEHICLE LOST' if m['lost'] else ''}")  # fmt: skip
+    lines.append("HODO rms error d1 " + ", ".join(f"{v:.4f}" for v in d1) + " m/s^2; d2 "
+                 + ", ".join(f"{v:.4f}" for v in d2) + " rad/s^2")  # fmt: skip
+    return "\n".join(lines)
+
+
+def _progress_bar(total: float, label: str):
+    from tqdm import tqdm
+
+    bar = tqdm(total=round(total, 3), unit="sim s", desc=label, leave=False, file=sys.stderr,
+               bar_format="{desc} {bar} {n:.0f}/{total:.0f} sim s [{elapsed}, x{rate_fmt}]")  # fmt: skip
+
+    def update(t):
+        bar.update(round(t - bar.n, 3))
+
+    return bar, update
+
+
+def run_in_process(sc, duration, seed, label, quiet=False) -> dict:
+    from . import inprocess
+
+    bar, update = _progress_bar(duration, label) if not quiet else (None, None)
+    try:
+        log = inprocess.run(sc, duration=duration, seed=seed, progress=update)
+    finally:
+        if bar is not None:
+            bar.close()
+    return metrics.compute(metrics.series_from_runlog(log))
+
+
+def cmd_run(a) -> int:
+    from . import scenario
+
+    sc = scenario.load(a.scenario)
+    if a.set:
+        sc = sc.with_gains(**parse_overrides(a.set))
+    duration = sc.duration if a.duration is None else a.duration
+    seed = sc.seed if a.seed is None else a.seed
+    if duration <= 0:
+        raise ScenarioError(f"--duration must be positive, got {duration}")
+    if not a.in_process:
+        print("heli-sitl: the multi-process run is not available yet; running in-process", file=sys.stderr)
+    if a.ablations:
+        results = {}
+        for name, overrides in ABLATIONS.items():
+            results[name] = run_in_process(sc.with_gains(**overrides) if overrides else sc, duration, seed, name)
+        print(f"Ablations, scenario {sc.name}, {duration:g} s, seed {seed} (Table 3 of the paper):")
+        print(metrics.table(results))
+        if a.metrics_json:
+            Path(a.metrics_json).write_text(json.dumps(results, indent=2))
+        return 0
+    m = run_in_process(sc, duration, seed, sc.name)
+    print(f"scenario {sc.name}, {duration:g} s, seed {seed}, in-process")
+    print(summary(m))
+    if a.metrics_json:
+        Path(a.metrics_json).write_text(json.dumps(m, indent=2))
+        print(f"metrics: {a.metrics_json}")
+    return 1 if m["lost"] else 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="heli-sitl", description="MAVLink SITL for an unmanned helicopter")
+    sub = ap.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="fly a scenario and print its metrics")
+    run.add_argument("--scenario", default="paper", help="shipped name (paper, hover) or a TOML file")
+    run.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    run.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
+    run.add_argument("--in-process", action="store_true", help="plant and controller in this one process")
+    run.add_argument("--metrics-json", metavar="PATH", help="write the metrics JSON here")
+    run.add_argument("--ablations", action="store_true", help="also fly without FLS, HODO, SPA; print Table 3")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")
+    run.set_defaults(func=cmd_run)
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    try:
+        return a.func(a)
+    except (ScenarioError, argparse.ArgumentTypeError, ValueError) as exc:
+        print(f"heli-sitl: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("heli-sitl: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

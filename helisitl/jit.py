@@ -1,0 +1,29 @@
+"""One switch for the compiled hot path.
+
+Every core function (physics, controller blocks, the in-process loop) is written as scalar
+float code that numba compiles to machine code; FACTS.md measured ~20x over plain CPython
+for this loop. ``HELI_NO_JIT=1`` runs the very same functions as plain Python (for
+debugging, coverage, or a machine without numba). Compiled and interpreted builds agree
+bit for bit (no fastmath, so no reassociation or FMA contraction).
+"""
+
+import os
+
+JIT_ENABLED = os.environ.get("HELI_NO_JIT", "") not in ("1", "true", "yes")
+
+if JIT_ENABLED:
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a declared dependency
+        JIT_ENABLED = False
+
+if JIT_ENABLED:
+
+    def njit(fn):
+        """Compile ``fn`` in nopython mode, cached on disk next to its module."""
+        return numba.njit(cache=True, nogil=True)(fn)
+
+else:
+
+    def njit(fn):
+        return fn

@@ -1,0 +1,190 @@
+"""Signals (contract of ARCHITECTURE.md): ``c + sum_i a_i*sin(w_i*t + p_i)``.
+
+Humans write them as text, e.g. ``14 + 1*sin(0.1*t)`` or ``3 + 0.6*cos(0.02*t) - 1*sin(0.2*t)``;
+``cos(x)`` is ``sin(x + pi/2)``. The parser is a small hand-written tokenizer and grammar,
+never ``eval``. A parsed signal is a row of ``SIGNAL_WIDTH`` floats
+``[c, n, a1, w1, p1, a2, w2, p2, a3, w3, p3]`` so that the compiled core can evaluate it and
+the wire (HELI_BOUNDARY / HELI_TRAJECTORY, doubles) can carry it exactly.
+
+Grammar (whitespace free)::
+
+    signal := term (('+'|'-') term)*        a leading sign is allowed
+    term   := number | [number '*'] trig
+    trig   := ('sin'|'cos') '(' [number '*'] 't' [('+'|'-') number] ')'
+
+Angles (``scale``): scenario files and the CLI give angles in degrees; ``parse(text,
+scale=pi/180)`` scales the constant and amplitudes (frequencies and phases stay in rad/s, rad).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from .jit import njit
+
+MAX_TERMS = 3
+SIGNAL_WIDTH = 2 + 3 * MAX_TERMS
+HALF_PI = math.pi / 2
+
+
+class SignalError(ValueError):
+    """A signal text that does not follow the grammar; the message says where."""
+
+
+@dataclass(frozen=True)
+class Signal:
+    """c + sum a_i sin(w_i t + p_i); ``terms`` holds (a, w, p) triples."""
+
+    c: float
+    terms: tuple[tuple[float, float, float], ...] = ()
+
+    def __post_init__(self):
+        if len(self.terms) > MAX_TERMS:
+            raise SignalError(f"at most {MAX_TERMS} sinusoids are supported, got {len(self.terms)}")
+        values = [self.c] + [v for term in self.terms for v in term]
+        if not all(math.isfinite(v) for v in values):
+            raise SignalError("signal coefficients must be finite")
+
+    def row(self) -> np.ndarray:
+        out = np.zeros(SIGNAL_WIDTH)
+        out[0] = self.c
+        out[1] = len(self.terms)
+        for i, (a, w, p) in enumerate(self.terms):
+            out[2 + 3 * i : 5 + 3 * i] = (a, w, p)
+        return out
+
+    @classmethod
+    def from_row(cls, row) -> Signal:
+        n = int(row[1])
+        return cls(float(row[0]), tuple(tuple(float(v) for v in row[2 + 3 * i : 5 + 3 * i]) for i in range(n)))
+
+    def __call__(self, t: float) -> float:
+        return evaluate(self.row(), t)
+
+    def scaled(self, k: float) -> Signal:
+        return Signal(self.c * k, tuple((a * k, w, p) for a, w, p in self.terms))
+
+    def text(self, scale: float = 1.0) -> str:
+        """Render back to the text form (``parse(s.text()) == s`` up to float repr)."""
+        parts = [repr(self.c / scale)]
+        for a, w, p in self.terms:
+            sign = "-" if a < 0 else "+"
+            phase = f" + {p!r}" if p > 0 else (f" - {-p!r}" if p < 0 else "")
+            parts.append(f"{sign} {abs(a) / scale!r}*sin({w!r}*t{phase})")
+        return " ".join(parts)
+
+
+_TOKEN = re.compile(r"\s*(?:(\d+\.?\d*(?:[eE][+-]?\d+)?|\.\d+(?:[eE][+-]?\d+)?)|(sin|cos|t|pi)|([-+*()]))")
+
+
+def _tokenize(text: str) -> list[str]:
+    tokens, pos = [], 0
+    text = text.strip()
+    while pos < len(text):
+        m = _TOKEN.match(text, pos)
+        if not m or m.end() == pos:
+            raise SignalError(f"unexpected character {text[pos]!r} at position {pos} in {text!r}")
+        tokens.append(m.group(m.lastindex))
+        pos = m.end()
+    return tokens
+
+
+class _Parser:
+    def __init__(self, text: str):
+        self.text = text
+        self.tokens = _tokenize(text)
+        self.i = 0
+
+    def peek(self):
+        return self.tokens[self.i] if self.i < len(self.tokens) else None
+
+    def take(self, expected=None):
+        tok = self.peek()
+        if tok is None or (expected is not None and tok != expected):
+            want = f"{expected!r}" if expected else "more input"
+            raise SignalError(f"expected {want} but found {tok!r} in {self.text!r}")
+        self.i += 1
+        return tok
+
+    def number(self) -> float:
+        tok = self.take()
+        if tok == "pi":
+            return math.pi
+        try:
+            return float(tok)
+        except ValueError:
+            raise SignalError(f"expected a number but found {tok!r} in {self.text!r}") from None
+
+    def is_number(self, tok) -> bool:
+        return tok is not None and (tok == "pi" or tok[0].isdigit() or tok[0] == ".")
+
+    def trig(self, amplitude: float) -> tuple[float, float, float]:
+        func = self.take()
+        self.take("(")
+        w = 1.0
+        if self.is_number(self.peek()):
+            w = self.number()
+            self.take("*")
+        self.take("t")
+        p = 0.0
+        if self.peek() in ("+", "-"):
+            sign = 1.0 if self.take() == "+" else -1.0
+            p = sign * self.number()
+        self.take(")")
+        if func == "cos":
+            p += HALF_PI
+        return (amplitude, w, p)
+
+    def parse(self) -> Signal:
+        c, terms = 0.0, []
+        sign = 1.0
+        if self.peek() in ("+", "-"):
+            sign = 1.0 if self.take() == "+" else -1.0
+        while True:
+            tok = self.peek()
+            if tok in ("sin", "cos"):
+                terms.append(self.trig(sign))
+            elif self.is_number(tok):
+                value = sign * self.number()
+                if self.peek() == "*":
+                    self.take("*")
+                    if self.peek() not in ("sin", "cos"):
+                        raise SignalError(f"'*' must be followed by sin or cos in {self.text!r}")
+                    terms.append(self.trig(value))
+                else:
+                    c += value
+            else:
+                raise SignalError(f"expected a number, sin or cos but found {tok!r} in {self.text!r}")
+            nxt = self.peek()
+            if nxt is None:
+                break
+            if nxt not in ("+", "-"):
+                raise SignalError(f"expected '+' or '-' but found {nxt!r} in {self.text!r}")
+            sign = 1.0 if self.take() == "+" else -1.0
+        return Signal(c, tuple(terms))
+
+
+def parse(text: str | float | int, scale: float = 1.0) -> Signal:
+    """Parse signal text (or a bare number) into a :class:`Signal`, scaling its values."""
+    if isinstance(text, bool):
+        raise SignalError("a signal must be text or a number, not a boolean")
+    if isinstance(text, int | float):
+        return Signal(float(text)).scaled(scale)
+    if not isinstance(text, str):
+        raise SignalError(f"a signal must be text or a number, not {type(text).__name__}")
+    if not text.strip():
+        raise SignalError("empty signal")
+    return _Parser(text).parse().scaled(scale)
+
+
+@njit
+def evaluate(row, t):
+    """Value of the signal row at time t (compiled; the hot path evaluates bounds with it)."""
+    value = row[0]
+    for i in range(int(row[1])):
+        value += row[2 + 3 * i] * math.sin(row[3 + 3 * i] * t + row[4 + 3 * i])
+    return value
