@@ -130,9 +130,11 @@ class BusConfig:
         return conf
 
 
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+def add_bus_arguments(parser: argparse.ArgumentParser, *, run_id_required: bool = False) -> None:
+    """The bus options every heli-sitl process takes (``--run-id``, ``--connect``, ...)."""
     g = parser.add_argument_group("bus")
-    g.add_argument("--run-id", default="default", help="run id; runs with different ids never meet")
+    g.add_argument("--run-id", required=run_id_required, default=None if run_id_required else "default",
+                   help="run id; runs with different ids never meet")
     g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
@@ -282,6 +284,15 @@ class FrameSubscription:
         sample = self._inbox.try_get()
         return None if sample is None else self._to_frame(sample)
 
+    def drain_raw(self, limit: int = 1 << 30) -> list[tuple[str, bytes]]:
+        """``(key, payload)`` of every sample waiting now (at most ``limit``): the cheap
+        path for bulk consumers such as the recorder."""
+        out = []
+        get = self._inbox.try_get
+        while len(out) < limit and (sample := get()) is not None:
+            out.append((str(sample.key_expr), sample.payload.to_bytes()))
+        return out
+
     def close(self):
         self._inbox.close()
 
@@ -391,13 +402,21 @@ class Bus:
         self._subscriptions: list[_Inbox] = []
         self._decoded: list[Subscription] = []
         self._closed = False
+        self._token = None
         self.session = zenoh.open(self.config.zenoh_config())
         try:
-            self._token = (self.session.liveliness().declare_token(alive_key(run_id, sysid, compid, name))
-                           if liveliness else None)
+            if liveliness:
+                self.announce()
         except BaseException:
             self.session.close()
             raise
+
+    def announce(self) -> None:
+        """Declare this process's liveliness token (done at open unless ``liveliness=False``,
+        for processes that must subscribe before the others may count on them)."""
+        if self._token is None:
+            key = alive_key(self.run_id, self.sysid, self.compid, self.name)
+            self._token = self.session.liveliness().declare_token(key)
 
     # -- lifetime -------------------------------------------------------------------
 

@@ -97,6 +97,14 @@ def message_id(frame) -> int:
     return frame[5]
 
 
+def _crc16(data, crc_extra: int) -> int:
+    """MAVLink's CRC-16/MCRF4XX over header+payload, then the message's CRC seed."""
+    mod = dialect.load()
+    x = mod.x25crc(bytes(data))
+    x.accumulate(bytes((crc_extra,)))
+    return x.crc
+
+
 def signing_timestamp_now() -> int:
     """The MAVLink signing clock: 10 us units since 2015-01-01."""
     return int((max(time.time(), _SIGNING_EPOCH) - _SIGNING_EPOCH) * 100_000)
@@ -142,6 +150,33 @@ class FrameDecoder:
                 messages.append(msg)
         return messages
 
+    def validate(self, frame) -> int | None:
+        """The message id if ``frame`` is exactly one good frame, else None (counted).
+
+        The same checks as :meth:`decode` without building a message object, for
+        consumers that only need the bytes (the recorder)."""
+        c = self.counters
+        n = frame_length(frame)
+        if n is None or n != len(frame) or not self._flags_ok(frame):
+            c.bad_length += 1
+            return None
+        msgid = message_id(frame)
+        cls = self._known.get(msgid)
+        if cls is None:
+            c.unknown_id += 1
+            return None
+        signed = frame[0] == MAGIC_V2 and frame[2] & IFLAG_SIGNED
+        end = len(frame) - (SIGNATURE_LEN if signed else 0)
+        crc = _crc16(frame[1 : end - 2], cls.crc_extra)
+        if crc != frame[end - 2] | (frame[end - 1] << 8):
+            c.bad_crc += 1
+            return None
+        if self._key is not None and not self._signature_ok(bytearray(frame)):
+            c.bad_signature += 1
+            return None
+        c.frames_ok += 1
+        return msgid
+
     @staticmethod
     def _flags_ok(frame) -> bool:
         # MAVLink 2: a receiver must drop frames with incompatibility flags it does not know.
@@ -163,13 +198,13 @@ class FrameDecoder:
         except Exception:  # noqa: BLE001 - a hostile frame must never take the process down
             c.bad_length += 1
             return None
-        if self._key is not None and not self._signature_ok(frame, msg):
+        if self._key is not None and not self._signature_ok(frame):
             c.bad_signature += 1
             return None
         c.frames_ok += 1
         return msg
 
-    def _signature_ok(self, frame: bytearray, msg) -> bool:
+    def _signature_ok(self, frame: bytearray) -> bool:
         if frame[0] != MAGIC_V2 or not frame[2] & IFLAG_SIGNED:
             return False
         expected = hashlib.sha256(self._key + frame[:-6]).digest()[:6]
@@ -178,7 +213,7 @@ class FrameDecoder:
         link_id = frame[-13]
         stamp_low, stamp_high = struct.unpack_from("<IH", frame, len(frame) - 12)
         stamp = stamp_low | (stamp_high << 32)
-        stream = (link_id, msg.get_srcSystem(), msg.get_srcComponent())
+        stream = (link_id, frame[5], frame[6])  # link id, source system, source component
         last = self._stream_timestamps.get(stream)
         if last is None:
             if stamp + _NEW_STREAM_SLACK < signing_timestamp_now():

@@ -1,0 +1,492 @@
+"""The run recorder: everything that crosses a run's bus, into one MCAP file.
+
+Channels (``<s>/<c>`` is the source system/component from the bus key):
+
+- ``/raw/<s>/<c>/<NAME>``: every good frame as it was on the wire, schemaless,
+  message encoding ``mavlink2`` (replay it, or decode it with pymavlink);
+- ``/mav/<s>/<c>/<NAME>``: the same message as JSON, schema ``mavlink.<NAME>`` (JSON
+  Schema generated from the dialect: arrays as arrays, so Foxglove plots every field);
+- ``/log/<process>``: the processes' log lines, as ``foxglove.Log``;
+- ``/bad/<s>/<c>/<NAME>``: frames that failed the receive checks, raw, for debugging;
+- metadata ``heli-sitl.run`` (whatever the starter passes: scenario, seed, git revision,
+  package versions) and, when the file is finished, ``heli-sitl.recorder`` (counts).
+
+One channel per source and name rather than per name: the autopilot and a ground
+station both send HEARTBEAT, and a plot should not mix them.
+
+``log_time`` is simulated time: the message's ``time_usec`` when it has one, else the
+last simulated time seen. ``publish_time`` is the wall clock at reception (ns since
+the epoch), so wall-clock pacing can be read back too.
+
+Durability: the writer is flushed at least once per wall second, so a SIGKILL loses at
+most about a second; :func:`recover` rewrites such a file with a valid index and footer.
+SIGINT/SIGTERM finish the file properly.
+
+Why the ``mcap`` package and not foxglove-sdk (measured here, 2 cores, 20k messages of
+the lockstep mix, raw + JSON record each): writing costs 12.7 us/message with mcap
+(7.8 us without per-message index records, which this recorder omits), 2.5 us with
+foxglove-sdk. But the recorder's cost is dominated by receiving and turning frames into
+JSON (~12-14 us with the precomputed layouts of :mod:`helisitl.dialect.jsonform`), and
+the whole recorder keeps up with 15k messages/s with mcap (see bench/bench_bus.py).
+mcap is already a dependency, is pure Python, writes true schemaless channels
+(schema id 0), lets us set ``publish_time``, and needs no global context or compression
+threads competing with the simulator for the two cores; foxglove-sdk would add a 19 MB
+dependency to save ~10% of a core. Dropping message indexes (optional in MCAP; readers
+fall back to reading whole chunks) cuts the file from ~53 to ~21 bytes per message.
+"""
+
+import dataclasses
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, IndexType, Writer
+
+from helisitl.bus import Bus, BusConfig, FrameSubscription, run_key
+from helisitl.dialect.frames import HEADER_V1, HEADER_V2, MAGIC_V2, FrameDecoder, LinkCounters
+from helisitl.dialect.jsonform import layouts
+
+RAW_ENCODING = "mavlink2"
+RUN_METADATA = "heli-sitl.run"
+RECORDER_METADATA = "heli-sitl.recorder"
+LOG_DIR = Path("logs")
+FLUSH_INTERVAL_S = 1.0
+CHUNK_SIZE = 1 << 20
+INBOX_CAPACITY = 1 << 16  # ~4 s of the lockstep mix at 3000 steps/s: room while a chunk compresses
+WRITER_INDEXES = IndexType.ALL & ~IndexType.MESSAGE
+
+log = logging.getLogger(__name__)
+
+FOXGLOVE_LOG_SCHEMA = {
+    "title": "foxglove.Log",
+    "type": "object",
+    "properties": {
+        "timestamp": {"type": "object",
+                      "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
+        "level": {"type": "integer",
+                  "description": "0 unknown, 1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
+        "message": {"type": "string"},
+        "name": {"type": "string"},
+        "file": {"type": "string"},
+        "line": {"type": "integer"},
+    },
+}
+
+
+def default_log_path(run_id: str) -> Path:
+    return LOG_DIR / f"{run_id}.mcap"
+
+
+def collect_run_metadata(**fields) -> dict[str, str]:
+    """Metadata for a run: the caller's fields plus git revision and package versions."""
+    out = {k: str(v) for k, v in fields.items()}
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+                             cwd=Path(__file__).resolve().parent)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, timeout=5, cwd=Path(__file__).resolve().parent)
+        if rev.returncode == 0:
+            out.setdefault("git_revision", rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else ""))
+    except (OSError, subprocess.SubprocessError):
+        pass
+    out.setdefault("python", sys.version.split()[0])
+    for package in ("heli-sitl", "pymavlink", "eclipse-zenoh", "mcap", "numpy"):
+        try:
+            out.setdefault(f"version.{package}", importlib_metadata.version(package))
+        except importlib_metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def _new_writer(stream) -> Writer:
+    writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
+                    index_types=WRITER_INDEXES)
+    writer.start(profile="", library="heli-sitl recorder")
+    return writer
+
+
+@dataclasses.dataclass
+class RecorderStats:
+    frames: int = 0
+    logs: int = 0
+    other: int = 0  # samples on keys that are neither frames nor logs
+    counters: LinkCounters = dataclasses.field(default_factory=LinkCounters)
+    last_time_usec: int = 0
+
+
+class McapSink:
+    """Writes bus samples into an MCAP file: channel bookkeeping, JSON, log_time."""
+
+    def __init__(self, path: Path, metadata: dict[str, str] | None = None):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        self.writer = _new_writer(self._file)
+        if metadata:
+            self.writer.add_metadata(RUN_METADATA, {str(k): str(v) for k, v in metadata.items()})
+        self.stats = RecorderStats()
+        self._decoder = FrameDecoder(self.stats.counters)
+        self._layouts = layouts()
+        self._schemas: dict[str, int] = {}
+        self._routes: dict[str, tuple] = {}  # bus key -> what to do with its samples
+        self._last_ns = 0
+        self.writer.flush()  # the header and metadata are on disk before the first frame
+        self._last_flush = time.monotonic()
+
+    def _schema_id(self, name: str, schema: dict) -> int:
+        sid = self._schemas.get(name)
+        if sid is None:
+            sid = self.writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
+            self._schemas[name] = sid
+        return sid
+
+    def _route(self, key: str) -> tuple:
+        # heli/<run>/<sysid>/<compid>/mav/<NAME>   or   heli/<run>/log/<name>
+        parts = key.split("/")
+        if len(parts) == 6 and parts[4] == "mav":
+            tail = f"{parts[2]}/{parts[3]}/{parts[5]}"
+            route = ("mav", tail, {})  # channels per message name, made on first use
+        elif len(parts) == 4 and parts[2] == "log":
+            sid = self._schema_id("foxglove.Log", FOXGLOVE_LOG_SCHEMA)
+            route = ("log", self.writer.register_channel(f"/log/{parts[3]}", "json", sid))
+        else:
+            route = ("other",)
+        self._routes[key] = route
+        return route
+
+    def _mav_channels(self, route: tuple, layout) -> tuple[int, int]:
+        channels = route[2].get(layout.msgid)
+        if channels is None:
+            tail = route[1].rsplit("/", 1)[0] + "/" + layout.name  # trust the frame's name over the key's
+            sid = self._schema_id(f"mavlink.{layout.name}", layout.json_schema())
+            channels = (self.writer.register_channel(f"/raw/{tail}", RAW_ENCODING, 0),
+                        self.writer.register_channel(f"/mav/{tail}", "json", sid))
+            route[2][layout.msgid] = channels
+        return channels
+
+    def _bad_channel(self, route: tuple) -> int:
+        channel = route[2].get("bad")
+        if channel is None:
+            channel = route[2]["bad"] = self.writer.register_channel(f"/bad/{route[1]}", RAW_ENCODING, 0)
+        return channel
+
+    def write(self, key: str, payload: bytes, wall_ns: int) -> None:
+        route = self._routes.get(key) or self._route(key)
+        kind = route[0]
+        if kind == "mav":
+            self._write_frame(route, payload, wall_ns)
+        elif kind == "log":
+            self._write_log(route[1], payload, wall_ns)
+        else:
+            self.stats.other += 1
+
+    def _write_frame(self, route: tuple, frame: bytes, wall_ns: int) -> None:
+        msgid = self._decoder.validate(frame)
+        if msgid is None:
+            self.writer.add_message(self._bad_channel(route), self._last_ns, frame, wall_ns)
+            return
+        layout = self._layouts[msgid]
+        header = HEADER_V2 if frame[0] == MAGIC_V2 else HEADER_V1
+        items = layout.unpack(frame[header : header + frame[1]])
+        if layout.time_index is not None:
+            t_us = items[layout.time_index]
+            self._last_ns = t_us * 1000
+            self.stats.last_time_usec = t_us
+        raw_channel, json_channel = self._mav_channels(route, layout)
+        self.writer.add_message(raw_channel, self._last_ns, frame, wall_ns)
+        self.writer.add_message(json_channel, self._last_ns, layout.to_json(items).encode(), wall_ns)
+        self.stats.frames += 1
+
+    def _write_log(self, channel: int, payload: bytes, wall_ns: int) -> None:
+        try:
+            record = json.loads(payload)
+            if not isinstance(record, dict):
+                raise ValueError
+        except ValueError:  # not JSON: keep the text anyway
+            record = {"message": payload.decode("utf-8", errors="replace")}
+        stamp = record.get("time_usec")
+        log_ns = stamp * 1000 if isinstance(stamp, int) and stamp >= 0 else self._last_ns
+        entry = {
+            "timestamp": {"sec": log_ns // 1_000_000_000, "nsec": log_ns % 1_000_000_000},
+            "level": int(record.get("level", 2)) if str(record.get("level", 2)).isdigit() else 0,
+            "message": str(record.get("message", "")),
+            "name": str(record.get("name", "")),
+            "file": str(record.get("file", "")),
+            "line": int(record.get("line", 0)) if str(record.get("line", 0)).isdigit() else 0,
+        }
+        self.writer.add_message(channel, log_ns, json.dumps(entry).encode(), wall_ns)
+        self.stats.logs += 1
+
+    def maybe_flush(self, now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
+        if now - self._last_flush >= FLUSH_INTERVAL_S:
+            self.writer.flush()
+            self._last_flush = now
+
+    def finish(self) -> RecorderStats:
+        s = self.stats
+        counts = {"frames": s.frames, "logs": s.logs, "other": s.other, "last_time_usec": s.last_time_usec}
+        counts.update({f"rx.{k}": v for k, v in s.counters.as_dict().items()})
+        self.writer.add_metadata(RECORDER_METADATA, {k: str(v) for k, v in counts.items()})
+        self.writer.finish()
+        self._file.close()
+        return s
+
+
+class Recorder:
+    """Records one run from a :class:`Bus` until :meth:`stop` (thread-safe) is called."""
+
+    def __init__(self, bus: Bus, path: str | Path | None = None, metadata: dict[str, str] | None = None,
+                 *, stop_when_gone: str | None = None):
+        self.bus = bus
+        self.path = Path(path) if path is not None else default_log_path(bus.run_id)
+        self._subscription: FrameSubscription = bus.subscribe_frames(
+            run_key(bus.run_id), absolute=True, capacity=INBOX_CAPACITY)
+        self._sink = McapSink(self.path, metadata)
+        self._stop = threading.Event()
+        self._watch = bus.watch_peers(name=stop_when_gone) if stop_when_gone else None
+
+    @property
+    def stats(self) -> RecorderStats:
+        return self._sink.stats
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _drain(self) -> int:
+        write = self._sink.write
+        n = 0
+        wall_ns = time.time_ns()
+        for key, payload in self._subscription.drain_raw(4096):
+            write(key, payload, wall_ns)
+            n += 1
+        return n
+
+    def _watched_peer_gone(self) -> bool:
+        event = self._watch.recv(0) if self._watch is not None else None
+        return event is not None and not event.alive
+
+    def run(self) -> RecorderStats:
+        """Record until stopped; always finishes the file."""
+        try:
+            while not self._stop.is_set():
+                if self._drain() == 0:
+                    if self._watched_peer_gone():
+                        break
+                    time.sleep(0.001)  # idle: let samples batch up rather than wake per sample
+                self._sink.maybe_flush()
+            while self._drain():
+                pass
+        finally:
+            self._subscription.close()
+            stats = self._sink.finish()
+        return stats
+
+
+class RecorderThread:
+    """A :class:`Recorder` running in a background thread of a process that has a Bus."""
+
+    def __init__(self, recorder: Recorder):
+        self.recorder = recorder
+        self._result: RecorderStats | None = None
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        self._result = self.recorder.run()
+
+    def stop(self, timeout: float = 10.0) -> RecorderStats | None:
+        self.recorder.stop()
+        self._thread.join(timeout)
+        return self._result
+
+
+def start_recorder(bus: Bus, path: str | Path | None = None,
+                   metadata: dict[str, str] | None = None) -> RecorderThread:
+    """Record ``bus``'s run in a thread; ``.stop()`` finishes the file and returns the stats."""
+    return RecorderThread(Recorder(bus, path, metadata))
+
+
+def record(run_id: str, path: str | Path | None = None, *, config: BusConfig | None = None,
+           metadata: dict[str, str] | None = None, stop_when_gone: str | None = None,
+           name: str = "recorder", sysid: int = 0, compid: int = 0) -> RecorderStats:
+    """Record a run in this process until SIGINT/SIGTERM (or the watched peer leaves).
+
+    The recorder's liveliness token appears only once it is subscribed, so a launcher
+    that waits for the peer ``recorder`` loses no frame.
+    """
+    with Bus(run_id, sysid, compid, name, config, liveliness=False) as bus:
+        recorder = Recorder(bus, path, metadata, stop_when_gone=stop_when_gone)
+        previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                previous[sig] = signal.signal(sig, lambda *_: recorder.stop())
+        try:
+            bus.announce()
+            return recorder.run()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+
+# -- reading ------------------------------------------------------------------------
+
+
+class LogReader:
+    """Iterates a recorded file as ``(topic, log_time_ns, data)``; ``data`` is the raw frame
+    (bytes) on ``mavlink2`` channels and a dict on JSON channels.
+
+    A finished file is read with mcap's seeking reader, in log_time order. A file without
+    a valid footer (the recorder was killed) is streamed up to its last complete chunk,
+    in file order unless ``order="log_time"`` (then sorted in memory); ``truncated`` is
+    True for such a file.
+    """
+
+    def __init__(self, path: str | Path, *, topics=None, order: str = "log_time"):
+        self.path = Path(path)
+        self.truncated = False
+        self.metadata: dict[str, dict[str, str]] = {}
+        self._topics = topics
+        self._order = order
+        self._seekable = self._probe()
+
+    def _probe(self) -> bool:
+        try:
+            with open(self.path, "rb") as f:
+                reader = SeekingReader(f)
+                summary = reader.get_summary()
+                if summary is None:
+                    raise McapError("no summary")
+                self.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            return True
+        except Exception:  # noqa: BLE001 - any failure means: read it as a stream
+            self.truncated = True
+            return False
+
+    def _wanted(self, topic: str) -> bool:
+        if self._topics is None:
+            return True
+        if callable(self._topics):
+            return self._topics(topic)
+        return topic.startswith(tuple(self._topics))
+
+    @staticmethod
+    def _data(channel, message):
+        if channel.message_encoding == "json":
+            return json.loads(message.data)
+        return bytes(message.data)
+
+    def __iter__(self):
+        if self._seekable:
+            with open(self.path, "rb") as f:
+                reader = SeekingReader(f)
+                in_time_order = self._order == "log_time"
+                for _schema, channel, message in reader.iter_messages(log_time_order=in_time_order):
+                    if self._wanted(channel.topic):
+                        yield channel.topic, message.log_time, self._data(channel, message)
+            return
+        records = self._stream()
+        if self._order == "log_time":
+            records = sorted(records, key=lambda r: r[1])
+        yield from records
+
+    def _stream(self):
+        out = []
+        channels: dict[int, Channel] = {}
+        with open(self.path, "rb") as f:
+            try:
+                for record in StreamReader(f, skip_magic=False).records:
+                    if isinstance(record, Channel):
+                        channels[record.id] = record
+                    elif isinstance(record, Message):
+                        channel = channels.get(record.channel_id)
+                        if channel is not None and self._wanted(channel.topic):
+                            out.append((channel.topic, record.log_time, self._data(channel, record)))
+                    elif isinstance(record, Metadata):
+                        self.metadata[record.name] = dict(record.metadata)
+            except Exception:  # noqa: BLE001 - the tail of a killed writer's file is garbage
+                pass
+        return out
+
+
+def read_log(path: str | Path, *, topics=None, order: str = "log_time") -> LogReader:
+    """Tolerant reader of a recorded file; see :class:`LogReader`.
+
+    ``topics``: None (all), a tuple of topic prefixes, or a predicate on the topic."""
+    return LogReader(path, topics=topics, order=order)
+
+
+@dataclasses.dataclass
+class RecoverResult:
+    messages: int
+    channels: int
+    truncated: bool
+
+
+def recover(src: str | Path, dst: str | Path) -> RecoverResult:
+    """Rewrite a possibly truncated file with a valid index and footer.
+
+    Every record up to the last complete chunk is kept: schemas, channels, messages,
+    metadata and attachments."""
+    src, dst = Path(src), Path(dst)
+    if src.resolve() == dst.resolve():
+        raise ValueError("recover writes a new file; give a different output path")
+    schema_ids: dict[int, int] = {0: 0}
+    channel_ids: dict[int, int] = {}
+    pending_channels: dict[int, Channel] = {}
+    messages = 0
+    truncated = False
+    tmp = dst.with_name(dst.name + ".part")
+    with open(src, "rb") as f, open(tmp, "wb") as out:
+        writer = _new_writer(out)
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Schema):
+                    schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+                elif isinstance(record, Channel):
+                    pending_channels[record.id] = record
+                elif isinstance(record, Message):
+                    new_id = channel_ids.get(record.channel_id)
+                    if new_id is None:
+                        ch = pending_channels.get(record.channel_id)
+                        if ch is None:
+                            continue
+                        new_id = writer.register_channel(ch.topic, ch.message_encoding,
+                                                         schema_ids.get(ch.schema_id, 0), dict(ch.metadata))
+                        channel_ids[record.channel_id] = new_id
+                    writer.add_message(new_id, record.log_time, record.data, record.publish_time,
+                                       record.sequence)
+                    messages += 1
+                elif isinstance(record, Metadata):
+                    writer.add_metadata(record.name, dict(record.metadata))
+                elif isinstance(record, Attachment):
+                    writer.add_attachment(record.create_time, record.log_time, record.name,
+                                          record.media_type, record.data)
+        except Exception:  # noqa: BLE001 - stop at the first incomplete or corrupt record
+            truncated = True
+        writer.finish()
+    os.replace(tmp, dst)
+    return RecoverResult(messages, len(channel_ids), truncated)
+
+
+def count_messages(path: str | Path) -> int:
+    """Messages in a file, finished or not (a quick check for tests and tools)."""
+    return sum(1 for _ in read_log(path, order="file"))
+
+
+__all__ = [
+    "LogReader", "McapSink", "Recorder", "RecorderStats", "RecorderThread", "RecoverResult",
+    "collect_run_metadata", "count_messages", "default_log_path", "read_log", "record", "recover",
+    "start_recorder",
+]
