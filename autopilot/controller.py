@@ -133,7 +133,7 @@ def _attitude_loop(meas, refs, g, state, out, initialise):
     hm = h_matrix(meas[6], meas[7])
     for k in range(3):
         low, up = refs[REF_LOW + 3 + k], refs[REF_UP + 3 + k]
-        att_c = safe_value(out[O_ATT_D + k], low, up, g.spa_h_att) if g.use_spa else out[O_ATT_D + k]
+        att_c = safe_value(out[O_ATT_D + k], low, up, g.spa_h_att) if g.use_spa_attitude else out[O_ATT_D + k]
         if initialise:
             state[S_DSC_ATT + k] = att_c
             state[S_DSC_ATT + 3 + k] = 0.0

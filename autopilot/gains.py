@@ -18,16 +18,16 @@ FIELDS = {
     "mass": 800.0, "jx": 358.4, "jy": 777.9, "jz": 601.4, "g": 9.8,
     # fixed-time exponents (E1): 4j-3 = 0.2, 4l-3 = 1.4
     "j_exp": 0.8, "l_exp": 1.1,
-    # backstepping gains, E26 (h11, h12, h21, h22 retuned; h3*, h4* as printed)
-    "h11": 0.3, "h12": 2.5, "h21": 0.1, "h22": 1.5,
+    # backstepping gains: h1*, h2* retuned from E26 (README, 'Gains'); h3*, h4* as printed
+    "h11": 0.4, "h12": 2.0, "h21": 0.2, "h22": 2.0,
     "h31": 0.1, "h32": 16.0, "h41": 0.01, "h42": 6.0,
     # second-order DSC (14), E5/E20/E26
     "dsc_pos_sigma1": 1.0, "dsc_pos_sigma2": 0.1, "dsc_att_sigma1": 50.0, "dsc_att_sigma2": 150.0,
     # command filters (26)-(29), E18/E26
-    "gamma1": 80.0, "gamma2": 12.0, "gamma3": 40.0, "gamma4": 120.0,
+    "gamma1": 80.0, "gamma2": 14.0, "gamma3": 40.0, "gamma4": 120.0,
     "nu1": 0.5, "nu2": 1.0, "nu3": 1.0, "nu4": 0.2,
     # compensation (34)
-    "k_rho1": 2.0, "k_rho2": 2.0, "k_rho3": 2.0, "k_rho4": 2.0,
+    "k_rho1": 2.5, "k_rho2": 2.0, "k_rho3": 2.0, "k_rho4": 2.0,
     # FLS (35)-(36), (56), (78), E19
     "lambda1": 3.0, "lambda2": 3.0, "fls_gamma1": 1.0, "fls_gamma2": 6.0, "fls_xi1": 1.0, "fls_xi2": 1.0,
     "fls_width1": 10.0, "fls_width2": 1.0,
@@ -41,8 +41,9 @@ FIELDS = {
     "vertical_floor": 0.1,
     # actuator limits and the full-scale values of the normalised HIL_ACTUATOR_CONTROLS
     "thrust_max": 40000.0, "torque_max": 20000.0, "thrust_fullscale": 40000.0, "torque_fullscale": 20000.0,
-    # ablations
-    "use_fls": True, "use_hodo": True, "use_spa": True,
+    # ablations; use_spa switches the position SPA (the safety boundaries of P), use_spa_attitude
+    # the angle clamp (without it the start-up pitch demand tumbles the vehicle within 0.5 s)
+    "use_fls": True, "use_hodo": True, "use_spa": True, "use_spa_attitude": True,
 }  # fmt: skip
 ARRAY_FIELDS = ("hodo_k1", "hodo_k2", "fls_centres1", "fls_centres2", "gv", "gmu")
 ARRAY_DEFAULTS = {
