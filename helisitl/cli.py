@@ -61,7 +61,7 @@ def parse_overrides(items: list[str]) -> dict:
 
 
 def summary(m: dict) -> str:
-    lines = [f"{'axis':<7}{'max|e|':>10}{'rms e':>10}{'conv (s)':>10}{'outside (s)':>13}{'min margin':>12}   (m or deg)"]
+    lines = [f"{'axis':<7}{'max|e|':>10}{'rms e':>10}{'conv (s)':>10}{'outside (s)':>13}{'min margin':>12}  m|deg"]
     for axis in metrics.AXES:
         a = m[axis]
         lines.append(
