@@ -472,6 +472,16 @@ class Bus:
         else:
             pub.put(frame, attachment=attachment)
 
+    def wait_for_subscriber(self, name: str, timeout: float = 10.0) -> bool:
+        """Wait until some subscriber (in any process) would receive our ``name`` frames."""
+        pub = self._publisher(self.key(name), ENCODING)
+        deadline = time.monotonic() + timeout
+        while not pub.matching_status.matching:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.005)
+        return True
+
     @property
     def mav(self):
         """The MAVLink object this process packs with (for its ``*_encode`` helpers)."""

@@ -63,6 +63,7 @@ RECORDER_METADATA = "heli-sitl.recorder"
 LOG_DIR = Path("logs")
 FLUSH_INTERVAL_S = 1.0
 CHUNK_SIZE = 1 << 20
+LINGER_S, LINGER_MAX_S = 0.2, 2.0
 INBOX_CAPACITY = 1 << 16  # ~4 s of the lockstep mix at 3000 steps/s: room while a chunk compresses
 WRITER_INDEXES = IndexType.ALL & ~IndexType.MESSAGE
 
@@ -277,6 +278,20 @@ class Recorder:
         event = self._watch.recv(0) if self._watch is not None else None
         return event is not None and not event.alive
 
+    def _linger(self) -> None:
+        # Asked to stop right as a run ends: frames may still be on their way. Keep
+        # draining until the bus has been quiet for LINGER_S (at most LINGER_MAX_S).
+        now = time.monotonic()
+        quiet_until, give_up = now + LINGER_S, now + LINGER_MAX_S
+        while now < give_up:
+            if self._drain():
+                quiet_until = time.monotonic() + LINGER_S
+            elif now >= quiet_until:
+                return
+            else:
+                time.sleep(0.005)
+            now = time.monotonic()
+
     def run(self) -> RecorderStats:
         """Record until stopped; always finishes the file."""
         try:
@@ -286,8 +301,7 @@ class Recorder:
                         break
                     time.sleep(0.001)  # idle: let samples batch up rather than wake per sample
                 self._sink.maybe_flush()
-            while self._drain():
-                pass
+            self._linger()
         finally:
             self._subscription.close()
             stats = self._sink.finish()
@@ -356,7 +370,7 @@ class LogReader:
     def __init__(self, path: str | Path, *, topics=None, order: str = "log_time"):
         self.path = Path(path)
         self.truncated = False
-        self.metadata: dict[str, dict[str, str]] = {}
+        self._metadata: dict[str, dict[str, str]] | None = None
         self._topics = topics
         self._order = order
         self._seekable = self._probe()
@@ -368,11 +382,18 @@ class LogReader:
                 summary = reader.get_summary()
                 if summary is None:
                     raise McapError("no summary")
-                self.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+                self._metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
             return True
         except Exception:  # noqa: BLE001 - any failure means: read it as a stream
             self.truncated = True
             return False
+
+    @property
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """Metadata records by name (for a truncated file, found by streaming it once)."""
+        if self._metadata is None:
+            self._stream(messages=False)
+        return self._metadata
 
     def _wanted(self, topic: str) -> bool:
         if self._topics is None:
@@ -401,8 +422,9 @@ class LogReader:
             records = sorted(records, key=lambda r: r[1])
         yield from records
 
-    def _stream(self):
+    def _stream(self, messages: bool = True):
         out = []
+        metadata = {}
         channels: dict[int, Channel] = {}
         with open(self.path, "rb") as f:
             try:
@@ -411,12 +433,13 @@ class LogReader:
                         channels[record.id] = record
                     elif isinstance(record, Message):
                         channel = channels.get(record.channel_id)
-                        if channel is not None and self._wanted(channel.topic):
+                        if messages and channel is not None and self._wanted(channel.topic):
                             out.append((channel.topic, record.log_time, self._data(channel, record)))
                     elif isinstance(record, Metadata):
-                        self.metadata[record.name] = dict(record.metadata)
+                        metadata[record.name] = dict(record.metadata)
             except Exception:  # noqa: BLE001 - the tail of a killed writer's file is garbage
                 pass
+        self._metadata = metadata
         return out
 
 

@@ -1,0 +1,195 @@
+"""The recorder: every frame of a run into MCAP, readable, and recoverable after SIGKILL."""
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+
+from helisitl import dialect, logcli
+from helisitl.bus import Bus, BusConfig, free_tcp_port
+from helisitl.dialect.frames import FrameDecoder, FrameEncoder
+from helisitl.recorder import RECORDER_METADATA, RUN_METADATA, read_log, start_recorder
+
+mod = dialect.load()
+REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.timeout(90)
+
+
+def step_messages(k: int, rng: random.Random) -> list:
+    """The lockstep mix of one 1 ms step, with values that differ from step to step."""
+    t = k * 1000
+    v = [rng.uniform(-50, 50) for _ in range(60)]
+    nan = float("nan")
+    return [
+        mod.MAVLink_odometry_message(t, 1, 8, v[0], v[1], v[2], v[3:7], v[7], v[8], v[9], v[10], v[11], v[12],
+                                     [nan] + [0.0] * 20, [nan] + [0.0] * 20, 0, 0, 0),
+        mod.MAVLink_hil_actuator_controls_message(t, [x / 50 for x in v[13:29]], 1, 1),
+        mod.MAVLink_heli_ctrl_pos_message(t, *[v[i : i + 3] for i in range(0, 42, 3)], v[42]),
+        mod.MAVLink_heli_ctrl_att_message(t, *[v[i : i + 3] for i in range(15, 60, 3)]),
+    ]
+
+
+def start_recorder_process(rid: str, port: int, out: Path, *extra: str) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    cmd = [sys.executable, "-m", "helisitl.logcli", "record", "--run-id", rid, "--out", str(out),
+           "--connect", f"tcp/127.0.0.1:{port}", *extra]
+    return subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def publish_steps(bus: Bus, steps: range, seed: int = 0) -> dict[str, list[bytes]]:
+    rng = random.Random(seed)
+    sent = defaultdict(list)
+    for k in steps:
+        for msg in step_messages(k, rng):
+            sent[msg.get_type()].append(bus.publish(msg))
+    return sent
+
+
+def wait_until_on_disk(path: Path, frames: int, timeout: float = 30.0) -> None:
+    """The recorder flushes at least once a second: wait until the file holds ``frames``."""
+    deadline = time.monotonic() + timeout
+    while sum(1 for _ in read_log(path, topics=("/raw/",), order="file")) < frames:
+        assert time.monotonic() < deadline, "the recorder never flushed"
+        time.sleep(0.1)
+
+
+def same_values(a: dict, b) -> bool:
+    for name in b.get_fieldnames():
+        x, y = a[name], getattr(b, name)
+        if isinstance(y, float) or (isinstance(y, list) and y and isinstance(y[0], float)):
+            x = np.array([np.nan if e is None else e for e in np.atleast_1d(x)], dtype=np.float32)
+            if not np.array_equal(x, np.atleast_1d(np.float32(y)), equal_nan=True):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
+def test_recorder_process_keeps_every_frame_with_the_same_values(tmp_path):
+    rid, port, out = f"rec-{uuid.uuid4().hex[:8]}", free_tcp_port(), tmp_path / "run.mcap"
+    with Bus(rid, 1, 1, "sim", BusConfig.hub(port)) as bus:
+        proc = start_recorder_process(rid, port, out, "--meta", "scenario=hover", "--meta", "seed=7")
+        try:
+            assert bus.wait_for_peer("recorder", timeout=30) is not None, proc.stderr
+            sent = publish_steps(bus, range(500))
+            bus.log("climbing", time_usec=250_000)
+            heartbeat = bus.publish(mod.MAVLink_heartbeat_message(4, 8, 0, 0, 3, 3))  # no time field
+            wait_until_on_disk(out, 2001)
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(30) == 0, proc.stderr.read()
+        finally:
+            proc.kill()
+
+    with open(out, "rb") as f:  # mcap's seeking reader: the file is finished and indexed
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count == 2 * 2001 + 1
+        raw, decoded, times = defaultdict(list), defaultdict(list), defaultdict(list)
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            kind, name = channel.topic.split("/")[1], channel.topic.rsplit("/", 1)[1]
+            if kind == "raw":
+                assert channel.message_encoding == "mavlink2" and channel.schema_id == 0
+                raw[name].append(message.data)
+                times[name].append(message.log_time)
+            elif kind == "mav":
+                assert schema.name == f"mavlink.{name}" and schema.encoding == "jsonschema"
+                assert set(json.loads(schema.data)["properties"]) == set(json.loads(message.data))
+                decoded[name].append(json.loads(message.data))
+            else:
+                assert channel.topic == "/log/sim"
+                entry = json.loads(message.data)
+                assert entry["message"] == "climbing" and entry["timestamp"] == {"sec": 0, "nsec": 250_000_000}
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+
+    for name, frames in sent.items():
+        assert raw[name] == frames, f"every {name} frame, byte for byte, in order"
+        assert times[name] == [k * 1_000_000 for k in range(500)], "log_time is the simulated time"
+        decoder = FrameDecoder()
+        assert all(same_values(d, decoder.decode(f)) for d, f in zip(decoded[name], frames, strict=True))
+    assert raw["HEARTBEAT"] == [heartbeat]
+    assert times["HEARTBEAT"] == [499 * 1_000_000], "no time field: the last simulated time seen"
+    assert meta[RUN_METADATA]["scenario"] == "hover" and meta[RUN_METADATA]["seed"] == "7"
+    assert meta[RECORDER_METADATA]["frames"] == "2001" and meta[RECORDER_METADATA]["rx.bad_crc"] == "0"
+    log = read_log(out)
+    assert not log.truncated and sum(1 for _ in log) == 2 * 2001 + 1
+
+
+def test_a_recorder_killed_with_sigkill_loses_nothing_flushed_and_recover_restores_it(tmp_path):
+    rid, port, out = f"kill-{uuid.uuid4().hex[:8]}", free_tcp_port(), tmp_path / "killed.mcap"
+    with Bus(rid, 1, 1, "sim", BusConfig.hub(port)) as bus:
+        proc = start_recorder_process(rid, port, out, "--meta", "scenario=paper")
+        try:
+            assert bus.wait_for_peer("recorder", timeout=30) is not None
+            sent = publish_steps(bus, range(300))
+            wait_until_on_disk(out, sum(len(v) for v in sent.values()))
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(10)
+        finally:
+            proc.kill()
+
+    with open(out, "rb") as f, pytest.raises(McapError):  # no footer: the seeking reader gives up
+        list(make_reader(f).iter_messages())
+    log = read_log(out)
+    assert log.truncated
+    assert log.metadata[RUN_METADATA]["scenario"] == "paper", "metadata was flushed first"
+
+    fixed = tmp_path / "fixed.mcap"
+    assert logcli.main(["recover", str(out), "--out", str(fixed)]) == 0
+    with open(fixed, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None
+        raw = defaultdict(list)
+        for _schema, channel, message in reader.iter_messages():
+            if channel.topic.startswith("/raw/"):
+                raw[channel.topic.rsplit("/", 1)[1]].append(message.data)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    for name, frames in sent.items():
+        assert raw[name] == frames, name
+    assert meta[RUN_METADATA]["scenario"] == "paper"
+    assert not read_log(fixed).truncated
+
+
+def test_log_time_follows_simulated_time_and_bad_frames_are_kept_aside(tmp_path):
+    rid, out = f"thr-{uuid.uuid4().hex[:8]}", tmp_path / "thread.mcap"
+    enc = FrameEncoder(3, 1)
+    with Bus(rid, 1, 1, "ap", BusConfig(listen=())) as bus:
+        rec = start_recorder(bus, out, metadata={"seed": 1})  # in this process, on this bus
+        hb = mod.MAVLink_heartbeat_message(4, 8, 0, 0, 3, 3)
+        bus.publish(hb)  # before any simulated time: log_time 0
+        bus.publish(mod.MAVLink_heli_sim_truth_message(5000, [1, 2, 3], [0] * 3, [0] * 3, [0] * 3))
+        bus.publish(hb)
+        bus.log("stamped", time_usec=7000)
+        bus.log("unstamped")
+        bad = bytearray(enc.pack(hb))
+        bad[-1] ^= 0xFF
+        bus.publish_frame("HEARTBEAT", bytes(bad), sysid=3, compid=1)
+        bus.session.put(f"heli/{rid}/something/else", b"?")
+        bus.publish(mod.MAVLink_heli_sim_truth_message(6000, [1, 2, 3], [0] * 3, [0] * 3, [0] * 3))
+        deadline = time.monotonic() + 10
+        while rec.recorder.stats.frames < 4:
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        stats = rec.stop()
+    assert stats.frames == 4 and stats.logs == 2 and stats.other == 1 and stats.counters.bad_crc == 1
+    records = list(read_log(out, order="file"))
+    by_topic = defaultdict(list)
+    for topic, t, data in records:
+        by_topic[topic].append((t, data))
+    assert [t for t, _ in by_topic["/raw/1/1/HEARTBEAT"]] == [0, 5_000_000]
+    assert [t for t, _ in by_topic["/raw/1/1/HELI_SIM_TRUTH"]] == [5_000_000, 6_000_000]
+    assert by_topic["/mav/1/1/HELI_SIM_TRUTH"][0][1]["d1"] == [1, 2, 3]
+    assert [(t, d["message"]) for t, d in by_topic["/log/ap"]] == [(7_000_000, "stamped"), (5_000_000, "unstamped")]
+    assert by_topic["/bad/3/1/HEARTBEAT"] == [(5_000_000, bytes(bad))]
+    assert [t for _, t, _ in read_log(out)] == sorted(t for _, t, _ in records), "log_time order by default"
+    assert read_log(out).metadata[RUN_METADATA] == {"seed": "1"}
