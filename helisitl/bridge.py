@@ -93,9 +93,9 @@ class UdpBridge:
             if not datagram:
                 continue
             for msg in self._udp_decoder.decode_datagram(datagram):
+                self.sent_to_bus += 1
                 self.bus.publish_frame(msg.get_type(), bytes(msg.get_msgbuf()), sysid=msg.get_srcSystem(),
                                        compid=msg.get_srcComponent(), attachment=self._tag)
-                self.sent_to_bus += 1
 
     def _bus_to_udp(self):
         while not self._stop.is_set():
@@ -111,8 +111,8 @@ class UdpBridge:
                 if msg is None:
                     continue
                 frame = self._signer.repack_as_source(msg)
-            self.conn.write(frame)
             self.sent_to_udp += 1
+            self.conn.write(frame)
 
     def close(self, timeout: float = 2.0) -> None:
         self._stop.set()
