@@ -30,6 +30,7 @@ context manager that always closes its session.
 """
 
 import argparse
+import atexit
 import dataclasses
 import json
 import logging
@@ -38,6 +39,7 @@ import re
 import socket
 import threading
 import time
+import weakref
 
 import zenoh
 
@@ -95,6 +97,9 @@ class BusConfig:
     connect: tuple[str, ...] = ()
     multicast: bool = False
     lease_ms: int | None = None  # liveliness of a hung (not dead) peer expires after this
+    # express: send each frame at once rather than batching; the lockstep loop waits on
+    # every frame, so latency wins over throughput by default
+    express: bool = True
 
     @classmethod
     def hub(cls, port: int) -> "BusConfig":
@@ -378,6 +383,17 @@ class PeerWatch:
         self.close()
 
 
+_open_buses: "weakref.WeakSet[Bus]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_forgotten_buses() -> None:
+    # A Bus left open at exit would leave its inbox threads inside zenoh while the
+    # interpreter shuts down; one waking up then aborts the process. Close them first.
+    for bus in list(_open_buses):
+        bus.close()
+
+
 _LEVELS = {logging.DEBUG: 1, logging.INFO: 2, logging.WARNING: 3, logging.ERROR: 4, logging.CRITICAL: 5}
 
 
@@ -404,6 +420,7 @@ class Bus:
         self._closed = False
         self._token = None
         self.session = zenoh.open(self.config.zenoh_config())
+        _open_buses.add(self)
         try:
             if liveliness:
                 self.announce()
@@ -424,6 +441,7 @@ class Bus:
         if self._closed:
             return
         self._closed = True
+        _open_buses.discard(self)
         for inbox in self._subscriptions:
             inbox.close()
         self.session.close()
@@ -451,8 +469,7 @@ class Bus:
                     pub = self.session.declare_publisher(
                         key, encoding=zenoh.Encoding(encoding),
                         congestion_control=zenoh.CongestionControl.BLOCK,
-                        # no batching delay: the lockstep loop waits for every frame
-                        express=True,
+                        express=self.config.express,
                     )
                     self._publishers[key] = pub
         return pub

@@ -117,6 +117,23 @@ def test_a_killed_process_is_reported_gone():
             child.kill()
 
 
+def test_a_process_that_forgets_to_close_its_bus_still_exits_cleanly():
+    rid, port = run_id("leak"), free_tcp_port()
+    with Bus(rid, 1, 1, "talker", BusConfig.hub(port)) as bus:
+        child = spawn("leaky", rid, str(port))
+        try:
+            k = 0
+            while child.poll() is None:  # keep frames coming while the child shuts down
+                bus.publish(heartbeat(k))
+                k += 1
+                time.sleep(0.0001)
+            out, err = child.communicate(timeout=10)
+        finally:
+            child.kill()
+    assert child.returncode == 0, err
+    assert int(out.split()[-1]) > 0, "the child did receive frames"
+
+
 # -- within one process (two sessions linked over loopback) ---------------------------
 
 
@@ -297,8 +314,24 @@ def child_sleeper(rid, port):
     return 0
 
 
+_kept_alive_until_exit = []
+
+
+def child_leaky(rid, port):
+    """Receive for a while, then leave without closing the bus (a careless script)."""
+    bus = Bus(rid, 8, 1, "leaky", BusConfig.member(int(port)))
+    _kept_alive_until_exit.append(bus)  # like a module-level ``bus = Bus(...)`` in a script
+    sub = bus.subscribe("HEARTBEAT")
+    got = 0
+    while got < 200 and sub.recv(timeout=20) is not None:
+        got += 1
+    print("received", got)
+    return 0
+
+
 def child_main(argv):
-    roles = {"publisher": child_publisher, "mesh": child_mesh, "sleeper": child_sleeper}
+    roles = {"publisher": child_publisher, "mesh": child_mesh, "sleeper": child_sleeper,
+             "leaky": child_leaky}
     return roles[argv[0]](*argv[1:])
 
 

@@ -1,0 +1,290 @@
+"""Bus layer figures: throughput, round-trip latency, recorder cost.
+
+    .venv/bin/python bench/bench_bus.py            # everything (~1 minute)
+    .venv/bin/python bench/bench_bus.py --quick    # shorter runs
+
+Prints:
+1. frames/s sustained from one process to another with no loss (every sequence checked),
+   with zenoh batching (express off) and without (express on, the bus default);
+2. round-trip latency p50/p99 of a 93-byte MAVLink frame (HIL_ACTUATOR_CONTROLS) over the
+   Bus (decode + re-encode on the echo side), beside raw zenoh ping-pong of the same
+   payload with blocking FIFO receives (the floor);
+3. the recorder process's CPU share and bytes per simulated second when fed the lockstep
+   mix (ODOMETRY, HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS, HELI_CTRL_ATT) every 1 ms step
+   at 1 kHz, and whether it keeps up with 5 frames per step at 3000 steps/s.
+
+Child processes are this file run with a role argument.
+"""
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import zenoh  # noqa: E402
+
+from helisitl import dialect  # noqa: E402
+from helisitl.bus import Bus, BusConfig, free_tcp_port, loopback  # noqa: E402
+from helisitl.recorder import read_log  # noqa: E402
+
+mod = dialect.load()
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def spawn(*args: str, **kw) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.Popen([sys.executable, __file__, *args], cwd=REPO, env=env, **kw)
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICK  # utime + stime
+
+
+def percentile(values, q):
+    values = sorted(values)
+    return values[min(len(values) - 1, int(q * len(values)))]
+
+
+def actuators(k: int):
+    return mod.MAVLink_hil_actuator_controls_message(k, [0.1 + 1e-3 * i for i in range(16)], 1, 1)
+
+
+def step_mix(k: int, extra: bool = False) -> list:
+    t = k * 1000
+    nan = float("nan")
+    v = [0.001 * k + 0.1 * i for i in range(45)]
+    mix = [
+        mod.MAVLink_odometry_message(t, 1, 8, v[0], v[1], v[2], [1.0, 0.0, 0.0, 0.0], v[3], v[4], v[5],
+                                     v[6], v[7], v[8], [nan] + [0.0] * 20, [nan] + [0.0] * 20, 0, 0, 0),
+        actuators(t),
+        mod.MAVLink_heli_ctrl_pos_message(t, *[v[i : i + 3] for i in range(0, 42, 3)], v[42]),
+        mod.MAVLink_heli_ctrl_att_message(t, *[v[i : i + 3] for i in range(0, 45, 3)]),
+    ]
+    if extra:
+        mix.append(mod.MAVLink_heli_sim_truth_message(t, v[0:3], v[3:6], v[6:9], v[9:12]))
+    return mix
+
+
+# -- 1. throughput ----------------------------------------------------------------------
+
+
+def bench_throughput(n: int, express: bool) -> str:
+    rid, port = f"tp-{uuid.uuid4().hex[:6]}", free_tcp_port()
+    with Bus(rid, 2, 1, "sink", BusConfig(listen=(loopback(port),), express=express), liveliness=False) as bus:
+        sub = bus.subscribe("HIL_ACTUATOR_CONTROLS", capacity=1 << 16)
+        bus.announce()
+        child = spawn("flood", rid, str(port), str(n), "1" if express else "0")
+        got, first, last, expected = 0, None, None, 0
+        try:
+            while got < n:
+                batch = sub.drain(4096)
+                if not batch:
+                    msg = sub.recv(timeout=10)
+                    if msg is None:
+                        break
+                    batch = [msg]
+                now = time.perf_counter()
+                first = first or now
+                last = now
+                for msg in batch:
+                    if msg.time_usec != expected:
+                        raise SystemExit(f"lost or reordered: expected {expected}, got {msg.time_usec}")
+                    expected += 1
+                got += len(batch)
+        finally:
+            child.wait(30)
+    assert got == n, f"received {got} of {n}"
+    return f"{n / (last - first):,.0f} frames/s ({n:,} frames, none lost, express={'on' if express else 'off'})"
+
+
+def child_flood(rid, port, n, express):
+    config = BusConfig(connect=(loopback(int(port)),), express=express == "1")
+    with Bus(rid, 1, 1, "flood", config) as bus:
+        bus.wait_for_peer("sink", timeout=30)
+        bus.wait_for_subscriber("HIL_ACTUATOR_CONTROLS")
+        msg = actuators(0)
+        for k in range(int(n)):
+            msg.time_usec = k
+            bus.publish(msg)
+    return 0
+
+
+# -- 2. latency -------------------------------------------------------------------------
+
+
+def bench_latency_bus(n: int) -> tuple[float, float]:
+    rid, port = f"rtt-{uuid.uuid4().hex[:6]}", free_tcp_port()
+    with Bus(rid, 1, 1, "ping", BusConfig.hub(port)) as bus:
+        sub = bus.subscribe("2/1/mav/HIL_ACTUATOR_CONTROLS")
+        child = spawn("echo", rid, str(port))
+        try:
+            bus.wait_for_peer("echo", timeout=30)
+            bus.wait_for_subscriber("HIL_ACTUATOR_CONTROLS")
+            msg = actuators(0)
+            samples = []
+            for k in range(n + 200):
+                msg.time_usec = k
+                t0 = time.perf_counter()
+                bus.publish(msg)
+                reply = sub.recv(timeout=5)
+                samples.append(time.perf_counter() - t0)
+                assert reply is not None and reply.time_usec == k
+            msg.time_usec = -1 & 0xFFFFFFFFFFFFFFFF  # tells the echo to stop
+            bus.publish(msg)
+        finally:
+            child.wait(30)
+    samples = samples[200:]
+    return percentile(samples, 0.5) * 1e6, percentile(samples, 0.99) * 1e6
+
+
+def child_echo(rid, port):
+    with Bus(rid, 2, 1, "echo", BusConfig.member(int(port))) as bus:
+        sub = bus.subscribe("1/1/mav/HIL_ACTUATOR_CONTROLS")
+        while (msg := sub.recv(timeout=30)) is not None:
+            if msg.time_usec == 0xFFFFFFFFFFFFFFFF:
+                break
+            bus.publish(msg)  # decoded, then packed again as this process: what a shell does
+    return 0
+
+
+def raw_config(listen=(), connect=()) -> zenoh.Config:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def bench_latency_raw(n: int, size: int) -> tuple[float, float]:
+    port = free_tcp_port()
+    with zenoh.open(raw_config(listen=[loopback(port)])) as session:
+        sub = session.declare_subscriber("rawpp/pong", zenoh.handlers.FifoChannel(256))
+        pub = session.declare_publisher("rawpp/ping", express=True)
+        child = spawn("raw_echo", str(port))
+        try:
+            while not pub.matching_status.matching:
+                time.sleep(0.01)
+            payload = bytes(size)
+            samples = []
+            for _ in range(n + 200):
+                t0 = time.perf_counter()
+                pub.put(payload)
+                sub.recv()
+                samples.append(time.perf_counter() - t0)
+            pub.put(b"stop")
+        finally:
+            child.wait(30)
+    samples = samples[200:]
+    return percentile(samples, 0.5) * 1e6, percentile(samples, 0.99) * 1e6
+
+
+def child_raw_echo(port):
+    with zenoh.open(raw_config(connect=[loopback(int(port))])) as session:
+        sub = session.declare_subscriber("rawpp/ping", zenoh.handlers.FifoChannel(256))
+        pub = session.declare_publisher("rawpp/pong", express=True)
+        while True:
+            payload = sub.recv().payload.to_bytes()
+            if payload == b"stop":
+                break
+            pub.put(payload)
+    return 0
+
+
+# -- 3. recorder ------------------------------------------------------------------------
+
+
+def bench_recorder(steps: int, rate: float, extra: bool, tmp: Path) -> dict:
+    rid, port = f"recb-{uuid.uuid4().hex[:6]}", free_tcp_port()
+    out = tmp / f"{rid}.mcap"
+    with Bus(rid, 1, 1, "feeder", BusConfig.hub(port)) as bus:
+        rec = subprocess.Popen([sys.executable, "-m", "helisitl.logcli", "record", "--run-id", rid, "--out",
+                                str(out), "--connect", loopback(port)], cwd=REPO,
+                               env=dict(os.environ, PYTHONPATH=str(REPO)), stderr=subprocess.DEVNULL)
+        try:
+            bus.wait_for_peer("recorder", timeout=30)
+            mixes = [step_mix(k, extra) for k in range(min(steps, 1000))]
+            cpu0, t0 = cpu_seconds(rec.pid), time.monotonic()
+            published = 0
+            for k in range(steps):
+                delay = t0 + k / rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                for msg in mixes[k % len(mixes)]:
+                    msg.time_usec = k * 1000
+                    bus.publish(msg)
+                    published += 1
+            wall = time.monotonic() - t0
+            # wait until the recorder has written everything (it flushes every second)
+            deadline = time.monotonic() + 60
+            while sum(1 for _ in read_log(out, topics=("/raw/",), order="file")) < published:
+                if time.monotonic() > deadline:
+                    break
+                time.sleep(0.25)
+            cpu1, t1 = cpu_seconds(rec.pid), time.monotonic()
+            rec.send_signal(signal.SIGINT)
+            rec.wait(30)
+        finally:
+            rec.kill()
+    recorded = sum(1 for _ in read_log(out, topics=("/raw/",), order="file"))
+    return {
+        "published": published, "recorded": recorded, "feed_rate": published / wall,
+        "cpu_share": (cpu1 - cpu0) / (t1 - t0), "cpu_per_msg_us": 1e6 * (cpu1 - cpu0) / published,
+        "bytes_per_sim_s": out.stat().st_size / (steps / 1000.0), "sim_s": steps / 1000.0,
+        "steps_per_s": steps / wall,
+    }
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    q = args.quick
+    from importlib.metadata import version
+
+    print(f"heli-sitl bus bench ({os.cpu_count()} CPUs, Python {sys.version.split()[0]}, "
+          f"eclipse-zenoh {version('eclipse-zenoh')}, mcap {version('mcap')})")
+
+    print("\n1. throughput, one process to another, every frame checked in order")
+    for express in (False, True):
+        print("  ", bench_throughput(50_000 if q else 200_000, express))
+
+    print("\n2. round trip of one 93-byte frame (HIL_ACTUATOR_CONTROLS), two processes")
+    n = 2000 if q else 10_000
+    p50, p99 = bench_latency_bus(n)
+    print(f"   Bus (publish -> recv -> decode -> publish -> recv): p50 {p50:.0f} us, p99 {p99:.0f} us  (n={n})")
+    p50, p99 = bench_latency_raw(n, 93)
+    print(f"   raw zenoh ping-pong, blocking FIFO recv (floor):    p50 {p50:.0f} us, p99 {p99:.0f} us  (n={n})")
+
+    print("\n3. recorder process (heli-log record)")
+    with tempfile.TemporaryDirectory() as tmp:
+        r = bench_recorder(5000 if q else 10_000, 1000.0, False, Path(tmp))
+        print(f"   4 frames/step at 1 kHz ({r['sim_s']:.0f} s simulated, real time): "
+              f"CPU {100 * r['cpu_share']:.1f}% of one core, {r['cpu_per_msg_us']:.0f} us CPU/frame, "
+              f"{r['bytes_per_sim_s'] / 1024:.0f} KiB per simulated second, "
+              f"{r['recorded']}/{r['published']} frames recorded")
+        r = bench_recorder(9000 if q else 15_000, 3000.0, True, Path(tmp))
+        print(f"   5 frames/step at 3000 steps/s target: fed {r['steps_per_s']:.0f} steps/s "
+              f"({r['feed_rate']:,.0f} frames/s), recorder CPU {100 * r['cpu_share']:.0f}% of one core "
+              f"({r['cpu_per_msg_us']:.0f} us/frame), {r['recorded']}/{r['published']} frames recorded")
+
+
+def child_main(argv):
+    roles = {"flood": child_flood, "echo": child_echo, "raw_echo": child_raw_echo}
+    return roles[argv[0]](*argv[1:])
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] in ("flood", "echo", "raw_echo"):
+        sys.exit(child_main(sys.argv[1:]))
+    main()
