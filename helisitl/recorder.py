@@ -476,7 +476,8 @@ def recover(src: str | Path, dst: str | Path) -> RecoverResult:
         try:
             for record in StreamReader(f, skip_magic=False).records:
                 if isinstance(record, Schema):
-                    schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+                    if record.id not in schema_ids:  # finished files repeat schemas in the summary
+                        schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
                 elif isinstance(record, Channel):
                     pending_channels[record.id] = record
                 elif isinstance(record, Message):

@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 from helisitl import dialect, logcli
 from helisitl.bus import Bus, BusConfig, free_tcp_port
 from helisitl.dialect.frames import FrameDecoder, FrameEncoder
-from helisitl.recorder import RECORDER_METADATA, RUN_METADATA, read_log, start_recorder
+from helisitl.recorder import RECORDER_METADATA, RUN_METADATA, read_log, recover, start_recorder
 
 mod = dialect.load()
 REPO = Path(__file__).resolve().parents[1]
@@ -193,3 +193,28 @@ def test_log_time_follows_simulated_time_and_bad_frames_are_kept_aside(tmp_path)
     assert by_topic["/bad/3/1/HEARTBEAT"] == [(5_000_000, bytes(bad))]
     assert [t for _, t, _ in read_log(out)] == sorted(t for _, t, _ in records), "log_time order by default"
     assert read_log(out).metadata[RUN_METADATA] == {"seed": "1"}
+    # recovering a complete file changes nothing that matters
+    result = recover(out, tmp_path / "again.mcap")
+    assert not result.truncated and result.messages == len(records)
+    assert sorted(map(repr, read_log(tmp_path / "again.mcap"))) == sorted(map(repr, read_log(out)))
+
+
+def test_the_recorder_finishes_its_file_when_the_watched_process_leaves(tmp_path):
+    rid, port, out = f"gone-{uuid.uuid4().hex[:8]}", free_tcp_port(), tmp_path / "orphan.mcap"
+    with Bus(rid, 250, 1, "launcher", BusConfig.hub(port)) as launcher:
+        proc = start_recorder_process(rid, port, out, "--stop-when-gone", "launcher")
+        try:
+            assert launcher.wait_for_peer("recorder", timeout=30) is not None
+            launcher.publish(mod.MAVLink_heartbeat_message(4, 8, 0, 0, 3, 3))
+            wait_until_on_disk(out, 1)
+        except BaseException:
+            proc.kill()
+            raise
+    # the launcher is gone (as if it had crashed): the recorder closes the log by itself
+    try:
+        assert proc.wait(30) == 0, proc.stderr.read()
+    finally:
+        proc.kill()
+    log = read_log(out)
+    assert not log.truncated
+    assert sorted(topic for topic, _, _ in log) == ["/mav/250/1/HEARTBEAT", "/raw/250/1/HEARTBEAT"]
