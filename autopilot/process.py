@@ -1,17 +1,32 @@
 """``heli-autopilot``: the autopilot process, a thin shell around ``autopilot.controller``.
 
-Each ODOMETRY from the simulator becomes the measurement (the same ``wire_state`` functions as
-the in-process loop), the controller steps, and HIL_ACTUATOR_CONTROLS goes back echoing the
-state's ``time_usec``, followed by HELI_CTRL_POS / HELI_CTRL_ATT for the log.
+Per state (ODOMETRY from the simulator): measurement through the same ``wire_state``
+functions as the in-process loop, the compiled controller step, HIL_ACTUATOR_CONTROLS back
+echoing the state's ``time_usec``, then HELI_CTRL_POS / HELI_CTRL_ATT for the log.
 
-First cut of the process issue: references and bounds come from the scenario file (not yet
-over MAVLink), and there are no modes, parameters or failsafes yet.
+Services (MAVLink, over the bus or the UDP bridge):
+- HEARTBEAT from component 1 (MAV_TYPE_HELICOPTER, MAV_AUTOPILOT_GENERIC), custom modes
+  0 standby (controller off, zero command), 1 trajectory (fly the reference table),
+  2 hold (hold the position where the mode was entered); arming with
+  MAV_CMD_COMPONENT_ARM_DISARM, modes with MAV_CMD_DO_SET_MODE or SET_MODE; COMMAND_ACK.
+- HELI_TRAJECTORY / HELI_BOUNDARY updates (validated by :mod:`autopilot.references`, acked
+  with a HELI_RESULT, switched in at their activation time), HELI_BOUNDARY_REQUEST.
+- Parameters (:mod:`autopilot.params`), AUTOPILOT_VERSION on request, STATUSTEXT for events.
+- Telemetry paced in simulated time: HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE,
+  HOME_POSITION, GPS_GLOBAL_ORIGIN, HELI_LINK_STATS at 1 Hz, ATTITUDE and LOCAL_POSITION_NED
+  at 20 Hz, GLOBAL_POSITION_INT at 10 Hz (flat-earth offset from a fixed origin), VFR_HUD at 4 Hz.
+  Before the first state, HEARTBEAT goes out once per wall second so ground stations find us.
+- Failsafes, in simulated time: no state for ``--state-gap`` s (SYSTEM_TIME runs on while
+  ODOMETRY stops) holds the last command and reports it; a ground station whose HEARTBEAT
+  was seen and then stops for ``--gcs-timeout`` s switches trajectory to hold.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+import time
 
 import numpy as np
 
@@ -20,70 +35,356 @@ from helisitl import scenario as scenario_mod
 from helisitl.inprocess import evaluate_references
 from helisitl.wire_state import ODOMETRY_FIELDS, normalise_command, odometry_to_state
 
-from .controller import O_ATT_D, O_POS_D, O_THRUST, POS_SIZE, REF_SIZE, new_buffers, run_step
+from . import params as params_mod
+from . import references as refs_mod
+from .controller import O_ATT_D, O_POS_D, O_THRUST, REF_SIZE, new_buffers, run_step
 
-HIL_LOCKSTEP_FLAG = 1  # HIL_ACTUATOR_CONTROLS.flags bit 0: lockstep
-MAV_MODE_FLAG_SAFETY_ARMED = 128
+STANDBY, TRAJECTORY, HOLD = 0, 1, 2
+MODE_NAMES = {STANDBY: "standby", TRAJECTORY: "trajectory", HOLD: "hold"}
+MAV_TYPE_HELICOPTER, MAV_TYPE_GCS, MAV_AUTOPILOT_GENERIC = 4, 6, 0
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED = 1, 128
+MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
+MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED, MAV_RESULT_FAILED = 0, 2, 3, 4
+CMD_DO_SET_MODE, CMD_ARM_DISARM, CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES = 176, 400, 512, 520
+MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION, MSG_GPS_GLOBAL_ORIGIN = 148, 242, 49
+CAPABILITIES = 8192 | 4 | 8 | 2  # MAVLINK2 | MISSION_INT | COMMAND_INT | PARAM_FLOAT (FACTS.md)
+SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_INFO = 2, 4, 6
+HIL_LOCKSTEP_FLAG = 1
+EARTH_RADIUS = 6_378_137.0
+DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)  # lat, lon (deg), alt (m AMSL): any fixed point works
+COMMAND_NAMES = ("COMMAND_LONG", "SET_MODE", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
+                 "HELI_TRAJECTORY", "HELI_BOUNDARY", "HELI_BOUNDARY_REQUEST", "HEARTBEAT")  # fmt: skip
+TELEMETRY_US = {"slow": 1_000_000, "attitude": 50_000, "local": 50_000, "global": 100_000, "hud": 250_000}
 
 
-def _triples(out, first, count):
-    return [out[first + 3 * i : first + 3 * i + 3] for i in range(count)]
+class Autopilot:
+    def __init__(self, sc, bus, *, origin=DEFAULT_ORIGIN, state_gap_s=0.1, gcs_timeout_s=5.0, rate_hz=None,
+                 references: refs_mod.References | None = None):  # fmt: skip
+        self.sc, self.bus, self.gains = sc, bus, sc.gains
+        self.origin = origin
+        self.state_gap_us = int(state_gap_s * 1e6)
+        self.gcs_timeout_us = int(gcs_timeout_s * 1e6)
+        self.ctrl_period_us = sc.dt_us if rate_hz is None else int(round(1e6 / rate_hz))
+        self.refs = references or refs_mod.References.from_table(sc.reference_table())
+        self.odometry = bus.subscribe("ODOMETRY", capacity=1 << 14)
+        self.clock = bus.subscribe("SYSTEM_TIME", capacity=1 << 14)
+        self.inputs = [bus.subscribe(name, capacity=1024) for name in COMMAND_NAMES]
+        self.armed, self.mode = False, STANDBY
+        self.ctrl = new_buffers()
+        self.started = False
+        self.refs_now = np.empty(REF_SIZE)
+        self.fields = np.empty(ODOMETRY_FIELDS)
+        self.meas = np.zeros(12)
+        self.controls = np.zeros(16)
+        self.hold_table = None
+        self.last_state_us = None
+        self.last_ctrl_us = None
+        self.last_answer_us = -1
+        self.sim_now_us = 0
+        self.state_lost = False
+        self.gcs_seen_us = None
+        self.next_us = dict.fromkeys(TELEMETRY_US, 0)
+        self.steps = 0
+
+    # -- helpers ------------------------------------------------------------------------
+    def status(self, text: str, severity: int = SEVERITY_INFO) -> None:
+        self.bus.publish(self.bus.mav.statustext_encode(severity, text.encode()[:50]))
+        self.bus.log(text, {SEVERITY_CRITICAL: 50, SEVERITY_WARNING: 30}.get(severity, 20),
+                     time_usec=self.sim_now_us)  # fmt: skip
+
+    def _answer(self, t_us: int) -> None:
+        self.bus.publish(self.bus.mav.hil_actuator_controls_encode(
+            t_us, self.controls, MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0, HIL_LOCKSTEP_FLAG))
+        self.last_answer_us = t_us
+
+    def _active(self) -> bool:
+        return self.armed and self.mode in (TRAJECTORY, HOLD)
+
+    # -- the step -----------------------------------------------------------------------
+    def on_state(self, msg) -> None:
+        t_us = msg.time_usec
+        self.sim_now_us = max(self.sim_now_us, t_us)
+        if t_us == self.last_state_us:  # a re-sent state: answer again, do not step twice
+            self._answer(t_us)
+            return
+        if self.state_lost:
+            self.state_lost = False
+            self.status(f"state restored at t={t_us / 1e6:.2f} s")
+        f = self.fields
+        f[:] = (msg.x, msg.y, msg.z, *msg.q, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        odometry_to_state(f, self.meas)
+        if self.refs.activate(t_us):
+            self.status(f"references updated at t={t_us / 1e6:.2f} s")
+        if self._active():
+            due = self.last_ctrl_us is None or t_us - self.last_ctrl_us >= self.ctrl_period_us
+            if due:
+                self._control(t_us)
+        else:
+            self.controls[:] = 0.0
+            self.started = False
+        self._answer(t_us)
+        self.last_state_us = t_us
+        self.steps += 1
+        self._telemetry(t_us)
+        self._check_gcs(t_us)
+
+    def _control(self, t_us: int) -> None:
+        state, cmd, out, work = self.ctrl
+        g = self.gains
+        dt = self.sc.dt if self.last_ctrl_us is None or not self.started else (t_us - self.last_ctrl_us) * 1e-6
+        table = self.hold_table if self.mode == HOLD else self.refs.table
+        evaluate_references(table, t_us * 1e-6, self.refs_now)
+        run_step(self.meas, self.refs_now, g, state, dt, not self.started, cmd, out, work)
+        normalise_command(cmd, g.thrust_fullscale, g.torque_fullscale, self.controls)
+        self.started = True
+        self.last_ctrl_us = t_us
+        mav = self.bus.mav
+        self.bus.publish(mav.heli_ctrl_pos_encode(t_us, *(out[O_POS_D + 3 * i : O_POS_D + 3 * i + 3]
+                                                          for i in range(14)), out[O_THRUST]))  # fmt: skip
+        self.bus.publish(mav.heli_ctrl_att_encode(t_us, *(out[O_ATT_D + 3 * i : O_ATT_D + 3 * i + 3]
+                                                          for i in range(15))))  # fmt: skip
+
+    def on_clock(self, msg) -> None:
+        """SYSTEM_TIME: the simulator's clock goes on even when states stop (state-loss failsafe)."""
+        t_us = msg.time_unix_usec
+        self.sim_now_us = max(self.sim_now_us, t_us)
+        if self.last_state_us is None or t_us - self.last_state_us <= self.state_gap_us:
+            return
+        if not self.state_lost:
+            self.state_lost = True
+            gap = (t_us - self.last_state_us) / 1e6
+            self.status(f"FAILSAFE no state for {gap:.2f} s: holding command", SEVERITY_CRITICAL)
+            self._heartbeat()
+        if t_us > self.last_answer_us:
+            self._answer(t_us)  # hold the last safe command; lets a lockstep simulator go on
+
+    def _check_gcs(self, t_us: int) -> None:
+        if self.gcs_seen_us is None or t_us - self.gcs_seen_us <= self.gcs_timeout_us:
+            return
+        self.gcs_seen_us = None
+        if self._active() and self.mode == TRAJECTORY:
+            self._set_mode(HOLD)
+            self.status("FAILSAFE ground station lost: hold", SEVERITY_CRITICAL)
+        else:
+            self.status("ground station lost", SEVERITY_WARNING)
+
+    # -- telemetry ----------------------------------------------------------------------
+    def _heartbeat(self) -> None:
+        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        state = MAV_STATE_CRITICAL if self.state_lost else (MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY)
+        self.bus.publish(self.bus.mav.heartbeat_encode(MAV_TYPE_HELICOPTER, MAV_AUTOPILOT_GENERIC, base, self.mode,
+                                                       state))  # fmt: skip
+
+    def _global(self):
+        lat0, lon0, alt0 = self.origin
+        m = self.meas
+        lat = lat0 + math.degrees(m[0] / EARTH_RADIUS)
+        lon = lon0 + math.degrees(m[1] / (EARTH_RADIUS * math.cos(math.radians(lat0))))
+        return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((alt0 - m[2]) * 1000))
+
+    def _telemetry(self, t_us: int) -> None:
+        due = [k for k, v in self.next_us.items() if t_us >= v]
+        if not due:
+            return
+        mav, m = self.bus.mav, self.meas
+        ms = (t_us // 1000) & 0xFFFFFFFF
+        for kind in due:
+            self.next_us[kind] = t_us + TELEMETRY_US[kind]
+            if kind == "slow":
+                self._heartbeat()
+                self.bus.publish(mav.sys_status_encode(0, 0, 0, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0))
+                self.bus.publish(mav.extended_sys_state_encode(0, 2 if self._active() else 1))
+                lat, lon, alt = self._global()
+                lat0, lon0, alt0 = (int(round(self.origin[0] * 1e7)), int(round(self.origin[1] * 1e7)),
+                                    int(round(self.origin[2] * 1000)))  # fmt: skip
+                self.bus.publish(mav.home_position_encode(lat0, lon0, alt0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, t_us))
+                self.bus.publish(mav.gps_global_origin_encode(lat0, lon0, alt0, t_us))
+                c = self.odometry.counters
+                self.bus.publish(mav.heli_link_stats_encode(t_us, c.frames_ok, c.bad_crc, c.bad_length,
+                                                            c.bad_signature, c.unknown_id, 0, 0))  # fmt: skip
+            elif kind == "attitude":
+                self.bus.publish(mav.attitude_encode(ms, m[6], m[7], m[8], m[9], m[10], m[11]))
+            elif kind == "local":
+                self.bus.publish(mav.local_position_ned_encode(ms, m[0], m[1], m[2], m[3], m[4], m[5]))
+            elif kind == "global":
+                lat, lon, alt = self._global()
+                hdg = int(round(math.degrees(m[8]) % 360 * 100))
+                self.bus.publish(mav.global_position_int_encode(ms, lat, lon, alt, int(round(-m[2] * 1000)),
+                                                                int(m[3] * 100), int(m[4] * 100), int(m[5] * 100),
+                                                                hdg))  # fmt: skip
+            elif kind == "hud":
+                speed = math.hypot(m[3], m[4])
+                throttle = int(max(0.0, min(100.0, 100 * self.controls[0])))
+                self.bus.publish(mav.vfr_hud_encode(speed, speed, int(math.degrees(m[8]) % 360), throttle, -m[2],
+                                                    -m[5]))  # fmt: skip
+
+    # -- services -----------------------------------------------------------------------
+    def _for_me(self, msg) -> bool:
+        target = getattr(msg, "target_system", 0)
+        return target in (0, self.bus.sysid)
+
+    def _set_mode(self, mode: int) -> int:
+        if mode not in MODE_NAMES:
+            return MAV_RESULT_UNSUPPORTED
+        if mode == TRAJECTORY and not self.refs.has_trajectory:
+            return MAV_RESULT_DENIED
+        if mode == HOLD:
+            m = self.meas
+            self.hold_table = self.refs.held_at(m[0], m[1], m[2], m[8])
+        if mode != self.mode:
+            self.mode = mode
+            self.status(f"mode {MODE_NAMES[mode]}")
+        return MAV_RESULT_ACCEPTED
+
+    def _ack(self, msg, command: int, result: int) -> None:
+        self.bus.publish(self.bus.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(),
+                                                         msg.get_srcComponent()))  # fmt: skip
+
+    def on_command(self, msg) -> None:
+        cmd = msg.command
+        if cmd == CMD_ARM_DISARM:
+            arm = msg.param1 > 0.5
+            if arm != self.armed:
+                self.armed = arm
+                self.status("armed" if arm else "disarmed")
+            self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
+            self._heartbeat()
+        elif cmd == CMD_DO_SET_MODE:
+            ok = int(msg.param1) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            self._ack(msg, cmd, self._set_mode(int(msg.param2)) if ok else MAV_RESULT_UNSUPPORTED)
+            self._heartbeat()
+        elif cmd == CMD_REQUEST_CAPABILITIES or (
+                cmd == CMD_REQUEST_MESSAGE and int(msg.param1) == MSG_AUTOPILOT_VERSION):
+            self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
+            self.bus.publish(self.bus.mav.autopilot_version_encode(CAPABILITIES, 0x00010000, 0, 0, 0, [0] * 8,
+                                                                   [0] * 8, [0] * 8, 0, 0, 0))  # fmt: skip
+        elif cmd == CMD_REQUEST_MESSAGE and int(msg.param1) in (MSG_HOME_POSITION, MSG_GPS_GLOBAL_ORIGIN):
+            self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
+            self.next_us["slow"] = 0
+        else:
+            self._ack(msg, cmd, MAV_RESULT_UNSUPPORTED)
+
+    def _param_value(self, pname: str) -> None:
+        self.bus.publish(self.bus.mav.param_value_encode(pname.encode(), params_mod.value(self.gains, pname),
+                                                         params_mod.MAV_PARAM_TYPE_REAL32, len(params_mod.ORDER),
+                                                         params_mod.ORDER.index(pname)))  # fmt: skip
+
+    def on_input(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            if msg.type == MAV_TYPE_GCS:
+                self.gcs_seen_us = self.sim_now_us
+            return
+        if not self._for_me(msg):
+            return
+        if kind == "COMMAND_LONG":
+            self.on_command(msg)
+        elif kind == "SET_MODE":
+            if msg.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                self._set_mode(int(msg.custom_mode))
+                self._heartbeat()
+        elif kind == "PARAM_REQUEST_LIST":
+            for pname in params_mod.ORDER:
+                self._param_value(pname)
+        elif kind == "PARAM_REQUEST_READ":
+            pid = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode()
+            if msg.param_index >= 0 and msg.param_index < len(params_mod.ORDER):
+                pid = params_mod.ORDER[msg.param_index]
+            if pid in params_mod.NAMES:
+                self._param_value(pid)
+        elif kind == "PARAM_SET":
+            pid = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode()
+            try:
+                self.gains = params_mod.set_value(self.gains, pid, float(msg.param_value))
+                self.status(f"param {pid} = {msg.param_value:g}")
+            except ValueError as exc:
+                self.status(f"param refused: {exc}", SEVERITY_WARNING)
+            if pid in params_mod.NAMES:
+                self._param_value(pid)
+        elif kind == "HELI_TRAJECTORY":
+            signal = (msg.c, msg.n_terms, msg.a, msg.w, msg.p)
+            result = self.refs.propose_trajectory(msg.axis, signal, msg.activation_time_usec, self.sim_now_us,
+                                                  msg.seq)  # fmt: skip
+            self.bus.publish(self.bus.mav.heli_trajectory_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                                     msg.seq, msg.axis, result))  # fmt: skip
+        elif kind == "HELI_BOUNDARY":
+            lower = (msg.lower_c, msg.lower_n_terms, msg.lower_a, msg.lower_w, msg.lower_p)
+            upper = (msg.upper_c, msg.upper_n_terms, msg.upper_a, msg.upper_w, msg.upper_p)
+            result = self.refs.propose_boundary(msg.axis, lower, upper, msg.activation_time_usec, self.sim_now_us,
+                                                msg.seq)  # fmt: skip
+            self.bus.publish(self.bus.mav.heli_boundary_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                                   msg.seq, msg.axis, result))  # fmt: skip
+            if result != refs_mod.ACCEPTED:
+                name = refs_mod.AXIS_NAMES[msg.axis] if msg.axis < 6 else str(msg.axis)
+                self.status(f"boundary {name} refused: {refs_mod.RESULT_NAMES[result]}", SEVERITY_WARNING)
+        elif kind == "HELI_BOUNDARY_REQUEST":
+            axes = range(6) if msg.axis == 255 else ([msg.axis] if msg.axis < 6 else [])
+            for axis in axes:
+                lower, upper = self.refs.boundary_fields(axis)
+                self.bus.publish(self.bus.mav.heli_boundary_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
+                                                                   axis, 0, *lower, *upper))  # fmt: skip
+
+    # -- the loop -----------------------------------------------------------------------
+    def poll_inputs(self) -> None:
+        for sub in self.inputs:
+            for msg in sub.drain(64):
+                self.on_input(msg)
+        for msg in self.clock.drain():
+            self.on_clock(msg)
+
+    def run(self, stop=lambda: False) -> None:
+        last_beat = 0.0
+        while not stop():
+            msg = self.odometry.recv(timeout=0.02)
+            if msg is not None:
+                self.on_state(msg)
+                for _ in range(50):  # keep up with the lockstep stream, poll services in between
+                    nxt = self.odometry.try_recv()
+                    if nxt is None:
+                        break
+                    self.on_state(nxt)
+            self.poll_inputs()
+            if self.last_state_us is None and time.monotonic() - last_beat >= 1.0:
+                last_beat = time.monotonic()
+                self._heartbeat()
 
 
-def serve(sc, bus, stop_after_steps: int | None = None) -> int:
-    """Answer every ODOMETRY with a command; returns the number of steps served."""
-    odom_sub = bus.subscribe("ODOMETRY")
-    state, cmd, out, work = new_buffers()
-    refs = np.empty(REF_SIZE)
-    fields = np.empty(ODOMETRY_FIELDS)
-    meas = np.empty(12)
-    controls = np.zeros(16)
-    table = sc.reference_table()
-    g = sc.gains
-    dt = sc.dt
-    last_us = None
-    served = 0
-    while stop_after_steps is None or served < stop_after_steps:
-        msg = odom_sub.recv(timeout=1.0)
-        if msg is None:
-            continue
-        if msg.time_usec == last_us:  # a re-sent state: answer again, do not step twice
-            bus.publish(bus.mav.hil_actuator_controls_encode(msg.time_usec, controls, MAV_MODE_FLAG_SAFETY_ARMED,
-                                                             HIL_LOCKSTEP_FLAG))  # fmt: skip
-            continue
-        fields[:] = (msg.x, msg.y, msg.z, *msg.q, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed,
-                     msg.yawspeed)  # fmt: skip
-        odometry_to_state(fields, meas)
-        t = msg.time_usec * 1e-6
-        evaluate_references(table, t, refs)
-        run_step(meas, refs, g, state, dt, last_us is None, cmd, out, work)
-        normalise_command(cmd, g.thrust_fullscale, g.torque_fullscale, controls)
-        bus.publish(bus.mav.hil_actuator_controls_encode(msg.time_usec, controls, MAV_MODE_FLAG_SAFETY_ARMED,
-                                                         HIL_LOCKSTEP_FLAG))  # fmt: skip
-        bus.publish(bus.mav.heli_ctrl_pos_encode(msg.time_usec, *_triples(out, O_POS_D, 14), out[O_THRUST]))
-        bus.publish(bus.mav.heli_ctrl_att_encode(msg.time_usec, *_triples(out, O_ATT_D, 15)))
-        last_us = msg.time_usec
-        served += 1
-    return served
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="heli-autopilot", description="the autopilot process")
+    ap.add_argument("--scenario", default="paper", help="shipped name or TOML file: vehicle, gains, limits, "
+                    "and the initial boundaries (the trajectory comes over MAVLink unless --scenario-trajectory)")
+    ap.add_argument("--scenario-trajectory", action="store_true", help="also fly the scenario's trajectory")
+    ap.add_argument("--sysid", type=int, default=1)
+    ap.add_argument("--rate", type=float, help="controller rate in Hz (default: every physics step)")
+    ap.add_argument("--state-gap", type=float, default=0.1, help="simulated seconds without state -> failsafe")
+    ap.add_argument("--gcs-timeout", type=float, default=5.0, help="simulated seconds without GCS heartbeat")
+    ap.add_argument("--origin", type=float, nargs=3, default=DEFAULT_ORIGIN, metavar=("LAT", "LON", "ALT"))
+    busmod.add_bus_arguments(ap)
+    return ap
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="heli-autopilot", description=__doc__.split("\n")[0])
-    ap.add_argument("--scenario", default="paper")
-    ap.add_argument("--sysid", type=int, default=1)
-    busmod.add_bus_arguments(ap)
-    a = ap.parse_args(argv)
+    a = build_parser().parse_args(argv)
     try:
         sc = scenario_mod.load(a.scenario)
     except scenario_mod.ScenarioError as exc:
         print(f"heli-autopilot: {exc}", file=sys.stderr)
         return 2
-    assert POS_SIZE == 43
-    with busmod.Bus(a.run_id, sysid=a.sysid, compid=1, name="autopilot", config=busmod.config_from_args(a)) as bus:
+    if a.rate is not None and not a.rate > 0:
+        print("heli-autopilot: --rate must be positive", file=sys.stderr)
+        return 2
+    refs = refs_mod.References.from_table(sc.reference_table(), has_trajectory=a.scenario_trajectory)
+    if not a.scenario_trajectory:  # until a trajectory arrives, the trajectory rows hold the start point
+        refs.table = refs.held_at(*sc.x0[0:3], sc.x0[8])
+    config = busmod.config_from_args(a)
+    with busmod.Bus(a.run_id, sysid=a.sysid, compid=1, name="autopilot", config=config) as bus:
+        pilot = Autopilot(sc, bus, origin=tuple(a.origin), state_gap_s=a.state_gap, gcs_timeout_s=a.gcs_timeout,
+                          rate_hz=a.rate, references=refs)  # fmt: skip
         try:
-            serve(sc, bus)
+            pilot.run()
         except KeyboardInterrupt:
-            return 130
+            pass
+        bus.log(f"stopped after {pilot.steps} steps")
     return 0
 
 

@@ -72,15 +72,15 @@ def summary(m: dict) -> str:
     d1, d2 = m["hodo_rms_error"]["d1"], m["hodo_rms_error"]["d2"]
     lines.append(f"peak thrust {m['max_thrust_N']:.0f} N, peak torque {m['max_torque_Nm']:.0f} N m, "
                  f"duration {m['duration_s']:.3f} s{', VEHICLE LOST' if m['lost'] else ''}")  # fmt: skip
-    lines.append("HODO rms error d1 " + ", ".join(f"{v:.4f}" for v in d1) + " m/s^2; d2 "
-                 + ", ".join(f"{v:.4f}" for v in d2) + " rad/s^2")  # fmt: skip
+    lines.append("HODO rms error d1 " + ",".join(metrics._fmt(v, 8, 4) for v in d1) + " m/s^2; d2 "
+                 + ",".join(metrics._fmt(v, 8, 4) for v in d2) + " rad/s^2")  # fmt: skip
     return "\n".join(lines)
 
 
 def _progress_bar(total: float, label: str):
     from tqdm import tqdm
 
-    bar = tqdm(total=round(total, 3), unit="sim s", desc=label, leave=False, file=sys.stderr,
+    bar = tqdm(total=round(total, 3), unit="sim s", desc=label, leave=False, file=sys.stderr, disable=None,
                bar_format="{desc} {bar} {n:.0f}/{total:.0f} sim s [{elapsed}, x{rate_fmt}]")  # fmt: skip
 
     def update(t):
@@ -111,8 +111,11 @@ def cmd_run(a) -> int:
     seed = sc.seed if a.seed is None else a.seed
     if duration <= 0:
         raise ScenarioError(f"--duration must be positive, got {duration}")
-    if not a.in_process:
-        print("heli-sitl: the multi-process run is not available yet; running in-process", file=sys.stderr)
+    if a.speed is not None and not a.speed > 0:
+        raise ScenarioError(f"--speed must be positive, got {a.speed}")
+    if a.ablations and not a.in_process:
+        print("heli-sitl: --ablations flies in-process", file=sys.stderr)
+        a.in_process = True
     if a.ablations:
         results = {}
         for name, overrides in ABLATIONS.items():
@@ -122,9 +125,22 @@ def cmd_run(a) -> int:
         if a.metrics_json:
             Path(a.metrics_json).write_text(json.dumps(results, indent=2))
         return 0
-    m = run_in_process(sc, duration, seed, sc.name)
-    print(f"scenario {sc.name}, {duration:g} s, seed {seed}, in-process")
+    if a.in_process:
+        m = run_in_process(sc, duration, seed, sc.name)
+        print(f"scenario {sc.name}, {duration:g} s, seed {seed}, in-process")
+    else:
+        from .launcher import ChildFailed, run
+
+        try:
+            m, log, _ = run(sc, a.scenario, duration=duration, seed=seed, speed=a.speed, log_path=a.log, udp=a.udp)
+        except ChildFailed as exc:
+            print(f"heli-sitl: run failed: {exc}", file=sys.stderr)
+            return 1
+        mode = "lockstep" if a.speed is None else f"real time x{a.speed:g}"
+        print(f"scenario {sc.name}, {duration:g} s, seed {seed}, separate processes, {mode}")
     print(summary(m))
+    if not a.in_process:
+        print(f"log: {log}")
     if a.metrics_json:
         Path(a.metrics_json).write_text(json.dumps(m, indent=2))
         print(f"metrics: {a.metrics_json}")
@@ -139,6 +155,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     run.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
     run.add_argument("--in-process", action="store_true", help="plant and controller in this one process")
+    pace = run.add_mutually_exclusive_group()
+    pace.add_argument("--lockstep", action="store_true", help="simulator waits for every command (default)")
+    pace.add_argument("--speed", type=float, help="real time times this factor instead of lockstep")
+    run.add_argument("--log", metavar="PATH", help="MCAP log file (default logs/<scenario>-<id>.mcap)")
+    run.add_argument("--udp", metavar="URL", help="open a MAVLink UDP bridge, e.g. udpin:127.0.0.1:14550")
     run.add_argument("--metrics-json", metavar="PATH", help="write the metrics JSON here")
     run.add_argument("--ablations", action="store_true", help="also fly without FLS, HODO, SPA; print Table 3")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")

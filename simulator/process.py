@@ -1,16 +1,29 @@
 """``heli-sim``: the simulator process, a thin shell around ``simulator.dynamics``.
 
-Lockstep (ARCHITECTURE.md): publish the state of step k as ODOMETRY stamped
-``time_usec = k*dt`` (plus HELI_SIM_TRUTH for the observer metrics), wait for the
-HIL_ACTUATOR_CONTROLS that echoes that stamp, apply it, step. A timeout re-sends the state
-(counted); ``--max-silent`` timeouts in a row stop the simulator with a clear message.
-Noise rows come from ``default_rng(seed)`` in blocks, the same stream as the in-process run.
+Lockstep (ARCHITECTURE.md, the default): publish the state of step k as ODOMETRY stamped
+``time_usec = k*dt``, wait for the HIL_ACTUATOR_CONTROLS that echoes that stamp, apply it,
+step. A wall-clock timeout re-sends the state (counted); ``--max-silent`` timeouts in a row
+stop the simulator with a clear message and exit status 3.
+
+Real time (``--speed X``): steps are paced to the wall clock times X; the newest command
+that has arrived is held (zero-order hold) and a command that arrives for a step already
+taken is counted as late.
+
+Every step also carries HELI_SIM_TRUTH (d1, d2 and the model-uncertainty terms, for the
+observer metrics); HEARTBEAT and SYSTEM_TIME go out once per simulated second and 50 times
+per simulated second. SYSTEM_TIME's ``time_unix_usec`` is the simulated time in us: the only
+clock of the run. ``--drop-state T0:T1`` (fault injection) withholds ODOMETRY between those
+simulated times and sends SYSTEM_TIME every step instead, so the autopilot's state-loss
+failsafe can be exercised in either mode.
+
+Noise rows come from ``default_rng(seed)`` in blocks: the same stream as the in-process run.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 import numpy as np
 
@@ -20,9 +33,12 @@ from helisitl.wire_state import ODOMETRY_FIELDS, denormalise_command, round_floa
 
 from .dynamics import STATE_SIZE, step_into, truth_into
 
-SIM_COMPID = 220  # a component id of its own; the autopilot is component 1
+SIM_COMPID = 220  # a component of its own; the autopilot is component 1
 NOISE_BLOCK = 4096
 MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD = 1, 12
+MAV_TYPE_GENERIC, MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE = 0, 8, 4
+SYSTEM_TIME_PERIOD_US = 20_000
+HEARTBEAT_PERIOD_US = 1_000_000
 
 
 class NoiseStream:
@@ -40,67 +56,138 @@ class NoiseStream:
         return self.block[self.i - 1]
 
 
-def odometry(mav, time_usec: int, f: np.ndarray):
-    nan_cov = [float("nan")] + [0.0] * 20
-    return mav.odometry_encode(time_usec, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD, f[0], f[1], f[2],
-                               [f[3], f[4], f[5], f[6]], f[7], f[8], f[9], f[10], f[11], f[12],
-                               nan_cov, nan_cov, 0, 0, 100)  # fmt: skip
-
-
 class SilentAutopilot(RuntimeError):
     pass
 
 
-def run(sc, duration: float, seed: int, bus, resend_s: float = 0.5, max_silent: int = 10) -> dict:
-    """The lockstep loop; returns counters. Raises SilentAutopilot after max_silent timeouts."""
-    controls_sub = bus.subscribe("HIL_ACTUATOR_CONTROLS")
-    x = sc.x0.copy()
-    x_next = np.empty(STATE_SIZE)
-    fields = np.empty(ODOMETRY_FIELDS)
-    truth = np.empty(12)
-    cmd = np.empty(4)
-    noise = NoiseStream(seed)
-    g = sc.gains
-    n = int(round(duration / sc.dt))
-    resends = stale = 0
-    for k in range(n):
-        t_us = k * sc.dt_us
-        t = t_us * 1e-6
-        state_to_odometry(x, fields)
-        round_float32(fields)
-        bus.publish(odometry(bus.mav, t_us, fields))
+class Simulator:
+    def __init__(self, sc, seed: int, bus, *, speed: float | None = None, resend_s: float = 0.5,
+                 max_silent: int = 10, drop_state: tuple[float, float] | None = None):
+        self.sc, self.bus, self.speed = sc, bus, speed
+        self.resend_s, self.max_silent = resend_s, max_silent
+        self.drop_us = None if drop_state is None else (int(drop_state[0] * 1e6), int(drop_state[1] * 1e6))
+        self.controls = bus.subscribe("HIL_ACTUATOR_CONTROLS")
+        self.x = sc.x0.copy()
+        self.x_next = np.empty(STATE_SIZE)
+        self.fields = np.empty(ODOMETRY_FIELDS)
+        self.truth = np.empty(12)
+        self.cmd = np.zeros(4)
+        self.noise = NoiseStream(seed)
+        self.counters = {"steps": 0, "resends": 0, "stale": 0, "late": 0, "held": 0}
+        nan_cov = [float("nan")] + [0.0] * 20
+        self._cov = nan_cov
+
+    def _publish_state(self, t_us: int) -> None:
+        mav = self.bus.mav
+        dropped = self.drop_us is not None and self.drop_us[0] <= t_us < self.drop_us[1]
+        if dropped:
+            self.bus.publish(mav.system_time_encode(t_us, t_us // 1000))
+            return
+        f = self.fields
+        self.bus.publish(mav.odometry_encode(
+            t_us, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD, f[0], f[1], f[2], [f[3], f[4], f[5], f[6]],
+            f[7], f[8], f[9], f[10], f[11], f[12], self._cov, self._cov, 0, 0, 100))  # fmt: skip
+
+    def _housekeeping(self, t_us: int) -> None:
+        if t_us % SYSTEM_TIME_PERIOD_US == 0:
+            self.bus.publish(self.bus.mav.system_time_encode(t_us, t_us // 1000))
+        if t_us % HEARTBEAT_PERIOD_US == 0:
+            self.bus.publish(self.bus.mav.heartbeat_encode(MAV_TYPE_GENERIC, MAV_AUTOPILOT_INVALID, 0, 0,
+                                                           MAV_STATE_ACTIVE))  # fmt: skip
+
+    def _apply(self, msg) -> None:
+        g = self.sc.gains
+        denormalise_command(np.asarray(msg.controls[:4], float), g.thrust_fullscale, g.torque_fullscale, self.cmd)
+
+    def _await_command(self, t_us: int) -> None:
         silent = 0
         while True:
-            msg = controls_sub.recv(timeout=resend_s)
+            msg = self.controls.recv(timeout=self.resend_s)
             if msg is None:
                 silent += 1
-                if silent >= max_silent:
-                    raise SilentAutopilot(f"no actuator command for t = {t:.3f} s after {silent} re-sends "
-                                          f"of {resend_s} s: is heli-autopilot running on run id {bus.run_id!r}?")
-                resends += 1
-                bus.publish(odometry(bus.mav, t_us, fields))
+                if silent >= self.max_silent:
+                    raise SilentAutopilot(
+                        f"no actuator command for t = {t_us / 1e6:.3f} s after {silent} waits of {self.resend_s} s "
+                        f"(is heli-autopilot running on run id {self.bus.run_id!r}?)")
+                self.counters["resends"] += 1
+                self._publish_state(t_us)
                 continue
             if msg.time_usec == t_us:
-                break
-            stale += 1  # an answer to an earlier (re-sent) state
-        denormalise_command(np.asarray(msg.controls[:4], float), g.thrust_fullscale, g.torque_fullscale, cmd)
-        truth_into(x, cmd, t, sc.plant, truth)
-        bus.publish(bus.mav.heli_sim_truth_encode(t_us, truth[0:3], truth[3:6], truth[6:9], truth[9:12]))
-        step_into(x, cmd, t, sc.dt, noise.next(), sc.plant, x_next)
-        x[:] = x_next
-    return {"steps": n, "resends": resends, "stale": stale}
+                self._apply(msg)
+                return
+            self.counters["stale"] += 1  # an answer to an earlier, re-sent state
+
+    def _take_newest_command(self, t_us: int) -> None:
+        newest = None
+        for msg in self.controls.drain():
+            if msg.time_usec < t_us - self.sc.dt_us:
+                self.counters["late"] += 1
+            newest = msg
+        if newest is None:
+            self.counters["held"] += 1
+        else:
+            self._apply(newest)
+
+    def run(self, duration: float, progress=None) -> dict:
+        sc = self.sc
+        n = int(round(duration / sc.dt))
+        wall0 = time.monotonic()
+        for k in range(n):
+            t_us = k * sc.dt_us
+            t = t_us * 1e-6
+            state_to_odometry(self.x, self.fields)
+            round_float32(self.fields)
+            self._housekeeping(t_us)
+            self._publish_state(t_us)
+            if self.speed is None:
+                self._await_command(t_us)
+            else:
+                delay = wall0 + t / self.speed - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                self._take_newest_command(t_us)
+            truth_into(self.x, self.cmd, t, sc.plant, self.truth)
+            tr = self.truth
+            self.bus.publish(self.bus.mav.heli_sim_truth_encode(t_us, tr[0:3], tr[3:6], tr[6:9], tr[9:12]))
+            step_into(self.x, self.cmd, t, sc.dt, self.noise.next(), sc.plant, self.x_next)
+            self.x[:] = self.x_next
+            self.counters["steps"] = k + 1
+            if progress is not None and k % 1000 == 0:
+                progress(t)
+        return self.counters
+
+
+def parse_window(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected T0:T1 in simulated seconds, got {text!r}") from None
+    if not 0 <= lo < hi:
+        raise argparse.ArgumentTypeError(f"need 0 <= T0 < T1, got {text!r}")
+    return lo, hi
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="heli-sim", description="the helicopter simulator process")
+    ap.add_argument("--scenario", default="paper", help="shipped name or TOML file (plant, initial state)")
+    ap.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    ap.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
+    ap.add_argument("--sysid", type=int, default=1)
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", action="store_true", help="advance only on the matching command (default)")
+    mode.add_argument("--speed", type=float, help="real time times this factor, holding the last command")
+    ap.add_argument("--resend", type=float, default=0.5, help="wall seconds before the state is re-sent")
+    ap.add_argument("--max-silent", type=int, default=10, help="re-sends in a row before giving up")
+    ap.add_argument("--drop-state", type=parse_window, metavar="T0:T1", help="fault injection: withhold ODOMETRY")
+    busmod.add_bus_arguments(ap)
+    return ap
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="heli-sim", description=__doc__.split("\n")[0])
-    ap.add_argument("--scenario", default="paper")
-    ap.add_argument("--duration", type=float)
-    ap.add_argument("--seed", type=int)
-    ap.add_argument("--sysid", type=int, default=1)
-    ap.add_argument("--resend", type=float, default=0.5, help="wall seconds before the state is re-sent")
-    ap.add_argument("--max-silent", type=int, default=10, help="re-sends in a row before giving up")
-    busmod.add_bus_arguments(ap)
-    a = ap.parse_args(argv)
+    a = build_parser().parse_args(argv)
+    if a.speed is not None and not a.speed > 0:
+        print("heli-sim: --speed must be positive", file=sys.stderr)
+        return 2
     try:
         sc = scenario_mod.load(a.scenario)
     except scenario_mod.ScenarioError as exc:
@@ -108,15 +195,21 @@ def main(argv=None) -> int:
         return 2
     duration = sc.duration if a.duration is None else a.duration
     seed = sc.seed if a.seed is None else a.seed
-    with busmod.Bus(a.run_id, sysid=a.sysid, compid=SIM_COMPID, name="sim", config=busmod.config_from_args(a)) as bus:
+    config = busmod.config_from_args(a)
+    with busmod.Bus(a.run_id, sysid=a.sysid, compid=SIM_COMPID, name="sim", config=config) as bus:
+        sim = Simulator(sc, seed, bus, speed=a.speed, resend_s=a.resend, max_silent=a.max_silent,
+                        drop_state=a.drop_state)  # fmt: skip
         try:
-            counters = run(sc, duration, seed, bus, a.resend, a.max_silent)
+            counters = sim.run(duration)
         except SilentAutopilot as exc:
             print(f"heli-sim: stopped: {exc}", file=sys.stderr)
+            bus.log(f"stopped: {exc}", 40)
             return 3
         except KeyboardInterrupt:
             return 130
-    print(f"heli-sim: {counters['steps']} steps, {counters['resends']} re-sends, {counters['stale']} stale answers")
+        summary = ", ".join(f"{v} {k}" for k, v in counters.items())
+        bus.log(f"finished: {summary}")
+    print(f"heli-sim: {summary}")
     return 0
 
 

@@ -1,0 +1,47 @@
+"""The parameter protocol's view of the gains: MAVLink names (16 chars) <-> Gains fields.
+
+Every scalar gain is readable; ``SETTABLE`` ones can be changed in flight with PARAM_SET.
+A change rebuilds the Gains tuple with the same field types, so the compiled step is reused.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .gains import FIELDS
+
+MAV_PARAM_TYPE_REAL32 = 9
+NAMES = {name.upper()[:16]: name for name, default in FIELDS.items()}
+SETTABLE = {"H11", "H12", "H21", "H22", "H31", "H32", "H41", "H42", "K_RHO1", "K_RHO2", "K_RHO3", "K_RHO4",
+            "SPA_H_POS", "SPA_H_ATT", "USE_FLS", "USE_HODO", "USE_SPA", "USE_SPA_ATTITUDE", "THRUST_MAX",
+            "TORQUE_MAX"}  # fmt: skip
+ORDER = sorted(NAMES)
+
+
+def value(gains, pname: str) -> float:
+    return float(getattr(gains, NAMES[pname]))
+
+
+def set_value(gains, pname: str, v: float):
+    """New gains with one parameter changed; raises ValueError when it may not or cannot be."""
+    if pname not in NAMES:
+        raise ValueError(f"unknown parameter {pname}")
+    if pname not in SETTABLE:
+        raise ValueError(f"{pname} is read-only")
+    if not math.isfinite(v):
+        raise ValueError(f"{pname} must be finite")
+    field = NAMES[pname]
+    default = FIELDS[field]
+    if isinstance(default, bool):
+        new = bool(round(v))
+    else:
+        if v <= 0:
+            raise ValueError(f"{pname} must be positive")
+        if field.startswith("spa_h") and not v < 0.5:
+            raise ValueError(f"{pname} must be below 0.5")
+        new = float(v)
+    if field in ("thrust_max", "torque_max"):
+        full = gains.thrust_fullscale if field == "thrust_max" else gains.torque_fullscale
+        if new > full:
+            raise ValueError(f"{pname} cannot exceed its full-scale value {full}")
+    return gains._replace(**{field: new})

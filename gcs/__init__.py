@@ -1,0 +1,1 @@
+"""The ground-station side: talk to an autopilot over the bus (``link``)."""

@@ -1,0 +1,101 @@
+"""A small ground-station link over the bus: upload references, arm, switch modes.
+
+Each call waits for the autopilot's answer (HELI_*_ACK, COMMAND_ACK) and raises
+:class:`Refused` with the result code, or :class:`TimedOut`. Used by the launcher to load a
+scenario into the autopilot the same way a mission script does.
+"""
+
+from __future__ import annotations
+
+import time
+
+from autopilot.process import CMD_ARM_DISARM, CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_NAMES
+from autopilot.references import AXIS_NAMES, RESULT_NAMES, fields_from_row
+from helisitl.signals import Signal
+
+MODES = {name: number for number, name in MODE_NAMES.items()}
+MAV_RESULT_NAMES = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported", 4: "failed",
+                    5: "in progress", 6: "cancelled"}  # fmt: skip
+
+
+class Refused(RuntimeError):
+    def __init__(self, what: str, code: int, reason: str):
+        super().__init__(f"{what} refused: {reason} (result {code})")
+        self.code = code
+
+
+class TimedOut(RuntimeError):
+    pass
+
+
+class GcsLink:
+    def __init__(self, bus, target_system: int = 1, target_component: int = 1, timeout: float = 10.0):
+        self.bus, self.target = bus, (target_system, target_component)
+        self.timeout = timeout
+        self.seq = 0
+        self._acks = {name: bus.subscribe(name) for name in
+                      ("HELI_TRAJECTORY_ACK", "HELI_BOUNDARY_ACK", "COMMAND_ACK", "HEARTBEAT")}  # fmt: skip
+
+    def wait_heartbeat(self, timeout: float = 60.0):
+        deadline = time.monotonic() + timeout
+        sub = self._acks["HEARTBEAT"]
+        while time.monotonic() < deadline:
+            msg = sub.recv(timeout=0.5)
+            if msg is not None and msg.get_srcSystem() == self.target[0] and msg.get_srcComponent() == self.target[1]:
+                return msg
+        raise TimedOut(f"no HEARTBEAT from system {self.target[0]} component {self.target[1]} in {timeout} s")
+
+    def _wait(self, name: str, match, what: str):
+        deadline = time.monotonic() + self.timeout
+        sub = self._acks[name]
+        while time.monotonic() < deadline:
+            msg = sub.recv(timeout=0.2)
+            if msg is not None and match(msg):
+                return msg
+        raise TimedOut(f"{what}: no {name} within {self.timeout} s")
+
+    def set_trajectory(self, axis: int, signal: Signal, activation_usec: int = 0) -> None:
+        self.seq = (self.seq + 1) & 0xFFFF
+        c, n, a, w, p = fields_from_row(signal.row())
+        self.bus.publish(self.bus.mav.heli_trajectory_encode(*self.target, self.seq, axis, activation_usec,
+                                                             c, n, a, w, p))  # fmt: skip
+        seq = self.seq
+        ack = self._wait("HELI_TRAJECTORY_ACK", lambda m: m.seq == seq and m.axis == axis,
+                         f"trajectory {AXIS_NAMES[axis]}")  # fmt: skip
+        if ack.result != 0:
+            raise Refused(f"trajectory {AXIS_NAMES[axis]}", ack.result, RESULT_NAMES[ack.result])
+
+    def set_boundary(self, axis: int, lower: Signal, upper: Signal, activation_usec: int = 0) -> None:
+        self.seq = (self.seq + 1) & 0xFFFF
+        lo, up = fields_from_row(lower.row()), fields_from_row(upper.row())
+        self.bus.publish(self.bus.mav.heli_boundary_encode(*self.target, self.seq, axis, activation_usec,
+                                                           *lo, *up))  # fmt: skip
+        seq = self.seq
+        ack = self._wait("HELI_BOUNDARY_ACK", lambda m: m.seq == seq and m.axis == axis,
+                         f"boundary {AXIS_NAMES[axis]}")  # fmt: skip
+        if ack.result != 0:
+            raise Refused(f"boundary {AXIS_NAMES[axis]}", ack.result, RESULT_NAMES[ack.result])
+
+    def command(self, command: int, *params: float) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.bus.publish(self.bus.mav.command_long_encode(*self.target, command, 0, *p))
+        ack = self._wait("COMMAND_ACK", lambda m: m.command == command, f"command {command}")
+        if ack.result != 0:
+            raise Refused(f"command {command}", ack.result, MAV_RESULT_NAMES.get(ack.result, "?"))
+
+    def arm(self, arm: bool = True) -> None:
+        self.command(CMD_ARM_DISARM, 1.0 if arm else 0.0)
+
+    def set_mode(self, name: str) -> None:
+        if name not in MODES:
+            raise ValueError(f"unknown mode {name!r} (modes: {', '.join(MODES)})")
+        self.command(CMD_DO_SET_MODE, float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(MODES[name]))
+
+    def load_scenario(self, sc) -> None:
+        """Boundaries first (the SPA needs them), then the trajectory, each acknowledged."""
+        from helisitl.scenario import AXES
+
+        for axis, name in enumerate(AXES):
+            self.set_boundary(axis, sc.lower[name], sc.upper[name])
+        for axis, name in ((0, "X"), (1, "Y"), (2, "Z"), (5, "psi")):
+            self.set_trajectory(axis, sc.trajectory[name])

@@ -1,0 +1,153 @@
+"""``heli-sitl run`` as separate processes: recorder, autopilot and simulator on the embedded bus.
+
+    launcher (bus hub, ground-station link) ── heli-log record ── heli-autopilot ── heli-sim
+
+The launcher listens on one free loopback port and the children connect to it (zenoh
+gossip then links them directly; no router). It waits for the recorder's liveliness and
+the autopilot's HEARTBEAT, loads the scenario into the autopilot over MAVLink (boundaries
+and trajectory as HELI_BOUNDARY / HELI_TRAJECTORY, each acknowledged: the path a mission
+script takes), arms, switches to trajectory, then starts the simulator and shows a progress
+bar in simulated time with the live speed factor. When the simulator finishes, autopilot
+and recorder are stopped with SIGINT (the log is finished properly) and the metrics are
+computed from the log. A child that dies is reported with its exit status and the run fails;
+Ctrl-C stops every child and still leaves a valid log.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+from . import bus as busmod
+from . import metrics
+from .recorder import collect_run_metadata
+
+LAUNCHER_SYSID, LAUNCHER_COMPID = 255, 190
+
+
+class ChildFailed(RuntimeError):
+    pass
+
+
+class Child:
+    def __init__(self, name: str, args: list[str]):
+        self.name = name
+        self.proc = subprocess.Popen([sys.executable, "-m", *args], stdin=subprocess.DEVNULL)
+
+    def check(self) -> None:
+        code = self.proc.poll()
+        if code is not None:
+            raise ChildFailed(f"{self.name} exited with status {code}")
+
+    def stop(self, timeout: float = 15.0) -> int | None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+
+def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | None, log_path: str | None,
+        udp: str | None, quiet: bool = False) -> tuple[dict, Path, dict]:
+    """Fly ``sc`` as separate processes; returns (metrics, log path, simulator exit info)."""
+    from gcs.link import GcsLink
+
+    from .logseries import series_from_log
+
+    run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
+    log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    port = busmod.free_tcp_port()
+    member = ["--run-id", run_id, *busmod.BusConfig.member(port).to_args()]
+    meta = collect_run_metadata(scenario=scenario_arg, seed=seed, duration=duration,
+                                mode="lockstep" if speed is None else f"speed {speed}",
+                                thrust_fullscale=sc.gains.thrust_fullscale,
+                                torque_fullscale=sc.gains.torque_fullscale, dt=sc.dt)  # fmt: skip
+    children: list[Child] = []
+    bridge = None
+    with busmod.Bus(run_id, LAUNCHER_SYSID, LAUNCHER_COMPID, "launcher", busmod.BusConfig.hub(port)) as bus:
+        try:
+            recorder = Child("recorder", ["helisitl.logcli", "record", *member, "--out", str(log),
+                                          "--meta-json", json.dumps(meta), "--stop-when-gone", "launcher"])
+            children.append(recorder)
+            if bus.wait_for_peer("recorder", timeout=60.0) is None:
+                recorder.check()
+                raise ChildFailed("the recorder did not join the bus within 60 s")
+            autopilot = Child("autopilot", ["autopilot.process", "--scenario", scenario_arg, *member])
+            children.append(autopilot)
+            link = GcsLink(bus)
+            _wait(lambda: _heartbeat(link), children, "the autopilot's HEARTBEAT", 120.0)
+            link.load_scenario(sc)
+            link.arm()
+            link.set_mode("trajectory")
+            if udp:
+                from .bridge import start_bridge
+
+                bridge = start_bridge(bus, udp)
+            clock = bus.subscribe("SYSTEM_TIME", capacity=4, lossy=True)
+            sim_args = ["simulator.process", "--scenario", scenario_arg, "--duration", repr(duration),
+                        "--seed", str(seed), *member]  # fmt: skip
+            if speed is not None:
+                sim_args += ["--speed", repr(speed)]
+            sim = Child("simulator", sim_args)
+            children.append(sim)
+            _progress(sim, clock, children, duration, quiet)
+            if sim.proc.returncode != 0:
+                raise ChildFailed(f"simulator exited with status {sim.proc.returncode}")
+        finally:
+            if bridge is not None:
+                bridge.close()
+            for child in reversed(children):
+                child.stop()
+    series = series_from_log(log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.dt)
+    return metrics.compute(series), log, {}
+
+
+def _heartbeat(link) -> bool:
+    try:
+        link.wait_heartbeat(timeout=0.5)
+        return True
+    except Exception:  # noqa: BLE001 - TimedOut: keep waiting
+        return False
+
+
+def _wait(predicate, children, what: str, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for child in children:
+            child.check()
+        if predicate():
+            return
+    raise ChildFailed(f"no {what} within {timeout} s")
+
+
+def _progress(sim: Child, clock, children, duration: float, quiet: bool) -> None:
+    from tqdm import tqdm
+
+    # disable=None: no bar when stderr is not a terminal (CI logs stay readable)
+    bar = None if quiet else tqdm(total=round(duration), unit="sim s", file=sys.stderr, leave=False, disable=None,
+                                  mininterval=0.5, bar_format="{desc} {bar} {n:.0f}/{total:.0f} sim s "
+                                  "[{elapsed}] {postfix}")  # fmt: skip
+    wall0, shown = time.monotonic(), 0.0
+    try:
+        while sim.proc.poll() is None:
+            for child in children:
+                if child is not sim:
+                    child.check()
+            msg = clock.recv(timeout=0.25)
+            if msg is not None and bar is not None:
+                t_sim = msg.time_unix_usec * 1e-6
+                bar.set_postfix_str(f"x{t_sim / max(time.monotonic() - wall0, 1e-9):.2f} real time", refresh=False)
+                bar.update(t_sim - shown)
+                shown = t_sim
+    finally:
+        if bar is not None:
+            bar.close()
