@@ -520,9 +520,10 @@ class Bus:
         relative = f"*/*/mav/{pattern}" if "/" not in pattern else pattern
         return f"{PREFIX}/{self.run_id}/{relative}"
 
-    def _inbox(self, key: str, capacity: int, lossy: bool) -> _Inbox:
+    def _inbox(self, key: str, capacity: int, lossy: bool, remote_only: bool = False) -> _Inbox:
         handler = zenoh.handlers.RingChannel(capacity) if lossy else zenoh.handlers.FifoChannel(capacity)
-        inbox = _Inbox(self.session.declare_subscriber(key, handler))
+        origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+        inbox = _Inbox(self.session.declare_subscriber(key, handler, allowed_origin=origin))
         self._remember(inbox)
         return inbox
 
@@ -532,19 +533,24 @@ class Bus:
         self._subscriptions.append(inbox)
 
     def subscribe(self, pattern: str = "*", *, capacity: int = DEFAULT_CAPACITY,
-                  lossy: bool = False) -> Subscription:
+                  lossy: bool = False, remote_only: bool = False) -> Subscription:
         """Decoded messages. ``pattern``: a message name (``"ODOMETRY"``, ``"*"``) or a key
-        expression relative to the run (``"1/*/mav/*"``: everything from system 1)."""
-        sub = Subscription(self._inbox(self._key_for(pattern), capacity, lossy), LinkCounters())
+        expression relative to the run (``"1/*/mav/*"``: everything from system 1).
+
+        A subscription also gets this process's own matching publications, unless
+        ``remote_only``."""
+        inbox = self._inbox(self._key_for(pattern), capacity, lossy, remote_only)
+        sub = Subscription(inbox, LinkCounters())
         self._decoded.append(sub)
         return sub
 
     def subscribe_frames(self, pattern: str = "*", *, capacity: int = DEFAULT_CAPACITY,
-                         lossy: bool = False, absolute: bool = False) -> FrameSubscription:
+                         lossy: bool = False, absolute: bool = False,
+                         remote_only: bool = False) -> FrameSubscription:
         """Raw frames with their keys and attachments (for relays and the recorder).
         ``absolute=True`` takes ``pattern`` as a full key expression."""
         key = pattern if absolute else self._key_for(pattern)
-        return FrameSubscription(self._inbox(key, capacity, lossy))
+        return FrameSubscription(self._inbox(key, capacity, lossy, remote_only))
 
     # -- liveliness -----------------------------------------------------------------
 

@@ -22,17 +22,18 @@ Durability: the writer is flushed at least once per wall second, so a SIGKILL lo
 most about a second; :func:`recover` rewrites such a file with a valid index and footer.
 SIGINT/SIGTERM finish the file properly.
 
-Why the ``mcap`` package and not foxglove-sdk (measured here, 2 cores, 20k messages of
-the lockstep mix, raw + JSON record each): writing costs 12.7 us/message with mcap
-(7.8 us without per-message index records, which this recorder omits), 2.5 us with
-foxglove-sdk. But the recorder's cost is dominated by receiving and turning frames into
-JSON (~12-14 us with the precomputed layouts of :mod:`helisitl.dialect.jsonform`), and
-the whole recorder keeps up with 15k messages/s with mcap (see bench/bench_bus.py).
-mcap is already a dependency, is pure Python, writes true schemaless channels
-(schema id 0), lets us set ``publish_time``, and needs no global context or compression
-threads competing with the simulator for the two cores; foxglove-sdk would add a 19 MB
-dependency to save ~10% of a core. Dropping message indexes (optional in MCAP; readers
-fall back to reading whole chunks) cuts the file from ~53 to ~21 bytes per message.
+Why the ``mcap`` package and not foxglove-sdk (measured here on 2 cores; see
+bench/bench_bus.py). Writing the two records of one frame (raw + JSON) costs ~12.7 us
+with mcap and ~2.5 us with foxglove-sdk. But the whole recorder, receiving from zenoh,
+checking, converting to JSON (the precomputed layouts of :mod:`helisitl.dialect.jsonform`)
+and writing, costs ~55 us of CPU per frame at 15k frames/s, and keeps up with 5 frames
+per step at 3000 steps/s using ~50-70% of one core with mcap; foxglove-sdk would bring
+that down by ~15% of a core. For that we would add a 19 MB dependency with a global
+context and its own compression threads (competing with the simulator for the two
+cores), lose true schemaless channels (it writes an empty schema record instead of
+schema id 0) and the choice of ``publish_time``. mcap is already a dependency and pure
+Python: it wins. Message indexes are kept (~5 us and ~32 bytes per message) because
+C++ readers such as PlotJuggler's need them to read in time order.
 """
 
 import dataclasses
@@ -65,7 +66,9 @@ FLUSH_INTERVAL_S = 1.0
 CHUNK_SIZE = 1 << 20
 LINGER_S, LINGER_MAX_S = 0.2, 2.0
 INBOX_CAPACITY = 1 << 16  # ~4 s of the lockstep mix at 3000 steps/s: room while a chunk compresses
-WRITER_INDEXES = IndexType.ALL & ~IndexType.MESSAGE
+# Message indexes cost ~5 us and ~32 bytes per message, but C++ readers (PlotJuggler,
+# mcap::IndexedMessageReader) need them to read in time order: keep them.
+WRITER_INDEXES = IndexType.ALL
 
 log = logging.getLogger(__name__)
 
@@ -124,6 +127,10 @@ class RecorderStats:
     other: int = 0  # samples on keys that are neither frames nor logs
     counters: LinkCounters = dataclasses.field(default_factory=LinkCounters)
     last_time_usec: int = 0
+
+
+def _small_int(value) -> int:
+    return value if isinstance(value, int) and 0 <= value < 1 << 31 else 0
 
 
 class McapSink:
@@ -220,11 +227,11 @@ class McapSink:
         log_ns = stamp * 1000 if isinstance(stamp, int) and stamp >= 0 else self._last_ns
         entry = {
             "timestamp": {"sec": log_ns // 1_000_000_000, "nsec": log_ns % 1_000_000_000},
-            "level": int(record.get("level", 2)) if str(record.get("level", 2)).isdigit() else 0,
+            "level": _small_int(record.get("level", 2)),
             "message": str(record.get("message", "")),
             "name": str(record.get("name", "")),
             "file": str(record.get("file", "")),
-            "line": int(record.get("line", 0)) if str(record.get("line", 0)).isdigit() else 0,
+            "line": _small_int(record.get("line", 0)),
         }
         self.writer.add_message(channel, log_ns, json.dumps(entry).encode(), wall_ns)
         self.stats.logs += 1
@@ -299,7 +306,7 @@ class Recorder:
                 if self._drain() == 0:
                     if self._watched_peer_gone():
                         break
-                    time.sleep(0.001)  # idle: let samples batch up rather than wake per sample
+                    time.sleep(0.005)  # idle: let samples batch up rather than wake per sample
                 self._sink.maybe_flush()
             self._linger()
         finally:

@@ -217,6 +217,17 @@ def test_subscriptions_pick_by_message_name_and_by_source(pair):
     assert all_from_a.recv(timeout=0.2) is None, "the relayed frame is not under 1/1"
 
 
+def test_own_publications_are_received_unless_remote_only(pair):
+    a, b = pair
+    everything, remote = a.subscribe("HEARTBEAT"), a.subscribe("HEARTBEAT", remote_only=True)
+    wait_until_matched(b, "HEARTBEAT")
+    a.publish(heartbeat(1))
+    b.publish(heartbeat(2))
+    assert sorted(everything.recv(timeout=10).custom_mode for _ in range(2)) == [1, 2]
+    assert remote.recv(timeout=10).custom_mode == 2
+    assert remote.recv(timeout=0.2) is None
+
+
 def test_raw_frame_subscription_gives_key_source_and_bytes(pair):
     a, b = pair
     frames = b.subscribe_frames("HEARTBEAT")
