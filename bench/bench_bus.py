@@ -11,7 +11,8 @@ Prints:
    payload with blocking FIFO receives (the floor);
 3. the recorder process's CPU share and bytes per simulated second when fed the lockstep
    mix (ODOMETRY, HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS, HELI_CTRL_ATT) every 1 ms step
-   at 1 kHz, and whether it keeps up with 5 frames per step at 3000 steps/s.
+   at 1 kHz, and whether it keeps up with 5 frames per step at 3000 steps/s;
+4. the MCAP writer alone, mcap vs foxglove-sdk (if installed), the recorder's choice.
 
 Child processes are this file run with a role argument.
 """
@@ -245,6 +246,62 @@ def bench_recorder(steps: int, rate: float, extra: bool, tmp: Path) -> dict:
     }
 
 
+# -- 4. MCAP writers alone ------------------------------------------------------------
+
+
+def bench_writers(n_steps: int, tmp: Path) -> list[str]:
+    """CPU per frame to write its raw and JSON records, mcap vs foxglove-sdk (if installed)."""
+    from helisitl.dialect.frames import FrameEncoder
+    from helisitl.dialect.jsonform import layouts
+    from helisitl.recorder import _new_writer
+
+    enc, table = FrameEncoder(1, 1), layouts()
+    frames = [(m.get_type(), enc.pack(m)) for k in range(n_steps) for m in step_mix(k)]
+    by_name = {layout.name: layout for layout in table.values()}
+    texts = [by_name[name].to_json(by_name[name].unpack(f[10 : 10 + f[1]])).encode() for name, f in frames]
+    lines = []
+    with open(tmp / "mcap.mcap", "wb") as out:
+        writer = _new_writer(out)
+        channels = {name: (writer.register_channel(f"/raw/{name}", "mavlink2", 0),
+                           writer.register_channel(f"/mav/{name}", "json",
+                                                   writer.register_schema(name, "jsonschema", b"{}")))
+                    for name in {n for n, _ in frames}}
+        t0 = time.process_time()
+        for i, ((name, frame), text) in enumerate(zip(frames, texts, strict=True)):
+            raw, js = channels[name]
+            writer.add_message(raw, i * 250_000, frame, 0)
+            writer.add_message(js, i * 250_000, text, 0)
+            if i % 4000 == 3999:
+                writer.flush()
+        writer.finish()
+        cost = (time.process_time() - t0) / len(frames) * 1e6
+    size = (tmp / "mcap.mcap").stat().st_size / len(frames)
+    lines.append(f"mcap (recorder's settings): {cost:.1f} us CPU per frame (raw + JSON), {size:.0f} bytes/frame")
+    try:
+        import foxglove
+    except ImportError:
+        return lines + ["foxglove-sdk: not installed"]
+    ctx = foxglove.Context()
+    writer = foxglove.open_mcap(str(tmp / "fox.mcap"), allow_overwrite=True, context=ctx)
+    empty = foxglove.Schema(name="", encoding="", data=b"")
+    channels = {name: (foxglove.Channel(f"/raw/{name}", message_encoding="mavlink2", schema=empty, context=ctx),
+                       foxglove.Channel(f"/mav/{name}", message_encoding="json",
+                                        schema=foxglove.Schema(name=name, encoding="jsonschema", data=b"{}"),
+                                        context=ctx))
+                for name in {n for n, _ in frames}}
+    t0 = time.process_time()
+    for i, ((name, frame), text) in enumerate(zip(frames, texts, strict=True)):
+        raw, js = channels[name]
+        raw.log(frame, log_time=i * 250_000)
+        js.log(text, log_time=i * 250_000)
+        if i % 4000 == 3999:
+            writer.flush()
+    writer.close()
+    cost = (time.process_time() - t0) / len(frames) * 1e6
+    size = (tmp / "fox.mcap").stat().st_size / len(frames)
+    return lines + [f"foxglove-sdk: {cost:.1f} us CPU per frame (raw + JSON), {size:.0f} bytes/frame"]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
@@ -277,6 +334,10 @@ def main():
         print(f"   5 frames/step at 3000 steps/s target: fed {r['steps_per_s']:.0f} steps/s "
               f"({r['feed_rate']:,.0f} frames/s), recorder CPU {100 * r['cpu_share']:.0f}% of one core "
               f"({r['cpu_per_msg_us']:.0f} us/frame), {r['recorded']}/{r['published']} frames recorded")
+
+        print("\n4. MCAP writing alone, the lockstep mix (what the choice of writer is worth)")
+        for line in bench_writers(2500 if q else 10_000, Path(tmp)):
+            print("  ", line)
 
 
 def child_main(argv):

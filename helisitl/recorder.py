@@ -23,12 +23,12 @@ most about a second; :func:`recover` rewrites such a file with a valid index and
 SIGINT/SIGTERM finish the file properly.
 
 Why the ``mcap`` package and not foxglove-sdk (measured here on 2 cores; see
-bench/bench_bus.py). Writing the two records of one frame (raw + JSON) costs ~12.7 us
-with mcap and ~2.5 us with foxglove-sdk. But the whole recorder, receiving from zenoh,
+bench/bench_bus.py, section 4). Writing the two records of one frame (raw + JSON) costs
+9-13 us of CPU with mcap and 2.5-4 us with foxglove-sdk. But the whole recorder, receiving from zenoh,
 checking, converting to JSON (the precomputed layouts of :mod:`helisitl.dialect.jsonform`)
 and writing, costs ~55 us of CPU per frame at 15k frames/s, and keeps up with 5 frames
-per step at 3000 steps/s using ~50-70% of one core with mcap; foxglove-sdk would bring
-that down by ~15% of a core. For that we would add a 19 MB dependency with a global
+per step at 3000 steps/s using ~50-70% of one core with mcap; foxglove-sdk would save
+8-15% of a core of that. For it we would add a 19 MB dependency with a global
 context and its own compression threads (competing with the simulator for the two
 cores), lose true schemaless channels (it writes an empty schema record instead of
 schema id 0) and the choice of ``publish_time``. mcap is already a dependency and pure
