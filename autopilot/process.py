@@ -85,6 +85,19 @@ class Autopilot:
         self.gcs_seen_us = None
         self.next_us = dict.fromkeys(TELEMETRY_US, 0)
         self.steps = 0
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Load the compiled functions now (from numba's cache), not on the first state of a run."""
+        state, cmd, out, work = new_buffers()
+        fields = np.zeros(ODOMETRY_FIELDS)
+        fields[3] = 1.0
+        odometry_to_state(fields, self.meas)
+        evaluate_references(self.refs.table, 0.0, self.refs_now)
+        run_step(self.meas, self.refs_now, self.gains, state, self.sc.dt, True, cmd, out, work)
+        normalise_command(cmd, self.gains.thrust_fullscale, self.gains.torque_fullscale, self.controls)
+        self.meas[:] = 0.0
+        self.controls[:] = 0.0
 
     # -- helpers ------------------------------------------------------------------------
     def status(self, text: str, severity: int = SEVERITY_INFO) -> None:

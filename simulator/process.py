@@ -5,16 +5,16 @@ Lockstep (ARCHITECTURE.md, the default): publish the state of step k as ODOMETRY
 step. A wall-clock timeout re-sends the state (counted); ``--max-silent`` timeouts in a row
 stop the simulator with a clear message and exit status 3.
 
-Real time (``--speed X``): steps are paced to the wall clock times X; the newest command
-that has arrived is held (zero-order hold) and a command that arrives for a step already
-taken is counted as late.
+Real time (``--speed X``): the step from t to t + dt is taken at wall time (t + dt)/X with
+the newest command that has arrived (zero-order hold); when the answer to the state at t has
+not arrived by then, the step is counted as late.
 
 Every step also carries HELI_SIM_TRUTH (d1, d2 and the model-uncertainty terms, for the
 observer metrics); HEARTBEAT and SYSTEM_TIME go out once per simulated second and 50 times
 per simulated second. SYSTEM_TIME's ``time_unix_usec`` is the simulated time in us: the only
 clock of the run. ``--drop-state T0:T1`` (fault injection) withholds ODOMETRY between those
 simulated times and sends SYSTEM_TIME every step instead, so the autopilot's state-loss
-failsafe can be exercised in either mode.
+failsafe can be exercised; meanwhile the plant holds the last command (nothing to wait for).
 
 Noise rows come from ``default_rng(seed)`` in blocks: the same stream as the in-process run.
 """
@@ -73,20 +73,26 @@ class Simulator:
         self.truth = np.empty(12)
         self.cmd = np.zeros(4)
         self.noise = NoiseStream(seed)
-        self.counters = {"steps": 0, "resends": 0, "stale": 0, "late": 0, "held": 0}
-        nan_cov = [float("nan")] + [0.0] * 20
-        self._cov = nan_cov
+        self.counters = {"steps": 0, "resends": 0, "stale": 0, "late": 0, "withheld": 0}
+        self._cov = [float("nan")] + [0.0] * 20  # ODOMETRY: covariance unknown
+        # load the compiled functions now (numba's cache), not during the first steps of the run
+        step_into(self.x, self.cmd, 0.0, sc.dt, np.zeros(6), sc.plant, self.x_next)
+        truth_into(self.x, self.cmd, 0.0, sc.plant, self.truth)
+        state_to_odometry(self.x, self.fields)
+        round_float32(self.fields)
 
-    def _publish_state(self, t_us: int) -> None:
+    def _publish_state(self, t_us: int) -> bool:
+        """Publish the state of this step; False when fault injection withholds it."""
         mav = self.bus.mav
         dropped = self.drop_us is not None and self.drop_us[0] <= t_us < self.drop_us[1]
         if dropped:
             self.bus.publish(mav.system_time_encode(t_us, t_us // 1000))
-            return
+            return False
         f = self.fields
         self.bus.publish(mav.odometry_encode(
             t_us, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD, f[0], f[1], f[2], [f[3], f[4], f[5], f[6]],
             f[7], f[8], f[9], f[10], f[11], f[12], self._cov, self._cov, 0, 0, 100))  # fmt: skip
+        return True
 
     def _housekeeping(self, t_us: int) -> None:
         if t_us % SYSTEM_TIME_PERIOD_US == 0:
@@ -117,35 +123,64 @@ class Simulator:
                 return
             self.counters["stale"] += 1  # an answer to an earlier, re-sent state
 
-    def _take_newest_command(self, t_us: int) -> None:
+    def _take_newest_command(self, t_us: int, expected: bool) -> None:
+        """Real time: the newest command; an answer to this state still in flight gets a short grace
+        (half a step of wall time), so that one slow round trip does not cost a step."""
         newest = None
         for msg in self.controls.drain():
-            if msg.time_usec < t_us - self.sc.dt_us:
-                self.counters["late"] += 1
             newest = msg
-        if newest is None:
-            self.counters["held"] += 1
-        else:
+        if expected and (newest is None or newest.time_usec < t_us):
+            deadline = time.monotonic() + 0.5 * self.sc.dt / self.speed
+            while (remaining := deadline - time.monotonic()) > 0:
+                msg = self.controls.recv(timeout=remaining)
+                if msg is None:
+                    break
+                newest = msg
+                if msg.time_usec >= t_us:
+                    break
+            if newest is None or newest.time_usec < t_us:
+                self.counters["late"] += 1  # no answer to this state: the last command is held
+        if newest is not None:
             self._apply(newest)
+
+    def wait_for_autopilot(self, timeout_s: float) -> None:
+        """Start only once the autopilot beats (it does so after loading its compiled code)."""
+        beats = self.bus.subscribe(f"{self.bus.sysid}/1/mav/HEARTBEAT")
+        deadline = time.monotonic() + timeout_s
+        try:
+            while time.monotonic() < deadline:
+                if beats.recv(timeout=0.5) is not None:
+                    return
+        finally:
+            beats.close()
+        raise SilentAutopilot(f"no autopilot HEARTBEAT (system {self.bus.sysid}, component 1) within {timeout_s} s "
+                              f"on run id {self.bus.run_id!r}")
 
     def run(self, duration: float, progress=None) -> dict:
         sc = self.sc
         n = int(round(duration / sc.dt))
         wall0 = time.monotonic()
+        self.counters["wall_s"] = 0.0
         for k in range(n):
             t_us = k * sc.dt_us
             t = t_us * 1e-6
             state_to_odometry(self.x, self.fields)
             round_float32(self.fields)
             self._housekeeping(t_us)
-            self._publish_state(t_us)
+            published = self._publish_state(t_us)
+            if not published:
+                self.counters["withheld"] += 1  # no state went out: nothing to answer, the command is held
             if self.speed is None:
-                self._await_command(t_us)
+                if published:
+                    self._await_command(t_us)
             else:
-                delay = wall0 + t / self.speed - time.monotonic()
+                # the step from t to t + dt happens at wall time (t + dt)/speed: the answer to this
+                # state has had a whole step to arrive, so a keeping-up autopilot flies the lockstep
+                # trajectory; otherwise the last command is held and the step counted as late
+                delay = wall0 + (t + sc.dt) / self.speed - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-                self._take_newest_command(t_us)
+                self._take_newest_command(t_us, published)
             truth_into(self.x, self.cmd, t, sc.plant, self.truth)
             tr = self.truth
             self.bus.publish(self.bus.mav.heli_sim_truth_encode(t_us, tr[0:3], tr[3:6], tr[6:9], tr[9:12]))
@@ -154,6 +189,7 @@ class Simulator:
             self.counters["steps"] = k + 1
             if progress is not None and k % 1000 == 0:
                 progress(t)
+        self.counters["wall_s"] = round(time.monotonic() - wall0, 3)
         return self.counters
 
 
@@ -179,6 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--resend", type=float, default=0.5, help="wall seconds before the state is re-sent")
     ap.add_argument("--max-silent", type=int, default=10, help="re-sends in a row before giving up")
     ap.add_argument("--drop-state", type=parse_window, metavar="T0:T1", help="fault injection: withhold ODOMETRY")
+    ap.add_argument("--wait-autopilot", type=float, default=60.0, metavar="S",
+                    help="wall seconds to wait for the autopilot's HEARTBEAT before the first step (0: do not)")
     busmod.add_bus_arguments(ap)
     return ap
 
@@ -200,6 +238,8 @@ def main(argv=None) -> int:
         sim = Simulator(sc, seed, bus, speed=a.speed, resend_s=a.resend, max_silent=a.max_silent,
                         drop_state=a.drop_state)  # fmt: skip
         try:
+            if a.wait_autopilot > 0:
+                sim.wait_for_autopilot(a.wait_autopilot)
             counters = sim.run(duration)
         except SilentAutopilot as exc:
             print(f"heli-sim: stopped: {exc}", file=sys.stderr)
