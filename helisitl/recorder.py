@@ -221,7 +221,7 @@ class McapSink:
             record = json.loads(payload)
             if not isinstance(record, dict):
                 raise ValueError
-        except ValueError:  # not JSON: keep the text anyway
+        except Exception:  # noqa: BLE001 - not a JSON object (or absurdly nested): keep the text
             record = {"message": payload.decode("utf-8", errors="replace")}
         stamp = record.get("time_usec")
         log_ns = stamp * 1000 if isinstance(stamp, int) and stamp >= 0 else self._last_ns

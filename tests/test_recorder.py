@@ -171,6 +171,8 @@ def test_log_time_follows_simulated_time_and_bad_frames_are_kept_aside(tmp_path)
         bus.publish(hb)
         bus.log("stamped", time_usec=7000)
         bus.log("unstamped")
+        log_pub = bus.session.declare_publisher(f"heli/{rid}/log/junk")
+        log_pub.put(b"[" * 100_000)  # not a log record: kept as text, never a crash
         bad = bytearray(enc.pack(hb))
         bad[-1] ^= 0xFF
         bus.publish_frame("HEARTBEAT", bytes(bad), sysid=3, compid=1)
@@ -181,7 +183,7 @@ def test_log_time_follows_simulated_time_and_bad_frames_are_kept_aside(tmp_path)
             assert time.monotonic() < deadline
             time.sleep(0.01)
         stats = rec.stop()
-    assert stats.frames == 4 and stats.logs == 2 and stats.other == 1 and stats.counters.bad_crc == 1
+    assert stats.frames == 4 and stats.logs == 3 and stats.other == 1 and stats.counters.bad_crc == 1
     records = list(read_log(out, order="file"))
     by_topic = defaultdict(list)
     for topic, t, data in records:
@@ -191,6 +193,7 @@ def test_log_time_follows_simulated_time_and_bad_frames_are_kept_aside(tmp_path)
     assert by_topic["/mav/1/1/HELI_SIM_TRUTH"][0][1]["d1"] == [1, 2, 3]
     assert [(t, d["message"]) for t, d in by_topic["/log/ap"]] == [(7_000_000, "stamped"), (5_000_000, "unstamped")]
     assert by_topic["/bad/3/1/HEARTBEAT"] == [(5_000_000, bytes(bad))]
+    assert by_topic["/log/junk"][0][1]["message"] == "[" * 100_000
     assert [t for _, t, _ in read_log(out)] == sorted(t for _, t, _ in records), "log_time order by default"
     assert read_log(out).metadata[RUN_METADATA] == {"seed": "1"}
     # recovering a complete file changes nothing that matters
