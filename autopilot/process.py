@@ -188,12 +188,18 @@ class Autopilot:
         self.bus.publish(self.bus.mav.heartbeat_encode(MAV_TYPE_HELICOPTER, MAV_AUTOPILOT_GENERIC, base, self.mode,
                                                        state))  # fmt: skip
 
+    @staticmethod
+    def _int16(value: float) -> int:
+        """Telemetry fields in cm/s are int16: clamp rather than crash on a vehicle out of range."""
+        return int(max(-32767, min(32767, round(value))))
+
     def _global(self):
         lat0, lon0, alt0 = self.origin
         m = self.meas
-        lat = lat0 + math.degrees(m[0] / EARTH_RADIUS)
-        lon = lon0 + math.degrees(m[1] / (EARTH_RADIUS * math.cos(math.radians(lat0))))
-        return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((alt0 - m[2]) * 1000))
+        lat = max(-90.0, min(90.0, lat0 + math.degrees(m[0] / EARTH_RADIUS)))
+        lon = (lon0 + math.degrees(m[1] / (EARTH_RADIUS * math.cos(math.radians(lat0)))) + 180.0) % 360.0 - 180.0
+        alt = max(-2e6, min(2e6, alt0 - m[2]))  # int32 mm
+        return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000))
 
     def _telemetry(self, t_us: int) -> None:
         due = [k for k, v in self.next_us.items() if t_us >= v]
@@ -222,9 +228,10 @@ class Autopilot:
             elif kind == "global":
                 lat, lon, alt = self._global()
                 hdg = int(round(math.degrees(m[8]) % 360 * 100))
-                self.bus.publish(mav.global_position_int_encode(ms, lat, lon, alt, int(round(-m[2] * 1000)),
-                                                                int(m[3] * 100), int(m[4] * 100), int(m[5] * 100),
-                                                                hdg))  # fmt: skip
+                relative = int(round(max(-2e6, min(2e6, -m[2])) * 1000))
+                self.bus.publish(mav.global_position_int_encode(
+                    ms, lat, lon, alt, relative, self._int16(m[3] * 100), self._int16(m[4] * 100),
+                    self._int16(m[5] * 100), hdg))  # fmt: skip
             elif kind == "hud":
                 speed = math.hypot(m[3], m[4])
                 throttle = int(max(0.0, min(100.0, 100 * self.controls[0])))

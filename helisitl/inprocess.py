@@ -42,7 +42,7 @@ def evaluate_references(table, t, refs):
 
 
 @njit
-def _lost(x):
+def lost(x):
     for i in range(STATE_SIZE):
         if not np.isfinite(x[i]):
             return True
@@ -73,7 +73,7 @@ def closed_loop(k_begin, k_end, x, ctrl, dt_us, ref_table, gains, plant, draws, 
         log_cmd[k, :] = cmd
         step_into(x, cmd, t, dt, draws[k], plant, x_next)
         x[:] = x_next
-        if _lost(x):
+        if lost(x):
             return k + 1
     return k_end
 

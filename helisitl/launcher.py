@@ -27,6 +27,8 @@ from . import bus as busmod
 from . import metrics
 from .recorder import collect_run_metadata
 
+EXIT_LOST = 4  # heli-sim's exit status for a lost vehicle (simulator.process.EXIT_LOST)
+
 LAUNCHER_SYSID, LAUNCHER_COMPID = 255, 190
 
 
@@ -100,7 +102,7 @@ def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | Non
             sim = Child("simulator", sim_args)
             children.append(sim)
             _progress(sim, clock, children, duration, quiet)
-            if sim.proc.returncode != 0:
+            if sim.proc.returncode not in (0, EXIT_LOST):
                 raise ChildFailed(f"simulator exited with status {sim.proc.returncode}")
         finally:
             if bridge is not None:
@@ -108,6 +110,7 @@ def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | Non
             for child in reversed(children):
                 child.stop()
     series = series_from_log(log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.dt)
+    series["lost"] = sim.proc.returncode == EXIT_LOST
     return metrics.compute(series), log, {}
 
 

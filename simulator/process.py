@@ -29,10 +29,12 @@ import numpy as np
 
 from helisitl import bus as busmod
 from helisitl import scenario as scenario_mod
+from helisitl.inprocess import lost as vehicle_lost
 from helisitl.wire_state import ODOMETRY_FIELDS, denormalise_command, round_float32, state_to_odometry
 
 from .dynamics import STATE_SIZE, step_into, truth_into
 
+EXIT_LOST = 4  # exit status when the vehicle is lost (the run's log is still complete up to then)
 SIM_COMPID = 220  # a component of its own; the autopilot is component 1
 NOISE_BLOCK = 4096
 MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD = 1, 12
@@ -58,6 +60,10 @@ class NoiseStream:
 
 class SilentAutopilot(RuntimeError):
     pass
+
+
+class VehicleLost(RuntimeError):
+    """The state left the simulated world (non-finite or more than 1 km out): the run ends here."""
 
 
 class Simulator:
@@ -187,6 +193,8 @@ class Simulator:
             step_into(self.x, self.cmd, t, sc.dt, self.noise.next(), sc.plant, self.x_next)
             self.x[:] = self.x_next
             self.counters["steps"] = k + 1
+            if vehicle_lost(self.x):
+                raise VehicleLost(f"vehicle lost at t = {t + sc.dt:.3f} s (state {np.round(self.x[:3], 1)})")
             if progress is not None and k % 1000 == 0:
                 progress(t)
         self.counters["wall_s"] = round(time.monotonic() - wall0, 3)
@@ -245,6 +253,10 @@ def main(argv=None) -> int:
             print(f"heli-sim: stopped: {exc}", file=sys.stderr)
             bus.log(f"stopped: {exc}", 40)
             return 3
+        except VehicleLost as exc:
+            print(f"heli-sim: {exc}", file=sys.stderr)
+            bus.log(str(exc), 50)
+            return EXIT_LOST
         except KeyboardInterrupt:
             return 130
         summary = ", ".join(f"{v} {k}" for k, v in counters.items())
