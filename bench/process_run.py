@@ -41,8 +41,8 @@ def rate_without_recorder(duration: float, seed: int) -> float:
         finally:
             ap.terminate()
             ap.wait()
-    wall = float(out.split("wall_s")[0].split(",")[-1].strip().split()[0]) if "wall_s" in out else float("nan")
-    return duration / (wall * 1e-3) / 1e3 if wall == wall else float("nan")
+    counters = {k: float(v) for v, k in (item.split() for item in out.split(":", 1)[1].split(","))}
+    return counters["steps"] / counters["wall_s"]
 
 
 def main():
