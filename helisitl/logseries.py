@@ -5,78 +5,137 @@ Reads the raw MAVLink channels (``/raw/<s>/<c>/<NAME>``) and builds the same nam
 scored identically: ODOMETRY (state, through ``wire_state.odometry_to_state``), HELI_CTRL_POS
 and HELI_CTRL_ATT (references, bounds, estimates), HELI_SIM_TRUTH (d1, d2, Delta f) and
 HIL_ACTUATOR_CONTROLS (times the full-scale values, which the run metadata carries). A state
-re-sent by the lockstep simulator appears twice in the log; the first copy counts.
+re-sent by the lockstep simulator appears twice in the log; the first copy counts. Only steps
+present in all five channels are kept (a truncated log ends at its last complete chunk).
+
+The channels are read whole with :mod:`helisitl.logread` (numpy, no per-message Python), so
+a 180 s log scores in a few seconds.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from helisitl.dialect.frames import HEADER_V1, HEADER_V2, MAGIC_V2
-from helisitl.dialect.jsonform import layout_by_name
+from helisitl.jit import njit
 from helisitl.wire_state import odometry_to_state
 
-from .recorder import read_log
+from . import logread
+from .logread import LogError
 
 NAMES = ("ODOMETRY", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH", "HIL_ACTUATOR_CONTROLS")
 ODOMETRY_FIELDS = ("x", "y", "z", "q", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed")
+POS_FIELDS = ("pos_d", "pos_c", "pos_r", "bound_low", "bound_up", "z1", "z2", "d1_hat", "fls1")
+ATT_FIELDS = ("att_d", "att_c", "att_r", "bound_low", "bound_up", "z3", "z4", "d2_hat", "fls2")
 
 
-def _columns(name: str, wanted) -> tuple:
-    layout = layout_by_name(name)
-    fields = {f[0]: f[3] for f in layout.fields}
-    index = []
-    for w in wanted:
-        index.extend(fields[w])
-    return layout, index, fields["time_usec"][0]
+def read_log(path, names=NAMES) -> logread.Log:
+    """The log with the raw channels of ``names`` decoded; LogError if one of them is absent."""
+    raw = logread.raw_topics(*names)
+    log = logread.read(path, lambda topic: raw(topic) or topic.startswith("/log/"))  # process logs: "lost"
+    missing = [n for n in names if log.raw(n) is None]
+    if missing:
+        raise LogError(f"{path}: no {', '.join(missing)} messages in this log (a heli-sitl run log has "
+                       f"/raw/<sys>/<comp>/<NAME> channels for {', '.join(NAMES)})")  # fmt: skip
+    return log
 
 
-def read_frames(path, names=NAMES) -> tuple[dict[str, dict[int, tuple]], bool]:
-    """{name: {time_usec: struct items}} of the raw frames (first copy per stamp), truncated flag."""
-    out = {n: {} for n in names}
-    layouts = {n: layout_by_name(n) for n in names}
-    time_index = {n: next(f[3][0] for f in layouts[n].fields if f[0] == "time_usec") for n in names}
-    reader = read_log(path, topics=lambda t: t.startswith("/raw/") and t.rsplit("/", 1)[-1] in out, order="file")
-    for topic, _t, frame in reader:
-        name = topic.rsplit("/", 1)[-1]
-        header = HEADER_V2 if frame[0] == MAGIC_V2 else HEADER_V1
-        items = layouts[name].unpack(frame[header : header + frame[1]])
-        out[name].setdefault(items[time_index[name]], items)
-    return out, reader.truncated
+def _first_rows(table: logread.Table) -> tuple[np.ndarray, np.ndarray]:
+    """Unique stamps and the row of each one's first copy."""
+    return np.unique(table.column("time_usec"), return_index=True)
 
 
-def _matrix(frames: dict[int, tuple], stamps, layout, names) -> np.ndarray:
-    fields = {f[0]: f[3] for f in layout.fields}
-    idx = [k for n in names for k in fields[n]]
-    return np.array([[frames[s][k] for k in idx] for s in stamps], dtype=np.float64)
+def aligned_rows(log: logread.Log, names=NAMES) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The stamps (us) present in every channel of ``names``, and per name the rows holding them."""
+    firsts = {n: _first_rows(log.raw(n)) for n in names}
+    stamps = firsts[names[0]][0]
+    for n in names[1:]:
+        stamps = np.intersect1d(stamps, firsts[n][0], assume_unique=True)
+    rows = {n: idx[np.searchsorted(uniq, stamps)] for n, (uniq, idx) in firsts.items()}
+    return stamps, rows
+
+
+@njit
+def _measurements(odometry, out):
+    for i in range(odometry.shape[0]):
+        odometry_to_state(odometry[i], out[i])
+
+
+def _block(log, name, rows, fields) -> np.ndarray:
+    return log.raw(name).columns(fields)[rows]
+
+
+def series_from_contents(log: logread.Log, thrust_fullscale: float, torque_fullscale: float, dt: float,
+                         extra: bool = False) -> dict:
+    """The metrics series (and with ``extra`` what the figures need too) of a log read by :func:`read_log`."""
+    stamps, rows = aligned_rows(log)
+    odo = _block(log, "ODOMETRY", rows["ODOMETRY"], ODOMETRY_FIELDS)
+    meas = np.empty((len(stamps), 12))
+    _measurements(odo, meas)
+    meas = meas.astype(np.float32).astype(np.float64)  # as logged in-process: float32
+    pos = _block(log, "HELI_CTRL_POS", rows["HELI_CTRL_POS"], POS_FIELDS)
+    att = _block(log, "HELI_CTRL_ATT", rows["HELI_CTRL_ATT"], ATT_FIELDS)
+    truth = _block(log, "HELI_SIM_TRUTH", rows["HELI_SIM_TRUTH"], ("d1", "d2", "dfv", "dfmu"))
+    ctl = _block(log, "HIL_ACTUATOR_CONTROLS", rows["HIL_ACTUATOR_CONTROLS"], ("controls",))
+    cmd = np.column_stack((ctl[:, 0] * thrust_fullscale, ctl[:, 1:4] * torque_fullscale)).astype(np.float32)
+    p = {f: pos[:, 3 * i : 3 * i + 3] for i, f in enumerate(POS_FIELDS)}
+    a = {f: att[:, 3 * i : 3 * i + 3] for i, f in enumerate(ATT_FIELDS)}
+    series = {
+        "t": stamps.astype(np.int64) * 1e-6, "dt": dt, "lost": False, "truncated": log.truncated,
+        "state": np.hstack((meas[:, 0:3], meas[:, 6:9])),
+        "ref": np.hstack((p["pos_r"], a["att_r"])),
+        "low": np.hstack((p["bound_low"], a["bound_low"])),
+        "up": np.hstack((p["bound_up"], a["bound_up"])),
+        "thrust": cmd[:, 0].astype(np.float64), "torque": cmd[:, 1:4].astype(np.float64),
+        "d1_hat": p["d1_hat"], "d2_hat": a["d2_hat"],
+        "d1_lumped": truth[:, 0:3] + truth[:, 6:9] - p["fls1"],
+        "d2_lumped": truth[:, 3:6] + truth[:, 9:12] - a["fls2"],
+        "positions": meas[:, 0:3],
+    }  # fmt: skip
+    if extra:
+        series.update({
+            "desired": np.hstack((p["pos_d"], a["att_d"])),  # P_d, and Omega_d from thrust extraction (60)
+            "spa": np.hstack((p["pos_c"], a["att_c"])),  # SPA output before the DSC
+            "velocity": meas[:, 3:6], "rates": meas[:, 9:12],
+            "velocity_ref": meas[:, 3:6] - p["z2"], "rates_ref": meas[:, 9:12] - a["z4"],  # delta2, delta4
+            "z1": p["z1"], "z2": p["z2"], "z3": a["z3"], "z4": a["z4"],
+            "d1": truth[:, 0:3], "d2": truth[:, 3:6],
+        })  # fmt: skip
+    return series
 
 
 def series_from_log(path, thrust_fullscale: float, torque_fullscale: float, dt: float) -> dict:
-    frames, truncated = read_frames(path)
-    stamps = sorted(set(frames["HELI_CTRL_POS"]) & set(frames["HELI_CTRL_ATT"]) & set(frames["ODOMETRY"])
-                    & set(frames["HELI_SIM_TRUTH"]) & set(frames["HIL_ACTUATOR_CONTROLS"]))  # fmt: skip
-    odo = _matrix(frames["ODOMETRY"], stamps, layout_by_name("ODOMETRY"), ODOMETRY_FIELDS)
-    meas = np.empty((len(stamps), 12))
-    for i in range(len(stamps)):
-        odometry_to_state(odo[i], meas[i])
-    meas = meas.astype(np.float32).astype(np.float64)  # as logged in-process: float32
-    pos = _matrix(frames["HELI_CTRL_POS"], stamps, layout_by_name("HELI_CTRL_POS"),
-                  ("pos_r", "bound_low", "bound_up", "d1_hat", "fls1"))  # fmt: skip
-    att = _matrix(frames["HELI_CTRL_ATT"], stamps, layout_by_name("HELI_CTRL_ATT"),
-                  ("att_r", "bound_low", "bound_up", "d2_hat", "fls2"))  # fmt: skip
-    truth = _matrix(frames["HELI_SIM_TRUTH"], stamps, layout_by_name("HELI_SIM_TRUTH"), ("d1", "d2", "dfv", "dfmu"))
-    ctl = _matrix(frames["HIL_ACTUATOR_CONTROLS"], stamps, layout_by_name("HIL_ACTUATOR_CONTROLS"), ("controls",))
-    cmd = np.column_stack((ctl[:, 0] * thrust_fullscale, ctl[:, 1:4] * torque_fullscale)).astype(np.float32)
-    t = np.array(stamps, dtype=np.int64) * 1e-6
-    return {
-        "t": t, "dt": dt, "lost": False, "truncated": truncated,
-        "state": np.hstack((meas[:, 0:3], meas[:, 6:9])),
-        "ref": np.hstack((pos[:, 0:3], att[:, 0:3])),
-        "low": np.hstack((pos[:, 3:6], att[:, 3:6])),
-        "up": np.hstack((pos[:, 6:9], att[:, 6:9])),
-        "thrust": cmd[:, 0].astype(np.float64), "torque": cmd[:, 1:4].astype(np.float64),
-        "d1_hat": pos[:, 9:12], "d2_hat": att[:, 9:12],
-        "d1_lumped": truth[:, 0:3] + truth[:, 6:9] - pos[:, 12:15],
-        "d2_lumped": truth[:, 3:6] + truth[:, 9:12] - att[:, 12:15],
-        "positions": meas[:, 0:3],
-    }  # fmt: skip
+    return series_from_contents(read_log(path), thrust_fullscale, torque_fullscale, dt)
+
+
+def read_frames(path, names=NAMES) -> tuple[dict[str, dict[int, tuple]], bool]:
+    """{name: {time_usec: struct items}} of the raw frames (first copy per stamp), truncated flag.
+
+    Kept for scripts written against the first version; one Python tuple per message, so slow."""
+    log = read_log(path, names)
+    out = {}
+    for n in names:
+        table = log.raw(n)
+        uniq, idx = _first_rows(table)
+        out[n] = {int(s): tuple(table.items[i].tolist()) for s, i in zip(uniq, idx, strict=True)}
+    return out, log.truncated
+
+
+def run_parameters(log: logread.Log) -> tuple[float, float, float]:
+    """(thrust full scale N, torque full scale N m, dt s) from the run metadata, else the defaults of
+    the wire (README: 40 kN, 20 kN m) and the step seen in the log."""
+    meta = log.run
+    thrust = float(meta.get("thrust_fullscale", 40000.0))
+    torque = float(meta.get("torque_fullscale", 20000.0))
+    if "dt" in meta:
+        return thrust, torque, float(meta["dt"])
+    stamps = np.unique(log.raw("ODOMETRY").column("time_usec"))
+    step = np.median(np.diff(stamps)) * 1e-6 if stamps.size > 1 else 0.001
+    return thrust, torque, float(step)
+
+
+def vehicle_lost(log: logread.Log) -> bool:
+    """The simulator's log line when it stops on a lost vehicle (simulator/process.py, VehicleLost)."""
+    for topic, entries in log.json.items():
+        if topic.startswith("/log/") and any("vehicle lost" in str(e.get("message", "")) for _t, e in entries):
+            return True
+    return False
