@@ -7,8 +7,14 @@ echoing the state's ``time_usec``, then HELI_CTRL_POS / HELI_CTRL_ATT for the lo
 Services (MAVLink, over the bus or the UDP bridge):
 - HEARTBEAT from component 1 (MAV_TYPE_HELICOPTER, MAV_AUTOPILOT_GENERIC), custom modes
   0 standby (controller off, zero command), 1 trajectory (fly the reference table),
-  2 hold (hold the position where the mode was entered); arming with
+  2 hold (hold the position where the mode was entered), 3 mission (fly the uploaded
+  mission; ArduCopter's number for AUTO, so MAVProxy's ``mode AUTO`` selects it); arming with
   MAV_CMD_COMPONENT_ARM_DISARM, modes with MAV_CMD_DO_SET_MODE or SET_MODE; COMMAND_ACK.
+- Missions (:mod:`autopilot.mission`, the MAVLink mission protocol): in mode mission the
+  desired X, Y, Z, psi come from the waypoint trajectory (:mod:`autopilot.waypoints`) instead
+  of the reference table, and go through the SPA like any desired signal; MISSION_CURRENT
+  (1 Hz and on change), MISSION_ITEM_REACHED; MAV_CMD_MISSION_START, DO_SET_MISSION_CURRENT.
+  A lost ground station does not stop a mission (it is autonomous by design).
 - HELI_TRAJECTORY / HELI_BOUNDARY updates (validated by :mod:`autopilot.references`, acked
   with a HELI_RESULT, switched in at their activation time), HELI_BOUNDARY_REQUEST.
 - Parameters (:mod:`autopilot.params`), AUTOPILOT_VERSION on request, STATUSTEXT for events.
@@ -35,17 +41,22 @@ from helisitl import scenario as scenario_mod
 from helisitl.inprocess import evaluate_references
 from helisitl.wire_state import ODOMETRY_FIELDS, normalise_command, odometry_to_state
 
+from . import mission as mission_mod
 from . import params as params_mod
 from . import references as refs_mod
-from .controller import O_ATT_D, O_POS_D, O_THRUST, REF_SIZE, new_buffers, run_step
+from . import waypoints as wp_mod
+from .controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
 
-STANDBY, TRAJECTORY, HOLD = 0, 1, 2
-MODE_NAMES = {STANDBY: "standby", TRAJECTORY: "trajectory", HOLD: "hold"}
+STANDBY, TRAJECTORY, HOLD, MISSION = 0, 1, 2, 3
+MODE_NAMES = {STANDBY: "standby", TRAJECTORY: "trajectory", HOLD: "hold", MISSION: "mission"}
 MAV_TYPE_HELICOPTER, MAV_TYPE_GCS, MAV_AUTOPILOT_GENERIC = 4, 6, 0
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED = 1, 128
 MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
 MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED, MAV_RESULT_FAILED = 0, 2, 3, 4
 CMD_DO_SET_MODE, CMD_ARM_DISARM, CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES = 176, 400, 512, 520
+CMD_MISSION_START, CMD_DO_SET_MISSION_CURRENT, CMD_GET_HOME_POSITION = 300, 224, 410
+MISSION_STATE_NO_MISSION, MISSION_STATE_NOT_STARTED, MISSION_STATE_ACTIVE = 1, 2, 3
+MISSION_STATE_PAUSED, MISSION_STATE_COMPLETE = 4, 5
 MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION, MSG_GPS_GLOBAL_ORIGIN = 148, 242, 49
 CAPABILITIES = 8192 | 4 | 8 | 2  # MAVLINK2 | MISSION_INT | COMMAND_INT | PARAM_FLOAT (FACTS.md)
 SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_INFO = 2, 4, 6
@@ -54,12 +65,15 @@ EARTH_RADIUS = 6_378_137.0
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)  # lat, lon (deg), alt (m AMSL): any fixed point works
 COMMAND_NAMES = ("COMMAND_LONG", "SET_MODE", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
                  "HELI_TRAJECTORY", "HELI_BOUNDARY", "HELI_BOUNDARY_REQUEST", "HEARTBEAT")  # fmt: skip
+# we send some of these ourselves (downloads, acks): only other processes' count as requests
+MISSION_NAMES = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
+                 "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT")  # fmt: skip
 TELEMETRY_US = {"slow": 1_000_000, "attitude": 50_000, "local": 50_000, "global": 100_000, "hud": 250_000}
 
 
 class Autopilot:
     def __init__(self, sc, bus, *, origin=DEFAULT_ORIGIN, state_gap_s=0.1, gcs_timeout_s=5.0, rate_hz=None,
-                 references: refs_mod.References | None = None):  # fmt: skip
+                 references: refs_mod.References | None = None, local_scale: float = 0.0):  # fmt: skip
         self.sc, self.bus, self.gains = sc, bus, sc.gains
         self.origin = origin
         self.state_gap_us = int(state_gap_s * 1e6)
@@ -69,6 +83,13 @@ class Autopilot:
         self.odometry = bus.subscribe("ODOMETRY", capacity=1 << 14)
         self.clock = bus.subscribe("SYSTEM_TIME", capacity=1 << 14)
         self.inputs = [bus.subscribe(name, capacity=1024) for name in COMMAND_NAMES]
+        self.inputs += [bus.subscribe(name, capacity=1024, remote_only=True) for name in MISSION_NAMES]
+        self.missions = mission_mod.MissionServer(origin, envelope=lambda: self.refs.position_envelope(
+            self.sim_now_us), local_scale=local_scale)  # fmt: skip
+        self.mission_run = wp_mod.MissionRun([])
+        self.mission_seq = 0  # the current mission item (MISSION_CURRENT)
+        self.mission_start = None  # (point, heading) to start from at the next control step, or None
+        self.mission_restart = True
         self.armed, self.mode = False, STANDBY
         self.ctrl = new_buffers()
         self.started = False
@@ -111,7 +132,7 @@ class Autopilot:
         self.last_answer_us = t_us
 
     def _active(self) -> bool:
-        return self.armed and self.mode in (TRAJECTORY, HOLD)
+        return self.armed and self.mode in (TRAJECTORY, HOLD, MISSION)
 
     # -- the step -----------------------------------------------------------------------
     def on_state(self, msg) -> None:
@@ -147,6 +168,8 @@ class Autopilot:
         dt = self.sc.dt if self.last_ctrl_us is None or not self.started else (t_us - self.last_ctrl_us) * 1e-6
         table = self.hold_table if self.mode == HOLD else self.refs.table
         evaluate_references(table, t_us * 1e-6, self.refs_now)
+        if self.mode == MISSION:
+            self._mission_desired(t_us)
         run_step(self.meas, self.refs_now, g, state, dt, not self.started, cmd, out, work)
         normalise_command(cmd, g.thrust_fullscale, g.torque_fullscale, self.controls)
         self.started = True
@@ -156,6 +179,98 @@ class Autopilot:
                                                           for i in range(14)), out[O_THRUST]))  # fmt: skip
         self.bus.publish(mav.heli_ctrl_att_encode(t_us, *(out[O_ATT_D + 3 * i : O_ATT_D + 3 * i + 3]
                                                           for i in range(15))))  # fmt: skip
+
+    def _mission_desired(self, t_us: int) -> None:
+        """Overwrite the desired X, Y, Z, psi with the waypoint trajectory (bounds stay the table's)."""
+        t, r, m = t_us * 1e-6, self.refs_now, self.meas
+        if self.mission_start is not None or not self.started:
+            point, heading = self.mission_start or ((m[0], m[1], m[2]), m[8])
+            self.mission_start = None
+            self._mission_events(self.mission_run.start(t, point, heading, self._leg_index(self.mission_seq)))
+        desired, events = self.mission_run.desired(t, (m[0], m[1], m[2]), r[REF_LOW:REF_LOW + 3], r[REF_UP:REF_UP + 3],
+                                                   self.gains.spa_h_pos)  # fmt: skip
+        r[0:4] = desired
+        self._mission_events(events)
+
+    def _leg_index(self, seq: int) -> int:
+        """The first navigation leg at or after mission item ``seq``."""
+        legs = self.mission_run.legs
+        return next((i for i, leg in enumerate(legs) if leg.seq >= seq), len(legs))
+
+    def _mission_events(self, events) -> None:
+        mav = self.bus.mav
+        for ev in events:
+            if ev.kind == "current":
+                self.mission_seq = ev.seq
+                self._mission_current()
+            elif ev.kind == "reached":
+                self.bus.publish(mav.mission_item_reached_encode(ev.seq))
+                self.status(f"reached mission item {ev.seq}")
+            elif ev.kind == "complete":
+                self._mission_current()
+                self.status("mission complete: holding the last point")
+            elif ev.kind == "stalled":
+                self.status(f"mission item {ev.seq} not reached within {wp_mod.STALL_WARNING_S:g} s of arriving",
+                            SEVERITY_WARNING)  # fmt: skip
+
+    def _mission_state(self) -> int:
+        if not self.missions.legs:
+            return MISSION_STATE_NO_MISSION
+        if self.mission_run.done:
+            return MISSION_STATE_COMPLETE
+        if self.mode == MISSION:
+            return MISSION_STATE_ACTIVE
+        return MISSION_STATE_NOT_STARTED if self.mission_seq == 0 else MISSION_STATE_PAUSED
+
+    def _mission_current(self) -> None:
+        self.bus.publish(self.bus.mav.mission_current_encode(self.mission_seq, len(self.missions.items),
+                                                             self._mission_state(), int(self.mode == MISSION)))
+
+    def _on_mission_message(self, msg) -> None:
+        replies, events = self.missions.handle(msg, time.monotonic())
+        self._mission_replies(replies, events)
+
+    def _mission_replies(self, replies, events) -> None:
+        for reply in replies:
+            self.bus.publish(getattr(self.bus.mav, reply.name.lower() + "_encode")(**reply.fields))
+        for ev in events:
+            if isinstance(ev, mission_mod.Installed):
+                self._install_mission(ev)
+            elif isinstance(ev, mission_mod.SetCurrent):
+                self._set_mission_current(ev.seq)
+            elif isinstance(ev, mission_mod.Refused):
+                self.status(f"mission refused: {ev.why}", SEVERITY_WARNING)
+
+    def _install_mission(self, ev) -> None:
+        scale = {mission_mod.SPEC_SCALE: "", mission_mod.MAVPROXY_SCALE: ", local x/y read as 1e7"}[ev.local_scale]
+        self.mission_run = wp_mod.MissionRun(list(ev.legs))
+        self.mission_seq = 0
+        if ev.items:
+            self.status(f"mission of {len(ev.items)} items accepted{scale if self._has_local(ev.items) else ''}")
+        else:
+            self.status("mission cleared")
+        if self.mode == MISSION:
+            if ev.legs:  # a new mission while flying one: start it from where we are
+                self._restart_mission_here()
+            else:
+                self._set_mode(HOLD)
+        self._mission_current()
+
+    @staticmethod
+    def _has_local(items) -> bool:
+        return any(i.frame == mission_mod.FRAME_LOCAL_NED and i.is_int for i in items)
+
+    def _restart_mission_here(self) -> None:
+        r = self.refs_now
+        self.mission_start = ((r[0], r[1], r[2]), r[3]) if self.started else None
+
+    def _set_mission_current(self, seq: int) -> None:
+        self.mission_seq = seq
+        if self.mode == MISSION:
+            self._restart_mission_here()
+        else:
+            self.mission_run.done = False
+        self._mission_current()
 
     def on_clock(self, msg) -> None:
         """SYSTEM_TIME: the simulator's clock goes on even when states stop (state-loss failsafe)."""
@@ -218,6 +333,7 @@ class Autopilot:
                                     int(round(self.origin[2] * 1000)))  # fmt: skip
                 self.bus.publish(mav.home_position_encode(lat0, lon0, alt0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, t_us))
                 self.bus.publish(mav.gps_global_origin_encode(lat0, lon0, alt0, t_us))
+                self._mission_current()
                 c = self.odometry.counters
                 self.bus.publish(mav.heli_link_stats_encode(t_us, c.frames_ok, c.bad_crc, c.bad_length,
                                                             c.bad_signature, c.unknown_id, 0, 0))  # fmt: skip
@@ -248,6 +364,13 @@ class Autopilot:
             return MAV_RESULT_UNSUPPORTED
         if mode == TRAJECTORY and not self.refs.has_trajectory:
             return MAV_RESULT_DENIED
+        if mode == MISSION and not self.missions.legs:
+            self.status("mode mission denied: no mission", SEVERITY_WARNING)
+            return MAV_RESULT_DENIED
+        if mode == MISSION and self.mode != MISSION:
+            if self.mission_run.done:  # a finished mission flies again from its start
+                self.mission_seq = 0
+            self._restart_mission_here()
         if mode == HOLD:
             m = self.meas
             self.hold_table = self.refs.held_at(m[0], m[1], m[2], m[8])
@@ -278,9 +401,28 @@ class Autopilot:
             self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
             self.bus.publish(self.bus.mav.autopilot_version_encode(CAPABILITIES, 0x00010000, 0, 0, 0, [0] * 8,
                                                                    [0] * 8, [0] * 8, 0, 0, 0))  # fmt: skip
-        elif cmd == CMD_REQUEST_MESSAGE and int(msg.param1) in (MSG_HOME_POSITION, MSG_GPS_GLOBAL_ORIGIN):
+        elif cmd == CMD_GET_HOME_POSITION or (
+                cmd == CMD_REQUEST_MESSAGE and int(msg.param1) in (MSG_HOME_POSITION, MSG_GPS_GLOBAL_ORIGIN)):
             self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
             self.next_us["slow"] = 0
+        elif cmd == CMD_MISSION_START:
+            first = int(msg.param1)
+            if self.missions.legs and 0 <= first < max(len(self.missions.items), 1):
+                self.mission_seq = first
+                self.mission_run.done = False
+                if self.mode == MISSION:
+                    self._restart_mission_here()
+            result = self._set_mode(MISSION)
+            self._ack(msg, cmd, result)
+            self._heartbeat()
+        elif cmd == CMD_DO_SET_MISSION_CURRENT:
+            seq = int(msg.param1)
+            ok = 0 <= seq < len(self.missions.items)
+            if ok:
+                self._set_mission_current(seq)
+            else:
+                self.status(f"no mission item {seq}", SEVERITY_WARNING)
+            self._ack(msg, cmd, MAV_RESULT_ACCEPTED if ok else MAV_RESULT_DENIED)
         else:
             self._ack(msg, cmd, MAV_RESULT_UNSUPPORTED)
 
@@ -297,7 +439,9 @@ class Autopilot:
             return
         if not self._for_me(msg):
             return
-        if kind == "COMMAND_LONG":
+        if kind.startswith("MISSION_"):
+            self._on_mission_message(msg)
+        elif kind == "COMMAND_LONG":
             self.on_command(msg)
         elif kind == "SET_MODE":
             if msg.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -351,6 +495,7 @@ class Autopilot:
                 self.on_input(msg)
         for msg in self.clock.drain():
             self.on_clock(msg)
+        self._mission_replies(*self.missions.tick(time.monotonic()))
 
     def run(self, stop=lambda: False) -> None:
         last_beat = 0.0
@@ -379,6 +524,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--state-gap", type=float, default=0.1, help="simulated seconds without state -> failsafe")
     ap.add_argument("--gcs-timeout", type=float, default=5.0, help="simulated seconds without GCS heartbeat")
     ap.add_argument("--origin", type=float, nargs=3, default=DEFAULT_ORIGIN, metavar=("LAT", "LON", "ALT"))
+    ap.add_argument("--mission-local-scale", type=float, default=0.0, choices=(0.0, 1e4, 1e7),
+                    help="MISSION_ITEM_INT local-frame x/y scale: 1e4 (the spec), 1e7 (MAVProxy, QGC) or "
+                    "0 = decide per upload (default)")
     busmod.add_bus_arguments(ap)
     return ap
 
@@ -399,7 +547,7 @@ def main(argv=None) -> int:
     config = busmod.config_from_args(a)
     with busmod.Bus(a.run_id, sysid=a.sysid, compid=1, name="autopilot", config=config) as bus:
         pilot = Autopilot(sc, bus, origin=tuple(a.origin), state_gap_s=a.state_gap, gcs_timeout_s=a.gcs_timeout,
-                          rate_hz=a.rate, references=refs)  # fmt: skip
+                          rate_hz=a.rate, references=refs, local_scale=a.mission_local_scale)  # fmt: skip
         try:
             pilot.run()
         except KeyboardInterrupt:

@@ -133,6 +133,19 @@ class References:
             changed = True
         return changed
 
+    def position_envelope(self, now_us: int, samples: int = 6001) -> list[tuple[float, float]]:
+        """Per position axis (X, Y, Z), the lowest lower and the highest upper bound over the next
+        ``HORIZON_S`` seconds, counting updates already accepted but not yet active: a point
+        outside it is admitted by no boundary the vehicle will have (mission checks)."""
+        t = now_us * 1e-6 + np.linspace(0.0, HORIZON_S, samples)
+        tables = [self.table] + [rows for _, _, rows in self.pending]
+        out = []
+        for axis in range(3):
+            lows = [sample(tb[REF_LOW + axis], t).min() for tb in tables if _has(tb, REF_LOW + axis)]
+            ups = [sample(tb[REF_UP + axis], t).max() for tb in tables if _has(tb, REF_UP + axis)]
+            out.append((float(min(lows)), float(max(ups))))
+        return out
+
     def boundary_fields(self, axis: int) -> tuple[tuple, tuple]:
         return fields_from_row(self.table[REF_LOW + axis]), fields_from_row(self.table[REF_UP + axis])
 
@@ -147,3 +160,8 @@ class References:
 
 def empty_table() -> np.ndarray:
     return np.zeros((REF_SIZE, SIGNAL_WIDTH))
+
+
+def _has(rows, index: int) -> bool:
+    """``rows`` is the full table (an array) or the {row index: row} of a pending update."""
+    return isinstance(rows, np.ndarray) or index in rows
