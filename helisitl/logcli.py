@@ -1,6 +1,17 @@
-"""``heli-log``: record and repair run logs (more subcommands join here: info, metrics, ...).
+"""``heli-log``: record, inspect and repair run logs (command names are a contract, ARCHITECTURE.md).
 
-Each subcommand is a function ``cmd_<name>(args) -> int`` registered in :func:`build_parser`.
+    heli-log record --run-id ID [--out PATH]        record a run from the bus
+    heli-log info LOG                                duration, metadata, counters, channels
+    heli-log metrics LOG [--json] [--settle S] [--tol M[/DEG]]
+    heli-log plot LOG --out DIR                      the paper's Figures 3-16 as PNG
+    heli-log report LOG... --out DIR                 runs side by side: Table 3, Figure 17
+    heli-log export LOG --csv DIR [--topic PATTERN]  one CSV per message type and source
+    heli-log recover LOG [--out PATH]                rewrite a truncated log with an index
+
+Each subcommand is a thin function ``cmd_<name>(args) -> int`` registered in :func:`build_parser`;
+the work is done in loginfo, logseries/metrics, logplot, logreport, logexport. A bad input (missing
+file, not MCAP, a log without the needed channels) is one line on stderr and exit status 2; a
+truncated log is read up to its last complete chunk, and every command says so.
 """
 
 import argparse
@@ -10,6 +21,15 @@ from pathlib import Path
 
 from helisitl import bus as bus_mod
 from helisitl import recorder
+from helisitl.logread import LogError
+
+EXIT_BAD_INPUT = 2
+
+
+def _warn_truncated(path, truncated: bool) -> None:
+    if truncated:
+        print(f"heli-log: {path} is truncated (no footer: was the recorder killed?); read up to its last "
+              f"complete chunk. `heli-log recover` writes a repaired copy.", file=sys.stderr)  # fmt: skip
 
 
 def _parse_meta(items: list[str], meta_json: str | None) -> dict[str, str]:
@@ -41,8 +61,58 @@ def cmd_record(args) -> int:
     return 0
 
 
+def cmd_info(args) -> int:
+    from helisitl import loginfo
+
+    print(loginfo.describe(args.log))
+    return 0
+
+
+def parse_tolerance(text: str) -> tuple[float | None, float | None]:
+    """'0.05' -> (0.05 m, default deg); '0.05/0.5' or '0.05,0.5' -> (0.05 m, 0.5 deg)."""
+    parts = text.replace(",", "/").split("/")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--tol expects M or M/DEG, e.g. 0.1/1, got {text!r}") from None
+    if len(values) > 2 or any(not v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"--tol expects one or two positive numbers, got {text!r}")
+    return values[0], values[1] if len(values) == 2 else None
+
+
+def load_metrics(path, settle: float = 10.0, tol: tuple | None = None) -> tuple[dict, bool]:
+    """(metrics of ARCHITECTURE.md, truncated) of a log; tolerances default to 0.1 m / 1 deg."""
+    from helisitl import logseries, metrics
+
+    log = logseries.read_log(path)
+    thrust, torque, dt = logseries.run_parameters(log)
+    series = logseries.series_from_contents(log, thrust, torque, dt)
+    if len(series["t"]) == 0:
+        raise LogError(f"{path}: no step has all of {', '.join(logseries.NAMES)}")
+    series["lost"] = logseries.vehicle_lost(log)
+    tol_pos, tol_deg = tol or (None, None)
+    m = metrics.compute(series, settle=settle, tol_pos=0.1 if tol_pos is None else tol_pos,
+                        tol_deg=1.0 if tol_deg is None else tol_deg)  # fmt: skip
+    return m, log.truncated
+
+
+def cmd_metrics(args) -> int:
+    m, truncated = load_metrics(args.log, args.settle, args.tol)
+    _warn_truncated(args.log, truncated)
+    if args.json:
+        print(json.dumps(m, indent=2))  # exactly what metrics.compute returned, as heli-sitl --metrics-json
+    else:
+        from helisitl.cli import summary
+
+        print(f"{args.log}: metrics after {args.settle:g} s" + (" (TRUNCATED log)" if truncated else ""))
+        print(summary(m))
+    return 0
+
+
 def cmd_recover(args) -> int:
     src = Path(args.log)
+    if not src.is_file():
+        raise LogError(f"{src}: no such file")
     dst = Path(args.out) if args.out else src.with_name(src.stem + ".recovered.mcap")
     result = recorder.recover(src, dst)
     state = "truncated input, recovered" if result.truncated else "input was complete, rewritten"
@@ -64,6 +134,19 @@ def build_parser() -> argparse.ArgumentParser:
                      help="finish the file when the process NAME (e.g. the launcher) leaves the bus")
     rec.set_defaults(func=cmd_record)
 
+    info = sub.add_parser("info", help="duration, run metadata, frame counters, channels with counts and rates")
+    info.add_argument("log", metavar="LOG")
+    info.set_defaults(func=cmd_info)
+
+    met = sub.add_parser("metrics", help="the metrics of ARCHITECTURE.md (errors, convergence, violations, ...)")
+    met.add_argument("log", metavar="LOG")
+    met.add_argument("--json", action="store_true", help="print the metrics JSON (as heli-sitl run --metrics-json)")
+    met.add_argument("--settle", type=float, default=10.0, metavar="S",
+                     help="errors and HODO error count after S simulated seconds (default 10)")
+    met.add_argument("--tol", type=parse_tolerance, metavar="M[/DEG]",
+                     help="convergence tolerance, metres and optionally degrees (default 0.1/1)")
+    met.set_defaults(func=cmd_metrics)
+
     fix = sub.add_parser("recover", help="rewrite a truncated log (recorder killed) with a valid index")
     fix.add_argument("log", metavar="IN")
     fix.add_argument("--out", metavar="OUT", help="output file (default IN's name + .recovered.mcap)")
@@ -73,7 +156,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except LogError as exc:
+        print(f"heli-log: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except BrokenPipeError:  # heli-log info LOG | head
+        return 0
 
 
 if __name__ == "__main__":

@@ -63,10 +63,12 @@ class ChannelInfo:
 
 
 class Table:
-    """Every message of one raw MAVLink channel: ``log_time`` (ns) and the payloads as struct items."""
+    """Every message of one raw MAVLink channel: ``log_time`` (ns), the zero-padded payloads as
+    rows of bytes (``payload``) and the same memory as struct items (``items``, field ``i<k>``)."""
 
-    def __init__(self, topic: str, layout: Layout, log_time: np.ndarray, items: np.ndarray):
-        self.topic, self.layout, self.log_time, self.items = topic, layout, log_time, items
+    def __init__(self, topic: str, layout: Layout, log_time: np.ndarray, payload: np.ndarray):
+        self.topic, self.layout, self.log_time, self.payload = topic, layout, log_time, payload
+        self.items = payload.view(layout_dtype(layout)).ravel()
         self._fields = {f[0]: f for f in layout.fields}
 
     def __len__(self) -> int:
@@ -79,9 +81,13 @@ class Table:
     def column(self, field: str) -> np.ndarray:
         """One field: shape (n,) for a scalar, (n, k) for an array; char fields as bytes."""
         _name, _ftype, array_len, idx = self._fields[field]
-        if array_len:
-            return np.column_stack([self.items[f"i{k}"] for k in idx])
-        return self.items[f"i{idx[0]}"]
+        if not array_len:
+            return self.items[f"i{idx[0]}"]
+        # an array's items are adjacent and of one type: one slice of the payload bytes
+        dtype = self.items.dtype
+        item = dtype.fields[f"i{idx[0]}"]
+        span = slice(item[1], item[1] + item[0].itemsize * len(idx))
+        return np.ascontiguousarray(self.payload[:, span]).view(item[0]).reshape(len(self), len(idx))
 
     def columns(self, fields) -> np.ndarray:
         """Several numeric fields side by side as float64 (arrays expanded), shape (n, total)."""
@@ -200,16 +206,18 @@ def _check_offsets(data: bytes, offsets: np.ndarray, channel_id: int) -> None:
         raise _Damaged("message index points outside its messages")
 
 
-def _gather_payloads(chunk: np.ndarray, offsets: np.ndarray, layout: Layout) -> np.ndarray:
-    """The payloads of the frames at these message offsets, zero padded (MAVLink 2 trims trailing zeros)."""
+def _gather_payloads(chunk: np.ndarray, offsets: np.ndarray, size: int) -> np.ndarray:
+    """The payloads of the frames at these message offsets as rows of ``size`` bytes, zero padded
+    (MAVLink 2 trims trailing zeros): fixed-width windows of the chunk, the bytes past each
+    payload's length cleared."""
     frame = offsets.astype(np.int64) + MESSAGE_DATA
-    header = np.where(chunk[frame] == MAGIC_V2, HEADER_V2, HEADER_V1)
-    length = np.minimum(chunk[frame + 1].astype(np.int64), layout.size)
-    cols = np.arange(layout.size)
-    keep = cols < length[:, None]
-    out = np.zeros((len(offsets), layout.size), np.uint8)
-    out[keep] = chunk[((frame + header)[:, None] + cols)[keep]]
-    return out.view(layout_dtype(layout)).ravel()
+    start = frame + np.where(chunk[frame] == MAGIC_V2, HEADER_V2, HEADER_V1)
+    length = np.minimum(chunk[frame + 1], size)
+    if start.max() + size > len(chunk):  # a window would run off the end of the chunk
+        chunk = np.concatenate((chunk, np.zeros(size, np.uint8)))
+    rows = np.lib.stride_tricks.sliding_window_view(chunk, size)[start]  # a copy: fancy indexing
+    rows[np.arange(size) >= length[:, None]] = 0
+    return rows
 
 
 class _Scanner:
@@ -287,7 +295,7 @@ class _Scanner:
             info = self.channels.get(cid)
             if info is None or len(entries) == 0:
                 continue
-            if data is not None:
+            if data is not None and self._is_wanted(info):
                 _check_offsets(data, entries[:, 1], cid)
             times = entries[:, 0]
             info.count += len(entries)
@@ -321,9 +329,8 @@ class _Scanner:
             layout = self._layout(info)
             if layout is None:
                 return
-            chunk = np.frombuffer(data, np.uint8)
-            self.parts.setdefault(info.id, []).append((entries[:, 0].astype(np.int64),
-                                                       _gather_payloads(chunk, offsets, layout)))
+            rows = _gather_payloads(np.frombuffer(data, np.uint8), offsets, layout.size)
+            self.parts.setdefault(info.id, []).append((entries[:, 0].astype(np.int64), rows))
         elif info.encoding == "json":
             objects = []
             for off in offsets.tolist():

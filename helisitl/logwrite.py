@@ -1,0 +1,166 @@
+"""An in-process run (:class:`~helisitl.inprocess.RunLog`) written as the recorder would have logged it.
+
+``heli-sitl run --in-process`` has no bus and so no recorder; to inspect such runs with the same
+tools (heli-log, Foxglove, the ablation report) this writes the channels the processes would have
+put on the bus, with the recorder's layout (``/raw/<s>/<c>/<NAME>`` frames packed by the dialect's
+generated code, ``/mav/...`` JSON with the same schemas, ``/log/<process>`` lines, ``log_time`` =
+simulated time):
+
+    1/220 (simulator)  ODOMETRY, HELI_SIM_TRUTH
+    1/1   (autopilot)  HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS, HELI_CTRL_ATT
+
+What is exact and what is not: the RunLog keeps the measured state (Euler angles, NED velocity),
+not the ODOMETRY floats it came from, so ODOMETRY is rebuilt from it. Positions and body rates go
+through unchanged, so position metrics (Table 3) read back bit for bit; angles and velocities come
+back within a float32 rounding (~1e-7). Controls are the commands divided by the full-scale values,
+rounded to float32 as on the wire. ``publish_time`` is the simulated time too: there was no wall
+clock to record. About 15 s per 180 s run (pymavlink packs ~8 us per frame).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from autopilot.controller import O_ATT_D, O_POS_D, O_THRUST
+from helisitl import dialect, recorder
+from helisitl.dialect.frames import HEADER_V2
+from helisitl.dialect.jsonform import layouts
+from helisitl.jit import njit
+from helisitl.wire_state import ODOMETRY_FIELDS, state_to_odometry
+
+SIM, AUTOPILOT = (1, 220), (1, 1)
+MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD = 1, 12
+MAV_MODE_FLAG_SAFETY_ARMED, HIL_LOCKSTEP_FLAG = 128, 1  # as heli-autopilot sends them
+LOG_LEVEL_FATAL = 5
+_NAN_COVARIANCE = [float("nan")] + [0.0] * 20
+
+
+class LogWriter:
+    """Frames and log lines into an MCAP file laid out like the recorder's."""
+
+    def __init__(self, path, metadata: dict[str, str] | None = None):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        self.writer = Writer(self._file, chunk_size=recorder.CHUNK_SIZE, compression=CompressionType.ZSTD,
+                             index_types=recorder.WRITER_INDEXES)  # fmt: skip
+        self.writer.start(profile="", library="heli-sitl logwrite")
+        if metadata:
+            self.writer.add_metadata(recorder.RUN_METADATA, {str(k): str(v) for k, v in metadata.items()})
+        self._mavs = {}
+        self._channels: dict[tuple, tuple[int, int]] = {}
+        self._log_channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._layouts = {layout.name: layout for layout in layouts().values()}
+        self.frames = self.logs = 0
+        self.last_time_usec = 0
+
+    def _schema(self, name: str, schema: dict) -> int:
+        if name not in self._schemas:
+            self._schemas[name] = self.writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
+        return self._schemas[name]
+
+    def mav(self, source: tuple[int, int]):
+        """The MAVLink encoder of a source (sysid, compid): its sequence numbers run per source."""
+        if source not in self._mavs:
+            self._mavs[source] = dialect.new_mav(*source)
+        return self._mavs[source]
+
+    def message(self, source: tuple[int, int], msg) -> None:
+        """Pack ``msg`` as ``source`` and log it, stamped with its ``time_usec``."""
+        frame = bytes(msg.pack(self.mav(source)))
+        layout = self._layouts[msg.msgname]
+        key = (source, layout.name)
+        channels = self._channels.get(key)
+        if channels is None:
+            tail = f"{source[0]}/{source[1]}/{layout.name}"
+            sid = self._schema(f"mavlink.{layout.name}", layout.json_schema())
+            channels = (self.writer.register_channel(f"/raw/{tail}", recorder.RAW_ENCODING, 0),
+                        self.writer.register_channel(f"/mav/{tail}", "json", sid))  # fmt: skip
+            self._channels[key] = channels
+        items = layout.unpack(frame[HEADER_V2 : HEADER_V2 + frame[1]])
+        if layout.time_index is not None:
+            self.last_time_usec = items[layout.time_index]
+        ns = self.last_time_usec * 1000
+        self.writer.add_message(channels[0], ns, frame, ns)
+        self.writer.add_message(channels[1], ns, layout.to_json(items).encode(), ns)
+        self.frames += 1
+
+    def log_line(self, process: str, message: str, level: int = 2, time_usec: int | None = None) -> None:
+        channel = self._log_channels.get(process)
+        if channel is None:
+            sid = self._schema("foxglove.Log", recorder.FOXGLOVE_LOG_SCHEMA)
+            channel = self._log_channels[process] = self.writer.register_channel(f"/log/{process}", "json", sid)
+        ns = (self.last_time_usec if time_usec is None else time_usec) * 1000
+        entry = {"timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}, "level": level,
+                 "message": message, "name": process, "file": "", "line": 0}  # fmt: skip
+        self.writer.add_message(channel, ns, json.dumps(entry).encode(), ns)
+        self.logs += 1
+
+    def finish(self) -> Path:
+        counts = {"frames": self.frames, "logs": self.logs, "last_time_usec": self.last_time_usec,
+                  "writer": "in-process (heli-sitl logwrite), no receive side"}  # fmt: skip
+        self.writer.add_metadata(recorder.RECORDER_METADATA, {k: str(v) for k, v in counts.items()})
+        self.writer.finish()
+        self._file.close()
+        return self.path
+
+
+@njit
+def _odometry(meas, out):
+    for i in range(meas.shape[0]):
+        state_to_odometry(meas[i], out[i])
+
+
+def write_runlog(run, path, metadata: dict[str, str], thrust_fullscale: float, torque_fullscale: float) -> Path:
+    """Write ``run`` (a RunLog) to ``path``; ``metadata`` becomes the ``heli-sitl.run`` record."""
+    n = len(run.t)
+    odometry = np.empty((n, ODOMETRY_FIELDS))
+    _odometry(run.meas.astype(np.float64), odometry)
+    odometry = odometry.astype(np.float32).tolist()
+    controls = np.zeros((n, 16), np.float32)
+    controls[:, 0] = run.cmd[:, 0].astype(np.float64) / thrust_fullscale
+    controls[:, 1:4] = run.cmd[:, 1:4].astype(np.float64) / torque_fullscale
+    controls = controls.tolist()
+    out, truth = run.out.tolist(), run.truth.tolist()
+    stamps = np.round(np.asarray(run.t) * 1e6).astype(np.int64).tolist()
+    mod = dialect.load()
+    writer = LogWriter(path, metadata)
+    sim, ap = writer.mav(SIM), writer.mav(AUTOPILOT)
+    try:
+        for k in range(n):
+            t_us, f, o, tr = stamps[k], odometry[k], out[k], truth[k]
+            writer.message(SIM, sim.odometry_encode(
+                t_us, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD, f[0], f[1], f[2], f[3:7], f[7], f[8], f[9],
+                f[10], f[11], f[12], _NAN_COVARIANCE, _NAN_COVARIANCE, 0, 0, 100))  # fmt: skip
+            writer.message(AUTOPILOT, ap.hil_actuator_controls_encode(
+                t_us, controls[k], MAV_MODE_FLAG_SAFETY_ARMED, HIL_LOCKSTEP_FLAG))  # fmt: skip
+            writer.message(AUTOPILOT, mod.MAVLink_heli_ctrl_pos_message(
+                t_us, *(o[O_POS_D + 3 * i : O_POS_D + 3 * i + 3] for i in range(14)), o[O_THRUST]))  # fmt: skip
+            writer.message(AUTOPILOT, mod.MAVLink_heli_ctrl_att_message(
+                t_us, *(o[O_ATT_D + 3 * i : O_ATT_D + 3 * i + 3] for i in range(15))))  # fmt: skip
+            writer.message(SIM, sim.heli_sim_truth_encode(t_us, tr[0:3], tr[3:6], tr[6:9], tr[9:12]))
+        if run.lost:
+            # the line heli-sim logs when it stops on a lost vehicle; heli-log reads "lost" from it
+            t_lost = (stamps[-1] if stamps else 0) + round(run.dt * 1e6)
+            writer.log_line("sim", f"vehicle lost at t = {t_lost * 1e-6:.3f} s", LOG_LEVEL_FATAL)
+        else:
+            writer.log_line("sim", f"finished: {n} steps (in-process run)")
+    finally:
+        writer.finish()
+    return writer.path
+
+
+def runlog_metadata(sc, *, seed: int, duration: float, label: str | None = None, **extra) -> dict[str, str]:
+    """The ``heli-sitl.run`` record of an in-process run (as the launcher writes for process runs)."""
+    fields = {"scenario": sc.name, "seed": seed, "duration": duration, "mode": "in-process",
+              "thrust_fullscale": sc.gains.thrust_fullscale, "torque_fullscale": sc.gains.torque_fullscale,
+              "dt": sc.dt}  # fmt: skip
+    if label is not None:
+        fields["run"] = label
+    fields.update(extra)
+    return recorder.collect_run_metadata(**fields)
