@@ -1,4 +1,4 @@
-"""Simulator and autopilot as separate processes in lockstep reproduce the in-process run."""
+"""Simulator and autopilot started by hand (no launcher) in lockstep reproduce the in-process run."""
 
 import subprocess
 import sys
@@ -7,6 +7,7 @@ import uuid
 import numpy as np
 import pytest
 
+from gcs.link import GcsLink
 from helisitl import bus as busmod
 from helisitl import inprocess, scenario
 
@@ -21,7 +22,11 @@ def test_two_processes_in_lockstep_fly_the_in_process_trajectory_bit_for_bit():
     with busmod.Bus(run_id, sysid=250, compid=190, name="test", config=busmod.BusConfig.hub(port)) as bus:
         sub = bus.subscribe("ODOMETRY", capacity=1 << 16)
         common = ["--run-id", run_id, "--scenario", "paper", *member]
-        ap = subprocess.Popen([sys.executable, "-m", "autopilot.process", *common])
+        ap = subprocess.Popen([sys.executable, "-m", "autopilot.process", "--scenario-trajectory", *common])
+        link = GcsLink(bus)
+        link.wait_heartbeat(60)
+        link.arm()
+        link.set_mode("trajectory")
         sim = subprocess.Popen([sys.executable, "-m", "simulator.process", *common, "--duration", str(duration),
                                 "--seed", str(seed)])  # fmt: skip
         try:
