@@ -109,6 +109,16 @@ def cmd_metrics(args) -> int:
     return 0
 
 
+def cmd_plot(args) -> int:
+    from helisitl import logplot
+
+    paths, truncated = logplot.plot_all(args.log, args.out)
+    _warn_truncated(args.log, truncated)
+    for path in paths:
+        print(path)
+    return 0
+
+
 def cmd_recover(args) -> int:
     src = Path(args.log)
     if not src.is_file():
@@ -146,6 +156,11 @@ def build_parser() -> argparse.ArgumentParser:
     met.add_argument("--tol", type=parse_tolerance, metavar="M[/DEG]",
                      help="convergence tolerance, metres and optionally degrees (default 0.1/1)")
     met.set_defaults(func=cmd_metrics)
+
+    plot = sub.add_parser("plot", help="PNG figures like the paper's Figures 3-16")
+    plot.add_argument("log", metavar="LOG")
+    plot.add_argument("--out", required=True, metavar="DIR", help="directory for the PNG files (made if needed)")
+    plot.set_defaults(func=cmd_plot)
 
     fix = sub.add_parser("recover", help="rewrite a truncated log (recorder killed) with a valid index")
     fix.add_argument("log", metavar="IN")
