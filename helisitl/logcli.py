@@ -119,6 +119,29 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from helisitl import logexport
+
+    written, truncated = logexport.export_csv(args.log, args.csv, args.topic)
+    _warn_truncated(args.log, truncated)
+    for path, rows in written:
+        print(f"{path}  {rows} rows")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from helisitl import logreport
+
+    tol_pos, tol_deg = args.tol or (None, None)
+    report, runs = logreport.write_report(args.logs, args.out, settle=args.settle,
+                                          tol_pos=0.1 if tol_pos is None else tol_pos,
+                                          tol_deg=1.0 if tol_deg is None else tol_deg)  # fmt: skip
+    for run in runs:
+        _warn_truncated(run.path, run.truncated)
+    print(report)
+    return 0
+
+
 def cmd_recover(args) -> int:
     src = Path(args.log)
     if not src.is_file():
@@ -161,6 +184,21 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("log", metavar="LOG")
     plot.add_argument("--out", required=True, metavar="DIR", help="directory for the PNG files (made if needed)")
     plot.set_defaults(func=cmd_plot)
+
+    rep = sub.add_parser("report", help="runs side by side: Markdown with a Table 3 style table and Figure 17")
+    rep.add_argument("logs", nargs="+", metavar="LOG")
+    rep.add_argument("--out", required=True, metavar="DIR", help="directory for report.md and its figure")
+    rep.add_argument("--settle", type=float, default=10.0, metavar="S", help="as for metrics (default 10)")
+    rep.add_argument("--tol", type=parse_tolerance, metavar="M[/DEG]", help="as for metrics (default 0.1/1)")
+    rep.set_defaults(func=cmd_report)
+
+    exp = sub.add_parser("export", help="one CSV file per message type and source (time in seconds)")
+    exp.add_argument("log", metavar="LOG")
+    exp.add_argument("--csv", required=True, metavar="DIR", help="directory for the CSV files (made if needed)")
+    exp.add_argument("--topic", action="append", metavar="PATTERN",
+                     help="only channels whose topic or message name matches (shell pattern, repeatable): "
+                          "ODOMETRY, 'HELI_CTRL_*', '/raw/1/220/*'")  # fmt: skip
+    exp.set_defaults(func=cmd_export)
 
     fix = sub.add_parser("recover", help="rewrite a truncated log (recorder killed) with a valid index")
     fix.add_argument("log", metavar="IN")
