@@ -101,6 +101,49 @@ def run_in_process(sc, duration, seed, label, quiet=False) -> dict:
     return metrics.compute(metrics.series_from_runlog(log))
 
 
+def run_ablations(sc, duration: float, seed: int, a) -> int:
+    """Table 3: fly the four variants in-process, write one MCAP log each (the recorder's channels,
+    helisitl.logwrite) into a directory (``--log DIR``, default logs/ablations-<scenario>-<id>/)
+    and put ``heli-log report`` (report.md, Figure 17) there. The logs are written by worker
+    processes while the next variant flies: pymavlink packing and JSON cost ~40 s per 180 s run."""
+    import multiprocessing
+    import os
+    import uuid
+    from concurrent.futures import ProcessPoolExecutor
+
+    from . import inprocess, logreport, logwrite
+
+    out_dir = Path(a.log) if a.log else Path("logs") / f"ablations-{sc.name}-{uuid.uuid4().hex[:8]}"
+    results, paths, pending = {}, [], []
+    workers = max(1, min(len(ABLATIONS), (os.cpu_count() or 1)))
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        for name, overrides in ABLATIONS.items():
+            variant = sc.with_gains(**overrides) if overrides else sc
+            bar, update = _progress_bar(duration, name)
+            try:
+                log = inprocess.run(variant, duration=duration, seed=seed, progress=update)
+            finally:
+                bar.close()
+            results[name] = metrics.compute(metrics.series_from_runlog(log))
+            path = out_dir / f"{name.replace(' ', '-').lower()}.mcap"
+            meta = logwrite.runlog_metadata(variant, seed=seed, duration=duration, label=name,
+                                            overrides=json.dumps(overrides))  # fmt: skip
+            pending.append(pool.submit(logwrite.write_runlog, log, path, meta, variant.gains.thrust_fullscale,
+                                       variant.gains.torque_fullscale))  # fmt: skip
+            paths.append(path)
+        print(f"Ablations, scenario {sc.name}, {duration:g} s, seed {seed} (Table 3 of the paper):")
+        print(metrics.table(results))
+        print(f"writing the logs into {out_dir}/ ...", file=sys.stderr)
+        for job in pending:
+            job.result()
+    report, _ = logreport.write_report(paths, out_dir)
+    print(f"logs: {', '.join(str(p) for p in paths)}")
+    print(f"report: {report}")
+    if a.metrics_json:
+        Path(a.metrics_json).write_text(json.dumps(results, indent=2))
+    return 0
+
+
 def cmd_run(a) -> int:
     from . import scenario
 
@@ -117,14 +160,7 @@ def cmd_run(a) -> int:
         print("heli-sitl: --ablations flies in-process", file=sys.stderr)
         a.in_process = True
     if a.ablations:
-        results = {}
-        for name, overrides in ABLATIONS.items():
-            results[name] = run_in_process(sc.with_gains(**overrides) if overrides else sc, duration, seed, name)
-        print(f"Ablations, scenario {sc.name}, {duration:g} s, seed {seed} (Table 3 of the paper):")
-        print(metrics.table(results))
-        if a.metrics_json:
-            Path(a.metrics_json).write_text(json.dumps(results, indent=2))
-        return 0
+        return run_ablations(sc, duration, seed, a)
     if a.in_process:
         m = run_in_process(sc, duration, seed, sc.name)
         print(f"scenario {sc.name}, {duration:g} s, seed {seed}, in-process")

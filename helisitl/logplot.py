@@ -103,7 +103,7 @@ def _state_panel(ax, t, s, i, scale, symbol, unit, legend: bool) -> None:
         ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=9, ncol=4, frameon=False)
 
 
-def _padded_limits(*arrays, pad=0.08) -> tuple[float, float]:
+def padded_limits(*arrays, pad=0.08) -> tuple[float, float]:
     lo = min(float(np.nanmin(a)) for a in arrays)
     hi = max(float(np.nanmax(a)) for a in arrays)
     span = hi - lo if hi > lo else 1.0
@@ -123,13 +123,13 @@ def state_figure(s: dict, key: str, run: str, out: Path) -> Path:
     _state_panel(top, t, s, i, scale, symbol, unit, legend=True)
     # the desired attitude comes out of the thrust extraction and can swing far at start-up:
     # scale to what is constrained (state, safe reference, bounds) and let it run off the panel
-    top.set_ylim(*_padded_limits(*(s[k][:, i] * scale for k in ("state", "ref", "low", "up")), pad=0.05))
+    top.set_ylim(*padded_limits(*(s[k][:, i] * scale for k in ("state", "ref", "low", "up")), pad=0.05))
     first = t <= t[0] + ZOOM_S
     _state_panel(bottom, t[first], {k: s[k][first] for k in ("low", "up", "state", "desired", "ref")},
                  i, scale, symbol, unit, legend=False)  # fmt: skip
     # keep the zoom on the state and its references: a far bound would flatten them
     near = [s[k][first, i] * scale for k in ("state", "ref")]
-    bottom.set_ylim(*_padded_limits(*near, pad=0.25))
+    bottom.set_ylim(*padded_limits(*near, pad=0.25))
     bottom.set_title(f"first {ZOOM_S:g} s", fontsize=9, loc="left")
     bottom.set_xlabel("time (s)")
     return _save(fig, out, f"fig{number:02d}_{key}")

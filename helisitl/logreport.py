@@ -109,6 +109,8 @@ def overlay_figure(runs: list[Run], out: Path) -> Path:
     lo, hi = float(np.nanmin(states)), float(np.nanmax(states))
     if math.isfinite(lo) and math.isfinite(hi) and hi > lo:
         top.set_ylim(lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
+    early = [r.series["state"][r.series["t"] <= r.series["t"][0] + logplot.ZOOM_S, 0] for r in runs]
+    bottom.set_ylim(*logplot.padded_limits(*early, pad=0.15))  # the start-up of the runs, not the far bound
     top.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=9, ncol=min(6, len(runs) + 2), frameon=False)
     bottom.set_title(f"first {logplot.ZOOM_S:g} s", fontsize=9, loc="left")
     bottom.set_xlabel("time (s)")
