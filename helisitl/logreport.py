@@ -82,6 +82,14 @@ def axes_table(runs: list[Run]) -> str:
     return "\n".join(lines)
 
 
+def _window(series: dict) -> tuple[float, float]:
+    """The y range of the overlay: the bounds of X with half their gap as margin on each side, so
+    that a run that flies away (lost, or without SPA) does not flatten the runs that do not."""
+    low, up = float(np.nanmin(series["low"][:, 0])), float(np.nanmax(series["up"][:, 0]))
+    gap = up - low if up > low else 1.0
+    return low - 0.5 * gap, up + 0.5 * gap
+
+
 def overlay_figure(runs: list[Run], out: Path) -> Path:
     fig = Figure(figsize=(11, 7), dpi=logplot.DPI, layout="constrained")
     FigureCanvasAgg(fig)
@@ -101,17 +109,16 @@ def overlay_figure(runs: list[Run], out: Path) -> Path:
         for k, r in enumerate(runs):
             s = r.series
             sel = slice(None) if span is None else s["t"] <= s["t"][0] + span
-            label = r.label + (" (lost)" if r.metrics["lost"] else "")
+            x = s["state"][:, 0]
+            off = span is None and bool(((x < _window(first)[0]) | (x > _window(first)[1])).any())
+            label = r.label + (" (lost)" if r.metrics["lost"] else "") + (" (leaves the plot)" if off else "")
             ax.plot(s["t"][sel], s["state"][sel, 0], color=RUN_COLORS[k % len(RUN_COLORS)], lw=1.1, label=label)
         ax.set_ylabel("X (m)")
         ax.grid(True, alpha=0.3)
-    states = np.concatenate([r.series["state"][:, 0] for r in runs] + [first["low"][:, 0], first["up"][:, 0]])
-    lo, hi = float(np.nanmin(states)), float(np.nanmax(states))
-    if math.isfinite(lo) and math.isfinite(hi) and hi > lo:
-        top.set_ylim(lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
+    top.set_ylim(*_window(first))
     early = [r.series["state"][r.series["t"] <= r.series["t"][0] + logplot.ZOOM_S, 0] for r in runs]
     bottom.set_ylim(*logplot.padded_limits(*early, pad=0.15))  # the start-up of the runs, not the far bound
-    top.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=9, ncol=min(6, len(runs) + 2), frameon=False)
+    top.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=9, ncol=min(4, len(runs) + 2), frameon=False)
     bottom.set_title(f"first {logplot.ZOOM_S:g} s", fontsize=9, loc="left")
     bottom.set_xlabel("time (s)")
     path = out / "fig17_X.png"
