@@ -7,7 +7,8 @@ generated code, ``/mav/...`` JSON with the same schemas, ``/log/<process>`` line
 simulated time):
 
     1/220 (simulator)  ODOMETRY, HELI_SIM_TRUTH
-    1/1   (autopilot)  HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS, HELI_CTRL_ATT
+    1/1   (autopilot)  HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS, HELI_CTRL_ATT, and ATTITUDE at 20 Hz (the
+                       telemetry that gives Foxglove the angles in degrees; the other telemetry is left out)
 
 What is exact and what is not: the RunLog keeps the measured state (Euler angles, NED velocity),
 not the ODOMETRY floats it came from, so ODOMETRY is rebuilt from it. Positions and body rates go
@@ -36,6 +37,7 @@ SIM, AUTOPILOT = (1, 220), (1, 1)
 MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD = 1, 12
 MAV_MODE_FLAG_SAFETY_ARMED, HIL_LOCKSTEP_FLAG = 128, 1  # as heli-autopilot sends them
 LOG_LEVEL_FATAL = 5
+ATTITUDE_PERIOD_US = 50_000  # the autopilot's 20 Hz ATTITUDE telemetry: Euler angles for Foxglove plots
 _NAN_COVARIANCE = [float("nan")] + [0.0] * 20
 
 
@@ -126,7 +128,7 @@ def write_runlog(run, path, metadata: dict[str, str], thrust_fullscale: float, t
     controls[:, 0] = run.cmd[:, 0].astype(np.float64) / thrust_fullscale
     controls[:, 1:4] = run.cmd[:, 1:4].astype(np.float64) / torque_fullscale
     controls = controls.tolist()
-    out, truth = run.out.tolist(), run.truth.tolist()
+    out, truth, meas = run.out.tolist(), run.truth.tolist(), run.meas.tolist()
     stamps = np.round(np.asarray(run.t) * 1e6).astype(np.int64).tolist()
     mod = dialect.load()
     writer = LogWriter(path, metadata)
@@ -144,6 +146,9 @@ def write_runlog(run, path, metadata: dict[str, str], thrust_fullscale: float, t
             writer.message(AUTOPILOT, mod.MAVLink_heli_ctrl_att_message(
                 t_us, *(o[O_ATT_D + 3 * i : O_ATT_D + 3 * i + 3] for i in range(15))))  # fmt: skip
             writer.message(SIM, sim.heli_sim_truth_encode(t_us, tr[0:3], tr[3:6], tr[6:9], tr[9:12]))
+            if t_us % ATTITUDE_PERIOD_US == 0:
+                m = meas[k]
+                writer.message(AUTOPILOT, ap.attitude_encode(t_us // 1000, m[6], m[7], m[8], m[9], m[10], m[11]))
         if run.lost:
             # the line heli-sim logs when it stops on a lost vehicle; heli-log reads "lost" from it
             t_lost = (stamps[-1] if stamps else 0) + round(run.dt * 1e6)

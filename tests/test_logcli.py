@@ -271,6 +271,31 @@ def test_a_log_written_by_logwrite_is_a_valid_mcap_file(constructed_log):
     assert topics == {"/mav/1/220/ODOMETRY", "/mav/1/220/HELI_SIM_TRUTH"}  # JSON twins for Foxglove
 
 
+def test_the_foxglove_layout_plots_fields_that_a_log_has(constructed_log):
+    """Every plotted path of foxglove/heli-sitl.json names a JSON topic of a run log and a field
+    (with an index inside the array) of that topic's schema."""
+    from pathlib import Path
+
+    from mcap.reader import make_reader
+
+    layout = json.loads((Path(__file__).parents[1] / "foxglove" / "heli-sitl.json").read_text())
+    with open(constructed_log, "rb") as f:
+        summary = make_reader(f).get_summary()
+    schemas = {ch.topic: json.loads(summary.schemas[ch.schema_id].data) for ch in summary.channels.values()
+               if ch.schema_id}  # fmt: skip
+    paths = [p["value"] for panel in layout["configById"].values() for p in panel.get("paths", [])]
+    assert len(paths) >= 30
+    for value in paths:
+        topic, field = value.split(".")[0], value.split(".")[1]
+        name, _, index = field.partition("[")
+        prop = schemas[topic]["properties"][name]
+        if index:
+            assert prop["type"] == "array" and int(index.rstrip("]")) < prop["maxItems"], value
+        else:
+            assert "number" in prop["type"], value
+    assert {"/log/sim"} <= {p.get("topicToRender") for p in layout["configById"].values()}
+
+
 # -- bad input ---------------------------------------------------------------------------------
 
 
