@@ -1,0 +1,105 @@
+"""How the ground station reaches a vehicle: the zenoh bus of a run, or any mavutil connection.
+
+Both transports offer the same three calls: ``send(msg)``, ``poll()`` (every message that
+arrived since the last poll, oldest first, never blocking) and ``close()``, plus ``mav`` for
+the ``*_encode`` helpers of the heli dialect. URLs:
+
+    zenoh[:RUN_ID[@ENDPOINT]]   the bus of a run, e.g. ``zenoh:demo@tcp/127.0.0.1:7447``
+                                (defaults: run id ``default``, endpoint ``tcp/127.0.0.1:7447``)
+    udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, ...   a mavutil connection string, e.g. the
+                                UDP bridge of ``heli-sitl run --udp udpin:127.0.0.1:14550``
+                                is reached with ``udpout:127.0.0.1:14550``
+
+On the bus only the messages a ground station needs are subscribed (the 1 kHz state and
+controller streams are not, unless asked for with ``extra``): every sample costs CPU.
+"""
+
+from __future__ import annotations
+
+import uuid
+
+from helisitl import dialect
+
+GCS_SYSID, GCS_COMPID = 255, 190
+DEFAULT_RUN_ID, DEFAULT_ENDPOINT = "default", "tcp/127.0.0.1:7447"
+VEHICLE_MESSAGES = (
+    "HEARTBEAT", "STATUSTEXT", "COMMAND_ACK", "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT",
+    "GPS_GLOBAL_ORIGIN", "MISSION_COUNT", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ITEM_INT",
+    "MISSION_ACK", "MISSION_CURRENT", "MISSION_ITEM_REACHED", "HELI_BOUNDARY", "HELI_BOUNDARY_ACK",
+    "HELI_TRAJECTORY_ACK",
+)  # fmt: skip
+CLOCK_MESSAGES = ("SYSTEM_TIME",)  # from the simulator: the simulated clock
+
+
+class BusTransport:
+    def __init__(self, bus, target_system: int = 1, extra: tuple = (), own_bus: bool = False):
+        self.bus, self.mav = bus, bus.mav
+        self._own = own_bus
+        names = VEHICLE_MESSAGES + tuple(extra)
+        self._subs = [bus.subscribe(f"{target_system}/*/mav/{n}", capacity=4096) for n in names]
+        self._subs += [bus.subscribe(f"{target_system}/*/mav/{n}", capacity=16, lossy=True) for n in CLOCK_MESSAGES]
+
+    @classmethod
+    def open(cls, run_id: str = DEFAULT_RUN_ID, endpoint: str = DEFAULT_ENDPOINT, target_system: int = 1,
+             extra: tuple = ()) -> BusTransport:  # fmt: skip
+        from helisitl import bus as busmod
+
+        config = busmod.BusConfig(connect=(endpoint,))  # and listen, so that the other peers can link to us
+        name = f"gcs-{uuid.uuid4().hex[:6]}"
+        bus = busmod.Bus(run_id, GCS_SYSID, GCS_COMPID, name, config)
+        return cls(bus, target_system, extra, own_bus=True)
+
+    def send(self, msg) -> None:
+        self.bus.publish(msg)
+
+    def poll(self) -> list:
+        out = []
+        for sub in self._subs:
+            out.extend(sub.drain(1024))
+        return out  # in order per message name (one subscription each), not across names
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.close()
+        if self._own:
+            self.bus.close()
+
+
+class MavutilTransport:
+    def __init__(self, url: str, source_system: int = GCS_SYSID, source_component: int = GCS_COMPID):
+        self.conn = dialect.mavlink_connection(url, source_system=source_system, source_component=source_component,
+                                               autoreconnect=True)  # fmt: skip
+        self.mav = self.conn.mav
+        self.url = url
+        # a udpout peer (the bridge's udpin) learns where to answer from our first datagram; a
+        # HEARTBEAT of a non-GCS type does that without arming the autopilot's GCS-lost failsafe
+        self.conn.mav.heartbeat_send(18, 8, 0, 0, 0)  # MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID
+
+    def send(self, msg) -> None:
+        self.conn.mav.send(msg)
+
+    def poll(self) -> list:
+        out = []
+        while (msg := self.conn.recv_match(blocking=False)) is not None:
+            if msg.get_type() != "BAD_DATA":
+                out.append(msg)
+        return out
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def parse_url(url: str) -> tuple[str, str, str] | None:
+    """('zenoh', run_id, endpoint) for a bus URL, None for a mavutil string."""
+    if url != "zenoh" and not url.startswith("zenoh:"):
+        return None
+    rest = url[len("zenoh:"):] if url.startswith("zenoh:") else ""
+    run_id, _, endpoint = rest.partition("@")
+    return "zenoh", run_id or DEFAULT_RUN_ID, endpoint or DEFAULT_ENDPOINT
+
+
+def connect(url: str, target_system: int = 1, extra: tuple = ()):
+    parsed = parse_url(url)
+    if parsed is not None:
+        return BusTransport.open(parsed[1], parsed[2], target_system, extra)
+    return MavutilTransport(url)
