@@ -21,7 +21,7 @@ from pathlib import Path
 
 from helisitl import bus as bus_mod
 from helisitl import recorder
-from helisitl.logread import LogError
+from helisitl.logread import MAGIC, LogError
 
 EXIT_BAD_INPUT = 2
 
@@ -146,6 +146,9 @@ def cmd_recover(args) -> int:
     src = Path(args.log)
     if not src.is_file():
         raise LogError(f"{src}: no such file")
+    with open(src, "rb") as f:
+        if f.read(len(MAGIC)) != MAGIC:
+            raise LogError(f"{src}: not an MCAP file (no MCAP magic at the start)")
     dst = Path(args.out) if args.out else src.with_name(src.stem + ".recovered.mcap")
     result = recorder.recover(src, dst)
     state = "truncated input, recovered" if result.truncated else "input was complete, rewritten"

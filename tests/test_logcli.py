@@ -112,6 +112,14 @@ def test_metrics_json_equals_the_in_process_metrics_of_the_same_run(constructed_
     assert json.loads(out) == metrics.compute(metrics.series_from_runlog(constructed_run()))
 
 
+def test_a_lost_vehicle_is_read_back_from_the_log(tmp_path, capsys):
+    run = constructed_run()
+    lost = RunLog(run.t[:2500], run.meas[:2500], run.out[:2500], run.truth[:2500], run.cmd[:2500], True, DT)
+    path = write_constructed(tmp_path / "lost.mcap", lost)
+    _code, out, _ = heli_log(capsys, "metrics", path, "--json")
+    assert json.loads(out)["lost"] is True and json.loads(out)["duration_s"] == pytest.approx(2.5)
+
+
 def test_tolerance_and_settle_options_change_what_they_should(constructed_log, capsys):
     _c, out, _ = heli_log(capsys, "metrics", constructed_log, "--json", "--tol", "0.05/1", "--settle", "2")
     m = json.loads(out)
@@ -307,9 +315,8 @@ def test_bad_input_is_one_clear_line_and_a_non_zero_exit(command, tmp_path, caps
     assert code == 2 and "no such file" in err and "Traceback" not in err
     text = tmp_path / "notes.txt"
     text.write_text("not a log\n")
-    if command != "recover":
-        code, _out, err = heli_log(capsys, command, text, *extra)
-        assert code == 2 and "not an MCAP file" in err
+    code, _out, err = heli_log(capsys, command, text, *extra)
+    assert code == 2 and "not an MCAP file" in err
 
 
 def test_a_log_without_the_run_channels_is_refused_by_metrics_and_plot(tmp_path, capsys):
