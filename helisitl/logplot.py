@@ -95,12 +95,12 @@ def _state_panel(ax, t, s, i, scale, symbol, unit, legend: bool) -> None:
     ax.plot(t, s["desired"][:, i] * scale, color=COLORS["desired"], lw=1.0, ls=":", label=f"{symbol}_d (desired)")
     ax.plot(t, s["ref"][:, i] * scale, color=COLORS["ref"], lw=1.4, label=f"{symbol}_r (safe reference)")
     ax.plot(t, state, color=COLORS["state"], lw=1.0, label=f"{symbol} (state)")
-    for a, b in _violation_spans(t, (state < low) | (state > up)):
-        ax.axvspan(a, b, color=COLORS["bound"], alpha=0.25, linewidth=0)
+    for k, (a, b) in enumerate(_violation_spans(t, (state < low) | (state > up))):
+        ax.axvspan(a, b, color=COLORS["bound"], alpha=0.25, linewidth=0, label="outside the bounds" if k == 0 else None)
     ax.set_ylabel(f"{symbol} ({unit})")
     ax.grid(True, alpha=0.3)
     if legend:
-        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=9, ncol=4, frameon=False)
+        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=9, ncol=5, frameon=False)
 
 
 def padded_limits(*arrays, pad=0.08) -> tuple[float, float]:
