@@ -97,7 +97,7 @@ class Autopilot:
         self.fields = np.empty(ODOMETRY_FIELDS)
         self.meas = np.zeros(12)
         self.controls = np.zeros(16)
-        self.hold_table = None
+        self.hold_point = (0.0, 0.0, 0.0, 0.0)  # x, y, z, psi held in mode hold
         self.last_state_us = None
         self.last_ctrl_us = None
         self.last_answer_us = -1
@@ -166,9 +166,10 @@ class Autopilot:
         state, cmd, out, work = self.ctrl
         g = self.gains
         dt = self.sc.dt if self.last_ctrl_us is None or not self.started else (t_us - self.last_ctrl_us) * 1e-6
-        table = self.hold_table if self.mode == HOLD else self.refs.table
-        evaluate_references(table, t_us * 1e-6, self.refs_now)
-        if self.mode == MISSION:
+        evaluate_references(self.refs.table, t_us * 1e-6, self.refs_now)
+        if self.mode == HOLD:  # only the desired point is held: boundary updates apply in every mode
+            self.refs_now[0:4] = self.hold_point
+        elif self.mode == MISSION:
             self._mission_desired(t_us)
         run_step(self.meas, self.refs_now, g, state, dt, not self.started, cmd, out, work)
         normalise_command(cmd, g.thrust_fullscale, g.torque_fullscale, self.controls)
@@ -373,7 +374,7 @@ class Autopilot:
             self._restart_mission_here()
         if mode == HOLD:
             m = self.meas
-            self.hold_table = self.refs.held_at(m[0], m[1], m[2], m[8])
+            self.hold_point = (m[0], m[1], m[2], m[8])
         if mode != self.mode:
             self.mode = mode
             self.status(f"mode {MODE_NAMES[mode]}")

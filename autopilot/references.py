@@ -11,6 +11,9 @@ the next ``HORIZON_S`` seconds after activation (INVERTED), the gap is narrower 
 ``MIN_WIDTH`` so that the SPA margin leaves no room to fly (NO_MARGIN), the activation lies
 more than ``PAST_TOLERANCE_US`` in the past (IN_PAST), or a pitch bound comes within 10 deg
 of +-90 deg, where H(Omega) is singular (DENIED).
+
+An activation time of 0 means "at once" (the time of arrival), as 0 does in MAVLink time
+fields: a ground station need not know the simulated clock to change a bound now.
 """
 
 from __future__ import annotations
@@ -100,6 +103,7 @@ class References:
         return ACCEPTED
 
     def propose_boundary(self, axis, lower, upper, activation_us, now_us, seq=0) -> int:
+        activation_us = activation_us or now_us
         result = self.check_boundary(axis, lower, upper, activation_us, now_us)
         if result == ACCEPTED:
             rows = {REF_LOW + axis: row_from_fields(*lower), REF_UP + axis: row_from_fields(*upper)}
@@ -109,6 +113,7 @@ class References:
     def propose_trajectory(self, axis, signal, activation_us, now_us, seq=0) -> int:
         if axis not in TRAJECTORY_ROW:
             return BAD_AXIS
+        activation_us = activation_us or now_us
         result = _check_row(*signal)
         if result != ACCEPTED:
             return result

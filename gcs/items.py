@@ -8,6 +8,7 @@ local x/y are metres x 1e4, as the MAVLink spec says (``local_scale``), global o
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 from autopilot.mission import (COMMAND_NAMES, DO_CHANGE_SPEED, FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_LOCAL_NED,
@@ -16,6 +17,10 @@ from autopilot.mission import (COMMAND_NAMES, DO_CHANGE_SPEED, FRAME_GLOBAL_RELA
 
 FRAME_NAMES = {0: "GLOBAL", 1: "LOCAL_NED", 2: "MISSION", 3: "GLOBAL_RELATIVE_ALT", 5: "GLOBAL_INT",
                6: "GLOBAL_RELATIVE_ALT_INT"}  # fmt: skip
+
+
+def _float32(value: float) -> float:
+    return float(struct.unpack("<f", struct.pack("<f", value))[0]) if math.isfinite(value) else float(value)
 
 
 def _same(a: float, b: float) -> bool:
@@ -34,6 +39,12 @@ class MissionItem:
     y: float = 0.0
     z: float = 0.0
     autocontinue: int = 1
+
+    def __post_init__(self):
+        # params and z travel as float32: keep them as the wire carries them, so that an item
+        # equals itself downloaded (0.3 comes back as 0.30000001192092896)
+        for name in ("param1", "param2", "param3", "param4", "z"):
+            object.__setattr__(self, name, _float32(getattr(self, name)))
 
     # -- the four item kinds --------------------------------------------------------------
     @classmethod
