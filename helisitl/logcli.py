@@ -84,12 +84,7 @@ def load_metrics(path, settle: float = 10.0, tol: tuple | None = None) -> tuple[
     """(metrics of ARCHITECTURE.md, truncated) of a log; tolerances default to 0.1 m / 1 deg."""
     from helisitl import logseries, metrics
 
-    log = logseries.read_log(path)
-    thrust, torque, dt = logseries.run_parameters(log)
-    series = logseries.series_from_contents(log, thrust, torque, dt)
-    if len(series["t"]) == 0:
-        raise LogError(f"{path}: no step has all of {', '.join(logseries.NAMES)}")
-    series["lost"] = logseries.vehicle_lost(log)
+    series, log = logseries.load(path)
     tol_pos, tol_deg = tol or (None, None)
     m = metrics.compute(series, settle=settle, tol_pos=0.1 if tol_pos is None else tol_pos,
                         tol_deg=1.0 if tol_deg is None else tol_deg)  # fmt: skip

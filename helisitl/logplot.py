@@ -38,13 +38,7 @@ FIGURE_NUMBERS = {"X": 3, "Y": 4, "Z": 5, "phi": 7, "theta": 8, "psi": 9}
 
 def load(path) -> tuple[dict, str, bool]:
     """(series with the figure extras, a one-line description of the run, truncated) of a log."""
-    log = logseries.read_log(path)
-    thrust, torque, dt = logseries.run_parameters(log)
-    series = logseries.series_from_contents(log, thrust, torque, dt, extra=True)
-    if len(series["t"]) == 0:
-        raise logseries.LogError(f"{path}: no step has all of {', '.join(logseries.NAMES)}")
-    series["thrust_fullscale"], series["torque_fullscale"] = thrust, torque
-    series["lost"] = logseries.vehicle_lost(log)
+    series, log = logseries.load(path, extra=True)
     return series, describe_run(log.run, Path(path), log.truncated, series["lost"]), log.truncated
 
 

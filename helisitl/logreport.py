@@ -35,12 +35,7 @@ def load_runs(paths, settle: float, tol_pos: float, tol_deg: float) -> list[Run]
     runs, seen = [], {}
     for p in paths:
         path = Path(p)
-        log = logseries.read_log(path)
-        thrust, torque, dt = logseries.run_parameters(log)
-        s = logseries.series_from_contents(log, thrust, torque, dt, extra=True)
-        if len(s["t"]) == 0:
-            raise logseries.LogError(f"{path}: no step has all of {', '.join(logseries.NAMES)}")
-        s["lost"] = logseries.vehicle_lost(log)
+        s, log = logseries.load(path, extra=True)
         label = log.run.get("run", path.stem)
         seen[label] = seen.get(label, 0) + 1
         if seen[label] > 1:

@@ -133,6 +133,19 @@ def run_parameters(log: logread.Log) -> tuple[float, float, float]:
     return thrust, torque, float(step)
 
 
+def load(path, extra: bool = False) -> tuple[dict, logread.Log]:
+    """(series, log) of a run log, as ``heli-log`` scores and draws it: full-scale values and dt from
+    the run metadata, ``lost`` from the simulator's log line; LogError if no step is complete."""
+    log = read_log(path)
+    thrust, torque, dt = run_parameters(log)
+    series = series_from_contents(log, thrust, torque, dt, extra=extra)
+    if len(series["t"]) == 0:
+        raise LogError(f"{path}: no step has all of {', '.join(NAMES)}")
+    series["lost"] = vehicle_lost(log)
+    series["thrust_fullscale"], series["torque_fullscale"] = thrust, torque
+    return series, log
+
+
 def vehicle_lost(log: logread.Log) -> bool:
     """The simulator's log line when it stops on a lost vehicle (simulator/process.py, VehicleLost)."""
     for topic, entries in log.json.items():
