@@ -82,8 +82,10 @@ class Autopilot:
         self.refs = references or refs_mod.References.from_table(sc.reference_table())
         self.odometry = bus.subscribe("ODOMETRY", capacity=1 << 14)
         self.clock = bus.subscribe("SYSTEM_TIME", capacity=1 << 14)
-        self.inputs = [bus.subscribe(name, capacity=1024) for name in COMMAND_NAMES]
-        self.inputs += [bus.subscribe(name, capacity=1024, remote_only=True) for name in MISSION_NAMES]
+        # missions first: a "mode mission" sent right after the last item then finds the mission in
+        # force whenever both arrived by the same poll
+        self.inputs = [bus.subscribe(name, capacity=1024, remote_only=True) for name in MISSION_NAMES]
+        self.inputs += [bus.subscribe(name, capacity=1024) for name in COMMAND_NAMES]
         self.missions = mission_mod.MissionServer(origin, envelope=lambda: self.refs.position_envelope(
             self.sim_now_us), local_scale=local_scale)  # fmt: skip
         self.mission_run = wp_mod.MissionRun([])

@@ -1,0 +1,144 @@
+"""A real, unmodified MAVProxy against ``heli-sitl run --scenario hover --udp ...``: it loads a
+QGC WPL 110 file with ``wp load`` (local-frame x/y scaled by 1e7, not the spec's 1e4), the
+autopilot flies it after ``mode AUTO`` (custom mode 3, mission), and ``wp list`` reads it back.
+
+MAVProxy runs headless with its commands written to its stdin; only the modules needed are
+loaded (``--default-modules``), so its terrain module, which would try to download tiles, never
+starts. The bridge of ``heli-sitl run`` forwards every frame of the run (~5 kHz of state and
+controller internals), more than MAVProxy parses on a loaded 2-core machine, so its UDP socket
+drops datagrams: the test waits only for what is repeated or re-requested (HEARTBEAT modes,
+the 1 Hz MISSION_CURRENT, the item transfers), and reads the one-off messages (MISSION_ACK,
+MISSION_ITEM_REACHED, STATUSTEXT) from the run's log, which loses nothing.
+"""
+
+import os
+import queue
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from helisitl.logseries import series_from_log
+from helisitl.recorder import read_log
+
+EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "square_local.txt"
+MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Console:
+    """MAVProxy's stdout, line by line, with waits in wall time (it has no simulated clock)."""
+
+    def __init__(self, proc):
+        self.proc, self.lines, self._q = proc, [], queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self._q.put(line.rstrip("\n"))
+
+    def send(self, command: str) -> None:
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+
+    def wait_for(self, pattern: str, timeout: float):
+        deadline = time.monotonic() + timeout
+        rx = re.compile(pattern)
+        for line in self.lines:
+            if rx.search(line):
+                return line
+        while time.monotonic() < deadline:
+            try:
+                line = self._q.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            self.lines.append(line)
+            if rx.search(line):
+                return line
+        raise AssertionError(f"MAVProxy never printed /{pattern}/ in {timeout} s; it printed:\n" + "\n".join(self.lines))
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.skipif(not os.path.exists(MAVPROXY), reason="MAVProxy is not installed (pip install mavproxy)")
+def test_mavproxy_loads_a_qgc_wpl_file_the_autopilot_flies_it_and_wp_list_reads_it_back(tmp_path):
+    port = _free_udp_port()
+    log = tmp_path / "run.mcap"
+    run = subprocess.Popen([sys.executable, "-m", "helisitl.cli", "run", "--scenario", "hover", "--duration", "120",
+                            "--udp", f"udpin:127.0.0.1:{port}", "--log", str(log)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    mission = tmp_path / "square.txt"
+    shutil.copy(EXAMPLE, mission)
+    proxy = None
+    try:
+        proxy = subprocess.Popen([MAVPROXY, "--master", f"udpout:127.0.0.1:{port}", "--default-modules",
+                                  "wp,mode,cmdlong,arm", "--state-basedir", str(tmp_path)],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                 cwd=tmp_path)  # fmt: skip
+        console = Console(proxy)
+        console.wait_for(r"Detected vehicle 1:1", 120)
+        console.send(f"wp load {mission}")
+        console.wait_for(r"Sent all 5 waypoints", 60)
+        for _ in range(10):  # until the vehicle's HEARTBEAT says custom mode 3 (the upload may still be closing)
+            console.send("mode AUTO")
+            try:
+                console.wait_for(r"Mode AUTO", 3)
+                break
+            except AssertionError:
+                continue
+        console.wait_for(r"Mode AUTO", 1)
+        console.wait_for(r"waypoint 4", 120)  # MISSION_CURRENT: flying the last item
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:  # until MISSION_CURRENT says MISSION_STATE_COMPLETE
+            console.send("status MISSION_CURRENT")
+            line = console.wait_for(r"MISSION_CURRENT \{", 30)
+            console.lines.remove(line)
+            if "mission_state : 5" in line:
+                break
+            time.sleep(2.0)
+        else:
+            raise AssertionError("the mission did not complete:\n" + "\n".join(console.lines))
+        console.send("wp list")
+        console.wait_for(r"Saved 5 waypoints", 60)
+        listed = [line for line in console.lines if re.match(r"^(16|178) \d ", line)]
+        assert [line.split()[:5] for line in listed] == [
+            ["16", "1", "3.0000000000", "0.0000000000", "-10.000000"],
+            ["16", "1", "3.0000000000", "3.0000000000", "-11.000000"],
+            ["178", "1", "0.0000000000", "0.0000000000", "0.000000"],
+            ["16", "1", "0.0000000000", "3.0000000000", "-10.000000"],
+            ["16", "1", "0.0000000000", "0.0000000000", "-10.000000"],
+        ]
+    finally:
+        if proxy is not None:
+            proxy.kill()
+            proxy.wait()
+        run.send_signal(signal.SIGINT)  # the launcher stops its children and finishes the log
+        try:
+            run.wait(60)
+        except subprocess.TimeoutExpired:
+            run.kill()
+            run.wait()
+    topics = ("/mav/1/1/MISSION_ACK", "/mav/1/1/MISSION_ITEM_REACHED", "/mav/1/1/STATUSTEXT")
+    records = [(topic, data) for topic, _, data in read_log(log, topics=topics)]
+    acks = [d["type"] for t, d in records if t.endswith("MISSION_ACK")]
+    assert acks[:1] == [0]  # MAV_MISSION_ACCEPTED for the upload
+    texts = [d["text"] for t, d in records if t.endswith("STATUSTEXT")]
+    assert "mission of 5 items accepted, local x/y read as 1e7" in texts
+    reached = [d["seq"] for t, d in records if t.endswith("MISSION_ITEM_REACHED")]
+    assert reached == [0, 1, 3, 4]  # item 2 is DO_CHANGE_SPEED: no point to reach
+    # where the vehicle went: through (3, 0) and (3, 3) at the file's metres, not kilometres
+    series = series_from_log(log, 40000.0, 20000.0, 0.001)
+    xy = series["positions"][:, 0:2]
+    assert abs(xy).max() < 4.0
+    assert min(((xy - (3.0, 3.0)) ** 2).sum(axis=1)) < 0.5**2
