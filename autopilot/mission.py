@@ -25,11 +25,13 @@ above the origin), converted to local NED with the published origin (GPS_GLOBAL_
 A LOITER_TIME or LAND at latitude = longitude = 0 in a global frame means "where you are".
 
 MAVProxy (and QGC) send local-frame x/y in MISSION_ITEM_INT scaled by 1e7, not 1e4 (FACTS.md).
-``local_scale`` 0 (the default, parameter MIS_LOCAL_SCALE) decides per upload: the spec's 1e4
-unless that puts a waypoint where no boundary ever admits it while 1e7 puts every waypoint
-inside, then 1e7 (a 5 m waypoint from MAVProxy reads as 5 km at 1e4). 10000 or 10000000 fixes
-the scale. Items are stored as received, so a download returns exactly what was uploaded,
-whatever the sender's scaling.
+``local_scale`` 0 (the default; ``heli-autopilot --mission-local-scale``) decides per upload:
+the spec's 1e4, unless that reading refuses the mission with a point at least ``FAR_M`` (1 km)
+away while the 1e7 reading admits every point: then 1e7 (a 5 m waypoint from MAVProxy reads as
+5 km at 1e4), and a STATUSTEXT says so. The numbers alone cannot tell a spec sender's 5 km from
+MAVProxy's 5 m; the rule only ever picks the reading that every boundary admits, and a spec
+sender's mistake below 1 km is still refused. 10000 or 10000000 fixes the scale. Items are
+stored as received, so a download returns exactly what was uploaded, whatever the scaling.
 """
 
 from __future__ import annotations
@@ -70,6 +72,7 @@ ITEM_TIMEOUT_S = 0.5
 MAX_RETRIES = 5
 MAX_SPEED = 10.0  # m/s, the largest DO_CHANGE_SPEED accepted
 SPEC_SCALE, MAVPROXY_SCALE = 1e4, 1e7
+FAR_M = 1000.0
 EARTH_RADIUS = 6_378_137.0
 
 
@@ -191,15 +194,18 @@ def check_admissible(legs, envelope) -> tuple[int, int | None]:
 
 def plan_mission(items, origin, envelope, local_scale: float = 0.0) -> tuple[int, int | None, float, list[Leg]]:
     """Whole-mission check: (result, offending seq, local scale used, legs)."""
-    scales = (local_scale,) if local_scale else (SPEC_SCALE, MAVPROXY_SCALE)
-    first = None
-    for scale in scales:
-        legs = legs_from_items(items, origin, scale)
-        result, seq = check_admissible(legs, envelope)
-        if result == ACCEPTED:
-            return ACCEPTED, None, scale, legs
-        first = first or (result, seq, scale)
-    return first[0], first[1], first[2], []
+    scale = local_scale or SPEC_SCALE
+    legs = legs_from_items(items, origin, scale)
+    result, seq = check_admissible(legs, envelope)
+    if result == ACCEPTED:
+        return ACCEPTED, None, scale, legs
+    far = any(i.frame == FRAME_LOCAL_NED and i.is_int and i.command in NAV_COMMANDS
+              and max(abs(i.x), abs(i.y)) / SPEC_SCALE >= FAR_M for i in items)  # fmt: skip
+    if not local_scale and far:
+        wide = legs_from_items(items, origin, MAVPROXY_SCALE)
+        if check_admissible(wide, envelope)[0] == ACCEPTED:
+            return ACCEPTED, None, MAVPROXY_SCALE, wide
+    return result, seq, scale, []
 
 
 def mission_id(items) -> int:

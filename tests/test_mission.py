@@ -148,6 +148,10 @@ def test_mavproxy_local_scaling_by_1e7_is_detected_and_read_back_unchanged():
     spec = _server()
     _upload(spec, FOUR, local_scale=m.SPEC_SCALE)
     assert spec.scale_used == m.SPEC_SCALE and spec.legs[0].target == (3.0, 0.0, -10.0)
+    # a spec sender's waypoint 500 m out is refused, not read as 5 cm at 1e7
+    assert _upload(spec, [MissionItem.waypoint(500, 0, -10)])[0] == m.INVALID_PARAM5_X
+    fixed = m.MissionServer(ORIGIN, envelope=lambda: HOVER_ENVELOPE, local_scale=m.SPEC_SCALE)
+    assert _upload(fixed, FOUR, local_scale=m.MAVPROXY_SCALE)[0] == m.INVALID_PARAM5_X
 
 
 def test_global_items_are_converted_with_the_origin():
