@@ -12,7 +12,7 @@ Every call returns or raises: :class:`Refused` (the vehicle said no; ``.code`` i
 code and the message names it) or :class:`TimedOut` (no answer; the message says after how
 much simulated time). Timeouts are in simulated seconds (the simulator's SYSTEM_TIME and the
 autopilot's telemetry stamps), with a wall-clock safety limit for a clock that does not run
-(``wall_factor`` x the timeout + 10 s). Protocol re-sends (MISSION_COUNT, item requests) are
+(``wall_factor`` x the timeout + ``wall_grace`` s). Protocol re-sends (MISSION_COUNT, item requests) are
 paced in wall time like the autopilot's, since they are about the link.
 
 No HEARTBEAT of type GCS is sent unless ``gcs_heartbeat=True``: the autopilot arms its
@@ -61,10 +61,10 @@ def as_signal(value, axis: int) -> Signal:
 
 class Vehicle:
     def __init__(self, transport, target_system: int = 1, target_component: int = 1, *, gcs_heartbeat: bool = False,
-                 wall_factor: float = 4.0):  # fmt: skip
+                 wall_factor: float = 4.0, wall_grace: float = 10.0):  # fmt: skip
         self.transport, self.mav = transport, transport.mav
         self.target = (target_system, target_component)
-        self.gcs_heartbeat, self.wall_factor = gcs_heartbeat, wall_factor
+        self.gcs_heartbeat, self.wall_factor, self.wall_grace = gcs_heartbeat, wall_factor, wall_grace
         self.sim_us: int | None = None
         self.last: dict = {}
         self.reached: list[int] = []
@@ -142,7 +142,7 @@ class Vehicle:
     # -- waiting ----------------------------------------------------------------------------
     def _deadline(self, timeout_sim: float):
         start_sim, start_wall = self.time(), time.monotonic()
-        wall_limit = self.wall_factor * timeout_sim + 10.0
+        wall_limit = self.wall_factor * timeout_sim + self.wall_grace
 
         def expired(what: str) -> None:
             nonlocal start_sim

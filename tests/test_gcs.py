@@ -1,0 +1,136 @@
+"""The ground station: the heli-gcs CLI (over the bus and over UDP) and the scripting API's errors,
+against an autopilot hovering with the lockstep simulator."""
+
+import math
+import socket
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import pytest
+
+from autopilot.mission import INVALID_PARAM5_X
+from autopilot.references import INVERTED
+from gcs import MissionItem, Refused, TimedOut, Vehicle, missionfile
+from gcs.transport import BusTransport, MavutilTransport
+from helisitl import bus as busmod
+from helisitl.bridge import start_bridge
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def station():
+    """(bus URL, UDP URL, vehicle on the bus): autopilot + lockstep simulator, hover, trajectory mode."""
+    run_id, port, udp = f"gcs-{uuid.uuid4().hex[:8]}", busmod.free_tcp_port(), _free_udp_port()
+    member = busmod.BusConfig.member(port).to_args()
+    procs = []
+    with busmod.Bus(run_id, 250, 190, "test", busmod.BusConfig.hub(port)) as bus:
+        bridge = start_bridge(bus, f"udpin:127.0.0.1:{udp}")
+        try:
+            procs.append(subprocess.Popen([sys.executable, "-m", "autopilot.process", "--run-id", run_id,
+                                           "--scenario", "hover", "--scenario-trajectory", *member]))  # fmt: skip
+            v = Vehicle(BusTransport(bus), wall_factor=6.0)
+            v.wait_heartbeat(60)
+            v.action.arm()
+            v.action.set_mode("trajectory")
+            procs.append(subprocess.Popen([sys.executable, "-m", "simulator.process", "--run-id", run_id,
+                                           "--scenario", "hover", "--duration", "400", *member]))  # fmt: skip
+            v.wait_until(lambda x: x.time() is not None and x.time() > 2.0, timeout_sim=30, what="clock")
+            yield f"zenoh:{run_id}@tcp/127.0.0.1:{port}", f"udpout:127.0.0.1:{udp}", v
+        finally:
+            for p in procs:
+                p.kill()
+                p.wait()
+            bridge.close()
+
+
+def gcs(url, *args):
+    return subprocess.run([sys.executable, "-m", "gcs.cli", "--connect", url, *args], capture_output=True, text=True,
+                          timeout=120)  # fmt: skip
+
+
+@pytest.mark.timeout(180)
+def test_cli_mission_upload_download_and_clear_over_the_bus(station, tmp_path):
+    bus_url, _, _ = station
+    up = gcs(bus_url, "mission", "upload", str(EXAMPLES / "survey.toml"))
+    assert up.returncode == 0, up.stderr
+    assert up.stdout.strip() == "mission upload: 7 items accepted"
+    out = tmp_path / "back.txt"
+    down = gcs(bus_url, "mission", "download", "--out", str(out))
+    assert down.returncode == 0, down.stderr
+    lines = down.stdout.splitlines()
+    assert lines[0].split()[:2] == ["0", "DO_CHANGE_SPEED"] and lines[3].startswith("  3 NAV_WAYPOINT LOCAL_NED")
+    assert missionfile.load(out) == missionfile.load(EXAMPLES / "survey.toml")  # QGC WPL 110 written back
+    square = gcs(bus_url, "mission", "upload", str(EXAMPLES / "square_local.txt"))
+    assert square.returncode == 0 and "5 items accepted" in square.stdout, square.stderr
+    cleared = gcs(bus_url, "mission", "clear")
+    assert cleared.returncode == 0 and cleared.stdout.strip() == "mission clear: accepted"
+
+
+@pytest.mark.timeout(180)
+def test_cli_exit_codes_say_whether_the_vehicle_accepted(station, tmp_path):
+    bus_url, _, _ = station
+    far = tmp_path / "far.toml"
+    far.write_text('frame = "local"\n[[item]]\nwaypoint = [500.0, 0.0, 10.0]\n')
+    refused = gcs(bus_url, "mission", "upload", str(far))
+    assert refused.returncode == 1
+    assert "MAV_MISSION_INVALID_PARAM5_X" in refused.stderr and f"result {INVALID_PARAM5_X}" in refused.stderr
+    inverted = gcs(bus_url, "boundary", "set", "X", "--lower", "14", "--upper", "3")
+    assert inverted.returncode == 1 and "lower not below upper" in inverted.stderr
+    bad = gcs(bus_url, "boundary", "set", "X", "--lower", "3 +* t", "--upper", "14")
+    assert bad.returncode == 2 and "heli-gcs:" in bad.stderr
+    assert gcs(bus_url, "mode", "acrobatic").returncode == 2
+    missing = gcs(bus_url, "mission", "upload", str(tmp_path / "none.txt"))
+    assert missing.returncode == 2 and "cannot read" in missing.stderr
+
+
+@pytest.mark.timeout(180)
+def test_cli_over_udp_boundaries_modes_status_and_watch(station):
+    _, udp_url, _ = station
+    assert gcs(udp_url, "arm").stdout.strip() == "arm: accepted"
+    setb = gcs(udp_url, "boundary", "set", "Y", "--lower=-20", "--upper", "20 + sin(0.1*t)")
+    assert setb.returncode == 0 and setb.stdout.strip() == "boundary Y: accepted, in force now", setb.stderr
+    getb = gcs(udp_url, "boundary", "get", "Y")
+    assert getb.returncode == 0
+    assert getb.stdout.split() == ["Y", "lower", "-20.0", "upper", "20.0", "+", "1.0*sin(0.1*t)", "(m)"]
+    traj = gcs(udp_url, "trajectory", "set", "Z", "-10")
+    assert traj.returncode == 0 and traj.stdout.strip() == "trajectory Z: accepted"
+    assert gcs(udp_url, "mode", "hold").returncode == 0
+    assert gcs(udp_url, "mode", "trajectory").returncode == 0
+    status = gcs(udp_url, "status")
+    assert status.returncode == 0, status.stderr
+    line = status.stdout.strip()
+    assert line.startswith("t=") and " mode=trajectory armed pos=(" in line and " err=(" in line and " margin=(" in line
+    watch = gcs(udp_url, "watch", "--duration", "2")
+    assert watch.returncode == 0 and sum(row.startswith("t=") for row in watch.stdout.splitlines()) >= 3
+    gcs(udp_url, "boundary", "set", "Y", "--lower=-50", "--upper", "50")
+
+
+@pytest.mark.timeout(120)
+def test_api_errors_name_the_result_or_the_simulated_time(station):
+    bus_url, udp_url, v = station
+    with pytest.raises(Refused) as exc:
+        v.boundaries.set("theta", lower="10", upper="-10")
+    assert exc.value.code == INVERTED and "boundary theta refused" in str(exc.value)
+    with pytest.raises(ValueError, match="unknown mode"):
+        v.action.set_mode("acrobatic")
+    with pytest.raises(Refused, match="MAV_MISSION_INVALID_PARAM7"):
+        v.mission.upload([MissionItem.waypoint(0, 0, math.nan)])
+    ghost = Vehicle(v.transport, target_component=99)  # nobody answers as component 99
+    ghost.sim_us = v.sim_us
+    with pytest.raises(TimedOut, match=r"arm: timed out after 2\.\d s of simulated time"):
+        ghost.command(400, 1.0, what="arm", timeout_sim=2.0)
+    nobody = Vehicle(MavutilTransport(f"udpout:127.0.0.1:{_free_udp_port()}"), wall_grace=1.0, wall_factor=0.0)
+    try:
+        with pytest.raises(TimedOut, match="no simulated clock heard"):
+            nobody.wait_heartbeat(timeout_sim=5.0)
+    finally:
+        nobody.close()
