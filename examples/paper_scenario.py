@@ -51,7 +51,7 @@ def main() -> None:
             ctrl = v.telemetry.controller()
             if ctrl is not None and v.time() > 10.0:  # tracking error after the paper's 10 s settling
                 pos = v.telemetry.position()
-                worst = max(worst, *(abs(p - r) for p, r in zip(pos, ctrl.pos_r)))
+                worst = max(worst, *(abs(p - r) for p, r in zip(pos, ctrl.pos_r, strict=True)))
             if v.time() >= next_report:
                 print(v.telemetry.status_line(), flush=True)
                 next_report += 10.0

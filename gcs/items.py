@@ -11,9 +11,18 @@ import math
 import struct
 from dataclasses import dataclass
 
-from autopilot.mission import (COMMAND_NAMES, DO_CHANGE_SPEED, FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_LOCAL_NED,
-                               FRAME_MISSION, GLOBAL_FRAMES, NAV_LAND, NAV_LOITER_TIME, NAV_WAYPOINT,
-                               SPEC_SCALE)  # fmt: skip
+from autopilot.mission import (
+    COMMAND_NAMES,
+    DO_CHANGE_SPEED,
+    FRAME_GLOBAL_RELATIVE_ALT_INT,
+    FRAME_LOCAL_NED,
+    FRAME_MISSION,
+    GLOBAL_FRAMES,
+    NAV_LAND,
+    NAV_LOITER_TIME,
+    NAV_WAYPOINT,
+    SPEC_SCALE,
+)
 
 FRAME_NAMES = {0: "GLOBAL", 1: "LOCAL_NED", 2: "MISSION", 3: "GLOBAL_RELATIVE_ALT", 5: "GLOBAL_INT",
                6: "GLOBAL_RELATIVE_ALT_INT"}  # fmt: skip

@@ -27,8 +27,13 @@ import time
 from collections import deque
 
 from autopilot import mission as mission_mod
-from autopilot.process import (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_MISSION_START, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                               MODE_NAMES)  # fmt: skip
+from autopilot.process import (
+    CMD_ARM_DISARM,
+    CMD_DO_SET_MODE,
+    CMD_MISSION_START,
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MODE_NAMES,
+)
 from autopilot.references import AXIS_NAMES, RESULT_NAMES, TRAJECTORY_ROW, fields_from_row
 from helisitl.signals import Signal, parse
 
@@ -222,7 +227,8 @@ class MissionService:
 
         last_sent = None
         while True:
-            msg = v.wait_for(wanted, "mission upload", timeout_sim, resend=None if started else lambda: v.send(count_msg))
+            resend = None if started else lambda: v.send(count_msg)  # COUNT again until the first request
+            msg = v.wait_for(wanted, "mission upload", timeout_sim, resend=resend)
             if msg.get_type() == "MISSION_ACK":
                 if msg.type == mission_mod.ACCEPTED and (last_sent == len(items) - 1 or not items):
                     return

@@ -67,7 +67,8 @@ class Console:
             self.lines.append(line)
             if rx.search(line):
                 return line
-        raise AssertionError(f"MAVProxy never printed /{pattern}/ in {timeout} s; it printed:\n" + "\n".join(self.lines))
+        printed = "\n".join(self.lines)
+        raise AssertionError(f"MAVProxy never printed /{pattern}/ in {timeout} s; it printed:\n{printed}")
 
 
 @pytest.mark.timeout(300)

@@ -23,7 +23,7 @@ HOVER_ENVELOPE = [(-50.0, 50.0), (-50.0, 50.0), (-60.0, 0.0)]
 
 
 # -- waypoint trajectory ----------------------------------------------------------------------
-def _fly(legs, t_end, limits=Limits(), dt=0.001):
+def _fly(legs, t_end, limits, dt=0.001):
     """Follow the desired trajectory exactly (a perfect vehicle); positions, yaws, events."""
     run = MissionRun(legs, limits)
     events = [(0.0, e) for e in run.start(0.0, (0.0, 0.0, -10.0), 0.0)]
