@@ -16,6 +16,7 @@ controller streams are not, unless asked for with ``extra``): every sample costs
 
 from __future__ import annotations
 
+import socket
 import uuid
 
 from helisitl import dialect
@@ -67,10 +68,11 @@ class BusTransport:
 
 class MavutilTransport:
     def __init__(self, url: str, source_system: int = GCS_SYSID, source_component: int = GCS_COMPID):
-        self.conn = dialect.mavlink_connection(url, source_system=source_system, source_component=source_component,
-                                               autoreconnect=True)  # fmt: skip
+        self.conn = dialect.mavlink_connection(url, source_system=source_system, source_component=source_component)
         self.mav = self.conn.mav
         self.url = url
+        if url.startswith("udpout:"):
+            _bind_stable_port(self.conn.port, url)
         # a udpout peer (the bridge's udpin) learns where to answer from our first datagram; a
         # HEARTBEAT of a non-GCS type does that without arming the autopilot's GCS-lost failsafe
         self.conn.mav.heartbeat_send(18, 8, 0, 0, 0)  # MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID
@@ -87,6 +89,24 @@ class MavutilTransport:
 
     def close(self) -> None:
         self.conn.close()
+
+
+UDPOUT_PORT_OFFSET = 100
+
+
+def _bind_stable_port(sock, url: str) -> None:
+    """Send from the same local port (the destination's + 100) on every invocation.
+
+    A pymavlink ``udpin`` endpoint (the bridge) remembers every address that ever sent to it and
+    writes each frame to all of them; a dead address answers with ICMP errors that abort its
+    writes. One-shot CLI calls from fresh ephemeral ports would pile such addresses up, so they
+    reuse one. Falls back to an ephemeral port when that one is busy (say, a ``watch`` running)."""
+    host, _, port = url[len("udpout:"):].rpartition(":")
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(("127.0.0.1" if host in ("127.0.0.1", "localhost") else "", int(port) + UDPOUT_PORT_OFFSET))
+    except (OSError, ValueError, OverflowError):
+        pass
 
 
 def parse_url(url: str) -> tuple[str, str, str] | None:
