@@ -123,7 +123,7 @@ def _point(entry, key, frame, where, needs_alt=True) -> tuple[float, float, floa
     numbers = [_number({"v": v}, "v", f"{where}: {key}") for v in value]
     a, b = numbers[0], numbers[1]
     alt = numbers[2] if len(numbers) == 3 else 0.0
-    return (a, b, -alt) if frame == FRAME_LOCAL_NED else (a, b, alt)
+    return (a, b, 0.0 - alt) if frame == FRAME_LOCAL_NED else (a, b, alt)  # 0.0 - alt: no "-0" for the ground
 
 
 def _item(entry, frame, where) -> MissionItem:
