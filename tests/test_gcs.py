@@ -124,6 +124,9 @@ def test_api_errors_name_the_result_or_the_simulated_time(station):
         v.action.set_mode("acrobatic")
     with pytest.raises(Refused, match="MAV_MISSION_INVALID_PARAM7"):
         v.mission.upload([MissionItem.waypoint(0, 0, math.nan)])
+    v.mission.clear()
+    with pytest.raises(Refused, match=r"mode mission refused: denied \(result 2\)"):
+        v.action.set_mode("mission")  # no mission to fly
     ghost = Vehicle(v.transport, target_component=99)  # nobody answers as component 99
     ghost.sim_us = v.sim_us
     with pytest.raises(TimedOut, match=r"arm: timed out after 2\.\d s of simulated time"):

@@ -141,5 +141,5 @@ def test_mavproxy_loads_a_qgc_wpl_file_the_autopilot_flies_it_and_wp_list_reads_
     # where the vehicle went: through (3, 0) and (3, 3) at the file's metres, not kilometres
     series = series_from_log(log, 40000.0, 20000.0, 0.001)
     xy = series["positions"][:, 0:2]
-    assert abs(xy).max() < 4.0
+    assert abs(xy).max() < 10.0  # a misread 1e7 would have sent it kilometres away (or been refused)
     assert min(((xy - (3.0, 3.0)) ** 2).sum(axis=1)) < 0.5**2

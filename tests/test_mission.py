@@ -181,6 +181,17 @@ def test_out_of_order_items_are_re_requested_and_silence_cancels_the_upload():
     assert replies[0].fields["type"] == m.OPERATION_CANCELLED and server.upload is None
 
 
+def test_set_current_and_clear():
+    server = _server()
+    _upload(server, FOUR)
+    _, events = server.handle(_msg(MAV.mission_set_current_encode(1, 1, 3)), 0.0)
+    assert events == [m.SetCurrent(3)]
+    _, events = server.handle(_msg(MAV.mission_set_current_encode(1, 1, 9)), 0.0)
+    assert isinstance(events[0], m.Refused) and events[0].result == m.INVALID_SEQUENCE
+    (ack,), events = server.handle(_msg(MAV.mission_clear_all_encode(1, 1, 0)), 0.0)
+    assert ack.fields["type"] == m.ACCEPTED and server.items == () and events[0].items == ()
+
+
 def test_fence_and_rally_plans_are_empty_and_refused():
     server = _server()
     (count,), _ = server.handle(_msg(MAV.mission_request_list_encode(1, 1, 1)), 0.0)
