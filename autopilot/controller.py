@@ -63,7 +63,14 @@ O_ATT_D, O_ATT_C, O_ATT_R, O_ALOW, O_AUP, O_Z3, O_E3, O_Z4, O_E4 = range(43, 70,
 O_RHO3, O_D2, O_FLS2, O_ALPHA2, O_MU_C, O_TORQUE = range(70, 88, 3)
 POS_SIZE = 43
 OUT_SIZE = 88
-WORK_SIZE = 2 * fls.N_RULES
+WORK_SIZE = 2 * fls.N_RULES + 4  # two FLS bases, then the normalised controls
+
+
+@njit
+def _start_at(state, base, k, value):
+    """M3 initialisation of a DSC or command filter: output = its input, rate/eta = 0."""
+    state[base + k] = value
+    state[base + 3 + k] = 0.0
 
 
 @njit
@@ -73,19 +80,16 @@ def _position_loop(meas, refs, g, state, out, initialise):
         low, up, desired = refs[REF_LOW + k], refs[REF_UP + k], refs[REF_POS_D + k]
         pos_c = safe_value(desired, low, up, g.spa_h_pos) if g.use_spa else desired
         if initialise:
-            state[S_DSC_POS + k] = pos_c
-            state[S_DSC_POS + 3 + k] = 0.0
+            _start_at(state, S_DSC_POS, k, pos_c)
         pos_r = state[S_DSC_POS + k]
         if initialise:
-            state[S_CF1 + k] = pos_r
-            state[S_CF1 + 3 + k] = 0.0
+            _start_at(state, S_CF1, k, pos_r)
         z1 = meas[k] - state[S_CF1 + k]
         e1 = z1 - state[S_RHO1 + k]
         rate1 = command_filter.rate(state[S_CF1 + 3 + k], g.gamma1)
         alpha1 = virtual_velocity(e1, state[S_RHO1 + k], rate1, g.h11, g.h12, g.j_exp, g.l_exp, g.k_rho1)
         if initialise:
-            state[S_CF2 + k] = alpha1
-            state[S_CF2 + 3 + k] = 0.0
+            _start_at(state, S_CF2, k, alpha1)
         z2 = meas[3 + k] - state[S_CF2 + k]
         out[O_POS_D + k], out[O_POS_C + k], out[O_POS_R + k] = desired, pos_c, pos_r
         out[O_PLOW + k], out[O_PUP + k] = low, up
@@ -135,12 +139,10 @@ def _attitude_loop(meas, refs, g, state, out, initialise):
         low, up = refs[REF_LOW + 3 + k], refs[REF_UP + 3 + k]
         att_c = safe_value(out[O_ATT_D + k], low, up, g.spa_h_att) if g.use_spa_attitude else out[O_ATT_D + k]
         if initialise:
-            state[S_DSC_ATT + k] = att_c
-            state[S_DSC_ATT + 3 + k] = 0.0
+            _start_at(state, S_DSC_ATT, k, att_c)
         att_r = state[S_DSC_ATT + k]
         if initialise:
-            state[S_CF3 + k] = att_r
-            state[S_CF3 + 3 + k] = 0.0
+            _start_at(state, S_CF3, k, att_r)
         z3 = meas[6 + k] - state[S_CF3 + k]
         e3 = z3 - state[S_RHO3 + k]
         rate3 = command_filter.rate(state[S_CF3 + 3 + k], g.gamma3)
@@ -154,8 +156,7 @@ def _attitude_loop(meas, refs, g, state, out, initialise):
     for k in range(3):
         out[O_MU_C + k] = mu_c[k]
         if initialise:
-            state[S_CF4 + k] = mu_c[k]
-            state[S_CF4 + 3 + k] = 0.0
+            _start_at(state, S_CF4, k, mu_c[k])
         z4 = meas[9 + k] - state[S_CF4 + k]
         out[O_Z4 + k], out[O_E4 + k] = z4, z4 - state[S_RHO4 + k]
 
@@ -182,12 +183,11 @@ def _torque(meas, g, state, out, xi2, initialise):
 
 
 @njit
-def _actuate(g, out, cmd):
+def _actuate(g, out, cmd, controls):
     """Limits, then the float32 normalisation of the wire: ``cmd`` is what the plant will apply."""
     cmd[0] = min(max(out[O_THRUST], 0.0), g.thrust_max)
     for k in range(3):
         cmd[1 + k] = min(max(out[O_TORQUE + k], -g.torque_max), g.torque_max)
-    controls = np.empty(4)
     normalise_command(cmd, g.thrust_fullscale, g.torque_fullscale, controls)
     denormalise_command(controls, g.thrust_fullscale, g.torque_fullscale, cmd)
 
@@ -246,12 +246,12 @@ def _advance(meas, g, state, out, cmd, xi1, xi2, dt):
 def run_step(meas, refs, g, state, dt, initialise, cmd, out, work):
     """Compute the command for ``meas`` at the references ``refs``, then advance by dt."""
     xi1 = work[: fls.N_RULES]
-    xi2 = work[fls.N_RULES :]
+    xi2 = work[fls.N_RULES : 2 * fls.N_RULES]
     _position_loop(meas, refs, g, state, out, initialise)
     _force_and_attitude(meas, refs, g, state, out, xi1, initialise)
     _attitude_loop(meas, refs, g, state, out, initialise)
     _torque(meas, g, state, out, xi2, initialise)
-    _actuate(g, out, cmd)
+    _actuate(g, out, cmd, work[2 * fls.N_RULES :])
     if dt > 0.0:
         _advance(meas, g, state, out, cmd, xi1, xi2, dt)
 
