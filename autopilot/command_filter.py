@@ -9,7 +9,7 @@ attitude safe reference Omega_r, (29) the body-rate command H^-1 alpha2 (E11). I
 unstable (Routh: Gamma > k_rho/(2 nu)); E26's (80, 12, 40, 120) with nu = (0.5, 1, 1, 0.2).
 """
 
-from helisitl.jit import njit
+from helisitl.core.jit import njit
 
 
 @njit

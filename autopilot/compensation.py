@@ -9,7 +9,7 @@ M2: rho2 and rho4 start at 0 and stay 0, so e2 = z2 and e4 = z4; they are kept f
 The compensated errors are e_i = z_i - rho_i, (30)-(33).
 """
 
-from helisitl.jit import njit
+from helisitl.core.jit import njit
 
 
 @njit

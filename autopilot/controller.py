@@ -24,9 +24,9 @@ import math
 
 import numpy as np
 
-from helisitl.jit import njit
-from helisitl.kinematics import body_rates, gyroscopic, h_matrix, thrust_direction
-from helisitl.wire_state import denormalise_command, normalise_command
+from helisitl.core.jit import njit
+from helisitl.core.kinematics import body_rates, gyroscopic, h_matrix, thrust_direction
+from helisitl.core.wire_state import denormalise_command, normalise_command
 
 from . import command_filter, dsc, fls, hodo
 from .compensation import rho_attitude_rate, rho_decay_rate, rho_position_rate

@@ -8,7 +8,7 @@ reference, r_zeta the estimate of d zeta_c/dt. Gains: position (1, 0.1) as print
 Initial state (E24): zeta_r = zeta_c(0), r = 0.
 """
 
-from helisitl.jit import njit
+from helisitl.core.jit import njit
 
 
 @njit

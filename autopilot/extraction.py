@@ -15,7 +15,7 @@ force would be rotated by psi - psi_d.
 
 import math
 
-from helisitl.jit import njit
+from helisitl.core.jit import njit
 
 
 @njit

@@ -22,7 +22,7 @@ the term is negligible here (|G|^4 ~ 1e-4) either way.
 
 import math
 
-from helisitl.jit import njit
+from helisitl.core.jit import njit
 
 YOUNG_H = 0.75 * 3.0 ** (1.0 / 3.0)  # E12: per-entry Young bound of e3^3 H e4, c^4 = 3
 

@@ -15,7 +15,7 @@ Adaptive law (E4): d omega_hat/dt = gamma Xi (e^3)^T Lambda^-1 - xi omega_hat  (
 
 import math
 
-from helisitl.jit import njit
+from helisitl.core.jit import njit
 
 N_RULES = 11
 N_INPUTS = 6

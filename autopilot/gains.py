@@ -124,3 +124,22 @@ def _validate(m: dict) -> Gains:
         if g <= k / (2.0 * nu):
             raise GainsError(f"gamma{inner} = {g} must exceed k_rho{outer}/(2 nu{inner}) = {k / (2 * nu)} (E18)")
     return Gains(**out)
+
+
+def from_scenario(data) -> Gains:
+    """The gains of a parsed scenario (:class:`helisitl.core.scenario.ScenarioData`): its [controller]
+    table, with the plant model and limits taken from [vehicle], [disturbance] and [actuators]."""
+    from helisitl.core.scenario import ScenarioError
+
+    allowed = set(FIELDS) | set(ARRAY_FIELDS)
+    unknown = set(data.controller) - allowed
+    if unknown:
+        raise ScenarioError(f"{data.source}: controller.{sorted(unknown)[0]}: unknown key "
+                            f"(allowed: {', '.join(sorted(allowed))})")  # fmt: skip
+    ctrl = dict(data.controller)
+    jx, jy, jz = data.inertia
+    ctrl.update(mass=data.mass, jx=jx, jy=jy, jz=jz, g=data.g, gv=data.gv, gmu=data.gmu, **data.actuators)
+    try:
+        return from_mapping(ctrl)
+    except GainsError as exc:
+        raise ScenarioError(f"{data.source}: controller: {exc}") from None

@@ -17,7 +17,7 @@ Initial state (M3): D_hat(0) = 0, i.e. eta_s(0) = -k_s x(0).
 
 import numpy as np
 
-from helisitl.jit import njit
+from helisitl.core.jit import njit
 
 MAX_ORDER = 4
 

@@ -36,11 +36,12 @@ import time
 
 import numpy as np
 
-from helisitl import bus as busmod
-from helisitl import scenario as scenario_mod
-from helisitl.inprocess import evaluate_references
-from helisitl.wire_state import ODOMETRY_FIELDS, normalise_command, odometry_to_state
+from helisitl.core import scenario as scenario_mod
+from helisitl.core.signals import evaluate_references
+from helisitl.core.wire_state import ODOMETRY_FIELDS, normalise_command, odometry_to_state
+from helisitl.transport import bus as busmod
 
+from . import gains as gains_mod
 from . import mission as mission_mod
 from . import params as params_mod
 from . import references as refs_mod
@@ -73,13 +74,15 @@ TELEMETRY_US = {"slow": 1_000_000, "attitude": 50_000, "local": 50_000, "global"
 
 class Autopilot:
     def __init__(self, sc, bus, *, origin=DEFAULT_ORIGIN, state_gap_s=0.1, gcs_timeout_s=5.0, rate_hz=None,
-                 references: refs_mod.References | None = None, local_scale: float = 0.0):  # fmt: skip
-        self.sc, self.bus, self.gains = sc, bus, sc.gains
+                 references: refs_mod.References | None = None, local_scale: float = 0.0, gains=None):  # fmt: skip
+        # sc: the parsed scenario (helisitl.core.scenario.ScenarioData); gains built from it unless given
+        self.sc, self.bus = sc, bus
+        self.gains = gains_mod.from_scenario(sc) if gains is None else gains
         self.origin = origin
         self.state_gap_us = int(state_gap_s * 1e6)
         self.gcs_timeout_us = int(gcs_timeout_s * 1e6)
         self.ctrl_period_us = sc.dt_us if rate_hz is None else int(round(1e6 / rate_hz))
-        self.refs = references or refs_mod.References.from_table(sc.reference_table())
+        self.refs = references or refs_mod.References.from_table(refs_mod.reference_table(sc))
         self.odometry = bus.subscribe("ODOMETRY", capacity=1 << 14)
         self.clock = bus.subscribe("SYSTEM_TIME", capacity=1 << 14)
         # missions first: a "mode mission" sent right after the last item then finds the mission in
@@ -538,19 +541,20 @@ def main(argv=None) -> int:
     a = build_parser().parse_args(argv)
     try:
         sc = scenario_mod.load(a.scenario)
+        gains = gains_mod.from_scenario(sc)
     except scenario_mod.ScenarioError as exc:
         print(f"heli-autopilot: {exc}", file=sys.stderr)
         return 2
     if a.rate is not None and not a.rate > 0:
         print("heli-autopilot: --rate must be positive", file=sys.stderr)
         return 2
-    refs = refs_mod.References.from_table(sc.reference_table(), has_trajectory=a.scenario_trajectory)
+    refs = refs_mod.References.from_table(refs_mod.reference_table(sc), has_trajectory=a.scenario_trajectory)
     if not a.scenario_trajectory:  # until a trajectory arrives, the trajectory rows hold the start point
         refs.table = refs.held_at(*sc.x0[0:3], sc.x0[8])
     config = busmod.config_from_args(a)
     with busmod.Bus(a.run_id, sysid=a.sysid, compid=1, name="autopilot", config=config) as bus:
         pilot = Autopilot(sc, bus, origin=tuple(a.origin), state_gap_s=a.state_gap, gcs_timeout_s=a.gcs_timeout,
-                          rate_hz=a.rate, references=refs, local_scale=a.mission_local_scale)  # fmt: skip
+                          rate_hz=a.rate, references=refs, local_scale=a.mission_local_scale, gains=gains)  # fmt: skip
         try:
             pilot.run()
         except KeyboardInterrupt:

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from helisitl.signals import MAX_TERMS, SIGNAL_WIDTH
+from helisitl.core.signals import MAX_TERMS, SIGNAL_WIDTH
 
 from .controller import REF_LOW, REF_POS_D, REF_PSI_D, REF_SIZE, REF_UP
 
@@ -170,3 +170,15 @@ def empty_table() -> np.ndarray:
 def _has(rows, index: int) -> bool:
     """``rows`` is the full table (an array) or the {row index: row} of a pending update."""
     return isinstance(rows, np.ndarray) or index in rows
+
+
+def reference_table(data) -> np.ndarray:
+    """The (REF_SIZE, SIGNAL_WIDTH) table of a parsed scenario, the layout the controller evaluates."""
+    table = np.zeros((REF_SIZE, SIGNAL_WIDTH))
+    for i, axis in enumerate(("X", "Y", "Z")):
+        table[REF_POS_D + i] = data.trajectory[axis].row()
+    table[REF_PSI_D] = data.trajectory["psi"].row()
+    for i, axis in enumerate(AXIS_NAMES):
+        table[REF_LOW + i] = data.lower[axis].row()
+        table[REF_UP + i] = data.upper[axis].row()
+    return table

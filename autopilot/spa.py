@@ -6,7 +6,7 @@ time-varying margin eps = h (up - low), h in (0, 0.5). Only the value is produce
 for angles worked (E8, E26).
 """
 
-from helisitl.jit import njit
+from helisitl.core.jit import njit
 
 
 @njit

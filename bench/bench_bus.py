@@ -33,9 +33,9 @@ sys.path.insert(0, str(REPO))
 
 import zenoh  # noqa: E402
 
-from helisitl import dialect  # noqa: E402
-from helisitl.bus import Bus, BusConfig, free_tcp_port, loopback  # noqa: E402
-from helisitl.recorder import read_log  # noqa: E402
+from helisitl.logs.recorder import read_log  # noqa: E402
+from helisitl.protocol import dialect  # noqa: E402
+from helisitl.transport.bus import Bus, BusConfig, free_tcp_port, loopback  # noqa: E402
 
 mod = dialect.load()
 TICK = os.sysconf("SC_CLK_TCK")
@@ -209,7 +209,7 @@ def bench_recorder(steps: int, rate: float, extra: bool, tmp: Path) -> dict:
     rid, port = f"recb-{uuid.uuid4().hex[:6]}", free_tcp_port()
     out = tmp / f"{rid}.mcap"
     with Bus(rid, 1, 1, "feeder", BusConfig.hub(port)) as bus:
-        rec = subprocess.Popen([sys.executable, "-m", "helisitl.logcli", "record", "--run-id", rid, "--out",
+        rec = subprocess.Popen([sys.executable, "-m", "helisitl.logs.logcli", "record", "--run-id", rid, "--out",
                                 str(out), "--connect", loopback(port)], cwd=REPO,
                                env=dict(os.environ, PYTHONPATH=str(REPO)), stderr=subprocess.DEVNULL)
         try:
@@ -251,9 +251,9 @@ def bench_recorder(steps: int, rate: float, extra: bool, tmp: Path) -> dict:
 
 def bench_writers(n_steps: int, tmp: Path) -> list[str]:
     """CPU per frame to write its raw and JSON records, mcap vs foxglove-sdk (if installed)."""
-    from helisitl.dialect.frames import FrameEncoder
-    from helisitl.dialect.jsonform import layouts
-    from helisitl.recorder import _new_writer
+    from helisitl.logs.recorder import _new_writer
+    from helisitl.protocol.frames import FrameEncoder
+    from helisitl.protocol.jsonform import layouts
 
     enc, table = FrameEncoder(1, 1), layouts()
     frames = [(m.get_type(), enc.pack(m)) for k in range(n_steps) for m in step_mix(k)]

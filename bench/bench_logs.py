@@ -3,7 +3,7 @@
     .venv/bin/python bench/bench_logs.py [--log PATH] [--repeat 3] [--mcap-reader] [--plot]
 
 Without --log it takes the largest log under logs/ whose run lasted 180 s, or writes one from an
-in-process paper run (helisitl.logwrite, ~40 s). Prints: the file (size, messages); the wall time
+in-process paper run (helisitl.logs.logwrite, ~40 s). Prints: the file (size, messages); the wall time
 of the command `heli-log metrics --json LOG` as a fresh process (the first run may include reading
 the file from disk; then the median of the repeats, file in the page cache); where the time goes in
 one process (reading the channels, building the series, computing); with --mcap-reader the same
@@ -22,9 +22,10 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from helisitl import logread, logseries, metrics  # noqa: E402
+from helisitl.logs import logread, logseries  # noqa: E402
+from helisitl.run import metrics  # noqa: E402
 
-HELI_LOG = [sys.executable, "-m", "helisitl.logcli"]
+HELI_LOG = [sys.executable, "-m", "helisitl.logs.logcli"]
 
 
 def find_log() -> Path | None:
@@ -40,7 +41,8 @@ def find_log() -> Path | None:
 
 
 def make_log(directory: Path) -> Path:
-    from helisitl import inprocess, logwrite, scenario
+    from helisitl.logs import logwrite
+    from helisitl.run import inprocess, scenario
 
     sc = scenario.load("paper")
     print("no 180 s log under logs/: flying the paper scenario in-process and writing it (~40 s)")
@@ -60,9 +62,9 @@ def mcap_reader_series(path: Path, thrust: float, torque: float, dt: float) -> d
     """The series as the first logseries built them: mcap's reader, one struct unpack per frame."""
     import numpy as np
 
-    from helisitl.dialect.frames import HEADER_V1, HEADER_V2, MAGIC_V2
-    from helisitl.dialect.jsonform import layout_by_name
-    from helisitl.recorder import read_log
+    from helisitl.logs.recorder import read_log
+    from helisitl.protocol.frames import HEADER_V1, HEADER_V2, MAGIC_V2
+    from helisitl.protocol.jsonform import layout_by_name
 
     layouts = {n: layout_by_name(n) for n in logseries.NAMES}
     frames = {n: {} for n in logseries.NAMES}

@@ -19,9 +19,9 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from gcs.link import GcsLink  # noqa: E402
-from helisitl import bus as busmod  # noqa: E402
-from helisitl import inprocess, launcher, metrics, scenario  # noqa: E402
-from helisitl.logseries import series_from_log  # noqa: E402
+from helisitl.logs.logseries import series_from_log  # noqa: E402
+from helisitl.run import inprocess, launcher, metrics, scenario  # noqa: E402
+from helisitl.transport import bus as busmod  # noqa: E402
 
 
 def rate_without_recorder(duration: float, seed: int) -> float:

@@ -195,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     a = build_parser().parse_args(argv)
-    from helisitl.signals import SignalError
+    from helisitl.core.signals import SignalError
 
     from .link import Refused, TimedOut
     from .missionfile import MissionFileError

@@ -11,7 +11,7 @@ import time
 
 from autopilot.process import CMD_ARM_DISARM, CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_NAMES
 from autopilot.references import AXIS_NAMES, RESULT_NAMES, fields_from_row
-from helisitl.signals import Signal
+from helisitl.core.signals import Signal
 
 MODES = {name: number for number, name in MODE_NAMES.items()}
 MAV_RESULT_NAMES = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported", 4: "failed",
@@ -93,7 +93,7 @@ class GcsLink:
 
     def load_scenario(self, sc) -> None:
         """Boundaries first (the SPA needs them), then the trajectory, each acknowledged."""
-        from helisitl.scenario import AXES
+        from helisitl.run.scenario import AXES
 
         for axis, name in enumerate(AXES):
             self.set_boundary(axis, sc.lower[name], sc.upper[name])

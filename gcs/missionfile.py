@@ -65,7 +65,7 @@ def load(path) -> list[MissionItem]:
 
 
 def _load_qgc(path: Path) -> list[MissionItem]:
-    from helisitl import dialect
+    from helisitl.protocol import dialect
 
     dialect.load()
     from pymavlink import mavwp
@@ -80,7 +80,7 @@ def _load_qgc(path: Path) -> list[MissionItem]:
 
 
 def save_qgc(items, path) -> None:
-    from helisitl import dialect
+    from helisitl.protocol import dialect
 
     mod = dialect.load()
     from pymavlink import mavwp

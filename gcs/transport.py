@@ -19,7 +19,7 @@ from __future__ import annotations
 import socket
 import uuid
 
-from helisitl import dialect
+from helisitl.protocol import dialect
 
 GCS_SYSID, GCS_COMPID = 255, 190
 DEFAULT_RUN_ID, DEFAULT_ENDPOINT = "default", "tcp/127.0.0.1:7447"
@@ -43,7 +43,7 @@ class BusTransport:
     @classmethod
     def open(cls, run_id: str = DEFAULT_RUN_ID, endpoint: str = DEFAULT_ENDPOINT, target_system: int = 1,
              extra: tuple = ()) -> BusTransport:  # fmt: skip
-        from helisitl import bus as busmod
+        from helisitl.transport import bus as busmod
 
         config = busmod.BusConfig(connect=(endpoint,))  # and listen, so that the other peers can link to us
         name = f"gcs-{uuid.uuid4().hex[:6]}"

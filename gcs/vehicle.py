@@ -35,7 +35,7 @@ from autopilot.process import (
     MODE_NAMES,
 )
 from autopilot.references import AXIS_NAMES, RESULT_NAMES, TRAJECTORY_ROW, fields_from_row
-from helisitl.signals import Signal, parse
+from helisitl.core.signals import Signal, parse
 
 from .items import MissionItem
 from .link import MAV_RESULT_NAMES, Refused, TimedOut

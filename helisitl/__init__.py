@@ -1,9 +1,8 @@
-"""heli-sitl: the pieces shared by simulator, autopilot and gcs.
+"""heli-sitl: the pieces shared by simulator, autopilot and gcs, in layers that run one way.
 
-jit (compilation switch), signals (sum-of-sinusoid signals, contract), kinematics
-(rotation and Euler-rate matrices both cores use), wire_state (what MAVLink carries),
-scenario (TOML scenarios), metrics (the metrics contract), inprocess (the closed loop in
-one process), cli (the ``heli-sitl`` command); bus, dialect, recorder, bridge (the bus layer).
+core (pure math both cores share) -> protocol (MAVLink dialect, constants, codec) -> transport
+(bus, bridge) -> logs (MCAP recording and analysis) -> run (orchestration: CLI, launcher,
+in-process loop, scenario assembly, metrics). tests/test_layering.py checks the directions.
 """
 
 __version__ = "0.1.0"

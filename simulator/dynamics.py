@@ -20,8 +20,8 @@ import math
 
 import numpy as np
 
-from helisitl.jit import njit
-from helisitl.kinematics import euler_rates, gyroscopic, thrust_direction
+from helisitl.core.jit import njit
+from helisitl.core.kinematics import euler_rates, gyroscopic, thrust_direction
 
 from .disturbances import external, g_mu, g_v
 
@@ -98,3 +98,14 @@ def truth_into(x, cmd, t, p, out):
     out[9] = tx * (1.0 / p.jx - 1.0 / p.jx_nominal) - gtx + gnx
     out[10] = ty * (1.0 / p.jy - 1.0 / p.jy_nominal) - gty + gny
     out[11] = tz * (1.0 / p.jz - 1.0 / p.jz_nominal) - gtz + gnz
+
+
+LOST_DISTANCE = 1000.0  # m from the origin on any axis: the vehicle has left the simulated world
+
+
+@njit
+def lost(x):
+    for i in range(STATE_SIZE):
+        if not np.isfinite(x[i]):
+            return True
+    return abs(x[0]) > LOST_DISTANCE or abs(x[1]) > LOST_DISTANCE or abs(x[2]) > LOST_DISTANCE

@@ -9,7 +9,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from helisitl.signals import SIGNAL_WIDTH
+from helisitl.core.signals import SIGNAL_WIDTH
 
 PlantParams = namedtuple(
     "PlantParams",
@@ -40,3 +40,11 @@ def make_plant_params(*, mass, inertia, g, d1, d2, gv, gmu, thrust_max, torque_m
         float(g), d1, d2, np.asarray(gv, float), np.asarray(gmu, float),
         float(thrust_max), float(torque_max),
     )  # fmt: skip
+
+
+def from_scenario(data) -> PlantParams:
+    """The true plant of a parsed scenario (:class:`helisitl.core.scenario.ScenarioData`)."""
+    a = data.actuators
+    return make_plant_params(mass=data.mass, inertia=data.inertia, g=data.g, d1=data.d1, d2=data.d2, gv=data.gv,
+                             gmu=data.gmu, thrust_max=a["thrust_max"], torque_max=a["torque_max"],
+                             uncertainty=data.uncertainty)  # fmt: skip

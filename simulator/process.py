@@ -27,12 +27,13 @@ import time
 
 import numpy as np
 
-from helisitl import bus as busmod
-from helisitl import scenario as scenario_mod
-from helisitl.inprocess import lost as vehicle_lost
-from helisitl.wire_state import ODOMETRY_FIELDS, denormalise_command, round_float32, state_to_odometry
+from helisitl.core import scenario as scenario_mod
+from helisitl.core.wire_state import ODOMETRY_FIELDS, denormalise_command, round_float32, state_to_odometry
+from helisitl.transport import bus as busmod
 
+from . import params as params_mod
 from .dynamics import STATE_SIZE, step_into, truth_into
+from .dynamics import lost as vehicle_lost
 
 EXIT_LOST = 4  # exit status when the vehicle is lost (the run's log is still complete up to then)
 SIM_COMPID = 220  # a component of its own; the autopilot is component 1
@@ -67,9 +68,13 @@ class VehicleLost(RuntimeError):
 
 
 class Simulator:
+    """``sc``: the parsed scenario (:class:`helisitl.core.scenario.ScenarioData`); the plant's
+    parameters are built from it unless ``plant`` is given."""
+
     def __init__(self, sc, seed: int, bus, *, speed: float | None = None, resend_s: float = 0.5,
-                 max_silent: int = 10, drop_state: tuple[float, float] | None = None):
+                 max_silent: int = 10, drop_state: tuple[float, float] | None = None, plant=None):
         self.sc, self.bus, self.speed = sc, bus, speed
+        self.plant = params_mod.from_scenario(sc) if plant is None else plant
         self.resend_s, self.max_silent = resend_s, max_silent
         self.drop_us = None if drop_state is None else (int(drop_state[0] * 1e6), int(drop_state[1] * 1e6))
         self.controls = bus.subscribe("HIL_ACTUATOR_CONTROLS")
@@ -82,8 +87,8 @@ class Simulator:
         self.counters = {"steps": 0, "resends": 0, "stale": 0, "late": 0, "withheld": 0}
         self._cov = [float("nan")] + [0.0] * 20  # ODOMETRY: covariance unknown
         # load the compiled functions now (numba's cache), not during the first steps of the run
-        step_into(self.x, self.cmd, 0.0, sc.dt, np.zeros(6), sc.plant, self.x_next)
-        truth_into(self.x, self.cmd, 0.0, sc.plant, self.truth)
+        step_into(self.x, self.cmd, 0.0, sc.dt, np.zeros(6), self.plant, self.x_next)
+        truth_into(self.x, self.cmd, 0.0, self.plant, self.truth)
         state_to_odometry(self.x, self.fields)
         round_float32(self.fields)
 
@@ -108,8 +113,9 @@ class Simulator:
                                                            MAV_STATE_ACTIVE))  # fmt: skip
 
     def _apply(self, msg) -> None:
-        g = self.sc.gains
-        denormalise_command(np.asarray(msg.controls[:4], float), g.thrust_fullscale, g.torque_fullscale, self.cmd)
+        a = self.sc.actuators
+        denormalise_command(np.asarray(msg.controls[:4], float), a["thrust_fullscale"], a["torque_fullscale"],
+                            self.cmd)  # fmt: skip
 
     def _await_command(self, t_us: int) -> None:
         silent = 0
@@ -187,10 +193,10 @@ class Simulator:
                 if delay > 0:
                     time.sleep(delay)
                 self._take_newest_command(t_us, published)
-            truth_into(self.x, self.cmd, t, sc.plant, self.truth)
+            truth_into(self.x, self.cmd, t, self.plant, self.truth)
             tr = self.truth
             self.bus.publish(self.bus.mav.heli_sim_truth_encode(t_us, tr[0:3], tr[3:6], tr[6:9], tr[9:12]))
-            step_into(self.x, self.cmd, t, sc.dt, self.noise.next(), sc.plant, self.x_next)
+            step_into(self.x, self.cmd, t, sc.dt, self.noise.next(), self.plant, self.x_next)
             self.x[:] = self.x_next
             self.counters["steps"] = k + 1
             if vehicle_lost(self.x):

@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from helisitl import inprocess, metrics, scenario
-from helisitl.cli import ABLATIONS
+from helisitl.run import inprocess, metrics, scenario
+from helisitl.run.cli import ABLATIONS
 
 HOVER_WEIGHT = 880.0 * 9.8  # true mass (E22)
 
@@ -68,7 +68,7 @@ def test_ablations_reproduce_table_3_ordering(paper):
 
 def test_compiled_and_interpreted_builds_agree_bit_for_bit(paper, tmp_path):
     """HELI_NO_JIT=1 runs the same functions as plain Python: the same floats come out."""
-    code = ("import numpy as np, sys; from helisitl import inprocess, scenario; "
+    code = ("import numpy as np, sys; from helisitl.run import inprocess, scenario; "
             "log = inprocess.run(scenario.load('paper'), duration=0.3); np.save(sys.argv[1], log.meas)")  # fmt: skip
     out = tmp_path / "nojit.npy"
     env = dict(os.environ, HELI_NO_JIT="1")

@@ -9,8 +9,8 @@ import pytest
 
 from autopilot.references import AXIS_X, INVERTED, NOT_FINITE
 from gcs.link import GcsLink, Refused
-from helisitl import bus as busmod
-from helisitl.signals import Signal, parse
+from helisitl.core.signals import Signal, parse
+from helisitl.transport import bus as busmod
 
 
 @pytest.fixture(scope="module")

@@ -5,10 +5,10 @@ import uuid
 
 import pytest
 
-from helisitl import dialect
-from helisitl.bridge import signing_key, start_bridge
-from helisitl.bus import Bus, BusConfig, free_tcp_port
-from helisitl.dialect.frames import FrameDecoder, FrameEncoder
+from helisitl.protocol import dialect
+from helisitl.protocol.frames import FrameDecoder, FrameEncoder
+from helisitl.transport.bridge import signing_key, start_bridge
+from helisitl.transport.bus import Bus, BusConfig, free_tcp_port
 
 mod = dialect.load()
 pytestmark = pytest.mark.timeout(60)

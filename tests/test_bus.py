@@ -16,8 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from helisitl import dialect
-from helisitl.bus import (
+from helisitl.protocol import dialect
+from helisitl.protocol.frames import FrameEncoder
+from helisitl.transport.bus import (
     Bus,
     BusConfig,
     Peer,
@@ -26,7 +27,6 @@ from helisitl.bus import (
     free_tcp_port,
     mav_key,
 )
-from helisitl.dialect.frames import FrameEncoder
 
 mod = dialect.load()
 REPO = Path(__file__).resolve().parents[1]

@@ -12,9 +12,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from helisitl import dialect
-from helisitl.dialect import frames, jsonform
-from helisitl.dialect.frames import FrameDecoder, FrameEncoder, LinkCounters
+from helisitl.protocol import dialect
+from helisitl.protocol.dialect import frames, jsonform
+from helisitl.protocol.frames import FrameDecoder, FrameEncoder, LinkCounters
 
 mod = dialect.load()
 HELI_MESSAGES = [c for c in dialect.message_classes().values() if c.id in dialect.ID_RANGE]

@@ -7,7 +7,7 @@ import uuid
 import pytest
 
 from gcs.link import GcsLink
-from helisitl import bus as busmod
+from helisitl.transport import bus as busmod
 
 MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID = 6, 8
 

@@ -14,8 +14,8 @@ from autopilot.mission import INVALID_PARAM5_X
 from autopilot.references import INVERTED
 from gcs import MissionItem, Refused, TimedOut, Vehicle, missionfile
 from gcs.transport import BusTransport, MavutilTransport
-from helisitl import bus as busmod
-from helisitl.bridge import start_bridge
+from helisitl.transport import bus as busmod
+from helisitl.transport.bridge import start_bridge
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 

@@ -29,9 +29,9 @@ def children_of(pid: int) -> dict[int, str]:
 
 def start_run(tmp_path, *extra):
     log = tmp_path / "run.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "helisitl.cli", "run", "--scenario", "hover", "--duration", "600",
-                             "--log", str(log), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration",
+                             "600", "--log", str(log), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)  # fmt: skip
     return proc, log
 
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from gcs.link import GcsLink
-from helisitl import bus as busmod
-from helisitl import inprocess, scenario
+from helisitl.run import inprocess, scenario
+from helisitl.transport import bus as busmod
 
 
 @pytest.mark.timeout(240)

@@ -1,7 +1,7 @@
 """heli-log info / metrics / plot / report / export on logs (issue 6).
 
 Known answers come from a constructed run (an in-process RunLog built by hand, written with the
-recorder's channels by helisitl.logwrite): a violation of known length, a known convergence
+recorder's channels by helisitl.logs.logwrite): a violation of known length, a known convergence
 time, a known thrust peak and HODO error. A 3 s run of the real processes checks the rest:
 metrics equal the launcher's, figures are drawn, CSV values round-trip.
 """
@@ -15,10 +15,11 @@ import pytest
 from matplotlib.image import imread
 
 from autopilot.controller import O_ALOW, O_AUP, O_D1, O_FLS1, O_PLOW, O_POS_R, O_PUP, OUT_SIZE
-from helisitl import cli, launcher, logcli, logwrite, metrics, recorder, scenario
-from helisitl.dialect.frames import FrameDecoder
-from helisitl.inprocess import RunLog
-from helisitl.logplot import COLORS
+from helisitl.logs import logcli, logwrite, recorder
+from helisitl.logs.logplot import COLORS
+from helisitl.protocol.frames import FrameDecoder
+from helisitl.run import cli, launcher, metrics, scenario
+from helisitl.run.inprocess import RunLog
 
 DT = 0.001
 N = 4000  # 4 s
@@ -263,7 +264,7 @@ def test_ablations_write_one_log_per_run_and_the_report(tmp_path, capsys):
         assert f"| {name} |" in text and name in out
     code, out, _ = heli_log(capsys, "metrics", tmp_path / "without-spa.mcap", "--json")
     sc = scenario.load("paper").with_gains(use_spa=False)
-    from helisitl import inprocess
+    from helisitl.run import inprocess
 
     direct = metrics.compute(metrics.series_from_runlog(inprocess.run(sc, duration=1.0, seed=1)))
     logged = json.loads(out)
@@ -320,7 +321,7 @@ def test_bad_input_is_one_clear_line_and_a_non_zero_exit(command, tmp_path, caps
 
 
 def test_a_log_without_the_run_channels_is_refused_by_metrics_and_plot(tmp_path, capsys):
-    from helisitl import dialect
+    from helisitl.protocol import dialect
 
     writer = logwrite.LogWriter(tmp_path / "heartbeats.mcap", {"scenario": "none"})
     mav = writer.mav((1, 1))

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import pytest
 
-from helisitl.logseries import series_from_log
-from helisitl.recorder import read_log
+from helisitl.logs.logseries import series_from_log
+from helisitl.logs.recorder import read_log
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "square_local.txt"
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
@@ -76,7 +76,7 @@ class Console:
 def test_mavproxy_loads_a_qgc_wpl_file_the_autopilot_flies_it_and_wp_list_reads_it_back(tmp_path):
     port = _free_udp_port()
     log = tmp_path / "run.mcap"
-    run = subprocess.Popen([sys.executable, "-m", "helisitl.cli", "run", "--scenario", "hover", "--duration", "120",
+    run = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", "120",
                             "--udp", f"udpin:127.0.0.1:{port}", "--log", str(log)],
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
     mission = tmp_path / "square.txt"

@@ -15,8 +15,9 @@ from autopilot.references import INVERTED, References
 from autopilot.waypoints import Leg, Limits, MissionRun, Profile
 from gcs import MissionItem, Refused, Vehicle
 from gcs.transport import BusTransport
-from helisitl import bus as busmod
-from helisitl import dialect, scenario
+from helisitl.protocol import dialect
+from helisitl.run import scenario
+from helisitl.transport import bus as busmod
 
 ORIGIN = (47.397742, 8.545594, 488.0)
 HOVER_ENVELOPE = [(-50.0, 50.0), (-50.0, 50.0), (-60.0, 0.0)]

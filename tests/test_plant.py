@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from helisitl import inprocess, scenario
-from helisitl.kinematics import euler_rates, rotation
+from helisitl.core.kinematics import euler_rates, rotation
+from helisitl.run import inprocess, scenario
 from simulator.dynamics import step
 from simulator.params import make_plant_params
 

@@ -7,9 +7,9 @@ import uuid
 
 import pytest
 
-from helisitl import bus as busmod
-from helisitl import inprocess, launcher, metrics, scenario
-from helisitl.logseries import series_from_log
+from helisitl.logs.logseries import series_from_log
+from helisitl.run import inprocess, launcher, metrics, scenario
+from helisitl.transport import bus as busmod
 
 
 def _member(port):

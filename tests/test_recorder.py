@@ -16,10 +16,11 @@ import pytest
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from helisitl import dialect, logcli
-from helisitl.bus import Bus, BusConfig, free_tcp_port
-from helisitl.dialect.frames import FrameDecoder, FrameEncoder
-from helisitl.recorder import RECORDER_METADATA, RUN_METADATA, read_log, recover, start_recorder
+from helisitl.logs import logcli
+from helisitl.logs.recorder import RECORDER_METADATA, RUN_METADATA, read_log, recover, start_recorder
+from helisitl.protocol import dialect
+from helisitl.protocol.frames import FrameDecoder, FrameEncoder
+from helisitl.transport.bus import Bus, BusConfig, free_tcp_port
 
 mod = dialect.load()
 REPO = Path(__file__).resolve().parents[1]
@@ -42,7 +43,7 @@ def step_messages(k: int, rng: random.Random) -> list:
 
 def start_recorder_process(rid: str, port: int, out: Path, *extra: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    cmd = [sys.executable, "-m", "helisitl.logcli", "record", "--run-id", rid, "--out", str(out),
+    cmd = [sys.executable, "-m", "helisitl.logs.logcli", "record", "--run-id", rid, "--out", str(out),
            "--connect", f"tcp/127.0.0.1:{port}", *extra]
     return subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 

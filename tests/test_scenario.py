@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from helisitl import scenario
-from helisitl.scenario import ScenarioError
-from helisitl.signals import Signal, SignalError, parse
+from helisitl.core.signals import Signal, SignalError, parse
+from helisitl.run import scenario
+from helisitl.run.scenario import ScenarioError
 
 
 def test_signal_text_parses_to_sum_of_sinusoids():

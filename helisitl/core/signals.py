@@ -188,3 +188,10 @@ def evaluate(row, t):
     for i in range(int(row[1])):
         value += row[2 + 3 * i] * math.sin(row[3 + 3 * i] * t + row[4 + 3 * i])
     return value
+
+
+@njit
+def evaluate_references(table, t, refs):
+    """Every row of a signal table at time ``t`` into ``refs`` (the controller's reference vector)."""
+    for i in range(table.shape[0]):
+        refs[i] = evaluate(table[i], t)

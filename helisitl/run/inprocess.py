@@ -20,33 +20,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot.controller import OUT_SIZE, REF_SIZE, new_buffers, run_step
-from simulator.dynamics import STATE_SIZE, step_into, truth_into
+from helisitl.core.jit import njit
+from helisitl.core.signals import evaluate_references
+from helisitl.core.wire_state import ODOMETRY_FIELDS, measure
+from simulator.dynamics import STATE_SIZE, lost, step_into, truth_into
 
-from .jit import njit
-from .signals import evaluate
-from .wire_state import ODOMETRY_FIELDS, measure
-
-LOST_DISTANCE = 1000.0
 CHUNK_S = 5.0  # simulated seconds per compiled call (progress granularity)
 
 
 def noise(seed: int, n_steps: int) -> np.ndarray:
     """The standard-normal draws of a run: row k drives step k (dW = sqrt(dt) * row)."""
     return np.random.default_rng(seed).standard_normal((n_steps, 6))
-
-
-@njit
-def evaluate_references(table, t, refs):
-    for i in range(table.shape[0]):
-        refs[i] = evaluate(table[i], t)
-
-
-@njit
-def lost(x):
-    for i in range(STATE_SIZE):
-        if not np.isfinite(x[i]):
-            return True
-    return abs(x[0]) > LOST_DISTANCE or abs(x[1]) > LOST_DISTANCE or abs(x[2]) > LOST_DISTANCE
 
 
 @njit

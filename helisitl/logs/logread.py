@@ -5,7 +5,7 @@ Why not mcap's reader: it builds a Python object per record (~170k records/s her
 ~25 s. This module walks the file's top-level records itself, decompresses each chunk once,
 finds the wanted messages through the message-index records the writer puts after every
 chunk, and cuts the MAVLink payloads out of the chunk with numpy fancy indexing; the struct
-layouts of :mod:`helisitl.dialect.jsonform` become numpy dtypes, so a channel decodes in one
+layouts of :mod:`helisitl.protocol.jsonform` become numpy dtypes, so a channel decodes in one
 ``view``. Records are parsed as the MCAP specification lays them out (https://mcap.dev/spec);
 Channel and Metadata records go through the mcap package's own record classes.
 
@@ -30,8 +30,8 @@ from mcap.exceptions import EndOfFile
 from mcap.records import Channel as McapChannel
 from mcap.records import Metadata as McapMetadata
 
-from helisitl.dialect.frames import HEADER_V1, HEADER_V2, MAGIC_V2
-from helisitl.dialect.jsonform import Layout, layout_by_name
+from helisitl.protocol.frames import HEADER_V1, HEADER_V2, MAGIC_V2
+from helisitl.protocol.jsonform import Layout, layout_by_name
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06

@@ -1,4 +1,4 @@
-"""An in-process run (:class:`~helisitl.inprocess.RunLog`) written as the recorder would have logged it.
+"""An in-process run (:class:`~helisitl.run.inprocess.RunLog`) written as the recorder would have logged it.
 
 ``heli-sitl run --in-process`` has no bus and so no recorder; to inspect such runs with the same
 tools (heli-log, Foxglove, the ablation report) this writes the channels the processes would have
@@ -27,11 +27,12 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from autopilot.controller import O_ATT_D, O_POS_D, O_THRUST
-from helisitl import dialect, recorder
-from helisitl.dialect.frames import HEADER_V2
-from helisitl.dialect.jsonform import layouts
-from helisitl.jit import njit
-from helisitl.wire_state import ODOMETRY_FIELDS, state_to_odometry
+from helisitl.core.jit import njit
+from helisitl.core.wire_state import ODOMETRY_FIELDS, state_to_odometry
+from helisitl.logs import recorder
+from helisitl.protocol import dialect
+from helisitl.protocol.frames import HEADER_V2
+from helisitl.protocol.jsonform import layouts
 
 SIM, AUTOPILOT = (1, 220), (1, 1)
 MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD = 1, 12

@@ -23,9 +23,10 @@ import time
 import uuid
 from pathlib import Path
 
-from . import bus as busmod
+from helisitl.logs.recorder import collect_run_metadata
+from helisitl.transport import bus as busmod
+
 from . import metrics
-from .recorder import collect_run_metadata
 
 EXIT_LOST = 4  # heli-sim's exit status for a lost vehicle (simulator.process.EXIT_LOST)
 
@@ -61,8 +62,7 @@ def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | Non
         udp: str | None, quiet: bool = False) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, simulator exit info)."""
     from gcs.link import GcsLink
-
-    from .logseries import series_from_log
+    from helisitl.logs.logseries import series_from_log
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
     log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
@@ -77,7 +77,7 @@ def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | Non
     bridge = None
     with busmod.Bus(run_id, LAUNCHER_SYSID, LAUNCHER_COMPID, "launcher", busmod.BusConfig.hub(port)) as bus:
         try:
-            recorder = Child("recorder", ["helisitl.logcli", "record", *member, "--out", str(log),
+            recorder = Child("recorder", ["helisitl.logs.logcli", "record", *member, "--out", str(log),
                                           "--meta-json", json.dumps(meta), "--stop-when-gone", "launcher"])
             children.append(recorder)
             if bus.wait_for_peer("recorder", timeout=60.0) is None:

@@ -25,7 +25,7 @@ SIGINT/SIGTERM finish the file properly.
 Why the ``mcap`` package and not foxglove-sdk (measured here on 2 cores; see
 bench/bench_bus.py, section 4). Writing the two records of one frame (raw + JSON) costs
 9-13 us of CPU with mcap and 2.5-4 us with foxglove-sdk. But the whole recorder, receiving from zenoh,
-checking, converting to JSON (the precomputed layouts of :mod:`helisitl.dialect.jsonform`)
+checking, converting to JSON (the precomputed layouts of :mod:`helisitl.protocol.jsonform`)
 and writing, costs ~55 us of CPU per frame at 15k frames/s, and keeps up with 5 frames
 per step at 3000 steps/s using ~50-70% of one core with mcap; foxglove-sdk would save
 8-15% of a core of that. For it we would add a 19 MB dependency with a global
@@ -54,9 +54,9 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
-from helisitl.bus import Bus, BusConfig, FrameSubscription, run_key
-from helisitl.dialect.frames import HEADER_V1, HEADER_V2, MAGIC_V2, FrameDecoder, LinkCounters
-from helisitl.dialect.jsonform import layouts
+from helisitl.protocol.frames import HEADER_V1, HEADER_V2, MAGIC_V2, FrameDecoder, LinkCounters
+from helisitl.protocol.jsonform import layouts
+from helisitl.transport.bus import Bus, BusConfig, FrameSubscription, run_key
 
 RAW_ENCODING = "mavlink2"
 RUN_METADATA = "heli-sitl.run"

@@ -18,7 +18,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from . import logplot, metrics
+from helisitl.run import metrics
+
+from . import logplot
 
 RUN_COLORS = ("#1f4e9c", "#ff7f0e", "#2ca02c", "#8e44ad", "#17becf", "#7f7f7f", "#bcbd22", "#e377c2")
 

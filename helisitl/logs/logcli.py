@@ -19,9 +19,9 @@ import json
 import sys
 from pathlib import Path
 
-from helisitl import bus as bus_mod
-from helisitl import recorder
-from helisitl.logread import MAGIC, LogError
+from helisitl.logs import recorder
+from helisitl.logs.logread import MAGIC, LogError
+from helisitl.transport import bus as bus_mod
 
 EXIT_BAD_INPUT = 2
 
@@ -62,7 +62,7 @@ def cmd_record(args) -> int:
 
 
 def cmd_info(args) -> int:
-    from helisitl import loginfo
+    from helisitl.logs import loginfo
 
     print(loginfo.describe(args.log))
     return 0
@@ -82,7 +82,8 @@ def parse_tolerance(text: str) -> tuple[float | None, float | None]:
 
 def load_metrics(path, settle: float = 10.0, tol: tuple | None = None) -> tuple[dict, bool]:
     """(metrics of ARCHITECTURE.md, truncated) of a log; tolerances default to 0.1 m / 1 deg."""
-    from helisitl import logseries, metrics
+    from helisitl.logs import logseries
+    from helisitl.run import metrics
 
     series, log = logseries.load(path)
     tol_pos, tol_deg = tol or (None, None)
@@ -97,7 +98,7 @@ def cmd_metrics(args) -> int:
     if args.json:
         print(json.dumps(m, indent=2))  # exactly what metrics.compute returned, as heli-sitl --metrics-json
     else:
-        from helisitl.cli import summary
+        from helisitl.run.cli import summary
 
         print(f"{args.log}: metrics after {args.settle:g} s" + (" (TRUNCATED log)" if truncated else ""))
         print(summary(m))
@@ -105,7 +106,7 @@ def cmd_metrics(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from helisitl import logplot
+    from helisitl.logs import logplot
 
     paths, truncated = logplot.plot_all(args.log, args.out)
     _warn_truncated(args.log, truncated)
@@ -115,7 +116,7 @@ def cmd_plot(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from helisitl import logexport
+    from helisitl.logs import logexport
 
     written, truncated = logexport.export_csv(args.log, args.csv, args.topic)
     _warn_truncated(args.log, truncated)
@@ -125,7 +126,7 @@ def cmd_export(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from helisitl import logreport
+    from helisitl.logs import logreport
 
     tol_pos, tol_deg = args.tol or (None, None)
     report, runs = logreport.write_report(args.logs, args.out, settle=args.settle,

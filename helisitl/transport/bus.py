@@ -43,7 +43,7 @@ import weakref
 
 import zenoh
 
-from helisitl.dialect.frames import FrameDecoder, FrameEncoder, LinkCounters
+from helisitl.protocol.frames import FrameDecoder, FrameEncoder, LinkCounters
 
 PREFIX = "heli"
 ENCODING = "application/mavlink"

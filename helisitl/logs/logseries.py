@@ -1,14 +1,14 @@
 """The metrics series of a recorded run, read back from its MCAP log.
 
 Reads the raw MAVLink channels (``/raw/<s>/<c>/<NAME>``) and builds the same named series as
-:func:`helisitl.metrics.series_from_runlog`, from the same float32 values, so the two modes are
+:func:`helisitl.run.metrics.series_from_runlog`, from the same float32 values, so the two modes are
 scored identically: ODOMETRY (state, through ``wire_state.odometry_to_state``), HELI_CTRL_POS
 and HELI_CTRL_ATT (references, bounds, estimates), HELI_SIM_TRUTH (d1, d2, Delta f) and
 HIL_ACTUATOR_CONTROLS (times the full-scale values, which the run metadata carries). A state
 re-sent by the lockstep simulator appears twice in the log; the first copy counts. Only steps
 present in all five channels are kept (a truncated log ends at its last complete chunk).
 
-The channels are read whole with :mod:`helisitl.logread` (numpy, no per-message Python), so
+The channels are read whole with :mod:`helisitl.logs.logread` (numpy, no per-message Python), so
 a 180 s log scores in a few seconds.
 """
 
@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from helisitl.jit import njit
-from helisitl.wire_state import odometry_to_state
+from helisitl.core.jit import njit
+from helisitl.core.wire_state import odometry_to_state
 
 from . import logread
 from .logread import LogError

@@ -23,7 +23,7 @@ import struct
 import threading
 import time
 
-from helisitl import dialect
+from helisitl.protocol import dialect
 
 MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD

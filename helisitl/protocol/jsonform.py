@@ -16,7 +16,7 @@ import json
 import operator
 import struct
 
-from helisitl import dialect
+from helisitl.protocol import dialect
 
 # float32 needs 9 significant digits to come back exactly, a double 17; both format ~4x
 # faster than repr().

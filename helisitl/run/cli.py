@@ -103,7 +103,7 @@ def run_in_process(sc, duration, seed, label, quiet=False) -> dict:
 
 def run_ablations(sc, duration: float, seed: int, a) -> int:
     """Table 3: fly the four variants in-process, write one MCAP log each (the recorder's channels,
-    helisitl.logwrite) into a directory (``--log DIR``, default logs/ablations-<scenario>-<id>/)
+    helisitl.logs.logwrite) into a directory (``--log DIR``, default logs/ablations-<scenario>-<id>/)
     and put ``heli-log report`` (report.md, Figure 17) there. The logs are written by worker
     processes while the next variant flies: pymavlink packing and JSON cost ~40 s per 180 s run."""
     import multiprocessing
@@ -111,7 +111,9 @@ def run_ablations(sc, duration: float, seed: int, a) -> int:
     import uuid
     from concurrent.futures import ProcessPoolExecutor
 
-    from . import inprocess, logreport, logwrite
+    from helisitl.logs import logreport, logwrite
+
+    from . import inprocess
 
     out_dir = Path(a.log) if a.log else Path("logs") / f"ablations-{sc.name}-{uuid.uuid4().hex[:8]}"
     results, paths, pending = {}, [], []

@@ -1,13 +1,18 @@
-"""Scenarios as data (TOML): trajectory, boundaries, disturbances, initial state, gains.
+"""Scenario files (TOML) parsed into plain data: trajectory, boundaries, disturbances, initial state.
 
 A scenario file has the tables ``[run]``, ``[vehicle]``, ``[initial]``, ``[trajectory]``,
 ``[bounds]``, ``[disturbance]``, ``[actuators]`` and ``[controller]`` (see
 ``scenarios/paper.toml``, which documents every key). Signals are text in the form of
-:mod:`helisitl.signals`; angles are in degrees in the file and radians inside. Shipped
+:mod:`helisitl.core.signals`; angles are in degrees in the file and radians inside. Shipped
 scenarios are found by name (``paper``, ``hover``); anything else is a path.
 
 Every problem raises :class:`ScenarioError` naming the file, the key and what is wrong; an
 unknown key is an error too, so that a typo never silently falls back to a default.
+
+This module knows neither core: each core builds its own parameters from the parsed data
+(``simulator.params.from_scenario``, ``autopilot.gains.from_scenario``), so heli-sim never loads
+the controller and heli-autopilot never loads the plant; :mod:`helisitl.run.scenario` assembles both.
+The ``[controller]`` table is passed on as it is, checked by ``autopilot.gains.from_scenario``.
 """
 
 from __future__ import annotations
@@ -19,17 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot import gains as gains_mod
-from autopilot.controller import REF_LOW, REF_POS_D, REF_PSI_D, REF_SIZE, REF_UP
-from simulator.params import PlantParams, make_plant_params
+from .signals import Signal, SignalError, parse
 
-from .signals import SIGNAL_WIDTH, Signal, SignalError, parse
-
-SHIPPED = Path(__file__).parent / "scenarios"
+SHIPPED = Path(__file__).parent.parent / "scenarios"
 POSITION_AXES = ("X", "Y", "Z")
 ANGLE_AXES = ("phi", "theta", "psi")
 AXES = POSITION_AXES + ANGLE_AXES
 DEG = math.pi / 180.0
+# defaults of the [actuators] table (N, N m); the full-scale values normalise HIL_ACTUATOR_CONTROLS
+ACTUATOR_DEFAULTS = {"thrust_max": 40000.0, "torque_max": 20000.0, "thrust_fullscale": 40000.0,
+                     "torque_fullscale": 20000.0}  # fmt: skip
 
 _TABLES = {
     "run": {"name", "description", "duration", "dt", "seed"},
@@ -39,7 +43,7 @@ _TABLES = {
     "bounds": set(AXES),
     "disturbance": {"d1", "d2", "gv", "gmu"},
     "actuators": {"thrust_max", "torque_max", "thrust_fullscale", "torque_fullscale"},
-    "controller": set(gains_mod.FIELDS) | set(gains_mod.ARRAY_FIELDS),
+    "controller": None,  # any key here; autopilot.gains.from_scenario checks them
 }
 _CONTROLLER_FROM_OTHER_TABLES = {"mass", "jx", "jy", "jz", "g", "gv", "gmu", "thrust_max", "torque_max",
                                  "thrust_fullscale", "torque_fullscale"}  # fmt: skip
@@ -50,7 +54,9 @@ class ScenarioError(ValueError):
 
 
 @dataclass
-class Scenario:
+class ScenarioData:
+    """A parsed scenario file: plain values, no core's parameter types."""
+
     name: str
     source: str
     description: str
@@ -61,34 +67,21 @@ class Scenario:
     trajectory: dict[str, Signal]  # X, Y, Z, psi (SI units, rad)
     lower: dict[str, Signal]  # per axis (SI units, rad)
     upper: dict[str, Signal]
-    plant: PlantParams
-    gains: gains_mod.Gains
+    mass: float  # nominal (the controller's model; the true plant is ``uncertainty`` heavier, E22)
+    inertia: list[float]  # nominal jx, jy, jz
+    g: float
+    uncertainty: float
+    d1: np.ndarray  # (3, SIGNAL_WIDTH) signal rows
+    d2: np.ndarray
+    gv: list[float]
+    gmu: list[float]
+    actuators: dict[str, float]  # thrust_max, torque_max, thrust_fullscale, torque_fullscale
+    controller: dict  # the [controller] table as written
     raw: dict = field(repr=False, default_factory=dict)
 
     @property
     def dt_us(self) -> int:
         return int(round(self.dt * 1e6))
-
-    def reference_table(self) -> np.ndarray:
-        """The (REF_SIZE, SIGNAL_WIDTH) table the compiled loop evaluates into ``refs``."""
-        table = np.zeros((REF_SIZE, SIGNAL_WIDTH))
-        for i, axis in enumerate(POSITION_AXES):
-            table[REF_POS_D + i] = self.trajectory[axis].row()
-        table[REF_PSI_D] = self.trajectory["psi"].row()
-        for i, axis in enumerate(AXES):
-            table[REF_LOW + i] = self.lower[axis].row()
-            table[REF_UP + i] = self.upper[axis].row()
-        return table
-
-    def with_gains(self, **overrides) -> Scenario:
-        """A copy with some controller parameters changed (ablations, sweeps)."""
-        merged = {k: getattr(self.gains, k) for k in self.gains._fields}
-        for key in ("hodo_k1", "hodo_k2"):
-            merged[key] = list(merged[key][: merged["hodo_order"]])
-        merged.update(overrides)
-        copy = Scenario(**{f: getattr(self, f) for f in self.__dataclass_fields__})
-        copy.gains = gains_mod.from_mapping(merged)
-        return copy
 
 
 def resolve(name_or_path: str) -> Path:
@@ -103,7 +96,7 @@ def resolve(name_or_path: str) -> Path:
     return path
 
 
-def load(name_or_path: str) -> Scenario:
+def load(name_or_path: str) -> ScenarioData:
     path = resolve(name_or_path)
     try:
         raw = tomllib.loads(path.read_text())
@@ -114,7 +107,7 @@ def load(name_or_path: str) -> Scenario:
     return from_dict(raw, str(path))
 
 
-def from_dict(raw: dict, source: str = "<scenario>") -> Scenario:
+def from_dict(raw: dict, source: str = "<scenario>") -> ScenarioData:
     return _Reader(raw, source).scenario()
 
 
@@ -133,7 +126,7 @@ class _Reader:
             return {}
         if not isinstance(value, dict):
             self.fail(f"[{name}]", "must be a table")
-        unknown = set(value) - _TABLES[name]
+        unknown = set(value) - (_TABLES[name] or set(value))
         if unknown:
             self.fail(f"{name}.{sorted(unknown)[0]}", f"unknown key (allowed: {', '.join(sorted(_TABLES[name]))})")
         return value
@@ -167,7 +160,7 @@ class _Reader:
         except SignalError as exc:
             self.fail(key, str(exc))
 
-    def scenario(self) -> Scenario:
+    def scenario(self) -> ScenarioData:
         unknown = set(self.raw) - set(_TABLES)
         if unknown:
             self.fail(f"[{sorted(unknown)[0]}]", f"unknown table (allowed: {', '.join(sorted(_TABLES))})")
@@ -229,25 +222,19 @@ class _Reader:
         gmu = self.vector(dist, "disturbance", "gmu", [0, 0, 0], n=3)
 
         act = self.table("actuators", required=False)
-        limits = {k: self.number(act, "actuators", k, gains_mod.FIELDS[k], positive=True)
-                  for k in ("thrust_max", "torque_max", "thrust_fullscale", "torque_fullscale")}  # fmt: skip
+        limits = {k: self.number(act, "actuators", k, default, positive=True)
+                  for k, default in ACTUATOR_DEFAULTS.items()}  # fmt: skip
         if limits["thrust_fullscale"] < limits["thrust_max"] or limits["torque_fullscale"] < limits["torque_max"]:
             self.fail("actuators", "full-scale values must be at least the limits (controls stay within -1..1)")
 
-        plant = make_plant_params(mass=mass, inertia=inertia, g=g, d1=d_rows["d1"], d2=d_rows["d2"], gv=gv,
-                                  gmu=gmu, thrust_max=limits["thrust_max"], torque_max=limits["torque_max"],
-                                  uncertainty=uncertainty)  # fmt: skip
         ctrl = dict(self.table("controller", required=False))
         for key in sorted(_CONTROLLER_FROM_OTHER_TABLES & set(ctrl)):
             self.fail(f"controller.{key}", "is set from [vehicle], [disturbance] or [actuators], not here")
-        ctrl.update(mass=mass, jx=inertia[0], jy=inertia[1], jz=inertia[2], g=g, gv=gv, gmu=gmu, **limits)
-        try:
-            gains = gains_mod.from_mapping(ctrl)
-        except gains_mod.GainsError as exc:
-            self.fail("controller", str(exc))
-        return Scenario(name=str(name), source=self.source, description=str(run.get("description", "")),
-                        duration=duration, dt=dt, seed=seed, x0=x0, trajectory=trajectory, lower=lower,
-                        upper=upper, plant=plant, gains=gains, raw=self.raw)  # fmt: skip
+        return ScenarioData(name=str(name), source=self.source, description=str(run.get("description", "")),
+                            duration=duration, dt=dt, seed=seed, x0=x0, trajectory=trajectory, lower=lower,
+                            upper=upper, mass=mass, inertia=inertia, g=g, uncertainty=uncertainty,
+                            d1=d_rows["d1"], d2=d_rows["d2"], gv=gv, gmu=gmu, actuators=limits, controller=ctrl,
+                            raw=self.raw)  # fmt: skip
 
     def check_bounds(self, key: str, low: Signal, up: Signal, duration: float):
         t = np.linspace(0.0, duration, max(2, int(duration * 20) + 1))

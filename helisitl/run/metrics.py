@@ -26,7 +26,7 @@ DEG = 180.0 / math.pi
 
 
 def series_from_runlog(log) -> dict:
-    """The named series of an in-process :class:`~helisitl.inprocess.RunLog`."""
+    """The named series of an in-process :class:`~helisitl.run.inprocess.RunLog`."""
     o, tr = log.out.astype(np.float64), log.truth.astype(np.float64)
     return {
         "t": log.t,

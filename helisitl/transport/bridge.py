@@ -5,10 +5,10 @@ to send first and answers whoever sent last; ``udpout:127.0.0.1:14550`` sends to
 listening there (QGroundControl listens on 14550). Only UDP: datagrams keep frame
 boundaries, which is what lets the receive path drop a bad frame without losing the next.
 
-Both directions, in two threads of a process that has a :class:`~helisitl.bus.Bus`:
+Both directions, in two threads of a process that has a :class:`~helisitl.transport.bus.Bus`:
 
 - UDP -> bus: each datagram goes through the shared receive path
-  (:class:`~helisitl.dialect.frames.FrameDecoder`); good frames are published under
+  (:class:`~helisitl.protocol.frames.FrameDecoder`); good frames are published under
   their own source ids (``heli/<run>/<sysid>/<compid>/mav/<NAME>``), tagged so this
   bridge does not echo them back.
 - bus -> UDP: frames of the run (all by default, or those matching ``pattern``) are sent
@@ -24,9 +24,9 @@ import select
 import threading
 import uuid
 
-from helisitl import dialect
-from helisitl.bus import Bus
-from helisitl.dialect.frames import FrameDecoder, FrameEncoder, LinkCounters
+from helisitl.protocol import dialect
+from helisitl.protocol.frames import FrameDecoder, FrameEncoder, LinkCounters
+from helisitl.transport.bus import Bus
 
 
 def signing_key(secret: str | bytes) -> bytes:

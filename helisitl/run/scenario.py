@@ -1,0 +1,63 @@
+"""A scenario ready to fly: the parsed file plus the parameters of both cores.
+
+:mod:`helisitl.core.scenario` parses the file into plain data; here the plant's parameters
+(``simulator.params.from_scenario``) and the controller's gains (``autopilot.gains.from_scenario``)
+are built from it, for the orchestration (the in-process loop, the launcher, benchmarks and tests).
+The process shells build only their own half.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot import gains as gains_mod
+from autopilot import references as refs_mod
+from helisitl.core.scenario import (  # noqa: F401 - re-exported for the orchestration
+    ANGLE_AXES,
+    AXES,
+    POSITION_AXES,
+    SHIPPED,
+    ScenarioData,
+    ScenarioError,
+    resolve,
+)
+from helisitl.core.scenario import from_dict as parse_dict
+from helisitl.core.scenario import load as parse_file
+from simulator import params as plant_params
+from simulator.params import PlantParams
+
+
+@dataclass
+class Scenario(ScenarioData):
+    plant: PlantParams = None
+    gains: gains_mod.Gains = None
+
+    def reference_table(self) -> np.ndarray:
+        """The (REF_SIZE, SIGNAL_WIDTH) table the compiled loop evaluates into ``refs``."""
+        return refs_mod.reference_table(self)
+
+    def with_gains(self, **overrides) -> Scenario:
+        """A copy with some controller parameters changed (ablations, sweeps)."""
+        merged = {k: getattr(self.gains, k) for k in self.gains._fields}
+        for key in ("hodo_k1", "hodo_k2"):
+            merged[key] = list(merged[key][: merged["hodo_order"]])
+        merged.update(overrides)
+        copy = Scenario(**{f: getattr(self, f) for f in self.__dataclass_fields__})
+        copy.gains = gains_mod.from_mapping(merged)
+        return copy
+
+
+def assemble(data: ScenarioData) -> Scenario:
+    """Both cores' parameters for parsed ``data``; a bad [controller] raises ScenarioError."""
+    fields = {f: getattr(data, f) for f in ScenarioData.__dataclass_fields__}
+    return Scenario(**fields, plant=plant_params.from_scenario(data), gains=gains_mod.from_scenario(data))
+
+
+def load(name_or_path: str) -> Scenario:
+    return assemble(parse_file(name_or_path))
+
+
+def from_dict(raw: dict, source: str = "<scenario>") -> Scenario:
+    return assemble(parse_dict(raw, source))

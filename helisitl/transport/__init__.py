@@ -1,0 +1,1 @@
+"""Moving MAVLink frames: bus (zenoh, one key per message) and bridge (UDP <-> bus)."""
