@@ -10,7 +10,6 @@ import math
 
 from .gains import FIELDS
 
-MAV_PARAM_TYPE_REAL32 = 9
 NAMES = {name.upper()[:16]: name for name, default in FIELDS.items()}
 SETTABLE = {"H11", "H12", "H21", "H22", "H31", "H32", "H41", "H42", "K_RHO1", "K_RHO2", "K_RHO3", "K_RHO4",
             "SPA_H_POS", "SPA_H_ATT", "USE_FLS", "USE_HODO", "USE_SPA", "USE_SPA_ATTITUDE", "THRUST_MAX",

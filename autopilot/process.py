@@ -37,8 +37,54 @@ import time
 import numpy as np
 
 from helisitl.core import scenario as scenario_mod
-from helisitl.core.signals import evaluate_references
+from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import ODOMETRY_FIELDS, normalise_command, odometry_to_state
+from helisitl.protocol.constants import (  # noqa: F401 - MODE_NAMES, STANDBY.. re-exported for scripts
+    AUTOPILOT_COMPID,
+    AXIS_ALL,
+    AXIS_NAMES,
+    CAPABILITIES,
+    CMD_ARM_DISARM,
+    CMD_DO_SET_MISSION_CURRENT,
+    CMD_DO_SET_MODE,
+    CMD_GET_HOME_POSITION,
+    CMD_MISSION_START,
+    CMD_REQUEST_CAPABILITIES,
+    CMD_REQUEST_MESSAGE,
+    HIL_LOCKSTEP_FLAG,
+    HOLD,
+    MAV_AUTOPILOT_GENERIC,
+    MAV_LANDED_STATE_IN_AIR,
+    MAV_LANDED_STATE_ON_GROUND,
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    MAV_PARAM_TYPE_REAL32,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
+    MAV_RESULT_FAILED,
+    MAV_RESULT_UNSUPPORTED,
+    MAV_STATE_ACTIVE,
+    MAV_STATE_CRITICAL,
+    MAV_STATE_STANDBY,
+    MAV_TYPE_GCS,
+    MAV_TYPE_HELICOPTER,
+    MAV_VTOL_STATE_UNDEFINED,
+    MISSION,
+    MISSION_STATE_ACTIVE,
+    MISSION_STATE_COMPLETE,
+    MISSION_STATE_NO_MISSION,
+    MISSION_STATE_NOT_STARTED,
+    MISSION_STATE_PAUSED,
+    MODE_NAMES,
+    MSG_AUTOPILOT_VERSION,
+    MSG_GPS_GLOBAL_ORIGIN,
+    MSG_HOME_POSITION,
+    SEVERITY_CRITICAL,
+    SEVERITY_INFO,
+    SEVERITY_WARNING,
+    STANDBY,
+    TRAJECTORY,
+)
 from helisitl.transport import bus as busmod
 
 from . import gains as gains_mod
@@ -48,20 +94,6 @@ from . import references as refs_mod
 from . import waypoints as wp_mod
 from .controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
 
-STANDBY, TRAJECTORY, HOLD, MISSION = 0, 1, 2, 3
-MODE_NAMES = {STANDBY: "standby", TRAJECTORY: "trajectory", HOLD: "hold", MISSION: "mission"}
-MAV_TYPE_HELICOPTER, MAV_TYPE_GCS, MAV_AUTOPILOT_GENERIC = 4, 6, 0
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED = 1, 128
-MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
-MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED, MAV_RESULT_FAILED = 0, 2, 3, 4
-CMD_DO_SET_MODE, CMD_ARM_DISARM, CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES = 176, 400, 512, 520
-CMD_MISSION_START, CMD_DO_SET_MISSION_CURRENT, CMD_GET_HOME_POSITION = 300, 224, 410
-MISSION_STATE_NO_MISSION, MISSION_STATE_NOT_STARTED, MISSION_STATE_ACTIVE = 1, 2, 3
-MISSION_STATE_PAUSED, MISSION_STATE_COMPLETE = 4, 5
-MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION, MSG_GPS_GLOBAL_ORIGIN = 148, 242, 49
-CAPABILITIES = 8192 | 4 | 8 | 2  # MAVLINK2 | MISSION_INT | COMMAND_INT | PARAM_FLOAT (FACTS.md)
-SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_INFO = 2, 4, 6
-HIL_LOCKSTEP_FLAG = 1
 EARTH_RADIUS = 6_378_137.0
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)  # lat, lon (deg), alt (m AMSL): any fixed point works
 COMMAND_NAMES = ("COMMAND_LONG", "SET_MODE", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
@@ -333,7 +365,9 @@ class Autopilot:
             if kind == "slow":
                 self._heartbeat()
                 self.bus.publish(mav.sys_status_encode(0, 0, 0, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0))
-                self.bus.publish(mav.extended_sys_state_encode(0, 2 if self._active() else 1))
+                self.bus.publish(mav.extended_sys_state_encode(
+                    MAV_VTOL_STATE_UNDEFINED,
+                    MAV_LANDED_STATE_IN_AIR if self._active() else MAV_LANDED_STATE_ON_GROUND))
                 lat, lon, alt = self._global()
                 lat0, lon0, alt0 = (int(round(self.origin[0] * 1e7)), int(round(self.origin[1] * 1e7)),
                                     int(round(self.origin[2] * 1000)))  # fmt: skip
@@ -434,7 +468,7 @@ class Autopilot:
 
     def _param_value(self, pname: str) -> None:
         self.bus.publish(self.bus.mav.param_value_encode(pname.encode(), params_mod.value(self.gains, pname),
-                                                         params_mod.MAV_PARAM_TYPE_REAL32, len(params_mod.ORDER),
+                                                         MAV_PARAM_TYPE_REAL32, len(params_mod.ORDER),
                                                          params_mod.ORDER.index(pname)))  # fmt: skip
 
     def on_input(self, msg) -> None:
@@ -488,7 +522,8 @@ class Autopilot:
                 name = refs_mod.AXIS_NAMES[msg.axis] if msg.axis < 6 else str(msg.axis)
                 self.status(f"boundary {name} refused: {refs_mod.RESULT_NAMES[result]}", SEVERITY_WARNING)
         elif kind == "HELI_BOUNDARY_REQUEST":
-            axes = range(6) if msg.axis == 255 else ([msg.axis] if msg.axis < 6 else [])
+            n_axes = len(AXIS_NAMES)
+            axes = range(n_axes) if msg.axis == AXIS_ALL else ([msg.axis] if msg.axis < n_axes else [])
             for axis in axes:
                 lower, upper = self.refs.boundary_fields(axis)
                 self.bus.publish(self.bus.mav.heli_boundary_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
@@ -552,7 +587,7 @@ def main(argv=None) -> int:
     if not a.scenario_trajectory:  # until a trajectory arrives, the trajectory rows hold the start point
         refs.table = refs.held_at(*sc.x0[0:3], sc.x0[8])
     config = busmod.config_from_args(a)
-    with busmod.Bus(a.run_id, sysid=a.sysid, compid=1, name="autopilot", config=config) as bus:
+    with busmod.Bus(a.run_id, sysid=a.sysid, compid=AUTOPILOT_COMPID, name="autopilot", config=config) as bus:
         pilot = Autopilot(sc, bus, origin=tuple(a.origin), state_gap_s=a.state_gap, gcs_timeout_s=a.gcs_timeout,
                           rate_hz=a.rate, references=refs, local_scale=a.mission_local_scale, gains=gains)  # fmt: skip
         try:

@@ -24,35 +24,39 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from helisitl.core.signals import MAX_TERMS, SIGNAL_WIDTH
+from helisitl.protocol.codec import fields_from_row, row_from_fields
+from helisitl.protocol.constants import (  # noqa: F401 - AXIS_* re-exported
+    AXIS_NAMES,
+    AXIS_PHI,
+    AXIS_PSI,
+    AXIS_THETA,
+    AXIS_X,
+    AXIS_Y,
+    AXIS_Z,
+    HELI_RESULT_ACCEPTED,
+    HELI_RESULT_BAD_AXIS,
+    HELI_RESULT_DENIED,
+    HELI_RESULT_IN_PAST,
+    HELI_RESULT_INVERTED,
+    HELI_RESULT_NAMES,
+    HELI_RESULT_NO_MARGIN,
+    HELI_RESULT_NOT_FINITE,
+    HELI_RESULT_TOO_MANY_TERMS,
+)
 
 from .controller import REF_LOW, REF_POS_D, REF_PSI_D, REF_SIZE, REF_UP
 
-AXIS_X, AXIS_Y, AXIS_Z, AXIS_PHI, AXIS_THETA, AXIS_PSI = range(6)
-AXIS_NAMES = ("X", "Y", "Z", "phi", "theta", "psi")
-ACCEPTED, NOT_FINITE, INVERTED, NO_MARGIN, IN_PAST, BAD_AXIS, TOO_MANY_TERMS, DENIED = range(8)
-RESULT_NAMES = ("accepted", "not finite", "lower not below upper", "no room for the SPA margin",
-                "activation in the past", "bad axis", "too many terms", "denied")  # fmt: skip
+# HELI_RESULT codes, by the short names this module uses
+ACCEPTED, NOT_FINITE, INVERTED, NO_MARGIN = HELI_RESULT_ACCEPTED, HELI_RESULT_NOT_FINITE, HELI_RESULT_INVERTED, \
+    HELI_RESULT_NO_MARGIN  # fmt: skip
+IN_PAST, BAD_AXIS, TOO_MANY_TERMS, DENIED = HELI_RESULT_IN_PAST, HELI_RESULT_BAD_AXIS, HELI_RESULT_TOO_MANY_TERMS, \
+    HELI_RESULT_DENIED  # fmt: skip
+RESULT_NAMES = HELI_RESULT_NAMES
 TRAJECTORY_ROW = {AXIS_X: REF_POS_D, AXIS_Y: REF_POS_D + 1, AXIS_Z: REF_POS_D + 2, AXIS_PSI: REF_PSI_D}
 HORIZON_S = 600.0
 MIN_WIDTH = (0.5, 0.5, 0.5, math.radians(2.0), math.radians(2.0), math.radians(2.0))
 PITCH_LIMIT = math.radians(80.0)
 PAST_TOLERANCE_US = 500_000
-
-
-def row_from_fields(c, n_terms, a, w, p) -> np.ndarray:
-    row = np.zeros(SIGNAL_WIDTH)
-    row[0], row[1] = c, n_terms
-    for i in range(min(int(n_terms), MAX_TERMS)):
-        row[2 + 3 * i : 5 + 3 * i] = (a[i], w[i], p[i])
-    return row
-
-
-def fields_from_row(row) -> tuple:
-    n = int(row[1])
-    a, w, p = [0.0] * 3, [0.0] * 3, [0.0] * 3
-    for i in range(n):
-        a[i], w[i], p[i] = row[2 + 3 * i : 5 + 3 * i]
-    return float(row[0]), n, a, w, p
 
 
 def sample(row, t: np.ndarray) -> np.ndarray:

@@ -63,7 +63,7 @@ def main():
           f"(launcher total, start-up included): {n / wall:.0f} steps/s")
     print(f"log {log}: {os.path.getsize(log) / 1e6:.1f} MB")
     print(f"steps in log {len(s['t'])} of {n}")
-    print("metrics identical to in-process:", m == metrics.compute(metrics.series_from_runlog(ref)))
+    print("metrics identical to in-process:", m == metrics.compute(inprocess.series_from_runlog(ref)))
     if len(s["t"]) == n:
         diff = np.max(np.abs(s["positions"] - ref.meas[:, 0:3].astype(np.float64)))
         print(f"largest |position difference| between the two runs: {diff:.3g} m")

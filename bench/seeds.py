@@ -23,7 +23,7 @@ def one(args):
     sc = scenario.load(name)
     if overrides:
         sc = sc.with_gains(**overrides)
-    m = metrics.compute(metrics.series_from_runlog(inprocess.run(sc, duration=duration, seed=seed)))
+    m = metrics.compute(inprocess.series_from_runlog(inprocess.run(sc, duration=duration, seed=seed)))
     hover = sc.plant.mass * sc.plant.g
     conv = [m[a]["convergence_time_s"] for a in "XYZ"]
     return {

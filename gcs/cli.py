@@ -63,7 +63,7 @@ def cmd_mission(a, v) -> int:
 
 
 def cmd_boundary(a, v) -> int:
-    from autopilot.references import AXIS_NAMES
+    from helisitl.protocol.constants import AXIS_NAMES
 
     from .vehicle import ANGLE_AXES, axis_index
 
@@ -82,7 +82,7 @@ def cmd_boundary(a, v) -> int:
 
 
 def cmd_trajectory(a, v) -> int:
-    from autopilot.references import AXIS_NAMES
+    from helisitl.protocol.constants import AXIS_NAMES
 
     from .vehicle import axis_index
 

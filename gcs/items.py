@@ -11,21 +11,26 @@ import math
 import struct
 from dataclasses import dataclass
 
-from autopilot.mission import (
-    COMMAND_NAMES,
+from helisitl.protocol.constants import (
     DO_CHANGE_SPEED,
+    FRAME_GLOBAL,
+    FRAME_GLOBAL_INT,
+    FRAME_GLOBAL_RELATIVE_ALT,
     FRAME_GLOBAL_RELATIVE_ALT_INT,
     FRAME_LOCAL_NED,
     FRAME_MISSION,
-    GLOBAL_FRAMES,
+    FRAME_NAMES,
+    GLOBAL_SCALE,
+    LOCAL_SCALE_SPEC,
     NAV_LAND,
     NAV_LOITER_TIME,
     NAV_WAYPOINT,
-    SPEC_SCALE,
 )
 
-FRAME_NAMES = {0: "GLOBAL", 1: "LOCAL_NED", 2: "MISSION", 3: "GLOBAL_RELATIVE_ALT", 5: "GLOBAL_INT",
-               6: "GLOBAL_RELATIVE_ALT_INT"}  # fmt: skip
+COMMAND_NAMES = {NAV_WAYPOINT: "NAV_WAYPOINT", NAV_LOITER_TIME: "NAV_LOITER_TIME", NAV_LAND: "NAV_LAND",
+                 DO_CHANGE_SPEED: "DO_CHANGE_SPEED"}  # fmt: skip
+GLOBAL_FRAMES = (FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT)
+SPEC_SCALE = LOCAL_SCALE_SPEC
 
 
 def _float32(value: float) -> float:
@@ -79,7 +84,7 @@ class MissionItem:
     # -- wire -------------------------------------------------------------------------------
     def _xy_scale(self, local_scale: float) -> float:
         if self.frame in GLOBAL_FRAMES:
-            return 1e7
+            return GLOBAL_SCALE
         return local_scale if self.frame == FRAME_LOCAL_NED else 1.0
 
     def to_msg(self, mav, target, seq: int, local_scale: float = SPEC_SCALE, current: int = 0):

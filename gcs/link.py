@@ -9,13 +9,20 @@ from __future__ import annotations
 
 import time
 
-from autopilot.process import CMD_ARM_DISARM, CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_NAMES
-from autopilot.references import AXIS_NAMES, RESULT_NAMES, fields_from_row
 from helisitl.core.signals import Signal
-
-MODES = {name: number for number, name in MODE_NAMES.items()}
-MAV_RESULT_NAMES = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported", 4: "failed",
-                    5: "in progress", 6: "cancelled"}  # fmt: skip
+from helisitl.protocol.codec import fields_from_row
+from helisitl.protocol.constants import (
+    AXIS_NAMES,
+    CMD_ARM_DISARM,
+    CMD_DO_SET_MODE,
+    HELI_RESULT_ACCEPTED,
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_NAMES,
+    MODES,
+    TRAJECTORY_AXES,
+)
+from helisitl.protocol.constants import HELI_RESULT_NAMES as RESULT_NAMES
 
 
 class Refused(RuntimeError):
@@ -62,7 +69,7 @@ class GcsLink:
         seq = self.seq
         ack = self._wait("HELI_TRAJECTORY_ACK", lambda m: m.seq == seq and m.axis == axis,
                          f"trajectory {AXIS_NAMES[axis]}")  # fmt: skip
-        if ack.result != 0:
+        if ack.result != HELI_RESULT_ACCEPTED:
             raise Refused(f"trajectory {AXIS_NAMES[axis]}", ack.result, RESULT_NAMES[ack.result])
 
     def set_boundary(self, axis: int, lower: Signal, upper: Signal, activation_usec: int = 0) -> None:
@@ -73,14 +80,14 @@ class GcsLink:
         seq = self.seq
         ack = self._wait("HELI_BOUNDARY_ACK", lambda m: m.seq == seq and m.axis == axis,
                          f"boundary {AXIS_NAMES[axis]}")  # fmt: skip
-        if ack.result != 0:
+        if ack.result != HELI_RESULT_ACCEPTED:
             raise Refused(f"boundary {AXIS_NAMES[axis]}", ack.result, RESULT_NAMES[ack.result])
 
     def command(self, command: int, *params: float) -> None:
         p = list(params) + [0.0] * (7 - len(params))
         self.bus.publish(self.bus.mav.command_long_encode(*self.target, command, 0, *p))
         ack = self._wait("COMMAND_ACK", lambda m: m.command == command, f"command {command}")
-        if ack.result != 0:
+        if ack.result != MAV_RESULT_ACCEPTED:
             raise Refused(f"command {command}", ack.result, MAV_RESULT_NAMES.get(ack.result, "?"))
 
     def arm(self, arm: bool = True) -> None:
@@ -93,9 +100,8 @@ class GcsLink:
 
     def load_scenario(self, sc) -> None:
         """Boundaries first (the SPA needs them), then the trajectory, each acknowledged."""
-        from helisitl.run.scenario import AXES
-
-        for axis, name in enumerate(AXES):
+        for axis, name in enumerate(AXIS_NAMES):
             self.set_boundary(axis, sc.lower[name], sc.upper[name])
-        for axis, name in ((0, "X"), (1, "Y"), (2, "Z"), (5, "psi")):
+        for axis in TRAJECTORY_AXES:
+            name = AXIS_NAMES[axis]
             self.set_trajectory(axis, sc.trajectory[name])

@@ -152,7 +152,7 @@ def _item(entry, frame, where) -> MissionItem:
 
 def to_toml(items) -> str:
     """The readable form of items (those it can express: waypoint, loiter, land, speed)."""
-    from autopilot.mission import DO_CHANGE_SPEED, NAV_LAND, NAV_LOITER_TIME
+    from helisitl.protocol.constants import DO_CHANGE_SPEED, NAV_LAND, NAV_LOITER_TIME
 
     frames = {it.frame for it in items if it.command != DO_CHANGE_SPEED}
     if len(frames) > 1 or not frames <= set(FRAMES.values()):

@@ -26,29 +26,44 @@ import math
 import time
 from collections import deque
 
-from autopilot import mission as mission_mod
-from autopilot.process import (
+from helisitl.core.signals import Signal, parse
+from helisitl.protocol.codec import fields_from_row, row_from_fields
+from helisitl.protocol.constants import ANGLE_AXES as _ANGLE_AXES
+from helisitl.protocol.constants import (
+    AXIS_ALL,
+    AXIS_NAMES,
     CMD_ARM_DISARM,
     CMD_DO_SET_MODE,
     CMD_MISSION_START,
+    HELI_RESULT_ACCEPTED,
+    MAV_AUTOPILOT_INVALID,
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_NAMES,
+    MAV_STATE_ACTIVE,
+    MAV_TYPE_GCS,
+    MISSION_ACCEPTED,
+    MISSION_RESULT_NAMES,
+    MISSION_STATE_COMPLETE,
+    MISSION_TYPE_MISSION,
     MODE_NAMES,
+    MODES,
+    TRAJECTORY_AXES,
 )
-from autopilot.references import AXIS_NAMES, RESULT_NAMES, TRAJECTORY_ROW, fields_from_row
-from helisitl.core.signals import Signal, parse
+from helisitl.protocol.constants import HELI_RESULT_NAMES as RESULT_NAMES
 
 from .items import MissionItem
-from .link import MAV_RESULT_NAMES, Refused, TimedOut
+from .link import Refused, TimedOut
 from .transport import connect as connect_transport
 
-MODES = {name: number for number, name in MODE_NAMES.items()}
-ANGLE_AXES = {3, 4, 5}
+ANGLE_AXES = set(_ANGLE_AXES)
 RESEND_S = 1.0  # wall seconds before a protocol request is sent again
 MAX_RESENDS = 5
 
 
 def axis_index(axis) -> int:
-    if isinstance(axis, int) and 0 <= axis < 6:
+    if isinstance(axis, int) and 0 <= axis < len(AXIS_NAMES):
         return axis
     names = {n.lower(): i for i, n in enumerate(AXIS_NAMES)}
     key = str(axis).strip().lower()
@@ -127,7 +142,7 @@ class Vehicle:
         """Take in what has arrived; the messages, oldest first per kind."""
         if self.gcs_heartbeat and time.monotonic() - self._beat_at >= 1.0:
             self._beat_at = time.monotonic()
-            self.send(self.mav.heartbeat_encode(6, 8, 0, 0, 4))  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, ACTIVE
+            self.send(self.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE))
         msgs = self.transport.poll()
         for msg in msgs:
             self._note(msg)
@@ -204,7 +219,7 @@ class Vehicle:
         self.send(msg)
         ack = self.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command and self.for_me(m),
                             what or f"command {command}", timeout_sim)  # fmt: skip
-        if ack.result != 0:
+        if ack.result != MAV_RESULT_ACCEPTED:
             raise Refused(what or f"command {command}", ack.result, MAV_RESULT_NAMES.get(ack.result, "?"))
 
 
@@ -216,12 +231,12 @@ class MissionService:
         """Send ``items`` (MissionItem list) with the mission protocol; raises Refused with the
         MAV_MISSION_RESULT the vehicle answered (the old mission then stays in force)."""
         v, items = self.v, list(items)
-        count_msg = v.mav.mission_count_encode(*v.target, len(items), 0)
+        count_msg = v.mav.mission_count_encode(*v.target, len(items), MISSION_TYPE_MISSION)
         v.send(count_msg)
         started = False
 
         def wanted(m):
-            if not v.for_me(m) or getattr(m, "mission_type", 0) != 0:
+            if not v.for_me(m) or getattr(m, "mission_type", MISSION_TYPE_MISSION) != MISSION_TYPE_MISSION:
                 return False
             return m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
 
@@ -230,11 +245,11 @@ class MissionService:
             resend = None if started else lambda: v.send(count_msg)  # COUNT again until the first request
             msg = v.wait_for(wanted, "mission upload", timeout_sim, resend=resend)
             if msg.get_type() == "MISSION_ACK":
-                if msg.type == mission_mod.ACCEPTED and (last_sent == len(items) - 1 or not items):
+                if msg.type == MISSION_ACCEPTED and (last_sent == len(items) - 1 or not items):
                     return
-                if msg.type == mission_mod.ACCEPTED:
+                if msg.type == MISSION_ACCEPTED:
                     continue  # a stale ack of an earlier upload
-                why = mission_mod.RESULT_NAMES.get(msg.type, str(msg.type))
+                why = MISSION_RESULT_NAMES.get(msg.type, str(msg.type))
                 detail = next((t for t in reversed(v.texts) if t.startswith("mission refused")), "")
                 raise Refused("mission upload", msg.type, why + (f" ({detail})" if detail else ""))
             if not 0 <= msg.seq < len(items):
@@ -245,28 +260,29 @@ class MissionService:
 
     def download(self, timeout_sim: float = 10.0) -> list[MissionItem]:
         v = self.v
-        request_list = v.mav.mission_request_list_encode(*v.target, 0)
+        request_list = v.mav.mission_request_list_encode(*v.target, MISSION_TYPE_MISSION)
         v.send(request_list)
-        count = v.wait_for(lambda m: m.get_type() == "MISSION_COUNT" and v.for_me(m) and m.mission_type == 0,
+        count = v.wait_for(lambda m: m.get_type() == "MISSION_COUNT" and v.for_me(m)
+                           and m.mission_type == MISSION_TYPE_MISSION,
                            "mission download (count)", timeout_sim, resend=lambda: v.send(request_list)).count
         items = []
         for seq in range(count):
-            request = v.mav.mission_request_int_encode(*v.target, seq, 0)
+            request = v.mav.mission_request_int_encode(*v.target, seq, MISSION_TYPE_MISSION)
             v.send(request)
             msg = v.wait_for(lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and v.for_me(m) and m.seq == s,
                              f"mission download (item {seq})", timeout_sim, resend=lambda r=request: v.send(r))
             items.append(MissionItem.from_msg(msg))
-        v.send(v.mav.mission_ack_encode(*v.target, mission_mod.ACCEPTED, 0))
+        v.send(v.mav.mission_ack_encode(*v.target, MISSION_ACCEPTED, MISSION_TYPE_MISSION))
         return items
 
     def clear(self, timeout_sim: float = 10.0) -> None:
         v = self.v
-        msg = v.mav.mission_clear_all_encode(*v.target, 0)
+        msg = v.mav.mission_clear_all_encode(*v.target, MISSION_TYPE_MISSION)
         v.send(msg)
         ack = v.wait_for(lambda m: m.get_type() == "MISSION_ACK" and v.for_me(m), "mission clear", timeout_sim,
                          resend=lambda: v.send(msg))  # fmt: skip
-        if ack.type != mission_mod.ACCEPTED:
-            raise Refused("mission clear", ack.type, mission_mod.RESULT_NAMES.get(ack.type, "?"))
+        if ack.type != MISSION_ACCEPTED:
+            raise Refused("mission clear", ack.type, MISSION_RESULT_NAMES.get(ack.type, "?"))
 
     def start(self, first: int = 0) -> None:
         """MAV_CMD_MISSION_START: fly from item ``first`` (switches to mode mission)."""
@@ -288,8 +304,8 @@ class MissionService:
         self.v.wait_until(lambda v: seq in v.reached, timeout_sim, f"mission item {seq} reached")
 
     def wait_complete(self, timeout_sim: float = 120.0) -> None:
-        self.v.wait_until(lambda v: (p := v.mission.progress()) is not None and p[2] == 5, timeout_sim,
-                          "mission complete")  # fmt: skip
+        self.v.wait_until(lambda v: (p := v.mission.progress()) is not None and p[2] == MISSION_STATE_COMPLETE,
+                          timeout_sim, "mission complete")  # fmt: skip
 
 
 class BoundaryService:
@@ -305,14 +321,14 @@ class BoundaryService:
         v.send(v.mav.heli_boundary_encode(*v.target, seq, index, activation, *lo, *up))
         ack = v.wait_for(lambda m: m.get_type() == "HELI_BOUNDARY_ACK" and v.for_me(m) and m.seq == seq
                          and m.axis == index, f"boundary {AXIS_NAMES[index]}", timeout_sim)  # fmt: skip
-        if ack.result != 0:
+        if ack.result != HELI_RESULT_ACCEPTED:
             raise Refused(f"boundary {AXIS_NAMES[index]}", ack.result, RESULT_NAMES[ack.result])
 
     def get(self, axis=None, timeout_sim: float = 10.0) -> dict[str, tuple[Signal, Signal]]:
         """The bounds in force: {axis name: (lower, upper)} as Signals in SI units (radians)."""
         v = self.v
-        axes = list(range(6)) if axis is None else [axis_index(axis)]
-        v.send(v.mav.heli_boundary_request_encode(*v.target, 255 if axis is None else axes[0]))
+        axes = list(range(len(AXIS_NAMES))) if axis is None else [axis_index(axis)]
+        v.send(v.mav.heli_boundary_request_encode(*v.target, AXIS_ALL if axis is None else axes[0]))
         got = {}
 
         def collect(m):
@@ -331,8 +347,6 @@ class BoundaryService:
 
 
 def _row(c, n, a, w, p):
-    from autopilot.references import row_from_fields
-
     return row_from_fields(c, n, a, w, p)
 
 
@@ -343,7 +357,7 @@ class TrajectoryService:
     def set(self, axis, signal, at: float | None = None, timeout_sim: float = 10.0) -> None:
         """Desired trajectory of X, Y, Z (m) or psi (text in degrees) from ``at`` (simulated s; None: now)."""
         v, index = self.v, axis_index(axis)
-        if index not in TRAJECTORY_ROW:
+        if index not in TRAJECTORY_AXES:
             raise ValueError(f"a trajectory is set for X, Y, Z or psi, not {AXIS_NAMES[index]}")
         c, n, a, w, p = fields_from_row(as_signal(signal, index).row())
         seq = v.next_seq()
@@ -351,7 +365,7 @@ class TrajectoryService:
         v.send(v.mav.heli_trajectory_encode(*v.target, seq, index, activation, c, n, a, w, p))
         ack = v.wait_for(lambda m: m.get_type() == "HELI_TRAJECTORY_ACK" and v.for_me(m) and m.seq == seq
                          and m.axis == index, f"trajectory {AXIS_NAMES[index]}", timeout_sim)  # fmt: skip
-        if ack.result != 0:
+        if ack.result != HELI_RESULT_ACCEPTED:
             raise Refused(f"trajectory {AXIS_NAMES[index]}", ack.result, RESULT_NAMES[ack.result])
 
 
@@ -404,7 +418,7 @@ class TelemetryService:
         return MODE_NAMES.get(beat.custom_mode, str(beat.custom_mode))
 
     def armed(self) -> bool:
-        return bool(self.heartbeat().base_mode & 128)
+        return bool(self.heartbeat().base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
 
     def controller(self):
         """The latest HELI_CTRL_POS (desired, safe reference, bounds in force), or None: only on a

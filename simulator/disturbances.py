@@ -8,7 +8,7 @@ two independent 3-D Wiener processes; psi in rad.
 import math
 
 from helisitl.core.jit import njit
-from helisitl.core.signals import evaluate
+from helisitl.core.signal_eval import evaluate
 
 
 @njit

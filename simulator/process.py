@@ -29,6 +29,15 @@ import numpy as np
 
 from helisitl.core import scenario as scenario_mod
 from helisitl.core.wire_state import ODOMETRY_FIELDS, denormalise_command, round_float32, state_to_odometry
+from helisitl.protocol.constants import (
+    AUTOPILOT_COMPID,
+    MAV_AUTOPILOT_INVALID,
+    MAV_FRAME_BODY_FRD,
+    MAV_FRAME_LOCAL_NED,
+    MAV_STATE_ACTIVE,
+    MAV_TYPE_GENERIC,
+    SIM_COMPID,
+)
 from helisitl.transport import bus as busmod
 
 from . import params as params_mod
@@ -36,10 +45,7 @@ from .dynamics import STATE_SIZE, step_into, truth_into
 from .dynamics import lost as vehicle_lost
 
 EXIT_LOST = 4  # exit status when the vehicle is lost (the run's log is still complete up to then)
-SIM_COMPID = 220  # a component of its own; the autopilot is component 1
 NOISE_BLOCK = 4096
-MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD = 1, 12
-MAV_TYPE_GENERIC, MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE = 0, 8, 4
 SYSTEM_TIME_PERIOD_US = 20_000
 HEARTBEAT_PERIOD_US = 1_000_000
 
@@ -157,7 +163,7 @@ class Simulator:
 
     def wait_for_autopilot(self, timeout_s: float) -> None:
         """Start only once the autopilot beats (it does so after loading its compiled code)."""
-        beats = self.bus.subscribe(f"{self.bus.sysid}/1/mav/HEARTBEAT")
+        beats = self.bus.subscribe(f"{self.bus.sysid}/{AUTOPILOT_COMPID}/mav/HEARTBEAT")
         deadline = time.monotonic() + timeout_s
         try:
             while time.monotonic() < deadline:
@@ -165,7 +171,8 @@ class Simulator:
                     return
         finally:
             beats.close()
-        raise SilentAutopilot(f"no autopilot HEARTBEAT (system {self.bus.sysid}, component 1) within {timeout_s} s "
+        raise SilentAutopilot(f"no autopilot HEARTBEAT (system {self.bus.sysid}, component {AUTOPILOT_COMPID}) within "
+                              f"{timeout_s} s "
                               f"on run id {self.bus.run_id!r}")
 
     def run(self, duration: float, progress=None) -> dict:

@@ -20,7 +20,7 @@ def paper():
 
 @pytest.fixture(scope="module")
 def paper_metrics(paper):
-    return metrics.compute(metrics.series_from_runlog(inprocess.run(paper)))
+    return metrics.compute(inprocess.series_from_runlog(inprocess.run(paper)))
 
 
 def test_no_time_outside_any_bound(paper_metrics):
@@ -48,13 +48,13 @@ def test_hodo_estimates_the_lumped_disturbance(paper_metrics):
 
 @pytest.mark.parametrize("seed", [2, 17, 42])
 def test_other_seeds_stay_inside_the_bounds(paper, seed):
-    m = metrics.compute(metrics.series_from_runlog(inprocess.run(paper, seed=seed)))
+    m = metrics.compute(inprocess.series_from_runlog(inprocess.run(paper, seed=seed)))
     assert sum(m[a]["violation_time_s"] for a in metrics.AXES) == 0.0
     assert not m["lost"]
 
 
 def test_ablations_reproduce_table_3_ordering(paper):
-    res = {name: metrics.compute(metrics.series_from_runlog(inprocess.run(paper.with_gains(**kw))))
+    res = {name: metrics.compute(inprocess.series_from_runlog(inprocess.run(paper.with_gains(**kw))))
            for name, kw in ABLATIONS.items()}  # fmt: skip
     pos_violation = {n: sum(m[a]["violation_time_s"] for a in ("X", "Y", "Z")) for n, m in res.items()}
     # without HODO the vehicle is lost or leaves its bounds

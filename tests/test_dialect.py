@@ -12,8 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from helisitl.protocol import dialect
-from helisitl.protocol.dialect import frames, jsonform
+from helisitl.protocol import dialect, frames, jsonform
 from helisitl.protocol.frames import FrameDecoder, FrameEncoder, LinkCounters
 
 mod = dialect.load()

@@ -18,7 +18,7 @@ from autopilot.controller import O_ALOW, O_AUP, O_D1, O_FLS1, O_PLOW, O_POS_R, O
 from helisitl.logs import logcli, logwrite, recorder
 from helisitl.logs.logplot import COLORS
 from helisitl.protocol.frames import FrameDecoder
-from helisitl.run import cli, launcher, metrics, scenario
+from helisitl.run import cli, inprocess, launcher, metrics, scenario
 from helisitl.run.inprocess import RunLog
 
 DT = 0.001
@@ -110,7 +110,7 @@ def test_metrics_of_a_constructed_log_are_exact(constructed_log, capsys):
 
 def test_metrics_json_equals_the_in_process_metrics_of_the_same_run(constructed_log, capsys):
     _code, out, _ = heli_log(capsys, "metrics", constructed_log, "--json")
-    assert json.loads(out) == metrics.compute(metrics.series_from_runlog(constructed_run()))
+    assert json.loads(out) == metrics.compute(inprocess.series_from_runlog(constructed_run()))
 
 
 def test_a_lost_vehicle_is_read_back_from_the_log(tmp_path, capsys):
@@ -148,7 +148,7 @@ def test_a_truncated_log_still_yields_metrics_and_every_command_says_so(construc
     assert 0 < kept < N
     run = constructed_run()
     prefix = RunLog(run.t[:kept], run.meas[:kept], run.out[:kept], run.truth[:kept], run.cmd[:kept], False, DT)
-    assert m == metrics.compute(metrics.series_from_runlog(prefix), settle=1.0)
+    assert m == metrics.compute(inprocess.series_from_runlog(prefix), settle=1.0)
     code, out, _ = heli_log(capsys, "info", cut)
     assert code == 0 and "TRUNCATED" in out
     code, out, err = heli_log(capsys, "plot", cut, "--out", tmp_path / "figs")
@@ -264,9 +264,7 @@ def test_ablations_write_one_log_per_run_and_the_report(tmp_path, capsys):
         assert f"| {name} |" in text and name in out
     code, out, _ = heli_log(capsys, "metrics", tmp_path / "without-spa.mcap", "--json")
     sc = scenario.load("paper").with_gains(use_spa=False)
-    from helisitl.run import inprocess
-
-    direct = metrics.compute(metrics.series_from_runlog(inprocess.run(sc, duration=1.0, seed=1)))
+    direct = metrics.compute(inprocess.series_from_runlog(inprocess.run(sc, duration=1.0, seed=1)))
     logged = json.loads(out)
     # positions go through the log unchanged, so the Table 3 figures agree exactly
     assert logged["X"] == direct["X"] and logged["max_abs_position_m"] == direct["max_abs_position_m"]

@@ -35,7 +35,7 @@ def test_launcher_lockstep_run_matches_in_process_and_loses_no_step(tmp_path):
     assert len(series["t"]) == 20000  # every step logged: state, command, internals, truth
     ref = inprocess.run(sc, duration=20.0, seed=1)
     assert (series["positions"] == ref.meas[:, 0:3]).all()  # the same trajectory, bit for bit
-    assert m == metrics.compute(metrics.series_from_runlog(ref))
+    assert m == metrics.compute(inprocess.series_from_runlog(ref))
 
 
 @pytest.mark.timeout(120)

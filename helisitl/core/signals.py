@@ -14,6 +14,10 @@ Grammar (whitespace free)::
 
 Angles (``scale``): scenario files and the CLI give angles in degrees; ``parse(text,
 scale=pi/180)`` scales the constant and amplitudes (frequencies and phases stay in rad/s, rad).
+
+No numba here, so that a ground station can parse signals without the compiled cores: the
+compiled evaluation the hot path uses is :mod:`helisitl.core.signal_eval` (the same arithmetic
+in the same order as :func:`value_at`).
 """
 
 from __future__ import annotations
@@ -23,8 +27,6 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
-
-from .jit import njit
 
 MAX_TERMS = 3
 SIGNAL_WIDTH = 2 + 3 * MAX_TERMS
@@ -63,7 +65,7 @@ class Signal:
         return cls(float(row[0]), tuple(tuple(float(v) for v in row[2 + 3 * i : 5 + 3 * i]) for i in range(n)))
 
     def __call__(self, t: float) -> float:
-        return evaluate(self.row(), t)
+        return value_at(self.row(), t)
 
     def scaled(self, k: float) -> Signal:
         return Signal(self.c * k, tuple((a * k, w, p) for a, w, p in self.terms))
@@ -181,17 +183,9 @@ def parse(text: str | float | int, scale: float = 1.0) -> Signal:
     return _Parser(text).parse().scaled(scale)
 
 
-@njit
-def evaluate(row, t):
-    """Value of the signal row at time t (compiled; the hot path evaluates bounds with it)."""
+def value_at(row, t: float) -> float:
+    """Value of the signal row at time t, in plain Python (checks, ground station, tests)."""
     value = row[0]
     for i in range(int(row[1])):
         value += row[2 + 3 * i] * math.sin(row[3 + 3 * i] * t + row[4 + 3 * i])
-    return value
-
-
-@njit
-def evaluate_references(table, t, refs):
-    """Every row of a signal table at time ``t`` into ``refs`` (the controller's reference vector)."""
-    for i in range(table.shape[0]):
-        refs[i] = evaluate(table[i], t)
+    return float(value)

@@ -98,7 +98,7 @@ def cmd_metrics(args) -> int:
     if args.json:
         print(json.dumps(m, indent=2))  # exactly what metrics.compute returned, as heli-sitl --metrics-json
     else:
-        from helisitl.run.cli import summary
+        from helisitl.run.metrics import summary
 
         print(f"{args.log}: metrics after {args.settle:g} s" + (" (TRUNCATED log)" if truncated else ""))
         print(summary(m))

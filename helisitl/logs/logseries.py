@@ -1,7 +1,7 @@
 """The metrics series of a recorded run, read back from its MCAP log.
 
 Reads the raw MAVLink channels (``/raw/<s>/<c>/<NAME>``) and builds the same named series as
-:func:`helisitl.run.metrics.series_from_runlog`, from the same float32 values, so the two modes are
+:func:`helisitl.run.inprocess.series_from_runlog`, from the same float32 values, so the two modes are
 scored identically: ODOMETRY (state, through ``wire_state.odometry_to_state``), HELI_CTRL_POS
 and HELI_CTRL_ATT (references, bounds, estimates), HELI_SIM_TRUTH (d1, d2, Delta f) and
 HIL_ACTUATOR_CONTROLS (times the full-scale values, which the run metadata carries). A state

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from . import metrics
+from .metrics import summary  # noqa: F401 - heli-sitl's table, also heli-log's
 from .scenario import ScenarioError
 
 ABLATIONS = {
@@ -60,23 +61,6 @@ def parse_overrides(items: list[str]) -> dict:
     return out
 
 
-def summary(m: dict) -> str:
-    lines = [f"{'axis':<7}{'max|e|':>10}{'rms e':>10}{'conv (s)':>10}{'outside (s)':>13}{'min margin':>12}  m|deg"]
-    for axis in metrics.AXES:
-        a = m[axis]
-        lines.append(
-            f"{axis:<7}{metrics._fmt(a['max_abs_error'], 10, 4)}{metrics._fmt(a['rms_error'], 10, 4)}"
-            f"{metrics._fmt(a['convergence_time_s'], 10, 3)}{a['violation_time_s']:>13.3f}"
-            f"{metrics._fmt(a['min_margin'], 12, 3)}"
-        )
-    d1, d2 = m["hodo_rms_error"]["d1"], m["hodo_rms_error"]["d2"]
-    lines.append(f"peak thrust {m['max_thrust_N']:.0f} N, peak torque {m['max_torque_Nm']:.0f} N m, "
-                 f"duration {m['duration_s']:.3f} s{', VEHICLE LOST' if m['lost'] else ''}")  # fmt: skip
-    lines.append("HODO rms error d1 " + ",".join(metrics._fmt(v, 8, 4) for v in d1) + " m/s^2; d2 "
-                 + ",".join(metrics._fmt(v, 8, 4) for v in d2) + " rad/s^2")  # fmt: skip
-    return "\n".join(lines)
-
-
 def _progress_bar(total: float, label: str):
     from tqdm import tqdm
 
@@ -98,7 +82,7 @@ def run_in_process(sc, duration, seed, label, quiet=False) -> dict:
     finally:
         if bar is not None:
             bar.close()
-    return metrics.compute(metrics.series_from_runlog(log))
+    return metrics.compute(inprocess.series_from_runlog(log))
 
 
 def run_ablations(sc, duration: float, seed: int, a) -> int:
@@ -126,7 +110,7 @@ def run_ablations(sc, duration: float, seed: int, a) -> int:
                 log = inprocess.run(variant, duration=duration, seed=seed, progress=update)
             finally:
                 bar.close()
-            results[name] = metrics.compute(metrics.series_from_runlog(log))
+            results[name] = metrics.compute(inprocess.series_from_runlog(log))
             path = out_dir / f"{name.replace(' ', '-').lower()}.mcap"
             meta = logwrite.runlog_metadata(variant, seed=seed, duration=duration, label=name,
                                             overrides=json.dumps(overrides))  # fmt: skip

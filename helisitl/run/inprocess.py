@@ -19,9 +19,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.controller import OUT_SIZE, REF_SIZE, new_buffers, run_step
+from autopilot.controller import (
+    O_ALOW,
+    O_ATT_R,
+    O_AUP,
+    O_D1,
+    O_D2,
+    O_FLS1,
+    O_FLS2,
+    O_PLOW,
+    O_POS_R,
+    O_PUP,
+    OUT_SIZE,
+    REF_SIZE,
+    new_buffers,
+    run_step,
+)
 from helisitl.core.jit import njit
-from helisitl.core.signals import evaluate_references
+from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import ODOMETRY_FIELDS, measure
 from simulator.dynamics import STATE_SIZE, lost, step_into, truth_into
 
@@ -100,3 +115,23 @@ def run(scenario, duration: float | None = None, seed: int | None = None, gains=
         done = end
     t = (np.arange(done, dtype=np.int64) * scenario.dt_us) * 1e-6
     return RunLog(t, *(a[:done] for a in logs), lost=done < n, dt=scenario.dt)
+
+
+def series_from_runlog(log) -> dict:
+    """The named series of an in-process :class:`~helisitl.run.inprocess.RunLog`."""
+    o, tr = log.out.astype(np.float64), log.truth.astype(np.float64)
+    return {
+        "t": log.t,
+        "dt": log.dt,
+        "lost": log.lost,
+        "state": np.hstack((log.meas[:, 0:3], log.meas[:, 6:9])),
+        "ref": np.hstack((o[:, O_POS_R : O_POS_R + 3], o[:, O_ATT_R : O_ATT_R + 3])),
+        "low": np.hstack((o[:, O_PLOW : O_PLOW + 3], o[:, O_ALOW : O_ALOW + 3])),
+        "up": np.hstack((o[:, O_PUP : O_PUP + 3], o[:, O_AUP : O_AUP + 3])),
+        "thrust": log.cmd[:, 0].astype(np.float64),
+        "torque": log.cmd[:, 1:4].astype(np.float64),
+        "d1_hat": o[:, O_D1 : O_D1 + 3],
+        "d2_hat": o[:, O_D2 : O_D2 + 3],
+        "d1_lumped": tr[:, 0:3] + tr[:, 6:9] - o[:, O_FLS1 : O_FLS1 + 3],
+        "d2_lumped": tr[:, 3:6] + tr[:, 9:12] - o[:, O_FLS2 : O_FLS2 + 3],
+    }

@@ -1,6 +1,6 @@
 """The metrics contract of ARCHITECTURE.md, computed from per-step series.
 
-The same function serves the in-process run (``series_from_runlog``) and the logs
+The same function serves the in-process run (``inprocess.series_from_runlog``) and the logs
 (``heli-log metrics``, which builds the same series from MCAP), so both modes are scored
 from the same float32 values. Error = state minus its safe reference (SPA + DSC output).
 
@@ -19,30 +19,8 @@ import math
 
 import numpy as np
 
-from autopilot.controller import O_ALOW, O_ATT_R, O_AUP, O_D1, O_D2, O_FLS1, O_FLS2, O_PLOW, O_POS_R, O_PUP
-
 AXES = ("X", "Y", "Z", "phi", "theta", "psi")
 DEG = 180.0 / math.pi
-
-
-def series_from_runlog(log) -> dict:
-    """The named series of an in-process :class:`~helisitl.run.inprocess.RunLog`."""
-    o, tr = log.out.astype(np.float64), log.truth.astype(np.float64)
-    return {
-        "t": log.t,
-        "dt": log.dt,
-        "lost": log.lost,
-        "state": np.hstack((log.meas[:, 0:3], log.meas[:, 6:9])),
-        "ref": np.hstack((o[:, O_POS_R : O_POS_R + 3], o[:, O_ATT_R : O_ATT_R + 3])),
-        "low": np.hstack((o[:, O_PLOW : O_PLOW + 3], o[:, O_ALOW : O_ALOW + 3])),
-        "up": np.hstack((o[:, O_PUP : O_PUP + 3], o[:, O_AUP : O_AUP + 3])),
-        "thrust": log.cmd[:, 0].astype(np.float64),
-        "torque": log.cmd[:, 1:4].astype(np.float64),
-        "d1_hat": o[:, O_D1 : O_D1 + 3],
-        "d2_hat": o[:, O_D2 : O_D2 + 3],
-        "d1_lumped": tr[:, 0:3] + tr[:, 6:9] - o[:, O_FLS1 : O_FLS1 + 3],
-        "d2_lumped": tr[:, 3:6] + tr[:, 9:12] - o[:, O_FLS2 : O_FLS2 + 3],
-    }
 
 
 def convergence_time(t: np.ndarray, err: np.ndarray, tol: float) -> float | None:
@@ -110,3 +88,20 @@ def table(results: dict[str, dict]) -> str:
 
 def _fmt(v, width, digits):
     return f"{'-':>{width}}" if v is None else f"{v:>{width}.{digits}f}"
+
+
+def summary(m: dict) -> str:
+    lines = [f"{'axis':<7}{'max|e|':>10}{'rms e':>10}{'conv (s)':>10}{'outside (s)':>13}{'min margin':>12}  m|deg"]
+    for axis in AXES:
+        a = m[axis]
+        lines.append(
+            f"{axis:<7}{_fmt(a['max_abs_error'], 10, 4)}{_fmt(a['rms_error'], 10, 4)}"
+            f"{_fmt(a['convergence_time_s'], 10, 3)}{a['violation_time_s']:>13.3f}"
+            f"{_fmt(a['min_margin'], 12, 3)}"
+        )
+    d1, d2 = m["hodo_rms_error"]["d1"], m["hodo_rms_error"]["d2"]
+    lines.append(f"peak thrust {m['max_thrust_N']:.0f} N, peak torque {m['max_torque_Nm']:.0f} N m, "
+                 f"duration {m['duration_s']:.3f} s{', VEHICLE LOST' if m['lost'] else ''}")  # fmt: skip
+    lines.append("HODO rms error d1 " + ",".join(_fmt(v, 8, 4) for v in d1) + " m/s^2; d2 "
+                 + ",".join(_fmt(v, 8, 4) for v in d2) + " rad/s^2")  # fmt: skip
+    return "\n".join(lines)

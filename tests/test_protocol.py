@@ -1,0 +1,65 @@
+"""The protocol constants agree with the dialect's XML, and the signal rows survive the wire codec."""
+
+import xml.etree.ElementTree as ET
+
+from helisitl.core.signals import parse
+from helisitl.protocol import codec, constants, dialect
+
+
+def xml_values() -> dict[str, int]:
+    """Every enum entry and message id of the dialect, read from the XML files themselves."""
+    values = {}
+    for name in ("heli.xml", "common.xml", "standard.xml", "minimal.xml"):
+        root = ET.parse(dialect.xml_path().parent / name).getroot()
+        for entry in root.iter("entry"):
+            if entry.get("value") is not None:
+                values[entry.get("name")] = int(entry.get("value"), 0)
+        for message in root.iter("message"):
+            values[f"MAVLINK_MSG_ID_{message.get('name')}"] = int(message.get("id"))
+    return values
+
+
+def test_every_constant_taken_from_the_dialect_has_its_xml_value():
+    xml = xml_values()
+    assert len(constants.TAKEN) > 60
+    wrong = {name: (value, xml.get(name)) for name, value in constants.TAKEN.items() if xml.get(name) != value}
+    assert wrong == {}
+
+
+def test_the_named_constants_are_the_dialect_entries_they_stand_for():
+    xml = xml_values()
+    expected = {
+        "CMD_DO_SET_MODE": "MAV_CMD_DO_SET_MODE", "CMD_ARM_DISARM": "MAV_CMD_COMPONENT_ARM_DISARM",
+        "CMD_REQUEST_MESSAGE": "MAV_CMD_REQUEST_MESSAGE", "CMD_MISSION_START": "MAV_CMD_MISSION_START",
+        "CMD_REQUEST_CAPABILITIES": "MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES",
+        "CMD_DO_SET_MISSION_CURRENT": "MAV_CMD_DO_SET_MISSION_CURRENT",
+        "CMD_GET_HOME_POSITION": "MAV_CMD_GET_HOME_POSITION", "NAV_WAYPOINT": "MAV_CMD_NAV_WAYPOINT",
+        "NAV_LOITER_TIME": "MAV_CMD_NAV_LOITER_TIME", "NAV_LAND": "MAV_CMD_NAV_LAND",
+        "DO_CHANGE_SPEED": "MAV_CMD_DO_CHANGE_SPEED", "FRAME_LOCAL_NED": "MAV_FRAME_LOCAL_NED",
+        "FRAME_GLOBAL_RELATIVE_ALT_INT": "MAV_FRAME_GLOBAL_RELATIVE_ALT_INT",
+        "MAV_FRAME_BODY_FRD": "MAV_FRAME_BODY_FRD",
+        "MISSION_TYPE_ALL": "MAV_MISSION_TYPE_ALL", "MISSION_ACCEPTED": "MAV_MISSION_ACCEPTED",
+        "HIL_LOCKSTEP_FLAG": "HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP", "GCS_COMPID": "MAV_COMP_ID_MISSIONPLANNER",
+        "AUTOPILOT_COMPID": "MAV_COMP_ID_AUTOPILOT1", "SEVERITY_CRITICAL": "MAV_SEVERITY_CRITICAL",
+        "MSG_AUTOPILOT_VERSION": "MAVLINK_MSG_ID_AUTOPILOT_VERSION", "HELI_RESULT_DENIED": "HELI_RESULT_DENIED",
+    }  # fmt: skip
+    assert {k: getattr(constants, k) for k in expected} == {k: xml[v] for k, v in expected.items()}
+    # the axis names index HELI_AXIS, the result names HELI_RESULT
+    assert [xml[f"HELI_AXIS_{n.upper()}"] for n in constants.AXIS_NAMES] == list(range(6))
+    assert len(constants.HELI_RESULT_NAMES) == 1 + max(v for k, v in xml.items() if k.startswith("HELI_RESULT_"))
+    names = ("MAVLINK2", "MISSION_INT", "COMMAND_INT", "PARAM_FLOAT")
+    capabilities = [xml[f"MAV_PROTOCOL_CAPABILITY_{n}"] for n in names]
+    assert constants.CAPABILITIES == sum(capabilities) and len(set(capabilities)) == 4
+
+
+def test_our_own_numbers_do_not_collide():
+    assert sorted(constants.MODE_NAMES) == [0, 1, 2, 3] and constants.MODES["mission"] == constants.MISSION
+    assert constants.SIM_COMPID not in (constants.AUTOPILOT_COMPID, constants.GCS_COMPID)
+    assert constants.AXIS_ALL not in range(len(constants.AXIS_NAMES))
+
+
+def test_a_signal_row_survives_the_wire_fields():
+    row = parse("3 + 0.6*cos(0.02*t) - 1*sin(0.2*t)").row()
+    c, n, a, w, p = codec.fields_from_row(row)
+    assert n == 2 and len(a) == len(w) == len(p) == 3
+    assert list(codec.row_from_fields(c, n, a, w, p)) == list(row)
