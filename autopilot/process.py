@@ -39,6 +39,7 @@ import numpy as np
 from helisitl.core import scenario as scenario_mod
 from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import ODOMETRY_FIELDS, normalise_command, odometry_to_state
+from helisitl.protocol import codec
 from helisitl.protocol.constants import (  # noqa: F401 - MODE_NAMES, STANDBY.. re-exported for scripts
     AUTOPILOT_COMPID,
     AXIS_ALL,
@@ -164,8 +165,7 @@ class Autopilot:
                      time_usec=self.sim_now_us)  # fmt: skip
 
     def _answer(self, t_us: int) -> None:
-        self.bus.publish(self.bus.mav.hil_actuator_controls_encode(
-            t_us, self.controls, MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0, HIL_LOCKSTEP_FLAG))
+        self.bus.publish(codec.actuator_controls(t_us, self.controls, self.armed))
         self.last_answer_us = t_us
 
     def _active(self) -> bool:
@@ -181,9 +181,8 @@ class Autopilot:
         if self.state_lost:
             self.state_lost = False
             self.status(f"state restored at t={t_us / 1e6:.2f} s")
-        f = self.fields
-        f[:] = (msg.x, msg.y, msg.z, *msg.q, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
-        odometry_to_state(f, self.meas)
+        codec.odometry_fields(msg, self.fields)
+        odometry_to_state(self.fields, self.meas)
         if self.refs.activate(t_us):
             self.status(f"references updated at t={t_us / 1e6:.2f} s")
         if self._active():
@@ -212,11 +211,8 @@ class Autopilot:
         normalise_command(cmd, g.thrust_fullscale, g.torque_fullscale, self.controls)
         self.started = True
         self.last_ctrl_us = t_us
-        mav = self.bus.mav
-        self.bus.publish(mav.heli_ctrl_pos_encode(t_us, *(out[O_POS_D + 3 * i : O_POS_D + 3 * i + 3]
-                                                          for i in range(14)), out[O_THRUST]))  # fmt: skip
-        self.bus.publish(mav.heli_ctrl_att_encode(t_us, *(out[O_ATT_D + 3 * i : O_ATT_D + 3 * i + 3]
-                                                          for i in range(15))))  # fmt: skip
+        self.bus.publish(codec.ctrl_pos(t_us, out[O_POS_D : O_POS_D + 3 * codec.CTRL_POS_VECTORS], out[O_THRUST]))
+        self.bus.publish(codec.ctrl_att(t_us, out[O_ATT_D : O_ATT_D + 3 * codec.CTRL_ATT_VECTORS]))
 
     def _mission_desired(self, t_us: int) -> None:
         """Overwrite the desired X, Y, Z, psi with the waypoint trajectory (bounds stay the table's)."""

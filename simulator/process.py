@@ -29,11 +29,10 @@ import numpy as np
 
 from helisitl.core import scenario as scenario_mod
 from helisitl.core.wire_state import ODOMETRY_FIELDS, denormalise_command, round_float32, state_to_odometry
+from helisitl.protocol import codec
 from helisitl.protocol.constants import (
     AUTOPILOT_COMPID,
     MAV_AUTOPILOT_INVALID,
-    MAV_FRAME_BODY_FRD,
-    MAV_FRAME_LOCAL_NED,
     MAV_STATE_ACTIVE,
     MAV_TYPE_GENERIC,
     SIM_COMPID,
@@ -91,7 +90,6 @@ class Simulator:
         self.cmd = np.zeros(4)
         self.noise = NoiseStream(seed)
         self.counters = {"steps": 0, "resends": 0, "stale": 0, "late": 0, "withheld": 0}
-        self._cov = [float("nan")] + [0.0] * 20  # ODOMETRY: covariance unknown
         # load the compiled functions now (numba's cache), not during the first steps of the run
         step_into(self.x, self.cmd, 0.0, sc.dt, np.zeros(6), self.plant, self.x_next)
         truth_into(self.x, self.cmd, 0.0, self.plant, self.truth)
@@ -105,10 +103,7 @@ class Simulator:
         if dropped:
             self.bus.publish(mav.system_time_encode(t_us, t_us // 1000))
             return False
-        f = self.fields
-        self.bus.publish(mav.odometry_encode(
-            t_us, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD, f[0], f[1], f[2], [f[3], f[4], f[5], f[6]],
-            f[7], f[8], f[9], f[10], f[11], f[12], self._cov, self._cov, 0, 0, 100))  # fmt: skip
+        self.bus.publish(codec.odometry(t_us, self.fields))
         return True
 
     def _housekeeping(self, t_us: int) -> None:
@@ -120,8 +115,7 @@ class Simulator:
 
     def _apply(self, msg) -> None:
         a = self.sc.actuators
-        denormalise_command(np.asarray(msg.controls[:4], float), a["thrust_fullscale"], a["torque_fullscale"],
-                            self.cmd)  # fmt: skip
+        denormalise_command(codec.command_controls(msg), a["thrust_fullscale"], a["torque_fullscale"], self.cmd)
 
     def _await_command(self, t_us: int) -> None:
         silent = 0
@@ -201,8 +195,7 @@ class Simulator:
                     time.sleep(delay)
                 self._take_newest_command(t_us, published)
             truth_into(self.x, self.cmd, t, self.plant, self.truth)
-            tr = self.truth
-            self.bus.publish(self.bus.mav.heli_sim_truth_encode(t_us, tr[0:3], tr[3:6], tr[6:9], tr[9:12]))
+            self.bus.publish(codec.sim_truth(t_us, self.truth))
             step_into(self.x, self.cmd, t, sc.dt, self.noise.next(), self.plant, self.x_next)
             self.x[:] = self.x_next
             self.counters["steps"] = k + 1

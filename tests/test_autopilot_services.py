@@ -10,13 +10,14 @@ import pytest
 from autopilot.references import AXIS_X, INVERTED, NOT_FINITE
 from gcs.link import GcsLink, Refused
 from helisitl.core.signals import Signal, parse
+from helisitl.protocol import constants as c
 from helisitl.transport import bus as busmod
 
 
 @pytest.fixture(scope="module")
 def autopilot():
     run_id, port = f"svc-{uuid.uuid4().hex[:8]}", busmod.free_tcp_port()
-    with busmod.Bus(run_id, 255, 190, "test", busmod.BusConfig.hub(port)) as bus:
+    with busmod.Bus(run_id, c.GCS_SYSID, c.GCS_COMPID, "test", busmod.BusConfig.hub(port)) as bus:
         proc = subprocess.Popen([sys.executable, "-m", "autopilot.process", "--run-id", run_id, "--scenario", "paper",
                                  *busmod.BusConfig.member(port).to_args()])  # fmt: skip
         try:
@@ -30,8 +31,8 @@ def autopilot():
 
 def test_heartbeat_identifies_a_generic_helicopter_in_standby(autopilot):
     _, _, beat = autopilot
-    assert (beat.type, beat.autopilot, beat.custom_mode) == (4, 0, 0)  # HELICOPTER, GENERIC, standby
-    assert not beat.base_mode & 128  # disarmed
+    assert (beat.type, beat.autopilot, beat.custom_mode) == (c.MAV_TYPE_HELICOPTER, c.MAV_AUTOPILOT_GENERIC, c.STANDBY)
+    assert not beat.base_mode & c.MAV_MODE_FLAG_SAFETY_ARMED  # disarmed
 
 
 def test_trajectory_mode_is_denied_until_a_trajectory_arrives_then_accepted(autopilot):
@@ -75,17 +76,20 @@ def test_parameters_read_and_set_with_refusals(autopilot):
         return reply
 
     assert exchange(bus.mav.param_request_read_encode(1, 1, b"H12", -1)).param_value == pytest.approx(2.0)
-    assert exchange(bus.mav.param_set_encode(1, 1, b"H12", 3.0, 9)).param_value == pytest.approx(3.0)
-    assert exchange(bus.mav.param_set_encode(1, 1, b"MASS", 1.0, 9)).param_value == pytest.approx(800.0)  # read-only
-    assert exchange(bus.mav.param_set_encode(1, 1, b"H12", -1.0, 9)).param_value == pytest.approx(3.0)  # invalid
+    def set_param(name, value):
+        return exchange(bus.mav.param_set_encode(1, 1, name, value, c.MAV_PARAM_TYPE_REAL32)).param_value
+
+    assert set_param(b"H12", 3.0) == pytest.approx(3.0)
+    assert set_param(b"MASS", 1.0) == pytest.approx(800.0)  # read-only
+    assert set_param(b"H12", -1.0) == pytest.approx(3.0)  # invalid
 
 
 def test_autopilot_version_advertises_mavlink2_and_mission_int(autopilot):
     bus, link, _ = autopilot
     versions = bus.subscribe("1/1/mav/AUTOPILOT_VERSION")
-    link.command(512, 148.0)  # MAV_CMD_REQUEST_MESSAGE AUTOPILOT_VERSION
+    link.command(c.CMD_REQUEST_MESSAGE, float(c.MSG_AUTOPILOT_VERSION))
     reply = versions.recv(timeout=10)
-    assert reply is not None and reply.capabilities & 8192 and reply.capabilities & 4
+    assert reply is not None and reply.capabilities & c.CAPABILITIES == c.CAPABILITIES
 
 
 def test_unknown_command_is_unsupported(autopilot):

@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from helisitl.protocol import dialect
+from helisitl.protocol.constants import GCS_COMPID, GCS_SYSID
 from helisitl.protocol.frames import FrameEncoder
 from helisitl.transport.bus import (
     Bus,
@@ -209,7 +210,8 @@ def test_subscriptions_pick_by_message_name_and_by_source(pair):
     a.publish(ctrl_pos(1))
     a.publish(heartbeat(5))
     # a frame relayed for another system travels under that system's key
-    a.publish_frame("HEARTBEAT", FrameEncoder(255, 190).pack(heartbeat(6)), sysid=255, compid=190)
+    frame = FrameEncoder(GCS_SYSID, GCS_COMPID).pack(heartbeat(6))
+    a.publish_frame("HEARTBEAT", frame, sysid=GCS_SYSID, compid=GCS_COMPID)
     first, second = all_from_a.recv(timeout=10), all_from_a.recv(timeout=10)
     assert (first.get_type(), second.get_type()) == ("HELI_CTRL_POS", "HEARTBEAT")
     hb = [only_hb.recv(timeout=10), only_hb.recv(timeout=10)]

@@ -7,9 +7,8 @@ import uuid
 import pytest
 
 from gcs.link import GcsLink
+from helisitl.protocol.constants import MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE, MAV_TYPE_GCS
 from helisitl.transport import bus as busmod
-
-MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID = 6, 8
 
 
 @pytest.mark.timeout(180)
@@ -38,7 +37,7 @@ def test_gcs_heartbeat_loss_switches_trajectory_to_hold():
                     continue
                 t_sim = msg.time_unix_usec * 1e-6
                 if t_sim < 2.0 and t_sim - last_beat >= 0.2:  # a GCS beating 5 times per simulated second
-                    bus.publish(bus.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 4))
+                    bus.publish(bus.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE))
                     last_beat = t_sim
             assert sim.returncode == 0
             texts = [m.text for m in status.drain()]

@@ -14,6 +14,7 @@ from autopilot.mission import INVALID_PARAM5_X
 from autopilot.references import INVERTED
 from gcs import MissionItem, Refused, TimedOut, Vehicle, missionfile
 from gcs.transport import BusTransport, MavutilTransport
+from helisitl.protocol.constants import CMD_ARM_DISARM
 from helisitl.transport import bus as busmod
 from helisitl.transport.bridge import start_bridge
 
@@ -130,7 +131,7 @@ def test_api_errors_name_the_result_or_the_simulated_time(station):
     ghost = Vehicle(v.transport, target_component=99)  # nobody answers as component 99
     ghost.sim_us = v.sim_us
     with pytest.raises(TimedOut, match=r"arm: timed out after 2\.\d s of simulated time"):
-        ghost.command(400, 1.0, what="arm", timeout_sim=2.0)
+        ghost.command(CMD_ARM_DISARM, 1.0, what="arm", timeout_sim=2.0)
     nobody = Vehicle(MavutilTransport(f"udpout:127.0.0.1:{_free_udp_port()}"), wall_grace=1.0, wall_factor=0.0)
     try:
         with pytest.raises(TimedOut, match="no simulated clock heard"):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from gcs.link import GcsLink
+from helisitl.protocol.constants import GCS_COMPID
 from helisitl.run import inprocess, scenario
 from helisitl.transport import bus as busmod
 
@@ -19,7 +20,7 @@ def test_two_processes_in_lockstep_fly_the_in_process_trajectory_bit_for_bit():
     port = busmod.free_tcp_port()
     member = busmod.BusConfig.member(port).to_args()
     states = {}
-    with busmod.Bus(run_id, sysid=250, compid=190, name="test", config=busmod.BusConfig.hub(port)) as bus:
+    with busmod.Bus(run_id, sysid=250, compid=GCS_COMPID, name="test", config=busmod.BusConfig.hub(port)) as bus:
         sub = bus.subscribe("ODOMETRY", capacity=1 << 16)
         common = ["--run-id", run_id, "--scenario", "paper", *member]
         ap = subprocess.Popen([sys.executable, "-m", "autopilot.process", "--scenario-trajectory", *common])

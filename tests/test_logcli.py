@@ -319,11 +319,12 @@ def test_bad_input_is_one_clear_line_and_a_non_zero_exit(command, tmp_path, caps
 
 
 def test_a_log_without_the_run_channels_is_refused_by_metrics_and_plot(tmp_path, capsys):
+    from helisitl.protocol import constants as c
     from helisitl.protocol import dialect
 
     writer = logwrite.LogWriter(tmp_path / "heartbeats.mcap", {"scenario": "none"})
     mav = writer.mav((1, 1))
-    writer.message((1, 1), mav.heartbeat_encode(2, 3, 0, 0, 4))
+    writer.message((1, 1), mav.heartbeat_encode(c.MAV_TYPE_GENERIC, c.MAV_AUTOPILOT_GENERIC, 0, 0, c.MAV_STATE_ACTIVE))
     path = writer.finish()
     assert dialect.load() is not None
     for command, extra in (("metrics", []), ("plot", ["--out", tmp_path / "figs"])):

@@ -63,3 +63,22 @@ def test_a_signal_row_survives_the_wire_fields():
     c, n, a, w, p = codec.fields_from_row(row)
     assert n == 2 and len(a) == len(w) == len(p) == 3
     assert list(codec.row_from_fields(c, n, a, w, p)) == list(row)
+
+
+def test_the_per_step_messages_round_trip_bit_for_bit():
+    import numpy as np
+
+    mav = dialect.new_mav(1, 220)
+    fields = np.float32(np.linspace(-3.3, 7.7, 13)).astype(np.float64)
+    back = np.empty(13)
+    codec.odometry_fields(mav.decode(bytearray(codec.odometry(4_000, fields).pack(mav))), back)
+    assert back.tobytes() == fields.tobytes()
+    controls = np.zeros(16)
+    controls[:4] = (0.5, -0.25, 0.125, 1.0)
+    msg = mav.decode(bytearray(codec.actuator_controls(4_000, controls, armed=True).pack(mav)))
+    assert list(codec.command_controls(msg)) == [0.5, -0.25, 0.125, 1.0] and msg.time_usec == 4_000
+    assert msg.mode & constants.MAV_MODE_FLAG_SAFETY_ARMED and msg.flags == constants.HIL_LOCKSTEP_FLAG
+    vectors = np.arange(3.0 * codec.CTRL_POS_VECTORS)
+    pos = mav.decode(bytearray(codec.ctrl_pos(4_000, vectors, 9.5).pack(mav)))
+    values = [v for name in pos.fieldnames if name not in ("time_usec", "thrust") for v in getattr(pos, name)]
+    assert values == list(vectors) and pos.thrust == 9.5

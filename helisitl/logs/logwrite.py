@@ -30,16 +30,16 @@ from autopilot.controller import O_ATT_D, O_POS_D, O_THRUST
 from helisitl.core.jit import njit
 from helisitl.core.wire_state import ODOMETRY_FIELDS, state_to_odometry
 from helisitl.logs import recorder
-from helisitl.protocol import dialect
+from helisitl.protocol import codec, dialect
+from helisitl.protocol.constants import AUTOPILOT_COMPID, SIM_COMPID
 from helisitl.protocol.frames import HEADER_V2
 from helisitl.protocol.jsonform import layouts
 
-SIM, AUTOPILOT = (1, 220), (1, 1)
-MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD = 1, 12
-MAV_MODE_FLAG_SAFETY_ARMED, HIL_LOCKSTEP_FLAG = 128, 1  # as heli-autopilot sends them
+SIM, AUTOPILOT = (1, SIM_COMPID), (1, AUTOPILOT_COMPID)
 LOG_LEVEL_FATAL = 5
 ATTITUDE_PERIOD_US = 50_000  # the autopilot's 20 Hz ATTITUDE telemetry: Euler angles for Foxglove plots
-_NAN_COVARIANCE = [float("nan")] + [0.0] * 20
+POS_VECTORS = slice(O_POS_D, O_POS_D + 3 * codec.CTRL_POS_VECTORS)  # of the controller's output buffer
+ATT_VECTORS = slice(O_ATT_D, O_ATT_D + 3 * codec.CTRL_ATT_VECTORS)
 
 
 class LogWriter:
@@ -131,22 +131,16 @@ def write_runlog(run, path, metadata: dict[str, str], thrust_fullscale: float, t
     controls = controls.tolist()
     out, truth, meas = run.out.tolist(), run.truth.tolist(), run.meas.tolist()
     stamps = np.round(np.asarray(run.t) * 1e6).astype(np.int64).tolist()
-    mod = dialect.load()
     writer = LogWriter(path, metadata)
-    sim, ap = writer.mav(SIM), writer.mav(AUTOPILOT)
+    ap = writer.mav(AUTOPILOT)
     try:
         for k in range(n):
             t_us, f, o, tr = stamps[k], odometry[k], out[k], truth[k]
-            writer.message(SIM, sim.odometry_encode(
-                t_us, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD, f[0], f[1], f[2], f[3:7], f[7], f[8], f[9],
-                f[10], f[11], f[12], _NAN_COVARIANCE, _NAN_COVARIANCE, 0, 0, 100))  # fmt: skip
-            writer.message(AUTOPILOT, ap.hil_actuator_controls_encode(
-                t_us, controls[k], MAV_MODE_FLAG_SAFETY_ARMED, HIL_LOCKSTEP_FLAG))  # fmt: skip
-            writer.message(AUTOPILOT, mod.MAVLink_heli_ctrl_pos_message(
-                t_us, *(o[O_POS_D + 3 * i : O_POS_D + 3 * i + 3] for i in range(14)), o[O_THRUST]))  # fmt: skip
-            writer.message(AUTOPILOT, mod.MAVLink_heli_ctrl_att_message(
-                t_us, *(o[O_ATT_D + 3 * i : O_ATT_D + 3 * i + 3] for i in range(15))))  # fmt: skip
-            writer.message(SIM, sim.heli_sim_truth_encode(t_us, tr[0:3], tr[3:6], tr[6:9], tr[9:12]))
+            writer.message(SIM, codec.odometry(t_us, f))
+            writer.message(AUTOPILOT, codec.actuator_controls(t_us, controls[k], armed=True))
+            writer.message(AUTOPILOT, codec.ctrl_pos(t_us, o[POS_VECTORS], o[O_THRUST]))
+            writer.message(AUTOPILOT, codec.ctrl_att(t_us, o[ATT_VECTORS]))
+            writer.message(SIM, codec.sim_truth(t_us, tr))
             if t_us % ATTITUDE_PERIOD_US == 0:
                 m = meas[k]
                 writer.message(AUTOPILOT, ap.attitude_encode(t_us // 1000, m[6], m[7], m[8], m[9], m[10], m[11]))
