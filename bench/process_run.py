@@ -18,7 +18,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from gcs.link import GcsLink  # noqa: E402
+from gcs import Vehicle  # noqa: E402
+from gcs.transport import BusTransport  # noqa: E402
 from helisitl.logs.logseries import series_from_log  # noqa: E402
 from helisitl.run import inprocess, launcher, metrics, scenario  # noqa: E402
 from helisitl.transport import bus as busmod  # noqa: E402
@@ -31,10 +32,10 @@ def rate_without_recorder(duration: float, seed: int) -> float:
         ap = subprocess.Popen([sys.executable, "-m", "autopilot.process", "--scenario", "paper",
                                "--scenario-trajectory", *member])  # fmt: skip
         try:
-            link = GcsLink(bus)
-            link.wait_heartbeat(60)
-            link.arm()
-            link.set_mode("trajectory")
+            with Vehicle(BusTransport(bus)) as vehicle:
+                vehicle.wait_heartbeat(60)
+                vehicle.action.arm()
+                vehicle.action.set_mode("trajectory")
             out = subprocess.run([sys.executable, "-m", "simulator.process", "--scenario", "paper", "--duration",
                                   str(duration), "--seed", str(seed), *member], capture_output=True, text=True,
                                  check=True).stdout  # fmt: skip

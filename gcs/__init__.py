@@ -1,8 +1,10 @@
-"""The ground station: a scripting API (``Vehicle``), the ``heli-gcs`` CLI, mission files, and
-``link`` (the launcher's minimal link over the bus)."""
+"""The ground station: a scripting API (``Vehicle``, used by the launcher, the CLI, the examples and
+the tests), the ``heli-gcs`` CLI and mission files. It shares the wire with the vehicle (the
+protocol constants and codec of :mod:`helisitl.protocol`), never the simulator's or the
+autopilot's code: ``import gcs`` loads neither core and no numba."""
 
+from .errors import Refused, TimedOut
 from .items import MissionItem
-from .link import GcsLink, Refused, TimedOut
 from .vehicle import Vehicle
 
-__all__ = ["GcsLink", "MissionItem", "Refused", "TimedOut", "Vehicle"]
+__all__ = ["MissionItem", "Refused", "TimedOut", "Vehicle"]

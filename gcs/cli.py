@@ -197,7 +197,7 @@ def main(argv=None) -> int:
     a = build_parser().parse_args(argv)
     from helisitl.core.signals import SignalError
 
-    from .link import Refused, TimedOut
+    from .errors import Refused, TimedOut
     from .missionfile import MissionFileError
 
     extra = ("HELI_CTRL_POS",) if a.command in ("status", "watch") else ()

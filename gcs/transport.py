@@ -20,8 +20,8 @@ import socket
 import uuid
 
 from helisitl.protocol import dialect
+from helisitl.protocol.constants import GCS_COMPID, GCS_SYSID
 
-GCS_SYSID, GCS_COMPID = 255, 190
 DEFAULT_RUN_ID, DEFAULT_ENDPOINT = "default", "tcp/127.0.0.1:7447"
 VEHICLE_MESSAGES = (
     "HEARTBEAT", "STATUSTEXT", "COMMAND_ACK", "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT",

@@ -53,8 +53,8 @@ from helisitl.protocol.constants import (
 )
 from helisitl.protocol.constants import HELI_RESULT_NAMES as RESULT_NAMES
 
+from .errors import Refused, TimedOut
 from .items import MissionItem
-from .link import Refused, TimedOut
 from .transport import connect as connect_transport
 
 ANGLE_AXES = set(_ANGLE_AXES)

@@ -1,32 +1,28 @@
 """The autopilot's MAVLink services: modes, parameters, capabilities, reference updates."""
 
 import math
-import subprocess
-import sys
-import uuid
 
 import pytest
 
-from autopilot.references import AXIS_X, INVERTED, NOT_FINITE
-from gcs.link import GcsLink, Refused
+from gcs import Refused, Vehicle
+from gcs.transport import BusTransport
 from helisitl.core.signals import Signal, parse
 from helisitl.protocol import constants as c
-from helisitl.transport import bus as busmod
+from helisitl.protocol.constants import AXIS_X
+from helisitl.protocol.constants import HELI_RESULT_INVERTED as INVERTED
+from helisitl.protocol.constants import HELI_RESULT_NOT_FINITE as NOT_FINITE
+
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def autopilot():
-    run_id, port = f"svc-{uuid.uuid4().hex[:8]}", busmod.free_tcp_port()
-    with busmod.Bus(run_id, c.GCS_SYSID, c.GCS_COMPID, "test", busmod.BusConfig.hub(port)) as bus:
-        proc = subprocess.Popen([sys.executable, "-m", "autopilot.process", "--run-id", run_id, "--scenario", "paper",
-                                 *busmod.BusConfig.member(port).to_args()])  # fmt: skip
-        try:
-            link = GcsLink(bus, timeout=10.0)
-            beat = link.wait_heartbeat(60)
-            yield bus, link, beat
-        finally:
-            proc.kill()
-            proc.wait()
+def autopilot(module_sitl):
+    """(bus, vehicle, its first HEARTBEAT): an autopilot alone on the paper scenario, no simulator."""
+    with module_sitl.bus() as bus:
+        module_sitl.start("autopilot.process", "--scenario", "paper")
+        with Vehicle(BusTransport(bus)) as vehicle:
+            beat = vehicle.wait_heartbeat(60)
+            yield bus, vehicle, beat
 
 
 def test_heartbeat_identifies_a_generic_helicopter_in_standby(autopilot):
@@ -38,17 +34,17 @@ def test_heartbeat_identifies_a_generic_helicopter_in_standby(autopilot):
 def test_trajectory_mode_is_denied_until_a_trajectory_arrives_then_accepted(autopilot):
     _, link, _ = autopilot
     with pytest.raises(Refused, match="denied"):
-        link.set_mode("trajectory")
-    for axis in (0, 1, 2, 5):
-        link.set_trajectory(axis, Signal(3.0))
-    link.set_mode("trajectory")
-    link.set_mode("standby")
+        link.action.set_mode("trajectory")
+    for axis in c.TRAJECTORY_AXES:
+        link.trajectory.set(axis, Signal(3.0))
+    link.action.set_mode("trajectory")
+    link.action.set_mode("standby")
 
 
 def test_invalid_boundary_is_refused_and_the_old_one_stays(autopilot):
     bus, link, _ = autopilot
     with pytest.raises(Refused) as exc:
-        link.set_boundary(AXIS_X, parse("14"), parse("3"))
+        link.boundaries.set(AXIS_X, parse("14"), parse("3"))
     assert exc.value.code == INVERTED
     acks = bus.subscribe("1/1/mav/HELI_BOUNDARY_ACK")
     zeros = [0.0, 0.0, 0.0]

@@ -2,54 +2,41 @@
 against an autopilot hovering with the lockstep simulator."""
 
 import math
-import socket
 import subprocess
 import sys
-import uuid
 from pathlib import Path
 
 import pytest
 
-from autopilot.mission import INVALID_PARAM5_X
-from autopilot.references import INVERTED
 from gcs import MissionItem, Refused, TimedOut, Vehicle, missionfile
 from gcs.transport import BusTransport, MavutilTransport
-from helisitl.protocol.constants import CMD_ARM_DISARM
-from helisitl.transport import bus as busmod
+from helisitl.protocol.constants import CMD_ARM_DISARM, MISSION_RESULT_NAMES
+from helisitl.protocol.constants import HELI_RESULT_INVERTED as INVERTED
 from helisitl.transport.bridge import start_bridge
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+INVALID_PARAM5_X = {name: value for value, name in MISSION_RESULT_NAMES.items()}["MAV_MISSION_INVALID_PARAM5_X"]
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def station():
+def station(module_sitl):
     """(bus URL, UDP URL, vehicle on the bus): autopilot + lockstep simulator, hover, trajectory mode."""
-    run_id, port, udp = f"gcs-{uuid.uuid4().hex[:8]}", busmod.free_tcp_port(), _free_udp_port()
-    member = busmod.BusConfig.member(port).to_args()
-    procs = []
-    with busmod.Bus(run_id, 250, 190, "test", busmod.BusConfig.hub(port)) as bus:
+    s = module_sitl
+    udp = s.free_udp_port()
+    with s.bus(sysid=250) as bus:
         bridge = start_bridge(bus, f"udpin:127.0.0.1:{udp}")
         try:
-            procs.append(subprocess.Popen([sys.executable, "-m", "autopilot.process", "--run-id", run_id,
-                                           "--scenario", "hover", "--scenario-trajectory", *member]))  # fmt: skip
+            s.start("autopilot.process", "--scenario", "hover", "--scenario-trajectory")
             v = Vehicle(BusTransport(bus), wall_factor=6.0)
             v.wait_heartbeat(60)
             v.action.arm()
             v.action.set_mode("trajectory")
-            procs.append(subprocess.Popen([sys.executable, "-m", "simulator.process", "--run-id", run_id,
-                                           "--scenario", "hover", "--duration", "400", *member]))  # fmt: skip
+            s.start("simulator.process", "--scenario", "hover", "--duration", "400")
             v.wait_until(lambda x: x.time() is not None and x.time() > 2.0, timeout_sim=30, what="clock")
-            yield f"zenoh:{run_id}@tcp/127.0.0.1:{port}", f"udpout:127.0.0.1:{udp}", v
+            yield f"zenoh:{s.run_id}@tcp/127.0.0.1:{s.port}", f"udpout:127.0.0.1:{udp}", v
         finally:
-            for p in procs:
-                p.kill()
-                p.wait()
+            s.close()
             bridge.close()
 
 
@@ -116,7 +103,7 @@ def test_cli_over_udp_boundaries_modes_status_and_watch(station):
 
 
 @pytest.mark.timeout(120)
-def test_api_errors_name_the_result_or_the_simulated_time(station):
+def test_api_errors_name_the_result_or_the_simulated_time(station, udp_port):
     bus_url, udp_url, v = station
     with pytest.raises(Refused) as exc:
         v.boundaries.set("theta", lower="10", upper="-10")
@@ -132,7 +119,7 @@ def test_api_errors_name_the_result_or_the_simulated_time(station):
     ghost.sim_us = v.sim_us
     with pytest.raises(TimedOut, match=r"arm: timed out after 2\.\d s of simulated time"):
         ghost.command(CMD_ARM_DISARM, 1.0, what="arm", timeout_sim=2.0)
-    nobody = Vehicle(MavutilTransport(f"udpout:127.0.0.1:{_free_udp_port()}"), wall_grace=1.0, wall_factor=0.0)
+    nobody = Vehicle(MavutilTransport(f"udpout:127.0.0.1:{udp_port}"), wall_grace=1.0, wall_factor=0.0)
     try:
         with pytest.raises(TimedOut, match="no simulated clock heard"):
             nobody.wait_heartbeat(timeout_sim=5.0)

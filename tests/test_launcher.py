@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+pytestmark = pytest.mark.slow
+
 
 def children_of(pid: int) -> dict[int, str]:
     """{pid: command line} of the direct children of ``pid`` (from /proc)."""

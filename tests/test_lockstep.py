@@ -1,43 +1,30 @@
 """Simulator and autopilot started by hand (no launcher) in lockstep reproduce the in-process run."""
 
-import subprocess
-import sys
-import uuid
-
 import numpy as np
 import pytest
 
-from gcs.link import GcsLink
-from helisitl.protocol.constants import GCS_COMPID
+from gcs import Vehicle
+from gcs.transport import BusTransport
 from helisitl.run import inprocess, scenario
-from helisitl.transport import bus as busmod
+
+pytestmark = pytest.mark.slow
 
 
 @pytest.mark.timeout(240)
-def test_two_processes_in_lockstep_fly_the_in_process_trajectory_bit_for_bit():
+def test_two_processes_in_lockstep_fly_the_in_process_trajectory_bit_for_bit(sitl):
     duration, seed = 1.0, 3
-    run_id = f"lockstep-{uuid.uuid4().hex[:8]}"
-    port = busmod.free_tcp_port()
-    member = busmod.BusConfig.member(port).to_args()
     states = {}
-    with busmod.Bus(run_id, sysid=250, compid=GCS_COMPID, name="test", config=busmod.BusConfig.hub(port)) as bus:
+    with sitl.bus(sysid=250) as bus:
         sub = bus.subscribe("ODOMETRY", capacity=1 << 16)
-        common = ["--run-id", run_id, "--scenario", "paper", *member]
-        ap = subprocess.Popen([sys.executable, "-m", "autopilot.process", "--scenario-trajectory", *common])
-        link = GcsLink(bus)
-        link.wait_heartbeat(60)
-        link.arm()
-        link.set_mode("trajectory")
-        sim = subprocess.Popen([sys.executable, "-m", "simulator.process", *common, "--duration", str(duration),
-                                "--seed", str(seed)])  # fmt: skip
-        try:
-            assert sim.wait(timeout=200) == 0
-            while (msg := sub.recv(timeout=2.0)) is not None:
-                states[msg.time_usec] = (msg.x, msg.y, msg.z)
-        finally:
-            for p in (sim, ap):
-                p.kill()
-                p.wait()
+        sitl.start("autopilot.process", "--scenario", "paper", "--scenario-trajectory")
+        with Vehicle(BusTransport(bus)) as vehicle:
+            vehicle.wait_heartbeat(60)
+            vehicle.action.arm()
+            vehicle.action.set_mode("trajectory")
+        sim = sitl.start("simulator.process", "--scenario", "paper", "--duration", str(duration), "--seed", str(seed))
+        assert sim.wait(timeout=200) == 0
+        while (msg := sub.recv(timeout=2.0)) is not None:
+            states[msg.time_usec] = (msg.x, msg.y, msg.z)
     ref = inprocess.run(scenario.load("paper"), duration=duration, seed=seed)
     n = len(ref.t)
     assert sorted(states) == [k * 1000 for k in range(n)], "every step's state arrived once per stamp"

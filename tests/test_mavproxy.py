@@ -28,6 +28,8 @@ import pytest
 from helisitl.logs.logseries import series_from_log
 from helisitl.logs.recorder import read_log
 
+pytestmark = pytest.mark.slow
+
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "square_local.txt"
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
 

@@ -2,9 +2,6 @@
 machine) and the autopilot flying them over MAVLink against the lockstep simulator."""
 
 import math
-import subprocess
-import sys
-import uuid
 from types import SimpleNamespace
 
 import numpy as np
@@ -16,8 +13,8 @@ from autopilot.waypoints import Leg, Limits, MissionRun, Profile
 from gcs import MissionItem, Refused, Vehicle
 from gcs.transport import BusTransport
 from helisitl.protocol import dialect
+from helisitl.protocol.constants import GCS_COMPID, GCS_SYSID
 from helisitl.run import scenario
-from helisitl.transport import bus as busmod
 
 ORIGIN = (47.397742, 8.545594, 488.0)
 HOVER_ENVELOPE = [(-50.0, 50.0), (-50.0, 50.0), (-60.0, 0.0)]
@@ -79,7 +76,7 @@ def test_a_leg_counts_as_reached_at_the_spa_clamped_point():
 MAV = dialect.new_mav(255, 190)
 
 
-def _msg(encoded, src=(255, 190)):
+def _msg(encoded, src=(GCS_SYSID, GCS_COMPID)):
     """An encoded message as the autopilot would receive it (with its source ids)."""
     raw = MAV.decode(bytearray(encoded.pack(dialect.new_mav(*src))))
     return raw
@@ -212,29 +209,23 @@ def test_mission_envelope_counts_pending_boundaries():
 
 # -- the autopilot flying over MAVLink -------------------------------------------------------
 @pytest.fixture(scope="module")
-def flying():
+def flying(module_sitl):
     """Autopilot and lockstep simulator on the hover scenario, hovering at (0, 0, -10)."""
-    run_id, port = f"mis-{uuid.uuid4().hex[:8]}", busmod.free_tcp_port()
-    member = busmod.BusConfig.member(port).to_args()
-    procs = []
-    with busmod.Bus(run_id, 255, 190, "test", busmod.BusConfig.hub(port)) as bus:
+    s = module_sitl
+    with s.bus() as bus:
         try:
-            procs.append(subprocess.Popen([sys.executable, "-m", "autopilot.process", "--run-id", run_id,
-                                           "--scenario", "hover", "--scenario-trajectory", *member]))  # fmt: skip
+            s.start("autopilot.process", "--scenario", "hover", "--scenario-trajectory")
             vehicle = Vehicle(BusTransport(bus, extra=("HELI_CTRL_POS",)), wall_factor=6.0)
             vehicle.wait_heartbeat(60)
             vehicle.action.arm()
             vehicle.action.set_mode("trajectory")
-            procs.append(subprocess.Popen([sys.executable, "-m", "simulator.process", "--run-id", run_id,
-                                           "--scenario", "hover", "--duration", "400", *member]))  # fmt: skip
+            s.start("simulator.process", "--scenario", "hover", "--duration", "400")
             # the hover scenario's climb overshoots to ~35 m and settles at 10 m after ~12 s
             vehicle.wait_until(lambda v: math.dist(v.telemetry.position(), (0, 0, -10)) < 0.2
                                and v.time() > 10, timeout_sim=40, what="hover at 10 m")  # fmt: skip
             yield vehicle
         finally:
-            for p in procs:
-                p.kill()
-                p.wait()
+            s.close()
 
 
 @pytest.mark.timeout(240)

@@ -1,28 +1,16 @@
 """Simulator, autopilot and recorder as separate OS processes (the process issue)."""
 
 import re
-import subprocess
-import sys
-import uuid
 
 import pytest
 
+from gcs import Vehicle
+from gcs.transport import BusTransport
 from helisitl.logs.logseries import series_from_log
+from helisitl.protocol.constants import MAV_STATE_CRITICAL
 from helisitl.run import inprocess, launcher, metrics, scenario
-from helisitl.transport import bus as busmod
 
-
-def _member(port):
-    return busmod.BusConfig.member(port).to_args()
-
-
-def _start(module, run_id, port, *args):
-    return subprocess.Popen([sys.executable, "-m", module, "--run-id", run_id, *_member(port), *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-
-
-def _run_id(tag):
-    return f"{tag}-{uuid.uuid4().hex[:8]}"
+pytestmark = pytest.mark.slow
 
 
 @pytest.mark.timeout(300)
@@ -39,16 +27,11 @@ def test_launcher_lockstep_run_matches_in_process_and_loses_no_step(tmp_path):
 
 
 @pytest.mark.timeout(120)
-def test_real_time_mode_keeps_pace():
-    run_id, port = _run_id("rt"), busmod.free_tcp_port()
-    with busmod.Bus(run_id, 250, 190, "test", busmod.BusConfig.hub(port)):
-        ap = _start("autopilot.process", run_id, port, "--scenario", "hover", "--scenario-trajectory")
-        sim = _start("simulator.process", run_id, port, "--scenario", "hover", "--duration", "4", "--speed", "1")
-        try:
-            out, err = sim.communicate(timeout=90)
-        finally:
-            ap.kill()
-            ap.wait()
+def test_real_time_mode_keeps_pace(sitl):
+    with sitl.bus():
+        sitl.start("autopilot.process", "--scenario", "hover", "--scenario-trajectory", capture=True)
+        sim = sitl.start("simulator.process", "--scenario", "hover", "--duration", "4", "--speed", "1", capture=True)
+        out, err = sim.communicate(timeout=90)
     assert sim.returncode == 0, err
     counters = dict((k, float(v)) for v, k in re.findall(r"([\d.]+) (\w+)", out))
     # paced, not free-running (a broken pacer finishes in well under 4 s) and not stalling; the
@@ -60,52 +43,39 @@ def test_real_time_mode_keeps_pace():
 
 
 @pytest.mark.timeout(120)
-def test_killing_the_autopilot_stops_the_lockstep_simulator_with_a_clear_message():
-    run_id, port = _run_id("kill"), busmod.free_tcp_port()
-    with busmod.Bus(run_id, 250, 190, "test", busmod.BusConfig.hub(port)) as bus:
+def test_killing_the_autopilot_stops_the_lockstep_simulator_with_a_clear_message(sitl):
+    with sitl.bus() as bus:
         clock = bus.subscribe("SYSTEM_TIME")
-        ap = _start("autopilot.process", run_id, port, "--scenario", "hover", "--scenario-trajectory")
-        sim = _start("simulator.process", run_id, port, "--scenario", "hover", "--duration", "600",
-                     "--resend", "0.2", "--max-silent", "5")  # fmt: skip
-        try:
-            while (msg := clock.recv(timeout=60)) is not None and msg.time_unix_usec < 1_000_000:
-                pass
-            assert msg is not None, "the simulator never reached t = 1 s"
-            ap.kill()
-            out, err = sim.communicate(timeout=60)
-        finally:
-            for p in (ap, sim):
-                p.kill()
-                p.wait()
+        ap = sitl.start("autopilot.process", "--scenario", "hover", "--scenario-trajectory", capture=True)
+        sim = sitl.start("simulator.process", "--scenario", "hover", "--duration", "600", "--resend", "0.2",
+                         "--max-silent", "5", capture=True)  # fmt: skip
+        while (msg := clock.recv(timeout=60)) is not None and msg.time_unix_usec < 1_000_000:
+            pass
+        assert msg is not None, "the simulator never reached t = 1 s"
+        ap.kill()
+        out, err = sim.communicate(timeout=60)
     assert sim.returncode == 3
-    assert "no actuator command" in err and run_id in err
+    assert "no actuator command" in err and sitl.run_id in err
 
 
 @pytest.mark.timeout(120)
-def test_state_loss_failsafe_engages_and_clears():
-    run_id, port = _run_id("fs"), busmod.free_tcp_port()
+def test_state_loss_failsafe_engages_and_clears(sitl):
     texts = []
-    with busmod.Bus(run_id, 250, 190, "test", busmod.BusConfig.hub(port)) as bus:
+    with sitl.bus() as bus:
         status = bus.subscribe("STATUSTEXT")
         beats = bus.subscribe("1/1/mav/HEARTBEAT")
-        ap = _start("autopilot.process", run_id, port, "--scenario", "hover", "--scenario-trajectory",
-                    "--state-gap", "0.1")  # fmt: skip
-        from gcs.link import GcsLink
-
-        link = GcsLink(bus)
-        link.wait_heartbeat(60)
-        link.arm()
-        link.set_mode("trajectory")
-        sim = _start("simulator.process", run_id, port, "--scenario", "hover", "--duration", "3",
-                     "--drop-state", "1.0:1.6")  # fmt: skip
-        try:
-            out, err = sim.communicate(timeout=90)
-            while (msg := status.recv(timeout=2.0)) is not None:
-                texts.append(msg.text)
-            critical = [b for b in beats.drain() if b.system_status == 5]
-        finally:
-            ap.kill()
-            ap.wait()
+        sitl.start("autopilot.process", "--scenario", "hover", "--scenario-trajectory", "--state-gap", "0.1",
+                   capture=True)  # fmt: skip
+        with Vehicle(BusTransport(bus)) as vehicle:
+            vehicle.wait_heartbeat(60)
+            vehicle.action.arm()
+            vehicle.action.set_mode("trajectory")
+        sim = sitl.start("simulator.process", "--scenario", "hover", "--duration", "3", "--drop-state", "1.0:1.6",
+                         capture=True)  # fmt: skip
+        out, err = sim.communicate(timeout=90)
+        while (msg := status.recv(timeout=2.0)) is not None:
+            texts.append(msg.text)
+        critical = [b for b in beats.drain() if b.system_status == MAV_STATE_CRITICAL]
     assert sim.returncode == 0, err  # the failsafe's held commands kept the lockstep going
     failsafe = [t for t in texts if t.startswith("FAILSAFE no state")]
     assert failsafe, texts

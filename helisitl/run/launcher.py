@@ -24,13 +24,14 @@ import uuid
 from pathlib import Path
 
 from helisitl.logs.recorder import collect_run_metadata
+from helisitl.protocol.constants import AXIS_NAMES, GCS_COMPID, GCS_SYSID, TRAJECTORY_AXES
 from helisitl.transport import bus as busmod
 
 from . import metrics
 
 EXIT_LOST = 4  # heli-sim's exit status for a lost vehicle (simulator.process.EXIT_LOST)
 
-LAUNCHER_SYSID, LAUNCHER_COMPID = 255, 190
+LAUNCHER_SYSID, LAUNCHER_COMPID = GCS_SYSID, GCS_COMPID  # the launcher speaks as a ground station
 
 
 class ChildFailed(RuntimeError):
@@ -61,7 +62,8 @@ class Child:
 def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | None, log_path: str | None,
         udp: str | None, quiet: bool = False) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, simulator exit info)."""
-    from gcs.link import GcsLink
+    from gcs import Vehicle
+    from gcs.transport import BusTransport
     from helisitl.logs.logseries import series_from_log
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
@@ -85,13 +87,14 @@ def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | Non
                 raise ChildFailed("the recorder did not join the bus within 60 s")
             autopilot = Child("autopilot", ["autopilot.process", "--scenario", scenario_arg, *member])
             children.append(autopilot)
-            link = GcsLink(bus)
-            _wait(lambda: _heartbeat(link), children, "the autopilot's HEARTBEAT", 120.0)
-            link.load_scenario(sc)
-            link.arm()
-            link.set_mode("trajectory")
+            # the vehicle's subscriptions are closed before the flight: unread, they would block the bus
+            with Vehicle(BusTransport(bus)) as vehicle:
+                _wait(lambda: _heartbeat(vehicle), children, "the autopilot's HEARTBEAT", 120.0)
+                load_scenario(vehicle, sc)
+                vehicle.action.arm()
+                vehicle.action.set_mode("trajectory")
             if udp:
-                from .bridge import start_bridge
+                from helisitl.transport.bridge import start_bridge
 
                 bridge = start_bridge(bus, udp)
             clock = bus.subscribe("SYSTEM_TIME", capacity=4, lossy=True)
@@ -114,12 +117,21 @@ def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | Non
     return metrics.compute(series), log, {}
 
 
-def _heartbeat(link) -> bool:
-    try:
-        link.wait_heartbeat(timeout=0.5)
+def _heartbeat(vehicle) -> bool:
+    vehicle.pump()
+    if "HEARTBEAT" in vehicle.last:
         return True
-    except Exception:  # noqa: BLE001 - TimedOut: keep waiting
-        return False
+    time.sleep(0.05)
+    return False
+
+
+def load_scenario(vehicle, sc) -> None:
+    """The scenario's references into the autopilot, as a mission script would send them:
+    boundaries first (the SPA needs them), then the trajectory, each acknowledged."""
+    for axis, name in enumerate(AXIS_NAMES):
+        vehicle.boundaries.set(axis, sc.lower[name], sc.upper[name])
+    for axis in TRAJECTORY_AXES:
+        vehicle.trajectory.set(axis, sc.trajectory[AXIS_NAMES[axis]])
 
 
 def _wait(predicate, children, what: str, timeout: float) -> None:
