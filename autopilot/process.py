@@ -1,5 +1,10 @@
 """``heli-autopilot``: the autopilot process, a thin shell around ``autopilot.controller``.
 
+The process does the lockstep, the control step, the modes and the mission glue; the services
+are sans-IO classes it wires to the bus: :mod:`autopilot.commands` (COMMAND_LONG, SET_MODE),
+:mod:`autopilot.parameters`, :mod:`autopilot.telemetry`, :mod:`autopilot.reference_service`
+(HELI_TRAJECTORY / HELI_BOUNDARY), :mod:`autopilot.failsafes` and :mod:`autopilot.mission`.
+
 Per state (ODOMETRY from the simulator): measurement through the same ``wire_state``
 functions as the in-process loop, the compiled controller step, HIL_ACTUATOR_CONTROLS back
 echoing the state's ``time_usec``, then HELI_CTRL_POS / HELI_CTRL_ATT for the log.
@@ -30,7 +35,6 @@ Services (MAVLink, over the bus or the UDP bridge):
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 
@@ -40,36 +44,13 @@ from helisitl.core import scenario as scenario_mod
 from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import ODOMETRY_FIELDS, normalise_command, odometry_to_state
 from helisitl.protocol import codec
-from helisitl.protocol.constants import (  # noqa: F401 - MODE_NAMES, STANDBY.. re-exported for scripts
+from helisitl.protocol.constants import (
     AUTOPILOT_COMPID,
-    AXIS_ALL,
-    AXIS_NAMES,
-    CAPABILITIES,
-    CMD_ARM_DISARM,
-    CMD_DO_SET_MISSION_CURRENT,
-    CMD_DO_SET_MODE,
-    CMD_GET_HOME_POSITION,
-    CMD_MISSION_START,
-    CMD_REQUEST_CAPABILITIES,
-    CMD_REQUEST_MESSAGE,
-    HIL_LOCKSTEP_FLAG,
     HOLD,
-    MAV_AUTOPILOT_GENERIC,
-    MAV_LANDED_STATE_IN_AIR,
-    MAV_LANDED_STATE_ON_GROUND,
-    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-    MAV_MODE_FLAG_SAFETY_ARMED,
-    MAV_PARAM_TYPE_REAL32,
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
-    MAV_RESULT_FAILED,
     MAV_RESULT_UNSUPPORTED,
-    MAV_STATE_ACTIVE,
-    MAV_STATE_CRITICAL,
-    MAV_STATE_STANDBY,
     MAV_TYPE_GCS,
-    MAV_TYPE_HELICOPTER,
-    MAV_VTOL_STATE_UNDEFINED,
     MISSION,
     MISSION_STATE_ACTIVE,
     MISSION_STATE_COMPLETE,
@@ -77,9 +58,6 @@ from helisitl.protocol.constants import (  # noqa: F401 - MODE_NAMES, STANDBY.. 
     MISSION_STATE_NOT_STARTED,
     MISSION_STATE_PAUSED,
     MODE_NAMES,
-    MSG_AUTOPILOT_VERSION,
-    MSG_GPS_GLOBAL_ORIGIN,
-    MSG_HOME_POSITION,
     SEVERITY_CRITICAL,
     SEVERITY_INFO,
     SEVERITY_WARNING,
@@ -90,19 +68,24 @@ from helisitl.transport import bus as busmod
 
 from . import gains as gains_mod
 from . import mission as mission_mod
-from . import params as params_mod
 from . import references as refs_mod
 from . import waypoints as wp_mod
+from .commands import CommandService
 from .controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
+from .events import reply
+from .failsafes import Failsafes
+from .parameters import ParameterService
+from .reference_service import ReferenceService
+from .telemetry import DEFAULT_ORIGIN, Telemetry
+from .telemetry import heartbeat as heartbeat_reply
 
-EARTH_RADIUS = 6_378_137.0
-DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)  # lat, lon (deg), alt (m AMSL): any fixed point works
 COMMAND_NAMES = ("COMMAND_LONG", "SET_MODE", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
                  "HELI_TRAJECTORY", "HELI_BOUNDARY", "HELI_BOUNDARY_REQUEST", "HEARTBEAT")  # fmt: skip
 # we send some of these ourselves (downloads, acks): only other processes' count as requests
 MISSION_NAMES = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
                  "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT")  # fmt: skip
-TELEMETRY_US = {"slow": 1_000_000, "attitude": 50_000, "local": 50_000, "global": 100_000, "hud": 250_000}
+PARAMETER_NAMES = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET")
+REFERENCE_NAMES = ("HELI_TRAJECTORY", "HELI_BOUNDARY", "HELI_BOUNDARY_REQUEST")
 
 
 class Autopilot:
@@ -110,12 +93,14 @@ class Autopilot:
                  references: refs_mod.References | None = None, local_scale: float = 0.0, gains=None):  # fmt: skip
         # sc: the parsed scenario (helisitl.core.scenario.ScenarioData); gains built from it unless given
         self.sc, self.bus = sc, bus
-        self.gains = gains_mod.from_scenario(sc) if gains is None else gains
+        self.parameters = ParameterService(gains_mod.from_scenario(sc) if gains is None else gains)
         self.origin = origin
-        self.state_gap_us = int(state_gap_s * 1e6)
-        self.gcs_timeout_us = int(gcs_timeout_s * 1e6)
+        self.failsafes = Failsafes(int(state_gap_s * 1e6), int(gcs_timeout_s * 1e6))
+        self.telemetry = Telemetry(origin)
+        self.commands = CommandService(self)
         self.ctrl_period_us = sc.dt_us if rate_hz is None else int(round(1e6 / rate_hz))
         self.refs = references or refs_mod.References.from_table(refs_mod.reference_table(sc))
+        self.references = ReferenceService(self.refs)
         self.odometry = bus.subscribe("ODOMETRY", capacity=1 << 14)
         self.clock = bus.subscribe("SYSTEM_TIME", capacity=1 << 14)
         # missions first: a "mode mission" sent right after the last item then finds the mission in
@@ -140,9 +125,6 @@ class Autopilot:
         self.last_ctrl_us = None
         self.last_answer_us = -1
         self.sim_now_us = 0
-        self.state_lost = False
-        self.gcs_seen_us = None
-        self.next_us = dict.fromkeys(TELEMETRY_US, 0)
         self.steps = 0
         self._warm_up()
 
@@ -158,7 +140,24 @@ class Autopilot:
         self.meas[:] = 0.0
         self.controls[:] = 0.0
 
+    @property
+    def gains(self):
+        """The gains in force (PARAM_SET may change them in flight)."""
+        return self.parameters.gains
+
+    @property
+    def state_lost(self) -> bool:
+        return self.failsafes.state_lost
+
     # -- helpers ------------------------------------------------------------------------
+    def send(self, replies) -> None:
+        for r in replies:
+            self.bus.publish(getattr(self.bus.mav, r.name.lower() + "_encode")(**r.fields))
+
+    def report(self, statuses) -> None:
+        for st in statuses:
+            self.status(st.text, st.severity)
+
     def status(self, text: str, severity: int = SEVERITY_INFO) -> None:
         self.bus.publish(self.bus.mav.statustext_encode(severity, text.encode()[:50]))
         self.bus.log(text, {SEVERITY_CRITICAL: 50, SEVERITY_WARNING: 30}.get(severity, 20),
@@ -178,9 +177,7 @@ class Autopilot:
         if t_us == self.last_state_us:  # a re-sent state: answer again, do not step twice
             self._answer(t_us)
             return
-        if self.state_lost:
-            self.state_lost = False
-            self.status(f"state restored at t={t_us / 1e6:.2f} s")
+        self.report(self.failsafes.on_state(t_us))
         codec.odometry_fields(msg, self.fields)
         odometry_to_state(self.fields, self.meas)
         if self.refs.activate(t_us):
@@ -256,17 +253,19 @@ class Autopilot:
             return MISSION_STATE_ACTIVE
         return MISSION_STATE_NOT_STARTED if self.mission_seq == 0 else MISSION_STATE_PAUSED
 
+    def _mission_current_reply(self):
+        return reply("MISSION_CURRENT", self.mission_seq, len(self.missions.items), self._mission_state(),
+                     int(self.mode == MISSION))  # fmt: skip
+
     def _mission_current(self) -> None:
-        self.bus.publish(self.bus.mav.mission_current_encode(self.mission_seq, len(self.missions.items),
-                                                             self._mission_state(), int(self.mode == MISSION)))
+        self.send([self._mission_current_reply()])
 
     def _on_mission_message(self, msg) -> None:
         replies, events = self.missions.handle(msg, time.monotonic())
         self._mission_replies(replies, events)
 
     def _mission_replies(self, replies, events) -> None:
-        for reply in replies:
-            self.bus.publish(getattr(self.bus.mav, reply.name.lower() + "_encode")(**reply.fields))
+        self.send(replies)
         for ev in events:
             if isinstance(ev, mission_mod.Installed):
                 self._install_mission(ev)
@@ -310,20 +309,16 @@ class Autopilot:
         """SYSTEM_TIME: the simulator's clock goes on even when states stop (state-loss failsafe)."""
         t_us = msg.time_unix_usec
         self.sim_now_us = max(self.sim_now_us, t_us)
-        if self.last_state_us is None or t_us - self.last_state_us <= self.state_gap_us:
-            return
-        if not self.state_lost:
-            self.state_lost = True
-            gap = (t_us - self.last_state_us) / 1e6
-            self.status(f"FAILSAFE no state for {gap:.2f} s: holding command", SEVERITY_CRITICAL)
+        holding, statuses = self.failsafes.on_clock(t_us, self.last_state_us)
+        if statuses:
+            self.report(statuses)
             self._heartbeat()
-        if t_us > self.last_answer_us:
+        if holding and t_us > self.last_answer_us:
             self._answer(t_us)  # hold the last safe command; lets a lockstep simulator go on
 
     def _check_gcs(self, t_us: int) -> None:
-        if self.gcs_seen_us is None or t_us - self.gcs_seen_us <= self.gcs_timeout_us:
+        if not self.failsafes.gcs_lost(t_us):
             return
-        self.gcs_seen_us = None
         if self._active() and self.mode == TRAJECTORY:
             self._set_mode(HOLD)
             self.status("FAILSAFE ground station lost: hold", SEVERITY_CRITICAL)
@@ -332,63 +327,12 @@ class Autopilot:
 
     # -- telemetry ----------------------------------------------------------------------
     def _heartbeat(self) -> None:
-        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-        state = MAV_STATE_CRITICAL if self.state_lost else (MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY)
-        self.bus.publish(self.bus.mav.heartbeat_encode(MAV_TYPE_HELICOPTER, MAV_AUTOPILOT_GENERIC, base, self.mode,
-                                                       state))  # fmt: skip
-
-    @staticmethod
-    def _int16(value: float) -> int:
-        """Telemetry fields in cm/s are int16: clamp rather than crash on a vehicle out of range."""
-        return int(max(-32767, min(32767, round(value))))
-
-    def _global(self):
-        lat0, lon0, alt0 = self.origin
-        m = self.meas
-        lat = max(-90.0, min(90.0, lat0 + math.degrees(m[0] / EARTH_RADIUS)))
-        lon = (lon0 + math.degrees(m[1] / (EARTH_RADIUS * math.cos(math.radians(lat0)))) + 180.0) % 360.0 - 180.0
-        alt = max(-2e6, min(2e6, alt0 - m[2]))  # int32 mm
-        return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000))
+        self.send([heartbeat_reply(self.mode, self.armed, self.state_lost)])
 
     def _telemetry(self, t_us: int) -> None:
-        due = [k for k, v in self.next_us.items() if t_us >= v]
-        if not due:
-            return
-        mav, m = self.bus.mav, self.meas
-        ms = (t_us // 1000) & 0xFFFFFFFF
-        for kind in due:
-            self.next_us[kind] = t_us + TELEMETRY_US[kind]
-            if kind == "slow":
-                self._heartbeat()
-                self.bus.publish(mav.sys_status_encode(0, 0, 0, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0))
-                self.bus.publish(mav.extended_sys_state_encode(
-                    MAV_VTOL_STATE_UNDEFINED,
-                    MAV_LANDED_STATE_IN_AIR if self._active() else MAV_LANDED_STATE_ON_GROUND))
-                lat, lon, alt = self._global()
-                lat0, lon0, alt0 = (int(round(self.origin[0] * 1e7)), int(round(self.origin[1] * 1e7)),
-                                    int(round(self.origin[2] * 1000)))  # fmt: skip
-                self.bus.publish(mav.home_position_encode(lat0, lon0, alt0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, t_us))
-                self.bus.publish(mav.gps_global_origin_encode(lat0, lon0, alt0, t_us))
-                self._mission_current()
-                c = self.odometry.counters
-                self.bus.publish(mav.heli_link_stats_encode(t_us, c.frames_ok, c.bad_crc, c.bad_length,
-                                                            c.bad_signature, c.unknown_id, 0, 0))  # fmt: skip
-            elif kind == "attitude":
-                self.bus.publish(mav.attitude_encode(ms, m[6], m[7], m[8], m[9], m[10], m[11]))
-            elif kind == "local":
-                self.bus.publish(mav.local_position_ned_encode(ms, m[0], m[1], m[2], m[3], m[4], m[5]))
-            elif kind == "global":
-                lat, lon, alt = self._global()
-                hdg = int(round(math.degrees(m[8]) % 360 * 100))
-                relative = int(round(max(-2e6, min(2e6, -m[2])) * 1000))
-                self.bus.publish(mav.global_position_int_encode(
-                    ms, lat, lon, alt, relative, self._int16(m[3] * 100), self._int16(m[4] * 100),
-                    self._int16(m[5] * 100), hdg))  # fmt: skip
-            elif kind == "hud":
-                speed = math.hypot(m[3], m[4])
-                throttle = int(max(0.0, min(100.0, 100 * self.controls[0])))
-                self.bus.publish(mav.vfr_hud_encode(speed, speed, int(math.degrees(m[8]) % 360), throttle, -m[2],
-                                                    -m[5]))  # fmt: skip
+        self.send(self.telemetry.tick(t_us, self.meas, self.controls, mode=self.mode, armed=self.armed,
+                                      state_lost=self.state_lost, active=self._active(),
+                                      mission_current=self._mission_current_reply, link=self.odometry.counters))
 
     # -- services -----------------------------------------------------------------------
     def _for_me(self, msg) -> bool:
@@ -415,115 +359,57 @@ class Autopilot:
             self.status(f"mode {MODE_NAMES[mode]}")
         return MAV_RESULT_ACCEPTED
 
-    def _ack(self, msg, command: int, result: int) -> None:
-        self.bus.publish(self.bus.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(),
-                                                         msg.get_srcComponent()))  # fmt: skip
+    # what CommandService applies commands through
+    def arm(self, arm: bool) -> None:
+        if arm != self.armed:
+            self.armed = arm
+            self.status("armed" if arm else "disarmed")
 
-    def on_command(self, msg) -> None:
-        cmd = msg.command
-        if cmd == CMD_ARM_DISARM:
-            arm = msg.param1 > 0.5
-            if arm != self.armed:
-                self.armed = arm
-                self.status("armed" if arm else "disarmed")
-            self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
-            self._heartbeat()
-        elif cmd == CMD_DO_SET_MODE:
-            ok = int(msg.param1) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-            self._ack(msg, cmd, self._set_mode(int(msg.param2)) if ok else MAV_RESULT_UNSUPPORTED)
-            self._heartbeat()
-        elif cmd == CMD_REQUEST_CAPABILITIES or (
-                cmd == CMD_REQUEST_MESSAGE and int(msg.param1) == MSG_AUTOPILOT_VERSION):
-            self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
-            self.bus.publish(self.bus.mav.autopilot_version_encode(CAPABILITIES, 0x00010000, 0, 0, 0, [0] * 8,
-                                                                   [0] * 8, [0] * 8, 0, 0, 0))  # fmt: skip
-        elif cmd == CMD_GET_HOME_POSITION or (
-                cmd == CMD_REQUEST_MESSAGE and int(msg.param1) in (MSG_HOME_POSITION, MSG_GPS_GLOBAL_ORIGIN)):
-            self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
-            self.next_us["slow"] = 0
-        elif cmd == CMD_MISSION_START:
-            first = int(msg.param1)
-            if self.missions.legs and 0 <= first < max(len(self.missions.items), 1):
-                self.mission_seq = first
-                self.mission_run.done = False
-                if self.mode == MISSION:
-                    self._restart_mission_here()
-            result = self._set_mode(MISSION)
-            self._ack(msg, cmd, result)
-            self._heartbeat()
-        elif cmd == CMD_DO_SET_MISSION_CURRENT:
-            seq = int(msg.param1)
-            ok = 0 <= seq < len(self.missions.items)
-            if ok:
-                self._set_mission_current(seq)
-            else:
-                self.status(f"no mission item {seq}", SEVERITY_WARNING)
-            self._ack(msg, cmd, MAV_RESULT_ACCEPTED if ok else MAV_RESULT_DENIED)
+    def set_mode(self, mode: int) -> int:
+        return self._set_mode(mode)
+
+    def start_mission(self, first: int) -> int:
+        if self.missions.legs and 0 <= first < max(len(self.missions.items), 1):
+            self.mission_seq = first
+            self.mission_run.done = False
+            if self.mode == MISSION:
+                self._restart_mission_here()
+        return self._set_mode(MISSION)
+
+    def set_mission_current(self, seq: int) -> bool:
+        ok = 0 <= seq < len(self.missions.items)
+        if ok:
+            self._set_mission_current(seq)
         else:
-            self._ack(msg, cmd, MAV_RESULT_UNSUPPORTED)
+            self.status(f"no mission item {seq}", SEVERITY_WARNING)
+        return ok
 
-    def _param_value(self, pname: str) -> None:
-        self.bus.publish(self.bus.mav.param_value_encode(pname.encode(), params_mod.value(self.gains, pname),
-                                                         MAV_PARAM_TYPE_REAL32, len(params_mod.ORDER),
-                                                         params_mod.ORDER.index(pname)))  # fmt: skip
+    def request_home(self) -> None:
+        self.telemetry.request_home()
 
     def on_input(self, msg) -> None:
         kind = msg.get_type()
         if kind == "HEARTBEAT":
             if msg.type == MAV_TYPE_GCS:
-                self.gcs_seen_us = self.sim_now_us
+                self.failsafes.on_gcs_heartbeat(self.sim_now_us)
             return
         if not self._for_me(msg):
             return
         if kind.startswith("MISSION_"):
             self._on_mission_message(msg)
-        elif kind == "COMMAND_LONG":
-            self.on_command(msg)
-        elif kind == "SET_MODE":
-            if msg.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                self._set_mode(int(msg.custom_mode))
+        elif kind in ("COMMAND_LONG", "SET_MODE"):
+            replies, beat = self.commands.handle(msg)
+            self.send(replies)
+            if beat:
                 self._heartbeat()
-        elif kind == "PARAM_REQUEST_LIST":
-            for pname in params_mod.ORDER:
-                self._param_value(pname)
-        elif kind == "PARAM_REQUEST_READ":
-            pid = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode()
-            if msg.param_index >= 0 and msg.param_index < len(params_mod.ORDER):
-                pid = params_mod.ORDER[msg.param_index]
-            if pid in params_mod.NAMES:
-                self._param_value(pid)
-        elif kind == "PARAM_SET":
-            pid = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode()
-            try:
-                self.gains = params_mod.set_value(self.gains, pid, float(msg.param_value))
-                self.status(f"param {pid} = {msg.param_value:g}")
-            except ValueError as exc:
-                self.status(f"param refused: {exc}", SEVERITY_WARNING)
-            if pid in params_mod.NAMES:
-                self._param_value(pid)
-        elif kind == "HELI_TRAJECTORY":
-            signal = (msg.c, msg.n_terms, msg.a, msg.w, msg.p)
-            result = self.refs.propose_trajectory(msg.axis, signal, msg.activation_time_usec, self.sim_now_us,
-                                                  msg.seq)  # fmt: skip
-            self.bus.publish(self.bus.mav.heli_trajectory_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                                     msg.seq, msg.axis, result))  # fmt: skip
-        elif kind == "HELI_BOUNDARY":
-            lower = (msg.lower_c, msg.lower_n_terms, msg.lower_a, msg.lower_w, msg.lower_p)
-            upper = (msg.upper_c, msg.upper_n_terms, msg.upper_a, msg.upper_w, msg.upper_p)
-            result = self.refs.propose_boundary(msg.axis, lower, upper, msg.activation_time_usec, self.sim_now_us,
-                                                msg.seq)  # fmt: skip
-            self.bus.publish(self.bus.mav.heli_boundary_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                                   msg.seq, msg.axis, result))  # fmt: skip
-            if result != refs_mod.ACCEPTED:
-                name = refs_mod.AXIS_NAMES[msg.axis] if msg.axis < 6 else str(msg.axis)
-                self.status(f"boundary {name} refused: {refs_mod.RESULT_NAMES[result]}", SEVERITY_WARNING)
-        elif kind == "HELI_BOUNDARY_REQUEST":
-            n_axes = len(AXIS_NAMES)
-            axes = range(n_axes) if msg.axis == AXIS_ALL else ([msg.axis] if msg.axis < n_axes else [])
-            for axis in axes:
-                lower, upper = self.refs.boundary_fields(axis)
-                self.bus.publish(self.bus.mav.heli_boundary_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                                                   axis, 0, *lower, *upper))  # fmt: skip
+        elif kind in PARAMETER_NAMES:
+            replies, statuses = self.parameters.handle(msg)
+            self.report(statuses)
+            self.send(replies)
+        elif kind in REFERENCE_NAMES:
+            replies, statuses = self.references.handle(msg, self.sim_now_us)
+            self.send(replies)
+            self.report(statuses)
 
     # -- the loop -----------------------------------------------------------------------
     def poll_inputs(self) -> None:

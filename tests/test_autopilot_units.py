@@ -1,0 +1,196 @@
+"""The autopilot's sans-IO services, each on its own: decoded messages in, replies and texts out, no bus."""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from autopilot import gains as gains_mod
+from autopilot import references as refs_mod
+from autopilot.commands import CommandService
+from autopilot.events import reply
+from autopilot.failsafes import Failsafes
+from autopilot.parameters import ParameterService
+from autopilot.reference_service import ReferenceService
+from autopilot.telemetry import TELEMETRY_US, Telemetry, global_position, heartbeat
+from helisitl.core import scenario as scenario_core
+from helisitl.protocol import constants as c
+from helisitl.protocol import dialect
+from helisitl.protocol.codec import fields_from_row
+
+MAV = dialect.new_mav(c.GCS_SYSID, c.GCS_COMPID)
+
+
+def received(encoded, src=(c.GCS_SYSID, c.GCS_COMPID)):
+    """An encoded message as the autopilot receives it (decoded, with its source ids)."""
+    return MAV.decode(bytearray(encoded.pack(dialect.new_mav(*src))))
+
+
+def encodable(replies):
+    """Every reply must encode with the dialect: the process sends them as they are."""
+    return [getattr(MAV, r.name.lower() + "_encode")(**r.fields).pack(MAV) for r in replies]
+
+
+# -- commands -------------------------------------------------------------------------------------
+class FakeVehicle:
+    def __init__(self, mode_result=c.MAV_RESULT_ACCEPTED):
+        self.calls, self.mode_result = [], mode_result
+
+    def arm(self, arm):
+        self.calls.append(("arm", arm))
+
+    def set_mode(self, mode):
+        self.calls.append(("mode", mode))
+        return self.mode_result
+
+    def start_mission(self, first):
+        self.calls.append(("start", first))
+        return c.MAV_RESULT_DENIED
+
+    def set_mission_current(self, seq):
+        self.calls.append(("current", seq))
+        return seq < 3
+
+    def request_home(self):
+        self.calls.append(("home",))
+
+
+def command(cmd, *params):
+    p = list(params) + [0.0] * (7 - len(params))
+    return received(MAV.command_long_encode(1, 1, cmd, 0, *p))
+
+
+def test_commands_apply_through_the_vehicle_and_are_acked_with_its_result():
+    v = FakeVehicle(mode_result=c.MAV_RESULT_DENIED)
+    svc = CommandService(v)
+    replies, beat = svc.handle(command(c.CMD_ARM_DISARM, 1.0))
+    assert v.calls == [("arm", True)] and beat
+    assert replies[0].name == "COMMAND_ACK" and replies[0].fields["result"] == c.MAV_RESULT_ACCEPTED
+    assert (replies[0].fields["target_system"], replies[0].fields["target_component"]) == (c.GCS_SYSID, c.GCS_COMPID)
+    replies, _ = svc.handle(command(c.CMD_DO_SET_MODE, float(c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), c.HOLD))
+    assert v.calls[-1] == ("mode", c.HOLD) and replies[0].fields["result"] == c.MAV_RESULT_DENIED
+    replies, _ = svc.handle(command(c.CMD_DO_SET_MODE, 0.0, c.HOLD))  # no custom-mode flag: not ours
+    assert replies[0].fields["result"] == c.MAV_RESULT_UNSUPPORTED and v.calls[-1] == ("mode", c.HOLD)
+    assert svc.handle(command(c.CMD_MISSION_START, 2.0))[0][0].fields["result"] == c.MAV_RESULT_DENIED
+    assert svc.handle(command(c.CMD_DO_SET_MISSION_CURRENT, 5.0))[0][0].fields["result"] == c.MAV_RESULT_DENIED
+    assert v.calls[-2:] == [("start", 2), ("current", 5)]
+    assert svc.handle(command(31000))[0][0].fields["result"] == c.MAV_RESULT_UNSUPPORTED
+    encodable(replies)
+
+
+def test_capabilities_and_home_requests():
+    v = FakeVehicle()
+    replies, _ = CommandService(v).handle(command(c.CMD_REQUEST_MESSAGE, float(c.MSG_AUTOPILOT_VERSION)))
+    assert [r.name for r in replies] == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
+    assert replies[1].fields["capabilities"] == c.CAPABILITIES
+    CommandService(v).handle(command(c.CMD_REQUEST_MESSAGE, float(c.MSG_HOME_POSITION)))
+    assert v.calls == [("home",)]
+    encodable(replies)
+
+
+def test_set_mode_message_needs_the_custom_mode_flag():
+    v = FakeVehicle()
+    assert CommandService(v).handle(received(MAV.set_mode_encode(1, 0, c.HOLD))) == ([], False)
+    assert CommandService(v).handle(received(MAV.set_mode_encode(1, 1, c.HOLD))) == ([], True)
+    assert v.calls == [("mode", c.HOLD)]
+
+
+# -- parameters -----------------------------------------------------------------------------------
+def test_parameters_read_set_and_refuse():
+    svc = ParameterService(gains_mod.from_mapping())
+    replies, _ = svc.handle(received(MAV.param_request_list_encode(1, 1)))
+    assert len(replies) > 40 and {r.fields["param_count"] for r in replies} == {len(replies)}
+    replies, texts = svc.handle(received(MAV.param_set_encode(1, 1, b"H12", 3.0, c.MAV_PARAM_TYPE_REAL32)))
+    assert svc.gains.h12 == 3.0 and replies[0].fields["param_value"] == 3.0 and "H12 = 3" in texts[0].text
+    replies, texts = svc.handle(received(MAV.param_set_encode(1, 1, b"H12", -1.0, c.MAV_PARAM_TYPE_REAL32)))
+    assert svc.gains.h12 == 3.0 and replies[0].fields["param_value"] == 3.0  # refused: unchanged
+    assert texts[0].severity == c.SEVERITY_WARNING and texts[0].text.startswith("param refused")
+    replies, _ = svc.handle(received(MAV.param_request_read_encode(1, 1, b"MASS", -1)))
+    assert replies[0].fields["param_value"] == pytest.approx(800.0)
+    encodable(replies)
+
+
+# -- references -----------------------------------------------------------------------------------
+def paper_references():
+    return refs_mod.References.from_table(refs_mod.reference_table(scenario_core.load("paper")))
+
+
+def test_boundary_updates_are_acked_and_a_refusal_is_reported():
+    svc = ReferenceService(paper_references())
+    zeros = [0.0] * 3
+    good = received(MAV.heli_boundary_encode(1, 1, 7, c.AXIS_X, 0, 2.0, 0, zeros, zeros, zeros, 15.0, 0, zeros,
+                                             zeros, zeros))  # fmt: skip
+    replies, texts = svc.handle(good, 1_000_000)
+    assert replies[0].name == "HELI_BOUNDARY_ACK" and replies[0].fields["result"] == c.HELI_RESULT_ACCEPTED
+    assert texts == []
+    bad = received(MAV.heli_boundary_encode(1, 1, 8, c.AXIS_X, 0, 15.0, 0, zeros, zeros, zeros, 2.0, 0, zeros,
+                                            zeros, zeros))  # fmt: skip
+    replies, texts = svc.handle(bad, 1_000_000)
+    assert replies[0].fields["result"] == c.HELI_RESULT_INVERTED and "boundary X refused" in texts[0].text
+    svc.refs.activate(1_000_000)
+    replies, _ = svc.handle(received(MAV.heli_boundary_request_encode(1, 1, c.AXIS_ALL)), 1_000_000)
+    assert [r.fields["axis"] for r in replies] == list(range(6))
+    assert replies[0].fields["lower_c"] == 2.0 and replies[0].fields["upper_c"] == 15.0  # the good update
+    encodable(replies)
+
+
+def test_a_trajectory_update_is_acked_with_its_axis():
+    svc = ReferenceService(paper_references())
+    c0, n, a, w, p = fields_from_row(np.array([5.0, 0] + [0.0] * 9))
+    replies, _ = svc.handle(received(MAV.heli_trajectory_encode(1, 1, 3, c.AXIS_PSI, 0, c0, n, a, w, p)), 0)
+    assert (replies[0].fields["axis"], replies[0].fields["result"]) == (c.AXIS_PSI, c.HELI_RESULT_ACCEPTED)
+
+
+# -- failsafes ------------------------------------------------------------------------------------
+def test_state_loss_holds_after_the_gap_and_clears_on_the_next_state():
+    fs = Failsafes(state_gap_us=100_000, gcs_timeout_us=1_000_000)
+    assert fs.on_clock(1_050_000, last_state_us=1_000_000) == (False, [])
+    holding, texts = fs.on_clock(1_120_000, last_state_us=1_000_000)
+    assert holding and fs.state_lost and texts[0].severity == c.SEVERITY_CRITICAL and "0.12 s" in texts[0].text
+    assert fs.on_clock(1_200_000, last_state_us=1_000_000) == (True, [])  # reported once
+    assert fs.on_state(1_300_000)[0].text == "state restored at t=1.30 s" and not fs.state_lost
+    assert fs.on_state(1_301_000) == []
+
+
+def test_a_ground_station_is_lost_once_after_its_heartbeats_stop():
+    fs = Failsafes(state_gap_us=100_000, gcs_timeout_us=1_000_000)
+    assert not fs.gcs_lost(5_000_000)  # never heard: nothing to lose
+    fs.on_gcs_heartbeat(1_000_000)
+    assert not fs.gcs_lost(2_000_000)
+    assert fs.gcs_lost(2_000_001) and not fs.gcs_lost(9_000_000)
+
+
+# -- telemetry ------------------------------------------------------------------------------------
+def test_telemetry_goes_out_at_its_rates_in_simulated_time():
+    tel = Telemetry()
+    counts = {}
+    link = SimpleNamespace(frames_ok=1, bad_crc=0, bad_length=0, bad_signature=0, unknown_id=0)
+    m, controls = np.zeros(12), np.zeros(16)
+
+    def mission_current():
+        return reply("MISSION_CURRENT", 0, 0, c.MISSION_STATE_NO_MISSION, 0)
+
+    for k in range(2000):  # 2 s at 1 kHz
+        for r in tel.tick(k * 1000, m, controls, mode=c.TRAJECTORY, armed=True, state_lost=False, active=True,
+                          mission_current=mission_current, link=link):  # fmt: skip
+            counts[r.name] = counts.get(r.name, 0) + 1
+    assert counts["HEARTBEAT"] == 2 and counts["MISSION_CURRENT"] == 2 and counts["HELI_LINK_STATS"] == 2
+    assert counts["ATTITUDE"] == counts["LOCAL_POSITION_NED"] == 2_000_000 // TELEMETRY_US["attitude"]
+    assert counts["GLOBAL_POSITION_INT"] == 20 and counts["VFR_HUD"] == 8
+
+
+def test_heartbeat_says_mode_armed_and_critical():
+    beat = heartbeat(c.HOLD, armed=True, state_lost=True).fields
+    assert beat["custom_mode"] == c.HOLD and beat["base_mode"] & c.MAV_MODE_FLAG_SAFETY_ARMED
+    assert beat["system_status"] == c.MAV_STATE_CRITICAL and beat["type"] == c.MAV_TYPE_HELICOPTER
+    assert heartbeat(c.STANDBY, armed=False, state_lost=False).fields["system_status"] == c.MAV_STATE_STANDBY
+
+
+def test_global_position_is_the_flat_earth_offset_and_never_overflows():
+    origin = (47.0, 8.0, 500.0)
+    lat, lon, alt = global_position(origin, [111_319.49, 0.0, -10.0])  # ~1 degree north, 10 m up
+    assert lat == pytest.approx(48e7, abs=2e3) and lon == 8e7 and alt == 510_000
+    lat, lon, alt = global_position(origin, [1e12, -1e12, 1e12] + [0.0] * 9)  # a vehicle far out of range
+    assert -90e7 <= lat <= 90e7 and -180e7 <= lon <= 180e7 and abs(alt) <= 2e9
+    assert math.isfinite(lat)
