@@ -6,6 +6,7 @@ import uuid
 import pytest
 
 from helisitl.protocol import dialect
+from helisitl.protocol.constants import GCS_COMPID, GCS_SYSID
 from helisitl.protocol.frames import FrameDecoder, FrameEncoder
 from helisitl.transport.bridge import signing_key, start_bridge
 from helisitl.transport.bus import Bus, BusConfig, free_tcp_port
@@ -35,7 +36,7 @@ def buses():
 
 
 def gcs_connection(url: str, key: bytes | None = None):
-    conn = dialect.mavlink_connection(url, source_system=255, source_component=190)
+    conn = dialect.mavlink_connection(url, source_system=GCS_SYSID, source_component=GCS_COMPID)
     if key is not None:
         conn.setup_signing(key, sign_outgoing=True)
     return conn
@@ -63,7 +64,7 @@ def test_heartbeat_crosses_both_ways_with_a_tool_that_sends_first(buses):
                 if (msg := from_gcs.recv(timeout=0.2)) is not None:
                     break
             assert msg is not None and msg.custom_mode == 77
-            assert (msg.get_srcSystem(), msg.get_srcComponent()) == (255, 190), "relayed under its own ids"
+            assert (msg.get_srcSystem(), msg.get_srcComponent()) == (GCS_SYSID, GCS_COMPID), "relayed under its own ids"
             # and the vehicle's heartbeat, published by another process, reaches the tool
             assert other.wait_for_subscriber("HEARTBEAT")
             other.publish(heartbeat(42))
@@ -87,7 +88,7 @@ def test_heartbeat_reaches_a_tool_that_listens_and_its_answer_comes_back(buses):
             assert got is not None and got.get_srcSystem() == 1
             tool.mav.heartbeat_send(6, 8, 0, 9, 0)
             msg = from_tool.recv(timeout=10)
-            while msg is not None and msg.get_srcSystem() != 255:
+            while msg is not None and msg.get_srcSystem() != GCS_SYSID:
                 msg = from_tool.recv(timeout=10)
             assert msg is not None and msg.custom_mode == 9
     finally:
@@ -118,7 +119,7 @@ def test_corrupt_datagrams_from_udp_are_counted_and_the_next_good_one_passes(bus
     sub = other.subscribe("HEARTBEAT")
     with start_bridge(ap, f"udpin:127.0.0.1:{port}") as bridge:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tool:
-            good = FrameEncoder(255, 190).pack(heartbeat(11))
+            good = FrameEncoder(GCS_SYSID, GCS_COMPID).pack(heartbeat(11))
             flipped = bytearray(good)
             flipped[12] ^= 0x01
             for datagram in (bytes(flipped), good[:-2], b"\xfe\x09garbage!", good):
@@ -149,7 +150,7 @@ def test_signing_rejects_unsigned_and_wrong_key_frames_and_accepts_signed_ones(b
             assert msg is not None and msg.custom_mode == 3, "only the signed frame got through"
             assert bridge.udp_counters.bad_signature == 2
             # a captured signed frame sent again is a replay
-            replayed = FrameEncoder(255, 190, signing_key=key).pack(heartbeat(4))
+            replayed = FrameEncoder(GCS_SYSID, GCS_COMPID, signing_key=key).pack(heartbeat(4))
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
                 raw.sendto(replayed, ("127.0.0.1", port))
                 raw.sendto(replayed, ("127.0.0.1", port))

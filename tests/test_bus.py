@@ -215,7 +215,7 @@ def test_subscriptions_pick_by_message_name_and_by_source(pair):
     first, second = all_from_a.recv(timeout=10), all_from_a.recv(timeout=10)
     assert (first.get_type(), second.get_type()) == ("HELI_CTRL_POS", "HEARTBEAT")
     hb = [only_hb.recv(timeout=10), only_hb.recv(timeout=10)]
-    assert [m.custom_mode for m in hb] == [5, 6] and hb[1].get_srcSystem() == 255
+    assert [m.custom_mode for m in hb] == [5, 6] and hb[1].get_srcSystem() == GCS_SYSID
     assert all_from_a.recv(timeout=0.2) is None, "the relayed frame is not under 1/1"
 
 

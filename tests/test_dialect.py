@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from helisitl.protocol import dialect, frames, jsonform
+from helisitl.protocol.constants import AXIS_ALL, GCS_COMPID, GCS_SYSID
 from helisitl.protocol.frames import FrameDecoder, FrameEncoder, LinkCounters
 
 mod = dialect.load()
@@ -89,7 +90,7 @@ def test_signal_terms_are_doubles_so_signals_travel_exactly():
     third = 1.0 / 3.0
     msg = mod.MAVLink_heli_trajectory_message(1, 1, 7, mod.HELI_AXIS_Z, 10**12, 14.0 + third, 2,
                                               [third, 1e-7, 0], [0.1, 0.02, 0], [np.pi / 2, -third, 0])
-    back = FrameDecoder().decode(FrameEncoder(255, 190).pack(msg))
+    back = FrameDecoder().decode(FrameEncoder(GCS_SYSID, GCS_COMPID).pack(msg))
     assert back.c == 14.0 + third and back.a == [third, 1e-7, 0.0] and back.p[0] == np.pi / 2
 
 
@@ -205,9 +206,9 @@ def test_mavutil_connections_speak_the_dialect():
     rx = dialect.mavlink_connection(f"udpin:127.0.0.1:{port}")
     tx = dialect.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=9)
     try:
-        tx.mav.heli_boundary_request_send(1, 1, 255)
+        tx.mav.heli_boundary_request_send(1, 1, AXIS_ALL)
         msg = rx.recv_match(type="HELI_BOUNDARY_REQUEST", blocking=True, timeout=5)
-        assert msg is not None and msg.axis == 255 and msg.get_srcSystem() == 9
+        assert msg is not None and msg.axis == AXIS_ALL and msg.get_srcSystem() == 9
     finally:
         rx.close()
         tx.close()
@@ -299,13 +300,13 @@ def test_random_corruption_never_passes_as_a_different_message(edits):
 def test_signed_frames_need_the_right_key_and_a_fresh_timestamp():
     key, other = bytes(range(32)), bytes(32)
     msg = mod.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
-    signed = FrameEncoder(255, 190, signing_key=key).pack(msg)
+    signed = FrameEncoder(GCS_SYSID, GCS_COMPID, signing_key=key).pack(msg)
     assert signed[2] & frames.IFLAG_SIGNED and len(signed) == 12 + 9 + 13
     checker = FrameDecoder(signing_key=key)
     assert checker.decode(signed) is not None
     assert checker.decode(signed) is None, "a replay is rejected"
-    assert checker.decode(FrameEncoder(255, 190).pack(msg)) is None, "unsigned is rejected"
-    assert checker.decode(FrameEncoder(255, 190, signing_key=other).pack(msg)) is None, "wrong key"
+    assert checker.decode(FrameEncoder(GCS_SYSID, GCS_COMPID).pack(msg)) is None, "unsigned is rejected"
+    assert checker.decode(FrameEncoder(GCS_SYSID, GCS_COMPID, signing_key=other).pack(msg)) is None, "wrong key"
     assert checker.counters.bad_signature == 3 and checker.counters.frames_ok == 1
     assert FrameDecoder().decode(signed) is not None, "a receiver without a key accepts signed frames"
 

@@ -17,9 +17,10 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("simulator", "autopilot", "gcs", "helisitl")
 SIDES = ("simulator", "autopilot", "gcs")
 WIRE_LIBRARIES = {"pymavlink", "zenoh", "mcap"}
-# the process shells and the protocol-facing services of each side; everything else there is core
-NOT_CORE = {"simulator.process", "autopilot.process", "autopilot.mission", "autopilot.references"}
-NOT_CORE_PACKAGES = ("autopilot.services",)
+# the process shells and the protocol-facing (sans-IO) services of each side; everything else there is core
+NOT_CORE = {"simulator.process", "autopilot.process", "autopilot.mission", "autopilot.references",
+            "autopilot.commands", "autopilot.events", "autopilot.failsafes", "autopilot.parameters",
+            "autopilot.reference_service", "autopilot.telemetry"}  # fmt: skip
 
 
 def module_files(root: Path = ROOT) -> dict[str, Path]:
@@ -100,9 +101,7 @@ def side(module: str) -> str | None:
 def is_core(module: str) -> bool:
     if module.startswith("helisitl.core"):
         return True
-    if side(module) not in ("simulator", "autopilot") or module in NOT_CORE:
-        return False
-    return not module.startswith(NOT_CORE_PACKAGES)
+    return side(module) in ("simulator", "autopilot") and module not in NOT_CORE
 
 
 def violations(graph) -> list[str]:
@@ -158,6 +157,7 @@ def test_the_cores_and_the_ground_station_are_where_the_checker_looks(graph):
     edges, _, _ = graph
     assert {"simulator.dynamics", "autopilot.controller", "gcs.vehicle", "helisitl.core.signals"} <= set(edges)
     assert is_core("simulator.dynamics") and is_core("autopilot.hodo") and not is_core("autopilot.process")
+    assert NOT_CORE <= set(edges), "a service named here no longer exists"
 
 
 def test_import_gcs_loads_no_numba_and_neither_core():

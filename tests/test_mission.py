@@ -73,7 +73,7 @@ def test_a_leg_counts_as_reached_at_the_spa_clamped_point():
 
 
 # -- mission items and the protocol -----------------------------------------------------------
-MAV = dialect.new_mav(255, 190)
+MAV = dialect.new_mav(GCS_SYSID, GCS_COMPID)
 
 
 def _msg(encoded, src=(GCS_SYSID, GCS_COMPID)):
