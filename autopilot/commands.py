@@ -62,7 +62,8 @@ class CommandService:
         if cmd == CMD_REQUEST_CAPABILITIES or (cmd == CMD_REQUEST_MESSAGE and int(msg.param1) == MSG_AUTOPILOT_VERSION):
             return [self._ack(msg, MAV_RESULT_ACCEPTED), autopilot_version()], False
         if cmd == CMD_GET_HOME_POSITION or (
-                cmd == CMD_REQUEST_MESSAGE and int(msg.param1) in (MSG_HOME_POSITION, MSG_GPS_GLOBAL_ORIGIN)):
+            cmd == CMD_REQUEST_MESSAGE and int(msg.param1) in (MSG_HOME_POSITION, MSG_GPS_GLOBAL_ORIGIN)
+        ):
             v.request_home()
             return [self._ack(msg, MAV_RESULT_ACCEPTED)], False
         if cmd == CMD_MISSION_START:

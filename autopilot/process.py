@@ -330,9 +330,19 @@ class Autopilot:
         self.send([heartbeat_reply(self.mode, self.armed, self.state_lost)])
 
     def _telemetry(self, t_us: int) -> None:
-        self.send(self.telemetry.tick(t_us, self.meas, self.controls, mode=self.mode, armed=self.armed,
-                                      state_lost=self.state_lost, active=self._active(),
-                                      mission_current=self._mission_current_reply, link=self.odometry.counters))
+        self.send(
+            self.telemetry.tick(
+                t_us,
+                self.meas,
+                self.controls,
+                mode=self.mode,
+                armed=self.armed,
+                state_lost=self.state_lost,
+                active=self._active(),
+                mission_current=self._mission_current_reply,
+                link=self.odometry.counters,
+            )
+        )
 
     # -- services -----------------------------------------------------------------------
     def _for_me(self, msg) -> bool:
@@ -439,17 +449,26 @@ class Autopilot:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="heli-autopilot", description="the autopilot process")
-    ap.add_argument("--scenario", default="paper", help="shipped name or TOML file: vehicle, gains, limits, "
-                    "and the initial boundaries (the trajectory comes over MAVLink unless --scenario-trajectory)")
+    ap.add_argument(
+        "--scenario",
+        default="paper",
+        help="shipped name or TOML file: vehicle, gains, limits, "
+        "and the initial boundaries (the trajectory comes over MAVLink unless --scenario-trajectory)",
+    )
     ap.add_argument("--scenario-trajectory", action="store_true", help="also fly the scenario's trajectory")
     ap.add_argument("--sysid", type=int, default=1)
     ap.add_argument("--rate", type=float, help="controller rate in Hz (default: every physics step)")
     ap.add_argument("--state-gap", type=float, default=0.1, help="simulated seconds without state -> failsafe")
     ap.add_argument("--gcs-timeout", type=float, default=5.0, help="simulated seconds without GCS heartbeat")
     ap.add_argument("--origin", type=float, nargs=3, default=DEFAULT_ORIGIN, metavar=("LAT", "LON", "ALT"))
-    ap.add_argument("--mission-local-scale", type=float, default=0.0, choices=(0.0, 1e4, 1e7),
-                    help="MISSION_ITEM_INT local-frame x/y scale: 1e4 (the spec), 1e7 (MAVProxy, QGC) or "
-                    "0 = decide per upload (default)")
+    ap.add_argument(
+        "--mission-local-scale",
+        type=float,
+        default=0.0,
+        choices=(0.0, 1e4, 1e7),
+        help="MISSION_ITEM_INT local-frame x/y scale: 1e4 (the spec), 1e7 (MAVProxy, QGC) or "
+        "0 = decide per upload (default)",
+    )
     busmod.add_bus_arguments(ap)
     return ap
 

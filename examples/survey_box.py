@@ -46,8 +46,11 @@ def main() -> None:
             v.pump()
             for seq in v.reached[reported:]:
                 x, y, z = v.telemetry.position()
-                print(f"t={v.time() - start:6.1f}s reached {seq:2d} ({items[seq].describe()}) "
-                      f"at ({x:.1f}, {y:.1f}, {z:.1f})", flush=True)
+                print(
+                    f"t={v.time() - start:6.1f}s reached {seq:2d} ({items[seq].describe()}) "
+                    f"at ({x:.1f}, {y:.1f}, {z:.1f})",
+                    flush=True,
+                )
             reported = len(v.reached)
             progress = v.mission.progress()
             if progress is not None and progress[2] == 5:  # MISSION_STATE_COMPLETE

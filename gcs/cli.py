@@ -144,8 +144,12 @@ def cmd_watch(a, v) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="heli-gcs", description="ground station for heli-sitl (MAVLink)")
-    ap.add_argument("--connect", default="zenoh", metavar="URL",
-                    help="zenoh[:RUN_ID[@ENDPOINT]] (default) or a mavutil string, e.g. udpout:127.0.0.1:14550")
+    ap.add_argument(
+        "--connect",
+        default="zenoh",
+        metavar="URL",
+        help="zenoh[:RUN_ID[@ENDPOINT]] (default) or a mavutil string, e.g. udpout:127.0.0.1:14550",
+    )
     ap.add_argument("--sysid", type=int, default=1, help="the vehicle's system id")
     ap.add_argument("--timeout", type=float, default=10.0, help="simulated seconds to wait for each answer")
     sub = ap.add_subparsers(dest="command", required=True)

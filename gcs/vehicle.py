@@ -262,15 +262,22 @@ class MissionService:
         v = self.v
         request_list = v.mav.mission_request_list_encode(*v.target, MISSION_TYPE_MISSION)
         v.send(request_list)
-        count = v.wait_for(lambda m: m.get_type() == "MISSION_COUNT" and v.for_me(m)
-                           and m.mission_type == MISSION_TYPE_MISSION,
-                           "mission download (count)", timeout_sim, resend=lambda: v.send(request_list)).count
+        count = v.wait_for(
+            lambda m: m.get_type() == "MISSION_COUNT" and v.for_me(m) and m.mission_type == MISSION_TYPE_MISSION,
+            "mission download (count)",
+            timeout_sim,
+            resend=lambda: v.send(request_list),
+        ).count
         items = []
         for seq in range(count):
             request = v.mav.mission_request_int_encode(*v.target, seq, MISSION_TYPE_MISSION)
             v.send(request)
-            msg = v.wait_for(lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and v.for_me(m) and m.seq == s,
-                             f"mission download (item {seq})", timeout_sim, resend=lambda r=request: v.send(r))
+            msg = v.wait_for(
+                lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and v.for_me(m) and m.seq == s,
+                f"mission download (item {seq})",
+                timeout_sim,
+                resend=lambda r=request: v.send(r),
+            )
             items.append(MissionItem.from_msg(msg))
         v.send(v.mav.mission_ack_encode(*v.target, MISSION_ACCEPTED, MISSION_TYPE_MISSION))
         return items

@@ -76,8 +76,18 @@ class Simulator:
     """``sc``: the parsed scenario (:class:`helisitl.core.scenario.ScenarioData`); the plant's
     parameters are built from it unless ``plant`` is given."""
 
-    def __init__(self, sc, seed: int, bus, *, speed: float | None = None, resend_s: float = 0.5,
-                 max_silent: int = 10, drop_state: tuple[float, float] | None = None, plant=None):
+    def __init__(
+        self,
+        sc,
+        seed: int,
+        bus,
+        *,
+        speed: float | None = None,
+        resend_s: float = 0.5,
+        max_silent: int = 10,
+        drop_state: tuple[float, float] | None = None,
+        plant=None,
+    ):
         self.sc, self.bus, self.speed = sc, bus, speed
         self.plant = params_mod.from_scenario(sc) if plant is None else plant
         self.resend_s, self.max_silent = resend_s, max_silent
@@ -126,7 +136,8 @@ class Simulator:
                 if silent >= self.max_silent:
                     raise SilentAutopilot(
                         f"no actuator command for t = {t_us / 1e6:.3f} s after {silent} waits of {self.resend_s} s "
-                        f"(is heli-autopilot running on run id {self.bus.run_id!r}?)")
+                        f"(is heli-autopilot running on run id {self.bus.run_id!r}?)"
+                    )
                 self.counters["resends"] += 1
                 self._publish_state(t_us)
                 continue
@@ -165,9 +176,11 @@ class Simulator:
                     return
         finally:
             beats.close()
-        raise SilentAutopilot(f"no autopilot HEARTBEAT (system {self.bus.sysid}, component {AUTOPILOT_COMPID}) within "
-                              f"{timeout_s} s "
-                              f"on run id {self.bus.run_id!r}")
+        raise SilentAutopilot(
+            f"no autopilot HEARTBEAT (system {self.bus.sysid}, component {AUTOPILOT_COMPID}) within "
+            f"{timeout_s} s "
+            f"on run id {self.bus.run_id!r}"
+        )
 
     def run(self, duration: float, progress=None) -> dict:
         sc = self.sc
@@ -229,8 +242,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--resend", type=float, default=0.5, help="wall seconds before the state is re-sent")
     ap.add_argument("--max-silent", type=int, default=10, help="re-sends in a row before giving up")
     ap.add_argument("--drop-state", type=parse_window, metavar="T0:T1", help="fault injection: withhold ODOMETRY")
-    ap.add_argument("--wait-autopilot", type=float, default=60.0, metavar="S",
-                    help="wall seconds to wait for the autopilot's HEARTBEAT before the first step (0: do not)")
+    ap.add_argument(
+        "--wait-autopilot",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="wall seconds to wait for the autopilot's HEARTBEAT before the first step (0: do not)",
+    )
     busmod.add_bus_arguments(ap)
     return ap
 

@@ -72,6 +72,7 @@ def test_parameters_read_and_set_with_refusals(autopilot):
         return reply
 
     assert exchange(bus.mav.param_request_read_encode(1, 1, b"H12", -1)).param_value == pytest.approx(2.0)
+
     def set_param(name, value):
         return exchange(bus.mav.param_set_encode(1, 1, name, value, c.MAV_PARAM_TYPE_REAL32)).param_value
 

@@ -29,8 +29,10 @@ def heartbeat(custom_mode: int = 0):
 def buses():
     """The bridge's bus (a process with a Bus, e.g. the autopilot) and another process's."""
     rid, port = f"br-{uuid.uuid4().hex[:8]}", free_tcp_port()
-    with Bus(rid, 1, 1, "autopilot", BusConfig.hub(port)) as ap, \
-            Bus(rid, 2, 1, "other", BusConfig.member(port)) as other:
+    with (
+        Bus(rid, 1, 1, "autopilot", BusConfig.hub(port)) as ap,
+        Bus(rid, 2, 1, "other", BusConfig.member(port)) as other,
+    ):
         assert other.wait_for_peer("autopilot", timeout=10) is not None
         yield ap, other
 

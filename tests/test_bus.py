@@ -40,8 +40,9 @@ def run_id(tag: str) -> str:
 
 def spawn(*args: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    return subprocess.Popen([sys.executable, __file__, *args], cwd=REPO, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, __file__, *args], cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
 
 
 def ctrl_pos(k: int):
@@ -81,8 +82,10 @@ def test_frames_from_another_process_arrive_in_order_with_no_loss_at_1khz():
 
 def test_three_processes_all_see_each_other_through_one_hub_port():
     rid, port = run_id("mesh"), free_tcp_port()
-    children = [spawn("mesh", rid, str(port), name, str(i), "hub" if i == 0 else "member")
-                for i, name in enumerate(["a", "b", "c"])]
+    children = [
+        spawn("mesh", rid, str(port), name, str(i), "hub" if i == 0 else "member")
+        for i, name in enumerate(["a", "b", "c"])
+    ]
     results = []
     try:
         for child in children:
@@ -155,8 +158,12 @@ def test_runs_with_different_ids_do_not_see_each_other():
     port = free_tcp_port()
     rx, ry = run_id("x"), run_id("y")
     # all four sessions are on one zenoh network: only the run id keeps them apart
-    with Bus(rx, 1, 1, "x1", BusConfig.hub(port)) as x1, Bus(rx, 2, 1, "x2", BusConfig.member(port)) as x2, \
-            Bus(ry, 1, 1, "y1", BusConfig.member(port)) as y1, Bus(ry, 2, 1, "y2", BusConfig.member(port)) as y2:
+    with (
+        Bus(rx, 1, 1, "x1", BusConfig.hub(port)) as x1,
+        Bus(rx, 2, 1, "x2", BusConfig.member(port)) as x2,
+        Bus(ry, 1, 1, "y1", BusConfig.member(port)) as y1,
+        Bus(ry, 2, 1, "y2", BusConfig.member(port)) as y2,
+    ):
         sub_x, sub_y = x2.subscribe("HEARTBEAT"), y2.subscribe("HEARTBEAT")
         wait_until_matched(x1, "HEARTBEAT")
         wait_until_matched(y1, "HEARTBEAT")
@@ -188,8 +195,20 @@ def test_corrupted_frames_are_counted_and_the_next_good_frame_still_arrives(pair
     bad_len = bytearray(good[0])
     bad_len[1] -= 1
     sequence = [
-        good[0], bytes(flipped), good[1], good[2][:-3], good[2], b"\x00\x17random bytes", good[3],
-        bytes(unknown), good[4], good[5] + b"\xfd\x01", good[5], b"", bytes(bad_len), good[6],
+        good[0],
+        bytes(flipped),
+        good[1],
+        good[2][:-3],
+        good[2],
+        b"\x00\x17random bytes",
+        good[3],
+        bytes(unknown),
+        good[4],
+        good[5] + b"\xfd\x01",
+        good[5],
+        b"",
+        bytes(bad_len),
+        good[6],
     ]
     for frame in sequence:
         a.publish_frame("HELI_CTRL_POS", frame)
@@ -343,8 +362,7 @@ def child_leaky(rid, port):
 
 
 def child_main(argv):
-    roles = {"publisher": child_publisher, "mesh": child_mesh, "sleeper": child_sleeper,
-             "leaky": child_leaky}
+    roles = {"publisher": child_publisher, "mesh": child_mesh, "sleeper": child_sleeper, "leaky": child_leaky}
     return roles[argv[0]](*argv[1:])
 
 

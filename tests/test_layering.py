@@ -144,7 +144,8 @@ def test_the_checker_sees_a_forbidden_import(tmp_path, graph):
     target = tmp_path / "simulator" / "disturbances.py"
     target.write_text(target.read_text() + "\nfrom helisitl.protocol import frames  # noqa\n")
     (tmp_path / "helisitl" / "core" / "kinematics.py").write_text(
-        (tmp_path / "helisitl" / "core" / "kinematics.py").read_text() + "\nimport autopilot.gains  # noqa\n")
+        (tmp_path / "helisitl" / "core" / "kinematics.py").read_text() + "\nimport autopilot.gains  # noqa\n"
+    )
     edges, external = import_graph(tmp_path)
     found = violations((edges, external, {n: closure(edges, n) for n in edges}))
     assert any(p.startswith("core simulator.disturbances imports ['pymavlink']") for p in found)

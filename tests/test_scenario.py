@@ -14,7 +14,8 @@ def test_signal_text_parses_to_sum_of_sinusoids():
     for t in (0.0, 1.3, 77.0):
         assert s(t) == pytest.approx(3 + 0.6 * math.cos(0.02 * t) - math.sin(0.2 * t), abs=1e-12)
     assert parse("-12 - 10*cos(0.1*t + 2) - 2*sin(0.05*t)")(4.0) == pytest.approx(
-        -12 - 10 * math.cos(0.1 * 4 + 2) - 2 * math.sin(0.05 * 4), abs=1e-12)
+        -12 - 10 * math.cos(0.1 * 4 + 2) - 2 * math.sin(0.05 * 4), abs=1e-12
+    )
     assert parse("sin(t)")(1.0) == pytest.approx(math.sin(1.0))
     assert parse(2)(5.0) == 2.0
 

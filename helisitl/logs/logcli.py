@@ -52,12 +52,15 @@ def cmd_record(args) -> int:
     meta = _parse_meta(args.meta, args.meta_json)
     meta.setdefault("run_id", args.run_id)
     path = Path(args.out) if args.out else recorder.default_log_path(args.run_id)
-    stats = recorder.record(args.run_id, path, config=bus_mod.config_from_args(args), metadata=meta,
-                            stop_when_gone=args.stop_when_gone)
+    stats = recorder.record(
+        args.run_id, path, config=bus_mod.config_from_args(args), metadata=meta, stop_when_gone=args.stop_when_gone
+    )
     c = stats.counters
-    print(f"{path}: {stats.frames} frames, {stats.logs} log lines, "
-          f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id})",
-          file=sys.stderr)
+    print(
+        f"{path}: {stats.frames} frames, {stats.logs} log lines, "
+        f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id})",
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -159,11 +162,19 @@ def build_parser() -> argparse.ArgumentParser:
     rec = sub.add_parser("record", help="record every frame and log line of a run into an MCAP file")
     bus_mod.add_bus_arguments(rec, run_id_required=True)
     rec.add_argument("--out", metavar="PATH", help="output file (default logs/<run_id>.mcap)")
-    rec.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
-                     help="run metadata to store (repeatable): scenario, seed, ...")
+    rec.add_argument(
+        "--meta",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="run metadata to store (repeatable): scenario, seed, ...",
+    )
     rec.add_argument("--meta-json", metavar="JSON|@FILE", help="run metadata as a JSON object")
-    rec.add_argument("--stop-when-gone", metavar="NAME",
-                     help="finish the file when the process NAME (e.g. the launcher) leaves the bus")
+    rec.add_argument(
+        "--stop-when-gone",
+        metavar="NAME",
+        help="finish the file when the process NAME (e.g. the launcher) leaves the bus",
+    )
     rec.set_defaults(func=cmd_record)
 
     info = sub.add_parser("info", help="duration, run metadata, frame counters, channels with counts and rates")
@@ -173,10 +184,19 @@ def build_parser() -> argparse.ArgumentParser:
     met = sub.add_parser("metrics", help="the metrics of ARCHITECTURE.md (errors, convergence, violations, ...)")
     met.add_argument("log", metavar="LOG")
     met.add_argument("--json", action="store_true", help="print the metrics JSON (as heli-sitl run --metrics-json)")
-    met.add_argument("--settle", type=float, default=10.0, metavar="S",
-                     help="errors and HODO error count after S simulated seconds (default 10)")
-    met.add_argument("--tol", type=parse_tolerance, metavar="M[/DEG]",
-                     help="convergence tolerance, metres and optionally degrees (default 0.1/1)")
+    met.add_argument(
+        "--settle",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="errors and HODO error count after S simulated seconds (default 10)",
+    )
+    met.add_argument(
+        "--tol",
+        type=parse_tolerance,
+        metavar="M[/DEG]",
+        help="convergence tolerance, metres and optionally degrees (default 0.1/1)",
+    )
     met.set_defaults(func=cmd_metrics)
 
     plot = sub.add_parser("plot", help="PNG figures like the paper's Figures 3-16")

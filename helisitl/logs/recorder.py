@@ -76,10 +76,8 @@ FOXGLOVE_LOG_SCHEMA = {
     "title": "foxglove.Log",
     "type": "object",
     "properties": {
-        "timestamp": {"type": "object",
-                      "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
-        "level": {"type": "integer",
-                  "description": "0 unknown, 1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
+        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
+        "level": {"type": "integer", "description": "0 unknown, 1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
         "message": {"type": "string"},
         "name": {"type": "string"},
         "file": {"type": "string"},
@@ -96,10 +94,16 @@ def collect_run_metadata(**fields) -> dict[str, str]:
     """Metadata for a run: the caller's fields plus git revision and package versions."""
     out = {k: str(v) for k, v in fields.items()}
     try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
-                             cwd=Path(__file__).resolve().parent)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                               text=True, timeout=5, cwd=Path(__file__).resolve().parent)
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, cwd=Path(__file__).resolve().parent
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            cwd=Path(__file__).resolve().parent,
+        )
         if rev.returncode == 0:
             out.setdefault("git_revision", rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else ""))
     except (OSError, subprocess.SubprocessError):
@@ -114,8 +118,7 @@ def collect_run_metadata(**fields) -> dict[str, str]:
 
 
 def _new_writer(stream) -> Writer:
-    writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
-                    index_types=WRITER_INDEXES)
+    writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD, index_types=WRITER_INDEXES)
     writer.start(profile="", library="heli-sitl recorder")
     return writer
 
@@ -178,8 +181,10 @@ class McapSink:
         if channels is None:
             tail = route[1].rsplit("/", 1)[0] + "/" + layout.name  # trust the frame's name over the key's
             sid = self._schema_id(f"mavlink.{layout.name}", layout.json_schema())
-            channels = (self.writer.register_channel(f"/raw/{tail}", RAW_ENCODING, 0),
-                        self.writer.register_channel(f"/mav/{tail}", "json", sid))
+            channels = (
+                self.writer.register_channel(f"/raw/{tail}", RAW_ENCODING, 0),
+                self.writer.register_channel(f"/mav/{tail}", "json", sid),
+            )
             route[2][layout.msgid] = channels
         return channels
 
@@ -255,12 +260,19 @@ class McapSink:
 class Recorder:
     """Records one run from a :class:`Bus` until :meth:`stop` (thread-safe) is called."""
 
-    def __init__(self, bus: Bus, path: str | Path | None = None, metadata: dict[str, str] | None = None,
-                 *, stop_when_gone: str | None = None):
+    def __init__(
+        self,
+        bus: Bus,
+        path: str | Path | None = None,
+        metadata: dict[str, str] | None = None,
+        *,
+        stop_when_gone: str | None = None,
+    ):
         self.bus = bus
         self.path = Path(path) if path is not None else default_log_path(bus.run_id)
         self._subscription: FrameSubscription = bus.subscribe_frames(
-            run_key(bus.run_id), absolute=True, capacity=INBOX_CAPACITY)
+            run_key(bus.run_id), absolute=True, capacity=INBOX_CAPACITY
+        )
         self._sink = McapSink(self.path, metadata)
         self._stop = threading.Event()
         self._watch = bus.watch_peers(name=stop_when_gone) if stop_when_gone else None
@@ -333,15 +345,22 @@ class RecorderThread:
         return self._result
 
 
-def start_recorder(bus: Bus, path: str | Path | None = None,
-                   metadata: dict[str, str] | None = None) -> RecorderThread:
+def start_recorder(bus: Bus, path: str | Path | None = None, metadata: dict[str, str] | None = None) -> RecorderThread:
     """Record ``bus``'s run in a thread; ``.stop()`` finishes the file and returns the stats."""
     return RecorderThread(Recorder(bus, path, metadata))
 
 
-def record(run_id: str, path: str | Path | None = None, *, config: BusConfig | None = None,
-           metadata: dict[str, str] | None = None, stop_when_gone: str | None = None,
-           name: str = "recorder", sysid: int = 0, compid: int = 0) -> RecorderStats:
+def record(
+    run_id: str,
+    path: str | Path | None = None,
+    *,
+    config: BusConfig | None = None,
+    metadata: dict[str, str] | None = None,
+    stop_when_gone: str | None = None,
+    name: str = "recorder",
+    sysid: int = 0,
+    compid: int = 0,
+) -> RecorderStats:
     """Record a run in this process until SIGINT/SIGTERM (or the watched peer leaves).
 
     The recorder's liveliness token appears only once it is subscribed, so a launcher
@@ -493,17 +512,18 @@ def recover(src: str | Path, dst: str | Path) -> RecoverResult:
                         ch = pending_channels.get(record.channel_id)
                         if ch is None:
                             continue
-                        new_id = writer.register_channel(ch.topic, ch.message_encoding,
-                                                         schema_ids.get(ch.schema_id, 0), dict(ch.metadata))
+                        new_id = writer.register_channel(
+                            ch.topic, ch.message_encoding, schema_ids.get(ch.schema_id, 0), dict(ch.metadata)
+                        )
                         channel_ids[record.channel_id] = new_id
-                    writer.add_message(new_id, record.log_time, record.data, record.publish_time,
-                                       record.sequence)
+                    writer.add_message(new_id, record.log_time, record.data, record.publish_time, record.sequence)
                     messages += 1
                 elif isinstance(record, Metadata):
                     writer.add_metadata(record.name, dict(record.metadata))
                 elif isinstance(record, Attachment):
-                    writer.add_attachment(record.create_time, record.log_time, record.name,
-                                          record.media_type, record.data)
+                    writer.add_attachment(
+                        record.create_time, record.log_time, record.name, record.media_type, record.data
+                    )
         except Exception:  # noqa: BLE001 - stop at the first incomplete or corrupt record
             truncated = True
         writer.finish()
@@ -517,7 +537,17 @@ def count_messages(path: str | Path) -> int:
 
 
 __all__ = [
-    "LogReader", "McapSink", "Recorder", "RecorderStats", "RecorderThread", "RecoverResult",
-    "collect_run_metadata", "count_messages", "default_log_path", "read_log", "record", "recover",
+    "LogReader",
+    "McapSink",
+    "Recorder",
+    "RecorderStats",
+    "RecorderThread",
+    "RecoverResult",
+    "collect_run_metadata",
+    "count_messages",
+    "default_log_path",
+    "read_log",
+    "record",
+    "recover",
     "start_recorder",
 ]

@@ -21,8 +21,17 @@ from helisitl.protocol import dialect
 # float32 needs 9 significant digits to come back exactly, a double 17; both format ~4x
 # faster than repr().
 _NUMBER_FORMATS = {"float": "%.9g", "double": "%.17g"}
-_INTEGER_TYPES = {"int8_t", "uint8_t", "int16_t", "uint16_t", "int32_t", "uint32_t", "int64_t",
-                  "uint64_t", "uint8_t_mavlink_version"}
+_INTEGER_TYPES = {
+    "int8_t",
+    "uint8_t",
+    "int16_t",
+    "uint16_t",
+    "int32_t",
+    "uint32_t",
+    "int64_t",
+    "uint64_t",
+    "uint8_t_mavlink_version",
+}
 
 
 class Layout:
@@ -102,10 +111,12 @@ class Layout:
                 props[name] = {"type": "string"}
                 continue
             scalar = {"type": ["integer", "null"] if ftype in _INTEGER_TYPES else ["number", "null"]}
-            props[name] = ({"type": "array", "items": scalar, "minItems": array_len, "maxItems": array_len}
-                           if array_len else scalar)
-        return {"title": self.name, "type": "object", "properties": props,
-                "required": [f[0] for f in self.fields]}
+            props[name] = (
+                {"type": "array", "items": scalar, "minItems": array_len, "maxItems": array_len}
+                if array_len
+                else scalar
+            )
+        return {"title": self.name, "type": "object", "properties": props, "required": [f[0] for f in self.fields]}
 
 
 def _finite(value):

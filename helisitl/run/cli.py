@@ -1,8 +1,8 @@
 """``heli-sitl``: fly a scenario and print its metrics (command names are a contract).
 
-    heli-sitl run --scenario paper --in-process [--duration S] [--seed N] [--metrics-json PATH]
-    heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed, no FLS/HODO/SPA
-    heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
+heli-sitl run --scenario paper --in-process [--duration S] [--seed N] [--metrics-json PATH]
+heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed, no FLS/HODO/SPA
+heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
 """
 
 from __future__ import annotations

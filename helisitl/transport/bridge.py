@@ -48,8 +48,7 @@ def signing_key(secret: str | bytes) -> bytes:
 class UdpBridge:
     """Relays frames between ``bus`` and a UDP MAVLink endpoint until :meth:`close`."""
 
-    def __init__(self, bus: Bus, url: str, *, key: bytes | None = None, link_id: int = 0,
-                 pattern: str = "*"):
+    def __init__(self, bus: Bus, url: str, *, key: bytes | None = None, link_id: int = 0, pattern: str = "*"):
         if not url.startswith(("udpin:", "udpout:", "udp:", "udpbcast:")):
             raise ValueError(f"the bridge speaks UDP only (udpin:HOST:PORT or udpout:HOST:PORT), not {url!r}")
         self.bus = bus
@@ -94,8 +93,13 @@ class UdpBridge:
                 continue
             for msg in self._udp_decoder.decode_datagram(datagram):
                 self.sent_to_bus += 1
-                self.bus.publish_frame(msg.get_type(), bytes(msg.get_msgbuf()), sysid=msg.get_srcSystem(),
-                                       compid=msg.get_srcComponent(), attachment=self._tag)
+                self.bus.publish_frame(
+                    msg.get_type(),
+                    bytes(msg.get_msgbuf()),
+                    sysid=msg.get_srcSystem(),
+                    compid=msg.get_srcComponent(),
+                    attachment=self._tag,
+                )
 
     def _bus_to_udp(self):
         while not self._stop.is_set():
@@ -128,8 +132,9 @@ class UdpBridge:
         self.close()
 
 
-def start_bridge(bus: Bus, url: str, *, key: str | bytes | None = None, link_id: int = 0,
-                 pattern: str = "*") -> UdpBridge:
+def start_bridge(
+    bus: Bus, url: str, *, key: str | bytes | None = None, link_id: int = 0, pattern: str = "*"
+) -> UdpBridge:
     """Open a UDP endpoint for ``bus`` (e.g. ``udpin:127.0.0.1:14550``) and relay until closed.
 
     ``key``: MAVLink 2 signing key (see :func:`signing_key`); ``pattern``: which bus

@@ -80,9 +80,7 @@ def _generate(out_dir: Path) -> Path:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if target.exists() and stamp.exists() and stamp.read_text().strip() == wanted:
             return target
-        opts = mavgen.Opts(
-            str(target), wire_protocol=mavparse.PROTOCOL_2_0, language="Python3", validate=True
-        )
+        opts = mavgen.Opts(str(target), wire_protocol=mavparse.PROTOCOL_2_0, language="Python3", validate=True)
         chatter = io.StringIO()  # mavgen prints progress we do not want on a CLI's stdout
         with contextlib.redirect_stdout(chatter):
             ok = mavgen.mavgen(opts, [str(xml_path())])
