@@ -13,7 +13,13 @@ from autopilot.waypoints import Leg, Limits, MissionRun, Profile
 from gcs import MissionItem, Refused, Vehicle
 from gcs.transport import BusTransport
 from helisitl.protocol import dialect
-from helisitl.protocol.constants import GCS_COMPID, GCS_SYSID
+from helisitl.protocol.constants import (
+    GCS_COMPID,
+    GCS_SYSID,
+    MISSION_TYPE_FENCE,
+    MISSION_TYPE_MISSION,
+    MISSION_TYPE_RALLY,
+)
 from helisitl.run import scenario
 
 ORIGIN = (47.397742, 8.545594, 488.0)
@@ -84,7 +90,7 @@ def _msg(encoded, src=(GCS_SYSID, GCS_COMPID)):
 
 def _upload(server, items, local_scale=m.SPEC_SCALE, now=0.0):
     """Run an upload through the server; the last MISSION_ACK result and the events."""
-    replies, events = server.handle(_msg(MAV.mission_count_encode(1, 1, len(items), 0)), now)
+    replies, events = server.handle(_msg(MAV.mission_count_encode(1, 1, len(items), MISSION_TYPE_MISSION)), now)
     for _ in range(len(items) + 1):
         request = replies[-1]
         if request.name == "MISSION_ACK":
@@ -109,7 +115,7 @@ def test_upload_then_download_gives_the_same_items():
     assert result == m.ACCEPTED and isinstance(events[-1], m.Installed)
     back = []
     for seq in range(len(server.items)):
-        (reply,), _ = server.handle(_msg(MAV.mission_request_int_encode(1, 1, seq, 0)), 0.0)
+        (reply,), _ = server.handle(_msg(MAV.mission_request_int_encode(1, 1, seq, MISSION_TYPE_MISSION)), 0.0)
         assert reply.name == "MISSION_ITEM_INT"
         back.append(MissionItem.from_msg(SimpleNamespace(get_type=lambda: "MISSION_ITEM_INT", **reply.fields)))
     assert back == FOUR
@@ -164,7 +170,7 @@ def test_global_items_are_converted_with_the_origin():
 
 def test_out_of_order_items_are_re_requested_and_silence_cancels_the_upload():
     server = _server()
-    (req,), _ = server.handle(_msg(MAV.mission_count_encode(1, 1, 2, 0)), 0.0)
+    (req,), _ = server.handle(_msg(MAV.mission_count_encode(1, 1, 2, MISSION_TYPE_MISSION)), 0.0)
     (again,), _ = server.handle(_msg(FOUR[1].to_msg(MAV, (1, 1), 1)), 0.1)
     assert again.name == "MISSION_REQUEST_INT" and again.fields["seq"] == 0
     resent = 0
@@ -186,15 +192,16 @@ def test_set_current_and_clear():
     assert events == [m.SetCurrent(3)]
     _, events = server.handle(_msg(MAV.mission_set_current_encode(1, 1, 9)), 0.0)
     assert isinstance(events[0], m.Refused) and events[0].result == m.INVALID_SEQUENCE
-    (ack,), events = server.handle(_msg(MAV.mission_clear_all_encode(1, 1, 0)), 0.0)
+    (ack,), events = server.handle(_msg(MAV.mission_clear_all_encode(1, 1, MISSION_TYPE_MISSION)), 0.0)
     assert ack.fields["type"] == m.ACCEPTED and server.items == () and events[0].items == ()
 
 
 def test_fence_and_rally_plans_are_empty_and_refused():
     server = _server()
-    (count,), _ = server.handle(_msg(MAV.mission_request_list_encode(1, 1, 1)), 0.0)
-    assert count.name == "MISSION_COUNT" and count.fields["count"] == 0 and count.fields["mission_type"] == 1
-    (ack,), _ = server.handle(_msg(MAV.mission_count_encode(1, 1, 3, 2)), 0.0)
+    (count,), _ = server.handle(_msg(MAV.mission_request_list_encode(1, 1, MISSION_TYPE_FENCE)), 0.0)
+    assert count.name == "MISSION_COUNT" and count.fields["count"] == 0
+    assert count.fields["mission_type"] == MISSION_TYPE_FENCE
+    (ack,), _ = server.handle(_msg(MAV.mission_count_encode(1, 1, 3, MISSION_TYPE_RALLY)), 0.0)
     assert ack.fields["type"] == m.UNSUPPORTED
 
 
