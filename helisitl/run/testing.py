@@ -150,7 +150,8 @@ class Sitl:
             self.directory.mkdir(parents=True, exist_ok=True)
             out = open(self.directory / f"{name}.out", "w")  # noqa: SIM115 - the child holds it
         env = dict(os.environ, **{PARENT_ENV: str(os.getpid())})
-        cmd = [sys.executable, "-m", "helisitl.run.guard", module, *command, "--run-id", self.run_id, *self.member, *args]
+        cmd = [sys.executable, "-m", "helisitl.run.guard", module, *command, "--run-id", self.run_id, *self.member,
+               *args]  # fmt: skip
         try:
             proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out,
                                     stderr=subprocess.STDOUT if out is not None and not capture else out,
@@ -368,8 +369,10 @@ class HeliRun(Sitl):
                     value = getattr(msg, attr) * scale
                     seen[name] += 1
                     if not lo <= value <= hi:
-                        raise AssertionError(f"{name} = {value:.3f} outside [{lo:g}, {hi:g}] at t={t:.2f} s "
-                                             f"(held from t={start:.2f} s for {t - start:.2f} of {seconds:g} s)")  # fmt: skip
+                        raise AssertionError(
+                            f"{name} = {value:.3f} outside [{lo:g}, {hi:g}] at t={t:.2f} s "
+                            f"(held from t={start:.2f} s for {t - start:.2f} of {seconds:g} s)"
+                        )
             if v.time() >= end:
                 break
             if time.monotonic() > wall_limit:
