@@ -229,10 +229,15 @@ def udp_port() -> int:
 
 
 def pytest_collection_modifyitems(items):
-    """A test on real processes is slow, whether or not its module says so."""
+    """A test on real processes is slow, whether or not its module says so. The tests of a module
+    sharing one ``module_sitl`` form one xdist group: with ``--dist loadgroup`` the vehicle is set
+    up once, on one worker."""
     for item in items:
-        if PROCESS_FIXTURES & set(getattr(item, "fixturenames", ())):
+        names = set(getattr(item, "fixturenames", ()))
+        if PROCESS_FIXTURES & names:
             item.add_marker(pytest.mark.slow)
+        if "module_sitl" in names and item.module is not None:
+            item.add_marker(pytest.mark.xdist_group(f"module_sitl:{item.module.__name__}"))
 
 
 @pytest.hookimpl(wrapper=True)
