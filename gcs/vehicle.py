@@ -161,7 +161,9 @@ class Vehicle:
 
     # -- waiting ----------------------------------------------------------------------------
     def _deadline(self, timeout_sim: float):
-        start_sim, start_wall = self.time(), time.monotonic()
+        # the start is the first clock reading after the first poll: a vehicle not polled for a while
+        # catches up on its clock there, which is no time spent waiting
+        start_sim, start_wall = None, time.monotonic()
         wall_limit = self.wall_factor * timeout_sim + self.wall_grace
 
         def expired(what: str) -> None:
