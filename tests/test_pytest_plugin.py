@@ -2,6 +2,7 @@
 repository, a failing example's report, Ctrl-C (and a killed pytest) leaving nothing behind,
 and the options by ini file, command line and marker."""
 
+import math
 import os
 import re
 import signal
@@ -193,3 +194,21 @@ def test_faults_parse_and_only_the_simulator_s_go_to_heli_sim():
     with pytest.raises(ValueError, match="NAME=VALUE"):
         testing.parse_faults("drop_state")
     assert pytest_plugin.resolve({}, {"faults": {"drop_state": "1:2"}}).faults == (("drop_state", "1:2"),)
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.heli(scenario="hover", seed=2, drop_state="3.0:3.3")
+def test_the_heli_fixture_flies_a_mission_through_a_state_dropout(heli):
+    """The fixture as the project's own integration test: a fault from the marker, a waypoint reached,
+    the metrics of the run so far, and the run's STATUSTEXTs kept for the report."""
+    from gcs import MissionItem
+
+    heli.fly_until(5.0)
+    assert any(t.split("] ", 1)[1].startswith("FAILSAFE no state") for t in heli.vehicle.status_tail)
+    heli.vehicle.mission.upload([MissionItem.waypoint(2.0, 0.0, -10.0, radius=0.3)])
+    heli.vehicle.action.set_mode("mission")
+    reached_at = heli.reached(0, timeout_sim=30.0)
+    assert math.dist(heli.vehicle.telemetry.position(), (2.0, 0.0, -10.0)) < 0.5 and reached_at > 5.0
+    m = heli.metrics()
+    assert 5.0 <= m["duration_s"] and not m["lost"] and m["Z"]["violation_time_s"] == 0.0
+    assert heli.log_path.exists() and heli.run_id in heli.report()

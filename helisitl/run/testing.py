@@ -409,7 +409,7 @@ class HeliRun(Sitl):
                 if time.monotonic() > deadline:
                     raise
             if time.monotonic() > deadline:
-                break
+                raise RunFailed(f"no complete chunk with the run's channels in {self.log_path} after 10 s")
             time.sleep(0.5)
         series["lost"] = self.children["simulator"].poll() == EXIT_LOST
         return metrics_mod.compute(series)
