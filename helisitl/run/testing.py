@@ -324,12 +324,12 @@ class HeliRun(Sitl):
             return
         self.stopped = True
         try:
-            if self.vehicle is not None:
-                self.vehicle.pump()  # the latest telemetry for a report written after this
-                self.vehicle.close()
+            # the processes first: nothing of this process (a bus call Ctrl-C interrupted) can keep them alive
             for name in ("simulator", "autopilot", "recorder"):
                 if name in self.children:
                     self.stop(self.children[name])
+            if self.vehicle is not None:
+                self.vehicle.close()
         finally:
             super().close()
             if self._bus is not None:
