@@ -32,7 +32,7 @@ from . import command_filter, dsc, fls, hodo
 from .compensation import rho_attitude_rate, rho_decay_rate, rho_position_rate
 from .extraction import attitude_and_thrust
 from .fixed_time import force, row_power_sum, torque, virtual_euler_rate, virtual_velocity
-from .spa import safe_value
+from .spa import safe_value, safe_value_min_margin
 
 # references at time t
 REF_POS_D = 0  # X_d, Y_d, Z_d
@@ -50,7 +50,10 @@ S_W1 = 48  # omega_hat_1, 11 x 3 row major
 S_W2 = S_W1 + 3 * fls.N_RULES
 S_HODO1 = S_W2 + 3 * fls.N_RULES  # eta per axis: 3 x MAX_ORDER
 S_HODO2 = S_HODO1 + 3 * hodo.MAX_ORDER
-STATE_SIZE = S_HODO2 + 3 * hodo.MAX_ORDER
+S_HODO1F = S_HODO2 + 3 * hodo.MAX_ORDER  # R2 output filters of the observers (3 each)
+S_HODO2F = S_HODO1F + 3
+S_FORCE_F = S_HODO2F + 3  # R5 low-passed horizontal force (2), then this step's unfiltered one (2)
+STATE_SIZE = S_FORCE_F + 4
 
 POS_FIELDS = ("pos_d", "pos_c", "pos_r", "bound_low", "bound_up", "z1", "e1", "z2", "e2",
               "rho1", "d1_hat", "fls1", "alpha1", "force")  # fmt: skip
@@ -87,7 +90,8 @@ def _position_loop(meas, refs, g, state, out, initialise):
         z1 = meas[k] - state[S_CF1 + k]
         e1 = z1 - state[S_RHO1 + k]
         rate1 = command_filter.rate(state[S_CF1 + 3 + k], g.gamma1)
-        alpha1 = virtual_velocity(e1, state[S_RHO1 + k], rate1, g.h11, g.h12, g.j_exp, g.l_exp, g.k_rho1)
+        alpha1 = virtual_velocity(e1, state[S_RHO1 + k], rate1, g.h11, g.h12, g.j_exp, g.l_exp, g.k_rho1,
+                                  g.sig_layer1)  # fmt: skip
         if initialise:
             _start_at(state, S_CF2, k, alpha1)
         z2 = meas[3 + k] - state[S_CF2 + k]
@@ -118,11 +122,18 @@ def _force_and_attitude(meas, refs, g, state, out, xi1, initialise):
             hodo.initialise(state, S_HODO1 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k1, meas[3 + k])
         phi_hat = fls.output(state, S_W1, xi1, g.lambda1, k) if g.use_fls else 0.0
         d_hat = hodo.estimate(state, S_HODO1 + k * hodo.MAX_ORDER, 0, g.hodo_k1, meas[3 + k]) if g.use_hodo else 0.0
+        d_used = state[S_HODO1F + k] if g.use_hodo and g.hodo_filter1 > 0.0 else d_hat  # R2
         gravity = g.g if k == 2 else 0.0
         rate2 = command_filter.rate(state[S_CF2 + 3 + k], g.gamma2)
-        out[O_FORCE + k] = force(g.mass, out[O_E2 + k], state[S_RHO2 + k], rate2, gravity, phi_hat, d_hat,
-                                 g.h21, g.h22, g.j_exp, g.l_exp, g.k_rho2, g.lambda1, ito)  # fmt: skip
+        out[O_FORCE + k] = force(g.mass, out[O_E2 + k], state[S_RHO2 + k], rate2, gravity, phi_hat, d_used,
+                                 g.h21, g.h22, g.j_exp, g.l_exp, g.k_rho2, g.lambda1, ito, g.sig_layer2)  # fmt: skip
         out[O_FLS1 + k], out[O_D1 + k] = phi_hat, d_hat
+    if g.force_filter > 0.0:  # R5: the horizontal force through a first-order low-pass before (60)
+        for k in range(2):
+            if initialise:
+                state[S_FORCE_F + k] = out[O_FORCE + k]
+            state[S_FORCE_F + 2 + k] = out[O_FORCE + k]
+            out[O_FORCE + k] = state[S_FORCE_F + k]
     phi_d, theta_d, thrust = attitude_and_thrust(
         out[O_FORCE], out[O_FORCE + 1], out[O_FORCE + 2], meas[8], meas[6], meas[7],
         g.vertical_floor * g.mass * g.g,
@@ -137,7 +148,8 @@ def _attitude_loop(meas, refs, g, state, out, initialise):
     hm = h_matrix(meas[6], meas[7])
     for k in range(3):
         low, up = refs[REF_LOW + 3 + k], refs[REF_UP + 3 + k]
-        att_c = safe_value(out[O_ATT_D + k], low, up, g.spa_h_att) if g.use_spa_attitude else out[O_ATT_D + k]
+        att_c = (safe_value_min_margin(out[O_ATT_D + k], low, up, g.spa_h_att, g.spa_min_att_deg * math.pi / 180.0)
+                 if g.use_spa_attitude else out[O_ATT_D + k])  # R4  # fmt: skip
         if initialise:
             _start_at(state, S_DSC_ATT, k, att_c)
         att_r = state[S_DSC_ATT + k]
@@ -148,7 +160,7 @@ def _attitude_loop(meas, refs, g, state, out, initialise):
         rate3 = command_filter.rate(state[S_CF3 + 3 + k], g.gamma3)
         row = row_power_sum(hm[3 * k], hm[3 * k + 1], hm[3 * k + 2])
         out[O_ALPHA2 + k] = virtual_euler_rate(e3, state[S_RHO3 + k], rate3, row, g.h31, g.h32,
-                                               g.j_exp, g.l_exp, g.k_rho3)  # fmt: skip
+                                               g.j_exp, g.l_exp, g.k_rho3, g.sig_layer3)  # fmt: skip
         out[O_ATT_C + k], out[O_ATT_R + k] = att_c, att_r
         out[O_ALOW + k], out[O_AUP + k] = low, up
         out[O_Z3 + k], out[O_E3 + k], out[O_RHO3 + k] = z3, e3, state[S_RHO3 + k]
@@ -176,9 +188,10 @@ def _torque(meas, g, state, out, xi2, initialise):
             hodo.initialise(state, S_HODO2 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k2, meas[9 + k])
         phi_hat = fls.output(state, S_W2, xi2, g.lambda2, k) if g.use_fls else 0.0
         d_hat = hodo.estimate(state, S_HODO2 + k * hodo.MAX_ORDER, 0, g.hodo_k2, meas[9 + k]) if g.use_hodo else 0.0
+        d_used = state[S_HODO2F + k] if g.use_hodo and g.hodo_filter2 > 0.0 else d_hat  # R2
         rate4 = command_filter.rate(state[S_CF4 + 3 + k], g.gamma4)
-        out[O_TORQUE + k] = torque(inertia[k], out[O_E4 + k], state[S_RHO4 + k], rate4, gyro[k], phi_hat, d_hat,
-                                   g.h41, g.h42, g.j_exp, g.l_exp, g.k_rho4, g.lambda2, ito)  # fmt: skip
+        out[O_TORQUE + k] = torque(inertia[k], out[O_E4 + k], state[S_RHO4 + k], rate4, gyro[k], phi_hat, d_used,
+                                   g.h41, g.h42, g.j_exp, g.l_exp, g.k_rho4, g.lambda2, ito, g.sig_layer4)  # fmt: skip
         out[O_FLS2 + k], out[O_D2 + k] = phi_hat, d_hat
 
 
@@ -190,6 +203,21 @@ def _actuate(g, out, cmd, controls):
         cmd[1 + k] = min(max(out[O_TORQUE + k], -g.torque_max), g.torque_max)
     normalise_command(cmd, g.thrust_fullscale, g.torque_fullscale, controls)
     denormalise_command(controls, g.thrust_fullscale, g.torque_fullscale, cmd)
+
+
+@njit
+def _advance_output_filters(meas, g, state, k, dt):
+    """R2: D_f' = w_f (D_hat - D_f) + D_hat', from the observer state before its own step."""
+    if g.hodo_filter1 > 0.0:
+        first = S_HODO1 + k * hodo.MAX_ORDER
+        state[S_HODO1F + k] = hodo.advance_output_filter(
+            state[S_HODO1F + k], hodo.estimate(state, first, 0, g.hodo_k1, meas[3 + k]),
+            hodo.estimate(state, first, 1, g.hodo_k1, meas[3 + k]) * g.hodo_filter_ff, g.hodo_filter1, dt)  # fmt: skip
+    if g.hodo_filter2 > 0.0:
+        first = S_HODO2 + k * hodo.MAX_ORDER
+        state[S_HODO2F + k] = hodo.advance_output_filter(
+            state[S_HODO2F + k], hodo.estimate(state, first, 0, g.hodo_k2, meas[9 + k]),
+            hodo.estimate(state, first, 1, g.hodo_k2, meas[9 + k]) * g.hodo_filter_ff, g.hodo_filter2, dt)  # fmt: skip
 
 
 @njit
@@ -224,15 +252,18 @@ def _advance(meas, g, state, out, cmd, xi1, xi2, dt):
         state[S_DSC_ATT + k], state[S_DSC_ATT + 3 + k] = dsc.advance(
             state[S_DSC_ATT + k], state[S_DSC_ATT + 3 + k], out[O_ATT_C + k],
             g.dsc_att_sigma1, g.dsc_att_sigma2, dt)  # fmt: skip
-        state[S_CF3 + k], state[S_CF3 + 3 + k] = command_filter.advance(
-            state[S_CF3 + k], state[S_CF3 + 3 + k], out[O_ATT_R + k], g.gamma3, g.nu3, dt)
-        state[S_CF4 + k], state[S_CF4 + 3 + k] = command_filter.advance(
-            state[S_CF4 + k], state[S_CF4 + 3 + k], out[O_MU_C + k], g.gamma4, g.nu4, dt)
+        state[S_CF3 + k], state[S_CF3 + 3 + k] = command_filter.advance_limited(
+            state[S_CF3 + k], state[S_CF3 + 3 + k], out[O_ATT_R + k], g.gamma3, g.nu3, g.cf3_rate_max, dt)  # R3
+        state[S_CF4 + k], state[S_CF4 + 3 + k] = command_filter.advance_limited(
+            state[S_CF4 + k], state[S_CF4 + 3 + k], out[O_MU_C + k], g.gamma4, g.nu4, g.cf4_rate_max, dt)  # R3
         h_dot = hm[3 * k] * v[0] + hm[3 * k + 1] * v[1] + hm[3 * k + 2] * v[2]
         state[S_RHO3 + k] += rho_attitude_rate(state[S_RHO3 + k], h_dot, g.k_rho3) * dt
         state[S_RHO4 + k] += rho_decay_rate(state[S_RHO4 + k], g.k_rho4) * dt
+        if g.force_filter > 0.0 and k < 2:  # R5, input: the unfiltered Sigma_1 of this step
+            state[S_FORCE_F + k] += g.force_filter * (state[S_FORCE_F + 2 + k] - state[S_FORCE_F + k]) * dt
         # observers (47), (69), fed with the applied force and torque (E16d)
         if g.use_hodo:
+            _advance_output_filters(meas, g, state, k, dt)
             hodo.advance(state, S_HODO1 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k1, meas[3 + k],
                          drift1[k], out[O_FLS1 + k], dt)  # fmt: skip
             hodo.advance(state, S_HODO2 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k2, meas[9 + k],

@@ -41,6 +41,13 @@ FIELDS = {
     "vertical_floor": 0.1,
     # actuator limits and the full-scale values of the normalised HIL_ACTUATOR_CONTROLS
     "thrust_max": 40000.0, "torque_max": 20000.0, "thrust_fullscale": 40000.0, "torque_fullscale": 20000.0,
+    # departures R1-R4 (README, 'The paper, as implemented'); 0 = the paper's law
+    "sig_layer1": 0.0, "sig_layer2": 0.0, "sig_layer3": 0.0, "sig_layer4": 0.0,  # R1 boundary layers (m, m/s, rad, rad/s)
+    "hodo_filter1": 0.0, "hodo_filter2": 0.0,  # R2 low-pass of D_hat in the laws, rad/s
+    "hodo_filter_ff": 1.0,  # R2: weight of the D_hat' feed-forward in that filter (0: plain low-pass)
+    "cf3_rate_max": 0.0, "cf4_rate_max": 0.0,  # R3 rate limits of the filters (28) rad/s, (29) rad/s^2
+    "spa_min_att_deg": 0.0,  # R4 absolute floor of the SPA angle margin, deg
+    "force_filter": 0.0,  # R5 low-pass of the horizontal Sigma_1 before the extraction (60), rad/s
     # ablations; use_spa switches the position SPA (the safety boundaries of P), use_spa_attitude
     # the angle clamp (without it the start-up pitch demand tumbles the vehicle within 0.5 s)
     "use_fls": True, "use_hodo": True, "use_spa": True, "use_spa_attitude": True,
@@ -54,6 +61,9 @@ ARRAY_DEFAULTS = {
     "gv": [0.03, 0.1, 0.3, 0.006, 0.6],
     "gmu": [0.01, 0.02, 0.1],
 }
+
+ZERO_ALLOWED = ("sig_layer1", "sig_layer2", "sig_layer3", "sig_layer4", "hodo_filter1", "hodo_filter2",
+                "cf3_rate_max", "cf4_rate_max", "spa_min_att_deg", "hodo_filter_ff", "force_filter")  # fmt: skip
 
 Gains = namedtuple("Gains", list(FIELDS) + list(ARRAY_FIELDS))
 
@@ -86,7 +96,10 @@ def _validate(m: dict) -> Gains:
         if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
             raise GainsError(f"{key} must be a finite number, got {value!r}")
         out[key] = int(value) if isinstance(default, int) else float(value)
-        if key not in ("ito_coef",) and out[key] <= 0:
+        if key in ZERO_ALLOWED:
+            if out[key] < 0:
+                raise GainsError(f"{key} must be zero (off) or positive, got {value!r}")
+        elif key not in ("ito_coef",) and out[key] <= 0:
             raise GainsError(f"{key} must be positive, got {value!r}")
     if not 0.75 < out["j_exp"] < 1.0:
         raise GainsError(f"j_exp must lie in (0.75, 1) (E1 amended), got {out['j_exp']}")

@@ -13,6 +13,16 @@ d/dt D_tilde = K D_tilde + [0 .. D^(r)] with K the companion matrix of
 s^r + k_0 s^(r-1) + ... + k_(r-1): it must be Hurwitz (E10, E10 amended); ``is_hurwitz``
 checks it. It estimates D = x' - f - phi_hat = d + the part of Delta f the FLS has not learnt.
 Initial state (M3): D_hat(0) = 0, i.e. eta_s(0) = -k_s x(0).
+
+Departure R2 (README): D_hat = eta_0 + k_0 x passes the diffusion of x (G_V dW) straight through
+(relative degree 1: with G_Vy = 0.1 the Y estimate carries 0.12 m/s^2 RMS of white noise, which Sigma_1
+turns into tilt commands). An optional output filter, with the observer's own derivative estimate as
+feed-forward so that it adds no lag to what the observer tracks,
+
+    d D_f/dt = w_f (D_hat - D_f) + D_hat'
+
+makes the noise path relative degree 2; D_f replaces D_hat in the control law (w_f = 0: the printed
+observer). It starts at D_f(0) = 0 = D_hat(0).
 """
 
 import numpy as np
@@ -52,3 +62,9 @@ def advance(eta, first, order, gains, x, drift, phi_hat, dt):
         if s + 1 < order:
             d_eta += eta[first + s + 1] + gains[s + 1] * x
         eta[first + s] += d_eta * dt
+
+
+@njit
+def advance_output_filter(d_f, d_hat, d_hat_rate, w_f, dt):
+    """One Euler step of the R2 output filter; returns the new D_f."""
+    return d_f + (w_f * (d_hat - d_f) + d_hat_rate) * dt

@@ -69,6 +69,23 @@ def summary(m: dict) -> str:
             f"{metrics._fmt(a['convergence_time_s'], 10, 3)}{a['violation_time_s']:>13.3f}"
             f"{metrics._fmt(a['min_margin'], 12, 3)}"
         )
+    if "rate_rms_deg_s" in m["phi"]:  # issue 13: the attitude loop seen from inside
+        lines.append(f"{'angle':<7}{'vs d3 max':>10}{'vs d3 rms':>10}{'rate rms':>10}{'torque rms':>11}"
+                     f"{'at limit':>9}{'>0.5 s':>8}{'osc Hz':>8}{'osc amp':>8}  deg, deg/s, N m, s")  # fmt: skip
+        for axis in ("phi", "theta", "psi"):
+            a = m[axis]
+            osc = a["oscillation"]
+            lines.append(
+                f"{axis:<7}{metrics._fmt(a['vs_delta3']['max_abs_error'], 10, 3)}"
+                f"{metrics._fmt(a['vs_delta3']['rms_error'], 10, 3)}{metrics._fmt(a['rate_rms_deg_s'], 10, 2)}"
+                f"{metrics._fmt(a['torque_rms_Nm'], 11, 0)}{a.get('torque_at_limit_s', 0.0):>9.3f}"
+                f"{a.get('torque_at_limit_after_startup_s', 0.0):>8.3f}{metrics._fmt(osc['frequency_hz'], 8, 2)}"
+                f"{metrics._fmt(osc['amplitude_deg'], 8, 3)}"
+            )  # fmt: skip
+        lines.append("position max|P - P_c| " + ",".join(metrics._fmt(m[a]["vs_spa"]["max_abs_error"], 7, 3)
+                                                         for a in ("X", "Y", "Z"))
+                     + " m; max|P - P_d| " + ",".join(metrics._fmt(m[a]["vs_desired"]["max_abs_error"], 7, 3)
+                                                     for a in ("X", "Y", "Z")) + " m (after 10 s)")  # fmt: skip
     d1, d2 = m["hodo_rms_error"]["d1"], m["hodo_rms_error"]["d2"]
     lines.append(f"peak thrust {m['max_thrust_N']:.0f} N, peak torque {m['max_torque_Nm']:.0f} N m, "
                  f"duration {m['duration_s']:.3f} s{', VEHICLE LOST' if m['lost'] else ''}")  # fmt: skip
@@ -150,6 +167,12 @@ def cmd_run(a) -> int:
     sc = scenario.load(a.scenario)
     if a.set:
         sc = sc.with_gains(**parse_overrides(a.set))
+    if a.control_rate is not None:
+        if not a.in_process:
+            raise ScenarioError("--control-rate: only the in-process loop sub-steps the plant so far")
+        sc = sc.with_control_rate(a.control_rate)
+    elif sc.control_every != 1 and not a.in_process:
+        raise ScenarioError("run.control_rate_hz: only the in-process loop sub-steps the plant so far")
     duration = sc.duration if a.duration is None else a.duration
     seed = sc.seed if a.seed is None else a.seed
     if duration <= 0:
@@ -163,7 +186,7 @@ def cmd_run(a) -> int:
         return run_ablations(sc, duration, seed, a)
     if a.in_process:
         m = run_in_process(sc, duration, seed, sc.name)
-        print(f"scenario {sc.name}, {duration:g} s, seed {seed}, in-process")
+        print(f"scenario {sc.name}, {duration:g} s, seed {seed}, in-process, controller at {sc.control_rate_hz:g} Hz")
     else:
         from .launcher import ChildFailed, run
 
@@ -191,6 +214,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     run.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
     run.add_argument("--in-process", action="store_true", help="plant and controller in this one process")
+    run.add_argument("--control-rate", type=float, metavar="HZ",
+                     help="controller rate (in-process; the plant sub-steps at dt), default: the scenario's")
     pace = run.add_mutually_exclusive_group()
     pace.add_argument("--lockstep", action="store_true", help="simulator waits for every command (default)")
     pace.add_argument("--speed", type=float, help="real time times this factor instead of lockstep")

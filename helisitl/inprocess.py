@@ -8,6 +8,13 @@ Each step k (t = k dt, stamped in integer microseconds like the lockstep contrac
     truth = d1, d2, Delta f at (x, cmd, t)  for the observer metrics (HELI_SIM_TRUTH)
     x     = plant_step(x, cmd, t, dt, w_k)  w_k: row k of the seeded standard-normal draws
 
+With a controller rate below the plant rate (``[run] control_rate_hz``, N = plant rate / control
+rate steps per control frame) the controller runs only at steps k with k % N == 0, with its own
+step N dt, and the plant applies that command for the N plant steps, as ArduPilot's and PX4's SITL
+sub-step their physics. The per-step log rows stay one per plant step: ``meas`` and ``truth`` are
+those of the step, ``cmd`` the held command, ``out`` the controller internals of the last control
+frame (held, like the command). N = 1 (the default) is the loop above.
+
 The same functions run inside heli-sim and heli-autopilot, so with the same seed the
 multi-process run reproduces this one. Logged values are float32, as the wire carries them.
 The loop stops early when the vehicle is lost (non-finite state or more than 1 km away).
@@ -51,9 +58,10 @@ def lost(x):
 
 @njit
 def closed_loop(k_begin, k_end, x, ctrl, dt_us, ref_table, gains, plant, draws, log_meas, log_out, log_truth,
-                log_cmd):  # fmt: skip
+                log_cmd, every=1):  # fmt: skip
     """Run steps k_begin..k_end-1 from plant state ``x`` (updated in place) and controller buffers
-    ``ctrl`` = (state, cmd, out, work); fills the log rows and returns the index reached."""
+    ``ctrl`` = (state, cmd, out, work), the controller every ``every`` plant steps (with its dt =
+    every * plant dt; the command is held in between); fills the log rows and returns the index reached."""
     state, cmd, out, work = ctrl
     x_next = np.empty(STATE_SIZE)
     meas = np.empty(STATE_SIZE)
@@ -64,8 +72,9 @@ def closed_loop(k_begin, k_end, x, ctrl, dt_us, ref_table, gains, plant, draws, 
     for k in range(k_begin, k_end):
         t = (k * dt_us) * 1e-6
         measure(x, fields, meas)
-        evaluate_references(ref_table, t, refs)
-        run_step(meas, refs, gains, state, dt, k == 0, cmd, out, work)
+        if k % every == 0:
+            evaluate_references(ref_table, t, refs)
+            run_step(meas, refs, gains, state, dt * every, k == 0, cmd, out, work)
         truth_into(x, cmd, t, plant, truth)
         log_meas[k, :] = meas
         log_out[k, :] = out
@@ -89,11 +98,18 @@ class RunLog:
     cmd: np.ndarray  # (N, 4) applied command
     lost: bool
     dt: float
+    torque_max: float | None = None  # the controller's torque limit, N m (for the time-at-limit metric)
+    control_every: int = 1  # plant steps per controller frame
 
 
-def run(scenario, duration: float | None = None, seed: int | None = None, gains=None, progress=None) -> RunLog:
-    """Fly ``scenario`` in this process and return its log; ``progress(t_sim)`` is called per chunk."""
+def run(scenario, duration: float | None = None, seed: int | None = None, gains=None, progress=None,
+        control_every: int | None = None) -> RunLog:  # fmt: skip
+    """Fly ``scenario`` in this process and return its log; ``progress(t_sim)`` is called per chunk.
+    ``control_every`` (plant steps per controller frame) overrides the scenario's control rate."""
     duration = scenario.duration if duration is None else duration
+    every = scenario.control_every if control_every is None else int(control_every)
+    if every < 1:
+        raise ValueError(f"control_every must be a positive whole number of plant steps, got {control_every!r}")
     seed = scenario.seed if seed is None else seed
     n = int(round(duration / scenario.dt))
     logs = (np.zeros((n, STATE_SIZE), np.float32), np.zeros((n, OUT_SIZE), np.float32),
@@ -102,12 +118,12 @@ def run(scenario, duration: float | None = None, seed: int | None = None, gains=
     ctrl = new_buffers()
     draws = noise(seed, n)
     table = scenario.reference_table()
-    chunk = max(1, int(round(CHUNK_S / scenario.dt)))
+    chunk = max(every, int(round(CHUNK_S / scenario.dt)) // every * every)  # chunks start on a control frame
     done = 0
     while done < n:
         end = min(n, done + chunk)
         reached = closed_loop(done, end, x, ctrl, scenario.dt_us, table, gains or scenario.gains, scenario.plant,
-                              draws, *logs)  # fmt: skip
+                              draws, *logs, every)  # fmt: skip
         if progress is not None:
             progress(reached * scenario.dt)
         if reached < end:
@@ -115,4 +131,5 @@ def run(scenario, duration: float | None = None, seed: int | None = None, gains=
             break
         done = end
     t = (np.arange(done, dtype=np.int64) * scenario.dt_us) * 1e-6
-    return RunLog(t, *(a[:done] for a in logs), lost=done < n, dt=scenario.dt)
+    return RunLog(t, *(a[:done] for a in logs), lost=done < n, dt=scenario.dt,
+                  torque_max=float((gains or scenario.gains).torque_max), control_every=every)  # fmt: skip

@@ -5,7 +5,9 @@ its desired signal, the safe reference (SPA + DSC output) and the time-varying b
 whole run and, below, over the first seconds where the controller converges; velocities and
 rates against their filtered virtual controls (6, 10); the control inputs with their full-scale
 limits (11); the tracking errors z1..z4 (12, 13); d1 and d2 against the HODO estimates and the
-lumped disturbance the HODO actually estimates (14, 15); the 3-D path (16). SI units, angles
+lumped disturbance the HODO actually estimates (14, 15); the 3-D path (16); and, not in the paper,
+the amplitude spectra of phi, theta, psi after 10 s with their dominant oscillation marked
+(``fig_angle_spectra``, issue 13: a rocking the time plots hide). SI units, angles
 in degrees; every figure says which run it shows. Drawn with matplotlib's Agg canvas (no display).
 """
 
@@ -18,7 +20,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from . import logseries
+from . import logseries, metrics
 
 DEG = 180.0 / math.pi
 ZOOM_S = 10.0  # the lower panel of a state figure: the first seconds, where the errors converge
@@ -235,6 +237,33 @@ def trajectory_figure(s, run, out) -> Path:
     return _save(fig, out, "fig16_trajectory")
 
 
+def spectra_figure(s, run, out, settle: float = 10.0) -> Path:
+    """Amplitude spectra of the three angles after ``settle`` s, dominant peak above 0.2 Hz marked."""
+    t = np.asarray(s["t"], float)
+    after = t >= settle
+    if np.count_nonzero(after) < 16:  # a short run: use all of it
+        after = np.ones_like(t, bool)
+    dt = float(s["dt"])
+    fig, axes = _new_figure(3, 8.0, f"Angle spectra after {settle:g} s (amplitude, Hann window)", run)
+    for ax, (key, i, name, symbol, unit, scale) in zip(axes, AXES[3:], strict=True):
+        x = np.asarray(s["state"], float)[after, i] * scale
+        f, amp = metrics.spectrum(x, dt)
+        keep = (f > 0) & (f <= 50.0)
+        ax.loglog(f[keep], np.maximum(amp[keep], 1e-6), color=COLORS["state"], lw=0.8, label=f"{symbol} spectrum")
+        peak = metrics.dominant_oscillation(x, dt)
+        if peak is not None:
+            ax.axvline(peak[0], color=COLORS["bound"], lw=1.0, ls=":",
+                       label=f"dominant above {metrics.OSC_FMIN_HZ:g} Hz: {peak[0]:.2f} Hz, {peak[1]:.2f} {unit}")
+        ax.axvspan(f[keep][0] if keep.any() else 1e-3, metrics.OSC_FMIN_HZ, color="#dddddd", alpha=0.5,
+                   label="trajectory and disturbance band")  # fmt: skip
+        ax.set_ylabel(f"{symbol} amplitude ({unit})")
+        ax.set_title(name, fontsize=10, loc="left")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(loc="lower left", fontsize=8)
+    axes[-1].set_xlabel("frequency (Hz)")
+    return _save(fig, out, "fig_angle_spectra")
+
+
 def plot_all(path, out_dir) -> tuple[list[Path], bool]:
     """Every figure of a log into ``out_dir``; returns (paths, truncated)."""
     s, run, truncated = load(path)
@@ -249,4 +278,5 @@ def plot_all(path, out_dir) -> tuple[list[Path], bool]:
     paths.append(disturbance_figure(s, run, out, "d1", 14, "m/s²"))
     paths.append(disturbance_figure(s, run, out, "d2", 15, "rad/s²"))
     paths.append(trajectory_figure(s, run, out))
+    paths.append(spectra_figure(s, run, out))
     return sorted(paths), truncated

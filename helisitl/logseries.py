@@ -90,6 +90,9 @@ def series_from_contents(log: logread.Log, thrust_fullscale: float, torque_fulls
         "d1_lumped": truth[:, 0:3] + truth[:, 6:9] - p["fls1"],
         "d2_lumped": truth[:, 3:6] + truth[:, 9:12] - a["fls2"],
         "positions": meas[:, 0:3],
+        # issue 13: P_c, P_d, Omega - delta3, body rates, and the torque limit (the wire's full scale)
+        "pos_c": p["pos_c"], "pos_d": p["pos_d"], "z3": a["z3"], "rates": meas[:, 9:12],
+        "torque_max": torque_fullscale,
     }  # fmt: skip
     if extra:
         series.update({

@@ -11,6 +11,15 @@ JSON keys: ``duration_s``; for each of X, Y, Z, phi, theta, psi: ``max_abs_error
 outside; m or deg); ``max_thrust_N``, ``max_torque_Nm``; ``hodo_rms_error`` {d1, d2: [x, y, z]}
 (RMS of D_hat minus the lumped disturbance D = d + Delta f - phi_hat after ``settle``);
 plus ``lost`` (the run stopped early because the vehicle was lost).
+
+Added for issue 13 (new keys; the ones above are a contract and keep their meaning):
+per position axis ``vs_spa`` and ``vs_desired`` {max_abs_error, rms_error} (P - P_c and
+P - P_d after ``settle``); per angle ``vs_delta3`` {max_abs_error, rms_error} (Omega - delta3 = z3,
+what the attitude loop is given, after ``settle``), ``rate_rms_deg_s`` (RMS of the body rate
+p, q, r after ``settle``), ``torque_rms_Nm``, ``torque_at_limit_s`` and
+``torque_at_limit_after_startup_s`` (time with |Sigma| at the actuator limit, whole run and after
+``startup`` s = 0.5 s) and ``oscillation`` {frequency_hz, amplitude_deg} (the dominant spectral
+peak of the angle after ``settle``, above ``OSC_FMIN_HZ``; see :func:`dominant_oscillation`).
 """
 
 from __future__ import annotations
@@ -19,10 +28,13 @@ import math
 
 import numpy as np
 
-from autopilot.controller import O_ALOW, O_ATT_R, O_AUP, O_D1, O_D2, O_FLS1, O_FLS2, O_PLOW, O_POS_R, O_PUP
+from autopilot.controller import (O_ALOW, O_ATT_R, O_AUP, O_D1, O_D2, O_FLS1, O_FLS2, O_PLOW, O_POS_C, O_POS_D,
+                                  O_POS_R, O_PUP, O_Z3)  # fmt: skip
 
 AXES = ("X", "Y", "Z", "phi", "theta", "psi")
 DEG = 180.0 / math.pi
+OSC_FMIN_HZ = 0.2  # the trajectory, bounds and disturbances are all below 0.12 Hz: a peak above is an oscillation
+STARTUP_S = 0.5  # torque at its limit is tolerated this long after t = 0 (issue 13)
 
 
 def series_from_runlog(log) -> dict:
@@ -42,6 +54,11 @@ def series_from_runlog(log) -> dict:
         "d2_hat": o[:, O_D2 : O_D2 + 3],
         "d1_lumped": tr[:, 0:3] + tr[:, 6:9] - o[:, O_FLS1 : O_FLS1 + 3],
         "d2_lumped": tr[:, 3:6] + tr[:, 9:12] - o[:, O_FLS2 : O_FLS2 + 3],
+        "pos_c": o[:, O_POS_C : O_POS_C + 3],
+        "pos_d": o[:, O_POS_D : O_POS_D + 3],
+        "z3": o[:, O_Z3 : O_Z3 + 3],
+        "rates": log.meas[:, 9:12].astype(np.float64),
+        "torque_max": getattr(log, "torque_max", None),
     }
 
 
@@ -52,6 +69,47 @@ def convergence_time(t: np.ndarray, err: np.ndarray, tol: float) -> float | None
         return 0.0
     last = above[-1]
     return None if last + 1 >= t.size else float(t[last + 1])
+
+
+def dominant_oscillation(x: np.ndarray, dt: float, fmin: float = OSC_FMIN_HZ) -> tuple[float, float] | None:
+    """(frequency Hz, amplitude) of the largest spectral peak of ``x`` above ``fmin``.
+
+    Hann-windowed periodogram of the mean-removed signal; the frequency is the power-weighted centre of the
+    peak's main lobe (bins k-2..k+2) and the amplitude follows from the lobe's power by Parseval, so a
+    sinusoid A sin(2 pi f t) gives (f, A) without the window's scalloping loss. None if too short."""
+    x = np.asarray(x, float)
+    n = x.size
+    if n < 16 or not np.all(np.isfinite(x)):
+        return None
+    w = np.hanning(n)
+    spec = np.abs(np.fft.rfft((x - x.mean()) * w)) ** 2
+    freq = np.fft.rfftfreq(n, dt)
+    band = np.nonzero(freq >= fmin)[0]
+    if band.size == 0:
+        return None
+    k = int(band[np.argmax(spec[band])])
+    lobe = slice(max(k - 2, 1), min(k + 3, spec.size))
+    power = spec[lobe]
+    if power.sum() <= 0.0:
+        return (float(freq[k]), 0.0)
+    centre = float(np.sum(freq[lobe] * power) / power.sum())
+    amplitude = math.sqrt(4.0 * power.sum() / (n * np.sum(w**2)))
+    return centre, amplitude
+
+
+def spectrum(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(frequencies Hz, amplitude spectrum) of ``x``, Hann window, scaled so a sinusoid's peak reads its
+    amplitude (up to the window's scalloping loss): what ``heli-log plot`` draws."""
+    x = np.asarray(x, float)
+    w = np.hanning(x.size)
+    amp = 2.0 * np.abs(np.fft.rfft((x - x.mean()) * w)) / max(np.sum(w), 1e-12)
+    return np.fft.rfftfreq(x.size, dt), amp
+
+
+def _tail_stats(err: np.ndarray) -> dict:
+    if err.size == 0:
+        return {"max_abs_error": None, "rms_error": None}
+    return {"max_abs_error": _finite(float(np.max(np.abs(err)))), "rms_error": _finite(float(np.sqrt(np.mean(err**2))))}
 
 
 def _finite(x):
@@ -78,6 +136,7 @@ def compute(s: dict, settle: float = 10.0, tol_pos: float = 0.1, tol_deg: float 
             "violation_time_s": float(np.count_nonzero(outside) * dt),
             "min_margin": _finite(float(np.min(margin))) if margin.size else None,
         }
+        _issue13_axis(result[axis], s, i, after, dt, scale)
     result["max_abs_position_m"] = [_finite(float(np.max(np.abs(state[:, i])))) if t.size else None
                                     for i in range(3)]  # Table 3's first column (E25): max_t |X|
     result["max_thrust_N"] = _finite(float(np.max(s["thrust"]))) if t.size else None
@@ -88,6 +147,34 @@ def compute(s: dict, settle: float = 10.0, tol_pos: float = 0.1, tol_deg: float 
         rms = np.sqrt(np.mean(diff**2, axis=0)) if diff.size else [math.nan] * 3
         result["hodo_rms_error"][key] = [_finite(float(v)) for v in rms]
     return result
+
+
+def _issue13_axis(entry: dict, s: dict, i: int, after: np.ndarray, dt: float, scale: float) -> None:
+    """The issue-13 figures of one axis, from the series that carry them (older callers may lack some)."""
+    t = np.asarray(s["t"], float)
+    if i < 3:
+        p = np.asarray(s["state"], float)[:, i]
+        for key, name in (("pos_c", "vs_spa"), ("pos_d", "vs_desired")):
+            if key in s:
+                entry[name] = _tail_stats((p - np.asarray(s[key], float)[:, i])[after])
+        return
+    k = i - 3
+    if "z3" in s:
+        entry["vs_delta3"] = _tail_stats(np.asarray(s["z3"], float)[after, k] * scale)
+    if "rates" in s:
+        rate = np.asarray(s["rates"], float)[after, k] * DEG
+        entry["rate_rms_deg_s"] = _finite(float(np.sqrt(np.mean(rate**2)))) if rate.size else None
+    torque = np.asarray(s["torque"], float)[:, k]
+    entry["torque_rms_Nm"] = _finite(float(np.sqrt(np.mean(torque**2)))) if torque.size else None
+    limit = s.get("torque_max") or s.get("torque_fullscale")
+    if limit:
+        at_limit = np.abs(torque) >= limit * (1.0 - 1e-6)
+        entry["torque_at_limit_s"] = float(np.count_nonzero(at_limit) * dt)
+        entry["torque_at_limit_after_startup_s"] = float(np.count_nonzero(at_limit & (t >= STARTUP_S)) * dt)
+    angle = np.asarray(s["state"], float)[after, i] * scale
+    peak = dominant_oscillation(angle, dt)
+    entry["oscillation"] = ({"frequency_hz": peak[0], "amplitude_deg": _finite(peak[1])} if peak
+                            else {"frequency_hz": None, "amplitude_deg": None})  # fmt: skip
 
 
 def table(results: dict[str, dict]) -> str:

@@ -32,7 +32,7 @@ AXES = POSITION_AXES + ANGLE_AXES
 DEG = math.pi / 180.0
 
 _TABLES = {
-    "run": {"name", "description", "duration", "dt", "seed"},
+    "run": {"name", "description", "duration", "dt", "seed", "control_rate_hz"},
     "vehicle": {"mass", "inertia", "g", "uncertainty"},
     "initial": {"position", "velocity", "attitude_deg", "rates_deg"},
     "trajectory": {"X", "Y", "Z", "psi"},
@@ -47,6 +47,16 @@ _CONTROLLER_FROM_OTHER_TABLES = {"mass", "jx", "jy", "jz", "g", "gv", "gmu", "th
 
 class ScenarioError(ValueError):
     """A scenario that cannot be used; the message names file, key and problem."""
+
+
+def control_steps(rate_hz: float, dt: float, key: str) -> int:
+    """Plant steps per controller frame for a controller at ``rate_hz``; it must divide the plant rate."""
+    if isinstance(rate_hz, bool) or not isinstance(rate_hz, int | float) or not math.isfinite(rate_hz) or rate_hz <= 0:
+        raise ScenarioError(f"{key}: must be a positive number of Hz, got {rate_hz!r}")
+    every = 1.0 / (rate_hz * dt)
+    if every < 1.0 - 1e-9 or abs(every - round(every)) > 1e-6:
+        raise ScenarioError(f"{key}: {rate_hz} Hz is not the plant rate {1.0 / dt:g} Hz divided by a whole number")
+    return int(round(every))
 
 
 @dataclass
@@ -64,6 +74,17 @@ class Scenario:
     plant: PlantParams
     gains: gains_mod.Gains
     raw: dict = field(repr=False, default_factory=dict)
+    control_every: int = 1  # plant steps per controller frame ([run] control_rate_hz; 1 = every step)
+
+    @property
+    def control_rate_hz(self) -> float:
+        return 1.0 / (self.dt * self.control_every)
+
+    def with_control_rate(self, rate_hz: float) -> Scenario:
+        """A copy whose controller runs at ``rate_hz`` (a whole divisor of the plant rate)."""
+        copy = Scenario(**{f: getattr(self, f) for f in self.__dataclass_fields__})
+        copy.control_every = control_steps(rate_hz, self.dt, "control_rate_hz")
+        return copy
 
     @property
     def dt_us(self) -> int:
@@ -177,6 +198,10 @@ class _Reader:
         dt = self.number(run, "run", "dt", 0.001, positive=True)
         if abs(dt * 1e6 - round(dt * 1e6)) > 1e-6:
             self.fail("run.dt", f"must be a whole number of microseconds, got {dt}")
+        try:
+            every = control_steps(run.get("control_rate_hz", 1.0 / dt), dt, f"{self.source}: run.control_rate_hz")
+        except ScenarioError as exc:
+            raise ScenarioError(str(exc)) from None
         seed = run.get("seed", 1)
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             self.fail("run.seed", f"must be a non-negative integer, got {seed!r}")
@@ -247,7 +272,7 @@ class _Reader:
             self.fail("controller", str(exc))
         return Scenario(name=str(name), source=self.source, description=str(run.get("description", "")),
                         duration=duration, dt=dt, seed=seed, x0=x0, trajectory=trajectory, lower=lower,
-                        upper=upper, plant=plant, gains=gains, raw=self.raw)  # fmt: skip
+                        upper=upper, plant=plant, gains=gains, raw=self.raw, control_every=every)  # fmt: skip
 
     def check_bounds(self, key: str, low: Signal, up: Signal, duration: float):
         t = np.linspace(0.0, duration, max(2, int(duration * 20) + 1))
