@@ -53,7 +53,8 @@ S_HODO2 = S_HODO1 + 3 * hodo.MAX_ORDER
 S_HODO1F = S_HODO2 + 3 * hodo.MAX_ORDER  # R2 output filters of the observers (3 each)
 S_HODO2F = S_HODO1F + 3
 S_FORCE_F = S_HODO2F + 3  # R5 low-passed horizontal force (2), then this step's unfiltered one (2)
-STATE_SIZE = S_FORCE_F + 4
+S_E2F = S_FORCE_F + 4  # R5 low-passed horizontal e2 (2)
+STATE_SIZE = S_E2F + 2
 
 POS_FIELDS = ("pos_d", "pos_c", "pos_r", "bound_low", "bound_up", "z1", "e1", "z2", "e2",
               "rho1", "d1_hat", "fls1", "alpha1", "force")  # fmt: skip
@@ -125,7 +126,12 @@ def _force_and_attitude(meas, refs, g, state, out, xi1, initialise):
         d_used = state[S_HODO1F + k] if g.use_hodo and g.hodo_filter1 > 0.0 else d_hat  # R2
         gravity = g.g if k == 2 else 0.0
         rate2 = command_filter.rate(state[S_CF2 + 3 + k], g.gamma2)
-        out[O_FORCE + k] = force(g.mass, out[O_E2 + k], state[S_RHO2 + k], rate2, gravity, phi_hat, d_used,
+        e2 = out[O_E2 + k]
+        if g.e2_filter > 0.0 and k < 2:  # R5: the horizontal velocity error through a first-order low-pass
+            if initialise:
+                state[S_E2F + k] = e2
+            e2 = state[S_E2F + k]
+        out[O_FORCE + k] = force(g.mass, e2, state[S_RHO2 + k], rate2, gravity, phi_hat, d_used,
                                  g.h21, g.h22, g.j_exp, g.l_exp, g.k_rho2, g.lambda1, ito, g.sig_layer2)  # fmt: skip
         out[O_FLS1 + k], out[O_D1 + k] = phi_hat, d_hat
     if g.force_filter > 0.0:  # R5: the horizontal force through a first-order low-pass before (60)
@@ -259,6 +265,8 @@ def _advance(meas, g, state, out, cmd, xi1, xi2, dt):
         h_dot = hm[3 * k] * v[0] + hm[3 * k + 1] * v[1] + hm[3 * k + 2] * v[2]
         state[S_RHO3 + k] += rho_attitude_rate(state[S_RHO3 + k], h_dot, g.k_rho3) * dt
         state[S_RHO4 + k] += rho_decay_rate(state[S_RHO4 + k], g.k_rho4) * dt
+        if g.e2_filter > 0.0 and k < 2:  # R5
+            state[S_E2F + k] += g.e2_filter * (out[O_E2 + k] - state[S_E2F + k]) * dt
         if g.force_filter > 0.0 and k < 2:  # R5, input: the unfiltered Sigma_1 of this step
             state[S_FORCE_F + k] += g.force_filter * (state[S_FORCE_F + 2 + k] - state[S_FORCE_F + k]) * dt
         # observers (47), (69), fed with the applied force and torque (E16d)

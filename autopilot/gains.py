@@ -18,16 +18,16 @@ FIELDS = {
     "mass": 800.0, "jx": 358.4, "jy": 777.9, "jz": 601.4, "g": 9.8,
     # fixed-time exponents (E1): 4j-3 = 0.2, 4l-3 = 1.4
     "j_exp": 0.8, "l_exp": 1.1,
-    # backstepping gains: h1*, h2* retuned from E26 (README, 'Gains'); h3*, h4* as printed
-    "h11": 0.4, "h12": 2.0, "h21": 0.2, "h22": 2.0,
-    "h31": 0.1, "h32": 16.0, "h41": 0.01, "h42": 6.0,
+    # backstepping gains: retuned for issue 13 with bench/tune.py (README, 'Gains' and R1-R5)
+    "h11": 0.5, "h12": 1.78, "h21": 0.078, "h22": 2.03,
+    "h31": 0.07, "h32": 11.1, "h41": 0.01, "h42": 15.9,
     # second-order DSC (14), E5/E20/E26
-    "dsc_pos_sigma1": 1.0, "dsc_pos_sigma2": 0.1, "dsc_att_sigma1": 50.0, "dsc_att_sigma2": 150.0,
+    "dsc_pos_sigma1": 1.0, "dsc_pos_sigma2": 0.1, "dsc_att_sigma1": 68.6, "dsc_att_sigma2": 95.6,
     # command filters (26)-(29), E18/E26
-    "gamma1": 80.0, "gamma2": 14.0, "gamma3": 40.0, "gamma4": 120.0,
-    "nu1": 0.5, "nu2": 1.0, "nu3": 1.0, "nu4": 0.2,
+    "gamma1": 80.0, "gamma2": 20.3, "gamma3": 64.8, "gamma4": 123.0,
+    "nu1": 0.5, "nu2": 1.0, "nu3": 1.0, "nu4": 0.45,
     # compensation (34)
-    "k_rho1": 2.5, "k_rho2": 2.0, "k_rho3": 2.0, "k_rho4": 2.0,
+    "k_rho1": 2.76, "k_rho2": 2.0, "k_rho3": 2.0, "k_rho4": 2.0,
     # FLS (35)-(36), (56), (78), E19
     "lambda1": 3.0, "lambda2": 3.0, "fls_gamma1": 1.0, "fls_gamma2": 6.0, "fls_xi1": 1.0, "fls_xi2": 1.0,
     "fls_width1": 10.0, "fls_width2": 1.0,
@@ -41,13 +41,15 @@ FIELDS = {
     "vertical_floor": 0.1,
     # actuator limits and the full-scale values of the normalised HIL_ACTUATOR_CONTROLS
     "thrust_max": 40000.0, "torque_max": 20000.0, "thrust_fullscale": 40000.0, "torque_fullscale": 20000.0,
-    # departures R1-R4 (README, 'The paper, as implemented'); 0 = the paper's law
-    "sig_layer1": 0.0, "sig_layer2": 0.0, "sig_layer3": 0.0, "sig_layer4": 0.0,  # R1 boundary layers (m, m/s, rad, rad/s)
-    "hodo_filter1": 0.0, "hodo_filter2": 0.0,  # R2 low-pass of D_hat in the laws, rad/s
-    "hodo_filter_ff": 1.0,  # R2: weight of the D_hat' feed-forward in that filter (0: plain low-pass)
-    "cf3_rate_max": 0.0, "cf4_rate_max": 0.0,  # R3 rate limits of the filters (28) rad/s, (29) rad/s^2
-    "spa_min_att_deg": 0.0,  # R4 absolute floor of the SPA angle margin, deg
+    # departures R1-R5 (README, 'The paper, as implemented'); 0 = the paper's law
+    # R1 boundary layers of sig^(4j-3) (m, m/s, rad, rad/s)
+    "sig_layer1": 0.18, "sig_layer2": 0.19, "sig_layer3": 0.0, "sig_layer4": 0.0,
+    "hodo_filter1": 2.9, "hodo_filter2": 0.0,  # R2 low-pass of D_hat in the laws, rad/s
+    "hodo_filter_ff": 0.0,  # R2: weight of the D_hat' feed-forward in that filter (0: plain low-pass)
+    "cf3_rate_max": 0.0, "cf4_rate_max": 19.5,  # R3 rate limits of the filters (28) rad/s, (29) rad/s^2
+    "spa_min_att_deg": 1.6,  # R4 absolute floor of the SPA angle margin, deg
     "force_filter": 0.0,  # R5 low-pass of the horizontal Sigma_1 before the extraction (60), rad/s
+    "e2_filter": 0.0,  # R5 low-pass of the horizontal e2 in Sigma_1 (57), rad/s
     # ablations; use_spa switches the position SPA (the safety boundaries of P), use_spa_attitude
     # the angle clamp (without it the start-up pitch demand tumbles the vehicle within 0.5 s)
     "use_fls": True, "use_hodo": True, "use_spa": True, "use_spa_attitude": True,
@@ -63,7 +65,8 @@ ARRAY_DEFAULTS = {
 }
 
 ZERO_ALLOWED = ("sig_layer1", "sig_layer2", "sig_layer3", "sig_layer4", "hodo_filter1", "hodo_filter2",
-                "cf3_rate_max", "cf4_rate_max", "spa_min_att_deg", "hodo_filter_ff", "force_filter")  # fmt: skip
+                "cf3_rate_max", "cf4_rate_max", "spa_min_att_deg", "hodo_filter_ff", "force_filter",
+                "e2_filter")  # fmt: skip
 
 Gains = namedtuple("Gains", list(FIELDS) + list(ARRAY_FIELDS))
 
@@ -137,3 +140,23 @@ def _validate(m: dict) -> Gains:
         if g <= k / (2.0 * nu):
             raise GainsError(f"gamma{inner} = {g} must exceed k_rho{outer}/(2 nu{inner}) = {k / (2 * nu)} (E18)")
     return Gains(**out)
+
+
+def discretisation_problems(g: Gains, dt: float) -> list[str]:
+    """Why an explicit Euler step of ``dt`` (the controller's period) would make a filter of ``g`` diverge.
+
+    A command filter's poles are Gamma(-nu +- j sqrt(1 - nu^2)) (nu < 1) or real; Euler keeps
+    |1 + lambda dt| < 1 iff Gamma dt < 2 nu for nu <= 1. A DSC's poles are the roots of
+    s^2 + sigma1 s + sigma2. A run at a low controller rate (issue 10) must pass this check."""
+    problems = []
+    for i in (1, 2, 3, 4):
+        gamma, nu = getattr(g, f"gamma{i}"), getattr(g, f"nu{i}")
+        poles = np.roots([1.0, 2.0 * nu * gamma, gamma * gamma])
+        if np.any(np.abs(1.0 + poles * dt) >= 1.0):
+            problems.append(f"command filter {i}: gamma{i} = {gamma:g}, nu{i} = {nu:g} diverge at dt = {dt:g} s"
+                            f" (Euler needs gamma dt < 2 nu)")  # fmt: skip
+    for name in ("pos", "att"):
+        s1, s2 = getattr(g, f"dsc_{name}_sigma1"), getattr(g, f"dsc_{name}_sigma2")
+        if np.any(np.abs(1.0 + np.roots([1.0, s1, s2]) * dt) >= 1.0):
+            problems.append(f"DSC {name}: sigma = ({s1:g}, {s2:g}) diverge at dt = {dt:g} s")
+    return problems

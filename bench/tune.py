@@ -96,7 +96,7 @@ def candidates(n: int, search_seed: int, base: dict, spread: float | None) -> li
 def pareto(points: list[tuple[float, float, int]]) -> list[int]:
     """Indices of the non-dominated points (both coordinates minimised)."""
     front, best = [], math.inf
-    for x, y, i in sorted(points):
+    for _x, y, i in sorted(points):
         if y < best:
             front.append(i)
             best = y

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot.controller import OUT_SIZE, REF_SIZE, new_buffers, run_step
+from autopilot.gains import discretisation_problems
 from simulator.dynamics import STATE_SIZE, step_into, truth_into
 
 from .jit import njit
@@ -110,6 +111,9 @@ def run(scenario, duration: float | None = None, seed: int | None = None, gains=
     every = scenario.control_every if control_every is None else int(control_every)
     if every < 1:
         raise ValueError(f"control_every must be a positive whole number of plant steps, got {control_every!r}")
+    problems = discretisation_problems(gains or scenario.gains, every * scenario.dt)
+    if problems:
+        raise ValueError(f"controller at {1.0 / (every * scenario.dt):g} Hz: " + "; ".join(problems))
     seed = scenario.seed if seed is None else seed
     n = int(round(duration / scenario.dt))
     logs = (np.zeros((n, STATE_SIZE), np.float32), np.zeros((n, OUT_SIZE), np.float32),

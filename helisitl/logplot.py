@@ -245,7 +245,7 @@ def spectra_figure(s, run, out, settle: float = 10.0) -> Path:
         after = np.ones_like(t, bool)
     dt = float(s["dt"])
     fig, axes = _new_figure(3, 8.0, f"Angle spectra after {settle:g} s (amplitude, Hann window)", run)
-    for ax, (key, i, name, symbol, unit, scale) in zip(axes, AXES[3:], strict=True):
+    for ax, (_key, i, name, symbol, unit, scale) in zip(axes, AXES[3:], strict=True):
         x = np.asarray(s["state"], float)[after, i] * scale
         f, amp = metrics.spectrum(x, dt)
         keep = (f > 0) & (f <= 50.0)

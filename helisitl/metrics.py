@@ -28,8 +28,21 @@ import math
 
 import numpy as np
 
-from autopilot.controller import (O_ALOW, O_ATT_R, O_AUP, O_D1, O_D2, O_FLS1, O_FLS2, O_PLOW, O_POS_C, O_POS_D,
-                                  O_POS_R, O_PUP, O_Z3)  # fmt: skip
+from autopilot.controller import (
+    O_ALOW,
+    O_ATT_R,
+    O_AUP,
+    O_D1,
+    O_D2,
+    O_FLS1,
+    O_FLS2,
+    O_PLOW,
+    O_POS_C,
+    O_POS_D,
+    O_POS_R,
+    O_PUP,
+    O_Z3,
+)
 
 AXES = ("X", "Y", "Z", "phi", "theta", "psi")
 DEG = 180.0 / math.pi

@@ -146,3 +146,9 @@ def test_issue13_roll_and_pitch_do_not_rock(short_run):
 def test_issue13_hodo_x_and_z(short_run):
     d1 = short_run["hodo_rms_error"]["d1"]
     assert d1[0] <= 0.05 and d1[2] <= 0.05
+
+
+def test_a_filter_that_euler_cannot_step_at_the_controller_rate_is_refused():
+    sc = scenario.load("paper").with_gains(gamma4=120.0, nu4=0.2).with_control_rate(200)
+    with pytest.raises(ValueError, match="command filter 4"):
+        inprocess.run(sc, duration=0.1)
