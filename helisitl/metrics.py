@@ -43,6 +43,7 @@ from autopilot.controller import (
     O_PUP,
     O_Z3,
 )
+from autopilot.gains import FIELDS
 
 AXES = ("X", "Y", "Z", "phi", "theta", "psi")
 DEG = 180.0 / math.pi
@@ -71,7 +72,8 @@ def series_from_runlog(log) -> dict:
         "pos_d": o[:, O_POS_D : O_POS_D + 3],
         "z3": o[:, O_Z3 : O_Z3 + 3],
         "rates": log.meas[:, 9:12].astype(np.float64),
-        "torque_max": getattr(log, "torque_max", None),
+        # the run's torque limit; a RunLog built without one gets the wire's default full scale, as a log does
+        "torque_max": getattr(log, "torque_max", None) or FIELDS["torque_fullscale"],
     }
 
 
