@@ -10,6 +10,11 @@ Data flow per step (Figure 2 of the paper, with the ERRATA corrections):
     Sigma_2 (79) with FLS_2, HODO_2 ; limits ; wire normalisation
     then every internal state advances one explicit Euler step of dt.
 
+Departures from the paper (README, "The paper, as implemented"), each 0 = off in the gains: R1 a
+boundary layer on the sig^0.2 terms (fixed_time), R2 the HODO estimate low-passed before (57) and
+(79) (the logged d1_hat/d2_hat stay the observer's own), R3 rate limits on CF(28)/(29), R4 an
+absolute floor on the SPA angle margin, R5 low-passes of the horizontal Sigma_1 or e2 (tried, off).
+
 ``init`` follows M3: each filter/DSC state is set to its own input as the sequence reaches it
 (delta1 = P_r(0), delta2 = alpha1(0), delta3 = Omega_r(0), delta4 = (H^-1 alpha2)(0)),
 D_hat(0) = 0, omega_hat(0) = 0, rho(0) = 0. Init and step are one code path with a flag.
