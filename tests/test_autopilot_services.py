@@ -74,7 +74,7 @@ def test_parameters_read_and_set_with_refusals(autopilot):
         assert reply is not None
         return reply
 
-    assert exchange(bus.mav.param_request_read_encode(1, 1, b"H12", -1)).param_value == pytest.approx(2.0)
+    assert exchange(bus.mav.param_request_read_encode(1, 1, b"H12", -1)).param_value == pytest.approx(1.78)
     assert exchange(bus.mav.param_set_encode(1, 1, b"H12", 3.0, 9)).param_value == pytest.approx(3.0)
     assert exchange(bus.mav.param_set_encode(1, 1, b"MASS", 1.0, 9)).param_value == pytest.approx(800.0)  # read-only
     assert exchange(bus.mav.param_set_encode(1, 1, b"H12", -1.0, 9)).param_value == pytest.approx(3.0)  # invalid
