@@ -43,8 +43,15 @@ RANGES = {  # parameter: (low, high), drawn log-uniformly
     "hodo_filter1": (0.5, 8.0), "h31": (0.05, 0.5), "gamma4": (80.0, 250.0), "nu4": (0.2, 1.0),
     "k_rho1": (1.5, 4.0), "dsc_att_sigma2": (50.0, 300.0),
 }  # fmt: skip
-NORM = {"conv": 1.5, "phi_rms": 0.6, "phi_max": 2.5, "theta_rms": 0.6, "theta_max": 2.5, "p_rms": 8.0,
-        "q_rms": 8.0}  # fmt: skip  (HODO Y: a noise floor of about 0.07 m/s^2, README R2; not tuned)
+NORM = {
+    "conv": 1.5,
+    "phi_rms": 0.6,
+    "phi_max": 2.5,
+    "theta_rms": 0.6,
+    "theta_max": 2.5,
+    "p_rms": 8.0,
+    "q_rms": 8.0,
+}  # fmt: skip  (HODO Y: a noise floor of about 0.07 m/s^2, README R2; not tuned)
 
 
 def feasible(w: dict) -> bool:

@@ -1,8 +1,8 @@
 """``heli-sitl``: fly a scenario and print its metrics (command names are a contract).
 
-    heli-sitl run --scenario paper --in-process [--duration S] [--seed N] [--metrics-json PATH]
-    heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed, no FLS/HODO/SPA
-    heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
+heli-sitl run --scenario paper --in-process [--duration S] [--seed N] [--metrics-json PATH]
+heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed, no FLS/HODO/SPA
+heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
 """
 
 from __future__ import annotations
@@ -214,8 +214,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     run.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
     run.add_argument("--in-process", action="store_true", help="plant and controller in this one process")
-    run.add_argument("--control-rate", type=float, metavar="HZ",
-                     help="controller rate (in-process; the plant sub-steps at dt), default: the scenario's")
+    run.add_argument(
+        "--control-rate",
+        type=float,
+        metavar="HZ",
+        help="controller rate (in-process; the plant sub-steps at dt), default: the scenario's",
+    )
     pace = run.add_mutually_exclusive_group()
     pace.add_argument("--lockstep", action="store_true", help="simulator waits for every command (default)")
     pace.add_argument("--speed", type=float, help="real time times this factor instead of lockstep")

@@ -252,8 +252,13 @@ def spectra_figure(s, run, out, settle: float = 10.0) -> Path:
         ax.loglog(f[keep], np.maximum(amp[keep], 1e-6), color=COLORS["state"], lw=0.8, label=f"{symbol} spectrum")
         peak = metrics.dominant_oscillation(x, dt)
         if peak is not None:
-            ax.axvline(peak[0], color=COLORS["bound"], lw=1.0, ls=":",
-                       label=f"dominant above {metrics.OSC_FMIN_HZ:g} Hz: {peak[0]:.2f} Hz, {peak[1]:.2f} {unit}")
+            ax.axvline(
+                peak[0],
+                color=COLORS["bound"],
+                lw=1.0,
+                ls=":",
+                label=f"dominant above {metrics.OSC_FMIN_HZ:g} Hz: {peak[0]:.2f} Hz, {peak[1]:.2f} {unit}",
+            )
         ax.axvspan(f[keep][0] if keep.any() else 1e-3, metrics.OSC_FMIN_HZ, color="#dddddd", alpha=0.5,
                    label="trajectory and disturbance band")  # fmt: skip
         ax.set_ylabel(f"{symbol} amplitude ({unit})")
