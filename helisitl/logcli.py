@@ -52,13 +52,34 @@ def cmd_record(args) -> int:
     meta = _parse_meta(args.meta, args.meta_json)
     meta.setdefault("run_id", args.run_id)
     path = Path(args.out) if args.out else recorder.default_log_path(args.run_id)
+    rate, rates = args.json_rate
     stats = recorder.record(args.run_id, path, config=bus_mod.config_from_args(args), metadata=meta,
-                            stop_when_gone=args.stop_when_gone)
+                            stop_when_gone=args.stop_when_gone, json_rate_hz=rate, json_rates=rates)
     c = stats.counters
-    print(f"{path}: {stats.frames} frames, {stats.logs} log lines, "
-          f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id})",
+    cpu = f", CPU {stats.process_cpu_s / stats.wall_s:.0%} of a core" if stats.wall_s > 0 else ""
+    print(f"{path}: {stats.frames} frames, {stats.logs} log lines, {stats.json} JSON twins, "
+          f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id}){cpu}",
           file=sys.stderr)
     return 0
+
+
+class JsonRates(argparse.Action):
+    """--json-rate HZ | NAME=HZ (repeatable): (default Hz, {name: Hz}); 'all' = every message."""
+
+    def __call__(self, parser, namespace, text, option_string=None):
+        rate, rates = getattr(namespace, self.dest)
+        name, sep, value = text.rpartition("=")
+        try:
+            hz = None if value == "all" else float(value)
+            if hz is not None and not hz >= 0:
+                raise ValueError
+        except ValueError:
+            parser.error(f"{option_string} expects HZ, NAME=HZ or 'all' (HZ >= 0), got {text!r}")
+        if sep:
+            rates = {**rates, name: hz}
+        else:
+            rate = hz
+        setattr(namespace, self.dest, (rate, rates))
 
 
 def cmd_info(args) -> int:
@@ -161,6 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
                      help="run metadata to store (repeatable): scenario, seed, ...")
     rec.add_argument("--meta-json", metavar="JSON|@FILE", help="run metadata as a JSON object")
+    rec.add_argument("--json-rate", action=JsonRates, default=(recorder.JSON_RATE_HZ, {}), metavar="[NAME=]HZ",
+                     help=f"JSON twins (/mav/...) per channel and simulated second (default "
+                          f"{recorder.JSON_RATE_HZ:g}; 0 none, 'all' every frame); NAME=HZ for one message, "
+                          "repeatable. Raw frames are always all kept")  # fmt: skip
     rec.add_argument("--stop-when-gone", metavar="NAME",
                      help="finish the file when the process NAME (e.g. the launcher) leaves the bus")
     rec.set_defaults(func=cmd_record)

@@ -14,9 +14,30 @@ Channels (``<s>/<c>`` is the source system/component from the bus key):
 One channel per source and name rather than per name: the autopilot and a ground
 station both send HEARTBEAT, and a plot should not mix them.
 
-``log_time`` is simulated time: the message's ``time_usec`` when it has one, else the
-last simulated time seen. ``publish_time`` is the wall clock at reception (ns since
-the epoch), so wall-clock pacing can be read back too.
+``log_time`` is simulated time, from the simulator's clock only (ARCHITECTURE.md, Logs):
+
+- the clock is the newest own time stamp (:attr:`Layout.stamp_field`: ``time_usec``,
+  ``time_unix_usec`` of SYSTEM_TIME, ``time_boot_ms``) of a frame from the simulator (component
+  :data:`CLOCK_COMPID` on the bus key); a frame of any other source never moves it, and neither
+  can a simulator frame that jumps more than :data:`MAX_CLOCK_STEP_NS` ahead (the first one excepted);
+- a message with its own stamp is logged at that stamp when it lies within
+  :data:`STAMP_WINDOW_NS` of the clock (the autopilot's ATTITUDE at its ``time_boot_ms``, which
+  reaches the recorder up to ~0.2 s after the simulator's newer frames); otherwise, and for a
+  message without a stamp, at the clock when it arrived (``stamps_ignored`` counts those);
+- log time never goes backwards on a channel: a stamp below the channel's last log time is
+  logged at that time (``stamps_behind``). A UDP client's ``time_usec`` of 2^64 - 1 is an ignored
+  stamp, never a log time that the MCAP writer cannot pack.
+
+``publish_time`` is the wall clock at reception (ns since the epoch), so wall-clock pacing can be
+read back too.
+
+Cost (bench/bench_recorder.py replays a run's frames through :class:`McapSink`): raw frames go in at
+the full rate with little per-frame work (check, read the stamp, one record). The JSON twins for
+viewers cost most (unpack, format, a second record, half the bytes), so they are decimated per
+channel: at most ``json_rate_hz`` (default :data:`JSON_RATE_HZ`, what a plot of a 1 kHz step needs)
+per message, on the same simulated-time grid for every channel (the first message of each
+1/rate-second slot), configurable per message name; ``heli-log json`` rewrites a log with the
+JSON at any rate from its raw channels. ``heli-log metrics`` reads only the raw channels.
 
 Durability: the writer is flushed at least once per wall second, so a SIGKILL loses at
 most about a second; :func:`recover` rewrites such a file with a valid index and footer.
@@ -63,7 +84,13 @@ RUN_METADATA = "heli-sitl.run"
 RECORDER_METADATA = "heli-sitl.recorder"
 LOG_DIR = Path("logs")
 FLUSH_INTERVAL_S = 1.0
+# zstd at mcap's level with 1 MiB chunks: bench/bench_recorder.py measured lz4 23 % larger, higher
+# zstd levels or 4 MiB chunks < 1.5 % smaller for 2-4x the compression time.
 CHUNK_SIZE = 1 << 20
+CLOCK_COMPID = 220  # the simulator's component id (simulator/process.py SIM_COMPID): the run's clock
+STAMP_WINDOW_NS = 1_000_000_000  # own stamps this close to the clock are log times
+MAX_CLOCK_STEP_NS = 10_000_000_000  # the simulator's clock moves ~1 ms a frame; a bigger jump is refused
+JSON_RATE_HZ = 50.0
 LINGER_S, LINGER_MAX_S = 0.2, 2.0
 INBOX_CAPACITY = 1 << 16  # ~4 s of the lockstep mix at 3000 steps/s: room while a chunk compresses
 # Message indexes cost ~5 us and ~32 bytes per message, but C++ readers (PlotJuggler,
@@ -125,18 +152,61 @@ class RecorderStats:
     frames: int = 0
     logs: int = 0
     other: int = 0  # samples on keys that are neither frames nor logs
+    json: int = 0  # JSON twins written (the rest decimated away)
+    stamps_ignored: int = 0  # own stamps too far from the clock: logged at the clock instead
+    stamps_behind: int = 0  # log times raised to the channel's last (order kept per channel)
+    clock_refused: int = 0  # simulator stamps that would have jumped the clock
+    write_errors: int = 0  # samples the writer refused (counted, never fatal)
     counters: LinkCounters = dataclasses.field(default_factory=LinkCounters)
     last_time_usec: int = 0
+    cpu_s: float = 0.0  # CPU time of the recording loop (its thread)
+    process_cpu_s: float = 0.0  # of the whole process (zenoh's threads too; in a thread: everything)
+    wall_s: float = 0.0
 
 
 def _small_int(value) -> int:
     return value if isinstance(value, int) and 0 <= value < 1 << 31 else 0
 
 
-class McapSink:
-    """Writes bus samples into an MCAP file: channel bookkeeping, JSON, log_time."""
+class _Channel:
+    """One message of one source: its raw and JSON channel ids and where its log time stands."""
 
-    def __init__(self, path: Path, metadata: dict[str, str] | None = None):
+    __slots__ = ("json_id", "json_period", "json_slot", "last_ns", "layout", "raw_id")
+
+    def __init__(self, layout, raw_id: int, json_id: int | None, json_period: int):
+        self.layout, self.raw_id, self.json_id, self.json_period = layout, raw_id, json_id, json_period
+        self.json_slot = -1
+        self.last_ns = 0
+
+
+class _Source:
+    __slots__ = ("channels", "is_clock", "key", "tail")
+
+    def __init__(self, tail: str, is_clock: bool):
+        self.tail, self.is_clock = tail, is_clock
+        self.channels: dict = {}  # msgid (or "bad") -> _Channel
+
+
+def json_periods(rate_hz: float | None, rates: dict[str, float] | None) -> tuple[int | None, dict[str, int | None]]:
+    """(default, per message name) JSON periods in ns: 0 = every message, None = no JSON."""
+    def period(hz):
+        if hz is None or hz == float("inf"):
+            return 0
+        if not hz > 0:
+            return None
+        return max(1, round(1e9 / hz))
+
+    return period(rate_hz), {name: period(hz) for name, hz in (rates or {}).items()}
+
+
+class McapSink:
+    """Writes bus samples into an MCAP file: channel bookkeeping, log_time, decimated JSON.
+
+    ``json_rate_hz``: JSON twins per channel and simulated second (None: every message; 0: none);
+    ``json_rates``: the same per message name (e.g. ``{"ODOMETRY": 1000}``)."""
+
+    def __init__(self, path: Path, metadata: dict[str, str] | None = None, *,
+                 json_rate_hz: float | None = JSON_RATE_HZ, json_rates: dict[str, float] | None = None):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
@@ -146,9 +216,11 @@ class McapSink:
         self.stats = RecorderStats()
         self._decoder = FrameDecoder(self.stats.counters)
         self._layouts = layouts()
+        self._json_default, self._json_by_name = json_periods(json_rate_hz, json_rates)
         self._schemas: dict[str, int] = {}
         self._routes: dict[str, tuple] = {}  # bus key -> what to do with its samples
-        self._last_ns = 0
+        self._clock = 0  # ns: the simulator's newest stamp
+        self._clock_set = False
         self.writer.flush()  # the header and metadata are on disk before the first frame
         self._last_flush = time.monotonic()
 
@@ -163,60 +235,103 @@ class McapSink:
         # heli/<run>/<sysid>/<compid>/mav/<NAME>   or   heli/<run>/log/<name>
         parts = key.split("/")
         if len(parts) == 6 and parts[4] == "mav":
-            tail = f"{parts[2]}/{parts[3]}/{parts[5]}"
-            route = ("mav", tail, {})  # channels per message name, made on first use
+            route = ("mav", _Source(f"{parts[2]}/{parts[3]}", parts[3] == str(CLOCK_COMPID)))
         elif len(parts) == 4 and parts[2] == "log":
             sid = self._schema_id("foxglove.Log", FOXGLOVE_LOG_SCHEMA)
-            route = ("log", self.writer.register_channel(f"/log/{parts[3]}", "json", sid))
+            channel = _Channel(None, self.writer.register_channel(f"/log/{parts[3]}", "json", sid), None, 0)
+            route = ("log", channel)
         else:
             route = ("other",)
-        self._routes[key] = route
+        if len(self._routes) < 1 << 16:  # keys are the sender's choice: do not grow without bound
+            self._routes[key] = route
         return route
 
-    def _mav_channels(self, route: tuple, layout) -> tuple[int, int]:
-        channels = route[2].get(layout.msgid)
-        if channels is None:
-            tail = route[1].rsplit("/", 1)[0] + "/" + layout.name  # trust the frame's name over the key's
+    def _new_channel(self, source: _Source, msgid: int) -> _Channel:
+        layout = self._layouts[msgid]
+        tail = f"{source.tail}/{layout.name}"  # trust the frame's name over the key's
+        period = self._json_by_name.get(layout.name, self._json_default)
+        json_id = None
+        if period is not None:
             sid = self._schema_id(f"mavlink.{layout.name}", layout.json_schema())
-            channels = (self.writer.register_channel(f"/raw/{tail}", RAW_ENCODING, 0),
-                        self.writer.register_channel(f"/mav/{tail}", "json", sid))
-            route[2][layout.msgid] = channels
-        return channels
+            json_id = self.writer.register_channel(f"/mav/{tail}", "json", sid)
+        channel = _Channel(layout, self.writer.register_channel(f"/raw/{tail}", RAW_ENCODING, 0), json_id, period)
+        source.channels[msgid] = channel
+        return channel
 
-    def _bad_channel(self, route: tuple) -> int:
-        channel = route[2].get("bad")
+    def _bad_channel(self, source: _Source) -> _Channel:
+        channel = source.channels.get("bad")
         if channel is None:
-            channel = route[2]["bad"] = self.writer.register_channel(f"/bad/{route[1]}", RAW_ENCODING, 0)
+            raw = self.writer.register_channel(f"/bad/{source.tail}", RAW_ENCODING, 0)
+            channel = source.channels["bad"] = _Channel(None, raw, None, 0)
         return channel
 
     def write(self, key: str, payload: bytes, wall_ns: int) -> None:
         route = self._routes.get(key) or self._route(key)
         kind = route[0]
-        if kind == "mav":
-            self._write_frame(route, payload, wall_ns)
-        elif kind == "log":
-            self._write_log(route[1], payload, wall_ns)
-        else:
-            self.stats.other += 1
+        try:
+            if kind == "mav":
+                self._write_frame(route[1], payload, wall_ns)
+            elif kind == "log":
+                self._write_log(route[1], payload, wall_ns)
+            else:
+                self.stats.other += 1
+        except Exception:  # noqa: BLE001 - one sample must never end the recording; counted
+            self.stats.write_errors += 1
 
-    def _write_frame(self, route: tuple, frame: bytes, wall_ns: int) -> None:
+    def _log_time(self, channel: _Channel, stamp: int | None, from_clock: bool) -> int:
+        """Log time of a message with own stamp ``stamp`` (ns or None) on ``channel`` (module doc)."""
+        clock = self._clock
+        if stamp is None:
+            t = clock
+        else:
+            if from_clock and stamp > clock:
+                if stamp - clock <= MAX_CLOCK_STEP_NS or (not self._clock_set and stamp < 1 << 63):
+                    self._clock = clock = stamp
+                    self.stats.last_time_usec = stamp // 1000
+                else:
+                    self.stats.clock_refused += 1
+            self._clock_set = self._clock_set or from_clock
+            if -STAMP_WINDOW_NS <= stamp - clock <= STAMP_WINDOW_NS:
+                t = stamp
+            else:
+                t = clock
+                self.stats.stamps_ignored += 1
+        if t < channel.last_ns:
+            t = channel.last_ns
+            self.stats.stamps_behind += 1
+        channel.last_ns = t
+        return t
+
+    def _write_frame(self, source: _Source, frame: bytes, wall_ns: int) -> None:
         msgid = self._decoder.validate(frame)
         if msgid is None:
-            self.writer.add_message(self._bad_channel(route), self._last_ns, frame, wall_ns)
+            channel = self._bad_channel(source)
+            self.writer.add_message(channel.raw_id, self._log_time(channel, None, False), frame, wall_ns)
             return
-        layout = self._layouts[msgid]
+        channel = source.channels.get(msgid) or self._new_channel(source, msgid)
+        layout = channel.layout
         header = HEADER_V2 if frame[0] == MAGIC_V2 else HEADER_V1
-        items = layout.unpack(frame[header : header + frame[1]])
-        if layout.time_index is not None:
-            t_us = items[layout.time_index]
-            self._last_ns = t_us * 1000
-            self.stats.last_time_usec = t_us
-        raw_channel, json_channel = self._mav_channels(route, layout)
-        self.writer.add_message(raw_channel, self._last_ns, frame, wall_ns)
-        self.writer.add_message(json_channel, self._last_ns, layout.to_json(items).encode(), wall_ns)
+        stamp = None
+        if layout.stamp_struct is not None:
+            if frame[1] >= layout.stamp_offset + layout.stamp_struct.size:
+                stamp = layout.stamp_struct.unpack_from(frame, header + layout.stamp_offset)[0] * layout.stamp_ns
+            else:
+                stamp = layout.stamp(frame[header : header + frame[1]])
+        t = self._log_time(channel, stamp, source.is_clock)
+        self.writer.add_message(channel.raw_id, t, frame, wall_ns)
         self.stats.frames += 1
+        if channel.json_id is None:
+            return
+        if channel.json_period:  # the first message of each slot of simulated time
+            slot = t // channel.json_period
+            if slot == channel.json_slot:
+                return
+            channel.json_slot = slot
+        items = layout.unpack(frame[header : header + frame[1]])
+        self.writer.add_message(channel.json_id, t, layout.to_json(items).encode(), wall_ns)
+        self.stats.json += 1
 
-    def _write_log(self, channel: int, payload: bytes, wall_ns: int) -> None:
+    def _write_log(self, channel: _Channel, payload: bytes, wall_ns: int) -> None:
         try:
             record = json.loads(payload)
             if not isinstance(record, dict):
@@ -224,7 +339,8 @@ class McapSink:
         except Exception:  # noqa: BLE001 - not a JSON object (or absurdly nested): keep the text
             record = {"message": payload.decode("utf-8", errors="replace")}
         stamp = record.get("time_usec")
-        log_ns = stamp * 1000 if isinstance(stamp, int) and stamp >= 0 else self._last_ns
+        stamp = stamp * 1000 if isinstance(stamp, int) and not isinstance(stamp, bool) else None
+        log_ns = self._log_time(channel, stamp, False)  # a process's own time, checked against the clock
         entry = {
             "timestamp": {"sec": log_ns // 1_000_000_000, "nsec": log_ns % 1_000_000_000},
             "level": _small_int(record.get("level", 2)),
@@ -233,7 +349,7 @@ class McapSink:
             "file": str(record.get("file", "")),
             "line": _small_int(record.get("line", 0)),
         }
-        self.writer.add_message(channel, log_ns, json.dumps(entry).encode(), wall_ns)
+        self.writer.add_message(channel.raw_id, log_ns, json.dumps(entry).encode(), wall_ns)
         self.stats.logs += 1
 
     def maybe_flush(self, now: float | None = None) -> None:
@@ -244,24 +360,37 @@ class McapSink:
 
     def finish(self) -> RecorderStats:
         s = self.stats
-        counts = {"frames": s.frames, "logs": s.logs, "other": s.other, "last_time_usec": s.last_time_usec}
+        counts = {"frames": s.frames, "logs": s.logs, "other": s.other, "last_time_usec": s.last_time_usec,
+                  "json": s.json, "json_rate_hz": _rate_text(self._json_default),
+                  "stamps_ignored": s.stamps_ignored, "stamps_behind": s.stamps_behind,
+                  "clock_refused": s.clock_refused, "write_errors": s.write_errors,
+                  "cpu_s": f"{s.cpu_s:.3f}", "process_cpu_s": f"{s.process_cpu_s:.3f}",
+                  "wall_s": f"{s.wall_s:.3f}"}  # fmt: skip
+        counts.update({f"json_rate_hz.{name}": _rate_text(p) for name, p in self._json_by_name.items()})
         counts.update({f"rx.{k}": v for k, v in s.counters.as_dict().items()})
-        self.writer.add_metadata(RECORDER_METADATA, {k: str(v) for k, v in counts.items()})
-        self.writer.finish()
-        self._file.close()
+        try:
+            self.writer.add_metadata(RECORDER_METADATA, {k: str(v) for k, v in counts.items()})
+        finally:
+            self.writer.finish()
+            self._file.close()
         return s
+
+
+def _rate_text(period: int | None) -> str:
+    return "0" if period is None else "all" if period == 0 else f"{1e9 / period:g}"
 
 
 class Recorder:
     """Records one run from a :class:`Bus` until :meth:`stop` (thread-safe) is called."""
 
     def __init__(self, bus: Bus, path: str | Path | None = None, metadata: dict[str, str] | None = None,
-                 *, stop_when_gone: str | None = None):
+                 *, stop_when_gone: str | None = None, json_rate_hz: float | None = JSON_RATE_HZ,
+                 json_rates: dict[str, float] | None = None):
         self.bus = bus
         self.path = Path(path) if path is not None else default_log_path(bus.run_id)
         self._subscription: FrameSubscription = bus.subscribe_frames(
             run_key(bus.run_id), absolute=True, capacity=INBOX_CAPACITY)
-        self._sink = McapSink(self.path, metadata)
+        self._sink = McapSink(self.path, metadata, json_rate_hz=json_rate_hz, json_rates=json_rates)
         self._stop = threading.Event()
         self._watch = bus.watch_peers(name=stop_when_gone) if stop_when_gone else None
 
@@ -301,6 +430,7 @@ class Recorder:
 
     def run(self) -> RecorderStats:
         """Record until stopped; always finishes the file."""
+        cpu0, process0, wall0 = time.thread_time(), time.process_time(), time.monotonic()
         try:
             while not self._stop.is_set():
                 if self._drain() == 0:
@@ -311,6 +441,9 @@ class Recorder:
             self._linger()
         finally:
             self._subscription.close()
+            self._sink.stats.cpu_s = time.thread_time() - cpu0
+            self._sink.stats.process_cpu_s = time.process_time() - process0
+            self._sink.stats.wall_s = time.monotonic() - wall0
             stats = self._sink.finish()
         return stats
 
@@ -341,14 +474,16 @@ def start_recorder(bus: Bus, path: str | Path | None = None,
 
 def record(run_id: str, path: str | Path | None = None, *, config: BusConfig | None = None,
            metadata: dict[str, str] | None = None, stop_when_gone: str | None = None,
-           name: str = "recorder", sysid: int = 0, compid: int = 0) -> RecorderStats:
+           name: str = "recorder", sysid: int = 0, compid: int = 0, json_rate_hz: float | None = JSON_RATE_HZ,
+           json_rates: dict[str, float] | None = None) -> RecorderStats:
     """Record a run in this process until SIGINT/SIGTERM (or the watched peer leaves).
 
     The recorder's liveliness token appears only once it is subscribed, so a launcher
     that waits for the peer ``recorder`` loses no frame.
     """
     with Bus(run_id, sysid, compid, name, config, liveliness=False) as bus:
-        recorder = Recorder(bus, path, metadata, stop_when_gone=stop_when_gone)
+        recorder = Recorder(bus, path, metadata, stop_when_gone=stop_when_gone, json_rate_hz=json_rate_hz,
+                            json_rates=json_rates)
         previous = {}
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
