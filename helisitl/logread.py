@@ -89,10 +89,30 @@ class Table:
         span = slice(item[1], item[1] + item[0].itemsize * len(idx))
         return np.ascontiguousarray(self.payload[:, span]).view(item[0]).reshape(len(self), len(idx))
 
-    def columns(self, fields) -> np.ndarray:
-        """Several numeric fields side by side as float64 (arrays expanded), shape (n, total)."""
+    def columns(self, fields, rows: np.ndarray | None = None) -> np.ndarray:
+        """Several numeric fields side by side as float64 (arrays expanded), shape (n, total); with
+        ``rows``, only those rows. Float32 fields (the per-step messages) are one gather from the
+        payload bytes viewed as float32, the values the same as field by field."""
+        offsets = self._float32_offsets(fields)
+        if offsets is not None:
+            floats = self.payload[:, : self.payload.shape[1] // 4 * 4].view("<f4")
+            picked = floats[:, offsets // 4] if rows is None else floats[rows[:, None], offsets // 4]
+            return picked.astype(np.float64)
         parts = [self.column(f).astype(np.float64).reshape(len(self), -1) for f in fields]
-        return np.hstack(parts) if parts else np.empty((len(self), 0))
+        block = np.hstack(parts) if parts else np.empty((len(self), 0))
+        return block if rows is None else block[rows]
+
+    def _float32_offsets(self, fields) -> np.ndarray | None:
+        """Byte offsets of every element of ``fields`` if all are 4-byte aligned float32, else None."""
+        dtype = self.items.dtype
+        out = []
+        for name in fields:
+            for k in self._fields[name][3]:
+                item_type, offset = dtype.fields[f"i{k}"][:2]
+                if item_type != np.dtype("<f4") or offset % 4:
+                    return None
+                out.append(offset)
+        return np.array(out, np.intp)
 
 
 @dataclasses.dataclass
@@ -216,7 +236,11 @@ def _gather_payloads(chunk: np.ndarray, offsets: np.ndarray, size: int) -> np.nd
     if start.max() + size > len(chunk):  # a window would run off the end of the chunk
         chunk = np.concatenate((chunk, np.zeros(size, np.uint8)))
     rows = np.lib.stride_tricks.sliding_window_view(chunk, size)[start]  # a copy: fancy indexing
-    rows[np.arange(size) >= length[:, None]] = 0
+    short = np.flatnonzero(length < size)  # trimmed payloads: few, and only they need clearing
+    if short.size:
+        cut = rows[short]
+        cut[np.arange(size) >= length[short, None]] = 0
+        rows[short] = cut
     return rows
 
 
@@ -227,10 +251,14 @@ class _Scanner:
         self.metadata: dict[str, dict[str, str]] = {}
         self.parts: dict[int, list] = {}  # channel id -> [(log_time, items or objects)] per chunk
         self.layouts: dict[int, Layout | None] = {}
+        self._wanted_ids: dict[int, bool] = {}
         self.truncated = True
 
     def _is_wanted(self, channel: ChannelInfo) -> bool:
-        return self.wanted is None or self.wanted(channel.topic)
+        wanted = self._wanted_ids.get(channel.id)
+        if wanted is None:
+            wanted = self._wanted_ids[channel.id] = self.wanted is None or bool(self.wanted(channel.topic))
+        return wanted
 
     def _add_channel(self, buf, start: int, end: int) -> None:
         record = _parse(McapChannel, buf, start, end)
@@ -273,11 +301,13 @@ class _Scanner:
                     break
             if pending is not None:
                 self._chunk(buf, *pending)
-        except _Damaged:  # a killed writer leaves a cut or garbled tail: keep what came before it
+        except (_Damaged, struct.error):  # a killed writer leaves a cut or garbled tail: keep what came before it
             self.truncated = True
 
     def _chunk(self, buf, span: tuple[int, int], index: dict[int, np.ndarray]) -> None:
         start, end = span
+        if end - start < 40:  # shorter than a chunk record's fixed fields
+            raise _Damaged("chunk header")
         _t0, _t1, size, _crc = _CHUNK_HEAD.unpack_from(buf, start)
         n = struct.unpack_from("<I", buf, start + 28)[0]
         if start + 40 + n > end:
@@ -316,6 +346,8 @@ class _Scanner:
             if opcode == OP_CHANNEL:
                 self._add_channel(data, start, end)
             elif opcode == OP_MESSAGE and not index:
+                if end - start < MESSAGE_DATA - 9:
+                    raise _Damaged("message record")
                 cid = struct.unpack_from("<H", data, start)[0]
                 log_time = _U8.unpack_from(data, start + 6)[0]
                 rebuilt.setdefault(cid, []).append((log_time, start - 9))

@@ -14,10 +14,9 @@ a 180 s log scores in a few seconds.
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
-from helisitl.jit import njit
-from helisitl.wire_state import odometry_to_state
+import numpy as np
 
 from . import logread
 from .logread import LogError
@@ -46,6 +45,10 @@ def _first_rows(table: logread.Table) -> tuple[np.ndarray, np.ndarray]:
 
 def aligned_rows(log: logread.Log, names=NAMES) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The stamps (us) present in every channel of ``names``, and per name the rows holding them."""
+    columns = {n: log.raw(n).column("time_usec") for n in names}
+    first = columns[names[0]]
+    if (np.diff(first) > 0).all() and all(np.array_equal(first, c) for c in columns.values()):
+        return first, {n: np.arange(len(first)) for n in names}  # the usual run: one copy of every step
     firsts = {n: _first_rows(log.raw(n)) for n in names}
     stamps = firsts[names[0]][0]
     for n in names[1:]:
@@ -54,14 +57,39 @@ def aligned_rows(log: logread.Log, names=NAMES) -> tuple[np.ndarray, dict[str, n
     return stamps, rows
 
 
-@njit
-def _measurements(odometry, out):
-    for i in range(odometry.shape[0]):
-        odometry_to_state(odometry[i], out[i])
+def _measurements(odometry: np.ndarray) -> np.ndarray:
+    """The controller's measurement (12 per row) of every ODOMETRY row: wire_state.odometry_to_state,
+    compiled (numba, imported only when the figures need velocities and rates)."""
+    from helisitl.wire_state import odometry_rows_to_state
+
+    out = np.empty((odometry.shape[0], 12))
+    odometry_rows_to_state(odometry, out)
+    return out
+
+
+_atan2 = np.frompyfunc(math.atan2, 2, 1)
+_asin = np.frompyfunc(math.asin, 1, 1)
+
+
+def euler_angles(q: np.ndarray) -> np.ndarray:
+    """(phi, theta, psi) of every quaternion row (w, x, y, z): wire_state.euler, the same operations in the
+    same order on float64 (numpy's elementwise + - * are IEEE like the compiled code's), and atan2/asin
+    from the C library through Python's math, as the compiled code calls them (numba without SVML). The
+    metrics need no more than this and the positions, so ``heli-log metrics`` loads no compiled code;
+    tests/test_viewers.py checks it against the compiled function bit for bit."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    s = np.minimum(np.maximum(2.0 * (w * y - z * x), -1.0), 1.0)
+    out = np.empty((len(q), 3))
+    out[:, 0] = _atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    out[:, 1] = _asin(s)
+    out[:, 2] = _atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return out
 
 
 def _block(log, name, rows, fields) -> np.ndarray:
-    return log.raw(name).columns(fields)[rows]
+    table = log.raw(name)
+    in_order = len(rows) == len(table) and (rows == np.arange(len(rows))).all()  # no re-sent copies
+    return table.columns(fields, None if in_order else rows)
 
 
 def series_from_contents(log: logread.Log, thrust_fullscale: float, torque_fullscale: float, dt: float,
@@ -69,8 +97,12 @@ def series_from_contents(log: logread.Log, thrust_fullscale: float, torque_fulls
     """The metrics series (and with ``extra`` what the figures need too) of a log read by :func:`read_log`."""
     stamps, rows = aligned_rows(log)
     odo = _block(log, "ODOMETRY", rows["ODOMETRY"], ODOMETRY_FIELDS)
-    meas = np.empty((len(stamps), 12))
-    _measurements(odo, meas)
+    if extra:
+        meas = _measurements(odo)
+    else:  # positions and angles only: what the metrics use
+        meas = np.full((len(stamps), 12), np.nan)
+        meas[:, 0:3] = odo[:, 0:3]
+        meas[:, 6:9] = euler_angles(odo[:, 3:7])
     meas = meas.astype(np.float32).astype(np.float64)  # as logged in-process: float32
     pos = _block(log, "HELI_CTRL_POS", rows["HELI_CTRL_POS"], POS_FIELDS)
     att = _block(log, "HELI_CTRL_ATT", rows["HELI_CTRL_ATT"], ATT_FIELDS)

@@ -3,8 +3,9 @@
 ``heli-sitl run --in-process`` has no bus and so no recorder; to inspect such runs with the same
 tools (heli-log, Foxglove, the ablation report) this writes the channels the processes would have
 put on the bus, with the recorder's layout (``/raw/<s>/<c>/<NAME>`` frames packed by the dialect's
-generated code, ``/mav/...`` JSON with the same schemas, ``/log/<process>`` lines, ``log_time`` =
-simulated time):
+generated code, ``/mav/...`` JSON with the same schemas decimated as the recorder does (at most
+``recorder.JSON_RATE_HZ`` per channel), ``/log/<process>`` lines, ``log_time`` = the message's own
+simulated time stamp, else the last one written):
 
     1/220 (simulator)  ODOMETRY, HELI_SIM_TRUTH
     1/1   (autopilot)  HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS, HELI_CTRL_ATT, and ATTITUDE at 20 Hz (the
@@ -44,7 +45,8 @@ _NAN_COVARIANCE = [float("nan")] + [0.0] * 20
 class LogWriter:
     """Frames and log lines into an MCAP file laid out like the recorder's."""
 
-    def __init__(self, path, metadata: dict[str, str] | None = None):
+    def __init__(self, path, metadata: dict[str, str] | None = None, *,
+                 json_rate_hz: float | None = recorder.JSON_RATE_HZ, json_rates: dict[str, float] | None = None):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
@@ -54,7 +56,8 @@ class LogWriter:
         if metadata:
             self.writer.add_metadata(recorder.RUN_METADATA, {str(k): str(v) for k, v in metadata.items()})
         self._mavs = {}
-        self._channels: dict[tuple, tuple[int, int]] = {}
+        self._channels: dict[tuple, list] = {}  # (source, name) -> [raw id, JSON id or None, period, slot]
+        self._json_default, self._json_by_name = recorder.json_periods(json_rate_hz, json_rates)
         self._log_channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._layouts = {layout.name: layout for layout in layouts().values()}
@@ -80,17 +83,25 @@ class LogWriter:
         channels = self._channels.get(key)
         if channels is None:
             tail = f"{source[0]}/{source[1]}/{layout.name}"
-            sid = self._schema(f"mavlink.{layout.name}", layout.json_schema())
-            channels = (self.writer.register_channel(f"/raw/{tail}", recorder.RAW_ENCODING, 0),
-                        self.writer.register_channel(f"/mav/{tail}", "json", sid))  # fmt: skip
+            period = self._json_by_name.get(layout.name, self._json_default)
+            json_id = None
+            if period is not None:
+                sid = self._schema(f"mavlink.{layout.name}", layout.json_schema())
+                json_id = self.writer.register_channel(f"/mav/{tail}", "json", sid)
+            channels = [self.writer.register_channel(f"/raw/{tail}", recorder.RAW_ENCODING, 0), json_id, period, -1]
             self._channels[key] = channels
-        items = layout.unpack(frame[HEADER_V2 : HEADER_V2 + frame[1]])
-        if layout.time_index is not None:
-            self.last_time_usec = items[layout.time_index]
-        ns = self.last_time_usec * 1000
+        payload = frame[HEADER_V2 : HEADER_V2 + frame[1]]
+        stamp = layout.stamp(payload)
+        if stamp is not None:
+            self.last_time_usec = stamp // 1000
+        ns = self.last_time_usec * 1000 if stamp is None else stamp
         self.writer.add_message(channels[0], ns, frame, ns)
-        self.writer.add_message(channels[1], ns, layout.to_json(items).encode(), ns)
         self.frames += 1
+        raw_id, json_id, period, slot = channels
+        if json_id is None or (period and ns // period == slot):
+            return
+        channels[3] = ns // period if period else slot
+        self.writer.add_message(json_id, ns, layout.to_json(layout.unpack(payload)).encode(), ns)
 
     def log_line(self, process: str, message: str, level: int = 2, time_usec: int | None = None) -> None:
         channel = self._log_channels.get(process)

@@ -19,7 +19,6 @@ import math
 
 import numpy as np
 
-from autopilot.controller import O_ALOW, O_ATT_R, O_AUP, O_D1, O_D2, O_FLS1, O_FLS2, O_PLOW, O_POS_R, O_PUP
 
 AXES = ("X", "Y", "Z", "phi", "theta", "psi")
 DEG = 180.0 / math.pi
@@ -27,6 +26,9 @@ DEG = 180.0 / math.pi
 
 def series_from_runlog(log) -> dict:
     """The named series of an in-process :class:`~helisitl.inprocess.RunLog`."""
+    # here, not at the top: heli-log metrics needs no compiled code (the controller's module loads numba)
+    from autopilot.controller import O_ALOW, O_ATT_R, O_AUP, O_D1, O_D2, O_FLS1, O_FLS2, O_PLOW, O_POS_R, O_PUP
+
     o, tr = log.out.astype(np.float64), log.truth.astype(np.float64)
     return {
         "t": log.t,

@@ -87,6 +87,7 @@ FLUSH_INTERVAL_S = 1.0
 # zstd at mcap's level with 1 MiB chunks: bench/bench_recorder.py measured lz4 23 % larger, higher
 # zstd levels or 4 MiB chunks < 1.5 % smaller for 2-4x the compression time.
 CHUNK_SIZE = 1 << 20
+COMPRESSION = CompressionType.ZSTD
 CLOCK_COMPID = 220  # the simulator's component id (simulator/process.py SIM_COMPID): the run's clock
 STAMP_WINDOW_NS = 1_000_000_000  # own stamps this close to the clock are log times
 MAX_CLOCK_STEP_NS = 10_000_000_000  # the simulator's clock moves ~1 ms a frame; a bigger jump is refused
@@ -141,8 +142,7 @@ def collect_run_metadata(**fields) -> dict[str, str]:
 
 
 def _new_writer(stream) -> Writer:
-    writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
-                    index_types=WRITER_INDEXES)
+    writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=COMPRESSION, index_types=WRITER_INDEXES)
     writer.start(profile="", library="heli-sitl recorder")
     return writer
 
@@ -180,10 +180,12 @@ class _Channel:
 
 
 class _Source:
-    __slots__ = ("channels", "is_clock", "key", "tail")
+    """One bus key ``<sysid>/<compid>/mav/<NAME>``: its channels, made on first use."""
 
-    def __init__(self, tail: str, is_clock: bool):
-        self.tail, self.is_clock = tail, is_clock
+    __slots__ = ("channels", "is_clock", "name", "tail")
+
+    def __init__(self, tail: str, name: str, is_clock: bool):
+        self.tail, self.name, self.is_clock = tail, name, is_clock
         self.channels: dict = {}  # msgid (or "bad") -> _Channel
 
 
@@ -235,7 +237,7 @@ class McapSink:
         # heli/<run>/<sysid>/<compid>/mav/<NAME>   or   heli/<run>/log/<name>
         parts = key.split("/")
         if len(parts) == 6 and parts[4] == "mav":
-            route = ("mav", _Source(f"{parts[2]}/{parts[3]}", parts[3] == str(CLOCK_COMPID)))
+            route = ("mav", _Source(f"{parts[2]}/{parts[3]}", parts[5], parts[3] == str(CLOCK_COMPID)))
         elif len(parts) == 4 and parts[2] == "log":
             sid = self._schema_id("foxglove.Log", FOXGLOVE_LOG_SCHEMA)
             channel = _Channel(None, self.writer.register_channel(f"/log/{parts[3]}", "json", sid), None, 0)
@@ -261,7 +263,7 @@ class McapSink:
     def _bad_channel(self, source: _Source) -> _Channel:
         channel = source.channels.get("bad")
         if channel is None:
-            raw = self.writer.register_channel(f"/bad/{source.tail}", RAW_ENCODING, 0)
+            raw = self.writer.register_channel(f"/bad/{source.tail}/{source.name}", RAW_ENCODING, 0)
             channel = source.channels["bad"] = _Channel(None, raw, None, 0)
         return channel
 
@@ -291,7 +293,7 @@ class McapSink:
                 else:
                     self.stats.clock_refused += 1
             self._clock_set = self._clock_set or from_clock
-            if -STAMP_WINDOW_NS <= stamp - clock <= STAMP_WINDOW_NS:
+            if stamp >= 0 and -STAMP_WINDOW_NS <= stamp - clock <= STAMP_WINDOW_NS:
                 t = stamp
             else:
                 t = clock

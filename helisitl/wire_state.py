@@ -75,6 +75,13 @@ def odometry_to_state(f, out):
 
 
 @njit
+def odometry_rows_to_state(rows, out):
+    """:func:`odometry_to_state` of every row (a log's ODOMETRY channel)."""
+    for i in range(rows.shape[0]):
+        odometry_to_state(rows[i], out[i])
+
+
+@njit
 def round_float32(values):
     """In place: every value rounded to the nearest float32, as the wire does."""
     for i in range(values.shape[0]):

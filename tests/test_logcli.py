@@ -73,13 +73,9 @@ def constructed_log(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def process_run(tmp_path_factory):
-    """A 3 s paper run of the real processes (launcher, recorder, autopilot, simulator)."""
-    sc = scenario.load("paper")
-    path = tmp_path_factory.mktemp("process") / "paper3.mcap"
-    m, log, _ = launcher.run(sc, "paper", duration=3.0, seed=1, speed=None, log_path=str(path), udp=None,
-                             quiet=True)  # fmt: skip
-    return m, log
+def process_run(paper_process_run):
+    """A 3 s paper run of the real processes (tests/conftest.py, shared with test_viewers)."""
+    return paper_process_run
 
 
 # -- metrics: exact answers ------------------------------------------------------------

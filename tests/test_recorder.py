@@ -64,7 +64,16 @@ def wait_until_on_disk(path: Path, frames: int, timeout: float = 30.0) -> None:
         time.sleep(0.1)
 
 
+def same_values_fields(a: dict) -> list[str]:
+    """The fields of a JSON twin, those moved to _nonfinite included."""
+    return [k for k in a if k != "_nonfinite"] + [e.partition("=")[0] for e in a.get("_nonfinite", [])]
+
+
 def same_values(a: dict, b) -> bool:
+    a = dict(a)
+    for entry in a.pop("_nonfinite", []):  # NaN and infinity are moved there (helisitl.dialect.jsonform)
+        name, _, text = entry.partition("=")
+        a[name] = json.loads(text)
     for name in b.get_fieldnames():
         x, y = a[name], getattr(b, name)
         if isinstance(y, float) or (isinstance(y, list) and y and isinstance(y[0], float)):
@@ -78,7 +87,7 @@ def same_values(a: dict, b) -> bool:
 
 def test_recorder_process_keeps_every_frame_with_the_same_values(tmp_path):
     rid, port, out = f"rec-{uuid.uuid4().hex[:8]}", free_tcp_port(), tmp_path / "run.mcap"
-    with Bus(rid, 1, 1, "sim", BusConfig.hub(port)) as bus:
+    with Bus(rid, 1, 220, "sim", BusConfig.hub(port)) as bus:  # the simulator's component: the clock
         proc = start_recorder_process(rid, port, out, "--meta", "scenario=hover", "--meta", "seed=7")
         try:
             assert bus.wait_for_peer("recorder", timeout=30) is not None, proc.stderr
@@ -94,7 +103,8 @@ def test_recorder_process_keeps_every_frame_with_the_same_values(tmp_path):
     with open(out, "rb") as f:  # mcap's seeking reader: the file is finished and indexed
         reader = make_reader(f)
         summary = reader.get_summary()
-        assert summary is not None and summary.statistics.message_count == 2 * 2001 + 1
+        twins = 4 * 25 + 1  # JSON at 50 Hz of simulated time per channel: every 20th step, and the heartbeat
+        assert summary is not None and summary.statistics.message_count == 2001 + twins + 1
         raw, decoded, times = defaultdict(list), defaultdict(list), defaultdict(list)
         for schema, channel, message in reader.iter_messages(log_time_order=False):
             kind, name = channel.topic.split("/")[1], channel.topic.rsplit("/", 1)[1]
@@ -104,7 +114,8 @@ def test_recorder_process_keeps_every_frame_with_the_same_values(tmp_path):
                 times[name].append(message.log_time)
             elif kind == "mav":
                 assert schema.name == f"mavlink.{name}" and schema.encoding == "jsonschema"
-                assert set(json.loads(schema.data)["properties"]) == set(json.loads(message.data))
+                props, data = json.loads(schema.data)["properties"], json.loads(message.data)
+                assert set(props) - {"_nonfinite"} == set(same_values_fields(data))
                 decoded[name].append(json.loads(message.data))
             else:
                 assert channel.topic == "/log/sim"
@@ -116,13 +127,14 @@ def test_recorder_process_keeps_every_frame_with_the_same_values(tmp_path):
         assert raw[name] == frames, f"every {name} frame, byte for byte, in order"
         assert times[name] == [k * 1_000_000 for k in range(500)], "log_time is the simulated time"
         decoder = FrameDecoder()
-        assert all(same_values(d, decoder.decode(f)) for d, f in zip(decoded[name], frames, strict=True))
+        assert all(same_values(d, decoder.decode(f)) for d, f in zip(decoded[name], frames[::20], strict=True))
     assert raw["HEARTBEAT"] == [heartbeat]
     assert times["HEARTBEAT"] == [499 * 1_000_000], "no time field: the last simulated time seen"
     assert meta[RUN_METADATA]["scenario"] == "hover" and meta[RUN_METADATA]["seed"] == "7"
     assert meta[RECORDER_METADATA]["frames"] == "2001" and meta[RECORDER_METADATA]["rx.bad_crc"] == "0"
+    assert meta[RECORDER_METADATA]["json"] == str(twins) and meta[RECORDER_METADATA]["json_rate_hz"] == "50"
     log = read_log(out)
-    assert not log.truncated and sum(1 for _ in log) == 2 * 2001 + 1
+    assert not log.truncated and sum(1 for _ in log) == 2001 + twins + 1
 
 
 def test_a_recorder_killed_with_sigkill_loses_nothing_flushed_and_recover_restores_it(tmp_path):
@@ -166,8 +178,14 @@ def test_log_time_follows_simulated_time_and_bad_frames_are_kept_aside(tmp_path)
     with Bus(rid, 1, 1, "ap", BusConfig(listen=())) as bus:
         rec = start_recorder(bus, out, metadata={"seed": 1})  # in this process, on this bus
         hb = mod.MAVLink_heartbeat_message(4, 8, 0, 0, 3, 3)
+        sim = FrameEncoder(1, 220)  # the simulator's frames carry the clock
+
+        def sim_truth(t_us):
+            msg = mod.MAVLink_heli_sim_truth_message(t_us, [1, 2, 3], [0] * 3, [0] * 3, [0] * 3)
+            bus.publish_frame("HELI_SIM_TRUTH", sim.pack(msg), sysid=1, compid=220)
+
         bus.publish(hb)  # before any simulated time: log_time 0
-        bus.publish(mod.MAVLink_heli_sim_truth_message(5000, [1, 2, 3], [0] * 3, [0] * 3, [0] * 3))
+        sim_truth(5000)
         bus.publish(hb)
         bus.log("stamped", time_usec=7000)
         bus.log("unstamped")
@@ -177,7 +195,7 @@ def test_log_time_follows_simulated_time_and_bad_frames_are_kept_aside(tmp_path)
         bad[-1] ^= 0xFF
         bus.publish_frame("HEARTBEAT", bytes(bad), sysid=3, compid=1)
         bus.session.put(f"heli/{rid}/something/else", b"?")
-        bus.publish(mod.MAVLink_heli_sim_truth_message(6000, [1, 2, 3], [0] * 3, [0] * 3, [0] * 3))
+        sim_truth(6000)
         deadline = time.monotonic() + 10
         while rec.recorder.stats.frames < 4:
             assert time.monotonic() < deadline
@@ -189,9 +207,10 @@ def test_log_time_follows_simulated_time_and_bad_frames_are_kept_aside(tmp_path)
     for topic, t, data in records:
         by_topic[topic].append((t, data))
     assert [t for t, _ in by_topic["/raw/1/1/HEARTBEAT"]] == [0, 5_000_000]
-    assert [t for t, _ in by_topic["/raw/1/1/HELI_SIM_TRUTH"]] == [5_000_000, 6_000_000]
-    assert by_topic["/mav/1/1/HELI_SIM_TRUTH"][0][1]["d1"] == [1, 2, 3]
-    assert [(t, d["message"]) for t, d in by_topic["/log/ap"]] == [(7_000_000, "stamped"), (5_000_000, "unstamped")]
+    assert [t for t, _ in by_topic["/raw/1/220/HELI_SIM_TRUTH"]] == [5_000_000, 6_000_000]
+    assert by_topic["/mav/1/220/HELI_SIM_TRUTH"][0][1]["d1"] == [1, 2, 3]
+    # the unstamped line would be at the clock (5 ms), but log time never goes backwards on a channel
+    assert [(t, d["message"]) for t, d in by_topic["/log/ap"]] == [(7_000_000, "stamped"), (7_000_000, "unstamped")]
     assert by_topic["/bad/3/1/HEARTBEAT"] == [(5_000_000, bytes(bad))]
     assert by_topic["/log/junk"][0][1]["message"] == "[" * 100_000
     assert [t for _, t, _ in read_log(out)] == sorted(t for _, t, _ in records), "log_time order by default"
