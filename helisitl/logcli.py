@@ -7,6 +7,7 @@
     heli-log report LOG... --out DIR                 runs side by side: Table 3, Figure 17
     heli-log export LOG --csv DIR [--topic PATTERN]  one CSV per message type and source
     heli-log recover LOG [--out PATH]                rewrite a truncated log with an index
+    heli-log json LOG --out PATH [--json-rate HZ]    a copy with the JSON twins at another rate
 
 Each subcommand is a thin function ``cmd_<name>(args) -> int`` registered in :func:`build_parser`;
 the work is done in loginfo, logseries/metrics, logplot, logreport, logexport. A bad input (missing
@@ -172,6 +173,20 @@ def cmd_recover(args) -> int:
     return 0
 
 
+def cmd_json(args) -> int:
+    src = Path(args.log)
+    if not src.is_file():
+        raise LogError(f"{src}: no such file")
+    with open(src, "rb") as f:
+        if f.read(len(MAGIC)) != MAGIC:
+            raise LogError(f"{src}: not an MCAP file (no MCAP magic at the start)")
+    rate, rates = args.json_rate
+    result = recorder.rewrite_json(src, args.out, json_rate_hz=rate, json_rates=rates)
+    _warn_truncated(src, result.truncated)
+    print(f"{args.out}: {result.messages} messages on {result.channels} channels")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="heli-log", description="Record and inspect heli-sitl run logs (MCAP).")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -227,6 +242,14 @@ def build_parser() -> argparse.ArgumentParser:
     fix.add_argument("log", metavar="IN")
     fix.add_argument("--out", metavar="OUT", help="output file (default IN's name + .recovered.mcap)")
     fix.set_defaults(func=cmd_recover)
+
+    js = sub.add_parser("json", help="a copy of a log with the JSON twins made anew from the raw frames")
+    js.add_argument("log", metavar="IN")
+    js.add_argument("--out", required=True, metavar="OUT", help="output file")
+    js.add_argument("--json-rate", action=JsonRates, default=(None, {}), metavar="[NAME=]HZ",
+                    help="JSON twins per channel and simulated second (default all: one per frame); NAME=HZ "
+                         "for one message, repeatable")  # fmt: skip
+    js.set_defaults(func=cmd_json)
     return ap
 
 

@@ -104,7 +104,7 @@ def describe(path) -> str:
 
 
 def _channel_table(log: logread.Log, duration: float) -> str:
-    """Raw channels (each has a JSON twin on /mav/, same count), logs and bad frames."""
+    """Raw channels (each with a JSON twin on /mav/, decimated by the recorder), logs and bad frames."""
     shown = [c for c in log.channels.values() if not c.topic.startswith("/mav/")]
     shown.sort(key=lambda c: (c.topic.split("/")[1], -c.count, c.topic))
     width = max([len(c.topic) for c in shown] + [5])
@@ -112,6 +112,10 @@ def _channel_table(log: logread.Log, duration: float) -> str:
     for c in shown:
         rate = f"{c.count / duration:.1f}" if duration > 0 else "-"
         rows.append(f"{c.topic:<{width}}  {c.count:>9}  {rate:>19}")
-    twins = sum(1 for t in log.channels if t.startswith("/mav/"))
-    rows.append(f"(+ {twins} JSON channels /mav/<s>/<c>/<NAME>, one per raw channel, same counts; for Foxglove)")
+    twins = [c for c in log.channels.values() if c.topic.startswith("/mav/")]
+    rate = log.metadata.get("heli-sitl.recorder", {}).get("json_rate_hz")
+    limit = f"at most {rate} Hz each" if rate not in (None, "all") else "one per frame"
+    rows.append(f"(+ {len(twins)} JSON channels /mav/<s>/<c>/<NAME> for Foxglove and Lichtblick, {limit}: "
+                f"{sum(c.count for c in twins)} messages)")  # fmt: skip
+    return "\n".join(rows)
     return "\n".join(rows)

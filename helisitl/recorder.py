@@ -648,6 +648,95 @@ def recover(src: str | Path, dst: str | Path) -> RecoverResult:
     return RecoverResult(messages, len(channel_ids), truncated)
 
 
+def rewrite_json(src: str | Path, dst: str | Path, *, json_rate_hz: float | None = None,
+                 json_rates: dict[str, float] | None = None) -> RecoverResult:
+    """Copy a log with its JSON twins made anew from the raw frames, at another rate (default: every
+    frame), for a viewer that should plot every step. Raw frames, logs, metadata and log times are kept;
+    a truncated input is read up to its last complete chunk (``truncated``)."""
+    src, dst = Path(src), Path(dst)
+    if src.resolve() == dst.resolve():
+        raise ValueError("rewrite_json writes a new file; give a different output path")
+    default, by_name = json_periods(json_rate_hz, json_rates)
+    by_id = {layout.name: layout for layout in layouts().values()}
+    schema_ids: dict[int, int] = {0: 0}
+    channels: dict[int, Channel] = {}
+    out_channels: dict[int, _Channel | int | None] = {}  # source channel -> _Channel (raw), id, or None (dropped)
+    schemas: dict[str, int] = {}
+    messages = 0
+    truncated = False
+    tmp = dst.with_name(dst.name + ".part")
+    with open(src, "rb") as f, open(tmp, "wb") as out:
+        writer = _new_writer(out)
+
+        def target(record: Message):
+            if record.channel_id in out_channels:
+                return out_channels[record.channel_id]
+            ch = channels.get(record.channel_id)
+            made = None
+            if ch is not None and not ch.topic.startswith("/mav/"):
+                name = ch.topic.rsplit("/", 1)[-1]
+                layout = by_id.get(name) if ch.topic.startswith("/raw/") else None
+                raw_id = writer.register_channel(ch.topic, ch.message_encoding, schema_ids.get(ch.schema_id, 0),
+                                                 dict(ch.metadata))  # fmt: skip
+                made = raw_id
+                if layout is not None:
+                    period = by_name.get(name, default)
+                    json_id = None
+                    if period is not None:
+                        if layout.name not in schemas:
+                            schemas[layout.name] = writer.register_schema(
+                                f"mavlink.{layout.name}", "jsonschema", json.dumps(layout.json_schema()).encode())
+                        json_id = writer.register_channel("/mav/" + ch.topic[len("/raw/"):], "json",
+                                                          schemas[layout.name])  # fmt: skip
+                    made = _Channel(layout, raw_id, json_id, period or 0)
+            out_channels[record.channel_id] = made
+            return made
+
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Schema):
+                    if record.id not in schema_ids and not record.name.startswith("mavlink."):
+                        schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    made = target(record)
+                    if made is None:
+                        continue
+                    t = record.log_time
+                    if isinstance(made, int):
+                        writer.add_message(made, t, record.data, record.publish_time, record.sequence)
+                        messages += 1
+                        continue
+                    writer.add_message(made.raw_id, t, record.data, record.publish_time, record.sequence)
+                    messages += 1
+                    if made.json_id is None or (made.json_period and t // made.json_period == made.json_slot):
+                        continue
+                    if made.json_period:
+                        made.json_slot = t // made.json_period
+                    frame = record.data
+                    header = HEADER_V2 if frame[0] == MAGIC_V2 else HEADER_V1
+                    text = made.layout.to_json(made.layout.unpack(frame[header : header + frame[1]]))
+                    writer.add_message(made.json_id, t, text.encode(), record.publish_time)
+                    messages += 1
+                elif isinstance(record, Metadata):
+                    metadata = dict(record.metadata)
+                    if record.name == RECORDER_METADATA:  # the twins' rate is now this file's
+                        metadata = {k: v for k, v in metadata.items() if not k.startswith("json_rate_hz")}
+                        metadata["json_rate_hz"] = _rate_text(default)
+                        metadata.update({f"json_rate_hz.{n}": _rate_text(p) for n, p in by_name.items()})
+                        metadata["json_rewritten"] = "heli-log json"
+                    writer.add_metadata(record.name, metadata)
+                elif isinstance(record, Attachment):
+                    writer.add_attachment(record.create_time, record.log_time, record.name,
+                                          record.media_type, record.data)
+        except Exception:  # noqa: BLE001 - stop at the first incomplete or corrupt record
+            truncated = True
+        writer.finish()
+    os.replace(tmp, dst)
+    return RecoverResult(messages, sum(1 for c in out_channels.values() if c is not None), truncated)
+
+
 def count_messages(path: str | Path) -> int:
     """Messages in a file, finished or not (a quick check for tests and tools)."""
     return sum(1 for _ in read_log(path, order="file"))
@@ -656,5 +745,5 @@ def count_messages(path: str | Path) -> int:
 __all__ = [
     "LogReader", "McapSink", "Recorder", "RecorderStats", "RecorderThread", "RecoverResult",
     "collect_run_metadata", "count_messages", "default_log_path", "read_log", "record", "recover",
-    "start_recorder",
+    "rewrite_json", "start_recorder",
 ]

@@ -144,7 +144,7 @@ def test_json_form_gives_the_values_pymavlink_decodes_for_every_message():
                 assert as_json[name] == expected, (cls.msgname, name)
 
 
-def test_json_form_writes_nan_and_infinity_as_null():
+def test_json_form_moves_nan_and_infinity_to_nonfinite():
     nan, inf = float("nan"), float("inf")
     odo = mod.MAVLink_odometry_message(5, 1, 8, 1.0, inf, -inf, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0,
                                        [nan] + [0.0] * 20, [nan] * 21, 0, 0, 0)
@@ -154,24 +154,25 @@ def test_json_form_writes_nan_and_infinity_as_null():
         frame = FrameEncoder(1, 1).pack(msg)
         layout = jsonform.layouts()[msg.id]
         text = layout.to_json(layout.unpack(frame[10 : 10 + frame[1]]))
-        data = json.loads(text)  # strict JSON: no NaN tokens
-        assert "NaN" not in text and "nan" not in text.replace('"', "")
+        data = json.loads(text)  # strict JSON: NaN only inside the _nonfinite strings
+        assert "NaN" not in text.split('"_nonfinite"')[0] and None not in data.values()
+        moved = dict(e.split("=", 1) for e in data["_nonfinite"])
         if msg is odo:
-            assert data["y"] is None and data["z"] is None and data["x"] == 1
-            assert data["pose_covariance"][:2] == [None, 0] and data["velocity_covariance"] == [None] * 21
+            assert "y" not in data and moved["y"] == "Infinity" and moved["z"] == "-Infinity" and data["x"] == 1
+            assert json.loads(moved["pose_covariance"])[1:] == [0] * 20 and "velocity_covariance" not in data
         else:
-            assert data["lower_c"] is None and data["upper_a"] == [None, 0, 0] and data["upper_c"] == 2.5
+            assert moved["lower_c"] == "NaN" and moved["upper_a"] == "[Infinity,0.0,0.0]" and data["upper_c"] == 2.5
 
 
 def test_json_schema_describes_every_field_with_arrays_as_arrays():
     layout = jsonform.layout_by_name("HELI_CTRL_POS")
     schema = layout.json_schema()
     assert schema["title"] == "HELI_CTRL_POS" and schema["type"] == "object"
-    assert set(schema["properties"]) == set(mod.MAVLink_heli_ctrl_pos_message.fieldnames)
+    assert set(schema["properties"]) == set(mod.MAVLink_heli_ctrl_pos_message.fieldnames) | {"_nonfinite"}
     assert schema["properties"]["pos_d"]["type"] == "array"
     assert schema["properties"]["pos_d"]["minItems"] == 3 == schema["properties"]["pos_d"]["maxItems"]
-    assert "number" in schema["properties"]["thrust"]["type"]
-    assert "integer" in schema["properties"]["time_usec"]["type"]
+    assert schema["properties"]["thrust"]["type"] == "number"  # one type per field (Lichtblick's reader)
+    assert schema["properties"]["time_usec"]["type"] == "integer"
     text_schema = jsonform.layout_by_name("STATUSTEXT").json_schema()
     assert text_schema["properties"]["text"] == {"type": "string"}
 

@@ -313,3 +313,27 @@ def test_logread_reads_a_file_with_a_short_chunk_as_truncated(tmp_path):
     (tmp_path / "short.mcap").write_bytes(short)
     scanned = logread.read(tmp_path / "short.mcap")  # used to raise struct.error
     assert scanned.truncated and scanned.channels["/raw/1/220/HEARTBEAT"].count == 1
+
+
+def test_heli_log_json_rewrites_the_twins_at_any_rate_from_the_raw_frames(tmp_path, capsys):
+    from helisitl import logcli
+
+    sink = McapSink(tmp_path / "run.mcap", {"scenario": "x"})  # 50 Hz twins, as recorded
+    for k in range(200):
+        sink.write("heli/r/1/220/mav/HELI_SIM_TRUTH",
+                   frame(mod.MAVLink_heli_sim_truth_message(k * 1000, [k] * 3, [0] * 3, [0] * 3, [0] * 3), 1, 220), k)
+    sink.write("heli/r/log/sim", b'{"message": "done"}', 0)
+    sink.finish()
+    assert logcli.main(["json", str(tmp_path / "run.mcap"), "--out", str(tmp_path / "all.mcap")]) == 0
+    assert logcli.main(["json", str(tmp_path / "run.mcap"), "--out", str(tmp_path / "100.mcap"),
+                        "--json-rate", "100"]) == 0  # fmt: skip
+    capsys.readouterr()
+    before, every, hundred = (logread.read(tmp_path / n) for n in ("run.mcap", "all.mcap", "100.mcap"))
+    raw = before.tables["/raw/1/220/HELI_SIM_TRUTH"]
+    for log in (every, hundred):
+        again = log.tables["/raw/1/220/HELI_SIM_TRUTH"]
+        assert (again.payload == raw.payload).all() and (again.log_time == raw.log_time).all()
+        assert log.json["/log/sim"][0][1]["message"] == "done" and log.run == {"scenario": "x"}
+    assert [d["d1"][0] for _, d in every.json["/mav/1/220/HELI_SIM_TRUTH"]] == list(range(200))
+    assert len(hundred.json["/mav/1/220/HELI_SIM_TRUTH"]) == 20 and len(before.json["/mav/1/220/HELI_SIM_TRUTH"]) == 10
+    assert every.metadata[recorder.RECORDER_METADATA]["json_rate_hz"] == "all"
