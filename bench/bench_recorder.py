@@ -8,8 +8,8 @@ path (``helisitl.recorder.McapSink.write``: frame checks, log time, JSON twins, 
 without zenoh, and prints for each variant the CPU time per frame (``time.process_time``), the
 share of a core at the recorded frame rate, and the size of the resulting file scaled to 180 s:
 
-- the JSON twins at every frame (what main's recorder wrote) against the default decimation
-  (``recorder.JSON_RATE_HZ`` per channel) and raw frames only;
+- the JSON twins at every frame (what main's recorder wrote) against the default decimation (the
+  per-step messages' twins at ``recorder.JSON_RATE_HZ``) and raw frames only;
 - chunk size (256 KiB, 1 MiB, 4 MiB) and compression (zstd at mcap's level 3, lz4, none);
 - the same run at a 250 Hz controller frame rate (the per-step messages of every 4th step only),
   which is what the log would hold if the plant sub-steps between controller frames;
@@ -106,16 +106,18 @@ def main() -> int:
     print(f"log: {path}: {len(frames)} raw frames over {span:.1f} s of simulated time ({rate:.0f} frames/s, "
           f"{steps:.0f} steps); sizes scaled to 180 s; chunks finished every {a.flush_steps} steps")  # fmt: skip
     quarter = [f for f in frames if f[2] is None or f[2] % 4000 == 0]
+    every = {"json_rates": dict.fromkeys(recorder.PER_STEP_MESSAGES)}
+    none = {"json_rate_hz": 0, "json_rates": dict.fromkeys(recorder.PER_STEP_MESSAGES, 0)}
     variants = [
-        ("JSON twin of every frame (main)", frames, {"json_rate_hz": None}),
-        (f"JSON at {recorder.JSON_RATE_HZ:g} Hz per channel (default)", frames, {}),
-        ("raw frames only", frames, {"json_rate_hz": 0}),
+        ("JSON twin of every frame (main)", frames, every),
+        (f"per-step twins at {recorder.JSON_RATE_HZ:g} Hz (default)", frames, {}),
+        ("raw frames only", frames, none),
         ("default, chunks 256 KiB", frames, {"chunk": 1 << 18}),
         ("default, chunks 4 MiB", frames, {"chunk": 1 << 22}),
         ("default, lz4", frames, {"compression": CompressionType.LZ4}),
         ("default, no compression", frames, {"compression": CompressionType.NONE}),
         ("250 Hz controller frames, default", quarter, {}),
-        ("250 Hz controller frames, raw only", quarter, {"json_rate_hz": 0}),
+        ("250 Hz controller frames, raw only", quarter, none),
     ]
     print(f"{'variant':42s} {'us/frame':>9s} {'% core at this rate':>20s} {'MB/180 s':>9s} {'index MB':>9s}")
     with tempfile.TemporaryDirectory() as tmp:

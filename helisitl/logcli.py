@@ -197,10 +197,12 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
                      help="run metadata to store (repeatable): scenario, seed, ...")
     rec.add_argument("--meta-json", metavar="JSON|@FILE", help="run metadata as a JSON object")
-    rec.add_argument("--json-rate", action=JsonRates, default=(recorder.JSON_RATE_HZ, {}), metavar="[NAME=]HZ",
-                     help=f"JSON twins (/mav/...) per channel and simulated second (default "
-                          f"{recorder.JSON_RATE_HZ:g}; 0 none, 'all' every frame); NAME=HZ for one message, "
-                          "repeatable. Raw frames are always all kept")  # fmt: skip
+    rec.add_argument("--json-rate", action=JsonRates, default=(None, {}), metavar="[NAME=]HZ",
+                     help=f"JSON twins (/mav/...) per channel and simulated second: NAME=HZ for one message "
+                          f"(repeatable; default {recorder.JSON_RATE_HZ:g} Hz for "
+                          f"{', '.join(recorder.PER_STEP_MESSAGES)}), "
+                          "HZ for all others (default: one per frame); 0 none, 'all' every frame. Raw frames "
+                          "are always all kept")  # fmt: skip
     rec.add_argument("--stop-when-gone", metavar="NAME",
                      help="finish the file when the process NAME (e.g. the launcher) leaves the bus")
     rec.set_defaults(func=cmd_record)
@@ -247,8 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     js.add_argument("log", metavar="IN")
     js.add_argument("--out", required=True, metavar="OUT", help="output file")
     js.add_argument("--json-rate", action=JsonRates, default=(None, {}), metavar="[NAME=]HZ",
-                    help="JSON twins per channel and simulated second (default all: one per frame); NAME=HZ "
-                         "for one message, repeatable")  # fmt: skip
+                    help="as for record; 'all' (or NAME=all) for a twin of every frame")
     js.set_defaults(func=cmd_json)
     return ap
 

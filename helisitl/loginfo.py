@@ -113,8 +113,13 @@ def _channel_table(log: logread.Log, duration: float) -> str:
         rate = f"{c.count / duration:.1f}" if duration > 0 else "-"
         rows.append(f"{c.topic:<{width}}  {c.count:>9}  {rate:>19}")
     twins = [c for c in log.channels.values() if c.topic.startswith("/mav/")]
-    rate = log.metadata.get("heli-sitl.recorder", {}).get("json_rate_hz")
-    limit = f"at most {rate} Hz each" if rate not in (None, "all") else "one per frame"
+    meta = log.metadata.get("heli-sitl.recorder", {})
+    by_name = {k[len("json_rate_hz.") :]: v for k, v in meta.items() if k.startswith("json_rate_hz.")}
+    limited = sorted({v for v in by_name.values() if v != "all"})
+    parts = [f"{', '.join(sorted(n for n, v in by_name.items() if v == r))} at {r} Hz" for r in limited]
+    other = meta.get("json_rate_hz", "all")
+    parts.append("the others one per frame" if other == "all" else f"the others at {other} Hz")
+    limit = "; ".join(parts)
     rows.append(f"(+ {len(twins)} JSON channels /mav/<s>/<c>/<NAME> for Foxglove and Lichtblick, {limit}: "
                 f"{sum(c.count for c in twins)} messages)")  # fmt: skip
     return "\n".join(rows)

@@ -3,8 +3,8 @@
 ``heli-sitl run --in-process`` has no bus and so no recorder; to inspect such runs with the same
 tools (heli-log, Foxglove, the ablation report) this writes the channels the processes would have
 put on the bus, with the recorder's layout (``/raw/<s>/<c>/<NAME>`` frames packed by the dialect's
-generated code, ``/mav/...`` JSON with the same schemas decimated as the recorder does (at most
-``recorder.JSON_RATE_HZ`` per channel), ``/log/<process>`` lines, ``log_time`` = the message's own
+generated code, ``/mav/...`` JSON with the same schemas decimated as the recorder does (the per-step messages at
+``recorder.JSON_RATE_HZ``), ``/log/<process>`` lines, ``log_time`` = the message's own
 simulated time stamp, else the last one written):
 
     1/220 (simulator)  ODOMETRY, HELI_SIM_TRUTH
@@ -46,7 +46,7 @@ class LogWriter:
     """Frames and log lines into an MCAP file laid out like the recorder's."""
 
     def __init__(self, path, metadata: dict[str, str] | None = None, *,
-                 json_rate_hz: float | None = recorder.JSON_RATE_HZ, json_rates: dict[str, float] | None = None):
+                 json_rate_hz: float | None = None, json_rates: dict[str, float] | None = None):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")

@@ -19,7 +19,6 @@ import math
 
 import numpy as np
 
-
 AXES = ("X", "Y", "Z", "phi", "theta", "psi")
 DEG = 180.0 / math.pi
 

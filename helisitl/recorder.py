@@ -34,10 +34,11 @@ read back too.
 Cost (bench/bench_recorder.py replays a run's frames through :class:`McapSink`): raw frames go in at
 the full rate with little per-frame work (check, read the stamp, one record). The JSON twins for
 viewers cost most (unpack, format, a second record, half the bytes), so they are decimated per
-channel: at most ``json_rate_hz`` (default :data:`JSON_RATE_HZ`, what a plot of a 1 kHz step needs)
-per message, on the same simulated-time grid for every channel (the first message of each
-1/rate-second slot), configurable per message name; ``heli-log json`` rewrites a log with the
-JSON at any rate from its raw channels. ``heli-log metrics`` reads only the raw channels.
+channel: the per-step messages (:data:`PER_STEP_MESSAGES`) at :data:`JSON_RATE_HZ` (what a plot of a
+1 kHz step needs), on the same simulated-time grid for every channel (the first message of each
+1/rate-second slot); every other message (telemetry, acks, STATUSTEXT) keeps a twin per frame. Both
+are configurable per message name; ``heli-log json`` rewrites a log with the JSON at any rate from
+its raw channels. ``heli-log metrics`` reads only the raw channels.
 
 Durability: the writer is flushed at least once per wall second, so a SIGKILL loses at
 most about a second; :func:`recover` rewrites such a file with a valid index and footer.
@@ -91,7 +92,11 @@ COMPRESSION = CompressionType.ZSTD
 CLOCK_COMPID = 220  # the simulator's component id (simulator/process.py SIM_COMPID): the run's clock
 STAMP_WINDOW_NS = 1_000_000_000  # own stamps this close to the clock are log times
 MAX_CLOCK_STEP_NS = 10_000_000_000  # the simulator's clock moves ~1 ms a frame; a bigger jump is refused
+# JSON twins of the messages sent every step: what a plot of a 1 kHz step needs; the others (telemetry at
+# <= 50 Hz, acks, STATUSTEXT, mission traffic) keep a twin per frame: an event must never be decimated away
+PER_STEP_MESSAGES = ("ODOMETRY", "HIL_ACTUATOR_CONTROLS", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH")
 JSON_RATE_HZ = 50.0
+DEFAULT_JSON_RATES = dict.fromkeys(PER_STEP_MESSAGES, JSON_RATE_HZ)
 LINGER_S, LINGER_MAX_S = 0.2, 2.0
 INBOX_CAPACITY = 1 << 16  # ~4 s of the lockstep mix at 3000 steps/s: room while a chunk compresses
 # Message indexes cost ~5 us and ~32 bytes per message, but C++ readers (PlotJuggler,
@@ -190,7 +195,8 @@ class _Source:
 
 
 def json_periods(rate_hz: float | None, rates: dict[str, float] | None) -> tuple[int | None, dict[str, int | None]]:
-    """(default, per message name) JSON periods in ns: 0 = every message, None = no JSON."""
+    """(default, per message name) JSON periods in ns: 0 = every message, None = no JSON. ``rates`` adds to
+    and overrides :data:`DEFAULT_JSON_RATES`; ``rate_hz`` is for every other message (None: all)."""
     def period(hz):
         if hz is None or hz == float("inf"):
             return 0
@@ -198,17 +204,18 @@ def json_periods(rate_hz: float | None, rates: dict[str, float] | None) -> tuple
             return None
         return max(1, round(1e9 / hz))
 
-    return period(rate_hz), {name: period(hz) for name, hz in (rates or {}).items()}
+    return period(rate_hz), {name: period(hz) for name, hz in {**DEFAULT_JSON_RATES, **(rates or {})}.items()}
 
 
 class McapSink:
     """Writes bus samples into an MCAP file: channel bookkeeping, log_time, decimated JSON.
 
-    ``json_rate_hz``: JSON twins per channel and simulated second (None: every message; 0: none);
-    ``json_rates``: the same per message name (e.g. ``{"ODOMETRY": 1000}``)."""
+    ``json_rates``: JSON twins per channel and simulated second by message name (None: every message;
+    0: none), over :data:`DEFAULT_JSON_RATES` (e.g. ``{"ODOMETRY": 1000}``); ``json_rate_hz``: the
+    same for every other message (default None: a twin per frame)."""
 
     def __init__(self, path: Path, metadata: dict[str, str] | None = None, *,
-                 json_rate_hz: float | None = JSON_RATE_HZ, json_rates: dict[str, float] | None = None):
+                 json_rate_hz: float | None = None, json_rates: dict[str, float] | None = None):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
@@ -386,7 +393,7 @@ class Recorder:
     """Records one run from a :class:`Bus` until :meth:`stop` (thread-safe) is called."""
 
     def __init__(self, bus: Bus, path: str | Path | None = None, metadata: dict[str, str] | None = None,
-                 *, stop_when_gone: str | None = None, json_rate_hz: float | None = JSON_RATE_HZ,
+                 *, stop_when_gone: str | None = None, json_rate_hz: float | None = None,
                  json_rates: dict[str, float] | None = None):
         self.bus = bus
         self.path = Path(path) if path is not None else default_log_path(bus.run_id)
@@ -476,7 +483,7 @@ def start_recorder(bus: Bus, path: str | Path | None = None,
 
 def record(run_id: str, path: str | Path | None = None, *, config: BusConfig | None = None,
            metadata: dict[str, str] | None = None, stop_when_gone: str | None = None,
-           name: str = "recorder", sysid: int = 0, compid: int = 0, json_rate_hz: float | None = JSON_RATE_HZ,
+           name: str = "recorder", sysid: int = 0, compid: int = 0, json_rate_hz: float | None = None,
            json_rates: dict[str, float] | None = None) -> RecorderStats:
     """Record a run in this process until SIGINT/SIGTERM (or the watched peer leaves).
 
@@ -650,17 +657,20 @@ def recover(src: str | Path, dst: str | Path) -> RecoverResult:
 
 def rewrite_json(src: str | Path, dst: str | Path, *, json_rate_hz: float | None = None,
                  json_rates: dict[str, float] | None = None) -> RecoverResult:
-    """Copy a log with its JSON twins made anew from the raw frames, at another rate (default: every
-    frame), for a viewer that should plot every step. Raw frames, logs, metadata and log times are kept;
-    a truncated input is read up to its last complete chunk (``truncated``)."""
+    """Copy a log with its JSON twins made anew from the raw frames, at ``json_rate_hz`` for every message
+    (default None: every frame) and ``json_rates`` by name, for a viewer that should plot every step.
+    Raw frames, logs, metadata and log times are kept; a truncated input is read up to its last complete
+    chunk (``truncated``)."""
     src, dst = Path(src), Path(dst)
     if src.resolve() == dst.resolve():
         raise ValueError("rewrite_json writes a new file; give a different output path")
-    default, by_name = json_periods(json_rate_hz, json_rates)
+    # here a bare rate is for every message, the per-step ones included
+    rates = {**dict.fromkeys(PER_STEP_MESSAGES, json_rate_hz), **(json_rates or {})}
+    default, by_name = json_periods(json_rate_hz, rates)
     by_id = {layout.name: layout for layout in layouts().values()}
     schema_ids: dict[int, int] = {0: 0}
     channels: dict[int, Channel] = {}
-    out_channels: dict[int, _Channel | int | None] = {}  # source channel -> _Channel (raw), id, or None (dropped)
+    out_channels: dict[int, _Channel | int | None] = {}  # source channel -> _Channel (raw), id, None (dropped)
     schemas: dict[str, int] = {}
     messages = 0
     truncated = False

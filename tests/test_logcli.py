@@ -15,7 +15,7 @@ import pytest
 from matplotlib.image import imread
 
 from autopilot.controller import O_ALOW, O_AUP, O_D1, O_FLS1, O_PLOW, O_POS_R, O_PUP, OUT_SIZE
-from helisitl import cli, launcher, logcli, logwrite, metrics, recorder, scenario
+from helisitl import cli, logcli, logwrite, metrics, recorder, scenario
 from helisitl.dialect.frames import FrameDecoder
 from helisitl.inprocess import RunLog
 from helisitl.logplot import COLORS

@@ -103,7 +103,7 @@ def test_recorder_process_keeps_every_frame_with_the_same_values(tmp_path):
     with open(out, "rb") as f:  # mcap's seeking reader: the file is finished and indexed
         reader = make_reader(f)
         summary = reader.get_summary()
-        twins = 4 * 25 + 1  # JSON at 50 Hz of simulated time per channel: every 20th step, and the heartbeat
+        twins = 4 * 25 + 1  # per-step messages: JSON at 50 Hz of simulated time, every 20th step; the heartbeat: all
         assert summary is not None and summary.statistics.message_count == 2001 + twins + 1
         raw, decoded, times = defaultdict(list), defaultdict(list), defaultdict(list)
         for schema, channel, message in reader.iter_messages(log_time_order=False):
@@ -132,7 +132,7 @@ def test_recorder_process_keeps_every_frame_with_the_same_values(tmp_path):
     assert times["HEARTBEAT"] == [499 * 1_000_000], "no time field: the last simulated time seen"
     assert meta[RUN_METADATA]["scenario"] == "hover" and meta[RUN_METADATA]["seed"] == "7"
     assert meta[RECORDER_METADATA]["frames"] == "2001" and meta[RECORDER_METADATA]["rx.bad_crc"] == "0"
-    assert meta[RECORDER_METADATA]["json"] == str(twins) and meta[RECORDER_METADATA]["json_rate_hz"] == "50"
+    assert meta[RECORDER_METADATA]["json"] == str(twins) and meta[RECORDER_METADATA]["json_rate_hz.ODOMETRY"] == "50"
     log = read_log(out)
     assert not log.truncated and sum(1 for _ in log) == 2001 + twins + 1
 

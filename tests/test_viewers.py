@@ -27,7 +27,8 @@ from helisitl.recorder import FOXGLOVE_LOG_SCHEMA, McapSink
 
 mod = dialect.load()
 REPO = Path(__file__).resolve().parents[1]
-LAYOUTS = {"foxglove": REPO / "foxglove" / "heli-sitl.json", "lichtblick": REPO / "foxglove" / "heli-sitl-lichtblick.json"}
+LAYOUTS = {"foxglove": REPO / "foxglove" / "heli-sitl.json",
+           "lichtblick": REPO / "foxglove" / "heli-sitl-lichtblick.json"}
 # Message-path math modifiers each viewer knows (Foxglove's docs, "FoxQL functions"; Lichtblick's
 # panels/Plot/mathFunctions.ts plus the plot's own derivative)
 MODIFIERS = {
@@ -83,10 +84,12 @@ def reader_fields(schema: dict, name: str = "") -> list[tuple[str, str, bool]]:
 
 
 def test_the_reader_rules_refuse_what_lichtblick_refuses():
-    ok = {"type": "object", "properties": {"a": {"type": "number"}, "b": {"type": "array", "items": {"type": "integer"}},
-                                           "c": {"type": "object", "properties": {"d": {"type": "string"}}}}}  # fmt: skip
+    ok = {"type": "object", "properties": {
+        "a": {"type": "number"}, "b": {"type": "array", "items": {"type": "integer"}},
+        "c": {"type": "object", "properties": {"d": {"type": "string"}}}}}  # fmt: skip
     assert reader_fields(ok) == [("a", "number", False), ("b", "integer", True), ("c.d", "string", False)]
-    for bad in ({"type": ["number", "null"]}, {"type": "null"}, {}, {"type": "array", "items": {"type": ["number", "null"]}},
+    for bad in ({"type": ["number", "null"]}, {"type": "null"}, {},
+                {"type": "array", "items": {"type": ["number", "null"]}},
                 {"type": "string", "contentEncoding": "gzip"}, {"oneOf": [{"const": "x"}]}):  # fmt: skip
         with pytest.raises(Unsupported):
             reader_fields({"type": "object", "properties": {"f": bad}})
@@ -165,7 +168,8 @@ def test_every_schema_of_a_run_log_passes_the_reader_rules_and_its_messages_fit(
             assert all(isinstance(v, expected) and not isinstance(v, bool) for v in values), (topic, name, value)
 
 
-PATH = re.compile(r"^(?P<topic>(/[A-Za-z0-9_-]+)+)\.(?P<field>[A-Za-z0-9_]+)(\[(?P<index>\d+)\])?(\.@(?P<mod>[A-Za-z0-9_]+))?$")
+PATH = re.compile(r"^(?P<topic>(/[A-Za-z0-9_-]+)+)\.(?P<field>[A-Za-z0-9_]+)(\[(?P<index>\d+)\])?"
+                  r"(\.@(?P<mod>[A-Za-z0-9_]+))?$")
 
 
 def layout_paths(layout: dict) -> list[str]:
