@@ -1,4 +1,4 @@
-"""How long heli-log takes on a 180 s run log (the issue asks: metrics in under 10 s).
+"""How long heli-log takes on a 180 s run log (issue 10 asks: `heli-log metrics` in under 1 s warm).
 
     .venv/bin/python bench/bench_logs.py [--log PATH] [--repeat 3] [--mcap-reader] [--plot]
 

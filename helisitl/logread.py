@@ -64,12 +64,30 @@ class ChannelInfo:
 
 class Table:
     """Every message of one raw MAVLink channel: ``log_time`` (ns), the zero-padded payloads as
-    rows of bytes (``payload``) and the same memory as struct items (``items``, field ``i<k>``)."""
+    rows of bytes (``payload``) and the same memory as struct items (``items``, field ``i<k>``).
 
-    def __init__(self, topic: str, layout: Layout, log_time: np.ndarray, payload: np.ndarray):
-        self.topic, self.layout, self.log_time, self.payload = topic, layout, log_time, payload
-        self.items = payload.view(layout_dtype(layout)).ravel()
+    ``payload`` may be given as a list of row blocks (one per chunk): the reader does, and then the
+    whole array is only put together when someone asks for it; :meth:`column` and :meth:`columns`
+    take what they need block by block (``heli-log metrics`` needs a fraction of the bytes)."""
+
+    def __init__(self, topic: str, layout: Layout, log_time: np.ndarray, payload):
+        self.topic, self.layout, self.log_time = topic, layout, log_time
+        self._blocks = payload if isinstance(payload, list) else [payload]
+        self._payload = None if isinstance(payload, list) else payload
+        self._dtype = layout_dtype(layout)
         self._fields = {f[0]: f for f in layout.fields}
+
+    @property
+    def payload(self) -> np.ndarray:
+        if self._payload is None:
+            self._payload = (np.concatenate(self._blocks) if self._blocks
+                             else np.empty((0, self.layout.size), np.uint8))  # fmt: skip
+            self._blocks = [self._payload]
+        return self._payload
+
+    @property
+    def items(self) -> np.ndarray:
+        return self.payload.view(self._dtype).ravel()
 
     def __len__(self) -> int:
         return len(self.log_time)
@@ -78,16 +96,19 @@ class Table:
     def name(self) -> str:
         return self.layout.name
 
+    def _gather(self, pick) -> np.ndarray:
+        parts = [pick(block) for block in self._blocks]
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
     def column(self, field: str) -> np.ndarray:
         """One field: shape (n,) for a scalar, (n, k) for an array; char fields as bytes."""
         _name, _ftype, array_len, idx = self._fields[field]
+        item = self._dtype.fields[f"i{idx[0]}"]
         if not array_len:
-            return self.items[f"i{idx[0]}"]
+            return self._gather(lambda b: b[:, item[1] : item[1] + item[0].itemsize].copy().view(item[0]).ravel())
         # an array's items are adjacent and of one type: one slice of the payload bytes
-        dtype = self.items.dtype
-        item = dtype.fields[f"i{idx[0]}"]
         span = slice(item[1], item[1] + item[0].itemsize * len(idx))
-        return np.ascontiguousarray(self.payload[:, span]).view(item[0]).reshape(len(self), len(idx))
+        return self._gather(lambda b: np.ascontiguousarray(b[:, span]).view(item[0]).reshape(len(b), len(idx)))
 
     def columns(self, fields, rows: np.ndarray | None = None) -> np.ndarray:
         """Several numeric fields side by side as float64 (arrays expanded), shape (n, total); with
@@ -95,20 +116,19 @@ class Table:
         payload bytes viewed as float32, the values the same as field by field."""
         offsets = self._float32_offsets(fields)
         if offsets is not None:
-            floats = self.payload[:, : self.payload.shape[1] // 4 * 4].view("<f4")
-            picked = floats[:, offsets // 4] if rows is None else floats[rows[:, None], offsets // 4]
-            return picked.astype(np.float64)
+            index = offsets // 4
+            picked = self._gather(lambda b: b[:, : b.shape[1] // 4 * 4].view("<f4")[:, index])
+            return (picked if rows is None else picked[rows]).astype(np.float64)
         parts = [self.column(f).astype(np.float64).reshape(len(self), -1) for f in fields]
         block = np.hstack(parts) if parts else np.empty((len(self), 0))
         return block if rows is None else block[rows]
 
     def _float32_offsets(self, fields) -> np.ndarray | None:
         """Byte offsets of every element of ``fields`` if all are 4-byte aligned float32, else None."""
-        dtype = self.items.dtype
         out = []
         for name in fields:
             for k in self._fields[name][3]:
-                item_type, offset = dtype.fields[f"i{k}"][:2]
+                item_type, offset = self._dtype.fields[f"i{k}"][:2]
                 if item_type != np.dtype("<f4") or offset % 4:
                     return None
                 out.append(offset)
@@ -394,9 +414,8 @@ def read(path, topics=None) -> Log:
     for cid, parts in scanner.parts.items():
         info = scanner.channels[cid]
         log_time = np.concatenate([p[0] for p in parts])
-        if info.encoding == RAW_ENCODING:
-            items = np.concatenate([p[1] for p in parts])
-            tables[info.topic] = Table(info.topic, scanner.layouts[cid], log_time, items)
+        if info.encoding == RAW_ENCODING:  # the row blocks, put together only if asked for (Table)
+            tables[info.topic] = Table(info.topic, scanner.layouts[cid], log_time, [p[1] for p in parts])
         else:
             objects[info.topic] = list(zip(log_time.tolist(), [o for p in parts for o in p[1]], strict=True))
     return Log(path, scanner.truncated, scanner.metadata, {c.topic: c for c in scanner.channels.values()},

@@ -25,6 +25,8 @@ NAMES = ("ODOMETRY", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH", "HIL_AC
 ODOMETRY_FIELDS = ("x", "y", "z", "q", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed")
 POS_FIELDS = ("pos_d", "pos_c", "pos_r", "bound_low", "bound_up", "z1", "z2", "d1_hat", "fls1")
 ATT_FIELDS = ("att_d", "att_c", "att_r", "bound_low", "bound_up", "z3", "z4", "d2_hat", "fls2")
+METRIC_POS_FIELDS = ("pos_r", "bound_low", "bound_up", "d1_hat", "fls1")  # what the metrics use of them
+METRIC_ATT_FIELDS = ("att_r", "bound_low", "bound_up", "d2_hat", "fls2")
 
 
 def read_log(path, names=NAMES) -> logread.Log:
@@ -96,21 +98,24 @@ def series_from_contents(log: logread.Log, thrust_fullscale: float, torque_fulls
                          extra: bool = False) -> dict:
     """The metrics series (and with ``extra`` what the figures need too) of a log read by :func:`read_log`."""
     stamps, rows = aligned_rows(log)
-    odo = _block(log, "ODOMETRY", rows["ODOMETRY"], ODOMETRY_FIELDS)
     if extra:
+        odo = _block(log, "ODOMETRY", rows["ODOMETRY"], ODOMETRY_FIELDS)
         meas = _measurements(odo)
     else:  # positions and angles only: what the metrics use
+        odo = _block(log, "ODOMETRY", rows["ODOMETRY"], ODOMETRY_FIELDS[:4])
         meas = np.full((len(stamps), 12), np.nan)
         meas[:, 0:3] = odo[:, 0:3]
         meas[:, 6:9] = euler_angles(odo[:, 3:7])
     meas = meas.astype(np.float32).astype(np.float64)  # as logged in-process: float32
-    pos = _block(log, "HELI_CTRL_POS", rows["HELI_CTRL_POS"], POS_FIELDS)
-    att = _block(log, "HELI_CTRL_ATT", rows["HELI_CTRL_ATT"], ATT_FIELDS)
+    pos_fields = POS_FIELDS if extra else METRIC_POS_FIELDS
+    att_fields = ATT_FIELDS if extra else METRIC_ATT_FIELDS
+    pos = _block(log, "HELI_CTRL_POS", rows["HELI_CTRL_POS"], pos_fields)
+    att = _block(log, "HELI_CTRL_ATT", rows["HELI_CTRL_ATT"], att_fields)
     truth = _block(log, "HELI_SIM_TRUTH", rows["HELI_SIM_TRUTH"], ("d1", "d2", "dfv", "dfmu"))
     ctl = _block(log, "HIL_ACTUATOR_CONTROLS", rows["HIL_ACTUATOR_CONTROLS"], ("controls",))
     cmd = np.column_stack((ctl[:, 0] * thrust_fullscale, ctl[:, 1:4] * torque_fullscale)).astype(np.float32)
-    p = {f: pos[:, 3 * i : 3 * i + 3] for i, f in enumerate(POS_FIELDS)}
-    a = {f: att[:, 3 * i : 3 * i + 3] for i, f in enumerate(ATT_FIELDS)}
+    p = {f: pos[:, 3 * i : 3 * i + 3] for i, f in enumerate(pos_fields)}
+    a = {f: att[:, 3 * i : 3 * i + 3] for i, f in enumerate(att_fields)}
     series = {
         "t": stamps.astype(np.int64) * 1e-6, "dt": dt, "lost": False, "truncated": log.truncated,
         "state": np.hstack((meas[:, 0:3], meas[:, 6:9])),
