@@ -4,8 +4,9 @@ Channels (``<s>/<c>`` is the source system/component from the bus key):
 
 - ``/raw/<s>/<c>/<NAME>``: every good frame as it was on the wire, schemaless,
   message encoding ``mavlink2`` (replay it, or decode it with pymavlink);
-- ``/mav/<s>/<c>/<NAME>``: the same message as JSON, schema ``mavlink.<NAME>`` (JSON
-  Schema generated from the dialect: arrays as arrays, so Foxglove plots every field);
+- ``/mav/<s>/<c>/<NAME>``: the same message as JSON (decimated, below), schema ``mavlink.<NAME>``
+  (JSON Schema generated from the dialect in the subset Foxglove and Lichtblick both read: arrays as
+  arrays, one type per field, NaN moved aside; :mod:`helisitl.dialect.jsonform`);
 - ``/log/<process>``: the processes' log lines, as ``foxglove.Log``;
 - ``/bad/<s>/<c>/<NAME>``: frames that failed the receive checks, raw, for debugging;
 - metadata ``heli-sitl.run`` (whatever the starter passes: scenario, seed, git revision,
@@ -38,7 +39,10 @@ channel: the per-step messages (:data:`PER_STEP_MESSAGES`) at :data:`JSON_RATE_H
 1 kHz step needs), on the same simulated-time grid for every channel (the first message of each
 1/rate-second slot); every other message (telemetry, acks, STATUSTEXT) keeps a twin per frame. Both
 are configurable per message name; ``heli-log json`` rewrites a log with the JSON at any rate from
-its raw channels. ``heli-log metrics`` reads only the raw channels.
+its raw channels. ``heli-log metrics`` reads only the raw channels. Measured on the paper run's
+frames: ~9 us of CPU per frame with the default twins, ~7 us raw only, ~30 us with a twin of every
+frame (main's recorder: 32 us); the log 111 MB, 99 MB raw only, 260 MB with every twin. Live, zenoh's
+threads delivering the samples to this process cost several times the writing (~45 us a sample here).
 
 Durability: the writer is flushed at least once per wall second, so a SIGKILL loses at
 most about a second; :func:`recover` rewrites such a file with a valid index and footer.
