@@ -255,7 +255,10 @@ def _gather_payloads(chunk: np.ndarray, offsets: np.ndarray, size: int) -> np.nd
     length = np.minimum(chunk[frame + 1], size)
     if start.max() + size > len(chunk):  # a window would run off the end of the chunk
         chunk = np.concatenate((chunk, np.zeros(size, np.uint8)))
-    rows = np.lib.stride_tricks.sliding_window_view(chunk, size)[start]  # a copy: fancy indexing
+    # every window of ``size`` bytes of the chunk (a view, as sliding_window_view makes it, for less
+    # overhead per call), then the wanted ones: a copy, by fancy indexing
+    windows = np.ndarray((len(chunk) - size + 1, size), np.uint8, chunk, 0, (1, 1))
+    rows = windows[start]
     short = np.flatnonzero(length < size)  # trimmed payloads: few, and only they need clearing
     if short.size:
         cut = rows[short]
