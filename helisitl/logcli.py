@@ -54,13 +54,22 @@ def cmd_record(args) -> int:
     meta.setdefault("run_id", args.run_id)
     path = Path(args.out) if args.out else recorder.default_log_path(args.run_id)
     rate, rates = args.json_rate
-    stats = recorder.record(args.run_id, path, config=bus_mod.config_from_args(args), metadata=meta,
-                            stop_when_gone=args.stop_when_gone, json_rate_hz=rate, json_rates=rates)
+    stats = recorder.record(
+        args.run_id,
+        path,
+        config=bus_mod.config_from_args(args),
+        metadata=meta,
+        stop_when_gone=args.stop_when_gone,
+        json_rate_hz=rate,
+        json_rates=rates,
+    )
     c = stats.counters
     cpu = f", CPU {stats.process_cpu_s / stats.wall_s:.0%} of a core" if stats.wall_s > 0 else ""
-    print(f"{path}: {stats.frames} frames, {stats.logs} log lines, {stats.json} JSON twins, "
-          f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id}){cpu}",
-          file=sys.stderr)
+    print(
+        f"{path}: {stats.frames} frames, {stats.logs} log lines, {stats.json} JSON twins, "
+        f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id}){cpu}",
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -194,8 +203,13 @@ def build_parser() -> argparse.ArgumentParser:
     rec = sub.add_parser("record", help="record every frame and log line of a run into an MCAP file")
     bus_mod.add_bus_arguments(rec, run_id_required=True)
     rec.add_argument("--out", metavar="PATH", help="output file (default logs/<run_id>.mcap)")
-    rec.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
-                     help="run metadata to store (repeatable): scenario, seed, ...")
+    rec.add_argument(
+        "--meta",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="run metadata to store (repeatable): scenario, seed, ...",
+    )
     rec.add_argument("--meta-json", metavar="JSON|@FILE", help="run metadata as a JSON object")
     rec.add_argument("--json-rate", action=JsonRates, default=(None, {}), metavar="[NAME=]HZ",
                      help=f"JSON twins (/mav/...) per channel and simulated second: NAME=HZ for one message "
@@ -203,8 +217,11 @@ def build_parser() -> argparse.ArgumentParser:
                           f"{', '.join(recorder.PER_STEP_MESSAGES)}), "
                           "HZ for all others (default: one per frame); 0 none, 'all' every frame. Raw frames "
                           "are always all kept")  # fmt: skip
-    rec.add_argument("--stop-when-gone", metavar="NAME",
-                     help="finish the file when the process NAME (e.g. the launcher) leaves the bus")
+    rec.add_argument(
+        "--stop-when-gone",
+        metavar="NAME",
+        help="finish the file when the process NAME (e.g. the launcher) leaves the bus",
+    )
     rec.set_defaults(func=cmd_record)
 
     info = sub.add_parser("info", help="duration, run metadata, frame counters, channels with counts and rates")
@@ -214,10 +231,19 @@ def build_parser() -> argparse.ArgumentParser:
     met = sub.add_parser("metrics", help="the metrics of ARCHITECTURE.md (errors, convergence, violations, ...)")
     met.add_argument("log", metavar="LOG")
     met.add_argument("--json", action="store_true", help="print the metrics JSON (as heli-sitl run --metrics-json)")
-    met.add_argument("--settle", type=float, default=10.0, metavar="S",
-                     help="errors and HODO error count after S simulated seconds (default 10)")
-    met.add_argument("--tol", type=parse_tolerance, metavar="M[/DEG]",
-                     help="convergence tolerance, metres and optionally degrees (default 0.1/1)")
+    met.add_argument(
+        "--settle",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="errors and HODO error count after S simulated seconds (default 10)",
+    )
+    met.add_argument(
+        "--tol",
+        type=parse_tolerance,
+        metavar="M[/DEG]",
+        help="convergence tolerance, metres and optionally degrees (default 0.1/1)",
+    )
     met.set_defaults(func=cmd_metrics)
 
     plot = sub.add_parser("plot", help="PNG figures like the paper's Figures 3-16")
@@ -248,8 +274,13 @@ def build_parser() -> argparse.ArgumentParser:
     js = sub.add_parser("json", help="a copy of a log with the JSON twins made anew from the raw frames")
     js.add_argument("log", metavar="IN")
     js.add_argument("--out", required=True, metavar="OUT", help="output file")
-    js.add_argument("--json-rate", action=JsonRates, default=(None, {}), metavar="[NAME=]HZ",
-                    help="as for record; 'all' (or NAME=all) for a twin of every frame")
+    js.add_argument(
+        "--json-rate",
+        action=JsonRates,
+        default=(None, {}),
+        metavar="[NAME=]HZ",
+        help="as for record; 'all' (or NAME=all) for a twin of every frame",
+    )
     js.set_defaults(func=cmd_json)
     return ap
 

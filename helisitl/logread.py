@@ -241,8 +241,11 @@ def _check_offsets(data: bytes, offsets: np.ndarray, channel_id: int) -> None:
     """Every offset points at a whole message record of that channel."""
     chunk = np.frombuffer(data, np.uint8)
     off = offsets.astype(np.int64)
-    if off.size and (off.max() + MESSAGE_DATA > len(chunk) or (chunk[off] != OP_MESSAGE).any()
-                     or (chunk[off + 9] | (chunk[off + 10].astype(np.int64) << 8) != channel_id).any()):
+    if off.size and (
+        off.max() + MESSAGE_DATA > len(chunk)
+        or (chunk[off] != OP_MESSAGE).any()
+        or (chunk[off + 9] | (chunk[off + 10].astype(np.int64) << 8) != channel_id).any()
+    ):
         raise _Damaged("message index points outside its messages")
 
 

@@ -94,8 +94,9 @@ def _block(log, name, rows, fields) -> np.ndarray:
     return table.columns(fields, None if in_order else rows)
 
 
-def series_from_contents(log: logread.Log, thrust_fullscale: float, torque_fullscale: float, dt: float,
-                         extra: bool = False) -> dict:
+def series_from_contents(
+    log: logread.Log, thrust_fullscale: float, torque_fullscale: float, dt: float, extra: bool = False
+) -> dict:
     """The metrics series (and with ``extra`` what the figures need too) of a log read by :func:`read_log`."""
     stamps, rows = aligned_rows(log)
     if extra:

@@ -45,8 +45,14 @@ _NAN_COVARIANCE = [float("nan")] + [0.0] * 20
 class LogWriter:
     """Frames and log lines into an MCAP file laid out like the recorder's."""
 
-    def __init__(self, path, metadata: dict[str, str] | None = None, *,
-                 json_rate_hz: float | None = None, json_rates: dict[str, float] | None = None):
+    def __init__(
+        self,
+        path,
+        metadata: dict[str, str] | None = None,
+        *,
+        json_rate_hz: float | None = None,
+        json_rates: dict[str, float] | None = None,
+    ):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")

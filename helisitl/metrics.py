@@ -79,8 +79,9 @@ def compute(s: dict, settle: float = 10.0, tol_pos: float = 0.1, tol_deg: float 
             "violation_time_s": float(np.count_nonzero(outside) * dt),
             "min_margin": _finite(float(np.min(margin))) if margin.size else None,
         }
-    result["max_abs_position_m"] = [_finite(float(np.max(np.abs(state[:, i])))) if t.size else None
-                                    for i in range(3)]  # Table 3's first column (E25): max_t |X|
+    result["max_abs_position_m"] = [
+        _finite(float(np.max(np.abs(state[:, i])))) if t.size else None for i in range(3)
+    ]  # Table 3's first column (E25): max_t |X|
     result["max_thrust_N"] = _finite(float(np.max(s["thrust"]))) if t.size else None
     result["max_torque_Nm"] = _finite(float(np.max(np.abs(s["torque"])))) if t.size else None
     result["hodo_rms_error"] = {}

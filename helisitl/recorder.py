@@ -113,10 +113,8 @@ FOXGLOVE_LOG_SCHEMA = {
     "title": "foxglove.Log",
     "type": "object",
     "properties": {
-        "timestamp": {"type": "object",
-                      "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
-        "level": {"type": "integer",
-                  "description": "0 unknown, 1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
+        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
+        "level": {"type": "integer", "description": "0 unknown, 1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
         "message": {"type": "string"},
         "name": {"type": "string"},
         "file": {"type": "string"},
@@ -133,10 +131,16 @@ def collect_run_metadata(**fields) -> dict[str, str]:
     """Metadata for a run: the caller's fields plus git revision and package versions."""
     out = {k: str(v) for k, v in fields.items()}
     try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
-                             cwd=Path(__file__).resolve().parent)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                               text=True, timeout=5, cwd=Path(__file__).resolve().parent)
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, cwd=Path(__file__).resolve().parent
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            cwd=Path(__file__).resolve().parent,
+        )
         if rev.returncode == 0:
             out.setdefault("git_revision", rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else ""))
     except (OSError, subprocess.SubprocessError):
@@ -201,6 +205,7 @@ class _Source:
 def json_periods(rate_hz: float | None, rates: dict[str, float] | None) -> tuple[int | None, dict[str, int | None]]:
     """(default, per message name) JSON periods in ns: 0 = every message, None = no JSON. ``rates`` adds to
     and overrides :data:`DEFAULT_JSON_RATES`; ``rate_hz`` is for every other message (None: all)."""
+
     def period(hz):
         if hz is None or hz == float("inf"):
             return 0
@@ -218,8 +223,14 @@ class McapSink:
     0: none), over :data:`DEFAULT_JSON_RATES` (e.g. ``{"ODOMETRY": 1000}``); ``json_rate_hz``: the
     same for every other message (default None: a twin per frame)."""
 
-    def __init__(self, path: Path, metadata: dict[str, str] | None = None, *,
-                 json_rate_hz: float | None = None, json_rates: dict[str, float] | None = None):
+    def __init__(
+        self,
+        path: Path,
+        metadata: dict[str, str] | None = None,
+        *,
+        json_rate_hz: float | None = None,
+        json_rates: dict[str, float] | None = None,
+    ):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
@@ -396,13 +407,21 @@ def _rate_text(period: int | None) -> str:
 class Recorder:
     """Records one run from a :class:`Bus` until :meth:`stop` (thread-safe) is called."""
 
-    def __init__(self, bus: Bus, path: str | Path | None = None, metadata: dict[str, str] | None = None,
-                 *, stop_when_gone: str | None = None, json_rate_hz: float | None = None,
-                 json_rates: dict[str, float] | None = None):
+    def __init__(
+        self,
+        bus: Bus,
+        path: str | Path | None = None,
+        metadata: dict[str, str] | None = None,
+        *,
+        stop_when_gone: str | None = None,
+        json_rate_hz: float | None = None,
+        json_rates: dict[str, float] | None = None,
+    ):
         self.bus = bus
         self.path = Path(path) if path is not None else default_log_path(bus.run_id)
         self._subscription: FrameSubscription = bus.subscribe_frames(
-            run_key(bus.run_id), absolute=True, capacity=INBOX_CAPACITY)
+            run_key(bus.run_id), absolute=True, capacity=INBOX_CAPACITY
+        )
         self._sink = McapSink(self.path, metadata, json_rate_hz=json_rate_hz, json_rates=json_rates)
         self._stop = threading.Event()
         self._watch = bus.watch_peers(name=stop_when_gone) if stop_when_gone else None
@@ -479,24 +498,33 @@ class RecorderThread:
         return self._result
 
 
-def start_recorder(bus: Bus, path: str | Path | None = None,
-                   metadata: dict[str, str] | None = None) -> RecorderThread:
+def start_recorder(bus: Bus, path: str | Path | None = None, metadata: dict[str, str] | None = None) -> RecorderThread:
     """Record ``bus``'s run in a thread; ``.stop()`` finishes the file and returns the stats."""
     return RecorderThread(Recorder(bus, path, metadata))
 
 
-def record(run_id: str, path: str | Path | None = None, *, config: BusConfig | None = None,
-           metadata: dict[str, str] | None = None, stop_when_gone: str | None = None,
-           name: str = "recorder", sysid: int = 0, compid: int = 0, json_rate_hz: float | None = None,
-           json_rates: dict[str, float] | None = None) -> RecorderStats:
+def record(
+    run_id: str,
+    path: str | Path | None = None,
+    *,
+    config: BusConfig | None = None,
+    metadata: dict[str, str] | None = None,
+    stop_when_gone: str | None = None,
+    name: str = "recorder",
+    sysid: int = 0,
+    compid: int = 0,
+    json_rate_hz: float | None = None,
+    json_rates: dict[str, float] | None = None,
+) -> RecorderStats:
     """Record a run in this process until SIGINT/SIGTERM (or the watched peer leaves).
 
     The recorder's liveliness token appears only once it is subscribed, so a launcher
     that waits for the peer ``recorder`` loses no frame.
     """
     with Bus(run_id, sysid, compid, name, config, liveliness=False) as bus:
-        recorder = Recorder(bus, path, metadata, stop_when_gone=stop_when_gone, json_rate_hz=json_rate_hz,
-                            json_rates=json_rates)
+        recorder = Recorder(
+            bus, path, metadata, stop_when_gone=stop_when_gone, json_rate_hz=json_rate_hz, json_rates=json_rates
+        )
         previous = {}
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
@@ -641,17 +669,18 @@ def recover(src: str | Path, dst: str | Path) -> RecoverResult:
                         ch = pending_channels.get(record.channel_id)
                         if ch is None:
                             continue
-                        new_id = writer.register_channel(ch.topic, ch.message_encoding,
-                                                         schema_ids.get(ch.schema_id, 0), dict(ch.metadata))
+                        new_id = writer.register_channel(
+                            ch.topic, ch.message_encoding, schema_ids.get(ch.schema_id, 0), dict(ch.metadata)
+                        )
                         channel_ids[record.channel_id] = new_id
-                    writer.add_message(new_id, record.log_time, record.data, record.publish_time,
-                                       record.sequence)
+                    writer.add_message(new_id, record.log_time, record.data, record.publish_time, record.sequence)
                     messages += 1
                 elif isinstance(record, Metadata):
                     writer.add_metadata(record.name, dict(record.metadata))
                 elif isinstance(record, Attachment):
-                    writer.add_attachment(record.create_time, record.log_time, record.name,
-                                          record.media_type, record.data)
+                    writer.add_attachment(
+                        record.create_time, record.log_time, record.name, record.media_type, record.data
+                    )
         except Exception:  # noqa: BLE001 - stop at the first incomplete or corrupt record
             truncated = True
         writer.finish()
@@ -659,8 +688,9 @@ def recover(src: str | Path, dst: str | Path) -> RecoverResult:
     return RecoverResult(messages, len(channel_ids), truncated)
 
 
-def rewrite_json(src: str | Path, dst: str | Path, *, json_rate_hz: float | None = None,
-                 json_rates: dict[str, float] | None = None) -> RecoverResult:
+def rewrite_json(
+    src: str | Path, dst: str | Path, *, json_rate_hz: float | None = None, json_rates: dict[str, float] | None = None
+) -> RecoverResult:
     """Copy a log with its JSON twins made anew from the raw frames, at ``json_rate_hz`` for every message
     (default None: every frame) and ``json_rates`` by name, for a viewer that should plot every step.
     Raw frames, logs, metadata and log times are kept; a truncated input is read up to its last complete
@@ -699,7 +729,8 @@ def rewrite_json(src: str | Path, dst: str | Path, *, json_rate_hz: float | None
                     if period is not None:
                         if layout.name not in schemas:
                             schemas[layout.name] = writer.register_schema(
-                                f"mavlink.{layout.name}", "jsonschema", json.dumps(layout.json_schema()).encode())
+                                f"mavlink.{layout.name}", "jsonschema", json.dumps(layout.json_schema()).encode()
+                            )
                         json_id = writer.register_channel("/mav/" + ch.topic[len("/raw/"):], "json",
                                                           schemas[layout.name])  # fmt: skip
                     made = _Channel(layout, raw_id, json_id, period or 0)
@@ -742,8 +773,9 @@ def rewrite_json(src: str | Path, dst: str | Path, *, json_rate_hz: float | None
                         metadata["json_rewritten"] = "heli-log json"
                     writer.add_metadata(record.name, metadata)
                 elif isinstance(record, Attachment):
-                    writer.add_attachment(record.create_time, record.log_time, record.name,
-                                          record.media_type, record.data)
+                    writer.add_attachment(
+                        record.create_time, record.log_time, record.name, record.media_type, record.data
+                    )
         except Exception:  # noqa: BLE001 - stop at the first incomplete or corrupt record
             truncated = True
         writer.finish()
@@ -757,7 +789,18 @@ def count_messages(path: str | Path) -> int:
 
 
 __all__ = [
-    "LogReader", "McapSink", "Recorder", "RecorderStats", "RecorderThread", "RecoverResult",
-    "collect_run_metadata", "count_messages", "default_log_path", "read_log", "record", "recover",
-    "rewrite_json", "start_recorder",
+    "LogReader",
+    "McapSink",
+    "Recorder",
+    "RecorderStats",
+    "RecorderThread",
+    "RecoverResult",
+    "collect_run_metadata",
+    "count_messages",
+    "default_log_path",
+    "read_log",
+    "record",
+    "recover",
+    "rewrite_json",
+    "start_recorder",
 ]

@@ -21,9 +21,15 @@ HELI_MESSAGES = [c for c in dialect.message_classes().values() if c.id in dialec
 ALL_MESSAGES = sorted(dialect.message_classes().values(), key=lambda c: c.id)
 
 _INT_RANGES = {
-    "int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 32767), "uint16_t": (0, 65535),
-    "int32_t": (-(2**31), 2**31 - 1), "uint32_t": (0, 2**32 - 1), "int64_t": (-(2**63), 2**63 - 1),
-    "uint64_t": (0, 2**64 - 1), "uint8_t_mavlink_version": (0, 255),
+    "int8_t": (-128, 127),
+    "uint8_t": (0, 255),
+    "int16_t": (-32768, 32767),
+    "uint16_t": (0, 65535),
+    "int32_t": (-(2**31), 2**31 - 1),
+    "uint32_t": (0, 2**32 - 1),
+    "int64_t": (-(2**63), 2**63 - 1),
+    "uint64_t": (0, 2**64 - 1),
+    "uint8_t_mavlink_version": (0, 255),
 }
 
 
@@ -64,20 +70,39 @@ def test_importing_the_dialect_selects_mavlink2():
 def test_private_messages_use_the_reserved_block_and_fit_a_frame():
     names = {c.msgname: c.id for c in HELI_MESSAGES}
     assert names == {
-        "HELI_BOUNDARY": 52100, "HELI_BOUNDARY_ACK": 52101, "HELI_BOUNDARY_REQUEST": 52102,
-        "HELI_TRAJECTORY": 52103, "HELI_TRAJECTORY_ACK": 52104, "HELI_CTRL_POS": 52110,
-        "HELI_CTRL_ATT": 52111, "HELI_SIM_TRUTH": 52112, "HELI_LINK_STATS": 52120,
+        "HELI_BOUNDARY": 52100,
+        "HELI_BOUNDARY_ACK": 52101,
+        "HELI_BOUNDARY_REQUEST": 52102,
+        "HELI_TRAJECTORY": 52103,
+        "HELI_TRAJECTORY_ACK": 52104,
+        "HELI_CTRL_POS": 52110,
+        "HELI_CTRL_ATT": 52111,
+        "HELI_SIM_TRUTH": 52112,
+        "HELI_LINK_STATS": 52120,
     }
     for cls in HELI_MESSAGES:
         assert cls.unpacker.size <= 255, cls.msgname
 
 
 def test_enums_have_the_documented_values():
-    assert [mod.HELI_AXIS_X, mod.HELI_AXIS_Y, mod.HELI_AXIS_Z, mod.HELI_AXIS_PHI, mod.HELI_AXIS_THETA,
-            mod.HELI_AXIS_PSI] == [0, 1, 2, 3, 4, 5]
-    assert [mod.HELI_RESULT_ACCEPTED, mod.HELI_RESULT_NOT_FINITE, mod.HELI_RESULT_INVERTED,
-            mod.HELI_RESULT_NO_MARGIN, mod.HELI_RESULT_IN_PAST, mod.HELI_RESULT_BAD_AXIS,
-            mod.HELI_RESULT_TOO_MANY_TERMS, mod.HELI_RESULT_DENIED] == list(range(8))
+    assert [
+        mod.HELI_AXIS_X,
+        mod.HELI_AXIS_Y,
+        mod.HELI_AXIS_Z,
+        mod.HELI_AXIS_PHI,
+        mod.HELI_AXIS_THETA,
+        mod.HELI_AXIS_PSI,
+    ] == [0, 1, 2, 3, 4, 5]
+    assert [
+        mod.HELI_RESULT_ACCEPTED,
+        mod.HELI_RESULT_NOT_FINITE,
+        mod.HELI_RESULT_INVERTED,
+        mod.HELI_RESULT_NO_MARGIN,
+        mod.HELI_RESULT_IN_PAST,
+        mod.HELI_RESULT_BAD_AXIS,
+        mod.HELI_RESULT_TOO_MANY_TERMS,
+        mod.HELI_RESULT_DENIED,
+    ] == list(range(8))
 
 
 def test_signal_terms_are_doubles_so_signals_travel_exactly():
@@ -88,8 +113,9 @@ def test_signal_terms_are_doubles_so_signals_travel_exactly():
         for part in "awp":
             assert types[f"{side}_{part}"] == "double"
     third = 1.0 / 3.0
-    msg = mod.MAVLink_heli_trajectory_message(1, 1, 7, mod.HELI_AXIS_Z, 10**12, 14.0 + third, 2,
-                                              [third, 1e-7, 0], [0.1, 0.02, 0], [np.pi / 2, -third, 0])
+    msg = mod.MAVLink_heli_trajectory_message(
+        1, 1, 7, mod.HELI_AXIS_Z, 10**12, 14.0 + third, 2, [third, 1e-7, 0], [0.1, 0.02, 0], [np.pi / 2, -third, 0]
+    )
     back = FrameDecoder().decode(FrameEncoder(255, 190).pack(msg))
     assert back.c == 14.0 + third and back.a == [third, 1e-7, 0.0] and back.p[0] == np.pi / 2
 
@@ -146,10 +172,12 @@ def test_json_form_gives_the_values_pymavlink_decodes_for_every_message():
 
 def test_json_form_moves_nan_and_infinity_to_nonfinite():
     nan, inf = float("nan"), float("inf")
-    odo = mod.MAVLink_odometry_message(5, 1, 8, 1.0, inf, -inf, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0,
-                                       [nan] + [0.0] * 20, [nan] * 21, 0, 0, 0)
-    bound = mod.MAVLink_heli_boundary_message(1, 1, 0, 0, 0, nan, 0, [0] * 3, [0] * 3, [0] * 3,
-                                              2.5, 1, [inf, 0, 0], [0.1, 0, 0], [0] * 3)
+    odo = mod.MAVLink_odometry_message(
+        5, 1, 8, 1.0, inf, -inf, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [nan] + [0.0] * 20, [nan] * 21, 0, 0, 0
+    )
+    bound = mod.MAVLink_heli_boundary_message(
+        1, 1, 0, 0, 0, nan, 0, [0] * 3, [0] * 3, [0] * 3, 2.5, 1, [inf, 0, 0], [0.1, 0, 0], [0] * 3
+    )
     for msg in (odo, bound):
         frame = FrameEncoder(1, 1).pack(msg)
         layout = jsonform.layouts()[msg.id]

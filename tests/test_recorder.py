@@ -32,8 +32,26 @@ def step_messages(k: int, rng: random.Random) -> list:
     v = [rng.uniform(-50, 50) for _ in range(60)]
     nan = float("nan")
     return [
-        mod.MAVLink_odometry_message(t, 1, 8, v[0], v[1], v[2], v[3:7], v[7], v[8], v[9], v[10], v[11], v[12],
-                                     [nan] + [0.0] * 20, [nan] + [0.0] * 20, 0, 0, 0),
+        mod.MAVLink_odometry_message(
+            t,
+            1,
+            8,
+            v[0],
+            v[1],
+            v[2],
+            v[3:7],
+            v[7],
+            v[8],
+            v[9],
+            v[10],
+            v[11],
+            v[12],
+            [nan] + [0.0] * 20,
+            [nan] + [0.0] * 20,
+            0,
+            0,
+            0,
+        ),
         mod.MAVLink_hil_actuator_controls_message(t, [x / 50 for x in v[13:29]], 1, 1),
         mod.MAVLink_heli_ctrl_pos_message(t, *[v[i : i + 3] for i in range(0, 42, 3)], v[42]),
         mod.MAVLink_heli_ctrl_att_message(t, *[v[i : i + 3] for i in range(15, 60, 3)]),
@@ -42,8 +60,19 @@ def step_messages(k: int, rng: random.Random) -> list:
 
 def start_recorder_process(rid: str, port: int, out: Path, *extra: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    cmd = [sys.executable, "-m", "helisitl.logcli", "record", "--run-id", rid, "--out", str(out),
-           "--connect", f"tcp/127.0.0.1:{port}", *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "helisitl.logcli",
+        "record",
+        "--run-id",
+        rid,
+        "--out",
+        str(out),
+        "--connect",
+        f"tcp/127.0.0.1:{port}",
+        *extra,
+    ]
     return subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

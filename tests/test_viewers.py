@@ -27,8 +27,10 @@ from helisitl.recorder import FOXGLOVE_LOG_SCHEMA, McapSink
 
 mod = dialect.load()
 REPO = Path(__file__).resolve().parents[1]
-LAYOUTS = {"foxglove": REPO / "foxglove" / "heli-sitl.json",
-           "lichtblick": REPO / "foxglove" / "heli-sitl-lichtblick.json"}
+LAYOUTS = {
+    "foxglove": REPO / "foxglove" / "heli-sitl.json",
+    "lichtblick": REPO / "foxglove" / "heli-sitl-lichtblick.json",
+}
 # Message-path math modifiers each viewer knows (Foxglove's docs, "FoxQL functions"; Lichtblick's
 # panels/Plot/mathFunctions.ts plus the plot's own derivative)
 MODIFIERS = {
@@ -168,8 +170,10 @@ def test_every_schema_of_a_run_log_passes_the_reader_rules_and_its_messages_fit(
             assert all(isinstance(v, expected) and not isinstance(v, bool) for v in values), (topic, name, value)
 
 
-PATH = re.compile(r"^(?P<topic>(/[A-Za-z0-9_-]+)+)\.(?P<field>[A-Za-z0-9_]+)(\[(?P<index>\d+)\])?"
-                  r"(\.@(?P<mod>[A-Za-z0-9_]+))?$")
+PATH = re.compile(
+    r"^(?P<topic>(/[A-Za-z0-9_-]+)+)\.(?P<field>[A-Za-z0-9_]+)(\[(?P<index>\d+)\])?"
+    r"(\.@(?P<mod>[A-Za-z0-9_]+))?$"
+)
 
 
 def layout_paths(layout: dict) -> list[str]:
@@ -209,7 +213,8 @@ def test_every_layout_path_resolves_in_a_run_log_modifiers_included(viewer, pape
         resolve(value, schemas, first, viewer)
     degrees = [v for v in paths if "ATTITUDE.roll" in v]
     assert degrees and resolve(degrees[0], schemas, first, viewer) == pytest.approx(
-        math.degrees(first["/mav/1/1/ATTITUDE"]["roll"]))
+        math.degrees(first["/mav/1/1/ATTITUDE"]["roll"])
+    )
     for panel in layout["configById"].values():  # the log panel names a channel of the log
         if "topicToRender" in panel:
             assert panel["topicToRender"] in schemas
@@ -294,10 +299,22 @@ def test_json_twins_are_decimated_per_channel_on_one_grid_and_configurable(tmp_p
     sink = McapSink(tmp_path / "rate.mcap", json_rates={"HELI_SIM_TRUTH": 200})
     for k in range(100):
         t = k * 1000
-        sink.write("heli/r/1/220/mav/HELI_SIM_TRUTH",
-                   frame(mod.MAVLink_heli_sim_truth_message(t, [k] * 3, [0] * 3, [0] * 3, [0] * 3), 1, 220), 0)
-        sink.write("heli/r/1/220/mav/ODOMETRY", frame(mod.MAVLink_odometry_message(
-            t, 1, 8, k, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [0.0] * 21, [0.0] * 21, 0, 0, 0), 1, 220), 0)
+        sink.write(
+            "heli/r/1/220/mav/HELI_SIM_TRUTH",
+            frame(mod.MAVLink_heli_sim_truth_message(t, [k] * 3, [0] * 3, [0] * 3, [0] * 3), 1, 220),
+            0,
+        )
+        sink.write(
+            "heli/r/1/220/mav/ODOMETRY",
+            frame(
+                mod.MAVLink_odometry_message(
+                    t, 1, 8, k, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [0.0] * 21, [0.0] * 21, 0, 0, 0
+                ),
+                1,
+                220,
+            ),
+            0,
+        )
     stats = sink.finish()
     scanned = logread.read(tmp_path / "rate.mcap")
     assert len(scanned.tables["/raw/1/220/ODOMETRY"]) == 100  # raw: every frame
@@ -324,8 +341,11 @@ def test_heli_log_json_rewrites_the_twins_at_any_rate_from_the_raw_frames(tmp_pa
 
     sink = McapSink(tmp_path / "run.mcap", {"scenario": "x"})  # 50 Hz twins, as recorded
     for k in range(200):
-        sink.write("heli/r/1/220/mav/HELI_SIM_TRUTH",
-                   frame(mod.MAVLink_heli_sim_truth_message(k * 1000, [k] * 3, [0] * 3, [0] * 3, [0] * 3), 1, 220), k)
+        sink.write(
+            "heli/r/1/220/mav/HELI_SIM_TRUTH",
+            frame(mod.MAVLink_heli_sim_truth_message(k * 1000, [k] * 3, [0] * 3, [0] * 3, [0] * 3), 1, 220),
+            k,
+        )
     sink.write("heli/r/log/sim", b'{"message": "done"}', 0)
     sink.finish()
     assert logcli.main(["json", str(tmp_path / "run.mcap"), "--out", str(tmp_path / "all.mcap")]) == 0

@@ -37,8 +37,17 @@ from helisitl import dialect
 _NUMBER_FORMATS = {"float": "%.9g", "double": "%.17g"}
 NONFINITE_FIELD = "_nonfinite"
 STAMP_FIELDS = (("time_usec", 1000), ("time_unix_usec", 1000), ("time_boot_ms", 1_000_000))  # (field, ns per unit)
-_INTEGER_TYPES = {"int8_t", "uint8_t", "int16_t", "uint16_t", "int32_t", "uint32_t", "int64_t",
-                  "uint64_t", "uint8_t_mavlink_version"}
+_INTEGER_TYPES = {
+    "int8_t",
+    "uint8_t",
+    "int16_t",
+    "uint16_t",
+    "int32_t",
+    "uint32_t",
+    "int64_t",
+    "uint64_t",
+    "uint8_t_mavlink_version",
+}
 
 
 class Layout:
@@ -141,8 +150,11 @@ class Layout:
                 continue
             integer = ftype in _INTEGER_TYPES
             scalar = {"type": "integer" if integer else "number"}
-            props[name] = ({"type": "array", "items": scalar, "minItems": array_len, "maxItems": array_len}
-                           if array_len else scalar)
+            props[name] = (
+                {"type": "array", "items": scalar, "minItems": array_len, "maxItems": array_len}
+                if array_len
+                else scalar
+            )
             if integer:  # integers are always finite; a number field may move to _nonfinite
                 required.append(name)
         if any(f[1] in _NUMBER_FORMATS for f in self.fields):
