@@ -4,7 +4,7 @@
 
 Replays the raw frames of a run log (default: the largest complete log under logs/; the 180 s paper
 run is the reference), in the order they reached the recorder, through the recorder's own writing
-path (``helisitl.recorder.McapSink.write``: frame checks, log time, JSON twins, the MCAP writer),
+path (``helisitl.logs.recorder.McapSink.write``: frame checks, log time, JSON twins, the MCAP writer),
 without zenoh, and prints for each variant the CPU time per frame (``time.process_time``), the
 share of a core at the recorded frame rate, and the size of the resulting file scaled to 180 s:
 
@@ -35,7 +35,7 @@ from mcap.reader import make_reader  # noqa: E402
 from mcap.writer import CompressionType  # noqa: E402
 
 from helisitl import logread, recorder  # noqa: E402
-from helisitl.dialect.jsonform import layout_by_name  # noqa: E402
+from helisitl.protocol.jsonform import layout_by_name  # noqa: E402
 
 PER_STEP = {"ODOMETRY", "HIL_ACTUATOR_CONTROLS", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH"}
 

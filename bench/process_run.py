@@ -18,10 +18,11 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from gcs.link import GcsLink  # noqa: E402
-from helisitl import bus as busmod  # noqa: E402
-from helisitl import inprocess, launcher, metrics, scenario  # noqa: E402
-from helisitl.logseries import series_from_log  # noqa: E402
+from gcs import Vehicle  # noqa: E402
+from gcs.transport import BusTransport  # noqa: E402
+from helisitl.logs.logseries import series_from_log  # noqa: E402
+from helisitl.run import inprocess, launcher, metrics, scenario  # noqa: E402
+from helisitl.transport import bus as busmod  # noqa: E402
 
 
 def rate_without_recorder(duration: float, seed: int) -> float:
@@ -31,10 +32,10 @@ def rate_without_recorder(duration: float, seed: int) -> float:
         ap = subprocess.Popen([sys.executable, "-m", "autopilot.process", "--scenario", "paper",
                                "--scenario-trajectory", *member])  # fmt: skip
         try:
-            link = GcsLink(bus)
-            link.wait_heartbeat(60)
-            link.arm()
-            link.set_mode("trajectory")
+            with Vehicle(BusTransport(bus)) as vehicle:
+                vehicle.wait_heartbeat(60)
+                vehicle.action.arm()
+                vehicle.action.set_mode("trajectory")
             out = subprocess.run([sys.executable, "-m", "simulator.process", "--scenario", "paper", "--duration",
                                   str(duration), "--seed", str(seed), *member], capture_output=True, text=True,
                                  check=True).stdout  # fmt: skip
@@ -59,11 +60,13 @@ def main():
     ref = inprocess.run(sc, duration=a.duration, seed=a.seed)
     s = series_from_log(log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.dt)
     n = len(ref.t)
-    print(f"multi-process lockstep, recorder on: {a.duration:g} s simulated in {wall:.1f} s wall "
-          f"(launcher total, start-up included): {n / wall:.0f} steps/s")
+    print(
+        f"multi-process lockstep, recorder on: {a.duration:g} s simulated in {wall:.1f} s wall "
+        f"(launcher total, start-up included): {n / wall:.0f} steps/s"
+    )
     print(f"log {log}: {os.path.getsize(log) / 1e6:.1f} MB")
     print(f"steps in log {len(s['t'])} of {n}")
-    print("metrics identical to in-process:", m == metrics.compute(metrics.series_from_runlog(ref)))
+    print("metrics identical to in-process:", m == metrics.compute(inprocess.series_from_runlog(ref)))
     if len(s["t"]) == n:
         diff = np.max(np.abs(s["positions"] - ref.meas[:, 0:3].astype(np.float64)))
         print(f"largest |position difference| between the two runs: {diff:.3g} m")

@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from helisitl import inprocess, metrics, scenario
-from helisitl.cli import ABLATIONS
+from helisitl.run import inprocess, metrics, scenario
+from helisitl.run.cli import ABLATIONS
 
 HOVER_WEIGHT = 880.0 * 9.8  # true mass (E22)
 
@@ -20,7 +20,7 @@ def paper():
 
 @pytest.fixture(scope="module")
 def paper_metrics(paper):
-    return metrics.compute(metrics.series_from_runlog(inprocess.run(paper)))
+    return metrics.compute(inprocess.series_from_runlog(inprocess.run(paper)))
 
 
 def test_no_time_outside_any_bound(paper_metrics):
@@ -48,13 +48,13 @@ def test_hodo_estimates_the_lumped_disturbance(paper_metrics):
 
 @pytest.mark.parametrize("seed", [2, 17, 42])
 def test_other_seeds_stay_inside_the_bounds(paper, seed):
-    m = metrics.compute(metrics.series_from_runlog(inprocess.run(paper, seed=seed)))
+    m = metrics.compute(inprocess.series_from_runlog(inprocess.run(paper, seed=seed)))
     assert sum(m[a]["violation_time_s"] for a in metrics.AXES) == 0.0
     assert not m["lost"]
 
 
 def test_ablations_reproduce_table_3_ordering(paper):
-    res = {name: metrics.compute(metrics.series_from_runlog(inprocess.run(paper.with_gains(**kw))))
+    res = {name: metrics.compute(inprocess.series_from_runlog(inprocess.run(paper.with_gains(**kw))))
            for name, kw in ABLATIONS.items()}  # fmt: skip
     pos_violation = {n: sum(m[a]["violation_time_s"] for a in ("X", "Y", "Z")) for n, m in res.items()}
     # without HODO the vehicle is lost or leaves its bounds
@@ -68,7 +68,7 @@ def test_ablations_reproduce_table_3_ordering(paper):
 
 def test_compiled_and_interpreted_builds_agree_bit_for_bit(paper, tmp_path):
     """HELI_NO_JIT=1 runs the same functions as plain Python: the same floats come out."""
-    code = ("import numpy as np, sys; from helisitl import inprocess, scenario; "
+    code = ("import numpy as np, sys; from helisitl.run import inprocess, scenario; "
             "log = inprocess.run(scenario.load('paper'), duration=0.3); np.save(sys.argv[1], log.meas)")  # fmt: skip
     out = tmp_path / "nojit.npy"
     env = dict(os.environ, HELI_NO_JIT="1")

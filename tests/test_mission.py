@@ -2,9 +2,6 @@
 machine) and the autopilot flying them over MAVLink against the lockstep simulator."""
 
 import math
-import subprocess
-import sys
-import uuid
 from types import SimpleNamespace
 
 import numpy as np
@@ -15,8 +12,15 @@ from autopilot.references import INVERTED, References
 from autopilot.waypoints import Leg, Limits, MissionRun, Profile
 from gcs import MissionItem, Refused, Vehicle
 from gcs.transport import BusTransport
-from helisitl import bus as busmod
-from helisitl import dialect, scenario
+from helisitl.protocol import dialect
+from helisitl.protocol.constants import (
+    GCS_COMPID,
+    GCS_SYSID,
+    MISSION_TYPE_FENCE,
+    MISSION_TYPE_MISSION,
+    MISSION_TYPE_RALLY,
+)
+from helisitl.run import scenario
 
 ORIGIN = (47.397742, 8.545594, 488.0)
 HOVER_ENVELOPE = [(-50.0, 50.0), (-50.0, 50.0), (-60.0, 0.0)]
@@ -75,10 +79,10 @@ def test_a_leg_counts_as_reached_at_the_spa_clamped_point():
 
 
 # -- mission items and the protocol -----------------------------------------------------------
-MAV = dialect.new_mav(255, 190)
+MAV = dialect.new_mav(GCS_SYSID, GCS_COMPID)
 
 
-def _msg(encoded, src=(255, 190)):
+def _msg(encoded, src=(GCS_SYSID, GCS_COMPID)):
     """An encoded message as the autopilot would receive it (with its source ids)."""
     raw = MAV.decode(bytearray(encoded.pack(dialect.new_mav(*src))))
     return raw
@@ -86,7 +90,7 @@ def _msg(encoded, src=(255, 190)):
 
 def _upload(server, items, local_scale=m.SPEC_SCALE, now=0.0):
     """Run an upload through the server; the last MISSION_ACK result and the events."""
-    replies, events = server.handle(_msg(MAV.mission_count_encode(1, 1, len(items), 0)), now)
+    replies, events = server.handle(_msg(MAV.mission_count_encode(1, 1, len(items), MISSION_TYPE_MISSION)), now)
     for _ in range(len(items) + 1):
         request = replies[-1]
         if request.name == "MISSION_ACK":
@@ -111,7 +115,7 @@ def test_upload_then_download_gives_the_same_items():
     assert result == m.ACCEPTED and isinstance(events[-1], m.Installed)
     back = []
     for seq in range(len(server.items)):
-        (reply,), _ = server.handle(_msg(MAV.mission_request_int_encode(1, 1, seq, 0)), 0.0)
+        (reply,), _ = server.handle(_msg(MAV.mission_request_int_encode(1, 1, seq, MISSION_TYPE_MISSION)), 0.0)
         assert reply.name == "MISSION_ITEM_INT"
         back.append(MissionItem.from_msg(SimpleNamespace(get_type=lambda: "MISSION_ITEM_INT", **reply.fields)))
     assert back == FOUR
@@ -166,7 +170,7 @@ def test_global_items_are_converted_with_the_origin():
 
 def test_out_of_order_items_are_re_requested_and_silence_cancels_the_upload():
     server = _server()
-    (req,), _ = server.handle(_msg(MAV.mission_count_encode(1, 1, 2, 0)), 0.0)
+    (req,), _ = server.handle(_msg(MAV.mission_count_encode(1, 1, 2, MISSION_TYPE_MISSION)), 0.0)
     (again,), _ = server.handle(_msg(FOUR[1].to_msg(MAV, (1, 1), 1)), 0.1)
     assert again.name == "MISSION_REQUEST_INT" and again.fields["seq"] == 0
     resent = 0
@@ -188,15 +192,16 @@ def test_set_current_and_clear():
     assert events == [m.SetCurrent(3)]
     _, events = server.handle(_msg(MAV.mission_set_current_encode(1, 1, 9)), 0.0)
     assert isinstance(events[0], m.Refused) and events[0].result == m.INVALID_SEQUENCE
-    (ack,), events = server.handle(_msg(MAV.mission_clear_all_encode(1, 1, 0)), 0.0)
+    (ack,), events = server.handle(_msg(MAV.mission_clear_all_encode(1, 1, MISSION_TYPE_MISSION)), 0.0)
     assert ack.fields["type"] == m.ACCEPTED and server.items == () and events[0].items == ()
 
 
 def test_fence_and_rally_plans_are_empty_and_refused():
     server = _server()
-    (count,), _ = server.handle(_msg(MAV.mission_request_list_encode(1, 1, 1)), 0.0)
-    assert count.name == "MISSION_COUNT" and count.fields["count"] == 0 and count.fields["mission_type"] == 1
-    (ack,), _ = server.handle(_msg(MAV.mission_count_encode(1, 1, 3, 2)), 0.0)
+    (count,), _ = server.handle(_msg(MAV.mission_request_list_encode(1, 1, MISSION_TYPE_FENCE)), 0.0)
+    assert count.name == "MISSION_COUNT" and count.fields["count"] == 0
+    assert count.fields["mission_type"] == MISSION_TYPE_FENCE
+    (ack,), _ = server.handle(_msg(MAV.mission_count_encode(1, 1, 3, MISSION_TYPE_RALLY)), 0.0)
     assert ack.fields["type"] == m.UNSUPPORTED
 
 
@@ -211,29 +216,23 @@ def test_mission_envelope_counts_pending_boundaries():
 
 # -- the autopilot flying over MAVLink -------------------------------------------------------
 @pytest.fixture(scope="module")
-def flying():
+def flying(module_sitl):
     """Autopilot and lockstep simulator on the hover scenario, hovering at (0, 0, -10)."""
-    run_id, port = f"mis-{uuid.uuid4().hex[:8]}", busmod.free_tcp_port()
-    member = busmod.BusConfig.member(port).to_args()
-    procs = []
-    with busmod.Bus(run_id, 255, 190, "test", busmod.BusConfig.hub(port)) as bus:
+    s = module_sitl
+    with s.bus() as bus:
         try:
-            procs.append(subprocess.Popen([sys.executable, "-m", "autopilot.process", "--run-id", run_id,
-                                           "--scenario", "hover", "--scenario-trajectory", *member]))  # fmt: skip
+            s.start("autopilot.process", "--scenario", "hover", "--scenario-trajectory")
             vehicle = Vehicle(BusTransport(bus, extra=("HELI_CTRL_POS",)), wall_factor=6.0)
             vehicle.wait_heartbeat(60)
             vehicle.action.arm()
             vehicle.action.set_mode("trajectory")
-            procs.append(subprocess.Popen([sys.executable, "-m", "simulator.process", "--run-id", run_id,
-                                           "--scenario", "hover", "--duration", "400", *member]))  # fmt: skip
+            s.start("simulator.process", "--scenario", "hover", "--duration", "400")
             # the hover scenario's climb overshoots to ~35 m and settles at 10 m after ~12 s
             vehicle.wait_until(lambda v: math.dist(v.telemetry.position(), (0, 0, -10)) < 0.2
                                and v.time() > 10, timeout_sim=40, what="hover at 10 m")  # fmt: skip
             yield vehicle
         finally:
-            for p in procs:
-                p.kill()
-                p.wait()
+            s.close()
 
 
 @pytest.mark.timeout(240)

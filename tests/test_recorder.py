@@ -16,10 +16,11 @@ import pytest
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from helisitl import dialect, logcli
-from helisitl.bus import Bus, BusConfig, free_tcp_port
-from helisitl.dialect.frames import FrameDecoder, FrameEncoder
-from helisitl.recorder import RECORDER_METADATA, RUN_METADATA, read_log, recover, start_recorder
+from helisitl.logs import logcli
+from helisitl.logs.recorder import RECORDER_METADATA, RUN_METADATA, read_log, recover, start_recorder
+from helisitl.protocol import dialect
+from helisitl.protocol.frames import FrameDecoder, FrameEncoder
+from helisitl.transport.bus import Bus, BusConfig, free_tcp_port
 
 mod = dialect.load()
 REPO = Path(__file__).resolve().parents[1]
@@ -63,7 +64,7 @@ def start_recorder_process(rid: str, port: int, out: Path, *extra: str) -> subpr
     cmd = [
         sys.executable,
         "-m",
-        "helisitl.logcli",
+        "helisitl.logs.logcli",
         "record",
         "--run-id",
         rid,
@@ -100,7 +101,7 @@ def same_values_fields(a: dict) -> list[str]:
 
 def same_values(a: dict, b) -> bool:
     a = dict(a)
-    for entry in a.pop("_nonfinite", []):  # NaN and infinity are moved there (helisitl.dialect.jsonform)
+    for entry in a.pop("_nonfinite", []):  # NaN and infinity are moved there (helisitl.protocol.jsonform)
         name, _, text = entry.partition("=")
         a[name] = json.loads(text)
     for name in b.get_fieldnames():

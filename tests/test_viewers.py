@@ -20,10 +20,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from helisitl import dialect, logread, recorder
-from helisitl.dialect import jsonform
-from helisitl.dialect.frames import FrameEncoder
-from helisitl.recorder import FOXGLOVE_LOG_SCHEMA, McapSink
+from helisitl.logs import logread, recorder
+from helisitl.logs.recorder import FOXGLOVE_LOG_SCHEMA, McapSink
+from helisitl.protocol import dialect, jsonform
+from helisitl.protocol.frames import FrameEncoder
 
 mod = dialect.load()
 REPO = Path(__file__).resolve().parents[1]
@@ -337,7 +337,7 @@ def test_logread_reads_a_file_with_a_short_chunk_as_truncated(tmp_path):
 
 
 def test_heli_log_json_rewrites_the_twins_at_any_rate_from_the_raw_frames(tmp_path, capsys):
-    from helisitl import logcli
+    from helisitl.logs import logcli
 
     sink = McapSink(tmp_path / "run.mcap", {"scenario": "x"})  # 50 Hz twins, as recorded
     for k in range(200):

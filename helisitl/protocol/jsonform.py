@@ -22,7 +22,7 @@ The raw channel holds the exact bits anyway.
 
 Time stamps (:attr:`Layout.stamp_field`): a message's own simulated time, the first present of
 ``time_usec``, ``time_unix_usec`` (SYSTEM_TIME: the simulator sends the simulated time there) and
-``time_boot_ms``; the recorder takes log time from it (see :mod:`helisitl.recorder`).
+``time_boot_ms``; the recorder takes log time from it (see :mod:`helisitl.logs.recorder`).
 """
 
 import json
@@ -30,7 +30,7 @@ import operator
 import re
 import struct
 
-from helisitl import dialect
+from helisitl.protocol import dialect
 
 # float32 needs 9 significant digits to come back exactly, a double 17; both format ~4x
 # faster than repr().

@@ -18,7 +18,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from . import logplot, metrics
+from helisitl.run import metrics
+
+from . import logplot
 
 RUN_COLORS = ("#1f4e9c", "#ff7f0e", "#2ca02c", "#8e44ad", "#17becf", "#7f7f7f", "#bcbd22", "#e377c2")
 
@@ -125,8 +127,10 @@ def _meta_lines(runs: list[Run]) -> list[str]:
     lines = ["| run | file | scenario | seed | duration (s) | mode | git revision |", "|---|---|---|---|---|---|---|"]
     for r in runs:
         m = r.meta
-        lines.append(f"| {r.label} | `{r.path}` | {m.get('scenario', '?')} | {m.get('seed', '?')} "
-                     f"| {r.metrics['duration_s']:.3f} | {m.get('mode', '?')} | {m.get('git_revision', '?')[:12]} |")
+        lines.append(
+            f"| {r.label} | `{r.path}` | {m.get('scenario', '?')} | {m.get('seed', '?')} "
+            f"| {r.metrics['duration_s']:.3f} | {m.get('mode', '?')} | {m.get('git_revision', '?')[:12]} |"
+        )
     return lines
 
 
