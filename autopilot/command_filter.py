@@ -15,7 +15,7 @@ the torque law (79) feeds forward, so the start-up swing stays within the torque
 rate_max = 0 is the printed filter.
 """
 
-from helisitl.jit import njit
+from helisitl.core.jit import njit
 
 
 @njit

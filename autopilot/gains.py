@@ -160,3 +160,29 @@ def discretisation_problems(g: Gains, dt: float) -> list[str]:
         if np.any(np.abs(1.0 + np.roots([1.0, s1, s2]) * dt) >= 1.0):
             problems.append(f"DSC {name}: sigma = ({s1:g}, {s2:g}) diverge at dt = {dt:g} s")
     return problems
+
+
+def from_scenario(data) -> Gains:
+    """The gains of a parsed scenario (:class:`helisitl.core.scenario.ScenarioData`): its [controller]
+    table, with the plant model and limits taken from [vehicle], [disturbance] and [actuators];
+    ScenarioError if a filter would diverge at the scenario's controller rate ([run] control_rate_hz)."""
+    from helisitl.core.scenario import ScenarioError
+
+    allowed = set(FIELDS) | set(ARRAY_FIELDS)
+    unknown = set(data.controller) - allowed
+    if unknown:
+        raise ScenarioError(f"{data.source}: controller.{sorted(unknown)[0]}: unknown key "
+                            f"(allowed: {', '.join(sorted(allowed))})")  # fmt: skip
+    ctrl = dict(data.controller)
+    jx, jy, jz = data.inertia
+    ctrl.update(mass=data.mass, jx=jx, jy=jy, jz=jz, g=data.g, gv=data.gv, gmu=data.gmu, **data.actuators)
+    try:
+        gains = from_mapping(ctrl)
+    except GainsError as exc:
+        raise ScenarioError(f"{data.source}: controller: {exc}") from None
+    period = data.dt * data.control_every  # the controller's step: refuse a rate at which a filter diverges
+    problems = discretisation_problems(gains, period)
+    if problems:
+        raise ScenarioError(f"{data.source}: run.control_rate_hz: controller at {1.0 / period:g} Hz: "
+                            + "; ".join(problems))  # fmt: skip
+    return gains

@@ -27,7 +27,7 @@ observer). It starts at D_f(0) = 0 = D_hat(0).
 
 import numpy as np
 
-from helisitl.jit import njit
+from helisitl.core.jit import njit
 
 MAX_ORDER = 4
 

@@ -10,7 +10,7 @@ relative margin is only about 0.9 deg where the lower roll bound rises to -6 deg
 no room for the attitude error; an absolute floor keeps the commanded angle eps_min from a bound.
 """
 
-from helisitl.jit import njit
+from helisitl.core.jit import njit
 
 
 @njit

@@ -15,8 +15,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from helisitl import inprocess, metrics, scenario  # noqa: E402
-from helisitl.cli import parse_overrides, parse_seeds  # noqa: E402
+from helisitl.run import inprocess, metrics, scenario  # noqa: E402
+from helisitl.run.cli import parse_overrides, parse_seeds  # noqa: E402
 
 # column: (worst is max or min, limit or None, format)
 LIMITS = {
@@ -59,7 +59,7 @@ def one(args):
         sc = sc.with_gains(**overrides)
     if rate:
         sc = sc.with_control_rate(rate)
-    m = metrics.compute(metrics.series_from_runlog(inprocess.run(sc, duration=duration, seed=seed)))
+    m = metrics.compute(inprocess.series_from_runlog(inprocess.run(sc, duration=duration, seed=seed)))
     return dict(seed=seed, **figures(m, sc.plant.mass * sc.plant.g))
 
 

@@ -32,8 +32,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from acceptance13 import figures  # noqa: E402
 
-from helisitl import inprocess, metrics, scenario  # noqa: E402
-from helisitl.cli import parse_overrides, parse_seeds  # noqa: E402
+from helisitl.run import inprocess, metrics, scenario  # noqa: E402
+from helisitl.run.cli import parse_overrides, parse_seeds  # noqa: E402
 
 RANGES = {  # parameter: (low, high), drawn log-uniformly
     "h11": (0.1, 0.8), "h12": (1.0, 3.0), "h21": (0.05, 0.5), "h22": (1.0, 3.0),
@@ -68,11 +68,11 @@ def evaluate(args):
     overrides, seeds, duration, rate = args
     rows = []
     for seed in seeds:
-        sc = scenario.load("paper").with_gains(**overrides)
-        if rate:
-            sc = sc.with_control_rate(rate)
-        try:
-            m = metrics.compute(metrics.series_from_runlog(inprocess.run(sc, duration=duration, seed=seed)))
+        try:  # a gain set whose filters diverge at the rate is refused (ScenarioError, a ValueError)
+            sc = scenario.load("paper").with_gains(**overrides)
+            if rate:
+                sc = sc.with_control_rate(rate)
+            m = metrics.compute(inprocess.series_from_runlog(inprocess.run(sc, duration=duration, seed=seed)))
             rows.append(figures(m, sc.plant.mass * sc.plant.g))
         except (ValueError, FloatingPointError):
             return None

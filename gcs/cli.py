@@ -63,7 +63,7 @@ def cmd_mission(a, v) -> int:
 
 
 def cmd_boundary(a, v) -> int:
-    from autopilot.references import AXIS_NAMES
+    from helisitl.protocol.constants import AXIS_NAMES
 
     from .vehicle import ANGLE_AXES, axis_index
 
@@ -82,7 +82,7 @@ def cmd_boundary(a, v) -> int:
 
 
 def cmd_trajectory(a, v) -> int:
-    from autopilot.references import AXIS_NAMES
+    from helisitl.protocol.constants import AXIS_NAMES
 
     from .vehicle import axis_index
 
@@ -144,8 +144,12 @@ def cmd_watch(a, v) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="heli-gcs", description="ground station for heli-sitl (MAVLink)")
-    ap.add_argument("--connect", default="zenoh", metavar="URL",
-                    help="zenoh[:RUN_ID[@ENDPOINT]] (default) or a mavutil string, e.g. udpout:127.0.0.1:14550")
+    ap.add_argument(
+        "--connect",
+        default="zenoh",
+        metavar="URL",
+        help="zenoh[:RUN_ID[@ENDPOINT]] (default) or a mavutil string, e.g. udpout:127.0.0.1:14550",
+    )
     ap.add_argument("--sysid", type=int, default=1, help="the vehicle's system id")
     ap.add_argument("--timeout", type=float, default=10.0, help="simulated seconds to wait for each answer")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -195,9 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     a = build_parser().parse_args(argv)
-    from helisitl.signals import SignalError
+    from helisitl.core.signals import SignalError
 
-    from .link import Refused, TimedOut
+    from .errors import Refused, TimedOut
     from .missionfile import MissionFileError
 
     extra = ("HELI_CTRL_POS",) if a.command in ("status", "watch") else ()

@@ -27,18 +27,24 @@ import time
 
 import numpy as np
 
-from helisitl import bus as busmod
-from helisitl import scenario as scenario_mod
-from helisitl.inprocess import lost as vehicle_lost
-from helisitl.wire_state import ODOMETRY_FIELDS, denormalise_command, round_float32, state_to_odometry
+from helisitl.core import scenario as scenario_mod
+from helisitl.core.wire_state import ODOMETRY_FIELDS, denormalise_command, round_float32, state_to_odometry
+from helisitl.protocol import codec
+from helisitl.protocol.constants import (
+    AUTOPILOT_COMPID,
+    MAV_AUTOPILOT_INVALID,
+    MAV_STATE_ACTIVE,
+    MAV_TYPE_GENERIC,
+    SIM_COMPID,
+)
+from helisitl.transport import bus as busmod
 
+from . import params as params_mod
 from .dynamics import STATE_SIZE, step_into, truth_into
+from .dynamics import lost as vehicle_lost
 
 EXIT_LOST = 4  # exit status when the vehicle is lost (the run's log is still complete up to then)
-SIM_COMPID = 220  # a component of its own; the autopilot is component 1
 NOISE_BLOCK = 4096
-MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD = 1, 12
-MAV_TYPE_GENERIC, MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE = 0, 8, 4
 SYSTEM_TIME_PERIOD_US = 20_000
 HEARTBEAT_PERIOD_US = 1_000_000
 
@@ -67,9 +73,23 @@ class VehicleLost(RuntimeError):
 
 
 class Simulator:
-    def __init__(self, sc, seed: int, bus, *, speed: float | None = None, resend_s: float = 0.5,
-                 max_silent: int = 10, drop_state: tuple[float, float] | None = None):
+    """``sc``: the parsed scenario (:class:`helisitl.core.scenario.ScenarioData`); the plant's
+    parameters are built from it unless ``plant`` is given."""
+
+    def __init__(
+        self,
+        sc,
+        seed: int,
+        bus,
+        *,
+        speed: float | None = None,
+        resend_s: float = 0.5,
+        max_silent: int = 10,
+        drop_state: tuple[float, float] | None = None,
+        plant=None,
+    ):
         self.sc, self.bus, self.speed = sc, bus, speed
+        self.plant = params_mod.from_scenario(sc) if plant is None else plant
         self.resend_s, self.max_silent = resend_s, max_silent
         self.drop_us = None if drop_state is None else (int(drop_state[0] * 1e6), int(drop_state[1] * 1e6))
         self.controls = bus.subscribe("HIL_ACTUATOR_CONTROLS")
@@ -80,10 +100,9 @@ class Simulator:
         self.cmd = np.zeros(4)
         self.noise = NoiseStream(seed)
         self.counters = {"steps": 0, "resends": 0, "stale": 0, "late": 0, "withheld": 0}
-        self._cov = [float("nan")] + [0.0] * 20  # ODOMETRY: covariance unknown
         # load the compiled functions now (numba's cache), not during the first steps of the run
-        step_into(self.x, self.cmd, 0.0, sc.dt, np.zeros(6), sc.plant, self.x_next)
-        truth_into(self.x, self.cmd, 0.0, sc.plant, self.truth)
+        step_into(self.x, self.cmd, 0.0, sc.dt, np.zeros(6), self.plant, self.x_next)
+        truth_into(self.x, self.cmd, 0.0, self.plant, self.truth)
         state_to_odometry(self.x, self.fields)
         round_float32(self.fields)
 
@@ -94,10 +113,7 @@ class Simulator:
         if dropped:
             self.bus.publish(mav.system_time_encode(t_us, t_us // 1000))
             return False
-        f = self.fields
-        self.bus.publish(mav.odometry_encode(
-            t_us, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD, f[0], f[1], f[2], [f[3], f[4], f[5], f[6]],
-            f[7], f[8], f[9], f[10], f[11], f[12], self._cov, self._cov, 0, 0, 100))  # fmt: skip
+        self.bus.publish(codec.odometry(t_us, self.fields))
         return True
 
     def _housekeeping(self, t_us: int) -> None:
@@ -108,8 +124,8 @@ class Simulator:
                                                            MAV_STATE_ACTIVE))  # fmt: skip
 
     def _apply(self, msg) -> None:
-        g = self.sc.gains
-        denormalise_command(np.asarray(msg.controls[:4], float), g.thrust_fullscale, g.torque_fullscale, self.cmd)
+        a = self.sc.actuators
+        denormalise_command(codec.command_controls(msg), a["thrust_fullscale"], a["torque_fullscale"], self.cmd)
 
     def _await_command(self, t_us: int) -> None:
         silent = 0
@@ -120,7 +136,8 @@ class Simulator:
                 if silent >= self.max_silent:
                     raise SilentAutopilot(
                         f"no actuator command for t = {t_us / 1e6:.3f} s after {silent} waits of {self.resend_s} s "
-                        f"(is heli-autopilot running on run id {self.bus.run_id!r}?)")
+                        f"(is heli-autopilot running on run id {self.bus.run_id!r}?)"
+                    )
                 self.counters["resends"] += 1
                 self._publish_state(t_us)
                 continue
@@ -151,7 +168,7 @@ class Simulator:
 
     def wait_for_autopilot(self, timeout_s: float) -> None:
         """Start only once the autopilot beats (it does so after loading its compiled code)."""
-        beats = self.bus.subscribe(f"{self.bus.sysid}/1/mav/HEARTBEAT")
+        beats = self.bus.subscribe(f"{self.bus.sysid}/{AUTOPILOT_COMPID}/mav/HEARTBEAT")
         deadline = time.monotonic() + timeout_s
         try:
             while time.monotonic() < deadline:
@@ -159,8 +176,11 @@ class Simulator:
                     return
         finally:
             beats.close()
-        raise SilentAutopilot(f"no autopilot HEARTBEAT (system {self.bus.sysid}, component 1) within {timeout_s} s "
-                              f"on run id {self.bus.run_id!r}")
+        raise SilentAutopilot(
+            f"no autopilot HEARTBEAT (system {self.bus.sysid}, component {AUTOPILOT_COMPID}) within "
+            f"{timeout_s} s "
+            f"on run id {self.bus.run_id!r}"
+        )
 
     def run(self, duration: float, progress=None) -> dict:
         sc = self.sc
@@ -187,10 +207,9 @@ class Simulator:
                 if delay > 0:
                     time.sleep(delay)
                 self._take_newest_command(t_us, published)
-            truth_into(self.x, self.cmd, t, sc.plant, self.truth)
-            tr = self.truth
-            self.bus.publish(self.bus.mav.heli_sim_truth_encode(t_us, tr[0:3], tr[3:6], tr[6:9], tr[9:12]))
-            step_into(self.x, self.cmd, t, sc.dt, self.noise.next(), sc.plant, self.x_next)
+            truth_into(self.x, self.cmd, t, self.plant, self.truth)
+            self.bus.publish(codec.sim_truth(t_us, self.truth))
+            step_into(self.x, self.cmd, t, sc.dt, self.noise.next(), self.plant, self.x_next)
             self.x[:] = self.x_next
             self.counters["steps"] = k + 1
             if vehicle_lost(self.x):
@@ -223,8 +242,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--resend", type=float, default=0.5, help="wall seconds before the state is re-sent")
     ap.add_argument("--max-silent", type=int, default=10, help="re-sends in a row before giving up")
     ap.add_argument("--drop-state", type=parse_window, metavar="T0:T1", help="fault injection: withhold ODOMETRY")
-    ap.add_argument("--wait-autopilot", type=float, default=60.0, metavar="S",
-                    help="wall seconds to wait for the autopilot's HEARTBEAT before the first step (0: do not)")
+    ap.add_argument(
+        "--wait-autopilot",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="wall seconds to wait for the autopilot's HEARTBEAT before the first step (0: do not)",
+    )
     busmod.add_bus_arguments(ap)
     return ap
 

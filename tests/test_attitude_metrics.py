@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from helisitl import inprocess, metrics, scenario
-from helisitl.scenario import ScenarioError
+from helisitl.run import inprocess, metrics, scenario
+from helisitl.run.scenario import ScenarioError
 
 DT = 0.001
 HOVER_WEIGHT = 880.0 * 9.8  # true mass (E22)
@@ -113,7 +113,7 @@ def _acceptance(seed, duration, rate=None):
     sc = scenario.load("paper")
     if rate:
         sc = sc.with_control_rate(rate)
-    return metrics.compute(metrics.series_from_runlog(inprocess.run(sc, duration=duration, seed=seed)))
+    return metrics.compute(inprocess.series_from_runlog(inprocess.run(sc, duration=duration, seed=seed)))
 
 
 @pytest.fixture(scope="module", params=[1, 4, 42])
@@ -149,6 +149,14 @@ def test_issue13_hodo_x_and_z(short_run):
 
 
 def test_a_filter_that_euler_cannot_step_at_the_controller_rate_is_refused():
-    sc = scenario.load("paper").with_gains(gamma4=120.0, nu4=0.2).with_control_rate(200)
+    sc = scenario.load("paper").with_gains(gamma4=120.0, nu4=0.2)
+    with pytest.raises(ScenarioError, match="command filter 4"):
+        sc.with_control_rate(200)
     with pytest.raises(ValueError, match="command filter 4"):
-        inprocess.run(sc, duration=0.1)
+        inprocess.run(sc, duration=0.1, control_every=5)
+    # the scenario file itself: refused where the gains are built, so for the processes too
+    raw = dict(sc.raw)
+    raw["run"] = dict(raw["run"], control_rate_hz=200.0)
+    raw["controller"] = dict(raw["controller"], gamma4=120.0, nu4=0.2)
+    with pytest.raises(ScenarioError, match="control_rate_hz.*command filter 4"):
+        scenario.from_dict(raw)

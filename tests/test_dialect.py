@@ -12,18 +12,24 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from helisitl import dialect
-from helisitl.dialect import frames, jsonform
-from helisitl.dialect.frames import FrameDecoder, FrameEncoder, LinkCounters
+from helisitl.protocol import dialect, frames, jsonform
+from helisitl.protocol.constants import AXIS_ALL, GCS_COMPID, GCS_SYSID
+from helisitl.protocol.frames import FrameDecoder, FrameEncoder, LinkCounters
 
 mod = dialect.load()
 HELI_MESSAGES = [c for c in dialect.message_classes().values() if c.id in dialect.ID_RANGE]
 ALL_MESSAGES = sorted(dialect.message_classes().values(), key=lambda c: c.id)
 
 _INT_RANGES = {
-    "int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 32767), "uint16_t": (0, 65535),
-    "int32_t": (-(2**31), 2**31 - 1), "uint32_t": (0, 2**32 - 1), "int64_t": (-(2**63), 2**63 - 1),
-    "uint64_t": (0, 2**64 - 1), "uint8_t_mavlink_version": (0, 255),
+    "int8_t": (-128, 127),
+    "uint8_t": (0, 255),
+    "int16_t": (-32768, 32767),
+    "uint16_t": (0, 65535),
+    "int32_t": (-(2**31), 2**31 - 1),
+    "uint32_t": (0, 2**32 - 1),
+    "int64_t": (-(2**63), 2**63 - 1),
+    "uint64_t": (0, 2**64 - 1),
+    "uint8_t_mavlink_version": (0, 255),
 }
 
 
@@ -64,20 +70,39 @@ def test_importing_the_dialect_selects_mavlink2():
 def test_private_messages_use_the_reserved_block_and_fit_a_frame():
     names = {c.msgname: c.id for c in HELI_MESSAGES}
     assert names == {
-        "HELI_BOUNDARY": 52100, "HELI_BOUNDARY_ACK": 52101, "HELI_BOUNDARY_REQUEST": 52102,
-        "HELI_TRAJECTORY": 52103, "HELI_TRAJECTORY_ACK": 52104, "HELI_CTRL_POS": 52110,
-        "HELI_CTRL_ATT": 52111, "HELI_SIM_TRUTH": 52112, "HELI_LINK_STATS": 52120,
+        "HELI_BOUNDARY": 52100,
+        "HELI_BOUNDARY_ACK": 52101,
+        "HELI_BOUNDARY_REQUEST": 52102,
+        "HELI_TRAJECTORY": 52103,
+        "HELI_TRAJECTORY_ACK": 52104,
+        "HELI_CTRL_POS": 52110,
+        "HELI_CTRL_ATT": 52111,
+        "HELI_SIM_TRUTH": 52112,
+        "HELI_LINK_STATS": 52120,
     }
     for cls in HELI_MESSAGES:
         assert cls.unpacker.size <= 255, cls.msgname
 
 
 def test_enums_have_the_documented_values():
-    assert [mod.HELI_AXIS_X, mod.HELI_AXIS_Y, mod.HELI_AXIS_Z, mod.HELI_AXIS_PHI, mod.HELI_AXIS_THETA,
-            mod.HELI_AXIS_PSI] == [0, 1, 2, 3, 4, 5]
-    assert [mod.HELI_RESULT_ACCEPTED, mod.HELI_RESULT_NOT_FINITE, mod.HELI_RESULT_INVERTED,
-            mod.HELI_RESULT_NO_MARGIN, mod.HELI_RESULT_IN_PAST, mod.HELI_RESULT_BAD_AXIS,
-            mod.HELI_RESULT_TOO_MANY_TERMS, mod.HELI_RESULT_DENIED] == list(range(8))
+    assert [
+        mod.HELI_AXIS_X,
+        mod.HELI_AXIS_Y,
+        mod.HELI_AXIS_Z,
+        mod.HELI_AXIS_PHI,
+        mod.HELI_AXIS_THETA,
+        mod.HELI_AXIS_PSI,
+    ] == [0, 1, 2, 3, 4, 5]
+    assert [
+        mod.HELI_RESULT_ACCEPTED,
+        mod.HELI_RESULT_NOT_FINITE,
+        mod.HELI_RESULT_INVERTED,
+        mod.HELI_RESULT_NO_MARGIN,
+        mod.HELI_RESULT_IN_PAST,
+        mod.HELI_RESULT_BAD_AXIS,
+        mod.HELI_RESULT_TOO_MANY_TERMS,
+        mod.HELI_RESULT_DENIED,
+    ] == list(range(8))
 
 
 def test_signal_terms_are_doubles_so_signals_travel_exactly():
@@ -88,9 +113,10 @@ def test_signal_terms_are_doubles_so_signals_travel_exactly():
         for part in "awp":
             assert types[f"{side}_{part}"] == "double"
     third = 1.0 / 3.0
-    msg = mod.MAVLink_heli_trajectory_message(1, 1, 7, mod.HELI_AXIS_Z, 10**12, 14.0 + third, 2,
-                                              [third, 1e-7, 0], [0.1, 0.02, 0], [np.pi / 2, -third, 0])
-    back = FrameDecoder().decode(FrameEncoder(255, 190).pack(msg))
+    msg = mod.MAVLink_heli_trajectory_message(
+        1, 1, 7, mod.HELI_AXIS_Z, 10**12, 14.0 + third, 2, [third, 1e-7, 0], [0.1, 0.02, 0], [np.pi / 2, -third, 0]
+    )
+    back = FrameDecoder().decode(FrameEncoder(GCS_SYSID, GCS_COMPID).pack(msg))
     assert back.c == 14.0 + third and back.a == [third, 1e-7, 0.0] and back.p[0] == np.pi / 2
 
 
@@ -144,34 +170,37 @@ def test_json_form_gives_the_values_pymavlink_decodes_for_every_message():
                 assert as_json[name] == expected, (cls.msgname, name)
 
 
-def test_json_form_writes_nan_and_infinity_as_null():
+def test_json_form_moves_nan_and_infinity_to_nonfinite():
     nan, inf = float("nan"), float("inf")
-    odo = mod.MAVLink_odometry_message(5, 1, 8, 1.0, inf, -inf, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0,
-                                       [nan] + [0.0] * 20, [nan] * 21, 0, 0, 0)
-    bound = mod.MAVLink_heli_boundary_message(1, 1, 0, 0, 0, nan, 0, [0] * 3, [0] * 3, [0] * 3,
-                                              2.5, 1, [inf, 0, 0], [0.1, 0, 0], [0] * 3)
+    odo = mod.MAVLink_odometry_message(
+        5, 1, 8, 1.0, inf, -inf, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [nan] + [0.0] * 20, [nan] * 21, 0, 0, 0
+    )
+    bound = mod.MAVLink_heli_boundary_message(
+        1, 1, 0, 0, 0, nan, 0, [0] * 3, [0] * 3, [0] * 3, 2.5, 1, [inf, 0, 0], [0.1, 0, 0], [0] * 3
+    )
     for msg in (odo, bound):
         frame = FrameEncoder(1, 1).pack(msg)
         layout = jsonform.layouts()[msg.id]
         text = layout.to_json(layout.unpack(frame[10 : 10 + frame[1]]))
-        data = json.loads(text)  # strict JSON: no NaN tokens
-        assert "NaN" not in text and "nan" not in text.replace('"', "")
+        data = json.loads(text)  # strict JSON: NaN only inside the _nonfinite strings
+        assert "NaN" not in text.split('"_nonfinite"')[0] and None not in data.values()
+        moved = dict(e.split("=", 1) for e in data["_nonfinite"])
         if msg is odo:
-            assert data["y"] is None and data["z"] is None and data["x"] == 1
-            assert data["pose_covariance"][:2] == [None, 0] and data["velocity_covariance"] == [None] * 21
+            assert "y" not in data and moved["y"] == "Infinity" and moved["z"] == "-Infinity" and data["x"] == 1
+            assert json.loads(moved["pose_covariance"])[1:] == [0] * 20 and "velocity_covariance" not in data
         else:
-            assert data["lower_c"] is None and data["upper_a"] == [None, 0, 0] and data["upper_c"] == 2.5
+            assert moved["lower_c"] == "NaN" and moved["upper_a"] == "[Infinity,0.0,0.0]" and data["upper_c"] == 2.5
 
 
 def test_json_schema_describes_every_field_with_arrays_as_arrays():
     layout = jsonform.layout_by_name("HELI_CTRL_POS")
     schema = layout.json_schema()
     assert schema["title"] == "HELI_CTRL_POS" and schema["type"] == "object"
-    assert set(schema["properties"]) == set(mod.MAVLink_heli_ctrl_pos_message.fieldnames)
+    assert set(schema["properties"]) == set(mod.MAVLink_heli_ctrl_pos_message.fieldnames) | {"_nonfinite"}
     assert schema["properties"]["pos_d"]["type"] == "array"
     assert schema["properties"]["pos_d"]["minItems"] == 3 == schema["properties"]["pos_d"]["maxItems"]
-    assert "number" in schema["properties"]["thrust"]["type"]
-    assert "integer" in schema["properties"]["time_usec"]["type"]
+    assert schema["properties"]["thrust"]["type"] == "number"  # one type per field (Lichtblick's reader)
+    assert schema["properties"]["time_usec"]["type"] == "integer"
     text_schema = jsonform.layout_by_name("STATUSTEXT").json_schema()
     assert text_schema["properties"]["text"] == {"type": "string"}
 
@@ -206,9 +235,9 @@ def test_mavutil_connections_speak_the_dialect():
     rx = dialect.mavlink_connection(f"udpin:127.0.0.1:{port}")
     tx = dialect.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=9)
     try:
-        tx.mav.heli_boundary_request_send(1, 1, 255)
+        tx.mav.heli_boundary_request_send(1, 1, AXIS_ALL)
         msg = rx.recv_match(type="HELI_BOUNDARY_REQUEST", blocking=True, timeout=5)
-        assert msg is not None and msg.axis == 255 and msg.get_srcSystem() == 9
+        assert msg is not None and msg.axis == AXIS_ALL and msg.get_srcSystem() == 9
     finally:
         rx.close()
         tx.close()
@@ -300,13 +329,13 @@ def test_random_corruption_never_passes_as_a_different_message(edits):
 def test_signed_frames_need_the_right_key_and_a_fresh_timestamp():
     key, other = bytes(range(32)), bytes(32)
     msg = mod.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
-    signed = FrameEncoder(255, 190, signing_key=key).pack(msg)
+    signed = FrameEncoder(GCS_SYSID, GCS_COMPID, signing_key=key).pack(msg)
     assert signed[2] & frames.IFLAG_SIGNED and len(signed) == 12 + 9 + 13
     checker = FrameDecoder(signing_key=key)
     assert checker.decode(signed) is not None
     assert checker.decode(signed) is None, "a replay is rejected"
-    assert checker.decode(FrameEncoder(255, 190).pack(msg)) is None, "unsigned is rejected"
-    assert checker.decode(FrameEncoder(255, 190, signing_key=other).pack(msg)) is None, "wrong key"
+    assert checker.decode(FrameEncoder(GCS_SYSID, GCS_COMPID).pack(msg)) is None, "unsigned is rejected"
+    assert checker.decode(FrameEncoder(GCS_SYSID, GCS_COMPID, signing_key=other).pack(msg)) is None, "wrong key"
     assert checker.counters.bad_signature == 3 and checker.counters.frames_ok == 1
     assert FrameDecoder().decode(signed) is not None, "a receiver without a key accepts signed frames"
 

@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+pytestmark = pytest.mark.slow
+
 
 def children_of(pid: int) -> dict[int, str]:
     """{pid: command line} of the direct children of ``pid`` (from /proc)."""
@@ -29,9 +31,9 @@ def children_of(pid: int) -> dict[int, str]:
 
 def start_run(tmp_path, *extra):
     log = tmp_path / "run.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "helisitl.cli", "run", "--scenario", "hover", "--duration", "600",
-                             "--log", str(log), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration",
+                             "600", "--log", str(log), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)  # fmt: skip
     return proc, log
 
 

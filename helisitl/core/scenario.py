@@ -1,0 +1,263 @@
+"""Scenario files (TOML) parsed into plain data: trajectory, boundaries, disturbances, initial state.
+
+A scenario file has the tables ``[run]``, ``[vehicle]``, ``[initial]``, ``[trajectory]``,
+``[bounds]``, ``[disturbance]``, ``[actuators]`` and ``[controller]`` (see
+``scenarios/paper.toml``, which documents every key). Signals are text in the form of
+:mod:`helisitl.core.signals`; angles are in degrees in the file and radians inside. Shipped
+scenarios are found by name (``paper``, ``hover``); anything else is a path.
+
+Every problem raises :class:`ScenarioError` naming the file, the key and what is wrong; an
+unknown key is an error too, so that a typo never silently falls back to a default.
+
+This module knows neither core: each core builds its own parameters from the parsed data
+(``simulator.params.from_scenario``, ``autopilot.gains.from_scenario``), so heli-sim never loads
+the controller and heli-autopilot never loads the plant; :mod:`helisitl.run.scenario` assembles both.
+The ``[controller]`` table is passed on as it is, checked by ``autopilot.gains.from_scenario``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .signals import Signal, SignalError, parse
+
+SHIPPED = Path(__file__).parent.parent / "scenarios"
+POSITION_AXES = ("X", "Y", "Z")
+ANGLE_AXES = ("phi", "theta", "psi")
+AXES = POSITION_AXES + ANGLE_AXES
+DEG = math.pi / 180.0
+# defaults of the [actuators] table (N, N m); the full-scale values normalise HIL_ACTUATOR_CONTROLS
+ACTUATOR_DEFAULTS = {"thrust_max": 40000.0, "torque_max": 20000.0, "thrust_fullscale": 40000.0,
+                     "torque_fullscale": 20000.0}  # fmt: skip
+
+_TABLES = {
+    "run": {"name", "description", "duration", "dt", "seed", "control_rate_hz"},
+    "vehicle": {"mass", "inertia", "g", "uncertainty"},
+    "initial": {"position", "velocity", "attitude_deg", "rates_deg"},
+    "trajectory": {"X", "Y", "Z", "psi"},
+    "bounds": set(AXES),
+    "disturbance": {"d1", "d2", "gv", "gmu"},
+    "actuators": {"thrust_max", "torque_max", "thrust_fullscale", "torque_fullscale"},
+    "controller": None,  # any key here; autopilot.gains.from_scenario checks them
+}
+_CONTROLLER_FROM_OTHER_TABLES = {"mass", "jx", "jy", "jz", "g", "gv", "gmu", "thrust_max", "torque_max",
+                                 "thrust_fullscale", "torque_fullscale"}  # fmt: skip
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used; the message names file, key and problem."""
+
+
+def control_steps(rate_hz: float, dt: float, key: str) -> int:
+    """Plant steps per controller frame for a controller at ``rate_hz``; it must divide the plant rate."""
+    if isinstance(rate_hz, bool) or not isinstance(rate_hz, int | float) or not math.isfinite(rate_hz) or rate_hz <= 0:
+        raise ScenarioError(f"{key}: must be a positive number of Hz, got {rate_hz!r}")
+    every = 1.0 / (rate_hz * dt)
+    if every < 1.0 - 1e-9 or abs(every - round(every)) > 1e-6:
+        raise ScenarioError(f"{key}: {rate_hz} Hz is not the plant rate {1.0 / dt:g} Hz divided by a whole number")
+    return int(round(every))
+
+
+@dataclass
+class ScenarioData:
+    """A parsed scenario file: plain values, no core's parameter types."""
+
+    name: str
+    source: str
+    description: str
+    duration: float
+    dt: float
+    seed: int
+    x0: np.ndarray  # plant state at t = 0 (12)
+    trajectory: dict[str, Signal]  # X, Y, Z, psi (SI units, rad)
+    lower: dict[str, Signal]  # per axis (SI units, rad)
+    upper: dict[str, Signal]
+    mass: float  # nominal (the controller's model; the true plant is ``uncertainty`` heavier, E22)
+    inertia: list[float]  # nominal jx, jy, jz
+    g: float
+    uncertainty: float
+    d1: np.ndarray  # (3, SIGNAL_WIDTH) signal rows
+    d2: np.ndarray
+    gv: list[float]
+    gmu: list[float]
+    actuators: dict[str, float]  # thrust_max, torque_max, thrust_fullscale, torque_fullscale
+    controller: dict  # the [controller] table as written
+    raw: dict = field(repr=False, default_factory=dict)
+    control_every: int = 1  # plant steps per controller frame ([run] control_rate_hz; 1 = every step)
+
+    @property
+    def control_rate_hz(self) -> float:
+        return 1.0 / (self.dt * self.control_every)
+
+    @property
+    def dt_us(self) -> int:
+        return int(round(self.dt * 1e6))
+
+
+def resolve(name_or_path: str) -> Path:
+    """A shipped scenario name or a path to a TOML file."""
+    candidate = SHIPPED / f"{name_or_path}.toml"
+    if "/" not in name_or_path and not name_or_path.endswith(".toml") and candidate.exists():
+        return candidate
+    path = Path(name_or_path)
+    if not path.exists():
+        shipped = ", ".join(sorted(p.stem for p in SHIPPED.glob("*.toml")))
+        raise ScenarioError(f"{name_or_path}: no such scenario file (shipped scenarios: {shipped})")
+    return path
+
+
+def load(name_or_path: str) -> ScenarioData:
+    path = resolve(name_or_path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    return from_dict(raw, str(path))
+
+
+def from_dict(raw: dict, source: str = "<scenario>") -> ScenarioData:
+    return _Reader(raw, source).scenario()
+
+
+class _Reader:
+    def __init__(self, raw: dict, source: str):
+        self.raw, self.source = raw, source
+
+    def fail(self, key: str, problem: str):
+        raise ScenarioError(f"{self.source}: {key}: {problem}")
+
+    def table(self, name: str, required: bool = True) -> dict:
+        value = self.raw.get(name)
+        if value is None:
+            if required:
+                self.fail(f"[{name}]", "missing table")
+            return {}
+        if not isinstance(value, dict):
+            self.fail(f"[{name}]", "must be a table")
+        unknown = set(value) - (_TABLES[name] or set(value))
+        if unknown:
+            self.fail(f"{name}.{sorted(unknown)[0]}", f"unknown key (allowed: {', '.join(sorted(_TABLES[name]))})")
+        return value
+
+    def number(self, table: dict, tname: str, key: str, default=None, positive=False) -> float:
+        value = table.get(key, default)
+        if value is None:
+            self.fail(f"{tname}.{key}", "missing")
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            self.fail(f"{tname}.{key}", f"must be a finite number, got {value!r}")
+        if positive and value <= 0:
+            self.fail(f"{tname}.{key}", f"must be positive, got {value!r}")
+        return float(value)
+
+    def vector(self, table: dict, tname: str, key: str, default=None, n=3) -> list[float]:
+        value = table.get(key, default)
+        if value is None:
+            self.fail(f"{tname}.{key}", "missing")
+        if not isinstance(value, list) or len(value) != n:
+            self.fail(f"{tname}.{key}", f"must be a list of {n} numbers, got {value!r}")
+        out = []
+        for v in value:
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                self.fail(f"{tname}.{key}", f"must hold finite numbers, got {v!r}")
+            out.append(float(v))
+        return out
+
+    def signal(self, value, key: str, scale: float) -> Signal:
+        try:
+            return parse(value, scale)
+        except SignalError as exc:
+            self.fail(key, str(exc))
+
+    def scenario(self) -> ScenarioData:
+        unknown = set(self.raw) - set(_TABLES)
+        if unknown:
+            self.fail(f"[{sorted(unknown)[0]}]", f"unknown table (allowed: {', '.join(sorted(_TABLES))})")
+        run = self.table("run")
+        name = run.get("name", Path(self.source).stem)
+        duration = self.number(run, "run", "duration", positive=True)
+        dt = self.number(run, "run", "dt", 0.001, positive=True)
+        if abs(dt * 1e6 - round(dt * 1e6)) > 1e-6:
+            self.fail("run.dt", f"must be a whole number of microseconds, got {dt}")
+        try:
+            every = control_steps(run.get("control_rate_hz", 1.0 / dt), dt, f"{self.source}: run.control_rate_hz")
+        except ScenarioError as exc:
+            raise ScenarioError(str(exc)) from None
+        seed = run.get("seed", 1)
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            self.fail("run.seed", f"must be a non-negative integer, got {seed!r}")
+
+        veh = self.table("vehicle")
+        mass = self.number(veh, "vehicle", "mass", positive=True)
+        inertia = self.vector(veh, "vehicle", "inertia")
+        if min(inertia) <= 0:
+            self.fail("vehicle.inertia", "must be positive")
+        g = self.number(veh, "vehicle", "g", 9.8, positive=True)
+        uncertainty = self.number(veh, "vehicle", "uncertainty", 0.1)
+        if not -0.5 < uncertainty < 1.0:
+            self.fail("vehicle.uncertainty", f"must lie in (-0.5, 1), got {uncertainty}")
+
+        ini = self.table("initial")
+        x0 = np.zeros(12)
+        x0[0:3] = self.vector(ini, "initial", "position")
+        x0[3:6] = self.vector(ini, "initial", "velocity", [0, 0, 0])
+        x0[6:9] = np.array(self.vector(ini, "initial", "attitude_deg", [0, 0, 0])) * DEG
+        x0[9:12] = np.array(self.vector(ini, "initial", "rates_deg", [0, 0, 0])) * DEG
+
+        traj = self.table("trajectory")
+        trajectory = {}
+        for axis in ("X", "Y", "Z", "psi"):
+            if axis not in traj:
+                self.fail(f"trajectory.{axis}", "missing")
+            trajectory[axis] = self.signal(traj[axis], f"trajectory.{axis}", DEG if axis == "psi" else 1.0)
+
+        bounds = self.table("bounds")
+        lower, upper = {}, {}
+        for axis in AXES:
+            entry = bounds.get(axis)
+            key = f"bounds.{axis}"
+            if not isinstance(entry, dict) or set(entry) != {"lower", "upper"}:
+                self.fail(key, "must be a table with exactly 'lower' and 'upper'")
+            scale = DEG if axis in ANGLE_AXES else 1.0
+            lower[axis] = self.signal(entry["lower"], key + ".lower", scale)
+            upper[axis] = self.signal(entry["upper"], key + ".upper", scale)
+            self.check_bounds(key, lower[axis], upper[axis], duration)
+
+        dist = self.table("disturbance", required=False)
+        d_rows = {}
+        for key in ("d1", "d2"):
+            value = dist.get(key, [0, 0, 0])
+            if not isinstance(value, list) or len(value) != 3:
+                self.fail(f"disturbance.{key}", "must be a list of three signals")
+            d_rows[key] = np.array([self.signal(v, f"disturbance.{key}[{i}]", 1.0).row()
+                                    for i, v in enumerate(value)])  # fmt: skip
+        gv = self.vector(dist, "disturbance", "gv", [0, 0, 0, 0, 0], n=5)
+        gmu = self.vector(dist, "disturbance", "gmu", [0, 0, 0], n=3)
+
+        act = self.table("actuators", required=False)
+        limits = {k: self.number(act, "actuators", k, default, positive=True)
+                  for k, default in ACTUATOR_DEFAULTS.items()}  # fmt: skip
+        if limits["thrust_fullscale"] < limits["thrust_max"] or limits["torque_fullscale"] < limits["torque_max"]:
+            self.fail("actuators", "full-scale values must be at least the limits (controls stay within -1..1)")
+
+        ctrl = dict(self.table("controller", required=False))
+        for key in sorted(_CONTROLLER_FROM_OTHER_TABLES & set(ctrl)):
+            self.fail(f"controller.{key}", "is set from [vehicle], [disturbance] or [actuators], not here")
+        return ScenarioData(name=str(name), source=self.source, description=str(run.get("description", "")),
+                            duration=duration, dt=dt, seed=seed, x0=x0, trajectory=trajectory, lower=lower,
+                            upper=upper, mass=mass, inertia=inertia, g=g, uncertainty=uncertainty,
+                            d1=d_rows["d1"], d2=d_rows["d2"], gv=gv, gmu=gmu, actuators=limits, controller=ctrl,
+                            raw=self.raw, control_every=every)  # fmt: skip
+
+    def check_bounds(self, key: str, low: Signal, up: Signal, duration: float):
+        t = np.linspace(0.0, duration, max(2, int(duration * 20) + 1))
+        gap = np.array([up(v) - low(v) for v in t])
+        if np.any(gap <= 0):
+            bad = t[np.argmax(gap <= 0)]
+            self.fail(key, f"lower bound is not below the upper bound at t = {bad:.2f} s")

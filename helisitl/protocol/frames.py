@@ -1,0 +1,266 @@
+"""The one receive path for MAVLink frames, and the one way to turn a message into a frame.
+
+Every frame from the bus or from UDP goes through :class:`FrameDecoder`. A frame that is
+not whole (bad magic, truncated, trailing bytes, unknown incompatibility flags), fails
+its CRC, carries an id outside the dialect, or (when a signing key is set) is unsigned,
+badly signed or replayed is dropped and counted by reason in :class:`LinkCounters`; the
+decoder keeps no state between datagrams, so a bad frame cannot desynchronise the next.
+
+Why not ``MAVLink.parse_buffer``: it is a byte-stream parser, so a corrupted length
+field swallows the following intact frame, and it hands back a message for an unknown
+id (a flipped id bit has no CRC seed, so its CRC is never checked). Datagrams give us
+frame boundaries for free; we check them and call the generated ``decode`` once.
+
+Signatures are checked here rather than by pymavlink because pymavlink records a
+stream's timestamp before comparing the signature, so one forged frame with a far-future
+timestamp would make every later genuine frame look like a replay.
+"""
+
+import dataclasses
+import hashlib
+import hmac
+import struct
+import threading
+import time
+
+from helisitl.protocol import dialect
+
+MAGIC_V1 = 0xFE
+MAGIC_V2 = 0xFD
+HEADER_V1 = 6
+HEADER_V2 = 10
+CRC_LEN = 2
+SIGNATURE_LEN = 13
+IFLAG_SIGNED = 0x01
+# New signing streams may start at most this far (10 us units) behind our clock: 1 minute.
+_NEW_STREAM_SLACK = 6_000_000
+_SIGNING_EPOCH = 1420070400  # 2015-01-01, the MAVLink signing epoch
+
+
+@dataclasses.dataclass
+class LinkCounters:
+    """Receive-side counters, in the shape of HELI_LINK_STATS."""
+
+    frames_ok: int = 0
+    bad_crc: int = 0
+    bad_length: int = 0
+    bad_signature: int = 0
+    unknown_id: int = 0
+    resends: int = 0
+    late: int = 0
+
+    @property
+    def dropped(self) -> int:
+        return self.bad_crc + self.bad_length + self.bad_signature + self.unknown_id
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def __add__(self, other: "LinkCounters") -> "LinkCounters":
+        pairs = zip(dataclasses.astuple(self), dataclasses.astuple(other), strict=True)
+        return LinkCounters(*(a + b for a, b in pairs))
+
+    def to_link_stats(self, time_usec: int):
+        """A HELI_LINK_STATS message carrying these counters (uint32 fields wrap)."""
+        mod = dialect.load()
+        wrap = 0xFFFFFFFF
+        return mod.MAVLink_heli_link_stats_message(
+            time_usec,
+            self.frames_ok & wrap,
+            self.bad_crc & wrap,
+            self.bad_length & wrap,
+            self.bad_signature & wrap,
+            self.unknown_id & wrap,
+            self.resends & wrap,
+            self.late & wrap,
+        )
+
+
+def frame_length(buf, offset: int = 0) -> int | None:
+    """Length of the frame starting at ``offset`` as its header announces, or None if no header."""
+    if len(buf) - offset < 2:
+        return None
+    magic, payload_len = buf[offset], buf[offset + 1]
+    if magic == MAGIC_V2:
+        if len(buf) - offset < 3:
+            return None
+        signed = buf[offset + 2] & IFLAG_SIGNED
+        return HEADER_V2 + payload_len + CRC_LEN + (SIGNATURE_LEN if signed else 0)
+    if magic == MAGIC_V1:
+        return HEADER_V1 + payload_len + CRC_LEN
+    return None
+
+
+def message_id(frame) -> int:
+    if frame[0] == MAGIC_V2:
+        return frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    return frame[5]
+
+
+def _crc16(data, crc_extra: int) -> int:
+    """MAVLink's CRC-16/MCRF4XX over header+payload, then the message's CRC seed."""
+    mod = dialect.load()
+    x = mod.x25crc(bytes(data))
+    x.accumulate(bytes((crc_extra,)))
+    return x.crc
+
+
+def signing_timestamp_now() -> int:
+    """The MAVLink signing clock: 10 us units since 2015-01-01."""
+    return int((max(time.time(), _SIGNING_EPOCH) - _SIGNING_EPOCH) * 100_000)
+
+
+class FrameDecoder:
+    """Checks and decodes whole frames; counts what it drops. One per receiving thread."""
+
+    def __init__(self, counters: LinkCounters | None = None, signing_key: bytes | None = None):
+        self.counters = counters if counters is not None else LinkCounters()
+        self._mod = dialect.load()
+        self._known = self._mod.mavlink_map
+        self._mav = dialect.new_mav(0, 0)  # decode only; no key: signatures are checked here
+        if signing_key is not None and len(signing_key) != 32:
+            raise ValueError("a MAVLink signing key is 32 bytes")
+        self._key = signing_key
+        self._stream_timestamps: dict[tuple[int, int, int], int] = {}
+
+    def decode(self, frame) -> object | None:
+        """The message in ``frame``, which must be exactly one frame; None if dropped."""
+        n = frame_length(frame)
+        if n is None or n != len(frame) or not self._flags_ok(frame):
+            self.counters.bad_length += 1
+            return None
+        return self._decode_checked(bytearray(frame))
+
+    def decode_datagram(self, datagram) -> list:
+        """Every message in a datagram of back-to-back frames; a bad length drops the rest."""
+        messages = []
+        offset = 0
+        while offset < len(datagram):
+            n = frame_length(datagram, offset)
+            if n is None or offset + n > len(datagram):
+                self.counters.bad_length += 1
+                break
+            frame = bytearray(datagram[offset : offset + n])
+            offset += n
+            if not self._flags_ok(frame):
+                self.counters.bad_length += 1
+                continue
+            msg = self._decode_checked(frame)
+            if msg is not None:
+                messages.append(msg)
+        return messages
+
+    def validate(self, frame) -> int | None:
+        """The message id if ``frame`` is exactly one good frame, else None (counted).
+
+        The same checks as :meth:`decode` without building a message object, for
+        consumers that only need the bytes (the recorder)."""
+        c = self.counters
+        n = frame_length(frame)
+        if n is None or n != len(frame) or not self._flags_ok(frame):
+            c.bad_length += 1
+            return None
+        msgid = message_id(frame)
+        cls = self._known.get(msgid)
+        if cls is None:
+            c.unknown_id += 1
+            return None
+        signed = frame[0] == MAGIC_V2 and frame[2] & IFLAG_SIGNED
+        end = len(frame) - (SIGNATURE_LEN if signed else 0)
+        crc = _crc16(frame[1 : end - 2], cls.crc_extra)
+        if crc != frame[end - 2] | (frame[end - 1] << 8):
+            c.bad_crc += 1
+            return None
+        if self._key is not None and not self._signature_ok(bytearray(frame)):
+            c.bad_signature += 1
+            return None
+        c.frames_ok += 1
+        return msgid
+
+    @staticmethod
+    def _flags_ok(frame) -> bool:
+        # MAVLink 2: a receiver must drop frames with incompatibility flags it does not know.
+        return frame[0] != MAGIC_V2 or (frame[2] & ~IFLAG_SIGNED) == 0
+
+    def _decode_checked(self, frame: bytearray):
+        c = self.counters
+        if message_id(frame) not in self._known:
+            c.unknown_id += 1
+            return None
+        try:
+            msg = self._mav.decode(frame)
+        except self._mod.MAVError as err:
+            if "CRC" in str(err):
+                c.bad_crc += 1
+            else:
+                c.bad_length += 1
+            return None
+        except Exception:  # noqa: BLE001 - a hostile frame must never take the process down
+            c.bad_length += 1
+            return None
+        if self._key is not None and not self._signature_ok(frame):
+            c.bad_signature += 1
+            return None
+        c.frames_ok += 1
+        return msg
+
+    def _signature_ok(self, frame: bytearray) -> bool:
+        if frame[0] != MAGIC_V2 or not frame[2] & IFLAG_SIGNED:
+            return False
+        expected = hashlib.sha256(self._key + frame[:-6]).digest()[:6]
+        if not hmac.compare_digest(expected, bytes(frame[-6:])):
+            return False
+        link_id = frame[-13]
+        stamp_low, stamp_high = struct.unpack_from("<IH", frame, len(frame) - 12)
+        stamp = stamp_low | (stamp_high << 32)
+        stream = (link_id, frame[5], frame[6])  # link id, source system, source component
+        last = self._stream_timestamps.get(stream)
+        if last is None:
+            if stamp + _NEW_STREAM_SLACK < signing_timestamp_now():
+                return False
+        elif stamp <= last:
+            return False  # replayed or reordered
+        self._stream_timestamps[stream] = stamp
+        return True
+
+
+class FrameEncoder:
+    """Packs messages as one system/component; thread-safe (the sequence number is shared)."""
+
+    def __init__(self, sysid: int, compid: int, signing_key: bytes | None = None, link_id: int = 0):
+        self.mav = dialect.new_mav(sysid, compid)
+        self._lock = threading.Lock()
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                raise ValueError("a MAVLink signing key is 32 bytes")
+            self.mav.signing.secret_key = signing_key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.link_id = link_id
+            self.mav.signing.timestamp = signing_timestamp_now()
+
+    def pack(self, msg) -> bytes:
+        with self._lock:
+            self._advance_signing_clock()
+            frame = msg.pack(self.mav)
+            self.mav.seq = (self.mav.seq + 1) % 256
+        return bytes(frame)
+
+    def repack_as_source(self, msg) -> bytes:
+        """Re-encode a received message keeping its source ids and sequence (e.g. to sign it)."""
+        with self._lock:
+            mav = self.mav
+            own = mav.srcSystem, mav.srcComponent, mav.seq
+            mav.srcSystem, mav.srcComponent = msg.get_srcSystem(), msg.get_srcComponent()
+            mav.seq = msg.get_seq()
+            try:
+                self._advance_signing_clock()
+                return bytes(msg.pack(mav))
+            finally:
+                mav.srcSystem, mav.srcComponent, mav.seq = own
+
+    def _advance_signing_clock(self):
+        # pymavlink only adds 1 per signed frame; a slow link would fall behind the wall
+        # clock until a restarted receiver takes it for an old stream. Keep it current.
+        signing = self.mav.signing
+        if signing.sign_outgoing:
+            signing.timestamp = max(signing.timestamp, signing_timestamp_now())

@@ -1,0 +1,168 @@
+"""The closed loop in one process: plant and controller cores, the wire in between.
+
+Each step k (t = k dt, stamped in integer microseconds like the lockstep contract):
+
+    meas  = measure(x)                      plant state -> ODOMETRY floats -> float32 -> state
+    refs  = references at t                 desired signals and bounds
+    cmd   = controller(meas, refs)          already through the float32 HIL_ACTUATOR_CONTROLS
+    truth = d1, d2, Delta f at (x, cmd, t)  for the observer metrics (HELI_SIM_TRUTH)
+    x     = plant_step(x, cmd, t, dt, w_k)  w_k: row k of the seeded standard-normal draws
+
+With a controller rate below the plant rate (``[run] control_rate_hz``, N = plant rate / control
+rate steps per control frame) the controller runs only at steps k with k % N == 0, with its own
+step N dt, and the plant applies that command for the N plant steps, as ArduPilot's and PX4's SITL
+sub-step their physics. The per-step log rows stay one per plant step: ``meas`` and ``truth`` are
+those of the step, ``cmd`` the held command, ``out`` the controller internals of the last control
+frame (held, like the command). N = 1 (the default) is the loop above.
+
+The same functions run inside heli-sim and heli-autopilot, so with the same seed the
+multi-process run reproduces this one. Logged values are float32, as the wire carries them.
+The loop stops early when the vehicle is lost (non-finite state or more than 1 km away).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot.controller import (
+    O_ALOW,
+    O_ATT_R,
+    O_AUP,
+    O_D1,
+    O_D2,
+    O_FLS1,
+    O_FLS2,
+    O_PLOW,
+    O_POS_C,
+    O_POS_D,
+    O_POS_R,
+    O_PUP,
+    O_Z3,
+    OUT_SIZE,
+    REF_SIZE,
+    new_buffers,
+    run_step,
+)
+from autopilot.gains import FIELDS, discretisation_problems
+from helisitl.core.jit import njit
+from helisitl.core.signal_eval import evaluate_references
+from helisitl.core.wire_state import ODOMETRY_FIELDS, measure
+from simulator.dynamics import STATE_SIZE, lost, step_into, truth_into
+
+CHUNK_S = 5.0  # simulated seconds per compiled call (progress granularity)
+
+
+def noise(seed: int, n_steps: int) -> np.ndarray:
+    """The standard-normal draws of a run: row k drives step k (dW = sqrt(dt) * row)."""
+    return np.random.default_rng(seed).standard_normal((n_steps, 6))
+
+
+@njit
+def closed_loop(k_begin, k_end, x, ctrl, dt_us, ref_table, gains, plant, draws, log_meas, log_out, log_truth,
+                log_cmd, every=1):  # fmt: skip
+    """Run steps k_begin..k_end-1 from plant state ``x`` (updated in place) and controller buffers
+    ``ctrl`` = (state, cmd, out, work), the controller every ``every`` plant steps (with its dt =
+    every * plant dt; the command is held in between); fills the log rows and returns the index reached."""
+    state, cmd, out, work = ctrl
+    x_next = np.empty(STATE_SIZE)
+    meas = np.empty(STATE_SIZE)
+    fields = np.empty(ODOMETRY_FIELDS)
+    refs = np.empty(REF_SIZE)
+    truth = np.empty(12)
+    dt = dt_us * 1e-6
+    for k in range(k_begin, k_end):
+        t = (k * dt_us) * 1e-6
+        measure(x, fields, meas)
+        if k % every == 0:
+            evaluate_references(ref_table, t, refs)
+            run_step(meas, refs, gains, state, dt * every, k == 0, cmd, out, work)
+        truth_into(x, cmd, t, plant, truth)
+        log_meas[k, :] = meas
+        log_out[k, :] = out
+        log_truth[k, :] = truth
+        log_cmd[k, :] = cmd
+        step_into(x, cmd, t, dt, draws[k], plant, x_next)
+        x[:] = x_next
+        if lost(x):
+            return k + 1
+    return k_end
+
+
+@dataclass
+class RunLog:
+    """Per-step arrays of a run, float32 like the wire (t in s, float64)."""
+
+    t: np.ndarray
+    meas: np.ndarray  # (N, 12) measured state, layout of simulator.dynamics
+    out: np.ndarray  # (N, OUT_SIZE) controller internals, layout of autopilot.controller
+    truth: np.ndarray  # (N, 12) d1, d2, Delta f_V, Delta f_mu
+    cmd: np.ndarray  # (N, 4) applied command
+    lost: bool
+    dt: float
+    torque_max: float | None = None  # the controller's torque limit, N m (for the time-at-limit metric)
+    control_every: int = 1  # plant steps per controller frame
+
+
+def run(scenario, duration: float | None = None, seed: int | None = None, gains=None, progress=None,
+        control_every: int | None = None) -> RunLog:  # fmt: skip
+    """Fly ``scenario`` in this process and return its log; ``progress(t_sim)`` is called per chunk.
+    ``control_every`` (plant steps per controller frame) overrides the scenario's control rate."""
+    duration = scenario.duration if duration is None else duration
+    every = scenario.control_every if control_every is None else int(control_every)
+    if every < 1:
+        raise ValueError(f"control_every must be a positive whole number of plant steps, got {control_every!r}")
+    problems = discretisation_problems(gains or scenario.gains, every * scenario.dt)
+    if problems:
+        raise ValueError(f"controller at {1.0 / (every * scenario.dt):g} Hz: " + "; ".join(problems))
+    seed = scenario.seed if seed is None else seed
+    n = int(round(duration / scenario.dt))
+    logs = (np.zeros((n, STATE_SIZE), np.float32), np.zeros((n, OUT_SIZE), np.float32),
+            np.zeros((n, 12), np.float32), np.zeros((n, 4), np.float32))  # fmt: skip
+    x = scenario.x0.copy()
+    ctrl = new_buffers()
+    draws = noise(seed, n)
+    table = scenario.reference_table()
+    chunk = max(every, int(round(CHUNK_S / scenario.dt)) // every * every)  # chunks start on a control frame
+    done = 0
+    while done < n:
+        end = min(n, done + chunk)
+        reached = closed_loop(done, end, x, ctrl, scenario.dt_us, table, gains or scenario.gains, scenario.plant,
+                              draws, *logs, every)  # fmt: skip
+        if progress is not None:
+            progress(reached * scenario.dt)
+        if reached < end:
+            done = reached
+            break
+        done = end
+    t = (np.arange(done, dtype=np.int64) * scenario.dt_us) * 1e-6
+    return RunLog(t, *(a[:done] for a in logs), lost=done < n, dt=scenario.dt,
+                  torque_max=float((gains or scenario.gains).torque_max), control_every=every)  # fmt: skip
+
+
+def series_from_runlog(log) -> dict:
+    """The named series of an in-process :class:`~helisitl.run.inprocess.RunLog`."""
+    o, tr = log.out.astype(np.float64), log.truth.astype(np.float64)
+    return {
+        "t": log.t,
+        "dt": log.dt,
+        "lost": log.lost,
+        "state": np.hstack((log.meas[:, 0:3], log.meas[:, 6:9])),
+        "ref": np.hstack((o[:, O_POS_R : O_POS_R + 3], o[:, O_ATT_R : O_ATT_R + 3])),
+        "low": np.hstack((o[:, O_PLOW : O_PLOW + 3], o[:, O_ALOW : O_ALOW + 3])),
+        "up": np.hstack((o[:, O_PUP : O_PUP + 3], o[:, O_AUP : O_AUP + 3])),
+        "thrust": log.cmd[:, 0].astype(np.float64),
+        "torque": log.cmd[:, 1:4].astype(np.float64),
+        "d1_hat": o[:, O_D1 : O_D1 + 3],
+        "d2_hat": o[:, O_D2 : O_D2 + 3],
+        "d1_lumped": tr[:, 0:3] + tr[:, 6:9] - o[:, O_FLS1 : O_FLS1 + 3],
+        "d2_lumped": tr[:, 3:6] + tr[:, 9:12] - o[:, O_FLS2 : O_FLS2 + 3],
+        # issue 13: P_c, P_d, Omega - delta3, body rates
+        "pos_c": o[:, O_POS_C : O_POS_C + 3],
+        "pos_d": o[:, O_POS_D : O_POS_D + 3],
+        "z3": o[:, O_Z3 : O_Z3 + 3],
+        "rates": log.meas[:, 9:12].astype(np.float64),
+        # the run's torque limit; a RunLog built without one gets the wire's default full scale, as a log does
+        "torque_max": getattr(log, "torque_max", None) or FIELDS["torque_fullscale"],
+    }
