@@ -39,7 +39,7 @@ import numpy as np
 from helisitl import bus as busmod
 from helisitl import scenario as scenario_mod
 from helisitl.inprocess import evaluate_references
-from helisitl.wire_state import ODOMETRY_FIELDS, normalise_command, odometry_to_state
+from helisitl.wire_state import ODOMETRY_FIELDS, fits_float32, normalise_command, odometry_to_state
 
 from . import mission as mission_mod
 from . import params as params_mod
@@ -68,6 +68,10 @@ COMMAND_NAMES = ("COMMAND_LONG", "SET_MODE", "PARAM_REQUEST_LIST", "PARAM_REQUES
 # we send some of these ourselves (downloads, acks): only other processes' count as requests
 MISSION_NAMES = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
                  "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT")  # fmt: skip
+# frames nobody waits on: zenoh may batch them (the lockstep answer and the service replies go express)
+BATCHED_NAMES = ("HELI_CTRL_POS", "HELI_CTRL_ATT", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
+                 "VFR_HUD", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
+                 "HELI_LINK_STATS")  # fmt: skip
 TELEMETRY_US = {"slow": 1_000_000, "attitude": 50_000, "local": 50_000, "global": 100_000, "hud": 250_000}
 
 
@@ -78,7 +82,7 @@ class Autopilot:
         self.origin = origin
         self.state_gap_us = int(state_gap_s * 1e6)
         self.gcs_timeout_us = int(gcs_timeout_s * 1e6)
-        self.ctrl_period_us = sc.dt_us if rate_hz is None else int(round(1e6 / rate_hz))
+        self.ctrl_period_us = sc.control_dt_us if rate_hz is None else int(round(1e6 / rate_hz))
         self.refs = references or refs_mod.References.from_table(sc.reference_table())
         self.odometry = bus.subscribe("ODOMETRY", capacity=1 << 14)
         self.clock = bus.subscribe("SYSTEM_TIME", capacity=1 << 14)
@@ -108,6 +112,9 @@ class Autopilot:
         self.gcs_seen_us = None
         self.next_us = dict.fromkeys(TELEMETRY_US, 0)
         self.steps = 0
+        self.ctrl_fault = False  # the controller's last output did not fit the wire (non-finite)
+        self.gcs_seen_wall = None
+        bus.batched.update(BATCHED_NAMES)
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -151,6 +158,7 @@ class Autopilot:
         odometry_to_state(f, self.meas)
         if self.refs.activate(t_us):
             self.status(f"references updated at t={t_us / 1e6:.2f} s")
+        due = False
         if self._active():
             due = self.last_ctrl_us is None or t_us - self.last_ctrl_us >= self.ctrl_period_us
             if due:
@@ -159,6 +167,8 @@ class Autopilot:
             self.controls[:] = 0.0
             self.started = False
         self._answer(t_us)
+        if due:  # after the answer: the simulator waits for that one only
+            self._publish_internals(t_us)
         self.last_state_us = t_us
         self.steps += 1
         self._telemetry(t_us)
@@ -167,16 +177,36 @@ class Autopilot:
     def _control(self, t_us: int) -> None:
         state, cmd, out, work = self.ctrl
         g = self.gains
-        dt = self.sc.dt if self.last_ctrl_us is None or not self.started else (t_us - self.last_ctrl_us) * 1e-6
+        first_dt = self.ctrl_period_us * 1e-6  # = the in-process loop's controller dt
+        dt = first_dt if self.last_ctrl_us is None or not self.started else (t_us - self.last_ctrl_us) * 1e-6
         evaluate_references(self.refs.table, t_us * 1e-6, self.refs_now)
         if self.mode == HOLD:  # only the desired point is held: boundary updates apply in every mode
             self.refs_now[0:4] = self.hold_point
         elif self.mode == MISSION:
             self._mission_desired(t_us)
         run_step(self.meas, self.refs_now, g, state, dt, not self.started, cmd, out, work)
+        self.last_ctrl_us = t_us
+        if not (fits_float32(cmd) and fits_float32(out)):
+            self._controller_fault(t_us)  # self.controls keeps the last command that fitted
+            return
+        if self.ctrl_fault:
+            self.ctrl_fault = False
+            self.status(f"controller output finite again at t={t_us / 1e6:.2f} s")
         normalise_command(cmd, g.thrust_fullscale, g.torque_fullscale, self.controls)
         self.started = True
-        self.last_ctrl_us = t_us
+
+    def _controller_fault(self, t_us: int) -> None:
+        """A non-finite (or beyond float32) controller output: hold the last command, restart the
+        controller from the measured state at the next frame, report once per episode."""
+        self.started = False
+        if not self.ctrl_fault:
+            self.ctrl_fault = True
+            self.status(f"FAILSAFE controller output not finite at t={t_us / 1e6:.2f} s: holding command",
+                        SEVERITY_CRITICAL)  # fmt: skip
+            self._heartbeat()
+
+    def _publish_internals(self, t_us: int) -> None:
+        out = self.ctrl[2]
         mav = self.bus.mav
         self.bus.publish(mav.heli_ctrl_pos_encode(t_us, *(out[O_POS_D + 3 * i : O_POS_D + 3 * i + 3]
                                                           for i in range(14)), out[O_THRUST]))  # fmt: skip
@@ -292,6 +322,10 @@ class Autopilot:
     def _check_gcs(self, t_us: int) -> None:
         if self.gcs_seen_us is None or t_us - self.gcs_seen_us <= self.gcs_timeout_us:
             return
+        # a ground station beats in wall time, the plant runs in simulated time: lost only when both
+        # clocks say so (a lockstep run at 10x sees 10 simulated s between 1 Hz heartbeats)
+        if time.monotonic() - self.gcs_seen_wall <= self.gcs_timeout_us * 1e-6:
+            return
         self.gcs_seen_us = None
         if self._active() and self.mode == TRAJECTORY:
             self._set_mode(HOLD)
@@ -302,7 +336,7 @@ class Autopilot:
     # -- telemetry ----------------------------------------------------------------------
     def _heartbeat(self) -> None:
         base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-        state = MAV_STATE_CRITICAL if self.state_lost else (MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY)
+        state = MAV_STATE_CRITICAL if self.state_lost or self.ctrl_fault else (MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY)
         self.bus.publish(self.bus.mav.heartbeat_encode(MAV_TYPE_HELICOPTER, MAV_AUTOPILOT_GENERIC, base, self.mode,
                                                        state))  # fmt: skip
 
@@ -439,6 +473,7 @@ class Autopilot:
         if kind == "HEARTBEAT":
             if msg.type == MAV_TYPE_GCS:
                 self.gcs_seen_us = self.sim_now_us
+                self.gcs_seen_wall = time.monotonic()
             return
         if not self._for_me(msg):
             return
@@ -503,7 +538,7 @@ class Autopilot:
     def run(self, stop=lambda: False) -> None:
         last_beat = 0.0
         while not stop():
-            msg = self.odometry.recv(timeout=0.02)
+            msg = self.odometry.wait(0.02)  # blocks inside zenoh: one hand-off per state
             if msg is not None:
                 self.on_state(msg)
                 for _ in range(50):  # keep up with the lockstep stream, poll services in between

@@ -123,11 +123,14 @@ def child_flood(rid, port, n, express):
 # -- 2. latency -------------------------------------------------------------------------
 
 
-def bench_latency_bus(n: int) -> tuple[float, float]:
+def bench_latency_bus(n: int, blocking: bool = False) -> tuple[float, float]:
+    """``blocking``: both sides wait with ``Subscription.wait`` (blocking in zenoh, what the lockstep
+    loop does) instead of ``recv`` with a timeout (a relay thread per subscription)."""
     rid, port = f"rtt-{uuid.uuid4().hex[:6]}", free_tcp_port()
     with Bus(rid, 1, 1, "ping", BusConfig.hub(port)) as bus:
         sub = bus.subscribe("2/1/mav/HIL_ACTUATOR_CONTROLS")
-        child = spawn("echo", rid, str(port))
+        receive = sub.wait if blocking else sub.recv
+        child = spawn("echo", rid, str(port), str(int(blocking)))
         try:
             bus.wait_for_peer("echo", timeout=30)
             bus.wait_for_subscriber("HIL_ACTUATOR_CONTROLS")
@@ -137,7 +140,7 @@ def bench_latency_bus(n: int) -> tuple[float, float]:
                 msg.time_usec = k
                 t0 = time.perf_counter()
                 bus.publish(msg)
-                reply = sub.recv(timeout=5)
+                reply = receive(timeout=5)
                 samples.append(time.perf_counter() - t0)
                 assert reply is not None and reply.time_usec == k
             msg.time_usec = -1 & 0xFFFFFFFFFFFFFFFF  # tells the echo to stop
@@ -148,10 +151,11 @@ def bench_latency_bus(n: int) -> tuple[float, float]:
     return percentile(samples, 0.5) * 1e6, percentile(samples, 0.99) * 1e6
 
 
-def child_echo(rid, port):
+def child_echo(rid, port, blocking="0"):
     with Bus(rid, 2, 1, "echo", BusConfig.member(int(port))) as bus:
         sub = bus.subscribe("1/1/mav/HIL_ACTUATOR_CONTROLS")
-        while (msg := sub.recv(timeout=30)) is not None:
+        receive = sub.wait if blocking == "1" else sub.recv
+        while (msg := receive(timeout=30)) is not None:
             if msg.time_usec == 0xFFFFFFFFFFFFFFFF:
                 break
             bus.publish(msg)  # decoded, then packed again as this process: what a shell does
@@ -305,6 +309,7 @@ def bench_writers(n_steps: int, tmp: Path) -> list[str]:
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--latency", action="store_true", help="only the round trips (section 2)")
     args = ap.parse_args()
     q = args.quick
     from importlib.metadata import version
@@ -312,17 +317,22 @@ def main():
     print(f"heli-sitl bus bench ({os.cpu_count()} CPUs, Python {sys.version.split()[0]}, "
           f"eclipse-zenoh {version('eclipse-zenoh')}, mcap {version('mcap')})")
 
-    print("\n1. throughput, one process to another, every frame checked in order")
-    for express in (False, True):
-        print("  ", bench_throughput(50_000 if q else 200_000, express))
+    if not args.latency:
+        print("\n1. throughput, one process to another, every frame checked in order")
+        for express in (False, True):
+            print("  ", bench_throughput(50_000 if q else 200_000, express))
 
     print("\n2. round trip of one 93-byte frame (HIL_ACTUATOR_CONTROLS), two processes")
     n = 2000 if q else 10_000
     p50, p99 = bench_latency_bus(n)
     print(f"   Bus (publish -> recv -> decode -> publish -> recv): p50 {p50:.0f} us, p99 {p99:.0f} us  (n={n})")
+    p50, p99 = bench_latency_bus(n, blocking=True)
+    print(f"   Bus, blocking wait in zenoh (Subscription.wait):    p50 {p50:.0f} us, p99 {p99:.0f} us  (n={n})")
     p50, p99 = bench_latency_raw(n, 93)
     print(f"   raw zenoh ping-pong, blocking FIFO recv (floor):    p50 {p50:.0f} us, p99 {p99:.0f} us  (n={n})")
 
+    if args.latency:
+        return
     print("\n3. recorder process (heli-log record)")
     with tempfile.TemporaryDirectory() as tmp:
         r = bench_recorder(5000 if q else 10_000, 1000.0, False, Path(tmp))

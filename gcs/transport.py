@@ -29,7 +29,7 @@ VEHICLE_MESSAGES = (
     "MISSION_ACK", "MISSION_CURRENT", "MISSION_ITEM_REACHED", "HELI_BOUNDARY", "HELI_BOUNDARY_ACK",
     "HELI_TRAJECTORY_ACK",
 )  # fmt: skip
-CLOCK_MESSAGES = ("SYSTEM_TIME",)  # from the simulator: the simulated clock
+CLOCK_MESSAGES = ("SYSTEM_TIME", "NAMED_VALUE_FLOAT")  # from the simulator: the simulated clock, its pacing
 
 
 class BusTransport:

@@ -118,6 +118,8 @@ class Vehicle:
             return
         if kind == "SYSTEM_TIME" or self.from_vehicle(msg):
             self.last[kind] = msg
+        elif kind == "NAMED_VALUE_FLOAT":  # the simulator's pacing: rtf (live), rtf_run
+            self.last[f"{kind}:{msg.name}"] = msg
         if kind == "MISSION_ITEM_REACHED" and self.from_vehicle(msg):
             self.reached.append(msg.seq)
         elif kind == "STATUSTEXT" and self.from_vehicle(msg):
@@ -428,4 +430,13 @@ class TelemetryService:
         progress = v.mission.progress()
         if progress is not None and progress[1]:
             text += f" mission={progress[0]}/{progress[1]}"
+        rtf = self.real_time_factor()
+        if rtf is not None:
+            text += f" rtf=x{rtf:.2f}"
         return text
+
+    def real_time_factor(self) -> float | None:
+        """The simulator's achieved real-time factor (simulated s per wall s, about the last wall
+        second; below the ``--speed`` cap when the stack cannot keep up), or None if not heard."""
+        msg = self.v.last.get("NAMED_VALUE_FLOAT:rtf")
+        return None if msg is None else float(msg.value)

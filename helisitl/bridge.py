@@ -1,9 +1,25 @@
-"""A MAVLink UDP endpoint on the bus, for standard tools (MAVProxy, QGroundControl, scripts).
+"""A MAVLink UDP endpoint on the bus, for ground stations (MAVProxy, QGroundControl, scripts).
 
-The endpoint is a mavutil connection string: ``udpin:127.0.0.1:14550`` waits for a tool
-to send first and answers whoever sent last; ``udpout:127.0.0.1:14550`` sends to a tool
-listening there (QGroundControl listens on 14550). Only UDP: datagrams keep frame
+The endpoint is a mavutil-style connection string: ``udpin:127.0.0.1:14550`` (or ``udp:``) listens
+and serves every tool that sends to it, each at its own address; ``udpout:127.0.0.1:14550`` sends
+to one tool listening there (QGroundControl listens on 14550). Only UDP: datagrams keep frame
 boundaries, which is what lets the receive path drop a bad frame without losing the next.
+
+Clients (``udpin``): an address becomes a client with its first good frame and stays one while it
+sends; one silent for ``client_timeout`` wall seconds is forgotten (MAVProxy and QGC send a HEARTBEAT
+every second). The client table is owned by a lock: the receive thread adds and refreshes, the send
+thread takes a snapshot, so neither iterates what the other mutates.
+
+Routing: frames addressed to a system/component (a ``target_system`` field, not 0) go to the client
+from which that system/component was heard (each tool gets its own mission and command answers);
+to every client when nobody is known by that address; frames without a target go to every client.
+
+What goes out: by default the telemetry and services a ground station uses (:data:`GCS_MESSAGES`:
+heartbeat, status, attitude, positions, home, mission and command traffic, parameters, statustext,
+the heli services, the simulator's clock and pacing), HELI_CTRL_POS at most ``CONTROLLER_HZ`` per
+wall second (heli-gcs status shows errors and margins from it), nothing of the 1 kHz lockstep
+internals; ``everything=True`` (``heli-sitl run --udp-all``) forwards every frame of the run, or
+give a ``pattern``.
 
 Both directions, in two threads of a process that has a :class:`~helisitl.bus.Bus`:
 
@@ -11,8 +27,7 @@ Both directions, in two threads of a process that has a :class:`~helisitl.bus.Bu
   (:class:`~helisitl.dialect.frames.FrameDecoder`); good frames are published under
   their own source ids (``heli/<run>/<sysid>/<compid>/mav/<NAME>``), tagged so this
   bridge does not echo them back.
-- bus -> UDP: frames of the run (all by default, or those matching ``pattern``) are sent
-  unchanged, or re-signed when signing is on.
+- bus -> UDP: frames of the run are sent unchanged, or re-signed when signing is on.
 
 Signing (MAVLink 2): with a key, frames from UDP that are unsigned, signed with another
 key, or replayed are dropped and counted as ``bad_signature``; frames to UDP are signed
@@ -20,13 +35,63 @@ with the key, keeping their source ids and sequence numbers.
 """
 
 import hashlib
+import re
 import select
+import socket
+import struct
 import threading
+import time
 import uuid
 
 from helisitl import dialect
 from helisitl.bus import Bus
-from helisitl.dialect.frames import FrameDecoder, FrameEncoder, LinkCounters
+from helisitl.dialect.frames import HEADER_V1, HEADER_V2, MAGIC_V2, FrameDecoder, FrameEncoder, LinkCounters, message_id
+
+GCS_MESSAGES = frozenset((
+    "HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
+    "VFR_HUD", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "AUTOPILOT_VERSION", "STATUSTEXT", "SYSTEM_TIME",
+    "COMMAND_LONG", "COMMAND_INT", "COMMAND_ACK", "SET_MODE", "PARAM_VALUE", "PARAM_REQUEST_LIST",
+    "PARAM_REQUEST_READ", "PARAM_SET", "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST",
+    "MISSION_REQUEST_INT", "MISSION_REQUEST_LIST", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_CURRENT",
+    "MISSION_SET_CURRENT", "MISSION_ITEM_REACHED", "TIMESYNC", "NAMED_VALUE_FLOAT", "NAMED_VALUE_INT",
+    "HELI_BOUNDARY", "HELI_BOUNDARY_ACK", "HELI_BOUNDARY_REQUEST", "HELI_TRAJECTORY", "HELI_TRAJECTORY_ACK",
+    "HELI_LINK_STATS",
+))  # fmt: skip
+DECIMATED = {"HELI_CTRL_POS": 10.0}  # name -> at most this many frames per wall second, by default
+CLIENT_TIMEOUT_S = 15.0
+
+
+def _target_offsets() -> dict[int, tuple[int, int | None]]:
+    """msgid -> payload offsets of (target_system, target_component or None), for targeted messages."""
+    out = {}
+    token = re.compile(r"(\d*)([a-zA-Z?])")
+    for msgid, cls in dialect.load().mavlink_map.items():
+        names = list(cls.ordered_fieldnames)
+        if "target_system" not in names:
+            continue
+        tokens = token.findall(cls.unpacker.format.lstrip("<"))
+        if len(tokens) != len(names):
+            continue
+        offsets, pos = {}, 0
+        for name, (count, code) in zip(names, tokens, strict=True):
+            offsets[name] = pos
+            pos += struct.calcsize("<" + count + code)
+        out[msgid] = (offsets["target_system"], offsets.get("target_component"))
+    return out
+
+
+def frame_target(frame, offsets) -> tuple[int, int] | None:
+    """(target system, component) of a frame of a targeted message, None for other messages."""
+    where = offsets.get(message_id(frame))
+    if where is None:
+        return None
+    header = HEADER_V2 if frame[0] == MAGIC_V2 else HEADER_V1
+    size = frame[1]  # MAVLink 2 trims trailing zeros: a field beyond the payload is 0
+
+    def byte(offset):
+        return frame[header + offset] if offset is not None and offset < size else 0
+
+    return byte(where[0]), byte(where[1])
 
 
 def signing_key(secret: str | bytes) -> bytes:
@@ -46,24 +111,45 @@ def signing_key(secret: str | bytes) -> bytes:
 
 
 class UdpBridge:
-    """Relays frames between ``bus`` and a UDP MAVLink endpoint until :meth:`close`."""
+    """Relays frames between ``bus`` and UDP MAVLink clients until :meth:`close`."""
 
     def __init__(self, bus: Bus, url: str, *, key: bytes | None = None, link_id: int = 0,
-                 pattern: str = "*"):
-        if not url.startswith(("udpin:", "udpout:", "udp:", "udpbcast:")):
+                 pattern: str = "*", everything: bool = False, client_timeout: float = CLIENT_TIMEOUT_S):
+        kind, _, where = url.partition(":")
+        if kind not in ("udpin", "udpout", "udp", "udpbcast"):
             raise ValueError(f"the bridge speaks UDP only (udpin:HOST:PORT or udpout:HOST:PORT), not {url!r}")
+        host, _, port = where.rpartition(":")
+        try:
+            address = (host or "127.0.0.1", int(port))
+        except ValueError:
+            raise ValueError(f"expected {kind}:HOST:PORT, got {url!r}") from None
         self.bus = bus
         self.url = url
-        self.conn = dialect.mavlink_connection(url, source_system=bus.sysid, source_component=bus.compid)
+        self.listening = kind in ("udpin", "udp")
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if self.listening:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.sock.bind(address)
+        elif kind == "udpbcast":
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+        self.client_timeout = client_timeout
+        self._clients: dict[tuple, float] = {} if self.listening else {address: float("inf")}
+        self._systems: dict[tuple[int, int], tuple] = {}  # (sysid, compid) heard -> client address
+        self._clients_lock = threading.Lock()
         self.udp_counters = LinkCounters()  # what came in from UDP
         self.bus_counters = LinkCounters()  # what came from the bus to go out
         self.sent_to_udp = 0
         self.sent_to_bus = 0
+        self.send_errors = 0
         self._key = key
         self._udp_decoder = FrameDecoder(self.udp_counters, signing_key=key)
         self._bus_decoder = FrameDecoder(self.bus_counters)
         self._signer = FrameEncoder(bus.sysid, bus.compid, signing_key=key, link_id=link_id) if key else None
         self._tag = b"bridge:" + uuid.uuid4().hex.encode()
+        self._offsets = _target_offsets()
+        self._everything = everything or pattern != "*"
+        self._decimated = {} if self._everything else dict(DECIMATED)
+        self._last_sent: dict[str, float] = {}
         self._frames = bus.subscribe_frames(pattern)
         self._stop = threading.Event()
         self._threads = [
@@ -77,30 +163,74 @@ class UdpBridge:
     def counters(self) -> LinkCounters:
         return self.udp_counters
 
+    @property
+    def port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def clients(self) -> list[tuple]:
+        """The client addresses served now (expired ones dropped)."""
+        now = time.monotonic()
+        with self._clients_lock:
+            gone = [a for a, seen in self._clients.items() if now - seen > self.client_timeout]
+            for address in gone:
+                del self._clients[address]
+            if gone:
+                self._systems = {s: a for s, a in self._systems.items() if a not in gone}
+            return list(self._clients)
+
     def _udp_to_bus(self):
-        port = self.conn.port
         while not self._stop.is_set():
             try:
-                ready, _, _ = select.select([port], [], [], 0.1)
-            except (OSError, ValueError):  # socket closed under us
-                return
-            if not ready:
+                ready, _, _ = select.select([self.sock], [], [], 0.1)
+                if not ready:
+                    continue
+                datagram, address = self.sock.recvfrom(65535)
+            except (OSError, ValueError):  # closed under us, or an ICMP error from a gone client
+                if self._stop.is_set():
+                    return
                 continue
-            try:
-                datagram = self.conn.recv()
-            except OSError:
+            messages = self._udp_decoder.decode_datagram(datagram)
+            if not messages:
                 continue
-            if not datagram:
-                continue
-            for msg in self._udp_decoder.decode_datagram(datagram):
+            with self._clients_lock:
+                if self.listening:
+                    self._clients[address] = time.monotonic()
+                for msg in messages:
+                    self._systems[(msg.get_srcSystem(), msg.get_srcComponent())] = address
+            for msg in messages:
                 self.sent_to_bus += 1
                 self.bus.publish_frame(msg.get_type(), bytes(msg.get_msgbuf()), sysid=msg.get_srcSystem(),
                                        compid=msg.get_srcComponent(), attachment=self._tag)
 
+    def _destinations(self, frame) -> list[tuple]:
+        clients = self.clients()
+        target = frame_target(frame, self._offsets)
+        if target is None or target[0] == 0 or len(clients) < 2:
+            return clients
+        with self._clients_lock:
+            if target[1] == 0:
+                found = {a for (sysid, _c), a in self._systems.items() if sysid == target[0]}
+            else:
+                found = {a for s, a in self._systems.items() if s == target}
+        found &= set(clients)
+        return list(found) if found else clients
+
+    def _wanted(self, name: str) -> bool:
+        if self._everything:
+            return True
+        period = self._decimated.get(name)
+        if period is not None:
+            now = time.monotonic()
+            if now - self._last_sent.get(name, -1e9) < 1.0 / period:
+                return False
+            self._last_sent[name] = now
+            return True
+        return name in GCS_MESSAGES
+
     def _bus_to_udp(self):
         while not self._stop.is_set():
             item = self._frames.recv(timeout=0.1)
-            if item is None or item.attachment == self._tag:
+            if item is None or item.attachment == self._tag or not self._wanted(item.name):
                 continue
             if self._signer is None:
                 if self._bus_decoder.validate(item.frame) is None:
@@ -111,15 +241,19 @@ class UdpBridge:
                 if msg is None:
                     continue
                 frame = self._signer.repack_as_source(msg)
-            self.sent_to_udp += 1
-            self.conn.write(frame)
+            for address in self._destinations(frame):
+                try:
+                    self.sock.sendto(frame, address)
+                    self.sent_to_udp += 1
+                except OSError:  # a client that went away (ICMP unreachable): it expires
+                    self.send_errors += 1
 
     def close(self, timeout: float = 2.0) -> None:
         self._stop.set()
         for t in self._threads:
             t.join(timeout)
         self._frames.close()
-        self.conn.close()
+        self.sock.close()
 
     def __enter__(self):
         return self
@@ -129,10 +263,13 @@ class UdpBridge:
 
 
 def start_bridge(bus: Bus, url: str, *, key: str | bytes | None = None, link_id: int = 0,
-                 pattern: str = "*") -> UdpBridge:
+                 pattern: str = "*", everything: bool = False,
+                 client_timeout: float = CLIENT_TIMEOUT_S) -> UdpBridge:
     """Open a UDP endpoint for ``bus`` (e.g. ``udpin:127.0.0.1:14550``) and relay until closed.
 
-    ``key``: MAVLink 2 signing key (see :func:`signing_key`); ``pattern``: which bus
-    frames go out (a message name or a key expression relative to the run)."""
+    ``key``: MAVLink 2 signing key (see :func:`signing_key`); ``pattern``: which bus frames go out
+    (a message name or a key expression relative to the run; default: the ground-station set,
+    ``everything=True``: all)."""
     raw_key = None if key is None else signing_key(key)
-    return UdpBridge(bus, url, key=raw_key, link_id=link_id, pattern=pattern)
+    return UdpBridge(bus, url, key=raw_key, link_id=link_id, pattern=pattern, everything=everything,
+                     client_timeout=client_timeout)

@@ -186,6 +186,76 @@ class PeerEvent:
     alive: bool
 
 
+WAKE = b"heli-bus-wake"  # attachment of the local sample that ends a blocking wait at its deadline
+
+
+def _is_wake(sample) -> bool:
+    attachment = sample.attachment
+    return attachment is not None and attachment.to_bytes() == WAKE
+
+
+def _wake_key(key_expr: str) -> str:
+    """A concrete key that the subscription's key expression matches."""
+    return "/".join("_wake" if chunk in ("*", "**") or "*" in chunk else chunk for chunk in key_expr.split("/"))
+
+
+class _Waker:
+    """Ends blocking receives at their deadline: one thread per bus, asleep until the earliest
+    deadline, that then puts a wake-up sample (session-local, never on the network) on the key of
+    the waiting subscription. The hot receive thus blocks inside zenoh itself (one hand-off per
+    sample, no relay thread), and still has a timeout. A wait sets its deadline with two attribute
+    writes; the thread is only signalled when a deadline comes earlier than the one it sleeps for."""
+
+    def __init__(self, session):
+        self._session = session
+        self._inboxes: list[_Inbox] = []
+        self._event = threading.Event()
+        self._lock = threading.Lock()
+        self.next_deadline = float("inf")
+        self._closed = False
+        self._thread: threading.Thread | None = None
+
+    def add(self, inbox: "_Inbox") -> None:
+        with self._lock:
+            self._inboxes.append(inbox)
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="bus-waker", daemon=True)
+                self._thread.start()
+
+    def poke(self) -> None:
+        self._event.set()
+
+    def _run(self) -> None:
+        while not self._closed:
+            now = time.monotonic()
+            nearest = float("inf")
+            with self._lock:
+                inboxes = list(self._inboxes)
+            for inbox in inboxes:
+                if not inbox.waiting:
+                    continue
+                deadline = inbox.deadline
+                if deadline <= now:
+                    if inbox.woken != inbox.wait_id:
+                        inbox.woken = inbox.wait_id
+                        try:
+                            self._session.put(inbox.wake_key, b"", attachment=WAKE,
+                                              allowed_destination=zenoh.Locality.SESSION_LOCAL)
+                        except zenoh.ZError:  # session closing
+                            return
+                else:
+                    nearest = min(nearest, deadline)
+            self.next_deadline = nearest
+            self._event.wait(min(nearest - now, 1.0) if nearest != float("inf") else 1.0)
+            self._event.clear()
+
+    def close(self) -> None:
+        self._closed = True
+        self._event.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+
+
 class _Inbox:
     """A zenoh FIFO subscriber with a wait that has a timeout and that Ctrl-C can interrupt.
 
@@ -200,11 +270,19 @@ class _Inbox:
     zenoh when the interpreter shuts down).
     """
 
-    def __init__(self, subscriber):
+    def __init__(self, subscriber, key_expr: str | None = None, waker: _Waker | None = None):
         self._sub = subscriber
         self._queue: queue.SimpleQueue | None = None
         self._pump_thread: threading.Thread | None = None
         self._closed = False
+        # blocking waits (:meth:`wait`)
+        self._waker = waker
+        self.wake_key = None if key_expr is None else _wake_key(key_expr)
+        self.waiting = False
+        self.deadline = 0.0
+        self.wait_id = 0
+        self.woken = 0
+        self._registered = False
 
     def try_get(self):
         if self._closed:
@@ -215,9 +293,42 @@ class _Inbox:
             except queue.Empty:
                 return None
         try:
-            return self._sub.try_recv()
+            while (sample := self._sub.try_recv()) is not None and _is_wake(sample):
+                pass  # a wake-up that came after its wait had ended
+            return sample
         except zenoh.ZError:
             return None
+
+    def wait(self, timeout: float):
+        """The next sample, blocking in zenoh's own receive in this thread; None after ``timeout``
+        seconds. Cheaper than :meth:`get` (no relay thread); needs a bus waker, and is not
+        interruptible by Ctrl-C before the timeout. Do not mix with :meth:`get` on one inbox."""
+        sample = self.try_get()
+        if sample is not None or self._closed or timeout <= 0:
+            return sample
+        if self._waker is None or self._queue is not None:
+            return self.get(timeout)
+        if not self._registered:
+            self._registered = True
+            self._waker.add(self)
+        deadline = time.monotonic() + timeout
+        self.wait_id += 1
+        self.deadline = deadline
+        self.waiting = True
+        if deadline < self._waker.next_deadline:
+            self._waker.poke()
+        try:
+            while True:
+                try:
+                    sample = self._sub.recv()
+                except zenoh.ZError:
+                    return None
+                if not _is_wake(sample):
+                    return sample
+                if time.monotonic() >= deadline:
+                    return None
+        finally:
+            self.waiting = False
 
     def get(self, timeout: float | None):
         sample = self.try_get()
@@ -238,7 +349,8 @@ class _Inbox:
                 sample = self._sub.recv()
             except zenoh.ZError:  # subscriber or session closed
                 return
-            self._queue.put(sample)
+            if not _is_wake(sample):
+                self._queue.put(sample)
         self._undeclare()
 
     def _undeclare(self):
@@ -334,6 +446,18 @@ class Subscription:
             if remaining == 0.0:
                 return None
 
+    def wait(self, timeout: float):
+        """Like :meth:`recv`, but blocking inside zenoh in this thread (the cheap path for the
+        lockstep loop: one hand-off per message). Not interruptible by Ctrl-C before ``timeout``."""
+        deadline = time.monotonic() + timeout
+        while True:
+            sample = self._inbox.wait(max(0.0, deadline - time.monotonic()))
+            if sample is None:
+                return None
+            msg = self._decoder.decode(sample.payload.to_bytes())
+            if msg is not None:
+                return msg
+
     def try_recv(self):
         """The next message if one is waiting, else None (bad frames are skipped)."""
         while True:
@@ -412,14 +536,17 @@ class Bus:
         self.name = _check_chunk("process name", name)
         self.sysid, self.compid = sysid, compid
         self.config = config or BusConfig()
-        self._encoder = FrameEncoder(sysid, compid)
+        self._encoder = FrameEncoder(sysid, compid, on_fitted=self._report_fitted)
         self._publishers: dict[str, object] = {}
         self._lock = threading.Lock()
         self._subscriptions: list[_Inbox] = []
         self._decoded: list[Subscription] = []
         self._closed = False
         self._token = None
+        # names published with zenoh's batching instead of express (frames nobody waits on)
+        self.batched: set[str] = set()
         self.session = zenoh.open(self.config.zenoh_config())
+        self._waker = _Waker(self.session)
         _open_buses.add(self)
         try:
             if liveliness:
@@ -444,6 +571,7 @@ class Bus:
         _open_buses.discard(self)
         for inbox in self._subscriptions:
             inbox.close()
+        self._waker.close()
         self.session.close()
         for inbox in self._subscriptions:
             inbox.join()
@@ -469,7 +597,7 @@ class Bus:
                     pub = self.session.declare_publisher(
                         key, encoding=zenoh.Encoding(encoding),
                         congestion_control=zenoh.CongestionControl.BLOCK,
-                        express=self.config.express,
+                        express=self.config.express and key.rsplit("/", 1)[-1] not in self.batched,
                     )
                     self._publishers[key] = pub
         return pub
@@ -499,6 +627,15 @@ class Bus:
             time.sleep(0.005)
         return True
 
+    def _report_fitted(self, name: str, fields: list[str]) -> None:
+        text = (f"{name}: {', '.join(fields)} out of range for the wire: sent as +-inf (float) or clamped "
+                f"(integer); reported once")  # fmt: skip
+        log.warning("%s", text)
+        try:
+            self.log(text, logging.WARNING)
+        except zenoh.ZError:
+            pass
+
     @property
     def mav(self):
         """The MAVLink object this process packs with (for its ``*_encode`` helpers)."""
@@ -523,7 +660,8 @@ class Bus:
     def _inbox(self, key: str, capacity: int, lossy: bool, remote_only: bool = False) -> _Inbox:
         handler = zenoh.handlers.RingChannel(capacity) if lossy else zenoh.handlers.FifoChannel(capacity)
         origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
-        inbox = _Inbox(self.session.declare_subscriber(key, handler, allowed_origin=origin))
+        waker = None if remote_only else self._waker  # wake-ups are local samples
+        inbox = _Inbox(self.session.declare_subscriber(key, handler, allowed_origin=origin), key, waker)
         self._remember(inbox)
         return inbox
 

@@ -1,12 +1,18 @@
 """The closed loop in one process: plant and controller cores, the wire in between.
 
-Each step k (t = k dt, stamped in integer microseconds like the lockstep contract):
+Each plant step k (t = k dt, stamped in integer microseconds like the lockstep contract); the
+controller runs at the steps with k % N == 0 (N = ``scenario.control_every``, from ``[run]
+control_rate_hz``; 1 by default), with its own dt = N dt, and the plant holds its command for N
+steps (a control frame):
 
-    meas  = measure(x)                      plant state -> ODOMETRY floats -> float32 -> state
-    refs  = references at t                 desired signals and bounds
-    cmd   = controller(meas, refs)          already through the float32 HIL_ACTUATOR_CONTROLS
-    truth = d1, d2, Delta f at (x, cmd, t)  for the observer metrics (HELI_SIM_TRUTH)
-    x     = plant_step(x, cmd, t, dt, w_k)  w_k: row k of the seeded standard-normal draws
+    meas  = measure(x)                      plant state -> ODOMETRY floats -> float32 -> state  (k % N == 0)
+    refs  = references at t                 desired signals and bounds                          (k % N == 0)
+    cmd   = controller(meas, refs)          already through the float32 HIL_ACTUATOR_CONTROLS   (k % N == 0)
+    truth = d1, d2, Delta f at (x, cmd, t)  for the observer metrics (HELI_SIM_TRUTH)           (k % N == 0)
+    x     = plant_step(x, cmd, t, dt, w_k)  w_k: row k of the seeded standard-normal draws      (every k)
+
+The log has one row per control frame, as the multi-process run's log has one state, command,
+truth and controller record per frame.
 
 The same functions run inside heli-sim and heli-autopilot, so with the same seed the
 multi-process run reproduces this one. Logged values are float32, as the wire carries them.
@@ -50,10 +56,11 @@ def lost(x):
 
 
 @njit
-def closed_loop(k_begin, k_end, x, ctrl, dt_us, ref_table, gains, plant, draws, log_meas, log_out, log_truth,
-                log_cmd):  # fmt: skip
-    """Run steps k_begin..k_end-1 from plant state ``x`` (updated in place) and controller buffers
-    ``ctrl`` = (state, cmd, out, work); fills the log rows and returns the index reached."""
+def closed_loop(k_begin, k_end, x, ctrl, dt_us, every, ref_table, gains, plant, draws, log_meas, log_out,
+                log_truth, log_cmd):  # fmt: skip
+    """Run plant steps k_begin..k_end-1 from plant state ``x`` (updated in place) and controller buffers
+    ``ctrl`` = (state, cmd, out, work), the controller every ``every`` steps; fills the log rows (one
+    per control frame) and returns the plant step index reached."""
     state, cmd, out, work = ctrl
     x_next = np.empty(STATE_SIZE)
     meas = np.empty(STATE_SIZE)
@@ -61,16 +68,19 @@ def closed_loop(k_begin, k_end, x, ctrl, dt_us, ref_table, gains, plant, draws, 
     refs = np.empty(REF_SIZE)
     truth = np.empty(12)
     dt = dt_us * 1e-6
+    ctrl_dt = (every * dt_us) * 1e-6  # as heli-autopilot computes it from the stamps
     for k in range(k_begin, k_end):
         t = (k * dt_us) * 1e-6
-        measure(x, fields, meas)
-        evaluate_references(ref_table, t, refs)
-        run_step(meas, refs, gains, state, dt, k == 0, cmd, out, work)
-        truth_into(x, cmd, t, plant, truth)
-        log_meas[k, :] = meas
-        log_out[k, :] = out
-        log_truth[k, :] = truth
-        log_cmd[k, :] = cmd
+        if k % every == 0:
+            j = k // every
+            measure(x, fields, meas)
+            evaluate_references(ref_table, t, refs)
+            run_step(meas, refs, gains, state, ctrl_dt, k == 0, cmd, out, work)
+            truth_into(x, cmd, t, plant, truth)
+            log_meas[j, :] = meas
+            log_out[j, :] = out
+            log_truth[j, :] = truth
+            log_cmd[j, :] = cmd
         step_into(x, cmd, t, dt, draws[k], plant, x_next)
         x[:] = x_next
         if lost(x):
@@ -80,7 +90,7 @@ def closed_loop(k_begin, k_end, x, ctrl, dt_us, ref_table, gains, plant, draws, 
 
 @dataclass
 class RunLog:
-    """Per-step arrays of a run, float32 like the wire (t in s, float64)."""
+    """Per-control-frame arrays of a run, float32 like the wire (t in s, float64; dt: the frame period)."""
 
     t: np.ndarray
     meas: np.ndarray  # (N, 12) measured state, layout of simulator.dynamics
@@ -96,23 +106,26 @@ def run(scenario, duration: float | None = None, seed: int | None = None, gains=
     duration = scenario.duration if duration is None else duration
     seed = scenario.seed if seed is None else seed
     n = int(round(duration / scenario.dt))
-    logs = (np.zeros((n, STATE_SIZE), np.float32), np.zeros((n, OUT_SIZE), np.float32),
-            np.zeros((n, 12), np.float32), np.zeros((n, 4), np.float32))  # fmt: skip
+    every = scenario.control_every
+    frames = -(-n // every)
+    logs = (np.zeros((frames, STATE_SIZE), np.float32), np.zeros((frames, OUT_SIZE), np.float32),
+            np.zeros((frames, 12), np.float32), np.zeros((frames, 4), np.float32))  # fmt: skip
     x = scenario.x0.copy()
     ctrl = new_buffers()
     draws = noise(seed, n)
     table = scenario.reference_table()
-    chunk = max(1, int(round(CHUNK_S / scenario.dt)))
+    chunk = every * max(1, int(round(CHUNK_S / scenario.dt / every)))
     done = 0
     while done < n:
         end = min(n, done + chunk)
-        reached = closed_loop(done, end, x, ctrl, scenario.dt_us, table, gains or scenario.gains, scenario.plant,
-                              draws, *logs)  # fmt: skip
+        reached = closed_loop(done, end, x, ctrl, scenario.dt_us, every, table, gains or scenario.gains,
+                              scenario.plant, draws, *logs)  # fmt: skip
         if progress is not None:
             progress(reached * scenario.dt)
         if reached < end:
             done = reached
             break
         done = end
-    t = (np.arange(done, dtype=np.int64) * scenario.dt_us) * 1e-6
-    return RunLog(t, *(a[:done] for a in logs), lost=done < n, dt=scenario.dt)
+    rows = -(-done // every)
+    t = (np.arange(rows, dtype=np.int64) * scenario.control_dt_us) * 1e-6
+    return RunLog(t, *(a[:rows] for a in logs), lost=done < n, dt=scenario.control_dt_us * 1e-6)

@@ -7,7 +7,7 @@ gossip then links them directly; no router). It waits for the recorder's livelin
 the autopilot's HEARTBEAT, loads the scenario into the autopilot over MAVLink (boundaries
 and trajectory as HELI_BOUNDARY / HELI_TRAJECTORY, each acknowledged: the path a mission
 script takes), arms, switches to trajectory, then starts the simulator and shows a progress
-bar in simulated time with the live speed factor. When the simulator finishes, autopilot
+bar in simulated time with the live real-time factor (the simulator's NAMED_VALUE_FLOAT ``rtf``). When the simulator finishes, autopilot
 and recorder are stopped with SIGINT (the log is finished properly) and the metrics are
 computed from the log. A child that dies is reported with its exit status and the run fails;
 Ctrl-C stops every child and still leaves a valid log.
@@ -28,6 +28,7 @@ from . import metrics
 from .recorder import collect_run_metadata
 
 EXIT_LOST = 4  # heli-sim's exit status for a lost vehicle (simulator.process.EXIT_LOST)
+SIM_COMPID = 220  # heli-sim's component id (simulator.process.SIM_COMPID)
 
 LAUNCHER_SYSID, LAUNCHER_COMPID = 255, 190
 
@@ -58,8 +59,10 @@ class Child:
 
 
 def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | None, log_path: str | None,
-        udp: str | None, quiet: bool = False) -> tuple[dict, Path, dict]:
-    """Fly ``sc`` as separate processes; returns (metrics, log path, simulator exit info)."""
+        udp: str | None, quiet: bool = False, deadline_ms: float | None = None,
+        udp_all: bool = False) -> tuple[dict, Path, dict]:
+    """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
+    real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported)."""
     from gcs.link import GcsLink
 
     from .logseries import series_from_log
@@ -72,7 +75,8 @@ def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | Non
     meta = collect_run_metadata(scenario=scenario_arg, seed=seed, duration=duration,
                                 mode="lockstep" if speed is None else f"speed {speed}",
                                 thrust_fullscale=sc.gains.thrust_fullscale,
-                                torque_fullscale=sc.gains.torque_fullscale, dt=sc.dt)  # fmt: skip
+                                torque_fullscale=sc.gains.torque_fullscale, dt=sc.control_dt_us * 1e-6,
+                                plant_dt=sc.dt, control_rate_hz=sc.control_rate_hz)  # fmt: skip
     children: list[Child] = []
     bridge = None
     with busmod.Bus(run_id, LAUNCHER_SYSID, LAUNCHER_COMPID, "launcher", busmod.BusConfig.hub(port)) as bus:
@@ -93,15 +97,23 @@ def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | Non
             if udp:
                 from .bridge import start_bridge
 
-                bridge = start_bridge(bus, udp)
+                bridge = start_bridge(bus, udp, everything=udp_all)
             clock = bus.subscribe("SYSTEM_TIME", capacity=4, lossy=True)
+            rates = bus.subscribe(f"*/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=64, lossy=True)
+            held = bus.subscribe(f"*/{SIM_COMPID}/mav/NAMED_VALUE_INT", capacity=64, lossy=True)
             sim_args = ["simulator.process", "--scenario", scenario_arg, "--duration", repr(duration),
                         "--seed", str(seed), *member]  # fmt: skip
             if speed is not None:
                 sim_args += ["--speed", repr(speed)]
+            if deadline_ms is not None:
+                sim_args += ["--deadline", repr(deadline_ms)]
             sim = Child("simulator", sim_args)
             children.append(sim)
-            _progress(sim, clock, children, duration, quiet)
+            pacing = _progress(sim, clock, rates, children, duration, quiet)
+            for msg in rates.drain():
+                pacing[msg.name] = msg.value
+            for msg in held.drain():
+                pacing[msg.name] = msg.value
             if sim.proc.returncode not in (0, EXIT_LOST):
                 raise ChildFailed(f"simulator exited with status {sim.proc.returncode}")
         finally:
@@ -109,9 +121,10 @@ def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | Non
                 bridge.close()
             for child in reversed(children):
                 child.stop()
-    series = series_from_log(log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.dt)
+    series = series_from_log(log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.control_dt_us * 1e-6)
     series["lost"] = sim.proc.returncode == EXIT_LOST
-    return metrics.compute(series), log, {}
+    pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held")}
+    return metrics.compute(series), log, pace
 
 
 def _heartbeat(link) -> bool:
@@ -132,25 +145,30 @@ def _wait(predicate, children, what: str, timeout: float) -> None:
     raise ChildFailed(f"no {what} within {timeout} s")
 
 
-def _progress(sim: Child, clock, children, duration: float, quiet: bool) -> None:
+def _progress(sim: Child, clock, rates, children, duration: float, quiet: bool) -> dict:
+    """The bar until the simulator exits; returns the last named values (rtf, rtf_run) it sent."""
     from tqdm import tqdm
 
     # disable=None: no bar when stderr is not a terminal (CI logs stay readable)
     bar = None if quiet else tqdm(total=round(duration), unit="sim s", file=sys.stderr, leave=False, disable=None,
                                   mininterval=0.5, bar_format="{desc} {bar} {n:.0f}/{total:.0f} sim s "
                                   "[{elapsed}] {postfix}")  # fmt: skip
-    wall0, shown = time.monotonic(), 0.0
+    shown, values = 0.0, {}
     try:
         while sim.proc.poll() is None:
             for child in children:
                 if child is not sim:
                     child.check()
             msg = clock.recv(timeout=0.25)
+            for named in rates.drain():
+                values[named.name] = named.value
             if msg is not None and bar is not None:
                 t_sim = msg.time_unix_usec * 1e-6
-                bar.set_postfix_str(f"x{t_sim / max(time.monotonic() - wall0, 1e-9):.2f} real time", refresh=False)
+                if "rtf" in values:
+                    bar.set_postfix_str(f"x{values['rtf']:.2f} real time", refresh=False)
                 bar.update(t_sim - shown)
                 shown = t_sim
     finally:
         if bar is not None:
             bar.close()
+    return values

@@ -32,7 +32,7 @@ AXES = POSITION_AXES + ANGLE_AXES
 DEG = math.pi / 180.0
 
 _TABLES = {
-    "run": {"name", "description", "duration", "dt", "seed"},
+    "run": {"name", "description", "duration", "dt", "seed", "control_rate_hz"},
     "vehicle": {"mass", "inertia", "g", "uncertainty"},
     "initial": {"position", "velocity", "attitude_deg", "rates_deg"},
     "trajectory": {"X", "Y", "Z", "psi"},
@@ -64,10 +64,22 @@ class Scenario:
     plant: PlantParams
     gains: gains_mod.Gains
     raw: dict = field(repr=False, default_factory=dict)
+    # the controller runs at plant steps k with k % control_every == 0 ([run] control_rate_hz;
+    # 1: every plant step); the plant holds that command for control_every steps
+    control_every: int = 1
 
     @property
     def dt_us(self) -> int:
         return int(round(self.dt * 1e6))
+
+    @property
+    def control_dt_us(self) -> int:
+        """The controller's period in microseconds (one control frame)."""
+        return self.control_every * self.dt_us
+
+    @property
+    def control_rate_hz(self) -> float:
+        return 1e6 / self.control_dt_us
 
     def reference_table(self) -> np.ndarray:
         """The (REF_SIZE, SIGNAL_WIDTH) table the compiled loop evaluates into ``refs``."""
@@ -177,6 +189,14 @@ class _Reader:
         dt = self.number(run, "run", "dt", 0.001, positive=True)
         if abs(dt * 1e6 - round(dt * 1e6)) > 1e-6:
             self.fail("run.dt", f"must be a whole number of microseconds, got {dt}")
+        control_every = 1
+        if "control_rate_hz" in run:
+            rate = self.number(run, "run", "control_rate_hz", positive=True)
+            steps = 1.0 / (rate * dt)
+            control_every = int(round(steps))
+            if control_every < 1 or abs(steps - control_every) > 1e-9 * steps:
+                self.fail("run.control_rate_hz", f"must divide the plant rate {1 / dt:g} Hz into whole steps "
+                          f"(e.g. {1 / dt:g}, {0.5 / dt:g}, {0.25 / dt:g}), got {rate:g}")
         seed = run.get("seed", 1)
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             self.fail("run.seed", f"must be a non-negative integer, got {seed!r}")
@@ -247,7 +267,8 @@ class _Reader:
             self.fail("controller", str(exc))
         return Scenario(name=str(name), source=self.source, description=str(run.get("description", "")),
                         duration=duration, dt=dt, seed=seed, x0=x0, trajectory=trajectory, lower=lower,
-                        upper=upper, plant=plant, gains=gains, raw=self.raw)  # fmt: skip
+                        upper=upper, plant=plant, gains=gains, raw=self.raw,
+                        control_every=control_every)  # fmt: skip
 
     def check_bounds(self, key: str, low: Signal, up: Signal, duration: float):
         t = np.linspace(0.0, duration, max(2, int(duration * 20) + 1))

@@ -103,3 +103,15 @@ def denormalise_command(controls, thrust_fs, torque_fs, out):
     out[0] = controls[0] * thrust_fs
     for i in range(1, 4):
         out[i] = controls[i] * torque_fs
+
+
+FLOAT32_MAX = 3.4028234663852886e38
+
+
+@njit
+def fits_float32(values):
+    """True when every value is finite and within float32's range (what a MAVLink float can carry)."""
+    for i in range(values.shape[0]):
+        if not abs(values[i]) <= FLOAT32_MAX:  # NaN fails the comparison too
+            return False
+    return True

@@ -1,20 +1,29 @@
 """``heli-sim``: the simulator process, a thin shell around ``simulator.dynamics``.
 
-Lockstep (ARCHITECTURE.md, the default): publish the state of step k as ODOMETRY stamped
-``time_usec = k*dt``, wait for the HIL_ACTUATOR_CONTROLS that echoes that stamp, apply it,
-step. A wall-clock timeout re-sends the state (counted); ``--max-silent`` timeouts in a row
-stop the simulator with a clear message and exit status 3.
+Lockstep (ARCHITECTURE.md), always: at each control frame (plant steps k with k % N == 0, N =
+the scenario's ``[run] control_rate_hz`` in plant steps) publish the state as ODOMETRY stamped
+``time_usec = k*dt``, wait for the HIL_ACTUATOR_CONTROLS that echoes that stamp, publish
+HELI_SIM_TRUTH at (state, command), then take N plant steps holding that command. A wall-clock
+timeout re-sends the state (counted); ``--max-silent`` timeouts in a row stop the simulator with
+a clear message and exit status 3.
 
-Real time (``--speed X``): the step from t to t + dt is taken at wall time (t + dt)/X with
-the newest command that has arrived (zero-order hold); when the answer to the state at t has
-not arrived by then, the step is counted as late.
+Real time (``--speed X``) is the same lockstep, paced by the wall clock: a frame that ends at
+simulated time t is not started before wall time t/X (ArduPilot's and PX4's SITL do the same);
+``--speed`` only caps the rate. When the stack cannot keep up, simulated time runs slower: the
+achieved real-time factor goes out once per simulated second as NAMED_VALUE_FLOAT ``rtf`` (over
+the last wall second or so; ``rtf_run`` is the average since the start), and into the summary.
+A pacer that fell behind does not race to catch up (at most ``CATCH_UP_S`` of wall time).
 
-Every step also carries HELI_SIM_TRUTH (d1, d2 and the model-uncertainty terms, for the
-observer metrics); HEARTBEAT and SYSTEM_TIME go out once per simulated second and 50 times
-per simulated second. SYSTEM_TIME's ``time_unix_usec`` is the simulated time in us: the only
-clock of the run. ``--drop-state T0:T1`` (fault injection) withholds ODOMETRY between those
-simulated times and sends SYSTEM_TIME every step instead, so the autopilot's state-loss
-failsafe can be exercised; meanwhile the plant holds the last command (nothing to wait for).
+Fault injection: ``--deadline MS`` holds the last command for a frame whose answer has not come
+within MS wall milliseconds (the free-running behaviour; such frames are counted as ``held``, the
+late answer is dropped as stale). ``--drop-state T0:T1`` withholds ODOMETRY between those
+simulated times and sends SYSTEM_TIME every frame instead, so the autopilot's state-loss failsafe
+can be exercised; meanwhile the plant holds the last command (nothing to wait for).
+
+HEARTBEAT and SYSTEM_TIME go out once per simulated second and 50 times per simulated second
+(at the first frame at or after each period). SYSTEM_TIME's ``time_unix_usec`` is the simulated
+time in us: the only clock of the run. A command with a non-finite value is not applied (the
+last one is held, counted as ``bad_commands``).
 
 Noise rows come from ``default_rng(seed)`` in blocks: the same stream as the in-process run.
 """
@@ -22,6 +31,7 @@ Noise rows come from ``default_rng(seed)`` in blocks: the same stream as the in-
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 
@@ -41,6 +51,8 @@ MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD = 1, 12
 MAV_TYPE_GENERIC, MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE = 0, 8, 4
 SYSTEM_TIME_PERIOD_US = 20_000
 HEARTBEAT_PERIOD_US = 1_000_000
+CATCH_UP_S = 0.05  # a pacer behind the wall clock by more than this forgets the rest of the lag
+RTF_WINDOW_S = 1.0  # wall seconds over which the live real-time factor is measured (at least)
 
 
 class NoiseStream:
@@ -68,9 +80,13 @@ class VehicleLost(RuntimeError):
 
 class Simulator:
     def __init__(self, sc, seed: int, bus, *, speed: float | None = None, resend_s: float = 0.5,
-                 max_silent: int = 10, drop_state: tuple[float, float] | None = None):
+                 max_silent: int = 10, drop_state: tuple[float, float] | None = None,
+                 deadline_s: float | None = None):
         self.sc, self.bus, self.speed = sc, bus, speed
         self.resend_s, self.max_silent = resend_s, max_silent
+        self.deadline_s = deadline_s
+        for name in ("HELI_SIM_TRUTH", "SYSTEM_TIME", "HEARTBEAT", "NAMED_VALUE_FLOAT"):
+            bus.batched.add(name)  # nobody waits on these: zenoh may batch them
         self.drop_us = None if drop_state is None else (int(drop_state[0] * 1e6), int(drop_state[1] * 1e6))
         self.controls = bus.subscribe("HIL_ACTUATOR_CONTROLS")
         self.x = sc.x0.copy()
@@ -79,7 +95,11 @@ class Simulator:
         self.truth = np.empty(12)
         self.cmd = np.zeros(4)
         self.noise = NoiseStream(seed)
-        self.counters = {"steps": 0, "resends": 0, "stale": 0, "late": 0, "withheld": 0}
+        self.counters = {"steps": 0, "frames": 0, "resends": 0, "stale": 0, "held": 0, "withheld": 0,
+                         "bad_commands": 0}
+        self.wait_s = 0.0  # wall time spent waiting for commands (the command-response round trips)
+        self.next_system_time_us = 0
+        self.next_heartbeat_us = 0
         self._cov = [float("nan")] + [0.0] * 20  # ODOMETRY: covariance unknown
         # load the compiled functions now (numba's cache), not during the first steps of the run
         step_into(self.x, self.cmd, 0.0, sc.dt, np.zeros(6), sc.plant, self.x_next)
@@ -100,21 +120,34 @@ class Simulator:
             f[7], f[8], f[9], f[10], f[11], f[12], self._cov, self._cov, 0, 0, 100))  # fmt: skip
         return True
 
-    def _housekeeping(self, t_us: int) -> None:
-        if t_us % SYSTEM_TIME_PERIOD_US == 0:
+    def _housekeeping(self, t_us: int) -> bool:
+        """SYSTEM_TIME and HEARTBEAT at the first frame at or after their period; True on a new second."""
+        if t_us >= self.next_system_time_us:
+            self.next_system_time_us = (t_us // SYSTEM_TIME_PERIOD_US + 1) * SYSTEM_TIME_PERIOD_US
             self.bus.publish(self.bus.mav.system_time_encode(t_us, t_us // 1000))
-        if t_us % HEARTBEAT_PERIOD_US == 0:
+        if t_us >= self.next_heartbeat_us:
+            self.next_heartbeat_us = (t_us // HEARTBEAT_PERIOD_US + 1) * HEARTBEAT_PERIOD_US
             self.bus.publish(self.bus.mav.heartbeat_encode(MAV_TYPE_GENERIC, MAV_AUTOPILOT_INVALID, 0, 0,
                                                            MAV_STATE_ACTIVE))  # fmt: skip
+            return True
+        return False
 
     def _apply(self, msg) -> None:
         g = self.sc.gains
-        denormalise_command(np.asarray(msg.controls[:4], float), g.thrust_fullscale, g.torque_fullscale, self.cmd)
+        controls = msg.controls
+        if not all(math.isfinite(v) for v in controls[:4]):
+            self.counters["bad_commands"] += 1  # the wire may carry anything: never fly a NaN
+            return
+        denormalise_command(np.asarray(controls[:4], float), g.thrust_fullscale, g.torque_fullscale, self.cmd)
 
     def _await_command(self, t_us: int) -> None:
         silent = 0
+        wait = self.resend_s if self.deadline_s is None else min(self.resend_s, self.deadline_s)
         while True:
-            msg = self.controls.recv(timeout=self.resend_s)
+            msg = self.controls.wait(wait)
+            if msg is None and self.deadline_s is not None:
+                self.counters["held"] += 1  # fault injection: the last command is held for this frame
+                return
             if msg is None:
                 silent += 1
                 if silent >= self.max_silent:
@@ -129,26 +162,6 @@ class Simulator:
                 return
             self.counters["stale"] += 1  # an answer to an earlier, re-sent state
 
-    def _take_newest_command(self, t_us: int, expected: bool) -> None:
-        """Real time: the newest command; an answer to this state still in flight gets a short grace
-        (half a step of wall time), so that one slow round trip does not cost a step."""
-        newest = None
-        for msg in self.controls.drain():
-            newest = msg
-        if expected and (newest is None or newest.time_usec < t_us):
-            deadline = time.monotonic() + 0.5 * self.sc.dt / self.speed
-            while (remaining := deadline - time.monotonic()) > 0:
-                msg = self.controls.recv(timeout=remaining)
-                if msg is None:
-                    break
-                newest = msg
-                if msg.time_usec >= t_us:
-                    break
-            if newest is None or newest.time_usec < t_us:
-                self.counters["late"] += 1  # no answer to this state: the last command is held
-        if newest is not None:
-            self._apply(newest)
-
     def wait_for_autopilot(self, timeout_s: float) -> None:
         """Start only once the autopilot beats (it does so after loading its compiled code)."""
         beats = self.bus.subscribe(f"{self.bus.sysid}/1/mav/HEARTBEAT")
@@ -162,43 +175,68 @@ class Simulator:
         raise SilentAutopilot(f"no autopilot HEARTBEAT (system {self.bus.sysid}, component 1) within {timeout_s} s "
                               f"on run id {self.bus.run_id!r}")
 
+    def _report_rate(self, t_us: int, now: float) -> None:
+        """NAMED_VALUE_FLOAT rtf (live, over about a wall second) and rtf_run (since the start)."""
+        t0_us, wall0 = self._rate_mark
+        if now - wall0 >= RTF_WINDOW_S or self._rtf is None:
+            if now > wall0 and t_us > t0_us:
+                self._rtf = (t_us - t0_us) * 1e-6 / (now - wall0)
+                self._rate_mark = (t_us, now)
+        ms = t_us // 1000
+        run = t_us * 1e-6 / max(now - self._wall0, 1e-9)
+        self.bus.publish(self.bus.mav.named_value_float_encode(ms, b"rtf", self._rtf or run))
+        self.bus.publish(self.bus.mav.named_value_float_encode(ms, b"rtf_run", run))
+        self.bus.publish(self.bus.mav.named_value_int_encode(ms, b"held", self.counters["held"]))
+
     def run(self, duration: float, progress=None) -> dict:
         sc = self.sc
         n = int(round(duration / sc.dt))
-        wall0 = time.monotonic()
-        self.counters["wall_s"] = 0.0
-        for k in range(n):
-            t_us = k * sc.dt_us
+        every = sc.control_every
+        x, x_next, cmd, plant, dt, dt_us = self.x, self.x_next, self.cmd, sc.plant, sc.dt, sc.dt_us
+        counters, truth, noise = self.counters, self.truth, self.noise
+        publish, mav = self.bus.publish, self.bus.mav
+        wall0 = pace0 = time.monotonic()
+        self._wall0, self._rate_mark, self._rtf = wall0, (0, wall0), None
+        counters["wall_s"] = 0.0
+        for k0 in range(0, n, every):
+            t_us = k0 * dt_us
             t = t_us * 1e-6
-            state_to_odometry(self.x, self.fields)
+            state_to_odometry(x, self.fields)
             round_float32(self.fields)
-            self._housekeeping(t_us)
-            published = self._publish_state(t_us)
-            if not published:
-                self.counters["withheld"] += 1  # no state went out: nothing to answer, the command is held
-            if self.speed is None:
-                if published:
-                    self._await_command(t_us)
+            if self._housekeeping(t_us) and k0 > 0:
+                self._report_rate(t_us, time.monotonic())
+            if self._publish_state(t_us):
+                waited = time.monotonic()
+                self._await_command(t_us)
+                self.wait_s += time.monotonic() - waited
             else:
-                # the step from t to t + dt happens at wall time (t + dt)/speed: the answer to this
-                # state has had a whole step to arrive, so a keeping-up autopilot flies the lockstep
-                # trajectory; otherwise the last command is held and the step counted as late
-                delay = wall0 + (t + sc.dt) / self.speed - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                self._take_newest_command(t_us, published)
-            truth_into(self.x, self.cmd, t, sc.plant, self.truth)
-            tr = self.truth
-            self.bus.publish(self.bus.mav.heli_sim_truth_encode(t_us, tr[0:3], tr[3:6], tr[6:9], tr[9:12]))
-            step_into(self.x, self.cmd, t, sc.dt, self.noise.next(), sc.plant, self.x_next)
-            self.x[:] = self.x_next
-            self.counters["steps"] = k + 1
-            if vehicle_lost(self.x):
-                raise VehicleLost(f"vehicle lost at t = {t + sc.dt:.3f} s (state {np.round(self.x[:3], 1)})")
-            if progress is not None and k % 1000 == 0:
+                counters["withheld"] += 1  # no state went out: nothing to answer, the command is held
+            truth_into(x, cmd, t, plant, truth)
+            tr = truth
+            publish(mav.heli_sim_truth_encode(t_us, tr[0:3], tr[3:6], tr[6:9], tr[9:12]))
+            for k in range(k0, min(n, k0 + every)):  # the plant sub-steps, holding the frame's command
+                step_into(x, cmd, (k * dt_us) * 1e-6, dt, noise.next(), plant, x_next)
+                x[:] = x_next
+                counters["steps"] = k + 1
+                if vehicle_lost(x):
+                    raise VehicleLost(f"vehicle lost at t = {(k + 1) * dt:.3f} s (state {np.round(x[:3], 1)})")
+            counters["frames"] += 1
+            if self.speed is not None:
+                # wall-clock pacing: the frame ending at simulated time t_end is not done before t_end/speed
+                t_end = counters["steps"] * dt_us * 1e-6
+                ahead = pace0 + t_end / self.speed - time.monotonic()
+                if ahead > 0:
+                    time.sleep(ahead)
+                elif ahead < -CATCH_UP_S:
+                    pace0 -= ahead + CATCH_UP_S  # behind: simulated time runs slower, no burst later
+            if progress is not None and k0 % 1000 < every:
                 progress(t)
-        self.counters["wall_s"] = round(time.monotonic() - wall0, 3)
-        return self.counters
+        wall = time.monotonic() - wall0
+        counters["wall_s"] = round(wall, 3)
+        counters["rtf"] = round(counters["steps"] * dt_us * 1e-6 / max(wall, 1e-9), 3)
+        counters["wait_us_per_frame"] = round(1e6 * self.wait_s / max(counters["frames"], 1), 1)
+        self._report_rate(counters["steps"] * dt_us, time.monotonic())
+        return counters
 
 
 def parse_window(text: str) -> tuple[float, float]:
@@ -218,8 +256,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
     ap.add_argument("--sysid", type=int, default=1)
     mode = ap.add_mutually_exclusive_group()
-    mode.add_argument("--lockstep", action="store_true", help="advance only on the matching command (default)")
-    mode.add_argument("--speed", type=float, help="real time times this factor, holding the last command")
+    mode.add_argument("--lockstep", action="store_true", help="as fast as the autopilot answers (default)")
+    mode.add_argument("--speed", type=float, help="lockstep, but at most this many times real time")
+    ap.add_argument("--deadline", type=float, metavar="MS",
+                    help="fault injection: hold the last command for a frame not answered within MS wall ms")
     ap.add_argument("--resend", type=float, default=0.5, help="wall seconds before the state is re-sent")
     ap.add_argument("--max-silent", type=int, default=10, help="re-sends in a row before giving up")
     ap.add_argument("--drop-state", type=parse_window, metavar="T0:T1", help="fault injection: withhold ODOMETRY")
@@ -234,6 +274,9 @@ def main(argv=None) -> int:
     if a.speed is not None and not a.speed > 0:
         print("heli-sim: --speed must be positive", file=sys.stderr)
         return 2
+    if a.deadline is not None and not a.deadline > 0:
+        print("heli-sim: --deadline must be positive", file=sys.stderr)
+        return 2
     try:
         sc = scenario_mod.load(a.scenario)
     except scenario_mod.ScenarioError as exc:
@@ -244,7 +287,8 @@ def main(argv=None) -> int:
     config = busmod.config_from_args(a)
     with busmod.Bus(a.run_id, sysid=a.sysid, compid=SIM_COMPID, name="sim", config=config) as bus:
         sim = Simulator(sc, seed, bus, speed=a.speed, resend_s=a.resend, max_silent=a.max_silent,
-                        drop_state=a.drop_state)  # fmt: skip
+                        drop_state=a.drop_state,
+                        deadline_s=None if a.deadline is None else a.deadline / 1e3)  # fmt: skip
         try:
             if a.wait_autopilot > 0:
                 sim.wait_for_autopilot(a.wait_autopilot)

@@ -19,6 +19,7 @@ timestamp would make every later genuine frame look like a replay.
 import dataclasses
 import hashlib
 import hmac
+import math
 import struct
 import threading
 import time
@@ -224,12 +225,63 @@ class FrameDecoder:
         return True
 
 
-class FrameEncoder:
-    """Packs messages as one system/component; thread-safe (the sequence number is shared)."""
+FLOAT32_MAX = 3.4028234663852886e38
+_INT_RANGES = {f"{sign}int{bits}_t": ((-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if sign == "" else
+                                      (0, (1 << bits) - 1))
+               for sign in ("", "u") for bits in (8, 16, 32, 64)}  # fmt: skip
+_INT_RANGES["char"] = (0, 255)
 
-    def __init__(self, sysid: int, compid: int, signing_key: bytes | None = None, link_id: int = 0):
+
+def _fit(value, ftype: str):
+    """``value`` made packable as ``ftype``: a float beyond float32 becomes +-inf (what rounding to
+    float32 gives, so it stays visibly out of range), an integer is clamped, a non-finite integer 0."""
+    if ftype in ("float", "double"):
+        v = float(value)
+        return math.copysign(math.inf, v) if ftype == "float" and math.isfinite(v) and abs(v) > FLOAT32_MAX else v
+    lo, hi = _INT_RANGES.get(ftype, (None, None))
+    if lo is None or isinstance(value, bytes | str):
+        return value
+    v = float(value)
+    if not math.isfinite(v):
+        return 0
+    return int(min(max(int(v), lo), hi))
+
+
+def _same(a, b) -> bool:
+    return a == b or (a != a and b != b)  # NaN stays NaN: not a change
+
+
+def fit_fields(msg) -> list[str]:
+    """In place: every field of ``msg`` made packable (see :func:`_fit`); the names changed."""
+    changed = []
+    for name, ftype, length in zip(msg.fieldnames, msg.fieldtypes, msg.array_lengths, strict=True):
+        value = getattr(msg, name)
+        if length and not isinstance(value, bytes | str):
+            fitted = [_fit(v, ftype) for v in value]
+            if not all(_same(a, b) for a, b in zip(fitted, value, strict=False)):
+                changed.append(name)
+                setattr(msg, name, fitted)
+        elif not length:
+            fitted = _fit(value, ftype)
+            if not _same(fitted, value):
+                changed.append(name)
+                setattr(msg, name, fitted)
+    return changed
+
+
+class FrameEncoder:
+    """Packs messages as one system/component; thread-safe (the sequence number is shared).
+
+    A field value that does not fit its wire type (a float beyond float32's range, an integer out
+    of range) never raises: it is fitted (:func:`fit_fields`) and ``on_fitted(name, fields)`` is
+    called once per message name and field set, so the sender can report it."""
+
+    def __init__(self, sysid: int, compid: int, signing_key: bytes | None = None, link_id: int = 0,
+                 on_fitted=None):
         self.mav = dialect.new_mav(sysid, compid)
         self._lock = threading.Lock()
+        self.on_fitted = on_fitted
+        self._reported: set[tuple] = set()
         if signing_key is not None:
             if len(signing_key) != 32:
                 raise ValueError("a MAVLink signing key is 32 bytes")
@@ -241,9 +293,22 @@ class FrameEncoder:
     def pack(self, msg) -> bytes:
         with self._lock:
             self._advance_signing_clock()
-            frame = msg.pack(self.mav)
+            try:
+                frame = msg.pack(self.mav)
+            except (OverflowError, struct.error, TypeError, ValueError):
+                frame = self._pack_fitted(msg)
             self.mav.seq = (self.mav.seq + 1) % 256
         return bytes(frame)
+
+    def _pack_fitted(self, msg):
+        changed = fit_fields(msg)
+        frame = msg.pack(self.mav)  # a field that still does not pack is a programming error: raise
+        key = (msg.get_type(), tuple(changed))
+        if key not in self._reported:
+            self._reported.add(key)
+            if self.on_fitted is not None:
+                self.on_fitted(msg.get_type(), changed)
+        return frame
 
     def repack_as_source(self, msg) -> bytes:
         """Re-encode a received message keeping its source ids and sequence (e.g. to sign it)."""
