@@ -15,6 +15,7 @@ import argparse
 import json
 import os
 import pstats
+import re
 import subprocess
 import sys
 import tempfile
@@ -29,6 +30,7 @@ from helisitl import bus as busmod  # noqa: E402
 from helisitl import scenario  # noqa: E402
 
 CATEGORIES = (  # first match wins: (category, predicate over (file, function name))
+    ("blocked in receive (waiting for the peer)", lambda f, n: n in ("recv", "get") and "~" in f),
     ("zenoh hand-off", lambda f, n: ("zenoh" in f) or n in ("put", "recv", "try_recv", "get", "get_nowait",
                                                              "_pump", "put_nowait", "acquire", "wait")
      or "queue" in f or "threading.py" in f),
@@ -48,14 +50,42 @@ CATEGORIES = (  # first match wins: (category, predicate over (file, function na
 )
 
 
+TARGETS = {"simulator.process": "Simulator.run", "autopilot.process": "Autopilot.run",
+           "helisitl.logcli": "recorder.record"}
+PROFILED = """
+import cProfile, functools, sys, importlib
+mod = importlib.import_module("{module}")
+owner_name, attr = "{target}".split(".")
+owner = getattr(mod, owner_name)
+inner = getattr(owner, attr)
+@functools.wraps(inner)
+def profiled(*args, **kw):
+    prof = cProfile.Profile()
+    prof.enable()
+    try:
+        return inner(*args, **kw)
+    finally:
+        prof.disable()
+        prof.dump_stats("{out}")
+setattr(owner, attr, profiled)
+sys.exit(mod.main(sys.argv[1:]))
+"""
+
+
+def _method(name: str) -> str:
+    quoted = re.search(r"'([^']+)'", name)
+    return quoted.group(1) if quoted else name
+
+
 def categorise(path: str) -> dict:
     stats = pstats.Stats(path)
     out = dict.fromkeys([c for c, _ in CATEGORIES] + ["other Python"], 0.0)
     for (file, _line, name), (_cc, _nc, tottime, _ct, _callers) in stats.stats.items():
-        if name == "<method 'poll' of 'select.poll' objects>" or "sleep" in name:
+        if "poll" in name or "sleep" in name or "select" in name:
             continue  # idle waiting, not work
+        method = _method(name)
         for cat, pred in CATEGORIES:
-            if pred(file, name.strip("<>").split(" ")[-1].strip("'")):
+            if pred(file, method):
                 out[cat] += tottime
                 break
         else:
@@ -79,8 +109,11 @@ def main():
     env = dict(os.environ, PYTHONPATH=str(REPO))
 
     def child(name, module, *args):
-        prof = [] if a.no_profile else ["-m", "cProfile", "-o", str(tmp / f"{name}.prof")]
-        return subprocess.Popen([sys.executable, *prof, "-m", module, *args, *member], cwd=REPO, env=env,
+        if a.no_profile:
+            cmd = ["-m", module]
+        else:  # profile the loop only (start-up, imports and numba's cache loading are not per frame)
+            cmd = ["-c", PROFILED.format(module=module, target=TARGETS[module], out=str(tmp / f"{name}.prof"))]
+        return subprocess.Popen([sys.executable, *cmd, *args, *member], cwd=REPO, env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     from gcs.link import GcsLink
@@ -111,6 +144,7 @@ def main():
     print(f"{frames} frames ({every} plant steps each), simulator loop {counters['wall_s']:.2f} s wall: "
           f"{result['wall_us_per_frame']:.0f} us per frame; load {os.getloadavg()}")
     if not a.no_profile:
+        print("(blocked in receive = waiting for the other process: the round trip; the rest is work)")
         for name in ("simulator", "autopilot", "recorder"):
             cats = categorise(str(tmp / f"{name}.prof"))
             result[name] = {k: round(1e6 * v / frames, 1) for k, v in cats.items()}

@@ -37,8 +37,9 @@ def test_two_processes_in_lockstep_fly_the_in_process_trajectory_bit_for_bit():
             for p in (sim, ap):
                 p.kill()
                 p.wait()
-    ref = inprocess.run(scenario.load("paper"), duration=duration, seed=seed)
-    n = len(ref.t)
-    assert sorted(states) == [k * 1000 for k in range(n)], "every step's state arrived once per stamp"
-    got = np.array([states[k * 1000] for k in range(n)], dtype=np.float32)
+    sc = scenario.load("paper")
+    ref = inprocess.run(sc, duration=duration, seed=seed)
+    n, frame_us = len(ref.t), sc.control_dt_us  # one state per control frame (the plant sub-steps between)
+    assert sorted(states) == [k * frame_us for k in range(n)], "every frame's state arrived once per stamp"
+    got = np.array([states[k * frame_us] for k in range(n)], dtype=np.float32)
     assert np.array_equal(got, ref.meas[:, 0:3])

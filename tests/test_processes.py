@@ -32,7 +32,7 @@ def test_launcher_lockstep_run_matches_in_process_and_loses_no_step(tmp_path):
     m, path, _ = launcher.run(sc, "paper", duration=20.0, seed=1, speed=None, log_path=str(log), udp=None,
                               quiet=True)  # fmt: skip
     series = series_from_log(path, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.dt)
-    assert len(series["t"]) == 20000  # every step logged: state, command, internals, truth
+    assert len(series["t"]) == 20.0 * sc.control_rate_hz  # every frame logged: state, command, internals, truth
     ref = inprocess.run(sc, duration=20.0, seed=1)
     assert (series["positions"] == ref.meas[:, 0:3]).all()  # the same trajectory, bit for bit
     assert m == metrics.compute(metrics.series_from_runlog(ref))
