@@ -72,6 +72,7 @@ MISSION_NAMES = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_R
 BATCHED_NAMES = ("HELI_CTRL_POS", "HELI_CTRL_ATT", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
                  "VFR_HUD", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
                  "HELI_LINK_STATS")  # fmt: skip
+POLL_S = 0.002  # wall seconds between looks at the service subscriptions while states stream in
 TELEMETRY_US = {"slow": 1_000_000, "attitude": 50_000, "local": 50_000, "global": 100_000, "hud": 250_000}
 
 
@@ -336,7 +337,8 @@ class Autopilot:
     # -- telemetry ----------------------------------------------------------------------
     def _heartbeat(self) -> None:
         base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-        state = MAV_STATE_CRITICAL if self.state_lost or self.ctrl_fault else (MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY)
+        critical = self.state_lost or self.ctrl_fault
+        state = MAV_STATE_CRITICAL if critical else (MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY)
         self.bus.publish(self.bus.mav.heartbeat_encode(MAV_TYPE_HELICOPTER, MAV_AUTOPILOT_GENERIC, base, self.mode,
                                                        state))  # fmt: skip
 
@@ -536,7 +538,7 @@ class Autopilot:
         self._mission_replies(*self.missions.tick(time.monotonic()))
 
     def run(self, stop=lambda: False) -> None:
-        last_beat = 0.0
+        last_beat = next_poll = 0.0
         while not stop():
             msg = self.odometry.wait(0.02)  # blocks inside zenoh: one hand-off per state
             if msg is not None:
@@ -546,7 +548,10 @@ class Autopilot:
                     if nxt is None:
                         break
                     self.on_state(nxt)
-            self.poll_inputs()
+            # services every POLL_S of wall time, not every frame (~20 subscriptions to look at)
+            if msg is None or time.monotonic() >= next_poll:
+                next_poll = time.monotonic() + POLL_S
+                self.poll_inputs()
             if self.last_state_us is None and time.monotonic() - last_beat >= 1.0:
                 last_beat = time.monotonic()
                 self._heartbeat()

@@ -7,10 +7,10 @@ gossip then links them directly; no router). It waits for the recorder's livelin
 the autopilot's HEARTBEAT, loads the scenario into the autopilot over MAVLink (boundaries
 and trajectory as HELI_BOUNDARY / HELI_TRAJECTORY, each acknowledged: the path a mission
 script takes), arms, switches to trajectory, then starts the simulator and shows a progress
-bar in simulated time with the live real-time factor (the simulator's NAMED_VALUE_FLOAT ``rtf``). When the simulator finishes, autopilot
-and recorder are stopped with SIGINT (the log is finished properly) and the metrics are
-computed from the log. A child that dies is reported with its exit status and the run fails;
-Ctrl-C stops every child and still leaves a valid log.
+bar in simulated time with the live real-time factor (the simulator's NAMED_VALUE_FLOAT
+``rtf``). When the simulator finishes, autopilot and recorder are stopped with SIGINT (the log
+is finished properly) and the metrics are computed from the log. A child that dies is reported
+with its exit status and the run fails; Ctrl-C stops every child and still leaves a valid log.
 """
 
 from __future__ import annotations

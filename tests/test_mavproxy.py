@@ -143,3 +143,51 @@ def test_mavproxy_loads_a_qgc_wpl_file_the_autopilot_flies_it_and_wp_list_reads_
     xy = series["positions"][:, 0:2]
     assert abs(xy).max() < 10.0  # a misread 1e7 would have sent it kilometres away (or been refused)
     assert min(((xy - (3.0, 3.0)) ** 2).sum(axis=1)) < 0.5**2
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+@pytest.mark.skipif(not os.path.exists(MAVPROXY), reason="MAVProxy is not installed (pip install mavproxy)")
+def test_mavproxy_and_a_pymavlink_script_on_one_bridge_both_upload_a_mission_and_read_it_back(tmp_path):
+    """Two ground stations at once on ``--udp udpin:...`` (each at its own address, each answered on
+    it), in real time: MAVProxy uploads and lists its file, the script (heli-sitl's pymavlink API)
+    uploads and downloads its own mission while MAVProxy stays connected; then MAVProxy lists again."""
+    from gcs import MissionItem, Vehicle
+
+    port = _free_udp_port()
+    run = subprocess.Popen([sys.executable, "-m", "helisitl.cli", "run", "--scenario", "hover", "--duration", "300",
+                            "--speed", "1", "--udp", f"udpin:127.0.0.1:{port}", "--log", str(tmp_path / "two.mcap")],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    mission = tmp_path / "square.txt"
+    shutil.copy(EXAMPLE, mission)
+    proxy = None
+    try:
+        proxy = subprocess.Popen([MAVPROXY, "--master", f"udpout:127.0.0.1:{port}", "--default-modules",
+                                  "wp,mode,cmdlong,arm", "--state-basedir", str(tmp_path)],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                 cwd=tmp_path)  # fmt: skip
+        console = Console(proxy)
+        console.wait_for(r"Detected vehicle 1:1", 120)
+        with Vehicle.connect(f"udpout:127.0.0.1:{port}", wall_factor=20.0) as script:
+            script.wait_heartbeat(60)
+            console.send(f"wp load {mission}")
+            console.wait_for(r"Sent all 5 waypoints", 60)
+            console.send("wp list")
+            console.wait_for(r"Saved 5 waypoints", 60)
+            ours = [MissionItem.waypoint(2.0, 1.0, -10.0), MissionItem.waypoint(-2.0, 1.5, -11.0),
+                    MissionItem.waypoint(0.0, 0.0, -10.0)]  # fmt: skip
+            script.mission.upload(ours, timeout_sim=30)
+            assert script.mission.download(timeout_sim=30) == ours
+            console.lines.clear()
+            console.send("wp list")  # MAVProxy, still connected, reads back the mission now in force
+            console.wait_for(r"Saved 3 waypoints", 60)  # (its x/y read at 1e7: the script uploaded at 1e4)
+    finally:
+        if proxy is not None:
+            proxy.kill()
+            proxy.wait()
+        run.send_signal(signal.SIGINT)
+        try:
+            run.wait(60)
+        except subprocess.TimeoutExpired:
+            run.kill()
+            run.wait()

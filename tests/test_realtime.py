@@ -17,6 +17,7 @@ import pytest
 from helisitl import bus as busmod
 from helisitl import dialect, launcher, metrics, scenario
 from helisitl.dialect.frames import FrameDecoder, FrameEncoder
+from helisitl.recorder import read_log
 
 mod = dialect.load()
 
@@ -72,7 +73,9 @@ def test_real_time_hover_with_a_ground_station_updating_boundaries_and_trajector
 
     def ground_station():
         try:
-            with Vehicle.connect(f"udpout:127.0.0.1:{port}", wall_factor=20.0) as v:
+            # a GCS heartbeat every wall second (the bridge learns our address from it once it is up;
+            # it also arms the ground-station-lost failsafe, which must not fire either)
+            with Vehicle.connect(f"udpout:127.0.0.1:{port}", wall_factor=20.0, gcs_heartbeat=True) as v:
                 v.wait_heartbeat(120)
                 i = 0
                 while not done.is_set():
@@ -89,14 +92,16 @@ def test_real_time_hover_with_a_ground_station_updating_boundaries_and_trajector
         gcs = threading.Thread(target=ground_station, daemon=True)
         gcs.start()
         try:
-            m, _log, pace = launcher.run(sc, "hover", duration=60.0, seed=1, speed=1.0,
-                                         log_path=str(tmp_path / "gcs.mcap"), udp=f"udpin:127.0.0.1:{port}",
-                                         quiet=True)  # fmt: skip
+            m, log, pace = launcher.run(sc, "hover", duration=60.0, seed=1, speed=1.0,
+                                        log_path=str(tmp_path / "gcs.mcap"), udp=f"udpin:127.0.0.1:{port}",
+                                        quiet=True)  # fmt: skip
         finally:
             done.set()
             gcs.join(30)
     assert not errors, errors
     assert len(updates) >= 20, "the ground station kept talking during the run"
+    texts = [d["text"] for _t, _l, d in read_log(log, topics=("/mav/1/1/STATUSTEXT",))]
+    assert not [t for t in texts if "FAILSAFE" in t], texts
     _assert_every_bound_held(m)
     assert pace["held"] == 0
     assert pace["rtf"] is not None and 0.0 < pace["rtf"] < 1.0, pace
