@@ -85,7 +85,10 @@ class Autopilot:
         self.gcs_timeout_us = int(gcs_timeout_s * 1e6)
         self.ctrl_period_us = sc.control_dt_us if rate_hz is None else int(round(1e6 / rate_hz))
         self.refs = references or refs_mod.References.from_table(sc.reference_table())
-        self.odometry = bus.subscribe("ODOMETRY", capacity=1 << 14)
+        # the per-frame messages: a value reader and precompiled packers (no message objects)
+        self.odometry = bus.subscribe_values("ODOMETRY", capacity=1 << 14)
+        self._hot = {name: (bus.packer(name), bus.frame_publisher(name))
+                     for name in ("HIL_ACTUATOR_CONTROLS", "HELI_CTRL_POS", "HELI_CTRL_ATT")}  # fmt: skip
         self.clock = bus.subscribe("SYSTEM_TIME", capacity=1 << 14)
         # missions first: a "mode mission" sent right after the last item then finds the mission in
         # force whenever both arrived by the same poll
@@ -137,8 +140,8 @@ class Autopilot:
                      time_usec=self.sim_now_us)  # fmt: skip
 
     def _answer(self, t_us: int) -> None:
-        self.bus.publish(self.bus.mav.hil_actuator_controls_encode(
-            t_us, self.controls, MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0, HIL_LOCKSTEP_FLAG))
+        pack, put = self._hot["HIL_ACTUATOR_CONTROLS"]  # wire order: time_usec, flags, controls[16], mode
+        put(pack((t_us, HIL_LOCKSTEP_FLAG, *self.controls.tolist(), MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)))
         self.last_answer_us = t_us
 
     def _active(self) -> bool:
@@ -146,7 +149,12 @@ class Autopilot:
 
     # -- the step -----------------------------------------------------------------------
     def on_state(self, msg) -> None:
-        t_us = msg.time_usec
+        """A decoded ODOMETRY."""
+        self.on_state_values(msg.time_usec, (msg.x, msg.y, msg.z, *msg.q, msg.vx, msg.vy, msg.vz, msg.rollspeed,
+                                             msg.pitchspeed, msg.yawspeed))  # fmt: skip
+
+    def on_state_values(self, t_us: int, fields) -> None:
+        """ODOMETRY's stamp and its 13 state floats (x y z, q, velocity, rates: wire order)."""
         self.sim_now_us = max(self.sim_now_us, t_us)
         if t_us == self.last_state_us:  # a re-sent state: answer again, do not step twice
             self._answer(t_us)
@@ -155,7 +163,7 @@ class Autopilot:
             self.state_lost = False
             self.status(f"state restored at t={t_us / 1e6:.2f} s")
         f = self.fields
-        f[:] = (msg.x, msg.y, msg.z, *msg.q, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        f[:] = fields
         odometry_to_state(f, self.meas)
         if self.refs.activate(t_us):
             self.status(f"references updated at t={t_us / 1e6:.2f} s")
@@ -208,11 +216,10 @@ class Autopilot:
 
     def _publish_internals(self, t_us: int) -> None:
         out = self.ctrl[2]
-        mav = self.bus.mav
-        self.bus.publish(mav.heli_ctrl_pos_encode(t_us, *(out[O_POS_D + 3 * i : O_POS_D + 3 * i + 3]
-                                                          for i in range(14)), out[O_THRUST]))  # fmt: skip
-        self.bus.publish(mav.heli_ctrl_att_encode(t_us, *(out[O_ATT_D + 3 * i : O_ATT_D + 3 * i + 3]
-                                                          for i in range(15))))  # fmt: skip
+        pack, put = self._hot["HELI_CTRL_POS"]  # 14 vectors of 3 from O_POS_D on, then the thrust
+        put(pack((t_us, *out[O_POS_D : O_POS_D + 42].tolist(), out[O_THRUST])))
+        pack, put = self._hot["HELI_CTRL_ATT"]  # 15 vectors of 3 from O_ATT_D on
+        put(pack((t_us, *out[O_ATT_D : O_ATT_D + 45].tolist())))
 
     def _mission_desired(self, t_us: int) -> None:
         """Overwrite the desired X, Y, Z, psi with the waypoint trajectory (bounds stay the table's)."""
@@ -542,12 +549,12 @@ class Autopilot:
         while not stop():
             msg = self.odometry.wait(0.02)  # blocks inside zenoh: one hand-off per state
             if msg is not None:
-                self.on_state(msg)
+                self.on_state_values(msg[0], msg[1:14])
                 for _ in range(50):  # keep up with the lockstep stream, poll services in between
                     nxt = self.odometry.try_recv()
                     if nxt is None:
                         break
-                    self.on_state(nxt)
+                    self.on_state_values(nxt[0], nxt[1:14])
             # services every POLL_S of wall time, not every frame (~20 subscriptions to look at)
             if msg is None or time.monotonic() >= next_poll:
                 next_poll = time.monotonic() + POLL_S

@@ -43,7 +43,7 @@ import weakref
 
 import zenoh
 
-from helisitl.dialect.frames import FrameDecoder, FrameEncoder, LinkCounters
+from helisitl.dialect.frames import FastReader, FrameDecoder, FrameEncoder, LinkCounters
 
 PREFIX = "heli"
 ENCODING = "application/mavlink"
@@ -485,6 +485,37 @@ class Subscription:
         self.close()
 
 
+class ValueSubscription:
+    """The payload values (wire order, arrays flattened) of one message type, checked like
+    :class:`Subscription` but without building message objects: the hot receive of the lockstep loop."""
+
+    def __init__(self, inbox: _Inbox, name: str, counters: LinkCounters):
+        self._inbox = inbox
+        self.counters = counters
+        self._reader = FastReader(name, counters)
+
+    def wait(self, timeout: float) -> tuple | None:
+        """The next message's values, blocking inside zenoh up to ``timeout`` s; None on timeout."""
+        deadline = time.monotonic() + timeout
+        while True:
+            sample = self._inbox.wait(max(0.0, deadline - time.monotonic()))
+            if sample is None:
+                return None
+            values = self._reader.read(sample.payload.to_bytes())
+            if values is not None:
+                return values
+
+    def try_recv(self) -> tuple | None:
+        while (sample := self._inbox.try_get()) is not None:
+            values = self._reader.read(sample.payload.to_bytes())
+            if values is not None:
+                return values
+        return None
+
+    def close(self):
+        self._inbox.close()
+
+
 class PeerWatch:
     """Liveliness events of a run's processes: alive when a token appears, not when it goes."""
 
@@ -681,6 +712,24 @@ class Bus:
         sub = Subscription(inbox, LinkCounters())
         self._decoded.append(sub)
         return sub
+
+    def subscribe_values(self, name: str, *, capacity: int = DEFAULT_CAPACITY,
+                         source: str = "*/*") -> ValueSubscription:
+        """Message ``name`` from ``source`` ("<sysid>/<compid>", wildcards allowed) as tuples of its
+        payload values in wire order (see :class:`~helisitl.dialect.frames.FastReader`)."""
+        inbox = self._inbox(self._key_for(f"{source}/mav/{name}"), capacity, False)
+        sub = ValueSubscription(inbox, name, LinkCounters())
+        self._decoded.append(sub)
+        return sub
+
+    def frame_publisher(self, name: str):
+        """``put(frame)`` publishing packed frames of ``name`` under this process's key (the hot path)."""
+        return self._publisher(self.key(name), ENCODING).put
+
+    def packer(self, name: str):
+        """``pack(values) -> frame`` for message ``name`` as this process (wire-order values; see
+        :class:`~helisitl.dialect.frames.FastPacker`); publish the frame with :meth:`publish_frame`."""
+        return self._encoder.packer(name).pack
 
     def subscribe_frames(self, pattern: str = "*", *, capacity: int = DEFAULT_CAPACITY,
                          lossy: bool = False, absolute: bool = False,

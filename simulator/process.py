@@ -40,6 +40,7 @@ import numpy as np
 from helisitl import bus as busmod
 from helisitl import scenario as scenario_mod
 from helisitl.inprocess import lost as vehicle_lost
+from helisitl.jit import njit
 from helisitl.wire_state import ODOMETRY_FIELDS, denormalise_command, round_float32, state_to_odometry
 
 from .dynamics import STATE_SIZE, step_into, truth_into
@@ -69,6 +70,27 @@ class NoiseStream:
         self.i += 1
         return self.block[self.i - 1]
 
+    def take(self, n: int) -> tuple[np.ndarray, int, int]:
+        """(block, first row, rows) of the next at most ``n`` rows, all in one block."""
+        if self.i == NOISE_BLOCK:
+            self.block, self.i = self.rng.standard_normal((NOISE_BLOCK, 6)), 0
+        first, rows = self.i, min(n, NOISE_BLOCK - self.i)
+        self.i += rows
+        return self.block, first, rows
+
+
+@njit
+def hold_command(x, cmd, k0, n, dt_us, draws, row0, plant, x_next):
+    """Plant steps k0..k0+n-1 holding ``cmd``, step k with noise row ``row0 + k - k0``; ``x`` in place.
+    Returns the steps taken: fewer than ``n`` when the vehicle is lost after the last of them."""
+    dt = dt_us * 1e-6
+    for i in range(n):
+        step_into(x, cmd, ((k0 + i) * dt_us) * 1e-6, dt, draws[row0 + i], plant, x_next)
+        x[:] = x_next
+        if vehicle_lost(x):
+            return i + 1
+    return n
+
 
 class SilentAutopilot(RuntimeError):
     pass
@@ -88,12 +110,16 @@ class Simulator:
         for name in ("HELI_SIM_TRUTH", "SYSTEM_TIME", "HEARTBEAT", "NAMED_VALUE_FLOAT"):
             bus.batched.add(name)  # nobody waits on these: zenoh may batch them
         self.drop_us = None if drop_state is None else (int(drop_state[0] * 1e6), int(drop_state[1] * 1e6))
-        self.controls = bus.subscribe("HIL_ACTUATOR_CONTROLS")
+        # the per-frame messages go through precompiled packers and a value reader (no message objects)
+        self.controls = bus.subscribe_values("HIL_ACTUATOR_CONTROLS")
+        self._pack_state, self._put_state = bus.packer("ODOMETRY"), bus.frame_publisher("ODOMETRY")
+        self._pack_truth, self._put_truth = bus.packer("HELI_SIM_TRUTH"), bus.frame_publisher("HELI_SIM_TRUTH")
         self.x = sc.x0.copy()
         self.x_next = np.empty(STATE_SIZE)
         self.fields = np.empty(ODOMETRY_FIELDS)
         self.truth = np.empty(12)
         self.cmd = np.zeros(4)
+        self._controls = np.zeros(4)
         self.noise = NoiseStream(seed)
         self.counters = {"steps": 0, "frames": 0, "resends": 0, "stale": 0, "held": 0, "withheld": 0,
                          "bad_commands": 0}
@@ -103,21 +129,20 @@ class Simulator:
         self._cov = [float("nan")] + [0.0] * 20  # ODOMETRY: covariance unknown
         # load the compiled functions now (numba's cache), not during the first steps of the run
         step_into(self.x, self.cmd, 0.0, sc.dt, np.zeros(6), sc.plant, self.x_next)
+        hold_command(self.x.copy(), self.cmd, 0, 1, sc.dt_us, np.zeros((1, 6)), 0, sc.plant, self.x_next)
         truth_into(self.x, self.cmd, 0.0, sc.plant, self.truth)
         state_to_odometry(self.x, self.fields)
         round_float32(self.fields)
 
     def _publish_state(self, t_us: int) -> bool:
         """Publish the state of this step; False when fault injection withholds it."""
-        mav = self.bus.mav
         dropped = self.drop_us is not None and self.drop_us[0] <= t_us < self.drop_us[1]
         if dropped:
-            self.bus.publish(mav.system_time_encode(t_us, t_us // 1000))
+            self.bus.publish(self.bus.mav.system_time_encode(t_us, t_us // 1000))
             return False
-        f = self.fields
-        self.bus.publish(mav.odometry_encode(
-            t_us, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD, f[0], f[1], f[2], [f[3], f[4], f[5], f[6]],
-            f[7], f[8], f[9], f[10], f[11], f[12], self._cov, self._cov, 0, 0, 100))  # fmt: skip
+        # wire order: time_usec, x y z, q, velocity, rates, covariances, frame ids, reset, estimator, quality
+        self._put_state(self._pack_state((t_us, *self.fields.tolist(), *self._cov, *self._cov, MAV_FRAME_LOCAL_NED,
+                                          MAV_FRAME_BODY_FRD, 0, 0, 100)))  # fmt: skip
         return True
 
     def _housekeeping(self, t_us: int) -> bool:
@@ -132,13 +157,15 @@ class Simulator:
             return True
         return False
 
-    def _apply(self, msg) -> None:
+    def _apply(self, values) -> None:
+        """HIL_ACTUATOR_CONTROLS values (wire order: time_usec, flags, controls[16], mode)."""
         g = self.sc.gains
-        controls = msg.controls
-        if not all(math.isfinite(v) for v in controls[:4]):
+        controls = values[2:6]
+        if not all(math.isfinite(v) for v in controls):
             self.counters["bad_commands"] += 1  # the wire may carry anything: never fly a NaN
             return
-        denormalise_command(np.asarray(controls[:4], float), g.thrust_fullscale, g.torque_fullscale, self.cmd)
+        self._controls[:] = controls
+        denormalise_command(self._controls, g.thrust_fullscale, g.torque_fullscale, self.cmd)
 
     def _await_command(self, t_us: int) -> None:
         silent = 0
@@ -157,7 +184,7 @@ class Simulator:
                 self.counters["resends"] += 1
                 self._publish_state(t_us)
                 continue
-            if msg.time_usec == t_us:
+            if msg[0] == t_us:
                 self._apply(msg)
                 return
             self.counters["stale"] += 1  # an answer to an earlier, re-sent state
@@ -194,7 +221,6 @@ class Simulator:
         every = sc.control_every
         x, x_next, cmd, plant, dt, dt_us = self.x, self.x_next, self.cmd, sc.plant, sc.dt, sc.dt_us
         counters, truth, noise = self.counters, self.truth, self.noise
-        publish, mav = self.bus.publish, self.bus.mav
         wall0 = pace0 = time.monotonic()
         self._wall0, self._rate_mark, self._rtf = wall0, (0, wall0), None
         counters["wall_s"] = 0.0
@@ -212,14 +238,15 @@ class Simulator:
             else:
                 counters["withheld"] += 1  # no state went out: nothing to answer, the command is held
             truth_into(x, cmd, t, plant, truth)
-            tr = truth
-            publish(mav.heli_sim_truth_encode(t_us, tr[0:3], tr[3:6], tr[6:9], tr[9:12]))
-            for k in range(k0, min(n, k0 + every)):  # the plant sub-steps, holding the frame's command
-                step_into(x, cmd, (k * dt_us) * 1e-6, dt, noise.next(), plant, x_next)
-                x[:] = x_next
-                counters["steps"] = k + 1
-                if vehicle_lost(x):
-                    raise VehicleLost(f"vehicle lost at t = {(k + 1) * dt:.3f} s (state {np.round(x[:3], 1)})")
+            self._put_truth(self._pack_truth((t_us, *truth.tolist())))  # d1, d2, Delta f_V, Delta f_mu
+            k, k_end = k0, min(n, k0 + every)
+            while k < k_end:  # the plant sub-steps at its dt, holding the frame's command (compiled)
+                draws, row0, rows = noise.take(k_end - k)
+                done = hold_command(x, cmd, k, rows, dt_us, draws, row0, plant, x_next)
+                k += done
+                counters["steps"] = k
+                if done < rows:
+                    raise VehicleLost(f"vehicle lost at t = {k * dt:.3f} s (state {np.round(x[:3], 1)})")
             counters["frames"] += 1
             if self.speed is not None:
                 # wall-clock pacing: the frame ending at simulated time t_end is not done before t_end/speed

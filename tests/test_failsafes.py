@@ -28,8 +28,9 @@ def test_gcs_heartbeat_loss_switches_trajectory_to_hold():
             link.wait_heartbeat(60)
             link.arm()
             link.set_mode("trajectory")
+            # in real time: the loss needs both clocks (1 s simulated and 1 s wall without a heartbeat)
             sim = subprocess.Popen([sys.executable, "-m", "simulator.process", "--scenario", "hover",
-                                    "--duration", "5", *member], stdout=subprocess.DEVNULL)  # fmt: skip
+                                    "--duration", "5", "--speed", "1", *member], stdout=subprocess.DEVNULL)  # fmt: skip
             t_sim = 0.0
             last_beat = -1.0
             while sim.poll() is None:

@@ -51,12 +51,10 @@ def test_real_time_mode_keeps_pace():
             ap.wait()
     assert sim.returncode == 0, err
     counters = dict((k, float(v)) for v, k in re.findall(r"([\d.]+) (\w+)", out))
-    # paced, not free-running (a broken pacer finishes in well under 4 s) and not stalling; the
-    # upper margin is wide because a loaded 2-core CI machine shares its cores with the test
-    assert 3.95 <= counters["wall_s"] <= 6.0, counters
-    # a 1 kHz answer within one 1 ms step is not guaranteed for Python processes sharing 2 cores;
-    # a late answer is held for one step and counted, never lost
-    assert counters["steps"] == 4000 and counters["late"] <= 0.5 * counters["steps"], counters
+    # paced by the wall clock, not free-running: a broken pacer finishes in well under 4 s
+    assert counters["wall_s"] >= 3.95 and counters["rtf"] <= 1.01, counters
+    # lockstep: every frame flew its own command, however loaded the machine (it only runs slower)
+    assert counters["steps"] == 4000 and counters["held"] == 0 and counters["resends"] == 0, counters
 
 
 @pytest.mark.timeout(120)

@@ -20,6 +20,7 @@ import dataclasses
 import hashlib
 import hmac
 import math
+import re
 import struct
 import threading
 import time
@@ -269,6 +270,102 @@ def fit_fields(msg) -> list[str]:
     return changed
 
 
+def _wire_types(cls) -> list[str]:
+    """The struct code of every value of ``cls``'s payload in wire order (arrays expanded)."""
+    codes = []
+    for count, code in re.findall(r"(\d*)([a-zA-Z?])", cls.unpacker.format.lstrip("<")):
+        codes += [code] * (int(count) if count and code != "s" else 1)
+    return codes
+
+
+def _field_counts(cls) -> list[int]:
+    """How many wire values each field of ``ordered_fieldnames`` spans."""
+    return [int(count) if count and code != "s" else 1
+            for count, code in re.findall(r"(\d*)([a-zA-Z?])", cls.unpacker.format.lstrip("<"))]  # fmt: skip
+
+
+_CODE_TYPES = {"f": "float", "d": "double", "b": "int8_t", "B": "uint8_t", "h": "int16_t", "H": "uint16_t",
+               "i": "int32_t", "I": "uint32_t", "q": "int64_t", "Q": "uint64_t"}  # fmt: skip
+
+
+class FastPacker:
+    """Packs one message type of a :class:`FrameEncoder` from its payload values in wire order
+    (``ordered_fieldnames``, arrays flattened): one ``struct`` call and a C CRC, no message object.
+    The bytes are pymavlink's (MAVLink 2, trailing zeros trimmed); a value that does not fit is
+    fitted and reported as :meth:`FrameEncoder.pack` does. For the per-frame messages of the
+    lockstep loop; needs an encoder without signing (use ``pack`` for signed links)."""
+
+    def __init__(self, encoder: "FrameEncoder", name: str):
+        mod = dialect.load()
+        self.cls = getattr(mod, f"MAVLink_{name.lower()}_message")
+        self.name = name
+        self._struct = struct.Struct(self.cls.unpacker.format)
+        self._types = [_CODE_TYPES.get(c, "char") for c in _wire_types(self.cls)]
+        counts = zip(self.cls.ordered_fieldnames, _field_counts(self.cls), strict=True)
+        self._names = [name for name, k in counts for _ in range(k)]  # the field of each wire value
+        self._crc = mod.mcrf4xx
+        self._extra = bytes((self.cls.crc_extra,))
+        self._encoder = encoder
+        msgid = self.cls.id
+        self._id_bytes = bytes((msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16))
+        if self._crc is None or encoder.mav.signing.sign_outgoing:
+            raise ValueError("FastPacker needs fastcrc and an unsigned link")
+
+    def pack(self, values) -> bytes:
+        try:
+            payload = self._struct.pack(*values)
+        except (OverflowError, struct.error):
+            fitted = [_fit(v, t) for v, t in zip(values, self._types, strict=True)]
+            payload = self._struct.pack(*fitted)
+            changed = dict.fromkeys(self._names[i] for i, (a, b) in enumerate(zip(fitted, values, strict=True))
+                                    if not _same(a, b))  # fmt: skip
+            self._encoder._report(self.name, list(changed))
+        body = payload.rstrip(b"\0") or payload[:1]
+        enc = self._encoder
+        with enc._lock:
+            mav = enc.mav
+            head = bytes((MAGIC_V2, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent)) + self._id_bytes
+            mav.seq = (mav.seq + 1) % 256
+        frame = head + body
+        crc = self._crc(self._extra, self._crc(frame[1:], 0xFFFF))
+        return frame + bytes((crc & 0xFF, crc >> 8))
+
+
+class FastReader:
+    """The payload values (wire order, arrays flattened) of a frame of one message type, checked
+    like :meth:`FrameDecoder.decode` (length, flags, id, CRC) without building a message object;
+    None (counted in ``counters``) for a frame that fails. For the hot receive of the lockstep loop."""
+
+    def __init__(self, name: str, counters: "LinkCounters"):
+        mod = dialect.load()
+        cls = getattr(mod, f"MAVLink_{name.lower()}_message")
+        self._struct = struct.Struct(cls.unpacker.format)
+        self._size = self._struct.size
+        self._id = cls.id
+        self._crc = mod.mcrf4xx
+        self._extra = bytes((cls.crc_extra,))
+        self.counters = counters
+
+    def read(self, frame) -> tuple | None:
+        c = self.counters
+        n = frame_length(frame)
+        if n is None or n != len(frame) or frame[0] != MAGIC_V2 or frame[2] != 0:
+            c.bad_length += 1  # (signed or MAVLink 1 frames take the general decoder)
+            return None
+        if message_id(frame) != self._id:
+            c.unknown_id += 1
+            return None
+        end = n - CRC_LEN
+        if self._crc(self._extra, self._crc(frame[1:end], 0xFFFF)) != frame[end] | (frame[end + 1] << 8):
+            c.bad_crc += 1
+            return None
+        payload = frame[HEADER_V2:end]
+        if len(payload) < self._size:
+            payload = payload + bytes(self._size - len(payload))  # MAVLink 2 trimmed trailing zeros
+        c.frames_ok += 1
+        return self._struct.unpack_from(payload)
+
+
 class FrameEncoder:
     """Packs messages as one system/component; thread-safe (the sequence number is shared).
 
@@ -303,12 +400,19 @@ class FrameEncoder:
     def _pack_fitted(self, msg):
         changed = fit_fields(msg)
         frame = msg.pack(self.mav)  # a field that still does not pack is a programming error: raise
-        key = (msg.get_type(), tuple(changed))
+        self._report(msg.get_type(), changed)
+        return frame
+
+    def _report(self, name: str, changed: list[str]) -> None:
+        key = (name, tuple(changed))
         if key not in self._reported:
             self._reported.add(key)
             if self.on_fitted is not None:
-                self.on_fitted(msg.get_type(), changed)
-        return frame
+                self.on_fitted(name, changed)
+
+    def packer(self, name: str) -> FastPacker:
+        """A :class:`FastPacker` for message ``name`` sharing this encoder's ids and sequence."""
+        return FastPacker(self, name)
 
     def repack_as_source(self, msg) -> bytes:
         """Re-encode a received message keeping its source ids and sequence (e.g. to sign it)."""
