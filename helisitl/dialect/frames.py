@@ -99,11 +99,16 @@ def message_id(frame) -> int:
     return frame[5]
 
 
+_EXTRA_BYTES = [bytes((i,)) for i in range(256)]
+
+
 def _crc16(data, crc_extra: int) -> int:
     """MAVLink's CRC-16/MCRF4XX over header+payload, then the message's CRC seed."""
     mod = dialect.load()
+    if mod.mcrf4xx is not None:  # fastcrc's C implementation (pymavlink uses it too)
+        return mod.mcrf4xx(_EXTRA_BYTES[crc_extra], mod.mcrf4xx(bytes(data), 0xFFFF))
     x = mod.x25crc(bytes(data))
-    x.accumulate(bytes((crc_extra,)))
+    x.accumulate(_EXTRA_BYTES[crc_extra])
     return x.crc
 
 
