@@ -549,6 +549,8 @@ class Autopilot:
         while not stop():
             msg = self.odometry.wait(0.02)  # blocks inside zenoh: one hand-off per state
             if msg is not None:
+                for tick in self.clock.drain():  # the clock before the state it precedes: a gap shows
+                    self.on_clock(tick)
                 self.on_state_values(msg[0], msg[1:14])
                 for _ in range(50):  # keep up with the lockstep stream, poll services in between
                     nxt = self.odometry.try_recv()

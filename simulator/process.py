@@ -107,7 +107,7 @@ class Simulator:
         self.sc, self.bus, self.speed = sc, bus, speed
         self.resend_s, self.max_silent = resend_s, max_silent
         self.deadline_s = deadline_s
-        for name in ("HELI_SIM_TRUTH", "SYSTEM_TIME", "HEARTBEAT", "NAMED_VALUE_FLOAT"):
+        for name in ("HELI_SIM_TRUTH", "HEARTBEAT", "NAMED_VALUE_FLOAT", "NAMED_VALUE_INT"):
             bus.batched.add(name)  # nobody waits on these: zenoh may batch them
         self.drop_us = None if drop_state is None else (int(drop_state[0] * 1e6), int(drop_state[1] * 1e6))
         # the per-frame messages go through precompiled packers and a value reader (no message objects)

@@ -168,8 +168,9 @@ def test_info_lists_channels_counts_rates_counters_and_metadata(process_run, cap
     code, out, _ = heli_log(capsys, "info", log)
     assert code == 0
     rows = {line.split()[0]: line.split()[1:] for line in out.splitlines() if line.startswith("/raw/")}
-    assert rows["/raw/1/220/ODOMETRY"] == ["3000", "1000.0"]  # lockstep: every step, 1 kHz of sim time
-    assert rows["/raw/1/1/HIL_ACTUATOR_CONTROLS"][0] == "3000"
+    # lockstep: every control frame (500 Hz of simulated time, the plant sub-stepping at 1 kHz between)
+    assert rows["/raw/1/220/ODOMETRY"] == ["1500", "500.0"]
+    assert rows["/raw/1/1/HIL_ACTUATOR_CONTROLS"][0] == "1500"
     assert "scenario paper, seed 1" in out and "lockstep" in out
     assert "dropped 0 (crc 0" in out  # the recorder's final counters
     assert "3.000 s of simulated time" in out and "version" in out and "complete" in out
@@ -218,7 +219,7 @@ def test_export_round_trips_the_values_of_the_raw_frames(process_run, tmp_path, 
                                                                        order="file")]  # fmt: skip
     with open(tmp_path / "ODOMETRY_1_220.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == len(frames) >= 3000
+    assert len(rows) == len(frames) >= 1500
     for row, msg in zip(rows, frames, strict=True):  # against pymavlink's own decoding (via mcap's reader)
         assert row["time_s"] == f"{msg.time_usec * 1e-6:.6f}" and int(row["time_usec"]) == msg.time_usec
         # float32 fields are written with 9 significant digits: they read back as the same float32
