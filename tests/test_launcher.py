@@ -40,7 +40,7 @@ def wait_for_simulator(proc, timeout=120.0) -> dict[int, str]:
     while time.monotonic() < deadline:
         kids = children_of(proc.pid)
         if any("simulator.process" in c for c in kids.values()):
-            time.sleep(2.0)  # let it fly a little
+            time.sleep(5.0)  # let it fly a little (its start-up alone takes 1-3 s on a loaded 2-core machine)
             return children_of(proc.pid)
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.2)
