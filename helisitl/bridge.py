@@ -150,7 +150,10 @@ class UdpBridge:
         self._everything = everything or pattern != "*"
         self._decimated = {} if self._everything else dict(DECIMATED)
         self._last_sent: dict[str, float] = {}
-        self._frames = bus.subscribe_frames(pattern)
+        # everything: one subscription; the ground-station set: one per name, so the 1 kHz internals
+        # of the run never even reach this process
+        names = () if self._everything else sorted(GCS_MESSAGES | set(DECIMATED))
+        self._subs = [bus.subscribe_frames(name) for name in names] or [bus.subscribe_frames(pattern)]
         self._stop = threading.Event()
         self._threads = [
             threading.Thread(target=self._udp_to_bus, name="bridge-udp-in", daemon=True),
@@ -227,32 +230,47 @@ class UdpBridge:
             return True
         return name in GCS_MESSAGES
 
+    def _bus_frames(self):
+        """The frames waiting on the bus (one subscription: a blocking wait; several: a poll every 5 ms)."""
+        if len(self._subs) == 1:
+            item = self._subs[0].recv(timeout=0.1)
+            return () if item is None else (item,)
+        items = [item for sub in self._subs for item in iter(sub.try_recv, None)]
+        if not items:
+            time.sleep(0.005)
+        return items
+
     def _bus_to_udp(self):
         while not self._stop.is_set():
-            item = self._frames.recv(timeout=0.1)
-            if item is None or item.attachment == self._tag or not self._wanted(item.name):
-                continue
-            if self._signer is None:
-                if self._bus_decoder.validate(item.frame) is None:
-                    continue
-                frame = item.frame
-            else:
-                msg = self._bus_decoder.decode(item.frame)
-                if msg is None:
-                    continue
-                frame = self._signer.repack_as_source(msg)
-            for address in self._destinations(frame):
-                try:
-                    self.sock.sendto(frame, address)
-                    self.sent_to_udp += 1
-                except OSError:  # a client that went away (ICMP unreachable): it expires
-                    self.send_errors += 1
+            for item in self._bus_frames():
+                self._send(item)
+
+    def _send(self, item) -> None:
+        if item.attachment == self._tag or not self._wanted(item.name):
+            return
+        if self._signer is None:
+            if self._bus_decoder.validate(item.frame) is None:
+                return
+            frame = item.frame
+        else:
+            msg = self._bus_decoder.decode(item.frame)
+            if msg is None:
+                return
+            frame = self._signer.repack_as_source(msg)
+        for address in self._destinations(frame):
+            self.sent_to_udp += 1  # counted first: a reader of the counter may have the datagram already
+            try:
+                self.sock.sendto(frame, address)
+            except OSError:  # a client that went away (ICMP unreachable): it expires
+                self.sent_to_udp -= 1
+                self.send_errors += 1
 
     def close(self, timeout: float = 2.0) -> None:
         self._stop.set()
         for t in self._threads:
             t.join(timeout)
-        self._frames.close()
+        for sub in self._subs:
+            sub.close()
         self.sock.close()
 
     def __enter__(self):
