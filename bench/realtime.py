@@ -7,7 +7,8 @@
 2. ``heli-sitl run --scenario paper`` (lockstep, recorder on) ``--runs`` times: wall seconds from
    the command to its summary, the achieved real-time factor, the simulator's command-response
    round trip per control frame (its wall time waiting for each frame's command, mean) and the
-   floor / round-trip ratio, whether the metrics equal the in-process run's bit for bit;
+   floor / round-trip ratio, the whole frame's wall time (state out to state out) and floor / frame,
+   whether the metrics equal the in-process run's bit for bit;
    medians over the runs;
 3. the same job with the controller at each of ``--rates`` (a copy of the paper scenario with
    ``[run] control_rate_hz`` changed): real-time factor, and whether the vehicle was kept.
@@ -91,11 +92,15 @@ def main():
             wait = r["sim"].get("wait_us_per_frame")
             r["round_trip_us_per_frame"] = wait
             r["floor_over_round_trip"] = round(p50 / wait, 3) if wait else None
+            frames, wall = r["sim"].get("frames"), r["sim"].get("wall_s")
+            r["frame_us"] = round(1e6 * wall / frames, 1) if frames and wall else None  # the whole frame
+            r["floor_over_frame"] = round(p50 / r["frame_us"], 3) if r["frame_us"] else None
             r["metrics_equal_in_process"] = r.get("metrics") == ref
             r.pop("metrics", None)
             runs.append(r)
             print(f"   run {i + 1}: {r['command_to_summary_s']:.1f} s command to summary, x{r['rtf']} real time, "
-                  f"round trip {wait} us/frame (floor/round trip {r['floor_over_round_trip']}), metrics = "
+                  f"round trip {wait} us/frame (floor/round trip {r['floor_over_round_trip']}), whole frame "
+                  f"{r['frame_us']} us (floor/frame {r['floor_over_frame']}), metrics = "
                   f"in-process: {r['metrics_equal_in_process']}, log {r['log_MB']} MB, exit {r['exit']} "
                   f"(load {r['load']})", flush=True)
         ok = [r for r in runs if r["rtf"] is not None]
