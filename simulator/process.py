@@ -82,13 +82,13 @@ class NoiseStream:
 @njit
 def hold_command(x, cmd, k0, n, dt_us, draws, row0, plant, x_next):
     """Plant steps k0..k0+n-1 holding ``cmd``, step k with noise row ``row0 + k - k0``; ``x`` in place.
-    Returns the steps taken: fewer than ``n`` when the vehicle is lost after the last of them."""
+    Returns ``n``, or minus the steps taken when the vehicle is lost after the last of them."""
     dt = dt_us * 1e-6
     for i in range(n):
         step_into(x, cmd, ((k0 + i) * dt_us) * 1e-6, dt, draws[row0 + i], plant, x_next)
         x[:] = x_next
         if vehicle_lost(x):
-            return i + 1
+            return -(i + 1)
     return n
 
 
@@ -243,9 +243,9 @@ class Simulator:
             while k < k_end:  # the plant sub-steps at its dt, holding the frame's command (compiled)
                 draws, row0, rows = noise.take(k_end - k)
                 done = hold_command(x, cmd, k, rows, dt_us, draws, row0, plant, x_next)
-                k += done
+                k += abs(done)
                 counters["steps"] = k
-                if done < rows:
+                if done < 0:
                     raise VehicleLost(f"vehicle lost at t = {k * dt:.3f} s (state {np.round(x[:3], 1)})")
             counters["frames"] += 1
             if self.speed is not None:
