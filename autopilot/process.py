@@ -1,8 +1,10 @@
 """``heli-autopilot``: the autopilot process, a thin shell around ``autopilot.controller``.
 
-Per state (ODOMETRY from the simulator): measurement through the same ``wire_state``
-functions as the in-process loop, the compiled controller step, HIL_ACTUATOR_CONTROLS back
-echoing the state's ``time_usec``, then HELI_CTRL_POS / HELI_CTRL_ATT for the log.
+Per state (ODOMETRY from the simulator, one per control frame): measurement through the same
+``wire_state`` functions as the in-process loop, the compiled controller step (its dt the frame
+period), HIL_ACTUATOR_CONTROLS back echoing the state's ``time_usec``, then HELI_CTRL_POS /
+HELI_CTRL_ATT for the log (these three through precompiled packers, the state through a value
+reader: no message objects on the hot path).
 
 Services (MAVLink, over the bus or the UDP bridge):
 - HEARTBEAT from component 1 (MAV_TYPE_HELICOPTER, MAV_AUTOPILOT_GENERIC), custom modes
@@ -24,7 +26,9 @@ Services (MAVLink, over the bus or the UDP bridge):
   Before the first state, HEARTBEAT goes out once per wall second so ground stations find us.
 - Failsafes, in simulated time: no state for ``--state-gap`` s (SYSTEM_TIME runs on while
   ODOMETRY stops) holds the last command and reports it; a ground station whose HEARTBEAT
-  was seen and then stops for ``--gcs-timeout`` s switches trajectory to hold.
+  was seen and then stops for ``--gcs-timeout`` s (simulated and wall: the GCS beats in wall
+  time) switches trajectory to hold; a controller output that is not finite or beyond float32
+  holds the last command, restarts the controller at the next frame and reports it once.
 """
 
 from __future__ import annotations
