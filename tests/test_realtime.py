@@ -183,3 +183,39 @@ def test_a_non_finite_controller_output_reaches_the_wire_and_sends_the_autopilot
     assert sum(t.startswith("FAILSAFE controller") for t in collected) == 1, "reported once per episode"
     assert any(t.startswith("controller output finite again") for t in collected), collected
     assert critical, "HEARTBEAT reports MAV_STATE_CRITICAL during the fault"
+
+
+@pytest.mark.timeout(180)
+def test_holding_late_commands_is_fault_injection_counted_per_frame_and_the_pacing_is_on_the_wire():
+    run_id, port = f"dl-{uuid.uuid4().hex[:8]}", busmod.free_tcp_port()
+    member = ["--run-id", run_id, *busmod.BusConfig.member(port).to_args()]
+    with busmod.Bus(run_id, 250, 190, "test", busmod.BusConfig.hub(port)) as bus:
+        named = bus.subscribe("1/220/mav/NAMED_VALUE_FLOAT")
+        held = bus.subscribe("1/220/mav/NAMED_VALUE_INT")
+        ap = subprocess.Popen([sys.executable, "-m", "autopilot.process", "--scenario", "hover",
+                               "--scenario-trajectory", *member])  # fmt: skip
+        try:
+            from gcs.link import GcsLink
+
+            link = GcsLink(bus)
+            link.wait_heartbeat(60)
+            link.arm()
+            link.set_mode("trajectory")
+            # a 20 us deadline: no Python round trip makes it, so (nearly) every frame holds the last command
+            sim = subprocess.run([sys.executable, "-m", "simulator.process", "--scenario", "hover", "--duration", "2",
+                                  "--deadline", "0.02", *member], capture_output=True, text=True,
+                                 timeout=120)  # fmt: skip
+            values = {}
+            while (msg := named.recv(timeout=2.0)) is not None:
+                values.setdefault(msg.name, []).append(msg.value)
+            counts = [m.value for m in held.drain()]
+        finally:
+            ap.kill()
+            ap.wait()
+    assert sim.returncode == 0, sim.stderr
+    import re
+
+    counters = dict((k, float(v)) for v, k in re.findall(r"([\d.]+) (\w+)", sim.stdout))
+    assert counters["frames"] == 1000 and counters["held"] >= 900, counters
+    assert counts and counts[-1] == counters["held"], "the held count goes out as NAMED_VALUE_INT held"
+    assert values["rtf"] and values["rtf_run"] and all(v > 0 for v in values["rtf"]), values
