@@ -65,8 +65,26 @@ def step_mix(k: int, extra: bool = False) -> list:
     nan = float("nan")
     v = [0.001 * k + 0.1 * i for i in range(45)]
     mix = [
-        mod.MAVLink_odometry_message(t, 1, 8, v[0], v[1], v[2], [1.0, 0.0, 0.0, 0.0], v[3], v[4], v[5],
-                                     v[6], v[7], v[8], [nan] + [0.0] * 20, [nan] + [0.0] * 20, 0, 0, 0),
+        mod.MAVLink_odometry_message(
+            t,
+            1,
+            8,
+            v[0],
+            v[1],
+            v[2],
+            [1.0, 0.0, 0.0, 0.0],
+            v[3],
+            v[4],
+            v[5],
+            v[6],
+            v[7],
+            v[8],
+            [nan] + [0.0] * 20,
+            [nan] + [0.0] * 20,
+            0,
+            0,
+            0,
+        ),
         actuators(t),
         mod.MAVLink_heli_ctrl_pos_message(t, *[v[i : i + 3] for i in range(0, 42, 3)], v[42]),
         mod.MAVLink_heli_ctrl_att_message(t, *[v[i : i + 3] for i in range(0, 45, 3)]),
@@ -213,9 +231,23 @@ def bench_recorder(steps: int, rate: float, extra: bool, tmp: Path) -> dict:
     rid, port = f"recb-{uuid.uuid4().hex[:6]}", free_tcp_port()
     out = tmp / f"{rid}.mcap"
     with Bus(rid, 1, 1, "feeder", BusConfig.hub(port)) as bus:
-        rec = subprocess.Popen([sys.executable, "-m", "helisitl.logcli", "record", "--run-id", rid, "--out",
-                                str(out), "--connect", loopback(port)], cwd=REPO,
-                               env=dict(os.environ, PYTHONPATH=str(REPO)), stderr=subprocess.DEVNULL)
+        rec = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "helisitl.logcli",
+                "record",
+                "--run-id",
+                rid,
+                "--out",
+                str(out),
+                "--connect",
+                loopback(port),
+            ],
+            cwd=REPO,
+            env=dict(os.environ, PYTHONPATH=str(REPO)),
+            stderr=subprocess.DEVNULL,
+        )
         try:
             bus.wait_for_peer("recorder", timeout=30)
             mixes = [step_mix(k, extra) for k in range(min(steps, 1000))]
@@ -243,9 +275,13 @@ def bench_recorder(steps: int, rate: float, extra: bool, tmp: Path) -> dict:
             rec.kill()
     recorded = sum(1 for _ in read_log(out, topics=("/raw/",), order="file"))
     return {
-        "published": published, "recorded": recorded, "feed_rate": published / wall,
-        "cpu_share": (cpu1 - cpu0) / (t1 - t0), "cpu_per_msg_us": 1e6 * (cpu1 - cpu0) / published,
-        "bytes_per_sim_s": out.stat().st_size / (steps / 1000.0), "sim_s": steps / 1000.0,
+        "published": published,
+        "recorded": recorded,
+        "feed_rate": published / wall,
+        "cpu_share": (cpu1 - cpu0) / (t1 - t0),
+        "cpu_per_msg_us": 1e6 * (cpu1 - cpu0) / published,
+        "bytes_per_sim_s": out.stat().st_size / (steps / 1000.0),
+        "sim_s": steps / 1000.0,
         "steps_per_s": steps / wall,
     }
 
@@ -266,10 +302,13 @@ def bench_writers(n_steps: int, tmp: Path) -> list[str]:
     lines = []
     with open(tmp / "mcap.mcap", "wb") as out:
         writer = _new_writer(out)
-        channels = {name: (writer.register_channel(f"/raw/{name}", "mavlink2", 0),
-                           writer.register_channel(f"/mav/{name}", "json",
-                                                   writer.register_schema(name, "jsonschema", b"{}")))
-                    for name in {n for n, _ in frames}}
+        channels = {
+            name: (
+                writer.register_channel(f"/raw/{name}", "mavlink2", 0),
+                writer.register_channel(f"/mav/{name}", "json", writer.register_schema(name, "jsonschema", b"{}")),
+            )
+            for name in {n for n, _ in frames}
+        }
         t0 = time.process_time()
         for i, ((name, frame), text) in enumerate(zip(frames, texts, strict=True)):
             raw, js = channels[name]
@@ -288,11 +327,18 @@ def bench_writers(n_steps: int, tmp: Path) -> list[str]:
     ctx = foxglove.Context()
     writer = foxglove.open_mcap(str(tmp / "fox.mcap"), allow_overwrite=True, context=ctx)
     empty = foxglove.Schema(name="", encoding="", data=b"")
-    channels = {name: (foxglove.Channel(f"/raw/{name}", message_encoding="mavlink2", schema=empty, context=ctx),
-                       foxglove.Channel(f"/mav/{name}", message_encoding="json",
-                                        schema=foxglove.Schema(name=name, encoding="jsonschema", data=b"{}"),
-                                        context=ctx))
-                for name in {n for n, _ in frames}}
+    channels = {
+        name: (
+            foxglove.Channel(f"/raw/{name}", message_encoding="mavlink2", schema=empty, context=ctx),
+            foxglove.Channel(
+                f"/mav/{name}",
+                message_encoding="json",
+                schema=foxglove.Schema(name=name, encoding="jsonschema", data=b"{}"),
+                context=ctx,
+            ),
+        )
+        for name in {n for n, _ in frames}
+    }
     t0 = time.process_time()
     for i, ((name, frame), text) in enumerate(zip(frames, texts, strict=True)):
         raw, js = channels[name]
@@ -314,8 +360,10 @@ def main():
     q = args.quick
     from importlib.metadata import version
 
-    print(f"heli-sitl bus bench ({os.cpu_count()} CPUs, Python {sys.version.split()[0]}, "
-          f"eclipse-zenoh {version('eclipse-zenoh')}, mcap {version('mcap')})")
+    print(
+        f"heli-sitl bus bench ({os.cpu_count()} CPUs, Python {sys.version.split()[0]}, "
+        f"eclipse-zenoh {version('eclipse-zenoh')}, mcap {version('mcap')})"
+    )
 
     if not args.latency:
         print("\n1. throughput, one process to another, every frame checked in order")
@@ -336,14 +384,18 @@ def main():
     print("\n3. recorder process (heli-log record)")
     with tempfile.TemporaryDirectory() as tmp:
         r = bench_recorder(5000 if q else 10_000, 1000.0, False, Path(tmp))
-        print(f"   4 frames/step at 1 kHz ({r['sim_s']:.0f} s simulated, real time): "
-              f"CPU {100 * r['cpu_share']:.1f}% of one core, {r['cpu_per_msg_us']:.0f} us CPU/frame, "
-              f"{r['bytes_per_sim_s'] / 1024:.0f} KiB per simulated second, "
-              f"{r['recorded']}/{r['published']} frames recorded")
+        print(
+            f"   4 frames/step at 1 kHz ({r['sim_s']:.0f} s simulated, real time): "
+            f"CPU {100 * r['cpu_share']:.1f}% of one core, {r['cpu_per_msg_us']:.0f} us CPU/frame, "
+            f"{r['bytes_per_sim_s'] / 1024:.0f} KiB per simulated second, "
+            f"{r['recorded']}/{r['published']} frames recorded"
+        )
         r = bench_recorder(9000 if q else 15_000, 3000.0, True, Path(tmp))
-        print(f"   5 frames/step at 3000 steps/s target: fed {r['steps_per_s']:.0f} steps/s "
-              f"({r['feed_rate']:,.0f} frames/s), recorder CPU {100 * r['cpu_share']:.0f}% of one core "
-              f"({r['cpu_per_msg_us']:.0f} us/frame), {r['recorded']}/{r['published']} frames recorded")
+        print(
+            f"   5 frames/step at 3000 steps/s target: fed {r['steps_per_s']:.0f} steps/s "
+            f"({r['feed_rate']:,.0f} frames/s), recorder CPU {100 * r['cpu_share']:.0f}% of one core "
+            f"({r['cpu_per_msg_us']:.0f} us/frame), {r['recorded']}/{r['published']} frames recorded"
+        )
 
         print("\n4. MCAP writing alone, the lockstep mix (what the choice of writer is worth)")
         for line in bench_writers(2500 if q else 10_000, Path(tmp)):

@@ -59,8 +59,10 @@ def main():
     ref = inprocess.run(sc, duration=a.duration, seed=a.seed)
     s = series_from_log(log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.control_dt_us * 1e-6)
     n = len(ref.t)
-    print(f"multi-process lockstep, recorder on: {a.duration:g} s simulated in {wall:.1f} s wall "
-          f"(launcher total, start-up included): {n / wall:.0f} control frames/s")
+    print(
+        f"multi-process lockstep, recorder on: {a.duration:g} s simulated in {wall:.1f} s wall "
+        f"(launcher total, start-up included): {n / wall:.0f} control frames/s"
+    )
     print(f"log {log}: {os.path.getsize(log) / 1e6:.1f} MB")
     print(f"frames in log {len(s['t'])} of {n}")
     print("metrics identical to in-process:", m == metrics.compute(metrics.series_from_runlog(ref)))

@@ -31,27 +31,90 @@ from helisitl import scenario  # noqa: E402
 
 CATEGORIES = (  # first match wins: (category, predicate over (file, function name))
     ("blocked in receive (waiting for the peer)", lambda f, n: n in ("recv", "get") and "~" in f),
-    ("zenoh hand-off", lambda f, n: ("zenoh" in f) or n in ("put", "recv", "try_recv", "get", "get_nowait",
-                                                             "_pump", "put_nowait", "acquire", "wait")
-     or "queue" in f or "threading.py" in f),
-    ("encode", lambda f, n: n in ("pack", "_encode", "encode", "_advance_signing_clock", "repack_as_source",
-                                  "accumulate", "x25crc", "pack_into")
-     or n.endswith("_encode") or "codec" in f or ("mavcrc" in f)),
-    ("decode", lambda f, n: n in ("decode", "_decode_checked", "_flags_ok", "frame_length", "message_id",
-                                  "unpack", "unpack_from", "validate", "decode_datagram", "_crc16")
-     or "frames.py" in f),
-    ("compiled step", lambda f, n: "dispatcher" in f or "numba" in f or n in (
-        "step_into", "truth_into", "run_step", "state_to_odometry", "round_float32", "odometry_to_state",
-        "normalise_command", "denormalise_command", "evaluate_references", "lost", "measure")),
-    ("telemetry", lambda f, n: n in ("_telemetry", "_heartbeat", "_global", "_int16", "_housekeeping",
-                                     "_mission_current")),
-    ("recorder (mcap/json)", lambda f, n: "mcap" in f or "json" in f or "recorder" in f or "jsonform" in f
-     or "zstd" in f or "lz4" in f),
+    (
+        "zenoh hand-off",
+        lambda f, n: (
+            ("zenoh" in f)
+            or n in ("put", "recv", "try_recv", "get", "get_nowait", "_pump", "put_nowait", "acquire", "wait")
+            or "queue" in f
+            or "threading.py" in f
+        ),
+    ),
+    (
+        "encode",
+        lambda f, n: (
+            n
+            in (
+                "pack",
+                "_encode",
+                "encode",
+                "_advance_signing_clock",
+                "repack_as_source",
+                "accumulate",
+                "x25crc",
+                "pack_into",
+            )
+            or n.endswith("_encode")
+            or "codec" in f
+            or ("mavcrc" in f)
+        ),
+    ),
+    (
+        "decode",
+        lambda f, n: (
+            n
+            in (
+                "decode",
+                "_decode_checked",
+                "_flags_ok",
+                "frame_length",
+                "message_id",
+                "unpack",
+                "unpack_from",
+                "validate",
+                "decode_datagram",
+                "_crc16",
+            )
+            or "frames.py" in f
+        ),
+    ),
+    (
+        "compiled step",
+        lambda f, n: (
+            "dispatcher" in f
+            or "numba" in f
+            or n
+            in (
+                "step_into",
+                "truth_into",
+                "run_step",
+                "state_to_odometry",
+                "round_float32",
+                "odometry_to_state",
+                "normalise_command",
+                "denormalise_command",
+                "evaluate_references",
+                "lost",
+                "measure",
+            )
+        ),
+    ),
+    (
+        "telemetry",
+        lambda f, n: n in ("_telemetry", "_heartbeat", "_global", "_int16", "_housekeeping", "_mission_current"),
+    ),
+    (
+        "recorder (mcap/json)",
+        lambda f, n: "mcap" in f or "json" in f or "recorder" in f or "jsonform" in f or "zstd" in f or "lz4" in f,
+    ),
 )
 
 
-TARGETS = {"simulator.process": "Simulator.run", "autopilot.process": "Autopilot.run",
-           "helisitl.logcli": "recorder.record"}
+TARGETS = {
+    "simulator.process": "Simulator.run",
+    "autopilot.process": "Autopilot.run",
+    "helisitl.logcli": "recorder.record",
+}
 PROFILED = """
 import cProfile, functools, sys, importlib
 mod = importlib.import_module("{module}")
@@ -113,8 +176,14 @@ def main():
             cmd = ["-m", module]
         else:  # profile the loop only (start-up, imports and numba's cache loading are not per frame)
             cmd = ["-c", PROFILED.format(module=module, target=TARGETS[module], out=str(tmp / f"{name}.prof"))]
-        return subprocess.Popen([sys.executable, *cmd, *args, *member], cwd=REPO, env=env,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        return subprocess.Popen(
+            [sys.executable, *cmd, *args, *member],
+            cwd=REPO,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
 
     from gcs.link import GcsLink
 
@@ -138,19 +207,28 @@ def main():
         sys.exit(f"simulator failed: {err}")
     print(f"simulator: {out.strip()}")
     counters = {k: float(v) for v, k in (item.split() for item in out.split(":", 1)[1].split(","))}
-    result = {"frames": frames, "plant_steps_per_frame": every, "sim_wall_s": counters["wall_s"],
-              "wall_us_per_frame": 1e6 * counters["wall_s"] / frames, "launcher_wall_s": round(wall, 2),
-              "profiled": not a.no_profile, "uptime": os.getloadavg()}
-    print(f"{frames} frames ({every} plant steps each), simulator loop {counters['wall_s']:.2f} s wall: "
-          f"{result['wall_us_per_frame']:.0f} us per frame; load {os.getloadavg()}")
+    result = {
+        "frames": frames,
+        "plant_steps_per_frame": every,
+        "sim_wall_s": counters["wall_s"],
+        "wall_us_per_frame": 1e6 * counters["wall_s"] / frames,
+        "launcher_wall_s": round(wall, 2),
+        "profiled": not a.no_profile,
+        "uptime": os.getloadavg(),
+    }
+    print(
+        f"{frames} frames ({every} plant steps each), simulator loop {counters['wall_s']:.2f} s wall: "
+        f"{result['wall_us_per_frame']:.0f} us per frame; load {os.getloadavg()}"
+    )
     if not a.no_profile:
         print("(blocked in receive = waiting for the other process: the round trip; the rest is work)")
         for name in ("simulator", "autopilot", "recorder"):
             cats = categorise(str(tmp / f"{name}.prof"))
             result[name] = {k: round(1e6 * v / frames, 1) for k, v in cats.items()}
             total = sum(result[name].values())
-            print(f"{name:10s} total {total:7.1f} us/frame: " + ", ".join(
-                f"{k} {v:.1f}" for k, v in result[name].items()))
+            print(
+                f"{name:10s} total {total:7.1f} us/frame: " + ", ".join(f"{k} {v:.1f}" for k, v in result[name].items())
+            )
     if a.json:
         Path(a.json).write_text(json.dumps(result, indent=2))
 

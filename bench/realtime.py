@@ -77,16 +77,22 @@ def main():
 
     p50, p99 = bench_latency_raw(a.pings, 100)
     report["zenoh_floor"] = {"p50_us": round(p50, 1), "p99_us": round(p99, 1), "n": a.pings, "load": load()}
-    print(f"1. raw zenoh ping-pong, 100 B, blocking FIFO receive: p50 {p50:.0f} us, p99 {p99:.0f} us "
-          f"(n={a.pings}; load {load()})", flush=True)
+    print(
+        f"1. raw zenoh ping-pong, 100 B, blocking FIFO receive: p50 {p50:.0f} us, p99 {p99:.0f} us "
+        f"(n={a.pings}; load {load()})",
+        flush=True,
+    )
 
     sc = scenario.load("paper")
     ref = metrics.compute(metrics.series_from_runlog(inprocess.run(sc, duration=a.duration)))
     runs = []
     with tempfile.TemporaryDirectory(prefix="heli-rt-") as tmp:
         tmp = Path(tmp)
-        print(f"2. heli-sitl run --scenario paper (lockstep, recorder on, controller {sc.control_rate_hz:g} Hz, "
-              f"plant {1 / sc.dt:g} Hz), {a.runs} runs", flush=True)
+        print(
+            f"2. heli-sitl run --scenario paper (lockstep, recorder on, controller {sc.control_rate_hz:g} Hz, "
+            f"plant {1 / sc.dt:g} Hz), {a.runs} runs",
+            flush=True,
+        )
         for i in range(a.runs):
             r = run_job("paper", a.duration, tmp, f"paper-{i}")
             wait = r["sim"].get("wait_us_per_frame")
@@ -98,11 +104,14 @@ def main():
             r["metrics_equal_in_process"] = r.get("metrics") == ref
             r.pop("metrics", None)
             runs.append(r)
-            print(f"   run {i + 1}: {r['command_to_summary_s']:.1f} s command to summary, x{r['rtf']} real time, "
-                  f"round trip {wait} us/frame (floor/round trip {r['floor_over_round_trip']}), whole frame "
-                  f"{r['frame_us']} us (floor/frame {r['floor_over_frame']}), metrics = "
-                  f"in-process: {r['metrics_equal_in_process']}, log {r['log_MB']} MB, exit {r['exit']} "
-                  f"(load {r['load']})", flush=True)
+            print(
+                f"   run {i + 1}: {r['command_to_summary_s']:.1f} s command to summary, x{r['rtf']} real time, "
+                f"round trip {wait} us/frame (floor/round trip {r['floor_over_round_trip']}), whole frame "
+                f"{r['frame_us']} us (floor/frame {r['floor_over_frame']}), metrics = "
+                f"in-process: {r['metrics_equal_in_process']}, log {r['log_MB']} MB, exit {r['exit']} "
+                f"(load {r['load']})",
+                flush=True,
+            )
         ok = [r for r in runs if r["rtf"] is not None]
         report["paper"] = {
             "runs": runs,
@@ -111,8 +120,10 @@ def main():
             "median_floor_over_round_trip": statistics.median(r["floor_over_round_trip"] or 0 for r in runs),
         }
         p = report["paper"]
-        print(f"   median: x{p['median_rtf']} real time (needed >= 5), {p['median_command_to_summary_s']} s command "
-              f"to summary (needed < 60), floor/round trip {p['median_floor_over_round_trip']} (needed >= 0.5)")
+        print(
+            f"   median: x{p['median_rtf']} real time (needed >= 5), {p['median_command_to_summary_s']} s command "
+            f"to summary (needed < 60), floor/round trip {p['median_floor_over_round_trip']} (needed >= 0.5)"
+        )
 
         raw = tomllib.loads(scenario.resolve("paper").read_text())
         report["rates"] = {}
@@ -126,9 +137,12 @@ def main():
             r["lost"] = m.get("lost")
             r["violation_s"] = sum(m[ax]["violation_time_s"] for ax in metrics.AXES) if m else None
             report["rates"][f"{hz:g}"] = r
-            print(f"   {hz:g} Hz: x{r['rtf']} real time, {r['command_to_summary_s']:.1f} s command to summary, "
-                  f"round trip {r['sim'].get('wait_us_per_frame')} us/frame, lost {r['lost']}, "
-                  f"outside bounds {r['violation_s']} s (load {r['load']})", flush=True)
+            print(
+                f"   {hz:g} Hz: x{r['rtf']} real time, {r['command_to_summary_s']:.1f} s command to summary, "
+                f"round trip {r['sim'].get('wait_us_per_frame')} us/frame, lost {r['lost']}, "
+                f"outside bounds {r['violation_s']} s (load {r['load']})",
+                flush=True,
+            )
     text = json.dumps(report, indent=2)
     print(text)
     if a.json:

@@ -101,7 +101,7 @@ def _bind_stable_port(sock, url: str) -> None:
     writes each frame to all of them; a dead address answers with ICMP errors that abort its
     writes. One-shot CLI calls from fresh ephemeral ports would pile such addresses up, so they
     reuse one. Falls back to an ephemeral port when that one is busy (say, a ``watch`` running)."""
-    host, _, port = url[len("udpout:"):].rpartition(":")
+    host, _, port = url[len("udpout:") :].rpartition(":")
     try:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.bind(("127.0.0.1" if host in ("127.0.0.1", "localhost") else "", int(port) + UDPOUT_PORT_OFFSET))
@@ -113,7 +113,7 @@ def parse_url(url: str) -> tuple[str, str, str] | None:
     """('zenoh', run_id, endpoint) for a bus URL, None for a mavutil string."""
     if url != "zenoh" and not url.startswith("zenoh:"):
         return None
-    rest = url[len("zenoh:"):] if url.startswith("zenoh:") else ""
+    rest = url[len("zenoh:") :] if url.startswith("zenoh:") else ""
     run_id, _, endpoint = rest.partition("@")
     return "zenoh", run_id or DEFAULT_RUN_ID, endpoint or DEFAULT_ENDPOINT
 

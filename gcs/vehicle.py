@@ -249,14 +249,22 @@ class MissionService:
         v = self.v
         request_list = v.mav.mission_request_list_encode(*v.target, 0)
         v.send(request_list)
-        count = v.wait_for(lambda m: m.get_type() == "MISSION_COUNT" and v.for_me(m) and m.mission_type == 0,
-                           "mission download (count)", timeout_sim, resend=lambda: v.send(request_list)).count
+        count = v.wait_for(
+            lambda m: m.get_type() == "MISSION_COUNT" and v.for_me(m) and m.mission_type == 0,
+            "mission download (count)",
+            timeout_sim,
+            resend=lambda: v.send(request_list),
+        ).count
         items = []
         for seq in range(count):
             request = v.mav.mission_request_int_encode(*v.target, seq, 0)
             v.send(request)
-            msg = v.wait_for(lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and v.for_me(m) and m.seq == s,
-                             f"mission download (item {seq})", timeout_sim, resend=lambda r=request: v.send(r))
+            msg = v.wait_for(
+                lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and v.for_me(m) and m.seq == s,
+                f"mission download (item {seq})",
+                timeout_sim,
+                resend=lambda r=request: v.send(r),
+            )
             items.append(MissionItem.from_msg(msg))
         v.send(v.mav.mission_ack_encode(*v.target, mission_mod.ACCEPTED, 0))
         return items

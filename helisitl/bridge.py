@@ -113,8 +113,17 @@ def signing_key(secret: str | bytes) -> bytes:
 class UdpBridge:
     """Relays frames between ``bus`` and UDP MAVLink clients until :meth:`close`."""
 
-    def __init__(self, bus: Bus, url: str, *, key: bytes | None = None, link_id: int = 0,
-                 pattern: str = "*", everything: bool = False, client_timeout: float = CLIENT_TIMEOUT_S):
+    def __init__(
+        self,
+        bus: Bus,
+        url: str,
+        *,
+        key: bytes | None = None,
+        link_id: int = 0,
+        pattern: str = "*",
+        everything: bool = False,
+        client_timeout: float = CLIENT_TIMEOUT_S,
+    ):
         kind, _, where = url.partition(":")
         if kind not in ("udpin", "udpout", "udp", "udpbcast"):
             raise ValueError(f"the bridge speaks UDP only (udpin:HOST:PORT or udpout:HOST:PORT), not {url!r}")
@@ -202,8 +211,13 @@ class UdpBridge:
                     self._systems[(msg.get_srcSystem(), msg.get_srcComponent())] = address
             for msg in messages:
                 self.sent_to_bus += 1
-                self.bus.publish_frame(msg.get_type(), bytes(msg.get_msgbuf()), sysid=msg.get_srcSystem(),
-                                       compid=msg.get_srcComponent(), attachment=self._tag)
+                self.bus.publish_frame(
+                    msg.get_type(),
+                    bytes(msg.get_msgbuf()),
+                    sysid=msg.get_srcSystem(),
+                    compid=msg.get_srcComponent(),
+                    attachment=self._tag,
+                )
 
     def _destinations(self, frame) -> list[tuple]:
         clients = self.clients()
@@ -280,14 +294,22 @@ class UdpBridge:
         self.close()
 
 
-def start_bridge(bus: Bus, url: str, *, key: str | bytes | None = None, link_id: int = 0,
-                 pattern: str = "*", everything: bool = False,
-                 client_timeout: float = CLIENT_TIMEOUT_S) -> UdpBridge:
+def start_bridge(
+    bus: Bus,
+    url: str,
+    *,
+    key: str | bytes | None = None,
+    link_id: int = 0,
+    pattern: str = "*",
+    everything: bool = False,
+    client_timeout: float = CLIENT_TIMEOUT_S,
+) -> UdpBridge:
     """Open a UDP endpoint for ``bus`` (e.g. ``udpin:127.0.0.1:14550``) and relay until closed.
 
     ``key``: MAVLink 2 signing key (see :func:`signing_key`); ``pattern``: which bus frames go out
     (a message name or a key expression relative to the run; default: the ground-station set,
     ``everything=True``: all)."""
     raw_key = None if key is None else signing_key(key)
-    return UdpBridge(bus, url, key=raw_key, link_id=link_id, pattern=pattern, everything=everything,
-                     client_timeout=client_timeout)
+    return UdpBridge(
+        bus, url, key=raw_key, link_id=link_id, pattern=pattern, everything=everything, client_timeout=client_timeout
+    )

@@ -138,16 +138,29 @@ class BusConfig:
 def add_bus_arguments(parser: argparse.ArgumentParser, *, run_id_required: bool = False) -> None:
     """The bus options every heli-sitl process takes (``--run-id``, ``--connect``, ...)."""
     g = parser.add_argument_group("bus")
-    g.add_argument("--run-id", required=run_id_required, default=None if run_id_required else "default",
-                   help="run id; runs with different ids never meet")
-    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help="zenoh endpoint to listen on (default tcp/127.0.0.1:0, an ephemeral loopback port)")
+    g.add_argument(
+        "--run-id",
+        required=run_id_required,
+        default=None if run_id_required else "default",
+        help="run id; runs with different ids never meet",
+    )
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="zenoh endpoint to listen on (default tcp/127.0.0.1:0, an ephemeral loopback port)",
+    )
     g.add_argument("--no-listen", action="store_true", help="do not listen at all")
     g.add_argument("--bus-mode", choices=("peer", "client"), default="peer")
-    g.add_argument("--multicast", action="store_true",
-                   help="enable zenoh multicast scouting (off by default)")
+    g.add_argument("--multicast", action="store_true", help="enable zenoh multicast scouting (off by default)")
 
 
 def config_from_args(ns: argparse.Namespace) -> BusConfig:
@@ -239,8 +252,9 @@ class _Waker:
                     if inbox.woken != inbox.wait_id:
                         inbox.woken = inbox.wait_id
                         try:
-                            self._session.put(inbox.wake_key, b"", attachment=WAKE,
-                                              allowed_destination=zenoh.Locality.SESSION_LOCAL)
+                            self._session.put(
+                                inbox.wake_key, b"", attachment=WAKE, allowed_destination=zenoh.Locality.SESSION_LOCAL
+                            )
                         except zenoh.ZError:  # session closing
                             return
                 else:
@@ -390,8 +404,14 @@ class FrameSubscription:
             sysid, compid = int(parts[2]), int(parts[3])
         except (IndexError, ValueError):
             sysid = compid = -1
-        return BusFrame(key, parts[-1], sysid, compid, sample.payload.to_bytes(),
-                        None if attachment is None else attachment.to_bytes())
+        return BusFrame(
+            key,
+            parts[-1],
+            sysid,
+            compid,
+            sample.payload.to_bytes(),
+            None if attachment is None else attachment.to_bytes(),
+        )
 
     def recv(self, timeout: float | None = None) -> BusFrame | None:
         sample = self._inbox.get(timeout)
@@ -561,8 +581,16 @@ class Bus:
     ...     msg = sub.recv(timeout=1.0)
     """
 
-    def __init__(self, run_id: str, sysid: int = 1, compid: int = 1, name: str = "proc",
-                 config: BusConfig | None = None, *, liveliness: bool = True):
+    def __init__(
+        self,
+        run_id: str,
+        sysid: int = 1,
+        compid: int = 1,
+        name: str = "proc",
+        config: BusConfig | None = None,
+        *,
+        liveliness: bool = True,
+    ):
         self.run_id = _check_chunk("run id", run_id)
         self.name = _check_chunk("process name", name)
         self.sysid, self.compid = sysid, compid
@@ -616,8 +644,9 @@ class Bus:
     # -- publishing -----------------------------------------------------------------
 
     def key(self, name: str, sysid: int | None = None, compid: int | None = None) -> str:
-        return mav_key(self.run_id, self.sysid if sysid is None else sysid,
-                       self.compid if compid is None else compid, name)
+        return mav_key(
+            self.run_id, self.sysid if sysid is None else sysid, self.compid if compid is None else compid, name
+        )
 
     def _publisher(self, key: str, encoding: str):
         pub = self._publishers.get(key)
@@ -626,7 +655,8 @@ class Bus:
                 pub = self._publishers.get(key)
                 if pub is None:
                     pub = self.session.declare_publisher(
-                        key, encoding=zenoh.Encoding(encoding),
+                        key,
+                        encoding=zenoh.Encoding(encoding),
                         congestion_control=zenoh.CongestionControl.BLOCK,
                         express=self.config.express and key.rsplit("/", 1)[-1] not in self.batched,
                     )
@@ -639,8 +669,15 @@ class Bus:
         self._publisher(self.key(msg.get_type()), ENCODING).put(frame)
         return frame
 
-    def publish_frame(self, name: str, frame: bytes, *, sysid: int | None = None,
-                      compid: int | None = None, attachment: bytes | None = None) -> None:
+    def publish_frame(
+        self,
+        name: str,
+        frame: bytes,
+        *,
+        sysid: int | None = None,
+        compid: int | None = None,
+        attachment: bytes | None = None,
+    ) -> None:
         """Publish an already packed frame, e.g. one relayed from another link."""
         pub = self._publisher(self.key(name, sysid, compid), ENCODING)
         if attachment is None:
@@ -672,11 +709,11 @@ class Bus:
         """The MAVLink object this process packs with (for its ``*_encode`` helpers)."""
         return self._encoder.mav
 
-    def log(self, message: str, level: int = logging.INFO, *, time_usec: int | None = None,
-            file: str = "", line: int = 0) -> None:
+    def log(
+        self, message: str, level: int = logging.INFO, *, time_usec: int | None = None, file: str = "", line: int = 0
+    ) -> None:
         """Publish one log line of this process (the recorder stores it as foxglove.Log)."""
-        record = {"level": _LEVELS.get(level, 2), "message": message, "name": self.name,
-                  "file": file, "line": line}
+        record = {"level": _LEVELS.get(level, 2), "message": message, "name": self.name, "file": file, "line": line}
         if time_usec is not None:
             record["time_usec"] = int(time_usec)
         self._publisher(log_key(self.run_id, self.name), LOG_ENCODING).put(json.dumps(record).encode())
@@ -701,8 +738,9 @@ class Bus:
         self._subscriptions = [i for i in self._subscriptions if not i.finished]
         self._subscriptions.append(inbox)
 
-    def subscribe(self, pattern: str = "*", *, capacity: int = DEFAULT_CAPACITY,
-                  lossy: bool = False, remote_only: bool = False) -> Subscription:
+    def subscribe(
+        self, pattern: str = "*", *, capacity: int = DEFAULT_CAPACITY, lossy: bool = False, remote_only: bool = False
+    ) -> Subscription:
         """Decoded messages. ``pattern``: a message name (``"ODOMETRY"``, ``"*"``) or a key
         expression relative to the run (``"1/*/mav/*"``: everything from system 1).
 
@@ -713,8 +751,9 @@ class Bus:
         self._decoded.append(sub)
         return sub
 
-    def subscribe_values(self, name: str, *, capacity: int = DEFAULT_CAPACITY,
-                         source: str = "*/*") -> ValueSubscription:
+    def subscribe_values(
+        self, name: str, *, capacity: int = DEFAULT_CAPACITY, source: str = "*/*"
+    ) -> ValueSubscription:
         """Message ``name`` from ``source`` ("<sysid>/<compid>", wildcards allowed) as tuples of its
         payload values in wire order (see :class:`~helisitl.dialect.frames.FastReader`)."""
         inbox = self._inbox(self._key_for(f"{source}/mav/{name}"), capacity, False)
@@ -731,9 +770,15 @@ class Bus:
         :class:`~helisitl.dialect.frames.FastPacker`); publish the frame with :meth:`publish_frame`."""
         return self._encoder.packer(name).pack
 
-    def subscribe_frames(self, pattern: str = "*", *, capacity: int = DEFAULT_CAPACITY,
-                         lossy: bool = False, absolute: bool = False,
-                         remote_only: bool = False) -> FrameSubscription:
+    def subscribe_frames(
+        self,
+        pattern: str = "*",
+        *,
+        capacity: int = DEFAULT_CAPACITY,
+        lossy: bool = False,
+        absolute: bool = False,
+        remote_only: bool = False,
+    ) -> FrameSubscription:
         """Raw frames with their keys and attachments (for relays and the recorder).
         ``absolute=True`` takes ``pattern`` as a full key expression."""
         key = pattern if absolute else self._key_for(pattern)
@@ -753,7 +798,8 @@ class Bus:
     def watch_peers(self, sysid="*", compid="*", name="*") -> PeerWatch:
         """Alive/gone events; processes already alive come first as alive events."""
         sub = self.session.liveliness().declare_subscriber(
-            alive_key(self.run_id, sysid, compid, name), zenoh.handlers.FifoChannel(256), history=True)
+            alive_key(self.run_id, sysid, compid, name), zenoh.handlers.FifoChannel(256), history=True
+        )
         inbox = _Inbox(sub)
         self._remember(inbox)
         return PeerWatch(inbox)

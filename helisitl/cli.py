@@ -1,8 +1,8 @@
 """``heli-sitl``: fly a scenario and print its metrics (command names are a contract).
 
-    heli-sitl run --scenario paper --in-process [--duration S] [--seed N] [--metrics-json PATH]
-    heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed, no FLS/HODO/SPA
-    heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
+heli-sitl run --scenario paper --in-process [--duration S] [--seed N] [--metrics-json PATH]
+heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed, no FLS/HODO/SPA
+heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
 """
 
 from __future__ import annotations
@@ -174,8 +174,10 @@ def cmd_run(a) -> int:
             print(f"heli-sitl: run failed: {exc}", file=sys.stderr)
             return 1
         mode = "lockstep" if a.speed is None else f"lockstep capped at x{a.speed:g} real time"
-        print(f"scenario {sc.name}, {duration:g} s, seed {seed}, separate processes, {mode}, "
-              f"controller {sc.control_rate_hz:g} Hz, plant {1 / sc.dt:g} Hz")
+        print(
+            f"scenario {sc.name}, {duration:g} s, seed {seed}, separate processes, {mode}, "
+            f"controller {sc.control_rate_hz:g} Hz, plant {1 / sc.dt:g} Hz"
+        )
         if pace["rtf"] is not None:
             held = f", {pace['held']:.0f} held commands" if a.deadline is not None else ""
             print(f"achieved x{pace['rtf']:.2f} real time{held}")
@@ -198,14 +200,26 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--in-process", action="store_true", help="plant and controller in this one process")
     pace = run.add_mutually_exclusive_group()
     pace.add_argument("--lockstep", action="store_true", help="simulator waits for every command (default)")
-    pace.add_argument("--speed", type=float, help="lockstep paced by the wall clock: at most this many times "
-                      "real time (1: real time; slower when the stack cannot keep up)")
-    run.add_argument("--deadline", type=float, metavar="MS", help="fault injection: the plant holds the last "
-                     "command for a frame not answered within MS wall milliseconds (counted)")
+    pace.add_argument(
+        "--speed",
+        type=float,
+        help="lockstep paced by the wall clock: at most this many times "
+        "real time (1: real time; slower when the stack cannot keep up)",
+    )
+    run.add_argument(
+        "--deadline",
+        type=float,
+        metavar="MS",
+        help="fault injection: the plant holds the last "
+        "command for a frame not answered within MS wall milliseconds (counted)",
+    )
     run.add_argument("--log", metavar="PATH", help="MCAP log file (default logs/<scenario>-<id>.mcap)")
     run.add_argument("--udp", metavar="URL", help="open a MAVLink UDP bridge, e.g. udpin:127.0.0.1:14550")
-    run.add_argument("--udp-all", action="store_true", help="the bridge forwards every frame of the run, "
-                     "not only the ground-station telemetry")
+    run.add_argument(
+        "--udp-all",
+        action="store_true",
+        help="the bridge forwards every frame of the run, not only the ground-station telemetry",
+    )
     run.add_argument("--metrics-json", metavar="PATH", help="write the metrics JSON here")
     run.add_argument("--ablations", action="store_true", help="also fly without FLS, HODO, SPA; print Table 3")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")

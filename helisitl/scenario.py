@@ -195,8 +195,11 @@ class _Reader:
             steps = 1.0 / (rate * dt)
             control_every = int(round(steps))
             if control_every < 1 or abs(steps - control_every) > 1e-9 * steps:
-                self.fail("run.control_rate_hz", f"must divide the plant rate {1 / dt:g} Hz into whole steps "
-                          f"(e.g. {1 / dt:g}, {0.5 / dt:g}, {0.25 / dt:g}), got {rate:g}")
+                self.fail(
+                    "run.control_rate_hz",
+                    f"must divide the plant rate {1 / dt:g} Hz into whole steps "
+                    f"(e.g. {1 / dt:g}, {0.5 / dt:g}, {0.25 / dt:g}), got {rate:g}",
+                )
         seed = run.get("seed", 1)
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             self.fail("run.seed", f"must be a non-negative integer, got {seed!r}")

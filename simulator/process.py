@@ -101,9 +101,18 @@ class VehicleLost(RuntimeError):
 
 
 class Simulator:
-    def __init__(self, sc, seed: int, bus, *, speed: float | None = None, resend_s: float = 0.5,
-                 max_silent: int = 10, drop_state: tuple[float, float] | None = None,
-                 deadline_s: float | None = None):
+    def __init__(
+        self,
+        sc,
+        seed: int,
+        bus,
+        *,
+        speed: float | None = None,
+        resend_s: float = 0.5,
+        max_silent: int = 10,
+        drop_state: tuple[float, float] | None = None,
+        deadline_s: float | None = None,
+    ):
         self.sc, self.bus, self.speed = sc, bus, speed
         self.resend_s, self.max_silent = resend_s, max_silent
         self.deadline_s = deadline_s
@@ -121,8 +130,7 @@ class Simulator:
         self.cmd = np.zeros(4)
         self._controls = np.zeros(4)
         self.noise = NoiseStream(seed)
-        self.counters = {"steps": 0, "frames": 0, "resends": 0, "stale": 0, "held": 0, "withheld": 0,
-                         "bad_commands": 0}
+        self.counters = {"steps": 0, "frames": 0, "resends": 0, "stale": 0, "held": 0, "withheld": 0, "bad_commands": 0}
         self.wait_s = 0.0  # wall time spent waiting for commands (the command-response round trips)
         self.next_system_time_us = 0
         self.next_heartbeat_us = 0
@@ -180,7 +188,8 @@ class Simulator:
                 if silent >= self.max_silent:
                     raise SilentAutopilot(
                         f"no actuator command for t = {t_us / 1e6:.3f} s after {silent} waits of {self.resend_s} s "
-                        f"(is heli-autopilot running on run id {self.bus.run_id!r}?)")
+                        f"(is heli-autopilot running on run id {self.bus.run_id!r}?)"
+                    )
                 self.counters["resends"] += 1
                 self._publish_state(t_us)
                 continue
@@ -199,8 +208,10 @@ class Simulator:
                     return
         finally:
             beats.close()
-        raise SilentAutopilot(f"no autopilot HEARTBEAT (system {self.bus.sysid}, component 1) within {timeout_s} s "
-                              f"on run id {self.bus.run_id!r}")
+        raise SilentAutopilot(
+            f"no autopilot HEARTBEAT (system {self.bus.sysid}, component 1) within {timeout_s} s "
+            f"on run id {self.bus.run_id!r}"
+        )
 
     def _report_rate(self, t_us: int, now: float) -> None:
         """NAMED_VALUE_FLOAT rtf (live, over about a wall second) and rtf_run (since the start)."""
@@ -285,13 +296,22 @@ def build_parser() -> argparse.ArgumentParser:
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", action="store_true", help="as fast as the autopilot answers (default)")
     mode.add_argument("--speed", type=float, help="lockstep, but at most this many times real time")
-    ap.add_argument("--deadline", type=float, metavar="MS",
-                    help="fault injection: hold the last command for a frame not answered within MS wall ms")
+    ap.add_argument(
+        "--deadline",
+        type=float,
+        metavar="MS",
+        help="fault injection: hold the last command for a frame not answered within MS wall ms",
+    )
     ap.add_argument("--resend", type=float, default=0.5, help="wall seconds before the state is re-sent")
     ap.add_argument("--max-silent", type=int, default=10, help="re-sends in a row before giving up")
     ap.add_argument("--drop-state", type=parse_window, metavar="T0:T1", help="fault injection: withhold ODOMETRY")
-    ap.add_argument("--wait-autopilot", type=float, default=60.0, metavar="S",
-                    help="wall seconds to wait for the autopilot's HEARTBEAT before the first step (0: do not)")
+    ap.add_argument(
+        "--wait-autopilot",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="wall seconds to wait for the autopilot's HEARTBEAT before the first step (0: do not)",
+    )
     busmod.add_bus_arguments(ap)
     return ap
 

@@ -378,8 +378,7 @@ class FrameEncoder:
     of range) never raises: it is fitted (:func:`fit_fields`) and ``on_fitted(name, fields)`` is
     called once per message name and field set, so the sender can report it."""
 
-    def __init__(self, sysid: int, compid: int, signing_key: bytes | None = None, link_id: int = 0,
-                 on_fitted=None):
+    def __init__(self, sysid: int, compid: int, signing_key: bytes | None = None, link_id: int = 0, on_fitted=None):
         self.mav = dialect.new_mav(sysid, compid)
         self._lock = threading.Lock()
         self.on_fitted = on_fitted
