@@ -26,8 +26,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from helisitl import bus as busmod  # noqa: E402
-from helisitl import scenario  # noqa: E402
+from helisitl.protocol.constants import GCS_COMPID, GCS_SYSID  # noqa: E402
+from helisitl.run import scenario  # noqa: E402
+from helisitl.transport import bus as busmod  # noqa: E402
 
 CATEGORIES = (  # first match wins: (category, predicate over (file, function name))
     ("blocked in receive (waiting for the peer)", lambda f, n: n in ("recv", "get") and "~" in f),
@@ -113,7 +114,7 @@ CATEGORIES = (  # first match wins: (category, predicate over (file, function na
 TARGETS = {
     "simulator.process": "Simulator.run",
     "autopilot.process": "Autopilot.run",
-    "helisitl.logcli": "recorder.record",
+    "helisitl.logs.logcli": "recorder.record",
 }
 PROFILED = """
 import cProfile, functools, sys, importlib
@@ -185,17 +186,18 @@ def main():
             text=True,
         )
 
-    from gcs.link import GcsLink
+    from gcs import Vehicle
+    from gcs.transport import BusTransport
 
-    with busmod.Bus(run_id, 250, 190, "bench", busmod.BusConfig.hub(port)) as bus:
-        rec = child("recorder", "helisitl.logcli", "record", "--out", str(tmp / "run.mcap"))
+    with busmod.Bus(run_id, GCS_SYSID, GCS_COMPID, "bench", busmod.BusConfig.hub(port)) as bus:
+        rec = child("recorder", "helisitl.logs.logcli", "record", "--out", str(tmp / "run.mcap"))
         busmod_wait = bus.wait_for_peer("recorder", timeout=60)
         assert busmod_wait is not None
         ap_proc = child("autopilot", "autopilot.process", "--scenario", a.scenario, "--scenario-trajectory")
-        link = GcsLink(bus)
-        link.wait_heartbeat(60)
-        link.arm()
-        link.set_mode("trajectory")
+        with Vehicle(BusTransport(bus)) as vehicle:
+            vehicle.wait_heartbeat(60)
+            vehicle.action.arm()
+            vehicle.action.set_mode("trajectory")
         t0 = time.monotonic()
         sim = child("simulator", "simulator.process", "--scenario", a.scenario, "--duration", str(a.duration))
         out, err = sim.communicate(timeout=600)

@@ -34,9 +34,9 @@ sys.path.insert(0, str(REPO / "bench"))
 
 from bench_bus import bench_latency_raw  # noqa: E402
 
-from helisitl import inprocess, metrics, scenario  # noqa: E402
+from helisitl.run import inprocess, metrics, scenario  # noqa: E402
 
-HELI_SITL = [sys.executable, "-m", "helisitl.cli"]
+HELI_SITL = [sys.executable, "-m", "helisitl.run.cli"]
 
 
 def load() -> list[float]:
@@ -84,7 +84,7 @@ def main():
     )
 
     sc = scenario.load("paper")
-    ref = metrics.compute(metrics.series_from_runlog(inprocess.run(sc, duration=a.duration)))
+    ref = metrics.compute(inprocess.series_from_runlog(inprocess.run(sc, duration=a.duration)))
     runs = []
     with tempfile.TemporaryDirectory(prefix="heli-rt-") as tmp:
         tmp = Path(tmp)

@@ -37,19 +37,25 @@ import time
 
 import numpy as np
 
-from helisitl import bus as busmod
-from helisitl import scenario as scenario_mod
-from helisitl.inprocess import lost as vehicle_lost
-from helisitl.jit import njit
-from helisitl.wire_state import ODOMETRY_FIELDS, denormalise_command, round_float32, state_to_odometry
+from helisitl.core import scenario as scenario_mod
+from helisitl.core.jit import njit
+from helisitl.core.wire_state import ODOMETRY_FIELDS, denormalise_command, round_float32, state_to_odometry
+from helisitl.protocol import codec
+from helisitl.protocol.constants import (
+    AUTOPILOT_COMPID,
+    MAV_AUTOPILOT_INVALID,
+    MAV_STATE_ACTIVE,
+    MAV_TYPE_GENERIC,
+    SIM_COMPID,
+)
+from helisitl.transport import bus as busmod
 
+from . import params as params_mod
 from .dynamics import STATE_SIZE, step_into, truth_into
+from .dynamics import lost as vehicle_lost
 
 EXIT_LOST = 4  # exit status when the vehicle is lost (the run's log is still complete up to then)
-SIM_COMPID = 220  # a component of its own; the autopilot is component 1
 NOISE_BLOCK = 4096
-MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD = 1, 12
-MAV_TYPE_GENERIC, MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE = 0, 8, 4
 SYSTEM_TIME_PERIOD_US = 20_000
 HEARTBEAT_PERIOD_US = 1_000_000
 CATCH_UP_S = 0.05  # a pacer behind the wall clock by more than this forgets the rest of the lag
@@ -101,6 +107,9 @@ class VehicleLost(RuntimeError):
 
 
 class Simulator:
+    """``sc``: the parsed scenario (:class:`helisitl.core.scenario.ScenarioData`); the plant's
+    parameters are built from it unless ``plant`` is given."""
+
     def __init__(
         self,
         sc,
@@ -112,8 +121,10 @@ class Simulator:
         max_silent: int = 10,
         drop_state: tuple[float, float] | None = None,
         deadline_s: float | None = None,
+        plant=None,
     ):
         self.sc, self.bus, self.speed = sc, bus, speed
+        self.plant = params_mod.from_scenario(sc) if plant is None else plant
         self.resend_s, self.max_silent = resend_s, max_silent
         self.deadline_s = deadline_s
         for name in ("HELI_SIM_TRUTH", "HEARTBEAT", "NAMED_VALUE_FLOAT", "NAMED_VALUE_INT"):
@@ -134,11 +145,10 @@ class Simulator:
         self.wait_s = 0.0  # wall time spent waiting for commands (the command-response round trips)
         self.next_system_time_us = 0
         self.next_heartbeat_us = 0
-        self._cov = [float("nan")] + [0.0] * 20  # ODOMETRY: covariance unknown
         # load the compiled functions now (numba's cache), not during the first steps of the run
-        step_into(self.x, self.cmd, 0.0, sc.dt, np.zeros(6), sc.plant, self.x_next)
-        hold_command(self.x.copy(), self.cmd, 0, 1, sc.dt_us, np.zeros((1, 6)), 0, sc.plant, self.x_next)
-        truth_into(self.x, self.cmd, 0.0, sc.plant, self.truth)
+        step_into(self.x, self.cmd, 0.0, sc.dt, np.zeros(6), self.plant, self.x_next)
+        hold_command(self.x.copy(), self.cmd, 0, 1, sc.dt_us, np.zeros((1, 6)), 0, self.plant, self.x_next)
+        truth_into(self.x, self.cmd, 0.0, self.plant, self.truth)
         state_to_odometry(self.x, self.fields)
         round_float32(self.fields)
 
@@ -148,9 +158,7 @@ class Simulator:
         if dropped:
             self.bus.publish(self.bus.mav.system_time_encode(t_us, t_us // 1000))
             return False
-        # wire order: time_usec, x y z, q, velocity, rates, covariances, frame ids, reset, estimator, quality
-        self._put_state(self._pack_state((t_us, *self.fields.tolist(), *self._cov, *self._cov, MAV_FRAME_LOCAL_NED,
-                                          MAV_FRAME_BODY_FRD, 0, 0, 100)))  # fmt: skip
+        self._put_state(self._pack_state(codec.odometry_values(t_us, self.fields)))
         return True
 
     def _housekeeping(self, t_us: int) -> bool:
@@ -167,13 +175,13 @@ class Simulator:
 
     def _apply(self, values) -> None:
         """HIL_ACTUATOR_CONTROLS values (wire order: time_usec, flags, controls[16], mode)."""
-        g = self.sc.gains
-        controls = values[2:6]
+        a = self.sc.actuators
+        controls = values[codec.COMMAND_CONTROLS]
         if not all(math.isfinite(v) for v in controls):
             self.counters["bad_commands"] += 1  # the wire may carry anything: never fly a NaN
             return
         self._controls[:] = controls
-        denormalise_command(self._controls, g.thrust_fullscale, g.torque_fullscale, self.cmd)
+        denormalise_command(self._controls, a["thrust_fullscale"], a["torque_fullscale"], self.cmd)
 
     def _await_command(self, t_us: int) -> None:
         silent = 0
@@ -193,14 +201,14 @@ class Simulator:
                 self.counters["resends"] += 1
                 self._publish_state(t_us)
                 continue
-            if msg[0] == t_us:
+            if msg[codec.COMMAND_STAMP] == t_us:
                 self._apply(msg)
                 return
             self.counters["stale"] += 1  # an answer to an earlier, re-sent state
 
     def wait_for_autopilot(self, timeout_s: float) -> None:
         """Start only once the autopilot beats (it does so after loading its compiled code)."""
-        beats = self.bus.subscribe(f"{self.bus.sysid}/1/mav/HEARTBEAT")
+        beats = self.bus.subscribe(f"{self.bus.sysid}/{AUTOPILOT_COMPID}/mav/HEARTBEAT")
         deadline = time.monotonic() + timeout_s
         try:
             while time.monotonic() < deadline:
@@ -209,7 +217,8 @@ class Simulator:
         finally:
             beats.close()
         raise SilentAutopilot(
-            f"no autopilot HEARTBEAT (system {self.bus.sysid}, component 1) within {timeout_s} s "
+            f"no autopilot HEARTBEAT (system {self.bus.sysid}, component {AUTOPILOT_COMPID}) within "
+            f"{timeout_s} s "
             f"on run id {self.bus.run_id!r}"
         )
 
@@ -230,7 +239,7 @@ class Simulator:
         sc = self.sc
         n = int(round(duration / sc.dt))
         every = sc.control_every
-        x, x_next, cmd, plant, dt, dt_us = self.x, self.x_next, self.cmd, sc.plant, sc.dt, sc.dt_us
+        x, x_next, cmd, plant, dt, dt_us = self.x, self.x_next, self.cmd, self.plant, sc.dt, sc.dt_us
         counters, truth, noise = self.counters, self.truth, self.noise
         wall0 = pace0 = time.monotonic()
         self._wall0, self._rate_mark, self._rtf = wall0, (0, wall0), None
@@ -249,7 +258,7 @@ class Simulator:
             else:
                 counters["withheld"] += 1  # no state went out: nothing to answer, the command is held
             truth_into(x, cmd, t, plant, truth)
-            self._put_truth(self._pack_truth((t_us, *truth.tolist())))  # d1, d2, Delta f_V, Delta f_mu
+            self._put_truth(self._pack_truth(codec.sim_truth_values(t_us, truth)))
             k, k_end = k0, min(n, k0 + every)
             while k < k_end:  # the plant sub-steps at its dt, holding the frame's command (compiled)
                 draws, row0, rows = noise.take(k_end - k)

@@ -4,20 +4,24 @@ value that does not fit the wire never kills a process."""
 
 import contextlib
 import math
-import socket
+import re
 import subprocess
 import sys
 import threading
 import time
-import uuid
 
 import numpy as np
 import pytest
 
-from helisitl import bus as busmod
-from helisitl import dialect, launcher, metrics, scenario
-from helisitl.dialect.frames import FrameDecoder, FrameEncoder
-from helisitl.recorder import read_log
+from gcs import Vehicle
+from gcs.transport import BusTransport
+from helisitl.core.wire_state import state_to_odometry
+from helisitl.logs.recorder import read_log
+from helisitl.protocol import codec, dialect
+from helisitl.protocol.constants import AUTOPILOT_COMPID, MAV_STATE_CRITICAL, SIM_COMPID
+from helisitl.protocol.frames import FrameDecoder, FrameEncoder
+from helisitl.run import launcher, metrics, scenario
+from helisitl.transport import bus as busmod
 
 mod = dialect.load()
 
@@ -34,12 +38,6 @@ def burning_every_core():
         for p in burners:
             p.kill()
             p.wait()
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _assert_every_bound_held(m):
@@ -64,11 +62,9 @@ def test_real_time_hover_on_a_machine_with_every_core_busy_holds_every_bound_and
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-def test_real_time_hover_with_a_ground_station_updating_boundaries_and_trajectory_throughout(tmp_path):
-    from gcs import Vehicle
-
+def test_real_time_hover_with_a_ground_station_updating_boundaries_and_trajectory_throughout(tmp_path, udp_port):
     sc = scenario.load("hover")
-    port = _free_udp_port()
+    port = udp_port
     done, updates, errors = threading.Event(), [], []
 
     def ground_station():
@@ -100,7 +96,7 @@ def test_real_time_hover_with_a_ground_station_updating_boundaries_and_trajector
             gcs.join(30)
     assert not errors, errors
     assert len(updates) >= 20, "the ground station kept talking during the run"
-    texts = [d["text"] for _t, _l, d in read_log(log, topics=("/mav/1/1/STATUSTEXT",))]
+    texts = [d["text"] for _t, _l, d in read_log(log, topics=(f"/mav/1/{AUTOPILOT_COMPID}/STATUSTEXT",))]
     assert not [t for t in texts if "FAILSAFE" in t], texts
     _assert_every_bound_held(m)
     assert pace["held"] == 0
@@ -128,7 +124,9 @@ def test_a_float_beyond_float32_goes_out_as_infinity_and_is_reported_once():
 
 @pytest.mark.parametrize("bad", [1e39, float("nan")])
 @pytest.mark.timeout(120)
-def test_a_non_finite_controller_output_reaches_the_wire_and_sends_the_autopilot_to_its_failsafe(monkeypatch, bad):
+def test_a_non_finite_controller_output_reaches_the_wire_and_sends_the_autopilot_to_its_failsafe(
+    monkeypatch, bad, sitl
+):
     import autopilot.process as ap_mod
 
     real_step = ap_mod.run_step
@@ -143,35 +141,29 @@ def test_a_non_finite_controller_output_reaches_the_wire_and_sends_the_autopilot
 
     monkeypatch.setattr(ap_mod, "run_step", faulty_step)
     sc = scenario.load("hover")
-    run_id, port = f"nf-{uuid.uuid4().hex[:8]}", busmod.free_tcp_port()
-    with busmod.Bus(run_id, 1, 1, "autopilot", busmod.BusConfig.hub(port)) as bus, \
-            busmod.Bus(run_id, 1, 220, "sim", busmod.BusConfig.member(port)) as sim:  # fmt: skip
+    with sitl.bus(1, AUTOPILOT_COMPID, "autopilot") as bus, \
+            busmod.Bus(sitl.run_id, 1, SIM_COMPID, "sim", busmod.BusConfig.member(sitl.port)) as sim:  # fmt: skip
         assert sim.wait_for_peer("autopilot", timeout=10) is not None
-        answers = sim.subscribe("1/1/mav/HIL_ACTUATOR_CONTROLS")
-        internals = sim.subscribe("1/1/mav/HELI_CTRL_POS")
-        texts = sim.subscribe("1/1/mav/STATUSTEXT")
-        beats = sim.subscribe("1/1/mav/HEARTBEAT")
+        answers = sim.subscribe(f"1/{AUTOPILOT_COMPID}/mav/HIL_ACTUATOR_CONTROLS")
+        internals = sim.subscribe(f"1/{AUTOPILOT_COMPID}/mav/HELI_CTRL_POS")
+        texts = sim.subscribe(f"1/{AUTOPILOT_COMPID}/mav/STATUSTEXT")
+        beats = sim.subscribe(f"1/{AUTOPILOT_COMPID}/mav/HEARTBEAT")
         pilot = ap_mod.Autopilot(sc, bus)
         pilot.armed, pilot.mode = True, ap_mod.TRAJECTORY
         frames["n"] = 0  # the warm-up step does not count: frames 3-5 are the states k = 2, 3, 4
         for name in ("HIL_ACTUATOR_CONTROLS", "HELI_CTRL_POS", "STATUSTEXT"):
             assert bus.wait_for_subscriber(name, timeout=10)
-        from helisitl.wire_state import state_to_odometry
-
         fields = np.empty(13)
         state_to_odometry(sc.x0, fields)
-        cov = [float("nan")] + [0.0] * 20
         for k in range(8):
-            t_us = k * sc.control_dt_us
-            state = mod.MAVLink_odometry_message(t_us, 1, 12, *fields[0:3], list(fields[3:7]), *fields[7:13], cov,
-                                                 cov, 0, 0, 100)  # fmt: skip
-            pilot.on_state(FrameDecoder().decode(FrameEncoder(1, 220).pack(state)))  # never raises
+            state = codec.odometry(k * sc.control_dt_us, fields)
+            pilot.on_state(FrameDecoder().decode(FrameEncoder(1, SIM_COMPID).pack(state)))  # never raises
         got = [answers.recv(timeout=5) for _ in range(8)]
         ctrl = [internals.recv(timeout=5) for _ in range(8)]
         collected = []
         while (t := texts.recv(timeout=1.0)) is not None:
             collected.append(t.text)
-        critical = [b for b in beats.drain() if b.system_status == 5]
+        critical = [b for b in beats.drain() if b.system_status == MAV_STATE_CRITICAL]
     assert [a.time_usec for a in got] == [k * sc.control_dt_us for k in range(8)]  # every state answered
     controls = np.array([a.controls[:4] for a in got])
     assert np.isfinite(controls).all()  # the simulator is never sent the broken value
@@ -186,35 +178,24 @@ def test_a_non_finite_controller_output_reaches_the_wire_and_sends_the_autopilot
 
 
 @pytest.mark.timeout(180)
-def test_holding_late_commands_is_fault_injection_counted_per_frame_and_the_pacing_is_on_the_wire():
-    run_id, port = f"dl-{uuid.uuid4().hex[:8]}", busmod.free_tcp_port()
-    member = ["--run-id", run_id, *busmod.BusConfig.member(port).to_args()]
-    with busmod.Bus(run_id, 250, 190, "test", busmod.BusConfig.hub(port)) as bus:
-        named = bus.subscribe("1/220/mav/NAMED_VALUE_FLOAT")
-        held = bus.subscribe("1/220/mav/NAMED_VALUE_INT")
-        ap = subprocess.Popen([sys.executable, "-m", "autopilot.process", "--scenario", "hover",
-                               "--scenario-trajectory", *member])  # fmt: skip
-        try:
-            from gcs.link import GcsLink
-
-            link = GcsLink(bus)
-            link.wait_heartbeat(60)
-            link.arm()
-            link.set_mode("trajectory")
-            # a 20 us deadline: no Python round trip makes it, so (nearly) every frame holds the last command
-            sim = subprocess.run([sys.executable, "-m", "simulator.process", "--scenario", "hover", "--duration", "2",
-                                  "--deadline", "0.02", *member], capture_output=True, text=True,
-                                 timeout=120)  # fmt: skip
-            values = {}
-            while (msg := named.recv(timeout=2.0)) is not None:
-                values.setdefault(msg.name, []).append(msg.value)
-            counts = [m.value for m in held.drain()]
-        finally:
-            ap.kill()
-            ap.wait()
+def test_holding_late_commands_is_fault_injection_counted_per_frame_and_the_pacing_is_on_the_wire(sitl):
+    with sitl.bus() as bus:
+        named = bus.subscribe(f"1/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT")
+        held = bus.subscribe(f"1/{SIM_COMPID}/mav/NAMED_VALUE_INT")
+        sitl.start("autopilot.process", "--scenario", "hover", "--scenario-trajectory")
+        with Vehicle(BusTransport(bus)) as vehicle:
+            vehicle.wait_heartbeat(60)
+            vehicle.action.arm()
+            vehicle.action.set_mode("trajectory")
+        # a 20 us deadline: no Python round trip makes it, so (nearly) every frame holds the last command
+        sim = subprocess.run([sys.executable, "-m", "simulator.process", "--run-id", sitl.run_id, *sitl.member,
+                              "--scenario", "hover", "--duration", "2", "--deadline", "0.02"], capture_output=True,
+                             text=True, timeout=120)  # fmt: skip
+        values = {}
+        while (msg := named.recv(timeout=2.0)) is not None:
+            values.setdefault(msg.name, []).append(msg.value)
+        counts = [m.value for m in held.drain()]
     assert sim.returncode == 0, sim.stderr
-    import re
-
     counters = dict((k, float(v)) for v, k in re.findall(r"([\d.]+) (\w+)", sim.stdout))
     assert counters["frames"] == 1000 and counters["held"] >= 900, counters
     assert counts and counts[-1] == counters["held"], "the held count goes out as NAMED_VALUE_INT held"

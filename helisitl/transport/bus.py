@@ -43,7 +43,7 @@ import weakref
 
 import zenoh
 
-from helisitl.dialect.frames import FastReader, FrameDecoder, FrameEncoder, LinkCounters
+from helisitl.protocol.frames import FastReader, FrameDecoder, FrameEncoder, LinkCounters
 
 PREFIX = "heli"
 ENCODING = "application/mavlink"
@@ -755,7 +755,7 @@ class Bus:
         self, name: str, *, capacity: int = DEFAULT_CAPACITY, source: str = "*/*"
     ) -> ValueSubscription:
         """Message ``name`` from ``source`` ("<sysid>/<compid>", wildcards allowed) as tuples of its
-        payload values in wire order (see :class:`~helisitl.dialect.frames.FastReader`)."""
+        payload values in wire order (see :class:`~helisitl.protocol.frames.FastReader`)."""
         inbox = self._inbox(self._key_for(f"{source}/mav/{name}"), capacity, False)
         sub = ValueSubscription(inbox, name, LinkCounters())
         self._decoded.append(sub)
@@ -767,7 +767,7 @@ class Bus:
 
     def packer(self, name: str):
         """``pack(values) -> frame`` for message ``name`` as this process (wire-order values; see
-        :class:`~helisitl.dialect.frames.FastPacker`); publish the frame with :meth:`publish_frame`."""
+        :class:`~helisitl.protocol.frames.FastPacker`); publish the frame with :meth:`publish_frame`."""
         return self._encoder.packer(name).pack
 
     def subscribe_frames(

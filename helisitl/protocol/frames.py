@@ -25,7 +25,8 @@ import struct
 import threading
 import time
 
-from helisitl import dialect
+from helisitl.protocol import dialect
+from helisitl.protocol.constants import FLOAT32_MAX
 
 MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD
@@ -231,7 +232,6 @@ class FrameDecoder:
         return True
 
 
-FLOAT32_MAX = 3.4028234663852886e38
 _INT_RANGES = {f"{sign}int{bits}_t": ((-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if sign == "" else
                                       (0, (1 << bits) - 1))
                for sign in ("", "u") for bits in (8, 16, 32, 64)}  # fmt: skip

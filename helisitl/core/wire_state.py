@@ -105,7 +105,9 @@ def denormalise_command(controls, thrust_fs, torque_fs, out):
         out[i] = controls[i] * torque_fs
 
 
-FLOAT32_MAX = 3.4028234663852886e38
+FLOAT32_MAX = float(
+    np.finfo(np.float32).max
+)  # what a MAVLink float carries (protocol.constants, which a core cannot import)
 
 
 @njit

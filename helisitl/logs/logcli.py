@@ -19,9 +19,9 @@ import json
 import sys
 from pathlib import Path
 
-from helisitl import bus as bus_mod
-from helisitl import recorder
-from helisitl.logread import MAGIC, LogError
+from helisitl.logs import recorder
+from helisitl.logs.logread import MAGIC, LogError
+from helisitl.transport import bus as bus_mod
 
 EXIT_BAD_INPUT = 2
 
@@ -52,17 +52,20 @@ def cmd_record(args) -> int:
     meta = _parse_meta(args.meta, args.meta_json)
     meta.setdefault("run_id", args.run_id)
     path = Path(args.out) if args.out else recorder.default_log_path(args.run_id)
-    stats = recorder.record(args.run_id, path, config=bus_mod.config_from_args(args), metadata=meta,
-                            stop_when_gone=args.stop_when_gone)
+    stats = recorder.record(
+        args.run_id, path, config=bus_mod.config_from_args(args), metadata=meta, stop_when_gone=args.stop_when_gone
+    )
     c = stats.counters
-    print(f"{path}: {stats.frames} frames, {stats.logs} log lines, "
-          f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id})",
-          file=sys.stderr)
+    print(
+        f"{path}: {stats.frames} frames, {stats.logs} log lines, "
+        f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id})",
+        file=sys.stderr,
+    )
     return 0
 
 
 def cmd_info(args) -> int:
-    from helisitl import loginfo
+    from helisitl.logs import loginfo
 
     print(loginfo.describe(args.log))
     return 0
@@ -82,7 +85,8 @@ def parse_tolerance(text: str) -> tuple[float | None, float | None]:
 
 def load_metrics(path, settle: float = 10.0, tol: tuple | None = None) -> tuple[dict, bool]:
     """(metrics of ARCHITECTURE.md, truncated) of a log; tolerances default to 0.1 m / 1 deg."""
-    from helisitl import logseries, metrics
+    from helisitl.logs import logseries
+    from helisitl.run import metrics
 
     series, log = logseries.load(path)
     tol_pos, tol_deg = tol or (None, None)
@@ -97,7 +101,7 @@ def cmd_metrics(args) -> int:
     if args.json:
         print(json.dumps(m, indent=2))  # exactly what metrics.compute returned, as heli-sitl --metrics-json
     else:
-        from helisitl.cli import summary
+        from helisitl.run.metrics import summary
 
         print(f"{args.log}: metrics after {args.settle:g} s" + (" (TRUNCATED log)" if truncated else ""))
         print(summary(m))
@@ -105,7 +109,7 @@ def cmd_metrics(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from helisitl import logplot
+    from helisitl.logs import logplot
 
     paths, truncated = logplot.plot_all(args.log, args.out)
     _warn_truncated(args.log, truncated)
@@ -115,7 +119,7 @@ def cmd_plot(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from helisitl import logexport
+    from helisitl.logs import logexport
 
     written, truncated = logexport.export_csv(args.log, args.csv, args.topic)
     _warn_truncated(args.log, truncated)
@@ -125,7 +129,7 @@ def cmd_export(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from helisitl import logreport
+    from helisitl.logs import logreport
 
     tol_pos, tol_deg = args.tol or (None, None)
     report, runs = logreport.write_report(args.logs, args.out, settle=args.settle,
@@ -158,11 +162,19 @@ def build_parser() -> argparse.ArgumentParser:
     rec = sub.add_parser("record", help="record every frame and log line of a run into an MCAP file")
     bus_mod.add_bus_arguments(rec, run_id_required=True)
     rec.add_argument("--out", metavar="PATH", help="output file (default logs/<run_id>.mcap)")
-    rec.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
-                     help="run metadata to store (repeatable): scenario, seed, ...")
+    rec.add_argument(
+        "--meta",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="run metadata to store (repeatable): scenario, seed, ...",
+    )
     rec.add_argument("--meta-json", metavar="JSON|@FILE", help="run metadata as a JSON object")
-    rec.add_argument("--stop-when-gone", metavar="NAME",
-                     help="finish the file when the process NAME (e.g. the launcher) leaves the bus")
+    rec.add_argument(
+        "--stop-when-gone",
+        metavar="NAME",
+        help="finish the file when the process NAME (e.g. the launcher) leaves the bus",
+    )
     rec.set_defaults(func=cmd_record)
 
     info = sub.add_parser("info", help="duration, run metadata, frame counters, channels with counts and rates")
@@ -172,10 +184,19 @@ def build_parser() -> argparse.ArgumentParser:
     met = sub.add_parser("metrics", help="the metrics of ARCHITECTURE.md (errors, convergence, violations, ...)")
     met.add_argument("log", metavar="LOG")
     met.add_argument("--json", action="store_true", help="print the metrics JSON (as heli-sitl run --metrics-json)")
-    met.add_argument("--settle", type=float, default=10.0, metavar="S",
-                     help="errors and HODO error count after S simulated seconds (default 10)")
-    met.add_argument("--tol", type=parse_tolerance, metavar="M[/DEG]",
-                     help="convergence tolerance, metres and optionally degrees (default 0.1/1)")
+    met.add_argument(
+        "--settle",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="errors and HODO error count after S simulated seconds (default 10)",
+    )
+    met.add_argument(
+        "--tol",
+        type=parse_tolerance,
+        metavar="M[/DEG]",
+        help="convergence tolerance, metres and optionally degrees (default 0.1/1)",
+    )
     met.set_defaults(func=cmd_metrics)
 
     plot = sub.add_parser("plot", help="PNG figures like the paper's Figures 3-16")

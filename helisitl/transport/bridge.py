@@ -21,10 +21,10 @@ wall second (heli-gcs status shows errors and margins from it), nothing of the 1
 internals; ``everything=True`` (``heli-sitl run --udp-all``) forwards every frame of the run, or
 give a ``pattern``.
 
-Both directions, in two threads of a process that has a :class:`~helisitl.bus.Bus`:
+Both directions, in two threads of a process that has a :class:`~helisitl.transport.bus.Bus`:
 
 - UDP -> bus: each datagram goes through the shared receive path
-  (:class:`~helisitl.dialect.frames.FrameDecoder`); good frames are published under
+  (:class:`~helisitl.protocol.frames.FrameDecoder`); good frames are published under
   their own source ids (``heli/<run>/<sysid>/<compid>/mav/<NAME>``), tagged so this
   bridge does not echo them back.
 - bus -> UDP: frames of the run are sent unchanged, or re-signed when signing is on.
@@ -43,9 +43,17 @@ import threading
 import time
 import uuid
 
-from helisitl import dialect
-from helisitl.bus import Bus
-from helisitl.dialect.frames import HEADER_V1, HEADER_V2, MAGIC_V2, FrameDecoder, FrameEncoder, LinkCounters, message_id
+from helisitl.protocol import dialect
+from helisitl.protocol.frames import (
+    HEADER_V1,
+    HEADER_V2,
+    MAGIC_V2,
+    FrameDecoder,
+    FrameEncoder,
+    LinkCounters,
+    message_id,
+)
+from helisitl.transport.bus import Bus
 
 GCS_MESSAGES = frozenset((
     "HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
