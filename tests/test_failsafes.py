@@ -20,7 +20,8 @@ def test_gcs_heartbeat_loss_switches_trajectory_to_hold(sitl):
             vehicle.wait_heartbeat(60)
             vehicle.action.arm()
             vehicle.action.set_mode("trajectory")
-        sim = sitl.start("simulator.process", "--scenario", "hover", "--duration", "5")
+        # in real time: the loss needs both clocks (1 s simulated and 1 s wall without a heartbeat)
+        sim = sitl.start("simulator.process", "--scenario", "hover", "--duration", "5", "--speed", "1")
         t_sim = 0.0
         last_beat = -1.0
         while sim.poll() is None:

@@ -20,7 +20,7 @@ def test_launcher_lockstep_run_matches_in_process_and_loses_no_step(tmp_path):
     m, path, _ = launcher.run(sc, "paper", duration=20.0, seed=1, speed=None, log_path=str(log), udp=None,
                               quiet=True)  # fmt: skip
     series = series_from_log(path, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.dt)
-    assert len(series["t"]) == 20000  # every step logged: state, command, internals, truth
+    assert len(series["t"]) == 20.0 * sc.control_rate_hz  # every frame logged: state, command, internals, truth
     ref = inprocess.run(sc, duration=20.0, seed=1)
     assert (series["positions"] == ref.meas[:, 0:3]).all()  # the same trajectory, bit for bit
     assert m == metrics.compute(inprocess.series_from_runlog(ref))
@@ -34,12 +34,10 @@ def test_real_time_mode_keeps_pace(sitl):
         out, err = sim.communicate(timeout=90)
     assert sim.returncode == 0, err
     counters = dict((k, float(v)) for v, k in re.findall(r"([\d.]+) (\w+)", out))
-    # paced, not free-running (a broken pacer finishes in well under 4 s) and not stalling; the
-    # upper margin is wide because a loaded 2-core CI machine shares its cores with the test
-    assert 3.95 <= counters["wall_s"] <= 6.0, counters
-    # a 1 kHz answer within one 1 ms step is not guaranteed for Python processes sharing 2 cores;
-    # a late answer is held for one step and counted, never lost
-    assert counters["steps"] == 4000 and counters["late"] <= 0.5 * counters["steps"], counters
+    # paced by the wall clock, not free-running: a broken pacer finishes in well under 4 s
+    assert counters["wall_s"] >= 3.95 and counters["rtf"] <= 1.01, counters
+    # lockstep: every frame flew its own command, however loaded the machine (it only runs slower)
+    assert counters["steps"] == 4000 and counters["held"] == 0 and counters["resends"] == 0, counters
 
 
 @pytest.mark.timeout(120)

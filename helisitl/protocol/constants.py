@@ -9,6 +9,8 @@ HELI_BOUNDARY_REQUEST) is typed here and nowhere else.
 
 from __future__ import annotations
 
+import numpy as np
+
 from . import dialect
 
 _mav = dialect.load()
@@ -36,6 +38,10 @@ def _enum_names(enum: str, prefix: str, strip: bool = False) -> dict[int, str]:
 STANDBY, TRAJECTORY, HOLD, MISSION = 0, 1, 2, 3  # MISSION = ArduCopter's AUTO, so MAVProxy's "mode AUTO" works
 MODE_NAMES = {STANDBY: "standby", TRAJECTORY: "trajectory", HOLD: "hold", MISSION: "mission"}
 MODES = {name: number for number, name in MODE_NAMES.items()}
+
+# -- the wire's value range ---------------------------------------------------------------------------
+# a MAVLink ``float`` is IEEE float32 (the dialect names the type, not its range)
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 # -- system and component ids ------------------------------------------------------------------------
 AUTOPILOT_COMPID = _take("MAV_COMP_ID_AUTOPILOT1")
