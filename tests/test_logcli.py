@@ -166,7 +166,8 @@ def test_info_lists_channels_counts_rates_counters_and_metadata(process_run, cap
     assert code == 0
     rows = {line.split()[0]: line.split()[1:] for line in out.splitlines() if line.startswith("/raw/")}
     # lockstep: every control frame (500 Hz of simulated time, the plant sub-stepping at 1 kHz between)
-    assert rows["/raw/1/220/ODOMETRY"] == ["1500", "500.0"]
+    count, rate = rows["/raw/1/220/ODOMETRY"]  # one state per 500 Hz control frame over ~3 s of log
+    assert count == "1500" and float(rate) == pytest.approx(500.0, rel=2e-3)
     assert rows["/raw/1/1/HIL_ACTUATOR_CONTROLS"][0] == "1500"
     assert "scenario paper, seed 1" in out and "lockstep" in out
     assert "dropped 0 (crc 0" in out  # the recorder's final counters

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from helisitl.core import scenario
 from helisitl.logs import logread, recorder
 from helisitl.logs.recorder import FOXGLOVE_LOG_SCHEMA, McapSink
 from helisitl.protocol import dialect, jsonform
@@ -246,8 +247,9 @@ def test_log_time_is_in_order_on_every_channel_and_equals_each_own_stamp(paper_p
     assert stamped >= 10
     meta = scanned.metadata[recorder.RECORDER_METADATA]
     assert meta["stamps_ignored"] == meta["stamps_behind"] == meta["write_errors"] == "0"
+    frames = round(3.0 * scenario.load("paper").control_rate_hz)  # one ODOMETRY per control frame, 3 s
     odometry = scanned.tables["/raw/1/220/ODOMETRY"]
-    assert len(odometry) == 3000 and scanned.channels["/mav/1/220/ODOMETRY"].count == 150  # 50 Hz twins
+    assert len(odometry) == frames and scanned.channels["/mav/1/220/ODOMETRY"].count == 150  # 50 Hz twins
 
 
 # -- hostile time stamps (issue 12) ---------------------------------------------------------------
