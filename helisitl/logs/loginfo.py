@@ -89,7 +89,7 @@ def describe(path) -> str:
         duration = 0.0
     else:
         first, last = span[0] * 1e-9, span[1] * 1e-9
-        duration = last - first + dt
+        duration = last - first  # the simulator stamps its last clock at the end time: the span is the run
         lines.append(f"simulated  {first:.3f} .. {last:.3f} s ({duration:.3f} s of simulated time"
                      + (f" at dt {dt:g} s)" if dt else ")"))  # fmt: skip
     lines.append(f"run        {_run_line(log.run)}")
