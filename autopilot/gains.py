@@ -180,7 +180,7 @@ def from_scenario(data) -> Gains:
         gains = from_mapping(ctrl)
     except GainsError as exc:
         raise ScenarioError(f"{data.source}: controller: {exc}") from None
-    period = data.dt * data.control_every  # the controller's step: refuse a rate at which a filter diverges
+    period = data.control_dt_us * 1e-6  # the controller's step: refuse a rate at which a filter diverges
     problems = discretisation_problems(gains, period)
     if problems:
         raise ScenarioError(f"{data.source}: run.control_rate_hz: controller at {1.0 / period:g} Hz: "

@@ -5,9 +5,13 @@ are sans-IO classes it wires to the bus: :mod:`autopilot.commands` (COMMAND_LONG
 :mod:`autopilot.parameters`, :mod:`autopilot.telemetry`, :mod:`autopilot.reference_service`
 (HELI_TRAJECTORY / HELI_BOUNDARY), :mod:`autopilot.failsafes` and :mod:`autopilot.mission`.
 
-Per state (ODOMETRY from the simulator): measurement through the same ``wire_state``
-functions as the in-process loop, the compiled controller step, HIL_ACTUATOR_CONTROLS back
-echoing the state's ``time_usec``, then HELI_CTRL_POS / HELI_CTRL_ATT for the log.
+Per state (ODOMETRY from the simulator, one per control frame): measurement through the same
+``wire_state`` functions as the in-process loop, the compiled controller step (its dt the frame
+period), HIL_ACTUATOR_CONTROLS back echoing the state's ``time_usec`` (published first: the
+simulator waits for it alone), then HELI_CTRL_POS / HELI_CTRL_ATT for the log. These three go
+through precompiled packers of the :mod:`helisitl.protocol.codec` layouts and the state through a
+value reader: no message objects on the hot path. The services are looked at every ``POLL_S`` of
+wall time, not every frame.
 
 Services (MAVLink, over the bus or the UDP bridge):
 - HEARTBEAT from component 1 (MAV_TYPE_HELICOPTER, MAV_AUTOPILOT_GENERIC), custom modes
@@ -29,7 +33,9 @@ Services (MAVLink, over the bus or the UDP bridge):
   Before the first state, HEARTBEAT goes out once per wall second so ground stations find us.
 - Failsafes, in simulated time: no state for ``--state-gap`` s (SYSTEM_TIME runs on while
   ODOMETRY stops) holds the last command and reports it; a ground station whose HEARTBEAT
-  was seen and then stops for ``--gcs-timeout`` s switches trajectory to hold.
+  was seen and then stops for ``--gcs-timeout`` s (simulated and wall: the GCS beats in wall
+  time) switches trajectory to hold; a controller output that is not finite or beyond float32
+  holds the last command, restarts the controller at the next frame and reports it once.
 """
 
 from __future__ import annotations
@@ -42,7 +48,7 @@ import numpy as np
 
 from helisitl.core import scenario as scenario_mod
 from helisitl.core.signal_eval import evaluate_references
-from helisitl.core.wire_state import ODOMETRY_FIELDS, normalise_command, odometry_to_state
+from helisitl.core.wire_state import ODOMETRY_FIELDS, fits_float32, normalise_command, odometry_to_state
 from helisitl.protocol import codec
 from helisitl.protocol.constants import (
     AUTOPILOT_COMPID,
@@ -86,6 +92,12 @@ MISSION_NAMES = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_R
                  "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT")  # fmt: skip
 PARAMETER_NAMES = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET")
 REFERENCE_NAMES = ("HELI_TRAJECTORY", "HELI_BOUNDARY", "HELI_BOUNDARY_REQUEST")
+# frames nobody waits on: zenoh may batch them (the lockstep answer and the service replies go express)
+BATCHED_NAMES = ("HELI_CTRL_POS", "HELI_CTRL_ATT", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
+                 "VFR_HUD", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
+                 "HELI_LINK_STATS")  # fmt: skip
+HOT_NAMES = ("HIL_ACTUATOR_CONTROLS", "HELI_CTRL_POS", "HELI_CTRL_ATT")  # packed by precompiled packers
+POLL_S = 0.002  # wall seconds between looks at the service subscriptions while states stream in
 
 
 class Autopilot:
@@ -98,10 +110,12 @@ class Autopilot:
         self.failsafes = Failsafes(int(state_gap_s * 1e6), int(gcs_timeout_s * 1e6))
         self.telemetry = Telemetry(origin)
         self.commands = CommandService(self)
-        self.ctrl_period_us = sc.dt_us if rate_hz is None else int(round(1e6 / rate_hz))
+        self.ctrl_period_us = sc.control_dt_us if rate_hz is None else int(round(1e6 / rate_hz))
         self.refs = references or refs_mod.References.from_table(refs_mod.reference_table(sc))
         self.references = ReferenceService(self.refs)
-        self.odometry = bus.subscribe("ODOMETRY", capacity=1 << 14)
+        # the per-frame messages: a value reader and precompiled packers (no message objects)
+        self.odometry = bus.subscribe_values("ODOMETRY", capacity=1 << 14)
+        self._hot = {name: (bus.packer(name), bus.frame_publisher(name)) for name in HOT_NAMES}
         self.clock = bus.subscribe("SYSTEM_TIME", capacity=1 << 14)
         # missions first: a "mode mission" sent right after the last item then finds the mission in
         # force whenever both arrived by the same poll
@@ -118,6 +132,7 @@ class Autopilot:
         self.started = False
         self.refs_now = np.empty(REF_SIZE)
         self.fields = np.empty(ODOMETRY_FIELDS)
+        self._decoded = np.empty(ODOMETRY_FIELDS)  # on_state's decoded fields
         self.meas = np.zeros(12)
         self.controls = np.zeros(16)
         self.hold_point = (0.0, 0.0, 0.0, 0.0)  # x, y, z, psi held in mode hold
@@ -126,6 +141,7 @@ class Autopilot:
         self.last_answer_us = -1
         self.sim_now_us = 0
         self.steps = 0
+        bus.batched.update(BATCHED_NAMES)
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -149,6 +165,11 @@ class Autopilot:
     def state_lost(self) -> bool:
         return self.failsafes.state_lost
 
+    @property
+    def ctrl_fault(self) -> bool:
+        """The controller's last output did not fit the wire (non-finite): the last command is held."""
+        return self.failsafes.ctrl_fault
+
     # -- helpers ------------------------------------------------------------------------
     def send(self, replies) -> None:
         for r in replies:
@@ -164,7 +185,8 @@ class Autopilot:
                      time_usec=self.sim_now_us)  # fmt: skip
 
     def _answer(self, t_us: int) -> None:
-        self.bus.publish(codec.actuator_controls(t_us, self.controls, self.armed))
+        pack, put = self._hot["HIL_ACTUATOR_CONTROLS"]
+        put(pack(codec.actuator_controls_values(t_us, self.controls, self.armed)))
         self.last_answer_us = t_us
 
     def _active(self) -> bool:
@@ -172,16 +194,22 @@ class Autopilot:
 
     # -- the step -----------------------------------------------------------------------
     def on_state(self, msg) -> None:
-        t_us = msg.time_usec
+        """A decoded ODOMETRY."""
+        codec.odometry_fields(msg, self._decoded)
+        self.on_state_values(msg.time_usec, self._decoded)
+
+    def on_state_values(self, t_us: int, fields) -> None:
+        """ODOMETRY's stamp and its 13 state floats (x y z, q, velocity, rates: wire order)."""
         self.sim_now_us = max(self.sim_now_us, t_us)
         if t_us == self.last_state_us:  # a re-sent state: answer again, do not step twice
             self._answer(t_us)
             return
         self.report(self.failsafes.on_state(t_us))
-        codec.odometry_fields(msg, self.fields)
+        self.fields[:] = fields
         odometry_to_state(self.fields, self.meas)
         if self.refs.activate(t_us):
             self.status(f"references updated at t={t_us / 1e6:.2f} s")
+        due = False
         if self._active():
             due = self.last_ctrl_us is None or t_us - self.last_ctrl_us >= self.ctrl_period_us
             if due:
@@ -190,6 +218,8 @@ class Autopilot:
             self.controls[:] = 0.0
             self.started = False
         self._answer(t_us)
+        if due:  # after the answer: the simulator waits for that one only
+            self._publish_internals(t_us)
         self.last_state_us = t_us
         self.steps += 1
         self._telemetry(t_us)
@@ -198,18 +228,37 @@ class Autopilot:
     def _control(self, t_us: int) -> None:
         state, cmd, out, work = self.ctrl
         g = self.gains
-        dt = self.sc.dt if self.last_ctrl_us is None or not self.started else (t_us - self.last_ctrl_us) * 1e-6
+        first_dt = self.ctrl_period_us * 1e-6  # = the in-process loop's controller dt
+        dt = first_dt if self.last_ctrl_us is None or not self.started else (t_us - self.last_ctrl_us) * 1e-6
         evaluate_references(self.refs.table, t_us * 1e-6, self.refs_now)
         if self.mode == HOLD:  # only the desired point is held: boundary updates apply in every mode
             self.refs_now[0:4] = self.hold_point
         elif self.mode == MISSION:
             self._mission_desired(t_us)
         run_step(self.meas, self.refs_now, g, state, dt, not self.started, cmd, out, work)
+        self.last_ctrl_us = t_us
+        fits = fits_float32(cmd) and fits_float32(out)
+        was_fault = self.ctrl_fault
+        self.report(self.failsafes.on_controller_output(t_us, fits))
+        if not fits:
+            self._controller_fault(was_fault)  # self.controls keeps the last command that fitted
+            return
         normalise_command(cmd, g.thrust_fullscale, g.torque_fullscale, self.controls)
         self.started = True
-        self.last_ctrl_us = t_us
-        self.bus.publish(codec.ctrl_pos(t_us, out[O_POS_D : O_POS_D + 3 * codec.CTRL_POS_VECTORS], out[O_THRUST]))
-        self.bus.publish(codec.ctrl_att(t_us, out[O_ATT_D : O_ATT_D + 3 * codec.CTRL_ATT_VECTORS]))
+
+    def _controller_fault(self, was_fault: bool) -> None:
+        """A non-finite (or beyond float32) controller output: hold the last command, restart the
+        controller from the measured state at the next frame; the HEARTBEAT says CRITICAL at once."""
+        self.started = False
+        if not was_fault:
+            self._heartbeat()
+
+    def _publish_internals(self, t_us: int) -> None:
+        out = self.ctrl[2]
+        pack, put = self._hot["HELI_CTRL_POS"]
+        put(pack(codec.ctrl_pos_values(t_us, out[O_POS_D : O_POS_D + 3 * codec.CTRL_POS_VECTORS], out[O_THRUST])))
+        pack, put = self._hot["HELI_CTRL_ATT"]
+        put(pack(codec.ctrl_att_values(t_us, out[O_ATT_D : O_ATT_D + 3 * codec.CTRL_ATT_VECTORS])))
 
     def _mission_desired(self, t_us: int) -> None:
         """Overwrite the desired X, Y, Z, psi with the waypoint trajectory (bounds stay the table's)."""
@@ -317,7 +366,9 @@ class Autopilot:
             self._answer(t_us)  # hold the last safe command; lets a lockstep simulator go on
 
     def _check_gcs(self, t_us: int) -> None:
-        if not self.failsafes.gcs_lost(t_us):
+        # a ground station beats in wall time, the plant runs in simulated time: lost only when both
+        # clocks say so (a lockstep run at 10x sees 10 simulated s between 1 Hz heartbeats)
+        if not self.failsafes.gcs_lost(t_us, time.monotonic()):
             return
         if self._active() and self.mode == TRAJECTORY:
             self._set_mode(HOLD)
@@ -327,7 +378,7 @@ class Autopilot:
 
     # -- telemetry ----------------------------------------------------------------------
     def _heartbeat(self) -> None:
-        self.send([heartbeat_reply(self.mode, self.armed, self.state_lost)])
+        self.send([heartbeat_reply(self.mode, self.armed, self.state_lost, self.ctrl_fault)])
 
     def _telemetry(self, t_us: int) -> None:
         self.send(
@@ -401,7 +452,7 @@ class Autopilot:
         kind = msg.get_type()
         if kind == "HEARTBEAT":
             if msg.type == MAV_TYPE_GCS:
-                self.failsafes.on_gcs_heartbeat(self.sim_now_us)
+                self.failsafes.on_gcs_heartbeat(self.sim_now_us, time.monotonic())
             return
         if not self._for_me(msg):
             return
@@ -431,17 +482,22 @@ class Autopilot:
         self._mission_replies(*self.missions.tick(time.monotonic()))
 
     def run(self, stop=lambda: False) -> None:
-        last_beat = 0.0
+        last_beat = next_poll = 0.0
         while not stop():
-            msg = self.odometry.recv(timeout=0.02)
+            msg = self.odometry.wait(0.02)  # blocks inside zenoh: one hand-off per state
             if msg is not None:
-                self.on_state(msg)
+                for tick in self.clock.drain():  # the clock before the state it precedes: a gap shows
+                    self.on_clock(tick)
+                self.on_state_values(msg[codec.ODOMETRY_STAMP], msg[codec.ODOMETRY_STATE])
                 for _ in range(50):  # keep up with the lockstep stream, poll services in between
                     nxt = self.odometry.try_recv()
                     if nxt is None:
                         break
-                    self.on_state(nxt)
-            self.poll_inputs()
+                    self.on_state_values(nxt[codec.ODOMETRY_STAMP], nxt[codec.ODOMETRY_STATE])
+            # services every POLL_S of wall time, not every frame (~20 subscriptions to look at)
+            if msg is None or time.monotonic() >= next_poll:
+                next_poll = time.monotonic() + POLL_S
+                self.poll_inputs()
             if self.last_state_us is None and time.monotonic() - last_beat >= 1.0:
                 last_beat = time.monotonic()
                 self._heartbeat()
@@ -457,7 +513,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--scenario-trajectory", action="store_true", help="also fly the scenario's trajectory")
     ap.add_argument("--sysid", type=int, default=1)
-    ap.add_argument("--rate", type=float, help="controller rate in Hz (default: every physics step)")
+    ap.add_argument("--rate", type=float, help="controller rate in Hz (default: the scenario's [run] control_rate_hz)")
     ap.add_argument("--state-gap", type=float, default=0.1, help="simulated seconds without state -> failsafe")
     ap.add_argument("--gcs-timeout", type=float, default=5.0, help="simulated seconds without GCS heartbeat")
     ap.add_argument("--origin", type=float, nargs=3, default=DEFAULT_ORIGIN, metavar=("LAT", "LON", "ALT"))
@@ -483,6 +539,10 @@ def main(argv=None) -> int:
         return 2
     if a.rate is not None and not a.rate > 0:
         print("heli-autopilot: --rate must be positive", file=sys.stderr)
+        return 2
+    problems = gains_mod.discretisation_problems(gains, 1.0 / a.rate) if a.rate is not None else []
+    if problems:  # the scenario's own rate was checked by gains.from_scenario; an override is checked here
+        print(f"heli-autopilot: --rate {a.rate:g} Hz: " + "; ".join(problems), file=sys.stderr)
         return 2
     refs = refs_mod.References.from_table(refs_mod.reference_table(sc), has_trajectory=a.scenario_trajectory)
     if not a.scenario_trajectory:  # until a trajectory arrives, the trajectory rows hold the start point

@@ -44,9 +44,10 @@ def global_position(origin, m) -> tuple[int, int, int]:
     return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000))
 
 
-def heartbeat(mode: int, armed: bool, state_lost: bool) -> Reply:
+def heartbeat(mode: int, armed: bool, state_lost: bool, ctrl_fault: bool = False) -> Reply:
+    """HEARTBEAT: MAV_STATE_CRITICAL while a failsafe (state lost, controller fault) is in force."""
     base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-    state = MAV_STATE_CRITICAL if state_lost else (MAV_STATE_ACTIVE if armed else MAV_STATE_STANDBY)
+    state = MAV_STATE_CRITICAL if state_lost or ctrl_fault else (MAV_STATE_ACTIVE if armed else MAV_STATE_STANDBY)
     return reply("HEARTBEAT", MAV_TYPE_HELICOPTER, MAV_AUTOPILOT_GENERIC, base, mode, state)
 
 
@@ -60,7 +61,7 @@ class Telemetry:
         self.next_us["slow"] = 0
 
     def tick(self, t_us: int, m, controls, *, mode: int, armed: bool, state_lost: bool, active: bool,
-             mission_current, link) -> list[Reply]:  # fmt: skip
+             mission_current, link, ctrl_fault: bool = False) -> list[Reply]:  # fmt: skip
         """The telemetry due at ``t_us`` for state ``m`` (12, NED) and normalised ``controls``;
         ``mission_current()`` gives the MISSION_CURRENT reply, ``link`` the receive counters."""
         due = [k for k, v in self.next_us.items() if t_us >= v]
@@ -72,7 +73,7 @@ class Telemetry:
                 landed = MAV_LANDED_STATE_IN_AIR if active else MAV_LANDED_STATE_ON_GROUND
                 lat0, lon0, alt0 = (int(round(self.origin[0] * 1e7)), int(round(self.origin[1] * 1e7)),
                                     int(round(self.origin[2] * 1000)))  # fmt: skip
-                out += [heartbeat(mode, armed, state_lost),
+                out += [heartbeat(mode, armed, state_lost, ctrl_fault),
                         reply("SYS_STATUS", 0, 0, 0, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0),
                         reply("EXTENDED_SYS_STATE", MAV_VTOL_STATE_UNDEFINED, landed),
                         reply("HOME_POSITION", lat0, lon0, alt0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, t_us),

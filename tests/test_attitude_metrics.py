@@ -88,8 +88,9 @@ def test_position_errors_against_spa_output_and_desired():
 
 def test_control_rate_key_is_validated():
     sc = scenario.load("paper")
-    assert sc.control_every == 1
+    assert sc.control_rate_hz == sc.raw["run"]["control_rate_hz"]  # the shipped frame rate, as the file says
     assert sc.with_control_rate(250).control_every == 4
+    assert sc.with_control_rate(1000).control_every == 1
     with pytest.raises(ScenarioError, match="control_rate_hz"):
         sc.with_control_rate(300)  # 1000/300 is not whole
     with pytest.raises(ScenarioError, match="control_rate_hz"):
@@ -97,16 +98,20 @@ def test_control_rate_key_is_validated():
     raw = dict(sc.raw)
     raw["run"] = dict(raw["run"], control_rate_hz=200.0)
     assert scenario.from_dict(raw).control_every == 5
+    raw["run"] = dict(raw["run"], control_rate_hz=300.0)
+    with pytest.raises(ScenarioError, match="run.control_rate_hz"):
+        scenario.from_dict(raw)
 
 
-def test_controller_runs_every_nth_plant_step_and_holds_its_command():
+def test_controller_runs_every_nth_plant_step_and_logs_one_row_per_frame():
     sc = scenario.load("paper").with_control_rate(250)
     log = inprocess.run(sc, duration=0.2)
-    assert log.control_every == 4 and log.meas.shape[0] == 200
-    frames = log.cmd.reshape(50, 4, 4)
-    assert np.array_equal(frames, np.repeat(frames[:, :1], 4, axis=1))  # held within a frame
-    assert not np.array_equal(frames[0, 0], frames[1, 0])  # and recomputed at the next one
-    assert not np.array_equal(log.meas[1], log.meas[0])  # while the plant moves every step
+    assert log.control_every == 4 and log.dt == pytest.approx(0.004)
+    assert log.meas.shape[0] == 50 and np.allclose(np.diff(log.t), 0.004)  # one row per control frame
+    assert not np.array_equal(log.cmd[0], log.cmd[1])  # recomputed at every frame
+    assert not np.array_equal(log.meas[1], log.meas[0])  # while the plant moved the frame's 4 steps
+    fine = inprocess.run(sc.with_control_rate(1000), duration=0.2)
+    assert fine.meas.shape[0] == 200 and np.array_equal(fine.meas[0], log.meas[0])  # the same start
 
 
 def _acceptance(seed, duration, rate=None):
@@ -149,11 +154,12 @@ def test_issue13_hodo_x_and_z(short_run):
 
 
 def test_a_filter_that_euler_cannot_step_at_the_controller_rate_is_refused():
-    sc = scenario.load("paper").with_gains(gamma4=120.0, nu4=0.2)
+    sc = scenario.load("paper").with_control_rate(1000).with_gains(gamma4=120.0, nu4=0.2)  # stable at 1 kHz
     with pytest.raises(ScenarioError, match="command filter 4"):
         sc.with_control_rate(200)
-    with pytest.raises(ValueError, match="command filter 4"):
-        inprocess.run(sc, duration=0.1, control_every=5)
+    slow = scenario.load("paper").with_control_rate(200)  # the shipped gains hold at 200 Hz
+    with pytest.raises(ScenarioError, match="command filter 4"):
+        inprocess.run(slow, duration=0.1, gains=sc.gains)  # gains handed to the loop are checked too
     # the scenario file itself: refused where the gains are built, so for the processes too
     raw = dict(sc.raw)
     raw["run"] = dict(raw["run"], control_rate_hz=200.0)

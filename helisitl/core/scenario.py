@@ -53,14 +53,17 @@ class ScenarioError(ValueError):
     """A scenario that cannot be used; the message names file, key and problem."""
 
 
-def control_steps(rate_hz: float, dt: float, key: str) -> int:
-    """Plant steps per controller frame for a controller at ``rate_hz``; it must divide the plant rate."""
+def control_steps(rate_hz: float, dt: float, key: str = "run.control_rate_hz") -> int:
+    """Plant steps per control frame for a controller at ``rate_hz``: it must divide the plant rate 1/dt
+    into whole steps (the one check of ``[run] control_rate_hz``, the parser's and ``with_control_rate``'s)."""
     if isinstance(rate_hz, bool) or not isinstance(rate_hz, int | float) or not math.isfinite(rate_hz) or rate_hz <= 0:
         raise ScenarioError(f"{key}: must be a positive number of Hz, got {rate_hz!r}")
-    every = 1.0 / (rate_hz * dt)
-    if every < 1.0 - 1e-9 or abs(every - round(every)) > 1e-6:
-        raise ScenarioError(f"{key}: {rate_hz} Hz is not the plant rate {1.0 / dt:g} Hz divided by a whole number")
-    return int(round(every))
+    steps = 1.0 / (rate_hz * dt)
+    every = int(round(steps))
+    if every < 1 or abs(steps - every) > 1e-9 * steps:
+        raise ScenarioError(f"{key}: must divide the plant rate {1 / dt:g} Hz into whole steps "
+                            f"(e.g. {1 / dt:g}, {0.5 / dt:g}, {0.25 / dt:g}), got {rate_hz:g}")  # fmt: skip
+    return every
 
 
 @dataclass
@@ -88,15 +91,22 @@ class ScenarioData:
     actuators: dict[str, float]  # thrust_max, torque_max, thrust_fullscale, torque_fullscale
     controller: dict  # the [controller] table as written
     raw: dict = field(repr=False, default_factory=dict)
-    control_every: int = 1  # plant steps per controller frame ([run] control_rate_hz; 1 = every step)
-
-    @property
-    def control_rate_hz(self) -> float:
-        return 1.0 / (self.dt * self.control_every)
+    # the controller runs at plant steps k with k % control_every == 0 ([run] control_rate_hz;
+    # 1: every plant step); the plant holds that command for control_every steps
+    control_every: int = 1
 
     @property
     def dt_us(self) -> int:
         return int(round(self.dt * 1e6))
+
+    @property
+    def control_dt_us(self) -> int:
+        """The controller's period in microseconds (one control frame)."""
+        return self.control_every * self.dt_us
+
+    @property
+    def control_rate_hz(self) -> float:
+        return 1e6 / self.control_dt_us
 
 
 def resolve(name_or_path: str) -> Path:
@@ -185,10 +195,13 @@ class _Reader:
         dt = self.number(run, "run", "dt", 0.001, positive=True)
         if abs(dt * 1e6 - round(dt * 1e6)) > 1e-6:
             self.fail("run.dt", f"must be a whole number of microseconds, got {dt}")
-        try:
-            every = control_steps(run.get("control_rate_hz", 1.0 / dt), dt, f"{self.source}: run.control_rate_hz")
-        except ScenarioError as exc:
-            raise ScenarioError(str(exc)) from None
+        control_every = 1  # the controller at every plant step unless [run] control_rate_hz says otherwise
+        if "control_rate_hz" in run:
+            rate = self.number(run, "run", "control_rate_hz", positive=True)
+            try:
+                control_every = control_steps(rate, dt, "run.control_rate_hz")
+            except ScenarioError as exc:
+                raise ScenarioError(f"{self.source}: {exc}") from None
         seed = run.get("seed", 1)
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             self.fail("run.seed", f"must be a non-negative integer, got {seed!r}")
@@ -253,7 +266,7 @@ class _Reader:
                             duration=duration, dt=dt, seed=seed, x0=x0, trajectory=trajectory, lower=lower,
                             upper=upper, mass=mass, inertia=inertia, g=g, uncertainty=uncertainty,
                             d1=d_rows["d1"], d2=d_rows["d2"], gv=gv, gmu=gmu, actuators=limits, controller=ctrl,
-                            raw=self.raw, control_every=every)  # fmt: skip
+                            raw=self.raw, control_every=control_every)  # fmt: skip
 
     def check_bounds(self, key: str, low: Signal, up: Signal, duration: float):
         t = np.linspace(0.0, duration, max(2, int(duration * 20) + 1))

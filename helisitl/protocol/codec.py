@@ -11,9 +11,15 @@ multi-process runs, so heli-sim, heli-autopilot and the in-process log writer
   consecutive 3-vectors of its output buffer (the caller slices them out of its layout);
 - HELI_SIM_TRUTH (heli-sim): d1, d2, Delta f_V, Delta f_mu.
 
+Each per-step message has one definition here: its payload values in wire order (the dialect's
+``ordered_fieldnames``, arrays flattened; ``*_values``), which the processes pack with the
+precompiled :class:`~helisitl.protocol.frames.FastPacker` (no message object on the hot path) and
+from which the message objects below are built (for the log writer and the general encoder):
+one layout, byte for byte the same frames either way.
+
 Signals (:mod:`helisitl.core.signals`) travel in HELI_TRAJECTORY / HELI_BOUNDARY as
 ``c, n_terms, a[3], w[3], p[3]`` (doubles, so a signal reaches the controller bit for bit).
-The functions return message objects; the sender packs them with its own sequence numbers.
+The message functions return message objects; the sender packs them with its own sequence numbers.
 """
 
 from __future__ import annotations
@@ -31,11 +37,37 @@ CTRL_POS_VECTORS, CTRL_ATT_VECTORS = 14, 15  # 3-vectors in HELI_CTRL_POS (+ thr
 ODOMETRY_QUALITY = 100  # percent: the simulator's state is exact
 
 
+def _floats(values) -> list:
+    return values.tolist() if isinstance(values, np.ndarray) else list(values)
+
+
+def _message(cls, values):
+    """A message object of ``cls`` from its payload values in wire order (arrays flattened)."""
+    fields, i = {}, 0
+    for name, length in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True):
+        if length:
+            fields[name], i = list(values[i : i + length]), i + length
+        else:
+            fields[name], i = values[i], i + 1
+    if i != len(values):
+        raise ValueError(f"{cls.msgname}: {len(values)} values for {i} wire values")
+    return cls(**fields)
+
+
+# -- ODOMETRY (heli-sim) -------------------------------------------------------------------------------
+def odometry_values(t_us: int, f) -> tuple:
+    """ODOMETRY of the 13 wire_state fields ``f`` (already rounded to float32), in wire order:
+    time_usec, x y z, q, velocity, rates, covariances, frame ids, reset counter, estimator, quality."""
+    return (t_us, *_floats(f), *NAN_COVARIANCE, *NAN_COVARIANCE, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD, 0, 0,
+            ODOMETRY_QUALITY)  # fmt: skip
+
+
 def odometry(t_us: int, f):
     """ODOMETRY of the 13 wire_state fields ``f`` (already rounded to float32)."""
-    return _mav.MAVLink_odometry_message(
-        t_us, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD, f[0], f[1], f[2], [f[3], f[4], f[5], f[6]], f[7], f[8], f[9],
-        f[10], f[11], f[12], NAN_COVARIANCE, NAN_COVARIANCE, 0, 0, ODOMETRY_QUALITY)  # fmt: skip
+    return _message(_mav.MAVLink_odometry_message, odometry_values(t_us, f))
+
+
+ODOMETRY_STAMP, ODOMETRY_STATE = 0, slice(1, 14)  # of the wire-order values: time_usec, the 13 fields
 
 
 def odometry_fields(msg, out) -> None:
@@ -43,10 +75,19 @@ def odometry_fields(msg, out) -> None:
     out[:] = (msg.x, msg.y, msg.z, *msg.q, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
 
 
+# -- HIL_ACTUATOR_CONTROLS (heli-autopilot) ------------------------------------------------------------
+def actuator_controls_values(t_us: int, controls, armed: bool) -> tuple:
+    """HIL_ACTUATOR_CONTROLS answering the state stamped ``t_us`` (16 normalised controls), in wire
+    order: time_usec, flags, controls[16], mode."""
+    return (t_us, HIL_LOCKSTEP_FLAG, *_floats(controls), MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+
+
 def actuator_controls(t_us: int, controls, armed: bool):
     """HIL_ACTUATOR_CONTROLS answering the state stamped ``t_us`` (16 normalised controls)."""
-    return _mav.MAVLink_hil_actuator_controls_message(
-        t_us, controls, MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, HIL_LOCKSTEP_FLAG)  # fmt: skip
+    return _message(_mav.MAVLink_hil_actuator_controls_message, actuator_controls_values(t_us, controls, armed))
+
+
+COMMAND_STAMP, COMMAND_CONTROLS = 0, slice(2, 6)  # of the wire-order values: time_usec, thrust and torques
 
 
 def command_controls(msg):
@@ -54,20 +95,37 @@ def command_controls(msg):
     return np.asarray(msg.controls[:4], float)
 
 
+# -- HELI_CTRL_POS / HELI_CTRL_ATT (heli-autopilot) ------------------------------------------------------
+def ctrl_pos_values(t_us: int, vectors, thrust) -> tuple:
+    """HELI_CTRL_POS in wire order: ``vectors`` holds CTRL_POS_VECTORS consecutive 3-vectors (42
+    values), then the thrust."""
+    return (t_us, *_floats(vectors[: 3 * CTRL_POS_VECTORS]), float(thrust))
+
+
 def ctrl_pos(t_us: int, vectors, thrust):
     """HELI_CTRL_POS: ``vectors`` holds CTRL_POS_VECTORS consecutive 3-vectors (42 values)."""
-    return _mav.MAVLink_heli_ctrl_pos_message(
-        t_us, *(vectors[3 * i : 3 * i + 3] for i in range(CTRL_POS_VECTORS)), thrust)  # fmt: skip
+    return _message(_mav.MAVLink_heli_ctrl_pos_message, ctrl_pos_values(t_us, vectors, thrust))
+
+
+def ctrl_att_values(t_us: int, vectors) -> tuple:
+    """HELI_CTRL_ATT in wire order: ``vectors`` holds CTRL_ATT_VECTORS consecutive 3-vectors (45 values)."""
+    return (t_us, *_floats(vectors[: 3 * CTRL_ATT_VECTORS]))
 
 
 def ctrl_att(t_us: int, vectors):
     """HELI_CTRL_ATT: ``vectors`` holds CTRL_ATT_VECTORS consecutive 3-vectors (45 values)."""
-    return _mav.MAVLink_heli_ctrl_att_message(t_us, *(vectors[3 * i : 3 * i + 3] for i in range(CTRL_ATT_VECTORS)))
+    return _message(_mav.MAVLink_heli_ctrl_att_message, ctrl_att_values(t_us, vectors))
+
+
+# -- HELI_SIM_TRUTH (heli-sim) ---------------------------------------------------------------------------
+def sim_truth_values(t_us: int, truth) -> tuple:
+    """HELI_SIM_TRUTH in wire order: the 12 truth values (d1, d2, Delta f_V, Delta f_mu)."""
+    return (t_us, *_floats(truth[:12]))
 
 
 def sim_truth(t_us: int, truth):
     """HELI_SIM_TRUTH of the 12 truth values (d1, d2, Delta f_V, Delta f_mu)."""
-    return _mav.MAVLink_heli_sim_truth_message(t_us, truth[0:3], truth[3:6], truth[6:9], truth[9:12])
+    return _message(_mav.MAVLink_heli_sim_truth_message, sim_truth_values(t_us, truth))
 
 
 def row_from_fields(c, n_terms, a, w, p) -> np.ndarray:

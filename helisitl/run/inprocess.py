@@ -1,19 +1,18 @@
 """The closed loop in one process: plant and controller cores, the wire in between.
 
-Each step k (t = k dt, stamped in integer microseconds like the lockstep contract):
+Each plant step k (t = k dt, stamped in integer microseconds like the lockstep contract); the
+controller runs at the steps with k % N == 0 (N = ``scenario.control_every``, from ``[run]
+control_rate_hz``; 1 by default), with its own dt = N dt, and the plant holds its command for N
+steps (a control frame):
 
-    meas  = measure(x)                      plant state -> ODOMETRY floats -> float32 -> state
-    refs  = references at t                 desired signals and bounds
-    cmd   = controller(meas, refs)          already through the float32 HIL_ACTUATOR_CONTROLS
-    truth = d1, d2, Delta f at (x, cmd, t)  for the observer metrics (HELI_SIM_TRUTH)
-    x     = plant_step(x, cmd, t, dt, w_k)  w_k: row k of the seeded standard-normal draws
+    meas  = measure(x)                      plant state -> ODOMETRY floats -> float32 -> state  (k % N == 0)
+    refs  = references at t                 desired signals and bounds                          (k % N == 0)
+    cmd   = controller(meas, refs)          already through the float32 HIL_ACTUATOR_CONTROLS   (k % N == 0)
+    truth = d1, d2, Delta f at (x, cmd, t)  for the observer metrics (HELI_SIM_TRUTH)           (k % N == 0)
+    x     = plant_step(x, cmd, t, dt, w_k)  w_k: row k of the seeded standard-normal draws      (every k)
 
-With a controller rate below the plant rate (``[run] control_rate_hz``, N = plant rate / control
-rate steps per control frame) the controller runs only at steps k with k % N == 0, with its own
-step N dt, and the plant applies that command for the N plant steps, as ArduPilot's and PX4's SITL
-sub-step their physics. The per-step log rows stay one per plant step: ``meas`` and ``truth`` are
-those of the step, ``cmd`` the held command, ``out`` the controller internals of the last control
-frame (held, like the command). N = 1 (the default) is the loop above.
+The log has one row per control frame, as the multi-process run's log has one state, command,
+truth and controller record per frame.
 
 The same functions run inside heli-sim and heli-autopilot, so with the same seed the
 multi-process run reproduces this one. Logged values are float32, as the wire carries them.
@@ -47,6 +46,7 @@ from autopilot.controller import (
 )
 from autopilot.gains import FIELDS, discretisation_problems
 from helisitl.core.jit import njit
+from helisitl.core.scenario import ScenarioError
 from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import ODOMETRY_FIELDS, measure
 from simulator.dynamics import STATE_SIZE, lost, step_into, truth_into
@@ -60,11 +60,11 @@ def noise(seed: int, n_steps: int) -> np.ndarray:
 
 
 @njit
-def closed_loop(k_begin, k_end, x, ctrl, dt_us, ref_table, gains, plant, draws, log_meas, log_out, log_truth,
-                log_cmd, every=1):  # fmt: skip
-    """Run steps k_begin..k_end-1 from plant state ``x`` (updated in place) and controller buffers
-    ``ctrl`` = (state, cmd, out, work), the controller every ``every`` plant steps (with its dt =
-    every * plant dt; the command is held in between); fills the log rows and returns the index reached."""
+def closed_loop(k_begin, k_end, x, ctrl, dt_us, every, ref_table, gains, plant, draws, log_meas, log_out,
+                log_truth, log_cmd):  # fmt: skip
+    """Run plant steps k_begin..k_end-1 from plant state ``x`` (updated in place) and controller buffers
+    ``ctrl`` = (state, cmd, out, work), the controller every ``every`` steps; fills the log rows (one
+    per control frame) and returns the plant step index reached."""
     state, cmd, out, work = ctrl
     x_next = np.empty(STATE_SIZE)
     meas = np.empty(STATE_SIZE)
@@ -72,17 +72,19 @@ def closed_loop(k_begin, k_end, x, ctrl, dt_us, ref_table, gains, plant, draws, 
     refs = np.empty(REF_SIZE)
     truth = np.empty(12)
     dt = dt_us * 1e-6
+    ctrl_dt = (every * dt_us) * 1e-6  # as heli-autopilot computes it from the stamps
     for k in range(k_begin, k_end):
         t = (k * dt_us) * 1e-6
-        measure(x, fields, meas)
         if k % every == 0:
+            j = k // every
+            measure(x, fields, meas)
             evaluate_references(ref_table, t, refs)
-            run_step(meas, refs, gains, state, dt * every, k == 0, cmd, out, work)
-        truth_into(x, cmd, t, plant, truth)
-        log_meas[k, :] = meas
-        log_out[k, :] = out
-        log_truth[k, :] = truth
-        log_cmd[k, :] = cmd
+            run_step(meas, refs, gains, state, ctrl_dt, k == 0, cmd, out, work)
+            truth_into(x, cmd, t, plant, truth)
+            log_meas[j, :] = meas
+            log_out[j, :] = out
+            log_truth[j, :] = truth
+            log_cmd[j, :] = cmd
         step_into(x, cmd, t, dt, draws[k], plant, x_next)
         x[:] = x_next
         if lost(x):
@@ -92,7 +94,7 @@ def closed_loop(k_begin, k_end, x, ctrl, dt_us, ref_table, gains, plant, draws, 
 
 @dataclass
 class RunLog:
-    """Per-step arrays of a run, float32 like the wire (t in s, float64)."""
+    """Per-control-frame arrays of a run, float32 like the wire (t in s, float64; dt: the frame period)."""
 
     t: np.ndarray
     meas: np.ndarray  # (N, 12) measured state, layout of simulator.dynamics
@@ -105,40 +107,42 @@ class RunLog:
     control_every: int = 1  # plant steps per controller frame
 
 
-def run(scenario, duration: float | None = None, seed: int | None = None, gains=None, progress=None,
-        control_every: int | None = None) -> RunLog:  # fmt: skip
-    """Fly ``scenario`` in this process and return its log; ``progress(t_sim)`` is called per chunk.
-    ``control_every`` (plant steps per controller frame) overrides the scenario's control rate."""
+def run(scenario, duration: float | None = None, seed: int | None = None, gains=None, progress=None) -> RunLog:
+    """Fly ``scenario`` in this process and return its log (one row per control frame); ``progress(t_sim)``
+    is called per chunk. ``gains`` (default: the scenario's) must be stable at the scenario's controller
+    rate (ScenarioError otherwise, as the scenario's own are checked when it is assembled)."""
     duration = scenario.duration if duration is None else duration
-    every = scenario.control_every if control_every is None else int(control_every)
-    if every < 1:
-        raise ValueError(f"control_every must be a positive whole number of plant steps, got {control_every!r}")
-    problems = discretisation_problems(gains or scenario.gains, every * scenario.dt)
+    gains = scenario.gains if gains is None else gains
+    problems = discretisation_problems(gains, scenario.control_dt_us * 1e-6)
     if problems:
-        raise ValueError(f"controller at {1.0 / (every * scenario.dt):g} Hz: " + "; ".join(problems))
+        raise ScenarioError(f"{scenario.source}: run.control_rate_hz: controller at {scenario.control_rate_hz:g} Hz: "
+                            + "; ".join(problems))  # fmt: skip
     seed = scenario.seed if seed is None else seed
     n = int(round(duration / scenario.dt))
-    logs = (np.zeros((n, STATE_SIZE), np.float32), np.zeros((n, OUT_SIZE), np.float32),
-            np.zeros((n, 12), np.float32), np.zeros((n, 4), np.float32))  # fmt: skip
+    every = scenario.control_every
+    frames = -(-n // every)
+    logs = (np.zeros((frames, STATE_SIZE), np.float32), np.zeros((frames, OUT_SIZE), np.float32),
+            np.zeros((frames, 12), np.float32), np.zeros((frames, 4), np.float32))  # fmt: skip
     x = scenario.x0.copy()
     ctrl = new_buffers()
     draws = noise(seed, n)
     table = scenario.reference_table()
-    chunk = max(every, int(round(CHUNK_S / scenario.dt)) // every * every)  # chunks start on a control frame
+    chunk = every * max(1, int(round(CHUNK_S / scenario.dt / every)))
     done = 0
     while done < n:
         end = min(n, done + chunk)
-        reached = closed_loop(done, end, x, ctrl, scenario.dt_us, table, gains or scenario.gains, scenario.plant,
-                              draws, *logs, every)  # fmt: skip
+        reached = closed_loop(done, end, x, ctrl, scenario.dt_us, every, table, gains,
+                              scenario.plant, draws, *logs)  # fmt: skip
         if progress is not None:
             progress(reached * scenario.dt)
         if reached < end:
             done = reached
             break
         done = end
-    t = (np.arange(done, dtype=np.int64) * scenario.dt_us) * 1e-6
-    return RunLog(t, *(a[:done] for a in logs), lost=done < n, dt=scenario.dt,
-                  torque_max=float((gains or scenario.gains).torque_max), control_every=every)  # fmt: skip
+    rows = -(-done // every)
+    t = (np.arange(rows, dtype=np.int64) * scenario.control_dt_us) * 1e-6
+    return RunLog(t, *(a[:rows] for a in logs), lost=done < n, dt=scenario.control_dt_us * 1e-6,
+                  torque_max=float(gains.torque_max), control_every=every)  # fmt: skip
 
 
 def series_from_runlog(log) -> dict:
