@@ -2,3 +2,17 @@
 (helisitl/run/pytest_plugin.py, registered by the package's ``pytest11`` entry point) provides
 ``heli``, ``heli_inprocess``, ``sitl``, ``module_sitl`` and ``udp_port``, and marks every test on
 real processes ``slow`` (``pytest -m "not slow"`` is the quick loop)."""
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def paper_process_run(tmp_path_factory):
+    """A 3 s paper run of the real processes (launcher, recorder, autopilot, simulator): (metrics, log)."""
+    from helisitl.run import launcher, scenario
+
+    sc = scenario.load("paper")
+    path = tmp_path_factory.mktemp("process") / "paper3.mcap"
+    m, log, _ = launcher.run(sc, "paper", duration=3.0, seed=1, speed=None, log_path=str(path), udp=None,
+                             quiet=True)  # fmt: skip
+    return m, log

@@ -82,3 +82,30 @@ def test_the_per_step_messages_round_trip_bit_for_bit():
     pos = mav.decode(bytearray(codec.ctrl_pos(4_000, vectors, 9.5).pack(mav)))
     values = [v for name in pos.fieldnames if name not in ("time_usec", "thrust") for v in getattr(pos, name)]
     assert values == list(vectors) and pos.thrust == 9.5
+
+
+def test_the_hot_path_packers_send_the_codec_layouts_byte_for_byte_as_pymavlink_would():
+    """heli-sim and heli-autopilot pack the per-frame messages from the codec's wire-order values
+    with FastPacker, the log writer packs the codec's message objects: the same frames, and the
+    value reader gives back what was packed (the in-process = multi-process contract)."""
+    import numpy as np
+
+    from helisitl.protocol.frames import FastPacker, FastReader, FrameEncoder, LinkCounters
+
+    v = np.float32(np.random.default_rng(3).standard_normal(45)).astype(np.float64)
+    controls = np.r_[v[:4], np.zeros(12)]
+    cases = {
+        "ODOMETRY": (codec.odometry_values(2_000, v[:13]), codec.odometry(2_000, v[:13])),
+        "HIL_ACTUATOR_CONTROLS": (codec.actuator_controls_values(2_000, controls, True),
+                                  codec.actuator_controls(2_000, controls, True)),
+        "HELI_CTRL_POS": (codec.ctrl_pos_values(2_000, v[:42], v[44]), codec.ctrl_pos(2_000, v[:42], v[44])),
+        "HELI_CTRL_ATT": (codec.ctrl_att_values(2_000, v), codec.ctrl_att(2_000, v)),
+        "HELI_SIM_TRUTH": (codec.sim_truth_values(2_000, v[:12]), codec.sim_truth(2_000, v[:12])),
+    }  # fmt: skip
+    for name, (values, msg) in cases.items():
+        fast = FastPacker(FrameEncoder(1, constants.SIM_COMPID), name).pack(values)
+        assert fast == FrameEncoder(1, constants.SIM_COMPID).pack(msg), name
+        assert repr(FastReader(name, LinkCounters()).read(fast)) == repr(tuple(values)), name  # NaN covariance
+    state = FastReader("ODOMETRY", LinkCounters()).read(FastPacker(FrameEncoder(1, 1), "ODOMETRY").pack(
+        cases["ODOMETRY"][0]))  # fmt: skip
+    assert state[codec.ODOMETRY_STAMP] == 2_000 and list(state[codec.ODOMETRY_STATE]) == list(v[:13])

@@ -7,6 +7,7 @@
     heli-log report LOG... --out DIR                 runs side by side: Table 3, Figure 17
     heli-log export LOG --csv DIR [--topic PATTERN]  one CSV per message type and source
     heli-log recover LOG [--out PATH]                rewrite a truncated log with an index
+    heli-log json LOG --out PATH [--json-rate HZ]    a copy with the JSON twins at another rate
 
 Each subcommand is a thin function ``cmd_<name>(args) -> int`` registered in :func:`build_parser`;
 the work is done in loginfo, logseries/metrics, logplot, logreport, logexport. A bad input (missing
@@ -52,16 +53,43 @@ def cmd_record(args) -> int:
     meta = _parse_meta(args.meta, args.meta_json)
     meta.setdefault("run_id", args.run_id)
     path = Path(args.out) if args.out else recorder.default_log_path(args.run_id)
+    rate, rates = args.json_rate
     stats = recorder.record(
-        args.run_id, path, config=bus_mod.config_from_args(args), metadata=meta, stop_when_gone=args.stop_when_gone
+        args.run_id,
+        path,
+        config=bus_mod.config_from_args(args),
+        metadata=meta,
+        stop_when_gone=args.stop_when_gone,
+        json_rate_hz=rate,
+        json_rates=rates,
     )
     c = stats.counters
+    cpu = f", CPU {stats.process_cpu_s / stats.wall_s:.0%} of a core" if stats.wall_s > 0 else ""
     print(
-        f"{path}: {stats.frames} frames, {stats.logs} log lines, "
-        f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id})",
+        f"{path}: {stats.frames} frames, {stats.logs} log lines, {stats.json} JSON twins, "
+        f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id}){cpu}",
         file=sys.stderr,
     )
     return 0
+
+
+class JsonRates(argparse.Action):
+    """--json-rate HZ | NAME=HZ (repeatable): (default Hz, {name: Hz}); 'all' = every message."""
+
+    def __call__(self, parser, namespace, text, option_string=None):
+        rate, rates = getattr(namespace, self.dest)
+        name, sep, value = text.rpartition("=")
+        try:
+            hz = None if value == "all" else float(value)
+            if hz is not None and not hz >= 0:
+                raise ValueError
+        except ValueError:
+            parser.error(f"{option_string} expects HZ, NAME=HZ or 'all' (HZ >= 0), got {text!r}")
+        if sep:
+            rates = {**rates, name: hz}
+        else:
+            rate = hz
+        setattr(namespace, self.dest, (rate, rates))
 
 
 def cmd_info(args) -> int:
@@ -155,6 +183,20 @@ def cmd_recover(args) -> int:
     return 0
 
 
+def cmd_json(args) -> int:
+    src = Path(args.log)
+    if not src.is_file():
+        raise LogError(f"{src}: no such file")
+    with open(src, "rb") as f:
+        if f.read(len(MAGIC)) != MAGIC:
+            raise LogError(f"{src}: not an MCAP file (no MCAP magic at the start)")
+    rate, rates = args.json_rate
+    result = recorder.rewrite_json(src, args.out, json_rate_hz=rate, json_rates=rates)
+    _warn_truncated(src, result.truncated)
+    print(f"{args.out}: {result.messages} messages on {result.channels} channels")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="heli-log", description="Record and inspect heli-sitl run logs (MCAP).")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -170,6 +212,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="run metadata to store (repeatable): scenario, seed, ...",
     )
     rec.add_argument("--meta-json", metavar="JSON|@FILE", help="run metadata as a JSON object")
+    rec.add_argument("--json-rate", action=JsonRates, default=(None, {}), metavar="[NAME=]HZ",
+                     help=f"JSON twins (/mav/...) per channel and simulated second: NAME=HZ for one message "
+                          f"(repeatable; default {recorder.JSON_RATE_HZ:g} Hz for "
+                          f"{', '.join(recorder.PER_STEP_MESSAGES)}), "
+                          "HZ for all others (default: one per frame); 0 none, 'all' every frame. Raw frames "
+                          "are always all kept")  # fmt: skip
     rec.add_argument(
         "--stop-when-gone",
         metavar="NAME",
@@ -223,6 +271,18 @@ def build_parser() -> argparse.ArgumentParser:
     fix.add_argument("log", metavar="IN")
     fix.add_argument("--out", metavar="OUT", help="output file (default IN's name + .recovered.mcap)")
     fix.set_defaults(func=cmd_recover)
+
+    js = sub.add_parser("json", help="a copy of a log with the JSON twins made anew from the raw frames")
+    js.add_argument("log", metavar="IN")
+    js.add_argument("--out", required=True, metavar="OUT", help="output file")
+    js.add_argument(
+        "--json-rate",
+        action=JsonRates,
+        default=(None, {}),
+        metavar="[NAME=]HZ",
+        help="as for record; 'all' (or NAME=all) for a twin of every frame",
+    )
+    js.set_defaults(func=cmd_json)
     return ap
 
 

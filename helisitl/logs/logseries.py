@@ -14,10 +14,9 @@ a 180 s log scores in a few seconds.
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
-from helisitl.core.jit import njit
-from helisitl.core.wire_state import odometry_to_state
+import numpy as np
 
 from . import logread
 from .logread import LogError
@@ -26,6 +25,10 @@ NAMES = ("ODOMETRY", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH", "HIL_AC
 ODOMETRY_FIELDS = ("x", "y", "z", "q", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed")
 POS_FIELDS = ("pos_d", "pos_c", "pos_r", "bound_low", "bound_up", "z1", "z2", "d1_hat", "fls1")
 ATT_FIELDS = ("att_d", "att_c", "att_r", "bound_low", "bound_up", "z3", "z4", "d2_hat", "fls2")
+# what the metrics use of them (P_d, P_c and z3 for the issue-13 figures)
+METRIC_POS_FIELDS = ("pos_d", "pos_c", "pos_r", "bound_low", "bound_up", "d1_hat", "fls1")
+METRIC_ATT_FIELDS = ("att_r", "bound_low", "bound_up", "z3", "d2_hat", "fls2")
+METRIC_ODOMETRY_FIELDS = ("x", "y", "z", "q", "rollspeed", "pitchspeed", "yawspeed")  # no velocities
 
 
 def read_log(path, names=NAMES) -> logread.Log:
@@ -46,6 +49,10 @@ def _first_rows(table: logread.Table) -> tuple[np.ndarray, np.ndarray]:
 
 def aligned_rows(log: logread.Log, names=NAMES) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The stamps (us) present in every channel of ``names``, and per name the rows holding them."""
+    columns = {n: log.raw(n).column("time_usec") for n in names}
+    first = columns[names[0]]
+    if (np.diff(first) > 0).all() and all(np.array_equal(first, c) for c in columns.values()):
+        return first, {n: np.arange(len(first)) for n in names}  # the usual run: one copy of every step
     firsts = {n: _first_rows(log.raw(n)) for n in names}
     stamps = firsts[names[0]][0]
     for n in names[1:]:
@@ -54,14 +61,39 @@ def aligned_rows(log: logread.Log, names=NAMES) -> tuple[np.ndarray, dict[str, n
     return stamps, rows
 
 
-@njit
-def _measurements(odometry, out):
-    for i in range(odometry.shape[0]):
-        odometry_to_state(odometry[i], out[i])
+def _measurements(odometry: np.ndarray) -> np.ndarray:
+    """The controller's measurement (12 per row) of every ODOMETRY row: wire_state.odometry_to_state,
+    compiled (numba, imported only when the figures need velocities and rates)."""
+    from helisitl.core.wire_state import odometry_rows_to_state
+
+    out = np.empty((odometry.shape[0], 12))
+    odometry_rows_to_state(odometry, out)
+    return out
+
+
+_atan2 = np.frompyfunc(math.atan2, 2, 1)
+_asin = np.frompyfunc(math.asin, 1, 1)
+
+
+def euler_angles(q: np.ndarray) -> np.ndarray:
+    """(phi, theta, psi) of every quaternion row (w, x, y, z): wire_state.euler, the same operations in the
+    same order on float64 (numpy's elementwise + - * are IEEE like the compiled code's), and atan2/asin
+    from the C library through Python's math, as the compiled code calls them (numba without SVML). The
+    metrics need no more than this and the positions, so ``heli-log metrics`` loads no compiled code;
+    tests/test_viewers.py checks it against the compiled function bit for bit."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    s = np.minimum(np.maximum(2.0 * (w * y - z * x), -1.0), 1.0)
+    out = np.empty((len(q), 3))
+    out[:, 0] = _atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    out[:, 1] = _asin(s)
+    out[:, 2] = _atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return out
 
 
 def _block(log, name, rows, fields) -> np.ndarray:
-    return log.raw(name).columns(fields)[rows]
+    table = log.raw(name)
+    in_order = len(rows) == len(table) and (rows == np.arange(len(rows))).all()  # no re-sent copies
+    return table.columns(fields, None if in_order else rows)
 
 
 def series_from_contents(
@@ -69,17 +101,25 @@ def series_from_contents(
 ) -> dict:
     """The metrics series (and with ``extra`` what the figures need too) of a log read by :func:`read_log`."""
     stamps, rows = aligned_rows(log)
-    odo = _block(log, "ODOMETRY", rows["ODOMETRY"], ODOMETRY_FIELDS)
-    meas = np.empty((len(stamps), 12))
-    _measurements(odo, meas)
+    if extra:
+        odo = _block(log, "ODOMETRY", rows["ODOMETRY"], ODOMETRY_FIELDS)
+        meas = _measurements(odo)
+    else:  # positions, angles and body rates only: what the metrics use
+        odo = _block(log, "ODOMETRY", rows["ODOMETRY"], METRIC_ODOMETRY_FIELDS)
+        meas = np.full((len(stamps), 12), np.nan)
+        meas[:, 0:3] = odo[:, 0:3]
+        meas[:, 6:9] = euler_angles(odo[:, 3:7])
+        meas[:, 9:12] = odo[:, 7:10]  # p, q, r: copied as they are (wire_state.odometry_to_state)
     meas = meas.astype(np.float32).astype(np.float64)  # as logged in-process: float32
-    pos = _block(log, "HELI_CTRL_POS", rows["HELI_CTRL_POS"], POS_FIELDS)
-    att = _block(log, "HELI_CTRL_ATT", rows["HELI_CTRL_ATT"], ATT_FIELDS)
+    pos_fields = POS_FIELDS if extra else METRIC_POS_FIELDS
+    att_fields = ATT_FIELDS if extra else METRIC_ATT_FIELDS
+    pos = _block(log, "HELI_CTRL_POS", rows["HELI_CTRL_POS"], pos_fields)
+    att = _block(log, "HELI_CTRL_ATT", rows["HELI_CTRL_ATT"], att_fields)
     truth = _block(log, "HELI_SIM_TRUTH", rows["HELI_SIM_TRUTH"], ("d1", "d2", "dfv", "dfmu"))
     ctl = _block(log, "HIL_ACTUATOR_CONTROLS", rows["HIL_ACTUATOR_CONTROLS"], ("controls",))
     cmd = np.column_stack((ctl[:, 0] * thrust_fullscale, ctl[:, 1:4] * torque_fullscale)).astype(np.float32)
-    p = {f: pos[:, 3 * i : 3 * i + 3] for i, f in enumerate(POS_FIELDS)}
-    a = {f: att[:, 3 * i : 3 * i + 3] for i, f in enumerate(ATT_FIELDS)}
+    p = {f: pos[:, 3 * i : 3 * i + 3] for i, f in enumerate(pos_fields)}
+    a = {f: att[:, 3 * i : 3 * i + 3] for i, f in enumerate(att_fields)}
     series = {
         "t": stamps.astype(np.int64) * 1e-6, "dt": dt, "lost": False, "truncated": log.truncated,
         "state": np.hstack((meas[:, 0:3], meas[:, 6:9])),
@@ -91,14 +131,17 @@ def series_from_contents(
         "d1_lumped": truth[:, 0:3] + truth[:, 6:9] - p["fls1"],
         "d2_lumped": truth[:, 3:6] + truth[:, 9:12] - a["fls2"],
         "positions": meas[:, 0:3],
+        # issue 13: P_c, P_d, Omega - delta3, body rates, and the torque limit (the wire's full scale)
+        "pos_c": p["pos_c"], "pos_d": p["pos_d"], "z3": a["z3"], "rates": meas[:, 9:12],
+        "torque_max": torque_fullscale,
     }  # fmt: skip
     if extra:
         series.update({
             "desired": np.hstack((p["pos_d"], a["att_d"])),  # P_d, and Omega_d from thrust extraction (60)
             "spa": np.hstack((p["pos_c"], a["att_c"])),  # SPA output before the DSC
-            "velocity": meas[:, 3:6], "rates": meas[:, 9:12],
+            "velocity": meas[:, 3:6],
             "velocity_ref": meas[:, 3:6] - p["z2"], "rates_ref": meas[:, 9:12] - a["z4"],  # delta2, delta4
-            "z1": p["z1"], "z2": p["z2"], "z3": a["z3"], "z4": a["z4"],
+            "z1": p["z1"], "z2": p["z2"], "z4": a["z4"],
             "d1": truth[:, 0:3], "d2": truth[:, 3:6],
         })  # fmt: skip
     return series

@@ -21,6 +21,7 @@ from helisitl.core.scenario import (  # noqa: F401 - re-exported for the orchest
     SHIPPED,
     ScenarioData,
     ScenarioError,
+    control_steps,
     resolve,
 )
 from helisitl.core.scenario import from_dict as parse_dict
@@ -46,12 +47,29 @@ class Scenario(ScenarioData):
         merged.update(overrides)
         copy = Scenario(**{f: getattr(self, f) for f in self.__dataclass_fields__})
         copy.gains = gains_mod.from_mapping(merged)
-        return copy
+        return check_rate(copy)
+
+    def with_control_rate(self, rate_hz: float) -> Scenario:
+        """A copy whose controller runs at ``rate_hz`` (a whole divisor of the plant rate)."""
+        copy = Scenario(**{f: getattr(self, f) for f in self.__dataclass_fields__})
+        copy.control_every = control_steps(rate_hz, self.dt, "control_rate_hz")
+        return check_rate(copy)
+
+
+def check_rate(sc: Scenario) -> Scenario:
+    """``sc`` if its filters stay stable at its controller rate (Euler at the frame period), else
+    ScenarioError: the same refusal for the in-process loop and the processes (issue 13)."""
+    problems = gains_mod.discretisation_problems(sc.gains, sc.control_dt_us * 1e-6)
+    if problems:
+        raise ScenarioError(f"{sc.source}: run.control_rate_hz: controller at {sc.control_rate_hz:g} Hz: "
+                            + "; ".join(problems))  # fmt: skip
+    return sc
 
 
 def assemble(data: ScenarioData) -> Scenario:
     """Both cores' parameters for parsed ``data``; a bad [controller] raises ScenarioError."""
     fields = {f: getattr(data, f) for f in ScenarioData.__dataclass_fields__}
+    # gains.from_scenario refuses a controller rate at which a filter would diverge (check_rate's test)
     return Scenario(**fields, plant=plant_params.from_scenario(data), gains=gains_mod.from_scenario(data))
 
 

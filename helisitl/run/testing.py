@@ -269,7 +269,8 @@ class HeliRun(Sitl):
         meta = collect_run_metadata(scenario=o.scenario, seed=seed, duration=o.duration,
                                     mode="lockstep" if o.speed is None else f"speed {o.speed}",
                                     thrust_fullscale=sc.gains.thrust_fullscale,
-                                    torque_fullscale=sc.gains.torque_fullscale, dt=sc.dt,
+                                    torque_fullscale=sc.gains.torque_fullscale, dt=sc.control_dt_us * 1e-6,
+                                    plant_dt=sc.dt, control_rate_hz=sc.control_rate_hz,
                                     controller=o.controller or "default", source="pytest")  # fmt: skip
         self._child("recorder", "helisitl.logs.logcli", "--out", str(self.log_path), "--meta-json",
                     json.dumps(meta), "--stop-when-gone", HUB_NAME)  # fmt: skip
@@ -402,7 +403,7 @@ class HeliRun(Sitl):
         while True:  # the first chunk may not be on disk yet
             try:
                 series = series_from_log(self.log_path, sc.gains.thrust_fullscale, sc.gains.torque_fullscale,
-                                         sc.dt)  # fmt: skip
+                                         sc.control_dt_us * 1e-6)  # fmt: skip
                 if len(series["t"]):
                     break
             except Exception:  # noqa: BLE001 - a log without a complete chunk yet
