@@ -16,6 +16,7 @@ with its exit status and the run fails; Ctrl-C stops every child and still leave
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -27,7 +28,7 @@ from helisitl.logs.recorder import collect_run_metadata
 from helisitl.protocol.constants import AXIS_NAMES, GCS_COMPID, GCS_SYSID, SIM_COMPID, TRAJECTORY_AXES
 from helisitl.transport import bus as busmod
 
-from . import metrics
+from . import guard, metrics
 
 EXIT_LOST = 4  # heli-sim's exit status for a lost vehicle (simulator.process.EXIT_LOST)
 
@@ -41,7 +42,10 @@ class ChildFailed(RuntimeError):
 class Child:
     def __init__(self, name: str, args: list[str]):
         self.name = name
-        self.proc = subprocess.Popen([sys.executable, "-m", *args], stdin=subprocess.DEVNULL)
+        # through the guard: the kernel kills the child if the launcher dies, however it dies
+        env = {**os.environ, guard.PARENT_ENV: str(os.getpid())}
+        self.proc = subprocess.Popen([sys.executable, "-m", "helisitl.run.guard", *args], stdin=subprocess.DEVNULL,
+                                     env=env)  # fmt: skip
 
     def check(self) -> None:
         code = self.proc.poll()
