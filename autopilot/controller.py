@@ -28,10 +28,11 @@ from helisitl.jit import njit
 from helisitl.kinematics import body_rates, gyroscopic, h_matrix, thrust_direction
 from helisitl.wire_state import denormalise_command, normalise_command
 
-from . import command_filter, dsc, fls, hodo
+from . import command_filter, dsc, fls, ftdo, hodo, ndo, pid
 from .compensation import rho_attitude_rate, rho_decay_rate, rho_position_rate
 from .extraction import attitude_and_thrust
 from .fixed_time import force, row_power_sum, torque, virtual_euler_rate, virtual_velocity
+from .registry import LAW_PID, OBSERVER_FTDO, OBSERVER_NDO
 from .spa import safe_value
 
 # references at time t
@@ -71,6 +72,37 @@ def _start_at(state, base, k, value):
     """M3 initialisation of a DSC or command filter: output = its input, rate/eta = 0."""
     state[base + k] = value
     state[base + 3 + k] = 0.0
+
+
+# -- the disturbance observer of loop 1 (x = V) or 2 (x = mu): HODO, NDO [25] or FTDO [43], by g.observer
+@njit
+def _observer_initialise(g, state, base, loop, x):
+    if g.observer == OBSERVER_NDO:
+        ndo.initialise(state, base, g.ndo_l1 if loop == 1 else g.ndo_l2, x)
+    elif g.observer == OBSERVER_FTDO:
+        ftdo.initialise(state, base, x)
+    else:
+        hodo.initialise(state, base, g.hodo_order, g.hodo_k1 if loop == 1 else g.hodo_k2, x)
+
+
+@njit
+def _observer_estimate(g, state, base, loop, x):
+    if g.observer == OBSERVER_NDO:
+        return ndo.estimate(state, base, g.ndo_l1 if loop == 1 else g.ndo_l2, x)
+    if g.observer == OBSERVER_FTDO:
+        return ftdo.estimate(state, base)
+    return hodo.estimate(state, base, 0, g.hodo_k1 if loop == 1 else g.hodo_k2, x)
+
+
+@njit
+def _observer_advance(g, state, base, loop, x, drift, phi_hat, dt):
+    if g.observer == OBSERVER_NDO:
+        ndo.advance(state, base, g.ndo_l1 if loop == 1 else g.ndo_l2, x, drift, phi_hat, dt)
+    elif g.observer == OBSERVER_FTDO:
+        l_a, l_b = (g.ftdo_l11, g.ftdo_l12) if loop == 1 else (g.ftdo_l21, g.ftdo_l22)
+        ftdo.advance(state, base, l_a, l_b, g.ftdo_a, g.ftdo_b, x, drift, phi_hat, dt)
+    else:
+        hodo.advance(state, base, g.hodo_order, g.hodo_k1 if loop == 1 else g.hodo_k2, x, drift, phi_hat, dt)
 
 
 @njit
@@ -115,9 +147,9 @@ def _force_and_attitude(meas, refs, g, state, out, xi1, initialise):
         fls.basis_into(meas, 0, g.fls_centres1, g.fls_width1, xi1)
     for k in range(3):
         if initialise and g.use_hodo:
-            hodo.initialise(state, S_HODO1 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k1, meas[3 + k])
+            _observer_initialise(g, state, S_HODO1 + k * hodo.MAX_ORDER, 1, meas[3 + k])
         phi_hat = fls.output(state, S_W1, xi1, g.lambda1, k) if g.use_fls else 0.0
-        d_hat = hodo.estimate(state, S_HODO1 + k * hodo.MAX_ORDER, 0, g.hodo_k1, meas[3 + k]) if g.use_hodo else 0.0
+        d_hat = _observer_estimate(g, state, S_HODO1 + k * hodo.MAX_ORDER, 1, meas[3 + k]) if g.use_hodo else 0.0
         gravity = g.g if k == 2 else 0.0
         rate2 = command_filter.rate(state[S_CF2 + 3 + k], g.gamma2)
         out[O_FORCE + k] = force(g.mass, out[O_E2 + k], state[S_RHO2 + k], rate2, gravity, phi_hat, d_hat,
@@ -173,9 +205,9 @@ def _torque(meas, g, state, out, xi2, initialise):
         fls.basis_into(meas, 6, g.fls_centres2, g.fls_width2, xi2)
     for k in range(3):
         if initialise and g.use_hodo:
-            hodo.initialise(state, S_HODO2 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k2, meas[9 + k])
+            _observer_initialise(g, state, S_HODO2 + k * hodo.MAX_ORDER, 2, meas[9 + k])
         phi_hat = fls.output(state, S_W2, xi2, g.lambda2, k) if g.use_fls else 0.0
-        d_hat = hodo.estimate(state, S_HODO2 + k * hodo.MAX_ORDER, 0, g.hodo_k2, meas[9 + k]) if g.use_hodo else 0.0
+        d_hat = _observer_estimate(g, state, S_HODO2 + k * hodo.MAX_ORDER, 2, meas[9 + k]) if g.use_hodo else 0.0
         rate4 = command_filter.rate(state[S_CF4 + 3 + k], g.gamma4)
         out[O_TORQUE + k] = torque(inertia[k], out[O_E4 + k], state[S_RHO4 + k], rate4, gyro[k], phi_hat, d_hat,
                                    g.h41, g.h42, g.j_exp, g.l_exp, g.k_rho4, g.lambda2, ito)  # fmt: skip
@@ -233,10 +265,8 @@ def _advance(meas, g, state, out, cmd, xi1, xi2, dt):
         state[S_RHO4 + k] += rho_decay_rate(state[S_RHO4 + k], g.k_rho4) * dt
         # observers (47), (69), fed with the applied force and torque (E16d)
         if g.use_hodo:
-            hodo.advance(state, S_HODO1 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k1, meas[3 + k],
-                         drift1[k], out[O_FLS1 + k], dt)  # fmt: skip
-            hodo.advance(state, S_HODO2 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k2, meas[9 + k],
-                         drift2[k], out[O_FLS2 + k], dt)  # fmt: skip
+            _observer_advance(g, state, S_HODO1 + k * hodo.MAX_ORDER, 1, meas[3 + k], drift1[k], out[O_FLS1 + k], dt)
+            _observer_advance(g, state, S_HODO2 + k * hodo.MAX_ORDER, 2, meas[9 + k], drift2[k], out[O_FLS2 + k], dt)
     if g.use_fls:
         fls.adapt(state, S_W1, xi1, e2_cubed, g.fls_gamma1, g.fls_xi1, g.lambda1, dt)
         fls.adapt(state, S_W2, xi2, e4_cubed, g.fls_gamma2, g.fls_xi2, g.lambda2, dt)
@@ -245,6 +275,10 @@ def _advance(meas, g, state, out, cmd, xi1, xi2, dt):
 @njit
 def run_step(meas, refs, g, state, dt, initialise, cmd, out, work):
     """Compute the command for ``meas`` at the references ``refs``, then advance by dt."""
+    if g.law == LAW_PID:  # the cascaded PID baseline (autopilot.pid) shares only the actuator path
+        pid.step(meas, refs, g, state, dt, initialise, out)
+        _actuate(g, out, cmd, work[2 * fls.N_RULES :])
+        return
     xi1 = work[: fls.N_RULES]
     xi2 = work[fls.N_RULES : 2 * fls.N_RULES]
     _position_loop(meas, refs, g, state, out, initialise)

@@ -10,6 +10,7 @@ from collections import namedtuple
 
 import numpy as np
 
+from . import ftdo, ndo, pid, registry
 from .fls import N_RULES
 from .hodo import MAX_ORDER, is_hurwitz
 
@@ -44,6 +45,9 @@ FIELDS = {
     # ablations; use_spa switches the position SPA (the safety boundaries of P), use_spa_attitude
     # the angle clamp (without it the start-up pitch demand tumbles the vehicle within 0.5 s)
     "use_fls": True, "use_hodo": True, "use_spa": True, "use_spa_attitude": True,
+    # the law and observer kinds (autopilot.registry: selected by a controller name)
+    "law": registry.LAW_BACKSTEPPING, "observer": registry.OBSERVER_HODO,
+    **ndo.FIELDS, **ftdo.FIELDS, **pid.FIELDS,  # the gains of the other controllers, in their modules
 }  # fmt: skip
 ARRAY_FIELDS = ("hodo_k1", "hodo_k2", "fls_centres1", "fls_centres2", "gv", "gmu")
 ARRAY_DEFAULTS = {
@@ -95,6 +99,10 @@ def _validate(m: dict) -> Gains:
     for key in ("spa_h_pos", "spa_h_att"):
         if not 0.0 < out[key] < 0.5:
             raise GainsError(f"{key} must lie in (0, 0.5) (Sec. 3.1), got {out[key]}")
+    if out["law"] not in registry.LAWS or out["observer"] not in registry.OBSERVERS:
+        raise GainsError(f"law must be one of {registry.LAWS} and observer one of {registry.OBSERVERS}")
+    if not 0.5 < out["ftdo_a"] < 1.0 < out["ftdo_b"]:
+        raise GainsError(f"ftdo_a must lie in (0.5, 1) and ftdo_b exceed 1, got {out['ftdo_a']}, {out['ftdo_b']}")
     order = out["hodo_order"]
     if not 2 <= order <= MAX_ORDER:
         raise GainsError(f"hodo_order must be 2..{MAX_ORDER}, got {order}")

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from autopilot import gains as gains_mod
+from autopilot import registry
 from autopilot.controller import REF_LOW, REF_POS_D, REF_PSI_D, REF_SIZE, REF_UP
 from simulator.params import PlantParams, make_plant_params
 
@@ -32,7 +33,7 @@ AXES = POSITION_AXES + ANGLE_AXES
 DEG = math.pi / 180.0
 
 _TABLES = {
-    "run": {"name", "description", "duration", "dt", "seed"},
+    "run": {"name", "description", "duration", "dt", "seed", "controller"},
     "vehicle": {"mass", "inertia", "g", "uncertainty"},
     "initial": {"position", "velocity", "attitude_deg", "rates_deg"},
     "trajectory": {"X", "Y", "Z", "psi"},
@@ -64,6 +65,7 @@ class Scenario:
     plant: PlantParams
     gains: gains_mod.Gains
     raw: dict = field(repr=False, default_factory=dict)
+    controller: str = registry.DEFAULT  # a name of autopilot.registry; it has set the gains' selectors
 
     @property
     def dt_us(self) -> int:
@@ -88,6 +90,15 @@ class Scenario:
         merged.update(overrides)
         copy = Scenario(**{f: getattr(self, f) for f in self.__dataclass_fields__})
         copy.gains = gains_mod.from_mapping(merged)
+        return copy
+
+    def with_controller(self, name: str) -> Scenario:
+        """A copy flying the registered controller ``name`` (proposed, ndo, pid, ...)."""
+        try:
+            copy = self.with_gains(**registry.selectors(name))
+        except registry.UnknownController as exc:
+            raise ScenarioError(str(exc)) from None
+        copy.controller = name
         return copy
 
 
@@ -241,13 +252,18 @@ class _Reader:
         for key in sorted(_CONTROLLER_FROM_OTHER_TABLES & set(ctrl)):
             self.fail(f"controller.{key}", "is set from [vehicle], [disturbance] or [actuators], not here")
         ctrl.update(mass=mass, jx=inertia[0], jy=inertia[1], jz=inertia[2], g=g, gv=gv, gmu=gmu, **limits)
+        controller = run.get("controller", registry.DEFAULT)
+        try:
+            ctrl.update(registry.selectors(controller))  # the name sets the law, observer and ablation switches
+        except (registry.UnknownController, TypeError):
+            self.fail("run.controller", f"must be one of {', '.join(registry.NAMES)}, got {controller!r}")
         try:
             gains = gains_mod.from_mapping(ctrl)
         except gains_mod.GainsError as exc:
             self.fail("controller", str(exc))
         return Scenario(name=str(name), source=self.source, description=str(run.get("description", "")),
                         duration=duration, dt=dt, seed=seed, x0=x0, trajectory=trajectory, lower=lower,
-                        upper=upper, plant=plant, gains=gains, raw=self.raw)  # fmt: skip
+                        upper=upper, plant=plant, gains=gains, raw=self.raw, controller=controller)  # fmt: skip
 
     def check_bounds(self, key: str, low: Signal, up: Signal, duration: float):
         t = np.linspace(0.0, duration, max(2, int(duration * 20) + 1))
