@@ -4,10 +4,11 @@ ArduPilot's traditional-helicopter and PX4's multicopter controllers (not the pa
 Front end shared with the proposed scheme so that every controller tracks the same safe
 reference and is scored against it: the SPA (Sec. 3.1, E8) clamps the desired position into
 the shrunk boundaries and the position DSC (14), E5, smooths it into P_r with the feed-forward
-velocity r = P_r' and acceleration r' (E5: r' = -sigma2 (P_r - P_c)). Per axis:
+velocity P_r' = r - sigma1 (P_r - P_c) and acceleration P_r'' ~ (sigma1^2 - sigma2)(P_r - P_c)
+(E5, with r ~ P_c'); the attitude reference likewise. Per axis:
 
-    v_c   = r + sat(kp_pos (P_r - P), v_max)                              position P
-    a_c   = sat(r' + kp_vel e_v + ki_vel I_v + kd_vel D(e_v), a_max)        velocity PID, e_v = v_c - V
+    v_c   = P_r' + sat(kp_pos (P_r - P), v_max)                              position P
+    a_c   = sat(P_r'' + kp_vel e_v + ki_vel I_v + kd_vel D(e_v), a_max)        velocity PID, e_v = v_c - V
     Sigma_1 = m (a_c - G)  --(60), E14, M5-->  T_mr, phi_d, theta_d       thrust and attitude extraction
     Omega_c = SPA(Omega_d) --attitude DSC--> Omega_r, Omega_r'            the attitude bounds as output limits
     mu_c  = sat(H^-1 (Omega_r' + kp_att (Omega_r - Omega)), rate_max)     attitude P, E11
@@ -60,6 +61,14 @@ def _sat(x, limit):
 
 
 @njit
+def _reference_rates(zeta_r, r, zeta_c, sigma1, sigma2):
+    """(zeta_r', zeta_r'') of the DSC output (E5): zeta_r' = r - sigma1 (zeta_r - zeta_c) and, with
+    r ~ zeta_c', zeta_r'' ~ (sigma1^2 - sigma2) (zeta_r - zeta_c)."""
+    err = zeta_r - zeta_c
+    return r - sigma1 * err, (sigma1 * sigma1 - sigma2) * err
+
+
+@njit
 def _integrate(state, i, err, ki, saturated_sign, limit, dt):
     """Conditional integration with a clamp on ki * I (anti-windup)."""
     if saturated_sign * err > 0.0 or ki <= 0.0:
@@ -78,8 +87,8 @@ def step(meas, refs, g, state, dt, initialise, out):
             state[P_DSC_POS + k], state[P_DSC_POS + 3 + k] = pos_c, 0.0
             state[P_INT_VEL + k] = 0.0
             state[P_LP_VEL + k] = 0.0
-        pos_r, vel_r = state[P_DSC_POS + k], state[P_DSC_POS + 3 + k]
-        acc_r = -g.dsc_pos_sigma2 * (pos_r - pos_c)
+        pos_r, r_pos = state[P_DSC_POS + k], state[P_DSC_POS + 3 + k]
+        vel_r, acc_r = _reference_rates(pos_r, r_pos, pos_c, g.dsc_pos_sigma1, g.dsc_pos_sigma2)
         kp_pos = g.pid_kp_posz if k == 2 else g.pid_kp_pos
         kp_vel = g.pid_kp_velz if k == 2 else g.pid_kp_vel
         ki_vel = g.pid_ki_velz if k == 2 else g.pid_ki_vel
@@ -101,7 +110,8 @@ def step(meas, refs, g, state, dt, initialise, out):
         out[lo.O_FORCE + k] = g.mass * (a_cmd - (g.g if k == 2 else 0.0))
         if dt > 0.0:
             state[P_DSC_POS + k], state[P_DSC_POS + 3 + k] = dsc.advance(
-                pos_r, vel_r, pos_c, g.dsc_pos_sigma1, g.dsc_pos_sigma2, dt)
+                pos_r, r_pos, pos_c, g.dsc_pos_sigma1, g.dsc_pos_sigma2, dt
+            )
             state[P_LP_VEL + k] += dt * g.pid_d_filter * (ev - state[P_LP_VEL + k])
             _integrate(state, P_INT_VEL + k, ev, ki_vel, sat_v, g.pid_i_vel_max, dt)
     phi_d, theta_d, thrust = attitude_and_thrust(
@@ -114,7 +124,8 @@ def step(meas, refs, g, state, dt, initialise, out):
         att_c = safe_value(att_d[k], low, up, g.spa_h_att) if g.use_spa_attitude else att_d[k]
         if initialise:
             state[P_DSC_ATT + k], state[P_DSC_ATT + 3 + k] = att_c, 0.0
-        att_r, rate_r = state[P_DSC_ATT + k], state[P_DSC_ATT + 3 + k]
+        att_r, r_att = state[P_DSC_ATT + k], state[P_DSC_ATT + 3 + k]
+        rate_r = _reference_rates(att_r, r_att, att_c, g.dsc_att_sigma1, g.dsc_att_sigma2)[0]
         z3 = meas[6 + k] - att_r
         out[lo.O_ATT_D + k], out[lo.O_ATT_C + k], out[lo.O_ATT_R + k] = att_d[k], att_c, att_r
         out[lo.O_ALOW + k], out[lo.O_AUP + k] = low, up
@@ -122,7 +133,8 @@ def step(meas, refs, g, state, dt, initialise, out):
         out[lo.O_ALPHA2 + k] = rate_r - g.pid_kp_att * z3
         if dt > 0.0:
             state[P_DSC_ATT + k], state[P_DSC_ATT + 3 + k] = dsc.advance(
-                att_r, rate_r, att_c, g.dsc_att_sigma1, g.dsc_att_sigma2, dt)
+                att_r, r_att, att_c, g.dsc_att_sigma1, g.dsc_att_sigma2, dt
+            )
     mu_c = body_rates(meas[6], meas[7], out[lo.O_ALPHA2], out[lo.O_ALPHA2 + 1], out[lo.O_ALPHA2 + 2])
     inertia = (g.jx, g.jy, g.jz)
     for k in range(3):

@@ -44,6 +44,7 @@ from helisitl.wire_state import ODOMETRY_FIELDS, normalise_command, odometry_to_
 from . import mission as mission_mod
 from . import params as params_mod
 from . import references as refs_mod
+from . import registry
 from . import waypoints as wp_mod
 from .controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
 
@@ -522,6 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--scenario", default="paper", help="shipped name or TOML file: vehicle, gains, limits, "
                     "and the initial boundaries (the trajectory comes over MAVLink unless --scenario-trajectory)")
     ap.add_argument("--scenario-trajectory", action="store_true", help="also fly the scenario's trajectory")
+    ap.add_argument("--controller", choices=registry.NAMES, help="the controller to fly (default: the scenario's)")
     ap.add_argument("--sysid", type=int, default=1)
     ap.add_argument("--rate", type=float, help="controller rate in Hz (default: every physics step)")
     ap.add_argument("--state-gap", type=float, default=0.1, help="simulated seconds without state -> failsafe")
@@ -538,6 +540,8 @@ def main(argv=None) -> int:
     a = build_parser().parse_args(argv)
     try:
         sc = scenario_mod.load(a.scenario)
+        if a.controller:
+            sc = sc.with_controller(a.controller)
     except scenario_mod.ScenarioError as exc:
         print(f"heli-autopilot: {exc}", file=sys.stderr)
         return 2

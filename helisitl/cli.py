@@ -3,6 +3,8 @@
     heli-sitl run --scenario paper --in-process [--duration S] [--seed N] [--metrics-json PATH]
     heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed, no FLS/HODO/SPA
     heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
+    heli-sitl run --scenario paper --controller ndo                # any name of autopilot/registry.py
+    heli-sitl compare --scenario paper [--seeds N]                 # every controller: Table 3 / Figure 17
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+from autopilot import registry
 
 from . import metrics
 from .scenario import ScenarioError
@@ -148,6 +152,8 @@ def cmd_run(a) -> int:
     from . import scenario
 
     sc = scenario.load(a.scenario)
+    if a.controller:
+        sc = sc.with_controller(a.controller)
     if a.set:
         sc = sc.with_gains(**parse_overrides(a.set))
     duration = sc.duration if a.duration is None else a.duration
@@ -163,17 +169,19 @@ def cmd_run(a) -> int:
         return run_ablations(sc, duration, seed, a)
     if a.in_process:
         m = run_in_process(sc, duration, seed, sc.name)
-        print(f"scenario {sc.name}, {duration:g} s, seed {seed}, in-process")
+        print(f"scenario {sc.name}, controller {sc.controller}, {duration:g} s, seed {seed}, in-process")
     else:
         from .launcher import ChildFailed, run
 
         try:
-            m, log, _ = run(sc, a.scenario, duration=duration, seed=seed, speed=a.speed, log_path=a.log, udp=a.udp)
+            m, log, _ = run(sc, a.scenario, duration=duration, seed=seed, speed=a.speed, log_path=a.log, udp=a.udp,
+                            controller=sc.controller)  # fmt: skip
         except ChildFailed as exc:
             print(f"heli-sitl: run failed: {exc}", file=sys.stderr)
             return 1
         mode = "lockstep" if a.speed is None else f"real time x{a.speed:g}"
-        print(f"scenario {sc.name}, {duration:g} s, seed {seed}, separate processes, {mode}")
+        print(f"scenario {sc.name}, controller {sc.controller}, {duration:g} s, seed {seed}, separate processes, "
+              f"{mode}")
     print(summary(m))
     if not a.in_process:
         print(f"log: {log}")
@@ -181,6 +189,36 @@ def cmd_run(a) -> int:
         Path(a.metrics_json).write_text(json.dumps(m, indent=2))
         print(f"metrics: {a.metrics_json}")
     return 1 if m["lost"] else 0
+
+
+def cmd_compare(a) -> int:
+    """Every registered controller (or --controllers) in process on seeds 1..N; report through heli-log report."""
+    import uuid
+
+    from . import scenario
+    from .run import compare
+
+    sc = scenario.load(a.scenario)
+    overrides = parse_overrides(a.set) if a.set else {}
+    if overrides:
+        sc = sc.with_gains(**overrides)  # validates them before any worker starts
+    duration = sc.duration if a.duration is None else a.duration
+    if duration <= 0 or a.seeds < 1 or a.jobs < 1:
+        raise ScenarioError("--duration, --seeds and --jobs must be positive")
+    names = registry.NAMES if not a.controllers else tuple(a.controllers.split(","))
+    for name in names:
+        registry.selectors(name)
+    out_dir = Path(a.log) if a.log else Path("logs") / f"compare-{sc.name}-{uuid.uuid4().hex[:8]}"
+    seeds = list(range(sc.seed, sc.seed + a.seeds))
+    from tqdm import tqdm
+
+    with tqdm(total=len(seeds) * len(names), unit="run", file=sys.stderr, disable=None, leave=False) as bar:
+        report, results = compare.compare(a.scenario, overrides, duration, seeds, out_dir, names, a.jobs,
+                                          progress=lambda: bar.update(1))  # fmt: skip
+    print(f"Controllers on scenario {sc.name}, {duration:g} s, seed {seeds[0]} (Table 3 of the paper):")
+    print(metrics.table({registry.LABELS[n]: runs[0] for n, runs in results.items()}))
+    print(f"report: {report}")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -199,7 +237,17 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--metrics-json", metavar="PATH", help="write the metrics JSON here")
     run.add_argument("--ablations", action="store_true", help="also fly without FLS, HODO, SPA; print Table 3")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")
+    run.add_argument("--controller", choices=registry.NAMES, help="the controller to fly (default: the scenario's)")
     run.set_defaults(func=cmd_run)
+    cmp = sub.add_parser("compare", help="every controller in process: Table 3 / Figure 17 report")
+    cmp.add_argument("--scenario", default="paper", help="shipped name (paper, hover) or a TOML file")
+    cmp.add_argument("--seeds", type=int, default=1, help="N: seeds s..s+N-1 from the scenario's seed (default 1)")
+    cmp.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    cmp.add_argument("--controllers", help=f"comma-separated subset of {','.join(registry.NAMES)}")
+    cmp.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    cmp.add_argument("--log", metavar="DIR", help="output directory (default logs/compare-<scenario>-<id>/)")
+    cmp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")
+    cmp.set_defaults(func=cmd_compare)
     return ap
 
 

@@ -58,7 +58,7 @@ class Child:
 
 
 def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | None, log_path: str | None,
-        udp: str | None, quiet: bool = False) -> tuple[dict, Path, dict]:
+        udp: str | None, quiet: bool = False, controller: str | None = None) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, simulator exit info)."""
     from gcs.link import GcsLink
 
@@ -72,7 +72,8 @@ def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | Non
     meta = collect_run_metadata(scenario=scenario_arg, seed=seed, duration=duration,
                                 mode="lockstep" if speed is None else f"speed {speed}",
                                 thrust_fullscale=sc.gains.thrust_fullscale,
-                                torque_fullscale=sc.gains.torque_fullscale, dt=sc.dt)  # fmt: skip
+                                torque_fullscale=sc.gains.torque_fullscale, dt=sc.dt,
+                                controller=controller or sc.controller)  # fmt: skip
     children: list[Child] = []
     bridge = None
     with busmod.Bus(run_id, LAUNCHER_SYSID, LAUNCHER_COMPID, "launcher", busmod.BusConfig.hub(port)) as bus:
@@ -83,7 +84,8 @@ def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | Non
             if bus.wait_for_peer("recorder", timeout=60.0) is None:
                 recorder.check()
                 raise ChildFailed("the recorder did not join the bus within 60 s")
-            autopilot = Child("autopilot", ["autopilot.process", "--scenario", scenario_arg, *member])
+            chosen = ["--controller", controller] if controller else []
+            autopilot = Child("autopilot", ["autopilot.process", "--scenario", scenario_arg, *chosen, *member])
             children.append(autopilot)
             link = GcsLink(bus)
             _wait(lambda: _heartbeat(link), children, "the autopilot's HEARTBEAT", 120.0)

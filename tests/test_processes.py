@@ -7,6 +7,7 @@ import uuid
 
 import pytest
 
+from autopilot import registry
 from helisitl import bus as busmod
 from helisitl import inprocess, launcher, metrics, scenario
 from helisitl.logseries import series_from_log
@@ -35,6 +36,19 @@ def test_launcher_lockstep_run_matches_in_process_and_loses_no_step(tmp_path):
     assert len(series["t"]) == 20000  # every step logged: state, command, internals, truth
     ref = inprocess.run(sc, duration=20.0, seed=1)
     assert (series["positions"] == ref.meas[:, 0:3]).all()  # the same trajectory, bit for bit
+    assert m == metrics.compute(metrics.series_from_runlog(ref))
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("name", [n for n in registry.NAMES if n != "proposed"])  # proposed: the test above
+def test_every_controller_flies_the_same_in_separate_processes(tmp_path, name):
+    sc = scenario.load("paper").with_controller(name)
+    m, path, _ = launcher.run(sc, "paper", duration=3.0, seed=1, speed=None, log_path=str(tmp_path / "run.mcap"),
+                              udp=None, quiet=True, controller=name)  # fmt: skip
+    series = series_from_log(path, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.dt)
+    ref = inprocess.run(sc, duration=3.0, seed=1)
+    assert len(series["t"]) == 3000
+    assert (series["positions"] == ref.meas[:, 0:3]).all()  # the autopilot flew the named controller
     assert m == metrics.compute(metrics.series_from_runlog(ref))
 
 

@@ -1,0 +1,1 @@
+"""Orchestration: commands that fly scenarios and compare runs (GUIDE.md target tree)."""
