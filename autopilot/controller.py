@@ -10,6 +10,10 @@ Data flow per step (Figure 2 of the paper, with the ERRATA corrections):
     Sigma_2 (79) with FLS_2, HODO_2 ; limits ; wire normalisation
     then every internal state advances one explicit Euler step of dt.
 
+Other controllers (autopilot/registry.py): ``g.observer`` puts the NDO of [25] (ndo.py) or the
+FTDO of [43] (ftdo.py) in the HODO's place (``_observer_*``, same state slots); ``g.law`` = PID
+runs the cascaded PID baseline (pid.py) instead, sharing only ``_actuate``.
+
 ``init`` follows M3: each filter/DSC state is set to its own input as the sequence reaches it
 (delta1 = P_r(0), delta2 = alpha1(0), delta3 = Omega_r(0), delta4 = (H^-1 alpha2)(0)),
 D_hat(0) = 0, omega_hat(0) = 0, rho(0) = 0. Init and step are one code path with a flag.

@@ -36,10 +36,11 @@ from . import dsc
 from .extraction import attitude_and_thrust
 from .spa import safe_value
 
-FIELDS = {
-    "pid_kp_pos": 1.0, "pid_kp_vel": 2.0, "pid_ki_vel": 0.5, "pid_kd_vel": 0.05,
-    "pid_kp_posz": 1.0, "pid_kp_velz": 3.0, "pid_ki_velz": 1.0,
-    "pid_kp_att": 6.0, "pid_kp_rate": 20.0, "pid_ki_rate": 80.0, "pid_kd_rate": 0.05,
+FIELDS = {  # tuned: .venv/bin/python bench/tune_pid.py (defaults; 243 evaluations), 4 significant digits
+    "pid_kp_pos": 2.667, "pid_kp_vel": 3.453, "pid_ki_vel": 2.826, "pid_kd_vel": 0.04424,
+    "pid_kp_posz": 7.999, "pid_kp_velz": 10.23, "pid_ki_velz": 0.2139,
+    "pid_kp_att": 7.755, "pid_kp_rate": 19.51, "pid_ki_rate": 34.05, "pid_kd_rate": 0.01208,
+    # limits: physical choices, not tuned
     "pid_d_filter": 30.0,  # rad/s, derivative low-pass
     "pid_vel_max": 5.0, "pid_acc_max": 6.0, "pid_i_vel_max": 3.0,  # m/s, m/s^2, m/s^2
     "pid_rate_max": 2.0, "pid_i_rate_max": 20.0,  # rad/s, rad/s^2

@@ -2,7 +2,7 @@
 print every candidate, the result and its figures over the tuning seeds and fresh seeds.
 
     .venv/bin/python bench/tune_pid.py [--scenario paper] [--duration 60] [--seeds 1-3]
-                                       [--random 80] [--rounds 3] [--spread 4] [--rng-seed 2024]
+                                       [--random 80] [--rounds 8] [--spread 4] [--rng-seed 2024]
 
 The defaults are the run whose result is autopilot/pid.py FIELDS (README, 'Controllers').
 """
@@ -25,7 +25,7 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--seeds", type=parse_seeds, default=[1, 2, 3])
     ap.add_argument("--random", type=int, default=80)
-    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=8)
     ap.add_argument("--spread", type=float, default=4.0)
     ap.add_argument("--rng-seed", type=int, default=2024)
     ap.add_argument("--check-seeds", type=parse_seeds, default=[4, 5, 6, 7])

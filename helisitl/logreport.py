@@ -1,7 +1,7 @@
 """``heli-log report``: several runs side by side (the paper's Table 3 and Figure 17).
 
 Writes ``report.md`` into the output directory: a Table 3 style table (max_t |X|, X convergence
-time, time outside the bounds, per run), a table of every axis, the runs' metadata, and the
+time, time outside the bounds, peak thrust and torque, per run), a table of every axis, the runs' metadata, and the
 Figure 17 style overlay ``fig17_X.png`` (X of every run with the desired X and the bounds).
 Each run is named by its metadata (``run``, which ``heli-sitl run --ablations`` sets) or else
 by its file name. Metrics are those of ``heli-log metrics`` with the same settle time and
@@ -51,15 +51,17 @@ def _num(v, digits: int) -> str:
 
 def table3(runs: list[Run]) -> str:
     head = ("| run | max<sub>t</sub> \\|X\\| (m) | X convergence time (s) | max \\|e<sub>X</sub>\\| after settling (m) "
-            "| time outside bounds, X Y Z (s) | time outside bounds, φ θ ψ (s) | note |")  # fmt: skip
-    lines = [head, "|" + "---|" * 7]
+            "| time outside bounds, X Y Z (s) | time outside bounds, φ θ ψ (s) | peak thrust (kN) | peak torque (kN m) "
+            "| note |")  # fmt: skip
+    lines = [head, "|" + "---|" * 9]
     for r in runs:
         m = r.metrics
         viol_pos = sum(m[a]["violation_time_s"] for a in metrics.AXES[:3])
         viol_att = sum(m[a]["violation_time_s"] for a in metrics.AXES[3:])
         notes = [n for n, flag in (("vehicle lost", m["lost"]), ("truncated log", r.truncated)) if flag]
         lines.append(f"| {r.label} | {_num(m['max_abs_position_m'][0], 2)} | {_num(m['X']['convergence_time_s'], 3)} "
-                     f"| {_num(m['X']['max_abs_error'], 3)} | {viol_pos:.3f} | {viol_att:.3f} | "
+                     f"| {_num(m['X']['max_abs_error'], 3)} | {viol_pos:.3f} | {viol_att:.3f} "
+                     f"| {_num(m['max_thrust_N'] / 1e3, 1)} | {_num(m['max_torque_Nm'] / 1e3, 1)} | "
                      f"{', '.join(notes)} |")  # fmt: skip
     return "\n".join(lines)
 

@@ -127,12 +127,12 @@ def test_observer_gains_share_the_hodo_bandwidth():
 
 
 def test_pid_tuning_procedure_is_deterministic(paper):
-    kwargs = dict(duration=3.0, seeds=(1,), n_random=3, rounds=1, rng_seed=7)
+    kwargs = dict(duration=12.0, seeds=(1,), n_random=3, rounds=1, rng_seed=7)  # scored after 10 s
     a = tune.tune(paper, **kwargs)
     b = tune.tune(paper, **kwargs)
     assert a[0] == b[0] and a[1] == b[1]
     assert [h[2] for h in a[2]] == [h[2] for h in b[2]]
-    assert a[1] <= a[2][0][2]  # never worse than the start
+    assert math.isfinite(a[1]) and a[1] <= a[2][0][2]  # never worse than the start
 
 
 def test_controller_name_selects_law_and_observer(paper):

@@ -84,6 +84,8 @@ def _row_values(m: dict) -> dict:
         "outside": sum(m[a]["violation_time_s"] for a in metrics.AXES),
         "thrust": m["max_thrust_N"] / 1000.0,
         "torque": m["max_torque_Nm"] / 1000.0,
+        "obs": math.sqrt(sum(v * v for v in m["hodo_rms_error"]["d1"])) if None not in m["hodo_rms_error"]["d1"]
+        else None,
         "score": score(m),
         "lost": 1.0 if m["lost"] else 0.0,
     }
@@ -96,7 +98,8 @@ def _num(v, digits):
 COLUMNS = (("max_x", "max<sub>t</sub> \\|X\\| (m)", 2), ("err_x", "max \\|e<sub>X</sub>\\| after 10 s (m)", 3),
            ("err", "max \\|e<sub>P</sub>\\| after 10 s, X Y Z (m)", 3), ("conv_x", "X convergence (s)", 2),
            ("outside", "time outside bounds (s)", 3), ("thrust", "peak thrust (kN)", 1),
-           ("torque", "peak torque (kN m)", 1), ("score", "score J", 3))  # fmt: skip
+           ("torque", "peak torque (kN m)", 1), ("obs", "RMS \\|D̂<sub>1</sub> − D<sub>1</sub>\\| (m/s²)", 3),
+           ("score", "score J", 3))  # fmt: skip
 
 
 def seeds_table(results: dict[str, list[dict]]) -> str:
@@ -156,7 +159,9 @@ def compare(scenario_arg: str, overrides: dict, duration: float, seeds: list[int
         f"{duration:g} s each: median / worst", "",
         "Worst = the largest value over the seeds (— for a convergence time: some seed never converged). "
         "Score J = max |e<sub>P</sub>| + 0.1 max t<sub>conv</sub> + 10 t<sub>outside</sub> + 1000 lost "
-        "(helisitl/run/compare.py; the PID was tuned on it, bench/tune_pid.py).", "",
+        "(helisitl/run/compare.py; the PID was tuned on it, bench/tune_pid.py). RMS |D̂<sub>1</sub> − D<sub>1</sub>|: "
+        "the position-loop observer against the lumped disturbance after 10 s (for the PID, its velocity integrator; "
+        "without an observer, D<sub>1</sub> itself).", "",
         seeds_table(results), "",
     ])  # fmt: skip
     report.write_text(text)

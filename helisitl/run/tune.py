@@ -6,7 +6,8 @@
     stage 1   ``n_random`` candidates drawn log-uniformly within x/÷ ``spread`` of START per gain
               (numpy default_rng(``rng_seed``)); keep the best
     stage 2   coordinate descent: per round, every gain in turn is multiplied by ``step`` and by
-              1/``step``; a change is kept when it lowers the objective; ``rounds`` rounds
+              1/``step``; a change is kept when it lowers the objective; at most ``rounds`` rounds,
+              fewer when a whole round improves nothing
 
 Objective: the worst over ``seeds`` of :func:`helisitl.run.compare.score` on the first
 ``duration`` s of the scenario (the same settle time and tolerances as every report). The
@@ -46,7 +47,7 @@ def objective(sc, gains: dict, duration: float, seeds) -> float:
     return worst
 
 
-def tune(sc, *, duration=60.0, seeds=(1, 2, 3), n_random=80, spread=4.0, rounds=3, step=1.5, rng_seed=2024,
+def tune(sc, *, duration=60.0, seeds=(1, 2, 3), n_random=80, spread=4.0, rounds=8, step=1.5, rng_seed=2024,
          start=START, report=None) -> tuple[dict, float, list]:  # fmt: skip
     """Run the procedure; returns (gains, objective, history of (stage, gains, objective))."""
     history = []
@@ -68,6 +69,7 @@ def tune(sc, *, duration=60.0, seeds=(1, 2, 3), n_random=80, spread=4.0, rounds=
         if j < best_j:
             best, best_j = cand, j
     for _ in range(rounds):
+        round_start = best_j
         for key in TUNED:
             for factor in (step, 1.0 / step):
                 cand = dict(best, **{key: best[key] * factor})
@@ -75,4 +77,6 @@ def tune(sc, *, duration=60.0, seeds=(1, 2, 3), n_random=80, spread=4.0, rounds=
                 if j < best_j:
                     best, best_j = cand, j
                     break
+        if best_j >= round_start:  # a full round without improvement: a local minimum at this step
+            break
     return best, best_j, history
