@@ -84,7 +84,8 @@ def _row_values(m: dict) -> dict:
         "outside": sum(m[a]["violation_time_s"] for a in metrics.AXES),
         "thrust": m["max_thrust_N"] / 1000.0,
         "torque": m["max_torque_Nm"] / 1000.0,
-        "obs": math.sqrt(sum(v * v for v in m["hodo_rms_error"]["d1"])) if None not in m["hodo_rms_error"]["d1"]
+        "obs": math.sqrt(sum(v * v for v in m["hodo_rms_error"]["d1"]))
+        if None not in m["hodo_rms_error"]["d1"]
         else None,
         "score": score(m),
         "lost": 1.0 if m["lost"] else 0.0,
