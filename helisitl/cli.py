@@ -19,12 +19,7 @@ from autopilot import registry
 from . import metrics
 from .scenario import ScenarioError
 
-ABLATIONS = {
-    "proposed": {},
-    "without FLS": {"use_fls": False},
-    "without HODO": {"use_hodo": False},
-    "without SPA": {"use_spa": False},
-}
+ABLATIONS = {registry.LABELS[n]: registry.CONTROLLERS[n] for n in ("proposed", "no_fls", "no_hodo", "no_spa")}
 
 
 def parse_seeds(text: str) -> list[int]:
