@@ -153,3 +153,19 @@ def test_score_penalises_what_the_report_shows(paper):
     m = _metrics(paper, duration=12.0)
     worse = dict(m, lost=True)
     assert compare.score(worse) > compare.score(m) + 999
+
+
+@pytest.mark.parametrize("name", ["ndo", "ftdo", "pid"])
+def test_compiled_and_interpreted_builds_agree_for_the_new_controllers(paper, name, tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    code = ("import numpy as np, sys; from helisitl import inprocess, scenario; "
+            f"log = inprocess.run(scenario.load('paper').with_controller('{name}'), duration=0.3); "
+            "np.save(sys.argv[1], np.hstack((log.meas, log.cmd)))")  # fmt: skip
+    out = tmp_path / "nojit.npy"
+    subprocess.run([sys.executable, "-c", code, str(out)], check=True, env=dict(os.environ, HELI_NO_JIT="1"),
+                   timeout=300)  # fmt: skip
+    log = inprocess.run(paper.with_controller(name), duration=0.3)
+    assert np.array_equal(np.load(out), np.hstack((log.meas, log.cmd)))
