@@ -251,9 +251,11 @@ def _advance(meas, g, state, out, cmd, xi1, xi2, dt):
         rho1_rate = rho_position_rate(state[S_RHO1 + k], state[S_RHO2 + k], state[S_CF2 + k],
                                       out[O_ALPHA1 + k], g.k_rho1)  # fmt: skip
         state[S_CF1 + k], state[S_CF1 + 3 + k] = command_filter.advance(
-            state[S_CF1 + k], state[S_CF1 + 3 + k], out[O_POS_R + k], g.gamma1, g.nu1, dt)
+            state[S_CF1 + k], state[S_CF1 + 3 + k], out[O_POS_R + k], g.gamma1, g.nu1, dt
+        )
         state[S_CF2 + k], state[S_CF2 + 3 + k] = command_filter.advance(
-            state[S_CF2 + k], state[S_CF2 + 3 + k], out[O_ALPHA1 + k], g.gamma2, g.nu2, dt)
+            state[S_CF2 + k], state[S_CF2 + 3 + k], out[O_ALPHA1 + k], g.gamma2, g.nu2, dt
+        )
         state[S_RHO1 + k] += rho1_rate * dt
         state[S_RHO2 + k] += rho_decay_rate(state[S_RHO2 + k], g.k_rho2) * dt
         # attitude DSC and command filters (28), (29)
@@ -261,9 +263,11 @@ def _advance(meas, g, state, out, cmd, xi1, xi2, dt):
             state[S_DSC_ATT + k], state[S_DSC_ATT + 3 + k], out[O_ATT_C + k],
             g.dsc_att_sigma1, g.dsc_att_sigma2, dt)  # fmt: skip
         state[S_CF3 + k], state[S_CF3 + 3 + k] = command_filter.advance(
-            state[S_CF3 + k], state[S_CF3 + 3 + k], out[O_ATT_R + k], g.gamma3, g.nu3, dt)
+            state[S_CF3 + k], state[S_CF3 + 3 + k], out[O_ATT_R + k], g.gamma3, g.nu3, dt
+        )
         state[S_CF4 + k], state[S_CF4 + 3 + k] = command_filter.advance(
-            state[S_CF4 + k], state[S_CF4 + 3 + k], out[O_MU_C + k], g.gamma4, g.nu4, dt)
+            state[S_CF4 + k], state[S_CF4 + 3 + k], out[O_MU_C + k], g.gamma4, g.nu4, dt
+        )
         h_dot = hm[3 * k] * v[0] + hm[3 * k + 1] * v[1] + hm[3 * k + 2] * v[2]
         state[S_RHO3 + k] += rho_attitude_rate(state[S_RHO3 + k], h_dot, g.k_rho3) * dt
         state[S_RHO4 + k] += rho_decay_rate(state[S_RHO4 + k], g.k_rho4) * dt

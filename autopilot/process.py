@@ -130,8 +130,11 @@ class Autopilot:
                      time_usec=self.sim_now_us)  # fmt: skip
 
     def _answer(self, t_us: int) -> None:
-        self.bus.publish(self.bus.mav.hil_actuator_controls_encode(
-            t_us, self.controls, MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0, HIL_LOCKSTEP_FLAG))
+        self.bus.publish(
+            self.bus.mav.hil_actuator_controls_encode(
+                t_us, self.controls, MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0, HIL_LOCKSTEP_FLAG
+            )
+        )
         self.last_answer_us = t_us
 
     def _active(self) -> bool:
@@ -227,8 +230,11 @@ class Autopilot:
         return MISSION_STATE_NOT_STARTED if self.mission_seq == 0 else MISSION_STATE_PAUSED
 
     def _mission_current(self) -> None:
-        self.bus.publish(self.bus.mav.mission_current_encode(self.mission_seq, len(self.missions.items),
-                                                             self._mission_state(), int(self.mode == MISSION)))
+        self.bus.publish(
+            self.bus.mav.mission_current_encode(
+                self.mission_seq, len(self.missions.items), self._mission_state(), int(self.mode == MISSION)
+            )
+        )
 
     def _on_mission_message(self, msg) -> None:
         replies, events = self.missions.handle(msg, time.monotonic())
@@ -401,12 +407,14 @@ class Autopilot:
             self._ack(msg, cmd, self._set_mode(int(msg.param2)) if ok else MAV_RESULT_UNSUPPORTED)
             self._heartbeat()
         elif cmd == CMD_REQUEST_CAPABILITIES or (
-                cmd == CMD_REQUEST_MESSAGE and int(msg.param1) == MSG_AUTOPILOT_VERSION):
+            cmd == CMD_REQUEST_MESSAGE and int(msg.param1) == MSG_AUTOPILOT_VERSION
+        ):
             self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
             self.bus.publish(self.bus.mav.autopilot_version_encode(CAPABILITIES, 0x00010000, 0, 0, 0, [0] * 8,
                                                                    [0] * 8, [0] * 8, 0, 0, 0))  # fmt: skip
         elif cmd == CMD_GET_HOME_POSITION or (
-                cmd == CMD_REQUEST_MESSAGE and int(msg.param1) in (MSG_HOME_POSITION, MSG_GPS_GLOBAL_ORIGIN)):
+            cmd == CMD_REQUEST_MESSAGE and int(msg.param1) in (MSG_HOME_POSITION, MSG_GPS_GLOBAL_ORIGIN)
+        ):
             self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
             self.next_us["slow"] = 0
         elif cmd == CMD_MISSION_START:
@@ -520,8 +528,12 @@ class Autopilot:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="heli-autopilot", description="the autopilot process")
-    ap.add_argument("--scenario", default="paper", help="shipped name or TOML file: vehicle, gains, limits, "
-                    "and the initial boundaries (the trajectory comes over MAVLink unless --scenario-trajectory)")
+    ap.add_argument(
+        "--scenario",
+        default="paper",
+        help="shipped name or TOML file: vehicle, gains, limits, "
+        "and the initial boundaries (the trajectory comes over MAVLink unless --scenario-trajectory)",
+    )
     ap.add_argument("--scenario-trajectory", action="store_true", help="also fly the scenario's trajectory")
     ap.add_argument("--controller", choices=registry.NAMES, help="the controller to fly (default: the scenario's)")
     ap.add_argument("--sysid", type=int, default=1)
@@ -529,9 +541,14 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--state-gap", type=float, default=0.1, help="simulated seconds without state -> failsafe")
     ap.add_argument("--gcs-timeout", type=float, default=5.0, help="simulated seconds without GCS heartbeat")
     ap.add_argument("--origin", type=float, nargs=3, default=DEFAULT_ORIGIN, metavar=("LAT", "LON", "ALT"))
-    ap.add_argument("--mission-local-scale", type=float, default=0.0, choices=(0.0, 1e4, 1e7),
-                    help="MISSION_ITEM_INT local-frame x/y scale: 1e4 (the spec), 1e7 (MAVProxy, QGC) or "
-                    "0 = decide per upload (default)")
+    ap.add_argument(
+        "--mission-local-scale",
+        type=float,
+        default=0.0,
+        choices=(0.0, 1e4, 1e7),
+        help="MISSION_ITEM_INT local-frame x/y scale: 1e4 (the spec), 1e7 (MAVProxy, QGC) or "
+        "0 = decide per upload (default)",
+    )
     busmod.add_bus_arguments(ap)
     return ap
 

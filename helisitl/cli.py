@@ -1,10 +1,10 @@
 """``heli-sitl``: fly a scenario and print its metrics (command names are a contract).
 
-    heli-sitl run --scenario paper --in-process [--duration S] [--seed N] [--metrics-json PATH]
-    heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed, no FLS/HODO/SPA
-    heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
-    heli-sitl run --scenario paper --controller ndo                # any name of autopilot/registry.py
-    heli-sitl compare --scenario paper [--seeds N]                 # every controller: Table 3 / Figure 17
+heli-sitl run --scenario paper --in-process [--duration S] [--seed N] [--metrics-json PATH]
+heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed, no FLS/HODO/SPA
+heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
+heli-sitl run --scenario paper --controller ndo                # any name of autopilot/registry.py
+heli-sitl compare --scenario paper [--seeds N]                 # every controller: Table 3 / Figure 17
 """
 
 from __future__ import annotations
@@ -175,8 +175,9 @@ def cmd_run(a) -> int:
             print(f"heli-sitl: run failed: {exc}", file=sys.stderr)
             return 1
         mode = "lockstep" if a.speed is None else f"real time x{a.speed:g}"
-        print(f"scenario {sc.name}, controller {sc.controller}, {duration:g} s, seed {seed}, separate processes, "
-              f"{mode}")
+        print(
+            f"scenario {sc.name}, controller {sc.controller}, {duration:g} s, seed {seed}, separate processes, {mode}"
+        )
     print(summary(m))
     if not a.in_process:
         print(f"log: {log}")

@@ -57,8 +57,18 @@ class Child:
         return self.proc.returncode
 
 
-def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | None, log_path: str | None,
-        udp: str | None, quiet: bool = False, controller: str | None = None) -> tuple[dict, Path, dict]:
+def run(
+    sc,
+    scenario_arg: str,
+    *,
+    duration: float,
+    seed: int,
+    speed: float | None,
+    log_path: str | None,
+    udp: str | None,
+    quiet: bool = False,
+    controller: str | None = None,
+) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, simulator exit info)."""
     from gcs.link import GcsLink
 
@@ -78,8 +88,20 @@ def run(sc, scenario_arg: str, *, duration: float, seed: int, speed: float | Non
     bridge = None
     with busmod.Bus(run_id, LAUNCHER_SYSID, LAUNCHER_COMPID, "launcher", busmod.BusConfig.hub(port)) as bus:
         try:
-            recorder = Child("recorder", ["helisitl.logcli", "record", *member, "--out", str(log),
-                                          "--meta-json", json.dumps(meta), "--stop-when-gone", "launcher"])
+            recorder = Child(
+                "recorder",
+                [
+                    "helisitl.logcli",
+                    "record",
+                    *member,
+                    "--out",
+                    str(log),
+                    "--meta-json",
+                    json.dumps(meta),
+                    "--stop-when-gone",
+                    "launcher",
+                ],
+            )
             children.append(recorder)
             if bus.wait_for_peer("recorder", timeout=60.0) is None:
                 recorder.check()

@@ -127,8 +127,10 @@ def _meta_lines(runs: list[Run]) -> list[str]:
     lines = ["| run | file | scenario | seed | duration (s) | mode | git revision |", "|---|---|---|---|---|---|---|"]
     for r in runs:
         m = r.meta
-        lines.append(f"| {r.label} | `{r.path}` | {m.get('scenario', '?')} | {m.get('seed', '?')} "
-                     f"| {r.metrics['duration_s']:.3f} | {m.get('mode', '?')} | {m.get('git_revision', '?')[:12]} |")
+        lines.append(
+            f"| {r.label} | `{r.path}` | {m.get('scenario', '?')} | {m.get('seed', '?')} "
+            f"| {r.metrics['duration_s']:.3f} | {m.get('mode', '?')} | {m.get('git_revision', '?')[:12]} |"
+        )
     return lines
 
 
