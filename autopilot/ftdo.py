@@ -28,7 +28,7 @@ Initial state: z1(0) = x(0), z2(0) = 0 (D_hat(0) = 0, as M3 for the HODO).
 
 import math
 
-from helisitl.jit import njit
+from helisitl.core.jit import njit
 
 FIELDS = {
     "ftdo_l11": 4.1165, "ftdo_l12": 8.4727,  # loop 1: sqrt(2) w, w^2, w = 2.9108 rad/s

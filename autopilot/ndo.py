@@ -26,7 +26,7 @@ Gain budget: L is the -3 dB bandwidth of the HODO's D -> D_hat transfer (k1 s + 
 
 import numpy as np
 
-from helisitl.jit import njit
+from helisitl.core.jit import njit
 
 FIELDS = {"ndo_l1": 2.9107, "ndo_l2": 3.4099}  # matched_gain((2, 2)), matched_gain((1.5, 4))
 

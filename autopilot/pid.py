@@ -28,8 +28,8 @@ helisitl/run/compare.py, the same objective the comparison reports); the result 
 
 import math
 
-from helisitl.jit import njit
-from helisitl.kinematics import body_rates
+from helisitl.core.jit import njit
+from helisitl.core.kinematics import body_rates
 
 from . import controller as layout  # the REF_/O_ layout; a module import, so the import cycle is harmless
 from . import dsc

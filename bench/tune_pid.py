@@ -14,9 +14,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from helisitl import metrics, scenario  # noqa: E402
-from helisitl.cli import parse_seeds  # noqa: E402
-from helisitl.run import compare, tune  # noqa: E402
+from helisitl.run import compare, metrics, scenario, tune  # noqa: E402
+from helisitl.run.cli import parse_seeds  # noqa: E402
 
 
 def main() -> int:
@@ -48,9 +47,9 @@ def main() -> int:
         print(f'    "{k}": {v:.4g},')
     variant = sc.with_controller("pid").with_gains(**best)
     for seed in a.check_seeds:
-        from helisitl import inprocess
+        from helisitl.run import inprocess
 
-        m = metrics.compute(metrics.series_from_runlog(inprocess.run(variant, duration=a.duration, seed=seed)))
+        m = metrics.compute(inprocess.series_from_runlog(inprocess.run(variant, duration=a.duration, seed=seed)))
         print(f"fresh seed {seed}: J = {compare.score(m):.4f}")
     return 0
 

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from autopilot import ftdo, hodo, ndo, registry
-from helisitl import inprocess, metrics, scenario
-from helisitl.run import compare, tune
+from helisitl.run import compare, inprocess, metrics, scenario, tune
 
 # the SPA+DSC reference the errors are measured against starts 1 m away (E24): "converged" = every
 # position error below the metric's tolerance (0.1 m) from some time within the first 10 s on
@@ -21,7 +20,7 @@ def paper():
 
 
 def _metrics(sc, duration, seed=1):
-    return metrics.compute(metrics.series_from_runlog(inprocess.run(sc, duration=duration, seed=seed)))
+    return metrics.compute(inprocess.series_from_runlog(inprocess.run(sc, duration=duration, seed=seed)))
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +135,7 @@ def test_pid_tuning_procedure_is_deterministic(paper):
 
 
 def test_controller_name_selects_law_and_observer(paper):
-    assert paper.controller == "proposed" and registry.name_of(paper.gains) == "proposed"
+    assert paper.controller_name == "proposed" and registry.name_of(paper.gains) == "proposed"
     pid = paper.with_controller("pid")
     assert pid.gains.law == registry.LAW_PID and registry.name_of(pid.gains) == "pid"
     back = pid.with_controller("no_fls").with_controller("proposed")
@@ -161,7 +160,7 @@ def test_compiled_and_interpreted_builds_agree_for_the_new_controllers(paper, na
     import subprocess
     import sys
 
-    code = ("import numpy as np, sys; from helisitl import inprocess, scenario; "
+    code = ("import numpy as np, sys; from helisitl.run import inprocess, scenario; "
             f"log = inprocess.run(scenario.load('paper').with_controller('{name}'), duration=0.3); "
             "np.save(sys.argv[1], np.hstack((log.meas, log.cmd)))")  # fmt: skip
     out = tmp_path / "nojit.npy"

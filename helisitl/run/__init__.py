@@ -1,1 +1,4 @@
-"""Orchestration: commands that fly scenarios and compare runs (GUIDE.md target tree)."""
+"""Orchestration, the only layer that imports simulator, autopilot and gcs together: the ``heli-sitl``
+CLI, the launcher (separate processes), the in-process loop, scenario assembly (both cores'
+parameters from a parsed file), the metrics contract, and the commands that compare controllers
+(``heli-sitl compare``) and tune the PID."""

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from autopilot import registry
 
-from .. import metrics
+from . import metrics
 
 PAPER_TABLE3 = {  # Ren et al. 2024, Table 3: max_t |X| (m), convergence time (s)
     "proposed": (12.5, 2.5), "no_fls": (13.0, 2.8), "no_hodo": (16.0, None), "ndo": (8.0, 10.0), "ftdo": (13.2, 2.0),
@@ -43,15 +43,17 @@ def score(m: dict) -> float:
 
 def fly(sc, name: str, duration: float, seed: int):
     """(RunLog, metrics) of controller ``name`` on scenario ``sc``, in this process."""
-    from .. import inprocess
+    from . import inprocess
 
     log = inprocess.run(sc.with_controller(name), duration=duration, seed=seed)
-    return log, metrics.compute(metrics.series_from_runlog(log))
+    return log, metrics.compute(inprocess.series_from_runlog(log))
 
 
 def _job(scenario_arg: str, overrides: dict, name: str, duration: float, seed: int, log_path: str | None) -> dict:
     """Worker: load, fly, score; write the MCAP log when ``log_path`` is given."""
-    from .. import logwrite, scenario
+    from helisitl.logs import logwrite
+
+    from . import scenario
 
     sc = scenario.load(scenario_arg)
     if overrides:
@@ -135,7 +137,7 @@ def paper_table(seed1: dict[str, dict]) -> str:
 def compare(scenario_arg: str, overrides: dict, duration: float, seeds: list[int], out_dir: Path,
             controllers=registry.NAMES, jobs: int = 2, progress=None) -> tuple[Path, dict]:  # fmt: skip
     """Fly every controller on every seed; write the logs of the first seed and the report."""
-    from .. import logreport
+    from helisitl.logs import logreport
 
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {name: out_dir / f"{name}.mcap" for name in controllers}

@@ -24,7 +24,7 @@ import numpy as np
 
 from autopilot.gains import GainsError
 
-from .. import inprocess, metrics
+from . import inprocess, metrics
 from .compare import score
 
 TUNED = ("pid_kp_pos", "pid_kp_vel", "pid_ki_vel", "pid_kd_vel", "pid_kp_posz", "pid_kp_velz", "pid_ki_velz",
@@ -42,7 +42,7 @@ def objective(sc, gains: dict, duration: float, seeds) -> float:
         return math.inf
     worst = 0.0
     for seed in seeds:
-        m = metrics.compute(metrics.series_from_runlog(inprocess.run(variant, duration=duration, seed=seed)))
+        m = metrics.compute(inprocess.series_from_runlog(inprocess.run(variant, duration=duration, seed=seed)))
         worst = max(worst, score(m))
     return worst
 

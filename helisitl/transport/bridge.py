@@ -5,10 +5,10 @@ to send first and answers whoever sent last; ``udpout:127.0.0.1:14550`` sends to
 listening there (QGroundControl listens on 14550). Only UDP: datagrams keep frame
 boundaries, which is what lets the receive path drop a bad frame without losing the next.
 
-Both directions, in two threads of a process that has a :class:`~helisitl.bus.Bus`:
+Both directions, in two threads of a process that has a :class:`~helisitl.transport.bus.Bus`:
 
 - UDP -> bus: each datagram goes through the shared receive path
-  (:class:`~helisitl.dialect.frames.FrameDecoder`); good frames are published under
+  (:class:`~helisitl.protocol.frames.FrameDecoder`); good frames are published under
   their own source ids (``heli/<run>/<sysid>/<compid>/mav/<NAME>``), tagged so this
   bridge does not echo them back.
 - bus -> UDP: frames of the run (all by default, or those matching ``pattern``) are sent
@@ -24,9 +24,9 @@ import select
 import threading
 import uuid
 
-from helisitl import dialect
-from helisitl.bus import Bus
-from helisitl.dialect.frames import FrameDecoder, FrameEncoder, LinkCounters
+from helisitl.protocol import dialect
+from helisitl.protocol.frames import FrameDecoder, FrameEncoder, LinkCounters
+from helisitl.transport.bus import Bus
 
 
 def signing_key(secret: str | bytes) -> bytes:
@@ -48,8 +48,7 @@ def signing_key(secret: str | bytes) -> bytes:
 class UdpBridge:
     """Relays frames between ``bus`` and a UDP MAVLink endpoint until :meth:`close`."""
 
-    def __init__(self, bus: Bus, url: str, *, key: bytes | None = None, link_id: int = 0,
-                 pattern: str = "*"):
+    def __init__(self, bus: Bus, url: str, *, key: bytes | None = None, link_id: int = 0, pattern: str = "*"):
         if not url.startswith(("udpin:", "udpout:", "udp:", "udpbcast:")):
             raise ValueError(f"the bridge speaks UDP only (udpin:HOST:PORT or udpout:HOST:PORT), not {url!r}")
         self.bus = bus
@@ -94,8 +93,13 @@ class UdpBridge:
                 continue
             for msg in self._udp_decoder.decode_datagram(datagram):
                 self.sent_to_bus += 1
-                self.bus.publish_frame(msg.get_type(), bytes(msg.get_msgbuf()), sysid=msg.get_srcSystem(),
-                                       compid=msg.get_srcComponent(), attachment=self._tag)
+                self.bus.publish_frame(
+                    msg.get_type(),
+                    bytes(msg.get_msgbuf()),
+                    sysid=msg.get_srcSystem(),
+                    compid=msg.get_srcComponent(),
+                    attachment=self._tag,
+                )
 
     def _bus_to_udp(self):
         while not self._stop.is_set():
@@ -128,8 +132,9 @@ class UdpBridge:
         self.close()
 
 
-def start_bridge(bus: Bus, url: str, *, key: str | bytes | None = None, link_id: int = 0,
-                 pattern: str = "*") -> UdpBridge:
+def start_bridge(
+    bus: Bus, url: str, *, key: str | bytes | None = None, link_id: int = 0, pattern: str = "*"
+) -> UdpBridge:
     """Open a UDP endpoint for ``bus`` (e.g. ``udpin:127.0.0.1:14550``) and relay until closed.
 
     ``key``: MAVLink 2 signing key (see :func:`signing_key`); ``pattern``: which bus

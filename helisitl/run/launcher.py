@@ -23,13 +23,15 @@ import time
 import uuid
 from pathlib import Path
 
-from . import bus as busmod
+from helisitl.logs.recorder import collect_run_metadata
+from helisitl.protocol.constants import AXIS_NAMES, GCS_COMPID, GCS_SYSID, TRAJECTORY_AXES
+from helisitl.transport import bus as busmod
+
 from . import metrics
-from .recorder import collect_run_metadata
 
 EXIT_LOST = 4  # heli-sim's exit status for a lost vehicle (simulator.process.EXIT_LOST)
 
-LAUNCHER_SYSID, LAUNCHER_COMPID = 255, 190
+LAUNCHER_SYSID, LAUNCHER_COMPID = GCS_SYSID, GCS_COMPID  # the launcher speaks as a ground station
 
 
 class ChildFailed(RuntimeError):
@@ -70,9 +72,9 @@ def run(
     controller: str | None = None,
 ) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, simulator exit info)."""
-    from gcs.link import GcsLink
-
-    from .logseries import series_from_log
+    from gcs import Vehicle
+    from gcs.transport import BusTransport
+    from helisitl.logs.logseries import series_from_log
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
     log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
@@ -83,7 +85,7 @@ def run(
                                 mode="lockstep" if speed is None else f"speed {speed}",
                                 thrust_fullscale=sc.gains.thrust_fullscale,
                                 torque_fullscale=sc.gains.torque_fullscale, dt=sc.dt,
-                                controller=controller or sc.controller)  # fmt: skip
+                                controller=controller or sc.controller_name)  # fmt: skip
     children: list[Child] = []
     bridge = None
     with busmod.Bus(run_id, LAUNCHER_SYSID, LAUNCHER_COMPID, "launcher", busmod.BusConfig.hub(port)) as bus:
@@ -91,7 +93,7 @@ def run(
             recorder = Child(
                 "recorder",
                 [
-                    "helisitl.logcli",
+                    "helisitl.logs.logcli",
                     "record",
                     *member,
                     "--out",
@@ -109,13 +111,14 @@ def run(
             chosen = ["--controller", controller] if controller else []
             autopilot = Child("autopilot", ["autopilot.process", "--scenario", scenario_arg, *chosen, *member])
             children.append(autopilot)
-            link = GcsLink(bus)
-            _wait(lambda: _heartbeat(link), children, "the autopilot's HEARTBEAT", 120.0)
-            link.load_scenario(sc)
-            link.arm()
-            link.set_mode("trajectory")
+            # the vehicle's subscriptions are closed before the flight: unread, they would block the bus
+            with Vehicle(BusTransport(bus)) as vehicle:
+                _wait(lambda: _heartbeat(vehicle), children, "the autopilot's HEARTBEAT", 120.0)
+                load_scenario(vehicle, sc)
+                vehicle.action.arm()
+                vehicle.action.set_mode("trajectory")
             if udp:
-                from .bridge import start_bridge
+                from helisitl.transport.bridge import start_bridge
 
                 bridge = start_bridge(bus, udp)
             clock = bus.subscribe("SYSTEM_TIME", capacity=4, lossy=True)
@@ -138,12 +141,21 @@ def run(
     return metrics.compute(series), log, {}
 
 
-def _heartbeat(link) -> bool:
-    try:
-        link.wait_heartbeat(timeout=0.5)
+def _heartbeat(vehicle) -> bool:
+    vehicle.pump()
+    if "HEARTBEAT" in vehicle.last:
         return True
-    except Exception:  # noqa: BLE001 - TimedOut: keep waiting
-        return False
+    time.sleep(0.05)
+    return False
+
+
+def load_scenario(vehicle, sc) -> None:
+    """The scenario's references into the autopilot, as a mission script would send them:
+    boundaries first (the SPA needs them), then the trajectory, each acknowledged."""
+    for axis, name in enumerate(AXIS_NAMES):
+        vehicle.boundaries.set(axis, sc.lower[name], sc.upper[name])
+    for axis in TRAJECTORY_AXES:
+        vehicle.trajectory.set(axis, sc.trajectory[AXIS_NAMES[axis]])
 
 
 def _wait(predicate, children, what: str, timeout: float) -> None:
