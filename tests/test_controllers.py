@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from autopilot import ftdo, hodo, ndo, registry
+from autopilot import gains as gains_mod
 from helisitl.run import compare, inprocess, metrics, scenario, tune
 
 # the SPA+DSC reference the errors are measured against starts 1 m away (E24): "converged" = every
@@ -146,6 +147,18 @@ def test_controller_name_selects_law_and_observer(paper):
         scenario.from_dict(dict(paper.raw, run=dict(paper.raw["run"], controller="lqr")))
     with pytest.raises(scenario.ScenarioError, match="unknown controller"):
         paper.with_controller("lqr")
+
+
+def test_the_file_parser_keeps_the_controller_name_as_plain_data(paper):
+    from helisitl.core import scenario as core_scenario
+
+    data = core_scenario.from_dict(dict(paper.raw, run=dict(paper.raw["run"], controller="pid")))
+    assert data.controller_name == "pid" and "pid" not in data.controller  # the name, beside the [controller] table
+    with pytest.raises(core_scenario.ScenarioError, match="run.controller"):
+        core_scenario.from_dict(dict(paper.raw, run=dict(paper.raw["run"], controller=3)))
+    # heli-autopilot's own half: --controller overrides the file's name
+    assert gains_mod.from_scenario(data, controller="ndo").observer == registry.OBSERVER_NDO
+    assert gains_mod.from_scenario(data).law == registry.LAW_PID
 
 
 def test_score_penalises_what_the_report_shows(paper):
