@@ -161,6 +161,30 @@ def test_a_ground_station_is_lost_once_after_its_heartbeats_stop():
     assert fs.gcs_lost(2_000_001) and not fs.gcs_lost(9_000_000)
 
 
+def test_a_ground_station_is_lost_only_when_both_clocks_say_so():
+    fs = Failsafes(state_gap_us=100_000, gcs_timeout_us=1_000_000)
+    fs.on_gcs_heartbeat(1_000_000, wall_s=50.0)
+    # a lockstep run at 10x: 5 simulated s between 1 Hz heartbeats of wall time is no loss
+    assert not fs.gcs_lost(6_000_000, wall_s=50.5)
+    assert fs.gcs_lost(6_000_000, wall_s=51.01) and not fs.gcs_lost(7_000_000, wall_s=60.0)  # once
+    fs.on_gcs_heartbeat(8_000_000, wall_s=61.0)
+    assert not fs.gcs_lost(8_500_000, wall_s=70.0)  # a stalled simulator: wall time alone is no loss
+
+
+def test_a_controller_output_that_does_not_fit_the_wire_is_critical_until_one_fits_again():
+    fs = Failsafes(state_gap_us=100_000, gcs_timeout_us=1_000_000)
+    assert fs.on_controller_output(1_000_000, fits=True) == [] and not fs.critical
+    entered = fs.on_controller_output(1_002_000, fits=False)
+    assert fs.ctrl_fault and fs.critical and entered[0].severity == c.SEVERITY_CRITICAL
+    assert entered[0].text.startswith("FAILSAFE controller output not finite at t=1.00 s")
+    assert fs.on_controller_output(1_004_000, fits=False) == []  # reported once per episode
+    assert fs.on_controller_output(1_006_000, fits=True)[0].text == "controller output finite again at t=1.01 s"
+    assert not fs.critical
+    assert heartbeat(c.TRAJECTORY, armed=True, state_lost=False, ctrl_fault=True).fields["system_status"] == (
+        c.MAV_STATE_CRITICAL
+    )
+
+
 # -- telemetry ------------------------------------------------------------------------------------
 def test_telemetry_goes_out_at_its_rates_in_simulated_time():
     tel = Telemetry()

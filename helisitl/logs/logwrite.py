@@ -176,7 +176,8 @@ def runlog_metadata(sc, *, seed: int, duration: float, label: str | None = None,
     """The ``heli-sitl.run`` record of an in-process run (as the launcher writes for process runs)."""
     fields = {"scenario": sc.name, "seed": seed, "duration": duration, "mode": "in-process",
               "thrust_fullscale": sc.gains.thrust_fullscale, "torque_fullscale": sc.gains.torque_fullscale,
-              "dt": sc.dt}  # fmt: skip
+              # dt: the period of the logged rows (one per control frame), as the launcher writes it
+              "dt": sc.control_dt_us * 1e-6, "plant_dt": sc.dt, "control_rate_hz": sc.control_rate_hz}  # fmt: skip
     if label is not None:
         fields["run"] = label
     fields.update(extra)

@@ -19,11 +19,14 @@ timestamp would make every later genuine frame look like a replay.
 import dataclasses
 import hashlib
 import hmac
+import math
+import re
 import struct
 import threading
 import time
 
 from helisitl.protocol import dialect
+from helisitl.protocol.constants import FLOAT32_MAX
 
 MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD
@@ -97,11 +100,16 @@ def message_id(frame) -> int:
     return frame[5]
 
 
+_EXTRA_BYTES = [bytes((i,)) for i in range(256)]
+
+
 def _crc16(data, crc_extra: int) -> int:
     """MAVLink's CRC-16/MCRF4XX over header+payload, then the message's CRC seed."""
     mod = dialect.load()
+    if mod.mcrf4xx is not None:  # fastcrc's C implementation (pymavlink uses it too)
+        return mod.mcrf4xx(_EXTRA_BYTES[crc_extra], mod.mcrf4xx(bytes(data), 0xFFFF))
     x = mod.x25crc(bytes(data))
-    x.accumulate(bytes((crc_extra,)))
+    x.accumulate(_EXTRA_BYTES[crc_extra])
     return x.crc
 
 
@@ -224,12 +232,157 @@ class FrameDecoder:
         return True
 
 
-class FrameEncoder:
-    """Packs messages as one system/component; thread-safe (the sequence number is shared)."""
+_INT_RANGES = {f"{sign}int{bits}_t": ((-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if sign == "" else
+                                      (0, (1 << bits) - 1))
+               for sign in ("", "u") for bits in (8, 16, 32, 64)}  # fmt: skip
+_INT_RANGES["char"] = (0, 255)
 
-    def __init__(self, sysid: int, compid: int, signing_key: bytes | None = None, link_id: int = 0):
+
+def _fit(value, ftype: str):
+    """``value`` made packable as ``ftype``: a float beyond float32 becomes +-inf (what rounding to
+    float32 gives, so it stays visibly out of range), an integer is clamped, a non-finite integer 0."""
+    if ftype in ("float", "double"):
+        v = float(value)
+        return math.copysign(math.inf, v) if ftype == "float" and math.isfinite(v) and abs(v) > FLOAT32_MAX else v
+    lo, hi = _INT_RANGES.get(ftype, (None, None))
+    if lo is None or isinstance(value, bytes | str):
+        return value
+    v = float(value)
+    if not math.isfinite(v):
+        return 0
+    return int(min(max(int(v), lo), hi))
+
+
+def _same(a, b) -> bool:
+    return a == b or (a != a and b != b)  # NaN stays NaN: not a change
+
+
+def fit_fields(msg) -> list[str]:
+    """In place: every field of ``msg`` made packable (see :func:`_fit`); the names changed."""
+    changed = []
+    for name, ftype, length in zip(msg.fieldnames, msg.fieldtypes, msg.array_lengths, strict=True):
+        value = getattr(msg, name)
+        if length and not isinstance(value, bytes | str):
+            fitted = [_fit(v, ftype) for v in value]
+            if not all(_same(a, b) for a, b in zip(fitted, value, strict=False)):
+                changed.append(name)
+                setattr(msg, name, fitted)
+        elif not length:
+            fitted = _fit(value, ftype)
+            if not _same(fitted, value):
+                changed.append(name)
+                setattr(msg, name, fitted)
+    return changed
+
+
+def _wire_types(cls) -> list[str]:
+    """The struct code of every value of ``cls``'s payload in wire order (arrays expanded)."""
+    codes = []
+    for count, code in re.findall(r"(\d*)([a-zA-Z?])", cls.unpacker.format.lstrip("<")):
+        codes += [code] * (int(count) if count and code != "s" else 1)
+    return codes
+
+
+def _field_counts(cls) -> list[int]:
+    """How many wire values each field of ``ordered_fieldnames`` spans."""
+    return [int(count) if count and code != "s" else 1
+            for count, code in re.findall(r"(\d*)([a-zA-Z?])", cls.unpacker.format.lstrip("<"))]  # fmt: skip
+
+
+_CODE_TYPES = {"f": "float", "d": "double", "b": "int8_t", "B": "uint8_t", "h": "int16_t", "H": "uint16_t",
+               "i": "int32_t", "I": "uint32_t", "q": "int64_t", "Q": "uint64_t"}  # fmt: skip
+
+
+class FastPacker:
+    """Packs one message type of a :class:`FrameEncoder` from its payload values in wire order
+    (``ordered_fieldnames``, arrays flattened): one ``struct`` call and a C CRC, no message object.
+    The bytes are pymavlink's (MAVLink 2, trailing zeros trimmed); a value that does not fit is
+    fitted and reported as :meth:`FrameEncoder.pack` does. For the per-frame messages of the
+    lockstep loop; needs an encoder without signing (use ``pack`` for signed links)."""
+
+    def __init__(self, encoder: "FrameEncoder", name: str):
+        mod = dialect.load()
+        self.cls = getattr(mod, f"MAVLink_{name.lower()}_message")
+        self.name = name
+        self._struct = struct.Struct(self.cls.unpacker.format)
+        self._types = [_CODE_TYPES.get(c, "char") for c in _wire_types(self.cls)]
+        counts = zip(self.cls.ordered_fieldnames, _field_counts(self.cls), strict=True)
+        self._names = [name for name, k in counts for _ in range(k)]  # the field of each wire value
+        self._crc = mod.mcrf4xx
+        self._extra = bytes((self.cls.crc_extra,))
+        self._encoder = encoder
+        msgid = self.cls.id
+        self._id_bytes = bytes((msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16))
+        if self._crc is None or encoder.mav.signing.sign_outgoing:
+            raise ValueError("FastPacker needs fastcrc and an unsigned link")
+
+    def pack(self, values) -> bytes:
+        try:
+            payload = self._struct.pack(*values)
+        except (OverflowError, struct.error):
+            fitted = [_fit(v, t) for v, t in zip(values, self._types, strict=True)]
+            payload = self._struct.pack(*fitted)
+            changed = dict.fromkeys(self._names[i] for i, (a, b) in enumerate(zip(fitted, values, strict=True))
+                                    if not _same(a, b))  # fmt: skip
+            self._encoder._report(self.name, list(changed))
+        body = payload.rstrip(b"\0") or payload[:1]
+        enc = self._encoder
+        with enc._lock:
+            mav = enc.mav
+            head = bytes((MAGIC_V2, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent)) + self._id_bytes
+            mav.seq = (mav.seq + 1) % 256
+        frame = head + body
+        crc = self._crc(self._extra, self._crc(frame[1:], 0xFFFF))
+        return frame + bytes((crc & 0xFF, crc >> 8))
+
+
+class FastReader:
+    """The payload values (wire order, arrays flattened) of a frame of one message type, checked
+    like :meth:`FrameDecoder.decode` (length, flags, id, CRC) without building a message object;
+    None (counted in ``counters``) for a frame that fails. For the hot receive of the lockstep loop."""
+
+    def __init__(self, name: str, counters: "LinkCounters"):
+        mod = dialect.load()
+        cls = getattr(mod, f"MAVLink_{name.lower()}_message")
+        self._struct = struct.Struct(cls.unpacker.format)
+        self._size = self._struct.size
+        self._id = cls.id
+        self._crc = mod.mcrf4xx
+        self._extra = bytes((cls.crc_extra,))
+        self.counters = counters
+
+    def read(self, frame) -> tuple | None:
+        c = self.counters
+        n = frame_length(frame)
+        if n is None or n != len(frame) or frame[0] != MAGIC_V2 or frame[2] != 0:
+            c.bad_length += 1  # (signed or MAVLink 1 frames take the general decoder)
+            return None
+        if message_id(frame) != self._id:
+            c.unknown_id += 1
+            return None
+        end = n - CRC_LEN
+        if self._crc(self._extra, self._crc(frame[1:end], 0xFFFF)) != frame[end] | (frame[end + 1] << 8):
+            c.bad_crc += 1
+            return None
+        payload = frame[HEADER_V2:end]
+        if len(payload) < self._size:
+            payload = payload + bytes(self._size - len(payload))  # MAVLink 2 trimmed trailing zeros
+        c.frames_ok += 1
+        return self._struct.unpack_from(payload)
+
+
+class FrameEncoder:
+    """Packs messages as one system/component; thread-safe (the sequence number is shared).
+
+    A field value that does not fit its wire type (a float beyond float32's range, an integer out
+    of range) never raises: it is fitted (:func:`fit_fields`) and ``on_fitted(name, fields)`` is
+    called once per message name and field set, so the sender can report it."""
+
+    def __init__(self, sysid: int, compid: int, signing_key: bytes | None = None, link_id: int = 0, on_fitted=None):
         self.mav = dialect.new_mav(sysid, compid)
         self._lock = threading.Lock()
+        self.on_fitted = on_fitted
+        self._reported: set[tuple] = set()
         if signing_key is not None:
             if len(signing_key) != 32:
                 raise ValueError("a MAVLink signing key is 32 bytes")
@@ -241,9 +394,29 @@ class FrameEncoder:
     def pack(self, msg) -> bytes:
         with self._lock:
             self._advance_signing_clock()
-            frame = msg.pack(self.mav)
+            try:
+                frame = msg.pack(self.mav)
+            except (OverflowError, struct.error, TypeError, ValueError):
+                frame = self._pack_fitted(msg)
             self.mav.seq = (self.mav.seq + 1) % 256
         return bytes(frame)
+
+    def _pack_fitted(self, msg):
+        changed = fit_fields(msg)
+        frame = msg.pack(self.mav)  # a field that still does not pack is a programming error: raise
+        self._report(msg.get_type(), changed)
+        return frame
+
+    def _report(self, name: str, changed: list[str]) -> None:
+        key = (name, tuple(changed))
+        if key not in self._reported:
+            self._reported.add(key)
+            if self.on_fitted is not None:
+                self.on_fitted(name, changed)
+
+    def packer(self, name: str) -> FastPacker:
+        """A :class:`FastPacker` for message ``name`` sharing this encoder's ids and sequence."""
+        return FastPacker(self, name)
 
     def repack_as_source(self, msg) -> bytes:
         """Re-encode a received message keeping its source ids and sequence (e.g. to sign it)."""
