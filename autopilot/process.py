@@ -542,6 +542,10 @@ def main(argv=None) -> int:
     if a.rate is not None and not a.rate > 0:
         print("heli-autopilot: --rate must be positive", file=sys.stderr)
         return 2
+    problems = gains_mod.discretisation_problems(gains, 1.0 / a.rate) if a.rate is not None else []
+    if problems:  # the scenario's own rate was checked by gains.from_scenario; an override is checked here
+        print(f"heli-autopilot: --rate {a.rate:g} Hz: " + "; ".join(problems), file=sys.stderr)
+        return 2
     refs = refs_mod.References.from_table(refs_mod.reference_table(sc), has_trajectory=a.scenario_trajectory)
     if not a.scenario_trajectory:  # until a trajectory arrives, the trajectory rows hold the start point
         refs.table = refs.held_at(*sc.x0[0:3], sc.x0[8])

@@ -148,7 +148,7 @@ def test_a_truncated_log_still_yields_metrics_and_every_command_says_so(construc
     code, out, _ = heli_log(capsys, "info", cut)
     assert code == 0 and "TRUNCATED" in out
     code, out, err = heli_log(capsys, "plot", cut, "--out", tmp_path / "figs")
-    assert code == 0 and "truncated" in err and len(out.split()) == 14
+    assert code == 0 and "truncated" in err and len(out.split()) == 15  # 14 of the paper + angle spectra
     code, _out, err = heli_log(capsys, "export", cut, "--csv", tmp_path / "csv", "--topic", "ODOMETRY")
     assert code == 0 and "truncated" in err
     with open(tmp_path / "csv" / "ODOMETRY_1_220.csv") as f:
@@ -165,10 +165,12 @@ def test_info_lists_channels_counts_rates_counters_and_metadata(process_run, cap
     code, out, _ = heli_log(capsys, "info", log)
     assert code == 0
     rows = {line.split()[0]: line.split()[1:] for line in out.splitlines() if line.startswith("/raw/")}
-    # lockstep: every control frame (500 Hz of simulated time, the plant sub-stepping at 1 kHz between)
-    count, rate = rows["/raw/1/220/ODOMETRY"]  # one state per 500 Hz control frame over ~3 s of log
-    assert count == "1500" and float(rate) == pytest.approx(500.0, rel=2e-3)
-    assert rows["/raw/1/1/HIL_ACTUATOR_CONTROLS"][0] == "1500"
+    # lockstep: every control frame (the scenario's rate of simulated time, the plant sub-stepping at 1 kHz
+    # between): one state per control frame over the 3 s of log
+    frame_hz = scenario.load("paper").control_rate_hz
+    count, rate = rows["/raw/1/220/ODOMETRY"]
+    assert int(count) == round(3.0 * frame_hz) and float(rate) == pytest.approx(frame_hz, rel=2e-3)
+    assert int(rows["/raw/1/1/HIL_ACTUATOR_CONTROLS"][0]) == round(3.0 * frame_hz)
     assert "scenario paper, seed 1" in out and "lockstep" in out
     assert "dropped 0 (crc 0" in out  # the recorder's final counters
     assert "3.000 s of simulated time" in out and "version" in out and "complete" in out
@@ -187,7 +189,8 @@ def test_plot_draws_every_figure_of_a_real_run(process_run, tmp_path, capsys):
     code, out, _ = heli_log(capsys, "plot", log, "--out", tmp_path)
     assert code == 0
     names = sorted(p.name for p in tmp_path.glob("*.png"))
-    assert len(names) == 14 and names[0] == "fig03_X.png" and names[-1] == "fig16_trajectory.png"
+    assert len(names) == 15 and names[0] == "fig03_X.png" and names[-2] == "fig16_trajectory.png"
+    assert names[-1] == "fig_angle_spectra.png"  # issue 13: the angle spectra, dominant peak marked
     for name in names:
         image = imread(tmp_path / name)
         ink = (image[:, :, :3] < 0.9).any(axis=2).mean()
@@ -217,7 +220,7 @@ def test_export_round_trips_the_values_of_the_raw_frames(process_run, tmp_path, 
                                                                        order="file")]  # fmt: skip
     with open(tmp_path / "ODOMETRY_1_220.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == len(frames) >= 1500
+    assert len(rows) == len(frames) >= round(3.0 * scenario.load("paper").control_rate_hz)
     for row, msg in zip(rows, frames, strict=True):  # against pymavlink's own decoding (via mcap's reader)
         assert row["time_s"] == f"{msg.time_usec * 1e-6:.6f}" and int(row["time_usec"]) == msg.time_usec
         # float32 fields are written with 9 significant digits: they read back as the same float32

@@ -57,6 +57,19 @@ class ScenarioError(ValueError):
     """A scenario that cannot be used; the message names file, key and problem."""
 
 
+def control_steps(rate_hz: float, dt: float, key: str = "run.control_rate_hz") -> int:
+    """Plant steps per control frame for a controller at ``rate_hz``: it must divide the plant rate 1/dt
+    into whole steps (the one check of ``[run] control_rate_hz``, the parser's and ``with_control_rate``'s)."""
+    if isinstance(rate_hz, bool) or not isinstance(rate_hz, int | float) or not math.isfinite(rate_hz) or rate_hz <= 0:
+        raise ScenarioError(f"{key}: must be a positive number of Hz, got {rate_hz!r}")
+    steps = 1.0 / (rate_hz * dt)
+    every = int(round(steps))
+    if every < 1 or abs(steps - every) > 1e-9 * steps:
+        raise ScenarioError(f"{key}: must divide the plant rate {1 / dt:g} Hz into whole steps "
+                            f"(e.g. {1 / dt:g}, {0.5 / dt:g}, {0.25 / dt:g}), got {rate_hz:g}")  # fmt: skip
+    return every
+
+
 @dataclass
 class ScenarioData:
     """A parsed scenario file: plain values, no core's parameter types."""
@@ -188,17 +201,13 @@ class _Reader:
         dt = self.number(run, "run", "dt", 0.001, positive=True)
         if abs(dt * 1e6 - round(dt * 1e6)) > 1e-6:
             self.fail("run.dt", f"must be a whole number of microseconds, got {dt}")
-        control_every = 1
+        control_every = 1  # the controller at every plant step unless [run] control_rate_hz says otherwise
         if "control_rate_hz" in run:
             rate = self.number(run, "run", "control_rate_hz", positive=True)
-            steps = 1.0 / (rate * dt)
-            control_every = int(round(steps))
-            if control_every < 1 or abs(steps - control_every) > 1e-9 * steps:
-                self.fail(
-                    "run.control_rate_hz",
-                    f"must divide the plant rate {1 / dt:g} Hz into whole steps "
-                    f"(e.g. {1 / dt:g}, {0.5 / dt:g}, {0.25 / dt:g}), got {rate:g}",
-                )
+            try:
+                control_every = control_steps(rate, dt, "run.control_rate_hz")
+            except ScenarioError as exc:
+                raise ScenarioError(f"{self.source}: {exc}") from None
         seed = run.get("seed", 1)
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             self.fail("run.seed", f"must be a non-negative integer, got {seed!r}")

@@ -25,8 +25,10 @@ NAMES = ("ODOMETRY", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH", "HIL_AC
 ODOMETRY_FIELDS = ("x", "y", "z", "q", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed")
 POS_FIELDS = ("pos_d", "pos_c", "pos_r", "bound_low", "bound_up", "z1", "z2", "d1_hat", "fls1")
 ATT_FIELDS = ("att_d", "att_c", "att_r", "bound_low", "bound_up", "z3", "z4", "d2_hat", "fls2")
-METRIC_POS_FIELDS = ("pos_r", "bound_low", "bound_up", "d1_hat", "fls1")  # what the metrics use of them
-METRIC_ATT_FIELDS = ("att_r", "bound_low", "bound_up", "d2_hat", "fls2")
+# what the metrics use of them (P_d, P_c and z3 for the issue-13 figures)
+METRIC_POS_FIELDS = ("pos_d", "pos_c", "pos_r", "bound_low", "bound_up", "d1_hat", "fls1")
+METRIC_ATT_FIELDS = ("att_r", "bound_low", "bound_up", "z3", "d2_hat", "fls2")
+METRIC_ODOMETRY_FIELDS = ("x", "y", "z", "q", "rollspeed", "pitchspeed", "yawspeed")  # no velocities
 
 
 def read_log(path, names=NAMES) -> logread.Log:
@@ -102,11 +104,12 @@ def series_from_contents(
     if extra:
         odo = _block(log, "ODOMETRY", rows["ODOMETRY"], ODOMETRY_FIELDS)
         meas = _measurements(odo)
-    else:  # positions and angles only: what the metrics use
-        odo = _block(log, "ODOMETRY", rows["ODOMETRY"], ODOMETRY_FIELDS[:4])
+    else:  # positions, angles and body rates only: what the metrics use
+        odo = _block(log, "ODOMETRY", rows["ODOMETRY"], METRIC_ODOMETRY_FIELDS)
         meas = np.full((len(stamps), 12), np.nan)
         meas[:, 0:3] = odo[:, 0:3]
         meas[:, 6:9] = euler_angles(odo[:, 3:7])
+        meas[:, 9:12] = odo[:, 7:10]  # p, q, r: copied as they are (wire_state.odometry_to_state)
     meas = meas.astype(np.float32).astype(np.float64)  # as logged in-process: float32
     pos_fields = POS_FIELDS if extra else METRIC_POS_FIELDS
     att_fields = ATT_FIELDS if extra else METRIC_ATT_FIELDS
@@ -128,14 +131,17 @@ def series_from_contents(
         "d1_lumped": truth[:, 0:3] + truth[:, 6:9] - p["fls1"],
         "d2_lumped": truth[:, 3:6] + truth[:, 9:12] - a["fls2"],
         "positions": meas[:, 0:3],
+        # issue 13: P_c, P_d, Omega - delta3, body rates, and the torque limit (the wire's full scale)
+        "pos_c": p["pos_c"], "pos_d": p["pos_d"], "z3": a["z3"], "rates": meas[:, 9:12],
+        "torque_max": torque_fullscale,
     }  # fmt: skip
     if extra:
         series.update({
             "desired": np.hstack((p["pos_d"], a["att_d"])),  # P_d, and Omega_d from thrust extraction (60)
             "spa": np.hstack((p["pos_c"], a["att_c"])),  # SPA output before the DSC
-            "velocity": meas[:, 3:6], "rates": meas[:, 9:12],
+            "velocity": meas[:, 3:6],
             "velocity_ref": meas[:, 3:6] - p["z2"], "rates_ref": meas[:, 9:12] - a["z4"],  # delta2, delta4
-            "z1": p["z1"], "z2": p["z2"], "z3": a["z3"], "z4": a["z4"],
+            "z1": p["z1"], "z2": p["z2"], "z4": a["z4"],
             "d1": truth[:, 0:3], "d2": truth[:, 3:6],
         })  # fmt: skip
     return series

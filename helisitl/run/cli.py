@@ -137,6 +137,11 @@ def cmd_run(a) -> int:
         sc = sc.with_controller(a.controller)
     if a.set:
         sc = sc.with_gains(**parse_overrides(a.set))
+    if a.control_rate is not None:
+        if not a.in_process and not a.ablations:  # the processes read the rate from the scenario file
+            raise ScenarioError("--control-rate: in-process only; for the processes set [run] control_rate_hz "
+                                "in the scenario file")  # fmt: skip
+        sc = sc.with_control_rate(a.control_rate)
     duration = sc.duration if a.duration is None else a.duration
     seed = sc.seed if a.seed is None else a.seed
     if duration <= 0:
@@ -216,6 +221,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     run.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
     run.add_argument("--in-process", action="store_true", help="plant and controller in this one process")
+    run.add_argument(
+        "--control-rate",
+        type=float,
+        metavar="HZ",
+        help="controller rate (in-process; the plant sub-steps at dt between frames), default: the scenario's "
+        "[run] control_rate_hz",
+    )
     pace = run.add_mutually_exclusive_group()
     pace.add_argument("--lockstep", action="store_true", help="simulator waits for every command (default)")
     pace.add_argument(

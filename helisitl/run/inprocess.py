@@ -34,14 +34,19 @@ from autopilot.controller import (
     O_FLS1,
     O_FLS2,
     O_PLOW,
+    O_POS_C,
+    O_POS_D,
     O_POS_R,
     O_PUP,
+    O_Z3,
     OUT_SIZE,
     REF_SIZE,
     new_buffers,
     run_step,
 )
+from autopilot.gains import FIELDS, discretisation_problems
 from helisitl.core.jit import njit
+from helisitl.core.scenario import ScenarioError
 from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import ODOMETRY_FIELDS, measure
 from simulator.dynamics import STATE_SIZE, lost, step_into, truth_into
@@ -98,11 +103,20 @@ class RunLog:
     cmd: np.ndarray  # (N, 4) applied command
     lost: bool
     dt: float
+    torque_max: float | None = None  # the controller's torque limit, N m (for the time-at-limit metric)
+    control_every: int = 1  # plant steps per controller frame
 
 
 def run(scenario, duration: float | None = None, seed: int | None = None, gains=None, progress=None) -> RunLog:
-    """Fly ``scenario`` in this process and return its log; ``progress(t_sim)`` is called per chunk."""
+    """Fly ``scenario`` in this process and return its log (one row per control frame); ``progress(t_sim)``
+    is called per chunk. ``gains`` (default: the scenario's) must be stable at the scenario's controller
+    rate (ScenarioError otherwise, as the scenario's own are checked when it is assembled)."""
     duration = scenario.duration if duration is None else duration
+    gains = scenario.gains if gains is None else gains
+    problems = discretisation_problems(gains, scenario.control_dt_us * 1e-6)
+    if problems:
+        raise ScenarioError(f"{scenario.source}: run.control_rate_hz: controller at {scenario.control_rate_hz:g} Hz: "
+                            + "; ".join(problems))  # fmt: skip
     seed = scenario.seed if seed is None else seed
     n = int(round(duration / scenario.dt))
     every = scenario.control_every
@@ -117,7 +131,7 @@ def run(scenario, duration: float | None = None, seed: int | None = None, gains=
     done = 0
     while done < n:
         end = min(n, done + chunk)
-        reached = closed_loop(done, end, x, ctrl, scenario.dt_us, every, table, gains or scenario.gains,
+        reached = closed_loop(done, end, x, ctrl, scenario.dt_us, every, table, gains,
                               scenario.plant, draws, *logs)  # fmt: skip
         if progress is not None:
             progress(reached * scenario.dt)
@@ -127,7 +141,8 @@ def run(scenario, duration: float | None = None, seed: int | None = None, gains=
         done = end
     rows = -(-done // every)
     t = (np.arange(rows, dtype=np.int64) * scenario.control_dt_us) * 1e-6
-    return RunLog(t, *(a[:rows] for a in logs), lost=done < n, dt=scenario.control_dt_us * 1e-6)
+    return RunLog(t, *(a[:rows] for a in logs), lost=done < n, dt=scenario.control_dt_us * 1e-6,
+                  torque_max=float(gains.torque_max), control_every=every)  # fmt: skip
 
 
 def series_from_runlog(log) -> dict:
@@ -147,4 +162,11 @@ def series_from_runlog(log) -> dict:
         "d2_hat": o[:, O_D2 : O_D2 + 3],
         "d1_lumped": tr[:, 0:3] + tr[:, 6:9] - o[:, O_FLS1 : O_FLS1 + 3],
         "d2_lumped": tr[:, 3:6] + tr[:, 9:12] - o[:, O_FLS2 : O_FLS2 + 3],
+        # issue 13: P_c, P_d, Omega - delta3, body rates
+        "pos_c": o[:, O_POS_C : O_POS_C + 3],
+        "pos_d": o[:, O_POS_D : O_POS_D + 3],
+        "z3": o[:, O_Z3 : O_Z3 + 3],
+        "rates": log.meas[:, 9:12].astype(np.float64),
+        # the run's torque limit; a RunLog built without one gets the wire's default full scale, as a log does
+        "torque_max": getattr(log, "torque_max", None) or FIELDS["torque_fullscale"],
     }
