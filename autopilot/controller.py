@@ -10,6 +10,10 @@ Data flow per step (Figure 2 of the paper, with the ERRATA corrections):
     Sigma_2 (79) with FLS_2, HODO_2 ; limits ; wire normalisation
     then every internal state advances one explicit Euler step of dt.
 
+Other controllers (autopilot/registry.py): ``g.observer`` puts the NDO of [25] (ndo.py) or the
+FTDO of [43] (ftdo.py) in the HODO's place (``_observer_*``, same state slots); ``g.law`` = PID
+runs the cascaded PID baseline (pid.py) instead, sharing only ``_actuate``.
+
 Departures from the paper (README, "The paper, as implemented"), each 0 = off in the gains: R1 a
 boundary layer on the sig^0.2 terms (fixed_time), R2 the HODO estimate low-passed before (57) and
 (79) (the logged d1_hat/d2_hat stay the observer's own), R3 rate limits on CF(28)/(29), R4 an
@@ -33,10 +37,11 @@ from helisitl.core.jit import njit
 from helisitl.core.kinematics import body_rates, gyroscopic, h_matrix, thrust_direction
 from helisitl.core.wire_state import denormalise_command, normalise_command
 
-from . import command_filter, dsc, fls, hodo
+from . import command_filter, dsc, fls, ftdo, hodo, ndo, pid
 from .compensation import rho_attitude_rate, rho_decay_rate, rho_position_rate
 from .extraction import attitude_and_thrust
 from .fixed_time import force, row_power_sum, torque, virtual_euler_rate, virtual_velocity
+from .registry import LAW_PID, OBSERVER_FTDO, OBSERVER_NDO
 from .spa import safe_value, safe_value_min_margin
 
 # references at time t
@@ -82,6 +87,37 @@ def _start_at(state, base, k, value):
     state[base + 3 + k] = 0.0
 
 
+# -- the disturbance observer of loop 1 (x = V) or 2 (x = mu): HODO, NDO [25] or FTDO [43], by g.observer
+@njit
+def _observer_initialise(g, state, base, loop, x):
+    if g.observer == OBSERVER_NDO:
+        ndo.initialise(state, base, g.ndo_l1 if loop == 1 else g.ndo_l2, x)
+    elif g.observer == OBSERVER_FTDO:
+        ftdo.initialise(state, base, x)
+    else:
+        hodo.initialise(state, base, g.hodo_order, g.hodo_k1 if loop == 1 else g.hodo_k2, x)
+
+
+@njit
+def _observer_estimate(g, state, base, loop, x):
+    if g.observer == OBSERVER_NDO:
+        return ndo.estimate(state, base, g.ndo_l1 if loop == 1 else g.ndo_l2, x)
+    if g.observer == OBSERVER_FTDO:
+        return ftdo.estimate(state, base)
+    return hodo.estimate(state, base, 0, g.hodo_k1 if loop == 1 else g.hodo_k2, x)
+
+
+@njit
+def _observer_advance(g, state, base, loop, x, drift, phi_hat, dt):
+    if g.observer == OBSERVER_NDO:
+        ndo.advance(state, base, g.ndo_l1 if loop == 1 else g.ndo_l2, x, drift, phi_hat, dt)
+    elif g.observer == OBSERVER_FTDO:
+        l_a, l_b = (g.ftdo_l11, g.ftdo_l12) if loop == 1 else (g.ftdo_l21, g.ftdo_l22)
+        ftdo.advance(state, base, l_a, l_b, g.ftdo_a, g.ftdo_b, x, drift, phi_hat, dt)
+    else:
+        hodo.advance(state, base, g.hodo_order, g.hodo_k1 if loop == 1 else g.hodo_k2, x, drift, phi_hat, dt)
+
+
 @njit
 def _position_loop(meas, refs, g, state, out, initialise):
     """SPA + DSC + CF(26) + alpha1 (44) + CF(27): fills pos_*, z1, e1, alpha1, z2, e2."""
@@ -125,9 +161,9 @@ def _force_and_attitude(meas, refs, g, state, out, xi1, initialise):
         fls.basis_into(meas, 0, g.fls_centres1, g.fls_width1, xi1)
     for k in range(3):
         if initialise and g.use_hodo:
-            hodo.initialise(state, S_HODO1 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k1, meas[3 + k])
+            _observer_initialise(g, state, S_HODO1 + k * hodo.MAX_ORDER, 1, meas[3 + k])
         phi_hat = fls.output(state, S_W1, xi1, g.lambda1, k) if g.use_fls else 0.0
-        d_hat = hodo.estimate(state, S_HODO1 + k * hodo.MAX_ORDER, 0, g.hodo_k1, meas[3 + k]) if g.use_hodo else 0.0
+        d_hat = _observer_estimate(g, state, S_HODO1 + k * hodo.MAX_ORDER, 1, meas[3 + k]) if g.use_hodo else 0.0
         d_used = state[S_HODO1F + k] if g.use_hodo and g.hodo_filter1 > 0.0 else d_hat  # R2
         gravity = g.g if k == 2 else 0.0
         rate2 = command_filter.rate(state[S_CF2 + 3 + k], g.gamma2)
@@ -196,9 +232,9 @@ def _torque(meas, g, state, out, xi2, initialise):
         fls.basis_into(meas, 6, g.fls_centres2, g.fls_width2, xi2)
     for k in range(3):
         if initialise and g.use_hodo:
-            hodo.initialise(state, S_HODO2 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k2, meas[9 + k])
+            _observer_initialise(g, state, S_HODO2 + k * hodo.MAX_ORDER, 2, meas[9 + k])
         phi_hat = fls.output(state, S_W2, xi2, g.lambda2, k) if g.use_fls else 0.0
-        d_hat = hodo.estimate(state, S_HODO2 + k * hodo.MAX_ORDER, 0, g.hodo_k2, meas[9 + k]) if g.use_hodo else 0.0
+        d_hat = _observer_estimate(g, state, S_HODO2 + k * hodo.MAX_ORDER, 2, meas[9 + k]) if g.use_hodo else 0.0
         d_used = state[S_HODO2F + k] if g.use_hodo and g.hodo_filter2 > 0.0 else d_hat  # R2
         rate4 = command_filter.rate(state[S_CF4 + 3 + k], g.gamma4)
         out[O_TORQUE + k] = torque(inertia[k], out[O_E4 + k], state[S_RHO4 + k], rate4, gyro[k], phi_hat, d_used,
@@ -217,18 +253,27 @@ def _actuate(g, out, cmd, controls):
 
 
 @njit
+def _observer_rate(g, state, base, loop, x):
+    """The observer's estimate of dD/dt: the HODO's second output; the NDO and FTDO have none (0)."""
+    if g.observer == OBSERVER_NDO or g.observer == OBSERVER_FTDO:
+        return 0.0
+    return hodo.estimate(state, base, 1, g.hodo_k1 if loop == 1 else g.hodo_k2, x)
+
+
+@njit
 def _advance_output_filters(meas, g, state, k, dt):
-    """R2: D_f' = w_f (D_hat - D_f) + D_hat', from the observer state before its own step."""
+    """R2: D_f' = w_f (D_hat - D_f) + D_hat', from the observer state before its own step (whichever
+    observer sits in the HODO's place: the filter belongs to the laws (57), (79), not to the HODO)."""
     if g.hodo_filter1 > 0.0:
         first = S_HODO1 + k * hodo.MAX_ORDER
         state[S_HODO1F + k] = hodo.advance_output_filter(
-            state[S_HODO1F + k], hodo.estimate(state, first, 0, g.hodo_k1, meas[3 + k]),
-            hodo.estimate(state, first, 1, g.hodo_k1, meas[3 + k]) * g.hodo_filter_ff, g.hodo_filter1, dt)  # fmt: skip
+            state[S_HODO1F + k], _observer_estimate(g, state, first, 1, meas[3 + k]),
+            _observer_rate(g, state, first, 1, meas[3 + k]) * g.hodo_filter_ff, g.hodo_filter1, dt)  # fmt: skip
     if g.hodo_filter2 > 0.0:
         first = S_HODO2 + k * hodo.MAX_ORDER
         state[S_HODO2F + k] = hodo.advance_output_filter(
-            state[S_HODO2F + k], hodo.estimate(state, first, 0, g.hodo_k2, meas[9 + k]),
-            hodo.estimate(state, first, 1, g.hodo_k2, meas[9 + k]) * g.hodo_filter_ff, g.hodo_filter2, dt)  # fmt: skip
+            state[S_HODO2F + k], _observer_estimate(g, state, first, 2, meas[9 + k]),
+            _observer_rate(g, state, first, 2, meas[9 + k]) * g.hodo_filter_ff, g.hodo_filter2, dt)  # fmt: skip
 
 
 @njit
@@ -281,10 +326,8 @@ def _advance(meas, g, state, out, cmd, xi1, xi2, dt):
         # observers (47), (69), fed with the applied force and torque (E16d)
         if g.use_hodo:
             _advance_output_filters(meas, g, state, k, dt)
-            hodo.advance(state, S_HODO1 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k1, meas[3 + k],
-                         drift1[k], out[O_FLS1 + k], dt)  # fmt: skip
-            hodo.advance(state, S_HODO2 + k * hodo.MAX_ORDER, g.hodo_order, g.hodo_k2, meas[9 + k],
-                         drift2[k], out[O_FLS2 + k], dt)  # fmt: skip
+            _observer_advance(g, state, S_HODO1 + k * hodo.MAX_ORDER, 1, meas[3 + k], drift1[k], out[O_FLS1 + k], dt)
+            _observer_advance(g, state, S_HODO2 + k * hodo.MAX_ORDER, 2, meas[9 + k], drift2[k], out[O_FLS2 + k], dt)
     if g.use_fls:
         fls.adapt(state, S_W1, xi1, e2_cubed, g.fls_gamma1, g.fls_xi1, g.lambda1, dt)
         fls.adapt(state, S_W2, xi2, e4_cubed, g.fls_gamma2, g.fls_xi2, g.lambda2, dt)
@@ -293,6 +336,10 @@ def _advance(meas, g, state, out, cmd, xi1, xi2, dt):
 @njit
 def run_step(meas, refs, g, state, dt, initialise, cmd, out, work):
     """Compute the command for ``meas`` at the references ``refs``, then advance by dt."""
+    if g.law == LAW_PID:  # the cascaded PID baseline (autopilot.pid) shares only the actuator path
+        pid.step(meas, refs, g, state, dt, initialise, out)
+        _actuate(g, out, cmd, work[2 * fls.N_RULES :])
+        return
     xi1 = work[: fls.N_RULES]
     xi2 = work[fls.N_RULES : 2 * fls.N_RULES]
     _position_loop(meas, refs, g, state, out, initialise)

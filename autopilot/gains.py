@@ -10,6 +10,7 @@ from collections import namedtuple
 
 import numpy as np
 
+from . import ftdo, ndo, pid, registry
 from .fls import N_RULES
 from .hodo import MAX_ORDER, is_hurwitz
 
@@ -53,6 +54,9 @@ FIELDS = {
     # ablations; use_spa switches the position SPA (the safety boundaries of P), use_spa_attitude
     # the angle clamp (without it the start-up pitch demand tumbles the vehicle within 0.5 s)
     "use_fls": True, "use_hodo": True, "use_spa": True, "use_spa_attitude": True,
+    # the law and observer kinds (autopilot.registry: selected by a controller name)
+    "law": registry.LAW_BACKSTEPPING, "observer": registry.OBSERVER_HODO,
+    **ndo.FIELDS, **ftdo.FIELDS, **pid.FIELDS,  # the gains of the other controllers, in their modules
 }  # fmt: skip
 ARRAY_FIELDS = ("hodo_k1", "hodo_k2", "fls_centres1", "fls_centres2", "gv", "gmu")
 ARRAY_DEFAULTS = {
@@ -111,6 +115,10 @@ def _validate(m: dict) -> Gains:
     for key in ("spa_h_pos", "spa_h_att"):
         if not 0.0 < out[key] < 0.5:
             raise GainsError(f"{key} must lie in (0, 0.5) (Sec. 3.1), got {out[key]}")
+    if out["law"] not in registry.LAWS or out["observer"] not in registry.OBSERVERS:
+        raise GainsError(f"law must be one of {registry.LAWS} and observer one of {registry.OBSERVERS}")
+    if not 0.5 < out["ftdo_a"] < 1.0 < out["ftdo_b"]:
+        raise GainsError(f"ftdo_a must lie in (0.5, 1) and ftdo_b exceed 1, got {out['ftdo_a']}, {out['ftdo_b']}")
     order = out["hodo_order"]
     if not 2 <= order <= MAX_ORDER:
         raise GainsError(f"hodo_order must be 2..{MAX_ORDER}, got {order}")
@@ -162,10 +170,12 @@ def discretisation_problems(g: Gains, dt: float) -> list[str]:
     return problems
 
 
-def from_scenario(data) -> Gains:
+def from_scenario(data, controller: str | None = None) -> Gains:
     """The gains of a parsed scenario (:class:`helisitl.core.scenario.ScenarioData`): its [controller]
-    table, with the plant model and limits taken from [vehicle], [disturbance] and [actuators];
-    ScenarioError if a filter would diverge at the scenario's controller rate ([run] control_rate_hz)."""
+    table, with the plant model and limits taken from [vehicle], [disturbance] and [actuators], and
+    the selectors of the controller named by ``controller`` (``--controller``) or else by the
+    scenario's ``[run] controller`` (autopilot.registry); ScenarioError if a filter would diverge at
+    the scenario's controller rate ([run] control_rate_hz)."""
     from helisitl.core.scenario import ScenarioError
 
     allowed = set(FIELDS) | set(ARRAY_FIELDS)
@@ -176,6 +186,12 @@ def from_scenario(data) -> Gains:
     ctrl = dict(data.controller)
     jx, jy, jz = data.inertia
     ctrl.update(mass=data.mass, jx=jx, jy=jy, jz=jz, g=data.g, gv=data.gv, gmu=data.gmu, **data.actuators)
+    name = controller or data.controller_name
+    try:
+        ctrl.update(registry.selectors(name))  # the name sets the law, observer and ablation switches
+    except registry.UnknownController:
+        raise ScenarioError(f"{data.source}: run.controller: must be one of {', '.join(registry.NAMES)}, "
+                            f"got {name!r}") from None  # fmt: skip
     try:
         gains = from_mapping(ctrl)
     except GainsError as exc:

@@ -12,7 +12,8 @@ unknown key is an error too, so that a typo never silently falls back to a defau
 This module knows neither core: each core builds its own parameters from the parsed data
 (``simulator.params.from_scenario``, ``autopilot.gains.from_scenario``), so heli-sim never loads
 the controller and heli-autopilot never loads the plant; :mod:`helisitl.run.scenario` assembles both.
-The ``[controller]`` table is passed on as it is, checked by ``autopilot.gains.from_scenario``.
+The ``[controller]`` table is passed on as it is, checked by ``autopilot.gains.from_scenario``; so is
+the ``[run] controller`` name (``controller_name``), which ``autopilot.registry`` resolves there.
 """
 
 from __future__ import annotations
@@ -34,9 +35,12 @@ DEG = math.pi / 180.0
 # defaults of the [actuators] table (N, N m); the full-scale values normalise HIL_ACTUATOR_CONTROLS
 ACTUATOR_DEFAULTS = {"thrust_max": 40000.0, "torque_max": 20000.0, "thrust_fullscale": 40000.0,
                      "torque_fullscale": 20000.0}  # fmt: skip
+# the [run] controller default, the paper's scheme (autopilot.registry.DEFAULT: the registry is not
+# imported here, this module knows neither core)
+DEFAULT_CONTROLLER = "proposed"
 
 _TABLES = {
-    "run": {"name", "description", "duration", "dt", "seed", "control_rate_hz"},
+    "run": {"name", "description", "duration", "dt", "seed", "controller", "control_rate_hz"},
     "vehicle": {"mass", "inertia", "g", "uncertainty"},
     "initial": {"position", "velocity", "attitude_deg", "rates_deg"},
     "trajectory": {"X", "Y", "Z", "psi"},
@@ -91,6 +95,8 @@ class ScenarioData:
     actuators: dict[str, float]  # thrust_max, torque_max, thrust_fullscale, torque_fullscale
     controller: dict  # the [controller] table as written
     raw: dict = field(repr=False, default_factory=dict)
+    # [run] controller: a name of autopilot.registry (checked there, by autopilot.gains.from_scenario)
+    controller_name: str = DEFAULT_CONTROLLER
     # the controller runs at plant steps k with k % control_every == 0 ([run] control_rate_hz;
     # 1: every plant step); the plant holds that command for control_every steps
     control_every: int = 1
@@ -262,11 +268,14 @@ class _Reader:
         ctrl = dict(self.table("controller", required=False))
         for key in sorted(_CONTROLLER_FROM_OTHER_TABLES & set(ctrl)):
             self.fail(f"controller.{key}", "is set from [vehicle], [disturbance] or [actuators], not here")
+        controller_name = run.get("controller", DEFAULT_CONTROLLER)
+        if not isinstance(controller_name, str) or not controller_name:
+            self.fail("run.controller", f"must be a controller name (a string), got {controller_name!r}")
         return ScenarioData(name=str(name), source=self.source, description=str(run.get("description", "")),
                             duration=duration, dt=dt, seed=seed, x0=x0, trajectory=trajectory, lower=lower,
                             upper=upper, mass=mass, inertia=inertia, g=g, uncertainty=uncertainty,
                             d1=d_rows["d1"], d2=d_rows["d2"], gv=gv, gmu=gmu, actuators=limits, controller=ctrl,
-                            raw=self.raw, control_every=control_every)  # fmt: skip
+                            controller_name=controller_name, raw=self.raw, control_every=control_every)  # fmt: skip
 
     def check_bounds(self, key: str, low: Signal, up: Signal, duration: float):
         t = np.linspace(0.0, duration, max(2, int(duration * 20) + 1))

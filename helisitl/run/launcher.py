@@ -75,6 +75,7 @@ def run(
     quiet: bool = False,
     deadline_ms: float | None = None,
     udp_all: bool = False,
+    controller: str | None = None,
 ) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
     real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported)."""
@@ -91,7 +92,8 @@ def run(
                                 mode="lockstep" if speed is None else f"speed {speed}",
                                 thrust_fullscale=sc.gains.thrust_fullscale,
                                 torque_fullscale=sc.gains.torque_fullscale, dt=sc.control_dt_us * 1e-6,
-                                plant_dt=sc.dt, control_rate_hz=sc.control_rate_hz)  # fmt: skip
+                                plant_dt=sc.dt, control_rate_hz=sc.control_rate_hz,
+                                controller=controller or sc.controller_name)  # fmt: skip
     children: list[Child] = []
     bridge = None
     with busmod.Bus(run_id, LAUNCHER_SYSID, LAUNCHER_COMPID, "launcher", busmod.BusConfig.hub(port)) as bus:
@@ -114,7 +116,8 @@ def run(
             if bus.wait_for_peer("recorder", timeout=60.0) is None:
                 recorder.check()
                 raise ChildFailed("the recorder did not join the bus within 60 s")
-            autopilot = Child("autopilot", ["autopilot.process", "--scenario", scenario_arg, *member])
+            chosen = ["--controller", controller] if controller else []
+            autopilot = Child("autopilot", ["autopilot.process", "--scenario", scenario_arg, *chosen, *member])
             children.append(autopilot)
             # the vehicle's subscriptions are closed before the flight: unread, they would block the bus
             with Vehicle(BusTransport(bus)) as vehicle:

@@ -14,6 +14,7 @@ import numpy as np
 
 from autopilot import gains as gains_mod
 from autopilot import references as refs_mod
+from autopilot import registry
 from helisitl.core.scenario import (  # noqa: F401 - re-exported for the orchestration
     ANGLE_AXES,
     AXES,
@@ -54,6 +55,15 @@ class Scenario(ScenarioData):
         copy = Scenario(**{f: getattr(self, f) for f in self.__dataclass_fields__})
         copy.control_every = control_steps(rate_hz, self.dt, "control_rate_hz")
         return check_rate(copy)
+
+    def with_controller(self, name: str) -> Scenario:
+        """A copy flying the registered controller ``name`` (proposed, ndo, pid, ...)."""
+        try:
+            copy = self.with_gains(**registry.selectors(name))
+        except registry.UnknownController as exc:
+            raise ScenarioError(str(exc)) from None
+        copy.controller_name = name
+        return copy
 
 
 def check_rate(sc: Scenario) -> Scenario:
