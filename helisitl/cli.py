@@ -3,6 +3,7 @@
     heli-sitl run --scenario paper --in-process [--duration S] [--seed N] [--metrics-json PATH]
     heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed, no FLS/HODO/SPA
     heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
+    heli-sitl montecarlo --scenario paper --seeds 1000 [--vary mass_factor=0.9:1.1 ...]   # helisitl.run
 """
 
 from __future__ import annotations
@@ -152,6 +153,10 @@ def cmd_run(a) -> int:
         sc = sc.with_gains(**parse_overrides(a.set))
     duration = sc.duration if a.duration is None else a.duration
     seed = sc.seed if a.seed is None else a.seed
+    if a.vary:  # the uncertain parameters heli-sitl montecarlo drew for this seed
+        from .run import montecarlo
+
+        sc = montecarlo.perturbed(sc, montecarlo.draw(seed, montecarlo.parse_vary(a.vary)))
     if duration <= 0:
         raise ScenarioError(f"--duration must be positive, got {duration}")
     if a.speed is not None and not a.speed > 0:
@@ -199,7 +204,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--metrics-json", metavar="PATH", help="write the metrics JSON here")
     run.add_argument("--ablations", action="store_true", help="also fly without FLS, HODO, SPA; print Table 3")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")
+    run.add_argument("--vary", action="append", default=[], metavar="KEY=LOW:HIGH",
+                     help="the parameters heli-sitl montecarlo draws for --seed (replays a batch's run)")
     run.set_defaults(func=cmd_run)
+    from .run import montecarlo_cmd
+
+    montecarlo_cmd.add_parser(sub)
     return ap
 
 

@@ -23,10 +23,12 @@ from autopilot.controller import OUT_SIZE, REF_SIZE, new_buffers, run_step
 from simulator.dynamics import STATE_SIZE, step_into, truth_into
 
 from .jit import njit
+from .run import online_metrics
 from .signals import evaluate
 from .wire_state import ODOMETRY_FIELDS, measure
 
 LOST_DISTANCE = 1000.0
+NO_SCORES = (np.zeros(0), np.zeros((0, online_metrics.SCRATCH_WIDTH)), np.zeros((0, online_metrics.SCRATCH_WIDTH)))
 CHUNK_S = 5.0  # simulated seconds per compiled call (progress granularity)
 
 
@@ -51,10 +53,16 @@ def lost(x):
 
 @njit
 def closed_loop(k_begin, k_end, x, ctrl, dt_us, ref_table, gains, plant, draws, log_meas, log_out, log_truth,
-                log_cmd):  # fmt: skip
+                log_cmd, scores):  # fmt: skip
     """Run steps k_begin..k_end-1 from plant state ``x`` (updated in place) and controller buffers
-    ``ctrl`` = (state, cmd, out, work); fills the log rows and returns the index reached."""
+    ``ctrl`` = (state, cmd, out, work); fills the log rows and returns the index reached.
+
+    Either log or score: empty log arrays (0 rows) skip the log; ``scores`` = (acc, err, hodo) of
+    :mod:`helisitl.run.online_metrics` (empty arrays: no scoring) gathers the metrics instead."""
     state, cmd, out, work = ctrl
+    logging = log_meas.shape[0] > 0
+    acc, err, hodo = scores
+    scoring = acc.shape[0] > 0
     x_next = np.empty(STATE_SIZE)
     meas = np.empty(STATE_SIZE)
     fields = np.empty(ODOMETRY_FIELDS)
@@ -67,10 +75,13 @@ def closed_loop(k_begin, k_end, x, ctrl, dt_us, ref_table, gains, plant, draws, 
         evaluate_references(ref_table, t, refs)
         run_step(meas, refs, gains, state, dt, k == 0, cmd, out, work)
         truth_into(x, cmd, t, plant, truth)
-        log_meas[k, :] = meas
-        log_out[k, :] = out
-        log_truth[k, :] = truth
-        log_cmd[k, :] = cmd
+        if logging:
+            log_meas[k, :] = meas
+            log_out[k, :] = out
+            log_truth[k, :] = truth
+            log_cmd[k, :] = cmd
+        if scoring:
+            online_metrics.record(k, meas, out, truth, cmd, acc, err, hodo)
         step_into(x, cmd, t, dt, draws[k], plant, x_next)
         x[:] = x_next
         if lost(x):
@@ -107,7 +118,7 @@ def run(scenario, duration: float | None = None, seed: int | None = None, gains=
     while done < n:
         end = min(n, done + chunk)
         reached = closed_loop(done, end, x, ctrl, scenario.dt_us, table, gains or scenario.gains, scenario.plant,
-                              draws, *logs)  # fmt: skip
+                              draws, *logs, NO_SCORES)  # fmt: skip
         if progress is not None:
             progress(reached * scenario.dt)
         if reached < end:

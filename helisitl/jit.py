@@ -20,8 +20,13 @@ if JIT_ENABLED:
 if JIT_ENABLED:
 
     def njit(fn):
-        """Compile ``fn`` in nopython mode, cached on disk next to its module."""
-        return numba.njit(cache=True, nogil=True)(fn)
+        """Compile ``fn`` in nopython mode, cached on disk next to its module.
+
+        ``inline="always"`` inlines every compiled callee into its caller at numba's IR level:
+        without it each block is a real call that passes the ~100 flattened fields of the gains
+        and plant tuples and increments/decrements the reference counts of their arrays, which
+        cost a third of a closed-loop step (bench/profile_core.py). Same floats either way."""
+        return numba.njit(cache=True, nogil=True, inline="always")(fn)
 
 else:
 

@@ -1,0 +1,1 @@
+"""Orchestration: commands that fly many runs (montecarlo) and what they share."""
