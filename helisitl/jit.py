@@ -17,6 +17,27 @@ if JIT_ENABLED:
     except ImportError:  # pragma: no cover - numba is a declared dependency
         JIT_ENABLED = False
 
+
+def _source_stamp() -> str:
+    """A digest of every module that compiled code may come from: numba's cache checks only the
+    timestamp of a function's own file, yet a cached loop holds the (inlined) code of blocks in
+    other files, so an edited controller block would silently run its old version."""
+    import hashlib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    digest = hashlib.sha1()
+    for package in ("helisitl", "autopilot", "simulator"):
+        for path in sorted((root / package).rglob("*.py")):
+            digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+if JIT_ENABLED and not os.environ.get("NUMBA_CACHE_DIR"):
+    # one cache directory per source state, in helisitl/__pycache__ (numba keeps its own layout inside)
+    numba.config.CACHE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__",
+                                          f"numba-{_source_stamp()}")  # fmt: skip
+
 if JIT_ENABLED:
 
     def njit(fn):

@@ -58,7 +58,7 @@ def run_dask(spec: Spec, seeds: list[int], address: str, on_result) -> None:
     with Client(address, set_as_default=False) as client:
         futures = [client.submit(run_seed, spec, s, pure=False) for s in seeds]
         try:
-            for fut in as_completed(futures):
+            for fut in as_completed(futures, loop=client.loop):
                 on_result(fut.result())
         except BaseException:
             client.cancel(futures)

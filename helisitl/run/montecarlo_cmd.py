@@ -225,7 +225,8 @@ def markdown(s: dict) -> str:
         out.append(f"| {axis} ({a['unit']}) | {a['violations']} | {_f(a['p_violation'])} | "
                    f"[{a['ci95'][0]:.4f}, {a['ci95'][1]:.4f}] | {_f(e.get('median'))} / {_f(e.get('p95'))} / "
                    f"{_f(e.get('max'))} | {_f(c.get('median'))} / {_f(c.get('p95'))} / {_f(c.get('max'))} "
-                   f"({a['never_converged']}) | {_f(m.get('median'))} / {_f(m.get('p5'))} / {_f(m.get('min'))} |")  # fmt: skip
+                   f"({a['never_converged']}) | {_f(m.get('median'))} / {_f(m.get('p5'))} / "
+                   f"{_f(m.get('min'))} |")  # fmt: skip
     any_ = s["any_axis"]
     out += ["", f"Any axis: {any_['violations']} runs, P = {_f(any_['p'])}, 95 % interval "
             f"[{any_['ci95'][0]:.4f}, {any_['ci95'][1]:.4f}].", "", "## Worst seeds", ""]  # fmt: skip

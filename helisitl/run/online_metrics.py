@@ -22,8 +22,7 @@ import math
 
 import numpy as np
 
-from autopilot.controller import (O_ALOW, O_ATT_R, O_AUP, O_D1, O_D2, O_FLS1, O_FLS2, O_PLOW, O_POS_R,
-                                  O_PUP)  # fmt: skip
+from autopilot import controller as c
 from helisitl import metrics
 from helisitl.jit import njit
 
@@ -48,7 +47,7 @@ def new_accumulator() -> np.ndarray:
 @njit
 def _f32(v):
     """The value as the float32 log holds it."""
-    return float(np.float32(v))
+    return np.float64(np.float32(v))  # float() of a float32 stays float32 in numba
 
 
 @njit
@@ -73,9 +72,9 @@ def record(k, meas, out, truth, cmd, acc, err, hodo):
         scale = 1.0 if i < 3 else DEG
         s = _f32(meas[i] if i < 3 else meas[3 + i])
         if i < 3:
-            ref, low, up = _f32(out[O_POS_R + i]), _f32(out[O_PLOW + i]), _f32(out[O_PUP + i])
+            ref, low, up = _f32(out[c.O_POS_R + i]), _f32(out[c.O_PLOW + i]), _f32(out[c.O_PUP + i])
         else:
-            ref, low, up = _f32(out[O_ATT_R + i - 3]), _f32(out[O_ALOW + i - 3]), _f32(out[O_AUP + i - 3])
+            ref, low, up = _f32(out[c.O_ATT_R + i - 3]), _f32(out[c.O_ALOW + i - 3]), _f32(out[c.O_AUP + i - 3])
         err[k, i] = (s - ref) * scale
         if s < low or s > up:
             acc[A_OUTSIDE + i] += 1.0
@@ -88,10 +87,10 @@ def record(k, meas, out, truth, cmd, acc, err, hodo):
     for j in range(1, 4):
         acc[A_TORQUE] = _max(acc[A_TORQUE], abs(_f32(cmd[j])))
     for j in range(3):
-        lumped1 = _f32(truth[j]) + _f32(truth[6 + j]) - _f32(out[O_FLS1 + j])
-        lumped2 = _f32(truth[3 + j]) + _f32(truth[9 + j]) - _f32(out[O_FLS2 + j])
-        hodo[k, j] = _f32(out[O_D1 + j]) - lumped1
-        hodo[k, 3 + j] = _f32(out[O_D2 + j]) - lumped2
+        lumped1 = _f32(truth[j]) + _f32(truth[6 + j]) - _f32(out[c.O_FLS1 + j])
+        lumped2 = _f32(truth[3 + j]) + _f32(truth[9 + j]) - _f32(out[c.O_FLS2 + j])
+        hodo[k, j] = _f32(out[c.O_D1 + j]) - lumped1
+        hodo[k, 3 + j] = _f32(out[c.O_D2 + j]) - lumped2
 
 
 def finish(acc, err, hodo, n: int, dt_us: int, dt: float, lost: bool, settle: float = 10.0,
