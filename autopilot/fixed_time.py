@@ -63,10 +63,17 @@ def h_gain(h_row_abs_sum):
 
 
 @njit
+def _abs_pow(v, k):
+    """|v|^k for k > 0; H has exact 0 and 1 entries, whose powers are exact without a pow call."""
+    a = abs(v)
+    return a if a == 0.0 or a == 1.0 else a**k
+
+
+@njit
 def row_power_sum(a, b, c):
     """sum_j |H_ij|^(4/3) for one row (a, b, c) of H."""
     k = 4.0 / 3.0
-    return abs(a) ** k + abs(b) ** k + abs(c) ** k
+    return _abs_pow(a, k) + _abs_pow(b, k) + _abs_pow(c, k)
 
 
 @njit

@@ -7,6 +7,7 @@ Each step k (t = k dt, stamped in integer microseconds like the lockstep contrac
     cmd   = controller(meas, refs)          already through the float32 HIL_ACTUATOR_CONTROLS
     truth = d1, d2, Delta f at (x, cmd, t)  for the observer metrics (HELI_SIM_TRUTH)
     x     = plant_step(x, cmd, t, dt, w_k)  w_k: row k of the seeded standard-normal draws
+            (truth and step in one call: d1, d2 and the thrust direction evaluated once)
 
 The same functions run inside heli-sim and heli-autopilot, so with the same seed the
 multi-process run reproduces this one. Logged values are float32, as the wire carries them.
@@ -20,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot.controller import OUT_SIZE, REF_SIZE, new_buffers, run_step
-from simulator.dynamics import STATE_SIZE, step_into, truth_into
+from simulator.dynamics import STATE_SIZE, step_and_truth_into, step_into
 
 from .jit import njit
 from .run import online_metrics
@@ -74,7 +75,10 @@ def closed_loop(k_begin, k_end, x, ctrl, dt_us, ref_table, gains, plant, draws, 
         measure(x, fields, meas)
         evaluate_references(ref_table, t, refs)
         run_step(meas, refs, gains, state, dt, k == 0, cmd, out, work)
-        truth_into(x, cmd, t, plant, truth)
+        if logging or scoring:
+            step_and_truth_into(x, cmd, t, dt, draws[k], plant, x_next, truth)
+        else:
+            step_into(x, cmd, t, dt, draws[k], plant, x_next)
         if logging:
             log_meas[k, :] = meas
             log_out[k, :] = out
@@ -82,7 +86,6 @@ def closed_loop(k_begin, k_end, x, ctrl, dt_us, ref_table, gains, plant, draws, 
             log_cmd[k, :] = cmd
         if scoring:
             online_metrics.record(k, meas, out, truth, cmd, acc, err, hodo)
-        step_into(x, cmd, t, dt, draws[k], plant, x_next)
         x[:] = x_next
         if lost(x):
             return k + 1

@@ -29,7 +29,9 @@ def _source_stamp() -> str:
     digest = hashlib.sha1()
     for package in ("helisitl", "autopilot", "simulator"):
         for path in sorted((root / package).rglob("*.py")):
-            digest.update(path.read_bytes())
+            source = path.read_bytes()
+            if b"njit" in source:  # only modules with compiled code can change it
+                digest.update(path.name.encode() + source)
     return digest.hexdigest()[:16]
 
 

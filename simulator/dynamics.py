@@ -41,11 +41,17 @@ def limit_command(cmd, p):
 def step_into(x, cmd, t, dt, dw, p, out):
     """One Euler-Maruyama step of length dt from time t; writes the new state into ``out``."""
     thrust, tx, ty, tz = limit_command(cmd, p)
-    phi, theta, psi = x[6], x[7], x[8]
-    pr, qr, rr = x[9], x[10], x[11]
-    bx, by, bz = thrust_direction(phi, theta, psi)
+    bx, by, bz = thrust_direction(x[6], x[7], x[8])
     d1x, d1y, d1z = external(p.d1, t)
     d2x, d2y, d2z = external(p.d2, t)
+    _advance(x, thrust, tx, ty, tz, bx, by, bz, d1x, d1y, d1z, d2x, d2y, d2z, dt, dw, p, out)
+
+
+@njit
+def _advance(x, thrust, tx, ty, tz, bx, by, bz, d1x, d1y, d1z, d2x, d2y, d2z, dt, dw, p, out):
+    """The step itself, given the limited command, the thrust direction and d1, d2 at t."""
+    phi, theta, psi = x[6], x[7], x[8]
+    pr, qr, rr = x[9], x[10], x[11]
     gvx, gvy, gvz = g_v(p.gv, x)
     gmx, gmy, gmz = g_mu(p.gmu, x)
     sq = math.sqrt(dt)
@@ -70,6 +76,18 @@ def step_into(x, cmd, t, dt, dw, p, out):
 
 
 @njit
+def step_and_truth_into(x, cmd, t, dt, dw, p, out, truth):
+    """:func:`truth_into` then :func:`step_into` of the same (x, cmd, t), with the disturbances and the
+    thrust direction evaluated once (the closed loop needs both; the same floats as the two calls)."""
+    thrust, tx, ty, tz = limit_command(cmd, p)
+    bx, by, bz = thrust_direction(x[6], x[7], x[8])
+    d1x, d1y, d1z = external(p.d1, t)
+    d2x, d2y, d2z = external(p.d2, t)
+    _truth(x, thrust, tx, ty, tz, bx, by, bz, d1x, d1y, d1z, d2x, d2y, d2z, p, truth)
+    _advance(x, thrust, tx, ty, tz, bx, by, bz, d1x, d1y, d1z, d2x, d2y, d2z, dt, dw, p, out)
+
+
+@njit
 def step(x, cmd, t, dt, dw, p):
     """Pure form of :func:`step_into`: ``step(state, command, t, dt, dw, params) -> state``."""
     out = np.empty(STATE_SIZE)
@@ -89,6 +107,11 @@ def truth_into(x, cmd, t, p, out):
     d1x, d1y, d1z = external(p.d1, t)
     d2x, d2y, d2z = external(p.d2, t)
     bx, by, bz = thrust_direction(x[6], x[7], x[8])
+    _truth(x, thrust, tx, ty, tz, bx, by, bz, d1x, d1y, d1z, d2x, d2y, d2z, p, out)
+
+
+@njit
+def _truth(x, thrust, tx, ty, tz, bx, by, bz, d1x, d1y, d1z, d2x, d2y, d2z, p, out):
     k = -thrust * (1.0 / p.mass - 1.0 / p.mass_nominal)
     gtx, gty, gtz = gyroscopic(p.jx, p.jy, p.jz, x[9], x[10], x[11])
     gnx, gny, gnz = gyroscopic(p.jx_nominal, p.jy_nominal, p.jz_nominal, x[9], x[10], x[11])
