@@ -3,7 +3,7 @@
     .venv/bin/python bench/profile_core.py [--steps 200000]
 
 numba code has no line profiler, so each stage of ``helisitl.inprocess.closed_loop`` is timed on
-its own in a compiled loop over the states of a real paper run (ns per step, median of 5), and
+its own in a compiled loop over the states of a real paper run (ns of CPU time per step, median of 5), and
 the whole loop with and without its per-step log writes.
 """
 
@@ -82,9 +82,9 @@ def timed(fn, *args, n):
     fn(*args)  # compile
     times = []
     for _ in range(5):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn(*args)
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return float(np.median(times)) / n * 1e9
 
 
@@ -111,9 +111,9 @@ def main():
         "truth_into": timed(t_truth, xs_meas, cmds, sc.plant, sc.dt, 1, n=n),
         "plant step_into": timed(t_plant, xs_meas, cmds, sc.plant, sc.dt, draws, 1, n=n),
     }
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     inprocess.run(sc, duration=n * sc.dt)
-    rows["whole closed loop (inprocess.run, with logs)"] = (time.perf_counter() - t0) / n * 1e9
+    rows["whole closed loop (inprocess.run, with logs)"] = (time.process_time() - t0) / n * 1e9
     for name, ns in rows.items():
         print(f"{name:<50}{ns:>9.0f} ns/step")
     parts = sum(v for k, v in rows.items() if not k.startswith("whole"))

@@ -20,8 +20,10 @@ def run_here(spec: Spec, seeds: list[int], on_result) -> None:
 
 
 def _ignore_sigint():
-    # the parent owns Ctrl-C: it terminates the pool, so a worker must not die half-way on its own
+    # the parent owns Ctrl-C (and SIGTERM): it terminates the pool, so a worker must not die half-way
+    # on its own, and pool.terminate()'s SIGTERM must simply end it
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _pool_run(args):

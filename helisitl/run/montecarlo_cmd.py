@@ -14,6 +14,7 @@ import argparse
 import json
 import math
 import os
+import signal
 import sys
 import time
 import uuid
@@ -86,6 +87,7 @@ def cmd_montecarlo(a) -> int:
     print(f"montecarlo: {len(seeds)} runs of {spec.scenario().name} ({spec.duration:g} s, controller "
           f"{spec.controller}) on {where}", file=sys.stderr)  # fmt: skip
     records, interrupted = [], False
+    previous_term = signal.signal(signal.SIGTERM, _terminate)  # kill PID: stop like Ctrl-C, keep the summary
     start = time.perf_counter()
     bar = tqdm(total=len(seeds), unit="run", desc="montecarlo", file=sys.stderr, smoothing=0.05)
 
@@ -105,6 +107,7 @@ def cmd_montecarlo(a) -> int:
         interrupted = True
     finally:
         bar.close()
+        signal.signal(signal.SIGTERM, previous_term)
     wall = time.perf_counter() - start
     summary = summarise(records, spec, a.scenario, len(seeds), worst=a.worst)
     summary.update(interrupted=interrupted, wall_s=wall, executor=where,
@@ -122,6 +125,10 @@ def cmd_montecarlo(a) -> int:
         (out_dir / "report.md").write_text(markdown(summary))
     print(f"summary: {out_dir / 'summary.json'}\nreport: {out_dir / 'report.md'}")
     return 0
+
+
+def _terminate(signum, frame):
+    raise KeyboardInterrupt
 
 
 def write_outputs(out_dir: Path, summary: dict, records: list[dict]) -> None:
