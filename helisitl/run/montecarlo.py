@@ -217,7 +217,8 @@ def _stats(values, low_is_bad=False) -> dict:
 
 
 def severity(rec: dict) -> tuple:
-    """Sort key, worst first: failed, diverged, total time outside, smallest margin (normalised)."""
+    """Sort key, worst first: failed, diverged, total time outside, then the smallest margin of any axis
+    (as reported: m for positions, deg for angles)."""
     if "error" in rec:
         return (0, 0.0, 0.0)
     m = rec["metrics"]
