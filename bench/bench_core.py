@@ -90,8 +90,10 @@ def main():
     ws, cs = clocked(lambda: inprocess.run(sc, duration=short))
     wl, cl = clocked(lambda: inprocess.run(sc, duration=long_))
     steps = (long_ - short) / sc.dt
-    print(f"inprocess.run (per-step log):           {steps / (wl - ws):>10,.0f} steps/s wall "
-          f"{steps / (cl - cs):>10,.0f} CPU")
+    print(
+        f"inprocess.run (per-step log):           {steps / (wl - ws):>10,.0f} steps/s wall "
+        f"{steps / (cl - cs):>10,.0f} CPU"
+    )
     spec = montecarlo.Spec(sc.raw, sc.source, long_)
     runner = montecarlo.Runner(spec)
     runner.run(1)

@@ -1,9 +1,9 @@
 """``heli-sitl``: fly a scenario and print its metrics (command names are a contract).
 
-    heli-sitl run --scenario paper --in-process [--duration S] [--seed N] [--metrics-json PATH]
-    heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed, no FLS/HODO/SPA
-    heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
-    heli-sitl montecarlo --scenario paper --seeds 1000 [--vary mass_factor=0.9:1.1 ...]   # helisitl.run
+heli-sitl run --scenario paper --in-process [--duration S] [--seed N] [--metrics-json PATH]
+heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed, no FLS/HODO/SPA
+heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
+heli-sitl montecarlo --scenario paper --seeds 1000 [--vary mass_factor=0.9:1.1 ...]   # helisitl.run
 """
 
 from __future__ import annotations
@@ -204,8 +204,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--metrics-json", metavar="PATH", help="write the metrics JSON here")
     run.add_argument("--ablations", action="store_true", help="also fly without FLS, HODO, SPA; print Table 3")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")
-    run.add_argument("--vary", action="append", default=[], metavar="KEY=LOW:HIGH",
-                     help="the parameters heli-sitl montecarlo draws for --seed (replays a batch's run)")
+    run.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="KEY=LOW:HIGH",
+        help="the parameters heli-sitl montecarlo draws for --seed (replays a batch's run)",
+    )
     run.set_defaults(func=cmd_run)
     from .run import montecarlo_cmd
 
