@@ -33,9 +33,9 @@ sys.path.insert(0, str(REPO))
 
 import zenoh  # noqa: E402
 
-from helisitl import dialect  # noqa: E402
-from helisitl.bus import Bus, BusConfig, free_tcp_port, loopback  # noqa: E402
-from helisitl.recorder import read_log  # noqa: E402
+from helisitl.logs.recorder import read_log  # noqa: E402
+from helisitl.protocol import dialect  # noqa: E402
+from helisitl.transport.bus import Bus, BusConfig, free_tcp_port, loopback  # noqa: E402
 
 mod = dialect.load()
 TICK = os.sysconf("SC_CLK_TCK")
@@ -65,8 +65,26 @@ def step_mix(k: int, extra: bool = False) -> list:
     nan = float("nan")
     v = [0.001 * k + 0.1 * i for i in range(45)]
     mix = [
-        mod.MAVLink_odometry_message(t, 1, 8, v[0], v[1], v[2], [1.0, 0.0, 0.0, 0.0], v[3], v[4], v[5],
-                                     v[6], v[7], v[8], [nan] + [0.0] * 20, [nan] + [0.0] * 20, 0, 0, 0),
+        mod.MAVLink_odometry_message(
+            t,
+            1,
+            8,
+            v[0],
+            v[1],
+            v[2],
+            [1.0, 0.0, 0.0, 0.0],
+            v[3],
+            v[4],
+            v[5],
+            v[6],
+            v[7],
+            v[8],
+            [nan] + [0.0] * 20,
+            [nan] + [0.0] * 20,
+            0,
+            0,
+            0,
+        ),
         actuators(t),
         mod.MAVLink_heli_ctrl_pos_message(t, *[v[i : i + 3] for i in range(0, 42, 3)], v[42]),
         mod.MAVLink_heli_ctrl_att_message(t, *[v[i : i + 3] for i in range(0, 45, 3)]),
@@ -123,11 +141,14 @@ def child_flood(rid, port, n, express):
 # -- 2. latency -------------------------------------------------------------------------
 
 
-def bench_latency_bus(n: int) -> tuple[float, float]:
+def bench_latency_bus(n: int, blocking: bool = False) -> tuple[float, float]:
+    """``blocking``: both sides wait with ``Subscription.wait`` (blocking in zenoh, what the lockstep
+    loop does) instead of ``recv`` with a timeout (a relay thread per subscription)."""
     rid, port = f"rtt-{uuid.uuid4().hex[:6]}", free_tcp_port()
     with Bus(rid, 1, 1, "ping", BusConfig.hub(port)) as bus:
         sub = bus.subscribe("2/1/mav/HIL_ACTUATOR_CONTROLS")
-        child = spawn("echo", rid, str(port))
+        receive = sub.wait if blocking else sub.recv
+        child = spawn("echo", rid, str(port), str(int(blocking)))
         try:
             bus.wait_for_peer("echo", timeout=30)
             bus.wait_for_subscriber("HIL_ACTUATOR_CONTROLS")
@@ -137,7 +158,7 @@ def bench_latency_bus(n: int) -> tuple[float, float]:
                 msg.time_usec = k
                 t0 = time.perf_counter()
                 bus.publish(msg)
-                reply = sub.recv(timeout=5)
+                reply = receive(timeout=5)
                 samples.append(time.perf_counter() - t0)
                 assert reply is not None and reply.time_usec == k
             msg.time_usec = -1 & 0xFFFFFFFFFFFFFFFF  # tells the echo to stop
@@ -148,10 +169,11 @@ def bench_latency_bus(n: int) -> tuple[float, float]:
     return percentile(samples, 0.5) * 1e6, percentile(samples, 0.99) * 1e6
 
 
-def child_echo(rid, port):
+def child_echo(rid, port, blocking="0"):
     with Bus(rid, 2, 1, "echo", BusConfig.member(int(port))) as bus:
         sub = bus.subscribe("1/1/mav/HIL_ACTUATOR_CONTROLS")
-        while (msg := sub.recv(timeout=30)) is not None:
+        receive = sub.wait if blocking == "1" else sub.recv
+        while (msg := receive(timeout=30)) is not None:
             if msg.time_usec == 0xFFFFFFFFFFFFFFFF:
                 break
             bus.publish(msg)  # decoded, then packed again as this process: what a shell does
@@ -209,9 +231,23 @@ def bench_recorder(steps: int, rate: float, extra: bool, tmp: Path) -> dict:
     rid, port = f"recb-{uuid.uuid4().hex[:6]}", free_tcp_port()
     out = tmp / f"{rid}.mcap"
     with Bus(rid, 1, 1, "feeder", BusConfig.hub(port)) as bus:
-        rec = subprocess.Popen([sys.executable, "-m", "helisitl.logcli", "record", "--run-id", rid, "--out",
-                                str(out), "--connect", loopback(port)], cwd=REPO,
-                               env=dict(os.environ, PYTHONPATH=str(REPO)), stderr=subprocess.DEVNULL)
+        rec = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "helisitl.logs.logcli",
+                "record",
+                "--run-id",
+                rid,
+                "--out",
+                str(out),
+                "--connect",
+                loopback(port),
+            ],
+            cwd=REPO,
+            env=dict(os.environ, PYTHONPATH=str(REPO)),
+            stderr=subprocess.DEVNULL,
+        )
         try:
             bus.wait_for_peer("recorder", timeout=30)
             mixes = [step_mix(k, extra) for k in range(min(steps, 1000))]
@@ -239,9 +275,13 @@ def bench_recorder(steps: int, rate: float, extra: bool, tmp: Path) -> dict:
             rec.kill()
     recorded = sum(1 for _ in read_log(out, topics=("/raw/",), order="file"))
     return {
-        "published": published, "recorded": recorded, "feed_rate": published / wall,
-        "cpu_share": (cpu1 - cpu0) / (t1 - t0), "cpu_per_msg_us": 1e6 * (cpu1 - cpu0) / published,
-        "bytes_per_sim_s": out.stat().st_size / (steps / 1000.0), "sim_s": steps / 1000.0,
+        "published": published,
+        "recorded": recorded,
+        "feed_rate": published / wall,
+        "cpu_share": (cpu1 - cpu0) / (t1 - t0),
+        "cpu_per_msg_us": 1e6 * (cpu1 - cpu0) / published,
+        "bytes_per_sim_s": out.stat().st_size / (steps / 1000.0),
+        "sim_s": steps / 1000.0,
         "steps_per_s": steps / wall,
     }
 
@@ -251,9 +291,9 @@ def bench_recorder(steps: int, rate: float, extra: bool, tmp: Path) -> dict:
 
 def bench_writers(n_steps: int, tmp: Path) -> list[str]:
     """CPU per frame to write its raw and JSON records, mcap vs foxglove-sdk (if installed)."""
-    from helisitl.dialect.frames import FrameEncoder
-    from helisitl.dialect.jsonform import layouts
-    from helisitl.recorder import _new_writer
+    from helisitl.logs.recorder import _new_writer
+    from helisitl.protocol.frames import FrameEncoder
+    from helisitl.protocol.jsonform import layouts
 
     enc, table = FrameEncoder(1, 1), layouts()
     frames = [(m.get_type(), enc.pack(m)) for k in range(n_steps) for m in step_mix(k)]
@@ -262,10 +302,13 @@ def bench_writers(n_steps: int, tmp: Path) -> list[str]:
     lines = []
     with open(tmp / "mcap.mcap", "wb") as out:
         writer = _new_writer(out)
-        channels = {name: (writer.register_channel(f"/raw/{name}", "mavlink2", 0),
-                           writer.register_channel(f"/mav/{name}", "json",
-                                                   writer.register_schema(name, "jsonschema", b"{}")))
-                    for name in {n for n, _ in frames}}
+        channels = {
+            name: (
+                writer.register_channel(f"/raw/{name}", "mavlink2", 0),
+                writer.register_channel(f"/mav/{name}", "json", writer.register_schema(name, "jsonschema", b"{}")),
+            )
+            for name in {n for n, _ in frames}
+        }
         t0 = time.process_time()
         for i, ((name, frame), text) in enumerate(zip(frames, texts, strict=True)):
             raw, js = channels[name]
@@ -284,11 +327,18 @@ def bench_writers(n_steps: int, tmp: Path) -> list[str]:
     ctx = foxglove.Context()
     writer = foxglove.open_mcap(str(tmp / "fox.mcap"), allow_overwrite=True, context=ctx)
     empty = foxglove.Schema(name="", encoding="", data=b"")
-    channels = {name: (foxglove.Channel(f"/raw/{name}", message_encoding="mavlink2", schema=empty, context=ctx),
-                       foxglove.Channel(f"/mav/{name}", message_encoding="json",
-                                        schema=foxglove.Schema(name=name, encoding="jsonschema", data=b"{}"),
-                                        context=ctx))
-                for name in {n for n, _ in frames}}
+    channels = {
+        name: (
+            foxglove.Channel(f"/raw/{name}", message_encoding="mavlink2", schema=empty, context=ctx),
+            foxglove.Channel(
+                f"/mav/{name}",
+                message_encoding="json",
+                schema=foxglove.Schema(name=name, encoding="jsonschema", data=b"{}"),
+                context=ctx,
+            ),
+        )
+        for name in {n for n, _ in frames}
+    }
     t0 = time.process_time()
     for i, ((name, frame), text) in enumerate(zip(frames, texts, strict=True)):
         raw, js = channels[name]
@@ -305,35 +355,47 @@ def bench_writers(n_steps: int, tmp: Path) -> list[str]:
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--latency", action="store_true", help="only the round trips (section 2)")
     args = ap.parse_args()
     q = args.quick
     from importlib.metadata import version
 
-    print(f"heli-sitl bus bench ({os.cpu_count()} CPUs, Python {sys.version.split()[0]}, "
-          f"eclipse-zenoh {version('eclipse-zenoh')}, mcap {version('mcap')})")
+    print(
+        f"heli-sitl bus bench ({os.cpu_count()} CPUs, Python {sys.version.split()[0]}, "
+        f"eclipse-zenoh {version('eclipse-zenoh')}, mcap {version('mcap')})"
+    )
 
-    print("\n1. throughput, one process to another, every frame checked in order")
-    for express in (False, True):
-        print("  ", bench_throughput(50_000 if q else 200_000, express))
+    if not args.latency:
+        print("\n1. throughput, one process to another, every frame checked in order")
+        for express in (False, True):
+            print("  ", bench_throughput(50_000 if q else 200_000, express))
 
     print("\n2. round trip of one 93-byte frame (HIL_ACTUATOR_CONTROLS), two processes")
     n = 2000 if q else 10_000
     p50, p99 = bench_latency_bus(n)
     print(f"   Bus (publish -> recv -> decode -> publish -> recv): p50 {p50:.0f} us, p99 {p99:.0f} us  (n={n})")
+    p50, p99 = bench_latency_bus(n, blocking=True)
+    print(f"   Bus, blocking wait in zenoh (Subscription.wait):    p50 {p50:.0f} us, p99 {p99:.0f} us  (n={n})")
     p50, p99 = bench_latency_raw(n, 93)
     print(f"   raw zenoh ping-pong, blocking FIFO recv (floor):    p50 {p50:.0f} us, p99 {p99:.0f} us  (n={n})")
 
+    if args.latency:
+        return
     print("\n3. recorder process (heli-log record)")
     with tempfile.TemporaryDirectory() as tmp:
         r = bench_recorder(5000 if q else 10_000, 1000.0, False, Path(tmp))
-        print(f"   4 frames/step at 1 kHz ({r['sim_s']:.0f} s simulated, real time): "
-              f"CPU {100 * r['cpu_share']:.1f}% of one core, {r['cpu_per_msg_us']:.0f} us CPU/frame, "
-              f"{r['bytes_per_sim_s'] / 1024:.0f} KiB per simulated second, "
-              f"{r['recorded']}/{r['published']} frames recorded")
+        print(
+            f"   4 frames/step at 1 kHz ({r['sim_s']:.0f} s simulated, real time): "
+            f"CPU {100 * r['cpu_share']:.1f}% of one core, {r['cpu_per_msg_us']:.0f} us CPU/frame, "
+            f"{r['bytes_per_sim_s'] / 1024:.0f} KiB per simulated second, "
+            f"{r['recorded']}/{r['published']} frames recorded"
+        )
         r = bench_recorder(9000 if q else 15_000, 3000.0, True, Path(tmp))
-        print(f"   5 frames/step at 3000 steps/s target: fed {r['steps_per_s']:.0f} steps/s "
-              f"({r['feed_rate']:,.0f} frames/s), recorder CPU {100 * r['cpu_share']:.0f}% of one core "
-              f"({r['cpu_per_msg_us']:.0f} us/frame), {r['recorded']}/{r['published']} frames recorded")
+        print(
+            f"   5 frames/step at 3000 steps/s target: fed {r['steps_per_s']:.0f} steps/s "
+            f"({r['feed_rate']:,.0f} frames/s), recorder CPU {100 * r['cpu_share']:.0f}% of one core "
+            f"({r['cpu_per_msg_us']:.0f} us/frame), {r['recorded']}/{r['published']} frames recorded"
+        )
 
         print("\n4. MCAP writing alone, the lockstep mix (what the choice of writer is worth)")
         for line in bench_writers(2500 if q else 10_000, Path(tmp)):

@@ -28,13 +28,12 @@ sys.path.insert(0, os.path.dirname(__file__))
 import numpy_loop  # noqa: E402
 
 from autopilot.controller import REF_SIZE, new_buffers, run_step  # noqa: E402
-from helisitl import inprocess, scenario  # noqa: E402
-from helisitl.jit import njit  # noqa: E402
-from helisitl.run import executors, montecarlo, online_metrics  # noqa: E402
-from helisitl.wire_state import ODOMETRY_FIELDS, measure  # noqa: E402
+from helisitl.core.jit import njit  # noqa: E402
+from helisitl.core.wire_state import ODOMETRY_FIELDS, measure  # noqa: E402
+from helisitl.run import executors, inprocess, montecarlo, online_metrics, scenario  # noqa: E402  # noqa: E402
 from simulator.dynamics import STATE_SIZE, step_and_truth_into  # noqa: E402
 
-START = ("import time; t = time.perf_counter(); from helisitl import inprocess, scenario; "
+START = ("import time; t = time.perf_counter(); from helisitl.run import inprocess, scenario; "
          "inprocess.run(scenario.load('paper'), duration=0.01); print(time.perf_counter() - t)")  # fmt: skip
 
 

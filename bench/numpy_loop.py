@@ -1,6 +1,6 @@
 """The closed loop in plain NumPy: the baseline the compiled core is measured against (issue 15).
 
-The same equations as helisitl.inprocess.closed_loop (plant, float32 wire, references,
+The same equations as helisitl.run.inprocess.closed_loop (plant, float32 wire, references,
 SPA -> DSC -> command filters -> fixed-time laws with FLS and HODO), written the way one
 would in NumPy without a compiler: a small array per quantity per step, vector operations
 over the three axes. ``tests/test_montecarlo.py`` holds its trajectory to the compiled one
@@ -19,7 +19,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from autopilot.fixed_time import YOUNG_H  # noqa: E402
-from helisitl import inprocess, scenario  # noqa: E402
+from helisitl.run import inprocess, scenario  # noqa: E402
 
 
 def signals(table, t):
@@ -219,18 +219,22 @@ def plant_step(x, cmd, t, dt, dw, p):
 
 
 def run(sc, duration, seed=None):
-    """(N, 12) measured states of the NumPy closed loop, as inprocess.run's ``meas`` (float64)."""
+    """(frames, 12) measured states of the NumPy closed loop, as inprocess.run's ``meas`` (float64):
+    the controller at the plant steps k % N == 0 with dt = N plant dt, its command held for N steps."""
     n = int(round(duration / sc.dt))
+    every = sc.control_every
     draws = inprocess.noise(sc.seed if seed is None else seed, n)
     table = sc.reference_table()
     ctrl = Controller(sc.gains)
     x = sc.x0.copy()
-    out = np.empty((n, 12))
+    out = np.empty((-(-n // every), 12))
+    ctrl_dt = sc.control_dt_us * 1e-6
     for k in range(n):
         t = (k * sc.dt_us) * 1e-6
-        meas = measure(x)
-        out[k] = meas
-        cmd = ctrl.step(meas, signals(table, t), sc.dt, k == 0)
+        if k % every == 0:
+            meas = measure(x)
+            out[k // every] = meas
+            cmd = ctrl.step(meas, signals(table, t), ctrl_dt, k == 0)
         x = plant_step(x, cmd, t, sc.dt, draws[k], sc.plant)
     return out
 

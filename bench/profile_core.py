@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/profile_core.py [--steps 200000]
 
-numba code has no line profiler, so each stage of ``helisitl.inprocess.closed_loop`` is timed on
+numba code has no line profiler, so each stage of ``helisitl.run.inprocess.closed_loop`` is timed on
 its own in a compiled loop over the states of a real paper run (ns of CPU time per step, median of 5), and
 the whole loop with and without its per-step log writes.
 """
@@ -17,9 +17,9 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from autopilot.controller import REF_SIZE, new_buffers, run_step  # noqa: E402
-from helisitl import inprocess, scenario  # noqa: E402
-from helisitl.jit import njit  # noqa: E402
-from helisitl.wire_state import ODOMETRY_FIELDS, measure  # noqa: E402
+from helisitl.core.jit import njit  # noqa: E402
+from helisitl.core.wire_state import ODOMETRY_FIELDS, measure  # noqa: E402
+from helisitl.run import inprocess, scenario  # noqa: E402
 from simulator.dynamics import STATE_SIZE, step_into, truth_into  # noqa: E402
 
 

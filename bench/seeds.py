@@ -14,8 +14,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from helisitl import inprocess, metrics, scenario  # noqa: E402
-from helisitl.cli import parse_overrides, parse_seeds  # noqa: E402
+from helisitl.run import inprocess, metrics, scenario  # noqa: E402
+from helisitl.run.cli import parse_overrides, parse_seeds  # noqa: E402
 
 
 def one(args):
@@ -23,7 +23,7 @@ def one(args):
     sc = scenario.load(name)
     if overrides:
         sc = sc.with_gains(**overrides)
-    m = metrics.compute(metrics.series_from_runlog(inprocess.run(sc, duration=duration, seed=seed)))
+    m = metrics.compute(inprocess.series_from_runlog(inprocess.run(sc, duration=duration, seed=seed)))
     hover = sc.plant.mass * sc.plant.g
     conv = [m[a]["convergence_time_s"] for a in "XYZ"]
     return {

@@ -65,7 +65,7 @@ def load(path) -> list[MissionItem]:
 
 
 def _load_qgc(path: Path) -> list[MissionItem]:
-    from helisitl import dialect
+    from helisitl.protocol import dialect
 
     dialect.load()
     from pymavlink import mavwp
@@ -80,7 +80,7 @@ def _load_qgc(path: Path) -> list[MissionItem]:
 
 
 def save_qgc(items, path) -> None:
-    from helisitl import dialect
+    from helisitl.protocol import dialect
 
     mod = dialect.load()
     from pymavlink import mavwp
@@ -152,7 +152,7 @@ def _item(entry, frame, where) -> MissionItem:
 
 def to_toml(items) -> str:
     """The readable form of items (those it can express: waypoint, loiter, land, speed)."""
-    from autopilot.mission import DO_CHANGE_SPEED, NAV_LAND, NAV_LOITER_TIME
+    from helisitl.protocol.constants import DO_CHANGE_SPEED, NAV_LAND, NAV_LOITER_TIME
 
     frames = {it.frame for it in items if it.command != DO_CHANGE_SPEED}
     if len(frames) > 1 or not frames <= set(FRAMES.values()):

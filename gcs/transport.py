@@ -19,9 +19,9 @@ from __future__ import annotations
 import socket
 import uuid
 
-from helisitl import dialect
+from helisitl.protocol import dialect
+from helisitl.protocol.constants import GCS_COMPID, GCS_SYSID
 
-GCS_SYSID, GCS_COMPID = 255, 190
 DEFAULT_RUN_ID, DEFAULT_ENDPOINT = "default", "tcp/127.0.0.1:7447"
 VEHICLE_MESSAGES = (
     "HEARTBEAT", "STATUSTEXT", "COMMAND_ACK", "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT",
@@ -29,7 +29,7 @@ VEHICLE_MESSAGES = (
     "MISSION_ACK", "MISSION_CURRENT", "MISSION_ITEM_REACHED", "HELI_BOUNDARY", "HELI_BOUNDARY_ACK",
     "HELI_TRAJECTORY_ACK",
 )  # fmt: skip
-CLOCK_MESSAGES = ("SYSTEM_TIME",)  # from the simulator: the simulated clock
+CLOCK_MESSAGES = ("SYSTEM_TIME", "NAMED_VALUE_FLOAT")  # from the simulator: the simulated clock, its pacing
 
 
 class BusTransport:
@@ -43,7 +43,7 @@ class BusTransport:
     @classmethod
     def open(cls, run_id: str = DEFAULT_RUN_ID, endpoint: str = DEFAULT_ENDPOINT, target_system: int = 1,
              extra: tuple = ()) -> BusTransport:  # fmt: skip
-        from helisitl import bus as busmod
+        from helisitl.transport import bus as busmod
 
         config = busmod.BusConfig(connect=(endpoint,))  # and listen, so that the other peers can link to us
         name = f"gcs-{uuid.uuid4().hex[:6]}"
@@ -101,7 +101,7 @@ def _bind_stable_port(sock, url: str) -> None:
     writes each frame to all of them; a dead address answers with ICMP errors that abort its
     writes. One-shot CLI calls from fresh ephemeral ports would pile such addresses up, so they
     reuse one. Falls back to an ephemeral port when that one is busy (say, a ``watch`` running)."""
-    host, _, port = url[len("udpout:"):].rpartition(":")
+    host, _, port = url[len("udpout:") :].rpartition(":")
     try:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.bind(("127.0.0.1" if host in ("127.0.0.1", "localhost") else "", int(port) + UDPOUT_PORT_OFFSET))
@@ -113,7 +113,7 @@ def parse_url(url: str) -> tuple[str, str, str] | None:
     """('zenoh', run_id, endpoint) for a bus URL, None for a mavutil string."""
     if url != "zenoh" and not url.startswith("zenoh:"):
         return None
-    rest = url[len("zenoh:"):] if url.startswith("zenoh:") else ""
+    rest = url[len("zenoh:") :] if url.startswith("zenoh:") else ""
     run_id, _, endpoint = rest.partition("@")
     return "zenoh", run_id or DEFAULT_RUN_ID, endpoint or DEFAULT_ENDPOINT
 

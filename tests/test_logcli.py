@@ -1,7 +1,7 @@
 """heli-log info / metrics / plot / report / export on logs (issue 6).
 
 Known answers come from a constructed run (an in-process RunLog built by hand, written with the
-recorder's channels by helisitl.logwrite): a violation of known length, a known convergence
+recorder's channels by helisitl.logs.logwrite): a violation of known length, a known convergence
 time, a known thrust peak and HODO error. A 3 s run of the real processes checks the rest:
 metrics equal the launcher's, figures are drawn, CSV values round-trip.
 """
@@ -15,10 +15,11 @@ import pytest
 from matplotlib.image import imread
 
 from autopilot.controller import O_ALOW, O_AUP, O_D1, O_FLS1, O_PLOW, O_POS_R, O_PUP, OUT_SIZE
-from helisitl import cli, launcher, logcli, logwrite, metrics, recorder, scenario
-from helisitl.dialect.frames import FrameDecoder
-from helisitl.inprocess import RunLog
-from helisitl.logplot import COLORS
+from helisitl.logs import logcli, logwrite, recorder
+from helisitl.logs.logplot import COLORS
+from helisitl.protocol.frames import FrameDecoder
+from helisitl.run import cli, inprocess, metrics, scenario
+from helisitl.run.inprocess import RunLog
 
 DT = 0.001
 N = 4000  # 4 s
@@ -73,13 +74,9 @@ def constructed_log(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def process_run(tmp_path_factory):
-    """A 3 s paper run of the real processes (launcher, recorder, autopilot, simulator)."""
-    sc = scenario.load("paper")
-    path = tmp_path_factory.mktemp("process") / "paper3.mcap"
-    m, log, _ = launcher.run(sc, "paper", duration=3.0, seed=1, speed=None, log_path=str(path), udp=None,
-                             quiet=True)  # fmt: skip
-    return m, log
+def process_run(paper_process_run):
+    """A 3 s paper run of the real processes (tests/conftest.py, shared with test_viewers)."""
+    return paper_process_run
 
 
 # -- metrics: exact answers ------------------------------------------------------------
@@ -109,7 +106,7 @@ def test_metrics_of_a_constructed_log_are_exact(constructed_log, capsys):
 
 def test_metrics_json_equals_the_in_process_metrics_of_the_same_run(constructed_log, capsys):
     _code, out, _ = heli_log(capsys, "metrics", constructed_log, "--json")
-    assert json.loads(out) == metrics.compute(metrics.series_from_runlog(constructed_run()))
+    assert json.loads(out) == metrics.compute(inprocess.series_from_runlog(constructed_run()))
 
 
 def test_a_lost_vehicle_is_read_back_from_the_log(tmp_path, capsys):
@@ -147,7 +144,7 @@ def test_a_truncated_log_still_yields_metrics_and_every_command_says_so(construc
     assert 0 < kept < N
     run = constructed_run()
     prefix = RunLog(run.t[:kept], run.meas[:kept], run.out[:kept], run.truth[:kept], run.cmd[:kept], False, DT)
-    assert m == metrics.compute(metrics.series_from_runlog(prefix), settle=1.0)
+    assert m == metrics.compute(inprocess.series_from_runlog(prefix), settle=1.0)
     code, out, _ = heli_log(capsys, "info", cut)
     assert code == 0 and "TRUNCATED" in out
     code, out, err = heli_log(capsys, "plot", cut, "--out", tmp_path / "figs")
@@ -168,8 +165,10 @@ def test_info_lists_channels_counts_rates_counters_and_metadata(process_run, cap
     code, out, _ = heli_log(capsys, "info", log)
     assert code == 0
     rows = {line.split()[0]: line.split()[1:] for line in out.splitlines() if line.startswith("/raw/")}
-    assert rows["/raw/1/220/ODOMETRY"] == ["3000", "1000.0"]  # lockstep: every step, 1 kHz of sim time
-    assert rows["/raw/1/1/HIL_ACTUATOR_CONTROLS"][0] == "3000"
+    # lockstep: every control frame (500 Hz of simulated time, the plant sub-stepping at 1 kHz between)
+    count, rate = rows["/raw/1/220/ODOMETRY"]  # one state per 500 Hz control frame over ~3 s of log
+    assert count == "1500" and float(rate) == pytest.approx(500.0, rel=2e-3)
+    assert rows["/raw/1/1/HIL_ACTUATOR_CONTROLS"][0] == "1500"
     assert "scenario paper, seed 1" in out and "lockstep" in out
     assert "dropped 0 (crc 0" in out  # the recorder's final counters
     assert "3.000 s of simulated time" in out and "version" in out and "complete" in out
@@ -218,7 +217,7 @@ def test_export_round_trips_the_values_of_the_raw_frames(process_run, tmp_path, 
                                                                        order="file")]  # fmt: skip
     with open(tmp_path / "ODOMETRY_1_220.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == len(frames) >= 3000
+    assert len(rows) == len(frames) >= 1500
     for row, msg in zip(rows, frames, strict=True):  # against pymavlink's own decoding (via mcap's reader)
         assert row["time_s"] == f"{msg.time_usec * 1e-6:.6f}" and int(row["time_usec"]) == msg.time_usec
         # float32 fields are written with 9 significant digits: they read back as the same float32
@@ -263,9 +262,7 @@ def test_ablations_write_one_log_per_run_and_the_report(tmp_path, capsys):
         assert f"| {name} |" in text and name in out
     code, out, _ = heli_log(capsys, "metrics", tmp_path / "without-spa.mcap", "--json")
     sc = scenario.load("paper").with_gains(use_spa=False)
-    from helisitl import inprocess
-
-    direct = metrics.compute(metrics.series_from_runlog(inprocess.run(sc, duration=1.0, seed=1)))
+    direct = metrics.compute(inprocess.series_from_runlog(inprocess.run(sc, duration=1.0, seed=1)))
     logged = json.loads(out)
     # positions go through the log unchanged, so the Table 3 figures agree exactly
     assert logged["X"] == direct["X"] and logged["max_abs_position_m"] == direct["max_abs_position_m"]
@@ -320,11 +317,12 @@ def test_bad_input_is_one_clear_line_and_a_non_zero_exit(command, tmp_path, caps
 
 
 def test_a_log_without_the_run_channels_is_refused_by_metrics_and_plot(tmp_path, capsys):
-    from helisitl import dialect
+    from helisitl.protocol import constants as c
+    from helisitl.protocol import dialect
 
     writer = logwrite.LogWriter(tmp_path / "heartbeats.mcap", {"scenario": "none"})
     mav = writer.mav((1, 1))
-    writer.message((1, 1), mav.heartbeat_encode(2, 3, 0, 0, 4))
+    writer.message((1, 1), mav.heartbeat_encode(c.MAV_TYPE_GENERIC, c.MAV_AUTOPILOT_GENERIC, 0, 0, c.MAV_STATE_ACTIVE))
     path = writer.finish()
     assert dialect.load() is not None
     for command, extra in (("metrics", []), ("plot", ["--out", tmp_path / "figs"])):

@@ -15,8 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from helisitl import cli, inprocess, metrics, scenario
-from helisitl.run import executors, montecarlo
+from helisitl.run import cli, executors, inprocess, metrics, montecarlo, scenario
 from helisitl.run.montecarlo import Spec, wilson
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "bench"))
@@ -68,14 +67,30 @@ def test_summary_of_a_synthetic_batch_counts_what_was_put_in(paper):
     assert s["axes"]["X"]["min_margin"]["min"] == -0.2
 
 
-def test_online_metrics_equal_metrics_compute_of_the_logged_run(paper):
-    spec = spec_of(paper, duration=11.5)
+@pytest.mark.parametrize("rate_hz", [None, 1000, 250])
+def test_online_metrics_equal_metrics_compute_of_the_logged_run(paper, rate_hz):
+    """At the scenario's control rate (frames of 2 plant steps), at every plant step and at 4 steps
+    a frame: the in-loop metrics are compute()'s on the in-process log (one row per frame)."""
+    raw = paper.raw if rate_hz is None else {**paper.raw, "run": {**paper.raw["run"], "control_rate_hz": rate_hz}}
+    base = scenario.from_dict(raw, paper.source)
+    spec = Spec(raw, paper.source, 11.5, "proposed", tuple((k, *VARY[k]) for k in sorted(VARY)))
     runner = montecarlo.Runner(spec)
     for seed in (3, 8):
         rec = runner.run(seed)
-        sc = montecarlo.perturbed(paper, montecarlo.draw(seed, spec.vary_dict()))
-        logged = metrics.compute(metrics.series_from_runlog(inprocess.run(sc, duration=11.5, seed=seed)))
-        assert rec["metrics"] == logged
+        sc = montecarlo.perturbed(base, montecarlo.draw(seed, spec.vary_dict()))
+        log = inprocess.run(sc, duration=11.5, seed=seed)
+        assert rec["metrics"] == metrics.compute(inprocess.series_from_runlog(log))
+        assert log.dt == sc.control_dt_us * 1e-6 and rec["steps"] == int(round(11.5 / sc.dt))
+
+
+def test_online_metrics_of_a_lost_run_equal_metrics_compute(paper):
+    # d2 x 12 tumbles the vehicle within seconds: the run stops inside a frame
+    spec = spec_of(paper, duration=11.0, vary={"d2_scale": (12.0, 12.0)})
+    rec = montecarlo.Runner(spec).run(1)
+    sc = montecarlo.perturbed(paper, montecarlo.draw(1, spec.vary_dict()))
+    log = inprocess.run(sc, duration=11.0, seed=1)
+    assert log.lost and rec["metrics"]["lost"] and rec["steps"] < 11000
+    assert rec["metrics"] == metrics.compute(inprocess.series_from_runlog(log))
 
 
 def test_results_do_not_depend_on_jobs_or_on_a_dask_cluster(paper):
@@ -136,7 +151,7 @@ def test_bad_arguments_get_clear_errors(capsys):
 
 def test_ctrl_c_stops_every_worker_and_still_writes_the_summary(tmp_path):
     out = tmp_path / "mc"
-    cmd = [sys.executable, "-m", "helisitl.cli", "montecarlo", "--seeds", "400", "--duration", "11", "--jobs", "2",
+    cmd = [sys.executable, "-m", "helisitl.run.cli", "montecarlo", "--seeds", "400", "--duration", "11", "--jobs", "2",
            "--out", str(out)]  # fmt: skip
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True, text=True)
     deadline = time.monotonic() + 240

@@ -1,1 +1,4 @@
-"""Orchestration: commands that fly many runs (montecarlo) and what they share."""
+"""Orchestration, the only layer that imports simulator, autopilot and gcs together: the ``heli-sitl``
+CLI, the launcher (separate processes), the in-process loop, scenario assembly (both cores'
+parameters from a parsed file), the metrics contract and the commands that fly many runs
+(montecarlo)."""

@@ -1,6 +1,6 @@
 """``heli-sitl montecarlo``: the paper's "fixed-time stable in probability" measured over many runs.
 
-Each run is the in-process closed loop of :mod:`helisitl.inprocess` with its own noise seed and,
+Each run is the in-process closed loop of :mod:`helisitl.run.inprocess` with its own noise seed and,
 optionally, uncertain parameters drawn uniformly per run (``--vary KEY=LOW:HIGH``, keys in
 :data:`VARY_KEYS`) from a generator seeded by the run's seed, so a run is a pure function of
 (scenario, controller, duration, vary ranges, seed): the same in one process or on J workers,
@@ -23,9 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from helisitl import inprocess, metrics
-from helisitl import scenario as scenario_mod
-from helisitl.cli import ABLATIONS
+from autopilot.controller import OUT_SIZE
+from helisitl.run import inprocess, metrics
+from helisitl.run import scenario as scenario_mod
+from helisitl.run.cli import ABLATIONS
+from simulator.dynamics import STATE_SIZE
 
 from . import online_metrics
 
@@ -139,13 +141,15 @@ class Runner:
     def __init__(self, spec: Spec):
         self.spec = spec
         self.base = spec.scenario()
-        self.n = int(round(spec.duration / self.base.dt))
+        self.n = int(round(spec.duration / self.base.dt))  # plant steps, as inprocess.run
+        self.every = self.base.control_every
+        frames = -(-self.n // self.every)  # the in-process log's rows: one per control frame
         self.table = self.base.reference_table()
         self.draws = np.empty((self.n, 6))
-        self.err = np.empty((self.n, online_metrics.SCRATCH_WIDTH))
-        self.hodo = np.empty((self.n, online_metrics.SCRATCH_WIDTH))
-        self.no_log = (np.zeros((0, 12), np.float32), np.zeros((0, 88), np.float32), np.zeros((0, 12), np.float32),
-                       np.zeros((0, 4), np.float32))  # fmt: skip
+        self.err = np.empty((frames, online_metrics.SCRATCH_WIDTH))
+        self.hodo = np.empty((frames, online_metrics.SCRATCH_WIDTH))
+        self.no_log = (np.zeros((0, STATE_SIZE), np.float32), np.zeros((0, OUT_SIZE), np.float32),
+                       np.zeros((0, 12), np.float32), np.zeros((0, 4), np.float32))  # fmt: skip
 
     def run(self, seed: int) -> dict:
         """The result record of one seed; never raises (a failure is a record too)."""
@@ -155,10 +159,12 @@ class Runner:
             np.random.default_rng(seed).standard_normal(out=self.draws)  # = inprocess.noise(seed, n)
             acc = online_metrics.new_accumulator()
             x = sc.x0.copy()
-            reached = inprocess.closed_loop(0, self.n, x, inprocess.new_buffers(), sc.dt_us, self.table, sc.gains,
-                                            sc.plant, self.draws, *self.no_log, (acc, self.err, self.hodo))  # fmt: skip
-            m = online_metrics.finish(acc, self.err, self.hodo, reached, sc.dt_us, sc.dt, reached < self.n,
-                                      settle=self.spec.settle)  # fmt: skip
+            reached = inprocess.closed_loop(0, self.n, x, inprocess.new_buffers(), sc.dt_us, self.every, self.table,
+                                            sc.gains, sc.plant, self.draws, *self.no_log,
+                                            (acc, self.err, self.hodo))  # fmt: skip
+            rows = -(-reached // self.every)  # frames flown, as inprocess.run's RunLog
+            m = online_metrics.finish(acc, self.err, self.hodo, rows, sc.control_dt_us, sc.control_dt_us * 1e-6,
+                                      reached < self.n, settle=self.spec.settle)  # fmt: skip
         except Exception as exc:  # noqa: BLE001 - one bad run must not stop the batch
             return {"seed": seed, "params": values, "error": f"{type(exc).__name__}: {exc}", "steps": 0}
         return {"seed": seed, "params": values, "metrics": m, "steps": reached}

@@ -20,8 +20,8 @@ import time
 import uuid
 from pathlib import Path
 
-from helisitl import metrics
-from helisitl import scenario as scenario_mod
+from helisitl.run import metrics
+from helisitl.run import scenario as scenario_mod
 
 from . import executors
 from .montecarlo import CONTROLLERS, VARY_KEYS, MonteCarloError, Spec, default_jobs, parse_vary, summarise
@@ -29,7 +29,7 @@ from .montecarlo import CONTROLLERS, VARY_KEYS, MonteCarloError, Spec, default_j
 
 def parse_seed_arg(text: str) -> list[int]:
     """'1000' -> 1..1000; '5-9,42' -> [5, 6, 7, 8, 9, 42]."""
-    from helisitl.cli import parse_seeds
+    from helisitl.run.cli import parse_seeds
 
     text = text.strip()
     if text.isdigit():
@@ -140,7 +140,8 @@ def write_outputs(out_dir: Path, summary: dict, records: list[dict]) -> None:
 
 def write_worst_log(out_dir: Path, spec: Spec, summary: dict, records: list[dict]) -> None:
     """Fly the worst seed again with the full log (inprocess.run), check its metrics, write the MCAP."""
-    from helisitl import inprocess, logwrite
+    from helisitl.logs import logwrite
+    from helisitl.run import inprocess
 
     from .montecarlo import draw, perturbed
 
@@ -148,7 +149,7 @@ def write_worst_log(out_dir: Path, spec: Spec, summary: dict, records: list[dict
     seed = worst["seed"]
     sc = perturbed(spec.scenario(), draw(seed, spec.vary_dict()))
     log = inprocess.run(sc, duration=spec.duration, seed=seed)
-    replayed = metrics.compute(metrics.series_from_runlog(log), settle=spec.settle)
+    replayed = metrics.compute(inprocess.series_from_runlog(log), settle=spec.settle)
     batch = next(r for r in records if r["seed"] == seed).get("metrics")
     path = out_dir / f"worst-seed-{seed}.mcap"
     meta = logwrite.runlog_metadata(sc, seed=seed, duration=spec.duration, label=f"montecarlo worst seed {seed}",

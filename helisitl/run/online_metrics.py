@@ -1,14 +1,16 @@
-"""The metrics of :mod:`helisitl.metrics`, gathered step by step inside the compiled loop.
+"""The metrics of :mod:`helisitl.run.metrics`, gathered frame by frame inside the compiled loop.
 
-A Monte Carlo batch cannot afford the per-step log and its NumPy pass (~0.16 s per 180 s run,
-as long as the run itself at 1 M steps/s), so the loop reduces as it goes. Every value is the
-one ``metrics.compute(metrics.series_from_runlog(log))`` returns for the same run, bit for bit:
+A Monte Carlo batch cannot afford the per-frame log and its NumPy pass (~0.16 s per 180 s run,
+as long as the run itself), so the loop reduces as it goes. Every value is the
+one ``metrics.compute(inprocess.series_from_runlog(log))`` returns for the same run, bit for bit:
+``record`` is called at the control-frame steps (k % N == 0) with the frame index, the row
+the in-process log would get, and ``finish`` gets the frame count and the frame period.
 
 - the order-free reductions (time outside a bound, closest approach, max |X|, thrust and
   torque peaks) are kept online from the float32 values the log would hold, with NumPy's NaN
   rules (a NaN anywhere makes a max or min NaN, reported as null);
 - the errors whose RMS NumPy sums pairwise (tracking error per axis, HODO error per
-  component) go into two scratch arrays of 6 floats per step, reused from run to run, and
+  component) go into two scratch arrays of 6 floats per frame, reused from run to run, and
   :func:`finish` applies compute()'s own NumPy expressions and ``metrics.convergence_time``.
 
 ``finish`` builds the same dictionary as ``compute``; ``tests/test_montecarlo.py`` holds the
@@ -23,8 +25,8 @@ import math
 import numpy as np
 
 from autopilot import controller as c
-from helisitl import metrics
-from helisitl.jit import njit
+from helisitl.core.jit import njit
+from helisitl.run import metrics
 
 DEG = metrics.DEG
 # accumulator layout (float64): per axis i of metrics.AXES
@@ -67,7 +69,7 @@ def _min(a, v):
 
 @njit
 def record(k, meas, out, truth, cmd, acc, err, hodo):
-    """Fold step k (the row the log would get) into ``acc``; its errors into row k of the scratch."""
+    """Fold frame k (the row the log would get) into ``acc``; its errors into row k of the scratch."""
     for i in range(6):
         scale = 1.0 if i < 3 else DEG
         s = _f32(meas[i] if i < 3 else meas[3 + i])
@@ -95,7 +97,7 @@ def record(k, meas, out, truth, cmd, acc, err, hodo):
 
 def finish(acc, err, hodo, n: int, dt_us: int, dt: float, lost: bool, settle: float = 10.0,
            tol_pos: float = 0.1, tol_deg: float = 1.0) -> dict:  # fmt: skip
-    """The metrics dictionary of ``metrics.compute`` from a run of ``n`` steps."""
+    """The metrics dictionary of ``metrics.compute`` from a run of ``n`` frames of ``dt_us`` each."""
     t = (np.arange(n, dtype=np.int64) * dt_us) * 1e-6
     after = t >= settle
     first = int(np.argmax(after)) if after.any() else n

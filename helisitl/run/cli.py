@@ -1,0 +1,248 @@
+"""``heli-sitl``: fly a scenario and print its metrics (command names are a contract).
+
+heli-sitl run --scenario paper --in-process [--duration S] [--seed N] [--metrics-json PATH]
+heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed, no FLS/HODO/SPA
+heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
+heli-sitl montecarlo --scenario paper --seeds 1000 [--vary mass_factor=0.9:1.1 ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from . import metrics
+from .metrics import summary  # noqa: F401 - heli-sitl's table, also heli-log's
+from .scenario import ScenarioError
+
+ABLATIONS = {
+    "proposed": {},
+    "without FLS": {"use_fls": False},
+    "without HODO": {"use_hodo": False},
+    "without SPA": {"use_spa": False},
+}
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'1-5,42' -> [1, 2, 3, 4, 5, 42]."""
+    seeds = []
+    for part in text.split(","):
+        lo, _, hi = part.partition("-")
+        try:
+            seeds.extend(range(int(lo), int(hi or lo) + 1))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"bad seed list {text!r} (expected e.g. 1-5,42)") from None
+    return seeds
+
+
+def parse_value(text: str):
+    low = text.strip().lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if text.strip().startswith("["):
+        return [float(v) for v in text.strip()[1:-1].split(",") if v.strip()]
+    try:
+        return int(text)
+    except ValueError:
+        return float(text)
+
+
+def parse_overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise argparse.ArgumentTypeError(f"--set expects KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = parse_value(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"--set {key}: not a number, boolean or list: {value!r}") from None
+    return out
+
+
+def _progress_bar(total: float, label: str):
+    from tqdm import tqdm
+
+    bar = tqdm(total=round(total, 3), unit="sim s", desc=label, leave=False, file=sys.stderr, disable=None,
+               bar_format="{desc} {bar} {n:.0f}/{total:.0f} sim s [{elapsed}, x{rate_fmt}]")  # fmt: skip
+
+    def update(t):
+        bar.update(round(t - bar.n, 3))
+
+    return bar, update
+
+
+def run_in_process(sc, duration, seed, label, quiet=False) -> dict:
+    from . import inprocess
+
+    bar, update = _progress_bar(duration, label) if not quiet else (None, None)
+    try:
+        log = inprocess.run(sc, duration=duration, seed=seed, progress=update)
+    finally:
+        if bar is not None:
+            bar.close()
+    return metrics.compute(inprocess.series_from_runlog(log))
+
+
+def run_ablations(sc, duration: float, seed: int, a) -> int:
+    """Table 3: fly the four variants in-process, write one MCAP log each (the recorder's channels,
+    helisitl.logs.logwrite) into a directory (``--log DIR``, default logs/ablations-<scenario>-<id>/)
+    and put ``heli-log report`` (report.md, Figure 17) there. The logs are written by worker
+    processes while the next variant flies: pymavlink packing and JSON cost ~40 s per 180 s run."""
+    import multiprocessing
+    import os
+    import uuid
+    from concurrent.futures import ProcessPoolExecutor
+
+    from helisitl.logs import logreport, logwrite
+
+    from . import inprocess
+
+    out_dir = Path(a.log) if a.log else Path("logs") / f"ablations-{sc.name}-{uuid.uuid4().hex[:8]}"
+    results, paths, pending = {}, [], []
+    workers = max(1, min(len(ABLATIONS), (os.cpu_count() or 1)))
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        for name, overrides in ABLATIONS.items():
+            variant = sc.with_gains(**overrides) if overrides else sc
+            bar, update = _progress_bar(duration, name)
+            try:
+                log = inprocess.run(variant, duration=duration, seed=seed, progress=update)
+            finally:
+                bar.close()
+            results[name] = metrics.compute(inprocess.series_from_runlog(log))
+            path = out_dir / f"{name.replace(' ', '-').lower()}.mcap"
+            meta = logwrite.runlog_metadata(variant, seed=seed, duration=duration, label=name,
+                                            overrides=json.dumps(overrides))  # fmt: skip
+            pending.append(pool.submit(logwrite.write_runlog, log, path, meta, variant.gains.thrust_fullscale,
+                                       variant.gains.torque_fullscale))  # fmt: skip
+            paths.append(path)
+        print(f"Ablations, scenario {sc.name}, {duration:g} s, seed {seed} (Table 3 of the paper):")
+        print(metrics.table(results))
+        print(f"writing the logs into {out_dir}/ ...", file=sys.stderr)
+        for job in pending:
+            job.result()
+    report, _ = logreport.write_report(paths, out_dir)
+    print(f"logs: {', '.join(str(p) for p in paths)}")
+    print(f"report: {report}")
+    if a.metrics_json:
+        Path(a.metrics_json).write_text(json.dumps(results, indent=2))
+    return 0
+
+
+def cmd_run(a) -> int:
+    from . import scenario
+
+    sc = scenario.load(a.scenario)
+    if a.set:
+        sc = sc.with_gains(**parse_overrides(a.set))
+    duration = sc.duration if a.duration is None else a.duration
+    seed = sc.seed if a.seed is None else a.seed
+    if a.vary:  # the uncertain parameters heli-sitl montecarlo drew for this seed
+        from . import montecarlo
+
+        sc = montecarlo.perturbed(sc, montecarlo.draw(seed, montecarlo.parse_vary(a.vary)))
+    if duration <= 0:
+        raise ScenarioError(f"--duration must be positive, got {duration}")
+    if a.speed is not None and not a.speed > 0:
+        raise ScenarioError(f"--speed must be positive, got {a.speed}")
+    if a.ablations and not a.in_process:
+        print("heli-sitl: --ablations flies in-process", file=sys.stderr)
+        a.in_process = True
+    if a.vary and not a.in_process:  # the processes load the scenario file, not the drawn parameters
+        print("heli-sitl: --vary flies in-process", file=sys.stderr)
+        a.in_process = True
+    if a.ablations:
+        return run_ablations(sc, duration, seed, a)
+    if a.in_process:
+        m = run_in_process(sc, duration, seed, sc.name)
+        print(f"scenario {sc.name}, {duration:g} s, seed {seed}, in-process")
+    else:
+        from .launcher import ChildFailed, run
+
+        try:
+            m, log, pace = run(sc, a.scenario, duration=duration, seed=seed, speed=a.speed, log_path=a.log,
+                               udp=a.udp, deadline_ms=a.deadline, udp_all=a.udp_all)  # fmt: skip
+        except ChildFailed as exc:
+            print(f"heli-sitl: run failed: {exc}", file=sys.stderr)
+            return 1
+        mode = "lockstep" if a.speed is None else f"lockstep capped at x{a.speed:g} real time"
+        print(
+            f"scenario {sc.name}, {duration:g} s, seed {seed}, separate processes, {mode}, "
+            f"controller {sc.control_rate_hz:g} Hz, plant {1 / sc.dt:g} Hz"
+        )
+        if pace["rtf"] is not None:
+            held = f", {pace['held']:.0f} held commands" if a.deadline is not None else ""
+            print(f"achieved x{pace['rtf']:.2f} real time{held}")
+    print(summary(m))
+    if not a.in_process:
+        print(f"log: {log}")
+    if a.metrics_json:
+        Path(a.metrics_json).write_text(json.dumps(m, indent=2))
+        print(f"metrics: {a.metrics_json}")
+    return 1 if m["lost"] else 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="heli-sitl", description="MAVLink SITL for an unmanned helicopter")
+    sub = ap.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="fly a scenario and print its metrics")
+    run.add_argument("--scenario", default="paper", help="shipped name (paper, hover) or a TOML file")
+    run.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    run.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
+    run.add_argument("--in-process", action="store_true", help="plant and controller in this one process")
+    pace = run.add_mutually_exclusive_group()
+    pace.add_argument("--lockstep", action="store_true", help="simulator waits for every command (default)")
+    pace.add_argument(
+        "--speed",
+        type=float,
+        help="lockstep paced by the wall clock: at most this many times "
+        "real time (1: real time; slower when the stack cannot keep up)",
+    )
+    run.add_argument(
+        "--deadline",
+        type=float,
+        metavar="MS",
+        help="fault injection: the plant holds the last "
+        "command for a frame not answered within MS wall milliseconds (counted)",
+    )
+    run.add_argument("--log", metavar="PATH", help="MCAP log file (default logs/<scenario>-<id>.mcap)")
+    run.add_argument("--udp", metavar="URL", help="open a MAVLink UDP bridge, e.g. udpin:127.0.0.1:14550")
+    run.add_argument(
+        "--udp-all",
+        action="store_true",
+        help="the bridge forwards every frame of the run, not only the ground-station telemetry",
+    )
+    run.add_argument("--metrics-json", metavar="PATH", help="write the metrics JSON here")
+    run.add_argument("--ablations", action="store_true", help="also fly without FLS, HODO, SPA; print Table 3")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")
+    run.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="KEY=LOW:HIGH",
+        help="the parameters heli-sitl montecarlo draws for --seed (replays a batch's run)",
+    )
+    run.set_defaults(func=cmd_run)
+    from . import montecarlo_cmd
+
+    montecarlo_cmd.add_parser(sub)
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    try:
+        return a.func(a)
+    except (ScenarioError, argparse.ArgumentTypeError, ValueError) as exc:
+        print(f"heli-sitl: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("heli-sitl: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,169 @@
+"""The closed loop in one process: plant and controller cores, the wire in between.
+
+Each plant step k (t = k dt, stamped in integer microseconds like the lockstep contract); the
+controller runs at the steps with k % N == 0 (N = ``scenario.control_every``, from ``[run]
+control_rate_hz``; 1 by default), with its own dt = N dt, and the plant holds its command for N
+steps (a control frame):
+
+    meas  = measure(x)                      plant state -> ODOMETRY floats -> float32 -> state  (k % N == 0)
+    refs  = references at t                 desired signals and bounds                          (k % N == 0)
+    cmd   = controller(meas, refs)          already through the float32 HIL_ACTUATOR_CONTROLS   (k % N == 0)
+    truth = d1, d2, Delta f at (x, cmd, t)  for the observer metrics (HELI_SIM_TRUTH)           (k % N == 0)
+    x     = plant_step(x, cmd, t, dt, w_k)  w_k: row k of the seeded standard-normal draws      (every k)
+
+(at a frame step truth and step are one call: d1, d2 and the thrust direction evaluated once)
+
+The log has one row per control frame, as the multi-process run's log has one state, command,
+truth and controller record per frame.
+
+The same functions run inside heli-sim and heli-autopilot, so with the same seed the
+multi-process run reproduces this one. Logged values are float32, as the wire carries them.
+The loop stops early when the vehicle is lost (non-finite state or more than 1 km away).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot.controller import (
+    O_ALOW,
+    O_ATT_R,
+    O_AUP,
+    O_D1,
+    O_D2,
+    O_FLS1,
+    O_FLS2,
+    O_PLOW,
+    O_POS_R,
+    O_PUP,
+    OUT_SIZE,
+    REF_SIZE,
+    new_buffers,
+    run_step,
+)
+from helisitl.core.jit import njit
+from helisitl.core.signal_eval import evaluate_references
+from helisitl.core.wire_state import ODOMETRY_FIELDS, measure
+from simulator.dynamics import STATE_SIZE, lost, step_and_truth_into, step_into
+
+from . import online_metrics
+
+NO_SCORES = (np.zeros(0), np.zeros((0, online_metrics.SCRATCH_WIDTH)), np.zeros((0, online_metrics.SCRATCH_WIDTH)))
+CHUNK_S = 5.0  # simulated seconds per compiled call (progress granularity)
+
+
+def noise(seed: int, n_steps: int) -> np.ndarray:
+    """The standard-normal draws of a run: row k drives step k (dW = sqrt(dt) * row)."""
+    return np.random.default_rng(seed).standard_normal((n_steps, 6))
+
+
+@njit
+def closed_loop(k_begin, k_end, x, ctrl, dt_us, every, ref_table, gains, plant, draws, log_meas, log_out,
+                log_truth, log_cmd, scores):  # fmt: skip
+    """Run plant steps k_begin..k_end-1 from plant state ``x`` (updated in place) and controller buffers
+    ``ctrl`` = (state, cmd, out, work), the controller every ``every`` steps; fills the log rows (one
+    per control frame) and returns the plant step index reached.
+
+    Either log or score: empty log arrays (0 rows) skip the log; ``scores`` = (acc, err, hodo) of
+    :mod:`helisitl.run.online_metrics` (empty arrays: no scoring) gathers the metrics instead, at
+    the same frame rows the log would hold."""
+    state, cmd, out, work = ctrl
+    logging = log_meas.shape[0] > 0
+    acc, err, hodo = scores
+    scoring = acc.shape[0] > 0
+    x_next = np.empty(STATE_SIZE)
+    meas = np.empty(STATE_SIZE)
+    fields = np.empty(ODOMETRY_FIELDS)
+    refs = np.empty(REF_SIZE)
+    truth = np.empty(12)
+    dt = dt_us * 1e-6
+    ctrl_dt = (every * dt_us) * 1e-6  # as heli-autopilot computes it from the stamps
+    for k in range(k_begin, k_end):
+        t = (k * dt_us) * 1e-6
+        if k % every == 0:
+            j = k // every
+            measure(x, fields, meas)
+            evaluate_references(ref_table, t, refs)
+            run_step(meas, refs, gains, state, ctrl_dt, k == 0, cmd, out, work)
+            if logging or scoring:
+                step_and_truth_into(x, cmd, t, dt, draws[k], plant, x_next, truth)
+            else:
+                step_into(x, cmd, t, dt, draws[k], plant, x_next)
+            if logging:
+                log_meas[j, :] = meas
+                log_out[j, :] = out
+                log_truth[j, :] = truth
+                log_cmd[j, :] = cmd
+            if scoring:
+                online_metrics.record(j, meas, out, truth, cmd, acc, err, hodo)
+        else:
+            step_into(x, cmd, t, dt, draws[k], plant, x_next)
+        x[:] = x_next
+        if lost(x):
+            return k + 1
+    return k_end
+
+
+@dataclass
+class RunLog:
+    """Per-control-frame arrays of a run, float32 like the wire (t in s, float64; dt: the frame period)."""
+
+    t: np.ndarray
+    meas: np.ndarray  # (N, 12) measured state, layout of simulator.dynamics
+    out: np.ndarray  # (N, OUT_SIZE) controller internals, layout of autopilot.controller
+    truth: np.ndarray  # (N, 12) d1, d2, Delta f_V, Delta f_mu
+    cmd: np.ndarray  # (N, 4) applied command
+    lost: bool
+    dt: float
+
+
+def run(scenario, duration: float | None = None, seed: int | None = None, gains=None, progress=None) -> RunLog:
+    """Fly ``scenario`` in this process and return its log; ``progress(t_sim)`` is called per chunk."""
+    duration = scenario.duration if duration is None else duration
+    seed = scenario.seed if seed is None else seed
+    n = int(round(duration / scenario.dt))
+    every = scenario.control_every
+    frames = -(-n // every)
+    logs = (np.zeros((frames, STATE_SIZE), np.float32), np.zeros((frames, OUT_SIZE), np.float32),
+            np.zeros((frames, 12), np.float32), np.zeros((frames, 4), np.float32))  # fmt: skip
+    x = scenario.x0.copy()
+    ctrl = new_buffers()
+    draws = noise(seed, n)
+    table = scenario.reference_table()
+    chunk = every * max(1, int(round(CHUNK_S / scenario.dt / every)))
+    done = 0
+    while done < n:
+        end = min(n, done + chunk)
+        reached = closed_loop(done, end, x, ctrl, scenario.dt_us, every, table, gains or scenario.gains,
+                              scenario.plant, draws, *logs, NO_SCORES)  # fmt: skip
+        if progress is not None:
+            progress(reached * scenario.dt)
+        if reached < end:
+            done = reached
+            break
+        done = end
+    rows = -(-done // every)
+    t = (np.arange(rows, dtype=np.int64) * scenario.control_dt_us) * 1e-6
+    return RunLog(t, *(a[:rows] for a in logs), lost=done < n, dt=scenario.control_dt_us * 1e-6)
+
+
+def series_from_runlog(log) -> dict:
+    """The named series of an in-process :class:`~helisitl.run.inprocess.RunLog`."""
+    o, tr = log.out.astype(np.float64), log.truth.astype(np.float64)
+    return {
+        "t": log.t,
+        "dt": log.dt,
+        "lost": log.lost,
+        "state": np.hstack((log.meas[:, 0:3], log.meas[:, 6:9])),
+        "ref": np.hstack((o[:, O_POS_R : O_POS_R + 3], o[:, O_ATT_R : O_ATT_R + 3])),
+        "low": np.hstack((o[:, O_PLOW : O_PLOW + 3], o[:, O_ALOW : O_ALOW + 3])),
+        "up": np.hstack((o[:, O_PUP : O_PUP + 3], o[:, O_AUP : O_AUP + 3])),
+        "thrust": log.cmd[:, 0].astype(np.float64),
+        "torque": log.cmd[:, 1:4].astype(np.float64),
+        "d1_hat": o[:, O_D1 : O_D1 + 3],
+        "d2_hat": o[:, O_D2 : O_D2 + 3],
+        "d1_lumped": tr[:, 0:3] + tr[:, 6:9] - o[:, O_FLS1 : O_FLS1 + 3],
+        "d2_lumped": tr[:, 3:6] + tr[:, 9:12] - o[:, O_FLS2 : O_FLS2 + 3],
+    }

@@ -1,0 +1,839 @@
+"""The zenoh bus between the processes of a run, carrying MAVLink 2 frames.
+
+Key layout (``<run_id>`` is one chunk of ``[A-Za-z0-9_.-]``, so runs never see each other)::
+
+    heli/<run_id>/<sysid>/<compid>/mav/<MSG_NAME>    one MAVLink 2 frame per sample,
+                                                     encoding "application/mavlink"
+    heli/<run_id>/log/<process_name>                 one JSON log record per sample
+    heli/<run_id>/alive/<sysid>/<compid>/<name>      liveliness token of each process
+
+The key names the frame's source (the sender's own ids, or the original source for a
+frame relayed from UDP), so a subscriber picks messages by name and source without
+decoding anything.
+
+Topology. zenoh peers do not forward for other peers, so every pair of processes must
+be linked directly. The default is one machine, loopback only, no multicast, no router:
+every process listens on an OS-chosen loopback port (``tcp/127.0.0.1:0``); the launcher
+picks one free port for a *hub* process to listen on (:func:`free_tcp_port`) and passes
+``--connect tcp/127.0.0.1:PORT`` to the others. Each process then learns the others'
+listening ports from the hub by gossip and connects to them directly. Parallel runs use
+different ports and run ids and so never meet. Across machines, give real ``--listen``
+and ``--connect`` endpoints, or run every process as a ``client`` of one zenoh router.
+
+Flow control. Publishers use zenoh's BLOCK congestion control and subscribers a bounded
+FIFO, so nothing is lost: a consumer that falls behind slows its publisher down. A
+subscription that is never read eventually blocks the process's receive thread; read it
+or close it. (``lossy=True`` keeps only the newest samples instead, for watchers.)
+
+zenoh must be closed explicitly or the process may hang at exit, so :class:`Bus` is a
+context manager that always closes its session.
+"""
+
+import argparse
+import atexit
+import dataclasses
+import json
+import logging
+import queue
+import re
+import socket
+import threading
+import time
+import weakref
+
+import zenoh
+
+from helisitl.protocol.frames import FastReader, FrameDecoder, FrameEncoder, LinkCounters
+
+PREFIX = "heli"
+ENCODING = "application/mavlink"
+LOG_ENCODING = "text/json"
+_CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
+DEFAULT_CAPACITY = 4096
+
+log = logging.getLogger(__name__)
+
+
+def _check_chunk(what: str, value: str) -> str:
+    if not _CHUNK.match(value):
+        raise ValueError(f"{what} {value!r} must be letters, digits, '_', '.' or '-'")
+    return value
+
+
+def mav_key(run_id: str, sysid, compid, name: str) -> str:
+    return f"{PREFIX}/{run_id}/{sysid}/{compid}/mav/{name}"
+
+
+def log_key(run_id: str, name: str) -> str:
+    return f"{PREFIX}/{run_id}/log/{name}"
+
+
+def alive_key(run_id: str, sysid, compid, name: str) -> str:
+    return f"{PREFIX}/{run_id}/alive/{sysid}/{compid}/{name}"
+
+
+def run_key(run_id: str) -> str:
+    """Everything a run publishes (frames and logs; not liveliness)."""
+    return f"{PREFIX}/{run_id}/**"
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A port that was free a moment ago, for the hub of a run to listen on."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def loopback(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+@dataclasses.dataclass(frozen=True)
+class BusConfig:
+    """How a process joins the bus. The default suits any process of a one-machine run."""
+
+    mode: str = "peer"  # "peer", or "client" of a zenoh router given in ``connect``
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+    connect: tuple[str, ...] = ()
+    multicast: bool = False
+    lease_ms: int | None = None  # liveliness of a hung (not dead) peer expires after this
+    # express: send each frame at once rather than batching; the lockstep loop waits on
+    # every frame, so latency wins over throughput by default
+    express: bool = True
+
+    @classmethod
+    def hub(cls, port: int) -> "BusConfig":
+        return cls(listen=(loopback(port),))
+
+    @classmethod
+    def member(cls, hub_port: int) -> "BusConfig":
+        return cls(connect=(loopback(hub_port),))
+
+    def to_args(self) -> list[str]:
+        """Command-line arguments reproducing this config (see :func:`add_bus_arguments`)."""
+        args = ["--bus-mode", self.mode]
+        for e in self.listen:
+            args += ["--listen", e]
+        if not self.listen:
+            args += ["--no-listen"]
+        for e in self.connect:
+            args += ["--connect", e]
+        if self.multicast:
+            args.append("--multicast")
+        return args
+
+    def zenoh_config(self) -> zenoh.Config:
+        if self.mode not in ("peer", "client"):
+            raise ValueError(f"bus mode must be 'peer' or 'client', not {self.mode!r}")
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        conf.insert_json5("listen/endpoints", json.dumps(list(self.listen) if self.mode == "peer" else []))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
+        if self.lease_ms is not None:
+            conf.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
+        return conf
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser, *, run_id_required: bool = False) -> None:
+    """The bus options every heli-sitl process takes (``--run-id``, ``--connect``, ...)."""
+    g = parser.add_argument_group("bus")
+    g.add_argument(
+        "--run-id",
+        required=run_id_required,
+        default=None if run_id_required else "default",
+        help="run id; runs with different ids never meet",
+    )
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="zenoh endpoint to listen on (default tcp/127.0.0.1:0, an ephemeral loopback port)",
+    )
+    g.add_argument("--no-listen", action="store_true", help="do not listen at all")
+    g.add_argument("--bus-mode", choices=("peer", "client"), default="peer")
+    g.add_argument("--multicast", action="store_true", help="enable zenoh multicast scouting (off by default)")
+
+
+def config_from_args(ns: argparse.Namespace) -> BusConfig:
+    listen = () if ns.no_listen else tuple(ns.listen or ("tcp/127.0.0.1:0",))
+    return BusConfig(mode=ns.bus_mode, listen=listen, connect=tuple(ns.connect), multicast=ns.multicast)
+
+
+@dataclasses.dataclass(frozen=True)
+class BusFrame:
+    """A raw frame as it came off the bus."""
+
+    key: str
+    name: str
+    sysid: int
+    compid: int
+    frame: bytes
+    attachment: bytes | None
+
+
+@dataclasses.dataclass(frozen=True)
+class Peer:
+    sysid: int
+    compid: int
+    name: str
+
+    @classmethod
+    def from_key(cls, key: str) -> "Peer":
+        # heli/<run>/alive/<sysid>/<compid>/<name>
+        parts = key.split("/")
+        return cls(int(parts[3]), int(parts[4]), parts[5])
+
+
+@dataclasses.dataclass(frozen=True)
+class PeerEvent:
+    peer: Peer
+    alive: bool
+
+
+WAKE = b"heli-bus-wake"  # attachment of the local sample that ends a blocking wait at its deadline
+
+
+def _is_wake(sample) -> bool:
+    attachment = sample.attachment
+    return attachment is not None and attachment.to_bytes() == WAKE
+
+
+def _wake_key(key_expr: str) -> str:
+    """A concrete key that the subscription's key expression matches."""
+    return "/".join("_wake" if chunk in ("*", "**") or "*" in chunk else chunk for chunk in key_expr.split("/"))
+
+
+class _Waker:
+    """Ends blocking receives at their deadline: one thread per bus, asleep until the earliest
+    deadline, that then puts a wake-up sample (session-local, never on the network) on the key of
+    the waiting subscription. The hot receive thus blocks inside zenoh itself (one hand-off per
+    sample, no relay thread), and still has a timeout. A wait sets its deadline with two attribute
+    writes; the thread is only signalled when a deadline comes earlier than the one it sleeps for."""
+
+    def __init__(self, session):
+        self._session = session
+        self._inboxes: list[_Inbox] = []
+        self._event = threading.Event()
+        self._lock = threading.Lock()
+        self.next_deadline = float("inf")
+        self._closed = False
+        self._thread: threading.Thread | None = None
+
+    def add(self, inbox: "_Inbox") -> None:
+        with self._lock:
+            self._inboxes.append(inbox)
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="bus-waker", daemon=True)
+                self._thread.start()
+
+    def poke(self) -> None:
+        self._event.set()
+
+    def _run(self) -> None:
+        while not self._closed:
+            now = time.monotonic()
+            nearest = float("inf")
+            with self._lock:
+                inboxes = list(self._inboxes)
+            for inbox in inboxes:
+                if not inbox.waiting:
+                    continue
+                deadline = inbox.deadline
+                if deadline <= now:
+                    if inbox.woken != inbox.wait_id:
+                        inbox.woken = inbox.wait_id
+                        try:
+                            self._session.put(
+                                inbox.wake_key, b"", attachment=WAKE, allowed_destination=zenoh.Locality.SESSION_LOCAL
+                            )
+                        except zenoh.ZError:  # session closing
+                            return
+                else:
+                    nearest = min(nearest, deadline)
+            self.next_deadline = nearest
+            self._event.wait(min(nearest - now, 1.0) if nearest != float("inf") else 1.0)
+            self._event.clear()
+
+    def close(self) -> None:
+        self._closed = True
+        self._event.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+
+
+class _Inbox:
+    """A zenoh FIFO subscriber with a wait that has a timeout and that Ctrl-C can interrupt.
+
+    zenoh's own blocking ``recv()`` has no timeout and holds off signals, so the first
+    time someone waits, a daemon thread starts moving samples (in order) from the FIFO
+    into a Python queue. Until then ``try_get`` reads the FIFO directly, which is the
+    cheapest path for consumers that poll in bulk.
+
+    A subscriber cannot be undeclared while that thread is blocked in it, so closing
+    only marks it; the thread undeclares it on the next sample, or the session's close
+    ends it (and :meth:`join` then waits for the thread, which must not be left inside
+    zenoh when the interpreter shuts down).
+    """
+
+    def __init__(self, subscriber, key_expr: str | None = None, waker: _Waker | None = None):
+        self._sub = subscriber
+        self._queue: queue.SimpleQueue | None = None
+        self._pump_thread: threading.Thread | None = None
+        self._closed = False
+        # blocking waits (:meth:`wait`)
+        self._waker = waker
+        self.wake_key = None if key_expr is None else _wake_key(key_expr)
+        self.waiting = False
+        self.deadline = 0.0
+        self.wait_id = 0
+        self.woken = 0
+        self._registered = False
+
+    def try_get(self):
+        if self._closed:
+            return None
+        if self._queue is not None:
+            try:
+                return self._queue.get_nowait()
+            except queue.Empty:
+                return None
+        try:
+            while (sample := self._sub.try_recv()) is not None and _is_wake(sample):
+                pass  # a wake-up that came after its wait had ended
+            return sample
+        except zenoh.ZError:
+            return None
+
+    def wait(self, timeout: float):
+        """The next sample, blocking in zenoh's own receive in this thread; None after ``timeout``
+        seconds. Cheaper than :meth:`get` (no relay thread); needs a bus waker, and is not
+        interruptible by Ctrl-C before the timeout. Do not mix with :meth:`get` on one inbox."""
+        sample = self.try_get()
+        if sample is not None or self._closed or timeout <= 0:
+            return sample
+        if self._waker is None or self._queue is not None:
+            return self.get(timeout)
+        if not self._registered:
+            self._registered = True
+            self._waker.add(self)
+        deadline = time.monotonic() + timeout
+        self.wait_id += 1
+        self.deadline = deadline
+        self.waiting = True
+        if deadline < self._waker.next_deadline:
+            self._waker.poke()
+        try:
+            while True:
+                try:
+                    sample = self._sub.recv()
+                except zenoh.ZError:
+                    return None
+                if not _is_wake(sample):
+                    return sample
+                if time.monotonic() >= deadline:
+                    return None
+        finally:
+            self.waiting = False
+
+    def get(self, timeout: float | None):
+        sample = self.try_get()
+        if sample is not None or timeout == 0 or self._closed:
+            return sample
+        if self._queue is None:
+            self._queue = queue.SimpleQueue()
+            self._pump_thread = threading.Thread(target=self._pump, name="bus-inbox", daemon=True)
+            self._pump_thread.start()
+        try:
+            return self._queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def _pump(self):
+        while not self._closed:
+            try:
+                sample = self._sub.recv()
+            except zenoh.ZError:  # subscriber or session closed
+                return
+            if not _is_wake(sample):
+                self._queue.put(sample)
+        self._undeclare()
+
+    def _undeclare(self):
+        try:
+            self._sub.undeclare()
+        except (zenoh.ZError, RuntimeError):
+            pass
+
+    def close(self):
+        if self._closed:
+            return
+        self._closed = True
+        if self._pump_thread is None:
+            self._undeclare()
+
+    @property
+    def finished(self) -> bool:
+        return self._closed and (self._pump_thread is None or not self._pump_thread.is_alive())
+
+    def join(self, timeout: float = 2.0):
+        if self._pump_thread is not None:
+            self._pump_thread.join(timeout)
+
+
+class FrameSubscription:
+    """Raw frames of the keys matching a pattern, in arrival order, undecoded."""
+
+    def __init__(self, inbox: _Inbox):
+        self._inbox = inbox
+
+    @staticmethod
+    def _to_frame(sample) -> BusFrame:
+        key = str(sample.key_expr)
+        parts = key.split("/")
+        attachment = sample.attachment
+        try:
+            sysid, compid = int(parts[2]), int(parts[3])
+        except (IndexError, ValueError):
+            sysid = compid = -1
+        return BusFrame(
+            key,
+            parts[-1],
+            sysid,
+            compid,
+            sample.payload.to_bytes(),
+            None if attachment is None else attachment.to_bytes(),
+        )
+
+    def recv(self, timeout: float | None = None) -> BusFrame | None:
+        sample = self._inbox.get(timeout)
+        return None if sample is None else self._to_frame(sample)
+
+    def try_recv(self) -> BusFrame | None:
+        sample = self._inbox.try_get()
+        return None if sample is None else self._to_frame(sample)
+
+    def drain_raw(self, limit: int = 1 << 30) -> list[tuple[str, bytes]]:
+        """``(key, payload)`` of every sample waiting now (at most ``limit``): the cheap
+        path for bulk consumers such as the recorder."""
+        out = []
+        get = self._inbox.try_get
+        while len(out) < limit and (sample := get()) is not None:
+            out.append((str(sample.key_expr), sample.payload.to_bytes()))
+        return out
+
+    def close(self):
+        self._inbox.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class Subscription:
+    """Decoded MAVLink messages of the keys matching a pattern, in arrival order.
+
+    Frames that do not decode are dropped and counted in ``counters``; ``recv`` then
+    goes on to the next frame, so one bad frame never costs a good one.
+    """
+
+    def __init__(self, inbox: _Inbox, counters: LinkCounters):
+        self._inbox = inbox
+        self.counters = counters
+        self._decoder = FrameDecoder(counters)
+
+    def recv(self, timeout: float | None = None):
+        """The next message, waiting up to ``timeout`` seconds (None: forever); None on timeout."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            sample = self._inbox.get(remaining)
+            if sample is None:
+                return None
+            msg = self._decoder.decode(sample.payload.to_bytes())
+            if msg is not None:
+                return msg
+            if remaining == 0.0:
+                return None
+
+    def wait(self, timeout: float):
+        """Like :meth:`recv`, but blocking inside zenoh in this thread (the cheap path for the
+        lockstep loop: one hand-off per message). Not interruptible by Ctrl-C before ``timeout``."""
+        deadline = time.monotonic() + timeout
+        while True:
+            sample = self._inbox.wait(max(0.0, deadline - time.monotonic()))
+            if sample is None:
+                return None
+            msg = self._decoder.decode(sample.payload.to_bytes())
+            if msg is not None:
+                return msg
+
+    def try_recv(self):
+        """The next message if one is waiting, else None (bad frames are skipped)."""
+        while True:
+            sample = self._inbox.try_get()
+            if sample is None:
+                return None
+            msg = self._decoder.decode(sample.payload.to_bytes())
+            if msg is not None:
+                return msg
+
+    def drain(self, limit: int = 1 << 30) -> list:
+        """Every message waiting now (at most ``limit``), without blocking."""
+        out = []
+        while len(out) < limit and (msg := self.try_recv()) is not None:
+            out.append(msg)
+        return out
+
+    def close(self):
+        self._inbox.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class ValueSubscription:
+    """The payload values (wire order, arrays flattened) of one message type, checked like
+    :class:`Subscription` but without building message objects: the hot receive of the lockstep loop."""
+
+    def __init__(self, inbox: _Inbox, name: str, counters: LinkCounters):
+        self._inbox = inbox
+        self.counters = counters
+        self._reader = FastReader(name, counters)
+
+    def wait(self, timeout: float) -> tuple | None:
+        """The next message's values, blocking inside zenoh up to ``timeout`` s; None on timeout."""
+        deadline = time.monotonic() + timeout
+        while True:
+            sample = self._inbox.wait(max(0.0, deadline - time.monotonic()))
+            if sample is None:
+                return None
+            values = self._reader.read(sample.payload.to_bytes())
+            if values is not None:
+                return values
+
+    def try_recv(self) -> tuple | None:
+        while (sample := self._inbox.try_get()) is not None:
+            values = self._reader.read(sample.payload.to_bytes())
+            if values is not None:
+                return values
+        return None
+
+    def close(self):
+        self._inbox.close()
+
+
+class PeerWatch:
+    """Liveliness events of a run's processes: alive when a token appears, not when it goes."""
+
+    def __init__(self, inbox: _Inbox):
+        self._inbox = inbox
+
+    def recv(self, timeout: float | None = None) -> PeerEvent | None:
+        sample = self._inbox.get(timeout)
+        if sample is None:
+            return None
+        return PeerEvent(Peer.from_key(str(sample.key_expr)), sample.kind == zenoh.SampleKind.PUT)
+
+    def close(self):
+        self._inbox.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+_open_buses: "weakref.WeakSet[Bus]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_forgotten_buses() -> None:
+    # A Bus left open at exit would leave its inbox threads inside zenoh while the
+    # interpreter shuts down; one waking up then aborts the process. Close them first.
+    for bus in list(_open_buses):
+        bus.close()
+
+
+_LEVELS = {logging.DEBUG: 1, logging.INFO: 2, logging.WARNING: 3, logging.ERROR: 4, logging.CRITICAL: 5}
+
+
+class Bus:
+    """One process's connection to the bus of a run.
+
+    >>> with Bus("run1", sysid=1, compid=1, name="autopilot") as bus:
+    ...     bus.publish(heartbeat)
+    ...     sub = bus.subscribe("ODOMETRY")
+    ...     msg = sub.recv(timeout=1.0)
+    """
+
+    def __init__(
+        self,
+        run_id: str,
+        sysid: int = 1,
+        compid: int = 1,
+        name: str = "proc",
+        config: BusConfig | None = None,
+        *,
+        liveliness: bool = True,
+    ):
+        self.run_id = _check_chunk("run id", run_id)
+        self.name = _check_chunk("process name", name)
+        self.sysid, self.compid = sysid, compid
+        self.config = config or BusConfig()
+        self._encoder = FrameEncoder(sysid, compid, on_fitted=self._report_fitted)
+        self._publishers: dict[str, object] = {}
+        self._lock = threading.Lock()
+        self._subscriptions: list[_Inbox] = []
+        self._decoded: list[Subscription] = []
+        self._closed = False
+        self._token = None
+        # names published with zenoh's batching instead of express (frames nobody waits on)
+        self.batched: set[str] = set()
+        self.session = zenoh.open(self.config.zenoh_config())
+        self._waker = _Waker(self.session)
+        _open_buses.add(self)
+        try:
+            if liveliness:
+                self.announce()
+        except BaseException:
+            self.session.close()
+            raise
+
+    def announce(self) -> None:
+        """Declare this process's liveliness token (done at open unless ``liveliness=False``,
+        for processes that must subscribe before the others may count on them)."""
+        if self._token is None:
+            key = alive_key(self.run_id, self.sysid, self.compid, self.name)
+            self._token = self.session.liveliness().declare_token(key)
+
+    # -- lifetime -------------------------------------------------------------------
+
+    def close(self):
+        if self._closed:
+            return
+        self._closed = True
+        _open_buses.discard(self)
+        for inbox in self._subscriptions:
+            inbox.close()
+        self._waker.close()
+        self.session.close()
+        for inbox in self._subscriptions:
+            inbox.join()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- publishing -----------------------------------------------------------------
+
+    def key(self, name: str, sysid: int | None = None, compid: int | None = None) -> str:
+        return mav_key(
+            self.run_id, self.sysid if sysid is None else sysid, self.compid if compid is None else compid, name
+        )
+
+    def _publisher(self, key: str, encoding: str):
+        pub = self._publishers.get(key)
+        if pub is None:
+            with self._lock:
+                pub = self._publishers.get(key)
+                if pub is None:
+                    pub = self.session.declare_publisher(
+                        key,
+                        encoding=zenoh.Encoding(encoding),
+                        congestion_control=zenoh.CongestionControl.BLOCK,
+                        express=self.config.express and key.rsplit("/", 1)[-1] not in self.batched,
+                    )
+                    self._publishers[key] = pub
+        return pub
+
+    def publish(self, msg) -> bytes:
+        """Pack ``msg`` as this process (own sysid, compid and sequence) and publish it."""
+        frame = self._encoder.pack(msg)
+        self._publisher(self.key(msg.get_type()), ENCODING).put(frame)
+        return frame
+
+    def publish_frame(
+        self,
+        name: str,
+        frame: bytes,
+        *,
+        sysid: int | None = None,
+        compid: int | None = None,
+        attachment: bytes | None = None,
+    ) -> None:
+        """Publish an already packed frame, e.g. one relayed from another link."""
+        pub = self._publisher(self.key(name, sysid, compid), ENCODING)
+        if attachment is None:
+            pub.put(frame)
+        else:
+            pub.put(frame, attachment=attachment)
+
+    def wait_for_subscriber(self, name: str, timeout: float = 10.0) -> bool:
+        """Wait until some subscriber (in any process) would receive our ``name`` frames."""
+        pub = self._publisher(self.key(name), ENCODING)
+        deadline = time.monotonic() + timeout
+        while not pub.matching_status.matching:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.005)
+        return True
+
+    def _report_fitted(self, name: str, fields: list[str]) -> None:
+        text = (f"{name}: {', '.join(fields)} out of range for the wire: sent as +-inf (float) or clamped "
+                f"(integer); reported once")  # fmt: skip
+        log.warning("%s", text)
+        try:
+            self.log(text, logging.WARNING)
+        except zenoh.ZError:
+            pass
+
+    @property
+    def mav(self):
+        """The MAVLink object this process packs with (for its ``*_encode`` helpers)."""
+        return self._encoder.mav
+
+    def log(
+        self, message: str, level: int = logging.INFO, *, time_usec: int | None = None, file: str = "", line: int = 0
+    ) -> None:
+        """Publish one log line of this process (the recorder stores it as foxglove.Log)."""
+        record = {"level": _LEVELS.get(level, 2), "message": message, "name": self.name, "file": file, "line": line}
+        if time_usec is not None:
+            record["time_usec"] = int(time_usec)
+        self._publisher(log_key(self.run_id, self.name), LOG_ENCODING).put(json.dumps(record).encode())
+
+    # -- subscribing ----------------------------------------------------------------
+
+    def _key_for(self, pattern: str) -> str:
+        # A bare message name (or '*') means that message from every source.
+        relative = f"*/*/mav/{pattern}" if "/" not in pattern else pattern
+        return f"{PREFIX}/{self.run_id}/{relative}"
+
+    def _inbox(self, key: str, capacity: int, lossy: bool, remote_only: bool = False) -> _Inbox:
+        handler = zenoh.handlers.RingChannel(capacity) if lossy else zenoh.handlers.FifoChannel(capacity)
+        origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+        waker = None if remote_only else self._waker  # wake-ups are local samples
+        inbox = _Inbox(self.session.declare_subscriber(key, handler, allowed_origin=origin), key, waker)
+        self._remember(inbox)
+        return inbox
+
+    def _remember(self, inbox: _Inbox) -> None:
+        # keep the inboxes whose threads close() must join; forget finished ones
+        self._subscriptions = [i for i in self._subscriptions if not i.finished]
+        self._subscriptions.append(inbox)
+
+    def subscribe(
+        self, pattern: str = "*", *, capacity: int = DEFAULT_CAPACITY, lossy: bool = False, remote_only: bool = False
+    ) -> Subscription:
+        """Decoded messages. ``pattern``: a message name (``"ODOMETRY"``, ``"*"``) or a key
+        expression relative to the run (``"1/*/mav/*"``: everything from system 1).
+
+        A subscription also gets this process's own matching publications, unless
+        ``remote_only``."""
+        inbox = self._inbox(self._key_for(pattern), capacity, lossy, remote_only)
+        sub = Subscription(inbox, LinkCounters())
+        self._decoded.append(sub)
+        return sub
+
+    def subscribe_values(
+        self, name: str, *, capacity: int = DEFAULT_CAPACITY, source: str = "*/*"
+    ) -> ValueSubscription:
+        """Message ``name`` from ``source`` ("<sysid>/<compid>", wildcards allowed) as tuples of its
+        payload values in wire order (see :class:`~helisitl.protocol.frames.FastReader`)."""
+        inbox = self._inbox(self._key_for(f"{source}/mav/{name}"), capacity, False)
+        sub = ValueSubscription(inbox, name, LinkCounters())
+        self._decoded.append(sub)
+        return sub
+
+    def frame_publisher(self, name: str):
+        """``put(frame)`` publishing packed frames of ``name`` under this process's key (the hot path)."""
+        return self._publisher(self.key(name), ENCODING).put
+
+    def packer(self, name: str):
+        """``pack(values) -> frame`` for message ``name`` as this process (wire-order values; see
+        :class:`~helisitl.protocol.frames.FastPacker`); publish the frame with :meth:`publish_frame`."""
+        return self._encoder.packer(name).pack
+
+    def subscribe_frames(
+        self,
+        pattern: str = "*",
+        *,
+        capacity: int = DEFAULT_CAPACITY,
+        lossy: bool = False,
+        absolute: bool = False,
+        remote_only: bool = False,
+    ) -> FrameSubscription:
+        """Raw frames with their keys and attachments (for relays and the recorder).
+        ``absolute=True`` takes ``pattern`` as a full key expression."""
+        key = pattern if absolute else self._key_for(pattern)
+        return FrameSubscription(self._inbox(key, capacity, lossy, remote_only))
+
+    # -- liveliness -----------------------------------------------------------------
+
+    def peers(self, timeout: float = 1.0) -> list[Peer]:
+        """Processes of this run alive now (this one included)."""
+        replies = self.session.liveliness().get(alive_key(self.run_id, "*", "*", "*"), timeout=timeout)
+        found = []
+        for reply in replies:
+            if reply.ok is not None:
+                found.append(Peer.from_key(str(reply.ok.key_expr)))
+        return sorted(set(found), key=lambda p: (p.sysid, p.compid, p.name))
+
+    def watch_peers(self, sysid="*", compid="*", name="*") -> PeerWatch:
+        """Alive/gone events; processes already alive come first as alive events."""
+        sub = self.session.liveliness().declare_subscriber(
+            alive_key(self.run_id, sysid, compid, name), zenoh.handlers.FifoChannel(256), history=True
+        )
+        inbox = _Inbox(sub)
+        self._remember(inbox)
+        return PeerWatch(inbox)
+
+    def wait_for_peer(self, name: str = "*", sysid="*", compid="*", timeout: float = 10.0) -> Peer | None:
+        """The first matching process to be alive (now or within ``timeout`` s), else None."""
+        deadline = time.monotonic() + timeout
+        with self.watch_peers(sysid, compid, name) as watch:
+            while (remaining := deadline - time.monotonic()) > 0:
+                event = watch.recv(remaining)
+                if event is None:
+                    return None
+                if event.alive:
+                    return event.peer
+        return None
+
+    @property
+    def counters(self) -> LinkCounters:
+        """Receive counters summed over this bus's decoded subscriptions."""
+        total = LinkCounters()
+        for sub in self._decoded:
+            total = total + sub.counters
+        return total
+
+
+class BusLogHandler(logging.Handler):
+    """Forwards Python log records to the bus, so they land in the run's log file."""
+
+    def __init__(self, bus: Bus, level=logging.INFO):
+        super().__init__(level)
+        self.bus = bus
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.bus.log(self.format(record), record.levelno, file=record.pathname, line=record.lineno)
+        except Exception:  # noqa: BLE001 - logging must never raise into the caller
+            self.handleError(record)
