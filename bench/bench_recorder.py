@@ -34,7 +34,7 @@ sys.path.insert(0, str(REPO))
 from mcap.reader import make_reader  # noqa: E402
 from mcap.writer import CompressionType  # noqa: E402
 
-from helisitl import logread, recorder  # noqa: E402
+from helisitl.logs import logread, recorder  # noqa: E402
 from helisitl.protocol.jsonform import layout_by_name  # noqa: E402
 
 PER_STEP = {"ODOMETRY", "HIL_ACTUATOR_CONTROLS", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH"}

@@ -6,6 +6,7 @@ Short runs only (a few seeds, 11-12 s so the 10 s settling leaves a tail to scor
 import json
 import math
 import os
+import re
 import shlex
 import signal
 import subprocess
@@ -15,7 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from helisitl.run import cli, executors, inprocess, metrics, montecarlo, scenario
+from helisitl.run import cli, executors, inprocess, metrics, montecarlo, online_metrics, scenario
 from helisitl.run.montecarlo import Spec, wilson
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "bench"))
@@ -67,10 +68,11 @@ def test_summary_of_a_synthetic_batch_counts_what_was_put_in(paper):
     assert s["axes"]["X"]["min_margin"]["min"] == -0.2
 
 
-@pytest.mark.parametrize("rate_hz", [None, 1000, 250])
+@pytest.mark.parametrize("rate_hz", [None, 1000, 500])
 def test_online_metrics_equal_metrics_compute_of_the_logged_run(paper, rate_hz):
-    """At the scenario's control rate (frames of 2 plant steps), at every plant step and at 4 steps
-    a frame: the in-loop metrics are compute()'s on the in-process log (one row per frame)."""
+    """At the scenario's control rate (250 Hz: frames of 4 plant steps), at every plant step and at 2
+    steps a frame: the in-loop metrics are compute()'s contract keys on the in-process log (one row
+    per frame)."""
     raw = paper.raw if rate_hz is None else {**paper.raw, "run": {**paper.raw["run"], "control_rate_hz": rate_hz}}
     base = scenario.from_dict(raw, paper.source)
     spec = Spec(raw, paper.source, 11.5, "proposed", tuple((k, *VARY[k]) for k in sorted(VARY)))
@@ -79,8 +81,15 @@ def test_online_metrics_equal_metrics_compute_of_the_logged_run(paper, rate_hz):
         rec = runner.run(seed)
         sc = montecarlo.perturbed(base, montecarlo.draw(seed, spec.vary_dict()))
         log = inprocess.run(sc, duration=11.5, seed=seed)
-        assert rec["metrics"] == metrics.compute(inprocess.series_from_runlog(log))
+        assert rec["metrics"] == online_metrics.contract(metrics.compute(inprocess.series_from_runlog(log)))
         assert log.dt == sc.control_dt_us * 1e-6 and rec["steps"] == int(round(11.5 / sc.dt))
+
+
+def test_contract_covers_the_metrics_json_keys_montecarlo_reports():
+    keys = {"duration_s", "lost", "max_thrust_N", "max_torque_Nm", "hodo_rms_error"}
+    assert keys <= set(online_metrics.TOP_KEYS)
+    assert set(online_metrics.AXIS_KEYS) == {"max_abs_error", "rms_error", "convergence_time_s", "violation_time_s",
+                                             "min_margin"}  # fmt: skip
 
 
 def test_online_metrics_of_a_lost_run_equal_metrics_compute(paper):
@@ -90,7 +99,7 @@ def test_online_metrics_of_a_lost_run_equal_metrics_compute(paper):
     sc = montecarlo.perturbed(paper, montecarlo.draw(1, spec.vary_dict()))
     log = inprocess.run(sc, duration=11.0, seed=1)
     assert log.lost and rec["metrics"]["lost"] and rec["steps"] < 11000
-    assert rec["metrics"] == metrics.compute(inprocess.series_from_runlog(log))
+    assert rec["metrics"] == online_metrics.contract(metrics.compute(inprocess.series_from_runlog(log)))
 
 
 def test_results_do_not_depend_on_jobs_or_on_a_dask_cluster(paper):
@@ -126,7 +135,7 @@ def test_replayed_worst_seed_reproduces_its_metrics_exactly(tmp_path, capsys):
     replay = shlex.split(worst["replay"])[1:]
     replay[replay.index("--metrics-json") + 1] = str(tmp_path / "replay.json")
     cli.main(replay)
-    assert json.loads((tmp_path / "replay.json").read_text()) == worst["metrics"]
+    assert online_metrics.contract(json.loads((tmp_path / "replay.json").read_text())) == worst["metrics"]
 
 
 def test_a_diverging_run_is_counted_and_the_batch_goes_on(paper):
@@ -156,8 +165,9 @@ def test_ctrl_c_stops_every_worker_and_still_writes_the_summary(tmp_path):
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True, text=True)
     deadline = time.monotonic() + 240
     while not (out / "runs.json").exists() and time.monotonic() < deadline:
-        line = proc.stderr.readline()  # the progress bar: wait for the first finished runs
-        if "| 4/400" in line or "| 5/400" in line or "| 6/400" in line:
+        line = proc.stderr.readline()  # the progress bar (redrawn at most every 0.1 s): the first runs done
+        done = re.search(r"\| *(\d+)/400", line)
+        if done and int(done.group(1)) >= 4:
             break
     os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
     _out, _err = proc.communicate(timeout=120)

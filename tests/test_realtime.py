@@ -197,6 +197,7 @@ def test_holding_late_commands_is_fault_injection_counted_per_frame_and_the_paci
         counts = [m.value for m in held.drain()]
     assert sim.returncode == 0, sim.stderr
     counters = dict((k, float(v)) for v, k in re.findall(r"([\d.]+) (\w+)", sim.stdout))
-    assert counters["frames"] == 1000 and counters["held"] >= 900, counters
+    frames = round(2.0 * scenario.load("hover").control_rate_hz)  # 2 s of control frames
+    assert counters["frames"] == frames and counters["held"] >= 0.9 * frames, counters
     assert counts and counts[-1] == counters["held"], "the held count goes out as NAMED_VALUE_INT held"
     assert values["rtf"] and values["rtf_run"] and all(v > 0 for v in values["rtf"]), values

@@ -66,7 +66,7 @@ def test_malformed_scenario_names_file_key_and_problem(tmp_path):
 
 @pytest.mark.parametrize("old,new,key", [
     ("duration = 180.0", "duration = -1", "run.duration"),
-    ("h12 = 2", "h1_2 = 2", "controller.h1_2"),
+    ("h12 = 1.78", "h1_2 = 1.78", "controller.h1_2"),
     ("position = [12.0, 1.5, -7.0]", "position = [12.0, 1.5]", "initial.position"),
     ('psi = { lower = "-17.2", upper = "17.2" }', 'psi = { lower = "17.2", upper = "-17.2" }', "bounds.psi"),
     ("gamma2 = ", "gamma2 = 0.5 #", "gamma2"),

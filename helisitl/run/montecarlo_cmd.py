@@ -143,13 +143,14 @@ def write_worst_log(out_dir: Path, spec: Spec, summary: dict, records: list[dict
     from helisitl.logs import logwrite
     from helisitl.run import inprocess
 
+    from . import online_metrics
     from .montecarlo import draw, perturbed
 
     worst = summary["worst"][0]
     seed = worst["seed"]
     sc = perturbed(spec.scenario(), draw(seed, spec.vary_dict()))
     log = inprocess.run(sc, duration=spec.duration, seed=seed)
-    replayed = metrics.compute(inprocess.series_from_runlog(log), settle=spec.settle)
+    replayed = online_metrics.contract(metrics.compute(inprocess.series_from_runlog(log), settle=spec.settle))
     batch = next(r for r in records if r["seed"] == seed).get("metrics")
     path = out_dir / f"worst-seed-{seed}.mcap"
     meta = logwrite.runlog_metadata(sc, seed=seed, duration=spec.duration, label=f"montecarlo worst seed {seed}",

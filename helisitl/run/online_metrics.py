@@ -13,9 +13,13 @@ the in-process log would get, and ``finish`` gets the frame count and the frame 
   component) go into two scratch arrays of 6 floats per frame, reused from run to run, and
   :func:`finish` applies compute()'s own NumPy expressions and ``metrics.convergence_time``.
 
-``finish`` builds the same dictionary as ``compute``; ``tests/test_montecarlo.py`` holds the
-two equal, so a seed replayed with ``heli-sitl run --in-process --seed N --metrics-json``
-gives the batch's numbers exactly.
+``finish`` builds the contract keys of ``compute`` (ARCHITECTURE.md's --metrics-json: duration_s,
+lost, per axis max_abs_error, rms_error, convergence_time_s, violation_time_s, min_margin,
+max_abs_position_m, max_thrust_N, max_torque_Nm, hodo_rms_error); ``tests/test_montecarlo.py``
+holds them equal to :func:`contract` of ``compute``, so a seed replayed with ``heli-sitl run
+--in-process --seed N --metrics-json`` gives the batch's numbers exactly. The keys issue 13 added
+to ``compute`` (vs_spa, vs_desired, vs_delta3, rate_rms_deg_s, torque_rms_Nm, torque_at_limit_s,
+torque_at_limit_after_startup_s, oscillation) are not gathered here (README, Monte Carlo).
 """
 
 from __future__ import annotations
@@ -37,6 +41,17 @@ A_THRUST = 15  # max thrust
 A_TORQUE = 16  # max |torque|
 ACC_SIZE = 17
 SCRATCH_WIDTH = 6  # tracking error per axis; HODO error d1 (3) then d2 (3)
+
+
+AXIS_KEYS = ("max_abs_error", "rms_error", "convergence_time_s", "violation_time_s", "min_margin")
+TOP_KEYS = ("duration_s", "lost", "max_abs_position_m", "max_thrust_N", "max_torque_Nm", "hodo_rms_error")
+
+
+def contract(m: dict) -> dict:
+    """The part of a ``metrics.compute`` dictionary that :func:`finish` gathers (the contract keys)."""
+    out = {key: m[key] for key in TOP_KEYS}
+    out.update({axis: {key: m[axis][key] for key in AXIS_KEYS} for axis in metrics.AXES})
+    return out
 
 
 def new_accumulator() -> np.ndarray:
