@@ -3,8 +3,9 @@
 The same equations as helisitl.run.inprocess.closed_loop (plant, float32 wire, references,
 SPA -> DSC -> command filters -> fixed-time laws with FLS and HODO), written the way one
 would in NumPy without a compiler: a small array per quantity per step, vector operations
-over the three axes. ``tests/test_montecarlo.py`` holds its trajectory to the compiled one
-within the loop's floating-point sensitivity; ``bench/bench_core.py`` times both.
+over the three axes, with the departures R1-R4 of issue 13 (R5 is refused).
+``tests/test_montecarlo.py`` holds its trajectory to the compiled one within the loop's
+floating-point sensitivity; ``bench/bench_core.py`` times both.
 
     .venv/bin/python bench/numpy_loop.py [--duration 2]
 """
@@ -67,8 +68,13 @@ def sig(e, a):
     return np.sign(e) * np.abs(e) ** a
 
 
-def tau(e, h1, h2, g):
-    return -h1 * sig(e, 4.0 * g.j_exp - 3.0) - h2 * sig(e, 4.0 * g.l_exp - 3.0)
+def sig_layer(e, a, eps):
+    """R1: sig^a(e) outside |e| < eps, its chord eps^(a-1) e inside (eps = 0: sig^a)."""
+    return np.where(np.abs(e) < eps, (eps if eps > 0.0 else 1.0) ** (a - 1.0) * e, sig(e, a))
+
+
+def tau(e, h1, h2, g, eps=0.0):
+    return -h1 * sig_layer(e, 4.0 * g.j_exp - 3.0, eps) - h2 * sig(e, 4.0 * g.l_exp - 3.0)
 
 
 def basis(h, centres, width):
@@ -90,6 +96,9 @@ class Controller:
         r = g.hodo_order
         self.k1, self.k2 = np.asarray(g.hodo_k1[:r]), np.asarray(g.hodo_k2[:r])
         self.eta1, self.eta2 = np.zeros((3, r)), np.zeros((3, r))
+        self.d1f, self.d2f = z3.copy(), z3.copy()  # R2 output filters of the observers
+        if g.force_filter or g.e2_filter:
+            raise ValueError("numpy_loop: the R5 filters (force_filter, e2_filter) are not rendered here")
 
     def step(self, meas, refs, dt, init):
         g = self.g
@@ -103,7 +112,7 @@ class Controller:
             self.cf[0] = [self.dsc_p.copy(), np.zeros(3)]
         pos_r = self.dsc_p.copy()
         e1 = p - self.cf[0][0] - self.rho[0]
-        alpha1 = tau(e1, g.h11, g.h12, g) + g.gamma1 * self.cf[0][1] - 0.75 * e1 - g.k_rho1 * self.rho[0]
+        alpha1 = tau(e1, g.h11, g.h12, g, g.sig_layer1) + g.gamma1 * self.cf[0][1] - 0.75 * e1 - g.k_rho1 * self.rho[0]
         if init:
             self.cf[1] = [alpha1.copy(), np.zeros(3)]
         e2 = v - self.cf[1][0] - self.rho[1]
@@ -115,10 +124,11 @@ class Controller:
             self.eta1 = -self.k1[None, :] * v[:, None]
         phi1 = self.w1.T @ xi1 / g.lambda1 if g.use_fls else np.zeros(3)
         d1 = self.eta1[:, 0] + self.k1[0] * v if g.use_hodo else np.zeros(3)
+        d1_used = self.d1f if g.use_hodo and g.hodo_filter1 > 0.0 else d1  # R2
         e2c = e2**3
-        force = g.mass * (tau(e2, g.h21, g.h22, g) + g.gamma2 * self.cf[1][1] - g.k_rho2 * self.rho[1] - 0.25 * e2
-                          - np.array([0.0, 0.0, g.g]) - phi1 - d1 - 0.5 * e2c - 0.5 * e2c / (g.lambda1 * g.lambda1)
-                          - ito * e2)  # fmt: skip
+        force = g.mass * (tau(e2, g.h21, g.h22, g, g.sig_layer2) + g.gamma2 * self.cf[1][1] - g.k_rho2 * self.rho[1]
+                          - 0.25 * e2 - np.array([0.0, 0.0, g.g]) - phi1 - d1_used - 0.5 * e2c
+                          - 0.5 * e2c / (g.lambda1 * g.lambda1) - ito * e2)  # fmt: skip
         s13 = min(force[2], -g.vertical_floor * g.mass * g.g)
         cp, sp = np.cos(om[2]), np.sin(om[2])
         theta_d = np.arctan2(-(force[0] * cp + force[1] * sp), -s13)
@@ -127,7 +137,7 @@ class Controller:
         att_d = np.array([phi_d, theta_d, refs[3]])
         # attitude: SPA, DSC, CF(28), alpha2 (66), mu_c, CF(29)
         hm = h_matrix(om)
-        eps = g.spa_h_att * (up[3:6] - low[3:6])
+        eps = np.maximum(g.spa_h_att * (up[3:6] - low[3:6]), g.spa_min_att_deg * np.pi / 180.0)  # R4
         att_c = np.minimum(np.maximum(att_d, low[3:6] + eps), up[3:6] - eps) if g.use_spa_attitude else att_d
         if init:
             self.dsc_a, self.dsc_ar = att_c.copy(), np.zeros(3)
@@ -135,7 +145,12 @@ class Controller:
         att_r = self.dsc_a.copy()
         e3 = om - self.cf[2][0] - self.rho[2]
         rows = np.sum(np.abs(hm) ** (4.0 / 3.0), axis=1)
-        alpha2 = tau(e3, g.h31, g.h32, g) + g.gamma3 * self.cf[2][1] - g.k_rho3 * self.rho[2] - YOUNG_H * rows * e3
+        alpha2 = (
+            tau(e3, g.h31, g.h32, g, g.sig_layer3)
+            + g.gamma3 * self.cf[2][1]
+            - g.k_rho3 * self.rho[2]
+            - YOUNG_H * rows * e3
+        )
         st, ct = np.sin(om[1]), np.cos(om[1])
         sf, cf = np.sin(om[0]), np.cos(om[0])
         mu_c = np.array([alpha2[0] - st * alpha2[2], cf * alpha2[1] + sf * ct * alpha2[2],
@@ -153,9 +168,10 @@ class Controller:
             self.eta2 = -self.k2[None, :] * mu[:, None]
         phi2 = self.w2.T @ xi2 / g.lambda2 if g.use_fls else np.zeros(3)
         d2 = self.eta2[:, 0] + self.k2[0] * mu if g.use_hodo else np.zeros(3)
+        d2_used = self.d2f if g.use_hodo and g.hodo_filter2 > 0.0 else d2  # R2
         e4c = e4**3
-        torque = j * (tau(e4, g.h41, g.h42, g) + g.gamma4 * self.cf[3][1] - g.k_rho4 * self.rho[3] + gyro
-                      - 0.25 * e4 - phi2 - d2 - 0.5 * e4c - 0.5 * e4c / (g.lambda2 * g.lambda2)
+        torque = j * (tau(e4, g.h41, g.h42, g, g.sig_layer4) + g.gamma4 * self.cf[3][1] - g.k_rho4 * self.rho[3] + gyro
+                      - 0.25 * e4 - phi2 - d2_used - 0.5 * e4c - 0.5 * e4c / (g.lambda2 * g.lambda2)
                       - ito2 * e4)  # fmt: skip
         # limits and the float32 normalisation of the wire
         cmd = np.concatenate(([min(max(thrust, 0.0), g.thrust_max)], np.clip(torque, -g.torque_max, g.torque_max)))
@@ -180,15 +196,25 @@ class Controller:
         self.dsc_a, self.dsc_ar = self.dsc_a + (self.dsc_ar - g.dsc_att_sigma1 * err) * dt, \
             self.dsc_ar - g.dsc_att_sigma2 * err * dt  # fmt: skip
         rho1_rate = self.rho[1] + self.cf[1][0] - alpha1 - g.k_rho1 * self.rho[0]
-        for i, (cmd_in, gamma, nu) in enumerate(((pos_r, g.gamma1, g.nu1), (alpha1, g.gamma2, g.nu2),
-                                                  (att_r, g.gamma3, g.nu3), (mu_c, g.gamma4, g.nu4))):  # fmt: skip
+        filters = ((pos_r, g.gamma1, g.nu1, 0.0), (alpha1, g.gamma2, g.nu2, 0.0),
+                   (att_r, g.gamma3, g.nu3, g.cf3_rate_max), (mu_c, g.gamma4, g.nu4, g.cf4_rate_max))  # fmt: skip
+        for i, (cmd_in, gamma, nu, rate_max) in enumerate(filters):
             delta, eta = self.cf[i]
-            self.cf[i] = [delta + gamma * eta * dt, eta + (-2.0 * nu * gamma * eta - gamma * (delta - cmd_in)) * dt]
+            eta_new = eta + (-2.0 * nu * gamma * eta - gamma * (delta - cmd_in)) * dt
+            if rate_max > 0.0:  # R3: |Gamma eta| <= rate_max
+                eta_new = np.clip(eta_new, -rate_max / gamma, rate_max / gamma)
+            self.cf[i] = [delta + gamma * eta * dt, eta_new]
         self.rho[0] = self.rho[0] + rho1_rate * dt
         self.rho[1] = self.rho[1] - g.k_rho2 * self.rho[1] * dt
         self.rho[2] = self.rho[2] + (hv - g.k_rho3 * self.rho[2]) * dt
         self.rho[3] = self.rho[3] - g.k_rho4 * self.rho[3] * dt
-        if g.use_hodo:
+        if g.use_hodo:  # R2 output filters first, from the observers' state before their step
+            for w_f, name, eta, k, x in ((g.hodo_filter1, "d1f", self.eta1, self.k1, v),
+                                         (g.hodo_filter2, "d2f", self.eta2, self.k2, mu)):  # fmt: skip
+                if w_f > 0.0:
+                    d_hat, d_rate = eta[:, 0] + k[0] * x, eta[:, 1] + k[1] * x
+                    d_f = getattr(self, name)
+                    setattr(self, name, d_f + (w_f * (d_hat - d_f) + d_rate * g.hodo_filter_ff) * dt)
             self.eta1 = hodo_advance(self.eta1, self.k1, v, drift1, phi1, dt)
             self.eta2 = hodo_advance(self.eta2, self.k2, mu, drift2, phi2, dt)
         if g.use_fls:
