@@ -5,6 +5,7 @@ heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed
 heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
 heli-sitl run --scenario paper --controller ndo                # any name of autopilot/registry.py
 heli-sitl compare --scenario paper [--seeds N]                 # every controller: Table 3 / Figure 17
+heli-sitl montecarlo --scenario paper --seeds 1000 [--vary mass_factor=0.9:1.1 ...]
 """
 
 from __future__ import annotations
@@ -144,12 +145,19 @@ def cmd_run(a) -> int:
         sc = sc.with_control_rate(a.control_rate)
     duration = sc.duration if a.duration is None else a.duration
     seed = sc.seed if a.seed is None else a.seed
+    if a.vary:  # the uncertain parameters heli-sitl montecarlo drew for this seed
+        from . import montecarlo
+
+        sc = montecarlo.perturbed(sc, montecarlo.draw(seed, montecarlo.parse_vary(a.vary)))
     if duration <= 0:
         raise ScenarioError(f"--duration must be positive, got {duration}")
     if a.speed is not None and not a.speed > 0:
         raise ScenarioError(f"--speed must be positive, got {a.speed}")
     if a.ablations and not a.in_process:
         print("heli-sitl: --ablations flies in-process", file=sys.stderr)
+        a.in_process = True
+    if a.vary and not a.in_process:  # the processes load the scenario file, not the drawn parameters
+        print("heli-sitl: --vary flies in-process", file=sys.stderr)
         a.in_process = True
     if a.ablations:
         return run_ablations(sc, duration, seed, a)
@@ -254,6 +262,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--ablations", action="store_true", help="also fly without FLS, HODO, SPA; print Table 3")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")
     run.add_argument("--controller", choices=registry.NAMES, help="the controller to fly (default: the scenario's)")
+    run.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="KEY=LOW:HIGH",
+        help="the parameters heli-sitl montecarlo draws for --seed (replays a batch's run)",
+    )
     run.set_defaults(func=cmd_run)
     cmp = sub.add_parser("compare", help="every controller in process: Table 3 / Figure 17 report")
     cmp.add_argument("--scenario", default="paper", help="shipped name (paper, hover) or a TOML file")
@@ -264,6 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--log", metavar="DIR", help="output directory (default logs/compare-<scenario>-<id>/)")
     cmp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")
     cmp.set_defaults(func=cmd_compare)
+    from . import montecarlo_cmd
+
+    montecarlo_cmd.add_parser(sub)
     return ap
 
 

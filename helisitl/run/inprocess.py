@@ -11,6 +11,8 @@ steps (a control frame):
     truth = d1, d2, Delta f at (x, cmd, t)  for the observer metrics (HELI_SIM_TRUTH)           (k % N == 0)
     x     = plant_step(x, cmd, t, dt, w_k)  w_k: row k of the seeded standard-normal draws      (every k)
 
+(at a frame step truth and step are one call: d1, d2 and the thrust direction evaluated once)
+
 The log has one row per control frame, as the multi-process run's log has one state, command,
 truth and controller record per frame.
 
@@ -49,8 +51,11 @@ from helisitl.core.jit import njit
 from helisitl.core.scenario import ScenarioError
 from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import ODOMETRY_FIELDS, measure
-from simulator.dynamics import STATE_SIZE, lost, step_into, truth_into
+from simulator.dynamics import STATE_SIZE, lost, step_and_truth_into, step_into
 
+from . import online_metrics
+
+NO_SCORES = (np.zeros(0), np.zeros((0, online_metrics.SCRATCH_WIDTH)), np.zeros((0, online_metrics.SCRATCH_WIDTH)))
 CHUNK_S = 5.0  # simulated seconds per compiled call (progress granularity)
 
 
@@ -61,11 +66,18 @@ def noise(seed: int, n_steps: int) -> np.ndarray:
 
 @njit
 def closed_loop(k_begin, k_end, x, ctrl, dt_us, every, ref_table, gains, plant, draws, log_meas, log_out,
-                log_truth, log_cmd):  # fmt: skip
+                log_truth, log_cmd, scores):  # fmt: skip
     """Run plant steps k_begin..k_end-1 from plant state ``x`` (updated in place) and controller buffers
     ``ctrl`` = (state, cmd, out, work), the controller every ``every`` steps; fills the log rows (one
-    per control frame) and returns the plant step index reached."""
+    per control frame) and returns the plant step index reached.
+
+    Either log or score: empty log arrays (0 rows) skip the log; ``scores`` = (acc, err, hodo) of
+    :mod:`helisitl.run.online_metrics` (empty arrays: no scoring) gathers the metrics instead, at
+    the same frame rows the log would hold."""
     state, cmd, out, work = ctrl
+    logging = log_meas.shape[0] > 0
+    acc, err, hodo = scores
+    scoring = acc.shape[0] > 0
     x_next = np.empty(STATE_SIZE)
     meas = np.empty(STATE_SIZE)
     fields = np.empty(ODOMETRY_FIELDS)
@@ -80,12 +92,19 @@ def closed_loop(k_begin, k_end, x, ctrl, dt_us, every, ref_table, gains, plant, 
             measure(x, fields, meas)
             evaluate_references(ref_table, t, refs)
             run_step(meas, refs, gains, state, ctrl_dt, k == 0, cmd, out, work)
-            truth_into(x, cmd, t, plant, truth)
-            log_meas[j, :] = meas
-            log_out[j, :] = out
-            log_truth[j, :] = truth
-            log_cmd[j, :] = cmd
-        step_into(x, cmd, t, dt, draws[k], plant, x_next)
+            if logging or scoring:
+                step_and_truth_into(x, cmd, t, dt, draws[k], plant, x_next, truth)
+            else:
+                step_into(x, cmd, t, dt, draws[k], plant, x_next)
+            if logging:
+                log_meas[j, :] = meas
+                log_out[j, :] = out
+                log_truth[j, :] = truth
+                log_cmd[j, :] = cmd
+            if scoring:
+                online_metrics.record(j, meas, out, truth, cmd, acc, err, hodo)
+        else:
+            step_into(x, cmd, t, dt, draws[k], plant, x_next)
         x[:] = x_next
         if lost(x):
             return k + 1
@@ -131,8 +150,8 @@ def run(scenario, duration: float | None = None, seed: int | None = None, gains=
     done = 0
     while done < n:
         end = min(n, done + chunk)
-        reached = closed_loop(done, end, x, ctrl, scenario.dt_us, every, table, gains,
-                              scenario.plant, draws, *logs)  # fmt: skip
+        reached = closed_loop(done, end, x, ctrl, scenario.dt_us, every, table, gains, scenario.plant, draws,
+                              *logs, NO_SCORES)  # fmt: skip
         if progress is not None:
             progress(reached * scenario.dt)
         if reached < end:
