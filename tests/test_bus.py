@@ -320,10 +320,14 @@ def child_mesh(rid, port, name, index, role):
     config = BusConfig.hub(int(port)) if role == "hub" else BusConfig.member(int(port))
     with Bus(rid, me, 1, name, config) as bus:
         sub = bus.subscribe("HEARTBEAT")
-        heard, done = set(), set()
+        heard, done, seen = set(), set(), set()
         deadline = time.monotonic() + 45
         while time.monotonic() < deadline:
             complete = heard == {1, 2, 3} - {me}
+            # every member seen alive at some point: the first to finish leaves (and takes its token
+            # with it) before the slowest one looks for the last time
+            if len(seen) < 3:
+                seen |= {p.name for p in bus.peers()}
             bus.publish(heartbeat(me, 1 if complete else 0))
             while (msg := sub.recv(timeout=0.05)) is not None:
                 if msg.get_srcSystem() != me:
@@ -332,7 +336,7 @@ def child_mesh(rid, port, name, index, role):
                         done.add(msg.get_srcSystem())
             if complete and done == heard:
                 break
-        peers = sorted(p.name for p in bus.peers())
+        peers = sorted(seen | {p.name for p in bus.peers()})
         for _ in range(10):  # a last word so the slowest member sees us done
             bus.publish(heartbeat(me, 1))
             time.sleep(0.02)
