@@ -286,12 +286,14 @@ def test_other_sources_stamps_are_log_times_near_the_clock_and_never_go_backward
     odo = lambda t: mod.MAVLink_heli_sim_truth_message(t, [0] * 3, [0] * 3, [0] * 3, [0] * 3)  # noqa: E731
     att = lambda ms: mod.MAVLink_attitude_message(ms, 0, 0, 0, 0, 0, 0)  # noqa: E731
     sink.write("heli/r/1/220/mav/HELI_SIM_TRUTH", frame(odo(123_453_000), 1, 220), 0)
-    for ms in (123_350, 123_400, 123_390):  # the autopilot's older frames arrive after the simulator's newer
+    # the autopilot's older frames arrive after the simulator's newer, 1.45 s late on a loaded recorder (CI)
+    for ms in (122_000, 123_350, 123_400, 123_390):
         sink.write("heli/r/1/1/mav/ATTITUDE", frame(att(ms), 1, 1), 0)
     sink.write("heli/r/1/1/mav/HEARTBEAT", frame(mod.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3), 1, 1), 0)
     stats = sink.finish()
     scanned = logread.read(tmp_path / "order.mcap")
-    assert scanned.tables["/raw/1/1/ATTITUDE"].log_time.tolist() == [123_350_000_000, 123_400_000_000, 123_400_000_000]
+    assert scanned.tables["/raw/1/1/ATTITUDE"].log_time.tolist() == [
+        122_000_000_000, 123_350_000_000, 123_400_000_000, 123_400_000_000]  # fmt: skip
     assert stats.stamps_behind == 1 and stats.stamps_ignored == 0
     assert scanned.tables["/raw/1/1/HEARTBEAT"].log_time.tolist() == [123_453_000_000]  # no stamp: the clock
     assert [t for t, _ in scanned.json["/mav/1/1/ATTITUDE"]] == scanned.tables["/raw/1/1/ATTITUDE"].log_time.tolist()

@@ -21,10 +21,12 @@ station both send HEARTBEAT, and a plot should not mix them.
   ``time_unix_usec`` of SYSTEM_TIME, ``time_boot_ms``) of a frame from the simulator (component
   :data:`CLOCK_COMPID` on the bus key); a frame of any other source never moves it, and neither
   can a simulator frame that jumps more than :data:`MAX_CLOCK_STEP_NS` ahead (the first one excepted);
-- a message with its own stamp is logged at that stamp when it lies within
-  :data:`STAMP_WINDOW_NS` of the clock (the autopilot's ATTITUDE at its ``time_boot_ms``, which
-  reaches the recorder up to ~0.2 s after the simulator's newer frames); otherwise, and for a
-  message without a stamp, at the clock when it arrived (``stamps_ignored`` counts those);
+- a message with its own stamp is logged at that stamp when it lies at most
+  :data:`STAMP_AHEAD_NS` ahead of the clock or :data:`STAMP_BEHIND_NS` behind it. Behind is
+  wide because another source's frames come over another link: the autopilot's command or
+  ATTITUDE reaches a recorder that has fallen behind (a loaded machine, CI) well after the
+  simulator's newer frames, 1.4 s late was seen. Otherwise, and for a message without a stamp,
+  at the clock when it arrived (``stamps_ignored`` counts those);
 - log time never goes backwards on a channel: a stamp below the channel's last log time is
   logged at that time (``stamps_behind``). A UDP client's ``time_usec`` of 2^64 - 1 is an ignored
   stamp, never a log time that the MCAP writer cannot pack.
@@ -94,7 +96,8 @@ FLUSH_INTERVAL_S = 1.0
 CHUNK_SIZE = 1 << 20
 COMPRESSION = CompressionType.ZSTD
 CLOCK_COMPID = 220  # the simulator's component id (simulator/process.py SIM_COMPID): the run's clock
-STAMP_WINDOW_NS = 1_000_000_000  # own stamps this close to the clock are log times
+STAMP_AHEAD_NS = 1_000_000_000  # own stamps at most this far ahead of the clock are log times
+STAMP_BEHIND_NS = 60_000_000_000  # ... and at most this far behind it (late delivery, module doc)
 MAX_CLOCK_STEP_NS = 10_000_000_000  # the simulator's clock moves ~1 ms a frame; a bigger jump is refused
 # JSON twins of the messages sent every step: what a plot of a 1 kHz step needs; the others (telemetry at
 # <= 50 Hz, acks, STATUSTEXT, mission traffic) keep a twin per frame: an event must never be decimated away
@@ -315,7 +318,7 @@ class McapSink:
                 else:
                     self.stats.clock_refused += 1
             self._clock_set = self._clock_set or from_clock
-            if stamp >= 0 and -STAMP_WINDOW_NS <= stamp - clock <= STAMP_WINDOW_NS:
+            if stamp >= 0 and -STAMP_BEHIND_NS <= stamp - clock <= STAMP_AHEAD_NS:
                 t = stamp
             else:
                 t = clock
