@@ -7,8 +7,10 @@ are sans-IO classes it wires to the bus: :mod:`autopilot.commands` (COMMAND_LONG
 
 Per state (ODOMETRY from the simulator, one per control frame): measurement through the same
 ``wire_state`` functions as the in-process loop, the compiled controller step (its dt the frame
-period), HIL_ACTUATOR_CONTROLS back echoing the state's ``time_usec`` (published first: the
-simulator waits for it alone), then HELI_CTRL_POS / HELI_CTRL_ATT for the log. These three go
+period), HIL_ACTUATOR_CONTROLS back echoing the state's ``time_usec`` on the private lockstep
+line (:func:`helisitl.transport.bus.lockstep_key`; the state comes on the simulator's), then
+HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT to the run's ``mav/`` keys in batches of
+~20 ms of simulated time (:class:`helisitl.transport.bus.FrameBatcher`), for the log. These go
 through precompiled packers of the :mod:`helisitl.protocol.codec` layouts and the state through a
 value reader: no message objects on the hot path. The services are looked at every ``POLL_S`` of
 wall time, not every frame.
@@ -94,10 +96,9 @@ MISSION_NAMES = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_R
 PARAMETER_NAMES = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET")
 REFERENCE_NAMES = ("HELI_TRAJECTORY", "HELI_BOUNDARY", "HELI_BOUNDARY_REQUEST")
 # frames nobody waits on: zenoh may batch them (the lockstep answer and the service replies go express)
-BATCHED_NAMES = ("HELI_CTRL_POS", "HELI_CTRL_ATT", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
+BATCHED_NAMES = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
                  "VFR_HUD", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
                  "HELI_LINK_STATS")  # fmt: skip
-HOT_NAMES = ("HIL_ACTUATOR_CONTROLS", "HELI_CTRL_POS", "HELI_CTRL_ATT")  # packed by precompiled packers
 POLL_S = 0.002  # wall seconds between looks at the service subscriptions while states stream in
 
 
@@ -115,8 +116,12 @@ class Autopilot:
         self.refs = references or refs_mod.References.from_table(refs_mod.reference_table(sc))
         self.references = ReferenceService(self.refs)
         # the per-frame messages: a value reader and precompiled packers (no message objects)
-        self.odometry = bus.subscribe_values("ODOMETRY", capacity=1 << 14)
-        self._hot = {name: (bus.packer(name), bus.frame_publisher(name)) for name in HOT_NAMES}
+        self.odometry = bus.subscribe_values("ODOMETRY", capacity=1 << 14, lockstep=True)
+        self._pack_answer = bus.packer("HIL_ACTUATOR_CONTROLS")
+        self._put_answer = bus.lockstep_publisher("HIL_ACTUATOR_CONTROLS")
+        self._pack_pos, self._pack_att = bus.packer("HELI_CTRL_POS"), bus.packer("HELI_CTRL_ATT")
+        self._answer_batch = bus.batcher("HIL_ACTUATOR_CONTROLS")
+        self._pos_batch, self._att_batch = bus.batcher("HELI_CTRL_POS"), bus.batcher("HELI_CTRL_ATT")
         self.clock = bus.subscribe("SYSTEM_TIME", capacity=1 << 14)
         # missions first: a "mode mission" sent right after the last item then finds the mission in
         # force whenever both arrived by the same poll
@@ -140,6 +145,7 @@ class Autopilot:
         self.last_state_us = None
         self.last_ctrl_us = None
         self.last_answer_us = -1
+        self.stale_states = 0  # states older than the last one (reordered or duplicated samples)
         self.sim_now_us = 0
         self.steps = 0
         bus.batched.update(BATCHED_NAMES)
@@ -185,9 +191,12 @@ class Autopilot:
         self.bus.log(text, {SEVERITY_CRITICAL: 50, SEVERITY_WARNING: 30}.get(severity, 20),
                      time_usec=self.sim_now_us)  # fmt: skip
 
-    def _answer(self, t_us: int) -> None:
-        pack, put = self._hot["HIL_ACTUATOR_CONTROLS"]
-        put(pack(codec.actuator_controls_values(t_us, self.controls, self.armed)))
+    def _answer(self, t_us: int, again: bool = False) -> None:
+        """HIL_ACTUATOR_CONTROLS for the state at ``t_us`` (``again``: for a re-sent state, not logged twice)."""
+        frame = self._pack_answer(codec.actuator_controls_values(t_us, self.controls, self.armed))
+        self._put_answer(frame)
+        if not again:
+            self._answer_batch.add(frame, t_us)
         self.last_answer_us = t_us
 
     def _active(self) -> bool:
@@ -201,10 +210,13 @@ class Autopilot:
 
     def on_state_values(self, t_us: int, fields) -> None:
         """ODOMETRY's stamp and its 13 state floats (x y z, q, velocity, rates: wire order)."""
-        self.sim_now_us = max(self.sim_now_us, t_us)
-        if t_us == self.last_state_us:  # a re-sent state: answer again, do not step twice
-            self._answer(t_us)
+        if self.last_state_us is not None and t_us <= self.last_state_us:
+            if t_us == self.last_state_us:  # a re-sent state: answer again, do not step twice
+                self._answer(t_us, again=True)
+            else:  # an older state, delayed or duplicated on the way: never step back in time
+                self.stale_states += 1
             return
+        self.sim_now_us = max(self.sim_now_us, t_us)
         self.report(self.failsafes.on_state(t_us))
         self.fields[:] = fields
         odometry_to_state(self.fields, self.meas)
@@ -220,7 +232,7 @@ class Autopilot:
             self.started = False
         self._answer(t_us)
         if due:  # after the answer: the simulator waits for that one only
-            self._publish_internals(t_us)
+            self._log_internals(t_us)
         self.last_state_us = t_us
         self.steps += 1
         self._telemetry(t_us)
@@ -254,12 +266,17 @@ class Autopilot:
         if not was_fault:
             self._heartbeat()
 
-    def _publish_internals(self, t_us: int) -> None:
+    def _log_internals(self, t_us: int) -> None:
+        """HELI_CTRL_POS and HELI_CTRL_ATT of the control step at ``t_us``, into their batches."""
         out = self.ctrl[2]
-        pack, put = self._hot["HELI_CTRL_POS"]
-        put(pack(codec.ctrl_pos_values(t_us, out[O_POS_D : O_POS_D + 3 * codec.CTRL_POS_VECTORS], out[O_THRUST])))
-        pack, put = self._hot["HELI_CTRL_ATT"]
-        put(pack(codec.ctrl_att_values(t_us, out[O_ATT_D : O_ATT_D + 3 * codec.CTRL_ATT_VECTORS])))
+        pos = codec.ctrl_pos_values(t_us, out[O_POS_D : O_POS_D + 3 * codec.CTRL_POS_VECTORS], out[O_THRUST])
+        self._pos_batch.add(self._pack_pos(pos), t_us)
+        att = codec.ctrl_att_values(t_us, out[O_ATT_D : O_ATT_D + 3 * codec.CTRL_ATT_VECTORS])
+        self._att_batch.add(self._pack_att(att), t_us)
+
+    def flush_batches(self) -> None:
+        for batch in (self._answer_batch, self._pos_batch, self._att_batch):
+            batch.flush()
 
     def _mission_desired(self, t_us: int) -> None:
         """Overwrite the desired X, Y, Z, psi with the waypoint trajectory (bounds stay the table's)."""
@@ -495,6 +512,8 @@ class Autopilot:
                     if nxt is None:
                         break
                     self.on_state_values(nxt[codec.ODOMETRY_STAMP], nxt[codec.ODOMETRY_STATE])
+            else:  # no state for 20 ms of wall time: what is gathered for the log goes out now
+                self.flush_batches()
             # services every POLL_S of wall time, not every frame (~20 subscriptions to look at)
             if msg is None or time.monotonic() >= next_poll:
                 next_poll = time.monotonic() + POLL_S

@@ -3,9 +3,15 @@
 Lockstep (ARCHITECTURE.md), always: at each control frame (plant steps k with k % N == 0, N =
 the scenario's ``[run] control_rate_hz`` in plant steps) publish the state as ODOMETRY stamped
 ``time_usec = k*dt``, wait for the HIL_ACTUATOR_CONTROLS that echoes that stamp, publish
-HELI_SIM_TRUTH at (state, command), then take N plant steps holding that command. A wall-clock
-timeout re-sends the state (counted); ``--max-silent`` timeouts in a row stop the simulator with
-a clear message and exit status 3.
+HELI_SIM_TRUTH at (state, command), then take N plant steps holding that command. The state goes
+to the autopilot alone, on the private lockstep line (:func:`helisitl.transport.bus.lockstep_key`);
+ODOMETRY and HELI_SIM_TRUTH go to the run's ``mav/`` keys in batches of ~20 ms of simulated time
+(:class:`helisitl.transport.bus.FrameBatcher`), for the recorder and anyone else.
+
+Lost samples: a wall-clock timeout re-sends the state (counted), first after ``RESEND_FIRST_S``
+(a lost sample costs a few ms, not the whole ``--resend``), doubling up to ``--resend``; an
+answer to an older state is dropped as stale. ``--max-silent`` times ``--resend`` of silence stops the
+simulator with a clear message and exit status 3.
 
 Real time (``--speed X``) is the same lockstep, paced by the wall clock: a frame that ends at
 simulated time t is not started before wall time t/X (ArduPilot's and PX4's SITL do the same);
@@ -58,6 +64,7 @@ EXIT_LOST = 4  # exit status when the vehicle is lost (the run's log is still co
 NOISE_BLOCK = 4096
 SYSTEM_TIME_PERIOD_US = 20_000
 HEARTBEAT_PERIOD_US = 1_000_000
+RESEND_FIRST_S = 0.02  # first re-send of a state whose answer has not come (then doubling)
 CATCH_UP_S = 0.05  # a pacer behind the wall clock by more than this forgets the rest of the lag
 RTF_WINDOW_S = 1.0  # wall seconds over which the live real-time factor is measured (at least)
 
@@ -127,13 +134,14 @@ class Simulator:
         self.plant = params_mod.from_scenario(sc) if plant is None else plant
         self.resend_s, self.max_silent = resend_s, max_silent
         self.deadline_s = deadline_s
-        for name in ("HELI_SIM_TRUTH", "HEARTBEAT", "NAMED_VALUE_FLOAT", "NAMED_VALUE_INT"):
+        for name in ("HEARTBEAT", "NAMED_VALUE_FLOAT", "NAMED_VALUE_INT"):
             bus.batched.add(name)  # nobody waits on these: zenoh may batch them
         self.drop_us = None if drop_state is None else (int(drop_state[0] * 1e6), int(drop_state[1] * 1e6))
         # the per-frame messages go through precompiled packers and a value reader (no message objects)
-        self.controls = bus.subscribe_values("HIL_ACTUATOR_CONTROLS")
-        self._pack_state, self._put_state = bus.packer("ODOMETRY"), bus.frame_publisher("ODOMETRY")
-        self._pack_truth, self._put_truth = bus.packer("HELI_SIM_TRUTH"), bus.frame_publisher("HELI_SIM_TRUTH")
+        self.controls = bus.subscribe_values("HIL_ACTUATOR_CONTROLS", lockstep=True)
+        self._pack_state, self._put_state = bus.packer("ODOMETRY"), bus.lockstep_publisher("ODOMETRY")
+        self._state_batch = bus.batcher("ODOMETRY")
+        self._pack_truth, self._truth_batch = bus.packer("HELI_SIM_TRUTH"), bus.batcher("HELI_SIM_TRUTH")
         self.x = sc.x0.copy()
         self.x_next = np.empty(STATE_SIZE)
         self.fields = np.empty(ODOMETRY_FIELDS)
@@ -152,14 +160,21 @@ class Simulator:
         state_to_odometry(self.x, self.fields)
         round_float32(self.fields)
 
-    def _publish_state(self, t_us: int) -> bool:
+    def _publish_state(self, t_us: int, resend: bool = False) -> bool:
         """Publish the state of this step; False when fault injection withholds it."""
         dropped = self.drop_us is not None and self.drop_us[0] <= t_us < self.drop_us[1]
         if dropped:
             self.bus.publish(self.bus.mav.system_time_encode(t_us, t_us // 1000))
             return False
-        self._put_state(self._pack_state(codec.odometry_values(t_us, self.fields)))
+        frame = self._pack_state(codec.odometry_values(t_us, self.fields))
+        self._put_state(frame)
+        if not resend:  # the log has each state once
+            self._state_batch.add(frame, t_us)
         return True
+
+    def _flush_batches(self) -> None:
+        self._state_batch.flush()
+        self._truth_batch.flush()
 
     def _housekeeping(self, t_us: int) -> bool:
         """SYSTEM_TIME and HEARTBEAT at the first frame at or after their period; True on a new second."""
@@ -184,22 +199,26 @@ class Simulator:
         denormalise_command(self._controls, a["thrust_fullscale"], a["torque_fullscale"], self.cmd)
 
     def _await_command(self, t_us: int) -> None:
-        silent = 0
-        wait = self.resend_s if self.deadline_s is None else min(self.resend_s, self.deadline_s)
+        silent = 0.0
+        if self.deadline_s is not None:
+            wait = min(self.resend_s, self.deadline_s)
+        else:
+            wait = min(self.resend_s, RESEND_FIRST_S)
         while True:
             msg = self.controls.wait(wait)
             if msg is None and self.deadline_s is not None:
                 self.counters["held"] += 1  # fault injection: the last command is held for this frame
                 return
             if msg is None:
-                silent += 1
-                if silent >= self.max_silent:
+                silent += wait
+                if silent >= self.max_silent * self.resend_s - 1e-9:
                     raise SilentAutopilot(
-                        f"no actuator command for t = {t_us / 1e6:.3f} s after {silent} waits of {self.resend_s} s "
+                        f"no actuator command for t = {t_us / 1e6:.3f} s after {silent:.2f} s of re-sending "
                         f"(is heli-autopilot running on run id {self.bus.run_id!r}?)"
                     )
                 self.counters["resends"] += 1
-                self._publish_state(t_us)
+                self._publish_state(t_us, resend=True)
+                wait = min(self.resend_s, 2 * wait)
                 continue
             if msg[codec.COMMAND_STAMP] == t_us:
                 self._apply(msg)
@@ -236,6 +255,12 @@ class Simulator:
         self.bus.publish(self.bus.mav.named_value_int_encode(ms, b"held", self.counters["held"]))
 
     def run(self, duration: float, progress=None) -> dict:
+        try:
+            return self._run(duration, progress)
+        finally:
+            self._flush_batches()  # the last frames (or those up to the loss of the vehicle)
+
+    def _run(self, duration: float, progress) -> dict:
         sc = self.sc
         n = int(round(duration / sc.dt))
         every = sc.control_every
@@ -258,7 +283,7 @@ class Simulator:
             else:
                 counters["withheld"] += 1  # no state went out: nothing to answer, the command is held
             truth_into(x, cmd, t, plant, truth)
-            self._put_truth(self._pack_truth(codec.sim_truth_values(t_us, truth)))
+            self._truth_batch.add(self._pack_truth(codec.sim_truth_values(t_us, truth)), t_us)
             k, k_end = k0, min(n, k0 + every)
             while k < k_end:  # the plant sub-steps at its dt, holding the frame's command (compiled)
                 draws, row0, rows = noise.take(k_end - k)

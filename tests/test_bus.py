@@ -27,6 +27,7 @@ from helisitl.transport.bus import (
     config_from_args,
     free_tcp_port,
     mav_key,
+    run_key,
 )
 
 mod = dialect.load()
@@ -257,6 +258,40 @@ def test_raw_frame_subscription_gives_key_source_and_bytes(pair):
     got = frames.recv(timeout=10)
     assert got.frame == sent and got.name == "HEARTBEAT" and (got.sysid, got.compid) == (1, 1)
     assert got.key == mav_key(a.run_id, 1, 1, "HEARTBEAT") and got.attachment is None
+
+
+def test_batched_frames_come_one_message_at_a_time_in_order_and_the_rest_at_close(pair):
+    a, b = pair
+    sub = b.subscribe("HELI_CTRL_POS")
+    raw = b.subscribe_frames("HELI_CTRL_POS")
+    wait_until_matched(a, "HELI_CTRL_POS")
+    batch = a.batcher("HELI_CTRL_POS", span_us=20_000)
+    pack = a.packer("HELI_CTRL_POS")
+    enc = FrameEncoder(1, 1)
+    for k in range(8):  # 4 ms frames: one sample at t = 20 ms (6 frames), the last 2 when the bus closes
+        t_us = 4000 * k
+        batch.add(enc.pack(ctrl_pos(t_us)) if k == 0 else pack((t_us, *[0.0, 0.0, float(k)] * 14, 1.0)), t_us)
+    first = raw.recv(timeout=10)
+    assert first.frame.count(b"\xfd") >= 6 and raw.recv(timeout=0.3) is None  # six frames, one sample
+    a.close()
+    got = [sub.recv(timeout=10) for _ in range(8)]
+    assert [m.time_usec for m in got] == [4000 * k for k in range(8)]
+    assert sub.try_recv() is None and sub.counters.frames_ok == 8
+
+
+def test_the_lockstep_line_reaches_its_peer_and_no_one_on_the_run_tree(pair):
+    a, b = pair
+    answers = b.subscribe_values("HEARTBEAT", lockstep=True, source="1/1")
+    tree = b.subscribe_frames(run_key(b.run_id), absolute=True)
+    put = a.lockstep_publisher("HEARTBEAT")
+    frame = FrameEncoder(1, 1).pack(heartbeat(7))
+    deadline = time.monotonic() + 10
+    got = None
+    while got is None and time.monotonic() < deadline:  # until the peer's subscription is matched
+        put(frame)
+        got = answers.wait(0.2)
+    assert got is not None and got[0] == 7  # custom_mode: first in wire order
+    assert tree.recv(timeout=0.3) is None
 
 
 def test_log_lines_travel_as_json(pair):

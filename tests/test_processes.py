@@ -50,8 +50,9 @@ def test_real_time_mode_keeps_pace(sitl):
     counters = dict((k, float(v)) for v, k in re.findall(r"([\d.]+) (\w+)", out))
     # paced by the wall clock, not free-running: a broken pacer finishes in well under 4 s
     assert counters["wall_s"] >= 3.95 and counters["rtf"] <= 1.01, counters
-    # lockstep: every frame flew its own command, however loaded the machine (it only runs slower)
-    assert counters["steps"] == 4000 and counters["held"] == 0 and counters["resends"] == 0, counters
+    # lockstep: every frame flew its own command, however loaded the machine (it only runs slower; a
+    # state whose answer is slow is re-sent after 20 ms and answered again, never held)
+    assert counters["steps"] == 4000 and counters["held"] == 0, counters
 
 
 @pytest.mark.timeout(120)

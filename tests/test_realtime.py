@@ -158,6 +158,7 @@ def test_a_non_finite_controller_output_reaches_the_wire_and_sends_the_autopilot
         for k in range(8):
             state = codec.odometry(k * sc.control_dt_us, fields)
             pilot.on_state(FrameDecoder().decode(FrameEncoder(1, SIM_COMPID).pack(state)))  # never raises
+        pilot.flush_batches()  # the log's copies go out in ~20 ms batches: the last ones now
         got = [answers.recv(timeout=5) for _ in range(8)]
         ctrl = [internals.recv(timeout=5) for _ in range(8)]
         collected = []
@@ -175,6 +176,40 @@ def test_a_non_finite_controller_output_reaches_the_wire_and_sends_the_autopilot
     assert sum(t.startswith("FAILSAFE controller") for t in collected) == 1, "reported once per episode"
     assert any(t.startswith("controller output finite again") for t in collected), collected
     assert critical, "HEARTBEAT reports MAV_STATE_CRITICAL during the fault"
+
+
+@pytest.mark.timeout(120)
+def test_a_re_sent_state_is_answered_again_and_an_older_one_is_never_flown(sitl):
+    import autopilot.process as ap_mod
+
+    sc = scenario.load("hover")
+    with sitl.bus(1, AUTOPILOT_COMPID, "autopilot") as bus, \
+            busmod.Bus(sitl.run_id, 1, SIM_COMPID, "sim", busmod.BusConfig.member(sitl.port)) as sim:  # fmt: skip
+        assert sim.wait_for_peer("autopilot", timeout=10) is not None
+        answers = sim.subscribe_values("HIL_ACTUATOR_CONTROLS", lockstep=True, source=f"1/{AUTOPILOT_COMPID}")
+        logged = sim.subscribe(f"1/{AUTOPILOT_COMPID}/mav/HIL_ACTUATOR_CONTROLS")
+        pilot = ap_mod.Autopilot(sc, bus)
+        pilot.armed, pilot.mode = True, ap_mod.TRAJECTORY
+        fields = np.empty(13)
+        state_to_odometry(sc.x0, fields)
+        dt = sc.control_dt_us
+        for k in (0, 1, 2):  # until the line is matched, then the stream as the bus may deliver it
+            pilot.on_state_values(k * dt, fields)
+        while answers.wait(0.5) is not None:
+            pass
+        steps = pilot.steps
+        for k in (3, 3, 1, 4):  # a re-sent state, then a delayed duplicate of an older one
+            pilot.on_state_values(k * dt, fields)
+        stamps = []
+        while (a := answers.wait(2.0)) is not None:
+            stamps.append(a[0])
+        pilot.flush_batches()
+        log = []
+        while (m := logged.recv(timeout=2.0)) is not None:
+            log.append(m.time_usec)
+    assert stamps == [3 * dt, 3 * dt, 4 * dt]  # answered again, the older one not at all
+    assert pilot.steps == steps + 2 and pilot.stale_states == 1  # each state stepped once, in order
+    assert log == [k * dt for k in range(5)]  # the log has each answer once
 
 
 @pytest.mark.timeout(180)

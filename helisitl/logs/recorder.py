@@ -82,7 +82,15 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
-from helisitl.protocol.frames import HEADER_V1, HEADER_V2, MAGIC_V2, FrameDecoder, LinkCounters
+from helisitl.protocol.frames import (
+    HEADER_V1,
+    HEADER_V2,
+    MAGIC_V2,
+    FrameDecoder,
+    LinkCounters,
+    frame_length,
+    split_frames,
+)
 from helisitl.protocol.jsonform import layouts
 from helisitl.transport.bus import Bus, BusConfig, FrameSubscription, run_key
 
@@ -196,13 +204,15 @@ class _Channel:
 
 
 class _Source:
-    """One bus key ``<sysid>/<compid>/mav/<NAME>``: its channels, made on first use."""
+    """One bus key ``<sysid>/<compid>/mav/<NAME>``. Its channels, made on first use, are those of
+    its sender ``<sysid>/<compid>``: a frame is filed by its own id whichever key carried it (a
+    per-frame bundle carries several kinds under its first frame's key)."""
 
     __slots__ = ("channels", "is_clock", "name", "tail")
 
-    def __init__(self, tail: str, name: str, is_clock: bool):
+    def __init__(self, tail: str, name: str, is_clock: bool, channels: dict):
         self.tail, self.name, self.is_clock = tail, name, is_clock
-        self.channels: dict = {}  # msgid (or "bad") -> _Channel
+        self.channels = channels  # msgid (or "bad <name>") -> _Channel, shared by the sender's keys
 
 
 def json_periods(rate_hz: float | None, rates: dict[str, float] | None) -> tuple[int | None, dict[str, int | None]]:
@@ -246,6 +256,7 @@ class McapSink:
         self._json_default, self._json_by_name = json_periods(json_rate_hz, json_rates)
         self._schemas: dict[str, int] = {}
         self._routes: dict[str, tuple] = {}  # bus key -> what to do with its samples
+        self._sender_channels: dict[str, dict] = {}  # "<sysid>/<compid>" -> its channels by msgid
         self._clock = 0  # ns: the simulator's newest stamp
         self._clock_set = False
         self.writer.flush()  # the header and metadata are on disk before the first frame
@@ -262,7 +273,13 @@ class McapSink:
         # heli/<run>/<sysid>/<compid>/mav/<NAME>   or   heli/<run>/log/<name>
         parts = key.split("/")
         if len(parts) == 6 and parts[4] == "mav":
-            route = ("mav", _Source(f"{parts[2]}/{parts[3]}", parts[5], parts[3] == str(CLOCK_COMPID)))
+            tail = f"{parts[2]}/{parts[3]}"
+            channels = self._sender_channels.get(tail)
+            if channels is None:
+                channels = {}
+                if len(self._sender_channels) < 1 << 16:  # ids are the sender's choice: bounded
+                    self._sender_channels[tail] = channels
+            route = ("mav", _Source(tail, parts[5], parts[3] == str(CLOCK_COMPID), channels))
         elif len(parts) == 4 and parts[2] == "log":
             sid = self._schema_id("foxglove.Log", FOXGLOVE_LOG_SCHEMA)
             channel = _Channel(None, self.writer.register_channel(f"/log/{parts[3]}", "json", sid), None, 0)
@@ -286,10 +303,10 @@ class McapSink:
         return channel
 
     def _bad_channel(self, source: _Source) -> _Channel:
-        channel = source.channels.get("bad")
+        channel = source.channels.get("bad " + source.name)
         if channel is None:
             raw = self.writer.register_channel(f"/bad/{source.tail}/{source.name}", RAW_ENCODING, 0)
-            channel = source.channels["bad"] = _Channel(None, raw, None, 0)
+            channel = source.channels["bad " + source.name] = _Channel(None, raw, None, 0)
         return channel
 
     def write(self, key: str, payload: bytes, wall_ns: int) -> None:
@@ -297,7 +314,12 @@ class McapSink:
         kind = route[0]
         try:
             if kind == "mav":
-                self._write_frame(route[1], payload, wall_ns)
+                n = frame_length(payload)
+                if n is None or n >= len(payload):
+                    self._write_frame(route[1], payload, wall_ns)
+                else:  # a per-frame bundle (split_frames): each frame on its own channel
+                    for frame in split_frames(payload):
+                        self._write_frame(route[1], frame, wall_ns)
             elif kind == "log":
                 self._write_log(route[1], payload, wall_ns)
             else:

@@ -94,6 +94,24 @@ def frame_length(buf, offset: int = 0) -> int | None:
     return None
 
 
+def split_frames(buf) -> list:
+    """The frames of one bus sample, in order. A sample is one frame, or several back to back (a
+    ``FrameBatcher``'s: the per-frame messages of ~20 ms of simulated time in one sample). Bytes
+    that do not start a whole frame come last, as one piece, for the caller's checks to count."""
+    n = frame_length(buf)
+    if n is None or n >= len(buf):
+        return [buf]
+    out, offset, size = [], 0, len(buf)
+    while offset < size:
+        n = frame_length(buf, offset)
+        if n is None or n <= 0 or offset + n > size:
+            out.append(buf[offset:])
+            break
+        out.append(buf[offset : offset + n])
+        offset += n
+    return out
+
+
 def message_id(frame) -> int:
     if frame[0] == MAGIC_V2:
         return frame[7] | (frame[8] << 8) | (frame[9] << 16)

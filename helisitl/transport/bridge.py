@@ -52,6 +52,7 @@ from helisitl.protocol.frames import (
     FrameEncoder,
     LinkCounters,
     message_id,
+    split_frames,
 )
 from helisitl.transport.bus import Bus
 
@@ -270,12 +271,16 @@ class UdpBridge:
     def _send(self, item) -> None:
         if item.attachment == self._tag or not self._wanted(item.name):
             return
+        frames = split_frames(item.frame)  # a per-frame bundle: its first frame is the key's message
+        for frame in frames if self._everything else frames[:1]:
+            self._send_frame(frame)
+
+    def _send_frame(self, frame: bytes) -> None:
         if self._signer is None:
-            if self._bus_decoder.validate(item.frame) is None:
+            if self._bus_decoder.validate(frame) is None:
                 return
-            frame = item.frame
         else:
-            msg = self._bus_decoder.decode(item.frame)
+            msg = self._bus_decoder.decode(frame)
             if msg is None:
                 return
             frame = self._signer.repack_as_source(msg)

@@ -31,6 +31,7 @@ context manager that always closes its session.
 
 import argparse
 import atexit
+import collections
 import dataclasses
 import json
 import logging
@@ -43,7 +44,7 @@ import weakref
 
 import zenoh
 
-from helisitl.protocol.frames import FastReader, FrameDecoder, FrameEncoder, LinkCounters
+from helisitl.protocol.frames import FastReader, FrameDecoder, FrameEncoder, LinkCounters, frame_length, split_frames
 
 PREFIX = "heli"
 ENCODING = "application/mavlink"
@@ -62,6 +63,16 @@ def _check_chunk(what: str, value: str) -> str:
 
 def mav_key(run_id: str, sysid, compid, name: str) -> str:
     return f"{PREFIX}/{run_id}/{sysid}/{compid}/mav/{name}"
+
+
+def lockstep_key(run_id: str, sysid, compid, name: str) -> str:
+    """The private line of the lockstep exchange: one frame per sample, express, read by the peer
+    waiting for it (the simulator's ODOMETRY, the autopilot's HIL_ACTUATOR_CONTROLS). It lies
+    outside the run's tree (:func:`run_key`) so that no recorder, bridge or ground station receives
+    these samples: every receiver of a sample costs its sender and its peer a wake-up on this
+    2-core class of machine (a third process receiving the ping-pong raised its round trip from
+    ~190 to ~300 us). The same frames go on their ``mav/`` keys too, in batches (:class:`FrameBatcher`)."""
+    return f"{PREFIX}-lockstep/{run_id}/{sysid}/{compid}/{name}"
 
 
 def log_key(run_id: str, name: str) -> str:
@@ -444,23 +455,42 @@ class Subscription:
     """Decoded MAVLink messages of the keys matching a pattern, in arrival order.
 
     Frames that do not decode are dropped and counted in ``counters``; ``recv`` then
-    goes on to the next frame, so one bad frame never costs a good one.
+    goes on to the next frame, so one bad frame never costs a good one. A sample of several
+    frames (a :class:`FrameBatcher`'s) gives each of its messages in turn.
     """
 
     def __init__(self, inbox: _Inbox, counters: LinkCounters):
         self._inbox = inbox
         self.counters = counters
         self._decoder = FrameDecoder(counters)
+        self._pending: collections.deque = collections.deque()
+
+    def _decode(self, payload: bytes):
+        """The first good message of a sample (the others wait in ``_pending``), or None."""
+        frames = split_frames(payload)
+        if len(frames) == 1:
+            return self._decoder.decode(payload)
+        last = frames[-1]
+        if frame_length(last) != len(last):  # a sample is whole frames, or it is dropped whole
+            self.counters.bad_length += 1
+            return None
+        for frame in frames:
+            msg = self._decoder.decode(frame)
+            if msg is not None:
+                self._pending.append(msg)
+        return self._pending.popleft() if self._pending else None
 
     def recv(self, timeout: float | None = None):
         """The next message, waiting up to ``timeout`` seconds (None: forever); None on timeout."""
+        if self._pending:
+            return self._pending.popleft()
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
             sample = self._inbox.get(remaining)
             if sample is None:
                 return None
-            msg = self._decoder.decode(sample.payload.to_bytes())
+            msg = self._decode(sample.payload.to_bytes())
             if msg is not None:
                 return msg
             if remaining == 0.0:
@@ -469,22 +499,26 @@ class Subscription:
     def wait(self, timeout: float):
         """Like :meth:`recv`, but blocking inside zenoh in this thread (the cheap path for the
         lockstep loop: one hand-off per message). Not interruptible by Ctrl-C before ``timeout``."""
+        if self._pending:
+            return self._pending.popleft()
         deadline = time.monotonic() + timeout
         while True:
             sample = self._inbox.wait(max(0.0, deadline - time.monotonic()))
             if sample is None:
                 return None
-            msg = self._decoder.decode(sample.payload.to_bytes())
+            msg = self._decode(sample.payload.to_bytes())
             if msg is not None:
                 return msg
 
     def try_recv(self):
         """The next message if one is waiting, else None (bad frames are skipped)."""
+        if self._pending:
+            return self._pending.popleft()
         while True:
             sample = self._inbox.try_get()
             if sample is None:
                 return None
-            msg = self._decoder.decode(sample.payload.to_bytes())
+            msg = self._decode(sample.payload.to_bytes())
             if msg is not None:
                 return msg
 
@@ -572,6 +606,39 @@ def _close_forgotten_buses() -> None:
 _LEVELS = {logging.DEBUG: 1, logging.INFO: 2, logging.WARNING: 3, logging.ERROR: 4, logging.CRITICAL: 5}
 
 
+BATCH_SPAN_US = 20_000  # simulated time gathered into one sample of a FrameBatcher
+
+
+class FrameBatcher:
+    """Frames of one message name gathered into one sample on its ``mav/`` key (back to back:
+    :func:`~helisitl.protocol.frames.split_frames`), sent once they span ``span_us`` of simulated
+    time, at :meth:`flush` and when the bus closes: the per-frame messages for the recorder and any
+    other reader at one sample per ~20 ms of simulated time instead of one per frame. A crash loses
+    at most that span. Not thread-safe: one per publishing loop."""
+
+    def __init__(self, put, span_us: int = BATCH_SPAN_US):
+        self._put, self.span_us = put, span_us
+        self._parts: list[bytes] = []
+        self._first_us = 0
+
+    def add(self, frame: bytes, t_us: int) -> None:
+        parts = self._parts
+        if not parts:
+            self._first_us = t_us
+        parts.append(frame)
+        if t_us - self._first_us >= self.span_us:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._parts:
+            data = b"".join(self._parts)
+            self._parts.clear()
+            try:
+                self._put(data)
+            except zenoh.ZError:  # the session is closing: nothing left to send it on
+                pass
+
+
 class Bus:
     """One process's connection to the bus of a run.
 
@@ -604,6 +671,7 @@ class Bus:
         self._token = None
         # names published with zenoh's batching instead of express (frames nobody waits on)
         self.batched: set[str] = set()
+        self._batchers: list[FrameBatcher] = []
         self.session = zenoh.open(self.config.zenoh_config())
         self._waker = _Waker(self.session)
         _open_buses.add(self)
@@ -626,6 +694,8 @@ class Bus:
     def close(self):
         if self._closed:
             return
+        for batcher in self._batchers:  # what is gathered still goes out
+            batcher.flush()
         self._closed = True
         _open_buses.discard(self)
         for inbox in self._subscriptions:
@@ -752,14 +822,37 @@ class Bus:
         return sub
 
     def subscribe_values(
-        self, name: str, *, capacity: int = DEFAULT_CAPACITY, source: str = "*/*"
+        self, name: str, *, capacity: int = DEFAULT_CAPACITY, source: str = "*/*", lockstep: bool = False
     ) -> ValueSubscription:
         """Message ``name`` from ``source`` ("<sysid>/<compid>", wildcards allowed) as tuples of its
-        payload values in wire order (see :class:`~helisitl.protocol.frames.FastReader`)."""
-        inbox = self._inbox(self._key_for(f"{source}/mav/{name}"), capacity, False)
+        payload values in wire order (see :class:`~helisitl.protocol.frames.FastReader`); from the
+        senders' private lockstep lines (:func:`lockstep_key`) if ``lockstep``."""
+        if lockstep:
+            key = lockstep_key(self.run_id, *source.split("/", 1), name)
+        else:
+            key = self._key_for(f"{source}/mav/{name}")
+        inbox = self._inbox(key, capacity, False)
         sub = ValueSubscription(inbox, name, LinkCounters())
         self._decoded.append(sub)
         return sub
+
+    def lockstep_publisher(self, name: str):
+        """``put(frame)`` of one frame on this process's express private line (:func:`lockstep_key`)."""
+        key = lockstep_key(self.run_id, self.sysid, self.compid, name)
+        pub = self._publishers.get(key)
+        if pub is None:
+            with self._lock:
+                pub = self._publishers.setdefault(key, self.session.declare_publisher(
+                    key, encoding=zenoh.Encoding(ENCODING), congestion_control=zenoh.CongestionControl.BLOCK,
+                    express=self.config.express))  # fmt: skip
+        return pub.put
+
+    def batcher(self, name: str, span_us: int = BATCH_SPAN_US) -> FrameBatcher:
+        """A :class:`FrameBatcher` for frames of ``name`` on this process's ``mav/`` key (zenoh batching on)."""
+        self.batched.add(name)
+        batcher = FrameBatcher(self._publisher(self.key(name), ENCODING).put, span_us)
+        self._batchers.append(batcher)
+        return batcher
 
     def frame_publisher(self, name: str):
         """``put(frame)`` publishing packed frames of ``name`` under this process's key (the hot path)."""
