@@ -150,13 +150,41 @@ def _validate(m: dict) -> Gains:
     return Gains(**out)
 
 
+def as_mapping(g: Gains) -> dict:
+    """The values of ``g`` as :func:`from_mapping` takes them (observer gains without their padding)."""
+    merged = {k: getattr(g, k) for k in g._fields}
+    for key in ("hodo_k1", "hodo_k2"):
+        merged[key] = list(merged[key][: merged["hodo_order"]])
+    return merged
+
+
+def check(g: Gains, dt: float | None = None) -> Gains:
+    """``g`` if the scenario loader would accept it: every check of :func:`from_mapping` (E18, ranges,
+    Hurwitz observers) and, for a controller period ``dt``, :func:`discretisation_problems`;
+    GainsError naming the problem otherwise (PARAM_SET changes gains in flight through this)."""
+    _validate(as_mapping(g))
+    problems = discretisation_problems(g, dt) if dt is not None else []
+    if problems:
+        raise GainsError("; ".join(problems))
+    return g
+
+
+# first-order low-passes x += w (u - x) dt (R2, R5, the PID's derivative): Euler is stable iff w dt < 2
+LOWPASS_FIELDS = ("hodo_filter1", "hodo_filter2", "force_filter", "e2_filter", "pid_d_filter")
+
+
 def discretisation_problems(g: Gains, dt: float) -> list[str]:
     """Why an explicit Euler step of ``dt`` (the controller's period) would make a filter of ``g`` diverge.
 
     A command filter's poles are Gamma(-nu +- j sqrt(1 - nu^2)) (nu < 1) or real; Euler keeps
     |1 + lambda dt| < 1 iff Gamma dt < 2 nu for nu <= 1. A DSC's poles are the roots of
-    s^2 + sigma1 s + sigma2. A run at a low controller rate (issue 10) must pass this check."""
+    s^2 + sigma1 s + sigma2; a first-order low-pass of bandwidth w has the pole -w. A run at a low
+    controller rate (issue 10) must pass this check."""
     problems = []
+    for name in LOWPASS_FIELDS:
+        w = getattr(g, name)
+        if w * dt >= 2.0:
+            problems.append(f"{name} = {w:g} rad/s diverges at dt = {dt:g} s (Euler needs w dt < 2)")
     for i in (1, 2, 3, 4):
         gamma, nu = getattr(g, f"gamma{i}"), getattr(g, f"nu{i}")
         poles = np.roots([1.0, 2.0 * nu * gamma, gamma * gamma])

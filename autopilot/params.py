@@ -1,14 +1,16 @@
 """The parameter protocol's view of the gains: MAVLink names (16 chars) <-> Gains fields.
 
 Every scalar gain is readable; ``SETTABLE`` ones can be changed in flight with PARAM_SET.
-A change rebuilds the Gains tuple with the same field types, so the compiled step is reused.
+A change rebuilds the Gains tuple with the same field types, so the compiled step is reused, and
+goes through every check the scenario loader makes (:func:`autopilot.gains.check`: E18, ranges and,
+at the controller's period, the filters' discretisation), so flight accepts no gains a file could not.
 """
 
 from __future__ import annotations
 
 import math
 
-from .gains import FIELDS
+from .gains import FIELDS, check
 
 NAMES = {name.upper()[:16]: name for name, default in FIELDS.items()}
 SETTABLE = {"H11", "H12", "H21", "H22", "H31", "H32", "H41", "H42", "K_RHO1", "K_RHO2", "K_RHO3", "K_RHO4",
@@ -21,8 +23,9 @@ def value(gains, pname: str) -> float:
     return float(getattr(gains, NAMES[pname]))
 
 
-def set_value(gains, pname: str, v: float):
-    """New gains with one parameter changed; raises ValueError when it may not or cannot be."""
+def set_value(gains, pname: str, v: float, dt: float | None = None):
+    """New gains with one parameter changed; raises ValueError when it may not or cannot be
+    (``dt``: the controller's period, for the discretisation check)."""
     if pname not in NAMES:
         raise ValueError(f"unknown parameter {pname}")
     if pname not in SETTABLE:
@@ -43,4 +46,7 @@ def set_value(gains, pname: str, v: float):
         full = gains.thrust_fullscale if field == "thrust_max" else gains.torque_fullscale
         if new > full:
             raise ValueError(f"{pname} cannot exceed its full-scale value {full}")
-    return gains._replace(**{field: new})
+    try:
+        return check(gains._replace(**{field: new}), dt)
+    except ValueError as exc:
+        raise ValueError(f"{pname} = {v:g}: {exc}") from None

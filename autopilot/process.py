@@ -112,6 +112,7 @@ class Autopilot:
         self.telemetry = Telemetry(origin)
         self.commands = CommandService(self)
         self.ctrl_period_us = sc.control_dt_us if rate_hz is None else int(round(1e6 / rate_hz))
+        self.parameters.control_dt_s = self.ctrl_period_us * 1e-6  # PARAM_SET keeps the filters stable at it
         self.refs = references or refs_mod.References.from_table(refs_mod.reference_table(sc))
         self.references = ReferenceService(self.refs)
         # the per-frame messages: a value reader and precompiled packers (no message objects)

@@ -5,12 +5,17 @@ the simulated time; the compiled controller reads ``table`` (the REF_* rows of
 :mod:`autopilot.controller`). An update is checked when it arrives and switched in atomically
 at its activation time; a refused one changes nothing. Result codes are HELI_RESULT's.
 
-A boundary is refused when a coefficient is not finite (NOT_FINITE), more than three
-sinusoids are used (TOO_MANY_TERMS), the lower bound is not below the upper one somewhere in
-the next ``HORIZON_S`` seconds after activation (INVERTED), the gap is narrower than
-``MIN_WIDTH`` so that the SPA margin leaves no room to fly (NO_MARGIN), the activation lies
-more than ``PAST_TOLERANCE_US`` in the past (IN_PAST), or a pitch bound comes within 10 deg
-of +-90 deg, where H(Omega) is singular (DENIED).
+A signal is refused when a coefficient is not finite (NOT_FINITE), more than three sinusoids
+are used (TOO_MANY_TERMS), or it leaves the limits of :mod:`helisitl.core.signals` (DENIED:
+|c| + sum |a| above MAX_MAGNITUDE, a frequency above MAX_FREQUENCY rad/s, a phase above MAX_PHASE).
+A boundary is refused too when the lower bound is not below the upper one at some time (INVERTED),
+the gap is narrower than ``MIN_WIDTH`` somewhere so that the SPA margin leaves no room to fly
+(NO_MARGIN), or a pitch bound comes within 10 deg of +-90 deg, where H(Omega) is singular (DENIED).
+These hold for all t, exactly: the extremes come from the amplitudes (``value_range``), never from
+samples, so no frequency slips between samples. Any update whose activation lies more than
+``PAST_TOLERANCE_US`` in the past is refused (IN_PAST), and one for later while ``MAX_PENDING``
+updates already wait is refused (DENIED); one for now is always considered. After a refusal,
+``reason`` says why in words (the status text of the reference service).
 
 An activation time of 0 means "at once" (the time of arrival), as 0 does in MAVLink time
 fields: a ground station need not know the simulated clock to change a bound now.
@@ -23,8 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from helisitl.core.signals import MAX_TERMS, SIGNAL_WIDTH
-from helisitl.protocol.codec import fields_from_row, row_from_fields
+from helisitl.core.signals import MAX_TERMS, SIGNAL_WIDTH, Signal, SignalError, magnitude_problem, value_range
+from helisitl.protocol.codec import fields_from_row
 from helisitl.protocol.constants import (  # noqa: F401 - AXIS_* re-exported
     AXIS_NAMES,
     AXIS_PHI,
@@ -53,24 +58,58 @@ IN_PAST, BAD_AXIS, TOO_MANY_TERMS, DENIED = HELI_RESULT_IN_PAST, HELI_RESULT_BAD
     HELI_RESULT_DENIED  # fmt: skip
 RESULT_NAMES = HELI_RESULT_NAMES
 TRAJECTORY_ROW = {AXIS_X: REF_POS_D, AXIS_Y: REF_POS_D + 1, AXIS_Z: REF_POS_D + 2, AXIS_PSI: REF_PSI_D}
-HORIZON_S = 600.0
 MIN_WIDTH = (0.5, 0.5, 0.5, math.radians(2.0), math.radians(2.0), math.radians(2.0))
 PITCH_LIMIT = math.radians(80.0)
 PAST_TOLERANCE_US = 500_000
+MAX_PENDING = 64  # timed updates waiting for their activation; a mission check looks at every one
 
 
-def sample(row, t: np.ndarray) -> np.ndarray:
-    out = np.full_like(t, row[0])
-    for i in range(int(row[1])):
-        out += row[2 + 3 * i] * np.sin(row[3 + 3 * i] * t + row[4 + 3 * i])
-    return out
+class Refusal(Exception):
+    """An update refused: ``code`` (HELI_RESULT) and the reason in words."""
+
+    def __init__(self, code: int, reason: str):
+        super().__init__(reason)
+        self.code, self.reason = code, reason
 
 
-def _check_row(c, n_terms, a, w, p) -> int:
+def checked_terms(c, n_terms, a, w, p) -> tuple[float, tuple]:
+    """(c, terms) of HELI_* fields, or Refusal: TOO_MANY_TERMS, NOT_FINITE, DENIED beyond MAX_MAGNITUDE
+    (so that the extremes computed next cannot overflow)."""
     if n_terms > MAX_TERMS:
-        return TOO_MANY_TERMS
+        raise Refusal(TOO_MANY_TERMS, f"{n_terms} sinusoids, at most {MAX_TERMS}")
     values = [c, *a[:n_terms], *w[:n_terms], *p[:n_terms]]
-    return ACCEPTED if all(math.isfinite(v) for v in values) else NOT_FINITE
+    if not all(math.isfinite(v) for v in values):
+        raise Refusal(NOT_FINITE, "a coefficient is not finite")
+    c, terms = float(c), tuple((float(a[i]), float(w[i]), float(p[i])) for i in range(n_terms))
+    problem = magnitude_problem(c, terms)
+    if problem:
+        raise Refusal(DENIED, problem)
+    return c, terms
+
+
+def limited_signal(c: float, terms: tuple) -> Signal:
+    """The Signal of checked (c, terms), or Refusal (DENIED) for a frequency or phase out of limits."""
+    try:
+        return Signal(c, terms)
+    except SignalError as exc:
+        raise Refusal(DENIED, str(exc)) from None
+
+
+def row_extent(row) -> tuple[float, float]:
+    """Lowest and highest value of a signal row over all t (exact, :func:`value_range`)."""
+    n = int(row[1])
+    return value_range(float(row[0]), [tuple(row[2 + 3 * i : 5 + 3 * i]) for i in range(n)])
+
+
+def _check_gap(axis: int, low: tuple, up: tuple) -> None:
+    """INVERTED, NO_MARGIN or DENIED (pitch) for bounds (c, terms) whose magnitudes are in limits."""
+    gap_min = value_range(up[0] - low[0], up[1] + tuple((-a, w, p) for a, w, p in low[1]))[0]
+    if not gap_min > 0.0:
+        raise Refusal(INVERTED, f"upper - lower falls to {gap_min:g}")
+    if gap_min < MIN_WIDTH[axis]:
+        raise Refusal(NO_MARGIN, f"upper - lower falls to {gap_min:g}, narrower than {MIN_WIDTH[axis]:g}")
+    if axis == AXIS_THETA and (value_range(*up)[1] >= PITCH_LIMIT or value_range(*low)[0] <= -PITCH_LIMIT):
+        raise Refusal(DENIED, f"a pitch bound reaches {math.degrees(PITCH_LIMIT):g} deg")
 
 
 @dataclass
@@ -85,45 +124,52 @@ class References:
     def from_table(cls, table, has_trajectory=True) -> References:
         return cls(np.array(table, dtype=float), [], has_trajectory)
 
+    reason: str = ""  # why the last update was refused ("" after an accepted one)
+
     def check_boundary(self, axis: int, lower, upper, activation_us: int, now_us: int) -> int:
-        if not 0 <= axis < 6:
-            return BAD_AXIS
-        for fields_ in (lower, upper):
-            result = _check_row(*fields_)
-            if result != ACCEPTED:
-                return result
-        if activation_us + PAST_TOLERANCE_US < now_us:
-            return IN_PAST
-        lo, up = row_from_fields(*lower), row_from_fields(*upper)
-        t = activation_us * 1e-6 + np.linspace(0.0, HORIZON_S, 12001)
-        low_t, up_t = sample(lo, t), sample(up, t)
-        gap = up_t - low_t
-        if np.any(gap <= 0):
-            return INVERTED
-        if np.min(gap) < MIN_WIDTH[axis]:
-            return NO_MARGIN
-        if axis == AXIS_THETA and (np.max(up_t) >= PITCH_LIMIT or np.min(low_t) <= -PITCH_LIMIT):
-            return DENIED
+        try:
+            self._check_boundary(axis, lower, upper, activation_us, now_us)
+        except Refusal as refusal:
+            return refusal.code
         return ACCEPTED
+
+    def _check_boundary(self, axis, lower, upper, activation_us, now_us) -> tuple[Signal, Signal]:
+        if not 0 <= axis < 6:
+            raise Refusal(BAD_AXIS, f"axis {axis}")
+        low, up = checked_terms(*lower), checked_terms(*upper)
+        self._check_time(activation_us, now_us)
+        _check_gap(axis, low, up)  # before the frequency limit: an inverted bound is refused as INVERTED
+        return limited_signal(*low), limited_signal(*up)
+
+    def _check_time(self, activation_us, now_us) -> None:
+        if activation_us + PAST_TOLERANCE_US < now_us:
+            raise Refusal(IN_PAST, f"activation {activation_us} us is before now ({now_us} us)")
+        if activation_us > now_us and len(self.pending) >= MAX_PENDING:
+            raise Refusal(DENIED, f"{MAX_PENDING} timed updates are already waiting")
 
     def propose_boundary(self, axis, lower, upper, activation_us, now_us, seq=0) -> int:
         activation_us = activation_us or now_us
-        result = self.check_boundary(axis, lower, upper, activation_us, now_us)
-        if result == ACCEPTED:
-            rows = {REF_LOW + axis: row_from_fields(*lower), REF_UP + axis: row_from_fields(*upper)}
-            self._schedule(activation_us, seq, rows, now_us)
-        return result
+        try:
+            low, up = self._check_boundary(axis, lower, upper, activation_us, now_us)
+        except Refusal as refusal:
+            self.reason = refusal.reason
+            return refusal.code
+        self.reason = ""
+        self._schedule(activation_us, seq, {REF_LOW + axis: low.row(), REF_UP + axis: up.row()}, now_us)
+        return ACCEPTED
 
     def propose_trajectory(self, axis, signal, activation_us, now_us, seq=0) -> int:
-        if axis not in TRAJECTORY_ROW:
-            return BAD_AXIS
         activation_us = activation_us or now_us
-        result = _check_row(*signal)
-        if result != ACCEPTED:
-            return result
-        if activation_us + PAST_TOLERANCE_US < now_us:
-            return IN_PAST
-        self._schedule(activation_us, seq, {TRAJECTORY_ROW[axis]: row_from_fields(*signal)}, now_us)
+        try:
+            if axis not in TRAJECTORY_ROW:
+                raise Refusal(BAD_AXIS, f"axis {axis} has no trajectory")
+            desired = limited_signal(*checked_terms(*signal))
+            self._check_time(activation_us, now_us)
+        except Refusal as refusal:
+            self.reason = refusal.reason
+            return refusal.code
+        self.reason = ""
+        self._schedule(activation_us, seq, {TRAJECTORY_ROW[axis]: desired.row()}, now_us)
         self.has_trajectory = True
         return ACCEPTED
 
@@ -142,16 +188,16 @@ class References:
             changed = True
         return changed
 
-    def position_envelope(self, now_us: int, samples: int = 6001) -> list[tuple[float, float]]:
-        """Per position axis (X, Y, Z), the lowest lower and the highest upper bound over the next
-        ``HORIZON_S`` seconds, counting updates already accepted but not yet active: a point
-        outside it is admitted by no boundary the vehicle will have (mission checks)."""
-        t = now_us * 1e-6 + np.linspace(0.0, HORIZON_S, samples)
+    def position_envelope(self, now_us: int) -> list[tuple[float, float]]:
+        """Per position axis (X, Y, Z), the lowest lower and the highest upper bound at any time,
+        counting updates already accepted but not yet active: a point outside it is admitted by no
+        boundary the vehicle will have (mission checks). Exact extremes, at most MAX_PENDING + 1
+        tables: cheap enough for the control thread. ``now_us`` is kept for the callers."""
         tables = [self.table] + [rows for _, _, rows in self.pending]
         out = []
         for axis in range(3):
-            lows = [sample(tb[REF_LOW + axis], t).min() for tb in tables if _has(tb, REF_LOW + axis)]
-            ups = [sample(tb[REF_UP + axis], t).max() for tb in tables if _has(tb, REF_UP + axis)]
+            lows = [row_extent(tb[REF_LOW + axis])[0] for tb in tables if _has(tb, REF_LOW + axis)]
+            ups = [row_extent(tb[REF_UP + axis])[1] for tb in tables if _has(tb, REF_UP + axis)]
             out.append((float(min(lows)), float(max(ups))))
         return out
 

@@ -7,7 +7,13 @@ A scenario file has the tables ``[run]``, ``[vehicle]``, ``[initial]``, ``[traje
 scenarios are found by name (``paper``, ``hover``); anything else is a path.
 
 Every problem raises :class:`ScenarioError` naming the file, the key and what is wrong; an
-unknown key is an error too, so that a typo never silently falls back to a default.
+unknown key is an error too, so that a typo never silently falls back to a default. Limits (issue 12):
+a file of at most ``MAX_FILE_BYTES``, TOML nested no deeper than the parser manages; every number
+finite, within the range of ``LIMITS`` (positive where a zero or a sign makes no sense), a duration of
+at most ``MAX_DURATION_S`` and ``MAX_STEPS`` plant steps; signals within the limits of
+:mod:`helisitl.core.signals`; each boundary's lower signal below its upper one at every time, exactly
+(from the amplitudes, :func:`helisitl.core.signals.value_range`; no sampling, so nothing is allocated
+per second of the run).
 
 This module knows neither core: each core builds its own parameters from the parsed data
 (``simulator.params.from_scenario``, ``autopilot.gains.from_scenario``), so heli-sim never loads
@@ -25,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .signals import Signal, SignalError, parse
+from .signals import MAX_MAGNITUDE, Signal, SignalError, parse, value_range
 
 SHIPPED = Path(__file__).parent.parent / "scenarios"
 POSITION_AXES = ("X", "Y", "Z")
@@ -38,6 +44,25 @@ ACTUATOR_DEFAULTS = {"thrust_max": 40000.0, "torque_max": 20000.0, "thrust_fulls
 # the [run] controller default, the paper's scheme (autopilot.registry.DEFAULT: the registry is not
 # imported here, this module knows neither core)
 DEFAULT_CONTROLLER = "proposed"
+
+MAX_FILE_BYTES = 1 << 20  # a scenario is a few kB of text
+MAX_DURATION_S = 86_400.0  # one simulated day; the in-process loop keeps every frame in memory
+MAX_STEPS = 10**9  # plant steps in a run (duration / dt)
+MAX_SEED = 2**63 - 1  # TOML's own integer range
+# (low, high) of the numeric keys, inclusive; SI units as in the file (degrees where the key says so)
+LIMITS = {
+    "run.dt": (1e-6, 0.1),
+    "vehicle.mass": (1e-3, 1e6),  # kg
+    "vehicle.inertia": (1e-6, 1e8),  # kg m^2
+    "vehicle.g": (1e-3, 100.0),  # m/s^2
+    "initial.position": (-MAX_MAGNITUDE, MAX_MAGNITUDE),  # m, as a signal may reach
+    "initial.velocity": (-1e3, 1e3),  # m/s
+    "initial.attitude_deg": (-180.0, 180.0),  # theta further within +-90 (H(Omega) is singular there)
+    "initial.rates_deg": (-3600.0, 3600.0),  # deg/s
+    "disturbance.gv": (-1e3, 1e3),
+    "disturbance.gmu": (-1e3, 1e3),
+    "actuators": (1e-3, 1e9),  # N, N m
+}
 
 _TABLES = {
     "run": {"name", "description", "duration", "dt", "seed", "controller", "control_rate_hz"},
@@ -130,11 +155,20 @@ def resolve(name_or_path: str) -> Path:
 def load(name_or_path: str) -> ScenarioData:
     path = resolve(name_or_path)
     try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+        with path.open("rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ScenarioError(f"{path}: larger than {MAX_FILE_BYTES} bytes: not a scenario file")
+    try:
+        raw = tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not UTF-8 text: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:  # tomllib recurses per nesting level of arrays and inline tables
+        raise ScenarioError(f"{path}: not valid TOML: arrays or inline tables nested too deeply") from None
     return from_dict(raw, str(path))
 
 
@@ -162,7 +196,7 @@ class _Reader:
             self.fail(f"{name}.{sorted(unknown)[0]}", f"unknown key (allowed: {', '.join(sorted(_TABLES[name]))})")
         return value
 
-    def number(self, table: dict, tname: str, key: str, default=None, positive=False) -> float:
+    def number(self, table: dict, tname: str, key: str, default=None, positive=False, limits=None) -> float:
         value = table.get(key, default)
         if value is None:
             self.fail(f"{tname}.{key}", "missing")
@@ -170,7 +204,12 @@ class _Reader:
             self.fail(f"{tname}.{key}", f"must be a finite number, got {value!r}")
         if positive and value <= 0:
             self.fail(f"{tname}.{key}", f"must be positive, got {value!r}")
+        self.within(f"{tname}.{key}", value, limits or LIMITS.get(f"{tname}.{key}"))
         return float(value)
+
+    def within(self, key: str, value, limits) -> None:
+        if limits is not None and not limits[0] <= value <= limits[1]:
+            self.fail(key, f"must lie in [{limits[0]:g}, {limits[1]:g}], got {value!r}")
 
     def vector(self, table: dict, tname: str, key: str, default=None, n=3) -> list[float]:
         value = table.get(key, default)
@@ -182,6 +221,7 @@ class _Reader:
         for v in value:
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 self.fail(f"{tname}.{key}", f"must hold finite numbers, got {v!r}")
+            self.within(f"{tname}.{key}", v, LIMITS.get(f"{tname}.{key}"))
             out.append(float(v))
         return out
 
@@ -198,9 +238,15 @@ class _Reader:
         run = self.table("run")
         name = run.get("name", Path(self.source).stem)
         duration = self.number(run, "run", "duration", positive=True)
+        try:
+            check_duration(duration, "run.duration")
+        except ScenarioError as exc:
+            raise ScenarioError(f"{self.source}: {exc}") from None
         dt = self.number(run, "run", "dt", 0.001, positive=True)
         if abs(dt * 1e6 - round(dt * 1e6)) > 1e-6:
             self.fail("run.dt", f"must be a whole number of microseconds, got {dt}")
+        if duration / dt > MAX_STEPS:
+            self.fail("run.duration", f"{duration:g} s at dt = {dt:g} s is more than {MAX_STEPS:g} plant steps")
         control_every = 1  # the controller at every plant step unless [run] control_rate_hz says otherwise
         if "control_rate_hz" in run:
             rate = self.number(run, "run", "control_rate_hz", positive=True)
@@ -209,8 +255,8 @@ class _Reader:
             except ScenarioError as exc:
                 raise ScenarioError(f"{self.source}: {exc}") from None
         seed = run.get("seed", 1)
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            self.fail("run.seed", f"must be a non-negative integer, got {seed!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+            self.fail("run.seed", f"must be an integer in [0, 2^63 - 1], got {seed!r}")
 
         veh = self.table("vehicle")
         mass = self.number(veh, "vehicle", "mass", positive=True)
@@ -227,6 +273,8 @@ class _Reader:
         x0[0:3] = self.vector(ini, "initial", "position")
         x0[3:6] = self.vector(ini, "initial", "velocity", [0, 0, 0])
         x0[6:9] = np.array(self.vector(ini, "initial", "attitude_deg", [0, 0, 0])) * DEG
+        if not abs(x0[7]) < math.pi / 2:
+            self.fail("initial.attitude_deg", f"pitch must lie within (-90, 90) deg, got {x0[7] / DEG:g}")
         x0[9:12] = np.array(self.vector(ini, "initial", "rates_deg", [0, 0, 0])) * DEG
 
         traj = self.table("trajectory")
@@ -246,7 +294,7 @@ class _Reader:
             scale = DEG if axis in ANGLE_AXES else 1.0
             lower[axis] = self.signal(entry["lower"], key + ".lower", scale)
             upper[axis] = self.signal(entry["upper"], key + ".upper", scale)
-            self.check_bounds(key, lower[axis], upper[axis], duration)
+            self.check_bounds(key, lower[axis], upper[axis])
 
         dist = self.table("disturbance", required=False)
         d_rows = {}
@@ -260,7 +308,7 @@ class _Reader:
         gmu = self.vector(dist, "disturbance", "gmu", [0, 0, 0], n=3)
 
         act = self.table("actuators", required=False)
-        limits = {k: self.number(act, "actuators", k, default, positive=True)
+        limits = {k: self.number(act, "actuators", k, default, positive=True, limits=LIMITS["actuators"])
                   for k, default in ACTUATOR_DEFAULTS.items()}  # fmt: skip
         if limits["thrust_fullscale"] < limits["thrust_max"] or limits["torque_fullscale"] < limits["torque_max"]:
             self.fail("actuators", "full-scale values must be at least the limits (controls stay within -1..1)")
@@ -277,9 +325,16 @@ class _Reader:
                             d1=d_rows["d1"], d2=d_rows["d2"], gv=gv, gmu=gmu, actuators=limits, controller=ctrl,
                             controller_name=controller_name, raw=self.raw, control_every=control_every)  # fmt: skip
 
-    def check_bounds(self, key: str, low: Signal, up: Signal, duration: float):
-        t = np.linspace(0.0, duration, max(2, int(duration * 20) + 1))
-        gap = np.array([up(v) - low(v) for v in t])
-        if np.any(gap <= 0):
-            bad = t[np.argmax(gap <= 0)]
-            self.fail(key, f"lower bound is not below the upper bound at t = {bad:.2f} s")
+    def check_bounds(self, key: str, low: Signal, up: Signal):
+        gap_min = value_range(*up.minus(low))[0]
+        if not gap_min > 0.0:
+            self.fail(key, f"lower bound is not below the upper bound at every time: upper - lower falls to "
+                           f"{gap_min:g} (the extremes of the amplitudes, for all t)")  # fmt: skip
+
+
+def check_duration(duration, key: str = "--duration") -> float:
+    """``duration`` (s) if it is a finite positive number of at most MAX_DURATION_S, else ScenarioError
+    naming ``key`` (the scenario's [run] duration and the command lines' --duration)."""
+    if isinstance(duration, bool) or not isinstance(duration, int | float) or not 0 < duration <= MAX_DURATION_S:
+        raise ScenarioError(f"{key}: must lie in (0, {MAX_DURATION_S:g}] s, got {duration!r}")
+    return float(duration)

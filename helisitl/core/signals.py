@@ -15,6 +15,18 @@ Grammar (whitespace free)::
 Angles (``scale``): scenario files and the CLI give angles in degrees; ``parse(text,
 scale=pi/180)`` scales the constant and amplitudes (frequencies and phases stay in rad/s, rad).
 
+Limits (issue 12): every coefficient finite, ``|c| + sum |a_i| <= MAX_MAGNITUDE`` (no value of the
+signal beyond it, so nothing overflows), ``|w_i| <= MAX_FREQUENCY`` rad/s (slow enough for the
+controller to follow and for any sampling rate the stack uses) and ``|p_i| <= MAX_PHASE`` rad. A
+:class:`Signal` cannot be built outside them; :func:`limits_problem` checks wire rows the same way.
+
+Ranges are exact, never sampled: :func:`value_range` merges the sinusoids of equal frequency into
+one (phasor sum), turns a zero-frequency term into the constant ``a sin(p)`` and returns
+``c -+ sum |A_k|``. With one frequency that is the exact minimum and maximum; with several, the
+infimum and supremum over all t when the frequencies are rationally independent (the sum comes
+arbitrarily close to them), and a conservative bound otherwise. There are no other kinds of term
+(no ramps or steps): the grammar has constants and sinusoids only.
+
 No numba here, so that a ground station can parse signals without the compiled cores: the
 compiled evaluation the hot path uses is :mod:`helisitl.core.signal_eval` (the same arithmetic
 in the same order as :func:`value_at`).
@@ -31,6 +43,9 @@ import numpy as np
 MAX_TERMS = 3
 SIGNAL_WIDTH = 2 + 3 * MAX_TERMS
 HALF_PI = math.pi / 2
+MAX_MAGNITUDE = 1e6  # |c| + sum |a_i| (m, rad, m/s^2, rad/s^2): far beyond any flight, far below overflow
+MAX_FREQUENCY = 10.0  # rad/s (1.6 Hz): above every shipped signal (<= 0.7 rad/s), 150 frames a period at 250 Hz
+MAX_PHASE = 1e6  # rad
 
 
 class SignalError(ValueError):
@@ -47,9 +62,9 @@ class Signal:
     def __post_init__(self):
         if len(self.terms) > MAX_TERMS:
             raise SignalError(f"at most {MAX_TERMS} sinusoids are supported, got {len(self.terms)}")
-        values = [self.c] + [v for term in self.terms for v in term]
-        if not all(math.isfinite(v) for v in values):
-            raise SignalError("signal coefficients must be finite")
+        problem = limits_problem(self.c, self.terms)
+        if problem:
+            raise SignalError(problem)
 
     def row(self) -> np.ndarray:
         out = np.zeros(SIGNAL_WIDTH)
@@ -66,6 +81,14 @@ class Signal:
 
     def __call__(self, t: float) -> float:
         return value_at(self.row(), t)
+
+    def extent(self) -> tuple[float, float]:
+        """Lowest and highest value over all t (:func:`value_range`)."""
+        return value_range(self.c, self.terms)
+
+    def minus(self, other: Signal) -> tuple[float, tuple]:
+        """``self - other`` as (constant, terms): up to twice MAX_TERMS sinusoids, for :func:`value_range`."""
+        return self.c - other.c, self.terms + tuple((-a, w, p) for a, w, p in other.terms)
 
     def scaled(self, k: float) -> Signal:
         return Signal(self.c * k, tuple((a * k, w, p) for a, w, p in self.terms))
@@ -181,6 +204,50 @@ def parse(text: str | float | int, scale: float = 1.0) -> Signal:
     if not text.strip():
         raise SignalError("empty signal")
     return _Parser(text).parse().scaled(scale)
+
+
+def limits_problem(c: float, terms) -> str | None:
+    """Why ``c + sum a sin(w t + p)`` is outside the limits above (a sentence), or None."""
+    values = [c] + [v for term in terms for v in term]
+    if not all(math.isfinite(v) for v in values):
+        return "signal coefficients must be finite"
+    return magnitude_problem(c, terms) or frequency_problem(terms)
+
+
+def magnitude_problem(c: float, terms) -> str | None:
+    """Why the values of a finite signal could exceed MAX_MAGNITUDE, or None."""
+    magnitude = abs(c) + sum(abs(a) for a, _, _ in terms)
+    if not magnitude <= MAX_MAGNITUDE:
+        return f"|c| + sum |a| = {magnitude:g} is beyond the limit of {MAX_MAGNITUDE:g}"
+    return None
+
+
+def frequency_problem(terms) -> str | None:
+    """Why a finite signal's frequencies or phases are out of their limits, or None."""
+    for _, w, p in terms:
+        if abs(w) > MAX_FREQUENCY:
+            return f"frequency {w:g} rad/s is beyond the limit of {MAX_FREQUENCY:g} rad/s"
+        if abs(p) > MAX_PHASE:
+            return f"phase {p:g} rad is beyond the limit of {MAX_PHASE:g} rad"
+    return None
+
+
+def value_range(c: float, terms) -> tuple[float, float]:
+    """(inf, sup) over all t of ``c + sum a sin(w t + p)`` (finite coefficients), without sampling.
+
+    a sin(w t + p) is the imaginary part of a e^(ip) e^(iwt): the terms of one frequency add as
+    phasors into a single sinusoid of amplitude |sum a e^(ip)| (so an upper bound minus a lower bound
+    with the same frequency, or two terms that cancel, come out exact); sin(-w t + p) = -sin(w t - p)."""
+    phasors: dict[float, complex] = {}
+    for a, w, p in terms:
+        if w == 0.0:
+            c += a * math.sin(p)
+            continue
+        if w < 0.0:
+            a, w, p = -a, -w, -p
+        phasors[w] = phasors.get(w, 0j) + a * complex(math.cos(p), math.sin(p))
+    spread = sum(abs(z) for z in phasors.values())
+    return c - spread, c + spread
 
 
 def value_at(row, t: float) -> float:

@@ -42,9 +42,7 @@ class Scenario(ScenarioData):
 
     def with_gains(self, **overrides) -> Scenario:
         """A copy with some controller parameters changed (ablations, sweeps)."""
-        merged = {k: getattr(self.gains, k) for k in self.gains._fields}
-        for key in ("hodo_k1", "hodo_k2"):
-            merged[key] = list(merged[key][: merged["hodo_order"]])
+        merged = gains_mod.as_mapping(self.gains)
         merged.update(overrides)
         copy = Scenario(**{f: getattr(self, f) for f in self.__dataclass_fields__})
         copy.gains = gains_mod.from_mapping(merged)
