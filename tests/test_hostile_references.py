@@ -15,7 +15,8 @@ from autopilot import references as refs_mod
 from autopilot.parameters import ParameterService
 from autopilot.reference_service import ReferenceService
 from helisitl.core import scenario as scenario_core
-from helisitl.core.signals import MAX_FREQUENCY, MAX_MAGNITUDE, SignalError, parse
+from helisitl.core import signals
+from helisitl.core.signals import SignalError, parse
 from helisitl.protocol import constants as c
 from helisitl.protocol import dialect
 from helisitl.protocol.codec import fields_from_row
@@ -96,9 +97,9 @@ def test_issue12_huge_bound_that_evaluates_to_inf_is_refused():
     with pytest.raises(SignalError, match="limit"):
         parse("1e308 + 1e308*sin(t)")
     with pytest.raises(SignalError, match="limit"):
-        parse(f"1 + {MAX_MAGNITUDE}*sin(0.1*t)")  # |c| + sum |a| counts, not each coefficient alone
+        parse(f"1 + {signals.MAX_MAGNITUDE}*sin(0.1*t)")  # |c| + sum |a| counts, not each coefficient alone
     with pytest.raises(SignalError, match="rad/s"):
-        parse(f"sin({2 * MAX_FREQUENCY}*t)")
+        parse(f"sin({2 * signals.MAX_FREQUENCY}*t)")
 
 
 def test_issue12_exact_margins_neither_sampled_nor_over_strict():
@@ -148,7 +149,8 @@ def param_set(svc, name: bytes, value: float):
 def test_issue12_param_set_k_rho1_100_is_refused_by_e18_and_answered_with_the_old_value():
     with pytest.raises(gains_mod.GainsError, match="E18"):  # what the loader says of the same value
         gains_mod.from_mapping({"k_rho1": 100.0})
-    svc = ParameterService(gains_mod.from_mapping(), control_dt_s=0.004)
+    svc = ParameterService(gains_mod.from_mapping())
+    svc.control_dt_s = 0.004  # the controller's period (autopilot.process sets it)
     before = svc.gains
     replies, texts = param_set(svc, b"K_RHO1", 100.0)
     assert svc.gains is before  # nothing changed
@@ -164,7 +166,8 @@ def test_issue12_param_set_k_rho1_100_is_refused_by_e18_and_answered_with_the_ol
 
 @pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
 def test_issue12_param_set_non_finite_is_refused(value):
-    svc = ParameterService(gains_mod.from_mapping(), control_dt_s=0.004)
+    # (already refused on main: kept so that the new checks cannot lose it)
+    svc = ParameterService(gains_mod.from_mapping())
     before = svc.gains
     for name in (b"H12", b"USE_SPA", b"SPA_H_POS"):
         replies, texts = param_set(svc, name, value)
@@ -195,6 +198,7 @@ def test_issue12_pending_updates_are_capped_and_the_envelope_stays_cheap():
     refs = fresh_references()
     results = [refs.propose_boundary(c.AXIS_X, fields(str(-40.0 - k % 7)), fields("40"), 10_000_000 + k, 0, seq=k)
                for k in range(2000)]  # fmt: skip
+    assert len(refs.pending) <= 64  # the documented cap (main kept all 2,000)
     assert results[: refs_mod.MAX_PENDING] == [refs_mod.ACCEPTED] * refs_mod.MAX_PENDING
     assert set(results[refs_mod.MAX_PENDING :]) == {refs_mod.DENIED} and "waiting" in refs.reason
     assert len(refs.pending) == refs_mod.MAX_PENDING
