@@ -13,8 +13,9 @@ the gap is narrower than ``MIN_WIDTH`` somewhere so that the SPA margin leaves n
 (NO_MARGIN), or a pitch bound comes within 10 deg of +-90 deg, where H(Omega) is singular (DENIED).
 These hold for all t, exactly: the extremes come from the amplitudes (``value_range``), never from
 samples, so no frequency slips between samples. Any update whose activation lies more than
-``PAST_TOLERANCE_US`` in the past is refused (IN_PAST), and one for later while ``MAX_PENDING``
-updates already wait is refused (DENIED); one for now is always considered. After a refusal,
+``PAST_TOLERANCE_US`` in the past is refused (IN_PAST), one more than ``MAX_LEAD_US`` ahead or one
+for later while ``MAX_PENDING`` updates already wait is refused (DENIED); one for now is always
+considered. After a refusal,
 ``reason`` says why in words (the status text of the reference service).
 
 An activation time of 0 means "at once" (the time of arrival), as 0 does in MAVLink time
@@ -62,6 +63,7 @@ MIN_WIDTH = (0.5, 0.5, 0.5, math.radians(2.0), math.radians(2.0), math.radians(2
 PITCH_LIMIT = math.radians(80.0)
 PAST_TOLERANCE_US = 500_000
 MAX_PENDING = 64  # timed updates waiting for their activation; a mission check looks at every one
+MAX_LEAD_US = 86_400_000_000  # an activation at most a simulated day ahead (a run's longest duration)
 
 
 class Refusal(Exception):
@@ -97,8 +99,11 @@ def limited_signal(c: float, terms: tuple) -> Signal:
 
 def row_extent(row) -> tuple[float, float]:
     """Lowest and highest value of a signal row over all t (exact, :func:`value_range`)."""
-    n = int(row[1])
-    return value_range(float(row[0]), [tuple(row[2 + 3 * i : 5 + 3 * i]) for i in range(n)])
+    values = row.tolist()  # plain floats: a few microseconds a row
+    return value_range(values[0], [values[2 + 3 * i : 5 + 3 * i] for i in range(int(values[1]))])
+
+
+POSITION_BOUND_ROWS = tuple(REF_LOW + axis for axis in range(3)) + tuple(REF_UP + axis for axis in range(3))
 
 
 def _check_gap(axis: int, low: tuple, up: tuple) -> None:
@@ -117,7 +122,8 @@ class References:
     """The reference table in force and the updates waiting for their activation time."""
 
     table: np.ndarray
-    pending: list = field(default_factory=list)  # (activation_us, seq, rows: {row index: signal row})
+    # (activation_us, seq, rows: {row index: signal row}, extents: {position bound row: (lo, hi)})
+    pending: list = field(default_factory=list)
     has_trajectory: bool = True
 
     @classmethod
@@ -144,6 +150,8 @@ class References:
     def _check_time(self, activation_us, now_us) -> None:
         if activation_us + PAST_TOLERANCE_US < now_us:
             raise Refusal(IN_PAST, f"activation {activation_us} us is before now ({now_us} us)")
+        if activation_us > now_us + MAX_LEAD_US:
+            raise Refusal(DENIED, f"activation {activation_us} us is more than a day ahead")
         if activation_us > now_us and len(self.pending) >= MAX_PENDING:
             raise Refusal(DENIED, f"{MAX_PENDING} timed updates are already waiting")
 
@@ -174,7 +182,8 @@ class References:
         return ACCEPTED
 
     def _schedule(self, activation_us, seq, rows, now_us) -> None:
-        self.pending.append((max(activation_us, 0), seq, rows))
+        extents = {index: row_extent(row) for index, row in rows.items() if index in POSITION_BOUND_ROWS}
+        self.pending.append((max(activation_us, 0), seq, rows, extents))
         self.pending.sort(key=lambda u: u[0])
         self.activate(now_us)
 
@@ -182,7 +191,7 @@ class References:
         """Switch in every update whose time has come; True if the table changed."""
         changed = False
         while self.pending and self.pending[0][0] <= now_us:
-            _, _, rows = self.pending.pop(0)
+            _, _, rows, _ = self.pending.pop(0)
             for index, row in rows.items():
                 self.table[index] = row
             changed = True
@@ -191,13 +200,14 @@ class References:
     def position_envelope(self, now_us: int) -> list[tuple[float, float]]:
         """Per position axis (X, Y, Z), the lowest lower and the highest upper bound at any time,
         counting updates already accepted but not yet active: a point outside it is admitted by no
-        boundary the vehicle will have (mission checks). Exact extremes, at most MAX_PENDING + 1
-        tables: cheap enough for the control thread. ``now_us`` is kept for the callers."""
-        tables = [self.table] + [rows for _, _, rows in self.pending]
+        boundary the vehicle will have (mission checks). Exact extremes, those of a pending update
+        computed when it was accepted: a few lookups per update (at most MAX_PENDING), cheap on the
+        control thread. ``now_us`` is kept for the callers."""
         out = []
         for axis in range(3):
-            lows = [row_extent(tb[REF_LOW + axis])[0] for tb in tables if _has(tb, REF_LOW + axis)]
-            ups = [row_extent(tb[REF_UP + axis])[1] for tb in tables if _has(tb, REF_UP + axis)]
+            low, up = REF_LOW + axis, REF_UP + axis
+            lows = [row_extent(self.table[low])[0]] + [ext[low][0] for *_, ext in self.pending if low in ext]
+            ups = [row_extent(self.table[up])[1]] + [ext[up][1] for *_, ext in self.pending if up in ext]
             out.append((float(min(lows)), float(max(ups))))
         return out
 
@@ -215,11 +225,6 @@ class References:
 
 def empty_table() -> np.ndarray:
     return np.zeros((REF_SIZE, SIGNAL_WIDTH))
-
-
-def _has(rows, index: int) -> bool:
-    """``rows`` is the full table (an array) or the {row index: row} of a pending update."""
-    return isinstance(rows, np.ndarray) or index in rows
 
 
 def reference_table(data) -> np.ndarray:

@@ -206,6 +206,10 @@ def test_issue12_pending_updates_are_capped_and_the_envelope_stays_cheap():
     # an update for now does not wait, so the full queue does not block it
     assert refs.propose_boundary(c.AXIS_Y, fields("-30"), fields("30"), 0, 0) == refs_mod.ACCEPTED
     assert refs.table[refs_mod.REF_LOW + 1, 0] == -30.0 and len(refs.pending) == refs_mod.MAX_PENDING
+    # nor can a far-future update hold a place (uint64 activation times from the wire)
+    refs2 = fresh_references()
+    assert refs2.propose_boundary(c.AXIS_X, fields("-40"), fields("40"), 2**64 - 1, 0) == refs_mod.DENIED
+    assert refs2.pending == []
     # the mission check's envelope with the queue full: exact, and a small cost (CPU time, generous)
     assert refs.position_envelope(0)[0] == (-50.0, 50.0)
     start = time.process_time()
