@@ -253,6 +253,9 @@ def test_issue12_cli_exits_with_a_message_for_a_deep_or_huge_scenario(tmp_path, 
         assert cli.main(["run", "--scenario", str(path), "--in-process"]) == 2
         err = capsys.readouterr().err
         assert err.startswith("heli-sitl: ") and problem in err and "Traceback" not in err
+    # the command line's --duration has the same limit (the in-process loop allocated it all)
+    assert cli.main(["run", "--scenario", "hover", "--in-process", "--duration", "1e9"]) == 2
+    assert "--duration: must lie in" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

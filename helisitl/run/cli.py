@@ -19,7 +19,7 @@ from autopilot import registry
 
 from . import metrics
 from .metrics import summary  # noqa: F401 - heli-sitl's table, also heli-log's
-from .scenario import ScenarioError
+from .scenario import ScenarioError, check_duration
 
 ABLATIONS = {registry.LABELS[n]: registry.CONTROLLERS[n] for n in ("proposed", "no_fls", "no_hodo", "no_spa")}
 
@@ -149,8 +149,7 @@ def cmd_run(a) -> int:
         from . import montecarlo
 
         sc = montecarlo.perturbed(sc, montecarlo.draw(seed, montecarlo.parse_vary(a.vary)))
-    if duration <= 0:
-        raise ScenarioError(f"--duration must be positive, got {duration}")
+    check_duration(duration, "--duration")  # (0, one simulated day]: the in-process loop keeps every frame
     if a.speed is not None and not a.speed > 0:
         raise ScenarioError(f"--speed must be positive, got {a.speed}")
     if a.ablations and not a.in_process:

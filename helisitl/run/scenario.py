@@ -22,6 +22,7 @@ from helisitl.core.scenario import (  # noqa: F401 - re-exported for the orchest
     SHIPPED,
     ScenarioData,
     ScenarioError,
+    check_duration,
     control_steps,
     resolve,
 )
