@@ -15,8 +15,8 @@ These hold for all t, exactly: the extremes come from the amplitudes (``value_ra
 samples, so no frequency slips between samples. Any update whose activation lies more than
 ``PAST_TOLERANCE_US`` in the past is refused (IN_PAST), one more than ``MAX_LEAD_US`` ahead or one
 for later while ``MAX_PENDING`` updates already wait is refused (DENIED); one for now is always
-considered. After a refusal,
-``reason`` says why in words (the status text of the reference service).
+considered. After a refusal, ``reason`` says why in words (the status text of the reference
+service).
 
 An activation time of 0 means "at once" (the time of arrival), as 0 does in MAVLink time
 fields: a ground station need not know the simulated clock to change a bound now.
@@ -125,12 +125,11 @@ class References:
     # (activation_us, seq, rows: {row index: signal row}, extents: {position bound row: (lo, hi)})
     pending: list = field(default_factory=list)
     has_trajectory: bool = True
+    reason: str = ""  # why the last update was refused ("" after an accepted one)
 
     @classmethod
     def from_table(cls, table, has_trajectory=True) -> References:
         return cls(np.array(table, dtype=float), [], has_trajectory)
-
-    reason: str = ""  # why the last update was refused ("" after an accepted one)
 
     def check_boundary(self, axis: int, lower, upper, activation_us: int, now_us: int) -> int:
         try:
