@@ -22,6 +22,7 @@ from helisitl.core.scenario import (  # noqa: F401 - re-exported for the orchest
     SHIPPED,
     ScenarioData,
     ScenarioError,
+    check_duration,
     control_steps,
     resolve,
 )
@@ -42,9 +43,7 @@ class Scenario(ScenarioData):
 
     def with_gains(self, **overrides) -> Scenario:
         """A copy with some controller parameters changed (ablations, sweeps)."""
-        merged = {k: getattr(self.gains, k) for k in self.gains._fields}
-        for key in ("hodo_k1", "hodo_k2"):
-            merged[key] = list(merged[key][: merged["hodo_order"]])
+        merged = gains_mod.as_mapping(self.gains)
         merged.update(overrides)
         copy = Scenario(**{f: getattr(self, f) for f in self.__dataclass_fields__})
         copy.gains = gains_mod.from_mapping(merged)
