@@ -44,6 +44,7 @@ import weakref
 import zenoh
 
 from helisitl.protocol.frames import FastReader, FrameDecoder, FrameEncoder, LinkCounters
+from helisitl.transport.faults import wrap_publisher
 
 PREFIX = "heli"
 ENCODING = "application/mavlink"
@@ -660,6 +661,7 @@ class Bus:
                         congestion_control=zenoh.CongestionControl.BLOCK,
                         express=self.config.express and key.rsplit("/", 1)[-1] not in self.batched,
                     )
+                    pub = wrap_publisher(pub, key, self.name)  # itself unless HELI_BUS_FAULTS says otherwise
                     self._publishers[key] = pub
         return pub
 
