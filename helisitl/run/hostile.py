@@ -200,6 +200,13 @@ def _content_param_request_read(rng):
     return {"param_index": index, "param_id": raw, **_target(rng)}, f"param_index={index}"
 
 
+def _content_param_request_list(rng):
+    # nothing in it can be out of range but its target: addressed to another system, it must be ignored
+    # (answering a flood of them would be a parameter dump each)
+    target = rng.randrange(VEHICLE_SYSID + 1, 255)
+    return {"target_system": target, "target_component": rng.randrange(256)}, f"for system {target}"
+
+
 def _bad_signal(rng) -> tuple[list, str]:
     """(c, n_terms, a[3], w[3], p[3]) of a signal that must be refused, and why."""
     c, n, a, w, p = 0.0, 1, [1.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.0, 0.0]
@@ -364,6 +371,7 @@ CONTENT_MESSAGES = {
     "SET_MODE": _content_set_mode,
     "PARAM_SET": _content_param_set,
     "PARAM_REQUEST_READ": _content_param_request_read,
+    "PARAM_REQUEST_LIST": _content_param_request_list,
     "HELI_BOUNDARY": _content_heli_boundary,
     "HELI_TRAJECTORY": _content_heli_trajectory,
     "HELI_BOUNDARY_REQUEST": _content_heli_boundary_request,

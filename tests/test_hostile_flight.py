@@ -1,0 +1,267 @@
+"""Issue 12, acceptance: hostile input and faults during a flight on real processes.
+
+(a) 100,000 hostile frames (helisitl/run/hostile.py) published on the run's bus keys during a hover,
+(b) the same at the UDP bridge, (c) 5 % loss and up to 5 ms delay on the lockstep exchange
+(helisitl/transport/faults.py): no process dies, every broken frame is counted by the processes
+that see it (the recorder's ``rx.*`` counts, the autopilot's HELI_LINK_STATS, the bridge's
+counters), the bounds hold, the vehicle is still armed and flying its trajectory, the log is complete
+(every lockstep frame in it, finished by the recorder), and in lockstep no step is lost or repeated.
+"""
+
+from __future__ import annotations
+
+import re
+import socket
+import time
+
+import pytest
+
+from helisitl.logs.recorder import RECORDER_METADATA, read_log
+from helisitl.protocol.constants import AUTOPILOT_COMPID, GCS_COMPID, GCS_SYSID, MAV_MODE_FLAG_SAFETY_ARMED, SIM_COMPID
+from helisitl.protocol.frames import FastReader, FrameDecoder, LinkCounters
+from helisitl.run import hostile
+from helisitl.transport import faults
+from helisitl.transport.bridge import start_bridge
+from helisitl.transport.bus import Bus, BusConfig
+
+N_FRAMES = 100_000
+SEED = 12
+PERIOD_US = 4000  # the hover scenario's control frame (250 Hz)
+HOVER = {"Z": (-10.5, -9.5), "X": (-0.5, 0.5), "Y": (-0.5, 0.5), "phi": (-5, 5), "theta": (-5, 5)}
+# what the vehicle itself never sends: such a frame under its ids in the log came from someone else
+NEVER_FROM_VEHICLE = ("COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_SET", "PARAM_REQUEST_READ",
+                      "HELI_TRAJECTORY", "HELI_BOUNDARY_REQUEST", "SET_POSITION_TARGET_LOCAL_NED",
+                      "SET_POSITION_TARGET_GLOBAL_INT")  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return hostile.generate(N_FRAMES, SEED)
+
+
+# -- the generator ---------------------------------------------------------------------------------
+def test_the_generator_is_seeded_and_labels_every_frame_exactly(frames):
+    assert len(frames) == N_FRAMES
+    assert hostile.generate(3000, SEED) == hostile.generate(3000, SEED)  # seeded: the same frames again
+    assert hostile.generate(3000, SEED + 1) != hostile.generate(3000, SEED)
+    check = FrameDecoder()
+    for f in frames:
+        decoded = check.decode(f.frame)
+        assert (decoded is None) == f.broken, f  # broken: dropped by the receive path; bad content: decodes
+        if not f.broken:
+            assert decoded.get_type() == f.name and (decoded.get_srcSystem(), decoded.get_srcComponent()) == f.src
+            assert f.key not in hostile.VEHICLE_IDS  # well formed: never under the vehicle's own key
+    tally = hostile.tally(frames)
+    assert all(t["frames"] > 3000 and 0 < t["spoofed"] < t["frames"] for t in tally.values()), tally
+
+
+def test_every_message_the_stack_handles_gets_bad_contents(frames):
+    from autopilot import process as autopilot_process
+
+    handled = {*autopilot_process.COMMAND_NAMES, *autopilot_process.MISSION_NAMES, "SYSTEM_TIME", "ODOMETRY",
+               "HIL_ACTUATOR_CONTROLS", "COMMAND_INT", "SET_POSITION_TARGET_LOCAL_NED",
+               "SET_POSITION_TARGET_GLOBAL_INT"}  # fmt: skip
+    assert handled <= set(hostile.CONTENT_MESSAGES)
+    named = {f.name for f in frames if f.kind == "bad_content"}
+    assert named == set(hostile.CONTENT_MESSAGES)
+    spoofed = {f.name for f in frames if f.kind == "bad_content" and f.spoofed}
+    assert spoofed == named
+
+
+# -- helpers ---------------------------------------------------------------------------------------
+def _stamps(path, topic: str, name: str) -> list[int]:
+    reader = FastReader(name, LinkCounters())
+    return [reader.read(data)[0] for _, _, data in read_log(path, topics=[topic], order="file")]
+
+
+def _recorder_counts(path) -> dict[str, str]:
+    meta = read_log(path).metadata
+    assert RECORDER_METADATA in meta, "the recorder did not finish the log"
+    return meta[RECORDER_METADATA]
+
+
+def _assert_lockstep_complete(path, *, first_us: int = 0) -> list[int]:
+    """Every control frame of the run is in the log: the states (re-sent ones once more), the truth the
+    simulator publishes once per stepped frame, the controller's internals once per controller step."""
+    states = sorted(set(_stamps(path, f"/raw/1/{SIM_COMPID}/ODOMETRY", "ODOMETRY")))
+    assert states and states[0] == first_us
+    assert states == list(range(first_us, states[-1] + 1, PERIOD_US)), "a lockstep state is missing from the log"
+    truth = _stamps(path, f"/raw/1/{SIM_COMPID}/HELI_SIM_TRUTH", "HELI_SIM_TRUTH")
+    steps = [b - a for a, b in zip(truth, truth[1:], strict=False)]
+    assert truth[0] == first_us and set(steps) == {PERIOD_US}, (
+        f"simulated time not one step per frame: steps {sorted(set(steps))}"
+    )
+    return truth
+
+
+def _assert_flight_held(run) -> None:
+    run.hold_within(2.0, **HOVER)
+    beat = run.vehicle.last["HEARTBEAT"]
+    assert run.vehicle.telemetry.mode() == "trajectory", "a hostile frame changed the mode"
+    assert beat.base_mode & MAV_MODE_FLAG_SAFETY_ARMED, "a hostile frame disarmed the vehicle"
+    m = run.metrics()
+    assert not m["lost"]
+    for axis in ("X", "Y", "Z", "phi", "theta", "psi"):
+        assert m[axis]["violation_time_s"] == 0.0, (axis, m[axis])
+    assert m["max_abs_position_m"] < 11.0
+
+
+def _link_stats(path) -> dict:
+    """The autopilot's last HELI_LINK_STATS in the log (its ODOMETRY receive counters)."""
+    msg = None
+    check = FrameDecoder()
+    for _, _, data in read_log(path, topics=[f"/raw/1/{AUTOPILOT_COMPID}/HELI_LINK_STATS"], order="file"):
+        msg = check.decode(data)
+    assert msg is not None, "no HELI_LINK_STATS from the autopilot in the log"
+    return {k: getattr(msg, k) for k in ("frames_ok", "bad_crc", "bad_length", "unknown_id")}
+
+
+def _expected_odometry_drops(frames, keys=None) -> dict:
+    """What the autopilot's ODOMETRY reader counts of the ``frames`` named ODOMETRY (under ``keys``)."""
+    reader = FastReader("ODOMETRY", LinkCounters())
+    for f in frames:
+        if f.name == "ODOMETRY" and f.broken and (keys is None or f.key in keys):
+            reader.read(f.frame)
+    c = reader.counters
+    return {"bad_crc": c.bad_crc, "bad_length": c.bad_length, "unknown_id": c.unknown_id}
+
+
+def _vehicle_spoofs_in_log(path) -> int:
+    topics = [f"/raw/1/{comp}/{name}" for comp in (AUTOPILOT_COMPID, SIM_COMPID) for name in NEVER_FROM_VEHICLE]
+    return sum(1 for _ in read_log(path, topics=topics, order="file"))
+
+
+def _live(run, every: int, i: int) -> None:
+    if i % every == 0:
+        run.vehicle.pump()  # its subscriptions must be read: unread, they would hold the bus up
+        run.check()  # every process still running
+
+
+# -- (a) on the bus --------------------------------------------------------------------------------
+@pytest.mark.heli(scenario="hover", duration=300)
+def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(heli, frames):
+    heli.fly_until(1.0)
+    with Bus(heli.run_id, *hostile.FOREIGN_KEYS[0], "hostile", BusConfig.member(heli.port)) as bus:
+        t0 = heli.time()
+        for i, f in enumerate(frames):
+            bus.publish_frame(f.name, f.frame, sysid=f.key[0], compid=f.key[1])
+            _live(heli, 2000, i)
+        heli.check()
+        fired_until = heli.time()
+        # the autopilot reports its receive counters at 1 Hz of simulated time: fly on for the burst to show
+        heli.fly_until(fired_until + 2.0)
+    _assert_flight_held(heli)
+    heli.close()  # the recorder finishes the log
+    path = heli.log_path
+    counts = _recorder_counts(path)
+    want = hostile.expected_drops(frames)
+    got = {k: int(counts[f"rx.{k}"]) for k in ("bad_crc", "bad_length", "unknown_id", "bad_signature")}
+    assert got == {"bad_crc": want.bad_crc, "bad_length": want.bad_length, "unknown_id": want.unknown_id,
+                   "bad_signature": 0}, "the recorder did not count every broken frame"  # fmt: skip
+    assert int(counts["write_errors"]) == 0
+    link = _link_stats(path)
+    bad = {k: link[k] for k in ("bad_crc", "bad_length", "unknown_id")}
+    # every key, or only the simulator's once the autopilot takes the state from it alone (issue 12)
+    any_key, sim_key = _expected_odometry_drops(frames), _expected_odometry_drops(frames, keys={(1, SIM_COMPID)})
+    assert bad in (any_key, sim_key), (bad, any_key, sim_key)
+    assert sum(bad.values()) > 1000
+    _assert_lockstep_complete(path)
+    print(f"\nbus: {N_FRAMES} frames between t={t0:.2f} and {fired_until:.2f} s; recorder counted {got}; "
+          f"autopilot ODOMETRY reader {bad}")  # fmt: skip
+
+
+# -- (b) at the UDP bridge -------------------------------------------------------------------------
+def _events(frames) -> list[int]:
+    """Cumulative count events (good + dropped frames) of the receive path after each datagram."""
+    check = FrameDecoder()
+    out, total = [], 0
+    for f in frames:
+        before = check.counters.frames_ok + check.counters.dropped
+        check.decode_datagram(f.frame)
+        total += check.counters.frames_ok + check.counters.dropped - before
+        out.append(total)
+    return out
+
+
+@pytest.mark.heli(scenario="hover", duration=300)
+def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_counted(heli, frames, udp_port):
+    heli.fly_until(1.0)
+    events = _events(frames)
+    want = hostile.expected_drops(frames, datagrams=True)
+    check = FrameDecoder()
+    foreign_ok = sum(1 for f in frames for m in check.decode_datagram(f.frame) if m.get_srcSystem() != 1)
+    with Bus(heli.run_id, GCS_SYSID, GCS_COMPID, "bridge", BusConfig.member(heli.port)) as bus:
+        bridge = start_bridge(bus, f"udpin:127.0.0.1:{udp_port}")
+        sock = faults._udp_socket()
+        try:
+            sock.setblocking(False)
+            bridge.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+            c = bridge.udp_counters
+            t0 = heli.time()
+            for i, f in enumerate(frames):
+                # a few datagrams in flight at most (none behind a big one): what the kernel drops when the
+                # bridge's socket is full is not the bridge's loss, and would make the count inexact
+                window = 0 if len(f.frame) > 2000 else 100
+                deadline = time.monotonic() + 30.0
+                while i and events[i - 1] - (c.frames_ok + c.dropped) > window and time.monotonic() < deadline:
+                    time.sleep(0.0002)
+                sock.sendto(f.frame, ("127.0.0.1", udp_port))
+                _live(heli, 2000, i)
+            deadline = time.monotonic() + 30.0
+            while c.frames_ok + c.dropped < events[-1] and time.monotonic() < deadline:
+                time.sleep(0.01)
+            fired_until = heli.time()
+            counted = c.as_dict()
+            relayed = bridge.sent_to_bus
+            heli.fly_until(fired_until + 2.0)
+        finally:
+            bridge.close()
+            sock.close()
+    _assert_flight_held(heli)
+    heli.close()
+    assert {k: counted[k] for k in ("frames_ok", "bad_crc", "bad_length", "unknown_id")} == {
+        "frames_ok": want.frames_ok, "bad_crc": want.bad_crc, "bad_length": want.bad_length,
+        "unknown_id": want.unknown_id}, "the bridge did not count every datagram"  # fmt: skip
+    assert relayed == foreign_ok, f"the bridge relayed {relayed - foreign_ok} frames claiming the vehicle's ids"
+    assert _vehicle_spoofs_in_log(heli.log_path) == 0, "frames claiming the vehicle's ids reached the bus"
+    counts = _recorder_counts(heli.log_path)
+    assert int(counts["write_errors"]) == 0
+    _assert_lockstep_complete(heli.log_path)
+    print(f"\nudp: {N_FRAMES} datagrams between t={t0:.2f} and {fired_until:.2f} s; bridge counted {counted}")
+
+
+# -- (c) loss and delay on the lockstep exchange ---------------------------------------------------
+LOSSY = "drop=0.05,delay_ms=5,seed=3,names=ODOMETRY+HIL_ACTUATOR_CONTROLS,procs=sim+autopilot"
+LOSSY_DURATION = 6.0
+
+
+@pytest.fixture
+def lossy_lockstep(monkeypatch):
+    """The run's simulator and autopilot lose 5 % of the lockstep samples and delay the rest 0-5 ms."""
+    monkeypatch.setenv(faults.ENV, LOSSY)
+
+
+@pytest.mark.heli(scenario="hover", duration=LOSSY_DURATION, sim_args=("--resend", "0.02", "--max-silent", "500"))
+def test_loss_and_delay_on_the_lockstep_bus_lose_and_repeat_no_step(lossy_lockstep, heli):
+    heli.fly_until(2.0)
+    _assert_flight_held(heli)
+    sim = heli.children["simulator"]
+    deadline = time.monotonic() + 120.0
+    while sim.poll() is None and time.monotonic() < deadline:
+        heli.vehicle.pump()
+        time.sleep(0.02)
+    assert sim.poll() == 0, "the simulator did not finish its run"
+    heli.close()
+    path = heli.log_path
+    truth = _assert_lockstep_complete(path)
+    frames = round(LOSSY_DURATION * 1e6 / PERIOD_US)
+    assert len(truth) == frames  # every frame stepped exactly once
+    ctrl = _stamps(path, f"/raw/1/{AUTOPILOT_COMPID}/HELI_CTRL_POS", "HELI_CTRL_POS")
+    assert ctrl == list(range(0, frames * PERIOD_US, PERIOD_US)), "the controller stepped twice or skipped a frame"
+    summary = [e for _, _, e in read_log(path, topics=["/log/sim"]) if "finished" in e.get("message", "")]
+    assert summary, "no summary from the simulator"
+    resends = int(re.search(r"(\d+) resends", summary[-1]["message"]).group(1))
+    assert resends > 0.02 * frames, summary[-1]["message"]  # the faults did happen, and were survived
+    out = (heli.directory / "simulator.out").read_text()
+    assert "heli faults [sim]" in out and " dropped" in out
+    print(f"\nlossy lockstep: {frames} frames, {summary[-1]['message']}")
