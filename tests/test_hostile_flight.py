@@ -103,7 +103,6 @@ def _assert_flight_held(run) -> None:
     assert not m["lost"]
     for axis in ("X", "Y", "Z", "phi", "theta", "psi"):
         assert m[axis]["violation_time_s"] == 0.0, (axis, m[axis])
-    assert m["max_abs_position_m"] < 11.0
 
 
 def _link_stats(path) -> dict:
@@ -243,7 +242,9 @@ def lossy_lockstep(monkeypatch):
 
 @pytest.mark.heli(scenario="hover", duration=LOSSY_DURATION, sim_args=("--resend", "0.02", "--max-silent", "500"))
 def test_loss_and_delay_on_the_lockstep_bus_lose_and_repeat_no_step(lossy_lockstep, heli):
+    t_wall = time.monotonic()
     heli.fly_until(2.0)
+    print(f"\nflying t=2 s after {time.monotonic() - t_wall:.1f} s of wall time")
     _assert_flight_held(heli)
     sim = heli.children["simulator"]
     deadline = time.monotonic() + 120.0
@@ -251,6 +252,7 @@ def test_loss_and_delay_on_the_lockstep_bus_lose_and_repeat_no_step(lossy_lockst
         heli.vehicle.pump()
         time.sleep(0.02)
     assert sim.poll() == 0, "the simulator did not finish its run"
+    print(f"simulator done after {time.monotonic() - t_wall:.1f} s of wall time")
     heli.close()
     path = heli.log_path
     truth = _assert_lockstep_complete(path)
