@@ -10,9 +10,11 @@ counters), the bounds hold, the vehicle is still armed and flying its trajectory
 
 from __future__ import annotations
 
+import os
 import re
 import socket
 import time
+from collections import Counter
 
 import pytest
 
@@ -25,6 +27,7 @@ from helisitl.transport.bridge import start_bridge
 from helisitl.transport.bus import Bus, BusConfig
 
 N_FRAMES = 100_000
+BUS_RATE = UDP_RATE = 4000.0  # frames per wall second: what the recorder keeps up with here (see _pace)
 SEED = 12
 PERIOD_US = 4000  # the hover scenario's control frame (250 Hz)
 HOVER = {"Z": (-10.5, -9.5), "X": (-0.5, 0.5), "Y": (-0.5, 0.5), "phi": (-5, 5), "theta": (-5, 5)}
@@ -34,9 +37,15 @@ NEVER_FROM_VEHICLE = ("COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_SET", "P
                       "SET_POSITION_TARGET_GLOBAL_INT")  # fmt: skip
 
 
+# HELI_HOSTILE_MIX=broken fires broken frames only: the counting without the handlers' refusals (a branch
+# without the issue-12 fixes of the handlers passes that way)
+MIX = {k: v for k, v in hostile.DEFAULT_MIX.items() if k != "bad_content"} if os.environ.get(
+    "HELI_HOSTILE_MIX") == "broken" else None  # fmt: skip
+
+
 @pytest.fixture(scope="module")
 def frames():
-    return hostile.generate(N_FRAMES, SEED)
+    return hostile.generate(N_FRAMES, SEED, MIX)
 
 
 # -- the generator ---------------------------------------------------------------------------------
@@ -86,6 +95,9 @@ def _assert_lockstep_complete(path, *, first_us: int = 0) -> list[int]:
     states = sorted(set(_stamps(path, f"/raw/1/{SIM_COMPID}/ODOMETRY", "ODOMETRY")))
     assert states and states[0] == first_us
     assert states == list(range(first_us, states[-1] + 1, PERIOD_US)), "a lockstep state is missing from the log"
+    commands = sorted(set(_stamps(path, f"/raw/1/{AUTOPILOT_COMPID}/HIL_ACTUATOR_CONTROLS", "HIL_ACTUATOR_CONTROLS")))
+    missing = sorted(set(states) - set(commands))
+    assert not missing or missing == [states[-1]], f"{len(missing)} of {len(states)} commands missing from the log"
     truth = _stamps(path, f"/raw/1/{SIM_COMPID}/HELI_SIM_TRUTH", "HELI_SIM_TRUTH")
     steps = [b - a for a, b in zip(truth, truth[1:], strict=False)]
     assert truth[0] == first_us and set(steps) == {PERIOD_US}, (
@@ -130,6 +142,62 @@ def _vehicle_spoofs_in_log(path) -> int:
     return sum(1 for _ in read_log(path, topics=topics, order="file"))
 
 
+def _wait_recorded(run, bus, timeout: float = 120.0) -> None:
+    """Publish a sentinel after the burst and wait until the recorder has written it. Samples on one
+    link arrive in order, so every frame of the burst is then in the recorder's hands; closing a zenoh
+    session whose samples are still queued loses them silently (seen here: half of a burst)."""
+    bus.publish(bus.mav.named_value_int_encode(0, b"sentinel", 1))
+    topic = f"/raw/{bus.sysid}/{bus.compid}/NAMED_VALUE_INT"
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        run.vehicle.pump()
+        run.check()
+        try:
+            if any(True for _ in read_log(run.log_path, topics=[topic], order="file")):
+                return
+        except Exception:  # noqa: BLE001 - a chunk being written: look again
+            pass
+        time.sleep(1.0)
+    raise AssertionError(f"the recorder did not write the burst's sentinel within {timeout:g} s")
+
+
+def _linked(bus) -> None:
+    """Wait until the sender sees every process of the run: zenoh peers link pairwise (gossip), and a
+    sample published before the link to a process exists never reaches it (the first ~400 frames of a
+    burst were lost that way)."""
+    for name in ("recorder", "autopilot", "sim"):
+        assert bus.wait_for_peer(name, timeout=30.0) is not None, f"no link to the {name}"
+    time.sleep(0.5)
+
+
+def _pace(i: int, start: float, rate: float) -> None:
+    """At most ``rate`` frames per wall second. Faster, the recorder (the slowest reader of every key)
+    falls behind and zenoh's BLOCK back-pressure stalls the publishers; after 5 s of that zenoh cuts
+    the link without notice, and the log silently misses frames of the hostile sender *and* of the
+    autopilot (issue 12's silent loss: seen here with an unpaced burst, 40 % of the autopilot's frames)."""
+    if i % 100 == 0:
+        ahead = start + i / rate - time.monotonic()
+        if ahead > 0:
+            time.sleep(ahead)
+
+
+def _lost_positions(path, frames) -> str:
+    """Where in the burst the frames the recorder did not count were (a diagnosis for a failure)."""
+    recorded = Counter(data for _, _, data in read_log(path, order="file", topics=lambda t: t.startswith("/bad/")))
+    lost = []
+    for i, f in enumerate(frames):
+        if f.broken:
+            if recorded[f.frame] > 0:
+                recorded[f.frame] -= 1
+            else:
+                lost.append(i)
+    if not lost:
+        return "none"
+    return f"{len(lost)} lost, first at frame {lost[0]}, last at {lost[-1]}, deciles " + str(
+        [sum(1 for i in lost if k * len(frames) // 10 <= i < (k + 1) * len(frames) // 10) for k in range(10)]
+    )
+
+
 def _live(run, every: int, i: int) -> None:
     if i % every == 0:
         run.vehicle.pump()  # its subscriptions must be read: unread, they would hold the bus up
@@ -141,20 +209,26 @@ def _live(run, every: int, i: int) -> None:
 def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(heli, frames):
     heli.fly_until(1.0)
     with Bus(heli.run_id, *hostile.FOREIGN_KEYS[0], "hostile", BusConfig.member(heli.port)) as bus:
-        t0 = heli.time()
+        _linked(bus)
+        t0, start = heli.time(), time.monotonic()
         for i, f in enumerate(frames):
+            _pace(i, start, BUS_RATE)
             bus.publish_frame(f.name, f.frame, sysid=f.key[0], compid=f.key[1])
             _live(heli, 2000, i)
+        fire_s = time.monotonic() - start
         heli.check()
         fired_until = heli.time()
+        _wait_recorded(heli, bus)
         # the autopilot reports its receive counters at 1 Hz of simulated time: fly on for the burst to show
-        heli.fly_until(fired_until + 2.0)
+        heli.fly_until(heli.time() + 2.0)
     _assert_flight_held(heli)
     heli.close()  # the recorder finishes the log
     path = heli.log_path
     counts = _recorder_counts(path)
     want = hostile.expected_drops(frames)
     got = {k: int(counts[f"rx.{k}"]) for k in ("bad_crc", "bad_length", "unknown_id", "bad_signature")}
+    if sum(got.values()) != want.dropped:
+        print("\nlost broken frames:", _lost_positions(path, frames))
     assert got == {"bad_crc": want.bad_crc, "bad_length": want.bad_length, "unknown_id": want.unknown_id,
                    "bad_signature": 0}, "the recorder did not count every broken frame"  # fmt: skip
     assert int(counts["write_errors"]) == 0
@@ -165,7 +239,7 @@ def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(
     assert bad in (any_key, sim_key), (bad, any_key, sim_key)
     assert sum(bad.values()) > 1000
     _assert_lockstep_complete(path)
-    print(f"\nbus: {N_FRAMES} frames between t={t0:.2f} and {fired_until:.2f} s; recorder counted {got}; "
+    print(f"\nbus: {N_FRAMES} frames in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s; recorder counted {got}; "
           f"autopilot ODOMETRY reader {bad}")  # fmt: skip
 
 
@@ -190,14 +264,16 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
     check = FrameDecoder()
     foreign_ok = sum(1 for f in frames for m in check.decode_datagram(f.frame) if m.get_srcSystem() != 1)
     with Bus(heli.run_id, GCS_SYSID, GCS_COMPID, "bridge", BusConfig.member(heli.port)) as bus:
+        _linked(bus)
         bridge = start_bridge(bus, f"udpin:127.0.0.1:{udp_port}")
         sock = faults._udp_socket()
         try:
             sock.setblocking(False)
             bridge.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
             c = bridge.udp_counters
-            t0 = heli.time()
+            t0, start = heli.time(), time.monotonic()
             for i, f in enumerate(frames):
+                _pace(i, start, UDP_RATE)
                 # a few datagrams in flight at most (none behind a big one): what the kernel drops when the
                 # bridge's socket is full is not the bridge's loss, and would make the count inexact
                 window = 0 if len(f.frame) > 2000 else 100
@@ -211,8 +287,10 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
                 time.sleep(0.01)
             fired_until = heli.time()
             counted = c.as_dict()
+            time.sleep(0.2)  # the receive thread counts a frame before it publishes it
             relayed = bridge.sent_to_bus
-            heli.fly_until(fired_until + 2.0)
+            _wait_recorded(heli, bus)
+            heli.fly_until(heli.time() + 2.0)
         finally:
             bridge.close()
             sock.close()
