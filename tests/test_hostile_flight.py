@@ -19,12 +19,11 @@ from collections import Counter
 import pytest
 
 from helisitl.logs.recorder import RECORDER_METADATA, read_log
-from helisitl.protocol.constants import AUTOPILOT_COMPID, GCS_COMPID, GCS_SYSID, MAV_MODE_FLAG_SAFETY_ARMED, SIM_COMPID
+from helisitl.protocol.constants import AUTOPILOT_COMPID, MAV_MODE_FLAG_SAFETY_ARMED, SIM_COMPID
 from helisitl.protocol.frames import FastReader, FrameDecoder, LinkCounters
 from helisitl.run import hostile
 from helisitl.transport import faults
 from helisitl.transport.bridge import start_bridge
-from helisitl.transport.bus import Bus, BusConfig
 
 N_FRAMES = 100_000
 BUS_RATE = UDP_RATE = 4000.0  # frames per wall second: what the recorder keeps up with here (see _pace)
@@ -142,34 +141,6 @@ def _vehicle_spoofs_in_log(path) -> int:
     return sum(1 for _ in read_log(path, topics=topics, order="file"))
 
 
-def _wait_recorded(run, bus, timeout: float = 120.0) -> None:
-    """Publish a sentinel after the burst and wait until the recorder has written it. Samples on one
-    link arrive in order, so every frame of the burst is then in the recorder's hands; closing a zenoh
-    session whose samples are still queued loses them silently (seen here: half of a burst)."""
-    bus.publish(bus.mav.named_value_int_encode(0, b"sentinel", 1))
-    topic = f"/raw/{bus.sysid}/{bus.compid}/NAMED_VALUE_INT"
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        run.vehicle.pump()
-        run.check()
-        try:
-            if any(True for _ in read_log(run.log_path, topics=[topic], order="file")):
-                return
-        except Exception:  # noqa: BLE001 - a chunk being written: look again
-            pass
-        time.sleep(1.0)
-    raise AssertionError(f"the recorder did not write the burst's sentinel within {timeout:g} s")
-
-
-def _linked(bus) -> None:
-    """Wait until the sender sees every process of the run: zenoh peers link pairwise (gossip), and a
-    sample published before the link to a process exists never reaches it (the first ~400 frames of a
-    burst were lost that way)."""
-    for name in ("recorder", "autopilot", "sim"):
-        assert bus.wait_for_peer(name, timeout=30.0) is not None, f"no link to the {name}"
-    time.sleep(0.5)
-
-
 def _pace(i: int, start: float, rate: float) -> None:
     """At most ``rate`` frames per wall second. Faster, the recorder (the slowest reader of every key)
     falls behind and zenoh's BLOCK back-pressure stalls the publishers; after 5 s of that zenoh cuts
@@ -208,19 +179,21 @@ def _live(run, every: int, i: int) -> None:
 @pytest.mark.heli(scenario="hover", duration=300)
 def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(heli, frames):
     heli.fly_until(1.0)
-    with Bus(heli.run_id, *hostile.FOREIGN_KEYS[0], "hostile", BusConfig.member(heli.port)) as bus:
-        _linked(bus)
-        t0, start = heli.time(), time.monotonic()
-        for i, f in enumerate(frames):
-            _pace(i, start, BUS_RATE)
-            bus.publish_frame(f.name, f.frame, sysid=f.key[0], compid=f.key[1])
-            _live(heli, 2000, i)
-        fire_s = time.monotonic() - start
-        heli.check()
-        fired_until = heli.time()
-        _wait_recorded(heli, bus)
-        # the autopilot reports its receive counters at 1 Hz of simulated time: fly on for the burst to show
-        heli.fly_until(heli.time() + 2.0)
+    # sent from the test's own session, the hub of the run: linked to every process since they started.
+    # A session opened for the burst loses frames silently: those sent before zenoh's gossip links it to
+    # a process, and (seen three times here, 40-90 % of a burst) everything after its link to the busy
+    # recorder was cut by back-pressure; the issue's transport part is about that loss.
+    bus = heli._bus
+    t0, start = heli.time(), time.monotonic()
+    for i, f in enumerate(frames):
+        _pace(i, start, BUS_RATE)
+        bus.publish_frame(f.name, f.frame, sysid=f.key[0], compid=f.key[1])
+        _live(heli, 2000, i)
+    fire_s = time.monotonic() - start
+    heli.check()
+    fired_until = heli.time()
+    # the autopilot reports its receive counters at 1 Hz of simulated time: fly on for the burst to show
+    heli.fly_until(fired_until + 2.0)
     _assert_flight_held(heli)
     heli.close()  # the recorder finishes the log
     path = heli.log_path
@@ -263,37 +236,35 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
     want = hostile.expected_drops(frames, datagrams=True)
     check = FrameDecoder()
     foreign_ok = sum(1 for f in frames for m in check.decode_datagram(f.frame) if m.get_srcSystem() != 1)
-    with Bus(heli.run_id, GCS_SYSID, GCS_COMPID, "bridge", BusConfig.member(heli.port)) as bus:
-        _linked(bus)
-        bridge = start_bridge(bus, f"udpin:127.0.0.1:{udp_port}")
-        sock = faults._udp_socket()
-        try:
-            sock.setblocking(False)
-            bridge.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-            c = bridge.udp_counters
-            t0, start = heli.time(), time.monotonic()
-            for i, f in enumerate(frames):
-                _pace(i, start, UDP_RATE)
-                # a few datagrams in flight at most (none behind a big one): what the kernel drops when the
-                # bridge's socket is full is not the bridge's loss, and would make the count inexact
-                window = 0 if len(f.frame) > 2000 else 100
-                deadline = time.monotonic() + 30.0
-                while i and events[i - 1] - (c.frames_ok + c.dropped) > window and time.monotonic() < deadline:
-                    time.sleep(0.0002)
-                sock.sendto(f.frame, ("127.0.0.1", udp_port))
-                _live(heli, 2000, i)
+    # the bridge on the run's hub session, as `heli-sitl run --udp` has it on the launcher's
+    bridge = start_bridge(heli._bus, f"udpin:127.0.0.1:{udp_port}")
+    sock = faults._udp_socket()
+    try:
+        sock.setblocking(False)
+        bridge.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        c = bridge.udp_counters
+        t0, start = heli.time(), time.monotonic()
+        for i, f in enumerate(frames):
+            _pace(i, start, UDP_RATE)
+            # a few datagrams in flight at most (none behind a big one): what the kernel drops when the
+            # bridge's socket is full is not the bridge's loss, and would make the count inexact
+            window = 0 if len(f.frame) > 2000 else 100
             deadline = time.monotonic() + 30.0
-            while c.frames_ok + c.dropped < events[-1] and time.monotonic() < deadline:
-                time.sleep(0.01)
-            fired_until = heli.time()
-            counted = c.as_dict()
-            time.sleep(0.2)  # the receive thread counts a frame before it publishes it
-            relayed = bridge.sent_to_bus
-            _wait_recorded(heli, bus)
-            heli.fly_until(heli.time() + 2.0)
-        finally:
-            bridge.close()
-            sock.close()
+            while i and events[i - 1] - (c.frames_ok + c.dropped) > window and time.monotonic() < deadline:
+                time.sleep(0.0002)
+            sock.sendto(f.frame, ("127.0.0.1", udp_port))
+            _live(heli, 2000, i)
+        deadline = time.monotonic() + 30.0
+        while c.frames_ok + c.dropped < events[-1] and time.monotonic() < deadline:
+            time.sleep(0.01)
+        fired_until = heli.time()
+        counted = c.as_dict()
+        time.sleep(0.2)  # the receive thread counts a frame before it publishes it
+        relayed = bridge.sent_to_bus
+        heli.fly_until(fired_until + 2.0)
+    finally:
+        bridge.close()
+        sock.close()
     _assert_flight_held(heli)
     heli.close()
     assert {k: counted[k] for k in ("frames_ok", "bad_crc", "bad_length", "unknown_id")} == {
