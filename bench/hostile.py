@@ -5,11 +5,13 @@
 A hover on real processes (helisitl.run.testing.HeliRun: recorder, autopilot, simulator) gets the
 frames of helisitl/run/hostile.py in groups: each broken kind, then the bad contents message by
 message, so a crash is pinned on what caused it. After each group the processes are looked at; a
-dead one is reported (its last output line) and the flight is started again for the next group.
+dead one is reported (its last output line), and after a crash or an effect the flight is started
+again for the next group.
 
 Figures per group:
     fired       frames sent (bus samples or UDP datagrams)
-    dropped     counted by the receive path (bridge counters for UDP; the recorder's rx.* counts of the
+    dropped     drops counted by the receive path (on UDP a datagram can hold more than one frame, so a
+                random or bit-flipped one may count twice) (bridge counters for UDP; the recorder's rx.* counts of the
                 log for the bus, read at the end; one bus run's total)
     answers     replies to the group's frames seen from the vehicle: refused (a result other than
                 accepted: COMMAND_ACK, MISSION_ACK, HELI_*_ACK) / accepted
@@ -30,7 +32,12 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 from helisitl.logs.recorder import RECORDER_METADATA, read_log
-from helisitl.protocol.constants import MAV_MODE_FLAG_SAFETY_ARMED, MAV_RESULT_ACCEPTED
+from helisitl.protocol.constants import (
+    HELI_RESULT_ACCEPTED,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    MAV_RESULT_ACCEPTED,
+    MISSION_ACCEPTED,
+)
 from helisitl.run import hostile
 from helisitl.run.testing import HeliRun, Options
 from helisitl.transport.bridge import start_bridge
@@ -38,6 +45,7 @@ from helisitl.transport.bus import Bus, BusConfig
 from helisitl.transport.faults import _udp_socket
 
 ACKS = ("COMMAND_ACK", "MISSION_ACK", "HELI_BOUNDARY_ACK", "HELI_TRAJECTORY_ACK")
+ACCEPTED = {"HELI_BOUNDARY_ACK": HELI_RESULT_ACCEPTED, "HELI_TRAJECTORY_ACK": HELI_RESULT_ACCEPTED}
 HOVER_BOX = ((-1.0, 1.0), (-1.0, 1.0), (-11.0, -9.0))  # x, y, z (m, NED) the hover stays in
 
 
@@ -113,6 +121,12 @@ def fire(flight: Flight, frames, rate: float) -> dict:
             flight.bus.publish_frame(f.name, f.frame, sysid=f.key[0], compid=f.key[1])
         else:
             sample = i % 500 == 0 and f.broken
+            if sample:  # time one datagram alone: wait until the bridge has nothing queued
+                quiet, last = time.monotonic(), c.frames_ok + c.dropped
+                while time.monotonic() - quiet < 0.005:
+                    time.sleep(0.0005)
+                    if c.frames_ok + c.dropped != last:
+                        quiet, last = time.monotonic(), c.frames_ok + c.dropped
             before = c.frames_ok + c.dropped
             sent = time.monotonic()
             flight.sock.sendto(f.frame, flight.address)
@@ -137,7 +151,9 @@ def answers(flight: Flight) -> Counter:
     for sub in flight.answers:
         for msg in sub.drain():
             if msg.get_srcSystem() == 1:
-                seen["accepted" if msg.result == MAV_RESULT_ACCEPTED else "refused"] += 1
+                ok = msg.type == MISSION_ACCEPTED if msg.get_type() == "MISSION_ACK" else msg.result == ACCEPTED.get(
+                    msg.get_type(), MAV_RESULT_ACCEPTED)  # fmt: skip
+                seen["accepted" if ok else "refused"] += 1
     return seen
 
 
@@ -173,7 +189,7 @@ def bench(target: str, frames, rate: float, directory: Path) -> list[dict]:
             row["dropped"] = flight.bridge.udp_counters.dropped - drops0
         rows.append(row)
         print(_line(row), flush=True)
-        if result["crash"]:
+        if result["crash"] or effect:  # the next group starts from a clean hover: effects are its own
             flight.close()
             flight = None
     if flight is not None:
