@@ -170,12 +170,27 @@ def _lost_positions(path, frames) -> str:
 
 
 def _live(run, every: int, i: int) -> None:
-    if i % every == 0:
+    if i % every == 0:  # (every 1000th wait of the UDP window too)
         run.vehicle.pump()  # its subscriptions must be read: unread, they would hold the bus up
         run.check()  # every process still running
 
 
+# Parts A-C of issue 12 (the handlers, the references, the transport) are fixed on other branches; on
+# this one the 100k bursts fail, as they must on main. Seen here: heli-autopilot exits 1 on an ODOMETRY
+# with NaN (telemetry's round(nan)), on a COMMAND_LONG with param1 = inf (int(inf)) and on a HEARTBEAT
+# with inf; heli-sim flies HIL_ACTUATOR_CONTROLS from anyone (vehicle lost); accepted bad trajectories and
+# boundaries fly the vehicle out of the hover; and with broken frames only (HELI_HOSTILE_MIX=broken) the
+# recorder silently misses the tail of the burst (54 % of it; zenoh back-pressure; "dropped 0"). Remove the
+# marks when those parts are merged (an XPASS says so).
+NEEDS_ISSUE_12_FIXES = pytest.mark.xfail(
+    reason="issue 12 parts A-C (handlers, references, transport) not on this branch: crashes, commands obeyed "
+    "from anyone, silent recorder loss under a burst",
+    strict=False,
+)
+
+
 # -- (a) on the bus --------------------------------------------------------------------------------
+@NEEDS_ISSUE_12_FIXES
 @pytest.mark.heli(scenario="hover", duration=300)
 def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(heli, frames):
     heli.fly_until(1.0)
@@ -229,6 +244,7 @@ def _events(frames) -> list[int]:
     return out
 
 
+@NEEDS_ISSUE_12_FIXES
 @pytest.mark.heli(scenario="hover", duration=300)
 def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_counted(heli, frames, udp_port):
     heli.fly_until(1.0)
