@@ -26,7 +26,8 @@ from helisitl.transport import faults
 from helisitl.transport.bridge import start_bridge
 
 N_FRAMES = 100_000
-BUS_RATE = UDP_RATE = 4000.0  # frames per wall second: what the recorder keeps up with here (see _pace)
+BUS_RATE = UDP_RATE = 4000.0  # frames per wall second at most (see _pace)
+BURST, PAUSE_S = 10_000, 1.5  # ... in bursts of BURST frames with PAUSE_S wall seconds between them
 SEED = 12
 PERIOD_US = 4000  # the hover scenario's control frame (250 Hz)
 HOVER = {"Z": (-10.5, -9.5), "X": (-0.5, 0.5), "Y": (-0.5, 0.5), "phi": (-5, 5), "theta": (-5, 5)}
@@ -142,12 +143,13 @@ def _vehicle_spoofs_in_log(path) -> int:
 
 
 def _pace(i: int, start: float, rate: float) -> None:
-    """At most ``rate`` frames per wall second. Faster, the recorder (the slowest reader of every key)
-    falls behind and zenoh's BLOCK back-pressure stalls the publishers; after 5 s of that zenoh cuts
-    the link without notice, and the log silently misses frames of the hostile sender *and* of the
-    autopilot (issue 12's silent loss: seen here with an unpaced burst, 40 % of the autopilot's frames)."""
+    """At most ``rate`` frames per wall second, with a pause after every BURST frames. The recorder (the
+    slowest reader: every key, every frame written) keeps up with that on this loaded 2-core machine
+    while it records the flight; without it the recorder falls behind, zenoh's BLOCK back-pressure
+    stalls the sender, and the log silently misses the rest of the burst, and with an unpaced burst
+    40 % of the autopilot's frames too ("dropped 0": issue 12's silent loss, its transport part)."""
     if i % 100 == 0:
-        ahead = start + i / rate - time.monotonic()
+        ahead = start + i / rate + (i // BURST) * PAUSE_S - time.monotonic()
         if ahead > 0:
             time.sleep(ahead)
 
