@@ -45,6 +45,7 @@ import weakref
 import zenoh
 
 from helisitl.protocol.frames import FastReader, FrameDecoder, FrameEncoder, LinkCounters, frame_length, split_frames
+from helisitl.transport.faults import wrap_publisher
 
 PREFIX = "heli"
 ENCODING = "application/mavlink"
@@ -730,6 +731,7 @@ class Bus:
                         congestion_control=zenoh.CongestionControl.BLOCK,
                         express=self.config.express and key.rsplit("/", 1)[-1] not in self.batched,
                     )
+                    pub = wrap_publisher(pub, key, self.name)  # itself unless HELI_BUS_FAULTS says otherwise
                     self._publishers[key] = pub
         return pub
 
@@ -842,9 +844,12 @@ class Bus:
         pub = self._publishers.get(key)
         if pub is None:
             with self._lock:
-                pub = self._publishers.setdefault(key, self.session.declare_publisher(
-                    key, encoding=zenoh.Encoding(ENCODING), congestion_control=zenoh.CongestionControl.BLOCK,
-                    express=self.config.express))  # fmt: skip
+                pub = self._publishers.get(key)
+                if pub is None:
+                    pub = self.session.declare_publisher(key, encoding=zenoh.Encoding(ENCODING),
+                                                         congestion_control=zenoh.CongestionControl.BLOCK,
+                                                         express=self.config.express)  # fmt: skip
+                    self._publishers[key] = pub = wrap_publisher(pub, key, self.name)  # fault injection (tests)
         return pub.put
 
     def batcher(self, name: str, span_us: int = BATCH_SPAN_US) -> FrameBatcher:
