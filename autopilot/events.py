@@ -10,11 +10,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from helisitl.protocol import dialect
-from helisitl.protocol.constants import SEVERITY_INFO
+from helisitl.protocol.constants import SEVERITY_INFO, SEVERITY_WARNING, STATUSTEXT_LEN
 
 from .mission import Reply
 
-__all__ = ["Reply", "Status", "reply"]
+__all__ = ["Refusals", "Reply", "Status", "reply", "statustext_chunks"]
+
+MAX_TEXT_CHUNKS = 8  # a longer text is cut there (our texts are a line or two)
 
 _fieldnames: dict[str, list[str]] = {}
 
@@ -32,3 +34,36 @@ def reply(name: str, *args) -> Reply:
     if not _fieldnames:
         _fieldnames.update({n: cls.fieldnames for n, cls in dialect.message_classes().items()})
     return Reply(name, dict(zip(_fieldnames[name], args, strict=False)))
+
+
+def statustext_chunks(text: str, chunk_id: int) -> list[tuple[bytes, int, int]]:
+    """(text bytes, id, chunk_seq) of the STATUSTEXT frames that carry ``text`` (MAVLink 2): one frame
+    with id 0 when it fits, else ``STATUSTEXT_LEN``-byte chunks under ``chunk_id`` (nonzero). A null
+    on the wire ends the text, so a text that fills its last chunk gets an empty chunk after it."""
+    data = text.encode()
+    if len(data) <= STATUSTEXT_LEN:
+        return [(data, 0, 0)]
+    data = data[: STATUSTEXT_LEN * MAX_TEXT_CHUNKS - 1]  # a cut text still ends in a short chunk
+    chunks = [data[i : i + STATUSTEXT_LEN] for i in range(0, len(data), STATUSTEXT_LEN)]
+    if len(chunks[-1]) == STATUSTEXT_LEN:
+        chunks.append(b"")
+    return [(chunk, chunk_id, seq) for seq, chunk in enumerate(chunks)]
+
+
+class Refusals:
+    """Frames dropped because of who sent them, counted per kind; the first of each (kind, sender)
+    is reported (a flood from one sender is one line, not a line per frame)."""
+
+    MAX_REPORTED = 64  # (kind, sender) pairs remembered; beyond that they are only counted
+
+    def __init__(self):
+        self.counts: dict[str, int] = {}
+        self._reported: set[tuple[str, tuple[int, int]]] = set()
+
+    def refuse(self, kind: str, sender: tuple[int, int], why: str) -> list[Status]:
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        key = (kind, sender)
+        if key in self._reported or len(self._reported) >= self.MAX_REPORTED:
+            return []
+        self._reported.add(key)
+        return [Status(f"ignoring {kind} from {sender[0]}/{sender[1]}: {why}", SEVERITY_WARNING)]

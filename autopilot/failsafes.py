@@ -9,18 +9,27 @@ at 10x sees 10 simulated s between 1 Hz heartbeats) switches trajectory to hold 
 decides what to switch; a mission flies on, it is autonomous by design). Controller fault: an
 output that is not finite or beyond float32 (it cannot go on the wire) holds the last command
 and says CRITICAL until an output fits again. Sans-IO: the wall clock comes in as an argument.
+
+Each timer counts only frames from the party it watches (issue 12): the state and the clock come
+from the simulator (the process subscribes to its ids only and drops others), and the ground-station
+timer is refreshed only by a MAV_TYPE_GCS HEARTBEAT from ``gcs_sysid`` (ArduPilot's SYSID_MYGCS;
+default the ground-station convention 255), which may never be the vehicle's own system id.
 """
 
 from __future__ import annotations
 
-from helisitl.protocol.constants import SEVERITY_CRITICAL
+from helisitl.protocol.constants import GCS_SYSID, MAV_TYPE_GCS, SEVERITY_CRITICAL
 
 from .events import Status
 
 
 class Failsafes:
-    def __init__(self, state_gap_us: int, gcs_timeout_us: int):
+    def __init__(self, state_gap_us: int, gcs_timeout_us: int, *, gcs_sysid: int = GCS_SYSID,
+                 own_sysid: int | None = None):  # fmt: skip
+        if gcs_sysid == own_sysid:
+            raise ValueError(f"the ground station to watch (system {gcs_sysid}) cannot be the vehicle itself")
         self.state_gap_us, self.gcs_timeout_us = state_gap_us, gcs_timeout_us
+        self.gcs_sysid = gcs_sysid
         self.state_lost = False
         self.ctrl_fault = False  # the controller's last output did not fit the wire (non-finite)
         self.gcs_seen_us: int | None = None
@@ -62,7 +71,12 @@ class Failsafes:
         self.ctrl_fault = False
         return [Status(f"controller output finite again at t={t_us / 1e6:.2f} s")]
 
+    def watches(self, sysid: int, mav_type: int) -> bool:
+        """A HEARTBEAT from system ``sysid`` of ``mav_type`` is the watched ground station's."""
+        return mav_type == MAV_TYPE_GCS and sysid == self.gcs_sysid
+
     def on_gcs_heartbeat(self, now_us: int, wall_s: float | None = None) -> None:
+        """The watched ground station beat (the caller checked :meth:`watches`)."""
         self.gcs_seen_us, self.gcs_seen_wall = now_us, wall_s
 
     def gcs_lost(self, t_us: int, wall_s: float | None = None) -> bool:

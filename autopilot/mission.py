@@ -15,6 +15,11 @@ times, then the upload is cancelled (MISSION_ACK OPERATION_CANCELLED). Those tim
 wall-clock seconds: they are about the link, which must work also while the simulator is paused.
 Fence and rally plans are not supported: their lists are empty and uploads refused.
 
+One transfer at a time (issue 12): while an upload is in progress, a MISSION_COUNT or
+MISSION_CLEAR_ALL from another party (system and component id) is refused with MAV_MISSION_DENIED
+and the upload goes on untouched; its own partner may restart it with a new MISSION_COUNT, clear it
+or cancel it (MISSION_ACK). An upload that timed out (no item after the last retry) frees the lock.
+
 Items: NAV_WAYPOINT (param1 hold s, param2 acceptance radius m, param4 yaw deg, NaN keeps the
 heading), NAV_LOITER_TIME (param1 time s), NAV_LAND (descend to the item's altitude, normally
 the ground, slowly; the SPA keeps the vehicle inside the Z boundary, and there is no ground
@@ -301,6 +306,9 @@ class MissionServer:
         kind = msg.get_type()
         partner = (msg.get_srcSystem(), msg.get_srcComponent())
         mission_type = getattr(msg, "mission_type", MISSION_TYPE_MISSION)
+        if kind in ("MISSION_COUNT", "MISSION_CLEAR_ALL") and self._busy_with_other(partner):
+            why = f"a mission upload from {self.upload.partner[0]}/{self.upload.partner[1]} is in progress"
+            return [self._ack(partner, DENIED, mission_type)], [Refused(DENIED, None, why)]
         if kind == "MISSION_COUNT":
             if mission_type != MISSION_TYPE_MISSION:
                 return [self._ack(partner, UNSUPPORTED, mission_type)], []
@@ -309,7 +317,7 @@ class MissionServer:
             if msg.count == 0:  # an empty upload clears the mission (spec)
                 self.upload = None
                 return [self._ack(partner, ACCEPTED)], [self._install((), (), self.scale_used)]
-            self.upload = _Upload(partner, msg.count)  # a new COUNT restarts any upload in progress
+            self.upload = _Upload(partner, msg.count)  # a new COUNT from the partner restarts its upload
             return [self._request(now)], []
         if kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             return self._on_item(msg, partner, now)
@@ -336,7 +344,14 @@ class MissionServer:
             if 0 <= msg.seq < len(self.items):
                 return [], [SetCurrent(msg.seq)]
             return [], [Refused(INVALID_SEQUENCE, msg.seq, f"no mission item {msg.seq}")]
-        return [], []  # MISSION_ACK closing a download: nothing to do
+        up = self.upload
+        if kind == "MISSION_ACK" and up is not None and partner == up.partner and mission_type == MISSION_TYPE_MISSION:
+            self.upload = None  # the partner gave its upload up (spec: MISSION_ACK OPERATION_CANCELLED)
+        return [], []  # else a MISSION_ACK closing a download: nothing to do
+
+    def _busy_with_other(self, partner) -> bool:
+        """An upload from another party is in progress (:meth:`tick` gives a timed-out one up)."""
+        return self.upload is not None and self.upload.partner != partner
 
     @staticmethod
     def _item_fields(item: Item, partner) -> dict:

@@ -36,6 +36,12 @@ Services (MAVLink, over the bus or the UDP bridge):
   was seen and then stops for ``--gcs-timeout`` s (simulated and wall: the GCS beats in wall
   time) switches trajectory to hold; a controller output that is not finite or beyond float32
   holds the last command, restarts the controller at the next frame and reports it once.
+
+Authority (issue 12): the state and the clock are taken from the simulator only (this system,
+component ``SIM_COMPID``: the subscriptions name it and a SYSTEM_TIME from anyone else is counted
+and dropped); the ground-station timer counts only the HEARTBEATs of ``--gcs-sysid`` (ArduPilot's
+SYSID_MYGCS). A message a service cannot take is counted and reported, never the end of the process.
+STATUSTEXT longer than one frame goes out in MAVLink 2 chunks (id, chunk_seq).
 """
 
 from __future__ import annotations
@@ -52,6 +58,7 @@ from helisitl.core.wire_state import ODOMETRY_FIELDS, fits_float32, normalise_co
 from helisitl.protocol import codec
 from helisitl.protocol.constants import (
     AUTOPILOT_COMPID,
+    GCS_SYSID,
     HOLD,
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
@@ -67,6 +74,7 @@ from helisitl.protocol.constants import (
     SEVERITY_CRITICAL,
     SEVERITY_INFO,
     SEVERITY_WARNING,
+    SIM_COMPID,
     STANDBY,
     TRAJECTORY,
 )
@@ -79,14 +87,14 @@ from . import registry
 from . import waypoints as wp_mod
 from .commands import CommandService
 from .controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
-from .events import reply
+from .events import Refusals, reply, statustext_chunks
 from .failsafes import Failsafes
 from .parameters import ParameterService
 from .reference_service import ReferenceService
 from .telemetry import DEFAULT_ORIGIN, Telemetry
 from .telemetry import heartbeat as heartbeat_reply
 
-COMMAND_NAMES = ("COMMAND_LONG", "SET_MODE", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
+COMMAND_NAMES = ("COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
                  "HELI_TRAJECTORY", "HELI_BOUNDARY", "HELI_BOUNDARY_REQUEST", "HEARTBEAT")  # fmt: skip
 # we send some of these ourselves (downloads, acks): only other processes' count as requests
 MISSION_NAMES = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
@@ -103,21 +111,28 @@ POLL_S = 0.002  # wall seconds between looks at the service subscriptions while 
 
 class Autopilot:
     def __init__(self, sc, bus, *, origin=DEFAULT_ORIGIN, state_gap_s=0.1, gcs_timeout_s=5.0, rate_hz=None,
-                 references: refs_mod.References | None = None, local_scale: float = 0.0, gains=None):  # fmt: skip
+                 references: refs_mod.References | None = None, local_scale: float = 0.0, gains=None,
+                 gcs_sysid: int = GCS_SYSID):  # fmt: skip
         # sc: the parsed scenario (helisitl.core.scenario.ScenarioData); gains built from it unless given
         self.sc, self.bus = sc, bus
         self.parameters = ParameterService(gains_mod.from_scenario(sc) if gains is None else gains)
         self.origin = origin
-        self.failsafes = Failsafes(int(state_gap_s * 1e6), int(gcs_timeout_s * 1e6))
+        self.failsafes = Failsafes(int(state_gap_s * 1e6), int(gcs_timeout_s * 1e6), gcs_sysid=gcs_sysid,
+                                   own_sysid=bus.sysid)  # fmt: skip
+        self.simulator = (bus.sysid, SIM_COMPID)  # the only source of the state and the clock
+        self.refusals = Refusals()
+        self.input_errors = 0  # messages a service raised on (counted and reported, never fatal)
+        self._text_id = 0  # STATUSTEXT id of the last chunked text
         self.telemetry = Telemetry(origin)
         self.commands = CommandService(self)
         self.ctrl_period_us = sc.control_dt_us if rate_hz is None else int(round(1e6 / rate_hz))
         self.refs = references or refs_mod.References.from_table(refs_mod.reference_table(sc))
         self.references = ReferenceService(self.refs)
         # the per-frame messages: a value reader and precompiled packers (no message objects)
-        self.odometry = bus.subscribe_values("ODOMETRY", capacity=1 << 14)
+        sim_source = f"{self.simulator[0]}/{self.simulator[1]}"
+        self.odometry = bus.subscribe_values("ODOMETRY", capacity=1 << 14, source=sim_source)
         self._hot = {name: (bus.packer(name), bus.frame_publisher(name)) for name in HOT_NAMES}
-        self.clock = bus.subscribe("SYSTEM_TIME", capacity=1 << 14)
+        self.clock = bus.subscribe(f"{sim_source}/mav/SYSTEM_TIME", capacity=1 << 14)
         # missions first: a "mode mission" sent right after the last item then finds the mission in
         # force whenever both arrived by the same poll
         self.inputs = [bus.subscribe(name, capacity=1024, remote_only=True) for name in MISSION_NAMES]
@@ -181,7 +196,11 @@ class Autopilot:
             self.status(st.text, st.severity)
 
     def status(self, text: str, severity: int = SEVERITY_INFO) -> None:
-        self.bus.publish(self.bus.mav.statustext_encode(severity, text.encode()[:50]))
+        chunks = statustext_chunks(text, self._text_id % 0xFFFF + 1)
+        if len(chunks) > 1:
+            self._text_id = chunks[0][1]
+        for chunk, text_id, seq in chunks:
+            self.bus.publish(self.bus.mav.statustext_encode(severity, chunk, text_id, seq))
         self.bus.log(text, {SEVERITY_CRITICAL: 50, SEVERITY_WARNING: 30}.get(severity, 20),
                      time_usec=self.sim_now_us)  # fmt: skip
 
@@ -356,7 +375,12 @@ class Autopilot:
         self._mission_current()
 
     def on_clock(self, msg) -> None:
-        """SYSTEM_TIME: the simulator's clock goes on even when states stop (state-loss failsafe)."""
+        """SYSTEM_TIME: the simulator's clock goes on even when states stop (state-loss failsafe).
+        From anyone else (a ground station's Unix time) it is counted and dropped."""
+        sender = (msg.get_srcSystem(), msg.get_srcComponent())
+        if sender != self.simulator:
+            self.report(self.refusals.refuse("SYSTEM_TIME", sender, "the clock comes from the simulator only"))
+            return
         t_us = msg.time_unix_usec
         self.sim_now_us = max(self.sim_now_us, t_us)
         holding, statuses = self.failsafes.on_clock(t_us, self.last_state_us)
@@ -382,6 +406,8 @@ class Autopilot:
         self.send([heartbeat_reply(self.mode, self.armed, self.state_lost, self.ctrl_fault)])
 
     def _telemetry(self, t_us: int) -> None:
+        if self.telemetry.reports:
+            self.report(self.telemetry.take_reports())
         self.send(
             self.telemetry.tick(
                 t_us,
@@ -450,16 +476,29 @@ class Autopilot:
         self.telemetry.request_home()
 
     def on_input(self, msg) -> None:
+        """One service message; whatever a service raises on it is counted and reported, not fatal."""
+        try:
+            self._dispatch(msg)
+        except Exception as exc:  # noqa: BLE001 - no field value from the wire may kill the autopilot
+            self.input_errors += 1
+            if self.input_errors <= 10:
+                self.status(f"{msg.get_type()} dropped: {type(exc).__name__}: {exc}", SEVERITY_WARNING)
+
+    def _dispatch(self, msg) -> None:
         kind = msg.get_type()
         if kind == "HEARTBEAT":
-            if msg.type == MAV_TYPE_GCS:
+            sender = (msg.get_srcSystem(), msg.get_srcComponent())
+            if self.failsafes.watches(sender[0], msg.type):
                 self.failsafes.on_gcs_heartbeat(self.sim_now_us, time.monotonic())
+            elif msg.type == MAV_TYPE_GCS:  # a ground station the vehicle does not watch
+                why = f"the ground station watched is system {self.failsafes.gcs_sysid}"
+                self.report(self.refusals.refuse("HEARTBEAT", sender, why))
             return
         if not self._for_me(msg):
             return
         if kind.startswith("MISSION_"):
             self._on_mission_message(msg)
-        elif kind in ("COMMAND_LONG", "SET_MODE"):
+        elif kind in ("COMMAND_LONG", "COMMAND_INT", "SET_MODE"):
             replies, beat = self.commands.handle(msg)
             self.send(replies)
             if beat:
@@ -518,6 +557,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--rate", type=float, help="controller rate in Hz (default: the scenario's [run] control_rate_hz)")
     ap.add_argument("--state-gap", type=float, default=0.1, help="simulated seconds without state -> failsafe")
     ap.add_argument("--gcs-timeout", type=float, default=5.0, help="simulated seconds without GCS heartbeat")
+    ap.add_argument("--gcs-sysid", type=int, default=GCS_SYSID,
+                    help="the system id of the ground station whose HEARTBEAT the GCS-loss failsafe watches "
+                    "(ArduPilot's SYSID_MYGCS; not the vehicle's own)")  # fmt: skip
     ap.add_argument("--origin", type=float, nargs=3, default=DEFAULT_ORIGIN, metavar=("LAT", "LON", "ALT"))
     ap.add_argument(
         "--mission-local-scale",
@@ -539,6 +581,11 @@ def main(argv=None) -> int:
     except scenario_mod.ScenarioError as exc:
         print(f"heli-autopilot: {exc}", file=sys.stderr)
         return 2
+    if a.gcs_sysid == a.sysid or not 1 <= a.gcs_sysid <= 255:
+        print(
+            f"heli-autopilot: --gcs-sysid {a.gcs_sysid}: a system id 1..255 other than the vehicle's", file=sys.stderr
+        )
+        return 2
     if a.rate is not None and not a.rate > 0:
         print("heli-autopilot: --rate must be positive", file=sys.stderr)
         return 2
@@ -552,7 +599,8 @@ def main(argv=None) -> int:
     config = busmod.config_from_args(a)
     with busmod.Bus(a.run_id, sysid=a.sysid, compid=AUTOPILOT_COMPID, name="autopilot", config=config) as bus:
         pilot = Autopilot(sc, bus, origin=tuple(a.origin), state_gap_s=a.state_gap, gcs_timeout_s=a.gcs_timeout,
-                          rate_hz=a.rate, references=refs, local_scale=a.mission_local_scale, gains=gains)  # fmt: skip
+                          rate_hz=a.rate, references=refs, local_scale=a.mission_local_scale, gains=gains,
+                          gcs_sysid=a.gcs_sysid)  # fmt: skip
         try:
             pilot.run()
         except KeyboardInterrupt:

@@ -4,6 +4,11 @@ HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, HOME_POSITION, GPS_GLOBAL_ORIGIN, MIS
 HELI_LINK_STATS at 1 Hz; ATTITUDE and LOCAL_POSITION_NED at 20 Hz; GLOBAL_POSITION_INT at 10 Hz
 (a flat-earth offset from a fixed origin); VFR_HUD at 4 Hz. Sans-IO: :meth:`Telemetry.tick` takes
 the simulated time and the vehicle's state and returns the replies that are due.
+
+A state that is not finite (a NaN or inf from the wire or the estimator) never stops telemetry:
+ATTITUDE and LOCAL_POSITION_NED carry the floats as they are (NaN says "unknown"), the messages
+with integer fields (GLOBAL_POSITION_INT, VFR_HUD) are withheld, and :attr:`Telemetry.reports`
+gets one status when that starts and one when it ends (issue 12: ``round(nan)`` killed the process).
 """
 
 from __future__ import annotations
@@ -21,9 +26,11 @@ from helisitl.protocol.constants import (
     MAV_STATE_STANDBY,
     MAV_TYPE_HELICOPTER,
     MAV_VTOL_STATE_UNDEFINED,
+    SEVERITY_CRITICAL,
+    SEVERITY_INFO,
 )
 
-from .events import Reply, reply
+from .events import Reply, Status, reply
 
 EARTH_RADIUS = 6_378_137.0
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)  # lat, lon (deg), alt (m AMSL): any fixed point works
@@ -31,8 +38,16 @@ TELEMETRY_US = {"slow": 1_000_000, "attitude": 50_000, "local": 50_000, "global"
 
 
 def int16(value: float) -> int:
-    """Telemetry fields in cm/s are int16: clamp rather than crash on a vehicle out of range."""
-    return int(max(-32767, min(32767, round(value))))
+    """Telemetry fields in cm/s are int16: clamp rather than crash on a vehicle out of range
+    (a finite speed times 100 may overflow to inf; NaN, which callers withhold, reads as 0)."""
+    if math.isnan(value):
+        return 0
+    return int(round(max(-32767.0, min(32767.0, value))))
+
+
+def heading_deg(psi: float) -> float:
+    """A finite yaw (rad) as a heading in [0, 360) deg (reduced first: degrees(1e308) is inf)."""
+    return math.degrees(math.fmod(psi, math.tau)) % 360.0
 
 
 def global_position(origin, m) -> tuple[int, int, int]:
@@ -55,6 +70,22 @@ class Telemetry:
     def __init__(self, origin=DEFAULT_ORIGIN):
         self.origin = origin
         self.next_us = dict.fromkeys(TELEMETRY_US, 0)
+        self.state_finite = True
+        self.reports: list[Status] = []  # what the process sends as STATUSTEXT (take_reports)
+
+    def take_reports(self) -> list[Status]:
+        out, self.reports = self.reports, []
+        return out
+
+    def _check_state(self, t_us: int, m) -> bool:
+        """Whether the state is finite; a status when that changes."""
+        finite = all(math.isfinite(v) for v in m[:12])
+        if finite != self.state_finite:
+            self.state_finite = finite
+            text = (f"state finite again at t={t_us / 1e6:.2f} s" if finite else
+                    f"state not finite at t={t_us / 1e6:.2f} s: position telemetry withheld")  # fmt: skip
+            self.reports.append(Status(text, SEVERITY_INFO if finite else SEVERITY_CRITICAL))
+        return finite
 
     def request_home(self) -> None:
         """MAV_CMD_GET_HOME_POSITION and friends: the 1 Hz group goes out at the next state."""
@@ -66,6 +97,7 @@ class Telemetry:
         ``mission_current()`` gives the MISSION_CURRENT reply, ``link`` the receive counters."""
         due = [k for k, v in self.next_us.items() if t_us >= v]
         out = []
+        finite = self._check_state(t_us, m) if due else self.state_finite
         ms = (t_us // 1000) & 0xFFFFFFFF
         for kind in due:
             self.next_us[kind] = t_us + TELEMETRY_US[kind]
@@ -85,14 +117,16 @@ class Telemetry:
                 out.append(reply("ATTITUDE", ms, m[6], m[7], m[8], m[9], m[10], m[11]))
             elif kind == "local":
                 out.append(reply("LOCAL_POSITION_NED", ms, m[0], m[1], m[2], m[3], m[4], m[5]))
+            elif not finite:
+                continue  # global, hud: integer fields a NaN cannot go into
             elif kind == "global":
                 lat, lon, alt = global_position(self.origin, m)
-                hdg = int(round(math.degrees(m[8]) % 360 * 100))
+                hdg = int(round(heading_deg(m[8]) * 100)) % 36000
                 relative = int(round(max(-2e6, min(2e6, -m[2])) * 1000))
-                out.append(reply("GLOBAL_POSITION_INT", ms, lat, lon, alt, relative, int16(m[3] * 100),
-                                 int16(m[4] * 100), int16(m[5] * 100), hdg))  # fmt: skip
+                vx, vy, vz = (int16(float(v) * 100) for v in m[3:6])  # Python floats: overflow is inf, silently
+                out.append(reply("GLOBAL_POSITION_INT", ms, lat, lon, alt, relative, vx, vy, vz, hdg))
             elif kind == "hud":
                 speed = math.hypot(m[3], m[4])
                 throttle = int(max(0.0, min(100.0, 100 * controls[0])))
-                out.append(reply("VFR_HUD", speed, speed, int(math.degrees(m[8]) % 360), throttle, -m[2], -m[5]))
+                out.append(reply("VFR_HUD", speed, speed, int(heading_deg(m[8])), throttle, -m[2], -m[5]))
         return out

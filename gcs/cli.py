@@ -123,16 +123,17 @@ def cmd_watch(a, v) -> int:
     print(_status(v, a), flush=True)
     start = v.time() or 0.0
     next_line = start + a.period
-    seen_texts, seen_reached = len(v.texts), len(v.reached)
+    # counted, not indexed: ``v.texts`` keeps the newest 500, so its length stops growing (issue 12)
+    seen_texts, seen_reached = v.texts_received, len(v.reached)
     try:
         while a.duration is None or (v.time() or 0.0) - start < a.duration:
             v.pump()
-            texts, reached = list(v.texts), v.reached
-            for text in texts[seen_texts:]:
+            reached = v.reached
+            for text in v.new_texts(seen_texts):
                 print(f"  [{v.time() or 0:.2f}s] {text}", flush=True)
             for seq in reached[seen_reached:]:
                 print(f"  [{v.time() or 0:.2f}s] MISSION_ITEM_REACHED {seq}", flush=True)
-            seen_texts, seen_reached = len(texts), len(reached)
+            seen_texts, seen_reached = v.texts_received, len(reached)
             if (v.time() or 0.0) >= next_line:
                 print(v.telemetry.status_line(), flush=True)
                 next_line += a.period

@@ -18,6 +18,10 @@ paced in wall time like the autopilot's, since they are about the link.
 No HEARTBEAT of type GCS is sent unless ``gcs_heartbeat=True``: the autopilot arms its
 ground-station-lost failsafe on the first one, and a one-shot command-line call would set it
 off seconds after it exits.
+
+STATUSTEXT longer than one frame arrives in MAVLink 2 chunks (id, chunk_seq) and is joined
+before it goes into ``texts`` (the newest 500); ``texts_received`` counts every text ever received,
+so a reader can tell what is new once the deque is full.
 """
 
 from __future__ import annotations
@@ -49,6 +53,7 @@ from helisitl.protocol.constants import (
     MISSION_TYPE_MISSION,
     MODE_NAMES,
     MODES,
+    STATUSTEXT_LEN,
     TRAJECTORY_AXES,
 )
 from helisitl.protocol.constants import HELI_RESULT_NAMES as RESULT_NAMES
@@ -60,6 +65,30 @@ from .transport import connect as connect_transport
 ANGLE_AXES = set(_ANGLE_AXES)
 RESEND_S = 1.0  # wall seconds before a protocol request is sent again
 MAX_RESENDS = 5
+MAX_PENDING_TEXTS = 16  # chunked STATUSTEXTs being joined at once (a lost last chunk is forgotten)
+
+
+class TextAssembler:
+    """Whole texts from STATUSTEXT frames: a frame with id 0 is a text of its own; frames sharing a
+    nonzero id are chunks (by chunk_seq), and a chunk shorter than the field (a null) is the last."""
+
+    def __init__(self):
+        self._pending: dict[int, dict[int, bytes]] = {}
+
+    def add(self, msg) -> str | None:
+        """The text ``msg`` completes, or None while chunks are missing."""
+        raw = bytes(getattr(msg, "_text_raw", msg.text.encode())).split(b"\0", 1)[0]
+        text_id = getattr(msg, "id", 0)
+        if not text_id:
+            return raw.decode(errors="replace")
+        parts = self._pending.pop(text_id, {})  # re-inserted: the dict's order is the age
+        parts[msg.chunk_seq] = raw
+        if len(raw) < STATUSTEXT_LEN:
+            return b"".join(parts[k] for k in sorted(parts)).decode(errors="replace")
+        self._pending[text_id] = parts
+        while len(self._pending) > MAX_PENDING_TEXTS:
+            del self._pending[next(iter(self._pending))]
+        return None
 
 
 def axis_index(axis) -> int:
@@ -89,6 +118,8 @@ class Vehicle:
         self.last: dict = {}
         self.reached: list[int] = []
         self.texts: deque = deque(maxlen=500)
+        self.texts_received = 0  # every text so far: ``texts`` keeps only the newest
+        self._assembler = TextAssembler()
         self._seq = 0
         self._beat_at = 0.0
         self.mission = MissionService(self)
@@ -138,7 +169,15 @@ class Vehicle:
         if kind == "MISSION_ITEM_REACHED" and self.from_vehicle(msg):
             self.reached.append(msg.seq)
         elif kind == "STATUSTEXT" and self.from_vehicle(msg):
-            self.texts.append(msg.text)
+            text = self._assembler.add(msg)
+            if text is not None:
+                self.texts.append(text)
+                self.texts_received += 1
+
+    def new_texts(self, seen: int) -> list[str]:
+        """The texts received after the first ``seen`` (as many of them as ``texts`` still holds)."""
+        new = min(self.texts_received - seen, len(self.texts))
+        return list(self.texts)[len(self.texts) - new :] if new > 0 else []
 
     def pump(self) -> list:
         """Take in what has arrived; the messages, oldest first per kind."""

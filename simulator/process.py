@@ -25,6 +25,11 @@ HEARTBEAT and SYSTEM_TIME go out once per simulated second and 50 times per simu
 time in us: the only clock of the run. A command with a non-finite value is not applied (the
 last one is held, counted as ``bad_commands``).
 
+Authority (issue 12): only the HIL_ACTUATOR_CONTROLS of this vehicle's own autopilot (this system,
+component ``AUTOPILOT_COMPID``) are read; anyone else's are dropped and counted as
+``foreign_commands`` (the first sender is logged), so no other party flies the plant past the
+autopilot's arming and SPA.
+
 Noise rows come from ``default_rng(seed)`` in blocks: the same stream as the in-process run.
 """
 
@@ -58,6 +63,7 @@ EXIT_LOST = 4  # exit status when the vehicle is lost (the run's log is still co
 NOISE_BLOCK = 4096
 SYSTEM_TIME_PERIOD_US = 20_000
 HEARTBEAT_PERIOD_US = 1_000_000
+FOREIGN_CAPACITY = 1024  # actuator frames of any sender held between two counts (a flood beyond is undercounted)
 CATCH_UP_S = 0.05  # a pacer behind the wall clock by more than this forgets the rest of the lag
 RTF_WINDOW_S = 1.0  # wall seconds over which the live real-time factor is measured (at least)
 
@@ -131,7 +137,10 @@ class Simulator:
             bus.batched.add(name)  # nobody waits on these: zenoh may batch them
         self.drop_us = None if drop_state is None else (int(drop_state[0] * 1e6), int(drop_state[1] * 1e6))
         # the per-frame messages go through precompiled packers and a value reader (no message objects)
-        self.controls = bus.subscribe_values("HIL_ACTUATOR_CONTROLS")
+        self.controls = bus.subscribe_values("HIL_ACTUATOR_CONTROLS", source=f"{bus.sysid}/{AUTOPILOT_COMPID}")
+        # every sender's commands, looked at only to count the others' (nothing from here is applied)
+        self._any_controls = bus.subscribe_frames("HIL_ACTUATOR_CONTROLS", capacity=FOREIGN_CAPACITY, lossy=True)
+        self._own_controls_key = bus.key("HIL_ACTUATOR_CONTROLS", bus.sysid, AUTOPILOT_COMPID)
         self._pack_state, self._put_state = bus.packer("ODOMETRY"), bus.frame_publisher("ODOMETRY")
         self._pack_truth, self._put_truth = bus.packer("HELI_SIM_TRUTH"), bus.frame_publisher("HELI_SIM_TRUTH")
         self.x = sc.x0.copy()
@@ -142,6 +151,7 @@ class Simulator:
         self._controls = np.zeros(4)
         self.noise = NoiseStream(seed)
         self.counters = {"steps": 0, "frames": 0, "resends": 0, "stale": 0, "held": 0, "withheld": 0, "bad_commands": 0}
+        self.counters["foreign_commands"] = 0  # actuator commands from anyone but our autopilot, dropped
         self.wait_s = 0.0  # wall time spent waiting for commands (the command-response round trips)
         self.next_system_time_us = 0
         self.next_heartbeat_us = 0
@@ -166,12 +176,21 @@ class Simulator:
         if t_us >= self.next_system_time_us:
             self.next_system_time_us = (t_us // SYSTEM_TIME_PERIOD_US + 1) * SYSTEM_TIME_PERIOD_US
             self.bus.publish(self.bus.mav.system_time_encode(t_us, t_us // 1000))
+            self.count_foreign_commands()
         if t_us >= self.next_heartbeat_us:
             self.next_heartbeat_us = (t_us // HEARTBEAT_PERIOD_US + 1) * HEARTBEAT_PERIOD_US
             self.bus.publish(self.bus.mav.heartbeat_encode(MAV_TYPE_GENERIC, MAV_AUTOPILOT_INVALID, 0, 0,
                                                            MAV_STATE_ACTIVE))  # fmt: skip
             return True
         return False
+
+    def count_foreign_commands(self) -> int:
+        """Count (and log the first of) the actuator commands other senders published since the last look."""
+        foreign = [key for key, _ in self._any_controls.drain_raw() if key != self._own_controls_key]
+        if foreign and not self.counters["foreign_commands"]:
+            self.bus.log(f"dropping HIL_ACTUATOR_CONTROLS from {foreign[0]}: not this vehicle's autopilot", 30)
+        self.counters["foreign_commands"] += len(foreign)
+        return len(foreign)
 
     def _apply(self, values) -> None:
         """HIL_ACTUATOR_CONTROLS values (wire order: time_usec, flags, controls[16], mode)."""
@@ -278,6 +297,7 @@ class Simulator:
                     pace0 -= ahead + CATCH_UP_S  # behind: simulated time runs slower, no burst later
             if progress is not None and k0 % 1000 < every:
                 progress(t)
+        self.count_foreign_commands()
         wall = time.monotonic() - wall0
         counters["wall_s"] = round(wall, 3)
         counters["rtf"] = round(counters["steps"] * dt_us * 1e-6 / max(wall, 1e-9), 3)

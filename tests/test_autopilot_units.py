@@ -91,8 +91,10 @@ def test_capabilities_and_home_requests():
 
 def test_set_mode_message_needs_the_custom_mode_flag():
     v = FakeVehicle()
-    assert CommandService(v).handle(received(MAV.set_mode_encode(1, 0, c.HOLD))) == ([], False)
-    assert CommandService(v).handle(received(MAV.set_mode_encode(1, 1, c.HOLD))) == ([], True)
+    replies, beat = CommandService(v).handle(received(MAV.set_mode_encode(1, 0, c.HOLD)))
+    assert replies[0].fields["result"] == c.MAV_RESULT_UNSUPPORTED and not beat and v.calls == []
+    replies, beat = CommandService(v).handle(received(MAV.set_mode_encode(1, 1, c.HOLD)))
+    assert replies[0].fields["command"] == c.MSG_SET_MODE and beat  # acked as ArduPilot does (issue 12)
     assert v.calls == [("mode", c.HOLD)]
 
 
