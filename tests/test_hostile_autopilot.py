@@ -194,8 +194,6 @@ def test_a_system_time_from_a_ground_station_moves_nothing(pilot, hover):
     """Issue 12 finding 3: one SYSTEM_TIME from sysid 255 moved sim_now_us: a false failsafe, a boundary for
     t = 15 s applied at once, later updates refused as in the past."""
     bus = pilot.bus
-    assert f"1/{c.SIM_COMPID}/mav/ODOMETRY" in bus.patterns  # the state and the clock: the simulator's keys
-    assert f"1/{c.SIM_COMPID}/mav/SYSTEM_TIME" in bus.patterns
     fields = hover_fields(hover)
     pilot.on_state_values(0, fields)
     bus.take()
@@ -214,6 +212,8 @@ def test_a_system_time_from_a_ground_station_moves_nothing(pilot, hover):
     assert pilot.refs.pending and pilot.refs.pending[0][0] == 15_000_000  # still waiting for t = 15 s
     pilot.on_clock(received(MAV.system_time_encode(200_000, 200), SIM))  # the simulator's own clock counts
     assert pilot.sim_now_us == 200_000 and pilot.state_lost
+    assert f"1/{c.SIM_COMPID}/mav/ODOMETRY" in bus.patterns  # the state and the clock: the simulator's keys only
+    assert f"1/{c.SIM_COMPID}/mav/SYSTEM_TIME" in bus.patterns
 
 
 # -- finding 4: the GCS-loss timer counts the watched ground station only ----------------------------
