@@ -53,6 +53,17 @@ class _NoInput:
         return None
 
 
+class _Batch:
+    def __init__(self, into: list):
+        self._into = into
+
+    def add(self, frame, t_us):
+        self._into.append(frame)
+
+    def flush(self):
+        pass
+
+
 class FakeBus:
     """What :class:`autopilot.process.Autopilot` uses of a bus: what it publishes is decoded into
     ``sent``; the key patterns it subscribes to are kept in ``patterns``."""
@@ -63,6 +74,7 @@ class FakeBus:
         self.mav = self._encoder.mav
         self.batched: set = set()
         self.sent: list = []
+        self.logged: list = []
         self.patterns: list[str] = []
         self._decoder = FrameDecoder()
 
@@ -79,6 +91,12 @@ class FakeBus:
 
     def frame_publisher(self, name):
         return lambda frame: self.sent.append(self._decoder.decode(frame))
+
+    def lockstep_publisher(self, name):  # the private line to the simulator: what the vehicle answers
+        return self.frame_publisher(name)
+
+    def batcher(self, name, span_us=0):  # the log's batched copies: kept apart from what is sent
+        return _Batch(self.logged)
 
     def publish(self, msg):
         self.sent.append(self._decoder.decode(self._encoder.pack(msg)))
