@@ -89,13 +89,21 @@ def _start_at(state, base, k, value):
 
 # -- the disturbance observer of loop 1 (x = V) or 2 (x = mu): HODO, NDO [25] or FTDO [43], by g.observer
 @njit
+def _hodo_scale(g, loop, base):
+    """The HODO's per-axis bandwidth factor c_i (hodo.gain) of the axis whose chain starts at ``base``."""
+    if loop == 1:
+        return g.hodo_bw1[(base - S_HODO1) // hodo.MAX_ORDER]
+    return g.hodo_bw2[(base - S_HODO2) // hodo.MAX_ORDER]
+
+
+@njit
 def _observer_initialise(g, state, base, loop, x):
     if g.observer == OBSERVER_NDO:
         ndo.initialise(state, base, g.ndo_l1 if loop == 1 else g.ndo_l2, x)
     elif g.observer == OBSERVER_FTDO:
         ftdo.initialise(state, base, x)
     else:
-        hodo.initialise(state, base, g.hodo_order, g.hodo_k1 if loop == 1 else g.hodo_k2, x)
+        hodo.initialise(state, base, g.hodo_order, g.hodo_k1 if loop == 1 else g.hodo_k2, x, _hodo_scale(g, loop, base))
 
 
 @njit
@@ -104,7 +112,7 @@ def _observer_estimate(g, state, base, loop, x):
         return ndo.estimate(state, base, g.ndo_l1 if loop == 1 else g.ndo_l2, x)
     if g.observer == OBSERVER_FTDO:
         return ftdo.estimate(state, base)
-    return hodo.estimate(state, base, 0, g.hodo_k1 if loop == 1 else g.hodo_k2, x)
+    return hodo.estimate(state, base, 0, g.hodo_k1 if loop == 1 else g.hodo_k2, x, _hodo_scale(g, loop, base))
 
 
 @njit
@@ -115,7 +123,17 @@ def _observer_advance(g, state, base, loop, x, drift, phi_hat, dt):
         l_a, l_b = (g.ftdo_l11, g.ftdo_l12) if loop == 1 else (g.ftdo_l21, g.ftdo_l22)
         ftdo.advance(state, base, l_a, l_b, g.ftdo_a, g.ftdo_b, x, drift, phi_hat, dt)
     else:
-        hodo.advance(state, base, g.hodo_order, g.hodo_k1 if loop == 1 else g.hodo_k2, x, drift, phi_hat, dt)
+        hodo.advance(
+            state,
+            base,
+            g.hodo_order,
+            g.hodo_k1 if loop == 1 else g.hodo_k2,
+            x,
+            drift,
+            phi_hat,
+            dt,
+            _hodo_scale(g, loop, base),
+        )
 
 
 @njit
@@ -257,7 +275,7 @@ def _observer_rate(g, state, base, loop, x):
     """The observer's estimate of dD/dt: the HODO's second output; the NDO and FTDO have none (0)."""
     if g.observer == OBSERVER_NDO or g.observer == OBSERVER_FTDO:
         return 0.0
-    return hodo.estimate(state, base, 1, g.hodo_k1 if loop == 1 else g.hodo_k2, x)
+    return hodo.estimate(state, base, 1, g.hodo_k1 if loop == 1 else g.hodo_k2, x, _hodo_scale(g, loop, base))
 
 
 @njit

@@ -58,10 +58,12 @@ FIELDS = {
     "law": registry.LAW_BACKSTEPPING, "observer": registry.OBSERVER_HODO,
     **ndo.FIELDS, **ftdo.FIELDS, **pid.FIELDS,  # the gains of the other controllers, in their modules
 }  # fmt: skip
-ARRAY_FIELDS = ("hodo_k1", "hodo_k2", "fls_centres1", "fls_centres2", "gv", "gmu")
+ARRAY_FIELDS = ("hodo_k1", "hodo_k2", "fls_centres1", "fls_centres2", "gv", "gmu", "hodo_bw1", "hodo_bw2")
 ARRAY_DEFAULTS = {
     "hodo_k1": [2.0, 2.0],
     "hodo_k2": [1.5, 4.0],
+    "hodo_bw1": [1.0, 1.0, 1.0],  # issue 13: per-axis (X, Y, Z) bandwidth factor of HODO-1 (hodo.gain)
+    "hodo_bw2": [1.0, 1.0, 1.0],  # of HODO-2 (roll, pitch, yaw)
     "fls_centres1": [12.0 - 2.0 * i for i in range(1, N_RULES + 1)],
     "fls_centres2": [(12.0 - 2.0 * i) / 10.0 for i in range(1, N_RULES + 1)],
     "gv": [0.03, 0.1, 0.3, 0.006, 0.6],
@@ -139,6 +141,9 @@ def _validate(m: dict) -> Gains:
     for key in ("fls_centres1", "fls_centres2"):
         if len(out[key]) != N_RULES:
             raise GainsError(f"{key} must have {N_RULES} entries")
+    for key in ("hodo_bw1", "hodo_bw2"):
+        if len(out[key]) != 3 or np.any(out[key] <= 0):
+            raise GainsError(f"{key} must be 3 positive per-axis factors, got {list(out[key])}")
     if len(out["gv"]) != 5 or len(out["gmu"]) != 3:
         raise GainsError("gv needs 5 coefficients and gmu 3")
     for inner, outer in ((2, 1), (4, 3)):

@@ -23,6 +23,11 @@ feed-forward so that it adds no lag to what the observer tracks,
 
 makes the noise path relative degree 2; D_f replaces D_hat in the control law (w_f = 0: the printed
 observer). It starts at D_f(0) = 0 = D_hat(0).
+
+Per-axis bandwidth (issue 13): (47) allows any design matrices k_1s > 0; here they are diagonal,
+axis i using k_s c_i^(s+1) (``scale`` = c_i): every root of the polynomial above is multiplied by
+c_i, so the damping is kept, the bandwidth scales by c_i and Hurwitz stays Hurwitz. c_i = 1 is the
+shared gain bit for bit (1.0 ** n = 1.0).
 """
 
 import numpy as np
@@ -41,26 +46,32 @@ def is_hurwitz(gains) -> bool:
 
 
 @njit
-def initialise(eta, first, order, gains, x):
+def gain(gains, s, scale):
+    """k_s c^(s+1): stage s of the observer whose roots are those of ``gains`` times c = ``scale``."""
+    return gains[s] * scale ** (s + 1)
+
+
+@njit
+def initialise(eta, first, order, gains, x, scale=1.0):
     """eta_s = -k_s x, so every estimate starts at zero (M3)."""
     for s in range(order):
-        eta[first + s] = -gains[s] * x
+        eta[first + s] = -gain(gains, s, scale) * x
 
 
 @njit
-def estimate(eta, first, s, gains, x):
+def estimate(eta, first, s, gains, x, scale=1.0):
     """D_hat^(s) = eta_s + k_s x."""
-    return eta[first + s] + gains[s] * x
+    return eta[first + s] + gain(gains, s, scale) * x
 
 
 @njit
-def advance(eta, first, order, gains, x, drift, phi_hat, dt):
+def advance(eta, first, order, gains, x, drift, phi_hat, dt, scale=1.0):
     """One explicit Euler step of the observer chain for one axis."""
-    innovation = drift + eta[first] + gains[0] * x + phi_hat
+    innovation = drift + eta[first] + gain(gains, 0, scale) * x + phi_hat
     for s in range(order):
-        d_eta = -gains[s] * innovation
+        d_eta = -gain(gains, s, scale) * innovation
         if s + 1 < order:
-            d_eta += eta[first + s + 1] + gains[s + 1] * x
+            d_eta += eta[first + s + 1] + gain(gains, s + 1, scale) * x
         eta[first + s] += d_eta * dt
 
 
