@@ -153,6 +153,12 @@ def test_issue13_hodo_x_and_z(short_run):
     assert d1[0] <= 0.05 and d1[2] <= 0.05
 
 
+def test_issue13_hodo_y_sits_on_the_chosen_point_of_its_front(short_run):
+    # Y cannot reach 0.05 (G_V = 0.1 through D_hat = eta + k_1 V; README, 'HODO d1 on Y'); the Y roots at 0.35x
+    # bring it from ~0.12 (the shared gains) to ~0.08 on 180 s: well below the shared gains' noise, here on 60 s
+    assert short_run["hodo_rms_error"]["d1"][1] <= 0.095
+
+
 def test_a_filter_that_euler_cannot_step_at_the_controller_rate_is_refused():
     sc = scenario.load("paper").with_control_rate(1000).with_gains(gamma4=120.0, nu4=0.2)  # stable at 1 kHz
     with pytest.raises(ScenarioError, match="command filter 4"):
