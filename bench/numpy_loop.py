@@ -94,7 +94,9 @@ class Controller:
         self.rho = [z3.copy() for _ in range(4)]
         self.w1, self.w2 = np.zeros((11, 3)), np.zeros((11, 3))
         r = g.hodo_order
-        self.k1, self.k2 = np.asarray(g.hodo_k1[:r]), np.asarray(g.hodo_k2[:r])
+        powers = np.arange(1, r + 1)  # per-axis gains k_s c_i^(s+1) (hodo_bw1, hodo_bw2: autopilot.hodo.gain)
+        self.k1 = np.asarray(g.hodo_k1[:r])[None, :] * np.asarray(g.hodo_bw1)[:, None] ** powers[None, :]
+        self.k2 = np.asarray(g.hodo_k2[:r])[None, :] * np.asarray(g.hodo_bw2)[:, None] ** powers[None, :]
         self.eta1, self.eta2 = np.zeros((3, r)), np.zeros((3, r))
         self.d1f, self.d2f = z3.copy(), z3.copy()  # R2 output filters of the observers
         if g.force_filter or g.e2_filter:
@@ -121,9 +123,9 @@ class Controller:
         ito = g.ito_coef * np.sum(gv * gv) ** 2
         xi1 = basis(meas[0:6], np.asarray(g.fls_centres1), g.fls_width1) if g.use_fls else np.zeros(11)
         if init and g.use_hodo:
-            self.eta1 = -self.k1[None, :] * v[:, None]
+            self.eta1 = -self.k1 * v[:, None]
         phi1 = self.w1.T @ xi1 / g.lambda1 if g.use_fls else np.zeros(3)
-        d1 = self.eta1[:, 0] + self.k1[0] * v if g.use_hodo else np.zeros(3)
+        d1 = self.eta1[:, 0] + self.k1[:, 0] * v if g.use_hodo else np.zeros(3)
         d1_used = self.d1f if g.use_hodo and g.hodo_filter1 > 0.0 else d1  # R2
         e2c = e2**3
         force = g.mass * (tau(e2, g.h21, g.h22, g, g.sig_layer2) + g.gamma2 * self.cf[1][1] - g.k_rho2 * self.rho[1]
@@ -165,9 +167,9 @@ class Controller:
         gyro = gyroscopic(j, mu)
         xi2 = basis(meas[6:12], np.asarray(g.fls_centres2), g.fls_width2) if g.use_fls else np.zeros(11)
         if init and g.use_hodo:
-            self.eta2 = -self.k2[None, :] * mu[:, None]
+            self.eta2 = -self.k2 * mu[:, None]
         phi2 = self.w2.T @ xi2 / g.lambda2 if g.use_fls else np.zeros(3)
-        d2 = self.eta2[:, 0] + self.k2[0] * mu if g.use_hodo else np.zeros(3)
+        d2 = self.eta2[:, 0] + self.k2[:, 0] * mu if g.use_hodo else np.zeros(3)
         d2_used = self.d2f if g.use_hodo and g.hodo_filter2 > 0.0 else d2  # R2
         e4c = e4**3
         torque = j * (tau(e4, g.h41, g.h42, g, g.sig_layer4) + g.gamma4 * self.cf[3][1] - g.k_rho4 * self.rho[3] + gyro
@@ -212,7 +214,7 @@ class Controller:
             for w_f, name, eta, k, x in ((g.hodo_filter1, "d1f", self.eta1, self.k1, v),
                                          (g.hodo_filter2, "d2f", self.eta2, self.k2, mu)):  # fmt: skip
                 if w_f > 0.0:
-                    d_hat, d_rate = eta[:, 0] + k[0] * x, eta[:, 1] + k[1] * x
+                    d_hat, d_rate = eta[:, 0] + k[:, 0] * x, eta[:, 1] + k[:, 1] * x
                     d_f = getattr(self, name)
                     setattr(self, name, d_f + (w_f * (d_hat - d_f) + d_rate * g.hodo_filter_ff) * dt)
             self.eta1 = hodo_advance(self.eta1, self.k1, v, drift1, phi1, dt)
@@ -223,9 +225,9 @@ class Controller:
 
 
 def hodo_advance(eta, k, x, drift, phi_hat, dt):
-    innovation = drift + eta[:, 0] + k[0] * x + phi_hat
-    d = -k[None, :] * innovation[:, None]
-    d[:, :-1] += eta[:, 1:] + k[None, 1:] * x[:, None]
+    innovation = drift + eta[:, 0] + k[:, 0] * x + phi_hat
+    d = -k * innovation[:, None]
+    d[:, :-1] += eta[:, 1:] + k[:, 1:] * x[:, None]
     return eta + d * dt
 
 
