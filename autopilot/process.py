@@ -137,6 +137,7 @@ class Autopilot:
         self._put_answer = bus.lockstep_publisher("HIL_ACTUATOR_CONTROLS")
         self._pack_pos, self._pack_att = bus.packer("HELI_CTRL_POS"), bus.packer("HELI_CTRL_ATT")
         self._answer_batch = bus.batcher("HIL_ACTUATOR_CONTROLS")
+        self._answer_frame = b""  # the last answer sent, for a re-sent state
         self._pos_batch, self._att_batch = bus.batcher("HELI_CTRL_POS"), bus.batcher("HELI_CTRL_ATT")
         self.clock = bus.subscribe(f"{sim_source}/mav/SYSTEM_TIME", capacity=1 << 14)
         # missions first: a "mode mission" sent right after the last item then finds the mission in
@@ -212,11 +213,14 @@ class Autopilot:
                      time_usec=self.sim_now_us)  # fmt: skip
 
     def _answer(self, t_us: int, again: bool = False) -> None:
-        """HIL_ACTUATOR_CONTROLS for the state at ``t_us`` (``again``: for a re-sent state, not logged twice)."""
-        frame = self._pack_answer(codec.actuator_controls_values(t_us, self.controls, self.armed))
+        """HIL_ACTUATOR_CONTROLS for the state at ``t_us``; ``again`` for a re-sent state: the same
+        frame again (its sequence number too), not logged twice."""
+        if again and self.last_answer_us == t_us:
+            self._put_answer(self._answer_frame)
+            return
+        self._answer_frame = frame = self._pack_answer(codec.actuator_controls_values(t_us, self.controls, self.armed))
         self._put_answer(frame)
-        if not again:
-            self._answer_batch.add(frame, t_us)
+        self._answer_batch.add(frame, t_us)
         self.last_answer_us = t_us
 
     def _active(self) -> bool:

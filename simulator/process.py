@@ -151,6 +151,7 @@ class Simulator:
         self._own_controls_key = bus.key("HIL_ACTUATOR_CONTROLS", bus.sysid, AUTOPILOT_COMPID)
         self._pack_state, self._put_state = bus.packer("ODOMETRY"), bus.lockstep_publisher("ODOMETRY")
         self._state_batch = bus.batcher("ODOMETRY")
+        self._state_frame = b""  # the last state sent, for a re-send
         self._pack_truth, self._truth_batch = bus.packer("HELI_SIM_TRUTH"), bus.batcher("HELI_SIM_TRUTH")
         self.x = sc.x0.copy()
         self.x_next = np.empty(STATE_SIZE)
@@ -177,10 +178,12 @@ class Simulator:
         if dropped:
             self.bus.publish(self.bus.mav.system_time_encode(t_us, t_us // 1000))
             return False
-        frame = self._pack_state(codec.odometry_values(t_us, self.fields))
+        if resend:  # the same frame again (its sequence number too): the log has each state once
+            self._put_state(self._state_frame)
+            return True
+        self._state_frame = frame = self._pack_state(codec.odometry_values(t_us, self.fields))
         self._put_state(frame)
-        if not resend:  # the log has each state once
-            self._state_batch.add(frame, t_us)
+        self._state_batch.add(frame, t_us)
         return True
 
     def _flush_batches(self) -> None:

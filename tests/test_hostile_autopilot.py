@@ -401,14 +401,14 @@ def test_the_simulator_applies_actuator_commands_from_its_own_autopilot_only(sit
         sim = sim_mod.Simulator(hover, 1, simbus)
         real_apply = sim._apply
         sim._apply = lambda values: (applied.append(values[codec.COMMAND_CONTROLS][0]), real_apply(values))
-        states = ap.subscribe_values("ODOMETRY", source=f"1/{c.SIM_COMPID}")
+        states = ap.subscribe_values("ODOMETRY", source=f"1/{c.SIM_COMPID}", lockstep=True)
         pack = FrameEncoder(1, c.AUTOPILOT_COMPID).packer("HIL_ACTUATOR_CONTROLS").pack
         # the hostile party claims the autopilot's system id and a component of its own, over the hub
         pack_hostile = FrameEncoder(1, 2).packer("HIL_ACTUATOR_CONTROLS").pack
-        put_own = ap.frame_publisher("HIL_ACTUATOR_CONTROLS")
+        put_own = ap.lockstep_publisher("HIL_ACTUATOR_CONTROLS")  # the line the simulator waits on
         frames = 50
-        for name, bus in (("HIL_ACTUATOR_CONTROLS", ap), ("HIL_ACTUATOR_CONTROLS", hub), ("ODOMETRY", simbus)):
-            assert bus.wait_for_subscriber(name, timeout=10)
+        assert hub.wait_for_subscriber("HIL_ACTUATOR_CONTROLS", timeout=10)  # the simulator's count of others'
+        # (a state or an answer sent before the lockstep line is matched is re-sent after 20 ms)
         done = {}
         runner = threading.Thread(target=lambda: done.update(sim.run(frames * hover.control_dt_us * 1e-6)))
         runner.start()
