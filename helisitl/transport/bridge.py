@@ -31,7 +31,12 @@ Both directions, in two threads of a process that has a :class:`~helisitl.transp
 
 Signing (MAVLink 2): with a key, frames from UDP that are unsigned, signed with another
 key, or replayed are dropped and counted as ``bad_signature``; frames to UDP are signed
-with the key, keeping their source ids and sequence numbers.
+with the key, keeping their source ids and sequence numbers. A sender none of whose frames
+passed never becomes a client, so a refused sender receives nothing.
+
+Spoofing (issue 12): a frame from UDP that claims the vehicle's own system id (its autopilot,
+its simulator, any component of it) is dropped and counted in ``spoofed``: only the vehicle's
+own processes speak as the vehicle on the bus.
 """
 
 import hashlib
@@ -67,6 +72,7 @@ GCS_MESSAGES = frozenset((
 ))  # fmt: skip
 DECIMATED = {"HELI_CTRL_POS": 10.0}  # name -> at most this many frames per wall second, by default
 CLIENT_TIMEOUT_S = 15.0
+VEHICLE_SYSID = 1  # the vehicle's system id (heli-autopilot's and heli-sim's --sysid default)
 
 
 def _target_offsets() -> dict[int, tuple[int, int | None]]:
@@ -131,6 +137,7 @@ class UdpBridge:
         pattern: str = "*",
         everything: bool = False,
         client_timeout: float = CLIENT_TIMEOUT_S,
+        vehicle_sysid: int | None = VEHICLE_SYSID,
     ):
         kind, _, where = url.partition(":")
         if kind not in ("udpin", "udpout", "udp", "udpbcast"):
@@ -158,6 +165,8 @@ class UdpBridge:
         self.sent_to_udp = 0
         self.sent_to_bus = 0
         self.send_errors = 0
+        self.vehicle_sysid = vehicle_sysid
+        self.spoofed = 0  # frames from UDP that claimed the vehicle's ids: dropped
         self._key = key
         self._udp_decoder = FrameDecoder(self.udp_counters, signing_key=key)
         self._bus_decoder = FrameDecoder(self.bus_counters)
@@ -209,9 +218,9 @@ class UdpBridge:
                 if self._stop.is_set():
                     return
                 continue
-            messages = self._udp_decoder.decode_datagram(datagram)
+            messages = self._accepted(self._udp_decoder.decode_datagram(datagram))
             if not messages:
-                continue
+                continue  # nothing passed: not (or no longer because of this) a client
             with self._clients_lock:
                 if self.listening:
                     self._clients[address] = time.monotonic()
@@ -226,6 +235,14 @@ class UdpBridge:
                     compid=msg.get_srcComponent(),
                     attachment=self._tag,
                 )
+
+    def _accepted(self, messages: list) -> list:
+        """The decoded frames that do not claim to come from the vehicle (the others counted)."""
+        if self.vehicle_sysid is None:
+            return messages
+        kept = [m for m in messages if m.get_srcSystem() != self.vehicle_sysid]
+        self.spoofed += len(messages) - len(kept)
+        return kept
 
     def _destinations(self, frame) -> list[tuple]:
         clients = self.clients()
@@ -311,13 +328,22 @@ def start_bridge(
     pattern: str = "*",
     everything: bool = False,
     client_timeout: float = CLIENT_TIMEOUT_S,
+    vehicle_sysid: int | None = VEHICLE_SYSID,
 ) -> UdpBridge:
     """Open a UDP endpoint for ``bus`` (e.g. ``udpin:127.0.0.1:14550``) and relay until closed.
 
     ``key``: MAVLink 2 signing key (see :func:`signing_key`); ``pattern``: which bus frames go out
     (a message name or a key expression relative to the run; default: the ground-station set,
-    ``everything=True``: all)."""
+    ``everything=True``: all); ``vehicle_sysid``: frames from UDP claiming this system id are dropped
+    (None: none)."""
     raw_key = None if key is None else signing_key(key)
     return UdpBridge(
-        bus, url, key=raw_key, link_id=link_id, pattern=pattern, everything=everything, client_timeout=client_timeout
+        bus,
+        url,
+        key=raw_key,
+        link_id=link_id,
+        pattern=pattern,
+        everything=everything,
+        client_timeout=client_timeout,
+        vehicle_sysid=vehicle_sysid,
     )

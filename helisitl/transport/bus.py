@@ -20,10 +20,20 @@ listening ports from the hub by gossip and connects to them directly. Parallel r
 different ports and run ids and so never meet. Across machines, give real ``--listen``
 and ``--connect`` endpoints, or run every process as a ``client`` of one zenoh router.
 
-Flow control. Publishers use zenoh's BLOCK congestion control and subscribers a bounded
-FIFO, so nothing is lost: a consumer that falls behind slows its publisher down. A
-subscription that is never read eventually blocks the process's receive thread; read it
-or close it. (``lossy=True`` keeps only the newest samples instead, for watchers.)
+Flow control (issue 12: no silent loss, no stalled publisher). Publishers use zenoh's DROP
+congestion control: a peer that stops reading (a SIGSTOPped recorder, ``heli-gcs watch | less``)
+never blocks the publisher of the control loop; once that peer's link queue is full, its samples
+are dropped for that peer only. Loss is never silent: the lockstep re-sends a state that was not
+answered (``resends`` in heli-sim's summary), and the recorder counts frames missing from each
+source by their MAVLink sequence numbers and writes the count into the log (the launcher then fails
+the run). A caller that would rather be slowed down than lose a name adds it to
+:attr:`Bus.blocking` (zenoh BLOCK, which after 5 s cuts a stalled peer off). Subscribers hold
+at most ``capacity`` samples, also once a thread relays them for waits with a timeout
+(:class:`_Inbox`): a FIFO subscription that is never read stops taking samples (its publishers
+drop them for this process), a ``lossy=True`` one keeps only the newest.
+
+Exposure. Listening beyond loopback without zenoh authentication (user/password or mutual TLS)
+is refused unless explicitly asked for (``BusConfig.insecure``, ``--bus-insecure``).
 
 zenoh must be closed explicitly or the process may hang at exit, so :class:`Bus` is a
 context manager that always closes its session.
@@ -40,6 +50,7 @@ import socket
 import threading
 import time
 import weakref
+from pathlib import Path
 
 import zenoh
 
@@ -100,6 +111,13 @@ class BusConfig:
     # express: send each frame at once rather than batching; the lockstep loop waits on
     # every frame, so latency wins over throughput by default
     express: bool = True
+    # authentication (zenoh usrpwd): our user and password, and the "user:password" lines we accept
+    user: str | None = None
+    password: str | None = None
+    auth_dictionary: str | None = None
+    # zenoh transport/link/tls settings, e.g. (("root_ca_certificate", "ca.pem"), ("enable_mtls", "true"))
+    tls: tuple[tuple[str, str], ...] = ()
+    insecure: bool = False  # listen beyond loopback without authentication, explicitly
 
     @classmethod
     def hub(cls, port: int) -> "BusConfig":
@@ -120,7 +138,38 @@ class BusConfig:
             args += ["--connect", e]
         if self.multicast:
             args.append("--multicast")
+        if self.user is not None:
+            args += ["--bus-user", self.user]
+        if self.password is not None:
+            args += ["--bus-password", self.password]
+        if self.auth_dictionary is not None:
+            args += ["--bus-auth-dictionary", self.auth_dictionary]
+        for k, v in self.tls:
+            args += ["--bus-tls", f"{k}={v}"]
+        if self.insecure:
+            args.append("--bus-insecure")
         return args
+
+    @property
+    def authenticated(self) -> bool:
+        """Every peer that links to us must prove who it is: user/password, or TLS with client certificates."""
+        usrpwd = self.user is not None and self.password is not None and self.auth_dictionary is not None
+        tls = dict(self.tls)
+        mtls = str(tls.get("enable_mtls", "false")).lower() == "true" and "root_ca_certificate" in tls
+        return usrpwd or (mtls and all(_protocol(e) in ("tls", "quic") for e in self.listen if not is_loopback(e)))
+
+    def check_exposure(self) -> None:
+        """Refuse to listen beyond loopback without authentication unless ``insecure`` (ValueError)."""
+        if self.mode != "peer" or self.insecure or self.authenticated:
+            return
+        exposed = [e for e in self.listen if not is_loopback(e)]
+        if exposed:
+            raise ValueError(
+                f"listening on {', '.join(exposed)} beyond loopback without authentication: anyone who reaches "
+                "the port joins the run and can command the vehicle. Give --bus-user/--bus-password/"
+                "--bus-auth-dictionary or TLS with client certificates (--bus-tls enable_mtls=true ...), or "
+                "--bus-insecure to accept that"
+            )
 
     def zenoh_config(self) -> zenoh.Config:
         if self.mode not in ("peer", "client"):
@@ -132,7 +181,31 @@ class BusConfig:
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
         if self.lease_ms is not None:
             conf.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
+        self.check_exposure()
+        if self.user is not None and self.password is not None:
+            conf.insert_json5("transport/auth/usrpwd/user", json.dumps(self.user))
+            conf.insert_json5("transport/auth/usrpwd/password", json.dumps(self.password))
+        if self.auth_dictionary is not None:
+            conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(self.auth_dictionary))
+        for k, v in self.tls:
+            value = v.lower() == "true" if v.lower() in ("true", "false") else v
+            conf.insert_json5(f"transport/link/tls/{k}", json.dumps(value))
         return conf
+
+
+_LOOPBACK_HOSTS = ("localhost", "::1", "[::1]")
+
+
+def _protocol(endpoint: str) -> str:
+    return endpoint.partition("/")[0]
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether a zenoh endpoint (``tcp/127.0.0.1:7447``, ``tcp/[::1]:0``) is on loopback only."""
+    address = endpoint.partition("/")[2].split("#", 1)[0].split("?", 1)[0]
+    host = address.rpartition(":")[0] if address.count(":") == 1 or address.startswith("[") else address
+    host = host.strip()
+    return host in _LOOPBACK_HOSTS or host.startswith("127.")
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser, *, run_id_required: bool = False) -> None:
@@ -161,11 +234,28 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, run_id_required: bool 
     g.add_argument("--no-listen", action="store_true", help="do not listen at all")
     g.add_argument("--bus-mode", choices=("peer", "client"), default="peer")
     g.add_argument("--multicast", action="store_true", help="enable zenoh multicast scouting (off by default)")
+    g.add_argument("--bus-user", help="zenoh user/password authentication: our user name")
+    g.add_argument("--bus-password", help="... and password (or --bus-password-file)")
+    g.add_argument("--bus-password-file", metavar="PATH", help="read the password from this file")
+    g.add_argument("--bus-auth-dictionary", metavar="PATH", help="the user:password lines of peers we accept")
+    g.add_argument("--bus-tls", action="append", default=[], metavar="KEY=VALUE",
+                   help="a zenoh transport/link/tls setting (repeatable), e.g. enable_mtls=true")  # fmt: skip
+    g.add_argument("--bus-insecure", action="store_true",
+                   help="listen beyond loopback without authentication (anyone reaching it joins the run)")  # fmt: skip
 
 
 def config_from_args(ns: argparse.Namespace) -> BusConfig:
     listen = () if ns.no_listen else tuple(ns.listen or ("tcp/127.0.0.1:0",))
-    return BusConfig(mode=ns.bus_mode, listen=listen, connect=tuple(ns.connect), multicast=ns.multicast)
+    password = getattr(ns, "bus_password", None)
+    if getattr(ns, "bus_password_file", None):
+        password = Path(ns.bus_password_file).read_text().strip()
+    tls = tuple(tuple(item.split("=", 1)) for item in getattr(ns, "bus_tls", ()) if "=" in item)
+    config = BusConfig(mode=ns.bus_mode, listen=listen, connect=tuple(ns.connect), multicast=ns.multicast,
+                       user=getattr(ns, "bus_user", None), password=password,
+                       auth_dictionary=getattr(ns, "bus_auth_dictionary", None), tls=tls,
+                       insecure=getattr(ns, "bus_insecure", False))  # fmt: skip
+    config.check_exposure()
+    return config
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,10 +277,20 @@ class Peer:
     name: str
 
     @classmethod
-    def from_key(cls, key: str) -> "Peer":
+    def from_key(cls, key: str) -> "Peer | None":
+        """The peer a liveliness key names, None for a key that does not fit the layout (anyone can
+        declare a token: ``heli/<run>/alive/x/1/evil`` must not end a watcher)."""
         # heli/<run>/alive/<sysid>/<compid>/<name>
         parts = key.split("/")
-        return cls(int(parts[3]), int(parts[4]), parts[5])
+        if len(parts) != 6:
+            return None
+        try:
+            sysid, compid = int(parts[3]), int(parts[4])
+        except ValueError:
+            return None
+        if not (0 <= sysid <= 255 and 0 <= compid <= 255):
+            return None
+        return cls(sysid, compid, parts[5])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -276,7 +376,11 @@ class _Inbox:
     zenoh's own blocking ``recv()`` has no timeout and holds off signals, so the first
     time someone waits, a daemon thread starts moving samples (in order) from the FIFO
     into a Python queue. Until then ``try_get`` reads the FIFO directly, which is the
-    cheapest path for consumers that poll in bulk.
+    cheapest path for consumers that poll in bulk. That queue holds ``capacity`` samples like
+    the channel (issue 12: it used to be unbounded): when it is full the relay waits (FIFO: the
+    subscription stops taking samples, as an unread channel does) or, for a lossy
+    subscription, drops the oldest (``overflowed`` counts them). At most twice ``capacity``
+    samples are thus held, the channel's and the queue's.
 
     A subscriber cannot be undeclared while that thread is blocked in it, so closing
     only marks it; the thread undeclares it on the next sample, or the session's close
@@ -284,9 +388,19 @@ class _Inbox:
     zenoh when the interpreter shuts down).
     """
 
-    def __init__(self, subscriber, key_expr: str | None = None, waker: _Waker | None = None):
+    def __init__(
+        self,
+        subscriber,
+        key_expr: str | None = None,
+        waker: _Waker | None = None,
+        *,
+        capacity: int = DEFAULT_CAPACITY,
+        lossy: bool = False,
+    ):
         self._sub = subscriber
-        self._queue: queue.SimpleQueue | None = None
+        self._capacity, self._lossy = max(1, capacity), lossy
+        self.overflowed = 0  # lossy: samples the relay dropped, oldest first
+        self._queue: queue.Queue | None = None
         self._pump_thread: threading.Thread | None = None
         self._closed = False
         # blocking waits (:meth:`wait`)
@@ -349,7 +463,7 @@ class _Inbox:
         if sample is not None or timeout == 0 or self._closed:
             return sample
         if self._queue is None:
-            self._queue = queue.SimpleQueue()
+            self._queue = queue.Queue(self._capacity)
             self._pump_thread = threading.Thread(target=self._pump, name="bus-inbox", daemon=True)
             self._pump_thread.start()
         try:
@@ -364,8 +478,28 @@ class _Inbox:
             except zenoh.ZError:  # subscriber or session closed
                 return
             if not _is_wake(sample):
-                self._queue.put(sample)
+                self._hand_over(sample)
         self._undeclare()
+
+    def _hand_over(self, sample) -> None:
+        q = self._queue
+        if self._lossy:
+            while True:
+                try:
+                    q.put_nowait(sample)
+                    return
+                except queue.Full:
+                    try:
+                        q.get_nowait()
+                        self.overflowed += 1
+                    except queue.Empty:
+                        pass
+        while not self._closed:  # FIFO: wait for the reader, as the channel does
+            try:
+                q.put(sample, timeout=0.2)
+                return
+            except queue.Full:
+                continue
 
     def _undeclare(self):
         try:
@@ -541,12 +675,21 @@ class PeerWatch:
 
     def __init__(self, inbox: _Inbox):
         self._inbox = inbox
+        self.malformed = 0  # tokens whose key does not name a peer: skipped
 
     def recv(self, timeout: float | None = None) -> PeerEvent | None:
-        sample = self._inbox.get(timeout)
-        if sample is None:
-            return None
-        return PeerEvent(Peer.from_key(str(sample.key_expr)), sample.kind == zenoh.SampleKind.PUT)
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            sample = self._inbox.get(remaining)
+            if sample is None:
+                return None
+            peer = Peer.from_key(str(sample.key_expr))
+            if peer is not None:
+                return PeerEvent(peer, sample.kind == zenoh.SampleKind.PUT)
+            self.malformed += 1
+            if remaining == 0.0:
+                return None
 
     def close(self):
         self._inbox.close()
@@ -604,6 +747,8 @@ class Bus:
         self._token = None
         # names published with zenoh's batching instead of express (frames nobody waits on)
         self.batched: set[str] = set()
+        # names whose publishers wait for a stalled reader (zenoh BLOCK) rather than drop for it (module doc)
+        self.blocking: set[str] = set()
         self.session = zenoh.open(self.config.zenoh_config())
         self._waker = _Waker(self.session)
         _open_buses.add(self)
@@ -657,11 +802,15 @@ class Bus:
                     pub = self.session.declare_publisher(
                         key,
                         encoding=zenoh.Encoding(encoding),
-                        congestion_control=zenoh.CongestionControl.BLOCK,
+                        congestion_control=self._congestion(key),
                         express=self.config.express and key.rsplit("/", 1)[-1] not in self.batched,
                     )
                     self._publishers[key] = pub
         return pub
+
+    def _congestion(self, key: str):
+        name = key.rsplit("/", 1)[-1]
+        return zenoh.CongestionControl.BLOCK if name in self.blocking else zenoh.CongestionControl.DROP
 
     def publish(self, msg) -> bytes:
         """Pack ``msg`` as this process (own sysid, compid and sequence) and publish it."""
@@ -729,7 +878,8 @@ class Bus:
         handler = zenoh.handlers.RingChannel(capacity) if lossy else zenoh.handlers.FifoChannel(capacity)
         origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
         waker = None if remote_only else self._waker  # wake-ups are local samples
-        inbox = _Inbox(self.session.declare_subscriber(key, handler, allowed_origin=origin), key, waker)
+        inbox = _Inbox(self.session.declare_subscriber(key, handler, allowed_origin=origin), key, waker,
+                       capacity=capacity, lossy=lossy)  # fmt: skip
         self._remember(inbox)
         return inbox
 
@@ -791,8 +941,9 @@ class Bus:
         replies = self.session.liveliness().get(alive_key(self.run_id, "*", "*", "*"), timeout=timeout)
         found = []
         for reply in replies:
-            if reply.ok is not None:
-                found.append(Peer.from_key(str(reply.ok.key_expr)))
+            peer = Peer.from_key(str(reply.ok.key_expr)) if reply.ok is not None else None
+            if peer is not None:
+                found.append(peer)
         return sorted(set(found), key=lambda p: (p.sysid, p.compid, p.name))
 
     def watch_peers(self, sysid="*", compid="*", name="*") -> PeerWatch:
@@ -800,7 +951,7 @@ class Bus:
         sub = self.session.liveliness().declare_subscriber(
             alive_key(self.run_id, sysid, compid, name), zenoh.handlers.FifoChannel(256), history=True
         )
-        inbox = _Inbox(sub)
+        inbox = _Inbox(sub, capacity=256)
         self._remember(inbox)
         return PeerWatch(inbox)
 
