@@ -46,6 +46,16 @@ frames: ~9 us of CPU per frame with the default twins, ~7 us raw only, ~30 us wi
 frame (main's recorder: 32 us); the log 111 MB, 99 MB raw only, 260 MB with every twin. Live, zenoh's
 threads delivering the samples to this process cost several times the writing (~45 us a sample here).
 
+Loss (issue 12: nothing lost silently). Publishers drop rather than wait for a recorder that
+falls behind (:mod:`helisitl.transport.bus`), so the recorder counts what it missed from the
+MAVLink sequence number of each source (``<sysid>/<compid>`` of the bus key; one encoder per
+process): a jump of the 8-bit number by n > 1 is n - 1 frames lost, and a frame that arrives
+late (a number just behind the last) takes one back. The count is a lower bound (a gap of a
+multiple of 256 frames reads as none; ``loss_events`` counts the jumps). Frames the bridge relays
+from UDP are not counted (that link loses frames of its own). ``lost`` in the finished file's
+``heli-sitl.recorder`` metadata sums the vehicle's sources (system :data:`VEHICLE_SYSID`),
+``lost.<s>/<c>`` gives each source; the launcher fails a run whose recorder lost frames.
+
 Durability: the writer is flushed at least once per wall second, so a SIGKILL loses at
 most about a second; :func:`recover` rewrites such a file with a valid index and footer.
 SIGINT/SIGTERM finish the file properly.
@@ -82,7 +92,7 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
-from helisitl.protocol.frames import HEADER_V1, HEADER_V2, MAGIC_V2, FrameDecoder, LinkCounters
+from helisitl.protocol.frames import HEADER_V1, HEADER_V2, MAGIC_V1, MAGIC_V2, FrameDecoder, LinkCounters
 from helisitl.protocol.jsonform import layouts
 from helisitl.transport.bus import Bus, BusConfig, FrameSubscription, run_key
 
@@ -109,6 +119,8 @@ INBOX_CAPACITY = 1 << 16  # ~4 s of the lockstep mix at 3000 steps/s: room while
 # Message indexes cost ~5 us and ~32 bytes per message, but C++ readers (PlotJuggler,
 # mcap::IndexedMessageReader) need them to read in time order: keep them.
 WRITER_INDEXES = IndexType.ALL
+VEHICLE_SYSID = 1  # the vehicle's system id: its sources' loss is ``lost`` (module doc)
+LATE_WINDOW = 16  # a sequence number at most this far behind the last is a late frame, not a wrap
 
 log = logging.getLogger(__name__)
 
@@ -173,11 +185,51 @@ class RecorderStats:
     stamps_behind: int = 0  # log times raised to the channel's last (order kept per channel)
     clock_refused: int = 0  # simulator stamps that would have jumped the clock
     write_errors: int = 0  # samples the writer refused (counted, never fatal)
+    lost: int = 0  # frames of the vehicle's sources missing by their sequence numbers (module doc)
+    loss_events: int = 0  # jumps in a sequence number of any source
+    lost_by_source: dict = dataclasses.field(default_factory=dict)  # "<s>/<c>" -> frames missing
     counters: LinkCounters = dataclasses.field(default_factory=LinkCounters)
     last_time_usec: int = 0
     cpu_s: float = 0.0  # CPU time of the recording loop (its thread)
     process_cpu_s: float = 0.0  # of the whole process (zenoh's threads too; in a thread: everything)
     wall_s: float = 0.0
+
+
+class SequenceGaps:
+    """Frames missing from each source, from the 8-bit MAVLink sequence numbers (module doc)."""
+
+    def __init__(self, vehicle_sysid: int = VEHICLE_SYSID):
+        self.vehicle_sysid = vehicle_sysid
+        self._next: dict[tuple[int, int], int] = {}  # source -> the sequence number expected next
+        self.lost: dict[tuple[int, int], int] = {}
+        self.events = 0
+
+    def note(self, frame) -> None:
+        if len(frame) < 7:
+            return
+        if frame[0] == MAGIC_V2:
+            seq, source = frame[4], (frame[5], frame[6])
+        elif frame[0] == MAGIC_V1:
+            seq, source = frame[2], (frame[3], frame[4])
+        else:
+            return
+        expected = self._next.get(source)
+        self._next[source] = (seq + 1) & 0xFF
+        if expected is None or seq == expected:
+            return
+        ahead = (seq - expected) & 0xFF
+        if ahead >= 256 - LATE_WINDOW:  # behind the last: a late (reordered) or repeated frame
+            self._next[source] = expected
+            if self.lost.get(source, 0) > 0:
+                self.lost[source] -= 1
+            return
+        self.lost[source] = self.lost.get(source, 0) + ahead
+        self.events += 1
+
+    def into(self, stats: "RecorderStats") -> None:
+        stats.lost = sum(n for (sysid, _), n in self.lost.items() if sysid == self.vehicle_sysid)
+        stats.loss_events = self.events
+        stats.lost_by_source = {f"{s}/{c}": n for (s, c), n in sorted(self.lost.items()) if n}
 
 
 def _small_int(value) -> int:
@@ -391,10 +443,12 @@ class McapSink:
                   "json": s.json, "json_rate_hz": _rate_text(self._json_default),
                   "stamps_ignored": s.stamps_ignored, "stamps_behind": s.stamps_behind,
                   "clock_refused": s.clock_refused, "write_errors": s.write_errors,
+                  "lost": s.lost, "loss_events": s.loss_events,
                   "cpu_s": f"{s.cpu_s:.3f}", "process_cpu_s": f"{s.process_cpu_s:.3f}",
                   "wall_s": f"{s.wall_s:.3f}"}  # fmt: skip
         counts.update({f"json_rate_hz.{name}": _rate_text(p) for name, p in self._json_by_name.items()})
         counts.update({f"rx.{k}": v for k, v in s.counters.as_dict().items()})
+        counts.update({f"lost.{source}": n for source, n in s.lost_by_source.items()})
         try:
             self.writer.add_metadata(RECORDER_METADATA, {k: str(v) for k, v in counts.items()})
         finally:
@@ -419,8 +473,10 @@ class Recorder:
         stop_when_gone: str | None = None,
         json_rate_hz: float | None = None,
         json_rates: dict[str, float] | None = None,
+        vehicle_sysid: int = VEHICLE_SYSID,
     ):
         self.bus = bus
+        self.gaps = SequenceGaps(vehicle_sysid)
         self.path = Path(path) if path is not None else default_log_path(bus.run_id)
         self._subscription: FrameSubscription = bus.subscribe_frames(
             run_key(bus.run_id), absolute=True, capacity=INBOX_CAPACITY
@@ -440,7 +496,10 @@ class Recorder:
         write = self._sink.write
         n = 0
         wall_ns = time.time_ns()
-        for key, payload in self._subscription.drain_raw(4096):
+        note = self.gaps.note
+        for key, payload, relayed in self._subscription.drain_raw(4096, relayed=True):
+            if not relayed and "/mav/" in key:
+                note(payload)
             write(key, payload, wall_ns)
             n += 1
         return n
@@ -479,6 +538,10 @@ class Recorder:
             self._sink.stats.cpu_s = time.thread_time() - cpu0
             self._sink.stats.process_cpu_s = time.process_time() - process0
             self._sink.stats.wall_s = time.monotonic() - wall0
+            self.gaps.into(self._sink.stats)
+            if self._sink.stats.lost:
+                log.error("lost at least %d frames of the vehicle (%s)", self._sink.stats.lost,
+                          self._sink.stats.lost_by_source)  # fmt: skip
             stats = self._sink.finish()
         return stats
 

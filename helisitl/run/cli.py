@@ -73,6 +73,29 @@ def _progress_bar(total: float, label: str):
     return bar, update
 
 
+def udp_signing_key(a) -> bytes | None:
+    """The UDP bridge's MAVLink 2 signing key from ``--udp-key-file`` (64 hex digits, 32 raw bytes or a
+    passphrase) or ``--udp-passphrase`` (SHA-256 of it, as MAVProxy's ``signing setup``); None: unsigned."""
+    from helisitl.transport.bridge import signing_key
+
+    if a.udp_key_file and a.udp_passphrase:
+        raise argparse.ArgumentTypeError("give --udp-key-file or --udp-passphrase, not both")
+    if a.udp_passphrase:
+        return signing_key(a.udp_passphrase)
+    if not a.udp_key_file:
+        return None
+    try:
+        data = Path(a.udp_key_file).read_bytes()
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"--udp-key-file: {exc}") from None
+    if len(data) == 32:
+        return data
+    text = data.decode("utf-8", errors="strict").strip() if data.strip() else ""
+    if not text:
+        raise argparse.ArgumentTypeError(f"--udp-key-file {a.udp_key_file}: empty")
+    return signing_key(text)
+
+
 def run_in_process(sc, duration, seed, label, quiet=False) -> dict:
     from . import inprocess
 
@@ -168,10 +191,13 @@ def cmd_run(a) -> int:
     else:
         from .launcher import ChildFailed, run
 
+        key = udp_signing_key(a)
+        if key is not None and not a.udp:
+            raise argparse.ArgumentTypeError("--udp-key-file/--udp-passphrase sign the --udp bridge: give --udp")
         try:
             m, log, pace = run(sc, a.scenario, duration=duration, seed=seed, speed=a.speed, log_path=a.log,
                                udp=a.udp, deadline_ms=a.deadline, udp_all=a.udp_all,
-                               controller=sc.controller_name)  # fmt: skip
+                               controller=sc.controller_name, udp_key=key)  # fmt: skip
         except ChildFailed as exc:
             print(f"heli-sitl: run failed: {exc}", file=sys.stderr)
             return 1
@@ -258,6 +284,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="the bridge forwards every frame of the run, not only the ground-station telemetry",
     )
+    run.add_argument(
+        "--udp-key-file",
+        metavar="PATH",
+        help="MAVLink 2 signing on the --udp bridge: the key (64 hex digits, 32 raw bytes or a passphrase) "
+        "from this file; unsigned and wrongly signed frames are refused and their senders get nothing",
+    )
+    run.add_argument("--udp-passphrase", metavar="TEXT", help="signing on the --udp bridge: key = SHA-256(TEXT)")
     run.add_argument("--metrics-json", metavar="PATH", help="write the metrics JSON here")
     run.add_argument("--ablations", action="store_true", help="also fly without FLS, HODO, SPA; print Table 3")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")

@@ -9,8 +9,19 @@ and trajectory as HELI_BOUNDARY / HELI_TRAJECTORY, each acknowledged: the path a
 script takes), arms, switches to trajectory, then starts the simulator and shows a progress
 bar in simulated time with the live real-time factor (the simulator's NAMED_VALUE_FLOAT
 ``rtf``). When the simulator finishes, autopilot and recorder are stopped with SIGINT (the log
-is finished properly) and the metrics are computed from the log. A child that dies is reported
-with its exit status and the run fails; Ctrl-C stops every child and still leaves a valid log.
+is finished properly) and the metrics are computed from the log. Ctrl-C stops every child and
+still leaves a valid log.
+
+Supervision (issue 12). Every child runs in a process group of its own through
+:mod:`helisitl.run.guard` (the kernel kills it if the launcher dies, however it dies). The launcher
+fails the run and names the child when one exits (its status), is stopped (SIGSTOP: seen in /proc
+for :data:`STOPPED_S`) or, once the flight has started, when simulated time does not advance for
+:data:`NO_PROGRESS_S` wall seconds (the SYSTEM_TIME the simulator sends 50 times per simulated second).
+SIGTERM is handled like Ctrl-C within a bound: every child gets SIGINT at once and its group SIGKILL
+after :data:`TERM_GRACE_S`, so nothing is left 5 s later. An unwritable log path fails before any
+child starts. Metrics are printed only from a complete log: a log without its summary, whose
+recorder failed or lost frames, or that ends before the simulator did fails the run and says what
+is missing.
 """
 
 from __future__ import annotations
@@ -30,6 +41,12 @@ from helisitl.transport import bus as busmod
 
 from . import guard, metrics
 
+STOPPED_S = 1.0  # a child stopped (SIGSTOP) this long fails the run
+NO_PROGRESS_S = 2.0  # simulated time standing still this long (wall) fails the run, naming the simulator
+START_S = 120.0  # the simulator's first SYSTEM_TIME may take this long (imports, compiled code caches)
+STOP_S = 15.0  # wall seconds the children get to stop on SIGINT at the end of a run
+TERM_GRACE_S = 3.0  # ... and after the launcher's own SIGTERM, before their groups are killed
+END_TOLERANCE_S = 0.1  # a complete log reaches the simulator's end within this (simulated s)
 EXIT_LOST = 4  # heli-sim's exit status for a lost vehicle (simulator.process.EXIT_LOST)
 
 LAUNCHER_SYSID, LAUNCHER_COMPID = GCS_SYSID, GCS_COMPID  # the launcher speaks as a ground station
@@ -39,28 +56,118 @@ class ChildFailed(RuntimeError):
     pass
 
 
-class Child:
-    def __init__(self, name: str, args: list[str]):
-        self.name = name
-        # through the guard: the kernel kills the child if the launcher dies, however it dies
-        env = {**os.environ, guard.PARENT_ENV: str(os.getpid())}
-        self.proc = subprocess.Popen([sys.executable, "-m", "helisitl.run.guard", *args], stdin=subprocess.DEVNULL,
-                                     env=env)  # fmt: skip
+class Terminated(KeyboardInterrupt):
+    """SIGTERM to the launcher: stop like Ctrl-C, within :data:`TERM_GRACE_S`."""
 
-    def check(self) -> None:
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+def process_state(pid: int) -> str:
+    """The state letter of a process in /proc (R, S, D, T stopped, t traced, Z zombie); "" if unknown."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return ""
+
+
+class Child:
+    def __init__(self, name: str, args: list[str], env: dict | None = None):
+        self.name = name
+        self.stopped_since: float | None = None
+        # through the guard: the kernel kills the child if the launcher dies, however it dies; a process
+        # group of its own, so that a stuck one is killed with whatever it started
+        env = {**os.environ, **(env or {}), guard.PARENT_ENV: str(os.getpid())}
+        self.proc = subprocess.Popen([sys.executable, "-m", "helisitl.run.guard", *args], stdin=subprocess.DEVNULL,
+                                     env=env, process_group=0)  # fmt: skip
+
+    def check(self, now: float | None = None) -> None:
         code = self.proc.poll()
         if code is not None:
             raise ChildFailed(f"{self.name} exited with status {code}")
+        if process_state(self.proc.pid) in ("T", "t"):
+            now = time.monotonic() if now is None else now
+            if self.stopped_since is None:
+                self.stopped_since = now
+            elif now - self.stopped_since >= STOPPED_S:
+                raise ChildFailed(f"{self.name} (pid {self.proc.pid}) is stopped (SIGSTOP), for "
+                                  f"{now - self.stopped_since:.1f} s")  # fmt: skip
+        else:
+            self.stopped_since = None
 
-    def stop(self, timeout: float = 15.0) -> int | None:
+    def interrupt(self) -> None:
+        """SIGINT, and SIGCONT for a stopped child so that it can act on it."""
         if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
+            for sig in (signal.SIGINT, signal.SIGCONT):
+                try:
+                    self.proc.send_signal(sig)
+                except ProcessLookupError:
+                    pass
+
+    def kill_group(self) -> None:
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        self.proc.wait()
+
+    def stop(self, timeout: float = STOP_S) -> int | None:
+        if self.proc.poll() is None:
+            self.interrupt()
             try:
                 self.proc.wait(timeout)
             except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+                self.kill_group()
         return self.proc.returncode
+
+
+def stop_all(children: list[Child], budget: float) -> None:
+    """SIGINT to every child at once; a child's group is killed once ``budget`` wall seconds are over."""
+    for child in children:
+        child.interrupt()
+    deadline = time.monotonic() + budget
+    for child in children:
+        try:
+            child.proc.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            child.kill_group()
+
+
+def check_log_path(log: Path) -> None:
+    """Fail before any child starts when the log cannot be written (the recorder would only say so late)."""
+    try:
+        log.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ChildFailed(f"cannot write the log {log}: {exc}") from None
+    target = log if log.exists() else log.parent
+    if log.is_dir() or not os.access(target, os.W_OK):
+        raise ChildFailed(f"cannot write the log {log}: permission denied or not a file")
+
+
+def check_log(log: Path, duration_s: float | None, recorder_status: int | None) -> None:
+    """Raise ChildFailed unless ``log`` is complete: finished by its recorder, nothing lost, reaching
+    ``duration_s`` of simulated time (None: the simulator stopped early, e.g. a lost vehicle)."""
+    from helisitl.logs.recorder import RECORDER_METADATA, read_log
+
+    problems = []
+    if recorder_status not in (0, None):
+        problems.append(f"the recorder exited with status {recorder_status}")
+    reader = read_log(log)
+    counts = reader.metadata.get(RECORDER_METADATA)
+    if reader.truncated or counts is None:
+        problems.append("the file has no summary (the recorder did not finish it; readable to its last flush)")
+    else:
+        lost = int(counts.get("lost", "0"))
+        if lost:
+            sources = ", ".join(f"{k[5:]}: {v}" for k, v in counts.items() if k.startswith("lost."))
+            problems.append(f"the recorder lost at least {lost} frames of the vehicle ({sources})")
+        end_s = int(counts.get("last_time_usec", "0")) * 1e-6
+        if duration_s is not None and end_s < duration_s - END_TOLERANCE_S:
+            problems.append(f"it ends at {end_s:.2f} s of simulated time, the run flew {duration_s:g} s")
+    if problems:
+        raise ChildFailed(f"the log {log} is incomplete: " + "; ".join(problems))
 
 
 def run(
@@ -76,16 +183,17 @@ def run(
     deadline_ms: float | None = None,
     udp_all: bool = False,
     controller: str | None = None,
+    udp_key: bytes | None = None,
+    stall_s: float = NO_PROGRESS_S,
 ) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
-    real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported)."""
-    from gcs import Vehicle
-    from gcs.transport import BusTransport
-    from helisitl.logs.logseries import series_from_log
+    real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported).
+    ``udp_key``: MAVLink 2 signing key of the UDP bridge (None: unsigned); ``stall_s``: wall seconds
+    without simulated-time progress that fail the run. Raises ChildFailed naming what failed."""
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
     log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
-    log.parent.mkdir(parents=True, exist_ok=True)
+    check_log_path(log)
     port = busmod.free_tcp_port()
     member = ["--run-id", run_id, *busmod.BusConfig.member(port).to_args()]
     meta = collect_run_metadata(scenario=scenario_arg, seed=seed, duration=duration,
@@ -95,7 +203,30 @@ def run(
                                 plant_dt=sc.dt, control_rate_hz=sc.control_rate_hz,
                                 controller=controller or sc.controller_name)  # fmt: skip
     children: list[Child] = []
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
+    try:
+        return _fly(sc, scenario_arg, run_id, log, port, member, meta, children, duration=duration, seed=seed,
+                    speed=speed, udp=udp, quiet=quiet, deadline_ms=deadline_ms, udp_all=udp_all,
+                    controller=controller, udp_key=udp_key, stall_s=stall_s)  # fmt: skip
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duration, seed, speed, udp, quiet,
+         deadline_ms, udp_all, controller, udp_key, stall_s):  # fmt: skip
+    from gcs import Vehicle
+    from gcs.transport import BusTransport
+    from helisitl.logs.logseries import series_from_log
+
     bridge = None
+    sim = None
     with busmod.Bus(run_id, LAUNCHER_SYSID, LAUNCHER_COMPID, "launcher", busmod.BusConfig.hub(port)) as bus:
         try:
             recorder = Child(
@@ -113,9 +244,7 @@ def run(
                 ],
             )
             children.append(recorder)
-            if bus.wait_for_peer("recorder", timeout=60.0) is None:
-                recorder.check()
-                raise ChildFailed("the recorder did not join the bus within 60 s")
+            _wait_for_recorder(bus, recorder, 60.0)
             chosen = ["--controller", controller] if controller else []
             autopilot = Child("autopilot", ["autopilot.process", "--scenario", scenario_arg, *chosen, *member])
             children.append(autopilot)
@@ -128,7 +257,7 @@ def run(
             if udp:
                 from helisitl.transport.bridge import start_bridge
 
-                bridge = start_bridge(bus, udp, everything=udp_all)
+                bridge = start_bridge(bus, udp, everything=udp_all, key=udp_key)
             clock = bus.subscribe("SYSTEM_TIME", capacity=4, lossy=True)
             rates = bus.subscribe(f"*/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=64, lossy=True)
             held = bus.subscribe(f"*/{SIM_COMPID}/mav/NAMED_VALUE_INT", capacity=64, lossy=True)
@@ -140,18 +269,26 @@ def run(
                 sim_args += ["--deadline", repr(deadline_ms)]
             sim = Child("simulator", sim_args)
             children.append(sim)
-            pacing = _progress(sim, clock, rates, children, duration, quiet)
+            pacing = _progress(sim, clock, rates, children, duration, quiet, stall_s)
             for msg in rates.drain():
                 pacing[msg.name] = msg.value
             for msg in held.drain():
                 pacing[msg.name] = msg.value
             if sim.proc.returncode not in (0, EXIT_LOST):
                 raise ChildFailed(f"simulator exited with status {sim.proc.returncode}")
+        except Terminated:
+            if bridge is not None:
+                bridge.close()
+                bridge = None
+            stop_all(children, TERM_GRACE_S)
+            raise
         finally:
             if bridge is not None:
                 bridge.close()
             for child in reversed(children):
                 child.stop()
+    recorder_status = children[0].proc.returncode
+    check_log(log, duration if sim.proc.returncode == 0 else None, recorder_status)
     series = series_from_log(log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.control_dt_us * 1e-6)
     series["lost"] = sim.proc.returncode == EXIT_LOST
     pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held")}
@@ -175,6 +312,19 @@ def load_scenario(vehicle, sc) -> None:
         vehicle.trajectory.set(axis, sc.trajectory[AXIS_NAMES[axis]])
 
 
+def _wait_for_recorder(bus, recorder: Child, timeout: float) -> None:
+    """The recorder's liveliness (it is subscribed); its exit (e.g. an unwritable log) is seen at once."""
+    deadline = time.monotonic() + timeout
+    with bus.watch_peers(name="recorder") as watch:
+        while time.monotonic() < deadline:
+            recorder.check()
+            event = watch.recv(0.1)
+            if event is not None and event.alive:
+                return
+    recorder.check()
+    raise ChildFailed(f"the recorder did not join the bus within {timeout:g} s")
+
+
 def _wait(predicate, children, what: str, timeout: float) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -185,8 +335,9 @@ def _wait(predicate, children, what: str, timeout: float) -> None:
     raise ChildFailed(f"no {what} within {timeout} s")
 
 
-def _progress(sim: Child, clock, rates, children, duration: float, quiet: bool) -> dict:
-    """The bar until the simulator exits; returns the last named values (rtf, rtf_run) it sent."""
+def _progress(sim: Child, clock, rates, children, duration: float, quiet: bool, stall_s: float) -> dict:
+    """The bar until the simulator exits; returns the last named values (rtf, rtf_run) it sent. Fails
+    (ChildFailed) on a dead or stopped child, or when simulated time stands still for ``stall_s``."""
     from tqdm import tqdm
 
     # disable=None: no bar when stderr is not a terminal (CI logs stay readable)
@@ -194,14 +345,27 @@ def _progress(sim: Child, clock, rates, children, duration: float, quiet: bool) 
                                   mininterval=0.5, bar_format="{desc} {bar} {n:.0f}/{total:.0f} sim s "
                                   "[{elapsed}] {postfix}")  # fmt: skip
     shown, values = 0.0, {}
+    last_t, moved_at = None, time.monotonic()
     try:
         while sim.proc.poll() is None:
+            now = time.monotonic()
             for child in children:
                 if child is not sim:
-                    child.check()
-            msg = clock.recv(timeout=0.25)
+                    child.check(now)
+            if process_state(sim.proc.pid) in ("T", "t"):
+                sim.check(now)
+            msg = clock.recv(timeout=0.1)
+            now = time.monotonic()
             for named in rates.drain():
                 values[named.name] = named.value
+            if msg is not None and (last_t is None or msg.time_unix_usec > last_t):
+                last_t, moved_at = msg.time_unix_usec, now
+            elif now - moved_at > (START_S if last_t is None else stall_s) and sim.proc.poll() is None:
+                sim.check(now)
+                states = ", ".join(f"{c.name} {process_state(c.proc.pid) or '?'}" for c in children)
+                at = "before its first step" if last_t is None else f"at t = {last_t * 1e-6:.3f} s"
+                raise ChildFailed(f"simulator: no simulated-time progress for {now - moved_at:.1f} s, {at} "
+                                  f"(process states: {states})")  # fmt: skip
             if msg is not None and bar is not None:
                 t_sim = msg.time_unix_usec * 1e-6
                 if "rtf" in values:

@@ -555,11 +555,16 @@ class FrameSubscription:
         sample = self._inbox.try_get()
         return None if sample is None else self._to_frame(sample)
 
-    def drain_raw(self, limit: int = 1 << 30) -> list[tuple[str, bytes]]:
+    def drain_raw(self, limit: int = 1 << 30, *, relayed: bool = False) -> list[tuple]:
         """``(key, payload)`` of every sample waiting now (at most ``limit``): the cheap
-        path for bulk consumers such as the recorder."""
+        path for bulk consumers such as the recorder. ``relayed=True`` adds a third item, whether
+        the sample carries an attachment (the bridge tags what it relays from UDP)."""
         out = []
         get = self._inbox.try_get
+        if relayed:
+            while len(out) < limit and (sample := get()) is not None:
+                out.append((str(sample.key_expr), sample.payload.to_bytes(), sample.attachment is not None))
+            return out
         while len(out) < limit and (sample := get()) is not None:
             out.append((str(sample.key_expr), sample.payload.to_bytes()))
         return out
