@@ -54,7 +54,10 @@ late (a number just behind the last) takes one back. The count is a lower bound 
 multiple of 256 frames reads as none; ``loss_events`` counts the jumps). Frames the bridge relays
 from UDP are not counted (that link loses frames of its own). ``lost`` in the finished file's
 ``heli-sitl.recorder`` metadata sums the vehicle's sources (system :data:`VEHICLE_SYSID`),
-``lost.<s>/<c>`` gives each source; the launcher fails a run whose recorder lost frames.
+``lost.<s>/<c>`` gives each source. Exact for the lockstep: given the run's control period (metadata
+``dt``, as the launcher passes it), ``lost_steps`` counts the simulator's ODOMETRY control frames missing
+between the first and the last one recorded (a re-sent state counts once). The launcher fails a run
+whose recorder lost frames or steps.
 
 Durability: the writer is flushed at least once per wall second, so a SIGKILL loses at
 most about a second; :func:`recover` rewrites such a file with a valid index and footer.
@@ -188,6 +191,7 @@ class RecorderStats:
     lost: int = 0  # frames of the vehicle's sources missing by their sequence numbers (module doc)
     loss_events: int = 0  # jumps in a sequence number of any source
     lost_by_source: dict = dataclasses.field(default_factory=dict)  # "<s>/<c>" -> frames missing
+    lost_steps: int = 0  # the simulator's control frames (ODOMETRY) missing, from their stamps and dt
     counters: LinkCounters = dataclasses.field(default_factory=LinkCounters)
     last_time_usec: int = 0
     cpu_s: float = 0.0  # CPU time of the recording loop (its thread)
@@ -230,6 +234,40 @@ class SequenceGaps:
         stats.lost = sum(n for (sysid, _), n in self.lost.items() if sysid == self.vehicle_sysid)
         stats.loss_events = self.events
         stats.lost_by_source = {f"{s}/{c}": n for (s, c), n in sorted(self.lost.items()) if n}
+
+
+class StepGaps:
+    """The simulator's control frames missing, from the ODOMETRY stamps and the control period."""
+
+    def __init__(self, dt_us: int):
+        self.dt_us = dt_us
+        self.first = self.last = None
+        self.seen = 0
+
+    @classmethod
+    def from_metadata(cls, metadata: dict | None) -> "StepGaps | None":
+        try:
+            dt_us = round(float((metadata or {})["dt"]) * 1e6)
+        except (KeyError, TypeError, ValueError):
+            return None
+        return cls(dt_us) if dt_us > 0 else None
+
+    def note(self, frame) -> None:
+        if len(frame) < HEADER_V2 + 1 or frame[0] != MAGIC_V2:
+            return
+        stamp = int.from_bytes(frame[HEADER_V2 : HEADER_V2 + min(8, frame[1])], "little")  # time_usec leads
+        if self.last is None:
+            self.first = self.last = stamp
+            self.seen = 1
+        elif stamp > self.last:  # a re-sent state (same stamp) or a late one counts once
+            self.last = stamp
+            self.seen += 1
+
+    @property
+    def lost(self) -> int:
+        if self.last is None:
+            return 0
+        return max(0, (self.last - self.first) // self.dt_us + 1 - self.seen)
 
 
 def _small_int(value) -> int:
@@ -443,7 +481,7 @@ class McapSink:
                   "json": s.json, "json_rate_hz": _rate_text(self._json_default),
                   "stamps_ignored": s.stamps_ignored, "stamps_behind": s.stamps_behind,
                   "clock_refused": s.clock_refused, "write_errors": s.write_errors,
-                  "lost": s.lost, "loss_events": s.loss_events,
+                  "lost": s.lost, "loss_events": s.loss_events, "lost_steps": s.lost_steps,
                   "cpu_s": f"{s.cpu_s:.3f}", "process_cpu_s": f"{s.process_cpu_s:.3f}",
                   "wall_s": f"{s.wall_s:.3f}"}  # fmt: skip
         counts.update({f"json_rate_hz.{name}": _rate_text(p) for name, p in self._json_by_name.items()})
@@ -477,6 +515,8 @@ class Recorder:
     ):
         self.bus = bus
         self.gaps = SequenceGaps(vehicle_sysid)
+        self.steps = StepGaps.from_metadata(metadata)
+        self._steps_key = f"/{CLOCK_COMPID}/mav/ODOMETRY"
         self.path = Path(path) if path is not None else default_log_path(bus.run_id)
         self._subscription: FrameSubscription = bus.subscribe_frames(
             run_key(bus.run_id), absolute=True, capacity=INBOX_CAPACITY
@@ -496,10 +536,12 @@ class Recorder:
         write = self._sink.write
         n = 0
         wall_ns = time.time_ns()
-        note = self.gaps.note
+        note, steps, steps_key = self.gaps.note, self.steps, self._steps_key
         for key, payload, relayed in self._subscription.drain_raw(4096, relayed=True):
             if not relayed and "/mav/" in key:
                 note(payload)
+                if steps is not None and key.endswith(steps_key):
+                    steps.note(payload)
             write(key, payload, wall_ns)
             n += 1
         return n
@@ -538,10 +580,12 @@ class Recorder:
             self._sink.stats.cpu_s = time.thread_time() - cpu0
             self._sink.stats.process_cpu_s = time.process_time() - process0
             self._sink.stats.wall_s = time.monotonic() - wall0
-            self.gaps.into(self._sink.stats)
-            if self._sink.stats.lost:
-                log.error("lost at least %d frames of the vehicle (%s)", self._sink.stats.lost,
-                          self._sink.stats.lost_by_source)  # fmt: skip
+            stats = self._sink.stats
+            self.gaps.into(stats)
+            stats.lost_steps = self.steps.lost if self.steps is not None else 0
+            if stats.lost or stats.lost_steps:
+                log.error("lost at least %d frames of the vehicle (%s), %d control steps", stats.lost,
+                          stats.lost_by_source, stats.lost_steps)  # fmt: skip
             stats = self._sink.finish()
         return stats
 

@@ -136,14 +136,17 @@ def stop_all(children: list[Child], budget: float) -> None:
 
 
 def check_log_path(log: Path) -> None:
-    """Fail before any child starts when the log cannot be written (the recorder would only say so late)."""
+    """Fail before any child starts when the log cannot be written (the recorder would only say so late):
+    the file is opened for appending, as a test that holds for root too, and removed if it was new."""
+    existed = log.exists()
     try:
         log.parent.mkdir(parents=True, exist_ok=True)
+        with open(log, "ab"):
+            pass
     except OSError as exc:
-        raise ChildFailed(f"cannot write the log {log}: {exc}") from None
-    target = log if log.exists() else log.parent
-    if log.is_dir() or not os.access(target, os.W_OK):
-        raise ChildFailed(f"cannot write the log {log}: permission denied or not a file")
+        raise ChildFailed(f"cannot write the log {log}: {exc.strerror or exc}") from None
+    if not existed:
+        log.unlink(missing_ok=True)
 
 
 def check_log(log: Path, duration_s: float | None, recorder_status: int | None) -> None:
@@ -159,10 +162,11 @@ def check_log(log: Path, duration_s: float | None, recorder_status: int | None) 
     if reader.truncated or counts is None:
         problems.append("the file has no summary (the recorder did not finish it; readable to its last flush)")
     else:
-        lost = int(counts.get("lost", "0"))
-        if lost:
+        lost, steps = int(counts.get("lost", "0")), int(counts.get("lost_steps", "0"))
+        if lost or steps:
             sources = ", ".join(f"{k[5:]}: {v}" for k, v in counts.items() if k.startswith("lost."))
-            problems.append(f"the recorder lost at least {lost} frames of the vehicle ({sources})")
+            problems.append(f"the recorder lost at least {lost} frames of the vehicle ({sources}) and {steps} of "
+                            f"the simulator's control steps")  # fmt: skip
         end_s = int(counts.get("last_time_usec", "0")) * 1e-6
         if duration_s is not None and end_s < duration_s - END_TOLERANCE_S:
             problems.append(f"it ends at {end_s:.2f} s of simulated time, the run flew {duration_s:g} s")
