@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from test_launcher import children_of, gone, start_run, wait_for_simulator
 
-from helisitl.logs.recorder import RECORDER_METADATA, McapSink, SequenceGaps, read_log
+from helisitl.logs.recorder import RECORDER_METADATA, McapSink, SequenceGaps, count_messages, read_log
 from helisitl.protocol import dialect
 from helisitl.protocol.frames import FastReader, FrameEncoder, LinkCounters
 from helisitl.run import launcher
@@ -159,45 +159,70 @@ def test_an_unwritable_log_path_is_reported_within_seconds(tmp_path):
     assert up_front < 5.0 and at_exit < 30.0
 
 
-def _fail_time(proc, since: float, timeout: float = 60.0) -> tuple[float, str, str]:
-    out, err = proc.communicate(timeout=timeout)
-    return time.monotonic() - since, out, err
+def wait_for_flight(proc, log: Path, messages: int = 2000, timeout: float = 120.0) -> dict[int, str]:
+    """The launcher's children once the log holds ``messages`` (the simulator is flying)."""
+    kids = wait_for_simulator(proc)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if log.exists() and count_messages(log) >= messages:
+            return kids
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.5)
+    raise AssertionError(f"fewer than {messages} messages in {log} after {timeout} s")
+
+
+def _fail_time(proc, since: float, timeout: float = 60.0) -> tuple[float, float, str, str]:
+    """(wall s from ``since`` to the launcher's first report of the failure, to its exit, stdout, stderr)."""
+    import threading
+
+    lines: list[tuple[float, str]] = []
+    reader = threading.Thread(target=lambda: lines.extend((time.monotonic(), line) for line in proc.stderr))
+    reader.start()
+    out = proc.stdout.read()
+    proc.wait(timeout)
+    exited = time.monotonic() - since
+    reader.join(10)
+    reported = next((t - since for t, line in lines if "heli-sitl:" in line), float("nan"))
+    return reported, exited, out, "".join(line for _, line in lines)
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_a_stopped_simulator_fails_the_run_within_seconds_naming_it(tmp_path):
     proc, log = start_run(tmp_path)
-    kids = wait_for_simulator(proc)
+    kids = wait_for_flight(proc, log)
     sim = next(p for p, c in kids.items() if "simulator.process" in c)
     os.kill(sim, signal.SIGSTOP)  # main: the progress loop spins for ever
     t0 = time.monotonic()
     try:
-        took, _out, err = _fail_time(proc, t0)
+        took, exited, _out, err = _fail_time(proc, t0)
     finally:
         if Path(f"/proc/{sim}").exists():
             os.kill(sim, signal.SIGCONT)
-    print(f"\nstopped simulator reported after {took:.2f} s: {err.strip().splitlines()[-1]}")
+    print(f"\nstopped simulator reported after {took:.2f} s, launcher exited after {exited:.2f} s: "
+          f"{err.strip().splitlines()[-1]}")  # fmt: skip
     assert proc.returncode == 1 and "simulator" in err and "stopped" in err
     assert gone(kids, 20.0)
-    assert took < 10.0  # STOPPED_S = 1 s plus the stop of the others; generous for a loaded machine
+    assert took < 5.0 and exited < 20.0  # STOPPED_S = 1 s; generous bounds for a loaded 2-core machine
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_a_recorder_stopped_for_15_s_fails_the_run_naming_it_and_the_log_is_finished(tmp_path):
     proc, log = start_run(tmp_path)
-    kids = wait_for_simulator(proc)
+    kids = wait_for_flight(proc, log)
     recorder = next(p for p, c in kids.items() if "logcli" in c)
     os.kill(recorder, signal.SIGSTOP)
     t0 = time.monotonic()
     try:
-        took, _out, err = _fail_time(proc, t0, timeout=15.0)
+        took, exited, _out, err = _fail_time(proc, t0, timeout=15.0)
     finally:
         if Path(f"/proc/{recorder}").exists():
             os.kill(recorder, signal.SIGCONT)
-    print(f"\nstopped recorder reported after {took:.2f} s: {err.strip().splitlines()[-1]}")
+    print(f"\nstopped recorder reported after {took:.2f} s, launcher exited after {exited:.2f} s: "
+          f"{err.strip().splitlines()[-1]}")  # fmt: skip
     assert proc.returncode == 1 and "recorder" in err.splitlines()[-1] and "stopped" in err
+    assert took < 5.0
     assert gone(kids, 20.0)
     reader = read_log(log)  # the launcher let it go on (SIGCONT) to finish its file
     assert not reader.truncated and sum(1 for _ in read_log(log, order="file")) > 1000
@@ -207,13 +232,14 @@ def test_a_recorder_stopped_for_15_s_fails_the_run_naming_it_and_the_log_is_fini
 @pytest.mark.timeout(240)
 def test_a_killed_recorder_fails_the_run_and_its_log_reads_to_the_last_flush(tmp_path):
     proc, log = start_run(tmp_path)
-    kids = wait_for_simulator(proc)
+    kids = wait_for_flight(proc, log)
     recorder = next(p for p, c in kids.items() if "logcli" in c)
     os.kill(recorder, signal.SIGKILL)
     t0 = time.monotonic()
-    took, out, err = _fail_time(proc, t0)
-    print(f"\nkilled recorder reported after {took:.2f} s: {err.strip().splitlines()[-1]}")
-    assert proc.returncode == 1 and "recorder exited with status -9" in err
+    took, exited, out, err = _fail_time(proc, t0)
+    print(f"\nkilled recorder reported after {took:.2f} s, launcher exited after {exited:.2f} s: "
+          f"{err.strip().splitlines()[-1]}")  # fmt: skip
+    assert proc.returncode == 1 and "recorder exited with status -9" in err and took < 5.0
     assert "log:" not in out and "max" not in out  # no metrics printed
     assert gone(kids, 20.0)
     reader = read_log(log)
@@ -224,7 +250,7 @@ def test_a_killed_recorder_fails_the_run_and_its_log_reads_to_the_last_flush(tmp
 @pytest.mark.timeout(240)
 def test_sigterm_to_the_launcher_leaves_no_child_after_5_s_and_a_finished_log(tmp_path):
     proc, log = start_run(tmp_path)
-    kids = wait_for_simulator(proc)
+    kids = wait_for_flight(proc, log)
     os.kill(proc.pid, signal.SIGTERM)  # the launcher alone, as a service manager or `kill` does
     t0 = time.monotonic()
     assert gone(kids, 5.0), f"children left 5 s after SIGTERM: {children_of(proc.pid) or kids}"

@@ -97,14 +97,21 @@ class Child:
         else:
             self.stopped_since = None
 
-    def interrupt(self) -> None:
-        """SIGINT, and SIGCONT for a stopped child so that it can act on it."""
+    def _signal(self, *signals) -> None:
         if self.proc.poll() is None:
-            for sig in (signal.SIGINT, signal.SIGCONT):
+            for sig in signals:
                 try:
                     self.proc.send_signal(sig)
                 except ProcessLookupError:
                     pass
+
+    def interrupt(self) -> None:
+        """SIGINT, and SIGCONT for a stopped child so that it can act on it."""
+        self._signal(signal.SIGINT, signal.SIGCONT)
+
+    def resume(self) -> None:
+        """SIGCONT: a stopped child would hold up the others' goodbyes (their sessions flush towards it)."""
+        self._signal(signal.SIGCONT)
 
     def kill_group(self) -> None:
         try:
@@ -280,6 +287,9 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
                 pacing[msg.name] = msg.value
             if sim.proc.returncode not in (0, EXIT_LOST):
                 raise ChildFailed(f"simulator exited with status {sim.proc.returncode}")
+        except ChildFailed as exc:
+            print(f"heli-sitl: {exc}: stopping the run", file=sys.stderr, flush=True)  # now, not after the stops
+            raise
         except Terminated:
             if bridge is not None:
                 bridge.close()
@@ -289,6 +299,8 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
         finally:
             if bridge is not None:
                 bridge.close()
+            for child in children:
+                child.resume()
             for child in reversed(children):
                 child.stop()
     recorder_status = children[0].proc.returncode
