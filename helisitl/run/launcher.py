@@ -46,6 +46,7 @@ NO_PROGRESS_S = 2.0  # simulated time standing still this long (wall) fails the 
 START_S = 120.0  # the simulator's first SYSTEM_TIME may take this long (imports, compiled code caches)
 STOP_S = 15.0  # wall seconds the children get to stop on SIGINT at the end of a run
 TERM_GRACE_S = 3.0  # ... and after the launcher's own SIGTERM, before their groups are killed
+SYSTEM_TIME_PERIOD_US = 20_000  # the simulator's SYSTEM_TIME period (simulator.process), 50 Hz simulated
 END_TOLERANCE_S = 0.1  # a complete log reaches the simulator's end within this (simulated s)
 EXIT_LOST = 4  # heli-sim's exit status for a lost vehicle (simulator.process.EXIT_LOST)
 
@@ -351,6 +352,17 @@ def _wait(predicate, children, what: str, timeout: float) -> None:
     raise ChildFailed(f"no {what} within {timeout} s")
 
 
+def _stall_bound(first_t_us: int | None, last_t_us: int | None, duration: float, stall_s: float) -> float:
+    """Wall seconds simulated time may stand still: long until it first moves (start-up; the first answers
+    may load compiled code) and after the last SYSTEM_TIME (the simulator is finishing: summary, goodbye),
+    ``stall_s`` in flight."""
+    if last_t_us is None or last_t_us == first_t_us:
+        return START_S
+    if last_t_us >= duration * 1e6 - 2 * SYSTEM_TIME_PERIOD_US:
+        return STOP_S
+    return stall_s
+
+
 def _progress(sim: Child, clock, rates, children, duration: float, quiet: bool, stall_s: float) -> dict:
     """The bar until the simulator exits; returns the last named values (rtf, rtf_run) it sent. Fails
     (ChildFailed) on a dead or stopped child, or when simulated time stands still for ``stall_s``."""
@@ -361,7 +373,8 @@ def _progress(sim: Child, clock, rates, children, duration: float, quiet: bool, 
                                   mininterval=0.5, bar_format="{desc} {bar} {n:.0f}/{total:.0f} sim s "
                                   "[{elapsed}] {postfix}")  # fmt: skip
     shown, values = 0.0, {}
-    last_t, moved_at = None, time.monotonic()
+    first_t = last_t = None
+    moved_at = time.monotonic()
     try:
         while sim.proc.poll() is None:
             now = time.monotonic()
@@ -376,10 +389,11 @@ def _progress(sim: Child, clock, rates, children, duration: float, quiet: bool, 
                 values[named.name] = named.value
             if msg is not None and (last_t is None or msg.time_unix_usec > last_t):
                 last_t, moved_at = msg.time_unix_usec, now
-            elif now - moved_at > (START_S if last_t is None else stall_s) and sim.proc.poll() is None:
+                first_t = last_t if first_t is None else first_t
+            elif now - moved_at > _stall_bound(first_t, last_t, duration, stall_s) and sim.proc.poll() is None:
                 sim.check(now)
                 states = ", ".join(f"{c.name} {process_state(c.proc.pid) or '?'}" for c in children)
-                at = "before its first step" if last_t is None else f"at t = {last_t * 1e-6:.3f} s"
+                at = "before its first step" if last_t == first_t else f"at t = {last_t * 1e-6:.3f} s"
                 raise ChildFailed(f"simulator: no simulated-time progress for {now - moved_at:.1f} s, {at} "
                                   f"(process states: {states})")  # fmt: skip
             if msg is not None and bar is not None:
