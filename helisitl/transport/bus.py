@@ -61,6 +61,8 @@ ENCODING = "application/mavlink"
 LOG_ENCODING = "text/json"
 _CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
 DEFAULT_CAPACITY = 4096
+QUEUE_BATCHES = 16  # zenoh's per-link queue of the data priority, in batches (its default 2, its maximum 16)
+DROP_WAIT_US = 50_000  # how long a DROP publisher waits for room before it drops (zenoh's default 1 ms)
 
 log = logging.getLogger(__name__)
 
@@ -181,6 +183,12 @@ class BusConfig:
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
         if self.lease_ms is not None:
             conf.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
+        # DROP (module doc): room for 16 batches rather than 2, and up to DROP_WAIT_US for room before a
+        # frame is dropped: a healthy reader whose link thread is descheduled on a loaded machine loses
+        # nothing (2 batches and zenoh's 1 ms lost ~0.1 % of a 5 s run's frames); once a frame has been
+        # dropped for a stalled reader, zenoh drops the next ones at once until its queue moves again
+        conf.insert_json5("transport/link/tx/queue/size/data", json.dumps(QUEUE_BATCHES))
+        conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop", json.dumps(DROP_WAIT_US))
         self.check_exposure()
         if self.user is not None and self.password is not None:
             conf.insert_json5("transport/auth/usrpwd/user", json.dumps(self.user))
