@@ -252,3 +252,54 @@ def test_a_liveliness_token_with_a_non_integer_id_is_skipped_by_every_watcher(bu
     finally:
         for token in tokens:
             token.undeclare()
+
+
+# -- finding 2 (bus): signing on the bus, a key per run, off by default --------------------------
+
+
+def test_with_a_run_key_the_bus_refuses_frames_not_signed_with_it(tmp_path):
+    import dataclasses
+
+    from helisitl.protocol.frames import FrameEncoder
+
+    key = bytes(range(32))
+    rid, port = f"sg-{uuid.uuid4().hex[:8]}", free_tcp_port()
+    keyed = dataclasses.replace(BusConfig.hub(port), signing_key=key)
+    with (
+        Bus(rid, 1, SIM_COMPID, "sim", keyed) as sim,
+        Bus(rid, 1, AUTOPILOT_COMPID, "autopilot", dataclasses.replace(BusConfig.member(port), signing_key=key)) as ap,
+        Bus(rid, 66, 1, "intruder", BusConfig.member(port)) as intruder,
+    ):
+        assert ap.wait_for_peer("intruder", timeout=10) is not None and ap.wait_for_peer("sim", timeout=10)
+        controls = sim.subscribe_values("HIL_ACTUATOR_CONTROLS", source=f"1/{AUTOPILOT_COMPID}")
+        beats = sim.subscribe("HEARTBEAT")
+        for bus, name in ((ap, "HIL_ACTUATOR_CONTROLS"), (ap, "HEARTBEAT"), (intruder, "HEARTBEAT")):
+            assert bus.wait_for_subscriber(name, timeout=10)
+        time.sleep(0.5)  # the intruder learns of the subscription on the vehicle's key as well
+        forged = FrameEncoder(1, AUTOPILOT_COMPID).pack(mod.MAVLink_hil_actuator_controls_message(5, [9.0] * 16, 1, 0))
+        intruder.publish_frame("HIL_ACTUATOR_CONTROLS", forged, sysid=1, compid=AUTOPILOT_COMPID)
+        intruder.publish(heartbeat(66))
+        put, pack = ap.frame_publisher("HIL_ACTUATOR_CONTROLS"), ap.packer("HIL_ACTUATOR_CONTROLS")
+        put(pack([7, 0, *([0.25] * 16), 1]))  # the hot path: packed unsigned, signed on the way out
+        ap.publish(heartbeat(1))
+        got = controls.wait(5.0)
+        assert got is not None and got[0] == 7 and got[2] == 0.25, controls.counters  # time_usec, flags, controls[0]
+        assert beats.recv(timeout=5.0).custom_mode == 1 and beats.recv(timeout=0.5) is None
+        assert controls.try_recv() is None
+        assert controls.counters.bad_signature == 1 and beats.counters.bad_signature == 1
+    assert BusConfig().signing_key is None  # off by default
+
+
+def test_the_launcher_hands_its_children_the_run_key_in_the_environment_only(monkeypatch):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    busmod.add_bus_arguments(parser)
+    assert busmod.config_from_args(parser.parse_args([])).signing_key is None
+    monkeypatch.setenv(busmod.SIGNING_KEY_ENV, bytes(range(32)).hex())
+    config = busmod.config_from_args(parser.parse_args([]))
+    assert config.signing_key == bytes(range(32)) and bytes(range(32)).hex() not in " ".join(config.to_args())
+    monkeypatch.setenv(busmod.SIGNING_KEY_ENV, "abc")
+    with pytest.raises(ValueError):
+        busmod.config_from_args(parser.parse_args([]))
+    assert cli.build_parser().parse_args(["run", "--bus-signing"]).bus_signing

@@ -197,7 +197,7 @@ def cmd_run(a) -> int:
         try:
             m, log, pace = run(sc, a.scenario, duration=duration, seed=seed, speed=a.speed, log_path=a.log,
                                udp=a.udp, deadline_ms=a.deadline, udp_all=a.udp_all,
-                               controller=sc.controller_name, udp_key=key)  # fmt: skip
+                               controller=sc.controller_name, udp_key=key, bus_signing=a.bus_signing)  # fmt: skip
         except ChildFailed as exc:
             print(f"heli-sitl: run failed: {exc}", file=sys.stderr)
             return 1
@@ -291,6 +291,11 @@ def build_parser() -> argparse.ArgumentParser:
         "from this file; unsigned and wrongly signed frames are refused and their senders get nothing",
     )
     run.add_argument("--udp-passphrase", metavar="TEXT", help="signing on the --udp bridge: key = SHA-256(TEXT)")
+    run.add_argument(
+        "--bus-signing",
+        action="store_true",
+        help="sign every frame on the bus with a key drawn for this run (off by default; cost: bench/bus_signing.py)",
+    )
     run.add_argument("--metrics-json", metavar="PATH", help="write the metrics JSON here")
     run.add_argument("--ablations", action="store_true", help="also fly without FLS, HODO, SPA; print Table 3")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")

@@ -26,6 +26,7 @@ is missing.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -197,11 +198,14 @@ def run(
     controller: str | None = None,
     udp_key: bytes | None = None,
     stall_s: float = NO_PROGRESS_S,
+    bus_signing: bool = False,
 ) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
     real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported).
     ``udp_key``: MAVLink 2 signing key of the UDP bridge (None: unsigned); ``stall_s``: wall seconds
-    without simulated-time progress that fail the run. Raises ChildFailed naming what failed."""
+    without simulated-time progress that fail the run; ``bus_signing``: every frame on the bus signed with
+    a key drawn for this run (handed to the children in their environment). Raises ChildFailed naming
+    what failed."""
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
     log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
@@ -219,7 +223,8 @@ def run(
     try:
         return _fly(sc, scenario_arg, run_id, log, port, member, meta, children, duration=duration, seed=seed,
                     speed=speed, udp=udp, quiet=quiet, deadline_ms=deadline_ms, udp_all=udp_all,
-                    controller=controller, udp_key=udp_key, stall_s=stall_s)  # fmt: skip
+                    controller=controller, udp_key=udp_key, stall_s=stall_s,
+                    bus_key=os.urandom(32) if bus_signing else None)  # fmt: skip
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
@@ -232,14 +237,16 @@ def _main_thread() -> bool:
 
 
 def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duration, seed, speed, udp, quiet,
-         deadline_ms, udp_all, controller, udp_key, stall_s):  # fmt: skip
+         deadline_ms, udp_all, controller, udp_key, stall_s, bus_key):  # fmt: skip
     from gcs import Vehicle
     from gcs.transport import BusTransport
     from helisitl.logs.logseries import series_from_log
 
     bridge = None
     sim = None
-    with busmod.Bus(run_id, LAUNCHER_SYSID, LAUNCHER_COMPID, "launcher", busmod.BusConfig.hub(port)) as bus:
+    env = {busmod.SIGNING_KEY_ENV: bus_key.hex()} if bus_key is not None else {}
+    config = dataclasses.replace(busmod.BusConfig.hub(port), signing_key=bus_key)
+    with busmod.Bus(run_id, LAUNCHER_SYSID, LAUNCHER_COMPID, "launcher", config) as bus:
         try:
             recorder = Child(
                 "recorder",
@@ -254,11 +261,12 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
                     "--stop-when-gone",
                     "launcher",
                 ],
+                env,
             )
             children.append(recorder)
             _wait_for_recorder(bus, recorder, 60.0)
             chosen = ["--controller", controller] if controller else []
-            autopilot = Child("autopilot", ["autopilot.process", "--scenario", scenario_arg, *chosen, *member])
+            autopilot = Child("autopilot", ["autopilot.process", "--scenario", scenario_arg, *chosen, *member], env)
             children.append(autopilot)
             # the vehicle's subscriptions are closed before the flight: unread, they would block the bus
             with Vehicle(BusTransport(bus)) as vehicle:
@@ -279,7 +287,7 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
                 sim_args += ["--speed", repr(speed)]
             if deadline_ms is not None:
                 sim_args += ["--deadline", repr(deadline_ms)]
-            sim = Child("simulator", sim_args)
+            sim = Child("simulator", sim_args, env)
             children.append(sim)
             pacing = _progress(sim, clock, rates, children, duration, quiet, stall_s)
             for msg in rates.drain():

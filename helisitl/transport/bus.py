@@ -32,6 +32,13 @@ at most ``capacity`` samples, also once a thread relays them for waits with a ti
 (:class:`_Inbox`): a FIFO subscription that is never read stops taking samples (its publishers
 drop them for this process), a ``lossy=True`` one keeps only the newest.
 
+Signing (off by default). With a key (``BusConfig.signing_key``, one per run: ``heli-sitl run
+--bus-signing`` draws it and hands it to its children in the environment, :data:`SIGNING_KEY_ENV`,
+never on a command line), every frame a process publishes is MAVLink 2 signed (:class:`FrameSigner`)
+and decoded subscriptions refuse frames that are unsigned, signed with another key or replayed
+(``bad_signature``). Raw frame subscriptions (recorder, bridge) pass frames on unchecked; JSON log
+records are not signed. Cost: bench/bus_signing.py.
+
 Exposure. Listening beyond loopback without zenoh authentication (user/password or mutual TLS)
 is refused unless explicitly asked for (``BusConfig.insecure``, ``--bus-insecure``).
 
@@ -42,11 +49,14 @@ context manager that always closes its session.
 import argparse
 import atexit
 import dataclasses
+import hashlib
 import json
 import logging
+import os
 import queue
 import re
 import socket
+import struct
 import threading
 import time
 import weakref
@@ -54,13 +64,26 @@ from pathlib import Path
 
 import zenoh
 
-from helisitl.protocol.frames import FastReader, FrameDecoder, FrameEncoder, LinkCounters
+from helisitl.protocol import dialect
+from helisitl.protocol.frames import (
+    CRC_LEN,
+    HEADER_V2,
+    IFLAG_SIGNED,
+    MAGIC_V2,
+    SIGNATURE_LEN,
+    FastReader,
+    FrameDecoder,
+    FrameEncoder,
+    LinkCounters,
+    signing_timestamp_now,
+)
 
 PREFIX = "heli"
 ENCODING = "application/mavlink"
 LOG_ENCODING = "text/json"
 _CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
 DEFAULT_CAPACITY = 4096
+SIGNING_KEY_ENV = "HELI_BUS_SIGNING_KEY"  # the run's bus signing key (64 hex digits), for the launcher's children
 QUEUE_BATCHES = 16  # zenoh's per-link queue of the data priority, in batches (its default 2, its maximum 16)
 DROP_WAIT_US = 50_000  # how long a DROP publisher waits for room before it drops (zenoh's default 1 ms)
 
@@ -120,6 +143,8 @@ class BusConfig:
     # zenoh transport/link/tls settings, e.g. (("root_ca_certificate", "ca.pem"), ("enable_mtls", "true"))
     tls: tuple[tuple[str, str], ...] = ()
     insecure: bool = False  # listen beyond loopback without authentication, explicitly
+    # MAVLink 2 signing of every frame on the bus (module doc); from SIGNING_KEY_ENV, never in to_args
+    signing_key: bytes | None = dataclasses.field(default=None, repr=False)
 
     @classmethod
     def hub(cls, port: int) -> "BusConfig":
@@ -261,9 +286,61 @@ def config_from_args(ns: argparse.Namespace) -> BusConfig:
     config = BusConfig(mode=ns.bus_mode, listen=listen, connect=tuple(ns.connect), multicast=ns.multicast,
                        user=getattr(ns, "bus_user", None), password=password,
                        auth_dictionary=getattr(ns, "bus_auth_dictionary", None), tls=tls,
-                       insecure=getattr(ns, "bus_insecure", False))  # fmt: skip
+                       insecure=getattr(ns, "bus_insecure", False),
+                       signing_key=signing_key_from_env())  # fmt: skip
     config.check_exposure()
     return config
+
+
+def signing_key_from_env() -> bytes | None:
+    """The run's bus signing key from :data:`SIGNING_KEY_ENV` (None when unset; ValueError when malformed)."""
+    text = os.environ.get(SIGNING_KEY_ENV)
+    if not text:
+        return None
+    key = bytes.fromhex(text.strip())
+    if len(key) != 32:
+        raise ValueError(f"{SIGNING_KEY_ENV} must be 64 hex digits (a 32-byte key)")
+    return key
+
+
+class FrameSigner:
+    """Signs packed MAVLink 2 frames with a key (MAVLink 2 signing: the signed flag, the CRC anew,
+    link id, a 48-bit timestamp that only grows, and the first 6 bytes of SHA-256(key + frame)).
+    A frame already signed (relayed from a signed UDP link) is signed anew; MAVLink 1 is left as is.
+    Thread-safe. ``link_id`` tells apart two processes that speak with the same ids."""
+
+    def __init__(self, key: bytes, link_id: int | None = None):
+        if len(key) != 32:
+            raise ValueError("a MAVLink signing key is 32 bytes")
+        mod = dialect.load()
+        self._key = key
+        self._link = bytes((os.getpid() & 0xFF if link_id is None else link_id,))
+        self._extra = {msgid: bytes((cls.crc_extra,)) for msgid, cls in mod.mavlink_map.items()}
+        self._crc = mod.mcrf4xx
+        self._x25 = mod.x25crc
+        self._stamp = 0
+        self._lock = threading.Lock()
+
+    def _crc16(self, data: bytes, extra: bytes) -> int:
+        if self._crc is not None:
+            return self._crc(extra, self._crc(data, 0xFFFF))
+        x = self._x25(data)
+        x.accumulate(extra)
+        return x.crc
+
+    def sign(self, frame: bytes) -> bytes:
+        if len(frame) < HEADER_V2 + CRC_LEN or frame[0] != MAGIC_V2:
+            return frame
+        end = len(frame) - CRC_LEN - (SIGNATURE_LEN if frame[2] & IFLAG_SIGNED else 0)
+        extra = self._extra.get(frame[7] | (frame[8] << 8) | (frame[9] << 16))
+        if extra is None:
+            return frame
+        head = bytes((MAGIC_V2, frame[1], IFLAG_SIGNED)) + frame[3:end]
+        crc = self._crc16(head[1:], extra)
+        with self._lock:
+            self._stamp = stamp = max(self._stamp + 1, signing_timestamp_now())
+        body = head + struct.pack("<HB", crc, self._link[0]) + stamp.to_bytes(6, "little")
+        return body + hashlib.sha256(self._key + body).digest()[:6]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -594,10 +671,10 @@ class Subscription:
     goes on to the next frame, so one bad frame never costs a good one.
     """
 
-    def __init__(self, inbox: _Inbox, counters: LinkCounters):
+    def __init__(self, inbox: _Inbox, counters: LinkCounters, signing_key: bytes | None = None):
         self._inbox = inbox
         self.counters = counters
-        self._decoder = FrameDecoder(counters)
+        self._decoder = FrameDecoder(counters, signing_key=signing_key)
 
     def recv(self, timeout: float | None = None):
         """The next message, waiting up to ``timeout`` seconds (None: forever); None on timeout."""
@@ -652,14 +729,38 @@ class Subscription:
         self.close()
 
 
+class _SignedReader:
+    """:class:`FastReader`'s values from signed frames: the decoder's checks (CRC, signature, replay),
+    then the payload unpacked, for a message type."""
+
+    def __init__(self, name: str, counters: LinkCounters, key: bytes):
+        cls = getattr(dialect.load(), f"MAVLink_{name.lower()}_message")
+        self._id, self._struct = cls.id, struct.Struct(cls.unpacker.format)
+        self._checker = FrameDecoder(counters, signing_key=key)
+        self.counters = counters
+
+    def read(self, frame) -> tuple | None:
+        msgid = self._checker.validate(frame)
+        if msgid is None:
+            return None
+        if msgid != self._id:
+            self.counters.unknown_id += 1
+            return None
+        payload = frame[HEADER_V2 : len(frame) - CRC_LEN - SIGNATURE_LEN]
+        size = self._struct.size
+        if len(payload) < size:
+            payload = payload + bytes(size - len(payload))  # MAVLink 2 trimmed trailing zeros
+        return self._struct.unpack_from(payload)
+
+
 class ValueSubscription:
     """The payload values (wire order, arrays flattened) of one message type, checked like
     :class:`Subscription` but without building message objects: the hot receive of the lockstep loop."""
 
-    def __init__(self, inbox: _Inbox, name: str, counters: LinkCounters):
+    def __init__(self, inbox: _Inbox, name: str, counters: LinkCounters, signing_key: bytes | None = None):
         self._inbox = inbox
         self.counters = counters
-        self._reader = FastReader(name, counters)
+        self._reader = FastReader(name, counters) if signing_key is None else _SignedReader(name, counters, signing_key)
 
     def wait(self, timeout: float) -> tuple | None:
         """The next message's values, blocking inside zenoh up to ``timeout`` s; None on timeout."""
@@ -752,6 +853,9 @@ class Bus:
         self.sysid, self.compid = sysid, compid
         self.config = config or BusConfig()
         self._encoder = FrameEncoder(sysid, compid, on_fitted=self._report_fitted)
+        key = self.config.signing_key
+        self._signer = FrameSigner(key) if key is not None else None
+        self._sign_lock = threading.Lock()
         self._publishers: dict[str, object] = {}
         self._lock = threading.Lock()
         self._subscriptions: list[_Inbox] = []
@@ -828,7 +932,18 @@ class Bus:
     def publish(self, msg) -> bytes:
         """Pack ``msg`` as this process (own sysid, compid and sequence) and publish it."""
         frame = self._encoder.pack(msg)
-        self._publisher(self.key(msg.get_type()), ENCODING).put(frame)
+        pub = self._publisher(self.key(msg.get_type()), ENCODING)
+        if self._signer is not None:
+            return self._put_signed(pub.put, frame)
+        pub.put(frame)
+        return frame
+
+    def _put_signed(self, put, frame: bytes, **kw) -> bytes:
+        # signed and put under one lock: a receiver refuses a timestamp below the last one of our stream,
+        # so two threads must not put in the other order than they signed
+        with self._sign_lock:
+            frame = self._signer.sign(frame)
+            put(frame, **kw)
         return frame
 
     def publish_frame(
@@ -840,8 +955,12 @@ class Bus:
         compid: int | None = None,
         attachment: bytes | None = None,
     ) -> None:
-        """Publish an already packed frame, e.g. one relayed from another link."""
+        """Publish an already packed frame, e.g. one relayed from another link (signed anew with the
+        bus's key when signing is on)."""
         pub = self._publisher(self.key(name, sysid, compid), ENCODING)
+        if self._signer is not None:
+            self._put_signed(pub.put, frame, **({} if attachment is None else {"attachment": attachment}))
+            return
         if attachment is None:
             pub.put(frame)
         else:
@@ -910,7 +1029,7 @@ class Bus:
         A subscription also gets this process's own matching publications, unless
         ``remote_only``."""
         inbox = self._inbox(self._key_for(pattern), capacity, lossy, remote_only)
-        sub = Subscription(inbox, LinkCounters())
+        sub = Subscription(inbox, LinkCounters(), self.config.signing_key)
         self._decoded.append(sub)
         return sub
 
@@ -920,13 +1039,17 @@ class Bus:
         """Message ``name`` from ``source`` ("<sysid>/<compid>", wildcards allowed) as tuples of its
         payload values in wire order (see :class:`~helisitl.protocol.frames.FastReader`)."""
         inbox = self._inbox(self._key_for(f"{source}/mav/{name}"), capacity, False)
-        sub = ValueSubscription(inbox, name, LinkCounters())
+        sub = ValueSubscription(inbox, name, LinkCounters(), self.config.signing_key)
         self._decoded.append(sub)
         return sub
 
     def frame_publisher(self, name: str):
-        """``put(frame)`` publishing packed frames of ``name`` under this process's key (the hot path)."""
-        return self._publisher(self.key(name), ENCODING).put
+        """``put(frame)`` publishing packed frames of ``name`` under this process's key (the hot path;
+        signed when signing is on)."""
+        put = self._publisher(self.key(name), ENCODING).put
+        if self._signer is None:
+            return put
+        return lambda frame: self._put_signed(put, frame)
 
     def packer(self, name: str):
         """``pack(values) -> frame`` for message ``name`` as this process (wire-order values; see
