@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from test_launcher import children_of, gone, start_run, wait_for_simulator
 
-from helisitl.logs.recorder import RECORDER_METADATA, McapSink, SequenceGaps, count_messages, read_log
+from helisitl.logs.recorder import RECORDER_METADATA, McapSink, count_messages, read_log
 from helisitl.protocol import dialect
 from helisitl.protocol.frames import FastReader, FrameEncoder, LinkCounters
 from helisitl.run import launcher
@@ -32,6 +32,8 @@ def odometry(t_us: int):
 
 
 def test_sequence_gaps_count_the_frames_missing_from_each_source():
+    from helisitl.logs.recorder import SequenceGaps  # (new: main counted nothing)
+
     sim, pilot = FrameEncoder(1, 220), FrameEncoder(1, 1)
     gaps = SequenceGaps()
     frames = [sim.pack(odometry(k)) for k in range(600)]
@@ -116,9 +118,10 @@ def test_a_stopped_recorder_never_blocks_the_publisher_and_its_loss_is_in_the_lo
                 sent += 1
             time.sleep(1.0)
             proc.send_signal(signal.SIGINT)
-            proc.wait(60)
+            status = proc.wait(60)
         finally:
             proc.kill()
+    assert status == 3, "a recorder that lost frames says so in its exit status (main: 0)"
     print(f"\nlongest put() while the recorder was stopped: {worst * 1e3:.1f} ms (main: ~5,000 ms, BLOCK)")
     counts = read_log(out).metadata[RECORDER_METADATA]
     frames, lost, steps = int(counts["frames"]), int(counts["lost"]), int(counts["lost_steps"])

@@ -65,12 +65,17 @@ def cmd_record(args) -> int:
     )
     c = stats.counters
     cpu = f", CPU {stats.process_cpu_s / stats.wall_s:.0%} of a core" if stats.wall_s > 0 else ""
+    lost = (
+        f", LOST at least {stats.lost} frames and {stats.lost_steps} control steps"
+        if stats.lost or stats.lost_steps
+        else ""
+    )
     print(
         f"{path}: {stats.frames} frames, {stats.logs} log lines, {stats.json} JSON twins, "
-        f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id}){cpu}",
+        f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id}){lost}{cpu}",
         file=sys.stderr,
     )
-    return 0
+    return 3 if lost else 0  # issue 12: a recorder that lost frames says so in its exit status too
 
 
 class JsonRates(argparse.Action):
