@@ -168,8 +168,11 @@ def wait_for_flight(proc, log: Path, messages: int = 2000, timeout: float = 120.
     kids = wait_for_simulator(proc)
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if log.exists() and count_messages(log) >= messages:
-            return kids
+        try:
+            if log.exists() and count_messages(log) >= messages:
+                return kids
+        except Exception:  # noqa: BLE001 - a file being written may end in the middle of a record
+            pass
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.5)
     raise AssertionError(f"fewer than {messages} messages in {log} after {timeout} s")
