@@ -46,6 +46,19 @@ frames: ~9 us of CPU per frame with the default twins, ~7 us raw only, ~30 us wi
 frame (main's recorder: 32 us); the log 111 MB, 99 MB raw only, 260 MB with every twin. Live, zenoh's
 threads delivering the samples to this process cost several times the writing (~45 us a sample here).
 
+Loss (issue 12: nothing lost silently). Publishers drop rather than wait for a recorder that
+falls behind (:mod:`helisitl.transport.bus`), so the recorder counts what it missed from the
+MAVLink sequence number of each source (``<sysid>/<compid>`` of the bus key; one encoder per
+process): a jump of the 8-bit number by n > 1 is n - 1 frames lost, and a frame that arrives
+late (a number just behind the last) takes one back. The count is a lower bound (a gap of a
+multiple of 256 frames reads as none; ``loss_events`` counts the jumps). Frames the bridge relays
+from UDP are not counted (that link loses frames of its own). ``lost`` in the finished file's
+``heli-sitl.recorder`` metadata sums the vehicle's sources (system :data:`VEHICLE_SYSID`),
+``lost.<s>/<c>`` gives each source. Exact for the lockstep: given the run's control period (metadata
+``dt``, as the launcher passes it), ``lost_steps`` counts the simulator's ODOMETRY control frames missing
+between the first and the last one recorded (a re-sent state counts once). The launcher fails a run
+whose recorder lost frames or steps.
+
 Durability: the writer is flushed at least once per wall second, so a SIGKILL loses at
 most about a second; :func:`recover` rewrites such a file with a valid index and footer.
 SIGINT/SIGTERM finish the file properly.
@@ -85,6 +98,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from helisitl.protocol.frames import (
     HEADER_V1,
     HEADER_V2,
+    MAGIC_V1,
     MAGIC_V2,
     FrameDecoder,
     LinkCounters,
@@ -117,6 +131,8 @@ INBOX_CAPACITY = 1 << 16  # ~4 s of the lockstep mix at 3000 steps/s: room while
 # Message indexes cost ~5 us and ~32 bytes per message, but C++ readers (PlotJuggler,
 # mcap::IndexedMessageReader) need them to read in time order: keep them.
 WRITER_INDEXES = IndexType.ALL
+VEHICLE_SYSID = 1  # the vehicle's system id: its sources' loss is ``lost`` (module doc)
+REORDER_WINDOW = 100  # a sender's frame this many numbers behind its newest may still come (SequenceGaps)
 
 log = logging.getLogger(__name__)
 
@@ -181,11 +197,109 @@ class RecorderStats:
     stamps_behind: int = 0  # log times raised to the channel's last (order kept per channel)
     clock_refused: int = 0  # simulator stamps that would have jumped the clock
     write_errors: int = 0  # samples the writer refused (counted, never fatal)
+    lost: int = 0  # frames of the vehicle's sources missing by their sequence numbers (module doc)
+    loss_events: int = 0  # jumps in a sequence number of any source
+    lost_by_source: dict = dataclasses.field(default_factory=dict)  # "<s>/<c>" -> frames missing
+    lost_steps: int = 0  # the simulator's control frames (ODOMETRY) missing, from their stamps and dt
     counters: LinkCounters = dataclasses.field(default_factory=LinkCounters)
     last_time_usec: int = 0
     cpu_s: float = 0.0  # CPU time of the recording loop (its thread)
     process_cpu_s: float = 0.0  # of the whole process (zenoh's threads too; in a thread: everything)
     wall_s: float = 0.0
+
+
+class SequenceGaps:
+    """Frames missing from each source, from the 8-bit MAVLink sequence numbers (module doc).
+
+    A sender's frames reach the recorder out of order: the per-frame messages come in ~20 ms
+    batches per name (:class:`helisitl.transport.bus.FrameBatcher`), telemetry as it is sent. So a
+    number skipped is only missing until it arrives; it is lost once the newest number is
+    :data:`REORDER_WINDOW` past it, or when the recording ends without it."""
+
+    def __init__(self, vehicle_sysid: int = VEHICLE_SYSID):
+        self.vehicle_sysid = vehicle_sysid
+        self._high: dict[tuple[int, int], int] = {}  # source -> its newest sequence number, unwrapped
+        self._missing: dict[tuple[int, int], set] = {}  # source -> numbers skipped, still in the window
+        self.lost: dict[tuple[int, int], int] = {}
+        self.events = 0
+
+    def note(self, frame) -> None:
+        if len(frame) < 7:
+            return
+        if frame[0] == MAGIC_V2:
+            seq, source = frame[4], (frame[5], frame[6])
+        elif frame[0] == MAGIC_V1:
+            seq, source = frame[2], (frame[3], frame[4])
+        else:
+            return
+        high = self._high.get(source)
+        if high is None:
+            self._high[source], self._missing[source] = seq, set()
+            self.lost.setdefault(source, 0)
+            return
+        delta = ((seq - high + 128) & 0xFF) - 128  # -128 .. 127 from the newest
+        missing = self._missing[source]
+        if delta < 0:
+            missing.discard(high + delta)  # a late frame (or a repeat): no longer missing
+            return
+        if delta == 0:
+            return
+        if delta > 1:
+            self.events += 1
+            missing.update(range(high + 1, high + delta))
+        high += delta
+        self._high[source] = high
+        if missing:
+            floor = high - REORDER_WINDOW
+            gone = [n for n in missing if n < floor]
+            if gone:
+                missing.difference_update(gone)
+                self.lost[source] += len(gone)
+
+    def close(self) -> None:
+        """The recording ends: what is still missing never came."""
+        for source, missing in self._missing.items():
+            self.lost[source] += len(missing)
+            missing.clear()
+
+    def into(self, stats: "RecorderStats") -> None:
+        stats.lost = sum(n for (sysid, _), n in self.lost.items() if sysid == self.vehicle_sysid)
+        stats.loss_events = self.events
+        stats.lost_by_source = {f"{s}/{c}": n for (s, c), n in sorted(self.lost.items()) if n}
+
+
+class StepGaps:
+    """The simulator's control frames missing, from the ODOMETRY stamps and the control period."""
+
+    def __init__(self, dt_us: int):
+        self.dt_us = dt_us
+        self.first = self.last = None
+        self.seen = 0
+
+    @classmethod
+    def from_metadata(cls, metadata: dict | None) -> "StepGaps | None":
+        try:
+            dt_us = round(float((metadata or {})["dt"]) * 1e6)
+        except (KeyError, TypeError, ValueError):
+            return None
+        return cls(dt_us) if dt_us > 0 else None
+
+    def note(self, frame) -> None:
+        if len(frame) < HEADER_V2 + 1 or frame[0] != MAGIC_V2:
+            return
+        stamp = int.from_bytes(frame[HEADER_V2 : HEADER_V2 + min(8, frame[1])], "little")  # time_usec leads
+        if self.last is None:
+            self.first = self.last = stamp
+            self.seen = 1
+        elif stamp > self.last:  # a re-sent state (same stamp) or a late one counts once
+            self.last = stamp
+            self.seen += 1
+
+    @property
+    def lost(self) -> int:
+        if self.last is None:
+            return 0
+        return max(0, (self.last - self.first) // self.dt_us + 1 - self.seen)
 
 
 def _small_int(value) -> int:
@@ -413,10 +527,12 @@ class McapSink:
                   "json": s.json, "json_rate_hz": _rate_text(self._json_default),
                   "stamps_ignored": s.stamps_ignored, "stamps_behind": s.stamps_behind,
                   "clock_refused": s.clock_refused, "write_errors": s.write_errors,
+                  "lost": s.lost, "loss_events": s.loss_events, "lost_steps": s.lost_steps,
                   "cpu_s": f"{s.cpu_s:.3f}", "process_cpu_s": f"{s.process_cpu_s:.3f}",
                   "wall_s": f"{s.wall_s:.3f}"}  # fmt: skip
         counts.update({f"json_rate_hz.{name}": _rate_text(p) for name, p in self._json_by_name.items()})
         counts.update({f"rx.{k}": v for k, v in s.counters.as_dict().items()})
+        counts.update({f"lost.{source}": n for source, n in s.lost_by_source.items()})
         try:
             self.writer.add_metadata(RECORDER_METADATA, {k: str(v) for k, v in counts.items()})
         finally:
@@ -441,8 +557,12 @@ class Recorder:
         stop_when_gone: str | None = None,
         json_rate_hz: float | None = None,
         json_rates: dict[str, float] | None = None,
+        vehicle_sysid: int = VEHICLE_SYSID,
     ):
         self.bus = bus
+        self.gaps = SequenceGaps(vehicle_sysid)
+        self.steps = StepGaps.from_metadata(metadata)
+        self._steps_key = f"/{CLOCK_COMPID}/mav/ODOMETRY"
         self.path = Path(path) if path is not None else default_log_path(bus.run_id)
         self._subscription: FrameSubscription = bus.subscribe_frames(
             run_key(bus.run_id), absolute=True, capacity=INBOX_CAPACITY
@@ -462,7 +582,14 @@ class Recorder:
         write = self._sink.write
         n = 0
         wall_ns = time.time_ns()
-        for key, payload in self._subscription.drain_raw(4096):
+        note, steps, steps_key = self.gaps.note, self.steps, self._steps_key
+        for key, payload, relayed in self._subscription.drain_raw(4096, relayed=True):
+            if not relayed and "/mav/" in key:
+                size = frame_length(payload)
+                for frame in (payload,) if size is None or size >= len(payload) else split_frames(payload):
+                    note(frame)
+                    if steps is not None and key.endswith(steps_key):
+                        steps.note(frame)
             write(key, payload, wall_ns)
             n += 1
         return n
@@ -501,6 +628,13 @@ class Recorder:
             self._sink.stats.cpu_s = time.thread_time() - cpu0
             self._sink.stats.process_cpu_s = time.process_time() - process0
             self._sink.stats.wall_s = time.monotonic() - wall0
+            stats = self._sink.stats
+            self.gaps.close()
+            self.gaps.into(stats)
+            stats.lost_steps = self.steps.lost if self.steps is not None else 0
+            if stats.lost or stats.lost_steps:
+                log.error("lost at least %d frames of the vehicle (%s), %d control steps", stats.lost,
+                          stats.lost_by_source, stats.lost_steps)  # fmt: skip
             stats = self._sink.finish()
         return stats
 

@@ -20,10 +20,27 @@ listening ports from the hub by gossip and connects to them directly. Parallel r
 different ports and run ids and so never meet. Across machines, give real ``--listen``
 and ``--connect`` endpoints, or run every process as a ``client`` of one zenoh router.
 
-Flow control. Publishers use zenoh's BLOCK congestion control and subscribers a bounded
-FIFO, so nothing is lost: a consumer that falls behind slows its publisher down. A
-subscription that is never read eventually blocks the process's receive thread; read it
-or close it. (``lossy=True`` keeps only the newest samples instead, for watchers.)
+Flow control (issue 12: no silent loss, no stalled publisher). Publishers use zenoh's DROP
+congestion control: a peer that stops reading (a SIGSTOPped recorder, ``heli-gcs watch | less``)
+never blocks the publisher of the control loop; once that peer's link queue is full, its samples
+are dropped for that peer only. Loss is never silent: the lockstep re-sends a state that was not
+answered (``resends`` in heli-sim's summary), and the recorder counts frames missing from each
+source by their MAVLink sequence numbers and writes the count into the log (the launcher then fails
+the run). A caller that would rather be slowed down than lose a name adds it to
+:attr:`Bus.blocking` (zenoh BLOCK, which after 5 s cuts a stalled peer off). Subscribers hold
+at most ``capacity`` samples, also once a thread relays them for waits with a timeout
+(:class:`_Inbox`): a FIFO subscription that is never read stops taking samples (its publishers
+drop them for this process), a ``lossy=True`` one keeps only the newest.
+
+Signing (off by default). With a key (``BusConfig.signing_key``, one per run: ``heli-sitl run
+--bus-signing`` draws it and hands it to its children in the environment, :data:`SIGNING_KEY_ENV`,
+never on a command line), every frame a process publishes is MAVLink 2 signed (:class:`FrameSigner`)
+and decoded subscriptions refuse frames that are unsigned, signed with another key or replayed
+(``bad_signature``). Raw frame subscriptions (recorder, bridge) pass frames on unchecked; JSON log
+records are not signed. Cost: bench/bus_signing.py.
+
+Exposure. Listening beyond loopback without zenoh authentication (user/password or mutual TLS)
+is refused unless explicitly asked for (``BusConfig.insecure``, ``--bus-insecure``).
 
 zenoh must be closed explicitly or the process may hang at exit, so :class:`Bus` is a
 context manager that always closes its session.
@@ -33,18 +50,36 @@ import argparse
 import atexit
 import collections
 import dataclasses
+import hashlib
 import json
 import logging
+import os
 import queue
 import re
 import socket
+import struct
 import threading
 import time
 import weakref
+from pathlib import Path
 
 import zenoh
 
-from helisitl.protocol.frames import FastReader, FrameDecoder, FrameEncoder, LinkCounters, frame_length, split_frames
+from helisitl.protocol import dialect
+from helisitl.protocol.frames import (
+    CRC_LEN,
+    HEADER_V2,
+    IFLAG_SIGNED,
+    MAGIC_V2,
+    SIGNATURE_LEN,
+    FastReader,
+    FrameDecoder,
+    FrameEncoder,
+    LinkCounters,
+    frame_length,
+    signing_timestamp_now,
+    split_frames,
+)
 from helisitl.transport.faults import wrap_publisher
 
 PREFIX = "heli"
@@ -52,6 +87,9 @@ ENCODING = "application/mavlink"
 LOG_ENCODING = "text/json"
 _CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
 DEFAULT_CAPACITY = 4096
+SIGNING_KEY_ENV = "HELI_BUS_SIGNING_KEY"  # the run's bus signing key (64 hex digits), for the launcher's children
+QUEUE_BATCHES = 16  # zenoh's per-link queue of the data priority, in batches (its default 2, its maximum 16)
+DROP_WAIT_US = 50_000  # how long a DROP publisher waits for room before it drops (zenoh's default 1 ms)
 
 log = logging.getLogger(__name__)
 
@@ -112,6 +150,15 @@ class BusConfig:
     # express: send each frame at once rather than batching; the lockstep loop waits on
     # every frame, so latency wins over throughput by default
     express: bool = True
+    # authentication (zenoh usrpwd): our user and password, and the "user:password" lines we accept
+    user: str | None = None
+    password: str | None = None
+    auth_dictionary: str | None = None
+    # zenoh transport/link/tls settings, e.g. (("root_ca_certificate", "ca.pem"), ("enable_mtls", "true"))
+    tls: tuple[tuple[str, str], ...] = ()
+    insecure: bool = False  # listen beyond loopback without authentication, explicitly
+    # MAVLink 2 signing of every frame on the bus (module doc); from SIGNING_KEY_ENV, never in to_args
+    signing_key: bytes | None = dataclasses.field(default=None, repr=False)
 
     @classmethod
     def hub(cls, port: int) -> "BusConfig":
@@ -132,7 +179,38 @@ class BusConfig:
             args += ["--connect", e]
         if self.multicast:
             args.append("--multicast")
+        if self.user is not None:
+            args += ["--bus-user", self.user]
+        if self.password is not None:
+            args += ["--bus-password", self.password]
+        if self.auth_dictionary is not None:
+            args += ["--bus-auth-dictionary", self.auth_dictionary]
+        for k, v in self.tls:
+            args += ["--bus-tls", f"{k}={v}"]
+        if self.insecure:
+            args.append("--bus-insecure")
         return args
+
+    @property
+    def authenticated(self) -> bool:
+        """Every peer that links to us must prove who it is: user/password, or TLS with client certificates."""
+        usrpwd = self.user is not None and self.password is not None and self.auth_dictionary is not None
+        tls = dict(self.tls)
+        mtls = str(tls.get("enable_mtls", "false")).lower() == "true" and "root_ca_certificate" in tls
+        return usrpwd or (mtls and all(_protocol(e) in ("tls", "quic") for e in self.listen if not is_loopback(e)))
+
+    def check_exposure(self) -> None:
+        """Refuse to listen beyond loopback without authentication unless ``insecure`` (ValueError)."""
+        if self.mode != "peer" or self.insecure or self.authenticated:
+            return
+        exposed = [e for e in self.listen if not is_loopback(e)]
+        if exposed:
+            raise ValueError(
+                f"listening on {', '.join(exposed)} beyond loopback without authentication: anyone who reaches "
+                "the port joins the run and can command the vehicle. Give --bus-user/--bus-password/"
+                "--bus-auth-dictionary or TLS with client certificates (--bus-tls enable_mtls=true ...), or "
+                "--bus-insecure to accept that"
+            )
 
     def zenoh_config(self) -> zenoh.Config:
         if self.mode not in ("peer", "client"):
@@ -144,7 +222,37 @@ class BusConfig:
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
         if self.lease_ms is not None:
             conf.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
+        # DROP (module doc): room for 16 batches rather than 2, and up to DROP_WAIT_US for room before a
+        # frame is dropped: a healthy reader whose link thread is descheduled on a loaded machine loses
+        # nothing (2 batches and zenoh's 1 ms lost ~0.1 % of a 5 s run's frames); once a frame has been
+        # dropped for a stalled reader, zenoh drops the next ones at once until its queue moves again
+        conf.insert_json5("transport/link/tx/queue/size/data", json.dumps(QUEUE_BATCHES))
+        conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop", json.dumps(DROP_WAIT_US))
+        self.check_exposure()
+        if self.user is not None and self.password is not None:
+            conf.insert_json5("transport/auth/usrpwd/user", json.dumps(self.user))
+            conf.insert_json5("transport/auth/usrpwd/password", json.dumps(self.password))
+        if self.auth_dictionary is not None:
+            conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(self.auth_dictionary))
+        for k, v in self.tls:
+            value = v.lower() == "true" if v.lower() in ("true", "false") else v
+            conf.insert_json5(f"transport/link/tls/{k}", json.dumps(value))
         return conf
+
+
+_LOOPBACK_HOSTS = ("localhost", "::1", "[::1]")
+
+
+def _protocol(endpoint: str) -> str:
+    return endpoint.partition("/")[0]
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether a zenoh endpoint (``tcp/127.0.0.1:7447``, ``tcp/[::1]:0``) is on loopback only."""
+    address = endpoint.partition("/")[2].split("#", 1)[0].split("?", 1)[0]
+    host = address.rpartition(":")[0] if address.count(":") == 1 or address.startswith("[") else address
+    host = host.strip()
+    return host in _LOOPBACK_HOSTS or host.startswith("127.")
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser, *, run_id_required: bool = False) -> None:
@@ -173,11 +281,80 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, run_id_required: bool 
     g.add_argument("--no-listen", action="store_true", help="do not listen at all")
     g.add_argument("--bus-mode", choices=("peer", "client"), default="peer")
     g.add_argument("--multicast", action="store_true", help="enable zenoh multicast scouting (off by default)")
+    g.add_argument("--bus-user", help="zenoh user/password authentication: our user name")
+    g.add_argument("--bus-password", help="... and password (or --bus-password-file)")
+    g.add_argument("--bus-password-file", metavar="PATH", help="read the password from this file")
+    g.add_argument("--bus-auth-dictionary", metavar="PATH", help="the user:password lines of peers we accept")
+    g.add_argument("--bus-tls", action="append", default=[], metavar="KEY=VALUE",
+                   help="a zenoh transport/link/tls setting (repeatable), e.g. enable_mtls=true")  # fmt: skip
+    g.add_argument("--bus-insecure", action="store_true",
+                   help="listen beyond loopback without authentication (anyone reaching it joins the run)")  # fmt: skip
 
 
 def config_from_args(ns: argparse.Namespace) -> BusConfig:
     listen = () if ns.no_listen else tuple(ns.listen or ("tcp/127.0.0.1:0",))
-    return BusConfig(mode=ns.bus_mode, listen=listen, connect=tuple(ns.connect), multicast=ns.multicast)
+    password = getattr(ns, "bus_password", None)
+    if getattr(ns, "bus_password_file", None):
+        password = Path(ns.bus_password_file).read_text().strip()
+    tls = tuple(tuple(item.split("=", 1)) for item in getattr(ns, "bus_tls", ()) if "=" in item)
+    config = BusConfig(mode=ns.bus_mode, listen=listen, connect=tuple(ns.connect), multicast=ns.multicast,
+                       user=getattr(ns, "bus_user", None), password=password,
+                       auth_dictionary=getattr(ns, "bus_auth_dictionary", None), tls=tls,
+                       insecure=getattr(ns, "bus_insecure", False),
+                       signing_key=signing_key_from_env())  # fmt: skip
+    config.check_exposure()
+    return config
+
+
+def signing_key_from_env() -> bytes | None:
+    """The run's bus signing key from :data:`SIGNING_KEY_ENV` (None when unset; ValueError when malformed)."""
+    text = os.environ.get(SIGNING_KEY_ENV)
+    if not text:
+        return None
+    key = bytes.fromhex(text.strip())
+    if len(key) != 32:
+        raise ValueError(f"{SIGNING_KEY_ENV} must be 64 hex digits (a 32-byte key)")
+    return key
+
+
+class FrameSigner:
+    """Signs packed MAVLink 2 frames with a key (MAVLink 2 signing: the signed flag, the CRC anew,
+    link id, a 48-bit timestamp that only grows, and the first 6 bytes of SHA-256(key + frame)).
+    A frame already signed (relayed from a signed UDP link) is signed anew; MAVLink 1 is left as is.
+    Thread-safe. ``link_id`` tells apart two processes that speak with the same ids."""
+
+    def __init__(self, key: bytes, link_id: int | None = None):
+        if len(key) != 32:
+            raise ValueError("a MAVLink signing key is 32 bytes")
+        mod = dialect.load()
+        self._key = key
+        self._link = bytes((os.getpid() & 0xFF if link_id is None else link_id,))
+        self._extra = {msgid: bytes((cls.crc_extra,)) for msgid, cls in mod.mavlink_map.items()}
+        self._crc = mod.mcrf4xx
+        self._x25 = mod.x25crc
+        self._stamp = 0
+        self._lock = threading.Lock()
+
+    def _crc16(self, data: bytes, extra: bytes) -> int:
+        if self._crc is not None:
+            return self._crc(extra, self._crc(data, 0xFFFF))
+        x = self._x25(data)
+        x.accumulate(extra)
+        return x.crc
+
+    def sign(self, frame: bytes) -> bytes:
+        if len(frame) < HEADER_V2 + CRC_LEN or frame[0] != MAGIC_V2:
+            return frame
+        end = len(frame) - CRC_LEN - (SIGNATURE_LEN if frame[2] & IFLAG_SIGNED else 0)
+        extra = self._extra.get(frame[7] | (frame[8] << 8) | (frame[9] << 16))
+        if extra is None:
+            return frame
+        head = bytes((MAGIC_V2, frame[1], IFLAG_SIGNED)) + frame[3:end]
+        crc = self._crc16(head[1:], extra)
+        with self._lock:
+            self._stamp = stamp = max(self._stamp + 1, signing_timestamp_now())
+        body = head + struct.pack("<HB", crc, self._link[0]) + stamp.to_bytes(6, "little")
+        return body + hashlib.sha256(self._key + body).digest()[:6]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -199,10 +376,20 @@ class Peer:
     name: str
 
     @classmethod
-    def from_key(cls, key: str) -> "Peer":
+    def from_key(cls, key: str) -> "Peer | None":
+        """The peer a liveliness key names, None for a key that does not fit the layout (anyone can
+        declare a token: ``heli/<run>/alive/x/1/evil`` must not end a watcher)."""
         # heli/<run>/alive/<sysid>/<compid>/<name>
         parts = key.split("/")
-        return cls(int(parts[3]), int(parts[4]), parts[5])
+        if len(parts) != 6:
+            return None
+        try:
+            sysid, compid = int(parts[3]), int(parts[4])
+        except ValueError:
+            return None
+        if not (0 <= sysid <= 255 and 0 <= compid <= 255):
+            return None
+        return cls(sysid, compid, parts[5])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -288,7 +475,11 @@ class _Inbox:
     zenoh's own blocking ``recv()`` has no timeout and holds off signals, so the first
     time someone waits, a daemon thread starts moving samples (in order) from the FIFO
     into a Python queue. Until then ``try_get`` reads the FIFO directly, which is the
-    cheapest path for consumers that poll in bulk.
+    cheapest path for consumers that poll in bulk. That queue holds ``capacity`` samples like
+    the channel (issue 12: it used to be unbounded): when it is full the relay waits (FIFO: the
+    subscription stops taking samples, as an unread channel does) or, for a lossy
+    subscription, drops the oldest (``overflowed`` counts them). At most twice ``capacity``
+    samples are thus held, the channel's and the queue's.
 
     A subscriber cannot be undeclared while that thread is blocked in it, so closing
     only marks it; the thread undeclares it on the next sample, or the session's close
@@ -296,9 +487,19 @@ class _Inbox:
     zenoh when the interpreter shuts down).
     """
 
-    def __init__(self, subscriber, key_expr: str | None = None, waker: _Waker | None = None):
+    def __init__(
+        self,
+        subscriber,
+        key_expr: str | None = None,
+        waker: _Waker | None = None,
+        *,
+        capacity: int = DEFAULT_CAPACITY,
+        lossy: bool = False,
+    ):
         self._sub = subscriber
-        self._queue: queue.SimpleQueue | None = None
+        self._capacity, self._lossy = max(1, capacity), lossy
+        self.overflowed = 0  # lossy: samples the relay dropped, oldest first
+        self._queue: queue.Queue | None = None
         self._pump_thread: threading.Thread | None = None
         self._closed = False
         # blocking waits (:meth:`wait`)
@@ -361,7 +562,7 @@ class _Inbox:
         if sample is not None or timeout == 0 or self._closed:
             return sample
         if self._queue is None:
-            self._queue = queue.SimpleQueue()
+            self._queue = queue.Queue(self._capacity)
             self._pump_thread = threading.Thread(target=self._pump, name="bus-inbox", daemon=True)
             self._pump_thread.start()
         try:
@@ -376,8 +577,28 @@ class _Inbox:
             except zenoh.ZError:  # subscriber or session closed
                 return
             if not _is_wake(sample):
-                self._queue.put(sample)
+                self._hand_over(sample)
         self._undeclare()
+
+    def _hand_over(self, sample) -> None:
+        q = self._queue
+        if self._lossy:
+            while True:
+                try:
+                    q.put_nowait(sample)
+                    return
+                except queue.Full:
+                    try:
+                        q.get_nowait()
+                        self.overflowed += 1
+                    except queue.Empty:
+                        pass
+        while not self._closed:  # FIFO: wait for the reader, as the channel does
+            try:
+                q.put(sample, timeout=0.2)
+                return
+            except queue.Full:
+                continue
 
     def _undeclare(self):
         try:
@@ -433,11 +654,16 @@ class FrameSubscription:
         sample = self._inbox.try_get()
         return None if sample is None else self._to_frame(sample)
 
-    def drain_raw(self, limit: int = 1 << 30) -> list[tuple[str, bytes]]:
+    def drain_raw(self, limit: int = 1 << 30, *, relayed: bool = False) -> list[tuple]:
         """``(key, payload)`` of every sample waiting now (at most ``limit``): the cheap
-        path for bulk consumers such as the recorder."""
+        path for bulk consumers such as the recorder. ``relayed=True`` adds a third item, whether
+        the sample carries an attachment (the bridge tags what it relays from UDP)."""
         out = []
         get = self._inbox.try_get
+        if relayed:
+            while len(out) < limit and (sample := get()) is not None:
+                out.append((str(sample.key_expr), sample.payload.to_bytes(), sample.attachment is not None))
+            return out
         while len(out) < limit and (sample := get()) is not None:
             out.append((str(sample.key_expr), sample.payload.to_bytes()))
         return out
@@ -460,10 +686,10 @@ class Subscription:
     frames (a :class:`FrameBatcher`'s) gives each of its messages in turn.
     """
 
-    def __init__(self, inbox: _Inbox, counters: LinkCounters):
+    def __init__(self, inbox: _Inbox, counters: LinkCounters, signing_key: bytes | None = None):
         self._inbox = inbox
         self.counters = counters
-        self._decoder = FrameDecoder(counters)
+        self._decoder = FrameDecoder(counters, signing_key=signing_key)
         self._pending: collections.deque = collections.deque()
 
     def _decode(self, payload: bytes):
@@ -540,14 +766,38 @@ class Subscription:
         self.close()
 
 
+class _SignedReader:
+    """:class:`FastReader`'s values from signed frames: the decoder's checks (CRC, signature, replay),
+    then the payload unpacked, for a message type."""
+
+    def __init__(self, name: str, counters: LinkCounters, key: bytes):
+        cls = getattr(dialect.load(), f"MAVLink_{name.lower()}_message")
+        self._id, self._struct = cls.id, struct.Struct(cls.unpacker.format)
+        self._checker = FrameDecoder(counters, signing_key=key)
+        self.counters = counters
+
+    def read(self, frame) -> tuple | None:
+        msgid = self._checker.validate(frame)
+        if msgid is None:
+            return None
+        if msgid != self._id:
+            self.counters.unknown_id += 1
+            return None
+        payload = frame[HEADER_V2 : len(frame) - CRC_LEN - SIGNATURE_LEN]
+        size = self._struct.size
+        if len(payload) < size:
+            payload = payload + bytes(size - len(payload))  # MAVLink 2 trimmed trailing zeros
+        return self._struct.unpack_from(payload)
+
+
 class ValueSubscription:
     """The payload values (wire order, arrays flattened) of one message type, checked like
     :class:`Subscription` but without building message objects: the hot receive of the lockstep loop."""
 
-    def __init__(self, inbox: _Inbox, name: str, counters: LinkCounters):
+    def __init__(self, inbox: _Inbox, name: str, counters: LinkCounters, signing_key: bytes | None = None):
         self._inbox = inbox
         self.counters = counters
-        self._reader = FastReader(name, counters)
+        self._reader = FastReader(name, counters) if signing_key is None else _SignedReader(name, counters, signing_key)
 
     def wait(self, timeout: float) -> tuple | None:
         """The next message's values, blocking inside zenoh up to ``timeout`` s; None on timeout."""
@@ -576,12 +826,21 @@ class PeerWatch:
 
     def __init__(self, inbox: _Inbox):
         self._inbox = inbox
+        self.malformed = 0  # tokens whose key does not name a peer: skipped
 
     def recv(self, timeout: float | None = None) -> PeerEvent | None:
-        sample = self._inbox.get(timeout)
-        if sample is None:
-            return None
-        return PeerEvent(Peer.from_key(str(sample.key_expr)), sample.kind == zenoh.SampleKind.PUT)
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            sample = self._inbox.get(remaining)
+            if sample is None:
+                return None
+            peer = Peer.from_key(str(sample.key_expr))
+            if peer is not None:
+                return PeerEvent(peer, sample.kind == zenoh.SampleKind.PUT)
+            self.malformed += 1
+            if remaining == 0.0:
+                return None
 
     def close(self):
         self._inbox.close()
@@ -608,6 +867,7 @@ _LEVELS = {logging.DEBUG: 1, logging.INFO: 2, logging.WARNING: 3, logging.ERROR:
 
 
 BATCH_SPAN_US = 20_000  # simulated time gathered into one sample of a FrameBatcher
+BATCH_MAX_FRAMES = 16  # ... and at most this many frames (a sender's frames reorder by at most a batch or so)
 
 
 class FrameBatcher:
@@ -617,8 +877,8 @@ class FrameBatcher:
     other reader at one sample per ~20 ms of simulated time instead of one per frame. A crash loses
     at most that span. Not thread-safe: one per publishing loop."""
 
-    def __init__(self, put, span_us: int = BATCH_SPAN_US):
-        self._put, self.span_us = put, span_us
+    def __init__(self, put, span_us: int = BATCH_SPAN_US, max_frames: int = BATCH_MAX_FRAMES):
+        self._put, self.span_us, self.max_frames = put, span_us, max_frames
         self._parts: list[bytes] = []
         self._first_us = 0
 
@@ -627,7 +887,7 @@ class FrameBatcher:
         if not parts:
             self._first_us = t_us
         parts.append(frame)
-        if t_us - self._first_us >= self.span_us:
+        if t_us - self._first_us >= self.span_us or len(parts) >= self.max_frames:
             self.flush()
 
     def flush(self) -> None:
@@ -664,6 +924,9 @@ class Bus:
         self.sysid, self.compid = sysid, compid
         self.config = config or BusConfig()
         self._encoder = FrameEncoder(sysid, compid, on_fitted=self._report_fitted)
+        key = self.config.signing_key
+        self._signer = FrameSigner(key) if key is not None else None
+        self._sign_lock = threading.Lock()
         self._publishers: dict[str, object] = {}
         self._lock = threading.Lock()
         self._subscriptions: list[_Inbox] = []
@@ -673,6 +936,8 @@ class Bus:
         # names published with zenoh's batching instead of express (frames nobody waits on)
         self.batched: set[str] = set()
         self._batchers: list[FrameBatcher] = []
+        # names whose publishers wait for a stalled reader (zenoh BLOCK) rather than drop for it (module doc)
+        self.blocking: set[str] = set()
         self.session = zenoh.open(self.config.zenoh_config())
         self._waker = _Waker(self.session)
         _open_buses.add(self)
@@ -728,17 +993,32 @@ class Bus:
                     pub = self.session.declare_publisher(
                         key,
                         encoding=zenoh.Encoding(encoding),
-                        congestion_control=zenoh.CongestionControl.BLOCK,
+                        congestion_control=self._congestion(key),
                         express=self.config.express and key.rsplit("/", 1)[-1] not in self.batched,
                     )
                     pub = wrap_publisher(pub, key, self.name)  # itself unless HELI_BUS_FAULTS says otherwise
                     self._publishers[key] = pub
         return pub
 
+    def _congestion(self, key: str):
+        name = key.rsplit("/", 1)[-1]
+        return zenoh.CongestionControl.BLOCK if name in self.blocking else zenoh.CongestionControl.DROP
+
     def publish(self, msg) -> bytes:
         """Pack ``msg`` as this process (own sysid, compid and sequence) and publish it."""
         frame = self._encoder.pack(msg)
-        self._publisher(self.key(msg.get_type()), ENCODING).put(frame)
+        pub = self._publisher(self.key(msg.get_type()), ENCODING)
+        if self._signer is not None:
+            return self._put_signed(pub.put, frame)
+        pub.put(frame)
+        return frame
+
+    def _put_signed(self, put, frame: bytes, **kw) -> bytes:
+        # signed and put under one lock: a receiver refuses a timestamp below the last one of our stream,
+        # so two threads must not put in the other order than they signed
+        with self._sign_lock:
+            frame = self._signer.sign(frame)
+            put(frame, **kw)
         return frame
 
     def publish_frame(
@@ -750,8 +1030,12 @@ class Bus:
         compid: int | None = None,
         attachment: bytes | None = None,
     ) -> None:
-        """Publish an already packed frame, e.g. one relayed from another link."""
+        """Publish an already packed frame, e.g. one relayed from another link (signed anew with the
+        bus's key when signing is on)."""
         pub = self._publisher(self.key(name, sysid, compid), ENCODING)
+        if self._signer is not None:
+            self._put_signed(pub.put, frame, **({} if attachment is None else {"attachment": attachment}))
+            return
         if attachment is None:
             pub.put(frame)
         else:
@@ -801,7 +1085,8 @@ class Bus:
         handler = zenoh.handlers.RingChannel(capacity) if lossy else zenoh.handlers.FifoChannel(capacity)
         origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
         waker = None if remote_only else self._waker  # wake-ups are local samples
-        inbox = _Inbox(self.session.declare_subscriber(key, handler, allowed_origin=origin), key, waker)
+        inbox = _Inbox(self.session.declare_subscriber(key, handler, allowed_origin=origin), key, waker,
+                       capacity=capacity, lossy=lossy)  # fmt: skip
         self._remember(inbox)
         return inbox
 
@@ -819,7 +1104,7 @@ class Bus:
         A subscription also gets this process's own matching publications, unless
         ``remote_only``."""
         inbox = self._inbox(self._key_for(pattern), capacity, lossy, remote_only)
-        sub = Subscription(inbox, LinkCounters())
+        sub = Subscription(inbox, LinkCounters(), self.config.signing_key)
         self._decoded.append(sub)
         return sub
 
@@ -834,7 +1119,7 @@ class Bus:
         else:
             key = self._key_for(f"{source}/mav/{name}")
         inbox = self._inbox(key, capacity, False)
-        sub = ValueSubscription(inbox, name, LinkCounters())
+        sub = ValueSubscription(inbox, name, LinkCounters(), self.config.signing_key)
         self._decoded.append(sub)
         return sub
 
@@ -846,8 +1131,9 @@ class Bus:
             with self._lock:
                 pub = self._publishers.get(key)
                 if pub is None:
+                    # DROP like the rest (a stalled reader never blocks the loop); a lost state is re-sent
                     pub = self.session.declare_publisher(key, encoding=zenoh.Encoding(ENCODING),
-                                                         congestion_control=zenoh.CongestionControl.BLOCK,
+                                                         congestion_control=self._congestion(key),
                                                          express=self.config.express)  # fmt: skip
                     self._publishers[key] = pub = wrap_publisher(pub, key, self.name)  # fault injection (tests)
         return pub.put
@@ -860,8 +1146,12 @@ class Bus:
         return batcher
 
     def frame_publisher(self, name: str):
-        """``put(frame)`` publishing packed frames of ``name`` under this process's key (the hot path)."""
-        return self._publisher(self.key(name), ENCODING).put
+        """``put(frame)`` publishing packed frames of ``name`` under this process's key (the hot path;
+        signed when signing is on)."""
+        put = self._publisher(self.key(name), ENCODING).put
+        if self._signer is None:
+            return put
+        return lambda frame: self._put_signed(put, frame)
 
     def packer(self, name: str):
         """``pack(values) -> frame`` for message ``name`` as this process (wire-order values; see
@@ -889,8 +1179,9 @@ class Bus:
         replies = self.session.liveliness().get(alive_key(self.run_id, "*", "*", "*"), timeout=timeout)
         found = []
         for reply in replies:
-            if reply.ok is not None:
-                found.append(Peer.from_key(str(reply.ok.key_expr)))
+            peer = Peer.from_key(str(reply.ok.key_expr)) if reply.ok is not None else None
+            if peer is not None:
+                found.append(peer)
         return sorted(set(found), key=lambda p: (p.sysid, p.compid, p.name))
 
     def watch_peers(self, sysid="*", compid="*", name="*") -> PeerWatch:
@@ -898,7 +1189,7 @@ class Bus:
         sub = self.session.liveliness().declare_subscriber(
             alive_key(self.run_id, sysid, compid, name), zenoh.handlers.FifoChannel(256), history=True
         )
-        inbox = _Inbox(sub)
+        inbox = _Inbox(sub, capacity=256)
         self._remember(inbox)
         return PeerWatch(inbox)
 
