@@ -132,7 +132,7 @@ INBOX_CAPACITY = 1 << 16  # ~4 s of the lockstep mix at 3000 steps/s: room while
 # mcap::IndexedMessageReader) need them to read in time order: keep them.
 WRITER_INDEXES = IndexType.ALL
 VEHICLE_SYSID = 1  # the vehicle's system id: its sources' loss is ``lost`` (module doc)
-REORDER_WINDOW = 100  # a sender's frame this many numbers behind its newest may still come (SequenceGaps)
+REORDER_WINDOW = 120  # a sender's frame this many numbers behind its newest may still come (SequenceGaps)
 
 log = logging.getLogger(__name__)
 

@@ -49,6 +49,7 @@ STOP_S = 15.0  # wall seconds the children get to stop on SIGINT at the end of a
 TERM_GRACE_S = 3.0  # ... and after the launcher's own SIGTERM, before their groups are killed
 SYSTEM_TIME_PERIOD_US = 20_000  # the simulator's SYSTEM_TIME period (simulator.process), 50 Hz simulated
 END_TOLERANCE_S = 0.1  # a complete log reaches the simulator's end within this (simulated s)
+PROGRESS_POLL_S = 0.1  # wall seconds between the progress loop's looks at the clock and the children
 EXIT_LOST = 4  # heli-sim's exit status for a lost vehicle (simulator.process.EXIT_LOST)
 
 LAUNCHER_SYSID, LAUNCHER_COMPID = GCS_SYSID, GCS_COMPID  # the launcher speaks as a ground station
@@ -391,7 +392,11 @@ def _progress(sim: Child, clock, rates, children, duration: float, quiet: bool, 
                     child.check(now)
             if process_state(sim.proc.pid) in ("T", "t"):
                 sim.check(now)
-            msg = clock.recv(timeout=0.1)
+            # ten looks a second: the bar and the supervision need no more, and each wake-up of this
+            # process costs the lockstep pair a share of the 2 cores (a wake-up per SYSTEM_TIME did)
+            time.sleep(PROGRESS_POLL_S)
+            ticks = clock.drain()
+            msg = ticks[-1] if ticks else None
             now = time.monotonic()
             for named in rates.drain():
                 values[named.name] = named.value

@@ -866,8 +866,8 @@ def _close_forgotten_buses() -> None:
 _LEVELS = {logging.DEBUG: 1, logging.INFO: 2, logging.WARNING: 3, logging.ERROR: 4, logging.CRITICAL: 5}
 
 
-BATCH_SPAN_US = 20_000  # simulated time gathered into one sample of a FrameBatcher
-BATCH_MAX_FRAMES = 16  # ... and at most this many frames (a sender's frames reorder by at most a batch or so)
+BATCH_SPAN_US = 100_000  # simulated time gathered into one sample of a FrameBatcher
+BATCH_MAX_FRAMES = 24  # ... and at most this many frames (a sender's frames reorder by at most a batch or so)
 
 
 class FrameBatcher:
