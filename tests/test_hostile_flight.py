@@ -297,7 +297,7 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
 
 
 # -- (c) loss and delay on the lockstep exchange ---------------------------------------------------
-LOSSY = "drop=0.05,delay_ms=5,seed=3,names=ODOMETRY+HIL_ACTUATOR_CONTROLS,procs=sim+autopilot"
+LOSSY = "drop=0.05,delay_ms=5,seed=3,names=ODOMETRY+HIL_ACTUATOR_CONTROLS,procs=sim+autopilot,lines=lockstep"
 LOSSY_DURATION = 6.0
 
 

@@ -12,6 +12,7 @@ A spec is a small text, ``"drop=0.05,delay_ms=5,seed=3"``:
     hold_ms=H   the longest a reordered sample waits for a successor (default 20)
     seed=N      the seed of every decision (default 0)
     names=A+B   only messages with these names (the last chunk of the bus key); default every one
+    lines=L     only on the lockstep line (``lockstep``) or the run's ``mav/`` keys (``mav``); default both
     procs=A+B   only the buses of these processes (``Bus.name``: sim, autopilot, ...); default all
 
 On the bus the processes take the spec from the environment (:data:`ENV`, read when a publisher is
@@ -56,6 +57,7 @@ class FaultSpec:
     seed: int = 0
     names: frozenset[str] = frozenset()
     procs: frozenset[str] = frozenset()
+    lines: frozenset[str] = frozenset()  # "lockstep" (the private lockstep line), "mav" (the run's keys); default both
 
     _PROBABILITIES = ("drop", "dup", "reorder", "corrupt")
 
@@ -71,20 +73,22 @@ class FaultSpec:
             if not sep:
                 raise FaultSpecError(f"fault {part!r}: expected NAME=VALUE, e.g. drop=0.05")
             try:
-                if name in ("names", "procs"):
+                if name in ("names", "procs", "lines"):
                     kw[name] = frozenset(v for v in value.split("+") if v)
                 elif name == "seed":
                     kw[name] = int(value)
                 elif name in cls._PROBABILITIES or name in ("delay_ms", "hold_ms"):
                     kw[name] = float(value)
                 else:
-                    known = ", ".join((*cls._PROBABILITIES, "delay_ms", "hold_ms", "seed", "names", "procs"))
+                    known = ", ".join((*cls._PROBABILITIES, "delay_ms", "hold_ms", "seed", "names", "procs", "lines"))
                     raise FaultSpecError(f"unknown fault {name!r} (known: {known})")
             except ValueError as exc:
                 if isinstance(exc, FaultSpecError):
                     raise
                 raise FaultSpecError(f"fault {name}={value!r}: not a number") from None
         spec = cls(**kw)
+        if not spec.lines <= {"lockstep", "mav"}:
+            raise FaultSpecError(f"fault lines={'+'.join(sorted(spec.lines))}: the lines are lockstep and mav")
         for name in cls._PROBABILITIES:
             if not 0.0 <= getattr(spec, name) <= 1.0:
                 raise FaultSpecError(f"fault {name}={getattr(spec, name)}: a probability is between 0 and 1")
@@ -98,11 +102,12 @@ class FaultSpec:
         if self.hold_ms != DEFAULT_HOLD_MS:
             out.append(f"hold_ms={self.hold_ms:g}")
         out.append(f"seed={self.seed}")
-        out += [f"{n}={'+'.join(sorted(getattr(self, n)))}" for n in ("names", "procs") if getattr(self, n)]
+        out += [f"{n}={'+'.join(sorted(getattr(self, n)))}" for n in ("names", "procs", "lines") if getattr(self, n)]
         return ",".join(out)
 
-    def applies(self, name: str, proc: str | None = None) -> bool:
-        return (not self.names or name in self.names) and (proc is None or not self.procs or proc in self.procs)
+    def applies(self, name: str, proc: str | None = None, line: str = "mav") -> bool:
+        return ((not self.names or name in self.names) and (proc is None or not self.procs or proc in self.procs)
+                and (not self.lines or line in self.lines))  # fmt: skip
 
     @property
     def active(self) -> bool:
@@ -256,7 +261,7 @@ class BusFaults:
 
     def wrap(self, publisher, key: str, proc: str | None = None):
         name = key.rsplit("/", 1)[-1]
-        if "/log/" in key or not self.spec.applies(name, proc):
+        if "/log/" in key or not self.spec.applies(name, proc, _line(key)):
             return publisher
         return FaultyPublisher(publisher, FaultLine(self.spec, key.split("/", 2)[-1], self.stats, self.scheduler))
 
@@ -288,11 +293,16 @@ def _report_at_exit(faults: BusFaults) -> None:
         print(f"heli faults [{proc}] ({faults.spec.text()}): {faults.stats.text()}", file=sys.stderr)
 
 
+def _line(key: str) -> str:
+    """``lockstep`` for the private lockstep line (``heli-lockstep/...``, bus.lockstep_key), else ``mav``."""
+    return "lockstep" if key.split("/", 1)[0].endswith("-lockstep") else "mav"
+
+
 def wrap_publisher(publisher, key: str, proc: str):
     """``publisher`` itself, or a :class:`FaultyPublisher` when :data:`ENV` names faults for ``proc``'s
     samples on ``key`` (the one hook of :class:`helisitl.transport.bus.Bus`)."""
     faults = bus_faults_from_env()
-    if faults is None or not faults.spec.applies(key.rsplit("/", 1)[-1], proc):
+    if faults is None or not faults.spec.applies(key.rsplit("/", 1)[-1], proc, _line(key)):
         return publisher
     if proc not in _reported:
         _reported.append(proc)
