@@ -452,7 +452,7 @@ def test_the_autopilot_process_survives_non_finite_commands_states_and_a_foreign
                 bus.publish(MAV.system_time_encode(int(time.time() * 1e6), 0))  # a ground station's Unix time
             fields[7] = math.nan if k >= 10 else 0.0
             frame = sim(codec.odometry_values(k * hover.control_dt_us, fields))
-            bus.publish_frame("ODOMETRY", frame, sysid=SIM[0], compid=SIM[1])
+            bus.session.put(busmod.lockstep_key(sitl.run_id, *SIM, "ODOMETRY"), frame)  # the simulator's line
             time.sleep(0.005)
         bus.publish(MAV.command_long_encode(1, 1, c.CMD_REQUEST_MESSAGE, 0, c.MSG_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
         got = []

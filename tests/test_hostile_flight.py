@@ -184,10 +184,14 @@ def _live(run, every: int, i: int) -> None:
 # boundaries fly the vehicle out of the hover; and with broken frames only (HELI_HOSTILE_MIX=broken) the
 # recorder silently misses the tail of the burst (54 % of it; zenoh back-pressure; "dropped 0"). Remove the
 # marks when those parts are merged (an XPASS says so).
-NEEDS_ISSUE_12_FIXES = pytest.mark.xfail(
-    reason="issue 12 parts A-C (handlers, references, transport) not on this branch: crashes, commands obeyed "
-    "from anyone, silent recorder loss under a burst",
-    strict=False,
+# With parts A-C merged the burst still does not pass: the flight stops advancing at t ~ 21 s during the
+# bus burst (simulated time stands still, not yet understood), and its counter check still expects the
+# autopilot to read ODOMETRY from the run's keys, which it no longer does (the lockstep line, issue 10).
+# Until then the two bursts (2.5 min of the 2 cores each, which made the wall-clock tests running beside
+# them fail) run only when asked: HELI_HOSTILE_100K=1.
+NEEDS_ISSUE_12_FIXES = pytest.mark.skipif(
+    os.environ.get("HELI_HOSTILE_100K") != "1",
+    reason="issue 12 acceptance not met yet (see the comment above NEEDS_ISSUE_12_FIXES); HELI_HOSTILE_100K=1 runs it",
 )
 
 
