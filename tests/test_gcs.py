@@ -32,7 +32,9 @@ def station(module_sitl):
             v.wait_heartbeat(60)
             v.action.arm()
             v.action.set_mode("trajectory")
-            s.start("simulator.process", "--scenario", "hover", "--duration", "400")
+            # paced at 10x: the loop alone runs the hover at ~30x, so 400 s used to end before the module did and
+            # timeouts in simulated time became a fraction of a wall second under load
+            s.start("simulator.process", "--scenario", "hover", "--duration", "3600", "--speed", "10")
             v.wait_until(lambda x: x.time() is not None and x.time() > 2.0, timeout_sim=30, what="clock")
             yield f"zenoh:{s.run_id}@tcp/127.0.0.1:{s.port}", f"udpout:127.0.0.1:{udp}", v
         finally:
@@ -83,7 +85,8 @@ def test_cli_exit_codes_say_whether_the_vehicle_accepted(station, tmp_path):
 @pytest.mark.timeout(180)
 def test_cli_over_udp_boundaries_modes_status_and_watch(station):
     _, udp_url, _ = station
-    assert gcs(udp_url, "arm").stdout.strip() == "arm: accepted"
+    armed = gcs(udp_url, "arm")
+    assert armed.stdout.strip() == "arm: accepted", armed.stderr
     setb = gcs(udp_url, "boundary", "set", "Y", "--lower=-20", "--upper", "20 + sin(0.1*t)")
     assert setb.returncode == 0 and setb.stdout.strip() == "boundary Y: accepted, in force now", setb.stderr
     getb = gcs(udp_url, "boundary", "get", "Y")
