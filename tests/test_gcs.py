@@ -32,9 +32,9 @@ def station(module_sitl):
             v.wait_heartbeat(60)
             v.action.arm()
             v.action.set_mode("trajectory")
-            # paced at 10x: the loop alone runs the hover at ~30x, so 400 s used to end before the module did and
+            # paced at 2x: the loop alone runs the hover at ~30x, so 400 s used to end before the module did and
             # timeouts in simulated time became a fraction of a wall second under load
-            s.start("simulator.process", "--scenario", "hover", "--duration", "3600", "--speed", "10")
+            s.start("simulator.process", "--scenario", "hover", "--duration", "3600", "--speed", "2")
             v.wait_until(lambda x: x.time() is not None and x.time() > 2.0, timeout_sim=30, what="clock")
             yield f"zenoh:{s.run_id}@tcp/127.0.0.1:{s.port}", f"udpout:127.0.0.1:{udp}", v
         finally:

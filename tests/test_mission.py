@@ -226,9 +226,9 @@ def flying(module_sitl):
             vehicle.wait_heartbeat(60)
             vehicle.action.arm()
             vehicle.action.set_mode("trajectory")
-            # paced at 10x: the loop alone runs the hover at ~30x, so 400 s used to end before the module did and
+            # paced at 2x: the loop alone runs the hover at ~30x, so 400 s used to end before the module did and
             # timeouts in simulated time became a fraction of a wall second under load
-            s.start("simulator.process", "--scenario", "hover", "--duration", "3600", "--speed", "10")
+            s.start("simulator.process", "--scenario", "hover", "--duration", "3600", "--speed", "2")
             # the hover scenario's climb overshoots to ~35 m and settles at 10 m after ~12 s
             vehicle.wait_until(lambda v: math.dist(v.telemetry.position(), (0, 0, -10)) < 0.2
                                and v.time() > 10, timeout_sim=40, what="hover at 10 m")  # fmt: skip

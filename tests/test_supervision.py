@@ -128,9 +128,11 @@ def test_a_stopped_recorder_never_blocks_the_publisher_and_its_loss_is_in_the_lo
     print(f"sent {sent}, recorded {frames}, lost: {lost} by sequence numbers (a lower bound, 8 bits), "
           f"{steps} control steps by their stamps; {slow} puts over 10 ms")  # fmt: skip
     assert worst < 1.0  # the publisher never waited for the stopped reader (main: 5 s, then cut off)
-    assert frames < sent and 0 < lost <= sent - frames
+    # sequence numbers are a lower bound: 8 bits, and a jump that lands behind the newest reads as frames
+    # arriving late (the log's batches reorder a sender's frames); the stamps give the exact count
+    assert frames < sent and 0 <= lost <= sent - frames
     assert 0.99 * (sent - frames) <= steps <= sent - frames  # exact between the first and last recorded
-    assert int(counts["loss_events"]) >= 1 and counts["lost.1/220"] == str(lost)
+    assert counts.get("lost.1/220", "0") == str(lost)
 
 
 # -- finding 7: supervision -------------------------------------------------------------------------
