@@ -180,8 +180,11 @@ def child_echo(rid, port, blocking="0"):
     return 0
 
 
-def raw_config(listen=(), connect=()) -> zenoh.Config:
+def raw_config(listen=(), connect=(), lowlatency=False) -> zenoh.Config:
     conf = zenoh.Config()
+    if lowlatency:  # as the bus's lockstep line (helisitl.transport.bus module doc)
+        conf.insert_json5("transport/unicast/lowlatency", "true")
+        conf.insert_json5("transport/unicast/qos/enabled", "false")
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
@@ -212,8 +215,9 @@ def bench_latency_raw(n: int, size: int) -> tuple[float, float]:
     return percentile(samples, 0.5) * 1e6, percentile(samples, 0.99) * 1e6
 
 
-def child_raw_echo(port):
-    with zenoh.open(raw_config(connect=[loopback(int(port))])) as session:
+def child_raw_echo(port, transport="", cpu=""):
+    _pin(cpu)
+    with zenoh.open(raw_config(connect=[loopback(int(port))], lowlatency=transport == "lowlatency")) as session:
         sub = session.declare_subscriber("rawpp/ping", zenoh.handlers.FifoChannel(256))
         pub = session.declare_publisher("rawpp/pong", express=True)
         while True:
@@ -402,12 +406,55 @@ def main():
             print("  ", line)
 
 
+def bench_latency_line(n: int, size: int, cpu: int | None) -> tuple[float, float]:
+    """The raw ping-pong as the lockstep line runs it: zenoh's low-latency transport, and both ends on
+    CPU ``cpu`` (None: anywhere), each a fresh process (a CPU set reaches only threads started after it)."""
+    port = free_tcp_port()
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    cpu_arg = "" if cpu is None else str(cpu)
+    ping = subprocess.Popen([sys.executable, __file__, "raw_ping", str(port), str(n), str(size), cpu_arg],
+                            cwd=REPO, env=env, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    out, _ = ping.communicate(timeout=120)
+    p50, p99 = (float(v) for v in out.split())
+    return p50, p99
+
+
+def _pin(cpu: str) -> None:
+    if cpu:
+        os.sched_setaffinity(0, {int(cpu)})
+
+
+def child_raw_ping(port, n, size, cpu):
+    _pin(cpu)
+    port, n = int(port), int(n)
+    with zenoh.open(raw_config(listen=[loopback(port)], lowlatency=True)) as session:
+        sub = session.declare_subscriber("rawpp/pong", zenoh.handlers.FifoChannel(256))
+        pub = session.declare_publisher("rawpp/ping", express=True)
+        child = spawn("raw_echo", str(port), "lowlatency", cpu)
+        try:
+            while not pub.matching_status.matching:
+                time.sleep(0.01)
+            payload = bytes(int(size))
+            samples = []
+            for _ in range(n + 200):
+                t0 = time.perf_counter()
+                pub.put(payload)
+                sub.recv()
+                samples.append(time.perf_counter() - t0)
+            pub.put(b"stop")
+        finally:
+            child.wait(30)
+    samples = samples[200:]
+    print(percentile(samples, 0.5) * 1e6, percentile(samples, 0.99) * 1e6)
+    return 0
+
+
 def child_main(argv):
-    roles = {"flood": child_flood, "echo": child_echo, "raw_echo": child_raw_echo}
+    roles = {"flood": child_flood, "echo": child_echo, "raw_echo": child_raw_echo, "raw_ping": child_raw_ping}
     return roles[argv[0]](*argv[1:])
 
 
 if __name__ == "__main__":
-    if len(sys.argv) > 1 and sys.argv[1] in ("flood", "echo", "raw_echo"):
+    if len(sys.argv) > 1 and sys.argv[1] in ("flood", "echo", "raw_echo", "raw_ping"):
         sys.exit(child_main(sys.argv[1:]))
     main()

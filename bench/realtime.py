@@ -32,9 +32,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
-from bench_bus import bench_latency_raw  # noqa: E402
+from bench_bus import bench_latency_line, bench_latency_raw  # noqa: E402
 
-from helisitl.run import inprocess, metrics, scenario  # noqa: E402
+from helisitl.run import inprocess, metrics, placement, scenario  # noqa: E402
 
 HELI_SITL = [sys.executable, "-m", "helisitl.run.cli"]
 
@@ -82,6 +82,20 @@ def main():
         f"(n={a.pings}; load {load()})",
         flush=True,
     )
+    # the same on the lockstep line's terms (low-latency transport, both ends on one CPU as the launcher
+    # places the pair): the stricter floor, the transport's own cost as the pair uses it
+    placed = placement.reserve()
+    cpu = placed.pair if placed is not None else None
+    if placed is not None:
+        placed.release()  # measured before the runs: they take it again
+    line50, line99 = bench_latency_line(a.pings, 100, cpu)
+    report["zenoh_floor_as_the_line"] = {"p50_us": round(line50, 1), "p99_us": round(line99, 1), "cpu": cpu,
+                                         "load": load()}  # fmt: skip
+    print(
+        f"   ... low-latency transport, both ends on CPU {cpu} (as the lockstep line): p50 {line50:.0f} us, "
+        f"p99 {line99:.0f} us",
+        flush=True,
+    )
 
     sc = scenario.load("paper")
     ref = metrics.compute(inprocess.series_from_runlog(inprocess.run(sc, duration=a.duration)))
@@ -98,6 +112,7 @@ def main():
             wait = r["sim"].get("wait_us_per_frame")
             r["round_trip_us_per_frame"] = wait
             r["floor_over_round_trip"] = round(p50 / wait, 3) if wait else None
+            r["line_floor_over_round_trip"] = round(line50 / wait, 3) if wait else None
             frames, wall = r["sim"].get("frames"), r["sim"].get("wall_s")
             r["frame_us"] = round(1e6 * wall / frames, 1) if frames and wall else None  # the whole frame
             r["floor_over_frame"] = round(p50 / r["frame_us"], 3) if r["frame_us"] else None
@@ -106,7 +121,8 @@ def main():
             runs.append(r)
             print(
                 f"   run {i + 1}: {r['command_to_summary_s']:.1f} s command to summary, x{r['rtf']} real time, "
-                f"round trip {wait} us/frame (floor/round trip {r['floor_over_round_trip']}), whole frame "
+                f"round trip {wait} us/frame (floor/round trip {r['floor_over_round_trip']}, line floor/round trip "
+                f"{r['line_floor_over_round_trip']}), whole frame "
                 f"{r['frame_us']} us (floor/frame {r['floor_over_frame']}), metrics = "
                 f"in-process: {r['metrics_equal_in_process']}, log {r['log_MB']} MB, exit {r['exit']} "
                 f"(load {r['load']})",
@@ -118,11 +134,14 @@ def main():
             "median_rtf": statistics.median(r["rtf"] for r in ok) if ok else None,
             "median_command_to_summary_s": statistics.median(r["command_to_summary_s"] for r in runs),
             "median_floor_over_round_trip": statistics.median(r["floor_over_round_trip"] or 0 for r in runs),
+            "median_line_floor_over_round_trip": statistics.median(r["line_floor_over_round_trip"] or 0 for r in runs),
         }
         p = report["paper"]
         print(
-            f"   median: x{p['median_rtf']} real time (needed >= 5), {p['median_command_to_summary_s']} s command "
-            f"to summary (needed < 60), floor/round trip {p['median_floor_over_round_trip']} (needed >= 0.5)"
+            f"   median: x{p['median_rtf']:.2f} real time (needed >= 5), "
+            f"{p['median_command_to_summary_s']:.1f} s command to summary (needed < 60), "
+            f"floor/round trip {p['median_floor_over_round_trip']} (needed >= 0.5; "
+            f"against the line's own floor {p['median_line_floor_over_round_trip']})"
         )
 
         raw = tomllib.loads(scenario.resolve("paper").read_text())

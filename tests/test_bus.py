@@ -5,11 +5,13 @@ Every test uses its own run id and ports, so tests may run in parallel.
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -292,6 +294,35 @@ def test_the_lockstep_line_reaches_its_peer_and_no_one_on_the_run_tree(pair):
         got = answers.wait(0.2)
     assert got is not None and got[0] == 7  # custom_mode: first in wire order
     assert tree.recv(timeout=0.3) is None
+
+
+def test_a_stalled_reader_of_the_lockstep_line_on_an_ordinary_session_never_blocks_its_sender(pair):
+    """The line's sessions use zenoh's low-latency transport, which has no congestion control (module doc);
+    any other party's link to them is the normal transport, so a reader that stops reading is dropped for."""
+    a, b = pair
+    hub_port = int(a.config.listen[0].rsplit(":", 1)[1])
+    ordinary = dataclasses.replace(BusConfig.member(hub_port), lockstep_lowlatency=False)
+    with Bus(a.run_id, 3, 1, "staller", ordinary) as c:
+        stalled = c.subscribe_values("HELI_CTRL_POS", lockstep=True, source="1/1", capacity=4)  # never read
+        peer = b.subscribe_values("HELI_CTRL_POS", lockstep=True, source="1/1", capacity=1 << 16)
+        put = a.lockstep_publisher("HELI_CTRL_POS")
+        frame = FrameEncoder(1, 1).pack(ctrl_pos(7))
+        deadline = time.monotonic() + 10
+        while peer.wait(0.2) is None and time.monotonic() < deadline:
+            put(frame)  # until both subscriptions are matched
+        done = threading.Event()
+
+        def flood():
+            for _ in range(60_000):  # ~11 MB: far beyond the stalled reader's channel and socket buffers
+                put(frame)
+            done.set()
+
+        threading.Thread(target=flood, daemon=True).start()
+        got = 0
+        while not done.is_set() and time.monotonic() < deadline + 60:
+            got += peer.wait(0.5) is not None
+        assert done.is_set(), "the lockstep sender was blocked by a reader that stopped reading"
+        assert got > 0 and stalled is not None
 
 
 def test_log_lines_travel_as_json(pair):

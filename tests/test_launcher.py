@@ -31,10 +31,22 @@ def children_of(pid: int) -> dict[int, str]:
 
 def start_run(tmp_path, *extra):
     log = tmp_path / "run.mcap"
+    # TMPDIR: CPU reservations of this run's own (helisitl/run/placement.py), not shared with parallel tests
     proc = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration",
                              "600", "--log", str(log), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)  # fmt: skip
+                            text=True, start_new_session=True, env=dict(os.environ, TMPDIR=str(tmp_path)))  # fmt: skip
     return proc, log
+
+
+def cpus_of(pid: int) -> set[frozenset]:
+    """The CPU sets of every thread of ``pid``."""
+    out = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            out.add(frozenset(os.sched_getaffinity(int(task.name))))
+        except OSError:
+            continue
+    return out
 
 
 def wait_for_simulator(proc, timeout=120.0) -> dict[int, str]:
@@ -69,6 +81,8 @@ def _state(pid) -> str:
 def test_ctrl_c_stops_every_child_and_leaves_a_valid_log(tmp_path):
     proc, log = start_run(tmp_path)
     kids = wait_for_simulator(proc)
+    placed = {name: cpus_of(pid) for pid, c in kids.items() for name in ("simulator", "autopilot", "logcli")
+              if f"{name}" in c}  # fmt: skip
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole process group
     out, err = proc.communicate(timeout=60)
     assert proc.returncode != 0
@@ -76,6 +90,10 @@ def test_ctrl_c_stops_every_child_and_leaves_a_valid_log(tmp_path):
     with open(log, "rb") as f:  # finished properly: the seeking reader finds the summary
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics.message_count > 1000
+    if len(os.sched_getaffinity(0)) >= 2:  # the lockstep pair on one CPU, every thread; the recorder elsewhere
+        assert placed["simulator"] == placed["autopilot"] and len(placed["simulator"]) == 1, placed
+        (pair,) = placed["simulator"]
+        assert len(pair) == 1 and all(not (pair & cpus) for cpus in placed["logcli"]), placed
 
 
 @pytest.mark.timeout(240)

@@ -196,7 +196,8 @@ def cmd_run(a) -> int:
         try:
             m, log, pace = run(sc, a.scenario, duration=duration, seed=seed, speed=a.speed, log_path=a.log,
                                udp=a.udp, deadline_ms=a.deadline, udp_all=a.udp_all,
-                               controller=sc.controller_name, udp_key=key, bus_signing=a.bus_signing)  # fmt: skip
+                               controller=sc.controller_name, udp_key=key, bus_signing=a.bus_signing,
+                               pin=a.pin)  # fmt: skip
         except ChildFailed as exc:
             print(f"heli-sitl: run failed: {exc}", file=sys.stderr)
             return 1
@@ -294,6 +295,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--bus-signing",
         action="store_true",
         help="sign every frame on the bus with a key drawn for this run (off by default; cost: bench/bus_signing.py)",
+    )
+    run.add_argument(
+        "--no-pin",
+        dest="pin",
+        action="store_false",
+        help="do not put the simulator and the autopilot on one CPU and the recorder on the others "
+        "(done by default with two or more CPUs: a faster lockstep; see helisitl/run/placement.py)",
     )
     run.add_argument("--metrics-json", metavar="PATH", help="write the metrics JSON here")
     run.add_argument("--ablations", action="store_true", help="also fly without FLS, HODO, SPA; print Table 3")

@@ -14,6 +14,8 @@ import runpy
 import signal
 import sys
 
+from helisitl.run import placement
+
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 PARENT_ENV = "HELI_GUARD_PARENT"
 
@@ -36,6 +38,7 @@ def main() -> None:
     if len(sys.argv) < 2:
         sys.exit("usage: python -m helisitl.run.guard MODULE [ARGS...]")
     arm_death_signal()
+    placement.apply_from_env()  # before the module starts any thread: they all inherit it
     module = sys.argv[1]
     sys.argv = [module, *sys.argv[2:]]
     runpy.run_module(module, run_name="__main__", alter_sys=True)

@@ -40,7 +40,7 @@ from helisitl.logs.recorder import collect_run_metadata
 from helisitl.protocol.constants import AXIS_NAMES, GCS_COMPID, GCS_SYSID, SIM_COMPID, TRAJECTORY_AXES
 from helisitl.transport import bus as busmod
 
-from . import guard, metrics
+from . import guard, metrics, placement
 
 STOPPED_S = 1.0  # a child stopped (SIGSTOP) this long fails the run
 NO_PROGRESS_S = 2.0  # simulated time standing still this long (wall) fails the run, naming the simulator
@@ -200,13 +200,15 @@ def run(
     udp_key: bytes | None = None,
     stall_s: float = NO_PROGRESS_S,
     bus_signing: bool = False,
+    pin: bool = False,
 ) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
     real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported).
     ``udp_key``: MAVLink 2 signing key of the UDP bridge (None: unsigned); ``stall_s``: wall seconds
     without simulated-time progress that fail the run; ``bus_signing``: every frame on the bus signed with
-    a key drawn for this run (handed to the children in their environment). Raises ChildFailed naming
-    what failed."""
+    a key drawn for this run (handed to the children in their environment); ``pin``: the simulator and
+    the autopilot on one CPU, the recorder and this process on the others (:mod:`.placement`; nothing
+    pinned with fewer than two CPUs or none free). Raises ChildFailed naming what failed."""
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
     log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
@@ -220,15 +222,23 @@ def run(
                                 plant_dt=sc.dt, control_rate_hz=sc.control_rate_hz,
                                 controller=controller or sc.controller_name)  # fmt: skip
     children: list[Child] = []
+    cpus = placement.reserve() if pin else None
+    if cpus is not None:
+        meta["cpus"] = cpus.describe()
+        own = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, cpus.others)  # this thread, and the bus's threads it is about to start
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
     try:
         return _fly(sc, scenario_arg, run_id, log, port, member, meta, children, duration=duration, seed=seed,
                     speed=speed, udp=udp, quiet=quiet, deadline_ms=deadline_ms, udp_all=udp_all,
                     controller=controller, udp_key=udp_key, stall_s=stall_s,
-                    bus_key=os.urandom(32) if bus_signing else None)  # fmt: skip
+                    bus_key=os.urandom(32) if bus_signing else None, cpus=cpus)  # fmt: skip
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if cpus is not None:
+            os.sched_setaffinity(0, own)
+            cpus.release()
 
 
 def _main_thread() -> bool:
@@ -238,7 +248,7 @@ def _main_thread() -> bool:
 
 
 def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duration, seed, speed, udp, quiet,
-         deadline_ms, udp_all, controller, udp_key, stall_s, bus_key):  # fmt: skip
+         deadline_ms, udp_all, controller, udp_key, stall_s, bus_key, cpus):  # fmt: skip
     from gcs import Vehicle
     from gcs.transport import BusTransport
     from helisitl.logs.logseries import series_from_log
@@ -246,6 +256,7 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
     bridge = None
     sim = None
     env = {busmod.SIGNING_KEY_ENV: bus_key.hex()} if bus_key is not None else {}
+    pair_env, others_env = (env, env) if cpus is None else ({**env, **cpus.env(True)}, {**env, **cpus.env(False)})
     config = dataclasses.replace(busmod.BusConfig.hub(port), signing_key=bus_key)
     with busmod.Bus(run_id, LAUNCHER_SYSID, LAUNCHER_COMPID, "launcher", config) as bus:
         try:
@@ -262,12 +273,14 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
                     "--stop-when-gone",
                     "launcher",
                 ],
-                env,
+                others_env,
             )
             children.append(recorder)
             _wait_for_recorder(bus, recorder, 60.0)
             chosen = ["--controller", controller] if controller else []
-            autopilot = Child("autopilot", ["autopilot.process", "--scenario", scenario_arg, *chosen, *member], env)
+            autopilot = Child(
+                "autopilot", ["autopilot.process", "--scenario", scenario_arg, *chosen, *member], pair_env
+            )
             children.append(autopilot)
             # the vehicle's subscriptions are closed before the flight: unread, they would block the bus
             with Vehicle(BusTransport(bus)) as vehicle:
@@ -288,7 +301,7 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
                 sim_args += ["--speed", repr(speed)]
             if deadline_ms is not None:
                 sim_args += ["--deadline", repr(deadline_ms)]
-            sim = Child("simulator", sim_args, env)
+            sim = Child("simulator", sim_args, pair_env)
             children.append(sim)
             pacing = _progress(sim, clock, rates, children, duration, quiet, stall_s)
             for msg in rates.drain():

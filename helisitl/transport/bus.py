@@ -32,6 +32,17 @@ at most ``capacity`` samples, also once a thread relays them for waits with a ti
 (:class:`_Inbox`): a FIFO subscription that is never read stops taking samples (its publishers
 drop them for this process), a ``lossy=True`` one keeps only the newest.
 
+The lockstep line has a zenoh session of its own in each of the two processes that use it
+(:meth:`Bus.lockstep_publisher`, ``subscribe_values(..., lockstep=True)``), opened with zenoh's
+low-latency transport: a put is written to the socket by the caller's thread, without the hand-off
+to zenoh's transmit task of the normal transport (raw ping-pong on this 2-core machine: ~96 against
+~141 us). Between two such sessions a link is low-latency; with any other (the hub, the recorder, a
+ground station) zenoh negotiates the normal one, so DROP and the rest above still hold there. The
+low-latency transport has no congestion control: a peer with a low-latency session that stops
+reading the line blocks its sender, which here is the lockstep peer waiting on that very reader.
+``BusConfig(lockstep_lowlatency=False)`` (``--no-lockstep-lowlatency``) keeps the line on the main
+session.
+
 Signing (off by default). With a key (``BusConfig.signing_key``, one per run: ``heli-sitl run
 --bus-signing`` draws it and hands it to its children in the environment, :data:`SIGNING_KEY_ENV`,
 never on a command line), every frame a process publishes is MAVLink 2 signed (:class:`FrameSigner`)
@@ -157,6 +168,8 @@ class BusConfig:
     # zenoh transport/link/tls settings, e.g. (("root_ca_certificate", "ca.pem"), ("enable_mtls", "true"))
     tls: tuple[tuple[str, str], ...] = ()
     insecure: bool = False  # listen beyond loopback without authentication, explicitly
+    # the lockstep line on a second, low-latency zenoh session (module doc)
+    lockstep_lowlatency: bool = True
     # MAVLink 2 signing of every frame on the bus (module doc); from SIGNING_KEY_ENV, never in to_args
     signing_key: bytes | None = dataclasses.field(default=None, repr=False)
 
@@ -189,6 +202,8 @@ class BusConfig:
             args += ["--bus-tls", f"{k}={v}"]
         if self.insecure:
             args.append("--bus-insecure")
+        if not self.lockstep_lowlatency:
+            args.append("--no-lockstep-lowlatency")
         return args
 
     @property
@@ -212,13 +227,24 @@ class BusConfig:
                 "--bus-insecure to accept that"
             )
 
-    def zenoh_config(self) -> zenoh.Config:
+    def zenoh_config(self, *, lowlatency: bool = False) -> zenoh.Config:
+        """The session's config; ``lowlatency``: that of the lockstep line's session (module doc), which
+        listens on the same hosts as the main one, on ports the OS picks."""
         if self.mode not in ("peer", "client"):
             raise ValueError(f"bus mode must be 'peer' or 'client', not {self.mode!r}")
         conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
-        conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
-        conf.insert_json5("listen/endpoints", json.dumps(list(self.listen) if self.mode == "peer" else []))
+        connect = list(self.connect)
+        listen = list(self.listen) if self.mode == "peer" else []
+        if lowlatency:
+            # linked to the process's own main session too when that listens on a known port (a hub): the
+            # others learn of this session through it, by gossip
+            connect += [e for e in listen if _any_port(e) != e and e not in connect]
+            listen = [_any_port(e) for e in listen]
+            conf.insert_json5("transport/unicast/lowlatency", "true")
+            conf.insert_json5("transport/unicast/qos/enabled", "false")  # zenoh: required by lowlatency
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
         if self.lease_ms is not None:
             conf.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
@@ -241,6 +267,12 @@ class BusConfig:
 
 
 _LOOPBACK_HOSTS = ("localhost", "::1", "[::1]")
+
+
+def _any_port(endpoint: str) -> str:
+    """``tcp/127.0.0.1:7447`` -> ``tcp/127.0.0.1:0`` (a listen endpoint on the same host); others as they are."""
+    head, sep, port = endpoint.rpartition(":")
+    return f"{head}:0" if sep and port.isdigit() and "/" in head and port != "0" else endpoint
 
 
 def _protocol(endpoint: str) -> str:
@@ -289,6 +321,8 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, run_id_required: bool 
                    help="a zenoh transport/link/tls setting (repeatable), e.g. enable_mtls=true")  # fmt: skip
     g.add_argument("--bus-insecure", action="store_true",
                    help="listen beyond loopback without authentication (anyone reaching it joins the run)")  # fmt: skip
+    g.add_argument("--no-lockstep-lowlatency", dest="lockstep_lowlatency", action="store_false",
+                   help="the lockstep line on the main zenoh session, not on a low-latency one of its own")  # fmt: skip
 
 
 def config_from_args(ns: argparse.Namespace) -> BusConfig:
@@ -301,6 +335,7 @@ def config_from_args(ns: argparse.Namespace) -> BusConfig:
                        user=getattr(ns, "bus_user", None), password=password,
                        auth_dictionary=getattr(ns, "bus_auth_dictionary", None), tls=tls,
                        insecure=getattr(ns, "bus_insecure", False),
+                       lockstep_lowlatency=getattr(ns, "lockstep_lowlatency", True),
                        signing_key=signing_key_from_env())  # fmt: skip
     config.check_exposure()
     return config
@@ -940,6 +975,7 @@ class Bus:
         self.blocking: set[str] = set()
         self.session = zenoh.open(self.config.zenoh_config())
         self._waker = _Waker(self.session)
+        self._lockstep_session = self._lockstep_waker = None  # opened by the first lockstep use
         _open_buses.add(self)
         try:
             if liveliness:
@@ -967,6 +1003,9 @@ class Bus:
         for inbox in self._subscriptions:
             inbox.close()
         self._waker.close()
+        if self._lockstep_session is not None:
+            self._lockstep_waker.close()
+            self._lockstep_session.close()
         self.session.close()
         for inbox in self._subscriptions:
             inbox.join()
@@ -984,13 +1023,13 @@ class Bus:
             self.run_id, self.sysid if sysid is None else sysid, self.compid if compid is None else compid, name
         )
 
-    def _publisher(self, key: str, encoding: str):
+    def _publisher(self, key: str, encoding: str, session=None):
         pub = self._publishers.get(key)
         if pub is None:
             with self._lock:
                 pub = self._publishers.get(key)
                 if pub is None:
-                    pub = self.session.declare_publisher(
+                    pub = (session or self.session).declare_publisher(
                         key,
                         encoding=zenoh.Encoding(encoding),
                         congestion_control=self._congestion(key),
@@ -1081,11 +1120,22 @@ class Bus:
         relative = f"*/*/mav/{pattern}" if "/" not in pattern else pattern
         return f"{PREFIX}/{self.run_id}/{relative}"
 
-    def _inbox(self, key: str, capacity: int, lossy: bool, remote_only: bool = False) -> _Inbox:
+    def _lockstep_line(self):
+        """(session, waker) of the lockstep line: the main ones, or a low-latency session (module doc)."""
+        if not self.config.lockstep_lowlatency:
+            return self.session, self._waker
+        with self._lock:
+            if self._lockstep_session is None:
+                self._lockstep_session = zenoh.open(self.config.zenoh_config(lowlatency=True))
+                self._lockstep_waker = _Waker(self._lockstep_session)
+        return self._lockstep_session, self._lockstep_waker
+
+    def _inbox(self, key: str, capacity: int, lossy: bool, remote_only: bool = False, line=None) -> _Inbox:
+        session, waker = line or (self.session, self._waker)
         handler = zenoh.handlers.RingChannel(capacity) if lossy else zenoh.handlers.FifoChannel(capacity)
         origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
-        waker = None if remote_only else self._waker  # wake-ups are local samples
-        inbox = _Inbox(self.session.declare_subscriber(key, handler, allowed_origin=origin), key, waker,
+        waker = None if remote_only else waker  # wake-ups are local samples
+        inbox = _Inbox(session.declare_subscriber(key, handler, allowed_origin=origin), key, waker,
                        capacity=capacity, lossy=lossy)  # fmt: skip
         self._remember(inbox)
         return inbox
@@ -1115,10 +1165,10 @@ class Bus:
         payload values in wire order (see :class:`~helisitl.protocol.frames.FastReader`); from the
         senders' private lockstep lines (:func:`lockstep_key`) if ``lockstep``."""
         if lockstep:
-            key = lockstep_key(self.run_id, *source.split("/", 1), name)
+            key, line = lockstep_key(self.run_id, *source.split("/", 1), name), self._lockstep_line()
         else:
-            key = self._key_for(f"{source}/mav/{name}")
-        inbox = self._inbox(key, capacity, False)
+            key, line = self._key_for(f"{source}/mav/{name}"), None
+        inbox = self._inbox(key, capacity, False, line=line)
         sub = ValueSubscription(inbox, name, LinkCounters(), self.config.signing_key)
         self._decoded.append(sub)
         return sub
@@ -1126,17 +1176,7 @@ class Bus:
     def lockstep_publisher(self, name: str):
         """``put(frame)`` of one frame on this process's express private line (:func:`lockstep_key`)."""
         key = lockstep_key(self.run_id, self.sysid, self.compid, name)
-        pub = self._publishers.get(key)
-        if pub is None:
-            with self._lock:
-                pub = self._publishers.get(key)
-                if pub is None:
-                    # DROP like the rest (a stalled reader never blocks the loop); a lost state is re-sent
-                    pub = self.session.declare_publisher(key, encoding=zenoh.Encoding(ENCODING),
-                                                         congestion_control=self._congestion(key),
-                                                         express=self.config.express)  # fmt: skip
-                    self._publishers[key] = pub = wrap_publisher(pub, key, self.name)  # fault injection (tests)
-        return pub.put
+        return self._publisher(key, ENCODING, self._lockstep_line()[0]).put
 
     def batcher(self, name: str, span_us: int = BATCH_SPAN_US) -> FrameBatcher:
         """A :class:`FrameBatcher` for frames of ``name`` on this process's ``mav/`` key (zenoh batching on)."""
