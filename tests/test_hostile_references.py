@@ -258,6 +258,15 @@ def test_issue12_cli_exits_with_a_message_for_a_deep_or_huge_scenario(tmp_path, 
     assert "--duration: must lie in" in capsys.readouterr().err
 
 
+def test_a_gain_override_the_processes_would_not_fly_is_refused_not_ignored(capsys, monkeypatch):
+    from helisitl.run import launcher
+
+    monkeypatch.setattr(launcher, "run", lambda *a, **k: pytest.fail("the processes were started"))
+    assert cli.main(["run", "--scenario", "paper", "--set", "h12=3", "--duration", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("heli-sitl: --set: in-process only") and "Traceback" not in err
+
+
 @pytest.mark.parametrize(
     "change, key",
     [

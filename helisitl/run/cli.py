@@ -161,6 +161,11 @@ def cmd_run(a) -> int:
         sc = sc.with_controller(a.controller)
     if a.set:
         sc = sc.with_gains(**parse_overrides(a.set))
+    if a.set and not a.in_process and not a.ablations and not a.vary:
+        # the processes load the scenario file: an override here would fly the file's gains while the
+        # summary claimed the overridden ones
+        raise ScenarioError("--set: in-process only (--in-process); for the processes put the gains in the "
+                            "scenario file's [controller] table, or set them over MAVLink (PARAM_SET)")  # fmt: skip
     if a.control_rate is not None:
         if not a.in_process and not a.ablations:  # the processes read the rate from the scenario file
             raise ScenarioError("--control-rate: in-process only; for the processes set [run] control_rate_hz "
