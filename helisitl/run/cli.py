@@ -161,6 +161,11 @@ def cmd_run(a) -> int:
         sc = sc.with_controller(a.controller)
     if a.set:
         sc = sc.with_gains(**parse_overrides(a.set))
+    if a.set and not a.in_process and not a.ablations and not a.vary:
+        # the processes load the scenario file: an override here would fly the file's gains while the
+        # summary claimed the overridden ones
+        raise ScenarioError("--set: in-process only (--in-process); for the processes put the gains in the "
+                            "scenario file's [controller] table, or set them over MAVLink (PARAM_SET)")  # fmt: skip
     if a.control_rate is not None:
         if not a.in_process and not a.ablations:  # the processes read the rate from the scenario file
             raise ScenarioError("--control-rate: in-process only; for the processes set [run] control_rate_hz "
@@ -196,7 +201,8 @@ def cmd_run(a) -> int:
         try:
             m, log, pace = run(sc, a.scenario, duration=duration, seed=seed, speed=a.speed, log_path=a.log,
                                udp=a.udp, deadline_ms=a.deadline, udp_all=a.udp_all,
-                               controller=sc.controller_name, udp_key=key, bus_signing=a.bus_signing)  # fmt: skip
+                               controller=sc.controller_name, udp_key=key, bus_signing=a.bus_signing,
+                               pin=a.pin)  # fmt: skip
         except ChildFailed as exc:
             print(f"heli-sitl: run failed: {exc}", file=sys.stderr)
             return 1
@@ -294,6 +300,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--bus-signing",
         action="store_true",
         help="sign every frame on the bus with a key drawn for this run (off by default; cost: bench/bus_signing.py)",
+    )
+    run.add_argument(
+        "--no-pin",
+        dest="pin",
+        action="store_false",
+        help="do not put the simulator and the autopilot on one CPU and the recorder on the others "
+        "(done by default with two or more CPUs: a faster lockstep; see helisitl/run/placement.py)",
     )
     run.add_argument("--metrics-json", metavar="PATH", help="write the metrics JSON here")
     run.add_argument("--ablations", action="store_true", help="also fly without FLS, HODO, SPA; print Table 3")
