@@ -192,12 +192,15 @@ def raw_config(listen=(), connect=(), lowlatency=False) -> zenoh.Config:
     return conf
 
 
-def bench_latency_raw(n: int, size: int) -> tuple[float, float]:
+def bench_latency_raw(n: int, size: int, lowlatency: bool = False, cpu: str = "") -> tuple[float, float]:
+    """p50 and p99 (us) of ``n`` raw ping-pongs of ``size`` bytes with a child process that echoes;
+    ``lowlatency``: zenoh's low-latency transport at both ends; ``cpu``: both confined to that CPU (the
+    caller's threads must start after, see :func:`bench_latency_line`)."""
     port = free_tcp_port()
-    with zenoh.open(raw_config(listen=[loopback(port)])) as session:
+    with zenoh.open(raw_config(listen=[loopback(port)], lowlatency=lowlatency)) as session:
         sub = session.declare_subscriber("rawpp/pong", zenoh.handlers.FifoChannel(256))
         pub = session.declare_publisher("rawpp/ping", express=True)
-        child = spawn("raw_echo", str(port))
+        child = spawn("raw_echo", str(port), "lowlatency" if lowlatency else "", cpu)
         try:
             while not pub.matching_status.matching:
                 time.sleep(0.01)
@@ -409,10 +412,9 @@ def main():
 def bench_latency_line(n: int, size: int, cpu: int | None) -> tuple[float, float]:
     """The raw ping-pong as the lockstep line runs it: zenoh's low-latency transport, and both ends on
     CPU ``cpu`` (None: anywhere), each a fresh process (a CPU set reaches only threads started after it)."""
-    port = free_tcp_port()
     env = dict(os.environ, PYTHONPATH=str(REPO))
     cpu_arg = "" if cpu is None else str(cpu)
-    ping = subprocess.Popen([sys.executable, __file__, "raw_ping", str(port), str(n), str(size), cpu_arg],
+    ping = subprocess.Popen([sys.executable, __file__, "raw_ping", str(n), str(size), cpu_arg],
                             cwd=REPO, env=env, stdout=subprocess.PIPE, text=True)  # fmt: skip
     out, _ = ping.communicate(timeout=120)
     p50, p99 = (float(v) for v in out.split())
@@ -424,28 +426,9 @@ def _pin(cpu: str) -> None:
         os.sched_setaffinity(0, {int(cpu)})
 
 
-def child_raw_ping(port, n, size, cpu):
-    _pin(cpu)
-    port, n = int(port), int(n)
-    with zenoh.open(raw_config(listen=[loopback(port)], lowlatency=True)) as session:
-        sub = session.declare_subscriber("rawpp/pong", zenoh.handlers.FifoChannel(256))
-        pub = session.declare_publisher("rawpp/ping", express=True)
-        child = spawn("raw_echo", str(port), "lowlatency", cpu)
-        try:
-            while not pub.matching_status.matching:
-                time.sleep(0.01)
-            payload = bytes(int(size))
-            samples = []
-            for _ in range(n + 200):
-                t0 = time.perf_counter()
-                pub.put(payload)
-                sub.recv()
-                samples.append(time.perf_counter() - t0)
-            pub.put(b"stop")
-        finally:
-            child.wait(30)
-    samples = samples[200:]
-    print(percentile(samples, 0.5) * 1e6, percentile(samples, 0.99) * 1e6)
+def child_raw_ping(n, size, cpu):
+    _pin(cpu)  # before this process's first zenoh session: its threads inherit it
+    print(*bench_latency_raw(int(n), int(size), lowlatency=True, cpu=cpu))
     return 0
 
 
