@@ -68,6 +68,7 @@ from .dynamics import lost as vehicle_lost
 EXIT_LOST = 4  # exit status when the vehicle is lost (the run's log is still complete up to then)
 NOISE_BLOCK = 4096
 SYSTEM_TIME_PERIOD_US = 20_000
+LINE_LINK_MIN_S = 10.0  # wall seconds the lockstep line gets to link once the autopilot beats
 HEARTBEAT_PERIOD_US = 1_000_000
 RESEND_FIRST_S = 0.02  # first re-send of a state whose answer has not come (then doubling)
 FOREIGN_CAPACITY = 1024  # actuator frames of any sender held between two counts (a flood beyond is undercounted)
@@ -255,14 +256,20 @@ class Simulator:
         try:
             while time.monotonic() < deadline:
                 if beats.recv(timeout=0.5) is not None:
-                    return
+                    break
+            else:
+                raise SilentAutopilot(
+                    f"no autopilot HEARTBEAT (system {self.bus.sysid}, component {AUTOPILOT_COMPID}) within "
+                    f"{timeout_s} s on run id {self.bus.run_id!r}"
+                )
         finally:
             beats.close()
-        raise SilentAutopilot(
-            f"no autopilot HEARTBEAT (system {self.bus.sysid}, component {AUTOPILOT_COMPID}) within "
-            f"{timeout_s} s "
-            f"on run id {self.bus.run_id!r}"
-        )
+        # its lockstep line links a little after its main session: the first state must not go nowhere
+        if not self.bus.wait_for_lockstep_peer("ODOMETRY", max(deadline - time.monotonic(), LINE_LINK_MIN_S)):
+            raise SilentAutopilot(
+                f"the autopilot beats but its lockstep line did not link within {timeout_s} s (run id "
+                f"{self.bus.run_id!r}; --no-lockstep-lowlatency keeps the line on the main session)"
+            )
 
     def _report_rate(self, t_us: int, now: float) -> None:
         """NAMED_VALUE_FLOAT rtf (live, over about a wall second) and rtf_run (since the start)."""

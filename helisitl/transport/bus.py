@@ -100,6 +100,8 @@ _CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
 DEFAULT_CAPACITY = 4096
 SIGNING_KEY_ENV = "HELI_BUS_SIGNING_KEY"  # the run's bus signing key (64 hex digits), for the launcher's children
 QUEUE_BATCHES = 16  # zenoh's per-link queue of the data priority, in batches (its default 2, its maximum 16)
+LINE_QUERY_S = 1.0  # how long a new lockstep line waits for the announcements of the others
+LINE_PEERS_MAX = 16  # announcements are anyone's: a bounded number of them is tried
 DROP_WAIT_US = 50_000  # how long a DROP publisher waits for room before it drops (zenoh's default 1 ms)
 
 log = logging.getLogger(__name__)
@@ -227,9 +229,10 @@ class BusConfig:
                 "--bus-insecure to accept that"
             )
 
-    def zenoh_config(self, *, lowlatency: bool = False) -> zenoh.Config:
+    def zenoh_config(self, *, lowlatency: bool = False, line_listen=None, line_peers=()) -> zenoh.Config:
         """The session's config; ``lowlatency``: that of the lockstep line's session (module doc), which
-        listens on the same hosts as the main one, on ports the OS picks."""
+        listens on ``line_listen`` (default: the main one's hosts, ports the OS picks) and connects to the
+        lines of ``line_peers`` too."""
         if self.mode not in ("peer", "client"):
             raise ValueError(f"bus mode must be 'peer' or 'client', not {self.mode!r}")
         conf = zenoh.Config()
@@ -238,9 +241,11 @@ class BusConfig:
         listen = list(self.listen) if self.mode == "peer" else []
         if lowlatency:
             # linked to the process's own main session too when that listens on a known port (a hub): the
-            # others learn of this session through it, by gossip
+            # others learn of this session through it, by gossip; and to the lines already announced,
+            # explicitly, which zenoh retries until they link (a gossiped link that fails once is not retried)
             connect += [e for e in listen if _any_port(e) != e and e not in connect]
-            listen = [_any_port(e) for e in listen]
+            connect += [e for e in line_peers if e not in connect]
+            listen = [_any_port(e) for e in listen] if line_listen is None else list(line_listen)
             conf.insert_json5("transport/unicast/lowlatency", "true")
             conf.insert_json5("transport/unicast/qos/enabled", "false")  # zenoh: required by lowlatency
         conf.insert_json5("connect/endpoints", json.dumps(connect))
@@ -273,6 +278,29 @@ def _any_port(endpoint: str) -> str:
     """``tcp/127.0.0.1:7447`` -> ``tcp/127.0.0.1:0`` (a listen endpoint on the same host); others as they are."""
     head, sep, port = endpoint.rpartition(":")
     return f"{head}:0" if sep and port.isdigit() and "/" in head and port != "0" else endpoint
+
+
+def _line_listen(endpoints, choose: bool = True) -> list[str]:
+    """Listen endpoints of a lockstep line's session with their ports chosen now, so that they can be
+    announced (:func:`line_token_key`): ``tcp/HOST:0`` and ``tcp/HOST:PORT`` -> ``tcp/HOST:<free port>``
+    (``choose=False``: ``tcp/HOST:0``). Only TCP: another transport's address (a unix socket's path) is
+    the main session's own; the line then links by connecting out."""
+    out = []
+    for e in endpoints:
+        head, sep, port = e.rpartition(":")
+        if _protocol(e) != "tcp" or not sep or not port.isdigit():
+            continue
+        host = head.partition("/")[2].strip("[]")
+        try:
+            out.append(f"{head}:{free_tcp_port(host)}" if choose else f"{head}:0")
+        except OSError:
+            out.append(f"{head}:0")
+    return out
+
+
+def line_token_key(run_id: str, sysid, compid, endpoint: str = "*") -> str:
+    """Liveliness key announcing where a process's lockstep line listens (``/`` of the endpoint as ``~``)."""
+    return f"{PREFIX}-lockstep/{run_id}/endpoint/{sysid}/{compid}/{endpoint.replace('/', '~')}"
 
 
 def _protocol(endpoint: str) -> str:
@@ -976,6 +1004,7 @@ class Bus:
         self.session = zenoh.open(self.config.zenoh_config())
         self._waker = _Waker(self.session)
         self._lockstep_session = self._lockstep_waker = None  # opened by the first lockstep use
+        self._line_tokens: list = []
         _open_buses.add(self)
         try:
             if liveliness:
@@ -1090,6 +1119,20 @@ class Bus:
             time.sleep(0.005)
         return True
 
+    def wait_for_lockstep_peer(self, name: str, timeout: float = 10.0) -> bool:
+        """Wait until the peer's subscription to our lockstep line for ``name`` is matched: the line's
+        own sessions have linked (by gossip through the hub, some time after the main sessions did)."""
+        pub = self._publishers.get(lockstep_key(self.run_id, self.sysid, self.compid, name))
+        if pub is None:
+            self.lockstep_publisher(name)
+            pub = self._publishers[lockstep_key(self.run_id, self.sysid, self.compid, name)]
+        deadline = time.monotonic() + timeout
+        while not pub.matching_status.matching:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.002)
+        return True
+
     def _report_fitted(self, name: str, fields: list[str]) -> None:
         text = (f"{name}: {', '.join(fields)} out of range for the wire: sent as +-inf (float) or clamped "
                 f"(integer); reported once")  # fmt: skip
@@ -1126,9 +1169,34 @@ class Bus:
             return self.session, self._waker
         with self._lock:
             if self._lockstep_session is None:
-                self._lockstep_session = zenoh.open(self.config.zenoh_config(lowlatency=True))
-                self._lockstep_waker = _Waker(self._lockstep_session)
+                self._open_line()
         return self._lockstep_session, self._lockstep_waker
+
+    def _line_peers(self) -> list[str]:
+        """The listen endpoints other processes of this run announced for their lockstep lines."""
+        found = []
+        try:
+            for reply in self.session.liveliness().get(line_token_key(self.run_id, "*", "*"), timeout=LINE_QUERY_S):
+                if reply.ok is not None:
+                    found.append(str(reply.ok.key_expr).rsplit("/", 1)[-1].replace("~", "/"))
+        except zenoh.ZError:
+            pass
+        return [e for e in found if _protocol(e) in ("tcp", "tls", "quic", "unixsock-stream")][:LINE_PEERS_MAX]
+
+    def _open_line(self) -> None:
+        """Open the line's session linked to the lines already announced, then announce ours (module doc)."""
+        peers = self._line_peers() if self.config.mode == "peer" else []
+        listen = _line_listen(self.config.listen) if self.config.mode == "peer" else []
+        try:
+            session = zenoh.open(self.config.zenoh_config(lowlatency=True, line_listen=listen, line_peers=peers))
+        except zenoh.ZError:  # a chosen port taken meanwhile: let the OS choose, gossip links it
+            listen = _line_listen(self.config.listen, choose=False) if self.config.mode == "peer" else []
+            session = zenoh.open(self.config.zenoh_config(lowlatency=True, line_listen=listen, line_peers=peers))
+        self._lockstep_session, self._lockstep_waker = session, _Waker(session)
+        for e in listen:
+            if not e.endswith(":0"):
+                key = line_token_key(self.run_id, self.sysid, self.compid, e)
+                self._line_tokens.append(self.session.liveliness().declare_token(key))
 
     def _inbox(self, key: str, capacity: int, lossy: bool, remote_only: bool = False, line=None) -> _Inbox:
         session, waker = line or (self.session, self._waker)
