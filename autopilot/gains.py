@@ -196,6 +196,10 @@ def discretisation_problems(g: Gains, dt: float) -> list[str]:
         if np.any(np.abs(1.0 + poles * dt) >= 1.0):
             problems.append(f"command filter {i}: gamma{i} = {gamma:g}, nu{i} = {nu:g} diverge at dt = {dt:g} s"
                             f" (Euler needs gamma dt < 2 nu)")  # fmt: skip
+    for name in ("k_rho2", "k_rho4"):  # (34): d rho/dt = -k_rho rho, Euler like a low-pass (issue 12)
+        k = getattr(g, name)
+        if k * dt >= 2.0:
+            problems.append(f"{name} = {k:g} 1/s diverges at dt = {dt:g} s (Euler needs k_rho dt < 2)")
     for name in ("pos", "att"):
         s1, s2 = getattr(g, f"dsc_{name}_sigma1"), getattr(g, f"dsc_{name}_sigma2")
         if np.any(np.abs(1.0 + np.roots([1.0, s1, s2]) * dt) >= 1.0):

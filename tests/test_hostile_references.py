@@ -175,6 +175,32 @@ def test_issue12_param_set_non_finite_is_refused(value):
         assert "finite" in texts[0].text
 
 
+@pytest.mark.parametrize("name", [b"H11", b"H42", b"K_RHO2", b"K_RHO4"])
+@pytest.mark.parametrize("value", [3.4e38, 1e30, 1e4])
+def test_issue12_param_set_of_an_absurd_finite_gain_is_refused(name, value):
+    # the 100k bus burst of test_hostile_flight: H11 = 3.4e38 and K_RHO4 = 1e30 were accepted (finite,
+    # positive, E18 does not bound them), the controller's output went to inf and the vehicle was lost
+    svc = ParameterService(gains_mod.from_mapping(), control_dt_s=0.004)
+    before = svc.gains
+    replies, texts = param_set(svc, name, value)
+    assert svc.gains is before and replies[0].fields["param_value"] == params_mod.value(before, name.decode())
+    assert texts[0].severity == c.SEVERITY_WARNING and f"at most {params_mod.GAIN_MAX:g}" in texts[0].text
+    param_set(svc, name, 1.5)  # an in-flight retune still goes through
+    assert params_mod.value(svc.gains, name.decode()) == 1.5
+
+
+def test_issue12_k_rho_whose_euler_decay_diverges_is_refused_and_a_switch_takes_0_or_1():
+    svc = ParameterService(gains_mod.from_mapping(), control_dt_s=0.004)
+    before = svc.gains
+    _, texts = param_set(svc, b"K_RHO4", 600.0)  # k dt = 2.4: rho4 += -k rho4 dt diverges
+    assert svc.gains is before and "k_rho4" in texts[0].text and "diverges" in texts[0].text
+    for value in (-1e30, 3.4e38, 0.5, 2.0):  # bool(round(v)) took -1e30 as "on"
+        _, texts = param_set(svc, b"USE_SPA", value)
+        assert svc.gains is before and "0 or 1" in texts[0].text
+    param_set(svc, b"USE_SPA", 0.0)
+    assert svc.gains.use_spa is False
+
+
 def test_issue12_gains_whose_run_time_filter_diverges_are_refused_at_load_and_in_flight(monkeypatch):
     # the R2 low-pass of D_hat, Euler at the controller period: w dt = 600 * 0.004 = 2.4 >= 2 diverges
     sc = scenario_core.from_dict(_paper_with(controller_hodo_filter1=600.0))
