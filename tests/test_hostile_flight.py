@@ -22,12 +22,15 @@ from helisitl.logs.recorder import RECORDER_METADATA, read_log
 from helisitl.protocol.constants import AUTOPILOT_COMPID, MAV_MODE_FLAG_SAFETY_ARMED, SIM_COMPID
 from helisitl.protocol.frames import FastReader, FrameDecoder, LinkCounters
 from helisitl.run import hostile
+from helisitl.transport import bus as busmod
 from helisitl.transport import faults
 from helisitl.transport.bridge import start_bridge
 
 N_FRAMES = 100_000
-BUS_RATE = UDP_RATE = 4000.0  # frames per wall second at most (see _pace)
-BURST, PAUSE_S = 10_000, 1.5  # ... in bursts of BURST frames with PAUSE_S wall seconds between them
+LINE_FRAMES = 5_000  # broken ODOMETRY on the autopilot's private state line, one per 20 of the bus burst
+BUS_RATE = UDP_RATE = 8000.0  # frames per wall second at most (see _pace)
+BURST, PAUSE_S = 10_000, 0.5  # ... in bursts of BURST frames with PAUSE_S wall seconds between them
+SPEED = 2.0  # the flight paced at 2x real time, as the module fixtures' (a burst of wall seconds meets a hover)
 SEED = 12
 PERIOD_US = 4000  # the hover scenario's control frame (250 Hz)
 HOVER = {"Z": (-10.5, -9.5), "X": (-0.5, 0.5), "Y": (-0.5, 0.5), "phi": (-5, 5), "theta": (-5, 5)}
@@ -171,45 +174,47 @@ def _lost_positions(path, frames) -> str:
     )
 
 
+def _fired_per_kind(frames) -> str:
+    """Fired per kind (spoofed: claiming the vehicle's ids), and the bad contents per message refused."""
+    tally = hostile.tally(frames)
+    lines = ["  fired per kind: " + ", ".join(f"{k} {t['frames']} ({t['spoofed']} spoofed)" for k, t in tally.items())]
+    return "\n".join(lines)
+
+
 def _live(run, every: int, i: int) -> None:
     if i % every == 0:  # (every 1000th wait of the UDP window too)
         run.vehicle.pump()  # its subscriptions must be read: unread, they would hold the bus up
         run.check()  # every process still running
 
 
-# Parts A-C of issue 12 (the handlers, the references, the transport) are fixed on other branches; on
-# this one the 100k bursts fail, as they must on main. Seen here: heli-autopilot exits 1 on an ODOMETRY
-# with NaN (telemetry's round(nan)), on a COMMAND_LONG with param1 = inf (int(inf)) and on a HEARTBEAT
-# with inf; heli-sim flies HIL_ACTUATOR_CONTROLS from anyone (vehicle lost); accepted bad trajectories and
-# boundaries fly the vehicle out of the hover; and with broken frames only (HELI_HOSTILE_MIX=broken) the
-# recorder silently misses the tail of the burst (54 % of it; zenoh back-pressure; "dropped 0"). Remove the
-# marks when those parts are merged (an XPASS says so).
-# With parts A-C merged the burst still does not pass: the flight stops advancing at t ~ 21 s during the
-# bus burst (simulated time stands still, not yet understood), and its counter check still expects the
-# autopilot to read ODOMETRY from the run's keys, which it no longer does (the lockstep line, issue 10).
-# Until then the two bursts (2.5 min of the 2 cores each, which made the wall-clock tests running beside
-# them fail) run only when asked: HELI_HOSTILE_100K=1.
-NEEDS_ISSUE_12_FIXES = pytest.mark.skipif(
-    os.environ.get("HELI_HOSTILE_100K") != "1",
-    reason="issue 12 acceptance not met yet (see the comment above NEEDS_ISSUE_12_FIXES); HELI_HOSTILE_100K=1 runs it",
-)
-
-
 # -- (a) on the bus --------------------------------------------------------------------------------
-@NEEDS_ISSUE_12_FIXES
-@pytest.mark.heli(scenario="hover", duration=300)
-def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(heli, frames):
+@pytest.fixture(scope="module")
+def line_frames():
+    return hostile.lockstep_frames(LINE_FRAMES, SEED + 1)
+
+
+@pytest.mark.heli(scenario="hover", duration=300, speed=SPEED)
+def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(heli, frames, line_frames):
+    wall0 = time.monotonic()
     heli.fly_until(1.0)
     # sent from the test's own session, the hub of the run: linked to every process since they started.
     # A session opened for the burst loses frames silently: those sent before zenoh's gossip links it to
     # a process, and (seen three times here, 40-90 % of a burst) everything after its link to the busy
     # recorder was cut by back-pressure; the issue's transport part is about that loss.
     bus = heli._bus
+    # and broken states on the simulator's private line to the autopilot, which the run's keys no longer feed
+    state_line = bus.session.declare_publisher(busmod.lockstep_key(heli.run_id, 1, SIM_COMPID, "ODOMETRY"))
+    every = N_FRAMES // LINE_FRAMES
     t0, start = heli.time(), time.monotonic()
-    for i, f in enumerate(frames):
-        _pace(i, start, BUS_RATE)
-        bus.publish_frame(f.name, f.frame, sysid=f.key[0], compid=f.key[1])
-        _live(heli, 2000, i)
+    try:
+        for i, f in enumerate(frames):
+            _pace(i, start, BUS_RATE)
+            bus.publish_frame(f.name, f.frame, sysid=f.key[0], compid=f.key[1])
+            if i % every == 0:
+                state_line.put(line_frames[i // every].frame)
+            _live(heli, 2000, i)
+    finally:
+        state_line.undeclare()
     fire_s = time.monotonic() - start
     heli.check()
     fired_until = heli.time()
@@ -226,15 +231,26 @@ def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(
     assert got == {"bad_crc": want.bad_crc, "bad_length": want.bad_length, "unknown_id": want.unknown_id,
                    "bad_signature": 0}, "the recorder did not count every broken frame"  # fmt: skip
     assert int(counts["write_errors"]) == 0
+    # the log is complete, and says so: no broken or foreign frame faked a loss of steps (it did: "lost
+    # 4584333199295877 control steps", the recorder exiting 3). Its count by the 8-bit sequence numbers
+    # (a bound, not exact: a sender's frames published between two of its log batches may pass for a gap)
+    # went from 241056 to some hundreds with the batches' span bounded (BATCH_MAX_SEQ); printed, not held
+    assert counts["lost_steps"] == "0", {k: v for k, v in counts.items() if "lost" in k}
+    # the autopilot reads the state on the simulator's private line only (issue 10): it counted every broken
+    # frame fired there, and none of the ODOMETRY fired at the run's keys reached it
     link = _link_stats(path)
     bad = {k: link[k] for k in ("bad_crc", "bad_length", "unknown_id")}
-    # every key, or only the simulator's once the autopilot takes the state from it alone (issue 12)
-    any_key, sim_key = _expected_odometry_drops(frames), _expected_odometry_drops(frames, keys={(1, SIM_COMPID)})
-    assert bad in (any_key, sim_key), (bad, any_key, sim_key)
-    assert sum(bad.values()) > 1000
+    on_line, on_keys = _expected_odometry_drops(line_frames), _expected_odometry_drops(frames)
+    assert bad == on_line, (
+        f"the autopilot's state reader counted {bad}: fired on its line {on_line}, on the keys {on_keys}"
+    )
+    assert sum(bad.values()) == len(line_frames) and sum(on_keys.values()) > 1000
     _assert_lockstep_complete(path)
-    print(f"\nbus: {N_FRAMES} frames in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s; recorder counted {got}; "
-          f"autopilot ODOMETRY reader {bad}")  # fmt: skip
+    wall = time.monotonic() - wall0
+    print(f"\nbus: {N_FRAMES} frames in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s, test {wall:.1f} s wall")
+    print(_fired_per_kind(frames) + f"\n  recorder counted {got} (write errors {counts['write_errors']}, "
+          f"lost {counts.get('lost')}, lost steps {counts.get('lost_steps')})")  # fmt: skip
+    print(f"  + {len(line_frames)} broken ODOMETRY on the lockstep line: the autopilot's state reader counted {bad}")
 
 
 # -- (b) at the UDP bridge -------------------------------------------------------------------------
@@ -250,9 +266,9 @@ def _events(frames) -> list[int]:
     return out
 
 
-@NEEDS_ISSUE_12_FIXES
-@pytest.mark.heli(scenario="hover", duration=300)
+@pytest.mark.heli(scenario="hover", duration=300, speed=SPEED)
 def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_counted(heli, frames, udp_port):
+    wall0 = time.monotonic()
     heli.fly_until(1.0)
     events = _events(frames)
     want = hostile.expected_drops(frames, datagrams=True)
@@ -297,7 +313,9 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
     counts = _recorder_counts(heli.log_path)
     assert int(counts["write_errors"]) == 0
     _assert_lockstep_complete(heli.log_path)
-    print(f"\nudp: {N_FRAMES} datagrams between t={t0:.2f} and {fired_until:.2f} s; bridge counted {counted}")
+    wall = time.monotonic() - wall0
+    print(f"\nudp: {N_FRAMES} datagrams between t={t0:.2f} and {fired_until:.2f} s, test {wall:.1f} s wall")
+    print(_fired_per_kind(frames) + f"\n  bridge counted {counted}, relayed {relayed} (foreign, well formed)")
 
 
 # -- (c) loss and delay on the lockstep exchange ---------------------------------------------------

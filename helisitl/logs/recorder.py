@@ -302,6 +302,19 @@ class StepGaps:
         return max(0, (self.last - self.first) // self.dt_us + 1 - self.seen)
 
 
+def sample_frames(payload) -> list:
+    """The frames of one bus sample: one frame, or a batch of whole frames back to back
+    (:func:`~helisitl.protocol.frames.split_frames`). A sample that does not end on a whole frame is
+    one bad frame, as a bus subscription drops it whole: a good frame with junk after it (issue 12's
+    hostile frames) must not pass for its sender's, nor its number count as that sender's."""
+    n = frame_length(payload)
+    if n is None or n >= len(payload):
+        return [payload]
+    frames = split_frames(payload)
+    last = frames[-1]
+    return frames if frame_length(last) == len(last) else [payload]
+
+
 def _small_int(value) -> int:
     return value if isinstance(value, int) and 0 <= value < 1 << 31 else 0
 
@@ -428,12 +441,8 @@ class McapSink:
         kind = route[0]
         try:
             if kind == "mav":
-                n = frame_length(payload)
-                if n is None or n >= len(payload):
-                    self._write_frame(route[1], payload, wall_ns)
-                else:  # a per-frame bundle (split_frames): each frame on its own channel
-                    for frame in split_frames(payload):
-                        self._write_frame(route[1], frame, wall_ns)
+                for frame in sample_frames(payload):  # a batch: each frame on its own channel
+                    self._write_frame(route[1], frame, wall_ns)
             elif kind == "log":
                 self._write_log(route[1], payload, wall_ns)
             else:
@@ -563,6 +572,8 @@ class Recorder:
         self.gaps = SequenceGaps(vehicle_sysid)
         self.steps = StepGaps.from_metadata(metadata)
         self._steps_key = f"/{CLOCK_COMPID}/mav/ODOMETRY"
+        self._check = FrameDecoder(LinkCounters())  # the loss counts' own check (the log's counts are the sink's)
+        self._key_ids: dict[str, tuple[int, int] | None] = {}  # bus key -> the ids it names
         self.path = Path(path) if path is not None else default_log_path(bus.run_id)
         self._subscription: FrameSubscription = bus.subscribe_frames(
             run_key(bus.run_id), absolute=True, capacity=INBOX_CAPACITY
@@ -585,14 +596,34 @@ class Recorder:
         note, steps, steps_key = self.gaps.note, self.steps, self._steps_key
         for key, payload, relayed in self._subscription.drain_raw(4096, relayed=True):
             if not relayed and "/mav/" in key:
-                size = frame_length(payload)
-                for frame in (payload,) if size is None or size >= len(payload) else split_frames(payload):
+                for frame in sample_frames(payload):
+                    if not self._counts_for_loss(key, frame):
+                        continue
                     note(frame)
                     if steps is not None and key.endswith(steps_key):
                         steps.note(frame)
             write(key, payload, wall_ns)
             n += 1
         return n
+
+    def _counts_for_loss(self, key: str, frame) -> bool:
+        """Whether a frame's sequence number and stamp tell of loss: a good frame of the sender its key
+        names. A broken frame or one claiming other ids (hostile traffic, issue 12: a 100k burst faked
+        "lost at least 241056 frames and 4584333199295877 control steps") must neither fake nor hide a loss."""
+        ids = self._key_ids.get(key, ())
+        if ids == ():
+            parts = key.split("/")  # heli/<run>/<sysid>/<compid>/mav/<NAME>
+            ids = (
+                (int(parts[2]), int(parts[3]))
+                if len(parts) == 6 and parts[2].isdigit() and parts[3].isdigit()
+                else None
+            )
+            if len(self._key_ids) < 1 << 16:  # keys are the sender's choice: bounded
+                self._key_ids[key] = ids
+        if ids is None or len(frame) < 7:
+            return False
+        sender = (frame[5], frame[6]) if frame[0] == MAGIC_V2 else (frame[3], frame[4])
+        return sender == ids and self._check.validate(frame) is not None
 
     def _watched_peer_gone(self) -> bool:
         event = self._watch.recv(0) if self._watch is not None else None

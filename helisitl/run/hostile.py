@@ -57,6 +57,7 @@ KINDS = ("random", "bitflip", "truncated", "oversized", "bad_flags", "unknown_id
 BROKEN_KINDS = KINDS[:-1]
 DEFAULT_MIX = {"random": 0.12, "bitflip": 0.16, "truncated": 0.14, "oversized": 0.10, "bad_flags": 0.06,
                "unknown_id": 0.12, "bad_content": 0.30}  # fmt: skip
+BROKEN_MIX = {k: v for k, v in DEFAULT_MIX.items() if k != "bad_content"}
 
 VEHICLE_SYSID = 1
 VEHICLE_IDS = ((VEHICLE_SYSID, AUTOPILOT_COMPID), (VEHICLE_SYSID, SIM_COMPID))  # spoofed sources
@@ -398,7 +399,7 @@ _LAYOUTS = {name: _layout(name) for name in CONTENT_MESSAGES}
 class Generator:
     """Makes hostile frames from one seed (``random.Random``): the same seed, the same frames."""
 
-    def __init__(self, seed: int = 0, mix: dict[str, float] | None = None):
+    def __init__(self, seed: int = 0, mix: dict[str, float] | None = None, names=None):
         self.rng = random.Random(seed)
         self.mix = dict(DEFAULT_MIX if mix is None else mix)
         unknown = set(self.mix) - set(KINDS)
@@ -408,7 +409,9 @@ class Generator:
         self._encoders: dict[tuple, FrameEncoder] = {}
         self._check = FrameDecoder()
         self._unknown_ids = [i for i in range(1, 1 << 16) if i not in _mod.mavlink_map][:4000] + [(1 << 24) - 1]
-        self._names = list(CONTENT_MESSAGES)
+        self._names = list(CONTENT_MESSAGES if names is None else names)
+        if set(self._names) - set(CONTENT_MESSAGES):
+            raise ValueError(f"no hostile contents for {sorted(set(self._names) - set(CONTENT_MESSAGES))}")
         self._pool: list | None = None
 
     def _pack(self, src, name: str, fields: dict) -> bytes:
@@ -507,9 +510,17 @@ def _msgid(frame) -> int:
     return frame[7] | (frame[8] << 8) | (frame[9] << 16)
 
 
-def generate(n: int = 100_000, seed: int = 0, mix: dict[str, float] | None = None) -> list[HostileFrame]:
-    """``n`` hostile frames from ``seed`` (the kinds in proportion ``mix``, default :data:`DEFAULT_MIX`)."""
-    return Generator(seed, mix).frames(n)
+def generate(n: int = 100_000, seed: int = 0, mix: dict[str, float] | None = None, names=None) -> list[HostileFrame]:
+    """``n`` hostile frames from ``seed`` (the kinds in proportion ``mix``, default :data:`DEFAULT_MIX`),
+    claiming to be any of ``names`` (default: every message of :data:`CONTENT_MESSAGES`)."""
+    return Generator(seed, mix, names).frames(n)
+
+
+def lockstep_frames(n: int, seed: int, name: str = "ODOMETRY") -> list[HostileFrame]:
+    """``n`` broken frames of message ``name`` for a private lockstep line (``heli-lockstep/<run>/<s>/<c>/<name>``):
+    only broken ones, since a well-formed sample on a sender's own line *is* that sender (its reader
+    names the sender by the key, as on the run's keys)."""
+    return generate(n, seed, BROKEN_MIX, names=(name,))
 
 
 def tally(frames) -> dict[str, dict[str, int]]:
@@ -523,8 +534,10 @@ def tally(frames) -> dict[str, dict[str, int]]:
 
 def expected_drops(frames, *, datagrams: bool = False):
     """The :class:`LinkCounters` the receive path must end with after ``frames``: each as one bus sample
-    (``decode``) or one UDP datagram (``decode_datagram``: a datagram may hold back-to-back frames, so a
-    good frame with junk after it passes and the junk is counted)."""
+    (``decode``; the recorder files a sample of whole frames frame by frame and any other sample as one
+    bad frame, :func:`helisitl.logs.recorder.sample_frames`, which counts these frames alike) or one UDP
+    datagram (``decode_datagram``: a datagram may hold back-to-back frames, so a good frame with junk
+    after it passes and the junk is counted)."""
     check = FrameDecoder()
     for f in frames:
         if datagrams:

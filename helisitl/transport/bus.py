@@ -903,6 +903,7 @@ _LEVELS = {logging.DEBUG: 1, logging.INFO: 2, logging.WARNING: 3, logging.ERROR:
 
 BATCH_SPAN_US = 100_000  # simulated time gathered into one sample of a FrameBatcher
 BATCH_MAX_FRAMES = 24  # ... and at most this many frames (a sender's frames reorder by at most a batch or so)
+BATCH_MAX_SEQ = 64  # ... and at most this far in the sender's sequence numbers (FrameBatcher.add)
 
 
 class FrameBatcher:
@@ -922,7 +923,11 @@ class FrameBatcher:
         if not parts:
             self._first_us = t_us
         parts.append(frame)
-        if t_us - self._first_us >= self.span_us or len(parts) >= self.max_frames:
+        # ... or once the sender's 8-bit sequence number ran BATCH_MAX_SEQ past the first frame's: the
+        # recorder counts loss from those numbers, which cannot tell a frame later than 128 numbers from
+        # a gap (issue 12: the replies to a hostile burst made a batch span ~150, "lost 109694 frames")
+        if (t_us - self._first_us >= self.span_us or len(parts) >= self.max_frames
+                or (frame[4] - parts[0][4]) & 0xFF >= BATCH_MAX_SEQ):  # fmt: skip
             self.flush()
 
     def flush(self) -> None:
