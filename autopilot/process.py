@@ -139,6 +139,7 @@ class Autopilot:
         self._answer_batch = bus.batcher("HIL_ACTUATOR_CONTROLS")
         self._answer_frame = b""  # the last answer sent, for a re-sent state
         self._pos_batch, self._att_batch = bus.batcher("HELI_CTRL_POS"), bus.batcher("HELI_CTRL_ATT")
+        self._batches = (self._answer_batch, self._pos_batch, self._att_batch)
         self.clock = bus.subscribe(f"{sim_source}/mav/SYSTEM_TIME", capacity=1 << 14)
         # missions first: a "mode mission" sent right after the last item then finds the mission in
         # force whenever both arrived by the same poll
@@ -197,7 +198,14 @@ class Autopilot:
     # -- helpers ------------------------------------------------------------------------
     def send(self, replies) -> None:
         for r in replies:
-            self.bus.publish(getattr(self.bus.mav, r.name.lower() + "_encode")(**r.fields))
+            self._publish(getattr(self.bus.mav, r.name.lower() + "_encode")(**r.fields))
+
+    def _publish(self, msg) -> None:
+        """A service frame; the log batches go first once it is far ahead of them in sequence numbers (the
+        recorder counts loss from the 8-bit numbers: issue 12, a reply burst read as thousands lost)."""
+        seq = self.bus.publish(msg)[4]
+        for batch in self._batches:
+            batch.bound(seq)
 
     def report(self, statuses) -> None:
         for st in statuses:
@@ -208,7 +216,7 @@ class Autopilot:
         if len(chunks) > 1:
             self._text_id = chunks[0][1]
         for chunk, text_id, seq in chunks:
-            self.bus.publish(self.bus.mav.statustext_encode(severity, chunk, text_id, seq))
+            self._publish(self.bus.mav.statustext_encode(severity, chunk, text_id, seq))
         self.bus.log(text, {SEVERITY_CRITICAL: 50, SEVERITY_WARNING: 30}.get(severity, 20),
                      time_usec=self.sim_now_us)  # fmt: skip
 
@@ -326,7 +334,7 @@ class Autopilot:
                 self.mission_seq = ev.seq
                 self._mission_current()
             elif ev.kind == "reached":
-                self.bus.publish(mav.mission_item_reached_encode(ev.seq))
+                self._publish(mav.mission_item_reached_encode(ev.seq))
                 self.status(f"reached mission item {ev.seq}")
             elif ev.kind == "complete":
                 self._mission_current()

@@ -63,6 +63,9 @@ class _Batch:
     def flush(self):
         pass
 
+    def bound(self, seq):
+        pass
+
 
 class FakeBus:
     """What :class:`autopilot.process.Autopilot` uses of a bus: what it publishes is decoded into
@@ -99,7 +102,9 @@ class FakeBus:
         return _Batch(self.logged)
 
     def publish(self, msg):
-        self.sent.append(self._decoder.decode(self._encoder.pack(msg)))
+        frame = self._encoder.pack(msg)
+        self.sent.append(self._decoder.decode(frame))
+        return frame
 
     def log(self, text, level=20, **kw):
         pass

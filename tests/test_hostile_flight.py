@@ -141,8 +141,9 @@ def _expected_odometry_drops(frames, keys=None) -> dict:
 
 
 def _vehicle_spoofs_in_log(path) -> int:
-    topics = [f"/raw/1/{comp}/{name}" for comp in (AUTOPILOT_COMPID, SIM_COMPID) for name in NEVER_FROM_VEHICLE]
-    return sum(1 for _ in read_log(path, topics=topics, order="file"))
+    topics = {f"/raw/1/{comp}/{name}" for comp in (AUTOPILOT_COMPID, SIM_COMPID) for name in NEVER_FROM_VEHICLE}
+    # exact topics (a list is prefixes: HELI_TRAJECTORY would take the vehicle's own HELI_TRAJECTORY_ACK)
+    return sum(1 for _ in read_log(path, topics=topics.__contains__, order="file"))
 
 
 def _pace(i: int, start: float, rate: float) -> None:
@@ -292,6 +293,7 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
                 time.sleep(0.0002)
             sock.sendto(f.frame, ("127.0.0.1", udp_port))
             _live(heli, 2000, i)
+        fire_s = time.monotonic() - start
         deadline = time.monotonic() + 30.0
         while c.frames_ok + c.dropped < events[-1] and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -312,10 +314,14 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
     assert _vehicle_spoofs_in_log(heli.log_path) == 0, "frames claiming the vehicle's ids reached the bus"
     counts = _recorder_counts(heli.log_path)
     assert int(counts["write_errors"]) == 0
+    assert counts["lost_steps"] == "0", {k: v for k, v in counts.items() if "lost" in k}
     _assert_lockstep_complete(heli.log_path)
     wall = time.monotonic() - wall0
-    print(f"\nudp: {N_FRAMES} datagrams between t={t0:.2f} and {fired_until:.2f} s, test {wall:.1f} s wall")
-    print(_fired_per_kind(frames) + f"\n  bridge counted {counted}, relayed {relayed} (foreign, well formed)")
+    print(
+        f"\nudp: {N_FRAMES} datagrams in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s, test {wall:.1f} s wall"
+    )
+    print(_fired_per_kind(frames) + f"\n  bridge counted {counted}, relayed {relayed} (foreign, well formed); "
+          f"recorder: lost {counts.get('lost')}, lost steps {counts.get('lost_steps')}")  # fmt: skip
 
 
 # -- (c) loss and delay on the lockstep exchange ---------------------------------------------------

@@ -930,6 +930,12 @@ class FrameBatcher:
                 or (frame[4] - parts[0][4]) & 0xFF >= BATCH_MAX_SEQ):  # fmt: skip
             self.flush()
 
+    def bound(self, seq: int) -> None:
+        """The sender just sent a frame numbered ``seq`` elsewhere: flush if that is BATCH_MAX_SEQ or more
+        past the batch's first (a burst of replies between two frames of the batch, e.g. a parameter dump)."""
+        if self._parts and (seq - self._parts[0][4]) & 0xFF >= BATCH_MAX_SEQ:
+            self.flush()
+
     def flush(self) -> None:
         if self._parts:
             data = b"".join(self._parts)
