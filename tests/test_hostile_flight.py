@@ -28,7 +28,9 @@ from helisitl.transport.bridge import start_bridge
 
 N_FRAMES = 100_000
 LINE_FRAMES = 5_000  # broken ODOMETRY on the autopilot's private state line, one per 20 of the bus burst
-BUS_RATE = UDP_RATE = 8000.0  # frames per wall second at most (see _pace)
+# frames per wall second at most (see _pace): the recorder's share of 2 loaded cores keeps up with the bus
+# burst and the autopilot's replies to it at 4000/s (at 8000/s it missed 0.02-1 % of them under a benchmark)
+BUS_RATE, UDP_RATE = 4000.0, 8000.0
 BURST, PAUSE_S = 10_000, 0.5  # ... in bursts of BURST frames with PAUSE_S wall seconds between them
 SPEED = 2.0  # the flight paced at 2x real time, as the module fixtures' (a burst of wall seconds meets a hover)
 SEED = 12
@@ -203,6 +205,11 @@ def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(
     # a process, and (seen three times here, 40-90 % of a burst) everything after its link to the busy
     # recorder was cut by back-pressure; the issue's transport part is about that loss.
     bus = heli._bus
+    # The hostile sender waits for the slowest reader (zenoh BLOCK) rather than drops for it (the bus's DROP
+    # default): a loaded machine's recorder falling behind otherwise misses ~1 % of a burst (seen: 990 frames
+    # of 80-90k), which it counts as loss by the foreign senders' sequence numbers, but the exact count of
+    # each broken frame is what this test checks. The pacing below keeps the waits short.
+    bus.blocking.update(hostile.CONTENT_MESSAGES)
     # and broken states on the simulator's private line to the autopilot, which the run's keys no longer feed
     state_line = bus.session.declare_publisher(busmod.lockstep_key(heli.run_id, 1, SIM_COMPID, "ODOMETRY"))
     every = N_FRAMES // LINE_FRAMES
