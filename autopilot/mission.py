@@ -57,7 +57,9 @@ from helisitl.protocol.constants import (
     LOCAL_SCALE_SPEC,
     MISSION_RESULT_NAMES,
     MISSION_TYPE_ALL,
+    MISSION_TYPE_FENCE,
     MISSION_TYPE_MISSION,
+    MISSION_TYPE_RALLY,
     NAV_LAND,
     NAV_LOITER_TIME,
     NAV_WAYPOINT,
@@ -83,6 +85,7 @@ INVALID_PARAM1, INVALID_PARAM2, INVALID_PARAM3, INVALID_PARAM4, INVALID_PARAM5_X
 INVALID_SEQUENCE, DENIED, OPERATION_CANCELLED = (_R[k] for k in ("INVALID_SEQUENCE", "DENIED", "OPERATION_CANCELLED"))
 RESULT_NAMES = MISSION_RESULT_NAMES
 
+MISSION_TYPES = (MISSION_TYPE_MISSION, MISSION_TYPE_FENCE, MISSION_TYPE_RALLY, MISSION_TYPE_ALL)  # MAV_MISSION_TYPE
 MAX_ITEMS = 500
 ITEM_TIMEOUT_S = 0.5
 MAX_RETRIES = 5
@@ -337,8 +340,11 @@ class MissionServer:
                 item = replace(item, x=int(round(item.x * k)), y=int(round(item.y * k)), is_int=True)
             return [Reply(name, self._item_fields(item, partner))], []
         if kind == "MISSION_CLEAR_ALL":
+            if mission_type not in MISSION_TYPES:  # no such list: nothing cleared, an upload in progress goes on
+                return [self._ack(partner, UNSUPPORTED, mission_type)], []
             self.upload = None
-            events = [self._install((), (), self.scale_used)] if mission_type in (0, MISSION_TYPE_ALL) else []
+            clears = mission_type in (MISSION_TYPE_MISSION, MISSION_TYPE_ALL)
+            events = [self._install((), (), self.scale_used)] if clears else []
             return [self._ack(partner, ACCEPTED, mission_type)], events
         if kind == "MISSION_SET_CURRENT":
             if 0 <= msg.seq < len(self.items):

@@ -16,6 +16,7 @@ from helisitl.protocol import dialect
 from helisitl.protocol.constants import (
     GCS_COMPID,
     GCS_SYSID,
+    MISSION_TYPE_ALL,
     MISSION_TYPE_FENCE,
     MISSION_TYPE_MISSION,
     MISSION_TYPE_RALLY,
@@ -194,6 +195,25 @@ def test_set_current_and_clear():
     assert isinstance(events[0], m.Refused) and events[0].result == m.INVALID_SEQUENCE
     (ack,), events = server.handle(_msg(MAV.mission_clear_all_encode(1, 1, MISSION_TYPE_MISSION)), 0.0)
     assert ack.fields["type"] == m.ACCEPTED and server.items == () and events[0].items == ()
+
+
+@pytest.mark.parametrize("mission_type", [4, 99, 254])  # no MAV_MISSION_TYPE (FENCE 1, RALLY 2, ALL 255)
+def test_issue12_clear_all_of_an_unknown_mission_type_is_refused_and_changes_nothing(mission_type):
+    # main acked it ACCEPTED, and cancelled the sender's upload in progress
+    assert mission_type not in (MISSION_TYPE_MISSION, MISSION_TYPE_FENCE, MISSION_TYPE_RALLY, MISSION_TYPE_ALL)
+    server = _server()
+    _upload(server, FOUR)
+    mission = server.items
+    (ack,), events = server.handle(_msg(MAV.mission_clear_all_encode(1, 1, mission_type)), 0.0)
+    assert (
+        ack.name == "MISSION_ACK" and ack.fields["type"] == m.UNSUPPORTED and ack.fields["mission_type"] == mission_type
+    )
+    assert events == [] and server.items == mission
+    # an upload in progress goes on too
+    (request,), _ = server.handle(_msg(MAV.mission_count_encode(1, 1, 2, MISSION_TYPE_MISSION)), 0.0)
+    assert request.name == "MISSION_REQUEST_INT" and request.fields["seq"] == 0
+    server.handle(_msg(MAV.mission_clear_all_encode(1, 1, mission_type)), 0.0)
+    assert server.upload is not None and server.items == mission
 
 
 def test_fence_and_rally_plans_are_empty_and_refused():
