@@ -108,6 +108,8 @@ BATCHED_NAMES = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
                  "VFR_HUD", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
                  "HELI_LINK_STATS")  # fmt: skip
 POLL_S = 0.002  # wall seconds between looks at the service subscriptions while states stream in
+INPUT_BUDGET_S = 0.005  # wall seconds of service messages per look at most (poll_inputs)
+INPUT_BATCH = 64  # messages of one subscription per look at most
 
 
 class Autopilot:
@@ -145,6 +147,7 @@ class Autopilot:
         # force whenever both arrived by the same poll
         self.inputs = [bus.subscribe(name, capacity=1024, remote_only=True) for name in MISSION_NAMES]
         self.inputs += [bus.subscribe(name, capacity=1024) for name in COMMAND_NAMES]
+        self._next_input = 0  # the subscription the next look starts with (poll_inputs)
         self.missions = mission_mod.MissionServer(origin, envelope=lambda: self.refs.position_envelope(
             self.sim_now_us), local_scale=local_scale)  # fmt: skip
         self.mission_run = wp_mod.MissionRun([])
@@ -544,9 +547,27 @@ class Autopilot:
 
     # -- the loop -----------------------------------------------------------------------
     def poll_inputs(self) -> None:
-        for sub in self.inputs:
-            for msg in sub.drain(64):
+        """The service subscriptions, in order (missions first), for at most INPUT_BUDGET_S of wall time: a
+        flood of requests is served a slice at a time, the subscriptions in turn from where the last look
+        stopped, and never holds up the lockstep (issue 12: under a hostile burst on a loaded machine one
+        look at 19 x 64 refusals took over 5 s, and the simulator gave up waiting for its answer)."""
+        deadline = time.monotonic() + INPUT_BUDGET_S
+        n, first = len(self.inputs), self._next_input
+        self._next_input = 0
+        for k in range(n):
+            sub = self.inputs[(first + k) % n]
+            spent = False
+            for _ in range(INPUT_BATCH):
+                msg = sub.try_recv()
+                if msg is None:
+                    break
                 self.on_input(msg)
+                spent = time.monotonic() >= deadline
+                if spent:
+                    break
+            if spent:
+                self._next_input = (first + k + 1) % n  # the next look starts with the next subscription
+                break
         for msg in self.clock.drain():
             self.on_clock(msg)
         self._mission_replies(*self.missions.tick(time.monotonic()))

@@ -471,3 +471,38 @@ def test_the_autopilot_process_survives_non_finite_commands_states_and_a_foreign
     assert sorted(got[:-1]) == sorted((cmd, c.MAV_RESULT_DENIED) for cmd in sent)
     assert any(t.startswith("state not finite") for t in said), said
     assert not any("FAILSAFE" in t for t in said), said
+
+
+# -- a flood of service messages never holds up the lockstep (the 100k bus burst of test_hostile_flight) ----
+class _Queued:
+    def __init__(self, messages):
+        self.messages = list(messages)
+
+    def try_recv(self):
+        return self.messages.pop(0) if self.messages else None
+
+    def drain(self, limit):
+        out, self.messages = self.messages[:limit], self.messages[limit:]
+        return out
+
+
+def test_a_look_at_the_services_stops_at_its_budget_and_the_next_one_goes_on_with_the_next_subscription(
+    pilot, monkeypatch
+):
+    # main handled up to 19 x 64 messages per look: under a hostile burst on a loaded machine that took over
+    # 5 s, with no answer to the simulator meanwhile (it stopped: "no actuator command ... after 5.12 s")
+    handled = []
+    monkeypatch.setattr(pilot, "on_input", handled.append)
+    monkeypatch.setattr(ap_mod, "INPUT_BUDGET_S", 0.0)  # spent after each message
+    pilot.inputs = [_Queued([f"{name}{k}" for k in range(2)]) for name in "abc"]
+    looks = []
+    for _ in range(7):
+        pilot.poll_inputs()
+        looks.append(list(handled))
+        handled.clear()
+    assert looks == [["a0"], ["b0"], ["c0"], ["a1"], ["b1"], ["c1"], []]
+    # within its budget, a look takes every subscription in order (missions first), as before
+    monkeypatch.setattr(ap_mod, "INPUT_BUDGET_S", 60.0)
+    pilot.inputs = [_Queued([f"{name}{k}" for k in range(2)]) for name in "abc"]
+    pilot.poll_inputs()
+    assert handled == ["a0", "a1", "b0", "b1", "c0", "c1"]

@@ -84,8 +84,21 @@ def test_every_message_the_stack_handles_gets_bad_contents(frames):
 
 # -- helpers ---------------------------------------------------------------------------------------
 def _stamps(path, topic: str, name: str) -> list[int]:
+    return _stamps_of(_frames(path, {topic})[topic], name)
+
+
+def _frames(path, topics) -> dict[str, list[bytes]]:
+    """The frames of each of ``topics`` (exact names), in file order, from one pass over the log (a pass
+    over a burst's ~30 MB log takes seconds on this machine)."""
+    out = {topic: [] for topic in topics}
+    for topic, _, data in read_log(path, topics=out.__contains__, order="file"):
+        out[topic].append(data)
+    return out
+
+
+def _stamps_of(frames, name: str) -> list[int]:
     reader = FastReader(name, LinkCounters())
-    return [reader.read(data)[0] for _, _, data in read_log(path, topics=[topic], order="file")]
+    return [reader.read(data)[0] for data in frames]
 
 
 def _recorder_counts(path) -> dict[str, str]:
@@ -94,16 +107,24 @@ def _recorder_counts(path) -> dict[str, str]:
     return meta[RECORDER_METADATA]
 
 
-def _assert_lockstep_complete(path, *, first_us: int = 0) -> list[int]:
+LOCKSTEP_TOPICS = {name: f"/raw/1/{comp}/{name}" for comp, name in ((SIM_COMPID, "ODOMETRY"),
+                   (AUTOPILOT_COMPID, "HIL_ACTUATOR_CONTROLS"), (SIM_COMPID, "HELI_SIM_TRUTH"))}  # fmt: skip
+LINK_STATS_TOPIC = f"/raw/1/{AUTOPILOT_COMPID}/HELI_LINK_STATS"
+
+
+def _assert_lockstep_complete(path, *, first_us: int = 0, frames=None) -> list[int]:
     """Every control frame of the run is in the log: the states (re-sent ones once more), the truth the
-    simulator publishes once per stepped frame, the controller's internals once per controller step."""
-    states = sorted(set(_stamps(path, f"/raw/1/{SIM_COMPID}/ODOMETRY", "ODOMETRY")))
+    simulator publishes once per stepped frame, the controller's internals once per controller step.
+    ``frames``: :func:`_frames` of at least :data:`LOCKSTEP_TOPICS`, if read already."""
+    frames = _frames(path, set(LOCKSTEP_TOPICS.values())) if frames is None else frames
+    stamps = {name: _stamps_of(frames[topic], name) for name, topic in LOCKSTEP_TOPICS.items()}
+    states = sorted(set(stamps["ODOMETRY"]))
     assert states and states[0] == first_us
     assert states == list(range(first_us, states[-1] + 1, PERIOD_US)), "a lockstep state is missing from the log"
-    commands = sorted(set(_stamps(path, f"/raw/1/{AUTOPILOT_COMPID}/HIL_ACTUATOR_CONTROLS", "HIL_ACTUATOR_CONTROLS")))
+    commands = sorted(set(stamps["HIL_ACTUATOR_CONTROLS"]))
     missing = sorted(set(states) - set(commands))
     assert not missing or missing == [states[-1]], f"{len(missing)} of {len(states)} commands missing from the log"
-    truth = _stamps(path, f"/raw/1/{SIM_COMPID}/HELI_SIM_TRUTH", "HELI_SIM_TRUTH")
+    truth = stamps["HELI_SIM_TRUTH"]
     steps = [b - a for a, b in zip(truth, truth[1:], strict=False)]
     assert truth[0] == first_us and set(steps) == {PERIOD_US}, (
         f"simulated time not one step per frame: steps {sorted(set(steps))}"
@@ -122,11 +143,11 @@ def _assert_flight_held(run) -> None:
         assert m[axis]["violation_time_s"] == 0.0, (axis, m[axis])
 
 
-def _link_stats(path) -> dict:
-    """The autopilot's last HELI_LINK_STATS in the log (its ODOMETRY receive counters)."""
+def _link_stats(frames) -> dict:
+    """The autopilot's last HELI_LINK_STATS in the log (its ODOMETRY receive counters), of :func:`_frames`."""
     msg = None
     check = FrameDecoder()
-    for _, _, data in read_log(path, topics=[f"/raw/1/{AUTOPILOT_COMPID}/HELI_LINK_STATS"], order="file"):
+    for data in frames[LINK_STATS_TOPIC]:
         msg = check.decode(data)
     assert msg is not None, "no HELI_LINK_STATS from the autopilot in the log"
     return {k: getattr(msg, k) for k in ("frames_ok", "bad_crc", "bad_length", "unknown_id")}
@@ -142,10 +163,8 @@ def _expected_odometry_drops(frames, keys=None) -> dict:
     return {"bad_crc": c.bad_crc, "bad_length": c.bad_length, "unknown_id": c.unknown_id}
 
 
-def _vehicle_spoofs_in_log(path) -> int:
-    topics = {f"/raw/1/{comp}/{name}" for comp in (AUTOPILOT_COMPID, SIM_COMPID) for name in NEVER_FROM_VEHICLE}
-    # exact topics (a list is prefixes: HELI_TRAJECTORY would take the vehicle's own HELI_TRAJECTORY_ACK)
-    return sum(1 for _ in read_log(path, topics=topics.__contains__, order="file"))
+# exact topics (read_log takes a list as prefixes: HELI_TRAJECTORY would take the vehicle's own HELI_TRAJECTORY_ACK)
+SPOOF_TOPICS = {f"/raw/1/{comp}/{name}" for comp in (AUTOPILOT_COMPID, SIM_COMPID) for name in NEVER_FROM_VEHICLE}
 
 
 def _pace(i: int, start: float, rate: float) -> None:
@@ -174,6 +193,14 @@ def _lost_positions(path, frames) -> str:
         return "none"
     return f"{len(lost)} lost, first at frame {lost[0]}, last at {lost[-1]}, deciles " + str(
         [sum(1 for i in lost if k * len(frames) // 10 <= i < (k + 1) * len(frames) // 10) for k in range(10)]
+    )
+
+
+def _phases(wall0, start, fire_s, held_at, closed_at, checks_at) -> str:
+    """Where a burst test's wall time went (its budget: the suite under 10 minutes on this machine)."""
+    return (
+        f" (to the burst {start - wall0:.1f}, after it {held_at - start - fire_s:.1f}, flight held "
+        f"{closed_at - held_at:.1f}, close {checks_at - closed_at:.1f}, checks {time.monotonic() - checks_at:.1f})"
     )
 
 
@@ -228,8 +255,11 @@ def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(
     fired_until = heli.time()
     # the autopilot reports its receive counters at 1 Hz of simulated time: fly on for the burst to show
     heli.fly_until(fired_until + 2.0)
+    held_at = time.monotonic()
     _assert_flight_held(heli)
+    closed_at = time.monotonic()
     heli.close()  # the recorder finishes the log
+    checks_at = time.monotonic()
     path = heli.log_path
     counts = _recorder_counts(path)
     want = hostile.expected_drops(frames)
@@ -246,42 +276,44 @@ def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(
     assert counts["lost_steps"] == "0", {k: v for k, v in counts.items() if "lost" in k}
     # the autopilot reads the state on the simulator's private line only (issue 10): it counted every broken
     # frame fired there, and none of the ODOMETRY fired at the run's keys reached it
-    link = _link_stats(path)
+    logged = _frames(path, {*LOCKSTEP_TOPICS.values(), LINK_STATS_TOPIC})
+    link = _link_stats(logged)
     bad = {k: link[k] for k in ("bad_crc", "bad_length", "unknown_id")}
     on_line, on_keys = _expected_odometry_drops(line_frames), _expected_odometry_drops(frames)
     assert bad == on_line, (
         f"the autopilot's state reader counted {bad}: fired on its line {on_line}, on the keys {on_keys}"
     )
     assert sum(bad.values()) == len(line_frames) and sum(on_keys.values()) > 1000
-    _assert_lockstep_complete(path)
+    _assert_lockstep_complete(path, frames=logged)
     wall = time.monotonic() - wall0
-    print(f"\nbus: {N_FRAMES} frames in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s, test {wall:.1f} s wall")
+    print(f"\nbus: {N_FRAMES} frames in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s, test {wall:.1f} s wall"
+          + _phases(wall0, start, fire_s, held_at, closed_at, checks_at))  # fmt: skip
     print(_fired_per_kind(frames) + f"\n  recorder counted {got} (write errors {counts['write_errors']}, "
           f"lost {counts.get('lost')}, lost steps {counts.get('lost_steps')})")  # fmt: skip
     print(f"  + {len(line_frames)} broken ODOMETRY on the lockstep line: the autopilot's state reader counted {bad}")
 
 
 # -- (b) at the UDP bridge -------------------------------------------------------------------------
-def _events(frames) -> list[int]:
-    """Cumulative count events (good + dropped frames) of the receive path after each datagram."""
+@pytest.fixture(scope="module")
+def datagrams(frames):
+    """What the bridge's receive path must count of the burst, from one pass: the cumulative count events
+    (good + dropped frames) after each datagram, the final counters, and the good frames of foreign ids."""
     check = FrameDecoder()
-    out, total = [], 0
+    events, total, foreign_ok = [], 0, 0
     for f in frames:
         before = check.counters.frames_ok + check.counters.dropped
-        check.decode_datagram(f.frame)
+        foreign_ok += sum(1 for m in check.decode_datagram(f.frame) if m.get_srcSystem() != 1)
         total += check.counters.frames_ok + check.counters.dropped - before
-        out.append(total)
-    return out
+        events.append(total)
+    return events, check.counters, foreign_ok
 
 
 @pytest.mark.heli(scenario="hover", duration=300, speed=SPEED)
-def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_counted(heli, frames, udp_port):
+def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_counted(heli, frames, datagrams,
+                                                                                     udp_port):  # fmt: skip
     wall0 = time.monotonic()
     heli.fly_until(1.0)
-    events = _events(frames)
-    want = hostile.expected_drops(frames, datagrams=True)
-    check = FrameDecoder()
-    foreign_ok = sum(1 for f in frames for m in check.decode_datagram(f.frame) if m.get_srcSystem() != 1)
+    events, want, foreign_ok = datagrams
     # the bridge on the run's hub session, as `heli-sitl run --udp` has it on the launcher's
     bridge = start_bridge(heli._bus, f"udpin:127.0.0.1:{udp_port}")
     sock = faults._udp_socket()
@@ -312,20 +344,26 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
     finally:
         bridge.close()
         sock.close()
+    held_at = time.monotonic()
     _assert_flight_held(heli)
+    closed_at = time.monotonic()
     heli.close()
+    checks_at = time.monotonic()
     assert {k: counted[k] for k in ("frames_ok", "bad_crc", "bad_length", "unknown_id")} == {
         "frames_ok": want.frames_ok, "bad_crc": want.bad_crc, "bad_length": want.bad_length,
         "unknown_id": want.unknown_id}, "the bridge did not count every datagram"  # fmt: skip
     assert relayed == foreign_ok, f"the bridge relayed {relayed - foreign_ok} frames claiming the vehicle's ids"
-    assert _vehicle_spoofs_in_log(heli.log_path) == 0, "frames claiming the vehicle's ids reached the bus"
+    logged = _frames(heli.log_path, {*LOCKSTEP_TOPICS.values(), *SPOOF_TOPICS})
+    spoofs = sum(len(logged[topic]) for topic in SPOOF_TOPICS)
+    assert spoofs == 0, f"{spoofs} frames claiming the vehicle's ids reached the bus"
     counts = _recorder_counts(heli.log_path)
     assert int(counts["write_errors"]) == 0
     assert counts["lost_steps"] == "0", {k: v for k, v in counts.items() if "lost" in k}
-    _assert_lockstep_complete(heli.log_path)
+    _assert_lockstep_complete(heli.log_path, frames=logged)
     wall = time.monotonic() - wall0
     print(
         f"\nudp: {N_FRAMES} datagrams in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s, test {wall:.1f} s wall"
+        + _phases(wall0, start, fire_s, held_at, closed_at, checks_at)
     )
     print(_fired_per_kind(frames) + f"\n  bridge counted {counted}, relayed {relayed} (foreign, well formed); "
           f"recorder: lost {counts.get('lost')}, lost steps {counts.get('lost_steps')}")  # fmt: skip

@@ -270,3 +270,58 @@ def test_the_recorder_finishes_its_file_when_the_watched_process_leaves(tmp_path
     log = read_log(out)
     assert not log.truncated
     assert sorted(topic for topic, _, _ in log) == ["/mav/250/1/HEARTBEAT", "/raw/250/1/HEARTBEAT"]
+
+
+# -- hostile samples and the loss count (issue 12: the 100k bus burst of test_hostile_flight) ---------------
+def _beat(enc: FrameEncoder) -> bytes:
+    return enc.pack(mod.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3))
+
+
+def test_a_sample_not_made_of_whole_frames_is_one_bad_frame_and_logs_nothing_for_its_sender(tmp_path):
+    from helisitl.logs.recorder import McapSink, sample_frames
+
+    enc = FrameEncoder(1, 1)
+    good, other = _beat(enc), _beat(enc)
+    assert sample_frames(good + other) == [good, other]  # a log batch: whole frames back to back
+    assert sample_frames(good + b"\x07junk") == [good + b"\x07junk"]  # a good frame with junk after it: one
+    sink = McapSink(tmp_path / "junk.mcap")
+    sink.write("heli/r/1/1/mav/HEARTBEAT", good + b"\x07junk", 0)  # main logged the HEARTBEAT as the autopilot's
+    sink.write("heli/r/1/1/mav/HEARTBEAT", good + other, 0)
+    stats = sink.finish()
+    assert stats.frames == 2 and stats.counters.bad_length == 1 and stats.counters.dropped == 1
+    beats = list(read_log(tmp_path / "junk.mcap", topics=lambda t: t == "/raw/1/1/HEARTBEAT"))
+    assert len(beats) == 2
+
+
+def test_only_good_frames_of_the_keys_own_sender_count_for_loss():
+    from helisitl.logs.recorder import Recorder
+
+    recorder = object.__new__(Recorder)  # the check alone (no bus)
+    recorder._check, recorder._key_ids = FrameDecoder(), {}
+    enc, stranger = FrameEncoder(1, 220), FrameEncoder(1, 220)
+    frame = _beat(enc)
+    assert recorder._counts_for_loss("heli/r/1/220/mav/HEARTBEAT", frame)
+    assert not recorder._counts_for_loss("heli/r/254/1/mav/HEARTBEAT", _beat(stranger))  # claims 1/220 elsewhere
+    flipped = bytearray(frame)
+    flipped[4] ^= 0x40  # the sequence number: a broken frame's number or stamp tells nothing
+    assert not recorder._counts_for_loss("heli/r/1/220/mav/HEARTBEAT", bytes(flipped))
+    assert not recorder._counts_for_loss("heli/r/x/220/mav/HEARTBEAT", frame)
+
+
+def test_a_log_batch_goes_out_before_its_sender_is_64_numbers_past_it():
+    from helisitl.transport.bus import BATCH_MAX_SEQ, FrameBatcher
+
+    sent = []
+    batch = FrameBatcher(sent.append, span_us=10**9, max_frames=10**6)
+    enc = FrameEncoder(1, 1)
+    batch.add(_beat(enc), 0)
+    for _ in range(BATCH_MAX_SEQ - 1):
+        batch.bound(_beat(enc)[4])  # replies sent elsewhere (a parameter dump): the batch waits ...
+    assert not sent
+    batch.bound(_beat(enc)[4])  # ... until it would lie BATCH_MAX_SEQ numbers behind: the recorder's
+    assert len(sent) == 1  # 8-bit count read 128 or more as a gap (main: "lost 109694 frames")
+    batch.add(_beat(enc), 0)
+    for _ in range(BATCH_MAX_SEQ - 1):
+        _beat(enc)
+    batch.add(_beat(enc), 0)  # its own frames that far apart: out too
+    assert len(sent) == 2
