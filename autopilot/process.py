@@ -108,6 +108,8 @@ BATCHED_NAMES = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
                  "VFR_HUD", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
                  "HELI_LINK_STATS")  # fmt: skip
 POLL_S = 0.002  # wall seconds between looks at the service subscriptions while states stream in
+INPUT_BUDGET_S = 0.005  # wall seconds of service messages per look at most (poll_inputs)
+INPUT_BATCH = 64  # messages of one subscription per look at most
 
 
 class Autopilot:
@@ -139,11 +141,13 @@ class Autopilot:
         self._answer_batch = bus.batcher("HIL_ACTUATOR_CONTROLS")
         self._answer_frame = b""  # the last answer sent, for a re-sent state
         self._pos_batch, self._att_batch = bus.batcher("HELI_CTRL_POS"), bus.batcher("HELI_CTRL_ATT")
+        self._batches = (self._answer_batch, self._pos_batch, self._att_batch)
         self.clock = bus.subscribe(f"{sim_source}/mav/SYSTEM_TIME", capacity=1 << 14)
         # missions first: a "mode mission" sent right after the last item then finds the mission in
         # force whenever both arrived by the same poll
         self.inputs = [bus.subscribe(name, capacity=1024, remote_only=True) for name in MISSION_NAMES]
         self.inputs += [bus.subscribe(name, capacity=1024) for name in COMMAND_NAMES]
+        self._next_input = 0  # the subscription the next look starts with (poll_inputs)
         self.missions = mission_mod.MissionServer(origin, envelope=lambda: self.refs.position_envelope(
             self.sim_now_us), local_scale=local_scale)  # fmt: skip
         self.mission_run = wp_mod.MissionRun([])
@@ -197,7 +201,14 @@ class Autopilot:
     # -- helpers ------------------------------------------------------------------------
     def send(self, replies) -> None:
         for r in replies:
-            self.bus.publish(getattr(self.bus.mav, r.name.lower() + "_encode")(**r.fields))
+            self._publish(getattr(self.bus.mav, r.name.lower() + "_encode")(**r.fields))
+
+    def _publish(self, msg) -> None:
+        """A service frame; the log batches go first once it is far ahead of them in sequence numbers (the
+        recorder counts loss from the 8-bit numbers: issue 12, a reply burst read as thousands lost)."""
+        seq = self.bus.publish(msg)[4]
+        for batch in self._batches:
+            batch.bound(seq)
 
     def report(self, statuses) -> None:
         for st in statuses:
@@ -208,7 +219,7 @@ class Autopilot:
         if len(chunks) > 1:
             self._text_id = chunks[0][1]
         for chunk, text_id, seq in chunks:
-            self.bus.publish(self.bus.mav.statustext_encode(severity, chunk, text_id, seq))
+            self._publish(self.bus.mav.statustext_encode(severity, chunk, text_id, seq))
         self.bus.log(text, {SEVERITY_CRITICAL: 50, SEVERITY_WARNING: 30}.get(severity, 20),
                      time_usec=self.sim_now_us)  # fmt: skip
 
@@ -326,7 +337,7 @@ class Autopilot:
                 self.mission_seq = ev.seq
                 self._mission_current()
             elif ev.kind == "reached":
-                self.bus.publish(mav.mission_item_reached_encode(ev.seq))
+                self._publish(mav.mission_item_reached_encode(ev.seq))
                 self.status(f"reached mission item {ev.seq}")
             elif ev.kind == "complete":
                 self._mission_current()
@@ -536,9 +547,27 @@ class Autopilot:
 
     # -- the loop -----------------------------------------------------------------------
     def poll_inputs(self) -> None:
-        for sub in self.inputs:
-            for msg in sub.drain(64):
+        """The service subscriptions, in order (missions first), for at most INPUT_BUDGET_S of wall time: a
+        flood of requests is served a slice at a time, the subscriptions in turn from where the last look
+        stopped, and never holds up the lockstep (issue 12: under a hostile burst on a loaded machine one
+        look at 19 x 64 refusals took over 5 s, and the simulator gave up waiting for its answer)."""
+        deadline = time.monotonic() + INPUT_BUDGET_S
+        n, first = len(self.inputs), self._next_input
+        self._next_input = 0
+        for k in range(n):
+            sub = self.inputs[(first + k) % n]
+            spent = False
+            for _ in range(INPUT_BATCH):
+                msg = sub.try_recv()
+                if msg is None:
+                    break
                 self.on_input(msg)
+                spent = time.monotonic() >= deadline
+                if spent:
+                    break
+            if spent:
+                self._next_input = (first + k + 1) % n  # the next look starts with the next subscription
+                break
         for msg in self.clock.drain():
             self.on_clock(msg)
         self._mission_replies(*self.missions.tick(time.monotonic()))

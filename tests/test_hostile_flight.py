@@ -22,12 +22,17 @@ from helisitl.logs.recorder import RECORDER_METADATA, read_log
 from helisitl.protocol.constants import AUTOPILOT_COMPID, MAV_MODE_FLAG_SAFETY_ARMED, SIM_COMPID
 from helisitl.protocol.frames import FastReader, FrameDecoder, LinkCounters
 from helisitl.run import hostile
+from helisitl.transport import bus as busmod
 from helisitl.transport import faults
 from helisitl.transport.bridge import start_bridge
 
 N_FRAMES = 100_000
-BUS_RATE = UDP_RATE = 4000.0  # frames per wall second at most (see _pace)
-BURST, PAUSE_S = 10_000, 1.5  # ... in bursts of BURST frames with PAUSE_S wall seconds between them
+LINE_FRAMES = 5_000  # broken ODOMETRY on the autopilot's private state line, one per 20 of the bus burst
+# frames per wall second at most (see _pace): the recorder's share of 2 loaded cores keeps up with the bus
+# burst and the autopilot's replies to it at 4000/s (at 8000/s it missed 0.02-1 % of them under a benchmark)
+BUS_RATE, UDP_RATE = 4000.0, 8000.0
+BURST, PAUSE_S = 10_000, 0.5  # ... in bursts of BURST frames with PAUSE_S wall seconds between them
+SPEED = 2.0  # the flight paced at 2x real time, as the module fixtures' (a burst of wall seconds meets a hover)
 SEED = 12
 PERIOD_US = 4000  # the hover scenario's control frame (250 Hz)
 HOVER = {"Z": (-10.5, -9.5), "X": (-0.5, 0.5), "Y": (-0.5, 0.5), "phi": (-5, 5), "theta": (-5, 5)}
@@ -79,8 +84,21 @@ def test_every_message_the_stack_handles_gets_bad_contents(frames):
 
 # -- helpers ---------------------------------------------------------------------------------------
 def _stamps(path, topic: str, name: str) -> list[int]:
+    return _stamps_of(_frames(path, {topic})[topic], name)
+
+
+def _frames(path, topics) -> dict[str, list[bytes]]:
+    """The frames of each of ``topics`` (exact names), in file order, from one pass over the log (a pass
+    over a burst's ~30 MB log takes seconds on this machine)."""
+    out = {topic: [] for topic in topics}
+    for topic, _, data in read_log(path, topics=out.__contains__, order="file"):
+        out[topic].append(data)
+    return out
+
+
+def _stamps_of(frames, name: str) -> list[int]:
     reader = FastReader(name, LinkCounters())
-    return [reader.read(data)[0] for _, _, data in read_log(path, topics=[topic], order="file")]
+    return [reader.read(data)[0] for data in frames]
 
 
 def _recorder_counts(path) -> dict[str, str]:
@@ -89,16 +107,24 @@ def _recorder_counts(path) -> dict[str, str]:
     return meta[RECORDER_METADATA]
 
 
-def _assert_lockstep_complete(path, *, first_us: int = 0) -> list[int]:
+LOCKSTEP_TOPICS = {name: f"/raw/1/{comp}/{name}" for comp, name in ((SIM_COMPID, "ODOMETRY"),
+                   (AUTOPILOT_COMPID, "HIL_ACTUATOR_CONTROLS"), (SIM_COMPID, "HELI_SIM_TRUTH"))}  # fmt: skip
+LINK_STATS_TOPIC = f"/raw/1/{AUTOPILOT_COMPID}/HELI_LINK_STATS"
+
+
+def _assert_lockstep_complete(path, *, first_us: int = 0, frames=None) -> list[int]:
     """Every control frame of the run is in the log: the states (re-sent ones once more), the truth the
-    simulator publishes once per stepped frame, the controller's internals once per controller step."""
-    states = sorted(set(_stamps(path, f"/raw/1/{SIM_COMPID}/ODOMETRY", "ODOMETRY")))
+    simulator publishes once per stepped frame, the controller's internals once per controller step.
+    ``frames``: :func:`_frames` of at least :data:`LOCKSTEP_TOPICS`, if read already."""
+    frames = _frames(path, set(LOCKSTEP_TOPICS.values())) if frames is None else frames
+    stamps = {name: _stamps_of(frames[topic], name) for name, topic in LOCKSTEP_TOPICS.items()}
+    states = sorted(set(stamps["ODOMETRY"]))
     assert states and states[0] == first_us
     assert states == list(range(first_us, states[-1] + 1, PERIOD_US)), "a lockstep state is missing from the log"
-    commands = sorted(set(_stamps(path, f"/raw/1/{AUTOPILOT_COMPID}/HIL_ACTUATOR_CONTROLS", "HIL_ACTUATOR_CONTROLS")))
+    commands = sorted(set(stamps["HIL_ACTUATOR_CONTROLS"]))
     missing = sorted(set(states) - set(commands))
     assert not missing or missing == [states[-1]], f"{len(missing)} of {len(states)} commands missing from the log"
-    truth = _stamps(path, f"/raw/1/{SIM_COMPID}/HELI_SIM_TRUTH", "HELI_SIM_TRUTH")
+    truth = stamps["HELI_SIM_TRUTH"]
     steps = [b - a for a, b in zip(truth, truth[1:], strict=False)]
     assert truth[0] == first_us and set(steps) == {PERIOD_US}, (
         f"simulated time not one step per frame: steps {sorted(set(steps))}"
@@ -117,11 +143,11 @@ def _assert_flight_held(run) -> None:
         assert m[axis]["violation_time_s"] == 0.0, (axis, m[axis])
 
 
-def _link_stats(path) -> dict:
-    """The autopilot's last HELI_LINK_STATS in the log (its ODOMETRY receive counters)."""
+def _link_stats(frames) -> dict:
+    """The autopilot's last HELI_LINK_STATS in the log (its ODOMETRY receive counters), of :func:`_frames`."""
     msg = None
     check = FrameDecoder()
-    for _, _, data in read_log(path, topics=[f"/raw/1/{AUTOPILOT_COMPID}/HELI_LINK_STATS"], order="file"):
+    for data in frames[LINK_STATS_TOPIC]:
         msg = check.decode(data)
     assert msg is not None, "no HELI_LINK_STATS from the autopilot in the log"
     return {k: getattr(msg, k) for k in ("frames_ok", "bad_crc", "bad_length", "unknown_id")}
@@ -137,9 +163,8 @@ def _expected_odometry_drops(frames, keys=None) -> dict:
     return {"bad_crc": c.bad_crc, "bad_length": c.bad_length, "unknown_id": c.unknown_id}
 
 
-def _vehicle_spoofs_in_log(path) -> int:
-    topics = [f"/raw/1/{comp}/{name}" for comp in (AUTOPILOT_COMPID, SIM_COMPID) for name in NEVER_FROM_VEHICLE]
-    return sum(1 for _ in read_log(path, topics=topics, order="file"))
+# exact topics (read_log takes a list as prefixes: HELI_TRAJECTORY would take the vehicle's own HELI_TRAJECTORY_ACK)
+SPOOF_TOPICS = {f"/raw/1/{comp}/{name}" for comp in (AUTOPILOT_COMPID, SIM_COMPID) for name in NEVER_FROM_VEHICLE}
 
 
 def _pace(i: int, start: float, rate: float) -> None:
@@ -171,52 +196,70 @@ def _lost_positions(path, frames) -> str:
     )
 
 
+def _phases(wall0, start, fire_s, held_at, closed_at, checks_at) -> str:
+    """Where a burst test's wall time went (its budget: the suite under 10 minutes on this machine)."""
+    return (
+        f" (to the burst {start - wall0:.1f}, after it {held_at - start - fire_s:.1f}, flight held "
+        f"{closed_at - held_at:.1f}, close {checks_at - closed_at:.1f}, checks {time.monotonic() - checks_at:.1f})"
+    )
+
+
+def _fired_per_kind(frames) -> str:
+    """Fired per kind (spoofed: claiming the vehicle's ids), and the bad contents per message refused."""
+    tally = hostile.tally(frames)
+    lines = ["  fired per kind: " + ", ".join(f"{k} {t['frames']} ({t['spoofed']} spoofed)" for k, t in tally.items())]
+    return "\n".join(lines)
+
+
 def _live(run, every: int, i: int) -> None:
     if i % every == 0:  # (every 1000th wait of the UDP window too)
         run.vehicle.pump()  # its subscriptions must be read: unread, they would hold the bus up
         run.check()  # every process still running
 
 
-# Parts A-C of issue 12 (the handlers, the references, the transport) are fixed on other branches; on
-# this one the 100k bursts fail, as they must on main. Seen here: heli-autopilot exits 1 on an ODOMETRY
-# with NaN (telemetry's round(nan)), on a COMMAND_LONG with param1 = inf (int(inf)) and on a HEARTBEAT
-# with inf; heli-sim flies HIL_ACTUATOR_CONTROLS from anyone (vehicle lost); accepted bad trajectories and
-# boundaries fly the vehicle out of the hover; and with broken frames only (HELI_HOSTILE_MIX=broken) the
-# recorder silently misses the tail of the burst (54 % of it; zenoh back-pressure; "dropped 0"). Remove the
-# marks when those parts are merged (an XPASS says so).
-# With parts A-C merged the burst still does not pass: the flight stops advancing at t ~ 21 s during the
-# bus burst (simulated time stands still, not yet understood), and its counter check still expects the
-# autopilot to read ODOMETRY from the run's keys, which it no longer does (the lockstep line, issue 10).
-# Until then the two bursts (2.5 min of the 2 cores each, which made the wall-clock tests running beside
-# them fail) run only when asked: HELI_HOSTILE_100K=1.
-NEEDS_ISSUE_12_FIXES = pytest.mark.skipif(
-    os.environ.get("HELI_HOSTILE_100K") != "1",
-    reason="issue 12 acceptance not met yet (see the comment above NEEDS_ISSUE_12_FIXES); HELI_HOSTILE_100K=1 runs it",
-)
-
-
 # -- (a) on the bus --------------------------------------------------------------------------------
-@NEEDS_ISSUE_12_FIXES
-@pytest.mark.heli(scenario="hover", duration=300)
-def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(heli, frames):
+@pytest.fixture(scope="module")
+def line_frames():
+    return hostile.lockstep_frames(LINE_FRAMES, SEED + 1)
+
+
+@pytest.mark.heli(scenario="hover", duration=300, speed=SPEED)
+def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(heli, frames, line_frames):
+    wall0 = time.monotonic()
     heli.fly_until(1.0)
     # sent from the test's own session, the hub of the run: linked to every process since they started.
     # A session opened for the burst loses frames silently: those sent before zenoh's gossip links it to
     # a process, and (seen three times here, 40-90 % of a burst) everything after its link to the busy
     # recorder was cut by back-pressure; the issue's transport part is about that loss.
     bus = heli._bus
+    # The hostile sender waits for the slowest reader (zenoh BLOCK) rather than drops for it (the bus's DROP
+    # default): a loaded machine's recorder falling behind otherwise misses ~1 % of a burst (seen: 990 frames
+    # of 80-90k), which it counts as loss by the foreign senders' sequence numbers, but the exact count of
+    # each broken frame is what this test checks. The pacing below keeps the waits short.
+    bus.blocking.update(hostile.CONTENT_MESSAGES)
+    # and broken states on the simulator's private line to the autopilot, which the run's keys no longer feed
+    state_line = bus.session.declare_publisher(busmod.lockstep_key(heli.run_id, 1, SIM_COMPID, "ODOMETRY"))
+    every = N_FRAMES // LINE_FRAMES
     t0, start = heli.time(), time.monotonic()
-    for i, f in enumerate(frames):
-        _pace(i, start, BUS_RATE)
-        bus.publish_frame(f.name, f.frame, sysid=f.key[0], compid=f.key[1])
-        _live(heli, 2000, i)
+    try:
+        for i, f in enumerate(frames):
+            _pace(i, start, BUS_RATE)
+            bus.publish_frame(f.name, f.frame, sysid=f.key[0], compid=f.key[1])
+            if i % every == 0:
+                state_line.put(line_frames[i // every].frame)
+            _live(heli, 2000, i)
+    finally:
+        state_line.undeclare()
     fire_s = time.monotonic() - start
     heli.check()
     fired_until = heli.time()
     # the autopilot reports its receive counters at 1 Hz of simulated time: fly on for the burst to show
     heli.fly_until(fired_until + 2.0)
+    held_at = time.monotonic()
     _assert_flight_held(heli)
+    closed_at = time.monotonic()
     heli.close()  # the recorder finishes the log
+    checks_at = time.monotonic()
     path = heli.log_path
     counts = _recorder_counts(path)
     want = hostile.expected_drops(frames)
@@ -226,38 +269,51 @@ def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(
     assert got == {"bad_crc": want.bad_crc, "bad_length": want.bad_length, "unknown_id": want.unknown_id,
                    "bad_signature": 0}, "the recorder did not count every broken frame"  # fmt: skip
     assert int(counts["write_errors"]) == 0
-    link = _link_stats(path)
+    # the log is complete, and says so: no broken or foreign frame faked a loss of steps (it did: "lost
+    # 4584333199295877 control steps", the recorder exiting 3). Its count by the 8-bit sequence numbers
+    # (a bound, not exact: a sender's frames published between two of its log batches may pass for a gap)
+    # went from 241056 to some hundreds with the batches' span bounded (BATCH_MAX_SEQ); printed, not held
+    assert counts["lost_steps"] == "0", {k: v for k, v in counts.items() if "lost" in k}
+    # the autopilot reads the state on the simulator's private line only (issue 10): it counted every broken
+    # frame fired there, and none of the ODOMETRY fired at the run's keys reached it
+    logged = _frames(path, {*LOCKSTEP_TOPICS.values(), LINK_STATS_TOPIC})
+    link = _link_stats(logged)
     bad = {k: link[k] for k in ("bad_crc", "bad_length", "unknown_id")}
-    # every key, or only the simulator's once the autopilot takes the state from it alone (issue 12)
-    any_key, sim_key = _expected_odometry_drops(frames), _expected_odometry_drops(frames, keys={(1, SIM_COMPID)})
-    assert bad in (any_key, sim_key), (bad, any_key, sim_key)
-    assert sum(bad.values()) > 1000
-    _assert_lockstep_complete(path)
-    print(f"\nbus: {N_FRAMES} frames in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s; recorder counted {got}; "
-          f"autopilot ODOMETRY reader {bad}")  # fmt: skip
+    on_line, on_keys = _expected_odometry_drops(line_frames), _expected_odometry_drops(frames)
+    assert bad == on_line, (
+        f"the autopilot's state reader counted {bad}: fired on its line {on_line}, on the keys {on_keys}"
+    )
+    assert sum(bad.values()) == len(line_frames) and sum(on_keys.values()) > 1000
+    _assert_lockstep_complete(path, frames=logged)
+    wall = time.monotonic() - wall0
+    print(f"\nbus: {N_FRAMES} frames in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s, test {wall:.1f} s wall"
+          + _phases(wall0, start, fire_s, held_at, closed_at, checks_at))  # fmt: skip
+    print(_fired_per_kind(frames) + f"\n  recorder counted {got} (write errors {counts['write_errors']}, "
+          f"lost {counts.get('lost')}, lost steps {counts.get('lost_steps')})")  # fmt: skip
+    print(f"  + {len(line_frames)} broken ODOMETRY on the lockstep line: the autopilot's state reader counted {bad}")
 
 
 # -- (b) at the UDP bridge -------------------------------------------------------------------------
-def _events(frames) -> list[int]:
-    """Cumulative count events (good + dropped frames) of the receive path after each datagram."""
+@pytest.fixture(scope="module")
+def datagrams(frames):
+    """What the bridge's receive path must count of the burst, from one pass: the cumulative count events
+    (good + dropped frames) after each datagram, the final counters, and the good frames of foreign ids."""
     check = FrameDecoder()
-    out, total = [], 0
+    events, total, foreign_ok = [], 0, 0
     for f in frames:
         before = check.counters.frames_ok + check.counters.dropped
-        check.decode_datagram(f.frame)
+        foreign_ok += sum(1 for m in check.decode_datagram(f.frame) if m.get_srcSystem() != 1)
         total += check.counters.frames_ok + check.counters.dropped - before
-        out.append(total)
-    return out
+        events.append(total)
+    return events, check.counters, foreign_ok
 
 
-@NEEDS_ISSUE_12_FIXES
-@pytest.mark.heli(scenario="hover", duration=300)
-def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_counted(heli, frames, udp_port):
+@pytest.mark.heli(scenario="hover", duration=300, speed=SPEED)
+def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_counted(heli, frames, datagrams,
+                                                                                     udp_port):  # fmt: skip
+    wall0 = time.monotonic()
     heli.fly_until(1.0)
-    events = _events(frames)
-    want = hostile.expected_drops(frames, datagrams=True)
-    check = FrameDecoder()
-    foreign_ok = sum(1 for f in frames for m in check.decode_datagram(f.frame) if m.get_srcSystem() != 1)
+    events, want, foreign_ok = datagrams
     # the bridge on the run's hub session, as `heli-sitl run --udp` has it on the launcher's
     bridge = start_bridge(heli._bus, f"udpin:127.0.0.1:{udp_port}")
     sock = faults._udp_socket()
@@ -276,6 +332,7 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
                 time.sleep(0.0002)
             sock.sendto(f.frame, ("127.0.0.1", udp_port))
             _live(heli, 2000, i)
+        fire_s = time.monotonic() - start
         deadline = time.monotonic() + 30.0
         while c.frames_ok + c.dropped < events[-1] and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -287,17 +344,29 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
     finally:
         bridge.close()
         sock.close()
+    held_at = time.monotonic()
     _assert_flight_held(heli)
+    closed_at = time.monotonic()
     heli.close()
+    checks_at = time.monotonic()
     assert {k: counted[k] for k in ("frames_ok", "bad_crc", "bad_length", "unknown_id")} == {
         "frames_ok": want.frames_ok, "bad_crc": want.bad_crc, "bad_length": want.bad_length,
         "unknown_id": want.unknown_id}, "the bridge did not count every datagram"  # fmt: skip
     assert relayed == foreign_ok, f"the bridge relayed {relayed - foreign_ok} frames claiming the vehicle's ids"
-    assert _vehicle_spoofs_in_log(heli.log_path) == 0, "frames claiming the vehicle's ids reached the bus"
+    logged = _frames(heli.log_path, {*LOCKSTEP_TOPICS.values(), *SPOOF_TOPICS})
+    spoofs = sum(len(logged[topic]) for topic in SPOOF_TOPICS)
+    assert spoofs == 0, f"{spoofs} frames claiming the vehicle's ids reached the bus"
     counts = _recorder_counts(heli.log_path)
     assert int(counts["write_errors"]) == 0
-    _assert_lockstep_complete(heli.log_path)
-    print(f"\nudp: {N_FRAMES} datagrams between t={t0:.2f} and {fired_until:.2f} s; bridge counted {counted}")
+    assert counts["lost_steps"] == "0", {k: v for k, v in counts.items() if "lost" in k}
+    _assert_lockstep_complete(heli.log_path, frames=logged)
+    wall = time.monotonic() - wall0
+    print(
+        f"\nudp: {N_FRAMES} datagrams in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s, test {wall:.1f} s wall"
+        + _phases(wall0, start, fire_s, held_at, closed_at, checks_at)
+    )
+    print(_fired_per_kind(frames) + f"\n  bridge counted {counted}, relayed {relayed} (foreign, well formed); "
+          f"recorder: lost {counts.get('lost')}, lost steps {counts.get('lost_steps')}")  # fmt: skip
 
 
 # -- (c) loss and delay on the lockstep exchange ---------------------------------------------------
