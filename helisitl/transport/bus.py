@@ -40,8 +40,10 @@ to zenoh's transmit task of the normal transport (raw ping-pong on this 2-core m
 ground station) zenoh negotiates the normal one, so DROP and the rest above still hold there. The
 low-latency transport has no congestion control: a peer with a low-latency session that stops
 reading the line blocks its sender, which here is the lockstep peer waiting on that very reader.
-``BusConfig(lockstep_lowlatency=False)`` (``--no-lockstep-lowlatency``) keeps the line on the main
-session.
+The two line sessions link explicitly: each announces its listen endpoint in a liveliness token
+(:func:`line_token_key`) and connects to those already announced, which zenoh retries (a link found by
+gossip that fails once, as happened under load, is never retried). ``BusConfig(lockstep_lowlatency=False)``
+(``--no-lockstep-lowlatency``) keeps the line on the main session.
 
 Signing (off by default). With a key (``BusConfig.signing_key``, one per run: ``heli-sitl run
 --bus-signing`` draws it and hands it to its children in the environment, :data:`SIGNING_KEY_ENV`,
