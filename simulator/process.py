@@ -68,6 +68,7 @@ from .dynamics import lost as vehicle_lost
 EXIT_LOST = 4  # exit status when the vehicle is lost (the run's log is still complete up to then)
 NOISE_BLOCK = 4096
 SYSTEM_TIME_PERIOD_US = 20_000
+DEADLINE_SPIN_S = 0.002  # --deadline: the last this many wall seconds before it are polled, not waited
 LINE_LINK_MIN_S = 10.0  # wall seconds the lockstep line gets to link once the autopilot beats
 HEARTBEAT_PERIOD_US = 1_000_000
 RESEND_FIRST_S = 0.02  # first re-send of a state whose answer has not come (then doubling)
@@ -222,17 +223,29 @@ class Simulator:
         self._controls[:] = controls
         denormalise_command(self._controls, a["thrust_fullscale"], a["torque_fullscale"], self.cmd)
 
+    def _answer_by(self, until: float):
+        """The next answer before the wall-clock instant ``until``, else None. A blocking wait ends only as
+        precisely as a thread wakes (~0.1 ms, about a round trip now), so the last DEADLINE_SPIN_S are polled."""
+        while True:
+            left = until - time.monotonic()
+            msg = self.controls.wait(left - DEADLINE_SPIN_S) if left > DEADLINE_SPIN_S else self.controls.try_recv()
+            if msg is not None or left <= 0:
+                return msg
+
     def _await_command(self, t_us: int) -> None:
+        if self.deadline_s is not None:  # fault injection: a frame not answered in time holds the last command
+            until = time.monotonic() + self.deadline_s
+            while (msg := self._answer_by(until)) is not None:
+                if msg[codec.COMMAND_STAMP] == t_us:
+                    self._apply(msg)
+                    return
+                self.counters["stale"] += 1  # the late answer to a frame that was held
+            self.counters["held"] += 1
+            return
         silent = 0.0
-        if self.deadline_s is not None:
-            wait = min(self.resend_s, self.deadline_s)
-        else:
-            wait = min(self.resend_s, RESEND_FIRST_S)
+        wait = min(self.resend_s, RESEND_FIRST_S)
         while True:
             msg = self.controls.wait(wait)
-            if msg is None and self.deadline_s is not None:
-                self.counters["held"] += 1  # fault injection: the last command is held for this frame
-                return
             if msg is None:
                 silent += wait
                 if silent >= self.max_silent * self.resend_s - 1e-9:

@@ -920,6 +920,16 @@ class PeerWatch:
 _open_buses: "weakref.WeakSet[Bus]" = weakref.WeakSet()
 
 
+def _matched(publisher, timeout: float) -> bool:
+    """Wait up to ``timeout`` s until ``publisher`` has a matching subscriber somewhere."""
+    deadline = time.monotonic() + timeout
+    while not publisher.matching_status.matching:
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.002)
+    return True
+
+
 @atexit.register
 def _close_forgotten_buses() -> None:
     # A Bus left open at exit would leave its inbox threads inside zenoh while the
@@ -1124,27 +1134,13 @@ class Bus:
 
     def wait_for_subscriber(self, name: str, timeout: float = 10.0) -> bool:
         """Wait until some subscriber (in any process) would receive our ``name`` frames."""
-        pub = self._publisher(self.key(name), ENCODING)
-        deadline = time.monotonic() + timeout
-        while not pub.matching_status.matching:
-            if time.monotonic() >= deadline:
-                return False
-            time.sleep(0.005)
-        return True
+        return _matched(self._publisher(self.key(name), ENCODING), timeout)
 
     def wait_for_lockstep_peer(self, name: str, timeout: float = 10.0) -> bool:
         """Wait until the peer's subscription to our lockstep line for ``name`` is matched: the line's
-        own sessions have linked (by gossip through the hub, some time after the main sessions did)."""
-        pub = self._publishers.get(lockstep_key(self.run_id, self.sysid, self.compid, name))
-        if pub is None:
-            self.lockstep_publisher(name)
-            pub = self._publishers[lockstep_key(self.run_id, self.sysid, self.compid, name)]
-        deadline = time.monotonic() + timeout
-        while not pub.matching_status.matching:
-            if time.monotonic() >= deadline:
-                return False
-            time.sleep(0.002)
-        return True
+        own sessions have linked (some time after the main sessions did)."""
+        key = lockstep_key(self.run_id, self.sysid, self.compid, name)
+        return _matched(self._publisher(key, ENCODING, self._lockstep_line()[0]), timeout)
 
     def _report_fitted(self, name: str, fields: list[str]) -> None:
         text = (f"{name}: {', '.join(fields)} out of range for the wire: sent as +-inf (float) or clamped "
