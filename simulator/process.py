@@ -147,11 +147,12 @@ class Simulator:
         self.drop_us = None if drop_state is None else (int(drop_state[0] * 1e6), int(drop_state[1] * 1e6))
         # the per-frame messages go through precompiled packers and a value reader (no message objects)
         own_autopilot = f"{bus.sysid}/{AUTOPILOT_COMPID}"
-        self.controls = bus.subscribe_values("HIL_ACTUATOR_CONTROLS", lockstep=True, source=own_autopilot)
+        self._own_autopilot = own_autopilot
+        self.controls = self._put_state = None  # the lockstep line: opened once the autopilot is there (_open_line)
         # every sender's commands, looked at only to count the others' (nothing from here is applied)
         self._any_controls = bus.subscribe_frames("HIL_ACTUATOR_CONTROLS", capacity=FOREIGN_CAPACITY, lossy=True)
         self._own_controls_key = bus.key("HIL_ACTUATOR_CONTROLS", bus.sysid, AUTOPILOT_COMPID)
-        self._pack_state, self._put_state = bus.packer("ODOMETRY"), bus.lockstep_publisher("ODOMETRY")
+        self._pack_state = bus.packer("ODOMETRY")
         self._state_batch = bus.batcher("ODOMETRY")
         self._state_frame = b""  # the last state sent, for a re-send
         self._pack_truth, self._truth_batch = bus.packer("HELI_SIM_TRUTH"), bus.batcher("HELI_SIM_TRUTH")
@@ -262,6 +263,15 @@ class Simulator:
                 return
             self.counters["stale"] += 1  # an answer to an earlier, re-sent state
 
+    def _open_line(self) -> None:
+        """The lockstep line's subscription and publisher. Opened after the autopilot's HEARTBEAT came (our
+        main session then links with its), so that the line's session finds the autopilot's line announced
+        and connects to it explicitly (helisitl.transport.bus: a link left to gossip may never form)."""
+        if self.controls is None:
+            self.controls = self.bus.subscribe_values("HIL_ACTUATOR_CONTROLS", lockstep=True,
+                                                      source=self._own_autopilot)  # fmt: skip
+            self._put_state = self.bus.lockstep_publisher("ODOMETRY")
+
     def wait_for_autopilot(self, timeout_s: float) -> None:
         """Start only once the autopilot beats (it does so after loading its compiled code)."""
         beats = self.bus.subscribe(f"{self.bus.sysid}/{AUTOPILOT_COMPID}/mav/HEARTBEAT")
@@ -278,6 +288,7 @@ class Simulator:
         finally:
             beats.close()
         # its lockstep line links a little after its main session: the first state must not go nowhere
+        self._open_line()
         if not self.bus.wait_for_lockstep_peer("ODOMETRY", max(deadline - time.monotonic(), LINE_LINK_MIN_S)):
             raise SilentAutopilot(
                 f"the autopilot beats but its lockstep line did not link within {timeout_s} s (run id "
@@ -304,6 +315,7 @@ class Simulator:
             self._flush_batches()  # the last frames (or those up to the loss of the vehicle)
 
     def _run(self, duration: float, progress) -> dict:
+        self._open_line()  # (already, unless the autopilot was not waited for)
         sc = self.sc
         n = int(round(duration / sc.dt))
         every = sc.control_every
