@@ -22,8 +22,11 @@ from helisitl.protocol.constants import AUTOPILOT_COMPID, MAV_STATE_CRITICAL, SI
 from helisitl.protocol.frames import FrameDecoder, FrameEncoder
 from helisitl.run import launcher, metrics, scenario
 from helisitl.transport import bus as busmod
+from simulator.process import CATCH_UP_S, RTF_WINDOW_S
 
 mod = dialect.load()
+# the live factor is measured over RTF_WINDOW_S; a pacer that fell behind may make up CATCH_UP_S of it
+RTF_CAP = 1.0 + CATCH_UP_S / RTF_WINDOW_S
 
 
 @contextlib.contextmanager
@@ -57,7 +60,7 @@ def test_real_time_hover_on_a_machine_with_every_core_busy_holds_every_bound_and
     _assert_every_bound_held(m)
     assert m["duration_s"] == pytest.approx(60.0)
     assert pace["held"] == 0  # lockstep: every frame flew its own command
-    assert pace["rtf"] is not None and 0.0 < pace["rtf"] < 1.0, pace  # capped at 1, slower when starved
+    assert pace["rtf"] is not None and 0.0 < pace["rtf"] <= RTF_CAP, pace  # capped at 1, slower when starved
 
 
 @pytest.mark.slow
@@ -100,7 +103,7 @@ def test_real_time_hover_with_a_ground_station_updating_boundaries_and_trajector
     assert not [t for t in texts if "FAILSAFE" in t], texts
     _assert_every_bound_held(m)
     assert pace["held"] == 0
-    assert pace["rtf"] is not None and 0.0 < pace["rtf"] < 1.0, pace
+    assert pace["rtf"] is not None and 0.0 < pace["rtf"] <= RTF_CAP, pace
 
 
 def test_a_float_beyond_float32_goes_out_as_infinity_and_is_reported_once():

@@ -171,13 +171,23 @@ def wait_for_flight(proc, log: Path, messages: int = 2000, timeout: float = 120.
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         try:
-            if log.exists() and count_messages(log) >= messages:
+            if log.exists() and count_messages(log, at_most=messages) >= messages:
                 return kids
         except Exception:  # noqa: BLE001 - a file being written may end in the middle of a record
             pass
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.5)
     raise AssertionError(f"fewer than {messages} messages in {log} after {timeout} s")
+
+
+def signal_child(proc, pid: int, sig: int) -> None:
+    """``sig`` to a child of the launcher ``proc``; a run that already ended fails with what it printed."""
+    try:
+        os.kill(pid, sig)
+    except ProcessLookupError:
+        proc.wait(30)
+        raise AssertionError(f"the run ended before the test's signal (status {proc.returncode}): "
+                             f"{proc.stderr.read()[-3000:]}") from None  # fmt: skip
 
 
 def _fail_time(proc, since: float, timeout: float = 60.0) -> tuple[float, float, str, str]:
@@ -201,7 +211,7 @@ def test_a_stopped_simulator_fails_the_run_within_seconds_naming_it(tmp_path):
     proc, log = start_run(tmp_path)
     kids = wait_for_flight(proc, log)
     sim = next(p for p, c in kids.items() if "simulator.process" in c)
-    os.kill(sim, signal.SIGSTOP)  # main: the progress loop spins for ever
+    signal_child(proc, sim, signal.SIGSTOP)  # main: the progress loop spins for ever
     t0 = time.monotonic()
     try:
         took, exited, _out, err = _fail_time(proc, t0)
@@ -221,7 +231,7 @@ def test_a_recorder_stopped_for_15_s_fails_the_run_naming_it_and_the_log_is_fini
     proc, log = start_run(tmp_path)
     kids = wait_for_flight(proc, log)
     recorder = next(p for p, c in kids.items() if "logcli" in c)
-    os.kill(recorder, signal.SIGSTOP)
+    signal_child(proc, recorder, signal.SIGSTOP)
     t0 = time.monotonic()
     try:
         took, exited, _out, err = _fail_time(proc, t0, timeout=15.0)
@@ -243,7 +253,7 @@ def test_a_killed_recorder_fails_the_run_and_its_log_reads_to_the_last_flush(tmp
     proc, log = start_run(tmp_path)
     kids = wait_for_flight(proc, log)
     recorder = next(p for p, c in kids.items() if "logcli" in c)
-    os.kill(recorder, signal.SIGKILL)
+    signal_child(proc, recorder, signal.SIGKILL)
     t0 = time.monotonic()
     took, exited, out, err = _fail_time(proc, t0)
     print(f"\nkilled recorder reported after {took:.2f} s, launcher exited after {exited:.2f} s: "
@@ -292,3 +302,54 @@ def test_a_child_started_through_the_guard_dies_when_its_parent_is_killed(tmp_pa
     parent.kill()
     parent.wait()
     assert gone([child], 5.0)
+
+
+# -- simulated time standing still: a hang fails within seconds, an overloaded machine does not --
+
+
+def _child(code: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _watched(code: str, seconds: float) -> tuple[bool, str]:
+    proc = _child(code)
+    try:
+        time.sleep(0.5)  # past its start-up (imports: CPU that a hung pair would not show either)
+        watch = launcher.StallWatch([proc.pid])
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            watch.look()
+            time.sleep(launcher.PROGRESS_POLL_S)
+        return watch.busy(seconds)
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_a_sleeping_pair_is_a_hang_and_a_spinning_one_is_an_overloaded_machine():
+    """CI (session 5): a run on a 2-core machine loaded by two parallel SITL runs and two CPU burners
+    failed as 'no simulated-time progress for 2.0 s' with the autopilot runnable. Only an idle pair
+    fails after NO_PROGRESS_S now; a busy one gets BUSY_STALL_S."""
+    idle, seen_idle = _watched("import time; time.sleep(60)", 1.0)
+    busy, seen_busy = _watched("while True: pass", 1.0)
+    print(f"\nasleep: {seen_idle}\nspinning: {seen_busy}")
+    assert not idle and busy
+
+
+def test_sigusr1_makes_a_guarded_child_print_the_stack_of_each_thread(tmp_path):
+    (tmp_path / "hangs_here.py").write_text("import threading, time\n"
+                                            "threading.Thread(target=time.sleep, args=(60,), daemon=True).start()\n"
+                                            "print('up', flush=True)\n"
+                                            "time.sleep(60)\n")  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    proc = subprocess.Popen([sys.executable, "-m", "helisitl.run.guard", "hangs_here"], cwd=REPO, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert proc.stdout.readline().strip() == "up"
+        proc.send_signal(signal.SIGUSR1)
+        time.sleep(0.5)
+        assert proc.poll() is None  # printing its stacks does not stop it
+    finally:
+        proc.kill()
+        _out, err = proc.communicate(timeout=10)
+    assert "Thread 0x" in err and "Current thread 0x" in err and "hangs_here.py" in err, err  # both threads

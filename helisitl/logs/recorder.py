@@ -78,6 +78,7 @@ C++ readers such as PlotJuggler's need them to read in time order.
 """
 
 import dataclasses
+import itertools
 import json
 import logging
 import os
@@ -790,30 +791,35 @@ class LogReader:
                     if self._wanted(channel.topic):
                         yield channel.topic, message.log_time, self._data(channel, message)
             return
-        records = self._stream()
         if self._order == "log_time":
-            records = sorted(records, key=lambda r: r[1])
-        yield from records
+            yield from sorted(self._stream(), key=lambda r: r[1])
+        else:  # lazily: a reader that stops early (count_messages' at_most) does not read a growing file whole
+            yield from self._records()
 
-    def _stream(self, messages: bool = True):
-        out = []
+    def _stream(self, messages: bool = True) -> list:
+        return list(self._records(messages))
+
+    def _records(self, messages: bool = True):
+        """(topic, log_time, data) of each message of a stream, up to the last complete record; the
+        metadata records are known once the stream has been read to its end."""
         metadata = {}
         channels: dict[int, Channel] = {}
         with open(self.path, "rb") as f:
-            try:
-                for record in StreamReader(f, skip_magic=False).records:
-                    if isinstance(record, Channel):
-                        channels[record.id] = record
-                    elif isinstance(record, Message):
-                        channel = channels.get(record.channel_id)
-                        if messages and channel is not None and self._wanted(channel.topic):
-                            out.append((channel.topic, record.log_time, self._data(channel, record)))
-                    elif isinstance(record, Metadata):
-                        metadata[record.name] = dict(record.metadata)
-            except Exception:  # noqa: BLE001 - the tail of a killed writer's file is garbage
-                pass
+            records = StreamReader(f, skip_magic=False).records
+            while True:
+                try:
+                    record = next(records)
+                except Exception:  # noqa: BLE001 - StopIteration, or the garbage tail of a killed writer's file
+                    break
+                if isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    channel = channels.get(record.channel_id)
+                    if messages and channel is not None and self._wanted(channel.topic):
+                        yield channel.topic, record.log_time, self._data(channel, record)
+                elif isinstance(record, Metadata):
+                    metadata[record.name] = dict(record.metadata)
         self._metadata = metadata
-        return out
 
 
 def read_log(path: str | Path, *, topics=None, order: str = "log_time") -> LogReader:
@@ -973,9 +979,10 @@ def rewrite_json(
     return RecoverResult(messages, sum(1 for c in out_channels.values() if c is not None), truncated)
 
 
-def count_messages(path: str | Path) -> int:
-    """Messages in a file, finished or not (a quick check for tests and tools)."""
-    return sum(1 for _ in read_log(path, order="file"))
+def count_messages(path: str | Path, at_most: int | None = None) -> int:
+    """Messages in a file, finished or not (a quick check for tests and tools); ``at_most``: stop counting
+    there, having read only the start of the file (a growing log of a fast run takes seconds to read whole)."""
+    return sum(1 for _ in itertools.islice(read_log(path, order="file"), at_most))
 
 
 __all__ = [

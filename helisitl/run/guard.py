@@ -5,10 +5,13 @@ send SIGKILL to the process when the thread that started it ends, however it end
 with SIGKILL, a crashed xdist worker), so a test's processes never outlive it. A parent that died
 before the signal was armed is caught by comparing the parent pid with ``HELI_GUARD_PARENT``.
 Elsewhere than Linux the module simply runs (the fixtures' teardown still stops it).
+SIGUSR1 makes the process print the Python stack of each of its threads to stderr (faulthandler):
+the launcher asks a stalled simulator and autopilot for theirs before it stops them.
 """
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import runpy
 import signal
@@ -38,6 +41,8 @@ def main() -> None:
     if len(sys.argv) < 2:
         sys.exit("usage: python -m helisitl.run.guard MODULE [ARGS...]")
     arm_death_signal()
+    if hasattr(signal, "SIGUSR1"):
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
     placement.apply_from_env()  # before the module starts any thread: they all inherit it
     module = sys.argv[1]
     sys.argv = [module, *sys.argv[2:]]

@@ -16,7 +16,10 @@ Supervision (issue 12). Every child runs in a process group of its own through
 :mod:`helisitl.run.guard` (the kernel kills it if the launcher dies, however it dies). The launcher
 fails the run and names the child when one exits (its status), is stopped (SIGSTOP: seen in /proc
 for :data:`STOPPED_S`) or, once the flight has started, when simulated time does not advance for
-:data:`NO_PROGRESS_S` wall seconds (the SYSTEM_TIME the simulator sends 50 times per simulated second).
+:data:`NO_PROGRESS_S` wall seconds (the SYSTEM_TIME the simulator sends 50 times per simulated second)
+while the simulator and the autopilot sit idle (a hang), or for :data:`BUSY_STALL_S` while they run or
+wait for a CPU (an overloaded machine slows simulated time down; it is said once, not failed at once).
+A stalled pair prints the Python stacks of its threads (SIGUSR1, :mod:`helisitl.run.guard`) first.
 SIGTERM is handled like Ctrl-C within a bound: every child gets SIGINT at once and its group SIGKILL
 after :data:`TERM_GRACE_S`, so nothing is left 5 s later. An unwritable log path fails before any
 child starts. Metrics are printed only from a complete log: a log without its summary, whose
@@ -43,7 +46,10 @@ from helisitl.transport import bus as busmod
 from . import guard, metrics, placement
 
 STOPPED_S = 1.0  # a child stopped (SIGSTOP) this long fails the run
-NO_PROGRESS_S = 2.0  # simulated time standing still this long (wall) fails the run, naming the simulator
+NO_PROGRESS_S = 2.0  # simulated time standing still this long (wall), the pair idle, fails the run
+BUSY_STALL_S = 30.0  # ... and this long while the pair is busy or waiting for a CPU (an overloaded machine)
+BUSY_SHARE = 0.25  # the pair is busy when it ran, or was runnable, this share of the stalled time
+STACKS_WAIT_S = 0.5  # wall seconds the stalled pair gets to print its stacks (SIGUSR1) before the stop
 START_S = 120.0  # the simulator's first SYSTEM_TIME may take this long (imports, compiled code caches)
 STOP_S = 15.0  # wall seconds the children get to stop on SIGINT at the end of a run
 TERM_GRACE_S = 3.0  # ... and after the launcher's own SIGTERM, before their groups are killed
@@ -107,6 +113,10 @@ class Child:
                     self.proc.send_signal(sig)
                 except ProcessLookupError:
                     pass
+
+    def dump_stacks(self) -> None:
+        """SIGUSR1: the child prints the Python stack of each of its threads to stderr (guard.py)."""
+        self._signal(signal.SIGUSR1)
 
     def interrupt(self) -> None:
         """SIGINT, and SIGCONT for a stopped child so that it can act on it."""
@@ -374,6 +384,43 @@ def _wait(predicate, children, what: str, timeout: float) -> None:
     raise ChildFailed(f"no {what} within {timeout} s")
 
 
+def _cpu_ticks(pid: int) -> int:
+    """User + system CPU time of a process in clock ticks (/proc); 0 if unknown."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return int(fields[11]) + int(fields[12])
+    except (OSError, IndexError, ValueError):
+        return 0
+
+
+class StallWatch:
+    """How busy the lockstep pair has been since simulated time last moved: the share of the looks at
+    which one of them was running or runnable (R), and the CPU time they used. A hung lockstep sleeps;
+    a starved one is runnable. Only a hang fails after NO_PROGRESS_S."""
+
+    TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+
+    def __init__(self, pids: list[int]):
+        self.pids = pids
+        self.moved()
+
+    def moved(self) -> None:
+        self.looks = self.runnable = 0
+        self.cpu0 = sum(_cpu_ticks(p) for p in self.pids)
+
+    def look(self) -> None:
+        self.looks += 1
+        self.runnable += any(process_state(p) == "R" for p in self.pids)
+
+    def busy(self, stalled_s: float) -> tuple[bool, str]:
+        """(busy, what was seen) over the ``stalled_s`` wall seconds since the last move."""
+        cpu = (sum(_cpu_ticks(p) for p in self.pids) - self.cpu0) * self.TICK_S
+        share = self.runnable / max(self.looks, 1)
+        seen = f"the simulator and the autopilot used {cpu:.2f} s CPU and were runnable at {share:.0%} of looks"
+        return (cpu >= BUSY_SHARE * stalled_s or share >= BUSY_SHARE), seen
+
+
 def _stall_bound(first_t_us: int | None, last_t_us: int | None, duration: float, stall_s: float) -> float:
     """Wall seconds simulated time may stand still: long until it first moves (start-up; the first answers
     may load compiled code) and after the last SYSTEM_TIME (the simulator is finishing: summary, goodbye),
@@ -397,6 +444,8 @@ def _progress(sim: Child, clock, rates, children, duration: float, quiet: bool, 
     shown, values = 0.0, {}
     first_t = last_t = None
     moved_at = time.monotonic()
+    pair = [c for c in children if c.name in ("simulator", "autopilot")]
+    watch, warned = StallWatch([c.proc.pid for c in pair]), False
     try:
         while sim.proc.poll() is None:
             now = time.monotonic()
@@ -413,15 +462,29 @@ def _progress(sim: Child, clock, rates, children, duration: float, quiet: bool, 
             now = time.monotonic()
             for named in rates.drain():
                 values[named.name] = named.value
+            watch.look()
             if msg is not None and (last_t is None or msg.time_unix_usec > last_t):
                 last_t, moved_at = msg.time_unix_usec, now
                 first_t = last_t if first_t is None else first_t
-            elif now - moved_at > _stall_bound(first_t, last_t, duration, stall_s) and sim.proc.poll() is None:
+                watch.moved()
+            elif now - moved_at > (bound := _stall_bound(first_t, last_t, duration, stall_s)) \
+                    and sim.proc.poll() is None:  # fmt: skip
                 sim.check(now)
-                states = ", ".join(f"{c.name} {process_state(c.proc.pid) or '?'}" for c in children)
+                busy, seen = watch.busy(now - moved_at)
                 at = "before its first step" if last_t == first_t else f"at t = {last_t * 1e-6:.3f} s"
-                raise ChildFailed(f"simulator: no simulated-time progress for {now - moved_at:.1f} s, {at} "
-                                  f"(process states: {states})")  # fmt: skip
+                if busy and bound == stall_s and now - moved_at <= max(BUSY_STALL_S, stall_s):
+                    if not warned:
+                        warned = True
+                        print(f"heli-sitl: simulated time stands still {at} for {now - moved_at:.1f} s, but "
+                              f"{seen}: an overloaded machine, waiting up to {BUSY_STALL_S:.0f} s",
+                              file=sys.stderr)  # fmt: skip
+                    continue
+                states = ", ".join(f"{c.name} {process_state(c.proc.pid) or '?'}" for c in children)
+                for child in pair:
+                    child.dump_stacks()
+                time.sleep(STACKS_WAIT_S)
+                raise ChildFailed(f"simulator: no simulated-time progress for {now - moved_at:.1f} s, {at}; {seen} "
+                                  f"(process states: {states}; their Python stacks above)")  # fmt: skip
             if msg is not None and bar is not None:
                 t_sim = msg.time_unix_usec * 1e-6
                 if "rtf" in values:
