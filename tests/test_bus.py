@@ -322,7 +322,11 @@ def test_a_stalled_reader_of_the_lockstep_line_on_an_ordinary_session_never_bloc
         while not done.is_set() and time.monotonic() < deadline + 60:
             got += peer.wait(0.5) is not None
         assert done.is_set(), "the lockstep sender was blocked by a reader that stopped reading"
-        assert got > 0 and stalled is not None
+        assert got > 0
+        held = 0  # it was reached (else nothing stalled) and its queue stayed bounded
+        while stalled.try_recv() is not None:
+            held += 1
+        assert 1 <= held <= 2 * 4 + 1, held  # _Inbox: the channel's and the queue's, and one in hand
 
 
 def test_log_lines_travel_as_json(pair):
