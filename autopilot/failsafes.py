@@ -40,12 +40,15 @@ class Failsafes:
         """The HEARTBEAT's MAV_STATE_CRITICAL: a state or controller failsafe in force."""
         return self.state_lost or self.ctrl_fault
 
-    def on_state(self, t_us: int) -> list[Status]:
-        """A state arrived: the state-loss failsafe ends."""
+    def on_state(self, t_us: int, last_state_us: int | None = None) -> list[Status]:
+        """A state arrived: the state-loss failsafe ends. A gap since ``last_state_us`` longer than the
+        state gap was a loss too, reported on entering and then ended: the clock and the state travel
+        different sessions (the lockstep line), so the ticks of a gap may come after the state ending it."""
+        statuses = [] if last_state_us is None else self.on_clock(t_us, last_state_us)[1]
         if not self.state_lost:
-            return []
+            return statuses
         self.state_lost = False
-        return [Status(f"state restored at t={t_us / 1e6:.2f} s")]
+        return [*statuses, Status(f"state restored at t={t_us / 1e6:.2f} s")]
 
     def on_clock(self, t_us: int, last_state_us: int | None) -> tuple[bool, list[Status]]:
         """(holding: the state is overdue, answer with the held command; status on entering)."""

@@ -252,11 +252,7 @@ class Autopilot:
                 self.stale_states += 1
             return
         self.sim_now_us = max(self.sim_now_us, t_us)
-        if self.last_state_us is not None and t_us - self.last_state_us > self.failsafes.state_gap_us:
-            # the clock comes on the main session, the state on the lockstep line: ticks of a gap may arrive
-            # after the state that ends it, so a gap in the states' own stamps is one too (reported, then ended)
-            self.report(self.failsafes.on_clock(t_us, self.last_state_us)[1])
-        self.report(self.failsafes.on_state(t_us))
+        self.report(self.failsafes.on_state(t_us, self.last_state_us))  # a gap in the stamps is a loss too
         self.fields[:] = fields
         odometry_to_state(self.fields, self.meas)
         if self.refs.activate(t_us):

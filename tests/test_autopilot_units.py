@@ -155,6 +155,19 @@ def test_state_loss_holds_after_the_gap_and_clears_on_the_next_state():
     assert fs.on_state(1_301_000) == []
 
 
+def test_a_gap_in_the_states_own_stamps_is_a_state_loss_reported_and_ended_even_without_the_clock():
+    """The clock (SYSTEM_TIME) and the state (the lockstep line) travel different sessions: a gap's ticks
+    may come after the state that ends it (CI, session 4: the failsafe went unreported)."""
+    fs = Failsafes(state_gap_us=100_000, gcs_timeout_us=1_000_000)
+    assert fs.on_state(1_004_000, last_state_us=1_000_000) == []
+    lost, restored = fs.on_state(1_500_000, last_state_us=1_004_000)
+    assert lost.severity == c.SEVERITY_CRITICAL and lost.text.startswith("FAILSAFE no state for 0.50 s")
+    assert restored.text == "state restored at t=1.50 s" and not fs.state_lost
+    assert fs.on_clock(1_510_000, last_state_us=1_500_000) == (False, [])  # the late ticks: nothing again
+    fs.on_clock(1_700_000, last_state_us=1_500_000)  # a loss the clock saw first is reported once
+    assert [s.text for s in fs.on_state(1_800_000, last_state_us=1_500_000)] == ["state restored at t=1.80 s"]
+
+
 def test_a_ground_station_is_lost_once_after_its_heartbeats_stop():
     fs = Failsafes(state_gap_us=100_000, gcs_timeout_us=1_000_000)
     assert not fs.gcs_lost(5_000_000)  # never heard: nothing to lose
