@@ -196,7 +196,11 @@ def test_a_re_sent_state_is_answered_again_and_an_older_one_is_never_flown(sitl)
         fields = np.empty(13)
         state_to_odometry(sc.x0, fields)
         dt = sc.control_dt_us
-        for k in (0, 1, 2):  # until the line is matched, then the stream as the bus may deliver it
+        deadline = time.monotonic() + 30
+        pilot.on_state_values(0, fields)
+        while answers.wait(0.2) is None and time.monotonic() < deadline:
+            pilot.on_state_values(0, fields)  # re-sent until the line links (answered again, stepped once)
+        for k in (1, 2):
             pilot.on_state_values(k * dt, fields)
         while answers.wait(0.5) is not None:
             pass

@@ -17,7 +17,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from helisitl.logs import logcli
-from helisitl.logs.recorder import RECORDER_METADATA, RUN_METADATA, read_log, recover, start_recorder
+from helisitl.logs.recorder import RECORDER_METADATA, RUN_METADATA, McapSink, read_log, recover, start_recorder
 from helisitl.protocol import dialect
 from helisitl.protocol.frames import FrameDecoder, FrameEncoder
 from helisitl.transport.bus import Bus, BusConfig, free_tcp_port
@@ -293,19 +293,25 @@ def test_a_sample_not_made_of_whole_frames_is_one_bad_frame_and_logs_nothing_for
     assert len(beats) == 2
 
 
-def test_only_good_frames_of_the_keys_own_sender_count_for_loss():
-    from helisitl.logs.recorder import Recorder
-
-    recorder = object.__new__(Recorder)  # the check alone (no bus)
-    recorder._check, recorder._key_ids = FrameDecoder(), {}
+def test_only_good_frames_of_the_keys_own_sender_count_for_loss(tmp_path):
+    """The sink splits and validates each sample once and hands the recorder's loss counts the good frames
+    whose header ids are those the key names (a 100k hostile burst faked a loss of 241056 frames)."""
+    sink = McapSink(tmp_path / "loss.mcap")
+    noted = []
+    sink.on_sender_frame = lambda frame, source: noted.append((frame, source.name))
     enc, stranger = FrameEncoder(1, 220), FrameEncoder(1, 220)
-    frame = _beat(enc)
-    assert recorder._counts_for_loss("heli/r/1/220/mav/HEARTBEAT", frame)
-    assert not recorder._counts_for_loss("heli/r/254/1/mav/HEARTBEAT", _beat(stranger))  # claims 1/220 elsewhere
+    frame, other = _beat(enc), _beat(enc)
     flipped = bytearray(frame)
     flipped[4] ^= 0x40  # the sequence number: a broken frame's number or stamp tells nothing
-    assert not recorder._counts_for_loss("heli/r/1/220/mav/HEARTBEAT", bytes(flipped))
-    assert not recorder._counts_for_loss("heli/r/x/220/mav/HEARTBEAT", frame)
+    sink.write("heli/r/1/220/mav/HEARTBEAT", frame + other, 0, watched=True)  # a batch: both count
+    sink.write("heli/r/254/1/mav/HEARTBEAT", _beat(stranger), 0, watched=True)  # claims 1/220 elsewhere
+    sink.write("heli/r/1/220/mav/HEARTBEAT", bytes(flipped), 0, watched=True)
+    for ids in ("x/220", "\u00b2/220", "1" * 5000 + "/220", "1/256"):  # not ids (int("\u00b2") raises)
+        sink.write(f"heli/r/{ids}/mav/HEARTBEAT", frame, 0, watched=True)
+    sink.write("heli/r/1/220/mav/HEARTBEAT", _beat(enc), 0)  # relayed: logged, not counted
+    stats = sink.finish()
+    assert noted == [(frame, "HEARTBEAT"), (other, "HEARTBEAT")]
+    assert stats.frames == 8 and stats.write_errors == 0
 
 
 def test_a_log_batch_goes_out_before_its_sender_is_64_numbers_past_it():

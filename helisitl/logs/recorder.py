@@ -336,11 +336,22 @@ class _Source:
     its sender ``<sysid>/<compid>``: a frame is filed by its own id whichever key carried it (a
     per-frame bundle carries several kinds under its first frame's key)."""
 
-    __slots__ = ("channels", "is_clock", "name", "tail")
+    __slots__ = ("channels", "is_clock", "name", "sender", "tail")
 
     def __init__(self, tail: str, name: str, is_clock: bool, channels: dict):
         self.tail, self.name, self.is_clock = tail, name, is_clock
         self.channels = channels  # msgid (or "bad <name>") -> _Channel, shared by the sender's keys
+        self.sender = _ids_of(*tail.split("/"))  # (sysid, compid) the key names; None if not ids
+
+
+def _ids_of(sysid: str, compid: str) -> tuple[int, int] | None:
+    """A key's ``<sysid>/<compid>`` as MAVLink ids; None for anything else (keys are anyone's text)."""
+
+    def one(text: str) -> int | None:
+        return int(text) if text.isascii() and text.isdigit() and len(text) <= 3 and int(text) <= 255 else None
+
+    ids = one(sysid), one(compid)
+    return None if None in ids else ids
 
 
 def json_periods(rate_hz: float | None, rates: dict[str, float] | None) -> tuple[int | None, dict[str, int | None]]:
@@ -387,6 +398,9 @@ class McapSink:
         self._sender_channels: dict[str, dict] = {}  # "<sysid>/<compid>" -> its channels by msgid
         self._clock = 0  # ns: the simulator's newest stamp
         self._clock_set = False
+        # f(frame, source): each valid frame of a watched sample whose header ids are those its key names
+        # (the recorder's loss counts: a broken frame or one claiming other ids must neither fake nor hide one)
+        self.on_sender_frame = None
         self.writer.flush()  # the header and metadata are on disk before the first frame
         self._last_flush = time.monotonic()
 
@@ -437,13 +451,15 @@ class McapSink:
             channel = source.channels["bad " + source.name] = _Channel(None, raw, None, 0)
         return channel
 
-    def write(self, key: str, payload: bytes, wall_ns: int) -> None:
+    def write(self, key: str, payload: bytes, wall_ns: int, watched: bool = False) -> None:
+        """One bus sample; ``watched``: its frames go to :attr:`on_sender_frame` (a sample not relayed)."""
         route = self._routes.get(key) or self._route(key)
         kind = route[0]
         try:
             if kind == "mav":
+                watch = self.on_sender_frame if watched and route[1].sender is not None else None
                 for frame in sample_frames(payload):  # a batch: each frame on its own channel
-                    self._write_frame(route[1], frame, wall_ns)
+                    self._write_frame(route[1], frame, wall_ns, watch)
             elif kind == "log":
                 self._write_log(route[1], payload, wall_ns)
             else:
@@ -475,12 +491,16 @@ class McapSink:
         channel.last_ns = t
         return t
 
-    def _write_frame(self, source: _Source, frame: bytes, wall_ns: int) -> None:
+    def _write_frame(self, source: _Source, frame: bytes, wall_ns: int, watch=None) -> None:
         msgid = self._decoder.validate(frame)
         if msgid is None:
             channel = self._bad_channel(source)
             self.writer.add_message(channel.raw_id, self._log_time(channel, None, False), frame, wall_ns)
             return
+        if watch is not None and source.sender == (
+            (frame[5], frame[6]) if frame[0] == MAGIC_V2 else (frame[3], frame[4])
+        ):
+            watch(frame, source)
         channel = source.channels.get(msgid) or self._new_channel(source, msgid)
         layout = channel.layout
         header = HEADER_V2 if frame[0] == MAGIC_V2 else HEADER_V1
@@ -572,14 +592,12 @@ class Recorder:
         self.bus = bus
         self.gaps = SequenceGaps(vehicle_sysid)
         self.steps = StepGaps.from_metadata(metadata)
-        self._steps_key = f"/{CLOCK_COMPID}/mav/ODOMETRY"
-        self._check = FrameDecoder(LinkCounters())  # the loss counts' own check (the log's counts are the sink's)
-        self._key_ids: dict[str, tuple[int, int] | None] = {}  # bus key -> the ids it names
         self.path = Path(path) if path is not None else default_log_path(bus.run_id)
         self._subscription: FrameSubscription = bus.subscribe_frames(
             run_key(bus.run_id), absolute=True, capacity=INBOX_CAPACITY
         )
         self._sink = McapSink(self.path, metadata, json_rate_hz=json_rate_hz, json_rates=json_rates)
+        self._sink.on_sender_frame = self._note_frame  # the sink splits and validates once, for both
         self._stop = threading.Event()
         self._watch = bus.watch_peers(name=stop_when_gone) if stop_when_gone else None
 
@@ -594,37 +612,17 @@ class Recorder:
         write = self._sink.write
         n = 0
         wall_ns = time.time_ns()
-        note, steps, steps_key = self.gaps.note, self.steps, self._steps_key
         for key, payload, relayed in self._subscription.drain_raw(4096, relayed=True):
-            if not relayed and "/mav/" in key:
-                for frame in sample_frames(payload):
-                    if not self._counts_for_loss(key, frame):
-                        continue
-                    note(frame)
-                    if steps is not None and key.endswith(steps_key):
-                        steps.note(frame)
-            write(key, payload, wall_ns)
+            write(key, payload, wall_ns, not relayed)
             n += 1
         return n
 
-    def _counts_for_loss(self, key: str, frame) -> bool:
-        """Whether a frame's sequence number and stamp tell of loss: a good frame of the sender its key
-        names. A broken frame or one claiming other ids (hostile traffic, issue 12: a 100k burst faked
-        "lost at least 241056 frames and 4584333199295877 control steps") must neither fake nor hide a loss."""
-        ids = self._key_ids.get(key, ())
-        if ids == ():
-            parts = key.split("/")  # heli/<run>/<sysid>/<compid>/mav/<NAME>
-            ids = (
-                (int(parts[2]), int(parts[3]))
-                if len(parts) == 6 and parts[2].isdigit() and parts[3].isdigit()
-                else None
-            )
-            if len(self._key_ids) < 1 << 16:  # keys are the sender's choice: bounded
-                self._key_ids[key] = ids
-        if ids is None or len(frame) < 7:
-            return False
-        sender = (frame[5], frame[6]) if frame[0] == MAGIC_V2 else (frame[3], frame[4])
-        return sender == ids and self._check.validate(frame) is not None
+    def _note_frame(self, frame: bytes, source) -> None:
+        """A good frame of its key's own sender: its sequence number (and the simulator's state stamps)
+        tell of loss (issue 12: a 100k burst of hostile frames faked "lost at least 241056 frames")."""
+        self.gaps.note(frame)
+        if self.steps is not None and source.is_clock and source.name == "ODOMETRY":
+            self.steps.note(frame)
 
     def _watched_peer_gone(self) -> bool:
         event = self._watch.recv(0) if self._watch is not None else None
