@@ -442,3 +442,29 @@ def child_main(argv):
 
 if __name__ == "__main__":
     sys.exit(child_main(sys.argv[1:]))
+
+
+def test_announced_line_endpoints_are_anyones_text_and_a_bad_one_never_stops_a_line_from_opening():
+    """Issue 12: a liveliness token announcing ``tcp/`` (zenoh refuses it as an endpoint) made opening the
+    line's session raise, twice, so a simulator or autopilot starting later in the run died at start-up."""
+    from helisitl.transport.bus import _parses, line_token_key
+
+    assert _parses("tcp/127.0.0.1:7447") and not _parses("tcp/")
+    rid, port = run_id("bogus-line"), free_tcp_port()
+    with Bus(rid, 1, 1, "a", BusConfig.hub(port)) as a:
+        with Bus(rid, 9, 9, "hostile", BusConfig.member(port)) as c:
+            assert c.wait_for_peer("a", timeout=10) is not None
+            tokens = [c.session.liveliness().declare_token(line_token_key(rid, 9, 9, e))
+                      for e in ("tcp/", "tcp/127.0.0.1:1", "quic/no such host:99")]  # fmt: skip
+            with Bus(rid, 2, 1, "b", BusConfig.member(port)) as b:
+                assert b.wait_for_peer("a", timeout=10) is not None
+                answers = b.subscribe_values("HEARTBEAT", lockstep=True, source="1/1")  # b opens its line
+                put = a.lockstep_publisher("HEARTBEAT")
+                frame = FrameEncoder(1, 1).pack(heartbeat(7))
+                deadline, got = time.monotonic() + 20, None
+                while got is None and time.monotonic() < deadline:
+                    put(frame)
+                    got = answers.wait(0.2)
+                assert got is not None and got[0] == 7
+            for token in tokens:
+                token.undeclare()

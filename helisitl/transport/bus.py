@@ -309,6 +309,16 @@ def _protocol(endpoint: str) -> str:
     return endpoint.partition("/")[0]
 
 
+def _parses(endpoint: str) -> bool:
+    """Whether zenoh takes ``endpoint`` as a connect endpoint: an announced one is anyone's text, and one
+    zenoh refuses (``tcp/``) would make opening the line's session fail."""
+    try:
+        zenoh.Config().insert_json5("connect/endpoints", json.dumps([endpoint]))
+    except (zenoh.ZError, ValueError):
+        return False
+    return True
+
+
 def is_loopback(endpoint: str) -> bool:
     """Whether a zenoh endpoint (``tcp/127.0.0.1:7447``, ``tcp/[::1]:0``) is on loopback only."""
     address = endpoint.partition("/")[2].split("#", 1)[0].split("?", 1)[0]
@@ -1190,7 +1200,8 @@ class Bus:
                     found.append(str(reply.ok.key_expr).rsplit("/", 1)[-1].replace("~", "/"))
         except zenoh.ZError:
             pass
-        return [e for e in found if _protocol(e) in ("tcp", "tls", "quic", "unixsock-stream")][:LINE_PEERS_MAX]
+        usable = [e for e in found if _protocol(e) in ("tcp", "tls", "quic", "unixsock-stream") and _parses(e)]
+        return usable[:LINE_PEERS_MAX]
 
     def _open_line(self) -> None:
         """Open the line's session linked to the lines already announced, then announce ours (module doc)."""
@@ -1200,7 +1211,10 @@ class Bus:
             session = zenoh.open(self.config.zenoh_config(lowlatency=True, line_listen=listen, line_peers=peers))
         except zenoh.ZError:  # a chosen port taken meanwhile: let the OS choose, gossip links it
             listen = _line_listen(self.config.listen, choose=False) if self.config.mode == "peer" else []
-            session = zenoh.open(self.config.zenoh_config(lowlatency=True, line_listen=listen, line_peers=peers))
+            try:
+                session = zenoh.open(self.config.zenoh_config(lowlatency=True, line_listen=listen, line_peers=peers))
+            except zenoh.ZError:  # an announced peer zenoh refuses after all (they are anyone's): gossip alone
+                session = zenoh.open(self.config.zenoh_config(lowlatency=True, line_listen=listen, line_peers=[]))
         self._lockstep_session, self._lockstep_waker = session, _Waker(session)
         for e in listen:
             if not e.endswith(":0"):
