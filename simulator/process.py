@@ -20,9 +20,9 @@ achieved real-time factor goes out once per simulated second as NAMED_VALUE_FLOA
 the last wall second or so; ``rtf_run`` is the average since the start), and into the summary.
 A pacer that fell behind does not race to catch up (at most ``CATCH_UP_S`` of wall time).
 
-Fault injection: ``--deadline MS`` holds the last command for a frame whose answer has not come
-within MS wall milliseconds (the free-running behaviour; such frames are counted as ``held``, the
-late answer is dropped as stale). ``--drop-state T0:T1`` withholds ODOMETRY between those
+Fault injection: ``--deadline MS`` holds the last command for a frame whose answer has not been
+seen within MS wall milliseconds of the state (the free-running behaviour; such frames are counted as
+``held``, the late answer is dropped as stale). ``--drop-state T0:T1`` withholds ODOMETRY between those
 simulated times and sends SYSTEM_TIME every frame instead, so the autopilot's state-loss failsafe
 can be exercised; meanwhile the plant holds the last command (nothing to wait for).
 
@@ -233,11 +233,13 @@ class Simulator:
             if msg is not None or left <= 0:
                 return msg
 
-    def _await_command(self, t_us: int) -> None:
+    def _await_command(self, t_us: int, sent: float | None = None) -> None:
         if self.deadline_s is not None:  # fault injection: a frame not answered in time holds the last command
-            until = time.monotonic() + self.deadline_s
+            until = (time.monotonic() if sent is None else sent) + self.deadline_s
             while (msg := self._answer_by(until)) is not None:
-                if msg[codec.COMMAND_STAMP] == t_us:
+                # seen in time, not merely there when we looked: a simulator preempted by the autopilot it
+                # woke (one CPU, a loaded machine) finds the answer waiting, however late it was
+                if msg[codec.COMMAND_STAMP] == t_us and time.monotonic() <= until:
                     self._apply(msg)
                     return
                 self.counters["stale"] += 1  # the late answer to a frame that was held
@@ -288,6 +290,7 @@ class Simulator:
         finally:
             beats.close()
         # its lockstep line links a little after its main session: the first state must not go nowhere
+        self.bus.open_line_to_peer()  # (within LINE_ANNOUNCED_S: then gossip alone, as a peer on the main session)
         self._open_line()
         if not self.bus.wait_for_lockstep_peer("ODOMETRY", max(deadline - time.monotonic(), LINE_LINK_MIN_S)):
             raise SilentAutopilot(
@@ -331,9 +334,10 @@ class Simulator:
             round_float32(self.fields)
             if self._housekeeping(t_us) and k0 > 0:
                 self._report_rate(t_us, time.monotonic())
+            sent = time.monotonic()  # before the put: it may wake the autopilot, which may run first
             if self._publish_state(t_us):
                 waited = time.monotonic()
-                self._await_command(t_us)
+                self._await_command(t_us, sent)
                 self.wait_s += time.monotonic() - waited
             else:
                 counters["withheld"] += 1  # no state went out: nothing to answer, the command is held

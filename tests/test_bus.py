@@ -287,7 +287,7 @@ def test_the_lockstep_line_reaches_its_peer_and_no_one_on_the_run_tree(pair):
     tree = b.subscribe_frames(run_key(b.run_id), absolute=True)
     put = a.lockstep_publisher("HEARTBEAT")
     frame = FrameEncoder(1, 1).pack(heartbeat(7))
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 30  # the line links after the main session; slow on a loaded machine
     got = None
     while got is None and time.monotonic() < deadline:  # until the peer's subscription is matched
         put(frame)
@@ -307,7 +307,7 @@ def test_a_stalled_reader_of_the_lockstep_line_on_an_ordinary_session_never_bloc
         peer = b.subscribe_values("HELI_CTRL_POS", lockstep=True, source="1/1", capacity=1 << 16)
         put = a.lockstep_publisher("HELI_CTRL_POS")
         frame = FrameEncoder(1, 1).pack(ctrl_pos(7))
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 30
         while peer.wait(0.2) is None and time.monotonic() < deadline:
             put(frame)  # until both subscriptions are matched
         done = threading.Event()

@@ -413,7 +413,9 @@ def test_the_simulator_applies_actuator_commands_from_its_own_autopilot_only(sit
         put_own = ap.lockstep_publisher("HIL_ACTUATOR_CONTROLS")  # the line the simulator waits on
         frames = 50
         assert hub.wait_for_subscriber("HIL_ACTUATOR_CONTROLS", timeout=10)  # the simulator's count of others'
-        # (a state or an answer sent before the lockstep line is matched is re-sent after 20 ms)
+        # the line linked first, as Simulator.wait_for_autopilot does (on a loaded machine it took > 5 s, the
+        # simulator's silence bound; a state or an answer lost before that would be re-sent after 20 ms)
+        assert simbus.wait_for_lockstep_peer("ODOMETRY", 60)
         done = {}
         runner = threading.Thread(target=lambda: done.update(sim.run(frames * hover.control_dt_us * 1e-6)))
         runner.start()

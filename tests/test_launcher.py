@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from helisitl.logs.recorder import count_messages
+
 pytestmark = pytest.mark.slow
 
 
@@ -61,6 +63,21 @@ def wait_for_simulator(proc, timeout=120.0) -> dict[int, str]:
     raise AssertionError("the simulator never started")
 
 
+def wait_for_flight(proc, log: Path, messages: int = 2000, timeout: float = 120.0) -> dict[int, str]:
+    """The launcher's children once the log holds ``messages`` (the simulator is flying)."""
+    kids = wait_for_simulator(proc)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if log.exists() and count_messages(log, at_most=messages) >= messages:
+                return kids
+        except Exception:  # noqa: BLE001 - a file being written may end in the middle of a record
+            pass
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.5)
+    raise AssertionError(f"fewer than {messages} messages in {log} after {timeout} s")
+
+
 def gone(pids, timeout=30.0) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -80,7 +97,7 @@ def _state(pid) -> str:
 @pytest.mark.timeout(240)
 def test_ctrl_c_stops_every_child_and_leaves_a_valid_log(tmp_path):
     proc, log = start_run(tmp_path)
-    kids = wait_for_simulator(proc)
+    kids = wait_for_flight(proc, log)  # (5 s after the simulator started, it had not always flown yet)
     placed = {name: cpus_of(pid) for pid, c in kids.items() for name in ("simulator", "autopilot", "logcli")
               if f"{name}" in c}  # fmt: skip
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole process group

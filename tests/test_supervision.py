@@ -12,9 +12,9 @@ import uuid
 from pathlib import Path
 
 import pytest
-from test_launcher import children_of, gone, start_run, wait_for_simulator
+from test_launcher import children_of, gone, start_run, wait_for_flight
 
-from helisitl.logs.recorder import RECORDER_METADATA, McapSink, count_messages, read_log
+from helisitl.logs.recorder import RECORDER_METADATA, McapSink, read_log
 from helisitl.protocol import dialect
 from helisitl.protocol.frames import FastReader, FrameEncoder, LinkCounters
 from helisitl.run import launcher
@@ -163,21 +163,6 @@ def test_an_unwritable_log_path_is_reported_within_seconds(tmp_path):
     print(f"\nunwritable log: refused in {up_front:.2f} s before any child; a recorder's exit seen in {at_exit:.2f} s "
           f"(its start-up included; main: 60 s)")  # fmt: skip
     assert up_front < 5.0 and at_exit < 30.0
-
-
-def wait_for_flight(proc, log: Path, messages: int = 2000, timeout: float = 120.0) -> dict[int, str]:
-    """The launcher's children once the log holds ``messages`` (the simulator is flying)."""
-    kids = wait_for_simulator(proc)
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            if log.exists() and count_messages(log, at_most=messages) >= messages:
-                return kids
-        except Exception:  # noqa: BLE001 - a file being written may end in the middle of a record
-            pass
-        assert proc.poll() is None, proc.communicate()
-        time.sleep(0.5)
-    raise AssertionError(f"fewer than {messages} messages in {log} after {timeout} s")
 
 
 def signal_child(proc, pid: int, sig: int) -> None:

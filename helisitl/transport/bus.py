@@ -103,6 +103,7 @@ DEFAULT_CAPACITY = 4096
 SIGNING_KEY_ENV = "HELI_BUS_SIGNING_KEY"  # the run's bus signing key (64 hex digits), for the launcher's children
 QUEUE_BATCHES = 16  # zenoh's per-link queue of the data priority, in batches (its default 2, its maximum 16)
 LINE_QUERY_S = 1.0  # how long a new lockstep line waits for the announcements of the others
+LINE_ANNOUNCED_S = 10.0  # how long a line whose peer is known to be there waits for the peer's announcement
 LINE_PEERS_MAX = 16  # announcements are anyone's: a bounded number of them is tried
 DROP_WAIT_US = 50_000  # how long a DROP publisher waits for room before it drops (zenoh's default 1 ms)
 
@@ -697,7 +698,22 @@ class _Inbox:
             self._pump_thread.join(timeout)
 
 
-class FrameSubscription:
+class _OverInbox:
+    """``close()`` and ``with`` of the subscriptions: each reads one :class:`_Inbox`."""
+
+    _inbox: _Inbox
+
+    def close(self):
+        self._inbox.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class FrameSubscription(_OverInbox):
     """Raw frames of the keys matching a pattern, in arrival order, undecoded."""
 
     def __init__(self, inbox: _Inbox):
@@ -743,17 +759,8 @@ class FrameSubscription:
             out.append((str(sample.key_expr), sample.payload.to_bytes()))
         return out
 
-    def close(self):
-        self._inbox.close()
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-
-class Subscription:
+class Subscription(_OverInbox):
     """Decoded MAVLink messages of the keys matching a pattern, in arrival order.
 
     Frames that do not decode are dropped and counted in ``counters``; ``recv`` then
@@ -831,15 +838,6 @@ class Subscription:
             out.append(msg)
         return out
 
-    def close(self):
-        self._inbox.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
 
 class _SignedReader:
     """:class:`FastReader`'s values from signed frames: the decoder's checks (CRC, signature, replay),
@@ -865,7 +863,7 @@ class _SignedReader:
         return self._struct.unpack_from(payload)
 
 
-class ValueSubscription:
+class ValueSubscription(_OverInbox):
     """The payload values (wire order, arrays flattened) of one message type, checked like
     :class:`Subscription` but without building message objects: the hot receive of the lockstep loop."""
 
@@ -892,11 +890,8 @@ class ValueSubscription:
                 return values
         return None
 
-    def close(self):
-        self._inbox.close()
 
-
-class PeerWatch:
+class PeerWatch(_OverInbox):
     """Liveliness events of a run's processes: alive when a token appears, not when it goes."""
 
     def __init__(self, inbox: _Inbox):
@@ -916,15 +911,6 @@ class PeerWatch:
             self.malformed += 1
             if remaining == 0.0:
                 return None
-
-    def close(self):
-        self._inbox.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 _open_buses: "weakref.WeakSet[Bus]" = weakref.WeakSet()
@@ -1149,8 +1135,10 @@ class Bus:
     def wait_for_lockstep_peer(self, name: str, timeout: float = 10.0) -> bool:
         """Wait until the peer's subscription to our lockstep line for ``name`` is matched: the line's
         own sessions have linked (some time after the main sessions did)."""
+        deadline = time.monotonic() + timeout
+        self.open_line_to_peer(timeout)
         key = lockstep_key(self.run_id, self.sysid, self.compid, name)
-        return _matched(self._publisher(key, ENCODING, self._lockstep_line()[0]), timeout)
+        return _matched(self._publisher(key, ENCODING, self._lockstep_line()[0]), max(deadline - time.monotonic(), 0.0))
 
     def _report_fitted(self, name: str, fields: list[str]) -> None:
         text = (f"{name}: {', '.join(fields)} out of range for the wire: sent as +-inf (float) or clamped "
@@ -1203,9 +1191,29 @@ class Bus:
         usable = [e for e in found if _protocol(e) in ("tcp", "tls", "quic", "unixsock-stream") and _parses(e)]
         return usable[:LINE_PEERS_MAX]
 
-    def _open_line(self) -> None:
-        """Open the line's session linked to the lines already announced, then announce ours (module doc)."""
-        peers = self._line_peers() if self.config.mode == "peer" else []
+    def open_line_to_peer(self, timeout: float = LINE_ANNOUNCED_S) -> bool:
+        """Open the lockstep line once a peer's line is announced (a peer known to be there: heli-sim after
+        the autopilot's HEARTBEAT), so that it connects explicitly: a line opened before the announcement
+        has come finds none, and a link left to zenoh's gossip does not always form (it did not, 1 run in 6
+        of a test). False when none came within ``timeout`` (the line then opens on gossip alone)."""
+        if not self.config.lockstep_lowlatency or self.config.mode != "peer":
+            return True
+        with self._lock:
+            if self._lockstep_session is not None:
+                return True
+        deadline = time.monotonic() + timeout
+        while not (peers := self._line_peers()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        with self._lock:
+            if self._lockstep_session is None:
+                self._open_line(peers)
+        return bool(peers)
+
+    def _open_line(self, peers: list[str] | None = None) -> None:
+        """Open the line's session linked to the lines announced (``peers``, else those found now), then
+        announce ours (module doc)."""
+        if peers is None:
+            peers = self._line_peers() if self.config.mode == "peer" else []
         listen = _line_listen(self.config.listen) if self.config.mode == "peer" else []
         try:
             session = zenoh.open(self.config.zenoh_config(lowlatency=True, line_listen=listen, line_peers=peers))
