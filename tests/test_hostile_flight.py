@@ -112,23 +112,32 @@ LOCKSTEP_TOPICS = {name: f"/raw/1/{comp}/{name}" for comp, name in ((SIM_COMPID,
 LINK_STATS_TOPIC = f"/raw/1/{AUTOPILOT_COMPID}/HELI_LINK_STATS"
 
 
-def _assert_lockstep_complete(path, *, first_us: int = 0, frames=None) -> list[int]:
+def _assert_lockstep_complete(path, *, first_us: int = 0, frames=None, counted_lost: int = 0) -> list[int]:
     """Every control frame of the run is in the log: the states (re-sent ones once more), the truth the
     simulator publishes once per stepped frame, the controller's internals once per controller step.
-    ``frames``: :func:`_frames` of at least :data:`LOCKSTEP_TOPICS`, if read already."""
+    ``frames``: :func:`_frames` of at least :data:`LOCKSTEP_TOPICS`, if read already. ``counted_lost``: the
+    recorder's own loss count (its metadata's ``lost``). On an overloaded machine a publisher drops a log
+    batch rather than wait for a recorder that fell behind (issue 12: DROP, counted); what is missing must
+    then be counted, never silently absent (a CI run: 3 of 4,260 commands, a flood on each of 2 cores)."""
     frames = _frames(path, set(LOCKSTEP_TOPICS.values())) if frames is None else frames
     stamps = {name: _stamps_of(frames[topic], name) for name, topic in LOCKSTEP_TOPICS.items()}
     states = sorted(set(stamps["ODOMETRY"]))
     assert states and states[0] == first_us
-    assert states == list(range(first_us, states[-1] + 1, PERIOD_US)), "a lockstep state is missing from the log"
-    commands = sorted(set(stamps["HIL_ACTUATOR_CONTROLS"]))
-    missing = sorted(set(states) - set(commands))
-    assert not missing or missing == [states[-1]], f"{len(missing)} of {len(states)} commands missing from the log"
+    every = set(range(first_us, states[-1] + 1, PERIOD_US))
     truth = stamps["HELI_SIM_TRUTH"]
-    steps = [b - a for a, b in zip(truth, truth[1:], strict=False)]
-    assert truth[0] == first_us and set(steps) == {PERIOD_US}, (
-        f"simulated time not one step per frame: steps {sorted(set(steps))}"
+    assert truth[0] == first_us and truth == sorted(set(truth)), "simulated time not one step per frame"
+    missing = {
+        "states": sorted(every - set(states)),
+        "commands": sorted(every - set(stamps["HIL_ACTUATOR_CONTROLS"]) - {states[-1]}),  # the last: the end
+        "truth": sorted(every - set(truth) - {states[-1]}),
+    }
+    n = sum(len(v) for v in missing.values())
+    assert n <= counted_lost, (
+        f"{n} lockstep frames missing from the log of {len(every)} frames, the recorder counted {counted_lost} "
+        f"lost: { {k: v[:5] for k, v in missing.items() if v} }"
     )
+    if n:
+        print(f"\n  {n} lockstep frames missing, all within the recorder's count of {counted_lost} lost")
     return truth
 
 
@@ -223,6 +232,9 @@ def line_frames():
     return hostile.lockstep_frames(LINE_FRAMES, SEED + 1)
 
 
+# one flood at a time (pytest -n 2 gave each its own core, and two floods beside two stacks on 2 cores left the
+# recorder behind for seconds: 300-1,700 of the autopilot's commands dropped from the log, 1 run in 3)
+@pytest.mark.xdist_group("flood")
 @pytest.mark.heli(scenario="hover", duration=300, speed=SPEED)
 def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(heli, frames, line_frames):
     wall0 = time.monotonic()
@@ -284,7 +296,7 @@ def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(
         f"the autopilot's state reader counted {bad}: fired on its line {on_line}, on the keys {on_keys}"
     )
     assert sum(bad.values()) == len(line_frames) and sum(on_keys.values()) > 1000
-    _assert_lockstep_complete(path, frames=logged)
+    _assert_lockstep_complete(path, frames=logged, counted_lost=int(counts["lost"]))
     wall = time.monotonic() - wall0
     print(f"\nbus: {N_FRAMES} frames in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s, test {wall:.1f} s wall"
           + _phases(wall0, start, fire_s, held_at, closed_at, checks_at))  # fmt: skip
@@ -308,6 +320,7 @@ def datagrams(frames):
     return events, check.counters, foreign_ok
 
 
+@pytest.mark.xdist_group("flood")
 @pytest.mark.heli(scenario="hover", duration=300, speed=SPEED)
 def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_counted(heli, frames, datagrams,
                                                                                      udp_port):  # fmt: skip
@@ -359,7 +372,7 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
     counts = _recorder_counts(heli.log_path)
     assert int(counts["write_errors"]) == 0
     assert counts["lost_steps"] == "0", {k: v for k, v in counts.items() if "lost" in k}
-    _assert_lockstep_complete(heli.log_path, frames=logged)
+    _assert_lockstep_complete(heli.log_path, frames=logged, counted_lost=int(counts["lost"]))
     wall = time.monotonic() - wall0
     print(
         f"\nudp: {N_FRAMES} datagrams in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s, test {wall:.1f} s wall"
