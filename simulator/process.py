@@ -233,9 +233,10 @@ class Simulator:
             if msg is not None or left <= 0:
                 return msg
 
-    def _await_command(self, t_us: int, sent: float | None = None) -> None:
+    def _await_command(self, t_us: int, sent: float) -> None:
+        """The answer to the state of ``t_us``, published at the wall-clock instant ``sent``."""
         if self.deadline_s is not None:  # fault injection: a frame not answered in time holds the last command
-            until = (time.monotonic() if sent is None else sent) + self.deadline_s
+            until = sent + self.deadline_s
             while (msg := self._answer_by(until)) is not None:
                 # seen in time, not merely there when we looked: a simulator preempted by the autopilot it
                 # woke (one CPU, a loaded machine) finds the answer waiting, however late it was

@@ -60,7 +60,7 @@ def test_real_time_hover_on_a_machine_with_every_core_busy_holds_every_bound_and
     _assert_every_bound_held(m)
     assert m["duration_s"] == pytest.approx(60.0)
     assert pace["held"] == 0  # lockstep: every frame flew its own command
-    assert pace["rtf"] is not None and 0.0 < pace["rtf"] <= RTF_CAP, pace  # capped at 1, slower when starved
+    assert pace["rtf"] is not None and 0.0 < pace["rtf"] <= RTF_CAP, pace  # capped at 1 (plus the catch-up)
 
 
 @pytest.mark.slow

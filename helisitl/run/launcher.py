@@ -73,13 +73,19 @@ def _on_sigterm(signum, frame):
     raise Terminated()
 
 
-def process_state(pid: int) -> str:
-    """The state letter of a process in /proc (R, S, D, T stopped, t traced, Z zombie); "" if unknown."""
+def _proc_stat(pid: int) -> list[str]:
+    """The fields of /proc/PID/stat after the command name (state first); [] if unknown."""
     try:
         with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0]
+            return f.read().rsplit(")", 1)[1].split()
     except (OSError, IndexError):
-        return ""
+        return []
+
+
+def process_state(pid: int) -> str:
+    """The state letter of a process in /proc (R, S, D, T stopped, t traced, Z zombie); "" if unknown."""
+    fields = _proc_stat(pid)
+    return fields[0] if fields else ""
 
 
 class Child:
@@ -386,11 +392,10 @@ def _wait(predicate, children, what: str, timeout: float) -> None:
 
 def _cpu_ticks(pid: int) -> int:
     """User + system CPU time of a process in clock ticks (/proc); 0 if unknown."""
+    fields = _proc_stat(pid)
     try:
-        with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
         return int(fields[11]) + int(fields[12])
-    except (OSError, IndexError, ValueError):
+    except (IndexError, ValueError):
         return 0
 
 

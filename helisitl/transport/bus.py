@@ -1214,15 +1214,19 @@ class Bus:
         announce ours (module doc)."""
         if peers is None:
             peers = self._line_peers() if self.config.mode == "peer" else []
-        listen = _line_listen(self.config.listen) if self.config.mode == "peer" else []
-        try:
-            session = zenoh.open(self.config.zenoh_config(lowlatency=True, line_listen=listen, line_peers=peers))
-        except zenoh.ZError:  # a chosen port taken meanwhile: let the OS choose, gossip links it
-            listen = _line_listen(self.config.listen, choose=False) if self.config.mode == "peer" else []
+        peer = self.config.mode == "peer"
+        chosen = _line_listen(self.config.listen) if peer else []
+        any_port = _line_listen(self.config.listen, choose=False) if peer else []
+        # then: a chosen port taken meanwhile (the OS chooses; gossip links it), and last an announced peer
+        # that zenoh refuses after all (they are anyone's): gossip alone
+        attempts = [(chosen, peers), (any_port, peers), (any_port, [])]
+        for k, (listen, connect) in enumerate(attempts):
             try:
-                session = zenoh.open(self.config.zenoh_config(lowlatency=True, line_listen=listen, line_peers=peers))
-            except zenoh.ZError:  # an announced peer zenoh refuses after all (they are anyone's): gossip alone
-                session = zenoh.open(self.config.zenoh_config(lowlatency=True, line_listen=listen, line_peers=[]))
+                session = zenoh.open(self.config.zenoh_config(lowlatency=True, line_listen=listen, line_peers=connect))
+                break
+            except zenoh.ZError:
+                if k == len(attempts) - 1:
+                    raise
         self._lockstep_session, self._lockstep_waker = session, _Waker(session)
         for e in listen:
             if not e.endswith(":0"):
