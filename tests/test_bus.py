@@ -225,10 +225,12 @@ def test_corrupted_frames_are_counted_and_the_next_good_frame_still_arrives(pair
 
 def test_subscriptions_pick_by_message_name_and_by_source(pair):
     a, b = pair
-    all_from_a = b.subscribe("1/1/mav/*")
+    # declared in this order on one link: once the second is matched at a, so is the first (a match of
+    # HEARTBEAT alone could be the wildcard's, the other not yet known: a CI failure)
     only_hb = b.subscribe("HEARTBEAT")
-    wait_until_matched(a, "HEARTBEAT")
+    all_from_a = b.subscribe("1/1/mav/*")
     wait_until_matched(a, "HELI_CTRL_POS")
+    wait_until_matched(a, "HEARTBEAT")
     a.publish(ctrl_pos(1))
     a.publish(heartbeat(5))
     # a frame relayed for another system travels under that system's key
@@ -285,6 +287,7 @@ def test_the_lockstep_line_reaches_its_peer_and_no_one_on_the_run_tree(pair):
     a, b = pair
     answers = b.subscribe_values("HEARTBEAT", lockstep=True, source="1/1")
     tree = b.subscribe_frames(run_key(b.run_id), absolute=True)
+    assert a.open_line_to_peer(30)  # the second line waits for the first's announcement, as heli-sim does
     put = a.lockstep_publisher("HEARTBEAT")
     frame = FrameEncoder(1, 1).pack(heartbeat(7))
     deadline = time.monotonic() + 30  # the line links after the main session; slow on a loaded machine
@@ -305,6 +308,7 @@ def test_a_stalled_reader_of_the_lockstep_line_on_an_ordinary_session_never_bloc
     with Bus(a.run_id, 3, 1, "staller", ordinary) as c:
         stalled = c.subscribe_values("HELI_CTRL_POS", lockstep=True, source="1/1", capacity=4)  # never read
         peer = b.subscribe_values("HELI_CTRL_POS", lockstep=True, source="1/1", capacity=1 << 16)
+        assert a.open_line_to_peer(30)  # (b's line announced first)
         put = a.lockstep_publisher("HELI_CTRL_POS")
         frame = FrameEncoder(1, 1).pack(ctrl_pos(7))
         deadline = time.monotonic() + 30
@@ -459,6 +463,7 @@ def test_announced_line_endpoints_are_anyones_text_and_a_bad_one_never_stops_a_l
             with Bus(rid, 2, 1, "b", BusConfig.member(port)) as b:
                 assert b.wait_for_peer("a", timeout=10) is not None
                 answers = b.subscribe_values("HEARTBEAT", lockstep=True, source="1/1")  # b opens its line
+                assert a.open_line_to_peer(30)  # and a finds b's among the bogus ones
                 put = a.lockstep_publisher("HEARTBEAT")
                 frame = FrameEncoder(1, 1).pack(heartbeat(7))
                 deadline, got = time.monotonic() + 20, None

@@ -191,6 +191,7 @@ def test_a_re_sent_state_is_answered_again_and_an_older_one_is_never_flown(sitl)
         assert sim.wait_for_peer("autopilot", timeout=10) is not None
         answers = sim.subscribe_values("HIL_ACTUATOR_CONTROLS", lockstep=True, source=f"1/{AUTOPILOT_COMPID}")
         logged = sim.subscribe(f"1/{AUTOPILOT_COMPID}/mav/HIL_ACTUATOR_CONTROLS")
+        assert bus.open_line_to_peer(30)  # the sim's line is announced: the autopilot's connects to it
         pilot = ap_mod.Autopilot(sc, bus)
         pilot.armed, pilot.mode = True, ap_mod.TRAJECTORY
         fields = np.empty(13)
