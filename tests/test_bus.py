@@ -243,6 +243,31 @@ def test_subscriptions_pick_by_message_name_and_by_source(pair):
     assert all_from_a.recv(timeout=0.2) is None, "the relayed frame is not under 1/1"
 
 
+def test_one_subscription_over_several_names_keeps_each_senders_order_across_names(pair):
+    """What a MAVLink microservice needs (MAVSDK's MISSION_ACK closing a download, then MISSION_COUNT):
+    one subscriber per name may read the second first; one over the names, filtered by key, never does."""
+    a, b = pair
+    ordered = b.subscribe("*", names=("MISSION_ACK", "MISSION_COUNT"), remote_only=True)
+    wait_until_matched(a, "MISSION_ACK")
+    wait_until_matched(a, "MISSION_COUNT")
+    wait_until_matched(a, "HEARTBEAT")
+    sent = []
+    for k in range(300):
+        if k % 3 == 0:
+            a.publish(heartbeat(k))  # not taken: skipped before decoding
+        elif k % 3 == 1:
+            a.publish(mod.MAVLink_mission_ack_message(1, 1, k % 256, 0))
+            sent.append(("MISSION_ACK", k % 256))
+        else:
+            a.publish(mod.MAVLink_mission_count_message(1, 1, k, 0))
+            sent.append(("MISSION_COUNT", k))
+    got = []
+    while len(got) < len(sent) and (msg := ordered.recv(timeout=10)) is not None:
+        got.append((msg.get_type(), msg.type if msg.get_type() == "MISSION_ACK" else msg.count))
+    assert got == sent
+    assert ordered.recv(timeout=0.2) is None and ordered.skipped == 100
+
+
 def test_own_publications_are_received_unless_remote_only(pair):
     a, b = pair
     everything, remote = a.subscribe("HEARTBEAT"), a.subscribe("HEARTBEAT", remote_only=True)

@@ -768,11 +768,24 @@ class Subscription(_OverInbox):
     frames (a :class:`FrameBatcher`'s) gives each of its messages in turn.
     """
 
-    def __init__(self, inbox: _Inbox, counters: LinkCounters, signing_key: bytes | None = None):
+    def __init__(
+        self, inbox: _Inbox, counters: LinkCounters, signing_key: bytes | None = None, names: frozenset | None = None
+    ):
         self._inbox = inbox
         self.counters = counters
         self._decoder = FrameDecoder(counters, signing_key=signing_key)
         self._pending: collections.deque = collections.deque()
+        self._names = names  # message names taken (by the key's last chunk, before decoding); None: all
+        self.skipped = 0  # samples of other names, dropped undecoded
+
+    def _next_sample(self, get):
+        """The next sample ``get()`` gives whose key names a message taken, or None."""
+        names = self._names
+        while (sample := get()) is not None and names is not None:
+            if str(sample.key_expr).rsplit("/", 1)[-1] in names:
+                return sample
+            self.skipped += 1
+        return sample
 
     def _decode(self, payload: bytes):
         """The first good message of a sample (the others wait in ``_pending``), or None."""
@@ -799,6 +812,9 @@ class Subscription(_OverInbox):
             sample = self._inbox.get(remaining)
             if sample is None:
                 return None
+            if self._names is not None and str(sample.key_expr).rsplit("/", 1)[-1] not in self._names:
+                self.skipped += 1
+                continue
             msg = self._decode(sample.payload.to_bytes())
             if msg is not None:
                 return msg
@@ -815,6 +831,9 @@ class Subscription(_OverInbox):
             sample = self._inbox.wait(max(0.0, deadline - time.monotonic()))
             if sample is None:
                 return None
+            if self._names is not None and str(sample.key_expr).rsplit("/", 1)[-1] not in self._names:
+                self.skipped += 1
+                continue
             msg = self._decode(sample.payload.to_bytes())
             if msg is not None:
                 return msg
@@ -824,7 +843,7 @@ class Subscription(_OverInbox):
         if self._pending:
             return self._pending.popleft()
         while True:
-            sample = self._inbox.try_get()
+            sample = self._next_sample(self._inbox.try_get)
             if sample is None:
                 return None
             msg = self._decode(sample.payload.to_bytes())
@@ -1249,15 +1268,24 @@ class Bus:
         self._subscriptions.append(inbox)
 
     def subscribe(
-        self, pattern: str = "*", *, capacity: int = DEFAULT_CAPACITY, lossy: bool = False, remote_only: bool = False
+        self,
+        pattern: str = "*",
+        *,
+        capacity: int = DEFAULT_CAPACITY,
+        lossy: bool = False,
+        remote_only: bool = False,
+        names=None,
     ) -> Subscription:
         """Decoded messages. ``pattern``: a message name (``"ODOMETRY"``, ``"*"``) or a key
         expression relative to the run (``"1/*/mav/*"``: everything from system 1).
 
         A subscription also gets this process's own matching publications, unless
-        ``remote_only``."""
+        ``remote_only``. ``names`` (with a pattern such as ``"*"``) keeps only those message names, in
+        the order they arrived: one subscription over several names hands each sender's messages over in
+        the order it sent them (zenoh keeps a session's order over its link), which one subscription per
+        name cannot (a MISSION_ACK and the MISSION_COUNT after it would be read in either order)."""
         inbox = self._inbox(self._key_for(pattern), capacity, lossy, remote_only)
-        sub = Subscription(inbox, LinkCounters(), self.config.signing_key)
+        sub = Subscription(inbox, LinkCounters(), self.config.signing_key, None if names is None else frozenset(names))
         self._decoded.append(sub)
         return sub
 
