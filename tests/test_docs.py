@@ -43,7 +43,7 @@ def cited_files(root: Path = ROOT) -> list[Path]:
     files = [root / "README.md", *sorted((root / "docs").glob("*.md"))]
     for folder in CODE_FOLDERS:
         files += sorted(p for p in (root / folder).rglob("*") if p.suffix in (".py", ".toml"))
-    return [p for p in files if p.is_file() and "__pycache__" not in p.parts]
+    return [p for p in files if p.is_file() and not {"__pycache__", "generated"} & set(p.parts)]
 
 
 def headings(text: str) -> list[str]:
@@ -77,7 +77,7 @@ def expand(letter: str, first: int, last: int) -> list[str]:
     return [f"{letter}{n}" for n in range(first, last + 1)]
 
 
-def line_problems(line: str, tags: set[str], sections: set[str], readme: str, root: Path) -> list[str]:
+def line_problems(line: str, tags: set[str], sections: set[str], readme_labels: list[str], root: Path) -> list[str]:
     """Why the citations on one line do not resolve (empty when they all do)."""
     problems = []
     for m in OUTSIDE.finditer(line):
@@ -95,19 +95,19 @@ def line_problems(line: str, tags: set[str], sections: set[str], readme: str, ro
             problems.append(f"cites ARCHITECTURE.md section {name!r}, not a heading of docs/ARCHITECTURE.md")
     for m in TAG_RANGE.finditer(line):
         first, last = (m.group(1), int(m.group(2))), (m.group(3), int(m.group(4)))
+        cited = m.group(0).replace("`", "")
         if first[0] != last[0] or first[1] >= last[1]:
-            problems.append(f"range {m.group(0)!r} is not a range of one kind of tag")
+            problems.append(f"range {cited!r} is not a range of one kind of tag")
             continue
         missing = [t for t in expand(first[0], first[1], last[1]) if t not in tags]
         if missing:
-            problems.append(f"range {m.group(0)!r} includes {', '.join(missing)}, which head no section")
+            problems.append(f"range {cited!r} includes {', '.join(missing)}, which head no section")
     for m in TAG.finditer(line):
         if m.group(0) not in tags:
             problems.append(f"cites {m.group(0)}, which heads no section of docs/ERRATA.md")
-    labels = [section_key(h) for h in headings(readme)] + [label.lower() for label in bold_labels(readme)]
     for m in README_SECTION.finditer(line):
         name = m.group(1).strip().lower()
-        if not any(label == name or label.startswith(name) for label in labels):
+        if not any(label == name or label.startswith(name) for label in readme_labels):
             problems.append(f"cites README section {m.group(1)!r}, neither a heading nor a bullet's label there")
     return problems
 
@@ -117,10 +117,11 @@ def problems(root: Path = ROOT, files: list[Path] | None = None) -> list[str]:
     docs = root / "docs"
     tags, sections = set(errata_tags(docs)), architecture_sections(docs)
     readme = (root / "README.md").read_text() if (root / "README.md").exists() else ""
+    labels = [section_key(h) for h in headings(readme)] + [label.lower() for label in bold_labels(readme)]
     found = []
     for path in files if files is not None else cited_files(root):
         for number, line in enumerate(path.read_text().splitlines(), 1):
-            for why in dict.fromkeys(line_problems(line, tags, sections, readme, root)):
+            for why in dict.fromkeys(line_problems(line, tags, sections, labels, root)):
                 found.append(f"{path.relative_to(root)}:{number}: {why}")
     return found
 
@@ -200,7 +201,7 @@ def test_the_checker_accepts_citations_that_resolve(invented, text):
     ("as M4 says", "cites M4, which heads no section"),
     ("ERRATA E1–E5 of the notes", "range 'E1–E5' includes E4, E5, which head no section"),
     ("M1 … M8", "range 'M1 … M8' includes M2, M3, M4, M5, M6, M7, M8"),
-    ("by tag (`E1` … `E5`)", "range '`E1` … `E5`' includes E4, E5"),
+    ("by tag (`E1` … `E5`)", "range 'E1 … E5' includes E4, E5"),
     ("see ARCHITECTURE.md, Nowhere", "cites ARCHITECTURE.md section 'Nowhere'"),
     ("see ARCHITECTURE.md (the bus)", "cites ARCHITECTURE.md section 'the bus'"),
     ("measured in FACTS.md", "cites FACTS.md, which is neither in docs/"),
