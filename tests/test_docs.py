@@ -35,7 +35,8 @@ ARCH_SECTION = re.compile(
 README_SECTION = re.compile(r"README[,:]? ['\"]([^'\"\n]+)['\"]")
 OUTSIDE = re.compile(r"\.\./shared|shared/design|\.\./paper|design notes")
 ERRATA_HEADING = re.compile(r"^## ([EMR]\d{1,2}) — \S", re.M)
-BACKTICKED_PATH = re.compile(r"`((?:[\w.-]+/)+(?:[\w.-]+\.(?:py|toml|md|xml|json|txt))?)`")
+# a file (``autopilot/spa.py``) or a folder of two levels or more (``helisitl/core/``); ``mav/`` is not a path
+BACKTICKED_PATH = re.compile(r"`((?:[\w.-]+/)+[\w.-]+\.(?:py|toml|md|xml|json|txt)|[\w.-]+/(?:[\w.-]+/)+)`")
 
 
 def cited_files(root: Path = ROOT) -> list[Path]:
