@@ -1,8 +1,8 @@
 """One switch for the compiled hot path.
 
 Every core function (physics, controller blocks, the in-process loop) is written as scalar
-float code that numba compiles to machine code; FACTS.md measured ~20x over plain CPython
-for this loop. ``HELI_NO_JIT=1`` runs the very same functions as plain Python (for
+float code that numba compiles to machine code (bench/bench_core.py measures it against
+plain CPython and NumPy). ``HELI_NO_JIT=1`` runs the very same functions as plain Python (for
 debugging, coverage, or a machine without numba). Compiled and interpreted builds agree
 bit for bit (no fastmath, so no reassociation or FMA contraction).
 """

@@ -5,7 +5,7 @@ the in-process loop hands the controller and the plant exactly what the wire wou
 Both modes therefore go through these functions; pymavlink packs floats with the same
 IEEE round-to-nearest float32 conversion as ``np.float32``.
 
-State: ODOMETRY (FACTS.md) with frame_id LOCAL_NED and child_frame_id BODY_FRD: float32 NED
+State: ODOMETRY (ARCHITECTURE.md, Dependencies) with frame_id LOCAL_NED and child_frame_id BODY_FRD: float32 NED
 position, attitude quaternion (w, x, y, z), body-frame velocity, body rates.
 Command: HIL_ACTUATOR_CONTROLS controls[0] = T_mr / thrust_fullscale (0..1),
 controls[1..3] = Sigma_X,Y,Z / torque_fullscale (-1..1).
