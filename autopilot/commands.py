@@ -1,50 +1,97 @@
-"""COMMAND_LONG, COMMAND_INT and SET_MODE: arming, modes, mission start and current item, capability
-and home requests; every command is answered with a COMMAND_ACK (MAV_RESULT), SET_MODE too (with
-``command`` = SET_MODE's message id, as ArduPilot does).
+"""The MAVLink command protocol: COMMAND_LONG, COMMAND_INT and SET_MODE, each answered with exactly one
+COMMAND_ACK (SET_MODE too, with ``command`` = SET_MODE's message id, as ArduPilot does), followed by the
+message a request asks for.
 
 Sans-IO: :meth:`CommandService.handle` decodes a message and applies it through ``vehicle``, the
-process's mode logic (``arm(bool)``, ``set_mode(mode) -> MAV_RESULT``, ``start_mission(first) ->
-MAV_RESULT``, ``set_mission_current(seq) -> bool``, ``request_home()``), and returns the replies
-and whether the HEARTBEAT should go out now (the mode or the armed state may have changed).
+process's side (``arm(arm, force) -> MAV_RESULT``, ``set_mode(mode) -> MAV_RESULT``,
+``start_mission(first, last) -> MAV_RESULT``, ``set_mission_current(seq, reset) -> MAV_RESULT``,
+``message_now(name) -> [Reply] | None``, ``set_message_interval(name, us) -> why | None``,
+``message_interval(name) -> us``), and returns the replies and whether the HEARTBEAT should go out now (the
+mode or the armed state may have changed); a refusal the vehicle cannot tell by its code alone (why an
+interval cannot be set) goes to :attr:`CommandService.reports`.
 
-A command we handle with a parameter that is not finite (any of the seven), or with a non-whole
-number where an id, a mode or an item index is meant, is refused with MAV_RESULT_DENIED (the
-command protocol's "supported, but a parameter value is invalid") and changes nothing (issue 12).
-ARM takes exactly 0 (disarm) or 1 (arm), as common.xml says; anything else is DENIED too.
+Parameters (:data:`COMMANDS`, from common.xml): each command lists the parameters it reads. NaN is MAVLink's
+"not used": any value, NaN too, in a parameter a command does not read is ignored. A parameter it reads must
+be finite, else MAV_RESULT_DENIED ("supported, but a parameter value is invalid") and nothing changes, except
+where the parameter has a default that NaN stands for (ARM's force: not forced; REQUEST_MESSAGE's and
+SET_MESSAGE_INTERVAL's response target: the flight stack's default; DO_SET_MISSION_CURRENT's reset: no
+reset; MISSION_START's last item: the mission's end). An id, a mode or an item index must be a whole number;
+ARM takes exactly 0 or 1 and force 0 or 21196. A command not in the table is MAV_RESULT_UNSUPPORTED.
+
+MAV_CMD_REQUEST_MESSAGE answers for every message the vehicle can send on its own (AUTOPILOT_VERSION,
+MESSAGE_INTERVAL for param2's id, and every stream of :mod:`autopilot.telemetry`); any other id is DENIED
+(a value the spec allows that this vehicle does not support: protocol answers such as PARAM_VALUE, and
+messages outside the dialect such as PROTOCOL_VERSION).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
+from helisitl.protocol import dialect
 from helisitl.protocol.constants import (
+    ARM_FORCE_MAGIC,
     CAPABILITIES,
     CMD_ARM_DISARM,
     CMD_DO_SET_MISSION_CURRENT,
     CMD_DO_SET_MODE,
     CMD_GET_HOME_POSITION,
+    CMD_GET_MESSAGE_INTERVAL,
     CMD_MISSION_START,
     CMD_REQUEST_CAPABILITIES,
     CMD_REQUEST_MESSAGE,
+    CMD_SET_MESSAGE_INTERVAL,
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
     MAV_RESULT_UNSUPPORTED,
-    MSG_AUTOPILOT_VERSION,
-    MSG_GPS_GLOBAL_ORIGIN,
-    MSG_HOME_POSITION,
     MSG_SET_MODE,
+    SEVERITY_WARNING,
 )
 
-from .events import Reply, reply
+from .events import Reply, Status, reply
 
 FLIGHT_SW_VERSION = 0x00010000  # 0.1.0 as AUTOPILOT_VERSION packs it (major << 24 | minor << 16 | patch << 8)
-HANDLED = (CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_REQUEST_CAPABILITIES, CMD_REQUEST_MESSAGE, CMD_GET_HOME_POSITION,
-           CMD_MISSION_START, CMD_DO_SET_MISSION_CURRENT)  # fmt: skip
+UID_BASE = int.from_bytes(b"HELISIT") << 8  # AUTOPILOT_VERSION.uid: this base | the system id (stable per vehicle)
+RESPONSE_TARGETS = (0, 1, 2)  # REQUEST_MESSAGE / SET_MESSAGE_INTERVAL param7: default, requester, broadcast
 
 
-def autopilot_version() -> Reply:
-    return reply("AUTOPILOT_VERSION", CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
+@dataclass(frozen=True)
+class Spec:
+    """The parameters (1..7) a command reads, and those of them in which NaN stands for the default."""
+
+    reads: tuple[int, ...] = ()
+    nan_default: tuple[int, ...] = ()
+
+
+COMMANDS = {
+    CMD_ARM_DISARM: Spec(reads=(1, 2), nan_default=(2,)),  # arm 0/1; force 0/21196
+    CMD_DO_SET_MODE: Spec(reads=(1, 2)),  # mode flags, custom mode (param3, the custom submode, is not ours)
+    CMD_REQUEST_CAPABILITIES: Spec(reads=(1,)),  # 1: send AUTOPILOT_VERSION
+    CMD_REQUEST_MESSAGE: Spec(reads=(1, 7), nan_default=(7,)),  # message id, response target (param2: see below)
+    CMD_SET_MESSAGE_INTERVAL: Spec(reads=(1, 2, 7), nan_default=(7,)),  # message id, interval us, response target
+    CMD_GET_MESSAGE_INTERVAL: Spec(reads=(1,)),  # message id
+    CMD_GET_HOME_POSITION: Spec(),  # all reserved
+    CMD_MISSION_START: Spec(reads=(1, 2), nan_default=(2,)),  # first item, last item
+    CMD_DO_SET_MISSION_CURRENT: Spec(reads=(1, 2), nan_default=(2,)),  # item (-1: the current one), reset
+}
+HANDLED = tuple(COMMANDS)
+NO_RESET = 0  # DO_SET_MISSION_CURRENT param2's default; MISSION_START's last item 0: the mission's end
+
+_names_by_id: dict[int, str] = {}
+
+
+def message_name(msg_id: int) -> str | None:
+    """The dialect's name of message ``msg_id``, or None."""
+    if not _names_by_id:
+        _names_by_id.update({cls.id: name for name, cls in dialect.message_classes().items()})
+    return _names_by_id.get(msg_id)
+
+
+def autopilot_version(sysid: int = 1) -> Reply:
+    return reply("AUTOPILOT_VERSION", CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+                 UID_BASE | sysid)  # fmt: skip
 
 
 def command_params(msg) -> tuple[float, ...]:
@@ -61,9 +108,32 @@ def whole(value: float) -> int | None:
     return int(value)
 
 
+def read_params(spec: Spec, params) -> dict[int, float] | None:
+    """The parameters ``spec`` reads (1-based; NaN where it stands for the default), or None if one is not
+    finite where it must be."""
+    out = {}
+    for index in spec.reads:
+        value = params[index - 1]
+        if not math.isfinite(value) and not (index in spec.nan_default and math.isnan(value)):
+            return None
+        out[index] = value
+    return out
+
+
+def or_default(value: float, default: int) -> int | None:
+    """A whole-number parameter whose NaN stands for ``default``."""
+    return default if math.isnan(value) else whole(value)
+
+
 class CommandService:
-    def __init__(self, vehicle):
+    def __init__(self, vehicle, sysid: int = 1):
         self.vehicle = vehicle
+        self.sysid = sysid  # for AUTOPILOT_VERSION's uid
+        self.reports: list[Status] = []  # why a command was refused, where the MAV_RESULT alone does not say
+
+    def take_reports(self) -> list[Status]:
+        out, self.reports = self.reports, []
+        return out
 
     @staticmethod
     def _ack(msg, result: int, command: int | None = None) -> Reply:
@@ -77,42 +147,83 @@ class CommandService:
                 return [self._ack(msg, MAV_RESULT_UNSUPPORTED, MSG_SET_MODE)], False
             # custom_mode is a uint32 on the wire: always a whole number
             return [self._ack(msg, self.vehicle.set_mode(int(msg.custom_mode)), MSG_SET_MODE)], True
-        if msg.command not in HANDLED:
+        spec = COMMANDS.get(msg.command)
+        if spec is None:
             return [self._ack(msg, MAV_RESULT_UNSUPPORTED)], False
         params = command_params(msg)
-        if not all(math.isfinite(p) for p in params):
+        p = read_params(spec, params)
+        if p is None:
             return [self._ack(msg, MAV_RESULT_DENIED)], False
-        return self._apply(msg, msg.command, params)
+        result, extra, beat = self._apply(msg.command, p, params)
+        return [self._ack(msg, result), *extra], beat
 
-    def _apply(self, msg, cmd: int, params) -> tuple[list[Reply], bool]:
-        v, first = self.vehicle, whole(params[0])
+    def _apply(self, cmd: int, p: dict[int, float], params) -> tuple[int, list[Reply], bool]:
+        """(MAV_RESULT, the messages that follow the ack, heartbeat now)."""
+        v = self.vehicle
         if cmd == CMD_ARM_DISARM:
-            if first not in (0, 1):
-                return [self._ack(msg, MAV_RESULT_DENIED)], False
-            v.arm(first == 1)
-            return [self._ack(msg, MAV_RESULT_ACCEPTED)], True
+            arm, force = whole(p[1]), or_default(p[2], 0)
+            if arm not in (0, 1) or force not in (0, ARM_FORCE_MAGIC):
+                return MAV_RESULT_DENIED, [], False
+            return v.arm(arm == 1, force == ARM_FORCE_MAGIC), [], True
         if cmd == CMD_DO_SET_MODE:
-            mode = whole(params[1])
-            if first is None or mode is None:
-                return [self._ack(msg, MAV_RESULT_DENIED)], False
-            if not first & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                return [self._ack(msg, MAV_RESULT_UNSUPPORTED)], True
-            return [self._ack(msg, v.set_mode(mode))], True
+            flags, mode = whole(p[1]), whole(p[2])
+            if flags is None or mode is None:
+                return MAV_RESULT_DENIED, [], False
+            if not flags & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return MAV_RESULT_UNSUPPORTED, [], True
+            return v.set_mode(mode), [], True
         if cmd == CMD_REQUEST_CAPABILITIES:
-            return [self._ack(msg, MAV_RESULT_ACCEPTED), autopilot_version()], False
+            ask = whole(p[1])
+            if ask not in (0, 1):
+                return MAV_RESULT_DENIED, [], False
+            return MAV_RESULT_ACCEPTED, [autopilot_version(self.sysid)] if ask else [], False
         if cmd == CMD_GET_HOME_POSITION:
-            v.request_home()
-            return [self._ack(msg, MAV_RESULT_ACCEPTED)], False
-        if first is None:  # REQUEST_MESSAGE's message id, MISSION_START's first item, the current item
-            return [self._ack(msg, MAV_RESULT_DENIED)], False
-        if cmd == CMD_REQUEST_MESSAGE:
-            if first == MSG_AUTOPILOT_VERSION:
-                return [self._ack(msg, MAV_RESULT_ACCEPTED), autopilot_version()], False
-            if first in (MSG_HOME_POSITION, MSG_GPS_GLOBAL_ORIGIN):
-                v.request_home()
-                return [self._ack(msg, MAV_RESULT_ACCEPTED)], False
-            return [self._ack(msg, MAV_RESULT_UNSUPPORTED)], False
+            return self._request("HOME_POSITION")
         if cmd == CMD_MISSION_START:
-            return [self._ack(msg, v.start_mission(first))], True
-        ok = v.set_mission_current(first)  # CMD_DO_SET_MISSION_CURRENT
-        return [self._ack(msg, MAV_RESULT_ACCEPTED if ok else MAV_RESULT_DENIED)], False
+            first, last = whole(p[1]), or_default(p[2], NO_RESET)
+            if first is None or last is None:
+                return MAV_RESULT_DENIED, [], False
+            return v.start_mission(first, last), [], True
+        if cmd == CMD_DO_SET_MISSION_CURRENT:
+            seq, reset = whole(p[1]), or_default(p[2], NO_RESET)
+            if seq is None or reset not in (0, 1):
+                return MAV_RESULT_DENIED, [], False
+            return v.set_mission_current(seq, reset == 1), [], False
+        return self._message_command(cmd, p, params)
+
+    def _message_command(self, cmd: int, p: dict[int, float], params) -> tuple[int, list[Reply], bool]:
+        """REQUEST_MESSAGE, SET_MESSAGE_INTERVAL, GET_MESSAGE_INTERVAL: param1 is a message id."""
+        msg_id = whole(p[1])
+        name = None if msg_id is None else message_name(msg_id)
+        if msg_id is None or name is None:  # not a message of the dialect
+            return MAV_RESULT_DENIED, [], False
+        target = or_default(p.get(7, math.nan), 0)
+        if target not in RESPONSE_TARGETS:
+            return MAV_RESULT_DENIED, [], False
+        if cmd == CMD_GET_MESSAGE_INTERVAL:
+            return MAV_RESULT_ACCEPTED, [self._interval_reply(name, msg_id)], False
+        if cmd == CMD_SET_MESSAGE_INTERVAL:
+            interval = p[2]
+            why = self.vehicle.set_message_interval(name, int(round(interval)))
+            if why is not None:
+                self.reports.append(Status(f"SET_MESSAGE_INTERVAL {name} refused: {why}", SEVERITY_WARNING))
+                return MAV_RESULT_DENIED, [], False
+            return MAV_RESULT_ACCEPTED, [], False
+        if name == "AUTOPILOT_VERSION":
+            return MAV_RESULT_ACCEPTED, [autopilot_version(self.sysid)], False
+        if name == "MESSAGE_INTERVAL":  # param2: the id whose interval is asked for (common.xml MESSAGE_INTERVAL)
+            asked = whole(params[1])
+            asked_name = None if asked is None else message_name(asked)
+            if asked_name is None:
+                return MAV_RESULT_DENIED, [], False
+            return MAV_RESULT_ACCEPTED, [self._interval_reply(asked_name, asked)], False
+        return self._request(name)
+
+    def _request(self, name: str) -> tuple[int, list[Reply], bool]:
+        now = self.vehicle.message_now(name)
+        if now is None:  # not a message this vehicle sends on request
+            return MAV_RESULT_DENIED, [], False
+        return MAV_RESULT_ACCEPTED, now, False
+
+    def _interval_reply(self, name: str, msg_id: int) -> Reply:
+        return reply("MESSAGE_INTERVAL", msg_id, self.vehicle.message_interval(name))

@@ -15,10 +15,15 @@ times, then the upload is cancelled (MISSION_ACK OPERATION_CANCELLED). Those tim
 wall-clock seconds: they are about the link, which must work also while the simulator is paused.
 Fence and rally plans are not supported: their lists are empty and uploads refused.
 
-One transfer at a time (issue 12): while an upload is in progress, a MISSION_COUNT or
-MISSION_CLEAR_ALL from another party (system and component id) is refused with MAV_MISSION_DENIED
-and the upload goes on untouched; its own partner may restart it with a new MISSION_COUNT, clear it
-or cancel it (MISSION_ACK). An upload that timed out (no item after the last retry) frees the lock.
+One upload at a time: while an upload is in progress, a MISSION_COUNT, MISSION_CLEAR_ALL or
+item from another party (system and component id) is refused with MAV_MISSION_DENIED and the upload
+goes on untouched; its own partner may restart it with a new MISSION_COUNT, clear it, or cancel it
+with MISSION_ACK MAV_MISSION_OPERATION_CANCELLED (of the upload's mission type). Any other MISSION_ACK
+ends no upload: the ACCEPTED with which a client closes its download of the mission (MAVSDK sends it
+right before it starts an upload) is only the end of that download. An upload that timed out (no item
+after the last retry) frees the lock. An item when no upload of its mission type is in progress is
+answered with MISSION_ACK MAV_MISSION_ERROR, except a repeat of the last item of the upload that just
+ended from its partner (our final MISSION_ACK was lost): that gets the same final MISSION_ACK again.
 
 Items: NAV_WAYPOINT (param1 hold s, param2 acceptance radius m, param4 yaw deg, NaN keeps the
 heading), NAV_LOITER_TIME (param1 time s), NAV_LAND (descend to the item's altitude, normally
@@ -282,6 +287,8 @@ class MissionServer:
     legs: tuple = ()
     scale_used: float = SPEC_SCALE
     upload: _Upload | None = None
+    # (partner, seq of its last item, the final MISSION_ACK) of the upload that ended last: its repeat is re-acked
+    last_upload: tuple | None = None
 
     # -- helpers ----------------------------------------------------------------------------
     @staticmethod
@@ -321,6 +328,7 @@ class MissionServer:
                 self.upload = None
                 return [self._ack(partner, ACCEPTED)], [self._install((), (), self.scale_used)]
             self.upload = _Upload(partner, msg.count)  # a new COUNT from the partner restarts its upload
+            self.last_upload = None
             return [self._request(now)], []
         if kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             return self._on_item(msg, partner, now)
@@ -350,10 +358,20 @@ class MissionServer:
             if 0 <= msg.seq < len(self.items):
                 return [], [SetCurrent(msg.seq)]
             return [], [Refused(INVALID_SEQUENCE, msg.seq, f"no mission item {msg.seq}")]
+        if kind == "MISSION_ACK":
+            return self._on_ack(msg, partner, mission_type)
+        return [], []
+
+    def _on_ack(self, msg, partner, mission_type) -> tuple[list[Reply], list]:
+        """A MISSION_ACK ends the upload only as the spec's cancellation by its partner; any other (the
+        ACCEPTED closing the partner's download of the mission, an ack of another mission type) ends none."""
         up = self.upload
-        if kind == "MISSION_ACK" and up is not None and partner == up.partner and mission_type == MISSION_TYPE_MISSION:
-            self.upload = None  # the partner gave its upload up (spec: MISSION_ACK OPERATION_CANCELLED)
-        return [], []  # else a MISSION_ACK closing a download: nothing to do
+        cancels = msg.type == OPERATION_CANCELLED and mission_type == MISSION_TYPE_MISSION
+        if up is not None and partner == up.partner and cancels:
+            self.upload = None
+            why = f"upload cancelled by {partner[0]}/{partner[1]} at item {len(up.items)}"
+            return [], [Refused(OPERATION_CANCELLED, len(up.items), why)]
+        return [], []
 
     def _busy_with_other(self, partner) -> bool:
         """An upload from another party is in progress (:meth:`tick` gives a timed-out one up)."""
@@ -368,8 +386,14 @@ class MissionServer:
 
     def _on_item(self, msg, partner, now):
         up = self.upload
-        if up is None or partner != up.partner or getattr(msg, "mission_type", 0) != MISSION_TYPE_MISSION:
-            return [], []
+        mission_type = getattr(msg, "mission_type", MISSION_TYPE_MISSION)
+        if up is not None and partner != up.partner:
+            return [self._ack(partner, DENIED, mission_type)], []  # not the upload's partner: it goes on
+        if up is None or mission_type != MISSION_TYPE_MISSION:
+            last = self.last_upload
+            if last is not None and last[:2] == (partner, msg.seq) and mission_type == MISSION_TYPE_MISSION:
+                return [last[2]], []  # the partner missed our final ack: the same answer again
+            return [self._ack(partner, ERROR, mission_type)], []  # no upload of this type in progress
         expected = len(up.items)
         if msg.seq < expected:
             return [], []  # a duplicate answer to a re-sent request
@@ -378,19 +402,24 @@ class MissionServer:
         item = Item.from_msg(msg)
         result = check_item(item)
         if result != ACCEPTED:
-            self.upload = None
             why = f"item {item.seq} ({COMMAND_NAMES.get(item.command, item.command)}): {RESULT_NAMES[result]}"
-            return [self._ack(partner, result)], [Refused(result, item.seq, why)]
+            return self._end_upload(result, item.seq), [Refused(result, item.seq, why)]
         up.items.append(item)
         up.retries = 0
         if len(up.items) < up.count:
             return [self._request(now)], []
-        self.upload = None
         result, seq, scale, legs = plan_mission(up.items, self.origin, self._envelope(), self.local_scale)
         if result != ACCEPTED:
             why = f"item {seq} lies outside every boundary: {RESULT_NAMES[result]}"
-            return [self._ack(partner, result)], [Refused(result, seq, why)]
-        return [self._ack(partner, ACCEPTED)], [self._install(up.items, legs, scale)]
+            return self._end_upload(result, item.seq), [Refused(result, seq, why)]
+        return self._end_upload(ACCEPTED, item.seq), [self._install(up.items, legs, scale)]
+
+    def _end_upload(self, result: int, last_seq: int) -> list[Reply]:
+        """The final MISSION_ACK of the upload in progress, remembered for a repeat of its last item."""
+        partner = self.upload.partner
+        ack = self._ack(partner, result)
+        self.upload, self.last_upload = None, (partner, last_seq, ack)
+        return [ack]
 
     def tick(self, now: float) -> tuple[list[Reply], list]:
         """Re-send an unanswered request, or give the upload up."""

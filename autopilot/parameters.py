@@ -1,18 +1,49 @@
-"""The MAVLink parameter protocol over the gains (:mod:`autopilot.params` names them).
+"""The MAVLink parameter protocol over the gains (:mod:`autopilot.params` names them) and the vehicle's
+own parameter SYSID_MYGCS (ArduPilot's name: the system id of the ground station whose HEARTBEAT the
+GCS-loss failsafe watches; 1..255, never the vehicle's own id; ``--gcs-sysid`` is its start value).
 
-PARAM_REQUEST_LIST, PARAM_REQUEST_READ (by name or index) and PARAM_SET; every answer is a
-PARAM_VALUE. A refused PARAM_SET (read-only, not finite, or gains the scenario loader would refuse:
-:func:`autopilot.params.set_value`) changes nothing: it is answered, as the parameter protocol
-asks, with PARAM_VALUE carrying the unchanged value, and a STATUSTEXT says why. Sans-IO: :meth:`handle`
-takes a decoded message and returns the replies and status texts; :attr:`gains` is in force.
+PARAM_REQUEST_LIST, PARAM_REQUEST_READ (by index, or by name when the index is -1) and PARAM_SET; a
+parameter's answer is a PARAM_VALUE. A refused PARAM_SET of a parameter that exists (read-only, not finite,
+or gains the scenario loader would refuse: :func:`autopilot.params.set_value`) changes nothing: it is
+answered, as the parameter protocol asks, with PARAM_VALUE carrying the unchanged value, and a STATUSTEXT
+says why. A read or set of a parameter that does not exist (name or index) is answered with PARAM_ERROR
+MAV_PARAM_ERROR_DOES_NOT_EXIST, as the parameter protocol asks of a component that implements PARAM_ERROR
+(there is no PARAM_VALUE to send for it).
+
+Types: the gains are MAV_PARAM_TYPE_REAL32; a switch (``USE_*``) and SYSID_MYGCS are MAV_PARAM_TYPE_UINT8,
+the integer settings INT32. Integers travel bytewise in the float field (the spec's encoding, advertised as
+MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, and what MAVSDK reads from any autopilot but ArduPilot). A
+PARAM_SET of a UINT8 parameter is also understood C-cast (MAVProxy sends 1.0 for 1): for 0..255 the two
+readings cannot be confused (bytewise they are denormals, C-cast whole floats). Sans-IO: :meth:`handle`
+takes a decoded message and returns the replies and status texts; :attr:`gains` and :attr:`gcs_sysid` are
+in force.
 """
 
 from __future__ import annotations
 
-from helisitl.protocol.constants import MAV_PARAM_TYPE_REAL32, SEVERITY_WARNING
+import math
+import struct
+
+from helisitl.protocol.constants import (
+    GCS_SYSID,
+    MAV_PARAM_ERROR_DOES_NOT_EXIST,
+    MAV_PARAM_TYPE_INT32,
+    MAV_PARAM_TYPE_REAL32,
+    MAV_PARAM_TYPE_UINT8,
+    SEVERITY_WARNING,
+)
 
 from . import params as params_mod
 from .events import Reply, Status, reply
+from .gains import FIELDS
+
+GCS_SYSID_PARAM = "SYSID_MYGCS"
+ORDER = sorted([*params_mod.ORDER, GCS_SYSID_PARAM])  # param_index -> name
+TYPES = {name: (MAV_PARAM_TYPE_UINT8 if isinstance(FIELDS[field], bool) else
+                MAV_PARAM_TYPE_INT32 if isinstance(FIELDS[field], int) else MAV_PARAM_TYPE_REAL32)
+         for name, field in params_mod.NAMES.items()}  # fmt: skip
+TYPES[GCS_SYSID_PARAM] = MAV_PARAM_TYPE_UINT8
+_INT_FORMATS = {MAV_PARAM_TYPE_UINT8: ("<I", 0, 255), MAV_PARAM_TYPE_INT32: ("<i", -(2**31), 2**31 - 1)}
 
 
 def _param_id(msg) -> str:
@@ -20,30 +51,78 @@ def _param_id(msg) -> str:
     return (raw if isinstance(raw, str) else raw.decode("ascii", "replace")).rstrip("\x00")
 
 
+def encode(value: float, param_type: int) -> float:
+    """PARAM_VALUE.param_value of ``value``: an integer type's bytes in the float's (bytewise encoding)."""
+    if param_type not in _INT_FORMATS:
+        return float(value)
+    return struct.unpack("<f", struct.pack(_INT_FORMATS[param_type][0], int(value)))[0]
+
+
+def decode(raw: float, param_type: int) -> float:
+    """The value a PARAM_SET's ``raw`` float means for a parameter of ``param_type``: bytewise for an integer
+    type; for UINT8, a float whose bits are no byte is read C-cast (MAVProxy's 1.0), for the checks to take
+    or refuse with their reason."""
+    if param_type not in _INT_FORMATS:
+        return raw
+    fmt, lo, hi = _INT_FORMATS[param_type]
+    bits = struct.unpack(fmt, struct.pack("<f", raw))[0]
+    if param_type == MAV_PARAM_TYPE_UINT8 and not lo <= bits <= hi:
+        return raw
+    return float(bits)
+
+
 class ParameterService:
-    def __init__(self, gains, control_dt_s: float | None = None):
+    def __init__(self, gains, control_dt_s: float | None = None, gcs_sysid: int = GCS_SYSID,
+                 own_sysid: int | None = None):  # fmt: skip
         self.gains = gains
         self.control_dt_s = control_dt_s  # the controller's period: gains must keep its filters stable
+        self.gcs_sysid, self.own_sysid = gcs_sysid, own_sysid
+
+    def _value_of(self, pname: str) -> float:
+        return float(self.gcs_sysid) if pname == GCS_SYSID_PARAM else params_mod.value(self.gains, pname)
 
     def value(self, pname: str) -> Reply:
-        return reply("PARAM_VALUE", pname.encode(), params_mod.value(self.gains, pname), MAV_PARAM_TYPE_REAL32,
-                     len(params_mod.ORDER), params_mod.ORDER.index(pname))  # fmt: skip
+        kind = TYPES[pname]
+        return reply("PARAM_VALUE", pname.encode(), encode(self._value_of(pname), kind), kind, len(ORDER),
+                     ORDER.index(pname))  # fmt: skip
+
+    @staticmethod
+    def _error(msg, pid: str, index: int) -> Reply:
+        return reply("PARAM_ERROR", msg.get_srcSystem(), msg.get_srcComponent(), pid.encode()[:16], index,
+                     MAV_PARAM_ERROR_DOES_NOT_EXIST)  # fmt: skip
 
     def handle(self, msg) -> tuple[list[Reply], list[Status]]:
         kind = msg.get_type()
         if kind == "PARAM_REQUEST_LIST":
-            return [self.value(pname) for pname in params_mod.ORDER], []
+            return [self.value(pname) for pname in ORDER], []
         if kind == "PARAM_REQUEST_READ":
-            pid = _param_id(msg)
-            if msg.param_index >= 0 and msg.param_index < len(params_mod.ORDER):
-                pid = params_mod.ORDER[msg.param_index]
-            return ([self.value(pid)] if pid in params_mod.NAMES else []), []
+            pid, index = _param_id(msg), msg.param_index
+            if index != -1:  # by index; the name is then ignored (common.xml)
+                pid = ORDER[index] if 0 <= index < len(ORDER) else ""
+            if pid not in TYPES:
+                return [self._error(msg, _param_id(msg) if index == -1 else "", index)], []
+            return [self.value(pid)], []
         if kind == "PARAM_SET":
-            pid = _param_id(msg)
-            try:
-                self.gains = params_mod.set_value(self.gains, pid, float(msg.param_value), self.control_dt_s)
-                statuses = [Status(f"param {pid} = {msg.param_value:g}")]
-            except ValueError as exc:
-                statuses = [Status(f"param refused: {exc}", SEVERITY_WARNING)]
-            return ([self.value(pid)] if pid in params_mod.NAMES else []), statuses
+            return self._set(msg, _param_id(msg))
         return [], []
+
+    def _set(self, msg, pid: str) -> tuple[list[Reply], list[Status]]:
+        if pid not in TYPES:
+            return [self._error(msg, pid, -1)], [Status(f"param refused: unknown parameter {pid}", SEVERITY_WARNING)]
+        v = decode(float(msg.param_value), TYPES[pid])
+        try:
+            if pid == GCS_SYSID_PARAM:
+                self.gcs_sysid = self._checked_gcs_sysid(v)
+            else:
+                self.gains = params_mod.set_value(self.gains, pid, v, self.control_dt_s)
+            statuses = [Status(f"param {pid} = {v:g}")]
+        except ValueError as exc:
+            statuses = [Status(f"param refused: {exc}", SEVERITY_WARNING)]
+        return [self.value(pid)], statuses
+
+    def _checked_gcs_sysid(self, v: float) -> int:
+        if not math.isfinite(v) or v != math.floor(v) or not 1 <= v <= 255:
+            raise ValueError(f"{GCS_SYSID_PARAM} must be a system id 1..255")
+        if int(v) == self.own_sysid:
+            raise ValueError(f"{GCS_SYSID_PARAM} cannot be the vehicle's own system id {self.own_sysid}")
+        return int(v)

@@ -1,9 +1,12 @@
 """``heli-autopilot``: the autopilot process, a thin shell around ``autopilot.controller``.
 
 The process does the lockstep, the control step, the modes and the mission glue; the services
-are sans-IO classes it wires to the bus: :mod:`autopilot.commands` (COMMAND_LONG, SET_MODE),
+are sans-IO classes it wires to the bus: :mod:`autopilot.commands` (COMMAND_LONG, COMMAND_INT, SET_MODE),
 :mod:`autopilot.parameters`, :mod:`autopilot.telemetry`, :mod:`autopilot.reference_service`
-(HELI_TRAJECTORY / HELI_BOUNDARY), :mod:`autopilot.failsafes` and :mod:`autopilot.mission`.
+(HELI_TRAJECTORY / HELI_BOUNDARY), :mod:`autopilot.failsafes`, :mod:`autopilot.arming`,
+:mod:`autopilot.timesync` and :mod:`autopilot.mission`. The service messages come on one subscription
+over all their names (:data:`SERVICE_NAMES`), so each sender's messages are handled in the order it
+sent them, whatever their names (a MISSION_ACK closing a download, then the MISSION_COUNT of an upload).
 
 Per state (ODOMETRY from the simulator, one per control frame): measurement through the same
 ``wire_state`` functions as the in-process loop, the compiled controller step (its dt the frame
@@ -20,7 +23,9 @@ Services (MAVLink, over the bus or the UDP bridge):
   0 standby (controller off, zero command), 1 trajectory (fly the reference table),
   2 hold (hold the position where the mode was entered), 3 mission (fly the uploaded
   mission; ArduCopter's number for AUTO, so MAVProxy's ``mode AUTO`` selects it); arming with
-  MAV_CMD_COMPONENT_ARM_DISARM, modes with MAV_CMD_DO_SET_MODE or SET_MODE; COMMAND_ACK.
+  MAV_CMD_COMPONENT_ARM_DISARM (a disarm in flight refused unless forced, arming refused while not
+  ready: :mod:`autopilot.arming`), modes with MAV_CMD_DO_SET_MODE or SET_MODE; COMMAND_ACK;
+  MAV_CMD_REQUEST_MESSAGE, SET_MESSAGE_INTERVAL, GET_MESSAGE_INTERVAL (:mod:`autopilot.commands`).
 - Missions (:mod:`autopilot.mission`, the MAVLink mission protocol): in mode mission the
   desired X, Y, Z, psi come from the waypoint trajectory (:mod:`autopilot.waypoints`) instead
   of the reference table, and go through the SPA like any desired signal; MISSION_CURRENT
@@ -28,10 +33,12 @@ Services (MAVLink, over the bus or the UDP bridge):
   A lost ground station does not stop a mission (it is autonomous by design).
 - HELI_TRAJECTORY / HELI_BOUNDARY updates (validated by :mod:`autopilot.references`, acked
   with a HELI_RESULT, switched in at their activation time), HELI_BOUNDARY_REQUEST.
-- Parameters (:mod:`autopilot.params`), AUTOPILOT_VERSION on request, STATUSTEXT for events.
+- Parameters (:mod:`autopilot.parameters`: the gains and SYSID_MYGCS), AUTOPILOT_VERSION on request,
+  TIMESYNC answered in simulated time (ns), STATUSTEXT for events.
 - Telemetry paced in simulated time: HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE,
   HOME_POSITION, GPS_GLOBAL_ORIGIN, HELI_LINK_STATS at 1 Hz, ATTITUDE and LOCAL_POSITION_NED
-  at 20 Hz, GLOBAL_POSITION_INT at 10 Hz (flat-earth offset from a fixed origin), VFR_HUD at 4 Hz.
+  at 20 Hz, GLOBAL_POSITION_INT at 10 Hz (flat-earth offset from a fixed origin), VFR_HUD at 4 Hz,
+  each by default (MAV_CMD_SET_MESSAGE_INTERVAL changes them).
   Before the first state, HEARTBEAT goes out once per wall second so ground stations find us.
 - Failsafes, in simulated time: no state for ``--state-gap`` s (SYSTEM_TIME runs on while
   ODOMETRY stops) holds the last command and reports it; a ground station whose HEARTBEAT
@@ -41,8 +48,9 @@ Services (MAVLink, over the bus or the UDP bridge):
 
 Authority (issue 12): the state and the clock are taken from the simulator only (this system,
 component ``SIM_COMPID``: the subscriptions name it and a SYSTEM_TIME from anyone else is counted
-and dropped); the ground-station timer counts only the HEARTBEATs of ``--gcs-sysid`` (ArduPilot's
-SYSID_MYGCS). A message a service cannot take is counted and reported, never the end of the process.
+and dropped); the ground-station timer counts only the HEARTBEATs of the parameter SYSID_MYGCS
+(ArduPilot's name; ``--gcs-sysid`` is its start value). A message a service cannot take is counted and
+reported, never the end of the process.
 STATUSTEXT longer than one frame goes out in MAVLink 2 chunks (id, chunk_seq).
 """
 
@@ -64,6 +72,7 @@ from helisitl.protocol.constants import (
     HOLD,
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
+    MAV_RESULT_FAILED,
     MAV_RESULT_UNSUPPORTED,
     MAV_TYPE_GCS,
     MISSION,
@@ -82,10 +91,10 @@ from helisitl.protocol.constants import (
 )
 from helisitl.transport import bus as busmod
 
+from . import arming, registry
 from . import gains as gains_mod
 from . import mission as mission_mod
 from . import references as refs_mod
-from . import registry
 from . import waypoints as wp_mod
 from .commands import CommandService
 from .controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
@@ -93,23 +102,25 @@ from .events import Refusals, reply, statustext_chunks
 from .failsafes import Failsafes
 from .parameters import ParameterService
 from .reference_service import ReferenceService
-from .telemetry import DEFAULT_ORIGIN, Telemetry
+from .telemetry import DEFAULT_ORIGIN, STATE_MESSAGES, STREAM_US, Telemetry, VehicleView
 from .telemetry import heartbeat as heartbeat_reply
+from .timesync import timesync_reply
 
 COMMAND_NAMES = ("COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
-                 "HELI_TRAJECTORY", "HELI_BOUNDARY", "HELI_BOUNDARY_REQUEST", "HEARTBEAT")  # fmt: skip
-# we send some of these ourselves (downloads, acks): only other processes' count as requests
+                 "HELI_TRAJECTORY", "HELI_BOUNDARY", "HELI_BOUNDARY_REQUEST", "HEARTBEAT", "TIMESYNC")  # fmt: skip
 MISSION_NAMES = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
                  "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT")  # fmt: skip
+# one subscription over all of them, other processes' only (we send some ourselves: downloads, acks, TIMESYNC)
+SERVICE_NAMES = MISSION_NAMES + COMMAND_NAMES
 PARAMETER_NAMES = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET")
 REFERENCE_NAMES = ("HELI_TRAJECTORY", "HELI_BOUNDARY", "HELI_BOUNDARY_REQUEST")
 # frames nobody waits on: zenoh may batch them (the lockstep answer and the service replies go express)
 BATCHED_NAMES = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
                  "VFR_HUD", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
                  "HELI_LINK_STATS")  # fmt: skip
-POLL_S = 0.002  # wall seconds between looks at the service subscriptions while states stream in
+POLL_S = 0.002  # wall seconds between looks at the service subscription while states stream in
 INPUT_BUDGET_S = 0.005  # wall seconds of service messages per look at most (poll_inputs)
-INPUT_BATCH = 64  # messages of one subscription per look at most
+INPUT_CAPACITY = 1 << 14  # service messages queued at most (a flood beyond is dropped by the bus and counted)
 
 
 class Autopilot:
@@ -118,7 +129,8 @@ class Autopilot:
                  gcs_sysid: int = GCS_SYSID):  # fmt: skip
         # sc: the parsed scenario (helisitl.core.scenario.ScenarioData); gains built from it unless given
         self.sc, self.bus = sc, bus
-        self.parameters = ParameterService(gains_mod.from_scenario(sc) if gains is None else gains)
+        self.parameters = ParameterService(gains_mod.from_scenario(sc) if gains is None else gains,
+                                           gcs_sysid=gcs_sysid, own_sysid=bus.sysid)  # fmt: skip
         self.origin = origin
         self.failsafes = Failsafes(int(state_gap_s * 1e6), int(gcs_timeout_s * 1e6), gcs_sysid=gcs_sysid,
                                    own_sysid=bus.sysid)  # fmt: skip
@@ -126,9 +138,10 @@ class Autopilot:
         self.refusals = Refusals()
         self.input_errors = 0  # messages a service raised on (counted and reported, never fatal)
         self._text_id = 0  # STATUSTEXT id of the last chunked text
-        self.telemetry = Telemetry(origin)
-        self.commands = CommandService(self)
         self.ctrl_period_us = sc.control_dt_us if rate_hz is None else int(round(1e6 / rate_hz))
+        # one state per control frame paces telemetry: no stream can go faster
+        self.telemetry = Telemetry(origin, min_interval_us=self.ctrl_period_us)
+        self.commands = CommandService(self, sysid=bus.sysid)
         self.parameters.control_dt_s = self.ctrl_period_us * 1e-6  # PARAM_SET keeps the filters stable at it
         self.refs = references or refs_mod.References.from_table(refs_mod.reference_table(sc))
         self.references = ReferenceService(self.refs)
@@ -143,11 +156,8 @@ class Autopilot:
         self._pos_batch, self._att_batch = bus.batcher("HELI_CTRL_POS"), bus.batcher("HELI_CTRL_ATT")
         self._batches = (self._answer_batch, self._pos_batch, self._att_batch)
         self.clock = bus.subscribe(f"{sim_source}/mav/SYSTEM_TIME", capacity=1 << 14)
-        # missions first: a "mode mission" sent right after the last item then finds the mission in
-        # force whenever both arrived by the same poll
-        self.inputs = [bus.subscribe(name, capacity=1024, remote_only=True) for name in MISSION_NAMES]
-        self.inputs += [bus.subscribe(name, capacity=1024) for name in COMMAND_NAMES]
-        self._next_input = 0  # the subscription the next look starts with (poll_inputs)
+        # every service message on one subscription: each sender's in the order it sent them
+        self.inputs = bus.subscribe("*", names=SERVICE_NAMES, remote_only=True, capacity=INPUT_CAPACITY)
         self.missions = mission_mod.MissionServer(origin, envelope=lambda: self.refs.position_envelope(
             self.sim_now_us), local_scale=local_scale)  # fmt: skip
         self.mission_run = wp_mod.MissionRun([])
@@ -438,22 +448,17 @@ class Autopilot:
     def _heartbeat(self) -> None:
         self.send([heartbeat_reply(self.mode, self.armed, self.state_lost, self.ctrl_fault)])
 
+    def _view(self) -> VehicleView:
+        return VehicleView(self.mode, self.armed, self.state_lost, self._active(), self._mission_current_reply,
+                           self.odometry.counters, self.ctrl_fault)  # fmt: skip
+
     def _telemetry(self, t_us: int) -> None:
         if self.telemetry.reports:
             self.report(self.telemetry.take_reports())
-        self.send(
-            self.telemetry.tick(
-                t_us,
-                self.meas,
-                self.controls,
-                mode=self.mode,
-                armed=self.armed,
-                state_lost=self.state_lost,
-                active=self._active(),
-                mission_current=self._mission_current_reply,
-                link=self.odometry.counters,
-            )
-        )
+        v = self._view()
+        self.send(self.telemetry.tick(t_us, self.meas, self.controls, mode=v.mode, armed=v.armed,
+                                      state_lost=v.state_lost, active=v.active, mission_current=v.mission_current,
+                                      link=v.link, ctrl_fault=v.ctrl_fault))  # fmt: skip
 
     # -- services -----------------------------------------------------------------------
     def _for_me(self, msg) -> bool:
@@ -481,32 +486,65 @@ class Autopilot:
         return MAV_RESULT_ACCEPTED
 
     # what CommandService applies commands through
-    def arm(self, arm: bool) -> None:
+    def arm(self, arm: bool, force: bool = False) -> int:
+        ready = arming.Readiness(flying=self._active(), state_lost=self.state_lost, ctrl_fault=self.ctrl_fault,
+                                 state_finite=self.telemetry.state_finite)  # fmt: skip
+        refused = arming.refusal(arm, False, self.armed, ready)
+        if refused is not None and not force:
+            self.status(refused[1], SEVERITY_WARNING)
+            return refused[0]
         if arm != self.armed:
             self.armed = arm
-            self.status("armed" if arm else "disarmed")
+            if refused is not None:  # what the check would have refused, forced through
+                self.status(("armed" if arm else "disarmed") + f" (forced past: {refused[1]})", SEVERITY_CRITICAL)
+            else:
+                self.status("armed" if arm else "disarmed")
+        return MAV_RESULT_ACCEPTED
 
     def set_mode(self, mode: int) -> int:
         return self._set_mode(mode)
 
-    def start_mission(self, first: int) -> int:
-        if self.missions.legs and 0 <= first < max(len(self.missions.items), 1):
+    def start_mission(self, first: int, last: int = 0) -> int:
+        n = len(self.missions.items)
+        if last not in (0, n - 1):  # the mission always runs to its end
+            self.status(f"mission start: last item {last} refused (the mission runs to item {n - 1})",
+                        SEVERITY_WARNING)  # fmt: skip
+            return MAV_RESULT_DENIED
+        if self.missions.legs and 0 <= first < max(n, 1):
             self.mission_seq = first
             self.mission_run.done = False
             if self.mode == MISSION:
                 self._restart_mission_here()
         return self._set_mode(MISSION)
 
-    def set_mission_current(self, seq: int) -> bool:
-        ok = 0 <= seq < len(self.missions.items)
-        if ok:
-            self._set_mission_current(seq)
-        else:
+    def set_mission_current(self, seq: int, reset: bool = False) -> int:
+        """MAV_CMD_DO_SET_MISSION_CURRENT: -1 keeps the current item (with ``reset``: a finished mission
+        may fly again); an item out of range is MAV_RESULT_FAILED, as common.xml says."""
+        if seq == -1 and self.missions.items:
+            seq = self.mission_seq
+        if not 0 <= seq < len(self.missions.items):
             self.status(f"no mission item {seq}", SEVERITY_WARNING)
-        return ok
+            return MAV_RESULT_FAILED
+        if reset:
+            self.mission_run.done = False
+        self._set_mission_current(seq)
+        return MAV_RESULT_ACCEPTED
 
-    def request_home(self) -> None:
-        self.telemetry.request_home()
+    def message_now(self, name: str):
+        """MAV_CMD_REQUEST_MESSAGE of a stream: the message now, or with the first state when it needs one
+        (an empty list); None when ``name`` is no stream."""
+        if name not in STREAM_US:
+            return None
+        if name in STATE_MESSAGES:  # from the state of the next frame, which is when it is seen
+            self.telemetry.request(name)
+            return []
+        return [self.telemetry.message(name, self.sim_now_us, self.meas, self.controls, self._view())]
+
+    def set_message_interval(self, name: str, interval_us: int) -> str | None:
+        return self.telemetry.set_interval(name, interval_us)
+
+    def message_interval(self, name: str) -> int:
+        return self.telemetry.interval(name)
 
     def on_input(self, msg) -> None:
         """One service message; whatever a service raises on it is counted and reported, not fatal."""
@@ -527,6 +565,9 @@ class Autopilot:
                 why = f"the ground station watched is system {self.failsafes.gcs_sysid}"
                 self.report(self.refusals.refuse("HEARTBEAT", sender, why))
             return
+        if kind == "TIMESYNC":
+            self.send(timesync_reply(msg, self.sim_now_us))
+            return
         if not self._for_me(msg):
             return
         if kind.startswith("MISSION_"):
@@ -534,12 +575,14 @@ class Autopilot:
         elif kind in ("COMMAND_LONG", "COMMAND_INT", "SET_MODE"):
             replies, beat = self.commands.handle(msg)
             self.send(replies)
+            self.report(self.commands.take_reports())
             if beat:
                 self._heartbeat()
         elif kind in PARAMETER_NAMES:
             replies, statuses = self.parameters.handle(msg)
             self.report(statuses)
             self.send(replies)
+            self.failsafes.gcs_sysid = self.parameters.gcs_sysid  # SYSID_MYGCS may have changed
         elif kind in REFERENCE_NAMES:
             replies, statuses = self.references.handle(msg, self.sim_now_us)
             self.send(replies)
@@ -547,26 +590,14 @@ class Autopilot:
 
     # -- the loop -----------------------------------------------------------------------
     def poll_inputs(self) -> None:
-        """The service subscriptions, in order (missions first), for at most INPUT_BUDGET_S of wall time: a
-        flood of requests is served a slice at a time, the subscriptions in turn from where the last look
-        stopped, and never holds up the lockstep (issue 12: under a hostile burst on a loaded machine one
-        look at 19 x 64 refusals took over 5 s, and the simulator gave up waiting for its answer)."""
+        """The service subscription, in arrival order, for at most INPUT_BUDGET_S of wall time: a flood of
+        requests is served a slice at a time (the rest waits for the next look) and never holds up the
+        lockstep (issue 12: under a hostile burst on a loaded machine one look at 19 x 64 refusals took
+        over 5 s, and the simulator gave up waiting for its answer)."""
         deadline = time.monotonic() + INPUT_BUDGET_S
-        n, first = len(self.inputs), self._next_input
-        self._next_input = 0
-        for k in range(n):
-            sub = self.inputs[(first + k) % n]
-            spent = False
-            for _ in range(INPUT_BATCH):
-                msg = sub.try_recv()
-                if msg is None:
-                    break
-                self.on_input(msg)
-                spent = time.monotonic() >= deadline
-                if spent:
-                    break
-            if spent:
-                self._next_input = (first + k + 1) % n  # the next look starts with the next subscription
+        while (msg := self.inputs.try_recv()) is not None:
+            self.on_input(msg)
+            if time.monotonic() >= deadline:
                 break
         for msg in self.clock.drain():
             self.on_clock(msg)
@@ -587,7 +618,7 @@ class Autopilot:
                     self.on_state_values(nxt[codec.ODOMETRY_STAMP], nxt[codec.ODOMETRY_STATE])
             else:  # no state for 20 ms of wall time: what is gathered for the log goes out now
                 self.flush_batches()
-            # services every POLL_S of wall time, not every frame (~20 subscriptions to look at)
+            # services every POLL_S of wall time, not every frame
             if msg is None or time.monotonic() >= next_poll:
                 next_poll = time.monotonic() + POLL_S
                 self.poll_inputs()

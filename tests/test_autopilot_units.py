@@ -13,7 +13,7 @@ from autopilot.events import reply
 from autopilot.failsafes import Failsafes
 from autopilot.parameters import ParameterService
 from autopilot.reference_service import ReferenceService
-from autopilot.telemetry import TELEMETRY_US, Telemetry, global_position, heartbeat
+from autopilot.telemetry import STREAM_US, Telemetry, global_position, heartbeat
 from helisitl.core import scenario as scenario_core
 from helisitl.protocol import constants as c
 from helisitl.protocol import dialect
@@ -215,7 +215,7 @@ def test_telemetry_goes_out_at_its_rates_in_simulated_time():
                           mission_current=mission_current, link=link):  # fmt: skip
             counts[r.name] = counts.get(r.name, 0) + 1
     assert counts["HEARTBEAT"] == 2 and counts["MISSION_CURRENT"] == 2 and counts["HELI_LINK_STATS"] == 2
-    assert counts["ATTITUDE"] == counts["LOCAL_POSITION_NED"] == 2_000_000 // TELEMETRY_US["attitude"]
+    assert counts["ATTITUDE"] == counts["LOCAL_POSITION_NED"] == 2_000_000 // STREAM_US["ATTITUDE"]
     assert counts["GLOBAL_POSITION_INT"] == 20 and counts["VFR_HUD"] == 8
 
 

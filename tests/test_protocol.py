@@ -47,9 +47,10 @@ def test_the_named_constants_are_the_dialect_entries_they_stand_for():
     # the axis names index HELI_AXIS, the result names HELI_RESULT
     assert [xml[f"HELI_AXIS_{n.upper()}"] for n in constants.AXIS_NAMES] == list(range(6))
     assert len(constants.HELI_RESULT_NAMES) == 1 + max(v for k, v in xml.items() if k.startswith("HELI_RESULT_"))
-    names = ("MAVLINK2", "MISSION_INT", "COMMAND_INT", "PARAM_FLOAT")
+    names = ("MAVLINK2", "MISSION_INT", "MISSION_FLOAT", "COMMAND_INT", "PARAM_ENCODE_BYTEWISE")
     capabilities = [xml[f"MAV_PROTOCOL_CAPABILITY_{n}"] for n in names]
-    assert constants.CAPABILITIES == sum(capabilities) and len(set(capabilities)) == 4
+    assert constants.CAPABILITIES == sum(capabilities) and len(set(capabilities)) == 5
+    assert not constants.CAPABILITIES & xml["MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST"]  # one encoding only
 
 
 def test_our_own_numbers_do_not_collide():

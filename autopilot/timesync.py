@@ -1,0 +1,17 @@
+"""TIMESYNC (mavlink.io time synchronisation): a request (tc1 = 0) is answered with tc1 = the vehicle's
+clock and ts1 mirrored unchanged; a response (tc1 != 0) is someone else's answer and asks for nothing.
+
+The vehicle's clock is simulated time, in nanoseconds: a client synchronising with it learns the offset of
+the simulation's clock, which is the one the vehicle's timestamps (ATTITUDE.time_boot_ms, ...) are in.
+"""
+
+from __future__ import annotations
+
+from .events import Reply, reply
+
+
+def timesync_reply(msg, sim_now_us: int) -> list[Reply]:
+    """The answer to a TIMESYNC: [] unless it is a request."""
+    if msg.tc1 != 0:
+        return []
+    return [reply("TIMESYNC", sim_now_us * 1000, msg.ts1)]
