@@ -36,24 +36,35 @@ def encodable(replies):
 class FakeVehicle:
     def __init__(self, mode_result=c.MAV_RESULT_ACCEPTED):
         self.calls, self.mode_result = [], mode_result
+        self.intervals = {}
 
-    def arm(self, arm):
-        self.calls.append(("arm", arm))
+    def arm(self, arm, force=False):
+        self.calls.append(("arm", arm, force))
+        return c.MAV_RESULT_ACCEPTED
 
     def set_mode(self, mode):
         self.calls.append(("mode", mode))
         return self.mode_result
 
-    def start_mission(self, first):
-        self.calls.append(("start", first))
+    def start_mission(self, first, last=0):
+        self.calls.append(("start", first, last))
         return c.MAV_RESULT_DENIED
 
-    def set_mission_current(self, seq):
-        self.calls.append(("current", seq))
-        return seq < 3
+    def set_mission_current(self, seq, reset=False):
+        self.calls.append(("current", seq, reset))
+        return c.MAV_RESULT_ACCEPTED if seq < 3 else c.MAV_RESULT_FAILED
 
-    def request_home(self):
-        self.calls.append(("home",))
+    def message_now(self, name):
+        self.calls.append(("message", name))
+        return [reply("GPS_GLOBAL_ORIGIN", 1, 2, 3, 0)] if name == "GPS_GLOBAL_ORIGIN" else None
+
+    def set_message_interval(self, name, us):
+        self.calls.append(("interval", name, us))
+        self.intervals[name] = us
+        return None if us >= 0 else "no"
+
+    def message_interval(self, name):
+        return self.intervals.get(name, 0)
 
 
 def command(cmd, *params):
@@ -65,7 +76,7 @@ def test_commands_apply_through_the_vehicle_and_are_acked_with_its_result():
     v = FakeVehicle(mode_result=c.MAV_RESULT_DENIED)
     svc = CommandService(v)
     replies, beat = svc.handle(command(c.CMD_ARM_DISARM, 1.0))
-    assert v.calls == [("arm", True)] and beat
+    assert v.calls == [("arm", True, False)] and beat
     assert replies[0].name == "COMMAND_ACK" and replies[0].fields["result"] == c.MAV_RESULT_ACCEPTED
     assert (replies[0].fields["target_system"], replies[0].fields["target_component"]) == (c.GCS_SYSID, c.GCS_COMPID)
     replies, _ = svc.handle(command(c.CMD_DO_SET_MODE, float(c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), c.HOLD))
@@ -73,19 +84,107 @@ def test_commands_apply_through_the_vehicle_and_are_acked_with_its_result():
     replies, _ = svc.handle(command(c.CMD_DO_SET_MODE, 0.0, c.HOLD))  # no custom-mode flag: not ours
     assert replies[0].fields["result"] == c.MAV_RESULT_UNSUPPORTED and v.calls[-1] == ("mode", c.HOLD)
     assert svc.handle(command(c.CMD_MISSION_START, 2.0))[0][0].fields["result"] == c.MAV_RESULT_DENIED
-    assert svc.handle(command(c.CMD_DO_SET_MISSION_CURRENT, 5.0))[0][0].fields["result"] == c.MAV_RESULT_DENIED
-    assert v.calls[-2:] == [("start", 2), ("current", 5)]
+    # an item out of range: MAV_RESULT_FAILED, as common.xml says of DO_SET_MISSION_CURRENT
+    assert svc.handle(command(c.CMD_DO_SET_MISSION_CURRENT, 5.0))[0][0].fields["result"] == c.MAV_RESULT_FAILED
+    assert v.calls[-2:] == [("start", 2, 0), ("current", 5, False)]
     assert svc.handle(command(31000))[0][0].fields["result"] == c.MAV_RESULT_UNSUPPORTED
     encodable(replies)
 
 
-def test_capabilities_and_home_requests():
+NAN = math.nan
+
+
+def test_nan_in_a_parameter_the_command_does_not_read_is_ignored_as_mavsdk_sends_it():
+    """MAVSDK fills what a command does not use with NaN: every command of its start was DENIED."""
     v = FakeVehicle()
-    replies, _ = CommandService(v).handle(command(c.CMD_REQUEST_MESSAGE, float(c.MSG_AUTOPILOT_VERSION)))
+    svc = CommandService(v)
+    mavsdk = [  # (command, params as MAVSDK 4.1 sends them) -> what the vehicle is asked
+        ((c.CMD_REQUEST_MESSAGE, c.MSG_GPS_GLOBAL_ORIGIN, NAN, NAN, NAN, NAN, NAN, NAN), ("message", "GPS_GLOBAL_ORIGIN")),
+        ((c.CMD_ARM_DISARM, 0.0, NAN, NAN, NAN, NAN, NAN, NAN), ("arm", False, False)),
+        ((c.CMD_ARM_DISARM, 1.0, c.ARM_FORCE_MAGIC, NAN, NAN, NAN, NAN, NAN), ("arm", True, True)),
+        ((c.CMD_DO_SET_MODE, 1.0, c.HOLD, NAN, NAN, NAN, NAN, NAN), ("mode", c.HOLD)),
+        ((c.CMD_SET_MESSAGE_INTERVAL, c.MSG_HEARTBEAT, 5e5, NAN, NAN, NAN, NAN, NAN), ("interval", "HEARTBEAT", 500000)),
+        ((c.CMD_DO_SET_MISSION_CURRENT, 1.0, NAN, NAN, NAN, NAN, NAN, NAN), ("current", 1, False)),
+    ]  # fmt: skip
+    for (cmd, *params), call in mavsdk:
+        replies, _ = svc.handle(command(cmd, *params))
+        assert replies[0].fields["result"] == c.MAV_RESULT_ACCEPTED and v.calls[-1] == call, (cmd, params)
+    replies, _ = svc.handle(command(c.CMD_REQUEST_MESSAGE, c.MSG_GPS_GLOBAL_ORIGIN, *[NAN] * 6))
+    assert [r.name for r in replies] == ["COMMAND_ACK", "GPS_GLOBAL_ORIGIN"]  # the ack, then the message
+    encodable(replies)
+
+
+@pytest.mark.parametrize("cmd, params, index", [
+    (c.CMD_ARM_DISARM, (1.0, 0.0), 0),  # arm
+    (c.CMD_ARM_DISARM, (1.0, 0.0), 1),  # force: NaN is "not forced", inf is nothing
+    (c.CMD_DO_SET_MODE, (1.0, c.HOLD), 1),  # the custom mode
+    (c.CMD_REQUEST_MESSAGE, (c.MSG_AUTOPILOT_VERSION,), 0),  # the message id
+    (c.CMD_SET_MESSAGE_INTERVAL, (c.MSG_HEARTBEAT, 1e6), 1),  # the interval
+    (c.CMD_MISSION_START, (0.0, 0.0), 0),  # the first item
+])  # fmt: skip
+def test_a_non_finite_value_in_a_parameter_the_command_reads_is_denied_and_changes_nothing(cmd, params, index):
+    for bad in (math.inf, -math.inf) + (() if index == 1 and cmd == c.CMD_ARM_DISARM else (NAN,)):
+        v = FakeVehicle()
+        p = list(params) + [0.0] * (7 - len(params))
+        p[index] = bad
+        replies, _ = CommandService(v).handle(command(cmd, *p))
+        assert [(r.name, r.fields["result"]) for r in replies] == [("COMMAND_ACK", c.MAV_RESULT_DENIED)]
+        assert v.calls == [] and v.intervals == {}
+
+
+def test_off_spec_whole_numbers_are_denied():
+    v = FakeVehicle()
+    svc = CommandService(v)
+    for params in ((2.0,), (0.5,), (1.0, 1.0), (0.0, 21195.0)):  # ARM 0/1, force 0/21196
+        assert svc.handle(command(c.CMD_ARM_DISARM, *params))[0][0].fields["result"] == c.MAV_RESULT_DENIED
+    for target in (3.0, -1.0, 0.5):  # REQUEST_MESSAGE's response target 0, 1, 2
+        p = (c.MSG_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, target)
+        assert svc.handle(command(c.CMD_REQUEST_MESSAGE, *p))[0][0].fields["result"] == c.MAV_RESULT_DENIED
+    assert v.calls == []
+
+
+def test_every_command_is_answered_with_exactly_one_ack_also_as_command_int():
+    svc = CommandService(FakeVehicle())
+    for cmd in (*c_commands(), 31000, 0, 65535):
+        long_replies, _ = svc.handle(command(cmd, *[NAN] * 7))
+        int_replies, _ = svc.handle(received(MAV.command_int_encode(1, 1, 0, cmd, 0, 0, *[NAN] * 4, 0, 0, NAN)))
+        for replies in (long_replies, int_replies):
+            assert [r.name for r in replies].count("COMMAND_ACK") == 1 and replies[0].fields["command"] == cmd
+
+
+def c_commands():
+    from autopilot.commands import COMMANDS
+
+    return tuple(COMMANDS)
+
+
+def test_request_message_sends_what_the_vehicle_can_and_denies_the_rest():
+    v = FakeVehicle()
+    svc = CommandService(v, sysid=7)
+    replies, _ = svc.handle(command(c.CMD_REQUEST_MESSAGE, float(c.MSG_AUTOPILOT_VERSION)))
     assert [r.name for r in replies] == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
-    assert replies[1].fields["capabilities"] == c.CAPABILITIES
-    CommandService(v).handle(command(c.CMD_REQUEST_MESSAGE, float(c.MSG_HOME_POSITION)))
-    assert v.calls == [("home",)]
+    version = replies[1].fields
+    assert version["capabilities"] == c.CAPABILITIES and version["uid"] & 0xFF == 7 and version["uid"] >> 8
+    encodable(replies)
+    param_value = dialect.message_classes()["PARAM_VALUE"].id  # a protocol answer, not sent on request
+    protocol_version = 300  # PROTOCOL_VERSION's id upstream: not in this dialect, so the vehicle cannot send it
+    for msg_id in (param_value, protocol_version, 99999, -1):
+        replies, _ = svc.handle(command(c.CMD_REQUEST_MESSAGE, float(msg_id)))
+        assert [(r.name, r.fields["result"]) for r in replies] == [("COMMAND_ACK", c.MAV_RESULT_DENIED)], msg_id
+    replies, _ = svc.handle(command(c.CMD_REQUEST_CAPABILITIES, 1.0, *[NAN] * 6))
+    assert [r.name for r in replies] == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
+
+
+def test_message_intervals_are_set_and_reported():
+    v = FakeVehicle()
+    svc = CommandService(v)
+    assert svc.handle(command(c.CMD_SET_MESSAGE_INTERVAL, c.MSG_HEARTBEAT, 2e6))[0][0].fields["result"] == 0
+    replies, _ = svc.handle(command(c.CMD_GET_MESSAGE_INTERVAL, c.MSG_HEARTBEAT))
+    assert replies[1].name == "MESSAGE_INTERVAL" and replies[1].fields == {"message_id": 0, "interval_us": 2_000_000}
+    replies, _ = svc.handle(command(c.CMD_REQUEST_MESSAGE, c.MSG_MESSAGE_INTERVAL, c.MSG_HEARTBEAT))
+    assert replies[1].fields == {"message_id": c.MSG_HEARTBEAT, "interval_us": 2_000_000}
+    replies, _ = svc.handle(command(c.CMD_SET_MESSAGE_INTERVAL, c.MSG_HEARTBEAT, -2))  # the vehicle says why not
+    assert replies[0].fields["result"] == c.MAV_RESULT_DENIED and "no" in svc.take_reports()[0].text
     encodable(replies)
 
 

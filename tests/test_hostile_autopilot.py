@@ -148,7 +148,7 @@ def texts(bus) -> list[str]:
 
 # -- finding 1: COMMAND_LONG 176/224/300/512 and ARM with NaN or inf --------------------------------
 VALID = {  # a valid use of each command, whose parameters the test then spoils one at a time
-    c.CMD_DO_SET_MODE: (c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c.STANDBY),
+    c.CMD_DO_SET_MODE: (c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c.HOLD),
     c.CMD_DO_SET_MISSION_CURRENT: (0,),
     c.CMD_MISSION_START: (0, 0),
     c.CMD_REQUEST_MESSAGE: (c.MSG_AUTOPILOT_VERSION,),
@@ -157,25 +157,40 @@ VALID = {  # a valid use of each command, whose parameters the test then spoils 
 
 
 def test_a_non_finite_command_parameter_is_denied_and_changes_nothing(pilot):
-    """Issue 12 finding 1: NaN/inf in param1 reached int() (exit 1); ARM with NaN was ACCEPTED and disarmed."""
+    """Issue 12 finding 1: NaN/inf in param1 reached int() (exit 1); ARM with NaN was ACCEPTED and disarmed.
+    A parameter the command reads is checked (NaN only where it stands for the default); the others are
+    "not used" and ignored, NaN too (what MAVSDK sends)."""
+    from autopilot.commands import COMMANDS
+
     bus = pilot.bus
     pilot.armed, pilot.mode, pilot.mission_seq = True, c.HOLD, 0
     for cmd, valid in VALID.items():
+        spec = COMMANDS[cmd]
+        pilot.on_input(command(cmd, *valid))
+        answer = acks(bus)  # of the valid command (a disarm in flight, a mission with none: refused even so)
+        bus.take()
         for index in range(7):
             for bad in NON_FINITE:
                 params = list(valid) + [0.0] * (7 - len(valid))
                 params[index] = bad
                 pilot.on_input(command(cmd, *params))
-                assert acks(bus) == [(cmd, c.MAV_RESULT_DENIED)], (cmd, index, bad)
+                read = index + 1 in spec.reads and not (math.isnan(bad) and index + 1 in spec.nan_default)
+                if read:
+                    assert acks(bus) == [(cmd, c.MAV_RESULT_DENIED)], (cmd, index, bad)
+                    assert not bus.take("AUTOPILOT_VERSION")
+                else:  # not read: the same answer as without it
+                    assert acks(bus) == answer, (cmd, index, bad)
+                    bus.take()
                 assert (pilot.armed, pilot.mode, pilot.mission_seq) == (True, c.HOLD, 0), (cmd, index, bad)
-                assert not bus.take("AUTOPILOT_VERSION") and pilot.input_errors == 0
+                assert pilot.input_errors == 0
     for off_spec in (0.7, 2.0, -1.0):  # ARM's param1 is 0 or 1 (common.xml): anything else is invalid
         pilot.on_input(command(c.CMD_ARM_DISARM, off_spec))
         assert acks(bus) == [(c.CMD_ARM_DISARM, c.MAV_RESULT_DENIED)] and pilot.armed
     pilot.on_input(command(c.CMD_DO_SET_MODE, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 1.5))  # no mode 1.5
     assert acks(bus) == [(c.CMD_DO_SET_MODE, c.MAV_RESULT_DENIED)] and pilot.mode == c.HOLD
-    pilot.on_input(command(c.CMD_ARM_DISARM, 0.0))  # the valid command still works
-    assert acks(bus) == [(c.CMD_ARM_DISARM, c.MAV_RESULT_ACCEPTED)] and not pilot.armed
+    pilot.on_input(command(c.CMD_DO_SET_MODE, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c.STANDBY))
+    pilot.on_input(command(c.CMD_ARM_DISARM, 0.0))  # on the ground the valid command still works
+    assert acks(bus)[-1] == (c.CMD_ARM_DISARM, c.MAV_RESULT_ACCEPTED) and not pilot.armed
 
 
 # -- finding 2: a non-finite state and telemetry ----------------------------------------------------
@@ -295,7 +310,7 @@ def test_a_second_party_cannot_take_over_a_mission_upload_in_progress():
     feed(received(MAV.mission_clear_all_encode(1, 1, c.MISSION_TYPE_MISSION), b))  # nor may B clear it
     feed(_item(1, 91.0, b))
     feed(_item(2, 12.0, a))
-    assert acks_to[b] == [mission_mod.DENIED, mission_mod.DENIED]
+    assert acks_to[b] == [mission_mod.DENIED] * 4  # its COUNT, its two items and its CLEAR_ALL
     assert acks_to[a] == [mission_mod.ACCEPTED]
     assert len(installed) == 1 and [i.x for i in installed[0]] == [100_000, 110_000, 120_000]  # A's own 3 items
 
@@ -326,8 +341,11 @@ def test_command_int_is_handled_like_command_long(pilot):
                                                    0)))  # fmt: skip
     assert acks(bus) == [(c.CMD_DO_SET_MODE, c.MAV_RESULT_ACCEPTED)] and pilot.mode == c.HOLD
     pilot.on_input(received(MAV.command_int_encode(1, 1, 0, c.CMD_REQUEST_MESSAGE, 0, 0, c.MSG_AUTOPILOT_VERSION, 0,
-                                                   0, 0, 0, 0, math.nan)))  # fmt: skip
+                                                   0, 0, 0, 0, math.inf)))  # fmt: skip
     assert acks(bus) == [(c.CMD_REQUEST_MESSAGE, c.MAV_RESULT_DENIED)]  # z is param7: checked the same
+    pilot.on_input(received(MAV.command_int_encode(1, 1, 0, c.CMD_REQUEST_MESSAGE, 0, 0, c.MSG_AUTOPILOT_VERSION, 0,
+                                                   0, 0, 0, 0, math.nan)))  # fmt: skip
+    assert acks(bus) == [(c.CMD_REQUEST_MESSAGE, c.MAV_RESULT_ACCEPTED)]  # NaN: the default response target
 
 
 def test_set_mode_is_answered_with_a_command_ack(pilot):
@@ -488,23 +506,21 @@ class _Queued:
         return out
 
 
-def test_a_look_at_the_services_stops_at_its_budget_and_the_next_one_goes_on_with_the_next_subscription(
-    pilot, monkeypatch
-):
+def test_a_look_at_the_services_stops_at_its_budget_and_the_next_one_goes_on_where_it_stopped(pilot, monkeypatch):
     # main handled up to 19 x 64 messages per look: under a hostile burst on a loaded machine that took over
     # 5 s, with no answer to the simulator meanwhile (it stopped: "no actuator command ... after 5.12 s")
     handled = []
     monkeypatch.setattr(pilot, "on_input", handled.append)
     monkeypatch.setattr(ap_mod, "INPUT_BUDGET_S", 0.0)  # spent after each message
-    pilot.inputs = [_Queued([f"{name}{k}" for k in range(2)]) for name in "abc"]
+    pilot.inputs = _Queued(["a0", "b0", "a1"])
     looks = []
-    for _ in range(7):
+    for _ in range(4):
         pilot.poll_inputs()
         looks.append(list(handled))
         handled.clear()
-    assert looks == [["a0"], ["b0"], ["c0"], ["a1"], ["b1"], ["c1"], []]
-    # within its budget, a look takes every subscription in order (missions first), as before
+    assert looks == [["a0"], ["b0"], ["a1"], []]
+    # within its budget, a look takes everything, in the order it arrived
     monkeypatch.setattr(ap_mod, "INPUT_BUDGET_S", 60.0)
-    pilot.inputs = [_Queued([f"{name}{k}" for k in range(2)]) for name in "abc"]
+    pilot.inputs = _Queued(["a0", "b0", "a1", "c0"])
     pilot.poll_inputs()
-    assert handled == ["a0", "a1", "b0", "b1", "c0", "c1"]
+    assert handled == ["a0", "b0", "a1", "c0"]

@@ -171,7 +171,7 @@ def test_issue12_param_set_non_finite_is_refused(value):
     before = svc.gains
     for name in (b"H12", b"USE_SPA", b"SPA_H_POS"):
         replies, texts = param_set(svc, name, value)
-        assert svc.gains is before and replies[0].fields["param_value"] == params_mod.value(before, name.decode())
+        assert svc.gains is before and replies[0].fields == svc.value(name.decode()).fields  # the unchanged value
         assert "finite" in texts[0].text
 
 
