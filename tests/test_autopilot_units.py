@@ -98,13 +98,14 @@ def test_nan_in_a_parameter_the_command_does_not_read_is_ignored_as_mavsdk_sends
     """MAVSDK fills what a command does not use with NaN: every command of its start was DENIED."""
     v = FakeVehicle()
     svc = CommandService(v)
+    rest = [NAN] * 5  # params 3-7
     mavsdk = [  # (command, params as MAVSDK 4.1 sends them) -> what the vehicle is asked
-        ((c.CMD_REQUEST_MESSAGE, c.MSG_GPS_GLOBAL_ORIGIN, NAN, NAN, NAN, NAN, NAN, NAN), ("message", "GPS_GLOBAL_ORIGIN")),
-        ((c.CMD_ARM_DISARM, 0.0, NAN, NAN, NAN, NAN, NAN, NAN), ("arm", False, False)),
-        ((c.CMD_ARM_DISARM, 1.0, c.ARM_FORCE_MAGIC, NAN, NAN, NAN, NAN, NAN), ("arm", True, True)),
-        ((c.CMD_DO_SET_MODE, 1.0, c.HOLD, NAN, NAN, NAN, NAN, NAN), ("mode", c.HOLD)),
-        ((c.CMD_SET_MESSAGE_INTERVAL, c.MSG_HEARTBEAT, 5e5, NAN, NAN, NAN, NAN, NAN), ("interval", "HEARTBEAT", 500000)),
-        ((c.CMD_DO_SET_MISSION_CURRENT, 1.0, NAN, NAN, NAN, NAN, NAN, NAN), ("current", 1, False)),
+        ((c.CMD_REQUEST_MESSAGE, c.MSG_GPS_GLOBAL_ORIGIN, NAN, *rest), ("message", "GPS_GLOBAL_ORIGIN")),
+        ((c.CMD_ARM_DISARM, 0.0, NAN, *rest), ("arm", False, False)),
+        ((c.CMD_ARM_DISARM, 1.0, c.ARM_FORCE_MAGIC, *rest), ("arm", True, True)),
+        ((c.CMD_DO_SET_MODE, 1.0, c.HOLD, *rest), ("mode", c.HOLD)),
+        ((c.CMD_SET_MESSAGE_INTERVAL, c.MSG_HEARTBEAT, 5e5, *rest), ("interval", "HEARTBEAT", 500000)),
+        ((c.CMD_DO_SET_MISSION_CURRENT, 1.0, NAN, *rest), ("current", 1, False)),
     ]  # fmt: skip
     for (cmd, *params), call in mavsdk:
         replies, _ = svc.handle(command(cmd, *params))
