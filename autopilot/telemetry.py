@@ -163,8 +163,10 @@ class Telemetry:
         finite = self._check_state(t_us, m)
         out = []
         for name in due:
-            if self.interval_us[name] > 0:
-                self.next_us[name] = t_us + self.interval_us[name]
+            interval = self.interval_us[name]
+            if interval > 0:  # keep the phase (states need not divide the interval), but never catch up a burst
+                nxt = self.next_us[name] + interval
+                self.next_us[name] = nxt if nxt > t_us else t_us + interval
             if finite or name not in INTEGER_MESSAGES:
                 out.append(self.message(name, t_us, m, controls, view))
         return out
