@@ -93,3 +93,48 @@ def test_unknown_command_is_unsupported(autopilot):
     _, link, _ = autopilot
     with pytest.raises(Refused, match="unsupported"):
         link.command(31000)
+
+
+def test_one_senders_messages_are_handled_in_the_order_sent_across_names(autopilot):
+    """MAVSDK closes its download with MISSION_ACK and sends MISSION_COUNT at once: read from one
+    subscription per name, the ACK could be handled second. Here a cancellation (MISSION_ACK
+    OPERATION_CANCELLED) comes between two MISSION_COUNTs: handled out of order it would cancel the
+    second upload, whose items would then be refused."""
+    bus, _, _ = autopilot
+    requests = bus.subscribe("1/1/mav/MISSION_REQUEST_INT")
+    acks = bus.subscribe("1/1/mav/MISSION_ACK")
+    counts = bus.subscribe("1/1/mav/MISSION_COUNT")
+    for round_ in range(5):  # back to back, as a client does
+        bus.publish(bus.mav.mission_request_list_encode(1, 1, c.MISSION_TYPE_MISSION))
+        assert counts.recv(timeout=10) is not None
+        bus.publish(bus.mav.mission_ack_encode(1, 1, c.MISSION_ACCEPTED, c.MISSION_TYPE_MISSION))  # download done
+        bus.publish(bus.mav.mission_count_encode(1, 1, 3, c.MISSION_TYPE_MISSION))  # an upload at once,
+        bus.publish(bus.mav.mission_ack_encode(1, 1, c.TAKEN["MAV_MISSION_OPERATION_CANCELLED"],
+                                               c.MISSION_TYPE_MISSION))  # given up, # fmt: skip
+        bus.publish(bus.mav.mission_count_encode(1, 1, 3, c.MISSION_TYPE_MISSION))  # and started again
+        seqs = []
+        while len(seqs) < 4 and (request := requests.recv(timeout=10)) is not None:
+            seqs.append(request.seq)
+            if len(seqs) >= 2:
+                bus.publish(bus.mav.mission_item_int_encode(1, 1, request.seq, c.FRAME_LOCAL_NED, c.NAV_WAYPOINT, 0,
+                                                            1, 0, 0.5, 0, math.nan, (6 + request.seq) * 10_000, 0,
+                                                            -8.0))  # fmt: skip
+        assert seqs == [0, 0, 1, 2], round_  # item 0 for each COUNT, then the second upload's items
+        ack = acks.recv(timeout=10)
+        assert ack is not None and ack.type == c.MISSION_ACCEPTED, round_
+    bus.publish(bus.mav.mission_clear_all_encode(1, 1, c.MISSION_TYPE_MISSION))
+    assert acks.recv(timeout=10).type == c.MISSION_ACCEPTED
+
+
+def test_mavsdk_style_commands_with_nan_are_answered(autopilot):
+    bus, _, _ = autopilot
+    answers = bus.subscribe("1/1/mav/COMMAND_ACK")
+    origins = bus.subscribe("1/1/mav/GPS_GLOBAL_ORIGIN")
+    nan = math.nan
+    bus.publish(bus.mav.command_long_encode(1, 1, c.CMD_REQUEST_MESSAGE, 0, c.MSG_GPS_GLOBAL_ORIGIN, *[nan] * 6))
+    ack = answers.recv(timeout=10)
+    assert ack is not None and (ack.command, ack.result) == (c.CMD_REQUEST_MESSAGE, c.MAV_RESULT_ACCEPTED)
+    assert origins.recv(timeout=10) is not None
+    bus.publish(bus.mav.command_long_encode(1, 1, c.CMD_ARM_DISARM, 0, 0.0, *[nan] * 6))  # disarm on the ground
+    ack = answers.recv(timeout=10)
+    assert ack is not None and (ack.command, ack.result) == (c.CMD_ARM_DISARM, c.MAV_RESULT_ACCEPTED)
