@@ -76,11 +76,14 @@ from helisitl.protocol.constants import (
     MAV_RESULT_UNSUPPORTED,
     MAV_TYPE_GCS,
     MISSION,
+    MISSION_MODE_ACTIVE,
+    MISSION_MODE_SUSPENDED,
     MISSION_STATE_ACTIVE,
     MISSION_STATE_COMPLETE,
     MISSION_STATE_NO_MISSION,
     MISSION_STATE_NOT_STARTED,
     MISSION_STATE_PAUSED,
+    MISSION_TOTAL_NONE,
     MODE_NAMES,
     SEVERITY_CRITICAL,
     SEVERITY_INFO,
@@ -366,8 +369,9 @@ class Autopilot:
         return MISSION_STATE_NOT_STARTED if self.mission_seq == 0 else MISSION_STATE_PAUSED
 
     def _mission_current_reply(self):
-        return reply("MISSION_CURRENT", self.mission_seq, len(self.missions.items), self._mission_state(),
-                     int(self.mode == MISSION))  # fmt: skip
+        total = len(self.missions.items) or MISSION_TOTAL_NONE
+        mode = MISSION_MODE_ACTIVE if self.mode == MISSION else MISSION_MODE_SUSPENDED
+        return reply("MISSION_CURRENT", self.mission_seq, total, self._mission_state(), mode)
 
     def _mission_current(self) -> None:
         self.send([self._mission_current_reply()])
@@ -375,6 +379,8 @@ class Autopilot:
     def _on_mission_message(self, msg) -> None:
         replies, events = self.missions.handle(msg, time.monotonic())
         self._mission_replies(replies, events)
+        if msg.get_type() == "MISSION_SET_CURRENT" and not any(isinstance(e, mission_mod.SetCurrent) for e in events):
+            self._mission_current()  # emitted whether or not the item changed (common.xml): here it did not
 
     def _mission_replies(self, replies, events) -> None:
         self.send(replies)

@@ -249,3 +249,15 @@ def test_timesync_request_is_answered_with_simulated_time_in_ns(pilot, hover):
     assert (answer.tc1, answer.ts1) == (pilot.sim_now_us * 1000, 123_456_789) and answer.tc1 > 0
     pilot.on_input(received(MAV.timesync_encode(5, 1)))  # a response: not answered
     assert bus.take("TIMESYNC") == []
+
+
+# -- MISSION_CURRENT -----------------------------------------------------------------------------------
+def test_mission_current_says_no_mission_and_is_emitted_after_any_set_current(pilot):
+    bus = pilot.bus
+    pilot.on_input(command(c.CMD_REQUEST_MESSAGE, IDS["MISSION_CURRENT"]))
+    (current,) = bus.take("MISSION_CURRENT")
+    assert (current.total, current.mission_state) == (c.MISSION_TOTAL_NONE, c.MISSION_STATE_NO_MISSION)
+    assert current.mission_mode == c.MISSION_MODE_SUSPENDED  # standby: not in a mission mode
+    pilot.on_input(received(MAV.mission_set_current_encode(1, 1, 3)))  # no such item: emitted all the same
+    (current,) = bus.take("MISSION_CURRENT")
+    assert current.seq == 0 and any("no mission item 3" in t for t in texts(bus))

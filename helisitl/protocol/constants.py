@@ -143,6 +143,10 @@ MISSION_STATE_NOT_STARTED = _take("MISSION_STATE_NOT_STARTED")
 MISSION_STATE_ACTIVE = _take("MISSION_STATE_ACTIVE")
 MISSION_STATE_PAUSED = _take("MISSION_STATE_PAUSED")
 MISSION_STATE_COMPLETE = _take("MISSION_STATE_COMPLETE")
+# MISSION_CURRENT fields common.xml defines in their text, not by an enum: total with no mission on the
+# vehicle (its invalid value UINT16_MAX), mission_mode 1 in a mission mode, 2 suspended (not in one)
+MISSION_TOTAL_NONE = 0xFFFF
+MISSION_MODE_ACTIVE, MISSION_MODE_SUSPENDED = 1, 2
 
 # -- heli.xml: axes and results of HELI_TRAJECTORY / HELI_BOUNDARY ------------------------------------------
 AXIS_X = _take("HELI_AXIS_X")
