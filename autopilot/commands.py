@@ -53,7 +53,9 @@ from helisitl.protocol.constants import (
 from .events import Reply, Status, reply
 
 FLIGHT_SW_VERSION = 0x00010000  # 0.1.0 as AUTOPILOT_VERSION packs it (major << 24 | minor << 16 | patch << 8)
-UID_BASE = int.from_bytes(b"HELISIT") << 8  # AUTOPILOT_VERSION.uid: this base | the system id (stable per vehicle)
+# AUTOPILOT_VERSION.uid and uid2 (MAVSDK's hardware_uid is uid2): stable per vehicle, from its system id
+UID_BASE = int.from_bytes(b"HELISIT") << 8  # | the system id
+UID2_BASE = b"heli-sitl vehicle"  # + the system id: 18 bytes
 RESPONSE_TARGETS = (0, 1, 2)  # REQUEST_MESSAGE / SET_MESSAGE_INTERVAL param7: default, requester, broadcast
 
 
@@ -91,7 +93,7 @@ def message_name(msg_id: int) -> str | None:
 
 def autopilot_version(sysid: int = 1) -> Reply:
     return reply("AUTOPILOT_VERSION", CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
-                 UID_BASE | sysid)  # fmt: skip
+                 UID_BASE | sysid, list(UID2_BASE) + [sysid])  # fmt: skip
 
 
 def command_params(msg) -> tuple[float, ...]:

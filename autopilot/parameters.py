@@ -10,13 +10,15 @@ says why. A read or set of a parameter that does not exist (name or index) is an
 MAV_PARAM_ERROR_DOES_NOT_EXIST, as the parameter protocol asks of a component that implements PARAM_ERROR
 (there is no PARAM_VALUE to send for it).
 
-Types: the gains are MAV_PARAM_TYPE_REAL32; a switch (``USE_*``) and SYSID_MYGCS are MAV_PARAM_TYPE_UINT8,
-the integer settings INT32. Integers travel bytewise in the float field (the spec's encoding, advertised as
-MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, and what MAVSDK reads from any autopilot but ArduPilot). A
-PARAM_SET of a UINT8 parameter is also understood C-cast (MAVProxy sends 1.0 for 1): for 0..255 the two
-readings cannot be confused (bytewise they are denormals, C-cast whole floats). Sans-IO: :meth:`handle`
-takes a decoded message and returns the replies and status texts; :attr:`gains` and :attr:`gcs_sysid` are
-in force.
+Types: the gains are MAV_PARAM_TYPE_REAL32; the integers (a switch ``USE_*``, SYSID_MYGCS, the
+controller's law and observer) MAV_PARAM_TYPE_INT32, as PX4 declares its integers: MAVSDK's Param plugin
+lists only INT32 and REAL32 parameters (a UINT8 one is missing from ``get_all_params``). Integers travel
+bytewise in the float field (the spec's encoding, advertised as MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,
+and what MAVSDK reads from any autopilot but ArduPilot). A PARAM_SET is also understood C-cast (MAVProxy
+sends 1.0 for 1): this vehicle's integers lie in 0 .. 2**23, which bytewise are zero or denormal floats,
+while a C-cast whole number is a normal float, so the two readings cannot be confused. Sans-IO:
+:meth:`handle` takes a decoded message and returns the replies and status texts; :attr:`gains` and
+:attr:`gcs_sysid` are in force.
 """
 
 from __future__ import annotations
@@ -29,7 +31,6 @@ from helisitl.protocol.constants import (
     MAV_PARAM_ERROR_DOES_NOT_EXIST,
     MAV_PARAM_TYPE_INT32,
     MAV_PARAM_TYPE_REAL32,
-    MAV_PARAM_TYPE_UINT8,
     SEVERITY_WARNING,
 )
 
@@ -39,11 +40,10 @@ from .gains import FIELDS
 
 GCS_SYSID_PARAM = "SYSID_MYGCS"
 ORDER = sorted([*params_mod.ORDER, GCS_SYSID_PARAM])  # param_index -> name
-TYPES = {name: (MAV_PARAM_TYPE_UINT8 if isinstance(FIELDS[field], bool) else
-                MAV_PARAM_TYPE_INT32 if isinstance(FIELDS[field], int) else MAV_PARAM_TYPE_REAL32)
+TYPES = {name: MAV_PARAM_TYPE_INT32 if isinstance(FIELDS[field], int) else MAV_PARAM_TYPE_REAL32  # bool is an int
          for name, field in params_mod.NAMES.items()}  # fmt: skip
-TYPES[GCS_SYSID_PARAM] = MAV_PARAM_TYPE_UINT8
-_INT_FORMATS = {MAV_PARAM_TYPE_UINT8: ("<I", 0, 255), MAV_PARAM_TYPE_INT32: ("<i", -(2**31), 2**31 - 1)}
+TYPES[GCS_SYSID_PARAM] = MAV_PARAM_TYPE_INT32
+SMALLEST_NORMAL = 2.0**-126  # float32: below it (and not zero), a float's bits are an integer below 2**23
 
 
 def _param_id(msg) -> str:
@@ -52,23 +52,19 @@ def _param_id(msg) -> str:
 
 
 def encode(value: float, param_type: int) -> float:
-    """PARAM_VALUE.param_value of ``value``: an integer type's bytes in the float's (bytewise encoding)."""
-    if param_type not in _INT_FORMATS:
+    """PARAM_VALUE.param_value of ``value``: an integer's bytes in the float's (bytewise encoding)."""
+    if param_type != MAV_PARAM_TYPE_INT32:
         return float(value)
-    return struct.unpack("<f", struct.pack(_INT_FORMATS[param_type][0], int(value)))[0]
+    return struct.unpack("<f", struct.pack("<i", int(value)))[0]
 
 
 def decode(raw: float, param_type: int) -> float:
-    """The value a PARAM_SET's ``raw`` float means for a parameter of ``param_type``: bytewise for an integer
-    type; for UINT8, a float whose bits are no byte is read C-cast (MAVProxy's 1.0), for the checks to take
-    or refuse with their reason."""
-    if param_type not in _INT_FORMATS:
+    """The value a PARAM_SET's ``raw`` float means for a parameter of ``param_type``: for an integer, its
+    bits when it is zero or denormal (bytewise), else the float itself (C-cast, for the checks to take or
+    refuse with their reason)."""
+    if param_type != MAV_PARAM_TYPE_INT32 or not abs(raw) < SMALLEST_NORMAL:
         return raw
-    fmt, lo, hi = _INT_FORMATS[param_type]
-    bits = struct.unpack(fmt, struct.pack("<f", raw))[0]
-    if param_type == MAV_PARAM_TYPE_UINT8 and not lo <= bits <= hi:
-        return raw
-    return float(bits)
+    return float(struct.unpack("<i", struct.pack("<f", raw))[0])
 
 
 class ParameterService:

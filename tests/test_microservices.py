@@ -191,12 +191,24 @@ class _Link:
 
 # -- parameters ----------------------------------------------------------------------------------------
 def test_integer_parameters_are_declared_with_their_type_and_travel_bytewise():
-    assert TYPES["H12"] == c.MAV_PARAM_TYPE_REAL32 and TYPES["USE_SPA"] == c.MAV_PARAM_TYPE_UINT8
-    assert TYPES["SYSID_MYGCS"] == c.MAV_PARAM_TYPE_UINT8 and TYPES["LAW"] == c.MAV_PARAM_TYPE_INT32
-    one = encode(1, c.MAV_PARAM_TYPE_UINT8)
-    assert 0 < one < 1e-44  # the byte 1 in the float's bytes (a denormal), not 1.0
-    assert decode(one, c.MAV_PARAM_TYPE_UINT8) == 1.0 and decode(1.0, c.MAV_PARAM_TYPE_UINT8) == 1.0  # MAVProxy
-    assert decode(encode(-7, c.MAV_PARAM_TYPE_INT32), c.MAV_PARAM_TYPE_INT32) == -7.0
+    assert TYPES["H12"] == c.MAV_PARAM_TYPE_REAL32 and TYPES["USE_SPA"] == c.MAV_PARAM_TYPE_INT32
+    assert TYPES["SYSID_MYGCS"] == c.MAV_PARAM_TYPE_INT32 and TYPES["LAW"] == c.MAV_PARAM_TYPE_INT32
+    one = encode(1, c.MAV_PARAM_TYPE_INT32)
+    assert 0 < one < 1e-44  # the integer 1 in the float's bytes (a denormal), not 1.0
+    assert decode(one, c.MAV_PARAM_TYPE_INT32) == 1.0 and decode(1.0, c.MAV_PARAM_TYPE_INT32) == 1.0  # MAVProxy
+    assert decode(encode(245, c.MAV_PARAM_TYPE_INT32), c.MAV_PARAM_TYPE_INT32) == 245.0
+    assert decode(0.5, c.MAV_PARAM_TYPE_INT32) == 0.5  # neither: left to the checks, which refuse it
+    assert decode(1.5, c.MAV_PARAM_TYPE_REAL32) == 1.5
+
+
+def test_a_switch_is_set_bytewise_as_mavsdk_sends_it_and_c_cast_as_mavproxy_does():
+    from autopilot import gains as gains_mod
+
+    svc = ParameterService(gains_mod.from_mapping())
+    for raw in (encode(0, c.MAV_PARAM_TYPE_INT32), 1.0):
+        (echo,), texts_ = svc.handle(received(MAV.param_set_encode(1, 1, b"USE_SPA", raw, c.MAV_PARAM_TYPE_INT32)))
+        assert svc.gains.use_spa is (raw == 1.0) and echo.fields["param_type"] == c.MAV_PARAM_TYPE_INT32
+        assert decode(echo.fields["param_value"], c.MAV_PARAM_TYPE_INT32) == float(svc.gains.use_spa)
 
 
 def test_read_by_name_and_by_index_and_an_unknown_one_gets_param_error(pilot):
@@ -227,14 +239,14 @@ def test_sysid_mygcs_is_a_parameter_and_setting_it_changes_the_watched_ground_st
     mavsdk = 245
     pilot.on_input(received(MAV.heartbeat_encode(c.MAV_TYPE_GCS, 0, 0, 0, 0), (mavsdk, c.GCS_COMPID)))
     assert pilot.failsafes.gcs_seen_us is None  # not watched yet
-    pilot.on_input(received(MAV.param_set_encode(1, 1, b"SYSID_MYGCS", encode(mavsdk, c.MAV_PARAM_TYPE_UINT8),
-                                                 c.MAV_PARAM_TYPE_UINT8)))  # fmt: skip
+    pilot.on_input(received(MAV.param_set_encode(1, 1, b"SYSID_MYGCS", encode(mavsdk, c.MAV_PARAM_TYPE_INT32),
+                                                 c.MAV_PARAM_TYPE_INT32)))  # fmt: skip
     (echo,) = bus.take("PARAM_VALUE")
     assert decode(echo.param_value, echo.param_type) == mavsdk and pilot.failsafes.gcs_sysid == mavsdk
     pilot.on_input(received(gcs_beat, (mavsdk, c.GCS_COMPID)))
     assert pilot.failsafes.gcs_seen_us == 0
     for bad in (1.0, 0.0, 256.0, NAN):  # the vehicle's own id, no system id
-        pilot.on_input(received(MAV.param_set_encode(1, 1, b"SYSID_MYGCS", bad, c.MAV_PARAM_TYPE_UINT8)))
+        pilot.on_input(received(MAV.param_set_encode(1, 1, b"SYSID_MYGCS", bad, c.MAV_PARAM_TYPE_INT32)))
         (echo,) = bus.take("PARAM_VALUE")
         assert decode(echo.param_value, echo.param_type) == mavsdk and pilot.failsafes.gcs_sysid == mavsdk, bad
 
