@@ -34,7 +34,7 @@ Services (MAVLink, over the bus or the UDP bridge):
 - HELI_TRAJECTORY / HELI_BOUNDARY updates (validated by :mod:`autopilot.references`, acked
   with a HELI_RESULT, switched in at their activation time), HELI_BOUNDARY_REQUEST.
 - Parameters (:mod:`autopilot.parameters`: the gains and SYSID_MYGCS), AUTOPILOT_VERSION on request,
-  TIMESYNC answered in simulated time (ns), STATUSTEXT for events.
+  TIMESYNC answered in simulated time (ns), PING answered, STATUSTEXT for events.
 - Telemetry paced in simulated time: HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE,
   HOME_POSITION, GPS_GLOBAL_ORIGIN, HELI_LINK_STATS at 1 Hz, ATTITUDE and LOCAL_POSITION_NED
   at 20 Hz, GLOBAL_POSITION_INT at 10 Hz (flat-earth offset from a fixed origin), VFR_HUD at 4 Hz,
@@ -107,10 +107,11 @@ from .parameters import ParameterService
 from .reference_service import ReferenceService
 from .telemetry import DEFAULT_ORIGIN, STATE_MESSAGES, STREAM_US, Telemetry, VehicleView
 from .telemetry import heartbeat as heartbeat_reply
-from .timesync import timesync_reply
+from .timesync import ping_reply, timesync_reply
 
 COMMAND_NAMES = ("COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
-                 "HELI_TRAJECTORY", "HELI_BOUNDARY", "HELI_BOUNDARY_REQUEST", "HEARTBEAT", "TIMESYNC")  # fmt: skip
+                 "HELI_TRAJECTORY", "HELI_BOUNDARY", "HELI_BOUNDARY_REQUEST", "HEARTBEAT", "TIMESYNC",
+                 "PING")  # fmt: skip
 MISSION_NAMES = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
                  "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT")  # fmt: skip
 # one subscription over all of them, other processes' only (we send some ourselves: downloads, acks, TIMESYNC)
@@ -573,6 +574,9 @@ class Autopilot:
             return
         if kind == "TIMESYNC":
             self.send(timesync_reply(msg, self.sim_now_us))
+            return
+        if kind == "PING":
+            self.send(ping_reply(msg))
             return
         if not self._for_me(msg):
             return

@@ -273,3 +273,12 @@ def test_mission_current_says_no_mission_and_is_emitted_after_any_set_current(pi
     pilot.on_input(received(MAV.mission_set_current_encode(1, 1, 3)))  # no such item: emitted all the same
     (current,) = bus.take("MISSION_CURRENT")
     assert current.seq == 0 and any("no mission item 3" in t for t in texts(bus))
+
+
+def test_a_ping_request_is_answered_to_the_requester_and_a_response_is_not(pilot):
+    bus = pilot.bus
+    pilot.on_input(received(MAV.ping_encode(777, 5, 0, 0), (245, c.GCS_COMPID)))
+    (answer,) = bus.take("PING")
+    assert (answer.time_usec, answer.seq, answer.target_system, answer.target_component) == (777, 5, 245, c.GCS_COMPID)
+    pilot.on_input(received(MAV.ping_encode(777, 6, 9, 1)))  # someone's answer
+    assert bus.take("PING") == []
