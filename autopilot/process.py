@@ -125,6 +125,7 @@ BATCHED_NAMES = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
 POLL_S = 0.002  # wall seconds between looks at the service subscription while states stream in
 INPUT_BUDGET_S = 0.005  # wall seconds of service messages per look at most (poll_inputs)
 INPUT_CAPACITY = 1 << 14  # service messages queued at most (a flood beyond is dropped by the bus and counted)
+REFUSAL_QUIET_S = 1.0  # wall seconds in which the same refusal is said once (a flood of refused commands)
 
 
 class Autopilot:
@@ -142,6 +143,8 @@ class Autopilot:
         self.refusals = Refusals()
         self.input_errors = 0  # messages a service raised on (counted and reported, never fatal)
         self._text_id = 0  # STATUSTEXT id of the last chunked text
+        self._refusals_said: dict[str, float] = {}  # refusal text -> wall time it was last said
+        self.refusals_unsaid = 0  # refusals not said again within REFUSAL_QUIET_S
         self.ctrl_period_us = sc.control_dt_us if rate_hz is None else int(round(1e6 / rate_hz))
         # one state per control frame paces telemetry: no stream can go faster
         self.telemetry = Telemetry(origin, min_interval_us=self.ctrl_period_us)
@@ -227,6 +230,18 @@ class Autopilot:
     def report(self, statuses) -> None:
         for st in statuses:
             self.status(st.text, st.severity)
+
+    def refuse(self, text: str) -> None:
+        """A refusal's reason, said once per REFUSAL_QUIET_S of wall time: each refused command is answered
+        with its MAV_RESULT, but a flood of them must not become a flood of STATUSTEXT."""
+        now = time.monotonic()
+        if now - self._refusals_said.get(text, -REFUSAL_QUIET_S) < REFUSAL_QUIET_S:
+            self.refusals_unsaid += 1
+            return
+        if len(self._refusals_said) > 256:
+            self._refusals_said.clear()
+        self._refusals_said[text] = now
+        self.status(text, SEVERITY_WARNING)
 
     def status(self, text: str, severity: int = SEVERITY_INFO) -> None:
         chunks = statustext_chunks(text, self._text_id % 0xFFFF + 1)
@@ -478,7 +493,7 @@ class Autopilot:
         if mode == TRAJECTORY and not self.refs.has_trajectory:
             return MAV_RESULT_DENIED
         if mode == MISSION and not self.missions.legs:
-            self.status("mode mission denied: no mission", SEVERITY_WARNING)
+            self.refuse("mode mission denied: no mission")
             return MAV_RESULT_DENIED
         if mode == MISSION and self.mode != MISSION:
             if self.mission_run.done:  # a finished mission flies again from its start
@@ -498,7 +513,7 @@ class Autopilot:
                                  state_finite=self.telemetry.state_finite)  # fmt: skip
         refused = arming.refusal(arm, False, self.armed, ready)
         if refused is not None and not force:
-            self.status(refused[1], SEVERITY_WARNING)
+            self.refuse(refused[1])
             return refused[0]
         if arm != self.armed:
             self.armed = arm
@@ -514,8 +529,7 @@ class Autopilot:
     def start_mission(self, first: int, last: int = 0) -> int:
         n = len(self.missions.items)
         if last not in (0, n - 1):  # the mission always runs to its end
-            self.status(f"mission start: last item {last} refused (the mission runs to item {n - 1})",
-                        SEVERITY_WARNING)  # fmt: skip
+            self.refuse(f"mission start: last item {last} refused (the mission runs to item {n - 1})")
             return MAV_RESULT_DENIED
         if self.missions.legs and 0 <= first < max(n, 1):
             self.mission_seq = first
@@ -530,7 +544,7 @@ class Autopilot:
         if seq == -1 and self.missions.items:
             seq = self.mission_seq
         if not 0 <= seq < len(self.missions.items):
-            self.status(f"no mission item {seq}", SEVERITY_WARNING)
+            self.refuse(f"no mission item {seq}")
             return MAV_RESULT_FAILED
         if reset:
             self.mission_run.done = False
@@ -585,7 +599,8 @@ class Autopilot:
         elif kind in ("COMMAND_LONG", "COMMAND_INT", "SET_MODE"):
             replies, beat = self.commands.handle(msg)
             self.send(replies)
-            self.report(self.commands.take_reports())
+            for st in self.commands.take_reports():
+                self.refuse(st.text)
             if beat:
                 self._heartbeat()
         elif kind in PARAMETER_NAMES:

@@ -5,9 +5,10 @@ EXTENDED_SYS_STATE, HOME_POSITION, GPS_GLOBAL_ORIGIN, MISSION_CURRENT and HELI_L
 ATTITUDE and LOCAL_POSITION_NED at 20 Hz; GLOBAL_POSITION_INT at 10 Hz (a flat-earth offset from a
 fixed origin); VFR_HUD at 4 Hz. MAV_CMD_SET_MESSAGE_INTERVAL changes one (:meth:`Telemetry.set_interval`:
 0 the default, -1 off, a positive interval in us, never faster than one per state, since the states pace
-telemetry; HEARTBEAT cannot be switched off) and MESSAGE_INTERVAL reports it; MAV_CMD_REQUEST_MESSAGE asks
-for one now (:meth:`Telemetry.message`, or :meth:`Telemetry.request` for the next state). Sans-IO:
-:meth:`Telemetry.tick` takes the simulated time and the vehicle's state and returns the replies that are due.
+telemetry; HEARTBEAT can be neither switched off nor slowed below 1 Hz) and MESSAGE_INTERVAL reports it;
+MAV_CMD_REQUEST_MESSAGE asks for one now (:meth:`Telemetry.message`, or :meth:`Telemetry.request` for the
+next state). Sans-IO: :meth:`Telemetry.tick` takes the simulated time and the vehicle's state and returns
+the replies that are due.
 
 A state that is not finite (a NaN or inf from the wire or the estimator) never stops telemetry:
 ATTITUDE and LOCAL_POSITION_NED carry the floats as they are (NaN says "unknown"), the messages
@@ -79,7 +80,8 @@ STATE_MESSAGES = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "VFR_
 INTEGER_MESSAGES = ("GLOBAL_POSITION_INT", "VFR_HUD")  # integer fields a NaN cannot go into
 INTERVAL_DEFAULT, INTERVAL_OFF = 0, -1  # MAV_CMD_SET_MESSAGE_INTERVAL param2 (common.xml)
 INTERVAL_MAX_US = 2**31 - 1  # MESSAGE_INTERVAL.interval_us is an int32
-ALWAYS_ON = ("HEARTBEAT",)  # ground stations take a vehicle without it for lost
+# ground stations take a vehicle without HEARTBEAT for lost: never off, and at least 1 Hz
+SLOWEST_US = {"HEARTBEAT": 1_000_000}
 
 
 @dataclass(frozen=True)
@@ -127,12 +129,14 @@ class Telemetry:
         if interval_us == INTERVAL_DEFAULT:
             interval_us = STREAM_US[name]
         elif interval_us == INTERVAL_OFF:
-            if name in ALWAYS_ON:
+            if name in SLOWEST_US:
                 return f"{name} cannot be switched off"
         elif interval_us < 0 or interval_us > INTERVAL_MAX_US:
             return f"interval {interval_us} us: -1 (off), 0 (default) or 1..{INTERVAL_MAX_US} us"
         elif interval_us < self.min_interval_us:
             return f"interval {interval_us} us is shorter than the state period {self.min_interval_us} us"
+        elif interval_us > SLOWEST_US.get(name, INTERVAL_MAX_US):
+            return f"{name} goes out at least every {SLOWEST_US[name]} us"
         self.interval_us[name] = interval_us
         self.next_us[name] = 0  # the new pace starts at the next state
         return None

@@ -157,6 +157,7 @@ def test_set_message_interval_paces_a_stream_in_simulated_time_and_0_restores_it
 @pytest.mark.parametrize("name, interval, why", [
     ("ATTITUDE", 1000, "shorter than the state period"),  # faster than one per state
     ("HEARTBEAT", -1, "cannot be switched off"),
+    ("HEARTBEAT", 5e6, "at least every"),
     ("PARAM_VALUE", 1e6, "not streamed"),
     ("ATTITUDE", -5, "-1 (off), 0 (default)"),
 ])  # fmt: skip
@@ -282,3 +283,16 @@ def test_a_ping_request_is_answered_to_the_requester_and_a_response_is_not(pilot
     assert (answer.time_usec, answer.seq, answer.target_system, answer.target_component) == (777, 5, 245, c.GCS_COMPID)
     pilot.on_input(received(MAV.ping_encode(777, 6, 9, 1)))  # someone's answer
     assert bus.take("PING") == []
+
+
+def test_a_flood_of_refused_commands_is_answered_each_time_but_said_once(pilot, hover):
+    bus = pilot.bus
+    pilot.on_input(mavsdk_arm(True))
+    pilot.on_input(command(c.CMD_DO_SET_MODE, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c.HOLD))
+    fly(pilot, hover, 1)
+    bus.take()
+    for _ in range(200):
+        pilot.on_input(mavsdk_arm(False))
+    assert acks(bus) == [(c.CMD_ARM_DISARM, c.MAV_RESULT_DENIED)] * 200 and pilot.armed
+    assert [t for t in texts(bus) if "disarm refused" in t] == ["disarm refused: flying (force with param2 = 21196)"]
+    assert pilot.refusals_unsaid == 199
