@@ -13,7 +13,9 @@ MISSION_ACK; MISSION_SET_CURRENT. Out-of-order items are dropped and the expecte
 requested again; a request unanswered for ``ITEM_TIMEOUT_S`` is re-sent up to ``MAX_RETRIES``
 times, then the upload is cancelled (MISSION_ACK OPERATION_CANCELLED). Those timeouts are in
 wall-clock seconds: they are about the link, which must work also while the simulator is paused.
-Fence and rally plans are not supported: their lists are empty and uploads refused.
+Fence and rally plans are not supported: their lists are empty and uploads refused. Partial transfers
+(MISSION_REQUEST_PARTIAL_LIST, MISSION_WRITE_PARTIAL_LIST) are not supported either: MISSION_ACK
+MAV_MISSION_UNSUPPORTED.
 
 One upload at a time: while an upload is in progress, a MISSION_COUNT, MISSION_CLEAR_ALL or
 item from another party (system and component id) is refused with MAV_MISSION_DENIED and the upload
@@ -91,6 +93,7 @@ INVALID_SEQUENCE, DENIED, OPERATION_CANCELLED = (_R[k] for k in ("INVALID_SEQUEN
 RESULT_NAMES = MISSION_RESULT_NAMES
 
 MISSION_TYPES = (MISSION_TYPE_MISSION, MISSION_TYPE_FENCE, MISSION_TYPE_RALLY, MISSION_TYPE_ALL)  # MAV_MISSION_TYPE
+PARTIAL_LISTS = ("MISSION_REQUEST_PARTIAL_LIST", "MISSION_WRITE_PARTIAL_LIST")
 MAX_ITEMS = 500
 ITEM_TIMEOUT_S = 0.5
 MAX_RETRIES = 5
@@ -360,6 +363,8 @@ class MissionServer:
             return [], [Refused(INVALID_SEQUENCE, msg.seq, f"no mission item {msg.seq}")]
         if kind == "MISSION_ACK":
             return self._on_ack(msg, partner, mission_type)
+        if kind in PARTIAL_LISTS:  # partial transfers are not supported: said, not left unanswered
+            return [self._ack(partner, UNSUPPORTED, mission_type)], []
         return [], []
 
     def _on_ack(self, msg, partner, mission_type) -> tuple[list[Reply], list]:

@@ -144,3 +144,11 @@ def test_silence_is_timed_out_per_partner_and_frees_the_upload_for_another():
     other = Client(server, src=(255, GCS_COMPID))
     other.now = now
     assert other.upload(five())[0] == [("MISSION_ACK", m.ACCEPTED)]
+
+
+def test_partial_transfers_are_refused_as_unsupported():
+    server = m.MissionServer(ORIGIN, envelope=lambda: ENVELOPE)
+    client = Client(server)
+    for request in (MAV.mission_request_partial_list_encode(1, 1, 0, 2, MISSION_TYPE_MISSION),
+                    MAV.mission_write_partial_list_encode(1, 1, 0, 2, MISSION_TYPE_MISSION)):  # fmt: skip
+        assert ack_of(client.send(request)[0]) == [("MISSION_ACK", m.UNSUPPORTED)]
