@@ -6,6 +6,10 @@ has no ground contact, so it is in the air while armed in a flying mode (traject
 the ground in standby or disarmed; the caller passes that same flag to both. The refusal is
 MAV_RESULT_DENIED, as PX4 answers ("Disarming denied: not landed").
 
+Mode standby stops the controller (zero command): in the air that is a disarm by another name, so a switch
+to standby while flying is refused too (MAV_RESULT_DENIED); a mode change has no force code, and a forced
+disarm is the way to stop the rotor in the air.
+
 Arming is refused, unless forced, while the vehicle is not ready: the state-loss failsafe in force, a
 controller fault in force, or a state that is not finite. That is MAV_RESULT_TEMPORARILY_REJECTED (the
 dialect's own example: "can't arm because have not got GPS lock"): each condition clears by itself. No
@@ -43,4 +47,14 @@ def refusal(arm: bool, force: bool, armed: bool, ready: Readiness) -> tuple[int,
                                     (not ready.state_finite, "state not finite")) if bad]  # fmt: skip
     if reasons:
         return MAV_RESULT_TEMPORARILY_REJECTED, "arming refused: " + ", ".join(reasons)
+    return None
+
+
+def standby_refusal(flying: bool) -> tuple[int, str] | None:
+    """(MAV_RESULT, why) when a switch to mode standby is refused, else None."""
+    if flying:
+        return (
+            MAV_RESULT_DENIED,
+            f"mode standby refused: flying (a disarm forced with param2 = {ARM_FORCE_MAGIC} stops)",
+        )
     return None

@@ -23,8 +23,8 @@ Services (MAVLink, over the bus or the UDP bridge):
   0 standby (controller off, zero command), 1 trajectory (fly the reference table),
   2 hold (hold the position where the mode was entered), 3 mission (fly the uploaded
   mission; ArduCopter's number for AUTO, so MAVProxy's ``mode AUTO`` selects it); arming with
-  MAV_CMD_COMPONENT_ARM_DISARM (a disarm in flight refused unless forced, arming refused while not
-  ready: :mod:`autopilot.arming`), modes with MAV_CMD_DO_SET_MODE or SET_MODE; COMMAND_ACK;
+  MAV_CMD_COMPONENT_ARM_DISARM (a disarm in flight refused unless forced, and so is mode standby,
+  arming refused while not ready: :mod:`autopilot.arming`), modes with MAV_CMD_DO_SET_MODE or SET_MODE; COMMAND_ACK;
   MAV_CMD_REQUEST_MESSAGE, SET_MESSAGE_INTERVAL, GET_MESSAGE_INTERVAL (:mod:`autopilot.commands`).
 - Missions (:mod:`autopilot.mission`, the MAVLink mission protocol): in mode mission the
   desired X, Y, Z, psi come from the waypoint trajectory (:mod:`autopilot.waypoints`) instead
@@ -493,6 +493,9 @@ class Autopilot:
             return MAV_RESULT_UNSUPPORTED
         if mode == TRAJECTORY and not self.refs.has_trajectory:
             return MAV_RESULT_DENIED
+        if mode == STANDBY and (refused := arming.standby_refusal(self._active())) is not None:
+            self.refuse(refused[1])
+            return refused[0]
         if mode == MISSION and not self.missions.legs:
             self.refuse("mode mission denied: no mission")
             return MAV_RESULT_DENIED

@@ -188,8 +188,8 @@ def test_a_non_finite_command_parameter_is_denied_and_changes_nothing(pilot):
         assert acks(bus) == [(c.CMD_ARM_DISARM, c.MAV_RESULT_DENIED)] and pilot.armed
     pilot.on_input(command(c.CMD_DO_SET_MODE, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 1.5))  # no mode 1.5
     assert acks(bus) == [(c.CMD_DO_SET_MODE, c.MAV_RESULT_DENIED)] and pilot.mode == c.HOLD
-    pilot.on_input(command(c.CMD_DO_SET_MODE, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c.STANDBY))
-    pilot.on_input(command(c.CMD_ARM_DISARM, 0.0))  # on the ground the valid command still works
+    pilot.mode = c.STANDBY  # on the ground (mode standby is refused in flight)
+    pilot.on_input(command(c.CMD_ARM_DISARM, 0.0))  # there the valid command still works
     assert acks(bus)[-1] == (c.CMD_ARM_DISARM, c.MAV_RESULT_ACCEPTED) and not pilot.armed
 
 

@@ -62,6 +62,21 @@ def test_a_disarm_in_flight_is_refused_with_a_reason_unless_forced(pilot, hover)
     assert any(t.startswith("disarmed (forced past") for t in texts(bus))
 
 
+def test_mode_standby_in_flight_is_refused_like_a_disarm(pilot, hover):
+    bus = pilot.bus
+    pilot.on_input(mavsdk_arm(True))
+    pilot.on_input(command(c.CMD_DO_SET_MODE, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c.HOLD))
+    fly(pilot, hover, 2)
+    bus.take()
+    pilot.on_input(command(c.CMD_DO_SET_MODE, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c.STANDBY))
+    pilot.on_input(received(MAV.set_mode_encode(1, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c.STANDBY)))
+    assert acks(bus) == [(c.CMD_DO_SET_MODE, c.MAV_RESULT_DENIED), (c.MSG_SET_MODE, c.MAV_RESULT_DENIED)]
+    assert pilot.mode == c.HOLD and any("mode standby refused: flying" in t for t in texts(bus))
+    pilot.on_input(mavsdk_arm(False, c.ARM_FORCE_MAGIC))  # the forced disarm stops it; standby then goes
+    pilot.on_input(command(c.CMD_DO_SET_MODE, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c.STANDBY))
+    assert acks(bus)[-1] == (c.CMD_DO_SET_MODE, c.MAV_RESULT_ACCEPTED) and pilot.mode == c.STANDBY
+
+
 def test_on_the_ground_a_disarm_is_accepted(pilot, hover):
     bus = pilot.bus
     pilot.on_input(mavsdk_arm(True))
