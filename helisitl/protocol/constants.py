@@ -72,7 +72,13 @@ CMD_REQUEST_CAPABILITIES = _take("MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES")
 CMD_MISSION_START = _take("MAV_CMD_MISSION_START")
 CMD_DO_SET_MISSION_CURRENT = _take("MAV_CMD_DO_SET_MISSION_CURRENT")
 CMD_GET_HOME_POSITION = _take("MAV_CMD_GET_HOME_POSITION")
+CMD_SET_MESSAGE_INTERVAL = _take("MAV_CMD_SET_MESSAGE_INTERVAL")
+CMD_GET_MESSAGE_INTERVAL = _take("MAV_CMD_GET_MESSAGE_INTERVAL")
+# MAV_CMD_COMPONENT_ARM_DISARM param2 that forces arming past the checks or disarming in flight: common.xml
+# gives it only in the param's text and limits ("21196: force arming/disarming"), no enum carries it
+ARM_FORCE_MAGIC = 21196
 MAV_RESULT_ACCEPTED = _take("MAV_RESULT_ACCEPTED")
+MAV_RESULT_TEMPORARILY_REJECTED = _take("MAV_RESULT_TEMPORARILY_REJECTED")
 MAV_RESULT_DENIED = _take("MAV_RESULT_DENIED")
 MAV_RESULT_UNSUPPORTED = _take("MAV_RESULT_UNSUPPORTED")
 MAV_RESULT_FAILED = _take("MAV_RESULT_FAILED")
@@ -86,8 +92,13 @@ MSG_AUTOPILOT_VERSION = _take("MAVLINK_MSG_ID_AUTOPILOT_VERSION")
 MSG_HOME_POSITION = _take("MAVLINK_MSG_ID_HOME_POSITION")
 MSG_GPS_GLOBAL_ORIGIN = _take("MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN")
 MSG_SET_MODE = _take("MAVLINK_MSG_ID_SET_MODE")  # COMMAND_ACK.command answering SET_MODE (as ArduPilot does)
-CAPABILITIES = 0  # AUTOPILOT_VERSION.capabilities (FACTS.md)
-for _name in ("MAVLINK2", "MISSION_INT", "COMMAND_INT", "PARAM_FLOAT"):
+MSG_MESSAGE_INTERVAL = _take("MAVLINK_MSG_ID_MESSAGE_INTERVAL")
+MSG_HEARTBEAT = _take("MAVLINK_MSG_ID_HEARTBEAT")
+# AUTOPILOT_VERSION.capabilities: what this vehicle does. MISSION_FLOAT: it takes MISSION_ITEM and answers
+# MISSION_REQUEST too; PARAM_ENCODE_BYTEWISE: integer parameters travel bytewise in PARAM_VALUE's float (what
+# MAVSDK reads from any autopilot but ArduPilot). Not PARAM_FLOAT: deprecated, it stands for C-cast encoding.
+CAPABILITIES = 0
+for _name in ("MAVLINK2", "MISSION_INT", "MISSION_FLOAT", "COMMAND_INT", "PARAM_ENCODE_BYTEWISE"):
     CAPABILITIES |= _take(f"MAV_PROTOCOL_CAPABILITY_{_name}")
 SEVERITY_CRITICAL = _take("MAV_SEVERITY_CRITICAL")
 SEVERITY_WARNING = _take("MAV_SEVERITY_WARNING")
@@ -96,6 +107,8 @@ _STATUSTEXT = _mav.MAVLink_statustext_message
 STATUSTEXT_LEN = _STATUSTEXT.array_lengths[_STATUSTEXT.ordered_fieldnames.index("text")]  # text bytes per chunk
 HIL_LOCKSTEP_FLAG = _take("HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP")
 MAV_PARAM_TYPE_REAL32 = _take("MAV_PARAM_TYPE_REAL32")
+MAV_PARAM_TYPE_INT32 = _take("MAV_PARAM_TYPE_INT32")
+MAV_PARAM_ERROR_DOES_NOT_EXIST = _take("MAV_PARAM_ERROR_DOES_NOT_EXIST")
 
 # -- frames ----------------------------------------------------------------------------------------------
 MAV_FRAME_LOCAL_NED = _take("MAV_FRAME_LOCAL_NED")
@@ -129,6 +142,10 @@ MISSION_STATE_NOT_STARTED = _take("MISSION_STATE_NOT_STARTED")
 MISSION_STATE_ACTIVE = _take("MISSION_STATE_ACTIVE")
 MISSION_STATE_PAUSED = _take("MISSION_STATE_PAUSED")
 MISSION_STATE_COMPLETE = _take("MISSION_STATE_COMPLETE")
+# MISSION_CURRENT fields common.xml defines in their text, not by an enum: total with no mission on the
+# vehicle (its invalid value UINT16_MAX), mission_mode 1 in a mission mode, 2 suspended (not in one)
+MISSION_TOTAL_NONE = 0xFFFF
+MISSION_MODE_ACTIVE, MISSION_MODE_SUSPENDED = 1, 2
 
 # -- heli.xml: axes and results of HELI_TRAJECTORY / HELI_BOUNDARY ------------------------------------------
 AXIS_X = _take("HELI_AXIS_X")
