@@ -36,7 +36,7 @@ MAV_FRAME_GLOBAL(_INT) and MAV_FRAME_GLOBAL_RELATIVE_ALT(_INT) (degrees x 1e7; a
 above the origin), converted to local NED with the published origin (GPS_GLOBAL_ORIGIN).
 A LOITER_TIME or LAND at latitude = longitude = 0 in a global frame means "where you are".
 
-MAVProxy (and QGC) send local-frame x/y in MISSION_ITEM_INT scaled by 1e7, not 1e4 (FACTS.md).
+MAVProxy (and QGC) send local-frame x/y in MISSION_ITEM_INT scaled by 1e7, not 1e4 (ARCHITECTURE.md, Dependencies).
 ``local_scale`` 0 (the default; ``heli-autopilot --mission-local-scale``) decides per upload:
 the spec's 1e4, unless that reading refuses the mission with a point at least ``FAR_M`` (1 km)
 away while the 1e7 reading admits every point: then 1e7 (a 5 m waypoint from MAVProxy reads as

@@ -134,7 +134,7 @@ MISSION_TYPE_RALLY = _take("MAV_MISSION_TYPE_RALLY")
 MISSION_TYPE_ALL = _take("MAV_MISSION_TYPE_ALL")
 MISSION_RESULT_NAMES = _enum_names("MAV_MISSION_RESULT", "")  # value -> "MAV_MISSION_ACCEPTED", ...
 MISSION_ACCEPTED = _take("MAV_MISSION_ACCEPTED")
-# MISSION_ITEM_INT local-frame x/y: metres x 1e4 by the spec, x 1e7 by MAVProxy and QGC (FACTS.md)
+# MISSION_ITEM_INT local-frame x/y: metres x 1e4 by the spec, x 1e7 by MAVProxy and QGC (ARCHITECTURE.md, Dependencies)
 LOCAL_SCALE_SPEC, LOCAL_SCALE_MAVPROXY = 1e4, 1e7
 GLOBAL_SCALE = 1e7  # degrees x 1e7 in the global frames
 MISSION_STATE_NO_MISSION = _take("MISSION_STATE_NO_MISSION")
