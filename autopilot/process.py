@@ -13,7 +13,7 @@ Per state (ODOMETRY from the simulator, one per control frame): measurement thro
 period), HIL_ACTUATOR_CONTROLS back echoing the state's ``time_usec`` on the private lockstep
 line (:func:`helisitl.transport.bus.lockstep_key`; the state comes on the simulator's), then
 HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT to the run's ``mav/`` keys in batches of
-~20 ms of simulated time (:class:`helisitl.transport.bus.FrameBatcher`), for the log. These go
+up to ``BATCH_SPAN_US`` (100 ms) of simulated time (:class:`helisitl.transport.bus.FrameBatcher`), for the log. These go
 through precompiled packers of the :mod:`helisitl.protocol.codec` layouts and the state through a
 value reader: no message objects on the hot path. The services are looked at every ``POLL_S`` of
 wall time, not every frame.

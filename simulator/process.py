@@ -5,8 +5,9 @@ the scenario's ``[run] control_rate_hz`` in plant steps) publish the state as OD
 ``time_usec = k*dt``, wait for the HIL_ACTUATOR_CONTROLS that echoes that stamp, publish
 HELI_SIM_TRUTH at (state, command), then take N plant steps holding that command. The state goes
 to the autopilot alone, on the private lockstep line (:func:`helisitl.transport.bus.lockstep_key`);
-ODOMETRY and HELI_SIM_TRUTH go to the run's ``mav/`` keys in batches of ~20 ms of simulated time
-(:class:`helisitl.transport.bus.FrameBatcher`), for the recorder and anyone else.
+ODOMETRY and HELI_SIM_TRUTH go to the run's ``mav/`` keys in batches of up to ``BATCH_SPAN_US``
+(100 ms) of simulated time (:class:`helisitl.transport.bus.FrameBatcher`), for the recorder and
+anyone else.
 
 Lost samples: a wall-clock timeout re-sends the state (counted), first after ``RESEND_FIRST_S``
 (a lost sample costs a few ms, not the whole ``--resend``), doubling up to ``--resend``; an

@@ -965,8 +965,8 @@ class FrameBatcher:
     """Frames of one message name gathered into one sample on its ``mav/`` key (back to back:
     :func:`~helisitl.protocol.frames.split_frames`), sent once they span ``span_us`` of simulated
     time, at :meth:`flush` and when the bus closes: the per-frame messages for the recorder and any
-    other reader at one sample per ~20 ms of simulated time instead of one per frame. A crash loses
-    at most that span. Not thread-safe: one per publishing loop."""
+    other reader at one sample per ``span_us`` (100 ms by default) of simulated time instead of one
+    per frame. A crash loses at most that span. Not thread-safe: one per publishing loop."""
 
     def __init__(self, put, span_us: int = BATCH_SPAN_US, max_frames: int = BATCH_MAX_FRAMES):
         self._put, self.span_us, self.max_frames = put, span_us, max_frames
