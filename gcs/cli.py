@@ -105,6 +105,10 @@ def cmd_action(a, v) -> int:
 
 def _status(v, a) -> str:
     v.wait_until(lambda x: "HEARTBEAT" in x.last and "LOCAL_POSITION_NED" in x.last, a.timeout, "telemetry")
+    try:  # the simulator's clock (50 Hz): without it the line says t=?
+        v.wait_until(lambda x: x.time() is not None, 1.0, "simulated clock")
+    except Exception:  # noqa: BLE001 - TimedOut: no simulator
+        pass
     if v.telemetry.armed() and v.telemetry.mode() != "standby":
         try:  # the controller's stream says the tracking errors and the margins; only while flying
             v.wait_until(lambda x: "HELI_CTRL_POS" in x.last, 1.0, "controller state")

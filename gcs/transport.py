@@ -10,8 +10,13 @@ the ``*_encode`` helpers of the heli dialect. URLs:
                                 UDP bridge of ``heli-sitl run --udp udpin:127.0.0.1:14550``
                                 is reached with ``udpout:127.0.0.1:14550``
 
-On the bus only the messages a ground station needs are subscribed (the 1 kHz state and
-controller streams are not, unless asked for with ``extra``): every sample costs CPU.
+On the bus the messages a ground station needs come from the vehicle's system on one subscription
+(``bus.subscribe(..., names=...)``), so one sender's messages are polled in the order it sent them,
+across message names (a MISSION_ACK before the MISSION_COUNT that followed it); the 1 kHz state and
+controller streams are skipped by name before decoding, unless asked for with ``extra``. The simulated
+clock and the simulator's pacing are read from the simulator's own keys only
+(``<sysid>/<SIM_COMPID>/mav/SYSTEM_TIME``); a SYSTEM_TIME on any other key is never polled, only
+counted in ``ignored_clock`` (anyone on the bus, or a UDP client through the bridge, can send one).
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ import socket
 import uuid
 
 from helisitl.protocol import dialect
-from helisitl.protocol.constants import GCS_COMPID, GCS_SYSID
+from helisitl.protocol.constants import GCS_COMPID, GCS_SYSID, SIM_COMPID
 
 DEFAULT_RUN_ID, DEFAULT_ENDPOINT = "default", "tcp/127.0.0.1:7447"
 VEHICLE_MESSAGES = (
@@ -30,15 +35,23 @@ VEHICLE_MESSAGES = (
     "HELI_TRAJECTORY_ACK",
 )  # fmt: skip
 CLOCK_MESSAGES = ("SYSTEM_TIME", "NAMED_VALUE_FLOAT")  # from the simulator: the simulated clock, its pacing
+# samples the ordered subscription holds between two polls: every key of the vehicle's system reaches it
+# (~240 a simulated second in a hover, ~100 of them taken), so about a minute without a poll
+ORDERED_CAPACITY = 1 << 14
+OTHER_CLOCKS_CAPACITY = 1024  # SYSTEM_TIMEs of other keys held between two polls (the newest kept)
 
 
 class BusTransport:
     def __init__(self, bus, target_system: int = 1, extra: tuple = (), own_bus: bool = False):
         self.bus, self.mav = bus, bus.mav
         self._own = own_bus
+        self.clock_key = (target_system, SIM_COMPID)
+        self.ignored_clock = 0  # SYSTEM_TIMEs on keys other than the simulator's, never polled
         names = VEHICLE_MESSAGES + tuple(extra)
-        self._subs = [bus.subscribe(f"{target_system}/*/mav/{n}", capacity=4096) for n in names]
-        self._subs += [bus.subscribe(f"{target_system}/*/mav/{n}", capacity=16, lossy=True) for n in CLOCK_MESSAGES]
+        self._ordered = bus.subscribe(f"{target_system}/*/mav/*", names=names, capacity=ORDERED_CAPACITY)
+        self._clock = [bus.subscribe(f"{target_system}/{SIM_COMPID}/mav/{n}", capacity=16, lossy=True)
+                       for n in CLOCK_MESSAGES]  # fmt: skip
+        self._other_clocks = bus.subscribe_frames("SYSTEM_TIME", capacity=OTHER_CLOCKS_CAPACITY, lossy=True)
 
     @classmethod
     def open(cls, run_id: str = DEFAULT_RUN_ID, endpoint: str = DEFAULT_ENDPOINT, target_system: int = 1,
@@ -54,13 +67,16 @@ class BusTransport:
         self.bus.publish(msg)
 
     def poll(self) -> list:
-        out = []
-        for sub in self._subs:
+        """The vehicle's messages in arrival order (each sender's in its order), then the simulator's clock."""
+        self.ignored_clock += sum(1 for f in iter(self._other_clocks.try_recv, None)
+                                  if (f.sysid, f.compid) != self.clock_key)  # fmt: skip
+        out = self._ordered.drain(4096)
+        for sub in self._clock:
             out.extend(sub.drain(1024))
-        return out  # in order per message name (one subscription each), not across names
+        return out
 
     def close(self) -> None:
-        for sub in self._subs:
+        for sub in (self._ordered, *self._clock, self._other_clocks):
             sub.close()
         if self._own:
             self.bus.close()

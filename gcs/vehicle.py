@@ -10,9 +10,11 @@
 
 Every call returns or raises: :class:`Refused` (the vehicle said no; ``.code`` is its result
 code and the message names it) or :class:`TimedOut` (no answer; the message says after how
-much simulated time). Timeouts are in simulated seconds (the simulator's SYSTEM_TIME and the
-autopilot's telemetry stamps), with a wall-clock safety limit for a clock that does not run
-(``wall_factor`` x the timeout + ``wall_grace`` s). Protocol re-sends (MISSION_COUNT, item requests) are
+much simulated time). Timeouts are in simulated seconds, with a wall-clock safety limit for a clock
+that does not run (``wall_factor`` x the timeout + ``wall_grace`` s). Only the simulator moves the
+clock: its SYSTEM_TIME (system ``target_system``, component SIM_COMPID; on the bus, its own key). Every
+other SYSTEM_TIME, whoever sent it, is ignored and counted in ``ignored_clock``; telemetry stamps
+never move it either. Protocol re-sends (MISSION_COUNT, item requests) are
 paced in wall time like the autopilot's, since they are about the link.
 
 No HEARTBEAT of type GCS is sent unless ``gcs_heartbeat=True``: the autopilot arms its
@@ -53,6 +55,7 @@ from helisitl.protocol.constants import (
     MISSION_TYPE_MISSION,
     MODE_NAMES,
     MODES,
+    SIM_COMPID,
     STATUSTEXT_LEN,
     TRAJECTORY_AXES,
 )
@@ -115,6 +118,7 @@ class Vehicle:
         self.target = (target_system, target_component)
         self.gcs_heartbeat, self.wall_factor, self.wall_grace = gcs_heartbeat, wall_factor, wall_grace
         self.sim_us: int | None = None
+        self._ignored_clock = 0  # SYSTEM_TIMEs polled that were not the simulator's
         self.last: dict = {}
         self.reached: list[int] = []
         self.texts: deque = deque(maxlen=500)
@@ -149,22 +153,24 @@ class Vehicle:
         """An answer addressed to us (or to everyone)."""
         return getattr(msg, "target_system", 0) in (0, self.mav.srcSystem) and self.from_vehicle(msg)
 
+    def from_simulator(self, msg) -> bool:
+        return (msg.get_srcSystem(), msg.get_srcComponent()) == (self.target[0], SIM_COMPID)
+
+    @property
+    def ignored_clock(self) -> int:
+        """SYSTEM_TIMEs not from the simulator, ignored: those polled and those the transport kept back."""
+        return self._ignored_clock + getattr(self.transport, "ignored_clock", 0)
+
     def _note(self, msg) -> None:
         kind = msg.get_type()
-        stamp = None
         if kind == "SYSTEM_TIME":
-            stamp = msg.time_unix_usec
-        elif kind in ("LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT"):
-            stamp = msg.time_boot_ms * 1000
-        elif hasattr(msg, "time_usec") and kind.startswith("HELI_"):
-            stamp = msg.time_usec
-        if stamp is not None and msg.get_srcSystem() == self.target[0] and 0 < stamp < 1 << 62:
-            self.sim_us = stamp if self.sim_us is None else max(self.sim_us, stamp)
+            self._note_clock(msg)
+            return
         if msg.get_srcSystem() != self.target[0]:
             return
-        if kind == "SYSTEM_TIME" or self.from_vehicle(msg):
+        if self.from_vehicle(msg):
             self.last[kind] = msg
-        elif kind == "NAMED_VALUE_FLOAT":  # the simulator's pacing: rtf (live), rtf_run
+        elif kind == "NAMED_VALUE_FLOAT" and self.from_simulator(msg):  # its pacing: rtf (live), rtf_run
             self.last[f"{kind}:{msg.name}"] = msg
         if kind == "MISSION_ITEM_REACHED" and self.from_vehicle(msg):
             self.reached.append(msg.seq)
@@ -174,13 +180,23 @@ class Vehicle:
                 self.texts.append(text)
                 self.texts_received += 1
 
+    def _note_clock(self, msg) -> None:
+        # a forged clock would end waits early or stretch them (t = 4e12 s once, through the UDP bridge)
+        if not self.from_simulator(msg):
+            self._ignored_clock += 1
+            return
+        stamp = msg.time_unix_usec
+        if 0 < stamp < 1 << 62:
+            self.sim_us = stamp if self.sim_us is None else max(self.sim_us, stamp)
+        self.last["SYSTEM_TIME"] = msg
+
     def new_texts(self, seen: int) -> list[str]:
         """The texts received after the first ``seen`` (as many of them as ``texts`` still holds)."""
         new = min(self.texts_received - seen, len(self.texts))
         return list(self.texts)[len(self.texts) - new :] if new > 0 else []
 
     def pump(self) -> list:
-        """Take in what has arrived; the messages, oldest first per kind."""
+        """Take in what has arrived; the messages, each sender's in the order it sent them."""
         if self.gcs_heartbeat and time.monotonic() - self._beat_at >= 1.0:
             self._beat_at = time.monotonic()
             self.send(self.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE))
@@ -476,7 +492,8 @@ class TelemetryService:
         return self.v.last.get("HELI_CTRL_POS")
 
     def status_line(self) -> str:
-        """time, mode, position, tracking errors (state - safe reference), margins to the bounds."""
+        """time, mode, position, tracking errors (state - safe reference), margins to the bounds, mission
+        progress, pacing; and how many SYSTEM_TIMEs not from the simulator were ignored, if any."""
         v = self.v
         t = v.time()
         pos = self.position()
@@ -495,6 +512,8 @@ class TelemetryService:
         rtf = self.real_time_factor()
         if rtf is not None:
             text += f" rtf=x{rtf:.2f}"
+        if v.ignored_clock:
+            text += f" ignored_system_time={v.ignored_clock}"  # not the simulator's: someone else's clock
         return text
 
     def real_time_factor(self) -> float | None:

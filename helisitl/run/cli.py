@@ -214,6 +214,8 @@ def cmd_run(a) -> int:
         if pace["rtf"] is not None:
             held = f", {pace['held']:.0f} held commands" if a.deadline is not None else ""
             print(f"achieved x{pace['rtf']:.2f} real time{held}")
+        if pace["ignored_clock"]:
+            print(f"ignored {pace['ignored_clock']} SYSTEM_TIME not from the simulator (they moved no clock)")
     print(summary(m))
     if not a.in_process:
         print(f"log: {log}")

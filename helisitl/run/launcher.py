@@ -16,7 +16,9 @@ Supervision (issue 12). Every child runs in a process group of its own through
 :mod:`helisitl.run.guard` (the kernel kills it if the launcher dies, however it dies). The launcher
 fails the run and names the child when one exits (its status), is stopped (SIGSTOP: seen in /proc
 for :data:`STOPPED_S`) or, once the flight has started, when simulated time does not advance for
-:data:`NO_PROGRESS_S` wall seconds (the SYSTEM_TIME the simulator sends 50 times per simulated second)
+:data:`NO_PROGRESS_S` wall seconds (the SYSTEM_TIME the simulator sends 50 times per simulated second,
+read from its own key ``1/<SIM_COMPID>/mav/SYSTEM_TIME`` only: a SYSTEM_TIME on any other key, say one a UDP
+client sent through the bridge, moves no clock and is counted: the run summary says how many)
 while the simulator and the autopilot sit idle (a hang), or for :data:`BUSY_STALL_S` while they run or
 wait for a CPU (an overloaded machine slows simulated time down; it is said once, not failed at once).
 A stalled pair prints the Python stacks of its threads (SIGUSR1, :mod:`helisitl.run.guard`) first.
@@ -39,7 +41,7 @@ import time
 import uuid
 from pathlib import Path
 
-from helisitl.logs.recorder import collect_run_metadata
+from helisitl.logs.recorder import VEHICLE_SYSID, collect_run_metadata
 from helisitl.protocol.constants import AXIS_NAMES, GCS_COMPID, GCS_SYSID, SIM_COMPID, TRAJECTORY_AXES
 from helisitl.transport import bus as busmod
 
@@ -219,7 +221,8 @@ def run(
     pin: bool = False,
 ) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
-    real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported).
+    real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported, and
+    ``ignored_clock``: the SYSTEM_TIMEs not from the simulator, see :class:`SimClock`).
     ``udp_key``: MAVLink 2 signing key of the UDP bridge (None: unsigned); ``stall_s``: wall seconds
     without simulated-time progress that fail the run; ``bus_signing``: every frame on the bus signed with
     a key drawn for this run (handed to the children in their environment); ``pin``: the simulator and
@@ -308,7 +311,7 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
                 from helisitl.transport.bridge import start_bridge
 
                 bridge = start_bridge(bus, udp, everything=udp_all, key=udp_key)
-            clock = bus.subscribe("SYSTEM_TIME", capacity=4, lossy=True)
+            clock = SimClock(bus, VEHICLE_SYSID)
             rates = bus.subscribe(f"*/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=64, lossy=True)
             held = bus.subscribe(f"*/{SIM_COMPID}/mav/NAMED_VALUE_INT", capacity=64, lossy=True)
             sim_args = ["simulator.process", "--scenario", scenario_arg, "--duration", repr(duration),
@@ -319,7 +322,14 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
                 sim_args += ["--deadline", repr(deadline_ms)]
             sim = Child("simulator", sim_args, pair_env)
             children.append(sim)
-            pacing = _progress(sim, clock, rates, children, duration, quiet, stall_s)
+            try:
+                pacing = _progress(sim, clock, rates, children, duration, quiet, stall_s)
+            finally:
+                clock.close()
+                if clock.ignored:
+                    print(f"heli-sitl: ignored {clock.ignored} SYSTEM_TIME not from the simulator (key "
+                          f"{VEHICLE_SYSID}/{SIM_COMPID}): they moved no clock", file=sys.stderr)  # fmt: skip
+            pacing["ignored_clock"] = clock.ignored
             for msg in rates.drain():
                 pacing[msg.name] = msg.value
             for msg in held.drain():
@@ -346,7 +356,7 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
     check_log(log, duration if sim.proc.returncode == 0 else None, recorder_status)
     series = series_from_log(log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.control_dt_us * 1e-6)
     series["lost"] = sim.proc.returncode == EXIT_LOST
-    pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held")}
+    pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held"), "ignored_clock": pacing["ignored_clock"]}
     return metrics.compute(series), log, pace
 
 
@@ -424,6 +434,36 @@ class StallWatch:
         share = self.runnable / max(self.looks, 1)
         seen = f"the simulator and the autopilot used {cpu:.2f} s CPU and were runnable at {share:.0%} of looks"
         return (cpu >= BUSY_SHARE * stalled_s or share >= BUSY_SHARE), seen
+
+
+OTHER_CLOCKS_CAPACITY = 1024  # SYSTEM_TIMEs of other keys held between two looks (the newest kept)
+
+
+class SimClock:
+    """Simulated time from the simulator's own key only (``<sysid>/<SIM_COMPID>/mav/SYSTEM_TIME``); every
+    SYSTEM_TIME on another key is counted in ``ignored`` and moves nothing: anyone on the bus, or a UDP
+    client through the bridge (under the frame's source ids, never the vehicle's), can send one, and one
+    at t = 4e12 s once made the run look stalled."""
+
+    def __init__(self, bus, sysid: int):
+        self.key = (sysid, SIM_COMPID)
+        self.ignored = 0
+        self._own = bus.subscribe(f"{sysid}/{SIM_COMPID}/mav/SYSTEM_TIME", capacity=4, lossy=True)
+        self._all = bus.subscribe_frames("SYSTEM_TIME", capacity=OTHER_CLOCKS_CAPACITY, lossy=True)
+
+    def drain(self) -> list:
+        """The simulator's SYSTEM_TIMEs since the last call (the newest few); the others only counted."""
+        self.ignored += count_other_clocks(iter(self._all.try_recv, None), self.key)
+        return self._own.drain()
+
+    def close(self) -> None:
+        self._own.close()
+        self._all.close()
+
+
+def count_other_clocks(frames, key: tuple[int, int]) -> int:
+    """How many of ``frames`` (BusFrames of SYSTEM_TIME) came on a key other than ``key`` (sysid, compid)."""
+    return sum(1 for f in frames if (f.sysid, f.compid) != key)
 
 
 def _stall_bound(first_t_us: int | None, last_t_us: int | None, duration: float, stall_s: float) -> float:
