@@ -7,6 +7,7 @@ import time
 import uuid
 
 import pytest
+import zenoh
 
 from helisitl.protocol import dialect
 from helisitl.protocol.constants import AUTOPILOT_COMPID, GCS_COMPID, GCS_SYSID, SIM_COMPID
@@ -196,12 +197,21 @@ def test_user_password_authentication_keeps_out_a_peer_without_the_password(tmp_
         with Bus(rid, 2, 1, "friend", BusConfig(connect=(busmod.loopback(port),), password="secret", **auth)) as ok:
             assert ok.wait_for_peer("hub", timeout=10) is not None
         wrong = BusConfig(connect=(busmod.loopback(port),), password="guess", **auth)
-        try:
-            with Bus(rid, 3, 1, "intruder", wrong) as intruder:
-                assert intruder.wait_for_peer("hub", timeout=2) is None
-        except Exception:  # noqa: BLE001 - zenoh may refuse to open the session at all: also kept out
-            pass
+        assert not _joins(rid, wrong, "hub"), "a peer with the wrong password saw the hub"
+        assert not _joins(rid, BusConfig.member(port), "hub"), "a peer without any password saw the hub"
         assert {p.name for p in hub.peers()} <= {"hub", "friend"}
+
+
+def _joins(run_id: str, config: BusConfig, name: str, timeout: float = 5.0) -> bool:
+    """Whether a peer with ``config`` sees the process ``name`` of the run within ``timeout`` s; one whose
+    session zenoh refuses to open (a ZError, and only that) is kept out too. A friend sees the hub in
+    well under a second, so 5 s without it is a refusal, not a slow link."""
+    try:
+        bus = Bus(run_id, 3, 1, "intruder", config)
+    except zenoh.ZError:
+        return False
+    with bus:
+        return bus.wait_for_peer(name, timeout=timeout) is not None
 
 
 # -- finding 5: a bounded subscription stays bounded after its first recv(timeout) -----------------

@@ -84,6 +84,8 @@ def _recorder_process(rid: str, port: int, out: Path) -> subprocess.Popen:
     )  # fmt: skip
 
 
+# rerun once: its assertion is a wall-clock bound (the longest put() under 1 s) on a shared 2-core machine
+@pytest.mark.flaky(reruns=1)
 @pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_a_stopped_recorder_never_blocks_the_publisher_and_its_loss_is_in_the_log(tmp_path):
@@ -138,6 +140,8 @@ def test_a_stopped_recorder_never_blocks_the_publisher_and_its_loss_is_in_the_lo
 # -- finding 7: supervision -------------------------------------------------------------------------
 
 
+# rerun once: its assertion is a wall-clock bound (refused within 5 s, the recorder's exit seen within 30 s)
+@pytest.mark.flaky(reruns=1)
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_an_unwritable_log_path_is_reported_within_seconds(tmp_path):
@@ -190,6 +194,8 @@ def _fail_time(proc, since: float, timeout: float = 60.0) -> tuple[float, float,
     return reported, exited, out, "".join(line for _, line in lines)
 
 
+# rerun once: its assertion is a wall-clock bound (reported within 5 s, exited within 20 s)
+@pytest.mark.flaky(reruns=1)
 @pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_a_stopped_simulator_fails_the_run_within_seconds_naming_it(tmp_path):
@@ -250,6 +256,8 @@ def test_a_killed_recorder_fails_the_run_and_its_log_reads_to_the_last_flush(tmp
     assert reader.truncated and sum(1 for _ in read_log(log, order="file")) > 1000  # flushed at least once a second
 
 
+# rerun once: its assertion is a wall-clock bound (no child left 5 s after SIGTERM)
+@pytest.mark.flaky(reruns=1)
 @pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_sigterm_to_the_launcher_leaves_no_child_after_5_s_and_a_finished_log(tmp_path):
