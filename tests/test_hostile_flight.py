@@ -112,13 +112,11 @@ LOCKSTEP_TOPICS = {name: f"/raw/1/{comp}/{name}" for comp, name in ((SIM_COMPID,
 LINK_STATS_TOPIC = f"/raw/1/{AUTOPILOT_COMPID}/HELI_LINK_STATS"
 
 
-def _assert_lockstep_complete(path, *, first_us: int = 0, frames=None, counted_lost: int = 0) -> list[int]:
+def _assert_lockstep_complete(path, *, first_us: int = 0, frames=None) -> list[int]:
     """Every control frame of the run is in the log: the states (re-sent ones once more), the truth the
     simulator publishes once per stepped frame, the controller's internals once per controller step.
-    ``frames``: :func:`_frames` of at least :data:`LOCKSTEP_TOPICS`, if read already. ``counted_lost``: the
-    recorder's own loss count (its metadata's ``lost``). On an overloaded machine a publisher drops a log
-    batch rather than wait for a recorder that fell behind (issue 12: DROP, counted); what is missing must
-    then be counted, never silently absent (a CI run: 3 of 4,260 commands, a flood on each of 2 cores)."""
+    ``frames``: :func:`_frames` of at least :data:`LOCKSTEP_TOPICS`, if read already. A frame missing fails,
+    counted as lost by the recorder or not: the log of a flood is complete."""
     frames = _frames(path, set(LOCKSTEP_TOPICS.values())) if frames is None else frames
     stamps = {name: _stamps_of(frames[topic], name) for name, topic in LOCKSTEP_TOPICS.items()}
     states = sorted(set(stamps["ODOMETRY"]))
@@ -132,13 +130,19 @@ def _assert_lockstep_complete(path, *, first_us: int = 0, frames=None, counted_l
         "truth": sorted(every - set(truth) - {states[-1]}),
     }
     n = sum(len(v) for v in missing.values())
-    assert n <= counted_lost, (
-        f"{n} lockstep frames missing from the log of {len(every)} frames, the recorder counted {counted_lost} "
-        f"lost: { {k: v[:5] for k, v in missing.items() if v} }"
+    assert n == 0, f"{n} lockstep frames missing from the log of {len(every)} frames: " + str(
+        {k: v[:5] for k, v in missing.items() if v}
     )
-    if n:
-        print(f"\n  {n} lockstep frames missing, all within the recorder's count of {counted_lost} lost")
     return truth
+
+
+def _assert_clock_was_the_simulators(run, fired_until: float, forged: list) -> None:
+    """Only the simulator moved the clock of the test's waits: every well-formed SYSTEM_TIME of the burst
+    (``forged``, none on the simulator's key: stamps up to 2^64 us) was ignored and counted, and simulated
+    time stayed the flight's."""
+    assert fired_until < run.options.duration, f"a forged SYSTEM_TIME moved the clock to {fired_until} s"
+    assert run.vehicle.ignored_clock == len(forged), (run.vehicle.ignored_clock, len(forged))
+    print(f"\n  clock: {len(forged)} forged SYSTEM_TIME ignored and counted, t = {run.time():.2f} s at the end")
 
 
 def _assert_flight_held(run) -> None:
@@ -269,6 +273,8 @@ def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(
     heli.fly_until(fired_until + 2.0)
     held_at = time.monotonic()
     _assert_flight_held(heli)
+    _assert_clock_was_the_simulators(heli, fired_until, [f for f in frames if f.name == "SYSTEM_TIME"
+                                                         and not f.broken])  # fmt: skip
     closed_at = time.monotonic()
     heli.close()  # the recorder finishes the log
     checks_at = time.monotonic()
@@ -296,7 +302,7 @@ def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(
         f"the autopilot's state reader counted {bad}: fired on its line {on_line}, on the keys {on_keys}"
     )
     assert sum(bad.values()) == len(line_frames) and sum(on_keys.values()) > 1000
-    _assert_lockstep_complete(path, frames=logged, counted_lost=int(counts["lost"]))
+    _assert_lockstep_complete(path, frames=logged)
     wall = time.monotonic() - wall0
     print(f"\nbus: {N_FRAMES} frames in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s, test {wall:.1f} s wall"
           + _phases(wall0, start, fire_s, held_at, closed_at, checks_at))  # fmt: skip
@@ -359,6 +365,9 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
         sock.close()
     held_at = time.monotonic()
     _assert_flight_held(heli)
+    # the bridge relays those of foreign ids only, under their own ids: never the simulator's key
+    _assert_clock_was_the_simulators(heli, fired_until, [f for f in frames if f.name == "SYSTEM_TIME"
+                                                         and not f.broken and f.src[0] != 1])  # fmt: skip
     closed_at = time.monotonic()
     heli.close()
     checks_at = time.monotonic()
@@ -372,7 +381,7 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
     counts = _recorder_counts(heli.log_path)
     assert int(counts["write_errors"]) == 0
     assert counts["lost_steps"] == "0", {k: v for k, v in counts.items() if "lost" in k}
-    _assert_lockstep_complete(heli.log_path, frames=logged, counted_lost=int(counts["lost"]))
+    _assert_lockstep_complete(heli.log_path, frames=logged)
     wall = time.monotonic() - wall0
     print(
         f"\nudp: {N_FRAMES} datagrams in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s, test {wall:.1f} s wall"

@@ -1,6 +1,7 @@
 """`heli-sitl run` as a launcher of processes: Ctrl-C and a dying child end the run cleanly."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -123,3 +124,66 @@ def test_a_child_that_dies_fails_the_run_with_its_exit_status(tmp_path):
     assert proc.returncode == 1
     assert "autopilot exited with status -9" in err
     assert gone(kids)
+
+
+FORGED_US = 4_010_126_628_201_134  # the forged SYSTEM_TIME of the fuzzer run whose flight the launcher stopped
+
+
+def _forge_system_times(port: int, stop) -> int:
+    """SYSTEM_TIME at t = 4e12 s to the bridge every 10 ms until ``stop`` is set, from a ground station's ids
+    and claiming the simulator's (the bridge drops those); how many datagrams were sent."""
+    import socket
+
+    from helisitl.protocol import dialect
+    from helisitl.protocol.constants import SIM_COMPID
+
+    mod = dialect.load()
+    frames = [bytes(mod.MAVLink_system_time_message(FORGED_US, 0).pack(mod.MAVLink(None, srcSystem=s, srcComponent=c)))
+              for s, c in ((77, 1), (255, 190), (1, SIM_COMPID))]  # fmt: skip
+    sent = 0
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        while not stop.wait(0.01):
+            for frame in frames:
+                sock.sendto(frame, ("127.0.0.1", port))
+                sent += 1
+    return sent
+
+
+@pytest.mark.timeout(240)
+def test_forged_system_times_through_the_bridge_move_no_clock_and_are_counted_in_the_summary(tmp_path, udp_port):
+    import threading
+
+    from helisitl.logs.recorder import read_log
+    from helisitl.protocol.constants import SIM_COMPID
+    from helisitl.protocol.frames import FastReader, LinkCounters
+
+    log = tmp_path / "run.mcap"
+    stop, sent = threading.Event(), []
+    forger = threading.Thread(target=lambda: sent.append(_forge_system_times(udp_port, stop)))
+    forger.start()
+    try:
+        # paced at real time: the forged frames meet 5 wall seconds of flight (main: "no simulated-time
+        # progress for 15.1 s, at t = 4010126628201.134 s")
+        args = ["--duration", "5", "--speed", "1", "--udp", f"udpin:127.0.0.1:{udp_port}", "--log", str(log)]
+        env = dict(os.environ, TMPDIR=str(tmp_path))
+        run = subprocess.run([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", *args],
+                             capture_output=True, text=True, timeout=200, env=env)  # fmt: skip
+    finally:
+        stop.set()
+        forger.join()
+    assert run.returncode == 0, run.stderr[-3000:]
+    ignored = int(re.search(r"ignored (\d+) SYSTEM_TIME not from the simulator", run.stdout).group(1))
+    reader = FastReader("SYSTEM_TIME", LinkCounters())
+    by_topic = {}
+    for topic, _, data in read_log(
+        log, topics=lambda t: t.startswith("/raw/") and t.endswith("/SYSTEM_TIME"), order="file"
+    ):
+        by_topic.setdefault(topic, []).append(reader.read(data)[0])
+    own = by_topic.pop(f"/raw/1/{SIM_COMPID}/SYSTEM_TIME")
+    assert own == sorted(own) and own[-1] <= 5_000_000, "a SYSTEM_TIME not the simulator's under its key"
+    forged = sum(len(v) for v in by_topic.values())
+    assert set(by_topic) == {"/raw/77/1/SYSTEM_TIME", "/raw/255/190/SYSTEM_TIME"}, set(by_topic)
+    # the launcher counted those of the flight; the recorder (complete, or the run fails) logged them all,
+    # and those after the simulator's end
+    assert 0 < ignored <= forged, (ignored, forged, sent)
+    print(f"\nforged: {sent[0]} datagrams sent, {forged} in the log, {ignored} ignored by the launcher's clock")
