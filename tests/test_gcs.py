@@ -2,15 +2,18 @@
 against an autopilot hovering with the lockstep simulator."""
 
 import math
+import re
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
 
 from gcs import MissionItem, Refused, TimedOut, Vehicle, missionfile
 from gcs.transport import BusTransport, MavutilTransport
-from helisitl.protocol.constants import CMD_ARM_DISARM, MISSION_RESULT_NAMES
+from helisitl.protocol import dialect
+from helisitl.protocol.constants import AUTOPILOT_COMPID, CMD_ARM_DISARM, MISSION_RESULT_NAMES
 from helisitl.protocol.constants import HELI_RESULT_INVERTED as INVERTED
 from helisitl.transport.bridge import start_bridge
 
@@ -128,3 +131,31 @@ def test_api_errors_name_the_result_or_the_simulated_time(station, udp_port):
             nobody.wait_heartbeat(timeout_sim=5.0)
     finally:
         nobody.close()
+
+
+def _forge_clocks(bus, stop) -> None:
+    """SYSTEM_TIME at t = 4e12 s every 10 ms under a stranger's key and the autopilot's (not the simulator's)."""
+    mod = dialect.load()
+    forged = [(s, c, bytes(mod.MAVLink_system_time_message(4_010_126_628_201_134, 0).pack(
+        mod.MAVLink(None, srcSystem=s, srcComponent=c)))) for s, c in ((77, 1), (1, AUTOPILOT_COMPID))]  # fmt: skip
+    while not stop.wait(0.01):
+        for sysid, compid, frame in forged:
+            bus.publish_frame("SYSTEM_TIME", frame, sysid=sysid, compid=compid)
+
+
+@pytest.mark.timeout(180)
+def test_status_ignores_and_counts_system_times_not_from_the_simulator_over_the_bus_and_udp(station):
+    bus_url, udp_url, v = station
+    stop = threading.Event()
+    forger = threading.Thread(target=_forge_clocks, args=(v.transport.bus, stop))
+    forger.start()
+    try:
+        lines = {url: gcs(url, "status") for url in (bus_url, udp_url)}
+    finally:
+        stop.set()
+        forger.join()
+    for url, status in lines.items():
+        assert status.returncode == 0, status.stderr
+        line = status.stdout.strip()
+        t, ignored = float(re.match(r"t=([\d.]+)s ", line).group(1)), re.search(r" ignored_system_time=(\d+)$", line)
+        assert t < 3600 and ignored is not None and int(ignored.group(1)) > 0, (url, line)

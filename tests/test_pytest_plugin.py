@@ -212,3 +212,27 @@ def test_the_heli_fixture_flies_a_mission_through_a_state_dropout(heli):
     m = heli.metrics()
     assert 5.0 <= m["duration_s"] and not m["lost"] and m["Z"]["violation_time_s"] == 0.0
     assert heli.log_path.exists() and heli.run_id in heli.report()
+
+
+@pytest.mark.slow
+@pytest.mark.heli(scenario="hover", duration=60)
+def test_the_fixtures_waits_run_on_the_simulators_clock_only(heli):
+    from helisitl.protocol import dialect
+    from helisitl.protocol.constants import AUTOPILOT_COMPID, SIM_COMPID
+
+    mod = dialect.load()
+    heli.fly_until(1.0)
+    keys = (
+        (77, 1),
+        (1, AUTOPILOT_COMPID),
+        (2, SIM_COMPID),
+    )  # a stranger, the autopilot's key, another system's simulator
+    for _ in range(20):
+        for sysid, compid in keys:
+            frame = mod.MAVLink_system_time_message(4_010_126_628_201_134, 0).pack(mod.MAVLink(None, sysid, compid))
+            heli._bus.publish_frame("SYSTEM_TIME", bytes(frame), sysid=sysid, compid=compid)
+    t0 = heli.time()
+    heli.fly_until(t0 + 1.0)  # main: returned at once, at t = 4e12 s
+    heli.hold_within(0.5, Z=(-10.5, -9.5))
+    assert t0 + 1.5 <= heli.time() < t0 + 3.0
+    assert heli.vehicle.ignored_clock == 20 * len(keys)
