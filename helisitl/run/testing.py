@@ -10,7 +10,8 @@ these in fixtures; they work without pytest too.
 Every process is started through :mod:`helisitl.run.guard` in a process group of its own: the
 teardown stops it (SIGINT first, so the recorder finishes its log), kills its group if it does
 not stop, and the kernel kills it if the test process dies without a teardown.
-All times are simulated seconds.
+All times are simulated seconds, from the simulator's own SYSTEM_TIME only (gcs.Vehicle: any other
+SYSTEM_TIME is ignored, and counted in the failure report).
 """
 
 from __future__ import annotations
@@ -427,7 +428,9 @@ class HeliRun(Sitl):
                     v.pump()
                 except Exception:  # noqa: BLE001 - the report must not fail
                     pass
-            out.append(f"last telemetry (simulated time {_fmt_t(v.time())}):")
+            out.append(f"last telemetry (simulated time {_fmt_t(v.time())}, the simulator's clock):")
+            if v.ignored_clock:
+                out.append(f"SYSTEM_TIME not from the simulator, ignored: {v.ignored_clock}")
             out += ["  " + line for line in list(v.telemetry_tail)[-lines:]] or ["  (none)"]
             out.append("last STATUSTEXT:")
             out += ["  " + line for line in list(v.status_tail)[-lines:]] or ["  (none)"]
