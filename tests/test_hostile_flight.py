@@ -136,13 +136,13 @@ def _assert_lockstep_complete(path, *, first_us: int = 0, frames=None) -> list[i
     return truth
 
 
-def _assert_clock_was_the_simulators(run, fired_until: float, forged: list) -> None:
-    """Only the simulator moved the clock of the test's waits: every well-formed SYSTEM_TIME of the burst
-    (``forged``, none on the simulator's key: stamps up to 2^64 us) was ignored and counted, and simulated
-    time stayed the flight's."""
+def _assert_clock_was_the_simulators(run, fired_until: float, forged: int) -> None:
+    """Only the simulator moved the clock of the test's waits: the ``forged`` SYSTEM_TIMEs of the burst that
+    reached the vehicle on other keys (stamps up to 2^64 us, broken ones too) were each ignored and counted,
+    and simulated time stayed the flight's."""
     assert fired_until < run.options.duration, f"a forged SYSTEM_TIME moved the clock to {fired_until} s"
-    assert run.vehicle.ignored_clock == len(forged), (run.vehicle.ignored_clock, len(forged))
-    print(f"\n  clock: {len(forged)} forged SYSTEM_TIME ignored and counted, t = {run.time():.2f} s at the end")
+    assert run.vehicle.ignored_clock == forged, (run.vehicle.ignored_clock, forged)
+    print(f"\n  clock: {forged} forged SYSTEM_TIME ignored and counted, t = {run.time():.2f} s at the end")
 
 
 def _assert_flight_held(run) -> None:
@@ -273,8 +273,9 @@ def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(
     heli.fly_until(fired_until + 2.0)
     held_at = time.monotonic()
     _assert_flight_held(heli)
-    _assert_clock_was_the_simulators(heli, fired_until, [f for f in frames if f.name == "SYSTEM_TIME"
-                                                         and not f.broken])  # fmt: skip
+    # every sample under a SYSTEM_TIME key but the simulator's (those there are all broken: the decoder drops them)
+    _assert_clock_was_the_simulators(heli, fired_until, sum(1 for f in frames if f.name == "SYSTEM_TIME"
+                                                            and f.key != (1, SIM_COMPID)))  # fmt: skip
     closed_at = time.monotonic()
     heli.close()  # the recorder finishes the log
     checks_at = time.monotonic()
@@ -365,9 +366,11 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
         sock.close()
     held_at = time.monotonic()
     _assert_flight_held(heli)
-    # the bridge relays those of foreign ids only, under their own ids: never the simulator's key
-    _assert_clock_was_the_simulators(heli, fired_until, [f for f in frames if f.name == "SYSTEM_TIME"
-                                                         and not f.broken and f.src[0] != 1])  # fmt: skip
+    # the bridge relays the good frames of foreign ids only, under their own ids: never the simulator's key
+    check = FrameDecoder()
+    _assert_clock_was_the_simulators(heli, fired_until, sum(
+        1 for f in frames for m in check.decode_datagram(f.frame)
+        if m.get_type() == "SYSTEM_TIME" and m.get_srcSystem() != 1))  # fmt: skip
     closed_at = time.monotonic()
     heli.close()
     checks_at = time.monotonic()
