@@ -10,13 +10,12 @@ the ``*_encode`` helpers of the heli dialect. URLs:
                                 UDP bridge of ``heli-sitl run --udp udpin:127.0.0.1:14550``
                                 is reached with ``udpout:127.0.0.1:14550``
 
-On the bus the messages a ground station needs come from the vehicle's system on one subscription
-(``bus.subscribe(..., names=...)``), so one sender's messages are polled in the order it sent them,
-across message names (a MISSION_ACK before the MISSION_COUNT that followed it); the 1 kHz state and
-controller streams are skipped by name before decoding, unless asked for with ``extra``. The simulated
-clock and the simulator's pacing are read from the simulator's own keys only
-(``<sysid>/<SIM_COMPID>/mav/SYSTEM_TIME``); a SYSTEM_TIME on any other key is never polled, only
-counted in ``ignored_clock`` (anyone on the bus, or a UDP client through the bridge, can send one).
+On the bus the messages a ground station needs come from the vehicle's autopilot on one subscription
+(``bus.subscribe(..., names=...)``), so they are polled in the order it sent them, across message names
+(a MISSION_ACK before the MISSION_COUNT that followed it); its 1 kHz controller streams are skipped by
+name before decoding, unless asked for with ``extra``. The simulated clock and the simulator's pacing
+are read from the simulator's own keys only (:class:`SimulatorClock`); a SYSTEM_TIME on any other key
+is never polled, only counted in ``ignored_clock``.
 """
 
 from __future__ import annotations
@@ -25,7 +24,7 @@ import socket
 import uuid
 
 from helisitl.protocol import dialect
-from helisitl.protocol.constants import GCS_COMPID, GCS_SYSID, SIM_COMPID
+from helisitl.protocol.constants import AUTOPILOT_COMPID, GCS_COMPID, GCS_SYSID, SIM_COMPID
 
 DEFAULT_RUN_ID, DEFAULT_ENDPOINT = "default", "tcp/127.0.0.1:7447"
 VEHICLE_MESSAGES = (
@@ -35,23 +34,56 @@ VEHICLE_MESSAGES = (
     "HELI_TRAJECTORY_ACK",
 )  # fmt: skip
 CLOCK_MESSAGES = ("SYSTEM_TIME", "NAMED_VALUE_FLOAT")  # from the simulator: the simulated clock, its pacing
-# samples the ordered subscription holds between two polls: every key of the vehicle's system reaches it
-# (~240 a simulated second in a hover, ~100 of them taken), so about a minute without a poll
-ORDERED_CAPACITY = 1 << 14
-OTHER_CLOCKS_CAPACITY = 1024  # SYSTEM_TIMEs of other keys held between two polls (the newest kept)
+# samples the ordered subscription holds between two polls: every key of the autopilot reaches it (~150 a
+# simulated second in a hover, ~90 of them taken). Full, it would hold up this whole session (zenoh's FIFO
+# channel: every subscriber and a bridge on it starve): 7 minutes of a hover at 1x, 15 s in lockstep at 30x
+ORDERED_CAPACITY = 1 << 16
+CLOCKS_CAPACITY = 4096  # SYSTEM_TIMEs of every key held between two reads (the newest kept)
+
+
+class SimulatorClock:
+    """The simulator's SYSTEM_TIMEs, from its own key only (``<sysid>/<SIM_COMPID>/mav/SYSTEM_TIME``), off
+    one subscription to every SYSTEM_TIME of the run: each on another key is counted in ``ignored`` and
+    never decoded. Anyone on the bus, or a UDP client through the bridge (which publishes under the frame's
+    source ids and drops those claiming the vehicle's), can send one; one at t = 4e12 s once stopped a run."""
+
+    def __init__(self, bus, sysid: int = 1, capacity: int = CLOCKS_CAPACITY):
+        from helisitl.protocol.frames import FrameDecoder, LinkCounters
+
+        self.key = (sysid, SIM_COMPID)
+        self.ignored = 0
+        self._frames = bus.subscribe_frames("SYSTEM_TIME", capacity=capacity, lossy=True)
+        self._decoder = FrameDecoder(LinkCounters(), signing_key=bus.config.signing_key)
+
+    def drain(self) -> list:
+        """The simulator's SYSTEM_TIMEs since the last call, oldest first (those the subscription held)."""
+        out = []
+        for f in iter(self._frames.try_recv, None):
+            if (f.sysid, f.compid) != self.key:
+                self.ignored += 1
+            elif (msg := self._decoder.decode(f.frame)) is not None:
+                out.append(msg)
+        return out
+
+    def close(self) -> None:
+        self._frames.close()
 
 
 class BusTransport:
-    def __init__(self, bus, target_system: int = 1, extra: tuple = (), own_bus: bool = False):
+    def __init__(self, bus, target_system: int = 1, extra: tuple = (), own_bus: bool = False,
+                 target_component: int = AUTOPILOT_COMPID):  # fmt: skip
         self.bus, self.mav = bus, bus.mav
         self._own = own_bus
-        self.clock_key = (target_system, SIM_COMPID)
-        self.ignored_clock = 0  # SYSTEM_TIMEs on keys other than the simulator's, never polled
         names = VEHICLE_MESSAGES + tuple(extra)
-        self._ordered = bus.subscribe(f"{target_system}/*/mav/*", names=names, capacity=ORDERED_CAPACITY)
-        self._clock = [bus.subscribe(f"{target_system}/{SIM_COMPID}/mav/{n}", capacity=16, lossy=True)
-                       for n in CLOCK_MESSAGES]  # fmt: skip
-        self._other_clocks = bus.subscribe_frames("SYSTEM_TIME", capacity=OTHER_CLOCKS_CAPACITY, lossy=True)
+        self._ordered = bus.subscribe(f"{target_system}/{target_component}/mav/*", names=names,
+                                      capacity=ORDERED_CAPACITY)  # fmt: skip
+        self.clock = SimulatorClock(bus, target_system)
+        self._pacing = bus.subscribe(f"{target_system}/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=16, lossy=True)
+
+    @property
+    def ignored_clock(self) -> int:
+        """SYSTEM_TIMEs on keys other than the simulator's, never polled."""
+        return self.clock.ignored
 
     @classmethod
     def open(cls, run_id: str = DEFAULT_RUN_ID, endpoint: str = DEFAULT_ENDPOINT, target_system: int = 1,
@@ -68,15 +100,10 @@ class BusTransport:
 
     def poll(self) -> list:
         """The vehicle's messages in arrival order (each sender's in its order), then the simulator's clock."""
-        self.ignored_clock += sum(1 for f in iter(self._other_clocks.try_recv, None)
-                                  if (f.sysid, f.compid) != self.clock_key)  # fmt: skip
-        out = self._ordered.drain(4096)
-        for sub in self._clock:
-            out.extend(sub.drain(1024))
-        return out
+        return [*self._ordered.drain(4096), *self.clock.drain(), *self._pacing.drain(1024)]
 
     def close(self) -> None:
-        for sub in (self._ordered, *self._clock, self._other_clocks):
+        for sub in (self._ordered, self.clock, self._pacing):
             sub.close()
         if self._own:
             self.bus.close()

@@ -8,11 +8,10 @@ import uuid
 import pytest
 
 from gcs import Vehicle
-from gcs.transport import BusTransport
+from gcs.transport import BusTransport, SimulatorClock
 from helisitl.protocol import dialect
 from helisitl.protocol.constants import AUTOPILOT_COMPID, GCS_COMPID, GCS_SYSID, SIM_COMPID
-from helisitl.run.launcher import SimClock, count_other_clocks
-from helisitl.transport.bus import Bus, BusConfig, BusFrame, free_tcp_port
+from helisitl.transport.bus import Bus, BusConfig, free_tcp_port
 
 FORGED_US = 4_010_126_628_201_134  # the forged SYSTEM_TIME of the fuzzer run that stopped a flight
 mod = dialect.load()
@@ -112,7 +111,7 @@ def _status_tail(v: Vehicle) -> str:
 
 def test_the_launchers_clock_reads_the_simulators_key_and_counts_the_others(hub_and_vehicle):
     hub, vehicle = hub_and_vehicle
-    clock = SimClock(hub, 1)
+    clock = SimulatorClock(hub, 1)  # the launcher's progress clock
     try:
         assert hub.wait_for_subscriber("SYSTEM_TIME", timeout=10)
         time.sleep(0.5)
@@ -124,8 +123,3 @@ def test_the_launchers_clock_reads_the_simulators_key_and_counts_the_others(hub_
         assert seen == [3_000_000] and clock.ignored == 2 * len(FORGERIES)
     finally:
         clock.close()
-
-
-def test_count_other_clocks_counts_by_key():
-    frames = [BusFrame("k", "SYSTEM_TIME", s, c, b"", None) for s, c in [(1, SIM_COMPID), (1, 1), (2, SIM_COMPID)]]
-    assert count_other_clocks(frames, (1, SIM_COMPID)) == 2

@@ -222,7 +222,7 @@ def run(
 ) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
     real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported, and
-    ``ignored_clock``: the SYSTEM_TIMEs not from the simulator, see :class:`SimClock`).
+    ``ignored_clock``: the SYSTEM_TIMEs not from the simulator, see :class:`gcs.transport.SimulatorClock`).
     ``udp_key``: MAVLink 2 signing key of the UDP bridge (None: unsigned); ``stall_s``: wall seconds
     without simulated-time progress that fail the run; ``bus_signing``: every frame on the bus signed with
     a key drawn for this run (handed to the children in their environment); ``pin``: the simulator and
@@ -269,7 +269,7 @@ def _main_thread() -> bool:
 def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duration, seed, speed, udp, quiet,
          deadline_ms, udp_all, controller, udp_key, stall_s, bus_key, cpus):  # fmt: skip
     from gcs import Vehicle
-    from gcs.transport import BusTransport
+    from gcs.transport import BusTransport, SimulatorClock
     from helisitl.logs.logseries import series_from_log
 
     bridge = None
@@ -311,9 +311,9 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
                 from helisitl.transport.bridge import start_bridge
 
                 bridge = start_bridge(bus, udp, everything=udp_all, key=udp_key)
-            clock = SimClock(bus, VEHICLE_SYSID)
-            rates = bus.subscribe(f"*/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=64, lossy=True)
-            held = bus.subscribe(f"*/{SIM_COMPID}/mav/NAMED_VALUE_INT", capacity=64, lossy=True)
+            clock = SimulatorClock(bus, VEHICLE_SYSID)
+            rates = bus.subscribe(f"{VEHICLE_SYSID}/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=64, lossy=True)
+            held = bus.subscribe(f"{VEHICLE_SYSID}/{SIM_COMPID}/mav/NAMED_VALUE_INT", capacity=64, lossy=True)
             sim_args = ["simulator.process", "--scenario", scenario_arg, "--duration", repr(duration),
                         "--seed", str(seed), *member]  # fmt: skip
             if speed is not None:
@@ -434,36 +434,6 @@ class StallWatch:
         share = self.runnable / max(self.looks, 1)
         seen = f"the simulator and the autopilot used {cpu:.2f} s CPU and were runnable at {share:.0%} of looks"
         return (cpu >= BUSY_SHARE * stalled_s or share >= BUSY_SHARE), seen
-
-
-OTHER_CLOCKS_CAPACITY = 1024  # SYSTEM_TIMEs of other keys held between two looks (the newest kept)
-
-
-class SimClock:
-    """Simulated time from the simulator's own key only (``<sysid>/<SIM_COMPID>/mav/SYSTEM_TIME``); every
-    SYSTEM_TIME on another key is counted in ``ignored`` and moves nothing: anyone on the bus, or a UDP
-    client through the bridge (under the frame's source ids, never the vehicle's), can send one, and one
-    at t = 4e12 s once made the run look stalled."""
-
-    def __init__(self, bus, sysid: int):
-        self.key = (sysid, SIM_COMPID)
-        self.ignored = 0
-        self._own = bus.subscribe(f"{sysid}/{SIM_COMPID}/mav/SYSTEM_TIME", capacity=4, lossy=True)
-        self._all = bus.subscribe_frames("SYSTEM_TIME", capacity=OTHER_CLOCKS_CAPACITY, lossy=True)
-
-    def drain(self) -> list:
-        """The simulator's SYSTEM_TIMEs since the last call (the newest few); the others only counted."""
-        self.ignored += count_other_clocks(iter(self._all.try_recv, None), self.key)
-        return self._own.drain()
-
-    def close(self) -> None:
-        self._own.close()
-        self._all.close()
-
-
-def count_other_clocks(frames, key: tuple[int, int]) -> int:
-    """How many of ``frames`` (BusFrames of SYSTEM_TIME) came on a key other than ``key`` (sysid, compid)."""
-    return sum(1 for f in frames if (f.sysid, f.compid) != key)
 
 
 def _stall_bound(first_t_us: int | None, last_t_us: int | None, duration: float, stall_s: float) -> float:
