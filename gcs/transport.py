@@ -13,7 +13,8 @@ the ``*_encode`` helpers of the heli dialect. URLs:
 On the bus the messages a ground station needs come from the vehicle's autopilot on one subscription
 (``bus.subscribe(..., names=...)``), so they are polled in the order it sent them, across message names
 (a MISSION_ACK before the MISSION_COUNT that followed it); its 1 kHz controller streams are skipped by
-name before decoding, unless asked for with ``extra``. The simulated clock and the simulator's pacing
+name before decoding, unless asked for with ``extra``. A transport not polled for minutes loses its oldest
+messages rather than hold up the bus. The simulated clock and the simulator's pacing
 are read from the simulator's own keys only (:class:`SimulatorClock`); a SYSTEM_TIME on any other key
 is never polled, only counted in ``ignored_clock``.
 """
@@ -35,8 +36,9 @@ VEHICLE_MESSAGES = (
 )  # fmt: skip
 CLOCK_MESSAGES = ("SYSTEM_TIME", "NAMED_VALUE_FLOAT")  # from the simulator: the simulated clock, its pacing
 # samples the ordered subscription holds between two polls: every key of the autopilot reaches it (~150 a
-# simulated second in a hover, ~90 of them taken). Full, it would hold up this whole session (zenoh's FIFO
-# channel: every subscriber and a bridge on it starve): 7 minutes of a hover at 1x, 15 s in lockstep at 30x
+# simulated second in a hover, ~90 of them taken): 7 minutes of a hover at 1x, 15 s in lockstep at 30x. It
+# is a ring (the oldest go first): a full FIFO channel holds up its whole session, every other subscriber and
+# a bridge on it starving (a station's vehicle unpolled between tests: heli-gcs over UDP heard nothing)
 ORDERED_CAPACITY = 1 << 16
 CLOCKS_CAPACITY = 4096  # SYSTEM_TIMEs of every key held between two reads (the newest kept)
 
@@ -76,7 +78,7 @@ class BusTransport:
         self._own = own_bus
         names = VEHICLE_MESSAGES + tuple(extra)
         self._ordered = bus.subscribe(f"{target_system}/{target_component}/mav/*", names=names,
-                                      capacity=ORDERED_CAPACITY)  # fmt: skip
+                                      capacity=ORDERED_CAPACITY, lossy=True)  # fmt: skip
         self.clock = SimulatorClock(bus, target_system)
         self._pacing = bus.subscribe(f"{target_system}/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=16, lossy=True)
 

@@ -33,6 +33,9 @@ LINE_FRAMES = 5_000  # broken ODOMETRY on the autopilot's private state line, on
 BUS_RATE, UDP_RATE = 4000.0, 8000.0
 BURST, PAUSE_S = 10_000, 0.5  # ... in bursts of BURST frames with PAUSE_S wall seconds between them
 SPEED = 2.0  # the flight paced at 2x real time, as the module fixtures' (a burst of wall seconds meets a hover)
+# simulated seconds the floods' simulator may run: the test ends it. 300 s ran out under load (the paced UDP
+# burst took over 150 s of wall time beside two CPU burners and -n 2), the simulator finished mid-burst
+FLOOD_DURATION = 3600
 SEED = 12
 PERIOD_US = 4000  # the hover scenario's control frame (250 Hz)
 HOVER = {"Z": (-10.5, -9.5), "X": (-0.5, 0.5), "Y": (-0.5, 0.5), "phi": (-5, 5), "theta": (-5, 5)}
@@ -224,6 +227,46 @@ def _fired_per_kind(frames) -> str:
     return "\n".join(lines)
 
 
+class _GroundStation:
+    """The test's vehicle (255/190) beats as a ground station at 1 Hz of wall time while the burst flies, from
+    a thread of its own (the sending loop may wait seconds on a loaded machine). The burst's HEARTBEATs of
+    type GCS from system 255 are the watched ground station's to the autopilot (SYSID_MYGCS: a system id);
+    with no ground station beating after them, its GCS-lost failsafe switched trajectory to hold whenever a
+    gap in the burst lasted 5 s of both clocks (a loaded run: "FAILSAFE ground station lost: hold" at 16 s)."""
+
+    def __init__(self, run):
+        import threading
+
+        self.bus, self.stop = run._bus, threading.Event()
+        self.thread = threading.Thread(target=self._beat, daemon=True)
+
+    def _beat(self) -> None:
+        from helisitl.protocol.constants import MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE, MAV_TYPE_GCS
+
+        while True:
+            try:
+                self.bus.publish(self.bus.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
+                                                               MAV_STATE_ACTIVE))  # fmt: skip
+            except Exception:  # noqa: BLE001 - the test closed the run (and its bus) first: nothing to beat for
+                return
+            if self.stop.wait(1.0):
+                return
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join(5.0)
+
+
+@pytest.fixture
+def ground_station(heli):
+    with _GroundStation(heli) as station:
+        yield station
+
+
 def _live(run, every: int, i: int) -> None:
     if i % every == 0:  # (every 1000th wait of the UDP window too)
         run.vehicle.pump()  # its subscriptions must be read: unread, they would hold the bus up
@@ -239,8 +282,9 @@ def line_frames():
 # one flood at a time (pytest -n 2 gave each its own core, and two floods beside two stacks on 2 cores left the
 # recorder behind for seconds: 300-1,700 of the autopilot's commands dropped from the log, 1 run in 3)
 @pytest.mark.xdist_group("flood")
-@pytest.mark.heli(scenario="hover", duration=300, speed=SPEED)
-def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(heli, frames, line_frames):
+@pytest.mark.heli(scenario="hover", duration=FLOOD_DURATION, speed=SPEED)
+def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(heli, frames, line_frames,
+                                                                               ground_station):  # fmt: skip
     wall0 = time.monotonic()
     heli.fly_until(1.0)
     # sent from the test's own session, the hub of the run: linked to every process since they started.
@@ -328,9 +372,10 @@ def datagrams(frames):
 
 
 @pytest.mark.xdist_group("flood")
-@pytest.mark.heli(scenario="hover", duration=300, speed=SPEED)
-def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_counted(heli, frames, datagrams,
-                                                                                     udp_port):  # fmt: skip
+@pytest.mark.heli(scenario="hover", duration=FLOOD_DURATION, speed=SPEED)
+def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_counted(
+    heli, frames, datagrams, udp_port, ground_station
+):
     wall0 = time.monotonic()
     heli.fly_until(1.0)
     events, want, foreign_ok = datagrams
