@@ -1,6 +1,6 @@
 """The pytest plugin of heli-sitl (entry point ``pytest11``: active wherever the package is installed).
 
-Fixtures (all waits and timeouts in simulated seconds):
+Fixtures (all waits and timeouts in simulated seconds, the simulator's SYSTEM_TIME only: any other is ignored):
 
     heli            a HeliRun (helisitl.run.testing): recorder, autopilot and simulator as real
                     processes on an isolated bus (unique run id and port), the scenario loaded over
