@@ -10,11 +10,12 @@ the ``*_encode`` helpers of the heli dialect. URLs:
                                 UDP bridge of ``heli-sitl run --udp udpin:127.0.0.1:14550``
                                 is reached with ``udpout:127.0.0.1:14550``
 
-On the bus the messages a ground station needs come from the vehicle's autopilot on one subscription
+On the bus the microservices' messages come from the vehicle's autopilot on one subscription
 (``bus.subscribe(..., names=...)``), so they are polled in the order it sent them, across message names
 (a MISSION_ACK before the MISSION_COUNT that followed it); its 1 kHz controller streams are skipped by
-name before decoding, unless asked for with ``extra``. A transport not polled for minutes loses its oldest
-messages rather than hold up the bus. The simulated clock and the simulator's pacing
+name before decoding. Telemetry comes on subscriptions of its own (and ``extra`` names, e.g. the
+controller's HELI_CTRL_POS), polled after the replies. A transport not polled for minutes loses its
+oldest messages rather than hold up the bus. The simulated clock and the simulator's pacing
 are read from the simulator's own keys only (:class:`SimulatorClock`); a SYSTEM_TIME on any other key
 is never polled, only counted in ``ignored_clock``.
 """
@@ -28,18 +29,23 @@ from helisitl.protocol import dialect
 from helisitl.protocol.constants import AUTOPILOT_COMPID, GCS_COMPID, GCS_SYSID, SIM_COMPID
 
 DEFAULT_RUN_ID, DEFAULT_ENDPOINT = "default", "tcp/127.0.0.1:7447"
-VEHICLE_MESSAGES = (
-    "HEARTBEAT", "STATUSTEXT", "COMMAND_ACK", "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT",
-    "GPS_GLOBAL_ORIGIN", "MISSION_COUNT", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ITEM_INT",
-    "MISSION_ACK", "MISSION_CURRENT", "MISSION_ITEM_REACHED", "HELI_BOUNDARY", "HELI_BOUNDARY_ACK",
-    "HELI_TRAJECTORY_ACK",
+# the microservices' messages (commands, missions, the heli services, and the heartbeat that shows a mode
+# set): one subscription, so the autopilot's replies are polled in the order it sent them
+SERVICE_MESSAGES = (
+    "HEARTBEAT", "STATUSTEXT", "COMMAND_ACK", "GPS_GLOBAL_ORIGIN", "MISSION_COUNT", "MISSION_REQUEST_INT",
+    "MISSION_REQUEST", "MISSION_ITEM_INT", "MISSION_ACK", "MISSION_CURRENT", "MISSION_ITEM_REACHED",
+    "HELI_BOUNDARY", "HELI_BOUNDARY_ACK", "HELI_TRAJECTORY_ACK",
 )  # fmt: skip
+TELEMETRY_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT")  # one subscription per name
+VEHICLE_MESSAGES = SERVICE_MESSAGES + TELEMETRY_MESSAGES
 CLOCK_MESSAGES = ("SYSTEM_TIME", "NAMED_VALUE_FLOAT")  # from the simulator: the simulated clock, its pacing
-# samples the ordered subscription holds between two polls: every key of the autopilot reaches it (~150 a
-# simulated second in a hover, ~90 of them taken): 7 minutes of a hover at 1x, 15 s in lockstep at 30x. It
-# is a ring (the oldest go first): a full FIFO channel holds up its whole session, every other subscriber and
-# a bridge on it starving (a station's vehicle unpolled between tests: heli-gcs over UDP heard nothing)
-ORDERED_CAPACITY = 1 << 16
+# samples the service subscription holds between two polls: every key of the autopilot reaches it (~150 a
+# simulated second in a hover, ~5 of them taken): 7 minutes of a hover at 1x, 15 s in lockstep at 30x.
+# Rings (the oldest go first), as the telemetry's: a full FIFO channel holds up its whole session, every
+# other subscriber and a bridge on it starving (a station's vehicle unpolled between tests under load:
+# heli-gcs over UDP heard nothing)
+SERVICE_CAPACITY = 1 << 16
+TELEMETRY_CAPACITY = 4096
 CLOCKS_CAPACITY = 4096  # SYSTEM_TIMEs of every key held between two reads (the newest kept)
 
 
@@ -76,9 +82,13 @@ class BusTransport:
                  target_component: int = AUTOPILOT_COMPID):  # fmt: skip
         self.bus, self.mav = bus, bus.mav
         self._own = own_bus
-        names = VEHICLE_MESSAGES + tuple(extra)
-        self._ordered = bus.subscribe(f"{target_system}/{target_component}/mav/*", names=names,
-                                      capacity=ORDERED_CAPACITY, lossy=True)  # fmt: skip
+        source = f"{target_system}/{target_component}"
+        self._services = bus.subscribe(f"{source}/mav/*", names=SERVICE_MESSAGES,
+                                       capacity=SERVICE_CAPACITY, lossy=True)  # fmt: skip
+        # telemetry (tens of samples a simulated second, HELI_CTRL_POS's batches ~400 frames) apart: a station
+        # that falls behind on a loaded machine reads its replies first, not after seconds of positions
+        self._telemetry = [bus.subscribe(f"{source}/mav/{n}", capacity=TELEMETRY_CAPACITY, lossy=True)
+                           for n in TELEMETRY_MESSAGES + tuple(extra)]  # fmt: skip
         self.clock = SimulatorClock(bus, target_system)
         self._pacing = bus.subscribe(f"{target_system}/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=16, lossy=True)
 
@@ -101,11 +111,15 @@ class BusTransport:
         self.bus.publish(msg)
 
     def poll(self) -> list:
-        """The vehicle's messages in arrival order (each sender's in its order), then the simulator's clock."""
-        return [*self._ordered.drain(4096), *self.clock.drain(), *self._pacing.drain(1024)]
+        """The autopilot's replies in the order it sent them, its telemetry (in order per name), then the
+        simulator's clock."""
+        out = self._services.drain(4096)
+        for sub in self._telemetry:
+            out += sub.drain(1024)
+        return [*out, *self.clock.drain(), *self._pacing.drain(1024)]
 
     def close(self) -> None:
-        for sub in (self._ordered, self.clock, self._pacing):
+        for sub in (self._services, *self._telemetry, self.clock, self._pacing):
             sub.close()
         if self._own:
             self.bus.close()

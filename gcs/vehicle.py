@@ -196,7 +196,8 @@ class Vehicle:
         return list(self.texts)[len(self.texts) - new :] if new > 0 else []
 
     def pump(self) -> list:
-        """Take in what has arrived; the messages, each sender's in the order it sent them."""
+        """Take in what has arrived; the messages, the autopilot's replies in the order it sent them (over
+        UDP everything is: one socket), then on the bus the telemetry and the clock."""
         if self.gcs_heartbeat and time.monotonic() - self._beat_at >= 1.0:
             self._beat_at = time.monotonic()
             self.send(self.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE))
