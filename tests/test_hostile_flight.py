@@ -33,6 +33,9 @@ LINE_FRAMES = 5_000  # broken ODOMETRY on the autopilot's private state line, on
 BUS_RATE, UDP_RATE = 4000.0, 8000.0
 BURST, PAUSE_S = 10_000, 0.5  # ... in bursts of BURST frames with PAUSE_S wall seconds between them
 SPEED = 2.0  # the flight paced at 2x real time, as the module fixtures' (a burst of wall seconds meets a hover)
+# simulated seconds the floods' simulator may run: the test ends it. 300 s ran out under load (the paced UDP
+# burst took over 150 s of wall time beside two CPU burners and -n 2), the simulator finished mid-burst
+FLOOD_DURATION = 3600
 SEED = 12
 PERIOD_US = 4000  # the hover scenario's control frame (250 Hz)
 HOVER = {"Z": (-10.5, -9.5), "X": (-0.5, 0.5), "Y": (-0.5, 0.5), "phi": (-5, 5), "theta": (-5, 5)}
@@ -112,13 +115,11 @@ LOCKSTEP_TOPICS = {name: f"/raw/1/{comp}/{name}" for comp, name in ((SIM_COMPID,
 LINK_STATS_TOPIC = f"/raw/1/{AUTOPILOT_COMPID}/HELI_LINK_STATS"
 
 
-def _assert_lockstep_complete(path, *, first_us: int = 0, frames=None, counted_lost: int = 0) -> list[int]:
+def _assert_lockstep_complete(path, *, first_us: int = 0, frames=None) -> list[int]:
     """Every control frame of the run is in the log: the states (re-sent ones once more), the truth the
     simulator publishes once per stepped frame, the controller's internals once per controller step.
-    ``frames``: :func:`_frames` of at least :data:`LOCKSTEP_TOPICS`, if read already. ``counted_lost``: the
-    recorder's own loss count (its metadata's ``lost``). On an overloaded machine a publisher drops a log
-    batch rather than wait for a recorder that fell behind (issue 12: DROP, counted); what is missing must
-    then be counted, never silently absent (a CI run: 3 of 4,260 commands, a flood on each of 2 cores)."""
+    ``frames``: :func:`_frames` of at least :data:`LOCKSTEP_TOPICS`, if read already. A frame missing fails,
+    counted as lost by the recorder or not: the log of a flood is complete."""
     frames = _frames(path, set(LOCKSTEP_TOPICS.values())) if frames is None else frames
     stamps = {name: _stamps_of(frames[topic], name) for name, topic in LOCKSTEP_TOPICS.items()}
     states = sorted(set(stamps["ODOMETRY"]))
@@ -132,13 +133,19 @@ def _assert_lockstep_complete(path, *, first_us: int = 0, frames=None, counted_l
         "truth": sorted(every - set(truth) - {states[-1]}),
     }
     n = sum(len(v) for v in missing.values())
-    assert n <= counted_lost, (
-        f"{n} lockstep frames missing from the log of {len(every)} frames, the recorder counted {counted_lost} "
-        f"lost: { {k: v[:5] for k, v in missing.items() if v} }"
+    assert n == 0, f"{n} lockstep frames missing from the log of {len(every)} frames: " + str(
+        {k: v[:5] for k, v in missing.items() if v}
     )
-    if n:
-        print(f"\n  {n} lockstep frames missing, all within the recorder's count of {counted_lost} lost")
     return truth
+
+
+def _assert_clock_was_the_simulators(run, fired_until: float, forged: int) -> None:
+    """Only the simulator moved the clock of the test's waits: the ``forged`` SYSTEM_TIMEs of the burst that
+    reached the vehicle on other keys (stamps up to 2^64 us, broken ones too) were each ignored and counted,
+    and simulated time stayed the flight's."""
+    assert fired_until < run.options.duration, f"a forged SYSTEM_TIME moved the clock to {fired_until} s"
+    assert run.vehicle.ignored_clock == forged, (run.vehicle.ignored_clock, forged)
+    print(f"\n  clock: {forged} forged SYSTEM_TIME ignored and counted, t = {run.time():.2f} s at the end")
 
 
 def _assert_flight_held(run) -> None:
@@ -220,6 +227,46 @@ def _fired_per_kind(frames) -> str:
     return "\n".join(lines)
 
 
+class _GroundStation:
+    """The test's vehicle (255/190) beats as a ground station at 1 Hz of wall time while the burst flies, from
+    a thread of its own (the sending loop may wait seconds on a loaded machine). The burst's HEARTBEATs of
+    type GCS from system 255 are the watched ground station's to the autopilot (SYSID_MYGCS: a system id);
+    with no ground station beating after them, its GCS-lost failsafe switched trajectory to hold whenever a
+    gap in the burst lasted 5 s of both clocks (a loaded run: "FAILSAFE ground station lost: hold" at 16 s)."""
+
+    def __init__(self, run):
+        import threading
+
+        self.bus, self.stop = run._bus, threading.Event()
+        self.thread = threading.Thread(target=self._beat, daemon=True)
+
+    def _beat(self) -> None:
+        from helisitl.protocol.constants import MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE, MAV_TYPE_GCS
+
+        while True:
+            try:
+                self.bus.publish(self.bus.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
+                                                               MAV_STATE_ACTIVE))  # fmt: skip
+            except Exception:  # noqa: BLE001 - the test closed the run (and its bus) first: nothing to beat for
+                return
+            if self.stop.wait(1.0):
+                return
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join(5.0)
+
+
+@pytest.fixture
+def ground_station(heli):
+    with _GroundStation(heli) as station:
+        yield station
+
+
 def _live(run, every: int, i: int) -> None:
     if i % every == 0:  # (every 1000th wait of the UDP window too)
         run.vehicle.pump()  # its subscriptions must be read: unread, they would hold the bus up
@@ -235,8 +282,9 @@ def line_frames():
 # one flood at a time (pytest -n 2 gave each its own core, and two floods beside two stacks on 2 cores left the
 # recorder behind for seconds: 300-1,700 of the autopilot's commands dropped from the log, 1 run in 3)
 @pytest.mark.xdist_group("flood")
-@pytest.mark.heli(scenario="hover", duration=300, speed=SPEED)
-def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(heli, frames, line_frames):
+@pytest.mark.heli(scenario="hover", duration=FLOOD_DURATION, speed=SPEED)
+def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(heli, frames, line_frames,
+                                                                               ground_station):  # fmt: skip
     wall0 = time.monotonic()
     heli.fly_until(1.0)
     # sent from the test's own session, the hub of the run: linked to every process since they started.
@@ -269,6 +317,9 @@ def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(
     heli.fly_until(fired_until + 2.0)
     held_at = time.monotonic()
     _assert_flight_held(heli)
+    # every sample under a SYSTEM_TIME key but the simulator's (those there are all broken: the decoder drops them)
+    _assert_clock_was_the_simulators(heli, fired_until, sum(1 for f in frames if f.name == "SYSTEM_TIME"
+                                                            and f.key != (1, SIM_COMPID)))  # fmt: skip
     closed_at = time.monotonic()
     heli.close()  # the recorder finishes the log
     checks_at = time.monotonic()
@@ -296,7 +347,7 @@ def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(
         f"the autopilot's state reader counted {bad}: fired on its line {on_line}, on the keys {on_keys}"
     )
     assert sum(bad.values()) == len(line_frames) and sum(on_keys.values()) > 1000
-    _assert_lockstep_complete(path, frames=logged, counted_lost=int(counts["lost"]))
+    _assert_lockstep_complete(path, frames=logged)
     wall = time.monotonic() - wall0
     print(f"\nbus: {N_FRAMES} frames in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s, test {wall:.1f} s wall"
           + _phases(wall0, start, fire_s, held_at, closed_at, checks_at))  # fmt: skip
@@ -321,9 +372,10 @@ def datagrams(frames):
 
 
 @pytest.mark.xdist_group("flood")
-@pytest.mark.heli(scenario="hover", duration=300, speed=SPEED)
-def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_counted(heli, frames, datagrams,
-                                                                                     udp_port):  # fmt: skip
+@pytest.mark.heli(scenario="hover", duration=FLOOD_DURATION, speed=SPEED)
+def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_counted(
+    heli, frames, datagrams, udp_port, ground_station
+):
     wall0 = time.monotonic()
     heli.fly_until(1.0)
     events, want, foreign_ok = datagrams
@@ -359,6 +411,11 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
         sock.close()
     held_at = time.monotonic()
     _assert_flight_held(heli)
+    # the bridge relays the good frames of foreign ids only, under their own ids: never the simulator's key
+    check = FrameDecoder()
+    _assert_clock_was_the_simulators(heli, fired_until, sum(
+        1 for f in frames for m in check.decode_datagram(f.frame)
+        if m.get_type() == "SYSTEM_TIME" and m.get_srcSystem() != 1))  # fmt: skip
     closed_at = time.monotonic()
     heli.close()
     checks_at = time.monotonic()
@@ -372,7 +429,7 @@ def test_100k_hostile_datagrams_at_the_udp_bridge_change_nothing_and_are_all_cou
     counts = _recorder_counts(heli.log_path)
     assert int(counts["write_errors"]) == 0
     assert counts["lost_steps"] == "0", {k: v for k, v in counts.items() if "lost" in k}
-    _assert_lockstep_complete(heli.log_path, frames=logged, counted_lost=int(counts["lost"]))
+    _assert_lockstep_complete(heli.log_path, frames=logged)
     wall = time.monotonic() - wall0
     print(
         f"\nudp: {N_FRAMES} datagrams in {fire_s:.1f} s wall, t={t0:.2f}..{fired_until:.2f} s, test {wall:.1f} s wall"

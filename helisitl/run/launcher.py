@@ -16,7 +16,9 @@ Supervision (issue 12). Every child runs in a process group of its own through
 :mod:`helisitl.run.guard` (the kernel kills it if the launcher dies, however it dies). The launcher
 fails the run and names the child when one exits (its status), is stopped (SIGSTOP: seen in /proc
 for :data:`STOPPED_S`) or, once the flight has started, when simulated time does not advance for
-:data:`NO_PROGRESS_S` wall seconds (the SYSTEM_TIME the simulator sends 50 times per simulated second)
+:data:`NO_PROGRESS_S` wall seconds (the SYSTEM_TIME the simulator sends 50 times per simulated second,
+read from its own key ``1/<SIM_COMPID>/mav/SYSTEM_TIME`` only: a SYSTEM_TIME on any other key, say one a UDP
+client sent through the bridge, moves no clock and is counted: the run summary says how many)
 while the simulator and the autopilot sit idle (a hang), or for :data:`BUSY_STALL_S` while they run or
 wait for a CPU (an overloaded machine slows simulated time down; it is said once, not failed at once).
 A stalled pair prints the Python stacks of its threads (SIGUSR1, :mod:`helisitl.run.guard`) first.
@@ -39,7 +41,7 @@ import time
 import uuid
 from pathlib import Path
 
-from helisitl.logs.recorder import collect_run_metadata
+from helisitl.logs.recorder import VEHICLE_SYSID, collect_run_metadata
 from helisitl.protocol.constants import AXIS_NAMES, GCS_COMPID, GCS_SYSID, SIM_COMPID, TRAJECTORY_AXES
 from helisitl.transport import bus as busmod
 
@@ -219,7 +221,8 @@ def run(
     pin: bool = False,
 ) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
-    real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported).
+    real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported, and
+    ``ignored_clock``: the SYSTEM_TIMEs not from the simulator, see :class:`gcs.transport.SimulatorClock`).
     ``udp_key``: MAVLink 2 signing key of the UDP bridge (None: unsigned); ``stall_s``: wall seconds
     without simulated-time progress that fail the run; ``bus_signing``: every frame on the bus signed with
     a key drawn for this run (handed to the children in their environment); ``pin``: the simulator and
@@ -266,7 +269,7 @@ def _main_thread() -> bool:
 def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duration, seed, speed, udp, quiet,
          deadline_ms, udp_all, controller, udp_key, stall_s, bus_key, cpus):  # fmt: skip
     from gcs import Vehicle
-    from gcs.transport import BusTransport
+    from gcs.transport import BusTransport, SimulatorClock
     from helisitl.logs.logseries import series_from_log
 
     bridge = None
@@ -308,9 +311,9 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
                 from helisitl.transport.bridge import start_bridge
 
                 bridge = start_bridge(bus, udp, everything=udp_all, key=udp_key)
-            clock = bus.subscribe("SYSTEM_TIME", capacity=4, lossy=True)
-            rates = bus.subscribe(f"*/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=64, lossy=True)
-            held = bus.subscribe(f"*/{SIM_COMPID}/mav/NAMED_VALUE_INT", capacity=64, lossy=True)
+            clock = SimulatorClock(bus, VEHICLE_SYSID)
+            rates = bus.subscribe(f"{VEHICLE_SYSID}/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=64, lossy=True)
+            held = bus.subscribe(f"{VEHICLE_SYSID}/{SIM_COMPID}/mav/NAMED_VALUE_INT", capacity=64, lossy=True)
             sim_args = ["simulator.process", "--scenario", scenario_arg, "--duration", repr(duration),
                         "--seed", str(seed), *member]  # fmt: skip
             if speed is not None:
@@ -319,7 +322,14 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
                 sim_args += ["--deadline", repr(deadline_ms)]
             sim = Child("simulator", sim_args, pair_env)
             children.append(sim)
-            pacing = _progress(sim, clock, rates, children, duration, quiet, stall_s)
+            try:
+                pacing = _progress(sim, clock, rates, children, duration, quiet, stall_s)
+            finally:
+                clock.close()
+                if clock.ignored:
+                    print(f"heli-sitl: ignored {clock.ignored} SYSTEM_TIME not from the simulator (key "
+                          f"{VEHICLE_SYSID}/{SIM_COMPID}): they moved no clock", file=sys.stderr)  # fmt: skip
+            pacing["ignored_clock"] = clock.ignored
             for msg in rates.drain():
                 pacing[msg.name] = msg.value
             for msg in held.drain():
@@ -346,7 +356,7 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
     check_log(log, duration if sim.proc.returncode == 0 else None, recorder_status)
     series = series_from_log(log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.control_dt_us * 1e-6)
     series["lost"] = sim.proc.returncode == EXIT_LOST
-    pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held")}
+    pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held"), "ignored_clock": pacing["ignored_clock"]}
     return metrics.compute(series), log, pace
 
 
