@@ -1,12 +1,23 @@
 """The UDP bridge: standard MAVLink tools on one side, the bus on the other."""
 
 import socket
+import threading
+import time
 import uuid
 
 import pytest
 
 from helisitl.protocol import dialect
-from helisitl.protocol.constants import GCS_COMPID, GCS_SYSID
+from helisitl.protocol.constants import (
+    AUTOPILOT_COMPID,
+    GCS_COMPID,
+    GCS_SYSID,
+    MAV_AUTOPILOT_GENERIC,
+    MAV_AUTOPILOT_INVALID,
+    MAV_TYPE_GENERIC,
+    MAV_TYPE_HELICOPTER,
+    SIM_COMPID,
+)
 from helisitl.protocol.frames import FrameDecoder, FrameEncoder
 from helisitl.transport.bridge import signing_key, start_bridge
 from helisitl.transport.bus import Bus, BusConfig, free_tcp_port
@@ -187,3 +198,109 @@ def test_only_udp_endpoints_are_accepted(buses):
     ap, _ = buses
     with pytest.raises(ValueError):
         start_bridge(ap, "tcp:127.0.0.1:5760")
+
+
+@pytest.fixture
+def vehicle_buses():
+    """The bridge's bus (the launcher's) and the vehicle's two processes: its autopilot and its simulator."""
+    rid, port = f"br-{uuid.uuid4().hex[:8]}", free_tcp_port()
+    with (
+        Bus(rid, GCS_SYSID, GCS_COMPID, "launcher", BusConfig.hub(port)) as hub,
+        Bus(rid, 1, AUTOPILOT_COMPID, "autopilot", BusConfig.member(port)) as autopilot,
+        Bus(rid, 1, SIM_COMPID, "sim", BusConfig.member(port)) as sim,
+    ):
+        for peer in (autopilot, sim):
+            assert peer.wait_for_peer("launcher", timeout=10) is not None
+        yield hub, autopilot, sim
+
+
+def vehicle_heartbeat(custom_mode: int):
+    return mod.MAVLink_heartbeat_message(MAV_TYPE_HELICOPTER, MAV_AUTOPILOT_GENERIC, 0, custom_mode, 4, 3)
+
+
+def sim_heartbeat(custom_mode: int):
+    return mod.MAVLink_heartbeat_message(MAV_TYPE_GENERIC, MAV_AUTOPILOT_INVALID, 0, custom_mode, 4, 3)
+
+
+def heartbeats_received(sock, until_mode: int, timeout: float = 10.0) -> list[tuple[int, int]]:
+    """(component, custom_mode) of every HEARTBEAT ``sock`` receives, until one with ``until_mode``."""
+    decoder = FrameDecoder()
+    got, deadline = [], time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            datagram = sock.recv(65535)
+        except TimeoutError:
+            continue
+        for msg in decoder.decode_datagram(datagram):
+            if msg.get_type() == "HEARTBEAT":
+                got.append((msg.get_srcComponent(), msg.custom_mode))
+                if msg.custom_mode == until_mode:
+                    return got
+    raise AssertionError(f"no HEARTBEAT with custom mode {until_mode} within {timeout} s; got {got}")
+
+
+def test_a_new_client_is_greeted_with_the_autopilots_heartbeat_before_the_simulators(vehicle_buses):
+    hub, autopilot, sim = vehicle_buses
+    port = free_udp_port()
+    hello = FrameEncoder(GCS_SYSID, GCS_COMPID).pack(heartbeat(0))
+    with start_bridge(hub, f"udpin:127.0.0.1:{port}"), socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as first:
+        assert autopilot.wait_for_subscriber("HEARTBEAT") and sim.wait_for_subscriber("HEARTBEAT")
+        first.settimeout(0.2)
+        first.sendto(hello, ("127.0.0.1", port))
+        time.sleep(0.2)  # the first client is in the table
+        autopilot.publish(vehicle_heartbeat(3))  # the autopilot's 1 Hz HEARTBEAT, once: the bridge has the latest
+        assert heartbeats_received(first, until_mode=3) == [(AUTOPILOT_COMPID, 3)]
+        stop = threading.Event()
+        beating = threading.Thread(target=beat_until, args=(sim, stop), daemon=True)
+        beating.start()  # the simulator beats flat out while the clients come
+        try:
+            for _ in range(5):  # each a new client, arriving amid the simulator's HEARTBEATs
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tool:
+                    tool.settimeout(0.2)
+                    tool.sendto(hello, ("127.0.0.1", port))
+                    got = heartbeats_received(tool, until_mode=SIM_MARK)
+                    assert got[0] == (AUTOPILOT_COMPID, 3), f"first HEARTBEATs received: {got[:3]}"
+        finally:
+            stop.set()
+            beating.join()
+
+
+def test_a_client_gets_no_simulator_heartbeat_until_the_autopilot_has_beaten(vehicle_buses):
+    hub, autopilot, sim = vehicle_buses
+    port = free_udp_port()
+    hello = FrameEncoder(GCS_SYSID, GCS_COMPID).pack(heartbeat(0))
+    with (
+        start_bridge(hub, f"udpin:127.0.0.1:{port}") as bridge,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tool,
+    ):
+        tool.settimeout(0.2)
+        assert sim.wait_for_subscriber("HEARTBEAT") and autopilot.wait_for_subscriber("HEARTBEAT")
+        tool.sendto(hello, ("127.0.0.1", port))
+        assert wait_until(lambda: len(bridge.clients()) == 1)
+        for k in range(20):  # the simulator beats before the autopilot does: nothing of it goes out
+            sim.publish(sim_heartbeat(100 + k))
+            time.sleep(0.01)
+        assert wait_until(lambda: bridge.bus_counters.frames_ok >= 20)  # the bridge has had them all
+        autopilot.publish(vehicle_heartbeat(3))
+        got = heartbeats_received(tool, until_mode=3)
+        assert got == [(AUTOPILOT_COMPID, 3)], "a simulator HEARTBEAT went out before the autopilot's"
+        sim.publish(sim_heartbeat(SIM_MARK))  # and once the autopilot's has gone out, the simulator's follow
+        assert heartbeats_received(tool, until_mode=SIM_MARK) == [(SIM_COMPID, SIM_MARK)]
+
+
+SIM_MARK = 77
+
+
+def beat_until(bus, stop: threading.Event) -> None:
+    while not stop.is_set():
+        bus.publish(sim_heartbeat(SIM_MARK))
+        time.sleep(0.002)
+
+
+def wait_until(predicate, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()

@@ -34,9 +34,17 @@ key, or replayed are dropped and counted as ``bad_signature``; frames to UDP are
 with the key, keeping their source ids and sequence numbers. A sender none of whose frames
 passed never becomes a client, so a refused sender receives nothing.
 
-Spoofing (issue 12): a frame from UDP that claims the vehicle's own system id (its autopilot,
-its simulator, any component of it) is dropped and counted in ``spoofed``: only the vehicle's
-own processes speak as the vehicle on the bus.
+Spoofing: a frame from UDP that claims the vehicle's own system id (its autopilot, its simulator,
+any component of it) is dropped and counted in ``spoofed``: only the vehicle's own processes speak
+as the vehicle on the bus.
+
+The first HEARTBEAT a client gets from the vehicle is its autopilot's (component 1): ground stations
+pick their target from an autopilot HEARTBEAT, and MAVProxy sends what is typed before that to
+system 0 (a ``wp load`` is lost). So a new client is greeted at once with the latest autopilot
+HEARTBEAT of each vehicle (one that came within ``client_timeout``), and a HEARTBEAT of any other
+component of a vehicle (the simulator's, component 220) goes to a client only once that client has
+had the vehicle's autopilot HEARTBEAT. A vehicle is the ``vehicle_sysid`` and any system whose
+component 1 has beaten; other systems' HEARTBEATs (ground stations) pass as before.
 """
 
 import hashlib
@@ -49,6 +57,7 @@ import time
 import uuid
 
 from helisitl.protocol import dialect
+from helisitl.protocol.constants import AUTOPILOT_COMPID
 from helisitl.protocol.frames import (
     HEADER_V1,
     HEADER_V2,
@@ -161,6 +170,9 @@ class UdpBridge:
         self._clients: dict[tuple, float] = {} if self.listening else {address: float("inf")}
         self._systems: dict[tuple[int, int], tuple] = {}  # (sysid, compid) heard -> client address
         self._clients_lock = threading.Lock()
+        self._greeted: set[tuple] = set()  # (client address, sysid): sent that vehicle's autopilot HEARTBEAT
+        self._autopilot_beats: dict[int, tuple[float, bytes]] = {}  # sysid -> (monotonic time, its latest)
+        self._out_lock = threading.Lock()  # the bus decoder and the signer, used by both threads
         self.udp_counters = LinkCounters()  # what came in from UDP
         self.bus_counters = LinkCounters()  # what came from the bus to go out
         self.sent_to_udp = 0
@@ -206,6 +218,7 @@ class UdpBridge:
                 del self._clients[address]
             if gone:
                 self._systems = {s: a for s, a in self._systems.items() if a not in gone}
+                self._greeted = {g for g in self._greeted if g[0] not in gone}
             return list(self._clients)
 
     def _udp_to_bus(self):
@@ -222,6 +235,8 @@ class UdpBridge:
             messages = self._accepted(self._udp_decoder.decode_datagram(datagram))
             if not messages:
                 continue  # nothing passed: not (or no longer because of this) a client
+            if self.listening and address not in self._clients:
+                self._greet(address)
             with self._clients_lock:
                 if self.listening:
                     self._clients[address] = time.monotonic()
@@ -236,6 +251,23 @@ class UdpBridge:
                     compid=msg.get_srcComponent(),
                     attachment=self._tag,
                 )
+
+    def _greet(self, address) -> None:
+        """Each vehicle's latest autopilot HEARTBEAT to a client seen for the first time, before it is in
+        the table (so before any frame of the send thread reaches it)."""
+        now = time.monotonic()
+        for sysid, (seen, beat) in list(self._autopilot_beats.items()):
+            frame = self._outgoing(beat) if now - seen <= self.client_timeout else None
+            if frame is None:
+                continue
+            try:
+                self.sock.sendto(frame, address)
+            except OSError:
+                self.send_errors += 1
+                continue
+            self.sent_to_udp += 1
+            with self._clients_lock:
+                self._greeted.add((address, sysid))
 
     def _accepted(self, messages: list) -> list:
         """The decoded frames that do not claim to come from the vehicle (the others counted)."""
@@ -289,25 +321,53 @@ class UdpBridge:
         if item.attachment == self._tag or not self._wanted(item.name):
             return
         frames = split_frames(item.frame)  # a per-frame bundle: its first frame is the key's message
+        if item.name == "HEARTBEAT":
+            self._send_heartbeat(item, frames[0])
+            return
         for frame in frames if self._everything else frames[:1]:
             self._send_frame(frame)
 
-    def _send_frame(self, frame: bytes) -> None:
-        if self._signer is None:
-            if self._bus_decoder.validate(frame) is None:
-                return
+    def _send_heartbeat(self, item, frame: bytes) -> None:
+        """A vehicle's autopilot HEARTBEAT to every client (each then greeted for that vehicle); a
+        HEARTBEAT of another component of a vehicle only to the clients greeted for it."""
+        sysid = item.sysid
+        if item.compid == AUTOPILOT_COMPID:
+            self._autopilot_beats[sysid] = (time.monotonic(), frame)
+            sent = self._send_frame(frame)
+            with self._clients_lock:
+                self._greeted.update((address, sysid) for address in sent)
+        elif sysid == self.vehicle_sysid or sysid in self._autopilot_beats:
+            with self._clients_lock:
+                greeted = {address for address, s in self._greeted if s == sysid}
+            self._send_frame(frame, only=greeted)
         else:
+            self._send_frame(frame)
+
+    def _outgoing(self, frame: bytes) -> bytes | None:
+        """A bus frame as it goes to UDP (re-signed with the key), None for a bad one."""
+        with self._out_lock:
+            if self._signer is None:
+                return frame if self._bus_decoder.validate(frame) is not None else None
             msg = self._bus_decoder.decode(frame)
-            if msg is None:
-                return
-            frame = self._signer.repack_as_source(msg)
+            return None if msg is None else self._signer.repack_as_source(msg)
+
+    def _send_frame(self, frame: bytes, only: set | None = None) -> list[tuple]:
+        """Send ``frame`` to its destinations (those in ``only``, if given); returns where it went."""
+        frame = self._outgoing(frame)
+        if frame is None:
+            return []
+        sent = []
         for address in self._destinations(frame):
+            if only is not None and address not in only:
+                continue
             self.sent_to_udp += 1  # counted first: a reader of the counter may have the datagram already
             try:
                 self.sock.sendto(frame, address)
+                sent.append(address)
             except OSError:  # a client that went away (ICMP unreachable): it expires
                 self.sent_to_udp -= 1
                 self.send_errors += 1
+        return sent
 
     def close(self, timeout: float = 2.0) -> None:
         self._stop.set()
