@@ -15,11 +15,11 @@ from which that system/component was heard (each tool gets its own mission and c
 to every client when nobody is known by that address; frames without a target go to every client.
 
 What goes out: by default the telemetry and services a ground station uses (:data:`GCS_MESSAGES`:
-heartbeat, status, attitude, positions, home, mission and command traffic, parameters, statustext,
-the heli services, the simulator's clock and pacing), HELI_CTRL_POS at most ``CONTROLLER_HZ`` per
-wall second (heli-gcs status shows errors and margins from it), nothing of the 1 kHz lockstep
-internals; ``everything=True`` (``heli-sitl run --udp-all``) forwards every frame of the run, or
-give a ``pattern``.
+heartbeat, status, attitude, positions, home, version, mission and command traffic, message intervals,
+parameters, statustext, time sync and ping, the heli services, the simulator's clock and pacing),
+HELI_CTRL_POS at most ``CONTROLLER_HZ`` per wall second (heli-gcs status shows errors and margins
+from it), nothing of the 1 kHz lockstep internals; ``everything=True`` (``heli-sitl run --udp-all``)
+forwards every frame of the run, or give a ``pattern``.
 
 Both directions, in two threads of a process that has a :class:`~helisitl.transport.bus.Bus`:
 
@@ -72,11 +72,12 @@ from helisitl.transport.bus import Bus
 
 GCS_MESSAGES = frozenset((
     "HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
-    "VFR_HUD", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "AUTOPILOT_VERSION", "STATUSTEXT", "SYSTEM_TIME",
+    "VFR_HUD", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "AUTOPILOT_VERSION", "PROTOCOL_VERSION", "MESSAGE_INTERVAL",
+    "STATUSTEXT", "SYSTEM_TIME",
     "COMMAND_LONG", "COMMAND_INT", "COMMAND_ACK", "SET_MODE", "PARAM_VALUE", "PARAM_REQUEST_LIST",
     "PARAM_REQUEST_READ", "PARAM_SET", "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST",
     "MISSION_REQUEST_INT", "MISSION_REQUEST_LIST", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_CURRENT",
-    "MISSION_SET_CURRENT", "MISSION_ITEM_REACHED", "TIMESYNC", "NAMED_VALUE_FLOAT", "NAMED_VALUE_INT",
+    "MISSION_SET_CURRENT", "MISSION_ITEM_REACHED", "TIMESYNC", "PING", "NAMED_VALUE_FLOAT", "NAMED_VALUE_INT",
     "HELI_BOUNDARY", "HELI_BOUNDARY_ACK", "HELI_BOUNDARY_REQUEST", "HELI_TRAJECTORY", "HELI_TRAJECTORY_ACK",
     "HELI_LINK_STATS",
 ))  # fmt: skip
