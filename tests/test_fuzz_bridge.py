@@ -1,0 +1,172 @@
+"""A fuzzer at the UDP bridge of ``heli-sitl run --scenario hover --speed 2 --udp udpin:127.0.0.1:PORT``:
+100,000 datagrams during the hover, half of them broken or with bad contents (:func:`hostile.generate`),
+half well-formed ground-station traffic from random system ids and from 255 (:func:`hostile.requests`:
+disarm without the force code, arm, every mode, mission start, mission and parameter transfers, message
+requests, forged SYSTEM_TIME). The flight must not notice: the vehicle stays armed and inside its bounds,
+the run ends with status 0 and its metrics, and the launcher's clock moves only with the simulator's (one
+forged SYSTEM_TIME made it see t = 4e12 s and stop a run).
+
+Loopback only, bounded: 100,000 datagrams paced at 8,000 per wall second in bursts of 10,000 (what the
+bridge's receive thread keeps up with beside the flight on a loaded 2-core machine), about 20 s of a
+flight of 80 simulated seconds at twice real time.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import socket
+import subprocess
+import sys
+import time
+from collections import Counter
+
+import pytest
+
+from helisitl.logs.recorder import read_log
+from helisitl.protocol import dialect
+from helisitl.protocol.constants import (
+    AUTOPILOT_COMPID,
+    MAV_AUTOPILOT_INVALID,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    SIM_COMPID,
+)
+from helisitl.protocol.frames import FrameDecoder
+from helisitl.run import hostile
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
+
+N_DATAGRAMS = 100_000
+SEED = 20
+RATE, BURST, PAUSE_S = 8000.0, 10_000, 0.5  # datagrams per wall second, in bursts with pauses between them
+SPEED, DURATION = 2.0, 80.0  # the flight: paced at 2x real time, 80 simulated s (40 wall s)
+FIRE_FROM_S = 3.0  # simulated time at which the fuzzer starts: the climb from 9 m is over
+AXES = ("X", "Y", "Z", "phi", "theta", "psi")
+ONBOARD = dialect.load().MAV_TYPE_ONBOARD_CONTROLLER  # the watcher's HEARTBEAT: not a ground station's
+
+
+@pytest.fixture(scope="module")
+def datagrams():
+    """The fuzz, shuffled (seeded): broken frames and bad contents, and a ground station's valid traffic."""
+    frames = hostile.generate(N_DATAGRAMS // 2, SEED) + hostile.requests(N_DATAGRAMS - N_DATAGRAMS // 2, SEED)
+    random.Random(SEED).shuffle(frames)
+    return frames
+
+
+def _watcher(port: int):
+    """A listening client of the bridge (pymavlink), to see the vehicle's simulated time."""
+    conn = dialect.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=254, source_component=190)
+    conn.mav.heartbeat_send(ONBOARD, MAV_AUTOPILOT_INVALID, 0, 0, 0)  # our address, without being a GCS
+    return conn
+
+
+def _sim_time(conn) -> float | None:
+    """Simulated seconds of the vehicle's latest ATTITUDE, reading what has arrived (never blocking)."""
+    t, msg = None, None
+    while (msg := conn.recv_match(type="ATTITUDE", blocking=False)) is not None:
+        if msg.get_srcSystem() == 1 and msg.get_srcComponent() == AUTOPILOT_COMPID:
+            t = msg.time_boot_ms / 1000
+    return t
+
+
+def _wait_flying(run, conn, stderr_path, at: float, timeout: float = 180.0) -> float:
+    deadline, last = time.monotonic() + timeout, None
+    while time.monotonic() < deadline:
+        if run.poll() is not None:
+            raise AssertionError(f"the run exited with {run.returncode} before the fuzz:\n{stderr_path.read_text()}")
+        conn.mav.heartbeat_send(ONBOARD, MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        t = _sim_time(conn)
+        last = t if t is not None else last
+        if last is not None and last >= at:
+            return last
+        time.sleep(0.1)
+    raise AssertionError(f"the vehicle's clock did not reach t = {at} s within {timeout} s (last seen {last})")
+
+
+def _fire(run, frames, port: int) -> tuple[int, float]:
+    """Every datagram, paced; returns (how many the kernel refused to send, wall seconds)."""
+    refused, start = 0, time.monotonic()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.setblocking(False)
+        for i, f in enumerate(frames):
+            if i % 100 == 0:
+                ahead = start + i / RATE + (i // BURST) * PAUSE_S - time.monotonic()
+                if ahead > 0:
+                    time.sleep(ahead)
+                assert run.poll() is None, f"the run exited with {run.returncode} during the fuzz, at datagram {i}"
+            try:
+                sock.sendto(f.frame, ("127.0.0.1", port))
+            except (BlockingIOError, OSError):
+                refused += 1
+    return refused, time.monotonic() - start
+
+
+def _decoded(path, topics):
+    check = FrameDecoder()
+    for topic, _, data in read_log(path, topics=topics):
+        msg = check.decode(data)
+        if msg is not None:
+            yield topic, msg
+
+
+def test_100k_fuzzed_datagrams_at_the_bridge_of_a_hover_end_no_flight(tmp_path, datagrams):
+    port = _free_udp_port()
+    log, metrics_path = tmp_path / "fuzz.mcap", tmp_path / "metrics.json"
+    stdout_path, stderr_path = tmp_path / "run.out", tmp_path / "run.err"
+    with open(stdout_path, "w") as out, open(stderr_path, "w") as err:
+        run = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--speed",
+                                repr(SPEED), "--duration", repr(DURATION), "--udp", f"udpin:127.0.0.1:{port}",
+                                "--log", str(log), "--metrics-json", str(metrics_path)],
+                               stdout=out, stderr=err, stdin=subprocess.DEVNULL)  # fmt: skip
+    conn = _watcher(port)
+    try:
+        t0 = _wait_flying(run, conn, stderr_path, FIRE_FROM_S)
+        refused, fire_s = _fire(run, datagrams, port)
+        t1 = _sim_time(conn)
+        assert run.poll() is None, "the flight ended before the fuzz did"
+        run.wait(timeout=DURATION / SPEED * 3 + 120)
+    finally:
+        conn.close()
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    stderr = stderr_path.read_text()
+    assert run.returncode == 0, f"heli-sitl run exited with {run.returncode}:\n{stderr}"
+    assert "no simulated-time progress" not in stderr, stderr  # the launcher's clock never stood still
+
+    metrics = json.loads(metrics_path.read_text())
+    assert metrics["duration_s"] == pytest.approx(DURATION, abs=0.1), "the run did not fly its whole duration"
+    assert not metrics["lost"]
+    outside = {axis: metrics[axis]["violation_time_s"] for axis in AXES if metrics[axis]["violation_time_s"] > 0}
+    assert not outside, f"outside its bounds (s): {outside}"
+
+    vehicle = f"/raw/1/{AUTOPILOT_COMPID}/"
+    beats, texts, clock = [], [], []
+    foreign = Counter()
+    for topic, msg in _decoded(
+        log, [vehicle + "HEARTBEAT", vehicle + "STATUSTEXT", f"/raw/1/{SIM_COMPID}/SYSTEM_TIME"]
+    ):
+        if topic.endswith("HEARTBEAT"):
+            beats.append(bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED))
+        elif topic.endswith("STATUSTEXT"):
+            texts.append(msg.text)
+        else:
+            clock.append(msg.time_unix_usec)
+    for topic, _, _ in read_log(log, topics=lambda t: t.startswith("/raw/") and not t.startswith("/raw/1/")):
+        foreign[topic.rsplit("/", 1)[-1]] += 1
+    first_armed = beats.index(True)
+    assert all(beats[first_armed:]), f"disarmed in flight; the vehicle said: {[t for t in texts if 'arm' in t]}"
+    assert clock == sorted(clock) and clock[-1] >= (DURATION - 0.1) * 1e6, "the simulator's clock did not run through"
+    print(f"\nfuzz: {N_DATAGRAMS} datagrams in {fire_s:.1f} s wall (t = {t0:.1f}..{t1} s simulated), "
+          f"{refused} refused by the kernel; {sum(foreign.values())} foreign frames reached the bus, "
+          f"{foreign['SYSTEM_TIME']} of them forged SYSTEM_TIME, {foreign['COMMAND_LONG']} COMMAND_LONG")  # fmt: skip
+    kinds = Counter(" ".join(f.what.split()[:2]) for f in datagrams if f.kind == "request")
+    print("  requests fired: " + ", ".join(f"{k} {n}" for k, n in sorted(kinds.items())))
+    refusals = Counter(t for t in texts if "refused" in t or "denied" in t)
+    print("  the vehicle's refusals (STATUSTEXT): " + ", ".join(f"{t!r} x{n}" for t, n in refusals.most_common(12)))
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
