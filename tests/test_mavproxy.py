@@ -193,3 +193,88 @@ def test_mavproxy_and_a_pymavlink_script_on_one_bridge_both_upload_a_mission_and
         except subprocess.TimeoutExpired:
             run.kill()
             run.wait()
+
+
+PARAM_H12 = r"(^|> )H12\s+\S+$"  # `param show H12`, after MAVProxy's prompt when it printed one
+
+
+def param_shown(line: str) -> float:
+    return float(line.split()[-1])
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.skipif(not os.path.exists(MAVPROXY), reason="MAVProxy is not installed (pip install mavproxy)")
+def test_mavproxy_wp_load_typed_right_after_connecting_then_wp_list_param_show_set_and_mode(tmp_path):
+    """What a new user types the moment MAVProxy connects: ``wp load`` right after its first "Detected
+    vehicle" line (a target picked from the simulator's HEARTBEAT sent it to system 0, and the mission was
+    lost), ``wp list``, ``param show`` / ``param set``, and ``mode``."""
+    port = _free_udp_port()
+    run = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", "600",
+                            "--speed", "2", "--udp", f"udpin:127.0.0.1:{port}", "--log", str(tmp_path / "typed.mcap")],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    mission = tmp_path / "square.txt"
+    shutil.copy(EXAMPLE, mission)
+    proxy = None
+    try:
+        proxy = subprocess.Popen([MAVPROXY, "--master", f"udpout:127.0.0.1:{port}", "--default-modules",
+                                  "wp,mode,cmdlong,arm,param", "--state-basedir", str(tmp_path)],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                 cwd=tmp_path)  # fmt: skip
+        console = Console(proxy)
+        first = console.wait_for(r"Detected vehicle 1:\d+", 120)
+        console.send(f"wp load {mission}")  # at once: before a second HEARTBEAT could come
+        assert "Detected vehicle 1:1 " in first + " ", f"the first HEARTBEAT MAVProxy saw: {first!r}"
+        console.wait_for(r"Sent all 5 waypoints", 60)
+        console.send("wp list")
+        console.wait_for(r"Saved 5 waypoints", 60)
+        listed = [line.split()[:5] for line in console.lines if re.match(r"^(16|178) \d ", line)]
+        assert listed == [
+            ["16", "1", "3.0000000000", "0.0000000000", "-10.000000"],
+            ["16", "1", "3.0000000000", "3.0000000000", "-11.000000"],
+            ["178", "1", "0.0000000000", "0.0000000000", "0.000000"],
+            ["16", "1", "0.0000000000", "3.0000000000", "-10.000000"],
+            ["16", "1", "0.0000000000", "0.0000000000", "-10.000000"],
+        ]
+        console.wait_for(r"Received \d+ parameters", 60)  # the param module fetched the list at connection
+        console.send("param show H12")
+        old = param_shown(console.wait_for(PARAM_H12, 30))
+        new = round(old * 1.1, 3)
+        console.lines.clear()
+        console.send(f"param set H12 {new}")  # answered with the PARAM_VALUE echo, which MAVProxy stores
+        deadline = time.monotonic() + 60
+        while True:
+            console.send("param show H12")
+            line = console.wait_for(PARAM_H12, 30)
+            console.lines.remove(line)
+            if param_shown(line) == pytest.approx(new, rel=1e-6):
+                break
+            assert time.monotonic() < deadline, f"H12 still {param_shown(line)} after param set H12 {new}"
+            time.sleep(1.0)
+        # MAVProxy names the custom modes with ArduCopter's table: ALT_HOLD is 2 (hold), ACRO 1 (trajectory)
+        for name in ("ALT_HOLD", "ACRO"):
+            for _ in range(10):  # until the vehicle's HEARTBEAT says it
+                console.send(f"mode {name}")
+                try:
+                    console.wait_for(rf"Mode {name}\b", 3)
+                    break
+                except AssertionError:
+                    continue
+            console.wait_for(rf"Mode {name}\b", 1)
+            console.lines.clear()
+    finally:
+        if proxy is not None:
+            proxy.kill()
+            proxy.wait()
+        run.send_signal(signal.SIGINT)
+        try:
+            run.wait(60)
+        except subprocess.TimeoutExpired:
+            run.kill()
+            run.wait()
+    topics = ("/mav/1/1/STATUSTEXT", "/mav/1/1/PARAM_VALUE")
+    records = [(topic, data) for topic, _, data in read_log(tmp_path / "typed.mcap", topics=topics)]
+    texts = [d["text"] for t, d in records if t.endswith("STATUSTEXT")]
+    assert "mission of 5 items accepted, local x/y read as 1e7" in texts
+    assert "mode hold" in texts and "mode trajectory" in texts[texts.index("mode hold") :], texts
+    echoes = [d["param_value"] for t, d in records if t.endswith("PARAM_VALUE") and d["param_id"] == "H12"]
+    assert new in [pytest.approx(v, rel=1e-6) for v in echoes], f"no PARAM_VALUE echo of H12 = {new}: {echoes}"
