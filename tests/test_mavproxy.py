@@ -27,6 +27,8 @@ import pytest
 
 from helisitl.logs.logseries import series_from_log
 from helisitl.logs.recorder import read_log
+from helisitl.protocol import dialect
+from helisitl.protocol.constants import MAV_AUTOPILOT_INVALID
 
 pytestmark = pytest.mark.slow
 
@@ -195,6 +197,22 @@ def test_mavproxy_and_a_pymavlink_script_on_one_bridge_both_upload_a_mission_and
             run.wait()
 
 
+def wait_flying(port: int, t_sim: float, timeout: float = 120.0) -> None:
+    """Until the vehicle behind the bridge at ``port`` is flying at simulated time ``t_sim`` (a probe of
+    its own: a user starts a ground station against a run that is flying already)."""
+    probe = dialect.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=254, source_component=190)
+    try:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            probe.mav.heartbeat_send(dialect.load().MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            msg = probe.recv_match(type="ATTITUDE", blocking=True, timeout=0.5)
+            if msg is not None and msg.time_boot_ms >= t_sim * 1000:
+                return
+        raise AssertionError(f"the vehicle did not fly to t = {t_sim} s within {timeout} s")
+    finally:
+        probe.close()
+
+
 PARAM_H12 = r"(^|> )H12\s+\S+$"  # `param show H12`, after MAVProxy's prompt when it printed one
 
 
@@ -216,6 +234,7 @@ def test_mavproxy_wp_load_typed_right_after_connecting_then_wp_list_param_show_s
     shutil.copy(EXAMPLE, mission)
     proxy = None
     try:
+        wait_flying(port, 3.0)  # the simulator's HEARTBEATs beside the autopilot's, at 2 per wall second each
         proxy = subprocess.Popen([MAVPROXY, "--master", f"udpout:127.0.0.1:{port}", "--default-modules",
                                   "wp,mode,cmdlong,arm,param", "--state-basedir", str(tmp_path)],
                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -223,8 +242,8 @@ def test_mavproxy_wp_load_typed_right_after_connecting_then_wp_list_param_show_s
         console = Console(proxy)
         first = console.wait_for(r"Detected vehicle 1:\d+", 120)
         console.send(f"wp load {mission}")  # at once: before a second HEARTBEAT could come
-        assert "Detected vehicle 1:1 " in first + " ", f"the first HEARTBEAT MAVProxy saw: {first!r}"
         console.wait_for(r"Sent all 5 waypoints", 60)
+        assert "Detected vehicle 1:1 " in first + " ", f"the first HEARTBEAT MAVProxy saw: {first!r}"
         console.send("wp list")
         console.wait_for(r"Saved 5 waypoints", 60)
         listed = [line.split()[:5] for line in console.lines if re.match(r"^(16|178) \d ", line)]
