@@ -190,10 +190,10 @@ class UdpBridge:
         self._everything = everything or pattern != "*"
         self._decimated = {} if self._everything else dict(DECIMATED)
         self._last_sent: dict[str, float] = {}
-        # everything: one subscription; the ground-station set: one per name, so the 1 kHz internals
-        # of the run never even reach this process
-        names = () if self._everything else sorted(GCS_MESSAGES | set(DECIMATED))
-        self._subs = [bus.subscribe_frames(name) for name in names] or [bus.subscribe_frames(pattern)]
+        # one subscription, so that each sender's frames go out in the order it sent them (one per name
+        # reordered them: MISSION_CURRENT "complete" went out before the MISSION_ITEM_REACHED sent just
+        # before it); what is not wanted is dropped by name before it is decoded
+        self._sub = bus.subscribe_frames(pattern)
         self._stop = threading.Event()
         self._threads = [
             threading.Thread(target=self._udp_to_bus, name="bridge-udp-in", daemon=True),
@@ -304,11 +304,9 @@ class UdpBridge:
         return name in GCS_MESSAGES
 
     def _bus_frames(self):
-        """The frames waiting on the bus (one subscription: a blocking wait; several: a poll every 5 ms)."""
-        if len(self._subs) == 1:
-            item = self._subs[0].recv(timeout=0.1)
-            return () if item is None else (item,)
-        items = [item for sub in self._subs for item in iter(sub.try_recv, None)]
+        """The frames waiting on the bus, in arrival order; a poll every 5 ms (polling reads zenoh's
+        channel directly: no thread hand-off per sample, which the run's per-frame batches would cost)."""
+        items = list(iter(self._sub.try_recv, None))
         if not items:
             time.sleep(0.005)
         return items
@@ -374,8 +372,7 @@ class UdpBridge:
         self._stop.set()
         for t in self._threads:
             t.join(timeout)
-        for sub in self._subs:
-            sub.close()
+        self._sub.close()
         self.sock.close()
 
     def __enter__(self):
