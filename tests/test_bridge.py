@@ -304,3 +304,29 @@ def wait_until(predicate, timeout: float = 10.0) -> bool:
             return True
         time.sleep(0.01)
     return predicate()
+
+
+def test_one_senders_frames_reach_a_client_in_the_order_it_sent_them_across_names(vehicle_buses):
+    hub, autopilot, _ = vehicle_buses
+    port = free_udp_port()
+    with start_bridge(hub, f"udpin:127.0.0.1:{port}"), socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tool:
+        tool.settimeout(0.2)
+        tool.sendto(FrameEncoder(GCS_SYSID, GCS_COMPID).pack(heartbeat(0)), ("127.0.0.1", port))
+        assert autopilot.wait_for_subscriber("MISSION_CURRENT") and autopilot.wait_for_subscriber(
+            "MISSION_ITEM_REACHED"
+        )
+        time.sleep(0.2)  # the tool is a client
+        sent = []
+        for seq in range(100):  # an item reached, then the progress it makes (names in reverse alphabetical order)
+            autopilot.publish(mod.MAVLink_mission_item_reached_message(seq))
+            autopilot.publish(mod.MAVLink_mission_current_message(seq + 1, 101, 2, 0))
+            sent += [("MISSION_ITEM_REACHED", seq), ("MISSION_CURRENT", seq + 1)]
+        decoder, got = FrameDecoder(), []
+        deadline = time.monotonic() + 10.0
+        while len(got) < len(sent) and time.monotonic() < deadline:
+            try:
+                datagram = tool.recv(65535)
+            except TimeoutError:
+                continue
+            got += [(m.get_type(), m.seq) for m in decoder.decode_datagram(datagram) if m.get_type() != "HEARTBEAT"]
+        assert got == sent
