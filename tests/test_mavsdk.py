@@ -53,8 +53,10 @@ mod = dialect.load()
 MAVSDK_SYSID = 245  # MAVSDK's own system id as a ground station (QGroundControl and MAVProxy use 255)
 WALL_S = 30.0  # wall seconds a MAVSDK call or a wait for what it caused may take on a loaded 2-core machine
 HOVER_Z = (-10.5, -9.5)
-# the capabilities a ground station reads from AUTOPILOT_VERSION to decide how to talk (QGroundControl: MISSION_INT)
-CAPABILITIES = ("MAVLINK2", "MISSION_INT", "COMMAND_INT", "PARAM_FLOAT")
+# the capabilities a ground station reads from AUTOPILOT_VERSION to decide how to talk (QGroundControl: MISSION_INT),
+# and one of the ways a parameter's value may travel in PARAM_VALUE's float
+CAPABILITIES = ("MAVLINK2", "MISSION_INT", "COMMAND_INT")
+PARAM_ENCODINGS = ("PARAM_FLOAT", "PARAM_ENCODE_BYTEWISE", "PARAM_ENCODE_C_CAST")
 # points of a small square in the hover's bounds, metres north, east, down of the origin
 SQUARE = ((1.0, 0.0, -10.0), (1.0, 1.0, -10.5), (0.0, 1.0, -10.0), (-1.0, 0.0, -10.5), (0.0, 0.0, -10.0))
 M_PER_DEG_LAT = 111_320.0
@@ -187,19 +189,38 @@ def test_info_reads_autopilot_version_with_its_capabilities_and_a_stable_uid(fly
     capabilities = FrameDecoder().decode(frames[-1]).capabilities
     missing = [name for name in CAPABILITIES if not capabilities & getattr(mod, f"MAV_PROTOCOL_CAPABILITY_{name}")]
     assert not missing, f"AUTOPILOT_VERSION.capabilities {capabilities:#x} lacks {missing}"
+    encodings = [name for name in PARAM_ENCODINGS if capabilities & getattr(mod, f"MAV_PROTOCOL_CAPABILITY_{name}")]
+    assert len(encodings) == 1, f"AUTOPILOT_VERSION.capabilities {capabilities:#x}: parameter encodings {encodings}"
 
 
 # -- parameters ----------------------------------------------------------------------------------
-def test_all_parameters_are_read_and_one_is_set(flying):
-    from autopilot.params import NAMES, SETTABLE
+def vehicle_parameters(run: HeliRun) -> tuple[set[str], int]:
+    """The parameter names the vehicle sent in PARAM_VALUE (the log so far) and the count it declares."""
+    names, count = set(), 0
+    for _, _, msg in _decoded(run.log_path, [f"/raw/1/{AUTOPILOT_COMPID}/PARAM_VALUE"]):
+        names.add(msg.param_id)
+        count = msg.param_count
+    return names, count
 
+
+def complete(listed: tuple[set[str], int]):
+    """``listed`` once it holds every parameter it declares (the recorder flushes about once a wall second)."""
+    names, count = listed
+    return listed if count and len(names) == count else None
+
+
+def test_all_parameters_are_read_and_one_is_set(flying):
     param = flying.plugin(Param)
-    everything = param.get_all_params()
+    everything = param.get_all_params()  # PARAM_REQUEST_LIST, and reads by index of any missed
     floats = {p.name: p.value for p in everything.float_params}
     ints = {p.name: p.value for p in everything.int_params}
-    assert set(floats) | set(ints) == set(NAMES), "MAVSDK's list of the parameters differs from the vehicle's"
-    name = "H12"
-    assert name in SETTABLE and name in floats
+    names, count = wait_wall(
+        lambda: complete(vehicle_parameters(flying.run)), "the PARAM_VALUEs in the log", flying.run
+    )
+    assert len(floats) + len(ints) == count, f"MAVSDK listed {len(floats) + len(ints)} of {count} parameters"
+    assert set(floats) | set(ints) == names, "MAVSDK's list of the parameters differs from the vehicle's"
+    name = "H12"  # a gain (REAL32), settable in flight
+    assert name in floats
     old = param.get_param_float(name)
     new = old * 1.1
     try:
@@ -311,10 +332,17 @@ def request_key(msg) -> tuple:
     """A request's kind: its name, with the command or the parameter it is about."""
     kind = msg.get_type()
     if kind in ("COMMAND_LONG", "COMMAND_INT"):
+        if msg.command in (mod.MAV_CMD_REQUEST_MESSAGE, mod.MAV_CMD_SET_MESSAGE_INTERVAL):
+            return kind, msg.command, _message_name(msg.param1)  # which message
         return kind, msg.command
     if kind in ("PARAM_REQUEST_READ", "PARAM_SET"):
         return kind, msg.param_id
     return (kind,)
+
+
+def _message_name(msgid: float) -> str:
+    cls = mod.mavlink_map.get(int(msgid)) if math.isfinite(msgid) else None
+    return cls.msgname if cls is not None else f"id {msgid:g}"
 
 
 def answer_label(msg) -> str:
@@ -329,7 +357,12 @@ def answer_label(msg) -> str:
 def exchanges(path, sysid: int = MAVSDK_SYSID) -> dict[tuple, dict]:
     """Per kind of request that ``sysid`` sent (the log's order): how many, and what the vehicle answered
     it with until the next request of the same kind (answers addressed to ``sysid``, or to everyone)."""
-    stream = sorted(_decoded(path, [f"/raw/{sysid}/", f"/raw/1/{AUTOPILOT_COMPID}/"]), key=lambda e: e[1])
+    # in simulated time, a request before the answers stamped with the same instant (the recorder stamps
+    # what has no time of its own with the simulator's clock on arrival: a request and its answer often share it)
+    own = f"/raw/{sysid}/"
+    stream = sorted(
+        _decoded(path, [own, f"/raw/1/{AUTOPILOT_COMPID}/"]), key=lambda e: (e[1], not e[0].startswith(own))
+    )
     recent = stream[-1][1] - RECENT_NS if stream else 0
     table: dict[tuple, dict] = defaultdict(lambda: {"sent": 0, "answered": 0, "answers": Counter()})
     pending: dict[str, list[tuple]] = defaultdict(list)  # answer name -> open request keys, oldest first
@@ -345,6 +378,10 @@ def exchanges(path, sysid: int = MAVSDK_SYSID) -> dict[tuple, dict]:
             if kind not in ANSWERS:
                 table[key]["answers"]["(not a known request)"] += 1
             continue
+        if kind in pending and pending[kind] and pending[kind][0][1] is None:  # a requested message, after its ACK
+            key, _ = pending[kind].pop(0)
+            table[key]["answers"][f"then {kind}"] += 1
+            continue
         if getattr(msg, "target_system", 0) not in (0, sysid) or kind not in pending:
             continue
         for key, request in pending[kind]:
@@ -353,6 +390,11 @@ def exchanges(path, sysid: int = MAVSDK_SYSID) -> dict[tuple, dict]:
                 table[key]["answers"][answer_label(msg)] += 1
                 for other in ANSWERS[request.get_type()]:  # answered: no longer open under its other answers
                     pending[other] = [p for p in pending[other] if p[1] is not request]
+                if (
+                    request.get_type() in ("COMMAND_LONG", "COMMAND_INT")
+                    and request.command == mod.MAV_CMD_REQUEST_MESSAGE
+                ):
+                    pending[_message_name(request.param1)].append((key, None))  # and the message itself
                 break
     return dict(table)
 
@@ -375,19 +417,20 @@ def _answers(request, answer) -> bool:
 def describe(key: tuple) -> str:
     if key[0] in ("COMMAND_LONG", "COMMAND_INT"):
         name = mod.enums["MAV_CMD"][key[1]].name if key[1] in mod.enums["MAV_CMD"] else str(key[1])
-        return f"{key[0]} {name}"
+        return " ".join((key[0], name, *key[2:]))
     return " ".join(str(k) for k in key)
 
 
-def test_every_request_mavsdk_sent_was_answered(flying):
-    run = flying.run
+@pytest.mark.parametrize("which", ["flying", "standby"])
+def test_every_request_mavsdk_sent_was_answered(which, request):
+    run = request.getfixturevalue(which).run
     run.fly_until(run.time() + 2.0)  # the recorder flushes about once a wall second
     time.sleep(2.0)
     table = exchanges(run.log_path)
-    print("\nMAVSDK's requests and the vehicle's answers (from the log):")
+    print(f"\nMAVSDK's requests to the {which} vehicle and its answers (from the log):")
     for key, row in sorted(table.items(), key=lambda kv: describe(kv[0])):
         answers = ", ".join(f"{label} x{n}" for label, n in sorted(row["answers"].items())) or "none"
-        print(f"  {describe(key):60s} sent {row['sent']:3d}, answered {row['answered']:3d}: {answers}")
+        print(f"  {describe(key):62s} sent {row['sent']:3d}, answered {row['answered']:3d}: {answers}")
     assert table, "no request from MAVSDK in the log"
     unanswered = {describe(k): row for k, row in table.items() if row["answered"] < row["sent"] and
                   k[0] not in ("PARAM_REQUEST_LIST",)}  # fmt: skip
