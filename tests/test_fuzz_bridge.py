@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import random
+import re
 import socket
 import subprocess
 import sys
@@ -29,7 +30,9 @@ from helisitl.protocol.constants import (
     AUTOPILOT_COMPID,
     MAV_AUTOPILOT_INVALID,
     MAV_MODE_FLAG_SAFETY_ARMED,
+    MODE_NAMES,
     SIM_COMPID,
+    STANDBY,
 )
 from helisitl.protocol.frames import FrameDecoder
 from helisitl.run import hostile
@@ -103,10 +106,10 @@ def _fire(run, frames, port: int) -> tuple[int, float]:
 
 def _decoded(path, topics):
     check = FrameDecoder()
-    for topic, _, data in read_log(path, topics=topics):
+    for topic, t, data in read_log(path, topics=topics):
         msg = check.decode(data)
         if msg is not None:
-            yield topic, msg
+            yield topic, t, msg
 
 
 def test_100k_fuzzed_datagrams_at_the_bridge_of_a_hover_end_no_flight(tmp_path, datagrams):
@@ -131,8 +134,27 @@ def test_100k_fuzzed_datagrams_at_the_bridge_of_a_hover_end_no_flight(tmp_path, 
             run.kill()
             run.wait()
     stderr = stderr_path.read_text()
+    vehicle = f"/raw/1/{AUTOPILOT_COMPID}/"
+    beats, texts, clock = [], [], []
+    for topic, t, msg in _decoded(
+        log, [vehicle + "HEARTBEAT", vehicle + "STATUSTEXT", f"/raw/1/{SIM_COMPID}/SYSTEM_TIME"]
+    ):
+        if topic.endswith("HEARTBEAT"):
+            beats.append((t * 1e-9, bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode))
+        elif topic.endswith("STATUSTEXT"):
+            texts.append((t * 1e-9, msg.text))
+        else:
+            clock.append(msg.time_unix_usec)
+    flying = [i for i, (_, armed, mode) in enumerate(beats) if armed and mode != STANDBY]
+    assert flying, "the vehicle never flew"
+    grounded = [
+        (t, MODE_NAMES.get(mode, mode), armed) for t, armed, mode in beats[flying[0] :] if not armed or mode == STANDBY
+    ]
+    said = [f"t={t:.2f} {text}" for t, text in texts if re.search(r"disarm|standby", text)]
+    assert not grounded, f"the fuzz grounded the vehicle in flight: first {grounded[0]}; it said {said[:8]}"
     assert run.returncode == 0, f"heli-sitl run exited with {run.returncode}:\n{stderr}"
     assert "no simulated-time progress" not in stderr, stderr  # the launcher's clock never stood still
+    assert clock == sorted(clock) and clock[-1] >= (DURATION - 0.1) * 1e6, "the simulator's clock did not run through"
 
     metrics = json.loads(metrics_path.read_text())
     assert metrics["duration_s"] == pytest.approx(DURATION, abs=0.1), "the run did not fly its whole duration"
@@ -140,29 +162,21 @@ def test_100k_fuzzed_datagrams_at_the_bridge_of_a_hover_end_no_flight(tmp_path, 
     outside = {axis: metrics[axis]["violation_time_s"] for axis in AXES if metrics[axis]["violation_time_s"] > 0}
     assert not outside, f"outside its bounds (s): {outside}"
 
-    vehicle = f"/raw/1/{AUTOPILOT_COMPID}/"
-    beats, texts, clock = [], [], []
     foreign = Counter()
-    for topic, msg in _decoded(
-        log, [vehicle + "HEARTBEAT", vehicle + "STATUSTEXT", f"/raw/1/{SIM_COMPID}/SYSTEM_TIME"]
-    ):
-        if topic.endswith("HEARTBEAT"):
-            beats.append(bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED))
-        elif topic.endswith("STATUSTEXT"):
-            texts.append(msg.text)
-        else:
-            clock.append(msg.time_unix_usec)
     for topic, _, _ in read_log(log, topics=lambda t: t.startswith("/raw/") and not t.startswith("/raw/1/")):
         foreign[topic.rsplit("/", 1)[-1]] += 1
-    first_armed = beats.index(True)
-    assert all(beats[first_armed:]), f"disarmed in flight; the vehicle said: {[t for t in texts if 'arm' in t]}"
-    assert clock == sorted(clock) and clock[-1] >= (DURATION - 0.1) * 1e6, "the simulator's clock did not run through"
+    # the forged clocks reached the bus, and the launcher ignored them (it counts what its lossy look saw)
+    ignored = re.search(r"ignored (\d+) SYSTEM_TIME not from the simulator", stderr)
+    assert foreign["SYSTEM_TIME"] > 0 and ignored is not None and 0 < int(ignored.group(1)) <= foreign["SYSTEM_TIME"], (
+        f"forged SYSTEM_TIME on the bus: {foreign['SYSTEM_TIME']}; the launcher said: {stderr}"
+    )
     print(f"\nfuzz: {N_DATAGRAMS} datagrams in {fire_s:.1f} s wall (t = {t0:.1f}..{t1} s simulated), "
           f"{refused} refused by the kernel; {sum(foreign.values())} foreign frames reached the bus, "
-          f"{foreign['SYSTEM_TIME']} of them forged SYSTEM_TIME, {foreign['COMMAND_LONG']} COMMAND_LONG")  # fmt: skip
+          f"{foreign['SYSTEM_TIME']} of them forged SYSTEM_TIME ({ignored.group(1)} counted by the launcher), "
+          f"{foreign['COMMAND_LONG']} COMMAND_LONG")  # fmt: skip
     kinds = Counter(" ".join(f.what.split()[:2]) for f in datagrams if f.kind == "request")
     print("  requests fired: " + ", ".join(f"{k} {n}" for k, n in sorted(kinds.items())))
-    refusals = Counter(t for t in texts if "refused" in t or "denied" in t)
+    refusals = Counter(text for _, text in texts if "refused" in text or "denied" in text)
     print("  the vehicle's refusals (STATUSTEXT): " + ", ".join(f"{t!r} x{n}" for t, n in refusals.most_common(12)))
 
 
