@@ -37,7 +37,8 @@ from helisitl.protocol.constants import (
 from helisitl.protocol.frames import FrameDecoder
 from helisitl.run import hostile
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
+# one flood at a time (test_hostile_flight: two side by side on 2 cores left the recorder seconds behind)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(400), pytest.mark.xdist_group("flood")]
 
 N_DATAGRAMS = 100_000
 SEED = 20
