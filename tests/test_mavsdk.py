@@ -312,7 +312,10 @@ ANSWERS = {  # what a request is answered with (the mission protocol's transfers
     "MISSION_ITEM_INT": ("MISSION_REQUEST_INT", "MISSION_ACK"), "MISSION_REQUEST_INT": ("MISSION_ITEM_INT",),
     "MISSION_CLEAR_ALL": ("MISSION_ACK",), "TIMESYNC": ("TIMESYNC",), "PING": ("PING",),
 }  # fmt: skip
-RECENT_NS = 1_000_000_000  # a request in the log's last simulated second may have its answer still on the way
+# the recorder stamps what has no time of its own with the simulator's clock when it reaches the recorder, so a
+# request relayed through the bridge can be stamped after its answer: answers are taken up to this much early
+ANSWER_SLACK_NS = 500_000_000
+RECENT_NS = 2_000_000_000  # a request in the log's last 2 simulated seconds may have its answer still on the way
 NOT_REQUESTS = {"HEARTBEAT", "MISSION_ACK", "SYSTEM_TIME"}  # what needs no answer (MISSION_ACK closes a transfer)
 
 
@@ -355,20 +358,18 @@ def answer_label(msg) -> str:
 
 
 def exchanges(path, sysid: int = MAVSDK_SYSID) -> dict[tuple, dict]:
-    """Per kind of request that ``sysid`` sent (the log's order): how many, and what the vehicle answered
-    it with until the next request of the same kind (answers addressed to ``sysid``, or to everyone)."""
-    # in simulated time, a request before the answers stamped with the same instant (the recorder stamps
-    # what has no time of its own with the simulator's clock on arrival: a request and its answer often share it)
+    """Per kind of request that ``sysid`` sent: how many, how many were answered, and with what (answers
+    addressed to ``sysid`` or to everyone, each taken by the oldest open request it answers, in simulated
+    time with answers up to ``ANSWER_SLACK_NS`` early)."""
     own = f"/raw/{sysid}/"
-    stream = sorted(
-        _decoded(path, [own, f"/raw/1/{AUTOPILOT_COMPID}/"]), key=lambda e: (e[1], not e[0].startswith(own))
-    )
+    stream = sorted(_decoded(path, [own, f"/raw/1/{AUTOPILOT_COMPID}/"]),
+                    key=lambda e: e[1] + (0 if e[0].startswith(own) else ANSWER_SLACK_NS))  # fmt: skip
     recent = stream[-1][1] - RECENT_NS if stream else 0
     table: dict[tuple, dict] = defaultdict(lambda: {"sent": 0, "answered": 0, "answers": Counter()})
     pending: dict[str, list[tuple]] = defaultdict(list)  # answer name -> open request keys, oldest first
     for topic, t, msg in stream:
         kind = msg.get_type()
-        if topic.startswith(f"/raw/{sysid}/"):
+        if topic.startswith(own):
             if kind in NOT_REQUESTS or t > recent:
                 continue
             key = request_key(msg)
