@@ -83,6 +83,7 @@ GCS_MESSAGES = frozenset((
 ))  # fmt: skip
 DECIMATED = {"HELI_CTRL_POS": 10.0}  # name -> at most this many frames per wall second, by default
 CLIENT_TIMEOUT_S = 15.0
+BUS_CAPACITY = 1 << 16  # bus samples the send thread may fall behind by (a lockstep run's ~2k a second)
 VEHICLE_SYSID = 1  # the vehicle's system id (heli-autopilot's and heli-sim's --sysid default)
 
 
@@ -192,8 +193,9 @@ class UdpBridge:
         self._last_sent: dict[str, float] = {}
         # one subscription, so that each sender's frames go out in the order it sent them (one per name
         # reordered them: MISSION_CURRENT "complete" went out before the MISSION_ITEM_REACHED sent just
-        # before it); what is not wanted is dropped by name before it is decoded
-        self._sub = bus.subscribe_frames(pattern)
+        # before it); what is not wanted is dropped by name before it is decoded. It holds every frame of
+        # the run for seconds: a full FIFO subscription would hold up every subscriber of the session
+        self._sub = bus.subscribe_frames(pattern, capacity=BUS_CAPACITY)
         self._stop = threading.Event()
         self._threads = [
             threading.Thread(target=self._udp_to_bus, name="bridge-udp-in", daemon=True),
