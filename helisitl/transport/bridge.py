@@ -27,7 +27,8 @@ Both directions, in two threads of a process that has a :class:`~helisitl.transp
   (:class:`~helisitl.protocol.frames.FrameDecoder`); good frames are published under
   their own source ids (``heli/<run>/<sysid>/<compid>/mav/<NAME>``), tagged so this
   bridge does not echo them back.
-- bus -> UDP: frames of the run are sent unchanged, or re-signed when signing is on.
+- bus -> UDP: frames of the run are sent unchanged, or re-signed when signing is on, each sender's
+  in the order it sent them (one subscription over the run's keys, filtered by name).
 
 Signing (MAVLink 2): with a key, frames from UDP that are unsigned, signed with another
 key, or replayed are dropped and counted as ``bad_signature``; frames to UDP are signed
