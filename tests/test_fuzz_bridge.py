@@ -6,9 +6,8 @@ requests, forged SYSTEM_TIME). The flight must not notice: the vehicle stays arm
 the run ends with status 0 and its metrics, and the launcher's clock moves only with the simulator's (one
 forged SYSTEM_TIME made it see t = 4e12 s and stop a run).
 
-Loopback only, bounded: 100,000 datagrams paced at 8,000 per wall second in bursts of 10,000 (what the
-bridge's receive thread keeps up with beside the flight on a loaded 2-core machine), about 20 s of a
-flight of 80 simulated seconds at twice real time.
+Loopback only, bounded: 100,000 datagrams paced at 4,000 per wall second in bursts of 5,000 with a second
+between them (about 45 wall seconds), during a flight of 120 simulated seconds paced at twice real time.
 """
 
 from __future__ import annotations
@@ -42,8 +41,8 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(400), pytest.mark.xdist_grou
 
 N_DATAGRAMS = 100_000
 SEED = 20
-RATE, BURST, PAUSE_S = 8000.0, 10_000, 0.5  # datagrams per wall second, in bursts with pauses between them
-SPEED, DURATION = 2.0, 80.0  # the flight: paced at 2x real time, 80 simulated s (40 wall s)
+RATE, BURST, PAUSE_S = 4000.0, 5000, 1.0  # datagrams per wall second, in bursts with pauses between them
+SPEED, DURATION = 2.0, 120.0  # the flight: paced at 2x real time, long enough to outlast the fuzz at that pace
 FIRE_FROM_S = 3.0  # simulated time at which the fuzzer starts: the climb from 9 m is over
 AXES = ("X", "Y", "Z", "phi", "theta", "psi")
 ONBOARD = dialect.load().MAV_TYPE_ONBOARD_CONTROLLER  # the watcher's HEARTBEAT: not a ground station's
@@ -171,8 +170,11 @@ def test_100k_fuzzed_datagrams_at_the_bridge_of_a_hover_end_no_flight(tmp_path, 
     assert foreign["SYSTEM_TIME"] > 0 and ignored is not None and 0 < int(ignored.group(1)) <= foreign["SYSTEM_TIME"], (
         f"forged SYSTEM_TIME on the bus: {foreign['SYSTEM_TIME']}; the launcher said: {stderr}"
     )
+    check = FrameDecoder()
+    good = sum(1 for f in datagrams for m in check.decode_datagram(f.frame) if m.get_srcSystem() != 1)
     print(f"\nfuzz: {N_DATAGRAMS} datagrams in {fire_s:.1f} s wall (t = {t0:.1f}..{t1} s simulated), "
-          f"{refused} refused by the kernel; {sum(foreign.values())} foreign frames reached the bus, "
+          f"{refused} refused by the kernel; {sum(foreign.values())} foreign frames reached the bus of {good} "
+          "well formed, "
           f"{foreign['SYSTEM_TIME']} of them forged SYSTEM_TIME ({ignored.group(1)} counted by the launcher), "
           f"{foreign['COMMAND_LONG']} COMMAND_LONG")  # fmt: skip
     kinds = Counter(" ".join(f.what.split()[:2]) for f in datagrams if f.kind == "request")

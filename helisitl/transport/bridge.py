@@ -84,6 +84,7 @@ GCS_MESSAGES = frozenset((
 ))  # fmt: skip
 DECIMATED = {"HELI_CTRL_POS": 10.0}  # name -> at most this many frames per wall second, by default
 CLIENT_TIMEOUT_S = 15.0
+RECEIVE_BUFFER = 1 << 22  # bytes asked for the UDP socket (Linux caps it at net.core.rmem_max)
 BUS_CAPACITY = 1 << 16  # bus samples the send thread may fall behind by (a lockstep run's ~2k a second)
 VEHICLE_SYSID = 1  # the vehicle's system id (heli-autopilot's and heli-sim's --sysid default)
 
@@ -164,6 +165,9 @@ class UdpBridge:
         self.url = url
         self.listening = kind in ("udpin", "udp")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # a burst of datagrams (a parameter upload, a fuzzer) waits here while the receive thread waits for
+        # the GIL: the kernel's default 208 KiB held ~270 small ones and dropped the rest unseen
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
         if self.listening:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             self.sock.bind(address)
