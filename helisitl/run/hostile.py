@@ -379,6 +379,24 @@ def _content_position_target(rng, integer: bool):
     return {**fields, **_target(rng)}, "target not finite"
 
 
+def _content_partial_list(rng):
+    start, end = rng.choice(((-1, -1), (5, 2), (30000, 32767), (-32768, 0), (0, -2)))
+    return {"start_index": start, "end_index": end, "mission_type": rng.randrange(256), **_target(rng)}, (
+        f"items {start}..{end}"
+    )
+
+
+def _content_ping(rng):
+    stamp = rng.choice(((1 << 64) - 1, 0, rng.randrange(1 << 64)))
+    return {"time_usec": stamp, "seq": rng.randrange(1 << 32), "target_system": rng.randrange(256),
+            "target_component": rng.randrange(256)}, "a ping answered or addressed elsewhere"  # fmt: skip
+
+
+def _content_timesync(rng):
+    tc1, ts1 = rng.choice(((0, (1 << 63) - 1), (-(1 << 63), 0), (rng.randrange(1 << 62), -1), (0, 0)))
+    return {"tc1": tc1, "ts1": ts1}, f"tc1={tc1} ts1={ts1}"
+
+
 CONTENT_MESSAGES = {
     "COMMAND_LONG": _content_command_long,
     "COMMAND_INT": _content_command_int,
@@ -398,6 +416,10 @@ CONTENT_MESSAGES = {
     "MISSION_ACK": _content_mission_ack,
     "MISSION_SET_CURRENT": _content_mission_set_current,
     "MISSION_CLEAR_ALL": _content_mission_request_list,
+    "MISSION_REQUEST_PARTIAL_LIST": _content_partial_list,
+    "MISSION_WRITE_PARTIAL_LIST": _content_partial_list,
+    "PING": _content_ping,
+    "TIMESYNC": _content_timesync,
     "HEARTBEAT": _content_heartbeat,
     "SYSTEM_TIME": _content_system_time,
     "ODOMETRY": _content_odometry,
