@@ -15,11 +15,11 @@ from which that system/component was heard (each tool gets its own mission and c
 to every client when nobody is known by that address; frames without a target go to every client.
 
 What goes out: by default the telemetry and services a ground station uses (:data:`GCS_MESSAGES`:
-heartbeat, status, attitude, positions, home, mission and command traffic, parameters, statustext,
-the heli services, the simulator's clock and pacing), HELI_CTRL_POS at most ``CONTROLLER_HZ`` per
-wall second (heli-gcs status shows errors and margins from it), nothing of the 1 kHz lockstep
-internals; ``everything=True`` (``heli-sitl run --udp-all``) forwards every frame of the run, or
-give a ``pattern``.
+heartbeat, status, attitude, positions, home, version, mission and command traffic, message intervals,
+parameters, statustext, time sync and ping, the heli services, the simulator's clock and pacing),
+HELI_CTRL_POS at most ``CONTROLLER_HZ`` per wall second (heli-gcs status shows errors and margins
+from it), nothing of the 1 kHz lockstep internals; ``everything=True`` (``heli-sitl run --udp-all``)
+forwards every frame of the run, or give a ``pattern``.
 
 Both directions, in two threads of a process that has a :class:`~helisitl.transport.bus.Bus`:
 
@@ -27,16 +27,25 @@ Both directions, in two threads of a process that has a :class:`~helisitl.transp
   (:class:`~helisitl.protocol.frames.FrameDecoder`); good frames are published under
   their own source ids (``heli/<run>/<sysid>/<compid>/mav/<NAME>``), tagged so this
   bridge does not echo them back.
-- bus -> UDP: frames of the run are sent unchanged, or re-signed when signing is on.
+- bus -> UDP: frames of the run are sent unchanged, or re-signed when signing is on, each sender's
+  in the order it sent them (one subscription over the run's keys, filtered by name).
 
 Signing (MAVLink 2): with a key, frames from UDP that are unsigned, signed with another
 key, or replayed are dropped and counted as ``bad_signature``; frames to UDP are signed
 with the key, keeping their source ids and sequence numbers. A sender none of whose frames
 passed never becomes a client, so a refused sender receives nothing.
 
-Spoofing (issue 12): a frame from UDP that claims the vehicle's own system id (its autopilot,
-its simulator, any component of it) is dropped and counted in ``spoofed``: only the vehicle's
-own processes speak as the vehicle on the bus.
+Spoofing: a frame from UDP that claims the vehicle's own system id (its autopilot, its simulator,
+any component of it) is dropped and counted in ``spoofed``: only the vehicle's own processes speak
+as the vehicle on the bus.
+
+The first HEARTBEAT a client gets from the vehicle is its autopilot's (component 1): ground stations
+pick their target from an autopilot HEARTBEAT, and MAVProxy sends what is typed before that to
+system 0 (a ``wp load`` is lost). So a new client is greeted at once with the latest autopilot
+HEARTBEAT of each vehicle (one that came within ``client_timeout``), and a HEARTBEAT of any other
+component of a vehicle (the simulator's, component 220) goes to a client only once that client has
+had the vehicle's autopilot HEARTBEAT. A vehicle is the ``vehicle_sysid`` and any system whose
+component 1 has beaten; other systems' HEARTBEATs (ground stations) pass as before.
 """
 
 import hashlib
@@ -49,6 +58,7 @@ import time
 import uuid
 
 from helisitl.protocol import dialect
+from helisitl.protocol.constants import AUTOPILOT_COMPID
 from helisitl.protocol.frames import (
     HEADER_V1,
     HEADER_V2,
@@ -63,16 +73,19 @@ from helisitl.transport.bus import Bus
 
 GCS_MESSAGES = frozenset((
     "HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
-    "VFR_HUD", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "AUTOPILOT_VERSION", "STATUSTEXT", "SYSTEM_TIME",
+    "VFR_HUD", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "AUTOPILOT_VERSION", "PROTOCOL_VERSION", "MESSAGE_INTERVAL",
+    "STATUSTEXT", "SYSTEM_TIME",
     "COMMAND_LONG", "COMMAND_INT", "COMMAND_ACK", "SET_MODE", "PARAM_VALUE", "PARAM_REQUEST_LIST",
     "PARAM_REQUEST_READ", "PARAM_SET", "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST",
     "MISSION_REQUEST_INT", "MISSION_REQUEST_LIST", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_CURRENT",
-    "MISSION_SET_CURRENT", "MISSION_ITEM_REACHED", "TIMESYNC", "NAMED_VALUE_FLOAT", "NAMED_VALUE_INT",
+    "MISSION_SET_CURRENT", "MISSION_ITEM_REACHED", "TIMESYNC", "PING", "NAMED_VALUE_FLOAT", "NAMED_VALUE_INT",
     "HELI_BOUNDARY", "HELI_BOUNDARY_ACK", "HELI_BOUNDARY_REQUEST", "HELI_TRAJECTORY", "HELI_TRAJECTORY_ACK",
     "HELI_LINK_STATS",
 ))  # fmt: skip
 DECIMATED = {"HELI_CTRL_POS": 10.0}  # name -> at most this many frames per wall second, by default
 CLIENT_TIMEOUT_S = 15.0
+RECEIVE_BUFFER = 1 << 22  # bytes asked for the UDP socket (Linux caps it at net.core.rmem_max)
+BUS_CAPACITY = 1 << 16  # bus samples the send thread may fall behind by (a lockstep run's ~2k a second)
 VEHICLE_SYSID = 1  # the vehicle's system id (heli-autopilot's and heli-sim's --sysid default)
 
 
@@ -152,6 +165,9 @@ class UdpBridge:
         self.url = url
         self.listening = kind in ("udpin", "udp")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # a burst of datagrams (a parameter upload, a fuzzer) waits here while the receive thread waits for
+        # the GIL: the kernel's default 208 KiB held ~270 small ones and dropped the rest unseen
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
         if self.listening:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             self.sock.bind(address)
@@ -161,6 +177,9 @@ class UdpBridge:
         self._clients: dict[tuple, float] = {} if self.listening else {address: float("inf")}
         self._systems: dict[tuple[int, int], tuple] = {}  # (sysid, compid) heard -> client address
         self._clients_lock = threading.Lock()
+        self._greeted: set[tuple] = set()  # (client address, sysid): sent that vehicle's autopilot HEARTBEAT
+        self._autopilot_beats: dict[int, tuple[float, bytes]] = {}  # sysid -> (monotonic time, its latest)
+        self._out_lock = threading.Lock()  # the bus decoder and the signer, used by both threads
         self.udp_counters = LinkCounters()  # what came in from UDP
         self.bus_counters = LinkCounters()  # what came from the bus to go out
         self.sent_to_udp = 0
@@ -177,10 +196,11 @@ class UdpBridge:
         self._everything = everything or pattern != "*"
         self._decimated = {} if self._everything else dict(DECIMATED)
         self._last_sent: dict[str, float] = {}
-        # everything: one subscription; the ground-station set: one per name, so the 1 kHz internals
-        # of the run never even reach this process
-        names = () if self._everything else sorted(GCS_MESSAGES | set(DECIMATED))
-        self._subs = [bus.subscribe_frames(name) for name in names] or [bus.subscribe_frames(pattern)]
+        # one subscription, so that each sender's frames go out in the order it sent them (one per name
+        # reordered them: MISSION_CURRENT "complete" went out before the MISSION_ITEM_REACHED sent just
+        # before it); what is not wanted is dropped by name before it is decoded. It holds every frame of
+        # the run for seconds: a full FIFO subscription would hold up every subscriber of the session
+        self._sub = bus.subscribe_frames(pattern, capacity=BUS_CAPACITY)
         self._stop = threading.Event()
         self._threads = [
             threading.Thread(target=self._udp_to_bus, name="bridge-udp-in", daemon=True),
@@ -206,6 +226,7 @@ class UdpBridge:
                 del self._clients[address]
             if gone:
                 self._systems = {s: a for s, a in self._systems.items() if a not in gone}
+                self._greeted = {g for g in self._greeted if g[0] not in gone}
             return list(self._clients)
 
     def _udp_to_bus(self):
@@ -222,6 +243,8 @@ class UdpBridge:
             messages = self._accepted(self._udp_decoder.decode_datagram(datagram))
             if not messages:
                 continue  # nothing passed: not (or no longer because of this) a client
+            if self.listening and address not in self._clients:
+                self._greet(address)
             with self._clients_lock:
                 if self.listening:
                     self._clients[address] = time.monotonic()
@@ -236,6 +259,23 @@ class UdpBridge:
                     compid=msg.get_srcComponent(),
                     attachment=self._tag,
                 )
+
+    def _greet(self, address) -> None:
+        """Each vehicle's latest autopilot HEARTBEAT to a client seen for the first time, before it is in
+        the table (so before any frame of the send thread reaches it)."""
+        now = time.monotonic()
+        for sysid, (seen, beat) in list(self._autopilot_beats.items()):
+            frame = self._outgoing(beat) if now - seen <= self.client_timeout else None
+            if frame is None:
+                continue
+            try:
+                self.sock.sendto(frame, address)
+            except OSError:
+                self.send_errors += 1
+                continue
+            self.sent_to_udp += 1
+            with self._clients_lock:
+                self._greeted.add((address, sysid))
 
     def _accepted(self, messages: list) -> list:
         """The decoded frames that do not claim to come from the vehicle (the others counted)."""
@@ -271,11 +311,9 @@ class UdpBridge:
         return name in GCS_MESSAGES
 
     def _bus_frames(self):
-        """The frames waiting on the bus (one subscription: a blocking wait; several: a poll every 5 ms)."""
-        if len(self._subs) == 1:
-            item = self._subs[0].recv(timeout=0.1)
-            return () if item is None else (item,)
-        items = [item for sub in self._subs for item in iter(sub.try_recv, None)]
+        """The frames waiting on the bus, in arrival order; a poll every 5 ms (polling reads zenoh's
+        channel directly: no thread hand-off per sample, which the run's per-frame batches would cost)."""
+        items = list(iter(self._sub.try_recv, None))
         if not items:
             time.sleep(0.005)
         return items
@@ -289,32 +327,59 @@ class UdpBridge:
         if item.attachment == self._tag or not self._wanted(item.name):
             return
         frames = split_frames(item.frame)  # a per-frame bundle: its first frame is the key's message
+        if item.name == "HEARTBEAT":
+            self._send_heartbeat(item, frames[0])
+            return
         for frame in frames if self._everything else frames[:1]:
             self._send_frame(frame)
 
-    def _send_frame(self, frame: bytes) -> None:
-        if self._signer is None:
-            if self._bus_decoder.validate(frame) is None:
-                return
+    def _send_heartbeat(self, item, frame: bytes) -> None:
+        """A vehicle's autopilot HEARTBEAT to every client (each then greeted for that vehicle); a
+        HEARTBEAT of another component of a vehicle only to the clients greeted for it."""
+        sysid = item.sysid
+        if item.compid == AUTOPILOT_COMPID:
+            self._autopilot_beats[sysid] = (time.monotonic(), frame)
+            sent = self._send_frame(frame)
+            with self._clients_lock:
+                self._greeted.update((address, sysid) for address in sent)
+        elif sysid == self.vehicle_sysid or sysid in self._autopilot_beats:
+            with self._clients_lock:
+                greeted = {address for address, s in self._greeted if s == sysid}
+            self._send_frame(frame, only=greeted)
         else:
+            self._send_frame(frame)
+
+    def _outgoing(self, frame: bytes) -> bytes | None:
+        """A bus frame as it goes to UDP (re-signed with the key), None for a bad one."""
+        with self._out_lock:
+            if self._signer is None:
+                return frame if self._bus_decoder.validate(frame) is not None else None
             msg = self._bus_decoder.decode(frame)
-            if msg is None:
-                return
-            frame = self._signer.repack_as_source(msg)
+            return None if msg is None else self._signer.repack_as_source(msg)
+
+    def _send_frame(self, frame: bytes, only: set | None = None) -> list[tuple]:
+        """Send ``frame`` to its destinations (those in ``only``, if given); returns where it went."""
+        frame = self._outgoing(frame)
+        if frame is None:
+            return []
+        sent = []
         for address in self._destinations(frame):
+            if only is not None and address not in only:
+                continue
             self.sent_to_udp += 1  # counted first: a reader of the counter may have the datagram already
             try:
                 self.sock.sendto(frame, address)
+                sent.append(address)
             except OSError:  # a client that went away (ICMP unreachable): it expires
                 self.sent_to_udp -= 1
                 self.send_errors += 1
+        return sent
 
     def close(self, timeout: float = 2.0) -> None:
         self._stop.set()
         for t in self._threads:
             t.join(timeout)
-        for sub in self._subs:
-            sub.close()
+        self._sub.close()
         self.sock.close()
 
     def __enter__(self):
