@@ -26,13 +26,56 @@ D_hat(0) = 0, omega_hat(0) = 0, rho(0) = 0. Init and step are one code path with
 Arrays: ``meas`` (12) is the measured state (layout of simulator.dynamics), ``refs`` (16) the
 references at time t (REF_*), ``state`` the internal state (S_*), ``cmd`` (4) receives the
 command as the actuator will apply it, ``out`` (OUT_SIZE) every internal signal for the log
-(the field order of HELI_CTRL_POS then HELI_CTRL_ATT).
+(the field order of HELI_CTRL_POS then HELI_CTRL_ATT). The REF_* and O_* offsets are
+:mod:`helisitl.core.ctrl_layout`'s, shared with the PID law and the readers of ``out``.
 """
 
 import math
 
 import numpy as np
 
+# the buffers' layout (helisitl.core.ctrl_layout); ``X as X``: still importable from here
+from helisitl.core.ctrl_layout import ATT_FIELDS as ATT_FIELDS
+from helisitl.core.ctrl_layout import (
+    O_ALOW,
+    O_ALPHA1,
+    O_ALPHA2,
+    O_ATT_C,
+    O_ATT_D,
+    O_ATT_R,
+    O_AUP,
+    O_D1,
+    O_D2,
+    O_E1,
+    O_E2,
+    O_E3,
+    O_E4,
+    O_FLS1,
+    O_FLS2,
+    O_FORCE,
+    O_MU_C,
+    O_PLOW,
+    O_POS_C,
+    O_POS_D,
+    O_POS_R,
+    O_PUP,
+    O_RHO1,
+    O_RHO3,
+    O_THRUST,
+    O_TORQUE,
+    O_Z1,
+    O_Z2,
+    O_Z3,
+    O_Z4,
+    OUT_SIZE,
+    REF_LOW,
+    REF_POS_D,
+    REF_PSI_D,
+    REF_UP,
+)
+from helisitl.core.ctrl_layout import POS_FIELDS as POS_FIELDS
+from helisitl.core.ctrl_layout import POS_SIZE as POS_SIZE
+from helisitl.core.ctrl_layout import REF_SIZE as REF_SIZE
 from helisitl.core.jit import njit
 from helisitl.core.kinematics import body_rates, gyroscopic, h_matrix, thrust_direction
 from helisitl.core.wire_state import denormalise_command, normalise_command
@@ -43,13 +86,6 @@ from .extraction import attitude_and_thrust
 from .fixed_time import force, row_power_sum, torque, virtual_euler_rate, virtual_velocity
 from .registry import LAW_PID, OBSERVER_FTDO, OBSERVER_NDO
 from .spa import safe_value, safe_value_min_margin
-
-# references at time t
-REF_POS_D = 0  # X_d, Y_d, Z_d
-REF_PSI_D = 3
-REF_LOW = 4  # X, Y, Z, phi, theta, psi lower bounds
-REF_UP = 10
-REF_SIZE = 16
 
 # internal state
 S_DSC_POS = 0  # zeta_r (3) then r_zeta (3)
@@ -66,17 +102,6 @@ S_FORCE_F = S_HODO2F + 3  # R5 low-passed horizontal force (2), then this step's
 S_E2F = S_FORCE_F + 4  # R5 low-passed horizontal e2 (2)
 STATE_SIZE = S_E2F + 2
 
-POS_FIELDS = ("pos_d", "pos_c", "pos_r", "bound_low", "bound_up", "z1", "e1", "z2", "e2",
-              "rho1", "d1_hat", "fls1", "alpha1", "force")  # fmt: skip
-ATT_FIELDS = ("att_d", "att_c", "att_r", "bound_low", "bound_up", "z3", "e3", "z4", "e4",
-              "rho3", "d2_hat", "fls2", "alpha2", "mu_c", "torque")  # fmt: skip
-O_POS_D, O_POS_C, O_POS_R, O_PLOW, O_PUP, O_Z1, O_E1, O_Z2, O_E2 = range(0, 27, 3)
-O_RHO1, O_D1, O_FLS1, O_ALPHA1, O_FORCE = range(27, 42, 3)
-O_THRUST = 42
-O_ATT_D, O_ATT_C, O_ATT_R, O_ALOW, O_AUP, O_Z3, O_E3, O_Z4, O_E4 = range(43, 70, 3)
-O_RHO3, O_D2, O_FLS2, O_ALPHA2, O_MU_C, O_TORQUE = range(70, 88, 3)
-POS_SIZE = 43
-OUT_SIZE = 88
 WORK_SIZE = 2 * fls.N_RULES + 4  # two FLS bases, then the normalised controls
 
 

@@ -28,10 +28,10 @@ helisitl/run/compare.py, the same objective the comparison reports); the result 
 
 import math
 
+from helisitl.core import ctrl_layout as layout  # the REF_/O_ offsets of the controller's buffers
 from helisitl.core.jit import njit
 from helisitl.core.kinematics import body_rates
 
-from . import controller as layout  # the REF_/O_ layout; a module import, so the import cycle is harmless
 from . import dsc
 from .extraction import attitude_and_thrust
 from .spa import safe_value

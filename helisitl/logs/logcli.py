@@ -118,8 +118,8 @@ def parse_tolerance(text: str) -> tuple[float | None, float | None]:
 
 def load_metrics(path, settle: float = 10.0, tol: tuple | None = None) -> tuple[dict, bool]:
     """(metrics of ARCHITECTURE.md, truncated) of a log; tolerances default to 0.1 m / 1 deg."""
+    from helisitl.analysis import metrics
     from helisitl.logs import logseries
-    from helisitl.run import metrics
 
     series, log = logseries.load(path)
     tol_pos, tol_deg = tol or (None, None)
@@ -134,7 +134,7 @@ def cmd_metrics(args) -> int:
     if args.json:
         print(json.dumps(m, indent=2))  # exactly what metrics.compute returned, as heli-sitl --metrics-json
     else:
-        from helisitl.run.metrics import summary
+        from helisitl.analysis.metrics import summary
 
         print(f"{args.log}: metrics after {args.settle:g} s" + (" (TRUNCATED log)" if truncated else ""))
         print(summary(m))

@@ -20,7 +20,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from helisitl.run import metrics
+from helisitl.analysis import metrics
 
 from . import logseries
 

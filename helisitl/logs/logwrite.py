@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from autopilot.controller import O_ATT_D, O_POS_D, O_THRUST
+from helisitl.core.ctrl_layout import O_ATT_D, O_POS_D, O_THRUST
 from helisitl.core.jit import njit
 from helisitl.core.wire_state import ODOMETRY_FIELDS, state_to_odometry
 from helisitl.logs import recorder

@@ -23,8 +23,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from autopilot import registry
-
-from . import metrics
+from helisitl.analysis import metrics
 
 PAPER_TABLE3 = {  # Ren et al. 2024, Table 3: max_t |X| (m), convergence time (s)
     "proposed": (12.5, 2.5), "no_fls": (13.0, 2.8), "no_hodo": (16.0, None), "ndo": (8.0, 10.0), "ftdo": (13.2, 2.0),

@@ -23,13 +23,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.controller import OUT_SIZE
-from helisitl.run import inprocess, metrics
+from helisitl.analysis import metrics, online_metrics
+from helisitl.core.ctrl_layout import OUT_SIZE
+from helisitl.run import inprocess
 from helisitl.run import scenario as scenario_mod
-from helisitl.run.cli import ABLATIONS
+from helisitl.run.options import ABLATIONS
 from simulator.dynamics import STATE_SIZE
-
-from . import online_metrics
 
 # --controller names: the --ablations variants of heli-sitl run
 CONTROLLERS = {"proposed": "proposed", "no_fls": "without FLS", "no_hodo": "without HODO", "no_spa": "without SPA"}

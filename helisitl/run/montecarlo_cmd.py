@@ -20,17 +20,16 @@ import time
 import uuid
 from pathlib import Path
 
-from helisitl.run import metrics
+from helisitl.analysis import metrics
 from helisitl.run import scenario as scenario_mod
 
 from . import executors
 from .montecarlo import CONTROLLERS, VARY_KEYS, MonteCarloError, Spec, default_jobs, parse_vary, summarise
+from .options import parse_seeds
 
 
 def parse_seed_arg(text: str) -> list[int]:
     """'1000' -> 1..1000; '5-9,42' -> [5, 6, 7, 8, 9, 42]."""
-    from helisitl.run.cli import parse_seeds
-
     text = text.strip()
     if text.isdigit():
         n = int(text)
@@ -140,10 +139,10 @@ def write_outputs(out_dir: Path, summary: dict, records: list[dict]) -> None:
 
 def write_worst_log(out_dir: Path, spec: Spec, summary: dict, records: list[dict]) -> None:
     """Fly the worst seed again with the full log (inprocess.run), check its metrics, write the MCAP."""
+    from helisitl.analysis import online_metrics
     from helisitl.logs import logwrite
     from helisitl.run import inprocess
 
-    from . import online_metrics
     from .montecarlo import draw, perturbed
 
     worst = summary["worst"][0]
