@@ -34,7 +34,7 @@ sys.path.insert(0, str(REPO))
 from mcap.reader import make_reader  # noqa: E402
 from mcap.writer import CompressionType  # noqa: E402
 
-from helisitl.logs import logread, recorder  # noqa: E402
+from helisitl.logs import channels, logread, recorder  # noqa: E402
 from helisitl.protocol.jsonform import layout_by_name  # noqa: E402
 
 PER_STEP = {"ODOMETRY", "HIL_ACTUATOR_CONTROLS", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH"}
@@ -123,14 +123,14 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for label, chosen, options in variants:
             options = dict(options)
-            chunk = options.pop("chunk", recorder.CHUNK_SIZE)
-            compression = options.pop("compression", recorder.COMPRESSION)
-            saved = recorder.CHUNK_SIZE, recorder.COMPRESSION
-            recorder.CHUNK_SIZE, recorder.COMPRESSION = chunk, compression
+            chunk = options.pop("chunk", channels.CHUNK_SIZE)
+            compression = options.pop("compression", channels.COMPRESSION)
+            saved = channels.CHUNK_SIZE, channels.COMPRESSION
+            channels.CHUNK_SIZE, channels.COMPRESSION = chunk, compression
             try:
                 runs = [replay(chosen, Path(tmp) / "bench.mcap", a.flush_steps, **options) for _ in range(a.repeat)]
             finally:
-                recorder.CHUNK_SIZE, recorder.COMPRESSION = saved
+                channels.CHUNK_SIZE, channels.COMPRESSION = saved
             cpu = statistics.median(r[0] for r in runs)
             size, messages = runs[0][1], runs[0][2]
             per_frame = cpu / len(chosen)

@@ -20,7 +20,7 @@ import json
 import sys
 from pathlib import Path
 
-from helisitl.logs import recorder
+from helisitl.logs import channels, logcopy, recorder
 from helisitl.logs.logread import MAGIC, LogError
 from helisitl.transport import bus as bus_mod
 
@@ -182,7 +182,7 @@ def cmd_recover(args) -> int:
         if f.read(len(MAGIC)) != MAGIC:
             raise LogError(f"{src}: not an MCAP file (no MCAP magic at the start)")
     dst = Path(args.out) if args.out else src.with_name(src.stem + ".recovered.mcap")
-    result = recorder.recover(src, dst)
+    result = logcopy.recover(src, dst)
     state = "truncated input, recovered" if result.truncated else "input was complete, rewritten"
     print(f"{dst}: {result.messages} messages on {result.channels} channels ({state})")
     return 0
@@ -196,7 +196,7 @@ def cmd_json(args) -> int:
         if f.read(len(MAGIC)) != MAGIC:
             raise LogError(f"{src}: not an MCAP file (no MCAP magic at the start)")
     rate, rates = args.json_rate
-    result = recorder.rewrite_json(src, args.out, json_rate_hz=rate, json_rates=rates)
+    result = logcopy.rewrite_json(src, args.out, json_rate_hz=rate, json_rates=rates)
     _warn_truncated(src, result.truncated)
     print(f"{args.out}: {result.messages} messages on {result.channels} channels")
     return 0
@@ -219,8 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--meta-json", metavar="JSON|@FILE", help="run metadata as a JSON object")
     rec.add_argument("--json-rate", action=JsonRates, default=(None, {}), metavar="[NAME=]HZ",
                      help=f"JSON twins (/mav/...) per channel and simulated second: NAME=HZ for one message "
-                          f"(repeatable; default {recorder.JSON_RATE_HZ:g} Hz for "
-                          f"{', '.join(recorder.PER_STEP_MESSAGES)}), "
+                          f"(repeatable; default {channels.JSON_RATE_HZ:g} Hz for "
+                          f"{', '.join(channels.PER_STEP_MESSAGES)}), "
                           "HZ for all others (default: one per frame); 0 none, 'all' every frame. Raw frames "
                           "are always all kept")  # fmt: skip
     rec.add_argument(

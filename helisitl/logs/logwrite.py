@@ -2,9 +2,9 @@
 
 ``heli-sitl run --in-process`` has no bus and so no recorder; to inspect such runs with the same
 tools (heli-log, Foxglove, the ablation report) this writes the channels the processes would have
-put on the bus, with the recorder's layout (``/raw/<s>/<c>/<NAME>`` frames packed by the dialect's
-generated code, ``/mav/...`` JSON with the same schemas decimated as the recorder does (the per-step messages at
-``recorder.JSON_RATE_HZ``), ``/log/<process>`` lines, ``log_time`` = the message's own
+put on the bus, with the recorder's layout (:mod:`helisitl.logs.channels`: ``/raw/<s>/<c>/<NAME>`` frames
+packed by the dialect's generated code, ``/mav/...`` JSON with the same schemas decimated by the same rule,
+the per-step messages at ``channels.JSON_RATE_HZ``; ``/log/<process>`` lines), ``log_time`` = the message's own
 simulated time stamp, else the last one written):
 
     1/220 (simulator)  ODOMETRY, HELI_SIM_TRUTH
@@ -25,16 +25,29 @@ import json
 from pathlib import Path
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
 
 from helisitl.core.ctrl_layout import O_ATT_D, O_POS_D, O_THRUST
 from helisitl.core.jit import njit
 from helisitl.core.wire_state import ODOMETRY_FIELDS, state_to_odometry
-from helisitl.logs import recorder
 from helisitl.protocol import codec, dialect
 from helisitl.protocol.constants import AUTOPILOT_COMPID, SIM_COMPID
 from helisitl.protocol.frames import HEADER_V2
 from helisitl.protocol.jsonform import layouts
+
+from .channels import (
+    FOXGLOVE_LOG_SCHEMA,
+    LOG_PREFIX,
+    RAW_ENCODING,
+    RAW_PREFIX,
+    RECORDER_METADATA,
+    RUN_METADATA,
+    MessageChannel,
+    SchemaRegistry,
+    json_channel,
+    json_periods,
+    new_writer,
+)
+from .run_metadata import collect_run_metadata
 
 SIM, AUTOPILOT = (1, SIM_COMPID), (1, AUTOPILOT_COMPID)
 LOG_LEVEL_FATAL = 5
@@ -57,24 +70,17 @@ class LogWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
-        self.writer = Writer(self._file, chunk_size=recorder.CHUNK_SIZE, compression=CompressionType.ZSTD,
-                             index_types=recorder.WRITER_INDEXES)  # fmt: skip
-        self.writer.start(profile="", library="heli-sitl logwrite")
+        self.writer = new_writer(self._file, library="heli-sitl logwrite")
         if metadata:
-            self.writer.add_metadata(recorder.RUN_METADATA, {str(k): str(v) for k, v in metadata.items()})
+            self.writer.add_metadata(RUN_METADATA, {str(k): str(v) for k, v in metadata.items()})
         self._mavs = {}
-        self._channels: dict[tuple, list] = {}  # (source, name) -> [raw id, JSON id or None, period, slot]
-        self._json_default, self._json_by_name = recorder.json_periods(json_rate_hz, json_rates)
+        self._channels: dict[tuple, MessageChannel] = {}  # (source, name) -> its channels
+        self._json_default, self._json_by_name = json_periods(json_rate_hz, json_rates)
         self._log_channels: dict[str, int] = {}
-        self._schemas: dict[str, int] = {}
+        self._schemas = SchemaRegistry(self.writer)
         self._layouts = {layout.name: layout for layout in layouts().values()}
         self.frames = self.logs = 0
         self.last_time_usec = 0
-
-    def _schema(self, name: str, schema: dict) -> int:
-        if name not in self._schemas:
-            self._schemas[name] = self.writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
-        return self._schemas[name]
 
     def mav(self, source: tuple[int, int]):
         """The MAVLink encoder of a source (sysid, compid): its sequence numbers run per source."""
@@ -87,34 +93,28 @@ class LogWriter:
         frame = bytes(msg.pack(self.mav(source)))
         layout = self._layouts[msg.msgname]
         key = (source, layout.name)
-        channels = self._channels.get(key)
-        if channels is None:
+        channel = self._channels.get(key)
+        if channel is None:
             tail = f"{source[0]}/{source[1]}/{layout.name}"
             period = self._json_by_name.get(layout.name, self._json_default)
-            json_id = None
-            if period is not None:
-                sid = self._schema(f"mavlink.{layout.name}", layout.json_schema())
-                json_id = self.writer.register_channel(f"/mav/{tail}", "json", sid)
-            channels = [self.writer.register_channel(f"/raw/{tail}", recorder.RAW_ENCODING, 0), json_id, period, -1]
-            self._channels[key] = channels
+            json_id = json_channel(self._schemas, tail, layout, period)
+            raw_id = self.writer.register_channel(RAW_PREFIX + tail, RAW_ENCODING, 0)
+            channel = self._channels[key] = MessageChannel(layout, raw_id, json_id, period)
         payload = frame[HEADER_V2 : HEADER_V2 + frame[1]]
         stamp = layout.stamp(payload)
         if stamp is not None:
             self.last_time_usec = stamp // 1000
         ns = self.last_time_usec * 1000 if stamp is None else stamp
-        self.writer.add_message(channels[0], ns, frame, ns)
+        self.writer.add_message(channel.raw_id, ns, frame, ns)
         self.frames += 1
-        raw_id, json_id, period, slot = channels
-        if json_id is None or (period and ns // period == slot):
-            return
-        channels[3] = ns // period if period else slot
-        self.writer.add_message(json_id, ns, layout.to_json(layout.unpack(payload)).encode(), ns)
+        if channel.json_due(ns):
+            self.writer.add_message(channel.json_id, ns, layout.to_json(layout.unpack(payload)).encode(), ns)
 
     def log_line(self, process: str, message: str, level: int = 2, time_usec: int | None = None) -> None:
         channel = self._log_channels.get(process)
         if channel is None:
-            sid = self._schema("foxglove.Log", recorder.FOXGLOVE_LOG_SCHEMA)
-            channel = self._log_channels[process] = self.writer.register_channel(f"/log/{process}", "json", sid)
+            sid = self._schemas.id("foxglove.Log", FOXGLOVE_LOG_SCHEMA)
+            channel = self._log_channels[process] = self.writer.register_channel(LOG_PREFIX + process, "json", sid)
         ns = (self.last_time_usec if time_usec is None else time_usec) * 1000
         entry = {"timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}, "level": level,
                  "message": message, "name": process, "file": "", "line": 0}  # fmt: skip
@@ -124,7 +124,7 @@ class LogWriter:
     def finish(self) -> Path:
         counts = {"frames": self.frames, "logs": self.logs, "last_time_usec": self.last_time_usec,
                   "writer": "in-process (heli-sitl logwrite), no receive side"}  # fmt: skip
-        self.writer.add_metadata(recorder.RECORDER_METADATA, {k: str(v) for k, v in counts.items()})
+        self.writer.add_metadata(RECORDER_METADATA, {k: str(v) for k, v in counts.items()})
         self.writer.finish()
         self._file.close()
         return self.path
@@ -181,4 +181,4 @@ def runlog_metadata(sc, *, seed: int, duration: float, label: str | None = None,
     if label is not None:
         fields["run"] = label
     fields.update(extra)
-    return recorder.collect_run_metadata(**fields)
+    return collect_run_metadata(**fields)

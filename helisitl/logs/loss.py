@@ -1,0 +1,118 @@
+"""Loss accounting of a recording (nothing lost silently): what never reached the recorder.
+
+Publishers drop rather than wait for a recorder that falls behind (:mod:`helisitl.transport.bus`), so
+the recorder counts what it missed from the MAVLink sequence number of each source (``<sysid>/<compid>``
+of the bus key; one encoder per process): a jump of the 8-bit number by n > 1 is n - 1 frames lost, and a
+frame that arrives late (a number just behind the last) takes one back. The count is a lower bound (a gap
+of a multiple of 256 frames reads as none; ``loss_events`` counts the jumps). Frames the bridge relays
+from UDP are not counted (that link loses frames of its own). ``lost`` in the finished file's
+``heli-sitl.recorder`` metadata sums the vehicle's sources (system :data:`VEHICLE_SYSID`),
+``lost.<s>/<c>`` gives each source.
+
+Exact for the lockstep: given the run's control period (metadata ``dt``, as the launcher passes it),
+:class:`StepGaps` counts the simulator's ODOMETRY control frames missing between the first and the last
+one recorded (a re-sent state counts once). The launcher fails a run whose recorder lost frames or steps.
+
+Only good frames of a key's own sender are counted (:class:`~helisitl.logs.sink.McapSink` hands them
+over): a burst of hostile frames claiming other ids must neither fake a loss nor hide one.
+"""
+
+from helisitl.protocol.frames import HEADER_V2, MAGIC_V1, MAGIC_V2
+
+VEHICLE_SYSID = 1  # the vehicle's system id: its sources' loss is ``lost`` (module doc)
+REORDER_WINDOW = 120  # a sender's frame this many numbers behind its newest may still come (SequenceGaps)
+
+
+class SequenceGaps:
+    """Frames missing from each source, from the 8-bit MAVLink sequence numbers (module doc).
+
+    A sender's frames reach the recorder out of order: the per-frame messages come in ~20 ms
+    batches per name (:class:`helisitl.transport.bus.FrameBatcher`), telemetry as it is sent. So a
+    number skipped is only missing until it arrives; it is lost once the newest number is
+    :data:`REORDER_WINDOW` past it, or when the recording ends without it."""
+
+    def __init__(self, vehicle_sysid: int = VEHICLE_SYSID):
+        self.vehicle_sysid = vehicle_sysid
+        self._high: dict[tuple[int, int], int] = {}  # source -> its newest sequence number, unwrapped
+        self._missing: dict[tuple[int, int], set] = {}  # source -> numbers skipped, still in the window
+        self.lost: dict[tuple[int, int], int] = {}
+        self.events = 0
+
+    def note(self, frame) -> None:
+        if len(frame) < 7:
+            return
+        if frame[0] == MAGIC_V2:
+            seq, source = frame[4], (frame[5], frame[6])
+        elif frame[0] == MAGIC_V1:
+            seq, source = frame[2], (frame[3], frame[4])
+        else:
+            return
+        high = self._high.get(source)
+        if high is None:
+            self._high[source], self._missing[source] = seq, set()
+            self.lost.setdefault(source, 0)
+            return
+        delta = ((seq - high + 128) & 0xFF) - 128  # -128 .. 127 from the newest
+        missing = self._missing[source]
+        if delta < 0:
+            missing.discard(high + delta)  # a late frame (or a repeat): no longer missing
+            return
+        if delta == 0:
+            return
+        if delta > 1:
+            self.events += 1
+            missing.update(range(high + 1, high + delta))
+        high += delta
+        self._high[source] = high
+        if missing:
+            floor = high - REORDER_WINDOW
+            gone = [n for n in missing if n < floor]
+            if gone:
+                missing.difference_update(gone)
+                self.lost[source] += len(gone)
+
+    def close(self) -> None:
+        """The recording ends: what is still missing never came."""
+        for source, missing in self._missing.items():
+            self.lost[source] += len(missing)
+            missing.clear()
+
+    def into(self, stats) -> None:
+        """Write the counts into ``stats`` (a :class:`~helisitl.logs.sink.RecorderStats`)."""
+        stats.lost = sum(n for (sysid, _), n in self.lost.items() if sysid == self.vehicle_sysid)
+        stats.loss_events = self.events
+        stats.lost_by_source = {f"{s}/{c}": n for (s, c), n in sorted(self.lost.items()) if n}
+
+
+class StepGaps:
+    """The simulator's control frames missing, from the ODOMETRY stamps and the control period."""
+
+    def __init__(self, dt_us: int):
+        self.dt_us = dt_us
+        self.first = self.last = None
+        self.seen = 0
+
+    @classmethod
+    def from_metadata(cls, metadata: dict | None) -> "StepGaps | None":
+        try:
+            dt_us = round(float((metadata or {})["dt"]) * 1e6)
+        except (KeyError, TypeError, ValueError):
+            return None
+        return cls(dt_us) if dt_us > 0 else None
+
+    def note(self, frame) -> None:
+        if len(frame) < HEADER_V2 + 1 or frame[0] != MAGIC_V2:
+            return
+        stamp = int.from_bytes(frame[HEADER_V2 : HEADER_V2 + min(8, frame[1])], "little")  # time_usec leads
+        if self.last is None:
+            self.first = self.last = stamp
+            self.seen = 1
+        elif stamp > self.last:  # a re-sent state (same stamp) or a late one counts once
+            self.last = stamp
+            self.seen += 1
+
+    @property
+    def lost(self) -> int:
+        if self.last is None:
+            return 0
+        return max(0, (self.last - self.first) // self.dt_us + 1 - self.seen)
