@@ -12,7 +12,7 @@ outside; m or deg); ``max_thrust_N``, ``max_torque_Nm``; ``hodo_rms_error`` {d1,
 (RMS of D_hat minus the lumped disturbance D = d + Delta f - phi_hat after ``settle``);
 plus ``lost`` (the run stopped early because the vehicle was lost).
 
-Added for issue 13 (new keys; the ones above are a contract and keep their meaning):
+Diagnostics of the attitude loop (keys beside the contract's, which keep their meaning):
 per position axis ``vs_spa`` and ``vs_desired`` {max_abs_error, rms_error} (P - P_c and
 P - P_d after ``settle``); per angle ``vs_delta3`` {max_abs_error, rms_error} (Omega - delta3 = z3,
 what the attitude loop is given, after ``settle``), ``rate_rms_deg_s`` (RMS of the body rate
@@ -31,7 +31,7 @@ import numpy as np
 AXES = ("X", "Y", "Z", "phi", "theta", "psi")
 DEG = 180.0 / math.pi
 OSC_FMIN_HZ = 0.2  # the trajectory, bounds and disturbances are all below 0.12 Hz: a peak above is an oscillation
-STARTUP_S = 0.5  # torque at its limit is tolerated this long after t = 0 (issue 13)
+STARTUP_S = 0.5  # torque at its limit is tolerated this long after t = 0 (the start-up transient)
 
 
 def convergence_time(t: np.ndarray, err: np.ndarray, tol: float) -> float | None:
@@ -181,7 +181,7 @@ def summary(m: dict) -> str:
             f"{_fmt(a['convergence_time_s'], 10, 3)}{a['violation_time_s']:>13.3f}"
             f"{_fmt(a['min_margin'], 12, 3)}"
         )
-    if "rate_rms_deg_s" in m["phi"]:  # issue 13: the attitude loop seen from inside
+    if "rate_rms_deg_s" in m["phi"]:  # the attitude loop seen from inside
         lines.append(f"{'angle':<7}{'vs d3 max':>10}{'vs d3 rms':>10}{'rate rms':>10}{'torque rms':>11}"
                      f"{'at limit':>9}{'>0.5 s':>8}{'osc Hz':>8}{'osc amp':>8}  deg, deg/s, N m, s")  # fmt: skip
         for axis in ("phi", "theta", "psi"):

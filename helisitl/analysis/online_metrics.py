@@ -17,8 +17,8 @@ the in-process log would get, and ``finish`` gets the frame count and the frame 
 lost, per axis max_abs_error, rms_error, convergence_time_s, violation_time_s, min_margin,
 max_abs_position_m, max_thrust_N, max_torque_Nm, hodo_rms_error); ``tests/test_montecarlo.py``
 holds them equal to :func:`contract` of ``compute``, so a seed replayed with ``heli-sitl run
---in-process --seed N --metrics-json`` gives the batch's numbers exactly. The keys issue 13 added
-to ``compute`` (vs_spa, vs_desired, vs_delta3, rate_rms_deg_s, torque_rms_Nm, torque_at_limit_s,
+--in-process --seed N --metrics-json`` gives the batch's numbers exactly. The diagnostic keys
+of ``compute`` (vs_spa, vs_desired, vs_delta3, rate_rms_deg_s, torque_rms_Nm, torque_at_limit_s,
 torque_at_limit_after_startup_s, oscillation) are not gathered here (README, Monte Carlo).
 """
 

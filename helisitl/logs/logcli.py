@@ -75,7 +75,7 @@ def cmd_record(args) -> int:
         f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id}){lost}{cpu}",
         file=sys.stderr,
     )
-    return 3 if lost else 0  # issue 12: a recorder that lost frames says so in its exit status too
+    return 3 if lost else 0  # a recorder that lost frames says so in its exit status too
 
 
 class JsonRates(argparse.Action):

@@ -124,7 +124,8 @@ class Recorder:
 
     def _note_frame(self, frame: bytes, source) -> None:
         """A good frame of its key's own sender: its sequence number (and the simulator's state stamps)
-        tell of loss (issue 12: a 100k burst of hostile frames faked "lost at least 241056 frames")."""
+        tell of loss; a frame claiming another sender's ids would fake or hide one (a burst of hostile
+        frames once read as "lost at least 241056 frames")."""
         self.gaps.note(frame)
         if self.steps is not None and source.is_clock and source.name == "ODOMETRY":
             self.steps.note(frame)

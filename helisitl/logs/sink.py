@@ -92,8 +92,8 @@ class RecorderStats:
 def sample_frames(payload) -> list:
     """The frames of one bus sample: one frame, or a batch of whole frames back to back
     (:func:`~helisitl.protocol.frames.split_frames`). A sample that does not end on a whole frame is
-    one bad frame, as a bus subscription drops it whole: a good frame with junk after it (issue 12's
-    hostile frames) must not pass for its sender's, nor its number count as that sender's."""
+    one bad frame, as a bus subscription drops it whole: a good frame with junk after it (a hostile
+    frame) must not pass for its sender's, nor its number count as that sender's."""
     n = frame_length(payload)
     if n is None or n >= len(payload):
         return [payload]
