@@ -20,7 +20,7 @@ import json
 import sys
 from pathlib import Path
 
-from helisitl.logs import recorder
+from helisitl.logs import channels, logcopy, recorder
 from helisitl.logs.logread import MAGIC, LogError
 from helisitl.transport import bus as bus_mod
 
@@ -75,7 +75,7 @@ def cmd_record(args) -> int:
         f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id}){lost}{cpu}",
         file=sys.stderr,
     )
-    return 3 if lost else 0  # issue 12: a recorder that lost frames says so in its exit status too
+    return 3 if lost else 0  # a recorder that lost frames says so in its exit status too
 
 
 class JsonRates(argparse.Action):
@@ -118,8 +118,8 @@ def parse_tolerance(text: str) -> tuple[float | None, float | None]:
 
 def load_metrics(path, settle: float = 10.0, tol: tuple | None = None) -> tuple[dict, bool]:
     """(metrics of ARCHITECTURE.md, truncated) of a log; tolerances default to 0.1 m / 1 deg."""
+    from helisitl.analysis import metrics
     from helisitl.logs import logseries
-    from helisitl.run import metrics
 
     series, log = logseries.load(path)
     tol_pos, tol_deg = tol or (None, None)
@@ -134,7 +134,7 @@ def cmd_metrics(args) -> int:
     if args.json:
         print(json.dumps(m, indent=2))  # exactly what metrics.compute returned, as heli-sitl --metrics-json
     else:
-        from helisitl.run.metrics import summary
+        from helisitl.analysis.metrics import summary
 
         print(f"{args.log}: metrics after {args.settle:g} s" + (" (TRUNCATED log)" if truncated else ""))
         print(summary(m))
@@ -182,7 +182,7 @@ def cmd_recover(args) -> int:
         if f.read(len(MAGIC)) != MAGIC:
             raise LogError(f"{src}: not an MCAP file (no MCAP magic at the start)")
     dst = Path(args.out) if args.out else src.with_name(src.stem + ".recovered.mcap")
-    result = recorder.recover(src, dst)
+    result = logcopy.recover(src, dst)
     state = "truncated input, recovered" if result.truncated else "input was complete, rewritten"
     print(f"{dst}: {result.messages} messages on {result.channels} channels ({state})")
     return 0
@@ -196,7 +196,7 @@ def cmd_json(args) -> int:
         if f.read(len(MAGIC)) != MAGIC:
             raise LogError(f"{src}: not an MCAP file (no MCAP magic at the start)")
     rate, rates = args.json_rate
-    result = recorder.rewrite_json(src, args.out, json_rate_hz=rate, json_rates=rates)
+    result = logcopy.rewrite_json(src, args.out, json_rate_hz=rate, json_rates=rates)
     _warn_truncated(src, result.truncated)
     print(f"{args.out}: {result.messages} messages on {result.channels} channels")
     return 0
@@ -219,8 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--meta-json", metavar="JSON|@FILE", help="run metadata as a JSON object")
     rec.add_argument("--json-rate", action=JsonRates, default=(None, {}), metavar="[NAME=]HZ",
                      help=f"JSON twins (/mav/...) per channel and simulated second: NAME=HZ for one message "
-                          f"(repeatable; default {recorder.JSON_RATE_HZ:g} Hz for "
-                          f"{', '.join(recorder.PER_STEP_MESSAGES)}), "
+                          f"(repeatable; default {channels.JSON_RATE_HZ:g} Hz for "
+                          f"{', '.join(channels.PER_STEP_MESSAGES)}), "
                           "HZ for all others (default: one per frame); 0 none, 'all' every frame. Raw frames "
                           "are always all kept")  # fmt: skip
     rec.add_argument(
