@@ -70,6 +70,17 @@ def new_writer(stream, library: str = "heli-sitl recorder") -> Writer:
     return writer
 
 
+def open_log(path, metadata: dict | None, library: str = "heli-sitl recorder"):
+    """(file, started writer) of a new log at ``path`` (its folder made), with the run's metadata record."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    stream = open(path, "wb")  # the log's owner closes it when it finishes
+    writer = new_writer(stream, library)
+    if metadata:
+        writer.add_metadata(RUN_METADATA, {str(k): str(v) for k, v in metadata.items()})
+    return stream, writer
+
+
 def json_periods(rate_hz: float | None, rates: dict[str, float] | None) -> tuple[int | None, dict[str, int | None]]:
     """(default, per message name) JSON periods in ns: 0 = every message, None = no JSON. ``rates`` adds to
     and overrides :data:`DEFAULT_JSON_RATES`; ``rate_hz`` is for every other message (None: all)."""

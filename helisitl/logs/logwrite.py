@@ -40,12 +40,11 @@ from .channels import (
     RAW_ENCODING,
     RAW_PREFIX,
     RECORDER_METADATA,
-    RUN_METADATA,
     MessageChannel,
     SchemaRegistry,
     json_channel,
     json_periods,
-    new_writer,
+    open_log,
 )
 from .run_metadata import collect_run_metadata
 
@@ -68,11 +67,7 @@ class LogWriter:
         json_rates: dict[str, float] | None = None,
     ):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")
-        self.writer = new_writer(self._file, library="heli-sitl logwrite")
-        if metadata:
-            self.writer.add_metadata(RUN_METADATA, {str(k): str(v) for k, v in metadata.items()})
+        self._file, self.writer = open_log(self.path, metadata, library="heli-sitl logwrite")
         self._mavs = {}
         self._channels: dict[tuple, MessageChannel] = {}  # (source, name) -> its channels
         self._json_default, self._json_by_name = json_periods(json_rate_hz, json_rates)

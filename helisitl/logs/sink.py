@@ -52,12 +52,11 @@ from .channels import (
     RAW_ENCODING,
     RAW_PREFIX,
     RECORDER_METADATA,
-    RUN_METADATA,
     MessageChannel,
     SchemaRegistry,
     json_channel,
     json_periods,
-    new_writer,
+    open_log,
     rate_text,
 )
 
@@ -145,11 +144,7 @@ class McapSink:
         json_rates: dict[str, float] | None = None,
     ):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")
-        self.writer = new_writer(self._file)
-        if metadata:
-            self.writer.add_metadata(RUN_METADATA, {str(k): str(v) for k, v in metadata.items()})
+        self._file, self.writer = open_log(self.path, metadata)
         self.stats = RecorderStats()
         self._decoder = FrameDecoder(self.stats.counters)
         self._layouts = layouts()
