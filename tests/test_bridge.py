@@ -19,17 +19,12 @@ from helisitl.protocol.constants import (
     SIM_COMPID,
 )
 from helisitl.protocol.frames import FrameDecoder, FrameEncoder
+from helisitl.run.testing import free_udp_port
 from helisitl.transport.bridge import signing_key, start_bridge
 from helisitl.transport.bus import Bus, BusConfig, free_tcp_port
 
 mod = dialect.load()
 pytestmark = pytest.mark.timeout(60)
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def heartbeat(custom_mode: int = 0):

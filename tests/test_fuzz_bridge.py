@@ -35,6 +35,7 @@ from helisitl.protocol.constants import (
 )
 from helisitl.protocol.frames import FrameDecoder
 from helisitl.run import hostile
+from helisitl.run.testing import free_udp_port
 
 # one flood at a time (test_hostile_flight: two side by side on 2 cores left the recorder seconds behind)
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(400), pytest.mark.xdist_group("flood")]
@@ -113,7 +114,7 @@ def _decoded(path, topics):
 
 
 def test_100k_fuzzed_datagrams_at_the_bridge_of_a_hover_end_no_flight(tmp_path, datagrams):
-    port = _free_udp_port()
+    port = free_udp_port()
     log, metrics_path = tmp_path / "fuzz.mcap", tmp_path / "metrics.json"
     stdout_path, stderr_path = tmp_path / "run.out", tmp_path / "run.err"
     with open(stdout_path, "w") as out, open(stderr_path, "w") as err:
@@ -181,9 +182,3 @@ def test_100k_fuzzed_datagrams_at_the_bridge_of_a_hover_end_no_flight(tmp_path, 
     print("  requests fired: " + ", ".join(f"{k} {n}" for k, n in sorted(kinds.items())))
     refusals = Counter(text for _, text in texts if "refused" in text or "denied" in text)
     print("  the vehicle's refusals (STATUSTEXT): " + ", ".join(f"{t!r} x{n}" for t, n in refusals.most_common(12)))
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]

@@ -393,15 +393,15 @@ class _Replay:
 
 def test_heli_gcs_watch_keeps_showing_statustext_after_500(monkeypatch, capsys):
     """Issue 12 finding 7: `heli-gcs watch` stopped showing STATUSTEXT after 500 (the deque's length stopped)."""
-    vehicle_mav = dialect.new_mav(1, 1)
+    autopilot_mav, simulator_mav = dialect.new_mav(1, c.AUTOPILOT_COMPID), dialect.new_mav(1, c.SIM_COMPID)
 
-    def frame(msg):
-        return MAV.decode(bytearray(msg.pack(vehicle_mav)))
+    def frame(msg, mav=autopilot_mav):
+        return MAV.decode(bytearray(msg.pack(mav)))
 
     batches = []
-    for k in range(80):  # 10 texts per 0.1 simulated s: 800 texts in 8 s
+    for k in range(80):  # 10 texts per 0.1 simulated s: 800 texts in 8 s, on the simulator's clock
         batch = [frame(MAV.statustext_encode(c.SEVERITY_INFO, f"text {10 * k + i}".encode())) for i in range(10)]
-        batches.append([*batch, frame(MAV.system_time_encode(k * 100_000, k * 100))])
+        batches.append([*batch, frame(MAV.system_time_encode(k * 100_000, k * 100), simulator_mav)])
     v = Vehicle(_Replay(batches))
     monkeypatch.setattr(gcs_cli, "_status", lambda v, a: "status")
     monkeypatch.setattr(gcs_cli.time, "sleep", lambda s: None)

@@ -12,18 +12,13 @@ import zenoh
 from helisitl.protocol import dialect
 from helisitl.protocol.constants import AUTOPILOT_COMPID, GCS_COMPID, GCS_SYSID, SIM_COMPID
 from helisitl.run import cli
+from helisitl.run.testing import free_udp_port
 from helisitl.transport import bus as busmod
 from helisitl.transport.bridge import signing_key, start_bridge
 from helisitl.transport.bus import Bus, BusConfig, free_tcp_port
 
 mod = dialect.load()
 pytestmark = pytest.mark.timeout(60)
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def heartbeat(custom_mode: int = 0):

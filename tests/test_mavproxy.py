@@ -15,8 +15,6 @@ import os
 import queue
 import re
 import shutil
-import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -27,19 +25,12 @@ import pytest
 
 from helisitl.logs.logseries import series_from_log
 from helisitl.logs.recorder import read_log
-from helisitl.protocol import dialect
-from helisitl.protocol.constants import MAV_AUTOPILOT_INVALID
+from helisitl.run.testing import free_udp_port, interrupt, wait_udp_flying
 
 pytestmark = pytest.mark.slow
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "square_local.txt"
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Console:
@@ -78,7 +69,7 @@ class Console:
 @pytest.mark.timeout(300)
 @pytest.mark.skipif(not os.path.exists(MAVPROXY), reason="MAVProxy is not installed (pip install mavproxy)")
 def test_mavproxy_loads_a_qgc_wpl_file_the_autopilot_flies_it_and_wp_list_reads_it_back(tmp_path):
-    port = _free_udp_port()
+    port = free_udp_port()
     log = tmp_path / "run.mcap"
     run = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", "120",
                             "--udp", f"udpin:127.0.0.1:{port}", "--log", str(log)],
@@ -128,12 +119,7 @@ def test_mavproxy_loads_a_qgc_wpl_file_the_autopilot_flies_it_and_wp_list_reads_
         if proxy is not None:
             proxy.kill()
             proxy.wait()
-        run.send_signal(signal.SIGINT)  # the launcher stops its children and finishes the log
-        try:
-            run.wait(60)
-        except subprocess.TimeoutExpired:
-            run.kill()
-            run.wait()
+        interrupt(run)  # the launcher stops its children and finishes the log
     topics = ("/mav/1/1/MISSION_ACK", "/mav/1/1/MISSION_ITEM_REACHED", "/mav/1/1/STATUSTEXT")
     records = [(topic, data) for topic, _, data in read_log(log, topics=topics)]
     acks = [d["type"] for t, d in records if t.endswith("MISSION_ACK")]
@@ -158,7 +144,7 @@ def test_mavproxy_and_a_pymavlink_script_on_one_bridge_both_upload_a_mission_and
     uploads and downloads its own mission while MAVProxy stays connected; then MAVProxy lists again."""
     from gcs import MissionItem, Vehicle
 
-    port = _free_udp_port()
+    port = free_udp_port()
     run = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", "300",
                             "--speed", "1", "--udp", f"udpin:127.0.0.1:{port}", "--log", str(tmp_path / "two.mcap")],
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
@@ -189,28 +175,7 @@ def test_mavproxy_and_a_pymavlink_script_on_one_bridge_both_upload_a_mission_and
         if proxy is not None:
             proxy.kill()
             proxy.wait()
-        run.send_signal(signal.SIGINT)
-        try:
-            run.wait(60)
-        except subprocess.TimeoutExpired:
-            run.kill()
-            run.wait()
-
-
-def wait_flying(port: int, t_sim: float, timeout: float = 120.0) -> None:
-    """Until the vehicle behind the bridge at ``port`` is flying at simulated time ``t_sim`` (a probe of
-    its own: a user starts a ground station against a run that is flying already)."""
-    probe = dialect.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=254, source_component=190)
-    try:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            probe.mav.heartbeat_send(dialect.load().MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            msg = probe.recv_match(type="ATTITUDE", blocking=True, timeout=0.5)
-            if msg is not None and msg.time_boot_ms >= t_sim * 1000:
-                return
-        raise AssertionError(f"the vehicle did not fly to t = {t_sim} s within {timeout} s")
-    finally:
-        probe.close()
+        interrupt(run)
 
 
 PARAM_H12 = r"(^|> )H12\s+\S+$"  # `param show H12`, after MAVProxy's prompt when it printed one
@@ -226,7 +191,7 @@ def test_mavproxy_wp_load_typed_right_after_connecting_then_wp_list_param_show_s
     """What a new user types the moment MAVProxy connects: ``wp load`` right after its first "Detected
     vehicle" line (a target picked from the simulator's HEARTBEAT sent it to system 0, and the mission was
     lost), ``wp list``, ``param show`` / ``param set``, and ``mode``."""
-    port = _free_udp_port()
+    port = free_udp_port()
     run = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", "600",
                             "--speed", "2", "--udp", f"udpin:127.0.0.1:{port}", "--log", str(tmp_path / "typed.mcap")],
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
@@ -234,7 +199,7 @@ def test_mavproxy_wp_load_typed_right_after_connecting_then_wp_list_param_show_s
     shutil.copy(EXAMPLE, mission)
     proxy = None
     try:
-        wait_flying(port, 3.0)  # the simulator's HEARTBEATs beside the autopilot's, at 2 per wall second each
+        wait_udp_flying(port, 3.0)  # the simulator's HEARTBEATs beside the autopilot's, at 2 per wall second each
         proxy = subprocess.Popen([MAVPROXY, "--master", f"udpout:127.0.0.1:{port}", "--default-modules",
                                   "wp,mode,cmdlong,arm,param", "--state-basedir", str(tmp_path)],
                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -284,12 +249,7 @@ def test_mavproxy_wp_load_typed_right_after_connecting_then_wp_list_param_show_s
         if proxy is not None:
             proxy.kill()
             proxy.wait()
-        run.send_signal(signal.SIGINT)
-        try:
-            run.wait(60)
-        except subprocess.TimeoutExpired:
-            run.kill()
-            run.wait()
+        interrupt(run)
     topics = ("/mav/1/1/STATUSTEXT", "/mav/1/1/PARAM_VALUE")
     records = [(topic, data) for topic, _, data in read_log(tmp_path / "typed.mcap", topics=topics)]
     texts = [d["text"] for t, d in records if t.endswith("STATUSTEXT")]

@@ -6,18 +6,14 @@ timeouts are wall seconds, as a script's are (the run is paced at 2x real time).
 
 from __future__ import annotations
 
-import signal
-import socket
 import subprocess
 import sys
 import textwrap
-import time
 
 import pytest
 
 from helisitl.logs.recorder import read_log
-from helisitl.protocol import dialect
-from helisitl.protocol.constants import MAV_AUTOPILOT_INVALID
+from helisitl.run.testing import free_udp_port, interrupt, wait_udp_flying
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
@@ -101,29 +97,8 @@ MISSION = """QGC WPL 110
 """
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_flying(port: int, t_sim: float, timeout: float = 120.0) -> None:
-    """Until the vehicle behind the bridge is flying at simulated time ``t_sim`` (a probe of our own)."""
-    probe = dialect.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=254, source_component=190)
-    try:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            probe.mav.heartbeat_send(dialect.load().MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            msg = probe.recv_match(type="ATTITUDE", blocking=True, timeout=0.5)
-            if msg is not None and msg.time_boot_ms >= t_sim * 1000:
-                return
-        raise AssertionError(f"the vehicle did not fly to t = {t_sim} s within {timeout} s")
-    finally:
-        probe.close()
-
-
 def test_a_plain_pymavlink_mission_script_uploads_with_mavwp_and_follows_the_mission_to_its_end(tmp_path):
-    port = _free_udp_port()
+    port = free_udp_port()
     log = tmp_path / "script.mcap"
     run = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", "300",
                             "--speed", "2", "--udp", f"udpin:127.0.0.1:{port}", "--log", str(log)],
@@ -131,17 +106,12 @@ def test_a_plain_pymavlink_mission_script_uploads_with_mavwp_and_follows_the_mis
     (tmp_path / "script.py").write_text(SCRIPT)
     (tmp_path / "mission.txt").write_text(MISSION)
     try:
-        wait_flying(port, 3.0)
+        wait_udp_flying(port, 3.0)
         script = subprocess.run([sys.executable, str(tmp_path / "script.py"), f"udpout:127.0.0.1:{port}",
                                  str(tmp_path / "mission.txt")], capture_output=True, text=True, timeout=200,
                                 cwd=tmp_path)  # fmt: skip
     finally:
-        run.send_signal(signal.SIGINT)
-        try:
-            run.wait(60)
-        except subprocess.TimeoutExpired:
-            run.kill()
-            run.wait()
+        interrupt(run)
     out = script.stdout.splitlines()
     assert script.returncode == 0, f"the script failed ({script.returncode}):\n{script.stdout}\n{script.stderr}"
     assert out[0] == "heartbeat from system 1 component 1 autopilot 0", out  # the autopilot's (MAV_AUTOPILOT_GENERIC)
