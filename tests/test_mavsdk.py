@@ -182,10 +182,9 @@ def test_info_reads_autopilot_version_with_its_capabilities_and_a_stable_uid(fly
     assert first.hardware_uid and set(first.hardware_uid) != {"0"}, first.hardware_uid
     assert (again.hardware_uid, again.legacy_uid) == (first.hardware_uid, first.legacy_uid)
     assert (version.flight_sw_major, version.flight_sw_minor, version.flight_sw_patch) != (0, 0, 0), version
-    frames = [
-        data for _, _, data in read_log(flying.run.log_path, topics=[f"/raw/1/{AUTOPILOT_COMPID}/AUTOPILOT_VERSION"])
-    ]
-    assert frames, "no AUTOPILOT_VERSION from the autopilot in the log"
+    topic = f"/raw/1/{AUTOPILOT_COMPID}/AUTOPILOT_VERSION"  # in the log once the recorder flushed (~1 wall s)
+    frames = wait_wall(lambda: [data for _, _, data in read_log(flying.run.log_path, topics=[topic])],
+                       "AUTOPILOT_VERSION from the autopilot in the log", flying.run)  # fmt: skip
     capabilities = FrameDecoder().decode(frames[-1]).capabilities
     missing = [name for name in CAPABILITIES if not capabilities & getattr(mod, f"MAV_PROTOCOL_CAPABILITY_{name}")]
     assert not missing, f"AUTOPILOT_VERSION.capabilities {capabilities:#x} lacks {missing}"
