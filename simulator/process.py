@@ -55,10 +55,13 @@ from helisitl.core.wire_state import ODOMETRY_FIELDS, denormalise_command, round
 from helisitl.protocol import codec
 from helisitl.protocol.constants import (
     AUTOPILOT_COMPID,
+    EXIT_LOST,
+    HEARTBEAT_PERIOD_US,
     MAV_AUTOPILOT_INVALID,
     MAV_STATE_ACTIVE,
     MAV_TYPE_GENERIC,
     SIM_COMPID,
+    SYSTEM_TIME_PERIOD_US,
 )
 from helisitl.transport import bus as busmod
 
@@ -66,12 +69,9 @@ from . import params as params_mod
 from .dynamics import STATE_SIZE, step_into, truth_into
 from .dynamics import lost as vehicle_lost
 
-EXIT_LOST = 4  # exit status when the vehicle is lost (the run's log is still complete up to then)
 NOISE_BLOCK = 4096
-SYSTEM_TIME_PERIOD_US = 20_000
 DEADLINE_SPIN_S = 0.002  # --deadline: the last this many wall seconds before it are polled, not waited
 LINE_LINK_MIN_S = 10.0  # wall seconds the lockstep line gets to link once the autopilot beats
-HEARTBEAT_PERIOD_US = 1_000_000
 RESEND_FIRST_S = 0.02  # first re-send of a state whose answer has not come (then doubling)
 FOREIGN_CAPACITY = 1024  # actuator frames of any sender held between two counts (a flood beyond is undercounted)
 CATCH_UP_S = 0.05  # a pacer behind the wall clock by more than this forgets the rest of the lag

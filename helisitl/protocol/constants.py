@@ -4,7 +4,7 @@ Values the dialect defines (common.xml and heli.xml: MAV_CMD_*, MAV_RESULT, MAV_
 HELI_AXIS, HELI_RESULT, ...) are taken from the generated dialect by name, never typed: a value that
 is not in the dialect fails here at import, and tests/test_protocol.py checks every taken value
 against the XML itself. What is ours alone (the custom modes, component ids, the axis-all code of
-HELI_BOUNDARY_REQUEST) is typed here and nowhere else.
+HELI_BOUNDARY_REQUEST, the processes' exit codes and periods) is typed here and nowhere else.
 """
 
 from __future__ import annotations
@@ -38,6 +38,11 @@ def _enum_names(enum: str, prefix: str, strip: bool = False) -> dict[int, str]:
 STANDBY, TRAJECTORY, HOLD, MISSION = 0, 1, 2, 3  # MISSION = ArduCopter's AUTO, so MAVProxy's "mode AUTO" works
 MODE_NAMES = {STANDBY: "standby", TRAJECTORY: "trajectory", HOLD: "hold", MISSION: "mission"}
 MODES = {name: number for number, name in MODE_NAMES.items()}
+
+# -- the processes' exit codes and periods (ours: every process that reads them imports them from here) -----
+EXIT_LOST = 4  # heli-sim's exit status when the vehicle is lost (the run's log is still complete up to then)
+SYSTEM_TIME_PERIOD_US = 20_000  # the simulator's SYSTEM_TIME, the run's clock: 50 Hz of simulated time
+HEARTBEAT_PERIOD_US = 1_000_000  # the simulator's HEARTBEAT: 1 Hz of simulated time
 
 # -- the wire's value range ---------------------------------------------------------------------------
 # a MAVLink ``float`` is IEEE float32 (the dialect names the type, not its range)

@@ -121,8 +121,9 @@ def message_id(frame) -> int:
 _EXTRA_BYTES = [bytes((i,)) for i in range(256)]
 
 
-def _crc16(data, crc_extra: int) -> int:
-    """MAVLink's CRC-16/MCRF4XX over header+payload, then the message's CRC seed."""
+def crc16(data, crc_extra: int) -> int:
+    """MAVLink's CRC-16/MCRF4XX over header+payload, then the message's CRC seed (public: the hostile
+    frames re-sign the frames they break with it)."""
     mod = dialect.load()
     if mod.mcrf4xx is not None:  # fastcrc's C implementation (pymavlink uses it too)
         return mod.mcrf4xx(_EXTRA_BYTES[crc_extra], mod.mcrf4xx(bytes(data), 0xFFFF))
@@ -193,7 +194,7 @@ class FrameDecoder:
             return None
         signed = frame[0] == MAGIC_V2 and frame[2] & IFLAG_SIGNED
         end = len(frame) - (SIGNATURE_LEN if signed else 0)
-        crc = _crc16(frame[1 : end - 2], cls.crc_extra)
+        crc = crc16(frame[1 : end - 2], cls.crc_extra)
         if crc != frame[end - 2] | (frame[end - 1] << 8):
             c.bad_crc += 1
             return None

@@ -12,10 +12,11 @@ bar in simulated time with the live real-time factor (the simulator's NAMED_VALU
 is finished properly) and the metrics are computed from the log. Ctrl-C stops every child and
 still leaves a valid log.
 
-Supervision (issue 12). Every child runs in a process group of its own through
-:mod:`helisitl.run.guard` (the kernel kills it if the launcher dies, however it dies). The launcher
-fails the run and names the child when one exits (its status), is stopped (SIGSTOP: seen in /proc
-for :data:`STOPPED_S`) or, once the flight has started, when simulated time does not advance for
+The children, their arguments and the bring-up order are the run's plan (:mod:`.plan`, :mod:`.bringup`),
+the test harness's too. Supervision: every child runs in a process group of its own through
+:mod:`helisitl.run.guard` (the kernel kills it if the launcher dies, however it dies); the supervisor
+(:mod:`.supervisor`) fails the run and names the child when one exits (its status), is stopped (SIGSTOP:
+seen in /proc for :data:`STOPPED_S`) or, once the flight has started, when simulated time does not advance for
 :data:`NO_PROGRESS_S` wall seconds (the SYSTEM_TIME the simulator sends 50 times per simulated second,
 read from its own key ``1/<SIM_COMPID>/mav/SYSTEM_TIME`` only: a SYSTEM_TIME on any other key, say one a UDP
 client sent through the bridge, moves no clock and is counted: the run summary says how many)
@@ -32,39 +33,43 @@ is missing.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import signal
-import subprocess
 import sys
 import time
 import uuid
 from pathlib import Path
 
-from helisitl.logs.recorder import VEHICLE_SYSID, collect_run_metadata
-from helisitl.protocol.constants import AXIS_NAMES, GCS_COMPID, GCS_SYSID, SIM_COMPID, TRAJECTORY_AXES
+from helisitl.logs.recorder import VEHICLE_SYSID
+from helisitl.protocol.constants import EXIT_LOST, GCS_COMPID, GCS_SYSID, SIM_COMPID, SYSTEM_TIME_PERIOD_US
 from helisitl.transport import bus as busmod
 
-from . import guard, metrics, placement
+from . import metrics, placement
+from .bringup import bring_up_vehicle, load_scenario, start_simulator  # noqa: F401 - load_scenario: for users
+from .bringup import wait_for_recorder as _wait_for_recorder  # noqa: F401 - the name tests use
+from .plan import LOCKSTEP_PAIR, plan_run, run_metadata
+from .supervisor import (  # noqa: F401
+    STOP_S,
+    STOPPED_S,
+    Child,
+    ChildFailed,
+    Supervisor,
+    proc_stat,
+    process_state,
+    stop_all,  # noqa: F401 - for users of the launcher's old names
+)
 
-STOPPED_S = 1.0  # a child stopped (SIGSTOP) this long fails the run
 NO_PROGRESS_S = 2.0  # simulated time standing still this long (wall), the pair idle, fails the run
 BUSY_STALL_S = 30.0  # ... and this long while the pair is busy or waiting for a CPU (an overloaded machine)
 BUSY_SHARE = 0.25  # the pair is busy when it ran, or was runnable, this share of the stalled time
 STACKS_WAIT_S = 0.5  # wall seconds the stalled pair gets to print its stacks (SIGUSR1) before the stop
 START_S = 120.0  # the simulator's first SYSTEM_TIME may take this long (imports, compiled code caches)
-STOP_S = 15.0  # wall seconds the children get to stop on SIGINT at the end of a run
-TERM_GRACE_S = 3.0  # ... and after the launcher's own SIGTERM, before their groups are killed
-SYSTEM_TIME_PERIOD_US = 20_000  # the simulator's SYSTEM_TIME period (simulator.process), 50 Hz simulated
+TERM_GRACE_S = 3.0  # wall seconds the children get after the launcher's own SIGTERM, before their groups are killed
 END_TOLERANCE_S = 0.1  # a complete log reaches the simulator's end within this (simulated s)
 PROGRESS_POLL_S = 0.1  # wall seconds between the progress loop's looks at the clock and the children
-EXIT_LOST = 4  # heli-sim's exit status for a lost vehicle (simulator.process.EXIT_LOST)
 
 LAUNCHER_SYSID, LAUNCHER_COMPID = GCS_SYSID, GCS_COMPID  # the launcher speaks as a ground station
-
-
-class ChildFailed(RuntimeError):
-    pass
+HUB_NAME = "launcher"  # the launcher's bus name: the recorder finishes its log when it leaves
 
 
 class Terminated(KeyboardInterrupt):
@@ -73,94 +78,6 @@ class Terminated(KeyboardInterrupt):
 
 def _on_sigterm(signum, frame):
     raise Terminated()
-
-
-def _proc_stat(pid: int) -> list[str]:
-    """The fields of /proc/PID/stat after the command name (state first); [] if unknown."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()
-    except (OSError, IndexError):
-        return []
-
-
-def process_state(pid: int) -> str:
-    """The state letter of a process in /proc (R, S, D, T stopped, t traced, Z zombie); "" if unknown."""
-    fields = _proc_stat(pid)
-    return fields[0] if fields else ""
-
-
-class Child:
-    def __init__(self, name: str, args: list[str], env: dict | None = None):
-        self.name = name
-        self.stopped_since: float | None = None
-        # through the guard: the kernel kills the child if the launcher dies, however it dies; a process
-        # group of its own, so that a stuck one is killed with whatever it started
-        env = {**os.environ, **(env or {}), guard.PARENT_ENV: str(os.getpid())}
-        self.proc = subprocess.Popen([sys.executable, "-m", "helisitl.run.guard", *args], stdin=subprocess.DEVNULL,
-                                     env=env, process_group=0)  # fmt: skip
-
-    def check(self, now: float | None = None) -> None:
-        code = self.proc.poll()
-        if code is not None:
-            raise ChildFailed(f"{self.name} exited with status {code}")
-        if process_state(self.proc.pid) in ("T", "t"):
-            now = time.monotonic() if now is None else now
-            if self.stopped_since is None:
-                self.stopped_since = now
-            elif now - self.stopped_since >= STOPPED_S:
-                raise ChildFailed(f"{self.name} (pid {self.proc.pid}) is stopped (SIGSTOP), for "
-                                  f"{now - self.stopped_since:.1f} s")  # fmt: skip
-        else:
-            self.stopped_since = None
-
-    def _signal(self, *signals) -> None:
-        if self.proc.poll() is None:
-            for sig in signals:
-                try:
-                    self.proc.send_signal(sig)
-                except ProcessLookupError:
-                    pass
-
-    def dump_stacks(self) -> None:
-        """SIGUSR1: the child prints the Python stack of each of its threads to stderr (guard.py)."""
-        self._signal(signal.SIGUSR1)
-
-    def interrupt(self) -> None:
-        """SIGINT, and SIGCONT for a stopped child so that it can act on it."""
-        self._signal(signal.SIGINT, signal.SIGCONT)
-
-    def resume(self) -> None:
-        """SIGCONT: a stopped child would hold up the others' goodbyes (their sessions flush towards it)."""
-        self._signal(signal.SIGCONT)
-
-    def kill_group(self) -> None:
-        try:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
-        self.proc.wait()
-
-    def stop(self, timeout: float = STOP_S) -> int | None:
-        if self.proc.poll() is None:
-            self.interrupt()
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.kill_group()
-        return self.proc.returncode
-
-
-def stop_all(children: list[Child], budget: float) -> None:
-    """SIGINT to every child at once; a child's group is killed once ``budget`` wall seconds are over."""
-    for child in children:
-        child.interrupt()
-    deadline = time.monotonic() + budget
-    for child in children:
-        try:
-            child.proc.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            child.kill_group()
 
 
 def check_log_path(log: Path) -> None:
@@ -232,26 +149,23 @@ def run(
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
     log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
     check_log_path(log)
-    port = busmod.free_tcp_port()
-    member = ["--run-id", run_id, *busmod.BusConfig.member(port).to_args()]
-    meta = collect_run_metadata(scenario=scenario_arg, seed=seed, duration=duration,
-                                mode="lockstep" if speed is None else f"speed {speed}",
-                                thrust_fullscale=sc.gains.thrust_fullscale,
-                                torque_fullscale=sc.gains.torque_fullscale, dt=sc.control_dt_us * 1e-6,
-                                plant_dt=sc.dt, control_rate_hz=sc.control_rate_hz,
-                                controller=controller or sc.controller_name)  # fmt: skip
-    children: list[Child] = []
+    meta = run_metadata(sc, scenario_arg, seed=seed, duration=duration, speed=speed,
+                        controller=controller or sc.controller_name)  # fmt: skip
     cpus = placement.reserve() if pin else None
     if cpus is not None:
         meta["cpus"] = cpus.describe()
         own = os.sched_getaffinity(0)
         os.sched_setaffinity(0, cpus.others)  # this thread, and the bus's threads it is about to start
+    bus_key = os.urandom(32) if bus_signing else None
+    env = {busmod.SIGNING_KEY_ENV: bus_key.hex()} if bus_key is not None else {}
+    plan = plan_run(sc, scenario_arg, run_id=run_id, port=busmod.free_tcp_port(), log=log, duration=duration,
+                    seed=seed, speed=speed, controller=controller, metadata=meta, hub_name=HUB_NAME,
+                    deadline_ms=deadline_ms, env=env, pair_env=cpus.env(True) if cpus else None,
+                    others_env=cpus.env(False) if cpus else None)  # fmt: skip
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
     try:
-        return _fly(sc, scenario_arg, run_id, log, port, member, meta, children, duration=duration, seed=seed,
-                    speed=speed, udp=udp, quiet=quiet, deadline_ms=deadline_ms, udp_all=udp_all,
-                    controller=controller, udp_key=udp_key, stall_s=stall_s,
-                    bus_key=os.urandom(32) if bus_signing else None, cpus=cpus)  # fmt: skip
+        return _fly(sc, plan, quiet=quiet, udp=udp, udp_all=udp_all, udp_key=udp_key, stall_s=stall_s,
+                    bus_key=bus_key, duration=duration)  # fmt: skip
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
@@ -266,47 +180,20 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duration, seed, speed, udp, quiet,
-         deadline_ms, udp_all, controller, udp_key, stall_s, bus_key, cpus):  # fmt: skip
+def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration):
     from gcs import Vehicle
     from gcs.transport import BusTransport, SimulatorClock
     from helisitl.logs.logseries import series_from_log
 
     bridge = None
     sim = None
-    env = {busmod.SIGNING_KEY_ENV: bus_key.hex()} if bus_key is not None else {}
-    pair_env, others_env = (env, env) if cpus is None else ({**env, **cpus.env(True)}, {**env, **cpus.env(False)})
-    config = dataclasses.replace(busmod.BusConfig.hub(port), signing_key=bus_key)
-    with busmod.Bus(run_id, LAUNCHER_SYSID, LAUNCHER_COMPID, "launcher", config) as bus:
+    supervisor = Supervisor()
+    config = dataclasses.replace(busmod.BusConfig.hub(plan.port), signing_key=bus_key)
+    with busmod.Bus(plan.run_id, LAUNCHER_SYSID, LAUNCHER_COMPID, HUB_NAME, config) as bus:
         try:
-            recorder = Child(
-                "recorder",
-                [
-                    "helisitl.logs.logcli",
-                    "record",
-                    *member,
-                    "--out",
-                    str(log),
-                    "--meta-json",
-                    json.dumps(meta),
-                    "--stop-when-gone",
-                    "launcher",
-                ],
-                others_env,
-            )
-            children.append(recorder)
-            _wait_for_recorder(bus, recorder, 60.0)
-            chosen = ["--controller", controller] if controller else []
-            autopilot = Child(
-                "autopilot", ["autopilot.process", "--scenario", scenario_arg, *chosen, *member], pair_env
-            )
-            children.append(autopilot)
             # the vehicle's subscriptions are closed before the flight: unread, they would block the bus
             with Vehicle(BusTransport(bus)) as vehicle:
-                _wait(lambda: _heartbeat(vehicle), children, "the autopilot's HEARTBEAT", 120.0)
-                load_scenario(vehicle, sc)
-                vehicle.action.arm()
-                vehicle.action.set_mode("trajectory")
+                bring_up_vehicle(plan, supervisor, bus, vehicle, sc)
             if udp:
                 from helisitl.transport.bridge import start_bridge
 
@@ -314,16 +201,9 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
             clock = SimulatorClock(bus, VEHICLE_SYSID)
             rates = bus.subscribe(f"{VEHICLE_SYSID}/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=64, lossy=True)
             held = bus.subscribe(f"{VEHICLE_SYSID}/{SIM_COMPID}/mav/NAMED_VALUE_INT", capacity=64, lossy=True)
-            sim_args = ["simulator.process", "--scenario", scenario_arg, "--duration", repr(duration),
-                        "--seed", str(seed), *member]  # fmt: skip
-            if speed is not None:
-                sim_args += ["--speed", repr(speed)]
-            if deadline_ms is not None:
-                sim_args += ["--deadline", repr(deadline_ms)]
-            sim = Child("simulator", sim_args, pair_env)
-            children.append(sim)
+            sim = start_simulator(plan, supervisor)
             try:
-                pacing = _progress(sim, clock, rates, children, duration, quiet, stall_s)
+                pacing = _progress(sim, clock, rates, supervisor, duration, quiet, stall_s)
             finally:
                 clock.close()
                 if clock.ignored:
@@ -343,66 +223,23 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
             if bridge is not None:
                 bridge.close()
                 bridge = None
-            stop_all(children, TERM_GRACE_S)
+            supervisor.stop_all(TERM_GRACE_S)
             raise
         finally:
             if bridge is not None:
                 bridge.close()
-            for child in children:
-                child.resume()
-            for child in reversed(children):
-                child.stop()
-    recorder_status = children[0].proc.returncode
-    check_log(log, duration if sim.proc.returncode == 0 else None, recorder_status)
-    series = series_from_log(log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.control_dt_us * 1e-6)
+            supervisor.stop_in_reverse()
+    recorder_status = supervisor.children["recorder"].proc.returncode
+    check_log(plan.log, duration if sim.proc.returncode == 0 else None, recorder_status)
+    series = series_from_log(plan.log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.control_dt_us * 1e-6)
     series["lost"] = sim.proc.returncode == EXIT_LOST
     pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held"), "ignored_clock": pacing["ignored_clock"]}
-    return metrics.compute(series), log, pace
-
-
-def _heartbeat(vehicle) -> bool:
-    vehicle.pump()
-    if "HEARTBEAT" in vehicle.last:
-        return True
-    time.sleep(0.05)
-    return False
-
-
-def load_scenario(vehicle, sc) -> None:
-    """The scenario's references into the autopilot, as a mission script would send them:
-    boundaries first (the SPA needs them), then the trajectory, each acknowledged."""
-    for axis, name in enumerate(AXIS_NAMES):
-        vehicle.boundaries.set(axis, sc.lower[name], sc.upper[name])
-    for axis in TRAJECTORY_AXES:
-        vehicle.trajectory.set(axis, sc.trajectory[AXIS_NAMES[axis]])
-
-
-def _wait_for_recorder(bus, recorder: Child, timeout: float) -> None:
-    """The recorder's liveliness (it is subscribed); its exit (e.g. an unwritable log) is seen at once."""
-    deadline = time.monotonic() + timeout
-    with bus.watch_peers(name="recorder") as watch:
-        while time.monotonic() < deadline:
-            recorder.check()
-            event = watch.recv(0.1)
-            if event is not None and event.alive:
-                return
-    recorder.check()
-    raise ChildFailed(f"the recorder did not join the bus within {timeout:g} s")
-
-
-def _wait(predicate, children, what: str, timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        for child in children:
-            child.check()
-        if predicate():
-            return
-    raise ChildFailed(f"no {what} within {timeout} s")
+    return metrics.compute(series), plan.log, pace
 
 
 def _cpu_ticks(pid: int) -> int:
     """User + system CPU time of a process in clock ticks (/proc); 0 if unknown."""
-    fields = _proc_stat(pid)
+    fields = proc_stat(pid)
     try:
         return int(fields[11]) + int(fields[12])
     except (IndexError, ValueError):
@@ -447,7 +284,7 @@ def _stall_bound(first_t_us: int | None, last_t_us: int | None, duration: float,
     return stall_s
 
 
-def _progress(sim: Child, clock, rates, children, duration: float, quiet: bool, stall_s: float) -> dict:
+def _progress(sim: Child, clock, rates, supervisor: Supervisor, duration: float, quiet: bool, stall_s: float) -> dict:
     """The bar until the simulator exits; returns the last named values (rtf, rtf_run) it sent. Fails
     (ChildFailed) on a dead or stopped child, or when simulated time stands still for ``stall_s``."""
     from tqdm import tqdm
@@ -459,14 +296,13 @@ def _progress(sim: Child, clock, rates, children, duration: float, quiet: bool, 
     shown, values = 0.0, {}
     first_t = last_t = None
     moved_at = time.monotonic()
-    pair = [c for c in children if c.name in ("simulator", "autopilot")]
+    children = list(supervisor.children.values())
+    pair = [c for c in children if c.name in LOCKSTEP_PAIR]
     watch, warned = StallWatch([c.proc.pid for c in pair]), False
     try:
         while sim.proc.poll() is None:
             now = time.monotonic()
-            for child in children:
-                if child is not sim:
-                    child.check(now)
+            supervisor.check(now, skip=sim)
             if process_state(sim.proc.pid) in ("T", "t"):
                 sim.check(now)
             # ten looks a second: the bar and the supervision need no more, and each wake-up of this
