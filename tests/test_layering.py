@@ -13,7 +13,8 @@ and never another layer of its own rank:
                                                                 them, so the analysis lies below the logs
     5 run (helisitl/run/)                                       orchestration: the only layer that brings
                                                                 the three sides together
-    6 testing (helisitl/testing/, and the harness, plugin and hostile frames still in helisitl/run/)
+    6 testing (helisitl/testing/, and the deprecated aliases helisitl/run/testing.py, hostile.py and
+      pytest_plugin.py that keep the old import paths working: they import the testing layer, so they are of it)
 
 The sides sit beside the analysis, above the transport: the analysis and the logs serve every side and
 the run, so they import no side (nor does any side import them), and a side reaches no other side through a
@@ -45,7 +46,7 @@ LAYERS = (("helisitl", "core", 0), ("helisitl.core", "core", 0), ("helisitl.prot
           ("helisitl.transport", "transport", 2), ("simulator", "simulator", 3), ("autopilot", "autopilot", 3),
           ("gcs", "gcs", 3), ("helisitl.analysis", "analysis", 3), ("helisitl.logs", "logs", 4),
           ("helisitl.run", "run", 5), ("helisitl.testing", "testing", 6),
-          # the test machinery not yet moved out of the orchestration: nothing in the run may import it
+          # deprecated aliases of helisitl.testing (the old import paths): testing, so nothing in the run may import them
           ("helisitl.run.testing", "testing", 6), ("helisitl.run.hostile", "testing", 6),
           ("helisitl.run.pytest_plugin", "testing", 6))  # fmt: skip
 SHARED = ("core", "protocol", "transport", "logs", "analysis")  # serve every side: reach none

@@ -1,154 +1,43 @@
-"""Runs for tests: processes on an isolated bus, a flying vehicle, an in-process flight, and the
-assertions users write about them. The pytest plugin (:mod:`helisitl.run.pytest_plugin`) wraps
-these in fixtures; they work without pytest too.
+"""Runs for tests: processes on an isolated bus, a flying vehicle, and the assertions users write about them.
+The pytest plugin (:mod:`helisitl.testing.plugin`) wraps these in fixtures; they work without pytest too.
 
     Sitl        one isolated bus (unique run id, free port) and processes started on it by hand
-    HeliRun     recorder, autopilot and simulator as real processes, the scenario loaded over
-                MAVLink, armed, flying; a connected gcs.Vehicle, the log path, the helpers
-    Flight      an in-process run (the same cores, no processes) with the same helpers on its arrays
+    HeliRun     recorder, autopilot and simulator as real processes, brought up as ``heli-sitl run``
+                brings them up (the same run plan and supervisor: :mod:`helisitl.run.plan`,
+                :mod:`helisitl.run.supervisor`), flying; a connected gcs.Vehicle, the log path, the helpers
 
 Every process is started through :mod:`helisitl.run.guard` in a process group of its own: the
 teardown stops it (SIGINT first, so the recorder finishes its log), kills its group if it does
-not stop, and the kernel kills it if the test process dies without a teardown.
-All times are simulated seconds, from the simulator's own SYSTEM_TIME only (gcs.Vehicle: any other
-SYSTEM_TIME is ignored, and counted in the failure report).
+not stop, and the kernel kills it if the test process dies without a teardown. A child of a HeliRun
+that exits or is stopped (SIGSTOP, for the launcher's ``STOPPED_S``) fails the next wait of the test,
+naming it. All times are simulated seconds, from the simulator's own SYSTEM_TIME only (gcs.Vehicle:
+any other SYSTEM_TIME is ignored, and counted in the failure report).
 """
 
 from __future__ import annotations
 
-import json
-import math
-import os
 import signal
 import subprocess
-import sys
 import time
 import uuid
 from collections import deque
-from dataclasses import dataclass, field, replace
 from pathlib import Path
-
-import numpy as np
 
 from gcs import TimedOut, Vehicle
 from gcs.transport import BusTransport
-from helisitl.protocol.constants import GCS_COMPID, GCS_SYSID, MAV_MODE_FLAG_SAFETY_ARMED, MODE_NAMES
+from helisitl.protocol.constants import EXIT_LOST, GCS_COMPID, GCS_SYSID, MAV_MODE_FLAG_SAFETY_ARMED, MODE_NAMES
+from helisitl.run.bringup import bring_up_vehicle, start_simulator
+from helisitl.run.plan import SIMULATOR, RunPlan, member_args, plan_run, run_metadata
+from helisitl.run.supervisor import STOP_S, ChildFailed, Supervisor, kill_group, spawn
 from helisitl.transport import bus as busmod
 
-from . import metrics as metrics_mod
-from .guard import PARENT_ENV
+from .clients import free_udp_port
+from .options import DEG, QUANTITIES, Options, bounds_of, fault_args
 
-DEG = 180.0 / math.pi
-EXIT_LOST = 4  # heli-sim's exit status for a lost vehicle (simulator.process.EXIT_LOST)
 HUB_NAME = "pytest"  # the bus name of the test process; the recorder finishes its file when it leaves
-STOP_TIMEOUT_S = 15.0  # wall seconds a process gets to stop on SIGINT before its group is killed
-
-# quantity -> (message, field, scale to the unit of the bounds: m, m/s, degrees)
-QUANTITIES = {
-    "X": ("LOCAL_POSITION_NED", "x", 1.0), "Y": ("LOCAL_POSITION_NED", "y", 1.0),
-    "Z": ("LOCAL_POSITION_NED", "z", 1.0), "vx": ("LOCAL_POSITION_NED", "vx", 1.0),
-    "vy": ("LOCAL_POSITION_NED", "vy", 1.0), "vz": ("LOCAL_POSITION_NED", "vz", 1.0),
-    "phi": ("ATTITUDE", "roll", DEG), "theta": ("ATTITUDE", "pitch", DEG), "psi": ("ATTITUDE", "yaw", DEG),
-}  # fmt: skip
-ALIASES = {"roll": "phi", "pitch": "theta", "yaw": "psi"}
-# the same quantities in the in-process arrays: (array, column, scale)
-_STATE_COLUMNS = {"X": 0, "Y": 1, "Z": 2, "vx": 3, "vy": 4, "vz": 5, "phi": 6, "theta": 7, "psi": 8}
-
-
-def free_udp_port() -> int:
-    """A loopback UDP port free now (for a bridge's ``udpin:127.0.0.1:PORT``)."""
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def interrupt(proc: subprocess.Popen, timeout: float = 60.0) -> None:
-    """Stop a ``heli-sitl run`` started as a subprocess as Ctrl-C does (the launcher stops its children and
-    finishes the log); killed if it has not ended within ``timeout`` wall seconds."""
-    proc.send_signal(signal.SIGINT)
-    try:
-        proc.wait(timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-
-
-def wait_udp_flying(port: int, t_sim: float, timeout: float = 120.0) -> None:
-    """Until the vehicle behind the UDP bridge at ``port`` has flown to simulated time ``t_sim`` (a probe of
-    its own, system 254, reads ATTITUDE); AssertionError after ``timeout`` wall seconds."""
-    from helisitl.protocol import dialect
-    from helisitl.protocol.constants import MAV_AUTOPILOT_INVALID
-
-    probe = dialect.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=254, source_component=190)
-    try:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            probe.mav.heartbeat_send(dialect.load().MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            msg = probe.recv_match(type="ATTITUDE", blocking=True, timeout=0.5)
-            if msg is not None and msg.time_boot_ms >= t_sim * 1000:
-                return
-        raise AssertionError(f"the vehicle did not fly to t = {t_sim} s within {timeout} s")
-    finally:
-        probe.close()
-
-
-def quantity(name: str) -> str:
-    key = ALIASES.get(name.lower(), name)
-    for known in QUANTITIES:
-        if known.lower() == key.lower():
-            return known
-    raise ValueError(f"unknown quantity {name!r} (known: {', '.join(QUANTITIES)}, roll, pitch, yaw)")
-
-
-def _bounds(bounds: dict) -> dict[str, tuple[float, float]]:
-    if not bounds:
-        raise ValueError("give at least one bound, e.g. Z=(-10.5, -9.5)")
-    out = {}
-    for name, pair in bounds.items():
-        lo, hi = (float(v) for v in pair)
-        if not lo <= hi:
-            raise ValueError(f"{name}: lower bound {lo} above upper bound {hi}")
-        out[quantity(name)] = (lo, hi)
-    return out
-
-
-def controller_names() -> tuple[str, ...]:
-    """The controller variants that exist: the registry's names where the autopilot has one, else the
-    paper's scheme only."""
-    try:
-        from autopilot import registry  # the controller registry (issue 14)
-    except ImportError:
-        return ("proposed",)
-    return tuple(registry.NAMES)
-
-
-def controller_overrides(name: str | None) -> dict:
-    """The gain keys a controller name sets, for the in-process run."""
-    if name in (None, "proposed"):
-        return {}
-    from autopilot import registry
-
-    return registry.selectors(name)
-
-
-@dataclass(frozen=True)
-class Options:
-    """What a run flies; the plugin fills it from the ini file, the command line and the marker."""
-
-    scenario: str = "hover"
-    seed: int | None = None  # None: the scenario's
-    speed: float | None = None  # None: lockstep
-    controller: str | None = None  # None: the autopilot's default
-    duration: float = 600.0  # simulated seconds the simulator runs at most (a test usually stops sooner)
-    fly: bool = True  # load the scenario's bounds and trajectory, arm, mode trajectory
-    faults: tuple[tuple[str, str], ...] = ()  # (name, value), e.g. ("drop_state", "1.0:1.6")
-    extra_sim_args: tuple[str, ...] = field(default=())
-    extra_autopilot_args: tuple[str, ...] = field(default=())
-
-    def with_(self, **kw) -> Options:
-        return replace(self, **kw)
+STOP_TIMEOUT_S = STOP_S  # wall seconds a process gets to stop on SIGINT before its group is killed
+WATCH_S = 0.1  # wall seconds between two looks at the children while a test waits (as the launcher's)
+CLOCK_UP_S = 120.0  # wall seconds the simulator's first SYSTEM_TIME may take (imports, compiled code caches)
 
 
 class Sitl:
@@ -185,13 +74,9 @@ class Sitl:
         if out is None and self.directory is not None:
             self.directory.mkdir(parents=True, exist_ok=True)
             out = open(self.directory / f"{name}.out", "w")  # noqa: SIM115 - the child holds it
-        env = dict(os.environ, **{PARENT_ENV: str(os.getpid())})
-        cmd = [sys.executable, "-m", "helisitl.run.guard", module, *command, "--run-id", self.run_id, *self.member,
-               *args]  # fmt: skip
         try:
-            proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out,
-                                    stderr=subprocess.STDOUT if out is not None and not capture else out,
-                                    text=True, start_new_session=True, env=env)  # fmt: skip
+            proc = spawn([module, *command, *member_args(self.run_id, self.port), *args], stdout=out,
+                         stderr=subprocess.STDOUT if out is not None and not capture else out, text=True)  # fmt: skip
         finally:
             if out not in (None, subprocess.PIPE):
                 out.close()
@@ -215,23 +100,15 @@ class Sitl:
                 proc.wait(timeout)
             except subprocess.TimeoutExpired:
                 pass
-        _kill_group(proc)
+        kill_group(proc)
         return proc.returncode
 
     def close(self) -> None:
         for proc in self.procs:
-            _kill_group(proc)
+            kill_group(proc)
             for stream in (proc.stdout, proc.stderr):
                 if stream is not None:
                     stream.close()
-
-
-def _kill_group(proc: subprocess.Popen) -> None:
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)  # its group: whatever it started goes too
-    except (ProcessLookupError, PermissionError):
-        pass
-    proc.wait()
 
 
 class TracedVehicle(Vehicle):
@@ -270,8 +147,8 @@ def _fmt_t(t) -> str:
     return "?" if t is None else f"{t:.2f}s"
 
 
-class RunFailed(RuntimeError):
-    """A process of the run died or did not come up."""
+class RunFailed(ChildFailed):
+    """A process of the run exited, is stopped, or did not come up (with the end of its output)."""
 
 
 class HeliRun(Sitl):
@@ -282,59 +159,49 @@ class HeliRun(Sitl):
 
     def __init__(self, tag: str, directory: Path, options: Options):
         super().__init__(tag, directory)
-        from . import scenario as scenario_mod
+        from helisitl.run import scenario as scenario_mod
 
         self.options = options
         self.scenario = scenario_mod.load(options.scenario)
         self.log_path = directory / "run.mcap"
         self.vehicle: TracedVehicle | None = None
-        self.children: dict[str, subprocess.Popen] = {}
+        self.supervisor = Supervisor(directory)
         self._bus = None
+        self._looked = 0.0
         self.stopped = False
+
+    @property
+    def children(self) -> dict[str, subprocess.Popen]:
+        """The run's processes by name (recorder, autopilot, simulator), as started."""
+        return {name: child.proc for name, child in self.supervisor.children.items()}
+
+    def plan(self) -> RunPlan:
+        """The run plan of these options: the launcher's, with this process's hub and the test's extra arguments."""
+        o, sc = self.options, self.scenario
+        seed = sc.seed if o.seed is None else o.seed
+        meta = run_metadata(sc, o.scenario, seed=seed, duration=o.duration, speed=o.speed,
+                            controller=o.controller or "default", source="pytest")  # fmt: skip
+        # "proposed" names no choice here, as in the in-process Flight: the scenario's own controller flies
+        chosen = None if o.controller in (None, "proposed") else o.controller
+        return plan_run(sc, o.scenario, run_id=self.run_id, port=self.port, log=self.log_path, duration=o.duration,
+                        seed=seed, speed=o.speed, controller=chosen, metadata=meta, hub_name=HUB_NAME,
+                        sim_args=(*fault_args(o.faults), *o.extra_sim_args),
+                        autopilot_args=o.extra_autopilot_args)  # fmt: skip
 
     # -- life cycle -------------------------------------------------------------------------
     def open(self) -> HeliRun:
-        from helisitl.logs.recorder import collect_run_metadata
-
-        from .launcher import load_scenario
-
-        o, sc = self.options, self.scenario
-        seed = sc.seed if o.seed is None else o.seed
+        plan = self.plan()
         self._bus = self.bus(name=HUB_NAME)
         self._bus.__enter__()
-        meta = collect_run_metadata(scenario=o.scenario, seed=seed, duration=o.duration,
-                                    mode="lockstep" if o.speed is None else f"speed {o.speed}",
-                                    thrust_fullscale=sc.gains.thrust_fullscale,
-                                    torque_fullscale=sc.gains.torque_fullscale, dt=sc.control_dt_us * 1e-6,
-                                    plant_dt=sc.dt, control_rate_hz=sc.control_rate_hz,
-                                    controller=o.controller or "default", source="pytest")  # fmt: skip
-        self._child("recorder", "helisitl.logs.logcli", "--out", str(self.log_path), "--meta-json",
-                    json.dumps(meta), "--stop-when-gone", HUB_NAME)  # fmt: skip
-        if self._bus.wait_for_peer("recorder", timeout=60.0) is None:
-            self.check()
-            raise RunFailed("the recorder did not join the bus within 60 s")
-        ap_args = ["--scenario", o.scenario, *o.extra_autopilot_args]
-        if o.controller not in (None, "proposed"):
-            ap_args += ["--controller", o.controller]
-        self._child("autopilot", "autopilot.process", *ap_args)
         self.vehicle = TracedVehicle(BusTransport(self._bus, extra=("HELI_CTRL_POS",)), wall_factor=6.0,
                                      wall_grace=30.0)  # fmt: skip
-        self._wait_wall(lambda: "HEARTBEAT" in self.vehicle.last, "the autopilot's HEARTBEAT", 120.0)
-        if o.fly:
-            load_scenario(self.vehicle, sc)
-            self.vehicle.action.arm()
-            self.vehicle.action.set_mode("trajectory")
-        sim_args = ["--scenario", o.scenario, "--duration", repr(o.duration), "--seed", str(seed)]
-        if o.speed is not None:
-            sim_args += ["--speed", repr(o.speed)]
-        sim_args += [*fault_args(o.faults), *o.extra_sim_args]
-        self._child("simulator", "simulator.process", *sim_args)
-        self._wait_wall(lambda: self.vehicle.time() is not None, "the simulated clock", 120.0)
+        try:
+            bring_up_vehicle(plan, self.supervisor, self._bus, self.vehicle, self.scenario, fly=self.options.fly)
+            start_simulator(plan, self.supervisor)
+        except ChildFailed as exc:
+            raise self._failed(exc) from None
+        self._wait_wall(lambda: self.vehicle.time() is not None, "the simulated clock", CLOCK_UP_S)
         return self
-
-    def _child(self, name: str, module: str, *args: str) -> None:
-        command = ("record",) if name == "recorder" else ()
-        self.children[name] = self.start(module, *args, name=name, command=command)
 
     def _wait_wall(self, predicate, what: str, timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -347,13 +214,28 @@ class HeliRun(Sitl):
             time.sleep(0.02)
         raise RunFailed(f"no {what} within {timeout:g} s of wall time")
 
+    def _failed(self, exc: ChildFailed) -> RunFailed:
+        text = str(exc)
+        for child in self.supervisor.children.values():
+            tail = child.output_tail()
+            if text.startswith(child.name) and tail:
+                text += ":\n    " + "\n    ".join(tail)
+        return RunFailed(text)
+
     def check(self) -> None:
-        """Raise RunFailed if a process of the run has exited (the simulator may finish: 0 or lost)."""
-        for name, proc in self.children.items():
-            code = proc.poll()
-            if code is not None and not (name == "simulator" and code in (0, EXIT_LOST)):
-                tail = "\n    ".join(self.output_tail(name))
-                raise RunFailed(f"{name} exited with status {code}" + (f":\n    {tail}" if tail else ""))
+        """Raise RunFailed if a process of the run has exited (the simulator may finish: 0 or lost) or has
+        been stopped (SIGSTOP) for the supervisor's ``STOPPED_S``."""
+        self._looked = time.monotonic()
+        try:
+            self.supervisor.check(self._looked)
+        except ChildFailed as exc:
+            raise self._failed(exc) from None
+
+    def _watch(self) -> None:
+        """:meth:`check`, at most every :data:`WATCH_S`: a wait's loop spins faster than the children need
+        looking at, and each look costs the lockstep pair a share of the CPUs."""
+        if time.monotonic() - self._looked >= WATCH_S:
+            self.check()
 
     def close(self) -> None:
         """Stop the processes (simulator, autopilot, recorder: the log is finished), always."""
@@ -362,9 +244,7 @@ class HeliRun(Sitl):
         self.stopped = True
         try:
             # the processes first: nothing of this process (a bus call Ctrl-C interrupted) can keep them alive
-            for name in ("simulator", "autopilot", "recorder"):
-                if name in self.children:
-                    self.stop(self.children[name])
+            self.supervisor.stop_in_reverse(STOP_TIMEOUT_S)
             if self.vehicle is not None:
                 self.vehicle.close()
         finally:
@@ -377,15 +257,20 @@ class HeliRun(Sitl):
         return self.vehicle.time()
 
     def fly_until(self, t_sim: float, timeout_sim: float | None = None) -> None:
-        """Wait until simulated time ``t_sim``."""
+        """Wait until simulated time ``t_sim``; RunFailed as soon as a process of the run exits or is stopped."""
         v = self.vehicle
         limit = timeout_sim if timeout_sim is not None else max(t_sim - (v.time() or 0.0), 0.0) + 10.0
-        v.wait_until(lambda x: x.time() is not None and x.time() >= t_sim, limit, f"simulated time {t_sim:g} s")
+
+        def reached(x) -> bool:
+            self._watch()
+            return x.time() is not None and x.time() >= t_sim
+
+        v.wait_until(reached, limit, f"simulated time {t_sim:g} s")
 
     def hold_within(self, seconds: float, **bounds) -> None:
         """Fail unless every telemetry sample of the next ``seconds`` simulated seconds is inside
         ``bounds`` (``Z=(-10.5, -9.5)``, ``phi=(-2, 2)``: m, m/s, degrees; X Y Z vx vy vz phi theta psi)."""
-        wanted = _bounds(bounds)
+        wanted = bounds_of(bounds)
         v = self.vehicle
         v.wait_until(lambda x: x.time() is not None, 10.0, "simulated clock")
         start = v.time()
@@ -394,27 +279,13 @@ class HeliRun(Sitl):
         wall_limit = time.monotonic() + v.wall_factor * seconds + v.wall_grace
         while True:
             for msg in v.pump():
-                if not v.from_vehicle(msg) or msg.get_type() not in ("LOCAL_POSITION_NED", "ATTITUDE"):
-                    continue
-                t = msg.time_boot_ms / 1000
-                if not start <= t <= end:
-                    continue
-                for name, (lo, hi) in wanted.items():
-                    kind, attr, scale = QUANTITIES[name]
-                    if kind != msg.get_type():
-                        continue
-                    value = getattr(msg, attr) * scale
-                    seen[name] += 1
-                    if not lo <= value <= hi:
-                        raise AssertionError(
-                            f"{name} = {value:.3f} outside [{lo:g}, {hi:g}] at t={t:.2f} s "
-                            f"(held from t={start:.2f} s for {t - start:.2f} of {seconds:g} s)"
-                        )
+                if v.from_vehicle(msg) and msg.get_type() in ("LOCAL_POSITION_NED", "ATTITUDE"):
+                    _assert_inside(msg, wanted, seen, start, end, seconds)
             if v.time() >= end:
                 break
             if time.monotonic() > wall_limit:
                 raise TimedOut(f"hold_within: simulated time stopped at t={_fmt_t(v.time())} (wanted {end:.2f} s)")
-            self.check()
+            self._watch()
             time.sleep(0.005)
         missing = [n for n, count in seen.items() if count == 0]
         if missing:
@@ -433,6 +304,7 @@ class HeliRun(Sitl):
         """The metrics contract (helisitl.run.metrics) of the run so far, from the recorder's log up to
         its last complete chunk (the recorder flushes about once a wall second)."""
         from helisitl.logs.logseries import series_from_log
+        from helisitl.run import metrics as metrics_mod
 
         sc = self.scenario
         deadline = time.monotonic() + 10.0
@@ -448,13 +320,13 @@ class HeliRun(Sitl):
             if time.monotonic() > deadline:
                 raise RunFailed(f"no complete chunk with the run's channels in {self.log_path} after 10 s")
             time.sleep(0.5)
-        series["lost"] = self.children["simulator"].poll() == EXIT_LOST
+        series["lost"] = self.children[SIMULATOR].poll() == EXIT_LOST
         return metrics_mod.compute(series)
 
     def report(self, lines: int = 15) -> str:
         """What a failure report shows: the log, the processes, the telemetry tail, the STATUSTEXTs."""
         out = [f"run id: {self.run_id}", f"log: {self.log_path}", f"options: {self.options}"]
-        status = ", ".join(f"{n} {_status(p)}" for n, p in self.children.items())
+        status = ", ".join(f"{n} {c.status()}" for n, c in self.supervisor.children.items())
         out.append(f"processes: {status}")
         v = self.vehicle
         if v is not None:
@@ -469,92 +341,24 @@ class HeliRun(Sitl):
             out += ["  " + line for line in list(v.telemetry_tail)[-lines:]] or ["  (none)"]
             out.append("last STATUSTEXT:")
             out += ["  " + line for line in list(v.status_tail)[-lines:]] or ["  (none)"]
-        for name, proc in self.children.items():
-            if proc.poll() not in (None, 0, -2, 130, -9):
+        for name, child in self.supervisor.children.items():
+            if child.poll() not in (None, 0, -2, 130, -9):
                 out.append(f"{name} output (last lines):")
-                out += ["  " + line for line in self.output_tail(name)]
+                out += ["  " + line for line in child.output_tail()]
         return "\n".join(out)
 
 
-def _status(proc: subprocess.Popen) -> str:
-    code = proc.poll()
-    return "running" if code is None else f"exited {code}"
-
-
-# -- fault injection ------------------------------------------------------------------------
-# name -> the simulator's option; the hostile-input issue's injector (bus/bridge drop, delay,
-# reorder, duplicate, corrupt; kill or pause a process) plugs in through the pytest hook
-# ``pytest_heli_fault`` (helisitl.run.pytest_plugin), which gets every name not listed here.
-SIM_FAULTS = {"drop_state": "--drop-state"}
-
-
-def fault_args(faults) -> list[str]:
-    out = []
-    for name, value in faults:
-        if name in SIM_FAULTS:
-            out += [SIM_FAULTS[name], str(value)]
-    return out
-
-
-def parse_faults(text) -> tuple[tuple[str, str], ...]:
-    """'drop_state=1.0:1.6, other=x' (or a dict) -> (('drop_state', '1.0:1.6'), ('other', 'x'))."""
-    if not text:
-        return ()
-    if isinstance(text, dict):
-        return tuple((str(k), str(v)) for k, v in text.items())
-    out = []
-    for part in str(text).replace(";", ",").split(","):
-        if not part.strip():
+def _assert_inside(msg, wanted: dict, seen: dict, start: float, end: float, seconds: float) -> None:
+    """AssertionError when a telemetry sample between ``start`` and ``end`` is outside its bound."""
+    t = msg.time_boot_ms / 1000
+    if not start <= t <= end:
+        return
+    for name, (lo, hi) in wanted.items():
+        kind, attr, scale = QUANTITIES[name]
+        if kind != msg.get_type():
             continue
-        name, sep, value = part.partition("=")
-        if not sep:
-            raise ValueError(f"fault {part.strip()!r}: expected NAME=VALUE, e.g. drop_state=1.0:1.6")
-        out.append((name.strip(), value.strip()))
-    return tuple(out)
-
-
-def check_sim_fault(name: str, value: str) -> None:
-    if name == "drop_state":
-        from simulator.process import parse_window
-
-        parse_window(value)  # argparse.ArgumentTypeError with the reason
-
-
-# -- in-process -----------------------------------------------------------------------------
-class Flight:
-    """An in-process run of ``options`` (the same cores, float32 wire rounding, no processes):
-    ``log`` (inprocess.RunLog), ``series``, ``metrics``, and ``hold_within`` on its arrays."""
-
-    def __init__(self, options: Options, duration: float | None = None):
-        from . import inprocess
-        from . import scenario as scenario_mod
-
-        sc = scenario_mod.load(options.scenario)
-        overrides = controller_overrides(options.controller)
-        if overrides:
-            sc = sc.with_gains(**overrides)
-        self.options, self.scenario = options, sc
-        self.log = inprocess.run(sc, duration=duration, seed=options.seed)
-        self.series = inprocess.series_from_runlog(self.log)
-        self.metrics = metrics_mod.compute(self.series)
-
-    def values(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """(t, values) of a quantity in the units of the bounds (m, m/s, degrees)."""
-        col = _STATE_COLUMNS[quantity(name)]
-        scale = DEG if col >= 6 else 1.0
-        return self.log.t, self.log.meas[:, col].astype(np.float64) * scale
-
-    def hold_within(self, between: tuple[float, float], **bounds) -> None:
-        """Fail unless every step with ``between[0] <= t <= between[1]`` is inside ``bounds``."""
-        t0, t1 = between
-        if self.log.t.size == 0 or self.log.t[-1] < t1 - 2 * self.log.dt:
-            raise AssertionError(f"the run ended at t={self.log.t[-1] if self.log.t.size else 0:.2f} s, "
-                                 f"before {t1:g} s{' (vehicle lost)' if self.log.lost else ''}")  # fmt: skip
-        for name, (lo, hi) in _bounds(bounds).items():
-            t, values = self.values(name)
-            inside = (t >= t0) & (t <= t1)
-            bad = np.nonzero(inside & ((values < lo) | (values > hi)))[0]
-            if bad.size:
-                k = bad[0]
-                raise AssertionError(f"{name} = {values[k]:.3f} outside [{lo:g}, {hi:g}] at t={t[k]:.3f} s "
-                                     f"({bad.size} steps outside between {t0:g} and {t1:g} s)")  # fmt: skip
+        value = getattr(msg, attr) * scale
+        seen[name] += 1
+        if not lo <= value <= hi:
+            raise AssertionError(f"{name} = {value:.3f} outside [{lo:g}, {hi:g}] at t={t:.2f} s "
+                                 f"(held from t={start:.2f} s for {t - start:.2f} of {seconds:g} s)")  # fmt: skip

@@ -1,8 +1,9 @@
-"""The pytest plugin of heli-sitl (entry point ``pytest11``: active wherever the package is installed).
+"""The pytest plugin of heli-sitl (entry point ``pytest11``, named ``heli-sitl``: active wherever the package is
+installed; ``-p no:heli-sitl`` turns it off, ``-p heli-sitl`` loads it where plugin autoloading is off).
 
 Fixtures (all waits and timeouts in simulated seconds, the simulator's SYSTEM_TIME only: any other is ignored):
 
-    heli            a HeliRun (helisitl.run.testing): recorder, autopilot and simulator as real
+    heli            a HeliRun (helisitl.testing.harness): recorder, autopilot and simulator as real
                     processes on an isolated bus (unique run id and port), the scenario loaded over
                     MAVLink, armed, flying; ``heli.vehicle`` (gcs.Vehicle), ``heli.log_path``,
                     ``heli.fly_until(t)``, ``heli.hold_within(s, Z=(lo, hi))``, ``heli.reached(seq)``,
@@ -11,7 +12,7 @@ Fixtures (all waits and timeouts in simulated seconds, the simulator's SYSTEM_TI
     heli_inprocess  ``.fly(duration)`` -> a Flight: the same cores in this process (fast), with
                     ``.metrics``, ``.log``, ``.hold_within(between=(t0, t1), Z=(lo, hi))``
     heli_options    the resolved Options of the test
-    sitl, module_sitl, udp_port   an isolated bus and processes started by hand (testing.Sitl)
+    sitl, module_sitl, udp_port   an isolated bus and processes started by hand (harness.Sitl)
 
 Options, by ini file (``heli_scenario = hover``), command line (``--heli-scenario hover``) and marker
 (``@pytest.mark.heli(scenario="hover", seed=3)``); the marker wins over the command line, the
@@ -33,8 +34,10 @@ from __future__ import annotations
 
 import pytest
 
-from . import testing
-from .testing import Flight, HeliRun, Options, Sitl
+from . import options as opts
+from .flight import Flight
+from .harness import HeliRun, Sitl
+from .options import Options
 
 RUNS = pytest.StashKey[list]()
 MARKER_KEYS = {"scenario", "seed", "speed", "controller", "duration", "faults", "drop_state", "fly", "sim_args",
@@ -93,7 +96,7 @@ def _configured(config) -> dict:
 def resolve(settings: dict, marker: dict, base: Options | None = None) -> Options:
     """Options from ``settings`` (strings from the ini file or command line) and then ``marker``'s
     keyword arguments; raises ValueError naming a bad one."""
-    from . import scenario as scenario_mod
+    from helisitl.run import scenario as scenario_mod
 
     unknown = set(marker) - MARKER_KEYS
     if unknown:
@@ -119,21 +122,21 @@ def resolve(settings: dict, marker: dict, base: Options | None = None) -> Option
     if "duration" in kw and not kw["duration"] > 0:
         raise ValueError(f"duration must be positive, got {kw['duration']}")
     if merged.get("controller") is not None:
-        names = testing.controller_names()
+        names = opts.controller_names()
         if merged["controller"] not in names:
             raise ValueError(f"unknown controller {merged['controller']!r} (known: {', '.join(names)})")
         kw["controller"] = merged["controller"]
     faults = list(o.faults)
     if "faults" in settings:
-        faults = list(testing.parse_faults(settings["faults"]))
+        faults = list(opts.parse_faults(settings["faults"]))
     if "faults" in marker:
-        faults = list(testing.parse_faults(marker["faults"]))
+        faults = list(opts.parse_faults(marker["faults"]))
     if "drop_state" in marker:
         faults.append(("drop_state", str(marker["drop_state"])))
     for name, value in faults:
-        if name in testing.SIM_FAULTS:
+        if name in opts.SIM_FAULTS:
             try:
-                testing.check_sim_fault(name, value)
+                opts.check_sim_fault(name, value)
             except Exception as exc:  # noqa: BLE001 - argparse's error type, with the reason
                 raise ValueError(f"fault {name}={value}: {exc}") from None
     kw["faults"] = tuple(faults)
@@ -166,10 +169,10 @@ def heli(request, heli_options, tmp_path):
     try:
         run.open()
         for name, value in heli_options.faults:
-            if name not in testing.SIM_FAULTS and not request.config.hook.pytest_heli_fault(
+            if name not in opts.SIM_FAULTS and not request.config.hook.pytest_heli_fault(
                 run=run, name=name, value=value
             ):
-                known = ", ".join(testing.SIM_FAULTS)
+                known = ", ".join(opts.SIM_FAULTS)
                 pytest.fail(f"heli-sitl: unknown fault {name!r} (known: {known}; others need an injector plugin "
                             "implementing pytest_heli_fault)", pytrace=False)  # fmt: skip
         yield run
