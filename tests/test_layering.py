@@ -12,7 +12,8 @@ and never another layer of its own rank:
     4 logs (helisitl/logs/)                                     recording and reading runs; heli-log scores
                                                                 them, so the analysis lies below the logs
     5 run (helisitl/run/)                                       orchestration: the only layer that brings
-                                                                the three sides together
+                                                                the three sides together (and the testing
+                                                                layer above it, which flies runs the same way)
     6 testing (helisitl/testing/, and the deprecated aliases helisitl/run/testing.py, hostile.py and
       pytest_plugin.py that keep the old import paths working: they import the testing layer, so they are of it)
 
@@ -49,6 +50,7 @@ LAYERS = (("helisitl", "core", 0), ("helisitl.core", "core", 0), ("helisitl.prot
           # deprecated aliases of helisitl.testing (the old import paths): testing, so nothing in the run may import them
           ("helisitl.run.testing", "testing", 6), ("helisitl.run.hostile", "testing", 6),
           ("helisitl.run.pytest_plugin", "testing", 6))  # fmt: skip
+ORCHESTRATION_RANK = 5  # the run, and the testing layer above it (which flies runs as the run does)
 SHARED = ("core", "protocol", "transport", "logs", "analysis")  # serve every side: reach none
 
 
@@ -250,7 +252,7 @@ def violations(graph) -> list[str]:
             problems.append(f"{name} reaches simulator: {sorted(m for m in reached if side(m) == 'simulator')}")
         if mine == "gcs" and sides & {"simulator", "autopilot"}:
             problems.append(f"{name} reaches {sorted(m for m in reached if side(m) in ('simulator', 'autopilot'))}")
-        if not name.startswith("helisitl.run") and set(SIDES) <= sides | {mine}:
+        if layer_of(name)[1] < ORCHESTRATION_RANK and set(SIDES) <= sides | {mine}:
             problems.append(f"{name} is not orchestration but reaches simulator, autopilot and gcs")
     return problems + rank_violations(edges, reach)
 
