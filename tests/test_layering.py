@@ -47,7 +47,7 @@ LAYERS = (("helisitl", "core", 0), ("helisitl.core", "core", 0), ("helisitl.prot
           ("helisitl.transport", "transport", 2), ("simulator", "simulator", 3), ("autopilot", "autopilot", 3),
           ("gcs", "gcs", 3), ("helisitl.analysis", "analysis", 3), ("helisitl.logs", "logs", 4),
           ("helisitl.run", "run", 5), ("helisitl.testing", "testing", 6),
-          # deprecated aliases of helisitl.testing (the old import paths): testing, so nothing in the run may import them
+          # deprecated aliases of helisitl.testing (the old paths): testing, so nothing in the run may import them
           ("helisitl.run.testing", "testing", 6), ("helisitl.run.hostile", "testing", 6),
           ("helisitl.run.pytest_plugin", "testing", 6))  # fmt: skip
 ORCHESTRATION_RANK = 5  # the run, and the testing layer above it (which flies runs as the run does)

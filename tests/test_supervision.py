@@ -346,3 +346,28 @@ def test_sigusr1_makes_a_guarded_child_print_the_stack_of_each_thread(tmp_path):
         proc.kill()
         _out, err = proc.communicate(timeout=10)
     assert "Thread 0x" in err and "Current thread 0x" in err and "hangs_here.py" in err, err  # both threads
+
+
+# rerun once: its assertion is a wall-clock bound (reported within 5 s, as by the launcher)
+@pytest.mark.flaky(reruns=1)
+@pytest.mark.timeout(240)
+@pytest.mark.heli(scenario="hover", duration=60.0)
+def test_a_stopped_autopilot_fails_a_plugin_run_within_the_launchers_bound_naming_it(heli):
+    """The plugin's runs are supervised as ``heli-sitl run`` is: one supervisor (helisitl.run.supervisor)."""
+    from helisitl.run.supervisor import STOPPED_S
+    from helisitl.testing.harness import RunFailed
+
+    heli.fly_until(1.0)
+    autopilot = heli.children["autopilot"]
+    os.kill(autopilot.pid, signal.SIGSTOP)
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(RunFailed, match=r"autopilot \(pid \d+\) is stopped \(SIGSTOP\)"):
+            heli.fly_until(50.0)  # main: simulated time stood still until the wall-clock fallback (30 s and more)
+        took = time.monotonic() - t0
+        report = heli.report()
+    finally:
+        os.kill(autopilot.pid, signal.SIGCONT)
+    print(f"\nstopped autopilot reported by the plugin's run after {took:.2f} s")
+    assert "autopilot stopped" in report
+    assert STOPPED_S <= took < 5.0  # the launcher's bound (test_a_stopped_simulator_fails_the_run_within_seconds)
