@@ -23,8 +23,15 @@ import dataclasses
 import json
 
 from helisitl.protocol.constants import SIM_COMPID
-from helisitl.protocol.frames import HEADER_V1, HEADER_V2, MAGIC_V2, FrameDecoder, LinkCounters, frame_length
-from helisitl.protocol.frames import split_frames
+from helisitl.protocol.frames import (
+    HEADER_V1,
+    HEADER_V2,
+    MAGIC_V2,
+    FrameDecoder,
+    LinkCounters,
+    frame_length,
+    split_frames,
+)
 from helisitl.protocol.jsonform import layouts
 
 from .scene import SCENE_INPUTS, Scene

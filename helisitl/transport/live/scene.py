@@ -21,7 +21,7 @@ from collections import deque
 
 from helisitl.protocol.constants import FRAME_LOCAL_NED, LOCAL_SCALE_SPEC, MISSION_TYPE_MISSION, SIM_COMPID
 
-from .topics import NED_FRAME, Publication, SCENE_OBJECTS, SCENE_POSE, SCENE_SCHEMAS, SCENE_TF, SCENE_TRAIL, WORLD_FRAME
+from .topics import NED_FRAME, SCENE_OBJECTS, SCENE_POSE, SCENE_SCHEMAS, SCENE_TF, SCENE_TRAIL, WORLD_FRAME, Publication
 
 SCENE_RATE_HZ = 10.0
 TRAIL_POSES = 600  # a minute of flight at the scene's rate

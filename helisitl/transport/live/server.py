@@ -21,8 +21,9 @@ import json
 import logging
 from typing import Protocol
 
-import foxglove
 from foxglove.websocket import Capability, PlaybackControlRequest, PlaybackState, ServerListener
+
+import foxglove
 
 from .topics import Publication
 
@@ -90,7 +91,8 @@ class _Listener(ServerListener):
     def on_get_parameters(self, client, param_names, request_id=None):
         if self.control is None:
             return []
-        return [foxglove.Parameter(k, value=float(v)) for k, v in self.control.get_parameters(list(param_names)).items()]
+        values = self.control.get_parameters(list(param_names))
+        return [foxglove.Parameter(k, value=float(v)) for k, v in values.items()]
 
     def on_set_parameters(self, client, parameters, request_id=None):
         if self.control is None:
