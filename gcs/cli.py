@@ -5,6 +5,7 @@
              boundary set AXIS --lower EXPR --upper EXPR [--at T] | boundary get [AXIS]
              trajectory set AXIS EXPR [--at T]
              arm | disarm | mode NAME | status | watch [--duration S]
+             live --run-id ID [--live [HOST:]PORT] [--live-control]   (the Foxglove live view)
 
 URL: ``zenoh[:RUN_ID[@ENDPOINT]]`` (the default: the bus of run ``default`` at
 tcp/127.0.0.1:7447) or a mavutil string such as ``udpout:127.0.0.1:14550``. Angles are in degrees,
@@ -199,10 +200,17 @@ def build_parser() -> argparse.ArgumentParser:
     watch.add_argument("--period", type=float, default=1.0, help="simulated seconds between status lines")
     watch.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     watch.set_defaults(func=cmd_watch)
+    live = sub.add_parser("live", add_help=False, help="serve the run to the Foxglove app (heli-gcs live --help)")
+    live.add_argument("live_args", nargs=argparse.REMAINDER)
     return ap
 
 
 def main(argv=None) -> int:
+    known, rest = build_parser().parse_known_args(argv)
+    if known.command == "live":  # a server of its own, with the bus's options (gcs.live.process)
+        from .live.process import main as live_main
+
+        return live_main(["--sysid", str(known.sysid), *known.live_args, *rest])
     a = build_parser().parse_args(argv)
     from helisitl.core.signals import SignalError
 
