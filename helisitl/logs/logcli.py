@@ -288,7 +288,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="as for record; 'all' (or NAME=all) for a twin of every frame",
     )
     js.set_defaults(func=cmd_json)
+
+    rp = sub.add_parser("replay", help="serve a log to the Foxglove app with playback control (--live)")
+    rp.add_argument("log", metavar="LOG")
+    rp.add_argument("--live", metavar="[HOST:]PORT", help="where the Foxglove WebSocket server listens, e.g. 8765")
+    rp.add_argument("--live-insecure", action="store_true", help="allow a host beyond loopback (no authentication)")
+    rp.set_defaults(func=cmd_replay)
     return ap
+
+
+def cmd_replay(args) -> int:
+    from .logreplay import replay_main
+
+    return replay_main(args)
 
 
 def main(argv: list[str] | None = None) -> int:
