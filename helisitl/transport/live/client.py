@@ -25,7 +25,8 @@ class LiveClient:
     def __init__(self, url: str, *, keep: int = 4096, open_timeout: float = 10.0):
         from websockets.sync.client import connect
 
-        self.ws = connect(url, subprotocols=[SUBPROTOCOL], open_timeout=open_timeout, max_size=None)
+        self._connection = connect(url, subprotocols=[SUBPROTOCOL], open_timeout=open_timeout, max_size=None)
+        self.ws = self._connection.__enter__()  # closed in close()
         self.channels: dict[int, dict] = {}  # channel id -> its advertisement
         self.services: dict[str, dict] = {}
         self.messages: dict[str, deque] = defaultdict(lambda: deque(maxlen=keep))  # topic -> (log ns, payload)
