@@ -249,18 +249,19 @@ def test_replay_live_play_pause_and_seek_move_the_time(live_run, tmp_path):
     try:
         client = _client(f"ws://127.0.0.1:{port}")
         try:
+            _wait(lambda: client.server_info, "serverInfo")
             assert "playbackControl" in client.server_info["capabilities"]
             _wait(lambda: client.channels, "channels advertised")
             start = client.server_info.get("playbackTimeRange", [None])[0] if "playbackTimeRange" in \
                 client.server_info else None  # fmt: skip
-            client.control_playback(PLAY, speed=4.0)
+            client.control_playback(PLAY, speed=2.0)
             _wait(lambda: client.playback and client.playback[-1][0] == "playing", "playing")
             client.subscribe()
-            time.sleep(1.5)
+            time.sleep(0.5)
             client.subscribe()
             playing_at = client.latest_time()
             time.sleep(1.0)
-            assert client.latest_time() - playing_at > 1e9  # about 4 s of log time a wall second
+            assert client.latest_time() - playing_at > 1e9  # about 2 s of log time a wall second
             client.control_playback(PAUSE)
             _wait(lambda: client.playback[-1][0] == "paused", "paused")
             time.sleep(0.3)

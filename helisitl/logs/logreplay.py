@@ -134,7 +134,7 @@ def replay(path, address: str, *, insecure: bool = False, stop: threading.Event 
 
 def _serve(path, server: LiveServer, playback: _Playback, stop: threading.Event) -> None:
     player = playback.player
-    seeks, stream, pending, last_time = -1, None, None, 0.0
+    seeks, stream, pending, last_time, told_end = -1, None, None, 0.0, False
     while not stop.is_set():
         with playback.lock:
             now = player.now(time.monotonic())
@@ -158,8 +158,10 @@ def _serve(path, server: LiveServer, playback: _Playback, stop: threading.Event)
         if time.monotonic() - last_time >= TIME_EVERY_S or moved:
             server.broadcast_time(now)
             last_time = time.monotonic()
-        if status == "ended" and pending is None:
-            server.broadcast_playback("ended", now, player.speed)
+        if (status == "ended") != told_end:  # the end told once (a seek back plays again)
+            told_end = status == "ended"
+            if told_end:
+                server.broadcast_playback("ended", now, player.speed)
         time.sleep(TICK_S)
 
 
