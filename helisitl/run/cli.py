@@ -35,6 +35,14 @@ def _progress_bar(total: float, label: str):
     return bar, update
 
 
+def live_args(a) -> list[str] | None:
+    """The ``heli-gcs live`` arguments of ``--live`` (None without it)."""
+    if getattr(a, "live", None) is None:
+        return None
+    return ["--live", a.live, *(["--live-control"] if a.live_control else []),
+            *(["--live-insecure"] if a.live_insecure else [])]  # fmt: skip
+
+
 def udp_signing_key(a) -> bytes | None:
     """The UDP bridge's MAVLink 2 signing key from ``--udp-key-file`` (64 hex digits, 32 raw bytes or a
     passphrase) or ``--udp-passphrase`` (SHA-256 of it, as MAVProxy's ``signing setup``); None: unsigned."""
@@ -164,7 +172,7 @@ def cmd_run(a) -> int:
             m, log, pace = run(sc, a.scenario, duration=duration, seed=seed, speed=a.speed, log_path=a.log,
                                udp=a.udp, deadline_ms=a.deadline, udp_all=a.udp_all,
                                controller=sc.controller_name, udp_key=key, bus_signing=a.bus_signing,
-                               pin=a.pin)  # fmt: skip
+                               pin=a.pin, live=live_args(a))  # fmt: skip
         except ChildFailed as exc:
             print(f"heli-sitl: run failed: {exc}", file=sys.stderr)
             return 1
@@ -248,6 +256,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--log", metavar="PATH", help="MCAP log file (default logs/<scenario>-<id>.mcap)")
     run.add_argument("--udp", metavar="URL", help="open a MAVLink UDP bridge, e.g. udpin:127.0.0.1:14550")
+    run.add_argument(
+        "--live",
+        nargs="?",
+        const="127.0.0.1:8765",
+        metavar="[HOST:]PORT",
+        help="serve the run to the Foxglove app (default 127.0.0.1:8765): heli-gcs live beside it",
+    )
+    run.add_argument("--live-control", action="store_true", help="with --live: let the viewer steer the vehicle")
+    run.add_argument("--live-insecure", action="store_true", help="with --live: allow a host beyond loopback")
     run.add_argument(
         "--udp-all",
         action="store_true",

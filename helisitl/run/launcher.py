@@ -219,6 +219,7 @@ def run(
     stall_s: float = NO_PROGRESS_S,
     bus_signing: bool = False,
     pin: bool = False,
+    live: list[str] | None = None,
 ) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
     real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported, and
@@ -227,7 +228,8 @@ def run(
     without simulated-time progress that fail the run; ``bus_signing``: every frame on the bus signed with
     a key drawn for this run (handed to the children in their environment); ``pin``: the simulator and
     the autopilot on one CPU, the recorder and this process on the others (:mod:`.placement`; nothing
-    pinned with fewer than two CPUs or none free). Raises ChildFailed naming what failed."""
+    pinned with fewer than two CPUs or none free); ``live``: the arguments of a ``heli-gcs live`` child
+    (``--live [HOST:]PORT`` ...), started before the simulator. Raises ChildFailed naming what failed."""
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
     log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
@@ -251,7 +253,7 @@ def run(
         return _fly(sc, scenario_arg, run_id, log, port, member, meta, children, duration=duration, seed=seed,
                     speed=speed, udp=udp, quiet=quiet, deadline_ms=deadline_ms, udp_all=udp_all,
                     controller=controller, udp_key=udp_key, stall_s=stall_s,
-                    bus_key=os.urandom(32) if bus_signing else None, cpus=cpus)  # fmt: skip
+                    bus_key=os.urandom(32) if bus_signing else None, cpus=cpus, live=live)  # fmt: skip
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
@@ -267,7 +269,7 @@ def _main_thread() -> bool:
 
 
 def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duration, seed, speed, udp, quiet,
-         deadline_ms, udp_all, controller, udp_key, stall_s, bus_key, cpus):  # fmt: skip
+         deadline_ms, udp_all, controller, udp_key, stall_s, bus_key, cpus, live=None):  # fmt: skip
     from gcs import Vehicle
     from gcs.transport import BusTransport, SimulatorClock
     from helisitl.logs.logseries import series_from_log
@@ -311,6 +313,8 @@ def _fly(sc, scenario_arg, run_id, log, port, member, meta, children, *, duratio
                 from helisitl.transport.bridge import start_bridge
 
                 bridge = start_bridge(bus, udp, everything=udp_all, key=udp_key)
+            if live:  # the live view: one more ground-side reader, off the pair's CPU (gcs.live.process)
+                children.append(Child("live", ["gcs.live.process", *member, *live], others_env))
             clock = SimulatorClock(bus, VEHICLE_SYSID)
             rates = bus.subscribe(f"{VEHICLE_SYSID}/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=64, lossy=True)
             held = bus.subscribe(f"{VEHICLE_SYSID}/{SIM_COMPID}/mav/NAMED_VALUE_INT", capacity=64, lossy=True)
