@@ -29,7 +29,7 @@ from .topics import Publication
 
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
 BACKLOG_MESSAGES = 1024  # per client (the SDK's default): ~a second of every topic at the display rate
-SUBPROTOCOL = "foxglove.sdk.v1"  # the only one the SDK's server accepts (FACTS.md)
+SUBPROTOCOL = "foxglove.sdk.v1"  # the only one the SDK's server accepts (anything else: HTTP 400)
 
 log = logging.getLogger(__name__)
 
