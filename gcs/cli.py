@@ -4,7 +4,7 @@
              mission start [--first N]
              boundary set AXIS --lower EXPR --upper EXPR [--at T] | boundary get [AXIS]
              trajectory set AXIS EXPR [--at T]
-             arm | disarm | mode NAME | status | watch [--duration S]
+             arm | disarm | mode NAME | status | watch [--duration S] [--lines]
              live --run-id ID [--live [HOST:]PORT] [--live-control]   (the Foxglove live view)
 
 URL: ``zenoh[:RUN_ID[@ENDPOINT]]`` (the default: the bus of run ``default`` at
@@ -124,7 +124,13 @@ def cmd_status(a, v) -> int:
 
 
 def cmd_watch(a, v) -> int:
-    """Status lines once per simulated second, with the vehicle's messages between them."""
+    """On a terminal the dashboard (gcs.dashboard_view); otherwise, or with --lines, status lines once per
+    simulated second with the vehicle's messages between them."""
+    if sys.stdout.isatty() and not getattr(a, "lines", False):
+        from .dashboard_view import run
+
+        run(v, a.duration)
+        return EXIT_OK
     print(_status(v, a), flush=True)
     start = v.time() or 0.0
     next_line = start + a.period
@@ -196,7 +202,8 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument("name")
     mode.set_defaults(func=cmd_action)
     sub.add_parser("status", help="one line: time, mode, position, errors, margins").set_defaults(func=cmd_status)
-    watch = sub.add_parser("watch", help="status once per simulated second and the vehicle's messages")
+    watch = sub.add_parser("watch", help="the dashboard on a terminal; else status lines and the vehicle's messages")
+    watch.add_argument("--lines", action="store_true", help="status lines even on a terminal")
     watch.add_argument("--period", type=float, default=1.0, help="simulated seconds between status lines")
     watch.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     watch.set_defaults(func=cmd_watch)
