@@ -26,7 +26,7 @@ from .dashboard import DashboardModel, DashboardState, bar, number, vector
 REFRESH_HZ = 4.0
 PUMP_S = 0.02  # wall seconds between two reads of the link
 SIDE_CAPACITY = 8  # samples each side subscription holds (lossy: the newest)
-BAR_WIDTH = 40
+MAX_BAR_WIDTH = 60
 SIDE_STREAMS = ((AUTOPILOT_COMPID, "HELI_CTRL_ATT"), (AUTOPILOT_COMPID, "HELI_LINK_STATS"),
                 (SIM_COMPID, "HELI_SIM_TRUTH"))  # fmt: skip
 
@@ -64,11 +64,17 @@ def _angle(value, axis: int, digits: int = 3) -> str:
     return number(value * 57.29577951308232, digits - 1)
 
 
-def render(state: DashboardState) -> Group:
+def bar_width(columns: int) -> int:
+    """Cells of the bars on a screen ``columns`` wide (the axis table's other columns take about 70)."""
+    return max(10, min(MAX_BAR_WIDTH, columns - 72))
+
+
+def render(state: DashboardState, columns: int = 160) -> Group:
     armed = {None: ("?", "yellow"), True: ("ARMED", "bold red"), False: ("disarmed", "green")}[state.armed]
     head = Text.assemble(("heli-gcs watch  ", "bold"), f"t={number(state.time_s)} s  ",
                          f"rtf x{number(state.rtf)}  ", f"mode {state.mode or '?'}  ", armed,
                          f"  messages {state.messages}")  # fmt: skip
+    width = bar_width(columns)
     axes = Table(title="axes against their bounds (m; deg)", title_justify="left", expand=False)
     for name, justify in (("axis", "left"), ("value", "right"), ("lower", "right"), ("position in bounds", "left"),
                           ("upper", "right"), ("margin", "right"), ("track err", "right")):  # fmt: skip
@@ -77,7 +83,7 @@ def render(state: DashboardState) -> Group:
         margin = a.margin
         style = "red" if margin is not None and margin < 0 else ("yellow" if margin is not None and margin < 0.5
                                                                  else "")  # fmt: skip
-        axes.add_row(a.name, _angle(a.value, k), _angle(a.lower, k, 2), Text(bar(a, BAR_WIDTH), style=style),
+        axes.add_row(a.name, _angle(a.value, k), _angle(a.lower, k, 2), Text(bar(a, width), style=style),
                      _angle(a.upper, k, 2), Text(_angle(margin, k, 2), style=style), _angle(a.error, k, 4))  # fmt: skip
     hodo = Table(title="HODO estimates against truth (HELI_SIM_TRUTH)", title_justify="left")
     for name in ("disturbance", "estimate", "truth", "estimate - truth"):
@@ -101,12 +107,12 @@ def run(vehicle, duration: float | None = None, console: Console | None = None) 
     start = vehicle.time() or 0.0
     period = 1.0 / REFRESH_HZ
     try:
-        with Live(render(model.state()), console=console, screen=True, auto_refresh=False) as live:
+        with Live(console=console, screen=True, auto_refresh=False) as live:
             drawn = 0.0
             while duration is None or (vehicle.time() or 0.0) - start < duration:
                 source.pump()
                 if time.monotonic() - drawn >= period:
-                    live.update(render(model.state()), refresh=True)
+                    live.update(render(model.state(), live.console.width), refresh=True)
                     drawn = time.monotonic()
                 time.sleep(PUMP_S)
     except KeyboardInterrupt:

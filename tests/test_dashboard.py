@@ -91,7 +91,7 @@ def test_the_screen_shows_every_field():
     console = Console(width=160, record=True, file=open(os.devnull, "w"))  # noqa: SIM115 - closed with it
     console.print(render(model.state()))
     screen = console.export_text()
-    for shown in ("t=12.34 s", "rtf x2.01", "mode trajectory", "ARMED", "[--------------------|", "margin",
+    for shown in ("t=12.34 s", "rtf x2.01", "mode trajectory", "ARMED", "[" + "-" * 30 + "|", "margin",
                   "track err", "0.0100", "(0.100,0.200,0.300)", "(0.110,0.190,0.310)", "frames_ok 500",
                   "bad_crc 1", "boundary X refused"):  # fmt: skip
         assert shown in screen, shown
@@ -142,7 +142,8 @@ def test_the_dashboard_under_tmux_shows_every_field(flight):
 
     s, v, url = flight
     session = f"dash-{s.run_id}"
-    command = " ".join(_watch_command(url, "--duration", "600"))
+    # the tmux server keeps the environment of whoever started it (COLUMNS=80 under pytest): the pane's size rules
+    command = " ".join(["env", "-u", "COLUMNS", "-u", "LINES", *_watch_command(url, "--duration", "600")])
     env = {"PYTHONPATH": os.environ.get("PYTHONPATH", ""), "TERM": "xterm-256color"}
     subprocess.run(["tmux", "new-session", "-d", "-s", session, "-x", "160", "-y", "50",
                     *[f"-e{k}={val}" for k, val in env.items()], command], check=True)  # fmt: skip
@@ -164,7 +165,10 @@ def test_the_dashboard_under_tmux_shows_every_field(flight):
             estimates = all(row.count("(") == 3 for row in dashes) and len(dashes) == 2
             return all(w in text for w in wanted) and estimates and text
 
-        text = _wait(complete, "every field on the pane")
+        try:
+            text = _wait(complete, "every field on the pane")
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}; the pane:\n{pane()}") from None
         rows = {row.split("│")[1].strip(): row for row in text.splitlines() if row.count("│") > 6}
         for axis in ("X", "Y", "Z", "phi", "theta", "psi"):
             assert "|" in rows[axis] or "<" in rows[axis] or ">" in rows[axis], rows.get(axis)
