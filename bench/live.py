@@ -1,0 +1,201 @@
+"""The live view costs the flight nothing: lockstep paper runs with and without Foxglove clients.
+
+    .venv/bin/python bench/live.py [--duration 60] [--seed 1] [--clients 3] [--pause 30] [--json FILE]
+
+Three lockstep paper runs of the real processes (launcher, recorder, autopilot, simulator), the same seed:
+
+- ``none``: no live view at all;
+- ``clients``: ``heli-gcs live`` with ``--clients`` Foxglove WebSocket clients (``foxglove.sdk.v1``, each
+  in a process of its own) subscribed to every channel it advertises;
+- ``paused``: ``heli-gcs live`` with one client that subscribes to everything and is then stopped
+  (SIGSTOP) for ``--pause`` wall seconds while the run flies: its socket fills, as a frozen viewer's does.
+
+Claims: the real-time factor (simulated s per wall s, the simulator's own ``rtf_run``) with the clients is
+within 5 % of ``none``; the metrics JSON of every run equals ``none``'s (a lockstep run is deterministic,
+so anything the live view changed would show); no log frame is lost (the recorder's loss counters in the
+log's metadata: ``lost``, ``lost_steps`` and ``write_errors`` zero; ``loss_events``, the jumps of any source's
+sequence number, is shown beside them: it is not zero without a live view either). Prints a table and the
+verdicts; exits 1 when a claim fails. The real-time factor is a wall-clock figure: on a machine shared with
+other work it is noisy, and only a quiet machine's figure says anything about 5 %. The clients run on this
+machine, so their own reading (Python, websockets) is counted against the flight: a viewer elsewhere costs less.
+
+``bench/live.py client URL`` is one client (the benchmark starts them): it prints a JSON line of what it
+received when it gets SIGTERM.
+"""
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from helisitl.transport import bus as busmod  # noqa: E402
+
+RTF_TOLERANCE = 0.05
+LOSS_COUNTERS = ("lost", "lost_steps", "write_errors")  # the vehicle's frames and steps missing, writes refused
+READY_S = 120.0  # wall seconds a client may take to connect and subscribe
+
+
+# -- one client, in its own process ------------------------------------------------------------------------
+def client_main(url: str) -> int:
+    from helisitl.transport.live.client import LiveClient
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    client = None
+    while client is None and not stop.is_set():
+        try:
+            client = LiveClient(url)
+        except OSError:
+            time.sleep(0.1)
+    subscribed: set[str] = set()
+    while not stop.is_set():
+        fresh = client.subscribe()  # channels are advertised as their first message is published
+        if fresh and not subscribed:
+            print("subscribed", flush=True)  # the benchmark waits for this line
+        subscribed.update(fresh)
+        stop.wait(0.2)
+    print(json.dumps({"topics": len(subscribed), "messages": sum(client.counts.values())}), flush=True)
+    client.close()
+    return 0
+
+
+class Client:
+    def __init__(self, url: str):
+        self.proc = subprocess.Popen([sys.executable, __file__, "client", url], stdout=subprocess.PIPE, text=True)
+        self.ready = threading.Event()
+        self.lines: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line.strip())
+            if line.startswith("subscribed"):
+                self.ready.set()
+
+    def finish(self) -> dict:
+        self.proc.send_signal(signal.SIGCONT)
+        self.proc.terminate()
+        try:
+            self.proc.wait(30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        time.sleep(0.2)  # the reader thread takes the last line
+        tail = [json.loads(x) for x in self.lines if x.startswith("{")]
+        return tail[-1] if tail else {"topics": 0, "messages": 0}
+
+
+def _pauser(client: Client, pause_s: float, done: threading.Event, report: dict) -> None:
+    """SIGSTOP the client once it is subscribed, SIGCONT after ``pause_s`` (or at the run's end)."""
+    if not client.ready.wait(READY_S):
+        return
+    time.sleep(0.5)  # it is receiving
+    client.proc.send_signal(signal.SIGSTOP)
+    stopped = time.monotonic()
+    done.wait(pause_s)
+    report["stopped_s"] = time.monotonic() - stopped
+    report["ended_while_stopped"] = done.is_set()
+    client.proc.send_signal(signal.SIGCONT)
+
+
+# -- the runs ----------------------------------------------------------------------------------------------
+def loss_counters(log: Path) -> dict:
+    from helisitl.logs.channels import RECORDER_METADATA
+    from helisitl.logs.logstream import LogReader
+
+    meta = LogReader(log).metadata.get(RECORDER_METADATA, {})
+    return {k: int(meta.get(k, -1)) for k in (*LOSS_COUNTERS, "loss_events")}
+
+
+def fly(kind: str, duration: float, seed: int, clients: int, pause_s: float, directory: Path) -> dict:
+    from helisitl.run import launcher, scenario
+
+    sc = scenario.load("paper")
+    port = busmod.free_tcp_port()
+    url = f"ws://127.0.0.1:{port}"
+    live = None if kind == "none" else ["--live", f"127.0.0.1:{port}"]
+    started = [Client(url) for _ in range(clients if kind == "clients" else 1 if kind == "paused" else 0)]
+    done, pause = threading.Event(), {}
+    if kind == "paused":
+        threading.Thread(target=_pauser, args=(started[0], pause_s, done, pause), daemon=True).start()
+    wall = time.monotonic()
+    try:
+        m, log, pace = launcher.run(sc, "paper", duration=duration, seed=seed, speed=None, quiet=True, udp=None,
+                                    log_path=str(directory / f"{kind}.mcap"), live=live)  # fmt: skip
+    finally:
+        wall = time.monotonic() - wall
+        done.set()
+        time.sleep(0.1)
+        received = [c.finish() for c in started]
+    return {"kind": kind, "rtf": pace["rtf"], "wall_s": wall, "metrics": m, "loss": loss_counters(log),
+            "clients": len(started), "ready": all(c.ready.is_set() for c in started), "received": received,
+            **pause}  # fmt: skip
+
+
+def _metrics_text(m: dict) -> str:
+    return json.dumps(m, sort_keys=True, default=str)
+
+
+def verdicts(runs: dict) -> dict:
+    base = runs["none"]
+    ratio = runs["clients"]["rtf"] / base["rtf"] if base["rtf"] and runs["clients"]["rtf"] else None
+    return {
+        "rtf_within_5pct": ratio is not None and abs(ratio - 1.0) <= RTF_TOLERANCE,
+        "rtf_ratio": ratio,
+        "metrics_equal": all(_metrics_text(r["metrics"]) == _metrics_text(base["metrics"]) for r in runs.values()),
+        "no_frame_lost": all(r["loss"][k] == 0 for r in runs.values() for k in LOSS_COUNTERS),
+        "clients_subscribed": all(r["ready"] for r in runs.values()),
+    }
+
+
+def table(runs: dict, verdict: dict) -> str:
+    rows = [f"{'run':<8} {'clients':>7} {'rtf':>8} {'wall s':>8} {'metrics = none':>15} {'lost':>5} {'seq jumps':>9} "
+            f"{'msgs received':>14} {'stopped s':>9}"]  # fmt: skip
+    base = _metrics_text(runs["none"]["metrics"])
+    for r in runs.values():
+        received = "/".join(str(x["messages"]) for x in r["received"]) or "-"
+        stopped = f"{r['stopped_s']:.1f}" if "stopped_s" in r else "-"
+        rows.append(f"{r['kind']:<8} {r['clients']:>7} {r['rtf'] or float('nan'):>8.3f} {r['wall_s']:>8.1f} "
+                    f"{str(_metrics_text(r['metrics']) == base):>15} {sum(r['loss'][k] for k in LOSS_COUNTERS):>5} "
+                    f"{r['loss']['loss_events']:>9} {received:>14} "
+                    f"{stopped:>9}")  # fmt: skip
+    ratio = verdict["rtf_ratio"]
+    rows.append(f"rtf with clients / none: {ratio:.3f}" if ratio else "rtf with clients / none: -")
+    rows += [f"{k}: {v}" for k, v in verdict.items() if k != "rtf_ratio"]
+    return "\n".join(rows)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds of each run")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--clients", type=int, default=3)
+    ap.add_argument("--pause", type=float, default=30.0, help="wall seconds the paused client is stopped")
+    ap.add_argument("--json", help="also write the figures here")
+    a = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="bench-live-") as tmp:
+        runs = {kind: fly(kind, a.duration, a.seed, a.clients, a.pause, Path(tmp))
+                for kind in ("none", "clients", "paused")}  # fmt: skip
+    verdict = verdicts(runs)
+    print(table(runs, verdict))
+    if runs["paused"].get("ended_while_stopped"):
+        print(f"note: the run ended before the client had been stopped {a.pause:g} s "
+              f"({runs['paused']['stopped_s']:.1f} s): a longer --duration covers the whole pause")  # fmt: skip
+    if a.json:
+        Path(a.json).write_text(json.dumps({"runs": runs, "verdicts": verdict}, indent=1, default=str))
+    claims = ("rtf_within_5pct", "metrics_equal", "no_frame_lost", "clients_subscribed")
+    return 0 if all(verdict[k] for k in claims) else 1
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["client"]:
+        sys.exit(client_main(sys.argv[2]))
+    sys.exit(main())

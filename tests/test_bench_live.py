@@ -1,0 +1,35 @@
+"""bench/live.py at a tiny size: its figures are well-formed and the claims that do not hang on the wall clock
+hold (metrics equal, no frame lost, every client subscribed and receiving, the paused one stopped)."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "bench" / "live.py"
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_bench_live_tiny(tmp_path):
+    out = tmp_path / "live.json"
+    done = subprocess.run([sys.executable, str(BENCH), "--duration", "3", "--clients", "2", "--pause", "1",
+                           "--json", str(out)], capture_output=True, text=True, timeout=540)  # fmt: skip
+    assert done.returncode in (0, 1), done.stderr[-2000:]
+    figures = json.loads(out.read_text())
+    runs, verdicts = figures["runs"], figures["verdicts"]
+    assert set(runs) == {"none", "clients", "paused"}
+    for run in runs.values():
+        assert isinstance(run["rtf"], float) and math.isfinite(run["rtf"]) and run["rtf"] > 0, run["kind"]
+        assert run["loss"]["lost"] == run["loss"]["lost_steps"] == run["loss"]["write_errors"] == 0, run["loss"]
+    assert [r["clients"] for r in runs.values()] == [0, 2, 1]
+    assert all(c["messages"] > 0 and c["topics"] > 10 for r in runs.values() for c in r["received"])
+    assert runs["paused"]["stopped_s"] >= 0.9 or runs["paused"]["ended_while_stopped"]
+    assert verdicts["metrics_equal"] and verdicts["no_frame_lost"] and verdicts["clients_subscribed"]
+    # the real-time factor's 5 % is a wall-clock claim on a shared machine: reported, and the exit status says it
+    assert verdicts["rtf_ratio"] == pytest.approx(runs["clients"]["rtf"] / runs["none"]["rtf"])
+    assert (done.returncode == 0) == verdicts["rtf_within_5pct"]
+    assert "rtf with clients / none" in done.stdout and "metrics_equal: True" in done.stdout
