@@ -107,6 +107,8 @@ def test_scene_box_follows_the_bounds_and_mission_traffic_gives_waypoints():
                                                      "mission_type": 0}, 0)  # fmt: skip
     assert scene.waypoints == [(0.0, 0.0, -10.0), (10.0, 0.0, -10.0)]
     assert not problems(body, topics.SCENE_UPDATE)
+    scene.set_waypoints([(1, 2, -3), (float("nan"), 0, 0), (4, 5)])  # a download: the bad points dropped
+    assert scene.waypoints == [(1.0, 2.0, -3.0)]
 
 
 def test_the_server_stays_on_loopback_unless_asked():
@@ -150,6 +152,15 @@ def _sim_advance(client, seconds):
     _wait(lambda: client.latest_time() - t0 >= seconds * 1e9, f"{seconds} s of server time", timeout=60 + 10 * seconds)
 
 
+def _mission():
+    from gcs import MissionItem
+
+    return [MissionItem.waypoint(3.0, 0.0, -10.0), MissionItem.waypoint(3.0, 3.0, -10.0)]
+
+
+MISSION = _mission()
+
+
 @pytest.fixture(scope="module")
 def live_run(module_sitl, tmp_path_factory):
     """A hovering lockstep run with a recorder, and ``heli-gcs live --live-control`` on its bus."""
@@ -166,6 +177,7 @@ def live_run(module_sitl, tmp_path_factory):
             s.start("autopilot.process", "--scenario", "hover", "--scenario-trajectory")
             v = Vehicle(BusTransport(bus), wall_factor=6.0)
             v.wait_heartbeat(60)
+            v.mission.upload(MISSION)  # before the view starts: it downloads it
             v.action.arm()
             v.action.set_mode("trajectory")
             s.start("simulator.process", "--scenario", "hover", "--duration", "3600", "--speed", "2")
@@ -234,6 +246,28 @@ def test_live_channels_time_scene_services_and_parameters(live_run):
     assert [a["result"] for a in acks if a["axis"] == 0][-2:] == [HELI_RESULT_ACCEPTED, HELI_RESULT_INVERTED]
     values = [d for _topic, _t, d in read_messages(log, topics=("/mav/1/1/PARAM_VALUE",)) if d["param_id"] == "H11"]
     assert values[-1]["param_value"] == pytest.approx(wanted, rel=1e-6)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_a_mission_loaded_before_the_view_started_is_in_its_scene(live_run):
+    url = live_run[0]
+    client = _client(url)
+    try:
+        _wait(lambda: any(c["topic"] == "/scene/objects" for c in client.channels.values()), "/scene/objects")
+        client.subscribe(["/scene/objects"])
+
+        def waypoints():
+            for _t, payload in reversed(client.messages["/scene/objects"]):
+                entity = next((e for e in json.loads(payload)["entities"] if e["id"] == "waypoints"), None)
+                if entity is not None:
+                    return [(b["pose"]["position"]["x"], b["pose"]["position"]["y"], b["pose"]["position"]["z"])
+                            for b in entity["spheres"]]  # fmt: skip
+            return None
+
+        assert _wait(waypoints, "the waypoints in the scene") == [(it.x, it.y, it.z) for it in MISSION]
+    finally:
+        client.close()
 
 
 @pytest.mark.slow

@@ -6,6 +6,11 @@ process hold a publisher up), the samples turned into the log's channels and the
 :class:`~helisitl.transport.live.feed.LiveFeed`, served by :class:`~helisitl.transport.live.server.LiveServer`
 with the simulator's clock as server time. With ``--live-control`` the viewer's services and parameters go to
 the vehicle through :class:`~gcs.live.steering.Steering`. Stops on SIGINT or SIGTERM.
+
+A mission loaded before the view started crosses the bus no more, so the view downloads it once at start
+(MISSION_REQUEST_LIST through the Vehicle API, in a thread of its own: the feed never waits for it); the
+autopilot's answers reach the scene like any mission traffic, and the items downloaded become its waypoints.
+A vehicle that does not answer leaves the scene without them (a warning on stderr), nothing else.
 """
 
 from __future__ import annotations
@@ -16,13 +21,14 @@ import threading
 import time
 import uuid
 
-from helisitl.protocol.constants import GCS_COMPID, GCS_SYSID
+from helisitl.protocol.constants import FRAME_LOCAL_NED, GCS_COMPID, GCS_SYSID
 from helisitl.transport.bus import Bus, config_from_args, run_key
 from helisitl.transport.live.feed import DISPLAY_RATE_HZ, LiveFeed
 from helisitl.transport.live.server import DEFAULT_HOST, DEFAULT_PORT, LiveServer, parse_address
 
 INBOX_CAPACITY = 1 << 15  # samples held between two drains; lossy: the newest are kept
 IDLE_S = 0.01
+MISSION_TIMEOUT_S = 30.0  # simulated seconds for the first heartbeat and each answer of the download
 
 
 def add_live_arguments(parser) -> None:
@@ -60,6 +66,22 @@ class LiveView:
 
     def stop(self) -> None:
         self._stop.set()
+
+    def fetch_mission(self, sysid: int = 1, timeout_sim: float = MISSION_TIMEOUT_S) -> bool:
+        """Download the vehicle's mission once (see the module's docstring); whether it answered."""
+        from gcs import Vehicle
+        from gcs.transport import BusTransport
+
+        try:
+            with Vehicle(BusTransport(self.bus, sysid), sysid) as v:
+                v.wait_heartbeat(timeout_sim)
+                items = v.mission.download(timeout_sim=timeout_sim)
+        except Exception as exc:  # noqa: BLE001 - TimedOut, Refused, a bus closing: the view goes on without them
+            print(f"heli-gcs live: no mission from the vehicle ({exc}); waypoints appear when one is sent",
+                  file=sys.stderr, flush=True)  # fmt: skip
+            return False
+        self.feed.scene.set_waypoints([(it.x, it.y, it.z) for it in items if it.frame == FRAME_LOCAL_NED])
+        return True
 
     def step(self) -> int:
         """Serve what has arrived; the samples taken."""
@@ -102,6 +124,7 @@ def serve(a) -> int:
             return 2
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: view.stop())
+        threading.Thread(target=view.fetch_mission, args=(a.sysid,), daemon=True, name="mission").start()
         steer = " (steering on: --live-control)" if a.live_control else ""
         print(f"live view of run {a.run_id}: {view.server.url}{steer}  (Foxglove: Open connection -> "
               f"Foxglove WebSocket -> {view.server.url})", flush=True)  # fmt: skip

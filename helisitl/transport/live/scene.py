@@ -7,7 +7,8 @@ frame and a logged twin move the scene alike) and returns the scene messages it 
 - ``/scene/trail`` (foxglove.PosesInFrame): its last :data:`TRAIL_POSES` poses;
 - ``/scene/objects`` (foxglove.SceneUpdate): the box of the position bounds in force (HELI_CTRL_POS
   ``bound_low``/``bound_up``: it moves as they move), the safe reference (``pos_r``, the SPA + DSC output),
-  the desired position (``pos_d``) and the mission's waypoints (local NED items, from the mission traffic);
+  the desired position (``pos_d``) and the mission's waypoints (local NED items, from the mission traffic, or
+  :meth:`Scene.set_waypoints` from a download);
 - ``/scene/tf`` (foxglove.FrameTransform): the NED frame under Foxglove's z-up ``world``.
 
 Each at most :data:`SCENE_RATE_HZ` times a simulated second; the transform once a simulated second.
@@ -133,6 +134,10 @@ class Scene:
                     "points": [vec(w) for w in self.waypoints], "color": WAYPOINT_COLOR}  # fmt: skip
             entities.append({**common, "id": "waypoints", "spheres": balls, "lines": [path]})
         return {"deletions": [], "entities": entities}
+
+    def set_waypoints(self, points) -> None:
+        """The mission's local NED points as downloaded (a view started after the upload); bad points dropped."""
+        self.waypoints = [tuple(float(v) for v in p) for p in points if len(p) == 3 and _finite(p)][:MAX_WAYPOINTS]
 
     def _mission(self, name: str, msg: dict) -> None:
         """The mission as it crosses the bus (an upload or a download, whoever asked): complete once every
