@@ -27,6 +27,7 @@ REFRESH_HZ = 4.0
 PUMP_S = 0.02  # wall seconds between two reads of the link
 SIDE_CAPACITY = 8  # samples each side subscription holds (lossy: the newest)
 MAX_BAR_WIDTH = 60
+NEAR_POSITION_M, NEAR_ANGLE_RAD = 0.5, 0.087  # a margin under these is shown yellow (0.087 rad: 5 deg)
 SIDE_STREAMS = ((AUTOPILOT_COMPID, "HELI_CTRL_ATT"), (AUTOPILOT_COMPID, "HELI_LINK_STATS"),
                 (SIM_COMPID, "HELI_SIM_TRUTH"))  # fmt: skip
 
@@ -81,8 +82,8 @@ def render(state: DashboardState, columns: int = 160) -> Group:
         axes.add_column(name, justify=justify, no_wrap=True)
     for k, a in enumerate(state.axes):
         margin = a.margin
-        style = "red" if margin is not None and margin < 0 else ("yellow" if margin is not None and margin < 0.5
-                                                                 else "")  # fmt: skip
+        near = NEAR_ANGLE_RAD if k in ANGLE_AXES else NEAR_POSITION_M
+        style = "" if margin is None else "red" if margin < 0 else "yellow" if margin < near else ""
         axes.add_row(a.name, _angle(a.value, k), _angle(a.lower, k, 2), Text(bar(a, width), style=style),
                      _angle(a.upper, k, 2), Text(_angle(margin, k, 2), style=style), _angle(a.error, k, 4))  # fmt: skip
     hodo = Table(title="HODO estimates against truth (HELI_SIM_TRUTH)", title_justify="left")
