@@ -3,7 +3,7 @@
 The JSON channels are named as the recorder names them, ``/mav/<s>/<c>/<NAME>`` with schema ``mavlink.<NAME>``
 (:meth:`helisitl.protocol.jsonform.Layout.json_schema`), and the process logs ``/log/<name>`` with
 ``foxglove.Log``. The logs layer lies above this one, so the three names are repeated here, and
-tests/test_live_feed.py checks that they equal the recorder's. The scene uses Foxglove's well-known schemas
+tests/test_live.py checks that they equal the recorder's. The scene uses Foxglove's well-known schemas
 (they are recognised by their exact names) in their JSON form: a NED frame under Foxglove's z-up ``world``.
 """
 
