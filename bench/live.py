@@ -16,8 +16,9 @@ so anything the live view changed would show); no log frame is lost (the recorde
 log's metadata: ``lost``, ``lost_steps`` and ``write_errors`` zero; ``loss_events``, the jumps of any source's
 sequence number, is shown beside them: it is not zero without a live view either). Prints a table and the
 verdicts; exits 1 when a claim fails. The real-time factor is a wall-clock figure: on a machine shared with
-other work it is noisy, and only a quiet machine's figure says anything about 5 %. The clients run on this
-machine, so their own reading (Python, websockets) is counted against the flight: a viewer elsewhere costs less.
+other work it is noisy (the table shows the load average at each run's start and end), and only a quiet
+machine's figure says anything about 5 %. The clients run on this machine, so their own reading (Python,
+websockets) is counted against the flight: a viewer elsewhere costs less.
 
 ``bench/live.py client URL`` is one client (the benchmark starts them): it prints a JSON line of what it
 received when it gets SIGTERM.
@@ -126,7 +127,7 @@ def fly(kind: str, duration: float, seed: int, clients: int, pause_s: float, dir
     done, pause = threading.Event(), {}
     if kind == "paused":
         threading.Thread(target=_pauser, args=(started[0], pause_s, done, pause), daemon=True).start()
-    wall = time.monotonic()
+    wall, load = time.monotonic(), os.getloadavg()[0]
     try:
         m, log, pace = launcher.run(sc, "paper", duration=duration, seed=seed, speed=None, quiet=True, udp=None,
                                     log_path=str(directory / f"{kind}.mcap"), live=live)  # fmt: skip
@@ -135,7 +136,8 @@ def fly(kind: str, duration: float, seed: int, clients: int, pause_s: float, dir
         done.set()
         time.sleep(0.1)
         received = [c.finish() for c in started]
-    return {"kind": kind, "rtf": pace["rtf"], "wall_s": wall, "metrics": m, "loss": loss_counters(log),
+        load = (load, os.getloadavg()[0])  # the machine's load (1 min) at the start and the end: noise
+    return {"kind": kind, "rtf": pace["rtf"], "wall_s": wall, "load": load, "metrics": m, "loss": loss_counters(log),
             "clients": len(started), "ready": all(c.ready.is_set() for c in started), "received": received,
             **pause}  # fmt: skip
 
@@ -158,7 +160,7 @@ def verdicts(runs: dict) -> dict:
 
 def table(runs: dict, verdict: dict) -> str:
     rows = [f"{'run':<8} {'clients':>7} {'rtf':>8} {'wall s':>8} {'metrics = none':>15} {'lost':>5} {'seq jumps':>9} "
-            f"{'msgs received':>14} {'stopped s':>9}"]  # fmt: skip
+            f"{'msgs received':>14} {'stopped s':>9} {'load':>9}"]  # fmt: skip
     base = _metrics_text(runs["none"]["metrics"])
     for r in runs.values():
         received = "/".join(str(x["messages"]) for x in r["received"]) or "-"
@@ -166,7 +168,7 @@ def table(runs: dict, verdict: dict) -> str:
         rows.append(f"{r['kind']:<8} {r['clients']:>7} {r['rtf'] or float('nan'):>8.3f} {r['wall_s']:>8.1f} "
                     f"{str(_metrics_text(r['metrics']) == base):>15} {sum(r['loss'][k] for k in LOSS_COUNTERS):>5} "
                     f"{r['loss']['loss_events']:>9} {received:>14} "
-                    f"{stopped:>9}")  # fmt: skip
+                    f"{stopped:>9} {r['load'][0]:>4.1f}-{r['load'][1]:<4.1f}")  # fmt: skip
     ratio = verdict["rtf_ratio"]
     rows.append(f"rtf with clients / none: {ratio:.3f}" if ratio else "rtf with clients / none: -")
     rows += [f"{k}: {v}" for k, v in verdict.items() if k != "rtf_ratio"]
