@@ -47,7 +47,7 @@ from helisitl.transport import bus as busmod
 from . import metrics, placement
 from .bringup import bring_up_vehicle, load_scenario, start_simulator  # noqa: F401 - load_scenario: for users
 from .bringup import wait_for_recorder as _wait_for_recorder  # noqa: F401 - the name tests use
-from .plan import LOCKSTEP_PAIR, plan_run, run_metadata
+from .plan import LIVE, LOCKSTEP_PAIR, plan_run, run_metadata
 from .supervisor import (  # noqa: F401
     STOP_S,
     STOPPED_S,
@@ -136,6 +136,7 @@ def run(
     stall_s: float = NO_PROGRESS_S,
     bus_signing: bool = False,
     pin: bool = False,
+    live: list[str] | None = None,
 ) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
     real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported, and
@@ -144,7 +145,8 @@ def run(
     without simulated-time progress that fail the run; ``bus_signing``: every frame on the bus signed with
     a key drawn for this run (handed to the children in their environment); ``pin``: the simulator and
     the autopilot on one CPU, the recorder and this process on the others (:mod:`.placement`; nothing
-    pinned with fewer than two CPUs or none free). Raises ChildFailed naming what failed."""
+    pinned with fewer than two CPUs or none free); ``live``: the arguments of a ``heli-gcs live`` child
+    (``--live [HOST:]PORT`` ...), started before the simulator. Raises ChildFailed naming what failed."""
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
     log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
@@ -161,7 +163,7 @@ def run(
     plan = plan_run(sc, scenario_arg, run_id=run_id, port=busmod.free_tcp_port(), log=log, duration=duration,
                     seed=seed, speed=speed, controller=controller, metadata=meta, hub_name=HUB_NAME,
                     deadline_ms=deadline_ms, env=env, pair_env=cpus.env(True) if cpus else None,
-                    others_env=cpus.env(False) if cpus else None)  # fmt: skip
+                    others_env=cpus.env(False) if cpus else None, live=tuple(live) if live else None)  # fmt: skip
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
     try:
         return _fly(sc, plan, quiet=quiet, udp=udp, udp_all=udp_all, udp_key=udp_key, stall_s=stall_s,
@@ -198,6 +200,8 @@ def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration):
                 from helisitl.transport.bridge import start_bridge
 
                 bridge = start_bridge(bus, udp, everything=udp_all, key=udp_key)
+            if any(spec.name == LIVE for spec in plan.children):  # one more ground-side reader, off the pair's CPU
+                supervisor.start(plan.child(LIVE))
             clock = SimulatorClock(bus, VEHICLE_SYSID)
             rates = bus.subscribe(f"{VEHICLE_SYSID}/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=64, lossy=True)
             held = bus.subscribe(f"{VEHICLE_SYSID}/{SIM_COMPID}/mav/NAMED_VALUE_INT", capacity=64, lossy=True)

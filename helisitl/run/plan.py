@@ -16,7 +16,7 @@ from pathlib import Path
 from helisitl.logs.recorder import collect_run_metadata
 from helisitl.transport import bus as busmod
 
-RECORDER, AUTOPILOT, SIMULATOR = "recorder", "autopilot", "simulator"
+RECORDER, AUTOPILOT, SIMULATOR, LIVE = "recorder", "autopilot", "simulator", "live"
 LOCKSTEP_PAIR = (SIMULATOR, AUTOPILOT)  # strictly alternating: the stall watch and the CPU placement treat them as one
 
 
@@ -75,10 +75,12 @@ def plan_run(sc, scenario_arg: str, *, run_id: str, port: int, log: Path, durati
              speed: float | None = None, controller: str | None = None, metadata: dict[str, str],
              hub_name: str = "launcher", deadline_ms: float | None = None, sim_args: tuple[str, ...] = (),
              autopilot_args: tuple[str, ...] = (), env: dict[str, str] | None = None,
-             pair_env: dict[str, str] | None = None, others_env: dict[str, str] | None = None) -> RunPlan:  # fmt: skip
+             pair_env: dict[str, str] | None = None, others_env: dict[str, str] | None = None,
+             live: tuple[str, ...] | None = None) -> RunPlan:  # fmt: skip
     """The plan of one run. ``controller``: the autopilot's ``--controller`` (None: the scenario's);
     ``env``: for every child (e.g. the bus signing key), ``pair_env`` / ``others_env`` on top of it for the
-    lockstep pair / the others (the CPU placement)."""
+    lockstep pair / the others (the CPU placement); ``live``: the arguments of a live view (``heli-gcs live``:
+    one more ground-side reader, started before the simulator, off the pair's CPU), None for none."""
     member = member_args(run_id, port)
     common = dict(env or {})
 
@@ -87,10 +89,12 @@ def plan_run(sc, scenario_arg: str, *, run_id: str, port: int, log: Path, durati
         return ChildSpec(name, tuple(argv), tuple({**common, **(extra or {})}.items()))
 
     chosen = ["--controller", controller] if controller else []
+    viewer = (spec(LIVE, ["gcs.live.process", *member, *live]),) if live else ()
     return RunPlan(run_id, port, log, hub_name, metadata, (
         spec(RECORDER, ["helisitl.logs.logcli", "record", *member, "--out", str(log), "--meta-json",
                         json.dumps(metadata), "--stop-when-gone", hub_name]),
         spec(AUTOPILOT, ["autopilot.process", "--scenario", scenario_arg, *autopilot_args, *chosen, *member]),
+        *viewer,
         spec(SIMULATOR, ["simulator.process", *simulator_args(scenario_arg, duration=duration, seed=seed, speed=speed,
                                                               deadline_ms=deadline_ms, extra=sim_args), *member]),
     ))  # fmt: skip
