@@ -70,55 +70,36 @@ from helisitl.protocol.constants import (
     AUTOPILOT_COMPID,
     GCS_SYSID,
     HOLD,
-    MAV_RESULT_ACCEPTED,
-    MAV_RESULT_DENIED,
-    MAV_RESULT_FAILED,
-    MAV_RESULT_UNSUPPORTED,
-    MAV_TYPE_GCS,
     MISSION,
-    MISSION_MODE_ACTIVE,
-    MISSION_MODE_SUSPENDED,
-    MISSION_STATE_ACTIVE,
-    MISSION_STATE_COMPLETE,
-    MISSION_STATE_NO_MISSION,
-    MISSION_STATE_NOT_STARTED,
-    MISSION_STATE_PAUSED,
-    MISSION_TOTAL_NONE,
-    MODE_NAMES,
     SEVERITY_CRITICAL,
     SEVERITY_INFO,
     SEVERITY_WARNING,
     SIM_COMPID,
-    STANDBY,
-    TRAJECTORY,
 )
 from helisitl.transport import bus as busmod
 
-from . import arming, registry
-from . import gains as gains_mod
-from . import mission as mission_mod
-from . import references as refs_mod
-from . import waypoints as wp_mod
-from .commands import CommandService
-from .controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
-from .events import Refusals, reply, statustext_chunks
-from .failsafes import Failsafes
-from .parameters import ParameterService
-from .reference_service import ReferenceService
-from .telemetry import DEFAULT_ORIGIN, STATE_MESSAGES, STREAM_US, Telemetry, VehicleView
-from .telemetry import heartbeat as heartbeat_reply
-from .timesync import ping_reply, timesync_reply
+from .laws import gains as gains_mod
+from .laws import registry
+from .laws.controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
+from .services import arming
+from .services import mission as mission_protocol
+from .services import reference_table as refs_mod
+from .services.commands import CommandService
+from .services.events import HEARTBEAT_NOW, Refusal, Refusals, Reply, Status, statustext_chunks
+from .services.failsafes import Failsafes, GroundStationWatch
+from .services.helm import Helm
+from .services.mission_execution import MissionExecution, MissionService
+from .services.modes import ModeMachine, Prospects
+from .services.parameter_protocol import ParameterService
+from .services.reference_updates import ReferenceService
+from .services.telemetry import DEFAULT_ORIGIN, Streams, Telemetry, VehicleView
+from .services.telemetry import heartbeat as heartbeat_reply
+from .services.timesync import LinkTiming
 
-COMMAND_NAMES = ("COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
-                 "HELI_TRAJECTORY", "HELI_BOUNDARY", "HELI_BOUNDARY_REQUEST", "HEARTBEAT", "TIMESYNC",
-                 "PING")  # fmt: skip
-MISSION_NAMES = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
-                 "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
-                 *mission_mod.PARTIAL_LISTS)  # fmt: skip
-# one subscription over all of them, other processes' only (we send some ourselves: downloads, acks, TIMESYNC)
-SERVICE_NAMES = MISSION_NAMES + COMMAND_NAMES
-PARAMETER_NAMES = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET")
-REFERENCE_NAMES = ("HELI_TRAJECTORY", "HELI_BOUNDARY", "HELI_BOUNDARY_REQUEST")
+# one subscription over every name a service handles, other processes' only (we send some ourselves:
+# downloads, acks, TIMESYNC); each sender's messages are handled in the order it sent them
+SERVICE_NAMES = (*MissionService.handles, *CommandService.handles, *ParameterService.handles,
+                 *ReferenceService.handles, *GroundStationWatch.handles, *LinkTiming.handles)  # fmt: skip
 # frames nobody waits on: zenoh may batch them (the lockstep answer and the service replies go express)
 BATCHED_NAMES = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
                  "VFR_HUD", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
@@ -149,10 +130,10 @@ class Autopilot:
         self.ctrl_period_us = sc.control_dt_us if rate_hz is None else int(round(1e6 / rate_hz))
         # one state per control frame paces telemetry: no stream can go faster
         self.telemetry = Telemetry(origin, min_interval_us=self.ctrl_period_us)
-        self.commands = CommandService(self, sysid=bus.sysid)
         self.parameters.control_dt_s = self.ctrl_period_us * 1e-6  # PARAM_SET keeps the filters stable at it
         self.refs = references or refs_mod.References.from_table(refs_mod.reference_table(sc))
         self.references = ReferenceService(self.refs)
+        self.modes = ModeMachine()
         # the per-frame messages: a value reader and precompiled packers (no message objects)
         sim_source = f"{self.simulator[0]}/{self.simulator[1]}"
         self.odometry = bus.subscribe_values("ODOMETRY", capacity=1 << 14, lockstep=True, source=sim_source)
@@ -166,13 +147,15 @@ class Autopilot:
         self.clock = bus.subscribe(f"{sim_source}/mav/SYSTEM_TIME", capacity=1 << 14)
         # every service message on one subscription: each sender's in the order it sent them
         self.inputs = bus.subscribe("*", names=SERVICE_NAMES, remote_only=True, capacity=INPUT_CAPACITY)
-        self.missions = mission_mod.MissionServer(origin, envelope=lambda: self.refs.position_envelope(
+        self.missions = mission_protocol.MissionServer(origin, envelope=lambda: self.refs.position_envelope(
             self.sim_now_us), local_scale=local_scale)  # fmt: skip
-        self.mission_run = wp_mod.MissionRun([])
-        self.mission_seq = 0  # the current mission item (MISSION_CURRENT)
-        self.mission_start = None  # (point, heading) to start from at the next control step, or None
-        self.mission_restart = True
-        self.armed, self.mode = False, STANDBY
+        self.mission = MissionExecution(self.missions, self.modes, self._resume_point, self._prospects)
+        self.helm = Helm(self.modes, self.mission, self._prospects, self._readiness)
+        self.commands = CommandService(self.helm, Streams(self.telemetry, self._snapshot), sysid=bus.sysid)
+        self.mission_service = MissionService(self.missions, self.mission, time.monotonic)
+        self.services = (self.commands, self.parameters, self.references, self.mission_service, LinkTiming(),
+                         GroundStationWatch(self.failsafes, self.refusals, time.monotonic))  # fmt: skip
+        self.dispatch = {name: service for service in self.services for name in service.handles}
         self.ctrl = new_buffers()
         self.started = False
         self.refs_now = np.empty(REF_SIZE)
@@ -180,7 +163,6 @@ class Autopilot:
         self._decoded = np.empty(ODOMETRY_FIELDS)  # on_state's decoded fields
         self.meas = np.zeros(12)
         self.controls = np.zeros(16)
-        self.hold_point = (0.0, 0.0, 0.0, 0.0)  # x, y, z, psi held in mode hold
         self.last_state_us = None
         self.last_ctrl_us = None
         self.last_answer_us = -1
@@ -216,7 +198,44 @@ class Autopilot:
         """The controller's last output did not fit the wire (non-finite): the last command is held."""
         return self.failsafes.ctrl_fault
 
+    # the mode machine's state, as the process's (tests and tools read and set it here)
+    armed = property(lambda self: self.modes.armed, lambda self, v: setattr(self.modes, "armed", v))
+    mode = property(lambda self: self.modes.mode, lambda self, v: setattr(self.modes, "mode", v))
+    hold_point = property(lambda self: self.modes.hold_point)
+    mission_seq = property(lambda self: self.mission.seq, lambda self, v: setattr(self.mission, "seq", v))
+
+    # -- what the machines ask of the process -----------------------------------------------
+    def _here(self) -> tuple[float, float, float, float]:
+        m = self.meas
+        return (m[0], m[1], m[2], m[8])
+
+    def _prospects(self) -> Prospects:
+        return Prospects(self.refs.has_trajectory, bool(self.missions.legs), self._here())
+
+    def _readiness(self) -> arming.Readiness:
+        return arming.Readiness(self._active(), self.state_lost, self.ctrl_fault, self.telemetry.state_finite)
+
+    def _resume_point(self):
+        """Where a mission (re)started in flight begins: the last step's desired point, so it does not jump."""
+        r = self.refs_now
+        return ((r[0], r[1], r[2]), r[3]) if self.started else None
+
+    def _snapshot(self):
+        return self.sim_now_us, self.meas, self.controls, self._view()
+
     # -- helpers ------------------------------------------------------------------------
+    def emit(self, effects) -> None:
+        """A service's output, in order: messages sent, texts said, refusals said once a while, the HEARTBEAT."""
+        for e in effects:
+            if isinstance(e, Reply):
+                self._publish(getattr(self.bus.mav, e.name.lower() + "_encode")(**e.fields))
+            elif isinstance(e, Status):
+                self.status(e.text, e.severity)
+            elif isinstance(e, Refusal):
+                self.refuse(e.text)
+            elif e is HEARTBEAT_NOW:
+                self._heartbeat()
+
     def send(self, replies) -> None:
         for r in replies:
             self._publish(getattr(self.bus.mav, r.name.lower() + "_encode")(**r.fields))
@@ -265,7 +284,7 @@ class Autopilot:
         self.last_answer_us = t_us
 
     def _active(self) -> bool:
-        return self.armed and self.mode in (TRAJECTORY, HOLD, MISSION)
+        return self.modes.active
 
     # -- the step -----------------------------------------------------------------------
     def on_state(self, msg) -> None:
@@ -312,7 +331,9 @@ class Autopilot:
         if self.mode == HOLD:  # only the desired point is held: boundary updates apply in every mode
             self.refs_now[0:4] = self.hold_point
         elif self.mode == MISSION:
-            self._mission_desired(t_us)
+            r = self.refs_now
+            self.emit(self.mission.desired(t_us, self.meas, r, self.started, g.spa_h_pos, r[REF_LOW:REF_LOW + 3],
+                                           r[REF_UP:REF_UP + 3]))  # fmt: skip
         run_step(self.meas, self.refs_now, g, state, dt, not self.started, cmd, out, work)
         self.last_ctrl_us = t_us
         fits = fits_float32(cmd) and fits_float32(out)
@@ -343,103 +364,6 @@ class Autopilot:
         for batch in (self._answer_batch, self._pos_batch, self._att_batch):
             batch.flush()
 
-    def _mission_desired(self, t_us: int) -> None:
-        """Overwrite the desired X, Y, Z, psi with the waypoint trajectory (bounds stay the table's)."""
-        t, r, m = t_us * 1e-6, self.refs_now, self.meas
-        if self.mission_start is not None or not self.started:
-            point, heading = self.mission_start or ((m[0], m[1], m[2]), m[8])
-            self.mission_start = None
-            self._mission_events(self.mission_run.start(t, point, heading, self._leg_index(self.mission_seq)))
-        desired, events = self.mission_run.desired(t, (m[0], m[1], m[2]), r[REF_LOW:REF_LOW + 3], r[REF_UP:REF_UP + 3],
-                                                   self.gains.spa_h_pos)  # fmt: skip
-        r[0:4] = desired
-        self._mission_events(events)
-
-    def _leg_index(self, seq: int) -> int:
-        """The first navigation leg at or after mission item ``seq``."""
-        legs = self.mission_run.legs
-        return next((i for i, leg in enumerate(legs) if leg.seq >= seq), len(legs))
-
-    def _mission_events(self, events) -> None:
-        mav = self.bus.mav
-        for ev in events:
-            if ev.kind == "current":
-                self.mission_seq = ev.seq
-                self._mission_current()
-            elif ev.kind == "reached":
-                self._publish(mav.mission_item_reached_encode(ev.seq))
-                self.status(f"reached mission item {ev.seq}")
-            elif ev.kind == "complete":
-                self._mission_current()
-                self.status("mission complete: holding the last point")
-            elif ev.kind == "stalled":
-                self.status(f"mission item {ev.seq} not reached within {wp_mod.STALL_WARNING_S:g} s of arriving",
-                            SEVERITY_WARNING)  # fmt: skip
-
-    def _mission_state(self) -> int:
-        if not self.missions.legs:
-            return MISSION_STATE_NO_MISSION
-        if self.mission_run.done:
-            return MISSION_STATE_COMPLETE
-        if self.mode == MISSION:
-            return MISSION_STATE_ACTIVE
-        return MISSION_STATE_NOT_STARTED if self.mission_seq == 0 else MISSION_STATE_PAUSED
-
-    def _mission_current_reply(self):
-        total = len(self.missions.items) or MISSION_TOTAL_NONE
-        mode = MISSION_MODE_ACTIVE if self.mode == MISSION else MISSION_MODE_SUSPENDED
-        return reply("MISSION_CURRENT", self.mission_seq, total, self._mission_state(), mode)
-
-    def _mission_current(self) -> None:
-        self.send([self._mission_current_reply()])
-
-    def _on_mission_message(self, msg) -> None:
-        replies, events = self.missions.handle(msg, time.monotonic())
-        self._mission_replies(replies, events)
-        if msg.get_type() == "MISSION_SET_CURRENT" and not any(isinstance(e, mission_mod.SetCurrent) for e in events):
-            self._mission_current()  # emitted whether or not the item changed (common.xml): here it did not
-
-    def _mission_replies(self, replies, events) -> None:
-        self.send(replies)
-        for ev in events:
-            if isinstance(ev, mission_mod.Installed):
-                self._install_mission(ev)
-            elif isinstance(ev, mission_mod.SetCurrent):
-                self._set_mission_current(ev.seq)
-            elif isinstance(ev, mission_mod.Refused):
-                self.status(f"mission refused: {ev.why}", SEVERITY_WARNING)
-
-    def _install_mission(self, ev) -> None:
-        scale = {mission_mod.SPEC_SCALE: "", mission_mod.MAVPROXY_SCALE: ", local x/y read as 1e7"}[ev.local_scale]
-        self.mission_run = wp_mod.MissionRun(list(ev.legs))
-        self.mission_seq = 0
-        if ev.items:
-            self.status(f"mission of {len(ev.items)} items accepted{scale if self._has_local(ev.items) else ''}")
-        else:
-            self.status("mission cleared")
-        if self.mode == MISSION:
-            if ev.legs:  # a new mission while flying one: start it from where we are
-                self._restart_mission_here()
-            else:
-                self._set_mode(HOLD)
-        self._mission_current()
-
-    @staticmethod
-    def _has_local(items) -> bool:
-        return any(i.frame == mission_mod.FRAME_LOCAL_NED and i.is_int for i in items)
-
-    def _restart_mission_here(self) -> None:
-        r = self.refs_now
-        self.mission_start = ((r[0], r[1], r[2]), r[3]) if self.started else None
-
-    def _set_mission_current(self, seq: int) -> None:
-        self.mission_seq = seq
-        if self.mode == MISSION:
-            self._restart_mission_here()
-        else:
-            self.mission_run.done = False
-        self._mission_current()
-
     def on_clock(self, msg) -> None:
         """SYSTEM_TIME: the simulator's clock goes on even when states stop (state-loss failsafe).
         From anyone else (a ground station's Unix time) it is counted and dropped."""
@@ -459,20 +383,15 @@ class Autopilot:
     def _check_gcs(self, t_us: int) -> None:
         # a ground station beats in wall time, the plant runs in simulated time: lost only when both
         # clocks say so (a lockstep run at 10x sees 10 simulated s between 1 Hz heartbeats)
-        if not self.failsafes.gcs_lost(t_us, time.monotonic()):
-            return
-        if self._active() and self.mode == TRAJECTORY:
-            self._set_mode(HOLD)
-            self.status("FAILSAFE ground station lost: hold", SEVERITY_CRITICAL)
-        else:
-            self.status("ground station lost", SEVERITY_WARNING)
+        if self.failsafes.gcs_lost(t_us, time.monotonic()):
+            self.emit(self.modes.ground_station_lost(self._here()).effects)
 
     # -- telemetry ----------------------------------------------------------------------
     def _heartbeat(self) -> None:
         self.send([heartbeat_reply(self.mode, self.armed, self.state_lost, self.ctrl_fault)])
 
     def _view(self) -> VehicleView:
-        return VehicleView(self.mode, self.armed, self.state_lost, self._active(), self._mission_current_reply,
+        return VehicleView(self.mode, self.armed, self.state_lost, self._active(), self.mission.current,
                            self.odometry.counters, self.ctrl_fault)  # fmt: skip
 
     def _telemetry(self, t_us: int) -> None:
@@ -488,89 +407,6 @@ class Autopilot:
         target = getattr(msg, "target_system", 0)
         return target in (0, self.bus.sysid)
 
-    def _set_mode(self, mode: int) -> int:
-        if mode not in MODE_NAMES:
-            return MAV_RESULT_UNSUPPORTED
-        if mode == TRAJECTORY and not self.refs.has_trajectory:
-            return MAV_RESULT_DENIED
-        if mode == STANDBY and (refused := arming.standby_refusal(self._active())) is not None:
-            self.refuse(refused[1])
-            return refused[0]
-        if mode == MISSION and not self.missions.legs:
-            self.refuse("mode mission denied: no mission")
-            return MAV_RESULT_DENIED
-        if mode == MISSION and self.mode != MISSION:
-            if self.mission_run.done:  # a finished mission flies again from its start
-                self.mission_seq = 0
-            self._restart_mission_here()
-        if mode == HOLD:
-            m = self.meas
-            self.hold_point = (m[0], m[1], m[2], m[8])
-        if mode != self.mode:
-            self.mode = mode
-            self.status(f"mode {MODE_NAMES[mode]}")
-        return MAV_RESULT_ACCEPTED
-
-    # what CommandService applies commands through
-    def arm(self, arm: bool, force: bool = False) -> int:
-        ready = arming.Readiness(flying=self._active(), state_lost=self.state_lost, ctrl_fault=self.ctrl_fault,
-                                 state_finite=self.telemetry.state_finite)  # fmt: skip
-        refused = arming.refusal(arm, False, self.armed, ready)
-        if refused is not None and not force:
-            self.refuse(refused[1])
-            return refused[0]
-        if arm != self.armed:
-            self.armed = arm
-            if refused is not None:  # what the check would have refused, forced through
-                self.status(("armed" if arm else "disarmed") + f" (forced past: {refused[1]})", SEVERITY_CRITICAL)
-            else:
-                self.status("armed" if arm else "disarmed")
-        return MAV_RESULT_ACCEPTED
-
-    def set_mode(self, mode: int) -> int:
-        return self._set_mode(mode)
-
-    def start_mission(self, first: int, last: int = 0) -> int:
-        n = len(self.missions.items)
-        if last not in (0, n - 1):  # the mission always runs to its end
-            self.refuse(f"mission start: last item {last} refused (the mission runs to item {n - 1})")
-            return MAV_RESULT_DENIED
-        if self.missions.legs and 0 <= first < max(n, 1):
-            self.mission_seq = first
-            self.mission_run.done = False
-            if self.mode == MISSION:
-                self._restart_mission_here()
-        return self._set_mode(MISSION)
-
-    def set_mission_current(self, seq: int, reset: bool = False) -> int:
-        """MAV_CMD_DO_SET_MISSION_CURRENT: -1 keeps the current item (with ``reset``: a finished mission
-        may fly again); an item out of range is MAV_RESULT_FAILED, as common.xml says."""
-        if seq == -1 and self.missions.items:
-            seq = self.mission_seq
-        if not 0 <= seq < len(self.missions.items):
-            self.refuse(f"no mission item {seq}")
-            return MAV_RESULT_FAILED
-        if reset:
-            self.mission_run.done = False
-        self._set_mission_current(seq)
-        return MAV_RESULT_ACCEPTED
-
-    def message_now(self, name: str):
-        """MAV_CMD_REQUEST_MESSAGE of a stream: the message now, or with the first state when it needs one
-        (an empty list); None when ``name`` is no stream."""
-        if name not in STREAM_US:
-            return None
-        if name in STATE_MESSAGES:  # from the state of the next frame, which is when it is seen
-            self.telemetry.request(name)
-            return []
-        return [self.telemetry.message(name, self.sim_now_us, self.meas, self.controls, self._view())]
-
-    def set_message_interval(self, name: str, interval_us: int) -> str | None:
-        return self.telemetry.set_interval(name, interval_us)
-
-    def message_interval(self, name: str) -> int:
-        return self.telemetry.interval(name)
-
     def on_input(self, msg) -> None:
         """One service message; whatever a service raises on it is counted and reported, not fatal."""
         try:
@@ -581,41 +417,11 @@ class Autopilot:
                 self.status(f"{msg.get_type()} dropped: {type(exc).__name__}: {exc}", SEVERITY_WARNING)
 
     def _dispatch(self, msg) -> None:
-        kind = msg.get_type()
-        if kind == "HEARTBEAT":
-            sender = (msg.get_srcSystem(), msg.get_srcComponent())
-            if self.failsafes.watches(sender[0], msg.type):
-                self.failsafes.on_gcs_heartbeat(self.sim_now_us, time.monotonic())
-            elif msg.type == MAV_TYPE_GCS:  # a ground station the vehicle does not watch
-                why = f"the ground station watched is system {self.failsafes.gcs_sysid}"
-                self.report(self.refusals.refuse("HEARTBEAT", sender, why))
+        service = self.dispatch.get(msg.get_type())
+        if service is None or (getattr(service, "addressed", True) and not self._for_me(msg)):
             return
-        if kind == "TIMESYNC":
-            self.send(timesync_reply(msg, self.sim_now_us))
-            return
-        if kind == "PING":
-            self.send(ping_reply(msg))
-            return
-        if not self._for_me(msg):
-            return
-        if kind.startswith("MISSION_"):
-            self._on_mission_message(msg)
-        elif kind in ("COMMAND_LONG", "COMMAND_INT", "SET_MODE"):
-            replies, beat = self.commands.handle(msg)
-            self.send(replies)
-            for st in self.commands.take_reports():
-                self.refuse(st.text)
-            if beat:
-                self._heartbeat()
-        elif kind in PARAMETER_NAMES:
-            replies, statuses = self.parameters.handle(msg)
-            self.report(statuses)
-            self.send(replies)
-            self.failsafes.gcs_sysid = self.parameters.gcs_sysid  # SYSID_MYGCS may have changed
-        elif kind in REFERENCE_NAMES:
-            replies, statuses = self.references.handle(msg, self.sim_now_us)
-            self.send(replies)
-            self.report(statuses)
+        self.emit(service.handle(msg, self.sim_now_us))
+        self.failsafes.gcs_sysid = self.parameters.gcs_sysid  # SYSID_MYGCS may have changed
 
     # -- the loop -----------------------------------------------------------------------
     def poll_inputs(self) -> None:
@@ -630,7 +436,7 @@ class Autopilot:
                 break
         for msg in self.clock.drain():
             self.on_clock(msg)
-        self._mission_replies(*self.missions.tick(time.monotonic()))
+        self.emit(self.mission_service.tick())
 
     def run(self, stop=lambda: False) -> None:
         last_beat = next_poll = 0.0

@@ -1,10 +1,11 @@
-"""HELI_TRAJECTORY / HELI_BOUNDARY / HELI_BOUNDARY_REQUEST over :class:`autopilot.references.References`.
+"""HELI_TRAJECTORY / HELI_BOUNDARY / HELI_BOUNDARY_REQUEST over :class:`autopilot.services.reference_table.References`.
 
 Every update is answered with its HELI_RESULT (an ack to its sender); a refused boundary or
 trajectory is also reported in a status text that says why (``References.reason``). A boundary
 request is answered with the bounds in force, one HELI_BOUNDARY per axis (HELI_AXIS, or AXIS_ALL
-for all six). Sans-IO: :meth:`handle` takes a
-decoded message and the simulated time and returns the replies and status texts.
+for all six). Sans-IO: :meth:`answer` takes a
+decoded message and the simulated time and returns the replies and status texts; :meth:`handle` the same as
+effects (:mod:`autopilot.services.events`).
 """
 
 from __future__ import annotations
@@ -15,10 +16,16 @@ from .events import Reply, Status, reply
 
 
 class ReferenceService:
+    handles = ("HELI_TRAJECTORY", "HELI_BOUNDARY", "HELI_BOUNDARY_REQUEST")
+
     def __init__(self, refs):
         self.refs = refs  # References: the table the controller reads
 
-    def handle(self, msg, now_us: int) -> tuple[list[Reply], list[Status]]:
+    def handle(self, msg, now_us: int) -> list:
+        replies, statuses = self.answer(msg, now_us)
+        return [*replies, *statuses]
+
+    def answer(self, msg, now_us: int) -> tuple[list[Reply], list[Status]]:
         kind, src = msg.get_type(), (msg.get_srcSystem(), msg.get_srcComponent())
         if kind == "HELI_TRAJECTORY":
             signal = (msg.c, msg.n_terms, msg.a, msg.w, msg.p)

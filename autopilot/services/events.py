@@ -1,8 +1,11 @@
-"""What the autopilot's sans-IO services hand back to the process: messages to send and status texts.
+"""What the autopilot's sans-IO services hand back to the process, in the order it must act on them.
 
-A service (:mod:`autopilot.mission`, :mod:`autopilot.telemetry`, :mod:`autopilot.parameters`,
-:mod:`autopilot.reference_service`, :mod:`autopilot.failsafes`, :mod:`autopilot.commands`) takes
-decoded messages and the simulated time and returns these; only the process touches the bus.
+A service takes a decoded message and the simulated time and returns an output: a list of effects, each
+one of :class:`Reply` (a message to send), :class:`Status` (a STATUSTEXT and log line), :class:`Refusal`
+(why a command was refused: said once per quiet period, since a flood of refused commands must not become a
+flood of STATUSTEXT) or :data:`HEARTBEAT_NOW` (the mode, the armed state or a failsafe changed: the
+HEARTBEAT goes out at once, not at its next beat). One shape for every service, so the process acts on all
+of them the same way; only the process touches the bus.
 """
 
 from __future__ import annotations
@@ -14,7 +17,17 @@ from helisitl.protocol.constants import SEVERITY_INFO, SEVERITY_WARNING, STATUST
 
 from .mission import Reply
 
-__all__ = ["Refusals", "Reply", "Status", "reply", "statustext_chunks"]
+__all__ = [
+    "HEARTBEAT_NOW",
+    "Refusal",
+    "Refusals",
+    "Reply",
+    "Status",
+    "replies",
+    "reply",
+    "statuses",
+    "statustext_chunks",
+]
 
 MAX_TEXT_CHUNKS = 8  # a longer text is cut there (our texts are a line or two)
 
@@ -27,6 +40,31 @@ class Status:
 
     text: str
     severity: int = SEVERITY_INFO
+
+
+@dataclass(frozen=True)
+class Refusal:
+    """Why a command was refused (its MAV_RESULT went in the ack): a warning said at most once a quiet period."""
+
+    text: str
+
+
+@dataclass(frozen=True)
+class HeartbeatNow:
+    """The HEARTBEAT goes out now: what it says (mode, armed, failsafes) may have changed."""
+
+
+HEARTBEAT_NOW = HeartbeatNow()
+
+
+def replies(output) -> list[Reply]:
+    """The messages an output sends, in order."""
+    return [e for e in output if isinstance(e, Reply)]
+
+
+def statuses(output) -> list[Status]:
+    """The status texts an output says, in order."""
+    return [e for e in output if isinstance(e, Status)]
 
 
 def reply(name: str, *args) -> Reply:

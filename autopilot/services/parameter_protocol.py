@@ -17,8 +17,9 @@ bytewise in the float field (the spec's encoding, advertised as MAV_PROTOCOL_CAP
 and what MAVSDK reads from any autopilot but ArduPilot). A PARAM_SET is also understood C-cast (MAVProxy
 sends 1.0 for 1): this vehicle's integers lie in 0 .. 2**23, which bytewise are zero or denormal floats,
 while a C-cast whole number is a normal float, so the two readings cannot be confused. Sans-IO:
-:meth:`handle` takes a decoded message and returns the replies and status texts; :attr:`gains` and
-:attr:`gcs_sysid` are in force.
+:meth:`answer` takes a decoded message and returns the replies and status texts, :meth:`handle` the same
+as effects (:mod:`autopilot.services.events`: the texts first); :attr:`gains` and :attr:`gcs_sysid` are in
+force.
 """
 
 from __future__ import annotations
@@ -34,14 +35,14 @@ from helisitl.protocol.constants import (
     SEVERITY_WARNING,
 )
 
-from . import params as params_mod
+from ..laws import gain_parameters
+from ..laws.gains import FIELDS
 from .events import Reply, Status, reply
-from .gains import FIELDS
 
 GCS_SYSID_PARAM = "SYSID_MYGCS"
-ORDER = sorted([*params_mod.ORDER, GCS_SYSID_PARAM])  # param_index -> name
+ORDER = sorted([*gain_parameters.ORDER, GCS_SYSID_PARAM])  # param_index -> name
 TYPES = {name: MAV_PARAM_TYPE_INT32 if isinstance(FIELDS[field], int) else MAV_PARAM_TYPE_REAL32  # bool is an int
-         for name, field in params_mod.NAMES.items()}  # fmt: skip
+         for name, field in gain_parameters.NAMES.items()}  # fmt: skip
 TYPES[GCS_SYSID_PARAM] = MAV_PARAM_TYPE_INT32
 SMALLEST_NORMAL = 2.0**-126  # float32: below it (and not zero), a float's bits are an integer below 2**23
 
@@ -68,6 +69,8 @@ def decode(raw: float, param_type: int) -> float:
 
 
 class ParameterService:
+    handles = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET")
+
     def __init__(self, gains, control_dt_s: float | None = None, gcs_sysid: int = GCS_SYSID,
                  own_sysid: int | None = None):  # fmt: skip
         self.gains = gains
@@ -75,7 +78,7 @@ class ParameterService:
         self.gcs_sysid, self.own_sysid = gcs_sysid, own_sysid
 
     def _value_of(self, pname: str) -> float:
-        return float(self.gcs_sysid) if pname == GCS_SYSID_PARAM else params_mod.value(self.gains, pname)
+        return float(self.gcs_sysid) if pname == GCS_SYSID_PARAM else gain_parameters.value(self.gains, pname)
 
     def value(self, pname: str) -> Reply:
         kind = TYPES[pname]
@@ -87,7 +90,11 @@ class ParameterService:
         return reply("PARAM_ERROR", msg.get_srcSystem(), msg.get_srcComponent(), pid.encode()[:16], index,
                      MAV_PARAM_ERROR_DOES_NOT_EXIST)  # fmt: skip
 
-    def handle(self, msg) -> tuple[list[Reply], list[Status]]:
+    def handle(self, msg, now_us: int = 0) -> list:
+        replies, statuses = self.answer(msg)
+        return [*statuses, *replies]
+
+    def answer(self, msg) -> tuple[list[Reply], list[Status]]:
         kind = msg.get_type()
         if kind == "PARAM_REQUEST_LIST":
             return [self.value(pname) for pname in ORDER], []
@@ -110,7 +117,7 @@ class ParameterService:
             if pid == GCS_SYSID_PARAM:
                 self.gcs_sysid = self._checked_gcs_sysid(v)
             else:
-                self.gains = params_mod.set_value(self.gains, pid, v, self.control_dt_s)
+                self.gains = gain_parameters.set_value(self.gains, pid, v, self.control_dt_s)
             statuses = [Status(f"param {pid} = {v:g}")]
         except ValueError as exc:
             statuses = [Status(f"param refused: {exc}", SEVERITY_WARNING)]

@@ -8,9 +8,10 @@ wall time (a ground station beats in wall time, the plant runs in simulated time
 at 10x sees 10 simulated s between 1 Hz heartbeats) switches trajectory to hold (the process
 decides what to switch; a mission flies on, it is autonomous by design). Controller fault: an
 output that is not finite or beyond float32 (it cannot go on the wire) holds the last command
-and says CRITICAL until an output fits again. Sans-IO: the wall clock comes in as an argument.
+and says CRITICAL until an output fits again. Sans-IO: the wall clock comes in as an argument (or, for
+:class:`GroundStationWatch`, a callable).
 
-Each timer counts only frames from the party it watches (issue 12): the state and the clock come
+Each timer counts only frames from the party it watches: the state and the clock come
 from the simulator (the process subscribes to its ids only and drops others), and the ground-station
 timer is refreshed only by a MAV_TYPE_GCS HEARTBEAT from ``gcs_sysid`` (ArduPilot's SYSID_MYGCS;
 default the ground-station convention 255), which may never be the vehicle's own system id.
@@ -18,9 +19,11 @@ default the ground-station convention 255), which may never be the vehicle's own
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from helisitl.protocol.constants import GCS_SYSID, MAV_TYPE_GCS, SEVERITY_CRITICAL
 
-from .events import Status
+from .events import Refusals, Status
 
 
 class Failsafes:
@@ -92,3 +95,24 @@ class Failsafes:
                 return False
         self.gcs_seen_us = self.gcs_seen_wall = None
         return True
+
+
+class GroundStationWatch:
+    """HEARTBEAT as a service: the watched ground station's refreshes the GCS-loss timer (in simulated and
+    wall time); another ground station's is refused, reported once per sender; any other party's is ignored."""
+
+    handles = ("HEARTBEAT",)
+    addressed = False  # a HEARTBEAT names no target
+
+    def __init__(self, failsafes: Failsafes, refusals: Refusals, wall: Callable[[], float]):
+        self.failsafes, self.refusals, self._wall = failsafes, refusals, wall
+
+    def handle(self, msg, now_us: int) -> list[Status]:
+        sender = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self.failsafes.watches(sender[0], msg.type):
+            self.failsafes.on_gcs_heartbeat(now_us, self._wall())
+            return []
+        if msg.type == MAV_TYPE_GCS:  # a ground station the vehicle does not watch
+            why = f"the ground station watched is system {self.failsafes.gcs_sysid}"
+            return self.refusals.refuse("HEARTBEAT", sender, why)
+        return []

@@ -213,3 +213,28 @@ class Telemetry:
             throttle = int(max(0.0, min(100.0, 100 * controls[0])))
             return reply("VFR_HUD", speed, speed, int(heading_deg(m[8])), throttle, -m[2], -m[5])
         raise ValueError(f"{name} is not streamed")
+
+
+class Streams:
+    """The telemetry's side of the commands (:class:`autopilot.services.commands.CommandService`): a message
+    now, a stream's interval. ``snapshot()`` gives the vehicle now: (simulated time in us, state, normalised
+    controls, :class:`VehicleView`)."""
+
+    def __init__(self, telemetry: Telemetry, snapshot):
+        self.telemetry, self._snapshot = telemetry, snapshot
+
+    def message_now(self, name: str) -> list[Reply] | None:
+        """MAV_CMD_REQUEST_MESSAGE of a stream: the message now, or with the first state when it needs one
+        (an empty list); None when ``name`` is no stream."""
+        if name not in STREAM_US:
+            return None
+        if name in STATE_MESSAGES:  # from the state of the next frame, which is when it is seen
+            self.telemetry.request(name)
+            return []
+        return [self.telemetry.message(name, *self._snapshot())]
+
+    def set_message_interval(self, name: str, interval_us: int) -> str | None:
+        return self.telemetry.set_interval(name, interval_us)
+
+    def message_interval(self, name: str) -> int:
+        return self.telemetry.interval(name)

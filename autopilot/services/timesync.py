@@ -26,3 +26,13 @@ def ping_reply(msg) -> list[Reply]:
     if msg.target_system != 0 or msg.target_component != 0:
         return []
     return [reply("PING", msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent())]
+
+
+class LinkTiming:
+    """TIMESYNC and PING as a service: answered whoever they are addressed to (a request names no target)."""
+
+    handles = ("TIMESYNC", "PING")
+    addressed = False
+
+    def handle(self, msg, now_us: int) -> list[Reply]:
+        return timesync_reply(msg, now_us) if msg.get_type() == "TIMESYNC" else ping_reply(msg)
