@@ -6,14 +6,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from autopilot import gains as gains_mod
-from autopilot import references as refs_mod
-from autopilot.commands import CommandService
-from autopilot.events import reply
-from autopilot.failsafes import Failsafes
-from autopilot.parameters import ParameterService
-from autopilot.reference_service import ReferenceService
-from autopilot.telemetry import STREAM_US, Telemetry, global_position, heartbeat
+from autopilot.laws import gains as gains_mod
+from autopilot.services import reference_table as refs_mod
+from autopilot.services.commands import CommandService
+from autopilot.services import events
+from autopilot.services.events import HEARTBEAT_NOW, Refusal, reply
+from autopilot.services.failsafes import Failsafes
+from autopilot.services.parameter_protocol import ParameterService
+from autopilot.services.reference_updates import ReferenceService
+from autopilot.services.telemetry import STREAM_US, Telemetry, global_position, heartbeat
 from helisitl.core import scenario as scenario_core
 from helisitl.protocol import constants as c
 from helisitl.protocol import dialect
@@ -40,19 +41,19 @@ class FakeVehicle:
 
     def arm(self, arm, force=False):
         self.calls.append(("arm", arm, force))
-        return c.MAV_RESULT_ACCEPTED
+        return c.MAV_RESULT_ACCEPTED, []
 
     def set_mode(self, mode):
         self.calls.append(("mode", mode))
-        return self.mode_result
+        return self.mode_result, []
 
     def start_mission(self, first, last=0):
         self.calls.append(("start", first, last))
-        return c.MAV_RESULT_DENIED
+        return c.MAV_RESULT_DENIED, []
 
     def set_mission_current(self, seq, reset=False):
         self.calls.append(("current", seq, reset))
-        return c.MAV_RESULT_ACCEPTED if seq < 3 else c.MAV_RESULT_FAILED
+        return (c.MAV_RESULT_ACCEPTED if seq < 3 else c.MAV_RESULT_FAILED), []
 
     def message_now(self, name):
         self.calls.append(("message", name))
@@ -67,6 +68,12 @@ class FakeVehicle:
         return self.intervals.get(name, 0)
 
 
+def answer(svc, msg):
+    """(the replies, whether the HEARTBEAT goes out now) of a command: its effects, in order."""
+    out = svc.handle(msg)
+    return events.replies(out), HEARTBEAT_NOW in out
+
+
 def command(cmd, *params):
     p = list(params) + [0.0] * (7 - len(params))
     return received(MAV.command_long_encode(1, 1, cmd, 0, *p))
@@ -74,20 +81,20 @@ def command(cmd, *params):
 
 def test_commands_apply_through_the_vehicle_and_are_acked_with_its_result():
     v = FakeVehicle(mode_result=c.MAV_RESULT_DENIED)
-    svc = CommandService(v)
-    replies, beat = svc.handle(command(c.CMD_ARM_DISARM, 1.0))
+    svc = CommandService(v, v)
+    replies, beat = answer(svc, command(c.CMD_ARM_DISARM, 1.0))
     assert v.calls == [("arm", True, False)] and beat
     assert replies[0].name == "COMMAND_ACK" and replies[0].fields["result"] == c.MAV_RESULT_ACCEPTED
     assert (replies[0].fields["target_system"], replies[0].fields["target_component"]) == (c.GCS_SYSID, c.GCS_COMPID)
-    replies, _ = svc.handle(command(c.CMD_DO_SET_MODE, float(c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), c.HOLD))
+    replies, _ = answer(svc, command(c.CMD_DO_SET_MODE, float(c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), c.HOLD))
     assert v.calls[-1] == ("mode", c.HOLD) and replies[0].fields["result"] == c.MAV_RESULT_DENIED
-    replies, _ = svc.handle(command(c.CMD_DO_SET_MODE, 0.0, c.HOLD))  # no custom-mode flag: not ours
+    replies, _ = answer(svc, command(c.CMD_DO_SET_MODE, 0.0, c.HOLD))  # no custom-mode flag: not ours
     assert replies[0].fields["result"] == c.MAV_RESULT_UNSUPPORTED and v.calls[-1] == ("mode", c.HOLD)
-    assert svc.handle(command(c.CMD_MISSION_START, 2.0))[0][0].fields["result"] == c.MAV_RESULT_DENIED
+    assert answer(svc, command(c.CMD_MISSION_START, 2.0))[0][0].fields["result"] == c.MAV_RESULT_DENIED
     # an item out of range: MAV_RESULT_FAILED, as common.xml says of DO_SET_MISSION_CURRENT
-    assert svc.handle(command(c.CMD_DO_SET_MISSION_CURRENT, 5.0))[0][0].fields["result"] == c.MAV_RESULT_FAILED
+    assert answer(svc, command(c.CMD_DO_SET_MISSION_CURRENT, 5.0))[0][0].fields["result"] == c.MAV_RESULT_FAILED
     assert v.calls[-2:] == [("start", 2, 0), ("current", 5, False)]
-    assert svc.handle(command(31000))[0][0].fields["result"] == c.MAV_RESULT_UNSUPPORTED
+    assert answer(svc, command(31000))[0][0].fields["result"] == c.MAV_RESULT_UNSUPPORTED
     encodable(replies)
 
 
@@ -97,7 +104,7 @@ NAN = math.nan
 def test_nan_in_a_parameter_the_command_does_not_read_is_ignored_as_mavsdk_sends_it():
     """MAVSDK fills what a command does not use with NaN: every command of its start was DENIED."""
     v = FakeVehicle()
-    svc = CommandService(v)
+    svc = CommandService(v, v)
     rest = [NAN] * 5  # params 3-7
     mavsdk = [  # (command, params as MAVSDK 4.1 sends them) -> what the vehicle is asked
         ((c.CMD_REQUEST_MESSAGE, c.MSG_GPS_GLOBAL_ORIGIN, NAN, *rest), ("message", "GPS_GLOBAL_ORIGIN")),
@@ -108,9 +115,9 @@ def test_nan_in_a_parameter_the_command_does_not_read_is_ignored_as_mavsdk_sends
         ((c.CMD_DO_SET_MISSION_CURRENT, 1.0, NAN, *rest), ("current", 1, False)),
     ]  # fmt: skip
     for (cmd, *params), call in mavsdk:
-        replies, _ = svc.handle(command(cmd, *params))
+        replies, _ = answer(svc, command(cmd, *params))
         assert replies[0].fields["result"] == c.MAV_RESULT_ACCEPTED and v.calls[-1] == call, (cmd, params)
-    replies, _ = svc.handle(command(c.CMD_REQUEST_MESSAGE, c.MSG_GPS_GLOBAL_ORIGIN, *[NAN] * 6))
+    replies, _ = answer(svc, command(c.CMD_REQUEST_MESSAGE, c.MSG_GPS_GLOBAL_ORIGIN, *[NAN] * 6))
     assert [r.name for r in replies] == ["COMMAND_ACK", "GPS_GLOBAL_ORIGIN"]  # the ack, then the message
     encodable(replies)
 
@@ -128,41 +135,42 @@ def test_a_non_finite_value_in_a_parameter_the_command_reads_is_denied_and_chang
         v = FakeVehicle()
         p = list(params) + [0.0] * (7 - len(params))
         p[index] = bad
-        replies, _ = CommandService(v).handle(command(cmd, *p))
+        replies, _ = answer(CommandService(v, v), command(cmd, *p))
         assert [(r.name, r.fields["result"]) for r in replies] == [("COMMAND_ACK", c.MAV_RESULT_DENIED)]
         assert v.calls == [] and v.intervals == {}
 
 
 def test_off_spec_whole_numbers_are_denied():
     v = FakeVehicle()
-    svc = CommandService(v)
+    svc = CommandService(v, v)
     for params in ((2.0,), (0.5,), (1.0, 1.0), (0.0, 21195.0)):  # ARM 0/1, force 0/21196
-        assert svc.handle(command(c.CMD_ARM_DISARM, *params))[0][0].fields["result"] == c.MAV_RESULT_DENIED
+        assert answer(svc, command(c.CMD_ARM_DISARM, *params))[0][0].fields["result"] == c.MAV_RESULT_DENIED
     for target in (3.0, -1.0, 0.5):  # REQUEST_MESSAGE's response target 0, 1, 2
         p = (c.MSG_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, target)
-        assert svc.handle(command(c.CMD_REQUEST_MESSAGE, *p))[0][0].fields["result"] == c.MAV_RESULT_DENIED
+        assert answer(svc, command(c.CMD_REQUEST_MESSAGE, *p))[0][0].fields["result"] == c.MAV_RESULT_DENIED
     assert v.calls == []
 
 
 def test_every_command_is_answered_with_exactly_one_ack_also_as_command_int():
-    svc = CommandService(FakeVehicle())
+    v = FakeVehicle()
+    svc = CommandService(v, v)
     for cmd in (*c_commands(), 31000, 0, 65535):
-        long_replies, _ = svc.handle(command(cmd, *[NAN] * 7))
-        int_replies, _ = svc.handle(received(MAV.command_int_encode(1, 1, 0, cmd, 0, 0, *[NAN] * 4, 0, 0, NAN)))
+        long_replies, _ = answer(svc, command(cmd, *[NAN] * 7))
+        int_replies, _ = answer(svc, received(MAV.command_int_encode(1, 1, 0, cmd, 0, 0, *[NAN] * 4, 0, 0, NAN)))
         for replies in (long_replies, int_replies):
             assert [r.name for r in replies].count("COMMAND_ACK") == 1 and replies[0].fields["command"] == cmd
 
 
 def c_commands():
-    from autopilot.commands import COMMANDS
+    from autopilot.services.commands import COMMANDS
 
     return tuple(COMMANDS)
 
 
 def test_request_message_sends_what_the_vehicle_can_and_denies_the_rest():
     v = FakeVehicle()
-    svc = CommandService(v, sysid=7)
-    replies, _ = svc.handle(command(c.CMD_REQUEST_MESSAGE, float(c.MSG_AUTOPILOT_VERSION)))
+    svc = CommandService(v, v, sysid=7)
+    replies, _ = answer(svc, command(c.CMD_REQUEST_MESSAGE, float(c.MSG_AUTOPILOT_VERSION)))
     assert [r.name for r in replies] == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
     version = replies[1].fields
     assert version["capabilities"] == c.CAPABILITIES and version["uid"] & 0xFF == 7 and version["uid"] >> 8
@@ -170,30 +178,31 @@ def test_request_message_sends_what_the_vehicle_can_and_denies_the_rest():
     param_value = dialect.message_classes()["PARAM_VALUE"].id  # a protocol answer, not sent on request
     protocol_version = 300  # PROTOCOL_VERSION's id upstream: not in this dialect, so the vehicle cannot send it
     for msg_id in (param_value, protocol_version, 99999, -1):
-        replies, _ = svc.handle(command(c.CMD_REQUEST_MESSAGE, float(msg_id)))
+        replies, _ = answer(svc, command(c.CMD_REQUEST_MESSAGE, float(msg_id)))
         assert [(r.name, r.fields["result"]) for r in replies] == [("COMMAND_ACK", c.MAV_RESULT_DENIED)], msg_id
-    replies, _ = svc.handle(command(c.CMD_REQUEST_CAPABILITIES, 1.0, *[NAN] * 6))
+    replies, _ = answer(svc, command(c.CMD_REQUEST_CAPABILITIES, 1.0, *[NAN] * 6))
     assert [r.name for r in replies] == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
 
 
 def test_message_intervals_are_set_and_reported():
     v = FakeVehicle()
-    svc = CommandService(v)
-    assert svc.handle(command(c.CMD_SET_MESSAGE_INTERVAL, c.MSG_HEARTBEAT, 2e6))[0][0].fields["result"] == 0
-    replies, _ = svc.handle(command(c.CMD_GET_MESSAGE_INTERVAL, c.MSG_HEARTBEAT))
+    svc = CommandService(v, v)
+    assert answer(svc, command(c.CMD_SET_MESSAGE_INTERVAL, c.MSG_HEARTBEAT, 2e6))[0][0].fields["result"] == 0
+    replies, _ = answer(svc, command(c.CMD_GET_MESSAGE_INTERVAL, c.MSG_HEARTBEAT))
     assert replies[1].name == "MESSAGE_INTERVAL" and replies[1].fields == {"message_id": 0, "interval_us": 2_000_000}
-    replies, _ = svc.handle(command(c.CMD_REQUEST_MESSAGE, c.MSG_MESSAGE_INTERVAL, c.MSG_HEARTBEAT))
+    replies, _ = answer(svc, command(c.CMD_REQUEST_MESSAGE, c.MSG_MESSAGE_INTERVAL, c.MSG_HEARTBEAT))
     assert replies[1].fields == {"message_id": c.MSG_HEARTBEAT, "interval_us": 2_000_000}
-    replies, _ = svc.handle(command(c.CMD_SET_MESSAGE_INTERVAL, c.MSG_HEARTBEAT, -2))  # the vehicle says why not
-    assert replies[0].fields["result"] == c.MAV_RESULT_DENIED and "no" in svc.take_reports()[0].text
+    out = svc.handle(command(c.CMD_SET_MESSAGE_INTERVAL, c.MSG_HEARTBEAT, -2))  # the vehicle says why not
+    (ack, refusal) = out  # after the ack, why: said at most once a quiet period
+    assert ack.fields["result"] == c.MAV_RESULT_DENIED and isinstance(refusal, Refusal) and "no" in refusal.text
     encodable(replies)
 
 
 def test_set_mode_message_needs_the_custom_mode_flag():
     v = FakeVehicle()
-    replies, beat = CommandService(v).handle(received(MAV.set_mode_encode(1, 0, c.HOLD)))
+    replies, beat = answer(CommandService(v, v), received(MAV.set_mode_encode(1, 0, c.HOLD)))
     assert replies[0].fields["result"] == c.MAV_RESULT_UNSUPPORTED and not beat and v.calls == []
-    replies, beat = CommandService(v).handle(received(MAV.set_mode_encode(1, 1, c.HOLD)))
+    replies, beat = answer(CommandService(v, v), received(MAV.set_mode_encode(1, 1, c.HOLD)))
     assert replies[0].fields["command"] == c.MSG_SET_MODE and beat  # acked as ArduPilot does (issue 12)
     assert v.calls == [("mode", c.HOLD)]
 
@@ -201,14 +210,14 @@ def test_set_mode_message_needs_the_custom_mode_flag():
 # -- parameters -----------------------------------------------------------------------------------
 def test_parameters_read_set_and_refuse():
     svc = ParameterService(gains_mod.from_mapping())
-    replies, _ = svc.handle(received(MAV.param_request_list_encode(1, 1)))
+    replies, _ = svc.answer(received(MAV.param_request_list_encode(1, 1)))
     assert len(replies) > 40 and {r.fields["param_count"] for r in replies} == {len(replies)}
-    replies, texts = svc.handle(received(MAV.param_set_encode(1, 1, b"H12", 3.0, c.MAV_PARAM_TYPE_REAL32)))
+    replies, texts = svc.answer(received(MAV.param_set_encode(1, 1, b"H12", 3.0, c.MAV_PARAM_TYPE_REAL32)))
     assert svc.gains.h12 == 3.0 and replies[0].fields["param_value"] == 3.0 and "H12 = 3" in texts[0].text
-    replies, texts = svc.handle(received(MAV.param_set_encode(1, 1, b"H12", -1.0, c.MAV_PARAM_TYPE_REAL32)))
+    replies, texts = svc.answer(received(MAV.param_set_encode(1, 1, b"H12", -1.0, c.MAV_PARAM_TYPE_REAL32)))
     assert svc.gains.h12 == 3.0 and replies[0].fields["param_value"] == 3.0  # refused: unchanged
     assert texts[0].severity == c.SEVERITY_WARNING and texts[0].text.startswith("param refused")
-    replies, _ = svc.handle(received(MAV.param_request_read_encode(1, 1, b"MASS", -1)))
+    replies, _ = svc.answer(received(MAV.param_request_read_encode(1, 1, b"MASS", -1)))
     assert replies[0].fields["param_value"] == pytest.approx(800.0)
     encodable(replies)
 
@@ -223,15 +232,15 @@ def test_boundary_updates_are_acked_and_a_refusal_is_reported():
     zeros = [0.0] * 3
     good = received(MAV.heli_boundary_encode(1, 1, 7, c.AXIS_X, 0, 2.0, 0, zeros, zeros, zeros, 15.0, 0, zeros,
                                              zeros, zeros))  # fmt: skip
-    replies, texts = svc.handle(good, 1_000_000)
+    replies, texts = svc.answer(good, 1_000_000)
     assert replies[0].name == "HELI_BOUNDARY_ACK" and replies[0].fields["result"] == c.HELI_RESULT_ACCEPTED
     assert texts == []
     bad = received(MAV.heli_boundary_encode(1, 1, 8, c.AXIS_X, 0, 15.0, 0, zeros, zeros, zeros, 2.0, 0, zeros,
                                             zeros, zeros))  # fmt: skip
-    replies, texts = svc.handle(bad, 1_000_000)
+    replies, texts = svc.answer(bad, 1_000_000)
     assert replies[0].fields["result"] == c.HELI_RESULT_INVERTED and "boundary X refused" in texts[0].text
     svc.refs.activate(1_000_000)
-    replies, _ = svc.handle(received(MAV.heli_boundary_request_encode(1, 1, c.AXIS_ALL)), 1_000_000)
+    replies, _ = svc.answer(received(MAV.heli_boundary_request_encode(1, 1, c.AXIS_ALL)), 1_000_000)
     assert [r.fields["axis"] for r in replies] == list(range(6))
     assert replies[0].fields["lower_c"] == 2.0 and replies[0].fields["upper_c"] == 15.0  # the good update
     encodable(replies)
@@ -240,7 +249,7 @@ def test_boundary_updates_are_acked_and_a_refusal_is_reported():
 def test_a_trajectory_update_is_acked_with_its_axis():
     svc = ReferenceService(paper_references())
     c0, n, a, w, p = fields_from_row(np.array([5.0, 0] + [0.0] * 9))
-    replies, _ = svc.handle(received(MAV.heli_trajectory_encode(1, 1, 3, c.AXIS_PSI, 0, c0, n, a, w, p)), 0)
+    replies, _ = svc.answer(received(MAV.heli_trajectory_encode(1, 1, 3, c.AXIS_PSI, 0, c0, n, a, w, p)), 0)
     assert (replies[0].fields["axis"], replies[0].fields["result"]) == (c.AXIS_PSI, c.HELI_RESULT_ACCEPTED)
 
 

@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from autopilot import command_filter, dsc, fixed_time, fls, hodo
-from autopilot.gains import GainsError, from_mapping
-from autopilot.spa import margin, safe_value
+from autopilot.laws.gains import GainsError, from_mapping
+from autopilot.paper import command_filter, dsc, fixed_time, fls, hodo
+from autopilot.paper.spa import margin, safe_value
 
 finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
 

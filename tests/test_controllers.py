@@ -6,8 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from autopilot import ftdo, hodo, ndo, registry
-from autopilot import gains as gains_mod
+from autopilot.laws import ftdo, ndo, registry
+from autopilot.laws import gains as gains_mod
+from autopilot.paper import hodo
 from helisitl.run import compare, inprocess, metrics, scenario, tune
 
 # the SPA+DSC reference the errors are measured against starts 1 m away (E24): "converged" = every

@@ -10,8 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from autopilot import hodo
-from autopilot.gains import GainsError, from_mapping
+from autopilot.laws.gains import GainsError, from_mapping
+from autopilot.paper import hodo
 
 SIGMA_Y = 0.1  # G_V on Y at psi = 0 (Section 5)
 

@@ -13,11 +13,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from autopilot import mission as mission_mod
 from autopilot import process as ap_mod
-from autopilot.events import statustext_chunks
-from autopilot.failsafes import Failsafes
-from autopilot.telemetry import Telemetry
+from autopilot.services import mission as mission_mod
+from autopilot.services.events import reply, statustext_chunks
+from autopilot.services.failsafes import Failsafes
+from autopilot.services.telemetry import Telemetry
 from gcs import cli as gcs_cli
 from gcs.vehicle import TextAssembler, Vehicle
 from helisitl.core import scenario
@@ -160,7 +160,7 @@ def test_a_non_finite_command_parameter_is_denied_and_changes_nothing(pilot):
     """Issue 12 finding 1: NaN/inf in param1 reached int() (exit 1); ARM with NaN was ACCEPTED and disarmed.
     A parameter the command reads is checked (NaN only where it stands for the default); the others are
     "not used" and ignored, NaN too (what MAVSDK sends)."""
-    from autopilot.commands import COMMANDS
+    from autopilot.services.commands import COMMANDS
 
     bus = pilot.bus
     pilot.armed, pilot.mode, pilot.mission_seq = True, c.HOLD, 0
@@ -222,7 +222,7 @@ def test_telemetry_of_a_finite_state_beyond_every_range_does_not_raise():
     m = np.array([1e308, -1e308, 1e308, 1e307, -1e307, 1e307, 0.0, 0.0, 1e308, 0.0, 0.0, 0.0])
     link = LinkCounters()
     out = Telemetry().tick(0, m, np.zeros(16), mode=c.HOLD, armed=True, state_lost=False, active=True,
-                           mission_current=lambda: ap_mod.reply("MISSION_CURRENT", 0, 0, 0, 0), link=link)  # fmt: skip
+                           mission_current=lambda: reply("MISSION_CURRENT", 0, 0, 0, 0), link=link)  # fmt: skip
     g = next(r.fields for r in out if r.name == "GLOBAL_POSITION_INT")
     assert abs(g["vx"]) <= 32767 and 0 <= g["hdg"] < 36000
 

@@ -9,11 +9,11 @@ import time
 import numpy as np
 import pytest
 
-from autopilot import gains as gains_mod
-from autopilot import params as params_mod
-from autopilot import references as refs_mod
-from autopilot.parameters import ParameterService
-from autopilot.reference_service import ReferenceService
+from autopilot.laws import gain_parameters as params_mod
+from autopilot.laws import gains as gains_mod
+from autopilot.services import reference_table as refs_mod
+from autopilot.services.parameter_protocol import ParameterService
+from autopilot.services.reference_updates import ReferenceService
 from helisitl.core import scenario as scenario_core
 from helisitl.core import signals
 from helisitl.core.signals import SignalError, parse
@@ -132,18 +132,18 @@ def test_issue12_mission_envelope_is_exact_between_samples():
 def test_issue12_refused_trajectory_and_boundary_say_why():
     svc = ReferenceService(fresh_references())
     sig = fields("sin(1e308*t)")
-    replies, texts = svc.handle(received(MAV.heli_trajectory_encode(1, 1, 3, c.AXIS_X, 0, *sig)), 0)
+    replies, texts = svc.answer(received(MAV.heli_trajectory_encode(1, 1, 3, c.AXIS_X, 0, *sig)), 0)
     assert replies[0].fields["result"] == c.HELI_RESULT_DENIED
     assert texts and texts[0].severity == c.SEVERITY_WARNING and "rad/s" in texts[0].text
     low, up = fields("-1 + 5*sin(40*pi*t)"), fields("3")
-    replies, texts = svc.handle(received(MAV.heli_boundary_encode(1, 1, 4, c.AXIS_Z, 0, *low, *up)), 0)
+    replies, texts = svc.answer(received(MAV.heli_boundary_encode(1, 1, 4, c.AXIS_Z, 0, *low, *up)), 0)
     assert replies[0].fields["result"] == c.HELI_RESULT_INVERTED
     assert "lower not below upper" in texts[0].text and "falls to -1" in texts[0].text
 
 
 # -- 2. PARAM_SET through the loader's checks ("PARAM_SET skips the checks the scenario loader makes")
 def param_set(svc, name: bytes, value: float):
-    return svc.handle(received(MAV.param_set_encode(1, 1, name, value, c.MAV_PARAM_TYPE_REAL32)))
+    return svc.answer(received(MAV.param_set_encode(1, 1, name, value, c.MAV_PARAM_TYPE_REAL32)))
 
 
 def test_issue12_param_set_k_rho1_100_is_refused_by_e18_and_answered_with_the_old_value():

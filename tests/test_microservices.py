@@ -8,9 +8,10 @@ import pytest
 from test_hostile_autopilot import MAV, FakeBus, acks, command, hover_fields, received, texts
 
 from autopilot import process as ap_mod
-from autopilot.arming import Readiness, refusal
-from autopilot.parameters import ORDER, TYPES, ParameterService, decode, encode
-from autopilot.telemetry import STATE_MESSAGES, STREAM_US, Telemetry
+from autopilot.services.arming import Readiness, refusal
+from autopilot.services.events import reply
+from autopilot.services.parameter_protocol import ORDER, TYPES, ParameterService, decode, encode
+from autopilot.services.telemetry import STATE_MESSAGES, STREAM_US, Telemetry
 from helisitl.core import scenario
 from helisitl.protocol import constants as c
 from helisitl.protocol import dialect
@@ -136,11 +137,11 @@ def test_gps_global_origin_and_autopilot_version_answer_before_any_state(pilot):
     for name in ("AUTOPILOT_VERSION", "GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
         pilot.on_input(command(c.CMD_REQUEST_MESSAGE, IDS[name], *[NAN] * 6))
         assert [m.get_type() for m in bus.take()] == ["COMMAND_ACK", name]
-    version = pilot.commands.handle(command(c.CMD_REQUEST_MESSAGE, IDS["AUTOPILOT_VERSION"]))[0][1].fields
+    version = pilot.commands.handle(command(c.CMD_REQUEST_MESSAGE, IDS["AUTOPILOT_VERSION"]))[1].fields
     assert version["uid"] == ap_mod.Autopilot(pilot.sc, FakeBus()).commands.handle(
-        command(c.CMD_REQUEST_MESSAGE, IDS["AUTOPILOT_VERSION"]))[0][1].fields["uid"]  # fmt: skip
+        command(c.CMD_REQUEST_MESSAGE, IDS["AUTOPILOT_VERSION"]))[1].fields["uid"]  # fmt: skip
     assert version["uid"] != ap_mod.Autopilot(pilot.sc, FakeBus(sysid=2)).commands.handle(
-        command(c.CMD_REQUEST_MESSAGE, IDS["AUTOPILOT_VERSION"]))[0][1].fields["uid"]  # fmt: skip
+        command(c.CMD_REQUEST_MESSAGE, IDS["AUTOPILOT_VERSION"]))[1].fields["uid"]  # fmt: skip
 
 
 def count_in(pilot, hover, seconds: float) -> dict:
@@ -194,7 +195,7 @@ def test_a_requested_state_message_goes_out_once_even_when_switched_off():
     tel = Telemetry(min_interval_us=4000)
     assert tel.set_interval("VFR_HUD", -1) is None
     tel.request("VFR_HUD")
-    current = ap_mod.reply("MISSION_CURRENT", 0, 0, c.MISSION_STATE_NO_MISSION, 0)
+    current = reply("MISSION_CURRENT", 0, 0, c.MISSION_STATE_NO_MISSION, 0)
     args = dict(mode=c.HOLD, armed=True, state_lost=False, active=True, mission_current=lambda: current, link=_Link())
     m = np.zeros(12)
     assert [r.name for r in tel.tick(0, m, np.zeros(16), **args)].count("VFR_HUD") == 1
@@ -218,30 +219,30 @@ def test_integer_parameters_are_declared_with_their_type_and_travel_bytewise():
 
 
 def test_a_switch_is_set_bytewise_as_mavsdk_sends_it_and_c_cast_as_mavproxy_does():
-    from autopilot import gains as gains_mod
+    from autopilot.laws import gains as gains_mod
 
     svc = ParameterService(gains_mod.from_mapping())
     for raw in (encode(0, c.MAV_PARAM_TYPE_INT32), 1.0):
-        (echo,), texts_ = svc.handle(received(MAV.param_set_encode(1, 1, b"USE_SPA", raw, c.MAV_PARAM_TYPE_INT32)))
+        (echo,), texts_ = svc.answer(received(MAV.param_set_encode(1, 1, b"USE_SPA", raw, c.MAV_PARAM_TYPE_INT32)))
         assert svc.gains.use_spa is (raw == 1.0) and echo.fields["param_type"] == c.MAV_PARAM_TYPE_INT32
         assert decode(echo.fields["param_value"], c.MAV_PARAM_TYPE_INT32) == float(svc.gains.use_spa)
 
 
 def test_read_by_name_and_by_index_and_an_unknown_one_gets_param_error(pilot):
-    from autopilot import gains as gains_mod
+    from autopilot.laws import gains as gains_mod
 
     svc = ParameterService(gains_mod.from_mapping())
-    by_name, _ = svc.handle(received(MAV.param_request_read_encode(1, 1, b"H12", -1)))
+    by_name, _ = svc.answer(received(MAV.param_request_read_encode(1, 1, b"H12", -1)))
     index = by_name[0].fields["param_index"]
-    by_index, _ = svc.handle(received(MAV.param_request_read_encode(1, 1, b"ignored", index)))
+    by_index, _ = svc.answer(received(MAV.param_request_read_encode(1, 1, b"ignored", index)))
     assert by_name == by_index and ORDER[index] == "H12"
     for name, idx in ((b"NO_SUCH", -1), (b"", len(ORDER)), (b"H12", -2)):
-        (err,), _ = svc.handle(received(MAV.param_request_read_encode(1, 1, name, idx)))
+        (err,), _ = svc.answer(received(MAV.param_request_read_encode(1, 1, name, idx)))
         assert err.name == "PARAM_ERROR" and err.fields["error"] == c.MAV_PARAM_ERROR_DOES_NOT_EXIST
         assert (err.fields["target_system"], err.fields["param_index"]) == (c.GCS_SYSID, idx)
-    (err,), texts_ = svc.handle(received(MAV.param_set_encode(1, 1, b"NO_SUCH", 1.0, c.MAV_PARAM_TYPE_REAL32)))
+    (err,), texts_ = svc.answer(received(MAV.param_set_encode(1, 1, b"NO_SUCH", 1.0, c.MAV_PARAM_TYPE_REAL32)))
     assert err.name == "PARAM_ERROR" and "unknown parameter" in texts_[0].text
-    listed, _ = svc.handle(received(MAV.param_request_list_encode(1, 1)))
+    listed, _ = svc.answer(received(MAV.param_request_list_encode(1, 1)))
     assert [r.fields["param_id"].decode() for r in listed] == ORDER
     assert [r.fields["param_index"] for r in listed] == list(range(len(ORDER)))
 

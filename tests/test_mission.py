@@ -7,9 +7,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from autopilot import mission as m
-from autopilot.references import INVERTED, References
-from autopilot.waypoints import Leg, Limits, MissionRun, Profile
+from autopilot.services import mission as m
+from autopilot.services.reference_table import INVERTED, References
+from autopilot.services.waypoints import Leg, Limits, MissionRun, Profile
 from gcs import MissionItem, Refused, Vehicle
 from gcs.transport import BusTransport
 from helisitl.protocol import dialect

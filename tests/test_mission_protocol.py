@@ -7,7 +7,7 @@ MISSION_COUNT (two subscriptions), requested item 0 and then nothing.
 
 import pytest
 
-from autopilot import mission as m
+from autopilot.services import mission as m
 from gcs import MissionItem
 from helisitl.protocol import dialect
 from helisitl.protocol.constants import (

@@ -4,7 +4,7 @@ import re
 
 import pytest
 
-from autopilot import registry
+from autopilot.laws import registry
 from gcs import Vehicle
 from gcs.transport import BusTransport
 from helisitl.logs.logseries import series_from_log
