@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from autopilot.laws import gains as gains_mod
+from autopilot.services import events
 from autopilot.services import reference_table as refs_mod
 from autopilot.services.commands import CommandService
-from autopilot.services import events
 from autopilot.services.events import HEARTBEAT_NOW, Refusal, reply
 from autopilot.services.failsafes import Failsafes
 from autopilot.services.parameter_protocol import ParameterService
