@@ -38,10 +38,11 @@ WIRE_LIBRARIES = {"pymavlink", "zenoh", "mcap"}
 # the process shells and the protocol-facing (sans-IO) services of each side; everything else there is core
 NOT_CORE = {"simulator.process", "autopilot.process", "autopilot.mission", "autopilot.references",
             "autopilot.commands", "autopilot.arming", "autopilot.services.mission",
-            "autopilot.services.reference_table", "autopilot.services.commands", "autopilot.services.events", "autopilot.services.failsafes",
-            "autopilot.services.parameter_protocol", "autopilot.services.reference_updates",
-            "autopilot.services.telemetry", "autopilot.services.arming", "autopilot.services.timesync",
-            "autopilot.services.modes", "autopilot.services.mission_execution", "autopilot.services.helm"}  # fmt: skip
+            "autopilot.services.reference_table", "autopilot.services.commands", "autopilot.services.events",
+            "autopilot.services.failsafes", "autopilot.services.parameter_protocol",
+            "autopilot.services.reference_updates", "autopilot.services.telemetry", "autopilot.services.arming",
+            "autopilot.services.timesync", "autopilot.services.modes", "autopilot.services.mission_execution",
+            "autopilot.services.helm"}  # fmt: skip
 # (module prefix, layer, rank): the longest matching prefix gives a module its layer (module doc)
 LAYERS = (("helisitl", "core", 0), ("helisitl.core", "core", 0), ("helisitl.protocol", "protocol", 1),
           ("helisitl.transport", "transport", 2), ("simulator", "simulator", 3), ("autopilot", "autopilot", 3),
