@@ -1,68 +1,40 @@
-"""``heli-autopilot``: the autopilot process, a thin shell around ``autopilot.controller``.
+"""``heli-autopilot``: the autopilot process, wiring: the bus in, the services and machines, the bus out.
 
-The process does the lockstep, the control step, the modes and the mission glue; the services
-are sans-IO classes it wires to the bus: :mod:`autopilot.commands` (COMMAND_LONG, COMMAND_INT, SET_MODE),
-:mod:`autopilot.parameters`, :mod:`autopilot.telemetry`, :mod:`autopilot.reference_service`
-(HELI_TRAJECTORY / HELI_BOUNDARY), :mod:`autopilot.failsafes`, :mod:`autopilot.arming`,
-:mod:`autopilot.timesync` and :mod:`autopilot.mission`. The service messages come on one subscription
-over all their names (:data:`SERVICE_NAMES`), so each sender's messages are handled in the order it
-sent them, whatever their names (a MISSION_ACK closing a download, then the MISSION_COUNT of an upload).
+What the vehicle does lives in sans-IO modules; this class feeds them and sends what they return:
 
-Per state (ODOMETRY from the simulator, one per control frame): measurement through the same
-``wire_state`` functions as the in-process loop, the compiled controller step (its dt the frame
-period), HIL_ACTUATOR_CONTROLS back echoing the state's ``time_usec`` on the private lockstep
-line (:func:`helisitl.transport.bus.lockstep_key`; the state comes on the simulator's), then
-HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT to the run's ``mav/`` keys in batches of
-up to ``BATCH_SPAN_US`` (100 ms) of simulated time (:class:`helisitl.transport.bus.FrameBatcher`), for the log. These go
-through precompiled packers of the :mod:`helisitl.protocol.codec` layouts and the state through a
-value reader: no message objects on the hot path. The services are looked at every ``POLL_S`` of
-wall time, not every frame.
+- the control step: per state (ODOMETRY from the simulator, one per control frame) the measurement through
+  the same ``wire_state`` functions as the in-process loop and the compiled controller step
+  (:mod:`autopilot.laws.controller`, its dt the frame period); HIL_ACTUATOR_CONTROLS back, echoing the
+  state's ``time_usec``, on the private lockstep line (:func:`helisitl.transport.bus.lockstep_key`); then
+  HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT to the run's ``mav/`` keys, for the log, in
+  batches of up to ``BATCH_SPAN_US`` of simulated time (:class:`helisitl.transport.bus.FrameBatcher`).
+  Precompiled packers and a value reader: no message objects on the hot path.
+- the modes (:mod:`autopilot.services.modes`), the mission being flown
+  (:mod:`autopilot.services.mission_execution`) and the commands acting on both through
+  :class:`autopilot.services.helm.Helm`; the failsafes (:mod:`autopilot.services.failsafes`) and the
+  telemetry (:mod:`autopilot.services.telemetry`) in simulated time.
+- the services, one protocol (``handles``: the message names, ``handle(msg, now_us)``: the effects of
+  :mod:`autopilot.services.events`, in order) and one dispatch table built from their ``handles``. They
+  come on one subscription over all their names (:data:`SERVICE_NAMES`), so each sender's messages are
+  handled in the order it sent them whatever their names (a MISSION_ACK closing a download, then the
+  MISSION_COUNT of an upload), looked at every ``POLL_S`` of wall time, not every frame, for at most
+  ``INPUT_BUDGET_S`` a look.
 
-Services (MAVLink, over the bus or the UDP bridge):
-- HEARTBEAT from component 1 (MAV_TYPE_HELICOPTER, MAV_AUTOPILOT_GENERIC), custom modes
-  0 standby (controller off, zero command), 1 trajectory (fly the reference table),
-  2 hold (hold the position where the mode was entered), 3 mission (fly the uploaded
-  mission; ArduCopter's number for AUTO, so MAVProxy's ``mode AUTO`` selects it); arming with
-  MAV_CMD_COMPONENT_ARM_DISARM (a disarm in flight refused unless forced, and so is mode standby,
-  arming refused while not ready: :mod:`autopilot.arming`), modes with MAV_CMD_DO_SET_MODE or SET_MODE; COMMAND_ACK;
-  MAV_CMD_REQUEST_MESSAGE, SET_MESSAGE_INTERVAL, GET_MESSAGE_INTERVAL (:mod:`autopilot.commands`).
-- Missions (:mod:`autopilot.mission`, the MAVLink mission protocol): in mode mission the
-  desired X, Y, Z, psi come from the waypoint trajectory (:mod:`autopilot.waypoints`) instead
-  of the reference table, and go through the SPA like any desired signal; MISSION_CURRENT
-  (1 Hz and on change), MISSION_ITEM_REACHED; MAV_CMD_MISSION_START, DO_SET_MISSION_CURRENT.
-  A lost ground station does not stop a mission (it is autonomous by design).
-- HELI_TRAJECTORY / HELI_BOUNDARY updates (validated by :mod:`autopilot.references`, acked
-  with a HELI_RESULT, switched in at their activation time), HELI_BOUNDARY_REQUEST.
-- Parameters (:mod:`autopilot.parameters`: the gains and SYSID_MYGCS), AUTOPILOT_VERSION on request,
-  TIMESYNC answered in simulated time (ns), PING answered, STATUSTEXT for events.
-- Telemetry paced in simulated time: HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE,
-  HOME_POSITION, GPS_GLOBAL_ORIGIN, HELI_LINK_STATS at 1 Hz, ATTITUDE and LOCAL_POSITION_NED
-  at 20 Hz, GLOBAL_POSITION_INT at 10 Hz (flat-earth offset from a fixed origin), VFR_HUD at 4 Hz,
-  each by default (MAV_CMD_SET_MESSAGE_INTERVAL changes them).
-  Before the first state, HEARTBEAT goes out once per wall second so ground stations find us.
-- Failsafes, in simulated time: no state for ``--state-gap`` s (SYSTEM_TIME runs on while
-  ODOMETRY stops) holds the last command and reports it; a ground station whose HEARTBEAT
-  was seen and then stops for ``--gcs-timeout`` s (simulated and wall: the GCS beats in wall
-  time) switches trajectory to hold; a controller output that is not finite or beyond float32
-  holds the last command, restarts the controller at the next frame and reports it once.
-
-Authority (issue 12): the state and the clock are taken from the simulator only (this system,
-component ``SIM_COMPID``: the subscriptions name it and a SYSTEM_TIME from anyone else is counted
-and dropped); the ground-station timer counts only the HEARTBEATs of the parameter SYSID_MYGCS
-(ArduPilot's name; ``--gcs-sysid`` is its start value). A message a service cannot take is counted and
-reported, never the end of the process.
-STATUSTEXT longer than one frame goes out in MAVLink 2 chunks (id, chunk_seq).
+Authority: the state and the clock are taken from the simulator only (this system, component
+``SIM_COMPID``: the subscriptions name it, and a SYSTEM_TIME from anyone else is counted and dropped); the
+ground-station timer counts only the HEARTBEATs of the parameter SYSID_MYGCS (``--gcs-sysid`` is its start
+value). A message a service cannot take is counted and reported, never the end of the process. Before the
+first state, HEARTBEAT goes out once per wall second so ground stations find us; a STATUSTEXT longer than
+one frame goes out in MAVLink 2 chunks (id, chunk_seq).
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 
 import numpy as np
 
-from helisitl.core import scenario as scenario_mod
 from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import ODOMETRY_FIELDS, fits_float32, normalise_command, odometry_to_state
 from helisitl.protocol import codec
@@ -78,14 +50,14 @@ from helisitl.protocol.constants import (
 )
 from helisitl.transport import bus as busmod
 
+from . import options
 from .laws import gains as gains_mod
-from .laws import registry
 from .laws.controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
 from .services import arming
 from .services import mission as mission_protocol
 from .services import reference_table as refs_mod
 from .services.commands import CommandService
-from .services.events import HEARTBEAT_NOW, Refusal, Refusals, Reply, Status, statustext_chunks
+from .services.events import HEARTBEAT_NOW, QuietRefusals, Refusal, Refusals, Reply, Status, statustext_chunks
 from .services.failsafes import Failsafes, GroundStationWatch
 from .services.helm import Helm
 from .services.mission_execution import MissionExecution, MissionService
@@ -125,8 +97,7 @@ class Autopilot:
         self.refusals = Refusals()
         self.input_errors = 0  # messages a service raised on (counted and reported, never fatal)
         self._text_id = 0  # STATUSTEXT id of the last chunked text
-        self._refusals_said: dict[str, float] = {}  # refusal text -> wall time it was last said
-        self.refusals_unsaid = 0  # refusals not said again within REFUSAL_QUIET_S
+        self.quiet = QuietRefusals(REFUSAL_QUIET_S)
         self.ctrl_period_us = sc.control_dt_us if rate_hz is None else int(round(1e6 / rate_hz))
         # one state per control frame paces telemetry: no stream can go faster
         self.telemetry = Telemetry(origin, min_interval_us=self.ctrl_period_us)
@@ -198,6 +169,7 @@ class Autopilot:
         """The controller's last output did not fit the wire (non-finite): the last command is held."""
         return self.failsafes.ctrl_fault
 
+    refusals_unsaid = property(lambda self: self.quiet.unsaid)
     # the mode machine's state, as the process's (tests and tools read and set it here)
     armed = property(lambda self: self.modes.armed, lambda self, v: setattr(self.modes, "armed", v))
     mode = property(lambda self: self.modes.mode, lambda self, v: setattr(self.modes, "mode", v))
@@ -236,32 +208,16 @@ class Autopilot:
             elif e is HEARTBEAT_NOW:
                 self._heartbeat()
 
-    def send(self, replies) -> None:
-        for r in replies:
-            self._publish(getattr(self.bus.mav, r.name.lower() + "_encode")(**r.fields))
-
     def _publish(self, msg) -> None:
         """A service frame; the log batches go first once it is far ahead of them in sequence numbers (the
-        recorder counts loss from the 8-bit numbers: issue 12, a reply burst read as thousands lost)."""
+        recorder counts loss from the 8-bit numbers: a reply burst would read as thousands lost)."""
         seq = self.bus.publish(msg)[4]
         for batch in self._batches:
             batch.bound(seq)
 
-    def report(self, statuses) -> None:
-        for st in statuses:
-            self.status(st.text, st.severity)
-
     def refuse(self, text: str) -> None:
-        """A refusal's reason, said once per REFUSAL_QUIET_S of wall time: each refused command is answered
-        with its MAV_RESULT, but a flood of them must not become a flood of STATUSTEXT."""
-        now = time.monotonic()
-        if now - self._refusals_said.get(text, -REFUSAL_QUIET_S) < REFUSAL_QUIET_S:
-            self.refusals_unsaid += 1
-            return
-        if len(self._refusals_said) > 256:
-            self._refusals_said.clear()
-        self._refusals_said[text] = now
-        self.status(text, SEVERITY_WARNING)
+        if self.quiet.say(text, time.monotonic()):
+            self.status(text, SEVERITY_WARNING)
 
     def status(self, text: str, severity: int = SEVERITY_INFO) -> None:
         chunks = statustext_chunks(text, self._text_id % 0xFFFF + 1)
@@ -301,7 +257,7 @@ class Autopilot:
                 self.stale_states += 1
             return
         self.sim_now_us = max(self.sim_now_us, t_us)
-        self.report(self.failsafes.on_state(t_us, self.last_state_us))  # a gap in the stamps is a loss too
+        self.emit(self.failsafes.on_state(t_us, self.last_state_us))  # a gap in the stamps is a loss too
         self.fields[:] = fields
         odometry_to_state(self.fields, self.meas)
         if self.refs.activate(t_us):
@@ -338,7 +294,7 @@ class Autopilot:
         self.last_ctrl_us = t_us
         fits = fits_float32(cmd) and fits_float32(out)
         was_fault = self.ctrl_fault
-        self.report(self.failsafes.on_controller_output(t_us, fits))
+        self.emit(self.failsafes.on_controller_output(t_us, fits))
         if not fits:
             self._controller_fault(was_fault)  # self.controls keeps the last command that fitted
             return
@@ -369,13 +325,13 @@ class Autopilot:
         From anyone else (a ground station's Unix time) it is counted and dropped."""
         sender = (msg.get_srcSystem(), msg.get_srcComponent())
         if sender != self.simulator:
-            self.report(self.refusals.refuse("SYSTEM_TIME", sender, "the clock comes from the simulator only"))
+            self.emit(self.refusals.refuse("SYSTEM_TIME", sender, "the clock comes from the simulator only"))
             return
         t_us = msg.time_unix_usec
         self.sim_now_us = max(self.sim_now_us, t_us)
         holding, statuses = self.failsafes.on_clock(t_us, self.last_state_us)
         if statuses:
-            self.report(statuses)
+            self.emit(statuses)
             self._heartbeat()
         if holding and t_us > self.last_answer_us:
             self._answer(t_us)  # hold the last safe command; lets a lockstep simulator go on
@@ -388,7 +344,7 @@ class Autopilot:
 
     # -- telemetry ----------------------------------------------------------------------
     def _heartbeat(self) -> None:
-        self.send([heartbeat_reply(self.mode, self.armed, self.state_lost, self.ctrl_fault)])
+        self.emit([heartbeat_reply(self.mode, self.armed, self.state_lost, self.ctrl_fault)])
 
     def _view(self) -> VehicleView:
         return VehicleView(self.mode, self.armed, self.state_lost, self._active(), self.mission.current,
@@ -396,9 +352,9 @@ class Autopilot:
 
     def _telemetry(self, t_us: int) -> None:
         if self.telemetry.reports:
-            self.report(self.telemetry.take_reports())
+            self.emit(self.telemetry.take_reports())
         v = self._view()
-        self.send(self.telemetry.tick(t_us, self.meas, self.controls, mode=v.mode, armed=v.armed,
+        self.emit(self.telemetry.tick(t_us, self.meas, self.controls, mode=v.mode, armed=v.armed,
                                       state_lost=v.state_lost, active=v.active, mission_current=v.mission_current,
                                       link=v.link, ctrl_fault=v.ctrl_fault))  # fmt: skip
 
@@ -427,7 +383,7 @@ class Autopilot:
     def poll_inputs(self) -> None:
         """The service subscription, in arrival order, for at most INPUT_BUDGET_S of wall time: a flood of
         requests is served a slice at a time (the rest waits for the next look) and never holds up the
-        lockstep (issue 12: under a hostile burst on a loaded machine one look at 19 x 64 refusals took
+        lockstep (under a hostile burst on a loaded machine one unbounded look at 19 x 64 refusals took
         over 5 s, and the simulator gave up waiting for its answer)."""
         deadline = time.monotonic() + INPUT_BUDGET_S
         while (msg := self.inputs.try_recv()) is not None:
@@ -462,59 +418,13 @@ class Autopilot:
                 self._heartbeat()
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="heli-autopilot", description="the autopilot process")
-    ap.add_argument(
-        "--scenario",
-        default="paper",
-        help="shipped name or TOML file: vehicle, gains, limits, "
-        "and the initial boundaries (the trajectory comes over MAVLink unless --scenario-trajectory)",
-    )
-    ap.add_argument("--scenario-trajectory", action="store_true", help="also fly the scenario's trajectory")
-    ap.add_argument("--controller", choices=registry.NAMES, help="the controller to fly (default: the scenario's)")
-    ap.add_argument("--sysid", type=int, default=1)
-    ap.add_argument("--rate", type=float, help="controller rate in Hz (default: the scenario's [run] control_rate_hz)")
-    ap.add_argument("--state-gap", type=float, default=0.1, help="simulated seconds without state -> failsafe")
-    ap.add_argument("--gcs-timeout", type=float, default=5.0, help="simulated seconds without GCS heartbeat")
-    ap.add_argument("--gcs-sysid", type=int, default=GCS_SYSID,
-                    help="the system id of the ground station whose HEARTBEAT the GCS-loss failsafe watches "
-                    "(ArduPilot's SYSID_MYGCS; not the vehicle's own)")  # fmt: skip
-    ap.add_argument("--origin", type=float, nargs=3, default=DEFAULT_ORIGIN, metavar=("LAT", "LON", "ALT"))
-    ap.add_argument(
-        "--mission-local-scale",
-        type=float,
-        default=0.0,
-        choices=(0.0, 1e4, 1e7),
-        help="MISSION_ITEM_INT local-frame x/y scale: 1e4 (the spec), 1e7 (MAVProxy, QGC) or "
-        "0 = decide per upload (default)",
-    )
-    busmod.add_bus_arguments(ap)
-    return ap
-
-
 def main(argv=None) -> int:
-    a = build_parser().parse_args(argv)
+    a = options.build_parser().parse_args(argv)
     try:
-        sc = scenario_mod.load(a.scenario)
-        gains = gains_mod.from_scenario(sc, controller=a.controller)
-    except scenario_mod.ScenarioError as exc:
+        sc, gains, refs = options.resolve(a)
+    except options.UsageError as exc:
         print(f"heli-autopilot: {exc}", file=sys.stderr)
         return 2
-    if a.gcs_sysid == a.sysid or not 1 <= a.gcs_sysid <= 255:
-        print(
-            f"heli-autopilot: --gcs-sysid {a.gcs_sysid}: a system id 1..255 other than the vehicle's", file=sys.stderr
-        )
-        return 2
-    if a.rate is not None and not a.rate > 0:
-        print("heli-autopilot: --rate must be positive", file=sys.stderr)
-        return 2
-    problems = gains_mod.discretisation_problems(gains, 1.0 / a.rate) if a.rate is not None else []
-    if problems:  # the scenario's own rate was checked by gains.from_scenario; an override is checked here
-        print(f"heli-autopilot: --rate {a.rate:g} Hz: " + "; ".join(problems), file=sys.stderr)
-        return 2
-    refs = refs_mod.References.from_table(refs_mod.reference_table(sc), has_trajectory=a.scenario_trajectory)
-    if not a.scenario_trajectory:  # until a trajectory arrives, the trajectory rows hold the start point
-        refs.table = refs.held_at(*sc.x0[0:3], sc.x0[8])
     config = busmod.config_from_args(a)
     with busmod.Bus(a.run_id, sysid=a.sysid, compid=AUTOPILOT_COMPID, name="autopilot", config=config) as bus:
         pilot = Autopilot(sc, bus, origin=tuple(a.origin), state_gap_s=a.state_gap, gcs_timeout_s=a.gcs_timeout,

@@ -75,7 +75,7 @@ def test_the_generator_is_seeded_and_labels_every_frame_exactly(frames):
 def test_every_message_the_stack_handles_gets_bad_contents(frames):
     from autopilot import process as autopilot_process
 
-    handled = {*autopilot_process.COMMAND_NAMES, *autopilot_process.MISSION_NAMES, "SYSTEM_TIME", "ODOMETRY",
+    handled = {*autopilot_process.SERVICE_NAMES, "SYSTEM_TIME", "ODOMETRY",
                "HIL_ACTUATOR_CONTROLS", "COMMAND_INT", "SET_POSITION_TARGET_LOCAL_NED",
                "SET_POSITION_TARGET_GLOBAL_INT"}  # fmt: skip
     assert handled <= set(hostile.CONTENT_MESSAGES)

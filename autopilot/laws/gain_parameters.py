@@ -5,8 +5,8 @@ A change rebuilds the Gains tuple with the same field types, so the compiled ste
 goes through every check the scenario loader makes (:func:`autopilot.gains.check`: E18, ranges and,
 at the controller's period, the filters' discretisation), so flight accepts no gains a file could not,
 and within an in-flight range (:data:`GAIN_MAX`): a file's finite gains have no ceiling, but a PARAM_SET
-from the wire must not set H11 = 3.4e38 or K_RHO4 = 1e30 (issue 12: a 100,000-frame burst did, the
-controller's output went to inf and the vehicle was lost at t ~ 19 s). A switch (``USE_*``) takes 0 or 1.
+from the wire must not set H11 = 3.4e38 or K_RHO4 = 1e30 (a 100,000-frame burst of such values sends
+the controller's output to inf, and the vehicle is lost within seconds). A switch (``USE_*``) takes 0 or 1.
 """
 
 from __future__ import annotations

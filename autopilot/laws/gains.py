@@ -19,7 +19,7 @@ FIELDS = {
     "mass": 800.0, "jx": 358.4, "jy": 777.9, "jz": 601.4, "g": 9.8,
     # fixed-time exponents (E1): 4j-3 = 0.2, 4l-3 = 1.4
     "j_exp": 0.8, "l_exp": 1.1,
-    # backstepping gains: retuned for issue 13 with bench/tune.py (README, 'Gains' and R1-R5)
+    # backstepping gains: tuned with bench/tune.py (README, 'Gains' and R1-R5)
     "h11": 0.5, "h12": 1.78, "h21": 0.078, "h22": 2.03,
     "h31": 0.07, "h32": 11.1, "h41": 0.01, "h42": 15.9,
     # second-order DSC (14), E5/E20/E26
@@ -62,7 +62,7 @@ ARRAY_FIELDS = ("hodo_k1", "hodo_k2", "fls_centres1", "fls_centres2", "gv", "gmu
 ARRAY_DEFAULTS = {
     "hodo_k1": [2.0, 2.0],
     "hodo_k2": [1.5, 4.0],
-    "hodo_bw1": [1.0, 1.0, 1.0],  # issue 13: per-axis (X, Y, Z) bandwidth factor of HODO-1 (hodo.gain)
+    "hodo_bw1": [1.0, 1.0, 1.0],  # per-axis (X, Y, Z) bandwidth factor of HODO-1 (hodo.gain)
     "hodo_bw2": [1.0, 1.0, 1.0],  # of HODO-2 (roll, pitch, yaw)
     "fls_centres1": [12.0 - 2.0 * i for i in range(1, N_RULES + 1)],
     "fls_centres2": [(12.0 - 2.0 * i) / 10.0 for i in range(1, N_RULES + 1)],
@@ -184,7 +184,7 @@ def discretisation_problems(g: Gains, dt: float) -> list[str]:
     A command filter's poles are Gamma(-nu +- j sqrt(1 - nu^2)) (nu < 1) or real; Euler keeps
     |1 + lambda dt| < 1 iff Gamma dt < 2 nu for nu <= 1. A DSC's poles are the roots of
     s^2 + sigma1 s + sigma2; a first-order low-pass of bandwidth w has the pole -w. A run at a low
-    controller rate (issue 10) must pass this check."""
+    controller rate (``--rate``) must pass this check."""
     problems = []
     for name in LOWPASS_FIELDS:
         w = getattr(g, name)
@@ -196,7 +196,7 @@ def discretisation_problems(g: Gains, dt: float) -> list[str]:
         if np.any(np.abs(1.0 + poles * dt) >= 1.0):
             problems.append(f"command filter {i}: gamma{i} = {gamma:g}, nu{i} = {nu:g} diverge at dt = {dt:g} s"
                             f" (Euler needs gamma dt < 2 nu)")  # fmt: skip
-    for name in ("k_rho2", "k_rho4"):  # (34): d rho/dt = -k_rho rho, Euler like a low-pass (issue 12)
+    for name in ("k_rho2", "k_rho4"):  # (34): d rho/dt = -k_rho rho, Euler like a low-pass
         k = getattr(g, name)
         if k * dt >= 2.0:
             problems.append(f"{name} = {k:g} 1/s diverges at dt = {dt:g} s (Euler needs k_rho dt < 2)")

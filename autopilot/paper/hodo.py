@@ -24,7 +24,7 @@ feed-forward so that it adds no lag to what the observer tracks,
 makes the noise path relative degree 2; D_f replaces D_hat in the control law (w_f = 0: the printed
 observer). It starts at D_f(0) = 0 = D_hat(0).
 
-Per-axis bandwidth (issue 13): (47) allows any design matrices k_1s > 0; here they are diagonal,
+Per-axis bandwidth: (47) allows any design matrices k_1s > 0; here they are diagonal,
 axis i using k_s c_i^(s+1) (``scale`` = c_i): every root of the polynomial above is multiplied by
 c_i, so the damping is kept, the bandwidth scales by c_i and Hurwitz stays Hurwitz. c_i = 1 is the
 shared gain bit for bit (1.0 ** n = 1.0).

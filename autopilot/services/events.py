@@ -18,6 +18,7 @@ from helisitl.protocol.constants import SEVERITY_INFO, SEVERITY_WARNING, STATUST
 from .mission import Reply
 
 __all__ = [
+    "QuietRefusals",
     "HEARTBEAT_NOW",
     "Refusal",
     "Refusals",
@@ -105,3 +106,24 @@ class Refusals:
             return []
         self._reported.add(key)
         return [Status(f"ignoring {kind} from {sender[0]}/{sender[1]}: {why}", SEVERITY_WARNING)]
+
+
+class QuietRefusals:
+    """Which refusals to say: each text at most once per ``quiet_s`` of wall time. Each refused command is
+    answered with its MAV_RESULT, but a flood of them must not become a flood of STATUSTEXT."""
+
+    MAX_REMEMBERED = 256  # texts remembered; beyond that the memory starts again
+
+    def __init__(self, quiet_s: float):
+        self.quiet_s = quiet_s
+        self._said: dict[str, float] = {}  # text -> wall time it was last said
+        self.unsaid = 0  # refusals not said again within the quiet period
+
+    def say(self, text: str, wall_s: float) -> bool:
+        if wall_s - self._said.get(text, -self.quiet_s) < self.quiet_s:
+            self.unsaid += 1
+            return False
+        if len(self._said) > self.MAX_REMEMBERED:
+            self._said.clear()
+        self._said[text] = wall_s
+        return True

@@ -13,7 +13,7 @@ the replies that are due.
 A state that is not finite (a NaN or inf from the wire or the estimator) never stops telemetry:
 ATTITUDE and LOCAL_POSITION_NED carry the floats as they are (NaN says "unknown"), the messages
 with integer fields (GLOBAL_POSITION_INT, VFR_HUD) are withheld, and :attr:`Telemetry.reports`
-gets one status when that starts and one when it ends (issue 12: ``round(nan)`` killed the process).
+gets one status when that starts and one when it ends (``round(nan)`` would kill the process).
 """
 
 from __future__ import annotations
