@@ -41,53 +41,10 @@ def mavsdk_arm(arm: bool, force: float = NAN):
     return command(c.CMD_ARM_DISARM, 1.0 if arm else 0.0, force, *[NAN] * 5)
 
 
-def landed_state(bus):
-    states = [m.landed_state for m in bus.take("EXTENDED_SYS_STATE")]
-    return states[-1] if states else None
-
-
 # -- arming ---------------------------------------------------------------------------------------------
-def test_a_disarm_in_flight_is_refused_with_a_reason_unless_forced(pilot, hover):
-    bus = pilot.bus
-    pilot.on_input(mavsdk_arm(True))  # before the first state: the stack's start, not "not ready"
-    assert acks(bus) == [(c.CMD_ARM_DISARM, c.MAV_RESULT_ACCEPTED)] and pilot.armed
-    pilot.on_input(command(c.CMD_DO_SET_MODE, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c.HOLD))
-    fly(pilot, hover, 2)
-    assert landed_state(bus) == c.MAV_LANDED_STATE_IN_AIR  # what the refusal calls flying
-    bus.take()
-    pilot.on_input(mavsdk_arm(False))  # MAVSDK's disarm: param2 NaN, not forced
-    assert acks(bus) == [(c.CMD_ARM_DISARM, c.MAV_RESULT_DENIED)] and pilot.armed
-    assert any("disarm refused: flying" in t for t in texts(bus))
-    pilot.on_input(mavsdk_arm(False, c.ARM_FORCE_MAGIC))
-    assert acks(bus) == [(c.CMD_ARM_DISARM, c.MAV_RESULT_ACCEPTED)] and not pilot.armed
-    assert any(t.startswith("disarmed (forced past") for t in texts(bus))
-
-
-def test_mode_standby_in_flight_is_refused_like_a_disarm(pilot, hover):
-    bus = pilot.bus
-    pilot.on_input(mavsdk_arm(True))
-    pilot.on_input(command(c.CMD_DO_SET_MODE, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c.HOLD))
-    fly(pilot, hover, 2)
-    bus.take()
-    pilot.on_input(command(c.CMD_DO_SET_MODE, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c.STANDBY))
-    pilot.on_input(received(MAV.set_mode_encode(1, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c.STANDBY)))
-    assert acks(bus) == [(c.CMD_DO_SET_MODE, c.MAV_RESULT_DENIED), (c.MSG_SET_MODE, c.MAV_RESULT_DENIED)]
-    assert pilot.mode == c.HOLD and any("mode standby refused: flying" in t for t in texts(bus))
-    pilot.on_input(mavsdk_arm(False, c.ARM_FORCE_MAGIC))  # the forced disarm stops it; standby then goes
-    pilot.on_input(command(c.CMD_DO_SET_MODE, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c.STANDBY))
-    assert acks(bus)[-1] == (c.CMD_DO_SET_MODE, c.MAV_RESULT_ACCEPTED) and pilot.mode == c.STANDBY
-
-
-def test_on_the_ground_a_disarm_is_accepted(pilot, hover):
-    bus = pilot.bus
-    pilot.on_input(mavsdk_arm(True))
-    fly(pilot, hover, 2)  # armed in standby: on the ground
-    assert landed_state(bus) == c.MAV_LANDED_STATE_ON_GROUND
-    pilot.on_input(mavsdk_arm(False))
-    assert acks(bus)[-1] == (c.CMD_ARM_DISARM, c.MAV_RESULT_ACCEPTED) and not pilot.armed
-
-
+# the arming and mode rules on their own: tests/test_modes.py; here, that the process feeds them what it sees
 def test_arming_is_refused_while_the_state_is_lost_or_not_finite_unless_forced(pilot, hover):
+    """The process's readiness (the state-loss failsafe, the telemetry's finite check) reaches the machine."""
     bus = pilot.bus
     fly(pilot, hover, 1)
     pilot.on_clock(received(MAV.system_time_encode(10_000_000, 0), src=(1, c.SIM_COMPID)))  # 10 s, no state
