@@ -56,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
 def resolve(a: argparse.Namespace):
     """(scenario, gains, references) of the parsed arguments ``a``; :class:`UsageError` if they do not fit."""
     try:
-        sc = scenario_mod.load(a.scenario)
+        sc = scenario_mod.parse_file(a.scenario)
         gains = gains_mod.from_scenario(sc, controller=a.controller)
     except scenario_mod.ScenarioError as exc:
         raise UsageError(str(exc)) from None

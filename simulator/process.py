@@ -421,7 +421,7 @@ def main(argv=None) -> int:
         print("heli-sim: --deadline must be positive", file=sys.stderr)
         return 2
     try:
-        sc = scenario_mod.load(a.scenario)
+        sc = scenario_mod.parse_file(a.scenario)
     except scenario_mod.ScenarioError as exc:
         print(f"heli-sim: {exc}", file=sys.stderr)
         return 2

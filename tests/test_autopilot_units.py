@@ -224,7 +224,7 @@ def test_parameters_read_set_and_refuse():
 
 # -- references -----------------------------------------------------------------------------------
 def paper_references():
-    return refs_mod.References.from_table(refs_mod.reference_table(scenario_core.load("paper")))
+    return refs_mod.References.from_table(refs_mod.reference_table(scenario_core.parse_file("paper")))
 
 
 def test_boundary_updates_are_acked_and_a_refusal_is_reported():

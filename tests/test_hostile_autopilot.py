@@ -118,7 +118,7 @@ class FakeBus:
 
 @pytest.fixture(scope="module")
 def hover():
-    return scenario.load("hover")
+    return scenario.parse_file("hover")
 
 
 @pytest.fixture

@@ -56,7 +56,7 @@ def _raw_terms(text):
 
 
 def fresh_references():
-    return refs_mod.References.from_table(refs_mod.reference_table(scenario_core.load("hover")))
+    return refs_mod.References.from_table(refs_mod.reference_table(scenario_core.parse_file("hover")))
 
 
 def table_unchanged(refs, before):

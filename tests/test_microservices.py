@@ -22,7 +22,7 @@ IDS = {name: cls.id for name, cls in dialect.message_classes().items()}
 
 @pytest.fixture(scope="module")
 def hover():
-    return scenario.load("hover")
+    return scenario.parse_file("hover")
 
 
 @pytest.fixture

@@ -247,7 +247,7 @@ def test_log_time_is_in_order_on_every_channel_and_equals_each_own_stamp(paper_p
     assert stamped >= 10
     meta = scanned.metadata[recorder.RECORDER_METADATA]
     assert meta["stamps_ignored"] == meta["stamps_behind"] == meta["write_errors"] == "0"
-    frames = round(3.0 * scenario.load("paper").control_rate_hz)  # one ODOMETRY per control frame, 3 s
+    frames = round(3.0 * scenario.parse_file("paper").control_rate_hz)  # one ODOMETRY per control frame, 3 s
     odometry = scanned.tables["/raw/1/220/ODOMETRY"]
     assert len(odometry) == frames and scanned.channels["/mav/1/220/ODOMETRY"].count == 150  # 50 Hz twins
 

@@ -152,7 +152,8 @@ def resolve(name_or_path: str) -> Path:
     return path
 
 
-def load(name_or_path: str) -> ScenarioData:
+def parse_file(name_or_path: str) -> ScenarioData:
+    """The scenario file ``name_or_path`` (a shipped name or a path), parsed into plain data."""
     path = resolve(name_or_path)
     try:
         with path.open("rb") as f:
@@ -174,6 +175,9 @@ def load(name_or_path: str) -> ScenarioData:
 
 def from_dict(raw: dict, source: str = "<scenario>") -> ScenarioData:
     return _Reader(raw, source).scenario()
+
+
+load = parse_file  # the older name; ``helisitl.run.scenario.load`` is the scenario ready to fly
 
 
 class _Reader:

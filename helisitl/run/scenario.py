@@ -24,10 +24,10 @@ from helisitl.core.scenario import (  # noqa: F401 - re-exported for the orchest
     ScenarioError,
     check_duration,
     control_steps,
+    parse_file,
     resolve,
 )
 from helisitl.core.scenario import from_dict as parse_dict
-from helisitl.core.scenario import load as parse_file
 from simulator import params as plant_params
 from simulator.params import PlantParams
 
