@@ -15,7 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-from autopilot import registry
+from autopilot.laws import registry
 from helisitl.analysis import metrics
 from helisitl.analysis.metrics import summary  # noqa: F401 - heli-sitl's table, also heli-log's
 

@@ -22,7 +22,7 @@ import statistics
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from autopilot import registry
+from autopilot.laws import registry
 from helisitl.analysis import metrics
 
 PAPER_TABLE3 = {  # Ren et al. 2024, Table 3: max_t |X| (m), convergence time (s)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.controller import (
+from autopilot.laws.controller import (
     O_ALOW,
     O_ATT_R,
     O_AUP,
@@ -46,7 +46,7 @@ from autopilot.controller import (
     new_buffers,
     run_step,
 )
-from autopilot.gains import FIELDS, discretisation_problems
+from autopilot.laws.gains import FIELDS, discretisation_problems
 from helisitl.core.jit import njit
 from helisitl.core.scenario import ScenarioError
 from helisitl.core.signal_eval import evaluate_references

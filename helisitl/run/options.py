@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from autopilot import registry
+from autopilot.laws import registry
 
 # Table 3 of the paper: the proposed controller and its ablations, by label, as gain overrides
 ABLATIONS = {registry.LABELS[n]: registry.CONTROLLERS[n] for n in ("proposed", "no_fls", "no_hodo", "no_spa")}

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot import gains as gains_mod
-from autopilot import references as refs_mod
-from autopilot import registry
+from autopilot.laws import gains as gains_mod
+from autopilot.laws import registry
+from autopilot.services import reference_table as refs_mod
 from helisitl.core.scenario import (  # noqa: F401 - re-exported for the orchestration
     ANGLE_AXES,
     AXES,

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from autopilot.gains import GainsError
+from autopilot.laws.gains import GainsError
 
 from . import inprocess, metrics
 from .compare import score
