@@ -1,7 +1,19 @@
-"""The controller of Ren et al. (Drones 2024, 8, 679), corrected per ERRATA.md, as pure blocks.
+"""The autopilot: the controller of Ren et al. (Drones 2024, 8, 679), corrected per ERRATA.md, and the vehicle
+around it.
 
-One module per block of the paper: spa (Sec. 3.1), dsc (14), command_filter (26)-(29),
-compensation (34), fls (7)-(9), (35)-(36), (56), (78), hodo (47), (69), fixed_time (44),
-(57), (66), (79), extraction (60); gains holds the design parameters; controller composes the
-blocks into one compiled step. The autopilot process (heli-autopilot) is a thin shell.
+Grouped by what a maintainer comes for, because they change for different reasons:
+
+- :mod:`autopilot.paper`: one module per block of the paper, named after it, citing its equations and
+  the ERRATA tags it follows. Changed only when the reading of the paper changes.
+- :mod:`autopilot.laws`: everything else that computes the command: the other laws and observers (PID
+  baseline, NDO, FTDO), the gains and their parameter names, the controller registry and ``controller``,
+  which composes the blocks into one compiled step. Pure numerics, no MAVLink.
+- :mod:`autopilot.services`: the vehicle's sans-IO side: the mode machine, the mission execution, the
+  failsafes, the telemetry and the MAVLink services (commands, parameters, missions, reference updates,
+  link timing), each a decoded message and the time in, effects out.
+- :mod:`autopilot.process` (``heli-autopilot``) wires them to the bus; :mod:`autopilot.options` is its
+  command line.
+
+The modules users import by their flat names (``autopilot.controller``, ``autopilot.spa``,
+``autopilot.gains``, ...) are the grouped modules themselves under those names: the same module objects.
 """
