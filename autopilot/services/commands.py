@@ -20,7 +20,7 @@ reset; MISSION_START's last item: the mission's end). An id, a mode or an item i
 ARM takes exactly 0 or 1 and force 0 or 21196. A command not in the table is MAV_RESULT_UNSUPPORTED.
 
 MAV_CMD_REQUEST_MESSAGE answers for every message the vehicle can send on its own (AUTOPILOT_VERSION,
-MESSAGE_INTERVAL for param2's id, and every stream of :mod:`autopilot.telemetry`); any other id is DENIED
+MESSAGE_INTERVAL for param2's id, and every stream of :mod:`autopilot.services.telemetry`); any other id is DENIED
 (a value the spec allows that this vehicle does not support: protocol answers such as PARAM_VALUE, and
 messages outside the dialect such as PROTOCOL_VERSION).
 """

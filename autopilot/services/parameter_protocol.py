@@ -1,10 +1,10 @@
-"""The MAVLink parameter protocol over the gains (:mod:`autopilot.params` names them) and the vehicle's
+"""The MAVLink parameter protocol over the gains (:mod:`autopilot.laws.gain_parameters` names them) and the vehicle's
 own parameter SYSID_MYGCS (ArduPilot's name: the system id of the ground station whose HEARTBEAT the
 GCS-loss failsafe watches; 1..255, never the vehicle's own id; ``--gcs-sysid`` is its start value).
 
 PARAM_REQUEST_LIST, PARAM_REQUEST_READ (by index, or by name when the index is -1) and PARAM_SET; a
 parameter's answer is a PARAM_VALUE. A refused PARAM_SET of a parameter that exists (read-only, not finite,
-or gains the scenario loader would refuse: :func:`autopilot.params.set_value`) changes nothing: it is
+or gains the scenario loader would refuse: :func:`autopilot.laws.gain_parameters.set_value`) changes nothing: it is
 answered, as the parameter protocol asks, with PARAM_VALUE carrying the unchanged value, and a STATUSTEXT
 says why. A read or set of a parameter that does not exist (name or index) is answered with PARAM_ERROR
 MAV_PARAM_ERROR_DOES_NOT_EXIST, as the parameter protocol asks of a component that implements PARAM_ERROR
