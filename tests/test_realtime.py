@@ -18,7 +18,7 @@ from gcs.transport import BusTransport
 from helisitl.core.wire_state import state_to_odometry
 from helisitl.logs.recorder import read_log
 from helisitl.protocol import codec, dialect
-from helisitl.protocol.constants import AUTOPILOT_COMPID, MAV_STATE_CRITICAL, SIM_COMPID
+from helisitl.protocol.constants import AUTOPILOT_COMPID, MAV_STATE_CRITICAL, SIM_COMPID, TRAJECTORY
 from helisitl.protocol.frames import FrameDecoder, FrameEncoder
 from helisitl.run import launcher, metrics, scenario
 from helisitl.transport import bus as busmod
@@ -152,7 +152,7 @@ def test_a_non_finite_controller_output_reaches_the_wire_and_sends_the_autopilot
         texts = sim.subscribe(f"1/{AUTOPILOT_COMPID}/mav/STATUSTEXT")
         beats = sim.subscribe(f"1/{AUTOPILOT_COMPID}/mav/HEARTBEAT")
         pilot = ap_mod.Autopilot(sc, bus)
-        pilot.armed, pilot.mode = True, ap_mod.TRAJECTORY
+        pilot.armed, pilot.mode = True, TRAJECTORY
         frames["n"] = 0  # the warm-up step does not count: frames 3-5 are the states k = 2, 3, 4
         for name in ("HIL_ACTUATOR_CONTROLS", "HELI_CTRL_POS", "STATUSTEXT"):
             assert bus.wait_for_subscriber(name, timeout=10)
@@ -193,7 +193,7 @@ def test_a_re_sent_state_is_answered_again_and_an_older_one_is_never_flown(sitl)
         logged = sim.subscribe(f"1/{AUTOPILOT_COMPID}/mav/HIL_ACTUATOR_CONTROLS")
         assert bus.open_line_to_peer(30)  # the sim's line is announced: the autopilot's connects to it
         pilot = ap_mod.Autopilot(sc, bus)
-        pilot.armed, pilot.mode = True, ap_mod.TRAJECTORY
+        pilot.armed, pilot.mode = True, TRAJECTORY
         fields = np.empty(13)
         state_to_odometry(sc.x0, fields)
         dt = sc.control_dt_us
