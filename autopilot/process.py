@@ -377,7 +377,8 @@ class Autopilot:
         if service is None or (getattr(service, "addressed", True) and not self._for_me(msg)):
             return
         self.emit(service.handle(msg, self.sim_now_us))
-        self.failsafes.gcs_sysid = self.parameters.gcs_sysid  # SYSID_MYGCS may have changed
+        if service is self.parameters:  # SYSID_MYGCS may have changed
+            self.failsafes.gcs_sysid = self.parameters.gcs_sysid
 
     # -- the loop -----------------------------------------------------------------------
     def poll_inputs(self) -> None:
