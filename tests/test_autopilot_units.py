@@ -342,3 +342,18 @@ def test_global_position_is_the_flat_earth_offset_and_never_overflows():
     lat, lon, alt = global_position(origin, [1e12, -1e12, 1e12] + [0.0] * 9)  # a vehicle far out of range
     assert -90e7 <= lat <= 90e7 and -180e7 <= lon <= 180e7 and abs(alt) <= 2e9
     assert math.isfinite(lat)
+
+
+# -- the dispatch table ----------------------------------------------------------------------------------
+def test_each_service_message_goes_to_exactly_one_service_and_a_message_for_another_vehicle_to_none():
+    from test_hostile_autopilot import FakeBus
+
+    from autopilot import process
+
+    pilot = process.Autopilot(scenario_core.parse_file("hover"), FakeBus())
+    handled = [name for service in pilot.services for name in service.handles]
+    assert len(handled) == len(set(handled)) and set(pilot.dispatch) == set(process.SERVICE_NAMES)
+    pilot.on_input(received(MAV.param_request_read_encode(7, 1, b"H12", -1)))  # system 7: not us
+    assert pilot.bus.take() == [] and pilot.input_errors == 0
+    pilot.on_input(received(MAV.param_request_read_encode(1, 1, b"H12", -1)))
+    assert [m.get_type() for m in pilot.bus.take()] == ["PARAM_VALUE"]
