@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot import gains as gains_mod
-from autopilot import references as refs_mod
-from autopilot import registry
+from autopilot.laws import gains as gains_mod
+from autopilot.laws import registry
+from autopilot.services import reference_table as refs_mod
 from helisitl.core.scenario import (  # noqa: F401 - re-exported for the orchestration
     ANGLE_AXES,
     AXES,
@@ -24,10 +24,10 @@ from helisitl.core.scenario import (  # noqa: F401 - re-exported for the orchest
     ScenarioError,
     check_duration,
     control_steps,
+    parse_file,
     resolve,
 )
 from helisitl.core.scenario import from_dict as parse_dict
-from helisitl.core.scenario import load as parse_file
 from simulator import params as plant_params
 from simulator.params import PlantParams
 
