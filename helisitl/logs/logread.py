@@ -17,39 +17,48 @@ by record instead (slower, same result).
 from __future__ import annotations
 
 import dataclasses
-import io
+import heapq
+import itertools
 import json
-import mmap
 import re
 import struct
 from pathlib import Path
 
 import numpy as np
-from mcap.data_stream import ReadDataStream
-from mcap.exceptions import EndOfFile
 from mcap.records import Channel as McapChannel
 from mcap.records import Metadata as McapMetadata
 
 from helisitl.protocol.frames import HEADER_V1, HEADER_V2, MAGIC_V2
 from helisitl.protocol.jsonform import Layout, layout_by_name
 
-MAGIC = b"\x89MCAP0\r\n"
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-OP_MESSAGE_INDEX, OP_METADATA, OP_DATA_END = 0x07, 0x0C, 0x0F
-MESSAGE_DATA = 1 + 8 + 2 + 4 + 8 + 8  # opcode, length, channel id, sequence, log and publish time
+from .mcapfile import (
+    MAGIC,
+    MESSAGE_DATA,
+    OP_CHANNEL,
+    OP_CHUNK,
+    OP_DATA_END,
+    OP_FOOTER,
+    OP_MESSAGE,
+    OP_MESSAGE_INDEX,
+    OP_METADATA,
+    U64,
+    Damaged,
+    LogError,
+    check_offsets,
+    chunk_at,
+    decompress,
+    mapped,
+    message_at,
+    message_index,
+    parse,
+    topic_predicate,
+    walk,
+)
+
+__all__ = ["MAGIC", "LogError", "Log", "Table", "ChannelInfo", "LogReader", "read", "read_messages",
+           "count_messages", "raw_topics", "layout_dtype"]  # fmt: skip
+
 RAW_ENCODING = "mavlink2"
-
-_U8 = struct.Struct("<Q")
-_CHUNK_HEAD = struct.Struct("<QQQIxxxx")  # start, end, uncompressed size, crc; then compression string
-_INDEX_HEAD = struct.Struct("<HI")
-
-
-class LogError(Exception):
-    """The file is missing, is not an MCAP file, or lacks what was asked for."""
-
-
-class _Damaged(Exception):
-    """A record that does not hold together: the readable part of the file ends before it."""
 
 
 @dataclasses.dataclass
@@ -183,72 +192,6 @@ def layout_dtype(layout: Layout) -> np.dtype:
     return dtype
 
 
-def _parse(record_class, buf, start: int, end: int):
-    """A Channel or Metadata record through the mcap package's own parser."""
-    try:
-        return record_class.read(ReadDataStream(io.BytesIO(bytes(buf[start:end]))))
-    except (EndOfFile, struct.error, UnicodeDecodeError) as exc:
-        raise _Damaged(record_class.__name__) from exc
-
-
-def _decompress(compression: str, data, size: int) -> bytes:
-    try:
-        if compression == "":
-            out = bytes(data)
-        elif compression == "zstd":
-            import zstandard
-
-            out = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-        elif compression == "lz4":
-            import lz4.frame
-
-            out = lz4.frame.decompress(data)
-        else:
-            raise LogError(f"unknown chunk compression {compression!r}")
-    except LogError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - zstd and lz4 raise their own error types on damaged data
-        raise _Damaged("chunk does not decompress") from exc
-    if len(out) != size:
-        raise _Damaged("chunk has the wrong size")
-    return out
-
-
-def _walk(buf, start: int = 0, end: int | None = None):
-    """(opcode, content start, content end) of the records in buf[start:end]; stops at a cut record."""
-    end = len(buf) if end is None else end
-    pos = start
-    while pos + 9 <= end:
-        length = _U8.unpack_from(buf, pos + 1)[0]
-        content = pos + 9
-        if content + length > end:
-            return
-        yield buf[pos], content, content + length
-        pos = content + length
-
-
-def _message_index(buf, start: int, end: int) -> tuple[int, np.ndarray]:
-    """(channel id, entries (n, 2): log_time, offset in the chunk) of a message-index record."""
-    if start + 6 > end:
-        raise _Damaged("message index")
-    channel_id, n_bytes = _INDEX_HEAD.unpack_from(buf, start)
-    if n_bytes % 16 or start + 6 + n_bytes > end:
-        raise _Damaged("message index")
-    return channel_id, np.frombuffer(buf, "<u8", n_bytes // 8, start + 6).reshape(-1, 2).copy()
-
-
-def _check_offsets(data: bytes, offsets: np.ndarray, channel_id: int) -> None:
-    """Every offset points at a whole message record of that channel."""
-    chunk = np.frombuffer(data, np.uint8)
-    off = offsets.astype(np.int64)
-    if off.size and (
-        off.max() + MESSAGE_DATA > len(chunk)
-        or (chunk[off] != OP_MESSAGE).any()
-        or (chunk[off + 9] | (chunk[off + 10].astype(np.int64) << 8) != channel_id).any()
-    ):
-        raise _Damaged("message index points outside its messages")
-
-
 def _gather_payloads(chunk: np.ndarray, offsets: np.ndarray, size: int) -> np.ndarray:
     """The payloads of the frames at these message offsets as rows of ``size`` bytes, zero padded
     (MAVLink 2 trims trailing zeros): fixed-width windows of the chunk, the bytes past each
@@ -287,30 +230,20 @@ class _Scanner:
         return wanted
 
     def _add_channel(self, buf, start: int, end: int) -> None:
-        record = _parse(McapChannel, buf, start, end)
+        record = parse(McapChannel, buf, start, end)
         if record.id not in self.channels:
             self.channels[record.id] = ChannelInfo(record.id, record.topic, record.message_encoding)
 
     def scan(self) -> None:
-        with open(self.path, "rb") as f:
-            if f.read(len(MAGIC)) != MAGIC:
-                raise LogError(f"{self.path}: not an MCAP file (no MCAP magic at the start)")
-            size = f.seek(0, 2)
-            if size <= len(MAGIC):
-                return
-            with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-                view = memoryview(mm)
-                try:
-                    self._top_level(view)
-                finally:
-                    view.release()
+        with mapped(self.path) as buf:
+            self._top_level(buf)
 
     def _top_level(self, buf) -> None:
         pending = None  # the last chunk, until its message indexes have been read
         try:
-            for opcode, start, end in _walk(buf, len(MAGIC)):
+            for opcode, start, end in walk(buf, len(MAGIC)):
                 if opcode == OP_MESSAGE_INDEX and pending is not None:
-                    pending[1].update((_message_index(buf, start, end),))
+                    pending[1].update((message_index(buf, start, end),))
                     continue
                 if pending is not None:
                     self._chunk(buf, *pending)
@@ -320,39 +253,28 @@ class _Scanner:
                 elif opcode == OP_CHANNEL:
                     self._add_channel(buf, start, end)
                 elif opcode == OP_METADATA:
-                    record = _parse(McapMetadata, buf, start, end)
+                    record = parse(McapMetadata, buf, start, end)
                     self.metadata[record.name] = dict(record.metadata)
                 elif opcode == OP_DATA_END:
                     self.truncated = False
                     break
             if pending is not None:
                 self._chunk(buf, *pending)
-        except (_Damaged, struct.error):  # a killed writer leaves a cut or garbled tail: keep what came before it
+        except (Damaged, struct.error):  # a killed writer leaves a cut or garbled tail: keep what came before it
             self.truncated = True
 
     def _chunk(self, buf, span: tuple[int, int], index: dict[int, np.ndarray]) -> None:
-        start, end = span
-        if end - start < 40:  # shorter than a chunk record's fixed fields
-            raise _Damaged("chunk header")
-        _t0, _t1, size, _crc = _CHUNK_HEAD.unpack_from(buf, start)
-        n = struct.unpack_from("<I", buf, start + 28)[0]
-        if start + 40 + n > end:
-            raise _Damaged("chunk header")
-        compression = bytes(buf[start + 32 : start + 32 + n]).decode(errors="replace")
-        records_len = _U8.unpack_from(buf, start + 32 + n)[0]
-        data_start = start + 40 + n
-        if data_start + records_len > end:
-            raise _Damaged("chunk records")
+        chunk = chunk_at(buf, *span)
         data = None
         if not index or any(cid not in self.channels for cid in index):
-            data = _decompress(compression, buf[data_start : data_start + records_len], size)
+            data = decompress(buf, chunk)
             index = self._walk_chunk(data, index)
         for cid, entries in index.items():
             info = self.channels.get(cid)
             if info is None or len(entries) == 0:
                 continue
             if data is not None and self._is_wanted(info):
-                _check_offsets(data, entries[:, 1], cid)
+                check_offsets(data, entries[:, 1], cid)
             times = entries[:, 0]
             info.count += len(entries)
             lo, hi = int(times.min()), int(times.max())
@@ -361,21 +283,18 @@ class _Scanner:
             if not self._is_wanted(info):
                 continue
             if data is None:
-                data = _decompress(compression, buf[data_start : data_start + records_len], size)
-                _check_offsets(data, entries[:, 1], cid)
+                data = decompress(buf, chunk)
+                check_offsets(data, entries[:, 1], cid)
             self._take(info, data, entries)
 
     def _walk_chunk(self, data: bytes, index: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
         """Channels defined in the chunk; the message index rebuilt when the file has none for it."""
         rebuilt: dict[int, list] = {}
-        for opcode, start, end in _walk(data):
+        for opcode, start, end in walk(data):
             if opcode == OP_CHANNEL:
                 self._add_channel(data, start, end)
             elif opcode == OP_MESSAGE and not index:
-                if end - start < MESSAGE_DATA - 9:
-                    raise _Damaged("message record")
-                cid = struct.unpack_from("<H", data, start)[0]
-                log_time = _U8.unpack_from(data, start + 6)[0]
+                cid, log_time, _payload = message_at(data, start, end)
                 rebuilt.setdefault(cid, []).append((log_time, start - 9))
         if index:
             return index
@@ -392,7 +311,7 @@ class _Scanner:
         elif info.encoding == "json":
             objects = []
             for off in offsets.tolist():
-                length = _U8.unpack_from(data, off + 1)[0]
+                length = U64.unpack_from(data, off + 1)[0]
                 objects.append(json.loads(data[off + MESSAGE_DATA : off + 9 + length]))
             self.parts.setdefault(info.id, []).append((entries[:, 0].astype(np.int64), objects))
 
@@ -409,12 +328,7 @@ def read(path, topics=None) -> Log:
     """Read a log; ``topics``: None (decode every channel), a predicate on the topic, or a tuple
     of topic prefixes. Channels not wanted are still counted (``Log.channels``)."""
     path = Path(path)
-    if not path.is_file():
-        raise LogError(f"{path}: no such file")
-    if isinstance(topics, tuple | list):
-        prefixes = tuple(topics)
-        topics = lambda t: t.startswith(prefixes)  # noqa: E731
-    scanner = _Scanner(path, topics)
+    scanner = _Scanner(path, None if topics is None else topic_predicate(topics))
     scanner.scan()
     tables, objects = {}, {}
     for cid, parts in scanner.parts.items():
@@ -432,3 +346,128 @@ def raw_topics(*names: str):
     """A topic predicate: the raw channels of these message names, from any source."""
     wanted = set(names)
     return lambda topic: topic.startswith("/raw/") and topic.rsplit("/", 1)[-1] in wanted
+
+
+_FOOTER_TAIL = 1 + 8 + 20 + len(MAGIC)  # the footer record (opcode, length, three fields) and the closing magic
+
+
+class LogReader:
+    """Iterates a recorded file as ``(topic, log_time_ns, data)``; ``data`` is the raw frame (bytes) on
+    ``mavlink2`` channels and a dict on JSON channels.
+
+    In log_time order (ties in file order), or as written with ``order="file"``. A file without a valid
+    footer (the recorder was killed) reads the same way up to its last complete chunk; ``truncated`` is
+    True for it. Memory is bounded by the chunks whose time spans overlap, not by the file's length: the
+    chunks are merged by their earliest log time, each decompressed when its turn comes.
+    """
+
+    def __init__(self, path: str | Path, *, topics=None, order: str = "log_time"):
+        self.path = Path(path)
+        self._wanted = topic_predicate(topics)
+        self._order = order
+        self._channels: dict[int, McapChannel] = {}
+        self.metadata: dict[str, dict[str, str]] = {}  # Metadata records by name
+        self.truncated = True
+        with mapped(self.path) as buf:
+            for _record in self._top_level(buf, keep_metadata=True):
+                pass
+            self.truncated = not (self._finished and _has_footer(buf))
+
+    def _top_level(self, buf, keep_metadata: bool = False):
+        """The file's chunks and unchunked messages (as ``(offset, opcode, start, end)``), up to the data end or
+        the first damaged record; channels defined at the top level are noted on the way."""
+        self._finished = False
+        try:
+            for opcode, start, end in walk(buf, len(MAGIC)):
+                if opcode == OP_CHANNEL:
+                    self._note_channel(buf, start, end)
+                elif opcode == OP_METADATA and keep_metadata:
+                    record = parse(McapMetadata, buf, start, end)
+                    self.metadata[record.name] = dict(record.metadata)
+                elif opcode in (OP_CHUNK, OP_MESSAGE):
+                    yield start - 9, opcode, start, end
+                elif opcode == OP_DATA_END:
+                    self._finished = True
+                    return
+        except (Damaged, struct.error):  # a killed writer leaves a cut or garbled tail: keep what came before it
+            return
+
+    def _note_channel(self, buf, start: int, end: int) -> None:
+        record = parse(McapChannel, buf, start, end)
+        self._channels.setdefault(record.id, record)
+
+    def _message(self, data, start: int, end: int):
+        """(topic, log_time, data) of a wanted message record, else None."""
+        channel_id, log_time, payload = message_at(data, start, end)
+        channel = self._channels.get(channel_id)
+        if channel is None or not self._wanted(channel.topic):
+            return None
+        if channel.message_encoding == "json":
+            return channel.topic, log_time, json.loads(payload)
+        return channel.topic, log_time, bytes(payload)
+
+    def _records(self, buf, opcode: int, start: int, end: int):
+        """(position in the chunk, message) of the wanted messages of one top-level record, in file order."""
+        if opcode == OP_MESSAGE:
+            records, data = [(OP_MESSAGE, start, end)], buf
+        else:
+            data = decompress(buf, chunk_at(buf, start, end))
+            records = walk(data)
+        for index, (inner, first, last) in enumerate(records):
+            if inner == OP_CHANNEL:
+                self._note_channel(data, first, last)
+            elif inner == OP_MESSAGE:
+                message = self._message(data, first, last)
+                if message is not None:
+                    yield index, message
+
+    def _in_file_order(self, buf):
+        try:
+            for _offset, opcode, start, end in self._top_level(buf):
+                for _index, message in self._records(buf, opcode, start, end):
+                    yield message
+        except (Damaged, struct.error):  # a chunk that does not unpack: the readable part ends before it
+            self.truncated = True
+
+    def _in_time_order(self, buf):
+        """A merge of the chunks by their earliest log time, then of their messages by (log time, chunk offset,
+        position): the order of mcap's own reader, with one chunk's messages in the queue at a time unless
+        chunks overlap in time."""
+        queue = []
+        try:
+            for offset, opcode, start, end in self._top_level(buf):
+                first_ns = chunk_at(buf, start, end).start_ns if opcode == OP_CHUNK else message_at(buf, start, end)[1]
+                queue.append((first_ns, offset, -1, (opcode, start, end)))
+            heapq.heapify(queue)
+            while queue:
+                _t, offset, index, item = heapq.heappop(queue)
+                if index >= 0:
+                    yield item
+                    continue
+                for position, message in self._records(buf, *item):
+                    heapq.heappush(queue, (message[1], offset, position, message))
+        except (Damaged, struct.error):  # a chunk that does not unpack: the readable part ends before it
+            self.truncated = True
+
+    def __iter__(self):
+        with mapped(self.path) as buf:
+            yield from (self._in_time_order(buf) if self._order == "log_time" else self._in_file_order(buf))
+
+
+def _has_footer(buf) -> bool:
+    """The file ends with a footer record and the closing magic (what mcap's seeking reader needs)."""
+    tail = len(buf) - _FOOTER_TAIL
+    return tail > len(MAGIC) and bytes(buf[-len(MAGIC) :]) == MAGIC and buf[tail] == OP_FOOTER
+
+
+def read_messages(path: str | Path, *, topics=None, order: str = "log_time") -> LogReader:
+    """Tolerant reader of a recorded file, message by message; see :class:`LogReader`.
+
+    ``topics``: None (all), a tuple of topic prefixes, or a predicate on the topic."""
+    return LogReader(path, topics=topics, order=order)
+
+
+def count_messages(path: str | Path, at_most: int | None = None) -> int:
+    """Messages in a file, finished or not (a quick check for tests and tools); ``at_most``: stop counting
+    there, having read only the start of the file (a growing log of a fast run takes seconds to read whole)."""
+    return sum(1 for _ in itertools.islice(read_messages(path, order="file"), at_most))

@@ -60,7 +60,8 @@ from .channels import (  # noqa: F401
 )
 from .channels import new_writer as _new_writer  # noqa: F401
 from .logcopy import RecoverResult, recover, rewrite_json  # noqa: F401
-from .logstream import LogReader, count_messages, read_log, read_messages  # noqa: F401
+from .logread import LogReader, count_messages, read_messages  # noqa: F401
+from .logstream import read_log  # noqa: F401
 from .loss import REORDER_WINDOW, VEHICLE_SYSID, SequenceGaps, StepGaps  # noqa: F401
 from .run_metadata import collect_run_metadata  # noqa: F401
 from .sink import (  # noqa: F401
