@@ -1,4 +1,4 @@
-"""How long heli-log takes on a 180 s run log (issue 10 asks: `heli-log metrics` in under 1 s warm).
+"""How long heli-log takes on a 180 s run log (the aim: `heli-log metrics` in under 1 s warm).
 
     .venv/bin/python bench/bench_logs.py [--log PATH] [--repeat 3] [--mcap-reader] [--plot]
 
@@ -61,19 +61,22 @@ def wall(argv) -> float:
 def mcap_reader_series(path: Path, thrust: float, torque: float, dt: float) -> dict:
     """The series as the first logseries built them: mcap's reader, one struct unpack per frame."""
     import numpy as np
+    from mcap.reader import make_reader
 
-    from helisitl.logs.recorder import read_log
     from helisitl.protocol.frames import HEADER_V1, HEADER_V2, MAGIC_V2
     from helisitl.protocol.jsonform import layout_by_name
 
     layouts = {n: layout_by_name(n) for n in logseries.NAMES}
     frames = {n: {} for n in logseries.NAMES}
-    reader = read_log(path, topics=logread.raw_topics(*logseries.NAMES), order="file")
-    for topic, _t, frame in reader:
-        name = topic.rsplit("/", 1)[-1]
-        header = HEADER_V2 if frame[0] == MAGIC_V2 else HEADER_V1
-        items = layouts[name].unpack(frame[header : header + frame[1]])
-        frames[name].setdefault(items[layouts[name].time_index], items)
+    wanted = logread.raw_topics(*logseries.NAMES)
+    with open(path, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            if not wanted(channel.topic):
+                continue
+            name, frame = channel.topic.rsplit("/", 1)[-1], message.data
+            header = HEADER_V2 if frame[0] == MAGIC_V2 else HEADER_V1
+            items = layouts[name].unpack(frame[header : header + frame[1]])
+            frames[name].setdefault(items[layouts[name].time_index], items)
     stamps = sorted(set.intersection(*(set(f) for f in frames.values())))
     return {"t": np.array(stamps) * 1e-6, "n": len(stamps)}
 
@@ -99,7 +102,7 @@ def main() -> int:
               f"(min {min(warm):.2f}, max {max(warm):.2f}) over {len(warm)} runs")  # fmt: skip
 
         t0 = time.perf_counter()
-        log = logseries.read_log(path)
+        log = logseries.read_step_channels(path)
         t1 = time.perf_counter()
         thrust, torque, dt = logseries.run_parameters(log)
         series = logseries.series_from_contents(log, thrust, torque, dt)

@@ -134,7 +134,7 @@ def cmd_watch(a, v) -> int:
     print(_status(v, a), flush=True)
     start = v.time() or 0.0
     next_line = start + a.period
-    # counted, not indexed: ``v.texts`` keeps the newest 500, so its length stops growing (issue 12)
+    # counted, not indexed: ``v.texts`` keeps the newest 500, so its length stops growing
     seen_texts, seen_reached = v.texts_received, len(v.reached)
     try:
         while a.duration is None or (v.time() or 0.0) - start < a.duration:

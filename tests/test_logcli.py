@@ -190,7 +190,7 @@ def test_plot_draws_every_figure_of_a_real_run(process_run, tmp_path, capsys):
     assert code == 0
     names = sorted(p.name for p in tmp_path.glob("*.png"))
     assert len(names) == 15 and names[0] == "fig03_X.png" and names[-2] == "fig16_trajectory.png"
-    assert names[-1] == "fig_angle_spectra.png"  # issue 13: the angle spectra, dominant peak marked
+    assert names[-1] == "fig_angle_spectra.png"  # the angle spectra, dominant peak marked
     for name in names:
         image = imread(tmp_path / name)
         ink = (image[:, :, :3] < 0.9).any(axis=2).mean()

@@ -272,7 +272,7 @@ def test_the_recorder_finishes_its_file_when_the_watched_process_leaves(tmp_path
     assert sorted(topic for topic, _, _ in log) == ["/mav/250/1/HEARTBEAT", "/raw/250/1/HEARTBEAT"]
 
 
-# -- hostile samples and the loss count (issue 12: the 100k bus burst of test_hostile_flight) ---------------
+# -- hostile samples and the loss count (the 100k bus burst of test_hostile_flight) ---------------
 def _beat(enc: FrameEncoder) -> bytes:
     return enc.pack(mod.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3))
 

@@ -108,7 +108,7 @@ def compute(s: dict, settle: float = 10.0, tol_pos: float = 0.1, tol_deg: float 
             "violation_time_s": float(np.count_nonzero(outside) * dt),
             "min_margin": _finite(float(np.min(margin))) if margin.size else None,
         }
-        _issue13_axis(result[axis], s, i, after, dt, scale)
+        _detail_axis(result[axis], s, i, after, dt, scale)
     result["max_abs_position_m"] = [
         _finite(float(np.max(np.abs(state[:, i])))) if t.size else None for i in range(3)
     ]  # Table 3's first column (E25): max_t |X|
@@ -122,8 +122,10 @@ def compute(s: dict, settle: float = 10.0, tol_pos: float = 0.1, tol_deg: float 
     return result
 
 
-def _issue13_axis(entry: dict, s: dict, i: int, after: np.ndarray, dt: float, scale: float) -> None:
-    """The issue-13 figures of one axis, from the series that carry them (older callers may lack some)."""
+def _detail_axis(entry: dict, s: dict, i: int, after: np.ndarray, dt: float, scale: float) -> None:
+    """What one axis's tracking hides: the position against the SPA output and the desired path, the angle
+    against delta3, rates, torque use and the dominant oscillation, from the series that carry them (older
+    callers may lack some)."""
     t = np.asarray(s["t"], float)
     if i < 3:
         p = np.asarray(s["state"], float)[:, i]

@@ -7,7 +7,7 @@ rates against their filtered virtual controls (6, 10); the control inputs with t
 limits (11); the tracking errors z1..z4 (12, 13); d1 and d2 against the HODO estimates and the
 lumped disturbance the HODO actually estimates (14, 15); the 3-D path (16); and, not in the paper,
 the amplitude spectra of phi, theta, psi after 10 s with their dominant oscillation marked
-(``fig_angle_spectra``, issue 13: a rocking the time plots hide). SI units, angles
+(``fig_angle_spectra``: a rocking the time plots hide). SI units, angles
 in degrees; every figure says which run it shows. Drawn with matplotlib's Agg canvas (no display).
 """
 

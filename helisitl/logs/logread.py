@@ -1,17 +1,20 @@
-"""Fast, tolerant reading of a run log: whole channels at once, raw MAVLink as numpy arrays.
+"""The one reader of run logs: whole channels at once (raw MAVLink as numpy arrays) or message by message.
 
-Why not mcap's reader: it builds a Python object per record (~170k records/s here), and a
-180 s run holds ~1.84M records (raw + JSON of every frame), so scoring a run that way takes
-~25 s. This module walks the file's top-level records itself, decompresses each chunk once,
-finds the wanted messages through the message-index records the writer puts after every
-chunk, and cuts the MAVLink payloads out of the chunk with numpy fancy indexing; the struct
-layouts of :mod:`helisitl.protocol.jsonform` become numpy dtypes, so a channel decodes in one
-``view``. Records are parsed as the MCAP specification lays them out (https://mcap.dev/spec);
-Channel and Metadata records go through the mcap package's own record classes.
+Both views walk the file with :mod:`helisitl.logs.mcapfile` (records by their lengths, each chunk
+decompressed once, never a Python object per record from mcap's reader), so they agree on what a file
+holds, finished or not.
 
-A file without footer (the recorder was killed) reads the same way, up to its last complete
-chunk; ``Log.truncated`` says so. A chunk whose message indexes are missing is walked record
-by record instead (slower, same result).
+- :func:`read` (``heli-log`` info, metrics, export, plot, report): the wanted channels whole. The
+  messages are found through the message-index records the writer puts after every chunk and the MAVLink
+  payloads cut out of the chunk with numpy fancy indexing; the struct layouts of
+  :mod:`helisitl.protocol.jsonform` become numpy dtypes, so a channel decodes in one ``view``. A chunk
+  whose message indexes are missing is walked record by record instead (slower, same result).
+- :func:`read_messages` / :class:`LogReader` (tests, the launcher's checks, scripts): ``(topic,
+  log_time_ns, data)`` in log-time order or as written, memory bounded by a chunk (chunks merged by their
+  earliest log time), not by the file's length.
+
+A file without footer (the recorder was killed) reads the same way, up to its last complete chunk;
+``Log.truncated`` / ``LogReader.truncated`` say so.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ re-sent by the lockstep simulator appears twice in the log; the first copy count
 present in all five channels are kept (a truncated log ends at its last complete chunk).
 
 The channels are read whole with :mod:`helisitl.logs.logread` (numpy, no per-message Python), so
-a 180 s log scores in a few seconds.
+a 180 s log scores in about a second of CPU.
 """
 
 from __future__ import annotations
@@ -25,13 +25,13 @@ NAMES = ("ODOMETRY", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH", "HIL_AC
 ODOMETRY_FIELDS = ("x", "y", "z", "q", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed")
 POS_FIELDS = ("pos_d", "pos_c", "pos_r", "bound_low", "bound_up", "z1", "z2", "d1_hat", "fls1")
 ATT_FIELDS = ("att_d", "att_c", "att_r", "bound_low", "bound_up", "z3", "z4", "d2_hat", "fls2")
-# what the metrics use of them (P_d, P_c and z3 for the issue-13 figures)
+# what the metrics use of them (P_d, P_c and z3 for the figures against the SPA output, the path and delta3)
 METRIC_POS_FIELDS = ("pos_d", "pos_c", "pos_r", "bound_low", "bound_up", "d1_hat", "fls1")
 METRIC_ATT_FIELDS = ("att_r", "bound_low", "bound_up", "z3", "d2_hat", "fls2")
 METRIC_ODOMETRY_FIELDS = ("x", "y", "z", "q", "rollspeed", "pitchspeed", "yawspeed")  # no velocities
 
 
-def read_log(path, names=NAMES) -> logread.Log:
+def read_step_channels(path, names=NAMES) -> logread.Log:
     """The log with the raw channels of ``names`` decoded; LogError if one of them is absent."""
     raw = logread.raw_topics(*names)
     log = logread.read(path, lambda topic: raw(topic) or topic.startswith("/log/"))  # process logs: "lost"
@@ -99,7 +99,7 @@ def _block(log, name, rows, fields) -> np.ndarray:
 def series_from_contents(
     log: logread.Log, thrust_fullscale: float, torque_fullscale: float, dt: float, extra: bool = False
 ) -> dict:
-    """The metrics series (and with ``extra`` what the figures need too) of a log read by :func:`read_log`."""
+    """The metrics series (and with ``extra`` what the figures need too) of a log read by :func:`read_step_channels`."""
     stamps, rows = aligned_rows(log)
     if extra:
         odo = _block(log, "ODOMETRY", rows["ODOMETRY"], ODOMETRY_FIELDS)
@@ -131,7 +131,7 @@ def series_from_contents(
         "d1_lumped": truth[:, 0:3] + truth[:, 6:9] - p["fls1"],
         "d2_lumped": truth[:, 3:6] + truth[:, 9:12] - a["fls2"],
         "positions": meas[:, 0:3],
-        # issue 13: P_c, P_d, Omega - delta3, body rates, and the torque limit (the wire's full scale)
+        # P_c, P_d, Omega - delta3, body rates, and the torque limit (the wire's full scale)
         "pos_c": p["pos_c"], "pos_d": p["pos_d"], "z3": a["z3"], "rates": meas[:, 9:12],
         "torque_max": torque_fullscale,
     }  # fmt: skip
@@ -148,14 +148,14 @@ def series_from_contents(
 
 
 def series_from_log(path, thrust_fullscale: float, torque_fullscale: float, dt: float) -> dict:
-    return series_from_contents(read_log(path), thrust_fullscale, torque_fullscale, dt)
+    return series_from_contents(read_step_channels(path), thrust_fullscale, torque_fullscale, dt)
 
 
 def read_frames(path, names=NAMES) -> tuple[dict[str, dict[int, tuple]], bool]:
     """{name: {time_usec: struct items}} of the raw frames (first copy per stamp), truncated flag.
 
     Kept for scripts written against the first version; one Python tuple per message, so slow."""
-    log = read_log(path, names)
+    log = read_step_channels(path, names)
     out = {}
     for n in names:
         table = log.raw(n)
@@ -180,7 +180,7 @@ def run_parameters(log: logread.Log) -> tuple[float, float, float]:
 def load(path, extra: bool = False) -> tuple[dict, logread.Log]:
     """(series, log) of a run log, as ``heli-log`` scores and draws it: full-scale values and dt from
     the run metadata, ``lost`` from the simulator's log line; LogError if no step is complete."""
-    log = read_log(path)
+    log = read_step_channels(path)
     thrust, torque, dt = run_parameters(log)
     series = series_from_contents(log, thrust, torque, dt, extra=extra)
     if len(series["t"]) == 0:
