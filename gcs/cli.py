@@ -66,7 +66,7 @@ def cmd_mission(a, v) -> int:
 def cmd_boundary(a, v) -> int:
     from helisitl.protocol.constants import AXIS_NAMES
 
-    from .vehicle import ANGLE_AXES, axis_index
+    from .commands import ANGLE_AXES, axis_index
 
     if a.action == "set":
         index = axis_index(a.axis)
@@ -85,7 +85,7 @@ def cmd_boundary(a, v) -> int:
 def cmd_trajectory(a, v) -> int:
     from helisitl.protocol.constants import AXIS_NAMES
 
-    from .vehicle import axis_index
+    from .commands import axis_index
 
     index = axis_index(a.axis)
     v.trajectory.set(index, a.expr, at=a.at, timeout_sim=a.timeout)
