@@ -331,3 +331,59 @@ def test_a_log_batch_goes_out_before_its_sender_is_64_numbers_past_it():
         _beat(enc)
     batch.add(_beat(enc), 0)  # its own frames that far apart: out too
     assert len(sent) == 2
+
+
+# -- the one reader: messages in the order of mcap's own reader, whole channels agreeing with them ------------
+def _overlapping_chunks(path: Path) -> list[tuple[str, int, bytes]]:
+    """A file of small chunks whose time spans overlap (two channels written out of step, equal stamps
+    included), and the (topic, log time, data) written, in file order."""
+    from mcap.writer import Writer
+
+    written, rng = [], random.Random(7)
+    with open(path, "wb") as f:
+        writer = Writer(f, chunk_size=600)
+        writer.start()
+        ids = [writer.register_channel(topic, "mavlink2", 0) for topic in ("/raw/1/1/A", "/raw/1/2/B")]
+        for k in range(400):
+            channel = k % 2
+            t = (k // 2) * 1000 + (0 if channel else rng.choice((0, 500, -3000)))  # B lags A now and then
+            data = bytes([k % 256]) * 20
+            writer.add_message(ids[channel], log_time=max(t, 0), data=data, publish_time=0)
+            written.append((("/raw/1/1/A", "/raw/1/2/B")[channel], max(t, 0), data))
+        writer.finish()
+    return written
+
+
+def test_the_reader_yields_log_time_order_as_mcaps_own_reader_and_file_order_as_written(tmp_path):
+    path = tmp_path / "overlap.mcap"
+    written = _overlapping_chunks(path)
+    with open(path, "rb") as f:
+        theirs = [(c.topic, m.log_time, bytes(m.data)) for _s, c, m in make_reader(f).iter_messages()]
+    ours = list(read_log(path))
+    assert ours == theirs and ours == sorted(written, key=lambda r: r[1])  # ties stay in file order
+    assert list(read_log(path, order="file")) == written
+    assert [r for r in ours if r[0].endswith("/B")] == list(read_log(path, topics=("/raw/1/2/",)))
+    assert not read_log(path).truncated
+
+
+def test_the_reader_reads_a_cut_file_up_to_its_last_chunk_and_a_file_being_created_as_empty(tmp_path):
+    from helisitl.logs import logread
+
+    whole = tmp_path / "whole.mcap"
+    written = _overlapping_chunks(whole)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole.read_bytes()[: whole.stat().st_size // 2])
+    reader = read_log(cut, order="file")
+    messages = list(reader)
+    assert reader.truncated and 0 < len(messages) < len(written) and messages == written[: len(messages)]
+    scanned = logread.read(cut)  # the whole-channel view of the same file holds the same messages
+    assert scanned.truncated and sum(c.count for c in scanned.channels.values()) == len(messages)
+    assert sorted(messages, key=lambda r: r[1]) == list(read_log(cut))
+    for start in (b"", b"\x89MC"):  # the recorder has not written its magic yet
+        cut.write_bytes(start)
+        empty = read_log(cut)
+        assert list(empty) == [] and empty.truncated and empty.metadata == {}
+    with pytest.raises(FileNotFoundError):
+        list(read_log(tmp_path / "not-yet.mcap"))
+    with pytest.raises(logread.LogError, match="not an MCAP file"):
+        logread.read(cut)

@@ -371,7 +371,9 @@ class LogReader:
         self._channels: dict[int, McapChannel] = {}
         self.metadata: dict[str, dict[str, str]] = {}  # Metadata records by name
         self.truncated = True
-        with mapped(self.path) as buf:
+        if not self.path.exists():
+            return  # reading it raises FileNotFoundError (a caller may wait for the file to appear)
+        with mapped(self.path, tolerant=True) as buf:
             for _record in self._top_level(buf, keep_metadata=True):
                 pass
             self.truncated = not (self._finished and _has_footer(buf))
@@ -453,7 +455,7 @@ class LogReader:
             self.truncated = True
 
     def __iter__(self):
-        with mapped(self.path) as buf:
+        with mapped(self.path, tolerant=True) as buf:
             yield from (self._in_time_order(buf) if self._order == "log_time" else self._in_file_order(buf))
 
 

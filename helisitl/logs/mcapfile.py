@@ -65,13 +65,18 @@ def topic_predicate(topics):
 
 
 @contextlib.contextmanager
-def mapped(path: Path):
-    """The file's bytes as a memoryview of a read-only map; LogError if it is missing or not MCAP."""
-    if not path.is_file():
+def mapped(path: Path, tolerant: bool = False):
+    """The file's bytes as a memoryview of a read-only map; LogError if it is missing or not MCAP. With
+    ``tolerant``, a file not (yet) starting with the MCAP magic reads as empty (a log being created) and a
+    missing one raises FileNotFoundError, as opening it would."""
+    if not tolerant and not path.is_file():
         raise LogError(f"{path}: no such file")
     with open(path, "rb") as f:
         if f.read(len(MAGIC)) != MAGIC:
-            raise LogError(f"{path}: not an MCAP file (no MCAP magic at the start)")
+            if not tolerant:
+                raise LogError(f"{path}: not an MCAP file (no MCAP magic at the start)")
+            yield memoryview(b"")
+            return
         if f.seek(0, 2) <= len(MAGIC):
             yield memoryview(MAGIC)
             return
