@@ -24,7 +24,7 @@ from helisitl.transport.live.server import LiveServer, parse_address
 from helisitl.transport.live.topics import FOXGLOVE_LOG_SCHEMA, Publication
 
 from .channels import JSON_PREFIX, LOG_PREFIX
-from .logstream import read_messages
+from .logread import read_messages
 
 TICK_S = 0.02  # wall seconds between two publications of what came due
 TIME_EVERY_S = 0.05
