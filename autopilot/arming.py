@@ -1,4 +1,7 @@
-"""``autopilot.arming``, the path users import: :mod:`autopilot.services.arming` itself."""
+"""Alias: ``autopilot.arming`` is :mod:`autopilot.services.arming`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

@@ -1,4 +1,7 @@
-"""``autopilot.command_filter``, the path users import: :mod:`autopilot.paper.command_filter` itself."""
+"""Alias: ``autopilot.command_filter`` is :mod:`autopilot.paper.command_filter`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

@@ -1,4 +1,7 @@
-"""``autopilot.commands``, the path users import: :mod:`autopilot.services.commands` itself."""
+"""Alias: ``autopilot.commands`` is :mod:`autopilot.services.commands`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

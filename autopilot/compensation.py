@@ -1,4 +1,7 @@
-"""``autopilot.compensation``, the path users import: :mod:`autopilot.paper.compensation` itself."""
+"""Alias: ``autopilot.compensation`` is :mod:`autopilot.paper.compensation`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

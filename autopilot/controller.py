@@ -1,4 +1,7 @@
-"""``autopilot.controller``, the path users import: :mod:`autopilot.laws.controller` itself."""
+"""Alias: ``autopilot.controller`` is :mod:`autopilot.laws.controller`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

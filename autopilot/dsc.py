@@ -1,4 +1,7 @@
-"""``autopilot.dsc``, the path users import: :mod:`autopilot.paper.dsc` itself."""
+"""Alias: ``autopilot.dsc`` is :mod:`autopilot.paper.dsc`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

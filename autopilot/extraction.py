@@ -1,4 +1,7 @@
-"""``autopilot.extraction``, the path users import: :mod:`autopilot.paper.extraction` itself."""
+"""Alias: ``autopilot.extraction`` is :mod:`autopilot.paper.extraction`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

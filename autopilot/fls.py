@@ -1,4 +1,7 @@
-"""``autopilot.fls``, the path users import: :mod:`autopilot.paper.fls` itself."""
+"""Alias: ``autopilot.fls`` is :mod:`autopilot.paper.fls`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

@@ -1,4 +1,7 @@
-"""``autopilot.ftdo``, the path users import: :mod:`autopilot.laws.ftdo` itself."""
+"""Alias: ``autopilot.ftdo`` is :mod:`autopilot.laws.ftdo`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

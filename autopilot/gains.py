@@ -1,4 +1,7 @@
-"""``autopilot.gains``, the path users import: :mod:`autopilot.laws.gains` itself."""
+"""Alias: ``autopilot.gains`` is :mod:`autopilot.laws.gains`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

@@ -1,4 +1,7 @@
-"""``autopilot.hodo``, the path users import: :mod:`autopilot.paper.hodo` itself."""
+"""Alias: ``autopilot.hodo`` is :mod:`autopilot.paper.hodo`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

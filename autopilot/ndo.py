@@ -1,4 +1,7 @@
-"""``autopilot.ndo``, the path users import: :mod:`autopilot.laws.ndo` itself."""
+"""Alias: ``autopilot.ndo`` is :mod:`autopilot.laws.ndo`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

@@ -1,4 +1,7 @@
-"""``autopilot.params``, the path users import: :mod:`autopilot.laws.gain_parameters` itself."""
+"""Alias: ``autopilot.params`` is :mod:`autopilot.laws.gain_parameters`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

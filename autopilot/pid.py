@@ -1,4 +1,7 @@
-"""``autopilot.pid``, the path users import: :mod:`autopilot.laws.pid` itself."""
+"""Alias: ``autopilot.pid`` is :mod:`autopilot.laws.pid`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

@@ -1,4 +1,7 @@
-"""``autopilot.spa``, the path users import: :mod:`autopilot.paper.spa` itself."""
+"""Alias: ``autopilot.spa`` is :mod:`autopilot.paper.spa`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

@@ -1,4 +1,7 @@
-"""``autopilot.waypoints``, the path users import: :mod:`autopilot.services.waypoints` itself."""
+"""Alias: ``autopilot.waypoints`` is :mod:`autopilot.services.waypoints`, where the module lives now.
+
+Kept so that user code importing the flat path keeps working: the two names are the same module object.
+The product imports the new path."""
 
 import sys
 

@@ -22,8 +22,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from helisitl.analysis import metrics  # noqa: E402
 from helisitl.logs import logread, logseries  # noqa: E402
-from helisitl.run import metrics  # noqa: E402
 
 HELI_LOG = [sys.executable, "-m", "helisitl.logs.logcli"]
 

@@ -110,7 +110,7 @@ def _pauser(client: Client, pause_s: float, done: threading.Event, report: dict)
 # -- the runs ----------------------------------------------------------------------------------------------
 def loss_counters(log: Path) -> dict:
     from helisitl.logs.channels import RECORDER_METADATA
-    from helisitl.logs.logstream import LogReader
+    from helisitl.logs.logread import LogReader
 
     meta = LogReader(log).metadata.get(RECORDER_METADATA, {})
     return {k: int(meta.get(k, -1)) for k in (*LOSS_COUNTERS, "loss_events")}

@@ -19,7 +19,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from autopilot.fixed_time import YOUNG_H  # noqa: E402
+from autopilot.paper.fixed_time import YOUNG_H  # noqa: E402
 from helisitl.run import inprocess, scenario  # noqa: E402
 
 

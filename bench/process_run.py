@@ -20,8 +20,9 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from gcs import Vehicle  # noqa: E402
 from gcs.transport import BusTransport  # noqa: E402
+from helisitl.analysis import metrics  # noqa: E402
 from helisitl.logs.logseries import series_from_log  # noqa: E402
-from helisitl.run import inprocess, launcher, metrics, scenario  # noqa: E402
+from helisitl.run import inprocess, launcher, scenario  # noqa: E402
 from helisitl.transport import bus as busmod  # noqa: E402
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from autopilot.controller import REF_SIZE, new_buffers, run_step  # noqa: E402
+from autopilot.laws.controller import REF_SIZE, new_buffers, run_step  # noqa: E402
 from helisitl.core.jit import njit  # noqa: E402
 from helisitl.core.wire_state import ODOMETRY_FIELDS, measure  # noqa: E402
 from helisitl.run import inprocess, scenario  # noqa: E402

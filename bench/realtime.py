@@ -34,7 +34,8 @@ sys.path.insert(0, str(REPO / "bench"))
 
 from bench_bus import bench_latency_line, bench_latency_raw  # noqa: E402
 
-from helisitl.run import inprocess, metrics, placement, scenario  # noqa: E402
+from helisitl.analysis import metrics  # noqa: E402
+from helisitl.run import inprocess, placement, scenario  # noqa: E402
 
 HELI_SITL = [sys.executable, "-m", "helisitl.run.cli"]
 

@@ -14,7 +14,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from helisitl.run import inprocess, metrics, scenario  # noqa: E402
+from helisitl.analysis import metrics  # noqa: E402
+from helisitl.run import inprocess, scenario  # noqa: E402
 from helisitl.run.cli import parse_overrides, parse_seeds  # noqa: E402
 
 

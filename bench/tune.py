@@ -32,7 +32,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from acceptance13 import figures  # noqa: E402
 
-from helisitl.run import inprocess, metrics, scenario  # noqa: E402
+from helisitl.analysis import metrics  # noqa: E402
+from helisitl.run import inprocess, scenario  # noqa: E402
 from helisitl.run.cli import parse_overrides, parse_seeds  # noqa: E402
 
 RANGES = {  # parameter: (low, high), drawn log-uniformly

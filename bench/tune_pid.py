@@ -14,7 +14,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from helisitl.run import compare, metrics, scenario, tune  # noqa: E402
+from helisitl.analysis import metrics  # noqa: E402
+from helisitl.run import compare, scenario, tune  # noqa: E402
 from helisitl.run.cli import parse_seeds  # noqa: E402
 
 

@@ -1,5 +1,6 @@
-"""A run log message by message: the names scripts import from here, now served by :mod:`helisitl.logs.logread`
-(the one reader of the logs, whole channels and message by message alike)."""
+"""Alias: the message-by-message reader's old path; the reader lives in :mod:`helisitl.logs.logread` now (the one
+reader of the logs, whole channels and message by message alike). Kept so that scripts importing these names
+from here keep working; the product imports :mod:`helisitl.logs.logread`."""
 
 from .logread import LogReader, count_messages, read_messages
 

@@ -1,5 +1,6 @@
-"""The metrics contract, now :mod:`helisitl.analysis.metrics` (below the logs and the run, which both
-score runs); its names stay importable from here for code that imports ``helisitl.run.metrics``."""
+"""Alias: the metrics contract's old path; the module lives in :mod:`helisitl.analysis.metrics` now (below the
+logs and the run, which both score runs). Its names stay importable from here for user code; the product
+imports :mod:`helisitl.analysis.metrics`."""
 
 from helisitl.analysis.metrics import (  # noqa: F401 - re-exported
     AXES,

@@ -1,5 +1,6 @@
-"""The metrics gathered inside the compiled loop, now :mod:`helisitl.analysis.online_metrics`; its names
-stay importable from here for code that imports ``helisitl.run.online_metrics``."""
+"""Alias: the old path of the metrics gathered inside the compiled loop; the module lives in
+:mod:`helisitl.analysis.online_metrics` now. Its names stay importable from here for user code; the product
+imports :mod:`helisitl.analysis.online_metrics`."""
 
 from helisitl.analysis.online_metrics import (  # noqa: F401 - re-exported
     ACC_SIZE,

@@ -1,5 +1,7 @@
-"""Deprecated alias of the pytest plugin :mod:`helisitl.testing.plugin`, for an installation whose ``pytest11``
-entry point still names this module, and for ``-p helisitl.run.pytest_plugin`` or ``pytest_plugins = [...]``.
+"""Alias: the pytest plugin's old path; the plugin lives in :mod:`helisitl.testing.plugin` now.
+
+Kept for an installation whose ``pytest11`` entry point still names this module, and for
+``-p helisitl.run.pytest_plugin`` or ``pytest_plugins = [...]``.
 
 It is a loader, not a copy: it registers the plugin module itself, and only when pytest does not hold it
 already (under the entry point's name or its own), so the fixtures and options are never registered twice.

@@ -1,6 +1,7 @@
-"""Deprecated alias of :mod:`helisitl.testing.harness` and its neighbours (``from helisitl.run.testing
-import HeliRun`` keeps working). It belongs to the testing layer (tests/test_layering.py): nothing in the
-run imports it."""
+"""Alias: the test harness's old path. The modules live in :mod:`helisitl.testing` now (``harness``, ``flight``,
+``clients``, ``options``); this one re-exports their names so that ``from helisitl.run.testing import HeliRun``
+keeps working in user code. It belongs to the testing layer (tests/test_layering.py): nothing in the product
+imports it."""
 
 from helisitl.protocol.constants import EXIT_LOST  # noqa: F401
 from helisitl.testing.clients import free_udp_port, interrupt, wait_udp_flying  # noqa: F401

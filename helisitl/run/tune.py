@@ -23,8 +23,9 @@ import math
 import numpy as np
 
 from autopilot.laws.gains import GainsError
+from helisitl.analysis import metrics
 
-from . import inprocess, metrics
+from . import inprocess
 from .compare import score
 
 TUNED = ("pid_kp_pos", "pid_kp_vel", "pid_ki_vel", "pid_kd_vel", "pid_kp_posz", "pid_kp_velz", "pid_ki_velz",

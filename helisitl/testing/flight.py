@@ -17,8 +17,8 @@ class Flight:
 
     def __init__(self, options: Options, duration: float | None = None):
         # imported here: the plugin loads this module in every pytest run, the compiled cores only a flight needs
+        from helisitl.analysis import metrics as metrics_mod
         from helisitl.run import inprocess
-        from helisitl.run import metrics as metrics_mod
         from helisitl.run import scenario as scenario_mod
 
         sc = scenario_mod.load(options.scenario)

@@ -301,10 +301,10 @@ class HeliRun(Sitl):
         return self.vehicle.time()
 
     def metrics(self) -> dict:
-        """The metrics contract (helisitl.run.metrics) of the run so far, from the recorder's log up to
+        """The metrics contract (helisitl.analysis.metrics) of the run so far, from the recorder's log up to
         its last complete chunk (the recorder flushes about once a wall second)."""
+        from helisitl.analysis import metrics as metrics_mod
         from helisitl.logs.logseries import series_from_log
-        from helisitl.run import metrics as metrics_mod
 
         sc = self.scenario
         deadline = time.monotonic() + 10.0

@@ -147,7 +147,7 @@ def _content_set_mode(rng):
 
 def _param_names():
     try:
-        from autopilot.params import NAMES, SETTABLE  # the run layer may look at the autopilot's names
+        from autopilot.laws.gain_parameters import NAMES, SETTABLE  # the run layer may look at the autopilot's names
     except ImportError:  # pragma: no cover - the generator without the autopilot package
         return ["H11"], {"H11"}
     return sorted(NAMES), SETTABLE

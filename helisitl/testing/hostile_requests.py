@@ -142,7 +142,7 @@ def _request_clock(rng):
 
 def _default_values() -> dict[str, float]:
     try:
-        from autopilot.params import value
+        from autopilot.laws.gain_parameters import value
         from helisitl.run import scenario
     except ImportError:  # pragma: no cover - the generator without the autopilot package
         return {}
