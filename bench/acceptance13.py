@@ -1,4 +1,4 @@
-"""Issue 13's acceptance figures on many seeds: the paper scenario in process, one row per seed.
+"""The controller's acceptance figures on many seeds: the paper scenario in process, one row per seed.
 
     .venv/bin/python bench/acceptance13.py [--seeds 1-27,42] [--duration 180] [--rate HZ] [--set k=v ...]
 

@@ -1,4 +1,4 @@
-"""Speed of the compiled core (issue 15): cold and warm start, one run, a batch over seeds.
+"""Speed of the compiled core (what a Monte Carlo of many seeds costs): cold and warm start, one run, a batch.
 
     .venv/bin/python bench/bench_core.py [--duration 30] [--seeds 8] [--rates 1000,500,250]
 

@@ -1,4 +1,4 @@
-"""What a third receiving process costs a zenoh ping-pong on this machine (issue 10's lockstep line).
+"""What a third receiving process costs a zenoh ping-pong on this machine: why the lockstep line is private.
 
     .venv/bin/python bench/bench_third_receiver.py [--n 5000] [--batch 20]
 

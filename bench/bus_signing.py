@@ -1,4 +1,4 @@
-"""What MAVLink 2 signing on the bus costs per frame (issue 12: ``heli-sitl run --bus-signing``).
+"""What MAVLink 2 signing on the bus costs per frame (``heli-sitl run --bus-signing``).
 
     .venv/bin/python bench/bus_signing.py [--frames 20000]
 

@@ -1,4 +1,4 @@
-"""Issue 13's HODO d1 figure against the position and attitude figures: the front of the Y-axis HODO-1 bandwidth.
+"""The HODO d1 error against the position and attitude figures: the front of the Y-axis HODO-1 bandwidth.
 
     .venv/bin/python bench/hodo_front.py [--factors 1,0.5,0.35,0.25,0.2] [--seeds 1-4] [--duration 180]
                                          [--rate 250] [--jobs 1]

@@ -1,4 +1,4 @@
-"""The lockstep pair's round trip with and without the recorder (issue 10: what each awake process costs).
+"""The lockstep pair's round trip with and without the recorder: what each awake process costs.
 
     .venv/bin/python bench/lockstep_alone.py [--duration 20] [--runs 2]
 

@@ -1,9 +1,9 @@
-"""The closed loop in plain NumPy: the baseline the compiled core is measured against (issue 15).
+"""The closed loop in plain NumPy: the baseline the compiled core is measured against.
 
 The same equations as helisitl.run.inprocess.closed_loop (plant, float32 wire, references,
 SPA -> DSC -> command filters -> fixed-time laws with FLS and HODO), written the way one
 would in NumPy without a compiler: a small array per quantity per step, vector operations
-over the three axes, with the departures R1-R4 of issue 13 (R5 is refused).
+over the three axes, with the departures R1-R4 (docs/ERRATA.md; R5 is refused).
 ``tests/test_montecarlo.py`` holds its trajectory to the compiled one within the loop's
 floating-point sensitivity; ``bench/bench_core.py`` times both.
 

@@ -1,4 +1,4 @@
-"""Where a step of the compiled closed loop spends its time (issue 15: profile before optimising).
+"""Where a step of the compiled closed loop spends its time (profile before optimising).
 
     .venv/bin/python bench/profile_core.py [--steps 200000]
 

@@ -1,4 +1,4 @@
-"""Acceptance figures of the lockstep loop (issue 10): the README's main job, as a user types it.
+"""Acceptance figures of the lockstep loop: the README's main job, as a user types it.
 
     .venv/bin/python bench/realtime.py [--runs 3] [--duration 180] [--rates 1000,500,250] [--json PATH]
 

@@ -1,4 +1,4 @@
-"""Reproducible tuning of the controller for issue 13: a seeded random search, several noise seeds per
+"""Reproducible tuning of the controller's shipped gains: a seeded random search, several noise seeds per
 candidate, a multi-objective score, and the Pareto front of convergence time against roll oscillation.
 
     .venv/bin/python bench/tune.py [--candidates 200] [--search-seed 13] [--seeds 1,4,7] [--duration 30]

@@ -1,4 +1,4 @@
-"""Issue 13: the attitude metrics on constructed signals, the controller rate of the in-process loop, and
+"""The attitude metrics on constructed signals, the controller rate of the in-process loop, and
 the acceptance figures of the roll fix on three seeds (short runs where the figure allows)."""
 
 import math
@@ -126,7 +126,7 @@ def short_run(request):
     return _acceptance(request.param, 60.0)
 
 
-def test_issue13_position_figures_hold(short_run):
+def test_position_figures_hold(short_run):
     m = short_run
     for axis in metrics.AXES:
         assert m[axis]["violation_time_s"] == 0.0, axis
@@ -137,7 +137,7 @@ def test_issue13_position_figures_hold(short_run):
     assert m["max_thrust_N"] <= 3.0 * HOVER_WEIGHT
 
 
-def test_issue13_roll_and_pitch_do_not_rock(short_run):
+def test_roll_and_pitch_do_not_rock(short_run):
     m = short_run
     for axis in ("phi", "theta"):
         assert m[axis]["max_abs_error"] <= 2.5, axis
@@ -148,12 +148,12 @@ def test_issue13_roll_and_pitch_do_not_rock(short_run):
         assert m[axis]["min_margin"] >= 1.0, axis
 
 
-def test_issue13_hodo_x_and_z(short_run):
+def test_hodo_x_and_z(short_run):
     d1 = short_run["hodo_rms_error"]["d1"]
     assert d1[0] <= 0.05 and d1[2] <= 0.05
 
 
-def test_issue13_hodo_y_sits_on_the_chosen_point_of_its_front(short_run):
+def test_hodo_y_sits_on_the_chosen_point_of_its_front(short_run):
     # Y cannot reach 0.05 (G_V = 0.1 through D_hat = eta + k_1 V; README, 'HODO d1 on Y'); the Y roots at 0.35x
     # bring it from ~0.12 (the shared gains) to ~0.08 on 180 s: well below the shared gains' noise, here on 60 s
     assert short_run["hodo_rms_error"]["d1"][1] <= 0.095

@@ -203,7 +203,9 @@ def test_set_mode_message_needs_the_custom_mode_flag():
     replies, beat = answer(CommandService(v, v), received(MAV.set_mode_encode(1, 0, c.HOLD)))
     assert replies[0].fields["result"] == c.MAV_RESULT_UNSUPPORTED and not beat and v.calls == []
     replies, beat = answer(CommandService(v, v), received(MAV.set_mode_encode(1, 1, c.HOLD)))
-    assert replies[0].fields["command"] == c.MSG_SET_MODE and beat  # acked as ArduPilot does (issue 12)
+    assert (
+        replies[0].fields["command"] == c.MSG_SET_MODE and beat
+    )  # acked as ArduPilot does: ground stations wait for it
     assert v.calls == [("mode", c.HOLD)]
 
 

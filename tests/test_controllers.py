@@ -1,4 +1,4 @@
-"""The controllers of Table 3 and the PID baseline (issue 14): each flies, each observer converges,
+"""The controllers of Table 3 and the PID baseline: each flies, each observer converges,
 the PID tuning procedure is deterministic, the names select what they say."""
 
 import math

@@ -53,7 +53,7 @@ def headings(text: str) -> list[str]:
 
 
 def bold_labels(text: str) -> list[str]:
-    """The bold label opening each bullet (``- **Gains (issue 13).** ...`` gives ``Gains (issue 13).``)."""
+    """The bold label opening each bullet (``- **Gains (per axis).** ...`` gives ``Gains (per axis).``)."""
     return [m.group(1).strip() for m in re.finditer(r"^\s*- \*\*(.+?)\*\*", text, re.M)]
 
 
@@ -167,7 +167,7 @@ SELF_DOCS = {
     "ERRATA.md": "# Errata\n\n## E1 — one\n\nCode: `a.py`\n\n## E2 — two\n\n## E3 — three\n\n## M1 — frames\n",
     "ARCHITECTURE.md": "# Arch\n\n## Logs (contract)\n\n## Lockstep\n",
 }
-SELF_README = "# x\n\n## The paper, as implemented\n\n- **Gains (issue 13).** text\n"
+SELF_README = "# x\n\n## The paper, as implemented\n\n- **Gains (per axis).** text\n"
 
 
 @pytest.fixture()

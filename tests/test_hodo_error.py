@@ -1,4 +1,4 @@
-"""Issue 13, HODO d1 error: the per-axis bandwidth of HODO-1 and the noise floor it trades against.
+"""HODO d1 error: the per-axis bandwidth of HODO-1 and the noise floor it trades against.
 
 The lumped D the metric compares with is the paper's D_1 of (37): the drift d1 + Delta f - phi_hat, not the
 diffusion G_V dW. D_hat = eta + k_1 V passes that diffusion through (relative degree 1), so on Y (G_V = 0.1)
@@ -58,7 +58,7 @@ def test_axis_factor_scales_every_root_and_equals_the_scaled_gains(order, gains)
 
 
 def test_slower_y_observer_carries_less_diffusion():
-    # issue 13: with the shared gains (roots at 1.41 rad/s) the Y estimate carries ~0.12 m/s^2 of G_V dW;
+    # with the shared gains (roots at 1.41 rad/s) the Y estimate carries ~0.12 m/s^2 of G_V dW;
     # scaled to ~0.35 rad/s it is about half that (the frequency-domain floor of this form is ~0.064)
     truth = 0.5 * np.sin(0.1 * np.arange(45000) * 0.004)
     after = slice(2500, None)  # after 10 s

@@ -1,4 +1,4 @@
-"""Issue 12, part A: crashes and authority in the autopilot and simulator process shells.
+"""Hostile input: crashes and authority in the autopilot and simulator process shells.
 
 Each test names the finding it covers. Most drive the process classes sans-IO (a stand-in bus that
 records what they publish); two use real buses: the simulator's actuator authority (in this process)
@@ -157,7 +157,7 @@ VALID = {  # a valid use of each command, whose parameters the test then spoils 
 
 
 def test_a_non_finite_command_parameter_is_denied_and_changes_nothing(pilot):
-    """Issue 12 finding 1: NaN/inf in param1 reached int() (exit 1); ARM with NaN was ACCEPTED and disarmed.
+    """Guards against (finding 1): NaN/inf in param1 reached int() (exit 1); ARM with NaN was ACCEPTED and disarmed.
     A parameter the command reads is checked (NaN only where it stands for the default); the others are
     "not used" and ignored, NaN too (what MAVSDK sends)."""
     from autopilot.services.commands import COMMANDS
@@ -197,7 +197,7 @@ def test_a_non_finite_command_parameter_is_denied_and_changes_nothing(pilot):
 @pytest.mark.parametrize("field", [7, 3, 8], ids=["velocity", "attitude", "velocity-y"])
 @pytest.mark.parametrize("bad", NON_FINITE, ids=["nan", "inf", "-inf"])
 def test_a_non_finite_state_does_not_stop_telemetry_and_is_reported_once(pilot, hover, field, bad):
-    """Issue 12 finding 2: ODOMETRY with a NaN velocity or attitude reached round(nan) in telemetry (exit 1)."""
+    """Guards against (finding 2): ODOMETRY with a NaN velocity or attitude reached round(nan) in telemetry (exit 1)."""
     bus, dt = pilot.bus, hover.control_dt_us
     good = hover_fields(hover)
     spoiled = good.copy()
@@ -218,7 +218,7 @@ def test_a_non_finite_state_does_not_stop_telemetry_and_is_reported_once(pilot, 
 
 
 def test_telemetry_of_a_finite_state_beyond_every_range_does_not_raise():
-    """Issue 12 finding 2: a finite yaw of 1e308 made degrees() inf and inf % 360 NaN before round()."""
+    """Guards against (finding 2): a finite yaw of 1e308 made degrees() inf and inf % 360 NaN before round()."""
     m = np.array([1e308, -1e308, 1e308, 1e307, -1e307, 1e307, 0.0, 0.0, 1e308, 0.0, 0.0, 0.0])
     link = LinkCounters()
     out = Telemetry().tick(0, m, np.zeros(16), mode=c.HOLD, armed=True, state_lost=False, active=True,
@@ -229,7 +229,7 @@ def test_telemetry_of_a_finite_state_beyond_every_range_does_not_raise():
 
 # -- finding 3: the clock comes from the simulator only ---------------------------------------------
 def test_a_system_time_from_a_ground_station_moves_nothing(pilot, hover):
-    """Issue 12 finding 3: one SYSTEM_TIME from sysid 255 moved sim_now_us: a false failsafe, a boundary for
+    """Guards against (finding 3): one SYSTEM_TIME from sysid 255 moved sim_now_us: a false failsafe, a boundary for
     t = 15 s applied at once, later updates refused as in the past."""
     bus = pilot.bus
     fields = hover_fields(hover)
@@ -256,7 +256,7 @@ def test_a_system_time_from_a_ground_station_moves_nothing(pilot, hover):
 
 # -- finding 4: the GCS-loss timer counts the watched ground station only ----------------------------
 def test_only_the_watched_ground_stations_heartbeat_refreshes_the_gcs_loss_timer(hover):
-    """Issue 12 finding 4: any type-6 HEARTBEAT refreshed the GCS-loss timer."""
+    """Guards against (finding 4): any type-6 HEARTBEAT refreshed the GCS-loss timer."""
     gcs_beat = MAV.heartbeat_encode(c.MAV_TYPE_GCS, c.MAV_AUTOPILOT_INVALID, 0, 0, c.MAV_STATE_ACTIVE)
     pilot = ap_mod.Autopilot(hover, FakeBus())
     for src in ((254, c.GCS_COMPID), (1, c.GCS_COMPID), (1, c.AUTOPILOT_COMPID), (7, 1)):  # own system too
@@ -288,7 +288,7 @@ def _count(n, src):
 
 
 def test_a_second_party_cannot_take_over_a_mission_upload_in_progress():
-    """Issue 12 finding 6: a MISSION_COUNT from a second ground station restarted the upload in progress
+    """Guards against (finding 6): a MISSION_COUNT from a second ground station restarted the upload in progress
     (uploads of 3 and 2 items merged, ACCEPTED to both)."""
     a, b = (c.GCS_SYSID, c.GCS_COMPID), (254, c.GCS_COMPID)
     server = mission_mod.MissionServer((47.0, 8.0, 500.0))
@@ -331,7 +331,7 @@ def test_a_mission_upload_that_timed_out_frees_the_lock():
 
 # -- finding 7: COMMAND_INT, SET_MODE's ack, long STATUSTEXT, watch after 500 texts ------------------
 def test_command_int_is_handled_like_command_long(pilot):
-    """Issue 12 finding 7: COMMAND_INT was advertised in the capabilities but not handled (no answer)."""
+    """Guards against (finding 7): COMMAND_INT was advertised in the capabilities but not handled (no answer)."""
     assert c.CAPABILITIES & c.TAKEN["MAV_PROTOCOL_CAPABILITY_COMMAND_INT"]
     bus = pilot.bus
     pilot.on_input(received(MAV.command_int_encode(1, 1, 0, c.CMD_ARM_DISARM, 0, 0, 1.0, 0, 0, 0, 0, 0, 0)))
@@ -349,7 +349,7 @@ def test_command_int_is_handled_like_command_long(pilot):
 
 
 def test_set_mode_is_answered_with_a_command_ack(pilot):
-    """Issue 12 finding 7: SET_MODE got no answer (ArduPilot acks it with COMMAND_ACK, command = its id)."""
+    """Guards against (finding 7): SET_MODE got no answer (ArduPilot acks it with COMMAND_ACK, command = its id)."""
     bus = pilot.bus
     pilot.on_input(received(MAV.set_mode_encode(1, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, c.HOLD)))
     assert acks(bus) == [(c.MSG_SET_MODE, c.MAV_RESULT_ACCEPTED)] and pilot.mode == c.HOLD
@@ -361,7 +361,7 @@ def test_set_mode_is_answered_with_a_command_ack(pilot):
 
 @pytest.mark.parametrize("length", [51, 100, 149, 399])
 def test_a_long_statustext_goes_out_in_chunks_and_the_ground_station_joins_them(pilot, length):
-    """Issue 12 finding 7: a STATUSTEXT over 50 bytes was cut instead of chunked (MAVLink 2 id, chunk_seq)."""
+    """Guards against (finding 7): a STATUSTEXT over 50 bytes was cut instead of chunked (MAVLink 2 id, chunk_seq)."""
     text = "".join(chr(ord("a") + i % 26) for i in range(length))
     pilot.status(text)
     frames = pilot.bus.take("STATUSTEXT")
@@ -392,7 +392,7 @@ class _Replay:
 
 
 def test_heli_gcs_watch_keeps_showing_statustext_after_500(monkeypatch, capsys):
-    """Issue 12 finding 7: `heli-gcs watch` stopped showing STATUSTEXT after 500 (the deque's length stopped)."""
+    """Guards against (finding 7): `heli-gcs watch` stopped showing STATUSTEXT after 500 (its deque was full)."""
     autopilot_mav, simulator_mav = dialect.new_mav(1, c.AUTOPILOT_COMPID), dialect.new_mav(1, c.SIM_COMPID)
 
     def frame(msg, mav=autopilot_mav):
@@ -414,7 +414,7 @@ def test_heli_gcs_watch_keeps_showing_statustext_after_500(monkeypatch, capsys):
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_the_simulator_applies_actuator_commands_from_its_own_autopilot_only(sitl, hover):
-    """Issue 12 finding 5: heli-sim applied HIL_ACTUATOR_CONTROLS from any sender, past arming and the SPA."""
+    """Guards against (finding 5): heli-sim applied HIL_ACTUATOR_CONTROLS from any sender, past arming and the SPA."""
     own, hostile = np.zeros(16), np.zeros(16)
     own[0], hostile[0:4] = 0.3, (1.0, 0.9, -0.9, 0.9)
     applied = []
@@ -457,7 +457,7 @@ def test_the_simulator_applies_actuator_commands_from_its_own_autopilot_only(sit
 @pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_the_autopilot_process_survives_non_finite_commands_states_and_a_foreign_clock(sitl, hover):
-    """Issue 12 findings 1-3: one frame (a NaN command, a NaN state) made heli-autopilot exit with status 1."""
+    """Guards against (findings 1-3): one frame (a NaN command, a NaN state) made heli-autopilot exit with status 1."""
     with sitl.bus() as bus:
         acks_sub = bus.subscribe(f"1/{c.AUTOPILOT_COMPID}/mav/COMMAND_ACK")
         status = bus.subscribe(f"1/{c.AUTOPILOT_COMPID}/mav/STATUSTEXT")

@@ -1,4 +1,4 @@
-"""Issue 12, acceptance: hostile input and faults during a flight on real processes.
+"""Acceptance of the hostile-input guards: hostile input and faults during a flight on real processes.
 
 (a) 100,000 hostile frames (helisitl/run/hostile.py) published on the run's bus keys during a hover,
 (b) the same at the UDP bridge, (c) 5 % loss and up to 5 ms delay on the lockstep exchange
@@ -188,7 +188,7 @@ def _pace(i: int, start: float, rate: float) -> None:
     slowest reader: every key, every frame written) keeps up with that on this loaded 2-core machine
     while it records the flight; without it the recorder falls behind, zenoh's BLOCK back-pressure
     stalls the sender, and the log silently misses the rest of the burst, and with an unpaced burst
-    40 % of the autopilot's frames too ("dropped 0": issue 12's silent loss, its transport part)."""
+    40 % of the autopilot's frames too ("dropped 0": a silent loss in the transport)."""
     if i % 100 == 0:
         ahead = start + i / rate + (i // BURST) * PAUSE_S - time.monotonic()
         if ahead > 0:
@@ -337,7 +337,7 @@ def test_100k_hostile_frames_on_the_bus_keys_change_nothing_and_are_all_counted(
     # (a bound, not exact: a sender's frames published between two of its log batches may pass for a gap)
     # went from 241056 to some hundreds with the batches' span bounded (BATCH_MAX_SEQ); printed, not held
     assert counts["lost_steps"] == "0", {k: v for k, v in counts.items() if "lost" in k}
-    # the autopilot reads the state on the simulator's private line only (issue 10): it counted every broken
+    # the autopilot reads the state on the simulator's private line only: it counted every broken
     # frame fired there, and none of the ODOMETRY fired at the run's keys reached it
     logged = _frames(path, {*LOCKSTEP_TOPICS.values(), LINK_STATS_TOPIC})
     link = _link_stats(logged)

@@ -1,6 +1,6 @@
-"""Issue 12, part B: unsafe references and parameters accepted, bad scenario files (sans-IO, fast).
+"""Hostile input: unsafe references and parameters accepted, bad scenario files (sans-IO, fast).
 
-Each test names the finding of issue 12 it covers; every one failed on main before the fix.
+Each test names the hostile input it covers and fails without the check it tests.
 """
 
 import math
@@ -63,8 +63,8 @@ def table_unchanged(refs, before):
     return not refs.pending and np.array_equal(refs.table, before)
 
 
-# -- 1. exact signal checks (issue 12: "Boundary and trajectory checks sample every 50 ms") -----------
-def test_issue12_sin_1e308t_bound_is_refused_not_passed_as_nan():
+# -- 1. exact signal checks (sampling every 50 ms would miss what lies between samples) ------------
+def test_sin_1e308t_bound_is_refused_not_passed_as_nan():
     refs = fresh_references()
     before = refs.table.copy()
     result = refs.propose_boundary(c.AXIS_X, fields("-10"), fields("10 + sin(1e308*t)"), 0, 1_000_000)
@@ -74,7 +74,7 @@ def test_issue12_sin_1e308t_bound_is_refused_not_passed_as_nan():
     assert table_unchanged(refs, before)
 
 
-def test_issue12_lower_bound_reaching_4_against_upper_3_is_inverted():
+def test_lower_bound_reaching_4_against_upper_3_is_inverted():
     # -1 + 5 sin(40 pi t) is 0 at every 50 ms sample, and reaches 4 in between
     refs = fresh_references()
     before = refs.table.copy()
@@ -88,7 +88,7 @@ def test_issue12_lower_bound_reaching_4_against_upper_3_is_inverted():
         scenario_core.from_dict(_paper_with(bounds_X={"lower": "-2 + 5*sin(10*t)", "upper": "3"}))
 
 
-def test_issue12_huge_bound_that_evaluates_to_inf_is_refused():
+def test_huge_bound_that_evaluates_to_inf_is_refused():
     refs = fresh_references()
     before = refs.table.copy()
     result = refs.propose_boundary(c.AXIS_X, fields("-10"), fields("1e308 + 1e308*sin(t)"), 0, 0)
@@ -102,7 +102,7 @@ def test_issue12_huge_bound_that_evaluates_to_inf_is_refused():
         parse(f"sin({2 * signals.MAX_FREQUENCY}*t)")
 
 
-def test_issue12_exact_margins_neither_sampled_nor_over_strict():
+def test_exact_margins_neither_sampled_nor_over_strict():
     refs = fresh_references()
     # the same sinusoid in both bounds cancels exactly: a 1 m gap at every time
     assert refs.propose_boundary(c.AXIS_X, *_pair((3.0, 2.0), (4.0, 2.0)), 0, 0) == refs_mod.ACCEPTED
@@ -120,7 +120,7 @@ def _pair(low, up, w=0.05):
     return rows
 
 
-def test_issue12_mission_envelope_is_exact_between_samples():
+def test_mission_envelope_is_exact_between_samples():
     refs = fresh_references()
     # upper 20 + 5 sin(40 pi t): sampled every 0.1 s it never leaves 20; it reaches 25 (on main the
     # frequency was allowed; now it is refused, so build the row as it would have been in force)
@@ -129,7 +129,7 @@ def test_issue12_mission_envelope_is_exact_between_samples():
     assert hi == pytest.approx(25.0) and lo == pytest.approx(-50.0)
 
 
-def test_issue12_refused_trajectory_and_boundary_say_why():
+def test_refused_trajectory_and_boundary_say_why():
     svc = ReferenceService(fresh_references())
     sig = fields("sin(1e308*t)")
     replies, texts = svc.answer(received(MAV.heli_trajectory_encode(1, 1, 3, c.AXIS_X, 0, *sig)), 0)
@@ -146,7 +146,7 @@ def param_set(svc, name: bytes, value: float):
     return svc.answer(received(MAV.param_set_encode(1, 1, name, value, c.MAV_PARAM_TYPE_REAL32)))
 
 
-def test_issue12_param_set_k_rho1_100_is_refused_by_e18_and_answered_with_the_old_value():
+def test_param_set_k_rho1_100_is_refused_by_e18_and_answered_with_the_old_value():
     with pytest.raises(gains_mod.GainsError, match="E18"):  # what the loader says of the same value
         gains_mod.from_mapping({"k_rho1": 100.0})
     svc = ParameterService(gains_mod.from_mapping())
@@ -165,7 +165,7 @@ def test_issue12_param_set_k_rho1_100_is_refused_by_e18_and_answered_with_the_ol
 
 
 @pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
-def test_issue12_param_set_non_finite_is_refused(value):
+def test_param_set_non_finite_is_refused(value):
     # (already refused on main: kept so that the new checks cannot lose it)
     svc = ParameterService(gains_mod.from_mapping())
     before = svc.gains
@@ -177,7 +177,7 @@ def test_issue12_param_set_non_finite_is_refused(value):
 
 @pytest.mark.parametrize("name", [b"H11", b"H42", b"K_RHO2", b"K_RHO4"])
 @pytest.mark.parametrize("value", [3.4e38, 1e30, 1e4])
-def test_issue12_param_set_of_an_absurd_finite_gain_is_refused(name, value):
+def test_param_set_of_an_absurd_finite_gain_is_refused(name, value):
     # the 100k bus burst of test_hostile_flight: H11 = 3.4e38 and K_RHO4 = 1e30 were accepted (finite,
     # positive, E18 does not bound them), the controller's output went to inf and the vehicle was lost
     svc = ParameterService(gains_mod.from_mapping(), control_dt_s=0.004)
@@ -189,7 +189,7 @@ def test_issue12_param_set_of_an_absurd_finite_gain_is_refused(name, value):
     assert params_mod.value(svc.gains, name.decode()) == 1.5
 
 
-def test_issue12_k_rho_whose_euler_decay_diverges_is_refused_and_a_switch_takes_0_or_1():
+def test_k_rho_whose_euler_decay_diverges_is_refused_and_a_switch_takes_0_or_1():
     svc = ParameterService(gains_mod.from_mapping(), control_dt_s=0.004)
     before = svc.gains
     _, texts = param_set(svc, b"K_RHO4", 600.0)  # k dt = 2.4: rho4 += -k rho4 dt diverges
@@ -201,7 +201,7 @@ def test_issue12_k_rho_whose_euler_decay_diverges_is_refused_and_a_switch_takes_
     assert svc.gains.use_spa is False
 
 
-def test_issue12_gains_whose_run_time_filter_diverges_are_refused_at_load_and_in_flight(monkeypatch):
+def test_gains_whose_run_time_filter_diverges_are_refused_at_load_and_in_flight(monkeypatch):
     # the R2 low-pass of D_hat, Euler at the controller period: w dt = 600 * 0.004 = 2.4 >= 2 diverges
     sc = scenario_core.from_dict(_paper_with(controller_hodo_filter1=600.0))
     with pytest.raises(scenario_core.ScenarioError, match="hodo_filter1"):
@@ -220,7 +220,7 @@ def test_issue12_gains_whose_run_time_filter_diverges_are_refused_at_load_and_in
 
 
 # -- 3. pending updates capped ("Pending updates are unbounded; with 2,000 pending ... 0.62 s") -------
-def test_issue12_pending_updates_are_capped_and_the_envelope_stays_cheap():
+def test_pending_updates_are_capped_and_the_envelope_stays_cheap():
     refs = fresh_references()
     results = [refs.propose_boundary(c.AXIS_X, fields(str(-40.0 - k % 7)), fields("40"), 10_000_000 + k, 0, seq=k)
                for k in range(2000)]  # fmt: skip
@@ -256,13 +256,13 @@ def _paper_with(**changes) -> dict:
     return raw
 
 
-def test_issue12_duration_1e9_is_a_clear_error_not_memory_error():
+def test_duration_1e9_is_a_clear_error_not_memory_error():
     with pytest.raises(scenario_core.ScenarioError, match=r"run\.duration: must lie in"):
         scenario_core.from_dict(_paper_with(run_duration=1e9))
     scenario_core.from_dict(_paper_with(run_duration=scenario_core.MAX_DURATION_S))  # the cap itself loads
 
 
-def test_issue12_toml_nested_500_deep_is_a_clear_error(tmp_path):
+def test_toml_nested_500_deep_is_a_clear_error(tmp_path):
     path = tmp_path / "deep.toml"
     path.write_text(PAPER_TOML.read_text() + "\n[extra]\nx = " + "[" * 500 + "]" * 500 + "\n")
     with pytest.raises(scenario_core.ScenarioError, match="nested too deeply") as info:
@@ -270,7 +270,7 @@ def test_issue12_toml_nested_500_deep_is_a_clear_error(tmp_path):
     assert str(path) in str(info.value)
 
 
-def test_issue12_cli_exits_with_a_message_for_a_deep_or_huge_scenario(tmp_path, capsys):
+def test_cli_exits_with_a_message_for_a_deep_or_huge_scenario(tmp_path, capsys):
     deep = tmp_path / "deep.toml"
     deep.write_text("x = " + "{a = " * 500 + "1" + "}" * 500 + "\n")
     long = tmp_path / "long.toml"
@@ -311,12 +311,12 @@ def test_a_gain_override_the_processes_would_not_fly_is_refused_not_ignored(caps
         ({"trajectory_X": "1e308 + 1e308*sin(t)"}, "trajectory.X"),
     ],
 )
-def test_issue12_other_numeric_fields_have_sane_limits(change, key):
+def test_other_numeric_fields_have_sane_limits(change, key):
     with pytest.raises(scenario_core.ScenarioError, match=key.replace(".", r"\.").replace("[", r"\[")):
         scenario_core.from_dict(_paper_with(**change))
 
 
-def test_issue12_a_binary_or_oversized_file_is_a_clear_error(tmp_path):
+def test_a_binary_or_oversized_file_is_a_clear_error(tmp_path):
     binary = tmp_path / "binary.toml"
     binary.write_bytes(b"\xff\xfe\x00[run]")
     with pytest.raises(scenario_core.ScenarioError, match="not UTF-8"):

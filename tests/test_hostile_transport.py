@@ -1,6 +1,6 @@
-"""Issue 12, part C (transport): the bridge, signing, exposure, bounded queues, liveliness keys.
+"""Hostile input, the transport: the bridge, signing, exposure, bounded queues, liveliness keys.
 
-Each test names the finding it covers; each failed on main before the change it tests."""
+Each test names the finding it covers and fails without the check it tests."""
 
 import socket
 import time

@@ -1,4 +1,4 @@
-"""heli-log info / metrics / plot / report / export on logs (issue 6).
+"""heli-log info / metrics / plot / report / export on logs.
 
 Known answers come from a constructed run (an in-process RunLog built by hand, written with the
 recorder's channels by helisitl.logs.logwrite): a violation of known length, a known convergence

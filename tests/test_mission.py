@@ -198,7 +198,7 @@ def test_set_current_and_clear():
 
 
 @pytest.mark.parametrize("mission_type", [4, 99, 254])  # no MAV_MISSION_TYPE (FENCE 1, RALLY 2, ALL 255)
-def test_issue12_clear_all_of_an_unknown_mission_type_is_refused_and_changes_nothing(mission_type):
+def test_clear_all_of_an_unknown_mission_type_is_refused_and_changes_nothing(mission_type):
     # main acked it ACCEPTED, and cancelled the sender's upload in progress
     assert mission_type not in (MISSION_TYPE_MISSION, MISSION_TYPE_FENCE, MISSION_TYPE_RALLY, MISSION_TYPE_ALL)
     server = _server()

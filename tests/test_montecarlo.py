@@ -1,4 +1,4 @@
-"""heli-sitl montecarlo (issue 15): intervals, exact metrics, independence of where runs execute.
+"""heli-sitl montecarlo: intervals, exact metrics, independence of where runs execute.
 
 Short runs only (a few seeds, 11-12 s so the 10 s settling leaves a tail to score).
 """

@@ -1,4 +1,4 @@
-"""CPU placement of a run's processes (issue 10, helisitl/run/placement.py): the lockstep pair on one
+"""CPU placement of a run's processes (helisitl/run/placement.py): the lockstep pair on one
 CPU, the rest on the others; runs side by side never share a pair's CPU; nothing pinned on one CPU."""
 
 import os

@@ -1,4 +1,4 @@
-"""Real time is lockstep paced by the wall clock (issue 10): a busy machine slows simulated time
+"""Real time is lockstep paced by the wall clock: a busy machine slows simulated time
 down instead of holding commands, a ground station talking throughout changes nothing, and a
 value that does not fit the wire never kills a process."""
 

@@ -1,4 +1,4 @@
-"""Issue 12, part C (supervision and loss): no silent loss, the launcher reports a dead or stalled
+"""Hostile conditions, supervision and loss: no silent loss, the launcher reports a dead or stalled
 child within a second or two and names it, nothing outlives it, no metrics from an incomplete log.
 
 Each test names the finding it covers; the detection times are printed (``pytest -s``)."""

@@ -1,4 +1,4 @@
-"""Logs that Foxglove and Lichtblick read right (issue 16): schemas, layouts, log-time order.
+"""Logs that Foxglove and Lichtblick read right: schemas, layouts, log-time order.
 
 Lichtblick (and Foxglove Studio 1.x) turn a JSON Schema into message definitions with
 ``parseJsonSchema`` (packages/mcap-support/src/parseJsonSchema.ts in the lichtblick repository);
@@ -252,7 +252,7 @@ def test_log_time_is_in_order_on_every_channel_and_equals_each_own_stamp(paper_p
     assert len(odometry) == frames and scanned.channels["/mav/1/220/ODOMETRY"].count == 150  # 50 Hz twins
 
 
-# -- hostile time stamps (issue 12) ---------------------------------------------------------------
+# -- hostile time stamps ---------------------------------------------------------------------------
 
 
 def frame(msg, sysid: int, compid: int) -> bytes:

@@ -7,7 +7,8 @@ A scenario file has the tables ``[run]``, ``[vehicle]``, ``[initial]``, ``[traje
 scenarios are found by name (``paper``, ``hover``); anything else is a path.
 
 Every problem raises :class:`ScenarioError` naming the file, the key and what is wrong; an
-unknown key is an error too, so that a typo never silently falls back to a default. Limits (issue 12):
+unknown key is an error too, so that a typo never silently falls back to a default. Limits (hostile files must
+fail clearly, not exhaust memory):
 a file of at most ``MAX_FILE_BYTES``, TOML nested no deeper than the parser manages; every number
 finite, within the range of ``LIMITS`` (positive where a zero or a sign makes no sense), a duration of
 at most ``MAX_DURATION_S`` and ``MAX_STEPS`` plant steps; signals within the limits of

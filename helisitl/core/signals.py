@@ -15,8 +15,8 @@ Grammar (whitespace free)::
 Angles (``scale``): scenario files and the CLI give angles in degrees; ``parse(text,
 scale=pi/180)`` scales the constant and amplitudes (frequencies and phases stay in rad/s, rad).
 
-Limits (issue 12): every coefficient finite, ``|c| + sum |a_i| <= MAX_MAGNITUDE`` (no value of the
-signal beyond it, so nothing overflows), ``|w_i| <= MAX_FREQUENCY`` rad/s (slow enough for the
+Limits (so that a hostile reference fails clearly): every coefficient finite, ``|c| + sum |a_i| <= MAX_MAGNITUDE``
+(no value of the signal beyond it, so nothing overflows), ``|w_i| <= MAX_FREQUENCY`` rad/s (slow enough for the
 controller to follow and for any sampling rate the stack uses) and ``|p_i| <= MAX_PHASE`` rad. A
 :class:`Signal` cannot be built outside them; :func:`limits_problem` checks wire rows the same way.
 

@@ -6,7 +6,7 @@ switch on that CPU rather than a wake-up sent to the other one (on this 2-core K
 inter-processor wake-up is a VM exit). The recorder and the launcher then work on the other CPUs
 and never preempt the pair. Measured with ``bench/realtime.py`` (paper job, lockstep, recorder on):
 the command-response round trip fell from ~410 to ~300 us per control frame, the real-time factor
-unchanged (issue 10).
+unchanged.
 
 Runs side by side must not put their pairs on one CPU: each run takes a CPU with an exclusive
 ``flock`` on a file per CPU in the temporary directory, held until the launcher exits (the kernel

@@ -67,7 +67,7 @@ class Scenario(ScenarioData):
 
 def check_rate(sc: Scenario) -> Scenario:
     """``sc`` if its filters stay stable at its controller rate (Euler at the frame period), else
-    ScenarioError: the same refusal for the in-process loop and the processes (issue 13)."""
+    ScenarioError: the same refusal for the in-process loop and the processes."""
     problems = gains_mod.discretisation_problems(sc.gains, sc.control_dt_us * 1e-6)
     if problems:
         raise ScenarioError(f"{sc.source}: run.control_rate_hz: controller at {sc.control_rate_hz:g} Hz: "
