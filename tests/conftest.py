@@ -20,3 +20,21 @@ def paper_process_run(tmp_path_factory):
     m, log, _ = launcher.run(sc, "paper", duration=3.0, seed=1, speed=None, log_path=str(path), udp=None,
                              quiet=True)  # fmt: skip
     return m, log
+
+
+@pytest.fixture(scope="module")
+def hover():
+    """The shipped hover scenario, parsed (the plain data both cores are built from)."""
+    from helisitl.core import scenario
+
+    return scenario.parse_file("hover")
+
+
+@pytest.fixture
+def pilot(hover):
+    """An autopilot process on the hover, on a fake bus (tests/fakes.py): its handlers driven by hand."""
+    from fakes import FakeBus
+
+    from autopilot import process as ap_mod
+
+    return ap_mod.Autopilot(hover, FakeBus())

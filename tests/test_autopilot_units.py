@@ -348,7 +348,7 @@ def test_global_position_is_the_flat_earth_offset_and_never_overflows():
 
 # -- the dispatch table ----------------------------------------------------------------------------------
 def test_each_service_message_goes_to_exactly_one_service_and_a_message_for_another_vehicle_to_none():
-    from test_hostile_autopilot import FakeBus
+    from fakes import FakeBus
 
     from autopilot import process
 

@@ -22,6 +22,7 @@ import time
 from collections import Counter
 
 import pytest
+from fakes import decoded_frames
 
 from helisitl.logs.recorder import read_log
 from helisitl.protocol import dialect
@@ -34,8 +35,8 @@ from helisitl.protocol.constants import (
     STANDBY,
 )
 from helisitl.protocol.frames import FrameDecoder
-from helisitl.run import hostile
-from helisitl.run.testing import free_udp_port
+from helisitl.testing import hostile
+from helisitl.testing.clients import free_udp_port
 
 # one flood at a time (test_hostile_flight: two side by side on 2 cores left the recorder seconds behind)
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(400), pytest.mark.xdist_group("flood")]
@@ -105,14 +106,6 @@ def _fire(run, frames, port: int) -> tuple[int, float]:
     return refused, time.monotonic() - start
 
 
-def _decoded(path, topics):
-    check = FrameDecoder()
-    for topic, t, data in read_log(path, topics=topics):
-        msg = check.decode(data)
-        if msg is not None:
-            yield topic, t, msg
-
-
 def test_100k_fuzzed_datagrams_at_the_bridge_of_a_hover_end_no_flight(tmp_path, datagrams):
     port = free_udp_port()
     log, metrics_path = tmp_path / "fuzz.mcap", tmp_path / "metrics.json"
@@ -137,7 +130,7 @@ def test_100k_fuzzed_datagrams_at_the_bridge_of_a_hover_end_no_flight(tmp_path, 
     stderr = stderr_path.read_text()
     vehicle = f"/raw/1/{AUTOPILOT_COMPID}/"
     beats, texts, clock = [], [], []
-    for topic, t, msg in _decoded(
+    for topic, t, msg in decoded_frames(
         log, [vehicle + "HEARTBEAT", vehicle + "STATUSTEXT", f"/raw/1/{SIM_COMPID}/SYSTEM_TIME"]
     ):
         if topic.endswith("HEARTBEAT"):

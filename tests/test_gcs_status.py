@@ -2,31 +2,15 @@
 vehicle handle the autopilot's and the simulator's messages."""
 
 import pytest
+from fakes import MAV, Replay
 
 from gcs import Vehicle
 from gcs.telemetry import mission_text
 from helisitl.protocol import constants as c
 from helisitl.protocol import dialect
 
-MAV = dialect.new_mav(c.GCS_SYSID, c.GCS_COMPID)
 AUTOPILOT = dialect.new_mav(1, c.AUTOPILOT_COMPID)
 SIMULATOR = dialect.new_mav(1, c.SIM_COMPID)
-
-
-class _Replay:
-    """A ground-station transport handing over one batch of the vehicle's frames per poll."""
-
-    def __init__(self, batches):
-        self.mav, self.batches = MAV, list(batches)
-
-    def poll(self):
-        return self.batches.pop(0) if self.batches else []
-
-    def send(self, msg):
-        pass
-
-    def close(self):
-        pass
 
 
 def _frame(msg, sender=AUTOPILOT):
@@ -42,7 +26,7 @@ def _status(mission_current) -> str:
     ]
     if mission_current is not None:
         frames.append(_frame(mission_current))
-    v = Vehicle(_Replay([frames]), 1, c.AUTOPILOT_COMPID)
+    v = Vehicle(Replay([frames]), 1, c.AUTOPILOT_COMPID)
     v.pump()
     return v.telemetry.status_line()
 

@@ -12,6 +12,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from fakes import MAV, FakeBus, Replay, acks, command, hover_fields, received, texts
 
 from autopilot import process as ap_mod
 from autopilot.services import mission as mission_mod
@@ -20,130 +21,14 @@ from autopilot.services.failsafes import Failsafes
 from autopilot.services.telemetry import Telemetry
 from gcs import cli as gcs_cli
 from gcs.vehicle import TextAssembler, Vehicle
-from helisitl.core import scenario
-from helisitl.core.wire_state import state_to_odometry
 from helisitl.protocol import codec, dialect
 from helisitl.protocol import constants as c
-from helisitl.protocol.frames import FrameDecoder, FrameEncoder, LinkCounters
+from helisitl.protocol.frames import FrameEncoder, LinkCounters
 from helisitl.transport import bus as busmod
 from simulator import process as sim_mod
 
-MAV = dialect.new_mav(c.GCS_SYSID, c.GCS_COMPID)
 SIM = (1, c.SIM_COMPID)
 NON_FINITE = (math.nan, math.inf, -math.inf)
-
-
-def received(encoded, src=(c.GCS_SYSID, c.GCS_COMPID)):
-    """An encoded message as the autopilot receives it (decoded, with its source ids)."""
-    return MAV.decode(bytearray(encoded.pack(dialect.new_mav(*src))))
-
-
-class _NoInput:
-    """A subscription nothing arrives on (the tests call the process's handlers themselves)."""
-
-    counters = LinkCounters()
-
-    def drain(self, limit=0):
-        return []
-
-    def wait(self, timeout):
-        return None
-
-    def try_recv(self):
-        return None
-
-
-class _Batch:
-    def __init__(self, into: list):
-        self._into = into
-
-    def add(self, frame, t_us):
-        self._into.append(frame)
-
-    def flush(self):
-        pass
-
-    def bound(self, seq):
-        pass
-
-
-class FakeBus:
-    """What :class:`autopilot.process.Autopilot` uses of a bus: what it publishes is decoded into
-    ``sent``; the key patterns it subscribes to are kept in ``patterns``."""
-
-    def __init__(self, sysid=1, compid=c.AUTOPILOT_COMPID):
-        self.sysid, self.compid = sysid, compid
-        self._encoder = FrameEncoder(sysid, compid)
-        self.mav = self._encoder.mav
-        self.batched: set = set()
-        self.sent: list = []
-        self.logged: list = []
-        self.patterns: list[str] = []
-        self._decoder = FrameDecoder()
-
-    def subscribe(self, pattern, **kw):
-        self.patterns.append(pattern)
-        return _NoInput()
-
-    def subscribe_values(self, name, source="*/*", **kw):
-        self.patterns.append(f"{source}/mav/{name}")
-        return _NoInput()
-
-    def packer(self, name):
-        return self._encoder.packer(name).pack
-
-    def frame_publisher(self, name):
-        return lambda frame: self.sent.append(self._decoder.decode(frame))
-
-    def lockstep_publisher(self, name):  # the private line to the simulator: what the vehicle answers
-        return self.frame_publisher(name)
-
-    def batcher(self, name, span_us=0):  # the log's batched copies: kept apart from what is sent
-        return _Batch(self.logged)
-
-    def publish(self, msg):
-        frame = self._encoder.pack(msg)
-        self.sent.append(self._decoder.decode(frame))
-        return frame
-
-    def log(self, text, level=20, **kw):
-        pass
-
-    def take(self, kind=None) -> list:
-        """The messages published (of ``kind``) since the last take, oldest first."""
-        out = [m for m in self.sent if kind is None or m.get_type() == kind]
-        self.sent = [m for m in self.sent if not (kind is None or m.get_type() == kind)]
-        return out
-
-
-@pytest.fixture(scope="module")
-def hover():
-    return scenario.parse_file("hover")
-
-
-@pytest.fixture
-def pilot(hover):
-    return ap_mod.Autopilot(hover, FakeBus())
-
-
-def hover_fields(sc) -> np.ndarray:
-    fields = np.empty(13)
-    state_to_odometry(sc.x0, fields)
-    return fields
-
-
-def command(cmd, *params, src=(c.GCS_SYSID, c.GCS_COMPID)):
-    p = [float(v) for v in params] + [0.0] * (7 - len(params))
-    return received(MAV.command_long_encode(1, 1, cmd, 0, *p), src)
-
-
-def acks(bus) -> list:
-    return [(m.command, m.result) for m in bus.take("COMMAND_ACK")]
-
-
-def texts(bus) -> list[str]:
-    assembler = TextAssembler()
-    return [t for m in bus.take("STATUSTEXT") if (t := assembler.add(m)) is not None]
 
 
 # -- finding 1: COMMAND_LONG 176/224/300/512 and ARM with NaN or inf --------------------------------
@@ -375,22 +260,6 @@ def test_a_long_statustext_goes_out_in_chunks_and_the_ground_station_joins_them(
     assert len(statustext_chunks("x" * 10_000, 9)) == 8  # a runaway text is bounded
 
 
-class _Replay:
-    """A ground-station transport replaying the vehicle's frames: ``batches`` of messages, one per poll."""
-
-    def __init__(self, batches):
-        self.mav, self.batches = MAV, list(batches)
-
-    def poll(self):
-        return self.batches.pop(0) if self.batches else []
-
-    def send(self, msg):
-        pass
-
-    def close(self):
-        pass
-
-
 def test_heli_gcs_watch_keeps_showing_statustext_after_500(monkeypatch, capsys):
     """Guards against (finding 7): `heli-gcs watch` stopped showing STATUSTEXT after 500 (its deque was full)."""
     autopilot_mav, simulator_mav = dialect.new_mav(1, c.AUTOPILOT_COMPID), dialect.new_mav(1, c.SIM_COMPID)
@@ -402,7 +271,7 @@ def test_heli_gcs_watch_keeps_showing_statustext_after_500(monkeypatch, capsys):
     for k in range(80):  # 10 texts per 0.1 simulated s: 800 texts in 8 s, on the simulator's clock
         batch = [frame(MAV.statustext_encode(c.SEVERITY_INFO, f"text {10 * k + i}".encode())) for i in range(10)]
         batches.append([*batch, frame(MAV.system_time_encode(k * 100_000, k * 100), simulator_mav)])
-    v = Vehicle(_Replay(batches))
+    v = Vehicle(Replay(batches))
     monkeypatch.setattr(gcs_cli, "_status", lambda v, a: "status")
     monkeypatch.setattr(gcs_cli.time, "sleep", lambda s: None)
     gcs_cli.cmd_watch(SimpleNamespace(period=100.0, duration=7.85), v)

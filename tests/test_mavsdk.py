@@ -21,6 +21,7 @@ import pytest
 
 mavsdk = pytest.importorskip("mavsdk", minversion="4.1", reason="MAVSDK 4.x is not installed (pip install mavsdk)")
 
+from fakes import decoded_frames  # noqa: E402
 from mavsdk import ComponentType, Configuration, Mavsdk, MavsdkError  # noqa: E402
 from mavsdk.plugins.action import Action, ActionError, ActionResult  # noqa: E402
 from mavsdk.plugins.info import Info  # noqa: E402
@@ -44,7 +45,8 @@ from helisitl.protocol.constants import (  # noqa: E402
     NAV_WAYPOINT,
 )
 from helisitl.protocol.frames import FrameDecoder  # noqa: E402
-from helisitl.run.testing import HeliRun, Options  # noqa: E402
+from helisitl.testing.harness import HeliRun  # noqa: E402
+from helisitl.testing.options import Options  # noqa: E402
 from helisitl.transport.bridge import start_bridge  # noqa: E402
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
@@ -196,7 +198,7 @@ def test_info_reads_autopilot_version_with_its_capabilities_and_a_stable_uid(fly
 def vehicle_parameters(run: HeliRun) -> tuple[set[str], int]:
     """The parameter names the vehicle sent in PARAM_VALUE (the log so far) and the count it declares."""
     names, count = set(), 0
-    for _, _, msg in _decoded(run.log_path, [f"/raw/1/{AUTOPILOT_COMPID}/PARAM_VALUE"]):
+    for _, _, msg in decoded_frames(run.log_path, [f"/raw/1/{AUTOPILOT_COMPID}/PARAM_VALUE"]):
         names.add(msg.param_id)
         count = msg.param_count
     return names, count
@@ -318,16 +320,8 @@ RECENT_NS = 2_000_000_000  # a request in the log's last 2 simulated seconds may
 NOT_REQUESTS = {"HEARTBEAT", "MISSION_ACK", "SYSTEM_TIME"}  # what needs no answer (MISSION_ACK closes a transfer)
 
 
-def _decoded(path, topics):
-    check = FrameDecoder()
-    for topic, t, data in read_log(path, topics=topics):
-        msg = check.decode(data)
-        if msg is not None:
-            yield topic, t, msg
-
-
 def requests(path, sysid: int = MAVSDK_SYSID) -> list:
-    return [m for _, _, m in _decoded(path, [f"/raw/{sysid}/"])]
+    return [m for _, _, m in decoded_frames(path, [f"/raw/{sysid}/"])]
 
 
 def request_key(msg) -> tuple:
@@ -361,7 +355,7 @@ def exchanges(path, sysid: int = MAVSDK_SYSID) -> dict[tuple, dict]:
     addressed to ``sysid`` or to everyone, each taken by the oldest open request it answers, in simulated
     time with answers up to ``ANSWER_SLACK_NS`` early)."""
     own = f"/raw/{sysid}/"
-    stream = sorted(_decoded(path, [own, f"/raw/1/{AUTOPILOT_COMPID}/"]),
+    stream = sorted(decoded_frames(path, [own, f"/raw/1/{AUTOPILOT_COMPID}/"]),
                     key=lambda e: e[1] + (0 if e[0].startswith(own) else ANSWER_SLACK_NS))  # fmt: skip
     recent = stream[-1][1] - RECENT_NS if stream else 0
     table: dict[tuple, dict] = defaultdict(lambda: {"sent": 0, "answered": 0, "answers": Counter()})

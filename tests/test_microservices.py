@@ -5,29 +5,18 @@ import math
 
 import numpy as np
 import pytest
-from test_hostile_autopilot import MAV, FakeBus, acks, command, hover_fields, received, texts
+from fakes import MAV, FakeBus, acks, command, hover_fields, received, texts
 
 from autopilot import process as ap_mod
 from autopilot.services.arming import Readiness, refusal
 from autopilot.services.events import reply
 from autopilot.services.parameter_protocol import ORDER, TYPES, ParameterService, decode, encode
 from autopilot.services.telemetry import STATE_MESSAGES, STREAM_US, Telemetry
-from helisitl.core import scenario
 from helisitl.protocol import constants as c
 from helisitl.protocol import dialect
 
 NAN = math.nan
 IDS = {name: cls.id for name, cls in dialect.message_classes().items()}
-
-
-@pytest.fixture(scope="module")
-def hover():
-    return scenario.parse_file("hover")
-
-
-@pytest.fixture
-def pilot(hover):
-    return ap_mod.Autopilot(hover, FakeBus())
 
 
 def fly(pilot, hover, steps=1, start_us=0):

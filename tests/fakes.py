@@ -1,0 +1,152 @@
+"""Stand-ins the tests share, so that each is written once: a bus for the autopilot process's handlers, a
+replayed ground-station transport, messages as the autopilot receives them, and a log's frames decoded.
+
+Not a test module (no ``test_`` prefix): pytest puts ``tests/`` on the import path, so tests import it as
+``fakes``. The ``hover`` and ``pilot`` fixtures built on it are in conftest.py.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gcs.vehicle import TextAssembler
+from helisitl.core.wire_state import state_to_odometry
+from helisitl.logs.logread import read_messages
+from helisitl.protocol import constants as c
+from helisitl.protocol import dialect
+from helisitl.protocol.frames import FrameDecoder, FrameEncoder, LinkCounters
+
+MAV = dialect.new_mav(c.GCS_SYSID, c.GCS_COMPID)
+GCS = (c.GCS_SYSID, c.GCS_COMPID)
+
+
+def received(encoded, src=GCS):
+    """An encoded message as the autopilot receives it (decoded, with its source ids)."""
+    return MAV.decode(bytearray(encoded.pack(dialect.new_mav(*src))))
+
+
+def command(cmd, *params, src=GCS):
+    """A COMMAND_LONG to the vehicle, its missing parameters 0, as received."""
+    p = [float(v) for v in params] + [0.0] * (7 - len(params))
+    return received(MAV.command_long_encode(1, 1, cmd, 0, *p), src)
+
+
+def hover_fields(sc) -> np.ndarray:
+    """The ODOMETRY values of the scenario's initial state."""
+    fields = np.empty(13)
+    state_to_odometry(sc.x0, fields)
+    return fields
+
+
+class _NoInput:
+    """A subscription nothing arrives on (the tests call the process's handlers themselves)."""
+
+    counters = LinkCounters()
+
+    def drain(self, limit=0):
+        return []
+
+    def wait(self, timeout):
+        return None
+
+    def try_recv(self):
+        return None
+
+
+class _Batch:
+    def __init__(self, into: list):
+        self._into = into
+
+    def add(self, frame, t_us):
+        self._into.append(frame)
+
+    def flush(self):
+        pass
+
+    def bound(self, seq):
+        pass
+
+
+class FakeBus:
+    """What :class:`autopilot.process.Autopilot` uses of a bus: what it publishes is decoded into
+    ``sent``; the key patterns it subscribes to are kept in ``patterns``."""
+
+    def __init__(self, sysid=1, compid=c.AUTOPILOT_COMPID):
+        self.sysid, self.compid = sysid, compid
+        self._encoder = FrameEncoder(sysid, compid)
+        self.mav = self._encoder.mav
+        self.batched: set = set()
+        self.sent: list = []
+        self.logged: list = []
+        self.patterns: list[str] = []
+        self._decoder = FrameDecoder()
+
+    def subscribe(self, pattern, **kw):
+        self.patterns.append(pattern)
+        return _NoInput()
+
+    def subscribe_values(self, name, source="*/*", **kw):
+        self.patterns.append(f"{source}/mav/{name}")
+        return _NoInput()
+
+    def packer(self, name):
+        return self._encoder.packer(name).pack
+
+    def frame_publisher(self, name):
+        return lambda frame: self.sent.append(self._decoder.decode(frame))
+
+    def lockstep_publisher(self, name):  # the private line to the simulator: what the vehicle answers
+        return self.frame_publisher(name)
+
+    def batcher(self, name, span_us=0):  # the log's batched copies: kept apart from what is sent
+        return _Batch(self.logged)
+
+    def publish(self, msg):
+        frame = self._encoder.pack(msg)
+        self.sent.append(self._decoder.decode(frame))
+        return frame
+
+    def log(self, text, level=20, **kw):
+        pass
+
+    def take(self, kind=None) -> list:
+        """The messages published (of ``kind``) since the last take, oldest first."""
+        out = [m for m in self.sent if kind is None or m.get_type() == kind]
+        self.sent = [m for m in self.sent if not (kind is None or m.get_type() == kind)]
+        return out
+
+
+def acks(bus: FakeBus) -> list:
+    """(command, result) of every COMMAND_ACK published since the last take."""
+    return [(m.command, m.result) for m in bus.take("COMMAND_ACK")]
+
+
+def texts(bus: FakeBus) -> list[str]:
+    """The whole STATUSTEXTs published since the last take (chunks joined)."""
+    assembler = TextAssembler()
+    return [t for m in bus.take("STATUSTEXT") if (t := assembler.add(m)) is not None]
+
+
+class Replay:
+    """A ground-station transport replaying the vehicle's frames: ``batches`` of messages, one per poll."""
+
+    def __init__(self, batches):
+        self.mav, self.batches = MAV, list(batches)
+
+    def poll(self):
+        return self.batches.pop(0) if self.batches else []
+
+    def send(self, msg):
+        pass
+
+    def close(self):
+        pass
+
+
+def decoded_frames(path, topics):
+    """(topic, log time, message) of every raw frame on ``topics`` of a log that passes the receive checks."""
+    check = FrameDecoder()
+    for topic, t, data in read_messages(path, topics=topics):
+        msg = check.decode(data)
+        if msg is not None:
+            yield topic, t, msg
