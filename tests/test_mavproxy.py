@@ -11,6 +11,7 @@ the 1 Hz MISSION_CURRENT, the item transfers), and reads the one-off messages (M
 MISSION_ITEM_REACHED, STATUSTEXT) from the run's log, which loses nothing.
 """
 
+import contextlib
 import os
 import queue
 import re
@@ -25,7 +26,7 @@ import pytest
 
 from helisitl.logs.logseries import series_from_log
 from helisitl.logs.recorder import read_log
-from helisitl.run.testing import free_udp_port, interrupt, wait_udp_flying
+from helisitl.testing.clients import free_udp_port, interrupt, wait_udp_flying
 
 pytestmark = pytest.mark.slow
 
@@ -66,34 +67,69 @@ class Console:
         raise AssertionError(f"MAVProxy never printed /{pattern}/ in {timeout} s; it printed:\n{printed}")
 
 
-@pytest.mark.timeout(300)
-@pytest.mark.skipif(not os.path.exists(MAVPROXY), reason="MAVProxy is not installed (pip install mavproxy)")
-def test_mavproxy_loads_a_qgc_wpl_file_the_autopilot_flies_it_and_wp_list_reads_it_back(tmp_path):
+SQUARE_LISTED = [  # examples/square_local.txt as `wp list` prints it back (x/y read at 1e7)
+    ["16", "1", "3.0000000000", "0.0000000000", "-10.000000"],
+    ["16", "1", "3.0000000000", "3.0000000000", "-11.000000"],
+    ["178", "1", "0.0000000000", "0.0000000000", "0.000000"],
+    ["16", "1", "0.0000000000", "3.0000000000", "-10.000000"],
+    ["16", "1", "0.0000000000", "0.0000000000", "-10.000000"],
+]
+
+
+@contextlib.contextmanager
+def mavproxy_on_a_hover(tmp_path, log: Path, duration: float, speed=None, modules="wp,mode,cmdlong,arm",
+                        flying_s=None):  # fmt: skip
+    """``heli-sitl run --scenario hover --udp udpin:...`` and MAVProxy connected to its bridge:
+    (console, port, mission file to load). ``flying_s``: wait until the vehicle's HEARTBEATs come that long
+    before starting MAVProxy. On leaving, MAVProxy is killed and the run interrupted (its log finished)."""
     port = free_udp_port()
-    log = tmp_path / "run.mcap"
-    run = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", "120",
-                            "--udp", f"udpin:127.0.0.1:{port}", "--log", str(log)],
+    pace = ["--speed", repr(speed)] if speed is not None else []
+    run = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration",
+                            repr(duration), *pace, "--udp", f"udpin:127.0.0.1:{port}", "--log", str(log)],
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
     mission = tmp_path / "square.txt"
     shutil.copy(EXAMPLE, mission)
     proxy = None
     try:
-        proxy = subprocess.Popen([MAVPROXY, "--master", f"udpout:127.0.0.1:{port}", "--default-modules",
-                                  "wp,mode,cmdlong,arm", "--state-basedir", str(tmp_path)],
+        if flying_s is not None:
+            wait_udp_flying(port, flying_s)
+        proxy = subprocess.Popen([MAVPROXY, "--master", f"udpout:127.0.0.1:{port}", "--default-modules", modules,
+                                  "--state-basedir", str(tmp_path)],
                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                  cwd=tmp_path)  # fmt: skip
-        console = Console(proxy)
+        yield Console(proxy), port, mission
+    finally:
+        if proxy is not None:
+            proxy.kill()
+            proxy.wait()
+        interrupt(run)  # the launcher stops its children and finishes the log
+
+
+def set_mode(console: Console, pattern: str, command: str) -> None:
+    """``mode ...`` until the vehicle's HEARTBEAT says it (MAVProxy's socket drops datagrams under load)."""
+    for _ in range(10):
+        console.send(command)
+        try:
+            console.wait_for(pattern, 3)
+            break
+        except AssertionError:
+            continue
+    console.wait_for(pattern, 1)
+
+
+def listed_waypoints(console: Console) -> list:
+    return [line.split()[:5] for line in console.lines if re.match(r"^(16|178) \d ", line)]
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.skipif(not os.path.exists(MAVPROXY), reason="MAVProxy is not installed (pip install mavproxy)")
+def test_mavproxy_loads_a_qgc_wpl_file_the_autopilot_flies_it_and_wp_list_reads_it_back(tmp_path):
+    log = tmp_path / "run.mcap"
+    with mavproxy_on_a_hover(tmp_path, log, 120) as (console, _, mission):
         console.wait_for(r"Detected vehicle 1:1", 120)
         console.send(f"wp load {mission}")
         console.wait_for(r"Sent all 5 waypoints", 60)
-        for _ in range(10):  # until the vehicle's HEARTBEAT says custom mode 3 (the upload may still be closing)
-            console.send("mode AUTO")
-            try:
-                console.wait_for(r"Mode AUTO", 3)
-                break
-            except AssertionError:
-                continue
-        console.wait_for(r"Mode AUTO", 1)
+        set_mode(console, r"Mode AUTO", "mode AUTO")  # custom mode 3 (the upload may still be closing)
         console.wait_for(r"waypoint 4", 120)  # MISSION_CURRENT: flying the last item
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:  # until MISSION_CURRENT says MISSION_STATE_COMPLETE
@@ -107,19 +143,7 @@ def test_mavproxy_loads_a_qgc_wpl_file_the_autopilot_flies_it_and_wp_list_reads_
             raise AssertionError("the mission did not complete:\n" + "\n".join(console.lines))
         console.send("wp list")
         console.wait_for(r"Saved 5 waypoints", 60)
-        listed = [line for line in console.lines if re.match(r"^(16|178) \d ", line)]
-        assert [line.split()[:5] for line in listed] == [
-            ["16", "1", "3.0000000000", "0.0000000000", "-10.000000"],
-            ["16", "1", "3.0000000000", "3.0000000000", "-11.000000"],
-            ["178", "1", "0.0000000000", "0.0000000000", "0.000000"],
-            ["16", "1", "0.0000000000", "3.0000000000", "-10.000000"],
-            ["16", "1", "0.0000000000", "0.0000000000", "-10.000000"],
-        ]
-    finally:
-        if proxy is not None:
-            proxy.kill()
-            proxy.wait()
-        interrupt(run)  # the launcher stops its children and finishes the log
+        assert listed_waypoints(console) == SQUARE_LISTED
     topics = ("/mav/1/1/MISSION_ACK", "/mav/1/1/MISSION_ITEM_REACHED", "/mav/1/1/STATUSTEXT")
     records = [(topic, data) for topic, _, data in read_log(log, topics=topics)]
     acks = [d["type"] for t, d in records if t.endswith("MISSION_ACK")]
@@ -144,19 +168,7 @@ def test_mavproxy_and_a_pymavlink_script_on_one_bridge_both_upload_a_mission_and
     uploads and downloads its own mission while MAVProxy stays connected; then MAVProxy lists again."""
     from gcs import MissionItem, Vehicle
 
-    port = free_udp_port()
-    run = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", "300",
-                            "--speed", "1", "--udp", f"udpin:127.0.0.1:{port}", "--log", str(tmp_path / "two.mcap")],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    mission = tmp_path / "square.txt"
-    shutil.copy(EXAMPLE, mission)
-    proxy = None
-    try:
-        proxy = subprocess.Popen([MAVPROXY, "--master", f"udpout:127.0.0.1:{port}", "--default-modules",
-                                  "wp,mode,cmdlong,arm", "--state-basedir", str(tmp_path)],
-                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                 cwd=tmp_path)  # fmt: skip
-        console = Console(proxy)
+    with mavproxy_on_a_hover(tmp_path, tmp_path / "two.mcap", 300, speed=1) as (console, port, mission):
         console.wait_for(r"Detected vehicle 1:1", 120)
         with Vehicle.connect(f"udpout:127.0.0.1:{port}", wall_factor=20.0) as script:
             script.wait_heartbeat(60)
@@ -171,11 +183,6 @@ def test_mavproxy_and_a_pymavlink_script_on_one_bridge_both_upload_a_mission_and
             console.lines.clear()
             console.send("wp list")  # MAVProxy, still connected, reads back the mission now in force
             console.wait_for(r"Saved 3 waypoints", 60)  # (its x/y read at 1e7: the script uploaded at 1e4)
-    finally:
-        if proxy is not None:
-            proxy.kill()
-            proxy.wait()
-        interrupt(run)
 
 
 PARAM_H12 = r"(^|> )H12\s+\S+$"  # `param show H12`, after MAVProxy's prompt when it printed one
@@ -191,34 +198,17 @@ def test_mavproxy_wp_load_typed_right_after_connecting_then_wp_list_param_show_s
     """What a new user types the moment MAVProxy connects: ``wp load`` right after its first "Detected
     vehicle" line (a target picked from the simulator's HEARTBEAT sent it to system 0, and the mission was
     lost), ``wp list``, ``param show`` / ``param set``, and ``mode``."""
-    port = free_udp_port()
-    run = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", "600",
-                            "--speed", "2", "--udp", f"udpin:127.0.0.1:{port}", "--log", str(tmp_path / "typed.mcap")],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    mission = tmp_path / "square.txt"
-    shutil.copy(EXAMPLE, mission)
-    proxy = None
-    try:
-        wait_udp_flying(port, 3.0)  # the simulator's HEARTBEATs beside the autopilot's, at 2 per wall second each
-        proxy = subprocess.Popen([MAVPROXY, "--master", f"udpout:127.0.0.1:{port}", "--default-modules",
-                                  "wp,mode,cmdlong,arm,param", "--state-basedir", str(tmp_path)],
-                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                 cwd=tmp_path)  # fmt: skip
-        console = Console(proxy)
+    log = tmp_path / "typed.mcap"
+    # MAVProxy starts once the simulator's HEARTBEATs come beside the autopilot's, at 2 per wall second each
+    session = mavproxy_on_a_hover(tmp_path, log, 600, speed=2, modules="wp,mode,cmdlong,arm,param", flying_s=3.0)
+    with session as (console, _, mission):
         first = console.wait_for(r"Detected vehicle 1:\d+", 120)
         console.send(f"wp load {mission}")  # at once: before a second HEARTBEAT could come
         console.wait_for(r"Sent all 5 waypoints", 60)
         assert "Detected vehicle 1:1 " in first + " ", f"the first HEARTBEAT MAVProxy saw: {first!r}"
         console.send("wp list")
         console.wait_for(r"Saved 5 waypoints", 60)
-        listed = [line.split()[:5] for line in console.lines if re.match(r"^(16|178) \d ", line)]
-        assert listed == [
-            ["16", "1", "3.0000000000", "0.0000000000", "-10.000000"],
-            ["16", "1", "3.0000000000", "3.0000000000", "-11.000000"],
-            ["178", "1", "0.0000000000", "0.0000000000", "0.000000"],
-            ["16", "1", "0.0000000000", "3.0000000000", "-10.000000"],
-            ["16", "1", "0.0000000000", "0.0000000000", "-10.000000"],
-        ]
+        assert listed_waypoints(console) == SQUARE_LISTED
         console.wait_for(r"Received \d+ parameters", 60)  # the param module fetched the list at connection
         console.send("param show H12")
         old = param_shown(console.wait_for(PARAM_H12, 30))
@@ -236,22 +226,10 @@ def test_mavproxy_wp_load_typed_right_after_connecting_then_wp_list_param_show_s
             time.sleep(1.0)
         # MAVProxy names the custom modes with ArduCopter's table: ALT_HOLD is 2 (hold), ACRO 1 (trajectory)
         for name in ("ALT_HOLD", "ACRO"):
-            for _ in range(10):  # until the vehicle's HEARTBEAT says it
-                console.send(f"mode {name}")
-                try:
-                    console.wait_for(rf"Mode {name}\b", 3)
-                    break
-                except AssertionError:
-                    continue
-            console.wait_for(rf"Mode {name}\b", 1)
+            set_mode(console, rf"Mode {name}\b", f"mode {name}")
             console.lines.clear()
-    finally:
-        if proxy is not None:
-            proxy.kill()
-            proxy.wait()
-        interrupt(run)
     topics = ("/mav/1/1/STATUSTEXT", "/mav/1/1/PARAM_VALUE")
-    records = [(topic, data) for topic, _, data in read_log(tmp_path / "typed.mcap", topics=topics)]
+    records = [(topic, data) for topic, _, data in read_log(log, topics=topics)]
     texts = [d["text"] for t, d in records if t.endswith("STATUSTEXT")]
     assert "mission of 5 items accepted, local x/y read as 1e7" in texts
     assert "mode hold" in texts and "mode trajectory" in texts[texts.index("mode hold") :], texts
