@@ -1,5 +1,6 @@
-"""Stand-ins the tests share, so that each is written once: a bus for the autopilot process's handlers, a
-replayed ground-station transport, messages as the autopilot receives them, and a log's frames decoded.
+"""Stand-ins and set-ups the tests share, so that each is written once: a bus for the autopilot process's
+handlers, a replayed ground-station transport, messages as the autopilot receives them, a log's frames
+decoded, and a hover flying on real processes.
 
 Not a test module (no ``test_`` prefix): pytest puts ``tests/`` on the import path, so tests import it as
 ``fakes``. The ``hover`` and ``pilot`` fixtures built on it are in conftest.py.
@@ -9,7 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from gcs.vehicle import TextAssembler
+from gcs.transport import BusTransport
+from gcs.vehicle import TextAssembler, Vehicle
 from helisitl.core.wire_state import state_to_odometry
 from helisitl.logs.logread import read_messages
 from helisitl.protocol import constants as c
@@ -150,3 +152,18 @@ def decoded_frames(path, topics):
         msg = check.decode(data)
         if msg is not None:
             yield topic, t, msg
+
+
+def start_hover_flight(sitl, bus, clock_s: float) -> Vehicle:
+    """The hover on real processes, armed, in mode trajectory: heli-autopilot and the lockstep heli-sim started
+    by ``sitl``; returns a Vehicle on ``bus`` once it has heard ``clock_s`` simulated seconds go by."""
+    sitl.start("autopilot.process", "--scenario", "hover", "--scenario-trajectory")
+    v = Vehicle(BusTransport(bus), wall_factor=6.0)
+    v.wait_heartbeat(60)
+    v.action.arm()
+    v.action.set_mode("trajectory")
+    # paced at 2x: the loop alone runs the hover at ~30x, so a short run would end before the module's tests
+    # did, and timeouts in simulated time would become a fraction of a wall second under load
+    sitl.start("simulator.process", "--scenario", "hover", "--duration", "3600", "--speed", "2")
+    v.wait_until(lambda x: x.time() is not None and x.time() > clock_s, timeout_sim=30, what="clock")
+    return v

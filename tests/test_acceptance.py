@@ -7,7 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from helisitl.run import inprocess, metrics, scenario
+from helisitl.analysis import metrics
+from helisitl.run import inprocess, scenario
 from helisitl.run.cli import ABLATIONS
 
 HOVER_WEIGHT = 880.0 * 9.8  # true mass (E22)

@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from helisitl.run import inprocess, metrics, scenario
+from helisitl.analysis import metrics
+from helisitl.run import inprocess, scenario
 from helisitl.run.scenario import ScenarioError
 
 DT = 0.001

@@ -19,7 +19,7 @@ from helisitl.protocol.constants import (
     SIM_COMPID,
 )
 from helisitl.protocol.frames import FrameDecoder, FrameEncoder
-from helisitl.run.testing import free_udp_port
+from helisitl.testing.clients import free_udp_port
 from helisitl.transport.bridge import signing_key, start_bridge
 from helisitl.transport.bus import Bus, BusConfig, free_tcp_port
 

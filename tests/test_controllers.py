@@ -9,7 +9,8 @@ import pytest
 from autopilot.laws import ftdo, ndo, registry
 from autopilot.laws import gains as gains_mod
 from autopilot.paper import hodo
-from helisitl.run import compare, inprocess, metrics, scenario, tune
+from helisitl.analysis import metrics
+from helisitl.run import compare, inprocess, scenario, tune
 
 # the SPA+DSC reference the errors are measured against starts 1 m away (E24): "converged" = every
 # position error below the metric's tolerance (0.1 m) from some time within the first 10 s on

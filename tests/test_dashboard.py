@@ -9,6 +9,7 @@ import sys
 import time
 
 import pytest
+from fakes import start_hover_flight
 from rich.console import Console
 
 from gcs.dashboard import DashboardModel, bar
@@ -112,19 +113,10 @@ def _wait(predicate, what, timeout=120.0):
 @pytest.fixture(scope="module")
 def flight(module_sitl):
     """A hovering lockstep run at 2x, armed, in trajectory mode: (sitl, vehicle, bus URL)."""
-    from gcs import Vehicle
-    from gcs.transport import BusTransport
-
     s = module_sitl
     with s.bus(sysid=250) as bus:
         try:
-            s.start("autopilot.process", "--scenario", "hover", "--scenario-trajectory")
-            v = Vehicle(BusTransport(bus), wall_factor=6.0)
-            v.wait_heartbeat(60)
-            v.action.arm()
-            v.action.set_mode("trajectory")
-            s.start("simulator.process", "--scenario", "hover", "--duration", "3600", "--speed", "2")
-            v.wait_until(lambda x: x.time() is not None and x.time() > 1.0, timeout_sim=30, what="clock")
+            v = start_hover_flight(s, bus, 1.0)
             yield s, v, f"zenoh:{s.run_id}@tcp/127.0.0.1:{s.port}"
         finally:
             s.close()

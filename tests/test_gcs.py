@@ -9,9 +9,10 @@ import threading
 from pathlib import Path
 
 import pytest
+from fakes import start_hover_flight
 
 from gcs import MissionItem, Refused, TimedOut, Vehicle, missionfile
-from gcs.transport import BusTransport, MavutilTransport
+from gcs.transport import MavutilTransport
 from helisitl.protocol import dialect
 from helisitl.protocol.constants import AUTOPILOT_COMPID, CMD_ARM_DISARM, MISSION_RESULT_NAMES
 from helisitl.protocol.constants import HELI_RESULT_INVERTED as INVERTED
@@ -30,15 +31,7 @@ def station(module_sitl):
     with s.bus(sysid=250) as bus:
         bridge = start_bridge(bus, f"udpin:127.0.0.1:{udp}")
         try:
-            s.start("autopilot.process", "--scenario", "hover", "--scenario-trajectory")
-            v = Vehicle(BusTransport(bus), wall_factor=6.0)
-            v.wait_heartbeat(60)
-            v.action.arm()
-            v.action.set_mode("trajectory")
-            # paced at 2x: the loop alone runs the hover at ~30x, so 400 s used to end before the module did and
-            # timeouts in simulated time became a fraction of a wall second under load
-            s.start("simulator.process", "--scenario", "hover", "--duration", "3600", "--speed", "2")
-            v.wait_until(lambda x: x.time() is not None and x.time() > 2.0, timeout_sim=30, what="clock")
+            v = start_hover_flight(s, bus, 2.0)
             yield f"zenoh:{s.run_id}@tcp/127.0.0.1:{s.port}", f"udpout:127.0.0.1:{udp}", v
         finally:
             s.close()

@@ -12,7 +12,7 @@ import zenoh
 from helisitl.protocol import dialect
 from helisitl.protocol.constants import AUTOPILOT_COMPID, GCS_COMPID, GCS_SYSID, SIM_COMPID
 from helisitl.run import cli
-from helisitl.run.testing import free_udp_port
+from helisitl.testing.clients import free_udp_port
 from helisitl.transport import bus as busmod
 from helisitl.transport.bridge import signing_key, start_bridge
 from helisitl.transport.bus import Bus, BusConfig, free_tcp_port

@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from autopilot.controller import O_ALOW, O_AUP, O_D1, O_FLS1, O_PLOW, O_POS_R, O_PUP, OUT_SIZE
+from autopilot.laws.controller import O_ALOW, O_AUP, O_D1, O_FLS1, O_PLOW, O_POS_R, O_PUP, OUT_SIZE
+from helisitl.analysis import metrics
 from helisitl.logs import logcli, logwrite, recorder
 from helisitl.logs.logplot import COLORS
 from helisitl.protocol.frames import FrameDecoder
-from helisitl.run import cli, inprocess, metrics, scenario
+from helisitl.run import cli, inprocess, scenario
 from helisitl.run.inprocess import RunLog
 
 DT = 0.001

@@ -16,7 +16,8 @@ import time
 import numpy as np
 import pytest
 
-from helisitl.run import cli, executors, inprocess, metrics, montecarlo, online_metrics, scenario
+from helisitl.analysis import metrics, online_metrics
+from helisitl.run import cli, executors, inprocess, montecarlo, scenario
 from helisitl.run.montecarlo import Spec, wilson
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "bench"))

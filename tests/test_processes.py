@@ -7,9 +7,10 @@ import pytest
 from autopilot.laws import registry
 from gcs import Vehicle
 from gcs.transport import BusTransport
+from helisitl.analysis import metrics
 from helisitl.logs.logseries import series_from_log
 from helisitl.protocol.constants import MAV_STATE_CRITICAL
-from helisitl.run import inprocess, launcher, metrics, scenario
+from helisitl.run import inprocess, launcher, scenario
 
 pytestmark = pytest.mark.slow
 

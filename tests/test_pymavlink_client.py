@@ -13,7 +13,7 @@ import textwrap
 import pytest
 
 from helisitl.logs.recorder import read_log
-from helisitl.run.testing import free_udp_port, interrupt, wait_udp_flying
+from helisitl.testing.clients import free_udp_port, interrupt, wait_udp_flying
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 

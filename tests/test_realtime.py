@@ -15,12 +15,13 @@ import pytest
 
 from gcs import Vehicle
 from gcs.transport import BusTransport
+from helisitl.analysis import metrics
 from helisitl.core.wire_state import state_to_odometry
 from helisitl.logs.recorder import read_log
 from helisitl.protocol import codec, dialect
 from helisitl.protocol.constants import AUTOPILOT_COMPID, MAV_STATE_CRITICAL, SIM_COMPID, TRAJECTORY
 from helisitl.protocol.frames import FrameDecoder, FrameEncoder
-from helisitl.run import launcher, metrics, scenario
+from helisitl.run import launcher, scenario
 from helisitl.transport import bus as busmod
 from simulator.process import CATCH_UP_S, RTF_WINDOW_S
 

@@ -194,6 +194,21 @@ def _fail_time(proc, since: float, timeout: float = 60.0) -> tuple[float, float,
     return reported, exited, out, "".join(line for _, line in lines)
 
 
+def _failure_after(proc, pid: int, sig: int, what: str, timeout: float = 60.0) -> tuple[float, float, str, str]:
+    """``sig`` to the launcher's child ``pid``, then :func:`_fail_time` of the run, printed; a stopped child
+    is let go on afterwards (SIGCONT: the recorder finishes its file)."""
+    signal_child(proc, pid, sig)
+    t0 = time.monotonic()
+    try:
+        took, exited, out, err = _fail_time(proc, t0, timeout)
+    finally:
+        if sig == signal.SIGSTOP and Path(f"/proc/{pid}").exists():
+            os.kill(pid, signal.SIGCONT)
+    print(f"\n{what} reported after {took:.2f} s, launcher exited after {exited:.2f} s: "
+          f"{err.strip().splitlines()[-1]}")  # fmt: skip
+    return took, exited, out, err
+
+
 # rerun once: its assertion is a wall-clock bound (reported within 5 s, exited within 20 s)
 @pytest.mark.flaky(reruns=1)
 @pytest.mark.slow
@@ -202,15 +217,7 @@ def test_a_stopped_simulator_fails_the_run_within_seconds_naming_it(tmp_path):
     proc, log = start_run(tmp_path)
     kids = wait_for_flight(proc, log)
     sim = next(p for p, c in kids.items() if "simulator.process" in c)
-    signal_child(proc, sim, signal.SIGSTOP)  # main: the progress loop spins for ever
-    t0 = time.monotonic()
-    try:
-        took, exited, _out, err = _fail_time(proc, t0)
-    finally:
-        if Path(f"/proc/{sim}").exists():
-            os.kill(sim, signal.SIGCONT)
-    print(f"\nstopped simulator reported after {took:.2f} s, launcher exited after {exited:.2f} s: "
-          f"{err.strip().splitlines()[-1]}")  # fmt: skip
+    took, exited, _out, err = _failure_after(proc, sim, signal.SIGSTOP, "stopped simulator")
     assert proc.returncode == 1 and "simulator" in err and "stopped" in err
     assert gone(kids, 20.0)
     assert took < 5.0 and exited < 20.0  # STOPPED_S = 1 s; generous bounds for a loaded 2-core machine
@@ -222,15 +229,7 @@ def test_a_recorder_stopped_for_15_s_fails_the_run_naming_it_and_the_log_is_fini
     proc, log = start_run(tmp_path)
     kids = wait_for_flight(proc, log)
     recorder = next(p for p, c in kids.items() if "logcli" in c)
-    signal_child(proc, recorder, signal.SIGSTOP)
-    t0 = time.monotonic()
-    try:
-        took, exited, _out, err = _fail_time(proc, t0, timeout=15.0)
-    finally:
-        if Path(f"/proc/{recorder}").exists():
-            os.kill(recorder, signal.SIGCONT)
-    print(f"\nstopped recorder reported after {took:.2f} s, launcher exited after {exited:.2f} s: "
-          f"{err.strip().splitlines()[-1]}")  # fmt: skip
+    took, exited, _out, err = _failure_after(proc, recorder, signal.SIGSTOP, "stopped recorder", timeout=15.0)
     assert proc.returncode == 1 and "recorder" in err.splitlines()[-1] and "stopped" in err
     assert took < 5.0
     assert gone(kids, 20.0)
@@ -244,11 +243,7 @@ def test_a_killed_recorder_fails_the_run_and_its_log_reads_to_the_last_flush(tmp
     proc, log = start_run(tmp_path)
     kids = wait_for_flight(proc, log)
     recorder = next(p for p, c in kids.items() if "logcli" in c)
-    signal_child(proc, recorder, signal.SIGKILL)
-    t0 = time.monotonic()
-    took, exited, out, err = _fail_time(proc, t0)
-    print(f"\nkilled recorder reported after {took:.2f} s, launcher exited after {exited:.2f} s: "
-          f"{err.strip().splitlines()[-1]}")  # fmt: skip
+    took, exited, out, err = _failure_after(proc, recorder, signal.SIGKILL, "killed recorder")
     assert proc.returncode == 1 and "recorder exited with status -9" in err and took < 5.0
     assert "log:" not in out and "max" not in out  # no metrics printed
     assert gone(kids, 20.0)
