@@ -6,7 +6,7 @@
 Only Y carries a large velocity diffusion (G_V = 0.1 cos(0.3 psi); X and Z about 0.006 or less), and the HODO
 output D_hat = eta + k_1 V passes it straight through (relative degree 1): the estimate's noise grows with the
 observer bandwidth while its lag on d1 grows as the bandwidth falls. Each candidate scales the Y roots of
-HODO-1 by the factor c (``hodo_bw1 = [1, c, 1]``, autopilot/hodo.py) and flies the paper scenario in process on
+HODO-1 by the factor c (``hodo_bw1 = [1, c, 1]``, autopilot/paper/hodo.py) and flies the paper scenario in process on
 every seed; one row per candidate: the worst over the seeds of every issue-13 acceptance figure
 (bench/acceptance13.py's columns), then PASS/FAIL per figure for each candidate.
 """

@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/hostile.py [--frames 100000] [--seed 12] [--target bus|udp|both] [--rate 4000]
 
-A hover on real processes (helisitl.run.testing.HeliRun: recorder, autopilot, simulator) gets the
+A hover on real processes (helisitl.testing.harness.HeliRun: recorder, autopilot, simulator) gets the
 frames of helisitl/run/hostile.py in groups: each broken kind, then the bad contents message by
 message, so a crash is pinned on what caused it. After each group the processes are looked at; a
 dead one is reported (its last output line), and after a crash or an effect the flight is started

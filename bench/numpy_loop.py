@@ -84,7 +84,7 @@ def basis(h, centres, width):
 
 
 class Controller:
-    """The controller of autopilot.controller with NumPy 3-vectors; attribute names follow the paper."""
+    """The controller of autopilot.laws.controller with NumPy 3-vectors; attribute names follow the paper."""
 
     def __init__(self, g):
         self.g = g
@@ -94,7 +94,7 @@ class Controller:
         self.rho = [z3.copy() for _ in range(4)]
         self.w1, self.w2 = np.zeros((11, 3)), np.zeros((11, 3))
         r = g.hodo_order
-        powers = np.arange(1, r + 1)  # per-axis gains k_s c_i^(s+1) (hodo_bw1, hodo_bw2: autopilot.hodo.gain)
+        powers = np.arange(1, r + 1)  # per-axis gains k_s c_i^(s+1) (hodo_bw1, hodo_bw2: autopilot.paper.hodo.gain)
         self.k1 = np.asarray(g.hodo_k1[:r])[None, :] * np.asarray(g.hodo_bw1)[:, None] ** powers[None, :]
         self.k2 = np.asarray(g.hodo_k2[:r])[None, :] * np.asarray(g.hodo_bw2)[:, None] ** powers[None, :]
         self.eta1, self.eta2 = np.zeros((3, r)), np.zeros((3, r))

@@ -1,10 +1,10 @@
-"""Tune the cascaded PID baseline (autopilot/pid.py) by the procedure of helisitl/run/tune.py and
+"""Tune the cascaded PID baseline (autopilot/laws/pid.py) by the procedure of helisitl/run/tune.py and
 print every candidate, the result and its figures over the tuning seeds and fresh seeds.
 
     .venv/bin/python bench/tune_pid.py [--scenario paper] [--duration 60] [--seeds 1-3]
                                        [--random 80] [--rounds 8] [--spread 4] [--rng-seed 2024]
 
-The defaults are the run whose result is autopilot/pid.py FIELDS (README, 'Controllers').
+The defaults are the run whose result is autopilot/laws/pid.py FIELDS (README, 'Controllers').
 """
 
 import argparse
@@ -43,7 +43,7 @@ def main() -> int:
                                       spread=a.spread, rng_seed=a.rng_seed, report=report)  # fmt: skip
     print(f"\n{len(history)} evaluations in {time.time() - t0:.0f} s (wall, shared machine)")
     print(f"start J = {history[0][2]:.4f}, tuned J = {best_j:.4f} (worst over seeds {a.seeds}, {a.duration:g} s)")
-    print("tuned gains (autopilot/pid.py FIELDS):")
+    print("tuned gains (autopilot/laws/pid.py FIELDS):")
     for k, v in best.items():
         print(f'    "{k}": {v:.4g},')
     variant = sc.with_controller("pid").with_gains(**best)

@@ -7,7 +7,7 @@ filtered command and Gamma eta its derivative. Inputs (E6): (26) P_r, (27) alpha
 attitude safe reference Omega_r, (29) the body-rate command H^-1 alpha2 (E11). Initial state
 (E7): delta(0) = input(0), eta(0) = 0. Gains: E18 shows the printed Gamma = (5, 0.3, 1, 0.1)
 unstable (Routh: Gamma > k_rho/(2 nu)); the gains flown are the scenario's ``[controller]`` ones
-(autopilot/gains.py has the defaults), chosen inside that bound (E26).
+(autopilot/laws/gains.py has the defaults), chosen inside that bound (E26).
 
 Departure R3 (README): an optional limit |Gamma eta| <= rate_max on the filtered derivative (a
 rate-limited command filter as in Farrell et al.'s command-filtered backstepping, whose

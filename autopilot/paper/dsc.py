@@ -5,7 +5,7 @@
 char. poly s^2 + sigma1 s + sigma2: Hurwitz for sigma1, sigma2 > 0. zeta_r is the smooth safe
 reference, r_zeta the estimate of d zeta_c/dt. Gains: position (1, 0.1) as printed; attitude
 faster than E20's (20, 100), whose zero at -5 overshot the clipped pitch command (E26; the values
-flown are the scenario's, autopilot/gains.py has the defaults).
+flown are the scenario's, autopilot/laws/gains.py has the defaults).
 Initial state (E24): zeta_r = zeta_c(0), r = 0.
 """
 

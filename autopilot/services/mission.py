@@ -146,7 +146,7 @@ class Item:
         """The same item for MISSION_ITEM (floats, unscaled), for a legacy download."""
         if not self.is_int:
             return self
-        k = local_scale if self.frame == FRAME_LOCAL_NED else (1e7 if self.frame in GLOBAL_FRAMES else 1.0)
+        k = local_scale if self.frame == FRAME_LOCAL_NED else (GLOBAL_SCALE if self.frame in GLOBAL_FRAMES else 1.0)
         return replace(self, x=self.x / k, y=self.y / k, is_int=False)
 
 
@@ -178,7 +178,7 @@ def check_item(item: Item) -> int:
     if item.command == NAV_WAYPOINT and item.param2 < 0.0:
         return INVALID_PARAM2  # acceptance radius
     if item.frame in GLOBAL_FRAMES:
-        k = 1e7 if item.is_int else 1.0
+        k = GLOBAL_SCALE if item.is_int else 1.0
         if abs(item.x / k) > 90.0:
             return INVALID_PARAM5_X
         if abs(item.y / k) > 180.0:
@@ -347,7 +347,7 @@ class MissionServer:
             if kind == "MISSION_REQUEST":  # legacy: floats, unscaled
                 item, name = item.as_float_fields(self.scale_used), "MISSION_ITEM"
             elif not item.is_int:
-                k = 1e7 if item.frame in GLOBAL_FRAMES else self.scale_used
+                k = GLOBAL_SCALE if item.frame in GLOBAL_FRAMES else self.scale_used
                 item = replace(item, x=int(round(item.x * k)), y=int(round(item.y * k)), is_int=True)
             return [Reply(name, self._item_fields(item, partner))], []
         if kind == "MISSION_CLEAR_ALL":

@@ -2,7 +2,7 @@
 
 Pure state, no I/O: the autopilot shell feeds it HELI_TRAJECTORY / HELI_BOUNDARY contents and
 the simulated time; the compiled controller reads ``table`` (the REF_* rows of
-:mod:`autopilot.controller`). An update is checked when it arrives and switched in atomically
+:mod:`autopilot.laws.controller`). An update is checked when it arrives and switched in atomically
 at its activation time; a refused one changes nothing. Result codes are HELI_RESULT's.
 
 A signal is refused when a coefficient is not finite (NOT_FINITE), more than three sinusoids

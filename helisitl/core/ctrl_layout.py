@@ -2,7 +2,7 @@
 
 Plain integers, no code: the autopilot's controller and PID law fill these buffers, and the in-process
 loop, the online metrics and the log writer read them. It lives in the core (not in
-``autopilot.controller``) so that those readers need not import the controller, and the PID law can
+``autopilot.laws.controller``) so that those readers need not import the controller, and the PID law can
 share the layout without importing the controller that calls it.
 
 ``refs`` (REF_SIZE): the references at time t. ``out`` (OUT_SIZE): every internal signal for the log, in

@@ -17,10 +17,10 @@ at most ``MAX_DURATION_S`` and ``MAX_STEPS`` plant steps; signals within the lim
 per second of the run).
 
 This module knows neither core: each core builds its own parameters from the parsed data
-(``simulator.params.from_scenario``, ``autopilot.gains.from_scenario``), so heli-sim never loads
+(``simulator.params.from_scenario``, ``autopilot.laws.gains.from_scenario``), so heli-sim never loads
 the controller and heli-autopilot never loads the plant; :mod:`helisitl.run.scenario` assembles both.
-The ``[controller]`` table is passed on as it is, checked by ``autopilot.gains.from_scenario``; so is
-the ``[run] controller`` name (``controller_name``), which ``autopilot.registry`` resolves there.
+The ``[controller]`` table is passed on as it is, checked by ``autopilot.laws.gains.from_scenario``; so is
+the ``[run] controller`` name (``controller_name``), which ``autopilot.laws.registry`` resolves there.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ DEG = math.pi / 180.0
 # defaults of the [actuators] table (N, N m); the full-scale values normalise HIL_ACTUATOR_CONTROLS
 ACTUATOR_DEFAULTS = {"thrust_max": 40000.0, "torque_max": 20000.0, "thrust_fullscale": 40000.0,
                      "torque_fullscale": 20000.0}  # fmt: skip
-# the [run] controller default, the paper's scheme (autopilot.registry.DEFAULT: the registry is not
+# the [run] controller default, the paper's scheme (autopilot.laws.registry.DEFAULT: the registry is not
 # imported here, this module knows neither core)
 DEFAULT_CONTROLLER = "proposed"
 
@@ -73,7 +73,7 @@ _TABLES = {
     "bounds": set(AXES),
     "disturbance": {"d1", "d2", "gv", "gmu"},
     "actuators": {"thrust_max", "torque_max", "thrust_fullscale", "torque_fullscale"},
-    "controller": None,  # any key here; autopilot.gains.from_scenario checks them
+    "controller": None,  # any key here; autopilot.laws.gains.from_scenario checks them
 }
 _CONTROLLER_FROM_OTHER_TABLES = {"mass", "jx", "jy", "jz", "g", "gv", "gmu", "thrust_max", "torque_max",
                                  "thrust_fullscale", "torque_fullscale"}  # fmt: skip
@@ -121,7 +121,7 @@ class ScenarioData:
     actuators: dict[str, float]  # thrust_max, torque_max, thrust_fullscale, torque_fullscale
     controller: dict  # the [controller] table as written
     raw: dict = field(repr=False, default_factory=dict)
-    # [run] controller: a name of autopilot.registry (checked there, by autopilot.gains.from_scenario)
+    # [run] controller: a name of autopilot.laws.registry (checked there, by autopilot.laws.gains.from_scenario)
     controller_name: str = DEFAULT_CONTROLLER
     # the controller runs at plant steps k with k % control_every == 0 ([run] control_rate_hz;
     # 1: every plant step); the plant holds that command for control_every steps

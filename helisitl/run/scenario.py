@@ -1,7 +1,7 @@
 """A scenario ready to fly: the parsed file plus the parameters of both cores.
 
 :mod:`helisitl.core.scenario` parses the file into plain data; here the plant's parameters
-(``simulator.params.from_scenario``) and the controller's gains (``autopilot.gains.from_scenario``)
+(``simulator.params.from_scenario``) and the controller's gains (``autopilot.laws.gains.from_scenario``)
 are built from it, for the orchestration (the in-process loop, the launcher, benchmarks and tests).
 The process shells build only their own half.
 """
