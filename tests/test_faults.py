@@ -1,4 +1,4 @@
-"""The fault injector of issue 12 (part D, helisitl/transport/faults.py): seeded, close to its spec,
+"""The fault injector of issue 12 (part D, helisitl/testing/faults.py): seeded, close to its spec,
 and each fault does what it says, on a bus key, on a UDP link and on a process."""
 
 import socket
@@ -8,8 +8,8 @@ import time
 
 import pytest
 
-from helisitl.transport import faults
-from helisitl.transport.faults import FaultLine, FaultSpec, FaultSpecError, FaultStats, UdpFaultProxy
+from helisitl.testing import faults
+from helisitl.testing.faults import FaultLine, FaultSpec, FaultSpecError, FaultStats, UdpFaultProxy
 
 
 def _line(text: str, stream: str = "1/220/mav/ODOMETRY"):

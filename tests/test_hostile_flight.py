@@ -2,7 +2,7 @@
 
 (a) 100,000 hostile frames (helisitl/run/hostile.py) published on the run's bus keys during a hover,
 (b) the same at the UDP bridge, (c) 5 % loss and up to 5 ms delay on the lockstep exchange
-(helisitl/transport/faults.py): no process dies, every broken frame is counted by the processes
+(helisitl/testing/faults.py): no process dies, every broken frame is counted by the processes
 that see it (the recorder's ``rx.*`` counts, the autopilot's HELI_LINK_STATS, the bridge's
 counters), the bounds hold, the vehicle is still armed and flying its trajectory, the log is complete
 (every lockstep frame in it, finished by the recorder), and in lockstep no step is lost or repeated.
@@ -23,7 +23,7 @@ from helisitl.protocol.constants import AUTOPILOT_COMPID, MAV_MODE_FLAG_SAFETY_A
 from helisitl.protocol.frames import FastReader, FrameDecoder, LinkCounters
 from helisitl.run import hostile
 from helisitl.transport import bus as busmod
-from helisitl.transport import faults
+from helisitl.testing import faults
 from helisitl.transport.bridge import start_bridge
 
 N_FRAMES = 100_000

@@ -16,8 +16,9 @@ A spec is a small text, ``"drop=0.05,delay_ms=5,seed=3"``:
     procs=A+B   only the buses of these processes (``Bus.name``: sim, autopilot, ...); default all
 
 On the bus the processes take the spec from the environment (:data:`ENV`, read when a publisher is
-declared: ``helisitl.transport.bus`` wraps each publisher with :func:`wrap_publisher`), so a test sets
-``HELI_BUS_FAULTS`` for the processes it starts. Each process prints what it did to stderr at exit
+declared): the transport, seeing it, installs this module's publisher hook (:func:`install`, named in
+:mod:`helisitl.transport.hooks`, never imported by the transport), which wraps each publisher with
+:func:`wrap_publisher`; so a test sets ``HELI_BUS_FAULTS`` for the processes it starts. Each process prints what it did to stderr at exit
 (``heli faults [sim]: 1250 samples, 61 dropped, ...``). On UDP, :class:`UdpFaultProxy` sits between a
 client and the bridge. :func:`kill`, :func:`pause` and :func:`resume` act on a process of a run.
 """
@@ -294,19 +295,25 @@ def _report_at_exit(faults: BusFaults) -> None:
 
 
 def _line(key: str) -> str:
-    """``lockstep`` for the private lockstep line (``heli-lockstep/...``, bus.lockstep_key), else ``mav``."""
+    """``lockstep`` for the private lockstep line (``heli-lockstep/...``, keys.lockstep_key), else ``mav``."""
     return "lockstep" if key.split("/", 1)[0].endswith("-lockstep") else "mav"
 
 
 def wrap_publisher(publisher, key: str, proc: str):
     """``publisher`` itself, or a :class:`FaultyPublisher` when :data:`ENV` names faults for ``proc``'s
-    samples on ``key`` (the one hook of :class:`helisitl.transport.bus.Bus`)."""
+    samples on ``key`` (the publisher hook :func:`install` gives the transport)."""
     faults = bus_faults_from_env()
     if faults is None or not faults.spec.applies(key.rsplit("/", 1)[-1], proc, _line(key)):
         return publisher
     if proc not in _reported:
         _reported.append(proc)
     return faults.wrap(publisher, key, proc)
+
+
+def install():
+    """The publisher hook of the fault injector (:mod:`helisitl.transport.hooks` calls this once per
+    process when :data:`ENV` is set)."""
+    return wrap_publisher
 
 
 # -- UDP ------------------------------------------------------------------------------------------
