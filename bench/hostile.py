@@ -40,9 +40,9 @@ from helisitl.protocol.constants import (
 )
 from helisitl.run import hostile
 from helisitl.run.testing import HeliRun, Options
+from helisitl.testing.faults import _udp_socket
 from helisitl.transport.bridge import start_bridge
 from helisitl.transport.bus import Bus, BusConfig
-from helisitl.testing.faults import _udp_socket
 
 ACKS = ("COMMAND_ACK", "MISSION_ACK", "HELI_BOUNDARY_ACK", "HELI_TRAJECTORY_ACK")
 ACCEPTED = {"HELI_BOUNDARY_ACK": HELI_RESULT_ACCEPTED, "HELI_TRAJECTORY_ACK": HELI_RESULT_ACCEPTED}

@@ -22,8 +22,8 @@ from helisitl.logs.recorder import RECORDER_METADATA, read_log
 from helisitl.protocol.constants import AUTOPILOT_COMPID, MAV_MODE_FLAG_SAFETY_ARMED, SIM_COMPID
 from helisitl.protocol.frames import FastReader, FrameDecoder, LinkCounters
 from helisitl.run import hostile
-from helisitl.transport import bus as busmod
 from helisitl.testing import faults
+from helisitl.transport import bus as busmod
 from helisitl.transport.bridge import start_bridge
 
 N_FRAMES = 100_000

@@ -18,9 +18,10 @@ A spec is a small text, ``"drop=0.05,delay_ms=5,seed=3"``:
 On the bus the processes take the spec from the environment (:data:`ENV`, read when a publisher is
 declared): the transport, seeing it, installs this module's publisher hook (:func:`install`, named in
 :mod:`helisitl.transport.hooks`, never imported by the transport), which wraps each publisher with
-:func:`wrap_publisher`; so a test sets ``HELI_BUS_FAULTS`` for the processes it starts. Each process prints what it did to stderr at exit
-(``heli faults [sim]: 1250 samples, 61 dropped, ...``). On UDP, :class:`UdpFaultProxy` sits between a
-client and the bridge. :func:`kill`, :func:`pause` and :func:`resume` act on a process of a run.
+:func:`wrap_publisher`; so a test sets ``HELI_BUS_FAULTS`` for the processes it starts. Each process
+prints what it did to stderr at exit (``heli faults [sim]: 1250 samples, 61 dropped, ...``). On UDP,
+:class:`UdpFaultProxy` sits between a client and the bridge. :func:`kill`, :func:`pause` and :func:`resume`
+act on a process of a run.
 """
 
 from __future__ import annotations

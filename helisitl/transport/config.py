@@ -124,8 +124,8 @@ class BusConfig:
 
     def zenoh_config(self, *, lowlatency: bool = False, line_listen=None, line_peers=()) -> zenoh.Config:
         """The session's config; ``lowlatency``: that of the lockstep line's session
-        (:mod:`helisitl.transport.lockstep`), which listens on ``line_listen`` (default: the main one's hosts, ports the OS picks) and connects to the
-        lines of ``line_peers`` too."""
+        (:mod:`helisitl.transport.lockstep`), which listens on ``line_listen`` (default: the main one's hosts,
+        ports the OS picks) and connects to the lines of ``line_peers`` too."""
         if self.mode not in ("peer", "client"):
             raise ValueError(f"bus mode must be 'peer' or 'client', not {self.mode!r}")
         conf = zenoh.Config()
