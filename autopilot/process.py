@@ -11,8 +11,9 @@ sent them, whatever their names (a MISSION_ACK closing a download, then the MISS
 Per state (ODOMETRY from the simulator, one per control frame): measurement through the same
 ``wire_state`` functions as the in-process loop, the compiled controller step (its dt the frame
 period), HIL_ACTUATOR_CONTROLS back echoing the state's ``time_usec`` on the private lockstep
-line (:func:`helisitl.transport.bus.lockstep_key`; the state comes on the simulator's), then
-HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT to the run's ``mav/`` keys in batches of
+line (:func:`helisitl.transport.bus.lockstep_key`; the state comes on the simulator's; this end of the
+exchange is :class:`helisitl.transport.lockstep.LockstepAnswerer`), then HIL_ACTUATOR_CONTROLS,
+HELI_CTRL_POS and HELI_CTRL_ATT to the run's ``mav/`` keys in batches of
 up to ``BATCH_SPAN_US`` (100 ms) of simulated time (:class:`helisitl.transport.bus.FrameBatcher`), for the log. These go
 through precompiled packers of the :mod:`helisitl.protocol.codec` layouts and the state through a
 value reader: no message objects on the hot path. The services are looked at every ``POLL_S`` of
@@ -93,6 +94,7 @@ from helisitl.protocol.constants import (
     TRAJECTORY,
 )
 from helisitl.transport import bus as busmod
+from helisitl.transport.lockstep import LockstepAnswerer
 
 from . import arming, registry
 from . import gains as gains_mod
@@ -156,11 +158,12 @@ class Autopilot:
         # the per-frame messages: a value reader and precompiled packers (no message objects)
         sim_source = f"{self.simulator[0]}/{self.simulator[1]}"
         self.odometry = bus.subscribe_values("ODOMETRY", capacity=1 << 14, lockstep=True, source=sim_source)
-        self._pack_answer = bus.packer("HIL_ACTUATOR_CONTROLS")
-        self._put_answer = bus.lockstep_publisher("HIL_ACTUATOR_CONTROLS")
         self._pack_pos, self._pack_att = bus.packer("HELI_CTRL_POS"), bus.packer("HELI_CTRL_ATT")
         self._answer_batch = bus.batcher("HIL_ACTUATOR_CONTROLS")
-        self._answer_frame = b""  # the last answer sent, for a re-sent state
+        # the answering end of the lockstep: one answer per state, the same frame again for a re-sent one
+        answer_line = bus.lockstep_publisher("HIL_ACTUATOR_CONTROLS")
+        self.lockstep = LockstepAnswerer(bus.packer("HIL_ACTUATOR_CONTROLS"), answer_line, self._answer_batch.add)
+        self._lockstep_answer = self.lockstep.answer  # the per-frame call, bound
         self._pos_batch, self._att_batch = bus.batcher("HELI_CTRL_POS"), bus.batcher("HELI_CTRL_ATT")
         self._batches = (self._answer_batch, self._pos_batch, self._att_batch)
         self.clock = bus.subscribe(f"{sim_source}/mav/SYSTEM_TIME", capacity=1 << 14)
@@ -183,8 +186,6 @@ class Autopilot:
         self.hold_point = (0.0, 0.0, 0.0, 0.0)  # x, y, z, psi held in mode hold
         self.last_state_us = None
         self.last_ctrl_us = None
-        self.last_answer_us = -1
-        self.stale_states = 0  # states older than the last one (reordered or duplicated samples)
         self.sim_now_us = 0
         self.steps = 0
         bus.batched.update(BATCHED_NAMES)
@@ -253,16 +254,19 @@ class Autopilot:
         self.bus.log(text, {SEVERITY_CRITICAL: 50, SEVERITY_WARNING: 30}.get(severity, 20),
                      time_usec=self.sim_now_us)  # fmt: skip
 
-    def _answer(self, t_us: int, again: bool = False) -> None:
-        """HIL_ACTUATOR_CONTROLS for the state at ``t_us``; ``again`` for a re-sent state: the same
-        frame again (its sequence number too), not logged twice."""
-        if again and self.last_answer_us == t_us:
-            self._put_answer(self._answer_frame)
-            return
-        self._answer_frame = frame = self._pack_answer(codec.actuator_controls_values(t_us, self.controls, self.armed))
-        self._put_answer(frame)
-        self._answer_batch.add(frame, t_us)
-        self.last_answer_us = t_us
+    def _answer(self, t_us: int) -> None:
+        """HIL_ACTUATOR_CONTROLS for the state at ``t_us``, on the line and to the log."""
+        self._lockstep_answer(t_us, codec.actuator_controls_values(t_us, self.controls, self.armed))
+
+    @property
+    def last_answer_us(self) -> int:
+        """The stamp of the last answer sent (-1 before the first)."""
+        return self.lockstep.last_us
+
+    @property
+    def stale_states(self) -> int:
+        """States older than the last one (reordered or duplicated samples), never stepped."""
+        return self.lockstep.stale
 
     def _active(self) -> bool:
         return self.armed and self.mode in (TRAJECTORY, HOLD, MISSION)
@@ -276,10 +280,9 @@ class Autopilot:
     def on_state_values(self, t_us: int, fields) -> None:
         """ODOMETRY's stamp and its 13 state floats (x y z, q, velocity, rates: wire order)."""
         if self.last_state_us is not None and t_us <= self.last_state_us:
-            if t_us == self.last_state_us:  # a re-sent state: answer again, do not step twice
-                self._answer(t_us, again=True)
-            else:  # an older state, delayed or duplicated on the way: never step back in time
-                self.stale_states += 1
+            # a re-sent state is answered again (not stepped twice), an older one never (no step back in time)
+            if self.lockstep.on_repeat(t_us, self.last_state_us):
+                self._answer(t_us)
             return
         self.sim_now_us = max(self.sim_now_us, t_us)
         self.report(self.failsafes.on_state(t_us, self.last_state_us))  # a gap in the stamps is a loss too

@@ -9,17 +9,18 @@ ODOMETRY and HELI_SIM_TRUTH go to the run's ``mav/`` keys in batches of up to ``
 (100 ms) of simulated time (:class:`helisitl.transport.bus.FrameBatcher`), for the recorder and
 anyone else.
 
-Lost samples: a wall-clock timeout re-sends the state (counted), first after ``RESEND_FIRST_S``
-(a lost sample costs a few ms, not the whole ``--resend``), doubling up to ``--resend``; an
-answer to an older state is dropped as stale. ``--max-silent`` times ``--resend`` of silence stops the
-simulator with a clear message and exit status 3.
+Lost samples (the requesting end of the lockstep, :class:`helisitl.transport.lockstep.LockstepRequester`):
+a wall-clock timeout re-sends the state (counted), first after ``RESEND_FIRST_S`` (a lost sample costs a
+few ms, not the whole ``--resend``), doubling up to ``--resend``; an answer to an older state is dropped
+as stale. ``--max-silent`` times ``--resend`` of silence stops the simulator with a clear message and
+exit status 3.
 
-Real time (``--speed X``) is the same lockstep, paced by the wall clock: a frame that ends at
-simulated time t is not started before wall time t/X (ArduPilot's and PX4's SITL do the same);
-``--speed`` only caps the rate. When the stack cannot keep up, simulated time runs slower: the
-achieved real-time factor goes out once per simulated second as NAMED_VALUE_FLOAT ``rtf`` (over
-the last wall second or so; ``rtf_run`` is the average since the start), and into the summary.
-A pacer that fell behind does not race to catch up (at most ``CATCH_UP_S`` of wall time).
+Real time (``--speed X``, :mod:`simulator.pacing`) is the same lockstep, paced by the wall clock: a
+frame that ends at simulated time t is not finished before wall time t/X; ``--speed`` only caps the rate.
+When the stack cannot keep up, simulated time runs slower: the achieved real-time factor goes out once
+per simulated second as NAMED_VALUE_FLOAT ``rtf`` (over the last wall second or so; ``rtf_run`` is the
+average since the start), and into the summary. A pacer that fell behind does not race to catch up (at
+most ``CATCH_UP_S`` of wall time).
 
 Fault injection: ``--deadline MS`` holds the last command for a frame whose answer has not been
 seen within MS wall milliseconds of the state (the free-running behaviour; such frames are counted as
@@ -32,7 +33,7 @@ HEARTBEAT and SYSTEM_TIME go out once per simulated second and 50 times per simu
 time in us: the only clock of the run. A command with a non-finite value is not applied (the
 last one is held, counted as ``bad_commands``).
 
-Authority (issue 12): only the HIL_ACTUATOR_CONTROLS of this vehicle's own autopilot (this system,
+Authority: only the HIL_ACTUATOR_CONTROLS of this vehicle's own autopilot (this system,
 component ``AUTOPILOT_COMPID``) are read; anyone else's are dropped and counted as
 ``foreign_commands`` (the first sender is logged), so no other party flies the plant past the
 autopilot's arming and SPA.
@@ -61,21 +62,19 @@ from helisitl.protocol.constants import (
     SIM_COMPID,
 )
 from helisitl.transport import bus as busmod
+from helisitl.transport.lockstep import LockstepRequester
 
 from . import params as params_mod
 from .dynamics import STATE_SIZE, step_into, truth_into
 from .dynamics import lost as vehicle_lost
+from .pacing import CATCH_UP_S, RTF_WINDOW_S, Pacer, RateMeter  # noqa: F401 - the pacing's constants, also here
 
 EXIT_LOST = 4  # exit status when the vehicle is lost (the run's log is still complete up to then)
 NOISE_BLOCK = 4096
 SYSTEM_TIME_PERIOD_US = 20_000
-DEADLINE_SPIN_S = 0.002  # --deadline: the last this many wall seconds before it are polled, not waited
 LINE_LINK_MIN_S = 10.0  # wall seconds the lockstep line gets to link once the autopilot beats
 HEARTBEAT_PERIOD_US = 1_000_000
-RESEND_FIRST_S = 0.02  # first re-send of a state whose answer has not come (then doubling)
 FOREIGN_CAPACITY = 1024  # actuator frames of any sender held between two counts (a flood beyond is undercounted)
-CATCH_UP_S = 0.05  # a pacer behind the wall clock by more than this forgets the rest of the lag
-RTF_WINDOW_S = 1.0  # wall seconds over which the live real-time factor is measured (at least)
 
 
 class NoiseStream:
@@ -149,13 +148,12 @@ class Simulator:
         # the per-frame messages go through precompiled packers and a value reader (no message objects)
         own_autopilot = f"{bus.sysid}/{AUTOPILOT_COMPID}"
         self._own_autopilot = own_autopilot
-        self.controls = self._put_state = None  # the lockstep line: opened once the autopilot is there (_open_line)
+        self.lockstep = None  # the lockstep line's requesting end: opened once the autopilot is there (_open_line)
         # every sender's commands, looked at only to count the others' (nothing from here is applied)
         self._any_controls = bus.subscribe_frames("HIL_ACTUATOR_CONTROLS", capacity=FOREIGN_CAPACITY, lossy=True)
         self._own_controls_key = bus.key("HIL_ACTUATOR_CONTROLS", bus.sysid, AUTOPILOT_COMPID)
         self._pack_state = bus.packer("ODOMETRY")
         self._state_batch = bus.batcher("ODOMETRY")
-        self._state_frame = b""  # the last state sent, for a re-send
         self._pack_truth, self._truth_batch = bus.packer("HELI_SIM_TRUTH"), bus.batcher("HELI_SIM_TRUTH")
         self.x = sc.x0.copy()
         self.x_next = np.empty(STATE_SIZE)
@@ -176,17 +174,15 @@ class Simulator:
         state_to_odometry(self.x, self.fields)
         round_float32(self.fields)
 
-    def _publish_state(self, t_us: int, resend: bool = False) -> bool:
-        """Publish the state of this step; False when fault injection withholds it."""
+    def _publish_state(self, t_us: int) -> bool:
+        """Publish the state of this step (the lockstep re-sends it if need be: the same frame, so the log
+        has each state once); False when fault injection withholds it."""
         dropped = self.drop_us is not None and self.drop_us[0] <= t_us < self.drop_us[1]
         if dropped:
             self.bus.publish(self.bus.mav.system_time_encode(t_us, t_us // 1000))
             return False
-        if resend:  # the same frame again (its sequence number too): the log has each state once
-            self._put_state(self._state_frame)
-            return True
-        self._state_frame = frame = self._pack_state(codec.odometry_values(t_us, self.fields))
-        self._put_state(frame)
+        frame = self._pack_state(codec.odometry_values(t_us, self.fields))
+        self._send_state(frame)
         self._state_batch.add(frame, t_us)
         return True
 
@@ -225,56 +221,21 @@ class Simulator:
         self._controls[:] = controls
         denormalise_command(self._controls, a["thrust_fullscale"], a["torque_fullscale"], self.cmd)
 
-    def _answer_by(self, until: float):
-        """The next answer before the wall-clock instant ``until``, else None. A blocking wait ends only as
-        precisely as a thread wakes (~0.1 ms, about a round trip now), so the last DEADLINE_SPIN_S are polled."""
-        while True:
-            left = until - time.monotonic()
-            msg = self.controls.wait(left - DEADLINE_SPIN_S) if left > DEADLINE_SPIN_S else self.controls.try_recv()
-            if msg is not None or left <= 0:
-                return msg
-
-    def _await_command(self, t_us: int, sent: float) -> None:
-        """The answer to the state of ``t_us``, published at the wall-clock instant ``sent``."""
-        if self.deadline_s is not None:  # fault injection: a frame not answered in time holds the last command
-            until = sent + self.deadline_s
-            while (msg := self._answer_by(until)) is not None:
-                # seen in time, not merely there when we looked: a simulator preempted by the autopilot it
-                # woke (one CPU, a loaded machine) finds the answer waiting, however late it was
-                if msg[codec.COMMAND_STAMP] == t_us and time.monotonic() <= until:
-                    self._apply(msg)
-                    return
-                self.counters["stale"] += 1  # the late answer to a frame that was held
-            self.counters["held"] += 1
-            return
-        silent = 0.0
-        wait = min(self.resend_s, RESEND_FIRST_S)
-        while True:
-            msg = self.controls.wait(wait)
-            if msg is None:
-                silent += wait
-                if silent >= self.max_silent * self.resend_s - 1e-9:
-                    raise SilentAutopilot(
-                        f"no actuator command for t = {t_us / 1e6:.3f} s after {silent:.2f} s of re-sending "
-                        f"(is heli-autopilot running on run id {self.bus.run_id!r}?)"
-                    )
-                self.counters["resends"] += 1
-                self._publish_state(t_us, resend=True)
-                wait = min(self.resend_s, 2 * wait)
-                continue
-            if msg[codec.COMMAND_STAMP] == t_us:
-                self._apply(msg)
-                return
-            self.counters["stale"] += 1  # an answer to an earlier, re-sent state
+    def _silent(self, t_us: int, silent_s: float) -> SilentAutopilot:
+        return SilentAutopilot(f"no actuator command for t = {t_us / 1e6:.3f} s after {silent_s:.2f} s of re-sending "
+                               f"(is heli-autopilot running on run id {self.bus.run_id!r}?)")  # fmt: skip
 
     def _open_line(self) -> None:
         """The lockstep line's subscription and publisher. Opened after the autopilot's HEARTBEAT came (our
         main session then links with its), so that the line's session finds the autopilot's line announced
         and connects to it explicitly (helisitl.transport.bus: a link left to gossip may never form)."""
-        if self.controls is None:
-            self.controls = self.bus.subscribe_values("HIL_ACTUATOR_CONTROLS", lockstep=True,
-                                                      source=self._own_autopilot)  # fmt: skip
-            self._put_state = self.bus.lockstep_publisher("ODOMETRY")
+        if self.lockstep is None:
+            answers = self.bus.subscribe_values("HIL_ACTUATOR_CONTROLS", lockstep=True, source=self._own_autopilot)
+            self.lockstep = line = LockstepRequester(
+                self.bus.lockstep_publisher("ODOMETRY"), answers, self.counters, stamp=codec.COMMAND_STAMP,
+                resend_s=self.resend_s, max_silent=self.max_silent, deadline_s=self.deadline_s,
+                silent_error=self._silent)  # fmt: skip
+            self._send_state, self._await_answer = line.send, line.await_answer  # the per-frame calls, bound
 
     def wait_for_autopilot(self, timeout_s: float) -> None:
         """Start only once the autopilot beats (it does so after loading its compiled code)."""
@@ -302,14 +263,9 @@ class Simulator:
 
     def _report_rate(self, t_us: int, now: float) -> None:
         """NAMED_VALUE_FLOAT rtf (live, over about a wall second) and rtf_run (since the start)."""
-        t0_us, wall0 = self._rate_mark
-        if now - wall0 >= RTF_WINDOW_S or self._rtf is None:
-            if now > wall0 and t_us > t0_us:
-                self._rtf = (t_us - t0_us) * 1e-6 / (now - wall0)
-                self._rate_mark = (t_us, now)
+        live, run = self._rates.update(t_us, now)
         ms = t_us // 1000
-        run = t_us * 1e-6 / max(now - self._wall0, 1e-9)
-        self.bus.publish(self.bus.mav.named_value_float_encode(ms, b"rtf", self._rtf or run))
+        self.bus.publish(self.bus.mav.named_value_float_encode(ms, b"rtf", live))
         self.bus.publish(self.bus.mav.named_value_float_encode(ms, b"rtf_run", run))
         self.bus.publish(self.bus.mav.named_value_int_encode(ms, b"held", self.counters["held"]))
 
@@ -326,8 +282,9 @@ class Simulator:
         every = sc.control_every
         x, x_next, cmd, plant, dt, dt_us = self.x, self.x_next, self.cmd, self.plant, sc.dt, sc.dt_us
         counters, truth, noise = self.counters, self.truth, self.noise
-        wall0 = pace0 = time.monotonic()
-        self._wall0, self._rate_mark, self._rtf = wall0, (0, wall0), None
+        wall0 = time.monotonic()
+        self._rates = RateMeter(wall0)
+        pacer = None if self.speed is None else Pacer(self.speed, wall0)
         counters["wall_s"] = 0.0
         for k0 in range(0, n, every):
             t_us = k0 * dt_us
@@ -339,7 +296,9 @@ class Simulator:
             sent = time.monotonic()  # before the put: it may wake the autopilot, which may run first
             if self._publish_state(t_us):
                 waited = time.monotonic()
-                self._await_command(t_us, sent)
+                command = self._await_answer(t_us, sent)  # None: held (--deadline), the last command stays
+                if command is not None:
+                    self._apply(command)
                 self.wait_s += time.monotonic() - waited
             else:
                 counters["withheld"] += 1  # no state went out: nothing to answer, the command is held
@@ -354,14 +313,10 @@ class Simulator:
                 if done < 0:
                     raise VehicleLost(f"vehicle lost at t = {k * dt:.3f} s (state {np.round(x[:3], 1)})")
             counters["frames"] += 1
-            if self.speed is not None:
-                # wall-clock pacing: the frame ending at simulated time t_end is not done before t_end/speed
-                t_end = counters["steps"] * dt_us * 1e-6
-                ahead = pace0 + t_end / self.speed - time.monotonic()
-                if ahead > 0:
-                    time.sleep(ahead)
-                elif ahead < -CATCH_UP_S:
-                    pace0 -= ahead + CATCH_UP_S  # behind: simulated time runs slower, no burst later
+            if pacer is not None:  # the frame ending at simulated time t_end is not done before t_end/speed
+                sleep_s = pacer.sleep_s(counters["steps"] * dt_us * 1e-6, time.monotonic())
+                if sleep_s > 0:
+                    time.sleep(sleep_s)
             if progress is not None and k0 % 1000 < every:
                 progress(t)
         self.count_foreign_commands()

@@ -164,6 +164,7 @@ class LockstepRequester:
         self.resend_s, self.max_silent, self.deadline_s = resend_s, max_silent, deadline_s
         self._silent_error = silent_error
         self._frame = b""  # the last frame sent, for a re-send
+        self._first_wait = self.first_wait()
 
     # -- decisions (pure) ---------------------------------------------------------------
     def first_wait(self) -> float:
@@ -200,7 +201,7 @@ class LockstepRequester:
             return self._answer_by_deadline(stamp_us, sent + self.deadline_s)
         stamp, counters = self._stamp, self.counters
         silent = 0.0
-        wait = self.first_wait()
+        wait = self._first_wait
         while True:
             msg = self._wait(wait)
             if msg is None:
@@ -249,11 +250,6 @@ class LockstepAnswerer:
         self.stale = 0  # frames older than the newest one taken (reordered or duplicated samples)
         self._frame = b""  # the last answer sent, for a re-sent frame
 
-    @staticmethod
-    def is_new(t_us: int, newest_us: int | None) -> bool:
-        """Whether a frame stamped ``t_us`` is to be stepped (``newest_us``: the newest taken, None before any)."""
-        return newest_us is None or t_us > newest_us
-
     def answer(self, t_us: int, values) -> None:
         """Pack ``values`` (the answer to the frame stamped ``t_us``), put it on the line, log it."""
         self._frame = frame = self._pack(values)
@@ -262,7 +258,8 @@ class LockstepAnswerer:
         self.last_us = t_us
 
     def on_repeat(self, t_us: int, newest_us: int) -> bool:
-        """A frame that is not new (:meth:`is_new`): a re-sent one (``t_us == newest_us``) gets the last
+        """A frame not newer than the newest one taken (``newest_us``; the caller steps only newer ones,
+        checked inline on the per-frame path): a re-sent one (``t_us == newest_us``) gets the last
         answer again, unless that answered another stamp since (True: the caller answers it anew); an older
         one is counted as stale and not answered (time never steps back)."""
         if t_us != newest_us:
