@@ -228,7 +228,7 @@ class Simulator:
     def _open_line(self) -> None:
         """The lockstep line's subscription and publisher. Opened after the autopilot's HEARTBEAT came (our
         main session then links with its), so that the line's session finds the autopilot's line announced
-        and connects to it explicitly (helisitl.transport.bus: a link left to gossip may never form)."""
+        and connects to it explicitly (helisitl.transport.lockstep: a link left to gossip may never form)."""
         if self.lockstep is None:
             answers = self.bus.subscribe_values("HIL_ACTUATOR_CONTROLS", lockstep=True, source=self._own_autopilot)
             self.lockstep = line = LockstepRequester(

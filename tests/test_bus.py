@@ -245,9 +245,11 @@ def test_subscriptions_pick_by_message_name_and_by_source(pair):
 
 def test_one_subscription_over_several_names_keeps_each_senders_order_across_names(pair):
     """What a MAVLink microservice needs (MAVSDK's MISSION_ACK closing a download, then MISSION_COUNT):
-    one subscriber per name may read the second first; one over the names, filtered by key, never does."""
+    one subscriber per name may read the second first; one over the names never does. The other names are
+    not even delivered to it (zenoh is asked for these names only): nothing to skip."""
     a, b = pair
     ordered = b.subscribe("*", names=("MISSION_ACK", "MISSION_COUNT"), remote_only=True)
+    beats = b.subscribe("HEARTBEAT")  # the heartbeats do reach b's process, on a subscription of their own
     wait_until_matched(a, "MISSION_ACK")
     wait_until_matched(a, "MISSION_COUNT")
     wait_until_matched(a, "HEARTBEAT")
@@ -265,7 +267,25 @@ def test_one_subscription_over_several_names_keeps_each_senders_order_across_nam
     while len(got) < len(sent) and (msg := ordered.recv(timeout=10)) is not None:
         got.append((msg.get_type(), msg.type if msg.get_type() == "MISSION_ACK" else msg.count))
     assert got == sent
-    assert ordered.recv(timeout=0.2) is None and ordered.skipped == 100
+    assert ordered.recv(timeout=0.2) is None and ordered.skipped == 0
+    assert len(beats.drain()) == 100
+
+
+def test_a_subscription_over_names_takes_them_from_every_source_and_closes(pair):
+    """Ground stations send with ids of their own (MAVProxy 255/230, MAVSDK 245/190, the vehicle's sysid
+    with another compid): a subscription over names takes every source's."""
+    a, b = pair
+    ordered = b.subscribe("*", names=("COMMAND_LONG", "MISSION_COUNT"), remote_only=True)
+    wait_until_matched(a, "COMMAND_LONG")
+    sources = [(255, 230), (245, 190), (1, 191), (2, 1)]
+    for sysid, compid in sources:
+        frame = FrameEncoder(sysid, compid).pack(mod.MAVLink_mission_count_message(1, 1, compid, 0))
+        a.publish_frame("MISSION_COUNT", frame, sysid=sysid, compid=compid)
+    got = [ordered.recv(timeout=10) for _ in sources]
+    assert [(m.get_srcSystem(), m.get_srcComponent(), m.count) for m in got] == [(s, c, c) for s, c in sources]
+    ordered.close()
+    a.publish(mod.MAVLink_mission_count_message(1, 1, 7, 0))
+    assert ordered.recv(timeout=0.3) is None
 
 
 def test_own_publications_are_received_unless_remote_only(pair):

@@ -24,6 +24,7 @@ that always closes its session (and any bus left open is closed at exit).
 """
 
 import atexit
+import functools
 import json
 import logging
 import threading
@@ -48,7 +49,7 @@ from helisitl.transport.config import (
     is_loopback,
     loopback,
 )
-from helisitl.transport.inbox import DEFAULT_CAPACITY, WAKE, Inbox, Waker
+from helisitl.transport.inbox import DEFAULT_CAPACITY, WAKE, Inbox, MergedInbox, Waker
 from helisitl.transport.keys import (
     ENCODING,
     LOG_ENCODING,
@@ -339,8 +340,23 @@ class Bus:
         ``remote_only``. ``names`` (with a pattern such as ``"*"``) keeps only those message names, in
         the order they arrived: one subscription over several names hands each sender's messages over in
         the order it sent them (zenoh keeps a session's order over its link), which one subscription per
-        name cannot (a MISSION_ACK and the MISSION_COUNT after it would be read in either order)."""
-        inbox = self._inbox(self._key_for(pattern), capacity, lossy, remote_only)
+        name cannot (a MISSION_ACK and the MISSION_COUNT after it would be read in either order).
+
+        With ``names`` and a pattern whose last chunk is ``*``, zenoh is asked for those names only (one key
+        each, merged in arrival order: :class:`~helisitl.transport.inbox.MergedInbox`), so the frames of
+        other names never reach this process: a ``"*"`` key would have every sender's whole stream delivered
+        to it (the simulator's clock and log batches to the autopilot's services, on the lockstep pair's CPU)
+        to be dropped here by name."""
+        key = self._key_for(pattern)
+        head, _, last = key.rpartition("/")
+        if names is not None and last == "*":
+            origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+            declare = functools.partial(self.session.declare_subscriber, allowed_origin=origin)
+            inbox = MergedInbox(declare, [f"{head}/{name}" for name in sorted(set(names))], capacity=capacity,
+                                lossy=lossy)  # fmt: skip
+            self._remember(inbox)
+        else:
+            inbox = self._inbox(key, capacity, lossy, remote_only)
         sub = Subscription(inbox, LinkCounters(), self.config.signing_key, None if names is None else frozenset(names))
         self._decoded.append(sub)
         return sub

@@ -8,6 +8,7 @@ queue. Either way a subscription holds at most ``capacity`` samples: a FIFO subs
 read stops taking samples (its publishers drop them for this process), a ``lossy`` one keeps the newest.
 """
 
+import collections
 import queue
 import threading
 import time
@@ -237,3 +238,73 @@ class Inbox:
     def join(self, timeout: float = 2.0):
         if self._pump_thread is not None:
             self._pump_thread.join(timeout)
+
+
+class MergedInbox:
+    """Several zenoh subscribers (one per key) feeding one FIFO in the order their samples arrived, with the
+    :class:`Inbox` interface. Each sample is handed over in zenoh's network thread (a callback, not a
+    channel): zenoh processes one link's samples one after the other, so a sender's samples keep its order
+    across the keys, which separate channels would lose. Holds at most ``capacity`` samples: once full, the
+    network thread waits for the reader, as a full FIFO channel makes it do (the subscription stops taking
+    samples); ``lossy``, the oldest is dropped instead (``overflowed``)."""
+
+    def __init__(self, declare, keys, *, capacity: int = DEFAULT_CAPACITY, lossy: bool = False):
+        self._capacity, self._lossy = max(1, capacity), lossy
+        self._items: collections.deque = collections.deque()
+        self._ready = threading.Condition()
+        self._closed = False
+        self.overflowed = 0
+        handler = zenoh.handlers.Callback(self._push, indirect=False)
+        self._subs = [declare(key, handler) for key in keys]
+
+    def _push(self, sample) -> None:
+        with self._ready:
+            while len(self._items) >= self._capacity and not self._closed:
+                if self._lossy:
+                    self._items.popleft()
+                    self.overflowed += 1
+                    break
+                self._ready.wait(0.2)
+            if self._closed:
+                return
+            self._items.append(sample)
+            self._ready.notify_all()
+
+    def try_get(self):
+        with self._ready:
+            if self._closed or not self._items:
+                return None
+            sample = self._items.popleft()
+            self._ready.notify_all()  # room again for a network thread that waits for it
+            return sample
+
+    def get(self, timeout: float | None):
+        with self._ready:
+            if timeout is None:
+                while not self._items and not self._closed:
+                    self._ready.wait(1.0)
+            elif timeout > 0 and not self._items:
+                self._ready.wait_for(lambda: self._items or self._closed, timeout)
+        return self.try_get()
+
+    wait = get  # the reader blocks on the condition either way: no waker needed
+
+    def close(self) -> None:
+        with self._ready:
+            if self._closed:
+                return
+            self._closed = True
+            self._items.clear()
+            self._ready.notify_all()
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except (zenoh.ZError, RuntimeError):
+                pass
+
+    @property
+    def finished(self) -> bool:
+        return self._closed
+
+    def join(self, timeout: float = 2.0) -> None:
+        pass  # no thread of its own

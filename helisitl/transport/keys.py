@@ -38,7 +38,8 @@ def lockstep_key(run_id: str, sysid, compid, name: str) -> str:
     outside the run's tree (:func:`run_key`) so that no recorder, bridge or ground station receives
     these samples: every receiver of a sample costs its sender and its peer a wake-up on this
     2-core class of machine (a third process receiving the ping-pong raised its round trip from
-    ~190 to ~300 us). The same frames go on their ``mav/`` keys too, in batches (:class:`FrameBatcher`)."""
+    ~190 to ~300 us). The same frames go on their ``mav/`` keys too, in batches
+    (:class:`~helisitl.transport.batching.FrameBatcher`)."""
     return f"{PREFIX}-lockstep/{run_id}/{sysid}/{compid}/{name}"
 
 
