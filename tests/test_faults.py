@@ -5,6 +5,7 @@ import socket
 import subprocess
 import sys
 import time
+import types
 
 import pytest
 
@@ -195,3 +196,46 @@ def test_pause_stops_a_process_and_resume_lets_it_go_on(tmp_path):
     finally:
         proc.kill()
         proc.wait()
+
+
+# -- the publisher hook the injector installs through ------------------------------------------------
+@pytest.fixture
+def fresh_hooks(monkeypatch):
+    from helisitl.transport import hooks
+
+    monkeypatch.setattr(hooks, "_hooks", [])
+    monkeypatch.setattr(hooks, "_installed", {})
+    monkeypatch.delenv(hooks.HOOK_ENV, raising=False)
+    monkeypatch.delenv(faults.ENV, raising=False)
+    return hooks
+
+
+def test_the_fault_spec_names_the_injector_as_the_installer_the_transport_loads(fresh_hooks, monkeypatch):
+    hooks = fresh_hooks
+    assert hooks.installers_from_env({}) == []
+    assert hooks.installers_from_env({faults.ENV: "drop=0.1"}) == [hooks.FAULTS_INSTALLER]
+    monkeypatch.setenv(faults.ENV, "drop=1,names=HEARTBEAT")
+    assert isinstance(hooks.wrap(object(), "heli/r/1/1/mav/HEARTBEAT", "sim"), faults.FaultyPublisher)
+    plain = object()
+    assert hooks.wrap(plain, "heli/r/1/1/mav/ODOMETRY", "sim") is plain  # outside the spec: itself
+
+
+def test_a_hook_named_in_the_environment_wraps_each_publisher_once_declared(fresh_hooks, monkeypatch):
+    hooks, seen = fresh_hooks, []
+    probe = types.ModuleType("hook_probe")
+    probe.install = lambda: lambda pub, key, proc: seen.append((key, proc)) or ("wrapped", pub)
+    monkeypatch.setitem(sys.modules, "hook_probe", probe)
+    monkeypatch.setenv(hooks.HOOK_ENV, "hook_probe:install")
+    assert hooks.wrap("pub", "heli/r/1/1/mav/X", "autopilot") == ("wrapped", "pub")
+    assert hooks.wrap("pub2", "heli/r/1/1/mav/Y", "autopilot") == ("wrapped", "pub2")  # installed once, used twice
+    assert seen == [("heli/r/1/1/mav/X", "autopilot"), ("heli/r/1/1/mav/Y", "autopilot")]
+
+
+@pytest.mark.parametrize("name", ["no_such_module_here:install", "json:no_such_function", "missing-colon"])
+def test_a_hook_that_does_not_load_is_reported_and_the_publisher_left_as_it_is(fresh_hooks, monkeypatch, caplog, name):
+    monkeypatch.setenv(fresh_hooks.HOOK_ENV, name)
+    pub = object()
+    assert fresh_hooks.wrap(pub, "heli/r/1/1/mav/X", "sim") is pub
+    assert fresh_hooks.wrap(pub, "heli/r/1/1/mav/X", "sim") is pub
+    errors = [r.getMessage() for r in caplog.records if "not installed" in r.getMessage()]
+    assert len(errors) == 1 and repr(name) in errors[0]  # said once, not at every publisher
