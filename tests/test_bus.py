@@ -276,7 +276,7 @@ def test_a_subscription_over_names_takes_them_from_every_source_and_closes(pair)
     with another compid): a subscription over names takes every source's."""
     a, b = pair
     ordered = b.subscribe("*", names=("COMMAND_LONG", "MISSION_COUNT"), remote_only=True)
-    wait_until_matched(a, "COMMAND_LONG")
+    wait_until_matched(a, "MISSION_COUNT")  # (each name's key is declared, and matched, on its own)
     sources = [(255, 230), (245, 190), (1, 191), (2, 1)]
     for sysid, compid in sources:
         frame = FrameEncoder(sysid, compid).pack(mod.MAVLink_mission_count_message(1, 1, compid, 0))
