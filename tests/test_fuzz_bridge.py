@@ -166,13 +166,18 @@ def test_100k_fuzzed_datagrams_at_the_bridge_of_a_hover_end_no_flight(tmp_path, 
     foreign = Counter()
     for topic, _, _ in read_log(log, topics=lambda t: t.startswith("/raw/") and not t.startswith("/raw/1/")):
         foreign[topic.rsplit("/", 1)[-1]] += 1
-    # the forged clocks reached the bus, and the launcher ignored them (it counts what its lossy look saw): every
-    # SYSTEM_TIME but the simulator's, system 1's other components included (the fuzz forges those too)
-    forged = sum(1 for _ in read_log(log, topics=lambda t: t.endswith("/SYSTEM_TIME") and t.startswith("/raw/")
-                                      and not t.startswith(f"/raw/1/{SIM_COMPID}/")))  # fmt: skip
+    # the forged clocks reached the bus, and the launcher ignored them. Its look is lossy, and so is the
+    # recorder's for other systems' frames, so the launcher's count is bounded by what was sent, not by the log
+    sent = Counter()
+    decoder = FrameDecoder()
+    for f in datagrams:
+        for m in decoder.decode_datagram(f.frame):
+            if (m.get_srcSystem(), m.get_srcComponent()) != (1, SIM_COMPID):
+                sent[m.get_type()] += 1
     ignored = re.search(r"ignored (\d+) SYSTEM_TIME not from the simulator", stderr)
-    assert foreign["SYSTEM_TIME"] > 0 and ignored is not None and 0 < int(ignored.group(1)) <= forged, (
-        f"forged SYSTEM_TIME on the bus: {forged}; the launcher said: {stderr}"
+    assert foreign["SYSTEM_TIME"] > 0 and ignored is not None and 0 < int(ignored.group(1)) <= sent["SYSTEM_TIME"], (
+        f"forged SYSTEM_TIME sent: {sent['SYSTEM_TIME']}, on the bus: {foreign['SYSTEM_TIME']}; the launcher said: "
+        f"{stderr}"
     )
     check = FrameDecoder()
     good = sum(1 for f in datagrams for m in check.decode_datagram(f.frame) if m.get_srcSystem() != 1)
