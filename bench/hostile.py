@@ -38,9 +38,10 @@ from helisitl.protocol.constants import (
     MAV_RESULT_ACCEPTED,
     MISSION_ACCEPTED,
 )
-from helisitl.run import hostile
-from helisitl.run.testing import HeliRun, Options
+from helisitl.testing import hostile
 from helisitl.testing.faults import _udp_socket
+from helisitl.testing.harness import HeliRun
+from helisitl.testing.options import Options
 from helisitl.transport.bridge import start_bridge
 from helisitl.transport.bus import Bus, BusConfig
 

@@ -1,6 +1,6 @@
 """Acceptance of the hostile-input guards: hostile input and faults during a flight on real processes.
 
-(a) 100,000 hostile frames (helisitl/run/hostile.py) published on the run's bus keys during a hover,
+(a) 100,000 hostile frames (helisitl/testing/hostile.py) published on the run's bus keys during a hover,
 (b) the same at the UDP bridge, (c) 5 % loss and up to 5 ms delay on the lockstep exchange
 (helisitl/testing/faults.py): no process dies, every broken frame is counted by the processes
 that see it (the recorder's ``rx.*`` counts, the autopilot's HELI_LINK_STATS, the bridge's
@@ -21,8 +21,7 @@ import pytest
 from helisitl.logs.recorder import RECORDER_METADATA, read_log
 from helisitl.protocol.constants import AUTOPILOT_COMPID, MAV_MODE_FLAG_SAFETY_ARMED, SIM_COMPID
 from helisitl.protocol.frames import FastReader, FrameDecoder, LinkCounters
-from helisitl.run import hostile
-from helisitl.testing import faults
+from helisitl.testing import faults, hostile
 from helisitl.transport import bus as busmod
 from helisitl.transport.bridge import start_bridge
 
