@@ -7,6 +7,8 @@ No test is re-run on failure as a rule: an intermittent failure is a defect of t
 Only a test whose assertion is itself a wall-clock bound carries ``@pytest.mark.flaky(reruns=1)``, with
 its reason beside it."""
 
+import uuid
+
 import pytest
 
 
@@ -38,3 +40,14 @@ def pilot(hover):
     from autopilot import process as ap_mod
 
     return ap_mod.Autopilot(hover, FakeBus())
+
+
+@pytest.fixture
+def bus_pair():
+    """Two buses of one run, linked like two processes would be (a hub and a member on a free port)."""
+    from helisitl.transport.bus import Bus, BusConfig, free_tcp_port
+
+    rid, port = f"pair-{uuid.uuid4().hex[:8]}", free_tcp_port()
+    with Bus(rid, 1, 1, "a", BusConfig.hub(port)) as a, Bus(rid, 2, 1, "b", BusConfig.member(port)) as b:
+        assert b.wait_for_peer("a", timeout=10) is not None
+        yield a, b

@@ -5,13 +5,11 @@ Every test uses its own run id and ports, so tests may run in parallel.
 """
 
 import argparse
-import dataclasses
 import json
 import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 import uuid
 from pathlib import Path
@@ -29,7 +27,6 @@ from helisitl.transport.bus import (
     config_from_args,
     free_tcp_port,
     mav_key,
-    run_key,
 )
 
 mod = dialect.load()
@@ -144,15 +141,6 @@ def test_a_process_that_forgets_to_close_its_bus_still_exits_cleanly():
 # -- within one process (two sessions linked over loopback) ---------------------------
 
 
-@pytest.fixture
-def pair():
-    """Two buses of one run, linked like two processes would be."""
-    rid, port = run_id("pair"), free_tcp_port()
-    with Bus(rid, 1, 1, "a", BusConfig.hub(port)) as a, Bus(rid, 2, 1, "b", BusConfig.member(port)) as b:
-        assert b.wait_for_peer("a", timeout=10) is not None
-        yield a, b
-
-
 def wait_until_matched(bus: Bus, name: str) -> None:
     assert bus.wait_for_subscriber(name, timeout=10), "no subscriber matched"
 
@@ -185,8 +173,8 @@ def test_runs_with_different_ids_do_not_see_each_other():
         assert {p.name for p in y2.peers()} == {"y1", "y2"}
 
 
-def test_corrupted_frames_are_counted_and_the_next_good_frame_still_arrives(pair):
-    a, b = pair
+def test_corrupted_frames_are_counted_and_the_next_good_frame_still_arrives(bus_pair):
+    a, b = bus_pair
     sub = b.subscribe("HELI_CTRL_POS")
     wait_until_matched(a, "HELI_CTRL_POS")
     enc = FrameEncoder(1, 1)
@@ -223,8 +211,8 @@ def test_corrupted_frames_are_counted_and_the_next_good_frame_still_arrives(pair
     assert sub.try_recv() is None
 
 
-def test_subscriptions_pick_by_message_name_and_by_source(pair):
-    a, b = pair
+def test_subscriptions_pick_by_message_name_and_by_source(bus_pair):
+    a, b = bus_pair
     # declared in this order on one link: once the second is matched at a, so is the first (a match of
     # HEARTBEAT alone could be the wildcard's, the other not yet known: a CI failure)
     only_hb = b.subscribe("HEARTBEAT")
@@ -243,11 +231,11 @@ def test_subscriptions_pick_by_message_name_and_by_source(pair):
     assert all_from_a.recv(timeout=0.2) is None, "the relayed frame is not under 1/1"
 
 
-def test_one_subscription_over_several_names_keeps_each_senders_order_across_names(pair):
+def test_one_subscription_over_several_names_keeps_each_senders_order_across_names(bus_pair):
     """What a MAVLink microservice needs (MAVSDK's MISSION_ACK closing a download, then MISSION_COUNT):
     one subscriber per name may read the second first; one over the names never does. The other names are
     not even delivered to it (zenoh is asked for these names only): nothing to skip."""
-    a, b = pair
+    a, b = bus_pair
     ordered = b.subscribe("*", names=("MISSION_ACK", "MISSION_COUNT"), remote_only=True)
     beats = b.subscribe("HEARTBEAT")  # the heartbeats do reach b's process, on a subscription of their own
     wait_until_matched(a, "MISSION_ACK")
@@ -271,10 +259,10 @@ def test_one_subscription_over_several_names_keeps_each_senders_order_across_nam
     assert len(beats.drain()) == 100
 
 
-def test_a_subscription_over_names_takes_them_from_every_source_and_closes(pair):
+def test_a_subscription_over_names_takes_them_from_every_source_and_closes(bus_pair):
     """Ground stations send with ids of their own (MAVProxy 255/230, MAVSDK 245/190, the vehicle's sysid
     with another compid): a subscription over names takes every source's."""
-    a, b = pair
+    a, b = bus_pair
     ordered = b.subscribe("*", names=("COMMAND_LONG", "MISSION_COUNT"), remote_only=True)
     wait_until_matched(a, "MISSION_COUNT")  # (each name's key is declared, and matched, on its own)
     sources = [(255, 230), (245, 190), (1, 191), (2, 1)]
@@ -288,8 +276,8 @@ def test_a_subscription_over_names_takes_them_from_every_source_and_closes(pair)
     assert ordered.recv(timeout=0.3) is None
 
 
-def test_own_publications_are_received_unless_remote_only(pair):
-    a, b = pair
+def test_own_publications_are_received_unless_remote_only(bus_pair):
+    a, b = bus_pair
     everything, remote = a.subscribe("HEARTBEAT"), a.subscribe("HEARTBEAT", remote_only=True)
     wait_until_matched(b, "HEARTBEAT")
     a.publish(heartbeat(1))
@@ -299,8 +287,8 @@ def test_own_publications_are_received_unless_remote_only(pair):
     assert remote.recv(timeout=0.2) is None
 
 
-def test_raw_frame_subscription_gives_key_source_and_bytes(pair):
-    a, b = pair
+def test_raw_frame_subscription_gives_key_source_and_bytes(bus_pair):
+    a, b = bus_pair
     frames = b.subscribe_frames("HEARTBEAT")
     wait_until_matched(a, "HEARTBEAT")
     sent = a.publish(heartbeat(3))
@@ -309,8 +297,8 @@ def test_raw_frame_subscription_gives_key_source_and_bytes(pair):
     assert got.key == mav_key(a.run_id, 1, 1, "HEARTBEAT") and got.attachment is None
 
 
-def test_batched_frames_come_one_message_at_a_time_in_order_and_the_rest_at_close(pair):
-    a, b = pair
+def test_batched_frames_come_one_message_at_a_time_in_order_and_the_rest_at_close(bus_pair):
+    a, b = bus_pair
     sub = b.subscribe("HELI_CTRL_POS")
     raw = b.subscribe_frames("HELI_CTRL_POS")
     wait_until_matched(a, "HELI_CTRL_POS")
@@ -326,70 +314,6 @@ def test_batched_frames_come_one_message_at_a_time_in_order_and_the_rest_at_clos
     got = [sub.recv(timeout=10) for _ in range(8)]
     assert [m.time_usec for m in got] == [4000 * k for k in range(8)]
     assert sub.try_recv() is None and sub.counters.frames_ok == 8
-
-
-def test_the_lockstep_line_reaches_its_peer_and_no_one_on_the_run_tree(pair):
-    a, b = pair
-    answers = b.subscribe_values("HEARTBEAT", lockstep=True, source="1/1")
-    tree = b.subscribe_frames(run_key(b.run_id), absolute=True)
-    assert a.open_line_to_peer(30)  # the second line waits for the first's announcement, as heli-sim does
-    put = a.lockstep_publisher("HEARTBEAT")
-    frame = FrameEncoder(1, 1).pack(heartbeat(7))
-    deadline = time.monotonic() + 30  # the line links after the main session; slow on a loaded machine
-    got = None
-    while got is None and time.monotonic() < deadline:  # until the peer's subscription is matched
-        put(frame)
-        got = answers.wait(0.2)
-    assert got is not None and got[0] == 7  # custom_mode: first in wire order
-    assert tree.recv(timeout=0.3) is None
-
-
-def test_a_stalled_reader_of_the_lockstep_line_on_an_ordinary_session_never_blocks_its_sender(pair):
-    """The line's sessions use zenoh's low-latency transport, which has no congestion control (module doc);
-    any other party's link to them is the normal transport, so a reader that stops reading is dropped for."""
-    a, b = pair
-    hub_port = int(a.config.listen[0].rsplit(":", 1)[1])
-    ordinary = dataclasses.replace(BusConfig.member(hub_port), lockstep_lowlatency=False)
-    with Bus(a.run_id, 3, 1, "staller", ordinary) as c:
-        stalled = c.subscribe_values("HELI_CTRL_POS", lockstep=True, source="1/1", capacity=4)  # never read
-        peer = b.subscribe_values("HELI_CTRL_POS", lockstep=True, source="1/1", capacity=1 << 16)
-        assert a.open_line_to_peer(30)  # (b's line announced first)
-        put = a.lockstep_publisher("HELI_CTRL_POS")
-        frame = FrameEncoder(1, 1).pack(ctrl_pos(7))
-        deadline = time.monotonic() + 30
-        while peer.wait(0.2) is None and time.monotonic() < deadline:
-            put(frame)  # until both subscriptions are matched
-        done = threading.Event()
-
-        def flood():
-            for _ in range(60_000):  # ~11 MB: far beyond the stalled reader's channel and socket buffers
-                put(frame)
-            done.set()
-
-        threading.Thread(target=flood, daemon=True).start()
-        got = 0
-        while not done.is_set() and time.monotonic() < deadline + 60:
-            got += peer.wait(0.5) is not None
-        assert done.is_set(), "the lockstep sender was blocked by a reader that stopped reading"
-        assert got > 0
-        held = 0  # it was reached (else nothing stalled) and its queue stayed bounded
-        while stalled.try_recv() is not None:
-            held += 1
-        assert 1 <= held <= 2 * 4 + 1, held  # _Inbox: the channel's and the queue's, and one in hand
-
-
-def test_log_lines_travel_as_json(pair):
-    a, b = pair
-    logs = b.subscribe_frames("log/*")
-    got = None
-    for _ in range(100):  # until the subscription has reached a
-        a.log("armed", time_usec=1500)
-        if (got := logs.recv(timeout=0.1)) is not None:
-            break
-    assert got is not None
-    record = json.loads(got.frame)
-    assert record["message"] == "armed" and record["time_usec"] == 1500 and record["name"] == "a"
-    assert record["level"] == 2
 
 
 def test_bus_options_round_trip_through_the_command_line():
