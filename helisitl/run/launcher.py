@@ -9,7 +9,9 @@ and trajectory as HELI_BOUNDARY / HELI_TRAJECTORY, each acknowledged: the path a
 script takes), arms, switches to trajectory, then starts the simulator and shows a progress
 bar in simulated time with the live real-time factor (the simulator's NAMED_VALUE_FLOAT
 ``rtf``). When the simulator finishes, autopilot and recorder are stopped with SIGINT (the log
-is finished properly) and the metrics are computed from the log. Ctrl-C stops every child and
+is finished properly) and the metrics are computed from the log, in a short-lived child
+(:mod:`helisitl.logs.logscore`: the scoring's memory grows with the run's length and must not stay
+this process's). Ctrl-C stops every child and
 still leaves a valid log.
 
 The children, their arguments and the bring-up order are the run's plan (:mod:`.plan`, :mod:`.bringup`),
@@ -44,7 +46,7 @@ from helisitl.logs.recorder import VEHICLE_SYSID
 from helisitl.protocol.constants import EXIT_LOST, GCS_COMPID, GCS_SYSID, SIM_COMPID, SYSTEM_TIME_PERIOD_US
 from helisitl.transport import bus as busmod
 
-from . import metrics, placement
+from . import placement
 from .bringup import bring_up_vehicle, load_scenario, start_simulator  # noqa: F401 - load_scenario: for users
 from .bringup import wait_for_recorder as _wait_for_recorder  # noqa: F401 - the name tests use
 from .plan import LIVE, LOCKSTEP_PAIR, plan_run, run_metadata
@@ -185,7 +187,7 @@ def _main_thread() -> bool:
 def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration):
     from gcs import Vehicle
     from gcs.transport import BusTransport, SimulatorClock
-    from helisitl.logs.logseries import series_from_log
+    from helisitl.logs.logscore import ScoreFailed, score_in_child
 
     bridge = None
     sim = None
@@ -235,10 +237,13 @@ def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration):
             supervisor.stop_in_reverse()
     recorder_status = supervisor.children["recorder"].proc.returncode
     check_log(plan.log, duration if sim.proc.returncode == 0 else None, recorder_status)
-    series = series_from_log(plan.log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.control_dt_us * 1e-6)
-    series["lost"] = sim.proc.returncode == EXIT_LOST
+    try:  # in a child: the scoring's memory grows with the run and would stay this process's (logscore)
+        scores = score_in_child(plan.log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale,
+                                sc.control_dt_us * 1e-6, lost=sim.proc.returncode == EXIT_LOST)  # fmt: skip
+    except ScoreFailed as exc:
+        raise ChildFailed(str(exc)) from None
     pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held"), "ignored_clock": pacing["ignored_clock"]}
-    return metrics.compute(series), plan.log, pace
+    return scores, plan.log, pace
 
 
 def _cpu_ticks(pid: int) -> int:

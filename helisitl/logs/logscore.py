@@ -1,0 +1,76 @@
+"""A run's metrics from its log in a process of its own: ``python -m helisitl.logs.logscore LOG THRUST TORQUE DT
+[--lost]`` prints ``metrics.compute`` of the log's series as JSON (floats exact: JSON keeps their repr).
+
+Scoring reads the five step channels whole and builds the run's series (:mod:`.logseries`): its peak memory
+grows with the run, ~0.47 GB per 1000 simulated seconds of a 250 Hz hover. A process that lives on after the
+scoring (the launcher of ``heli-sitl run``, a long-lived harness) would keep that peak as its own resident
+memory, so the launcher scores in this short-lived child (:func:`score_in_child`) and its memory stays flat
+whatever the run's length.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+SCORE_TIMEOUT_S = 600.0  # wall seconds a child gets: ~10 s per simulated hour here, much more under load
+
+
+class ScoreFailed(RuntimeError):
+    """The scoring child failed; the message is its last line of stderr."""
+
+
+def score(path, thrust_fullscale: float, torque_fullscale: float, dt: float, lost: bool = False) -> dict:
+    """``metrics.compute`` of the log's series (in this process)."""
+    from helisitl.analysis import metrics
+
+    from .logseries import series_from_log
+
+    series = series_from_log(path, thrust_fullscale, torque_fullscale, dt)
+    series["lost"] = lost
+    return metrics.compute(series)
+
+
+def score_in_child(path, thrust_fullscale: float, torque_fullscale: float, dt: float, lost: bool = False,
+                   timeout: float = SCORE_TIMEOUT_S) -> dict:  # fmt: skip
+    """:func:`score` in a child process (module doc); the same values. Raises ScoreFailed naming why."""
+    argv = [sys.executable, "-m", __name__, str(path), repr(float(thrust_fullscale)),
+            repr(float(torque_fullscale)), repr(float(dt))] + (["--lost"] if lost else [])  # fmt: skip
+    try:
+        done = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired:
+        raise ScoreFailed(f"scoring {path} took more than {timeout:g} s") from None
+    if done.returncode != 0:
+        last = (done.stderr.strip().splitlines() or [f"exit status {done.returncode}"])[-1]
+        raise ScoreFailed(f"scoring {path} failed: {last}")
+    return json.loads(done.stdout)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    lost = "--lost" in args
+    args = [a for a in args if a != "--lost"]
+    if len(args) != 4:
+        print("usage: python -m helisitl.logs.logscore LOG THRUST_FULLSCALE TORQUE_FULLSCALE DT [--lost]",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    try:
+        values = [float(a) for a in args[1:]]
+    except ValueError:
+        print(f"logscore: THRUST_FULLSCALE, TORQUE_FULLSCALE and DT must be numbers, got {args[1:]}", file=sys.stderr)
+        return 2
+    from .logread import LogError
+
+    try:
+        result = score(Path(args[0]), *values, lost=lost)
+    except LogError as exc:
+        print(f"logscore: {exc}", file=sys.stderr)
+        return 2
+    json.dump(result, sys.stdout)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
