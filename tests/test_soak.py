@@ -35,7 +35,7 @@ def rss_kb(pid: int) -> int | None:
 def wall_ns_at(log: Path, log_time_ns: int) -> int:
     """The wall clock (publish_time: the recorder's reception) of the first simulator ODOMETRY at ``log_time_ns``."""
     with open(log, "rb") as f:
-        for _schema, channel, message in make_reader(f).iter_messages(topics=[f"/raw/1/{SIM_COMPID}/ODOMETRY"]):
+        for _schema, _channel, message in make_reader(f).iter_messages(topics=[f"/raw/1/{SIM_COMPID}/ODOMETRY"]):
             if message.log_time >= log_time_ns:
                 return message.publish_time
     raise AssertionError(f"{log} never reaches {log_time_ns * 1e-9:g} s of simulated time")
