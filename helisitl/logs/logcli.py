@@ -20,7 +20,7 @@ import json
 import sys
 from pathlib import Path
 
-from helisitl.logs import channels, logcopy, recorder
+from helisitl.logs import channels, logcopy, parts, recorder
 from helisitl.logs.logread import MAGIC, LogError
 from helisitl.transport import bus as bus_mod
 
@@ -54,6 +54,7 @@ def cmd_record(args) -> int:
     meta.setdefault("run_id", args.run_id)
     path = Path(args.out) if args.out else recorder.default_log_path(args.run_id)
     rate, rates = args.json_rate
+    split = parse_split_arg(args.split)
     stats = recorder.record(
         args.run_id,
         path,
@@ -62,6 +63,7 @@ def cmd_record(args) -> int:
         stop_when_gone=args.stop_when_gone,
         json_rate_hz=rate,
         json_rates=rates,
+        split=split,
     )
     c = stats.counters
     cpu = f", CPU {stats.process_cpu_s / stats.wall_s:.0%} of a core" if stats.wall_s > 0 else ""
@@ -70,12 +72,23 @@ def cmd_record(args) -> int:
         if stats.lost or stats.lost_steps
         else ""
     )
+    shown = f"{parts.set_folder(path)}/ ({stats.parts} parts)" if split is not None else path
     print(
-        f"{path}: {stats.frames} frames, {stats.logs} log lines, {stats.json} JSON twins, "
+        f"{shown}: {stats.frames} frames, {stats.logs} log lines, {stats.json} JSON twins, "
         f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id}){lost}{cpu}",
         file=sys.stderr,
     )
     return 3 if lost else 0  # a recorder that lost frames says so in its exit status too
+
+
+def parse_split_arg(text: str | None):
+    """--split SIZE_MB|DURATION_S as a :class:`~helisitl.logs.parts.Split` (None: one file); LogError if bad."""
+    if text is None:
+        return None
+    try:
+        return parts.parse_split(text)
+    except ValueError as exc:
+        raise LogError(f"--split: {exc}") from None
 
 
 class JsonRates(argparse.Action):
@@ -223,6 +236,10 @@ def build_parser() -> argparse.ArgumentParser:
                           f"{', '.join(channels.PER_STEP_MESSAGES)}), "
                           "HZ for all others (default: one per frame); 0 none, 'all' every frame. Raw frames "
                           "are always all kept")  # fmt: skip
+    rec.add_argument("--split", metavar="SIZE_MB|DURATION_S",
+                     help="write the log as a folder of numbered parts (PATH without .mcap), each a valid MCAP, "
+                          "a new one after SIZE megabytes (200MB) or DURATION simulated seconds (600s); every "
+                          "heli-log command takes the folder or its first part as the log")  # fmt: skip
     rec.add_argument(
         "--stop-when-gone",
         metavar="NAME",

@@ -57,6 +57,7 @@ from .mcapfile import (
     topic_predicate,
     walk,
 )
+from .parts import parts_of
 
 __all__ = ["MAGIC", "LogError", "Log", "Table", "ChannelInfo", "LogReader", "read", "read_messages",
            "count_messages", "raw_topics", "layout_dtype"]  # fmt: skip
@@ -328,8 +329,45 @@ class _Scanner:
 
 
 def read(path, topics=None) -> Log:
-    """Read a log; ``topics``: None (decode every channel), a predicate on the topic, or a tuple
+    """Read a log, one file or a split log's set of parts (its folder or a part, :mod:`.parts`: one log, the parts'
+    channels put end to end); ``topics``: None (decode every channel), a predicate on the topic, or a tuple
     of topic prefixes. Channels not wanted are still counted (``Log.channels``)."""
+    paths = parts_of(path)
+    if len(paths) == 1:
+        return _read_file(paths[0], topics)
+    return _joined(Path(path), [_read_file(p, topics) for p in paths])
+
+
+def _joined(path: Path, logs: list[Log]) -> Log:
+    """The parts of one split log as one: the channels by topic, end to end in part order; metadata records by
+    name, a later part's over an earlier's (the recorder's summary is in the last); truncated if any part is."""
+    metadata: dict[str, dict[str, str]] = {}
+    channels: dict[str, ChannelInfo] = {}
+    blocks: dict[str, tuple] = {}  # topic -> (layout, [log_time arrays], [row blocks])
+    objects: dict[str, list] = {}
+    for log in logs:
+        metadata.update(log.metadata)
+        for topic, info in log.channels.items():
+            have = channels.get(topic)
+            if have is None:
+                channels[topic] = dataclasses.replace(info)
+                continue
+            have.count += info.count
+            firsts = [t for t in (have.first_ns, info.first_ns) if t is not None]
+            lasts = [t for t in (have.last_ns, info.last_ns) if t is not None]
+            have.first_ns, have.last_ns = (min(firsts) if firsts else None), (max(lasts) if lasts else None)
+        for topic, table in log.tables.items():
+            entry = blocks.setdefault(topic, (table.layout, [], []))
+            entry[1].append(table.log_time)
+            entry[2].extend(table._blocks)
+        for topic, entries in log.json.items():
+            objects.setdefault(topic, []).extend(entries)
+    tables = {topic: Table(topic, layout, np.concatenate(times), rows)
+              for topic, (layout, times, rows) in blocks.items()}  # fmt: skip
+    return Log(path, any(log.truncated for log in logs), metadata, channels, tables, objects)
+
+
+def _read_file(path, topics=None) -> Log:
     path = Path(path)
     scanner = _Scanner(path, None if topics is None else topic_predicate(topics))
     scanner.scan()
@@ -362,17 +400,29 @@ class LogReader:
     footer (the recorder was killed) reads the same way up to its last complete chunk; ``truncated`` is
     True for it. Memory is bounded by the chunks whose time spans overlap, not by the file's length: the
     chunks are merged by their earliest log time, each decompressed when its turn comes.
+
+    A split log (its folder or a part, :mod:`.parts`) reads as one: the parts' messages merged by log time
+    (ties in part order) or part after part; metadata records by name, a later part's over an earlier's;
+    ``truncated`` if any part is.
     """
 
-    def __init__(self, path: str | Path, *, topics=None, order: str = "log_time"):
+    def __init__(self, path: str | Path, *, topics=None, order: str = "log_time", _one_file: bool = False):
         self.path = Path(path)
         self._wanted = topic_predicate(topics)
         self._order = order
         self._channels: dict[int, McapChannel] = {}
         self.metadata: dict[str, dict[str, str]] = {}  # Metadata records by name
         self.truncated = True
+        self._parts: list[LogReader] | None = None
         if not self.path.exists():
             return  # reading it raises FileNotFoundError (a caller may wait for the file to appear)
+        paths = [self.path] if _one_file else parts_of(self.path)
+        if len(paths) > 1 or paths[0] != self.path:
+            self._parts = [LogReader(p, topics=topics, order=order, _one_file=True) for p in paths]
+            for part in self._parts:
+                self.metadata.update(part.metadata)
+            self.truncated = any(part.truncated for part in self._parts)
+            return
         with mapped(self.path, tolerant=True) as buf:
             for _record in self._top_level(buf, keep_metadata=True):
                 pass
@@ -455,6 +505,13 @@ class LogReader:
             self.truncated = True
 
     def __iter__(self):
+        if self._parts is not None:
+            if self._order == "log_time":
+                yield from heapq.merge(*self._parts, key=lambda message: message[1])
+            else:
+                yield from itertools.chain.from_iterable(self._parts)
+            self.truncated = any(part.truncated for part in self._parts)  # a chunk found damaged on the way
+            return
         with mapped(self.path, tolerant=True) as buf:
             yield from (self._in_time_order(buf) if self._order == "log_time" else self._in_file_order(buf))
 

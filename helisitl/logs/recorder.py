@@ -63,6 +63,7 @@ from .logcopy import RecoverResult, recover, rewrite_json  # noqa: F401
 from .logread import LogReader, count_messages, read_messages  # noqa: F401
 from .logstream import read_log  # noqa: F401
 from .loss import REORDER_WINDOW, VEHICLE_SYSID, SequenceGaps, StepGaps  # noqa: F401
+from .parts import Split
 from .run_metadata import collect_run_metadata  # noqa: F401
 from .sink import (  # noqa: F401
     CLOCK_COMPID,
@@ -94,6 +95,7 @@ class Recorder:
         json_rate_hz: float | None = None,
         json_rates: dict[str, float] | None = None,
         vehicle_sysid: int = VEHICLE_SYSID,
+        split: Split | None = None,
     ):
         self.bus = bus
         self.gaps = SequenceGaps(vehicle_sysid)
@@ -102,7 +104,7 @@ class Recorder:
         self._subscription: FrameSubscription = bus.subscribe_frames(
             run_key(bus.run_id), absolute=True, capacity=INBOX_CAPACITY
         )
-        self._sink = McapSink(self.path, metadata, json_rate_hz=json_rate_hz, json_rates=json_rates)
+        self._sink = McapSink(self.path, metadata, json_rate_hz=json_rate_hz, json_rates=json_rates, split=split)
         self._sink.on_sender_frame = self._note_frame  # the sink splits and validates once, for both
         self._stop = threading.Event()
         self._watch = bus.watch_peers(name=stop_when_gone) if stop_when_gone else None
@@ -211,15 +213,23 @@ def record(
     compid: int = 0,
     json_rate_hz: float | None = None,
     json_rates: dict[str, float] | None = None,
+    split: Split | None = None,
 ) -> RecorderStats:
-    """Record a run in this process until SIGINT/SIGTERM (or the watched peer leaves).
+    """Record a run in this process until SIGINT/SIGTERM (or the watched peer leaves); ``split``: as a set of
+    parts (:mod:`.parts`).
 
     The recorder's liveliness token appears only once it is subscribed, so a launcher
     that waits for the peer ``recorder`` loses no frame.
     """
     with Bus(run_id, sysid, compid, name, config, liveliness=False) as bus:
         recorder = Recorder(
-            bus, path, metadata, stop_when_gone=stop_when_gone, json_rate_hz=json_rate_hz, json_rates=json_rates
+            bus,
+            path,
+            metadata,
+            stop_when_gone=stop_when_gone,
+            json_rate_hz=json_rate_hz,
+            json_rates=json_rates,
+            split=split,
         )
         previous = {}
         if threading.current_thread() is threading.main_thread():

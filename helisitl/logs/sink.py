@@ -24,8 +24,10 @@ the bus, bench/bench_recorder.py from a recorded run's frames.
 read back too.
 
 One channel per source and name rather than per name: the autopilot and a ground station both send
-HEARTBEAT, and a plot should not mix them. Durability: the writer is flushed at least once per wall
-second (:meth:`McapSink.maybe_flush`), so a SIGKILL loses at most about a second.
+HEARTBEAT, and a plot should not mix them. Split logs (``split``, :mod:`helisitl.logs.parts`): a new part
+starts before the simulator's ODOMETRY of a new control step once the current part is due. Durability: the
+writer is flushed at least once per wall second (:meth:`McapSink.maybe_flush`), so a SIGKILL loses at most
+about a second.
 """
 
 import dataclasses
@@ -56,9 +58,9 @@ from .channels import (
     SchemaRegistry,
     json_channel,
     json_periods,
-    open_log,
     rate_text,
 )
+from .parts import PartedWriter, Split
 
 FLUSH_INTERVAL_S = 1.0
 CLOCK_COMPID = SIM_COMPID  # the simulator's component id: the run's clock
@@ -83,6 +85,7 @@ class RecorderStats:
     lost_steps: int = 0  # the simulator's control frames (ODOMETRY) missing, from their stamps and dt
     counters: LinkCounters = dataclasses.field(default_factory=LinkCounters)
     last_time_usec: int = 0
+    parts: int = 1  # files written: more than one for a split log
     cpu_s: float = 0.0  # CPU time of the recording loop (its thread)
     process_cpu_s: float = 0.0  # of the whole process (zenoh's threads too; in a thread: everything)
     wall_s: float = 0.0
@@ -142,9 +145,10 @@ class McapSink:
         *,
         json_rate_hz: float | None = None,
         json_rates: dict[str, float] | None = None,
+        split: Split | None = None,
     ):
         self.path = Path(path)
-        self._file, self.writer = open_log(self.path, metadata)
+        self.writer = PartedWriter(self.path, metadata, "heli-sitl recorder", split)
         self.stats = RecorderStats()
         self._decoder = FrameDecoder(self.stats.counters)
         self._layouts = layouts()
@@ -257,7 +261,10 @@ class McapSink:
                 stamp = layout.stamp_struct.unpack_from(frame, header + layout.stamp_offset)[0] * layout.stamp_ns
             else:
                 stamp = layout.stamp(frame[header : header + frame[1]])
+        previous = channel.last_ns
         t = self._log_time(channel, stamp, source.is_clock)
+        if source.is_clock and t > previous and layout.name == "ODOMETRY" and self.writer.due(t):
+            self._cut(t)  # the simulator's state of a new control step opens the next part
         self.writer.add_message(channel.raw_id, t, frame, wall_ns)
         self.stats.frames += 1
         if not channel.json_due(t):
@@ -287,6 +294,16 @@ class McapSink:
         self.writer.add_message(channel.raw_id, log_ns, json.dumps(entry).encode(), wall_ns)
         self.stats.logs += 1
 
+    def _cut(self, t: int) -> None:
+        self.writer.cut(t)
+        self.writer.flush()  # the new part's header, metadata and registrations on disk at once
+        self._last_flush = time.monotonic()
+
+    @property
+    def paths(self) -> list[Path]:
+        """The files written: the log, or the parts of a split log so far."""
+        return self.writer.paths
+
     def maybe_flush(self, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
         if now - self._last_flush >= FLUSH_INTERVAL_S:
@@ -295,13 +312,14 @@ class McapSink:
 
     def finish(self) -> RecorderStats:
         s = self.stats
+        s.parts = len(self.writer.paths)
         counts = {"frames": s.frames, "logs": s.logs, "other": s.other, "last_time_usec": s.last_time_usec,
                   "json": s.json, "json_rate_hz": rate_text(self._json_default),
                   "stamps_ignored": s.stamps_ignored, "stamps_behind": s.stamps_behind,
                   "clock_refused": s.clock_refused, "write_errors": s.write_errors,
                   "lost": s.lost, "loss_events": s.loss_events, "lost_steps": s.lost_steps,
                   "cpu_s": f"{s.cpu_s:.3f}", "process_cpu_s": f"{s.process_cpu_s:.3f}",
-                  "wall_s": f"{s.wall_s:.3f}"}  # fmt: skip
+                  "wall_s": f"{s.wall_s:.3f}", "parts": s.parts}  # fmt: skip
         counts.update({f"json_rate_hz.{name}": rate_text(p) for name, p in self._json_by_name.items()})
         counts.update({f"rx.{k}": v for k, v in s.counters.as_dict().items()})
         counts.update({f"lost.{source}": n for source, n in s.lost_by_source.items()})
@@ -309,5 +327,4 @@ class McapSink:
             self.writer.add_metadata(RECORDER_METADATA, {k: str(v) for k, v in counts.items()})
         finally:
             self.writer.finish()
-            self._file.close()
         return s

@@ -172,7 +172,7 @@ def cmd_run(a) -> int:
             m, log, pace = run(sc, a.scenario, duration=duration, seed=seed, speed=a.speed, log_path=a.log,
                                udp=a.udp, deadline_ms=a.deadline, udp_all=a.udp_all,
                                controller=sc.controller_name, udp_key=key, bus_signing=a.bus_signing,
-                               pin=a.pin, live=live_args(a))  # fmt: skip
+                               pin=a.pin, live=live_args(a), log_split=a.log_split)  # fmt: skip
         except ChildFailed as exc:
             print(f"heli-sitl: run failed: {exc}", file=sys.stderr)
             return 1
@@ -255,6 +255,12 @@ def build_parser() -> argparse.ArgumentParser:
         "command for a frame not answered within MS wall milliseconds (counted)",
     )
     run.add_argument("--log", metavar="PATH", help="MCAP log file (default logs/<scenario>-<id>.mcap)")
+    run.add_argument(
+        "--log-split",
+        metavar="SIZE_MB|DURATION_S",
+        help="the log as a folder of numbered parts (PATH "
+        "without .mcap), a new one after 200MB or 600s of simulated time (helisitl/logs/parts.py)",
+    )
     run.add_argument("--udp", metavar="URL", help="open a MAVLink UDP bridge, e.g. udpin:127.0.0.1:14550")
     run.add_argument(
         "--live",

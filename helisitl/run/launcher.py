@@ -42,6 +42,7 @@ import time
 import uuid
 from pathlib import Path
 
+from helisitl.logs.parts import parse_split, part_path, set_folder
 from helisitl.logs.recorder import VEHICLE_SYSID
 from helisitl.protocol.constants import EXIT_LOST, GCS_COMPID, GCS_SYSID, SIM_COMPID, SYSTEM_TIME_PERIOD_US
 from helisitl.transport import bus as busmod
@@ -139,6 +140,7 @@ def run(
     bus_signing: bool = False,
     pin: bool = False,
     live: list[str] | None = None,
+    log_split: str | None = None,
 ) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
     real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported, and
@@ -148,11 +150,20 @@ def run(
     a key drawn for this run (handed to the children in their environment); ``pin``: the simulator and
     the autopilot on one CPU, the recorder and this process on the others (:mod:`.placement`; nothing
     pinned with fewer than two CPUs or none free); ``live``: the arguments of a ``heli-gcs live`` child
-    (``--live [HOST:]PORT`` ...), started before the simulator. Raises ChildFailed naming what failed."""
+    (``--live [HOST:]PORT`` ...), started before the simulator; ``log_split``: the log as a folder of parts
+    (``SIZE_MB``/``DURATION_S``, :mod:`helisitl.logs.parts`; the returned path is the folder). Raises
+    ChildFailed naming what failed."""
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
     log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
-    check_log_path(log)
+    if log_split is not None:
+        try:
+            parse_split(log_split)
+        except ValueError as exc:
+            raise ChildFailed(f"--log-split: {exc}") from None
+        check_log_path(part_path(log, 0))
+    else:
+        check_log_path(log)
     meta = run_metadata(sc, scenario_arg, seed=seed, duration=duration, speed=speed,
                         controller=controller or sc.controller_name)  # fmt: skip
     cpus = placement.reserve() if pin else None
@@ -165,11 +176,12 @@ def run(
     plan = plan_run(sc, scenario_arg, run_id=run_id, port=busmod.free_tcp_port(), log=log, duration=duration,
                     seed=seed, speed=speed, controller=controller, metadata=meta, hub_name=HUB_NAME,
                     deadline_ms=deadline_ms, env=env, pair_env=cpus.env(True) if cpus else None,
-                    others_env=cpus.env(False) if cpus else None, live=tuple(live) if live else None)  # fmt: skip
+                    others_env=cpus.env(False) if cpus else None, live=tuple(live) if live else None,
+                    log_split=log_split)  # fmt: skip
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
     try:
         return _fly(sc, plan, quiet=quiet, udp=udp, udp_all=udp_all, udp_key=udp_key, stall_s=stall_s,
-                    bus_key=bus_key, duration=duration)  # fmt: skip
+                    bus_key=bus_key, duration=duration, log=set_folder(log) if log_split else log)  # fmt: skip
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
@@ -184,7 +196,7 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration):
+def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, log):
     from gcs import Vehicle
     from gcs.transport import BusTransport, SimulatorClock
     from helisitl.logs.logscore import ScoreFailed, score_in_child
@@ -236,14 +248,14 @@ def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration):
                 bridge.close()
             supervisor.stop_in_reverse()
     recorder_status = supervisor.children["recorder"].proc.returncode
-    check_log(plan.log, duration if sim.proc.returncode == 0 else None, recorder_status)
+    check_log(log, duration if sim.proc.returncode == 0 else None, recorder_status)
     try:  # in a child: the scoring's memory grows with the run and would stay this process's (logscore)
-        scores = score_in_child(plan.log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale,
+        scores = score_in_child(log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale,
                                 sc.control_dt_us * 1e-6, lost=sim.proc.returncode == EXIT_LOST)  # fmt: skip
     except ScoreFailed as exc:
         raise ChildFailed(str(exc)) from None
     pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held"), "ignored_clock": pacing["ignored_clock"]}
-    return scores, plan.log, pace
+    return scores, log, pace
 
 
 def _cpu_ticks(pid: int) -> int:

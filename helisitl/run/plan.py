@@ -76,11 +76,12 @@ def plan_run(sc, scenario_arg: str, *, run_id: str, port: int, log: Path, durati
              hub_name: str = "launcher", deadline_ms: float | None = None, sim_args: tuple[str, ...] = (),
              autopilot_args: tuple[str, ...] = (), env: dict[str, str] | None = None,
              pair_env: dict[str, str] | None = None, others_env: dict[str, str] | None = None,
-             live: tuple[str, ...] | None = None) -> RunPlan:  # fmt: skip
+             live: tuple[str, ...] | None = None, log_split: str | None = None) -> RunPlan:  # fmt: skip
     """The plan of one run. ``controller``: the autopilot's ``--controller`` (None: the scenario's);
     ``env``: for every child (e.g. the bus signing key), ``pair_env`` / ``others_env`` on top of it for the
     lockstep pair / the others (the CPU placement); ``live``: the arguments of a live view (``heli-gcs live``:
-    one more ground-side reader, started before the simulator, off the pair's CPU), None for none."""
+    one more ground-side reader, started before the simulator, off the pair's CPU), None for none; ``log_split``:
+    the recorder's ``--split`` (a set of parts, :mod:`helisitl.logs.parts`), None for one file."""
     member = member_args(run_id, port)
     common = dict(env or {})
 
@@ -92,7 +93,8 @@ def plan_run(sc, scenario_arg: str, *, run_id: str, port: int, log: Path, durati
     viewer = (spec(LIVE, ["gcs.live.process", *member, *live]),) if live else ()
     return RunPlan(run_id, port, log, hub_name, metadata, (
         spec(RECORDER, ["helisitl.logs.logcli", "record", *member, "--out", str(log), "--meta-json",
-                        json.dumps(metadata), "--stop-when-gone", hub_name]),
+                        json.dumps(metadata), "--stop-when-gone", hub_name,
+                        *(["--split", log_split] if log_split else [])]),
         spec(AUTOPILOT, ["autopilot.process", "--scenario", scenario_arg, *autopilot_args, *chosen, *member]),
         *viewer,
         spec(SIMULATOR, ["simulator.process", *simulator_args(scenario_arg, duration=duration, seed=seed, speed=speed,
