@@ -118,3 +118,21 @@ def test_live_split_run_scores_as_the_unsplit_run(tmp_path):
     done = subprocess.run([sys.executable, "-m", "helisitl.logs.logcli", "metrics", "--json", str(paths[0].parent)],
                           capture_output=True, text=True, timeout=300)  # fmt: skip
     assert done.returncode == 0 and json.loads(done.stdout)["X"] == unsplit_metrics["X"], done.stderr
+
+
+def test_heli_log_info_and_recover_take_the_set(source_log, tmp_path):
+    from helisitl.logs import logcli
+
+    _stats, paths = replay(source_log, tmp_path / "split.mcap", Split(max_ns=3 * 10**9))
+    last = paths[-1]
+    last.write_bytes(last.read_bytes()[: last.stat().st_size * 2 // 3])  # a killed recorder: the last part cut
+    assert read_messages(paths[0].parent).truncated
+    done = subprocess.run([sys.executable, "-m", "helisitl.logs.logcli", "info", str(paths[0].parent)],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0 and f"in {len(paths)} parts, TRUNCATED" in done.stdout, done.stdout + done.stderr
+    assert logcli.main(["recover", str(paths[0])]) == 0
+    repaired = parts_of(paths[0].parent.with_name("split.recovered"))
+    assert len(repaired) == len(paths) and not read_messages(repaired[0]).truncated
+    kept = list(read_messages(repaired[0].parent, order="file"))
+    assert 0 < len(kept) < len(list(read_messages(source_log, order="file"))) * 2  # raw + twins, cut short
+    assert kept[: len(kept) // 2] == list(read_messages(paths[0].parent, order="file"))[: len(kept) // 2]

@@ -9,6 +9,9 @@
     heli-log recover LOG [--out PATH]                rewrite a truncated log with an index
     heli-log json LOG --out PATH [--json-rate HZ]    a copy with the JSON twins at another rate
 
+A LOG is one file or a split log (``--split``, :mod:`helisitl.logs.parts`), given as its folder or a part: the
+set reads as one log; ``recover`` rewrites every part into a new set, ``json`` takes one file.
+
 Each subcommand is a thin function ``cmd_<name>(args) -> int`` registered in :func:`build_parser`;
 the work is done in loginfo, logseries/metrics, logplot, logreport, logexport. A bad input (missing
 file, not MCAP, a log without the needed channels) is one line on stderr and exit status 2; a
@@ -189,6 +192,8 @@ def cmd_report(args) -> int:
 
 def cmd_recover(args) -> int:
     src = Path(args.log)
+    if len(files := parts.parts_of(src)) > 1:
+        return _recover_set(src, files, args.out)
     if not src.is_file():
         raise LogError(f"{src}: no such file")
     with open(src, "rb") as f:
@@ -201,8 +206,23 @@ def cmd_recover(args) -> int:
     return 0
 
 
+def _recover_set(src: Path, files: list[Path], out: str | None) -> int:
+    """Every part of a split log rewritten with a valid index (a killed recorder leaves its last part cut), into
+    the folder ``out`` (default: the set's folder + ``.recovered``) as a set of its own."""
+    folder = Path(out) if out else files[0].parent.with_name(files[0].parent.name + ".recovered")
+    folder.mkdir(parents=True, exist_ok=True)
+    for index, part in enumerate(files):
+        result = logcopy.recover(part, folder / f"{folder.name}.{index:0{parts.PART_DIGITS}d}.mcap")
+        state = "truncated input, recovered" if result.truncated else "complete, rewritten"
+        print(f"{part.name}: {result.messages} messages on {result.channels} channels ({state})")
+    print(f"{folder}: {len(files)} parts")
+    return 0
+
+
 def cmd_json(args) -> int:
     src = Path(args.log)
+    if len(parts.parts_of(src)) > 1:
+        raise LogError(f"{src}: a split log; heli-log json rewrites one file, give it a part")
     if not src.is_file():
         raise LogError(f"{src}: no such file")
     with open(src, "rb") as f:
@@ -291,7 +311,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     fix = sub.add_parser("recover", help="rewrite a truncated log (recorder killed) with a valid index")
     fix.add_argument("log", metavar="IN")
-    fix.add_argument("--out", metavar="OUT", help="output file (default IN's name + .recovered.mcap)")
+    fix.add_argument(
+        "--out",
+        metavar="OUT",
+        help="output file (default IN's name + .recovered.mcap; a split log: a folder, default the set's + .recovered)",
+    )
     fix.set_defaults(func=cmd_recover)
 
     js = sub.add_parser("json", help="a copy of a log with the JSON twins made anew from the raw frames")

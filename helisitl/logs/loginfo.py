@@ -8,6 +8,7 @@ HELI_LINK_STATS) and every channel with its message count and rate in simulated 
 from __future__ import annotations
 
 from . import logread
+from .parts import parts_of
 
 LINK_FIELDS = ("frames_ok", "bad_crc", "bad_length", "bad_signature", "unknown_id", "resends", "late")
 TRUNCATED_NOTE = ("TRUNCATED: the file has no footer (was the recorder killed?); everything up to its last "
@@ -78,8 +79,10 @@ def _counters(log: logread.Log) -> list[str]:
 
 def describe(path) -> str:
     log = logread.read(path, _wanted)
-    size = log.path.stat().st_size
-    lines = [f"{log.path}  ({size / 1e6:.1f} MB, {'TRUNCATED' if log.truncated else 'complete'})"]
+    files = parts_of(path)  # a split log: its parts
+    size = sum(f.stat().st_size for f in files)
+    split = f" in {len(files)} parts" if len(files) > 1 else ""
+    lines = [f"{log.path}  ({size / 1e6:.1f} MB{split}, {'TRUNCATED' if log.truncated else 'complete'})"]
     if log.truncated:
         lines.append(TRUNCATED_NOTE)
     span = log.time_range_ns()
