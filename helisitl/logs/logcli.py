@@ -9,7 +9,7 @@
     heli-log recover LOG [--out PATH]                rewrite a truncated log with an index
     heli-log json LOG --out PATH [--json-rate HZ]    a copy with the JSON twins at another rate
 
-A LOG is one file or a split log (``--split``, :mod:`helisitl.logs.parts`), given as its folder or a part: the
+A LOG is one file or a split log (``--split``, :mod:`helisitl.logs.parts`), given as its folder or first part: the
 set reads as one log; ``recover`` rewrites every part into a new set, ``json`` takes one file.
 
 Each subcommand is a thin function ``cmd_<name>(args) -> int`` registered in :func:`build_parser`;
@@ -25,6 +25,7 @@ from pathlib import Path
 
 from helisitl.logs import channels, logcopy, parts, recorder
 from helisitl.logs.logread import MAGIC, LogError
+from helisitl.logs.sink import EXIT_LOG_WRITE
 from helisitl.transport import bus as bus_mod
 
 EXIT_BAD_INPUT = 2
@@ -68,6 +69,9 @@ def cmd_record(args) -> int:
         json_rates=rates,
         split=split,
     )
+    if stats.write_failed:
+        print(f"heli-log record: {stats.write_failed}", file=sys.stderr)
+        return EXIT_LOG_WRITE
     c = stats.counters
     cpu = f", CPU {stats.process_cpu_s / stats.wall_s:.0%} of a core" if stats.wall_s > 0 else ""
     lost = (

@@ -329,7 +329,7 @@ class _Scanner:
 
 
 def read(path, topics=None) -> Log:
-    """Read a log, one file or a split log's set of parts (its folder or a part, :mod:`.parts`: one log, the parts'
+    """Read a log, one file or a split log's set of parts (its folder or first part, :mod:`.parts`: one log, the parts'
     channels put end to end); ``topics``: None (decode every channel), a predicate on the topic, or a tuple
     of topic prefixes. Channels not wanted are still counted (``Log.channels``)."""
     paths = parts_of(path)
@@ -401,7 +401,7 @@ class LogReader:
     True for it. Memory is bounded by the chunks whose time spans overlap, not by the file's length: the
     chunks are merged by their earliest log time, each decompressed when its turn comes.
 
-    A split log (its folder or a part, :mod:`.parts`) reads as one: the parts' messages merged by log time
+    A split log (its folder or first part, :mod:`.parts`) reads as one: the parts' messages merged by log time
     (ties in part order) or part after part; metadata records by name, a later part's over an earlier's;
     ``truncated`` if any part is.
     """

@@ -10,18 +10,21 @@ summary (:data:`~helisitl.logs.channels.RECORDER_METADATA`) is in the last part.
 A part ends once it holds SIZE bytes or DURATION simulated seconds, at a control-frame boundary: the next part
 starts with the simulator's state (ODOMETRY) of a new control step. A frame of the step before that comes
 over another link after it (the autopilot's, batched) lands in the new part: read as one log (every
-``heli-log`` command takes the folder or its first part, :func:`parts_of`) the set holds exactly the messages
-of an unsplit log, in the same order on every channel.
+``heli-log`` command takes the folder or its first part, :func:`parts_of`; a later part named alone is read
+alone) the set holds exactly the messages of an unsplit log, in the same order on every channel.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import errno
+import os
 import re
 from pathlib import Path
 
 from .channels import RUN_METADATA, new_writer
 
+FAULTS_ENV = "HELI_LOG_FAULTS"  # "enospc_after=BYTES": the log's files fail as a full disk would after BYTES (tests)
 PART_METADATA = "heli-sitl.part"
 PART_DIGITS = 3
 _PART = re.compile(r"^(?P<stem>.+)\.(?P<index>\d{3,})\.mcap$")
@@ -68,18 +71,53 @@ def part_path(log: Path, index: int) -> Path:
 
 
 def parts_of(path) -> list[Path]:
-    """The files of the log ``path``: a set's parts in order (given its folder or any part), else ``[path]``."""
+    """The files of the log ``path``: a set's parts in order given its folder or its first part; ``[path]`` for
+    any other file (a later part alone reads as itself)."""
     path = Path(path)
     if path.is_dir():
         found = sorted(((int(m["index"]), p) for p in path.iterdir() if (m := _PART.match(p.name))), key=lambda x: x[0])
         return [p for _i, p in found] or [path]
     m = _PART.match(path.name)
-    if m is None or not path.parent.is_dir():
+    if m is None or int(m["index"]) != 0 or not path.parent.is_dir():
         return [path]
     stem = m["stem"]
     found = sorted((int(mm["index"]), p) for p in path.parent.iterdir()
                    if (mm := _PART.match(p.name)) and mm["stem"] == stem)  # fmt: skip
     return [p for _i, p in found] or [path]
+
+
+def fault_budget(text: str | None = None) -> int | None:
+    """The bytes the log may take before its writes fail with ENOSPC (:data:`FAULTS_ENV`), None: no fault."""
+    text = os.environ.get(FAULTS_ENV, "") if text is None else text
+    key, _, value = text.partition("=")
+    if key.strip() != "enospc_after":
+        return None
+    try:
+        return max(0, int(value))
+    except ValueError:
+        return None
+
+
+class _FullDisk:
+    """A file whose writes fail with ENOSPC once the log's budget of bytes is spent (shared by the parts)."""
+
+    def __init__(self, file, budget: list[int]):
+        self._file, self._budget = file, budget
+
+    def write(self, data) -> int:
+        if len(data) > self._budget[0]:
+            raise OSError(errno.ENOSPC, f"{os.strerror(errno.ENOSPC)} (injected by {FAULTS_ENV})")
+        self._budget[0] -= len(data)
+        return self._file.write(data)
+
+    def flush(self) -> None:
+        self._file.flush()
+
+    def tell(self) -> int:
+        return self._file.tell()
+
+    def close(self) -> None:
+        self._file.close()
 
 
 class PartedWriter:
@@ -92,6 +130,8 @@ class PartedWriter:
         self._registrations: list[tuple] = []  # ("schema" | "channel", args, id), in the order made
         self.index = -1
         self.paths: list[Path] = []
+        budget = fault_budget()
+        self._budget = None if budget is None else [budget]
         self._open(0)
 
     def _open(self, start_ns: int) -> None:
@@ -99,6 +139,8 @@ class PartedWriter:
         path = part_path(self.path, self.index) if self.split is not None else self.path
         path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(path, "wb")  # noqa: SIM115 - closed by cut() or finish()
+        if self._budget is not None:
+            self._file = _FullDisk(self._file, self._budget)
         self.writer = new_writer(self._file, self.library)
         self.paths.append(path)
         if self.metadata:
@@ -149,3 +191,10 @@ class PartedWriter:
             self.writer.finish()
         finally:
             self._file.close()
+
+    def abandon(self) -> None:
+        """Close the current part as it stands (its writes failed): readable to its last complete chunk."""
+        try:
+            self._file.close()
+        except OSError:
+            pass

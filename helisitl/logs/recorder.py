@@ -71,6 +71,7 @@ from .sink import (  # noqa: F401
     MAX_CLOCK_STEP_NS,
     STAMP_AHEAD_NS,
     STAMP_BEHIND_NS,
+    LogWriteFailed,
     McapSink,
     RecorderStats,
     sample_frames,
@@ -162,6 +163,8 @@ class Recorder:
                     time.sleep(0.005)  # idle: let samples batch up rather than wake per sample
                 self._sink.maybe_flush()
             self._linger()
+        except LogWriteFailed as exc:  # a full or failing disk: the recording ends here, said once
+            log.error("%s", exc)
         finally:
             self._subscription.close()
             self._sink.stats.cpu_s = time.thread_time() - cpu0

@@ -63,6 +63,7 @@ from .channels import (
 from .parts import PartedWriter, Split
 
 FLUSH_INTERVAL_S = 1.0
+EXIT_LOG_WRITE = 5  # heli-log record's exit status when its file cannot be written (a full or failing disk)
 CLOCK_COMPID = SIM_COMPID  # the simulator's component id: the run's clock
 STAMP_AHEAD_NS = 1_000_000_000  # own stamps at most this far ahead of the clock are log times
 STAMP_BEHIND_NS = 60_000_000_000  # ... and at most this far behind it (late delivery, module doc)
@@ -86,6 +87,7 @@ class RecorderStats:
     counters: LinkCounters = dataclasses.field(default_factory=LinkCounters)
     last_time_usec: int = 0
     parts: int = 1  # files written: more than one for a split log
+    write_failed: str = ""  # why and where writing the file failed (the recording ended there); "" if it did not
     cpu_s: float = 0.0  # CPU time of the recording loop (its thread)
     process_cpu_s: float = 0.0  # of the whole process (zenoh's threads too; in a thread: everything)
     wall_s: float = 0.0
@@ -106,6 +108,10 @@ def sample_frames(payload) -> list:
 
 def _small_int(value) -> int:
     return value if isinstance(value, int) and 0 <= value < 1 << 31 else 0
+
+
+class LogWriteFailed(Exception):
+    """The log's file refused a write (ENOSPC, EIO): the recording ends; the message says where and why."""
 
 
 class _Source:
@@ -215,8 +221,18 @@ class McapSink:
                 self._write_log(route[1], payload, wall_ns)
             else:
                 self.stats.other += 1
+        except OSError as exc:  # the file, not the sample: nothing more can be written
+            raise self._failed(exc) from None
         except Exception:  # noqa: BLE001 - one sample must never end the recording; counted
             self.stats.write_errors += 1
+
+    def _failed(self, exc: OSError) -> LogWriteFailed:
+        where = self.writer.paths[-1]
+        reason = exc.strerror or str(exc)
+        self.stats.write_failed = (f"writing {where} failed at {self._clock * 1e-9:.3f} s of simulated time: {reason}; "
+                                   f"the parts before it are complete, it reads to its last complete chunk "
+                                   f"(heli-log recover repairs it)")  # fmt: skip
+        return LogWriteFailed(self.stats.write_failed)
 
     def _log_time(self, channel: MessageChannel, stamp: int | None, from_clock: bool) -> int:
         """Log time of a message with own stamp ``stamp`` (ns or None) on ``channel`` (module doc)."""
@@ -307,12 +323,18 @@ class McapSink:
     def maybe_flush(self, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
         if now - self._last_flush >= FLUSH_INTERVAL_S:
-            self.writer.flush()
+            try:
+                self.writer.flush()
+            except OSError as exc:
+                raise self._failed(exc) from None
             self._last_flush = now
 
     def finish(self) -> RecorderStats:
         s = self.stats
         s.parts = len(self.writer.paths)
+        if s.write_failed:  # no summary can go on a disk that refused the frames: the part is left as it stands
+            self.writer.abandon()
+            return s
         counts = {"frames": s.frames, "logs": s.logs, "other": s.other, "last_time_usec": s.last_time_usec,
                   "json": s.json, "json_rate_hz": rate_text(self._json_default),
                   "stamps_ignored": s.stamps_ignored, "stamps_behind": s.stamps_behind,

@@ -18,14 +18,17 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from helisitl.logs.sink import EXIT_LOG_WRITE
 from helisitl.protocol.constants import EXIT_LOST
 
 from . import guard
-from .plan import SIMULATOR, ChildSpec
+from .plan import RECORDER, SIMULATOR, ChildSpec
 
 STOPPED_S = 1.0  # a child stopped (SIGSTOP) this long fails the run
 STOP_S = 15.0  # wall seconds a child gets to stop on SIGINT before its group is killed
 FINISHED = {SIMULATOR: (0, EXIT_LOST)}  # the exit statuses that end a child's part of the run, not fail it
+# what a known exit status means, said after it
+EXPLAINED = {(RECORDER, EXIT_LOG_WRITE): ": it could not write the log (a full or failing disk; where and why above)"}
 
 
 class ChildFailed(RuntimeError):
@@ -90,7 +93,8 @@ class Child:
         if code is not None:
             if code in finished:
                 return
-            raise ChildFailed(f"{self.name} exited with status {code}")
+            why = EXPLAINED.get((self.name, code), "")
+            raise ChildFailed(f"{self.name} exited with status {code}{why}")
         if process_state(self.proc.pid) in ("T", "t"):
             now = time.monotonic() if now is None else now
             if self.stopped_since is None:

@@ -1,0 +1,54 @@
+"""A full or failing disk under the recorder: the recording ends saying where and why, every part before the
+failing one is complete, the failing one reads to its last complete chunk and ``heli-log recover`` repairs it;
+``heli-sitl run`` fails naming the recorder and its reason, and no other process crashes."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+from test_logsplit import DT, source_log  # noqa: F401 - the fixture
+
+from helisitl.logs import logcli
+from helisitl.logs.logread import read_messages
+from helisitl.logs.parts import FAULTS_ENV, Split, parts_of, set_folder
+from helisitl.logs.sink import LogWriteFailed, McapSink
+
+
+def test_a_full_disk_ends_the_recording_where_it_says(source_log, tmp_path, monkeypatch):  # noqa: F811
+    monkeypatch.setenv(FAULTS_ENV, "enospc_after=600000")
+    sink = McapSink(tmp_path / "full.mcap", {"scenario": "hover", "dt": str(DT)}, split=Split(max_ns=2 * 10**9))
+    with pytest.raises(LogWriteFailed) as failed:
+        for n, (topic, _t, frame) in enumerate(read_messages(source_log, topics=("/raw/",), order="file")):
+            _, _, sysid, compid, name = topic.split("/")
+            sink.write(f"heli/run/{sysid}/{compid}/mav/{name}", frame, n, watched=True)
+    stats = sink.finish()  # no summary on a full disk, and no exception either
+    paths = sink.paths
+    assert str(paths[-1]) in str(failed.value) and "No space left on device" in str(failed.value)
+    assert stats.write_failed == str(failed.value) and "s of simulated time" in stats.write_failed
+    assert len(paths) >= 2 and parts_of(paths[0]) == paths
+    assert all(not read_messages(p).truncated for p in paths[1:-1])  # the parts before it: complete
+    assert read_messages(paths[-1]).truncated and read_messages(paths[0].parent).truncated
+    kept = list(read_messages(paths[0].parent, order="file"))
+    assert kept and len(kept) < stats.frames + stats.json + 1
+    monkeypatch.delenv(FAULTS_ENV)
+    assert logcli.main(["recover", str(paths[0].parent)]) == 0
+    repaired = parts_of(set_folder(tmp_path / "full.recovered.mcap"))
+    assert len(repaired) == len(paths) and not any(read_messages(p).truncated for p in repaired)
+    assert list(read_messages(repaired[0].parent, order="file")) == kept
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_heli_sitl_run_fails_naming_the_full_disk(tmp_path):
+    log = tmp_path / "full.mcap"
+    env = dict(os.environ, TMPDIR=str(tmp_path), **{FAULTS_ENV: "enospc_after=2500000"})
+    done = subprocess.run([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", "120",
+                           "--log", str(log), "--log-split", "5s"], capture_output=True, text=True, timeout=540,
+                          env=env)  # fmt: skip
+    assert done.returncode != 0
+    assert "recorder exited with status 5: it could not write the log" in done.stderr, done.stderr[-3000:]
+    assert "No space left on device" in done.stderr and "Traceback" not in done.stderr, done.stderr[-3000:]
+    paths = parts_of(set_folder(log))
+    assert len(paths) >= 3 and all(not read_messages(p).truncated for p in paths[1:-1])
+    assert list(read_messages(paths[0].parent, order="file"))  # readable to the failure
