@@ -52,3 +52,25 @@ def test_heli_sitl_run_fails_naming_the_full_disk(tmp_path):
     paths = parts_of(set_folder(log))
     assert len(paths) >= 3 and all(not read_messages(p).truncated for p in paths[1:-1])
     assert list(read_messages(paths[0].parent, order="file"))  # readable to the failure
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_a_real_full_tmpfs(tmp_path):
+    """The same on a 3 MB tmpfs (needs the right to mount: root; skipped otherwise)."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(disk)], capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here (not root)")
+    try:
+        done = subprocess.run([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration",
+                               "120", "--log", str(disk / "real.mcap"), "--log-split", "5s"], capture_output=True,
+                              text=True, timeout=540, env=dict(os.environ, TMPDIR=str(tmp_path)))  # fmt: skip
+        assert done.returncode != 0 and "recorder exited with status 5" in done.stderr, done.stderr[-3000:]
+        assert f"writing {disk}/real/real." in done.stderr and "No space left on device" in done.stderr
+        paths = parts_of(disk / "real")
+        assert len(paths) >= 3 and all(not read_messages(p).truncated for p in paths[1:-1])
+        assert logcli.main(["recover", str(disk / "real"), "--out", str(tmp_path / "kept")]) == 0
+        assert not read_messages(tmp_path / "kept").truncated
+    finally:
+        subprocess.run(["umount", str(disk)], capture_output=True)

@@ -174,7 +174,7 @@ class Recorder:
             self.gaps.close()
             self.gaps.into(stats)
             stats.lost_steps = self.steps.lost if self.steps is not None else 0
-            if stats.lost or stats.lost_steps:
+            if (stats.lost or stats.lost_steps) and not stats.write_failed:  # after a failed write: not loss
                 log.error("lost at least %d frames of the vehicle (%s), %d control steps", stats.lost,
                           stats.lost_by_source, stats.lost_steps)  # fmt: skip
             stats = self._sink.finish()
