@@ -136,3 +136,11 @@ def test_heli_log_info_and_recover_take_the_set(source_log, tmp_path):
     kept = list(read_messages(repaired[0].parent, order="file"))
     assert 0 < len(kept) < len(list(read_messages(source_log, order="file"))) * 2  # raw + twins, cut short
     assert kept[: len(kept) // 2] == list(read_messages(paths[0].parent, order="file"))[: len(kept) // 2]
+
+
+def test_runs_over_an_hour_are_split_by_default_unless_none():
+    from helisitl.run.launcher import LONG_RUN_SPLIT, log_split_for
+
+    assert log_split_for(3600.0, None) is None and log_split_for(3600.5, None) == LONG_RUN_SPLIT
+    assert log_split_for(7200.0, "none") is None and log_split_for(60.0, "5s") == "5s"
+    assert parse_split(LONG_RUN_SPLIT) == Split(max_ns=1800 * 10**9)

@@ -259,7 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--log-split",
         metavar="SIZE_MB|DURATION_S",
         help="the log as a folder of numbered parts (PATH "
-        "without .mcap), a new one after 200MB or 600s of simulated time (helisitl/logs/parts.py)",
+        "without .mcap), a new one after 200MB or 600s of simulated time (helisitl/logs/parts.py); runs over an "
+        "hour are split by 1800s unless 'none'",
     )
     run.add_argument("--udp", metavar="URL", help="open a MAVLink UDP bridge, e.g. udpin:127.0.0.1:14550")
     run.add_argument(

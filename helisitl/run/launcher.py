@@ -70,6 +70,9 @@ START_S = 120.0  # the simulator's first SYSTEM_TIME may take this long (imports
 TERM_GRACE_S = 3.0  # wall seconds the children get after the launcher's own SIGTERM, before their groups are killed
 END_TOLERANCE_S = 0.1  # a complete log reaches the simulator's end within this (simulated s)
 PROGRESS_POLL_S = 0.1  # wall seconds between the progress loop's looks at the clock and the children
+# runs longer than this (simulated s) are logged as a split log by default (~360 MB a part for a hover);
+# --log-split none keeps one file
+LONG_RUN_S, LONG_RUN_SPLIT = 3600.0, "1800s"
 
 LAUNCHER_SYSID, LAUNCHER_COMPID = GCS_SYSID, GCS_COMPID  # the launcher speaks as a ground station
 HUB_NAME = "launcher"  # the launcher's bus name: the recorder finishes its log when it leaves
@@ -122,6 +125,14 @@ def check_log(log: Path, duration_s: float | None, recorder_status: int | None) 
         raise ChildFailed(f"the log {log} is incomplete: " + "; ".join(problems))
 
 
+def log_split_for(duration: float, log_split: str | None) -> str | None:
+    """The split of a run's log: the one asked for, :data:`LONG_RUN_SPLIT` for a run over :data:`LONG_RUN_S`
+    when none was, None (one file) for ``"none"``."""
+    if log_split is None and duration > LONG_RUN_S:
+        return LONG_RUN_SPLIT
+    return None if log_split == "none" else log_split
+
+
 def run(
     sc,
     scenario_arg: str,
@@ -151,11 +162,13 @@ def run(
     the autopilot on one CPU, the recorder and this process on the others (:mod:`.placement`; nothing
     pinned with fewer than two CPUs or none free); ``live``: the arguments of a ``heli-gcs live`` child
     (``--live [HOST:]PORT`` ...), started before the simulator; ``log_split``: the log as a folder of parts
-    (``SIZE_MB``/``DURATION_S``, :mod:`helisitl.logs.parts`; the returned path is the folder). Raises
+    (``SIZE_MB``/``DURATION_S``, :mod:`helisitl.logs.parts`; the returned path is the folder; runs longer than
+    :data:`LONG_RUN_S` are split by :data:`LONG_RUN_SPLIT` unless it is ``"none"``). Raises
     ChildFailed naming what failed."""
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
     log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
+    log_split = log_split_for(duration, log_split)
     if log_split is not None:
         try:
             parse_split(log_split)
