@@ -100,6 +100,11 @@ class StepGaps:
             return None
         return cls(dt_us) if dt_us > 0 else None
 
+    def resume(self, last_us: int) -> None:
+        """Count from the step after ``last_us``, the newest an earlier recording of the run had: the steps
+        between it and this recording's first are lost."""
+        self.first, self.last, self.seen = last_us + self.dt_us, last_us, 0
+
     def note(self, frame) -> None:
         if len(frame) < HEADER_V2 + 1 or frame[0] != MAGIC_V2:
             return

@@ -26,6 +26,7 @@ from .channels import RUN_METADATA, new_writer
 
 FAULTS_ENV = "HELI_LOG_FAULTS"  # "enospc_after=BYTES": the log's files fail as a full disk would after BYTES (tests)
 PART_METADATA = "heli-sitl.part"
+REJOIN_METADATA = "heli-sitl.rejoin"  # a recorder restarted mid-run: the control frames it did not hear
 PART_DIGITS = 3
 _PART = re.compile(r"^(?P<stem>.+)\.(?P<index>\d{3,})\.mcap$")
 _SPLIT = re.compile(r"^\s*(?P<value>\d+(?:\.\d*)?)\s*(?P<unit>MB|M|s)\s*$", re.IGNORECASE)
@@ -98,6 +99,26 @@ def fault_budget(text: str | None = None) -> int | None:
         return None
 
 
+def _run_id(part: Path) -> str | None:
+    from .logread import read_messages
+
+    return read_messages(part).metadata.get(RUN_METADATA, {}).get("run_id")
+
+
+def last_state_us(log: Path, topic: str) -> int | None:
+    """The newest stamp (us) of ``topic`` (the simulator's raw ODOMETRY) in the parts of the split log ``log``
+    already written, the last readable one's, None if there is none (a restarted recorder's gap starts there)."""
+    from .logread import read
+
+    for part in reversed(parts_of(set_folder(log))):
+        if not _PART.match(part.name):
+            continue
+        table = read(part, (topic,)).tables.get(topic)
+        if table is not None and len(table):
+            return int(table.column("time_usec").max())
+    return None
+
+
 class _FullDisk:
     """A file whose writes fail with ENOSPC once the log's budget of bytes is spent (shared by the parts)."""
 
@@ -128,11 +149,24 @@ class PartedWriter:
         self.path, self.split, self.library = Path(path), split, library
         self.metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
         self._registrations: list[tuple] = []  # ("schema" | "channel", args, id), in the order made
-        self.index = -1
+        self.index = self._resume_index() if split is not None else -1
+        self.resumed = self.index >= 0  # this run's set had parts: a restarted recorder goes on after them
         self.paths: list[Path] = []
         budget = fault_budget()
         self._budget = None if budget is None else [budget]
         self._open(0)
+
+    def _resume_index(self) -> int:
+        """The index of the last part of this run already in the set (a restarted recorder goes on after it);
+        -1 for a new set, and a set of another run is replaced, as a new file replaces an old one."""
+        found = [p for p in parts_of(set_folder(self.path)) if _PART.match(p.name)]
+        if not found:
+            return -1
+        if self.metadata.get("run_id") and _run_id(found[-1]) == self.metadata["run_id"]:
+            return int(_PART.match(found[-1].name)["index"])
+        for old in found:
+            old.unlink()
+        return -1
 
     def _open(self, start_ns: int) -> None:
         self.index += 1

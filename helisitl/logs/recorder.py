@@ -63,7 +63,7 @@ from .logcopy import RecoverResult, recover, rewrite_json  # noqa: F401
 from .logread import LogReader, count_messages, read_messages  # noqa: F401
 from .logstream import read_log  # noqa: F401
 from .loss import REORDER_WINDOW, VEHICLE_SYSID, SequenceGaps, StepGaps  # noqa: F401
-from .parts import Split
+from .parts import REJOIN_METADATA, Split, last_state_us
 from .run_metadata import collect_run_metadata  # noqa: F401
 from .sink import (  # noqa: F401
     CLOCK_COMPID,
@@ -107,6 +107,11 @@ class Recorder:
         )
         self._sink = McapSink(self.path, metadata, json_rate_hz=json_rate_hz, json_rates=json_rates, split=split)
         self._sink.on_sender_frame = self._note_frame  # the sink splits and validates once, for both
+        self._rejoined_after = None  # restarted mid-run: the newest control step the earlier parts hold (us)
+        if self._sink.writer.resumed and self.steps is not None:
+            self._rejoined_after = last_state_us(self.path, f"/raw/{vehicle_sysid}/{CLOCK_COMPID}/ODOMETRY")
+            if self._rejoined_after is not None:
+                self.steps.resume(self._rejoined_after)
         self._stop = threading.Event()
         self._watch = bus.watch_peers(name=stop_when_gone) if stop_when_gone else None
 
@@ -133,6 +138,18 @@ class Recorder:
         self.gaps.note(frame)
         if self.steps is not None and source.is_clock and source.name == "ODOMETRY":
             self.steps.note(frame)
+            if self._rejoined_after is not None and self.steps.seen == 1:
+                self._note_rejoin()
+
+    def _note_rejoin(self) -> None:
+        """The gap of a restarted recording, in control frames, once its first one is heard."""
+        after, first, dt = self._rejoined_after, self.steps.last, self.steps.dt_us
+        missing = max(0, (first - after) // dt - 1)
+        self._sink.writer.add_metadata(REJOIN_METADATA, {"after_us": str(after), "first_us": str(first),
+                                                         "missing_steps": str(missing)})  # fmt: skip
+        log.warning("joined the run again: %d control frames missing (%.3f .. %.3f s)", missing, after * 1e-6,
+                    first * 1e-6)  # fmt: skip
+        self._rejoined_after = None
 
     def _watched_peer_gone(self) -> bool:
         event = self._watch.recv(0) if self._watch is not None else None
