@@ -14,7 +14,9 @@ holds, finished or not.
   earliest log time), not by the file's length.
 
 A file without footer (the recorder was killed) reads the same way, up to its last complete chunk;
-``Log.truncated`` / ``LogReader.truncated`` say so.
+``Log.truncated`` / ``LogReader.truncated`` say so. Both take a split log (:mod:`helisitl.logs.parts`) as one
+log, given its folder or its first part: :func:`read` puts the parts' channels end to end, :class:`LogReader`
+merges the parts' messages.
 """
 
 from __future__ import annotations

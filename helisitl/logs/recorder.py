@@ -1,4 +1,4 @@
-"""The live recorder: everything that crosses a run's bus, into one MCAP file.
+"""The live recorder: everything that crosses a run's bus, into one MCAP file or a split log's parts.
 
 A :class:`Recorder` drains the run's bus keys (one subscription to ``heli/<run>/**``) into a
 :class:`~helisitl.logs.sink.McapSink` (channels and log times: :mod:`helisitl.logs.sink`, the file's
@@ -8,6 +8,13 @@ has a Bus can record in a thread (:func:`start_recorder`). The file is finished 
 SIGTERM, or when a watched peer (the launcher) leaves; it is flushed at least once per wall second, so a
 SIGKILL loses at most about a second, and :func:`~helisitl.logs.logcopy.recover` rewrites such a file
 with a valid index and footer.
+
+Split (``split``, :mod:`helisitl.logs.parts`): numbered parts. A recorder started again on its run's split log
+(killed, then ``heli-log record --run-id ID --split ...`` again) writes new parts after the ones there and
+counts the control frames between the last step they hold and the first it hears: a ``heli-sitl.rejoin``
+metadata record and the summary's ``lost_steps``. A file that refuses a write (a full or failing disk) ends
+the recording: ``stats.write_failed`` says where and why, ``heli-log record`` exits with
+:data:`~helisitl.logs.sink.EXIT_LOG_WRITE`, and the parts before it are complete.
 
 Cost (bench/bench_recorder.py replays a run's frames through :class:`McapSink`): raw frames go in at
 the full rate with little per-frame work (check, read the stamp, one record). The JSON twins for
