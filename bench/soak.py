@@ -14,8 +14,9 @@ Every ``--period`` wall seconds the resident memory (VmRSS), open file descripto
 its children and the three clients are read from /proc, with the simulated time (the simulator's SYSTEM_TIME,
 read here off the bus). Written to DIR: ``soak.json`` (every sample), ``soak.md`` (per process: at the first
 simulated minute, at the end, the growth) and ``soak.png`` (the three against simulated time). The bound, the
-issue's acceptance: after the first simulated minute no process grows by more than 5 MB, nor by one file
-descriptor or thread. Exit status 0 within it, 1 beyond it, 2 when the run failed.
+issue's acceptance: after the first simulated minute and in flight no process grows by more than 5 MB (its
+peak), nor by one file descriptor or thread (its last value); the launcher's memory is held to it up to its
+exit (its scoring included). Exit status 0 within it, 1 beyond it, 2 when the run failed.
 """
 
 from __future__ import annotations
@@ -239,13 +240,16 @@ def soak(hours: float, period: float, out: Path, every: float, scenario: str) ->
     return figures(series, launcher.returncode, clock.t, duration, out)
 
 
-def growth(samples: list[dict], key: str, whole: bool = False) -> tuple[int | None, int | None, int | None]:
-    """(value at the first simulated minute, last value, largest rise over it) of one process, in flight (the
-    stops after it start and end threads) or, ``whole``, to its exit (the launcher's memory through its scoring)."""
-    after = [s[key] for s in samples if s["sim_s"] >= FIRST_MINUTE_S and (whole or s["flying"])]
+def growth(samples: list[dict], key: str, end_s: float, whole: bool = False) -> tuple[int | None, ...]:
+    """(value at the first simulated minute, last value, growth) of one process in flight, up to the last
+    simulated second (the stops after it start and end threads) or, ``whole``, to its exit (the launcher's
+    memory through its scoring). Memory grows by its peak over the first value; descriptors and threads by
+    their last value over the first (one opened and closed between two samples is not growth)."""
+    after = [s[key] for s in samples
+             if s["sim_s"] >= FIRST_MINUTE_S and (whole or (s["flying"] and s["sim_s"] < end_s - 1.0))]  # fmt: skip
     if len(after) < 2:
         return None, None, None
-    return after[0], after[-1], max(after) - after[0]
+    return after[0], after[-1], (max(after) if key == "rss_kb" else after[-1]) - after[0]
 
 
 def figures(series: dict, status: int, sim_t: float, duration: float, out: Path) -> dict:
@@ -255,7 +259,8 @@ def figures(series: dict, status: int, sim_t: float, duration: float, out: Path)
         judged = entry["name"] not in ("scoring",)  # a short-lived child: it has no first minute
         row = {**entry}
         for key in ("rss_kb", "fds", "threads"):
-            first, last, rise = growth(entry["samples"], key, whole=key == "rss_kb" and entry["name"] == "launcher")
+            whole = key == "rss_kb" and entry["name"] == "launcher"
+            first, last, rise = growth(entry["samples"], key, sim_t, whole)
             row[key] = {"at_minute": first, "end": last, "growth": rise}
             bound = RSS_BOUND_KB if key == "rss_kb" else 0
             if judged and rise is not None and rise > bound:

@@ -80,7 +80,7 @@ def test_soak_bench_tiny(tmp_path):
     names = {p["name"] for p in figures["processes"]}
     assert {"launcher", "recorder", "autopilot", "simulator", "station", "reader", "udp-client"} <= names, names
     for p in figures["processes"]:
-        assert len(p["samples"]) >= 10, p["name"]
+        assert len(p["samples"]) >= (1 if p["name"] == "scoring" else 10), p["name"]  # scoring: a short child
         assert all(s["rss_kb"] > 0 and s["fds"] > 0 and s["threads"] > 0 for s in p["samples"]), p["name"]
     assert figures["simulated_s"] >= 149.0
     assert figures["station"]["updates"] > 0 and figures["reader"]["messages"] > 0
