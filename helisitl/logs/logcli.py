@@ -9,6 +9,9 @@
     heli-log recover LOG [--out PATH]                rewrite a truncated log with an index
     heli-log json LOG --out PATH [--json-rate HZ]    a copy with the JSON twins at another rate
 
+A LOG is one file or a split log (``--split``, :mod:`helisitl.logs.parts`), given as its folder or first part: the
+set reads as one log; ``recover`` rewrites every part into a new set, ``json`` takes one file.
+
 Each subcommand is a thin function ``cmd_<name>(args) -> int`` registered in :func:`build_parser`;
 the work is done in loginfo, logseries/metrics, logplot, logreport, logexport. A bad input (missing
 file, not MCAP, a log without the needed channels) is one line on stderr and exit status 2; a
@@ -20,8 +23,9 @@ import json
 import sys
 from pathlib import Path
 
-from helisitl.logs import channels, logcopy, recorder
+from helisitl.logs import channels, logcopy, parts, recorder
 from helisitl.logs.logread import MAGIC, LogError
+from helisitl.logs.sink import EXIT_LOG_WRITE
 from helisitl.transport import bus as bus_mod
 
 EXIT_BAD_INPUT = 2
@@ -54,6 +58,7 @@ def cmd_record(args) -> int:
     meta.setdefault("run_id", args.run_id)
     path = Path(args.out) if args.out else recorder.default_log_path(args.run_id)
     rate, rates = args.json_rate
+    split = parse_split_arg(args.split)
     stats = recorder.record(
         args.run_id,
         path,
@@ -62,7 +67,11 @@ def cmd_record(args) -> int:
         stop_when_gone=args.stop_when_gone,
         json_rate_hz=rate,
         json_rates=rates,
+        split=split,
     )
+    if stats.write_failed:
+        print(f"heli-log record: {stats.write_failed}", file=sys.stderr)
+        return EXIT_LOG_WRITE
     c = stats.counters
     cpu = f", CPU {stats.process_cpu_s / stats.wall_s:.0%} of a core" if stats.wall_s > 0 else ""
     lost = (
@@ -70,12 +79,23 @@ def cmd_record(args) -> int:
         if stats.lost or stats.lost_steps
         else ""
     )
+    shown = f"{parts.set_folder(path)}/ ({stats.parts} parts)" if split is not None else path
     print(
-        f"{path}: {stats.frames} frames, {stats.logs} log lines, {stats.json} JSON twins, "
+        f"{shown}: {stats.frames} frames, {stats.logs} log lines, {stats.json} JSON twins, "
         f"dropped {c.dropped} (crc {c.bad_crc}, length {c.bad_length}, unknown id {c.unknown_id}){lost}{cpu}",
         file=sys.stderr,
     )
     return 3 if lost else 0  # a recorder that lost frames says so in its exit status too
+
+
+def parse_split_arg(text: str | None):
+    """--split SIZE_MB|DURATION_S as a :class:`~helisitl.logs.parts.Split` (None: one file); LogError if bad."""
+    if text is None:
+        return None
+    try:
+        return parts.parse_split(text)
+    except ValueError as exc:
+        raise LogError(f"--split: {exc}") from None
 
 
 class JsonRates(argparse.Action):
@@ -176,6 +196,8 @@ def cmd_report(args) -> int:
 
 def cmd_recover(args) -> int:
     src = Path(args.log)
+    if len(files := parts.parts_of(src)) > 1:
+        return _recover_set(src, files, args.out)
     if not src.is_file():
         raise LogError(f"{src}: no such file")
     with open(src, "rb") as f:
@@ -188,8 +210,23 @@ def cmd_recover(args) -> int:
     return 0
 
 
+def _recover_set(src: Path, files: list[Path], out: str | None) -> int:
+    """Every part of a split log rewritten with a valid index (a killed recorder leaves its last part cut), into
+    the folder ``out`` (default: the set's folder + ``.recovered``) as a set of its own."""
+    folder = Path(out) if out else files[0].parent.with_name(files[0].parent.name + ".recovered")
+    folder.mkdir(parents=True, exist_ok=True)
+    for index, part in enumerate(files):
+        result = logcopy.recover(part, folder / f"{folder.name}.{index:0{parts.PART_DIGITS}d}.mcap")
+        state = "truncated input, recovered" if result.truncated else "complete, rewritten"
+        print(f"{part.name}: {result.messages} messages on {result.channels} channels ({state})")
+    print(f"{folder}: {len(files)} parts")
+    return 0
+
+
 def cmd_json(args) -> int:
     src = Path(args.log)
+    if len(parts.parts_of(src)) > 1:
+        raise LogError(f"{src}: a split log; heli-log json rewrites one file, give it a part")
     if not src.is_file():
         raise LogError(f"{src}: no such file")
     with open(src, "rb") as f:
@@ -223,6 +260,10 @@ def build_parser() -> argparse.ArgumentParser:
                           f"{', '.join(channels.PER_STEP_MESSAGES)}), "
                           "HZ for all others (default: one per frame); 0 none, 'all' every frame. Raw frames "
                           "are always all kept")  # fmt: skip
+    rec.add_argument("--split", metavar="SIZE_MB|DURATION_S",
+                     help="write the log as a folder of numbered parts (PATH without .mcap), each a valid MCAP, "
+                          "a new one after SIZE megabytes (200MB) or DURATION simulated seconds (600s); every "
+                          "heli-log command takes the folder or its first part as the log")  # fmt: skip
     rec.add_argument(
         "--stop-when-gone",
         metavar="NAME",
@@ -274,7 +315,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     fix = sub.add_parser("recover", help="rewrite a truncated log (recorder killed) with a valid index")
     fix.add_argument("log", metavar="IN")
-    fix.add_argument("--out", metavar="OUT", help="output file (default IN's name + .recovered.mcap)")
+    fix.add_argument(
+        "--out",
+        metavar="OUT",
+        help="output file (default IN's name + .recovered.mcap; a split log: a folder, default the set's + .recovered)",
+    )
     fix.set_defaults(func=cmd_recover)
 
     js = sub.add_parser("json", help="a copy of a log with the JSON twins made anew from the raw frames")

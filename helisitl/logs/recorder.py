@@ -1,4 +1,4 @@
-"""The live recorder: everything that crosses a run's bus, into one MCAP file.
+"""The live recorder: everything that crosses a run's bus, into one MCAP file or a split log's parts.
 
 A :class:`Recorder` drains the run's bus keys (one subscription to ``heli/<run>/**``) into a
 :class:`~helisitl.logs.sink.McapSink` (channels and log times: :mod:`helisitl.logs.sink`, the file's
@@ -8,6 +8,13 @@ has a Bus can record in a thread (:func:`start_recorder`). The file is finished 
 SIGTERM, or when a watched peer (the launcher) leaves; it is flushed at least once per wall second, so a
 SIGKILL loses at most about a second, and :func:`~helisitl.logs.logcopy.recover` rewrites such a file
 with a valid index and footer.
+
+Split (``split``, :mod:`helisitl.logs.parts`): numbered parts. A recorder started again on its run's split log
+(killed, then ``heli-log record --run-id ID --split ...`` again) writes new parts after the ones there and
+counts the control frames between the last step they hold and the first it hears: a ``heli-sitl.rejoin``
+metadata record and the summary's ``lost_steps``. A file that refuses a write (a full or failing disk) ends
+the recording: ``stats.write_failed`` says where and why, ``heli-log record`` exits with
+:data:`~helisitl.logs.sink.EXIT_LOG_WRITE`, and the parts before it are complete.
 
 Cost (bench/bench_recorder.py replays a run's frames through :class:`McapSink`): raw frames go in at
 the full rate with little per-frame work (check, read the stamp, one record). The JSON twins for
@@ -63,6 +70,7 @@ from .logcopy import RecoverResult, recover, rewrite_json  # noqa: F401
 from .logread import LogReader, count_messages, read_messages  # noqa: F401
 from .logstream import read_log  # noqa: F401
 from .loss import REORDER_WINDOW, VEHICLE_SYSID, SequenceGaps, StepGaps  # noqa: F401
+from .parts import REJOIN_METADATA, Split, last_state_us
 from .run_metadata import collect_run_metadata  # noqa: F401
 from .sink import (  # noqa: F401
     CLOCK_COMPID,
@@ -70,6 +78,7 @@ from .sink import (  # noqa: F401
     MAX_CLOCK_STEP_NS,
     STAMP_AHEAD_NS,
     STAMP_BEHIND_NS,
+    LogWriteFailed,
     McapSink,
     RecorderStats,
     sample_frames,
@@ -94,6 +103,7 @@ class Recorder:
         json_rate_hz: float | None = None,
         json_rates: dict[str, float] | None = None,
         vehicle_sysid: int = VEHICLE_SYSID,
+        split: Split | None = None,
     ):
         self.bus = bus
         self.gaps = SequenceGaps(vehicle_sysid)
@@ -102,8 +112,13 @@ class Recorder:
         self._subscription: FrameSubscription = bus.subscribe_frames(
             run_key(bus.run_id), absolute=True, capacity=INBOX_CAPACITY
         )
-        self._sink = McapSink(self.path, metadata, json_rate_hz=json_rate_hz, json_rates=json_rates)
+        self._sink = McapSink(self.path, metadata, json_rate_hz=json_rate_hz, json_rates=json_rates, split=split)
         self._sink.on_sender_frame = self._note_frame  # the sink splits and validates once, for both
+        self._rejoined_after = None  # restarted mid-run: the newest control step the earlier parts hold (us)
+        if self._sink.writer.resumed and self.steps is not None:
+            self._rejoined_after = last_state_us(self.path, f"/raw/{vehicle_sysid}/{CLOCK_COMPID}/ODOMETRY")
+            if self._rejoined_after is not None:
+                self.steps.resume(self._rejoined_after)
         self._stop = threading.Event()
         self._watch = bus.watch_peers(name=stop_when_gone) if stop_when_gone else None
 
@@ -130,6 +145,18 @@ class Recorder:
         self.gaps.note(frame)
         if self.steps is not None and source.is_clock and source.name == "ODOMETRY":
             self.steps.note(frame)
+            if self._rejoined_after is not None and self.steps.seen == 1:
+                self._note_rejoin()
+
+    def _note_rejoin(self) -> None:
+        """The gap of a restarted recording, in control frames, once its first one is heard."""
+        after, first, dt = self._rejoined_after, self.steps.last, self.steps.dt_us
+        missing = max(0, (first - after) // dt - 1)
+        self._sink.writer.add_metadata(REJOIN_METADATA, {"after_us": str(after), "first_us": str(first),
+                                                         "missing_steps": str(missing)})  # fmt: skip
+        log.warning("joined the run again: %d control frames missing (%.3f .. %.3f s)", missing, after * 1e-6,
+                    first * 1e-6)  # fmt: skip
+        self._rejoined_after = None
 
     def _watched_peer_gone(self) -> bool:
         event = self._watch.recv(0) if self._watch is not None else None
@@ -160,6 +187,8 @@ class Recorder:
                     time.sleep(0.005)  # idle: let samples batch up rather than wake per sample
                 self._sink.maybe_flush()
             self._linger()
+        except LogWriteFailed as exc:  # a full or failing disk: the recording ends here, said once
+            log.error("%s", exc)
         finally:
             self._subscription.close()
             self._sink.stats.cpu_s = time.thread_time() - cpu0
@@ -169,7 +198,7 @@ class Recorder:
             self.gaps.close()
             self.gaps.into(stats)
             stats.lost_steps = self.steps.lost if self.steps is not None else 0
-            if stats.lost or stats.lost_steps:
+            if (stats.lost or stats.lost_steps) and not stats.write_failed:  # after a failed write: not loss
                 log.error("lost at least %d frames of the vehicle (%s), %d control steps", stats.lost,
                           stats.lost_by_source, stats.lost_steps)  # fmt: skip
             stats = self._sink.finish()
@@ -211,15 +240,23 @@ def record(
     compid: int = 0,
     json_rate_hz: float | None = None,
     json_rates: dict[str, float] | None = None,
+    split: Split | None = None,
 ) -> RecorderStats:
-    """Record a run in this process until SIGINT/SIGTERM (or the watched peer leaves).
+    """Record a run in this process until SIGINT/SIGTERM (or the watched peer leaves); ``split``: as a set of
+    parts (:mod:`.parts`).
 
     The recorder's liveliness token appears only once it is subscribed, so a launcher
     that waits for the peer ``recorder`` loses no frame.
     """
     with Bus(run_id, sysid, compid, name, config, liveliness=False) as bus:
         recorder = Recorder(
-            bus, path, metadata, stop_when_gone=stop_when_gone, json_rate_hz=json_rate_hz, json_rates=json_rates
+            bus,
+            path,
+            metadata,
+            stop_when_gone=stop_when_gone,
+            json_rate_hz=json_rate_hz,
+            json_rates=json_rates,
+            split=split,
         )
         previous = {}
         if threading.current_thread() is threading.main_thread():

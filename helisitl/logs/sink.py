@@ -24,8 +24,10 @@ the bus, bench/bench_recorder.py from a recorded run's frames.
 read back too.
 
 One channel per source and name rather than per name: the autopilot and a ground station both send
-HEARTBEAT, and a plot should not mix them. Durability: the writer is flushed at least once per wall
-second (:meth:`McapSink.maybe_flush`), so a SIGKILL loses at most about a second.
+HEARTBEAT, and a plot should not mix them. Split logs (``split``, :mod:`helisitl.logs.parts`): a new part
+starts before the simulator's ODOMETRY of a new control step once the current part is due. Durability: the
+writer is flushed at least once per wall second (:meth:`McapSink.maybe_flush`), so a SIGKILL loses at most
+about a second.
 """
 
 import dataclasses
@@ -56,11 +58,12 @@ from .channels import (
     SchemaRegistry,
     json_channel,
     json_periods,
-    open_log,
     rate_text,
 )
+from .parts import PartedWriter, Split
 
 FLUSH_INTERVAL_S = 1.0
+EXIT_LOG_WRITE = 5  # heli-log record's exit status when its file cannot be written (a full or failing disk)
 CLOCK_COMPID = SIM_COMPID  # the simulator's component id: the run's clock
 STAMP_AHEAD_NS = 1_000_000_000  # own stamps at most this far ahead of the clock are log times
 STAMP_BEHIND_NS = 60_000_000_000  # ... and at most this far behind it (late delivery, module doc)
@@ -83,6 +86,8 @@ class RecorderStats:
     lost_steps: int = 0  # the simulator's control frames (ODOMETRY) missing, from their stamps and dt
     counters: LinkCounters = dataclasses.field(default_factory=LinkCounters)
     last_time_usec: int = 0
+    parts: int = 1  # files written: more than one for a split log
+    write_failed: str = ""  # why and where writing the file failed (the recording ended there); "" if it did not
     cpu_s: float = 0.0  # CPU time of the recording loop (its thread)
     process_cpu_s: float = 0.0  # of the whole process (zenoh's threads too; in a thread: everything)
     wall_s: float = 0.0
@@ -103,6 +108,10 @@ def sample_frames(payload) -> list:
 
 def _small_int(value) -> int:
     return value if isinstance(value, int) and 0 <= value < 1 << 31 else 0
+
+
+class LogWriteFailed(Exception):
+    """The log's file refused a write (ENOSPC, EIO): the recording ends; the message says where and why."""
 
 
 class _Source:
@@ -142,9 +151,10 @@ class McapSink:
         *,
         json_rate_hz: float | None = None,
         json_rates: dict[str, float] | None = None,
+        split: Split | None = None,
     ):
         self.path = Path(path)
-        self._file, self.writer = open_log(self.path, metadata)
+        self.writer = PartedWriter(self.path, metadata, "heli-sitl recorder", split)
         self.stats = RecorderStats()
         self._decoder = FrameDecoder(self.stats.counters)
         self._layouts = layouts()
@@ -211,8 +221,18 @@ class McapSink:
                 self._write_log(route[1], payload, wall_ns)
             else:
                 self.stats.other += 1
+        except OSError as exc:  # the file, not the sample: nothing more can be written
+            raise self._failed(exc) from None
         except Exception:  # noqa: BLE001 - one sample must never end the recording; counted
             self.stats.write_errors += 1
+
+    def _failed(self, exc: OSError) -> LogWriteFailed:
+        where = self.writer.paths[-1]
+        reason = exc.strerror or str(exc)
+        self.stats.write_failed = (f"writing {where} failed at {self._clock * 1e-9:.3f} s of simulated time: {reason}; "
+                                   f"the parts before it are complete, it reads to its last complete chunk "
+                                   f"(heli-log recover repairs it)")  # fmt: skip
+        return LogWriteFailed(self.stats.write_failed)
 
     def _log_time(self, channel: MessageChannel, stamp: int | None, from_clock: bool) -> int:
         """Log time of a message with own stamp ``stamp`` (ns or None) on ``channel`` (module doc)."""
@@ -257,7 +277,10 @@ class McapSink:
                 stamp = layout.stamp_struct.unpack_from(frame, header + layout.stamp_offset)[0] * layout.stamp_ns
             else:
                 stamp = layout.stamp(frame[header : header + frame[1]])
+        previous = channel.last_ns
         t = self._log_time(channel, stamp, source.is_clock)
+        if source.is_clock and t > previous and layout.name == "ODOMETRY" and self.writer.due(t):
+            self._cut(t)  # the simulator's state of a new control step opens the next part
         self.writer.add_message(channel.raw_id, t, frame, wall_ns)
         self.stats.frames += 1
         if not channel.json_due(t):
@@ -287,21 +310,38 @@ class McapSink:
         self.writer.add_message(channel.raw_id, log_ns, json.dumps(entry).encode(), wall_ns)
         self.stats.logs += 1
 
+    def _cut(self, t: int) -> None:
+        self.writer.cut(t)
+        self.writer.flush()  # the new part's header, metadata and registrations on disk at once
+        self._last_flush = time.monotonic()
+
+    @property
+    def paths(self) -> list[Path]:
+        """The files written: the log, or the parts of a split log so far."""
+        return self.writer.paths
+
     def maybe_flush(self, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
         if now - self._last_flush >= FLUSH_INTERVAL_S:
-            self.writer.flush()
+            try:
+                self.writer.flush()
+            except OSError as exc:
+                raise self._failed(exc) from None
             self._last_flush = now
 
     def finish(self) -> RecorderStats:
         s = self.stats
+        s.parts = len(self.writer.paths)
+        if s.write_failed:  # no summary can go on a disk that refused the frames: the part is left as it stands
+            self.writer.abandon()
+            return s
         counts = {"frames": s.frames, "logs": s.logs, "other": s.other, "last_time_usec": s.last_time_usec,
                   "json": s.json, "json_rate_hz": rate_text(self._json_default),
                   "stamps_ignored": s.stamps_ignored, "stamps_behind": s.stamps_behind,
                   "clock_refused": s.clock_refused, "write_errors": s.write_errors,
                   "lost": s.lost, "loss_events": s.loss_events, "lost_steps": s.lost_steps,
                   "cpu_s": f"{s.cpu_s:.3f}", "process_cpu_s": f"{s.process_cpu_s:.3f}",
-                  "wall_s": f"{s.wall_s:.3f}"}  # fmt: skip
+                  "wall_s": f"{s.wall_s:.3f}", "parts": s.parts}  # fmt: skip
         counts.update({f"json_rate_hz.{name}": rate_text(p) for name, p in self._json_by_name.items()})
         counts.update({f"rx.{k}": v for k, v in s.counters.as_dict().items()})
         counts.update({f"lost.{source}": n for source, n in s.lost_by_source.items()})
@@ -309,5 +349,4 @@ class McapSink:
             self.writer.add_metadata(RECORDER_METADATA, {k: str(v) for k, v in counts.items()})
         finally:
             self.writer.finish()
-            self._file.close()
         return s

@@ -9,7 +9,9 @@ and trajectory as HELI_BOUNDARY / HELI_TRAJECTORY, each acknowledged: the path a
 script takes), arms, switches to trajectory, then starts the simulator and shows a progress
 bar in simulated time with the live real-time factor (the simulator's NAMED_VALUE_FLOAT
 ``rtf``). When the simulator finishes, autopilot and recorder are stopped with SIGINT (the log
-is finished properly) and the metrics are computed from the log. Ctrl-C stops every child and
+is finished properly) and the metrics are computed from the log, in a short-lived child
+(:mod:`helisitl.logs.logscore`: the scoring's memory grows with the run's length and must not stay
+this process's). Ctrl-C stops every child and
 still leaves a valid log.
 
 The children, their arguments and the bring-up order are the run's plan (:mod:`.plan`, :mod:`.bringup`),
@@ -40,11 +42,12 @@ import time
 import uuid
 from pathlib import Path
 
+from helisitl.logs.parts import parse_split, part_path, set_folder
 from helisitl.logs.recorder import VEHICLE_SYSID
 from helisitl.protocol.constants import EXIT_LOST, GCS_COMPID, GCS_SYSID, SIM_COMPID, SYSTEM_TIME_PERIOD_US
 from helisitl.transport import bus as busmod
 
-from . import metrics, placement
+from . import placement
 from .bringup import bring_up_vehicle, load_scenario, start_simulator  # noqa: F401 - load_scenario: for users
 from .bringup import wait_for_recorder as _wait_for_recorder  # noqa: F401 - the name tests use
 from .plan import LIVE, LOCKSTEP_PAIR, plan_run, run_metadata
@@ -67,6 +70,9 @@ START_S = 120.0  # the simulator's first SYSTEM_TIME may take this long (imports
 TERM_GRACE_S = 3.0  # wall seconds the children get after the launcher's own SIGTERM, before their groups are killed
 END_TOLERANCE_S = 0.1  # a complete log reaches the simulator's end within this (simulated s)
 PROGRESS_POLL_S = 0.1  # wall seconds between the progress loop's looks at the clock and the children
+# runs longer than this (simulated s) are logged as a split log by default (~360 MB a part for a hover);
+# --log-split none keeps one file
+LONG_RUN_S, LONG_RUN_SPLIT = 3600.0, "1800s"
 
 LAUNCHER_SYSID, LAUNCHER_COMPID = GCS_SYSID, GCS_COMPID  # the launcher speaks as a ground station
 HUB_NAME = "launcher"  # the launcher's bus name: the recorder finishes its log when it leaves
@@ -119,6 +125,14 @@ def check_log(log: Path, duration_s: float | None, recorder_status: int | None) 
         raise ChildFailed(f"the log {log} is incomplete: " + "; ".join(problems))
 
 
+def log_split_for(duration: float, log_split: str | None) -> str | None:
+    """The split of a run's log: the one asked for, :data:`LONG_RUN_SPLIT` for a run over :data:`LONG_RUN_S`
+    when none was, None (one file) for ``"none"``."""
+    if log_split is None and duration > LONG_RUN_S:
+        return LONG_RUN_SPLIT
+    return None if log_split == "none" else log_split
+
+
 def run(
     sc,
     scenario_arg: str,
@@ -137,6 +151,7 @@ def run(
     bus_signing: bool = False,
     pin: bool = False,
     live: list[str] | None = None,
+    log_split: str | None = None,
 ) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
     real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported, and
@@ -146,11 +161,22 @@ def run(
     a key drawn for this run (handed to the children in their environment); ``pin``: the simulator and
     the autopilot on one CPU, the recorder and this process on the others (:mod:`.placement`; nothing
     pinned with fewer than two CPUs or none free); ``live``: the arguments of a ``heli-gcs live`` child
-    (``--live [HOST:]PORT`` ...), started before the simulator. Raises ChildFailed naming what failed."""
+    (``--live [HOST:]PORT`` ...), started before the simulator; ``log_split``: the log as a folder of parts
+    (``SIZE_MB``/``DURATION_S``, :mod:`helisitl.logs.parts`; the returned path is the folder; runs longer than
+    :data:`LONG_RUN_S` are split by :data:`LONG_RUN_SPLIT` unless it is ``"none"``). Raises
+    ChildFailed naming what failed."""
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
     log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
-    check_log_path(log)
+    log_split = log_split_for(duration, log_split)
+    if log_split is not None:
+        try:
+            parse_split(log_split)
+        except ValueError as exc:
+            raise ChildFailed(f"--log-split: {exc}") from None
+        check_log_path(part_path(log, 0))
+    else:
+        check_log_path(log)
     meta = run_metadata(sc, scenario_arg, seed=seed, duration=duration, speed=speed,
                         controller=controller or sc.controller_name)  # fmt: skip
     cpus = placement.reserve() if pin else None
@@ -163,11 +189,12 @@ def run(
     plan = plan_run(sc, scenario_arg, run_id=run_id, port=busmod.free_tcp_port(), log=log, duration=duration,
                     seed=seed, speed=speed, controller=controller, metadata=meta, hub_name=HUB_NAME,
                     deadline_ms=deadline_ms, env=env, pair_env=cpus.env(True) if cpus else None,
-                    others_env=cpus.env(False) if cpus else None, live=tuple(live) if live else None)  # fmt: skip
+                    others_env=cpus.env(False) if cpus else None, live=tuple(live) if live else None,
+                    log_split=log_split)  # fmt: skip
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
     try:
         return _fly(sc, plan, quiet=quiet, udp=udp, udp_all=udp_all, udp_key=udp_key, stall_s=stall_s,
-                    bus_key=bus_key, duration=duration)  # fmt: skip
+                    bus_key=bus_key, duration=duration, log=set_folder(log) if log_split else log)  # fmt: skip
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
@@ -182,10 +209,10 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration):
+def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, log):
     from gcs import Vehicle
     from gcs.transport import BusTransport, SimulatorClock
-    from helisitl.logs.logseries import series_from_log
+    from helisitl.logs.logscore import ScoreFailed, score_in_child
 
     bridge = None
     sim = None
@@ -234,11 +261,14 @@ def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration):
                 bridge.close()
             supervisor.stop_in_reverse()
     recorder_status = supervisor.children["recorder"].proc.returncode
-    check_log(plan.log, duration if sim.proc.returncode == 0 else None, recorder_status)
-    series = series_from_log(plan.log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.control_dt_us * 1e-6)
-    series["lost"] = sim.proc.returncode == EXIT_LOST
+    check_log(log, duration if sim.proc.returncode == 0 else None, recorder_status)
+    try:  # in a child: the scoring's memory grows with the run and would stay this process's (logscore)
+        scores = score_in_child(log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale,
+                                sc.control_dt_us * 1e-6, lost=sim.proc.returncode == EXIT_LOST)  # fmt: skip
+    except ScoreFailed as exc:
+        raise ChildFailed(str(exc)) from None
     pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held"), "ignored_clock": pacing["ignored_clock"]}
-    return metrics.compute(series), plan.log, pace
+    return scores, log, pace
 
 
 def _cpu_ticks(pid: int) -> int:
