@@ -43,8 +43,12 @@ class LiveClient:
         self._reading = threading.Event()
         self._reading.set()
         self._closed = False
+        self._info = threading.Event()  # the server's first message, serverInfo, has come
         self._thread = threading.Thread(target=self._read, daemon=True, name="live-client")
         self._thread.start()
+        if not self._info.wait(open_timeout):  # its capabilities say what may be asked: wait for them
+            self.close()
+            raise OSError(f"no serverInfo from {url} within {open_timeout:g} s")
 
     # -- reading ----------------------------------------------------------------------------
     def _read(self) -> None:
@@ -82,6 +86,7 @@ class LiveClient:
         with self._lock:
             if op == "serverInfo":
                 self.server_info = msg
+                self._info.set()
             elif op == "advertise":
                 for ch in msg["channels"]:
                     self.channels[ch["id"]] = ch
