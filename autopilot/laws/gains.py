@@ -211,24 +211,26 @@ def from_scenario(data, controller: str | None = None) -> Gains:
     """The gains of a parsed scenario (:class:`helisitl.core.scenario.ScenarioData`): its [controller]
     table, with the plant model and limits taken from [vehicle], [disturbance] and [actuators], and
     the selectors of the controller named by ``controller`` (``--controller``) or else by the
-    scenario's ``[run] controller`` (autopilot.registry); ScenarioError if a filter would diverge at
-    the scenario's controller rate ([run] control_rate_hz)."""
+    scenario's ``[run] controller`` (autopilot.registry; a user's controller, autopilot.plugins, flies with
+    the proposed scheme's gains, whose limits, full scales and SPA margin it shares); ScenarioError if a
+    filter would diverge at the scenario's controller rate ([run] control_rate_hz)."""
     from helisitl.core.scenario import ScenarioError
 
     allowed = set(FIELDS) | set(ARRAY_FIELDS)
-    unknown = set(data.controller) - allowed
+    # a [controller.NAME] sub-table holds a user's controller's parameters (autopilot.plugins), not gains
+    table = {k: v for k, v in data.controller.items() if not isinstance(v, dict)}
+    unknown = set(table) - allowed
     if unknown:
         raise ScenarioError(f"{data.source}: controller.{sorted(unknown)[0]}: unknown key "
                             f"(allowed: {', '.join(sorted(allowed))})")  # fmt: skip
-    ctrl = dict(data.controller)
+    ctrl = table
     jx, jy, jz = data.inertia
     ctrl.update(mass=data.mass, jx=jx, jy=jy, jz=jz, g=data.g, gv=data.gv, gmu=data.gmu, **data.actuators)
     name = controller or data.controller_name
-    try:
-        ctrl.update(registry.selectors(name))  # the name sets the law, observer and ablation switches
-    except registry.UnknownController:
-        raise ScenarioError(f"{data.source}: run.controller: must be one of {', '.join(registry.NAMES)}, "
-                            f"got {name!r}") from None  # fmt: skip
+    if name not in registry.CONTROLLERS:  # a user's controller: the gains give it the limits and SPA margin
+        _check_user_controller(data, name)
+        name = registry.DEFAULT
+    ctrl.update(registry.selectors(name))  # the name sets the law, observer and ablation switches
     try:
         gains = from_mapping(ctrl)
     except GainsError as exc:
@@ -239,3 +241,16 @@ def from_scenario(data, controller: str | None = None) -> Gains:
         raise ScenarioError(f"{data.source}: run.control_rate_hz: controller at {1.0 / period:g} Hz: "
                             + "; ".join(problems))  # fmt: skip
     return gains
+
+
+def _check_user_controller(data, name: str) -> None:
+    """ScenarioError unless ``name`` loads (autopilot.plugins) and its ``[controller.NAME]`` table fits it."""
+    from helisitl.core.scenario import ScenarioError
+
+    from .. import api, plugins
+
+    try:
+        reg = plugins.resolve(name)
+        plugins.parameters_of(reg, data.controller.get(name))
+    except (registry.UnknownController, api.ControllerError) as exc:
+        raise ScenarioError(f"{data.source}: run.controller: {exc}") from None

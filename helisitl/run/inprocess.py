@@ -124,6 +124,8 @@ class RunLog:
     dt: float
     torque_max: float | None = None  # the controller's torque limit, N m (for the time-at-limit metric)
     control_every: int = 1  # plant steps per controller frame
+    signals: dict | None = None  # a user's controller's published signals, name -> (N,) (autopilot.api)
+    controller_faults: dict | None = None  # a user's controller's faults, kind -> frames (held commands)
 
 
 def run(scenario, duration: float | None = None, seed: int | None = None, gains=None, progress=None) -> RunLog:
@@ -137,6 +139,14 @@ def run(scenario, duration: float | None = None, seed: int | None = None, gains=
         raise ScenarioError(f"{scenario.source}: run.control_rate_hz: controller at {scenario.control_rate_hz:g} Hz: "
                             + "; ".join(problems))  # fmt: skip
     seed = scenario.seed if seed is None else seed
+    from autopilot import plugins
+
+    law = plugins.new_law(scenario.controller_name, scenario.controller.get(scenario.controller_name),
+                          scenario.controller_overrides, gains)  # fmt: skip
+    if not isinstance(law, plugins.BuiltinLaw):
+        from . import inprocess_user
+
+        return inprocess_user.run(scenario, law, duration, seed, gains, progress)
     n = int(round(duration / scenario.dt))
     every = scenario.control_every
     frames = -(-n // every)

@@ -36,6 +36,7 @@ from simulator.params import PlantParams
 class Scenario(ScenarioData):
     plant: PlantParams = None
     gains: gains_mod.Gains = None
+    controller_overrides: dict = None  # --set values of a user's controller's parameters (autopilot.plugins)
 
     def reference_table(self) -> np.ndarray:
         """The (REF_SIZE, SIGNAL_WIDTH) table the compiled loop evaluates into ``refs``."""
@@ -56,10 +57,15 @@ class Scenario(ScenarioData):
         return check_rate(copy)
 
     def with_controller(self, name: str) -> Scenario:
-        """A copy flying the registered controller ``name`` (proposed, ndo, pid, ...)."""
+        """A copy flying the controller ``name`` (proposed, ndo, pid, ..., or a user's: autopilot.plugins)."""
+        from autopilot import api, plugins
+
         try:
-            copy = self.with_gains(**registry.selectors(name))
-        except registry.UnknownController as exc:
+            reg = plugins.resolve(name)
+            if not reg.built_in:
+                plugins.parameters_of(reg, self.controller.get(name))
+            copy = self.with_gains(**registry.selectors(name if reg.built_in else registry.DEFAULT))
+        except (registry.UnknownController, api.ControllerError) as exc:
             raise ScenarioError(str(exc)) from None
         copy.controller_name = name
         return copy
