@@ -32,7 +32,12 @@ def build_parser() -> argparse.ArgumentParser:
         "and the initial boundaries (the trajectory comes over MAVLink unless --scenario-trajectory)",
     )
     ap.add_argument("--scenario-trajectory", action="store_true", help="also fly the scenario's trajectory")
-    ap.add_argument("--controller", choices=registry.NAMES, help="the controller to fly (default: the scenario's)")
+    ap.add_argument(
+        "--controller",
+        help="the controller to fly: "
+        + ", ".join(registry.NAMES)
+        + ", an installed one (heli-sitl controllers) or package.module:attribute (default: the scenario's)",
+    )
     ap.add_argument("--sysid", type=int, default=1)
     ap.add_argument("--rate", type=float, help="controller rate in Hz (default: the scenario's [run] control_rate_hz)")
     ap.add_argument("--state-gap", type=float, default=0.1, help="simulated seconds without state -> failsafe")

@@ -230,7 +230,9 @@ class PluginLaw:
         if not (np.array_equal(given_meas, meas) and np.array_equal(given_refs, self.refs)):
             return self._fault("mutated inputs", "wrote into its inputs")
         if out_of_range(raw):
-            return self._fault("not finite", f"returned {', '.join(f'{v:g}' for v in raw)} (not finite or beyond float32)")
+            return self._fault(
+                "not finite", f"returned {', '.join(f'{v:g}' for v in raw)} (not finite or beyond float32)"
+            )
         self.overrun = f"overran its period ({took * 1e3:.1f} ms > {dt * 1e3:.1f} ms)" if took > dt else None
         if self.overrun:  # counted and said, its command used: in lockstep simulated time waits for it
             self.faults["overrun"] += 1
@@ -250,3 +252,8 @@ def new_law(name: str, params_table: Mapping | None = None, overrides: Mapping |
     if reg.built_in:
         return BuiltinLaw(reg)
     return PluginLaw(reg, parameters_of(reg, params_table, overrides), vehicle_of(gains))
+
+
+def label_of(name: str) -> str:
+    """The row name of controller ``name`` in reports (Table 3's for the shipped ones)."""
+    return registry.LABELS.get(name) or resolve(name).label

@@ -50,7 +50,7 @@ from helisitl.protocol.constants import (
 )
 from helisitl.transport import bus as busmod
 
-from . import options
+from . import options, plugins
 from .laws import gains as gains_mod
 from .laws.controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
 from .services import arming
@@ -85,7 +85,7 @@ REFUSAL_QUIET_S = 1.0  # wall seconds in which the same refusal is said once (a 
 class Autopilot:
     def __init__(self, sc, bus, *, origin=DEFAULT_ORIGIN, state_gap_s=0.1, gcs_timeout_s=5.0, rate_hz=None,
                  references: refs_mod.References | None = None, local_scale: float = 0.0, gains=None,
-                 gcs_sysid: int = GCS_SYSID):  # fmt: skip
+                 gcs_sysid: int = GCS_SYSID, controller: str | None = None):  # fmt: skip
         # sc: the parsed scenario (helisitl.core.scenario.ScenarioData); gains built from it unless given
         self.sc, self.bus = sc, bus
         self.parameters = ParameterService(gains_mod.from_scenario(sc) if gains is None else gains,
@@ -127,7 +127,9 @@ class Autopilot:
         self.services = (self.commands, self.parameters, self.references, self.mission_service, LinkTiming(),
                          GroundStationWatch(self.failsafes, self.refusals, time.monotonic))  # fmt: skip
         self.dispatch = {name: service for service in self.services for name in service.handles}
-        self.ctrl = new_buffers()
+        # the law flown (autopilot.plugins): a shipped controller or a user's, guarded
+        name = controller or sc.controller_name
+        self.law = plugins.new_law(name, sc.controller.get(name), gains=self.gains)
         self.started = False
         self.refs_now = np.empty(REF_SIZE)
         self.fields = np.empty(ODOMETRY_FIELDS)
@@ -151,6 +153,8 @@ class Autopilot:
         odometry_to_state(fields, self.meas)
         evaluate_references(self.refs.table, 0.0, self.refs_now)
         run_step(self.meas, self.refs_now, self.gains, state, self.sc.dt, True, cmd, out, work)
+        if self.law.reg.form == plugins.COMPILED:  # compiled on its first call otherwise; restarted at arming
+            self.law.step(0.0, self.meas, self.refs_now, self.sc.dt, True, self.gains)
         normalise_command(cmd, self.gains.thrust_fullscale, self.gains.torque_fullscale, self.controls)
         self.meas[:] = 0.0
         self.controls[:] = 0.0
@@ -279,7 +283,6 @@ class Autopilot:
         self._check_gcs(t_us)
 
     def _control(self, t_us: int) -> None:
-        state, cmd, out, work = self.ctrl
         g = self.gains
         first_dt = self.ctrl_period_us * 1e-6  # = the in-process loop's controller dt
         dt = first_dt if self.last_ctrl_us is None or not self.started else (t_us - self.last_ctrl_us) * 1e-6
@@ -290,8 +293,18 @@ class Autopilot:
             r = self.refs_now
             self.emit(self.mission.desired(t_us, self.meas, r, self.started, g.spa_h_pos, r[REF_LOW:REF_LOW + 3],
                                            r[REF_UP:REF_UP + 3]))  # fmt: skip
-        run_step(self.meas, self.refs_now, g, state, dt, not self.started, cmd, out, work)
+        fault = self.law.step(t_us * 1e-6, self.meas, self.refs_now, dt, not self.started, g)
+        cmd, out = self.law.cmd, self.law.out
         self.last_ctrl_us = t_us
+        if self.law.overrun and self.quiet.say(self.law.overrun, time.monotonic()):
+            self.status(f"controller {self.law.reg.name}: {self.law.overrun}", SEVERITY_WARNING)
+        if fault is not None:  # a user's controller misbehaved: the same failsafe as a non-finite output
+            was_fault = self.ctrl_fault
+            self.failsafes.on_controller_output(t_us, False)
+            if not was_fault:
+                self.status(f"FAILSAFE {fault} at t={t_us / 1e6:.2f} s: holding command", SEVERITY_CRITICAL)
+            self._controller_fault(was_fault)
+            return
         fits = fits_float32(cmd) and fits_float32(out)
         was_fault = self.ctrl_fault
         self.emit(self.failsafes.on_controller_output(t_us, fits))
@@ -310,7 +323,7 @@ class Autopilot:
 
     def _log_internals(self, t_us: int) -> None:
         """HELI_CTRL_POS and HELI_CTRL_ATT of the control step at ``t_us``, into their batches."""
-        out = self.ctrl[2]
+        out = self.law.out
         pos = codec.ctrl_pos_values(t_us, out[O_POS_D : O_POS_D + 3 * codec.CTRL_POS_VECTORS], out[O_THRUST])
         self._pos_batch.add(self._pack_pos(pos), t_us)
         att = codec.ctrl_att_values(t_us, out[O_ATT_D : O_ATT_D + 3 * codec.CTRL_ATT_VECTORS])
@@ -430,12 +443,13 @@ def main(argv=None) -> int:
     with busmod.Bus(a.run_id, sysid=a.sysid, compid=AUTOPILOT_COMPID, name="autopilot", config=config) as bus:
         pilot = Autopilot(sc, bus, origin=tuple(a.origin), state_gap_s=a.state_gap, gcs_timeout_s=a.gcs_timeout,
                           rate_hz=a.rate, references=refs, local_scale=a.mission_local_scale, gains=gains,
-                          gcs_sysid=a.gcs_sysid)  # fmt: skip
+                          gcs_sysid=a.gcs_sysid, controller=a.controller)  # fmt: skip
         try:
             pilot.run()
         except KeyboardInterrupt:
             pass
-        bus.log(f"stopped after {pilot.steps} steps")
+        faults = ", ".join(f"{n} {kind}" for kind, n in sorted(pilot.law.faults.items()))
+        bus.log(f"stopped after {pilot.steps} steps" + (f"; controller faults: {faults}" if faults else ""))
     return 0
 
 

@@ -3,7 +3,9 @@
 heli-sitl run --scenario paper --in-process [--duration S] [--seed N] [--metrics-json PATH]
 heli-sitl run --scenario paper --in-process --ablations      # Table 3: proposed, no FLS/HODO/SPA
 heli-sitl run --scenario FILE.toml --set h12=3 --set use_fls=false ...
-heli-sitl run --scenario paper --controller ndo                # any name of autopilot/registry.py
+heli-sitl run --scenario paper --controller ndo                # any name of autopilot/registry.py,
+heli-sitl run --scenario paper --controller heli_lqr:LQR       # an installed one, or package.module:attribute
+heli-sitl controllers                                          # what can be flown, with its parameters
 heli-sitl compare --scenario paper [--seeds N]                 # every controller: Table 3 / Figure 17
 heli-sitl montecarlo --scenario paper --seeds 1000 [--vary mass_factor=0.9:1.1 ...]
 """
@@ -15,6 +17,7 @@ import json
 import sys
 from pathlib import Path
 
+from autopilot import plugins
 from autopilot.laws import registry
 from helisitl.analysis import metrics
 from helisitl.analysis.metrics import summary  # noqa: F401 - heli-sitl's table, also heli-log's
@@ -75,6 +78,8 @@ def run_in_process(sc, duration, seed, label, quiet=False) -> dict:
     finally:
         if bar is not None:
             bar.close()
+    if log.controller_faults:  # a user's controller's held frames (autopilot.plugins), not a metric
+        print("controller faults: " + ", ".join(f"{n} {k}" for k, n in sorted(log.controller_faults.items())))
     return metrics.compute(inprocess.series_from_runlog(log))
 
 
@@ -123,14 +128,51 @@ def run_ablations(sc, duration: float, seed: int, a) -> int:
     return 0
 
 
+CONTROLLER_HELP = ("the controller to fly (default: the scenario's): " + ", ".join(registry.NAMES)
+                   + ", an installed one (heli-sitl controllers) or package.module:attribute")  # fmt: skip
+
+
+def cmd_controllers(a) -> int:
+    """Every controller that can be named, with its form, source and parameters (default [low, high])."""
+    for reg in plugins.installed():
+        if isinstance(reg, tuple):
+            print(f"{reg[0]}: cannot be loaded: {reg[1]}")
+            continue
+        print(f"{reg.name} ({reg.form}): {reg.label} [{reg.source}]")
+        for pname, p in reg.parameters.items():
+            doc = f"  {p.doc}" if p.doc else ""
+            print(f"    {pname} = {p.default:g} [{p.low:g}, {p.high:g}]{doc}")
+        if reg.signals:
+            print(f"    signals: {', '.join(reg.signals)}")
+    return 0
+
+
+def split_overrides(sc, items: list[str]) -> tuple[dict, dict]:
+    """``--set`` values: (the gains', the user's controller's parameters) for the controller ``sc`` flies."""
+    overrides = parse_overrides(items)
+    reg = plugins.resolve(sc.controller_name)
+    user = {k: v for k, v in overrides.items() if not reg.built_in and k in reg.parameters}
+    return {k: v for k, v in overrides.items() if k not in user}, user
+
+
 def cmd_run(a) -> int:
+    from autopilot import api
+
     from . import scenario
 
     sc = scenario.load(a.scenario)
     if a.controller:
         sc = sc.with_controller(a.controller)
     if a.set:
-        sc = sc.with_gains(**parse_overrides(a.set))
+        gains_set, user_set = split_overrides(sc, a.set)
+        sc = sc.with_gains(**gains_set) if gains_set else sc
+        if user_set:
+            try:
+                plugins.parameters_of(plugins.resolve(sc.controller_name), sc.controller.get(sc.controller_name),
+                                      user_set)  # fmt: skip
+            except api.ControllerError as exc:
+                raise ScenarioError(f"--set: {exc}") from None
+            sc.controller_overrides = user_set
     if a.set and not a.in_process and not a.ablations and not a.vary:
         # the processes load the scenario file: an override here would fly the file's gains while the
         # summary claimed the overridden ones
@@ -210,7 +252,7 @@ def cmd_compare(a) -> int:
         raise ScenarioError("--duration, --seeds and --jobs must be positive")
     names = registry.NAMES if not a.controllers else tuple(a.controllers.split(","))
     for name in names:
-        registry.selectors(name)
+        sc.with_controller(name)  # a name that does not load is refused before any worker starts
     out_dir = Path(a.log) if a.log else Path("logs") / f"compare-{sc.name}-{uuid.uuid4().hex[:8]}"
     seeds = list(range(sc.seed, sc.seed + a.seeds))
     from tqdm import tqdm
@@ -219,7 +261,7 @@ def cmd_compare(a) -> int:
         report, results = compare.compare(a.scenario, overrides, duration, seeds, out_dir, names, a.jobs,
                                           progress=lambda: bar.update(1))  # fmt: skip
     print(f"Controllers on scenario {sc.name}, {duration:g} s, seed {seeds[0]} (Table 3 of the paper):")
-    print(metrics.table({registry.LABELS[n]: runs[0] for n, runs in results.items()}))
+    print(metrics.table({plugins.label_of(n): runs[0] for n, runs in results.items()}))
     print(f"report: {report}")
     return 0
 
@@ -292,7 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--metrics-json", metavar="PATH", help="write the metrics JSON here")
     run.add_argument("--ablations", action="store_true", help="also fly without FLS, HODO, SPA; print Table 3")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")
-    run.add_argument("--controller", choices=registry.NAMES, help="the controller to fly (default: the scenario's)")
+    run.add_argument("--controller", help=CONTROLLER_HELP)
     run.add_argument(
         "--vary",
         action="append",
@@ -305,11 +347,19 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--scenario", default="paper", help="shipped name (paper, hover) or a TOML file")
     cmp.add_argument("--seeds", type=int, default=1, help="N: seeds s..s+N-1 from the scenario's seed (default 1)")
     cmp.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
-    cmp.add_argument("--controllers", help=f"comma-separated subset of {','.join(registry.NAMES)}")
+    cmp.add_argument(
+        "--controllers",
+        help=f"comma-separated: any of {','.join(registry.NAMES)} (default: all of "
+        "them), installed ones (heli-sitl controllers) or package.module:attribute",
+    )
     cmp.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     cmp.add_argument("--log", metavar="DIR", help="output directory (default logs/compare-<scenario>-<id>/)")
     cmp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")
     cmp.set_defaults(func=cmd_compare)
+    ctl = sub.add_parser(
+        "controllers", help="the controllers one can fly, shipped and installed, with their parameters"
+    )
+    ctl.set_defaults(func=cmd_controllers)
     from . import montecarlo_cmd
 
     montecarlo_cmd.add_parser(sub)

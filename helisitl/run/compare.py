@@ -1,7 +1,8 @@
 """``heli-sitl compare``: every registered controller on one scenario, side by side.
 
 Table 3 / Figure 17 of the paper, extended with the observers of [25] and [43] and a cascaded
-PID (autopilot/registry.py). Every controller flies in process, in worker processes (spawned,
+PID (autopilot/registry.py), and any user's controller named (autopilot.plugins: its rows beside
+them). Every controller flies in process, in worker processes (spawned,
 ``--jobs``): seed 1 of each is written as an MCAP log (the recorder's channels) and the logs go
 through ``heli-log report`` (report.md with Table 3 and fig17_X.png); seeds 1..N are scored with
 the same metrics and summarised as medians and worst cases in the same report.
@@ -23,6 +24,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from autopilot.laws import registry
+from autopilot.plugins import label_of
 from helisitl.analysis import metrics
 
 PAPER_TABLE3 = {  # Ren et al. 2024, Table 3: max_t |X| (m), convergence time (s)
@@ -60,7 +62,7 @@ def _job(scenario_arg: str, overrides: dict, name: str, duration: float, seed: i
     variant = sc.with_controller(name)
     log, m = fly(sc, name, duration, seed)
     if log_path is not None:
-        meta = logwrite.runlog_metadata(variant, seed=seed, duration=duration, label=registry.LABELS[name],
+        meta = logwrite.runlog_metadata(variant, seed=seed, duration=duration, label=label_of(name),
                                         controller=name, overrides=json.dumps(overrides))  # fmt: skip
         logwrite.write_runlog(log, Path(log_path), meta, variant.gains.thrust_fullscale,
                               variant.gains.torque_fullscale)  # fmt: skip
@@ -115,7 +117,7 @@ def seeds_table(results: dict[str, list[dict]]) -> str:
             values = [r[key] for r in rows]
             cells.append(f"{_num(_median(values), digits)} / {_num(_worst(values), digits)}")
         lost = sum(r["lost"] for r in rows)
-        lines.append(f"| {registry.LABELS[name]} | " + " | ".join(cells) + f" | {lost:.0f} of {len(rows)} |")
+        lines.append(f"| {label_of(name)} | " + " | ".join(cells) + f" | {lost:.0f} of {len(rows)} |")
     return "\n".join(lines)
 
 
@@ -128,7 +130,7 @@ def paper_table(seed1: dict[str, dict]) -> str:
         paper = PAPER_TABLE3.get(name)
         p_x, p_c = ("—", "—") if paper is None else (_num(paper[0], 1), _num(paper[1], 1))
         r = _row_values(m)
-        lines.append(f"| {registry.LABELS[name]} | {p_x} | {p_c} | {_num(r['max_x'], 2)} | {_num(r['conv_x'], 2)} "
+        lines.append(f"| {label_of(name)} | {p_x} | {p_c} | {_num(r['max_x'], 2)} | {_num(r['conv_x'], 2)} "
                      f"| {_num(r['err_x'], 3)} | {r['outside']:.3f} |")  # fmt: skip
     return "\n".join(lines)
 
@@ -139,7 +141,7 @@ def compare(scenario_arg: str, overrides: dict, duration: float, seeds: list[int
     from helisitl.logs import logreport
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = {name: out_dir / f"{name}.mcap" for name in controllers}
+    paths = {name: out_dir / f"{name.replace(':', '_')}.mcap" for name in controllers}
     with ProcessPoolExecutor(max(1, jobs), mp_context=multiprocessing.get_context("spawn")) as pool:
         futures = {(name, seed): pool.submit(_job, scenario_arg, overrides, name, duration, seed,
                                              str(paths[name]) if seed == seeds[0] else None)

@@ -117,6 +117,8 @@ class Spec:
 
     def scenario(self):
         sc = scenario_mod.from_dict(self.raw, self.source)
+        if self.controller not in CONTROLLERS:  # a user's controller (autopilot.plugins)
+            return sc.with_controller(self.controller)
         overrides = ABLATIONS[CONTROLLERS[self.controller]]
         return sc.with_gains(**overrides) if overrides else sc
 
@@ -126,7 +128,9 @@ class Spec:
     def replay_command(self, seed: int, scenario_arg: str) -> str:
         parts = ["heli-sitl", "run", "--scenario", scenario_arg, "--in-process", "--seed", str(seed),
                  "--duration", repr(self.duration)]  # fmt: skip
-        for key, value in ABLATIONS[CONTROLLERS[self.controller]].items():
+        if self.controller not in CONTROLLERS:
+            parts += ["--controller", self.controller]
+        for key, value in ABLATIONS.get(CONTROLLERS.get(self.controller), {}).items():
             parts += ["--set", f"{key}={str(value).lower()}"]
         for key, lo, hi in self.vary:
             parts += ["--vary", f"{key}={lo!r}:{hi!r}"]
@@ -158,6 +162,8 @@ class Runner:
             np.random.default_rng(seed).standard_normal(out=self.draws)  # = inprocess.noise(seed, n)
             acc = online_metrics.new_accumulator()
             x = sc.x0.copy()
+            if self.base.controller_name not in CONTROLLERS:
+                return self._run_user(seed, sc, values, acc)
             reached = inprocess.closed_loop(0, self.n, x, inprocess.new_buffers(), sc.dt_us, self.every, self.table,
                                             sc.gains, sc.plant, self.draws, *self.no_log,
                                             (acc, self.err, self.hodo))  # fmt: skip
@@ -167,6 +173,18 @@ class Runner:
         except Exception as exc:  # noqa: BLE001 - one bad run must not stop the batch
             return {"seed": seed, "params": values, "error": f"{type(exc).__name__}: {exc}", "steps": 0}
         return {"seed": seed, "params": values, "metrics": m, "steps": reached}
+
+    def _run_user(self, seed: int, sc, values: dict, acc) -> dict:
+        """A user's controller: its in-process loop (helisitl.run.inprocess_user), scored frame by frame."""
+        log = inprocess.run(sc, duration=self.spec.duration, seed=seed)
+        rows = log.t.shape[0]
+        for j in range(rows):
+            online_metrics.record(j, log.meas[j].astype(np.float64), log.out[j].astype(np.float64),
+                                  log.truth[j].astype(np.float64), log.cmd[j].astype(np.float64), acc, self.err,
+                                  self.hodo)  # fmt: skip
+        m = online_metrics.finish(acc, self.err, self.hodo, rows, sc.control_dt_us, sc.control_dt_us * 1e-6,
+                                  log.lost, settle=self.spec.settle)  # fmt: skip
+        return {"seed": seed, "params": values, "metrics": m, "steps": rows * self.every}
 
 
 _RUNNERS: dict[int, Runner] = {}

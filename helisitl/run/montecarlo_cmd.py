@@ -51,7 +51,13 @@ def add_parser(sub) -> None:
     mc.add_argument("--duration", type=float, help="simulated seconds per run (default: the scenario's)")
     mc.add_argument("--vary", action="append", default=[], metavar="KEY=LOW:HIGH",
                     help="draw KEY uniformly per run; keys: " + ", ".join(VARY_KEYS))  # fmt: skip
-    mc.add_argument("--controller", default="proposed", help="controller variant: " + ", ".join(CONTROLLERS))
+    mc.add_argument(
+        "--controller",
+        default="proposed",
+        help="controller variant: "
+        + ", ".join(CONTROLLERS)
+        + ", or a user's controller (heli-sitl controllers, package.module:attribute)",
+    )
     mc.add_argument("--settle", type=float, default=10.0, help="metrics: errors counted after S s (default 10)")
     mc.add_argument("--cluster", metavar="ADDRESS", help="Dask scheduler address (tcp://127.0.0.1:8786)")
     mc.add_argument("--out", metavar="DIR", help="output directory (default logs/montecarlo-<scenario>-<id>)")
@@ -61,9 +67,12 @@ def add_parser(sub) -> None:
 
 
 def make_spec(a) -> Spec:
-    if a.controller not in CONTROLLERS:
-        raise MonteCarloError(f"--controller: unknown variant {a.controller!r} (known: {', '.join(CONTROLLERS)})")
     sc = scenario_mod.load(a.scenario)
+    if a.controller not in CONTROLLERS:  # a user's controller: refused here, before any worker starts
+        try:
+            sc.with_controller(a.controller)
+        except scenario_mod.ScenarioError as exc:
+            raise MonteCarloError(f"--controller: {exc} (variants: {', '.join(CONTROLLERS)})") from None
     duration = sc.duration if a.duration is None else a.duration
     if not duration > 0:
         raise MonteCarloError(f"--duration must be positive, got {duration}")

@@ -1,0 +1,116 @@
+"""The controller interface (autopilot.api): discovery, parameters, and a misbehaving controller's failsafe."""
+
+import math
+
+import numpy as np
+import pytest
+
+from autopilot import api, plugins
+from autopilot.laws import gains as gains_mod
+from autopilot.laws.controller import REF_SIZE
+
+
+class Hover(api.Controller):
+    """Holds thrust m g, no torque; a parameter scales it."""
+
+    parameters = {"scale": api.Parameter(1.0, 0.5, 2.0)}
+    signals = ("seen",)
+
+    def step(self, frame):
+        self.publish("seen", frame.t)
+        return (self.params["scale"] * self.vehicle.mass * self.vehicle.g, 0.0, 0.0, 0.0)
+
+
+class Raises(Hover):
+    def step(self, frame):
+        raise RuntimeError("boom")
+
+
+class ReturnsNaN(Hover):
+    def step(self, frame):
+        return (math.nan, 0.0, 0.0, 0.0)
+
+
+class ReturnsHuge(Hover):
+    def step(self, frame):
+        return (1e39, 0.0, 0.0, 0.0)
+
+
+class WrongShape(Hover):
+    def step(self, frame):
+        return (1.0, 2.0)
+
+
+class Mutates(Hover):
+    def step(self, frame):
+        frame.meas[0] = 99.0
+        return super().step(frame)
+
+
+def _law(cls, **params):
+    g = gains_mod.from_mapping({})
+    reg = plugins._register(cls.__name__, cls, "test")
+    return plugins.PluginLaw(reg, plugins.parameters_of(reg, params), plugins.vehicle_of(g)), g
+
+
+def _frame_inputs():
+    refs = np.zeros(REF_SIZE)
+    refs[4:10], refs[10:16] = -10.0, 10.0
+    return np.zeros(12), refs
+
+
+def test_a_plain_controller_flies_limited_through_the_wire():
+    law, g = _law(Hover, scale=2.0)
+    meas, refs = _frame_inputs()
+    assert law.step(0.5, meas, refs, 0.004, True, g) is None
+    assert law.cmd[0] == pytest.approx(min(2.0 * g.mass * g.g, g.thrust_max), rel=1e-6)
+    assert law.signal_values[0] == 0.5
+
+
+@pytest.mark.parametrize(("cls", "kind", "said"), [
+    (Raises, "raised", "raised RuntimeError: boom"), (ReturnsNaN, "not finite", "not finite"),
+    (ReturnsHuge, "not finite", "beyond float32"), (WrongShape, "wrong shape", "shape (2,)"),
+    (Mutates, "mutated inputs", "wrote into its inputs"),
+])  # fmt: skip
+def test_a_misbehaving_controller_is_a_named_counted_fault_not_an_exception(cls, kind, said):
+    law, g = _law(cls)
+    meas, refs = _frame_inputs()
+    before = meas.copy()
+    for _ in range(3):
+        fault = law.step(0.0, meas, refs, 0.004, True, g)
+        assert fault.startswith(f"controller {cls.__name__}:") and said in fault
+    assert law.faults[kind] == 3
+    assert np.array_equal(meas, before)  # the autopilot's own buffers are untouched
+
+
+def test_parameters_outside_their_range_are_refused_with_the_reason():
+    reg = plugins._register("Hover", Hover, "test")
+    with pytest.raises(api.ControllerError, match=r"scale = 3 outside its range \[0.5, 2\]"):
+        plugins.parameters_of(reg, {"scale": 3.0})
+    with pytest.raises(api.ControllerError, match="unknown parameter 'gain'"):
+        plugins.parameters_of(reg, {"gain": 1.0})
+    law, _ = _law(Hover)
+    with pytest.raises(api.ControllerError):
+        law.set_parameter("scale", 0.1)
+    assert law.params["scale"] == 1.0
+
+
+def test_names_resolve_to_one_kind_of_registration():
+    assert plugins.resolve("pid").built_in and plugins.resolve("proposed").label == "proposed"
+    reg = plugins.resolve("tests.test_controller_api:Hover")
+    assert reg.form == plugins.PLAIN and list(reg.parameters) == ["scale"]
+    with pytest.raises(plugins.UnknownController, match="no attribute 'Nope'"):
+        plugins.resolve("tests.test_controller_api:Nope")
+    with pytest.raises(plugins.UnknownController, match="unknown controller 'nope'"):
+        plugins.resolve("nope")
+    with pytest.raises(api.ControllerError, match="neither"):
+        plugins.resolve("math:pi")
+
+
+def test_a_faulty_controller_in_process_holds_the_last_command_and_is_counted():
+    from helisitl.run import inprocess, scenario
+
+    sc = scenario.load("hover").with_controller("tests.test_controller_api:ReturnsNaN")
+    log = inprocess.run(sc, duration=0.2)
+    assert log.controller_faults["not finite"] == log.t.shape[0]
+    assert not np.any(log.cmd)  # never a command: the held one is the start's zero
