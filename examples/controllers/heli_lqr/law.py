@@ -15,11 +15,11 @@ from numba import njit
 from autopilot import api
 
 PARAMETERS = {
-    "q_pos": api.Parameter(1.0, 1e-3, 1e3, "weight of the position error"),
-    "q_vel": api.Parameter(2.0, 0.0, 1e3, "weight of the velocity"),
+    "q_pos": api.Parameter(4.0, 1e-3, 1e3, "weight of the position error"),
+    "q_vel": api.Parameter(4.0, 0.0, 1e3, "weight of the velocity"),
     "r_acc": api.Parameter(1.0, 1e-3, 1e3, "weight of the commanded acceleration"),
-    "q_att": api.Parameter(100.0, 1e-2, 1e5, "weight of the attitude error"),
-    "q_rate": api.Parameter(4.0, 0.0, 1e4, "weight of the body rates"),
+    "q_att": api.Parameter(1e5, 1e-2, 1e7, "weight of the attitude error"),
+    "q_rate": api.Parameter(400.0, 0.0, 1e6, "weight of the body rates"),
     "max_tilt": api.Parameter(0.3, 0.05, 1.0, "rad: the largest roll or pitch it asks for"),
 }
 SIGNALS = ("e_x", "e_y", "e_z", "phi_d", "theta_d")
