@@ -10,7 +10,18 @@ from __future__ import annotations
 import multiprocessing
 import signal
 
-from .montecarlo import Runner, Spec, run_seed
+from .montecarlo import MonteCarloError, Runner, Spec, run_seed
+
+
+def controller_problem(name: str) -> str | None:
+    """Why this process cannot fly controller ``name`` (None: it can); run on every Dask worker."""
+    from autopilot import api, plugins
+
+    try:
+        plugins.resolve(name)
+    except (plugins.UnknownController, api.ControllerError) as exc:
+        return str(exc)
+    return None
 
 
 def run_here(spec: Spec, seeds: list[int], on_result) -> None:
@@ -58,6 +69,11 @@ def run_dask(spec: Spec, seeds: list[int], address: str, on_result) -> None:
     except ImportError:
         raise RuntimeError("--cluster needs Dask distributed: pip install 'dask[distributed]'") from None
     with Client(address, set_as_default=False) as client:
+        unable = {worker: why for worker, why in client.run(controller_problem, spec.controller).items() if why}
+        if unable:  # before any run starts: a batch with holes where one worker lacks the package is no result
+            worker, why = sorted(unable.items())[0]
+            raise MonteCarloError(f"--controller {spec.controller}: {len(unable)} of the cluster's workers cannot "
+                               f"load it (install it there), e.g. {worker}: {why}")  # fmt: skip
         futures = [client.submit(run_seed, spec, s, pure=False) for s in seeds]
         try:
             for fut in as_completed(futures, loop=client.loop):

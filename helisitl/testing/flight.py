@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .options import DEG, Options, bounds_of, controller_overrides, quantity
+from .options import DEG, Options, bounds_of, quantity
 
 # the quantities in the in-process arrays: their column of ``meas``
 STATE_COLUMNS = {"X": 0, "Y": 1, "Z": 2, "vx": 3, "vy": 4, "vz": 5, "phi": 6, "theta": 7, "psi": 8}
@@ -22,9 +22,8 @@ class Flight:
         from helisitl.run import scenario as scenario_mod
 
         sc = scenario_mod.load(options.scenario)
-        overrides = controller_overrides(options.controller)
-        if overrides:
-            sc = sc.with_gains(**overrides)
+        if options.controller not in (None, "proposed"):  # the shipped ones' selectors, or a user's (plugins)
+            sc = sc.with_controller(options.controller)
         self.options, self.scenario = options, sc
         self.log = inprocess.run(sc, duration=duration, seed=options.seed)
         self.series = inprocess.series_from_runlog(self.log)

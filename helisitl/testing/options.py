@@ -75,6 +75,21 @@ def controller_names() -> tuple[str, ...]:
     return tuple(registry.NAMES)
 
 
+def check_controller(name: str) -> None:
+    """ValueError unless ``name`` is a controller one can fly: shipped, installed (entry point) or
+    ``package.module:attribute`` (autopilot.plugins, where the autopilot is installed)."""
+    try:
+        from autopilot import api, plugins
+    except ImportError:
+        if name not in controller_names():
+            raise ValueError(f"unknown controller {name!r} (known: {', '.join(controller_names())})") from None
+        return
+    try:
+        plugins.resolve(name)
+    except (plugins.UnknownController, api.ControllerError) as exc:
+        raise ValueError(str(exc)) from None
+
+
 def controller_overrides(name: str | None) -> dict:
     """The gain keys a controller name sets, for the in-process run."""
     if name in (None, "proposed"):

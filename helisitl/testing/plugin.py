@@ -17,9 +17,9 @@ Fixtures (all waits and timeouts in simulated seconds, the simulator's SYSTEM_TI
 Options, by ini file (``heli_scenario = hover``), command line (``--heli-scenario hover``) and marker
 (``@pytest.mark.heli(scenario="hover", seed=3)``); the marker wins over the command line, the
 command line over the ini file: scenario, seed, speed (real time x, default lockstep), controller
-(a name of the autopilot's registry), duration (simulated s the simulator runs at most), faults
-(``drop_state=T0:T1``: heli-sim withholds the state). Marker only: ``fly=False`` (connected, not
-armed, nothing loaded), ``sim_args``, ``autopilot_args``.
+(shipped, installed or ``package.module:attribute``: autopilot.plugins), duration (simulated s the
+simulator runs at most), faults (``drop_state=T0:T1``: heli-sim withholds the state). Marker only:
+``fly=False`` (connected, not armed, nothing loaded), ``sim_args``, ``autopilot_args``.
 
 A failing test's report gets a section per run: the log path, the processes' status, the last
 telemetry lines and STATUSTEXTs.
@@ -61,7 +61,7 @@ def pytest_addoption(parser):
         ("scenario", "scenario to fly: shipped name (hover, paper) or a TOML file (default hover)"),
         ("seed", "noise seed (default: the scenario's)"),
         ("speed", "real time times this factor (default: lockstep, as fast as it goes)"),
-        ("controller", "controller variant by name (default: the autopilot's)"),
+        ("controller", "controller by name: shipped, installed or package.module:attribute (default: the autopilot's)"),
         ("duration", "simulated seconds the simulator runs at most (default 600)"),
         ("faults", "fault injection, NAME=VALUE[,...], e.g. drop_state=1.0:1.6"),
     ):
@@ -122,9 +122,7 @@ def resolve(settings: dict, marker: dict, base: Options | None = None) -> Option
     if "duration" in kw and not kw["duration"] > 0:
         raise ValueError(f"duration must be positive, got {kw['duration']}")
     if merged.get("controller") is not None:
-        names = opts.controller_names()
-        if merged["controller"] not in names:
-            raise ValueError(f"unknown controller {merged['controller']!r} (known: {', '.join(names)})")
+        opts.check_controller(merged["controller"])
         kw["controller"] = merged["controller"]
     faults = list(o.faults)
     if "faults" in settings:
