@@ -159,6 +159,8 @@ def parameters_of(reg: Registration, table: Mapping | None = None, overrides: Ma
 class BuiltinLaw:
     """A shipped controller: the compiled step of :mod:`autopilot.laws.controller` with the gains."""
 
+    overrun = None  # not timed: the shipped steps take microseconds
+
     def __init__(self, reg: Registration):
         self.reg = reg
         self.state, self.cmd, self.out, self.work = new_buffers()

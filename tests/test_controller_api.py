@@ -114,3 +114,74 @@ def test_a_faulty_controller_in_process_holds_the_last_command_and_is_counted():
     log = inprocess.run(sc, duration=0.2)
     assert log.controller_faults["not finite"] == log.t.shape[0]
     assert not np.any(log.cmd)  # never a command: the held one is the start's zero
+
+
+# -- in heli-autopilot: the failsafe holds the last command, says the fault, and the process answers on ------
+class Flaky(Hover):
+    """Good for the first frames, then one misbehaviour (the class attribute ``fault``) at every frame."""
+
+    fault = "raises"
+
+    def step(self, frame):
+        if frame.t < 0.02:
+            return super().step(frame)
+        if self.fault == "raises":
+            raise RuntimeError("boom")
+        if self.fault == "nan":
+            return (math.nan, 0.0, 0.0, 0.0)
+        if self.fault == "huge":
+            return (1e39, 0.0, 0.0, 0.0)
+        if self.fault == "shape":
+            return [[1.0, 2.0]]
+        frame.refs[0] += 1.0  # "mutates"
+        return super().step(frame)
+
+
+class FlakyNaN(Flaky):
+    fault = "nan"
+
+
+class FlakyHuge(Flaky):
+    fault = "huge"
+
+
+class FlakyShape(Flaky):
+    fault = "shape"
+
+
+class FlakyMutates(Flaky):
+    fault = "mutates"
+
+
+@pytest.mark.parametrize(("cls", "kind", "said"), [
+    (Flaky, "raised", "raised RuntimeError: boom"), (FlakyNaN, "not finite", "returned nan"),
+    (FlakyHuge, "not finite", "beyond float32"), (FlakyShape, "wrong shape", "shape (1, 2)"),
+    (FlakyMutates, "mutated inputs", "wrote into its inputs"),
+])  # fmt: skip
+def test_heli_autopilot_holds_the_last_command_says_and_counts_the_fault_and_answers_on(cls, kind, said):
+    from test_hostile_autopilot import FakeBus, hover_fields, texts
+
+    from autopilot import process
+    from helisitl.core import scenario as scenario_core
+    from helisitl.protocol import constants as c
+
+    sc = scenario_core.parse_file("hover")
+    bus = FakeBus()
+    pilot = process.Autopilot(sc, bus, controller=f"tests.test_controller_api:{cls.__name__}")
+    pilot.armed, pilot.mode = True, c.TRAJECTORY
+    fields = hover_fields(sc)
+    period = pilot.ctrl_period_us
+    held = None
+    for k in range(20):
+        pilot.on_state_values(k * period, fields)
+        if (k + 1) * period * 1e-6 < 0.02:
+            held = pilot.controls.copy()  # the last good frame's command
+    answers = bus.take("HIL_ACTUATOR_CONTROLS")
+    assert len(answers) == 20  # every state answered: the process goes on
+    assert held is not None and held[0] > 0 and np.array_equal(pilot.controls, held)
+    assert [a.controls[0] for a in answers[-5:]] == [pytest.approx(held[0])] * 5
+    said_texts = [t for t in texts(bus) if t.startswith("FAILSAFE controller")]
+    assert len(said_texts) == 1 and f"controller tests.test_controller_api:{cls.__name__}" in said_texts[0]
+    assert said in said_texts[0]
+    assert pilot.law.faults[kind] == 20 - sum(1 for k in range(20) if k * period * 1e-6 < 0.02)
+    assert pilot.ctrl_fault  # the HEARTBEAT says CRITICAL
