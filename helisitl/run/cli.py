@@ -139,6 +139,9 @@ def cmd_controllers(a) -> int:
             print(f"{reg[0]}: cannot be loaded: {reg[1]}")
             continue
         print(f"{reg.name} ({reg.form}): {reg.label} [{reg.source}]")
+        if reg.built_in:  # the gains PARAM_SET may change in flight (the same for every shipped controller)
+            print("    gains: " + ", ".join(f"{n}={p.default:g}" for n, p in reg.parameters.items()))
+            continue
         for pname, p in reg.parameters.items():
             doc = f"  {p.doc}" if p.doc else ""
             print(f"    {pname} = {p.default:g} [{p.low:g}, {p.high:g}]{doc}")
