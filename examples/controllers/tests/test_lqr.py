@@ -3,9 +3,9 @@ and it holds the hover scenario in process (fast) and as heli-sitl's processes (
 
 import numpy as np
 import pytest
+from heli_lqr import LQR, LQR_COMPILED, law
 
 from autopilot import api
-from heli_lqr import LQR, LQR_COMPILED, law
 
 
 @pytest.mark.parametrize(("q", "qd", "r"), [(4.0, 4.0, 1.0), (1e5, 400.0, 1.0), (0.3, 0.0, 7.0)])
