@@ -4,20 +4,27 @@ The same plant steps, references, wire rounding and frame rows as the shipped co
 same handling as heli-autopilot's (:class:`autopilot.plugins.PluginLaw`): a faulty frame holds the last
 command and restarts the controller at the next one, so a run here and as separate processes agree.
 
-- the compiled form runs inside :func:`closed_loop_compiled`, one compiled call per chunk, its ``step``
-  passed in (numba specialises the loop for it); a non-finite or beyond-float32 output is its fault here
+- the compiled form runs inside :func:`closed_loop_compiled`, one compiled call per chunk, specialised for
+  its ``step`` (:func:`specialised_loop`); a non-finite or beyond-float32 output is its fault here
   (inside compiled code nothing can raise and be caught, and wall time is not measured);
 - the plain form is called from a Python loop over the frames, guarded by the law (every fault kind).
 """
 
 from __future__ import annotations
 
+import hashlib
+import importlib.util
+import inspect
+import sys
+import textwrap
+from pathlib import Path
+
 import numpy as np
 
 from autopilot.laws.controller import OUT_SIZE, REF_SIZE
 from autopilot.laws.plugin_step import API_REFS_SIZE, actuate, api_refs, fill_out, out_of_range
 from autopilot.plugins import COMPILED
-from helisitl.core.jit import njit
+from helisitl.core.jit import JIT_ENABLED, njit
 from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import ODOMETRY_FIELDS, measure
 from simulator.dynamics import STATE_SIZE, lost, step_and_truth_into, step_into
@@ -79,6 +86,42 @@ def closed_loop_compiled(k_begin, k_end, x, step, params, vehicle, state, signal
     return k_end
 
 
+LOOPS_DIR = Path(__file__).resolve().parents[1] / "core" / "__pycache__" / "user-loops"
+_LOOPS: dict = {}
+
+
+def specialised_loop(step):
+    """:func:`closed_loop_compiled` with ``step`` bound as a global of a generated module file.
+
+    Why: a compiled function that takes another as an argument is typed by that dispatcher's identity,
+    which is new in every process, so numba's disk cache never hits and each process (a Monte Carlo
+    worker) compiled the loop again (~30 s). A loop in a file of its own, named by a digest of the
+    user's module source, is cached like the shipped loop; an edited law gets a new file. Without the
+    compiler, or where the file cannot be written, the loop takes ``step`` as an argument."""
+    if not JIT_ENABLED:
+        return lambda *args: closed_loop_compiled(args[0], args[1], args[2], step, *args[3:])
+    if step in _LOOPS:
+        return _LOOPS[step]
+    py = step.py_func
+    digest = hashlib.sha1(Path(inspect.getfile(py)).read_bytes() + f"{py.__module__}:{py.__qualname__}".encode())
+    body = textwrap.dedent(inspect.getsource(closed_loop_compiled)).replace("x, step, params", "x, params", 1)
+    source = "from helisitl.run.inprocess_user import *  # noqa: F403\n\nstep = None\n\n\n" + body
+    path = LOOPS_DIR / f"loop_{digest.hexdigest()[:20]}.py"
+    try:
+        LOOPS_DIR.mkdir(parents=True, exist_ok=True)
+        if not path.exists() or path.read_text() != source:
+            path.write_text(source)
+    except OSError:
+        return lambda *args: closed_loop_compiled(args[0], args[1], args[2], step, *args[3:])
+    spec = importlib.util.spec_from_file_location(f"helisitl_user_loop_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # the cache's environment is rebuilt by importing it by name
+    spec.loader.exec_module(module)
+    module.step = step  # resolved when the loop compiles (or loads from the cache)
+    _LOOPS[step] = module.closed_loop_compiled
+    return _LOOPS[step]
+
+
 def _plain_loop(k_begin, k_end, x, law, gains, state, dt_us, every, table, plant, draws, logs, log_signals):
     log_meas, log_out, log_truth, log_cmd = logs
     x_next, meas, fields = np.empty(STATE_SIZE), np.empty(STATE_SIZE), np.empty(ODOMETRY_FIELDS)
@@ -123,11 +166,12 @@ def run(scenario, law, duration: float, seed: int, gains, progress=None) -> inpr
     started, faults = np.zeros(1, np.int64), np.zeros(1, np.int64)
     limits = np.array([gains.thrust_max, gains.torque_max, gains.thrust_fullscale, gains.torque_fullscale])
     plain_state = {"started": False, "cmd": np.zeros(4)}
+    loop = specialised_loop(law.reg.target.step) if compiled else None
     done = 0
     while done < n:
         end = min(n, done + chunk)
         if compiled:
-            reached = closed_loop_compiled(done, end, x, law.reg.target.step, law.param_array, law.vehicle_array,
+            reached = loop(done, end, x, law.param_array, law.vehicle_array,
                                            law.state, law.signal_values, limits, float(gains.spa_h_pos), started,
                                            faults, scenario.dt_us, every, table, scenario.plant, draws, *logs,
                                            log_signals)  # fmt: skip
