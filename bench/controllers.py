@@ -1,0 +1,65 @@
+"""A user's controller against the shipped ``pid``: plant steps per wall second in process, and the
+separate processes' real-time factor (issue 22; figures for the note, not a timed test).
+
+    PYTHONPATH=.:<dir where heli-lqr is installed> .venv/bin/python bench/controllers.py [--duration 30]
+
+In process: each controller flies the paper scenario once to warm up (compile or load the caches), then
+``--repeat`` times; the best wall time counts (the machine is shared). The example runs in both its forms
+(``lqr``: plain Python, called per frame; ``lqr_compiled``: numba, inside the compiled loop). Separate
+processes: ``heli-sitl run`` in lockstep (no speed cap), the simulator's achieved real-time factor.
+"""
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from helisitl.run import inprocess, scenario  # noqa: E402
+
+
+def steps_per_s(name: str, duration: float, repeat: int) -> float:
+    sc = scenario.load("paper").with_controller(name)
+    inprocess.run(sc, duration=min(duration, 1.0))  # warm: compiled or loaded from the cache
+    best = float("inf")
+    for _ in range(repeat):
+        began = time.perf_counter()
+        inprocess.run(sc, duration=duration)
+        best = min(best, time.perf_counter() - began)
+    return duration / sc.dt / best
+
+
+def process_rtf(name: str, duration: float) -> float:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = subprocess.run([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "paper", "--duration",
+                              str(duration), "--controller", name, "--log", os.path.join(tmp, "run.mcap")],
+                             capture_output=True, text=True)  # fmt: skip
+    found = re.search(r"achieved x([0-9.]+) real time", out.stdout) or re.search(r"([0-9.]+) rtf", out.stderr)
+    if found is None:
+        raise RuntimeError(f"{name}: no real-time factor in the output:\n{out.stdout[-800:]}{out.stderr[-800:]}")
+    return float(found.group(1))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=float, default=30.0, help="simulated s per run (default 30)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--no-processes", action="store_true", help="skip the separate-process runs")
+    a = ap.parse_args()
+    rates = {name: steps_per_s(name, a.duration if name != "lqr" else min(a.duration, 10.0), a.repeat)
+             for name in ("pid", "lqr_compiled", "lqr")}  # fmt: skip
+    for name, rate in rates.items():
+        print(f"in process  {name:13s} {rate:12,.0f} plant steps/s  ({rates['pid'] / rate:5.2f}x pid's time)")
+    if not a.no_processes:
+        rtf = {name: process_rtf(name, a.duration) for name in ("pid", "lqr_compiled")}
+        for name, value in rtf.items():
+            print(f"processes   {name:13s} x{value:.2f} real time")
+        print(f"rtf ratio lqr_compiled / pid: {rtf['lqr_compiled'] / rtf['pid']:.2f}")
+
+
+if __name__ == "__main__":
+    main()
