@@ -29,7 +29,7 @@ import numpy as np
 
 from . import api
 from .laws import registry
-from .laws.controller import new_buffers, run_step
+from .laws.controller import REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
 from .laws.plugin_step import API_REFS_SIZE, actuate, api_refs, fill_out, new_out, out_of_range
 
 BUILT_IN, PLAIN, COMPILED = "built-in", "plain", "compiled"
@@ -242,6 +242,15 @@ class PluginLaw:
                 self.cmd, self.controls)  # fmt: skip
         fill_out(refs, self.refs, self.cmd, self.out)
         return None
+
+    def warm_up(self, gains, dt: float) -> None:
+        """Compile (or load from numba's cache) what :meth:`step` calls, on made-up inputs; the next
+        ``initialise`` restarts the controller. heli-sitl does it before it starts heli-autopilot, whose
+        own warm-up then loads the caches within its start-up time."""
+        refs = np.zeros(REF_SIZE)
+        refs[REF_LOW : REF_LOW + 6], refs[REF_UP : REF_UP + 6] = -1.0, 1.0
+        self.step(0.0, np.zeros(12), refs, dt, True, gains)
+        self.faults.clear()
 
     def _fault(self, kind: str, text: str) -> str:
         self.faults[kind] += 1

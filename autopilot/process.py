@@ -67,6 +67,7 @@ from .services.reference_updates import ReferenceService
 from .services.telemetry import DEFAULT_ORIGIN, Streams, Telemetry, VehicleView
 from .services.telemetry import heartbeat as heartbeat_reply
 from .services.timesync import LinkTiming
+from .user_parameters import UserParameters
 
 # one subscription over every name a service handles, other processes' only (we send some ourselves:
 # downloads, acks, TIMESYNC); each sender's messages are handled in the order it sent them
@@ -90,6 +91,12 @@ class Autopilot:
         self.sc, self.bus = sc, bus
         self.parameters = ParameterService(gains_mod.from_scenario(sc) if gains is None else gains,
                                            gcs_sysid=gcs_sysid, own_sysid=bus.sysid)  # fmt: skip
+        # the law flown (autopilot.plugins): a shipped controller or a user's, guarded; a user's
+        # parameters are PARAM_* beside the gains
+        name = controller or sc.controller_name
+        self.law = plugins.new_law(name, sc.controller.get(name), gains=self.gains)
+        if isinstance(self.law, plugins.PluginLaw):
+            self.parameters = UserParameters(self.parameters, self.law)
         self.origin = origin
         self.failsafes = Failsafes(int(state_gap_s * 1e6), int(gcs_timeout_s * 1e6), gcs_sysid=gcs_sysid,
                                    own_sysid=bus.sysid)  # fmt: skip
@@ -127,9 +134,6 @@ class Autopilot:
         self.services = (self.commands, self.parameters, self.references, self.mission_service, LinkTiming(),
                          GroundStationWatch(self.failsafes, self.refusals, time.monotonic))  # fmt: skip
         self.dispatch = {name: service for service in self.services for name in service.handles}
-        # the law flown (autopilot.plugins): a shipped controller or a user's, guarded
-        name = controller or sc.controller_name
-        self.law = plugins.new_law(name, sc.controller.get(name), gains=self.gains)
         self.started = False
         self.refs_now = np.empty(REF_SIZE)
         self.fields = np.empty(ODOMETRY_FIELDS)
@@ -153,8 +157,8 @@ class Autopilot:
         odometry_to_state(fields, self.meas)
         evaluate_references(self.refs.table, 0.0, self.refs_now)
         run_step(self.meas, self.refs_now, self.gains, state, self.sc.dt, True, cmd, out, work)
-        if self.law.reg.form == plugins.COMPILED:  # compiled on its first call otherwise; restarted at arming
-            self.law.step(0.0, self.meas, self.refs_now, self.sc.dt, True, self.gains)
+        if isinstance(self.law, plugins.PluginLaw):  # a user's: restarted at arming
+            self.law.warm_up(self.gains, self.sc.dt)
         normalise_command(cmd, self.gains.thrust_fullscale, self.gains.torque_fullscale, self.controls)
         self.meas[:] = 0.0
         self.controls[:] = 0.0

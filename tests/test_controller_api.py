@@ -185,3 +185,27 @@ def test_heli_autopilot_holds_the_last_command_says_and_counts_the_fault_and_ans
     assert said in said_texts[0]
     assert pilot.law.faults[kind] == 20 - sum(1 for k in range(20) if k * period * 1e-6 < 0.02)
     assert pilot.ctrl_fault  # the HEARTBEAT says CRITICAL
+
+
+def test_param_set_tunes_a_user_controller_in_flight_and_refuses_outside_its_range():
+    from test_hostile_autopilot import MAV, FakeBus, received, texts
+
+    from autopilot import process
+    from helisitl.core import scenario as scenario_core
+    from helisitl.protocol import constants as c
+
+    bus = FakeBus()
+    pilot = process.Autopilot(scenario_core.parse_file("hover"), bus, controller="tests.test_controller_api:Hover")
+
+    def set_param(name: bytes, value: float) -> float:
+        pilot.on_input(received(MAV.param_set_encode(1, 1, name, value, c.MAV_PARAM_TYPE_REAL32)))
+        return bus.take("PARAM_VALUE")[-1].param_value
+
+    assert set_param(b"SCALE", 1.5) == 1.5 and pilot.law.params["scale"] == 1.5
+    assert set_param(b"SCALE", 3.0) == 1.5 and pilot.law.params["scale"] == 1.5
+    assert any("param refused" in t and "scale = 3 outside its range [0.5, 2]" in t for t in texts(bus))
+    assert set_param(b"H12", 3.0) == pytest.approx(3.0) and pilot.gains.h12 == 3.0  # the gains' as before
+    pilot.on_input(received(MAV.param_request_list_encode(1, 1)))
+    listed = bus.take("PARAM_VALUE")
+    assert {v.param_count for v in listed} == {len(listed)}
+    assert listed[-1].param_id == "SCALE" and listed[-1].param_index == len(listed) - 1

@@ -210,6 +210,9 @@ def cmd_run(a) -> int:
     else:
         from .launcher import ChildFailed, run
 
+        law = plugins.new_law(sc.controller_name, sc.controller.get(sc.controller_name), None, sc.gains)
+        if isinstance(law, plugins.PluginLaw):  # compiled here, not against heli-autopilot's start-up time
+            law.warm_up(sc.gains, sc.control_dt_us * 1e-6)
         key = udp_signing_key(a)
         if key is not None and not a.udp:
             raise argparse.ArgumentTypeError("--udp-key-file/--udp-passphrase sign the --udp bridge: give --udp")
