@@ -3,8 +3,9 @@
 What the vehicle does lives in sans-IO modules; this class feeds them and sends what they return:
 
 - the control step: per state (ODOMETRY from the simulator, one per control frame) the measurement through
-  the same ``wire_state`` functions as the in-process loop and the compiled controller step
-  (:mod:`autopilot.laws.controller`, its dt the frame period); HIL_ACTUATOR_CONTROLS back, echoing the
+  the same ``wire_state`` functions as the in-process loop and the law flown (:mod:`autopilot.plugins`: the
+  compiled step of :mod:`autopilot.laws.controller`, or a user's controller guarded by the failsafe; its dt
+  the frame period); HIL_ACTUATOR_CONTROLS back, echoing the
   state's ``time_usec``, on the private lockstep line (:func:`helisitl.transport.bus.lockstep_key`; this
   end of the exchange is :class:`helisitl.transport.lockstep.LockstepAnswerer`); then
   HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT to the run's ``mav/`` keys, for the log, in
