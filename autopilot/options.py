@@ -13,6 +13,7 @@ from helisitl.core import scenario as scenario_mod
 from helisitl.protocol.constants import GCS_SYSID
 from helisitl.transport import bus as busmod
 
+from . import plugins
 from .laws import gains as gains_mod
 from .laws import registry
 from .services import reference_table as refs_mod
@@ -63,6 +64,7 @@ def resolve(a: argparse.Namespace):
     try:
         sc = scenario_mod.parse_file(a.scenario)
         gains = gains_mod.from_scenario(sc, controller=a.controller)
+        plugins.check_scenario(sc, a.controller)  # a user's controller: it loads, its table fits
     except scenario_mod.ScenarioError as exc:
         raise UsageError(str(exc)) from None
     if a.gcs_sysid == a.sysid or not 1 <= a.gcs_sysid <= 255:

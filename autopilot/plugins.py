@@ -91,7 +91,7 @@ def _load_target(name: str):
         return obj, source
     matches = [ep for ep in _entry_points() if ep.name == name]
     if not matches:
-        raise UnknownController(f"unknown controller {name!r} (choose from {', '.join(known_names())}, "
+        raise UnknownController(f"unknown controller {name!r} (known: {', '.join(known_names())}, "
                                 "or give package.module:attribute)")  # fmt: skip
     ep = matches[0]
     try:
@@ -268,3 +268,17 @@ def new_law(name: str, params_table: Mapping | None = None, overrides: Mapping |
 def label_of(name: str) -> str:
     """The row name of controller ``name`` in reports (Table 3's for the shipped ones)."""
     return registry.LABELS.get(name) or resolve(name).label
+
+
+def check_scenario(data, name: str | None = None) -> None:
+    """ScenarioError unless the controller ``name`` (default: ``[run] controller``) of parsed scenario ``data``
+    loads and its ``[controller.NAME]`` table fits its declared parameters."""
+    from helisitl.core.scenario import ScenarioError
+
+    name = name or data.controller_name
+    if name in registry.CONTROLLERS:
+        return
+    try:
+        parameters_of(resolve(name), data.controller.get(name))
+    except (UnknownController, api.ControllerError) as exc:
+        raise ScenarioError(f"{data.source}: run.controller: {exc}") from None

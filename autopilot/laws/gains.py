@@ -211,8 +211,9 @@ def from_scenario(data, controller: str | None = None) -> Gains:
     """The gains of a parsed scenario (:class:`helisitl.core.scenario.ScenarioData`): its [controller]
     table, with the plant model and limits taken from [vehicle], [disturbance] and [actuators], and
     the selectors of the controller named by ``controller`` (``--controller``) or else by the
-    scenario's ``[run] controller`` (autopilot.registry; a user's controller, autopilot.plugins, flies with
-    the proposed scheme's gains, whose limits, full scales and SPA margin it shares); ScenarioError if a
+    scenario's ``[run] controller`` (autopilot.registry; for any other name, a user's controller that
+    :func:`autopilot.plugins.check_scenario` checks, the proposed scheme's gains, whose limits, full scales and
+    SPA margin it shares); ScenarioError if a
     filter would diverge at the scenario's controller rate ([run] control_rate_hz)."""
     from helisitl.core.scenario import ScenarioError
 
@@ -227,9 +228,8 @@ def from_scenario(data, controller: str | None = None) -> Gains:
     jx, jy, jz = data.inertia
     ctrl.update(mass=data.mass, jx=jx, jy=jy, jz=jz, g=data.g, gv=data.gv, gmu=data.gmu, **data.actuators)
     name = controller or data.controller_name
-    if name not in registry.CONTROLLERS:  # a user's controller: the gains give it the limits and SPA margin
-        _check_user_controller(data, name)
-        name = registry.DEFAULT
+    if name not in registry.CONTROLLERS:  # a user's controller (checked by autopilot.plugins where it flies):
+        name = registry.DEFAULT  # the gains give it the limits, full scales and SPA margin
     ctrl.update(registry.selectors(name))  # the name sets the law, observer and ablation switches
     try:
         gains = from_mapping(ctrl)
@@ -241,16 +241,3 @@ def from_scenario(data, controller: str | None = None) -> Gains:
         raise ScenarioError(f"{data.source}: run.control_rate_hz: controller at {1.0 / period:g} Hz: "
                             + "; ".join(problems))  # fmt: skip
     return gains
-
-
-def _check_user_controller(data, name: str) -> None:
-    """ScenarioError unless ``name`` loads (autopilot.plugins) and its ``[controller.NAME]`` table fits it."""
-    from helisitl.core.scenario import ScenarioError
-
-    from .. import api, plugins
-
-    try:
-        reg = plugins.resolve(name)
-        plugins.parameters_of(reg, data.controller.get(name))
-    except (registry.UnknownController, api.ControllerError) as exc:
-        raise ScenarioError(f"{data.source}: run.controller: {exc}") from None

@@ -143,12 +143,16 @@ def run(scenario, duration: float | None = None, seed: int | None = None, gains=
 
     law = plugins.new_law(scenario.controller_name, scenario.controller.get(scenario.controller_name),
                           scenario.controller_overrides, gains)  # fmt: skip
-    if not isinstance(law, plugins.BuiltinLaw):
-        from . import inprocess_user
-
-        return inprocess_user.run(scenario, law, duration, seed, gains, progress)
     n = int(round(duration / scenario.dt))
     every = scenario.control_every
+    if not isinstance(law, plugins.BuiltinLaw):  # a user's controller: its own loop, the same plant and frames
+        from . import inprocess_user
+
+        chunk = every * max(1, int(round(CHUNK_S / scenario.dt / every)))
+        done, logs, signals, faults = inprocess_user.fly(scenario, law, gains, noise(seed, n), n, chunk, progress)
+        t = (np.arange(logs[0].shape[0], dtype=np.int64) * scenario.control_dt_us) * 1e-6
+        return RunLog(t, *logs, lost=done < n, dt=scenario.control_dt_us * 1e-6, torque_max=float(gains.torque_max),
+                      control_every=every, signals=signals, controller_faults=faults)  # fmt: skip
     frames = -(-n // every)
     logs = (np.zeros((frames, STATE_SIZE), np.float32), np.zeros((frames, OUT_SIZE), np.float32),
             np.zeros((frames, 12), np.float32), np.zeros((frames, 4), np.float32))  # fmt: skip

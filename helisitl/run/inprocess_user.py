@@ -1,4 +1,5 @@
-"""The in-process closed loop of :mod:`helisitl.run.inprocess` with a user's controller (:mod:`autopilot.api`).
+"""The in-process closed loop of :mod:`helisitl.run.inprocess` (which calls :func:`fly`) with a user's
+controller (:mod:`autopilot.api`).
 
 The same plant steps, references, wire rounding and frame rows as the shipped controllers' loop, and the
 same handling as heli-autopilot's (:class:`autopilot.plugins.PluginLaw`): a faulty frame holds the last
@@ -16,6 +17,7 @@ import hashlib
 import importlib.util
 import inspect
 import sys
+import tempfile
 import textwrap
 from pathlib import Path
 
@@ -28,8 +30,6 @@ from helisitl.core.jit import JIT_ENABLED, njit
 from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import ODOMETRY_FIELDS, measure
 from simulator.dynamics import STATE_SIZE, lost, step_and_truth_into, step_into
-
-from . import inprocess
 
 
 @njit
@@ -86,7 +86,7 @@ def closed_loop_compiled(k_begin, k_end, x, step, params, vehicle, state, signal
     return k_end
 
 
-LOOPS_DIR = Path(__file__).resolve().parents[1] / "core" / "__pycache__" / "user-loops"
+LOOPS_DIR = Path(tempfile.gettempdir()) / "heli-sitl-user-loops"  # outside the source tree: generated
 _LOOPS: dict = {}
 
 
@@ -149,9 +149,10 @@ def _plain_loop(k_begin, k_end, x, law, gains, state, dt_us, every, table, plant
     return k_end
 
 
-def run(scenario, law, duration: float, seed: int, gains, progress=None) -> inprocess.RunLog:
-    """:func:`helisitl.run.inprocess.run` for the user's controller ``law`` (autopilot.plugins.PluginLaw)."""
-    n = int(round(duration / scenario.dt))
+def fly(scenario, law, gains, draws, n: int, chunk: int, progress=None):
+    """The ``n`` plant steps of :func:`helisitl.run.inprocess.run` with the user's controller ``law``
+    (autopilot.plugins.PluginLaw), ``chunk`` steps per call: (steps done, the four log arrays, the published
+    signals by name, the faults by kind), one row per control frame flown."""
     every = scenario.control_every
     frames = -(-n // every)
     logs = (np.zeros((frames, STATE_SIZE), np.float32), np.zeros((frames, OUT_SIZE), np.float32),
@@ -159,9 +160,7 @@ def run(scenario, law, duration: float, seed: int, gains, progress=None) -> inpr
     n_signals = len(law.reg.signals)
     log_signals = np.zeros((frames, n_signals), np.float32)
     x = scenario.x0.copy()
-    draws = inprocess.noise(seed, n)
     table = scenario.reference_table()
-    chunk = every * max(1, int(round(inprocess.CHUNK_S / scenario.dt / every)))
     compiled = law.reg.form == COMPILED
     started, faults = np.zeros(1, np.int64), np.zeros(1, np.int64)
     limits = np.array([gains.thrust_max, gains.torque_max, gains.thrust_fullscale, gains.torque_fullscale])
@@ -185,9 +184,6 @@ def run(scenario, law, duration: float, seed: int, gains, progress=None) -> inpr
             break
         done = end
     rows = -(-done // every)
-    t = (np.arange(rows, dtype=np.int64) * scenario.control_dt_us) * 1e-6
     counted = dict(law.faults) if not compiled else ({"not finite": int(faults[0])} if faults[0] else {})
-    return inprocess.RunLog(t, *(a[:rows] for a in logs), lost=done < n, dt=scenario.control_dt_us * 1e-6,
-                            torque_max=float(gains.torque_max), control_every=every,
-                            signals={s: log_signals[:rows, i] for i, s in enumerate(law.reg.signals)},
-                            controller_faults=counted)  # fmt: skip
+    signals = {s: log_signals[:rows, i] for i, s in enumerate(law.reg.signals)}
+    return done, tuple(a[:rows] for a in logs), signals, counted

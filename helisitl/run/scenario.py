@@ -85,6 +85,9 @@ def assemble(data: ScenarioData) -> Scenario:
     """Both cores' parameters for parsed ``data``; a bad [controller] raises ScenarioError."""
     fields = {f: getattr(data, f) for f in ScenarioData.__dataclass_fields__}
     # gains.from_scenario refuses a controller rate at which a filter would diverge (check_rate's test)
+    from autopilot import plugins
+
+    plugins.check_scenario(data)  # a user's controller named in [run] controller: it loads, its table fits
     return Scenario(**fields, plant=plant_params.from_scenario(data), gains=gains_mod.from_scenario(data))
 
 
