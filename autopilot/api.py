@@ -23,8 +23,10 @@ What it returns: the main-rotor thrust (N, upward positive) and the three body t
 HIL_ACTUATOR_CONTROLS carries. The autopilot limits them to the actuators' range and puts them through
 the wire's float32 normalisation, as it does the shipped controllers' output.
 
-It may publish named internal signals (``signals``: their names, at most :data:`MAX_SIGNALS`); their
-values of each frame reach the run's log.
+It may publish named internal signals (``signals``: their names, at most :data:`MAX_SIGNALS` of at most
+:data:`MAX_SIGNAL_NAME` characters); their values of each frame reach the run's log (heli-autopilot sends
+one NAMED_VALUE_FLOAT per signal and frame, ``time_boot_ms`` the simulated time; the in-process run keeps
+them in its RunLog's ``signals``).
 
 It owns its state: ``reset`` starts each run (and a restart after a fault); nothing else is kept
 between runs, so the same seed gives the same run. It must not keep references to the arrays it is given
@@ -64,6 +66,7 @@ import numpy as np
 API_VERSION = 1
 ENTRY_POINT_GROUP = "heli_sitl.controllers"
 MAX_SIGNALS = 16
+MAX_SIGNAL_NAME = 10  # NAMED_VALUE_FLOAT.name
 
 MEAS_POS, MEAS_VEL, MEAS_ATT, MEAS_RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 MEAS_SIZE = 12

@@ -125,7 +125,12 @@ class Autopilot:
         self.lockstep = LockstepAnswerer(bus.packer("HIL_ACTUATOR_CONTROLS"), answer_line, self._answer_batch.add)
         self._lockstep_answer = self.lockstep.answer  # the per-frame call, bound
         self._pos_batch, self._att_batch = bus.batcher("HELI_CTRL_POS"), bus.batcher("HELI_CTRL_ATT")
+        # a user's controller's published signals: one NAMED_VALUE_FLOAT each per frame, for the log
+        self._signals = tuple(n.encode() for n in getattr(self.law.reg, "signals", ()))
         self._batches = (self._answer_batch, self._pos_batch, self._att_batch)
+        if self._signals:
+            self._pack_signal, self._signal_batch = bus.packer("NAMED_VALUE_FLOAT"), bus.batcher("NAMED_VALUE_FLOAT")
+            self._batches += (self._signal_batch,)
         self.clock = bus.subscribe(f"{sim_source}/mav/SYSTEM_TIME", capacity=1 << 14)
         # every service message on one subscription: each sender's in the order it sent them
         self.inputs = bus.subscribe("*", names=SERVICE_NAMES, remote_only=True, capacity=INPUT_CAPACITY)
@@ -336,9 +341,11 @@ class Autopilot:
         self._pos_batch.add(self._pack_pos(pos), t_us)
         att = codec.ctrl_att_values(t_us, out[O_ATT_D : O_ATT_D + 3 * codec.CTRL_ATT_VECTORS])
         self._att_batch.add(self._pack_att(att), t_us)
+        for name, value in zip(self._signals, self.law.signal_values if self._signals else (), strict=True):
+            self._signal_batch.add(self._pack_signal((t_us // 1000 & 0xFFFFFFFF, float(value), name)), t_us)
 
     def flush_batches(self) -> None:
-        for batch in (self._answer_batch, self._pos_batch, self._att_batch):
+        for batch in self._batches:
             batch.flush()
 
     def on_clock(self, msg) -> None:

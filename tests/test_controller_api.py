@@ -209,3 +209,29 @@ def test_param_set_tunes_a_user_controller_in_flight_and_refuses_outside_its_ran
     listed = bus.take("PARAM_VALUE")
     assert {v.param_count for v in listed} == {len(listed)}
     assert listed[-1].param_id == "SCALE" and listed[-1].param_index == len(listed) - 1
+
+
+def test_heli_autopilot_logs_the_published_signals_as_named_value_floats():
+    from test_hostile_autopilot import FakeBus, hover_fields
+
+    from autopilot import process
+    from helisitl.core import scenario as scenario_core
+    from helisitl.protocol import constants as c
+
+    sc = scenario_core.parse_file("hover")
+    bus = FakeBus()
+    pilot = process.Autopilot(sc, bus, controller="tests.test_controller_api:Hover")
+    pilot.armed, pilot.mode = True, c.TRAJECTORY
+    for k in range(3):
+        pilot.on_state_values(k * pilot.ctrl_period_us, hover_fields(sc))
+    logged = [m for m in (bus._decoder.decode(f) for f in bus.logged) if m.get_type() == "NAMED_VALUE_FLOAT"]
+    assert [(m.name, m.time_boot_ms) for m in logged] == [("seen", k * pilot.ctrl_period_us // 1000) for k in range(3)]
+    assert [m.value for m in logged] == pytest.approx([k * pilot.ctrl_period_us * 1e-6 for k in range(3)])
+
+
+def test_a_signal_name_the_wire_cannot_carry_is_refused_when_loaded():
+    class Long(Hover):
+        signals = ("much_too_long_name",)
+
+    with pytest.raises(api.ControllerError, match="NAMED_VALUE_FLOAT"):
+        plugins._register("Long", Long, "test")
