@@ -11,6 +11,10 @@ Grouped by what a maintainer comes for, because they change for different reason
 - :mod:`autopilot.services`: the vehicle's sans-IO side: the mode machine, the mission execution, the
   failsafes, the telemetry and the MAVLink services (commands, parameters, missions, reference updates,
   link timing), each a decoded message and the time in, effects out.
+- :mod:`autopilot.api`: the public controller interface (a user's law, plain Python or compiled), and
+  :mod:`autopilot.plugins`: every controller by one kind of name (shipped, installed entry point or
+  ``module:attribute``) and the guarded law that flies it; :mod:`autopilot.user_parameters` puts a user's
+  parameters beside the gains over MAVLink.
 - :mod:`autopilot.process` (``heli-autopilot``) wires them to the bus; :mod:`autopilot.options` is its
   command line.
 
