@@ -1,5 +1,6 @@
-"""The controllers one can fly, by name: the one list the CLI (``--controller``), the autopilot
-process, the scenario key ``[run] controller`` and the comparison commands share.
+"""The shipped controllers, by name: the list the CLI (``--controller``), the autopilot process, the
+scenario key ``[run] controller`` and the comparison commands share; :mod:`autopilot.plugins` resolves
+every name through it first, then an installed controller or ``module:attribute``.
 
 A name selects a law and an observer through integer kinds in the gains (the compiled step
 branches on them) plus the paper's ablation switches:
