@@ -38,7 +38,7 @@ Two forms, one contract:
 ``step(frame) -> (thrust, tx, ty, tz)``; :class:`Frame` holds the values above as numpy arrays. Called
 once per control frame; the simplest to write and debug.
 
-**Compiled** (:class:`CompiledController`): a numba ``njit`` function over arrays,
+**Compiled** (:class:`CompiledController`): a numba-compiled function (nopython) over arrays,
 ``step(t, dt, meas, refs, vehicle, params, state, initialise, cmd, signals)``: ``vehicle`` the
 :data:`VEHICLE_SIZE` floats of :meth:`Vehicle.as_array`, ``params`` the parameters in declared order,
 ``state`` ``state_size`` floats it owns (zero at the start of a run), ``cmd`` (4) and ``signals`` are
