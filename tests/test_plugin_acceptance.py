@@ -74,14 +74,14 @@ def test_montecarlo_local_and_on_a_dask_cluster_agree(installed):
     batch = ("montecarlo", "--controller", "lqr_compiled", "--seeds", "50", "--duration", "2", "--no-log")
     local = heli_sitl(env, root, *batch, "--jobs", "2", "--out", str(root / "mc-local"))
     assert local.returncode == 0, local.stderr[-2000:]
-    saved = os.environ.get("PYTHONPATH")
-    os.environ["PYTHONPATH"] = env["PYTHONPATH"]  # the workers' (spawned) path
+    saved = list(sys.path)
+    sys.path.extend(env["PYTHONPATH"].split(os.pathsep))  # the workers start with this process's path
     try:
         with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                       dashboard_address=None) as cluster:  # fmt: skip
             dask = heli_sitl(env, root, *batch, "--cluster", cluster.scheduler_address, "--out", str(root / "mc-dask"))
     finally:
-        os.environ.pop("PYTHONPATH") if saved is None else os.environ.__setitem__("PYTHONPATH", saved)
+        sys.path[:] = saved
     assert dask.returncode == 0, dask.stderr[-2000:]
     local_runs, dask_runs = _runs(root / "mc-local"), _runs(root / "mc-dask")
     assert len(local_runs) == 50 and all("metrics" in r for r in local_runs)
