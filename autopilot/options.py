@@ -13,6 +13,7 @@ from helisitl.core import scenario as scenario_mod
 from helisitl.protocol.constants import GCS_SYSID
 from helisitl.transport import bus as busmod
 
+from . import plugins
 from .laws import gains as gains_mod
 from .laws import registry
 from .services import reference_table as refs_mod
@@ -32,7 +33,12 @@ def build_parser() -> argparse.ArgumentParser:
         "and the initial boundaries (the trajectory comes over MAVLink unless --scenario-trajectory)",
     )
     ap.add_argument("--scenario-trajectory", action="store_true", help="also fly the scenario's trajectory")
-    ap.add_argument("--controller", choices=registry.NAMES, help="the controller to fly (default: the scenario's)")
+    ap.add_argument(
+        "--controller",
+        help="the controller to fly: "
+        + ", ".join(registry.NAMES)
+        + ", an installed one (heli-sitl controllers) or package.module:attribute (default: the scenario's)",
+    )
     ap.add_argument("--sysid", type=int, default=1)
     ap.add_argument("--rate", type=float, help="controller rate in Hz (default: the scenario's [run] control_rate_hz)")
     ap.add_argument("--state-gap", type=float, default=0.1, help="simulated seconds without state -> failsafe")
@@ -58,6 +64,7 @@ def resolve(a: argparse.Namespace):
     try:
         sc = scenario_mod.parse_file(a.scenario)
         gains = gains_mod.from_scenario(sc, controller=a.controller)
+        plugins.check_scenario(sc, a.controller)  # a user's controller: it loads, its table fits
     except scenario_mod.ScenarioError as exc:
         raise UsageError(str(exc)) from None
     if a.gcs_sysid == a.sysid or not 1 <= a.gcs_sysid <= 255:

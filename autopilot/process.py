@@ -3,8 +3,9 @@
 What the vehicle does lives in sans-IO modules; this class feeds them and sends what they return:
 
 - the control step: per state (ODOMETRY from the simulator, one per control frame) the measurement through
-  the same ``wire_state`` functions as the in-process loop and the compiled controller step
-  (:mod:`autopilot.laws.controller`, its dt the frame period); HIL_ACTUATOR_CONTROLS back, echoing the
+  the same ``wire_state`` functions as the in-process loop and the law flown (:mod:`autopilot.plugins`: the
+  compiled step of :mod:`autopilot.laws.controller`, or a user's controller guarded by the failsafe; its dt
+  the frame period); HIL_ACTUATOR_CONTROLS back, echoing the
   state's ``time_usec``, on the private lockstep line (:func:`helisitl.transport.bus.lockstep_key`; this
   end of the exchange is :class:`helisitl.transport.lockstep.LockstepAnswerer`); then
   HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT to the run's ``mav/`` keys, for the log, in
@@ -52,7 +53,7 @@ from helisitl.protocol.constants import (
 from helisitl.transport import bus as busmod
 from helisitl.transport.lockstep import LockstepAnswerer
 
-from . import options
+from . import options, plugins
 from .laws import gains as gains_mod
 from .laws.controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
 from .services import arming
@@ -69,6 +70,7 @@ from .services.reference_updates import ReferenceService
 from .services.telemetry import DEFAULT_ORIGIN, Streams, Telemetry, VehicleView
 from .services.telemetry import heartbeat as heartbeat_reply
 from .services.timesync import LinkTiming
+from .user_parameters import UserParameters
 
 # one subscription over every name a service handles, other processes' only (we send some ourselves:
 # downloads, acks, TIMESYNC); each sender's messages are handled in the order it sent them
@@ -87,11 +89,17 @@ REFUSAL_QUIET_S = 1.0  # wall seconds in which the same refusal is said once (a 
 class Autopilot:
     def __init__(self, sc, bus, *, origin=DEFAULT_ORIGIN, state_gap_s=0.1, gcs_timeout_s=5.0, rate_hz=None,
                  references: refs_mod.References | None = None, local_scale: float = 0.0, gains=None,
-                 gcs_sysid: int = GCS_SYSID):  # fmt: skip
+                 gcs_sysid: int = GCS_SYSID, controller: str | None = None):  # fmt: skip
         # sc: the parsed scenario (helisitl.core.scenario.ScenarioData); gains built from it unless given
         self.sc, self.bus = sc, bus
         self.parameters = ParameterService(gains_mod.from_scenario(sc) if gains is None else gains,
                                            gcs_sysid=gcs_sysid, own_sysid=bus.sysid)  # fmt: skip
+        # the law flown (autopilot.plugins): a shipped controller or a user's, guarded; a user's
+        # parameters are PARAM_* beside the gains
+        name = controller or sc.controller_name
+        self.law = plugins.new_law(name, sc.controller.get(name), gains=self.gains)
+        if isinstance(self.law, plugins.PluginLaw):
+            self.parameters = UserParameters(self.parameters, self.law)
         self.origin = origin
         self.failsafes = Failsafes(int(state_gap_s * 1e6), int(gcs_timeout_s * 1e6), gcs_sysid=gcs_sysid,
                                    own_sysid=bus.sysid)  # fmt: skip
@@ -117,7 +125,12 @@ class Autopilot:
         self.lockstep = LockstepAnswerer(bus.packer("HIL_ACTUATOR_CONTROLS"), answer_line, self._answer_batch.add)
         self._lockstep_answer = self.lockstep.answer  # the per-frame call, bound
         self._pos_batch, self._att_batch = bus.batcher("HELI_CTRL_POS"), bus.batcher("HELI_CTRL_ATT")
+        # a user's controller's published signals: one NAMED_VALUE_FLOAT each per frame, for the log
+        self._signals = tuple(n.encode() for n in getattr(self.law.reg, "signals", ()))
         self._batches = (self._answer_batch, self._pos_batch, self._att_batch)
+        if self._signals:
+            self._pack_signal, self._signal_batch = bus.packer("NAMED_VALUE_FLOAT"), bus.batcher("NAMED_VALUE_FLOAT")
+            self._batches += (self._signal_batch,)
         self.clock = bus.subscribe(f"{sim_source}/mav/SYSTEM_TIME", capacity=1 << 14)
         # every service message on one subscription: each sender's in the order it sent them
         self.inputs = bus.subscribe("*", names=SERVICE_NAMES, remote_only=True, capacity=INPUT_CAPACITY)
@@ -130,7 +143,6 @@ class Autopilot:
         self.services = (self.commands, self.parameters, self.references, self.mission_service, LinkTiming(),
                          GroundStationWatch(self.failsafes, self.refusals, time.monotonic))  # fmt: skip
         self.dispatch = {name: service for service in self.services for name in service.handles}
-        self.ctrl = new_buffers()
         self.started = False
         self.refs_now = np.empty(REF_SIZE)
         self.fields = np.empty(ODOMETRY_FIELDS)
@@ -152,6 +164,8 @@ class Autopilot:
         odometry_to_state(fields, self.meas)
         evaluate_references(self.refs.table, 0.0, self.refs_now)
         run_step(self.meas, self.refs_now, self.gains, state, self.sc.dt, True, cmd, out, work)
+        if isinstance(self.law, plugins.PluginLaw):  # a user's: restarted at arming
+            self.law.warm_up(self.gains, self.sc.dt)
         normalise_command(cmd, self.gains.thrust_fullscale, self.gains.torque_fullscale, self.controls)
         self.meas[:] = 0.0
         self.controls[:] = 0.0
@@ -282,7 +296,6 @@ class Autopilot:
         self._check_gcs(t_us)
 
     def _control(self, t_us: int) -> None:
-        state, cmd, out, work = self.ctrl
         g = self.gains
         first_dt = self.ctrl_period_us * 1e-6  # = the in-process loop's controller dt
         dt = first_dt if self.last_ctrl_us is None or not self.started else (t_us - self.last_ctrl_us) * 1e-6
@@ -293,8 +306,18 @@ class Autopilot:
             r = self.refs_now
             self.emit(self.mission.desired(t_us, self.meas, r, self.started, g.spa_h_pos, r[REF_LOW:REF_LOW + 3],
                                            r[REF_UP:REF_UP + 3]))  # fmt: skip
-        run_step(self.meas, self.refs_now, g, state, dt, not self.started, cmd, out, work)
+        fault = self.law.step(t_us * 1e-6, self.meas, self.refs_now, dt, not self.started, g)
+        cmd, out = self.law.cmd, self.law.out
         self.last_ctrl_us = t_us
+        if self.law.overrun and self.quiet.say(self.law.overrun, time.monotonic()):
+            self.status(f"controller {self.law.reg.name}: {self.law.overrun}", SEVERITY_WARNING)
+        if fault is not None:  # a user's controller misbehaved: the same failsafe as a non-finite output
+            was_fault = self.ctrl_fault
+            self.failsafes.on_controller_output(t_us, False)
+            if not was_fault:
+                self.status(f"FAILSAFE {fault} at t={t_us / 1e6:.2f} s: holding command", SEVERITY_CRITICAL)
+            self._controller_fault(was_fault)
+            return
         fits = fits_float32(cmd) and fits_float32(out)
         was_fault = self.ctrl_fault
         self.emit(self.failsafes.on_controller_output(t_us, fits))
@@ -313,14 +336,16 @@ class Autopilot:
 
     def _log_internals(self, t_us: int) -> None:
         """HELI_CTRL_POS and HELI_CTRL_ATT of the control step at ``t_us``, into their batches."""
-        out = self.ctrl[2]
+        out = self.law.out
         pos = codec.ctrl_pos_values(t_us, out[O_POS_D : O_POS_D + 3 * codec.CTRL_POS_VECTORS], out[O_THRUST])
         self._pos_batch.add(self._pack_pos(pos), t_us)
         att = codec.ctrl_att_values(t_us, out[O_ATT_D : O_ATT_D + 3 * codec.CTRL_ATT_VECTORS])
         self._att_batch.add(self._pack_att(att), t_us)
+        for name, value in zip(self._signals, self.law.signal_values if self._signals else (), strict=True):
+            self._signal_batch.add(self._pack_signal((t_us // 1000 & 0xFFFFFFFF, float(value), name)), t_us)
 
     def flush_batches(self) -> None:
-        for batch in (self._answer_batch, self._pos_batch, self._att_batch):
+        for batch in self._batches:
             batch.flush()
 
     def on_clock(self, msg) -> None:
@@ -433,12 +458,13 @@ def main(argv=None) -> int:
     with busmod.Bus(a.run_id, sysid=a.sysid, compid=AUTOPILOT_COMPID, name="autopilot", config=config) as bus:
         pilot = Autopilot(sc, bus, origin=tuple(a.origin), state_gap_s=a.state_gap, gcs_timeout_s=a.gcs_timeout,
                           rate_hz=a.rate, references=refs, local_scale=a.mission_local_scale, gains=gains,
-                          gcs_sysid=a.gcs_sysid)  # fmt: skip
+                          gcs_sysid=a.gcs_sysid, controller=a.controller)  # fmt: skip
         try:
             pilot.run()
         except KeyboardInterrupt:
             pass
-        bus.log(f"stopped after {pilot.steps} steps")
+        faults = ", ".join(f"{n} {kind}" for kind, n in sorted(pilot.law.faults.items()))
+        bus.log(f"stopped after {pilot.steps} steps" + (f"; controller faults: {faults}" if faults else ""))
     return 0
 
 

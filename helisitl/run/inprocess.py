@@ -124,6 +124,8 @@ class RunLog:
     dt: float
     torque_max: float | None = None  # the controller's torque limit, N m (for the time-at-limit metric)
     control_every: int = 1  # plant steps per controller frame
+    signals: dict | None = None  # a user's controller's published signals, name -> (N,) (autopilot.api)
+    controller_faults: dict | None = None  # a user's controller's faults, kind -> frames (held commands)
 
 
 def run(scenario, duration: float | None = None, seed: int | None = None, gains=None, progress=None) -> RunLog:
@@ -137,8 +139,20 @@ def run(scenario, duration: float | None = None, seed: int | None = None, gains=
         raise ScenarioError(f"{scenario.source}: run.control_rate_hz: controller at {scenario.control_rate_hz:g} Hz: "
                             + "; ".join(problems))  # fmt: skip
     seed = scenario.seed if seed is None else seed
+    from autopilot import plugins
+
+    law = plugins.new_law(scenario.controller_name, scenario.controller.get(scenario.controller_name),
+                          scenario.controller_overrides, gains)  # fmt: skip
     n = int(round(duration / scenario.dt))
     every = scenario.control_every
+    if not isinstance(law, plugins.BuiltinLaw):  # a user's controller: its own loop, the same plant and frames
+        from . import inprocess_user
+
+        chunk = every * max(1, int(round(CHUNK_S / scenario.dt / every)))
+        done, logs, signals, faults = inprocess_user.fly(scenario, law, gains, noise(seed, n), n, chunk, progress)
+        t = (np.arange(logs[0].shape[0], dtype=np.int64) * scenario.control_dt_us) * 1e-6
+        return RunLog(t, *logs, lost=done < n, dt=scenario.control_dt_us * 1e-6, torque_max=float(gains.torque_max),
+                      control_every=every, signals=signals, controller_faults=faults)  # fmt: skip
     frames = -(-n // every)
     logs = (np.zeros((frames, STATE_SIZE), np.float32), np.zeros((frames, OUT_SIZE), np.float32),
             np.zeros((frames, 12), np.float32), np.zeros((frames, 4), np.float32))  # fmt: skip

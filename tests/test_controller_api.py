@@ -1,0 +1,237 @@
+"""The controller interface (autopilot.api): discovery, parameters, and a misbehaving controller's failsafe."""
+
+import math
+
+import numpy as np
+import pytest
+
+from autopilot import api, plugins
+from autopilot.laws import gains as gains_mod
+from autopilot.laws.controller import REF_SIZE
+
+
+class Hover(api.Controller):
+    """Holds thrust m g, no torque; a parameter scales it."""
+
+    parameters = {"scale": api.Parameter(1.0, 0.5, 2.0)}
+    signals = ("seen",)
+
+    def step(self, frame):
+        self.publish("seen", frame.t)
+        return (self.params["scale"] * self.vehicle.mass * self.vehicle.g, 0.0, 0.0, 0.0)
+
+
+class Raises(Hover):
+    def step(self, frame):
+        raise RuntimeError("boom")
+
+
+class ReturnsNaN(Hover):
+    def step(self, frame):
+        return (math.nan, 0.0, 0.0, 0.0)
+
+
+class ReturnsHuge(Hover):
+    def step(self, frame):
+        return (1e39, 0.0, 0.0, 0.0)
+
+
+class WrongShape(Hover):
+    def step(self, frame):
+        return (1.0, 2.0)
+
+
+class Mutates(Hover):
+    def step(self, frame):
+        frame.meas[0] = 99.0
+        return super().step(frame)
+
+
+def _law(cls, **params):
+    g = gains_mod.from_mapping({})
+    reg = plugins._register(cls.__name__, cls, "test")
+    return plugins.PluginLaw(reg, plugins.parameters_of(reg, params), plugins.vehicle_of(g)), g
+
+
+def _frame_inputs():
+    refs = np.zeros(REF_SIZE)
+    refs[4:10], refs[10:16] = -10.0, 10.0
+    return np.zeros(12), refs
+
+
+def test_a_plain_controller_flies_limited_through_the_wire():
+    law, g = _law(Hover, scale=2.0)
+    meas, refs = _frame_inputs()
+    assert law.step(0.5, meas, refs, 0.004, True, g) is None
+    assert law.cmd[0] == pytest.approx(min(2.0 * g.mass * g.g, g.thrust_max), rel=1e-6)
+    assert law.signal_values[0] == 0.5
+
+
+@pytest.mark.parametrize(("cls", "kind", "said"), [
+    (Raises, "raised", "raised RuntimeError: boom"), (ReturnsNaN, "not finite", "not finite"),
+    (ReturnsHuge, "not finite", "beyond float32"), (WrongShape, "wrong shape", "shape (2,)"),
+    (Mutates, "mutated inputs", "wrote into its inputs"),
+])  # fmt: skip
+def test_a_misbehaving_controller_is_a_named_counted_fault_not_an_exception(cls, kind, said):
+    law, g = _law(cls)
+    meas, refs = _frame_inputs()
+    before = meas.copy()
+    for _ in range(3):
+        fault = law.step(0.0, meas, refs, 0.004, True, g)
+        assert fault.startswith(f"controller {cls.__name__}:") and said in fault
+    assert law.faults[kind] == 3
+    assert np.array_equal(meas, before)  # the autopilot's own buffers are untouched
+
+
+def test_parameters_outside_their_range_are_refused_with_the_reason():
+    reg = plugins._register("Hover", Hover, "test")
+    with pytest.raises(api.ControllerError, match=r"scale = 3 outside its range \[0.5, 2\]"):
+        plugins.parameters_of(reg, {"scale": 3.0})
+    with pytest.raises(api.ControllerError, match="unknown parameter 'gain'"):
+        plugins.parameters_of(reg, {"gain": 1.0})
+    law, _ = _law(Hover)
+    with pytest.raises(api.ControllerError):
+        law.set_parameter("scale", 0.1)
+    assert law.params["scale"] == 1.0
+
+
+def test_names_resolve_to_one_kind_of_registration():
+    assert plugins.resolve("pid").built_in and plugins.resolve("proposed").label == "proposed"
+    reg = plugins.resolve("tests.test_controller_api:Hover")
+    assert reg.form == plugins.PLAIN and list(reg.parameters) == ["scale"]
+    with pytest.raises(plugins.UnknownController, match="no attribute 'Nope'"):
+        plugins.resolve("tests.test_controller_api:Nope")
+    with pytest.raises(plugins.UnknownController, match="unknown controller 'nope'"):
+        plugins.resolve("nope")
+    with pytest.raises(api.ControllerError, match="neither"):
+        plugins.resolve("math:pi")
+
+
+def test_a_faulty_controller_in_process_holds_the_last_command_and_is_counted():
+    from helisitl.run import inprocess, scenario
+
+    sc = scenario.load("hover").with_controller("tests.test_controller_api:ReturnsNaN")
+    log = inprocess.run(sc, duration=0.2)
+    assert log.controller_faults["not finite"] == log.t.shape[0]
+    assert not np.any(log.cmd)  # never a command: the held one is the start's zero
+
+
+# -- in heli-autopilot: the failsafe holds the last command, says the fault, and the process answers on ------
+class Flaky(Hover):
+    """Good for the first frames, then one misbehaviour (the class attribute ``fault``) at every frame."""
+
+    fault = "raises"
+
+    def step(self, frame):
+        if frame.t < 0.02:
+            return super().step(frame)
+        if self.fault == "raises":
+            raise RuntimeError("boom")
+        if self.fault == "nan":
+            return (math.nan, 0.0, 0.0, 0.0)
+        if self.fault == "huge":
+            return (1e39, 0.0, 0.0, 0.0)
+        if self.fault == "shape":
+            return [[1.0, 2.0]]
+        frame.refs[0] += 1.0  # "mutates"
+        return super().step(frame)
+
+
+class FlakyNaN(Flaky):
+    fault = "nan"
+
+
+class FlakyHuge(Flaky):
+    fault = "huge"
+
+
+class FlakyShape(Flaky):
+    fault = "shape"
+
+
+class FlakyMutates(Flaky):
+    fault = "mutates"
+
+
+@pytest.mark.parametrize(("cls", "kind", "said"), [
+    (Flaky, "raised", "raised RuntimeError: boom"), (FlakyNaN, "not finite", "returned nan"),
+    (FlakyHuge, "not finite", "beyond float32"), (FlakyShape, "wrong shape", "shape (1, 2)"),
+    (FlakyMutates, "mutated inputs", "wrote into its inputs"),
+])  # fmt: skip
+def test_heli_autopilot_holds_the_last_command_says_and_counts_the_fault_and_answers_on(cls, kind, said):
+    from test_hostile_autopilot import FakeBus, hover_fields, texts
+
+    from autopilot import process
+    from helisitl.core import scenario as scenario_core
+    from helisitl.protocol import constants as c
+
+    sc = scenario_core.parse_file("hover")
+    bus = FakeBus()
+    pilot = process.Autopilot(sc, bus, controller=f"tests.test_controller_api:{cls.__name__}")
+    pilot.armed, pilot.mode = True, c.TRAJECTORY
+    fields = hover_fields(sc)
+    period = pilot.ctrl_period_us
+    held = None
+    for k in range(20):
+        pilot.on_state_values(k * period, fields)
+        if (k + 1) * period * 1e-6 < 0.02:
+            held = pilot.controls.copy()  # the last good frame's command
+    answers = bus.take("HIL_ACTUATOR_CONTROLS")
+    assert len(answers) == 20  # every state answered: the process goes on
+    assert held is not None and held[0] > 0 and np.array_equal(pilot.controls, held)
+    assert [a.controls[0] for a in answers[-5:]] == [pytest.approx(held[0])] * 5
+    said_texts = [t for t in texts(bus) if t.startswith("FAILSAFE controller")]
+    assert len(said_texts) == 1 and f"controller tests.test_controller_api:{cls.__name__}" in said_texts[0]
+    assert said in said_texts[0]
+    assert pilot.law.faults[kind] == 20 - sum(1 for k in range(20) if k * period * 1e-6 < 0.02)
+    assert pilot.ctrl_fault  # the HEARTBEAT says CRITICAL
+
+
+def test_param_set_tunes_a_user_controller_in_flight_and_refuses_outside_its_range():
+    from test_hostile_autopilot import MAV, FakeBus, received, texts
+
+    from autopilot import process
+    from helisitl.core import scenario as scenario_core
+    from helisitl.protocol import constants as c
+
+    bus = FakeBus()
+    pilot = process.Autopilot(scenario_core.parse_file("hover"), bus, controller="tests.test_controller_api:Hover")
+
+    def set_param(name: bytes, value: float) -> float:
+        pilot.on_input(received(MAV.param_set_encode(1, 1, name, value, c.MAV_PARAM_TYPE_REAL32)))
+        return bus.take("PARAM_VALUE")[-1].param_value
+
+    assert set_param(b"SCALE", 1.5) == 1.5 and pilot.law.params["scale"] == 1.5
+    assert set_param(b"SCALE", 3.0) == 1.5 and pilot.law.params["scale"] == 1.5
+    assert any("param refused" in t and "scale = 3 outside its range [0.5, 2]" in t for t in texts(bus))
+    assert set_param(b"H12", 3.0) == pytest.approx(3.0) and pilot.gains.h12 == 3.0  # the gains' as before
+    pilot.on_input(received(MAV.param_request_list_encode(1, 1)))
+    listed = bus.take("PARAM_VALUE")
+    assert {v.param_count for v in listed} == {len(listed)}
+    assert listed[-1].param_id == "SCALE" and listed[-1].param_index == len(listed) - 1
+
+
+def test_heli_autopilot_logs_the_published_signals_as_named_value_floats():
+    from test_hostile_autopilot import FakeBus, hover_fields
+
+    from autopilot import process
+    from helisitl.core import scenario as scenario_core
+    from helisitl.protocol import constants as c
+
+    sc = scenario_core.parse_file("hover")
+    bus = FakeBus()
+    pilot = process.Autopilot(sc, bus, controller="tests.test_controller_api:Hover")
+    pilot.armed, pilot.mode = True, c.TRAJECTORY
+    for k in range(3):
+        pilot.on_state_values(k * pilot.ctrl_period_us, hover_fields(sc))
+    logged = [m for m in (bus._decoder.decode(f) for f in bus.logged) if m.get_type() == "NAMED_VALUE_FLOAT"]
+    assert [(m.name, m.time_boot_ms) for m in logged] == [("seen", k * pilot.ctrl_period_us // 1000) for k in range(3)]
+    assert [m.value for m in logged] == pytest.approx([k * pilot.ctrl_period_us * 1e-6 for k in range(3)])
+
+
+def test_a_signal_name_the_wire_cannot_carry_is_refused_when_loaded():
+    class Long(Hover):
+        signals = ("much_too_long_name",)
+
+    with pytest.raises(api.ControllerError, match="NAMED_VALUE_FLOAT"):
+        plugins._register("Long", Long, "test")
