@@ -59,7 +59,7 @@ from .mcapfile import (
     topic_predicate,
     walk,
 )
-from .parts import parts_of
+from .partnames import parts_of
 
 __all__ = ["MAGIC", "LogError", "Log", "Table", "ChannelInfo", "LogReader", "read", "read_messages",
            "count_messages", "raw_topics", "layout_dtype"]  # fmt: skip

@@ -23,12 +23,11 @@ import re
 from pathlib import Path
 
 from .channels import RUN_METADATA, new_writer
+from .partnames import _PART, PART_DIGITS, part_path, parts_of, set_folder  # noqa: F401 - the names also here
 
 FAULTS_ENV = "HELI_LOG_FAULTS"  # "enospc_after=BYTES": the log's files fail as a full disk would after BYTES (tests)
 PART_METADATA = "heli-sitl.part"
 REJOIN_METADATA = "heli-sitl.rejoin"  # a recorder restarted mid-run: the control frames it did not hear
-PART_DIGITS = 3
-_PART = re.compile(r"^(?P<stem>.+)\.(?P<index>\d{3,})\.mcap$")
 _SPLIT = re.compile(r"^\s*(?P<value>\d+(?:\.\d*)?)\s*(?P<unit>MB|M|s)\s*$", re.IGNORECASE)
 
 
@@ -57,34 +56,6 @@ def parse_split(text: str) -> Split:
     if m["unit"].lower() == "s":
         return Split(max_ns=round(value * 1e9))
     return Split(max_bytes=max(1, round(value * 1e6)))
-
-
-def set_folder(log: Path) -> Path:
-    """The folder of the split log ``log`` (``x/run.mcap`` -> ``x/run``)."""
-    log = Path(log)
-    return log.with_suffix("") if log.suffix == ".mcap" else log.with_name(log.name + ".parts")
-
-
-def part_path(log: Path, index: int) -> Path:
-    """Part ``index`` of the split log ``log``: ``x/run.mcap`` -> ``x/run/run.000.mcap``."""
-    folder = set_folder(log)
-    return folder / f"{folder.name}.{index:0{PART_DIGITS}d}.mcap"
-
-
-def parts_of(path) -> list[Path]:
-    """The files of the log ``path``: a set's parts in order given its folder or its first part; ``[path]`` for
-    any other file (a later part alone reads as itself)."""
-    path = Path(path)
-    if path.is_dir():
-        found = sorted(((int(m["index"]), p) for p in path.iterdir() if (m := _PART.match(p.name))), key=lambda x: x[0])
-        return [p for _i, p in found] or [path]
-    m = _PART.match(path.name)
-    if m is None or int(m["index"]) != 0 or not path.parent.is_dir():
-        return [path]
-    stem = m["stem"]
-    found = sorted((int(mm["index"]), p) for p in path.parent.iterdir()
-                   if (mm := _PART.match(p.name)) and mm["stem"] == stem)  # fmt: skip
-    return [p for _i, p in found] or [path]
 
 
 def fault_budget(text: str | None = None) -> int | None:
