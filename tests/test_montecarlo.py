@@ -151,8 +151,8 @@ def test_a_diverging_run_is_counted_and_the_batch_goes_on(paper):
 
 
 def test_bad_arguments_get_clear_errors(capsys):
-    assert cli.main(["montecarlo", "--controller", "pid", "--seeds", "2"]) == 2
-    assert "unknown variant 'pid'" in capsys.readouterr().err
+    assert cli.main(["montecarlo", "--controller", "nope", "--seeds", "2"]) == 2
+    assert "unknown controller 'nope'" in capsys.readouterr().err
     assert cli.main(["montecarlo", "--vary", "mass=0.9:1.1", "--seeds", "2"]) == 2
     assert "unknown key 'mass'" in capsys.readouterr().err
     assert cli.main(["montecarlo", "--vary", "mass_factor=1.1:0.9", "--seeds", "2"]) == 2

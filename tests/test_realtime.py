@@ -131,9 +131,10 @@ def test_a_float_beyond_float32_goes_out_as_infinity_and_is_reported_once():
 def test_a_non_finite_controller_output_reaches_the_wire_and_sends_the_autopilot_to_its_failsafe(
     monkeypatch, bad, sitl
 ):
+    import autopilot.plugins as plugins_mod  # the shipped law's step is called from there
     import autopilot.process as ap_mod
 
-    real_step = ap_mod.run_step
+    real_step = plugins_mod.run_step
     frames = {"n": 0}
 
     def faulty_step(meas, refs, gains, state, dt, first, cmd, out, work):
@@ -143,7 +144,7 @@ def test_a_non_finite_controller_output_reaches_the_wire_and_sends_the_autopilot
             cmd[0] = bad
             out[ap_mod.O_THRUST] = bad
 
-    monkeypatch.setattr(ap_mod, "run_step", faulty_step)
+    monkeypatch.setattr(plugins_mod, "run_step", faulty_step)
     sc = scenario.load("hover")
     with sitl.bus(1, AUTOPILOT_COMPID, "autopilot") as bus, \
             busmod.Bus(sitl.run_id, 1, SIM_COMPID, "sim", busmod.BusConfig.member(sitl.port)) as sim:  # fmt: skip
