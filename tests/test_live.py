@@ -8,7 +8,6 @@ import time
 
 import pytest
 
-from helisitl.logs import channels
 from helisitl.protocol import dialect
 from helisitl.protocol.constants import AUTOPILOT_COMPID, HELI_RESULT_ACCEPTED, HELI_RESULT_INVERTED, SIM_COMPID
 from helisitl.transport import bus as busmod
@@ -42,11 +41,6 @@ def problems(value, schema, where="$") -> list[str]:
 
 
 # -- fast: the feed, the scene, the address rules ----------------------------------------------------------
-
-
-def test_the_live_topics_are_the_recorders():
-    assert (topics.JSON_PREFIX, topics.LOG_PREFIX) == (channels.JSON_PREFIX, channels.LOG_PREFIX)
-    assert topics.FOXGLOVE_LOG_SCHEMA == channels.FOXGLOVE_LOG_SCHEMA
 
 
 def _mav(sysid, compid):

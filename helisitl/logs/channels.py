@@ -27,8 +27,9 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, IndexType, Writer
 
+from helisitl.protocol.topics import BAD_PREFIX, FOXGLOVE_LOG_SCHEMA, JSON_PREFIX, LOG_PREFIX, RAW_PREFIX  # noqa: F401
+
 RAW_ENCODING = "mavlink2"
-RAW_PREFIX, JSON_PREFIX, LOG_PREFIX, BAD_PREFIX = "/raw/", "/mav/", "/log/", "/bad/"
 RUN_METADATA = "heli-sitl.run"
 RECORDER_METADATA = "heli-sitl.recorder"
 LOG_DIR = Path("logs")
@@ -44,19 +45,6 @@ WRITER_INDEXES = IndexType.ALL
 PER_STEP_MESSAGES = ("ODOMETRY", "HIL_ACTUATOR_CONTROLS", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH")
 JSON_RATE_HZ = 50.0
 DEFAULT_JSON_RATES = dict.fromkeys(PER_STEP_MESSAGES, JSON_RATE_HZ)
-
-FOXGLOVE_LOG_SCHEMA = {
-    "title": "foxglove.Log",
-    "type": "object",
-    "properties": {
-        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
-        "level": {"type": "integer", "description": "0 unknown, 1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
-        "message": {"type": "string"},
-        "name": {"type": "string"},
-        "file": {"type": "string"},
-        "line": {"type": "integer"},
-    },
-}
 
 
 def default_log_path(run_id: str) -> Path:

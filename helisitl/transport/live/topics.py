@@ -2,8 +2,8 @@
 
 The JSON channels are named as the recorder names them, ``/mav/<s>/<c>/<NAME>`` with schema ``mavlink.<NAME>``
 (:meth:`helisitl.protocol.jsonform.Layout.json_schema`), and the process logs ``/log/<name>`` with
-``foxglove.Log``. The logs layer lies above this one, so the three names are repeated here, and
-tests/test_live.py checks that they equal the recorder's. The scene uses Foxglove's well-known schemas
+``foxglove.Log``. Those names come from :mod:`helisitl.protocol.topics`, below
+both the logs and this layer. The scene uses Foxglove's well-known schemas
 (they are recognised by their exact names) in their JSON form: a NED frame under Foxglove's z-up ``world``.
 """
 
@@ -11,19 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 
-JSON_PREFIX, LOG_PREFIX = "/mav/", "/log/"
-FOXGLOVE_LOG_SCHEMA = {
-    "title": "foxglove.Log",
-    "type": "object",
-    "properties": {
-        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
-        "level": {"type": "integer", "description": "0 unknown, 1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
-        "message": {"type": "string"},
-        "name": {"type": "string"},
-        "file": {"type": "string"},
-        "line": {"type": "integer"},
-    },
-}
+from helisitl.protocol.topics import FOXGLOVE_LOG_SCHEMA, JSON_PREFIX, LOG_PREFIX  # noqa: F401
 
 WORLD_FRAME, NED_FRAME = "world", "ned"  # Foxglove's 3-D panel is z-up; the vehicle flies in NED
 SCENE_TF, SCENE_POSE, SCENE_TRAIL, SCENE_OBJECTS = "/scene/tf", "/scene/pose", "/scene/trail", "/scene/objects"
