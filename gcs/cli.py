@@ -20,7 +20,7 @@ import math
 import sys
 import time
 
-EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_TIMEOUT = 0, 1, 2, 3
+from helisitl.protocol.constants import EXIT_OK, EXIT_REFUSED, EXIT_TIMEOUT, EXIT_USAGE
 
 
 def _vehicle(a, extra=()):

@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 
 from helisitl.protocol.constants import (
+    ATTITUDE_PERIOD_US,
     MAV_AUTOPILOT_GENERIC,
     MAV_LANDED_STATE_IN_AIR,
     MAV_LANDED_STATE_ON_GROUND,
@@ -74,7 +75,7 @@ def heartbeat(mode: int, armed: bool, state_lost: bool, ctrl_fault: bool = False
 # each streamed message and its default interval (us); the 1 Hz group goes out in this order
 STREAM_US = {"HEARTBEAT": 1_000_000, "SYS_STATUS": 1_000_000, "EXTENDED_SYS_STATE": 1_000_000,
              "HOME_POSITION": 1_000_000, "GPS_GLOBAL_ORIGIN": 1_000_000, "MISSION_CURRENT": 1_000_000,
-             "HELI_LINK_STATS": 1_000_000, "ATTITUDE": 50_000, "LOCAL_POSITION_NED": 50_000,
+             "HELI_LINK_STATS": 1_000_000, "ATTITUDE": ATTITUDE_PERIOD_US, "LOCAL_POSITION_NED": 50_000,
              "GLOBAL_POSITION_INT": 100_000, "VFR_HUD": 250_000}  # fmt: skip
 STATE_MESSAGES = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "VFR_HUD")  # they need a state
 INTEGER_MESSAGES = ("GLOBAL_POSITION_INT", "VFR_HUD")  # integer fields a NaN cannot go into

@@ -25,10 +25,8 @@ from pathlib import Path
 
 from helisitl.logs import channels, logcopy, parts, recorder
 from helisitl.logs.logread import MAGIC, LogError
-from helisitl.logs.sink import EXIT_LOG_WRITE
+from helisitl.protocol.constants import EXIT_LOG_WRITE, EXIT_USAGE
 from helisitl.transport import bus as bus_mod
-
-EXIT_BAD_INPUT = 2
 
 
 def _warn_truncated(path, truncated: bool) -> None:
@@ -354,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except LogError as exc:
         print(f"heli-log: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return EXIT_USAGE
     except BrokenPipeError:  # heli-log info LOG | head
         return 0
 

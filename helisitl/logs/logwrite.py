@@ -30,7 +30,7 @@ from helisitl.core.ctrl_layout import O_ATT_D, O_POS_D, O_THRUST
 from helisitl.core.jit import njit
 from helisitl.core.wire_state import ODOMETRY_FIELDS, state_to_odometry
 from helisitl.protocol import codec, dialect
-from helisitl.protocol.constants import AUTOPILOT_COMPID, SIM_COMPID
+from helisitl.protocol.constants import ATTITUDE_PERIOD_US, AUTOPILOT_COMPID, SIM_COMPID
 from helisitl.protocol.frames import HEADER_V2
 from helisitl.protocol.jsonform import layouts
 
@@ -50,7 +50,6 @@ from .run_metadata import collect_run_metadata
 
 SIM, AUTOPILOT = (1, SIM_COMPID), (1, AUTOPILOT_COMPID)
 LOG_LEVEL_FATAL = 5
-ATTITUDE_PERIOD_US = 50_000  # the autopilot's 20 Hz ATTITUDE telemetry: Euler angles for Foxglove plots
 POS_VECTORS = slice(O_POS_D, O_POS_D + 3 * codec.CTRL_POS_VECTORS)  # of the controller's output buffer
 ATT_VECTORS = slice(O_ATT_D, O_ATT_D + 3 * codec.CTRL_ATT_VECTORS)
 

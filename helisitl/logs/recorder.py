@@ -14,7 +14,7 @@ Split (``split``, :mod:`helisitl.logs.parts`): numbered parts. A recorder starte
 counts the control frames between the last step they hold and the first it hears: a ``heli-sitl.rejoin``
 metadata record and the summary's ``lost_steps``. A file that refuses a write (a full or failing disk) ends
 the recording: ``stats.write_failed`` says where and why, ``heli-log record`` exits with
-:data:`~helisitl.logs.sink.EXIT_LOG_WRITE`, and the parts before it are complete.
+:data:`~helisitl.protocol.constants.EXIT_LOG_WRITE`, and the parts before it are complete.
 
 Cost (bench/bench_recorder.py replays a run's frames through :class:`McapSink`): raw frames go in at
 the full rate with little per-frame work (check, read the stamp, one record). The JSON twins for

@@ -63,7 +63,6 @@ from .channels import (
 from .parts import PartedWriter, Split
 
 FLUSH_INTERVAL_S = 1.0
-EXIT_LOG_WRITE = 5  # heli-log record's exit status when its file cannot be written (a full or failing disk)
 CLOCK_COMPID = SIM_COMPID  # the simulator's component id: the run's clock
 STAMP_AHEAD_NS = 1_000_000_000  # own stamps at most this far ahead of the clock are log times
 STAMP_BEHIND_NS = 60_000_000_000  # ... and at most this far behind it (late delivery, module doc)

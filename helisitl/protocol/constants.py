@@ -40,9 +40,12 @@ MODE_NAMES = {STANDBY: "standby", TRAJECTORY: "trajectory", HOLD: "hold", MISSIO
 MODES = {name: number for number, name in MODE_NAMES.items()}
 
 # -- the processes' exit codes and periods (ours: every process that reads them imports them from here) -----
+EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_TIMEOUT = 0, 1, 2, 3  # heli-gcs and heli-log (usage: argparse's own 2)
 EXIT_LOST = 4  # heli-sim's exit status when the vehicle is lost (the run's log is still complete up to then)
+EXIT_LOG_WRITE = 5  # heli-log record's exit status when its file cannot be written (a full or failing disk)
 SYSTEM_TIME_PERIOD_US = 20_000  # the simulator's SYSTEM_TIME, the run's clock: 50 Hz of simulated time
 HEARTBEAT_PERIOD_US = 1_000_000  # the simulator's HEARTBEAT: 1 Hz of simulated time
+ATTITUDE_PERIOD_US = 50_000  # the autopilot's ATTITUDE telemetry (20 Hz), which the in-process log mirrors
 
 # -- the wire's value range ---------------------------------------------------------------------------
 # a MAVLink ``float`` is IEEE float32 (the dialect names the type, not its range)

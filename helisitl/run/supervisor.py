@@ -18,8 +18,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from helisitl.logs.sink import EXIT_LOG_WRITE
-from helisitl.protocol.constants import EXIT_LOST
+from helisitl.protocol.constants import EXIT_LOG_WRITE, EXIT_LOST
 
 from . import guard
 from .plan import RECORDER, SIMULATOR, ChildSpec
