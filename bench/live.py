@@ -1,6 +1,7 @@
 """The live view costs the flight nothing: lockstep paper runs with and without Foxglove clients.
 
-    .venv/bin/python bench/live.py [--duration 60] [--seed 1] [--clients 3] [--pause 30] [--json FILE]
+    .venv/bin/python bench/live.py [--duration 360] [--seed 1] [--clients 3] [--pause 30] [--no-pin]
+                                   [--clients-anywhere] [--json FILE]
 
 Three lockstep paper runs of the real processes (launcher, recorder, autopilot, simulator), the same seed:
 
@@ -17,8 +18,13 @@ log's metadata: ``lost``, ``lost_steps`` and ``write_errors`` zero; ``loss_event
 sequence number, is shown beside them: it is not zero without a live view either). Prints a table and the
 verdicts; exits 1 when a claim fails. The real-time factor is a wall-clock figure: on a machine shared with
 other work it is noisy (the table shows the load average at each run's start and end), and only a quiet
-machine's figure says anything about 5 %. The clients run on this machine, so their own reading (Python,
-websockets) is counted against the flight: a viewer elsewhere costs less.
+machine's figure says anything about 5 %.
+
+The runs are placed as ``heli-sitl run`` places them (the lockstep pair on one CPU, the recorder, the launcher and
+``heli-gcs live`` on the others; ``--no-pin`` as ``heli-sitl run --no-pin``). The clients run on this machine, a
+viewer's Python and websockets reading each message: they are kept off the pair's CPU, as a viewer elsewhere
+would be (``--clients-anywhere`` lets the scheduler put them on it too, which on two cores measures the clients'
+CPU, not the live view's cost).
 
 ``bench/live.py client URL`` is one client (the benchmark starts them): it prints a JSON line of what it
 received when it gets SIGTERM.
@@ -68,9 +74,22 @@ def client_main(url: str) -> int:
     return 0
 
 
+def pair_cpu(pin: bool) -> int | None:
+    """The CPU the launcher will give the lockstep pair (the highest one no run holds), or None."""
+    from helisitl.run import placement
+
+    chosen = placement.reserve() if pin else None
+    if chosen is None:
+        return None
+    chosen.release()  # the launcher takes the same one a moment later
+    return chosen.pair
+
+
 class Client:
-    def __init__(self, url: str):
+    def __init__(self, url: str, avoid_cpu: int | None = None):
         self.proc = subprocess.Popen([sys.executable, __file__, "client", url], stdout=subprocess.PIPE, text=True)
+        if avoid_cpu is not None:
+            os.sched_setaffinity(self.proc.pid, set(os.sched_getaffinity(0)) - {avoid_cpu})
         self.ready = threading.Event()
         self.lines: list[str] = []
         threading.Thread(target=self._read, daemon=True).start()
@@ -116,30 +135,40 @@ def loss_counters(log: Path) -> dict:
     return {k: int(meta.get(k, -1)) for k in (*LOSS_COUNTERS, "loss_events")}
 
 
-def fly(kind: str, duration: float, seed: int, clients: int, pause_s: float, directory: Path) -> dict:
+def fly(
+    kind: str,
+    duration: float,
+    seed: int,
+    clients: int,
+    pause_s: float,
+    directory: Path,
+    pin: bool = True,
+    clients_anywhere: bool = False,
+) -> dict:
     from helisitl.run import launcher, scenario
 
     sc = scenario.load("paper")
     port = busmod.free_tcp_port()
     url = f"ws://127.0.0.1:{port}"
     live = None if kind == "none" else ["--live", f"127.0.0.1:{port}"]
-    started = [Client(url) for _ in range(clients if kind == "clients" else 1 if kind == "paused" else 0)]
+    avoid = None if clients_anywhere else pair_cpu(pin)
+    started = [Client(url, avoid) for _ in range(clients if kind == "clients" else 1 if kind == "paused" else 0)]
     done, pause = threading.Event(), {}
     if kind == "paused":
         threading.Thread(target=_pauser, args=(started[0], pause_s, done, pause), daemon=True).start()
     wall, load = time.monotonic(), os.getloadavg()[0]
     try:
         m, log, pace = launcher.run(sc, "paper", duration=duration, seed=seed, speed=None, quiet=True, udp=None,
-                                    log_path=str(directory / f"{kind}.mcap"), live=live)  # fmt: skip
+                                    log_path=str(directory / f"{kind}.mcap"), live=live, pin=pin)  # fmt: skip
     finally:
         wall = time.monotonic() - wall
         done.set()
         time.sleep(0.1)
         received = [c.finish() for c in started]
         load = (load, os.getloadavg()[0])  # the machine's load (1 min) at the start and the end: noise
-    return {"kind": kind, "rtf": pace["rtf"], "wall_s": wall, "load": load, "metrics": m, "loss": loss_counters(log),
-            "clients": len(started), "ready": all(c.ready.is_set() for c in started), "received": received,
-            **pause}  # fmt: skip
+    return {"kind": kind, "pair_cpu": avoid, "rtf": pace["rtf"], "wall_s": wall, "load": load, "metrics": m,
+            "loss": loss_counters(log), "clients": len(started), "ready": all(c.ready.is_set() for c in started),
+            "received": received, **pause}  # fmt: skip
 
 
 def _metrics_text(m: dict) -> str:
@@ -177,14 +206,17 @@ def table(runs: dict, verdict: dict) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds of each run")
+    ap.add_argument("--duration", type=float, default=360.0,
+                    help="simulated seconds of each run (long enough for the pause at full speed)")  # fmt: skip
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--clients", type=int, default=3)
     ap.add_argument("--pause", type=float, default=30.0, help="wall seconds the paused client is stopped")
+    ap.add_argument("--no-pin", dest="pin", action="store_false", help="as heli-sitl run --no-pin")
+    ap.add_argument("--clients-anywhere", action="store_true", help="let the clients run on the pair's CPU too")
     ap.add_argument("--json", help="also write the figures here")
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench-live-") as tmp:
-        runs = {kind: fly(kind, a.duration, a.seed, a.clients, a.pause, Path(tmp))
+        runs = {kind: fly(kind, a.duration, a.seed, a.clients, a.pause, Path(tmp), a.pin, a.clients_anywhere)
                 for kind in ("none", "clients", "paused")}  # fmt: skip
     verdict = verdicts(runs)
     print(table(runs, verdict))
