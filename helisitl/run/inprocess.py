@@ -47,13 +47,12 @@ from autopilot.laws.controller import (
     run_step,
 )
 from autopilot.laws.gains import FIELDS, discretisation_problems
+from helisitl.analysis import online_metrics
 from helisitl.core.jit import njit
 from helisitl.core.scenario import ScenarioError
 from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import ODOMETRY_FIELDS, measure
 from simulator.dynamics import STATE_SIZE, lost, step_and_truth_into, step_into
-
-from . import online_metrics
 
 NO_SCORES = (np.zeros(0), np.zeros((0, online_metrics.SCRATCH_WIDTH)), np.zeros((0, online_metrics.SCRATCH_WIDTH)))
 CHUNK_S = 5.0  # simulated seconds per compiled call (progress granularity)

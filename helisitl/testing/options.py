@@ -69,7 +69,7 @@ def controller_names() -> tuple[str, ...]:
     """The controller variants that exist: the registry's names where the autopilot has one, else the
     paper's scheme only."""
     try:
-        from autopilot import registry
+        from autopilot.laws import registry
     except ImportError:
         return ("proposed",)
     return tuple(registry.NAMES)
@@ -94,7 +94,7 @@ def controller_overrides(name: str | None) -> dict:
     """The gain keys a controller name sets, for the in-process run."""
     if name in (None, "proposed"):
         return {}
-    from autopilot import registry
+    from autopilot.laws import registry
 
     return registry.selectors(name)
 
