@@ -270,6 +270,22 @@ def test_no_import_cycle():
     assert not found, "import cycles:\n" + "\n".join(" -> ".join(cycle) for cycle in found)
 
 
+def alias_modules(root: Path = ROOT) -> set[str]:
+    """The modules kept only so that an old import path keeps working (their docstring begins "Alias")."""
+    return {name for name, path in module_files(root).items() if ast.get_docstring(ast.parse(path.read_text()))
+            and ast.get_docstring(ast.parse(path.read_text())).startswith("Alias")}  # fmt: skip
+
+
+def test_the_product_imports_no_alias():
+    """The aliases are for users' code: the product imports a module where it lives, so an alias can be dropped
+    one day without touching the product."""
+    aliases = alias_modules()
+    assert "autopilot.registry" in aliases and "helisitl.run.metrics" in aliases  # the checker sees them
+    found = {name: sorted(targets & aliases) for name, targets in named_graph().items()
+             if name not in aliases and targets & aliases}  # fmt: skip
+    assert not found, f"product modules importing an alias: {found}"
+
+
 def test_every_module_has_a_layer(graph):
     edges, _, _ = graph
     for name in edges:

@@ -68,7 +68,7 @@ from .channels import (  # noqa: F401
 from .channels import new_writer as _new_writer  # noqa: F401
 from .logcopy import RecoverResult, recover, rewrite_json  # noqa: F401
 from .logread import LogReader, count_messages, read_messages  # noqa: F401
-from .logstream import read_log  # noqa: F401
+from .logread import read_messages as read_log  # noqa: F401 - the old name users import from here
 from .loss import REORDER_WINDOW, VEHICLE_SYSID, SequenceGaps, StepGaps  # noqa: F401
 from .parts import REJOIN_METADATA, Split, last_state_us
 from .run_metadata import collect_run_metadata  # noqa: F401
