@@ -44,7 +44,7 @@ def test_sequence_gaps_count_the_frames_missing_from_each_source():
     for frame in (a, c, b):  # a late frame is not a loss
         gaps.note(frame)
     gaps.note(b'{"level": 2}')  # a log record is no frame
-    assert gaps.lost == {(1, 220): 44, (1, 1): 0} and gaps.events == 2
+    assert gaps.lost == {(1, 220): 44, (1, 1): 0} and gaps.events == 1 and gaps.late == 1  # b: late, not lost
 
 
 def _sink_log(path: Path, end_us: int, *, lost: int = 0, finish: bool = True) -> Path:

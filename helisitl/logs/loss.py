@@ -4,7 +4,10 @@ Publishers drop rather than wait for a recorder that falls behind (:mod:`helisit
 the recorder counts what it missed from the MAVLink sequence number of each source (``<sysid>/<compid>``
 of the bus key; one encoder per process): a jump of the 8-bit number by n > 1 is n - 1 frames lost, and a
 frame that arrives late (a number just behind the last) takes one back. The count is a lower bound (a gap
-of a multiple of 256 frames reads as none; ``loss_events`` counts the jumps). Frames the bridge relays
+of a multiple of 256 frames reads as none). ``loss_events`` counts the gaps that stayed gaps: the jumps of
+a number of which at least one frame never came (0 when nothing is lost); ``late_frames`` counts the frames
+that came behind a newer one and filled a jump (the batches of :class:`SequenceGaps` make thousands a run,
+none of them lost). Frames the bridge relays
 from UDP are not counted (that link loses frames of its own). ``lost`` in the finished file's
 ``heli-sitl.recorder`` metadata sums the vehicle's sources (system :data:`VEHICLE_SYSID`),
 ``lost.<s>/<c>`` gives each source.
@@ -34,9 +37,13 @@ class SequenceGaps:
     def __init__(self, vehicle_sysid: int = VEHICLE_SYSID):
         self.vehicle_sysid = vehicle_sysid
         self._high: dict[tuple[int, int], int] = {}  # source -> its newest sequence number, unwrapped
-        self._missing: dict[tuple[int, int], set] = {}  # source -> numbers skipped, still in the window
+        # source -> {number skipped, still in the window: the jump it was skipped in (numbered per source)}
+        self._missing: dict[tuple[int, int], dict[int, int]] = {}
+        self._jumps: dict[tuple[int, int], int] = {}  # source -> jumps so far
+        self._lost_jump: dict[tuple[int, int], int] = {}  # source -> the newest jump that lost a frame
         self.lost: dict[tuple[int, int], int] = {}
-        self.events = 0
+        self.events = 0  # jumps that lost at least one frame
+        self.late = 0  # frames that came behind a newer one and filled a jump
 
     def note(self, frame) -> None:
         if len(frame) < 7:
@@ -49,38 +56,49 @@ class SequenceGaps:
             return
         high = self._high.get(source)
         if high is None:
-            self._high[source], self._missing[source] = seq, set()
+            self._high[source], self._missing[source] = seq, {}
+            self._jumps[source] = self._lost_jump[source] = 0
             self.lost.setdefault(source, 0)
             return
         delta = ((seq - high + 128) & 0xFF) - 128  # -128 .. 127 from the newest
         missing = self._missing[source]
         if delta < 0:
-            missing.discard(high + delta)  # a late frame (or a repeat): no longer missing
+            if missing.pop(high + delta, None) is not None:  # a late frame, no longer missing (else a repeat)
+                self.late += 1
             return
         if delta == 0:
             return
         if delta > 1:
-            self.events += 1
-            missing.update(range(high + 1, high + delta))
+            jump = self._jumps[source] = self._jumps[source] + 1
+            missing.update(dict.fromkeys(range(high + 1, high + delta), jump))
         high += delta
         self._high[source] = high
         if missing:
             floor = high - REORDER_WINDOW
             gone = [n for n in missing if n < floor]
             if gone:
-                missing.difference_update(gone)
-                self.lost[source] += len(gone)
+                self._count_lost(source, [missing.pop(n) for n in gone])
+
+    def _count_lost(self, source: tuple[int, int], jumps: list[int]) -> None:
+        """Frames of ``source`` that never came, by the jump each was skipped in: they expire in the order of
+        their numbers, so a jump already counted can only be the newest counted."""
+        self.lost[source] += len(jumps)
+        new = set(jumps) - {self._lost_jump[source]}
+        self.events += len(new)
+        self._lost_jump[source] = max(self._lost_jump[source], *jumps)
 
     def close(self) -> None:
         """The recording ends: what is still missing never came."""
         for source, missing in self._missing.items():
-            self.lost[source] += len(missing)
-            missing.clear()
+            if missing:
+                self._count_lost(source, list(missing.values()))
+                missing.clear()
 
     def into(self, stats) -> None:
         """Write the counts into ``stats`` (a :class:`~helisitl.logs.sink.RecorderStats`)."""
         stats.lost = sum(n for (sysid, _), n in self.lost.items() if sysid == self.vehicle_sysid)
         stats.loss_events = self.events
+        stats.late_frames = self.late
         stats.lost_by_source = {f"{s}/{c}": n for (s, c), n in sorted(self.lost.items()) if n}
 
 

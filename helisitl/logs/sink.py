@@ -81,7 +81,8 @@ class RecorderStats:
     clock_refused: int = 0  # simulator stamps that would have jumped the clock
     write_errors: int = 0  # samples the writer refused (counted, never fatal)
     lost: int = 0  # frames of the vehicle's sources missing by their sequence numbers (logs.loss)
-    loss_events: int = 0  # jumps in a sequence number of any source
+    loss_events: int = 0  # jumps in a sequence number that lost frames (logs.loss)
+    late_frames: int = 0  # frames that came behind a newer one of their source, filling a jump (not lost)
     lost_by_source: dict = dataclasses.field(default_factory=dict)  # "<s>/<c>" -> frames missing
     lost_steps: int = 0  # the simulator's control frames (ODOMETRY) missing, from their stamps and dt
     counters: LinkCounters = dataclasses.field(default_factory=LinkCounters)
@@ -339,7 +340,8 @@ class McapSink:
                   "json": s.json, "json_rate_hz": rate_text(self._json_default),
                   "stamps_ignored": s.stamps_ignored, "stamps_behind": s.stamps_behind,
                   "clock_refused": s.clock_refused, "write_errors": s.write_errors,
-                  "lost": s.lost, "loss_events": s.loss_events, "lost_steps": s.lost_steps,
+                  "lost": s.lost, "loss_events": s.loss_events, "late_frames": s.late_frames,
+                  "lost_steps": s.lost_steps,
                   "cpu_s": f"{s.cpu_s:.3f}", "process_cpu_s": f"{s.process_cpu_s:.3f}",
                   "wall_s": f"{s.wall_s:.3f}", "parts": s.parts}  # fmt: skip
         counts.update({f"json_rate_hz.{name}": rate_text(p) for name, p in self._json_by_name.items()})
