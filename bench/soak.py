@@ -196,15 +196,17 @@ def soak(hours: float, period: float, out: Path, every: float, scenario: str) ->
     url = f"zenoh:{run_id}@{endpoint}"
     clients = {
         "station": spawn_role(out, "station", url, str(every), scenario),
-        "reader": subprocess.Popen(
-            [sys.executable, "-m", "gcs.cli", "--connect", url, "watch", "--lines"],
-            stdout=open(out / "reader.out", "w"),
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-        ),  # fmt: skip
         "udp-client": spawn_role(out, "udp-client", f"udpout:127.0.0.1:{udp}"),
     }
     clock = SimClock(run_id, endpoint)
+    # the reader once the vehicle flies: `heli-gcs watch` gives up on a HEARTBEAT not heard in 50 wall s, and a
+    # loaded machine can take longer than that to start the simulator and the autopilot
+    deadline = time.monotonic() + 300.0
+    while clock.t <= 0.0 and launcher.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)
+    clients["reader"] = subprocess.Popen([sys.executable, "-m", "gcs.cli", "--connect", url, "watch", "--lines"],
+                                         stdout=open(out / "reader.out", "w"), stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL)  # fmt: skip
     series: dict[int, dict] = {}  # pid -> {"name", "samples": [...]}
     t0 = time.monotonic()
     sim_done = False

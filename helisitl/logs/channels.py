@@ -27,6 +27,8 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, IndexType, Writer
 
+from .chunkindexes import compact_chunk_indexes
+
 RAW_ENCODING = "mavlink2"
 RAW_PREFIX, JSON_PREFIX, LOG_PREFIX, BAD_PREFIX = "/raw/", "/mav/", "/log/", "/bad/"
 RUN_METADATA = "heli-sitl.run"
@@ -64,8 +66,10 @@ def default_log_path(run_id: str) -> Path:
 
 
 def new_writer(stream, library: str = "heli-sitl recorder") -> Writer:
-    """An MCAP writer with the run logs' chunking, compression and indexes, started."""
-    writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=COMPRESSION, index_types=WRITER_INDEXES)
+    """An MCAP writer with the run logs' chunking, compression and indexes (the chunk indexes kept compact:
+    :mod:`.chunkindexes`), started."""
+    writer = compact_chunk_indexes(Writer(stream, chunk_size=CHUNK_SIZE, compression=COMPRESSION,
+                                          index_types=WRITER_INDEXES))  # fmt: skip
     writer.start(profile="", library=library)
     return writer
 
