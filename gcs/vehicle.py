@@ -44,6 +44,7 @@ from helisitl.protocol.constants import (
 
 from .commands import ANGLE_AXES, ActionService, BoundaryService, TrajectoryService, as_signal, axis_index
 from .errors import Refused, TimedOut
+from .memory import Trimmer
 from .mission import MissionService
 from .telemetry import TelemetryService
 from .texts import MAX_PENDING_TEXTS, TextAssembler
@@ -71,6 +72,7 @@ class Vehicle:
         self._assembler = TextAssembler()
         self._seq = 0
         self._beat_at = 0.0
+        self._trimmer = Trimmer()  # a station left attached for hours gives back what its backlogs took
         self.mission = MissionService(self)
         self.boundaries = BoundaryService(self)
         self.trajectory = TrajectoryService(self)
@@ -149,6 +151,8 @@ class Vehicle:
         msgs = self.transport.poll()
         for msg in msgs:
             self._note(msg)
+        if not msgs:
+            self._trimmer.maybe()  # caught up: at most every 30 wall s (gcs.memory)
         return msgs
 
     def send(self, msg) -> None:

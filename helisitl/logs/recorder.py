@@ -70,6 +70,7 @@ from .logcopy import RecoverResult, recover, rewrite_json  # noqa: F401
 from .logread import LogReader, count_messages, read_messages  # noqa: F401
 from .logstream import read_log  # noqa: F401
 from .loss import REORDER_WINDOW, VEHICLE_SYSID, SequenceGaps, StepGaps  # noqa: F401
+from .memory import Trimmer
 from .parts import REJOIN_METADATA, Split, last_state_us
 from .run_metadata import collect_run_metadata  # noqa: F401
 from .sink import (  # noqa: F401
@@ -121,6 +122,7 @@ class Recorder:
                 self.steps.resume(self._rejoined_after)
         self._stop = threading.Event()
         self._watch = bus.watch_peers(name=stop_when_gone) if stop_when_gone else None
+        self._trimmer = Trimmer()  # what a backlog took goes back to the system (.memory)
 
     @property
     def stats(self) -> RecorderStats:
@@ -184,6 +186,7 @@ class Recorder:
                 if self._drain() == 0:
                     if self._watched_peer_gone():
                         break
+                    self._trimmer.maybe()  # idle, so the inbox is empty: at most every 30 s
                     time.sleep(0.005)  # idle: let samples batch up rather than wake per sample
                 self._sink.maybe_flush()
             self._linger()
