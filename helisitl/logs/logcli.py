@@ -137,15 +137,13 @@ def parse_tolerance(text: str) -> tuple[float | None, float | None]:
 
 
 def load_metrics(path, settle: float = 10.0, tol: tuple | None = None) -> tuple[dict, bool]:
-    """(metrics of ARCHITECTURE.md, truncated) of a log; tolerances default to 0.1 m / 1 deg."""
-    from helisitl.analysis import metrics
-    from helisitl.logs import logseries
+    """(metrics of ARCHITECTURE.md, truncated) of a log, streamed (memory bounded by a chunk, not the log's length:
+    :mod:`.logsteps`); tolerances default to 0.1 m / 1 deg."""
+    from helisitl.logs import logsteps
 
-    series, log = logseries.load(path)
     tol_pos, tol_deg = tol or (None, None)
-    m = metrics.compute(series, settle=settle, tol_pos=0.1 if tol_pos is None else tol_pos,
-                        tol_deg=1.0 if tol_deg is None else tol_deg)  # fmt: skip
-    return m, log.truncated
+    done = logsteps.metrics(path, settle, 0.1 if tol_pos is None else tol_pos, 1.0 if tol_deg is None else tol_deg)
+    return done.metrics, done.truncated
 
 
 def cmd_metrics(args) -> int:

@@ -1,11 +1,11 @@
 """A run's metrics from its log in a process of its own: ``python -m helisitl.logs.logscore LOG THRUST TORQUE DT
 [--lost]`` prints ``metrics.compute`` of the log's series as JSON (floats exact: JSON keeps their repr).
 
-Scoring reads the five step channels whole and builds the run's series (:mod:`.logseries`): its peak memory
-grows with the run, ~0.47 GB per 1000 simulated seconds of a 250 Hz hover. A process that lives on after the
-scoring (the launcher of ``heli-sitl run``, a long-lived harness) would keep that peak as its own resident
-memory, so the launcher scores in this short-lived child (:func:`score_in_child`) and its memory stays flat
-whatever the run's length.
+Scoring streams the five step channels (:mod:`.logsteps`: memory bounded by a block of steps, ~0.1 GB, plus
+12 bytes a step; it read them whole before, ~0.47 GB per 1000 simulated seconds of a 250 Hz hover). A process
+that lives on after the scoring (the launcher of ``heli-sitl run``, a long-lived harness) would still keep its
+peak as its own resident memory, so the launcher scores in this short-lived child (:func:`score_in_child`)
+and its memory stays flat whatever the run's length.
 """
 
 from __future__ import annotations
@@ -23,14 +23,10 @@ class ScoreFailed(RuntimeError):
 
 
 def score(path, thrust_fullscale: float, torque_fullscale: float, dt: float, lost: bool = False) -> dict:
-    """``metrics.compute`` of the log's series (in this process)."""
-    from helisitl.analysis import metrics
+    """``metrics.compute`` of the log's series (in this process), streamed (:mod:`.logsteps`)."""
+    from . import logsteps
 
-    from .logseries import series_from_log
-
-    series = series_from_log(path, thrust_fullscale, torque_fullscale, dt)
-    series["lost"] = lost
-    return metrics.compute(series)
+    return logsteps.metrics(path, lost=lost, scales=(thrust_fullscale, torque_fullscale, dt)).metrics
 
 
 def score_in_child(path, thrust_fullscale: float, torque_fullscale: float, dt: float, lost: bool = False,
