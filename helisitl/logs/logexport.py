@@ -56,48 +56,99 @@ def _times(table: logread.Table) -> list[str]:
     return [f"{ns * 1e-9:.9f}" for ns in table.log_time.tolist()]
 
 
-def write_table(table: logread.Table, path: Path) -> int:
-    names, template, order = _header_and_format(table.layout)
-    pick = operator.itemgetter(*order) if len(order) > 1 else (lambda row: (row[order[0]],))
-    rows = table.items.tolist()
-    times = _times(table)
-    with open(path, "w", newline="") as f:
-        if table.layout.has_text:  # text can hold commas and quotes: let csv quote it
-            writer = csv.writer(f)
-            writer.writerow(names)
+class TableFile:
+    """One CSV file of a raw channel, written block by block (a chunk's rows at a time)."""
+
+    def __init__(self, path: Path, layout):
+        self.names, template, order = _header_and_format(layout)
+        self.formats = template.split(",")[1:]
+        self.pick = operator.itemgetter(*order) if len(order) > 1 else (lambda row: (row[order[0]],))
+        self.text = layout.has_text  # text can hold commas and quotes: let csv quote it
+        self.line = "%s," + template.split(",", 1)[1] + "\n" if len(self.names) > 1 else "%s\n"
+        self.rows = 0
+        self._file = open(path, "w", newline="")
+        self._csv = csv.writer(self._file) if self.text else None
+        if self.text:
+            self._csv.writerow(self.names)
+        else:
+            self._file.write(",".join(self.names) + "\n")
+
+    def write(self, table: logread.Table) -> None:
+        rows, times, pick = table.items.tolist(), _times(table), self.pick
+        if self.text:
             for t, row in zip(times, rows, strict=True):
                 values = [v.decode("ascii", errors="replace") if isinstance(v, bytes) else v for v in pick(row)]
-                writer.writerow([t, *(fmt % v for fmt, v in zip(template.split(",")[1:], values, strict=True))])
+                self._csv.writerow([t, *(fmt % v for fmt, v in zip(self.formats, values, strict=True))])
         else:
-            f.write(",".join(names) + "\n")
-            line = "%s," + template.split(",", 1)[1] + "\n" if len(names) > 1 else "%s\n"
-            f.writelines(line % (t, *pick(row)) for t, row in zip(times, rows, strict=True))
-    return len(rows)
+            self._file.writelines(self.line % (t, *pick(row)) for t, row in zip(times, rows, strict=True))
+        self.rows += len(rows)
+
+    def close(self) -> None:
+        self._file.close()
 
 
-def write_log_lines(entries: list[tuple[int, dict]], path: Path) -> int:
-    with open(path, "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["time_s", "level", "name", "message"])
+class LogLinesFile:
+    """The CSV file of one process's log lines, written block by block."""
+
+    def __init__(self, path: Path):
+        self.rows = 0
+        self._file = open(path, "w", newline="")
+        self._csv = csv.writer(self._file)
+        self._csv.writerow(["time_s", "level", "name", "message"])
+
+    def write(self, entries) -> None:
         for ns, e in entries:
-            writer.writerow([f"{ns * 1e-9:.9f}", e.get("level", ""), e.get("name", ""), e.get("message", "")])
-    return len(entries)
+            self._csv.writerow([f"{ns * 1e-9:.9f}", e.get("level", ""), e.get("name", ""), e.get("message", "")])
+        self.rows += len(entries)
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def write_table(table: logread.Table, path: Path) -> int:
+    """One channel's CSV file at once."""
+    out = TableFile(path, table.layout)
+    try:
+        out.write(table)
+    finally:
+        out.close()
+    return out.rows
 
 
 def export_csv(path, out_dir, patterns: list[str] | None = None) -> tuple[list[tuple[Path, int]], bool]:
-    """Write the CSV files; returns ([(file, rows)], truncated). LogError if no channel matches."""
-    log = logread.read(path, topic_filter(patterns))
+    """Write the CSV files, chunk by chunk as the log is read (memory bounded by a chunk, not the log: a
+    split log's parts one after the other); returns ([(file, rows)] by topic, truncated). LogError if no
+    channel matches."""
+    from .logsteps import each_chunk
+
     out = Path(out_dir)
-    if not log.tables and not log.json:
+    files: dict[str, TableFile | LogLinesFile] = {}
+
+    def file_of(topic: str, make):
+        if topic not in files:
+            out.mkdir(parents=True, exist_ok=True)
+            files[topic] = make()
+        return files[topic]
+
+    def on_rows(topic, layout, log_time, rows):
+        _raw, sysid, compid, name = topic.split("/")[1:5]
+        table = logread.Table(topic, layout, log_time, rows)
+        file_of(topic, lambda: TableFile(out / f"{name}_{sysid}_{compid}.csv", layout)).write(table)
+
+    def on_objects(topic, log_time, objects):
+        if topic.startswith("/log/"):
+            name = topic.rsplit("/", 1)[-1]
+            entries = list(zip(log_time.tolist(), objects, strict=True))
+            file_of(topic, lambda: LogLinesFile(out / f"log_{name}.csv")).write(entries)
+
+    try:
+        truncated = each_chunk(path, topic_filter(patterns), on_rows, on_objects)
+    finally:
+        for f in files.values():
+            f.close()
+    if not files:
         shown = ", ".join(patterns) if patterns else "any raw or log channel"
         raise logread.LogError(f"{path}: no channel matches {shown} (see `heli-log info` for the channels)")
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for topic, table in sorted(log.tables.items()):
-        _raw, sysid, compid, name = topic.split("/")[1:5]
-        file = out / f"{name}_{sysid}_{compid}.csv"
-        written.append((file, write_table(table, file)))
-    for topic, entries in sorted(log.json.items()):
-        file = out / f"log_{topic.rsplit('/', 1)[-1]}.csv"
-        written.append((file, write_log_lines(entries, file)))
-    return written, log.truncated
+    raws = sorted((t, f) for t, f in files.items() if isinstance(f, TableFile))
+    lines = sorted((t, f) for t, f in files.items() if isinstance(f, LogLinesFile))
+    return [(Path(f._file.name), f.rows) for _t, f in raws + lines], truncated

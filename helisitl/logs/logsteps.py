@@ -120,17 +120,32 @@ class _ChunkScanner(_Scanner):
             self._dropped = end
 
     def _take(self, info, data, entries) -> None:
-        offsets = entries[:, 1]
+        offsets, log_time = entries[:, 1], entries[:, 0].astype(np.int64)
         if info.encoding == RAW_ENCODING:
             layout = self._layout(info)
             if layout is not None:
-                self.on_rows(info.topic, layout, _gather_payloads(np.frombuffer(data, np.uint8), offsets, layout.size))
+                rows = _gather_payloads(np.frombuffer(data, np.uint8), offsets, layout.size)
+                self.on_rows(info.topic, layout, log_time, rows)
         elif info.encoding == "json":
             objects = []
             for off in offsets.tolist():
                 length = U64.unpack_from(data, off + 1)[0]
                 objects.append(json.loads(data[off + MESSAGE_DATA : off + 9 + length]))
-            self.on_objects(info.topic, objects)
+            self.on_objects(info.topic, log_time, objects)
+
+
+def each_chunk(path, wanted, on_rows, on_objects, metadata: dict | None = None) -> bool:
+    """Read the log (a split log's parts in order) chunk by chunk: ``on_rows(topic, layout, log_time, rows)``
+    for each wanted raw channel's messages in a chunk, ``on_objects(topic, log_time, objects)`` for a JSON
+    channel's; ``metadata`` gets the records by name. Returns whether a part is truncated."""
+    truncated = False
+    for part in parts_of(path):
+        scanner = _ChunkScanner(part, wanted, on_rows, on_objects)
+        scanner.scan()
+        if metadata is not None:
+            metadata.update(scanner.metadata)
+        truncated = truncated or scanner.truncated
+    return truncated
 
 
 @dataclasses.dataclass
@@ -147,19 +162,16 @@ def _each_step_block(path, on_block) -> Pass:
     state = Pass({}, False, False, set())
     aligner = StepAligner(NAMES, on_block)
 
-    def on_rows(topic, layout, rows):
+    def on_rows(topic, layout, _log_time, rows):
         state.seen.add(layout.name)
         aligner.add(topic, layout, rows)
 
-    def on_objects(topic, objects):
+    def on_objects(topic, _log_time, objects):
         if topic.startswith("/log/") and any("vehicle lost" in str(o.get("message", "")) for o in objects):
             state.lost = True
 
-    for part in parts_of(path):
-        scanner = _ChunkScanner(part, lambda topic: raw(topic) or topic.startswith("/log/"), on_rows, on_objects)
-        scanner.scan()
-        state.metadata.update(scanner.metadata)
-        state.truncated = state.truncated or scanner.truncated
+    wanted = lambda topic: raw(topic) or topic.startswith("/log/")  # noqa: E731
+    state.truncated = each_chunk(path, wanted, on_rows, on_objects, state.metadata)
     aligner.finish()
     return state
 
