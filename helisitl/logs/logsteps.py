@@ -2,13 +2,13 @@
 
 ``heli-log metrics`` and the launcher's scoring used to read the five step channels whole and build the run's
 series (:mod:`.logseries`): ~0.47 GB per 1000 simulated seconds. Here the chunks are read one after the other
-(the pages of the file already read are given back to the system), the five channels' rows are matched by
-their stamps as they come (:class:`StepAligner`: the steps present in every channel, the first copy of a
-re-sent one, as :func:`.logseries.aligned_rows` does for the whole log), each block of matched steps becomes
-the series :func:`.logseries.series_from_contents` makes of them (the same per-row values) and goes into
-:class:`~helisitl.analysis.streamed.StreamedMetrics`. Two passes: the first counts the steps (numpy's sums
-depend on the count), the second scores them. The result is :func:`~helisitl.analysis.metrics.compute` of
-the whole series, bit for bit (tests/test_streamed_metrics.py).
+(the file's pages already read are given back to the system: :mod:`.logread`), the five channels' rows are
+matched by their stamps as they come (:class:`StepAligner`: the steps present in every channel, the first copy
+of a re-sent one, as :func:`.logseries.aligned_rows` does for the whole log), each block of matched steps
+becomes the series :func:`.logseries.series_from_contents` makes of them (the same per-row values) and goes
+into :class:`~helisitl.analysis.streamed.StreamedMetrics`. Two passes: the first counts the steps (numpy's
+sums depend on the count), the second scores them. The result is :func:`~helisitl.analysis.metrics.compute`
+of the whole series, bit for bit (tests/test_streamed_metrics.py).
 
 A log this cannot match step by step in one pass (a stamp older than the steps already matched, two sources of
 one step channel, no ``dt`` in its metadata) is scored the old way, whole (``Streamed.whole`` says so).
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import mmap
 from pathlib import Path
 
 import numpy as np
@@ -27,12 +26,10 @@ from helisitl.protocol.jsonform import layout_by_name
 
 from . import logread, logseries
 from .logread import RAW_ENCODING, Log, LogError, Table, _gather_payloads, _Scanner
-from .mcapfile import MESSAGE_DATA, U64, mapped
+from .mcapfile import MESSAGE_DATA, U64
 from .partnames import parts_of
 
 NAMES = logseries.NAMES
-PAGE = mmap.PAGESIZE
-DROP_EVERY = 16 << 20  # bytes of the file read between two hand-backs of its pages
 BLOCK_STEPS = 16384  # steps matched and scored at a time: ~30 MB of rows and series
 
 
@@ -97,27 +94,6 @@ class _ChunkScanner(_Scanner):
     def __init__(self, path: Path, wanted, on_rows, on_objects):
         super().__init__(path, wanted)
         self.on_rows, self.on_objects = on_rows, on_objects
-        self._mm = None
-        self._dropped = 0
-
-    def scan(self) -> None:
-        with mapped(self.path):  # its checks: a missing or non-MCAP file is a LogError
-            pass
-        with open(self.path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-            self._mm = mm
-            view = memoryview(mm)
-            try:
-                self._top_level(view)
-            finally:
-                view.release()
-                self._mm = None
-
-    def _chunk(self, buf, span, index) -> None:
-        super()._chunk(buf, span, index)
-        end = span[1] // PAGE * PAGE
-        if end - self._dropped >= DROP_EVERY and hasattr(mmap, "MADV_DONTNEED"):
-            self._mm.madvise(mmap.MADV_DONTNEED, self._dropped, end - self._dropped)  # read: not ours to keep
-            self._dropped = end
 
     def _take(self, info, data, entries) -> None:
         offsets, log_time = entries[:, 1], entries[:, 0].astype(np.int64)
