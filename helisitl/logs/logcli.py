@@ -10,7 +10,9 @@
     heli-log json LOG --out PATH [--json-rate HZ]    a copy with the JSON twins at another rate
 
 A LOG is one file or a split log (``--split``, :mod:`helisitl.logs.parts`), given as its folder or first part: the
-set reads as one log; ``recover`` rewrites every part into a new set, ``json`` takes one file.
+set reads as one log; ``recover`` and ``json`` rewrite every part into a new set (``json --out x/run.mcap``:
+the folder ``x/run``). ``metrics`` and ``export`` stream the log chunk by chunk (memory bounded by a chunk, not
+the log's length: :mod:`helisitl.logs.logsteps`); ``info`` decodes only the log lines and link statistics.
 
 Each subcommand is a thin function ``cmd_<name>(args) -> int`` registered in :func:`build_parser`;
 the work is done in loginfo, logseries/metrics, logplot, logreport, logexport. A bad input (missing
@@ -223,17 +225,30 @@ def _recover_set(src: Path, files: list[Path], out: str | None) -> int:
 
 def cmd_json(args) -> int:
     src = Path(args.log)
-    if len(parts.parts_of(src)) > 1:
-        raise LogError(f"{src}: a split log; heli-log json rewrites one file, give it a part")
+    rate, rates = args.json_rate
+    if len(files := parts.parts_of(src)) > 1:
+        return _json_set(files, Path(args.out), rate, rates)
     if not src.is_file():
         raise LogError(f"{src}: no such file")
     with open(src, "rb") as f:
         if f.read(len(MAGIC)) != MAGIC:
             raise LogError(f"{src}: not an MCAP file (no MCAP magic at the start)")
-    rate, rates = args.json_rate
     result = logcopy.rewrite_json(src, args.out, json_rate_hz=rate, json_rates=rates)
     _warn_truncated(src, result.truncated)
     print(f"{args.out}: {result.messages} messages on {result.channels} channels")
+    return 0
+
+
+def _json_set(files: list[Path], out: Path, rate, rates) -> int:
+    """Every part of a split log rewritten, into the set ``out`` names (``x/run.mcap``: the folder ``x/run`` of
+    ``run.000.mcap``, ...; the parts' own metadata kept, so the copy reads as one log as the original does)."""
+    for index, part in enumerate(files):
+        dst = parts.part_path(out, index)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        result = logcopy.rewrite_json(part, dst, json_rate_hz=rate, json_rates=rates)
+        _warn_truncated(part, result.truncated)
+        print(f"{dst}: {result.messages} messages on {result.channels} channels")
+    print(f"{parts.set_folder(out)}: {len(files)} parts")
     return 0
 
 
@@ -322,7 +337,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     js = sub.add_parser("json", help="a copy of a log with the JSON twins made anew from the raw frames")
     js.add_argument("log", metavar="IN")
-    js.add_argument("--out", required=True, metavar="OUT", help="output file")
+    js.add_argument("--out", required=True, metavar="OUT",
+                    help="output file; for a split log the set it names (x/run.mcap: the folder x/run)")  # fmt: skip
     js.add_argument(
         "--json-rate",
         action=JsonRates,
