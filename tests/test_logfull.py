@@ -74,3 +74,23 @@ def test_a_real_full_tmpfs(tmp_path):
         assert not read_messages(tmp_path / "kept").truncated
     finally:
         subprocess.run(["umount", str(disk)], capture_output=True)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_heli_sitl_run_on_log_error_continue_flies_on_without_a_log(tmp_path):
+    log = tmp_path / "full.mcap"
+    env = dict(os.environ, TMPDIR=str(tmp_path), **{FAULTS_ENV: "enospc_after=2500000"})
+    done = subprocess.run([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", "60",
+                           "--log", str(log), "--log-split", "5s", "--on-log-error", "continue"], capture_output=True,
+                          text=True, timeout=540, env=env)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "No space left on device" in done.stderr and "Traceback" not in done.stderr, done.stderr[-3000:]
+    line = next((ln for ln in done.stdout.splitlines() if ln.startswith("log: ")), "")
+    assert "the log stopped at " in line and "s of simulated time: the recorder could not write it" in line, done.stdout
+    assert "the run flew its 60 s on without it, no metrics" in line, line
+    stopped_at = float(line.split("the log stopped at ")[1].split()[0])
+    assert 0 < stopped_at < 60  # where it stopped, well before the end the run reached
+    paths = parts_of(set_folder(log))
+    assert len(paths) >= 3 and all(not read_messages(p).truncated for p in paths[1:-1])
+    assert read_messages(paths[-1]).truncated  # the failed part, to its last chunk: heli-log recover repairs it

@@ -220,7 +220,8 @@ def cmd_run(a) -> int:
             m, log, pace = run(sc, a.scenario, duration=duration, seed=seed, speed=a.speed, log_path=a.log,
                                udp=a.udp, deadline_ms=a.deadline, udp_all=a.udp_all,
                                controller=sc.controller_name, udp_key=key, bus_signing=a.bus_signing,
-                               pin=a.pin, live=live_args(a), log_split=a.log_split)  # fmt: skip
+                               pin=a.pin, live=live_args(a), log_split=a.log_split,
+                               on_log_error=a.on_log_error)  # fmt: skip
         except ChildFailed as exc:
             print(f"heli-sitl: run failed: {exc}", file=sys.stderr)
             return 1
@@ -234,6 +235,9 @@ def cmd_run(a) -> int:
             print(f"achieved x{pace['rtf']:.2f} real time{held}")
         if pace["ignored_clock"]:
             print(f"ignored {pace['ignored_clock']} SYSTEM_TIME not from the simulator (they moved no clock)")
+    if m is None:  # --on-log-error continue, and the log failed: flown, not scored
+        print(f"log: {log}: {pace['log_error']}")
+        return 0
     print(summary(m))
     if not a.in_process:
         print(f"log: {log}")
@@ -310,6 +314,9 @@ def build_parser() -> argparse.ArgumentParser:
         "without .mcap), a new one after 200MB or 600s of simulated time (helisitl/logs/parts.py); runs over an "
         "hour are split by 1800s unless 'none'",
     )
+    run.add_argument("--on-log-error", choices=("stop", "continue"), default="stop",
+                     help="when the log cannot be written (a full or failing disk): stop the run (default), or "
+                     "fly on without a log and say where it stopped (no metrics then)")  # fmt: skip
     run.add_argument("--udp", metavar="URL", help="open a MAVLink UDP bridge, e.g. udpin:127.0.0.1:14550")
     run.add_argument(
         "--live",

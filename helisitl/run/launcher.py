@@ -44,6 +44,7 @@ from pathlib import Path
 
 from helisitl.logs.parts import parse_split, part_path, set_folder
 from helisitl.logs.recorder import VEHICLE_SYSID
+from helisitl.logs.sink import EXIT_LOG_WRITE
 from helisitl.protocol.constants import EXIT_LOST, GCS_COMPID, GCS_SYSID, SIM_COMPID, SYSTEM_TIME_PERIOD_US
 from helisitl.transport import bus as busmod
 
@@ -152,7 +153,8 @@ def run(
     pin: bool = False,
     live: list[str] | None = None,
     log_split: str | None = None,
-) -> tuple[dict, Path, dict]:
+    on_log_error: str = "stop",
+) -> tuple[dict | None, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
     real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported, and
     ``ignored_clock``: the SYSTEM_TIMEs not from the simulator, see :class:`gcs.transport.SimulatorClock`).
@@ -163,8 +165,10 @@ def run(
     pinned with fewer than two CPUs or none free); ``live``: the arguments of a ``heli-gcs live`` child
     (``--live [HOST:]PORT`` ...), started before the simulator; ``log_split``: the log as a folder of parts
     (``SIZE_MB``/``DURATION_S``, :mod:`helisitl.logs.parts`; the returned path is the folder; runs longer than
-    :data:`LONG_RUN_S` are split by :data:`LONG_RUN_SPLIT` unless it is ``"none"``). Raises
-    ChildFailed naming what failed."""
+    :data:`LONG_RUN_S` are split by :data:`LONG_RUN_SPLIT` unless it is ``"none"``); ``on_log_error``:
+    ``"continue"`` flies on when the recorder cannot write the log (exit EXIT_LOG_WRITE) and returns no
+    metrics, the pacing's ``log_error`` saying where the log stopped and why. Raises ChildFailed naming
+    what failed."""
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
     log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
@@ -194,7 +198,8 @@ def run(
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
     try:
         return _fly(sc, plan, quiet=quiet, udp=udp, udp_all=udp_all, udp_key=udp_key, stall_s=stall_s,
-                    bus_key=bus_key, duration=duration, log=set_folder(log) if log_split else log)  # fmt: skip
+                    bus_key=bus_key, duration=duration, log=set_folder(log) if log_split else log,
+                    log_error_continue=on_log_error == "continue")  # fmt: skip
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
@@ -209,7 +214,7 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, log):
+def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, log, log_error_continue=False):
     from gcs import Vehicle
     from gcs.transport import BusTransport, SimulatorClock
     from helisitl.logs.logscore import ScoreFailed, score_in_child
@@ -217,6 +222,8 @@ def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, 
     bridge = None
     sim = None
     supervisor = Supervisor()
+    if log_error_continue:  # the recorder's end on a disk that refused the log ends no run
+        supervisor.finished["recorder"] = (EXIT_LOG_WRITE,)
     config = dataclasses.replace(busmod.BusConfig.hub(plan.port), signing_key=bus_key)
     with busmod.Bus(plan.run_id, LAUNCHER_SYSID, LAUNCHER_COMPID, HUB_NAME, config) as bus:
         try:
@@ -261,14 +268,33 @@ def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, 
                 bridge.close()
             supervisor.stop_in_reverse()
     recorder_status = supervisor.children["recorder"].proc.returncode
+    pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held"), "ignored_clock": pacing["ignored_clock"]}
+    if log_error_continue and recorder_status == EXIT_LOG_WRITE:
+        pace["log_error"] = log_stopped(log, duration if sim.proc.returncode == 0 else None)
+        print(f"heli-sitl: {pace['log_error']}", file=sys.stderr)
+        return None, log, pace
     check_log(log, duration if sim.proc.returncode == 0 else None, recorder_status)
     try:  # in a child: the scoring's memory grows with the run and would stay this process's (logscore)
         scores = score_in_child(log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale,
                                 sc.control_dt_us * 1e-6, lost=sim.proc.returncode == EXIT_LOST)  # fmt: skip
     except ScoreFailed as exc:
         raise ChildFailed(str(exc)) from None
-    pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held"), "ignored_clock": pacing["ignored_clock"]}
     return scores, log, pace
+
+
+def log_stopped(log: Path, flown_s: float | None) -> str:
+    """The summary of a run flown on without its log: where the log stops and why."""
+    from helisitl.logs import logread
+
+    try:
+        span = logread.read(log, lambda _topic: False).time_range_ns()  # the channels' times, nothing decoded
+        where = f"at {span[1] * 1e-9:.3f} s of simulated time" if span else "before its first frame"
+    except logread.LogError as exc:
+        where = f"unreadable ({exc})"
+    flown = f"the run flew its {flown_s:g} s on without it" if flown_s is not None else "the run flew on without it"
+    return (f"the log stopped {where}: the recorder could not write it (a full or failing disk: its message above, "
+            f"exit {EXIT_LOG_WRITE}); {flown}, no metrics. The parts written are readable; `heli-log recover` "
+            f"repairs the last")  # fmt: skip
 
 
 def _cpu_ticks(pid: int) -> int:

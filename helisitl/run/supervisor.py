@@ -173,6 +173,7 @@ class Supervisor:
     def __init__(self, output_dir: Path | None = None):
         self.output_dir = output_dir
         self.children: dict[str, Child] = {}
+        self.finished = dict(FINISHED)  # a run may add to it (heli-sitl run --on-log-error continue: the recorder's)
 
     def start(self, spec: ChildSpec) -> Child:
         output = self.output_dir / f"{spec.name}.out" if self.output_dir is not None else None
@@ -184,7 +185,7 @@ class Supervisor:
         now = time.monotonic() if now is None else now
         for child in self.children.values():
             if child is not skip:
-                child.check(now, FINISHED.get(child.name, ()))
+                child.check(now, self.finished.get(child.name, ()))
 
     def wait(self, predicate: Callable[[], bool], what: str, timeout: float) -> None:
         """Until ``predicate()`` holds, the children checked meanwhile; ChildFailed after ``timeout`` wall s."""
