@@ -4,11 +4,13 @@ Both views walk the file with :mod:`helisitl.logs.mcapfile` (records by their le
 decompressed once, never a Python object per record from mcap's reader), so they agree on what a file
 holds, finished or not.
 
-- :func:`read` (``heli-log`` info, metrics, export, plot, report): the wanted channels whole. The
+- :func:`read` (``heli-log`` info, plot, report): the wanted channels whole (metrics and export take the same
+  scan chunk by chunk instead: :mod:`helisitl.logs.logsteps`). The
   messages are found through the message-index records the writer puts after every chunk and the MAVLink
   payloads cut out of the chunk with numpy fancy indexing; the struct layouts of
   :mod:`helisitl.protocol.jsonform` become numpy dtypes, so a channel decodes in one ``view``. A chunk
-  whose message indexes are missing is walked record by record instead (slower, same result).
+  whose message indexes are missing is walked record by record instead (slower, same result). The file's
+  pages already scanned are handed back as it goes, so a long log's map does not stay resident.
 - :func:`read_messages` / :class:`LogReader` (tests, the launcher's checks, scripts): ``(topic,
   log_time_ns, data)`` in log-time order or as written, memory bounded by a chunk (chunks merged by their
   earliest log time), not by the file's length.
