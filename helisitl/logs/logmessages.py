@@ -25,6 +25,7 @@ from .mcapfile import (
     Damaged,
     chunk_at,
     decompress,
+    hand_back,
     mapped,
     message_at,
     parse,
@@ -68,8 +69,9 @@ class LogReader:
             self.truncated = any(part.truncated for part in self._parts)
             return
         with mapped(self.path, tolerant=True) as buf:
-            for _record in self._top_level(buf, keep_metadata=True):
-                pass
+            done = 0
+            for offset, *_ in self._top_level(buf, keep_metadata=True):
+                done = hand_back(buf, done, offset)  # its message indexes: a third of a long log, touched once
             self.truncated = not (self._finished and _has_footer(buf))
 
     def _top_level(self, buf, keep_metadata: bool = False):

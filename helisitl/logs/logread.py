@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import mmap
 import re
 import struct
 from pathlib import Path
@@ -53,6 +52,7 @@ from .mcapfile import (
     check_offsets,
     chunk_at,
     decompress,
+    hand_back,
     mapped,
     message_at,
     message_index,
@@ -66,7 +66,6 @@ __all__ = ["MAGIC", "LogError", "Log", "Table", "ChannelInfo", "LogReader", "rea
            "count_messages", "raw_topics", "layout_dtype"]  # fmt: skip
 
 RAW_ENCODING = "mavlink2"
-DROP_EVERY = 16 << 20  # bytes of a log read between two hand-backs of its pages (_Scanner._read_up_to)
 
 
 @dataclasses.dataclass
@@ -230,8 +229,7 @@ class _Scanner:
         self.layouts: dict[int, Layout | None] = {}
         self._wanted_ids: dict[int, bool] = {}
         self.truncated = True
-        self._mm = None  # the file's map while scanning
-        self._dropped = 0  # bytes of it handed back (_read_up_to)
+        self._dropped = 0  # bytes of the file's map handed back (mcapfile.hand_back)
 
     def _is_wanted(self, channel: ChannelInfo) -> bool:
         wanted = self._wanted_ids.get(channel.id)
@@ -246,19 +244,7 @@ class _Scanner:
 
     def scan(self) -> None:
         with mapped(self.path) as buf:
-            self._mm = buf.obj if isinstance(buf.obj, mmap.mmap) else None
-            try:
-                self._top_level(buf)
-            finally:
-                self._mm = None
-
-    def _read_up_to(self, offset: int) -> None:
-        """The file's pages before ``offset`` are read: handed back to the system (they are the page cache's,
-        which keeps them while it can), so a long log's map does not stay this process's resident memory."""
-        end = offset // mmap.PAGESIZE * mmap.PAGESIZE
-        if self._mm is not None and end - self._dropped >= DROP_EVERY and hasattr(mmap, "MADV_DONTNEED"):
-            self._mm.madvise(mmap.MADV_DONTNEED, self._dropped, end - self._dropped)
-            self._dropped = end
+            self._top_level(buf)
 
     def _top_level(self, buf) -> None:
         pending = None  # the last chunk, until its message indexes have been read
@@ -286,7 +272,7 @@ class _Scanner:
             self.truncated = True
 
     def _chunk(self, buf, span: tuple[int, int], index: dict[int, np.ndarray]) -> None:
-        self._read_up_to(span[0])
+        self._dropped = hand_back(buf, self._dropped, span[0])  # read: not this process's to keep
         chunk = chunk_at(buf, *span)
         data = None
         if not index or any(cid not in self.channels for cid in index):

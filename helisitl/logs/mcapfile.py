@@ -88,6 +88,21 @@ def mapped(path: Path, tolerant: bool = False):
                 view.release()
 
 
+HAND_BACK_BYTES = 16 << 20  # bytes of a map read between two hand-backs of its pages (hand_back)
+
+
+def hand_back(buf, done: int, offset: int) -> int:
+    """Give the pages of the map behind ``buf`` before ``offset`` back to the system once ``HAND_BACK_BYTES``
+    more have been read since ``done`` (they stay in the page cache while it can keep them), so scanning a long
+    log does not keep its map as resident memory; returns how far they are given back. A no-op for bytes."""
+    mm = getattr(buf, "obj", None)
+    end = offset // mmap.PAGESIZE * mmap.PAGESIZE
+    if isinstance(mm, mmap.mmap) and end - done >= HAND_BACK_BYTES and hasattr(mmap, "MADV_DONTNEED"):
+        mm.madvise(mmap.MADV_DONTNEED, done, end - done)
+        return end
+    return done
+
+
 def parse(record_class, buf, start: int, end: int):
     """A Channel or Metadata record through the mcap package's own parser."""
     try:
