@@ -151,8 +151,7 @@ class Vehicle:
         msgs = self.transport.poll()
         for msg in msgs:
             self._note(msg)
-        if not msgs:
-            self._trimmer.maybe()  # caught up: at most every 30 wall s (gcs.memory)
+        self._trimmer.maybe()  # at most every 30 wall s (gcs.memory): a busy link never leaves a poll empty
         return msgs
 
     def send(self, msg) -> None:

@@ -1,6 +1,6 @@
 """Long-lived clients give back what a backlog took: glibc keeps freed memory in its arenas (a station that fell
 behind on a loaded machine grew ~20 MB an hour without holding more objects); the station and the recorder trim
-it when caught up, at most every 30 wall s (gcs.memory, helisitl.logs.memory)."""
+it as they poll, at most every 30 wall s (gcs.memory, helisitl.logs.memory)."""
 
 import ctypes.util
 from pathlib import Path
@@ -55,7 +55,7 @@ class Quiet:
         pass
 
 
-def test_a_station_trims_when_caught_up():
+def test_a_station_trims_as_it_polls():
     vehicle = Vehicle(Quiet())
     vehicle._trimmer.every_s, vehicle._trimmer._next = 0.0, 0.0
     vehicle.pump()
