@@ -41,10 +41,10 @@ from helisitl.protocol.constants import (
     MAV_TYPE_GCS,
     SIM_COMPID,
 )
+from helisitl.transport.memory import Trimmer
 
 from .commands import ANGLE_AXES, ActionService, BoundaryService, TrajectoryService, as_signal, axis_index
 from .errors import Refused, TimedOut
-from .memory import Trimmer
 from .mission import MissionService
 from .telemetry import TelemetryService
 from .texts import MAX_PENDING_TEXTS, TextAssembler
@@ -151,7 +151,7 @@ class Vehicle:
         msgs = self.transport.poll()
         for msg in msgs:
             self._note(msg)
-        self._trimmer.maybe()  # at most every 30 wall s (gcs.memory): a busy link never leaves a poll empty
+        self._trimmer.maybe()  # at most every 30 wall s (transport.memory): a busy link never leaves a poll empty
         return msgs
 
     def send(self, msg) -> None:

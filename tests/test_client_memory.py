@@ -1,17 +1,16 @@
 """Long-lived clients give back what a backlog took: glibc keeps freed memory in its arenas (a station that fell
 behind on a loaded machine grew ~20 MB an hour without holding more objects); the station and the recorder trim
-it as they poll, at most every 30 wall s (gcs.memory, helisitl.logs.memory)."""
+it as they poll, at most every 30 wall s (helisitl.transport.memory)."""
 
 import ctypes.util
 from pathlib import Path
 
 import pytest
 
-from gcs import memory as gcs_memory
 from gcs.vehicle import Vehicle
-from helisitl.logs import memory as log_memory
+from helisitl.transport import memory
 
-glibc = pytest.mark.skipif(gcs_memory._TRIM is None, reason="no malloc_trim (not glibc)")
+glibc = pytest.mark.skipif(memory._TRIM is None, reason="no malloc_trim (not glibc)")
 
 
 def rss_anon_kb() -> int:
@@ -28,12 +27,11 @@ def backlog_freed() -> list:
 
 
 @glibc
-@pytest.mark.parametrize("trimmer", [gcs_memory.Trimmer, log_memory.Trimmer], ids=["station", "recorder"])
-def test_a_trim_gives_the_freed_backlog_back(trimmer):
+def test_a_trim_gives_the_freed_backlog_back():
     assert ctypes.util.find_library("c")
     kept = backlog_freed()
     before = rss_anon_kb()
-    trim = trimmer(every_s=0.0)
+    trim = memory.Trimmer(every_s=0.0)
     assert trim.maybe()
     given_back = before - rss_anon_kb()
     assert given_back > 20_000, f"only {given_back} kB given back"  # of ~100 MB freed
@@ -41,7 +39,7 @@ def test_a_trim_gives_the_freed_backlog_back(trimmer):
 
 
 def test_trims_are_at_most_every_period():
-    trim = gcs_memory.Trimmer(every_s=3600.0)
+    trim = memory.Trimmer(every_s=3600.0)
     assert not trim.maybe() and trim.trims == 0
 
 
@@ -59,4 +57,4 @@ def test_a_station_trims_as_it_polls():
     vehicle = Vehicle(Quiet())
     vehicle._trimmer.every_s, vehicle._trimmer._next = 0.0, 0.0
     vehicle.pump()
-    assert vehicle._trimmer.trims == (0 if gcs_memory._TRIM is None else 1)
+    assert vehicle._trimmer.trims == (0 if memory._TRIM is None else 1)

@@ -48,6 +48,7 @@ import time
 from pathlib import Path
 
 from helisitl.transport.bus import Bus, BusConfig, FrameSubscription, run_key
+from helisitl.transport.memory import Trimmer
 
 # re-exported: the names callers import from here (the split modules hold them)
 from .channels import (  # noqa: F401
@@ -70,7 +71,6 @@ from .logcopy import RecoverResult, recover, rewrite_json  # noqa: F401
 from .logread import LogReader, count_messages, read_messages  # noqa: F401
 from .logread import read_messages as read_log  # noqa: F401 - the old name users import from here
 from .loss import REORDER_WINDOW, VEHICLE_SYSID, SequenceGaps, StepGaps  # noqa: F401
-from .memory import Trimmer
 from .parts import REJOIN_METADATA, Split, last_state_us
 from .run_metadata import collect_run_metadata  # noqa: F401
 from .sink import (  # noqa: F401
@@ -122,7 +122,7 @@ class Recorder:
                 self.steps.resume(self._rejoined_after)
         self._stop = threading.Event()
         self._watch = bus.watch_peers(name=stop_when_gone) if stop_when_gone else None
-        self._trimmer = Trimmer()  # what a backlog took goes back to the system (.memory)
+        self._trimmer = Trimmer()  # what a backlog took goes back to the system (helisitl.transport.memory)
 
     @property
     def stats(self) -> RecorderStats:

@@ -44,8 +44,14 @@ from pathlib import Path
 
 from helisitl.logs.parts import parse_split, part_path, set_folder
 from helisitl.logs.recorder import VEHICLE_SYSID
-from helisitl.logs.sink import EXIT_LOG_WRITE
-from helisitl.protocol.constants import EXIT_LOST, GCS_COMPID, GCS_SYSID, SIM_COMPID, SYSTEM_TIME_PERIOD_US
+from helisitl.protocol.constants import (
+    EXIT_LOG_WRITE,
+    EXIT_LOST,
+    GCS_COMPID,
+    GCS_SYSID,
+    SIM_COMPID,
+    SYSTEM_TIME_PERIOD_US,
+)
 from helisitl.transport import bus as busmod
 
 from . import placement

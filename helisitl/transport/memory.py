@@ -1,10 +1,11 @@
 """Giving back the memory a backlog took: glibc's ``malloc_trim``, at most once per :data:`TRIM_EVERY_S`.
 
-A station left attached for hours grew ~20 MB in a soak hour without holding more Python objects: each time it
-fell behind on a loaded machine, zenoh's receive buffers and the samples queued for it took memory that glibc
-kept after they were freed (its arenas grow, seldom shrink). ``malloc_trim(0)`` returns the free pages of every
-arena to the system; it costs ~1 ms here. A no-op where the C library has none (not glibc). The
-recorder has its own copy (helisitl.logs.memory)."""
+A long-lived reader of the bus (the recorder, a ground station left attached for hours) grows after a backlog
+on a loaded machine without holding more Python objects: zenoh's receive buffers and the samples queued for it
+took memory that glibc kept after they were freed (its arenas grow, seldom shrink: the free space of the
+recorder's main arena went 1.7 -> 7.2 MB in a 9-minute soak, a station grew ~20 MB in a soak hour).
+``malloc_trim(0)`` returns the free pages of every arena to the system; it costs ~1 ms here. A no-op where the C
+library has none (not glibc). Here, in the transport, because the recorder and the ground clients both use it."""
 
 from __future__ import annotations
 
