@@ -24,9 +24,10 @@ HIL_ACTUATOR_CONTROLS carries. The autopilot limits them to the actuators' range
 the wire's float32 normalisation, as it does the shipped controllers' output.
 
 It may publish named internal signals (``signals``: their names, at most :data:`MAX_SIGNALS` of at most
-:data:`MAX_SIGNAL_NAME` characters); their values of each frame reach the run's log (heli-autopilot sends
-one NAMED_VALUE_FLOAT per signal and frame, ``time_boot_ms`` the simulated time; the in-process run keeps
-them in its RunLog's ``signals``).
+:data:`MAX_SIGNAL_NAME` ASCII characters, no comma); their values of each frame reach the run's log: one
+HELI_CTRL_USER per control frame (all the values, and the names, comma-separated), from heli-autopilot as
+from the in-process run's log writer (whose RunLog keeps them in ``signals``); ``heli-log plot --signals``
+plots them.
 
 It owns its state: ``reset`` starts each run (and a restart after a fault); nothing else is kept
 between runs, so the same seed gives the same run. It must not keep references to the arrays it is given
@@ -65,8 +66,8 @@ import numpy as np
 
 API_VERSION = 1
 ENTRY_POINT_GROUP = "heli_sitl.controllers"
-MAX_SIGNALS = 16
-MAX_SIGNAL_NAME = 10  # NAMED_VALUE_FLOAT.name
+MAX_SIGNALS = 16  # HELI_CTRL_USER.value
+MAX_SIGNAL_NAME = 10  # 16 names of 10 and their commas fill HELI_CTRL_USER.names
 
 MEAS_POS, MEAS_VEL, MEAS_ATT, MEAS_RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 MEAS_SIZE = 12

@@ -121,9 +121,10 @@ def _register(name: str, obj, source: str) -> Registration:
     if len(signals) > api.MAX_SIGNALS:
         raise api.ControllerError(f"controller {name!r}: {len(signals)} signals, at most {api.MAX_SIGNALS}")
     for signal in signals:
-        if not isinstance(signal, str) or not 0 < len(signal) <= api.MAX_SIGNAL_NAME or not signal.isascii():
+        if (not isinstance(signal, str) or not 0 < len(signal) <= api.MAX_SIGNAL_NAME or not signal.isascii()
+                or "," in signal):  # fmt: skip
             raise api.ControllerError(f"controller {name!r}: signal name {signal!r} is not 1..{api.MAX_SIGNAL_NAME} "
-                                      "ASCII characters (NAMED_VALUE_FLOAT.name)")  # fmt: skip
+                                      "ASCII characters without a comma (HELI_CTRL_USER.names)")  # fmt: skip
     return Registration(name, obj.label or name, form, source, params, signals, obj)
 
 

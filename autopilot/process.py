@@ -8,7 +8,8 @@ What the vehicle does lives in sans-IO modules; this class feeds them and sends 
   the frame period); HIL_ACTUATOR_CONTROLS back, echoing the
   state's ``time_usec``, on the private lockstep line (:func:`helisitl.transport.bus.lockstep_key`; this
   end of the exchange is :class:`helisitl.transport.lockstep.LockstepAnswerer`); then
-  HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT to the run's ``mav/`` keys, for the log, in
+  HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT (and a user's controller's HELI_CTRL_USER) to the
+  run's ``mav/`` keys, for the log, in
   batches of up to ``BATCH_SPAN_US`` of simulated time (:class:`helisitl.transport.bus.FrameBatcher`).
   Precompiled packers and a value reader: no message objects on the hot path.
 - the modes (:mod:`autopilot.services.modes`), the mission being flown
@@ -125,11 +126,13 @@ class Autopilot:
         self.lockstep = LockstepAnswerer(bus.packer("HIL_ACTUATOR_CONTROLS"), answer_line, self._answer_batch.add)
         self._lockstep_answer = self.lockstep.answer  # the per-frame call, bound
         self._pos_batch, self._att_batch = bus.batcher("HELI_CTRL_POS"), bus.batcher("HELI_CTRL_ATT")
-        # a user's controller's published signals: one NAMED_VALUE_FLOAT each per frame, for the log
-        self._signals = tuple(n.encode() for n in getattr(self.law.reg, "signals", ()))
+        # a user's controller's published signals: one HELI_CTRL_USER per frame (all of them, with their names),
+        # for the log; one frame, not one per signal: each frame moves the 8-bit sequence number the batches
+        # are bounded by, and five a frame made every batch go out three times as often
+        self._signals = codec.ctrl_user_names(self.law.reg.signals) if self.law.reg.signals else None
         self._batches = (self._answer_batch, self._pos_batch, self._att_batch)
-        if self._signals:
-            self._pack_signal, self._signal_batch = bus.packer("NAMED_VALUE_FLOAT"), bus.batcher("NAMED_VALUE_FLOAT")
+        if self._signals is not None:
+            self._pack_signals, self._signal_batch = bus.packer("HELI_CTRL_USER"), bus.batcher("HELI_CTRL_USER")
             self._batches += (self._signal_batch,)
         self.clock = bus.subscribe(f"{sim_source}/mav/SYSTEM_TIME", capacity=1 << 14)
         # every service message on one subscription: each sender's in the order it sent them
@@ -341,8 +344,9 @@ class Autopilot:
         self._pos_batch.add(self._pack_pos(pos), t_us)
         att = codec.ctrl_att_values(t_us, out[O_ATT_D : O_ATT_D + 3 * codec.CTRL_ATT_VECTORS])
         self._att_batch.add(self._pack_att(att), t_us)
-        for name, value in zip(self._signals, self.law.signal_values if self._signals else (), strict=True):
-            self._signal_batch.add(self._pack_signal((t_us // 1000 & 0xFFFFFFFF, float(value), name)), t_us)
+        if self._signals is not None:
+            values = codec.ctrl_user_values(t_us, self.law.signal_values, self._signals)
+            self._signal_batch.add(self._pack_signals(values), t_us)
 
     def flush_batches(self) -> None:
         for batch in self._batches:

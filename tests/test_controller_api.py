@@ -211,11 +211,12 @@ def test_param_set_tunes_a_user_controller_in_flight_and_refuses_outside_its_ran
     assert listed[-1].param_id == "SCALE" and listed[-1].param_index == len(listed) - 1
 
 
-def test_heli_autopilot_logs_the_published_signals_as_named_value_floats():
+def test_heli_autopilot_logs_the_published_signals_in_one_heli_ctrl_user_per_frame():
     from test_hostile_autopilot import FakeBus, hover_fields
 
     from autopilot import process
     from helisitl.core import scenario as scenario_core
+    from helisitl.protocol import codec
     from helisitl.protocol import constants as c
 
     sc = scenario_core.parse_file("hover")
@@ -224,14 +225,21 @@ def test_heli_autopilot_logs_the_published_signals_as_named_value_floats():
     pilot.armed, pilot.mode = True, c.TRAJECTORY
     for k in range(3):
         pilot.on_state_values(k * pilot.ctrl_period_us, hover_fields(sc))
-    logged = [m for m in (bus._decoder.decode(f) for f in bus.logged) if m.get_type() == "NAMED_VALUE_FLOAT"]
-    assert [(m.name, m.time_boot_ms) for m in logged] == [("seen", k * pilot.ctrl_period_us // 1000) for k in range(3)]
-    assert [m.value for m in logged] == pytest.approx([k * pilot.ctrl_period_us * 1e-6 for k in range(3)])
+    decoded = [bus._decoder.decode(f) for f in bus.logged]
+    logged = [m for m in decoded if m.get_type() == "HELI_CTRL_USER"]
+    assert [m.time_usec for m in logged] == [k * pilot.ctrl_period_us for k in range(3)]  # one per frame
+    assert [codec.ctrl_user_signals(m) for m in logged] == [{"seen": pytest.approx(k * pilot.ctrl_period_us * 1e-6)}
+                                                             for k in range(3)]  # fmt: skip
+    assert not [m for m in decoded if m.get_type() == "NAMED_VALUE_FLOAT"]
 
 
 def test_a_signal_name_the_wire_cannot_carry_is_refused_when_loaded():
     class Long(Hover):
         signals = ("much_too_long_name",)
 
-    with pytest.raises(api.ControllerError, match="NAMED_VALUE_FLOAT"):
-        plugins._register("Long", Long, "test")
+    class Comma(Hover):
+        signals = ("e,x",)
+
+    for bad in (Long, Comma):
+        with pytest.raises(api.ControllerError, match="HELI_CTRL_USER"):
+            plugins._register(bad.__name__, bad, "test")

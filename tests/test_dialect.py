@@ -78,6 +78,7 @@ def test_private_messages_use_the_reserved_block_and_fit_a_frame():
         "HELI_CTRL_POS": 52110,
         "HELI_CTRL_ATT": 52111,
         "HELI_SIM_TRUTH": 52112,
+        "HELI_CTRL_USER": 52113,
         "HELI_LINK_STATS": 52120,
     }
     for cls in HELI_MESSAGES:

@@ -2,6 +2,8 @@
 
 import xml.etree.ElementTree as ET
 
+import pytest
+
 from helisitl.core.signals import parse
 from helisitl.protocol import codec, constants, dialect
 
@@ -110,3 +112,16 @@ def test_the_hot_path_packers_send_the_codec_layouts_byte_for_byte_as_pymavlink_
     state = FastReader("ODOMETRY", LinkCounters()).read(FastPacker(FrameEncoder(1, 1), "ODOMETRY").pack(
         cases["ODOMETRY"][0]))  # fmt: skip
     assert state[codec.ODOMETRY_STAMP] == 2_000 and list(state[codec.ODOMETRY_STATE]) == list(v[:13])
+
+
+def test_a_user_controllers_signals_travel_in_one_heli_ctrl_user_with_their_names():
+    mav = dialect.new_mav(1, 1)
+    names = codec.ctrl_user_names(["e_x", "phi_d"])
+    msg = mav.decode(bytearray(codec.ctrl_user(4_000, [1.5, -2.0], names).pack(mav)))
+    assert msg.time_usec == 4_000 and codec.ctrl_user_signals(msg) == {"e_x": 1.5, "phi_d": -2.0}
+    widest = [f"s{k:09d}" for k in range(codec.CTRL_USER_VALUES)]  # 16 names of 10 characters fit
+    frame = codec.ctrl_user(0, range(16), codec.ctrl_user_names(widest)).pack(mav)
+    assert codec.ctrl_user_signals(mav.decode(bytearray(frame))) == dict(zip(widest, range(16), strict=True))
+    for bad in (["a,b"], [""], ["x"] * 17, ["\u00e9"]):
+        with pytest.raises(ValueError, match="HELI_CTRL_USER"):
+            codec.ctrl_user_names(bad)

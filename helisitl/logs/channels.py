@@ -41,7 +41,8 @@ COMPRESSION = CompressionType.ZSTD
 WRITER_INDEXES = IndexType.ALL
 # JSON twins of the messages sent every step: what a plot of a 1 kHz step needs; the others (telemetry at
 # <= 50 Hz, acks, STATUSTEXT, mission traffic) keep a twin per frame: an event must never be decimated away
-PER_STEP_MESSAGES = ("ODOMETRY", "HIL_ACTUATOR_CONTROLS", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH")
+PER_STEP_MESSAGES = ("ODOMETRY", "HIL_ACTUATOR_CONTROLS", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH",
+                     "HELI_CTRL_USER")  # fmt: skip
 JSON_RATE_HZ = 50.0
 DEFAULT_JSON_RATES = dict.fromkeys(PER_STEP_MESSAGES, JSON_RATE_HZ)
 

@@ -9,7 +9,9 @@ multi-process runs, so heli-sim, heli-autopilot and the in-process log writer
 - HIL_ACTUATOR_CONTROLS (heli-autopilot): the normalised command, armed flag, lockstep flag;
 - HELI_CTRL_POS / HELI_CTRL_ATT (heli-autopilot): the controller's internals, 14 and 15
   consecutive 3-vectors of its output buffer (the caller slices them out of its layout);
-- HELI_SIM_TRUTH (heli-sim): d1, d2, Delta f_V, Delta f_mu.
+- HELI_SIM_TRUTH (heli-sim): d1, d2, Delta f_V, Delta f_mu;
+- HELI_CTRL_USER (heli-autopilot): a user's controller's named signals (:mod:`autopilot.api`), all of one
+  frame in one message, their names with them (:func:`ctrl_user_names`, :func:`ctrl_user_signals`).
 
 Each per-step message has one definition here: its payload values in wire order (the dialect's
 ``ordered_fieldnames``, arrays flattened; ``*_values``), which the processes pack with the
@@ -34,6 +36,8 @@ from .constants import HIL_LOCKSTEP_FLAG, MAV_FRAME_BODY_FRD, MAV_FRAME_LOCAL_NE
 _mav = dialect.load()
 NAN_COVARIANCE = [float("nan")] + [0.0] * 20  # ODOMETRY: covariance unknown
 CTRL_POS_VECTORS, CTRL_ATT_VECTORS = 14, 15  # 3-vectors in HELI_CTRL_POS (+ thrust) and HELI_CTRL_ATT
+CTRL_USER_VALUES = _mav.MAVLink_heli_ctrl_user_message.array_lengths[1]  # signals in one HELI_CTRL_USER
+CTRL_USER_NAMES = _mav.MAVLink_heli_ctrl_user_message.array_lengths[3]  # characters of its comma-separated names
 ODOMETRY_QUALITY = 100  # percent: the simulator's state is exact
 
 
@@ -115,6 +119,35 @@ def ctrl_att_values(t_us: int, vectors) -> tuple:
 def ctrl_att(t_us: int, vectors):
     """HELI_CTRL_ATT: ``vectors`` holds CTRL_ATT_VECTORS consecutive 3-vectors (45 values)."""
     return _message(_mav.MAVLink_heli_ctrl_att_message, ctrl_att_values(t_us, vectors))
+
+
+# -- HELI_CTRL_USER (heli-autopilot) -------------------------------------------------------------------
+def ctrl_user_names(names) -> bytes:
+    """The ``names`` field of HELI_CTRL_USER for signals ``names``; ValueError when they do not fit it."""
+    text = ",".join(names)
+    if len(names) > CTRL_USER_VALUES or len(text) > CTRL_USER_NAMES or not text.isascii() or any(
+            not n or "," in n for n in names):  # fmt: skip
+        raise ValueError(f"HELI_CTRL_USER carries at most {CTRL_USER_VALUES} non-empty ASCII names without "
+                         f"commas, {CTRL_USER_NAMES} characters in all: {list(names)!r}")  # fmt: skip
+    return text.encode()
+
+
+def ctrl_user_values(t_us: int, values, names: bytes) -> tuple:
+    """HELI_CTRL_USER in wire order: ``values`` (one per name of ``names``, from :func:`ctrl_user_names`)."""
+    vals = _floats(values)
+    return (t_us, *vals, *(0.0,) * (CTRL_USER_VALUES - len(vals)), len(vals), names)
+
+
+def ctrl_user(t_us: int, values, names: bytes):
+    """HELI_CTRL_USER (the char field is one wire value: built by name, not by :func:`_message`)."""
+    v = ctrl_user_values(t_us, values, names)
+    return _mav.MAVLink_heli_ctrl_user_message(v[0], list(v[1 : 1 + CTRL_USER_VALUES]), v[-2], v[-1])
+
+
+def ctrl_user_signals(msg) -> dict[str, float]:
+    """The signals of a decoded HELI_CTRL_USER by name."""
+    names = msg.names.decode() if isinstance(msg.names, bytes) else msg.names
+    return dict(zip(names.split(",") if names else (), msg.value[: msg.count], strict=False))
 
 
 # -- HELI_SIM_TRUTH (heli-sim) ---------------------------------------------------------------------------

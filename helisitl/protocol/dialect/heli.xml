@@ -157,6 +157,13 @@
       <field type="float[3]" name="dfv" units="m/s/s">Translational model uncertainty (true plant minus nominal model).</field>
       <field type="float[3]" name="dfmu">Rotational model uncertainty (true plant minus nominal model).</field>
     </message>
+    <message id="52113" name="HELI_CTRL_USER">
+      <description>The named internal signals a user's controller publishes (autopilot.api), one message per control step, for logging: value[i] is the signal named by the i-th of the comma-separated names.</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulated time of the step.</field>
+      <field type="float[16]" name="value">Signal values in the order of names; the unused ones 0.</field>
+      <field type="uint8_t" name="count">Number of signals (0..16).</field>
+      <field type="char[175]" name="names">The signals' names (1..10 ASCII characters each), separated by commas.</field>
+    </message>
     <message id="52120" name="HELI_LINK_STATS">
       <description>Receive-side link counters of one process.</description>
       <field type="uint64_t" name="time_usec" units="us">Simulated time.</field>
