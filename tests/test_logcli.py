@@ -292,7 +292,8 @@ def test_the_foxglove_layout_plots_fields_that_a_log_has(constructed_log):
         summary = make_reader(f).get_summary()
     schemas = {ch.topic: json.loads(summary.schemas[ch.schema_id].data) for ch in summary.channels.values()
                if ch.schema_id}  # fmt: skip
-    paths = [p["value"] for panel in layout["configById"].values() for p in panel.get("paths", [])]
+    paths = [p["value"] for panel in layout["configById"].values() for p in panel.get("paths", [])
+             if "/HELI_CTRL_USER." not in p["value"]]  # a user's controller's: test_controller_api_log  # fmt: skip
     assert len(paths) >= 30
     for value in paths:
         topic, field = value.split(".")[0], value.split(".")[1]

@@ -208,7 +208,8 @@ def test_every_layout_path_resolves_in_a_run_log_modifiers_included(viewer, pape
     _m, log = paper_process_run
     schemas, first = json_channels(log)
     layout = json.loads(LAYOUTS[viewer].read_text())
-    paths = layout_paths(layout)
+    # a user's controller's signals (HELI_CTRL_USER) are not in this shipped controller's run: test_controller_api_log
+    paths = [p for p in layout_paths(layout) if "/HELI_CTRL_USER." not in p]
     assert len(paths) >= 40
     for value in paths:
         resolve(value, schemas, first, viewer)

@@ -3,7 +3,7 @@
     heli-log record --run-id ID [--out PATH]        record a run from the bus
     heli-log info LOG                                duration, metadata, counters, channels
     heli-log metrics LOG [--json] [--settle S] [--tol M[/DEG]]
-    heli-log plot LOG --out DIR                      the paper's Figures 3-16 as PNG
+    heli-log plot LOG --out DIR [--signals A,B]      the paper's Figures 3-16 (and a controller's signals) as PNG
     heli-log report LOG... --out DIR                 runs side by side: Table 3, Figure 17
     heli-log export LOG --csv DIR [--topic PATTERN]  one CSV per message type and source
     heli-log recover LOG [--out PATH]                rewrite a truncated log with an index
@@ -164,7 +164,7 @@ def cmd_metrics(args) -> int:
 def cmd_plot(args) -> int:
     from helisitl.logs import logplot
 
-    paths, truncated = logplot.plot_all(args.log, args.out)
+    paths, truncated = logplot.plot_all(args.log, args.out, args.signals)
     _warn_truncated(args.log, truncated)
     for path in paths:
         print(path)
@@ -296,6 +296,8 @@ def build_parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", help="PNG figures like the paper's Figures 3-16")
     plot.add_argument("log", metavar="LOG")
     plot.add_argument("--out", required=True, metavar="DIR", help="directory for the PNG files (made if needed)")
+    plot.add_argument("--signals", metavar="A,B", help="a user's controller's signals (HELI_CTRL_USER) to draw in "
+                      "fig_signals.png, by name (default: all it published)")  # fmt: skip
     plot.set_defaults(func=cmd_plot)
 
     rep = sub.add_parser("report", help="runs side by side: Markdown with a Table 3 style table and Figure 17")

@@ -7,7 +7,8 @@ rates against their filtered virtual controls (6, 10); the control inputs with t
 limits (11); the tracking errors z1..z4 (12, 13); d1 and d2 against the HODO estimates and the
 lumped disturbance the HODO actually estimates (14, 15); the 3-D path (16); and, not in the paper,
 the amplitude spectra of phi, theta, psi after 10 s with their dominant oscillation marked
-(``fig_angle_spectra``: a rocking the time plots hide). SI units, angles
+(``fig_angle_spectra``: a rocking the time plots hide); a user's controller's named signals, when its log has
+them (``fig_signals``, :mod:`.logsignals`). SI units, angles
 in degrees; every figure says which run it shows. Drawn with matplotlib's Agg canvas (no display).
 """
 
@@ -271,12 +272,18 @@ def spectra_figure(s, run, out, settle: float = 10.0) -> Path:
     return _save(fig, out, "fig_angle_spectra")
 
 
-def plot_all(path, out_dir) -> tuple[list[Path], bool]:
-    """Every figure of a log into ``out_dir``; returns (paths, truncated)."""
+def plot_all(path, out_dir, signals: str | None = None) -> tuple[list[Path], bool]:
+    """Every figure of a log into ``out_dir``; returns (paths, truncated). ``signals``: the user's controller's
+    signals to draw, comma-separated (None: all it has, none when it has none; LogError naming an unknown one)."""
+    from . import logsignals
+
     s, run, truncated = load(path)
+    t_signals, published = logsignals.read_signals(path)
+    chosen = logsignals.pick(published, signals) if signals is not None or published else []
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [state_figure(s, key, run, out) for key in ("X", "Y", "Z")]
+    paths = [logsignals.signals_figure(t_signals, published, chosen, run, out)] if chosen else []
+    paths += [state_figure(s, key, run, out) for key in ("X", "Y", "Z")]
     paths.append(velocity_figure(s, run, out))
     paths += [state_figure(s, key, run, out) for key in ("phi", "theta", "psi")]
     paths.append(rates_figure(s, run, out))

@@ -8,8 +8,9 @@ the per-step messages at ``channels.JSON_RATE_HZ``; ``/log/<process>`` lines), `
 simulated time stamp, else the last one written):
 
     1/220 (simulator)  ODOMETRY, HELI_SIM_TRUTH
-    1/1   (autopilot)  HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS, HELI_CTRL_ATT, and ATTITUDE at 20 Hz (the
-                       telemetry that gives Foxglove the angles in degrees; the other telemetry is left out)
+    1/1   (autopilot)  HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS, HELI_CTRL_ATT, HELI_CTRL_USER (a user's
+                       controller's signals, when it publishes any), and ATTITUDE at 20 Hz (the telemetry
+                       that gives Foxglove the angles in degrees; the other telemetry is left out)
 
 What is exact and what is not: the RunLog keeps the measured state (Euler angles, NED velocity),
 not the ODOMETRY floats it came from, so ODOMETRY is rebuilt from it. Positions and body rates go
@@ -143,6 +144,9 @@ def write_runlog(run, path, metadata: dict[str, str], thrust_fullscale: float, t
     controls = controls.tolist()
     out, truth, meas = run.out.tolist(), run.truth.tolist(), run.meas.tolist()
     stamps = np.round(np.asarray(run.t) * 1e6).astype(np.int64).tolist()
+    signals = getattr(run, "signals", None) or {}
+    names = codec.ctrl_user_names(list(signals)) if signals else None
+    signal_rows = np.column_stack(list(signals.values())).tolist() if signals else None
     writer = LogWriter(path, metadata)
     ap = writer.mav(AUTOPILOT)
     try:
@@ -153,6 +157,8 @@ def write_runlog(run, path, metadata: dict[str, str], thrust_fullscale: float, t
             writer.message(AUTOPILOT, codec.ctrl_pos(t_us, o[POS_VECTORS], o[O_THRUST]))
             writer.message(AUTOPILOT, codec.ctrl_att(t_us, o[ATT_VECTORS]))
             writer.message(SIM, codec.sim_truth(t_us, tr))
+            if names is not None:
+                writer.message(AUTOPILOT, codec.ctrl_user(t_us, signal_rows[k], names))
             if t_us % ATTITUDE_PERIOD_US == 0:
                 m = meas[k]
                 writer.message(AUTOPILOT, ap.attitude_encode(t_us // 1000, m[6], m[7], m[8], m[9], m[10], m[11]))

@@ -69,7 +69,9 @@ def udp_signing_key(a) -> bytes | None:
     return signing_key(text)
 
 
-def run_in_process(sc, duration, seed, label, quiet=False) -> dict:
+def run_in_process(sc, duration, seed, label, quiet=False, log_path=None) -> dict:
+    """The metrics of one in-process run; with ``log_path`` its MCAP log too (the recorder's channels,
+    a user's controller's signals among them)."""
     from . import inprocess
 
     bar, update = _progress_bar(duration, label) if not quiet else (None, None)
@@ -80,6 +82,12 @@ def run_in_process(sc, duration, seed, label, quiet=False) -> dict:
             bar.close()
     if log.controller_faults:  # a user's controller's held frames (autopilot.plugins), not a metric
         print("controller faults: " + ", ".join(f"{n} {k}" for k, n in sorted(log.controller_faults.items())))
+    if log_path is not None:
+        from helisitl.logs import logwrite
+
+        meta = logwrite.runlog_metadata(sc, seed=seed, duration=duration, controller=sc.controller_name)
+        written = logwrite.write_runlog(log, log_path, meta, sc.gains.thrust_fullscale, sc.gains.torque_fullscale)
+        print(f"log: {written}")
     return metrics.compute(inprocess.series_from_runlog(log))
 
 
@@ -204,7 +212,7 @@ def cmd_run(a) -> int:
     if a.ablations:
         return run_ablations(sc, duration, seed, a)
     if a.in_process:
-        m = run_in_process(sc, duration, seed, sc.name)
+        m = run_in_process(sc, duration, seed, sc.name, log_path=a.log)
         print(f"scenario {sc.name}, {duration:g} s, seed {seed}, in-process, "
               f"controller {sc.controller_name} at {sc.control_rate_hz:g} Hz")  # fmt: skip
     else:
@@ -302,7 +310,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="fault injection: the plant holds the last "
         "command for a frame not answered within MS wall milliseconds (counted)",
     )
-    run.add_argument("--log", metavar="PATH", help="MCAP log file (default logs/<scenario>-<id>.mcap)")
+    run.add_argument("--log", metavar="PATH", help="MCAP log file (default logs/<scenario>-<id>.mcap; --in-process: "
+                     "written only when given)")  # fmt: skip
     run.add_argument(
         "--log-split",
         metavar="SIZE_MB|DURATION_S",
