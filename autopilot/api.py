@@ -48,8 +48,10 @@ written. It runs inside the compiled in-process loop and Monte Carlo at the spee
 What happens when a controller misbehaves (raises, returns a non-finite or huge value, the wrong shape,
 writes into its inputs): the autopilot holds the last command, says the controller's name and the fault
 in a STATUSTEXT, counts it, and restarts the controller at the next frame; the autopilot itself goes on.
-A step that overruns its period is said and counted, and its command used (in lockstep, simulated time
-waits for it).
+In heli-autopilot a step that overruns its period (or ``heli-autopilot --controller-budget MS``) holds the
+last command for its frame, said (once a second) and counted; the controller is not restarted, and in lockstep
+simulated time waits for the late step (the run slows, reported as its real-time factor). In process an overrun
+is counted and its command used (a run there is the same whatever the machine's load).
 
 Registering: an installed package names its controllers in the entry-point group
 :data:`ENTRY_POINT_GROUP` (``name = "package.module:attribute"``); anywhere a controller name is

@@ -39,6 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
         + ", ".join(registry.NAMES)
         + ", an installed one (heli-sitl controllers) or package.module:attribute (default: the scenario's)",
     )
+    ap.add_argument("--controller-budget", type=float, metavar="MS",
+                    help="wall milliseconds a user's controller's step may take; a later one holds the last command "
+                    "for its frame, said and counted (default: the control period)")  # fmt: skip
     ap.add_argument("--sysid", type=int, default=1)
     ap.add_argument("--rate", type=float, help="controller rate in Hz (default: the scenario's [run] control_rate_hz)")
     ap.add_argument("--state-gap", type=float, default=0.1, help="simulated seconds without state -> failsafe")
@@ -71,6 +74,8 @@ def resolve(a: argparse.Namespace):
         raise UsageError(f"--gcs-sysid {a.gcs_sysid}: a system id 1..255 other than the vehicle's")
     if a.rate is not None and not a.rate > 0:
         raise UsageError("--rate must be positive")
+    if a.controller_budget is not None and not 0 < a.controller_budget < float("inf"):
+        raise UsageError(f"--controller-budget must be a positive number of milliseconds, got {a.controller_budget}")
     problems = gains_mod.discretisation_problems(gains, 1.0 / a.rate) if a.rate is not None else []
     if problems:
         raise UsageError(f"--rate {a.rate:g} Hz: " + "; ".join(problems))

@@ -10,9 +10,14 @@ parameters); :func:`installed` lists them all (``heli-sitl controllers``).
 it) and ``law.out`` (the log's controller buffer) and returns None, or the fault of a user's controller
 (:class:`PluginLaw`: it raised, returned something not finite, beyond float32 or of the wrong shape, or wrote
 into its inputs), in which case ``cmd`` is not to be used; the caller holds its last command and restarts the
-law (``initialise``) at the next frame. A fault never escapes as an exception. A step that overran its period
-is counted (``faults["overrun"]``) and said (``law.overrun``) but its command is used: in lockstep simulated
-time waits for it, and holding would make a run depend on the machine's load.
+law (``initialise``) at the next frame. A fault never escapes as an exception.
+
+A step whose wall time overran its budget (the control period, or ``budget_s``) is counted
+(``faults["overrun"]``) and said (``law.overrun``). With ``hold_overruns`` (heli-autopilot) its late command is
+not used: ``cmd`` stays the last one for that frame (the controller is not restarted: its output was good, only
+late); in lockstep simulated time waits for the late step, so the run slows and never desynchronises. Without
+it (the in-process loop, which has no real time to keep) its command is used, so that a run there is the same
+whatever the machine's load.
 """
 
 from __future__ import annotations
@@ -179,8 +184,10 @@ class BuiltinLaw:
 class PluginLaw:
     """A user's controller, guarded: whatever it does, :meth:`step` returns (a fault or None)."""
 
-    def __init__(self, reg: Registration, params: Mapping[str, float], vehicle: api.Vehicle):
+    def __init__(self, reg: Registration, params: Mapping[str, float], vehicle: api.Vehicle, *,
+                 budget_s: float | None = None, hold_overruns: bool = False):  # fmt: skip
         self.reg, self.params, self.vehicle = reg, dict(params), vehicle
+        self.budget_s, self.hold_overruns = budget_s, hold_overruns  # budget None: the frame's period
         self.cmd, self.out, self.controls = np.zeros(4), new_out(), np.zeros(4)
         self.raw = np.zeros(4)
         self.refs = np.zeros(API_REFS_SIZE)
@@ -240,11 +247,16 @@ class PluginLaw:
             return self._fault(
                 "not finite", f"returned {', '.join(f'{v:g}' for v in raw)} (not finite or beyond float32)"
             )
-        self.overrun = f"overran its period ({took * 1e3:.1f} ms > {dt * 1e3:.1f} ms)" if took > dt else None
-        if self.overrun:  # counted and said, its command used: in lockstep simulated time waits for it
+        budget = dt if self.budget_s is None else self.budget_s
+        self.overrun = None
+        if took > budget:
             self.faults["overrun"] += 1
-        actuate(raw, gains.thrust_max, gains.torque_max, gains.thrust_fullscale, gains.torque_fullscale,
-                self.cmd, self.controls)  # fmt: skip
+            what = "period" if self.budget_s is None else "budget"
+            held = ": last command held" if self.hold_overruns else ""
+            self.overrun = f"overran its {what} ({took * 1e3:.1f} ms > {budget * 1e3:.1f} ms){held}"
+        if not (self.overrun and self.hold_overruns):
+            actuate(raw, gains.thrust_max, gains.torque_max, gains.thrust_fullscale, gains.torque_fullscale,
+                    self.cmd, self.controls)  # fmt: skip
         fill_out(refs, self.refs, self.cmd, self.out)
         return None
 
@@ -262,12 +274,13 @@ class PluginLaw:
         return f"controller {self.reg.name}: {text}"
 
 
-def new_law(name: str, params_table: Mapping | None = None, overrides: Mapping | None = None, gains=None):
-    """The law that flies controller ``name``; ``gains`` give a user's controller its Vehicle."""
+def new_law(name: str, params_table: Mapping | None = None, overrides: Mapping | None = None, gains=None, **guard):
+    """The law that flies controller ``name``; ``gains`` give a user's controller its Vehicle, ``guard`` its
+    overrun handling (:class:`PluginLaw`'s ``budget_s``, ``hold_overruns``)."""
     reg = resolve(name)
     if reg.built_in:
         return BuiltinLaw(reg)
-    return PluginLaw(reg, parameters_of(reg, params_table, overrides), vehicle_of(gains))
+    return PluginLaw(reg, parameters_of(reg, params_table, overrides), vehicle_of(gains), **guard)
 
 
 def label_of(name: str) -> str:

@@ -90,15 +90,18 @@ REFUSAL_QUIET_S = 1.0  # wall seconds in which the same refusal is said once (a 
 class Autopilot:
     def __init__(self, sc, bus, *, origin=DEFAULT_ORIGIN, state_gap_s=0.1, gcs_timeout_s=5.0, rate_hz=None,
                  references: refs_mod.References | None = None, local_scale: float = 0.0, gains=None,
-                 gcs_sysid: int = GCS_SYSID, controller: str | None = None):  # fmt: skip
+                 gcs_sysid: int = GCS_SYSID, controller: str | None = None,
+                 controller_budget_s: float | None = None):  # fmt: skip
         # sc: the parsed scenario (helisitl.core.scenario.ScenarioData); gains built from it unless given
         self.sc, self.bus = sc, bus
         self.parameters = ParameterService(gains_mod.from_scenario(sc) if gains is None else gains,
                                            gcs_sysid=gcs_sysid, own_sysid=bus.sysid)  # fmt: skip
-        # the law flown (autopilot.plugins): a shipped controller or a user's, guarded; a user's
-        # parameters are PARAM_* beside the gains
+        # the law flown (autopilot.plugins): a shipped controller or a user's, guarded (a step late for its
+        # budget, by default the control period, holds the last command); a user's parameters are PARAM_*
+        # beside the gains
         name = controller or sc.controller_name
-        self.law = plugins.new_law(name, sc.controller.get(name), gains=self.gains)
+        self.law = plugins.new_law(name, sc.controller.get(name), gains=self.gains, budget_s=controller_budget_s,
+                                   hold_overruns=True)  # fmt: skip
         if isinstance(self.law, plugins.PluginLaw):
             self.parameters = UserParameters(self.parameters, self.law)
         self.origin = origin
@@ -312,7 +315,8 @@ class Autopilot:
         fault = self.law.step(t_us * 1e-6, self.meas, self.refs_now, dt, not self.started, g)
         cmd, out = self.law.cmd, self.law.out
         self.last_ctrl_us = t_us
-        if self.law.overrun and self.quiet.say(self.law.overrun, time.monotonic()):
+        # late: this frame holds the last command (law.cmd unchanged), said once a quiet period
+        if self.law.overrun and self.quiet.say(f"overrun of {self.law.reg.name}", time.monotonic()):
             self.status(f"controller {self.law.reg.name}: {self.law.overrun}", SEVERITY_WARNING)
         if fault is not None:  # a user's controller misbehaved: the same failsafe as a non-finite output
             was_fault = self.ctrl_fault
@@ -462,7 +466,8 @@ def main(argv=None) -> int:
     with busmod.Bus(a.run_id, sysid=a.sysid, compid=AUTOPILOT_COMPID, name="autopilot", config=config) as bus:
         pilot = Autopilot(sc, bus, origin=tuple(a.origin), state_gap_s=a.state_gap, gcs_timeout_s=a.gcs_timeout,
                           rate_hz=a.rate, references=refs, local_scale=a.mission_local_scale, gains=gains,
-                          gcs_sysid=a.gcs_sysid, controller=a.controller)  # fmt: skip
+                          gcs_sysid=a.gcs_sysid, controller=a.controller,
+                          controller_budget_s=a.controller_budget and a.controller_budget * 1e-3)  # fmt: skip
         try:
             pilot.run()
         except KeyboardInterrupt:

@@ -243,3 +243,105 @@ def test_a_signal_name_the_wire_cannot_carry_is_refused_when_loaded():
     for bad in (Long, Comma):
         with pytest.raises(api.ControllerError, match="HELI_CTRL_USER"):
             plugins._register(bad.__name__, bad, "test")
+
+
+class SlowAt(Hover):
+    """Asks for more thrust every frame; frames 2 and 3 of a run take longer than the test's budget."""
+
+    slow_frames, sleep_s = {2, 3}, 0.1  # far beyond the budgets below: a loaded machine's preemption is not one
+
+    def reset(self):
+        self.k = 0
+
+    def step(self, frame):
+        import time
+
+        self.k += 1
+        if self.k - 1 in self.slow_frames:
+            time.sleep(self.sleep_s)
+        return ((1.0 + 0.01 * self.k) * self.vehicle.mass * self.vehicle.g, 0.0, 0.0, 0.0)
+
+
+def test_an_overrun_in_heli_autopilot_holds_the_last_command_for_its_frame_said_once_counted_and_answered():
+    from fakes import FakeBus, hover_fields, texts
+
+    from autopilot import process
+    from helisitl.core import scenario as scenario_core
+    from helisitl.protocol import constants as c
+
+    sc = scenario_core.parse_file("hover")
+    bus = FakeBus()
+    pilot = process.Autopilot(sc, bus, controller="tests.test_controller_api:SlowAt", controller_budget_s=0.03)
+    pilot.armed, pilot.mode = True, c.TRAJECTORY
+    thrusts = []
+    for k in range(6):
+        pilot.on_state_values(k * pilot.ctrl_period_us, hover_fields(sc))
+        thrusts.append(pilot.controls[0])
+    answers = bus.take("HIL_ACTUATOR_CONTROLS")
+    assert [a.time_usec for a in answers] == [k * pilot.ctrl_period_us for k in range(6)]  # every state answered
+    assert [a.controls[0] for a in answers] == pytest.approx(thrusts)
+    assert thrusts[2] == thrusts[3] == thrusts[1]  # the late frames held frame 1's command
+    assert thrusts[0] < thrusts[1] < thrusts[4] < thrusts[5]  # on time again: its own, not restarted (k went on)
+    assert thrusts[4] == pytest.approx(thrusts[0] * (1 + 0.05) / (1 + 0.01), rel=1e-6)
+    said = [t for t in texts(bus) if "overran" in t]
+    assert len(said) == 1 and "controller tests.test_controller_api:SlowAt: overran its budget (" in said[0]
+    assert "> 30.0 ms): last command held" in said[0]
+    assert pilot.law.faults == {"overrun": 2} and not pilot.ctrl_fault  # counted; not a failsafe: no CRITICAL
+
+
+def test_in_process_an_overrun_is_counted_and_its_command_used_so_the_run_does_not_depend_on_the_load():
+    from helisitl.run import inprocess, scenario
+
+    sc = scenario.load("hover").with_controller("tests.test_controller_api:SlowAt")
+    assert sc.control_dt_us * 1e-6 < SlowAt.sleep_s
+    run = inprocess.run(sc, duration=0.1)
+    # (>= : a frame preempted on a loaded machine is late too)
+    assert run.controller_faults["overrun"] >= 2 and set(run.controller_faults) == {"overrun"}
+    assert run.cmd[2, 0] > run.cmd[1, 0] and run.cmd[3, 0] > run.cmd[2, 0]  # the late commands flown
+
+
+def test_heli_autopilot_refuses_a_budget_that_is_not_a_positive_time():
+    from autopilot import options
+
+    for bad in ("0", "-1", "inf", "nan"):
+        a = options.build_parser().parse_args(["--scenario", "hover", "--controller-budget", bad])
+        with pytest.raises(options.UsageError, match="--controller-budget must be a positive number"):
+            options.resolve(a)
+
+
+class SlowEvery(Hover):
+    """Every step takes 10 ms, 2.5 times the hover scenario's control period."""
+
+    def step(self, frame):
+        import time
+
+        time.sleep(0.010)
+        return super().step(frame)
+
+
+@pytest.mark.slow
+def test_an_overrunning_controller_slows_a_speed_1_run_reported_and_every_state_is_answered(tmp_path):
+    import os
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from helisitl.logs import logread
+
+    repo = Path(__file__).resolve().parents[1]
+    log = tmp_path / "run.mcap"
+    out = subprocess.run([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", "2",
+                          "--speed", "1", "--controller", "tests.test_controller_api:SlowEvery", "--log", str(log)],
+                         cwd=repo, env=dict(os.environ, PYTHONPATH=str(repo)), capture_output=True, text=True,
+                         timeout=600)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    rtf = float(re.search(r"achieved x([0-9.]+) real time", out.stdout)[1])
+    assert rtf < 0.6  # 10 ms a 4 ms frame: simulated time waited for each step, and said so
+    contents = logread.read(log)
+    states, answers = (len(contents.raw(n)) for n in ("ODOMETRY", "HIL_ACTUATOR_CONTROLS"))
+    assert states == answers == 2.0 / 0.004  # lockstep: one answer per state, to the end
+    lines = [str(e.get("message")) for topic, entries in contents.json.items() if topic == "/log/autopilot"
+             for _t, e in entries]  # fmt: skip
+    assert any("controller tests.test_controller_api:SlowEvery: overran its period" in t for t in lines)
+    assert any(re.search(r"controller faults: \d+ overrun", t) for t in lines)
