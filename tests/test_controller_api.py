@@ -1,6 +1,7 @@
 """The controller interface (autopilot.api): discovery, parameters, and a misbehaving controller's failsafe."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -8,6 +9,7 @@ import pytest
 from autopilot import api, plugins
 from autopilot.laws import gains as gains_mod
 from autopilot.laws.controller import REF_SIZE
+from helisitl.core.scenario import ScenarioError
 
 
 class Hover(api.Controller):
@@ -345,3 +347,34 @@ def test_an_overrunning_controller_slows_a_speed_1_run_reported_and_every_state_
              for _t, e in entries]  # fmt: skip
     assert any("controller tests.test_controller_api:SlowEvery: overran its period" in t for t in lines)
     assert any(re.search(r"controller faults: \d+ overrun", t) for t in lines)
+
+
+def test_compare_sets_a_user_controllers_parameter_by_name_within_its_range(tmp_path, capsys):
+    import json
+
+    from helisitl.run import cli, compare, scenario
+
+    name = "tests.test_controller_api:Hover"  # thrust = scale m g, scale in [0.5, 2]
+    sc = scenario.load("hover")
+    gains, params = compare.split_sets(sc, {f"{name}.scale": 1.5, "h12": 2.0}, (name, "pid"))
+    assert gains == {"h12": 2.0} and params == {name: {"scale": 1.5}}
+    refused = {
+        f"{name}.scale": "scale = 3 outside its range [0.5, 2]",
+        f"{name}.gain": "unknown parameter 'gain'",
+        "pid.scale": "pid is a shipped controller",
+        "other:X.scale": "not one of the compared controllers",
+    }
+    for key, why in refused.items():
+        with pytest.raises(ScenarioError, match=re.escape(why)):
+            compare.split_sets(sc, {key: 3.0}, (name, "pid"))
+    args = ["compare", "--scenario", "hover", "--duration", "0.4", "--seeds", "1", "--jobs", "1", "--controllers", name]
+    assert cli.main([*args, "--set", f"{name}.scale=3", "--log", str(tmp_path / "no")]) == 2
+    assert "outside its range [0.5, 2]" in capsys.readouterr().err and not (tmp_path / "no").exists()
+    peaks = {}
+    for scale in (1.0, 1.5):
+        out = tmp_path / f"s{scale}"
+        assert cli.main([*args, "--set", f"{name}.scale={scale}", "--log", str(out)]) == 0
+        peaks[scale] = json.loads((out / "metrics.json").read_text())["results"][name][0]["max_thrust_N"]
+    vehicle = plugins.vehicle_of(sc.gains)
+    assert peaks[1.0] == pytest.approx(vehicle.mass * vehicle.g, rel=1e-6)
+    assert peaks[1.5] == pytest.approx(1.5 * peaks[1.0], rel=1e-6)  # the set value flew

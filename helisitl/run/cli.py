@@ -258,22 +258,22 @@ def cmd_compare(a) -> int:
     from . import compare, scenario
 
     sc = scenario.load(a.scenario)
-    overrides = parse_overrides(a.set) if a.set else {}
+    names = registry.NAMES if not a.controllers else tuple(a.controllers.split(","))
+    for name in names:
+        sc.with_controller(name)  # a name that does not load is refused before any worker starts
+    overrides, params = compare.split_sets(sc, parse_overrides(a.set) if a.set else {}, names)
     if overrides:
         sc = sc.with_gains(**overrides)  # validates them before any worker starts
     duration = sc.duration if a.duration is None else a.duration
     if duration <= 0 or a.seeds < 1 or a.jobs < 1:
         raise ScenarioError("--duration, --seeds and --jobs must be positive")
-    names = registry.NAMES if not a.controllers else tuple(a.controllers.split(","))
-    for name in names:
-        sc.with_controller(name)  # a name that does not load is refused before any worker starts
     out_dir = Path(a.log) if a.log else Path("logs") / f"compare-{sc.name}-{uuid.uuid4().hex[:8]}"
     seeds = list(range(sc.seed, sc.seed + a.seeds))
     from tqdm import tqdm
 
     with tqdm(total=len(seeds) * len(names), unit="run", file=sys.stderr, disable=None, leave=False) as bar:
         report, results = compare.compare(a.scenario, overrides, duration, seeds, out_dir, names, a.jobs,
-                                          progress=lambda: bar.update(1))  # fmt: skip
+                                          progress=lambda: bar.update(1), params=params)  # fmt: skip
     print(f"Controllers on scenario {sc.name}, {duration:g} s, seed {seeds[0]} (Table 3 of the paper):")
     print(metrics.table({plugins.label_of(n): runs[0] for n, runs in results.items()}))
     print(f"report: {report}")
@@ -376,7 +376,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     cmp.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     cmp.add_argument("--log", metavar="DIR", help="output directory (default logs/compare-<scenario>-<id>/)")
-    cmp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")
+    cmp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a controller gain, or NAME.PARAM=V a parameter of the compared user's controller "
+                     "NAME")  # fmt: skip
     cmp.set_defaults(func=cmd_compare)
     ctl = sub.add_parser(
         "controllers", help="the controllers one can fly, shipped and installed, with their parameters"

@@ -5,7 +5,9 @@ PID (autopilot/registry.py), and any user's controller named (autopilot.plugins:
 them). Every controller flies in process, in worker processes (spawned,
 ``--jobs``): seed 1 of each is written as an MCAP log (the recorder's channels) and the logs go
 through ``heli-log report`` (report.md with Table 3 and fig17_X.png); seeds 1..N are scored with
-the same metrics and summarised as medians and worst cases in the same report.
+the same metrics and summarised as medians and worst cases in the same report. ``--set GAIN=V`` sets a
+gain of the shipped ones, ``--set NAME.PARAM=V`` a parameter of the compared user's controller NAME
+(:func:`split_sets`: in its declared range, refused before any run otherwise).
 
 ``score`` is the one objective: the comparison ranks by it and bench/tune_pid.py tunes the PID
 on it. Worst position error after settling, plus a tenth of the worst position convergence
@@ -23,9 +25,11 @@ import statistics
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from autopilot import plugins
 from autopilot.laws import registry
 from autopilot.plugins import label_of
 from helisitl.analysis import metrics
+from helisitl.core.scenario import ScenarioError
 
 PAPER_TABLE3 = {  # Ren et al. 2024, Table 3: max_t |X| (m), convergence time (s)
     "proposed": (12.5, 2.5), "no_fls": (13.0, 2.8), "no_hodo": (16.0, None), "ndo": (8.0, 10.0), "ftdo": (13.2, 2.0),
@@ -42,15 +46,46 @@ def score(m: dict) -> float:
     return err + 0.1 * conv + 10.0 * outside + (1000.0 if m["lost"] else 0.0)
 
 
-def fly(sc, name: str, duration: float, seed: int):
-    """(RunLog, metrics) of controller ``name`` on scenario ``sc``, in this process."""
+def fly(sc, name: str, duration: float, seed: int, params: dict | None = None):
+    """(RunLog, metrics) of controller ``name`` on scenario ``sc``, in this process; ``params``: a user's
+    controller's parameters set (``--set NAME.PARAM=V``, checked by :func:`split_sets`)."""
     from . import inprocess
 
-    log = inprocess.run(sc.with_controller(name), duration=duration, seed=seed)
+    variant = sc.with_controller(name)
+    variant.controller_overrides = params or None
+    log = inprocess.run(variant, duration=duration, seed=seed)
     return log, metrics.compute(inprocess.series_from_runlog(log))
 
 
-def _job(scenario_arg: str, overrides: dict, name: str, duration: float, seed: int, log_path: str | None) -> dict:
+def split_sets(sc, overrides: dict, controllers) -> tuple[dict, dict[str, dict]]:
+    """``--set`` values: (the gains', {controller: its parameters}): ``NAME.PARAM`` is parameter PARAM of the
+    compared user's controller NAME (which may itself hold dots: the last one splits), in its declared range;
+    ScenarioError naming what does not fit, before any run."""
+    from autopilot import api
+
+    gains, params = {}, {}
+    for key, value in overrides.items():
+        if "." not in key:
+            gains[key] = value
+            continue
+        name, _, pname = key.rpartition(".")
+        if name not in controllers:
+            raise ScenarioError(f"--set {key}: {name!r} is not one of the compared controllers "
+                                f"({', '.join(controllers)})")  # fmt: skip
+        reg = plugins.resolve(name)
+        if reg.built_in:
+            raise ScenarioError(f"--set {key}: {name} is a shipped controller; its gains are set as --set GAIN=V")
+        params.setdefault(name, {})[pname] = value
+    for name, given in params.items():
+        try:
+            plugins.parameters_of(plugins.resolve(name), sc.controller.get(name), given)
+        except api.ControllerError as exc:
+            raise ScenarioError(f"--set: {exc}") from None
+    return gains, params
+
+
+def _job(scenario_arg: str, overrides: dict, name: str, duration: float, seed: int, log_path: str | None,
+         params: dict | None = None) -> dict:  # fmt: skip
     """Worker: load, fly, score; write the MCAP log when ``log_path`` is given."""
     from helisitl.logs import logwrite
 
@@ -60,10 +95,11 @@ def _job(scenario_arg: str, overrides: dict, name: str, duration: float, seed: i
     if overrides:
         sc = sc.with_gains(**overrides)
     variant = sc.with_controller(name)
-    log, m = fly(sc, name, duration, seed)
+    log, m = fly(sc, name, duration, seed, params)
     if log_path is not None:
-        meta = logwrite.runlog_metadata(variant, seed=seed, duration=duration, label=label_of(name),
-                                        controller=name, overrides=json.dumps(overrides))  # fmt: skip
+        meta = logwrite.runlog_metadata(variant, seed=seed, duration=duration, label=label_of(name), controller=name,
+                                        overrides=json.dumps({**overrides, **{f"{name}.{k}": v for k, v in
+                                                                              (params or {}).items()}}))  # fmt: skip
         logwrite.write_runlog(log, Path(log_path), meta, variant.gains.thrust_fullscale,
                               variant.gains.torque_fullscale)  # fmt: skip
     return m
@@ -136,15 +172,18 @@ def paper_table(seed1: dict[str, dict]) -> str:
 
 
 def compare(scenario_arg: str, overrides: dict, duration: float, seeds: list[int], out_dir: Path,
-            controllers=registry.NAMES, jobs: int = 2, progress=None) -> tuple[Path, dict]:  # fmt: skip
-    """Fly every controller on every seed; write the logs of the first seed and the report."""
+            controllers=registry.NAMES, jobs: int = 2, progress=None,
+            params: dict[str, dict] | None = None) -> tuple[Path, dict]:  # fmt: skip
+    """Fly every controller on every seed; write the logs of the first seed and the report. ``overrides``: the
+    gains set; ``params``: user's controllers' parameters set, by controller (:func:`split_sets`)."""
+    params = params or {}
     from helisitl.logs import logreport
 
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {name: out_dir / f"{name.replace(':', '_')}.mcap" for name in controllers}
     with ProcessPoolExecutor(max(1, jobs), mp_context=multiprocessing.get_context("spawn")) as pool:
         futures = {(name, seed): pool.submit(_job, scenario_arg, overrides, name, duration, seed,
-                                             str(paths[name]) if seed == seeds[0] else None)
+                                             str(paths[name]) if seed == seeds[0] else None, params.get(name))
                    for seed in seeds for name in controllers}  # fmt: skip
         results = {name: [] for name in controllers}
         for (name, _seed), fut in futures.items():
