@@ -53,6 +53,10 @@ last command for its frame, said (once a second) and counted; the controller is 
 simulated time waits for the late step (the run slows, reported as its real-time factor). In process an overrun
 is counted and its command used (a run there is the same whatever the machine's load).
 
+**Shipped** (:class:`ShippedController`): heli-sitl's own (``proposed``, ``pid``, ...) are declared with this
+interface too (``autopilot.laws.shipped``) and registered, listed and given their parameters by the same path
+as a user's; each is the shipped compiled step with its gain selectors, flown inside the compiled loop.
+
 Registering: an installed package names its controllers in the entry-point group
 :data:`ENTRY_POINT_GROUP` (``name = "package.module:attribute"``); anywhere a controller name is
 accepted, ``package.module:attribute`` works too. ``heli-sitl controllers`` lists what is installed.
@@ -172,6 +176,18 @@ class CompiledController:
 
     def param_array(self, params: Mapping[str, float]) -> np.ndarray:
         return np.array([params[name] for name in self.parameters], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class ShippedController:
+    """A controller heli-sitl ships: the compiled step of ``autopilot.laws.controller`` with the gain
+    ``selectors`` that choose its law and observer; its ``parameters`` are the gains (PARAM_SET names)."""
+
+    selectors: Mapping[str, object]
+    parameters: Mapping[str, Parameter]
+    label: str
+    signals: Sequence[str] = ()
+    api_version: int = API_VERSION
 
 
 def check_parameters(declared: Mapping[str, Parameter], given: Mapping[str, object], who: str) -> dict[str, float]:

@@ -1,9 +1,10 @@
 """The controllers one can fly, built in or installed, by one kind of name, and the law that flies one.
 
-A name is a shipped controller (:mod:`autopilot.laws.registry`: ``proposed``, ``pid``, ...), an entry
-point of the group ``heli_sitl.controllers`` of an installed package, or ``package.module:attribute``.
-:func:`resolve` gives its :class:`Registration` (the same record for every kind: name, label, form,
-parameters); :func:`installed` lists them all (``heli-sitl controllers``).
+A name is a shipped controller (:mod:`autopilot.laws.shipped`: ``proposed``, ``pid``, ..., each an
+:class:`autopilot.api.ShippedController`), an entry point of the group ``heli_sitl.controllers`` of an installed
+package, or ``package.module:attribute``. :func:`resolve` registers every kind by one path (:func:`_register`:
+the interface's checks, the same :class:`Registration`: name, label, form, parameters); :func:`installed`
+lists them all (``heli-sitl controllers``).
 
 :func:`new_law` builds what the loop calls once per control frame, whatever the form:
 ``law.step(t, meas, refs, dt, initialise, gains)`` fills ``law.cmd`` (the command as the plant will apply
@@ -24,7 +25,6 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
-import math
 import time
 from collections import Counter
 from collections.abc import Mapping
@@ -33,11 +33,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import api
-from .laws import registry
+from .laws import registry, shipped
 from .laws.controller import REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
 from .laws.plugin_step import API_REFS_SIZE, actuate, api_refs, fill_out, new_out, out_of_range
 
 BUILT_IN, PLAIN, COMPILED = "built-in", "plain", "compiled"
+SHIPPED_SOURCE = "autopilot.laws.shipped"
 
 
 class UnknownController(registry.UnknownController):
@@ -57,23 +58,6 @@ class Registration:
     @property
     def built_in(self) -> bool:
         return self.form == BUILT_IN
-
-
-def _builtin_parameters() -> dict[str, api.Parameter]:
-    from .laws.gain_parameters import CEILED, GAIN_MAX, NAMES, SETTABLE
-    from .laws.gains import FIELDS
-
-    out = {}
-    for pname in sorted(SETTABLE):
-        fname = NAMES[pname]
-        default = FIELDS[fname]
-        high = 1.0 if isinstance(default, bool) else GAIN_MAX if fname in CEILED else math.inf
-        out[fname] = api.Parameter(float(default), 0.0, high, "PARAM_SET " + pname)
-    return out
-
-
-def _builtin(name: str) -> Registration:
-    return Registration(name, registry.LABELS[name], BUILT_IN, "autopilot.laws.registry", _builtin_parameters())
 
 
 def _entry_points():
@@ -107,13 +91,18 @@ def _load_target(name: str):
 
 
 def _register(name: str, obj, source: str) -> Registration:
-    if isinstance(obj, api.CompiledController):
+    if isinstance(obj, api.ShippedController):
+        form = BUILT_IN
+    elif isinstance(obj, api.CompiledController):
         form = COMPILED
     elif isinstance(obj, type) and issubclass(obj, api.Controller):
         form = PLAIN
     else:
         raise api.ControllerError(f"controller {name!r} ({source}) is neither an autopilot.api.Controller "
                                   "subclass nor an autopilot.api.CompiledController")  # fmt: skip
+    if form == BUILT_IN and source != SHIPPED_SOURCE:  # the selectors reach into the shipped step: ours only
+        raise api.ControllerError(f"controller {name!r} ({source}): an autopilot.api.ShippedController is "
+                                  "heli-sitl's own (autopilot.laws.shipped)")  # fmt: skip
     if obj.api_version != api.API_VERSION:
         raise api.ControllerError(f"controller {name!r} was written for interface version {obj.api_version}, "
                                   f"this autopilot has version {api.API_VERSION}")  # fmt: skip
@@ -135,8 +124,8 @@ def _register(name: str, obj, source: str) -> Registration:
 
 def resolve(name: str) -> Registration:
     """The registration of ``name``; UnknownController or api.ControllerError saying why not."""
-    if name in registry.CONTROLLERS:
-        return _builtin(name)
+    if name in shipped.SHIPPED:
+        return _register(name, shipped.SHIPPED[name], SHIPPED_SOURCE)
     obj, source = _load_target(name)
     return _register(name, obj, source)
 

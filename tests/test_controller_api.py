@@ -109,6 +109,28 @@ def test_names_resolve_to_one_kind_of_registration():
         plugins.resolve("math:pi")
 
 
+IMPOSTOR = api.ShippedController({"law": 2}, {}, "not ours")
+
+
+def test_the_shipped_controllers_are_interface_objects_registered_by_the_users_path(monkeypatch):
+    from autopilot.laws import registry, shipped
+
+    seen = []
+    register = plugins._register
+    monkeypatch.setattr(plugins, "_register", lambda *args: seen.append(args[0]) or register(*args))
+    for name in ("proposed", "pid", *registry.NAMES):
+        obj = shipped.SHIPPED[name]
+        assert isinstance(obj, api.ShippedController) and obj.api_version == api.API_VERSION
+        assert obj.selectors == registry.selectors(name) and obj.label == registry.LABELS[name]
+        reg = plugins.resolve(name)
+        assert reg.form == plugins.BUILT_IN and reg.target is obj and reg.parameters["h12"].doc == "PARAM_SET H12"
+        assert isinstance(plugins.new_law(name), plugins.BuiltinLaw)
+    # resolve, then new_law's resolve: the one path, for each name
+    assert seen == [n for name in ("proposed", "pid", *registry.NAMES) for n in (name, name)]
+    with pytest.raises(api.ControllerError, match="heli-sitl's own"):
+        plugins.resolve("tests.test_controller_api:IMPOSTOR")  # a selector table cannot come from outside
+
+
 def test_a_faulty_controller_in_process_holds_the_last_command_and_is_counted():
     from helisitl.run import inprocess, scenario
 
