@@ -16,6 +16,10 @@ steps (a control frame):
 The log has one row per control frame, as the multi-process run's log has one state, command,
 truth and controller record per frame.
 
+One loop body flies every controller (:func:`frame_loop`): its frame is the module global ``control``,
+:func:`shipped_control` here (the compiled loop the shipped controllers and Monte Carlo call,
+:func:`closed_loop`), a user's frame in :mod:`helisitl.run.inprocess_user`.
+
 The same functions run inside heli-sim and heli-autopilot, so with the same seed the
 multi-process run reproduces this one. Logged values are float32, as the wire carries them.
 The loop stops early when the vehicle is lost (non-finite state or more than 1 km away).
@@ -65,16 +69,21 @@ def noise(seed: int, n_steps: int) -> np.ndarray:
 
 
 @njit
-def closed_loop(k_begin, k_end, x, ctrl, dt_us, every, ref_table, gains, plant, draws, log_meas, log_out,
-                log_truth, log_cmd, scores):  # fmt: skip
-    """Run plant steps k_begin..k_end-1 from plant state ``x`` (updated in place) and controller buffers
-    ``ctrl`` = (state, cmd, out, work), the controller every ``every`` steps; fills the log rows (one
-    per control frame) and returns the plant step index reached.
+def frame_loop(k_begin, k_end, x, ctrl, cmd, out, signals, dt_us, every, ref_table, plant, draws, log_meas, log_out,
+               log_truth, log_cmd, log_signals, scores):  # fmt: skip
+    """The loop body every controller flies in: plant steps k_begin..k_end-1 from plant state ``x`` (updated
+    in place), the module global ``control`` every ``every`` steps (``control(t, dt, meas, refs, k == 0, ctrl,
+    cmd, out, signals)`` fills the command as the plant applies it, the log buffer and the published signals;
+    ``ctrl``: what it needs besides, its own); fills the log rows (one per control frame) and returns the plant
+    step index reached. ``cmd``, ``out`` and ``signals`` are the caller's: they carry over between chunks.
+
+    Here ``control`` is :func:`shipped_control`; :mod:`helisitl.run.inprocess_user` flies a user's controller
+    in this very body with its own ``control`` bound (a generated module for the compiled form, the same code
+    object with other globals for the plain one).
 
     Either log or score: empty log arrays (0 rows) skip the log; ``scores`` = (acc, err, hodo) of
     :mod:`helisitl.run.online_metrics` (empty arrays: no scoring) gathers the metrics instead, at
-    the same frame rows the log would hold."""
-    state, cmd, out, work = ctrl
+    the same frame rows the log would hold; ``log_signals`` (frames, len(signals)) the signals' rows."""
     logging = log_meas.shape[0] > 0
     acc, err, hodo = scores
     scoring = acc.shape[0] > 0
@@ -91,7 +100,7 @@ def closed_loop(k_begin, k_end, x, ctrl, dt_us, every, ref_table, gains, plant, 
             j = k // every
             measure(x, fields, meas)
             evaluate_references(ref_table, t, refs)
-            run_step(meas, refs, gains, state, ctrl_dt, k == 0, cmd, out, work)
+            control(t, ctrl_dt, meas, refs, k == 0, ctrl, cmd, out, signals)
             if logging or scoring:
                 step_and_truth_into(x, cmd, t, dt, draws[k], plant, x_next, truth)
             else:
@@ -101,6 +110,8 @@ def closed_loop(k_begin, k_end, x, ctrl, dt_us, every, ref_table, gains, plant, 
                 log_out[j, :] = out
                 log_truth[j, :] = truth
                 log_cmd[j, :] = cmd
+                if log_signals.shape[1] > 0:
+                    log_signals[j, :] = signals
             if scoring:
                 online_metrics.record(j, meas, out, truth, cmd, acc, err, hodo)
         else:
@@ -109,6 +120,28 @@ def closed_loop(k_begin, k_end, x, ctrl, dt_us, every, ref_table, gains, plant, 
         if lost(x):
             return k + 1
     return k_end
+
+
+@njit
+def shipped_control(t, dt, meas, refs, initialise, ctrl, cmd, out, signals):
+    """A shipped controller's frame: the compiled step of :mod:`autopilot.laws.controller`; ``ctrl`` =
+    (gains, state, work)."""
+    gains, state, work = ctrl
+    run_step(meas, refs, gains, state, dt, initialise, cmd, out, work)
+
+
+control = shipped_control  # frame_loop's frame, resolved when it compiles
+
+
+@njit
+def closed_loop(k_begin, k_end, x, ctrl, dt_us, every, ref_table, gains, plant, draws, log_meas, log_out,
+                log_truth, log_cmd, scores):  # fmt: skip
+    """:func:`frame_loop` with a shipped controller whose buffers are ``ctrl`` = (state, cmd, out, work)
+    (:func:`autopilot.laws.controller.new_buffers`) and ``gains``."""
+    state, cmd, out, work = ctrl
+    signals, signal_log = np.zeros(0), np.zeros((0, 0), np.float32)  # a shipped controller publishes none
+    return frame_loop(k_begin, k_end, x, (gains, state, work), cmd, out, signals, dt_us, every, ref_table, plant,
+                      draws, log_meas, log_out, log_truth, log_cmd, signal_log, scores)  # fmt: skip
 
 
 @dataclass
