@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 
 from helisitl.analysis import metrics
 
-from . import logseries
+from . import logseries, logsignals
 
 DEG = 180.0 / math.pi
 ZOOM_S = 10.0  # the lower panel of a state figure: the first seconds, where the errors converge
@@ -272,17 +272,26 @@ def spectra_figure(s, run, out, settle: float = 10.0) -> Path:
     return _save(fig, out, "fig_angle_spectra")
 
 
+def signals_figure(t: np.ndarray, signals: dict, names: list[str], run: str, out: Path) -> Path:
+    """One panel per signal of ``names`` against time: ``fig_signals.png`` in ``out``."""
+    fig, axes = _new_figure(len(names), max(2.5, 1.6 * len(names)), "controller signals (HELI_CTRL_USER)", run)
+    for ax, name in zip(axes, names, strict=True):
+        ax.plot(t, signals[name], label=name, **_solid("#1f4e9c"))
+        ax.set_ylabel(name)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time (s)")
+    return _save(fig, out, "fig_signals")
+
+
 def plot_all(path, out_dir, signals: str | None = None) -> tuple[list[Path], bool]:
     """Every figure of a log into ``out_dir``; returns (paths, truncated). ``signals``: the user's controller's
     signals to draw, comma-separated (None: all it has, none when it has none; LogError naming an unknown one)."""
-    from . import logsignals
-
     s, run, truncated = load(path)
     t_signals, published = logsignals.read_signals(path)
     chosen = logsignals.pick(published, signals) if signals is not None or published else []
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [logsignals.signals_figure(t_signals, published, chosen, run, out)] if chosen else []
+    paths = [signals_figure(t_signals, published, chosen, run, out)] if chosen else []
     paths += [state_figure(s, key, run, out) for key in ("X", "Y", "Z")]
     paths.append(velocity_figure(s, run, out))
     paths += [state_figure(s, key, run, out) for key in ("phi", "theta", "psi")]

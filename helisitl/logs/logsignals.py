@@ -1,14 +1,12 @@
-"""A user's controller's named signals (:mod:`autopilot.api`) in a run log, and their figure.
+"""A user's controller's named signals (:mod:`autopilot.api`) in a run log.
 
 They are the HELI_CTRL_USER channel (one message per control frame, the values and their comma-separated
 names), written by heli-autopilot and by the in-process log writer alike. :func:`read_signals` gives them by
-name; :func:`signals_figure` draws one panel per signal (``heli-log plot``: all of them when the log has any,
-``--signals a,b`` picks them by name).
+name, :func:`pick` the ones asked for; :func:`helisitl.logs.logplot.signals_figure` draws them (``heli-log
+plot``: all of them when the log has any, ``--signals a,b`` by name).
 """
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 
@@ -46,16 +44,3 @@ def pick(available: dict, wanted: str | None) -> list[str]:
     if unknown:
         raise LogError(f"no signal {unknown[0]!r} in this log (it has: {', '.join(available)})")
     return names
-
-
-def signals_figure(t: np.ndarray, signals: dict, names: list[str], run: str, out: Path) -> Path:
-    """One panel per signal of ``names`` against time: ``fig_signals.png`` in ``out``."""
-    from .logplot import _new_figure, _save, _solid
-
-    fig, axes = _new_figure(len(names), max(2.5, 1.6 * len(names)), "controller signals (HELI_CTRL_USER)", run)
-    for ax, name in zip(axes, names, strict=True):
-        ax.plot(t, signals[name], label=name, **_solid("#1f4e9c"))
-        ax.set_ylabel(name)
-        ax.grid(True, alpha=0.3)
-    axes[-1].set_xlabel("time (s)")
-    return _save(fig, out, "fig_signals")

@@ -1,7 +1,7 @@
 """The in-process closed loop of :mod:`helisitl.run.inprocess` (which calls :func:`fly`) with a user's
 controller (:mod:`autopilot.api`).
 
-One loop body for every controller: :func:`helisitl.run.inprocess.frame_loop`, whose per-frame call is its
+One loop body for every controller: :func:`helisitl.run.loop_body.frame_loop`, whose per-frame call is its
 module global ``control``; here it is bound to a user's frame. The same plant steps, references, wire
 rounding and frame rows as the shipped controllers' loop, and the same handling as heli-autopilot's
 (:class:`autopilot.plugins.PluginLaw`): a faulty frame holds the last command and restarts the controller
@@ -33,7 +33,7 @@ from autopilot.plugins import COMPILED
 from helisitl.core.jit import JIT_ENABLED, njit
 from simulator.dynamics import STATE_SIZE
 
-from .inprocess import NO_SCORES, frame_loop
+from .loop_body import NO_SCORES, frame_loop
 
 step = None  # the user's compiled step: bound in each generated loop module (specialised_loop)
 
@@ -97,7 +97,7 @@ def specialised_loop(user_step):
     py = user_step.py_func
     digest = hashlib.sha1(Path(inspect.getfile(py)).read_bytes() + f"{py.__module__}:{py.__qualname__}".encode())
     bodies = [textwrap.dedent(inspect.getsource(f)) for f in (compiled_control, frame_loop)]
-    head = "".join(f"from helisitl.run.{m} import *  # noqa: F403\n" for m in ("inprocess", "inprocess_user"))
+    head = "".join(f"from helisitl.run.{m} import *  # noqa: F403\n" for m in ("loop_body", "inprocess_user"))
     source = head + "\nstep = None\n\n\n" + "\n\n".join(bodies) + "\n\ncontrol = compiled_control\n"
     path = LOOPS_DIR / f"loop_{digest.hexdigest()[:20]}.py"
     try:
