@@ -8,7 +8,8 @@ What the vehicle does lives in sans-IO modules; this class feeds them and sends 
   the frame period); HIL_ACTUATOR_CONTROLS back, echoing the
   state's ``time_usec``, on the private lockstep line (:func:`helisitl.transport.bus.lockstep_key`; this
   end of the exchange is :class:`helisitl.transport.lockstep.LockstepAnswerer`); then
-  HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT to the run's ``mav/`` keys, for the log, in
+  HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT (and a user's controller's HELI_CTRL_USER) to the
+  run's ``mav/`` keys, for the log, in
   batches of up to ``BATCH_SPAN_US`` of simulated time (:class:`helisitl.transport.bus.FrameBatcher`).
   Precompiled packers and a value reader: no message objects on the hot path.
 - the modes (:mod:`autopilot.services.modes`), the mission being flown
@@ -89,15 +90,18 @@ REFUSAL_QUIET_S = 1.0  # wall seconds in which the same refusal is said once (a 
 class Autopilot:
     def __init__(self, sc, bus, *, origin=DEFAULT_ORIGIN, state_gap_s=0.1, gcs_timeout_s=5.0, rate_hz=None,
                  references: refs_mod.References | None = None, local_scale: float = 0.0, gains=None,
-                 gcs_sysid: int = GCS_SYSID, controller: str | None = None):  # fmt: skip
+                 gcs_sysid: int = GCS_SYSID, controller: str | None = None,
+                 controller_budget_s: float | None = None):  # fmt: skip
         # sc: the parsed scenario (helisitl.core.scenario.ScenarioData); gains built from it unless given
         self.sc, self.bus = sc, bus
         self.parameters = ParameterService(gains_mod.from_scenario(sc) if gains is None else gains,
                                            gcs_sysid=gcs_sysid, own_sysid=bus.sysid)  # fmt: skip
-        # the law flown (autopilot.plugins): a shipped controller or a user's, guarded; a user's
-        # parameters are PARAM_* beside the gains
+        # the law flown (autopilot.plugins): a shipped controller or a user's, guarded (a step late for its
+        # budget, by default the control period, holds the last command); a user's parameters are PARAM_*
+        # beside the gains
         name = controller or sc.controller_name
-        self.law = plugins.new_law(name, sc.controller.get(name), gains=self.gains)
+        self.law = plugins.new_law(name, sc.controller.get(name), gains=self.gains, budget_s=controller_budget_s,
+                                   hold_overruns=True)  # fmt: skip
         if isinstance(self.law, plugins.PluginLaw):
             self.parameters = UserParameters(self.parameters, self.law)
         self.origin = origin
@@ -125,11 +129,13 @@ class Autopilot:
         self.lockstep = LockstepAnswerer(bus.packer("HIL_ACTUATOR_CONTROLS"), answer_line, self._answer_batch.add)
         self._lockstep_answer = self.lockstep.answer  # the per-frame call, bound
         self._pos_batch, self._att_batch = bus.batcher("HELI_CTRL_POS"), bus.batcher("HELI_CTRL_ATT")
-        # a user's controller's published signals: one NAMED_VALUE_FLOAT each per frame, for the log
-        self._signals = tuple(n.encode() for n in getattr(self.law.reg, "signals", ()))
+        # a user's controller's published signals: one HELI_CTRL_USER per frame (all of them, with their names),
+        # for the log; one frame, not one per signal: each frame moves the 8-bit sequence number the batches
+        # are bounded by, and five a frame made every batch go out three times as often
+        self._signals = codec.ctrl_user_names(self.law.reg.signals) if self.law.reg.signals else None
         self._batches = (self._answer_batch, self._pos_batch, self._att_batch)
-        if self._signals:
-            self._pack_signal, self._signal_batch = bus.packer("NAMED_VALUE_FLOAT"), bus.batcher("NAMED_VALUE_FLOAT")
+        if self._signals is not None:
+            self._pack_signals, self._signal_batch = bus.packer("HELI_CTRL_USER"), bus.batcher("HELI_CTRL_USER")
             self._batches += (self._signal_batch,)
         self.clock = bus.subscribe(f"{sim_source}/mav/SYSTEM_TIME", capacity=1 << 14)
         # every service message on one subscription: each sender's in the order it sent them
@@ -309,7 +315,8 @@ class Autopilot:
         fault = self.law.step(t_us * 1e-6, self.meas, self.refs_now, dt, not self.started, g)
         cmd, out = self.law.cmd, self.law.out
         self.last_ctrl_us = t_us
-        if self.law.overrun and self.quiet.say(self.law.overrun, time.monotonic()):
+        # late: this frame holds the last command (law.cmd unchanged), said once a quiet period
+        if self.law.overrun and self.quiet.say(f"overrun of {self.law.reg.name}", time.monotonic()):
             self.status(f"controller {self.law.reg.name}: {self.law.overrun}", SEVERITY_WARNING)
         if fault is not None:  # a user's controller misbehaved: the same failsafe as a non-finite output
             was_fault = self.ctrl_fault
@@ -341,8 +348,9 @@ class Autopilot:
         self._pos_batch.add(self._pack_pos(pos), t_us)
         att = codec.ctrl_att_values(t_us, out[O_ATT_D : O_ATT_D + 3 * codec.CTRL_ATT_VECTORS])
         self._att_batch.add(self._pack_att(att), t_us)
-        for name, value in zip(self._signals, self.law.signal_values if self._signals else (), strict=True):
-            self._signal_batch.add(self._pack_signal((t_us // 1000 & 0xFFFFFFFF, float(value), name)), t_us)
+        if self._signals is not None:
+            values = codec.ctrl_user_values(t_us, self.law.signal_values, self._signals)
+            self._signal_batch.add(self._pack_signals(values), t_us)
 
     def flush_batches(self) -> None:
         for batch in self._batches:
@@ -458,7 +466,8 @@ def main(argv=None) -> int:
     with busmod.Bus(a.run_id, sysid=a.sysid, compid=AUTOPILOT_COMPID, name="autopilot", config=config) as bus:
         pilot = Autopilot(sc, bus, origin=tuple(a.origin), state_gap_s=a.state_gap, gcs_timeout_s=a.gcs_timeout,
                           rate_hz=a.rate, references=refs, local_scale=a.mission_local_scale, gains=gains,
-                          gcs_sysid=a.gcs_sysid, controller=a.controller)  # fmt: skip
+                          gcs_sysid=a.gcs_sysid, controller=a.controller,
+                          controller_budget_s=a.controller_budget and a.controller_budget * 1e-3)  # fmt: skip
         try:
             pilot.run()
         except KeyboardInterrupt:

@@ -1,6 +1,7 @@
 """The controller interface (autopilot.api): discovery, parameters, and a misbehaving controller's failsafe."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -8,6 +9,7 @@ import pytest
 from autopilot import api, plugins
 from autopilot.laws import gains as gains_mod
 from autopilot.laws.controller import REF_SIZE
+from helisitl.core.scenario import ScenarioError
 
 
 class Hover(api.Controller):
@@ -105,6 +107,28 @@ def test_names_resolve_to_one_kind_of_registration():
         plugins.resolve("nope")
     with pytest.raises(api.ControllerError, match="neither"):
         plugins.resolve("math:pi")
+
+
+IMPOSTOR = api.ShippedController({"law": 2}, {}, "not ours")
+
+
+def test_the_shipped_controllers_are_interface_objects_registered_by_the_users_path(monkeypatch):
+    from autopilot.laws import registry, shipped
+
+    seen = []
+    register = plugins._register
+    monkeypatch.setattr(plugins, "_register", lambda *args: seen.append(args[0]) or register(*args))
+    for name in ("proposed", "pid", *registry.NAMES):
+        obj = shipped.SHIPPED[name]
+        assert isinstance(obj, api.ShippedController) and obj.api_version == api.API_VERSION
+        assert obj.selectors == registry.selectors(name) and obj.label == registry.LABELS[name]
+        reg = plugins.resolve(name)
+        assert reg.form == plugins.BUILT_IN and reg.target is obj and reg.parameters["h12"].doc == "PARAM_SET H12"
+        assert isinstance(plugins.new_law(name), plugins.BuiltinLaw)
+    # resolve, then new_law's resolve: the one path, for each name
+    assert seen == [n for name in ("proposed", "pid", *registry.NAMES) for n in (name, name)]
+    with pytest.raises(api.ControllerError, match="heli-sitl's own"):
+        plugins.resolve("tests.test_controller_api:IMPOSTOR")  # a selector table cannot come from outside
 
 
 def test_a_faulty_controller_in_process_holds_the_last_command_and_is_counted():
@@ -211,11 +235,12 @@ def test_param_set_tunes_a_user_controller_in_flight_and_refuses_outside_its_ran
     assert listed[-1].param_id == "SCALE" and listed[-1].param_index == len(listed) - 1
 
 
-def test_heli_autopilot_logs_the_published_signals_as_named_value_floats():
+def test_heli_autopilot_logs_the_published_signals_in_one_heli_ctrl_user_per_frame():
     from test_hostile_autopilot import FakeBus, hover_fields
 
     from autopilot import process
     from helisitl.core import scenario as scenario_core
+    from helisitl.protocol import codec
     from helisitl.protocol import constants as c
 
     sc = scenario_core.parse_file("hover")
@@ -224,14 +249,154 @@ def test_heli_autopilot_logs_the_published_signals_as_named_value_floats():
     pilot.armed, pilot.mode = True, c.TRAJECTORY
     for k in range(3):
         pilot.on_state_values(k * pilot.ctrl_period_us, hover_fields(sc))
-    logged = [m for m in (bus._decoder.decode(f) for f in bus.logged) if m.get_type() == "NAMED_VALUE_FLOAT"]
-    assert [(m.name, m.time_boot_ms) for m in logged] == [("seen", k * pilot.ctrl_period_us // 1000) for k in range(3)]
-    assert [m.value for m in logged] == pytest.approx([k * pilot.ctrl_period_us * 1e-6 for k in range(3)])
+    decoded = [bus._decoder.decode(f) for f in bus.logged]
+    logged = [m for m in decoded if m.get_type() == "HELI_CTRL_USER"]
+    assert [m.time_usec for m in logged] == [k * pilot.ctrl_period_us for k in range(3)]  # one per frame
+    assert [codec.ctrl_user_signals(m) for m in logged] == [{"seen": pytest.approx(k * pilot.ctrl_period_us * 1e-6)}
+                                                             for k in range(3)]  # fmt: skip
+    assert not [m for m in decoded if m.get_type() == "NAMED_VALUE_FLOAT"]
 
 
 def test_a_signal_name_the_wire_cannot_carry_is_refused_when_loaded():
     class Long(Hover):
         signals = ("much_too_long_name",)
 
-    with pytest.raises(api.ControllerError, match="NAMED_VALUE_FLOAT"):
-        plugins._register("Long", Long, "test")
+    class Comma(Hover):
+        signals = ("e,x",)
+
+    for bad in (Long, Comma):
+        with pytest.raises(api.ControllerError, match="HELI_CTRL_USER"):
+            plugins._register(bad.__name__, bad, "test")
+
+
+class SlowAt(Hover):
+    """Asks for more thrust every frame; frames 2 and 3 of a run take longer than the test's budget."""
+
+    slow_frames, sleep_s = {2, 3}, 0.1  # far beyond the budgets below: a loaded machine's preemption is not one
+
+    def reset(self):
+        self.k = 0
+
+    def step(self, frame):
+        import time
+
+        self.k += 1
+        if self.k - 1 in self.slow_frames:
+            time.sleep(self.sleep_s)
+        return ((1.0 + 0.01 * self.k) * self.vehicle.mass * self.vehicle.g, 0.0, 0.0, 0.0)
+
+
+def test_an_overrun_in_heli_autopilot_holds_the_last_command_for_its_frame_said_once_counted_and_answered():
+    from fakes import FakeBus, hover_fields, texts
+
+    from autopilot import process
+    from helisitl.core import scenario as scenario_core
+    from helisitl.protocol import constants as c
+
+    sc = scenario_core.parse_file("hover")
+    bus = FakeBus()
+    pilot = process.Autopilot(sc, bus, controller="tests.test_controller_api:SlowAt", controller_budget_s=0.03)
+    pilot.armed, pilot.mode = True, c.TRAJECTORY
+    thrusts = []
+    for k in range(6):
+        pilot.on_state_values(k * pilot.ctrl_period_us, hover_fields(sc))
+        thrusts.append(pilot.controls[0])
+    answers = bus.take("HIL_ACTUATOR_CONTROLS")
+    assert [a.time_usec for a in answers] == [k * pilot.ctrl_period_us for k in range(6)]  # every state answered
+    assert [a.controls[0] for a in answers] == pytest.approx(thrusts)
+    assert thrusts[2] == thrusts[3] == thrusts[1]  # the late frames held frame 1's command
+    assert thrusts[0] < thrusts[1] < thrusts[4] < thrusts[5]  # on time again: its own, not restarted (k went on)
+    assert thrusts[4] == pytest.approx(thrusts[0] * (1 + 0.05) / (1 + 0.01), rel=1e-6)
+    said = [t for t in texts(bus) if "overran" in t]
+    assert len(said) == 1 and "controller tests.test_controller_api:SlowAt: overran its budget (" in said[0]
+    assert "> 30.0 ms): last command held" in said[0]
+    assert pilot.law.faults == {"overrun": 2} and not pilot.ctrl_fault  # counted; not a failsafe: no CRITICAL
+
+
+def test_in_process_an_overrun_is_counted_and_its_command_used_so_the_run_does_not_depend_on_the_load():
+    from helisitl.run import inprocess, scenario
+
+    sc = scenario.load("hover").with_controller("tests.test_controller_api:SlowAt")
+    assert sc.control_dt_us * 1e-6 < SlowAt.sleep_s
+    run = inprocess.run(sc, duration=0.1)
+    # (>= : a frame preempted on a loaded machine is late too)
+    assert run.controller_faults["overrun"] >= 2 and set(run.controller_faults) == {"overrun"}
+    assert run.cmd[2, 0] > run.cmd[1, 0] and run.cmd[3, 0] > run.cmd[2, 0]  # the late commands flown
+
+
+def test_heli_autopilot_refuses_a_budget_that_is_not_a_positive_time():
+    from autopilot import options
+
+    for bad in ("0", "-1", "inf", "nan"):
+        a = options.build_parser().parse_args(["--scenario", "hover", "--controller-budget", bad])
+        with pytest.raises(options.UsageError, match="--controller-budget must be a positive number"):
+            options.resolve(a)
+
+
+class SlowEvery(Hover):
+    """Every step takes 10 ms, 2.5 times the hover scenario's control period."""
+
+    def step(self, frame):
+        import time
+
+        time.sleep(0.010)
+        return super().step(frame)
+
+
+@pytest.mark.slow
+def test_an_overrunning_controller_slows_a_speed_1_run_reported_and_every_state_is_answered(tmp_path):
+    import os
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from helisitl.logs import logread
+
+    repo = Path(__file__).resolve().parents[1]
+    log = tmp_path / "run.mcap"
+    out = subprocess.run([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", "2",
+                          "--speed", "1", "--controller", "tests.test_controller_api:SlowEvery", "--log", str(log)],
+                         cwd=repo, env=dict(os.environ, PYTHONPATH=str(repo)), capture_output=True, text=True,
+                         timeout=600)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    rtf = float(re.search(r"achieved x([0-9.]+) real time", out.stdout)[1])
+    assert rtf < 0.6  # 10 ms a 4 ms frame: simulated time waited for each step, and said so
+    contents = logread.read(log)
+    states, answers = (len(contents.raw(n)) for n in ("ODOMETRY", "HIL_ACTUATOR_CONTROLS"))
+    assert states == answers == 2.0 / 0.004  # lockstep: one answer per state, to the end
+    lines = [str(e.get("message")) for topic, entries in contents.json.items() if topic == "/log/autopilot"
+             for _t, e in entries]  # fmt: skip
+    assert any("controller tests.test_controller_api:SlowEvery: overran its period" in t for t in lines)
+    assert any(re.search(r"controller faults: \d+ overrun", t) for t in lines)
+
+
+def test_compare_sets_a_user_controllers_parameter_by_name_within_its_range(tmp_path, capsys):
+    import json
+
+    from helisitl.run import cli, compare, scenario
+
+    name = "tests.test_controller_api:Hover"  # thrust = scale m g, scale in [0.5, 2]
+    sc = scenario.load("hover")
+    gains, params = compare.split_sets(sc, {f"{name}.scale": 1.5, "h12": 2.0}, (name, "pid"))
+    assert gains == {"h12": 2.0} and params == {name: {"scale": 1.5}}
+    refused = {
+        f"{name}.scale": "scale = 3 outside its range [0.5, 2]",
+        f"{name}.gain": "unknown parameter 'gain'",
+        "pid.scale": "pid is a shipped controller",
+        "other:X.scale": "not one of the compared controllers",
+    }
+    for key, why in refused.items():
+        with pytest.raises(ScenarioError, match=re.escape(why)):
+            compare.split_sets(sc, {key: 3.0}, (name, "pid"))
+    args = ["compare", "--scenario", "hover", "--duration", "0.4", "--seeds", "1", "--jobs", "1", "--controllers", name]
+    assert cli.main([*args, "--set", f"{name}.scale=3", "--log", str(tmp_path / "no")]) == 2
+    assert "outside its range [0.5, 2]" in capsys.readouterr().err and not (tmp_path / "no").exists()
+    peaks = {}
+    for scale in (1.0, 1.5):
+        out = tmp_path / f"s{scale}"
+        assert cli.main([*args, "--set", f"{name}.scale={scale}", "--log", str(out)]) == 0
+        peaks[scale] = json.loads((out / "metrics.json").read_text())["results"][name][0]["max_thrust_N"]
+    vehicle = plugins.vehicle_of(sc.gains)
+    assert peaks[1.0] == pytest.approx(vehicle.mass * vehicle.g, rel=1e-6)
+    assert peaks[1.5] == pytest.approx(1.5 * peaks[1.0], rel=1e-6)  # the set value flew

@@ -69,7 +69,9 @@ def udp_signing_key(a) -> bytes | None:
     return signing_key(text)
 
 
-def run_in_process(sc, duration, seed, label, quiet=False) -> dict:
+def run_in_process(sc, duration, seed, label, quiet=False, log_path=None) -> dict:
+    """The metrics of one in-process run; with ``log_path`` its MCAP log too (the recorder's channels,
+    a user's controller's signals among them)."""
     from . import inprocess
 
     bar, update = _progress_bar(duration, label) if not quiet else (None, None)
@@ -80,6 +82,12 @@ def run_in_process(sc, duration, seed, label, quiet=False) -> dict:
             bar.close()
     if log.controller_faults:  # a user's controller's held frames (autopilot.plugins), not a metric
         print("controller faults: " + ", ".join(f"{n} {k}" for k, n in sorted(log.controller_faults.items())))
+    if log_path is not None:
+        from helisitl.logs import logwrite
+
+        meta = logwrite.runlog_metadata(sc, seed=seed, duration=duration, controller=sc.controller_name)
+        written = logwrite.write_runlog(log, log_path, meta, sc.gains.thrust_fullscale, sc.gains.torque_fullscale)
+        print(f"log: {written}")
     return metrics.compute(inprocess.series_from_runlog(log))
 
 
@@ -204,7 +212,7 @@ def cmd_run(a) -> int:
     if a.ablations:
         return run_ablations(sc, duration, seed, a)
     if a.in_process:
-        m = run_in_process(sc, duration, seed, sc.name)
+        m = run_in_process(sc, duration, seed, sc.name, log_path=a.log)
         print(f"scenario {sc.name}, {duration:g} s, seed {seed}, in-process, "
               f"controller {sc.controller_name} at {sc.control_rate_hz:g} Hz")  # fmt: skip
     else:
@@ -254,22 +262,22 @@ def cmd_compare(a) -> int:
     from . import compare, scenario
 
     sc = scenario.load(a.scenario)
-    overrides = parse_overrides(a.set) if a.set else {}
+    names = registry.NAMES if not a.controllers else tuple(a.controllers.split(","))
+    for name in names:
+        sc.with_controller(name)  # a name that does not load is refused before any worker starts
+    overrides, params = compare.split_sets(sc, parse_overrides(a.set) if a.set else {}, names)
     if overrides:
         sc = sc.with_gains(**overrides)  # validates them before any worker starts
     duration = sc.duration if a.duration is None else a.duration
     if duration <= 0 or a.seeds < 1 or a.jobs < 1:
         raise ScenarioError("--duration, --seeds and --jobs must be positive")
-    names = registry.NAMES if not a.controllers else tuple(a.controllers.split(","))
-    for name in names:
-        sc.with_controller(name)  # a name that does not load is refused before any worker starts
     out_dir = Path(a.log) if a.log else Path("logs") / f"compare-{sc.name}-{uuid.uuid4().hex[:8]}"
     seeds = list(range(sc.seed, sc.seed + a.seeds))
     from tqdm import tqdm
 
     with tqdm(total=len(seeds) * len(names), unit="run", file=sys.stderr, disable=None, leave=False) as bar:
         report, results = compare.compare(a.scenario, overrides, duration, seeds, out_dir, names, a.jobs,
-                                          progress=lambda: bar.update(1))  # fmt: skip
+                                          progress=lambda: bar.update(1), params=params)  # fmt: skip
     print(f"Controllers on scenario {sc.name}, {duration:g} s, seed {seeds[0]} (Table 3 of the paper):")
     print(metrics.table({plugins.label_of(n): runs[0] for n, runs in results.items()}))
     print(f"report: {report}")
@@ -306,7 +314,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="fault injection: the plant holds the last "
         "command for a frame not answered within MS wall milliseconds (counted)",
     )
-    run.add_argument("--log", metavar="PATH", help="MCAP log file (default logs/<scenario>-<id>.mcap)")
+    run.add_argument("--log", metavar="PATH", help="MCAP log file (default logs/<scenario>-<id>.mcap; --in-process: "
+                     "written only when given)")  # fmt: skip
     run.add_argument(
         "--log-split",
         metavar="SIZE_MB|DURATION_S",
@@ -374,7 +383,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     cmp.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     cmp.add_argument("--log", metavar="DIR", help="output directory (default logs/compare-<scenario>-<id>/)")
-    cmp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a controller gain")
+    cmp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a controller gain, or NAME.PARAM=V a parameter of the compared user's controller "
+                     "NAME")  # fmt: skip
     cmp.set_defaults(func=cmd_compare)
     ctl = sub.add_parser(
         "controllers", help="the controllers one can fly, shipped and installed, with their parameters"
