@@ -45,8 +45,12 @@ CLOCK_MESSAGES = ("SYSTEM_TIME", "NAMED_VALUE_FLOAT")  # from the simulator: the
 # other subscriber and a bridge on it starving (a station's vehicle unpolled between tests under load:
 # heli-gcs over UDP heard nothing)
 SERVICE_CAPACITY = 1 << 16
-TELEMETRY_CAPACITY = 4096
-CLOCKS_CAPACITY = 4096  # SYSTEM_TIMEs of every key held between two reads (the newest kept)
+# The lossy subscriptions are zenoh rings: a ring's head walks over all its slots as samples come and go, even
+# with one sample held, and each slot it has touched stays resident (~240 bytes): a 4096-slot ring grew a
+# station by ~1 MB over its first 4096 samples, four of them a telemetry reader by ~5-8 MB in a soak's first
+# simulated minutes. 512 slots hold 25 simulated s of 20 Hz telemetry, 10 s of the 50 Hz clock.
+TELEMETRY_CAPACITY = 512
+CLOCKS_CAPACITY = 512  # SYSTEM_TIMEs of every key held between two reads (the newest kept)
 
 
 class SimulatorClock:
