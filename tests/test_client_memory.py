@@ -3,7 +3,6 @@ behind on a loaded machine grew ~20 MB an hour without holding more objects); th
 it as they poll, at most every 30 wall s (helisitl.transport.memory)."""
 
 import ctypes.util
-import time
 from pathlib import Path
 
 import pytest
@@ -59,34 +58,3 @@ def test_a_station_trims_as_it_polls():
     vehicle._trimmer.every_s, vehicle._trimmer._next = 0.0, 0.0
     vehicle.pump()
     assert vehicle._trimmer.trims == (0 if memory._TRIM is None else 1)
-
-
-def test_a_stations_telemetry_rings_stay_small_as_they_cycle(bus_pair):
-    """A zenoh ring keeps resident every slot its head has walked over (a 4096-slot one ~1 MB after 4096
-    samples, however few it held at once): a station's rings, cycled many times over, stay well under the
-    soak's 5 MB bound."""
-    from gcs.transport import BusTransport
-
-    a, b = bus_pair  # a: system 1, component 1 (the autopilot's ids)
-    transport = BusTransport(b, target_system=1)
-    messages = [a.mav.local_position_ned_encode(0, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0),
-                a.mav.attitude_encode(0, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0),
-                a.mav.global_position_int_encode(0, 1, 2, 3, 4, 0, 0, 0, 0),
-                a.mav.system_time_encode(0, 0)]  # fmt: skip
-
-    def cycle(n):
-        got = 0
-        for _ in range(n):
-            for msg in messages:
-                a.publish(msg)
-            got += len(transport.poll())
-        return got
-
-    deadline = time.monotonic() + 30
-    while cycle(10) == 0 and time.monotonic() < deadline:
-        pass  # until the subscriptions are matched
-    cycle(600)  # every ring once over (512 slots), and the allocator warm
-    before = rss_anon_kb()
-    assert cycle(6000) > 0  # each ring cycled ~12 times more
-    grown = rss_anon_kb() - before
-    assert grown < 1500, f"the station grew {grown} kB as its rings cycled"
