@@ -117,6 +117,7 @@ class Autopilot:
         self.modes = ModeMachine()
         # the per-frame messages: a value reader and precompiled packers (no message objects)
         sim_source = f"{self.simulator[0]}/{self.simulator[1]}"
+        bus.serve_local_line()  # the simulator may choose a local socket for the lockstep (--line): serve both
         self.odometry = bus.subscribe_values("ODOMETRY", capacity=1 << 14, lockstep=True, source=sim_source)
         self._pack_pos, self._pack_att = bus.packer("HELI_CTRL_POS"), bus.packer("HELI_CTRL_ATT")
         self._answer_batch = bus.batcher("HIL_ACTUATOR_CONTROLS")
@@ -251,6 +252,13 @@ class Autopilot:
     def last_answer_us(self) -> int:
         """The stamp of the last answer sent (-1 before the first)."""
         return self.lockstep.last_us
+
+    def line_report(self) -> str:
+        """The local line's refused connections, for the last log line ('' when there were none)."""
+        server = self.bus.local_server
+        if server is None or not server.refused:
+            return ""
+        return f"; local line: {server.refused} connections refused ({server.listener.last_refusal})"
 
     @property
     def stale_states(self) -> int:
@@ -464,7 +472,8 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             pass
         faults = ", ".join(f"{n} {kind}" for kind, n in sorted(pilot.law.faults.items()))
-        bus.log(f"stopped after {pilot.steps} steps" + (f"; controller faults: {faults}" if faults else ""))
+        bus.log(f"stopped after {pilot.steps} steps" + (f"; controller faults: {faults}" if faults else "")
+                + pilot.line_report())  # fmt: skip
     return 0
 
 

@@ -9,6 +9,12 @@ ODOMETRY and HELI_SIM_TRUTH go to the run's ``mav/`` keys in batches of up to ``
 (100 ms) of simulated time (:class:`helisitl.transport.bus.FrameBatcher`), for the recorder and
 anyone else.
 
+The line (:mod:`helisitl.transport.local_line`): with ``--line auto`` (the default) the lockstep frames go
+over a local socket when the autopilot announces one on this host, else over zenoh; ``--line local`` makes
+the local one a requirement, ``--line zenoh`` never uses it. The line used is in the summary (``local line``
+or ``zenoh line``) and goes out once per simulated second as NAMED_VALUE_INT ``line_local`` (1 or 0). An
+autopilot that closes the local line (it exited or died) stops the simulator at once, as its silence would.
+
 Lost samples (the requesting end of the lockstep, :class:`helisitl.transport.lockstep.LockstepRequester`):
 a wall-clock timeout re-sends the state (counted), first after ``RESEND_FIRST_S`` (a lost sample costs a
 few ms, not the whole ``--resend``), doubling up to ``--resend``; an answer to an older state is dropped
@@ -225,6 +231,10 @@ class Simulator:
         return SilentAutopilot(f"no actuator command for t = {t_us / 1e6:.3f} s after {silent_s:.2f} s of re-sending "
                                f"(is heli-autopilot running on run id {self.bus.run_id!r}?)")  # fmt: skip
 
+    def _closed(self, t_us: int) -> SilentAutopilot:
+        return SilentAutopilot(f"the autopilot closed the local lockstep line at t = {t_us / 1e6:.3f} s (it exited "
+                               f"or died; run id {self.bus.run_id!r})")  # fmt: skip
+
     def _open_line(self) -> None:
         """The lockstep line's subscription and publisher. Opened after the autopilot's HEARTBEAT came (our
         main session then links with its), so that the line's session finds the autopilot's line announced
@@ -252,6 +262,10 @@ class Simulator:
                 )
         finally:
             beats.close()
+        try:  # the local line when the autopilot serves one on this host (--line)
+            self.bus.connect_local_line(self._own_autopilot)
+        except busmod.LocalLineUnavailable as exc:
+            raise SilentAutopilot(str(exc)) from None
         # its lockstep line links a little after its main session: the first state must not go nowhere
         self.bus.open_line_to_peer()  # (within LINE_ANNOUNCED_S: then gossip alone, as a peer on the main session)
         self._open_line()
@@ -268,10 +282,13 @@ class Simulator:
         self.bus.publish(self.bus.mav.named_value_float_encode(ms, b"rtf", live))
         self.bus.publish(self.bus.mav.named_value_float_encode(ms, b"rtf_run", run))
         self.bus.publish(self.bus.mav.named_value_int_encode(ms, b"held", self.counters["held"]))
+        self.bus.publish(self.bus.mav.named_value_int_encode(ms, b"line_local", int(self.bus.line_used == "local")))
 
     def run(self, duration: float, progress=None) -> dict:
         try:
             return self._run(duration, progress)
+        except busmod.LineClosed:
+            raise self._closed(self.counters["steps"] * self.sc.dt_us) from None
         finally:
             self._flush_batches()  # the last frames (or those up to the loss of the vehicle)
 
@@ -324,6 +341,7 @@ class Simulator:
         counters["wall_s"] = round(wall, 3)
         counters["rtf"] = round(counters["steps"] * dt_us * 1e-6 / max(wall, 1e-9), 3)
         counters["wait_us_per_frame"] = round(1e6 * self.wait_s / max(counters["frames"], 1), 1)
+        counters["line"] = self.bus.line_used  # "local" or "zenoh": read "local line" in the summary
         self._report_rate(counters["steps"] * dt_us, time.monotonic())
         return counters
 

@@ -220,7 +220,7 @@ def cmd_run(a) -> int:
             m, log, pace = run(sc, a.scenario, duration=duration, seed=seed, speed=a.speed, log_path=a.log,
                                udp=a.udp, deadline_ms=a.deadline, udp_all=a.udp_all,
                                controller=sc.controller_name, udp_key=key, bus_signing=a.bus_signing,
-                               pin=a.pin, live=live_args(a), log_split=a.log_split)  # fmt: skip
+                               pin=a.pin, live=live_args(a), log_split=a.log_split, line=a.line)  # fmt: skip
         except ChildFailed as exc:
             print(f"heli-sitl: run failed: {exc}", file=sys.stderr)
             return 1
@@ -231,7 +231,10 @@ def cmd_run(a) -> int:
         )
         if pace["rtf"] is not None:
             held = f", {pace['held']:.0f} held commands" if a.deadline is not None else ""
-            print(f"achieved x{pace['rtf']:.2f} real time{held}")
+            print(
+                f"achieved x{pace['rtf']:.2f} real time{held}"
+                + (f", {pace['line']} lockstep line" if pace.get("line") else "")
+            )
         if pace["ignored_clock"]:
             print(f"ignored {pace['ignored_clock']} SYSTEM_TIME not from the simulator (they moved no clock)")
     print(summary(m))
@@ -280,6 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     run.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
     run.add_argument("--in-process", action="store_true", help="plant and controller in this one process")
+    run.add_argument("--line", choices=("auto", "local", "zenoh"), default="auto",
+                     help="the lockstep line between the simulator and the autopilot: a local socket (auto, local: "
+                          "they share this host) or zenoh")  # fmt: skip
     run.add_argument(
         "--control-rate",
         type=float,

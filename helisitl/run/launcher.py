@@ -152,6 +152,7 @@ def run(
     pin: bool = False,
     live: list[str] | None = None,
     log_split: str | None = None,
+    line: str = "auto",
 ) -> tuple[dict, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
     real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported, and
@@ -178,7 +179,7 @@ def run(
     else:
         check_log_path(log)
     meta = run_metadata(sc, scenario_arg, seed=seed, duration=duration, speed=speed,
-                        controller=controller or sc.controller_name)  # fmt: skip
+                        controller=controller or sc.controller_name, lockstep_line=line)  # fmt: skip
     cpus = placement.reserve() if pin else None
     if cpus is not None:
         meta["cpus"] = cpus.describe()
@@ -190,7 +191,7 @@ def run(
                     seed=seed, speed=speed, controller=controller, metadata=meta, hub_name=HUB_NAME,
                     deadline_ms=deadline_ms, env=env, pair_env=cpus.env(True) if cpus else None,
                     others_env=cpus.env(False) if cpus else None, live=tuple(live) if live else None,
-                    log_split=log_split)  # fmt: skip
+                    log_split=log_split, line=line)  # fmt: skip
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
     try:
         return _fly(sc, plan, quiet=quiet, udp=udp, udp_all=udp_all, udp_key=udp_key, stall_s=stall_s,
@@ -267,7 +268,8 @@ def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, 
                                 sc.control_dt_us * 1e-6, lost=sim.proc.returncode == EXIT_LOST)  # fmt: skip
     except ScoreFailed as exc:
         raise ChildFailed(str(exc)) from None
-    pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held"), "ignored_clock": pacing["ignored_clock"]}
+    pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held"), "ignored_clock": pacing["ignored_clock"],
+            "line": {1: "local", 0: "zenoh"}.get(pacing.get("line_local"))}  # fmt: skip
     return scores, log, pace
 
 

@@ -76,13 +76,16 @@ def plan_run(sc, scenario_arg: str, *, run_id: str, port: int, log: Path, durati
              hub_name: str = "launcher", deadline_ms: float | None = None, sim_args: tuple[str, ...] = (),
              autopilot_args: tuple[str, ...] = (), env: dict[str, str] | None = None,
              pair_env: dict[str, str] | None = None, others_env: dict[str, str] | None = None,
-             live: tuple[str, ...] | None = None, log_split: str | None = None) -> RunPlan:  # fmt: skip
+             live: tuple[str, ...] | None = None, log_split: str | None = None, line: str = "auto") -> RunPlan:  # fmt: skip
     """The plan of one run. ``controller``: the autopilot's ``--controller`` (None: the scenario's);
     ``env``: for every child (e.g. the bus signing key), ``pair_env`` / ``others_env`` on top of it for the
     lockstep pair / the others (the CPU placement); ``live``: the arguments of a live view (``heli-gcs live``:
     one more ground-side reader, started before the simulator, off the pair's CPU), None for none; ``log_split``:
-    the recorder's ``--split`` (a set of parts, :mod:`helisitl.logs.parts`), None for one file."""
+    the recorder's ``--split`` (a set of parts, :mod:`helisitl.logs.parts`), None for one file; ``line``: the
+    pair's ``--line`` (:mod:`helisitl.transport.local_line`)."""
     member = member_args(run_id, port)
+    if line != "auto":
+        member = [*member, "--line", line]
     common = dict(env or {})
 
     def spec(name: str, argv: list[str]) -> ChildSpec:

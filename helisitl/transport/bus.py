@@ -7,8 +7,14 @@ messages by name and source from the key alone), :mod:`~helisitl.transport.confi
 the topology, endpoints, command-line options), :mod:`~helisitl.transport.signing` (MAVLink 2 signing),
 :mod:`~helisitl.transport.inbox` (receiving with a timeout), :mod:`~helisitl.transport.subscriptions`
 (raw, decoded, value and liveliness subscriptions), :mod:`~helisitl.transport.batching` (frames gathered
-for the log), :mod:`~helisitl.transport.lockstep` (the lockstep line and its two ends) and
-:mod:`~helisitl.transport.hooks` (publisher hooks, for test machinery).
+for the log), :mod:`~helisitl.transport.lockstep` (the lockstep line and its two ends),
+:mod:`~helisitl.transport.local_line` (the lockstep line over a local socket, when both ends share a host)
+and :mod:`~helisitl.transport.hooks` (publisher hooks, for test machinery).
+
+The lockstep line is chosen by the requesting end (the simulator, :meth:`Bus.connect_local_line`): the
+answering end (the autopilot, :meth:`Bus.serve_local_line`) listens on a local socket and on zenoh at once,
+and answers on the line the state came from. ``BusConfig.line`` (``--line``) says ``auto`` (local when the
+announcement names this host and the socket connects, else zenoh), ``local`` or ``zenoh``.
 
 Flow control (no silent loss, no stalled publisher). Publishers use zenoh's DROP congestion control: a
 peer that stops reading (a SIGSTOPped recorder, ``heli-gcs watch | less``) never blocks the publisher of
@@ -33,7 +39,7 @@ import weakref
 
 import zenoh
 
-from helisitl.protocol.frames import FrameEncoder, LinkCounters
+from helisitl.protocol.frames import FastReader, FrameEncoder, LinkCounters
 from helisitl.transport import hooks
 from helisitl.transport.batching import BATCH_MAX_FRAMES, BATCH_MAX_SEQ, BATCH_SPAN_US, FrameBatcher
 from helisitl.transport.config import (
@@ -57,11 +63,23 @@ from helisitl.transport.keys import (
     alive_key,
     check_chunk,
     line_token_key,
+    local_line_from_key,
+    local_line_key,
     lockstep_key,
     log_key,
     mav_key,
     run_key,
 )
+from helisitl.transport.local_line import (
+    EitherValues,
+    LineClosed,
+    LocalListener,
+    LocalServer,
+    LocalValues,
+    SocketPublisher,
+    host_identity,
+)
+from helisitl.transport.local_line import connect as connect_local
 from helisitl.transport.lockstep import LINE_ANNOUNCED_S, LINE_PEERS_MAX, LINE_QUERY_S, LockstepLine, line_listen
 from helisitl.transport.signing import SIGNING_KEY_ENV, FrameSigner, signing_key_from_env
 from helisitl.transport.subscriptions import (
@@ -83,11 +101,17 @@ __all__ = ["BATCH_MAX_FRAMES", "BATCH_MAX_SEQ", "BATCH_SPAN_US", "DEFAULT_CAPACI
            "SIGNING_KEY_ENV", "WAKE", "Bus", "BusConfig", "BusFrame", "BusLogHandler", "FrameBatcher", "FrameSigner",
            "FrameSubscription", "Peer", "PeerEvent", "PeerWatch", "Subscription", "ValueSubscription",
            "add_bus_arguments", "alive_key", "config_from_args", "free_tcp_port", "is_loopback", "line_token_key",
-           "lockstep_key", "log_key", "loopback", "mav_key", "run_key", "signing_key_from_env"]  # fmt: skip
+           "LineClosed", "LocalLineUnavailable", "local_line_key", "lockstep_key", "log_key", "loopback", "mav_key",
+           "run_key", "signing_key_from_env"]  # fmt: skip
 
 log = logging.getLogger(__name__)
 
 _open_buses: "weakref.WeakSet[Bus]" = weakref.WeakSet()
+LOCAL_LINE_LOOK_S = 1.5  # how long a requester looks for the peer's local line announcement before zenoh
+
+
+class LocalLineUnavailable(RuntimeError):
+    """``--line local`` asked for, and the peer's local line is not there (another host, or it does not serve one)."""
 
 
 def _matched(publisher, timeout: float) -> bool:
@@ -152,6 +176,9 @@ class Bus:
         self.session = zenoh.open(self.config.zenoh_config())
         self._waker = Waker(self.session)
         self._line = LockstepLine(self.session, self.config, self.run_id, sysid, compid)
+        self._local_server: LocalServer | None = None  # the answering end's local line (serve_local_line)
+        self._local_conn = None  # the requesting end's connection to its peer's local line (connect_local_line)
+        self.line_used = "zenoh"  # the lockstep line's kind at this end: "zenoh" or "local"
         _open_buses.add(self)
         try:
             if liveliness:
@@ -180,6 +207,10 @@ class Bus:
             inbox.close()
         self._waker.close()
         self._line.close()
+        if self._local_conn is not None:
+            self._local_conn.close()
+        if self._local_server is not None:
+            self._local_server.close()
         self.session.close()
         for inbox in self._subscriptions:
             inbox.join()
@@ -261,6 +292,8 @@ class Bus:
     def wait_for_lockstep_peer(self, name: str, timeout: float = 10.0) -> bool:
         """Wait until the peer's subscription to our lockstep line for ``name`` is matched: the line's
         own sessions have linked (some time after the main sessions did)."""
+        if self._local_conn is not None:
+            return not self._local_conn.closed  # connected is linked
         deadline = time.monotonic() + timeout
         self.open_line_to_peer(timeout)
         key = lockstep_key(self.run_id, self.sysid, self.compid, name)
@@ -305,9 +338,84 @@ class Bus:
 
     def open_line_to_peer(self, timeout: float = LINE_ANNOUNCED_S) -> bool:
         """Open the lockstep line once a peer's line is announced (:meth:`LockstepLine.open_to_peer`)."""
-        if not self.config.lockstep_lowlatency:
+        if not self.config.lockstep_lowlatency or self._local_conn is not None:
             return True
         return self._line.open_to_peer(timeout)
+
+    # -- the local line ---------------------------------------------------------------
+
+    @property
+    def local_server(self) -> LocalServer | None:
+        return self._local_server
+
+    def serve_local_line(self) -> bool:
+        """The answering end: listen for the requester on a local socket too, announced on zenoh with this
+        host's identity (before the lockstep subscription, which then reads from both). False with
+        ``--line zenoh``, or when no socket could be made here (reported; the zenoh line remains)."""
+        if self.config.line == "zenoh" or self._local_server is not None:
+            return self._local_server is not None
+        try:
+            listener = LocalListener(self.run_id)
+        except OSError as exc:
+            if self.config.line == "local":
+                raise LocalLineUnavailable(f"no local lockstep line could be made: {exc}") from None
+            log.warning("no local lockstep line (%s): the zenoh line only", exc)
+            return False
+        self._local_server = LocalServer(listener)
+        key = local_line_key(self.run_id, self.sysid, self.compid, host_identity(), listener.path)
+        self._tokens_local = self.session.liveliness().declare_token(key)
+        return True
+
+    def connect_local_line(self, source: str, timeout: float = LOCAL_LINE_LOOK_S) -> bool:
+        """The requesting end: connect to the local line that ``source`` ("<sysid>/<compid>") announced for
+        this host; True when the lockstep frames now go over it. With ``--line auto`` False (the zenoh line)
+        when none is announced for this host within ``timeout`` or it does not connect; with ``--line local``
+        that raises :class:`LocalLineUnavailable`; with ``--line zenoh`` False at once."""
+        if self.config.line == "zenoh":
+            return False
+        if self._local_conn is not None:
+            return True
+        sysid, compid = source.split("/", 1)
+        here, problems = host_identity(), []
+        deadline = time.monotonic() + timeout
+        while True:
+            for host, path in self._local_lines(sysid, compid):
+                if host != here:
+                    problems.append(f"its line is on another host ({host}, this is {here})")
+                    continue
+                try:
+                    self._local_conn = connect_local(path)
+                except OSError as exc:
+                    problems.append(f"{path}: {exc}")
+                    continue
+                self.line_used = "local"
+                return True
+            if problems or time.monotonic() >= deadline:
+                break
+            time.sleep(0.05)
+        if self.config.line == "local":
+            why = "; ".join(problems) or f"none announced within {timeout} s"
+            raise LocalLineUnavailable(f"--line local: no local lockstep line of {source} to use ({why})")
+        return False
+
+    def _local_lines(self, sysid, compid) -> list[tuple[str, str]]:
+        found = []
+        try:
+            replies = self.session.liveliness().get(local_line_key(self.run_id, sysid, compid, "*", "*"),
+                                                    timeout=LINE_QUERY_S)  # fmt: skip
+            for reply in replies:
+                if reply.ok is not None and (line := local_line_from_key(str(reply.ok.key_expr))) is not None:
+                    found.append(line)
+        except zenoh.ZError:
+            pass
+        return found[:LINE_PEERS_MAX]
+
+    def _local_values(self, name: str, source: str, counters: LinkCounters, conn):
+        key = self.config.signing_key
+        reader = FastReader(name, counters) if key is None else SignedReader(name, counters, key)
+        sysid, compid = source.split("/", 1)
+        expected = (int(sysid), int(compid)) if sysid.isdigit() and compid.isdigit() else None
+        return LocalValues(conn, reader, counters, expected)
 
     def _inbox(self, key: str, capacity: int, lossy: bool, remote_only: bool = False, line=None) -> Inbox:
         session, waker = line or (self.session, self._waker)
@@ -367,6 +475,9 @@ class Bus:
         """Message ``name`` from ``source`` ("<sysid>/<compid>", wildcards allowed) as tuples of its
         payload values in wire order (see :class:`~helisitl.protocol.frames.FastReader`); from the
         senders' private lockstep lines (:func:`lockstep_key`) if ``lockstep``."""
+        if lockstep and self._local_conn is not None:  # the requesting end on its local line
+            conn = self._local_conn
+            return self._local_values(name, source, LinkCounters(), lambda: conn)
         if lockstep:
             key, line = lockstep_key(self.run_id, *source.split("/", 1), name), self._lockstep_line()
         else:
@@ -374,12 +485,29 @@ class Bus:
         inbox = self._inbox(key, capacity, False, line=line)
         sub = ValueSubscription(inbox, name, LinkCounters(), self.config.signing_key)
         self._decoded.append(sub)
+        server = self._local_server
+        if lockstep and server is not None:  # the answering end: the local line once a requester is on it
+            return EitherValues(sub, server, self._local_values(name, source, sub.counters, lambda: server.conn))
         return sub
 
     def lockstep_publisher(self, name: str):
-        """``put(frame)`` of one frame on this process's express private line (:func:`lockstep_key`)."""
+        """``put(frame)`` of one frame on this process's express private line (:func:`lockstep_key`): the
+        local line's when this end is connected to one (or, answering, has a requester on its own), else
+        zenoh's. Either goes through the publisher hooks (the fault injector)."""
         key = lockstep_key(self.run_id, self.sysid, self.compid, name)
-        return self._publisher(key, ENCODING, self._lockstep_line()[0]).put
+        if self._local_conn is not None:
+            conn = self._local_conn
+            return hooks.wrap(SocketPublisher(lambda: conn), key, self.name).put
+        put = self._publisher(key, ENCODING, self._lockstep_line()[0]).put
+        server = self._local_server
+        if server is None:
+            return put
+        local_put = hooks.wrap(SocketPublisher(lambda: server.conn), key, self.name).put
+
+        def either(frame) -> None:
+            (put if server.conn is None else local_put)(frame)
+
+        return either
 
     def batcher(self, name: str, span_us: int = BATCH_SPAN_US) -> FrameBatcher:
         """A :class:`FrameBatcher` for frames of ``name`` on this process's ``mav/`` key (zenoh batching on)."""

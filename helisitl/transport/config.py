@@ -42,6 +42,9 @@ def loopback(port: int) -> str:
     return f"tcp/127.0.0.1:{port}"
 
 
+LINE_CHOICES = ("auto", "local", "zenoh")
+
+
 @dataclasses.dataclass(frozen=True)
 class BusConfig:
     """How a process joins the bus. The default suits any process of a one-machine run."""
@@ -63,6 +66,9 @@ class BusConfig:
     insecure: bool = False  # listen beyond loopback without authentication, explicitly
     # the lockstep line on a second, low-latency zenoh session (helisitl.transport.lockstep)
     lockstep_lowlatency: bool = True
+    # the lockstep frames: "auto" (over a local socket when the peer is on this host, else zenoh), "local"
+    # (the local socket or an error), "zenoh" (helisitl.transport.local_line)
+    line: str = "auto"
     # MAVLink 2 signing of every frame on the bus (helisitl.transport.signing); from SIGNING_KEY_ENV, never in to_args
     signing_key: bytes | None = dataclasses.field(default=None, repr=False)
 
@@ -97,6 +103,8 @@ class BusConfig:
             args.append("--bus-insecure")
         if not self.lockstep_lowlatency:
             args.append("--no-lockstep-lowlatency")
+        if self.line != "auto":
+            args += ["--line", self.line]
         return args
 
     @property
@@ -231,6 +239,9 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, run_id_required: bool 
                    help="listen beyond loopback without authentication (anyone reaching it joins the run)")  # fmt: skip
     g.add_argument("--no-lockstep-lowlatency", dest="lockstep_lowlatency", action="store_false",
                    help="the lockstep line on the main zenoh session, not on a low-latency one of its own")  # fmt: skip
+    g.add_argument("--line", choices=LINE_CHOICES, default="auto",
+                   help="the lockstep line: a local socket when the peer is on this host, else zenoh (auto); "
+                        "the local socket or an error (local); zenoh always (zenoh)")  # fmt: skip
 
 
 def config_from_args(ns: argparse.Namespace) -> BusConfig:
@@ -244,6 +255,7 @@ def config_from_args(ns: argparse.Namespace) -> BusConfig:
                        auth_dictionary=getattr(ns, "bus_auth_dictionary", None), tls=tls,
                        insecure=getattr(ns, "bus_insecure", False),
                        lockstep_lowlatency=getattr(ns, "lockstep_lowlatency", True),
+                       line=getattr(ns, "line", "auto"),
                        signing_key=signing_key_from_env())  # fmt: skip
     config.check_exposure()
     return config

@@ -8,6 +8,8 @@ Key layout (``<run_id>`` is one chunk of ``[A-Za-z0-9_.-]``, so runs never see e
     heli/<run_id>/log/<process_name>                 one JSON log record per sample
     heli/<run_id>/alive/<sysid>/<compid>/<name>      liveliness token of each process
     heli-lockstep/<run_id>/<sysid>/<compid>/<NAME>   the private lockstep line (:func:`lockstep_key`)
+    heli-lockstep/<run_id>/local/<sysid>/<compid>/<host>/<path>   a local line's announcement
+                                                     (:func:`local_line_key`)
 
 The key names the frame's source (the sender's own ids, or the original source for a frame relayed
 from UDP).
@@ -59,3 +61,17 @@ def run_key(run_id: str) -> str:
 def line_token_key(run_id: str, sysid, compid, endpoint: str = "*") -> str:
     """Liveliness key announcing where a process's lockstep line listens (``/`` of the endpoint as ``~``)."""
     return f"{PREFIX}-lockstep/{run_id}/endpoint/{sysid}/{compid}/{endpoint.replace('/', '~')}"
+
+
+def local_line_key(run_id: str, sysid, compid, host: str = "*", path: str = "*") -> str:
+    """Liveliness key announcing a process's local lockstep line (:mod:`~helisitl.transport.local_line`):
+    the identity of its host and its socket's path (``/`` as ``~``)."""
+    return f"{PREFIX}-lockstep/{run_id}/local/{sysid}/{compid}/{host}/{path.replace('/', '~')}"
+
+
+def local_line_from_key(key: str) -> tuple[str, str] | None:
+    """(host, path) of a :func:`local_line_key`, None for a key that is not one."""
+    parts = key.split("/")
+    if len(parts) != 7 or parts[2] != "local" or not parts[6].startswith("~"):
+        return None
+    return parts[5], parts[6].replace("~", "/")

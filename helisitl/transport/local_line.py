@@ -28,12 +28,14 @@ zenoh line. Everything here is the I/O; the decisions of the lockstep stay in
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import socket
 import struct
 import tempfile
 from pathlib import Path
 
+log = logging.getLogger(__name__)
 FRAME_MAX = 512  # a MAVLink 2 frame is at most 280 bytes
 LISTEN_BACKLOG = 8
 _CRED = struct.Struct("3i")  # struct ucred: pid, uid, gid
@@ -196,6 +198,7 @@ class LocalListener:
                 return LocalConnection(sock, pid)
             self.refused += 1
             self.last_refusal = f"refused pid {pid}: {reason}"
+            log.warning("local lockstep line %s: %s", self.path, self.last_refusal)
             sock.close()
 
     def close(self) -> None:
@@ -267,3 +270,82 @@ class SocketPublisher:
         conn = self._conn()
         if conn is not None:
             conn.send(payload)
+
+
+REFUSE_EVERY = 256  # frames between two looks for connections waiting beyond the peer (to refuse and count)
+
+
+class LocalServer:
+    """The answering end's line (the autopilot): its listener and the requester connected to it, if any."""
+
+    def __init__(self, listener: LocalListener):
+        self.listener = listener
+        self.conn: LocalConnection | None = None
+        self.peers = 0  # requesters admitted over the line's life (one at a time)
+
+    @property
+    def refused(self) -> int:
+        return self.listener.refused
+
+    def current(self) -> LocalConnection | None:
+        """The connected requester, a new one admitted now if there is none (never waits)."""
+        conn = self.conn
+        if conn is not None and conn.closed:
+            conn.close()
+            self.conn = conn = None
+        if conn is None:
+            conn = self.conn = self.listener.accept(busy=False)
+            if conn is not None:
+                self.peers += 1
+        return conn
+
+    def refuse_waiting(self) -> None:
+        """Refuse (and count) whoever is waiting to connect beyond the requester already there."""
+        if self.conn is not None:
+            self.listener.accept(busy=True)
+
+    def close(self) -> None:
+        if self.conn is not None:
+            self.conn.close()
+        self.listener.close()
+
+
+class EitherValues:
+    """The answering end's receive: from the local line once a requester is connected to it, else from the
+    zenoh line (``zenoh_values``, a ValueSubscription); its ``counters`` are the zenoh line's (``local`` reads
+    into the same). A requester that closes the local line puts it back to waiting for the next one."""
+
+    def __init__(self, zenoh_values, server: LocalServer, local: LocalValues):
+        self._zenoh, self._server, self._local = zenoh_values, server, local
+        self.counters = zenoh_values.counters
+        self._frames = 0
+
+    def _from_local(self, read):
+        try:
+            values = read()
+        except LineClosed:
+            self._server.current()  # forget it; accept the next
+            return None
+        self._frames += 1
+        if values is None or self._frames % REFUSE_EVERY == 0:
+            self._server.refuse_waiting()
+        return values
+
+    def wait(self, timeout: float):
+        if self._server.current() is None:
+            return self._zenoh.wait(timeout)
+        return self._from_local(lambda: self._local.wait(timeout))
+
+    def try_recv(self):
+        if self._server.conn is None:
+            return self._zenoh.try_recv()
+        return self._from_local(self._local.try_recv)
+
+    def close(self) -> None:
+        self._zenoh.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
