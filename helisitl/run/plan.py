@@ -76,7 +76,8 @@ def plan_run(sc, scenario_arg: str, *, run_id: str, port: int, log: Path, durati
              hub_name: str = "launcher", deadline_ms: float | None = None, sim_args: tuple[str, ...] = (),
              autopilot_args: tuple[str, ...] = (), env: dict[str, str] | None = None,
              pair_env: dict[str, str] | None = None, others_env: dict[str, str] | None = None,
-             live: tuple[str, ...] | None = None, log_split: str | None = None, line: str = "auto") -> RunPlan:  # fmt: skip
+             live: tuple[str, ...] | None = None, log_split: str | None = None,
+             line: str = "auto") -> RunPlan:  # fmt: skip
     """The plan of one run. ``controller``: the autopilot's ``--controller`` (None: the scenario's);
     ``env``: for every child (e.g. the bus signing key), ``pair_env`` / ``others_env`` on top of it for the
     lockstep pair / the others (the CPU placement); ``live``: the arguments of a live view (``heli-gcs live``:
