@@ -117,8 +117,9 @@ class Autopilot:
         self.modes = ModeMachine()
         # the per-frame messages: a value reader and precompiled packers (no message objects)
         sim_source = f"{self.simulator[0]}/{self.simulator[1]}"
-        bus.serve_local_line()  # the simulator may choose a local socket for the lockstep (--line): serve both
-        self.odometry = bus.subscribe_values("ODOMETRY", capacity=1 << 14, lockstep=True, source=sim_source)
+        # the lockstep states: on zenoh, and on a local socket too, which the simulator may choose (--line)
+        self.odometry = bus.subscribe_values("ODOMETRY", capacity=1 << 14, lockstep=True, source=sim_source,
+                                             serve_local=True)  # fmt: skip
         self._pack_pos, self._pack_att = bus.packer("HELI_CTRL_POS"), bus.packer("HELI_CTRL_ATT")
         self._answer_batch = bus.batcher("HIL_ACTUATOR_CONTROLS")
         # the answering end of the lockstep: one answer per state, the same frame again for a re-sent one

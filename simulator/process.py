@@ -232,8 +232,8 @@ class Simulator:
                                f"(is heli-autopilot running on run id {self.bus.run_id!r}?)")  # fmt: skip
 
     def _closed(self, t_us: int) -> SilentAutopilot:
-        return SilentAutopilot(f"the autopilot closed the local lockstep line at t = {t_us / 1e6:.3f} s (it exited "
-                               f"or died; run id {self.bus.run_id!r})")  # fmt: skip
+        return SilentAutopilot(f"no actuator command for t = {t_us / 1e6:.3f} s: the autopilot closed the local "
+                               f"lockstep line (it exited or died; run id {self.bus.run_id!r})")  # fmt: skip
 
     def _open_line(self) -> None:
         """The lockstep line's subscription and publisher. Opened after the autopilot's HEARTBEAT came (our

@@ -470,11 +470,21 @@ class Bus:
         return sub
 
     def subscribe_values(
-        self, name: str, *, capacity: int = DEFAULT_CAPACITY, source: str = "*/*", lockstep: bool = False
+        self,
+        name: str,
+        *,
+        capacity: int = DEFAULT_CAPACITY,
+        source: str = "*/*",
+        lockstep: bool = False,
+        serve_local: bool = False,
     ) -> ValueSubscription:
         """Message ``name`` from ``source`` ("<sysid>/<compid>", wildcards allowed) as tuples of its
         payload values in wire order (see :class:`~helisitl.protocol.frames.FastReader`); from the
-        senders' private lockstep lines (:func:`lockstep_key`) if ``lockstep``."""
+        senders' private lockstep lines (:func:`lockstep_key`) if ``lockstep``: the local line's once
+        :meth:`connect_local_line` connected, and with ``serve_local`` (the answering end) from a local line
+        served now (:meth:`serve_local_line`) once a requester connects to it, else zenoh's."""
+        if lockstep and serve_local:
+            self.serve_local_line()
         if lockstep and self._local_conn is not None:  # the requesting end on its local line
             conn = self._local_conn
             return self._local_values(name, source, LinkCounters(), lambda: conn)
