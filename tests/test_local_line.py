@@ -249,14 +249,16 @@ def test_an_autopilot_stopped_for_10_s_blocks_nothing_and_the_run_goes_on_exactl
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize("line", ["zenoh", "local"])
 def test_line_zenoh_and_line_local_each_fly_on_the_line_asked_for(sitl, line):
-    ap, sim = _start_pair(sitl, "--duration", "0.5", "--line", line)
-    out, err = sim.communicate(timeout=150)
+    with sitl.bus():  # the run's hub
+        ap, sim = _start_pair(sitl, "--duration", "0.5", "--line", line)
+        out, err = sim.communicate(timeout=150)
     assert sim.returncode == 0, err
     assert f"{line} line" in out and "500 steps" in out
 
 
 @pytest.mark.timeout(180)
 def test_line_local_against_an_autopilot_on_zenoh_only_is_a_clear_error(sitl):
-    ap, sim = _start_pair(sitl, "--duration", "0.5", "--line", "local", ap_args=("--line", "zenoh"))
-    _out, err = sim.communicate(timeout=150)
+    with sitl.bus():
+        ap, sim = _start_pair(sitl, "--duration", "0.5", "--line", "local", ap_args=("--line", "zenoh"))
+        _out, err = sim.communicate(timeout=150)
     assert sim.returncode == 3 and "--line local" in err
