@@ -3,7 +3,6 @@ the fault injector on it, and the choice between it and the zenoh line (--line).
 
 import dataclasses
 import os
-import re
 import socket
 import time
 import uuid
@@ -240,7 +239,8 @@ def test_an_autopilot_stopped_for_10_s_blocks_nothing_and_the_run_goes_on_exactl
             pass
         out, err = sim.communicate(timeout=180)
     assert sim.returncode == 0, err
-    counters = dict((k, v) for v, k in re.findall(r"(\S+) (\w+)", out.split("heli-sim:", 1)[1]))
+    summary = out.split("heli-sim:", 1)[1].strip()
+    counters = {k: v for v, k in (item.split(" ", 1) for item in summary.split(", "))}
     assert counters["line"] == "local"
     assert int(counters["steps"]) == round(duration * 1000) and int(counters["frames"]) == round(duration * 250)
     assert int(counters["resends"]) >= 10, counters  # re-sent through the stop, answered once it ended

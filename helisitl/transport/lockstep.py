@@ -2,7 +2,9 @@
 ends, the requester that sends a state and waits for the answer echoing its stamp (the simulator,
 :class:`LockstepRequester`) and the answerer (the autopilot, :class:`LockstepAnswerer`).
 
-The line. Each of the two processes that use it opens a zenoh session of its own for it, with zenoh's
+The zenoh line (two processes on one host use a local socket instead, :mod:`helisitl.transport.local_line`,
+unless ``--line zenoh``; the ends below run unchanged over either). Each of the two processes that use it
+opens a zenoh session of its own for it, with zenoh's
 low-latency transport: a put is written to the socket by the caller's thread, without the hand-off to
 zenoh's transmit task of the normal transport (raw ping-pong on a 2-core machine: ~96 against ~141 us).
 Between two such sessions a link is low-latency; with any other (the hub, the recorder, a ground station)
