@@ -155,6 +155,8 @@ class Autopilot:
         self.last_ctrl_us = None
         self.sim_now_us = 0
         self.steps = 0
+        self.states_taken, self.to_answer_s, self.after_answer_s = 0, 0.0, 0.0  # _take_state's timing
+        self._answered_at = 0.0
         bus.batched.update(BATCHED_NAMES)
         self._warm_up()
 
@@ -247,7 +249,25 @@ class Autopilot:
 
     def _answer(self, t_us: int) -> None:
         """HIL_ACTUATOR_CONTROLS for the state at ``t_us``, on the line and to the log."""
+        # timed before the put: on one CPU the put may hand the CPU to the simulator it wakes
+        self._answered_at = time.perf_counter()
         self._lockstep_answer(t_us, codec.actuator_controls_values(t_us, self.controls, self.armed))
+
+    def _take_state(self, values) -> None:
+        """A state from the line, its work timed: until the answer went out (what the simulator waits for)
+        and after it (what the pair's CPU still spends on the frame): :meth:`work_report`."""
+        t_in = time.perf_counter()
+        self._answered_at = t_in
+        self.on_state_values(values[codec.ODOMETRY_STAMP], values[codec.ODOMETRY_STATE])
+        self.to_answer_s += self._answered_at - t_in
+        self.after_answer_s += time.perf_counter() - self._answered_at
+        self.states_taken += 1
+
+    def work_report(self) -> str:
+        """Wall time per state taken, to the answer and after it (us)."""
+        n = max(self.states_taken, 1)
+        return (f"per state {1e6 * self.to_answer_s / n:.1f} us to the answer, {1e6 * self.after_answer_s / n:.1f} us "
+                f"after it")  # fmt: skip
 
     @property
     def last_answer_us(self) -> int:
@@ -439,12 +459,12 @@ class Autopilot:
             if msg is not None:
                 for tick in self.clock.drain():  # the clock before the state it precedes: a gap shows
                     self.on_clock(tick)
-                self.on_state_values(msg[codec.ODOMETRY_STAMP], msg[codec.ODOMETRY_STATE])
+                self._take_state(msg)
                 for _ in range(50):  # keep up with the lockstep stream, poll services in between
                     nxt = self.odometry.try_recv()
                     if nxt is None:
                         break
-                    self.on_state_values(nxt[codec.ODOMETRY_STAMP], nxt[codec.ODOMETRY_STATE])
+                    self._take_state(nxt)
             else:  # no state for 20 ms of wall time: what is gathered for the log goes out now
                 self.flush_batches()
             # services every POLL_S of wall time, not every frame
@@ -473,8 +493,8 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             pass
         faults = ", ".join(f"{n} {kind}" for kind, n in sorted(pilot.law.faults.items()))
-        bus.log(f"stopped after {pilot.steps} steps" + (f"; controller faults: {faults}" if faults else "")
-                + pilot.line_report())  # fmt: skip
+        bus.log(f"stopped after {pilot.steps} steps; {pilot.work_report()}"
+                + (f"; controller faults: {faults}" if faults else "") + pilot.line_report())  # fmt: skip
     return 0
 
 

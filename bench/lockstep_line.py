@@ -1,6 +1,6 @@
-"""The lockstep line's channels, raw: the round trip of one small frame between two Python processes.
+"""The lockstep line's channels, raw, and the paper run over the line chosen: the acceptance figures.
 
-    .venv/bin/python bench/lockstep_line.py [--n 5000] [--size 150] [--json PATH]
+    .venv/bin/python bench/lockstep_line.py [--n 5000] [--size 150] [--runs 3] [--duration 180] [--json PATH]
 
 Each channel is measured as a ping-pong of ``--size`` bytes (a lockstep frame is 100-200 bytes) between
 this process and a child that echoes, both blocking on their receive: a Unix ``SOCK_DGRAM`` and a
@@ -9,15 +9,25 @@ a ``SOCK_SEQPACKET`` connection with its timeouts and peer check, as the simulat
 it), and zenoh over loopback TCP and over its ``unixsock-stream`` link (low-latency transport, express,
 FIFO receive, as the zenoh line). Median and p99 in microseconds, with the load average beside them.
 
-zenoh's shared memory is not measured: it promotes only payloads of 3 KiB or more by default and still
-sends a notification over the link for each (FACTS.md), so for a 150-byte frame it is the link's round
-trip plus the shared-memory bookkeeping: it saves copies of big payloads, not the wake-ups of small ones.
+Then (``--runs``, 0 for none) ``heli-sitl run --scenario paper`` (lockstep, recorder on, separate
+processes) ``--runs`` times for ``--duration`` simulated seconds (``--line``, default auto: the local line):
+the real-time factor, the command-to-summary wall time, the pair's round trip per control frame (the
+simulator's wait for each answer) against the raw round trip of the local line, and the frame's wall time
+broken down: the simulator's own work, the autopilot's work until its answer and after it (from its last
+log line), and what is left of the round trip (the channel and the wake-ups); whether the metrics equal the
+in-process run's bit for bit; medians over the runs.
+
+zenoh's shared memory is not measured: by default it promotes only payloads of 3 KiB or more, and it still
+sends a notification over the link for each, so for a 150-byte frame it is the link's round trip plus the
+shared-memory bookkeeping: it saves copies of big payloads, not the wake-ups of small ones.
 """
 
 import argparse
 import json
 import os
+import re
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -177,6 +187,84 @@ def measure(n: int, size: int, zenoh_links: bool = True) -> dict:
     return out
 
 
+def autopilot_work(log: Path) -> dict:
+    """The autopilot's per-state wall times (us) from its last log line in ``log``."""
+    from helisitl.logs.recorder import read_log
+
+    for _, _, entry in read_log(log, topics=["/log/autopilot"]):
+        found = re.search(r"per state ([\d.]+) us to the answer, ([\d.]+) us after it", entry.get("message", ""))
+        if found:
+            return {"to_answer_us": float(found.group(1)), "after_answer_us": float(found.group(2))}
+    return {}
+
+
+HELI_SITL = [sys.executable, "-m", "helisitl.run.cli"]
+
+
+def run_job(line: str, duration: float | None, tmp: Path, tag: str) -> dict:
+    """``heli-sitl run --scenario paper --line LINE`` as a user types it: its figures and metrics."""
+    log, mjson = tmp / f"{tag}.mcap", tmp / f"{tag}.json"
+    cmd = [*HELI_SITL, "run", "--scenario", "paper", "--line", line, "--log", str(log), "--metrics-json", str(mjson)]
+    if duration is not None:
+        cmd += ["--duration", repr(duration)]
+    t0 = time.monotonic()
+    done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    wall = time.monotonic() - t0
+    achieved = re.search(r"achieved x([\d.]+) real time(?:, (\w+) lockstep line)?", done.stdout)
+    sim = re.search(r"heli-sim: (.*)", done.stdout)
+    counters = {k: float(v) for v, k in re.findall(r"([\d.]+) (\w+)", sim.group(1))} if sim else {}
+    result = {"command_to_summary_s": round(wall, 1), "exit": done.returncode, "sim": counters, "load": load(),
+              "rtf": float(achieved.group(1)) if achieved else None, "line": achieved.group(2) if achieved else None,
+              "metrics": json.loads(mjson.read_text()) if mjson.exists() else None}  # fmt: skip
+    if done.returncode != 0:
+        result["stderr"] = done.stderr[-2000:]
+    return result
+
+
+def pair_run(duration: float | None, tmp: Path, tag: str, line: str, raw_us: float, reference) -> dict:
+    """One paper run over ``line``, with the frame's breakdown."""
+    r = run_job(line, duration, tmp, tag)
+    sim = r["sim"]
+    frames, wall, wait = sim.get("frames"), sim.get("wall_s"), sim.get("wait_us_per_frame")
+    out = {k: r.get(k) for k in ("command_to_summary_s", "rtf", "line", "exit", "load")}
+    out["metrics_equal_in_process"] = r.get("metrics") == reference
+    if frames and wall and wait:
+        frame_us = 1e6 * wall / frames
+        ap = autopilot_work(tmp / f"{tag}.mcap")
+        out["round_trip_us_per_frame"] = wait
+        out["round_trip_over_raw"] = round(wait / raw_us, 2)
+        out["frame_us"] = round(frame_us, 1)
+        out["breakdown_us"] = {
+            "simulator_own": round(frame_us - wait, 1),
+            "autopilot_to_answer": ap.get("to_answer_us"),
+            "autopilot_after_answer": ap.get("after_answer_us"),
+            "round_trip_rest": round(wait - ap.get("to_answer_us", 0.0), 1),
+        }
+    if r.get("stderr"):
+        out["stderr"] = r["stderr"]
+    return out
+
+
+def pair_runs(runs: int, duration: float | None, line: str, raw_us: float) -> dict:
+    from helisitl.analysis import metrics
+    from helisitl.run import inprocess, scenario
+
+    sc = scenario.load("paper")
+    reference = metrics.compute(inprocess.series_from_runlog(inprocess.run(sc, duration=duration)))
+    results = []
+    with tempfile.TemporaryDirectory(prefix="heli-ll-") as tmp:
+        for i in range(runs):
+            r = pair_run(duration, Path(tmp), f"paper-{i}", line, raw_us, reference)
+            results.append(r)
+            print(f"  run {i + 1}: {json.dumps(r)}", flush=True)
+    ok = [r for r in results if r.get("rtf")]
+    median = {}
+    for key in ("rtf", "command_to_summary_s", "round_trip_us_per_frame", "round_trip_over_raw", "frame_us"):
+        values = [r[key] for r in ok if r.get(key) is not None]
+        median[key] = statistics.median(values) if values else None
+    return {"runs": results, "median": median, "raw_local_line_p50_us": raw_us}
+
+
 def main() -> int:
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
         return child_main(*sys.argv[2:])
@@ -184,14 +272,25 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=5000, help="round trips per channel")
     ap.add_argument("--size", type=int, default=150, help="bytes per frame")
     ap.add_argument("--no-zenoh", action="store_true", help="the OS channels only")
+    ap.add_argument("--runs", type=int, default=3, help="paper runs over the line (0: the channels only)")
+    ap.add_argument("--duration", type=float, default=None, help="simulated s of each run (default: 180)")
+    ap.add_argument("--line", choices=("auto", "local", "zenoh"), default="auto", help="the runs' --line")
     ap.add_argument("--json", metavar="PATH")
     a = ap.parse_args()
     results = measure(a.n, a.size, zenoh_links=not a.no_zenoh)
-    print(f"round trip of {a.size} bytes between two Python processes, {a.n} times (median, p99; load average)")
+    print(f"1. round trip of {a.size} bytes between two Python processes, {a.n} times (median, p99; load average)")
     for name, r in results.items():
         print(f"  {name:24s} {r['p50_us']:8.1f} us  p99 {r['p99_us']:8.1f} us   load {r['load']}")
+    report = {"n": a.n, "size": a.size, "channels": results}
+    if a.runs > 0:
+        print(f"2. heli-sitl run --scenario paper --line {a.line}, lockstep, recorder on, {a.runs} runs", flush=True)
+        report["paper"] = pair = pair_runs(a.runs, a.duration, a.line, results["local_line"]["p50_us"])
+        m = pair["median"]
+        print(f"  median: x{m['rtf']} real time (target >= 25), {m['command_to_summary_s']} s command to summary, "
+              f"round trip {m['round_trip_us_per_frame']} us/frame = {m['round_trip_over_raw']} x the raw local line "
+              f"(target <= 3), frame {m['frame_us']} us (load {load()})")  # fmt: skip
     if a.json:
-        Path(a.json).write_text(json.dumps({"n": a.n, "size": a.size, "channels": results}, indent=1))
+        Path(a.json).write_text(json.dumps(report, indent=1))
     return 0
 
 

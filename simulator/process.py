@@ -221,7 +221,7 @@ class Simulator:
         """HIL_ACTUATOR_CONTROLS values (wire order: time_usec, flags, controls[16], mode)."""
         a = self.sc.actuators
         controls = values[codec.COMMAND_CONTROLS]
-        if not all(math.isfinite(v) for v in controls):
+        if not math.isfinite(sum(controls)):  # inf, -inf or nan anywhere (float64: no finite float32 overflows)
             self.counters["bad_commands"] += 1  # the wire may carry anything: never fly a NaN
             return
         self._controls[:] = controls

@@ -507,7 +507,9 @@ class Bus:
         key = lockstep_key(self.run_id, self.sysid, self.compid, name)
         if self._local_conn is not None:
             conn = self._local_conn
-            return hooks.wrap(SocketPublisher(lambda: conn), key, self.name).put
+            pub = SocketPublisher(lambda: conn)
+            wrapped = hooks.wrap(pub, key, self.name)
+            return conn.send if wrapped is pub else wrapped.put  # unhooked: the socket's send, no layer between
         put = self._publisher(key, ENCODING, self._lockstep_line()[0]).put
         server = self._local_server
         if server is None:

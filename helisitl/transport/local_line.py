@@ -320,12 +320,10 @@ class EitherValues:
         self.counters = zenoh_values.counters
         self._frames = 0
 
-    def _from_local(self, read):
-        try:
-            values = read()
-        except LineClosed:
-            self._server.current()  # forget it; accept the next
-            return None
+    def _closed(self) -> None:
+        self._server.current()  # forget the closed connection; accept the next
+
+    def _looked(self, values):
         self._frames += 1
         if values is None or self._frames % REFUSE_EVERY == 0:
             self._server.refuse_waiting()
@@ -334,12 +332,20 @@ class EitherValues:
     def wait(self, timeout: float):
         if self._server.current() is None:
             return self._zenoh.wait(timeout)
-        return self._from_local(lambda: self._local.wait(timeout))
+        try:
+            return self._looked(self._local.wait(timeout))
+        except LineClosed:
+            self._closed()
+            return None
 
     def try_recv(self):
         if self._server.conn is None:
             return self._zenoh.try_recv()
-        return self._from_local(self._local.try_recv)
+        try:
+            return self._looked(self._local.try_recv())
+        except LineClosed:
+            self._closed()
+            return None
 
     def close(self) -> None:
         self._zenoh.close()
