@@ -410,10 +410,14 @@ class Autopilot:
     def _telemetry(self, t_us: int) -> None:
         if self.telemetry.reports:
             self.emit(self.telemetry.take_reports())
-        v = self._view()
-        self.emit(self.telemetry.tick(t_us, self.meas, self.controls, mode=v.mode, armed=v.armed,
-                                      state_lost=v.state_lost, active=v.active, mission_current=v.mission_current,
-                                      link=v.link, ctrl_fault=v.ctrl_fault))  # fmt: skip
+        # per frame: the view's fields read directly (tick builds its own view; no second one per frame)
+        modes, failsafes = self.modes, self.failsafes
+        replies = self.telemetry.tick(t_us, self.meas, self.controls, mode=modes.mode, armed=modes.armed,
+                                      state_lost=failsafes.state_lost, active=modes.active,
+                                      mission_current=self.mission.current, link=self.odometry.counters,
+                                      ctrl_fault=failsafes.ctrl_fault)  # fmt: skip
+        if replies:
+            self.emit(replies)
 
     # -- services -----------------------------------------------------------------------
     def _for_me(self, msg) -> bool:

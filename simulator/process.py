@@ -159,6 +159,7 @@ class Simulator:
         self._any_controls = bus.subscribe_frames("HIL_ACTUATOR_CONTROLS", capacity=FOREIGN_CAPACITY, lossy=True)
         self._own_controls_key = bus.key("HIL_ACTUATOR_CONTROLS", bus.sysid, AUTOPILOT_COMPID)
         self._pack_state = bus.packer("ODOMETRY")
+        self._pack_clock, self._put_clock = bus.packer("SYSTEM_TIME"), bus.frame_publisher("SYSTEM_TIME")
         self._state_batch = bus.batcher("ODOMETRY")
         self._pack_truth, self._truth_batch = bus.packer("HELI_SIM_TRUTH"), bus.batcher("HELI_SIM_TRUTH")
         self.x = sc.x0.copy()
@@ -200,7 +201,7 @@ class Simulator:
         """SYSTEM_TIME and HEARTBEAT at the first frame at or after their period; True on a new second."""
         if t_us >= self.next_system_time_us:
             self.next_system_time_us = (t_us // SYSTEM_TIME_PERIOD_US + 1) * SYSTEM_TIME_PERIOD_US
-            self.bus.publish(self.bus.mav.system_time_encode(t_us, t_us // 1000))
+            self._put_clock(self._pack_clock((t_us, t_us // 1000)))  # wire order: time_unix_usec, time_boot_ms
             self.count_foreign_commands()
         if t_us >= self.next_heartbeat_us:
             self.next_heartbeat_us = (t_us // HEARTBEAT_PERIOD_US + 1) * HEARTBEAT_PERIOD_US
