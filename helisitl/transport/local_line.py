@@ -30,6 +30,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import select
 import socket
 import struct
 import tempfile
@@ -105,6 +106,9 @@ class LocalConnection:
         self.send_dropped = 0  # frames the socket's buffer had no room for (a stopped peer): the lockstep re-sends
         self._send, self._recv, self._setsockopt = sock.send, sock.recv, sock.setsockopt
         self._timeout = None
+        poller = select.poll()
+        poller.register(sock, select.POLLIN | select.POLLERR | select.POLLHUP)
+        self._ready = poller.poll
 
     def send(self, frame) -> bool:
         """Send one frame now; False if it could not go (buffer full: counted; peer gone: closed)."""
@@ -130,8 +134,10 @@ class LocalConnection:
                     self._setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(timeout))
                     self._timeout = timeout
                 data = self._recv(FRAME_MAX)
-            else:
+            elif self._ready(0):  # a look without the exception an empty non-blocking receive raises
                 data = self._recv(FRAME_MAX, socket.MSG_DONTWAIT)
+            else:
+                return None
         except (BlockingIOError, TimeoutError):
             return None
         except OSError as exc:
