@@ -15,7 +15,7 @@ from helisitl.protocol.constants import AUTOPILOT_COMPID, SIM_COMPID
 from helisitl.testing import faults
 from helisitl.transport import local_line
 from helisitl.transport.bus import Bus, BusConfig, LineClosed, LocalLineUnavailable, free_tcp_port
-from helisitl.transport.keys import local_line_from_key, local_line_key
+from helisitl.transport.keys import local_line_from_key, local_line_key, lockstep_key
 
 SIM, AP = f"1/{SIM_COMPID}", f"1/{AUTOPILOT_COMPID}"
 
@@ -262,3 +262,25 @@ def test_line_local_against_an_autopilot_on_zenoh_only_is_a_clear_error(sitl):
         ap, sim = _start_pair(sitl, "--duration", "0.5", "--line", "local", ap_args=("--line", "zenoh"))
         _out, err = sim.communicate(timeout=150)
     assert sim.returncode == 3 and "--line local" in err
+
+
+def test_while_the_local_line_is_in_use_the_zenoh_line_is_read_counted_and_never_stepped(pair):
+    ap, sim = pair
+    states, _answer_put, _answers, put = _open(ap, sim)
+    # from the simulator's main session, as anyone on the bus could (the hostile-input tests do so from the hub)
+    publisher = sim.session.declare_publisher(lockstep_key(sim.run_id, 1, SIM_COMPID, "ODOMETRY"))
+    deadline = time.monotonic() + 10.0
+    while not publisher.matching_status.matching and time.monotonic() < deadline:
+        time.sleep(0.01)
+    zenoh_put = publisher.put
+    broken = bytearray(_state(sim, 999_000))
+    broken[-1] ^= 0xFF  # its CRC
+    deadline = time.monotonic() + 10.0
+    while states.counters.bad_crc == 0 and time.monotonic() < deadline:
+        zenoh_put(bytes(broken))
+        zenoh_put(_state(sim, 888_000))
+        put(_state(sim, 0))
+        got = states.wait(1.0)
+        assert got is not None and got[codec.ODOMETRY_STAMP] == 0, "a state from the zenoh line was stepped"
+        states.wait(0.05)  # idle: the zenoh line is looked at
+    assert states.counters.bad_crc >= 1 and states.ignored >= 1

@@ -279,6 +279,7 @@ class SocketPublisher:
 
 
 REFUSE_EVERY = 256  # frames between two looks for connections waiting beyond the peer (to refuse and count)
+ZENOH_DRAIN_MAX = 4096  # samples of the zenoh line read at most per look while the local line is in use
 
 
 class LocalServer:
@@ -319,12 +320,15 @@ class LocalServer:
 class EitherValues:
     """The answering end's receive: from the local line once a requester is connected to it, else from the
     zenoh line (``zenoh_values``, a ValueSubscription); its ``counters`` are the zenoh line's (``local`` reads
-    into the same). A requester that closes the local line puts it back to waiting for the next one."""
+    into the same). While the local line is in use the zenoh one is still read now and then, so that what
+    arrives there is counted (broken frames by reason, states in ``ignored``), never stepped. A requester
+    that closes the local line puts it back to waiting for the next one."""
 
     def __init__(self, zenoh_values, server: LocalServer, local: LocalValues):
         self._zenoh, self._server, self._local = zenoh_values, server, local
         self.counters = zenoh_values.counters
         self._frames = 0
+        self.ignored = 0  # states that came on the zenoh line while the local one was in use
 
     def _closed(self) -> None:
         self._server.current()  # forget the closed connection; accept the next
@@ -333,7 +337,16 @@ class EitherValues:
         self._frames += 1
         if values is None or self._frames % REFUSE_EVERY == 0:
             self._server.refuse_waiting()
+            self._drain_zenoh()
         return values
+
+    def _drain_zenoh(self) -> None:
+        """What came on the zenoh line meanwhile: read (a broken frame is counted in ``counters`` as anywhere)
+        and not stepped (the line is the local one now; a state there is counted in ``ignored``)."""
+        for _ in range(ZENOH_DRAIN_MAX):
+            if self._zenoh.try_recv() is None:
+                return
+            self.ignored += 1
 
     def wait(self, timeout: float):
         if self._server.current() is None:
