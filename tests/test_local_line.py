@@ -1,9 +1,13 @@
 """The local lockstep line (helisitl.transport.local_line): who may use it, what a peer's death or stop does,
-the fault injector on it, and the choice between it and the zenoh line (--line)."""
+the fault injector on it, and the choice between it and the zenoh line (--line), on one host and across two
+(network namespaces)."""
 
 import dataclasses
 import os
+import shutil
 import socket
+import subprocess
+import sys
 import time
 import uuid
 
@@ -284,3 +288,64 @@ def test_while_the_local_line_is_in_use_the_zenoh_line_is_read_counted_and_never
         assert got is not None and got[codec.ODOMETRY_STAMP] == 0, "a state from the zenoh line was stepped"
         states.wait(0.05)  # idle: the zenoh line is looked at
     assert states.counters.bad_crc >= 1 and states.ignored >= 1
+
+
+# -- two hosts: network namespaces joined by a veth pair (root only) --------------------------------
+
+
+@pytest.fixture
+def two_hosts():
+    """Two network namespaces (each another host for the line: its own mount and network namespace) joined by
+    a veth pair: (name A, address A, name B)."""
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        pytest.skip("needs root and ip(8) to make network namespaces")
+    tag = uuid.uuid4().hex[:6]
+    a, b = f"hla{tag}", f"hlb{tag}"
+    octet = int(tag[:2], 16) % 250 + 1
+    addr_a, addr_b = f"169.254.{octet}.1", f"169.254.{octet}.2"
+
+    def ip(*args):
+        subprocess.run(["ip", *args], check=True, capture_output=True, timeout=30)
+
+    ip("netns", "add", a)
+    ip("netns", "add", b)
+    try:
+        ip("link", "add", f"va{tag}", "type", "veth", "peer", "name", f"vb{tag}")
+        ip("link", "set", f"va{tag}", "netns", a)
+        ip("link", "set", f"vb{tag}", "netns", b)
+        for ns, dev, addr in ((a, f"va{tag}", addr_a), (b, f"vb{tag}", addr_b)):
+            ip("-n", ns, "addr", "add", f"{addr}/30", "dev", dev)
+            ip("-n", ns, "link", "set", dev, "up")
+            ip("-n", ns, "link", "set", "lo", "up")
+        yield a, addr_a, b
+    finally:
+        subprocess.run(["ip", "netns", "del", a], capture_output=True, timeout=30)
+        subprocess.run(["ip", "netns", "del", b], capture_output=True, timeout=30)
+
+
+def _in_netns(ns: str, module: str, *args: str):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    return subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", module, *args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("line, flies", [("auto", True), ("local", False)])
+def test_across_two_hosts_auto_takes_the_zenoh_line_and_local_is_a_clear_error(two_hosts, line, flies):
+    a, addr_a, b = two_hosts
+    rid, port = f"two-{uuid.uuid4().hex[:8]}", 7447
+    ap = _in_netns(a, "autopilot.process", "--run-id", rid, "--scenario", "hover", "--listen", f"tcp/{addr_a}:{port}",
+                   "--bus-insecure")  # fmt: skip
+    try:
+        sim = _in_netns(b, "simulator.process", "--run-id", rid, "--scenario", "hover", "--duration", "0.5",
+                        "--connect", f"tcp/{addr_a}:{port}", "--line", line)  # fmt: skip
+        out, err = sim.communicate(timeout=200)
+    finally:
+        ap.terminate()
+        ap.communicate(timeout=30)
+    if flies:
+        assert sim.returncode == 0, err
+        assert "zenoh line" in out and "500 steps" in out
+    else:
+        assert sim.returncode == 3 and "--line local" in err and "another host" in err, err
