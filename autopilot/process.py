@@ -6,8 +6,11 @@ What the vehicle does lives in sans-IO modules; this class feeds them and sends 
   the same ``wire_state`` functions as the in-process loop and the law flown (:mod:`autopilot.plugins`: the
   compiled step of :mod:`autopilot.laws.controller`, or a user's controller guarded by the failsafe; its dt
   the frame period); HIL_ACTUATOR_CONTROLS back, echoing the
-  state's ``time_usec``, on the private lockstep line (:func:`helisitl.transport.bus.lockstep_key`; this
-  end of the exchange is :class:`helisitl.transport.lockstep.LockstepAnswerer`); then
+  state's ``time_usec``, on the private lockstep line the state came on: the local socket this process
+  serves (:mod:`helisitl.transport.local_line`) once the simulator connected to it, else zenoh's
+  (:func:`helisitl.transport.bus.lockstep_key`); this end of the exchange is
+  :class:`helisitl.transport.lockstep.LockstepAnswerer`, its wall time per state to the answer and after it
+  goes into the last log line; then
   HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT to the run's ``mav/`` keys, for the log, in
   batches of up to ``BATCH_SPAN_US`` of simulated time (:class:`helisitl.transport.bus.FrameBatcher`).
   Precompiled packers and a value reader: no message objects on the hot path.

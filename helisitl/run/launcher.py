@@ -164,7 +164,8 @@ def run(
     pinned with fewer than two CPUs or none free); ``live``: the arguments of a ``heli-gcs live`` child
     (``--live [HOST:]PORT`` ...), started before the simulator; ``log_split``: the log as a folder of parts
     (``SIZE_MB``/``DURATION_S``, :mod:`helisitl.logs.parts`; the returned path is the folder; runs longer than
-    :data:`LONG_RUN_S` are split by :data:`LONG_RUN_SPLIT` unless it is ``"none"``). Raises
+    :data:`LONG_RUN_S` are split by :data:`LONG_RUN_SPLIT` unless it is ``"none"``); ``line``: the pair's
+    lockstep line (``--line``: auto, local, zenoh; the one used comes back as ``pace["line"]``). Raises
     ChildFailed naming what failed."""
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
