@@ -178,6 +178,7 @@ class Bus:
         self._line = LockstepLine(self.session, self.config, self.run_id, sysid, compid)
         self._local_server: LocalServer | None = None  # the answering end's local line (serve_local_line)
         self._local_conn = None  # the requesting end's connection to its peer's local line (connect_local_line)
+        self._local_token = None  # the local line's announcement
         self.line_used = "zenoh"  # the lockstep line's kind at this end: "zenoh" or "local"
         _open_buses.add(self)
         try:
@@ -363,7 +364,7 @@ class Bus:
             return False
         self._local_server = LocalServer(listener)
         key = local_line_key(self.run_id, self.sysid, self.compid, host_identity(), listener.path)
-        self._tokens_local = self.session.liveliness().declare_token(key)
+        self._local_token = self.session.liveliness().declare_token(key)
         return True
 
     def connect_local_line(self, source: str, timeout: float = LOCAL_LINE_LOOK_S) -> bool:
