@@ -239,7 +239,7 @@ def test_holding_late_commands_is_fault_injection_counted_per_frame_and_the_paci
         values = {}
         while (msg := named.recv(timeout=2.0)) is not None:
             values.setdefault(msg.name, []).append(msg.value)
-        counts = [m.value for m in held.drain()]
+        counts = [m.value for m in held.drain() if m.name == "held"]  # (line_local goes out beside it)
     assert sim.returncode == 0, sim.stderr
     counters = dict((k, float(v)) for v, k in re.findall(r"([\d.]+) (\w+)", sim.stdout))
     frames = round(2.0 * scenario.load("hover").control_rate_hz)  # 2 s of control frames
