@@ -349,3 +349,20 @@ def test_across_two_hosts_auto_takes_the_zenoh_line_and_local_is_a_clear_error(t
         assert "zenoh line" in out and "500 steps" in out
     else:
         assert sim.returncode == 3 and "--line local" in err and "another host" in err, err
+
+
+@pytest.mark.timeout(180)
+def test_a_simulator_killed_mid_run_leaves_the_autopilot_serving_its_line_for_the_next(sitl):
+    with sitl.bus() as bus:
+        clock = bus.subscribe("SYSTEM_TIME")
+        ap, sim = _start_pair(sitl, "--duration", "600")
+        _until(clock, 500_000)
+        sim.kill()
+        sim.wait(30)
+        time.sleep(2.0)
+        assert ap.poll() is None, "the autopilot died with its simulator"
+        lines = bus._local_lines(1, AUTOPILOT_COMPID)
+        assert len(lines) == 1, lines
+        after = local_line.connect(lines[0][1])  # admitted: the line has no peer any more
+        assert after.recv(0.5) is None, "the autopilot refused the next simulator"
+        after.close()
