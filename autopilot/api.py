@@ -24,9 +24,10 @@ HIL_ACTUATOR_CONTROLS carries. The autopilot limits them to the actuators' range
 the wire's float32 normalisation, as it does the shipped controllers' output.
 
 It may publish named internal signals (``signals``: their names, at most :data:`MAX_SIGNALS` of at most
-:data:`MAX_SIGNAL_NAME` characters); their values of each frame reach the run's log (heli-autopilot sends
-one NAMED_VALUE_FLOAT per signal and frame, ``time_boot_ms`` the simulated time; the in-process run keeps
-them in its RunLog's ``signals``).
+:data:`MAX_SIGNAL_NAME` ASCII characters, no comma); their values of each frame reach the run's log: one
+HELI_CTRL_USER per control frame (all the values, and the names, comma-separated), from heli-autopilot as
+from the in-process run's log writer (whose RunLog keeps them in ``signals``); ``heli-log plot --signals``
+plots them.
 
 It owns its state: ``reset`` starts each run (and a restart after a fault); nothing else is kept
 between runs, so the same seed gives the same run. It must not keep references to the arrays it is given
@@ -47,8 +48,14 @@ written. It runs inside the compiled in-process loop and Monte Carlo at the spee
 What happens when a controller misbehaves (raises, returns a non-finite or huge value, the wrong shape,
 writes into its inputs): the autopilot holds the last command, says the controller's name and the fault
 in a STATUSTEXT, counts it, and restarts the controller at the next frame; the autopilot itself goes on.
-A step that overruns its period is said and counted, and its command used (in lockstep, simulated time
-waits for it).
+In heli-autopilot a step that overruns its period (or ``heli-autopilot --controller-budget MS``) holds the
+last command for its frame, said (once a second) and counted; the controller is not restarted, and in lockstep
+simulated time waits for the late step (the run slows, reported as its real-time factor). In process an overrun
+is counted and its command used (a run there is the same whatever the machine's load).
+
+**Shipped** (:class:`ShippedController`): heli-sitl's own (``proposed``, ``pid``, ...) are declared with this
+interface too (``autopilot.laws.shipped``) and registered, listed and given their parameters by the same path
+as a user's; each is the shipped compiled step with its gain selectors, flown inside the compiled loop.
 
 Registering: an installed package names its controllers in the entry-point group
 :data:`ENTRY_POINT_GROUP` (``name = "package.module:attribute"``); anywhere a controller name is
@@ -65,8 +72,8 @@ import numpy as np
 
 API_VERSION = 1
 ENTRY_POINT_GROUP = "heli_sitl.controllers"
-MAX_SIGNALS = 16
-MAX_SIGNAL_NAME = 10  # NAMED_VALUE_FLOAT.name
+MAX_SIGNALS = 16  # HELI_CTRL_USER.value
+MAX_SIGNAL_NAME = 10  # 16 names of 10 and their commas fill HELI_CTRL_USER.names
 
 MEAS_POS, MEAS_VEL, MEAS_ATT, MEAS_RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 MEAS_SIZE = 12
@@ -169,6 +176,18 @@ class CompiledController:
 
     def param_array(self, params: Mapping[str, float]) -> np.ndarray:
         return np.array([params[name] for name in self.parameters], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class ShippedController:
+    """A controller heli-sitl ships: the compiled step of ``autopilot.laws.controller`` with the gain
+    ``selectors`` that choose its law and observer; its ``parameters`` are the gains (PARAM_SET names)."""
+
+    selectors: Mapping[str, object]
+    parameters: Mapping[str, Parameter]
+    label: str
+    signals: Sequence[str] = ()
+    api_version: int = API_VERSION
 
 
 def check_parameters(declared: Mapping[str, Parameter], given: Mapping[str, object], who: str) -> dict[str, float]:

@@ -1,25 +1,30 @@
 """The controllers one can fly, built in or installed, by one kind of name, and the law that flies one.
 
-A name is a shipped controller (:mod:`autopilot.laws.registry`: ``proposed``, ``pid``, ...), an entry
-point of the group ``heli_sitl.controllers`` of an installed package, or ``package.module:attribute``.
-:func:`resolve` gives its :class:`Registration` (the same record for every kind: name, label, form,
-parameters); :func:`installed` lists them all (``heli-sitl controllers``).
+A name is a shipped controller (:mod:`autopilot.laws.shipped`: ``proposed``, ``pid``, ..., each an
+:class:`autopilot.api.ShippedController`), an entry point of the group ``heli_sitl.controllers`` of an installed
+package, or ``package.module:attribute``. :func:`resolve` registers every kind by one path (:func:`_register`:
+the interface's checks, the same :class:`Registration`: name, label, form, parameters); :func:`installed`
+lists them all (``heli-sitl controllers``).
 
 :func:`new_law` builds what the loop calls once per control frame, whatever the form:
 ``law.step(t, meas, refs, dt, initialise, gains)`` fills ``law.cmd`` (the command as the plant will apply
 it) and ``law.out`` (the log's controller buffer) and returns None, or the fault of a user's controller
 (:class:`PluginLaw`: it raised, returned something not finite, beyond float32 or of the wrong shape, or wrote
 into its inputs), in which case ``cmd`` is not to be used; the caller holds its last command and restarts the
-law (``initialise``) at the next frame. A fault never escapes as an exception. A step that overran its period
-is counted (``faults["overrun"]``) and said (``law.overrun``) but its command is used: in lockstep simulated
-time waits for it, and holding would make a run depend on the machine's load.
+law (``initialise``) at the next frame. A fault never escapes as an exception.
+
+A step whose wall time overran its budget (the control period, or ``budget_s``) is counted
+(``faults["overrun"]``) and said (``law.overrun``). With ``hold_overruns`` (heli-autopilot) its late command is
+not used: ``cmd`` stays the last one for that frame (the controller is not restarted: its output was good, only
+late); in lockstep simulated time waits for the late step, so the run slows and never desynchronises. Without
+it (the in-process loop, which has no real time to keep) its command is used, so that a run there is the same
+whatever the machine's load.
 """
 
 from __future__ import annotations
 
 import importlib
 import importlib.metadata
-import math
 import time
 from collections import Counter
 from collections.abc import Mapping
@@ -28,11 +33,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import api
-from .laws import registry
+from .laws import registry, shipped
 from .laws.controller import REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
 from .laws.plugin_step import API_REFS_SIZE, actuate, api_refs, fill_out, new_out, out_of_range
 
 BUILT_IN, PLAIN, COMPILED = "built-in", "plain", "compiled"
+SHIPPED_SOURCE = "autopilot.laws.shipped"
 
 
 class UnknownController(registry.UnknownController):
@@ -52,23 +58,6 @@ class Registration:
     @property
     def built_in(self) -> bool:
         return self.form == BUILT_IN
-
-
-def _builtin_parameters() -> dict[str, api.Parameter]:
-    from .laws.gain_parameters import CEILED, GAIN_MAX, NAMES, SETTABLE
-    from .laws.gains import FIELDS
-
-    out = {}
-    for pname in sorted(SETTABLE):
-        fname = NAMES[pname]
-        default = FIELDS[fname]
-        high = 1.0 if isinstance(default, bool) else GAIN_MAX if fname in CEILED else math.inf
-        out[fname] = api.Parameter(float(default), 0.0, high, "PARAM_SET " + pname)
-    return out
-
-
-def _builtin(name: str) -> Registration:
-    return Registration(name, registry.LABELS[name], BUILT_IN, "autopilot.laws.registry", _builtin_parameters())
 
 
 def _entry_points():
@@ -102,13 +91,18 @@ def _load_target(name: str):
 
 
 def _register(name: str, obj, source: str) -> Registration:
-    if isinstance(obj, api.CompiledController):
+    if isinstance(obj, api.ShippedController):
+        form = BUILT_IN
+    elif isinstance(obj, api.CompiledController):
         form = COMPILED
     elif isinstance(obj, type) and issubclass(obj, api.Controller):
         form = PLAIN
     else:
         raise api.ControllerError(f"controller {name!r} ({source}) is neither an autopilot.api.Controller "
                                   "subclass nor an autopilot.api.CompiledController")  # fmt: skip
+    if form == BUILT_IN and source != SHIPPED_SOURCE:  # the selectors reach into the shipped step: ours only
+        raise api.ControllerError(f"controller {name!r} ({source}): an autopilot.api.ShippedController is "
+                                  "heli-sitl's own (autopilot.laws.shipped)")  # fmt: skip
     if obj.api_version != api.API_VERSION:
         raise api.ControllerError(f"controller {name!r} was written for interface version {obj.api_version}, "
                                   f"this autopilot has version {api.API_VERSION}")  # fmt: skip
@@ -121,16 +115,17 @@ def _register(name: str, obj, source: str) -> Registration:
     if len(signals) > api.MAX_SIGNALS:
         raise api.ControllerError(f"controller {name!r}: {len(signals)} signals, at most {api.MAX_SIGNALS}")
     for signal in signals:
-        if not isinstance(signal, str) or not 0 < len(signal) <= api.MAX_SIGNAL_NAME or not signal.isascii():
+        if (not isinstance(signal, str) or not 0 < len(signal) <= api.MAX_SIGNAL_NAME or not signal.isascii()
+                or "," in signal):  # fmt: skip
             raise api.ControllerError(f"controller {name!r}: signal name {signal!r} is not 1..{api.MAX_SIGNAL_NAME} "
-                                      "ASCII characters (NAMED_VALUE_FLOAT.name)")  # fmt: skip
+                                      "ASCII characters without a comma (HELI_CTRL_USER.names)")  # fmt: skip
     return Registration(name, obj.label or name, form, source, params, signals, obj)
 
 
 def resolve(name: str) -> Registration:
     """The registration of ``name``; UnknownController or api.ControllerError saying why not."""
-    if name in registry.CONTROLLERS:
-        return _builtin(name)
+    if name in shipped.SHIPPED:
+        return _register(name, shipped.SHIPPED[name], SHIPPED_SOURCE)
     obj, source = _load_target(name)
     return _register(name, obj, source)
 
@@ -178,8 +173,10 @@ class BuiltinLaw:
 class PluginLaw:
     """A user's controller, guarded: whatever it does, :meth:`step` returns (a fault or None)."""
 
-    def __init__(self, reg: Registration, params: Mapping[str, float], vehicle: api.Vehicle):
+    def __init__(self, reg: Registration, params: Mapping[str, float], vehicle: api.Vehicle, *,
+                 budget_s: float | None = None, hold_overruns: bool = False):  # fmt: skip
         self.reg, self.params, self.vehicle = reg, dict(params), vehicle
+        self.budget_s, self.hold_overruns = budget_s, hold_overruns  # budget None: the frame's period
         self.cmd, self.out, self.controls = np.zeros(4), new_out(), np.zeros(4)
         self.raw = np.zeros(4)
         self.refs = np.zeros(API_REFS_SIZE)
@@ -239,11 +236,16 @@ class PluginLaw:
             return self._fault(
                 "not finite", f"returned {', '.join(f'{v:g}' for v in raw)} (not finite or beyond float32)"
             )
-        self.overrun = f"overran its period ({took * 1e3:.1f} ms > {dt * 1e3:.1f} ms)" if took > dt else None
-        if self.overrun:  # counted and said, its command used: in lockstep simulated time waits for it
+        budget = dt if self.budget_s is None else self.budget_s
+        self.overrun = None
+        if took > budget:
             self.faults["overrun"] += 1
-        actuate(raw, gains.thrust_max, gains.torque_max, gains.thrust_fullscale, gains.torque_fullscale,
-                self.cmd, self.controls)  # fmt: skip
+            what = "period" if self.budget_s is None else "budget"
+            held = ": last command held" if self.hold_overruns else ""
+            self.overrun = f"overran its {what} ({took * 1e3:.1f} ms > {budget * 1e3:.1f} ms){held}"
+        if not (self.overrun and self.hold_overruns):
+            actuate(raw, gains.thrust_max, gains.torque_max, gains.thrust_fullscale, gains.torque_fullscale,
+                    self.cmd, self.controls)  # fmt: skip
         fill_out(refs, self.refs, self.cmd, self.out)
         return None
 
@@ -261,12 +263,13 @@ class PluginLaw:
         return f"controller {self.reg.name}: {text}"
 
 
-def new_law(name: str, params_table: Mapping | None = None, overrides: Mapping | None = None, gains=None):
-    """The law that flies controller ``name``; ``gains`` give a user's controller its Vehicle."""
+def new_law(name: str, params_table: Mapping | None = None, overrides: Mapping | None = None, gains=None, **guard):
+    """The law that flies controller ``name``; ``gains`` give a user's controller its Vehicle, ``guard`` its
+    overrun handling (:class:`PluginLaw`'s ``budget_s``, ``hold_overruns``)."""
     reg = resolve(name)
     if reg.built_in:
         return BuiltinLaw(reg)
-    return PluginLaw(reg, parameters_of(reg, params_table, overrides), vehicle_of(gains))
+    return PluginLaw(reg, parameters_of(reg, params_table, overrides), vehicle_of(gains), **guard)
 
 
 def label_of(name: str) -> str:

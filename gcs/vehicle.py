@@ -41,6 +41,7 @@ from helisitl.protocol.constants import (
     MAV_TYPE_GCS,
     SIM_COMPID,
 )
+from helisitl.transport.memory import Trimmer
 
 from .commands import ANGLE_AXES, ActionService, BoundaryService, TrajectoryService, as_signal, axis_index
 from .errors import Refused, TimedOut
@@ -71,6 +72,7 @@ class Vehicle:
         self._assembler = TextAssembler()
         self._seq = 0
         self._beat_at = 0.0
+        self._trimmer = Trimmer()  # a station left attached for hours gives back what its backlogs took
         self.mission = MissionService(self)
         self.boundaries = BoundaryService(self)
         self.trajectory = TrajectoryService(self)
@@ -149,6 +151,7 @@ class Vehicle:
         msgs = self.transport.poll()
         for msg in msgs:
             self._note(msg)
+        self._trimmer.maybe()  # at most every 30 wall s (transport.memory): a busy link never leaves a poll empty
         return msgs
 
     def send(self, msg) -> None:

@@ -27,8 +27,11 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, IndexType, Writer
 
+from helisitl.protocol.topics import BAD_PREFIX, FOXGLOVE_LOG_SCHEMA, JSON_PREFIX, LOG_PREFIX, RAW_PREFIX  # noqa: F401
+
+from .chunkindexes import compact_chunk_indexes
+
 RAW_ENCODING = "mavlink2"
-RAW_PREFIX, JSON_PREFIX, LOG_PREFIX, BAD_PREFIX = "/raw/", "/mav/", "/log/", "/bad/"
 RUN_METADATA = "heli-sitl.run"
 RECORDER_METADATA = "heli-sitl.recorder"
 LOG_DIR = Path("logs")
@@ -41,22 +44,10 @@ COMPRESSION = CompressionType.ZSTD
 WRITER_INDEXES = IndexType.ALL
 # JSON twins of the messages sent every step: what a plot of a 1 kHz step needs; the others (telemetry at
 # <= 50 Hz, acks, STATUSTEXT, mission traffic) keep a twin per frame: an event must never be decimated away
-PER_STEP_MESSAGES = ("ODOMETRY", "HIL_ACTUATOR_CONTROLS", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH")
+PER_STEP_MESSAGES = ("ODOMETRY", "HIL_ACTUATOR_CONTROLS", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH",
+                     "HELI_CTRL_USER")  # fmt: skip
 JSON_RATE_HZ = 50.0
 DEFAULT_JSON_RATES = dict.fromkeys(PER_STEP_MESSAGES, JSON_RATE_HZ)
-
-FOXGLOVE_LOG_SCHEMA = {
-    "title": "foxglove.Log",
-    "type": "object",
-    "properties": {
-        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
-        "level": {"type": "integer", "description": "0 unknown, 1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
-        "message": {"type": "string"},
-        "name": {"type": "string"},
-        "file": {"type": "string"},
-        "line": {"type": "integer"},
-    },
-}
 
 
 def default_log_path(run_id: str) -> Path:
@@ -64,8 +55,10 @@ def default_log_path(run_id: str) -> Path:
 
 
 def new_writer(stream, library: str = "heli-sitl recorder") -> Writer:
-    """An MCAP writer with the run logs' chunking, compression and indexes, started."""
-    writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=COMPRESSION, index_types=WRITER_INDEXES)
+    """An MCAP writer with the run logs' chunking, compression and indexes (the chunk indexes kept compact:
+    :mod:`.chunkindexes`), started."""
+    writer = compact_chunk_indexes(Writer(stream, chunk_size=CHUNK_SIZE, compression=COMPRESSION,
+                                          index_types=WRITER_INDEXES))  # fmt: skip
     writer.start(profile="", library=library)
     return writer
 

@@ -3,14 +3,16 @@
     heli-log record --run-id ID [--out PATH]        record a run from the bus
     heli-log info LOG                                duration, metadata, counters, channels
     heli-log metrics LOG [--json] [--settle S] [--tol M[/DEG]]
-    heli-log plot LOG --out DIR                      the paper's Figures 3-16 as PNG
+    heli-log plot LOG --out DIR [--signals A,B]      the paper's Figures 3-16 (and a controller's signals) as PNG
     heli-log report LOG... --out DIR                 runs side by side: Table 3, Figure 17
     heli-log export LOG --csv DIR [--topic PATTERN]  one CSV per message type and source
     heli-log recover LOG [--out PATH]                rewrite a truncated log with an index
     heli-log json LOG --out PATH [--json-rate HZ]    a copy with the JSON twins at another rate
 
 A LOG is one file or a split log (``--split``, :mod:`helisitl.logs.parts`), given as its folder or first part: the
-set reads as one log; ``recover`` rewrites every part into a new set, ``json`` takes one file.
+set reads as one log; ``recover`` and ``json`` rewrite every part into a new set (``json --out x/run.mcap``:
+the folder ``x/run``). ``metrics`` and ``export`` stream the log chunk by chunk (memory bounded by a chunk, not
+the log's length: :mod:`helisitl.logs.logsteps`); ``info`` decodes only the log lines and link statistics.
 
 Each subcommand is a thin function ``cmd_<name>(args) -> int`` registered in :func:`build_parser`;
 the work is done in loginfo, logseries/metrics, logplot, logreport, logexport. A bad input (missing
@@ -25,10 +27,8 @@ from pathlib import Path
 
 from helisitl.logs import channels, logcopy, parts, recorder
 from helisitl.logs.logread import MAGIC, LogError
-from helisitl.logs.sink import EXIT_LOG_WRITE
+from helisitl.protocol.constants import EXIT_LOG_WRITE, EXIT_USAGE
 from helisitl.transport import bus as bus_mod
-
-EXIT_BAD_INPUT = 2
 
 
 def _warn_truncated(path, truncated: bool) -> None:
@@ -137,15 +137,13 @@ def parse_tolerance(text: str) -> tuple[float | None, float | None]:
 
 
 def load_metrics(path, settle: float = 10.0, tol: tuple | None = None) -> tuple[dict, bool]:
-    """(metrics of ARCHITECTURE.md, truncated) of a log; tolerances default to 0.1 m / 1 deg."""
-    from helisitl.analysis import metrics
-    from helisitl.logs import logseries
+    """(metrics of ARCHITECTURE.md, truncated) of a log, streamed (memory bounded by a chunk, not the log's length:
+    :mod:`.logsteps`); tolerances default to 0.1 m / 1 deg."""
+    from helisitl.logs import logsteps
 
-    series, log = logseries.load(path)
     tol_pos, tol_deg = tol or (None, None)
-    m = metrics.compute(series, settle=settle, tol_pos=0.1 if tol_pos is None else tol_pos,
-                        tol_deg=1.0 if tol_deg is None else tol_deg)  # fmt: skip
-    return m, log.truncated
+    done = logsteps.metrics(path, settle, 0.1 if tol_pos is None else tol_pos, 1.0 if tol_deg is None else tol_deg)
+    return done.metrics, done.truncated
 
 
 def cmd_metrics(args) -> int:
@@ -164,7 +162,7 @@ def cmd_metrics(args) -> int:
 def cmd_plot(args) -> int:
     from helisitl.logs import logplot
 
-    paths, truncated = logplot.plot_all(args.log, args.out)
+    paths, truncated = logplot.plot_all(args.log, args.out, args.signals)
     _warn_truncated(args.log, truncated)
     for path in paths:
         print(path)
@@ -225,17 +223,30 @@ def _recover_set(src: Path, files: list[Path], out: str | None) -> int:
 
 def cmd_json(args) -> int:
     src = Path(args.log)
-    if len(parts.parts_of(src)) > 1:
-        raise LogError(f"{src}: a split log; heli-log json rewrites one file, give it a part")
+    rate, rates = args.json_rate
+    if len(files := parts.parts_of(src)) > 1:
+        return _json_set(files, Path(args.out), rate, rates)
     if not src.is_file():
         raise LogError(f"{src}: no such file")
     with open(src, "rb") as f:
         if f.read(len(MAGIC)) != MAGIC:
             raise LogError(f"{src}: not an MCAP file (no MCAP magic at the start)")
-    rate, rates = args.json_rate
     result = logcopy.rewrite_json(src, args.out, json_rate_hz=rate, json_rates=rates)
     _warn_truncated(src, result.truncated)
     print(f"{args.out}: {result.messages} messages on {result.channels} channels")
+    return 0
+
+
+def _json_set(files: list[Path], out: Path, rate, rates) -> int:
+    """Every part of a split log rewritten, into the set ``out`` names (``x/run.mcap``: the folder ``x/run`` of
+    ``run.000.mcap``, ...; the parts' own metadata kept, so the copy reads as one log as the original does)."""
+    for index, part in enumerate(files):
+        dst = parts.part_path(out, index)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        result = logcopy.rewrite_json(part, dst, json_rate_hz=rate, json_rates=rates)
+        _warn_truncated(part, result.truncated)
+        print(f"{dst}: {result.messages} messages on {result.channels} channels")
+    print(f"{parts.set_folder(out)}: {len(files)} parts")
     return 0
 
 
@@ -296,6 +307,8 @@ def build_parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", help="PNG figures like the paper's Figures 3-16")
     plot.add_argument("log", metavar="LOG")
     plot.add_argument("--out", required=True, metavar="DIR", help="directory for the PNG files (made if needed)")
+    plot.add_argument("--signals", metavar="A,B", help="a user's controller's signals (HELI_CTRL_USER) to draw in "
+                      "fig_signals.png, by name (default: all it published)")  # fmt: skip
     plot.set_defaults(func=cmd_plot)
 
     rep = sub.add_parser("report", help="runs side by side: Markdown with a Table 3 style table and Figure 17")
@@ -324,7 +337,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     js = sub.add_parser("json", help="a copy of a log with the JSON twins made anew from the raw frames")
     js.add_argument("log", metavar="IN")
-    js.add_argument("--out", required=True, metavar="OUT", help="output file")
+    js.add_argument("--out", required=True, metavar="OUT",
+                    help="output file; for a split log the set it names (x/run.mcap: the folder x/run)")  # fmt: skip
     js.add_argument(
         "--json-rate",
         action=JsonRates,
@@ -354,7 +368,7 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except LogError as exc:
         print(f"heli-log: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return EXIT_USAGE
     except BrokenPipeError:  # heli-log info LOG | head
         return 0
 

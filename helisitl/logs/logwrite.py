@@ -8,8 +8,9 @@ the per-step messages at ``channels.JSON_RATE_HZ``; ``/log/<process>`` lines), `
 simulated time stamp, else the last one written):
 
     1/220 (simulator)  ODOMETRY, HELI_SIM_TRUTH
-    1/1   (autopilot)  HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS, HELI_CTRL_ATT, and ATTITUDE at 20 Hz (the
-                       telemetry that gives Foxglove the angles in degrees; the other telemetry is left out)
+    1/1   (autopilot)  HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS, HELI_CTRL_ATT, HELI_CTRL_USER (a user's
+                       controller's signals, when it publishes any), and ATTITUDE at 20 Hz (the telemetry
+                       that gives Foxglove the angles in degrees; the other telemetry is left out)
 
 What is exact and what is not: the RunLog keeps the measured state (Euler angles, NED velocity),
 not the ODOMETRY floats it came from, so ODOMETRY is rebuilt from it. Positions and body rates go
@@ -30,7 +31,7 @@ from helisitl.core.ctrl_layout import O_ATT_D, O_POS_D, O_THRUST
 from helisitl.core.jit import njit
 from helisitl.core.wire_state import ODOMETRY_FIELDS, state_to_odometry
 from helisitl.protocol import codec, dialect
-from helisitl.protocol.constants import AUTOPILOT_COMPID, SIM_COMPID
+from helisitl.protocol.constants import ATTITUDE_PERIOD_US, AUTOPILOT_COMPID, SIM_COMPID
 from helisitl.protocol.frames import HEADER_V2
 from helisitl.protocol.jsonform import layouts
 
@@ -50,7 +51,6 @@ from .run_metadata import collect_run_metadata
 
 SIM, AUTOPILOT = (1, SIM_COMPID), (1, AUTOPILOT_COMPID)
 LOG_LEVEL_FATAL = 5
-ATTITUDE_PERIOD_US = 50_000  # the autopilot's 20 Hz ATTITUDE telemetry: Euler angles for Foxglove plots
 POS_VECTORS = slice(O_POS_D, O_POS_D + 3 * codec.CTRL_POS_VECTORS)  # of the controller's output buffer
 ATT_VECTORS = slice(O_ATT_D, O_ATT_D + 3 * codec.CTRL_ATT_VECTORS)
 
@@ -143,6 +143,9 @@ def write_runlog(run, path, metadata: dict[str, str], thrust_fullscale: float, t
     controls = controls.tolist()
     out, truth, meas = run.out.tolist(), run.truth.tolist(), run.meas.tolist()
     stamps = np.round(np.asarray(run.t) * 1e6).astype(np.int64).tolist()
+    signals = getattr(run, "signals", None) or {}
+    names = codec.ctrl_user_names(list(signals)) if signals else None
+    signal_rows = np.column_stack(list(signals.values())).tolist() if signals else None
     writer = LogWriter(path, metadata)
     ap = writer.mav(AUTOPILOT)
     try:
@@ -153,6 +156,8 @@ def write_runlog(run, path, metadata: dict[str, str], thrust_fullscale: float, t
             writer.message(AUTOPILOT, codec.ctrl_pos(t_us, o[POS_VECTORS], o[O_THRUST]))
             writer.message(AUTOPILOT, codec.ctrl_att(t_us, o[ATT_VECTORS]))
             writer.message(SIM, codec.sim_truth(t_us, tr))
+            if names is not None:
+                writer.message(AUTOPILOT, codec.ctrl_user(t_us, signal_rows[k], names))
             if t_us % ATTITUDE_PERIOD_US == 0:
                 m = meas[k]
                 writer.message(AUTOPILOT, ap.attitude_encode(t_us // 1000, m[6], m[7], m[8], m[9], m[10], m[11]))

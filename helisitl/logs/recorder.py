@@ -14,7 +14,7 @@ Split (``split``, :mod:`helisitl.logs.parts`): numbered parts. A recorder starte
 counts the control frames between the last step they hold and the first it hears: a ``heli-sitl.rejoin``
 metadata record and the summary's ``lost_steps``. A file that refuses a write (a full or failing disk) ends
 the recording: ``stats.write_failed`` says where and why, ``heli-log record`` exits with
-:data:`~helisitl.logs.sink.EXIT_LOG_WRITE`, and the parts before it are complete.
+:data:`~helisitl.protocol.constants.EXIT_LOG_WRITE`, and the parts before it are complete.
 
 Cost (bench/bench_recorder.py replays a run's frames through :class:`McapSink`): raw frames go in at
 the full rate with little per-frame work (check, read the stamp, one record). The JSON twins for
@@ -48,6 +48,7 @@ import time
 from pathlib import Path
 
 from helisitl.transport.bus import Bus, BusConfig, FrameSubscription, run_key
+from helisitl.transport.memory import Trimmer
 
 # re-exported: the names callers import from here (the split modules hold them)
 from .channels import (  # noqa: F401
@@ -68,7 +69,7 @@ from .channels import (  # noqa: F401
 from .channels import new_writer as _new_writer  # noqa: F401
 from .logcopy import RecoverResult, recover, rewrite_json  # noqa: F401
 from .logread import LogReader, count_messages, read_messages  # noqa: F401
-from .logstream import read_log  # noqa: F401
+from .logread import read_messages as read_log  # noqa: F401 - the old name users import from here
 from .loss import REORDER_WINDOW, VEHICLE_SYSID, SequenceGaps, StepGaps  # noqa: F401
 from .parts import REJOIN_METADATA, Split, last_state_us
 from .run_metadata import collect_run_metadata  # noqa: F401
@@ -121,6 +122,7 @@ class Recorder:
                 self.steps.resume(self._rejoined_after)
         self._stop = threading.Event()
         self._watch = bus.watch_peers(name=stop_when_gone) if stop_when_gone else None
+        self._trimmer = Trimmer()  # what a backlog took goes back to the system (helisitl.transport.memory)
 
     @property
     def stats(self) -> RecorderStats:
@@ -184,6 +186,7 @@ class Recorder:
                 if self._drain() == 0:
                     if self._watched_peer_gone():
                         break
+                    self._trimmer.maybe()  # idle, so the inbox is empty: at most every 30 s
                     time.sleep(0.005)  # idle: let samples batch up rather than wake per sample
                 self._sink.maybe_flush()
             self._linger()
