@@ -6,8 +6,11 @@ What the vehicle does lives in sans-IO modules; this class feeds them and sends 
   the same ``wire_state`` functions as the in-process loop and the law flown (:mod:`autopilot.plugins`: the
   compiled step of :mod:`autopilot.laws.controller`, or a user's controller guarded by the failsafe; its dt
   the frame period); HIL_ACTUATOR_CONTROLS back, echoing the
-  state's ``time_usec``, on the private lockstep line (:func:`helisitl.transport.bus.lockstep_key`; this
-  end of the exchange is :class:`helisitl.transport.lockstep.LockstepAnswerer`); then
+  state's ``time_usec``, on the private lockstep line the state came on: the local socket this process
+  serves (:mod:`helisitl.transport.local_line`) once the simulator connected to it, else zenoh's
+  (:func:`helisitl.transport.bus.lockstep_key`); this end of the exchange is
+  :class:`helisitl.transport.lockstep.LockstepAnswerer`, its wall time per state to the answer and after it
+  goes into the last log line; then
   HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT (and a user's controller's HELI_CTRL_USER) to the
   run's ``mav/`` keys, for the log, in
   batches of up to ``BATCH_SPAN_US`` of simulated time (:class:`helisitl.transport.bus.FrameBatcher`).
@@ -121,7 +124,9 @@ class Autopilot:
         self.modes = ModeMachine()
         # the per-frame messages: a value reader and precompiled packers (no message objects)
         sim_source = f"{self.simulator[0]}/{self.simulator[1]}"
-        self.odometry = bus.subscribe_values("ODOMETRY", capacity=1 << 14, lockstep=True, source=sim_source)
+        # the lockstep states: on zenoh, and on a local socket too, which the simulator may choose (--line)
+        self.odometry = bus.subscribe_values("ODOMETRY", capacity=1 << 14, lockstep=True, source=sim_source,
+                                             serve_local=True)  # fmt: skip
         self._pack_pos, self._pack_att = bus.packer("HELI_CTRL_POS"), bus.packer("HELI_CTRL_ATT")
         self._answer_batch = bus.batcher("HIL_ACTUATOR_CONTROLS")
         # the answering end of the lockstep: one answer per state, the same frame again for a re-sent one
@@ -159,6 +164,8 @@ class Autopilot:
         self.last_ctrl_us = None
         self.sim_now_us = 0
         self.steps = 0
+        self.states_taken, self.to_answer_s, self.after_answer_s = 0, 0.0, 0.0  # _take_state's timing
+        self._answered_at = 0.0
         bus.batched.update(BATCHED_NAMES)
         self._warm_up()
 
@@ -251,12 +258,37 @@ class Autopilot:
 
     def _answer(self, t_us: int) -> None:
         """HIL_ACTUATOR_CONTROLS for the state at ``t_us``, on the line and to the log."""
+        # timed before the put: on one CPU the put may hand the CPU to the simulator it wakes
+        self._answered_at = time.perf_counter()
         self._lockstep_answer(t_us, codec.actuator_controls_values(t_us, self.controls, self.armed))
+
+    def _take_state(self, values) -> None:
+        """A state from the line, its work timed: until the answer went out (what the simulator waits for)
+        and after it (what the pair's CPU still spends on the frame): :meth:`work_report`."""
+        t_in = time.perf_counter()
+        self._answered_at = t_in
+        self.on_state_values(values[codec.ODOMETRY_STAMP], values[codec.ODOMETRY_STATE])
+        self.to_answer_s += self._answered_at - t_in
+        self.after_answer_s += time.perf_counter() - self._answered_at
+        self.states_taken += 1
+
+    def work_report(self) -> str:
+        """Wall time per state taken, to the answer and after it (us)."""
+        n = max(self.states_taken, 1)
+        return (f"per state {1e6 * self.to_answer_s / n:.1f} us to the answer, {1e6 * self.after_answer_s / n:.1f} us "
+                f"after it")  # fmt: skip
 
     @property
     def last_answer_us(self) -> int:
         """The stamp of the last answer sent (-1 before the first)."""
         return self.lockstep.last_us
+
+    def line_report(self) -> str:
+        """The local line's refused connections, for the last log line ('' when there were none)."""
+        server = self.bus.local_server
+        if server is None or not server.refused:
+            return ""
+        return f"; local line: {server.refused} connections refused ({server.listener.last_refusal})"
 
     @property
     def stale_states(self) -> int:
@@ -389,10 +421,14 @@ class Autopilot:
     def _telemetry(self, t_us: int) -> None:
         if self.telemetry.reports:
             self.emit(self.telemetry.take_reports())
-        v = self._view()
-        self.emit(self.telemetry.tick(t_us, self.meas, self.controls, mode=v.mode, armed=v.armed,
-                                      state_lost=v.state_lost, active=v.active, mission_current=v.mission_current,
-                                      link=v.link, ctrl_fault=v.ctrl_fault))  # fmt: skip
+        # per frame: the view's fields read directly (tick builds its own view; no second one per frame)
+        modes, failsafes = self.modes, self.failsafes
+        replies = self.telemetry.tick(t_us, self.meas, self.controls, mode=modes.mode, armed=modes.armed,
+                                      state_lost=failsafes.state_lost, active=modes.active,
+                                      mission_current=self.mission.current, link=self.odometry.counters,
+                                      ctrl_fault=failsafes.ctrl_fault)  # fmt: skip
+        if replies:
+            self.emit(replies)
 
     # -- services -----------------------------------------------------------------------
     def _for_me(self, msg) -> bool:
@@ -438,12 +474,12 @@ class Autopilot:
             if msg is not None:
                 for tick in self.clock.drain():  # the clock before the state it precedes: a gap shows
                     self.on_clock(tick)
-                self.on_state_values(msg[codec.ODOMETRY_STAMP], msg[codec.ODOMETRY_STATE])
+                self._take_state(msg)
                 for _ in range(50):  # keep up with the lockstep stream, poll services in between
                     nxt = self.odometry.try_recv()
                     if nxt is None:
                         break
-                    self.on_state_values(nxt[codec.ODOMETRY_STAMP], nxt[codec.ODOMETRY_STATE])
+                    self._take_state(nxt)
             else:  # no state for 20 ms of wall time: what is gathered for the log goes out now
                 self.flush_batches()
             # services every POLL_S of wall time, not every frame
@@ -473,7 +509,8 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             pass
         faults = ", ".join(f"{n} {kind}" for kind, n in sorted(pilot.law.faults.items()))
-        bus.log(f"stopped after {pilot.steps} steps" + (f"; controller faults: {faults}" if faults else ""))
+        bus.log(f"stopped after {pilot.steps} steps; {pilot.work_report()}"
+                + (f"; controller faults: {faults}" if faults else "") + pilot.line_report())  # fmt: skip
     return 0
 
 

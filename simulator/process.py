@@ -9,6 +9,12 @@ ODOMETRY and HELI_SIM_TRUTH go to the run's ``mav/`` keys in batches of up to ``
 (100 ms) of simulated time (:class:`helisitl.transport.bus.FrameBatcher`), for the recorder and
 anyone else.
 
+The line (:mod:`helisitl.transport.local_line`): with ``--line auto`` (the default) the lockstep frames go
+over a local socket when the autopilot announces one on this host, else over zenoh; ``--line local`` makes
+the local one a requirement, ``--line zenoh`` never uses it. The line used is in the summary (``local line``
+or ``zenoh line``) and goes out once per simulated second as NAMED_VALUE_INT ``line_local`` (1 or 0). An
+autopilot that closes the local line (it exited or died) stops the simulator at once, as its silence would.
+
 Lost samples (the requesting end of the lockstep, :class:`helisitl.transport.lockstep.LockstepRequester`):
 a wall-clock timeout re-sends the state (counted), first after ``RESEND_FIRST_S`` (a lost sample costs a
 few ms, not the whole ``--resend``), doubling up to ``--resend``; an answer to an older state is dropped
@@ -153,6 +159,7 @@ class Simulator:
         self._any_controls = bus.subscribe_frames("HIL_ACTUATOR_CONTROLS", capacity=FOREIGN_CAPACITY, lossy=True)
         self._own_controls_key = bus.key("HIL_ACTUATOR_CONTROLS", bus.sysid, AUTOPILOT_COMPID)
         self._pack_state = bus.packer("ODOMETRY")
+        self._pack_clock, self._put_clock = bus.packer("SYSTEM_TIME"), bus.frame_publisher("SYSTEM_TIME")
         self._state_batch = bus.batcher("ODOMETRY")
         self._pack_truth, self._truth_batch = bus.packer("HELI_SIM_TRUTH"), bus.batcher("HELI_SIM_TRUTH")
         self.x = sc.x0.copy()
@@ -194,7 +201,7 @@ class Simulator:
         """SYSTEM_TIME and HEARTBEAT at the first frame at or after their period; True on a new second."""
         if t_us >= self.next_system_time_us:
             self.next_system_time_us = (t_us // SYSTEM_TIME_PERIOD_US + 1) * SYSTEM_TIME_PERIOD_US
-            self.bus.publish(self.bus.mav.system_time_encode(t_us, t_us // 1000))
+            self._put_clock(self._pack_clock((t_us, t_us // 1000)))  # wire order: time_unix_usec, time_boot_ms
             self.count_foreign_commands()
         if t_us >= self.next_heartbeat_us:
             self.next_heartbeat_us = (t_us // HEARTBEAT_PERIOD_US + 1) * HEARTBEAT_PERIOD_US
@@ -215,7 +222,7 @@ class Simulator:
         """HIL_ACTUATOR_CONTROLS values (wire order: time_usec, flags, controls[16], mode)."""
         a = self.sc.actuators
         controls = values[codec.COMMAND_CONTROLS]
-        if not all(math.isfinite(v) for v in controls):
+        if not math.isfinite(sum(controls)):  # inf, -inf or nan anywhere (float64: no finite float32 overflows)
             self.counters["bad_commands"] += 1  # the wire may carry anything: never fly a NaN
             return
         self._controls[:] = controls
@@ -224,6 +231,10 @@ class Simulator:
     def _silent(self, t_us: int, silent_s: float) -> SilentAutopilot:
         return SilentAutopilot(f"no actuator command for t = {t_us / 1e6:.3f} s after {silent_s:.2f} s of re-sending "
                                f"(is heli-autopilot running on run id {self.bus.run_id!r}?)")  # fmt: skip
+
+    def _closed(self, t_us: int) -> SilentAutopilot:
+        return SilentAutopilot(f"no actuator command for t = {t_us / 1e6:.3f} s: the autopilot closed the local "
+                               f"lockstep line (it exited or died; run id {self.bus.run_id!r})")  # fmt: skip
 
     def _open_line(self) -> None:
         """The lockstep line's subscription and publisher. Opened after the autopilot's HEARTBEAT came (our
@@ -252,6 +263,10 @@ class Simulator:
                 )
         finally:
             beats.close()
+        try:  # the local line when the autopilot serves one on this host (--line)
+            self.bus.connect_local_line(self._own_autopilot)
+        except busmod.LocalLineUnavailable as exc:
+            raise SilentAutopilot(str(exc)) from None
         # its lockstep line links a little after its main session: the first state must not go nowhere
         self.bus.open_line_to_peer()  # (within LINE_ANNOUNCED_S: then gossip alone, as a peer on the main session)
         self._open_line()
@@ -268,10 +283,13 @@ class Simulator:
         self.bus.publish(self.bus.mav.named_value_float_encode(ms, b"rtf", live))
         self.bus.publish(self.bus.mav.named_value_float_encode(ms, b"rtf_run", run))
         self.bus.publish(self.bus.mav.named_value_int_encode(ms, b"held", self.counters["held"]))
+        self.bus.publish(self.bus.mav.named_value_int_encode(ms, b"line_local", int(self.bus.line_used == "local")))
 
     def run(self, duration: float, progress=None) -> dict:
         try:
             return self._run(duration, progress)
+        except busmod.LineClosed:
+            raise self._closed(self.counters["steps"] * self.sc.dt_us) from None
         finally:
             self._flush_batches()  # the last frames (or those up to the loss of the vehicle)
 
@@ -324,6 +342,7 @@ class Simulator:
         counters["wall_s"] = round(wall, 3)
         counters["rtf"] = round(counters["steps"] * dt_us * 1e-6 / max(wall, 1e-9), 3)
         counters["wait_us_per_frame"] = round(1e6 * self.wait_s / max(counters["frames"], 1), 1)
+        counters["line"] = self.bus.line_used  # "local" or "zenoh": read "local line" in the summary
         self._report_rate(counters["steps"] * dt_us, time.monotonic())
         return counters
 

@@ -160,6 +160,7 @@ def run(
     live: list[str] | None = None,
     log_split: str | None = None,
     on_log_error: str = "stop",
+    line: str = "auto",
 ) -> tuple[dict | None, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
     real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported, and
@@ -173,8 +174,9 @@ def run(
     (``SIZE_MB``/``DURATION_S``, :mod:`helisitl.logs.parts`; the returned path is the folder; runs longer than
     :data:`LONG_RUN_S` are split by :data:`LONG_RUN_SPLIT` unless it is ``"none"``); ``on_log_error``:
     ``"continue"`` flies on when the recorder cannot write the log (exit EXIT_LOG_WRITE) and returns no
-    metrics, the pacing's ``log_error`` saying where the log stopped and why. Raises ChildFailed naming
-    what failed."""
+    metrics, the pacing's ``log_error`` saying where the log stopped and why; ``line``: the pair's lockstep
+    line (``--line``: auto, local, zenoh; the one used comes back as ``pace["line"]``). Raises ChildFailed
+    naming what failed."""
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
     log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
@@ -188,7 +190,7 @@ def run(
     else:
         check_log_path(log)
     meta = run_metadata(sc, scenario_arg, seed=seed, duration=duration, speed=speed,
-                        controller=controller or sc.controller_name)  # fmt: skip
+                        controller=controller or sc.controller_name, lockstep_line=line)  # fmt: skip
     cpus = placement.reserve() if pin else None
     if cpus is not None:
         meta["cpus"] = cpus.describe()
@@ -200,7 +202,7 @@ def run(
                     seed=seed, speed=speed, controller=controller, metadata=meta, hub_name=HUB_NAME,
                     deadline_ms=deadline_ms, env=env, pair_env=cpus.env(True) if cpus else None,
                     others_env=cpus.env(False) if cpus else None, live=tuple(live) if live else None,
-                    log_split=log_split)  # fmt: skip
+                    log_split=log_split, line=line)  # fmt: skip
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
     try:
         return _fly(sc, plan, quiet=quiet, udp=udp, udp_all=udp_all, udp_key=udp_key, stall_s=stall_s,
@@ -274,7 +276,8 @@ def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, 
                 bridge.close()
             supervisor.stop_in_reverse()
     recorder_status = supervisor.children["recorder"].proc.returncode
-    pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held"), "ignored_clock": pacing["ignored_clock"]}
+    pace = {"rtf": pacing.get("rtf_run"), "held": pacing.get("held"), "ignored_clock": pacing["ignored_clock"],
+            "line": {1: "local", 0: "zenoh"}.get(pacing.get("line_local"))}  # fmt: skip
     if log_error_continue and recorder_status == EXIT_LOG_WRITE:
         pace["log_error"] = log_stopped(log, duration if sim.proc.returncode == 0 else None)
         print(f"heli-sitl: {pace['log_error']}", file=sys.stderr)
