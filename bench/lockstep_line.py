@@ -114,16 +114,10 @@ def bench_local_line(n: int, size: int) -> dict:
 
 
 def _zenoh_config(listen=(), connect=()):
-    import zenoh
+    """A bare zenoh session as the lockstep line's (low-latency, loopback, no scouting): bench_bus's."""
+    from bench.bench_bus import raw_config
 
-    conf = zenoh.Config()
-    conf.insert_json5("transport/unicast/lowlatency", "true")
-    conf.insert_json5("transport/unicast/qos/enabled", "false")
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return conf
+    return raw_config(listen, connect, lowlatency=True)
 
 
 def bench_zenoh(endpoint: str, n: int, size: int) -> dict:

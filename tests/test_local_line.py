@@ -260,6 +260,39 @@ def test_line_zenoh_and_line_local_each_fly_on_the_line_asked_for(sitl, line):
     assert f"{line} line" in out and "500 steps" in out
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("line", ["zenoh", "local"])
+def test_a_signed_bus_flies_the_lockstep_on_either_line_as_the_unsigned_one(tmp_path, line):
+    """--bus-signing signs the lockstep frames too (they went out unsigned and were refused by the peer's
+    check: the run stopped at its first frame); a re-sent frame is signed anew, so the replay check takes it."""
+    metrics = {}
+    for signed in (False, True):
+        out = tmp_path / f"{line}-{signed}.json"
+        args = [
+            sys.executable,
+            "-m",
+            "helisitl.run.cli",
+            "run",
+            "--scenario",
+            "hover",
+            "--duration",
+            "1",
+            "--line",
+            line,
+            "--log",
+            str(tmp_path / f"{line}-{signed}.mcap"),
+            "--metrics-json",
+            str(out),
+        ]
+        done = subprocess.run(args + (["--bus-signing"] if signed else []), capture_output=True, text=True,
+                              timeout=240)  # fmt: skip
+        assert done.returncode == 0, done.stderr[-3000:]
+        assert f"{line} lockstep line" in done.stdout + done.stderr
+        metrics[signed] = out.read_bytes()
+    assert metrics[True] == metrics[False]
+
+
 @pytest.mark.timeout(180)
 def test_line_local_against_an_autopilot_on_zenoh_only_is_a_clear_error(sitl):
     with sitl.bus():

@@ -504,7 +504,14 @@ class Bus:
     def lockstep_publisher(self, name: str):
         """``put(frame)`` of one frame on this process's express private line (:func:`lockstep_key`): the
         local line's when this end is connected to one (or, answering, has a requester on its own), else
-        zenoh's. Either goes through the publisher hooks (the fault injector)."""
+        zenoh's. Either goes through the publisher hooks (the fault injector). Signed when signing is on, each
+        put anew: a re-sent frame gets a newer signature timestamp, so the peer's replay check takes it."""
+        put = self._lockstep_put(name)
+        if self._signer is None:
+            return put
+        return lambda frame: self._put_signed(put, frame)
+
+    def _lockstep_put(self, name: str):
         key = lockstep_key(self.run_id, self.sysid, self.compid, name)
         if self._local_conn is not None:
             conn = self._local_conn
