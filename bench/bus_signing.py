@@ -19,6 +19,7 @@ import uuid
 from helisitl.protocol import dialect
 from helisitl.protocol.frames import FastReader, FrameEncoder, LinkCounters
 from helisitl.transport import bus as busmod
+from helisitl.transport.subscriptions import SignedReader
 
 KEY = bytes(range(32))
 
@@ -52,7 +53,7 @@ def codec_row(name: str, n: int) -> tuple[float, ...]:
     t_sign = per_frame_us(lambda: signer.sign(pack(values)), n)
     t_read = per_frame_us(lambda: reader.read(plain), n)
     frames = iter([signer.sign(pack(values)) for _ in range(n)])  # fresh stamps: a replay would be refused
-    checker = busmod._SignedReader(name, LinkCounters(), KEY)
+    checker = SignedReader(name, LinkCounters(), KEY)
     t_check = per_frame_us(lambda: checker.read(next(frames)), n)
     assert checker.counters.frames_ok == n, checker.counters
     return t_pack, t_sign, t_read, t_check

@@ -424,7 +424,8 @@ if __name__ == "__main__":
 def test_announced_line_endpoints_are_anyones_text_and_a_bad_one_never_stops_a_line_from_opening():
     """A liveliness token announcing ``tcp/`` (zenoh refuses it as an endpoint) made opening the
     line's session raise, twice, so a simulator or autopilot starting later in the run died at start-up."""
-    from helisitl.transport.bus import _parses, line_token_key
+    from helisitl.transport.bus import line_token_key
+    from helisitl.transport.config import endpoint_parses as _parses
 
     assert _parses("tcp/127.0.0.1:7447") and not _parses("tcp/")
     rid, port = run_id("bogus-line"), free_tcp_port()

@@ -145,7 +145,7 @@ def test_the_exchange_goes_over_the_local_line_and_a_foreign_connection_is_refus
 def test_a_frame_from_another_source_on_the_line_is_not_taken(pair):
     ap, sim = pair
     states, _answer_put, _answers, _put = _open(ap, sim)
-    sim._local_conn.send(ap.packer("ODOMETRY")(codec.odometry_values(0, np.zeros(13))))  # the autopilot's ids
+    sim._local.conn.send(ap.packer("ODOMETRY")(codec.odometry_values(0, np.zeros(13))))  # the autopilot's ids
     assert states.wait(0.3) is None
 
 
@@ -154,7 +154,7 @@ def test_a_simulator_that_closes_its_end_frees_the_line_for_the_next(pair):
     states, _answer_put, _answers, put = _open(ap, sim)
     put(_state(sim, 0))
     assert states.wait(2.0) is not None
-    sim._local_conn.close()
+    sim._local.conn.close()
     assert states.wait(0.2) is None and ap.local_server.conn is None
     again = local_line.connect(ap.local_server.listener.path)
     assert states.wait(0.1) is None and ap.local_server.peers == 2 and again is not None
@@ -184,7 +184,7 @@ def test_line_zenoh_serves_no_local_line_and_line_local_without_one_is_refused()
 def test_a_line_announced_for_another_host_is_not_used(pair, monkeypatch):
     ap, sim = pair
     ap.subscribe_values("ODOMETRY", lockstep=True, source=SIM, serve_local=True)
-    monkeypatch.setattr("helisitl.transport.bus.host_identity", lambda: "elsewhere")
+    monkeypatch.setattr("helisitl.transport.local_ends.host_identity", lambda: "elsewhere")
     assert not sim.connect_local_line(AP, timeout=0.5) and sim.line_used == "zenoh"
 
 
@@ -394,7 +394,7 @@ def test_a_simulator_killed_mid_run_leaves_the_autopilot_serving_its_line_for_th
         sim.wait(30)
         time.sleep(2.0)
         assert ap.poll() is None, "the autopilot died with its simulator"
-        lines = bus._local_lines(1, AUTOPILOT_COMPID)
+        lines = bus._local.announced(1, AUTOPILOT_COMPID)
         assert len(lines) == 1, lines
         after = local_line.connect(lines[0][1])  # admitted: the line has no peer any more
         assert after.recv(0.5) is None, "the autopilot refused the next simulator"

@@ -1,6 +1,6 @@
 """The zenoh bus between the processes of a run, carrying MAVLink 2 frames: :class:`Bus`, one process's
-connection, and :class:`BusLogHandler`. This module is the transport's facade: every public name of the
-transport's parts is importable from here.
+connection, and :class:`BusLogHandler`. This module is the transport's facade: the names its callers use
+(``__all__``) are importable from here.
 
 The parts, one concern each: :mod:`~helisitl.transport.keys` (the key scheme: a subscriber picks
 messages by name and source from the key alone), :mod:`~helisitl.transport.config` (:class:`BusConfig`,
@@ -8,22 +8,18 @@ the topology, endpoints, command-line options), :mod:`~helisitl.transport.signin
 :mod:`~helisitl.transport.inbox` (receiving with a timeout), :mod:`~helisitl.transport.subscriptions`
 (raw, decoded, value and liveliness subscriptions), :mod:`~helisitl.transport.batching` (frames gathered
 for the log), :mod:`~helisitl.transport.lockstep` (the lockstep line and its two ends),
-:mod:`~helisitl.transport.local_line` (the lockstep line over a local socket, when both ends share a host)
-and :mod:`~helisitl.transport.hooks` (publisher hooks, for test machinery).
+:mod:`~helisitl.transport.local_line` (the lockstep line over a local socket, when both ends share a host),
+:mod:`~helisitl.transport.local_ends` (a bus's end of it) and :mod:`~helisitl.transport.hooks` (test hooks).
 
 The lockstep line is chosen by the requesting end (the simulator, :meth:`Bus.connect_local_line`): the
 answering end (the autopilot, :meth:`Bus.serve_local_line`) listens on a local socket and on zenoh at once,
 and answers on the line the state came from. ``BusConfig.line`` (``--line``) says ``auto`` (local when the
 announcement names this host and the socket connects, else zenoh), ``local`` or ``zenoh``.
 
-Flow control (no silent loss, no stalled publisher). Publishers use zenoh's DROP congestion control: a
-peer that stops reading (a SIGSTOPped recorder, ``heli-gcs watch | less``) never blocks the publisher of
-the control loop; once that peer's link queue is full, its samples are dropped for that peer only. Loss
-is never silent: the lockstep re-sends a state that was not answered (``resends`` in heli-sim's summary),
-and the recorder counts frames missing from each source by their MAVLink sequence numbers and writes the
-count into the log (the launcher then fails the run). A caller that would rather be slowed down than lose
-a name adds it to :attr:`Bus.blocking` (zenoh BLOCK, which after 5 s cuts a stalled peer off).
-Subscribers hold at most ``capacity`` samples (:class:`~helisitl.transport.inbox.Inbox`).
+Flow control (docs/ARCHITECTURE.md, "Flow control"): publishers use zenoh's DROP, so a peer that stops
+reading never blocks the control loop's publisher, and its loss is counted, never silent (the lockstep's
+re-sends, the recorder's sequence gaps). A name in :attr:`Bus.blocking` waits instead (zenoh BLOCK, which
+cuts a stalled peer off after 5 s). Subscribers hold at most ``capacity`` samples.
 
 zenoh must be closed explicitly or the process may hang at exit, so :class:`Bus` is a context manager
 that always closes its session (and any bus left open is closed at exit).
@@ -39,7 +35,7 @@ import weakref
 
 import zenoh
 
-from helisitl.protocol.frames import FastReader, FrameEncoder, LinkCounters
+from helisitl.protocol.frames import FrameEncoder, LinkCounters
 from helisitl.transport import hooks
 from helisitl.transport.batching import BATCH_MAX_FRAMES, BATCH_MAX_SEQ, BATCH_SPAN_US, FrameBatcher
 from helisitl.transport.config import (
@@ -47,10 +43,7 @@ from helisitl.transport.config import (
     QUEUE_BATCHES,
     BusConfig,
     add_bus_arguments,
-    any_port,
     config_from_args,
-    endpoint_parses,
-    endpoint_protocol,
     free_tcp_port,
     is_loopback,
     loopback,
@@ -63,24 +56,15 @@ from helisitl.transport.keys import (
     alive_key,
     check_chunk,
     line_token_key,
-    local_line_from_key,
     local_line_key,
     lockstep_key,
     log_key,
     mav_key,
     run_key,
 )
-from helisitl.transport.local_line import (
-    EitherValues,
-    LineClosed,
-    LocalListener,
-    LocalServer,
-    LocalValues,
-    SocketPublisher,
-    host_identity,
-)
-from helisitl.transport.local_line import connect as connect_local
-from helisitl.transport.lockstep import LINE_ANNOUNCED_S, LINE_PEERS_MAX, LINE_QUERY_S, LockstepLine, line_listen
+from helisitl.transport.local_ends import LOCAL_LINE_LOOK_S, LocalEnds, LocalLineUnavailable
+from helisitl.transport.local_line import LineClosed, LocalServer
+from helisitl.transport.lockstep import LINE_ANNOUNCED_S, LINE_PEERS_MAX, LINE_QUERY_S, LockstepLine
 from helisitl.transport.signing import SIGNING_KEY_ENV, FrameSigner, signing_key_from_env
 from helisitl.transport.subscriptions import (
     BusFrame,
@@ -88,14 +72,11 @@ from helisitl.transport.subscriptions import (
     Peer,
     PeerEvent,
     PeerWatch,
-    SignedReader,
     Subscription,
     ValueSubscription,
+    alive_peers,
 )
 
-# the names the transport had as one module, kept for callers (and the private ones benches reach for)
-_SignedReader, _Inbox, _Waker, _parses, _protocol, _any_port, _line_listen, _check_chunk = (
-    SignedReader, Inbox, Waker, endpoint_parses, endpoint_protocol, any_port, line_listen, check_chunk)  # fmt: skip
 __all__ = ["BATCH_MAX_FRAMES", "BATCH_MAX_SEQ", "BATCH_SPAN_US", "DEFAULT_CAPACITY", "DROP_WAIT_US", "ENCODING",
            "LINE_ANNOUNCED_S", "LINE_PEERS_MAX", "LINE_QUERY_S", "LOG_ENCODING", "PREFIX", "QUEUE_BATCHES",
            "SIGNING_KEY_ENV", "WAKE", "Bus", "BusConfig", "BusFrame", "BusLogHandler", "FrameBatcher", "FrameSigner",
@@ -107,11 +88,6 @@ __all__ = ["BATCH_MAX_FRAMES", "BATCH_MAX_SEQ", "BATCH_SPAN_US", "DEFAULT_CAPACI
 log = logging.getLogger(__name__)
 
 _open_buses: "weakref.WeakSet[Bus]" = weakref.WeakSet()
-LOCAL_LINE_LOOK_S = 1.5  # how long a requester looks for the peer's local line announcement before zenoh
-
-
-class LocalLineUnavailable(RuntimeError):
-    """``--line local`` asked for, and the peer's local line is not there (another host, or it does not serve one)."""
 
 
 def _matched(publisher, timeout: float) -> bool:
@@ -176,10 +152,7 @@ class Bus:
         self.session = zenoh.open(self.config.zenoh_config())
         self._waker = Waker(self.session)
         self._line = LockstepLine(self.session, self.config, self.run_id, sysid, compid)
-        self._local_server: LocalServer | None = None  # the answering end's local line (serve_local_line)
-        self._local_conn = None  # the requesting end's connection to its peer's local line (connect_local_line)
-        self._local_token = None  # the local line's announcement
-        self.line_used = "zenoh"  # the lockstep line's kind at this end: "zenoh" or "local"
+        self._local = LocalEnds(self.session, self.run_id, sysid, compid, self.config.line, self.config.signing_key)
         _open_buses.add(self)
         try:
             if liveliness:
@@ -208,10 +181,7 @@ class Bus:
             inbox.close()
         self._waker.close()
         self._line.close()
-        if self._local_conn is not None:
-            self._local_conn.close()
-        if self._local_server is not None:
-            self._local_server.close()
+        self._local.close()
         self.session.close()
         for inbox in self._subscriptions:
             inbox.join()
@@ -293,8 +263,8 @@ class Bus:
     def wait_for_lockstep_peer(self, name: str, timeout: float = 10.0) -> bool:
         """Wait until the peer's subscription to our lockstep line for ``name`` is matched: the line's
         own sessions have linked (some time after the main sessions did)."""
-        if self._local_conn is not None:
-            return not self._local_conn.closed  # connected is linked
+        if self._local.conn is not None:
+            return not self._local.conn.closed  # connected is linked
         deadline = time.monotonic() + timeout
         self.open_line_to_peer(timeout)
         key = lockstep_key(self.run_id, self.sysid, self.compid, name)
@@ -339,84 +309,29 @@ class Bus:
 
     def open_line_to_peer(self, timeout: float = LINE_ANNOUNCED_S) -> bool:
         """Open the lockstep line once a peer's line is announced (:meth:`LockstepLine.open_to_peer`)."""
-        if not self.config.lockstep_lowlatency or self._local_conn is not None:
+        if not self.config.lockstep_lowlatency or self._local.conn is not None:
             return True
         return self._line.open_to_peer(timeout)
 
-    # -- the local line ---------------------------------------------------------------
+    # -- the local line (helisitl.transport.local_ends) ------------------------------
 
     @property
     def local_server(self) -> LocalServer | None:
-        return self._local_server
+        return self._local.server
+
+    @property
+    def line_used(self) -> str:
+        """The lockstep line's kind at this end: "zenoh" or "local" (the requester, connected)."""
+        return self._local.used
 
     def serve_local_line(self) -> bool:
-        """The answering end: listen for the requester on a local socket too, announced on zenoh with this
-        host's identity (before the lockstep subscription, which then reads from both). False with
-        ``--line zenoh``, or when no socket could be made here (reported; the zenoh line remains)."""
-        if self.config.line == "zenoh" or self._local_server is not None:
-            return self._local_server is not None
-        try:
-            listener = LocalListener(self.run_id)
-        except OSError as exc:
-            if self.config.line == "local":
-                raise LocalLineUnavailable(f"no local lockstep line could be made: {exc}") from None
-            log.warning("no local lockstep line (%s): the zenoh line only", exc)
-            return False
-        self._local_server = LocalServer(listener)
-        key = local_line_key(self.run_id, self.sysid, self.compid, host_identity(), listener.path)
-        self._local_token = self.session.liveliness().declare_token(key)
-        return True
+        """The answering end: listen for the requester on a local socket too (:meth:`LocalEnds.serve`),
+        before the lockstep subscription, which then reads from both."""
+        return self._local.serve()
 
     def connect_local_line(self, source: str, timeout: float = LOCAL_LINE_LOOK_S) -> bool:
-        """The requesting end: connect to the local line that ``source`` ("<sysid>/<compid>") announced for
-        this host; True when the lockstep frames now go over it. With ``--line auto`` False (the zenoh line)
-        when none is announced for this host within ``timeout`` or it does not connect; with ``--line local``
-        that raises :class:`LocalLineUnavailable`; with ``--line zenoh`` False at once."""
-        if self.config.line == "zenoh":
-            return False
-        if self._local_conn is not None:
-            return True
-        sysid, compid = source.split("/", 1)
-        here, problems = host_identity(), []
-        deadline = time.monotonic() + timeout
-        while True:
-            for host, path in self._local_lines(sysid, compid):
-                if host != here:
-                    problems.append(f"its line is on another host ({host}, this is {here})")
-                    continue
-                try:
-                    self._local_conn = connect_local(path)
-                except OSError as exc:
-                    problems.append(f"{path}: {exc}")
-                    continue
-                self.line_used = "local"
-                return True
-            if problems or time.monotonic() >= deadline:
-                break
-            time.sleep(0.05)
-        if self.config.line == "local":
-            why = "; ".join(problems) or f"none announced within {timeout} s"
-            raise LocalLineUnavailable(f"--line local: no local lockstep line of {source} to use ({why})")
-        return False
-
-    def _local_lines(self, sysid, compid) -> list[tuple[str, str]]:
-        found = []
-        try:
-            replies = self.session.liveliness().get(local_line_key(self.run_id, sysid, compid, "*", "*"),
-                                                    timeout=LINE_QUERY_S)  # fmt: skip
-            for reply in replies:
-                if reply.ok is not None and (line := local_line_from_key(str(reply.ok.key_expr))) is not None:
-                    found.append(line)
-        except zenoh.ZError:
-            pass
-        return found[:LINE_PEERS_MAX]
-
-    def _local_values(self, name: str, source: str, counters: LinkCounters, conn):
-        key = self.config.signing_key
-        reader = FastReader(name, counters) if key is None else SignedReader(name, counters, key)
-        sysid, compid = source.split("/", 1)
-        expected = (int(sysid), int(compid)) if sysid.isdigit() and compid.isdigit() else None
-        return LocalValues(conn, reader, counters, expected)
+        """The requesting end: connect to the local line of ``source`` (:meth:`LocalEnds.connect`)."""
+        return self._local.connect(source, timeout)
 
     def _inbox(self, key: str, capacity: int, lossy: bool, remote_only: bool = False, line=None) -> Inbox:
         session, waker = line or (self.session, self._waker)
@@ -451,11 +366,9 @@ class Bus:
         the order it sent them (zenoh keeps a session's order over its link), which one subscription per
         name cannot (a MISSION_ACK and the MISSION_COUNT after it would be read in either order).
 
-        With ``names`` and a pattern whose last chunk is ``*``, zenoh is asked for those names only (one key
-        each, merged in arrival order: :class:`~helisitl.transport.inbox.MergedInbox`), so the frames of
-        other names never reach this process: a ``"*"`` key would have every sender's whole stream delivered
-        to it (the simulator's clock and log batches to the autopilot's services, on the lockstep pair's CPU)
-        to be dropped here by name."""
+        With ``names`` and a pattern ending in ``*``, zenoh is asked for those names only (one key each,
+        merged in arrival order: :class:`~helisitl.transport.inbox.MergedInbox`): a ``"*"`` key would bring
+        every sender's whole stream (the simulator's log batches) to this process to be dropped by name."""
         key = self._key_for(pattern)
         head, _, last = key.rpartition("/")
         if names is not None and last == "*":
@@ -486,9 +399,8 @@ class Bus:
         served now (:meth:`serve_local_line`) once a requester connects to it, else zenoh's."""
         if lockstep and serve_local:
             self.serve_local_line()
-        if lockstep and self._local_conn is not None:  # the requesting end on its local line
-            conn = self._local_conn
-            return self._local_values(name, source, LinkCounters(), lambda: conn)
+        if lockstep and (local := self._local.requester_values(name, source)) is not None:
+            return local  # the requesting end on its local line
         if lockstep:
             key, line = lockstep_key(self.run_id, *source.split("/", 1), name), self._lockstep_line()
         else:
@@ -496,16 +408,12 @@ class Bus:
         inbox = self._inbox(key, capacity, False, line=line)
         sub = ValueSubscription(inbox, name, LinkCounters(), self.config.signing_key)
         self._decoded.append(sub)
-        server = self._local_server
-        if lockstep and server is not None:  # the answering end: the local line once a requester is on it
-            return EitherValues(sub, server, self._local_values(name, source, sub.counters, lambda: server.conn))
-        return sub
+        return self._local.either_values(name, source, sub) if lockstep else sub
 
     def lockstep_publisher(self, name: str):
-        """``put(frame)`` of one frame on this process's express private line (:func:`lockstep_key`): the
-        local line's when this end is connected to one (or, answering, has a requester on its own), else
-        zenoh's. Either goes through the publisher hooks (the fault injector). Signed when signing is on, each
-        put anew: a re-sent frame gets a newer signature timestamp, so the peer's replay check takes it."""
+        """``put(frame)`` on this process's private lockstep line, local or zenoh (:meth:`LocalEnds.put`),
+        through the publisher hooks. Signed when signing is on, each put anew: a re-sent frame gets a newer
+        signature timestamp, so the peer's replay check takes it."""
         put = self._lockstep_put(name)
         if self._signer is None:
             return put
@@ -513,21 +421,7 @@ class Bus:
 
     def _lockstep_put(self, name: str):
         key = lockstep_key(self.run_id, self.sysid, self.compid, name)
-        if self._local_conn is not None:
-            conn = self._local_conn
-            pub = SocketPublisher(lambda: conn)
-            wrapped = hooks.wrap(pub, key, self.name)
-            return conn.send if wrapped is pub else wrapped.put  # unhooked: the socket's send, no layer between
-        put = self._publisher(key, ENCODING, self._lockstep_line()[0]).put
-        server = self._local_server
-        if server is None:
-            return put
-        local_put = hooks.wrap(SocketPublisher(lambda: server.conn), key, self.name).put
-
-        def either(frame) -> None:
-            (put if server.conn is None else local_put)(frame)
-
-        return either
+        return self._local.put(key, self.name, lambda: self._publisher(key, ENCODING, self._lockstep_line()[0]).put)
 
     def batcher(self, name: str, span_us: int = BATCH_SPAN_US) -> FrameBatcher:
         """A :class:`FrameBatcher` for frames of ``name`` on this process's ``mav/`` key (zenoh batching on)."""
@@ -567,13 +461,7 @@ class Bus:
 
     def peers(self, timeout: float = 1.0) -> list[Peer]:
         """Processes of this run alive now (this one included)."""
-        replies = self.session.liveliness().get(alive_key(self.run_id, "*", "*", "*"), timeout=timeout)
-        found = []
-        for reply in replies:
-            peer = Peer.from_key(str(reply.ok.key_expr)) if reply.ok is not None else None
-            if peer is not None:
-                found.append(peer)
-        return sorted(set(found), key=lambda p: (p.sysid, p.compid, p.name))
+        return alive_peers(self.session.liveliness().get(alive_key(self.run_id, "*", "*", "*"), timeout=timeout))
 
     def watch_peers(self, sysid="*", compid="*", name="*") -> PeerWatch:
         """Alive/gone events; processes already alive come first as alive events."""
@@ -586,15 +474,8 @@ class Bus:
 
     def wait_for_peer(self, name: str = "*", sysid="*", compid="*", timeout: float = 10.0) -> Peer | None:
         """The first matching process to be alive (now or within ``timeout`` s), else None."""
-        deadline = time.monotonic() + timeout
         with self.watch_peers(sysid, compid, name) as watch:
-            while (remaining := deadline - time.monotonic()) > 0:
-                event = watch.recv(remaining)
-                if event is None:
-                    return None
-                if event.alive:
-                    return event.peer
-        return None
+            return watch.first_alive(timeout)
 
     @property
     def counters(self) -> LinkCounters:

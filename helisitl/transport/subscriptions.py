@@ -300,3 +300,20 @@ class PeerWatch(_OverInbox):
             self.malformed += 1
             if remaining == 0.0:
                 return None
+
+    def first_alive(self, timeout: float) -> Peer | None:
+        """The first peer to be alive (already alive ones come first) within ``timeout`` s, else None."""
+        deadline = time.monotonic() + timeout
+        while (remaining := deadline - time.monotonic()) > 0:
+            event = self.recv(remaining)
+            if event is None:
+                return None
+            if event.alive:
+                return event.peer
+        return None
+
+
+def alive_peers(replies) -> list[Peer]:
+    """The peers named by the replies of a liveliness query, each once, in (sysid, compid, name) order."""
+    found = {peer for reply in replies if reply.ok is not None and (peer := Peer.from_key(str(reply.ok.key_expr)))}
+    return sorted(found, key=lambda p: (p.sysid, p.compid, p.name))
