@@ -2,19 +2,18 @@
 
 What the vehicle does lives in sans-IO modules; this class feeds them and sends what they return:
 
-- the control step: per state (ODOMETRY from the simulator, one per control frame) the measurement through
-  the same ``wire_state`` functions as the in-process loop and the law flown (:mod:`autopilot.plugins`: the
-  compiled step of :mod:`autopilot.laws.controller`, or a user's controller guarded by the failsafe; its dt
-  the frame period); HIL_ACTUATOR_CONTROLS back, echoing the
-  state's ``time_usec``, on the private lockstep line the state came on: the local socket this process
-  serves (:mod:`helisitl.transport.local_line`) once the simulator connected to it, else zenoh's
+- the control step (:mod:`autopilot.control_step`): per state (ODOMETRY from the simulator, one per control
+  frame) the measurement through the same ``wire_state`` functions as the in-process loop and the law flown
+  (:mod:`autopilot.plugins`: the compiled step of :mod:`autopilot.laws.controller`, or a user's controller
+  guarded by the failsafe; its dt the frame period); HIL_ACTUATOR_CONTROLS back, echoing the state's
+  ``time_usec``, on the private lockstep line the state came on: the local socket this process serves
+  (:mod:`helisitl.transport.local_line`) once the simulator connected to it, else zenoh's
   (:func:`helisitl.transport.bus.lockstep_key`); this end of the exchange is
   :class:`helisitl.transport.lockstep.LockstepAnswerer`, its wall time per state to the answer and after it
-  goes into the last log line; then
-  HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT (and a user's controller's HELI_CTRL_USER) to the
-  run's ``mav/`` keys, for the log, in
-  batches of up to ``BATCH_SPAN_US`` of simulated time (:class:`helisitl.transport.bus.FrameBatcher`).
-  Precompiled packers and a value reader: no message objects on the hot path.
+  goes into the last log line; then HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT (and a user's
+  controller's HELI_CTRL_USER) to the run's ``mav/`` keys, for the log, in batches of up to ``BATCH_SPAN_US``
+  of simulated time (:class:`helisitl.transport.bus.FrameBatcher`). Precompiled packers and a value reader:
+  no message objects on the hot path.
 - the modes (:mod:`autopilot.services.modes`), the mission being flown
   (:mod:`autopilot.services.mission_execution`) and the commands acting on both through
   :class:`autopilot.services.helm.Helm`; the failsafes (:mod:`autopilot.services.failsafes`) and the
@@ -42,13 +41,11 @@ import time
 import numpy as np
 
 from helisitl.core.signal_eval import evaluate_references
-from helisitl.core.wire_state import ODOMETRY_FIELDS, fits_float32, normalise_command, odometry_to_state
+from helisitl.core.wire_state import ODOMETRY_FIELDS, normalise_command, odometry_to_state
 from helisitl.protocol import codec
 from helisitl.protocol.constants import (
     AUTOPILOT_COMPID,
     GCS_SYSID,
-    HOLD,
-    MISSION,
     SEVERITY_CRITICAL,
     SEVERITY_INFO,
     SEVERITY_WARNING,
@@ -58,8 +55,9 @@ from helisitl.transport import bus as busmod
 from helisitl.transport.lockstep import LockstepAnswerer
 
 from . import options, plugins
+from .control_step import ControlLog, ControlStep
 from .laws import gains as gains_mod
-from .laws.controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
+from .laws.controller import REF_SIZE, new_buffers, run_step
 from .services import arming
 from .services import mission as mission_protocol
 from .services import reference_table as refs_mod
@@ -127,21 +125,13 @@ class Autopilot:
         # the lockstep states: on zenoh, and on a local socket too, which the simulator may choose (--line)
         self.odometry = bus.subscribe_values("ODOMETRY", capacity=1 << 14, lockstep=True, source=sim_source,
                                              serve_local=True)  # fmt: skip
-        self._pack_pos, self._pack_att = bus.packer("HELI_CTRL_POS"), bus.packer("HELI_CTRL_ATT")
         self._answer_batch = bus.batcher("HIL_ACTUATOR_CONTROLS")
         # the answering end of the lockstep: one answer per state, the same frame again for a re-sent one
         answer_line = bus.lockstep_publisher("HIL_ACTUATOR_CONTROLS")
         self.lockstep = LockstepAnswerer(bus.packer("HIL_ACTUATOR_CONTROLS"), answer_line, self._answer_batch.add)
         self._lockstep_answer = self.lockstep.answer  # the per-frame call, bound
-        self._pos_batch, self._att_batch = bus.batcher("HELI_CTRL_POS"), bus.batcher("HELI_CTRL_ATT")
-        # a user's controller's published signals: one HELI_CTRL_USER per frame (all of them, with their names),
-        # for the log; one frame, not one per signal: each frame moves the 8-bit sequence number the batches
-        # are bounded by, and five a frame made every batch go out three times as often
-        self._signals = codec.ctrl_user_names(self.law.reg.signals) if self.law.reg.signals else None
-        self._batches = (self._answer_batch, self._pos_batch, self._att_batch)
-        if self._signals is not None:
-            self._pack_signals, self._signal_batch = bus.packer("HELI_CTRL_USER"), bus.batcher("HELI_CTRL_USER")
-            self._batches += (self._signal_batch,)
+        self.control_log = ControlLog(bus, self.law)  # the control internals, for the log (after the answer)
+        self._batches = (self._answer_batch, *self.control_log.batches)
         self.clock = bus.subscribe(f"{sim_source}/mav/SYSTEM_TIME", capacity=1 << 14)
         # every service message on one subscription: each sender's in the order it sent them
         self.inputs = bus.subscribe("*", names=SERVICE_NAMES, remote_only=True, capacity=INPUT_CAPACITY)
@@ -154,14 +144,14 @@ class Autopilot:
         self.services = (self.commands, self.parameters, self.references, self.mission_service, LinkTiming(),
                          GroundStationWatch(self.failsafes, self.refusals, time.monotonic))  # fmt: skip
         self.dispatch = {name: service for service in self.services for name in service.handles}
-        self.started = False
         self.refs_now = np.empty(REF_SIZE)
         self.fields = np.empty(ODOMETRY_FIELDS)
         self._decoded = np.empty(ODOMETRY_FIELDS)  # on_state's decoded fields
         self.meas = np.zeros(12)
         self.controls = np.zeros(16)
+        self.control = ControlStep(self.law, self.refs, self.ctrl_period_us, self.failsafes, self.quiet,
+                                   time.monotonic, self.meas, self.refs_now, self.controls)  # fmt: skip
         self.last_state_us = None
-        self.last_ctrl_us = None
         self.sim_now_us = 0
         self.steps = 0
         self.states_taken, self.to_answer_s, self.after_answer_s = 0, 0.0, 0.0  # _take_state's timing
@@ -203,6 +193,7 @@ class Autopilot:
     mode = property(lambda self: self.modes.mode, lambda self, v: setattr(self.modes, "mode", v))
     hold_point = property(lambda self: self.modes.hold_point)
     mission_seq = property(lambda self: self.mission.seq, lambda self, v: setattr(self.mission, "seq", v))
+    started = property(lambda self: self.control.started)  # the law ran from a measured state
 
     # -- what the machines ask of the process -----------------------------------------------
     def _here(self) -> tuple[float, float, float, float]:
@@ -319,70 +310,18 @@ class Autopilot:
             self.status(f"references updated at t={t_us / 1e6:.2f} s")
         due = False
         if self._active():
-            due = self.last_ctrl_us is None or t_us - self.last_ctrl_us >= self.ctrl_period_us
+            due = self.control.due(t_us)
             if due:
-                self._control(t_us)
+                self.control.step(t_us, self.gains, self.modes.mode, self.modes.hold_point, self.mission, self.emit)
         else:
-            self.controls[:] = 0.0
-            self.started = False
+            self.control.idle()
         self._answer(t_us)
         if due:  # after the answer: the simulator waits for that one only
-            self._log_internals(t_us)
+            self.control_log.add(t_us)
         self.last_state_us = t_us
         self.steps += 1
         self._telemetry(t_us)
         self._check_gcs(t_us)
-
-    def _control(self, t_us: int) -> None:
-        g = self.gains
-        first_dt = self.ctrl_period_us * 1e-6  # = the in-process loop's controller dt
-        dt = first_dt if self.last_ctrl_us is None or not self.started else (t_us - self.last_ctrl_us) * 1e-6
-        evaluate_references(self.refs.table, t_us * 1e-6, self.refs_now)
-        if self.mode == HOLD:  # only the desired point is held: boundary updates apply in every mode
-            self.refs_now[0:4] = self.hold_point
-        elif self.mode == MISSION:
-            r = self.refs_now
-            self.emit(self.mission.desired(t_us, self.meas, r, self.started, g.spa_h_pos, r[REF_LOW:REF_LOW + 3],
-                                           r[REF_UP:REF_UP + 3]))  # fmt: skip
-        fault = self.law.step(t_us * 1e-6, self.meas, self.refs_now, dt, not self.started, g)
-        cmd, out = self.law.cmd, self.law.out
-        self.last_ctrl_us = t_us
-        # late: this frame holds the last command (law.cmd unchanged), said once a quiet period
-        if self.law.overrun and self.quiet.say(f"overrun of {self.law.reg.name}", time.monotonic()):
-            self.status(f"controller {self.law.reg.name}: {self.law.overrun}", SEVERITY_WARNING)
-        if fault is not None:  # a user's controller misbehaved: the same failsafe as a non-finite output
-            was_fault = self.ctrl_fault
-            self.failsafes.on_controller_output(t_us, False)
-            if not was_fault:
-                self.status(f"FAILSAFE {fault} at t={t_us / 1e6:.2f} s: holding command", SEVERITY_CRITICAL)
-            self._controller_fault(was_fault)
-            return
-        fits = fits_float32(cmd) and fits_float32(out)
-        was_fault = self.ctrl_fault
-        self.emit(self.failsafes.on_controller_output(t_us, fits))
-        if not fits:
-            self._controller_fault(was_fault)  # self.controls keeps the last command that fitted
-            return
-        normalise_command(cmd, g.thrust_fullscale, g.torque_fullscale, self.controls)
-        self.started = True
-
-    def _controller_fault(self, was_fault: bool) -> None:
-        """A non-finite (or beyond float32) controller output: hold the last command, restart the
-        controller from the measured state at the next frame; the HEARTBEAT says CRITICAL at once."""
-        self.started = False
-        if not was_fault:
-            self._heartbeat()
-
-    def _log_internals(self, t_us: int) -> None:
-        """HELI_CTRL_POS and HELI_CTRL_ATT of the control step at ``t_us``, into their batches."""
-        out = self.law.out
-        pos = codec.ctrl_pos_values(t_us, out[O_POS_D : O_POS_D + 3 * codec.CTRL_POS_VECTORS], out[O_THRUST])
-        self._pos_batch.add(self._pack_pos(pos), t_us)
-        att = codec.ctrl_att_values(t_us, out[O_ATT_D : O_ATT_D + 3 * codec.CTRL_ATT_VECTORS])
-        self._att_batch.add(self._pack_att(att), t_us)
-        if self._signals is not None:
-            values = codec.ctrl_user_values(t_us, self.law.signal_values, self._signals)
-            self._signal_batch.add(self._pack_signals(values), t_us)
 
     def flush_batches(self) -> None:
         for batch in self._batches:

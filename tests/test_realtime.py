@@ -133,6 +133,7 @@ def test_a_non_finite_controller_output_reaches_the_wire_and_sends_the_autopilot
 ):
     import autopilot.plugins as plugins_mod  # the shipped law's step is called from there
     import autopilot.process as ap_mod
+    from autopilot.laws.controller import O_THRUST
 
     real_step = plugins_mod.run_step
     frames = {"n": 0}
@@ -142,7 +143,7 @@ def test_a_non_finite_controller_output_reaches_the_wire_and_sends_the_autopilot
         frames["n"] += 1
         if 3 <= frames["n"] <= 5:  # three frames of a broken controller, then it recovers
             cmd[0] = bad
-            out[ap_mod.O_THRUST] = bad
+            out[O_THRUST] = bad
 
     monkeypatch.setattr(plugins_mod, "run_step", faulty_step)
     sc = scenario.load("hover")
