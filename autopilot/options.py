@@ -46,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--rate", type=float, help="controller rate in Hz (default: the scenario's [run] control_rate_hz)")
     ap.add_argument("--state-gap", type=float, default=0.1, help="simulated seconds without state -> failsafe")
     ap.add_argument("--gcs-timeout", type=float, default=5.0, help="simulated seconds without GCS heartbeat")
+    ap.add_argument("--link-timeout", type=float, metavar="S",
+                    help="wall seconds without a state from the simulator, after the first, before the autopilot "
+                    "exits naming the link (across hosts; default: wait, as under heli-sitl run)")  # fmt: skip
     ap.add_argument("--gcs-sysid", type=int, default=GCS_SYSID,
                     help="the system id of the ground station whose HEARTBEAT the GCS-loss failsafe watches "
                     "(ArduPilot's SYSID_MYGCS; not the vehicle's own)")  # fmt: skip
@@ -72,6 +75,8 @@ def resolve(a: argparse.Namespace):
         raise UsageError(str(exc)) from None
     if a.gcs_sysid == a.sysid or not 1 <= a.gcs_sysid <= 255:
         raise UsageError(f"--gcs-sysid {a.gcs_sysid}: a system id 1..255 other than the vehicle's")
+    if a.link_timeout is not None and not 0 < a.link_timeout < float("inf"):
+        raise UsageError(f"--link-timeout must be a positive number of seconds, got {a.link_timeout}")
     if a.rate is not None and not a.rate > 0:
         raise UsageError("--rate must be positive")
     if a.controller_budget is not None and not 0 < a.controller_budget < float("inf"):

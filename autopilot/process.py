@@ -57,7 +57,7 @@ from helisitl.protocol.constants import (
 from helisitl.transport import bus as busmod
 from helisitl.transport.lockstep import LockstepAnswerer
 
-from . import options, plugins
+from . import link_watch, options, plugins
 from .laws import gains as gains_mod
 from .laws.controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
 from .services import arming
@@ -505,9 +505,11 @@ def main(argv=None) -> int:
                           gcs_sysid=a.gcs_sysid, controller=a.controller,
                           controller_budget_s=a.controller_budget and a.controller_budget * 1e-3)  # fmt: skip
         try:
-            pilot.run()
+            pilot.run(stop=link_watch.stop_of(a.link_timeout, pilot, f"{a.sysid}/{SIM_COMPID}"))
         except KeyboardInterrupt:
             pass
+        except link_watch.LinkLost as exc:  # across hosts: nothing else would end this process
+            return link_watch.report(exc, bus)
         faults = ", ".join(f"{n} {kind}" for kind, n in sorted(pilot.law.faults.items()))
         bus.log(f"stopped after {pilot.steps} steps; {pilot.work_report()}"
                 + (f"; controller faults: {faults}" if faults else "") + pilot.line_report())  # fmt: skip

@@ -18,8 +18,10 @@ autopilot that closes the local line (it exited or died) stops the simulator at 
 Lost samples (the requesting end of the lockstep, :class:`helisitl.transport.lockstep.LockstepRequester`):
 a wall-clock timeout re-sends the state (counted), first after ``RESEND_FIRST_S`` (a lost sample costs a
 few ms, not the whole ``--resend``), doubling up to ``--resend``; an answer to an older state is dropped
-as stale. ``--max-silent`` times ``--resend`` of silence stops the simulator with a clear message and
-exit status 3.
+as stale. A silence of ``--resend`` is said (stderr and the run's log: which line, through which endpoints, so a
+link down between two hosts reads as such) and so is the answer that ends it: simulated time stands still
+meanwhile, and the flight resumes where it stopped. ``--max-silent`` times ``--resend`` of silence stops the
+simulator with a clear message naming the line and exit status 3.
 
 Real time (``--speed X``, :mod:`simulator.pacing`) is the same lockstep, paced by the wall clock: a
 frame that ends at simulated time t is not finished before wall time t/X; ``--speed`` only caps the rate.
@@ -50,11 +52,13 @@ Noise rows come from ``default_rng(seed)`` in blocks: the same stream as the in-
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import sys
 import time
 
 import numpy as np
+import zenoh
 
 from helisitl.core import scenario as scenario_mod
 from helisitl.core.jit import njit
@@ -228,9 +232,31 @@ class Simulator:
         self._controls[:] = controls
         denormalise_command(self._controls, a["thrust_fullscale"], a["torque_fullscale"], self.cmd)
 
+    def link(self) -> str:
+        """The lockstep line to the autopilot, in words: 'the zenoh line to the autopilot 1/1 via tcp/...'."""
+        line = self.bus.line_used or "zenoh"
+        via = f" via {', '.join(self.bus.config.connect)}" if line == "zenoh" and self.bus.config.connect else ""
+        return f"the {line} line to the autopilot {self._own_autopilot}{via}"
+
     def _silent(self, t_us: int, silent_s: float) -> SilentAutopilot:
         return SilentAutopilot(f"no actuator command for t = {t_us / 1e6:.3f} s after {silent_s:.2f} s of re-sending "
-                               f"(is heli-autopilot running on run id {self.bus.run_id!r}?)")  # fmt: skip
+                               f"on {self.link()}: the link is down or the autopilot stopped (is heli-autopilot "
+                               f"running on run id {self.bus.run_id!r}?)")  # fmt: skip
+
+    def _quiet(self, t_us: int, silent_s: float, back: bool) -> None:
+        """Say a silence of the autopilot (simulated time stands still at ``t_us``) and its end."""
+        if back:
+            text = (f"the autopilot answered again after {silent_s:.2f} s on {self.link()}: resuming at "
+                    f"t = {t_us / 1e6:.3f} s")  # fmt: skip
+        else:
+            give_up = self.max_silent * self.resend_s
+            text = (f"waiting at t = {t_us / 1e6:.3f} s: no answer for {silent_s:.2f} s on {self.link()}; simulated "
+                    f"time stands still, re-sending until {give_up:.1f} s of silence")  # fmt: skip
+        print(f"heli-sim: {text}", file=sys.stderr, flush=True)
+        try:
+            self.bus.log(text, logging.WARNING)
+        except zenoh.ZError:  # the session is closing
+            pass
 
     def _closed(self, t_us: int) -> SilentAutopilot:
         return SilentAutopilot(f"no actuator command for t = {t_us / 1e6:.3f} s: the autopilot closed the local "
@@ -245,7 +271,7 @@ class Simulator:
             self.lockstep = line = LockstepRequester(
                 self.bus.lockstep_publisher("ODOMETRY"), answers, self.counters, stamp=codec.COMMAND_STAMP,
                 resend_s=self.resend_s, max_silent=self.max_silent, deadline_s=self.deadline_s,
-                silent_error=self._silent)  # fmt: skip
+                silent_error=self._silent, on_quiet=self._quiet)  # fmt: skip
             self._send_state, self._await_answer = line.send, line.await_answer  # the per-frame calls, bound
 
     def wait_for_autopilot(self, timeout_s: float) -> None:

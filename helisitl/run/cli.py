@@ -8,6 +8,7 @@ heli-sitl run --scenario paper --controller heli_lqr:LQR       # an installed on
 heli-sitl controllers                                          # what can be flown, with its parameters
 heli-sitl compare --scenario paper [--seeds N]                 # every controller: Table 3 / Figure 17
 heli-sitl montecarlo --scenario paper --seeds 1000 [--vary mass_factor=0.9:1.1 ...]
+heli-sitl router [--listen tcp/HOST:PORT] [--bus-auth-dictionary FILE]   # a run across hosts
 """
 
 from __future__ import annotations
@@ -397,9 +398,10 @@ def build_parser() -> argparse.ArgumentParser:
         "controllers", help="the controllers one can fly, shipped and installed, with their parameters"
     )
     ctl.set_defaults(func=cmd_controllers)
-    from . import montecarlo_cmd
+    from . import montecarlo_cmd, router
 
     montecarlo_cmd.add_parser(sub)
+    router.add_parser(sub)
     return ap
 
 

@@ -6,15 +6,18 @@ directly. The default is one machine, loopback only, no multicast, no router: ev
 an OS-chosen loopback port (``tcp/127.0.0.1:0``); the launcher picks one free port for a *hub* process to
 listen on (:func:`free_tcp_port`) and passes ``--connect tcp/127.0.0.1:PORT`` to the others. Each process
 then learns the others' listening ports from the hub by gossip and connects to them directly. Parallel
-runs use different ports and run ids and so never meet. Across machines, give real ``--listen`` and
-``--connect`` endpoints, or run every process as a ``client`` of one zenoh router.
+runs use different ports and run ids and so never meet. Across machines that cannot all reach each other, run
+every process as a ``client`` of one zenoh router (``heli-sitl router``, :mod:`helisitl.run.router`, a session in
+mode ``router``): a router forwards everything between its clients, but it does not broker between *peers* that
+cannot link directly (measured: docs/ARCHITECTURE.md, "Across hosts").
 
 Flow control (no silent loss, no stalled publisher): zenoh's DROP congestion control with a deeper link
 queue than zenoh's default and a longer wait for room (:data:`QUEUE_BATCHES`, :data:`DROP_WAIT_US`; see
 :mod:`helisitl.transport.bus`).
 
 Exposure. Listening beyond loopback without zenoh authentication (user/password or mutual TLS) is
-refused unless explicitly asked for (``BusConfig.insecure``, ``--bus-insecure``).
+refused unless explicitly asked for (``BusConfig.insecure``, ``--bus-insecure``); a router is held to the
+same rule, a client listens nowhere.
 """
 
 import argparse
@@ -43,13 +46,14 @@ def loopback(port: int) -> str:
 
 
 LINE_CHOICES = ("auto", "local", "zenoh")
+BUS_MODES = ("peer", "client", "router")  # a process of the run is a peer or a client; heli-sitl router a router
 
 
 @dataclasses.dataclass(frozen=True)
 class BusConfig:
     """How a process joins the bus. The default suits any process of a one-machine run."""
 
-    mode: str = "peer"  # "peer", or "client" of a zenoh router given in ``connect``
+    mode: str = "peer"  # "peer", "client" of a zenoh router given in ``connect``, or "router" (heli-sitl router)
     listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
     connect: tuple[str, ...] = ()
     multicast: bool = False
@@ -110,7 +114,9 @@ class BusConfig:
     @property
     def authenticated(self) -> bool:
         """Every peer that links to us must prove who it is: user/password, or TLS with client certificates."""
-        usrpwd = self.user is not None and self.password is not None and self.auth_dictionary is not None
+        # a router only checks the others (its dictionary); it never links out as a user of its own
+        own = self.mode == "router" or (self.user is not None and self.password is not None)
+        usrpwd = own and self.auth_dictionary is not None
         tls = dict(self.tls)
         mtls = str(tls.get("enable_mtls", "false")).lower() == "true" and "root_ca_certificate" in tls
         return usrpwd or (
@@ -119,7 +125,7 @@ class BusConfig:
 
     def check_exposure(self) -> None:
         """Refuse to listen beyond loopback without authentication unless ``insecure`` (ValueError)."""
-        if self.mode != "peer" or self.insecure or self.authenticated:
+        if self.mode == "client" or self.insecure or self.authenticated:
             return
         exposed = [e for e in self.listen if not is_loopback(e)]
         if exposed:
@@ -134,12 +140,12 @@ class BusConfig:
         """The session's config; ``lowlatency``: that of the lockstep line's session
         (:mod:`helisitl.transport.lockstep`), which listens on ``line_listen`` (default: the main one's hosts,
         ports the OS picks) and connects to the lines of ``line_peers`` too."""
-        if self.mode not in ("peer", "client"):
-            raise ValueError(f"bus mode must be 'peer' or 'client', not {self.mode!r}")
+        if self.mode not in BUS_MODES:
+            raise ValueError(f"bus mode must be one of {', '.join(BUS_MODES)}, not {self.mode!r}")
         conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
         connect = list(self.connect)
-        listen = list(self.listen) if self.mode == "peer" else []
+        listen = list(self.listen) if self.mode != "client" else []
         if lowlatency:
             # linked to the process's own main session too when that listens on a known port (a hub): the
             # others learn of this session through it, by gossip; and to the lines already announced,
@@ -229,6 +235,17 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, run_id_required: bool 
     g.add_argument("--no-listen", action="store_true", help="do not listen at all")
     g.add_argument("--bus-mode", choices=("peer", "client"), default="peer")
     g.add_argument("--multicast", action="store_true", help="enable zenoh multicast scouting (off by default)")
+    add_auth_arguments(g)
+    g.add_argument("--no-lockstep-lowlatency", dest="lockstep_lowlatency", action="store_false",
+                   help="the lockstep line on the main zenoh session, not on a low-latency one of its own")  # fmt: skip
+    g.add_argument("--line", choices=LINE_CHOICES, default="auto",
+                   help="the lockstep line: a local socket when the peer is on this host (the same machine, boot, "
+                        "mount and network namespace), else zenoh (auto); the local socket or an error (local); "
+                        "zenoh always (zenoh)")  # fmt: skip
+
+
+def add_auth_arguments(g) -> None:
+    """The authentication options (a process of the run and ``heli-sitl router`` take the same)."""
     g.add_argument("--bus-user", help="zenoh user/password authentication: our user name")
     g.add_argument("--bus-password", help="... and password (or --bus-password-file)")
     g.add_argument("--bus-password-file", metavar="PATH", help="read the password from this file")
@@ -237,23 +254,23 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, run_id_required: bool 
                    help="a zenoh transport/link/tls setting (repeatable), e.g. enable_mtls=true")  # fmt: skip
     g.add_argument("--bus-insecure", action="store_true",
                    help="listen beyond loopback without authentication (anyone reaching it joins the run)")  # fmt: skip
-    g.add_argument("--no-lockstep-lowlatency", dest="lockstep_lowlatency", action="store_false",
-                   help="the lockstep line on the main zenoh session, not on a low-latency one of its own")  # fmt: skip
-    g.add_argument("--line", choices=LINE_CHOICES, default="auto",
-                   help="the lockstep line: a local socket when the peer is on this host, else zenoh (auto); "
-                        "the local socket or an error (local); zenoh always (zenoh)")  # fmt: skip
 
 
-def config_from_args(ns: argparse.Namespace) -> BusConfig:
-    listen = () if ns.no_listen else tuple(ns.listen or ("tcp/127.0.0.1:0",))
+def auth_from_args(ns: argparse.Namespace) -> dict:
+    """The :class:`BusConfig` fields of :func:`add_auth_arguments`'s options."""
     password = getattr(ns, "bus_password", None)
     if getattr(ns, "bus_password_file", None):
         password = Path(ns.bus_password_file).read_text().strip()
     tls = tuple(tuple(item.split("=", 1)) for item in getattr(ns, "bus_tls", ()) if "=" in item)
+    return dict(user=getattr(ns, "bus_user", None), password=password, tls=tls,
+                auth_dictionary=getattr(ns, "bus_auth_dictionary", None),
+                insecure=getattr(ns, "bus_insecure", False))  # fmt: skip
+
+
+def config_from_args(ns: argparse.Namespace) -> BusConfig:
+    listen = () if ns.no_listen else tuple(ns.listen or ("tcp/127.0.0.1:0",))
     config = BusConfig(mode=ns.bus_mode, listen=listen, connect=tuple(ns.connect), multicast=ns.multicast,
-                       user=getattr(ns, "bus_user", None), password=password,
-                       auth_dictionary=getattr(ns, "bus_auth_dictionary", None), tls=tls,
-                       insecure=getattr(ns, "bus_insecure", False),
+                       **auth_from_args(ns),
                        lockstep_lowlatency=getattr(ns, "lockstep_lowlatency", True),
                        line=getattr(ns, "line", "auto"),
                        signing_key=signing_key_from_env())  # fmt: skip

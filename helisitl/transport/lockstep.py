@@ -20,8 +20,10 @@ The ends. Loss on the line is never silent and never fatal at once: the requeste
 (its sequence number too, so the log has each state once) first after :data:`RESEND_FIRST_S` (a lost
 sample costs a few ms, not the whole re-send period), doubling up to the re-send period; an answer that
 does not echo the stamp waited for is dropped as stale; ``max_silent`` re-send periods of silence end the
-exchange (:class:`PeerSilent`). With a deadline (fault injection), a frame whose answer has not been seen
-in time is held instead (``held``), and its late answer dropped as stale. The answerer answers each new
+exchange (:class:`PeerSilent`); ``on_quiet`` hears of a silence once it lasts a re-send period and again when
+the answer comes (a link down between two hosts: simulated time stands still meanwhile). With a deadline
+(fault injection), a frame whose answer has not been seen in time is held instead (``held``), and its late
+answer dropped as stale. The answerer answers each new
 state once, a re-sent one with the same frame again (not logged twice), and counts older ones as stale:
 time never steps back. The decisions are pure methods taking times and stamps; the line's I/O (the put,
 the answer subscription) is injected, so they are tested without a bus (tests/test_lockstep_client.py).
@@ -157,14 +159,16 @@ class LockstepRequester:
     ``put(frame)`` puts on the line; ``answers`` has ``wait(timeout) -> values | None`` and
     ``try_recv() -> values | None`` (a :class:`~helisitl.transport.subscriptions.ValueSubscription`);
     ``counters`` is a dict whose ``resends``, ``stale`` and ``held`` this end counts in;
-    ``silent_error(stamp_us, silent_s)`` is the exception raised once the answerer is given up on."""
+    ``silent_error(stamp_us, silent_s)`` is the exception raised once the answerer is given up on;
+    ``on_quiet(stamp_us, silent_s, back)``, if given, is told once a silence has lasted ``resend_s``
+    (``back`` False) and once the answer came after it (``back`` True)."""
 
     def __init__(self, put, answers, counters: dict, *, stamp: int, resend_s: float = 0.5, max_silent: int = 10,
-                 deadline_s: float | None = None, silent_error=_silent):  # fmt: skip
+                 deadline_s: float | None = None, silent_error=_silent, on_quiet=None):  # fmt: skip
         self._put, self._wait, self._try_recv = put, answers.wait, answers.try_recv
         self.counters, self._stamp = counters, stamp
         self.resend_s, self.max_silent, self.deadline_s = resend_s, max_silent, deadline_s
-        self._silent_error = silent_error
+        self._silent_error, self._on_quiet = silent_error, on_quiet
         self._frame = b""  # the last frame sent, for a re-send
         self._first_wait = self.first_wait()
 
@@ -180,6 +184,12 @@ class LockstepRequester:
     def gives_up(self, silent_s: float) -> bool:
         """Whether ``silent_s`` wall seconds without an answer end the exchange."""
         return silent_s >= self.max_silent * self.resend_s - 1e-9
+
+    def says_quiet(self, silent_s: float, last_wait: float) -> bool:
+        """Whether the silence, ``silent_s`` after a wait of ``last_wait``, has just reached the re-send period
+        (said once per silence)."""
+        period = self.resend_s - 1e-9
+        return self._on_quiet is not None and silent_s >= period > silent_s - last_wait
 
     @staticmethod
     def blocking_wait(left_s: float) -> float:
@@ -210,11 +220,15 @@ class LockstepRequester:
                 silent += wait
                 if self.gives_up(silent):
                     raise self._silent_error(stamp_us, silent)
+                if self.says_quiet(silent, wait):
+                    self._on_quiet(stamp_us, silent, False)
                 counters["resends"] += 1
                 self._put(self._frame)
                 wait = self.next_wait(wait)
                 continue
             if msg[stamp] == stamp_us:
+                if self._on_quiet is not None and silent >= self.resend_s - 1e-9:
+                    self._on_quiet(stamp_us, silent, True)
                 return msg
             counters["stale"] += 1  # an answer to an earlier, re-sent frame
 
