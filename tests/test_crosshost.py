@@ -114,8 +114,8 @@ class Star:
     def output(self, name: str) -> str:
         return (self.directory / f"{name}.out").read_text(errors="replace")
 
-    def client(self, router: str) -> list[str]:
-        return ["--run-id", self.run_id, "--bus-mode", "client", "--no-listen", "--connect", f"tcp/{router}:{PORT}",
+    def client(self, router: str, port: int = PORT) -> list[str]:
+        return ["--run-id", self.run_id, "--bus-mode", "client", "--no-listen", "--connect", f"tcp/{router}:{port}",
                 "--bus-user", USER, "--bus-password", PASSWORD]  # fmt: skip
 
     def link(self, up: bool) -> None:
@@ -164,7 +164,7 @@ def loopback_metrics(tmp_path_factory) -> dict:
 class Flight:
     """Router, recorder and ground station in the middle, the autopilot and the simulator on their hosts."""
 
-    def __init__(self, star: Star, autopilot_args: tuple[str, ...] = ()):
+    def __init__(self, star: Star, autopilot_args: tuple[str, ...] = (), pilot_port: int = PORT):
         self.star, self.log = star, star.directory / "crosshost.mcap"
         auth = star.directory / "users"
         auth.write_text(f"{USER}:{PASSWORD}\n")
@@ -187,7 +187,7 @@ class Flight:
                                    "--stop-when-gone", "launcher")  # fmt: skip
         self.ground = star.start(star.middle, "ground", "tests.test_crosshost", "bring-up", *local)
         self.autopilot = star.start(star.pilot, "autopilot", "autopilot.process", "--scenario", SCENARIO,
-                                    *star.client(star.router_pilot), *autopilot_args)  # fmt: skip
+                                    *star.client(star.router_pilot, pilot_port), *autopilot_args)  # fmt: skip
         _wait_for(lambda: "ready" in star.output("ground"), "the vehicle's bring-up", 240,
                   [self.router, self.recorder, self.ground, self.autopilot])  # fmt: skip
 
@@ -217,7 +217,8 @@ class Flight:
 def _log_lines(log: Path, topic: str) -> list[str]:
     from helisitl.logs.recorder import read_log
 
-    return [str(entry.get("message")) for _, _, entry in read_log(log, topics=[topic])]
+    # in the file's order: read by log time, two lines of one instant came back as one
+    return [str(entry.get("message")) for _, _, entry in read_log(log, topics=[topic], order="file")]
 
 
 def _info(log: Path) -> str:
@@ -285,14 +286,29 @@ def test_the_autopilots_link_down_too_long_ends_both_sides_naming_the_link(star)
     assert "complete" in info and "/raw/1/220/HELI_SIM_TRUTH" in info, info
     said = _log_lines(flight.log, "/log/sim")
     assert any("waiting at t = " in m for m in said) and any("the link is down" in m for m in said), said
+    # (the recorder counts the autopilot's frames that went into the dead link as lost: its exit status says so)
 
 
-@pytest.mark.skipif(shutil.which("tc") is None, reason="no tc(8) for netem")
-def test_5_ms_each_way_slows_the_flight_and_changes_no_metric(star, loopback_metrics):
+def _netem(star: Star) -> bool:
+    """5 ms each way on the autopilot's link by netem; False where the kernel has no netem qdisc."""
+    if shutil.which("tc") is None:
+        return False
     for ns, dev in ((star.pilot, star.pilot_dev), (star.middle, star.pilot_peer)):
-        subprocess.run(["tc", "-n", ns, "qdisc", "add", "dev", dev, "root", "netem", "delay", "5ms"], check=True,
-                       capture_output=True, timeout=30)  # fmt: skip
-    flight = Flight(star)
+        done = subprocess.run(["tc", "-n", ns, "qdisc", "add", "dev", dev, "root", "netem", "delay", "5ms"],
+                              capture_output=True, text=True, timeout=30)  # fmt: skip
+        if done.returncode != 0:
+            return False
+    return True
+
+
+def test_5_ms_each_way_slows_the_flight_and_changes_no_metric(star, loopback_metrics):
+    pilot_port = PORT
+    if not _netem(star):  # this machine's kernel: no netem (sch_netem); the same delay from a relay on the link
+        pilot_port = PORT + 1
+        star.start(star.middle, "delay", "tests.test_crosshost", "delay", f"{star.router_pilot}:{pilot_port}",
+                   f"127.0.0.1:{PORT}", "0.005")  # fmt: skip
+        _wait_for(lambda: "relaying" in star.output("delay"), "the delaying relay", 60)
+    flight = Flight(star, pilot_port=pilot_port)
     sim = flight.fly()
     assert flight.finish(sim) == 0, star.output("sim")
     summary = star.output("sim").rsplit("heli-sim: ", 1)[1]
@@ -346,7 +362,42 @@ def bring_up(argv: list[str]) -> int:
             clock.close()
 
 
+def delay(listen: str, target: str, delay_s: float) -> None:
+    """``delay HOST:PORT HOST:PORT SECONDS``: a TCP relay from ``listen`` to ``target`` that holds every byte
+    ``delay_s`` in each direction, in order (netem's delay, where the kernel has no netem)."""
+    import queue
+    import socket
+    import threading
+
+    def pipe(src, dst):
+        held = queue.Queue()
+
+        def send():
+            while (item := held.get()) is not None:
+                time.sleep(max(0.0, item[0] - time.monotonic()))
+                dst.sendall(item[1])
+            dst.shutdown(socket.SHUT_WR)
+
+        threading.Thread(target=send, daemon=True).start()
+        while data := src.recv(65536):
+            held.put((time.monotonic() + delay_s, data))
+        held.put(None)
+
+    host, port = listen.rsplit(":", 1)
+    server = socket.create_server((host, int(port)))
+    print("relaying", flush=True)
+    while True:
+        conn, _ = server.accept()
+        up = socket.create_connection(tuple(target.rsplit(":", 1)))
+        for s in (conn, up):
+            s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        threading.Thread(target=pipe, args=(conn, up), daemon=True).start()
+        threading.Thread(target=pipe, args=(up, conn), daemon=True).start()
+
+
 if __name__ == "__main__":
     if sys.argv[1:2] == ["bring-up"]:
         sys.exit(bring_up(sys.argv[2:]))
+    if sys.argv[1:2] == ["delay"] and len(sys.argv) == 5:
+        sys.exit(delay(sys.argv[2], sys.argv[3], float(sys.argv[4])))
     sys.exit("usage: python -m tests.test_crosshost bring-up --run-id ID [bus options]")

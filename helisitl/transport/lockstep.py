@@ -141,7 +141,10 @@ class LockstepLine:
         """Close the line's session (before the main one, which holds the announcements)."""
         if self.session is not None:
             self.waker.close()
-            self.session.close()
+            try:
+                self.session.close()
+            except zenoh.ZError:  # it timed out: the link is down (another host), nothing more can go on it
+                pass
 
 
 class PeerSilent(RuntimeError):
