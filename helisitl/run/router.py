@@ -5,7 +5,7 @@
 A zenoh session in mode ``router`` (nothing to install beyond this package: ``zenohd`` is not on PyPI), in the
 foreground until SIGINT or SIGTERM. Every process of the run is then a *client* of it (``--bus-mode client
 --connect tcp/ROUTER:PORT``): a router forwards everything between its clients, but does not broker between
-peers that cannot link to each other directly (measured: docs/ARCHITECTURE.md, "Across hosts").
+peers that cannot link to each other directly (measured: ARCHITECTURE.md, Across hosts).
 
 It listens on loopback (``tcp/127.0.0.1:7447``) unless told otherwise, and beyond loopback only with
 authentication (``--bus-auth-dictionary`` of the clients' user:password lines, or TLS with client certificates)

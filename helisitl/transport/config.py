@@ -9,7 +9,7 @@ then learns the others' listening ports from the hub by gossip and connects to t
 runs use different ports and run ids and so never meet. Across machines that cannot all reach each other, run
 every process as a ``client`` of one zenoh router (``heli-sitl router``, :mod:`helisitl.run.router`, a session in
 mode ``router``): a router forwards everything between its clients, but it does not broker between *peers* that
-cannot link directly (measured: docs/ARCHITECTURE.md, "Across hosts").
+cannot link directly (measured: ARCHITECTURE.md, Across hosts).
 
 Flow control (no silent loss, no stalled publisher): zenoh's DROP congestion control with a deeper link
 queue than zenoh's default and a longer wait for room (:data:`QUEUE_BATCHES`, :data:`DROP_WAIT_US`; see
