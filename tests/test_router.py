@@ -79,3 +79,27 @@ def test_the_link_watch_starts_with_the_first_state_and_names_the_link():
         watch.check(2, 109.0)
     with pytest.raises(ValueError):
         LinkWatch(0.0, str)
+
+
+def test_the_requester_says_a_silence_once_and_its_end_and_answers_the_same_frame():
+    from helisitl.transport.lockstep import LockstepRequester
+
+    class Answers:  # silent for the first 40 waits (a link down), then the answer echoing stamp 8000
+        def __init__(self):
+            self.waits = 0
+
+        def wait(self, timeout):
+            self.waits += 1
+            return None if self.waits <= 40 else (8000,)
+
+        def try_recv(self):
+            return None
+
+    said, sent = [], []
+    counters = {"resends": 0, "stale": 0, "held": 0}
+    req = LockstepRequester(sent.append, Answers(), counters, stamp=0, resend_s=0.001, max_silent=1000,
+                            on_quiet=lambda t, s, back: said.append((t, back)))  # fmt: skip
+    req.send(b"state")
+    assert req.await_answer(8000, 0.0) == (8000,)
+    assert said == [(8000, False), (8000, True)]
+    assert set(sent) == {b"state"} and counters["resends"] == 40
