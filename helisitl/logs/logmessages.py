@@ -59,6 +59,7 @@ class LogReader:
         self.metadata: dict[str, dict[str, str]] = {}  # Metadata records by name
         self.truncated = True
         self._parts: list[LogReader] | None = None
+        self._unknown = 0  # messages of a channel not defined before them (skipped)
         if not self.path.exists():
             return  # reading it raises FileNotFoundError (a caller may wait for the file to appear)
         paths = [self.path] if _one_file else parts_of(self.path)
@@ -101,7 +102,10 @@ class LogReader:
         """(topic, log_time, data) of a wanted message record, else None."""
         channel_id, log_time, payload = message_at(data, start, end)
         channel = self._channels.get(channel_id)
-        if channel is None or not self._wanted(channel.topic):
+        if channel is None:
+            self._unknown += 1  # a channel not defined (yet): see _in_time_order
+            return None
+        if not self._wanted(channel.topic):
             return None
         if channel.message_encoding == "json":
             return channel.topic, log_time, json.loads(payload)
@@ -133,22 +137,44 @@ class LogReader:
     def _in_time_order(self, buf):
         """A merge of the chunks by their earliest log time, then of their messages by (log time, chunk offset,
         position): the order of mcap's own reader, with one chunk's messages in the queue at a time unless
-        chunks overlap in time."""
-        queue = []
+        chunks overlap in time.
+
+        A Channel record comes before its first message in the file, not in time: a chunk read ahead of its
+        turn in the file (its earliest time is before an earlier chunk's) may use a channel an earlier chunk
+        defines. When one does, the earlier chunks' channels are noted and the chunk read again
+        (:meth:`_channels_before`; without it, its messages of that channel were skipped)."""
+        queue, records = [], []
         try:
             for offset, opcode, start, end in self._top_level(buf):
                 first_ns = chunk_at(buf, start, end).start_ns if opcode == OP_CHUNK else message_at(buf, start, end)[1]
-                queue.append((first_ns, offset, -1, (opcode, start, end)))
+                queue.append((first_ns, offset, -1, len(records)))
+                records.append((opcode, start, end))
             heapq.heapify(queue)
+            noted = [0]  # the records before this one have had their channels noted
             while queue:
                 _t, offset, index, item = heapq.heappop(queue)
                 if index >= 0:
                     yield item
                     continue
-                for position, message in self._records(buf, *item):
+                unknown = self._unknown
+                messages = list(self._records(buf, *records[item]))
+                if self._unknown > unknown and noted[0] < item:
+                    self._channels_before(buf, records, item, noted)
+                    messages = list(self._records(buf, *records[item]))
+                for position, message in messages:
                     heapq.heappush(queue, (message[1], offset, position, message))
         except (Damaged, struct.error):  # a chunk that does not unpack: the readable part ends before it
             self.truncated = True
+
+    def _channels_before(self, buf, records, k: int, noted: list) -> None:
+        """Note the channels the records before ``records[k]`` define (those chunks decompressed once more)."""
+        for opcode, start, end in records[noted[0] : k]:
+            if opcode == OP_CHUNK:
+                data = decompress(buf, chunk_at(buf, start, end))
+                for inner, first, last in walk(data):
+                    if inner == OP_CHANNEL:
+                        self._note_channel(data, first, last)
+        noted[0] = max(noted[0], k + 1)
 
     def __iter__(self):
         if self._parts is not None:
