@@ -69,7 +69,8 @@ def client_main(url: str) -> int:
             print("subscribed", flush=True)  # the benchmark waits for this line
         subscribed.update(fresh)
         stop.wait(0.2)
-    print(json.dumps({"topics": len(subscribed), "messages": sum(client.counts.values())}), flush=True)
+    counts = dict(client.counts)
+    print(json.dumps({"topics": len(subscribed), "messages": sum(counts.values()), "counts": counts}), flush=True)
     client.close()
     return 0
 

@@ -12,7 +12,7 @@ from helisitl.protocol import dialect
 from helisitl.protocol.constants import AUTOPILOT_COMPID, HELI_RESULT_ACCEPTED, HELI_RESULT_INVERTED, SIM_COMPID
 from helisitl.transport import bus as busmod
 from helisitl.transport.live import topics
-from helisitl.transport.live.feed import LiveFeed
+from helisitl.transport.live.feed import LiveFeed, parse_rate
 from helisitl.transport.live.scene import Scene
 from helisitl.transport.live.server import check_exposure, parse_address
 
@@ -51,33 +51,81 @@ def _key(sysid, compid, name):
     return f"heli/r/{sysid}/{compid}/mav/{name}"
 
 
-def test_feed_decimates_streams_never_events_and_keeps_simulated_time():
-    feed = LiveFeed(rate_hz=10.0)
+def _fly_feed(feed, speed, seconds=2.0):
+    """``seconds`` of simulated time at 1 kHz (ODOMETRY each step, SYSTEM_TIME every 20, a STATUSTEXT every 100)
+    with the wall clock at ``speed`` times it, flushed as the live process does; then one last flush."""
     sim, ap = _mav(1, SIM_COMPID), _mav(1, AUTOPILOT_COMPID)
     published = []
-    for k in range(1000):  # one simulated second at 1 kHz
+    q = [1.0, 0.0, 0.0, 0.0]
+    for k in range(round(seconds * 1000)):
         t_us = k * 1000
         if k % 20 == 0:
             published += feed.sample(_key(1, SIM_COMPID, "SYSTEM_TIME"),
                                      sim.system_time_encode(t_us, t_us // 1000).pack(sim))  # fmt: skip
-        q = [1.0, 0.0, 0.0, 0.0]
         odo = sim.odometry_encode(t_us, 1, 12, 1.0, 2.0, -10.0, q, 0, 0, 0, 0, 0, 0, [float("nan")] * 21,
                                   [float("nan")] * 21, 0, 0, 0)  # fmt: skip
         published += feed.sample(_key(1, SIM_COMPID, "ODOMETRY"), odo.pack(sim))
         if k % 100 == 0:
             published += feed.sample(_key(1, AUTOPILOT_COMPID, "STATUSTEXT"),
                                      ap.statustext_encode(6, f"event {k}".encode()).pack(ap))  # fmt: skip
+        now = round(t_us * 1000 / speed)
+        if feed.due(now):
+            published += feed.flush(now)
+    published += feed.flush(round(seconds * 1e9 / speed) + 10**9)
     by_topic = {}
     for p in published:
         by_topic.setdefault(p.topic, []).append(p)
-    assert len(by_topic["/mav/1/220/ODOMETRY"]) == 10  # 10 Hz of simulated time
-    assert len(by_topic["/mav/1/1/STATUSTEXT"]) == 10  # every event
-    assert feed.clock_ns == 980_000_000  # the simulator's SYSTEM_TIME, nothing else
+    return published, by_topic
+
+
+@pytest.mark.parametrize("speed", [2.0, 20.0])
+def test_feed_serves_each_stream_at_the_wall_rate_its_newest_message_and_every_event(speed):
+    feed = LiveFeed(rate_hz=10.0)
+    published, by_topic = _fly_feed(feed, speed)
+    wall_s = 2.0 / speed
     odo = by_topic["/mav/1/220/ODOMETRY"]
-    assert [p.log_ns for p in odo] == [k * 100_000_000 for k in range(10)]
+    # 10 a wall second at any speed-up (one per flush, and the last flush's), of 2000 frames
+    assert len(odo) == round(10 * wall_s) + 1 and feed.stats.decimated >= 2000 - len(odo)
+    assert odo[-1].log_ns == 1_999_000_000  # the newest, at its own stamp: the view ends where the run is
+    assert [p.log_ns for p in odo] == sorted(p.log_ns for p in odo)
+    assert len(by_topic["/mav/1/1/STATUSTEXT"]) == 20  # every event, as it came
+    assert [json.loads(p.data)["text"] for p in by_topic["/mav/1/1/STATUSTEXT"]][:2] == ["event 0", "event 100"]
+    assert feed.clock_ns == 1_980_000_000  # the simulator's SYSTEM_TIME, nothing else
+    assert len(by_topic["/scene/trail"]) <= 4 * wall_s + 2  # the whole line, a few times a wall second
+    assert len(by_topic["/scene/pose"]) == len(odo)
     for p in published:
         assert not problems(json.loads(p.data), p.schema), p.topic
     assert {p.schema_name for p in published if p.topic in WELL_KNOWN} >= {"foxglove.PoseInFrame"}
+
+
+def test_feed_at_rate_all_serves_every_message_as_it_comes():
+    feed = LiveFeed(rate_hz=parse_rate("all"))
+    _published, by_topic = _fly_feed(feed, 20.0, seconds=0.5)
+    assert len(by_topic["/mav/1/220/ODOMETRY"]) == 500 and feed.stats.decimated == 0
+    assert len(by_topic["/scene/pose"]) == 5  # the scene's own rate: 10 a simulated second
+    assert feed.due(0) and feed.flush(0) == []
+
+
+def test_the_display_rate_is_hz_or_all():
+    assert parse_rate("60") == 60.0 and parse_rate("all") is None and parse_rate("0") is None
+    for bad in ("-5", "fast", "nan"):
+        with pytest.raises(ValueError, match="Hz"):
+            parse_rate(bad)
+
+
+def test_a_bad_frame_held_for_display_is_refused_when_served_and_the_next_good_one_is():
+    feed = LiveFeed(rate_hz=10.0)
+    sim = _mav(1, SIM_COMPID)
+    good = [sim.attitude_encode(ms, 0.1, 0.2, 0.3, 0, 0, 0).pack(sim) for ms in (10, 20, 30)]
+    assert feed.sample(_key(1, SIM_COMPID, "ATTITUDE"), good[0]) == []  # periodic: held
+    broken = bytearray(good[1])
+    broken[-1] ^= 0xFF  # its CRC
+    feed.sample(_key(1, SIM_COMPID, "ATTITUDE"), bytes(broken))  # replaces the held one
+    assert feed.flush(0) == [] and feed.stats.bad == 1 and feed.counters.bad_crc == 1
+    feed.sample(_key(1, SIM_COMPID, "ATTITUDE"), good[2])
+    assert feed.flush(50_000_000) == []  # not due yet
+    (served,) = feed.flush(100_000_000)
+    assert json.loads(served.data)["time_boot_ms"] == 30 and feed.clock_ns is None
 
 
 def test_feed_counts_junk_and_changes_nothing():

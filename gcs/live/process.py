@@ -15,6 +15,7 @@ A vehicle that does not answer leaves the scene without them (a warning on stder
 
 from __future__ import annotations
 
+import argparse
 import signal
 import sys
 import threading
@@ -23,7 +24,7 @@ import uuid
 
 from helisitl.protocol.constants import FRAME_LOCAL_NED, GCS_COMPID, GCS_SYSID
 from helisitl.transport.bus import Bus, config_from_args, run_key
-from helisitl.transport.live.feed import DISPLAY_RATE_HZ, LiveFeed
+from helisitl.transport.live.feed import DISPLAY_RATE_HZ, LiveFeed, parse_rate
 from helisitl.transport.live.server import DEFAULT_HOST, DEFAULT_PORT, LiveServer, parse_address
 
 INBOX_CAPACITY = 1 << 15  # samples held between two drains; lossy: the newest are kept
@@ -39,15 +40,23 @@ def add_live_arguments(parser) -> None:
                         help="let the viewer arm, change mode, set boundaries, trajectories and gains")  # fmt: skip
     parser.add_argument("--live-insecure", action="store_true",
                         help="allow a host beyond loopback (the live view has no authentication)")  # fmt: skip
-    parser.add_argument("--live-rate", type=float, default=DISPLAY_RATE_HZ, metavar="HZ",
-                        help=f"messages per simulated second of each periodic stream (default {DISPLAY_RATE_HZ:g}; "
-                        "events are never decimated)")  # fmt: skip
+    parser.add_argument("--live-rate", type=_rate, default=DISPLAY_RATE_HZ, metavar="HZ",
+                        help=f"messages per wall second of each periodic channel, the newest each time (default "
+                        f"{DISPLAY_RATE_HZ:g}, at any speed-up; 'all' or 0: every message; events are never "
+                        "decimated)")  # fmt: skip
+
+
+def _rate(text: str) -> float | None:
+    try:
+        return parse_rate(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 class LiveView:
     """A run's bus served live; :meth:`run` until :meth:`stop`."""
 
-    def __init__(self, bus, host: str, port: int, *, rate_hz: float = DISPLAY_RATE_HZ, control: bool = False,
+    def __init__(self, bus, host: str, port: int, *, rate_hz: float | None = DISPLAY_RATE_HZ, control: bool = False,
                  insecure: bool = False, sysid: int = 1):  # fmt: skip
         self.bus = bus
         self.feed = LiveFeed(rate_hz, vehicle_sysid=sysid)
@@ -89,7 +98,10 @@ class LiveView:
         feed, publish = self.feed, self.server.publish
         for key, payload in samples:
             publish(feed.sample(key, payload))
-        self.server.broadcast_time(feed.clock_ns)
+        now = time.monotonic_ns()
+        if feed.due(now):  # the periodic channels and the time, at the display rate of the wall clock
+            publish(feed.flush(now))
+            self.server.broadcast_time(feed.clock_ns)
         return len(samples)
 
     def run(self) -> None:
@@ -133,8 +145,6 @@ def serve(a) -> int:
 
 
 def build_parser():
-    import argparse
-
     from helisitl.transport.bus import add_bus_arguments
 
     ap = argparse.ArgumentParser(prog="heli-gcs live", description="serve a running run to the Foxglove app "

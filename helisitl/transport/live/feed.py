@@ -1,9 +1,10 @@
 """Bus samples into the live view's publications, without the bus or the server (sans-IO).
 
 :meth:`LiveFeed.sample` takes one bus sample (key and payload, as the recorder takes them) and returns what
-to publish: the JSON twin of each good frame on the recorder's channel (``/mav/<s>/<c>/<NAME>``, schema and
-JSON from :mod:`helisitl.protocol.jsonform`, the code the recorder's twins come from), each process log line
-as ``foxglove.Log``, and the 3-D scene (:mod:`.scene`) those frames move.
+to publish now; :meth:`LiveFeed.flush` returns what the wall clock (given, in ns) makes due. The channels are
+the recorder's: the JSON twin of each good frame on ``/mav/<s>/<c>/<NAME>`` (schema and JSON from
+:mod:`helisitl.protocol.jsonform`, the code the recorder's twins come from), each process log line as
+``foxglove.Log``, and the 3-D scene (:mod:`.scene`) those frames move.
 
 Time is simulated time. The clock is the newest ``time_unix_usec`` of the simulator's own SYSTEM_TIME (key
 and frame ids ``<sysid>/SIM_COMPID``; a jump of more than :data:`MAX_CLOCK_STEP_NS` is refused, as the
@@ -11,10 +12,18 @@ recorder refuses it); nothing else moves it. A message is published at its own s
 the recorder's window around the clock (:data:`STAMP_AHEAD_NS`, :data:`STAMP_BEHIND_NS`), else at the clock,
 and never before the last message of its topic.
 
-Display decimation: the periodic streams (:data:`DECIMATED_MESSAGES`) get the first message of each
-``1/rate_hz`` slot of simulated time per topic (:data:`DISPLAY_RATE_HZ` by default); every other message
-(STATUSTEXT, the acks, HEARTBEAT and its mode changes, parameters, mission traffic) is published every time,
-as the recorder keeps a twin of each: an event is never decimated away.
+Display rate, in wall-clock time: each periodic channel (the streams of :data:`PERIODIC_MESSAGES` and the
+scene) is served at most ``rate_hz`` times a wall second (:data:`DISPLAY_RATE_HZ`, a screen's refresh; the
+trail at most :data:`TRAIL_RATE_HZ`), its newest message each time: a frame that a newer one of its channel
+replaces before the channel is due is never checked, decoded or encoded. Why wall time: the run's message
+rate grows with its speed-up (at x12 the 250 Hz loop is ~3,000 frames a wall second per stream) and so did
+the view's cost when it decimated in simulated time: three viewers took 27 % of the flight's speed (x8.4 for
+x11.5). Bounded by the wall clock, the cost is the same at any speed-up; what a viewer gives up is points:
+at x12 a plot of a stream shows 5 points a simulated second (the log has every frame). ``rate_hz`` None
+(``--live-rate all`` or ``0``) serves every message as it comes. Every other message (STATUSTEXT, the acks,
+HEARTBEAT and its mode changes, parameters, mission traffic) is published as it comes, as the recorder keeps
+a twin of each: an event is never decimated away. A held frame is checked when it is served: one that fails
+is counted and its channel shows nothing until the next.
 """
 
 from __future__ import annotations
@@ -30,15 +39,17 @@ from helisitl.protocol.frames import (
     FrameDecoder,
     LinkCounters,
     frame_length,
+    message_id,
     split_frames,
 )
 from helisitl.protocol.jsonform import layouts
 
-from .scene import SCENE_INPUTS, Scene
-from .topics import FOXGLOVE_LOG_SCHEMA, Publication, json_topic, log_topic
+from .scene import SCENE_INPUTS, Scene, scene_publication
+from .topics import FOXGLOVE_LOG_SCHEMA, SCENE_TRAIL, Publication, json_topic, log_topic
 
-DISPLAY_RATE_HZ = 25.0  # a plot of the loop's signals needs no more; the log keeps every frame
-DECIMATED_MESSAGES = frozenset({
+DISPLAY_RATE_HZ = 60.0  # messages a wall second per periodic channel: a screen's refresh
+TRAIL_RATE_HZ = 4.0  # the trail's whole line (~600 poses) is re-sent each time: a few a second draw it
+PERIODIC_MESSAGES = frozenset({
     "ODOMETRY", "HIL_ACTUATOR_CONTROLS", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH",  # every step
     "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "VFR_HUD", "SYSTEM_TIME",  # telemetry streams
 })  # fmt: skip
@@ -50,41 +61,47 @@ MAX_TOPICS = 1 << 14  # keys are any sender's choice: the bookkeeping stays boun
 
 @dataclasses.dataclass
 class FeedStats:
-    frames: int = 0  # good frames seen
+    frames: int = 0  # frames seen (a periodic one is checked only when served)
     published: int = 0  # JSON messages returned (scene included)
-    decimated: int = 0  # good frames not published (display rate)
+    decimated: int = 0  # frames replaced by a newer one of their channel before it was due (display rate)
     bad: int = 0  # frames that failed the checks, and samples on keys of no known kind
     logs: int = 0
 
 
 class _Topic:
-    __slots__ = ("last_ns", "period", "slot")
+    """One JSON channel: its name, whether it is periodic, and the last log time published on it."""
 
-    def __init__(self, period: int):
-        self.period, self.slot, self.last_ns = period, -1, 0
+    __slots__ = ("last_ns", "layout", "name", "periodic", "source")
 
-    def due(self, t: int) -> bool:
-        if not self.period:
-            return True
-        slot = t // self.period
-        if slot == self.slot:
-            return False
-        self.slot = slot
-        return True
+    def __init__(self, name: str, layout, source: tuple[int, int], periodic: bool):
+        self.name, self.layout, self.source, self.periodic, self.last_ns = name, layout, source, periodic, 0
 
 
 def display_period(rate_hz: float | None) -> int:
-    """ns between two published messages of a decimated topic; 0 (every message) for None or infinity."""
-    if rate_hz is None or rate_hz == float("inf"):
+    """Wall ns between two messages of a periodic channel; 0 (every message) for None, 0 or infinity."""
+    if rate_hz is None or rate_hz == 0 or rate_hz == float("inf"):
         return 0
     if not rate_hz > 0:
-        raise ValueError(f"a display rate is a positive number of Hz, not {rate_hz!r}")
+        raise ValueError(f"a display rate is a positive number of Hz (0 or 'all': every message), not {rate_hz!r}")
     return max(1, round(1e9 / rate_hz))
+
+
+def parse_rate(text: str) -> float | None:
+    """``--live-rate``: Hz, or ``all``/``0`` for every message (None); ValueError for anything else."""
+    if str(text).strip().lower() == "all":
+        return None
+    try:
+        rate = float(text)
+    except ValueError:
+        raise ValueError(f"--live-rate is a number of Hz or 'all', not {text!r}") from None
+    display_period(rate)
+    return None if rate == 0 else rate
 
 
 class LiveFeed:
     def __init__(self, rate_hz: float | None = DISPLAY_RATE_HZ, *, vehicle_sysid: int = 1, scene: Scene | None = None):
         self.period = display_period(rate_hz)
+        self.trail_period = max(self.period, display_period(TRAIL_RATE_HZ)) if self.period else 0
         self.stats = FeedStats()
         self.counters = LinkCounters()
         self.scene = scene if scene is not None else Scene()
@@ -92,8 +109,13 @@ class LiveFeed:
         self._clock_key = (vehicle_sysid, SIM_COMPID)
         self._decoder = FrameDecoder(self.counters)
         self._layouts = layouts()
-        self._topics: dict[str, _Topic] = {}
+        self._topics: dict[tuple[int, int, int], _Topic] = {}  # (sysid, compid, msgid) -> its channel
+        self._log_topics: dict[str, _Topic] = {}
+        self._keys: dict[str, tuple] = {}  # bus key -> what it carries (its parse, made once)
         self._schemas: dict[int, dict] = {}  # msgid -> its JSON Schema, made once
+        self._held: dict[_Topic, bytes] = {}  # periodic channel -> its newest frame, not yet checked
+        self._held_scene: dict[str, tuple[dict, int]] = {}  # scene topic -> its newest (body, log ns)
+        self._due_ns = self._trail_due_ns = 0
 
     # -- time -------------------------------------------------------------------------------
     def _move_clock(self, stamp: int) -> None:
@@ -113,60 +135,129 @@ class LiveFeed:
         topic.last_ns = t
         return t
 
-    def _topic(self, name: str, decimated: bool) -> _Topic:
-        topic = self._topics.get(name)
+    def _topic(self, sysid: int, compid: int, msgid: int, layout) -> _Topic:
+        key = (sysid, compid, msgid)
+        topic = self._topics.get(key)
         if topic is None:
-            topic = _Topic(self.period if decimated else 0)
+            name = json_topic(sysid, compid, layout.name)
+            topic = _Topic(name, layout, (sysid, compid), layout.name in PERIODIC_MESSAGES)
             if len(self._topics) < MAX_TOPICS:
-                self._topics[name] = topic
+                self._topics[key] = topic
         return topic
 
     # -- samples ----------------------------------------------------------------------------
     def sample(self, key: str, payload: bytes) -> list[Publication]:
-        """What one bus sample ``heli/<run>/<s>/<c>/mav/<NAME>`` or ``heli/<run>/log/<name>`` publishes."""
-        parts = key.split("/")
-        if len(parts) == 6 and parts[4] == "mav" and parts[2].isdigit() and parts[3].isdigit():
+        """What one bus sample ``heli/<run>/<s>/<c>/mav/<NAME>`` or ``heli/<run>/log/<name>`` publishes now."""
+        kind = self._keys.get(key)
+        if kind is None:
+            kind = _key_kind(key)
+            if len(self._keys) < MAX_TOPICS:
+                self._keys[key] = kind
+        if kind[0] == "mav":
             out: list[Publication] = []
             for frame in _sample_frames(payload):
-                self._frame(int(parts[2]), int(parts[3]), frame, out)
+                self._frame(kind[1], kind[2], frame, out)
             return out
-        if len(parts) == 4 and parts[2] == "log":
-            return [self._log(parts[3], payload)]
+        if kind[0] == "log":
+            return [self._log(kind[1], payload)]
         self.stats.bad += 1
         return []
 
     def _frame(self, sysid: int, compid: int, frame: bytes, out: list) -> None:
-        msgid = self._decoder.validate(frame)
-        if msgid is None:
+        self.stats.frames += 1
+        layout = self._layouts.get(message_id(frame)) if len(frame) > HEADER_V2 else None
+        if layout is None:  # short, or no id of the dialect: the full check says what is wrong with it
+            msgid = self._decoder.validate(frame)
+            if msgid is None:
+                self.stats.bad += 1
+            else:  # a good MAVLink 1 frame shorter than a MAVLink 2 header
+                self._serve(self._topic(sysid, compid, msgid, self._layouts[msgid]), frame, out, checked=True)
+            return
+        topic = self._topic(sysid, compid, layout.msgid, layout)
+        name = layout.name
+        if (self.period and topic.periodic and name not in SCENE_INPUTS
+                and not (name == "SYSTEM_TIME" and topic.source == self._clock_key)):  # fmt: skip
+            if topic in self._held:
+                self.stats.decimated += 1
+            self._held[topic] = frame
+            return
+        if topic.periodic and self.period:  # the clock, or a scene input: looked at now, served when due
+            stamp = layout.stamp(_payload(frame))
+            if name == "SYSTEM_TIME" or self.scene.wants(name, topic.source, self._peek_time(topic, stamp)):
+                if self._decoder.validate(frame) is None:
+                    self.stats.bad += 1
+                    return
+                if name == "SYSTEM_TIME":
+                    self._clock(topic, stamp, frame)
+                else:
+                    self._to_scene(topic, frame, self._log_time(topic, stamp))
+            if topic in self._held:
+                self.stats.decimated += 1
+            self._held[topic] = frame
+            return
+        self._serve(topic, frame, out, checked=False)
+
+    def _peek_time(self, topic: _Topic, stamp: int | None) -> int:
+        last = topic.last_ns
+        t = self._log_time(topic, stamp)
+        topic.last_ns = last
+        return t
+
+    def _clock(self, topic: _Topic, stamp: int | None, frame: bytes) -> None:
+        own_ids = (frame[5], frame[6]) if frame[0] == MAGIC_V2 else (frame[3], frame[4])
+        if stamp is not None and own_ids == self._clock_key:
+            self._move_clock(stamp)
+
+    def _to_scene(self, topic: _Topic, frame: bytes, t: int) -> None:
+        fields = topic.layout.to_dict(topic.layout.unpack(_payload(frame)))
+        for scene_topic, body in self.scene.update(topic.layout.name, topic.source, fields, t):
+            self._held_scene[scene_topic] = (body, t)
+
+    def _serve(self, topic: _Topic, frame: bytes, out: list, *, checked: bool) -> None:
+        """The JSON twin of ``frame`` (and, unheld, the scene it moves) into ``out``."""
+        if not checked and self._decoder.validate(frame) is None:
             self.stats.bad += 1
             return
-        self.stats.frames += 1
-        layout = self._layouts[msgid]
-        header = HEADER_V2 if frame[0] == MAGIC_V2 else HEADER_V1
-        payload = frame[header : header + frame[1]]
+        layout = topic.layout
+        payload = _payload(frame)
         stamp = layout.stamp(payload)
-        own_ids = (frame[5], frame[6]) if frame[0] == MAGIC_V2 else (frame[3], frame[4])
-        if layout.name == "SYSTEM_TIME" and stamp is not None and (sysid, compid) == own_ids == self._clock_key:
-            self._move_clock(stamp)
-        name = json_topic(sysid, compid, layout.name)
-        topic = self._topic(name, layout.name in DECIMATED_MESSAGES)
+        if layout.name == "SYSTEM_TIME" and topic.source == self._clock_key:
+            self._clock(topic, stamp, frame)
         t = self._log_time(topic, stamp)
-        wanted = layout.name in SCENE_INPUTS
-        due = topic.due(t)
-        if not (due or wanted):
-            self.stats.decimated += 1
-            return
         items = layout.unpack(payload)
-        made = []
-        if due:
-            schema = self._schemas.get(msgid) or self._schemas.setdefault(msgid, layout.json_schema())
-            made.append(Publication(name, f"mavlink.{layout.name}", schema, layout.to_json(items), t))
-        else:
-            self.stats.decimated += 1
-        if wanted:
-            made += self.scene.note(layout.name, (sysid, compid), layout.to_dict(items), t)
-        self.stats.published += len(made)
-        out += made
+        schema = self._schemas.get(layout.msgid) or self._schemas.setdefault(layout.msgid, layout.json_schema())
+        out.append(Publication(topic.name, f"mavlink.{layout.name}", schema, layout.to_json(items), t))
+        made = 1
+        if layout.name in SCENE_INPUTS and not (self.period and topic.periodic):
+            scene = self.scene.update(layout.name, topic.source, layout.to_dict(items), t)
+            out += [scene_publication(scene_topic, body, t) for scene_topic, body in scene]
+            made += len(scene)
+        self.stats.published += made
+
+    # -- the wall clock ---------------------------------------------------------------------
+    def due(self, now_ns: int) -> bool:
+        """Whether the periodic channels are due at wall time ``now_ns`` (always, serving every message)."""
+        return not self.period or now_ns >= self._due_ns
+
+    def flush(self, now_ns: int) -> list[Publication]:
+        """The newest held message of each periodic channel, when they are due at wall time ``now_ns``."""
+        if not self.period or now_ns < self._due_ns:
+            return []
+        self._due_ns = now_ns + self.period
+        out: list[Publication] = []
+        held, self._held = self._held, {}
+        for topic, frame in held.items():
+            self._serve(topic, frame, out, checked=False)
+        trail_due = now_ns >= self._trail_due_ns
+        for scene_topic, (body, t) in list(self._held_scene.items()):
+            if scene_topic == SCENE_TRAIL and not trail_due:
+                continue
+            out.append(scene_publication(scene_topic, body, t))
+            self.stats.published += 1
+            del self._held_scene[scene_topic]
+        if trail_due:
+            self._trail_due_ns = now_ns + self.trail_period
+        return out
 
     def _log(self, process: str, payload: bytes) -> Publication:
         try:
@@ -178,7 +269,12 @@ class LiveFeed:
         stamp = record.get("time_usec")
         stamp = stamp * 1000 if isinstance(stamp, int) and not isinstance(stamp, bool) and stamp >= 0 else None
         name = log_topic(process)
-        t = self._log_time(self._topic(name, False), stamp)
+        topic = self._log_topics.get(name)
+        if topic is None:
+            topic = _Topic(name, None, (0, 0), False)
+            if len(self._log_topics) < MAX_TOPICS:
+                self._log_topics[name] = topic
+        t = self._log_time(topic, stamp)
         entry = {"timestamp": {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000},
                  "level": _small_int(record.get("level", 2)), "message": str(record.get("message", "")),
                  "name": str(record.get("name", "")), "file": str(record.get("file", "")),
@@ -186,6 +282,22 @@ class LiveFeed:
         self.stats.logs += 1
         self.stats.published += 1
         return Publication(name, "foxglove.Log", FOXGLOVE_LOG_SCHEMA, json.dumps(entry), t)
+
+
+def _key_kind(key: str) -> tuple:
+    """("mav", sysid, compid) for ``heli/<run>/<s>/<c>/mav/<NAME>``, ("log", name) for ``heli/<run>/log/<name>``,
+    ("bad",) for anything else."""
+    parts = key.split("/")
+    if len(parts) == 6 and parts[4] == "mav" and parts[2].isdigit() and parts[3].isdigit():
+        return ("mav", int(parts[2]), int(parts[3]))
+    if len(parts) == 4 and parts[2] == "log":
+        return ("log", parts[3])
+    return ("bad",)
+
+
+def _payload(frame: bytes) -> bytes:
+    header = HEADER_V2 if frame[0] == MAGIC_V2 else HEADER_V1
+    return frame[header : header + frame[1]]
 
 
 def _small_int(value) -> int:

@@ -12,6 +12,9 @@ frame and a logged twin move the scene alike) and returns the scene messages it 
 - ``/scene/tf`` (foxglove.FrameTransform): the NED frame under Foxglove's z-up ``world``.
 
 Each at most :data:`SCENE_RATE_HZ` times a simulated second; the transform once a simulated second.
+:meth:`Scene.wants` says, before a message is decoded, whether it would make anything (the live feed decodes
+only those); :meth:`Scene.update` returns the bodies unencoded, for a caller that sends only the newest of them
+(the trail is ~60 kB of JSON: encoding each one is the scene's whole cost).
 """
 
 from __future__ import annotations
@@ -55,6 +58,11 @@ def odometry_quaternion(q) -> dict:
     return {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])}
 
 
+def scene_publication(topic: str, body: dict, t_ns: int) -> Publication:
+    """A scene message encoded, under its well-known schema."""
+    return Publication(topic, SCENE_SCHEMAS[topic]["title"], SCENE_SCHEMAS[topic], json.dumps(body), t_ns)
+
+
 def _finite(values) -> bool:
     return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
 
@@ -72,6 +80,18 @@ class Scene:
 
     def note(self, name: str, source: tuple[int, int], msg: dict, t_ns: int) -> list:
         """The scene messages ``msg`` (fields of ``name`` from ``source`` = (sysid, compid)) makes due."""
+        return [scene_publication(topic, body, t_ns) for topic, body in self.update(name, source, msg, t_ns)]
+
+    def wants(self, name: str, source: tuple[int, int], t_ns: int) -> bool:
+        """Whether :meth:`update` of this message at ``t_ns`` would do anything (nothing changes)."""
+        if name == "ODOMETRY":
+            return source == (self.vehicle, SIM_COMPID) and t_ns // self.period != self._slots[SCENE_POSE]
+        if name == "HELI_CTRL_POS":
+            return source[0] == self.vehicle and t_ns // self.period != self._slots[SCENE_OBJECTS]
+        return name.startswith("MISSION_")
+
+    def update(self, name: str, source: tuple[int, int], msg: dict, t_ns: int) -> list[tuple[str, dict]]:
+        """(topic, body) of each scene message ``msg`` makes due, not yet encoded."""
         out = []
         if name == "ODOMETRY" and source == (self.vehicle, SIM_COMPID):
             out += self._odometry(msg, t_ns)
@@ -81,8 +101,7 @@ class Scene:
                 out.append((SCENE_OBJECTS, self.objects(t_ns)))
         elif name.startswith("MISSION_"):
             self._mission(name, msg)
-        return [Publication(topic, SCENE_SCHEMAS[topic]["title"], SCENE_SCHEMAS[topic], json.dumps(body), t_ns)
-                for topic, body in out]  # fmt: skip
+        return out
 
     def _due(self, topic: str, t_ns: int) -> bool:
         slot = t_ns // self.period
