@@ -27,7 +27,8 @@ would be (``--clients-anywhere`` lets the scheduler put them on it too, which on
 CPU, not the live view's cost).
 
 ``bench/live.py client URL`` is one client (the benchmark starts them): it prints a JSON line of what it
-received when it gets SIGTERM.
+received (messages by topic) and its CPU seconds when it gets SIGTERM; the table shows each client's messages and
+CPU.
 """
 
 import argparse
@@ -70,7 +71,8 @@ def client_main(url: str) -> int:
         subscribed.update(fresh)
         stop.wait(0.2)
     counts = dict(client.counts)
-    print(json.dumps({"topics": len(subscribed), "messages": sum(counts.values()), "counts": counts}), flush=True)
+    print(json.dumps({"topics": len(subscribed), "messages": sum(counts.values()), "cpu_s": time.process_time(),
+                      "counts": counts}), flush=True)  # fmt: skip
     client.close()
     return 0
 
@@ -111,7 +113,7 @@ class Client:
             self.proc.wait()
         time.sleep(0.2)  # the reader thread takes the last line
         tail = [json.loads(x) for x in self.lines if x.startswith("{")]
-        return tail[-1] if tail else {"topics": 0, "messages": 0}
+        return tail[-1] if tail else {"topics": 0, "messages": 0, "cpu_s": float("nan")}
 
 
 def _pauser(client: Client, pause_s: float, done: threading.Event, report: dict) -> None:
@@ -190,14 +192,15 @@ def verdicts(runs: dict) -> dict:
 
 def table(runs: dict, verdict: dict) -> str:
     rows = [f"{'run':<8} {'clients':>7} {'rtf':>8} {'wall s':>8} {'metrics = none':>15} {'lost':>5} {'seq jumps':>9} "
-            f"{'msgs received':>14} {'stopped s':>9} {'load':>9}"]  # fmt: skip
+            f"{'msgs received':>14} {'client cpu s':>12} {'stopped s':>9} {'load':>9}"]  # fmt: skip
     base = _metrics_text(runs["none"]["metrics"])
     for r in runs.values():
         received = "/".join(str(x["messages"]) for x in r["received"]) or "-"
+        cpu = "/".join(f"{x.get('cpu_s', float('nan')):.1f}" for x in r["received"]) or "-"
         stopped = f"{r['stopped_s']:.1f}" if "stopped_s" in r else "-"
         rows.append(f"{r['kind']:<8} {r['clients']:>7} {r['rtf'] or float('nan'):>8.3f} {r['wall_s']:>8.1f} "
                     f"{str(_metrics_text(r['metrics']) == base):>15} {sum(r['loss'][k] for k in LOSS_COUNTERS):>5} "
-                    f"{r['loss']['loss_events']:>9} {received:>14} "
+                    f"{r['loss']['loss_events']:>9} {received:>14} {cpu:>12} "
                     f"{stopped:>9} {r['load'][0]:>4.1f}-{r['load'][1]:<4.1f}")  # fmt: skip
     ratio = verdict["rtf_ratio"]
     rows.append(f"rtf with clients / none: {ratio:.3f}" if ratio else "rtf with clients / none: -")

@@ -4,8 +4,12 @@ One more reader of the run's bus, on the ground side: a lossy subscription to ev
 that falls behind drops the oldest samples here, and the bus's DROP congestion control never lets this
 process hold a publisher up), the samples turned into the log's channels and the 3-D scene by
 :class:`~helisitl.transport.live.feed.LiveFeed`, served by :class:`~helisitl.transport.live.server.LiveServer`
-with the simulator's clock as server time. With ``--live-control`` the viewer's services and parameters go to
-the vehicle through :class:`~gcs.live.steering.Steering`. Stops on SIGINT or SIGTERM.
+with the simulator's clock as server time. Each step drains the inbox into the feed (events are published as
+they come) and, at the display rate of the wall clock (``--live-rate``, 60 Hz by default), publishes the newest
+message of each periodic channel and the server time: what the view costs is bounded by the wall clock, not by
+the run's speed-up (see :mod:`helisitl.transport.live.feed` for the figures). With ``--live-control`` the
+viewer's services and parameters go to the vehicle through :class:`~gcs.live.steering.Steering`. Stops on
+SIGINT or SIGTERM.
 
 A mission loaded before the view started crosses the bus no more, so the view downloads it once at start
 (MISSION_REQUEST_LIST through the Vehicle API, in a thread of its own: the feed never waits for it); the

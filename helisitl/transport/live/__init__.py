@@ -4,7 +4,7 @@
 log, :mod:`helisitl.logs.logreplay`) serve the same topics, so Foxglove's layouts work on both and on the files:
 
 - :mod:`.topics`: the topic names and the well-known JSON schemas of the 3-D scene;
-- :mod:`.feed`: bus samples into the log's JSON channels, decimated for display, at simulated time (sans-IO);
+- :mod:`.feed`: bus samples into the log's JSON channels at simulated time, at a wall-clock display rate (sans-IO);
 - :mod:`.scene`: the 3-D scene (pose, trail, bounds box, safe reference, waypoints) from those messages;
 - :mod:`.server`: the foxglove-sdk shell that serves them (time, services, parameters, playback control).
 

@@ -8,7 +8,8 @@ wall clock) and, when given them, relays
   (``Capability.Services``, ``Capability.Parameters``), each answered by the object that asks the vehicle;
 - a ``playback`` (:class:`Playback`): the protocol's playback control (play, pause, seek, speed) for a log.
 
-Each client has a bounded backlog (the SDK's, :data:`BACKLOG_MESSAGES`): a client that stops reading loses
+A message's JSON is made once for all clients (the SDK sends the same bytes to each subscriber). Each client
+has a bounded backlog (the SDK's, :data:`BACKLOG_MESSAGES`): a client that stops reading loses
 its oldest data messages and nobody else is held up; the SDK's own threads do the sending. The SDK has no
 authentication, so a server beyond loopback is refused unless asked for (``insecure``), the bus's rule for
 its listen endpoints.
@@ -28,7 +29,7 @@ import foxglove
 from .topics import Publication
 
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
-BACKLOG_MESSAGES = 1024  # per client (the SDK's default): ~a second of every topic at the display rate
+BACKLOG_MESSAGES = 1024  # per client (the SDK's default): over a second of every channel at the display rate
 SUBPROTOCOL = "foxglove.sdk.v1"  # the only one the SDK's server accepts (anything else: HTTP 400)
 
 log = logging.getLogger(__name__)
