@@ -17,8 +17,10 @@ scene) is served at most ``rate_hz`` times a wall second (:data:`DISPLAY_RATE_HZ
 trail at most :data:`TRAIL_RATE_HZ`), its newest message each time: a frame that a newer one of its channel
 replaces before the channel is due is never checked, decoded or encoded. Why wall time: the run's message
 rate grows with its speed-up (at x12 the 250 Hz loop is ~3,000 frames a wall second per stream) and so did
-the view's cost when it decimated in simulated time: three viewers took 27 % of the flight's speed (x8.4 for
-x11.5). Bounded by the wall clock, the cost is the same at any speed-up; what a viewer gives up is points:
+the view's cost when it decimated in simulated time: at x12 a paper run's frames took 93 % of a core to serve
+and 12.6 MB a wall second to each viewer (the trail, re-sent whole, 120 times), and three viewers took 27 % of
+the flight's speed (x8.4 for x11.5). Bounded by the wall clock: 14 % of a core and 0.64 MB/s (~770 messages)
+per viewer at x12, the same at any faster speed-up; what a viewer gives up is points:
 at x12 a plot of a stream shows 5 points a simulated second (the log has every frame). ``rate_hz`` None
 (``--live-rate all`` or ``0``) serves every message as it comes. Every other message (STATUSTEXT, the acks,
 HEARTBEAT and its mode changes, parameters, mission traffic) is published as it comes, as the recorder keeps
