@@ -126,6 +126,15 @@ def test_a_bad_frame_held_for_display_is_refused_when_served_and_the_next_good_o
     assert feed.flush(50_000_000) == []  # not due yet
     (served,) = feed.flush(100_000_000)
     assert json.loads(served.data)["time_boot_ms"] == 30 and feed.clock_ns is None
+    # a broken frame the scene would take (the first ODOMETRY) and a broken clock: refused at once, nothing moved
+    for name, frame in (("ODOMETRY", sim.odometry_encode(5000, 1, 12, 1.0, 2.0, -10.0, [1.0, 0, 0, 0], 0, 0, 0, 0, 0,
+                                                          0, [0.0] * 21, [0.0] * 21, 0, 0, 0).pack(sim)),
+                        ("SYSTEM_TIME", sim.system_time_encode(5000, 5).pack(sim))):  # fmt: skip
+        broken = bytearray(frame)
+        broken[-2] ^= 0xFF
+        assert feed.sample(_key(1, SIM_COMPID, name), bytes(broken)) == []
+    assert feed.stats.bad == 3 and feed.clock_ns is None and not feed.scene.trail
+    assert feed.flush(200_000_000) == []
 
 
 def test_feed_counts_junk_and_changes_nothing():

@@ -115,7 +115,7 @@ class LiveFeed:
         self._log_topics: dict[str, _Topic] = {}
         self._keys: dict[str, tuple] = {}  # bus key -> what it carries (its parse, made once)
         self._schemas: dict[int, dict] = {}  # msgid -> its JSON Schema, made once
-        self._held: dict[_Topic, bytes] = {}  # periodic channel -> its newest frame, not yet checked
+        self._held: dict[_Topic, tuple[bytes, bool]] = {}  # periodic channel -> its newest frame, checked yet?
         self._held_scene: dict[str, tuple[dict, int]] = {}  # scene topic -> its newest (body, log ns)
         self._due_ns = self._trail_due_ns = 0
 
@@ -181,11 +181,12 @@ class LiveFeed:
                 and not (name == "SYSTEM_TIME" and topic.source == self._clock_key)):  # fmt: skip
             if topic in self._held:
                 self.stats.decimated += 1
-            self._held[topic] = frame
+            self._held[topic] = (frame, False)
             return
         if topic.periodic and self.period:  # the clock, or a scene input: looked at now, served when due
             stamp = layout.stamp(_payload(frame))
-            if name == "SYSTEM_TIME" or self.scene.wants(name, topic.source, self._peek_time(topic, stamp)):
+            checked = name == "SYSTEM_TIME" or self.scene.wants(name, topic.source, self._peek_time(topic, stamp))
+            if checked:
                 if self._decoder.validate(frame) is None:
                     self.stats.bad += 1
                     return
@@ -195,7 +196,7 @@ class LiveFeed:
                     self._to_scene(topic, frame, self._log_time(topic, stamp))
             if topic in self._held:
                 self.stats.decimated += 1
-            self._held[topic] = frame
+            self._held[topic] = (frame, checked)
             return
         self._serve(topic, frame, out, checked=False)
 
@@ -248,8 +249,8 @@ class LiveFeed:
         self._due_ns = now_ns + self.period
         out: list[Publication] = []
         held, self._held = self._held, {}
-        for topic, frame in held.items():
-            self._serve(topic, frame, out, checked=False)
+        for topic, (frame, checked) in held.items():
+            self._serve(topic, frame, out, checked=checked)
         trail_due = now_ns >= self._trail_due_ns
         for scene_topic, (body, t) in list(self._held_scene.items()):
             if scene_topic == SCENE_TRAIL and not trail_due:
