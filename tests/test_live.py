@@ -162,6 +162,17 @@ def test_scene_box_follows_the_bounds_and_mission_traffic_gives_waypoints():
     assert scene.waypoints == [(1.0, 2.0, -3.0)]
 
 
+def test_scene_trail_is_its_last_poses_oldest_first_and_valid():
+    scene = Scene(rate_hz=1000.0, trail=50)
+    for k in range(80):
+        out = scene.note("ODOMETRY", (1, SIM_COMPID), {"x": k * 0.1, "y": 2.0, "z": -10.0, "q": [1.0, 0, 0, 0]},
+                         k * 1_000_000)  # fmt: skip
+    trail = json.loads(next(p for p in out if p.topic == "/scene/trail").data)
+    assert [p["position"]["x"] for p in trail["poses"]] == pytest.approx([k * 0.1 for k in range(30, 80)])
+    assert trail["timestamp"] == {"sec": 0, "nsec": 79_000_000} and trail["frame_id"] == "ned"
+    assert not problems(trail, topics.POSES_IN_FRAME)
+
+
 def test_the_server_stays_on_loopback_unless_asked():
     assert parse_address("8765") == ("127.0.0.1", 8765)
     assert parse_address("0.0.0.0:9000") == ("0.0.0.0", 9000)

@@ -116,7 +116,7 @@ class LiveFeed:
         self._keys: dict[str, tuple] = {}  # bus key -> what it carries (its parse, made once)
         self._schemas: dict[int, dict] = {}  # msgid -> its JSON Schema, made once
         self._held: dict[_Topic, tuple[bytes, bool]] = {}  # periodic channel -> its newest frame, checked yet?
-        self._held_scene: dict[str, tuple[dict, int]] = {}  # scene topic -> its newest (body, log ns)
+        self._held_scene: dict[str, tuple[dict | str, int]] = {}  # scene topic -> its newest (body, log ns)
         self._due_ns = self._trail_due_ns = 0
 
     # -- time -------------------------------------------------------------------------------

@@ -4,7 +4,8 @@
 frame and a logged twin move the scene alike) and returns the scene messages it makes due:
 
 - ``/scene/pose`` (foxglove.PoseInFrame): the helicopter (the simulator's ODOMETRY: position, attitude);
-- ``/scene/trail`` (foxglove.PosesInFrame): its last :data:`TRAIL_POSES` poses;
+- ``/scene/trail`` (foxglove.PosesInFrame): its last :data:`TRAIL_POSES` poses (each pose encoded once, as it
+  joins the trail: the whole line is ~100 kB of JSON, which ``json.dumps`` took ~4 ms to make each time);
 - ``/scene/objects`` (foxglove.SceneUpdate): the box of the position bounds in force (HELI_CTRL_POS
   ``bound_low``/``bound_up``: it moves as they move), the safe reference (``pos_r``, the SPA + DSC output),
   the desired position (``pos_d``) and the mission's waypoints (local NED items, from the mission traffic, or
@@ -13,8 +14,8 @@ frame and a logged twin move the scene alike) and returns the scene messages it 
 
 Each at most :data:`SCENE_RATE_HZ` times a simulated second; the transform once a simulated second.
 :meth:`Scene.wants` says, before a message is decoded, whether it would make anything (the live feed decodes
-only those); :meth:`Scene.update` returns the bodies unencoded, for a caller that sends only the newest of them
-(the trail is ~60 kB of JSON: encoding each one is the scene's whole cost).
+only those); :meth:`Scene.update` returns the bodies unencoded (the trail's as its JSON text), for a caller that
+encodes only the newest of them.
 """
 
 from __future__ import annotations
@@ -58,9 +59,10 @@ def odometry_quaternion(q) -> dict:
     return {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])}
 
 
-def scene_publication(topic: str, body: dict, t_ns: int) -> Publication:
-    """A scene message encoded, under its well-known schema."""
-    return Publication(topic, SCENE_SCHEMAS[topic]["title"], SCENE_SCHEMAS[topic], json.dumps(body), t_ns)
+def scene_publication(topic: str, body: dict | str, t_ns: int) -> Publication:
+    """A scene message encoded (``body`` a dict, or its JSON text), under its well-known schema."""
+    data = body if isinstance(body, str) else json.dumps(body)
+    return Publication(topic, SCENE_SCHEMAS[topic]["title"], SCENE_SCHEMAS[topic], data, t_ns)
 
 
 def _finite(values) -> bool:
@@ -72,6 +74,7 @@ class Scene:
         self.period = max(1, round(1e9 / rate_hz))
         self.vehicle = vehicle_sysid
         self.trail: deque = deque(maxlen=trail)
+        self._trail_json: deque = deque(maxlen=trail)  # the same poses, each as its JSON text
         self.waypoints: list[tuple[float, float, float]] = []
         self._pending: dict | None = None  # a mission being transferred: {"count": n, "items": {seq: xyz}}
         self._slots = {SCENE_POSE: -1, SCENE_OBJECTS: -1}
@@ -90,8 +93,8 @@ class Scene:
             return source[0] == self.vehicle and t_ns // self.period != self._slots[SCENE_OBJECTS]
         return name.startswith("MISSION_")
 
-    def update(self, name: str, source: tuple[int, int], msg: dict, t_ns: int) -> list[tuple[str, dict]]:
-        """(topic, body) of each scene message ``msg`` makes due, not yet encoded."""
+    def update(self, name: str, source: tuple[int, int], msg: dict, t_ns: int) -> list[tuple[str, dict | str]]:
+        """(topic, body) of each scene message ``msg`` makes due, not yet encoded (the trail's: its JSON text)."""
         out = []
         if name == "ODOMETRY" and source == (self.vehicle, SIM_COMPID):
             out += self._odometry(msg, t_ns)
@@ -120,8 +123,10 @@ class Scene:
             out.append((SCENE_TF, self.transform(t_ns)))
         here = pose(position, odometry_quaternion(q))
         self.trail.append(here)
+        self._trail_json.append(json.dumps(here))
         out.append((SCENE_POSE, {"timestamp": stamp(t_ns), "frame_id": NED_FRAME, "pose": here}))
-        out.append((SCENE_TRAIL, {"timestamp": stamp(t_ns), "frame_id": NED_FRAME, "poses": list(self.trail)}))
+        head = json.dumps({"timestamp": stamp(t_ns), "frame_id": NED_FRAME})[:-1]
+        out.append((SCENE_TRAIL, f'{head}, "poses": [{", ".join(self._trail_json)}]}}'))
         return out
 
     @staticmethod
