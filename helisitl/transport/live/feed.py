@@ -19,7 +19,7 @@ replaces before the channel is due is never checked, decoded or encoded. Why wal
 rate grows with its speed-up (at x12 the 250 Hz loop is ~3,000 frames a wall second per stream) and so did
 the view's cost when it decimated in simulated time: at x12 a paper run's frames took 93 % of a core to serve
 and 12.6 MB a wall second to each viewer (the trail, re-sent whole, 120 times), and three viewers took 27 % of
-the flight's speed (x8.4 for x11.5). Bounded by the wall clock: 14 % of a core and 0.64 MB/s (~770 messages)
+the flight's speed (x8.4 for x11.5). Bounded by the wall clock: 11 % of a core and 0.64 MB/s (~770 messages)
 per viewer at x12, the same at any faster speed-up; what a viewer gives up is points:
 at x12 a plot of a stream shows 5 points a simulated second (the log has every frame). ``rate_hz`` None
 (``--live-rate all`` or ``0``) serves every message as it comes. Every other message (STATUSTEXT, the acks,
