@@ -14,7 +14,8 @@ On the bus the microservices' messages come from the vehicle's autopilot on one 
 (``bus.subscribe(..., names=...)``), so they are polled in the order it sent them, across message names
 (a MISSION_ACK before the MISSION_COUNT that followed it); its 1 kHz controller streams are skipped by
 name before decoding. Telemetry comes on subscriptions of its own (and ``extra`` names, e.g. the
-controller's HELI_CTRL_POS), polled after the replies. A transport not polled for minutes loses its
+controller's HELI_CTRL_POS), polled after the replies. Of the controller's internals (:data:`NEWEST_ONLY`, at the
+control rate) a poll gives the newest message only. A transport not polled for minutes loses its
 oldest messages rather than hold up the bus. The simulated clock and the simulator's pacing
 are read from the simulator's own keys only (:class:`SimulatorClock`); a SYSTEM_TIME on any other key
 is never polled, only counted in ``ignored_clock``.
@@ -27,6 +28,7 @@ import uuid
 
 from helisitl.protocol import dialect
 from helisitl.protocol.constants import AUTOPILOT_COMPID, GCS_COMPID, GCS_SYSID, SIM_COMPID
+from helisitl.protocol.frames import FrameDecoder, LinkCounters, split_frames
 
 DEFAULT_RUN_ID, DEFAULT_ENDPOINT = "default", "tcp/127.0.0.1:7447"
 # the microservices' messages (commands, missions, the heli services, and the heartbeat that shows a mode
@@ -51,6 +53,14 @@ SERVICE_CAPACITY = 1 << 16
 # simulated minutes. 512 slots hold 25 simulated s of 20 Hz telemetry, 10 s of the 50 Hz clock.
 TELEMETRY_CAPACITY = 512
 CLOCKS_CAPACITY = 512  # SYSTEM_TIMEs of every key held between two reads (the newest kept)
+# The controller's internals come at the control rate (HELI_CTRL_POS: 250 frames a simulated second in samples of
+# 24) and a station shows the newest (Vehicle.last). Decoded all, they were 86% of a telemetry reader's messages at
+# ~3.4 kB of Python objects and ~150 us each; a poll late on a loaded machine drained up to 1024 of them at once
+# (3.4 MB), and each backlog longer than the last left the reader's resident memory a step higher (the freed
+# objects' arenas stay fragmented): +5 MB over a soak hour (bench/soak.py's ``reader``). Of these names a poll
+# decodes the newest frame only, and zenoh holds a few samples of them, not a backlog.
+NEWEST_ONLY = frozenset({"HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_CTRL_USER"})
+NEWEST_CAPACITY = 4
 
 
 class SimulatorClock:
@@ -60,8 +70,6 @@ class SimulatorClock:
     source ids and drops those claiming the vehicle's), can send one; one at t = 4e12 s once stopped a run."""
 
     def __init__(self, bus, sysid: int = 1, capacity: int = CLOCKS_CAPACITY):
-        from helisitl.protocol.frames import FrameDecoder, LinkCounters
-
         self.key = (sysid, SIM_COMPID)
         self.ignored = 0
         self._frames = bus.subscribe_frames("SYSTEM_TIME", capacity=capacity, lossy=True)
@@ -81,6 +89,33 @@ class SimulatorClock:
         self._frames.close()
 
 
+class NewestMessage:
+    """The newest message of one key since the last :meth:`drain`, off raw samples: the last good frame of the
+    newest sample is decoded (CRC, and the signature when the bus signs; refusals counted in ``counters``), the
+    samples before it are dropped undecoded and counted in ``skipped``."""
+
+    def __init__(self, bus, pattern: str, capacity: int = NEWEST_CAPACITY):
+        self.counters = LinkCounters()
+        self.skipped = 0
+        self._frames = bus.subscribe_frames(pattern, capacity=capacity, lossy=True)
+        self._decoder = FrameDecoder(self.counters, signing_key=bus.config.signing_key)
+
+    def drain(self, limit: int = 1) -> list:
+        """``[newest]``, or ``[]`` when nothing decodable came (``limit`` is there for the subscriptions' call)."""
+        samples = self._frames.drain_raw()
+        for taken, (_key, payload) in enumerate(reversed(samples)):
+            for frame in reversed(split_frames(payload)):
+                msg = self._decoder.decode(frame)
+                if msg is not None:
+                    self.skipped += len(samples) - 1 - taken
+                    return [msg]
+        self.skipped += len(samples)
+        return []
+
+    def close(self) -> None:
+        self._frames.close()
+
+
 class BusTransport:
     def __init__(self, bus, target_system: int = 1, extra: tuple = (), own_bus: bool = False,
                  target_component: int = AUTOPILOT_COMPID):  # fmt: skip
@@ -89,12 +124,18 @@ class BusTransport:
         source = f"{target_system}/{target_component}"
         self._services = bus.subscribe(f"{source}/mav/*", names=SERVICE_MESSAGES,
                                        capacity=SERVICE_CAPACITY, lossy=True)  # fmt: skip
-        # telemetry (tens of samples a simulated second, HELI_CTRL_POS's batches ~400 frames) apart: a station
+        # telemetry (tens of samples a simulated second; HELI_CTRL_POS: ten of 24 frames each) apart: a station
         # that falls behind on a loaded machine reads its replies first, not after seconds of positions
-        self._telemetry = [bus.subscribe(f"{source}/mav/{n}", capacity=TELEMETRY_CAPACITY, lossy=True)
+        self._telemetry = [self._telemetry_subscription(bus, f"{source}/mav/{n}", n)
                            for n in TELEMETRY_MESSAGES + tuple(extra)]  # fmt: skip
         self.clock = SimulatorClock(bus, target_system)
         self._pacing = bus.subscribe(f"{target_system}/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=16, lossy=True)
+
+    @staticmethod
+    def _telemetry_subscription(bus, pattern: str, name: str):
+        if name in NEWEST_ONLY:
+            return NewestMessage(bus, pattern)
+        return bus.subscribe(pattern, capacity=TELEMETRY_CAPACITY, lossy=True)
 
     @property
     def ignored_clock(self) -> int:
@@ -115,8 +156,8 @@ class BusTransport:
         self.bus.publish(msg)
 
     def poll(self) -> list:
-        """The autopilot's replies in the order it sent them, its telemetry (in order per name), then the
-        simulator's clock."""
+        """The autopilot's replies in the order it sent them, its telemetry (in order per name; the newest only
+        of :data:`NEWEST_ONLY`), then the simulator's clock."""
         out = self._services.drain(4096)
         for sub in self._telemetry:
             out += sub.drain(1024)
