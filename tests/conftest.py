@@ -7,6 +7,9 @@ No test is re-run on failure as a rule: an intermittent failure is a defect of t
 Only a test whose assertion is itself a wall-clock bound carries ``@pytest.mark.flaky(reruns=1)``, with
 its reason beside it."""
 
+import os
+import subprocess
+import sys
 import uuid
 
 import pytest
@@ -51,3 +54,26 @@ def bus_pair():
     with Bus(rid, 1, 1, "a", BusConfig.hub(port)) as a, Bus(rid, 2, 1, "b", BusConfig.member(port)) as b:
         assert b.wait_for_peer("a", timeout=10) is not None
         yield a, b
+
+
+@pytest.fixture
+def hover_run(tmp_path):
+    """``hover_run(duration, log, *args, env=None)`` starts ``heli-sitl run`` of the hover as a user would, for
+    ``duration`` simulated s with its log at ``log`` (``args``: more options, ``env``: more variables), its
+    temporary files under the test's ``tmp_path``; returns its Popen (stdout and stderr piped, as text). One the
+    test leaves running (a timeout) is killed."""
+    started = []
+
+    def start(duration: float, log, *args: str, env: dict | None = None) -> subprocess.Popen:
+        argv = [sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", f"{duration:g}",
+                "--log", str(log), *args]  # fmt: skip
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env=dict(os.environ, TMPDIR=str(tmp_path), **(env or {})))  # fmt: skip
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()

@@ -2,9 +2,7 @@
 failing one is complete, the failing one reads to its last complete chunk and ``heli-log recover`` repairs it;
 ``heli-sitl run`` fails naming the recorder and its reason, and no other process crashes."""
 
-import os
 import subprocess
-import sys
 
 import pytest
 from test_logsplit import DT, source_log  # noqa: F401 - the fixture
@@ -40,15 +38,13 @@ def test_a_full_disk_ends_the_recording_where_it_says(source_log, tmp_path, monk
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-def test_heli_sitl_run_fails_naming_the_full_disk(tmp_path):
+def test_heli_sitl_run_fails_naming_the_full_disk(tmp_path, hover_run):
     log = tmp_path / "full.mcap"
-    env = dict(os.environ, TMPDIR=str(tmp_path), **{FAULTS_ENV: "enospc_after=2500000"})
-    done = subprocess.run([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", "120",
-                           "--log", str(log), "--log-split", "5s"], capture_output=True, text=True, timeout=540,
-                          env=env)  # fmt: skip
-    assert done.returncode != 0
-    assert "recorder exited with status 5: it could not write the log" in done.stderr, done.stderr[-3000:]
-    assert "No space left on device" in done.stderr and "Traceback" not in done.stderr, done.stderr[-3000:]
+    proc = hover_run(120, log, "--log-split", "5s", env={FAULTS_ENV: "enospc_after=2500000"})
+    _out, err = proc.communicate(timeout=540)
+    assert proc.returncode != 0
+    assert "recorder exited with status 5: it could not write the log" in err, err[-3000:]
+    assert "No space left on device" in err and "Traceback" not in err, err[-3000:]
     paths = parts_of(set_folder(log))
     assert len(paths) >= 3 and all(not read_messages(p).truncated for p in paths[1:-1])
     assert list(read_messages(paths[0].parent, order="file"))  # readable to the failure
@@ -56,18 +52,17 @@ def test_heli_sitl_run_fails_naming_the_full_disk(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-def test_a_real_full_tmpfs(tmp_path):
+def test_a_real_full_tmpfs(tmp_path, hover_run):
     """The same on a 3 MB tmpfs (needs the right to mount: root; skipped otherwise)."""
     disk = tmp_path / "disk"
     disk.mkdir()
     if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(disk)], capture_output=True).returncode:
         pytest.skip("cannot mount a tmpfs here (not root)")
     try:
-        done = subprocess.run([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration",
-                               "120", "--log", str(disk / "real.mcap"), "--log-split", "5s"], capture_output=True,
-                              text=True, timeout=540, env=dict(os.environ, TMPDIR=str(tmp_path)))  # fmt: skip
-        assert done.returncode != 0 and "recorder exited with status 5" in done.stderr, done.stderr[-3000:]
-        assert f"writing {disk}/real/real." in done.stderr and "No space left on device" in done.stderr
+        proc = hover_run(120, disk / "real.mcap", "--log-split", "5s")
+        _out, err = proc.communicate(timeout=540)
+        assert proc.returncode != 0 and "recorder exited with status 5" in err, err[-3000:]
+        assert f"writing {disk}/real/real." in err and "No space left on device" in err
         paths = parts_of(disk / "real")
         assert len(paths) >= 3 and all(not read_messages(p).truncated for p in paths[1:-1])
         assert logcli.main(["recover", str(disk / "real"), "--out", str(tmp_path / "kept")]) == 0
@@ -78,16 +73,15 @@ def test_a_real_full_tmpfs(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-def test_heli_sitl_run_on_log_error_continue_flies_on_without_a_log(tmp_path):
+def test_heli_sitl_run_on_log_error_continue_flies_on_without_a_log(tmp_path, hover_run):
     log = tmp_path / "full.mcap"
-    env = dict(os.environ, TMPDIR=str(tmp_path), **{FAULTS_ENV: "enospc_after=2500000"})
-    done = subprocess.run([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration", "60",
-                           "--log", str(log), "--log-split", "5s", "--on-log-error", "continue"], capture_output=True,
-                          text=True, timeout=540, env=env)  # fmt: skip
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert "No space left on device" in done.stderr and "Traceback" not in done.stderr, done.stderr[-3000:]
-    line = next((ln for ln in done.stdout.splitlines() if ln.startswith("log: ")), "")
-    assert "the log stopped at " in line and "s of simulated time: the recorder could not write it" in line, done.stdout
+    full = {FAULTS_ENV: "enospc_after=2500000"}
+    proc = hover_run(60, log, "--log-split", "5s", "--on-log-error", "continue", env=full)
+    out, err = proc.communicate(timeout=540)
+    assert proc.returncode == 0, err[-3000:]
+    assert "No space left on device" in err and "Traceback" not in err, err[-3000:]
+    line = next((ln for ln in out.splitlines() if ln.startswith("log: ")), "")
+    assert "the log stopped at " in line and "s of simulated time: the recorder could not write it" in line, out
     assert "the run flew its 60 s on without it, no metrics" in line, line
     stopped_at = float(line.split("the log stopped at ")[1].split()[0])
     assert 0 < stopped_at < 60  # where it stopped, well before the end the run reached

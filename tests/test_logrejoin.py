@@ -2,7 +2,6 @@
 run and writes new parts after the ones it had; the gap is in the log's metadata, counted exactly in control
 frames: the steps a complete log of the same run has between the two recordings."""
 
-import os
 import signal
 import subprocess
 import sys
@@ -39,11 +38,9 @@ def stamps(path) -> np.ndarray:
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-def test_a_restarted_recorder_joins_and_counts_its_gap_in_control_frames(tmp_path):
+def test_a_restarted_recorder_joins_and_counts_its_gap_in_control_frames(tmp_path, hover_run):
     whole = tmp_path / "whole.mcap"
-    launcher = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration",
-                                 "60", "--log", str(whole)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                env=dict(os.environ, TMPDIR=str(tmp_path)))  # fmt: skip
+    launcher = hover_run(60, whole)
     run_id, endpoint = recorder_args(launcher.pid)
     out = tmp_path / "side.mcap"
     argv = [sys.executable, "-m", "helisitl.logs.logcli", "record", "--run-id", run_id, "--connect", endpoint,

@@ -42,11 +42,9 @@ def wall_ns_at(log: Path, log_time_ns: int) -> int:
 
 
 @pytest.mark.timeout(900)
-def test_launcher_memory_flat_after_the_first_minute(tmp_path):
+def test_launcher_memory_flat_after_the_first_minute(tmp_path, hover_run):
     log = tmp_path / "soak.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--scenario", "hover", "--duration",
-                             "180", "--log", str(log)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, TMPDIR=str(tmp_path)))  # fmt: skip
+    proc = hover_run(180, log)
     samples: list[tuple[int, int]] = []  # (wall ns, VmRSS kB) of the launcher, every 0.2 s to its exit
 
     def sample():
