@@ -56,9 +56,9 @@ CLOCKS_CAPACITY = 512  # SYSTEM_TIMEs of every key held between two reads (the n
 # The controller's internals come at the control rate (HELI_CTRL_POS: 250 frames a simulated second in samples of
 # 24) and a station shows the newest (Vehicle.last). Decoded all, they were 86% of a telemetry reader's messages at
 # ~3.4 kB of Python objects and ~150 us each; a poll late on a loaded machine drained up to 1024 of them at once
-# (3.4 MB), and each backlog longer than the last left the reader's resident memory a step higher (the freed
-# objects' arenas stay fragmented): +5 MB over a soak hour (bench/soak.py's ``reader``). Of these names a poll
-# decodes the newest frame only, and zenoh holds a few samples of them, not a backlog.
+# (3.4 MB), and each backlog longer than the last left the reader's resident memory a step higher (freed, not all
+# given back to the system): +5 MB over a soak hour (bench/soak.py's ``reader``). Of these names a poll decodes
+# the newest frame only, and zenoh holds a few samples of them, not a backlog.
 NEWEST_ONLY = frozenset({"HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_CTRL_USER"})
 NEWEST_CAPACITY = 4
 
