@@ -373,3 +373,15 @@ def test_replay_live_play_pause_and_seek_move_the_time(live_run, tmp_path):
     finally:
         proc.terminate()
         proc.wait(30)
+
+
+def test_heli_sitl_run_hands_its_live_rate_to_the_live_view_and_refuses_a_bad_one(capsys):
+    from helisitl.run import cli
+
+    parser = cli.build_parser()
+    given = cli.live_args(parser.parse_args(["run", "--scenario", "hover", "--live", "--live-rate", "all"]))
+    assert given[-2:] == ["--live-rate", "all"]
+    assert "--live-rate" not in cli.live_args(parser.parse_args(["run", "--scenario", "hover", "--live"]))
+    with pytest.raises(SystemExit):
+        parser.parse_args(["run", "--scenario", "hover", "--live", "--live-rate", "fast"])
+    assert "--live-rate is a number of Hz or 'all'" in capsys.readouterr().err

@@ -22,6 +22,7 @@ from autopilot import plugins
 from autopilot.laws import registry
 from helisitl.analysis import metrics
 from helisitl.analysis.metrics import summary  # noqa: F401 - heli-sitl's table, also heli-log's
+from helisitl.transport.live.feed import parse_rate
 
 from .options import ABLATIONS, parse_overrides, parse_seeds, parse_value  # noqa: F401 - importable from here too
 from .scenario import ScenarioError, check_duration
@@ -39,12 +40,22 @@ def _progress_bar(total: float, label: str):
     return bar, update
 
 
+def _live_rate(text: str) -> str:
+    """``--live-rate`` checked here (a clear error at once), handed to heli-gcs live as written."""
+    try:
+        parse_rate(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def live_args(a) -> list[str] | None:
     """The ``heli-gcs live`` arguments of ``--live`` (None without it)."""
     if getattr(a, "live", None) is None:
         return None
     return ["--live", a.live, *(["--live-control"] if a.live_control else []),
-            *(["--live-insecure"] if a.live_insecure else [])]  # fmt: skip
+            *(["--live-insecure"] if a.live_insecure else []),
+            *(["--live-rate", a.live_rate] if a.live_rate is not None else [])]  # fmt: skip
 
 
 def udp_signing_key(a) -> bytes | None:
@@ -343,6 +354,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--live-control", action="store_true", help="with --live: let the viewer steer the vehicle")
     run.add_argument("--live-insecure", action="store_true", help="with --live: allow a host beyond loopback")
+    run.add_argument("--live-rate", type=_live_rate, metavar="HZ",
+                     help="with --live: messages per wall second of each periodic channel (default 60; 'all': "
+                     "every one)")  # fmt: skip
     run.add_argument(
         "--udp-all",
         action="store_true",
