@@ -45,7 +45,7 @@ NOT_CORE = {"simulator.process", "autopilot.process", "autopilot.mission", "auto
             "autopilot.services.reference_updates", "autopilot.services.telemetry", "autopilot.services.arming",
             "autopilot.services.timesync", "autopilot.services.modes", "autopilot.services.mission_execution",
             "autopilot.services.helm", "autopilot.options", "autopilot.user_parameters",
-            "autopilot.control_step"}  # fmt: skip
+            "autopilot.control_step", "autopilot.link_watch"}  # fmt: skip
 # (module prefix, layer, rank): the longest matching prefix gives a module its layer (module doc)
 LAYERS = (("helisitl", "core", 0), ("helisitl.core", "core", 0), ("helisitl.protocol", "protocol", 1),
           ("helisitl.transport", "transport", 2), ("simulator", "simulator", 3), ("autopilot", "autopilot", 3),
