@@ -358,8 +358,11 @@ class Autopilot:
                            self.odometry.counters, self.ctrl_fault)  # fmt: skip
 
     def _telemetry(self, t_us: int) -> None:
-        if self.telemetry.reports:
-            self.emit(self.telemetry.take_reports())
+        telemetry = self.telemetry
+        if not telemetry.reports and t_us < telemetry.next_due_us:
+            return  # most states: no stream due (they go at most at 50 Hz of simulated time)
+        if telemetry.reports:
+            self.emit(telemetry.take_reports())
         # per frame: the view's fields read directly (tick builds its own view; no second one per frame)
         modes, failsafes = self.modes, self.failsafes
         replies = self.telemetry.tick(t_us, self.meas, self.controls, mode=modes.mode, armed=modes.armed,

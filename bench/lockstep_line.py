@@ -38,6 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 WARM = 200
+QUIET_LOCAL_LINE_US = 20.3  # the local line's raw round trip measured on a quiet machine (--no-channels)
 
 
 def load() -> list[float]:
@@ -193,6 +194,95 @@ def autopilot_work(log: Path) -> dict:
 
 
 HELI_SITL = [sys.executable, "-m", "helisitl.run.cli"]
+TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+ROLES = (("simulator.process", "simulator"), ("autopilot.process", "autopilot"), ("logcli record", "recorder"),
+         ("helisitl.run.cli", "launcher"))  # fmt: skip
+
+
+def _read(path: str) -> str:
+    try:
+        with open(path) as f:
+            return f.read()
+    except OSError:
+        return ""
+
+
+def _descendants(root: int) -> list[int]:
+    parent = {}
+    for name in os.listdir("/proc"):
+        if name.isdigit():
+            stat = _read(f"/proc/{name}/stat")
+            if stat:
+                parent[int(name)] = int(stat.rpartition(")")[2].split()[1])
+    out, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        out.append(pid)
+        todo += [p for p, pp in parent.items() if pp == pid]
+    return out
+
+
+def _role(pid: int) -> str | None:
+    cmdline = _read(f"/proc/{pid}/cmdline").replace("\0", " ")
+    return next((role for needle, role in ROLES if needle in cmdline), None)
+
+
+class CpuSampler:
+    """The CPU time (utime + stime) and voluntary context switches (wake-ups) of every thread of a run's
+    processes, sampled from /proc while it runs; :meth:`per_frame` takes the difference over the flight (the
+    simulator's last ``wall_s`` seconds), so start-up (imports, compiled code loading) is not counted."""
+
+    def __init__(self, root: int):
+        self.root, self.pids, self._scanned = root, [], 0.0
+        self.threads = {}  # (role, pid, tid) -> [(monotonic, thread name, cpu s, wake-ups)]
+        self.sim_seen = 0.0  # the last instant the simulator was there
+
+    def sample(self) -> None:
+        now = time.monotonic()
+        if now - self._scanned > 1.0:
+            self.pids = [(pid, role) for pid in _descendants(self.root) if (role := _role(pid)) is not None]
+            self._scanned = now
+        for pid, role in self.pids:
+            try:
+                tids = os.listdir(f"/proc/{pid}/task")
+            except OSError:
+                continue
+            for tid in tids:
+                stat = _read(f"/proc/{pid}/task/{tid}/stat")
+                if not stat:
+                    continue
+                woke = re.search(r"voluntary_ctxt_switches:\s+(\d+)", _read(f"/proc/{pid}/task/{tid}/status"))
+                name = stat[stat.index("(") + 1 : stat.rindex(")")]
+                fields = stat.rpartition(")")[2].split()
+                cpu = (int(fields[11]) + int(fields[12])) * TICK_S
+                self.threads.setdefault((role, pid, int(tid)), []).append(
+                    (now, name, cpu, int(woke.group(1)) if woke else 0))
+                if role == "simulator":
+                    self.sim_seen = now
+
+    def per_frame(self, frames: float, wall_s: float) -> dict:
+        """{role: {"main_us", "threads_us", "wakeups", "by_thread": {name: us}}} per control frame over the
+        flight."""
+        start = self.sim_seen - wall_s
+        out = {}
+        for (role, pid, tid), samples in self.threads.items():
+            before = [s for s in samples if s[0] <= start]
+            upto = [s for s in samples if s[0] <= self.sim_seen]
+            if not upto:
+                continue
+            first = before[-1] if before else (0, "", 0.0, 0)
+            _, name, cpu, woke = upto[-1]
+            cpu, woke = cpu - first[2], woke - first[3]
+            r = out.setdefault(role, {"main_us": 0.0, "threads_us": 0.0, "wakeups": 0.0, "by_thread": {}})
+            key = "main" if tid == pid else name
+            r["main_us" if tid == pid else "threads_us"] += 1e6 * cpu / frames
+            r["wakeups"] += woke / frames
+            if cpu > 0:
+                r["by_thread"][key] = round(r["by_thread"].get(key, 0.0) + 1e6 * cpu / frames, 1)
+        for r in out.values():
+            for k in ("main_us", "threads_us", "wakeups"):
+                r[k] = round(r[k], 2)
+        return out
 
 
 def run_job(line: str, duration: float | None, tmp: Path, tag: str) -> dict:
@@ -202,7 +292,14 @@ def run_job(line: str, duration: float | None, tmp: Path, tag: str) -> dict:
     if duration is not None:
         cmd += ["--duration", repr(duration)]
     t0 = time.monotonic()
-    done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    with subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env) as proc:
+        sampler = CpuSampler(proc.pid)
+        while proc.poll() is None:
+            sampler.sample()
+            time.sleep(0.05)
+        stdout, stderr = proc.communicate()
+    done = subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr)
     wall = time.monotonic() - t0
     achieved = re.search(r"achieved x([\d.]+) real time(?:, (\w+) lockstep line)?", done.stdout)
     sim = re.search(r"heli-sim: (.*)", done.stdout)
@@ -210,6 +307,8 @@ def run_job(line: str, duration: float | None, tmp: Path, tag: str) -> dict:
     result = {"command_to_summary_s": round(wall, 1), "exit": done.returncode, "sim": counters, "load": load(),
               "rtf": float(achieved.group(1)) if achieved else None, "line": achieved.group(2) if achieved else None,
               "metrics": json.loads(mjson.read_text()) if mjson.exists() else None}  # fmt: skip
+    if counters.get("frames"):
+        result["cpu_us_per_frame"] = sampler.per_frame(counters["frames"], counters.get("wall_s", 0.0))
     if done.returncode != 0:
         result["stderr"] = done.stderr[-2000:]
     return result
@@ -220,7 +319,7 @@ def pair_run(duration: float | None, tmp: Path, tag: str, line: str, raw_us: flo
     r = run_job(line, duration, tmp, tag)
     sim = r["sim"]
     frames, wall, wait = sim.get("frames"), sim.get("wall_s"), sim.get("wait_us_per_frame")
-    out = {k: r.get(k) for k in ("command_to_summary_s", "rtf", "line", "exit", "load")}
+    out = {k: r.get(k) for k in ("command_to_summary_s", "rtf", "line", "exit", "load", "cpu_us_per_frame")}
     out["metrics_equal_in_process"] = r.get("metrics") == reference
     if frames and wall and wait:
         frame_us = 1e6 * wall / frames
@@ -239,12 +338,15 @@ def pair_run(duration: float | None, tmp: Path, tag: str, line: str, raw_us: flo
     return out
 
 
-def pair_runs(runs: int, duration: float | None, line: str, raw_us: float) -> dict:
+def pair_runs(runs: int, duration: float | None, line: str, raw_us: float, reference_path=None) -> dict:
     from helisitl.analysis import metrics
     from helisitl.run import inprocess, scenario
 
-    sc = scenario.load("paper")
-    reference = metrics.compute(inprocess.series_from_runlog(inprocess.run(sc, duration=duration)))
+    if reference_path:  # the in-process run's metrics JSON of that duration, kept from an earlier run
+        reference = json.loads(Path(reference_path).read_text())
+    else:
+        sc = scenario.load("paper")
+        reference = metrics.compute(inprocess.series_from_runlog(inprocess.run(sc, duration=duration)))
     results = []
     with tempfile.TemporaryDirectory(prefix="heli-ll-") as tmp:
         for i in range(runs):
@@ -270,15 +372,20 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=None, help="simulated s of each run (default: 180)")
     ap.add_argument("--line", choices=("auto", "local", "zenoh"), default="auto", help="the runs' --line")
     ap.add_argument("--json", metavar="PATH")
+    ap.add_argument("--reference", metavar="JSON", help="the in-process metrics to compare with (default: run it)")
+    ap.add_argument("--no-channels", action="store_true", help="skip the raw channels (the paper runs only)")
     a = ap.parse_args()
-    results = measure(a.n, a.size, zenoh_links=not a.no_zenoh)
-    print(f"1. round trip of {a.size} bytes between two Python processes, {a.n} times (median, p99; load average)")
-    for name, r in results.items():
-        print(f"  {name:24s} {r['p50_us']:8.1f} us  p99 {r['p99_us']:8.1f} us   load {r['load']}")
+    if a.no_channels:  # the ratio then is to the last quiet measurement of the local line
+        results = {"local_line": {"p50_us": QUIET_LOCAL_LINE_US}}
+    else:
+        results = measure(a.n, a.size, zenoh_links=not a.no_zenoh)
+        print(f"1. round trip of {a.size} bytes between two Python processes, {a.n} times (median, p99; load)")
+        for name, r in results.items():
+            print(f"  {name:24s} {r['p50_us']:8.1f} us  p99 {r['p99_us']:8.1f} us   load {r['load']}")
     report = {"n": a.n, "size": a.size, "channels": results}
     if a.runs > 0:
         print(f"2. heli-sitl run --scenario paper --line {a.line}, lockstep, recorder on, {a.runs} runs", flush=True)
-        report["paper"] = pair = pair_runs(a.runs, a.duration, a.line, results["local_line"]["p50_us"])
+        report["paper"] = pair = pair_runs(a.runs, a.duration, a.line, results["local_line"]["p50_us"], a.reference)
         m = pair["median"]
         print(f"  median: x{m['rtf']} real time (target >= 25), {m['command_to_summary_s']} s command to summary, "
               f"round trip {m['round_trip_us_per_frame']} us/frame = {m['round_trip_over_raw']} x the raw local line "

@@ -105,6 +105,7 @@ class Telemetry:
         self.interval_us = dict(STREAM_US)  # in force: > 0, or INTERVAL_OFF
         self.next_us = dict.fromkeys(STREAM_US, 0)
         self.pending: list[str] = []  # asked for with MAV_CMD_REQUEST_MESSAGE: sent with the next state
+        self.next_due_us = 0  # no stream is due before this stamp (nothing pending): the per-state check is one compare
         self.state_finite = True
         self.reports: list[Status] = []  # what the process sends as STATUSTEXT (take_reports)
 
@@ -139,7 +140,7 @@ class Telemetry:
         elif interval_us > SLOWEST_US.get(name, INTERVAL_MAX_US):
             return f"{name} goes out at least every {SLOWEST_US[name]} us"
         self.interval_us[name] = interval_us
-        self.next_us[name] = 0  # the new pace starts at the next state
+        self.next_us[name] = self.next_due_us = 0  # the new pace starts at the next state
         return None
 
     def interval(self, name: str) -> int:
@@ -150,21 +151,30 @@ class Telemetry:
         """Send ``name`` (a stream) with the next state, whatever its interval."""
         if name in STREAM_US and name not in self.pending:
             self.pending.append(name)
+            self.next_due_us = 0
 
     def request_home(self) -> None:
         """MAV_CMD_GET_HOME_POSITION: HOME_POSITION at the next state."""
         self.request("HOME_POSITION")
 
+    def due(self, t_us: int) -> bool:
+        """Whether anything may be due at ``t_us`` (False: :meth:`tick` would return nothing). The streams go at
+        most at 50 Hz of simulated time, the states at the control rate: most states need nothing but this."""
+        return t_us >= self.next_due_us
+
     def tick(self, t_us: int, m, controls, *, mode: int, armed: bool, state_lost: bool, active: bool,
              mission_current, link, ctrl_fault: bool = False) -> list[Reply]:  # fmt: skip
         """The telemetry due at ``t_us`` for state ``m`` (12, NED) and normalised ``controls``;
         ``mission_current()`` gives the MISSION_CURRENT reply, ``link`` the receive counters."""
-        view = VehicleView(mode, armed, state_lost, active, mission_current, link, ctrl_fault)
+        if t_us < self.next_due_us:
+            return []
         due = [k for k, v in self.next_us.items() if t_us >= v and self.interval_us[k] > 0]
         due += [k for k in self.pending if k not in due]
         self.pending = []
         if not due:
+            self._next_due()
             return []
+        view = VehicleView(mode, armed, state_lost, active, mission_current, link, ctrl_fault)
         finite = self._check_state(t_us, m)
         out = []
         for name in due:
@@ -174,7 +184,12 @@ class Telemetry:
                 self.next_us[name] = nxt if nxt > t_us else t_us + interval
             if finite or name not in INTEGER_MESSAGES:
                 out.append(self.message(name, t_us, m, controls, view))
+        self._next_due()
         return out
+
+    def _next_due(self) -> None:
+        live = [v for k, v in self.next_us.items() if self.interval_us[k] > 0]
+        self.next_due_us = min(live) if live and not self.pending else 0
 
     def message(self, name: str, t_us: int, m, controls, v: VehicleView) -> Reply:
         """Stream ``name`` for state ``m`` at ``t_us`` (the state messages need a finite state for the
