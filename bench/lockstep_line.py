@@ -256,7 +256,8 @@ class CpuSampler:
                 fields = stat.rpartition(")")[2].split()
                 cpu = (int(fields[11]) + int(fields[12])) * TICK_S
                 self.threads.setdefault((role, pid, int(tid)), []).append(
-                    (now, name, cpu, int(woke.group(1)) if woke else 0))
+                    (now, name, cpu, int(woke.group(1)) if woke else 0)
+                )
                 if role == "simulator":
                     self.sim_seen = now
 

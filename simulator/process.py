@@ -123,6 +123,20 @@ def hold_command(x, cmd, k0, n, dt_us, draws, row0, plant, x_next):
     return n
 
 
+@njit
+def advance_frame(x, cmd, t, plant, truth, with_truth, k0, n, dt_us, draws, row0, x_next, fields):
+    """The frame's compiled work after its answer, in one call (each call from Python unboxes ``plant``, a
+    few us): the truth at (state, command) into ``truth`` when ``with_truth``, the plant steps of
+    :func:`hold_command`, then the ODOMETRY fields of the state reached (float32-rounded), those of the next
+    frame's state. Returns what :func:`hold_command` returns."""
+    if with_truth:
+        truth_into(x, cmd, t, plant, truth)
+    done = hold_command(x, cmd, k0, n, dt_us, draws, row0, plant, x_next)
+    state_to_odometry(x, fields)
+    round_float32(fields)
+    return done
+
+
 class SilentAutopilot(RuntimeError):
     pass
 
@@ -182,6 +196,8 @@ class Simulator:
         step_into(self.x, self.cmd, 0.0, sc.dt, np.zeros(6), self.plant, self.x_next)
         hold_command(self.x.copy(), self.cmd, 0, 1, sc.dt_us, np.zeros((1, 6)), 0, self.plant, self.x_next)
         truth_into(self.x, self.cmd, 0.0, self.plant, self.truth)
+        advance_frame(self.x.copy(), self.cmd, 0.0, self.plant, np.empty(12), True, 0, 1, sc.dt_us, np.zeros((1, 6)),
+                      0, self.x_next, np.empty(ODOMETRY_FIELDS))  # fmt: skip
         state_to_odometry(self.x, self.fields)
         round_float32(self.fields)
 
@@ -325,16 +341,17 @@ class Simulator:
         n = int(round(duration / sc.dt))
         every = sc.control_every
         x, x_next, cmd, plant, dt, dt_us = self.x, self.x_next, self.cmd, self.plant, sc.dt, sc.dt_us
-        counters, truth, noise = self.counters, self.truth, self.noise
+        counters, truth, noise, fields = self.counters, self.truth, self.noise, self.fields
+        truth_batch, pack_truth, truth_values = self._truth_batch.add, self._pack_truth, codec.sim_truth_values
         wall0 = time.monotonic()
         self._rates = RateMeter(wall0)
         pacer = None if self.speed is None else Pacer(self.speed, wall0)
         counters["wall_s"] = 0.0
+        state_to_odometry(x, fields)  # the first frame's (each frame's advance_frame gives the next one's)
+        round_float32(fields)
         for k0 in range(0, n, every):
             t_us = k0 * dt_us
             t = t_us * 1e-6
-            state_to_odometry(x, self.fields)
-            round_float32(self.fields)
             if self._housekeeping(t_us) and k0 > 0:
                 self._report_rate(t_us, time.monotonic())
             sent = time.monotonic()  # before the put: it may wake the autopilot, which may run first
@@ -346,12 +363,13 @@ class Simulator:
                 self.wait_s += time.monotonic() - waited
             else:
                 counters["withheld"] += 1  # no state went out: nothing to answer, the command is held
-            truth_into(x, cmd, t, plant, truth)
-            self._truth_batch.add(self._pack_truth(codec.sim_truth_values(t_us, truth)), t_us)
             k, k_end = k0, min(n, k0 + every)
-            while k < k_end:  # the plant sub-steps at its dt, holding the frame's command (compiled)
+            while k < k_end:  # the truth, then the plant sub-steps at its dt holding the frame's command (compiled)
                 draws, row0, rows = noise.take(k_end - k)
-                done = hold_command(x, cmd, k, rows, dt_us, draws, row0, plant, x_next)
+                first = k == k0
+                done = advance_frame(x, cmd, t, plant, truth, first, k, rows, dt_us, draws, row0, x_next, fields)
+                if first:
+                    truth_batch(pack_truth(truth_values(t_us, truth)), t_us)
                 k += abs(done)
                 counters["steps"] = k
                 if done < 0:
