@@ -52,6 +52,7 @@ from helisitl.protocol.constants import (
     SIM_COMPID,
 )
 from helisitl.transport import bus as busmod
+from helisitl.transport.local_line import pin_main_thread
 from helisitl.transport.lockstep import LockstepAnswerer
 
 from . import link_watch, options, plugins
@@ -446,6 +447,7 @@ def main(argv=None) -> int:
                           rate_hz=a.rate, references=refs, local_scale=a.mission_local_scale, gains=gains,
                           gcs_sysid=a.gcs_sysid, controller=a.controller,
                           controller_budget_s=a.controller_budget and a.controller_budget * 1e-3)  # fmt: skip
+        pin_main_thread()  # the sessions are open: their threads stay off the pair's CPU
         try:
             pilot.run(stop=link_watch.stop_of(a.link_timeout, pilot, f"{a.sysid}/{SIM_COMPID}"))
         except KeyboardInterrupt:

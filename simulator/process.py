@@ -75,6 +75,7 @@ from helisitl.protocol.constants import (
     SYSTEM_TIME_PERIOD_US,
 )
 from helisitl.transport import bus as busmod
+from helisitl.transport.local_line import pin_main_thread
 from helisitl.transport.lockstep import LockstepRequester
 
 from . import params as params_mod
@@ -453,6 +454,7 @@ def main(argv=None) -> int:
         try:
             if a.wait_autopilot > 0:
                 sim.wait_for_autopilot(a.wait_autopilot)
+            pin_main_thread()  # the sessions are open: their threads stay off the pair's CPU
             counters = sim.run(duration)
         except SilentAutopilot as exc:
             print(f"heli-sim: stopped: {exc}", file=sys.stderr)

@@ -1,6 +1,7 @@
 """CPU placement of a run's processes (helisitl/run/placement.py): the lockstep pair on one
 CPU, the rest on the others; runs side by side never share a pair's CPU; nothing pinned on one CPU."""
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -19,7 +20,10 @@ def test_the_pair_gets_the_highest_cpu_and_the_others_the_rest():
     p = placement.reserve({0, 1, 2, 3})
     try:
         assert p.pair == 3 and p.others == {0, 1, 2}
-        assert p.env(True) == {placement.CPUS_ENV: "3"} and p.env(False) == {placement.CPUS_ENV: "0,1,2"}
+        assert p.env(False) == {placement.CPUS_ENV: "0,1,2"}
+        # the pair's main threads on its CPU, the threads they start (zenoh's) with the others
+        assert p.env(True) == {placement.CPUS_ENV: "3", placement.THREADS_ENV: "0,1,2"}
+        assert dataclasses.replace(p, split=False).env(True) == {placement.CPUS_ENV: "3"}
     finally:
         p.release()
 
@@ -70,3 +74,17 @@ def test_a_child_confines_itself_to_the_cpus_in_its_environment_and_ignores_bad_
         r = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, **{placement.CPUS_ENV: bad}),
                            capture_output=True, text=True)  # fmt: skip
         assert r.returncode == 0 and r.stdout.strip() == str(sorted(os.sched_getaffinity(0))), (bad, r.stderr)
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2, reason="2 CPUs")
+def test_a_lockstep_process_starts_on_the_others_and_moves_its_main_thread_to_the_pair():
+    pair, other = sorted(os.sched_getaffinity(0))[-1], sorted(os.sched_getaffinity(0))[0]
+    code = (
+        "import os, threading; from helisitl.run import placement; from helisitl.transport import local_line; "
+        "placement.apply_from_env(); "
+        "seen = []; t = threading.Thread(target=lambda: seen.append(os.sched_getaffinity(0))); t.start(); "
+        "t.join(); local_line.pin_main_thread(); print(sorted(seen[0])); print(sorted(os.sched_getaffinity(0)))"
+    )
+    env = dict(os.environ, **{placement.CPUS_ENV: str(pair), placement.THREADS_ENV: str(other)})
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
+    assert out.stdout.split() == [f"[{other}]", f"[{pair}]"], out.stderr  # a thread started first: the others'

@@ -8,6 +8,13 @@ and never preempt the pair. Measured with ``bench/realtime.py`` (paper job, lock
 the command-response round trip fell from ~410 to ~300 us per control frame, the real-time factor
 unchanged.
 
+The pair's main threads only: the threads a process starts for zenoh (its runtime, the puts of the log
+batches and the telemetry, ~30 us of CPU a put on this machine) work on the others' CPUs, beside the
+recorder, and do not add to every frame's time on the pair's CPU (``HELI_PIN_SPLIT=0``: every thread of
+the pair on its CPU, as before). The children start on the others' CPUs (:data:`THREADS_ENV`, so that
+every thread they start inherits them) and move their main thread to the pair's CPU once their sessions
+are open (:func:`helisitl.transport.local_line.pin_main_thread`).
+
 Runs side by side must not put their pairs on one CPU: each run takes a CPU with an exclusive
 ``flock`` on a file per CPU in the temporary directory, held until the launcher exits (the kernel
 releases it however the launcher dies). With fewer than two usable CPUs, or none left free,
@@ -23,23 +30,31 @@ import os
 import tempfile
 from pathlib import Path
 
-CPUS_ENV = "HELI_CPUS"  # comma-separated CPU numbers a child of the launcher confines itself to
+from helisitl.transport.local_line import CPUS_ENV, THREADS_ENV, confine, parse_cpus  # noqa: F401 - also here
+
+SPLIT_ENV = "HELI_PIN_SPLIT"  # "0": the pair's zenoh threads on the pair's CPU too (for comparison)
 LOCK_DIR = Path(tempfile.gettempdir()) / "heli-sitl-cpus"
 
 
 @dataclasses.dataclass
 class Placement:
-    pair: int  # the CPU of the simulator and the autopilot
-    others: frozenset[int]  # the recorder's (and the launcher's)
+    pair: int  # the CPU of the simulator and the autopilot (their main threads, when ``split``)
+    others: frozenset[int]  # the recorder's (and the launcher's), and the pair's other threads when ``split``
     _lock_fd: int = dataclasses.field(default=-1, repr=False)
+    split: bool = True  # the pair's zenoh threads on the others' CPUs
 
     def env(self, lockstep_pair: bool) -> dict[str, str]:
-        """The environment entry for a child: the pair's CPU, or the others'."""
-        cpus = {self.pair} if lockstep_pair else self.others
-        return {CPUS_ENV: ",".join(str(c) for c in sorted(cpus))}
+        """The environment entries for a child: the pair's CPU (and where its other threads go), or the others'."""
+        if not lockstep_pair:
+            return {CPUS_ENV: format_cpus(self.others)}
+        out = {CPUS_ENV: str(self.pair)}
+        if self.split:
+            out[THREADS_ENV] = format_cpus(self.others)
+        return out
 
     def describe(self) -> str:
-        return f"simulator and autopilot on CPU {self.pair}, the others on {format_cpus(self.others)}"
+        threads = ", their zenoh threads with the others" if self.split else ""
+        return f"simulator and autopilot on CPU {self.pair}{threads}, the others on {format_cpus(self.others)}"
 
     def release(self) -> None:
         if self._lock_fd >= 0:
@@ -49,14 +64,6 @@ class Placement:
 
 def format_cpus(cpus) -> str:
     return ",".join(str(c) for c in sorted(cpus))
-
-
-def parse_cpus(text: str) -> set[int]:
-    """``"1"`` or ``"0,2,3"`` -> a set of CPU numbers (ValueError when malformed)."""
-    cpus = {int(part) for part in text.split(",") if part.strip()}
-    if not cpus or min(cpus) < 0:
-        raise ValueError(f"{CPUS_ENV} must list CPU numbers, e.g. 1 or 0,2, not {text!r}")
-    return cpus
 
 
 def _try_lock(cpu: int) -> int:
@@ -82,16 +89,12 @@ def reserve(allowed: set[int] | None = None) -> Placement | None:
     for cpu in sorted(allowed, reverse=True):
         fd = _try_lock(cpu)
         if fd >= 0:
-            return Placement(cpu, frozenset(allowed - {cpu}), fd)
+            return Placement(cpu, frozenset(allowed - {cpu}), fd, split=os.environ.get(SPLIT_ENV, "1") != "0")
     return None
 
 
 def apply_from_env() -> None:
-    """In a child: confine this process (its threads to come) to the CPUs the launcher chose, if any."""
-    text = os.environ.get(CPUS_ENV)
-    if not text or not hasattr(os, "sched_setaffinity"):
-        return
-    try:
-        os.sched_setaffinity(0, parse_cpus(text))
-    except (ValueError, OSError):
-        pass  # a CPU that is not ours (or gone): run anywhere, as without a placement
+    """In a child: confine this process (its threads to come) to the CPUs the launcher chose, if any: a
+    lockstep process's to those of its other threads (:func:`~helisitl.transport.local_line.pin_main_thread`
+    moves the main one later)."""
+    confine(os.environ.get(THREADS_ENV) or os.environ.get(CPUS_ENV))

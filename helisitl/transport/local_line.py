@@ -23,6 +23,11 @@ Discovery stays on zenoh: the listener's path is announced in a liveliness token
 requester on another host (or another container, network or mount namespace) does not match it and takes the
 zenoh line. Everything here is the I/O; the decisions of the lockstep stay in
 :mod:`helisitl.transport.lockstep`.
+
+Where the line's two processes run: :func:`pin_main_thread` moves a lockstep process's main thread to the
+pair's CPU once its sessions are open, when the launcher put its other threads apart
+(:mod:`helisitl.run.placement`; here, without zenoh, so that the guard can apply the placement before any
+thread starts).
 """
 
 from __future__ import annotations
@@ -374,3 +379,35 @@ class EitherValues:
 
     def __exit__(self, *exc):
         self.close()
+
+
+# -- where the line's two processes run (the launcher's CPU placement, helisitl.run.placement) ----------------
+CPUS_ENV = "HELI_CPUS"  # comma-separated CPU numbers a child of the launcher confines itself to
+THREADS_ENV = "HELI_THREADS_CPUS"  # a lockstep process's: where its other threads go (its main one: CPUS_ENV)
+
+
+def parse_cpus(text: str) -> set[int]:
+    """``"1"`` or ``"0,2,3"`` -> a set of CPU numbers (ValueError when malformed)."""
+    cpus = {int(part) for part in text.split(",") if part.strip()}
+    if not cpus or min(cpus) < 0:
+        raise ValueError(f"{CPUS_ENV} must list CPU numbers, e.g. 1 or 0,2, not {text!r}")
+    return cpus
+
+
+def confine(text: str | None) -> None:
+    """The calling thread (and the threads it starts from now on) to the CPUs of ``text``, if any."""
+    if not text or not hasattr(os, "sched_setaffinity"):
+        return
+    try:
+        os.sched_setaffinity(0, parse_cpus(text))
+    except (ValueError, OSError):
+        pass  # a CPU that is not ours (or gone): run anywhere, as without a placement
+
+
+def pin_main_thread() -> None:
+    """In a lockstep process (the simulator, the autopilot) whose threads the launcher put apart
+    (:data:`THREADS_ENV`, :mod:`helisitl.run.placement`): the calling (main) thread to the pair's CPU, where the
+    peer's main thread is: each hand-off of the line is a switch on that CPU. Call it once the process's zenoh
+    sessions are open: the threads they started stay on the others' CPUs."""
+    if os.environ.get(THREADS_ENV):
+        confine(os.environ.get(CPUS_ENV))
