@@ -56,9 +56,9 @@ from helisitl.transport.local_line import pin_main_thread
 from helisitl.transport.lockstep import LockstepAnswerer
 
 from . import link_watch, options, plugins
-from .control_step import ControlLog, ControlStep
+from .control_step import ControlLog, ControlStep, builtin_step
 from .laws import gains as gains_mod
-from .laws.controller import REF_SIZE, new_buffers, run_step
+from .laws.controller import REF_SIZE, new_buffers
 from .services import arming
 from .services import mission as mission_protocol
 from .services import reference_table as refs_mod
@@ -156,6 +156,7 @@ class Autopilot:
         self.sim_now_us = 0
         self.steps = 0
         self.states_taken, self.to_answer_s, self.after_answer_s = 0, 0.0, 0.0  # _take_state's timing
+        self._cpu0 = time.thread_time()  # the main thread's CPU at the first state
         self._answered_at = 0.0
         bus.batched.update(BATCHED_NAMES)
         self._warm_up()
@@ -167,7 +168,7 @@ class Autopilot:
         fields[3] = 1.0
         odometry_to_state(fields, self.meas)
         evaluate_references(self.refs.table, 0.0, self.refs_now)
-        run_step(self.meas, self.refs_now, self.gains, state, self.sc.dt, True, cmd, out, work)
+        builtin_step(self.meas, self.refs_now, tuple(self.gains), state, self.sc.dt, True, cmd, out, work)
         if isinstance(self.law, plugins.PluginLaw):  # a user's: restarted at arming
             self.law.warm_up(self.gains, self.sc.dt)
         normalise_command(cmd, self.gains.thrust_fullscale, self.gains.torque_fullscale, self.controls)
@@ -258,6 +259,8 @@ class Autopilot:
         """A state from the line, its work timed: until the answer went out (what the simulator waits for)
         and after it (what the pair's CPU still spends on the frame): :meth:`work_report`."""
         t_in = time.perf_counter()
+        if not self.states_taken:
+            self._cpu0 = time.thread_time()
         self._answered_at = t_in
         self.on_state_values(values[codec.ODOMETRY_STAMP], values[codec.ODOMETRY_STATE])
         self.to_answer_s += self._answered_at - t_in
@@ -267,8 +270,9 @@ class Autopilot:
     def work_report(self) -> str:
         """Wall time per state taken, to the answer and after it (us)."""
         n = max(self.states_taken, 1)
+        cpu = time.thread_time() - self._cpu0  # the main thread's since the first state: the loop, the line, zenoh
         return (f"per state {1e6 * self.to_answer_s / n:.1f} us to the answer, {1e6 * self.after_answer_s / n:.1f} us "
-                f"after it")  # fmt: skip
+                f"after it, {1e6 * cpu / n:.1f} us CPU")  # fmt: skip
 
     @property
     def last_answer_us(self) -> int:

@@ -187,9 +187,13 @@ def autopilot_work(log: Path) -> dict:
     from helisitl.logs.recorder import read_log
 
     for _, _, entry in read_log(log, topics=["/log/autopilot"]):
-        found = re.search(r"per state ([\d.]+) us to the answer, ([\d.]+) us after it", entry.get("message", ""))
+        found = re.search(r"per state ([\d.]+) us to the answer, ([\d.]+) us after it(?:, ([\d.]+) us CPU)?",
+                          entry.get("message", ""))  # fmt: skip
         if found:
-            return {"to_answer_us": float(found.group(1)), "after_answer_us": float(found.group(2))}
+            out = {"to_answer_us": float(found.group(1)), "after_answer_us": float(found.group(2))}
+            if found.group(3):
+                out["cpu_us"] = float(found.group(3))  # its main thread's, from the first state to the last
+            return out
     return {}
 
 
@@ -286,10 +290,12 @@ class CpuSampler:
         return out
 
 
-def run_job(line: str, duration: float | None, tmp: Path, tag: str) -> dict:
+def run_job(line: str, duration: float | None, tmp: Path, tag: str, pin: bool = True) -> dict:
     """``heli-sitl run --scenario paper --line LINE`` as a user types it: its figures and metrics."""
     log, mjson = tmp / f"{tag}.mcap", tmp / f"{tag}.json"
     cmd = [*HELI_SITL, "run", "--scenario", "paper", "--line", line, "--log", str(log), "--metrics-json", str(mjson)]
+    if not pin:
+        cmd.append("--no-pin")
     if duration is not None:
         cmd += ["--duration", repr(duration)]
     t0 = time.monotonic()
@@ -315,9 +321,9 @@ def run_job(line: str, duration: float | None, tmp: Path, tag: str) -> dict:
     return result
 
 
-def pair_run(duration: float | None, tmp: Path, tag: str, line: str, raw_us: float, reference) -> dict:
+def pair_run(duration: float | None, tmp: Path, tag: str, line: str, raw_us: float, reference, pin=True) -> dict:
     """One paper run over ``line``, with the frame's breakdown."""
-    r = run_job(line, duration, tmp, tag)
+    r = run_job(line, duration, tmp, tag, pin)
     sim = r["sim"]
     frames, wall, wait = sim.get("frames"), sim.get("wall_s"), sim.get("wait_us_per_frame")
     out = {k: r.get(k) for k in ("command_to_summary_s", "rtf", "line", "exit", "load", "cpu_us_per_frame")}
@@ -334,12 +340,13 @@ def pair_run(duration: float | None, tmp: Path, tag: str, line: str, raw_us: flo
             "autopilot_after_answer": ap.get("after_answer_us"),
             "round_trip_rest": round(wait - ap.get("to_answer_us", 0.0), 1),
         }
+        out["main_thread_cpu_us_per_frame"] = {"simulator": sim.get("cpu_us_per_frame"), "autopilot": ap.get("cpu_us")}
     if r.get("stderr"):
         out["stderr"] = r["stderr"]
     return out
 
 
-def pair_runs(runs: int, duration: float | None, line: str, raw_us: float, reference_path=None) -> dict:
+def pair_runs(runs: int, duration: float | None, line: str, raw_us: float, reference_path=None, pin=True) -> dict:
     from helisitl.analysis import metrics
     from helisitl.run import inprocess, scenario
 
@@ -351,7 +358,7 @@ def pair_runs(runs: int, duration: float | None, line: str, raw_us: float, refer
     results = []
     with tempfile.TemporaryDirectory(prefix="heli-ll-") as tmp:
         for i in range(runs):
-            r = pair_run(duration, Path(tmp), f"paper-{i}", line, raw_us, reference)
+            r = pair_run(duration, Path(tmp), f"paper-{i}", line, raw_us, reference, pin)
             results.append(r)
             print(f"  run {i + 1}: {json.dumps(r)}", flush=True)
     ok = [r for r in results if r.get("rtf")]
@@ -375,6 +382,7 @@ def main() -> int:
     ap.add_argument("--json", metavar="PATH")
     ap.add_argument("--reference", metavar="JSON", help="the in-process metrics to compare with (default: run it)")
     ap.add_argument("--no-channels", action="store_true", help="skip the raw channels (the paper runs only)")
+    ap.add_argument("--no-pin", action="store_true", help="the runs' --no-pin (HELI_PIN_SPLIT=0: the old pinning)")
     a = ap.parse_args()
     if a.no_channels:  # the ratio then is to the last quiet measurement of the local line
         results = {"local_line": {"p50_us": QUIET_LOCAL_LINE_US}}
@@ -386,7 +394,8 @@ def main() -> int:
     report = {"n": a.n, "size": a.size, "channels": results}
     if a.runs > 0:
         print(f"2. heli-sitl run --scenario paper --line {a.line}, lockstep, recorder on, {a.runs} runs", flush=True)
-        report["paper"] = pair = pair_runs(a.runs, a.duration, a.line, results["local_line"]["p50_us"], a.reference)
+        report["paper"] = pair = pair_runs(a.runs, a.duration, a.line, results["local_line"]["p50_us"], a.reference,
+                                              pin=not a.no_pin)  # fmt: skip
         m = pair["median"]
         print(f"  median: x{m['rtf']} real time (target >= 25), {m['command_to_summary_s']} s command to summary, "
               f"round trip {m['round_trip_us_per_frame']} us/frame = {m['round_trip_over_raw']} x the raw local line "

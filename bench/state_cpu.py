@@ -4,9 +4,11 @@ frame in Python, apart from the line and zenoh (the paper scenario, flying, the 
     .venv/bin/python bench/state_cpu.py [--frames 5000] [--repeat 5] [--profile]
 
 The autopilot (:class:`autopilot.process.Autopilot`) runs on a bus that keeps nothing (its puts and batches
-are no-ops): ``on_state_values`` for ``--frames`` states of the initial state, stamps 4 ms apart. Thread CPU
-(``time.thread_time``) per state, the best of ``--repeat``: load disturbs the best little. ``--profile``
-prints a cProfile ranking of one repeat instead.
+are no-ops): ``on_state_values`` for ``--frames`` states of the initial state, stamps 4 ms apart. The
+simulator (:class:`simulator.process.Simulator`) flies ``--frames`` frames (at most 1500) on a bus whose line
+answers each state at once with a hovering command (the packing, the batches' packing and the plant's steps counted, the
+puts not). Thread CPU (``time.thread_time``) per frame, the best of ``--repeat``: load disturbs the best
+little. ``--profile`` prints a cProfile ranking of one repeat of each instead.
 """
 
 import argparse
@@ -24,7 +26,9 @@ from fakes import FakeBus, hover_fields  # noqa: E402
 
 from autopilot import process as ap_mod  # noqa: E402
 from helisitl.core import scenario as scenario_mod  # noqa: E402
+from helisitl.protocol import codec  # noqa: E402
 from helisitl.protocol.constants import TRAJECTORY  # noqa: E402
+from simulator import process as sim_mod  # noqa: E402
 
 
 class _Keep:
@@ -36,6 +40,9 @@ class _Keep:
 
     def bound(self, seq):
         pass
+
+
+SIM_FRAMES_MAX = 1500  # 6 s: the open-loop hover of the simulator's bench drifts away after ~10 s
 
 
 class LeanBus(FakeBus):
@@ -59,13 +66,77 @@ def autopilot_frames(frames: int):
     period = pilot.ctrl_period_us
     state = [0]
 
-    def run():
+    def run() -> float:
         t = state[0]
+        t0 = time.thread_time()
         for k in range(frames):
             pilot.on_state_values((t + k) * period, fields)
         state[0] = t + frames
+        return time.thread_time() - t0
 
-    return run
+    return run, frames
+
+
+class _Answers:
+    """The simulator's answer subscription: the answer to the last state put, at once."""
+
+    def __init__(self, controls):
+        self.stamp, self.controls = 0, controls
+
+    def put(self, frame):
+        self.stamp = int.from_bytes(frame[10:18], "little")  # ODOMETRY's time_usec, the payload's first field
+
+    def wait(self, timeout):
+        return (self.stamp, 0, *self.controls, 0)
+
+    try_recv = wait
+
+
+class _NoFrames:
+    def drain_raw(self):
+        return []
+
+
+class SimBus(LeanBus):
+    line_used, run_id = "local", "bench"
+
+    def __init__(self, answers):
+        super().__init__(compid=200)
+        self.answers = answers
+
+    def subscribe_frames(self, name, **kw):
+        return _NoFrames()
+
+    def key(self, name, sysid=None, compid=None):
+        return f"{sysid}/{compid}/mav/{name}"
+
+    def subscribe_values(self, name, **kw):
+        return self.answers
+
+    def lockstep_publisher(self, name):
+        return self.answers.put
+
+
+def simulator_frames(frames: int):
+    sc = scenario_mod.parse_file("paper")
+    hover = sc.mass * (1.0 + sc.uncertainty) * sc.g / sc.actuators["thrust_fullscale"]
+    controls = (hover, *(0.0,) * 15)
+    frames = min(frames, SIM_FRAMES_MAX)
+    duration = frames * sc.control_every * sc.dt
+
+    def run() -> float:
+        sim = sim_mod.Simulator(sc, 1, SimBus(_Answers(controls)))
+        t0 = time.thread_time()
+        sim.run(duration)
+        spent = time.thread_time() - t0
+        assert sim.counters["frames"] == frames and codec.COMMAND_STAMP == 0
+        return spent
+
+    return run, frames
+
+
+def best_per_frame(run, frames: int, repeat: int) -> float:
+    return 1e6 * min(run() for _ in range(repeat)) / frames
 
 
 def main() -> int:
@@ -74,19 +145,17 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--profile", action="store_true")
     a = ap.parse_args()
-    run = autopilot_frames(a.frames)
-    run()  # warm
-    if a.profile:
-        prof = cProfile.Profile()
-        prof.runcall(run)
-        pstats.Stats(prof).sort_stats("tottime").print_stats(30)
-        return 0
-    best = float("inf")
-    for _ in range(a.repeat):
-        t0 = time.thread_time()
-        run()
-        best = min(best, time.thread_time() - t0)
-    print(f"autopilot on_state_values: {1e6 * best / a.frames:.1f} us CPU per state (best of {a.repeat})")
+    runs = {"autopilot on_state_values": autopilot_frames(a.frames), "simulator frame": simulator_frames(a.frames)}
+    for name, (run, frames) in runs.items():
+        run()  # warm
+        if a.profile:
+            prof = cProfile.Profile()
+            prof.runcall(run)
+            print(f"== {name}")
+            pstats.Stats(prof).sort_stats("tottime").print_stats(25)
+        else:
+            us = best_per_frame(run, frames, a.repeat)
+            print(f"{name}: {us:.1f} us CPU per frame (best of {a.repeat})")
     return 0
 
 

@@ -344,7 +344,7 @@ class Simulator:
         x, x_next, cmd, plant, dt, dt_us = self.x, self.x_next, self.cmd, self.plant, sc.dt, sc.dt_us
         counters, truth, noise, fields = self.counters, self.truth, self.noise, self.fields
         truth_batch, pack_truth, truth_values = self._truth_batch.add, self._pack_truth, codec.sim_truth_values
-        wall0 = time.monotonic()
+        wall0, cpu0 = time.monotonic(), time.thread_time()
         self._rates = RateMeter(wall0)
         pacer = None if self.speed is None else Pacer(self.speed, wall0)
         counters["wall_s"] = 0.0
@@ -387,6 +387,7 @@ class Simulator:
         counters["wall_s"] = round(wall, 3)
         counters["rtf"] = round(counters["steps"] * dt_us * 1e-6 / max(wall, 1e-9), 3)
         counters["wait_us_per_frame"] = round(1e6 * self.wait_s / max(counters["frames"], 1), 1)
+        counters["cpu_us_per_frame"] = round(1e6 * (time.thread_time() - cpu0) / max(counters["frames"], 1), 1)
         counters["line"] = self.bus.line_used  # "local" or "zenoh": read "local line" in the summary
         self._report_rate(counters["steps"] * dt_us, time.monotonic())
         return counters

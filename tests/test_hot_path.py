@@ -1,0 +1,68 @@
+"""The per-frame path of the lockstep pair allocates nothing that stays: the autopilot's ``on_state_values``
+(the control step, the answer, the log's packing, telemetry) run for many frames under tracemalloc, on a bus
+whose outputs are dropped (what is measured is the process's own memory, not a fake's record of it)."""
+
+import gc
+import tracemalloc
+
+from fakes import FakeBus, hover_fields
+
+from autopilot import process as ap_mod
+from helisitl.core import scenario as scenario_mod
+from helisitl.protocol.constants import TRAJECTORY
+
+WARM = 3000  # frames before the measurement: the caches settle meanwhile (~50 KiB, traced)
+FRAMES = 3000  # 12 s of simulated time at 250 Hz: every telemetry stream goes out many times
+KEPT_MAX = 32 * 1024  # bytes kept over FRAMES frames at most: one object kept a frame would be ~280 KiB
+
+
+class _Dropped:
+    def add(self, frame, t_us):
+        pass
+
+    def flush(self):
+        pass
+
+    def bound(self, seq):
+        pass
+
+
+class DroppingBus(FakeBus):
+    """The frames are packed as on the real bus, then dropped."""
+
+    def frame_publisher(self, name):
+        return lambda frame: None
+
+    def batcher(self, name, span_us=0):
+        return _Dropped()
+
+    def publish(self, msg):
+        return self._encoder.pack(msg)
+
+
+def flying_autopilot():
+    sc = scenario_mod.parse_file("paper")
+    pilot = ap_mod.Autopilot(sc, DroppingBus())
+    pilot.armed, pilot.mode = True, TRAJECTORY
+    return pilot, hover_fields(sc), pilot.ctrl_period_us
+
+
+def test_the_autopilot_answers_every_state_and_keeps_no_memory_per_frame():
+    pilot, fields, period = flying_autopilot()
+    tracemalloc.start()  # before the warm-up: an object made then and replaced later is no growth
+    try:
+        for k in range(WARM):
+            pilot.on_state_values(k * period, fields)
+        gc.collect()
+        before, _ = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        for k in range(WARM, WARM + FRAMES):
+            pilot.on_state_values(k * period, fields)
+        gc.collect()
+        after, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert pilot.last_answer_us == (WARM + FRAMES - 1) * period and pilot.steps == WARM + FRAMES  # each answered
+    assert pilot.control.started and not pilot.ctrl_fault  # the law flew every frame (nothing held)
+    assert after - before < KEPT_MAX, f"{after - before} bytes kept over {FRAMES} frames"
+    assert peak - before < 64 * 1024, f"a frame's transient allocations peaked at {peak - before} bytes"
