@@ -312,6 +312,11 @@ _CODE_TYPES = {"f": "float", "d": "double", "b": "int8_t", "B": "uint8_t", "h": 
                "i": "int32_t", "I": "uint32_t", "q": "int64_t", "Q": "uint64_t"}  # fmt: skip
 
 
+_MAGIC_BYTE = bytes((MAGIC_V2,))
+_HEAD_AFTER_MAGIC = struct.Struct("<6B3s")  # length, incompat and compat flags, seq, sysid, compid, message id
+_CRC = struct.Struct("<H")
+
+
 class FastPacker:
     """Packs one message type of a :class:`FrameEncoder` from its payload values in wire order
     (``ordered_fieldnames``, arrays flattened): one ``struct`` call and a C CRC, no message object.
@@ -348,11 +353,11 @@ class FastPacker:
         enc = self._encoder
         with enc._lock:
             mav = enc.mav
-            head = bytes((MAGIC_V2, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent)) + self._id_bytes
-            mav.seq = (mav.seq + 1) % 256
-        frame = head + body
-        crc = self._crc(self._extra, self._crc(frame[1:], 0xFFFF))
-        return frame + bytes((crc & 0xFF, crc >> 8))
+            seq = mav.seq
+            mav.seq = (seq + 1) & 0xFF
+        # the header after the magic byte (what the CRC covers), then the CRC: one struct call each
+        covered = _HEAD_AFTER_MAGIC.pack(len(body), 0, 0, seq, mav.srcSystem, mav.srcComponent, self._id_bytes) + body
+        return _MAGIC_BYTE + covered + _CRC.pack(self._crc(self._extra, self._crc(covered, 0xFFFF)))
 
 
 class FastReader:
