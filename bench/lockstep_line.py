@@ -15,7 +15,15 @@ the real-time factor, the command-to-summary wall time, the pair's round trip pe
 simulator's wait for each answer) against the raw round trip of the local line, and the frame's wall time
 broken down: the simulator's own work, the autopilot's work until its answer and after it (from its last
 log line), and what is left of the round trip (the channel and the wake-ups); whether the metrics equal the
-in-process run's bit for bit; medians over the runs.
+in-process run's bit for bit; medians over the runs. And the CPU each process and thread spent per control
+frame over the flight (``cpu_us_per_frame``: utime + stime from /proc, sampled while the run goes, start-up
+left out; the main thread apart from zenoh's, and the voluntary context switches, i.e. wake-ups, per frame),
+beside the main threads' own count (``main_thread_cpu_us_per_frame``, from the simulator's summary and the
+autopilot's last log line): on a loaded machine CPU per frame moves much less than wall time.
+
+``--reference JSON`` compares with a kept in-process metrics file instead of running it; ``--no-channels``
+skips the raw channels (the ratio is then to the quiet figure :data:`QUIET_LOCAL_LINE_US`); ``--no-pin``
+runs unpinned (and ``HELI_PIN_SPLIT=0`` in the environment pins every thread of the pair on its CPU).
 
 zenoh's shared memory is not measured: by default it promotes only payloads of 3 KiB or more, and it still
 sends a notification over the link for each, so for a 150-byte frame it is the link's round trip plus the
