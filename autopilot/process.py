@@ -10,10 +10,10 @@ What the vehicle does lives in sans-IO modules; this class feeds them and sends 
   (:mod:`helisitl.transport.local_line`) once the simulator connected to it, else zenoh's
   (:func:`helisitl.transport.bus.lockstep_key`); this end of the exchange is
   :class:`helisitl.transport.lockstep.LockstepAnswerer`, its wall time per state to the answer and after it
-  and its main thread's CPU per state go into the last log line; then HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT (and a user's
-  controller's HELI_CTRL_USER) to the run's ``mav/`` keys, for the log, in batches of up to ``BATCH_SPAN_US``
-  of simulated time (:class:`helisitl.transport.bus.FrameBatcher`). Precompiled packers and a value reader:
-  no message objects on the hot path.
+  and its main thread's CPU per state go into the last log line; then HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS
+  and HELI_CTRL_ATT (and a user's controller's HELI_CTRL_USER) to the run's ``mav/`` keys, for the log, in
+  batches of up to ``BATCH_SPAN_US`` of simulated time (:class:`helisitl.transport.bus.FrameBatcher`).
+  Precompiled packers and a value reader: no message objects on the hot path.
 - the modes (:mod:`autopilot.services.modes`), the mission being flown
   (:mod:`autopilot.services.mission_execution`) and the commands acting on both through
   :class:`autopilot.services.helm.Helm`; the failsafes (:mod:`autopilot.services.failsafes`) and the
