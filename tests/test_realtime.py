@@ -131,21 +131,21 @@ def test_a_float_beyond_float32_goes_out_as_infinity_and_is_reported_once():
 def test_a_non_finite_controller_output_reaches_the_wire_and_sends_the_autopilot_to_its_failsafe(
     monkeypatch, bad, sitl
 ):
-    import autopilot.plugins as plugins_mod  # the shipped law's step is called from there
+    import autopilot.control_step as step_mod  # the shipped law's step is called from there
     import autopilot.process as ap_mod
     from autopilot.laws.controller import O_THRUST
 
-    real_step = plugins_mod.run_step
+    real_step = step_mod.builtin_step
     frames = {"n": 0}
 
-    def faulty_step(meas, refs, gains, state, dt, first, cmd, out, work):
-        real_step(meas, refs, gains, state, dt, first, cmd, out, work)
+    def faulty_step(meas, refs, gain_values, state, dt, first, cmd, out, work):
+        real_step(meas, refs, gain_values, state, dt, first, cmd, out, work)
         frames["n"] += 1
         if 3 <= frames["n"] <= 5:  # three frames of a broken controller, then it recovers
             cmd[0] = bad
             out[O_THRUST] = bad
 
-    monkeypatch.setattr(plugins_mod, "run_step", faulty_step)
+    monkeypatch.setattr(step_mod, "builtin_step", faulty_step)
     sc = scenario.load("hover")
     with sitl.bus(1, AUTOPILOT_COMPID, "autopilot") as bus, \
             busmod.Bus(sitl.run_id, 1, SIM_COMPID, "sim", busmod.BusConfig.member(sitl.port)) as sim:  # fmt: skip
