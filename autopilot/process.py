@@ -10,10 +10,10 @@ What the vehicle does lives in sans-IO modules; this class feeds them and sends 
   (:mod:`helisitl.transport.local_line`) once the simulator connected to it, else zenoh's
   (:func:`helisitl.transport.bus.lockstep_key`); this end of the exchange is
   :class:`helisitl.transport.lockstep.LockstepAnswerer`, its wall time per state to the answer and after it
-  goes into the last log line; then HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS and HELI_CTRL_ATT (and a user's
-  controller's HELI_CTRL_USER) to the run's ``mav/`` keys, for the log, in batches of up to ``BATCH_SPAN_US``
-  of simulated time (:class:`helisitl.transport.bus.FrameBatcher`). Precompiled packers and a value reader:
-  no message objects on the hot path.
+  and its main thread's CPU per state go into the last log line; then HIL_ACTUATOR_CONTROLS, HELI_CTRL_POS
+  and HELI_CTRL_ATT (and a user's controller's HELI_CTRL_USER) to the run's ``mav/`` keys, for the log, in
+  batches of up to ``BATCH_SPAN_US`` of simulated time (:class:`helisitl.transport.bus.FrameBatcher`).
+  Precompiled packers and a value reader: no message objects on the hot path.
 - the modes (:mod:`autopilot.services.modes`), the mission being flown
   (:mod:`autopilot.services.mission_execution`) and the commands acting on both through
   :class:`autopilot.services.helm.Helm`; the failsafes (:mod:`autopilot.services.failsafes`) and the
@@ -52,12 +52,13 @@ from helisitl.protocol.constants import (
     SIM_COMPID,
 )
 from helisitl.transport import bus as busmod
+from helisitl.transport.local_line import pin_main_thread
 from helisitl.transport.lockstep import LockstepAnswerer
 
 from . import link_watch, options, plugins
-from .control_step import ControlLog, ControlStep
+from .control_step import ControlLog, ControlStep, builtin_step
 from .laws import gains as gains_mod
-from .laws.controller import REF_SIZE, new_buffers, run_step
+from .laws.controller import REF_SIZE, new_buffers
 from .services import arming
 from .services import mission as mission_protocol
 from .services import reference_table as refs_mod
@@ -155,6 +156,7 @@ class Autopilot:
         self.sim_now_us = 0
         self.steps = 0
         self.states_taken, self.to_answer_s, self.after_answer_s = 0, 0.0, 0.0  # _take_state's timing
+        self._cpu0 = time.thread_time()  # the main thread's CPU at the first state
         self._answered_at = 0.0
         bus.batched.update(BATCHED_NAMES)
         self._warm_up()
@@ -166,7 +168,7 @@ class Autopilot:
         fields[3] = 1.0
         odometry_to_state(fields, self.meas)
         evaluate_references(self.refs.table, 0.0, self.refs_now)
-        run_step(self.meas, self.refs_now, self.gains, state, self.sc.dt, True, cmd, out, work)
+        builtin_step(self.meas, self.refs_now, tuple(self.gains), state, self.sc.dt, True, cmd, out, work)
         if isinstance(self.law, plugins.PluginLaw):  # a user's: restarted at arming
             self.law.warm_up(self.gains, self.sc.dt)
         normalise_command(cmd, self.gains.thrust_fullscale, self.gains.torque_fullscale, self.controls)
@@ -257,6 +259,8 @@ class Autopilot:
         """A state from the line, its work timed: until the answer went out (what the simulator waits for)
         and after it (what the pair's CPU still spends on the frame): :meth:`work_report`."""
         t_in = time.perf_counter()
+        if not self.states_taken:
+            self._cpu0 = time.thread_time()
         self._answered_at = t_in
         self.on_state_values(values[codec.ODOMETRY_STAMP], values[codec.ODOMETRY_STATE])
         self.to_answer_s += self._answered_at - t_in
@@ -266,8 +270,9 @@ class Autopilot:
     def work_report(self) -> str:
         """Wall time per state taken, to the answer and after it (us)."""
         n = max(self.states_taken, 1)
+        cpu = time.thread_time() - self._cpu0  # the main thread's since the first state: the loop, the line, zenoh
         return (f"per state {1e6 * self.to_answer_s / n:.1f} us to the answer, {1e6 * self.after_answer_s / n:.1f} us "
-                f"after it")  # fmt: skip
+                f"after it, {1e6 * cpu / n:.1f} us CPU")  # fmt: skip
 
     @property
     def last_answer_us(self) -> int:
@@ -358,8 +363,11 @@ class Autopilot:
                            self.odometry.counters, self.ctrl_fault)  # fmt: skip
 
     def _telemetry(self, t_us: int) -> None:
-        if self.telemetry.reports:
-            self.emit(self.telemetry.take_reports())
+        telemetry = self.telemetry
+        if not telemetry.reports and t_us < telemetry.next_due_us:
+            return  # most states: no stream due (they go at most at 50 Hz of simulated time)
+        if telemetry.reports:
+            self.emit(telemetry.take_reports())
         # per frame: the view's fields read directly (tick builds its own view; no second one per frame)
         modes, failsafes = self.modes, self.failsafes
         replies = self.telemetry.tick(t_us, self.meas, self.controls, mode=modes.mode, armed=modes.armed,
@@ -443,6 +451,7 @@ def main(argv=None) -> int:
                           rate_hz=a.rate, references=refs, local_scale=a.mission_local_scale, gains=gains,
                           gcs_sysid=a.gcs_sysid, controller=a.controller,
                           controller_budget_s=a.controller_budget and a.controller_budget * 1e-3)  # fmt: skip
+        pin_main_thread()  # the sessions are open: their threads stay off the pair's CPU
         try:
             pilot.run(stop=link_watch.stop_of(a.link_timeout, pilot, f"{a.sysid}/{SIM_COMPID}"))
         except KeyboardInterrupt:

@@ -75,6 +75,7 @@ from helisitl.protocol.constants import (
     SYSTEM_TIME_PERIOD_US,
 )
 from helisitl.transport import bus as busmod
+from helisitl.transport.local_line import pin_main_thread
 from helisitl.transport.lockstep import LockstepRequester
 
 from . import params as params_mod
@@ -121,6 +122,20 @@ def hold_command(x, cmd, k0, n, dt_us, draws, row0, plant, x_next):
         if vehicle_lost(x):
             return -(i + 1)
     return n
+
+
+@njit
+def advance_frame(x, cmd, t, plant, truth, with_truth, k0, n, dt_us, draws, row0, x_next, fields):
+    """The frame's compiled work after its answer, in one call (each call from Python unboxes ``plant``, a
+    few us): the truth at (state, command) into ``truth`` when ``with_truth``, the plant steps of
+    :func:`hold_command`, then the ODOMETRY fields of the state reached (float32-rounded), those of the next
+    frame's state. Returns what :func:`hold_command` returns."""
+    if with_truth:
+        truth_into(x, cmd, t, plant, truth)
+    done = hold_command(x, cmd, k0, n, dt_us, draws, row0, plant, x_next)
+    state_to_odometry(x, fields)
+    round_float32(fields)
+    return done
 
 
 class SilentAutopilot(RuntimeError):
@@ -182,6 +197,8 @@ class Simulator:
         step_into(self.x, self.cmd, 0.0, sc.dt, np.zeros(6), self.plant, self.x_next)
         hold_command(self.x.copy(), self.cmd, 0, 1, sc.dt_us, np.zeros((1, 6)), 0, self.plant, self.x_next)
         truth_into(self.x, self.cmd, 0.0, self.plant, self.truth)
+        advance_frame(self.x.copy(), self.cmd, 0.0, self.plant, np.empty(12), True, 0, 1, sc.dt_us, np.zeros((1, 6)),
+                      0, self.x_next, np.empty(ODOMETRY_FIELDS))  # fmt: skip
         state_to_odometry(self.x, self.fields)
         round_float32(self.fields)
 
@@ -325,16 +342,17 @@ class Simulator:
         n = int(round(duration / sc.dt))
         every = sc.control_every
         x, x_next, cmd, plant, dt, dt_us = self.x, self.x_next, self.cmd, self.plant, sc.dt, sc.dt_us
-        counters, truth, noise = self.counters, self.truth, self.noise
-        wall0 = time.monotonic()
+        counters, truth, noise, fields = self.counters, self.truth, self.noise, self.fields
+        truth_batch, pack_truth, truth_values = self._truth_batch.add, self._pack_truth, codec.sim_truth_values
+        wall0, cpu0 = time.monotonic(), time.thread_time()
         self._rates = RateMeter(wall0)
         pacer = None if self.speed is None else Pacer(self.speed, wall0)
         counters["wall_s"] = 0.0
+        state_to_odometry(x, fields)  # the first frame's (each frame's advance_frame gives the next one's)
+        round_float32(fields)
         for k0 in range(0, n, every):
             t_us = k0 * dt_us
             t = t_us * 1e-6
-            state_to_odometry(x, self.fields)
-            round_float32(self.fields)
             if self._housekeeping(t_us) and k0 > 0:
                 self._report_rate(t_us, time.monotonic())
             sent = time.monotonic()  # before the put: it may wake the autopilot, which may run first
@@ -346,12 +364,13 @@ class Simulator:
                 self.wait_s += time.monotonic() - waited
             else:
                 counters["withheld"] += 1  # no state went out: nothing to answer, the command is held
-            truth_into(x, cmd, t, plant, truth)
-            self._truth_batch.add(self._pack_truth(codec.sim_truth_values(t_us, truth)), t_us)
             k, k_end = k0, min(n, k0 + every)
-            while k < k_end:  # the plant sub-steps at its dt, holding the frame's command (compiled)
+            while k < k_end:  # the truth, then the plant sub-steps at its dt holding the frame's command (compiled)
                 draws, row0, rows = noise.take(k_end - k)
-                done = hold_command(x, cmd, k, rows, dt_us, draws, row0, plant, x_next)
+                first = k == k0
+                done = advance_frame(x, cmd, t, plant, truth, first, k, rows, dt_us, draws, row0, x_next, fields)
+                if first:
+                    truth_batch(pack_truth(truth_values(t_us, truth)), t_us)
                 k += abs(done)
                 counters["steps"] = k
                 if done < 0:
@@ -368,6 +387,7 @@ class Simulator:
         counters["wall_s"] = round(wall, 3)
         counters["rtf"] = round(counters["steps"] * dt_us * 1e-6 / max(wall, 1e-9), 3)
         counters["wait_us_per_frame"] = round(1e6 * self.wait_s / max(counters["frames"], 1), 1)
+        counters["cpu_us_per_frame"] = round(1e6 * (time.thread_time() - cpu0) / max(counters["frames"], 1), 1)
         counters["line"] = self.bus.line_used  # "local" or "zenoh": read "local line" in the summary
         self._report_rate(counters["steps"] * dt_us, time.monotonic())
         return counters
@@ -435,6 +455,7 @@ def main(argv=None) -> int:
         try:
             if a.wait_autopilot > 0:
                 sim.wait_for_autopilot(a.wait_autopilot)
+            pin_main_thread()  # the sessions are open: their threads stay off the pair's CPU
             counters = sim.run(duration)
         except SilentAutopilot as exc:
             print(f"heli-sim: stopped: {exc}", file=sys.stderr)
