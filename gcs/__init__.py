@@ -4,7 +4,8 @@ protocol constants and codec of :mod:`helisitl.protocol`), never the simulator's
 autopilot's code: ``import gcs`` loads neither core and no numba."""
 
 from .errors import Refused, TimedOut
+from .fleet import Answer, Fleet
 from .items import MissionItem
 from .vehicle import Vehicle
 
-__all__ = ["MissionItem", "Refused", "TimedOut", "Vehicle"]
+__all__ = ["Answer", "Fleet", "MissionItem", "Refused", "TimedOut", "Vehicle"]

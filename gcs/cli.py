@@ -5,12 +5,14 @@
              boundary set AXIS --lower EXPR --upper EXPR [--at T] | boundary get [AXIS]
              trajectory set AXIS EXPR [--at T]
              arm | disarm | mode NAME | status | watch [--duration S] [--lines]
+             vehicles [--listen S] [--json]     (every vehicle seen on the link, one line each)
              live --run-id ID [--live [HOST:]PORT] [--live-control]   (the Foxglove live view)
 
 URL: ``zenoh[:RUN_ID[@ENDPOINT]]`` (the default: the bus of run ``default`` at
 tcp/127.0.0.1:7447) or a mavutil string such as ``udpout:127.0.0.1:14550``. Angles are in degrees,
-times in simulated seconds. Exit status: 0 only when the vehicle accepted; 1 refused; 2 bad
-usage or file; 3 no answer (timed out).
+times in simulated seconds. ``--sysid N`` addresses system N only (its autopilot, its simulator's clock);
+``vehicles`` lists every system whose autopilot beats on the link (a fleet: :mod:`gcs.fleet`).
+Exit status: 0 only when the vehicle accepted; 1 refused; 2 bad usage or file; 3 no answer (timed out).
 """
 
 from __future__ import annotations
@@ -154,6 +156,45 @@ def cmd_watch(a, v) -> int:
     return EXIT_OK
 
 
+def _vehicle_line(row: dict) -> str:
+    armed = {None: "?", True: "armed", False: "disarmed"}[row["armed"]]
+    pos = "?" if row["position"] is None else "({:.2f}, {:.2f}, {:.2f}) m".format(*row["position"])
+    t = "?" if row["time"] is None else f"{row['time']:.2f}s"
+    return f"vehicle {row['sysid']:3d}  t={t:<9} mode {row['mode'] or '?':<10} {armed:<8} pos {pos}"
+
+
+def cmd_vehicles(a) -> int:
+    """The vehicles whose autopilot HEARTBEATs come within ``--listen`` wall seconds, each with its mode, armed
+    state and position (waited for up to ``--timeout`` simulated s); exit 3 when none was heard."""
+    import json
+
+    from .fleet import Fleet
+
+    with Fleet.connect(a.connect) as fleet:
+        deadline = time.monotonic() + a.listen
+        while time.monotonic() < deadline:
+            fleet.poll()
+            time.sleep(0.05)
+        rows = []
+        for sysid in fleet.sysids():
+            v = fleet.vehicle(sysid)
+            try:
+                v.wait_until(lambda x: "LOCAL_POSITION_NED" in x.last and x.time() is not None, a.timeout,
+                             "telemetry")  # fmt: skip
+            except Exception:  # noqa: BLE001 - TimedOut: the line says what is not known
+                pass
+            fleet.poll()
+            rows.append(fleet.summary(sysid))
+    if a.json:
+        print(json.dumps(rows))
+    else:
+        for row in rows:
+            print(_vehicle_line(row))
+        if not rows:
+            print(f"heli-gcs vehicles: no autopilot HEARTBEAT within {a.listen:g} s", file=sys.stderr)
+    return EXIT_OK if rows else EXIT_TIMEOUT
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="heli-gcs", description="ground station for heli-sitl (MAVLink)")
     ap.add_argument(
@@ -207,6 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
     watch.add_argument("--period", type=float, default=1.0, help="simulated seconds between status lines")
     watch.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     watch.set_defaults(func=cmd_watch)
+    vehicles = sub.add_parser("vehicles", help="every vehicle seen: mode, armed, position (one line each)")
+    vehicles.add_argument("--listen", type=float, default=2.5, help="wall seconds to collect HEARTBEATs (1 Hz)")
+    vehicles.add_argument("--json", action="store_true", help="one JSON list of {sysid, mode, armed, position, time}")
+    vehicles.set_defaults(func=cmd_vehicles)
     live = sub.add_parser("live", add_help=False, help="serve the run to the Foxglove app (heli-gcs live --help)")
     live.add_argument("live_args", nargs=argparse.REMAINDER)
     return ap
@@ -219,6 +264,14 @@ def main(argv=None) -> int:
 
         return live_main(["--sysid", str(known.sysid), *known.live_args, *rest])
     a = build_parser().parse_args(argv)
+    if a.command == "vehicles":  # a fleet's view, not one vehicle's
+        try:
+            return cmd_vehicles(a)
+        except (ValueError, OSError) as exc:
+            print(f"heli-gcs: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        except KeyboardInterrupt:
+            return 130
     from helisitl.core.signals import SignalError
 
     from .errors import Refused, TimedOut

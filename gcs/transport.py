@@ -145,12 +145,7 @@ class BusTransport:
     @classmethod
     def open(cls, run_id: str = DEFAULT_RUN_ID, endpoint: str = DEFAULT_ENDPOINT, target_system: int = 1,
              extra: tuple = ()) -> BusTransport:  # fmt: skip
-        from helisitl.transport import bus as busmod
-
-        config = busmod.BusConfig(connect=(endpoint,))  # and listen, so that the other peers can link to us
-        name = f"gcs-{uuid.uuid4().hex[:6]}"
-        bus = busmod.Bus(run_id, GCS_SYSID, GCS_COMPID, name, config)
-        return cls(bus, target_system, extra, own_bus=True)
+        return cls(open_bus(run_id, endpoint), target_system, extra, own_bus=True)
 
     def send(self, msg) -> None:
         self.bus.publish(msg)
@@ -168,6 +163,14 @@ class BusTransport:
             sub.close()
         if self._own:
             self.bus.close()
+
+
+def open_bus(run_id: str = DEFAULT_RUN_ID, endpoint: str = DEFAULT_ENDPOINT):
+    """A ground station's session on a run's bus (system GCS_SYSID), connected to ``endpoint``."""
+    from helisitl.transport import bus as busmod
+
+    config = busmod.BusConfig(connect=(endpoint,))  # and listen, so that the other peers can link to us
+    return busmod.Bus(run_id, GCS_SYSID, GCS_COMPID, f"gcs-{uuid.uuid4().hex[:6]}", config)
 
 
 class MavutilTransport:

@@ -35,17 +35,23 @@ key, or replayed are dropped and counted as ``bad_signature``; frames to UDP are
 with the key, keeping their source ids and sequence numbers. A sender none of whose frames
 passed never becomes a client, so a refused sender receives nothing.
 
-Spoofing: a frame from UDP that claims the vehicle's own system id (its autopilot, its simulator,
-any component of it) is dropped and counted in ``spoofed``: only the vehicle's own processes speak
-as the vehicle on the bus.
+A fleet: one bridge serves every vehicle of the run (system ids 1..N on one bus) on its one port, as
+MAVProxy's ``vehicle N`` expects: each vehicle's HEARTBEATs reach every client, and frames addressed to a
+system go to the client that system was heard from. ``serve_sysids`` narrows a bridge to some vehicles'
+frames (a single-vehicle client such as MAVSDK); :func:`start_vehicle_bridges` opens one such port per
+vehicle, PX4's convention (14540 + i for the i-th vehicle).
+
+Spoofing: a frame from UDP that claims a vehicle's own system id (its autopilot, its simulator, any
+component of it) is dropped and counted in ``spoofed``: only a vehicle's own processes speak as that
+vehicle on the bus. The vehicles are the ``vehicle_sysids`` given and every system whose autopilot
+(component 1) has beaten on the bus, whichever port they are served on.
 
 The first HEARTBEAT a client gets from the vehicle is its autopilot's (component 1): ground stations
 pick their target from an autopilot HEARTBEAT, and MAVProxy sends what is typed before that to
 system 0 (a ``wp load`` is lost). So a new client is greeted at once with the latest autopilot
 HEARTBEAT of each vehicle (one that came within ``client_timeout``), and a HEARTBEAT of any other
 component of a vehicle (the simulator's, component 220) goes to a client only once that client has
-had the vehicle's autopilot HEARTBEAT. A vehicle is the ``vehicle_sysid`` and any system whose
-component 1 has beaten; other systems' HEARTBEATs (ground stations) pass as before.
+had the vehicle's autopilot HEARTBEAT; other systems' HEARTBEATs (ground stations) pass as before.
 """
 
 import hashlib
@@ -56,6 +62,7 @@ import struct
 import threading
 import time
 import uuid
+from collections.abc import Iterable
 
 from helisitl.protocol import dialect
 from helisitl.protocol.constants import AUTOPILOT_COMPID
@@ -87,6 +94,7 @@ CLIENT_TIMEOUT_S = 15.0
 RECEIVE_BUFFER = 1 << 22  # bytes asked for the UDP socket (Linux caps it at net.core.rmem_max)
 BUS_CAPACITY = 1 << 16  # bus samples the send thread may fall behind by (a lockstep run's ~2k a second)
 VEHICLE_SYSID = 1  # the vehicle's system id (heli-autopilot's and heli-sim's --sysid default)
+VEHICLE_SYSIDS = (VEHICLE_SYSID,)  # the vehicles a bridge knows before any has beaten
 
 
 def _target_offsets() -> dict[int, tuple[int, int | None]]:
@@ -151,7 +159,8 @@ class UdpBridge:
         pattern: str = "*",
         everything: bool = False,
         client_timeout: float = CLIENT_TIMEOUT_S,
-        vehicle_sysid: int | None = VEHICLE_SYSID,
+        vehicle_sysids: Iterable[int] | None = VEHICLE_SYSIDS,
+        serve_sysids: Iterable[int] | None = None,
     ):
         kind, _, where = url.partition(":")
         if kind not in ("udpin", "udpout", "udp", "udpbcast"):
@@ -185,8 +194,11 @@ class UdpBridge:
         self.sent_to_udp = 0
         self.sent_to_bus = 0
         self.send_errors = 0
-        self.vehicle_sysid = vehicle_sysid
-        self.spoofed = 0  # frames from UDP that claimed the vehicle's ids: dropped
+        # None: no spoofing check at all (a bridge for tests of the autopilot's own checks)
+        self._spoof_check = vehicle_sysids is not None
+        self.vehicle_sysids: set[int] = set(vehicle_sysids or ())  # grows with every autopilot that beats
+        self.serve_sysids = None if serve_sysids is None else frozenset(serve_sysids)
+        self.spoofed = 0  # frames from UDP that claimed a vehicle's ids: dropped
         self._key = key
         self._udp_decoder = FrameDecoder(self.udp_counters, signing_key=key)
         self._bus_decoder = FrameDecoder(self.bus_counters)
@@ -278,10 +290,11 @@ class UdpBridge:
                 self._greeted.add((address, sysid))
 
     def _accepted(self, messages: list) -> list:
-        """The decoded frames that do not claim to come from the vehicle (the others counted)."""
-        if self.vehicle_sysid is None:
+        """The decoded frames that do not claim to come from a vehicle (the others counted)."""
+        if not self._spoof_check:
             return messages
-        kept = [m for m in messages if m.get_srcSystem() != self.vehicle_sysid]
+        vehicles = self.vehicle_sysids
+        kept = [m for m in messages if m.get_srcSystem() not in vehicles]
         self.spoofed += len(messages) - len(kept)
         return kept
 
@@ -324,7 +337,13 @@ class UdpBridge:
                 self._send(item)
 
     def _send(self, item) -> None:
-        if item.attachment == self._tag or not self._wanted(item.name):
+        if item.attachment == self._tag:
+            return
+        if item.name == "HEARTBEAT" and item.compid == AUTOPILOT_COMPID and item.sysid not in self.vehicle_sysids:
+            self.vehicle_sysids = self.vehicle_sysids | {item.sysid}  # a new set: the receive thread reads it
+        if self.serve_sysids is not None and item.sysid not in self.serve_sysids:
+            return
+        if not self._wanted(item.name):
             return
         frames = split_frames(item.frame)  # a per-frame bundle: its first frame is the key's message
         if item.name == "HEARTBEAT":
@@ -342,7 +361,7 @@ class UdpBridge:
             sent = self._send_frame(frame)
             with self._clients_lock:
                 self._greeted.update((address, sysid) for address in sent)
-        elif sysid == self.vehicle_sysid or sysid in self._autopilot_beats:
+        elif sysid in self.vehicle_sysids:
             with self._clients_lock:
                 greeted = {address for address, s in self._greeted if s == sysid}
             self._send_frame(frame, only=greeted)
@@ -398,14 +417,16 @@ def start_bridge(
     pattern: str = "*",
     everything: bool = False,
     client_timeout: float = CLIENT_TIMEOUT_S,
-    vehicle_sysid: int | None = VEHICLE_SYSID,
+    vehicle_sysids: Iterable[int] | None = VEHICLE_SYSIDS,
+    serve_sysids: Iterable[int] | None = None,
 ) -> UdpBridge:
     """Open a UDP endpoint for ``bus`` (e.g. ``udpin:127.0.0.1:14550``) and relay until closed.
 
     ``key``: MAVLink 2 signing key (see :func:`signing_key`); ``pattern``: which bus frames go out
     (a message name or a key expression relative to the run; default: the ground-station set,
-    ``everything=True``: all); ``vehicle_sysid``: frames from UDP claiming this system id are dropped
-    (None: none)."""
+    ``everything=True``: all); ``vehicle_sysids``: frames from UDP claiming one of these system ids (or of
+    any vehicle heard since) are dropped (None: no check); ``serve_sysids``: only these systems' frames go
+    out (None: every system's)."""
     raw_key = None if key is None else signing_key(key)
     return UdpBridge(
         bus,
@@ -415,5 +436,37 @@ def start_bridge(
         pattern=pattern,
         everything=everything,
         client_timeout=client_timeout,
-        vehicle_sysid=vehicle_sysid,
+        vehicle_sysids=vehicle_sysids,
+        serve_sysids=serve_sysids,
     )
+
+
+def per_vehicle_urls(base: str, sysids: Iterable[int]) -> dict[int, str]:
+    """sysid -> the URL of its own port: ``base``'s port + the vehicle's index (PX4's 14540 + i; system ids
+    1..N are indexes 0..N-1), e.g. ``udpin:127.0.0.1:14540`` -> 14540 for system 1, 14541 for system 2."""
+    kind, _, where = base.partition(":")
+    host, _, port = where.rpartition(":")
+    try:
+        first = int(port)
+    except ValueError:
+        raise ValueError(f"expected {kind}:HOST:PORT, got {base!r}") from None
+    ordered = sorted(set(sysids))
+    if not ordered or ordered[0] < 1 or first + ordered[-1] - 1 > 65535:
+        raise ValueError(f"{base!r}: no port for system ids {ordered} (base port + system id - 1 <= 65535)")
+    return {sysid: f"{kind}:{host}:{first + sysid - 1}" for sysid in ordered}
+
+
+def start_vehicle_bridges(bus: Bus, base: str, sysids: Iterable[int], **kw) -> dict[int, UdpBridge]:
+    """One bridge per vehicle (:func:`per_vehicle_urls`), each serving only that vehicle's frames, each
+    dropping frames that claim any of the vehicles' ids; ``kw`` as for :func:`start_bridge`."""
+    urls = per_vehicle_urls(base, sysids)
+    kw.setdefault("vehicle_sysids", tuple(urls))
+    bridges: dict[int, UdpBridge] = {}
+    try:
+        for sysid, url in urls.items():
+            bridges[sysid] = start_bridge(bus, url, serve_sysids=(sysid,), **kw)
+    except BaseException:
+        for bridge in bridges.values():
+            bridge.close()
+        raise
+    return bridges
