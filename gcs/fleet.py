@@ -132,12 +132,12 @@ class BusHeartbeats:
 class Fleet:
     """The vehicles on one link; ``vehicle_kw`` go to each :class:`~gcs.vehicle.Vehicle` (wall_factor, ...)."""
 
-    def __init__(self, make_transport, heartbeats, *, closing=(), **vehicle_kw):
+    def __init__(self, make_transport, heartbeats, *, closing=(), vehicles: dict | None = None, **vehicle_kw):
         self._make_transport = make_transport  # sysid -> a transport addressing that system
         self._heartbeats = heartbeats
         self._closing = closing  # what the fleet opened and closes last (its bus, its connection)
         self._vehicle_kw = vehicle_kw
-        self._vehicles: dict[int, Vehicle] = {}
+        self._vehicles: dict[int, Vehicle] = dict(vehicles or {})  # given ones are the fleet's to close
         self.seen: dict[int, object] = {}  # sysid -> its autopilot's latest HEARTBEAT
 
     @classmethod
@@ -151,11 +151,12 @@ class Fleet:
         return cls.on_bus(bus, extra=extra, closing=(bus,), **vehicle_kw)
 
     @classmethod
-    def on_bus(cls, bus, *, extra: tuple = (), closing=(), **vehicle_kw) -> Fleet:
-        """A fleet on an open bus (the caller's: it stays open when the fleet closes, unless in ``closing``)."""
+    def on_bus(cls, bus, *, extra: tuple = (), closing=(), vehicles: dict | None = None, **vehicle_kw) -> Fleet:
+        """A fleet on an open bus (the caller's: it stays open when the fleet closes, unless in ``closing``);
+        ``vehicles``: sysid -> a Vehicle already on that bus, taken as the fleet's."""
         heartbeats = BusHeartbeats(bus)
         return cls(lambda sysid: BusTransport(bus, sysid, extra), heartbeats, closing=(heartbeats, *closing),
-                   **vehicle_kw)  # fmt: skip
+                   vehicles=vehicles, **vehicle_kw)  # fmt: skip
 
     # -- the vehicles ---------------------------------------------------------------------------
     def poll(self) -> dict[int, object]:

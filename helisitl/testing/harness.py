@@ -143,6 +143,22 @@ class TracedVehicle(Vehicle):
         return text
 
 
+def plan_of(o: Options, sc, run_id: str, port: int, log: Path, *, seed_offset: int = 0, sim_args=(),
+              autopilot_args=()) -> RunPlan:  # fmt: skip
+    """The launcher's run plan of these options, with the test process's hub and the test's extra arguments
+    (``sim_args``, ``autopilot_args``: more of them, e.g. a vehicle's ``--sysid``; ``seed_offset``: added to the
+    seed)."""
+    seed = (sc.seed if o.seed is None else o.seed) + seed_offset
+    meta = run_metadata(sc, o.scenario, seed=seed, duration=o.duration, speed=o.speed,
+                        controller=o.controller or "default", source="pytest")  # fmt: skip
+    # "proposed" names no choice here, as in the in-process Flight: the scenario's own controller flies
+    chosen = None if o.controller in (None, "proposed") else o.controller
+    return plan_run(sc, o.scenario, run_id=run_id, port=port, log=log, duration=o.duration, seed=seed, speed=o.speed,
+                    controller=chosen, metadata=meta, hub_name=HUB_NAME,
+                    sim_args=(*fault_args(o.faults), *o.extra_sim_args, *sim_args),
+                    autopilot_args=(*o.extra_autopilot_args, *autopilot_args))  # fmt: skip
+
+
 def _fmt_t(t) -> str:
     return "?" if t is None else f"{t:.2f}s"
 
@@ -177,16 +193,7 @@ class HeliRun(Sitl):
 
     def plan(self) -> RunPlan:
         """The run plan of these options: the launcher's, with this process's hub and the test's extra arguments."""
-        o, sc = self.options, self.scenario
-        seed = sc.seed if o.seed is None else o.seed
-        meta = run_metadata(sc, o.scenario, seed=seed, duration=o.duration, speed=o.speed,
-                            controller=o.controller or "default", source="pytest")  # fmt: skip
-        # "proposed" names no choice here, as in the in-process Flight: the scenario's own controller flies
-        chosen = None if o.controller in (None, "proposed") else o.controller
-        return plan_run(sc, o.scenario, run_id=self.run_id, port=self.port, log=self.log_path, duration=o.duration,
-                        seed=seed, speed=o.speed, controller=chosen, metadata=meta, hub_name=HUB_NAME,
-                        sim_args=(*fault_args(o.faults), *o.extra_sim_args),
-                        autopilot_args=o.extra_autopilot_args)  # fmt: skip
+        return plan_of(self.options, self.scenario, self.run_id, self.port, self.log_path)
 
     # -- life cycle -------------------------------------------------------------------------
     def open(self) -> HeliRun:

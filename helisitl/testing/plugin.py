@@ -12,6 +12,11 @@ Fixtures (all waits and timeouts in simulated seconds, the simulator's SYSTEM_TI
     heli_inprocess  ``.fly(duration)`` -> a Flight: the same cores in this process (fast), with
                     ``.metrics``, ``.log``, ``.hold_within(between=(t0, t1), Z=(lo, hi))``
     heli_options    the resolved Options of the test
+    heli_fleet      ``heli_fleet(n=3, **marker options)`` -> a HeliFleet (helisitl.testing.fleet): vehicles with
+                    system ids 1..n flying on one isolated bus, one recorder; ``.vehicles`` (sysid ->
+                    gcs.Vehicle), ``.fleet`` (gcs.Fleet), ``.url``/``.endpoint`` (the bus), ``.udp()`` (a bridge
+                    serving all on one port), ``.udp_per_vehicle(base)``; one fleet per module and arguments (set
+                    up once for the module's tests), torn down after the module's last test
     sitl, module_sitl, udp_port   an isolated bus and processes started by hand (harness.Sitl)
 
 Options, by ini file (``heli_scenario = hover``), command line (``--heli-scenario hover``) and marker
@@ -35,6 +40,7 @@ from __future__ import annotations
 import pytest
 
 from . import options as opts
+from .fleet import HeliFleet
 from .flight import Flight
 from .harness import HeliRun, Sitl
 from .options import Options
@@ -42,7 +48,8 @@ from .options import Options
 RUNS = pytest.StashKey[list]()
 MARKER_KEYS = {"scenario", "seed", "speed", "controller", "duration", "faults", "drop_state", "fly", "sim_args",
                "autopilot_args"}  # fmt: skip
-PROCESS_FIXTURES = {"sitl", "module_sitl", "heli", "heli_vehicle", "heli_log"}
+PROCESS_FIXTURES = {"sitl", "module_sitl", "heli", "heli_vehicle", "heli_log", "heli_fleet"}
+MODULE_FIXTURES = {"module_sitl", "heli_fleet"}  # one per module: its tests form one xdist group
 
 
 class HeliHookSpecs:
@@ -224,6 +231,35 @@ def module_sitl(request) -> Sitl:
     return _sitl(request)
 
 
+@pytest.fixture(scope="module")
+def heli_fleet(request, tmp_path_factory):
+    """``heli_fleet(n=3, scenario=..., seed=..., speed=...)``: a flying fleet of n vehicles (the keyword arguments
+    as the heli marker's), the same one for the same arguments within a module; every one torn down at its end."""
+    fleets: dict[tuple, HeliFleet] = {}
+
+    def make(n: int = 3, **options) -> HeliFleet:
+        key = (n, tuple(sorted(options.items())))
+        if key not in fleets:
+            try:
+                resolved = resolve({}, options, request.config.stash[_BASE])
+            except ValueError as exc:
+                pytest.fail(f"heli-sitl: {exc}", pytrace=False)
+            name = request.module.__name__.rsplit(".", 1)[-1]
+            fleet = fleets[key] = HeliFleet(name, tmp_path_factory.mktemp(f"fleet{n}"), resolved, n)
+            try:
+                fleet.open()
+            except BaseException:
+                fleet.close()
+                raise
+        return fleets[key]
+
+    try:
+        yield make
+    finally:
+        for fleet in fleets.values():
+            fleet.close()
+
+
 @pytest.fixture
 def udp_port() -> int:
     return Sitl.free_udp_port()
@@ -237,7 +273,7 @@ def pytest_collection_modifyitems(items):
         names = set(getattr(item, "fixturenames", ()))
         if PROCESS_FIXTURES & names:
             item.add_marker(pytest.mark.slow)
-        if "module_sitl" in names and item.module is not None:
+        if MODULE_FIXTURES & names and item.module is not None:
             item.add_marker(pytest.mark.xdist_group(f"module_sitl:{item.module.__name__}"))
 
 
