@@ -9,6 +9,7 @@ MAVProxy, which drops datagrams on a loaded machine, keeps up.
 
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -300,3 +301,30 @@ def test_heli_gcs_vehicles_lists_each_and_sysid_addresses_that_vehicle_only(flee
     assert done.returncode == 0, done.stderr
     shown = {s: float(fleet3.fleet.vehicle(s).boundaries.get("X", timeout_sim=30)["X"][0].text()) for s in (1, 2, 3)}
     assert shown[2] == -8.0 and shown[1] != -8.0 and shown[3] != -8.0, shown
+
+
+def heli_log(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "helisitl.logs.logcli", *args], capture_output=True, text=True,
+                          timeout=120)  # fmt: skip
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_heli_log_reads_one_vehicle_of_the_fleets_log_by_sysid(fleet3, tmp_path):
+    fleet3.fly_until(12.0, timeout_sim=60)  # past the recorder's first chunks
+    # a copy of the log as it is now (read up to its last complete chunk): metrics read a log twice, and the
+    # recorder's file grows in between
+    log = tmp_path / "now.mcap"
+    shutil.copyfile(fleet3.log_path, log)
+    scored = {}
+    for sysid in (1, 2):
+        done = heli_log("metrics", str(log), "--json", "--settle", "1", "--sysid", str(sysid))
+        assert done.returncode == 0, done.stderr
+        scored[sysid] = json.loads(done.stdout)
+    assert scored[1] != scored[2], "vehicles 1 and 2 (their own noise) scored the same"
+    absent = heli_log("metrics", str(log), "--sysid", "4")
+    assert absent.returncode == 2 and "of system 4" in absent.stderr, absent.stderr
+    exported = heli_log("export", str(log), "--csv", str(tmp_path / "csv"), "--sysid", "2",
+                        "--topic", "ODOMETRY")  # fmt: skip
+    assert exported.returncode == 0, exported.stderr
+    assert sorted(p.name for p in (tmp_path / "csv").glob("*.csv")) == [f"ODOMETRY_2_{SIM_COMPID}.csv"]

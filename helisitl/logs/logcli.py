@@ -2,12 +2,15 @@
 
     heli-log record --run-id ID [--out PATH]        record a run from the bus
     heli-log info LOG                                duration, metadata, counters, channels
-    heli-log metrics LOG [--json] [--settle S] [--tol M[/DEG]]
-    heli-log plot LOG --out DIR [--signals A,B]      the paper's Figures 3-16 (and a controller's signals) as PNG
+    heli-log metrics LOG [--json] [--settle S] [--tol M[/DEG]] [--sysid N]
+    heli-log plot LOG --out DIR [--signals A,B] [--sysid N]   the paper's Figures 3-16 (and a controller's signals)
     heli-log report LOG... --out DIR                 runs side by side: Table 3, Figure 17
-    heli-log export LOG --csv DIR [--topic PATTERN]  one CSV per message type and source
+    heli-log export LOG --csv DIR [--topic PATTERN] [--sysid N]   one CSV per message type and source
     heli-log recover LOG [--out PATH]                rewrite a truncated log with an index
     heli-log json LOG --out PATH [--json-rate HZ]    a copy with the JSON twins at another rate
+
+``--sysid N``: the vehicle whose channels are read in a fleet's log (``/raw/<N>/<compid>/<NAME>``; default 1, the
+one vehicle of a solo run); ``export`` without it writes every system's frames.
 
 A LOG is one file or a split log (``--split``, :mod:`helisitl.logs.parts`), given as its folder or first part: the
 set reads as one log; ``recover`` and ``json`` rewrite every part into a new set (``json --out x/run.mcap``:
@@ -27,6 +30,7 @@ from pathlib import Path
 
 from helisitl.logs import channels, logcopy, parts, recorder
 from helisitl.logs.logread import MAGIC, LogError
+from helisitl.logs.loss import VEHICLE_SYSID
 from helisitl.protocol.constants import EXIT_LOG_WRITE, EXIT_USAGE
 from helisitl.transport import bus as bus_mod
 
@@ -136,25 +140,27 @@ def parse_tolerance(text: str) -> tuple[float | None, float | None]:
     return values[0], values[1] if len(values) == 2 else None
 
 
-def load_metrics(path, settle: float = 10.0, tol: tuple | None = None) -> tuple[dict, bool]:
+def load_metrics(path, settle: float = 10.0, tol: tuple | None = None, sysid: int | None = None) -> tuple[dict, bool]:
     """(metrics of ARCHITECTURE.md, truncated) of a log, streamed (memory bounded by a chunk, not the log's length:
-    :mod:`.logsteps`); tolerances default to 0.1 m / 1 deg."""
+    :mod:`.logsteps`); tolerances default to 0.1 m / 1 deg; ``sysid``: of that vehicle (None: the log's only one)."""
     from helisitl.logs import logsteps
 
     tol_pos, tol_deg = tol or (None, None)
-    done = logsteps.metrics(path, settle, 0.1 if tol_pos is None else tol_pos, 1.0 if tol_deg is None else tol_deg)
+    done = logsteps.metrics(path, settle, 0.1 if tol_pos is None else tol_pos, 1.0 if tol_deg is None else tol_deg,
+                            sysid=sysid)  # fmt: skip
     return done.metrics, done.truncated
 
 
 def cmd_metrics(args) -> int:
-    m, truncated = load_metrics(args.log, args.settle, args.tol)
+    m, truncated = load_metrics(args.log, args.settle, args.tol, args.sysid)
     _warn_truncated(args.log, truncated)
     if args.json:
         print(json.dumps(m, indent=2))  # exactly what metrics.compute returned, as heli-sitl --metrics-json
     else:
         from helisitl.analysis.metrics import summary
 
-        print(f"{args.log}: metrics after {args.settle:g} s" + (" (TRUNCATED log)" if truncated else ""))
+        print(f"{args.log}: metrics after {args.settle:g} s" + (" (TRUNCATED log)" if truncated else "")
+              + (f", vehicle {args.sysid}" if args.sysid != VEHICLE_SYSID else ""))  # fmt: skip
         print(summary(m))
     return 0
 
@@ -162,7 +168,7 @@ def cmd_metrics(args) -> int:
 def cmd_plot(args) -> int:
     from helisitl.logs import logplot
 
-    paths, truncated = logplot.plot_all(args.log, args.out, args.signals)
+    paths, truncated = logplot.plot_all(args.log, args.out, args.signals, args.sysid)
     _warn_truncated(args.log, truncated)
     for path in paths:
         print(path)
@@ -172,7 +178,7 @@ def cmd_plot(args) -> int:
 def cmd_export(args) -> int:
     from helisitl.logs import logexport
 
-    written, truncated = logexport.export_csv(args.log, args.csv, args.topic)
+    written, truncated = logexport.export_csv(args.log, args.csv, args.topic, args.sysid)
     _warn_truncated(args.log, truncated)
     for path, rows in written:
         print(f"{path}  {rows} rows")
@@ -250,6 +256,21 @@ def _json_set(files: list[Path], out: Path, rate, rates) -> int:
     return 0
 
 
+def sysid_arg(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= 255:
+        raise argparse.ArgumentTypeError(f"a system id is 1..255, got {text!r}")
+    return value
+
+
+def add_sysid_argument(parser) -> None:
+    parser.add_argument("--sysid", type=sysid_arg, default=VEHICLE_SYSID, metavar="N",
+                        help=f"the vehicle's channels in a fleet's log (default {VEHICLE_SYSID})")  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="heli-log", description="Record and inspect heli-sitl run logs (MCAP).")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -302,6 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="M[/DEG]",
         help="convergence tolerance, metres and optionally degrees (default 0.1/1)",
     )
+    add_sysid_argument(met)
     met.set_defaults(func=cmd_metrics)
 
     plot = sub.add_parser("plot", help="PNG figures like the paper's Figures 3-16")
@@ -309,6 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--out", required=True, metavar="DIR", help="directory for the PNG files (made if needed)")
     plot.add_argument("--signals", metavar="A,B", help="a user's controller's signals (HELI_CTRL_USER) to draw in "
                       "fig_signals.png, by name (default: all it published)")  # fmt: skip
+    add_sysid_argument(plot)
     plot.set_defaults(func=cmd_plot)
 
     rep = sub.add_parser("report", help="runs side by side: Markdown with a Table 3 style table and Figure 17")
@@ -324,6 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--topic", action="append", metavar="PATTERN",
                      help="only channels whose topic or message name matches (shell pattern, repeatable): "
                           "ODOMETRY, 'HELI_CTRL_*', '/raw/1/220/*'")  # fmt: skip
+    exp.add_argument("--sysid", type=sysid_arg, metavar="N", help="only system N's frames (default: every system's)")
     exp.set_defaults(func=cmd_export)
 
     fix = sub.add_parser("recover", help="rewrite a truncated log (recorder killed) with a valid index")

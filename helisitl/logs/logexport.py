@@ -23,11 +23,14 @@ from . import logread
 FORMATS = {"float": "%.9g", "double": "%.17g", "char": "%s"}
 
 
-def topic_filter(patterns: list[str] | None):
-    """A predicate on topics: raw and log channels matching any pattern (all when none)."""
+def topic_filter(patterns: list[str] | None, sysid: int | None = None):
+    """A predicate on topics: raw and log channels matching any pattern (all when none); ``sysid``: that system's
+    raw channels only (the log lines of every process kept)."""
 
     def wanted(topic: str) -> bool:
         if not (topic.startswith("/raw/") or topic.startswith("/log/")):
+            return False
+        if sysid is not None and topic.startswith("/raw/") and topic.split("/")[2] != str(sysid):
             return False
         if not patterns:
             return True
@@ -115,10 +118,11 @@ def write_table(table: logread.Table, path: Path) -> int:
     return out.rows
 
 
-def export_csv(path, out_dir, patterns: list[str] | None = None) -> tuple[list[tuple[Path, int]], bool]:
+def export_csv(path, out_dir, patterns: list[str] | None = None,
+               sysid: int | None = None) -> tuple[list[tuple[Path, int]], bool]:  # fmt: skip
     """Write the CSV files, chunk by chunk as the log is read (memory bounded by a chunk, not the log: a
     split log's parts one after the other); returns ([(file, rows)] by topic, truncated). LogError if no
-    channel matches."""
+    channel matches. ``sysid``: that system's frames only."""
     from .logsteps import each_chunk
 
     out = Path(out_dir)
@@ -142,7 +146,7 @@ def export_csv(path, out_dir, patterns: list[str] | None = None) -> tuple[list[t
             file_of(topic, lambda: LogLinesFile(out / f"log_{name}.csv")).write(entries)
 
     try:
-        truncated = each_chunk(path, topic_filter(patterns), on_rows, on_objects)
+        truncated = each_chunk(path, topic_filter(patterns, sysid), on_rows, on_objects)
     finally:
         for f in files.values():
             f.close()

@@ -41,9 +41,10 @@ AXES = (  # key, index in the series, name, symbol, unit, scale
 FIGURE_NUMBERS = {"X": 3, "Y": 4, "Z": 5, "phi": 7, "theta": 8, "psi": 9}
 
 
-def load(path) -> tuple[dict, str, bool]:
-    """(series with the figure extras, a one-line description of the run, truncated) of a log."""
-    series, log = logseries.load(path, extra=True)
+def load(path, sysid: int | None = None) -> tuple[dict, str, bool]:
+    """(series with the figure extras, a one-line description of the run, truncated) of a log (``sysid``: of that
+    vehicle)."""
+    series, log = logseries.load(path, extra=True, sysid=sysid)
     return series, describe_run(log.run, Path(path), log.truncated, series["lost"]), log.truncated
 
 
@@ -283,11 +284,12 @@ def signals_figure(t: np.ndarray, signals: dict, names: list[str], run: str, out
     return _save(fig, out, "fig_signals")
 
 
-def plot_all(path, out_dir, signals: str | None = None) -> tuple[list[Path], bool]:
+def plot_all(path, out_dir, signals: str | None = None, sysid: int | None = None) -> tuple[list[Path], bool]:
     """Every figure of a log into ``out_dir``; returns (paths, truncated). ``signals``: the user's controller's
-    signals to draw, comma-separated (None: all it has, none when it has none; LogError naming an unknown one)."""
-    s, run, truncated = load(path)
-    t_signals, published = logsignals.read_signals(path)
+    signals to draw, comma-separated (None: all it has, none when it has none; LogError naming an unknown one);
+    ``sysid``: that vehicle's (None: the first source of each channel)."""
+    s, run, truncated = load(path, sysid)
+    t_signals, published = logsignals.read_signals(path, sysid)
     chosen = logsignals.pick(published, signals) if signals is not None or published else []
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -388,7 +388,11 @@ def _read_file(path, topics=None) -> Log:
                tables, objects)  # fmt: skip
 
 
-def raw_topics(*names: str):
-    """A topic predicate: the raw channels of these message names, from any source."""
+def raw_topics(*names: str, sysid: int | None = None):
+    """A topic predicate: the raw channels of these message names, from any source (``sysid``: of that system's
+    components only, ``/raw/<sysid>/<compid>/<NAME>``: one vehicle of a fleet's log)."""
     wanted = set(names)
-    return lambda topic: topic.startswith("/raw/") and topic.rsplit("/", 1)[-1] in wanted
+    if sysid is None:
+        return lambda topic: topic.startswith("/raw/") and topic.rsplit("/", 1)[-1] in wanted
+    prefix = f"/raw/{sysid}/"
+    return lambda topic: topic.startswith(prefix) and topic.rsplit("/", 1)[-1] in wanted

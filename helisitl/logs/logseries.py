@@ -31,13 +31,15 @@ METRIC_ATT_FIELDS = ("att_r", "bound_low", "bound_up", "z3", "d2_hat", "fls2")
 METRIC_ODOMETRY_FIELDS = ("x", "y", "z", "q", "rollspeed", "pitchspeed", "yawspeed")  # no velocities
 
 
-def read_step_channels(path, names=NAMES) -> logread.Log:
-    """The log with the raw channels of ``names`` decoded; LogError if one of them is absent."""
-    raw = logread.raw_topics(*names)
+def read_step_channels(path, names=NAMES, sysid: int | None = None) -> logread.Log:
+    """The log with the raw channels of ``names`` decoded (``sysid``: of that vehicle only; None: the first source
+    of each); LogError if one of them is absent."""
+    raw = logread.raw_topics(*names, sysid=sysid)
     log = logread.read(path, lambda topic: raw(topic) or topic.startswith("/log/"))  # process logs: "lost"
     missing = [n for n in names if log.raw(n) is None]
     if missing:
-        raise LogError(f"{path}: no {', '.join(missing)} messages in this log (a heli-sitl run log has "
+        whose = "" if sysid is None else f" of system {sysid}"
+        raise LogError(f"{path}: no {', '.join(missing)} messages{whose} in this log (a heli-sitl run log has "
                        f"/raw/<sys>/<comp>/<NAME> channels for {', '.join(NAMES)})")  # fmt: skip
     return log
 
@@ -147,8 +149,9 @@ def series_from_contents(
     return series
 
 
-def series_from_log(path, thrust_fullscale: float, torque_fullscale: float, dt: float) -> dict:
-    return series_from_contents(read_step_channels(path), thrust_fullscale, torque_fullscale, dt)
+def series_from_log(path, thrust_fullscale: float, torque_fullscale: float, dt: float,
+                    sysid: int | None = None) -> dict:  # fmt: skip
+    return series_from_contents(read_step_channels(path, sysid=sysid), thrust_fullscale, torque_fullscale, dt)
 
 
 def read_frames(path, names=NAMES) -> tuple[dict[str, dict[int, tuple]], bool]:
@@ -177,10 +180,11 @@ def run_parameters(log: logread.Log) -> tuple[float, float, float]:
     return thrust, torque, float(step)
 
 
-def load(path, extra: bool = False) -> tuple[dict, logread.Log]:
+def load(path, extra: bool = False, sysid: int | None = None) -> tuple[dict, logread.Log]:
     """(series, log) of a run log, as ``heli-log`` scores and draws it: full-scale values and dt from
-    the run metadata, ``lost`` from the simulator's log line; LogError if no step is complete."""
-    log = read_step_channels(path)
+    the run metadata, ``lost`` from the simulator's log line; LogError if no step is complete. ``sysid``: that
+    vehicle's channels (None: the first source of each)."""
+    log = read_step_channels(path, sysid=sysid)
     thrust, torque, dt = run_parameters(log)
     series = series_from_contents(log, thrust, torque, dt, extra=extra)
     if len(series["t"]) == 0:

@@ -16,10 +16,10 @@ from .logread import LogError
 CHANNEL = "HELI_CTRL_USER"
 
 
-def read_signals(path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """(t in s, {name: values}) of a log's HELI_CTRL_USER, the first copy of each stamp; empty when the
-    log has none (a shipped controller publishes no signals)."""
-    log = logread.read(path, logread.raw_topics(CHANNEL))
+def read_signals(path, sysid: int | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """(t in s, {name: values}) of a log's HELI_CTRL_USER (``sysid``: that vehicle's), the first copy of each
+    stamp; empty when the log has none (a shipped controller publishes no signals)."""
+    log = logread.read(path, logread.raw_topics(CHANNEL, sysid=sysid))
     table = log.raw(CHANNEL)
     if table is None or len(table) == 0:
         return np.zeros(0), {}

@@ -132,9 +132,10 @@ class Pass:
     seen: set  # the step channels' names that had messages
 
 
-def _each_step_block(path, on_block) -> Pass:
-    """Walk the log (a split log's parts in order), ``on_block(stamps, rows by name)`` for matched steps."""
-    raw = logread.raw_topics(*NAMES)
+def _each_step_block(path, on_block, sysid: int | None = None) -> Pass:
+    """Walk the log (a split log's parts in order), ``on_block(stamps, rows by name)`` for matched steps
+    (``sysid``: that vehicle's channels only)."""
+    raw = logread.raw_topics(*NAMES, sysid=sysid)
     state = Pass({}, False, False, set())
     aligner = StepAligner(NAMES, on_block)
 
@@ -172,9 +173,11 @@ def metrics(
     tol_deg: float = 1.0,
     lost: bool | None = None,
     scales: tuple[float, float, float] | None = None,
+    sysid: int | None = None,
 ) -> Streamed:
     """:class:`Streamed`: ``metrics.compute`` of the log's series (``lost``: as given, else from the log;
-    ``scales``: (thrust full scale, torque full scale, dt) as given, else from the run metadata)."""
+    ``scales``: (thrust full scale, torque full scale, dt) as given, else from the run metadata; ``sysid``: of
+    that vehicle's channels, None: of the only source of each, else the first)."""
     from helisitl.analysis.metrics import compute
     from helisitl.analysis.streamed import StreamedMetrics
 
@@ -185,10 +188,11 @@ def metrics(
         counted["after"] += int(np.count_nonzero(stamps.astype(np.int64) * 1e-6 >= settle))
 
     try:
-        first = _each_step_block(path, count)
+        first = _each_step_block(path, count, sysid)
         missing = [n for n in NAMES if n not in first.seen]
         if missing:
-            raise LogError(f"{path}: no {', '.join(missing)} messages in this log (a heli-sitl run log has "
+            whose = "" if sysid is None else f" of system {sysid}"
+            raise LogError(f"{path}: no {', '.join(missing)} messages{whose} in this log (a heli-sitl run log has "
                            f"/raw/<sys>/<comp>/<NAME> channels for {', '.join(NAMES)})")  # fmt: skip
         if not counted["steps"]:
             raise LogError(f"{path}: no step has all of {', '.join(NAMES)}")
@@ -205,13 +209,13 @@ def metrics(
         def score(stamps, rows):
             acc.add(_block_series(stamps, rows, layouts, thrust, torque, dt))
 
-        _each_step_block(path, score)
+        _each_step_block(path, score, sysid)
         return Streamed(acc.result(), first.truncated, False, counted["steps"])
     except Unstreamable:
         if scales is None:
-            series, log = logseries.load(path)
+            series, log = logseries.load(path, sysid=sysid)
         else:
-            log = logseries.read_step_channels(path)
+            log = logseries.read_step_channels(path, sysid=sysid)
             series = logseries.series_from_contents(log, *scales)
         if lost is not None:
             series["lost"] = lost
