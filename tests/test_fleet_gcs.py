@@ -328,3 +328,27 @@ def test_heli_log_reads_one_vehicle_of_the_fleets_log_by_sysid(fleet3, tmp_path)
                         "--topic", "ODOMETRY")  # fmt: skip
     assert exported.returncode == 0, exported.stderr
     assert sorted(p.name for p in (tmp_path / "csv").glob("*.csv")) == [f"ODOMETRY_2_{SIM_COMPID}.csv"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_each_vehicles_own_port_serves_it_alone_to_a_single_vehicle_client(fleet3):
+    base = free_udp_port()
+    while base + N - 1 > 65535:
+        base = free_udp_port()
+    try:
+        urls = fleet3.udp_per_vehicle(base)
+    except OSError:
+        pytest.skip(f"ports {base}..{base + N - 1} not all free")
+    conn = dialect.mavlink_connection(urls[2], source_system=GCS_SYSID, source_component=GCS_COMPID)
+    try:
+        systems = set()
+        deadline = time.monotonic() + 8.0  # a few HEARTBEATs of each vehicle's autopilot and simulator
+        while time.monotonic() < deadline:
+            conn.mav.heartbeat_send(mod.MAV_TYPE_ONBOARD_CONTROLLER, mod.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            msg = conn.recv_match(blocking=True, timeout=0.5)
+            if msg is not None and msg.get_type() != "BAD_DATA":
+                systems.add(msg.get_srcSystem())
+        assert systems == {2}, f"frames of systems {sorted(systems)} on vehicle 2's own port"
+    finally:
+        conn.close()

@@ -223,14 +223,15 @@ def cmd_run(a) -> int:
         if isinstance(law, plugins.PluginLaw):  # compiled here, not against heli-autopilot's start-up time
             law.warm_up(sc.gains, sc.control_dt_us * 1e-6)
         key = udp_signing_key(a)
-        if key is not None and not a.udp:
+        if key is not None and not (a.udp or a.udp_per_vehicle):
             raise argparse.ArgumentTypeError("--udp-key-file/--udp-passphrase sign the --udp bridge: give --udp")
         try:
             m, log, pace = run(sc, a.scenario, duration=duration, seed=seed, speed=a.speed, log_path=a.log,
                                udp=a.udp, deadline_ms=a.deadline, udp_all=a.udp_all,
                                controller=sc.controller_name, udp_key=key, bus_signing=a.bus_signing,
                                pin=a.pin, live=live_args(a), log_split=a.log_split,
-                               on_log_error=a.on_log_error, line=a.line)  # fmt: skip
+                               on_log_error=a.on_log_error, line=a.line,
+                               udp_per_vehicle=a.udp_per_vehicle)  # fmt: skip
         except ChildFailed as exc:
             print(f"heli-sitl: run failed: {exc}", file=sys.stderr)
             return 1
@@ -334,6 +335,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="when the log cannot be written (a full or failing disk): stop the run (default), or "
                      "fly on without a log and say where it stopped (no metrics then)")  # fmt: skip
     run.add_argument("--udp", metavar="URL", help="open a MAVLink UDP bridge, e.g. udpin:127.0.0.1:14550")
+    run.add_argument("--udp-per-vehicle", metavar="URL", help="one UDP port per vehicle from this one up (PX4's "
+                     "14540 + i), each serving its vehicle only, e.g. udpin:127.0.0.1:14540 (for MAVSDK)")  # fmt: skip
     run.add_argument(
         "--live",
         nargs="?",

@@ -161,6 +161,7 @@ def run(
     log_split: str | None = None,
     on_log_error: str = "stop",
     line: str = "auto",
+    udp_per_vehicle: str | None = None,
 ) -> tuple[dict | None, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
     real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported, and
@@ -175,8 +176,9 @@ def run(
     :data:`LONG_RUN_S` are split by :data:`LONG_RUN_SPLIT` unless it is ``"none"``); ``on_log_error``:
     ``"continue"`` flies on when the recorder cannot write the log (exit EXIT_LOG_WRITE) and returns no
     metrics, the pacing's ``log_error`` saying where the log stopped and why; ``line``: the pair's lockstep
-    line (``--line``: auto, local, zenoh; the one used comes back as ``pace["line"]``). Raises ChildFailed
-    naming what failed."""
+    line (``--line``: auto, local, zenoh; the one used comes back as ``pace["line"]``); ``udp_per_vehicle``: the
+    base URL of one bridge port per vehicle (PX4's 14540 + i, :func:`~helisitl.transport.bridge.open_bridges`).
+    Raises ChildFailed naming what failed."""
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
     log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
@@ -205,8 +207,8 @@ def run(
                     log_split=log_split, line=line)  # fmt: skip
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
     try:
-        return _fly(sc, plan, quiet=quiet, udp=udp, udp_all=udp_all, udp_key=udp_key, stall_s=stall_s,
-                    bus_key=bus_key, duration=duration, log=set_folder(log) if log_split else log,
+        return _fly(sc, plan, quiet=quiet, udp=(udp, udp_per_vehicle), udp_all=udp_all, udp_key=udp_key,
+                    stall_s=stall_s, bus_key=bus_key, duration=duration, log=set_folder(log) if log_split else log,
                     log_error_continue=on_log_error == "continue")  # fmt: skip
     finally:
         if previous is not None:
@@ -238,10 +240,10 @@ def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, 
             # the vehicle's subscriptions are closed before the flight: unread, they would block the bus
             with Vehicle(BusTransport(bus)) as vehicle:
                 bring_up_vehicle(plan, supervisor, bus, vehicle, sc)
-            if udp:
-                from helisitl.transport.bridge import start_bridge
+            if any(udp):  # (the one port, the per-vehicle ports' base)
+                from helisitl.transport.bridge import open_bridges
 
-                bridge = start_bridge(bus, udp, everything=udp_all, key=udp_key)
+                bridge = open_bridges(bus, *udp, (VEHICLE_SYSID,), everything=udp_all, key=udp_key)
             if any(spec.name == LIVE for spec in plan.children):  # one more ground-side reader, off the pair's CPU
                 supervisor.start(plan.child(LIVE))
             clock = SimulatorClock(bus, VEHICLE_SYSID)

@@ -470,3 +470,31 @@ def start_vehicle_bridges(bus: Bus, base: str, sysids: Iterable[int], **kw) -> d
             bridge.close()
         raise
     return bridges
+
+
+class Bridges:
+    """Several bridges of one run, closed together (the one port and the per-vehicle ports)."""
+
+    def __init__(self, bridges: list[UdpBridge]):
+        self.bridges = bridges
+
+    def close(self) -> None:
+        for bridge in self.bridges:
+            bridge.close()
+
+
+def open_bridges(bus: Bus, one_port: str | None, per_vehicle: str | None, sysids: Iterable[int],
+                 **kw) -> Bridges | None:  # fmt: skip
+    """The bridges a run asks for: ``one_port`` serving every vehicle (``--udp``), ``per_vehicle`` the base URL of
+    one port per vehicle (``--udp-per-vehicle``); None when neither is given. ``kw`` as for :func:`start_bridge`."""
+    sysids = tuple(sysids)
+    opened: list[UdpBridge] = []
+    try:
+        if one_port:
+            opened.append(start_bridge(bus, one_port, vehicle_sysids=sysids, **kw))
+        if per_vehicle:
+            opened += start_vehicle_bridges(bus, per_vehicle, sysids, **kw).values()
+    except BaseException:
+        Bridges(opened).close()
+        raise
+    return Bridges(opened) if opened else None
