@@ -46,6 +46,7 @@ from .harness import HeliRun, Sitl
 from .options import Options
 
 RUNS = pytest.StashKey[list]()
+FLEETS = pytest.StashKey[dict]()  # module name -> its fleets (heli_fleet is module-scoped), for the failure report
 MARKER_KEYS = {"scenario", "seed", "speed", "controller", "duration", "faults", "drop_state", "fly", "sim_args",
                "autopilot_args"}  # fmt: skip
 PROCESS_FIXTURES = {"sitl", "module_sitl", "heli", "heli_vehicle", "heli_log", "heli_fleet"}
@@ -246,6 +247,7 @@ def heli_fleet(request, tmp_path_factory):
                 pytest.fail(f"heli-sitl: {exc}", pytrace=False)
             name = request.module.__name__.rsplit(".", 1)[-1]
             fleet = fleets[key] = HeliFleet(name, tmp_path_factory.mktemp(f"fleet{n}"), resolved, n)
+            request.config.stash.setdefault(FLEETS, {}).setdefault(request.module.__name__, []).append(fleet)
             try:
                 fleet.open()
             except BaseException:
@@ -258,6 +260,7 @@ def heli_fleet(request, tmp_path_factory):
     finally:
         for fleet in fleets.values():
             fleet.close()
+        request.config.stash.get(FLEETS, {}).pop(request.module.__name__, None)
 
 
 @pytest.fixture
@@ -281,7 +284,8 @@ def pytest_collection_modifyitems(items):
 def pytest_runtest_makereport(item, call):
     report = yield
     if report.failed:
-        for run in item.stash.get(RUNS, []):
+        fleets = item.config.stash.get(FLEETS, {}).get(getattr(item.module, "__name__", None), [])
+        for run in [*item.stash.get(RUNS, []), *(fleets if "heli_fleet" in getattr(item, "fixturenames", ()) else [])]:
             try:
                 text = run.report()
             except Exception as exc:  # noqa: BLE001 - never hide the test's own failure
