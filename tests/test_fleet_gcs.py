@@ -328,6 +328,10 @@ def test_heli_log_reads_one_vehicle_of_the_fleets_log_by_sysid(fleet3, tmp_path)
                         "--topic", "ODOMETRY")  # fmt: skip
     assert exported.returncode == 0, exported.stderr
     assert sorted(p.name for p in (tmp_path / "csv").glob("*.csv")) == [f"ODOMETRY_2_{SIM_COMPID}.csv"]
+    info = heli_log("info", str(log), "--sysid", "2")
+    assert info.returncode == 0, info.stderr
+    systems = {line.split("/")[2] for line in info.stdout.splitlines() if line.startswith("/raw/")}
+    assert systems == {"2"}, info.stdout
 
 
 @pytest.mark.slow

@@ -1,7 +1,7 @@
 """``heli-log``: record, inspect and repair run logs (command names are a contract, ARCHITECTURE.md).
 
     heli-log record --run-id ID [--out PATH]        record a run from the bus
-    heli-log info LOG                                duration, metadata, counters, channels
+    heli-log info LOG [--sysid N]                    duration, metadata, counters, channels
     heli-log metrics LOG [--json] [--settle S] [--tol M[/DEG]] [--sysid N]
     heli-log plot LOG --out DIR [--signals A,B] [--sysid N]   the paper's Figures 3-16 (and a controller's signals)
     heli-log report LOG... --out DIR                 runs side by side: Table 3, Figure 17
@@ -10,7 +10,7 @@
     heli-log json LOG --out PATH [--json-rate HZ]    a copy with the JSON twins at another rate
 
 ``--sysid N``: the vehicle whose channels are read in a fleet's log (``/raw/<N>/<compid>/<NAME>``; default 1, the
-one vehicle of a solo run); ``export`` without it writes every system's frames.
+one vehicle of a solo run); ``export`` and ``info`` without it take every system's.
 
 A LOG is one file or a split log (``--split``, :mod:`helisitl.logs.parts`), given as its folder or first part: the
 set reads as one log; ``recover`` and ``json`` rewrite every part into a new set (``json --out x/run.mcap``:
@@ -124,7 +124,7 @@ class JsonRates(argparse.Action):
 def cmd_info(args) -> int:
     from helisitl.logs import loginfo
 
-    print(loginfo.describe(args.log))
+    print(loginfo.describe(args.log, args.sysid))
     return 0
 
 
@@ -305,6 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     info = sub.add_parser("info", help="duration, run metadata, frame counters, channels with counts and rates")
     info.add_argument("log", metavar="LOG")
+    info.add_argument("--sysid", type=sysid_arg, metavar="N", help="system N's channels only (default: every one)")
     info.set_defaults(func=cmd_info)
 
     met = sub.add_parser("metrics", help="the metrics of ARCHITECTURE.md (errors, convergence, violations, ...)")

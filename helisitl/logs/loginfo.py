@@ -2,7 +2,8 @@
 
 Duration in simulated time, the run metadata (scenario, seed, mode, versions), the frame
 counters (the recorder's final counts, frames kept on ``/bad/`` channels, the processes' own
-HELI_LINK_STATS) and every channel with its message count and rate in simulated time.
+HELI_LINK_STATS) and every channel with its message count and rate in simulated time; with a ``sysid``, of that
+system's channels only (one vehicle of a fleet's log; the log lines and bad frames of all).
 """
 
 from __future__ import annotations
@@ -17,6 +18,12 @@ TRUNCATED_NOTE = ("TRUNCATED: the file has no footer (was the recorder killed?);
 
 def _wanted(topic: str) -> bool:
     return topic.startswith("/log/") or (topic.startswith("/raw/") and topic.endswith("/HELI_LINK_STATS"))
+
+
+def of_system(topic: str, sysid: int | None) -> bool:
+    """A channel shown for ``sysid`` (None: every one): its raw and JSON channels, every log and bad channel."""
+    kind, _, rest = topic[1:].partition("/")
+    return sysid is None or kind not in ("raw", "mav") or rest.split("/", 1)[0] == str(sysid)
 
 
 def _versions(run: dict[str, str]) -> str:
@@ -77,8 +84,10 @@ def _counters(log: logread.Log) -> list[str]:
     return lines
 
 
-def describe(path) -> str:
-    log = logread.read(path, _wanted)
+def describe(path, sysid: int | None = None) -> str:
+    log = logread.read(path, lambda topic: _wanted(topic) and of_system(topic, sysid))
+    if sysid is not None:
+        log.channels = {t: c for t, c in log.channels.items() if of_system(t, sysid)}
     files = parts_of(path)  # a split log: its parts
     size = sum(f.stat().st_size for f in files)
     split = f" in {len(files)} parts" if len(files) > 1 else ""

@@ -5,6 +5,8 @@ The pytest plugin (:mod:`helisitl.testing.plugin`) wraps these in fixtures; they
     HeliRun     recorder, autopilot and simulator as real processes, brought up as ``heli-sitl run``
                 brings them up (the same run plan and supervisor: :mod:`helisitl.run.plan`,
                 :mod:`helisitl.run.supervisor`), flying; a connected gcs.Vehicle, the log path, the helpers
+    plan_of     the run plan of a test's options (HeliRun's, and each vehicle's of a
+                :class:`~helisitl.testing.fleet.HeliFleet`)
 
 Every process is started through :mod:`helisitl.run.guard` in a process group of its own: the
 teardown stops it (SIGINT first, so the recorder finishes its log), kills its group if it does
