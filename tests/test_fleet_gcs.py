@@ -137,6 +137,24 @@ def test_a_system_that_beats_as_an_autopilot_is_a_vehicle_for_the_spoofing_check
 
 
 @pytest.mark.timeout(60)
+def test_a_udp_client_claiming_an_autopilots_component_makes_no_vehicle_of_itself(autopilots):
+    """Relayed by one bridge, its HEARTBEAT is on the bus like an autopilot's: no bridge takes it for a vehicle
+    (which would drop that system's frames from then on)."""
+    hub, members = autopilots
+    port_a, port_b = free_udp_port(), free_udp_port()
+    with (
+        start_bridge(hub, f"udpin:127.0.0.1:{port_a}", vehicle_sysids=(1,)) as a,
+        start_bridge(hub, f"udpin:127.0.0.1:{port_b}", vehicle_sysids=(1,)) as b,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger,
+    ):
+        stranger.sendto(FrameEncoder(7, AUTOPILOT_COMPID).pack(vehicle_heartbeat(7)), ("127.0.0.1", port_a))
+        assert wait_until(lambda: a.sent_to_bus == 1)
+        time.sleep(0.5)  # on the bus, and heard by both bridges
+        beat(members, 10.0, lambda: a.vehicle_sysids >= {1, 2, 3} and b.vehicle_sysids >= {1, 2, 3})
+        assert a.vehicle_sysids == b.vehicle_sysids == {1, 2, 3}
+
+
+@pytest.mark.timeout(60)
 def test_one_port_per_vehicle_serves_that_vehicle_only(autopilots):
     hub, members = autopilots
     base = free_udp_port()

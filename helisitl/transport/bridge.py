@@ -44,7 +44,8 @@ vehicle, PX4's convention (14540 + i for the i-th vehicle).
 Spoofing: a frame from UDP that claims a vehicle's own system id (its autopilot, its simulator, any
 component of it) is dropped and counted in ``spoofed``: only a vehicle's own processes speak as that
 vehicle on the bus. The vehicles are the ``vehicle_sysids`` given and every system whose autopilot
-(component 1) has beaten on the bus, whichever port they are served on.
+(component 1) has beaten on the bus, whichever port they are served on; a HEARTBEAT that a bridge relayed
+from UDP makes no vehicle (a client claiming component 1 would otherwise have its own frames dropped).
 
 The first HEARTBEAT a client gets from the vehicle is its autopilot's (component 1): ground stations
 pick their target from an autopilot HEARTBEAT, and MAVProxy sends what is typed before that to
@@ -65,7 +66,7 @@ import uuid
 from collections.abc import Iterable
 
 from helisitl.protocol import dialect
-from helisitl.protocol.constants import AUTOPILOT_COMPID
+from helisitl.protocol.constants import AUTOPILOT_COMPID, GCS_SYSID
 from helisitl.protocol.frames import (
     HEADER_V1,
     HEADER_V2,
@@ -95,6 +96,7 @@ RECEIVE_BUFFER = 1 << 22  # bytes asked for the UDP socket (Linux caps it at net
 BUS_CAPACITY = 1 << 16  # bus samples the send thread may fall behind by (a lockstep run's ~2k a second)
 VEHICLE_SYSID = 1  # the vehicle's system id (heli-autopilot's and heli-sim's --sysid default)
 VEHICLE_SYSIDS = (VEHICLE_SYSID,)  # the vehicles a bridge knows before any has beaten
+BRIDGE_TAG = b"bridge:"  # how every bridge's attachment starts: the frames it relayed from UDP
 
 
 def _target_offsets() -> dict[int, tuple[int, int | None]]:
@@ -203,7 +205,7 @@ class UdpBridge:
         self._udp_decoder = FrameDecoder(self.udp_counters, signing_key=key)
         self._bus_decoder = FrameDecoder(self.bus_counters)
         self._signer = FrameEncoder(bus.sysid, bus.compid, signing_key=key, link_id=link_id) if key else None
-        self._tag = b"bridge:" + uuid.uuid4().hex.encode()
+        self._tag = BRIDGE_TAG + uuid.uuid4().hex.encode()
         self._offsets = _target_offsets()
         self._everything = everything or pattern != "*"
         self._decimated = {} if self._everything else dict(DECIMATED)
@@ -340,7 +342,7 @@ class UdpBridge:
         if item.attachment == self._tag:
             return
         if item.name == "HEARTBEAT" and item.compid == AUTOPILOT_COMPID and item.sysid not in self.vehicle_sysids:
-            self.vehicle_sysids = self.vehicle_sysids | {item.sysid}  # a new set: the receive thread reads it
+            self._learn_vehicle(item)
         if self.serve_sysids is not None and item.sysid not in self.serve_sysids:
             return
         if not self._wanted(item.name):
@@ -351,6 +353,13 @@ class UdpBridge:
             return
         for frame in frames if self._everything else frames[:1]:
             self._send_frame(frame)
+
+    def _learn_vehicle(self, item) -> None:
+        """A system whose autopilot beats on the bus is a vehicle, unless a bridge put the HEARTBEAT there (a UDP
+        client claiming component 1, through this port or another bridge's, makes no vehicle of itself)."""
+        if (item.attachment or b"").startswith(BRIDGE_TAG) or not 0 < item.sysid < GCS_SYSID:
+            return
+        self.vehicle_sysids = self.vehicle_sysids | {item.sysid}  # a new set: the receive thread reads it
 
     def _send_heartbeat(self, item, frame: bytes) -> None:
         """A vehicle's autopilot HEARTBEAT to every client (each then greeted for that vehicle); a
