@@ -374,3 +374,24 @@ def test_each_vehicles_own_port_serves_it_alone_to_a_single_vehicle_client(fleet
         assert systems == {2}, f"frames of systems {sorted(systems)} on vehicle 2's own port"
     finally:
         conn.close()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_mavsdk_on_vehicle_3s_own_port_finds_vehicle_3(fleet3):
+    """A single-vehicle client takes the first autopilot it hears: on a vehicle's own port, that vehicle."""
+    sdk = pytest.importorskip("mavsdk", minversion="4.1", reason="MAVSDK 4.x is not installed (pip install mavsdk)")
+    base = free_udp_port()
+    while base + N - 1 > 65535:
+        base = free_udp_port()
+    try:
+        urls = fleet3.udp_per_vehicle(base)
+    except OSError:
+        pytest.skip(f"ports {base}..{base + N - 1} not all free")
+    client = sdk.Mavsdk(sdk.Configuration.create_with_component_type(sdk.ComponentType.GROUND_STATION))
+    try:
+        client.add_any_connection("udpout://" + urls[3].removeprefix("udpout:"))
+        system = client.first_autopilot(timeout_s=30.0)
+        assert system is not None and system.get_system_id() == 3
+    finally:
+        client.destroy()

@@ -153,7 +153,8 @@ class HeliFleet(Sitl):
         return f"udpout:127.0.0.1:{self.bridges['all'].port}"
 
     def udp_per_vehicle(self, base_port: int) -> dict[int, str]:
-        """sysid -> the URL of its own port (``base_port`` + sysid - 1, PX4's 14540 + i), one bridge each."""
+        """sysid -> the URL of its own port (``base_port`` + sysid - 1, PX4's 14540 + i), one bridge each, opened
+        on the first call (a later one returns the same ports, whatever its ``base_port``)."""
         from helisitl.transport.bridge import start_vehicle_bridges
 
         if not self.per_vehicle:
