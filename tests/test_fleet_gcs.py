@@ -340,6 +340,7 @@ def test_heli_log_reads_one_vehicle_of_the_fleets_log_by_sysid(fleet3, tmp_path)
         assert done.returncode == 0, done.stderr
         scored[sysid] = json.loads(done.stdout)
     assert scored[1] != scored[2], "vehicles 1 and 2 (their own noise) scored the same"
+    assert set(fleet3.metrics(2)) == set(scored[2])  # the fixture's own scoring, of one vehicle's channels
     absent = heli_log("metrics", str(log), "--sysid", "4")
     assert absent.returncode == 2 and "of system 4" in absent.stderr, absent.stderr
     exported = heli_log("export", str(log), "--csv", str(tmp_path / "csv"), "--sysid", "2",

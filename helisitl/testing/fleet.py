@@ -7,7 +7,7 @@ autopilot pairs on the same run id, each pair in its own lockstep (``heli-sim --
 brings up its one pair (the run plan, the supervisor, the scenario loaded over MAVLink, armed, flying), with one
 recorder for all. What a test sees does not depend on that: ``n``, ``sysids``, ``vehicles`` (sysid ->
 gcs.Vehicle), ``fleet`` (gcs.Fleet), ``run_id``, ``endpoint``/``url`` (the bus), ``udp()`` and
-``udp_per_vehicle()`` (the bridge's client URLs), ``log_path``.
+``udp_per_vehicle()`` (the bridge's client URLs), ``log_path``, ``metrics(sysid)``, ``fly_until(t)``.
 """
 
 from __future__ import annotations
@@ -18,12 +18,13 @@ from pathlib import Path
 
 from gcs import Fleet
 from gcs.transport import BusTransport
+from helisitl.protocol.constants import EXIT_LOST
 from helisitl.run.bringup import AUTOPILOT_UP_S, heard_heartbeat, load_scenario, wait_for_recorder
 from helisitl.run.plan import AUTOPILOT, RECORDER, SIMULATOR, ChildSpec
 from helisitl.run.supervisor import FINISHED, STOP_S, ChildFailed, Supervisor
 
 from .clients import free_udp_port
-from .harness import CLOCK_UP_S, HUB_NAME, WATCH_S, RunFailed, Sitl, TracedVehicle, plan_of
+from .harness import CLOCK_UP_S, HUB_NAME, WATCH_S, RunFailed, Sitl, TracedVehicle, log_metrics, plan_of
 from .options import Options
 
 MAX_VEHICLES = 16  # a test machine's sanity limit: each vehicle is two processes
@@ -173,6 +174,14 @@ class HeliFleet(Sitl):
                 return x.time() is not None and x.time() >= t_sim
 
             v.wait_until(reached, limit, f"vehicle {v.target[0]}: simulated time {t_sim:g} s")
+
+    def metrics(self, sysid: int) -> dict:
+        """Vehicle ``sysid``'s metrics contract so far, from the recorder's log up to its last complete chunk."""
+        if sysid not in self.vehicles:
+            raise ValueError(f"no vehicle {sysid} in this fleet (system ids {self.sysids})")
+        simulator = self.supervisor.children.get(member_name(SIMULATOR, sysid))
+        lost = simulator is not None and simulator.poll() == EXIT_LOST
+        return log_metrics(self.log_path, self.scenario, lost, sysid)
 
     def report(self) -> str:
         """What a failure report shows: the processes, each vehicle's last telemetry and STATUSTEXTs."""

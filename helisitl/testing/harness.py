@@ -6,7 +6,7 @@ The pytest plugin (:mod:`helisitl.testing.plugin`) wraps these in fixtures; they
                 brings them up (the same run plan and supervisor: :mod:`helisitl.run.plan`,
                 :mod:`helisitl.run.supervisor`), flying; a connected gcs.Vehicle, the log path, the helpers
     plan_of     the run plan of a test's options (HeliRun's, and each vehicle's of a
-                :class:`~helisitl.testing.fleet.HeliFleet`)
+                :class:`~helisitl.testing.fleet.HeliFleet`); log_metrics, the metrics of a run's log so far
 
 Every process is started through :mod:`helisitl.run.guard` in a process group of its own: the
 teardown stops it (SIGINT first, so the recorder finishes its log), kills its group if it does
@@ -312,25 +312,7 @@ class HeliRun(Sitl):
     def metrics(self) -> dict:
         """The metrics contract (helisitl.analysis.metrics) of the run so far, from the recorder's log up to
         its last complete chunk (the recorder flushes about once a wall second)."""
-        from helisitl.analysis import metrics as metrics_mod
-        from helisitl.logs.logseries import series_from_log
-
-        sc = self.scenario
-        deadline = time.monotonic() + 10.0
-        while True:  # the first chunk may not be on disk yet
-            try:
-                series = series_from_log(self.log_path, sc.gains.thrust_fullscale, sc.gains.torque_fullscale,
-                                         sc.control_dt_us * 1e-6)  # fmt: skip
-                if len(series["t"]):
-                    break
-            except Exception:  # noqa: BLE001 - a log without a complete chunk yet
-                if time.monotonic() > deadline:
-                    raise
-            if time.monotonic() > deadline:
-                raise RunFailed(f"no complete chunk with the run's channels in {self.log_path} after 10 s")
-            time.sleep(0.5)
-        series["lost"] = self.children[SIMULATOR].poll() == EXIT_LOST
-        return metrics_mod.compute(series)
+        return log_metrics(self.log_path, self.scenario, self.children[SIMULATOR].poll() == EXIT_LOST)
 
     def report(self, lines: int = 15) -> str:
         """What a failure report shows: the log, the processes, the telemetry tail, the STATUSTEXTs."""
@@ -355,6 +337,29 @@ class HeliRun(Sitl):
                 out.append(f"{name} output (last lines):")
                 out += ["  " + line for line in child.output_tail()]
         return "\n".join(out)
+
+
+def log_metrics(log_path: Path, sc, lost: bool, sysid: int | None = None) -> dict:
+    """The metrics contract of a run's log so far (``sysid``: that vehicle's channels), up to its last complete
+    chunk; the first chunk waited for up to 10 wall seconds."""
+    from helisitl.analysis import metrics as metrics_mod
+    from helisitl.logs.logseries import series_from_log
+
+    deadline = time.monotonic() + 10.0
+    while True:  # the first chunk may not be on disk yet
+        try:
+            series = series_from_log(log_path, sc.gains.thrust_fullscale, sc.gains.torque_fullscale,
+                                     sc.control_dt_us * 1e-6, sysid=sysid)  # fmt: skip
+            if len(series["t"]):
+                break
+        except Exception:  # noqa: BLE001 - a log without a complete chunk yet
+            if time.monotonic() > deadline:
+                raise
+        if time.monotonic() > deadline:
+            raise RunFailed(f"no complete chunk with the run's channels in {log_path} after 10 s")
+        time.sleep(0.5)
+    series["lost"] = lost
+    return metrics_mod.compute(series)
 
 
 def _assert_inside(msg, wanted: dict, seen: dict, start: float, end: float, seconds: float) -> None:
