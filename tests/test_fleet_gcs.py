@@ -34,7 +34,8 @@ from helisitl.protocol.constants import (
 )
 from helisitl.protocol.frames import FrameDecoder, FrameEncoder
 from helisitl.testing.clients import free_udp_port
-from helisitl.transport.bridge import per_vehicle_urls, start_bridge, start_vehicle_bridges
+from helisitl.transport.bridge import start_bridge
+from helisitl.transport.bridges import per_vehicle_urls, start_vehicle_bridges
 from helisitl.transport.bus import Bus, BusConfig, free_tcp_port
 
 mod = dialect.load()

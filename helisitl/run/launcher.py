@@ -177,7 +177,7 @@ def run(
     ``"continue"`` flies on when the recorder cannot write the log (exit EXIT_LOG_WRITE) and returns no
     metrics, the pacing's ``log_error`` saying where the log stopped and why; ``line``: the pair's lockstep
     line (``--line``: auto, local, zenoh; the one used comes back as ``pace["line"]``); ``udp_per_vehicle``: the
-    base URL of one bridge port per vehicle (PX4's 14540 + i, :func:`~helisitl.transport.bridge.open_bridges`).
+    base URL of one bridge port per vehicle (PX4's 14540 + i, :func:`~helisitl.transport.bridges.open_bridges`).
     Raises ChildFailed naming what failed."""
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
@@ -241,7 +241,7 @@ def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, 
             with Vehicle(BusTransport(bus)) as vehicle:
                 bring_up_vehicle(plan, supervisor, bus, vehicle, sc)
             if any(udp):  # (the one port, the per-vehicle ports' base)
-                from helisitl.transport.bridge import open_bridges
+                from helisitl.transport.bridges import open_bridges
 
                 bridge = open_bridges(bus, *udp, (VEHICLE_SYSID,), everything=udp_all, key=udp_key)
             if any(spec.name == LIVE for spec in plan.children):  # one more ground-side reader, off the pair's CPU

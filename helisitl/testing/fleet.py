@@ -156,7 +156,7 @@ class HeliFleet(Sitl):
     def udp_per_vehicle(self, base_port: int) -> dict[int, str]:
         """sysid -> the URL of its own port (``base_port`` + sysid - 1, PX4's 14540 + i), one bridge each, opened
         on the first call (a later one returns the same ports, whatever its ``base_port``)."""
-        from helisitl.transport.bridge import start_vehicle_bridges
+        from helisitl.transport.bridges import start_vehicle_bridges
 
         if not self.per_vehicle:
             self.per_vehicle = start_vehicle_bridges(self._bus, f"udpin:127.0.0.1:{base_port}", self.sysids)
