@@ -21,9 +21,9 @@ def test_the_pair_gets_the_highest_cpu_and_the_others_the_rest():
     try:
         assert p.pair == 3 and p.others == {0, 1, 2}
         assert p.env(False) == {placement.CPUS_ENV: "0,1,2"}
-        # the pair's main threads on its CPU, the threads they start (zenoh's) with the others
-        assert p.env(True) == {placement.CPUS_ENV: "3", placement.THREADS_ENV: "0,1,2"}
-        assert dataclasses.replace(p, split=False).env(True) == {placement.CPUS_ENV: "3"}
+        assert p.env(True) == {placement.CPUS_ENV: "3"}  # every thread of the pair on its CPU (module doc)
+        # split: the pair's main threads on its CPU, the threads they start (zenoh's) with the others
+        assert dataclasses.replace(p, split=True).env(True) == {placement.CPUS_ENV: "3", placement.THREADS_ENV: "0,1,2"}
     finally:
         p.release()
 

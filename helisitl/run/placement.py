@@ -8,12 +8,15 @@ and never preempt the pair. Measured with ``bench/realtime.py`` (paper job, lock
 the command-response round trip fell from ~410 to ~300 us per control frame, the real-time factor
 unchanged.
 
-The pair's main threads only: the threads a process starts for zenoh (its runtime, the puts of the log
-batches and the telemetry, ~30 us of CPU a put on this machine) work on the others' CPUs, beside the
-recorder, and do not add to every frame's time on the pair's CPU (``HELI_PIN_SPLIT=0``: every thread of
-the pair on its CPU, as before). The children start on the others' CPUs (:data:`THREADS_ENV`, so that
-every thread they start inherits them) and move their main thread to the pair's CPU once their sessions
-are open (:func:`helisitl.transport.local_line.pin_main_thread`).
+Every thread of the pair on its CPU, by default. ``HELI_PIN_SPLIT=1`` pins the pair's main threads only:
+the threads a process starts for zenoh (its runtime, the puts of the log batches and the telemetry, ~30 us
+of CPU a put) then work on the others' CPUs, beside the recorder (the children start there,
+:data:`THREADS_ENV`, and move their main thread to the pair's CPU once their sessions are open:
+:func:`helisitl.transport.local_line.pin_main_thread`). Not the default, by measurement (bench/lockstep_line.py
+and bench/live.py, paper, quiet machine): split x13.29 against x12.75 (3 runs each, within their spread),
+and with three live viewers the recorder, sharing its CPU with the pair's zenoh threads, fell behind and
+lost frames (2 runs of 2), where with the pair whole on its CPU it lost none (x11.50 against x11.70 without
+viewers).
 
 Runs side by side must not put their pairs on one CPU: each run takes a CPU with an exclusive
 ``flock`` on a file per CPU in the temporary directory, held until the launcher exits (the kernel
@@ -32,7 +35,7 @@ from pathlib import Path
 
 from helisitl.transport.local_line import CPUS_ENV, THREADS_ENV, confine, parse_cpus  # noqa: F401 - also here
 
-SPLIT_ENV = "HELI_PIN_SPLIT"  # "0": the pair's zenoh threads on the pair's CPU too (for comparison)
+SPLIT_ENV = "HELI_PIN_SPLIT"  # "1": the pair's zenoh threads on the others' CPUs (module doc: not the default)
 LOCK_DIR = Path(tempfile.gettempdir()) / "heli-sitl-cpus"
 
 
@@ -41,7 +44,7 @@ class Placement:
     pair: int  # the CPU of the simulator and the autopilot (their main threads, when ``split``)
     others: frozenset[int]  # the recorder's (and the launcher's), and the pair's other threads when ``split``
     _lock_fd: int = dataclasses.field(default=-1, repr=False)
-    split: bool = True  # the pair's zenoh threads on the others' CPUs
+    split: bool = False  # the pair's zenoh threads on the others' CPUs (HELI_PIN_SPLIT=1)
 
     def env(self, lockstep_pair: bool) -> dict[str, str]:
         """The environment entries for a child: the pair's CPU (and where its other threads go), or the others'."""
@@ -89,7 +92,7 @@ def reserve(allowed: set[int] | None = None) -> Placement | None:
     for cpu in sorted(allowed, reverse=True):
         fd = _try_lock(cpu)
         if fd >= 0:
-            return Placement(cpu, frozenset(allowed - {cpu}), fd, split=os.environ.get(SPLIT_ENV, "1") != "0")
+            return Placement(cpu, frozenset(allowed - {cpu}), fd, split=os.environ.get(SPLIT_ENV, "0") == "1")
     return None
 
 
