@@ -22,7 +22,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
-from fakes import FakeBus, hover_fields  # noqa: E402
+from fakes import DroppingBus, hover_fields  # noqa: E402
 
 from autopilot import process as ap_mod  # noqa: E402
 from helisitl.core import scenario as scenario_mod  # noqa: E402
@@ -30,32 +30,10 @@ from helisitl.protocol import codec  # noqa: E402
 from helisitl.protocol.constants import TRAJECTORY  # noqa: E402
 from simulator import process as sim_mod  # noqa: E402
 
-
-class _Keep:
-    def add(self, frame, t_us):
-        pass
-
-    def flush(self):
-        pass
-
-    def bound(self, seq):
-        pass
-
-
 SIM_FRAMES_MAX = 1500  # 6 s: the open-loop hover of the simulator's bench drifts away after ~10 s
 
 
-class LeanBus(FakeBus):
-    """A bus whose per-frame outputs cost nothing: what is measured is the process's own work."""
-
-    def frame_publisher(self, name):
-        return lambda frame: None
-
-    def batcher(self, name, span_us=0):
-        return _Keep()
-
-    def publish(self, msg):
-        return self._encoder.pack(msg)
+LeanBus = DroppingBus  # a bus whose per-frame outputs cost nothing: the process's own work is measured
 
 
 def autopilot_frames(frames: int):

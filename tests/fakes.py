@@ -8,6 +8,8 @@ Not a test module (no ``test_`` prefix): pytest puts ``tests/`` on the import pa
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from gcs.transport import BusTransport
@@ -116,6 +118,41 @@ class FakeBus:
         out = [m for m in self.sent if kind is None or m.get_type() == kind]
         self.sent = [m for m in self.sent if not (kind is None or m.get_type() == kind)]
         return out
+
+
+class _Dropped:
+    def add(self, frame, t_us):
+        pass
+
+    def flush(self):
+        pass
+
+    def bound(self, seq):
+        pass
+
+
+class DroppingBus(FakeBus):
+    """The per-frame frames packed as on the real bus, then dropped: what is measured (the hot-path test, the
+    autopilot's CPU bench) is the process's own work."""
+
+    def frame_publisher(self, name):
+        return lambda frame: None
+
+    def batcher(self, name, span_us=0):
+        return _Dropped()
+
+    def publish(self, msg):
+        return self._encoder.pack(msg)
+
+
+def wait_until(predicate, timeout: float = 10.0) -> bool:
+    """Poll ``predicate`` every 20 ms of wall time until true or ``timeout`` s; its last answer."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return predicate()
 
 
 def acks(bus: FakeBus) -> list:

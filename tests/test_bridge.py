@@ -6,6 +6,7 @@ import time
 import uuid
 
 import pytest
+from fakes import wait_until
 
 from helisitl.protocol import dialect
 from helisitl.protocol.constants import (
@@ -290,15 +291,6 @@ def beat_until(bus, stop: threading.Event) -> None:
     while not stop.is_set():
         bus.publish(sim_heartbeat(SIM_MARK))
         time.sleep(0.002)
-
-
-def wait_until(predicate, timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 def test_one_senders_frames_reach_a_client_in_the_order_it_sent_them_across_names(vehicle_buses):

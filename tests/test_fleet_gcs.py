@@ -17,6 +17,7 @@ import time
 import uuid
 
 import pytest
+from fakes import wait_until
 from test_mavproxy import EXAMPLE, MAVPROXY, Console
 
 from gcs import Answer, Fleet, MissionItem
@@ -81,15 +82,6 @@ def heartbeats_from(sock: socket.socket, decoder: FrameDecoder, seen: set) -> No
     for msg in decoder.decode_datagram(datagram):
         if msg.get_type() == "HEARTBEAT":
             seen.add((msg.get_srcSystem(), msg.get_srcComponent()))
-
-
-def wait_until(predicate, timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return predicate()
 
 
 @pytest.mark.timeout(60)
@@ -354,16 +346,21 @@ def test_heli_log_reads_one_vehicle_of_the_fleets_log_by_sysid(fleet3, tmp_path)
     assert systems == {"2"}, info.stdout
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(300)
-def test_each_vehicles_own_port_serves_it_alone_to_a_single_vehicle_client(fleet3):
+def own_ports(fleet) -> dict[int, str]:
+    """One port per vehicle of ``fleet`` from a free base port (the test skipped when they are not all free)."""
     base = free_udp_port()
     while base + N - 1 > 65535:
         base = free_udp_port()
     try:
-        urls = fleet3.udp_per_vehicle(base)
+        return fleet.udp_per_vehicle(base)
     except OSError:
         pytest.skip(f"ports {base}..{base + N - 1} not all free")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_each_vehicles_own_port_serves_it_alone_to_a_single_vehicle_client(fleet3):
+    urls = own_ports(fleet3)
     conn = dialect.mavlink_connection(urls[2], source_system=GCS_SYSID, source_component=GCS_COMPID)
     try:
         systems = set()
@@ -383,13 +380,7 @@ def test_each_vehicles_own_port_serves_it_alone_to_a_single_vehicle_client(fleet
 def test_mavsdk_on_vehicle_3s_own_port_finds_vehicle_3(fleet3):
     """A single-vehicle client takes the first autopilot it hears: on a vehicle's own port, that vehicle."""
     sdk = pytest.importorskip("mavsdk", minversion="4.1", reason="MAVSDK 4.x is not installed (pip install mavsdk)")
-    base = free_udp_port()
-    while base + N - 1 > 65535:
-        base = free_udp_port()
-    try:
-        urls = fleet3.udp_per_vehicle(base)
-    except OSError:
-        pytest.skip(f"ports {base}..{base + N - 1} not all free")
+    urls = own_ports(fleet3)
     client = sdk.Mavsdk(sdk.Configuration.create_with_component_type(sdk.ComponentType.GROUND_STATION))
     try:
         client.add_any_connection("udpout://" + urls[3].removeprefix("udpout:"))

@@ -8,6 +8,7 @@ import uuid
 
 import pytest
 import zenoh
+from fakes import wait_until
 
 from helisitl.protocol import dialect
 from helisitl.protocol.constants import AUTOPILOT_COMPID, GCS_COMPID, GCS_SYSID, SIM_COMPID
@@ -43,15 +44,6 @@ def buses():
     ):
         assert vehicle.wait_for_peer("launcher", timeout=10) is not None
         yield hub, vehicle
-
-
-def wait_until(predicate, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return predicate()
 
 
 # -- finding 1: the bridge republished UDP frames under whatever ids they claimed ------------------

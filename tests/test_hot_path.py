@@ -5,7 +5,7 @@ whose outputs are dropped (what is measured is the process's own memory, not a f
 import gc
 import tracemalloc
 
-from fakes import FakeBus, hover_fields
+from fakes import DroppingBus, hover_fields
 
 from autopilot import process as ap_mod
 from helisitl.core import scenario as scenario_mod
@@ -14,30 +14,6 @@ from helisitl.protocol.constants import TRAJECTORY
 WARM = 3000  # frames before the measurement: the caches settle meanwhile (~50 KiB, traced)
 FRAMES = 3000  # 12 s of simulated time at 250 Hz: every telemetry stream goes out many times
 KEPT_MAX = 32 * 1024  # bytes kept over FRAMES frames at most: one object kept a frame would be ~280 KiB
-
-
-class _Dropped:
-    def add(self, frame, t_us):
-        pass
-
-    def flush(self):
-        pass
-
-    def bound(self, seq):
-        pass
-
-
-class DroppingBus(FakeBus):
-    """The frames are packed as on the real bus, then dropped."""
-
-    def frame_publisher(self, name):
-        return lambda frame: None
-
-    def batcher(self, name, span_us=0):
-        return _Dropped()
-
-    def publish(self, msg):
-        return self._encoder.pack(msg)
 
 
 def flying_autopilot():
