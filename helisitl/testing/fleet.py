@@ -89,24 +89,35 @@ class HeliFleet(Sitl):
         self.fleet = Fleet.on_bus(self._bus, vehicles=self.vehicles)
         try:
             wait_for_recorder(self._bus, self.supervisor.start(plans[1].child(RECORDER)))
-            for sysid, plan in plans.items():  # started together: each one's imports take seconds
-                self.supervisor.start(plan.child(member_name(AUTOPILOT, sysid)))
-            for sysid, vehicle in self.vehicles.items():  # every autopilot up, loaded and armed before any clock
-                self.supervisor.wait(lambda v=vehicle: heard_heartbeat(v), f"autopilot {sysid}'s HEARTBEAT",
-                                     AUTOPILOT_UP_S)  # fmt: skip
-                if self.options.fly:
-                    load_scenario(vehicle, self.scenario)
-                    vehicle.action.arm()
-                    vehicle.action.set_mode("trajectory")
-            for sysid, plan in plans.items():
-                name = member_name(SIMULATOR, sysid)
-                self.supervisor.finished[name] = FINISHED[SIMULATOR]
-                self.supervisor.start(plan.child(name))
+            # the first vehicle alone, then the others together: on a fresh checkout the first of each process
+            # compiles the hot path into numba's cache (a minute or more) and the others load it; N compiling at
+            # once on two cores took each beyond its start-up bound
+            first, rest = list(plans)[:1], list(plans)[1:]
+            for group in (first, rest):
+                self._start_autopilots(group, plans)
+            for group in (first, rest):
+                for sysid in group:
+                    name = member_name(SIMULATOR, sysid)
+                    self.supervisor.finished[name] = FINISHED[SIMULATOR]
+                    self.supervisor.start(plans[sysid].child(name))
+                self._wait_wall(lambda g=group: all(self.vehicles[s].time() is not None for s in g),
+                                f"simulated clock of vehicles {group}", CLOCK_UP_S)  # fmt: skip
         except ChildFailed as exc:
             raise RunFailed(str(exc)) from None
-        self._wait_wall(lambda: all(v.time() is not None for v in self.vehicles.values()), "simulated clock of "
-                        "every vehicle", CLOCK_UP_S)  # fmt: skip
         return self
+
+    def _start_autopilots(self, sysids: list[int], plans) -> None:
+        """Start these vehicles' autopilots together; each up, loaded and armed before any clock."""
+        for sysid in sysids:
+            self.supervisor.start(plans[sysid].child(member_name(AUTOPILOT, sysid)))
+        for sysid in sysids:
+            vehicle = self.vehicles[sysid]
+            self.supervisor.wait(lambda v=vehicle: heard_heartbeat(v), f"autopilot {sysid}'s HEARTBEAT",
+                                 AUTOPILOT_UP_S)  # fmt: skip
+            if self.options.fly:
+                load_scenario(vehicle, self.scenario)
+                vehicle.action.arm()
+                vehicle.action.set_mode("trajectory")
 
     def _wait_wall(self, predicate, what: str, timeout: float) -> None:
         deadline = time.monotonic() + timeout
