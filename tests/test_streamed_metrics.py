@@ -149,3 +149,18 @@ def test_a_log_without_step_channels_is_a_clear_error(tmp_path):
     McapSink(empty, {"scenario": "hover", "dt": "0.004"}).finish()
     with pytest.raises(logseries.LogError, match="no ODOMETRY"):
         logsteps.metrics(empty)
+
+
+def test_a_log_that_grows_between_the_two_passes_is_scored_as_counted(flown_log, tmp_path, monkeypatch):
+    shorter = paper_log(tmp_path / "paper11.mcap", seconds=11.0)  # the same flight, 3 s less of it
+    walk = logsteps._each_step_block
+    calls = []
+
+    def growing(path, on_block, sysid=None):  # the first pass sees the log as it was, the second as it grew
+        calls.append(path)
+        return walk(shorter if len(calls) == 1 else flown_log, on_block, sysid)
+
+    monkeypatch.setattr(logsteps, "_each_step_block", growing)
+    done = logsteps.metrics(flown_log)
+    assert len(calls) == 2
+    assert same(done.metrics, whole_metrics(shorter))

@@ -207,7 +207,16 @@ def metrics(
         layouts = {n: layout_by_name(n) for n in NAMES}
 
         def score(stamps, rows):
+            # a log still being written has grown since the count: score the counted steps, not the newer ones
+            room = counted["steps"] - scored[0]
+            if room <= 0:
+                return
+            if stamps.size > room:
+                stamps, rows = stamps[:room], {n: r[:room] for n, r in rows.items()}
+            scored[0] += stamps.size
             acc.add(_block_series(stamps, rows, layouts, thrust, torque, dt))
+
+        scored = [0]
 
         _each_step_block(path, score, sysid)
         return Streamed(acc.result(), first.truncated, False, counted["steps"])
