@@ -2,7 +2,8 @@
 
 A scenario file has the tables ``[run]``, ``[vehicle]``, ``[initial]``, ``[trajectory]``,
 ``[bounds]``, ``[disturbance]``, ``[actuators]`` and ``[controller]`` (see
-``scenarios/paper.toml``, which documents every key). Signals are text in the form of
+``scenarios/paper.toml``, which documents every key), and for a fleet in one world the optional
+``[fleet]`` table with its ``[[fleet.vehicle]]`` tables (:mod:`helisitl.core.fleet`). Signals are text in the form of
 :mod:`helisitl.core.signals`; angles are in degrees in the file and radians inside. Shipped
 scenarios are found by name (``paper``, ``hover``); anything else is a path.
 
@@ -74,6 +75,7 @@ _TABLES = {
     "disturbance": {"d1", "d2", "gv", "gmu"},
     "actuators": {"thrust_max", "torque_max", "thrust_fullscale", "torque_fullscale"},
     "controller": None,  # any key here; autopilot.laws.gains.from_scenario checks them
+    "fleet": {"vehicle", "spacing"},  # a fleet in one world (fleet.py: [[fleet.vehicle]], not [[vehicle]])
 }
 _CONTROLLER_FROM_OTHER_TABLES = {"mass", "jx", "jy", "jz", "g", "gv", "gmu", "thrust_max", "torque_max",
                                  "thrust_fullscale", "torque_fullscale"}  # fmt: skip
@@ -126,6 +128,8 @@ class ScenarioData:
     # the controller runs at plant steps k with k % control_every == 0 ([run] control_rate_hz;
     # 1: every plant step); the plant holds that command for control_every steps
     control_every: int = 1
+    fleet: list = field(default_factory=list)  # the [[fleet.vehicle]] tables (helisitl.core.fleet.VehicleSpec)
+    fleet_spacing: tuple = (0.0, 5.0, 0.0)  # m: vehicle i's default offset is (i - 1) times this (fleet.py)
 
     @property
     def dt_us(self) -> int:
@@ -321,6 +325,9 @@ class _Reader:
         ctrl = dict(self.table("controller", required=False))
         for key in sorted(_CONTROLLER_FROM_OTHER_TABLES & set(ctrl)):
             self.fail(f"controller.{key}", "is set from [vehicle], [disturbance] or [actuators], not here")
+        from .fleet import read_fleet  # (its own module: the tables of a fleet in one world)
+
+        fleet, spacing = read_fleet(self, self.table("fleet", required=False))
         controller_name = run.get("controller", DEFAULT_CONTROLLER)
         if not isinstance(controller_name, str) or not controller_name:
             self.fail("run.controller", f"must be a controller name (a string), got {controller_name!r}")
@@ -328,7 +335,8 @@ class _Reader:
                             duration=duration, dt=dt, seed=seed, x0=x0, trajectory=trajectory, lower=lower,
                             upper=upper, mass=mass, inertia=inertia, g=g, uncertainty=uncertainty,
                             d1=d_rows["d1"], d2=d_rows["d2"], gv=gv, gmu=gmu, actuators=limits, controller=ctrl,
-                            controller_name=controller_name, raw=self.raw, control_every=control_every)  # fmt: skip
+                            controller_name=controller_name, raw=self.raw, control_every=control_every,
+                            fleet=fleet, fleet_spacing=spacing)  # fmt: skip
 
     def check_bounds(self, key: str, low: Signal, up: Signal):
         gap_min = value_range(*up.minus(low))[0]
