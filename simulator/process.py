@@ -47,6 +47,8 @@ component ``AUTOPILOT_COMPID``) are read; anyone else's are dropped and counted 
 autopilot's arming and SPA.
 
 Noise rows come from ``default_rng(seed)`` in blocks: the same stream as the in-process run.
+
+``--vehicles N`` (or ``[[fleet.vehicle]]`` tables): N :class:`Simulator` in one world, :mod:`simulator.world`.
 """
 
 from __future__ import annotations
@@ -176,7 +178,7 @@ class Simulator:
         self.lockstep = None  # the lockstep line's requesting end: opened once the autopilot is there (_open_line)
         # every sender's commands, looked at only to count the others' (nothing from here is applied)
         self._any_controls = bus.subscribe_frames("HIL_ACTUATOR_CONTROLS", capacity=FOREIGN_CAPACITY, lossy=True)
-        self._own_controls_key = bus.key("HIL_ACTUATOR_CONTROLS", bus.sysid, AUTOPILOT_COMPID)
+        self._known_controls = {bus.key("HIL_ACTUATOR_CONTROLS", bus.sysid, AUTOPILOT_COMPID)}  # (+ a world's)
         self._pack_state = bus.packer("ODOMETRY")
         self._pack_clock, self._put_clock = bus.packer("SYSTEM_TIME"), bus.frame_publisher("SYSTEM_TIME")
         self._state_batch = bus.batcher("ODOMETRY")
@@ -233,7 +235,7 @@ class Simulator:
 
     def count_foreign_commands(self) -> int:
         """Count (and log the first of) the actuator commands other senders published since the last look."""
-        foreign = [key for key, _ in self._any_controls.drain_raw() if key != self._own_controls_key]
+        foreign = [key for key, _ in self._any_controls.drain_raw() if key not in self._known_controls]
         if foreign and not self.counters["foreign_commands"]:
             self.bus.log(f"dropping HIL_ACTUATOR_CONTROLS from {foreign[0]}: not this vehicle's autopilot", 30)
         self.counters["foreign_commands"] += len(foreign)
@@ -321,12 +323,35 @@ class Simulator:
 
     def _report_rate(self, t_us: int, now: float) -> None:
         """NAMED_VALUE_FLOAT rtf (live, over about a wall second) and rtf_run (since the start)."""
-        live, run = self._rates.update(t_us, now)
+        self._publish_rates(t_us, *self._rates.update(t_us, now))
+
+    def _publish_rates(self, t_us: int, live: float, run: float) -> None:
         ms = t_us // 1000
         self.bus.publish(self.bus.mav.named_value_float_encode(ms, b"rtf", live))
         self.bus.publish(self.bus.mav.named_value_float_encode(ms, b"rtf_run", run))
         self.bus.publish(self.bus.mav.named_value_int_encode(ms, b"held", self.counters["held"]))
         self.bus.publish(self.bus.mav.named_value_int_encode(ms, b"line_local", int(self.bus.line_used == "local")))
+
+    def first_fields(self) -> None:
+        """The first frame's ODOMETRY fields (each frame's advance_frame gives the next one's)."""
+        state_to_odometry(self.x, self.fields)
+        round_float32(self.fields)
+
+    def _advance(self, k0: int, k_end: int, t_us: int) -> None:
+        """The frame's truth, then the plant sub-steps k0..k_end-1 at its dt holding the frame's command
+        (compiled); VehicleLost when the state leaves the simulated world."""
+        x, k, t, dt_us = self.x, k0, t_us * 1e-6, self.sc.dt_us
+        while k < k_end:
+            draws, row0, rows = self.noise.take(k_end - k)
+            first = k == k0
+            done = advance_frame(x, self.cmd, t, self.plant, self.truth, first, k, rows, dt_us, draws, row0,
+                                 self.x_next, self.fields)  # fmt: skip
+            if first:
+                self._truth_batch.add(self._pack_truth(codec.sim_truth_values(t_us, self.truth)), t_us)
+            k += abs(done)
+            self.counters["steps"] = k
+            if done < 0:
+                raise VehicleLost(f"vehicle lost at t = {k * self.sc.dt:.3f} s (state {np.round(x[:3], 1)})")
 
     def run(self, duration: float, progress=None) -> dict:
         try:
@@ -341,15 +366,12 @@ class Simulator:
         sc = self.sc
         n = int(round(duration / sc.dt))
         every = sc.control_every
-        x, x_next, cmd, plant, dt, dt_us = self.x, self.x_next, self.cmd, self.plant, sc.dt, sc.dt_us
-        counters, truth, noise, fields = self.counters, self.truth, self.noise, self.fields
-        truth_batch, pack_truth, truth_values = self._truth_batch.add, self._pack_truth, codec.sim_truth_values
+        dt_us, counters = sc.dt_us, self.counters
         wall0, cpu0 = time.monotonic(), time.thread_time()
         self._rates = RateMeter(wall0)
         pacer = None if self.speed is None else Pacer(self.speed, wall0)
         counters["wall_s"] = 0.0
-        state_to_odometry(x, fields)  # the first frame's (each frame's advance_frame gives the next one's)
-        round_float32(fields)
+        self.first_fields()
         for k0 in range(0, n, every):
             t_us = k0 * dt_us
             t = t_us * 1e-6
@@ -364,17 +386,7 @@ class Simulator:
                 self.wait_s += time.monotonic() - waited
             else:
                 counters["withheld"] += 1  # no state went out: nothing to answer, the command is held
-            k, k_end = k0, min(n, k0 + every)
-            while k < k_end:  # the truth, then the plant sub-steps at its dt holding the frame's command (compiled)
-                draws, row0, rows = noise.take(k_end - k)
-                first = k == k0
-                done = advance_frame(x, cmd, t, plant, truth, first, k, rows, dt_us, draws, row0, x_next, fields)
-                if first:
-                    truth_batch(pack_truth(truth_values(t_us, truth)), t_us)
-                k += abs(done)
-                counters["steps"] = k
-                if done < 0:
-                    raise VehicleLost(f"vehicle lost at t = {k * dt:.3f} s (state {np.round(x[:3], 1)})")
+            self._advance(k0, min(n, k0 + every), t_us)
             counters["frames"] += 1
             if pacer is not None:  # the frame ending at simulated time t_end is not done before t_end/speed
                 sleep_s = pacer.sleep_s(counters["steps"] * dt_us * 1e-6, time.monotonic())
@@ -382,14 +394,19 @@ class Simulator:
                     time.sleep(sleep_s)
             if progress is not None and k0 % 1000 < every:
                 progress(t)
-        self.count_foreign_commands()
-        wall = time.monotonic() - wall0
-        counters["wall_s"] = round(wall, 3)
-        counters["rtf"] = round(counters["steps"] * dt_us * 1e-6 / max(wall, 1e-9), 3)
-        counters["wait_us_per_frame"] = round(1e6 * self.wait_s / max(counters["frames"], 1), 1)
-        counters["cpu_us_per_frame"] = round(1e6 * (time.thread_time() - cpu0) / max(counters["frames"], 1), 1)
-        counters["line"] = self.bus.line_used  # "local" or "zenoh": read "local line" in the summary
+        self.summarise(time.monotonic() - wall0, time.thread_time() - cpu0)
         self._report_rate(counters["steps"] * dt_us, time.monotonic())
+        return counters
+
+    def summarise(self, wall: float, cpu_s: float) -> dict:
+        """The counters at the end of a run of ``wall`` seconds that took ``cpu_s`` of the stepping thread."""
+        self.count_foreign_commands()
+        counters = self.counters
+        counters["wall_s"] = round(wall, 3)
+        counters["rtf"] = round(counters["steps"] * self.sc.dt_us * 1e-6 / max(wall, 1e-9), 3)
+        counters["wait_us_per_frame"] = round(1e6 * self.wait_s / max(counters["frames"], 1), 1)
+        counters["cpu_us_per_frame"] = round(1e6 * cpu_s / max(counters["frames"], 1), 1)
+        counters["line"] = self.bus.line_used  # "local" or "zenoh": read "local line" in the summary
         return counters
 
 
@@ -428,6 +445,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="wall seconds to wait for the autopilot's HEARTBEAT before the first step (0: do not)",
     )
+    ap.add_argument("--vehicles", type=int, metavar="N", help="one world of N vehicles, system ids 1..N, each in "
+                    "lockstep with its autopilot (simulator/world.py; default: [[fleet.vehicle]] tables)")  # fmt: skip
     busmod.add_bus_arguments(ap)
     return ap
 
@@ -447,6 +466,10 @@ def main(argv=None) -> int:
         return 2
     duration = sc.duration if a.duration is None else a.duration
     seed = sc.seed if a.seed is None else a.seed
+    if a.vehicles is not None or sc.fleet:  # a world of vehicles (its own module; one vehicle is this one)
+        from .world import main_world
+
+        return main_world(a, sc, duration, seed)
     config = busmod.config_from_args(a)
     with busmod.Bus(a.run_id, sysid=a.sysid, compid=SIM_COMPID, name="sim", config=config) as bus:
         sim = Simulator(sc, seed, bus, speed=a.speed, resend_s=a.resend, max_silent=a.max_silent,
