@@ -9,17 +9,20 @@ a number of which at least one frame never came (0 when nothing is lost); ``late
 that came behind a newer one and filled a jump (the batches of :class:`SequenceGaps` make thousands a run,
 none of them lost). Frames the bridge relays
 from UDP are not counted (that link loses frames of its own). ``lost`` in the finished file's
-``heli-sitl.recorder`` metadata sums the vehicle's sources (system :data:`VEHICLE_SYSID`),
-``lost.<s>/<c>`` gives each source.
+``heli-sitl.recorder`` metadata sums the vehicles' sources: system :data:`VEHICLE_SYSID` and every system
+whose simulator (component ``SIM_COMPID``) was heard, so each vehicle of a fleet in one world counts;
+``lost.<s>/<c>`` gives each source (per system id: :meth:`SequenceGaps.lost_by_sysid`).
 
 Exact for the lockstep: given the run's control period (metadata ``dt``, as the launcher passes it),
 :class:`StepGaps` counts the simulator's ODOMETRY control frames missing between the first and the last
-one recorded (a re-sent state counts once). The launcher fails a run whose recorder lost frames or steps.
+one recorded (a re-sent state counts once), per vehicle: each system id's frames by their own stamps (a
+world's N vehicles share every stamp). The launcher fails a run whose recorder lost frames or steps.
 
 Only good frames of a key's own sender are counted (:class:`~helisitl.logs.sink.McapSink` hands them
 over): a burst of hostile frames claiming other ids must neither fake a loss nor hide one.
 """
 
+from helisitl.protocol.constants import SIM_COMPID
 from helisitl.protocol.frames import HEADER_V2, MAGIC_V1, MAGIC_V2
 
 VEHICLE_SYSID = 1  # the vehicle's system id: its sources' loss is ``lost`` (module doc)
@@ -94,21 +97,37 @@ class SequenceGaps:
                 self._count_lost(source, list(missing.values()))
                 missing.clear()
 
+    def vehicles(self) -> set[int]:
+        """The vehicles' system ids: :attr:`vehicle_sysid` and every system whose simulator was heard."""
+        return {self.vehicle_sysid} | {sysid for sysid, compid in self.lost if compid == SIM_COMPID}
+
+    def lost_by_sysid(self) -> dict[int, int]:
+        """Frames lost per vehicle (its sources summed)."""
+        vehicles = self.vehicles()
+        out = dict.fromkeys(sorted(vehicles), 0)
+        for (sysid, _), n in self.lost.items():
+            if sysid in vehicles:
+                out[sysid] += n
+        return out
+
     def into(self, stats) -> None:
         """Write the counts into ``stats`` (a :class:`~helisitl.logs.sink.RecorderStats`)."""
-        stats.lost = sum(n for (sysid, _), n in self.lost.items() if sysid == self.vehicle_sysid)
+        stats.lost = sum(self.lost_by_sysid().values())
         stats.loss_events = self.events
         stats.late_frames = self.late
         stats.lost_by_source = {f"{s}/{c}": n for (s, c), n in sorted(self.lost.items()) if n}
 
 
 class StepGaps:
-    """The simulator's control frames missing, from the ODOMETRY stamps and the control period."""
+    """The simulator's control frames missing, from the ODOMETRY stamps and the control period, per vehicle
+    (the frame's system id). ``first``, ``last`` and ``seen`` are :data:`VEHICLE_SYSID`'s (the one a rejoined
+    recording resumes); the other vehicles' are in ``others``."""
 
     def __init__(self, dt_us: int):
         self.dt_us = dt_us
         self.first = self.last = None
         self.seen = 0
+        self.others: dict[int, list] = {}  # sysid -> [first, last, seen]
 
     @classmethod
     def from_metadata(cls, metadata: dict | None) -> "StepGaps | None":
@@ -127,15 +146,32 @@ class StepGaps:
         if len(frame) < HEADER_V2 + 1 or frame[0] != MAGIC_V2:
             return
         stamp = int.from_bytes(frame[HEADER_V2 : HEADER_V2 + min(8, frame[1])], "little")  # time_usec leads
-        if self.last is None:
+        if frame[5] != VEHICLE_SYSID:
+            self._note_other(frame[5], stamp)
+        elif self.last is None:
             self.first = self.last = stamp
             self.seen = 1
         elif stamp > self.last:  # a re-sent state (same stamp) or a late one counts once
             self.last = stamp
             self.seen += 1
 
+    def _note_other(self, sysid: int, stamp: int) -> None:
+        counts = self.others.get(sysid)
+        if counts is None:
+            self.others[sysid] = [stamp, stamp, 1]
+        elif stamp > counts[1]:
+            counts[1] = stamp
+            counts[2] += 1
+
+    def _missing(self, first, last, seen) -> int:
+        return 0 if last is None else max(0, (last - first) // self.dt_us + 1 - seen)
+
+    def lost_by_sysid(self) -> dict[int, int]:
+        """Control frames missing per vehicle heard."""
+        out = {VEHICLE_SYSID: self._missing(self.first, self.last, self.seen)} if self.last is not None else {}
+        out.update({sysid: self._missing(*counts) for sysid, counts in sorted(self.others.items())})
+        return out
+
     @property
     def lost(self) -> int:
-        if self.last is None:
-            return 0
-        return max(0, (self.last - self.first) // self.dt_us + 1 - self.seen)
+        return sum(self.lost_by_sysid().values())
