@@ -122,7 +122,7 @@ def for_vehicle(sc, spec: VehicleSpec):
     try:
         trajectory = dict(sc.trajectory)
         lower, upper = dict(sc.lower), dict(sc.upper)
-        for axis, d in zip(POSITION_AXES, spec.offset):
+        for axis, d in zip(POSITION_AXES, spec.offset, strict=True):
             trajectory[axis] = dataclasses.replace(sc.trajectory[axis], c=sc.trajectory[axis].c + d)
             lower[axis] = dataclasses.replace(sc.lower[axis], c=sc.lower[axis].c + d)
             upper[axis] = dataclasses.replace(sc.upper[axis], c=sc.upper[axis].c + d)

@@ -221,6 +221,9 @@ def cmd_run(a) -> int:
     if a.vary and not a.in_process:  # the processes load the scenario file, not the drawn parameters
         print("heli-sitl: --vary flies in-process", file=sys.stderr)
         a.in_process = True
+    if a.in_process and ((a.vehicles or 1) > 1 or sc.fleet):
+        raise ScenarioError("a fleet (--vehicles, [[fleet.vehicle]]) flies as separate processes, in one world: "
+                            "leave out --in-process, --ablations and --vary")  # fmt: skip
     if a.ablations:
         return run_ablations(sc, duration, seed, a)
     if a.in_process:
@@ -242,7 +245,7 @@ def cmd_run(a) -> int:
                                controller=sc.controller_name, udp_key=key, bus_signing=a.bus_signing,
                                pin=a.pin, live=live_args(a), log_split=a.log_split,
                                on_log_error=a.on_log_error, line=a.line,
-                               udp_per_vehicle=a.udp_per_vehicle)  # fmt: skip
+                               udp_per_vehicle=a.udp_per_vehicle, vehicles=a.vehicles)  # fmt: skip
         except ChildFailed as exc:
             print(f"heli-sitl: run failed: {exc}", file=sys.stderr)
             return 1
@@ -262,6 +265,8 @@ def cmd_run(a) -> int:
     if m is None:  # --on-log-error continue, and the log failed: flown, not scored
         print(f"log: {log}: {pace['log_error']}")
         return 0
+    if not a.in_process and "fleet" in pace:
+        return _fleet_summary(m, pace["fleet"], log, a.metrics_json)
     print(summary(m))
     if not a.in_process:
         print(f"log: {log}")
@@ -269,6 +274,28 @@ def cmd_run(a) -> int:
         Path(a.metrics_json).write_text(json.dumps(m, indent=2))
         print(f"metrics: {a.metrics_json}")
     return 1 if m["lost"] else 0
+
+
+def fleet_json(per_vehicle: dict, fleet: dict) -> dict:
+    """``--metrics-json`` of a fleet: each vehicle's metrics under its system id, and the fleet's figures (one
+    vehicle without a fleet keeps the single-vehicle form: the metrics alone)."""
+    return {**{str(k): m for k, m in per_vehicle.items()}, "fleet": fleet}
+
+
+def _fleet_summary(per_vehicle: dict, fleet: dict, log, metrics_json: str | None) -> int:
+    """One summary per vehicle, then the fleet's; exit 1 when a vehicle was lost."""
+    for sysid, m in per_vehicle.items():
+        print(f"vehicle {sysid}:")
+        print(summary(m))
+    rtf = "?" if fleet["rtf"] is None else f"x{fleet['rtf']:.2f}"
+    rate = "?" if fleet["vehicle_s_per_wall_s"] is None else f"{fleet['vehicle_s_per_wall_s']:.2f}"
+    print(f"fleet: {fleet['vehicles']} vehicles in one world, {fleet['frames']} frames, world {rtf} real time, "
+          f"{rate} vehicle-seconds per wall second")  # fmt: skip
+    print(f"log: {log}")
+    if metrics_json:
+        Path(metrics_json).write_text(json.dumps(fleet_json(per_vehicle, fleet), indent=2))
+        print(f"metrics: {metrics_json}")
+    return 1 if any(m["lost"] for m in per_vehicle.values()) else 0
 
 
 def cmd_compare(a) -> int:
@@ -308,6 +335,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     run.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
     run.add_argument("--in-process", action="store_true", help="plant and controller in this one process")
+    run.add_argument("--vehicles", type=int, metavar="N", help="a fleet of N vehicles (system ids 1..N, 5 m apart "
+                     "east) in one simulated world, one autopilot each (default: the scenario's [[fleet.vehicle]] "
+                     "tables, else 1)")  # fmt: skip
     run.add_argument("--line", choices=("auto", "local", "zenoh"), default="auto",
                      help="the lockstep line between the simulator and the autopilot: a local socket (auto, local: "
                           "they share this host) or zenoh")  # fmt: skip

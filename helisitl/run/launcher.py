@@ -30,10 +30,16 @@ after :data:`TERM_GRACE_S`, so nothing is left 5 s later. An unwritable log path
 child starts. Metrics are printed only from a complete log: a log without its summary, whose
 recorder failed or lost frames, or that ends before the simulator did fails the run and says what
 is missing.
+
+A fleet in one world (``vehicles``, :mod:`simulator.world`): one recorder, one autopilot per vehicle (system ids
+from :func:`helisitl.core.fleet.fleet_of`, each loaded with its scenario moved by its offset), one simulator
+stepping them all; the clock and the real-time factor are the world's (read from the first vehicle's keys), the
+bridges serve every vehicle, and each vehicle is scored from its own channels.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import signal
@@ -55,9 +61,9 @@ from helisitl.protocol.constants import (
 from helisitl.transport import bus as busmod
 
 from . import placement
-from .bringup import bring_up_vehicle, load_scenario, start_simulator  # noqa: F401 - load_scenario: for users
+from .bringup import bring_up_fleet, bring_up_vehicle, load_scenario, start_simulator  # noqa: F401 - load_scenario
 from .bringup import wait_for_recorder as _wait_for_recorder  # noqa: F401 - the name tests use
-from .plan import LIVE, LOCKSTEP_PAIR, plan_run, run_metadata
+from .plan import LIVE, in_lockstep, plan_run, run_metadata
 from .supervisor import (  # noqa: F401
     STOP_S,
     STOPPED_S,
@@ -162,6 +168,7 @@ def run(
     on_log_error: str = "stop",
     line: str = "auto",
     udp_per_vehicle: str | None = None,
+    vehicles: int | None = None,
 ) -> tuple[dict | None, Path, dict]:
     """Fly ``sc`` as separate processes; returns (metrics, log path, pacing: the simulator's achieved
     real-time factor ``rtf`` and its count of ``held`` commands, None if it never reported, and
@@ -177,8 +184,15 @@ def run(
     ``"continue"`` flies on when the recorder cannot write the log (exit EXIT_LOG_WRITE) and returns no
     metrics, the pacing's ``log_error`` saying where the log stopped and why; ``line``: the pair's lockstep
     line (``--line``: auto, local, zenoh; the one used comes back as ``pace["line"]``); ``udp_per_vehicle``: the
-    base URL of one bridge port per vehicle (PX4's 14540 + i, :func:`~helisitl.transport.bridges.open_bridges`).
-    Raises ChildFailed naming what failed."""
+    base URL of one bridge port per vehicle (PX4's 14540 + i, :func:`~helisitl.transport.bridges.open_bridges`);
+    ``vehicles``: a fleet in one world (``--vehicles N``, or the scenario's ``[[fleet.vehicle]]`` tables:
+    :mod:`helisitl.core.fleet`): the metrics are then {sysid: metrics} and ``pace["fleet"]`` the world's figures.
+    Raises ChildFailed naming what failed, ValueError (before any child starts) for a fleet that cannot fly."""
+    from helisitl.core import fleet as fleet_mod
+
+    specs = fleet_mod.fleet_of(sc, vehicles)
+    world = None if fleet_mod.is_plain(specs) else specs
+    scenarios = {s.sysid: fleet_mod.for_vehicle(sc, s) for s in specs}  # (a bad offset fails here, nothing started)
 
     run_id = f"{sc.name}-{uuid.uuid4().hex[:8]}"
     log = Path(log_path) if log_path else Path("logs") / f"{run_id}.mcap"
@@ -193,6 +207,8 @@ def run(
         check_log_path(log)
     meta = run_metadata(sc, scenario_arg, seed=seed, duration=duration, speed=speed,
                         controller=controller or sc.controller_name, lockstep_line=line)  # fmt: skip
+    if world is not None:
+        meta["vehicles"] = ",".join(str(s.sysid) for s in world)
     cpus = placement.reserve() if pin else None
     if cpus is not None:
         meta["cpus"] = cpus.describe()
@@ -204,12 +220,13 @@ def run(
                     seed=seed, speed=speed, controller=controller, metadata=meta, hub_name=HUB_NAME,
                     deadline_ms=deadline_ms, env=env, pair_env=cpus.env(True) if cpus else None,
                     others_env=cpus.env(False) if cpus else None, live=tuple(live) if live else None,
-                    log_split=log_split, line=line)  # fmt: skip
+                    log_split=log_split, line=line,
+                    vehicles=tuple(s.sysid for s in world) if world else None)  # fmt: skip
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
     try:
         return _fly(sc, plan, quiet=quiet, udp=(udp, udp_per_vehicle), udp_all=udp_all, udp_key=udp_key,
                     stall_s=stall_s, bus_key=bus_key, duration=duration, log=set_folder(log) if log_split else log,
-                    log_error_continue=on_log_error == "continue")  # fmt: skip
+                    log_error_continue=on_log_error == "continue", scenarios=scenarios if world else None)  # fmt: skip
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
@@ -224,7 +241,8 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, log, log_error_continue=False):
+def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, log, log_error_continue=False,
+         scenarios=None):  # fmt: skip
     from gcs import Vehicle
     from gcs.transport import BusTransport, SimulatorClock
     from helisitl.logs.logscore import ScoreFailed, score_in_child
@@ -235,20 +253,27 @@ def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, 
     if log_error_continue:  # the recorder's end on a disk that refused the log ends no run
         supervisor.finished["recorder"] = (EXIT_LOG_WRITE,)
     config = dataclasses.replace(busmod.BusConfig.hub(plan.port), signing_key=bus_key)
+    sysids = list(scenarios) if scenarios else [VEHICLE_SYSID]
+    first = sysids[0]  # the world's clock and real-time factor: the same on every vehicle's keys
     with busmod.Bus(plan.run_id, LAUNCHER_SYSID, LAUNCHER_COMPID, HUB_NAME, config) as bus:
         try:
-            # the vehicle's subscriptions are closed before the flight: unread, they would block the bus
-            with Vehicle(BusTransport(bus)) as vehicle:
-                bring_up_vehicle(plan, supervisor, bus, vehicle, sc)
+            # the vehicles' subscriptions are closed before the flight: unread, they would block the bus
+            with contextlib.ExitStack() as stack:
+                if scenarios is None:
+                    vehicle = stack.enter_context(Vehicle(BusTransport(bus)))
+                    bring_up_vehicle(plan, supervisor, bus, vehicle, sc)
+                else:
+                    fleet = {k: stack.enter_context(Vehicle(BusTransport(bus, k), k)) for k in sysids}
+                    bring_up_fleet(plan, supervisor, bus, fleet, scenarios)
             if any(udp):  # (the one port, the per-vehicle ports' base)
                 from helisitl.transport.bridges import open_bridges
 
-                bridge = open_bridges(bus, *udp, (VEHICLE_SYSID,), everything=udp_all, key=udp_key)
+                bridge = open_bridges(bus, *udp, tuple(sysids), everything=udp_all, key=udp_key)
             if any(spec.name == LIVE for spec in plan.children):  # one more ground-side reader, off the pair's CPU
                 supervisor.start(plan.child(LIVE))
-            clock = SimulatorClock(bus, VEHICLE_SYSID)
-            rates = bus.subscribe(f"{VEHICLE_SYSID}/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=64, lossy=True)
-            held = bus.subscribe(f"{VEHICLE_SYSID}/{SIM_COMPID}/mav/NAMED_VALUE_INT", capacity=64, lossy=True)
+            clock = SimulatorClock(bus, first)
+            rates = bus.subscribe(f"{first}/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=64, lossy=True)
+            held = bus.subscribe(f"{first}/{SIM_COMPID}/mav/NAMED_VALUE_INT", capacity=64, lossy=True)
             sim = start_simulator(plan, supervisor)
             try:
                 pacing = _progress(sim, clock, rates, supervisor, duration, quiet, stall_s)
@@ -256,7 +281,7 @@ def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, 
                 clock.close()
                 if clock.ignored:
                     print(f"heli-sitl: ignored {clock.ignored} SYSTEM_TIME not from the simulator (key "
-                          f"{VEHICLE_SYSID}/{SIM_COMPID}): they moved no clock", file=sys.stderr)  # fmt: skip
+                          f"{first}/{SIM_COMPID}): they moved no clock", file=sys.stderr)  # fmt: skip
             pacing["ignored_clock"] = clock.ignored
             for msg in rates.drain():
                 pacing[msg.name] = msg.value
@@ -285,12 +310,24 @@ def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, 
         print(f"heli-sitl: {pace['log_error']}", file=sys.stderr)
         return None, log, pace
     check_log(log, duration if sim.proc.returncode == 0 else None, recorder_status)
+    lost = sim.proc.returncode == EXIT_LOST
     try:  # in a child: the scoring's memory grows with the run and would stay this process's (logscore)
-        scores = score_in_child(log, sc.gains.thrust_fullscale, sc.gains.torque_fullscale,
-                                sc.control_dt_us * 1e-6, lost=sim.proc.returncode == EXIT_LOST)  # fmt: skip
+        scales = (sc.gains.thrust_fullscale, sc.gains.torque_fullscale, sc.control_dt_us * 1e-6)
+        if scenarios is None:
+            scores = score_in_child(log, *scales, lost=lost)
+        else:  # each vehicle from its own channels; a world that lost one stopped them all (heli-sim names it)
+            scores = {k: score_in_child(log, *scales, lost=lost, sysid=k) for k in sysids}
     except ScoreFailed as exc:
         raise ChildFailed(str(exc)) from None
+    if scenarios is not None:
+        pace["fleet"] = fleet_figures(len(sysids), pace["rtf"], duration if not lost else None, sc.control_rate_hz)
     return scores, log, pace
+
+
+def fleet_figures(n: int, rtf: float | None, flown_s: float | None, rate_hz: float) -> dict:
+    """The fleet's summary: vehicles, the world's real-time factor, vehicle-seconds per wall second, frames."""
+    return {"vehicles": n, "rtf": rtf, "vehicle_s_per_wall_s": None if rtf is None else round(n * rtf, 3),
+            "frames": None if flown_s is None else int(round(flown_s * rate_hz))}  # fmt: skip
 
 
 def log_stopped(log: Path, flown_s: float | None) -> str:
@@ -368,7 +405,7 @@ def _progress(sim: Child, clock, rates, supervisor: Supervisor, duration: float,
     first_t = last_t = None
     moved_at = time.monotonic()
     children = list(supervisor.children.values())
-    pair = [c for c in children if c.name in LOCKSTEP_PAIR]
+    pair = [c for c in children if in_lockstep(c.name)]
     watch, warned = StallWatch([c.proc.pid for c in pair]), False
     try:
         while sim.proc.poll() is None:

@@ -4,7 +4,9 @@
 processes the same way; the plan is the one place that says how (a value, built from the run's options
 without starting anything, so a test can read it). The bring-up order is the order of :attr:`RunPlan.children`:
 the recorder first (it must hear everything), then the autopilot (the scenario is loaded into it), the
-simulator last (its first step starts the clock).
+simulator last (its first step starts the clock). A fleet in one world (``vehicles``: their system ids) has one
+autopilot per vehicle, ``autopilot-K`` with ``--sysid K``, and one simulator, ``heli-sim --vehicles N``
+(:mod:`simulator.world`).
 """
 
 from __future__ import annotations
@@ -18,6 +20,16 @@ from helisitl.transport import bus as busmod
 
 RECORDER, AUTOPILOT, SIMULATOR, LIVE = "recorder", "autopilot", "simulator", "live"
 LOCKSTEP_PAIR = (SIMULATOR, AUTOPILOT)  # strictly alternating: the stall watch and the CPU placement treat them as one
+
+
+def member_name(role: str, sysid: int) -> str:
+    """A fleet's per-vehicle process: ``autopilot-2`` (and a test fleet's ``simulator-2``)."""
+    return f"{role}-{sysid}"
+
+
+def in_lockstep(name: str) -> bool:
+    """A child of the lockstep: the simulator, the autopilot, or one vehicle's (``autopilot-K``)."""
+    return name.partition("-")[0] in LOCKSTEP_PAIR
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,29 +89,36 @@ def plan_run(sc, scenario_arg: str, *, run_id: str, port: int, log: Path, durati
              autopilot_args: tuple[str, ...] = (), env: dict[str, str] | None = None,
              pair_env: dict[str, str] | None = None, others_env: dict[str, str] | None = None,
              live: tuple[str, ...] | None = None, log_split: str | None = None,
-             line: str = "auto") -> RunPlan:  # fmt: skip
+             line: str = "auto", vehicles: tuple[int, ...] | None = None) -> RunPlan:  # fmt: skip
     """The plan of one run. ``controller``: the autopilot's ``--controller`` (None: the scenario's);
     ``env``: for every child (e.g. the bus signing key), ``pair_env`` / ``others_env`` on top of it for the
     lockstep pair / the others (the CPU placement); ``live``: the arguments of a live view (``heli-gcs live``:
     one more ground-side reader, started before the simulator, off the pair's CPU), None for none; ``log_split``:
     the recorder's ``--split`` (a set of parts, :mod:`helisitl.logs.parts`), None for one file; ``line``: the
-    pair's ``--line`` (:mod:`helisitl.transport.local_line`)."""
+    pair's ``--line`` (:mod:`helisitl.transport.local_line`); ``vehicles``: a world of these system ids (module doc),
+    None for one vehicle."""
     member = member_args(run_id, port)
     if line != "auto":
         member = [*member, "--line", line]
     common = dict(env or {})
 
     def spec(name: str, argv: list[str]) -> ChildSpec:
-        extra = pair_env if name in LOCKSTEP_PAIR else others_env
+        extra = pair_env if in_lockstep(name) else others_env
         return ChildSpec(name, tuple(argv), tuple({**common, **(extra or {})}.items()))
 
     chosen = ["--controller", controller] if controller else []
     viewer = (spec(LIVE, ["gcs.live.process", *member, *live]),) if live else ()
+    pilot = ["autopilot.process", "--scenario", scenario_arg, *autopilot_args, *chosen, *member]
+    if vehicles is None:
+        pilots = (spec(AUTOPILOT, pilot),)
+    else:
+        pilots = tuple(spec(member_name(AUTOPILOT, k), [*pilot, "--sysid", str(k)]) for k in vehicles)
+        sim_args = (*sim_args, "--vehicles", str(len(vehicles)))
     return RunPlan(run_id, port, log, hub_name, metadata, (
         spec(RECORDER, ["helisitl.logs.logcli", "record", *member, "--out", str(log), "--meta-json",
                         json.dumps(metadata), "--stop-when-gone", hub_name,
                         *(["--split", log_split] if log_split else [])]),
-        spec(AUTOPILOT, ["autopilot.process", "--scenario", scenario_arg, *autopilot_args, *chosen, *member]),
+        *pilots,
         *viewer,
         spec(SIMULATOR, ["simulator.process", *simulator_args(scenario_arg, duration=duration, seed=seed, speed=speed,
                                                               deadline_ms=deadline_ms, extra=sim_args), *member]),
