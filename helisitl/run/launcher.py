@@ -271,7 +271,7 @@ def _fly(sc, plan, *, quiet, udp, udp_all, udp_key, stall_s, bus_key, duration, 
                 bridge = open_bridges(bus, *udp, tuple(sysids), everything=udp_all, key=udp_key)
             if any(spec.name == LIVE for spec in plan.children):  # one more ground-side reader, off the pair's CPU
                 supervisor.start(plan.child(LIVE))
-            clock = SimulatorClock(bus, first)
+            clock = SimulatorClock(bus, first) if len(sysids) == 1 else WorldClock(bus, sysids)
             rates = bus.subscribe(f"{first}/{SIM_COMPID}/mav/NAMED_VALUE_FLOAT", capacity=64, lossy=True)
             held = bus.subscribe(f"{first}/{SIM_COMPID}/mav/NAMED_VALUE_INT", capacity=64, lossy=True)
             sim = start_simulator(plan, supervisor)
@@ -328,6 +328,32 @@ def fleet_figures(n: int, rtf: float | None, flown_s: float | None, rate_hz: flo
     """The fleet's summary: vehicles, the world's real-time factor, vehicle-seconds per wall second, frames."""
     return {"vehicles": n, "rtf": rtf, "vehicle_s_per_wall_s": None if rtf is None else round(n * rtf, 3),
             "frames": None if flown_s is None else int(round(flown_s * rate_hz))}  # fmt: skip
+
+
+class WorldClock:
+    """A world's clock: its first vehicle's SYSTEM_TIMEs (:class:`gcs.transport.SimulatorClock`); those of the
+    world's other vehicles (the same clock) are neither decoded nor counted as ignored."""
+
+    def __init__(self, bus, sysids: list[int]):
+        from gcs.transport import SimulatorClock
+
+        self._clock = SimulatorClock(bus, sysids[0])
+        self._world = {(k, SIM_COMPID) for k in sysids[1:]}
+        self.ignored = 0
+
+    def drain(self) -> list:
+        clock, out = self._clock, []
+        for f in iter(clock._frames.try_recv, None):
+            ids = (f.sysid, f.compid)
+            if ids == clock.key:
+                if (msg := clock._decoder.decode(f.frame)) is not None:
+                    out.append(msg)
+            elif ids not in self._world:
+                self.ignored += 1
+        return out
+
+    def close(self) -> None:
+        self._clock.close()
 
 
 def log_stopped(log: Path, flown_s: float | None) -> str:

@@ -1,0 +1,123 @@
+"""A fleet in one world: the [[fleet.vehicle]] tables, the seed rule, and each vehicle of a 3-vehicle world equal
+bit for bit to its solo run (no cross-talk through the shared clock, bus or recorder)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from helisitl.core import fleet
+from helisitl.core.scenario import SHIPPED, ScenarioError, parse_file
+from helisitl.run import cli
+
+PAPER = (SHIPPED / "paper.toml").read_text()
+
+
+def scenario_with(tmp_path: Path, tables: str, name: str = "fleet.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(PAPER + "\n" + tables)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("tables", "key", "problem"),
+    [
+        ("[[fleet.vehicle]]\nsysid = 2\nspeed = 3\n", "fleet.vehicle[0].speed", "unknown key"),
+        ("[[fleet.vehicle]]\noffset = [0, 5, 0]\n", "fleet.vehicle[0].sysid", "must be an integer system id"),
+        ("[[fleet.vehicle]]\nsysid = 0\n", "fleet.vehicle[0].sysid", "in [1, 250]"),
+        ("[[fleet.vehicle]]\nsysid = true\n", "fleet.vehicle[0].sysid", "must be an integer"),
+        ("[[fleet.vehicle]]\nsysid = 2\n[[fleet.vehicle]]\nsysid = 2\n", "fleet.vehicle[1].sysid", "given twice"),
+        ("[[fleet.vehicle]]\nsysid = 1\noffset = [0, 5]\n", "fleet.vehicle[0].offset", "list of 3 numbers"),
+        ("[[fleet.vehicle]]\nsysid = 1\noffset = [0, 5000, 0]\n", "fleet.vehicle[0].offset", "must lie in"),
+        ("[[fleet.vehicle]]\nsysid = 1\nseed = -1\n", "fleet.vehicle[0].seed", "must be an integer"),
+        ("[fleet]\nvehicle = 3\n", "fleet.vehicle", "array of tables"),
+        ("[fleet]\nspacing = [0, 1e9, 0]\n", "fleet.spacing", "must lie in"),
+        ("[fleet]\nlead = 1\n", "fleet.lead", "unknown key"),
+    ],
+)
+def test_a_bad_fleet_table_names_its_key(tmp_path, tables, key, problem):
+    with pytest.raises(ScenarioError) as err:
+        parse_file(str(scenario_with(tmp_path, tables)))
+    assert key in str(err.value) and problem in str(err.value), str(err.value)
+
+
+def test_vehicle_tables_are_the_plant_not_a_fleet(tmp_path):
+    path = tmp_path / "v.toml"  # [[vehicle]]: the plant's [vehicle] made an array, refused as such
+    path.write_text(PAPER.replace("[vehicle]", "[[vehicle]]", 1))
+    with pytest.raises(ScenarioError, match=r"\[vehicle\]: must be a table"):
+        parse_file(str(path))
+
+
+def test_a_bad_fleet_table_starts_nothing(tmp_path, capsys):
+    path = scenario_with(tmp_path, "[[fleet.vehicle]]\nsysid = 300\n")
+    log = tmp_path / "never.mcap"
+    assert cli.main(["run", "--scenario", str(path), "--duration", "1", "--log", str(log)]) == 2
+    assert "fleet.vehicle[0].sysid" in capsys.readouterr().err
+    assert not log.exists()
+
+
+def test_vehicles_contradicting_the_tables_is_refused_before_any_process(tmp_path, capsys):
+    path = scenario_with(tmp_path, "[[fleet.vehicle]]\nsysid = 1\n[[fleet.vehicle]]\nsysid = 4\n")
+    assert cli.main(["run", "--scenario", str(path), "--vehicles", "3", "--duration", "1",
+                     "--log", str(tmp_path / "x.mcap")]) == 2  # fmt: skip
+    assert "has 2 [[fleet.vehicle]] tables" in capsys.readouterr().err
+    assert cli.main(["run", "--vehicles", "2", "--in-process", "--duration", "1"]) == 2
+    assert "separate processes" in capsys.readouterr().err
+
+
+def test_the_default_pattern_and_the_seed_rule():
+    sc = parse_file("paper")
+    specs = fleet.fleet_of(sc, 3)
+    assert [s.sysid for s in specs] == [1, 2, 3]
+    assert [s.offset for s in specs] == [(0.0, 0.0, 0.0), (0.0, 5.0, 0.0), (0.0, 10.0, 0.0)]
+    assert [fleet.vehicle_seed(7, s) for s in specs] == [7, 8, 9]  # a solo run of vehicle K: seed 7 + K - 1
+    assert fleet.vehicle_seed(7, fleet.VehicleSpec(3, seed=42)) == 42  # a table's own seed wins
+    assert fleet.is_plain(fleet.fleet_of(sc)) and not fleet.is_plain([fleet.VehicleSpec(2)])
+    third = fleet.for_vehicle(sc, specs[2])
+    assert fleet.for_vehicle(sc, specs[0]) is sc  # vehicle 1 flies the scenario as written
+    assert np.array_equal(third.x0[:3], sc.x0[:3] + [0, 10, 0]) and np.array_equal(third.x0[3:], sc.x0[3:])
+    for t in (0.0, 3.3, 100.0):  # its trajectory and position bounds moved with it, the angles' not
+        assert third.trajectory["Y"](t) == pytest.approx(sc.trajectory["Y"](t) + 10, abs=1e-12)
+        assert third.lower["Y"](t) == pytest.approx(sc.lower["Y"](t) + 10, abs=1e-12)
+        assert third.upper["X"](t) == sc.upper["X"](t) and third.lower["phi"](t) == sc.lower["phi"](t)
+    with pytest.raises(ValueError, match="--vehicles"):
+        fleet.fleet_of(sc, 0)
+
+
+def test_tables_give_sysids_offsets_and_seeds(tmp_path):
+    path = scenario_with(
+        tmp_path,
+        "[fleet]\nspacing = [2, 0, 0]\n[[fleet.vehicle]]\nsysid = 5\n"
+        "[[fleet.vehicle]]\nsysid = 9\nseed = 3\n[[fleet.vehicle]]\nsysid = 7\noffset = [0, 0, -4]\n",
+    )
+    specs = fleet.fleet_of(parse_file(str(path)))
+    assert specs == [fleet.VehicleSpec(5, (0.0, 0.0, 0.0)), fleet.VehicleSpec(9, (2.0, 0.0, 0.0), 3),
+                     fleet.VehicleSpec(7, (0.0, 0.0, -4.0))]  # fmt: skip
+
+
+def heli_sitl(tmp_path: Path, name: str, *args: str) -> dict:
+    out = tmp_path / f"{name}.json"
+    run = subprocess.run([sys.executable, "-m", "helisitl.run.cli", "run", "--duration", "12", "--log",
+                          str(tmp_path / f"{name}.mcap"), "--metrics-json", str(out), *args],
+                         capture_output=True, text=True, timeout=400)  # fmt: skip
+    assert run.returncode == 0, (run.stdout[-2000:], run.stderr[-3000:])
+    return json.loads(out.read_text())
+
+
+@pytest.mark.slow
+def test_each_vehicle_of_a_world_flies_as_its_solo_run(tmp_path):
+    world = heli_sitl(tmp_path, "world", "--vehicles", "3")
+    assert world["fleet"]["vehicles"] == 3 and world["fleet"]["frames"] == 12 * 250
+    assert world["fleet"]["vehicle_s_per_wall_s"] > 0
+    solo = {1: heli_sitl(tmp_path, "solo-1")}  # vehicle 1: the plain single-vehicle run, its JSON the metrics alone
+    assert "fleet" not in solo[1]
+    for k in (2, 3):  # the same vehicle alone: its system id, offset and seed from one table
+        path = scenario_with(tmp_path, f"[[fleet.vehicle]]\nsysid = {k}\noffset = [0, {5 * (k - 1)}, 0]\n"
+                             f"seed = {k}\n", f"solo-{k}.toml")  # (paper's seed 1 + k - 1)  # fmt: skip
+        solo[k] = heli_sitl(tmp_path, f"solo-{k}", "--scenario", str(path))[str(k)]
+    for k in (1, 2, 3):  # (as JSON text: a NaN equals itself there)
+        assert json.dumps(world[str(k)]) == json.dumps(solo[k]), f"vehicle {k} differs from its solo run"
+    assert json.dumps(world["1"]) != json.dumps(world["2"])  # (their own noise and place: equal only to themselves)
