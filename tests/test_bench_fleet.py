@@ -31,5 +31,5 @@ def test_bench_fleet_tiny(tmp_path):
         assert _positive(run["rtf"]) and run["vehicle_s_per_wall_s"] == pytest.approx(n * run["rtf"], rel=0.01)
         cpu = run["cpu_us_per_frame"]
         assert {"simulator", "autopilot", "recorder", "launcher"} <= set(cpu), cpu
-        assert _positive(cpu["simulator"]["main_us"]) and _positive(run["autopilot_us_per_vehicle_frame"])
+        assert _positive(cpu["simulator"]["main_us"]) and run["autopilot_us_per_vehicle_frame"] >= 0  # (ticks of 10 ms)
     assert "veh-s/s" in done.stdout and len(done.stdout.strip().splitlines()) == 4  # the title, head and 2 rows
