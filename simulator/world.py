@@ -131,14 +131,14 @@ class World:
         try:
             return sent if sim._publish_state(t_us) else None
         except busmod.LineClosed:
-            raise sim._closed(t_us) from None
+            raise SilentAutopilot(f"vehicle {sim.bus.sysid}: {sim._closed(t_us)}") from None
 
     @staticmethod
     def _await(sim: Simulator, t_us: int, sent: float):
         try:
             return sim._await_answer(t_us, sent)
         except busmod.LineClosed:
-            raise sim._closed(t_us) from None
+            raise SilentAutopilot(f"vehicle {sim.bus.sysid}: {sim._closed(t_us)}") from None
 
 
 def summary_line(counters: dict) -> str:

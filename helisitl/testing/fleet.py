@@ -1,10 +1,12 @@
 """A fleet for tests: N vehicles (system ids 1..N) flying on one isolated bus, one recorder, a ground station
 for each and for all (:class:`gcs.Fleet`), and the UDP bridge a client such as MAVProxy attaches to.
 
-Until the simulator steps N plants in one world, a :class:`HeliFleet` flies N independent simulator +
-autopilot pairs on the same run id, each pair in its own lockstep (``heli-sim --sysid K``, ``heli-autopilot
---sysid K``, the seed + K - 1: each its own noise), brought up as a :class:`~helisitl.testing.harness.HeliRun`
-brings up its one pair (the run plan, the supervisor, the scenario loaded over MAVLink, armed, flying), with one
+A :class:`HeliFleet` flies N independent simulator + autopilot pairs on the same run id (not the one world of
+``heli-sitl run --vehicles N``, :mod:`simulator.world`, whose default pattern moves vehicle K (K - 1) x 5 m east:
+the fleet tests here fly every vehicle at the scenario's own place), each pair in its own lockstep (``heli-sim
+--sysid K``, ``heli-autopilot --sysid K``, the seed + K - 1: each its own noise), brought up as a
+:class:`~helisitl.testing.harness.HeliRun` brings up its one pair (the run plan, the supervisor, the scenario loaded
+over MAVLink, armed, flying), with one
 recorder for all. What a test sees does not depend on that: ``n``, ``sysids``, ``vehicles`` (sysid ->
 gcs.Vehicle), ``fleet`` (gcs.Fleet), ``run_id``, ``endpoint``/``url`` (the bus), ``udp()`` and
 ``udp_per_vehicle()`` (the bridge's client URLs), ``log_path``, ``metrics(sysid)``, ``fly_until(t)``.
