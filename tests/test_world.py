@@ -1,9 +1,11 @@
 """A fleet in one world: the [[fleet.vehicle]] tables, the seed rule, and each vehicle of a 3-vehicle world equal
 bit for bit to its solo run (no cross-talk through the shared clock, bus or recorder)."""
 
+import contextlib
 import json
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -121,3 +123,55 @@ def test_each_vehicle_of_a_world_flies_as_its_solo_run(tmp_path):
     for k in (1, 2, 3):  # (as JSON text: a NaN equals itself there)
         assert json.dumps(world[str(k)]) == json.dumps(solo[k]), f"vehicle {k} differs from its solo run"
     assert json.dumps(world["1"]) != json.dumps(world["2"])  # (their own noise and place: equal only to themselves)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_a_silent_autopilot_stops_the_whole_world_and_is_named(sitl, hover):
+    """Two vehicles on real buses in this process, their autopilots played by the test; the second stops
+    answering after frame 20: no vehicle advances past it, and the world's error names that vehicle's line."""
+    from helisitl.protocol import codec
+    from helisitl.protocol import constants as c
+    from helisitl.protocol.frames import FrameEncoder
+    from helisitl.transport import bus as busmod
+    from simulator.process import SilentAutopilot, Simulator
+    from simulator.world import World
+
+    member = busmod.BusConfig.member(sitl.port)
+    quiet_after = 20
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(sitl.bus())
+        sims, pilots = [], []
+        for k in (1, 2):
+            pilot = stack.enter_context(busmod.Bus(sitl.run_id, k, c.AUTOPILOT_COMPID, "autopilot", member))
+            simbus = stack.enter_context(busmod.Bus(sitl.run_id, k, c.SIM_COMPID, "sim", member))
+            sims.append(Simulator(hover, k, simbus, resend_s=0.05, max_silent=4))
+            states = pilot.subscribe_values("ODOMETRY", source=f"{k}/{c.SIM_COMPID}", lockstep=True)
+            pack = FrameEncoder(k, c.AUTOPILOT_COMPID).packer("HIL_ACTUATOR_CONTROLS").pack
+            pilots.append((states, pack, pilot.lockstep_publisher("HIL_ACTUATOR_CONTROLS")))
+        for sim in sims:
+            assert sim.bus.wait_for_lockstep_peer("ODOMETRY", 60)
+        world, failed = World(sims), []
+
+        def fly():
+            try:
+                world.run(200 * hover.control_dt_us * 1e-6)
+            except SilentAutopilot as exc:
+                failed.append(str(exc))
+
+        runner = threading.Thread(target=fly)
+        runner.start()
+        hover_thrust = np.zeros(16)
+        hover_thrust[0] = 0.22
+        answered = {1: 0, 2: 0}
+        while runner.is_alive():
+            for k, (states, pack, put) in zip((1, 2), pilots, strict=True):
+                values = states.wait(0.01)
+                if values is None or (k == 2 and answered[2] >= quiet_after):
+                    continue
+                answered[k] += 1
+                put(pack(codec.actuator_controls_values(values[codec.ODOMETRY_STAMP], hover_thrust, True)))
+        runner.join(30)
+    assert failed and "autopilot 2/1" in failed[0], failed
+    assert [s.counters["frames"] for s in sims] == [quiet_after, quiet_after]  # simulated time stood for both
+    assert sims[0].counters["resends"] == 0 and sims[1].counters["resends"] >= 4
