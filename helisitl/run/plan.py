@@ -28,7 +28,12 @@ def member_name(role: str, sysid: int) -> str:
 
 
 def in_lockstep(name: str) -> bool:
-    """A child of the lockstep: the simulator, the autopilot, or one vehicle's (``autopilot-K``)."""
+    """A child of the lockstep: the simulator, the autopilot, or one vehicle's (``autopilot-K``). A world's
+    autopilots join the pair's CPU (:mod:`.placement`) with the world: the N answers of a frame are computed
+    one after another there rather than two at a time, but nothing migrates and the recorder keeps the other
+    CPU; measured small (2 vehicles, 6 s, on a machine loaded 4-6 by others) pinned x5.05 and x1.75, unpinned
+    (``--no-pin``) x1.47 and x1.42: no gain from spreading them, within a noisy spread; bench/fleet.py
+    ``--no-pin`` measures it again on a quiet machine."""
     return name.partition("-")[0] in LOCKSTEP_PAIR
 
 
