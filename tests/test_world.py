@@ -175,3 +175,42 @@ def test_a_silent_autopilot_stops_the_whole_world_and_is_named(sitl, hover):
     assert failed and "autopilot 2/1" in failed[0], failed
     assert [s.counters["frames"] for s in sims] == [quiet_after, quiet_after]  # simulated time stood for both
     assert sims[0].counters["resends"] == 0 and sims[1].counters["resends"] >= 4
+
+
+def test_a_world_plan_has_one_simulator_and_an_autopilot_per_vehicle(tmp_path):
+    from helisitl.run.plan import plan_run
+
+    sc = parse_file("paper")
+    plan = plan_run(sc, "paper", run_id="w", port=7447, log=tmp_path / "w.mcap", duration=5.0, seed=1, metadata={},
+                    pair_env={"PIN": "pair"}, others_env={"PIN": "others"}, vehicles=(1, 2, 3))  # fmt: skip
+    names = [c.name for c in plan.children]
+    assert names == ["recorder", "autopilot-1", "autopilot-2", "autopilot-3", "simulator"]
+    for k in (1, 2, 3):
+        argv = plan.child(f"autopilot-{k}").argv
+        assert argv[argv.index("--sysid") + 1] == str(k) and ("PIN", "pair") in plan.child(f"autopilot-{k}").env
+    sim = plan.child("simulator")
+    assert sim.argv[sim.argv.index("--vehicles") + 1] == "3" and ("PIN", "pair") in sim.env
+    assert ("PIN", "others") in plan.child("recorder").env
+    one = plan_run(sc, "paper", run_id="w", port=7447, log=tmp_path / "w.mcap", duration=5.0, seed=1, metadata={})
+    assert [c.name for c in one.children] == ["recorder", "autopilot", "simulator"]  # one vehicle: as ever
+    assert "--vehicles" not in one.child("simulator").argv and "--sysid" not in one.child("autopilot").argv
+
+
+def test_the_recorder_counts_each_vehicles_lost_steps_by_its_own_stamps():
+    from helisitl.core.wire_state import ODOMETRY_FIELDS
+    from helisitl.logs.loss import SequenceGaps, StepGaps
+    from helisitl.protocol import codec
+    from helisitl.protocol import constants as c
+    from helisitl.protocol.frames import FrameEncoder
+
+    packers = {k: FrameEncoder(k, c.SIM_COMPID).packer("ODOMETRY").pack for k in (1, 2, 3)}
+    steps, gaps, fields = StepGaps(4000), SequenceGaps(), np.zeros(ODOMETRY_FIELDS)
+    for frame in range(10):  # the world's three vehicles share every stamp; vehicle 3's frame 6 never came
+        for k in (1, 2, 3):
+            packed = packers[k](codec.odometry_values(frame * 4000, fields))
+            if not (k == 3 and frame == 6):
+                steps.note(packed)
+                gaps.note(packed)
+    gaps.close()
+    assert steps.lost_by_sysid() == {1: 0, 2: 0, 3: 1} and steps.lost == 1
+    assert gaps.lost_by_sysid() == {1: 0, 2: 0, 3: 1}  # its sequence number skipped one too
