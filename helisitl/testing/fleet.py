@@ -1,15 +1,16 @@
 """A fleet for tests: N vehicles (system ids 1..N) flying on one isolated bus, one recorder, a ground station
 for each and for all (:class:`gcs.Fleet`), and the UDP bridge a client such as MAVProxy attaches to.
 
-A :class:`HeliFleet` flies N independent simulator + autopilot pairs on the same run id (not the one world of
-``heli-sitl run --vehicles N``, :mod:`simulator.world`, whose default pattern moves vehicle K (K - 1) x 5 m east:
-the fleet tests here fly every vehicle at the scenario's own place), each pair in its own lockstep (``heli-sim
---sysid K``, ``heli-autopilot --sysid K``, the seed + K - 1: each its own noise), brought up as a
-:class:`~helisitl.testing.harness.HeliRun` brings up its one pair (the run plan, the supervisor, the scenario loaded
-over MAVLink, armed, flying), with one
-recorder for all. What a test sees does not depend on that: ``n``, ``sysids``, ``vehicles`` (sysid ->
-gcs.Vehicle), ``fleet`` (gcs.Fleet), ``run_id``, ``endpoint``/``url`` (the bus), ``udp()`` and
-``udp_per_vehicle()`` (the bridge's client URLs), ``log_path``, ``metrics(sysid)``, ``fly_until(t)``.
+A :class:`HeliFleet` flies them in one world as ``heli-sitl run --vehicles N`` does (:mod:`simulator.world`): one
+simulator stepping the N plants on one clock, one autopilot per vehicle (``heli-autopilot --sysid K``; vehicle K's
+noise from the seed + K - 1), the first brought up alone (on a fresh checkout it compiles the hot path into numba's
+cache; N compiling at once on two cores went past the start-up bound), then the others, each loaded over MAVLink,
+armed, flying, as a :class:`~helisitl.testing.harness.HeliRun` brings up its one pair; with one
+recorder for all. Every vehicle flies the scenario at its own place (a ``[fleet]`` spacing of zero, in a copy of
+the scenario beside the log), not the 5 m pattern of ``--vehicles``: the fleet tests address them alike. What a
+test sees: ``n``, ``sysids``, ``vehicles`` (sysid -> gcs.Vehicle), ``fleet`` (gcs.Fleet), ``run_id``,
+``endpoint``/``url`` (the bus), ``udp()`` and ``udp_per_vehicle()`` (the bridge's client URLs), ``log_path``,
+``metrics(sysid)``, ``fly_until(t)``.
 """
 
 from __future__ import annotations
@@ -20,21 +21,17 @@ from pathlib import Path
 
 from gcs import Fleet
 from gcs.transport import BusTransport
+from helisitl.core.scenario import resolve
 from helisitl.protocol.constants import EXIT_LOST
-from helisitl.run.bringup import AUTOPILOT_UP_S, heard_heartbeat, load_scenario, wait_for_recorder
-from helisitl.run.plan import AUTOPILOT, RECORDER, SIMULATOR, ChildSpec
+from helisitl.run.bringup import bring_up_fleet
+from helisitl.run.plan import SIMULATOR, member_name  # noqa: F401 - member_name: the per-vehicle names, here too
 from helisitl.run.supervisor import FINISHED, STOP_S, ChildFailed, Supervisor
 
 from .clients import free_udp_port
 from .harness import CLOCK_UP_S, HUB_NAME, WATCH_S, RunFailed, Sitl, TracedVehicle, log_metrics, plan_of
 from .options import Options
 
-MAX_VEHICLES = 16  # a test machine's sanity limit: each vehicle is two processes
-
-
-def member_name(role: str, sysid: int) -> str:
-    """A vehicle's process in the supervisor: ``autopilot-2``, ``simulator-2``."""
-    return f"{role}-{sysid}"
+MAX_VEHICLES = 16  # a test machine's sanity limit: each vehicle is an autopilot process
 
 
 class HeliFleet(Sitl):
@@ -72,17 +69,18 @@ class HeliFleet(Sitl):
         """The ground station's URL of this run's bus (``heli-gcs --connect``, ``Fleet.connect``)."""
         return f"zenoh:{self.run_id}@{self.endpoint}"
 
-    def plan(self, sysid: int):
-        """Vehicle ``sysid``'s run plan (the launcher's, its processes named ``autopilot-K``, ``simulator-K``)."""
-        ids = ("--sysid", str(sysid))
-        plan = plan_of(self.options, self.scenario, self.run_id, self.port, self.log_path, seed_offset=sysid - 1,
-                       sim_args=ids, autopilot_args=ids)  # fmt: skip
-        named = tuple(spec if spec.name == RECORDER else _renamed(spec, sysid) for spec in plan.children)
-        return dataclasses.replace(plan, children=named)
+    def plan(self):
+        """The fleet's run plan (the launcher's world: ``autopilot-K`` per vehicle, one ``simulator``)."""
+        scenario = self.directory / "fleet-scenario.toml"
+        if not scenario.exists():  # the scenario with every vehicle at its own place (module doc)
+            text = resolve(self.options.scenario).read_text()
+            scenario.write_text(text + "\n[fleet]\nspacing = [0.0, 0.0, 0.0]\n")
+        options = dataclasses.replace(self.options, scenario=str(scenario))
+        return plan_of(options, self.scenario, self.run_id, self.port, self.log_path, vehicles=tuple(self.sysids))
 
     # -- life cycle -------------------------------------------------------------------------
     def open(self) -> HeliFleet:
-        plans = {sysid: self.plan(sysid) for sysid in self.sysids}
+        plan = self.plan()
         self._bus = self.bus(name=HUB_NAME)
         self._bus.__enter__()
         for sysid in self.sysids:
@@ -90,36 +88,15 @@ class HeliFleet(Sitl):
             self.vehicles[sysid] = TracedVehicle(transport, sysid, wall_factor=6.0, wall_grace=30.0)
         self.fleet = Fleet.on_bus(self._bus, vehicles=self.vehicles)
         try:
-            wait_for_recorder(self._bus, self.supervisor.start(plans[1].child(RECORDER)))
-            # the first vehicle alone, then the others together: on a fresh checkout the first of each process
-            # compiles the hot path into numba's cache (a minute or more) and the others load it; N compiling at
-            # once on two cores took each beyond its start-up bound
-            first, rest = list(plans)[:1], list(plans)[1:]
-            for group in (first, rest):
-                self._start_autopilots(group, plans)
-            for group in (first, rest):
-                for sysid in group:
-                    name = member_name(SIMULATOR, sysid)
-                    self.supervisor.finished[name] = FINISHED[SIMULATOR]
-                    self.supervisor.start(plans[sysid].child(name))
-                self._wait_wall(lambda g=group: all(self.vehicles[s].time() is not None for s in g),
-                                f"simulated clock of vehicles {group}", CLOCK_UP_S)  # fmt: skip
+            bring_up_fleet(plan, self.supervisor, self._bus, self.vehicles, dict.fromkeys(self.sysids, self.scenario),
+                           fly=self.options.fly)  # fmt: skip
+            self.supervisor.finished[SIMULATOR] = FINISHED[SIMULATOR]
+            self.supervisor.start(plan.child(SIMULATOR))
+            self._wait_wall(lambda: all(v.time() is not None for v in self.vehicles.values()),
+                            f"simulated clock of vehicles {self.sysids}", CLOCK_UP_S)  # fmt: skip
         except ChildFailed as exc:
             raise RunFailed(str(exc)) from None
         return self
-
-    def _start_autopilots(self, sysids: list[int], plans) -> None:
-        """Start these vehicles' autopilots together; each up, loaded and armed before any clock."""
-        for sysid in sysids:
-            self.supervisor.start(plans[sysid].child(member_name(AUTOPILOT, sysid)))
-        for sysid in sysids:
-            vehicle = self.vehicles[sysid]
-            self.supervisor.wait(lambda v=vehicle: heard_heartbeat(v), f"autopilot {sysid}'s HEARTBEAT",
-                                 AUTOPILOT_UP_S)  # fmt: skip
-            if self.options.fly:
-                load_scenario(vehicle, self.scenario)
-                vehicle.action.arm()
-                vehicle.action.set_mode("trajectory")
 
     def _wait_wall(self, predicate, what: str, timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -192,7 +169,7 @@ class HeliFleet(Sitl):
         """Vehicle ``sysid``'s metrics contract so far, from the recorder's log up to its last complete chunk."""
         if sysid not in self.vehicles:
             raise ValueError(f"no vehicle {sysid} in this fleet (system ids {self.sysids})")
-        simulator = self.supervisor.children.get(member_name(SIMULATOR, sysid))
+        simulator = self.supervisor.children.get(SIMULATOR)
         lost = simulator is not None and simulator.poll() == EXIT_LOST
         return log_metrics(self.log_path, self.scenario, lost, sysid)
 
@@ -204,7 +181,3 @@ class HeliFleet(Sitl):
             out.append(f"vehicle {sysid} (simulated time {v.time()}):")
             out += ["  " + line for line in [*list(v.telemetry_tail)[-5:], *list(v.status_tail)[-5:]]] or ["  (none)"]
         return "\n".join(out)
-
-
-def _renamed(spec: ChildSpec, sysid: int) -> ChildSpec:
-    return dataclasses.replace(spec, name=member_name(spec.name, sysid))

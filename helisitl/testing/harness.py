@@ -146,7 +146,7 @@ class TracedVehicle(Vehicle):
 
 
 def plan_of(o: Options, sc, run_id: str, port: int, log: Path, *, seed_offset: int = 0, sim_args=(),
-              autopilot_args=()) -> RunPlan:  # fmt: skip
+              autopilot_args=(), vehicles: tuple[int, ...] | None = None) -> RunPlan:  # fmt: skip
     """The launcher's run plan of these options, with the test process's hub and the test's extra arguments
     (``sim_args``, ``autopilot_args``: more of them, e.g. a vehicle's ``--sysid``; ``seed_offset``: added to the
     seed)."""
@@ -158,7 +158,7 @@ def plan_of(o: Options, sc, run_id: str, port: int, log: Path, *, seed_offset: i
     return plan_run(sc, o.scenario, run_id=run_id, port=port, log=log, duration=o.duration, seed=seed, speed=o.speed,
                     controller=chosen, metadata=meta, hub_name=HUB_NAME,
                     sim_args=(*fault_args(o.faults), *o.extra_sim_args, *sim_args),
-                    autopilot_args=(*o.extra_autopilot_args, *autopilot_args))  # fmt: skip
+                    autopilot_args=(*o.extra_autopilot_args, *autopilot_args), vehicles=vehicles)  # fmt: skip
 
 
 def _fmt_t(t) -> str:
