@@ -214,3 +214,14 @@ def test_the_recorder_counts_each_vehicles_lost_steps_by_its_own_stamps():
     gaps.close()
     assert steps.lost_by_sysid() == {1: 0, 2: 0, 3: 1} and steps.lost == 1
     assert gaps.lost_by_sysid() == {1: 0, 2: 0, 3: 1}  # its sequence number skipped one too
+
+
+@pytest.mark.parametrize(
+    ("args", "problem"),
+    [(["--vehicles", "0"], "a fleet of 1..64"), (["--vehicles", "2", "--sysid", "3"], "--sysid: a world's system ids")],
+)
+def test_heli_sim_refuses_a_world_it_cannot_fly_before_joining_the_bus(args, problem, capsys):
+    from simulator import process
+
+    assert process.main(["--run-id", "never", "--connect", "tcp/127.0.0.1:9", *args]) == 2
+    assert problem in capsys.readouterr().err
