@@ -5,7 +5,7 @@ frame in Python, apart from the line and zenoh (the paper scenario, flying, the 
 
 The autopilot (:class:`autopilot.process.Autopilot`) runs on a bus that keeps nothing (its puts and batches
 are no-ops): ``on_state_values`` for ``--frames`` states of the initial state, stamps 4 ms apart. The
-simulator (:class:`simulator.process.Simulator`) flies ``--frames`` frames (at most 1500) on a bus whose line
+simulator (:class:`simulator.vehicle.Simulator`) flies ``--frames`` frames (at most 1500) on a bus whose line
 answers each state at once with a hovering command (the packing, the batches' packing and the plant's steps counted, the
 puts not). Thread CPU (``time.thread_time``) per frame, the best of ``--repeat``: load disturbs the best
 little. ``--profile`` prints a cProfile ranking of one repeat of each instead.

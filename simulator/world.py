@@ -1,6 +1,6 @@
 """``heli-sim --vehicles N``: one world, N helicopters stepped on one simulated clock.
 
-Each vehicle is a :class:`simulator.process.Simulator` of its own: its plant (the scenario moved by its
+Each vehicle is a :class:`simulator.vehicle.Simulator` of its own: its plant (the scenario moved by its
 offset, :func:`helisitl.core.fleet.for_vehicle`), its noise stream (``default_rng`` of its seed, the seed rule of
 :mod:`helisitl.core.fleet`), its bus session with its system id (so its ODOMETRY, HELI_SIM_TRUTH, HEARTBEAT,
 SYSTEM_TIME go out on ``<sysid>/<SIM_COMPID>/mav/...`` keys exactly as a solo simulator's do, and the recorder, the
@@ -29,7 +29,7 @@ from helisitl.transport import bus as busmod
 from helisitl.transport.local_line import pin_main_thread
 
 from .pacing import Pacer, RateMeter
-from .process import SilentAutopilot, Simulator, VehicleLost
+from .vehicle import SilentAutopilot, Simulator, VehicleLost
 
 
 class World:

@@ -38,7 +38,8 @@ PACKAGES = ("simulator", "autopilot", "gcs", "helisitl")
 SIDES = ("simulator", "autopilot", "gcs")
 WIRE_LIBRARIES = {"pymavlink", "zenoh", "mcap"}
 # the process shells and the protocol-facing (sans-IO) services of each side; everything else there is core
-NOT_CORE = {"simulator.process", "autopilot.process", "autopilot.mission", "autopilot.references",
+NOT_CORE = {"simulator.process", "simulator.vehicle", "simulator.world", "autopilot.process", "autopilot.mission",
+            "autopilot.references",
             "autopilot.commands", "autopilot.arming", "autopilot.services.mission",
             "autopilot.services.reference_table", "autopilot.services.commands", "autopilot.services.events",
             "autopilot.services.failsafes", "autopilot.services.parameter_protocol",
@@ -359,6 +360,7 @@ def test_import_gcs_loads_no_numba_and_neither_core():
 
 @pytest.mark.parametrize("module,forbidden", [
     ("simulator.process", "autopilot"),
+    ("simulator.world", "autopilot"),
     ("autopilot.process", "simulator"),
 ])  # fmt: skip
 def test_each_process_loads_only_its_own_core(module, forbidden):
