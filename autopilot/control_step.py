@@ -5,8 +5,8 @@ per-state work that is about the law, not the wire.
 the mission's leg in MISSION), the law flown (:mod:`autopilot.plugins`), the failsafe on its output (a
 non-finite or beyond-float32 output, or a user's controller that raised or overran: the last command is held
 and the law restarts from the measured state at the next frame). A shipped controller is stepped through
-:func:`builtin_step` (its gains handed to the compiled code as a plain tuple: a tenth of the frame's Python
-cost was numba checking the namedtuple). Its effects (those of
+its ``step`` like any other law (a shipped one hands its gains to the compiled code as a plain tuple:
+:func:`autopilot.plugins.builtin_step`). Its effects (those of
 :mod:`autopilot.services.events`) go to the process's ``emit`` as they arise, so they keep their order with
 the state they describe (a HEARTBEAT says the failsafe state of its moment).
 
@@ -16,24 +16,13 @@ one frame) packed with precompiled packers into their batches for the log, after
 
 from __future__ import annotations
 
-from helisitl.core.jit import njit
 from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import fits_float32, normalise_command
 from helisitl.protocol import codec
 from helisitl.protocol.constants import HOLD, MISSION, SEVERITY_CRITICAL, SEVERITY_WARNING
 
-from .laws.controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_UP, run_step
-from .laws.gains import Gains
-from .plugins import BuiltinLaw
+from .laws.controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_UP
 from .services.events import HEARTBEAT_NOW, Status
-
-
-@njit
-def builtin_step(meas, refs, gain_values, state, dt, initialise, cmd, out, work):
-    """A shipped controller's step (:meth:`autopilot.plugins.BuiltinLaw.step`, the same compiled code and
-    arguments) with its gains given as a plain tuple of their values and made a Gains here: numba checks and
-    unboxes a plain tuple of the 99 values in ~4 us, the namedtuple in ~14 us (this machine), at every frame."""
-    run_step(meas, refs, Gains(*gain_values), state, dt, initialise, cmd, out, work)
 
 
 class ControlStep:
@@ -47,8 +36,6 @@ class ControlStep:
         self.meas, self.refs_now, self.controls = meas, refs_now, controls
         self.started = False
         self.last_us = None  # the stamp of the last control step
-        self._builtin = type(law) is BuiltinLaw  # stepped through builtin_step
-        self._gains, self._gain_values = None, ()  # the gains last flown and their values (PARAM_SET: new ones)
 
     def due(self, t_us: int) -> bool:
         return self.last_us is None or t_us - self.last_us >= self.period_us
@@ -70,13 +57,7 @@ class ControlStep:
             low, up = r[REF_LOW : REF_LOW + 3], r[REF_UP : REF_UP + 3]
             emit(mission.desired(t_us, self.meas, r, self.started, gains.spa_h_pos, low, up))
         law = self.law
-        if self._builtin:
-            if gains is not self._gains:
-                self._gains, self._gain_values = gains, tuple(gains)
-            builtin_step(self.meas, r, self._gain_values, law.state, dt, not self.started, law.cmd, law.out, law.work)
-            fault = None
-        else:
-            fault = law.step(t_us * 1e-6, self.meas, r, dt, not self.started, gains)
+        fault = law.step(t_us * 1e-6, self.meas, r, dt, not self.started, gains)
         self.last_us = t_us
         # late: this frame holds the last command (law.cmd unchanged), said once a quiet period
         if law.overrun and self.quiet.say(f"overrun of {law.reg.name}", self._monotonic()):

@@ -32,9 +32,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from helisitl.core.jit import njit
+
 from . import api
 from .laws import registry, shipped
 from .laws.controller import REF_LOW, REF_SIZE, REF_UP, new_buffers, run_step
+from .laws.gains import Gains
 from .laws.plugin_step import API_REFS_SIZE, actuate, api_refs, fill_out, new_out, out_of_range
 
 BUILT_IN, PLAIN, COMPILED = "built-in", "plain", "compiled"
@@ -155,8 +158,17 @@ def parameters_of(reg: Registration, table: Mapping | None = None, overrides: Ma
     return api.check_parameters(reg.parameters, {**(table or {}), **(overrides or {})}, f"controller {reg.name}")
 
 
+@njit
+def builtin_step(meas, refs, gain_values, state, dt, initialise, cmd, out, work):
+    """A shipped controller's step (:meth:`BuiltinLaw.step`) with its gains given as a plain tuple of their
+    values and made a Gains here: numba checks and unboxes a plain tuple of the 99 values in ~4 us, the
+    namedtuple in ~14 us (this machine), at every frame."""
+    run_step(meas, refs, Gains(*gain_values), state, dt, initialise, cmd, out, work)
+
+
 class BuiltinLaw:
-    """A shipped controller: the compiled step of :mod:`autopilot.laws.controller` with the gains."""
+    """A shipped controller: the compiled step of :mod:`autopilot.laws.controller` with the gains (handed to
+    it as a plain tuple, made once per gains object: PARAM_SET gives a new one)."""
 
     overrun = None  # not timed: the shipped steps take microseconds
 
@@ -164,9 +176,12 @@ class BuiltinLaw:
         self.reg = reg
         self.state, self.cmd, self.out, self.work = new_buffers()
         self.faults = Counter()
+        self._gains, self._gain_values = None, ()  # the gains last flown and their values
 
     def step(self, t, meas, refs, dt, initialise, gains):
-        run_step(meas, refs, gains, self.state, dt, initialise, self.cmd, self.out, self.work)
+        if gains is not self._gains:
+            self._gains, self._gain_values = gains, tuple(gains)
+        builtin_step(meas, refs, self._gain_values, self.state, dt, initialise, self.cmd, self.out, self.work)
         return None
 
 

@@ -56,7 +56,7 @@ from helisitl.transport.local_line import pin_main_thread
 from helisitl.transport.lockstep import LockstepAnswerer
 
 from . import link_watch, options, plugins
-from .control_step import ControlLog, ControlStep, builtin_step
+from .control_step import ControlLog, ControlStep
 from .laws import gains as gains_mod
 from .laws.controller import REF_SIZE, new_buffers
 from .services import arming
@@ -83,6 +83,8 @@ SERVICE_NAMES = (*MissionService.handles, *CommandService.handles, *ParameterSer
 BATCHED_NAMES = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
                  "VFR_HUD", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
                  "HELI_LINK_STATS")  # fmt: skip
+# the streams at 4-20 Hz of simulated time: packed from their fields with precompiled packers (no message objects)
+PACKED_STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "VFR_HUD")
 POLL_S = 0.002  # wall seconds between looks at the service subscription while states stream in
 INPUT_BUDGET_S = 0.005  # wall seconds of service messages per look at most (poll_inputs)
 INPUT_CAPACITY = 1 << 14  # service messages queued at most (a flood beyond is dropped by the bus and counted)
@@ -159,6 +161,7 @@ class Autopilot:
         self._cpu0 = time.thread_time()  # the main thread's CPU at the first state
         self._answered_at = 0.0
         bus.batched.update(BATCHED_NAMES)
+        self._packed = {name: (bus.fields_packer(name), bus.frame_publisher(name)) for name in PACKED_STREAMS}
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -168,7 +171,7 @@ class Autopilot:
         fields[3] = 1.0
         odometry_to_state(fields, self.meas)
         evaluate_references(self.refs.table, 0.0, self.refs_now)
-        builtin_step(self.meas, self.refs_now, tuple(self.gains), state, self.sc.dt, True, cmd, out, work)
+        plugins.builtin_step(self.meas, self.refs_now, tuple(self.gains), state, self.sc.dt, True, cmd, out, work)
         if isinstance(self.law, plugins.PluginLaw):  # a user's: restarted at arming
             self.law.warm_up(self.gains, self.sc.dt)
         normalise_command(cmd, self.gains.thrust_fullscale, self.gains.torque_fullscale, self.controls)
@@ -221,7 +224,11 @@ class Autopilot:
         """A service's output, in order: messages sent, texts said, refusals said once a while, the HEARTBEAT."""
         for e in effects:
             if isinstance(e, Reply):
-                self._publish(getattr(self.bus.mav, e.name.lower() + "_encode")(**e.fields))
+                packed = self._packed.get(e.name)
+                if packed is None:
+                    self._publish(getattr(self.bus.mav, e.name.lower() + "_encode")(**e.fields))
+                else:
+                    self._put_packed(*packed, e.fields)
             elif isinstance(e, Status):
                 self.status(e.text, e.severity)
             elif isinstance(e, Refusal):
@@ -233,6 +240,15 @@ class Autopilot:
         """A service frame; the log batches go first once it is far ahead of them in sequence numbers (the
         recorder counts loss from the 8-bit numbers: a reply burst would read as thousands lost)."""
         seq = self.bus.publish(msg)[4]
+        for batch in self._batches:
+            batch.bound(seq)
+
+    def _put_packed(self, pack, put, fields) -> None:
+        """A streamed frame packed from its fields (the bytes pymavlink's encoder gives), bounding the batches
+        as :meth:`_publish` does."""
+        frame = pack(fields)
+        put(frame)
+        seq = frame[4]
         for batch in self._batches:
             batch.bound(seq)
 
@@ -405,22 +421,30 @@ class Autopilot:
         requests is served a slice at a time (the rest waits for the next look) and never holds up the
         lockstep (under a hostile burst on a loaded machine one unbounded look at 19 x 64 refusals took
         over 5 s, and the simulator gave up waiting for its answer)."""
-        deadline = time.monotonic() + INPUT_BUDGET_S
-        while (msg := self.inputs.try_recv()) is not None:
-            self.on_input(msg)
-            if time.monotonic() >= deadline:
-                break
-        for msg in self.clock.drain():
-            self.on_clock(msg)
-        self.emit(self.mission_service.tick())
+        msg = self.inputs.try_recv()
+        if msg is not None:  # (most looks find nothing: then no clock is read for the budget)
+            deadline = time.monotonic() + INPUT_BUDGET_S
+            while msg is not None:
+                self.on_input(msg)
+                if time.monotonic() >= deadline:
+                    break
+                msg = self.inputs.try_recv()
+        self._take_clock()
+        if self.missions.upload is not None:  # the mission protocol's timers run only while an upload is open
+            self.emit(self.mission_service.tick())
+
+    def _take_clock(self) -> None:
+        """The simulator's SYSTEM_TIMEs that came since the last look (most looks: none)."""
+        clock = self.clock
+        while (tick := clock.try_recv()) is not None:
+            self.on_clock(tick)
 
     def run(self, stop=lambda: False) -> None:
         last_beat = next_poll = 0.0
         while not stop():
             msg = self.odometry.wait(0.02)  # blocks inside zenoh: one hand-off per state
             if msg is not None:
-                for tick in self.clock.drain():  # the clock before the state it precedes: a gap shows
-                    self.on_clock(tick)
+                self._take_clock()  # the clock before the state it precedes: a gap shows
                 self._take_state(msg)
                 for _ in range(50):  # keep up with the lockstep stream, poll services in between
                     nxt = self.odometry.try_recv()

@@ -96,6 +96,9 @@ class FakeBus:
     def packer(self, name):
         return self._encoder.packer(name).pack
 
+    def fields_packer(self, name):
+        return self._encoder.packer(name).pack_fields
+
     def frame_publisher(self, name):
         return lambda frame: self.sent.append(self._decoder.decode(frame))
 

@@ -125,3 +125,24 @@ def test_a_user_controllers_signals_travel_in_one_heli_ctrl_user_with_their_name
     for bad in (["a,b"], [""], ["x"] * 17, ["\u00e9"]):
         with pytest.raises(ValueError, match="HELI_CTRL_USER"):
             codec.ctrl_user_names(bad)
+
+
+def test_the_streams_packed_from_their_fields_are_the_frames_pymavlink_encodes():
+    """The autopilot's 4-20 Hz streams go through FastPacker.pack_fields (the fields of a Reply): byte for byte
+    what the encoder makes of the pymavlink message, an integer out of range clamped (and reported) alike."""
+    import numpy as np
+
+    from autopilot.process import PACKED_STREAMS
+    from autopilot.services.telemetry import Telemetry
+    from helisitl.protocol.frames import FrameEncoder
+
+    m = np.array([1.5, -2.25, -30.0, 3.0, -4.0, 0.5, 0.1, -0.2, 2.9, 0.01, 0.02, -0.03])  # the state's floats
+    controls = np.array([0.6, 0.0, 0.0, 0.0])
+    streams = {name: Telemetry().message(name, 1_234_000, m, controls, None) for name in PACKED_STREAMS}
+    fast, slow = FrameEncoder(1, constants.AUTOPILOT_COMPID), FrameEncoder(1, constants.AUTOPILOT_COMPID)
+    for name, r in streams.items():
+        frame = fast.packer(name).pack_fields(r.fields)
+        assert frame == slow.pack(getattr(slow.mav, name.lower() + "_encode")(**r.fields)), name
+    fitted = dict(streams["GLOBAL_POSITION_INT"].fields, vx=10**6)  # beyond int16: clamped, not raised
+    assert fast.packer("GLOBAL_POSITION_INT").pack_fields(fitted) == slow.pack(slow.mav.global_position_int_encode(
+        **fitted))  # fmt: skip

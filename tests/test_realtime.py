@@ -131,7 +131,7 @@ def test_a_float_beyond_float32_goes_out_as_infinity_and_is_reported_once():
 def test_a_non_finite_controller_output_reaches_the_wire_and_sends_the_autopilot_to_its_failsafe(
     monkeypatch, bad, sitl
 ):
-    import autopilot.control_step as step_mod  # the shipped law's step is called from there
+    import autopilot.plugins as step_mod  # the shipped law's step is called from there
     import autopilot.process as ap_mod
     from autopilot.laws.controller import O_THRUST
 

@@ -335,10 +335,22 @@ class FastPacker:
         self._crc = mod.mcrf4xx
         self._extra = bytes((self.cls.crc_extra,))
         self._encoder = encoder
+        self._fields = list(zip(self.cls.ordered_fieldnames, _field_counts(self.cls), strict=True))  # (name, values)
         msgid = self.cls.id
         self._id_bytes = bytes((msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16))
         if self._crc is None or encoder.mav.signing.sign_outgoing:
             raise ValueError("FastPacker needs fastcrc and an unsigned link")
+
+    def pack_fields(self, fields) -> bytes:
+        """:meth:`pack` from a mapping of field names to values (an encoder's keyword arguments: arrays as
+        sequences; a field left out is 0, as pymavlink's extension fields default)."""
+        values = []
+        for name, count in self._fields:
+            if count == 1:
+                values.append(fields.get(name, 0))
+            else:
+                values.extend(fields.get(name, (0,) * count))
+        return self.pack(values)
 
     def pack(self, values) -> bytes:
         try:

@@ -443,6 +443,11 @@ class Bus:
         :class:`~helisitl.protocol.frames.FastPacker`); publish the frame with :meth:`publish_frame`."""
         return self._encoder.packer(name).pack
 
+    def fields_packer(self, name: str):
+        """``pack(fields) -> frame`` for message ``name`` as this process from a mapping of field names to values
+        (:meth:`~helisitl.protocol.frames.FastPacker.pack_fields`); ValueError when the bus signs."""
+        return self._encoder.packer(name).pack_fields
+
     def subscribe_frames(
         self,
         pattern: str = "*",

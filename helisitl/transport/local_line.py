@@ -339,6 +339,7 @@ class EitherValues:
         self._server.current()  # forget the closed connection; accept the next
 
     def _looked(self, values):
+        """After a wait: a frame, or None when it timed out (the line idle: a look at the others now)."""
         self._frames += 1
         if values is None or self._frames % REFUSE_EVERY == 0:
             self._server.refuse_waiting()
@@ -366,10 +367,13 @@ class EitherValues:
         if self._server.conn is None:
             return self._zenoh.try_recv()
         try:
-            return self._looked(self._local.try_recv())
+            values = self._local.try_recv()
         except LineClosed:
             self._closed()
             return None
+        # nothing there is the answering loop's every look after its state (the lockstep's next one cannot be
+        # there yet): no look at the others for that, only every REFUSE_EVERY frames and when a wait times out
+        return None if values is None else self._looked(values)
 
     def close(self) -> None:
         self._zenoh.close()
