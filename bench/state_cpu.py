@@ -22,7 +22,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
-from fakes import DroppingBus, hover_fields  # noqa: E402
+from fakes import AnsweringSimBus, DroppingBus, hover_controls, hover_fields  # noqa: E402
 
 from autopilot import process as ap_mod  # noqa: E402
 from helisitl.core import scenario as scenario_mod  # noqa: E402
@@ -55,55 +55,14 @@ def autopilot_frames(frames: int):
     return run, frames
 
 
-class _Answers:
-    """The simulator's answer subscription: the answer to the last state put, at once."""
-
-    def __init__(self, controls):
-        self.stamp, self.controls = 0, controls
-
-    def put(self, frame):
-        self.stamp = int.from_bytes(frame[10:18], "little")  # ODOMETRY's time_usec, the payload's first field
-
-    def wait(self, timeout):
-        return (self.stamp, 0, *self.controls, 0)
-
-    try_recv = wait
-
-
-class _NoFrames:
-    def drain_raw(self):
-        return []
-
-
-class SimBus(LeanBus):
-    line_used, run_id = "local", "bench"
-
-    def __init__(self, answers):
-        super().__init__(compid=200)
-        self.answers = answers
-
-    def subscribe_frames(self, name, **kw):
-        return _NoFrames()
-
-    def key(self, name, sysid=None, compid=None):
-        return f"{sysid}/{compid}/mav/{name}"
-
-    def subscribe_values(self, name, **kw):
-        return self.answers
-
-    def lockstep_publisher(self, name):
-        return self.answers.put
-
-
 def simulator_frames(frames: int):
     sc = scenario_mod.parse_file("paper")
-    hover = sc.mass * (1.0 + sc.uncertainty) * sc.g / sc.actuators["thrust_fullscale"]
-    controls = (hover, *(0.0,) * 15)
+    controls = hover_controls(sc)
     frames = min(frames, SIM_FRAMES_MAX)
     duration = frames * sc.control_every * sc.dt
 
     def run() -> float:
-        sim = sim_mod.Simulator(sc, 1, SimBus(_Answers(controls)))
+        sim = sim_mod.Simulator(sc, 1, AnsweringSimBus(controls))
         t0 = time.thread_time()
         sim.run(duration)
         spent = time.thread_time() - t0

@@ -206,8 +206,8 @@ class Simulator:
         """Publish the state of this step (the lockstep re-sends it if need be: the same frame, so the log
         has each state once); False when fault injection withholds it."""
         dropped = self.drop_us is not None and self.drop_us[0] <= t_us < self.drop_us[1]
-        if dropped:
-            self.bus.publish(self.bus.mav.system_time_encode(t_us, t_us // 1000))
+        if dropped:  # the clock instead, every frame (wire order: time_unix_usec, time_boot_ms)
+            self._put_clock(self._pack_clock((t_us, t_us // 1000)))
             return False
         frame = self._pack_state(codec.odometry_values(t_us, self.fields))
         self._send_state(frame)

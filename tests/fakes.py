@@ -148,6 +148,54 @@ class DroppingBus(FakeBus):
         return self._encoder.pack(msg)
 
 
+class _InstantAnswers:
+    """A simulator's answer subscription and lockstep line at once: the answer to the last state put, at once."""
+
+    def __init__(self, controls):
+        self.stamp, self.controls = 0, controls
+
+    def put(self, frame):
+        self.stamp = int.from_bytes(frame[10:18], "little")  # ODOMETRY's time_usec, the payload's first field
+
+    def wait(self, timeout):
+        return (self.stamp, 0, *self.controls, 0)
+
+    try_recv = wait
+
+
+class _NoFrames:
+    def drain_raw(self):
+        return []
+
+
+class AnsweringSimBus(DroppingBus):
+    """What :class:`simulator.process.Simulator` uses of a bus, its line answering each state at once with
+    ``controls`` (16 normalised values), everything else packed and dropped."""
+
+    line_used, run_id = "local", "bench"
+
+    def __init__(self, controls):
+        super().__init__(compid=c.SIM_COMPID)
+        self.answers = _InstantAnswers(controls)
+
+    def subscribe_frames(self, name, **kw):
+        return _NoFrames()
+
+    def key(self, name, sysid=None, compid=None):
+        return f"{sysid}/{compid}/mav/{name}"
+
+    def subscribe_values(self, name, **kw):
+        return self.answers
+
+    def lockstep_publisher(self, name):
+        return self.answers.put
+
+
+def hover_controls(sc) -> tuple:
+    """The 16 normalised controls that hold ``sc``'s vehicle in a hover (thrust, no torques)."""
+    return (sc.mass * (1.0 + sc.uncertainty) * sc.g / sc.actuators["thrust_fullscale"], *(0.0,) * 15)
+
+
 def wait_until(predicate, timeout: float = 10.0) -> bool:
     """Poll ``predicate`` every 20 ms of wall time until true or ``timeout`` s; its last answer."""
     deadline = time.monotonic() + timeout
