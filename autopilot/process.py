@@ -17,7 +17,9 @@ What the vehicle does lives in sans-IO modules; this class feeds them and sends 
 - the modes (:mod:`autopilot.services.modes`), the mission being flown
   (:mod:`autopilot.services.mission_execution`) and the commands acting on both through
   :class:`autopilot.services.helm.Helm`; the failsafes (:mod:`autopilot.services.failsafes`) and the
-  telemetry (:mod:`autopilot.services.telemetry`) in simulated time.
+  telemetry (:mod:`autopilot.services.telemetry`) in simulated time, its 4-20 Hz streams
+  (:data:`PACKED_STREAMS`) packed from their fields by precompiled packers, each still a frame of its own
+  on its key (the UDP bridge and the ground stations read one frame a sample of these).
 - the services, one protocol (``handles``: the message names, ``handle(msg, now_us)``: the effects of
   :mod:`autopilot.services.events`, in order) and one dispatch table built from their ``handles``. They
   come on one subscription over all their names (:data:`SERVICE_NAMES`), so each sender's messages are
