@@ -30,6 +30,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from helisitl.protocol.topics import BAD_PREFIX, FOXGLOVE_LOG_SCHEMA, JSON_PREFIX, LOG_PREFIX, RAW_PREFIX  # noqa: F401
 
 from .chunkindexes import compact_chunk_indexes
+from .mcapwriter import LogWriter
 
 RAW_ENCODING = "mavlink2"
 RUN_METADATA = "heli-sitl.run"
@@ -56,9 +57,9 @@ def default_log_path(run_id: str) -> Path:
 
 def new_writer(stream, library: str = "heli-sitl recorder") -> Writer:
     """An MCAP writer with the run logs' chunking, compression and indexes (the chunk indexes kept compact:
-    :mod:`.chunkindexes`), started."""
-    writer = compact_chunk_indexes(Writer(stream, chunk_size=CHUNK_SIZE, compression=COMPRESSION,
-                                          index_types=WRITER_INDEXES))  # fmt: skip
+    :mod:`.chunkindexes`, the messages written by the thin path of :mod:`.mcapwriter`), started."""
+    writer = compact_chunk_indexes(LogWriter(stream, chunk_size=CHUNK_SIZE, compression=COMPRESSION,
+                                             index_types=WRITER_INDEXES))  # fmt: skip
     writer.start(profile="", library=library)
     return writer
 
