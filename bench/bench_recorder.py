@@ -32,7 +32,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from mcap.reader import make_reader  # noqa: E402
-from mcap.writer import CompressionType  # noqa: E402
+from mcap.writer import CompressionType, Writer  # noqa: E402
 
 from helisitl.logs import channels, logread, recorder  # noqa: E402
 from helisitl.protocol.jsonform import layout_by_name  # noqa: E402
@@ -109,8 +109,9 @@ def main() -> int:
     every = {"json_rates": dict.fromkeys(recorder.PER_STEP_MESSAGES)}
     none = {"json_rate_hz": 0, "json_rates": dict.fromkeys(recorder.PER_STEP_MESSAGES, 0)}
     variants = [
-        ("JSON twin of every frame (main)", frames, every),
+        ("JSON twin of every frame", frames, every),
         (f"per-step twins at {recorder.JSON_RATE_HZ:g} Hz (default)", frames, {}),
+        ("default, mcap's own Writer.add_message", frames, {"writer": Writer}),
         ("raw frames only", frames, none),
         ("default, chunks 256 KiB", frames, {"chunk": 1 << 18}),
         ("default, chunks 4 MiB", frames, {"chunk": 1 << 22}),
@@ -125,12 +126,13 @@ def main() -> int:
             options = dict(options)
             chunk = options.pop("chunk", channels.CHUNK_SIZE)
             compression = options.pop("compression", channels.COMPRESSION)
-            saved = channels.CHUNK_SIZE, channels.COMPRESSION
-            channels.CHUNK_SIZE, channels.COMPRESSION = chunk, compression
+            writer = options.pop("writer", channels.LogWriter)
+            saved = channels.CHUNK_SIZE, channels.COMPRESSION, channels.LogWriter
+            channels.CHUNK_SIZE, channels.COMPRESSION, channels.LogWriter = chunk, compression, writer
             try:
                 runs = [replay(chosen, Path(tmp) / "bench.mcap", a.flush_steps, **options) for _ in range(a.repeat)]
             finally:
-                channels.CHUNK_SIZE, channels.COMPRESSION = saved
+                channels.CHUNK_SIZE, channels.COMPRESSION, channels.LogWriter = saved
             cpu = statistics.median(r[0] for r in runs)
             size, messages = runs[0][1], runs[0][2]
             per_frame = cpu / len(chosen)

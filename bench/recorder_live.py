@@ -36,13 +36,13 @@ def _recorder_pid(sampler: CpuSampler) -> int | None:
     return next((pid for pid, role in sampler.pids if role == "recorder"), None)
 
 
-def one_run(duration: float, tmp: Path, tag: str, py_spy: str | None) -> dict:
+def one_run(duration: float, tmp: Path, tag: str, py_spy: str | None, repo: Path = REPO) -> dict:
     log, mjson = tmp / f"{tag}.mcap", tmp / f"{tag}.json"
     cmd = [*HELI_SITL, "run", "--scenario", "paper", "--log", str(log), "--metrics-json", str(mjson),
            "--duration", repr(duration)]  # fmt: skip
-    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env = dict(os.environ, PYTHONPATH=str(repo))
     spy = None
-    with subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env) as proc:
+    with subprocess.Popen(cmd, cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env) as proc:
         sampler = CpuSampler(proc.pid)
         while proc.poll() is None:
             sampler.sample()
@@ -72,6 +72,20 @@ def one_run(duration: float, tmp: Path, tag: str, py_spy: str | None) -> dict:
     return out
 
 
+def summary(runs: list, label: str) -> None:
+    rec = [r["cpu_us_per_frame"]["recorder"] for r in runs if "recorder" in r.get("cpu_us_per_frame", {})]
+    if not rec:
+        print(f"{label}no recorder figures")
+        return
+    sim = [r["cpu_us_per_frame"]["simulator"]["main_us"] for r in runs if "simulator" in r["cpu_us_per_frame"]]
+    main_us = statistics.median(r["main_us"] for r in rec)
+    threads_us = statistics.median(r["threads_us"] for r in rec)
+    print(f"{label}recorder CPU per control frame (median of {len(rec)}): main thread {main_us:.1f} us, "
+          f"zenoh threads {threads_us:.1f} us (the simulator's main thread {statistics.median(sim):.1f} us, "
+          f"for the load); rtf {[r['rtf'] for r in runs]}; backlog {[r.get('recorder_line') for r in runs]}; "
+          f"metrics from the log equal: {[r.get('metrics_equal_log') for r in runs]}")  # fmt: skip
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=60.0)
@@ -80,21 +94,23 @@ def main() -> int:
     ap.add_argument("--no-py-spy", action="store_true")
     ap.add_argument("--keep", help="keep the logs (and py-spy's stacks) in this folder")
     ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--against", type=Path, help="another checkout (e.g. main's) run in turn with this one: A/B")
     a = ap.parse_args()
     tmp = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="recorder-live-"))
     tmp.mkdir(parents=True, exist_ok=True)
-    runs = [one_run(a.duration, tmp, f"run{i}", None if a.no_py_spy else a.py_spy) for i in range(a.runs)]
-    for r in runs:
+    spy = None if a.no_py_spy else a.py_spy
+    runs, others = [], []
+    for i in range(a.runs):  # in turn, so both see the same load
+        if a.against:
+            others.append(one_run(a.duration, tmp, f"against{i}", None, a.against.resolve()))
+        runs.append(one_run(a.duration, tmp, f"run{i}", spy))
+    for r in runs + others:
         print(json.dumps(r, indent=1))
-    rec = [r["cpu_us_per_frame"]["recorder"] for r in runs if "recorder" in r.get("cpu_us_per_frame", {})]
-    if rec:
-        main_us = statistics.median(r["main_us"] for r in rec)
-        threads_us = statistics.median(r["threads_us"] for r in rec)
-        print(f"recorder CPU per control frame (median of {len(rec)}): main thread {main_us:.1f} us, "
-              f"zenoh threads {threads_us:.1f} us; rtf {[r['rtf'] for r in runs]}; "
-              f"metrics from the log equal: {[r.get('metrics_equal_log') for r in runs]}")  # fmt: skip
+    if others:
+        summary(others, f"{a.against}: ")
+    summary(runs, "this checkout: " if others else "")
     if a.json:
-        Path(a.json).write_text(json.dumps(runs, indent=1))
+        Path(a.json).write_text(json.dumps({"runs": runs, "against": others}, indent=1))
     if not a.keep:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0 if all(r["exit"] == 0 for r in runs) else 1
