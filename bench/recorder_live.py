@@ -36,6 +36,21 @@ def _recorder_pid(sampler: CpuSampler) -> int | None:
     return next((pid for pid, role in sampler.pids if role == "recorder"), None)
 
 
+def recorder_metadata(log: Path) -> dict:
+    """The recorder's own counts from the log (backlog_max, rss_peak_mb where it writes them)."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(log, "rb") as f:
+            for record in make_reader(f).iter_metadata():
+                if record.name == "heli-sitl.recorder":
+                    keep = ("frames", "json", "backlog_max", "rss_peak_mb", "cpu_s", "process_cpu_s", "wall_s", "lost")
+                    return {k: record.metadata[k] for k in keep if k in record.metadata}
+    except Exception as exc:  # noqa: BLE001 - a bench: say it and go on
+        return {"error": str(exc)}
+    return {}
+
+
 def one_run(duration: float, tmp: Path, tag: str, py_spy: str | None, repo: Path = REPO) -> dict:
     log, mjson = tmp / f"{tag}.mcap", tmp / f"{tag}.json"
     cmd = [*HELI_SITL, "run", "--scenario", "paper", "--log", str(log), "--metrics-json", str(mjson),
@@ -60,12 +75,12 @@ def one_run(duration: float, tmp: Path, tag: str, py_spy: str | None, repo: Path
     out = {"exit": proc.returncode, "rtf": float(achieved.group(1)) if achieved else None, "load": load()}
     if counters.get("frames"):
         out["cpu_us_per_frame"] = sampler.per_frame(counters["frames"], counters.get("wall_s", 0.0))
-    rec = re.search(r"heli-log record: (.*)", stdout + stderr)
-    out["recorder_line"] = rec.group(1) if rec else None
+    out["recorder"] = recorder_metadata(log)
     if log.exists() and mjson.exists():
         from_log = subprocess.run([*HELI_SITL[:2], "helisitl.logs.logcli", "metrics", str(log), "--json"], cwd=REPO,
                                   capture_output=True, text=True, env=env)  # fmt: skip
-        out["metrics_equal_log"] = json.loads(from_log.stdout) == json.loads(mjson.read_text()) if from_log.stdout else None
+        out["metrics_from_log"] = json.loads(from_log.stdout) if from_log.stdout else None
+        out["metrics_equal_log"] = out["metrics_from_log"] == json.loads(mjson.read_text())
         out["log_mb"] = round(log.stat().st_size / 1e6, 1)
     if proc.returncode != 0:
         out["stderr"] = stderr[-2000:]
@@ -80,9 +95,11 @@ def summary(runs: list, label: str) -> None:
     sim = [r["cpu_us_per_frame"]["simulator"]["main_us"] for r in runs if "simulator" in r["cpu_us_per_frame"]]
     main_us = statistics.median(r["main_us"] for r in rec)
     threads_us = statistics.median(r["threads_us"] for r in rec)
+    backlog = [r["recorder"].get("backlog_max") for r in runs]
+    rss = [r["recorder"].get("rss_peak_mb") for r in runs]
     print(f"{label}recorder CPU per control frame (median of {len(rec)}): main thread {main_us:.1f} us, "
           f"zenoh threads {threads_us:.1f} us (the simulator's main thread {statistics.median(sim):.1f} us, "
-          f"for the load); rtf {[r['rtf'] for r in runs]}; backlog {[r.get('recorder_line') for r in runs]}; "
+          f"for the load); rtf {[r['rtf'] for r in runs]}; backlog (samples) {backlog}, peak RSS (MB) {rss}; "
           f"metrics from the log equal: {[r.get('metrics_equal_log') for r in runs]}")  # fmt: skip
 
 
@@ -105,9 +122,14 @@ def main() -> int:
             others.append(one_run(a.duration, tmp, f"against{i}", None, a.against.resolve()))
         runs.append(one_run(a.duration, tmp, f"run{i}", spy))
     for r in runs + others:
-        print(json.dumps(r, indent=1))
+        print(json.dumps({k: v for k, v in r.items() if k != "metrics_from_log"}, indent=1))
     if others:
         summary(others, f"{a.against}: ")
+        same = [
+            r.get("metrics_from_log") == o.get("metrics_from_log") is not None
+            for r, o in zip(runs, others, strict=True)
+        ]
+        print(f"metrics from the logs of the two checkouts equal: {same}")
     summary(runs, "this checkout: " if others else "")
     if a.json:
         Path(a.json).write_text(json.dumps({"runs": runs, "against": others}, indent=1))

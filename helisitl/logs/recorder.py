@@ -42,6 +42,7 @@ The names that lived here before the split stay importable from here (re-exporte
 """
 
 import logging
+import resource
 import signal
 import threading
 import time
@@ -87,6 +88,7 @@ from .sink import (  # noqa: F401
 
 LINGER_S, LINGER_MAX_S = 0.2, 2.0
 INBOX_CAPACITY = 1 << 16  # ~4 s of the lockstep mix at 3000 steps/s: room while a chunk compresses
+DRAIN_LIMIT = 4096  # samples taken at once: a drain that gets fewer found the queue empty
 
 log = logging.getLogger(__name__)
 
@@ -123,6 +125,7 @@ class Recorder:
         self._stop = threading.Event()
         self._watch = bus.watch_peers(name=stop_when_gone) if stop_when_gone else None
         self._trimmer = Trimmer()  # what a backlog took goes back to the system (helisitl.transport.memory)
+        self._backlog = 0  # samples taken since the queue was last found empty
 
     @property
     def stats(self) -> RecorderStats:
@@ -133,11 +136,16 @@ class Recorder:
 
     def _drain(self) -> int:
         write = self._sink.write
-        n = 0
         wall_ns = time.time_ns()
-        for key, payload, relayed in self._subscription.drain_raw(4096, relayed=True):
+        samples = self._subscription.drain_raw(DRAIN_LIMIT, relayed=True)
+        for key, payload, relayed in samples:
             write(key, payload, wall_ns, not relayed)
-            n += 1
+        n = len(samples)
+        self._backlog += n
+        if n < DRAIN_LIMIT:  # the queue ran empty: the backlog, if any, is drained
+            if self._backlog > self._sink.stats.backlog_max:
+                self._sink.stats.backlog_max = self._backlog
+            self._backlog = 0
         return n
 
     def _note_frame(self, frame: bytes, source) -> None:
@@ -198,6 +206,9 @@ class Recorder:
             self._sink.stats.process_cpu_s = time.process_time() - process0
             self._sink.stats.wall_s = time.monotonic() - wall0
             stats = self._sink.stats
+            stats.rss_peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+            log.info("recorded %d frames; backlog at most %d samples, peak RSS %.1f MB", stats.frames,
+                     stats.backlog_max, stats.rss_peak_mb)  # fmt: skip
             self.gaps.close()
             self.gaps.into(stats)
             stats.lost_steps = self.steps.lost if self.steps is not None else 0

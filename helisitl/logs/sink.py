@@ -88,6 +88,8 @@ class RecorderStats:
     last_time_usec: int = 0
     parts: int = 1  # files written: more than one for a split log
     write_failed: str = ""  # why and where writing the file failed (the recording ended there); "" if it did not
+    backlog_max: int = 0  # samples taken between two moments the subscription's queue was empty (>= its deepest)
+    rss_peak_mb: float = 0.0  # the process's peak resident memory (the backlog's share of it shows here)
     cpu_s: float = 0.0  # CPU time of the recording loop (its thread)
     process_cpu_s: float = 0.0  # of the whole process (zenoh's threads too; in a thread: everything)
     wall_s: float = 0.0
@@ -340,7 +342,7 @@ class McapSink:
                   "stamps_ignored": s.stamps_ignored, "stamps_behind": s.stamps_behind,
                   "clock_refused": s.clock_refused, "write_errors": s.write_errors,
                   "lost": s.lost, "loss_events": s.loss_events, "late_frames": s.late_frames,
-                  "lost_steps": s.lost_steps,
+                  "lost_steps": s.lost_steps, "backlog_max": s.backlog_max, "rss_peak_mb": f"{s.rss_peak_mb:.1f}",
                   "cpu_s": f"{s.cpu_s:.3f}", "process_cpu_s": f"{s.process_cpu_s:.3f}",
                   "wall_s": f"{s.wall_s:.3f}", "parts": s.parts}  # fmt: skip
         counts.update({f"json_rate_hz.{name}": rate_text(p) for name, p in self._json_by_name.items()})
