@@ -40,8 +40,8 @@ LOG_DIR = Path("logs")
 # zstd levels or 4 MiB chunks < 1.5 % smaller for 2-4x the compression time.
 CHUNK_SIZE = 1 << 20
 COMPRESSION = CompressionType.ZSTD
-# Message indexes cost ~5 us and ~32 bytes per message, but C++ readers (PlotJuggler,
-# mcap::IndexedMessageReader) need them to read in time order: keep them.
+# Message indexes cost ~16 bytes per message (and little CPU with the thin writer of .mcapwriter), but C++
+# readers (PlotJuggler, mcap::IndexedMessageReader) need them to read in time order: keep them.
 WRITER_INDEXES = IndexType.ALL
 # JSON twins of the messages sent every step: what a plot of a 1 kHz step needs; the others (telemetry at
 # <= 50 Hz, acks, STATUSTEXT, mission traffic) keep a twin per frame: an event must never be decimated away

@@ -16,14 +16,22 @@ metadata record and the summary's ``lost_steps``. A file that refuses a write (a
 the recording: ``stats.write_failed`` says where and why, ``heli-log record`` exits with
 :data:`~helisitl.protocol.constants.EXIT_LOG_WRITE`, and the parts before it are complete.
 
-Cost (bench/bench_recorder.py replays a run's frames through :class:`McapSink`): raw frames go in at
-the full rate with little per-frame work (check, read the stamp, one record). The JSON twins for
-viewers cost most (unpack, format, a second record, half the bytes), so they are decimated per
-channel (:mod:`helisitl.logs.channels`); ``heli-log json`` rewrites a log with the JSON at any rate from
-its raw channels. ``heli-log metrics`` reads only the raw channels. Measured on the paper run's
-frames: ~9 us of CPU per frame with the default twins, ~7 us raw only, ~30 us with a twin of every
-frame; the log 111 MB, 99 MB raw only, 260 MB with every twin. Live, zenoh's threads delivering the
-samples to this process cost several times the writing (~45 us a sample here).
+Cost (bench/bench_recorder.py replays a run's frames through :class:`McapSink`; bench/recorder_live.py samples
+the live recorder's threads from /proc): raw frames go in at the full rate with little per-frame work (check,
+read the stamp, one record written by the thin path of :mod:`helisitl.logs.mcapwriter`: mcap's own
+``Writer.add_message`` was the largest single cost, ~1/3 of the main thread). The JSON twins for viewers cost
+most of the rest (unpack, format, a second record; ODOMETRY's NaN covariance takes the slow JSON path), so
+they are decimated per channel (:mod:`helisitl.logs.channels`); ``heli-log json`` rewrites a log with the JSON
+at any rate from its raw channels. ``heli-log metrics`` reads only the raw channels. Live in the lockstep paper
+run (250 Hz control frames, ~5.5 frames and ~0.7 bus samples per control frame) on a loaded 2-core machine:
+~170 us of the main thread's CPU per control frame (~255 us with mcap's add_message) and ~25-50 us of
+zenoh's threads delivering the samples.
+
+Backlog: the subscription is zenoh's FIFO of :data:`INBOX_CAPACITY` samples; a recorder that falls behind holds
+its backlog there (``stats.backlog_max``: the deepest, in samples; ``stats.rss_peak_mb``), at most that many
+samples (~8 frames, ~1.2 KB, each: up to ~80 MB). A full FIFO stops zenoh reading the link, the
+publishers' DROP then waits :data:`~helisitl.transport.config.DROP_WAIT_US` for room and drops: the loss is
+counted by the sequence numbers (``lost``), never silent.
 
 Why the ``mcap`` package and not foxglove-sdk (measured here on 2 cores; see
 bench/bench_bus.py, section 4). Writing the two records of one frame (raw + JSON) costs
@@ -35,8 +43,8 @@ per step at 3000 steps/s using ~50-70% of one core with mcap; foxglove-sdk would
 context and its own compression threads (competing with the simulator for the two
 cores), lose true schemaless channels (it writes an empty schema record instead of
 schema id 0) and the choice of ``publish_time``. mcap is already a dependency and pure
-Python: it wins. Message indexes are kept (~5 us and ~32 bytes per message) because
-C++ readers such as PlotJuggler's need them to read in time order.
+Python: it wins (and its per-message path is now thinner still: :mod:`.mcapwriter`). Message indexes are kept
+(~16 bytes per message) because C++ readers such as PlotJuggler's need them to read in time order.
 
 The names that lived here before the split stay importable from here (re-exported below).
 """
