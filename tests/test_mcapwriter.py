@@ -9,8 +9,9 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, IndexType, Writer
 
+from helisitl.logs.channels import new_writer
 from helisitl.logs.chunkindexes import compact_chunk_indexes
-from helisitl.logs.mcapwriter import LogWriter
+from helisitl.logs.mcapwriter import ChunkBuffer, LogWriter
 
 
 def _write(cls, chunk_size: int, messages, *, compression=CompressionType.ZSTD, flush_every: int = 0) -> bytes:
@@ -99,3 +100,19 @@ def test_nothing_kept_per_message_once_its_chunk_is_written():
     tracemalloc.stop()
     grown = sum(s.size_diff for s in after.compare_to(before, "filename") if s.size_diff > 0)
     assert grown < 64 << 10, grown  # the chunk indexes' ~80 bytes a chunk, not ~20 MB of 200k messages
+
+
+def test_the_run_logs_use_the_thin_path_and_an_unchunked_file_mcap_s_own():
+    assert isinstance(new_writer(io.BytesIO())._Writer__chunk_builder, ChunkBuffer)  # else mcap moved its state
+    messages = _messages(50)
+    outs = []
+    for cls in (Writer, LogWriter):
+        out = io.BytesIO()
+        w = cls(out, use_chunking=False, index_types=IndexType.ALL)
+        w.start(profile="", library="test")
+        c = w.register_channel("/c", "mavlink2", 0)
+        for _c, t, data, pub in messages:
+            w.add_message(c, t, data, pub)
+        w.finish()
+        outs.append(out.getvalue())
+    assert outs[0] == outs[1]

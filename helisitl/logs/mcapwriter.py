@@ -110,17 +110,22 @@ class ChunkBuffer:
 
 
 class LogWriter(Writer):
-    """mcap's Writer (chunked) whose :meth:`add_message` is the thin path of the module doc."""
+    """mcap's Writer whose :meth:`add_message` is the thin path of the module doc when it writes chunks (and
+    mcap's own otherwise, or with an mcap whose Writer keeps its state under other names)."""
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        builder = self._Writer__chunk_builder
-        if builder is None:
-            raise ValueError("LogWriter writes chunked files only (chunk_size > 0)")
-        self._chunk = ChunkBuffer(self._Writer__statistics)
+        try:
+            builder = self._Writer__chunk_builder
+            statistics, self._chunk_size = self._Writer__statistics, self._Writer__chunk_size
+            self._finalize_chunk = self._Writer__finalize_chunk
+        except AttributeError:  # an mcap that keeps these elsewhere: its own path (tests/test_mcapwriter.py fails)
+            builder = None
+        if builder is None or not hasattr(builder, "message_indices"):  # not chunked, or not mcap's builder
+            self.add_message = super().add_message
+            return
+        self._chunk = ChunkBuffer(statistics)
         self._Writer__chunk_builder = self._chunk
-        self._chunk_size = self._Writer__chunk_size
-        self._finalize_chunk = self._Writer__finalize_chunk
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
         # packed first: a value out of range (or data that is not bytes) raises before anything changed
