@@ -8,8 +8,10 @@ path (``helisitl.logs.recorder.McapSink.write``: frame checks, log time, JSON tw
 without zenoh, and prints for each variant the CPU time per frame (``time.process_time``), the
 share of a core at the recorded frame rate, and the size of the resulting file scaled to 180 s:
 
-- the JSON twins at every frame (what main's recorder wrote) against the default decimation (the
-  per-step messages' twins at ``recorder.JSON_RATE_HZ``) and raw frames only;
+- the JSON twins at every frame against the default decimation (the per-step messages' twins at
+  ``recorder.JSON_RATE_HZ``) and raw frames only;
+- the default with mcap's own ``Writer.add_message`` instead of the thin path of helisitl/logs/mcapwriter.py
+  (the same bytes);
 - chunk size (256 KiB, 1 MiB, 4 MiB) and compression (zstd at mcap's level 3, lz4, none);
 - the same run at a 250 Hz controller frame rate (the per-step messages of every 4th step only),
   which is what the log would hold if the plant sub-steps between controller frames;
