@@ -85,11 +85,11 @@ class ChunkBuffer:
         record.write(builder)
         self.buffer += builder.end()
 
-    def end(self) -> bytes:
-        """The chunk's records (mcap compresses them next); the file's statistics take its messages."""
+    def end(self) -> bytearray:
+        """The chunk's records (mcap compresses them next: any bytes-like will do, so no copy of the megabyte);
+        the file's statistics take its messages."""
         self._count_into_statistics()
-        data = bytes(self.buffer)
-        self.buffer = bytearray()
+        data, self.buffer = self.buffer, bytearray()
         return data
 
     def reset(self) -> None:
