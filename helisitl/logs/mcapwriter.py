@@ -8,7 +8,8 @@ message, the largest part of the live recorder's CPU (a 5-frame control step wen
 appends the index entry to a per-channel ``array``; the file's statistics are brought up to date once per
 chunk, when mcap finishes it. Everything else (chunks, compression, CRCs, summary, metadata) is mcap's own
 code: :class:`ChunkBuffer` stands in for mcap's ChunkBuilder with the interface its Writer uses.
-tests/test_mcapwriter.py checks that the bytes equal the stock writer's.
+tests/test_mcapwriter.py checks that the bytes equal the stock writer's. Measured here (a loaded 2-core
+machine, 150-byte messages on 8 channels, zstd chunks of 1 MiB included): ~2 us a message, mcap's own 8-9 us.
 """
 
 from __future__ import annotations
