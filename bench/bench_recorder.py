@@ -8,8 +8,10 @@ path (``helisitl.logs.recorder.McapSink.write``: frame checks, log time, JSON tw
 without zenoh, and prints for each variant the CPU time per frame (``time.process_time``), the
 share of a core at the recorded frame rate, and the size of the resulting file scaled to 180 s:
 
-- the JSON twins at every frame (what main's recorder wrote) against the default decimation (the
-  per-step messages' twins at ``recorder.JSON_RATE_HZ``) and raw frames only;
+- the JSON twins at every frame against the default decimation (the per-step messages' twins at
+  ``recorder.JSON_RATE_HZ``) and raw frames only;
+- the default with mcap's own ``Writer.add_message`` instead of the thin path of helisitl/logs/mcapwriter.py
+  (the same bytes);
 - chunk size (256 KiB, 1 MiB, 4 MiB) and compression (zstd at mcap's level 3, lz4, none);
 - the same run at a 250 Hz controller frame rate (the per-step messages of every 4th step only),
   which is what the log would hold if the plant sub-steps between controller frames;
@@ -32,7 +34,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from mcap.reader import make_reader  # noqa: E402
-from mcap.writer import CompressionType  # noqa: E402
+from mcap.writer import CompressionType, Writer  # noqa: E402
 
 from helisitl.logs import channels, logread, recorder  # noqa: E402
 from helisitl.protocol.jsonform import layout_by_name  # noqa: E402
@@ -109,8 +111,9 @@ def main() -> int:
     every = {"json_rates": dict.fromkeys(recorder.PER_STEP_MESSAGES)}
     none = {"json_rate_hz": 0, "json_rates": dict.fromkeys(recorder.PER_STEP_MESSAGES, 0)}
     variants = [
-        ("JSON twin of every frame (main)", frames, every),
+        ("JSON twin of every frame", frames, every),
         (f"per-step twins at {recorder.JSON_RATE_HZ:g} Hz (default)", frames, {}),
+        ("default, mcap's own Writer.add_message", frames, {"writer": Writer}),
         ("raw frames only", frames, none),
         ("default, chunks 256 KiB", frames, {"chunk": 1 << 18}),
         ("default, chunks 4 MiB", frames, {"chunk": 1 << 22}),
@@ -125,12 +128,13 @@ def main() -> int:
             options = dict(options)
             chunk = options.pop("chunk", channels.CHUNK_SIZE)
             compression = options.pop("compression", channels.COMPRESSION)
-            saved = channels.CHUNK_SIZE, channels.COMPRESSION
-            channels.CHUNK_SIZE, channels.COMPRESSION = chunk, compression
+            writer = options.pop("writer", channels.LogWriter)
+            saved = channels.CHUNK_SIZE, channels.COMPRESSION, channels.LogWriter
+            channels.CHUNK_SIZE, channels.COMPRESSION, channels.LogWriter = chunk, compression, writer
             try:
                 runs = [replay(chosen, Path(tmp) / "bench.mcap", a.flush_steps, **options) for _ in range(a.repeat)]
             finally:
-                channels.CHUNK_SIZE, channels.COMPRESSION = saved
+                channels.CHUNK_SIZE, channels.COMPRESSION, channels.LogWriter = saved
             cpu = statistics.median(r[0] for r in runs)
             size, messages = runs[0][1], runs[0][2]
             per_frame = cpu / len(chosen)

@@ -30,6 +30,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from helisitl.protocol.topics import BAD_PREFIX, FOXGLOVE_LOG_SCHEMA, JSON_PREFIX, LOG_PREFIX, RAW_PREFIX  # noqa: F401
 
 from .chunkindexes import compact_chunk_indexes
+from .mcapwriter import LogWriter
 
 RAW_ENCODING = "mavlink2"
 RUN_METADATA = "heli-sitl.run"
@@ -39,8 +40,8 @@ LOG_DIR = Path("logs")
 # zstd levels or 4 MiB chunks < 1.5 % smaller for 2-4x the compression time.
 CHUNK_SIZE = 1 << 20
 COMPRESSION = CompressionType.ZSTD
-# Message indexes cost ~5 us and ~32 bytes per message, but C++ readers (PlotJuggler,
-# mcap::IndexedMessageReader) need them to read in time order: keep them.
+# Message indexes cost ~16 bytes per message (and little CPU with the thin writer of .mcapwriter), but C++
+# readers (PlotJuggler, mcap::IndexedMessageReader) need them to read in time order: keep them.
 WRITER_INDEXES = IndexType.ALL
 # JSON twins of the messages sent every step: what a plot of a 1 kHz step needs; the others (telemetry at
 # <= 50 Hz, acks, STATUSTEXT, mission traffic) keep a twin per frame: an event must never be decimated away
@@ -56,9 +57,9 @@ def default_log_path(run_id: str) -> Path:
 
 def new_writer(stream, library: str = "heli-sitl recorder") -> Writer:
     """An MCAP writer with the run logs' chunking, compression and indexes (the chunk indexes kept compact:
-    :mod:`.chunkindexes`), started."""
-    writer = compact_chunk_indexes(Writer(stream, chunk_size=CHUNK_SIZE, compression=COMPRESSION,
-                                          index_types=WRITER_INDEXES))  # fmt: skip
+    :mod:`.chunkindexes`, the messages written by the thin path of :mod:`.mcapwriter`), started."""
+    writer = compact_chunk_indexes(LogWriter(stream, chunk_size=CHUNK_SIZE, compression=COMPRESSION,
+                                             index_types=WRITER_INDEXES))  # fmt: skip
     writer.start(profile="", library=library)
     return writer
 

@@ -16,14 +16,22 @@ metadata record and the summary's ``lost_steps``. A file that refuses a write (a
 the recording: ``stats.write_failed`` says where and why, ``heli-log record`` exits with
 :data:`~helisitl.protocol.constants.EXIT_LOG_WRITE`, and the parts before it are complete.
 
-Cost (bench/bench_recorder.py replays a run's frames through :class:`McapSink`): raw frames go in at
-the full rate with little per-frame work (check, read the stamp, one record). The JSON twins for
-viewers cost most (unpack, format, a second record, half the bytes), so they are decimated per
-channel (:mod:`helisitl.logs.channels`); ``heli-log json`` rewrites a log with the JSON at any rate from
-its raw channels. ``heli-log metrics`` reads only the raw channels. Measured on the paper run's
-frames: ~9 us of CPU per frame with the default twins, ~7 us raw only, ~30 us with a twin of every
-frame; the log 111 MB, 99 MB raw only, 260 MB with every twin. Live, zenoh's threads delivering the
-samples to this process cost several times the writing (~45 us a sample here).
+Cost (bench/bench_recorder.py replays a run's frames through :class:`McapSink`; bench/recorder_live.py samples
+the live recorder's threads from /proc): raw frames go in at the full rate with little per-frame work (check,
+read the stamp, one record written by the thin path of :mod:`helisitl.logs.mcapwriter`: mcap's own
+``Writer.add_message`` was the largest single cost, ~1/3 of the main thread). The JSON twins for viewers cost
+most of the rest (unpack, format, a second record; ODOMETRY's NaN covariance takes the slow JSON path), so
+they are decimated per channel (:mod:`helisitl.logs.channels`); ``heli-log json`` rewrites a log with the JSON
+at any rate from its raw channels. ``heli-log metrics`` reads only the raw channels. Live in the lockstep paper
+run (250 Hz control frames, ~5.5 frames and ~0.7 bus samples per control frame) on a loaded 2-core machine:
+~170 us of the main thread's CPU per control frame (~255 us with mcap's add_message) and ~25-50 us of
+zenoh's threads delivering the samples.
+
+Backlog: the subscription is zenoh's FIFO of :data:`INBOX_CAPACITY` samples; a recorder that falls behind holds
+its backlog there (``stats.backlog_max``: the deepest, in samples; ``stats.rss_peak_mb``), at most that many
+samples (~8 frames, ~1.2 KB, each: up to ~80 MB). A full FIFO stops zenoh reading the link, the
+publishers' DROP then waits :data:`~helisitl.transport.config.DROP_WAIT_US` for room and drops: the loss is
+counted by the sequence numbers (``lost``), never silent.
 
 Why the ``mcap`` package and not foxglove-sdk (measured here on 2 cores; see
 bench/bench_bus.py, section 4). Writing the two records of one frame (raw + JSON) costs
@@ -35,13 +43,14 @@ per step at 3000 steps/s using ~50-70% of one core with mcap; foxglove-sdk would
 context and its own compression threads (competing with the simulator for the two
 cores), lose true schemaless channels (it writes an empty schema record instead of
 schema id 0) and the choice of ``publish_time``. mcap is already a dependency and pure
-Python: it wins. Message indexes are kept (~5 us and ~32 bytes per message) because
-C++ readers such as PlotJuggler's need them to read in time order.
+Python: it wins (and its per-message path is now thinner still: :mod:`.mcapwriter`). Message indexes are kept
+(~16 bytes per message) because C++ readers such as PlotJuggler's need them to read in time order.
 
 The names that lived here before the split stay importable from here (re-exported below).
 """
 
 import logging
+import resource
 import signal
 import threading
 import time
@@ -87,6 +96,7 @@ from .sink import (  # noqa: F401
 
 LINGER_S, LINGER_MAX_S = 0.2, 2.0
 INBOX_CAPACITY = 1 << 16  # ~4 s of the lockstep mix at 3000 steps/s: room while a chunk compresses
+DRAIN_LIMIT = 4096  # samples taken at once: a drain that gets fewer found the queue empty
 
 log = logging.getLogger(__name__)
 
@@ -123,6 +133,7 @@ class Recorder:
         self._stop = threading.Event()
         self._watch = bus.watch_peers(name=stop_when_gone) if stop_when_gone else None
         self._trimmer = Trimmer()  # what a backlog took goes back to the system (helisitl.transport.memory)
+        self._backlog = 0  # samples taken since the queue was last found empty
 
     @property
     def stats(self) -> RecorderStats:
@@ -133,11 +144,16 @@ class Recorder:
 
     def _drain(self) -> int:
         write = self._sink.write
-        n = 0
         wall_ns = time.time_ns()
-        for key, payload, relayed in self._subscription.drain_raw(4096, relayed=True):
+        samples = self._subscription.drain_raw(DRAIN_LIMIT, relayed=True)
+        for key, payload, relayed in samples:
             write(key, payload, wall_ns, not relayed)
-            n += 1
+        n = len(samples)
+        self._backlog += n
+        if n < DRAIN_LIMIT:  # the queue ran empty: the backlog, if any, is drained
+            if self._backlog > self._sink.stats.backlog_max:
+                self._sink.stats.backlog_max = self._backlog
+            self._backlog = 0
         return n
 
     def _note_frame(self, frame: bytes, source) -> None:
@@ -198,6 +214,9 @@ class Recorder:
             self._sink.stats.process_cpu_s = time.process_time() - process0
             self._sink.stats.wall_s = time.monotonic() - wall0
             stats = self._sink.stats
+            stats.rss_peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+            log.info("recorded %d frames; backlog at most %d samples, peak RSS %.1f MB", stats.frames,
+                     stats.backlog_max, stats.rss_peak_mb)  # fmt: skip
             self.gaps.close()
             self.gaps.into(stats)
             stats.lost_steps = self.steps.lost if self.steps is not None else 0
