@@ -163,7 +163,7 @@ class Autopilot:
         self._cpu0 = time.thread_time()  # the main thread's CPU at the first state
         self._answered_at = 0.0
         bus.batched.update(BATCHED_NAMES)
-        self._packed = {name: (bus.fields_packer(name), bus.frame_publisher(name)) for name in PACKED_STREAMS}
+        self._packed = {name: (bus.packer(name, by_fields=True), bus.frame_publisher(name)) for name in PACKED_STREAMS}
         self._warm_up()
 
     def _warm_up(self) -> None:

@@ -93,11 +93,9 @@ class FakeBus:
         self.patterns.append(f"{source}/mav/{name}")
         return _NoInput()
 
-    def packer(self, name):
-        return self._encoder.packer(name).pack
-
-    def fields_packer(self, name):
-        return self._encoder.packer(name).pack_fields
+    def packer(self, name, by_fields=False):
+        packer = self._encoder.packer(name)
+        return packer.pack_fields if by_fields else packer.pack
 
     def frame_publisher(self, name):
         return lambda frame: self.sent.append(self._decoder.decode(frame))

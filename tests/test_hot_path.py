@@ -12,7 +12,7 @@ from fakes import AnsweringSimBus, DroppingBus, hover_controls, hover_fields
 from autopilot import process as ap_mod
 from helisitl.core import scenario as scenario_mod
 from helisitl.protocol.constants import TRAJECTORY
-from simulator import process as sim_mod
+from simulator import vehicle as sim_mod
 
 WARM = 3000  # frames before the measurement: the caches settle meanwhile (~50 KiB, traced)
 FRAMES = 3000  # 12 s of simulated time at 250 Hz: every telemetry stream goes out many times

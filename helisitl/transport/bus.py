@@ -168,8 +168,6 @@ class Bus:
             key = alive_key(self.run_id, self.sysid, self.compid, self.name)
             self._token = self.session.liveliness().declare_token(key)
 
-    # -- lifetime -------------------------------------------------------------------
-
     def close(self):
         if self._closed:
             return
@@ -438,15 +436,11 @@ class Bus:
             return put
         return lambda frame: self._put_signed(put, frame)
 
-    def packer(self, name: str):
-        """``pack(values) -> frame`` for message ``name`` as this process (wire-order values; see
-        :class:`~helisitl.protocol.frames.FastPacker`); publish the frame with :meth:`publish_frame`."""
-        return self._encoder.packer(name).pack
-
-    def fields_packer(self, name: str):
-        """``pack(fields) -> frame`` for message ``name`` as this process from a mapping of field names to values
-        (:meth:`~helisitl.protocol.frames.FastPacker.pack_fields`); ValueError when the bus signs."""
-        return self._encoder.packer(name).pack_fields
+    def packer(self, name: str, by_fields: bool = False):
+        """``pack(values) -> frame`` for message ``name`` as this process: wire-order values, or with ``by_fields`` a
+        mapping of field names (ValueError when the bus signs; :class:`~helisitl.protocol.frames.FastPacker`)."""
+        packer = self._encoder.packer(name)
+        return packer.pack_fields if by_fields else packer.pack
 
     def subscribe_frames(
         self,
