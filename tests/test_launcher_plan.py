@@ -36,17 +36,6 @@ def test_the_plan_brings_up_recorder_autopilot_simulator_and_places_only_the_pai
         plan.child("gcs")
 
 
-def test_a_live_view_is_planned_as_a_client_of_the_recorder_not_one_more_peer_of_the_pair(tmp_path):
-    plan = _plan(tmp_path, live=("--live", "127.0.0.1:0"), relay_port=7450)
-    assert [c.name for c in plan.children] == ["recorder", "autopilot", "live", "simulator"]
-    recorder, live = list(plan.child("recorder").argv), list(plan.child("live").argv)
-    assert "tcp/127.0.0.1:7450" in [recorder[i + 1] for i, a in enumerate(recorder) if a == "--listen"]
-    assert live[live.index("--bus-mode") + 1] == "client"
-    assert [live[i + 1] for i, a in enumerate(live) if a == "--connect"] == ["tcp/127.0.0.1:7450"]  # not the hub
-    alone = list(_plan(tmp_path).child("recorder").argv)
-    assert [alone[i + 1] for i, a in enumerate(alone) if a == "--listen"] == ["tcp/127.0.0.1:0"]  # no view, no relay
-
-
 def test_the_harness_plans_the_launchers_run_with_its_hub_and_the_tests_arguments(tmp_path):
     run = HeliRun("plan", tmp_path, Options(scenario="hover", seed=3, faults=(("drop_state", "1:2"),),
                                             extra_sim_args=("--resend", "0.02")))  # fmt: skip

@@ -225,8 +225,7 @@ MISSION = _mission()
 
 @pytest.fixture(scope="module")
 def live_run(module_sitl, tmp_path_factory):
-    """A hovering lockstep run with a recorder, and ``heli-gcs live --live-control`` on its bus, a zenoh client of
-    the recorder's session (the test's hub, which forwards the run's samples to it)."""
+    """A hovering lockstep run with a recorder, and ``heli-gcs live --live-control`` on its bus."""
     from gcs import Vehicle
     from gcs.transport import BusTransport
     from helisitl.logs.recorder import start_recorder
@@ -244,17 +243,7 @@ def live_run(module_sitl, tmp_path_factory):
             v.action.arm()
             v.action.set_mode("trajectory")
             s.start("simulator.process", "--scenario", "hover", "--duration", "3600", "--speed", "2")
-            # as heli-sitl run starts it: a client of the session that records (plan.live_member_args)
-            s.start(
-                "gcs.live.process",
-                "--bus-mode",
-                "client",
-                "--live",
-                f"127.0.0.1:{port}",
-                "--live-control",
-                "--live-rate",
-                "20",
-            )
+            s.start("gcs.live.process", "--live", f"127.0.0.1:{port}", "--live-control", "--live-rate", "20")
             v.wait_until(lambda x: x.time() is not None and x.time() > 2.0, timeout_sim=30, what="clock")
             yield f"ws://127.0.0.1:{port}", v, log, recorder
         finally:

@@ -67,13 +67,6 @@ def member_args(run_id: str, port: int) -> list[str]:
     return ["--run-id", run_id, *busmod.BusConfig.member(port).to_args()]
 
 
-def live_member_args(run_id: str, relay_port: int) -> list[str]:
-    """The bus arguments of a live view that reads the run through the recorder: a client of the recorder's
-    session listening on ``relay_port``. A zenoh peer forwards what it receives to its clients, so the view costs
-    the lockstep pair nothing (as one more peer it would be one more session each of their puts goes to)."""
-    return ["--run-id", run_id, "--bus-mode", "client", "--connect", busmod.loopback(relay_port)]
-
-
 def run_metadata(sc, scenario_arg: str, *, seed: int, duration: float, speed: float | None, controller: str,
                  **extra) -> dict[str, str]:  # fmt: skip
     """The run's metadata record (the log's ``heli-sitl.run``): what was flown, how, and with which code."""
@@ -101,13 +94,11 @@ def plan_run(sc, scenario_arg: str, *, run_id: str, port: int, log: Path, durati
              autopilot_args: tuple[str, ...] = (), env: dict[str, str] | None = None,
              pair_env: dict[str, str] | None = None, others_env: dict[str, str] | None = None,
              live: tuple[str, ...] | None = None, log_split: str | None = None,
-             line: str = "auto", vehicles: tuple[int, ...] | None = None,
-             relay_port: int | None = None) -> RunPlan:  # fmt: skip
+             line: str = "auto", vehicles: tuple[int, ...] | None = None) -> RunPlan:  # fmt: skip
     """The plan of one run. ``controller``: the autopilot's ``--controller`` (None: the scenario's);
     ``env``: for every child (e.g. the bus signing key), ``pair_env`` / ``others_env`` on top of it for the
     lockstep pair / the others (the CPU placement); ``live``: the arguments of a live view (``heli-gcs live``:
-    one more ground-side reader, started before the simulator, off the pair's CPU, a client of the recorder's session
-    on ``relay_port``, default a free one: :func:`live_member_args`), None for none; ``log_split``:
+    one more ground-side reader, started before the simulator, off the pair's CPU), None for none; ``log_split``:
     the recorder's ``--split`` (a set of parts, :mod:`helisitl.logs.parts`), None for one file; ``line``: the
     pair's ``--line`` (:mod:`helisitl.transport.local_line`); ``vehicles``: a world of these system ids (module doc),
     None for one vehicle."""
@@ -121,10 +112,7 @@ def plan_run(sc, scenario_arg: str, *, run_id: str, port: int, log: Path, durati
         return ChildSpec(name, tuple(argv), tuple({**common, **(extra or {})}.items()))
 
     chosen = ["--controller", controller] if controller else []
-    # the live view is a zenoh client of the recorder's session, which already hears every sample of the run and
-    # forwards them: as one more peer it would make the pair's sessions send each sample twice (bench/live.py)
-    relay = (relay_port or busmod.free_tcp_port()) if live else None
-    viewer = (spec(LIVE, ["gcs.live.process", *live_member_args(run_id, relay), *live]),) if live else ()
+    viewer = (spec(LIVE, ["gcs.live.process", *member, *live]),) if live else ()
     pilot = ["autopilot.process", "--scenario", scenario_arg, *autopilot_args, *chosen, *member]
     if vehicles is None:
         pilots = (spec(AUTOPILOT, pilot),)
@@ -134,7 +122,6 @@ def plan_run(sc, scenario_arg: str, *, run_id: str, port: int, log: Path, durati
     return RunPlan(run_id, port, log, hub_name, metadata, (
         spec(RECORDER, ["helisitl.logs.logcli", "record", *member, "--out", str(log), "--meta-json",
                         json.dumps(metadata), "--stop-when-gone", hub_name,
-                        *(["--listen", busmod.loopback(relay)] if relay else []),
                         *(["--split", log_split] if log_split else [])]),
         *pilots,
         *viewer,
