@@ -20,7 +20,9 @@ def test_the_vehicle_polls_an_autopilots_acks_counts_and_requests_in_the_order_t
         assert autopilot.wait_for_peer("hub", timeout=10) is not None
         v = Vehicle(BusTransport(hub))
         try:
-            assert autopilot.wait_for_subscriber("MISSION_ACK", timeout=10)
+            # each name's publisher matched first: a put before its route is known goes nowhere (CI lost 32 so)
+            assert all(autopilot.wait_for_subscriber(name, timeout=10)
+                       for name in ("MISSION_ACK", "MISSION_COUNT", "MISSION_REQUEST_INT"))  # fmt: skip
             sent = []
             for k in range(600):
                 if k % 3 == 0:
