@@ -2,7 +2,8 @@
 per-state work that is about the law, not the wire.
 
 :class:`ControlStep` (sans-IO): the references of the frame (the scenario's table, the held point in HOLD,
-the mission's leg in MISSION), the law flown (:mod:`autopilot.plugins`), the failsafe on its output (a
+the mission's leg in MISSION; a switch between them blended over by :mod:`autopilot.services.transition`),
+the law flown (:mod:`autopilot.plugins`), the failsafe on its output (a
 non-finite or beyond-float32 output, or a user's controller that raised or overran: the last command is held
 and the law restarts from the measured state at the next frame). A shipped controller is stepped through
 its ``step`` like any other law (a shipped one hands its gains to the compiled code as a plain tuple:
@@ -23,6 +24,7 @@ from helisitl.protocol.constants import HOLD, MISSION, SEVERITY_CRITICAL, SEVERI
 
 from .laws.controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_UP
 from .services.events import HEARTBEAT_NOW, Status
+from .services.transition import Transition
 
 
 class ControlStep:
@@ -36,6 +38,7 @@ class ControlStep:
         self.meas, self.refs_now, self.controls = meas, refs_now, controls
         self.started = False
         self.last_us = None  # the stamp of the last control step
+        self.transition = Transition()  # the desired point kept continuous across mode switches
 
     def due(self, t_us: int) -> bool:
         return self.last_us is None or t_us - self.last_us >= self.period_us
@@ -44,6 +47,7 @@ class ControlStep:
         """Not flying: zero command, and the law starts afresh when flying begins."""
         self.controls[:] = 0.0
         self.started = False
+        self.transition.reset()
 
     def step(self, t_us: int, gains, mode: int, hold_point, mission, emit) -> None:
         """One control step at ``t_us``; ``emit(effects)`` sends what it says."""
@@ -56,6 +60,8 @@ class ControlStep:
         elif mode == MISSION:
             low, up = r[REF_LOW : REF_LOW + 3], r[REF_UP : REF_UP + 3]
             emit(mission.desired(t_us, self.meas, r, self.started, gains.spa_h_pos, low, up))
+        # a switch of mode, or a hold taken again, keeps the desired point where it was and blends it over
+        self.transition.apply(t_us, (mode, hold_point if mode == HOLD else None), r)
         law = self.law
         fault = law.step(t_us * 1e-6, self.meas, r, dt, not self.started, gains)
         self.last_us = t_us

@@ -53,6 +53,8 @@ READY_S = 120.0  # wall seconds a client may take to connect and subscribe
 
 # -- one client, in its own process ------------------------------------------------------------------------
 def client_main(url: str) -> int:
+    from websockets.exceptions import ConnectionClosed
+
     from helisitl.transport.live.client import LiveClient
 
     stop = threading.Event()
@@ -64,16 +66,20 @@ def client_main(url: str) -> int:
         except OSError:
             time.sleep(0.1)
     subscribed: set[str] = set()
-    while not stop.is_set():
-        fresh = client.subscribe()  # channels are advertised as their first message is published
+    while client is not None and not stop.is_set():
+        try:
+            fresh = client.subscribe()  # channels are advertised as their first message is published
+        except ConnectionClosed:  # the run ended (or the view let a stopped client go): report what came
+            break
         if fresh and not subscribed:
             print("subscribed", flush=True)  # the benchmark waits for this line
         subscribed.update(fresh)
         stop.wait(0.2)
-    counts = dict(client.counts)
+    counts = dict(client.counts) if client is not None else {}
     print(json.dumps({"topics": len(subscribed), "messages": sum(counts.values()), "cpu_s": time.process_time(),
                       "counts": counts}), flush=True)  # fmt: skip
-    client.close()
+    if client is not None:
+        client.close()
     return 0
 
 

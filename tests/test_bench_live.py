@@ -16,7 +16,7 @@ BENCH = Path(__file__).resolve().parents[1] / "bench" / "live.py"
 @pytest.mark.timeout(600)
 def test_bench_live_tiny(tmp_path):
     out = tmp_path / "live.json"
-    done = subprocess.run([sys.executable, str(BENCH), "--duration", "3", "--clients", "2", "--pause", "1",
+    done = subprocess.run([sys.executable, str(BENCH), "--duration", "15", "--clients", "2", "--pause", "1",
                            "--json", str(out)], capture_output=True, text=True, timeout=540)  # fmt: skip
     assert done.returncode in (0, 1), done.stderr[-2000:]
     figures = json.loads(out.read_text())
@@ -26,9 +26,11 @@ def test_bench_live_tiny(tmp_path):
         assert isinstance(run["rtf"], float) and math.isfinite(run["rtf"]) and run["rtf"] > 0, run["kind"]
         assert run["loss"]["lost"] == run["loss"]["lost_steps"] == run["loss"]["write_errors"] == 0, run["loss"]
     assert [r["clients"] for r in runs.values()] == [0, 2, 1]
-    assert all(c["messages"] > 0 and c["topics"] > 10 for r in runs.values() for c in r["received"])
+    assert verdicts["clients_subscribed"], {k: r["ready"] for k, r in runs.items()}
+    received = {k: [(c["messages"], c["topics"]) for c in r["received"]] for k, r in runs.items()}
+    assert all(m > 0 and topics > 10 for got in received.values() for m, topics in got), received
     assert runs["paused"]["stopped_s"] >= 0.9 or runs["paused"]["ended_while_stopped"]
-    assert verdicts["metrics_equal"] and verdicts["no_frame_lost"] and verdicts["clients_subscribed"]
+    assert verdicts["metrics_equal"] and verdicts["no_frame_lost"]
     # the real-time factor's 5 % is a wall-clock claim on a shared machine: reported, and the exit status says it
     assert verdicts["rtf_ratio"] == pytest.approx(runs["clients"]["rtf"] / runs["none"]["rtf"])
     assert (done.returncode == 0) == verdicts["rtf_within_5pct"]
