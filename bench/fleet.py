@@ -18,16 +18,14 @@ import argparse
 import json
 import os
 import re
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "bench"))
 
-from lockstep_line import HELI_SITL, CpuSampler, load  # noqa: E402 - the same sampler and load figure
+from lockstep_line import HELI_SITL, load, sampled_run  # noqa: E402 - the same sampled run and load figure
 
 COUNTER = re.compile(r"([\d.]+) (\w+)")
 
@@ -48,16 +46,9 @@ def run_fleet(n: int, duration: float, tmp: Path, pin: bool = True) -> dict:
     log, mjson = tmp / f"fleet-{n}.mcap", tmp / f"fleet-{n}.json"
     cmd = [*HELI_SITL, "run", "--scenario", "paper", "--vehicles", str(n), "--duration", repr(duration),
            "--log", str(log), "--metrics-json", str(mjson), *([] if pin else ["--no-pin"])]  # fmt: skip
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    t0 = time.monotonic()
-    with subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env) as proc:
-        sampler = CpuSampler(proc.pid)
-        while proc.poll() is None:
-            sampler.sample()
-            time.sleep(0.05)
-        stdout, stderr = proc.communicate()
-    world = world_counters(stdout)
-    out = {"vehicles": n, "exit": proc.returncode, "command_to_summary_s": round(time.monotonic() - t0, 1),
+    done, sampler, wall = sampled_run(cmd)
+    world = world_counters(done.stdout)
+    out = {"vehicles": n, "exit": done.returncode, "command_to_summary_s": round(wall, 1),
            "rtf": world.get("rtf"), "vehicle_s_per_wall_s": world.get("vehicle_s_per_wall_s"),
            "frames": world.get("frames"), "wall_s": world.get("wall_s"),
            "sim_main_thread_us_per_frame": world.get("cpu_us_per_frame"), "load": load()}  # fmt: skip
@@ -67,8 +58,8 @@ def run_fleet(n: int, duration: float, tmp: Path, pin: bool = True) -> dict:
         pilots = cpu.get("autopilot", {})
         out["autopilot_us_per_vehicle_frame"] = round((pilots.get("main_us", 0.0) + pilots.get("threads_us", 0.0))
                                                       / n, 1)  # fmt: skip
-    if proc.returncode != 0:
-        out["stderr"] = stderr[-2000:]
+    if done.returncode != 0:
+        out["stderr"] = done.stderr[-2000:]
     return out
 
 

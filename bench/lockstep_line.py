@@ -299,14 +299,9 @@ class CpuSampler:
         return out
 
 
-def run_job(line: str, duration: float | None, tmp: Path, tag: str, pin: bool = True) -> dict:
-    """``heli-sitl run --scenario paper --line LINE`` as a user types it: its figures and metrics."""
-    log, mjson = tmp / f"{tag}.mcap", tmp / f"{tag}.json"
-    cmd = [*HELI_SITL, "run", "--scenario", "paper", "--line", line, "--log", str(log), "--metrics-json", str(mjson)]
-    if not pin:
-        cmd.append("--no-pin")
-    if duration is not None:
-        cmd += ["--duration", repr(duration)]
+def sampled_run(cmd: list[str]) -> tuple[subprocess.CompletedProcess, CpuSampler, float]:
+    """Run ``cmd`` from the repository with its processes' CPU sampled from /proc (every 50 ms) as it runs:
+    (what it did, the sampler, wall seconds from the command to its exit)."""
     t0 = time.monotonic()
     env = dict(os.environ, PYTHONPATH=str(REPO))
     with subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env) as proc:
@@ -315,8 +310,18 @@ def run_job(line: str, duration: float | None, tmp: Path, tag: str, pin: bool = 
             sampler.sample()
             time.sleep(0.05)
         stdout, stderr = proc.communicate()
-    done = subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr)
-    wall = time.monotonic() - t0
+    return subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr), sampler, time.monotonic() - t0
+
+
+def run_job(line: str, duration: float | None, tmp: Path, tag: str, pin: bool = True) -> dict:
+    """``heli-sitl run --scenario paper --line LINE`` as a user types it: its figures and metrics."""
+    log, mjson = tmp / f"{tag}.mcap", tmp / f"{tag}.json"
+    cmd = [*HELI_SITL, "run", "--scenario", "paper", "--line", line, "--log", str(log), "--metrics-json", str(mjson)]
+    if not pin:
+        cmd.append("--no-pin")
+    if duration is not None:
+        cmd += ["--duration", repr(duration)]
+    done, sampler, wall = sampled_run(cmd)
     achieved = re.search(r"achieved x([\d.]+) real time(?:, (\w+) lockstep line)?", done.stdout)
     sim = re.search(r"heli-sim: (.*)", done.stdout)
     counters = {k: float(v) for v, k in re.findall(r"([\d.]+) (\w+)", sim.group(1))} if sim else {}

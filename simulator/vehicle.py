@@ -1,8 +1,10 @@
-"""One vehicle's side of the lockstep: :class:`Simulator` (its plant, noise stream, lockstep line and clock).
+"""One vehicle's side of the lockstep: :class:`Simulator` (its plant, noise stream, lockstep line and counters).
 
 ``heli-sim`` (:mod:`simulator.process`, whose docstring says how a vehicle behaves: lockstep, the line, lost
-samples, real time, fault injection, authority) flies one; :mod:`simulator.world` steps several on one clock.
-Both import it from here, so neither imports the other's command line.
+samples, real time, fault injection, authority) flies one; :mod:`simulator.world` several on one clock. Both
+through the one frame loop, :func:`simulator.frame_loop.fly` (one vehicle is a world of one), which calls the
+per-frame API here: :meth:`Simulator.begin`, ``housekeeping``, ``send_state``, ``take_answer``, ``advance``,
+``publish_rates``, ``summarise``, ``flush``.
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ from helisitl.transport.lockstep import LockstepRequester
 from . import params as params_mod
 from .dynamics import STATE_SIZE, step_into, truth_into
 from .dynamics import lost as vehicle_lost
-from .pacing import CATCH_UP_S, RTF_WINDOW_S, Pacer, RateMeter  # noqa: F401 - the pacing's constants, also here
+from .frame_loop import SilentAutopilot, VehicleLost, fly
+from .pacing import CATCH_UP_S, RTF_WINDOW_S  # noqa: F401 - the pacing's constants, also here
 
 NOISE_BLOCK = 4096
 LINE_LINK_MIN_S = 10.0  # wall seconds the lockstep line gets to link once the autopilot beats
@@ -89,14 +92,6 @@ def advance_frame(x, cmd, t, plant, truth, with_truth, k0, n, dt_us, draws, row0
     return done
 
 
-class SilentAutopilot(RuntimeError):
-    pass
-
-
-class VehicleLost(RuntimeError):
-    """The state left the simulated world (non-finite or more than 1 km out): the run ends here."""
-
-
 class Simulator:
     """``sc``: the parsed scenario (:class:`helisitl.core.scenario.ScenarioData`); the plant's
     parameters are built from it unless ``plant`` is given."""
@@ -127,7 +122,8 @@ class Simulator:
         self.lockstep = None  # the lockstep line's requesting end: opened once the autopilot is there (_open_line)
         # every sender's commands, looked at only to count the others' (nothing from here is applied)
         self._any_controls = bus.subscribe_frames("HIL_ACTUATOR_CONTROLS", capacity=FOREIGN_CAPACITY, lossy=True)
-        self._known_controls = {bus.key("HIL_ACTUATOR_CONTROLS", bus.sysid, AUTOPILOT_COMPID)}  # (+ a world's)
+        # the senders whose commands are no foreign ones: our autopilot (and, in a world, the others' own)
+        self.known_controls = {bus.key("HIL_ACTUATOR_CONTROLS", bus.sysid, AUTOPILOT_COMPID)}
         self._pack_state = bus.packer("ODOMETRY")
         self._pack_clock, self._put_clock = bus.packer("SYSTEM_TIME"), bus.frame_publisher("SYSTEM_TIME")
         self._state_batch = bus.batcher("ODOMETRY")
@@ -153,23 +149,47 @@ class Simulator:
         state_to_odometry(self.x, self.fields)
         round_float32(self.fields)
 
-    def _publish_state(self, t_us: int) -> bool:
+    # -- the per-frame API of the frame loop (simulator.frame_loop) ---------------------------------------
+    def begin(self) -> None:
+        """Before the first frame: the lockstep line (already, unless the autopilot was not waited for) and
+        the first frame's ODOMETRY fields (each frame's advance gives the next one's)."""
+        self._open_line()
+        state_to_odometry(self.x, self.fields)
+        round_float32(self.fields)
+        self.counters["wall_s"] = 0.0
+
+    def send_state(self, t_us: int) -> float | None:
         """Publish the state of this step (the lockstep re-sends it if need be: the same frame, so the log
-        has each state once); False when fault injection withholds it."""
+        has each state once); the wall time it went out (taken before the put: it may wake the autopilot,
+        which may run first), None when fault injection withholds it."""
+        sent = time.monotonic()
         dropped = self.drop_us is not None and self.drop_us[0] <= t_us < self.drop_us[1]
         if dropped:  # the clock instead, every frame (wire order: time_unix_usec, time_boot_ms)
             self._put_clock(self._pack_clock((t_us, t_us // 1000)))
-            return False
+            return None
         frame = self._pack_state(codec.odometry_values(t_us, self.fields))
         self._send_state(frame)
         self._state_batch.add(frame, t_us)
-        return True
+        return sent
 
-    def _flush_batches(self) -> None:
+    def take_answer(self, t_us: int, sent: float | None) -> None:
+        """Wait for the autopilot's answer to the state sent at wall time ``sent`` and fly it; without a state
+        (``sent`` None) or with none in time (``--deadline``), the last command stays."""
+        if sent is None:
+            self.counters["withheld"] += 1  # no state went out: nothing to answer, the command is held
+            return
+        waited = time.monotonic()
+        command = self._await_answer(t_us, sent)
+        if command is not None:
+            self._apply(command)
+        self.wait_s += time.monotonic() - waited
+
+    def flush(self) -> None:
+        """The log batches of the last frames (or of those up to the loss of the vehicle)."""
         self._state_batch.flush()
         self._truth_batch.flush()
 
-    def _housekeeping(self, t_us: int) -> bool:
+    def housekeeping(self, t_us: int) -> bool:
         """SYSTEM_TIME and HEARTBEAT at the first frame at or after their period; True on a new second."""
         if t_us >= self.next_system_time_us:
             self.next_system_time_us = (t_us // SYSTEM_TIME_PERIOD_US + 1) * SYSTEM_TIME_PERIOD_US
@@ -184,7 +204,7 @@ class Simulator:
 
     def count_foreign_commands(self) -> int:
         """Count (and log the first of) the actuator commands other senders published since the last look."""
-        foreign = [key for key, _ in self._any_controls.drain_raw() if key not in self._known_controls]
+        foreign = [key for key, _ in self._any_controls.drain_raw() if key not in self.known_controls]
         if foreign and not self.counters["foreign_commands"]:
             self.bus.log(f"dropping HIL_ACTUATOR_CONTROLS from {foreign[0]}: not this vehicle's autopilot", 30)
         self.counters["foreign_commands"] += len(foreign)
@@ -226,7 +246,7 @@ class Simulator:
         except zenoh.ZError:  # the session is closing
             pass
 
-    def _closed(self, t_us: int) -> SilentAutopilot:
+    def closed_error(self, t_us: int) -> SilentAutopilot:
         return SilentAutopilot(f"no actuator command for t = {t_us / 1e6:.3f} s: the autopilot closed the local "
                                f"lockstep line (it exited or died; run id {self.bus.run_id!r})")  # fmt: skip
 
@@ -270,23 +290,16 @@ class Simulator:
                 f"{self.bus.run_id!r}; --no-lockstep-lowlatency keeps the line on the main session)"
             )
 
-    def _report_rate(self, t_us: int, now: float) -> None:
-        """NAMED_VALUE_FLOAT rtf (live, over about a wall second) and rtf_run (since the start)."""
-        self._publish_rates(t_us, *self._rates.update(t_us, now))
-
-    def _publish_rates(self, t_us: int, live: float, run: float) -> None:
+    def publish_rates(self, t_us: int, live: float, run: float) -> None:
+        """NAMED_VALUE_FLOAT rtf (live, over about a wall second) and rtf_run (since the start), the held count
+        and which line the run flies on."""
         ms = t_us // 1000
         self.bus.publish(self.bus.mav.named_value_float_encode(ms, b"rtf", live))
         self.bus.publish(self.bus.mav.named_value_float_encode(ms, b"rtf_run", run))
         self.bus.publish(self.bus.mav.named_value_int_encode(ms, b"held", self.counters["held"]))
         self.bus.publish(self.bus.mav.named_value_int_encode(ms, b"line_local", int(self.bus.line_used == "local")))
 
-    def first_fields(self) -> None:
-        """The first frame's ODOMETRY fields (each frame's advance_frame gives the next one's)."""
-        state_to_odometry(self.x, self.fields)
-        round_float32(self.fields)
-
-    def _advance(self, k0: int, k_end: int, t_us: int) -> None:
+    def advance(self, k0: int, k_end: int, t_us: int) -> None:
         """The frame's truth, then the plant sub-steps k0..k_end-1 at its dt holding the frame's command
         (compiled); VehicleLost when the state leaves the simulated world."""
         x, k, t, dt_us = self.x, k0, t_us * 1e-6, self.sc.dt_us
@@ -300,52 +313,13 @@ class Simulator:
             k += abs(done)
             self.counters["steps"] = k
             if done < 0:
-                raise VehicleLost(f"vehicle lost at t = {k * self.sc.dt:.3f} s (state {np.round(x[:3], 1)})")
+                where = f"state {np.round(x[:3], 1)}; system {self.bus.sysid}"  # (logseries.vehicle_lost reads it)
+                raise VehicleLost(f"vehicle lost at t = {k * self.sc.dt:.3f} s ({where})", self.bus.sysid)
+        self.counters["frames"] += 1
 
     def run(self, duration: float, progress=None) -> dict:
-        try:
-            return self._run(duration, progress)
-        except busmod.LineClosed:
-            raise self._closed(self.counters["steps"] * self.sc.dt_us) from None
-        finally:
-            self._flush_batches()  # the last frames (or those up to the loss of the vehicle)
-
-    def _run(self, duration: float, progress) -> dict:
-        self._open_line()  # (already, unless the autopilot was not waited for)
-        sc = self.sc
-        n = int(round(duration / sc.dt))
-        every = sc.control_every
-        dt_us, counters = sc.dt_us, self.counters
-        wall0, cpu0 = time.monotonic(), time.thread_time()
-        self._rates = RateMeter(wall0)
-        pacer = None if self.speed is None else Pacer(self.speed, wall0)
-        counters["wall_s"] = 0.0
-        self.first_fields()
-        for k0 in range(0, n, every):
-            t_us = k0 * dt_us
-            t = t_us * 1e-6
-            if self._housekeeping(t_us) and k0 > 0:
-                self._report_rate(t_us, time.monotonic())
-            sent = time.monotonic()  # before the put: it may wake the autopilot, which may run first
-            if self._publish_state(t_us):
-                waited = time.monotonic()
-                command = self._await_answer(t_us, sent)  # None: held (--deadline), the last command stays
-                if command is not None:
-                    self._apply(command)
-                self.wait_s += time.monotonic() - waited
-            else:
-                counters["withheld"] += 1  # no state went out: nothing to answer, the command is held
-            self._advance(k0, min(n, k0 + every), t_us)
-            counters["frames"] += 1
-            if pacer is not None:  # the frame ending at simulated time t_end is not done before t_end/speed
-                sleep_s = pacer.sleep_s(counters["steps"] * dt_us * 1e-6, time.monotonic())
-                if sleep_s > 0:
-                    time.sleep(sleep_s)
-            if progress is not None and k0 % 1000 < every:
-                progress(t)
-        self.summarise(time.monotonic() - wall0, time.thread_time() - cpu0)
-        self._report_rate(counters["steps"] * dt_us, time.monotonic())
-        return counters
+        """Fly this vehicle alone (a world of one) for ``duration`` simulated seconds; returns its counters."""
+        return fly([self], duration, self.speed, progress)[0][self.bus.sysid]
 
     def summarise(self, wall: float, cpu_s: float) -> dict:
         """The counters at the end of a run of ``wall`` seconds that took ``cpu_s`` of the stepping thread."""

@@ -5,8 +5,9 @@ offset, :func:`helisitl.core.fleet.for_vehicle`), its noise stream (``default_rn
 :mod:`helisitl.core.fleet`), its bus session with its system id (so its ODOMETRY, HELI_SIM_TRUTH, HEARTBEAT,
 SYSTEM_TIME go out on ``<sysid>/<SIM_COMPID>/mav/...`` keys exactly as a solo simulator's do, and the recorder, the
 bridge and ``gcs.Fleet`` see N vehicles as with N independent pairs) and its lockstep line to its own autopilot
-(``--line`` as for one vehicle). The world owns the clock: at each control frame it publishes all N states, then
-waits for all N answers, then advances all N plants; so no vehicle runs ahead of another, and each one sees
+(``--line`` as for one vehicle). The world owns the clock (the one frame loop, :mod:`simulator.frame_loop`, which
+flies a solo vehicle as a world of one): at each control frame it publishes all N states, then waits for all N
+answers, then advances all N plants; so no vehicle runs ahead of another, and each one sees
 the same sequence of states, commands and noise rows as its solo run (``heli-sim --sysid K`` with that vehicle's
 seed and scenario): the world adds no cross-talk.
 
@@ -21,15 +22,14 @@ the world's (frames, wall seconds, rtf, vehicle-seconds per wall second, the ste
 from __future__ import annotations
 
 import sys
-import time
 
 from helisitl.core import fleet as fleet_mod
 from helisitl.protocol.constants import EXIT_LOST, SIM_COMPID
 from helisitl.transport import bus as busmod
 from helisitl.transport.local_line import pin_main_thread
 
-from .pacing import Pacer, RateMeter
-from .vehicle import SilentAutopilot, Simulator, VehicleLost
+from .frame_loop import SilentAutopilot, VehicleLost, fly
+from .vehicle import Simulator
 
 
 class World:
@@ -42,9 +42,9 @@ class World:
         if len(rates) != 1:
             raise ValueError(f"the vehicles of one world share the plant step and control rate, got {rates}")
         self.sims, self.speed = sims, speed
-        keys = {key for s in sims for key in s._known_controls}
+        keys = {key for s in sims for key in s.known_controls}
         for sim in sims:  # the world's own autopilots are no foreign senders to each other's plants
-            sim._known_controls = set(keys)
+            sim.known_controls = set(keys)
         self.summary: dict = {}
         self.lost: Simulator | None = None  # the vehicle whose loss ended the run
 
@@ -58,87 +58,15 @@ class World:
             sim.wait_for_autopilot(timeout_s)
 
     def run(self, duration: float, progress=None) -> dict:
-        """Fly the world for ``duration`` simulated seconds; returns {sysid: counters, "world": summary}."""
+        """Fly the world for ``duration`` simulated seconds (the one frame loop, :func:`simulator.frame_loop.fly`);
+        returns {sysid: counters, "world": summary}."""
         try:
-            return self._run(duration, progress)
-        finally:
-            for sim in self.sims:
-                sim._flush_batches()
-
-    def _report(self, rates: RateMeter, t_us: int, now: float) -> None:
-        live, run = rates.update(t_us, now)
-        for sim in self.sims:
-            sim._publish_rates(t_us, live, run)
-
-    def _run(self, duration: float, progress) -> dict:
-        sims = self.sims
-        sc = sims[0].sc
-        n, every, dt_us = int(round(duration / sc.dt)), sc.control_every, sc.dt_us
-        for sim in sims:
-            sim._open_line()
-            sim.first_fields()
-            sim.counters["wall_s"] = 0.0
-        wall0, cpu0 = time.monotonic(), time.thread_time()
-        rates = RateMeter(wall0)
-        pacer = None if self.speed is None else Pacer(self.speed, wall0)
-        frames = 0
-        for k0 in range(0, n, every):
-            t_us = k0 * dt_us
-            second = [sim._housekeeping(t_us) for sim in sims]  # (every vehicle's clock is the world's)
-            if second[0] and k0 > 0:
-                self._report(rates, t_us, time.monotonic())
-            sent = [self._publish(sim, t_us) for sim in sims]  # all N states first ...
-            for sim, at in zip(sims, sent, strict=True):  # ... then all N answers
-                if at is None:
-                    sim.counters["withheld"] += 1  # no state went out: nothing to answer, the command is held
-                    continue
-                waited = time.monotonic()
-                command = self._await(sim, t_us, at)  # None: held (--deadline), the last command stays
-                if command is not None:
-                    sim._apply(command)
-                sim.wait_s += time.monotonic() - waited
-            k_end = min(n, k0 + every)
-            for sim in sims:  # ... then all N plants, each through its own noise
-                try:
-                    sim._advance(k0, k_end, t_us)
-                except VehicleLost:
-                    self.lost = sim
-                    raise
-                sim.counters["frames"] += 1
-            frames += 1
-            if pacer is not None:  # the frame ending at simulated time t_end is not done before t_end/speed
-                sleep_s = pacer.sleep_s(k_end * dt_us * 1e-6, time.monotonic())
-                if sleep_s > 0:
-                    time.sleep(sleep_s)
-            if progress is not None and k0 % 1000 < every:
-                progress(t_us * 1e-6)
-        wall, cpu_s = time.monotonic() - wall0, time.thread_time() - cpu0
-        out = {sim.bus.sysid: sim.summarise(wall, cpu_s) for sim in sims}
-        sim_s = sims[0].counters["steps"] * dt_us * 1e-6
-        self._report(rates, sims[0].counters["steps"] * dt_us, time.monotonic())
-        self.summary = {"vehicles": len(sims), "frames": frames, "wall_s": round(wall, 3),
-                        "rtf": round(sim_s / max(wall, 1e-9), 3),
-                        "vehicle_s_per_wall_s": round(len(sims) * sim_s / max(wall, 1e-9), 3),
-                        "cpu_us_per_frame": round(1e6 * cpu_s / max(frames, 1), 1)}  # fmt: skip
+            out, self.summary = fly(self.sims, duration, self.speed, progress)
+        except VehicleLost as exc:
+            self.lost = next((s for s in self.sims if s.bus.sysid == exc.sysid), None)
+            raise
         out["world"] = self.summary
         return out
-
-    @staticmethod
-    def _publish(sim: Simulator, t_us: int) -> float | None:
-        """The wall time the vehicle's state went out (before the put: it may wake the autopilot), None when
-        fault injection withheld it."""
-        sent = time.monotonic()
-        try:
-            return sent if sim._publish_state(t_us) else None
-        except busmod.LineClosed:
-            raise SilentAutopilot(f"vehicle {sim.bus.sysid}: {sim._closed(t_us)}") from None
-
-    @staticmethod
-    def _await(sim: Simulator, t_us: int, sent: float):
-        try:
-            return sim._await_answer(t_us, sent)
-        except busmod.LineClosed:
-            raise SilentAutopilot(f"vehicle {sim.bus.sysid}: {sim._closed(t_us)}") from None
 
 
 def summary_line(counters: dict) -> str:

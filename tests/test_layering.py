@@ -38,8 +38,8 @@ PACKAGES = ("simulator", "autopilot", "gcs", "helisitl")
 SIDES = ("simulator", "autopilot", "gcs")
 WIRE_LIBRARIES = {"pymavlink", "zenoh", "mcap"}
 # the process shells and the protocol-facing (sans-IO) services of each side; everything else there is core
-NOT_CORE = {"simulator.process", "simulator.vehicle", "simulator.world", "autopilot.process", "autopilot.mission",
-            "autopilot.references",
+NOT_CORE = {"simulator.process", "simulator.vehicle", "simulator.world", "simulator.frame_loop",
+            "autopilot.process", "autopilot.mission", "autopilot.references",
             "autopilot.commands", "autopilot.arming", "autopilot.services.mission",
             "autopilot.services.reference_table", "autopilot.services.commands", "autopilot.services.events",
             "autopilot.services.failsafes", "autopilot.services.parameter_protocol",

@@ -125,56 +125,89 @@ def test_each_vehicle_of_a_world_flies_as_its_solo_run(tmp_path):
     assert json.dumps(world["1"]) != json.dumps(world["2"])  # (their own noise and place: equal only to themselves)
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(180)
-def test_a_silent_autopilot_stops_the_whole_world_and_is_named(sitl, hover):
-    """Two vehicles on real buses in this process, their autopilots played by the test; the second stops
-    answering after frame 20: no vehicle advances past it, and the world's error names that vehicle's line."""
+def fly_world(sitl, scenarios: dict, frames: int, answers=lambda k, n: True):
+    """A world of ``scenarios`` ({sysid: parsed scenario}) on real buses in this process, its autopilots played
+    by the test (a hover thrust each frame, while ``answers(sysid, frames answered)``): (the simulators, the
+    world, the exception that ended its run or None)."""
     from helisitl.protocol import codec
     from helisitl.protocol import constants as c
     from helisitl.protocol.frames import FrameEncoder
     from helisitl.transport import bus as busmod
-    from simulator.process import SilentAutopilot, Simulator
+    from simulator.process import Simulator
     from simulator.world import World
 
     member = busmod.BusConfig.member(sitl.port)
-    quiet_after = 20
     with contextlib.ExitStack() as stack:
         stack.enter_context(sitl.bus())
         sims, pilots = [], []
-        for k in (1, 2):
+        for k, sc in scenarios.items():
             pilot = stack.enter_context(busmod.Bus(sitl.run_id, k, c.AUTOPILOT_COMPID, "autopilot", member))
             simbus = stack.enter_context(busmod.Bus(sitl.run_id, k, c.SIM_COMPID, "sim", member))
-            sims.append(Simulator(hover, k, simbus, resend_s=0.05, max_silent=4))
+            sims.append(Simulator(sc, k, simbus, resend_s=0.05, max_silent=4))
             states = pilot.subscribe_values("ODOMETRY", source=f"{k}/{c.SIM_COMPID}", lockstep=True)
             pack = FrameEncoder(k, c.AUTOPILOT_COMPID).packer("HIL_ACTUATOR_CONTROLS").pack
-            pilots.append((states, pack, pilot.lockstep_publisher("HIL_ACTUATOR_CONTROLS")))
+            pilots.append((k, states, pack, pilot.lockstep_publisher("HIL_ACTUATOR_CONTROLS")))
         for sim in sims:
             assert sim.bus.wait_for_lockstep_peer("ODOMETRY", 60)
-        world, failed = World(sims), []
+        world, ended = World(sims), []
 
-        def fly():
+        def run():
             try:
-                world.run(200 * hover.control_dt_us * 1e-6)
-            except SilentAutopilot as exc:
-                failed.append(str(exc))
+                world.run(frames * sims[0].sc.control_dt_us * 1e-6)
+            except Exception as exc:  # noqa: BLE001 - the test looks at what ended the run
+                ended.append(exc)
 
-        runner = threading.Thread(target=fly)
+        runner = threading.Thread(target=run)
         runner.start()
         hover_thrust = np.zeros(16)
         hover_thrust[0] = 0.22
-        answered = {1: 0, 2: 0}
+        answered = dict.fromkeys(scenarios, 0)
         while runner.is_alive():
-            for k, (states, pack, put) in zip((1, 2), pilots, strict=True):
+            for k, states, pack, put in pilots:
                 values = states.wait(0.01)
-                if values is None or (k == 2 and answered[2] >= quiet_after):
+                if values is None or not answers(k, answered[k]):
                     continue
                 answered[k] += 1
                 put(pack(codec.actuator_controls_values(values[codec.ODOMETRY_STAMP], hover_thrust, True)))
         runner.join(30)
-    assert failed and "autopilot 2/1" in failed[0], failed
+    return sims, world, (ended[0] if ended else None)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_a_silent_autopilot_stops_the_whole_world_and_is_named(sitl, hover):
+    """The second autopilot stops answering after frame 20: no vehicle advances past it, and the world's error
+    names that vehicle's line."""
+    from simulator.process import SilentAutopilot
+
+    quiet_after = 20
+    sims, _, ended = fly_world(sitl, {1: hover, 2: hover}, 200, lambda k, n: k == 1 or n < quiet_after)
+    assert isinstance(ended, SilentAutopilot) and "autopilot 2/1" in str(ended), ended
     assert [s.counters["frames"] for s in sims] == [quiet_after, quiet_after]  # simulated time stood for both
     assert sims[0].counters["resends"] == 0 and sims[1].counters["resends"] >= 4
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_a_lost_vehicle_ends_the_world_and_only_its_metrics_say_lost(sitl, hover):
+    """Vehicle 2 starts 999 m out at 25 m/s outwards: it leaves the simulated world (1 km) within 10 frames. The
+    world stops there; the loss names vehicle 2, and the log's lost line counts for vehicle 2 only (a world's
+    simulator logs every vehicle's lines under one name: the line names the system)."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from helisitl.logs.logseries import vehicle_lost
+    from simulator.vehicle import VehicleLost
+
+    x0 = hover.x0.copy()
+    x0[0], x0[3] = 999.0, 25.0
+    sims, world, ended = fly_world(sitl, {1: hover, 2: dataclasses.replace(hover, x0=x0)}, 200)
+    assert isinstance(ended, VehicleLost) and ended.sysid == 2 and world.lost is sims[1], ended
+    assert 0 < sims[0].counters["frames"] == sims[1].counters["frames"] + 1 < 15  # vehicle 1 flew that frame
+    log = SimpleNamespace(json={"/log/sim": [(0, {"message": str(ended)})]})
+    assert "system 2" in str(ended) and vehicle_lost(log, 2) and not vehicle_lost(log, 1) and vehicle_lost(log)
+    older = SimpleNamespace(json={"/log/sim": [(0, {"message": "vehicle lost at t = 1.000 s (state [0 0 0])"})]})
+    assert vehicle_lost(older, 1) and vehicle_lost(older, 2)  # a line naming no system: any vehicle's
 
 
 def test_a_world_plan_has_one_simulator_and_an_autopilot_per_vehicle(tmp_path):

@@ -15,12 +15,14 @@ a 180 s log scores in about a second of CPU.
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 
 from . import logread
 from .logread import LogError
 
+LOST_SYSTEM = re.compile(r"; system (\d+)\)")  # how the simulator's "vehicle lost" line names the vehicle
 NAMES = ("ODOMETRY", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HELI_SIM_TRUTH", "HIL_ACTUATOR_CONTROLS")
 ODOMETRY_FIELDS = ("x", "y", "z", "q", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed")
 POS_FIELDS = ("pos_d", "pos_c", "pos_r", "bound_low", "bound_up", "z1", "z2", "d1_hat", "fls1")
@@ -189,14 +191,23 @@ def load(path, extra: bool = False, sysid: int | None = None) -> tuple[dict, log
     series = series_from_contents(log, thrust, torque, dt, extra=extra)
     if len(series["t"]) == 0:
         raise LogError(f"{path}: no step has all of {', '.join(NAMES)}")
-    series["lost"] = vehicle_lost(log)
+    series["lost"] = vehicle_lost(log, sysid)
     series["thrust_fullscale"], series["torque_fullscale"] = thrust, torque
     return series, log
 
 
-def vehicle_lost(log: logread.Log) -> bool:
-    """The simulator's log line when it stops on a lost vehicle (simulator/process.py, VehicleLost)."""
+def vehicle_lost(log: logread.Log, sysid: int | None = None) -> bool:
+    """The simulator's log line when it stops on a lost vehicle (simulator/vehicle.py, VehicleLost): of vehicle
+    ``sysid`` when the line names its system (a world's simulator logs every vehicle's lines under one name;
+    a line naming no system, as older logs' do, is any vehicle's)."""
     for topic, entries in log.json.items():
-        if topic.startswith("/log/") and any("vehicle lost" in str(e.get("message", "")) for _t, e in entries):
-            return True
+        if not topic.startswith("/log/"):
+            continue
+        for _t, e in entries:
+            message = str(e.get("message", ""))
+            if "vehicle lost" not in message:
+                continue
+            named = LOST_SYSTEM.search(message)
+            if sysid is None or named is None or int(named.group(1)) == sysid:
+                return True
     return False
