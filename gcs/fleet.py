@@ -142,12 +142,13 @@ class Fleet:
 
     @classmethod
     def connect(cls, url: str = "zenoh", *, extra: tuple = (), **vehicle_kw) -> Fleet:
-        """A fleet on the bus of a run (``zenoh[:RUN_ID[@ENDPOINT]]``) or a mavutil URL (one UDP port)."""
+        """A fleet on the bus of a run (``zenoh[:RUN_ID[@ENDPOINT]][?mode=client]``) or a mavutil URL (one UDP
+        port)."""
         parsed = parse_url(url)
         if parsed is None:
             shared = SharedLink(url)
             return cls(shared.view, shared, closing=(shared,), **vehicle_kw)
-        bus = open_bus(parsed[1], parsed[2])
+        bus = open_bus(parsed[1], parsed[2], parsed[3])
         return cls.on_bus(bus, extra=extra, closing=(bus,), **vehicle_kw)
 
     @classmethod

@@ -4,8 +4,14 @@ Both transports offer the same three calls: ``send(msg)``, ``poll()`` (every mes
 arrived since the last poll, oldest first, never blocking) and ``close()``, plus ``mav`` for
 the ``*_encode`` helpers of the heli dialect. URLs:
 
-    zenoh[:RUN_ID[@ENDPOINT]]   the bus of a run, e.g. ``zenoh:demo@tcp/127.0.0.1:7447``
-                                (defaults: run id ``default``, endpoint ``tcp/127.0.0.1:7447``)
+    zenoh[:RUN_ID[@ENDPOINT]][?mode=client]
+                                the bus of a run, e.g. ``zenoh:demo@tcp/127.0.0.1:7447``
+                                (defaults: run id ``default``, endpoint ``tcp/127.0.0.1:7447``). As a
+                                peer (the default) the station also listens on loopback so that the
+                                run's other peers link to it; ``?mode=client`` makes it a zenoh client
+                                of the endpoint only, listening nowhere: a station on another host
+                                behind a firewall, or one that must open no port (everything it hears
+                                and sends goes through the endpoint's session)
     udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, ...   a mavutil connection string, e.g. the
                                 UDP bridge of ``heli-sitl run --udp udpin:127.0.0.1:14550``
                                 is reached with ``udpout:127.0.0.1:14550``
@@ -144,8 +150,8 @@ class BusTransport:
 
     @classmethod
     def open(cls, run_id: str = DEFAULT_RUN_ID, endpoint: str = DEFAULT_ENDPOINT, target_system: int = 1,
-             extra: tuple = ()) -> BusTransport:  # fmt: skip
-        return cls(open_bus(run_id, endpoint), target_system, extra, own_bus=True)
+             extra: tuple = (), mode: str = "peer") -> BusTransport:  # fmt: skip
+        return cls(open_bus(run_id, endpoint, mode), target_system, extra, own_bus=True)
 
     def send(self, msg) -> None:
         self.bus.publish(msg)
@@ -165,11 +171,15 @@ class BusTransport:
             self.bus.close()
 
 
-def open_bus(run_id: str = DEFAULT_RUN_ID, endpoint: str = DEFAULT_ENDPOINT):
-    """A ground station's session on a run's bus (system GCS_SYSID), connected to ``endpoint``."""
+def open_bus(run_id: str = DEFAULT_RUN_ID, endpoint: str = DEFAULT_ENDPOINT, mode: str = "peer"):
+    """A ground station's session on a run's bus (system GCS_SYSID), connected to ``endpoint``: a peer that
+    also listens on loopback (the other peers link to it), or (``mode="client"``) a client listening nowhere."""
     from helisitl.transport import bus as busmod
 
-    config = busmod.BusConfig(connect=(endpoint,))  # and listen, so that the other peers can link to us
+    if mode == "client":
+        config = busmod.BusConfig(mode="client", connect=(endpoint,), listen=())
+    else:
+        config = busmod.BusConfig(connect=(endpoint,))  # and listen, so that the other peers can link to us
     return busmod.Bus(run_id, GCS_SYSID, GCS_COMPID, f"gcs-{uuid.uuid4().hex[:6]}", config)
 
 
@@ -216,17 +226,28 @@ def _bind_stable_port(sock, url: str) -> None:
         pass
 
 
-def parse_url(url: str) -> tuple[str, str, str] | None:
-    """('zenoh', run_id, endpoint) for a bus URL, None for a mavutil string."""
-    if url != "zenoh" and not url.startswith("zenoh:"):
+ZENOH_MODES = ("peer", "client")
+
+
+def parse_url(url: str) -> tuple[str, str, str, str] | None:
+    """('zenoh', run_id, endpoint, mode) for a bus URL, None for a mavutil string; ValueError naming what is
+    wrong in a bus URL's query."""
+    if url != "zenoh" and not url.startswith(("zenoh:", "zenoh?")):
         return None
-    rest = url[len("zenoh:") :] if url.startswith("zenoh:") else ""
+    rest = url[len("zenoh") :].removeprefix(":")
+    rest, _, query = rest.partition("?")
+    mode = "peer"
+    for item in filter(None, query.split("&")):
+        key, _, value = item.partition("=")
+        if key != "mode" or value not in ZENOH_MODES:
+            raise ValueError(f"bus URL {url!r}: unknown option {item!r} (the one option is mode=peer|client)")
+        mode = value
     run_id, _, endpoint = rest.partition("@")
-    return "zenoh", run_id or DEFAULT_RUN_ID, endpoint or DEFAULT_ENDPOINT
+    return "zenoh", run_id or DEFAULT_RUN_ID, endpoint or DEFAULT_ENDPOINT, mode
 
 
 def connect(url: str, target_system: int = 1, extra: tuple = ()):
     parsed = parse_url(url)
     if parsed is not None:
-        return BusTransport.open(parsed[1], parsed[2], target_system, extra)
+        return BusTransport.open(parsed[1], parsed[2], target_system, extra, mode=parsed[3])
     return MavutilTransport(url)

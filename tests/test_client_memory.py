@@ -58,38 +58,3 @@ def test_a_station_trims_as_it_polls():
     vehicle._trimmer.every_s, vehicle._trimmer._next = 0.0, 0.0
     vehicle.pump()
     assert vehicle._trimmer.trims == (0 if memory._TRIM is None else 1)
-
-
-MMAP_PROBE = """
-import ctypes, ctypes.util, sys
-from helisitl.transport import memory
-
-class MallInfo2(ctypes.Structure):
-    _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
-                                                     "fsmblks", "uordblks", "fordblks", "keepcost")]
-libc = ctypes.CDLL(ctypes.util.find_library("c"))
-libc.mallinfo2.restype = MallInfo2
-libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
-libc.free.argtypes = [ctypes.c_void_p]
-if sys.argv[1] == "fixed":
-    assert memory.fix_mmap_threshold()
-libc.free(libc.malloc(8 << 20))  # an 8 MB chunk buffer, mmap'd and freed: glibc raises its threshold to 8 MB
-before = libc.mallinfo2().hblks
-block = libc.malloc(1 << 20)  # the next 1 MB buffer
-print(libc.mallinfo2().hblks - before)
-libc.free(block)
-"""
-
-
-@glibc
-@pytest.mark.skipif(not hasattr(ctypes.CDLL(ctypes.util.find_library("c")), "mallinfo2"), reason="glibc < 2.33")
-@pytest.mark.parametrize(("how", "mapped"), [("default", 0), ("fixed", 1)])
-def test_the_fixed_threshold_keeps_large_buffers_out_of_the_heap(how, mapped):
-    """glibc's default raises its mmap threshold to the size of a freed mmap'd block, after which 1 MB buffers
-    come from the heap (and fragment it: the recorder's wander); with the threshold fixed they stay mmap'd."""
-    import subprocess
-    import sys
-
-    probe = subprocess.run([sys.executable, "-c", MMAP_PROBE, how], capture_output=True, text=True, timeout=60)
-    assert probe.returncode == 0, probe.stderr
-    assert int(probe.stdout) == mapped

@@ -12,7 +12,7 @@ import pytest
 from fakes import start_hover_flight
 
 from gcs import MissionItem, Refused, TimedOut, Vehicle, missionfile
-from gcs.transport import MavutilTransport
+from gcs.transport import MavutilTransport, parse_url
 from helisitl.protocol import dialect
 from helisitl.protocol.constants import AUTOPILOT_COMPID, CMD_ARM_DISARM, MISSION_RESULT_NAMES
 from helisitl.protocol.constants import HELI_RESULT_INVERTED as INVERTED
@@ -59,6 +59,56 @@ def test_cli_mission_upload_download_and_clear_over_the_bus(station, tmp_path):
     assert square.returncode == 0 and "5 items accepted" in square.stdout, square.stderr
     cleared = gcs(bus_url, "mission", "clear")
     assert cleared.returncode == 0 and cleared.stdout.strip() == "mission clear: accepted"
+
+
+@pytest.mark.timeout(180)
+def test_cli_as_a_zenoh_client_of_the_run_listens_nowhere_and_is_answered(station):
+    """``?mode=client``: the station's session connects to the run's endpoint and opens no port of its own
+    (a station behind a firewall); the vehicle still answers it, through that endpoint's session."""
+    bus_url, _, _ = station
+    client_url = bus_url + "?mode=client"
+    up = gcs(client_url, "mission", "upload", str(EXAMPLES / "square_local.txt"))
+    assert up.returncode == 0 and "5 items accepted" in up.stdout, up.stderr
+    from gcs.transport import open_bus
+
+    before = _listening_here()
+    with open_bus(*parse_url(bus_url)[1:]):  # a peer station listens (on loopback: the run's peers link to it)
+        assert len(_listening_here() - before) == 1
+    with open_bus(*parse_url(client_url)[1:]) as bus:
+        assert bus.config.mode == "client" and _listening_here() == before  # no port opened
+    cleared = gcs(client_url, "mission", "clear")
+    assert cleared.returncode == 0 and cleared.stdout.strip() == "mission clear: accepted"
+
+
+def _listening_here() -> set[int]:
+    """The inodes of this process's listening TCP sockets (/proc/net/tcp state 0A, against its fds)."""
+    import os
+
+    listening = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with open(table) as f:
+            next(f)
+            listening |= {int(cols[9]) for cols in map(str.split, f) if cols[3] == "0A"}
+    ours = set()
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            target = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            ours.add(int(target[8:-1]))
+    return ours & listening
+
+
+def test_bus_urls_say_run_endpoint_and_mode():
+    assert parse_url("zenoh") == ("zenoh", "default", "tcp/127.0.0.1:7447", "peer")
+    assert parse_url("zenoh:demo@tcp/10.0.0.2:7447?mode=client") == ("zenoh", "demo", "tcp/10.0.0.2:7447", "client")
+    assert parse_url("zenoh?mode=peer") == ("zenoh", "default", "tcp/127.0.0.1:7447", "peer")
+    assert parse_url("udpout:127.0.0.1:14550") is None
+    for bad in ("zenoh:demo?mode=router", "zenoh:demo?speed=2"):
+        with pytest.raises(ValueError, match="mode=peer|client"):
+            parse_url(bad)
+    assert gcs("zenoh:demo?mode=router", "mode", "hold").returncode == 2  # a usage error, said
 
 
 @pytest.mark.timeout(180)

@@ -57,7 +57,7 @@ import time
 from pathlib import Path
 
 from helisitl.transport.bus import Bus, BusConfig, FrameSubscription, run_key
-from helisitl.transport.memory import Trimmer, fix_mmap_threshold
+from helisitl.transport.memory import Trimmer
 
 # re-exported: the names callers import from here (the split modules hold them)
 from .channels import (  # noqa: F401
@@ -133,7 +133,6 @@ class Recorder:
         self._stop = threading.Event()
         self._watch = bus.watch_peers(name=stop_when_gone) if stop_when_gone else None
         self._trimmer = Trimmer()  # what a backlog took goes back to the system (helisitl.transport.memory)
-        fix_mmap_threshold()  # the chunk buffers mmap'd, not fragmenting the heap (helisitl.transport.memory)
         self._backlog = 0  # samples taken since the queue was last found empty
 
     @property

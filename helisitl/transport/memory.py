@@ -1,5 +1,4 @@
-"""Giving back the memory a backlog took: glibc's ``malloc_trim``, at most once per :data:`TRIM_EVERY_S`; and a
-fixed mmap threshold (:func:`fix_mmap_threshold`), so that large buffers do not fragment the heap.
+"""Giving back the memory a backlog took: glibc's ``malloc_trim``, at most once per :data:`TRIM_EVERY_S`.
 
 A long-lived reader of the bus (the recorder, a ground station left attached for hours) grows after a backlog
 on a loaded machine without holding more Python objects: zenoh's receive buffers and the samples queued for it
@@ -28,23 +27,6 @@ def _malloc_trim():
 
 
 _TRIM = _malloc_trim()
-M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter (malloc.h)
-MMAP_THRESHOLD = 256 * 1024  # bytes: blocks this large or larger are mmap'd, and go back to the system when freed
-
-
-def fix_mmap_threshold(threshold: int = MMAP_THRESHOLD) -> bool:
-    """Fix glibc's mmap threshold (``mallopt(M_MMAP_THRESHOLD)``), which it otherwise raises, up to 32 MB, to the
-    size of every mmap'd block freed: after that, a writer's chunk buffers (the recorder's MCAP chunks and their
-    compression, a few MB each, allocated and freed all run long) come from the heap's arenas, where they
-    fragment it and the process's RSS wanders (the recorder: 104-111 MB over a soak hour, no object held).
-    Fixed, such blocks are mmap'd and unmapped when freed. True when set (glibc)."""
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        return False
-    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
-    return bool(mallopt(M_MMAP_THRESHOLD, int(threshold)))
 
 
 class Trimmer:
