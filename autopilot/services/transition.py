@@ -1,29 +1,31 @@
 """Bumpless transfer between the sources of the desired point (sans-IO: the shell passes the time).
 
-The desired X, Y, Z, psi the law flies come from one source at a time: the reference table (mode trajectory),
-the held point (mode hold, taken again at every accepted hold request) or the mission's leg (mode mission).
-A switch from one to another would step the desired point by whatever lay between the two sources at that
-moment (the tracking error, a leg's progress), and the position loop answers a step with its whole authority:
-a ground station switching between trajectory and hold fifteen times a second (a fuzzer at the bridge,
-tests/test_fuzz_bridge.py) made the desired roll jump between 0 and 27 deg at every switch and swung the
-vehicle past its 20 deg roll bound.
+The desired X, Y, Z, psi the law flies come from one source at a time: the reference table (mode trajectory), the
+held point (mode hold, taken again at every accepted hold request) or the mission's leg (mode mission). A switch
+from one to another would step the desired point by whatever lay between the two sources at that moment (the
+tracking error, a leg's progress), and the position loop answers a step with its whole authority: a ground station
+switching between trajectory and hold fifteen times a second (a fuzzer at the bridge, tests/test_fuzz_bridge.py)
+made the desired roll jump between 0 and 27 deg at every switch and swung the vehicle past its 20 deg roll bound.
 
-So at a switch the desired point keeps its value: the new source's point plus an offset e0 (the last output
-minus the new source, at the switch) that dies away as
+So at a switch the desired point keeps its value: the new source's point plus an offset e0 (the last output minus
+the new source, at the switch) that dies away as
 
     e(tau) = e0 (1 + tau/T) exp(-tau/T)
 
-continuous, with zero rate at tau = 0 (the rate handed over is the new source's) and its largest acceleration
-|e0| / T^2 at the switch. T = max(T_MIN_S, sqrt(|e0| / a)) with the waypoint limits' acceleration for the
-position (|e0| the norm of the 3-vector offset) and their yaw acceleration for psi: a small offset is gone in
-about 4 T_MIN_S, a large one goes with an acceleration of at most ``a`` and a speed of at most
-sqrt(|e0| a) / e. A switch during a transition starts from the blended output, so a storm of switches moves
-the desired point no faster than one switch does. psi's offset is the plain difference of the two desired
-yaws, both inside the psi bounds: never wrapped, so that the blend never crosses +-180 deg.
+continuous, with zero rate at tau = 0 (the rate handed over is the new source's) and its largest acceleration |e0|
+/ T^2 at the switch. T = max(T_MIN_S, sqrt(|e0| / a)) with the waypoint limits' acceleration for the position (|e0|
+the norm of the 3-vector offset) and their yaw acceleration for psi: a small offset is gone in about 4 T_MIN_S, a
+large one goes with an acceleration of at most ``a`` and a speed of at most sqrt(|e0| a) / e. A switch during a
+transition starts from the blended output, so a storm of switches moves the desired point no faster than one switch
+does. psi's offset is the plain difference of the two desired yaws, both inside the psi bounds: never wrapped, so
+that the blend never crosses +-180 deg.
 
-A mission (re)started in flight begins at the last desired point already (:mod:`.mission_execution`); its
-offset is zero. The first step of a flight, and the first after the controller stood idle, take the source
-as it is: there is no previous output to keep.
+Hold is blended too, although its point is where the vehicle is: taken at once, it steps the position error to zero
+and the velocity demand with it (a vehicle moving at 0.47 m/s when a hold came was braked with a desired roll of 19
+deg, which rolled it to 11.7 deg); blended, the desired point goes from the one it was flying to back to the held
+point within the acceleration limit. A mission (re)started in flight begins at the last desired point already
+(:mod:`.mission_execution`); its offset is zero. The first step of a flight, and the first after the controller
+stood idle, take the source as it is: there is no previous output to keep.
 """
 
 from __future__ import annotations
