@@ -3,6 +3,7 @@ bit for bit to its solo run (no cross-talk through the shared clock, bus or reco
 
 import contextlib
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -258,3 +259,72 @@ def test_heli_sim_refuses_a_world_it_cannot_fly_before_joining_the_bus(args, pro
 
     assert process.main(["--run-id", "never", "--connect", "tcp/127.0.0.1:9", *args]) == 2
     assert problem in capsys.readouterr().err
+
+
+def _descendants(root: int) -> list[int]:
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+            except OSError:
+                continue
+            children.setdefault(int(stat.rpartition(")")[2].split()[1]), []).append(int(entry))
+    out, todo = [], [root]
+    while todo:
+        kids = children.get(todo.pop(), [])
+        out += kids
+        todo += kids
+    return out
+
+
+def _process_of(root: int, *words: str) -> int | None:
+    for pid in _descendants(root):
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if all(w.encode() in argv for w in words):
+            return pid
+    return None
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_a_killed_autopilot_of_a_real_world_stops_it_named_with_the_log_whole(tmp_path):
+    """``heli-sitl run --vehicles 2`` on real processes; autopilot 2 is SIGKILLed in flight: the run ends (not
+    hangs) with an error naming it, and the log is complete up to there with both vehicles' last states at the
+    same simulated time (the world never ran one ahead of the other)."""
+    import signal
+    import time
+
+    from fakes import decoded_frames
+
+    from helisitl.protocol.constants import SIM_COMPID
+
+    log = tmp_path / "world.mcap"
+    run = subprocess.Popen([sys.executable, "-m", "helisitl.run.cli", "run", "--vehicles", "2", "--duration", "600",
+                            "--speed", "2", "--log", str(log)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)  # fmt: skip
+    try:
+        deadline, pilot = time.monotonic() + 180, None
+        while time.monotonic() < deadline and run.poll() is None:  # flying: the simulator is there
+            pilot = _process_of(run.pid, "autopilot.process", "--sysid", "2")
+            if pilot is not None and _process_of(run.pid, "simulator.process") is not None:
+                break
+            time.sleep(0.2)
+        assert pilot is not None and run.poll() is None, "the world did not start"
+        time.sleep(5.0)  # some simulated seconds of flight (at 2x)
+        os.kill(pilot, signal.SIGKILL)
+        _, stderr = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode != 0
+    assert "autopilot-2" in stderr or "vehicle 2" in stderr, stderr[-3000:]
+    last = {}
+    for topic, _t, msg in decoded_frames(log, [f"/raw/{k}/{SIM_COMPID}/ODOMETRY" for k in (1, 2)]):
+        last[int(topic.split("/")[2])] = msg.time_usec
+    assert len(last) == 2 and min(last.values()) > 1_000_000, last  # both flew, more than a simulated second
+    assert abs(last[1] - last[2]) <= 4000, last  # their last states: the same frame, or one apart
