@@ -46,6 +46,33 @@ def test_the_socket_lies_in_a_directory_only_its_user_can_enter():
     assert not os.path.exists(listener.directory), "the directory outlived its line"
 
 
+def test_the_directories_a_killed_process_left_are_swept_and_no_live_one(tmp_path):
+    """A SIGKILLed autopilot leaves its line's directory behind; the next line made here removes it, and leaves
+    a live process's, one whose socket is still bound (a process in another pid namespace) and an older name."""
+    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                              text=True, check=True).stdout)  # fmt: skip
+    left = {name: tmp_path / name for name in (f"heli-line-x-p{dead}-a1", f"heli-line-x-p{os.getpid()}-b2",
+                                               f"heli-line-y-p{dead}-c3", "heli-line-x-d4")}  # fmt: skip
+    for path in left.values():
+        path.mkdir(mode=0o700)
+        (path / "line").write_bytes(b"")
+    held = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    (left[f"heli-line-y-p{dead}-c3"] / "line").unlink()
+    held.bind(str(left[f"heli-line-y-p{dead}-c3"] / "line"))  # bound: someone we cannot see holds it
+    held.listen(1)
+    try:
+        assert local_line.sweep_stale_lines(str(tmp_path)) == 1
+        assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+            [f"heli-line-x-p{os.getpid()}-b2", f"heli-line-y-p{dead}-c3", "heli-line-x-d4"])  # fmt: skip
+    finally:
+        held.close()
+    made = local_line.line_directory("x")  # (it sweeps its own base first, the same way)
+    try:
+        assert f"-p{os.getpid()}-" in os.path.basename(made)
+    finally:
+        os.rmdir(made)
+
+
 @pytest.mark.skipif(os.geteuid() != 0, reason="needs root to start a process of another user")
 def test_a_process_of_another_user_cannot_reach_the_socket():
     with local_line.LocalListener("t") as listener:

@@ -35,6 +35,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import re
 import select
 import socket
 import struct
@@ -76,15 +77,57 @@ def host_identity() -> str:
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
 
+STALE_LINE = re.compile(r"heli-line-[A-Za-z0-9]*-p(\d+)-")  # a line directory's name: its owner's pid
+
+
 def line_directory(tag: str) -> str:
-    """A new directory only this user can enter, for one line's socket (short: a socket path is <= 107 bytes)."""
+    """A new directory only this user can enter, for one line's socket (short: a socket path is <= 107 bytes),
+    named with this process's pid; the directories of this user's processes that are gone (a killed autopilot
+    leaves its own behind) are removed first (:func:`sweep_stale_lines`)."""
     base = os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir()
     if not os.path.isdir(base) or len(base) > 60:
         base = tempfile.gettempdir()
+    sweep_stale_lines(base)
     safe = "".join(c for c in tag if c.isalnum())[:16]
-    path = tempfile.mkdtemp(prefix=f"heli-line-{safe}-", dir=base)  # mkdtemp: mode 0700, owned by us
+    path = tempfile.mkdtemp(prefix=f"heli-line-{safe}-p{os.getpid()}-", dir=base)  # mkdtemp: 0700, owned by us
     os.chmod(path, 0o700)
     return path
+
+
+def sweep_stale_lines(base: str) -> int:
+    """Remove the line directories under ``base`` that this user's processes left when they died: their pid no
+    longer runs and no socket in them is bound (``/proc/net/unix``: a process of another pid namespace sharing
+    this directory still holds its line). Another user's, a live one and an older name without a pid are left;
+    without ``/proc/net/unix`` nothing is removed. How many went."""
+    removed, uid = 0, os.getuid()
+    try:
+        entries = list(os.scandir(base))
+        with open("/proc/net/unix") as table:
+            bound = {cols[-1] for cols in map(str.split, table) if len(cols) >= 8}
+    except OSError:
+        return 0
+    for entry in entries:
+        owner = STALE_LINE.match(entry.name)
+        try:
+            if owner is None or not entry.is_dir(follow_symlinks=False) or entry.stat().st_uid != uid:
+                continue
+            os.kill(int(owner.group(1)), 0)
+            continue  # its process runs (or one of that pid does): not ours to judge
+        except ProcessLookupError:
+            pass  # gone: the directory is stale
+        except OSError:  # PermissionError: a pid of another user's process, so it runs
+            continue
+        try:
+            names = os.listdir(entry.path)
+            if any(os.path.join(entry.path, name) in bound for name in names):
+                continue  # bound by a process this pid namespace does not see
+            for name in names:
+                os.unlink(os.path.join(entry.path, name))
+            os.rmdir(entry.path)
+            removed += 1
+        except OSError:
+            pass  # another process's sweep took it first, or it is not empty of ours
+    return removed
 
 
 def admission(peer_uid: int, own_uid: int, busy: bool) -> str | None:
