@@ -1,9 +1,9 @@
 """The live view costs the flight nothing: lockstep paper runs with and without Foxglove clients.
 
-    .venv/bin/python bench/live.py [--duration 360] [--seed 1] [--clients 3] [--pause 30] [--no-pin]
-                                   [--clients-anywhere] [--json FILE]
+    .venv/bin/python bench/live.py [--duration 360] [--seed 1] [--clients 3] [--pause 30] [--rounds 3]
+                                   [--no-pin] [--clients-anywhere] [--json FILE]
 
-Three lockstep paper runs of the real processes (launcher, recorder, autopilot, simulator), the same seed:
+Lockstep paper runs of the real processes (launcher, recorder, autopilot, simulator), the same seed:
 
 - ``none``: no live view at all;
 - ``clients``: ``heli-gcs live`` with ``--clients`` Foxglove WebSocket clients (``foxglove.sdk.v1``, each
@@ -11,14 +11,16 @@ Three lockstep paper runs of the real processes (launcher, recorder, autopilot, 
 - ``paused``: ``heli-gcs live`` with one client that subscribes to everything and is then stopped
   (SIGSTOP) for ``--pause`` wall seconds while the run flies: its socket fills, as a frozen viewer's does.
 
-Claims: the real-time factor (simulated s per wall s, the simulator's own ``rtf_run``) with the clients is
-within 5 % of ``none``; the metrics JSON of every run equals ``none``'s (a lockstep run is deterministic,
-so anything the live view changed would show); no log frame is lost (the recorder's loss counters in the
-log's metadata: ``lost``, ``lost_steps`` and ``write_errors`` zero; ``loss_events``, the jumps of any source's
-sequence number, is shown beside them: it is not zero without a live view either). Prints a table and the
-verdicts; exits 1 when a claim fails. The real-time factor is a wall-clock figure: on a machine shared with
-other work it is noisy (the table shows the load average at each run's start and end), and only a quiet
-machine's figure says anything about 5 %.
+``--rounds`` pairs of ``none`` and ``clients``, in alternating order (none first, then clients first, ...), then
+one ``paused``: a machine that drifts (its caches, its other work) favours neither, and each round's ratio compares
+two neighbouring runs. Claims: the real-time factor (simulated s per wall s, the simulator's own ``rtf_run``) with
+the clients is within 5 % of ``none`` (the median of the rounds' ratios); the metrics JSON of every run equals
+``none``'s (a lockstep run is deterministic, so anything the live view changed would show); no log frame is lost
+(the recorder's loss counters in the log's metadata: ``lost``, ``lost_steps`` and ``write_errors`` zero;
+``loss_events``, the jumps of any source's sequence number, is shown beside them: it is not zero without a live
+view either). Prints a table and the verdicts; exits 1 when a claim fails. The real-time factor is a wall-clock
+figure: on a machine shared with other work it is noisy (the table shows the load average at each run's start and
+end), and only a quiet machine's figure says anything about 5 %.
 
 The runs are placed as ``heli-sitl run`` places them (the lockstep pair on one CPU, the recorder, the launcher and
 ``heli-gcs live`` on the others; ``--no-pin`` as ``heli-sitl run --no-pin``). The clients run on this machine, a
@@ -35,6 +37,7 @@ import argparse
 import json
 import os
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -184,33 +187,47 @@ def _metrics_text(m: dict) -> str:
     return json.dumps(m, sort_keys=True, default=str)
 
 
-def verdicts(runs: dict) -> dict:
-    base = runs["none"]
-    ratio = runs["clients"]["rtf"] / base["rtf"] if base["rtf"] and runs["clients"]["rtf"] else None
+def round_ratio(pair: dict) -> float | None:
+    """One round's real-time factor with the clients over the one without."""
+    none, clients = pair["none"]["rtf"], pair["clients"]["rtf"]
+    return clients / none if none and clients else None
+
+
+def verdicts(runs: dict, rounds: list[dict] | None = None) -> dict:
+    """The claims over every run (``runs``: the first round's and the paused one; ``rounds``: all the pairs)."""
+    rounds = rounds or [runs]
+    every = [r for pair in rounds for r in pair.values()] + [runs["paused"]]
+    base = _metrics_text(runs["none"]["metrics"])
+    ratios = [round_ratio(pair) for pair in rounds]
+    ratio = statistics.median(ratios) if ratios and None not in ratios else None
     return {
         "rtf_within_5pct": ratio is not None and abs(ratio - 1.0) <= RTF_TOLERANCE,
         "rtf_ratio": ratio,
-        "metrics_equal": all(_metrics_text(r["metrics"]) == _metrics_text(base["metrics"]) for r in runs.values()),
-        "no_frame_lost": all(r["loss"][k] == 0 for r in runs.values() for k in LOSS_COUNTERS),
-        "clients_subscribed": all(r["ready"] for r in runs.values()),
+        "rtf_ratios": ratios,
+        "metrics_equal": all(_metrics_text(r["metrics"]) == base for r in every),
+        "no_frame_lost": all(r["loss"][k] == 0 for r in every for k in LOSS_COUNTERS),
+        "clients_subscribed": all(r["ready"] for r in every),
     }
 
 
 def table(runs: dict, verdict: dict) -> str:
-    rows = [f"{'run':<8} {'clients':>7} {'rtf':>8} {'wall s':>8} {'metrics = none':>15} {'lost':>5} {'seq jumps':>9} "
+    """One row per run (``runs``: label -> run, the first one the metrics' reference), then the verdicts."""
+    rows = [f"{'run':<10} {'clients':>7} {'rtf':>8} {'wall s':>8} {'metrics = none':>15} {'lost':>5} {'seq jumps':>9} "
             f"{'msgs received':>14} {'client cpu s':>12} {'stopped s':>9} {'load':>9}"]  # fmt: skip
-    base = _metrics_text(runs["none"]["metrics"])
-    for r in runs.values():
+    base = _metrics_text(next(iter(runs.values()))["metrics"])
+    for label, r in runs.items():
         received = "/".join(str(x["messages"]) for x in r["received"]) or "-"
         cpu = "/".join(f"{x.get('cpu_s', float('nan')):.1f}" for x in r["received"]) or "-"
         stopped = f"{r['stopped_s']:.1f}" if "stopped_s" in r else "-"
-        rows.append(f"{r['kind']:<8} {r['clients']:>7} {r['rtf'] or float('nan'):>8.3f} {r['wall_s']:>8.1f} "
+        rows.append(f"{label:<10} {r['clients']:>7} {r['rtf'] or float('nan'):>8.3f} {r['wall_s']:>8.1f} "
                     f"{str(_metrics_text(r['metrics']) == base):>15} {sum(r['loss'][k] for k in LOSS_COUNTERS):>5} "
                     f"{r['loss']['loss_events']:>9} {received:>14} {cpu:>12} "
                     f"{stopped:>9} {r['load'][0]:>4.1f}-{r['load'][1]:<4.1f}")  # fmt: skip
-    ratio = verdict["rtf_ratio"]
-    rows.append(f"rtf with clients / none: {ratio:.3f}" if ratio else "rtf with clients / none: -")
-    rows += [f"{k}: {v}" for k, v in verdict.items() if k != "rtf_ratio"]
+    ratio, each = verdict["rtf_ratio"], verdict["rtf_ratios"]
+    rounds = ", ".join(f"{x:.3f}" if x else "-" for x in each)
+    rows.append(f"rtf with clients / none: {ratio:.3f} (median of the rounds: {rounds})" if ratio
+                else "rtf with clients / none: -")  # fmt: skip
+    rows += [f"{k}: {v}" for k, v in verdict.items() if k not in ("rtf_ratio", "rtf_ratios")]
     return "\n".join(rows)
 
 
@@ -221,20 +238,31 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--clients", type=int, default=3)
     ap.add_argument("--pause", type=float, default=30.0, help="wall seconds the paused client is stopped")
+    ap.add_argument("--rounds", type=int, default=3, help="pairs of runs without and with the clients")
     ap.add_argument("--no-pin", dest="pin", action="store_false", help="as heli-sitl run --no-pin")
     ap.add_argument("--clients-anywhere", action="store_true", help="let the clients run on the pair's CPU too")
     ap.add_argument("--json", help="also write the figures here")
     a = ap.parse_args(argv)
+    if a.rounds < 1:
+        ap.error("--rounds: at least 1")
+    rounds = []
     with tempfile.TemporaryDirectory(prefix="bench-live-") as tmp:
-        runs = {kind: fly(kind, a.duration, a.seed, a.clients, a.pause, Path(tmp), a.pin, a.clients_anywhere)
-                for kind in ("none", "clients", "paused")}  # fmt: skip
-    verdict = verdicts(runs)
-    print(table(runs, verdict))
+        for k in range(a.rounds):  # none first, then clients first, ...: a drift favours neither
+            order = ("none", "clients") if k % 2 == 0 else ("clients", "none")
+            pair = {kind: fly(kind, a.duration, a.seed, a.clients, a.pause, Path(tmp), a.pin, a.clients_anywhere)
+                    for kind in order}  # fmt: skip
+            rounds.append({"none": pair["none"], "clients": pair["clients"]})
+        paused = fly("paused", a.duration, a.seed, a.clients, a.pause, Path(tmp), a.pin, a.clients_anywhere)
+    runs = {**rounds[0], "paused": paused}
+    verdict = verdicts(runs, rounds)
+    labelled = {f"{kind}-{k}": r for k, pair in enumerate(rounds, 1) for kind, r in pair.items()}
+    print(table({**labelled, "paused": paused}, verdict))
     if runs["paused"].get("ended_while_stopped"):
         print(f"note: the run ended before the client had been stopped {a.pause:g} s "
               f"({runs['paused']['stopped_s']:.1f} s): a longer --duration covers the whole pause")  # fmt: skip
     if a.json:
-        Path(a.json).write_text(json.dumps({"runs": runs, "verdicts": verdict}, indent=1, default=str))
+        Path(a.json).write_text(json.dumps({"runs": runs, "rounds": rounds, "verdicts": verdict}, indent=1,
+                                           default=str))  # fmt: skip
     claims = ("rtf_within_5pct", "metrics_equal", "no_frame_lost", "clients_subscribed")
     return 0 if all(verdict[k] for k in claims) else 1
 

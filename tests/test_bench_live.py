@@ -16,12 +16,12 @@ BENCH = Path(__file__).resolve().parents[1] / "bench" / "live.py"
 @pytest.mark.timeout(600)
 def test_bench_live_tiny(tmp_path):
     out = tmp_path / "live.json"
-    done = subprocess.run([sys.executable, str(BENCH), "--duration", "15", "--clients", "2", "--pause", "1",
-                           "--json", str(out)], capture_output=True, text=True, timeout=540)  # fmt: skip
+    args = ["--duration", "15", "--clients", "2", "--pause", "1", "--rounds", "2", "--json", str(out)]
+    done = subprocess.run([sys.executable, str(BENCH), *args], capture_output=True, text=True, timeout=540)
     assert done.returncode in (0, 1), done.stderr[-2000:]
     figures = json.loads(out.read_text())
-    runs, verdicts = figures["runs"], figures["verdicts"]
-    assert set(runs) == {"none", "clients", "paused"}
+    runs, verdicts, rounds = figures["runs"], figures["verdicts"], figures["rounds"]
+    assert set(runs) == {"none", "clients", "paused"} and len(rounds) == 2 and runs["none"] == rounds[0]["none"]
     for run in runs.values():
         assert isinstance(run["rtf"], float) and math.isfinite(run["rtf"]) and run["rtf"] > 0, run["kind"]
         assert run["loss"]["lost"] == run["loss"]["lost_steps"] == run["loss"]["write_errors"] == 0, run["loss"]
@@ -32,6 +32,8 @@ def test_bench_live_tiny(tmp_path):
     assert runs["paused"]["stopped_s"] >= 0.9 or runs["paused"]["ended_while_stopped"]
     assert verdicts["metrics_equal"] and verdicts["no_frame_lost"]
     # the real-time factor's 5 % is a wall-clock claim on a shared machine: reported, and the exit status says it
-    assert verdicts["rtf_ratio"] == pytest.approx(runs["clients"]["rtf"] / runs["none"]["rtf"])
+    ratios = [pair["clients"]["rtf"] / pair["none"]["rtf"] for pair in rounds]
+    assert verdicts["rtf_ratios"] == pytest.approx(ratios) and verdicts["rtf_ratio"] == pytest.approx(sum(ratios) / 2)
+    assert all(json.dumps(pair[k]["metrics"]) == json.dumps(runs["none"]["metrics"]) for pair in rounds for k in pair)
     assert (done.returncode == 0) == verdicts["rtf_within_5pct"]
     assert "rtf with clients / none" in done.stdout and "metrics_equal: True" in done.stdout
