@@ -1,7 +1,7 @@
 """The live view costs the flight nothing: lockstep paper runs with and without Foxglove clients.
 
     .venv/bin/python bench/live.py [--duration 360] [--seed 1] [--clients 3] [--pause 30] [--rounds 3]
-                                   [--no-pin] [--clients-anywhere] [--json FILE]
+                                   [--live-rate HZ] [--no-pin] [--clients-anywhere] [--json FILE]
 
 Lockstep paper runs of the real processes (launcher, recorder, autopilot, simulator), the same seed:
 
@@ -156,13 +156,15 @@ def fly(
     directory: Path,
     pin: bool = True,
     clients_anywhere: bool = False,
+    live_rate: str | None = None,
 ) -> dict:
     from helisitl.run import launcher, scenario
 
     sc = scenario.load("paper")
     port = busmod.free_tcp_port()
     url = f"ws://127.0.0.1:{port}"
-    live = None if kind == "none" else ["--live", f"127.0.0.1:{port}"]
+    rate = ["--live-rate", live_rate] if live_rate else []
+    live = None if kind == "none" else ["--live", f"127.0.0.1:{port}", *rate]
     avoid = None if clients_anywhere else pair_cpu(pin)
     started = [Client(url, avoid) for _ in range(clients if kind == "clients" else 1 if kind == "paused" else 0)]
     done, pause = threading.Event(), {}
@@ -239,6 +241,7 @@ def main(argv=None) -> int:
     ap.add_argument("--clients", type=int, default=3)
     ap.add_argument("--pause", type=float, default=30.0, help="wall seconds the paused client is stopped")
     ap.add_argument("--rounds", type=int, default=3, help="pairs of runs without and with the clients")
+    ap.add_argument("--live-rate", help="heli-gcs live --live-rate (messages a wall second per periodic channel)")
     ap.add_argument("--no-pin", dest="pin", action="store_false", help="as heli-sitl run --no-pin")
     ap.add_argument("--clients-anywhere", action="store_true", help="let the clients run on the pair's CPU too")
     ap.add_argument("--json", help="also write the figures here")
@@ -249,10 +252,11 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-live-") as tmp:
         for k in range(a.rounds):  # none first, then clients first, ...: a drift favours neither
             order = ("none", "clients") if k % 2 == 0 else ("clients", "none")
-            pair = {kind: fly(kind, a.duration, a.seed, a.clients, a.pause, Path(tmp), a.pin, a.clients_anywhere)
-                    for kind in order}  # fmt: skip
+            pair = {kind: fly(kind, a.duration, a.seed, a.clients, a.pause, Path(tmp), a.pin, a.clients_anywhere,
+                              a.live_rate) for kind in order}  # fmt: skip
             rounds.append({"none": pair["none"], "clients": pair["clients"]})
-        paused = fly("paused", a.duration, a.seed, a.clients, a.pause, Path(tmp), a.pin, a.clients_anywhere)
+        paused = fly("paused", a.duration, a.seed, a.clients, a.pause, Path(tmp), a.pin, a.clients_anywhere,
+                     a.live_rate)  # fmt: skip
     runs = {**rounds[0], "paused": paused}
     verdict = verdicts(runs, rounds)
     labelled = {f"{kind}-{k}": r for k, pair in enumerate(rounds, 1) for kind, r in pair.items()}
