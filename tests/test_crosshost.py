@@ -191,10 +191,10 @@ class Flight:
         _wait_for(lambda: "ready" in star.output("ground"), "the vehicle's bring-up", 240,
                   [self.router, self.recorder, self.ground, self.autopilot])  # fmt: skip
 
-    def fly(self) -> subprocess.Popen:
+    def fly(self, *args: str) -> subprocess.Popen:
         s = self.star
         return s.start(s.world, "sim", "simulator.process", "--scenario", SCENARIO, "--duration", str(DURATION),
-                       "--seed", str(self.seed), *s.client(s.router_world))  # fmt: skip
+                       "--seed", str(self.seed), *s.client(s.router_world), *args)  # fmt: skip
 
     def clock_past(self, t_s: float) -> bool:
         lines = [ln for ln in self.star.output("ground").splitlines() if ln.startswith("clock ")]
@@ -248,9 +248,12 @@ def test_a_flight_across_three_hosts_equals_the_loopback_run_bit_for_bit(star, l
 
 def test_the_autopilots_link_down_for_2_s_holds_simulated_time_and_changes_no_metric(star, loopback_metrics):
     flight = Flight(star)
-    sim = flight.fly()
+    # paced at half real time (a lockstep run's metrics do not depend on it): the ground station's clock lines
+    # lag on a loaded machine, and at full speed the 3 s flight once ended before the link went down (CI)
+    sim = flight.fly("--speed", "0.5")
     _wait_for(lambda: flight.clock_past(1.0), "simulated time 1 s", 120, [sim])
     star.link(False)
+    assert sim.poll() is None, "the flight ended before the link went down"
     time.sleep(2.0)
     star.link(True)
     assert flight.finish(sim) == 0, star.output("sim")
