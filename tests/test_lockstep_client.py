@@ -111,6 +111,35 @@ def test_max_silent_resend_periods_of_silence_end_the_exchange_with_the_callers_
     assert req.gives_up(0.3) and not req.gives_up(0.29)
 
 
+class LateWakes(ScriptedAnswers):
+    """Every wait that times out ends ``late_s`` after its timeout (a late wake-up, a loaded machine)."""
+
+    late_s = 0.3
+
+    def wait(self, timeout):
+        values = super().wait(timeout)
+        if values is None:
+            self.clock.now += self.late_s
+        return values
+
+
+def test_the_silence_said_and_given_up_on_is_the_wall_clocks_not_the_sum_of_the_waits(clock):
+    answers = LateWakes(clock, [None, None, (0.001, (3, "cmd"))])
+    said = []
+    req, _, _ = requester(answers, resend_s=0.5, on_quiet=lambda t, s, back: said.append((t, round(s, 3), back)))
+    req.send(b"s")
+    assert req.await_answer(3, clock.now) == (3, "cmd")
+    # waits of 0.02 and 0.04 s each ended 0.3 s late: 0.66 s of silence, said once, then the answer after 0.661
+    assert said == [(3, 0.66, False), (3, 0.661, True)]
+    answers = LateWakes(clock, [None] * 100)
+    req, _, counters = requester(answers, resend_s=0.1, max_silent=3,
+                                 silent_error=lambda t_us, s: Gone(f"{t_us} after {s:.2f}"))  # fmt: skip
+    req.send(b"s")
+    with pytest.raises(Gone, match=r"^9 after 0\.32$"):  # given up on at the first wall-clock silence past 0.3 s
+        req.await_answer(9, clock.now)
+    assert counters["resends"] == 0
+
+
 def test_the_default_silence_error_is_peer_silent(clock):
     req, _, _ = requester(ScriptedAnswers(clock, [None] * 100), resend_s=0.02, max_silent=2)
     req.send(b"s")

@@ -57,28 +57,44 @@ class Waker:
 
     def _run(self) -> None:
         while not self._closed:
-            now = time.monotonic()
-            nearest = float("inf")
-            with self._lock:
-                inboxes = list(self._inboxes)
-            for inbox in inboxes:
-                if not inbox.waiting:
-                    continue
-                deadline = inbox.deadline
-                if deadline <= now:
-                    if inbox.woken != inbox.wait_id:
-                        inbox.woken = inbox.wait_id
-                        try:
-                            self._session.put(
-                                inbox.wake_key, b"", attachment=WAKE, allowed_destination=zenoh.Locality.SESSION_LOCAL
-                            )
-                        except zenoh.ZError:  # session closing
-                            return
-                else:
-                    nearest = min(nearest, deadline)
+            self._event.clear()  # before the scan: a poke from now on ends the sleep below
+            nearest = self._wake_due(time.monotonic())
+            if nearest is None:
+                return
             self.next_deadline = nearest
+            # a wait that began during the scan may have read the old next_deadline and not poked: it is
+            # seen now (its deadline and ``waiting`` were written before it read next_deadline)
+            if self._due_before(nearest):
+                continue
+            now = time.monotonic()
             self._event.wait(min(nearest - now, 1.0) if nearest != float("inf") else 1.0)
-            self._event.clear()
+
+    def _wake_due(self, now: float) -> float | None:
+        """Wake the waits whose deadline has come; the nearest deadline still ahead (None: session closing)."""
+        nearest = float("inf")
+        with self._lock:
+            inboxes = list(self._inboxes)
+        for inbox in inboxes:
+            if not inbox.waiting:
+                continue
+            deadline = inbox.deadline
+            if deadline > now:
+                nearest = min(nearest, deadline)
+            elif inbox.woken != inbox.wait_id:
+                inbox.woken = inbox.wait_id
+                try:
+                    self._session.put(
+                        inbox.wake_key, b"", attachment=WAKE, allowed_destination=zenoh.Locality.SESSION_LOCAL
+                    )
+                except zenoh.ZError:  # session closing
+                    return None
+        return nearest
+
+    def _due_before(self, nearest: float) -> bool:
+        """Whether a wait not yet woken ends before ``nearest``."""
+        with self._lock:
+            inboxes = list(self._inboxes)
+        return any(i.waiting and i.woken != i.wait_id and i.deadline < nearest for i in inboxes)
 
     def close(self) -> None:
         self._closed = True

@@ -220,10 +220,12 @@ class LockstepRequester:
         while True:
             msg = self._wait(wait)
             if msg is None:
-                silent += wait
+                # the silence as the wall clock measured it: a wait can end later than asked (a loaded
+                # machine, a late wake-up), and the messages and the give-up go by the real silence
+                before, silent = silent, time.monotonic() - sent
                 if self.gives_up(silent):
                     raise self._silent_error(stamp_us, silent)
-                if self.says_quiet(silent, wait):
+                if self.says_quiet(silent, silent - before):
                     self._on_quiet(stamp_us, silent, False)
                 counters["resends"] += 1
                 self._put(self._frame)
@@ -231,7 +233,7 @@ class LockstepRequester:
                 continue
             if msg[stamp] == stamp_us:
                 if self._on_quiet is not None and silent >= self.resend_s - 1e-9:
-                    self._on_quiet(stamp_us, silent, True)
+                    self._on_quiet(stamp_us, time.monotonic() - sent, True)
                 return msg
             counters["stale"] += 1  # an answer to an earlier, re-sent frame
 
