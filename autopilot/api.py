@@ -48,7 +48,8 @@ written. It runs inside the compiled in-process loop and Monte Carlo at the spee
 What happens when a controller misbehaves (raises, returns a non-finite or huge value, the wrong shape,
 writes into its inputs): the autopilot holds the last command, says the controller's name and the fault
 in a STATUSTEXT, counts it, and restarts the controller at the next frame; the autopilot itself goes on.
-In heli-autopilot a step that overruns its period (or ``heli-autopilot --controller-budget MS``) holds the
+In heli-autopilot a step that overruns its period (or ``heli-autopilot --controller-budget MS``) by its own
+doing (more CPU time than that, or a wait of its own: a sleep, I/O; not a preemption by a loaded host) holds the
 last command for its frame, said (once a second) and counted; the controller is not restarted, and in lockstep
 simulated time waits for the late step (the run slows, reported as its real-time factor). In process an overrun
 is counted and its command used (a run there is the same whatever the machine's load).

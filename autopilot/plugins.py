@@ -13,8 +13,12 @@ it) and ``law.out`` (the log's controller buffer) and returns None, or the fault
 into its inputs), in which case ``cmd`` is not to be used; the caller holds its last command and restarts the
 law (``initialise``) at the next frame. A fault never escapes as an exception.
 
-A step whose wall time overran its budget (the control period, or ``budget_s``) is counted
-(``faults["overrun"]``) and said (``law.overrun``). With ``hold_overruns`` (heli-autopilot) its late command is
+A step whose wall time overran its budget (the control period, or ``budget_s``) by its own doing is counted
+(``faults["overrun"]``) and said (``law.overrun``): it spent more than the budget on the CPU, or it waited (a
+sleep, I/O: a voluntary context switch of its thread). A step that was merely preempted by the host (a loaded
+machine: the wall time of a 20 us step once reached 4 ms in CI) is not late by its own doing, and holding its
+command would make a lockstep run depend on the machine's load (tests/test_plugin_acceptance.py: the same
+metrics in process and across processes). With ``hold_overruns`` (heli-autopilot) its late command is
 not used: ``cmd`` stays the last one for that frame (the controller is not restarted: its output was good, only
 late); in lockstep simulated time waits for the late step, so the run slows and never desynchronises. Without
 it (the in-process loop, which has no real time to keep) its command is used, so that a run there is the same
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
+import resource
 import time
 from collections import Counter
 from collections.abc import Mapping
@@ -185,6 +190,18 @@ class BuiltinLaw:
         return None
 
 
+def _thread_usage() -> tuple[float, int]:
+    """This thread's CPU seconds and voluntary context switches so far."""
+    ru = resource.getrusage(resource.RUSAGE_THREAD)
+    return ru.ru_utime + ru.ru_stime, ru.ru_nvcsw
+
+
+def _own_doing(before: tuple[float, int], after: tuple[float, int], budget: float) -> bool:
+    """Whether a step that took longer than ``budget`` in wall time did so itself (module doc): more CPU time
+    than the budget, or a wait of its own; not when the host only preempted it."""
+    return after[0] - before[0] > budget or after[1] > before[1]
+
+
 class PluginLaw:
     """A user's controller, guarded: whatever it does, :meth:`step` returns (a fault or None)."""
 
@@ -233,12 +250,12 @@ class PluginLaw:
     def step(self, t, meas, refs, dt, initialise, gains):
         api_refs(refs, gains.spa_h_pos, self.refs)
         given_meas, given_refs = meas.copy(), self.refs.copy()
-        began = time.perf_counter()
+        began, usage = time.perf_counter(), _thread_usage()
         try:
             result = self._call(t, given_meas, dt, initialise)
         except Exception as exc:  # noqa: BLE001 - a user's controller may not take the autopilot down
             return self._fault("raised", f"raised {type(exc).__name__}: {exc}")
-        took = time.perf_counter() - began
+        took, usage_after = time.perf_counter() - began, _thread_usage()
         try:
             raw = np.asarray(result, dtype=np.float64)
         except (TypeError, ValueError):
@@ -253,7 +270,7 @@ class PluginLaw:
             )
         budget = dt if self.budget_s is None else self.budget_s
         self.overrun = None
-        if took > budget:
+        if took > budget and _own_doing(usage, usage_after, budget):
             self.faults["overrun"] += 1
             what = "period" if self.budget_s is None else "budget"
             held = ": last command held" if self.hold_overruns else ""

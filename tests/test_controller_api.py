@@ -313,6 +313,66 @@ def test_an_overrun_in_heli_autopilot_holds_the_last_command_for_its_frame_said_
     assert pilot.law.faults == {"overrun": 2} and not pilot.ctrl_fault  # counted; not a failsafe: no CRITICAL
 
 
+class BurnsAt(SlowAt):
+    """SlowAt whose late frames spend their time on the CPU (a busy loop), not asleep."""
+
+    def step(self, frame):
+        import time
+
+        if self.k in self.slow_frames:
+            spin_until = time.thread_time() + self.sleep_s
+            while time.thread_time() < spin_until:
+                pass
+        self.k += 1
+        return ((1.0 + 0.01 * self.k) * self.vehicle.mass * self.vehicle.g, 0.0, 0.0, 0.0)
+
+
+class Ramp(SlowAt):
+    slow_frames = frozenset()  # never slow of its own
+
+
+def _fly_six(controller: str, monkeypatch=None, wall_jump_s: float = 0.0):
+    from fakes import FakeBus, hover_fields
+
+    from autopilot import plugins, process
+    from helisitl.core import scenario as scenario_core
+    from helisitl.protocol import constants as c
+
+    sc = scenario_core.parse_file("hover")
+    pilot = process.Autopilot(sc, FakeBus(), controller=controller, controller_budget_s=0.03)
+    pilot.armed, pilot.mode = True, c.TRAJECTORY
+    if wall_jump_s:  # the host takes the CPU away during every step: the wall clock jumps, the thread's CPU not
+        import time as real_time
+        import types
+
+        now = [real_time.perf_counter()]
+
+        def jumping():
+            now[0] += wall_jump_s
+            return now[0]
+
+        monkeypatch.setattr(plugins, "time", types.SimpleNamespace(perf_counter=jumping))
+    thrusts = []
+    for k in range(6):
+        pilot.on_state_values(k * pilot.ctrl_period_us, hover_fields(sc))
+        thrusts.append(pilot.controls[0])
+    return pilot, thrusts
+
+
+def test_a_step_late_by_its_own_cpu_time_is_an_overrun_and_held():
+    pilot, thrusts = _fly_six("tests.test_controller_api:BurnsAt")
+    assert thrusts[2] == thrusts[3] == thrusts[1] and thrusts[1] < thrusts[4]
+    assert pilot.law.faults == {"overrun": 2}
+
+
+def test_a_step_late_only_because_the_host_preempted_it_is_not_an_overrun(monkeypatch):
+    # (a 20 us compiled step preempted for 4 ms on a loaded CI machine held its command, and the separate-process
+    # run's metrics differed from the in-process run's)
+    pilot, thrusts = _fly_six("tests.test_controller_api:Ramp", monkeypatch, wall_jump_s=0.1)  # 0.1 s > 0.03 s
+    assert thrusts == sorted(thrusts) and len(set(thrusts)) == 6  # every frame flew its own command
+    assert not pilot.law.faults
+
+
 def test_in_process_an_overrun_is_counted_and_its_command_used_so_the_run_does_not_depend_on_the_load():
     from helisitl.run import inprocess, scenario
 

@@ -90,7 +90,10 @@ def test_the_requester_says_a_silence_once_and_its_end_and_answers_the_same_fram
 
         def wait(self, timeout):
             self.waits += 1
-            return None if self.waits <= 40 else (8000,)
+            if self.waits > 40:
+                return (8000,)
+            time.sleep(timeout)  # the requester measures the silence by the wall clock
+            return None
 
         def try_recv(self):
             return None
@@ -100,6 +103,6 @@ def test_the_requester_says_a_silence_once_and_its_end_and_answers_the_same_fram
     req = LockstepRequester(sent.append, Answers(), counters, stamp=0, resend_s=0.001, max_silent=1000,
                             on_quiet=lambda t, s, back: said.append((t, back)))  # fmt: skip
     req.send(b"state")
-    assert req.await_answer(8000, 0.0) == (8000,)
+    assert req.await_answer(8000, time.monotonic()) == (8000,)
     assert said == [(8000, False), (8000, True)]
     assert set(sent) == {b"state"} and counters["resends"] == 40
