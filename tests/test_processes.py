@@ -84,8 +84,11 @@ def test_state_loss_failsafe_engages_and_clears(sitl):
             vehicle.wait_heartbeat(60)
             vehicle.action.arm()
             vehicle.action.set_mode("trajectory")
+        # paced at half real time: the withheld states' frames are not waited for, so at full speed the 0.6 s
+        # window passes in ~15 wall ms, and under load the clock's ticks (the main session) came after the state
+        # that ended it (the local line): the gap was then said whole at its end, "for 0.60 s" (CI)
         sim = sitl.start("simulator.process", "--scenario", "hover", "--duration", "3", "--drop-state", "1.0:1.6",
-                         capture=True)  # fmt: skip
+                         "--speed", "0.5", capture=True)  # fmt: skip
         out, err = sim.communicate(timeout=90)
         while (msg := status.recv(timeout=2.0)) is not None:
             texts.append(msg.text)
