@@ -278,12 +278,15 @@ class SlowAt(Hover):
         self.k = 0
 
     def step(self, frame):
-        import time
-
         self.k += 1
         if self.k - 1 in self.slow_frames:
-            time.sleep(self.sleep_s)
+            self.take_long()
         return ((1.0 + 0.01 * self.k) * self.vehicle.mass * self.vehicle.g, 0.0, 0.0, 0.0)
+
+    def take_long(self):
+        import time
+
+        time.sleep(self.sleep_s)
 
 
 def test_an_overrun_in_heli_autopilot_holds_the_last_command_for_its_frame_said_once_counted_and_answered():
@@ -316,15 +319,12 @@ def test_an_overrun_in_heli_autopilot_holds_the_last_command_for_its_frame_said_
 class BurnsAt(SlowAt):
     """SlowAt whose late frames spend their time on the CPU (a busy loop), not asleep."""
 
-    def step(self, frame):
+    def take_long(self):
         import time
 
-        if self.k in self.slow_frames:
-            spin_until = time.thread_time() + self.sleep_s
-            while time.thread_time() < spin_until:
-                pass
-        self.k += 1
-        return ((1.0 + 0.01 * self.k) * self.vehicle.mass * self.vehicle.g, 0.0, 0.0, 0.0)
+        spin_until = time.thread_time() + self.sleep_s
+        while time.thread_time() < spin_until:
+            pass
 
 
 class Ramp(SlowAt):
