@@ -23,8 +23,8 @@ autopilot's last log line): on a loaded machine CPU per frame moves much less th
 
 ``--reference JSON`` compares with a kept in-process metrics file instead of running it; ``--no-channels``
 skips the raw channels (the ratio is then to the quiet figure :data:`QUIET_LOCAL_LINE_US`); ``--no-pin``
-runs unpinned (and ``HELI_PIN_SPLIT=1`` in the environment pins only the pair's main threads on its CPU,
-their zenoh threads on the others': helisitl/run/placement.py).
+runs unpinned (the default pins only the pair's main threads on its CPU, their zenoh threads on the others';
+``HELI_PIN_SPLIT=0`` in the environment puts every thread of the pair on its CPU: helisitl/run/placement.py).
 
 zenoh's shared memory is not measured: by default it promotes only payloads of 3 KiB or more, and it still
 sends a notification over the link for each, so for a 150-byte frame it is the link's round trip plus the
@@ -396,7 +396,7 @@ def main() -> int:
     ap.add_argument("--json", metavar="PATH")
     ap.add_argument("--reference", metavar="JSON", help="the in-process metrics to compare with (default: run it)")
     ap.add_argument("--no-channels", action="store_true", help="skip the raw channels (the paper runs only)")
-    ap.add_argument("--no-pin", action="store_true", help="the runs' --no-pin (see HELI_PIN_SPLIT above)")
+    ap.add_argument("--no-pin", action="store_true", help="the runs' --no-pin (HELI_PIN_SPLIT: see above)")
     a = ap.parse_args()
     if a.no_channels:  # the ratio then is to the last quiet measurement of the local line
         results = {"local_line": {"p50_us": QUIET_LOCAL_LINE_US}}

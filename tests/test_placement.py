@@ -21,9 +21,19 @@ def test_the_pair_gets_the_highest_cpu_and_the_others_the_rest():
     try:
         assert p.pair == 3 and p.others == {0, 1, 2}
         assert p.env(False) == {placement.CPUS_ENV: "0,1,2"}
-        assert p.env(True) == {placement.CPUS_ENV: "3"}  # every thread of the pair on its CPU (module doc)
-        # split: the pair's main threads on its CPU, the threads they start (zenoh's) with the others
-        assert dataclasses.replace(p, split=True).env(True) == {placement.CPUS_ENV: "3", placement.THREADS_ENV: "0,1,2"}
+        # split (the default): the pair's main threads on its CPU, the threads they start (zenoh's) with the others
+        assert p.env(True) == {placement.CPUS_ENV: "3", placement.THREADS_ENV: "0,1,2"}
+        assert dataclasses.replace(p, split=False).env(True) == {placement.CPUS_ENV: "3"}  # every thread there
+    finally:
+        p.release()
+
+
+def test_heli_pin_split_0_keeps_every_thread_of_the_pair_on_its_cpu(monkeypatch):
+    monkeypatch.setenv(placement.SPLIT_ENV, "0")
+    p = placement.reserve({0, 1})
+    try:
+        assert not p.split and p.env(True) == {placement.CPUS_ENV: "1"}
+        assert "zenoh threads" not in p.describe()
     finally:
         p.release()
 

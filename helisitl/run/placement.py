@@ -8,15 +8,21 @@ and never preempt the pair. Measured with ``bench/realtime.py`` (paper job, lock
 the command-response round trip fell from ~410 to ~300 us per control frame, the real-time factor
 unchanged.
 
-Every thread of the pair on its CPU, by default. ``HELI_PIN_SPLIT=1`` pins the pair's main threads only:
+Only the pair's main threads on its CPU, by default (``HELI_PIN_SPLIT=0``: every thread of the pair there):
 the threads a process starts for zenoh (its runtime, the puts of the log batches and the telemetry, ~30 us
-of CPU a put) then work on the others' CPUs, beside the recorder (the children start there,
+of CPU a put) work on the others' CPUs, beside the recorder (the children start there,
 :data:`THREADS_ENV`, and move their main thread to the pair's CPU once their sessions are open:
-:func:`helisitl.transport.local_line.pin_main_thread`). Not the default, by measurement (bench/lockstep_line.py
-and bench/live.py, paper, quiet machine): split x13.29 against x12.75 (3 runs each, within their spread),
-and with three live viewers the recorder, sharing its CPU with the pair's zenoh threads, fell behind and
-lost frames (2 runs of 2), where with the pair whole on its CPU it lost none (x11.50 against x11.70 without
-viewers).
+:func:`helisitl.transport.local_line.pin_main_thread`). So the pair's CPU does only the two loops' own work,
+and the puts' hand-offs overlap with it. By measurement (the paper run, 180 s, lockstep, recorder on, this
+2-core machine, quiet, the three placements alternating, two rounds): split x22.31 / 22.54, the whole pair
+on its CPU x18.27 / 18.26, unpinned (``--no-pin``) x19.99 / 19.89; the pair's own CPU per frame ~77 us
+(simulator) either way, its wait for each answer 127 against 136 us. The price: the pair's zenoh threads
+share the others' CPU with the recorder and whatever else runs there, so a machine busy on that CPU slows
+the pair's puts (a GIL hand-off to a zenoh thread waiting for the busy CPU): with three Foxglove clients on
+this 2-core machine (bench/live.py, they run on the others' CPU) split flew x20.67 against x22.16 without
+(0.93), where the whole pair on its CPU keeps 0.98 of x18.2 (bench/results/live-s6.txt): faster either way.
+An earlier measurement (before the live view's decimation and the waker's fix) had split within the spread
+of the whole pair and the recorder losing frames beside three viewers; today it lost none (bench/live.py).
 
 Runs side by side must not put their pairs on one CPU: each run takes a CPU with an exclusive
 ``flock`` on a file per CPU in the temporary directory, held until the launcher exits (the kernel
@@ -35,7 +41,7 @@ from pathlib import Path
 
 from helisitl.transport.local_line import CPUS_ENV, THREADS_ENV, confine, parse_cpus  # noqa: F401 - also here
 
-SPLIT_ENV = "HELI_PIN_SPLIT"  # "1": the pair's zenoh threads on the others' CPUs (module doc: not the default)
+SPLIT_ENV = "HELI_PIN_SPLIT"  # "0": the pair's zenoh threads on its CPU too (module doc: split is the default)
 LOCK_DIR = Path(tempfile.gettempdir()) / "heli-sitl-cpus"
 
 
@@ -44,7 +50,7 @@ class Placement:
     pair: int  # the CPU of the simulator and the autopilot (their main threads, when ``split``)
     others: frozenset[int]  # the recorder's (and the launcher's), and the pair's other threads when ``split``
     _lock_fd: int = dataclasses.field(default=-1, repr=False)
-    split: bool = False  # the pair's zenoh threads on the others' CPUs (HELI_PIN_SPLIT=1)
+    split: bool = False  # the pair's zenoh threads on the others' CPUs (reserve's default; HELI_PIN_SPLIT=0: not)
 
     def env(self, lockstep_pair: bool) -> dict[str, str]:
         """The environment entries for a child: the pair's CPU (and where its other threads go), or the others'."""
@@ -92,7 +98,7 @@ def reserve(allowed: set[int] | None = None) -> Placement | None:
     for cpu in sorted(allowed, reverse=True):
         fd = _try_lock(cpu)
         if fd >= 0:
-            return Placement(cpu, frozenset(allowed - {cpu}), fd, split=os.environ.get(SPLIT_ENV, "0") == "1")
+            return Placement(cpu, frozenset(allowed - {cpu}), fd, split=os.environ.get(SPLIT_ENV, "1") != "0")
     return None
 
 
