@@ -19,10 +19,11 @@ on its CPU x18.27 / 18.26, unpinned (``--no-pin``) x19.99 / 19.89; the pair's ow
 (simulator) either way, its wait for each answer 127 against 136 us. The price: the pair's zenoh threads
 share the others' CPU with the recorder and whatever else runs there, so a machine busy on that CPU slows
 the pair's puts (a GIL hand-off to a zenoh thread waiting for the busy CPU): with three Foxglove clients on
-this 2-core machine (bench/live.py, they run on the others' CPU) split flew x20.67 against x22.16 without
-(0.93), where the whole pair on its CPU keeps 0.98 of x18.2 (bench/results/live-s6.txt): faster either way.
-An earlier measurement (before the live view's decimation and the waker's fix) had split within the spread
-of the whole pair and the recorder losing frames beside three viewers; today it lost none (bench/live.py).
+this 2-core machine (``bench/live.py --rounds 3``, the clients on the others' CPU) split flew x19.4-21.0 against
+x20.4-21.8 without, 0.934 / 0.991 / 0.952 (bench/results/live-s7.txt), where the whole pair on its CPU kept
+0.97-0.99 of x18 (bench/results/live-s6.txt): faster either way, no frame lost, the metrics equal. An earlier
+measurement (before the live view's decimation and the waker's fix) had split within the spread of the whole
+pair and the recorder losing frames beside three viewers.
 
 Runs side by side must not put their pairs on one CPU: each run takes a CPU with an exclusive
 ``flock`` on a file per CPU in the temporary directory, held until the launcher exits (the kernel
