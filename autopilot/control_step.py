@@ -20,6 +20,7 @@ from __future__ import annotations
 from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import fits_float32, normalise_command
 from helisitl.protocol import codec
+from helisitl.protocol.array_frames import ArrayPacker
 from helisitl.protocol.constants import HOLD, MISSION, SEVERITY_CRITICAL, SEVERITY_WARNING
 
 from .laws.controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_UP
@@ -95,7 +96,11 @@ class ControlLog:
 
     def __init__(self, bus, law):
         self.law = law
-        self._pack_pos, self._pack_att = bus.packer("HELI_CTRL_POS"), bus.packer("HELI_CTRL_ATT")
+        # packed from arrays refilled each step (compiled: helisitl/protocol/array_frames.py)
+        self._pos_frame, self._att_frame = (
+            ArrayPacker(bus.packer("HELI_CTRL_POS")),
+            ArrayPacker(bus.packer("HELI_CTRL_ATT")),
+        )
         self._pos, self._att = bus.batcher("HELI_CTRL_POS"), bus.batcher("HELI_CTRL_ATT")
         self.batches = (self._pos, self._att)
         # a user's controller's published signals: one HELI_CTRL_USER per frame (all of them, with their names);
@@ -109,10 +114,11 @@ class ControlLog:
     def add(self, t_us: int) -> None:
         """HELI_CTRL_POS and HELI_CTRL_ATT (and HELI_CTRL_USER) of the control step at ``t_us``."""
         out = self.law.out
-        pos = codec.ctrl_pos_values(t_us, out[O_POS_D : O_POS_D + 3 * codec.CTRL_POS_VECTORS], out[O_THRUST])
-        self._pos.add(self._pack_pos(pos), t_us)
-        att = codec.ctrl_att_values(t_us, out[O_ATT_D : O_ATT_D + 3 * codec.CTRL_ATT_VECTORS])
-        self._att.add(self._pack_att(att), t_us)
+        pos, att = self._pos_frame, self._att_frame
+        codec.ctrl_pos_into(pos.values, t_us, out[O_POS_D:], out[O_THRUST])
+        self._pos.add(pos.pack(), t_us)
+        codec.ctrl_att_into(att.values, t_us, out[O_ATT_D:])
+        self._att.add(att.pack(), t_us)
         if self._signals is not None:
             values = codec.ctrl_user_values(t_us, self.law.signal_values, self._signals)
             self._signal_batch.add(self._pack_signals(values), t_us)

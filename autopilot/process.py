@@ -45,6 +45,7 @@ import numpy as np
 from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import ODOMETRY_FIELDS, normalise_command, odometry_to_state
 from helisitl.protocol import codec
+from helisitl.protocol.array_frames import ArrayPacker
 from helisitl.protocol.constants import (
     AUTOPILOT_COMPID,
     GCS_SYSID,
@@ -133,7 +134,8 @@ class Autopilot:
         self._answer_batch = bus.batcher("HIL_ACTUATOR_CONTROLS")
         # the answering end of the lockstep: one answer per state, the same frame again for a re-sent one
         answer_line = bus.lockstep_publisher("HIL_ACTUATOR_CONTROLS")
-        self.lockstep = LockstepAnswerer(bus.packer("HIL_ACTUATOR_CONTROLS"), answer_line, self._answer_batch.add)
+        self._answer_frame = ArrayPacker(bus.packer("HIL_ACTUATOR_CONTROLS"))  # refilled each answer (compiled)
+        self.lockstep = LockstepAnswerer(self._answer_frame.pack, answer_line, self._answer_batch.add)
         self._lockstep_answer = self.lockstep.answer  # the per-frame call, bound
         self.control_log = ControlLog(bus, self.law)  # the control internals, for the log (after the answer)
         self._batches = (self._answer_batch, *self.control_log.batches)
@@ -271,7 +273,9 @@ class Autopilot:
         """HIL_ACTUATOR_CONTROLS for the state at ``t_us``, on the line and to the log."""
         # timed before the put: on one CPU the put may hand the CPU to the simulator it wakes
         self._answered_at = time.perf_counter()
-        self._lockstep_answer(t_us, codec.actuator_controls_values(t_us, self.controls, self.armed))
+        values = self._answer_frame.values
+        codec.actuator_controls_into(values, t_us, self.controls, self.armed)
+        self._lockstep_answer(t_us, values)
 
     def _take_state(self, values) -> None:
         """A state from the line, its work timed: until the answer went out (what the simulator waits for)

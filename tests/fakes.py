@@ -95,7 +95,7 @@ class FakeBus:
 
     def packer(self, name, by_fields=False):
         packer = self._encoder.packer(name)
-        return packer.pack_fields if by_fields else packer.pack
+        return packer.pack_fields if by_fields else packer  # (a FastPacker packs when called, as Bus.packer's)
 
     def frame_publisher(self, name):
         return lambda frame: self.sent.append(self._decoder.decode(frame))

@@ -101,6 +101,8 @@ def test_ctrl_c_stops_every_child_and_leaves_a_valid_log(tmp_path):
     kids = wait_for_flight(proc, log)  # (5 s after the simulator started, it had not always flown yet)
     placed = {name: cpus_of(pid) for pid, c in kids.items() for name in ("simulator", "autopilot", "logcli")
               if f"{name}" in c}  # fmt: skip
+    mains = {name: frozenset(os.sched_getaffinity(pid)) for pid, c in kids.items()
+             for name in ("simulator", "autopilot") if f"{name}" in c}  # fmt: skip
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole process group
     out, err = proc.communicate(timeout=60)
     assert proc.returncode != 0
@@ -108,10 +110,14 @@ def test_ctrl_c_stops_every_child_and_leaves_a_valid_log(tmp_path):
     with open(log, "rb") as f:  # finished properly: the seeking reader finds the summary
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics.message_count > 1000
-    if len(os.sched_getaffinity(0)) >= 2:  # the lockstep pair on one CPU, every thread; the recorder elsewhere
-        assert placed["simulator"] == placed["autopilot"] and len(placed["simulator"]) == 1, placed
-        (pair,) = placed["simulator"]
-        assert len(pair) == 1 and all(not (pair & cpus) for cpus in placed["logcli"]), placed
+    if (
+        len(os.sched_getaffinity(0)) >= 2
+    ):  # the pair's main threads on one CPU; their zenoh threads, the recorder elsewhere
+        assert mains["simulator"] == mains["autopilot"] and len(mains["simulator"]) == 1, (mains, placed)
+        pair = mains["simulator"]
+        others = [cpus for name in placed for cpus in placed[name] if cpus != pair]
+        assert others and all(not (pair & cpus) for cpus in others), placed
+        assert placed["logcli"] and pair not in placed["logcli"], placed
 
 
 @pytest.mark.timeout(240)

@@ -175,3 +175,38 @@ def fields_from_row(row) -> tuple:
     for i in range(n):
         a[i], w[i], p[i] = row[2 + 3 * i : 5 + 3 * i]
     return float(row[0]), n, a, w, p
+
+
+# -- the per-frame messages into an ArrayPacker's values (helisitl/protocol/array_frames.py) -----------------
+# each writes what varies from frame to frame; the rest is set once from the *_values function (``values[:] =``)
+def odometry_into(values, t_us: int, f) -> None:
+    """ODOMETRY's stamp and 13 wire_state fields ``f`` into ``values`` (set once from :func:`odometry_values`)."""
+    values[ODOMETRY_STAMP] = t_us
+    values[ODOMETRY_STATE] = f
+
+
+def actuator_controls_into(values, t_us: int, controls, armed: bool) -> None:
+    """HIL_ACTUATOR_CONTROLS (:func:`actuator_controls_values`) into ``values``."""
+    values[COMMAND_STAMP] = t_us
+    values[1] = HIL_LOCKSTEP_FLAG
+    values[2:18] = controls
+    values[18] = MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+
+
+def ctrl_pos_into(values, t_us: int, vectors, thrust) -> None:
+    """HELI_CTRL_POS (:func:`ctrl_pos_values`) into ``values``."""
+    values[0] = t_us
+    values[1 : 1 + 3 * CTRL_POS_VECTORS] = vectors[: 3 * CTRL_POS_VECTORS]
+    values[1 + 3 * CTRL_POS_VECTORS] = thrust
+
+
+def ctrl_att_into(values, t_us: int, vectors) -> None:
+    """HELI_CTRL_ATT (:func:`ctrl_att_values`) into ``values``."""
+    values[0] = t_us
+    values[1:] = vectors[: 3 * CTRL_ATT_VECTORS]
+
+
+def sim_truth_into(values, t_us: int, truth) -> None:
+    """HELI_SIM_TRUTH (:func:`sim_truth_values`) into ``values``."""
+    values[0] = t_us
+    values[1:] = truth[:12]

@@ -329,7 +329,8 @@ class FastPacker:
         self.cls = getattr(mod, f"MAVLink_{name.lower()}_message")
         self.name = name
         self._struct = struct.Struct(self.cls.unpacker.format)
-        self._types = [_CODE_TYPES.get(c, "char") for c in _wire_types(self.cls)]
+        self.wire_codes = _wire_types(self.cls)  # the struct code of each value (ArrayPacker's wire types)
+        self._types = [_CODE_TYPES.get(c, "char") for c in self.wire_codes]
         counts = zip(self.cls.ordered_fieldnames, _field_counts(self.cls), strict=True)
         self._names = [name for name, k in counts for _ in range(k)]  # the field of each wire value
         self._crc = mod.mcrf4xx
@@ -352,7 +353,8 @@ class FastPacker:
                 values.extend(fields.get(name, (0,) * count))
         return self.pack(values)
 
-    def pack(self, values) -> bytes:
+    def pack(self, values, seq: int | None = None) -> bytes:
+        """The frame of ``values``, numbered ``seq`` when it was taken already (:meth:`next_seq`)."""
         try:
             payload = self._struct.pack(*values)
         except (OverflowError, struct.error):
@@ -362,14 +364,29 @@ class FastPacker:
                                     if not _same(a, b))  # fmt: skip
             self._encoder._report(self.name, list(changed))
         body = payload.rstrip(b"\0") or payload[:1]
+        mav = self._encoder.mav
+        if seq is None:
+            seq = self.next_seq()
+        # the header after the magic byte (what the CRC covers), then the CRC: one struct call each
+        covered = _HEAD_AFTER_MAGIC.pack(len(body), 0, 0, seq, mav.srcSystem, mav.srcComponent, self._id_bytes) + body
+        return _MAGIC_BYTE + covered + _CRC.pack(self._crc(self._extra, self._crc(covered, 0xFFFF)))
+
+    __call__ = pack  # Bus.packer hands the packer out as its pack function
+
+    def next_seq(self) -> int:
+        """The sender's next sequence number, taken (the encoder's, shared by all its packers)."""
         enc = self._encoder
         with enc._lock:
             mav = enc.mav
             seq = mav.seq
             mav.seq = (seq + 1) & 0xFF
-        # the header after the magic byte (what the CRC covers), then the CRC: one struct call each
-        covered = _HEAD_AFTER_MAGIC.pack(len(body), 0, 0, seq, mav.srcSystem, mav.srcComponent, self._id_bytes) + body
-        return _MAGIC_BYTE + covered + _CRC.pack(self._crc(self._extra, self._crc(covered, 0xFFFF)))
+        return seq
+
+    @property
+    def source(self) -> tuple[int, int]:
+        """(system, component) the frames are sent as."""
+        mav = self._encoder.mav
+        return mav.srcSystem, mav.srcComponent
 
 
 class FastReader:

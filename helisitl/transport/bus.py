@@ -437,10 +437,11 @@ class Bus:
         return lambda frame: self._put_signed(put, frame)
 
     def packer(self, name: str, by_fields: bool = False):
-        """``pack(values) -> frame`` for message ``name`` as this process: wire-order values, or with ``by_fields`` a
-        mapping of field names (ValueError when the bus signs; :class:`~helisitl.protocol.frames.FastPacker`)."""
+        """``pack(values) -> frame`` for message ``name`` as this process: wire-order values (the FastPacker itself,
+        :class:`~helisitl.protocol.frames.FastPacker`; an ArrayPacker wraps it), or with ``by_fields`` a mapping of
+        field names; ValueError when the bus signs."""
         packer = self._encoder.packer(name)
-        return packer.pack_fields if by_fields else packer.pack
+        return packer.pack_fields if by_fields else packer
 
     def subscribe_frames(
         self,
