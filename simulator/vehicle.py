@@ -126,11 +126,11 @@ class Simulator:
         # the senders whose commands are no foreign ones: our autopilot (and, in a world, the others' own)
         self.known_controls = {bus.key("HIL_ACTUATOR_CONTROLS", bus.sysid, AUTOPILOT_COMPID)}
         # the per-frame frames packed from arrays refilled each frame (compiled: helisitl/protocol/array_frames.py)
-        self._pack_state = ArrayPacker(bus.packer("ODOMETRY"))
-        self._pack_state.values[:] = codec.odometry_values(0, np.zeros(ODOMETRY_FIELDS))  # (the constant fields)
+        self._state_frame = ArrayPacker(bus.packer("ODOMETRY"))
+        self._state_frame.values[:] = codec.odometry_values(0, np.zeros(ODOMETRY_FIELDS))  # (the constant fields)
         self._pack_clock, self._put_clock = bus.packer("SYSTEM_TIME"), bus.frame_publisher("SYSTEM_TIME")
         self._state_batch = bus.batcher("ODOMETRY")
-        self._pack_truth, self._truth_batch = ArrayPacker(bus.packer("HELI_SIM_TRUTH")), bus.batcher("HELI_SIM_TRUTH")
+        self._truth_frame, self._truth_batch = ArrayPacker(bus.packer("HELI_SIM_TRUTH")), bus.batcher("HELI_SIM_TRUTH")
         self.x = sc.x0.copy()
         self.x_next = np.empty(STATE_SIZE)
         self.fields = np.empty(ODOMETRY_FIELDS)
@@ -170,8 +170,8 @@ class Simulator:
         if dropped:  # the clock instead, every frame (wire order: time_unix_usec, time_boot_ms)
             self._put_clock(self._pack_clock((t_us, t_us // 1000)))
             return None
-        codec.odometry_into(self._pack_state.values, t_us, self.fields)
-        frame = self._pack_state.pack()
+        codec.odometry_into(self._state_frame.values, t_us, self.fields)
+        frame = self._state_frame.pack()
         self._send_state(frame)
         self._state_batch.add(frame, t_us)
         return sent
@@ -313,8 +313,8 @@ class Simulator:
             done = advance_frame(x, self.cmd, t, self.plant, self.truth, first, k, rows, dt_us, draws, row0,
                                  self.x_next, self.fields)  # fmt: skip
             if first:
-                codec.sim_truth_into(self._pack_truth.values, t_us, self.truth)
-                self._truth_batch.add(self._pack_truth.pack(), t_us)
+                codec.sim_truth_into(self._truth_frame.values, t_us, self.truth)
+                self._truth_batch.add(self._truth_frame.pack(), t_us)
             k += abs(done)
             self.counters["steps"] = k
             if done < 0:

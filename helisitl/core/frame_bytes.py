@@ -3,10 +3,11 @@
 A frame's payload values (wire order, arrays flattened, as float64: integers up to 2**53 are exact) are written
 as their wire types into a byte buffer, the payload's trailing zeros trimmed, the header and the CRC-16/MCRF4XX
 added: the bytes :class:`helisitl.protocol.frames.FastPacker` packs with ``struct`` and fastcrc, in one compiled
-call instead of building a tuple of the values in Python (``FastPacker.pack_array``). A value that does not fit
-its wire type (a finite float beyond float32, an integer out of range or not whole) is not written: the call
-returns -1 and the caller packs the values the general way, which fits and reports them. No MAVLink here: the
-message's id, CRC seed and wire types come from the caller (the protocol layer reads them from the dialect).
+call instead of building a tuple of the values in Python (:class:`helisitl.protocol.array_frames.ArrayPacker`).
+A value that does not fit its wire type (a finite float beyond float32, an integer out of range or not whole)
+is not written: the call returns -1 and the caller packs the values the general way, which fits and reports
+them. No MAVLink here: the message's id, CRC seed and wire types come from the caller (the protocol layer reads
+them from the dialect).
 """
 
 import math
