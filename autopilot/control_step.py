@@ -12,7 +12,9 @@ its ``step`` like any other law (a shipped one hands its gains to the compiled c
 the state they describe (a HEARTBEAT says the failsafe state of its moment).
 
 :class:`ControlLog`: HELI_CTRL_POS, HELI_CTRL_ATT (and a user's controller's HELI_CTRL_USER, all its signals in
-one frame) packed with precompiled packers into their batches for the log, after the answer went out.
+one frame) into their batches for the log, after the answer went out: the law's output row is kept each step
+and the two frames of a whole batch packed in one compiled call each when it goes out
+(:class:`~helisitl.transport.batching.RowBatcher`).
 """
 
 from __future__ import annotations
@@ -20,8 +22,9 @@ from __future__ import annotations
 from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import fits_float32, normalise_command
 from helisitl.protocol import codec
-from helisitl.protocol.array_frames import ArrayPacker
+from helisitl.protocol.array_frames import RowFrames
 from helisitl.protocol.constants import HOLD, MISSION, SEVERITY_CRITICAL, SEVERITY_WARNING
+from helisitl.transport.batching import RowBatcher
 
 from .laws.controller import O_ATT_D, O_POS_D, O_THRUST, REF_LOW, REF_UP
 from .services.events import HEARTBEAT_NOW, Status
@@ -96,13 +99,13 @@ class ControlLog:
 
     def __init__(self, bus, law):
         self.law = law
-        # packed from arrays refilled each step (compiled: helisitl/protocol/array_frames.py)
-        self._pos_frame, self._att_frame = (
-            ArrayPacker(bus.packer("HELI_CTRL_POS")),
-            ArrayPacker(bus.packer("HELI_CTRL_ATT")),
-        )
-        self._pos, self._att = bus.batcher("HELI_CTRL_POS"), bus.batcher("HELI_CTRL_ATT")
-        self.batches = (self._pos, self._att)
+        # the law's output row kept each step, its frames packed a batch at a time (compiled: RowBatcher)
+        pos = RowFrames(bus.packer("HELI_CTRL_POS"), codec.ctrl_pos_index(O_POS_D, O_THRUST))
+        att = RowFrames(bus.packer("HELI_CTRL_ATT"), codec.ctrl_att_index(O_ATT_D))
+        rows = RowBatcher(((pos, bus.batcher("HELI_CTRL_POS")), (att, bus.batcher("HELI_CTRL_ATT"))),
+                          len(law.out), bus.packer("HELI_CTRL_POS").next_seq)  # fmt: skip
+        self._add_row = rows.add
+        self.batches = (rows,)
         # a user's controller's published signals: one HELI_CTRL_USER per frame (all of them, with their names);
         # one frame, not one per signal: each frame moves the 8-bit sequence number the batches are bounded
         # by, and five a frame made every batch go out three times as often
@@ -113,12 +116,7 @@ class ControlLog:
 
     def add(self, t_us: int) -> None:
         """HELI_CTRL_POS and HELI_CTRL_ATT (and HELI_CTRL_USER) of the control step at ``t_us``."""
-        out = self.law.out
-        pos, att = self._pos_frame, self._att_frame
-        codec.ctrl_pos_into(pos.values, t_us, out[O_POS_D:], out[O_THRUST])
-        self._pos.add(pos.pack(), t_us)
-        codec.ctrl_att_into(att.values, t_us, out[O_ATT_D:])
-        self._att.add(att.pack(), t_us)
+        self._add_row(self.law.out, t_us)
         if self._signals is not None:
             values = codec.ctrl_user_values(t_us, self.law.signal_values, self._signals)
             self._signal_batch.add(self._pack_signals(values), t_us)

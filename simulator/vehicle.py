@@ -20,7 +20,7 @@ import zenoh
 from helisitl.core.jit import njit
 from helisitl.core.wire_state import ODOMETRY_FIELDS, denormalise_command, round_float32, state_to_odometry
 from helisitl.protocol import codec
-from helisitl.protocol.array_frames import ArrayPacker
+from helisitl.protocol.array_frames import ArrayPacker, RowFrames
 from helisitl.protocol.constants import (
     AUTOPILOT_COMPID,
     HEARTBEAT_PERIOD_US,
@@ -30,6 +30,7 @@ from helisitl.protocol.constants import (
     SYSTEM_TIME_PERIOD_US,
 )
 from helisitl.transport import bus as busmod
+from helisitl.transport.batching import RowBatcher
 from helisitl.transport.lockstep import LockstepRequester
 
 from . import params as params_mod
@@ -130,7 +131,9 @@ class Simulator:
         self._state_frame.values[:] = codec.odometry_values(0, np.zeros(ODOMETRY_FIELDS))  # (the constant fields)
         self._pack_clock, self._put_clock = bus.packer("SYSTEM_TIME"), bus.frame_publisher("SYSTEM_TIME")
         self._state_batch = bus.batcher("ODOMETRY")
-        self._truth_frame, self._truth_batch = ArrayPacker(bus.packer("HELI_SIM_TRUTH")), bus.batcher("HELI_SIM_TRUTH")
+        self._truth_batch = bus.batcher("HELI_SIM_TRUTH")  # the truth row kept each frame, packed a batch at a time
+        self._truth_rows = RowBatcher(((RowFrames(bus.packer("HELI_SIM_TRUTH"), codec.SIM_TRUTH_INDEX),
+                                        self._truth_batch),), 12, bus.packer("HELI_SIM_TRUTH").next_seq)  # fmt: skip
         self.x = sc.x0.copy()
         self.x_next = np.empty(STATE_SIZE)
         self.fields = np.empty(ODOMETRY_FIELDS)
@@ -313,8 +316,7 @@ class Simulator:
             done = advance_frame(x, self.cmd, t, self.plant, self.truth, first, k, rows, dt_us, draws, row0,
                                  self.x_next, self.fields)  # fmt: skip
             if first:
-                codec.sim_truth_into(self._truth_frame.values, t_us, self.truth)
-                self._truth_batch.add(self._truth_frame.pack(), t_us)
+                self._truth_rows.add(self.truth, t_us)
             k += abs(done)
             self.counters["steps"] = k
             if done < 0:

@@ -10,7 +10,7 @@ import pytest
 
 from helisitl.core import frame_bytes
 from helisitl.protocol import codec
-from helisitl.protocol.array_frames import ArrayPacker
+from helisitl.protocol.array_frames import ArrayPacker, RowFrames
 from helisitl.protocol.frames import FrameDecoder, FrameEncoder, LinkCounters
 
 HOT = ("ODOMETRY", "HELI_CTRL_POS", "HELI_CTRL_ATT", "HIL_ACTUATOR_CONTROLS", "HELI_SIM_TRUTH", "SYSTEM_TIME")
@@ -95,16 +95,86 @@ def test_text_messages_have_no_array_packer():
 
 def test_the_codec_fills_the_arrays_as_its_value_tuples():
     rng = np.random.default_rng(3)
-    f, out, controls = rng.normal(size=13), rng.normal(size=90), rng.normal(size=16)
+    f, controls = rng.normal(size=13), rng.normal(size=16)
     cases = [("ODOMETRY", codec.odometry_into, (f,), codec.odometry_values(77, f)),
              ("HIL_ACTUATOR_CONTROLS", codec.actuator_controls_into, (controls, True),
-              codec.actuator_controls_values(77, controls, True)),
-             ("HELI_CTRL_POS", codec.ctrl_pos_into, (out, out[50]), codec.ctrl_pos_values(77, out, out[50])),
-             ("HELI_CTRL_ATT", codec.ctrl_att_into, (out,), codec.ctrl_att_values(77, out)),
-             ("HELI_SIM_TRUTH", codec.sim_truth_into, (out,), codec.sim_truth_values(77, out))]  # fmt: skip
+              codec.actuator_controls_values(77, controls, True))]  # fmt: skip
     for name, into, args, expected in cases:
         a, f_packer, _, _ = _pair(name)
         a.values[:] = codec.odometry_values(0, np.zeros(13)) if name == "ODOMETRY" else 0.0
         into(a.values, 77, *args)
         np.testing.assert_array_equal(a.values, np.array(expected, dtype=float), err_msg=name)
         assert a.pack() == f_packer.pack(expected), name
+
+
+ROW_MESSAGES = {"HELI_CTRL_POS": codec.ctrl_pos_index(3, 60), "HELI_CTRL_ATT": codec.ctrl_att_index(5),
+                "HELI_SIM_TRUTH": codec.SIM_TRUTH_INDEX}  # fmt: skip
+
+
+def _row_values(name, row, stamp):
+    """The wire-order values of ``name`` the codec gives for a row (as ROW_MESSAGES index it) stamped ``stamp``."""
+    if name == "HELI_CTRL_POS":
+        return codec.ctrl_pos_values(stamp, row[3:], row[60])
+    if name == "HELI_CTRL_ATT":
+        return codec.ctrl_att_values(stamp, row[5:])
+    return codec.sim_truth_values(stamp, row)
+
+
+def test_row_frames_are_fastpackers_frames_of_each_row_with_its_stamp_and_number():
+    rng = random.Random(11)
+    for name, index in ROW_MESSAGES.items():
+        f = FrameEncoder(7, 1).packer(name)
+        rows = RowFrames(FrameEncoder(7, 1).packer(name), index)
+        for count in (1, 5, 24):
+            table = np.array([[rng.choice(ODD_FLOATS) if rng.random() < 0.2 else rng.gauss(0, 1e3) for _ in range(90)]
+                              for _ in range(count)])  # fmt: skip
+            table[np.abs(table) == ROUNDS_TO_INF] = 1.0  # (beyond float32: the next test)
+            stamps = np.array([rng.randint(0, 2**40) for _ in range(count)], dtype=np.int64)
+            seqs = np.array([rng.randint(0, 600) for _ in range(count)], dtype=np.int64)  # (taken mod 256)
+            expected = b"".join(f.pack(_row_values(name, table[r], int(stamps[r])), int(seqs[r]) & 0xFF)
+                                for r in range(count))  # fmt: skip
+            assert rows.pack(table, count, stamps, seqs) == expected, (name, count)
+
+
+def test_a_row_value_beyond_its_wire_type_packs_the_general_way_fitted_and_reported():
+    fitted_r, fitted_f = [], []
+    rows = RowFrames(FrameEncoder(7, 1, on_fitted=lambda *x: fitted_r.append(x)).packer("HELI_SIM_TRUTH"),
+                     codec.SIM_TRUTH_INDEX)  # fmt: skip
+    f = FrameEncoder(7, 1, on_fitted=lambda *x: fitted_f.append(x)).packer("HELI_SIM_TRUTH")
+    table = np.arange(36, dtype=float).reshape(3, 12)
+    table[1, 4] = 1e39  # beyond float32 in the second row only
+    stamps, seqs = np.array([10, 20, 30]), np.array([1, 2, 3])
+    expected = b"".join(f.pack(codec.sim_truth_values(int(stamps[r]), table[r]), r + 1) for r in range(3))
+    assert rows.pack(table, 3, stamps, seqs) == expected
+    assert fitted_r == fitted_f and len(fitted_r) == 1
+
+
+def test_a_row_batcher_sends_the_frames_and_batches_of_a_frame_batcher_per_message():
+    """The frames of rows kept and packed at the flush are those packed frame by frame, in the same samples."""
+    from helisitl.transport.batching import FrameBatcher, RowBatcher
+
+    rng = np.random.default_rng(5)
+    sent_rows, sent_frames = [], []
+    enc_r, enc_f = FrameEncoder(7, 1), FrameEncoder(7, 1)
+    names = [("HELI_CTRL_POS", codec.ctrl_pos_index(3, 60)), ("HELI_CTRL_ATT", codec.ctrl_att_index(5))]
+    kept = [FrameBatcher(lambda d, n=n: sent_rows.append((n, d))) for n, _ in names]
+    rows = RowBatcher([(RowFrames(enc_r.packer(n), i), b) for (n, i), b in zip(names, kept, strict=True)], 90,
+                      enc_r.packer("HELI_CTRL_POS").next_seq)  # fmt: skip
+    direct = [FrameBatcher(lambda d, n=n: sent_frames.append((n, d))) for n, _ in names]
+    pos_f, att_f = enc_f.packer("HELI_CTRL_POS"), enc_f.packer("HELI_CTRL_ATT")
+    for k in range(200):
+        out, t_us = rng.normal(size=90), k * 4000
+        rows.add(out, t_us)
+        direct[0].add(pos_f.pack(codec.ctrl_pos_values(t_us, out[3:], out[60])), t_us)
+        direct[1].add(att_f.pack(codec.ctrl_att_values(t_us, out[5:])), t_us)
+        if k % 37 == 36:  # a burst sent elsewhere in between: both bound their batches the same way
+            for _ in range(70):
+                seq = enc_r.packer("HEARTBEAT").next_seq()
+                enc_f.packer("HEARTBEAT").next_seq()
+                rows.bound(seq)
+                for d in direct:
+                    d.bound(seq)
+    kept[1].flush()  # a flush of any of its batchers (the bus's at its close) sends what the rows hold
+    for d in direct:
+        d.flush()
+    assert sent_rows == sent_frames and len(sent_rows) > 16

@@ -88,3 +88,21 @@ def pack_v2(values, types, buf, scratch, seq, sysid, compid, msgid, extra):
     buf[end] = crc & 0xFF
     buf[end + 1] = crc >> 8
     return end + 2
+
+
+@njit
+def pack_rows(rows, count, stamps, seqs, index, types, buf, values, scratch, sysid, compid, msgid, extra):
+    """The frames of one message for the first ``count`` rows of ``rows``, back to back into ``buf``: row r's
+    payload values are ``rows[r, index[j]]``, or its stamp ``stamps[r]`` where ``index[j]`` is -1, numbered
+    ``seqs[r]``. Returns the bytes written, or -1 - r when a value of row r does not fit (see :func:`pack_v2`).
+    ``values``: a scratch row of ``index``'s length."""
+    o = 0
+    for r in range(count):
+        for j in range(index.shape[0]):
+            k = index[j]
+            values[j] = stamps[r] if k < 0 else rows[r, k]
+        n = pack_v2(values, types, buf[o:], scratch, seqs[r] & 0xFF, sysid, compid, msgid, extra)
+        if n < 0:
+            return -1 - r
+        o += n
+    return o

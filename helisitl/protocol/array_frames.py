@@ -45,12 +45,53 @@ class ArrayPacker:
         n = frame_bytes.pack_v2(self.values, self._types, self._buf, self._scratch, seq, sysid, compid, self._msgid,
                                 self._extra)  # fmt: skip
         if n < 0:  # a value that does not fit: the general packing fits it and says so
-            return packer.pack(self._python_values(), seq)
+            return packer.pack(_python_values(self.values, self._integers), seq)
         return self._buf[:n].tobytes()
 
-    def _python_values(self) -> list:
-        out = self.values.tolist()
-        for i in self._integers:
-            if math.isfinite(out[i]) and out[i] == int(out[i]):  # whole: the int it stands for (else fitted)
-                out[i] = int(out[i])
-        return out
+
+class RowFrames:
+    """Frames of one message from rows of a loop's own values (a row a frame), packed a batch at a time in one
+    compiled call (:func:`helisitl.core.frame_bytes.pack_rows`): ``index`` names, for each payload value in
+    wire order, the row's column it is, or -1 for the frame's stamp. The bytes of an :class:`ArrayPacker` filled
+    from the same row, under the sequence numbers taken when the row was (a :class:`FastPacker`'s)."""
+
+    def __init__(self, packer: FastPacker, index):
+        codes = packer.wire_codes
+        if len(index) != len(codes) or set(codes) - set(frame_bytes.STRUCT_TYPES):
+            raise ValueError(f"{packer.name}: {len(codes)} wire values (numbers only) for a row index of {len(index)}")
+        self._packer, self.index = packer, np.asarray(index, dtype=np.int64)
+        self._types = np.array([frame_bytes.STRUCT_TYPES.index(c) for c in codes], dtype=np.int64)
+        self._integers = [i for i, c in enumerate(codes) if c not in "fd"]
+        self._frame_max = frame_bytes.HEADER_LEN + sum(frame_bytes.TYPE_SIZES[t] for t in self._types) + 2
+        self._values, self._scratch = np.zeros(len(codes)), np.zeros(8, dtype=np.uint8)
+        self._buf = np.zeros(0, dtype=np.uint8)
+        self._msgid, self._extra = packer.cls.id, packer.cls.crc_extra
+
+    def pack(self, rows, count: int, stamps, seqs) -> bytes:
+        """The frames of the first ``count`` rows, back to back; row r stamped ``stamps[r]``, numbered ``seqs[r]``."""
+        if self._buf.size < count * self._frame_max:
+            self._buf = np.zeros(count * self._frame_max, dtype=np.uint8)
+        sysid, compid = self._packer.source
+        n = frame_bytes.pack_rows(rows, count, stamps, seqs, self.index, self._types, self._buf, self._values,
+                                  self._scratch, sysid, compid, self._msgid, self._extra)  # fmt: skip
+        if n >= 0:
+            return self._buf[:n].tobytes()
+        return b"".join(self._one(rows[r], stamps[r], seqs[r]) for r in range(count))  # (a value that does not fit)
+
+    def _one(self, row, stamp: int, seq: int) -> bytes:
+        values = np.array([stamp if k < 0 else row[k] for k in self.index], dtype=np.float64)
+        sysid, compid = self._packer.source
+        n = frame_bytes.pack_v2(values, self._types, self._buf, self._scratch, seq, sysid, compid, self._msgid,
+                                self._extra)  # fmt: skip
+        if n < 0:  # the general packing fits it and says so
+            return self._packer.pack(_python_values(values, self._integers), seq)
+        return self._buf[:n].tobytes()
+
+
+def _python_values(values, integers) -> list:
+    """``values`` (float64) as the Python numbers of their wire types: the integer fields' whole values as ints."""
+    out = values.tolist()
+    for i in integers:
+        if math.isfinite(out[i]) and out[i] == int(out[i]):  # whole: the int it stands for (else fitted)
+            out[i] = int(out[i])
+    return out

@@ -193,20 +193,17 @@ def actuator_controls_into(values, t_us: int, controls, armed: bool) -> None:
     values[18] = MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
 
 
-def ctrl_pos_into(values, t_us: int, vectors, thrust) -> None:
-    """HELI_CTRL_POS (:func:`ctrl_pos_values`) into ``values``."""
-    values[0] = t_us
-    values[1 : 1 + 3 * CTRL_POS_VECTORS] = vectors[: 3 * CTRL_POS_VECTORS]
-    values[1 + 3 * CTRL_POS_VECTORS] = thrust
+# -- the messages a loop only logs, as columns of its own row (RowFrames: helisitl/protocol/array_frames.py) ----
+# each payload value in wire order: the row's column it is, or -1 for the frame's stamp
+def ctrl_pos_index(vectors_at: int, thrust_at: int) -> list[int]:
+    """HELI_CTRL_POS (:func:`ctrl_pos_values`) from a row holding CTRL_POS_VECTORS 3-vectors from ``vectors_at``
+    and the thrust at ``thrust_at``."""
+    return [-1, *range(vectors_at, vectors_at + 3 * CTRL_POS_VECTORS), thrust_at]
 
 
-def ctrl_att_into(values, t_us: int, vectors) -> None:
-    """HELI_CTRL_ATT (:func:`ctrl_att_values`) into ``values``."""
-    values[0] = t_us
-    values[1:] = vectors[: 3 * CTRL_ATT_VECTORS]
+def ctrl_att_index(vectors_at: int) -> list[int]:
+    """HELI_CTRL_ATT (:func:`ctrl_att_values`) from a row holding CTRL_ATT_VECTORS 3-vectors from ``vectors_at``."""
+    return [-1, *range(vectors_at, vectors_at + 3 * CTRL_ATT_VECTORS)]
 
 
-def sim_truth_into(values, t_us: int, truth) -> None:
-    """HELI_SIM_TRUTH (:func:`sim_truth_values`) into ``values``."""
-    values[0] = t_us
-    values[1:] = truth[:12]
+SIM_TRUTH_INDEX = [-1, *range(12)]  # HELI_SIM_TRUTH (:func:`sim_truth_values`) from the plant's truth row

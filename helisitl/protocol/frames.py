@@ -373,13 +373,14 @@ class FastPacker:
 
     __call__ = pack  # Bus.packer hands the packer out as its pack function
 
-    def next_seq(self) -> int:
-        """The sender's next sequence number, taken (the encoder's, shared by all its packers)."""
+    def next_seq(self, count: int = 1) -> int:
+        """The sender's next sequence number, taken (the encoder's, shared by all its packers); with ``count``
+        that many consecutive ones (mod 256), the first returned."""
         enc = self._encoder
         with enc._lock:
             mav = enc.mav
             seq = mav.seq
-            mav.seq = (seq + 1) & 0xFF
+            mav.seq = (seq + count) & 0xFF
         return seq
 
     @property
