@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from helisitl.core.jit import njit
+from helisitl.core.jit import entry, njit
 
 from . import api
 from .laws import registry, shipped
@@ -184,9 +184,12 @@ class BuiltinLaw:
         self._gains, self._gain_values = None, ()  # the gains last flown and their values
 
     def step(self, t, meas, refs, dt, initialise, gains):
-        if gains is not self._gains:
+        if gains is not self._gains:  # (its compiled entry for these types: no typing of the 99 values a call)
             self._gains, self._gain_values = gains, tuple(gains)
-        builtin_step(meas, refs, self._gain_values, self.state, dt, initialise, self.cmd, self.out, self.work)
+            self._step = entry(builtin_step, np.asarray(meas, dtype=np.float64), np.asarray(refs, dtype=np.float64),
+                               self._gain_values, self.state, float(dt), bool(initialise), self.cmd, self.out,
+                               self.work)  # fmt: skip
+        self._step(meas, refs, self._gain_values, self.state, dt, initialise, self.cmd, self.out, self.work)
         return None
 
 

@@ -17,7 +17,7 @@ import time
 import numpy as np
 import zenoh
 
-from helisitl.core.jit import njit
+from helisitl.core.jit import entry, njit
 from helisitl.core.wire_state import ODOMETRY_FIELDS, denormalise_command, round_float32, state_to_odometry
 from helisitl.protocol import codec
 from helisitl.protocol.array_frames import ArrayPacker, RowFrames
@@ -150,8 +150,11 @@ class Simulator:
         step_into(self.x, self.cmd, 0.0, sc.dt, np.zeros(6), self.plant, self.x_next)
         hold_command(self.x.copy(), self.cmd, 0, 1, sc.dt_us, np.zeros((1, 6)), 0, self.plant, self.x_next)
         truth_into(self.x, self.cmd, 0.0, self.plant, self.truth)
-        advance_frame(self.x.copy(), self.cmd, 0.0, self.plant, np.empty(12), True, 0, 1, sc.dt_us, np.zeros((1, 6)),
-                      0, self.x_next, np.empty(ODOMETRY_FIELDS))  # fmt: skip
+        # the frame's call by its compiled entry for the loop's own buffers (no typing of the plant's tuple a call)
+        self._advance_frame = entry(advance_frame, self.x, self.cmd, 0.0, self.plant, self.truth, True, 0, 1,
+                                    int(sc.dt_us), self.noise.block, 0, self.x_next, self.fields)  # fmt: skip
+        self._advance_frame(self.x.copy(), self.cmd, 0.0, self.plant, np.empty(12), True, 0, 1, sc.dt_us,
+                            np.zeros((1, 6)), 0, self.x_next, np.empty(ODOMETRY_FIELDS))  # fmt: skip
         state_to_odometry(self.x, self.fields)
         round_float32(self.fields)
 
@@ -313,8 +316,8 @@ class Simulator:
         while k < k_end:
             draws, row0, rows = self.noise.take(k_end - k)
             first = k == k0
-            done = advance_frame(x, self.cmd, t, self.plant, self.truth, first, k, rows, dt_us, draws, row0,
-                                 self.x_next, self.fields)  # fmt: skip
+            done = self._advance_frame(x, self.cmd, t, self.plant, self.truth, first, k, rows, dt_us, draws, row0,
+                                       self.x_next, self.fields)  # fmt: skip
             if first:
                 self._truth_rows.add(self.truth, t_us)
             k += abs(done)

@@ -18,7 +18,7 @@ from helisitl.core.wire_state import state_to_odometry
 from helisitl.logs.logread import read_messages
 from helisitl.protocol import constants as c
 from helisitl.protocol import dialect
-from helisitl.protocol.frames import FrameDecoder, FrameEncoder, LinkCounters
+from helisitl.protocol.frames import FrameDecoder, FrameEncoder, LinkCounters, split_frames
 
 MAV = dialect.new_mav(c.GCS_SYSID, c.GCS_COMPID)
 GCS = (c.GCS_SYSID, c.GCS_COMPID)
@@ -58,14 +58,20 @@ class _NoInput:
 
 
 class _Batch:
+    pending = None  # a RowBatcher's flush: its frames come at a flush (or when its batch is full)
+
     def __init__(self, into: list):
         self._into = into
 
     def add(self, frame, t_us):
         self._into.append(frame)
 
+    def send_now(self, data):
+        self._into.extend(split_frames(data))
+
     def flush(self):
-        pass
+        if self.pending is not None:
+            self.pending()
 
     def bound(self, seq):
         pass
@@ -122,11 +128,17 @@ class FakeBus:
 
 
 class _Dropped:
+    pending = None
+
     def add(self, frame, t_us):
         pass
 
-    def flush(self):
+    def send_now(self, data):
         pass
+
+    def flush(self):
+        if self.pending is not None:
+            self.pending()  # (the packing of a RowBatcher's frames is the process's work)
 
     def bound(self, seq):
         pass

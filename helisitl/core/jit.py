@@ -55,3 +55,17 @@ else:
 
     def njit(fn):
         return fn
+
+
+def entry(fn, *args):
+    """``fn`` (an :func:`njit` function) for the types of ``args`` with numba's per-call type resolution skipped:
+    the compiled version's own entry point, compiled (or loaded from the cache) now. The dispatcher types every
+    argument at every call: ~1 us for a few arrays, ~4 us for a tuple of 99 gains, more for the plant's (this
+    machine; bench/state_cpu.py). Only for a hot call whose arguments keep these types (the loop's own buffers):
+    the entry point refuses an array of another dtype (TypeError) but trusts its dimensions and layout. ``fn``
+    itself when nothing is compiled (HELI_NO_JIT)."""
+    if not JIT_ENABLED or not hasattr(fn, "compile"):
+        return fn
+    signature = tuple(numba.typeof(a) for a in args)
+    fn.compile(signature)
+    return fn.overloads[signature].entry_point

@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from helisitl.core import frame_bytes
+from helisitl.core.jit import entry
 from helisitl.protocol.frames import FastPacker
 
 
@@ -33,6 +34,8 @@ class ArrayPacker:
         self._buf = np.zeros(size, dtype=np.uint8)
         self._scratch = np.zeros(8, dtype=np.uint8)
         self._msgid, self._extra = packer.cls.id, packer.cls.crc_extra
+        self._pack_v2 = entry(frame_bytes.pack_v2, self.values, self._types, self._buf, self._scratch, 0, 0, 0, 0, 0)
+        self._source = packer.source  # (an unsigned encoder's, fixed: FastPacker)
 
     def pack(self, values=None) -> bytes:
         """The frame of :attr:`values` as they are now (``values``, when given, copied there first: the
@@ -41,9 +44,9 @@ class ArrayPacker:
             self.values[:] = values
         packer = self._packer
         seq = packer.next_seq()
-        sysid, compid = packer.source
-        n = frame_bytes.pack_v2(self.values, self._types, self._buf, self._scratch, seq, sysid, compid, self._msgid,
-                                self._extra)  # fmt: skip
+        sysid, compid = self._source
+        n = self._pack_v2(self.values, self._types, self._buf, self._scratch, seq, sysid, compid, self._msgid,
+                          self._extra)  # fmt: skip
         if n < 0:  # a value that does not fit: the general packing fits it and says so
             return packer.pack(_python_values(self.values, self._integers), seq)
         return self._buf[:n].tobytes()
