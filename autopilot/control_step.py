@@ -19,6 +19,7 @@ and the two frames of a whole batch packed in one compiled call each when it goe
 
 from __future__ import annotations
 
+from helisitl.core.jit import entry
 from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import fits_float32, normalise_command
 from helisitl.protocol import codec
@@ -43,6 +44,9 @@ class ControlStep:
         self.started = False
         self.last_us = None  # the stamp of the last control step
         self.transition = Transition()  # the desired point kept continuous across mode switches
+        # per step: the compiled entries for the law's own arrays (helisitl/core/jit.py entry: no typing a call)
+        self._fits = entry(fits_float32, law.cmd)
+        self._normalise = entry(normalise_command, law.cmd, 1.0, 1.0, controls)
 
     def due(self, t_us: int) -> bool:
         return self.last_us is None or t_us - self.last_us >= self.period_us
@@ -79,12 +83,12 @@ class ControlStep:
                 emit([Status(f"FAILSAFE {fault} at t={t_us / 1e6:.2f} s: holding command", SEVERITY_CRITICAL)])
             emit(self._fault(was_fault))
             return
-        fits = fits_float32(law.cmd) and fits_float32(law.out)
+        fits = self._fits(law.cmd) and self._fits(law.out)
         emit(self.failsafes.on_controller_output(t_us, fits))
         if not fits:
             emit(self._fault(was_fault))  # controls keep the last command that fitted
             return
-        normalise_command(law.cmd, gains.thrust_fullscale, gains.torque_fullscale, self.controls)
+        self._normalise(law.cmd, gains.thrust_fullscale, gains.torque_fullscale, self.controls)
         self.started = True
 
     def _fault(self, was_fault: bool) -> list:

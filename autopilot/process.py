@@ -42,6 +42,7 @@ import time
 
 import numpy as np
 
+from helisitl.core.jit import entry
 from helisitl.core.signal_eval import evaluate_references
 from helisitl.core.wire_state import ODOMETRY_FIELDS, normalise_command, odometry_to_state
 from helisitl.protocol import codec
@@ -173,7 +174,8 @@ class Autopilot:
         state, cmd, out, work = new_buffers()
         fields = np.zeros(ODOMETRY_FIELDS)
         fields[3] = 1.0
-        odometry_to_state(fields, self.meas)
+        self._to_state = entry(odometry_to_state, fields, self.meas)  # (per state: its compiled entry, untyped)
+        self._to_state(fields, self.meas)
         evaluate_references(self.refs.table, 0.0, self.refs_now)
         plugins.builtin_step(self.meas, self.refs_now, tuple(self.gains), state, self.sc.dt, True, cmd, out, work)
         if isinstance(self.law, plugins.PluginLaw):  # a user's: restarted at arming
@@ -332,7 +334,7 @@ class Autopilot:
         self.sim_now_us = max(self.sim_now_us, t_us)
         self.emit(self.failsafes.on_state(t_us, self.last_state_us))  # a gap in the stamps is a loss too
         self.fields[:] = fields
-        odometry_to_state(self.fields, self.meas)
+        self._to_state(self.fields, self.meas)
         if self.refs.activate(t_us):
             self.status(f"references updated at t={t_us / 1e6:.2f} s")
         due = False

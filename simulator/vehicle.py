@@ -140,6 +140,7 @@ class Simulator:
         self.truth = np.empty(12)
         self.cmd = np.zeros(4)
         self._controls = np.zeros(4)
+        self._denormalise = entry(denormalise_command, self._controls, 1.0, 1.0, self.cmd)  # (per frame: untyped)
         self.noise = NoiseStream(seed)
         self.counters = {"steps": 0, "frames": 0, "resends": 0, "stale": 0, "held": 0, "withheld": 0, "bad_commands": 0}
         self.counters["foreign_commands"] = 0  # actuator commands from anyone but our autopilot, dropped
@@ -228,7 +229,7 @@ class Simulator:
             self.counters["bad_commands"] += 1  # the wire may carry anything: never fly a NaN
             return
         self._controls[:] = controls
-        denormalise_command(self._controls, a["thrust_fullscale"], a["torque_fullscale"], self.cmd)
+        self._denormalise(self._controls, a["thrust_fullscale"], a["torque_fullscale"], self.cmd)
 
     def link(self) -> str:
         """The lockstep line to the autopilot, in words: 'the zenoh line to the autopilot 1/1 via tcp/...'."""
