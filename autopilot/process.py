@@ -455,7 +455,7 @@ class Autopilot:
                 self._take_clock()  # the clock before the state it precedes: a gap shows
                 self._take_state(msg)
                 for _ in range(50):  # keep up with the lockstep stream, poll services in between
-                    nxt = self.odometry.try_recv()
+                    nxt = self.odometry.try_recv_more()
                     if nxt is None:
                         break
                     self._take_state(nxt)

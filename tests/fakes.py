@@ -56,6 +56,8 @@ class _NoInput:
     def try_recv(self):
         return None
 
+    try_recv_more = try_recv
+
 
 class _Batch:
     pending = None  # a RowBatcher's flush: its frames come at a flush (or when its batch is full)

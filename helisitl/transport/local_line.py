@@ -418,6 +418,11 @@ class EitherValues:
         # there yet): no look at the others for that, only every REFUSE_EVERY frames and when a wait times out
         return None if values is None else self._looked(values)
 
+    def try_recv_more(self):
+        """:meth:`try_recv` just after a state was taken: on the local line no look (no system call): its next
+        state comes only once this one is answered, and a duplicate waits in the socket for the next wait."""
+        return self._zenoh.try_recv() if self._server.conn is None else None
+
     def close(self) -> None:
         self._zenoh.close()
 

@@ -279,6 +279,8 @@ class ValueSubscription(_OverInbox):
                 return values
         return None
 
+    try_recv_more = try_recv  # (EitherValues: after a state was taken; here the same look)
+
 
 class PeerWatch(_OverInbox):
     """Liveliness events of a run's processes: alive when a token appears, not when it goes."""
