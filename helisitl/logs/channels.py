@@ -36,8 +36,8 @@ RAW_ENCODING = "mavlink2"
 RUN_METADATA = "heli-sitl.run"
 RECORDER_METADATA = "heli-sitl.recorder"
 LOG_DIR = Path("logs")
-# zstd at mcap's level with 1 MiB chunks: bench/bench_recorder.py measured lz4 23 % larger, higher
-# zstd levels or 4 MiB chunks < 1.5 % smaller for 2-4x the compression time.
+# zstd with 1 MiB chunks: bench/bench_recorder.py measured lz4 23 % larger, higher zstd levels or 4 MiB chunks
+# < 1.5 % smaller for 2-4x the compression time; at level 1 (.mcapwriter.ZSTD_LEVEL), not 3: as small, in half.
 CHUNK_SIZE = 1 << 20
 COMPRESSION = CompressionType.ZSTD
 # Message indexes cost ~16 bytes per message (and little CPU with the thin writer of .mcapwriter), but C++

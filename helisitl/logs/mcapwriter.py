@@ -18,6 +18,8 @@ import struct
 import sys
 from array import array
 
+import mcap.writer
+import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.writer import Writer
@@ -26,6 +28,23 @@ _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequen
 _MESSAGE_FIELDS = 2 + 4 + 8 + 8
 _INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel id, bytes of (log time, offset) entries
 _LITTLE = sys.byteorder == "little"
+# zstd's level 1 for the chunks: the run log's chunks come out the size of zstandard's default level 3 (43.9 %
+# against 44.0 % of the raw chunk, 20 chunks of a paper run's log) in half the CPU (3.8 against 7.9 ms a chunk,
+# ~5 us of the recorder's per control frame). mcap's Writer has no option for the level: it calls
+# ``zstandard.compress`` of its own module, which is given this one (so every Writer here, the stock one too).
+ZSTD_LEVEL = 1
+
+
+class _ZstdAtLevel:
+    """``zstandard`` as mcap's writer uses it, compressing at :data:`ZSTD_LEVEL` (a compressor a chunk: one
+    ZstdCompressor must not compress on two threads at once, and making one costs ~0.05 ms a ~1 MiB chunk)."""
+
+    @staticmethod
+    def compress(data) -> bytes:
+        return zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(data)
+
+
+mcap.writer.zstandard = _ZstdAtLevel
 
 
 class _ChannelIndex:
