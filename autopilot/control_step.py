@@ -47,6 +47,7 @@ class ControlStep:
         # per step: the compiled entries for the law's own arrays (helisitl/core/jit.py entry: no typing a call)
         self._fits = entry(fits_float32, law.cmd)
         self._normalise = entry(normalise_command, law.cmd, 1.0, 1.0, controls)
+        self._table = self._evaluate = None  # the reference table's (bound at its first step)
 
     def due(self, t_us: int) -> bool:
         return self.last_us is None or t_us - self.last_us >= self.period_us
@@ -61,7 +62,10 @@ class ControlStep:
         """One control step at ``t_us``; ``emit(effects)`` sends what it says."""
         first_dt = self.period_us * 1e-6  # = the in-process loop's controller dt
         dt = first_dt if self.last_us is None or not self.started else (t_us - self.last_us) * 1e-6
-        evaluate_references(self.refs.table, t_us * 1e-6, self.refs_now)
+        table = self.refs.table
+        if table is not self._table:  # (the table is updated in place: bound once)
+            self._table, self._evaluate = table, entry(evaluate_references, table, 0.0, self.refs_now)
+        self._evaluate(table, t_us * 1e-6, self.refs_now)
         r = self.refs_now
         if mode == HOLD:  # only the desired point is held: boundary updates apply in every mode
             r[0:4] = hold_point
