@@ -178,3 +178,11 @@ def test_a_row_batcher_sends_the_frames_and_batches_of_a_frame_batcher_per_messa
     for d in direct:
         d.flush()
     assert sent_rows == sent_frames and len(sent_rows) > 16
+
+
+def test_a_row_batcher_refuses_an_index_beyond_its_rows():
+    from helisitl.transport.batching import FrameBatcher, RowBatcher
+
+    frames = RowFrames(FrameEncoder(7, 1).packer("HELI_CTRL_ATT"), codec.ctrl_att_index(5))
+    with pytest.raises(ValueError, match="no column"):
+        RowBatcher([(frames, FrameBatcher(lambda d: None))], 40, lambda n: 0)  # the index reaches column 49

@@ -72,6 +72,8 @@ class RowBatcher:
     def __init__(self, messages, width: int, take_seqs, span_us: int = BATCH_SPAN_US,
                  max_frames: int = BATCH_MAX_FRAMES):  # fmt: skip
         self._messages, self._take_seqs = tuple(messages), take_seqs
+        if any(int(frames.index.max()) >= width for frames, _ in self._messages):  # (compiled code reads them)
+            raise ValueError(f"a row of {width} values has no column some message's index names")
         self.span_us, self.max_frames = span_us, max_frames
         self._rows = np.zeros((max_frames, width))
         self._stamps = np.zeros(max_frames, dtype=np.int64)
